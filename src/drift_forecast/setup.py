@@ -1,0 +1,44 @@
+"""ament_python package drift_forecast: Drift (wind/current) field models, forecast file I/O, rosbag2 record/replay, forecast and map nodes."""
+
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "drift_forecast"
+
+
+def _tree(folder):
+    """data_files entries installing every file under folder into share/<pkg>/folder."""
+    entries = {}
+    for path in glob(os.path.join(folder, "**", "*"), recursive=True):
+        if os.path.isfile(path):
+            entries.setdefault(os.path.join("share", PACKAGE, os.path.dirname(path)), []).append(path)
+    return sorted(entries.items())
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        *_tree("config"),
+        *_tree("launch"),
+    ],
+    package_data={PACKAGE: ["data/*"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="hpf-nav developers",
+    maintainer_email="dev@hpf-nav.invalid",
+    description="Drift (wind/current) field models, forecast file I/O, rosbag2 record/replay, forecast and map nodes.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            'forecast_node = drift_forecast.forecast_node:main',
+            'map_node = drift_forecast.map_node:main',
+            'drift-bag = drift_forecast.bag_cli:main',
+        ],
+    },
+)

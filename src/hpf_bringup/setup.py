@@ -1,0 +1,42 @@
+"""ament_python package hpf_bringup: Launch files, scenario parameter files and the hpf-mission command that runs all nodes together."""
+
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "hpf_bringup"
+
+
+def _tree(folder):
+    """data_files entries installing every file under folder into share/<pkg>/folder."""
+    entries = {}
+    for path in glob(os.path.join(folder, "**", "*"), recursive=True):
+        if os.path.isfile(path):
+            entries.setdefault(os.path.join("share", PACKAGE, os.path.dirname(path)), []).append(path)
+    return sorted(entries.items())
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        *_tree("config"),
+        *_tree("launch"),
+    ],
+    package_data={PACKAGE: ["data/*"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="hpf-nav developers",
+    maintainer_email="dev@hpf-nav.invalid",
+    description="Launch files, scenario parameter files and the hpf-mission command that runs all nodes together.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            'hpf-mission = hpf_bringup.mission:main',
+        ],
+    },
+)

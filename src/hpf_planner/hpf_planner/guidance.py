@@ -1,0 +1,62 @@
+"""The guidance field: the planner's output that the controller follows.
+
+The navigation policy of the paper is ``-grad V`` (eq. 1); the field stores its
+unit vector (zero inside obstacles and at the target) together with V itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from drift_forecast.grid import GridSpec
+from drift_forecast.interpolate import interpolate
+
+__all__ = ["GuidanceField"]
+
+
+@dataclass(frozen=True, eq=False)
+class GuidanceField:
+    """Unit guidance directions on a grid.
+
+    Parameters
+    ----------
+    grid : GridSpec
+        Planner grid.
+    potential : ndarray
+        V on ``grid.shape`` (obstacle cells may hold anything; they are masked by ``direction`` = 0).
+    direction : ndarray
+        ``(ndim, *grid.shape)``: unit vector of ``-grad V`` in (x, y[, z]) order.
+    valid_from_s : float or None
+        When this policy becomes active.
+    template_index : int
+        Which drift template's policy this is.
+    """
+
+    grid: GridSpec
+    potential: np.ndarray
+    direction: np.ndarray
+    valid_from_s: float | None = None
+    template_index: int = 0
+
+    def __post_init__(self) -> None:
+        pot = np.asarray(self.potential, dtype=np.float64)
+        dirs = np.asarray(self.direction, dtype=np.float64)
+        if pot.shape != self.grid.shape:
+            raise ValueError(f"potential shape {pot.shape} does not match grid {self.grid.shape}")
+        if dirs.shape != (self.grid.ndim, *self.grid.shape):
+            raise ValueError(f"direction shape {dirs.shape}, expected {(self.grid.ndim, *self.grid.shape)}")
+        if not (np.all(np.isfinite(dirs)) and np.all(np.isfinite(pot))):
+            raise ValueError("guidance field has non-finite values")
+        object.__setattr__(self, "potential", pot)
+        object.__setattr__(self, "direction", dirs)
+
+    def sample_direction(self, points: np.ndarray) -> np.ndarray:
+        """Guidance unit vectors at world points (n, ndim): interpolated, then renormalised.
+
+        Where the interpolated vector vanishes (target, deep inside an obstacle) the
+        result is zero.
+        """
+        d = interpolate(self.grid, self.direction, points, outside=0.0)
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+        return np.where(norm > 1e-12, d / np.maximum(norm, 1e-12), 0.0)

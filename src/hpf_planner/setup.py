@@ -1,0 +1,43 @@
+"""ament_python package hpf_planner: Drift-aware harmonic potential field planner: PDE solver, navigation, cost, breakaway switching, planner node, hpf-plan."""
+
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "hpf_planner"
+
+
+def _tree(folder):
+    """data_files entries installing every file under folder into share/<pkg>/folder."""
+    entries = {}
+    for path in glob(os.path.join(folder, "**", "*"), recursive=True):
+        if os.path.isfile(path):
+            entries.setdefault(os.path.join("share", PACKAGE, os.path.dirname(path)), []).append(path)
+    return sorted(entries.items())
+
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        *_tree("config"),
+        *_tree("launch"),
+    ],
+    package_data={PACKAGE: ["data/*"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="hpf-nav developers",
+    maintainer_email="dev@hpf-nav.invalid",
+    description="Drift-aware harmonic potential field planner: PDE solver, navigation, cost, breakaway switching, planner node, hpf-plan.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            'planner_node = hpf_planner.planner_node:main',
+            'hpf-plan = hpf_planner.cli:main',
+        ],
+    },
+)
