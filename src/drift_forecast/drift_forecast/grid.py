@@ -61,11 +61,11 @@ class GridSpec:
         return cls(tuple(origin), (float(resolution_m),) * len(shape), tuple(shape))
 
     @classmethod
-    def from_centres(cls, *axes: np.ndarray, rtol: float = REGULAR_RTOL) -> "GridSpec":
+    def from_centres(cls, *axes: np.ndarray, rtol: float = REGULAR_RTOL, atol: float = 1e-9) -> "GridSpec":
         """Grid from 1-D cell-centre coordinates in (x, y[, z]) order.
 
         Raises ``ValueError`` naming the axis when the coordinates are not strictly
-        increasing with a constant spacing (within ``rtol``).
+        increasing with a constant spacing (within ``rtol * spacing + atol``).
         """
         if len(axes) not in (2, 3):
             raise ValueError(f"need 2 or 3 coordinate axes, got {len(axes)}")
@@ -78,7 +78,7 @@ class GridSpec:
                 raise ValueError(f"axis {name} has non-finite coordinates")
             d = np.diff(c)
             step = float(d.mean())
-            if step <= 0 or np.max(np.abs(d - step)) > rtol * abs(step) + 1e-9:
+            if step <= 0 or np.max(np.abs(d - step)) > rtol * abs(step) + atol:
                 raise ValueError(
                     f"axis {name} is not a regular grid: spacings range {d.min():.6g}..{d.max():.6g} m"
                 )
