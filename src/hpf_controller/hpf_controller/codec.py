@@ -1,0 +1,144 @@
+"""Messages <-> core types for hpf_controller (the package's one codec module).
+
+- ``uav/odom``: nav_msgs/Odometry, ``header.frame_id`` = ``map``, ``child_frame_id`` =
+  ``base_link``; pose = position (ENU, m) and orientation ``map -> base_link`` (ENU/FLU);
+  ``twist.linear`` = GROUND velocity in ``map`` (DESIGN.md 5, not in the child frame as
+  REP-105 has it), ``twist.angular`` = body rates in ``base_link`` (FLU). Airspeed is not
+  carried (decoded as None).
+- ``uav/cmd``: sensor_msgs/JointState, ``name`` = control names, ``position`` = values,
+  ``velocity`` = rates, ``effort`` empty.
+- ``uav/trajectory``/paths: nav_msgs/Path, one PoseStamped per point, stamped with its time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from drift_forecast.codec import CodecError, seconds_to_stamp, stamp_to_seconds
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path
+from sensor_msgs.msg import JointState
+
+from .state import ControlCommand, VehicleOdometry
+
+__all__ = [
+    "CodecError",
+    "command_from_msg",
+    "command_to_msg",
+    "odometry_from_msg",
+    "odometry_to_msg",
+    "path_to_msg",
+    "path_from_msg",
+]
+
+
+def odometry_to_msg(odom: VehicleOdometry, frame_id: str = "map", child_frame_id: str = "base_link") -> Odometry:
+    """nav_msgs/Odometry from a :class:`VehicleOdometry` (covariances left zero = unknown)."""
+    msg = Odometry()
+    msg.header.stamp = seconds_to_stamp(max(odom.stamp_s, 0.0))
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    p, q, v, w = odom.position, odom.orientation_xyzw, odom.velocity, odom.angular_velocity
+    pose = msg.pose.pose
+    pose.position.x, pose.position.y, pose.position.z = float(p[0]), float(p[1]), float(p[2])
+    pose.orientation.x, pose.orientation.y = float(q[0]), float(q[1])
+    pose.orientation.z, pose.orientation.w = float(q[2]), float(q[3])
+    tw = msg.twist.twist
+    tw.linear.x, tw.linear.y, tw.linear.z = float(v[0]), float(v[1]), float(v[2])
+    tw.angular.x, tw.angular.y, tw.angular.z = float(w[0]), float(w[1]), float(w[2])
+    return msg
+
+
+def odometry_from_msg(msg: Odometry, frame_id: str | None = "map") -> VehicleOdometry:
+    """:class:`VehicleOdometry` from nav_msgs/Odometry; raises CodecError on a bad frame or values."""
+    if frame_id is not None and msg.header.frame_id != frame_id:
+        raise CodecError(f"odometry frame_id is {msg.header.frame_id!r}, expected {frame_id!r}")
+    pose, tw = msg.pose.pose, msg.twist.twist
+    try:
+        return VehicleOdometry(
+            stamp_s=stamp_to_seconds(msg.header.stamp),
+            position=np.array([pose.position.x, pose.position.y, pose.position.z]),
+            velocity=np.array([tw.linear.x, tw.linear.y, tw.linear.z]),
+            orientation_xyzw=np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z,
+                                       pose.orientation.w]),
+            angular_velocity=np.array([tw.angular.x, tw.angular.y, tw.angular.z]),
+        )
+    except ValueError as exc:
+        raise CodecError(f"bad odometry: {exc}") from exc
+
+
+def command_to_msg(cmd: ControlCommand) -> JointState:
+    """sensor_msgs/JointState from a :class:`ControlCommand`."""
+    msg = JointState()
+    msg.header.stamp = seconds_to_stamp(max(cmd.stamp_s, 0.0))
+    msg.name = list(cmd.names)
+    msg.position = [float(x) for x in cmd.values]
+    msg.velocity = [float(x) for x in cmd.rates]
+    return msg
+
+
+def command_from_msg(msg: JointState, names: Sequence[str] | None = None) -> ControlCommand:
+    """:class:`ControlCommand` from sensor_msgs/JointState.
+
+    Parameters
+    ----------
+    msg : JointState
+        ``position`` must have one value per name; ``velocity`` one per name or be empty (zero rates).
+    names : sequence of str, optional
+        Expected control names in order (e.g. ``FIXED_WING_CONTROLS``); a message naming the same
+        set in another order is reordered, anything else raises CodecError.
+    """
+    got = tuple(msg.name)
+    values = np.asarray(msg.position, dtype=np.float64)
+    rates = np.asarray(msg.velocity, dtype=np.float64) if len(msg.velocity) else np.zeros(len(got))
+    if values.shape != (len(got),):
+        raise CodecError(f"command has {len(got)} names but {values.size} positions")
+    if rates.shape != (len(got),):
+        raise CodecError(f"command has {len(got)} names but {rates.size} velocities")
+    if names is not None:
+        want = tuple(names)
+        if sorted(got) != sorted(want) or len(set(got)) != len(got):
+            raise CodecError(f"command names {list(got)} do not match the expected {list(want)}")
+        order = [got.index(n) for n in want]
+        got, values, rates = want, values[order], rates[order]
+    try:
+        return ControlCommand(stamp_s=stamp_to_seconds(msg.header.stamp), names=got, values=values, rates=rates)
+    except ValueError as exc:
+        raise CodecError(f"bad command: {exc}") from exc
+
+
+def path_to_msg(points: np.ndarray, stamps: np.ndarray | Sequence[float] | None, frame_id: str = "map") -> Path:
+    """nav_msgs/Path from (n, 2|3) points (z = 0 for 2-D), poses stamped with ``stamps`` (s) if given.
+
+    Each pose's orientation points along the next segment (yaw only).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] not in (2, 3) or not np.all(np.isfinite(pts)):
+        raise CodecError(f"path points must be a finite (n, 2|3) array, got shape {pts.shape}")
+    n = pts.shape[0]
+    t = np.zeros(n) if stamps is None else np.asarray(stamps, dtype=np.float64).reshape(-1)
+    if t.shape != (n,):
+        raise CodecError(f"path has {n} points but {t.size} stamps")
+    msg = Path()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = seconds_to_stamp(float(t[-1]) if n and stamps is not None else 0.0)
+    d = np.diff(pts[:, :2], axis=0)
+    yaw = np.arctan2(d[:, 1], d[:, 0]) if n > 1 else np.zeros(0)
+    yaw = np.concatenate([yaw, yaw[-1:] if n > 1 else np.zeros(n)])
+    for k in range(n):  # one message object per pose; n is a path length, not a grid
+        ps = PoseStamped()
+        ps.header.frame_id = frame_id
+        ps.header.stamp = seconds_to_stamp(max(float(t[k]), 0.0))
+        ps.pose.position.x, ps.pose.position.y = float(pts[k, 0]), float(pts[k, 1])
+        ps.pose.position.z = float(pts[k, 2]) if pts.shape[1] == 3 else 0.0
+        ps.pose.orientation.z, ps.pose.orientation.w = float(np.sin(yaw[k] / 2)), float(np.cos(yaw[k] / 2))
+        msg.poses.append(ps)
+    return msg
+
+
+def path_from_msg(msg: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(points (n, 3), stamps (n,)) from nav_msgs/Path."""
+    pts = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in msg.poses]).reshape(-1, 3)
+    t = np.array([stamp_to_seconds(p.header.stamp) for p in msg.poses])
+    return pts, t

@@ -1,0 +1,94 @@
+"""Round trips of the vehicle codec and the attitude conventions."""
+
+import numpy as np
+import pytest
+from hpf_controller.codec import (
+    CodecError,
+    command_from_msg,
+    command_to_msg,
+    odometry_from_msg,
+    odometry_to_msg,
+    path_from_msg,
+    path_to_msg,
+)
+from hpf_controller.state import (
+    FIXED_WING_CONTROLS,
+    ControlCommand,
+    VehicleOdometry,
+    attitude_quaternion,
+    quaternion_to_euler,
+)
+
+
+def _rot(q):
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def test_attitude_conventions_nose_up_right_wing_down_heading():
+    # heading north (ENU +y), nose up 10 deg, right wing down 20 deg
+    q = attitude_quaternion(np.pi / 2, np.radians(10), np.radians(20))
+    r = _rot(q)
+    fwd, left = r[:, 0], r[:, 1]
+    assert fwd[2] > 0 and fwd[1] > 0 and abs(fwd[0]) < 1e-12  # nose up, pointing north
+    assert np.degrees(np.arcsin(fwd[2])) == pytest.approx(10)
+    assert left[2] > 0  # left wing up == right wing down
+    roll, pitch, yaw = quaternion_to_euler(q)
+    assert (roll, pitch, yaw) == pytest.approx((np.radians(20), np.radians(10), np.pi / 2))
+
+
+def test_odometry_round_trip_and_validation():
+    q = attitude_quaternion(0.3, 0.05, -0.2)
+    odom = VehicleOdometry(12.5, [1, 2, 3], [14, 1, -0.5], q, [0.01, 0.02, 0.1])
+    back = odometry_from_msg(odometry_to_msg(odom))
+    assert back.stamp_s == pytest.approx(12.5)
+    np.testing.assert_allclose(back.position, odom.position)
+    np.testing.assert_allclose(back.velocity, odom.velocity)
+    np.testing.assert_allclose(back.orientation_xyzw, q)
+    assert back.yaw_rad == pytest.approx(0.3)
+    msg = odometry_to_msg(odom, frame_id="odom")
+    with pytest.raises(CodecError, match="frame_id"):
+        odometry_from_msg(msg)
+    msg = odometry_to_msg(odom)
+    msg.pose.pose.position.x = float("nan")
+    with pytest.raises(CodecError, match="finite"):
+        odometry_from_msg(msg)
+
+
+def test_command_round_trip_reorders_and_rejects():
+    cmd = ControlCommand(3.0, FIXED_WING_CONTROLS, [3.0, 0.05, -0.3], [0.1, 0.0, 0.2])
+    back = command_from_msg(command_to_msg(cmd), FIXED_WING_CONTROLS)
+    np.testing.assert_allclose(back.values, cmd.values)
+    np.testing.assert_allclose(back.rates, cmd.rates)
+    msg = command_to_msg(cmd)
+    msg.name = ["bank_angle", "thrust", "angle_of_attack"]
+    msg.position = [-0.3, 3.0, 0.05]  # same values, listed in the message order
+    msg.velocity = [0.2, 0.1, 0.0]
+    reordered = command_from_msg(msg, FIXED_WING_CONTROLS)
+    np.testing.assert_allclose(reordered.values, cmd.values)
+    np.testing.assert_allclose(reordered.rates, cmd.rates)
+    msg.name = ["thrust", "angle_of_attack", "rudder"]
+    with pytest.raises(CodecError, match="names"):
+        command_from_msg(msg, FIXED_WING_CONTROLS)
+    msg = command_to_msg(cmd)
+    msg.position = [1.0, 2.0]
+    with pytest.raises(CodecError, match="positions"):
+        command_from_msg(msg)
+    msg = command_to_msg(cmd)
+    msg.position = [1.0, float("inf"), 0.0]
+    with pytest.raises(CodecError, match="finite"):
+        command_from_msg(msg)
+
+
+def test_path_round_trip():
+    pts = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 1.0]])
+    msg = path_to_msg(pts, [0.0, 1.0, 2.5])
+    got, t = path_from_msg(msg)
+    np.testing.assert_allclose(got[:, :2], pts)
+    np.testing.assert_allclose(t, [0.0, 1.0, 2.5])
+    with pytest.raises(CodecError):
+        path_to_msg(pts, [0.0])
