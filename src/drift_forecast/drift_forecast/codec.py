@@ -4,28 +4,65 @@ Organized grid PointCloud2 (DESIGN.md 5.1): ``height`` = ny (nz*ny in 3-D, level
 stacked bottom-up), ``width`` = nx, row-major with the row index = y, little-endian
 float32 fields, ``is_dense`` true, ``header.stamp`` = the instant the template
 becomes valid. Data are copied through numpy buffers, never Python lists.
+
+nav_msgs/OccupancyGrid <-> :class:`drift_forecast.maps.OccupancyMap` as nav2's
+map_server publishes it: int8 cells row-major from the bottom row (row 0 at
+``info.origin``), 100 occupied, 0 free, -1 unknown; ``info.origin`` the lower-left
+corner of cell (0, 0). Thresholds and ``negate`` are applied when the map YAML is
+read (``maps.load_map_yaml``), exactly once, as map_server does.
+
+Also the CDR (de)serialization used for rosbag2 (``rclpy.serialization``), so that a
+bag holds exactly the message a node publishes, and the forecast-bag helpers that
+tie :mod:`drift_forecast.bags` (ROS-free) to these messages.
 """
 
 from __future__ import annotations
 
+import array
+import logging
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 from builtin_interfaces.msg import Time
+from nav_msgs.msg import OccupancyGrid
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 
+from . import bags
 from .grid import GridSpec
+from .maps import OccupancyMap
 from .template import DriftTemplate
 
 __all__ = [
     "CodecError",
+    "POINTCLOUD2_TYPE",
+    "OCCUPANCY_GRID_TYPE",
     "grid_to_cloud",
     "grid_from_cloud",
     "template_to_msg",
     "template_from_msg",
+    "template_to_cdr",
+    "template_from_cdr",
+    "occupancy_to_msg",
+    "occupancy_from_msg",
     "stamp_to_seconds",
     "seconds_to_stamp",
+    "write_forecast_bag",
+    "forecast_times",
+    "read_forecast_bag",
 ]
 
+_LOG = logging.getLogger(__name__)
 _FLOAT32 = PointField.FLOAT32
+_TYPE_NAMES = {1: "int8", 2: "uint8", 3: "int16", 4: "uint16", 5: "int32", 6: "uint32", 7: "float32", 8: "float64"}
+#: rosbag2 type names of the messages this module makes.
+POINTCLOUD2_TYPE = "sensor_msgs/msg/PointCloud2"
+OCCUPANCY_GRID_TYPE = "nav_msgs/msg/OccupancyGrid"
+#: Largest |coordinate| / spacing ratio a float32 cloud can carry without cells merging.
+_MAX_COORD_TO_SPACING = 2.0**20
 
 
 class CodecError(ValueError):
@@ -35,9 +72,9 @@ class CodecError(ValueError):
 def seconds_to_stamp(seconds: float | None) -> Time:
     """builtin_interfaces/Time from seconds (None -> 0)."""
     t = 0.0 if seconds is None else float(seconds)
-    if not np.isfinite(t) or t < 0:
-        raise CodecError(f"stamp must be finite and >= 0 s, got {seconds!r}")
-    sec = int(np.floor(t))
+    if not math.isfinite(t) or t < 0 or t >= 2.0**31:
+        raise CodecError(f"stamp must be finite and in [0, 2^31) s, got {seconds!r}")
+    sec = int(math.floor(t))
     nanosec = int(round((t - sec) * 1e9))
     if nanosec >= 1_000_000_000:
         sec, nanosec = sec + 1, nanosec - 1_000_000_000
@@ -53,22 +90,37 @@ def _coord_names(ndim: int) -> tuple[str, ...]:
     return ("x", "y", "z")[:ndim]
 
 
+def _check_frame(frame_id: str) -> None:
+    if not isinstance(frame_id, str) or not frame_id.strip():
+        raise CodecError(f"frame_id must be a non-empty string, got {frame_id!r}")
+
+
 def grid_to_cloud(
     grid: GridSpec, fields: dict[str, np.ndarray], *, stamp_s: float | None, frame_id: str
 ) -> PointCloud2:
     """Encode cell-centred arrays on ``grid`` as an organized PointCloud2.
 
     The coordinate fields (x, y[, z]) come first, then ``fields`` in their order.
-    Each array has ``grid.shape``.
+    Each array has ``grid.shape`` and finite values (a decoder rejects anything else,
+    so the encoder does too). Every axis needs at least 2 cells: the spacing of a
+    1-cell axis cannot be recovered from its coordinates.
     """
+    _check_frame(frame_id)
     names = list(_coord_names(grid.ndim)) + list(fields)
     if len(set(names)) != len(names):
         raise CodecError(f"duplicate field names {names}")
-    ncell = int(np.prod(grid.shape))
+    if min(grid.shape) < 2:
+        raise CodecError(f"grid shape {grid.shape} has an axis with < 2 cells; its spacing could not be decoded")
+    ratio = max(max(abs(o), abs(u)) / s for o, u, s in zip(grid.origin, grid.upper, grid.spacing_m))
+    if ratio > _MAX_COORD_TO_SPACING:
+        raise CodecError(
+            f"grid origin {grid.origin} is too far from 0 for its spacing {grid.spacing_m} in float32"
+            " coordinates; shift the frame"
+        )
     packed = np.empty((*grid.shape, len(names)), dtype="<f4")
     for k, axis in enumerate(grid.axis_centres()):
         # broadcast the 1-D axis along its array dimension (x is the last one)
-        view = [None] * grid.ndim
+        view: list[slice | None] = [None] * grid.ndim
         view[grid.ndim - 1 - k] = slice(None)
         packed[..., k] = axis[tuple(view)]
     for k, (name, values) in enumerate(fields.items(), start=grid.ndim):
@@ -76,19 +128,46 @@ def grid_to_cloud(
         if arr.shape != grid.shape:
             raise CodecError(f"field {name!r} has shape {arr.shape}, grid is {grid.shape}")
         packed[..., k] = arr
+        if not np.all(np.isfinite(packed[..., k])):
+            bad = int(np.count_nonzero(~np.isfinite(packed[..., k])))
+            raise CodecError(f"field {name!r} has {bad} values that are not finite in float32")
     msg = PointCloud2()
     msg.header.frame_id = frame_id
     msg.header.stamp = seconds_to_stamp(stamp_s)
     nx = grid.shape[-1]
-    msg.height = ncell // nx
+    msg.height = packed.size // (nx * len(names))
     msg.width = nx
     msg.fields = [PointField(name=n, offset=4 * k, datatype=_FLOAT32, count=1) for k, n in enumerate(names)]
     msg.is_bigendian = False
     msg.point_step = 4 * len(names)
     msg.row_step = msg.point_step * nx
     msg.is_dense = True
-    msg.data = packed.tobytes()
+    msg.data = array.array("B", packed.tobytes())
     return msg
+
+
+def _field_offsets(msg: PointCloud2) -> dict[str, int]:
+    offsets: dict[str, int] = {}
+    for f in msg.fields:
+        if f.name in offsets:
+            raise CodecError(f"field {f.name!r} appears twice")
+        if f.datatype != _FLOAT32 or f.count != 1:
+            kind = _TYPE_NAMES.get(int(f.datatype), f"datatype {f.datatype}")
+            raise CodecError(f"field {f.name!r} must be float32 with count 1, got {kind} with count {f.count}")
+        if f.offset % 4:
+            raise CodecError(f"field {f.name!r} has offset {f.offset}, not a multiple of 4")
+        offsets[f.name] = int(f.offset)
+    used = sorted(offsets.values())
+    if len(set(used)) != len(used):
+        raise CodecError(f"fields overlap: offsets {offsets}")
+    return offsets
+
+
+def _z_levels(z_rows: np.ndarray) -> int:
+    """Number of z levels of a 3-D cloud: levels are blocks of ny rows with one z each."""
+    changes = np.flatnonzero(z_rows != z_rows[0])
+    ny = int(changes[0]) if changes.size else z_rows.size
+    return z_rows.size // ny if ny and z_rows.size % ny == 0 else 0
 
 
 def grid_from_cloud(
@@ -96,21 +175,17 @@ def grid_from_cloud(
 ) -> tuple[GridSpec, dict[str, np.ndarray], float]:
     """Decode an organized grid PointCloud2; returns (grid, {field: array of grid.shape}, stamp_s).
 
-    ``required`` names the data fields (besides the coordinates). 3-D is recognised by a
-    ``z`` field. Raises ``CodecError`` saying what is wrong: frame, field names/types,
-    sizes, non-finite values, coordinates that are not a regular grid.
+    ``required`` names the data fields (besides the coordinates); other fields are
+    ignored. 3-D is recognised by a ``z`` field. Raises ``CodecError`` saying what is
+    wrong: frame, field names/types/offsets, sizes, non-finite values, coordinates
+    that are not a regular row-major grid (row index = y).
     """
     if frame_id is not None and msg.header.frame_id != frame_id:
         raise CodecError(f"frame_id is {msg.header.frame_id!r}, expected {frame_id!r}")
     if msg.is_bigendian:
         raise CodecError("big-endian point clouds are not supported (contract: little-endian float32)")
-    offsets = {}
-    for f in msg.fields:
-        if f.datatype != _FLOAT32 or f.count != 1:
-            raise CodecError(f"field {f.name!r} must be float32 with count 1 (datatype {f.datatype}, count {f.count})")
-        offsets[f.name] = int(f.offset)
-    has_z = "z" in offsets
-    dims = 3 if has_z else 2
+    offsets = _field_offsets(msg)
+    dims = 3 if "z" in offsets else 2
     if ndim is not None and dims != ndim:
         raise CodecError(f"expected a {ndim}-D grid, message is {dims}-D")
     coords = _coord_names(dims)
@@ -118,10 +193,12 @@ def grid_from_cloud(
     if missing:
         raise CodecError(f"missing fields {missing}; message has {sorted(offsets)}")
     height, width, step = int(msg.height), int(msg.width), int(msg.point_step)
-    if height < 1 or width < 2:
-        raise CodecError(f"not an organized grid: height={height}, width={width}")
-    if step < 4 * len(offsets) or any(o + 4 > step or o % 4 for o in offsets.values()):
+    if height < 2 or width < 2:
+        raise CodecError(f"not an organized grid: height={height}, width={width} (both must be >= 2)")
+    if step < 4 * len(offsets) or any(o + 4 > step for o in offsets.values()):
         raise CodecError(f"point_step {step} does not fit the fields at offsets {offsets}")
+    if step % 4:
+        raise CodecError(f"point_step {step} is not a multiple of 4")
     if int(msg.row_step) != step * width:
         raise CodecError(f"row_step {msg.row_step} != point_step*width = {step * width}")
     nbytes = height * int(msg.row_step)
@@ -132,43 +209,206 @@ def grid_from_cloud(
     table = raw.reshape(height * width, step // 4)
     columns = {n: table[:, offsets[n] // 4].astype(np.float64) for n in (*coords, *required)}
     for n, col in columns.items():
-        if not np.all(np.isfinite(col)):
-            raise CodecError(f"field {n!r} has {int(np.count_nonzero(~np.isfinite(col)))} non-finite values")
+        bad = int(np.count_nonzero(~np.isfinite(col)))
+        if bad:
+            raise CodecError(f"field {n!r} has {bad} non-finite values")
     if dims == 2:
         shape: tuple[int, ...] = (height, width)
     else:
-        zcol = columns["z"].reshape(height, width)
-        nz = int(np.unique(np.round(zcol[:, 0], 3)).size)
-        if nz < 2 or height % nz:
-            raise CodecError(f"3-D cloud: height {height} is not nz*ny (found {nz} distinct z levels)")
+        nz = _z_levels(table[::width, offsets["z"] // 4])
+        if nz < 2:
+            raise CodecError(f"3-D cloud: height {height} is not nz*ny with >= 2 z levels of equal row counts")
         shape = (nz, height // nz, width)
     arrays = {n: c.reshape(shape) for n, c in columns.items()}
-    axes = [arrays["x"][(0,) * (dims - 1)], arrays["y"][(0,) * (dims - 2) + (slice(None), 0)]]
+    lead = (0,) * (dims - 2)
+    axes = [arrays["x"][(*lead, 0, slice(None))], arrays["y"][(*lead, slice(None), 0)]]
     if dims == 3:
         axes.append(arrays["z"][:, 0, 0])
-    scale = max(float(np.max(np.abs(a))) for a in axes) if axes else 0.0
+        if shape[1] < 2:
+            raise CodecError(f"3-D cloud: each z level has {shape[1]} row(s); need >= 2")
+    scale = max(float(np.max(np.abs(a))) for a in axes)
     atol = 8 * float(np.finfo(np.float32).eps) * max(scale, 1.0)
     try:
         grid = GridSpec.from_centres(*axes, atol=atol)
     except ValueError as exc:
         raise CodecError(f"coordinates do not form a regular grid: {exc}") from None
-    for n, expected in zip(coords, grid.cell_centres()):
-        tol = 1e-3 * min(grid.spacing_m) + atol
-        if np.max(np.abs(arrays[n] - expected)) > tol:
-            raise CodecError(f"coordinate field {n!r} is not a regular row-major grid (row index = y)")
+    tol = 1e-3 * min(grid.spacing_m) + atol
+    for n, axis, k in zip(coords, grid.axis_centres(), range(dims)):
+        view: list[slice | None] = [None] * dims
+        view[dims - 1 - k] = slice(None)
+        err = float(np.max(np.abs(arrays[n] - axis[tuple(view)])))
+        if err > tol:
+            raise CodecError(
+                f"coordinate field {n!r} is not a regular row-major grid (row index = y): off by up to {err:.3g} m"
+            )
     return grid, {n: arrays[n] for n in required}, stamp_to_seconds(msg.header.stamp)
 
 
 def template_to_msg(template: DriftTemplate, *, frame_id: str = "map") -> PointCloud2:
-    """Drift template -> PointCloud2 (fields x, y, u, v; 3-D: x, y, z, u, v, w)."""
+    """Drift template -> PointCloud2 (fields x, y, u, v; 3-D: x, y, z, u, v, w); stamp = valid-from (None -> 0)."""
     names = ("u", "v", "w")[: template.grid.ndim]
     fields = {n: template.components[k] for k, n in enumerate(names)}
     return grid_to_cloud(template.grid, fields, stamp_s=template.valid_from_s, frame_id=frame_id)
 
 
-def template_from_msg(msg: PointCloud2, *, frame_id: str | None = "map") -> DriftTemplate:
+def template_from_msg(msg: PointCloud2, *, frame_id: str | None = "map", name: str = "msg") -> DriftTemplate:
     """PointCloud2 -> drift template; ``CodecError`` on anything off-contract."""
     ndim = 3 if any(f.name == "z" for f in msg.fields) else 2
     names = ("u", "v", "w")[:ndim]
     grid, arrays, stamp_s = grid_from_cloud(msg, names, frame_id=frame_id, ndim=ndim)
-    return DriftTemplate(grid, np.stack([arrays[n] for n in names]), valid_from_s=stamp_s, name="msg")
+    return DriftTemplate(grid, np.stack([arrays[n] for n in names]), valid_from_s=stamp_s, name=name)
+
+
+def template_to_cdr(template: DriftTemplate, *, frame_id: str = "map") -> bytes:
+    """The CDR bytes of :func:`template_to_msg` (what a rosbag2 bag stores)."""
+    return bytes(serialize_message(template_to_msg(template, frame_id=frame_id)))
+
+
+def _deserialize(data: bytes, msg_type: Any, what: str) -> Any:
+    try:
+        return deserialize_message(bytes(data), msg_type)
+    except Exception as exc:  # noqa: BLE001 - the CDR layer raises assorted types
+        raise CodecError(f"{what}: {len(data)} bytes are not a valid CDR {msg_type.__name__} ({exc})") from None
+
+
+def template_from_cdr(data: bytes, *, frame_id: str | None = "map", name: str = "bag") -> DriftTemplate:
+    """Drift template from CDR bytes of a PointCloud2; ``CodecError`` if malformed or off-contract."""
+    return template_from_msg(_deserialize(data, PointCloud2, "drift template"), frame_id=frame_id, name=name)
+
+
+def occupancy_to_msg(occ: OccupancyMap, *, frame_id: str = "map", stamp_s: float | None = None) -> OccupancyGrid:
+    """OccupancyMap -> nav_msgs/OccupancyGrid as nav2's map_server publishes it.
+
+    ``info.origin`` = the lower-left corner of cell (0, 0), identity orientation;
+    ``data`` row-major from the bottom row; ``stamp_s`` sets ``header.stamp`` and
+    ``info.map_load_time``.
+    """
+    _check_frame(frame_id)
+    grid: GridSpec = occ.grid
+    if grid.ndim != 2:
+        raise CodecError(f"an OccupancyGrid is 2-D; map grid is {grid.ndim}-D")
+    cells = np.asarray(occ.data)
+    if cells.shape != grid.shape:
+        raise CodecError(f"map data shape {cells.shape} does not match its grid {grid.shape}")
+    _check_cells(cells)
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = seconds_to_stamp(stamp_s)
+    msg.info.map_load_time = msg.header.stamp
+    msg.info.resolution = float(grid.resolution_m)
+    msg.info.height, msg.info.width = grid.shape
+    msg.info.origin.position.x, msg.info.origin.position.y = (float(o) for o in grid.origin)
+    msg.info.origin.orientation.w = 1.0
+    msg.data = array.array("b", np.ascontiguousarray(cells, dtype=np.int8).tobytes())
+    return msg
+
+
+def _check_cells(cells: np.ndarray) -> None:
+    bad = (cells < -1) | (cells > 100)
+    if np.any(bad):
+        raise CodecError(
+            f"occupancy values must be -1 (unknown) or 0..100; found {int(bad.sum())} outside, e.g."
+            f" {int(cells[bad].ravel()[0])}"
+        )
+
+
+def occupancy_from_msg(msg: OccupancyGrid, *, frame_id: str | None = "map") -> OccupancyMap:
+    """nav_msgs/OccupancyGrid -> OccupancyMap; ``CodecError`` when off-contract.
+
+    Rejects: another frame, a non-positive or non-finite resolution, an empty grid,
+    ``len(data) != width*height``, values outside -1..100, a non-finite origin, and a
+    rotated origin (the map grid is axis-aligned in ``map``).
+    """
+    if frame_id is not None and msg.header.frame_id != frame_id:
+        raise CodecError(f"frame_id is {msg.header.frame_id!r}, expected {frame_id!r}")
+    info = msg.info
+    res = float(info.resolution)
+    if not math.isfinite(res) or res <= 0:
+        raise CodecError(f"resolution must be finite and > 0, got {res!r}")
+    width, height = int(info.width), int(info.height)
+    if width < 1 or height < 1:
+        raise CodecError(f"empty map: width={width}, height={height}")
+    if len(msg.data) != width * height:
+        raise CodecError(f"data has {len(msg.data)} cells, expected width*height = {width * height}")
+    pos, q = info.origin.position, info.origin.orientation
+    if not all(math.isfinite(v) for v in (pos.x, pos.y, pos.z, q.x, q.y, q.z, q.w)):
+        raise CodecError("map origin has non-finite values")
+    norm = math.sqrt(q.x**2 + q.y**2 + q.z**2 + q.w**2)
+    if norm < 1e-9 or abs(abs(q.w) / norm - 1.0) > 1e-6:
+        yaw = 2.0 * math.atan2(q.z, q.w)
+        raise CodecError(f"map origin is rotated (yaw {yaw:.4g} rad, quaternion {q}); only axis-aligned maps")
+    cells = np.frombuffer(memoryview(msg.data).cast("B"), dtype=np.int8).reshape(height, width)
+    _check_cells(cells)
+    grid = GridSpec.square((float(pos.x), float(pos.y)), res, (height, width))
+    return OccupancyMap(grid, cells.copy())
+
+
+def write_forecast_bag(
+    path: str | Path,
+    templates: Sequence[DriftTemplate],
+    *,
+    storage: str = "mcap",
+    topic: str = "/drift/templates",
+    frame_id: str = "map",
+) -> Path:
+    """Write templates to a new rosbag2 bag, one PointCloud2 per template.
+
+    The log time of message i is its valid-from stamp (so ``ros2 bag play`` keeps the
+    original relative timing); the connection's offered QoS is reliable + transient
+    local, depth 32, so the replay is latched like the forecast node's topic.
+    """
+    if not templates:
+        raise ValueError("no templates to write")
+    with bags.BagRecorder(path, storage=storage) as rec:
+        for t in templates:
+            stamp = seconds_to_stamp(t.valid_from_s)
+            rec.write(topic, POINTCLOUD2_TYPE, template_to_cdr(t, frame_id=frame_id),
+                      stamp.sec * 1_000_000_000 + stamp.nanosec, qos=bags.FORECAST_QOS)
+    return Path(path)
+
+
+def _pick_topic(topics: dict[str, bags.TopicSummary], topic: str | None, path: Path) -> str:
+    clouds = sorted(n for n, s in topics.items() if s.type_name == POINTCLOUD2_TYPE)
+    wanted = [topic] if topic else ["drift/templates"]
+    for name in wanted:
+        for cand in (name, "/" + name.lstrip("/"), name.lstrip("/")):
+            if cand in clouds:
+                return cand
+    if topic is None and len(clouds) == 1:
+        return clouds[0]
+    if topic is not None and topic in topics:
+        raise bags.BagError(f"{path}: topic {topic!r} has type {topics[topic].type_name}, not {POINTCLOUD2_TYPE}")
+    raise bags.BagError(
+        f"{path}: no {POINTCLOUD2_TYPE} topic {'named ' + repr(topic) if topic else 'drift/templates'}"
+        f" (PointCloud2 topics: {clouds or 'none'}; all topics: {sorted(topics) or 'none'})"
+    )
+
+
+def read_forecast_bag(
+    path: str | Path, *, topic: str | None = None, frame_id: str | None = "map"
+) -> list[DriftTemplate]:
+    """Drift templates from a rosbag2 bag (MCAP or sqlite3, ours or ``ros2 bag record``'s).
+
+    The topic is ``topic`` (with or without the leading slash), else ``drift/templates``,
+    else the bag's only PointCloud2 topic. Templates come sorted by valid-from stamp; a
+    later message with the same stamp replaces the earlier one (DESIGN.md 5.1). Raises
+    ``ValueError`` (``bags.BagError`` or ``CodecError``) naming the bag and the problem.
+    """
+    bag = Path(path)
+    summary = bags.bag_summary(bag)
+    name = _pick_topic(summary.topics, topic, bag)
+    by_stamp: dict[float, DriftTemplate] = {}
+    for k, m in enumerate(bags.read_bag(bag, topics=[name])):
+        try:
+            t = template_from_cdr(m.data, frame_id=frame_id, name=f"{bag.name}#{k}")
+        except CodecError as exc:
+            raise CodecError(f"{bag}: message {k} on {name}: {exc}") from None
+        by_stamp[float(t.valid_from_s or 0.0)] = t
+    if not by_stamp:
+        raise bags.BagError(f"{bag}: topic {name} holds no messages")
+    return [by_stamp[s] for s in sorted(by_stamp)]
+
+
+def forecast_times(templates: Iterable[DriftTemplate]) -> list[float]:
+    """Valid-from times (s) of templates, None read as 0."""
+    return [float(t.valid_from_s or 0.0) for t in templates]
