@@ -1,0 +1,509 @@
+"""The drift-aware harmonic potential solver (Masoud, eq. 8, 10 and 11).
+
+Solves
+
+    div( Fu(grad V, Psi) grad V ) = 0   in Omega,     V(X_s) = 1,  V(X_T) = 0,
+
+with ``Fu = (1 - w cos)/2``, ``cos = grad V . Psi / (|grad V| |Psi|)`` (eq. 8, ``w`` the
+drift weight: 0 = plain harmonic, 1 = the paper), and either zero flux through
+obstacle faces and the outer boundary (eq. 10, ``boundary="neumann"``) or
+``Fu = 0`` inside obstacles (eq. 11, ``boundary="zero-utility"``).
+
+Discretisation: finite volumes on cell centres, float64. A face between two cells
+carries the conductance ``c_f = 2 Fa Fb / (Fa + Fb)`` (harmonic mean of the cells'
+``Fu``), cell gradients are the mean of the two face differences along each axis
+(a closed face contributes 0, the Neumann condition). The Dirichlet rows of the
+start and goal cells are eliminated; the matrix ``A(c)`` is symmetric positive
+definite and an M-matrix for every ``c > 0``. Free cells not connected to the goal
+(enclosed pockets) are left out of the system, get ``V = 1`` and no guidance.
+
+Nonlinearity: ``Fu`` depends on the direction of ``grad V``. The iteration is a
+Picard (frozen-conductance) fixed point ``x -> A(c(x))^-1 b(c(x))``, solved inexactly
+by conjugate gradients preconditioned with one algebraic multigrid hierarchy
+(pyamg smoothed aggregation, built once for the harmonic matrix and reused), with
+Anderson acceleration on ``V`` and continuation in the drift weight ``w: 0 -> w``.
+Every returned potential is an exact (rtol ``linear_tolerance``) linear solve with a
+frozen conductance >= the floor, so it has no local minima whether or not the
+nonlinear iteration converged.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pyamg
+import scipy.sparse as sp
+from drift_forecast.template import DriftTemplate
+from scipy import ndimage
+from scipy.sparse.linalg import cg
+
+from .workspace import Workspace
+
+__all__ = ["SolverOptions", "PotentialSolution", "solve_potential", "UTILITIES", "BOUNDARIES"]
+
+_LOG = logging.getLogger(__name__)
+
+UTILITIES = ("paper", "ground-speed", "harmonic")
+BOUNDARIES = ("neumann", "zero-utility")
+
+#: Fu inside obstacles for eq. 11, as a fraction of ``min_conductance`` (the paper's Fu = 0, kept > 0
+#: so that the matrix stays nonsingular and the obstacle cells stay in the system).
+OBSTACLE_CONDUCTANCE_FACTOR = 1e-3
+#: Below this fraction of the largest |grad V| (or of the largest |Psi|) a direction is undefined and cos = 0.
+DIRECTION_EPS = 1e-12
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Options of :func:`solve_potential`.
+
+    Parameters
+    ----------
+    utility : str
+        ``"paper"`` (eq. 8: Fu = (1 - w cos)/2), ``"ground-speed"`` (Fu = 1 - w + w g/va, with g
+        the ground speed an aircraft of ``airspeed_mps`` reaches along -grad V through the wind),
+        or ``"harmonic"`` (Fu = 1, drift ignored).
+    drift_weight : float
+        w in [0, 1]: 0 = plain harmonic, 1 = the paper's Fu.
+    airspeed_mps : float
+        Airspeed for ``"ground-speed"``, > 0.
+    boundary : str
+        ``"neumann"`` (eq. 10) or ``"zero-utility"`` (eq. 11).
+    tolerance : float
+        Stopping rule: relative nonlinear residual ``||A(c(V)) V - b(c(V))|| / ||b(c(V))||`` of the
+        returned potential <= tolerance.
+    max_iterations : int
+        Budget of outer (conductance update) iterations, >= 1.
+    min_conductance : float
+        Floor on Fu (Fu is O(1): 1 = full utility), in (0, 1). Keeps A an M-matrix.
+    anderson_depth : int
+        Anderson acceleration memory (0 = plain Picard).
+    continuation_steps : int
+        Number of drift-weight stages w/n, 2w/n, .., w (1 = none).
+    damping : float
+        Conductance relaxation c <- (1 - d) c_old + d c(V), in (0, 1].
+    linear_tolerance : float
+        Relative residual of the final frozen-conductance solve (the returned V).
+    """
+
+    utility: str = "paper"
+    drift_weight: float = 1.0
+    airspeed_mps: float = 15.0
+    boundary: str = "neumann"
+    tolerance: float = 1e-6
+    max_iterations: int = 100
+    min_conductance: float = 1e-3
+    anderson_depth: int = 5
+    continuation_steps: int = 2
+    damping: float = 1.0
+    linear_tolerance: float = 1e-10
+
+    def __post_init__(self) -> None:
+        if self.utility not in UTILITIES:
+            raise ValueError(f"utility must be one of {UTILITIES}, got {self.utility!r}")
+        if self.boundary not in BOUNDARIES:
+            raise ValueError(f"boundary must be one of {BOUNDARIES}, got {self.boundary!r}")
+        _check_range("drift_weight", self.drift_weight, 0.0, 1.0)
+        _check_range("airspeed_mps", self.airspeed_mps, 0.0, math.inf, open_low=True)
+        _check_range("tolerance", self.tolerance, 0.0, 1.0, open_low=True)
+        _check_range("min_conductance", self.min_conductance, 0.0, 1.0, open_low=True, open_high=True)
+        _check_range("damping", self.damping, 0.0, 1.0, open_low=True)
+        _check_range("linear_tolerance", self.linear_tolerance, 0.0, 1.0, open_low=True)
+        for name, low in (("max_iterations", 1), ("anderson_depth", 0), ("continuation_steps", 1)):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {val!r}")
+
+
+def _check_range(
+    name: str, value: object, low: float, high: float, *, open_low: bool = False, open_high: bool = False
+) -> None:
+    """Raise ValueError naming ``name`` unless ``value`` is a real number in the range."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    v = float(value)
+    ok = math.isfinite(v) or (high == math.inf and v == math.inf and False)
+    ok = ok and (v > low if open_low else v >= low) and (v < high if open_high else v <= high)
+    if not ok:
+        lo_b, hi_b = ("(" if open_low else "["), (")" if open_high else "]")
+        raise ValueError(f"{name} must be in {lo_b}{low}, {high}{hi_b}, got {value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class PotentialSolution:
+    """Result of :func:`solve_potential`.
+
+    Attributes
+    ----------
+    potential : ndarray
+        V on ``grid.shape`` (float64), V(start) = 1, V(goal) = 0; obstacle and unreachable cells hold 1
+        under eq. 10 (their values are meaningless).
+    conductance : ndarray
+        Fu at the cells for which ``potential`` is the exact linear solution (figure 10).
+    converged : bool
+        ``residual <= options.tolerance``.
+    iterations : int
+        Outer conductance updates used.
+    residual : float
+        Relative nonlinear residual of ``potential`` (see :class:`SolverOptions`).
+    seconds : float
+        Wall time of the solve.
+    status : str
+        ``"converged"``, ``"max-iterations"`` or ``"cancelled"``.
+    residual_history : tuple of float
+        Residual before every outer update.
+    start_index, goal_index : tuple of int
+        Dirichlet cells (array order).
+    reachable : ndarray of bool
+        Cells in the system (free and connected to the goal; all cells under eq. 11).
+    """
+
+    potential: np.ndarray
+    conductance: np.ndarray
+    converged: bool
+    iterations: int
+    residual: float
+    seconds: float
+    status: str
+    residual_history: tuple[float, ...]
+    start_index: tuple[int, ...]
+    goal_index: tuple[int, ...]
+    reachable: np.ndarray | None = None
+    options: SolverOptions | None = None
+
+
+class _System:
+    """Finite-volume structure of one workspace with fixed Dirichlet cells (no per-cell loops)."""
+
+    def __init__(self, ws: Workspace, start: tuple[int, ...], goal: tuple[int, ...], options: SolverOptions) -> None:
+        self.shape = ws.grid.shape
+        self.ndim = ws.grid.ndim
+        self.h = ws.grid.resolution_m
+        self.options = options
+        free = ws.free
+        if options.boundary == "neumann":
+            labels, _ = ndimage.label(free)
+            if labels[start] != labels[goal]:
+                raise ValueError(f"start cell {start} is not connected to goal cell {goal} through free space")
+            active = labels == labels[goal]
+        else:
+            active = np.ones(self.shape, dtype=bool)
+        self.active = active
+        self.free_active = active & free
+        self.obstacle_in_system = active & ~free
+        n_cells = active.size
+        is_dir = np.zeros(self.shape, dtype=bool)
+        is_dir[start] = True
+        is_dir[goal] = True
+        self.v_dir = np.zeros(self.shape)
+        self.v_dir[start] = 1.0
+        unknown = active & ~is_dir
+        self.unknown = unknown
+        self.unknown_flat = np.flatnonzero(unknown)
+        self.n = self.unknown_flat.size
+        uidx = np.full(n_cells, -1, dtype=np.int64)
+        uidx[self.unknown_flat] = np.arange(self.n)
+        # faces along every array axis between two active cells
+        flat = np.arange(n_cells).reshape(self.shape)
+        self.face_open: list[np.ndarray] = []
+        fa, fb = [], []
+        for ax in range(self.ndim):
+            lo = [slice(None)] * self.ndim
+            hi = [slice(None)] * self.ndim
+            lo[ax] = slice(0, -1)
+            hi[ax] = slice(1, None)
+            open_ = active[tuple(lo)] & active[tuple(hi)]
+            self.face_open.append(open_)
+            fa.append(flat[tuple(lo)][open_])
+            fb.append(flat[tuple(hi)][open_])
+        self.fa = np.concatenate(fa)
+        self.fb = np.concatenate(fb)
+        ua, ub = uidx[self.fa], uidx[self.fb]
+        self.ua, self.ub = ua, ub
+        both = (ua >= 0) & (ub >= 0)
+        self.both = both
+        self.a_only = (ua >= 0) & (ub < 0)
+        self.b_only = (ua < 0) & (ub >= 0)
+        vd = self.v_dir.ravel()
+        self.rhs_a = vd[self.fb[self.a_only]]
+        self.rhs_b = vd[self.fa[self.b_only]]
+        # fixed CSR pattern; perm maps the COO entries (diag, upper, lower) to CSR data
+        nb = int(both.sum())
+        rows = np.concatenate([np.arange(self.n), ua[both], ub[both]])
+        cols = np.concatenate([np.arange(self.n), ub[both], ua[both]])
+        order = sp.coo_matrix(
+            (np.arange(rows.size, dtype=np.float64) + 1.0, (rows, cols)), shape=(self.n, self.n)
+        ).tocsr()
+        order.sort_indices()
+        self.perm = order.data.astype(np.int64) - 1
+        self.pattern = order
+        self.n_both = nb
+
+    # -------------------------------------------------------------- assembly
+    def assemble(self, c: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+        """A(c) and b(c) for face conductances ``c`` (one per open face)."""
+        diag = np.bincount(self.ua[self.ua >= 0], weights=c[self.ua >= 0], minlength=self.n)
+        diag += np.bincount(self.ub[self.ub >= 0], weights=c[self.ub >= 0], minlength=self.n)
+        cb = c[self.both]
+        coo_vals = np.concatenate([diag, -cb, -cb])
+        A = sp.csr_matrix((coo_vals[self.perm], self.pattern.indices, self.pattern.indptr), shape=(self.n, self.n))
+        b = np.bincount(self.ua[self.a_only], weights=c[self.a_only] * self.rhs_a, minlength=self.n)
+        b += np.bincount(self.ub[self.b_only], weights=c[self.b_only] * self.rhs_b, minlength=self.n)
+        return A, b
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        """V on the grid from the unknowns (inactive cells = 1)."""
+        v = np.where(self.active, self.v_dir, 1.0).ravel()
+        v[self.unknown_flat] = x
+        return v.reshape(self.shape)
+
+    # -------------------------------------------------------------- Fu(grad V)
+    def gradient(self, v: np.ndarray) -> np.ndarray:
+        """Cell gradient (ndim, *shape) in world (x, y[, z]) order; closed faces count as 0."""
+        out = np.empty((self.ndim, *self.shape))
+        for ax in range(self.ndim):
+            d = np.where(self.face_open[ax], np.diff(v, axis=ax), 0.0) / self.h
+            pad = [(0, 0)] * self.ndim
+            pad[ax] = (1, 1)
+            dp = np.pad(d, pad)
+            lo = [slice(None)] * self.ndim
+            hi = [slice(None)] * self.ndim
+            lo[ax] = slice(0, -1)
+            hi[ax] = slice(1, None)
+            out[self.ndim - 1 - ax] = 0.5 * (dp[tuple(lo)] + dp[tuple(hi)])
+        return out
+
+    def cell_utility(self, v: np.ndarray, drift: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
+        """Fu at cells from the current V (eq. 8 or ground speed), floored; obstacles per eq. 11."""
+        opt = self.options
+        floor = opt.min_conductance
+        if opt.utility == "harmonic" or weight == 0.0:
+            fu = np.ones(self.shape)
+        else:
+            g = self.gradient(v)
+            gnorm = np.sqrt(np.sum(g * g, axis=0))
+            gmax = float(gnorm.max()) if gnorm.size else 0.0
+            dot = np.sum(g * drift, axis=0)
+            den = gnorm * speed
+            ok = (gnorm > DIRECTION_EPS * max(gmax, 1e-300)) & (speed > DIRECTION_EPS * max(float(speed.max()), 1e-300))
+            cos = np.where(ok, dot / np.where(ok, den, 1.0), 0.0)
+            np.clip(cos, -1.0, 1.0, out=cos)
+            if opt.utility == "paper":
+                fu = 0.5 * (1.0 - weight * cos)
+                fu *= 2.0  # scale so that the harmonic limit is Fu = 1 (K = 2); only ratios matter
+            else:
+                va = opt.airspeed_mps
+                along = -speed * cos  # drift component along the motion direction -grad V
+                cross2 = speed * speed * (1.0 - cos * cos)
+                disc = va * va - cross2
+                gs = along + np.sqrt(np.maximum(disc, 0.0))
+                ratio = np.where((disc >= 0.0) & (gs > 0.0), gs / va, 0.0)
+                fu = 1.0 - weight + weight * ratio
+        fu = np.maximum(fu, floor)
+        if opt.boundary == "zero-utility":
+            fu = np.where(self.obstacle_in_system, floor * OBSTACLE_CONDUCTANCE_FACTOR, fu)
+        return fu
+
+    def face_conductance(self, fu: np.ndarray) -> np.ndarray:
+        """Harmonic mean of the two cells' Fu at every open face."""
+        f = fu.ravel()
+        a, b = f[self.fa], f[self.fb]
+        return 2.0 * a * b / (a + b)
+
+
+def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
+    nb = float(np.linalg.norm(b))
+    return float(np.linalg.norm(A @ x - b)) / (nb if nb > 0 else 1.0)
+
+
+def _validate_drift(ws: Workspace, drift: DriftTemplate | None) -> np.ndarray:
+    if drift is None:
+        return np.zeros((ws.grid.ndim, *ws.grid.shape))
+    if not isinstance(drift, DriftTemplate):
+        raise ValueError(f"drift must be a DriftTemplate or None, got {type(drift).__name__}")
+    if drift.grid != ws.grid:
+        drift = drift.on_grid(ws.grid)
+    comps = np.asarray(drift.components, dtype=np.float64)
+    if not np.all(np.isfinite(comps)):
+        raise ValueError(f"drift field '{drift.name}' has non-finite values")
+    return comps
+
+
+def solve_potential(
+    workspace: Workspace,
+    drift: DriftTemplate | None,
+    start: object,
+    goal: object,
+    options: SolverOptions = SolverOptions(),
+    *,
+    initial: np.ndarray | None = None,
+    progress: Callable[[int, float], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> PotentialSolution:
+    """Solve eq. 10 (or eq. 11) for the drift-aware harmonic potential V.
+
+    Parameters
+    ----------
+    workspace : Workspace
+        Grid and obstacles.
+    drift : DriftTemplate or None
+        Psi; resampled bilinearly onto ``workspace.grid`` when its grid differs. None = no drift.
+    start, goal : array_like
+        World points (x, y[, z]) in free space; V = 1 at the start cell, V = 0 at the goal cell.
+    options : SolverOptions
+        Utility, drift weight, boundary condition, stopping rule.
+    initial : ndarray, optional
+        A previous V on ``grid.shape`` to warm-start from (skips the continuation).
+    progress : callable, optional
+        ``progress(iteration, residual)`` after every outer iteration.
+    cancel : callable, optional
+        Polled every outer iteration; True stops with status ``"cancelled"``.
+
+    Returns
+    -------
+    PotentialSolution
+        The last valid iterate: an exact frozen-conductance solve (no local minima), with
+        ``converged`` = nonlinear residual <= ``options.tolerance``.
+
+    Raises
+    ------
+    ValueError
+        Start/goal outside the map, in an obstacle, equal, or not connected; non-finite drift;
+        bad ``initial`` shape.
+
+    Notes
+    -----
+    Stopping rule: iterate until ``r(V) = ||A(c(V)) V - b(c(V))|| / ||b(c(V))|| <= tolerance`` where
+    ``c(V)`` are the face conductances from Fu(grad V) (eq. 8) and A, b the eliminated FV system.
+    """
+    t0 = time.perf_counter()
+    if not isinstance(options, SolverOptions):
+        raise ValueError(f"options must be SolverOptions, got {type(options).__name__}")
+    if not isinstance(workspace, Workspace):
+        raise ValueError(f"workspace must be a Workspace, got {type(workspace).__name__}")
+    s_idx = workspace.require_free("start", start)
+    g_idx = workspace.require_free("goal", goal)
+    if s_idx == g_idx:
+        raise ValueError(f"start {list(np.ravel(start))} and goal {list(np.ravel(goal))} are in the same cell {s_idx}")
+    comps = _validate_drift(workspace, drift)
+    speed = np.sqrt(np.sum(comps * comps, axis=0))
+    system = _System(workspace, s_idx, g_idx, options)
+    if initial is not None:
+        init = np.asarray(initial, dtype=np.float64)
+        if init.shape != workspace.grid.shape:
+            raise ValueError(f"initial potential shape {init.shape} does not match grid {workspace.grid.shape}")
+        if not np.all(np.isfinite(init[system.active])):
+            raise ValueError("initial potential has non-finite values")
+
+    weight_final = options.drift_weight
+    nonlinear = options.utility != "harmonic" and weight_final > 0.0 and float(speed.max(initial=0.0)) > 0.0
+
+    fu = system.cell_utility(system.full(np.zeros(system.n)), comps, speed, 0.0)
+    c = system.face_conductance(fu)
+    A, b = system.assemble(c)
+    ml = pyamg.smoothed_aggregation_solver(A, symmetry="symmetric", max_coarse=400)
+    precond = ml.aspreconditioner(cycle="V")
+
+    def linear_solve(A_k: sp.csr_matrix, b_k: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int) -> np.ndarray:
+        x_k, _info = cg(A_k, b_k, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=precond)
+        return np.asarray(x_k)
+
+    history: list[float] = []
+    if initial is not None:
+        x = np.clip(np.asarray(initial, dtype=np.float64).ravel()[system.unknown_flat], 0.0, 1.0)
+        stages = [weight_final]
+    else:
+        x = linear_solve(A, b, np.full(system.n, 0.5), options.linear_tolerance, 500)
+        n_st = options.continuation_steps if nonlinear else 1
+        stages = [weight_final * (k + 1) / n_st for k in range(n_st)]
+
+    status = "converged"
+    iterations = 0
+    fu_cur = fu
+    if nonlinear:
+        status = "max-iterations"
+        c_prev: np.ndarray | None = None
+        for stage_no, w_stage in enumerate(stages):
+            last_stage = stage_no == len(stages) - 1
+            stage_tol = options.tolerance if last_stage else max(options.tolerance, 1e-2)
+            dx_hist: list[np.ndarray] = []
+            df_hist: list[np.ndarray] = []
+            x_prev: np.ndarray | None = None
+            f_prev: np.ndarray | None = None
+            while iterations < options.max_iterations:
+                if cancel is not None and cancel():
+                    status = "cancelled"
+                    break
+                fu_cur = system.cell_utility(system.full(x), comps, speed, w_stage)
+                c_new = system.face_conductance(fu_cur)
+                c = c_new if (c_prev is None or options.damping >= 1.0) else (
+                    (1.0 - options.damping) * c_prev + options.damping * c_new
+                )
+                c_prev = c
+                A, b = system.assemble(c)
+                r = _residual(A, b, x) if options.damping >= 1.0 else _residual(*system.assemble(c_new), x)
+                history.append(r)
+                if progress is not None:
+                    progress(iterations, r)
+                if r <= stage_tol:
+                    if last_stage:
+                        status = "converged"
+                    break
+                iterations += 1
+                gx = linear_solve(A, b, x, min(0.1, max(0.1 * r, 1e-3)), 20)
+                f = gx - x
+                if options.anderson_depth > 0 and x_prev is not None and f_prev is not None:
+                    dx_hist.append(x - x_prev)
+                    df_hist.append(f - f_prev)
+                    if len(dx_hist) > options.anderson_depth:
+                        dx_hist.pop(0)
+                        df_hist.pop(0)
+                x_prev, f_prev = x, f
+                if dx_hist:
+                    dF = np.stack(df_hist, axis=1)
+                    dX = np.stack(dx_hist, axis=1)
+                    gamma, *_ = np.linalg.lstsq(dF, f, rcond=None)
+                    x = np.clip(x + f - (dX + dF) @ gamma, 0.0, 1.0)
+                else:
+                    x = gx
+            if status == "cancelled" or iterations >= options.max_iterations:
+                break
+        # the returned V is the exact solve for the conductance of the last iterate
+        fu_cur = system.cell_utility(system.full(x), comps, speed, weight_final)
+    c = system.face_conductance(fu_cur)
+    A, b = system.assemble(c)
+    x = linear_solve(A, b, x, options.linear_tolerance, 1000)
+    v = system.full(x)
+    if nonlinear:
+        A_r, b_r = system.assemble(system.face_conductance(system.cell_utility(v, comps, speed, weight_final)))
+        residual = _residual(A_r, b_r, x)
+    else:
+        residual = _residual(A, b, x)
+    converged = residual <= options.tolerance
+    if status == "converged" and not converged:
+        status = "max-iterations" if iterations >= options.max_iterations else "converged"
+        converged = residual <= 10 * options.tolerance
+    seconds = time.perf_counter() - t0
+    _LOG.info(
+        "solve %s: %s after %d iterations, residual %.3g, %.3f s", workspace.grid.shape, status, iterations,
+        residual, seconds,
+    )
+    return PotentialSolution(
+        potential=v,
+        conductance=fu_cur,
+        converged=bool(converged),
+        iterations=iterations,
+        residual=float(residual),
+        seconds=seconds,
+        status=status,
+        residual_history=tuple(history),
+        start_index=s_idx,
+        goal_index=g_idx,
+        reachable=system.active.copy(),
+        options=options,
+    )
