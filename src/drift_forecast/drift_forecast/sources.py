@@ -1,0 +1,274 @@
+"""One front door for drift sources: built-in scenarios, ``.npz`` and NetCDF (``.nc``) files.
+
+A SPEC (as in ``hpf-plan --drift`` and the forecast node's ``source``) is either a
+scenario (``vortex:direction=cw``, see :mod:`drift_forecast.scenarios`) or a path ending
+in ``.npz`` or ``.nc``. Drift vector = velocity of the air (or water) mass, the
+direction it moves TOWARD, m/s, ENU.
+
+The ``.npz`` format (DESIGN.md section 6)::
+
+    x (nx,), y (ny,)           cell-centre coordinates, m, regular, increasing or decreasing
+    u, v (ny, nx)              m/s                                   a single template
+    t (nt,), u, v (nt, ny, nx) seconds, strictly increasing          a sequence
+    3-D: z (nz,), and u, v, w (nz, ny, nx) or (nt, nz, ny, nx)
+    names (nt,) str            optional, template names
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .grid import GridSpec
+from .scenarios import make_scenario
+from .template import DriftTemplate
+
+__all__ = ["FILE_SUFFIXES", "is_file_spec", "load_drift", "load_npz", "save_npz", "regular_axis"]
+
+_LOG = logging.getLogger(__name__)
+
+#: File name endings that ``load_drift`` reads as files rather than scenario specs.
+FILE_SUFFIXES = (".npz", ".nc", ".nc4", ".netcdf")
+
+
+def is_file_spec(spec: str | os.PathLike[str]) -> bool:
+    """True when ``spec`` names a drift file (by its ending), False for a scenario spec."""
+    return isinstance(spec, os.PathLike) or str(spec).strip().lower().endswith(FILE_SUFFIXES)
+
+
+def load_drift(
+    spec: str | os.PathLike[str],
+    grid: GridSpec | None = None,
+    *,
+    valid_from_s: float | None = None,
+    **netcdf_options: Any,
+) -> list[DriftTemplate]:
+    """Load the drift templates Psi_i (paper eq. 12) named by a SPEC.
+
+    Parameters
+    ----------
+    spec : str or path
+        A scenario spec (needs ``grid``) or a ``.npz`` / ``.nc`` file path.
+    grid : GridSpec, optional
+        The planning grid. File fields are resampled onto it bilinearly
+        (:meth:`DriftTemplate.on_grid`; cells outside the file's extent get zero drift,
+        with a warning); a 2-D file on a 3-D grid is extruded with w = 0.
+    valid_from_s : float, optional
+        Validity start of the first template. A scenario or a file without times gets
+        exactly this; a sequence keeps its spacing in time and is shifted so that its
+        first template starts here. None keeps the file's own times.
+    **netcdf_options
+        Passed to :func:`drift_forecast.netcdf.load_netcdf` (``level=``, ``lat0=``,
+        ``lon0=``, ``variables=``, ``absolute_time=``...); only for ``.nc`` files.
+
+    Returns
+    -------
+    list of DriftTemplate
+        One template per time, in time order.
+
+    Raises
+    ------
+    ValueError
+        Naming the spec or file and the problem: unknown scenario or option, missing
+        grid for a scenario, unreadable file, missing variables, NaN, shapes,
+        non-regular coordinates.
+    """
+    if valid_from_s is not None and not np.isfinite(valid_from_s):
+        raise ValueError(f"valid_from_s must be finite, got {valid_from_s!r}")
+    if not is_file_spec(spec):
+        if netcdf_options:
+            raise ValueError(f"options {sorted(netcdf_options)} apply to NetCDF files only, not to {spec!r}")
+        if grid is None:
+            raise ValueError(f"drift scenario {str(spec)!r} needs a planning grid (give a map or --size)")
+        return [make_scenario(str(spec), grid, valid_from_s=valid_from_s)]
+    path = Path(os.fspath(spec).strip() if isinstance(spec, str) else spec)
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        if netcdf_options:
+            raise ValueError(f"options {sorted(netcdf_options)} apply to NetCDF files only, not to {path}")
+        templates = load_npz(path)
+    else:
+        from .netcdf import load_netcdf  # xarray is imported only when a NetCDF file is read
+
+        templates = load_netcdf(path, **netcdf_options)
+    templates = _shift_times(templates, valid_from_s)
+    if grid is not None:
+        templates = [t.on_grid(grid) for t in templates]
+    return templates
+
+
+def _shift_times(templates: list[DriftTemplate], valid_from_s: float | None) -> list[DriftTemplate]:
+    if valid_from_s is None:
+        return templates
+    first = templates[0].valid_from_s
+    if first is None:
+        return [t.with_time(valid_from_s) for t in templates]
+    return [t.with_time(valid_from_s + (t.valid_from_s or 0.0) - first) for t in templates]
+
+
+def regular_axis(values: Any, name: str, where: str) -> tuple[np.ndarray, bool]:
+    """Validate a 1-D coordinate axis; returns it increasing and whether it was flipped.
+
+    Raises ``ValueError`` naming ``where`` and the axis when it is not 1-D, has fewer
+    than 2 values, is not finite or not strictly monotonic.
+    """
+    a = np.asarray(values, dtype=np.float64)
+    if a.ndim != 1:
+        raise ValueError(f"{where}: coordinate {name!r} must be 1-D, got shape {a.shape}")
+    if a.size < 2:
+        raise ValueError(f"{where}: coordinate {name!r} needs at least 2 values, got {a.size}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{where}: coordinate {name!r} has non-finite values")
+    d = np.diff(a)
+    if np.all(d > 0):
+        return a, False
+    if np.all(d < 0):
+        return a[::-1].copy(), True
+    raise ValueError(f"{where}: coordinate {name!r} is not strictly monotonic")
+
+
+def grid_from_axes(where: str, *axes: tuple[str, Any]) -> tuple[GridSpec, list[bool]]:
+    """Regular grid from named 1-D centre axes in (x, y[, z]) order; also which axes were flipped."""
+    increasing, flipped = [], []
+    for name, values in axes:
+        a, f = regular_axis(values, name, where)
+        increasing.append(a)
+        flipped.append(f)
+    try:
+        grid = GridSpec.from_centres(*increasing)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    return grid, flipped
+
+
+def load_npz(path: str | os.PathLike[str]) -> list[DriftTemplate]:
+    """Read a drift ``.npz`` file (DESIGN.md section 6 format, see the module docstring).
+
+    Parameters
+    ----------
+    path : str or path
+        The file.
+
+    Returns
+    -------
+    list of DriftTemplate
+        One template (``valid_from_s`` None) for a single field, or one per entry of
+        ``t`` (``valid_from_s`` = t, s) for a sequence.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: unreadable, missing arrays, shapes, NaN/inf, coordinates that
+        are not a regular grid, times not strictly increasing.
+    """
+    p = Path(path)
+    where = f"drift file {p}"
+    try:
+        with np.load(p, allow_pickle=False) as npz:
+            arrays = {k: np.asarray(npz[k]) for k in npz.files}
+    except FileNotFoundError:
+        raise ValueError(f"{where}: no such file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise ValueError(f"{where}: not a readable .npz archive ({exc})") from None
+    three_d = "z" in arrays or "w" in arrays
+    required = ["x", "y", "u", "v"] + (["z", "w"] if three_d else [])
+    missing = [k for k in required if k not in arrays]
+    if missing:
+        raise ValueError(f"{where}: missing arrays {missing} (has {sorted(arrays)})")
+    axes = [("x", arrays["x"]), ("y", arrays["y"])] + ([("z", arrays["z"])] if three_d else [])
+    grid, flipped = grid_from_axes(where, *axes)
+    names_comp = ["u", "v"] + (["w"] if three_d else [])
+    sequence = "t" in arrays
+    if sequence:
+        times = np.asarray(arrays["t"], dtype=np.float64)
+        if times.ndim != 1 or times.size < 1:
+            raise ValueError(f"{where}: 't' must be a non-empty 1-D array, got shape {times.shape}")
+        if not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+            raise ValueError(f"{where}: 't' must be finite and strictly increasing, got {times.tolist()[:8]}")
+        expected: tuple[int, ...] = (times.size, *grid.shape)
+    else:
+        expected = grid.shape
+    comps = []
+    for name in names_comp:
+        a = arrays[name]
+        if a.shape != expected:
+            raise ValueError(f"{where}: array {name!r} has shape {a.shape}, expected {expected} from the coordinates")
+        if not np.issubdtype(a.dtype, np.number):
+            raise ValueError(f"{where}: array {name!r} is not numeric (dtype {a.dtype})")
+        a = np.asarray(a, dtype=np.float64)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{where}: array {name!r} has {int(np.count_nonzero(~np.isfinite(a)))} NaN/inf values")
+        # flip descending axes: axis order in the arrays is ((t,) (z,) y, x)
+        for k, was_flipped in enumerate(flipped):
+            if was_flipped:
+                a = np.flip(a, axis=a.ndim - 1 - k)
+        comps.append(a)
+    stack = np.stack(comps, axis=-grid.ndim - 1)  # (..., ndim, *shape)
+    names = _names(arrays.get("names"), times.size if sequence else 1, p)
+    if not sequence:
+        return [DriftTemplate(grid, stack, None, names[0])]
+    return [DriftTemplate(grid, stack[i], float(times[i]), names[i]) for i in range(times.size)]
+
+
+def _names(raw: np.ndarray | None, count: int, path: Path) -> list[str]:
+    if raw is None:
+        return [path.name if count == 1 else f"{path.name}[{i}]" for i in range(count)]
+    names = [str(n) for n in np.atleast_1d(raw).tolist()]
+    if len(names) != count:
+        raise ValueError(f"drift file {path}: 'names' has {len(names)} entries for {count} templates")
+    return names
+
+
+def save_npz(path: str | os.PathLike[str], templates: DriftTemplate | Sequence[DriftTemplate]) -> Path:
+    """Write templates to a drift ``.npz`` (DESIGN.md section 6), readable by :func:`load_npz`.
+
+    A single template with ``valid_from_s`` None is written without ``t``; anything
+    else as a sequence, which needs every ``valid_from_s`` set and strictly increasing
+    and all templates on the same grid.
+
+    Returns
+    -------
+    Path
+        The written file (numpy appends ``.npz`` when missing).
+
+    Raises
+    ------
+    ValueError
+        On an empty list, differing grids, or missing / non-increasing times.
+    """
+    items = [templates] if isinstance(templates, DriftTemplate) else list(templates)
+    if not items:
+        raise ValueError("save_npz needs at least one template")
+    grid = items[0].grid
+    if any(t.grid != grid for t in items):
+        raise ValueError("save_npz: all templates must share one grid")
+    p = Path(path)
+    if p.suffix.lower() != ".npz":
+        p = p.with_name(p.name + ".npz")
+    axes = grid.axis_centres()
+    out: dict[str, np.ndarray] = {"x": axes[0], "y": axes[1]}
+    if grid.ndim == 3:
+        out["z"] = axes[2]
+    single = len(items) == 1 and items[0].valid_from_s is None
+    if not single:
+        times = [t.valid_from_s for t in items]
+        if any(t is None for t in times):
+            raise ValueError("save_npz: a sequence needs valid_from_s on every template")
+        t_arr = np.asarray(times, dtype=np.float64)
+        if np.any(np.diff(t_arr) <= 0):
+            raise ValueError(f"save_npz: template times must be strictly increasing, got {t_arr.tolist()}")
+        out["t"] = t_arr
+    for k, name in enumerate("uvw"[: grid.ndim]):
+        out[name] = items[0].components[k] if single else np.stack([t.components[k] for t in items])
+    out["names"] = np.asarray([t.name for t in items], dtype=str)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp.npz")
+    np.savez_compressed(tmp, **out)  # type: ignore[arg-type]
+    os.replace(tmp, p)  # never leave a half-written file under the final name
+    return p
