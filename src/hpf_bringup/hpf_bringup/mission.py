@@ -1,0 +1,108 @@
+"""``hpf-mission``: fly a scenario end to end with every node, then write the summary and figures.
+
+Runs map + forecast + planner + controller + simulator (+ the MAVLink bridge with
+``--mavlink``) on sim time, in one process with a multi-threaded executor (default) or
+as separate processes resolved like ``ros2 run`` (``--processes``). Ends when the
+vehicle reaches the target, crashes, or the time limit passes; exits 0 only when it
+reached the target, 1 otherwise, 2 on a bad scenario, map or forecast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from .scenario import NODES, SUPERVISOR, ScenarioError, list_scenarios, load_scenario
+
+__all__ = ["main", "build_parser"]
+
+DEFAULT_SCENARIO = "ccw_vortex"
+_LOG = logging.getLogger("hpf_mission")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line."""
+    p = argparse.ArgumentParser(
+        prog="hpf-mission",
+        description="Fly an hpf-nav scenario end to end (map, forecast, planner, controller, simulator) on sim time.",
+    )
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                   help=f"built-in scenario name or a scenario YAML file (default {DEFAULT_SCENARIO}); "
+                        "--list-scenarios shows the built-ins")
+    p.add_argument("--list-scenarios", action="store_true", help="print the built-in scenarios and exit")
+    p.add_argument("--map", metavar="MAP.yaml", help="your own nav2 map YAML (replaces the scenario's map)")
+    p.add_argument("--forecast", metavar="SPEC", nargs="+",
+                   help="your own forecast: a .npz/.nc file, bag:PATH, or scenario specs (one per template)")
+    p.add_argument("--template-times", metavar="T", type=float, nargs="+", help="template start times, s")
+    p.add_argument("--goal", metavar=("X", "Y"), type=float, nargs=2, help="goal in m (map frame)")
+    p.add_argument("--start", metavar=("X", "Y"), type=float, nargs=2, help="vehicle start in m (map frame)")
+    p.add_argument("--out", default="out", type=Path, help="output folder (default out/)")
+    p.add_argument("--processes", action="store_true", help="run each node as its own process (as ros2 run does)")
+    p.add_argument("--attach", action="store_true",
+                   help="start no nodes: supervise, record and report nodes already running on this DDS domain")
+    p.add_argument("--mavlink", action="store_true", help="also run the MAVLink bridge in gcs mode")
+    p.add_argument("--mavlink-connection", default="udpout:127.0.0.1:14550",
+                   help="bridge connection with --mavlink (default udpout:127.0.0.1:14550)")
+    p.add_argument("--time-limit", type=float, help="sim seconds before the mission is abandoned")
+    p.add_argument("--real-time-factor", type=float, help="sim speed: 1 = real time, 0 = as fast as possible")
+    p.add_argument("--wall-timeout", type=float, default=900.0,
+                   help="wall-clock seconds before giving up (default 900)")
+    p.add_argument("--no-bag", action="store_true", help="do not record the rosbag2 bag")
+    p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
+    return p
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, dict]:
+    o: dict[str, dict] = {"/**": {"use_sim_time": True}}
+    if args.map:
+        o["map_node"] = {"yaml_filename": str(Path(args.map).resolve())}
+    if args.forecast:
+        specs = [s if (s.startswith("bag:") or not Path(s).exists()) else str(Path(s).resolve()) for s in args.forecast]
+        o["forecast_node"] = {"source": specs}
+    if args.template_times:
+        o.setdefault("forecast_node", {})["template_times"] = list(args.template_times)
+    if args.goal:
+        o[SUPERVISOR] = {"goal": list(args.goal)}
+    if args.start:
+        o["simulator_node"] = {"start_x": args.start[0], "start_y": args.start[1]}
+    if args.time_limit is not None:
+        o.setdefault(SUPERVISOR, {})["time_limit_s"] = args.time_limit
+    if args.real_time_factor is not None:
+        o.setdefault("simulator_node", {})["real_time_factor"] = args.real_time_factor
+    if args.mavlink:
+        o["mavlink_bridge_node"] = {"mode": "gcs", "connection": args.mavlink_connection}
+    return o
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code (0 reached, 1 not reached, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    if args.list_scenarios:
+        for name in list_scenarios():
+            print(f"{name}: {load_scenario(name).description}")
+        return 0
+    try:
+        scenario = load_scenario(args.scenario).with_overrides(_overrides(args))
+        from .ros_mission import check_inputs
+
+        check_inputs(scenario)
+    except (ScenarioError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    from .ros_mission import run_mission
+
+    try:
+        result = run_mission(scenario, args.out, processes=args.processes, attach=args.attach,
+                             mavlink=args.mavlink, record_bag=not args.no_bag, figures=not args.no_figures,
+                             wall_timeout_s=args.wall_timeout, nodes=NODES)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return 0 if result.get("reached") else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

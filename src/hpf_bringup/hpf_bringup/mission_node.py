@@ -1,0 +1,170 @@
+"""The mission supervisor node: sends the goal, records every topic, watches the flight.
+
+It subscribes to every topic of the graph as it appears (raw, serialized CDR, with the
+publishers' reliability and durability so latched topics arrive whole) and hands each
+message to the bag recorder and to the in-memory mission record. It ends the mission
+when the vehicle is within the target radius, the simulator reports a crash, or the
+time limit (sim time) passes.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+
+from .report import MissionRecord
+
+__all__ = ["MissionSupervisor", "SupervisorConfig", "message_class"]
+
+_SKIP_TOPICS = {"/parameter_events"}
+_GOAL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def message_class(type_name: str) -> type:
+    """The Python class of ``pkg/msg/Name``."""
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """What ends a mission and where it goes."""
+
+    goal_xy: tuple[float, float]
+    target_radius_m: float
+    time_limit_s: float
+    goal_z: float = 0.0
+    progress_period_s: float = 2.0
+
+
+class MissionSupervisor(Node):
+    """Sends the goal, records the run, decides when it is over."""
+
+    def __init__(self, config: SupervisorConfig, record: MissionRecord,
+                 write: Callable[[str, str, bytes, int, QoSProfile], None] | None = None,
+                 log: Callable[[str], None] | None = None, **kwargs):
+        super().__init__("hpf_mission", **kwargs)
+        self._cfg = config
+        self._record = record
+        self._write = write
+        self._say = log or (lambda text: self.get_logger().info(text))
+        self._subscribed: dict[str, str] = {}
+        self._goal_pub = self.create_publisher(PoseStamped, "goal_pose", _GOAL_QOS)
+        self._goal_sent_wall: float | None = None
+        self._last_progress = 0.0
+        self._start_sim: float | None = None
+        self.phase = "waiting for the nodes"
+        self.outcome: str | None = None
+        self.create_timer(0.25, self._discover, clock=self._wall_clock())
+        self.create_timer(0.1, self._tick, clock=self._wall_clock())
+        self._discover()
+
+    def _wall_clock(self):
+        from rclpy.clock import Clock, ClockType
+
+        return Clock(clock_type=ClockType.STEADY_TIME)
+
+    # -- recording ---------------------------------------------------------------------------------
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subscribed or topic in _SKIP_TOPICS or not types:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            latched = any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=100,
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+            )
+            type_name = types[0]
+            try:
+                cls = message_class(type_name)
+            except (ImportError, AttributeError, ValueError):
+                self.get_logger().warning(f"not recording {topic}: unknown type {type_name}")
+                self._subscribed[topic] = type_name
+                continue
+            self.create_subscription(cls, topic, self._make_callback(topic, type_name, cls, qos), qos, raw=True)
+            self._subscribed[topic] = type_name
+
+    def _make_callback(self, topic: str, type_name: str, cls: type, qos: QoSProfile) -> Callable[[bytes], None]:
+        def on_message(data: bytes) -> None:
+            stamp_ns = self.get_clock().now().nanoseconds
+            if self._write is not None:
+                self._write(topic, type_name, data, stamp_ns, qos)
+            self._record.add(topic, type_name, deserialize_message(data, cls), stamp_ns * 1e-9)
+            if topic.endswith("uav/sim_status"):
+                self._check_sim_status(self._record.last(topic))
+        return on_message
+
+    def _check_sim_status(self, msg: DiagnosticArray | None) -> None:
+        if msg is None or self.outcome is not None:
+            return
+        for status in msg.status:
+            if status.level == DiagnosticStatus.ERROR:
+                self.outcome = f"crashed: {status.message}"
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """Topics being recorded and their types."""
+        return dict(self._subscribed)
+
+    # -- supervision -------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        if self.outcome is not None:
+            return
+        now_wall = time.monotonic()
+        if self._record.last("/hpf/path") is None and self._goal_pub.get_subscription_count() > 0:
+            if self._goal_sent_wall is None or now_wall - self._goal_sent_wall > 15.0:
+                self._send_goal()
+                self._goal_sent_wall = now_wall
+                self.phase = "waiting for the plan"
+        odom: Odometry | None = self._record.last("/uav/odom")
+        if odom is None:
+            return
+        sim_t = self.get_clock().now().nanoseconds * 1e-9
+        if self._start_sim is None:
+            self._start_sim = sim_t
+        p = odom.pose.pose.position
+        to_go = math.hypot(self._cfg.goal_xy[0] - p.x, self._cfg.goal_xy[1] - p.y)
+        if self._record.last("/hpf/guidance") is not None:
+            self.phase = "flying"
+        if to_go <= self._cfg.target_radius_m:
+            self.outcome = "reached"
+        elif sim_t - (self._start_sim or 0.0) > self._cfg.time_limit_s:
+            self.outcome = f"time limit: {self._cfg.time_limit_s:.0f} s of sim time passed, {to_go:.0f} m to go"
+        if now_wall - self._last_progress >= self._cfg.progress_period_s or self.outcome:
+            self._last_progress = now_wall
+            self._say(f"[mission] {self.phase}: sim t={sim_t:7.1f} s, position ({p.x:7.1f}, {p.y:7.1f}, {p.z:6.1f}) m, "
+                      f"{to_go:7.1f} m to go")
+
+    def _send_goal(self) -> None:
+        msg = PoseStamped()
+        msg.header.frame_id = "map"
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.pose.position.x = float(self._cfg.goal_xy[0])
+        msg.pose.position.y = float(self._cfg.goal_xy[1])
+        msg.pose.position.z = float(self._cfg.goal_z)
+        msg.pose.orientation.w = 1.0
+        self._goal_pub.publish(msg)
+        self._say(f"[mission] goal sent: ({self._cfg.goal_xy[0]:.1f}, {self._cfg.goal_xy[1]:.1f}) m")
+
+
+def odometry_xy(msgs: list[tuple[float, Odometry]]) -> np.ndarray:
+    """(n, 4) array of t, x, y, z from recorded odometry."""
+    if not msgs:
+        return np.zeros((0, 4))
+    return np.array([[t, m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for t, m in msgs])

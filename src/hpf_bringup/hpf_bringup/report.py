@@ -1,0 +1,176 @@
+"""Mission record, summary and figures (ROS-free).
+
+``MissionRecord`` keeps what the supervisor received, per topic, in arrival order.
+``MissionData`` is the decoded, numpy form of a run; ``summarize`` turns it into the
+numbers of ``summary.json`` and ``draw_figures`` into the paper's figures.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from drift_forecast.template import DriftTemplate
+from hpf_planner.guidance import GuidanceField
+
+__all__ = ["MissionRecord", "MissionData", "template_at", "summarize", "horizontal", "output_paths"]
+
+
+class MissionRecord:
+    """Thread-safe store of (time, message) per topic."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._items: dict[str, list[tuple[float, Any]]] = defaultdict(list)
+        self._types: dict[str, str] = {}
+
+    def add(self, topic: str, type_name: str, msg: Any, t_s: float) -> None:
+        """Append one message."""
+        with self._lock:
+            self._items[topic].append((t_s, msg))
+            self._types[topic] = type_name
+
+    def last(self, topic: str) -> Any | None:
+        """Most recent message on ``topic`` or None."""
+        with self._lock:
+            items = self._items.get(topic)
+            return items[-1][1] if items else None
+
+    def all(self, topic: str) -> list[tuple[float, Any]]:
+        """Every (time, message) received on ``topic``."""
+        with self._lock:
+            return list(self._items.get(topic, ()))
+
+    def counts(self) -> dict[str, int]:
+        """Messages per topic."""
+        with self._lock:
+            return {t: len(v) for t, v in self._items.items()}
+
+    def types(self) -> dict[str, str]:
+        """Type name per topic."""
+        with self._lock:
+            return dict(self._types)
+
+
+@dataclass
+class MissionData:
+    """A run in numbers (decoded from the record)."""
+
+    goal: np.ndarray
+    occupied: np.ndarray | None = None
+    workspace: Any = None  # hpf_planner.workspace.Workspace
+    templates: list[DriftTemplate] = field(default_factory=list)
+    odom_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    odom_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    odom_vel: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    cmd_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cmd_names: tuple[str, ...] = ()
+    cmd_values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    planned_path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    planned_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    breakaway_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    guidance: list[GuidanceField] = field(default_factory=list)
+    solve_seconds: list[float] = field(default_factory=list)
+    status_values: dict[str, str] = field(default_factory=dict)
+    outcome: str = ""
+
+
+def template_at(templates: list[DriftTemplate], t_s: float) -> DriftTemplate | None:
+    """The template valid at ``t_s``: the last one whose start is <= t (the first before any start)."""
+    if not templates:
+        return None
+    chosen = templates[0]
+    for tpl in templates:
+        if (tpl.valid_from_s or 0.0) <= t_s + 1e-9:
+            chosen = tpl
+    return chosen
+
+
+def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airspeed_mps: float,
+              target_radius_m: float) -> dict[str, Any]:
+    """The numbers of ``summary.json``.
+
+    Cost U is eq. 2 with eq. 3 (K = 1) along the FLOWN path, each piece in the template
+    valid when it was flown; flight time of the planned path is at ``airspeed_mps``
+    through the wind of the first template.
+    """
+    from hpf_planner.metrics import path_metrics
+
+    out: dict[str, Any] = {"outcome": data.outcome, "reached": data.outcome == "reached"}
+    pos = data.odom_pos
+    if len(pos):
+        dist = float(np.hypot(*(data.goal[:2] - pos[-1, :2])))
+        out["final_distance_to_goal_m"] = dist
+        out["reached"] = out["reached"] or dist <= target_radius_m
+        out["time_to_target_s"] = float(data.odom_t[-1] - data.odom_t[0]) if out["reached"] else None
+        out["flown_time_s"] = float(data.odom_t[-1] - data.odom_t[0])
+        steps = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)
+        out["path_length_m"] = float(steps.sum())
+        cost = 0.0
+        if data.templates and len(pos) > 1:
+            starts = sorted({float(t.valid_from_s or 0.0) for t in data.templates})
+            bins = np.searchsorted(starts, data.odom_t, side="right") - 1
+            for k in np.unique(bins):
+                idx = np.nonzero(bins == k)[0]
+                lo, hi = idx[0], min(idx[-1] + 1, len(pos) - 1)
+                piece = pos[lo: hi + 1, :2]
+                tpl = template_at(data.templates, float(data.odom_t[lo]))
+                if len(piece) > 1 and tpl is not None and data.workspace is not None:
+                    cost += path_metrics(piece, horizontal(tpl), data.workspace, airspeed_mps=airspeed_mps).cost_U
+        out["cost_U"] = cost
+        if data.workspace is not None:
+            from drift_forecast.interpolate import interpolate
+
+            clear = data.workspace.clearance_m()
+            out["min_clearance_m"] = float(np.min(interpolate(data.workspace.grid, clear, pos[:, :2])))
+        out["max_altitude_m"] = float(pos[:, 2].max())
+        out["min_altitude_m"] = float(pos[:, 2].min())
+    if len(data.planned_path) > 1 and data.templates and data.workspace is not None:
+        m = path_metrics(data.planned_path[:, :2], horizontal(data.templates[0]), data.workspace,
+                         airspeed_mps=airspeed_mps)
+        out["planned_path_length_m"] = m.length_m
+        out["planned_cost_U"] = m.cost_U
+        out["flight_time_s"] = m.flight_time_s if np.isfinite(m.flight_time_s) else None
+    controls = {}
+    for k, name in enumerate(data.cmd_names):
+        col = data.cmd_values[:, k]
+        lo, hi = bounds.get(name, (-np.inf, np.inf))
+        controls[name] = {
+            "max_abs": float(np.max(np.abs(col))) if len(col) else None,
+            "min": float(col.min()) if len(col) else None,
+            "max": float(col.max()) if len(col) else None,
+            "lower_bound": float(lo), "upper_bound": float(hi),
+            "within_bounds": bool(np.all((col >= lo - 1e-9) & (col <= hi + 1e-9))),
+        }
+    out["controls"] = controls
+    out["all_controls_within_bounds"] = all(c["within_bounds"] for c in controls.values()) if controls else None
+    out["planner_solve_seconds"] = data.solve_seconds
+    out["breakaway_switches"] = int(len(data.breakaway_points))
+    out["guidance_messages"] = len(data.guidance)
+    out["templates"] = len(data.templates)
+    return out
+
+
+def horizontal(tpl: DriftTemplate) -> DriftTemplate:
+    """Horizontal slice of a 3-D template (the planner's x-y problem)."""
+    if tpl.grid.ndim == 2:
+        return tpl
+    from drift_forecast.grid import GridSpec
+
+    g = GridSpec(tpl.grid.origin[:2], tpl.grid.spacing_m[:2], tpl.grid.shape[1:])
+    return DriftTemplate(g, tpl.components[:2, 0], tpl.valid_from_s, tpl.name)
+
+
+def output_paths(out_dir: Path) -> dict[str, Path]:
+    """Where every artefact of a mission goes."""
+    out_dir = Path(out_dir)
+    return {
+        "summary": out_dir / "summary.json",
+        "bag": out_dir / "bag",
+        "params": out_dir / "params.yaml",
+        "log": out_dir / "mission.log",
+    }

@@ -1,0 +1,204 @@
+"""Running a mission on ROS 2: the nodes, the executor or the processes, the bag, the report."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .executables import resolve_executable
+from .report import MissionRecord, output_paths
+from .scenario import MAVLINK_NODE, Scenario
+
+__all__ = ["check_inputs", "run_mission", "node_class"]
+
+_LOG = logging.getLogger("hpf_mission")
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def check_inputs(scenario: Scenario) -> None:
+    """Load the map and the forecast once, so a bad file fails here with one clear line (ValueError)."""
+    from drift_forecast.maps import load_map_yaml
+    from drift_forecast.sources import load_drift
+
+    mp = scenario.node_parameters("map_node")
+    yaml_file = mp.get("yaml_filename")
+    if not yaml_file:
+        raise ValueError(f"scenario {scenario.path}: map_node.yaml_filename is not set")
+    occ = load_map_yaml(yaml_file)
+    fp = scenario.node_parameters("forecast_node")
+    sources = fp.get("source") or []
+    if isinstance(sources, str):
+        sources = [sources]
+    if not sources:
+        raise ValueError(f"scenario {scenario.path}: forecast_node.source is empty")
+    for spec in sources:
+        if str(spec).startswith("bag:"):
+            path = Path(str(spec)[4:])
+            if not path.exists():
+                raise ValueError(f"forecast bag {path} does not exist")
+            continue
+        load_drift(str(spec), occ.grid)
+    goal = scenario.mission.get("goal")
+    if not (isinstance(goal, list | tuple) and len(goal) >= 2):
+        raise ValueError(f"scenario {scenario.path}: hpf_mission.goal must be [x, y], got {goal!r}")
+    from hpf_planner.workspace import Workspace
+
+    ws = Workspace.from_occupancy(occ.grid, occ.data)
+    ws.require_free("goal", (float(goal[0]), float(goal[1])))
+    sp = scenario.node_parameters("simulator_node")
+    if "start_x" in sp and "start_y" in sp:
+        ws.require_free("start", (float(sp["start_x"]), float(sp["start_y"])))
+
+
+def node_class(package: str, executable: str) -> type:
+    """The rclpy Node subclass that ``<package>.<executable>`` defines (for in-process runs)."""
+    from rclpy.node import Node
+
+    module = importlib.import_module(f"{package}.{executable}")
+    classes = [c for _, c in inspect.getmembers(module, inspect.isclass)
+               if issubclass(c, Node) and c is not Node and c.__module__ == module.__name__]
+    if len(classes) != 1:
+        raise LookupError(f"{package}.{executable} defines {len(classes)} Node classes, expected one")
+    return classes[0]
+
+
+def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, attach: bool = False,
+                mavlink: bool = False, record_bag: bool = True, figures: bool = True,
+                wall_timeout_s: float = 900.0, nodes: tuple = ()) -> dict[str, Any]:
+    """Run the scenario; returns the summary (also written to ``out_dir/summary.json``)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from .mission_node import MissionSupervisor, SupervisorConfig
+    from .ros_report import decode_record, write_report
+
+    paths = output_paths(out_dir)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    params_file = scenario.write_params_file(paths["params"])
+    mission = scenario.mission
+    planner = scenario.node_parameters("planner_node")
+    target_radius = float(mission.get("target_radius_m", planner.get("target_radius", 25.0)))
+    cfg = SupervisorConfig(
+        goal_xy=(float(mission["goal"][0]), float(mission["goal"][1])),
+        goal_z=float(mission["goal"][2]) if len(mission["goal"]) > 2 else 0.0,
+        target_radius_m=target_radius,
+        time_limit_s=float(mission.get("time_limit_s", 600.0)),
+    )
+    run_nodes = list(nodes) + ([MAVLINK_NODE] if mavlink else [])
+    _say(f"[mission] scenario {scenario.name}: {scenario.description}")
+    _say(f"[mission] parameters: {params_file}; output: {out_dir}")
+
+    recorder = None
+    write = None
+    if record_bag:
+        import shutil
+        import threading
+
+        from drift_forecast.bags import BagQos, BagRecorder
+        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+        if paths["bag"].exists():
+            shutil.rmtree(paths["bag"])
+        recorder = BagRecorder(paths["bag"], storage="mcap").open()
+        lock = threading.Lock()
+
+        def write(topic: str, type_name: str, data: bytes, stamp_ns: int, qos: Any) -> None:
+            bq = BagQos(reliable=qos.reliability == ReliabilityPolicy.RELIABLE,
+                        transient_local=qos.durability == DurabilityPolicy.TRANSIENT_LOCAL, depth=max(1, qos.depth))
+            with lock:
+                recorder.write(topic, type_name, data, max(0, stamp_ns), bq)
+
+    rclpy.init(args=["hpf-mission", "--ros-args", "--params-file", str(params_file)])
+    record = MissionRecord()
+    procs: list[subprocess.Popen] = []
+    in_process: list = []
+    executor = MultiThreadedExecutor(num_threads=max(4, len(run_nodes) + 1))
+    supervisor = MissionSupervisor(cfg, record, write=write, log=_say,
+                                   parameter_overrides=[Parameter("use_sim_time", value=True)])
+    executor.add_node(supervisor)
+    t0 = time.monotonic()
+    try:
+        if not attach:
+            for pkg, exe, name in run_nodes:
+                if processes:
+                    argv = [resolve_executable(pkg, exe), "--ros-args", "--params-file", str(params_file)]
+                    log = open(out_dir / f"{name}.log", "w")
+                    procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
+                    _say(f"[mission] started {pkg}/{exe} as process {procs[-1].pid}")
+                else:
+                    node = node_class(pkg, exe)()
+                    in_process.append(node)
+                    executor.add_node(node)
+                    _say(f"[mission] started {pkg}/{exe} in process")
+        _say("[mission] waiting for the map, the forecast and the plan")
+        while supervisor.outcome is None:
+            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() - t0 > wall_timeout_s:
+                supervisor.outcome = f"wall timeout: {wall_timeout_s:.0f} s"
+            for p in procs:
+                if p.poll() is not None:
+                    supervisor.outcome = f"node process {p.args[0]} exited with {p.returncode}"
+    except (KeyboardInterrupt, ExternalShutdownException):
+        supervisor.outcome = supervisor.outcome or "interrupted"
+        raise
+    finally:
+        outcome = supervisor.outcome or "stopped"
+        _say(f"[mission] outcome: {outcome} after {time.monotonic() - t0:.1f} s wall")
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+        for node in in_process:
+            executor.remove_node(node)
+            node.destroy_node()
+        topics = supervisor.topics
+        executor.remove_node(supervisor)
+        supervisor.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+        if recorder is not None:
+            recorder.close()
+    data = decode_record(record, scenario, outcome)
+    summary = write_report(data, scenario, out_dir, draw=figures)
+    summary["wall_seconds"] = time.monotonic() - t0
+    summary["recorded_topics"] = {t: {"type": ty, "count": record.counts().get(t, 0)} for t, ty in topics.items()}
+    summary["bag"] = str(paths["bag"]) if recorder is not None else None
+    paths["summary"].write_text(json.dumps(_jsonable(summary), indent=2))
+    _say(f"[mission] summary: {paths['summary']}")
+    return summary
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+

@@ -1,0 +1,198 @@
+"""Decode a mission's record (ROS messages) into numbers, then write summary and figures."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from drift_forecast.codec import CodecError, occupancy_from_msg, template_from_msg
+from hpf_controller.codec import command_from_msg, odometry_from_msg, path_from_msg
+from hpf_planner.codec import guidance_from_msg
+
+from . import figures as fig
+from .report import MissionData, MissionRecord, horizontal, summarize, template_at
+from .scenario import Scenario
+
+__all__ = ["decode_record", "write_report", "controller_bounds"]
+
+_LOG = logging.getLogger("hpf_mission")
+
+
+def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> MissionData:
+    """Turn the recorded messages into a MissionData (bad messages are skipped with a warning)."""
+    goal = np.zeros(3)
+    g = scenario.mission.get("goal", [0.0, 0.0])
+    goal[: len(g)] = g[:3]
+    data = MissionData(goal=goal, outcome=outcome)
+    m = record.last("/map")
+    if m is not None:
+        from hpf_planner.workspace import Workspace
+
+        occ = occupancy_from_msg(m)
+        data.workspace = Workspace.from_occupancy(occ.grid, occ.data)
+        data.occupied = data.workspace.occupied
+    by_stamp: dict[float, Any] = {}
+    for _, msg in record.all("/drift/templates"):
+        try:
+            tpl = template_from_msg(msg)
+        except (CodecError, ValueError) as exc:
+            _LOG.warning("skipping a drift template: %s", exc)
+            continue
+        by_stamp[float(tpl.valid_from_s or 0.0)] = tpl
+    data.templates = [by_stamp[k] for k in sorted(by_stamp)]
+    odoms = []
+    for _, msg in record.all("/uav/odom"):
+        try:
+            odoms.append(odometry_from_msg(msg))
+        except ValueError:
+            continue
+    if odoms:
+        data.odom_t = np.array([o.stamp_s for o in odoms])
+        data.odom_pos = np.array([o.position for o in odoms])
+        data.odom_vel = np.array([o.velocity for o in odoms])
+    cmds = []
+    for _, msg in record.all("/uav/cmd"):
+        try:
+            cmds.append(command_from_msg(msg))
+        except ValueError:
+            continue
+    if cmds:
+        data.cmd_names = tuple(cmds[0].names)
+        keep = [c for c in cmds if tuple(c.names) == data.cmd_names]
+        data.cmd_t = np.array([c.stamp_s for c in keep])
+        data.cmd_values = np.array([c.values for c in keep])
+    p = record.last("/hpf/path")
+    if p is not None:
+        pts, stamps = path_from_msg(p)
+        data.planned_path, data.planned_times = np.asarray(pts), np.asarray(stamps)
+    b = record.last("/hpf/breakaway_points")
+    if b is not None:
+        data.breakaway_points = np.array([[q.position.x, q.position.y, q.position.z] for q in b.poses]).reshape(-1, 3)
+    for _, msg in record.all("/hpf/guidance"):
+        try:
+            data.guidance.append(guidance_from_msg(msg))
+        except (CodecError, ValueError) as exc:
+            _LOG.warning("skipping a guidance message: %s", exc)
+    for _, msg in record.all("/hpf/status"):
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            data.status_values.update(values)
+            for key, val in values.items():
+                if "solve" in key and "second" in key:
+                    try:
+                        data.solve_seconds.append(float(val))
+                    except ValueError:
+                        pass
+    return data
+
+
+def controller_bounds(scenario: Scenario, names: tuple[str, ...]) -> dict[str, tuple[float, float]]:
+    """Control bounds as the controller uses them: its parameters, else the core defaults."""
+    params = scenario.node_parameters("controller_node")
+    out: dict[str, tuple[float, float]] = {}
+    lower = params.get("lower_bounds") or params.get("u_min")
+    upper = params.get("upper_bounds") or params.get("u_max")
+    if lower is not None and upper is not None and len(lower) == len(names) == len(upper):
+        return {n: (float(lo), float(hi)) for n, lo, hi in zip(names, lower, upper)}
+    try:
+        from hpf_controller.control_law import default_bounds
+
+        defaults = default_bounds(names)
+        out.update({n: (float(lo), float(hi)) for n, (lo, hi) in defaults.items()})
+    except (ImportError, AttributeError, KeyError):
+        pass
+    return out
+
+
+def write_report(data: MissionData, scenario: Scenario, out_dir: Path, *, draw: bool = True) -> dict[str, Any]:
+    """Compute the summary (returned) and draw the paper's figures into ``out_dir``."""
+    planner = scenario.node_parameters("planner_node")
+    airspeed = float(planner.get("cruise_airspeed", 15.0))
+    radius = float(scenario.mission.get("target_radius_m", planner.get("target_radius", 25.0)))
+    summary = summarize(data, bounds=controller_bounds(scenario, data.cmd_names), airspeed_mps=airspeed,
+                        target_radius_m=radius)
+    summary["scenario"] = scenario.name
+    if draw:
+        try:
+            summary["figures"] = [str(p) for p in draw_figures(data, out_dir, summary)]
+        except Exception as exc:  # noqa: BLE001 - a figure must never lose the summary
+            _LOG.warning("figures failed: %s", exc)
+            summary["figures_error"] = str(exc)
+    return summary
+
+
+def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any]) -> list[Path]:
+    """Every figure the data allows."""
+    out = Path(out_dir)
+    made: list[Path] = []
+    start = data.odom_pos[0, :2] if len(data.odom_pos) else None
+    goal = data.goal[:2]
+    if data.templates:
+        tpl0 = data.templates[0]
+        made.append(fig.plot_trajectory_over_drift(out / "trajectory_drift.png", horizontal(tpl0), data.occupied,
+                                                       data.odom_pos[:, :2], data.planned_path[:, :2]
+                                                       if len(data.planned_path) else None, start, goal))
+    if data.guidance:
+        gf = data.guidance[0]
+        made.append(fig.plot_policy(out / "policy.png", gf.grid, gf.direction, data.occupied, goal))
+        made.append(fig.plot_potential(out / "potential.png", gf.grid, gf.potential, data.occupied))
+        if data.workspace is not None and data.templates and start is not None:
+            fu = _utility(data, start)
+            if fu is not None:
+                made.append(fig.plot_utility(out / "utility.png", gf.grid, fu, data.occupied))
+        if data.workspace is not None and start is not None:
+            from hpf_planner.navigation import integrate_path
+
+            kin = integrate_path(gf, data.workspace, start, goal).points
+            made.append(fig.plot_dynamic_vs_kinematic(out / "dynamic_vs_kinematic.png", gf.grid, data.occupied,
+                                                          data.odom_pos[:, :2], kin))
+            d = _distance_to_polyline(data.odom_pos[:, :2], kin)
+            if len(d):
+                summary["flown_vs_kinematic_mean_m"] = float(d.mean())
+                summary["flown_vs_kinematic_max_m"] = float(d.max())
+    if len(data.odom_pos) > 2 and data.templates:
+        wind = np.array([horizontal(template_at(data.templates, t)).sample(p[None, :2])[0]  # type: ignore[arg-type]
+                         for t, p in zip(data.odom_t, data.odom_pos)])
+        made.append(fig.plot_drift_along_trajectory(out / "drift_along_trajectory.png",
+                                                    data.odom_t - data.odom_t[0], data.odom_pos, wind))
+    if len(data.planned_path) and data.guidance:
+        segs = summary.get("segments") or [{"template": 0, "start_index": 0, "end_index": len(data.planned_path) - 1}]
+        made.append(fig.plot_stitched_path(out / "stitched_path.png", data.guidance[0].grid, data.occupied,
+                                               data.planned_path[:, :2], segs, data.breakaway_points[:, :2],
+                                               start=start, goal=goal))
+    if len(data.cmd_t):
+        bounds = [summary["controls"].get(n, {}) for n in data.cmd_names]
+        lo = np.array([b.get("lower_bound", np.nan) for b in bounds])
+        hi = np.array([b.get("upper_bound", np.nan) for b in bounds])
+        made.append(fig.plot_controls(out / "controls.png", data.cmd_t - data.cmd_t[0], data.cmd_names,
+                                          data.cmd_values, lo, hi))
+    return made
+
+
+def _utility(data: MissionData, start: np.ndarray) -> np.ndarray | None:
+    """Fu of the first template's policy (recomputed with the core solver: the figure-10 field)."""
+    from hpf_planner.solver import SolverOptions, solve_potential
+
+    try:
+        sol = solve_potential(data.workspace, horizontal(data.templates[0]), tuple(start), tuple(data.goal[:2]),
+                              SolverOptions())
+    except ValueError as exc:
+        _LOG.warning("utility figure skipped: %s", exc)
+        return None
+    return sol.conductance
+
+
+def _distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance of each point to the nearest point of a densely sampled polyline."""
+    if len(points) == 0 or len(line) == 0:
+        return np.zeros(0)
+    from scipy.spatial import cKDTree
+
+    seg = np.diff(line, axis=0)
+    n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / 0.5).astype(int))
+    dense = np.concatenate([line[:-1][i] + np.outer(np.arange(k) / k, seg[i]) for i, k in enumerate(n)]
+                           + [line[-1:]]) if len(line) > 1 else line
+    d, _ = cKDTree(dense).query(points)
+    return d
