@@ -1,0 +1,330 @@
+"""MAVLink core: message encoding/decoding and the link thread against a pymavlink peer on loopback UDP."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand, VehicleOdometry, attitude_quaternion
+
+from hpf_controller import frames
+from hpf_controller import mavlink_link as ml
+
+mavlink = ml.mavlink
+HOME = frames.LocalTangentPlane(47.397742, 8.545594, 488.0)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(cond, timeout_s: float, what: str, poll=None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        if poll is not None:
+            poll()
+        else:
+            time.sleep(0.01)
+    assert cond(), f"timed out after {timeout_s} s waiting for {what}"
+
+
+def odom_east(stamp=0.0) -> VehicleOdometry:
+    # Flying east at 15 m/s, climbing 1 m/s, nose 5 deg up, right wing 10 deg down, yawing left 0.1 rad/s.
+    return VehicleOdometry(
+        stamp, [100.0, 200.0, 50.0], [15.0, 0.0, 1.0], attitude_quaternion(0.0, math.radians(5), math.radians(10)),
+        [0.0, 0.0, 0.1], airspeed_mps=16.0,
+    )
+
+
+def fw_cmd(thrust=10.0, alpha=0.05, bank=0.3) -> ControlCommand:
+    return ControlCommand(1.0, FIXED_WING_CONTROLS, [thrust, alpha, bank], [0.0, 0.0, 0.0])
+
+
+# ----------------------------------------------------------------------------- encoders
+
+
+def test_mavlink_link_encode_vehicle_hand_worked() -> None:
+    att, lpos, gpos, hud = ml.encode_vehicle(odom_east(), HOME, 1234, 50)
+    assert att.time_boot_ms == 1234
+    assert att.yaw == pytest.approx(math.pi / 2, abs=1e-6)  # heading east = NED yaw 90 deg
+    assert att.pitch == pytest.approx(math.radians(5), abs=1e-6)
+    assert att.roll == pytest.approx(math.radians(10), abs=1e-6)
+    # Left yaw rate about FLU z up = negative about FRD z down (roll/pitch rates zero here).
+    assert att.yawspeed == pytest.approx(-0.1, abs=1e-6)
+    np.testing.assert_allclose([lpos.x, lpos.y, lpos.z], [200.0, 100.0, -50.0], atol=1e-4)
+    np.testing.assert_allclose([lpos.vx, lpos.vy, lpos.vz], [0.0, 15.0, -1.0], atol=1e-5)
+    lat, lon, alt = HOME.enu_to_geodetic([100.0, 200.0, 50.0])
+    assert gpos.lat == round(lat * 1e7) and gpos.lon == round(lon * 1e7)
+    assert gpos.alt == round(538.0 * 1000) and gpos.relative_alt == 50000
+    assert (gpos.vx, gpos.vy, gpos.vz) == (0, 1500, -100)
+    assert gpos.hdg == 9000
+    assert hud.heading == 90 and hud.throttle == 50
+    assert hud.airspeed == pytest.approx(16.0) and hud.groundspeed == pytest.approx(15.0)
+    assert hud.climb == pytest.approx(1.0) and hud.alt == pytest.approx(538.0)
+
+
+def test_mavlink_link_gcs_heartbeat_and_staleness() -> None:
+    tel = ml.GcsTelemetry(ml.TelemetryConfig(HOME, max_thrust_n=20.0, odom_timeout_s=1.0), lambda: 7)
+    (hb,) = tel.heartbeat(0.0)
+    assert hb.type == mavlink.MAV_TYPE_FIXED_WING and hb.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
+    assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_STANDBY
+    assert [m.get_type() for m in tel.telemetry(0.0)] == ["SYS_STATUS"]
+    tel.update_odometry(odom_east(), 10.0)
+    tel.update_command(fw_cmd(thrust=30.0))
+    (hb,) = tel.heartbeat(10.5)
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and hb.base_mode & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    msgs = tel.telemetry(10.5)
+    assert [m.get_type() for m in msgs] == ["ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD",
+                                            "SYS_STATUS"]
+    assert msgs[3].throttle == 100  # 30 N of a 20 N maximum is clipped
+    assert [m.get_type() for m in tel.telemetry(11.6)] == ["SYS_STATUS"]  # stale after 1 s
+
+
+@pytest.mark.parametrize(
+    ("name", "velocity", "yaw_enu", "bank", "alpha", "thrust", "want_rpy_deg", "want_thrust"),
+    [
+        ("level east, bank left", (15, 0, 0), 0.0, 0.3, 0.05, 10.0, (-math.degrees(0.3), math.degrees(0.05), 90), 0.5),
+        ("north, climbing 45 deg", (0, 10, 10), 90.0, 0.0, 0.0, 25.0, (0, 45, 0), 1.0),
+        ("west, descending, bank right", (-10, 0, -1), 180.0, -0.2, 0.1, -3.0,
+         (math.degrees(0.2), math.degrees(0.1 - math.atan(0.1)), -90), 0.0),
+    ],
+)
+def test_mavlink_link_attitude_target_hand_worked(name, velocity, yaw_enu, bank, alpha, thrust, want_rpy_deg,
+                                                  want_thrust) -> None:
+    odom = VehicleOdometry(0.0, [0, 0, 0], velocity, attitude_quaternion(math.radians(yaw_enu), 0.0, 0.0), [0, 0, 0])
+    q, t = ml.attitude_target_from_command(fw_cmd(thrust, alpha, bank), odom, max_thrust_n=20.0)
+    roll, pitch, yaw = frames.euler_from_quaternion(frames.wxyz_to_xyzw(q))
+    got = np.degrees([roll, pitch, yaw])
+    got[2] = (got[2] + 180.0) % 360.0 - 180.0
+    want = np.array(want_rpy_deg, dtype=float)
+    want[2] = (want[2] + 180.0) % 360.0 - 180.0
+    np.testing.assert_allclose(got, want, atol=1e-6, err_msg=name)
+    assert t == pytest.approx(want_thrust)
+
+
+def test_mavlink_link_attitude_target_rejects_other_vehicles() -> None:
+    cmd = ControlCommand(0.0, ("u1", "u2"), [1.0, 2.0], [0.0, 0.0])
+    with pytest.raises(ValueError, match="bank_angle"):
+        ml.attitude_target_from_command(cmd, odom_east(), max_thrust_n=20.0)
+
+
+def test_mavlink_link_autopilot_odometry_inverts_encoder() -> None:
+    odom = odom_east()
+    att, lpos, gpos, hud = ml.encode_vehicle(odom, HOME, 0, 0)
+    asm = ml.AutopilotOdometry(HOME)
+    assert asm.update(lpos, 1.0, 0.0) is None  # no attitude yet
+    assert asm.update(att, 1.0, 0.0) is None
+    assert asm.update(hud, 1.0, 0.0) is None
+    got = asm.update(lpos, 2.0, 0.1)
+    assert got is not None and got.stamp_s == 2.0
+    np.testing.assert_allclose(got.position, odom.position, atol=1e-4)
+    np.testing.assert_allclose(got.velocity, odom.velocity, atol=1e-5)
+    np.testing.assert_allclose(abs(np.dot(got.orientation_xyzw, odom.orientation_xyzw)), 1.0, atol=1e-9)
+    np.testing.assert_allclose(got.angular_velocity, odom.angular_velocity, atol=1e-6)
+    assert got.airspeed_mps == pytest.approx(16.0)
+    # GLOBAL_POSITION_INT is ignored while local positions flow, used once they stop.
+    assert asm.update(gpos, 3.0, 0.5) is None
+    fallback = asm.update(gpos, 4.0, 5.0)
+    assert fallback is not None
+    np.testing.assert_allclose(fallback.position, odom.position, atol=0.02)  # 1e-7 deg and mm quantisation
+    np.testing.assert_allclose(fallback.velocity, odom.velocity, atol=0.01)
+
+
+def test_mavlink_link_setpoint_stream_stops_when_stale() -> None:
+    sp = ml.SetpointStream(max_thrust_n=20.0, cmd_timeout_s=0.5, target=lambda: (1, 1), uptime_ms=lambda: 5)
+    assert sp(0.0) == [] and sp.state == "waiting for uav/cmd"
+    sp.update_command(fw_cmd(), 0.0)
+    assert sp(0.1) == [] and "attitude" in sp.state
+    sp.update_odometry(odom_east())
+    (msg,) = sp(0.2)
+    assert msg.type_mask == ml.ATTITUDE_ONLY_TYPE_MASK == 7
+    assert (msg.target_system, msg.target_component) == (1, 1)
+    roll, _, yaw, thrust = ml.decode_attitude_target(msg)
+    assert roll == pytest.approx(-0.3) and yaw == pytest.approx(math.pi / 2) and thrust == pytest.approx(0.5)
+    assert sp(0.6) == [] and sp.state == "stale"
+    assert sp(0.7) == []
+    sp.update_command(fw_cmd(), 1.0)
+    assert len(sp(1.1)) == 1 and sp.state == "sending"
+    assert [e.split()[0] for e in sp.events] == ["no", "sending", "uav/cmd", "sending"]  # one line per change
+
+
+def test_mavlink_link_config_validation() -> None:
+    for bad in ("", "udpout:127.0.0.1", "udpin:0.0.0.0:99999", "http://x", "tcp::5760"):
+        with pytest.raises(ValueError, match="connection"):
+            ml.LinkConfig(bad)
+    with pytest.raises(ValueError, match="source_system"):
+        ml.LinkConfig("udpin:0.0.0.0:14540", source_system=0)
+    with pytest.raises(ValueError, match="target_component"):
+        ml.LinkConfig("udpin:0.0.0.0:14540", target_component=256)
+    with pytest.raises(ValueError, match="link_timeout_s"):
+        ml.LinkConfig("udpin:0.0.0.0:14540", link_timeout_s=0.0)
+    with pytest.raises(ValueError, match="max_thrust_n"):
+        ml.TelemetryConfig(HOME, max_thrust_n=-1.0)
+    ml.LinkConfig("/dev/ttyACM0:921600")
+    ml.LinkConfig("tcp:127.0.0.1:5760")
+
+
+def test_mavlink_link_core_imports_without_rclpy() -> None:
+    code = "import sys; sys.modules['rclpy'] = None\nimport hpf_controller.mavlink_link\n"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60, env=dict(os.environ))
+
+
+# ----------------------------------------------------------------------------- the link over loopback UDP
+
+
+class Peer:
+    """A pymavlink endpoint on 127.0.0.1 with its own receive thread."""
+
+    def __init__(self, port: int, system: int = 1, component: int = 1):
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=system,
+                                               source_component=component, dialect="common")
+        self.received: list = []
+        self.ack_results: list[int] = []
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            if msg is None:
+                continue
+            with self.lock:
+                self.received.append((time.monotonic(), msg))
+            if msg.get_type() == "COMMAND_LONG" and self.ack_results:
+                self.conn.mav.command_ack_send(msg.command, self.ack_results.pop(0))
+
+    def of_type(self, mtype: str) -> list:
+        with self.lock:
+            return [(t, m) for t, m in self.received if m.get_type() == mtype]
+
+    def send_raw(self, data: bytes) -> None:
+        self.conn.write(data)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(2)
+        self.conn.close()
+
+
+@pytest.fixture
+def peer_and_link():
+    port = free_port()
+    peer = Peer(port)
+    changes: list[bool] = []
+    got: list = []
+    link = ml.MavlinkLink(
+        ml.LinkConfig(f"udpout:127.0.0.1:{port}", source_system=1, source_component=191, target_system=1,
+                      target_component=1, link_timeout_s=0.6),
+        on_message=got.append, on_link_change=lambda up, st: changes.append(up),
+    )
+    link.add_periodic(20.0, lambda now: [mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)], "hb")
+    link.start()
+    # The peer learns our address from our first datagram.
+    wait_until(lambda: peer.of_type("HEARTBEAT"), 5, "the first heartbeat at the peer")
+    yield peer, link, changes, got
+    link.close()
+    peer.close()
+
+
+def peer_heartbeat(peer: Peer) -> None:
+    peer.conn.mav.heartbeat_send(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
+
+
+def test_mavlink_link_periodic_rate_heartbeat_tracking_and_timeout(peer_and_link) -> None:
+    peer, link, changes, got = peer_and_link
+    time.sleep(1.0)
+    stamps = [t for t, _ in peer.of_type("HEARTBEAT")]
+    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    assert 16.0 < rate < 24.0, rate
+    hb = peer.of_type("HEARTBEAT")[-1][1]
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
+    assert not link.status().link_up
+    sent: list[float] = []
+
+    def beat() -> None:
+        sent.append(time.monotonic())
+        peer_heartbeat(peer)
+        time.sleep(0.1)
+
+    wait_until(lambda: link.status().link_up, 3, "link up", poll=beat)
+    assert changes == [True]
+    wait_until(lambda: not link.status().link_up, 3, "link down after silence")
+    # Down after the 0.6 s timeout from the last heartbeat, reported within one more poll period or so.
+    assert 0.6 <= time.monotonic() - sent[-1] < 0.6 + 0.5
+    assert changes == [True, False]
+    wait_until(lambda: link.status().link_up, 3, "link back", poll=lambda: (peer_heartbeat(peer), time.sleep(0.1)))
+    assert changes == [True, False, True] and link.status().link_changes == 3
+    assert any(m.get_type() == "HEARTBEAT" for m in got)
+
+
+def test_mavlink_link_survives_garbage_bad_crc_unknown_and_strangers(peer_and_link) -> None:
+    peer, link, changes, got = peer_and_link
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        peer.send_raw(rng.integers(0, 256, size=int(rng.integers(1, 200)), dtype=np.uint8).tobytes())
+    good = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+    buf = bytearray(good.pack(peer.conn.mav))
+    buf[-1] ^= 0xFF  # wrong CRC
+    for _ in range(5):
+        peer.send_raw(bytes(buf))
+    # An unknown message id (0xABCDE) in a well-formed v2 frame.
+    peer.send_raw(bytes([0xFD, 1, 0, 0, 9, 1, 1, 0xDE, 0xBC, 0x0A, 0x00, 0x12, 0x34]))
+    # Another system's traffic on the peer's socket (sysid 42 from the same address).
+    other = mavlink.MAVLink(peer.conn, srcSystem=42, srcComponent=1)
+    for _ in range(3):
+        other.send(good)
+    wait_until(lambda: link.status().rx_other_system >= 3, 5, "other-system messages counted")
+    st = link.status()
+    assert st.rx_bad_data >= 5 and st.parser_receive_errors >= 5
+    assert st.dropped >= st.rx_bad_data + st.rx_other_system
+    assert not st.link_up  # neither the stranger nor the corrupted heartbeats count as the peer
+    # Alive: the peer's real heartbeat still brings the link up and our heartbeats still flow.
+    n = len(peer.of_type("HEARTBEAT"))
+    wait_until(lambda: link.status().link_up, 3, "link up after the garbage",
+               poll=lambda: (peer_heartbeat(peer), time.sleep(0.1)))
+    wait_until(lambda: len(peer.of_type("HEARTBEAT")) > n + 3, 3, "our heartbeats continuing")
+
+
+@pytest.mark.parametrize(
+    ("acks", "accepted", "name"),
+    [
+        ([mavlink.MAV_RESULT_ACCEPTED], True, "MAV_RESULT_ACCEPTED"),
+        ([mavlink.MAV_RESULT_DENIED], False, "MAV_RESULT_DENIED"),
+        ([mavlink.MAV_RESULT_IN_PROGRESS, mavlink.MAV_RESULT_ACCEPTED], True, "MAV_RESULT_ACCEPTED"),
+        ([], False, "no COMMAND_ACK"),
+    ],
+)
+def test_mavlink_link_command_long_reports_the_ack(peer_and_link, acks, accepted, name) -> None:
+    peer, link, changes, got = peer_and_link
+    if len(acks) == 2:  # IN_PROGRESS then the final answer to the same transmission
+        def answer_twice(conn, msg):
+            if msg.get_type() == "COMMAND_LONG":
+                conn.mav.command_ack_send(msg.command, mavlink.MAV_RESULT_IN_PROGRESS)
+                conn.mav.command_ack_send(msg.command, mavlink.MAV_RESULT_ACCEPTED)
+        peer.conn.message_hooks.append(answer_twice)
+    else:
+        peer.ack_results.extend(acks)
+    res = link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], timeout_s=0.9, attempts=3)
+    assert res.accepted is accepted and res.message.startswith(name), res
+    longs = [m for _, m in peer.of_type("COMMAND_LONG")]
+    assert longs and all(m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 1.0 for m in longs)
+    assert (longs[0].target_system, longs[0].target_component) == (1, 1)
+    if not acks:
+        assert [m.confirmation for m in longs] == [0, 1, 2] and res.attempts == 3
