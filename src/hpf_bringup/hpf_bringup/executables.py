@@ -33,23 +33,21 @@ def resolve_executable(package: str, executable: str, *, allow_path_fallback: bo
     ExecutableNotFound
         With the places that were searched.
     """
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
     searched = []
+    prefix: str | None
     try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
-    except ImportError:  # pragma: no cover - ament_index_python is a pinned dependency
-        get_package_prefix = None
-    if get_package_prefix is not None:
-        try:
-            prefix = get_package_prefix(package)
-        except (PackageNotFoundError, LookupError, ValueError, OSError):
-            prefix = None
-        if prefix is not None:
-            candidate = os.path.join(prefix, "lib", package, executable)
-            if os.path.isfile(candidate) and os.access(candidate, os.X_OK):
-                return candidate
-            searched.append(candidate)
-        else:
-            searched.append(f"ament index (AMENT_PREFIX_PATH={os.environ.get('AMENT_PREFIX_PATH', '')!r})")
+        prefix = get_package_prefix(package)
+    except (PackageNotFoundError, LookupError, ValueError, OSError):
+        prefix = None
+    if prefix is not None:
+        candidate = os.path.join(prefix, "lib", package, executable)
+        if os.path.isfile(candidate) and os.access(candidate, os.X_OK):
+            return candidate
+        searched.append(candidate)
+    else:
+        searched.append(f"ament index (AMENT_PREFIX_PATH={os.environ.get('AMENT_PREFIX_PATH', '')!r})")
     if allow_path_fallback:
         found = shutil.which(executable)
         if found:

@@ -28,6 +28,9 @@ __all__ = [
     "plot_controls",
 ]
 
+#: A 2-D point given as a sequence or an array.
+Point = Sequence[float] | np.ndarray
+
 _TEMPLATE_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
 
@@ -72,7 +75,7 @@ def _drift_arrows(ax: plt.Axes, drift: DriftTemplate) -> None:
     ax.quiver(x[sy, sx], y[sy, sx], u[sy, sx], v[sy, sx], color="tab:blue", alpha=0.8, zorder=1, width=0.0025)
 
 
-def _endpoints(ax: plt.Axes, start: Sequence[float] | None, goal: Sequence[float] | None) -> None:
+def _endpoints(ax: plt.Axes, start: Point | None, goal: Point | None) -> None:
     if start is not None:
         ax.plot(start[0], start[1], "o", color="tab:green", ms=9, label="start", zorder=6)
     if goal is not None:
@@ -90,7 +93,7 @@ def _save(fig: plt.Figure, path: Path) -> Path:
 
 def plot_trajectory_over_drift(
     path: Path, drift: DriftTemplate, occupied: np.ndarray | None, trajectory: np.ndarray,
-    planned: np.ndarray | None = None, start: Sequence[float] | None = None, goal: Sequence[float] | None = None,
+    planned: np.ndarray | None = None, start: Point | None = None, goal: Point | None = None,
     title: str = "Trajectory over the drift field (fig. 7/11/12)",
 ) -> Path:
     """Flown trajectory (and the planned path) over drift arrows and obstacles."""
@@ -107,7 +110,7 @@ def plot_trajectory_over_drift(
 
 
 def plot_policy(path: Path, grid: GridSpec, direction: np.ndarray, occupied: np.ndarray | None,
-                goal: Sequence[float] | None = None, title: str = "Navigation policy -grad V (fig. 8/14)") -> Path:
+                goal: Point | None = None, title: str = "Navigation policy -grad V (fig. 8/14)") -> Path:
     """Unit guidance arrows of the active policy."""
     fig, ax = _axes(grid, title)
     _obstacles(ax, grid, occupied)
@@ -164,8 +167,8 @@ def plot_drift_along_trajectory(path: Path, times_s: np.ndarray, trajectory: np.
 
 def plot_stitched_path(path: Path, grid: GridSpec, occupied: np.ndarray | None, points: np.ndarray,
                        segments: Sequence[dict], breakaway_points: np.ndarray,
-                       candidate_paths: Sequence[np.ndarray] = (), start: Sequence[float] | None = None,
-                       goal: Sequence[float] | None = None,
+                       candidate_paths: Sequence[np.ndarray] = (), start: Point | None = None,
+                       goal: Point | None = None,
                        title: str = "Multi-template path (fig. 15/16)") -> Path:
     """Each template's own path (thin) and the stitched plan coloured by template, with breakaway points."""
     fig, ax = _axes(grid, title)
