@@ -1,0 +1,303 @@
+"""forecast_node: publish drift templates on ``drift/templates`` (DESIGN.md 5.1).
+
+Parameters (see ``config/forecast_node.yaml`` and ``docs/forecast_nodes.md``): ``source``
+(SPECs, one file holding a sequence, or ``bag:PATH``), ``template_times``,
+``time_reference`` (``relative`` to the load instant | ``absolute``), ``frame_id``,
+``mode`` (``latched`` | ``live``), the scenario grid (``grid_origin``,
+``grid_resolution``, ``grid_size`` in m, or ``grid_from_map`` to take it from ``map``),
+``bag_rate`` and ``bag_topic``. A new ``source`` is loaded inside the set-parameters
+callback: a source that fails is rejected with its reason (one error line and an ERROR
+diagnostic on ``drift/status``) and the last good forecast stays published.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import OccupancyGrid
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
+
+from . import codec
+from .grid import GridSpec
+from .sources import is_file_spec, load_drift
+from .template import DriftTemplate
+
+LATCHED = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+MODES = ("latched", "live")
+TIME_REFERENCES = ("relative", "absolute")
+
+
+@dataclass(frozen=True)
+class ForecastConfig:
+    """Validated forecast_node parameters (``ValueError`` naming the bad one)."""
+
+    source: tuple[str, ...] = ("none",)
+    template_times: tuple[float, ...] = ()
+    time_reference: str = "relative"
+    frame_id: str = "map"
+    mode: str = "latched"
+    grid_origin: tuple[float, ...] = (0.0, 0.0)
+    grid_resolution: float = 10.0
+    grid_size: tuple[float, ...] = (1000.0, 1000.0)
+    grid_from_map: bool = False
+    bag_rate: float = 1.0
+    bag_topic: str = ""
+
+    def __post_init__(self) -> None:
+        src = tuple(str(s).strip() for s in self.source)
+        if not src or any(not s for s in src):
+            raise ValueError(f"source must be one or more non-empty SPECs, got {list(self.source)!r}")
+        if any(s.startswith("bag:") for s in src) and len(src) != 1:
+            raise ValueError(f"a bag:PATH source must be the only source, got {list(src)!r}")
+        times = tuple(float(t) for t in self.template_times)
+        if any(not math.isfinite(t) for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+            raise ValueError(f"template_times must be finite and strictly increasing, got {list(times)!r}")
+        if self.time_reference not in TIME_REFERENCES:
+            raise ValueError(f"time_reference must be one of {TIME_REFERENCES}, got {self.time_reference!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if not self.frame_id.strip():
+            raise ValueError("frame_id must not be empty")
+        if len(self.grid_origin) != 2 or not all(math.isfinite(o) for o in self.grid_origin):
+            raise ValueError(f"grid_origin must be [x, y] in m, got {list(self.grid_origin)!r}")
+        if len(self.grid_size) != 2 or not all(math.isfinite(s) and s > 0 for s in self.grid_size):
+            raise ValueError(f"grid_size must be [width, height] in m, > 0, got {list(self.grid_size)!r}")
+        if not (math.isfinite(self.grid_resolution) and self.grid_resolution > 0):
+            raise ValueError(f"grid_resolution must be > 0 m, got {self.grid_resolution!r}")
+        if not (math.isfinite(self.bag_rate) and self.bag_rate >= 0):
+            raise ValueError(f"bag_rate must be >= 0 (0 = as fast as possible), got {self.bag_rate!r}")
+        object.__setattr__(self, "source", src)
+        object.__setattr__(self, "template_times", times)
+
+    @property
+    def bag_path(self) -> str | None:
+        """The bag of a ``bag:PATH`` source, else None."""
+        return self.source[0][4:] if self.source[0].startswith("bag:") else None
+
+    def scenario_grid(self) -> GridSpec:
+        """The grid of the grid parameters (cells cover ``grid_size`` from ``grid_origin``)."""
+        shape = tuple(max(2, int(round(s / self.grid_resolution))) for s in reversed(self.grid_size))
+        return GridSpec.square(self.grid_origin, self.grid_resolution, shape)
+
+
+def load_forecast(cfg: ForecastConfig, grid: GridSpec | None) -> list[DriftTemplate]:
+    """The templates of ``cfg.source`` with their source times (template_times applied); ``ValueError``."""
+    if cfg.bag_path is not None:
+        templates = codec.read_forecast_bag(cfg.bag_path, topic=cfg.bag_topic or None, frame_id=cfg.frame_id)
+    else:
+        templates = []
+        for spec in cfg.source:
+            templates += load_drift(spec, None if is_file_spec(spec) else grid)
+    if cfg.template_times:
+        if len(cfg.template_times) != len(templates):
+            raise ValueError(f"template_times has {len(cfg.template_times)} entries, source gives {len(templates)}")
+        return [t.with_time(s) for t, s in zip(templates, cfg.template_times)]
+    if len(templates) > 1 and any(t.valid_from_s is None for t in templates):
+        raise ValueError(f"source gives {len(templates)} templates without times; set template_times")
+    times = codec.forecast_times(templates)
+    if any(b <= a for a, b in zip(times, times[1:])):
+        raise ValueError(f"template times must be strictly increasing, got {times}")
+    return [t.with_time(s) for t, s in zip(templates, times)]
+
+
+def schedule(templates: list[DriftTemplate], cfg: ForecastConfig, start_s: float) -> list[tuple[float, DriftTemplate]]:
+    """(publish-at, template with its published stamp) pairs, on the node clock (s).
+
+    relative: stamp = start + T_i (a bag: start + T_i - T_0); absolute: stamp = T_i.
+    latched: everything at ``start_s``; live: each at its stamp, a bag at
+    start + (T_i - T_0) / bag_rate (``bag_rate`` 0: all at once).
+    """
+    times = codec.forecast_times(templates)
+    t0 = times[0] if cfg.bag_path is not None else 0.0
+    stamps = [start_s + t - t0 if cfg.time_reference == "relative" else t for t in times]
+    if cfg.mode == "latched":
+        due = [start_s] * len(times)
+    elif cfg.bag_path is not None:
+        due = [start_s + (t - times[0]) / cfg.bag_rate if cfg.bag_rate > 0 else start_s for t in times]
+    else:
+        due = stamps
+    return [(d, t.with_time(s)) for d, t, s in zip(due, templates, stamps)]
+
+
+_FLOAT_RANGE = FloatingPointRange(from_value=1e-3, to_value=1e5)
+_PARAMS = {  # name: (type, description, range)
+    "source": (ParameterType.PARAMETER_STRING_ARRAY, "SPECs (one per template), a .npz/.nc sequence or bag:PATH", None),
+    "template_times": (ParameterType.PARAMETER_DOUBLE_ARRAY, "valid-from time of each template, s", None),
+    "time_reference": (ParameterType.PARAMETER_STRING, "relative (to the load instant) | absolute", None),
+    "frame_id": (ParameterType.PARAMETER_STRING, "frame of the published templates", None),
+    "mode": (ParameterType.PARAMETER_STRING, "latched (all at once) | live (each at its time)", None),
+    "grid_origin": (ParameterType.PARAMETER_DOUBLE_ARRAY, "scenario grid lower-left corner [x, y], m", None),
+    "grid_resolution": (ParameterType.PARAMETER_DOUBLE, "scenario grid cell size, m", _FLOAT_RANGE),
+    "grid_size": (ParameterType.PARAMETER_DOUBLE_ARRAY, "scenario grid extent [width, height], m", None),
+    "grid_from_map": (ParameterType.PARAMETER_BOOL, "take the scenario grid from the map topic", None),
+    "bag_rate": (ParameterType.PARAMETER_DOUBLE, "live bag replay speed (1 = original, 0 = at once)",
+                 FloatingPointRange(from_value=0.0, to_value=1000.0)),
+    "bag_topic": (ParameterType.PARAMETER_STRING, "PointCloud2 topic in the bag ('' = drift/templates)", None),
+}
+
+
+class ForecastNode(Node):
+    """Loads the forecast, publishes it latched or live, reports on drift/status."""
+
+    def __init__(self) -> None:
+        super().__init__("forecast_node")
+        defaults = ForecastConfig()
+        for name, (ptype, text, rng) in _PARAMS.items():
+            desc = ParameterDescriptor(type=ptype, description=text)
+            if rng is not None:
+                desc.floating_point_range = [rng]
+            value = getattr(defaults, name)
+            self.declare_parameter(name, list(value) if isinstance(value, tuple) and value else
+                                   (Parameter.Type.DOUBLE_ARRAY if value == () else value), desc)
+        self._pub = self.create_publisher(PointCloud2, "drift/templates", LATCHED)
+        self._status = self.create_publisher(DiagnosticArray, "drift/status", STATUS_QOS)
+        self._map_grid: GridSpec | None = None
+        self._pending: list[tuple[float, PointCloud2]] = []
+        self._staged: tuple[ForecastConfig, list[DriftTemplate]] | None = None
+        self._cfg = defaults
+        self.create_subscription(OccupancyGrid, "map", self._on_map, MAP_QOS)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._after_set)
+        self.create_timer(0.05, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        try:
+            self._cfg = self._config({})
+        except ValueError as exc:
+            self._report(DiagnosticStatus.ERROR, f"bad parameters: {exc}")
+            return
+        self._load_and_publish(self._cfg)
+
+    def _config(self, changes: dict[str, object]) -> ForecastConfig:
+        values = {}
+        for name in _PARAMS:
+            try:
+                value = changes[name] if name in changes else self.get_parameter(name).value
+            except ParameterUninitializedException:
+                value = ()
+            values[name] = tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, "tolist") else value
+        return ForecastConfig(**values)  # type: ignore[arg-type]
+
+    def _grid(self, cfg: ForecastConfig) -> GridSpec | None:
+        return self._map_grid if cfg.grid_from_map else cfg.scenario_grid()
+
+    def _load(self, cfg: ForecastConfig) -> list[DriftTemplate] | None:
+        """Templates of cfg, None while waiting for the map; ValueError when the source fails."""
+        needs_grid = cfg.bag_path is None and not all(is_file_spec(s) for s in cfg.source)
+        grid = self._grid(cfg)
+        if needs_grid and grid is None:
+            self._report(DiagnosticStatus.WARN, "waiting for a map on 'map' (grid_from_map)")
+            return None
+        return load_forecast(cfg, grid)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        self._staged = None
+        if not any(p.name in _PARAMS for p in params):
+            return SetParametersResult(successful=True)
+        try:
+            cfg = self._config({p.name: p.value for p in params if p.name in _PARAMS})
+            templates = self._load(cfg)
+        except (ValueError, OSError) as exc:
+            self.get_logger().error(f"rejected parameters: {exc}")
+            self._report(DiagnosticStatus.ERROR, str(exc))
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._staged = (cfg, templates) if templates is not None else None
+        if templates is None:
+            self._cfg = cfg
+        return SetParametersResult(successful=True)
+
+    def _after_set(self, params: list[Parameter]) -> None:
+        if self._staged is not None:
+            self._cfg, templates = self._staged
+            self._staged = None
+            self._publish_forecast(templates)
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        try:
+            grid = codec.occupancy_from_msg(msg, frame_id=self._cfg.frame_id).grid
+        except ValueError as exc:
+            self.get_logger().error(f"ignoring map: {exc}")
+            self._report(DiagnosticStatus.ERROR, f"bad map: {exc}")
+            return
+        if grid != self._map_grid:
+            self._map_grid = grid
+            if self._cfg.grid_from_map:
+                self._load_and_publish(self._cfg)
+
+    def _load_and_publish(self, cfg: ForecastConfig) -> None:
+        try:
+            templates = self._load(cfg)
+        except (ValueError, OSError) as exc:
+            self.get_logger().error(f"cannot load source {list(cfg.source)}: {exc}")
+            self._report(DiagnosticStatus.ERROR, str(exc))
+            return
+        if templates is not None:
+            self._publish_forecast(templates)
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _publish_forecast(self, templates: list[DriftTemplate]) -> None:
+        """Replace the forecast: a fresh publisher so late joiners never get the old templates."""
+        try:
+            plan = schedule(templates, self._cfg, self._now_s())
+            msgs = [(due, codec.template_to_msg(t, frame_id=self._cfg.frame_id)) for due, t in plan]
+        except ValueError as exc:
+            self.get_logger().error(f"cannot publish source {list(self._cfg.source)}: {exc}")
+            self._report(DiagnosticStatus.ERROR, str(exc))
+            return
+        if len(msgs) > LATCHED.depth:
+            self.get_logger().warning(f"{len(msgs)} templates; late joiners get only the last {LATCHED.depth}")
+        self.destroy_publisher(self._pub)
+        self._pub = self.create_publisher(PointCloud2, "drift/templates", LATCHED)
+        self._pending = [(due, m) for due, m in msgs]
+        grid = plan[0][1].grid
+        stamps = " ".join(f"{float(t.valid_from_s or 0.0):.3f}" for _, t in plan)
+        self._report(DiagnosticStatus.OK, f"{len(plan)} templates from {list(self._cfg.source)} ({self._cfg.mode})",
+                     templates=str(len(plan)), stamps_s=stamps,
+                     grid=f"origin {grid.origin} spacing {grid.spacing_m} shape {grid.shape}")
+        self._tick()
+
+    def _tick(self) -> None:
+        now = self._now_s()
+        while self._pending and self._pending[0][0] <= now + 1e-9:
+            _, msg = self._pending.pop(0)
+            self._pub.publish(msg)
+            self.get_logger().info(f"published template valid from {codec.stamp_to_seconds(msg.header.stamp):.3f} s")
+
+    def _report(self, level: bytes, message: str, **values: str) -> None:
+        status = DiagnosticStatus(level=level, name="forecast_node: forecast", message=message,
+                                  hardware_id=self.get_fully_qualified_name())
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self._status.publish(arr)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the forecast node until Ctrl-C."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ForecastNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
