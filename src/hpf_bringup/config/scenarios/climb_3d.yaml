@@ -1,0 +1,40 @@
+# The paper's figures 17-20: take off low, climb to and hold 120 m while crossing a random drift field; controls stay inside their bounds.
+# Workspace: 1 km square (5 m cells), wind in m/s, the velocity of the air mass
+# (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s airspeed.
+/**:
+  ros__parameters:
+    use_sim_time: true
+hpf_mission:
+  ros__parameters:
+    description: "The paper's figures 17-20: take off low, climb to and hold 120 m while crossing a random drift field; controls stay inside their bounds."
+    goal: [900.0, 900.0]
+    time_limit_s: 400.0
+    target_radius_m: 25.0
+map_node:
+  ros__parameters:
+    yaml_filename: "$(find-pkg-share drift_forecast)/config/maps/demo.yaml"
+forecast_node:
+  ros__parameters:
+    source: ["random:seed=3,scale=200,strength=5"]
+    template_times: [0.0]
+    mode: latched
+    grid_from_map: true
+planner_node:
+  ros__parameters:
+    utility: paper
+    drift_weight: 1.0
+    breakaway_mode: time-aware
+    cruise_airspeed: 15.0
+    target_radius: 25.0
+controller_node:
+  ros__parameters:
+    cruise_speed: 15.0
+    target_altitude: 120.0
+    wind_compensation: true
+simulator_node:
+  ros__parameters:
+    start_x: 100.0
+    start_y: 100.0
+    start_z: 20.0
+    start_heading: 0.785
+    real_time_factor: 0.0

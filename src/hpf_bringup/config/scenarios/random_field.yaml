@@ -1,0 +1,40 @@
+# The paper's figure 12: a random correlated, divergence-free drift field (5 m/s, 150 m correlation) with obstacles.
+# Workspace: 1 km square (5 m cells), wind in m/s, the velocity of the air mass
+# (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s airspeed.
+/**:
+  ros__parameters:
+    use_sim_time: true
+hpf_mission:
+  ros__parameters:
+    description: "The paper's figure 12: a random correlated, divergence-free drift field (5 m/s, 150 m correlation) with obstacles."
+    goal: [900.0, 900.0]
+    time_limit_s: 400.0
+    target_radius_m: 25.0
+map_node:
+  ros__parameters:
+    yaml_filename: "$(find-pkg-share drift_forecast)/config/maps/demo.yaml"
+forecast_node:
+  ros__parameters:
+    source: ["random:seed=7,scale=150,strength=5"]
+    template_times: [0.0]
+    mode: latched
+    grid_from_map: true
+planner_node:
+  ros__parameters:
+    utility: paper
+    drift_weight: 1.0
+    breakaway_mode: time-aware
+    cruise_airspeed: 15.0
+    target_radius: 25.0
+controller_node:
+  ros__parameters:
+    cruise_speed: 15.0
+    target_altitude: 100.0
+    wind_compensation: true
+simulator_node:
+  ros__parameters:
+    start_x: 100.0
+    start_y: 100.0
+    start_z: 100.0
+    start_heading: 0.785
+    real_time_factor: 0.0
