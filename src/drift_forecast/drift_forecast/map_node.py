@@ -1,0 +1,125 @@
+"""map_node: a nav2 map_server-compatible map publisher (``map``, reliable + transient local, depth 1).
+
+Parameters: ``yaml_filename`` (nav2 map YAML; thresholds, ``negate`` and ``mode`` as
+nav2 reads them), ``frame_id`` (default ``map``) and ``topic_name`` (default ``map``).
+Setting ``yaml_filename`` at runtime loads the new map inside the set-parameters
+callback: a file that fails is rejected with its reason (one error line) and the last
+good map stays published.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import rclpy
+from nav_msgs.msg import OccupancyGrid
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from .codec import occupancy_to_msg
+from .maps import OccupancyMap, load_map_yaml
+
+MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Validated map_node parameters."""
+
+    yaml_filename: str = ""
+    frame_id: str = "map"
+    topic_name: str = "map"
+
+    def __post_init__(self) -> None:
+        if not self.frame_id.strip():
+            raise ValueError("frame_id must not be empty")
+        if not self.topic_name.strip():
+            raise ValueError("topic_name must not be empty")
+
+
+_PARAMS = {
+    "yaml_filename": "nav2 map YAML file (image, resolution, origin, thresholds, negate, mode)",
+    "frame_id": "frame of the published map",
+    "topic_name": "topic to publish the map on",
+}
+
+
+class MapNode(Node):
+    """Loads a map YAML and publishes it latched."""
+
+    def __init__(self) -> None:
+        super().__init__("map_node")
+        for name, text in _PARAMS.items():
+            desc = ParameterDescriptor(type=ParameterType.PARAMETER_STRING, description=text,
+                                       read_only=name == "topic_name")
+            self.declare_parameter(name, getattr(MapConfig(), name), desc)
+        self._cfg = MapConfig(**{n: self.get_parameter(n).value for n in _PARAMS})
+        self._pub = self.create_publisher(OccupancyGrid, self._cfg.topic_name, MAP_QOS)
+        self._staged: tuple[MapConfig, OccupancyMap] | None = None
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._after_set)
+        if not self._cfg.yaml_filename:
+            self.get_logger().warning("no yaml_filename set; publishing nothing until one is")
+            return
+        try:
+            occ = load_map_yaml(self._cfg.yaml_filename)
+        except (ValueError, OSError) as exc:
+            self.get_logger().error(f"cannot load map: {exc}")
+            return
+        self._publish(occ)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        self._staged = None
+        changes = {p.name: p.value for p in params if p.name in _PARAMS}
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            cfg = MapConfig(**{n: changes.get(n, getattr(self._cfg, n)) for n in _PARAMS})
+            if not cfg.yaml_filename:
+                raise ValueError("yaml_filename must not be empty")
+            occ = load_map_yaml(cfg.yaml_filename)
+        except (ValueError, OSError) as exc:
+            self.get_logger().error(f"rejected map parameters: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._staged = (cfg, occ)
+        return SetParametersResult(successful=True)
+
+    def _after_set(self, params: list[Parameter]) -> None:
+        if self._staged is not None:
+            self._cfg, occ = self._staged
+            self._staged = None
+            self._publish(occ)
+
+    def _publish(self, occ: OccupancyMap) -> None:
+        msg = occupancy_to_msg(occ, frame_id=self._cfg.frame_id)
+        now = self.get_clock().now().to_msg()
+        msg.header.stamp = now
+        msg.info.map_load_time = now
+        self._pub.publish(msg)
+        g = occ.grid
+        self.get_logger().info(
+            f"published map {self._cfg.yaml_filename}: {g.shape[1]}x{g.shape[0]} cells of {g.resolution_m} m,"
+            f" origin {g.origin}"
+        )
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the map node until Ctrl-C."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MapNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
