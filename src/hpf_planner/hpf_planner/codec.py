@@ -4,17 +4,37 @@ Guidance (DESIGN.md 5.2): an organized PointCloud2 over the planner grid with fl
 fields x, y, potential, gx, gy (3-D: x, y, z, potential, gx, gy, gz); (gx, gy) is the
 unit vector of -grad V, zero inside obstacles and at the target; ``header.stamp`` =
 when the policy becomes active.
+
+Plan outputs (DESIGN.md 5): ``hpf/path`` nav_msgs/Path with every pose stamped with its
+planned pass time; ``hpf/breakaway_points`` PoseArray; ``hpf/status`` DiagnosticArray
+with one status named ``hpf_planner``; ``hpf/markers`` MarkerArray for RViz.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from drift_forecast.codec import CodecError, grid_from_cloud, grid_to_cloud
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from drift_forecast.codec import CodecError, grid_from_cloud, grid_to_cloud, seconds_to_stamp, stamp_to_seconds
+from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped
+from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import Marker, MarkerArray
 
 from .guidance import GuidanceField
 
-__all__ = ["guidance_to_msg", "guidance_from_msg", "CodecError"]
+__all__ = [
+    "guidance_to_msg",
+    "guidance_from_msg",
+    "path_to_msg",
+    "path_from_msg",
+    "poses_to_msg",
+    "status_to_msg",
+    "status_from_msg",
+    "markers_to_msg",
+    "LEVELS",
+    "CodecError",
+]
 
 
 def guidance_to_msg(field: GuidanceField, stamp_s: float | None = None, *, frame_id: str = "map") -> PointCloud2:
@@ -37,3 +57,186 @@ def guidance_from_msg(msg: PointCloud2, *, frame_id: str | None = "map") -> Guid
     if np.any(bad):
         raise CodecError(f"guidance has {int(bad.sum())} vectors that are neither unit nor zero")
     return GuidanceField(grid, arrays["potential"], direction, valid_from_s=stamp_s)
+
+
+# --------------------------------------------------------------------------- plan outputs
+def _stamp(seconds: float) -> Time:
+    """Stamps are >= 0 (builtin_interfaces/Time); earlier planned times clamp to 0."""
+    return seconds_to_stamp(max(0.0, float(seconds)) if np.isfinite(seconds) else 0.0)
+
+
+def _yaw_quaternion(yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.sin(0.5 * yaw), np.cos(0.5 * yaw)
+
+
+def _pose(x: float, y: float, z: float, qz: float = 0.0, qw: float = 1.0) -> Pose:
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = float(x), float(y), float(z)
+    p.orientation.z, p.orientation.w = float(qz), float(qw)
+    return p
+
+
+def _xyz(points: np.ndarray) -> np.ndarray:
+    pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    if pts.shape[1] == 2:
+        pts = np.hstack([pts, np.zeros((pts.shape[0], 1))])
+    return pts
+
+
+def path_to_msg(
+    points: np.ndarray, pass_times_s: np.ndarray, *, stamp_s: float | None = None, frame_id: str = "map"
+) -> Path:
+    """Planned path -> nav_msgs/Path; each pose stamped with its planned pass time, yaw along the path."""
+    pts = _xyz(points)
+    times = np.asarray(pass_times_s, dtype=np.float64).ravel()
+    if times.shape[0] != pts.shape[0]:
+        raise CodecError(f"{pts.shape[0]} path points but {times.shape[0]} pass times")
+    step = np.diff(pts[:, :2], axis=0)
+    yaw = np.arctan2(step[:, 1], step[:, 0]) if step.size else np.zeros(0)
+    yaw = np.append(yaw, yaw[-1] if yaw.size else 0.0)
+    qz, qw = _yaw_quaternion(yaw)
+    msg = Path()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = _stamp(times[0] if stamp_s is None and times.size else (stamp_s or 0.0))
+    poses = []
+    for k in range(pts.shape[0]):
+        ps = PoseStamped()
+        ps.header.frame_id = frame_id
+        ps.header.stamp = _stamp(times[k])
+        ps.pose = _pose(*pts[k], qz[k], qw[k])
+        poses.append(ps)
+    msg.poses = poses
+    return msg
+
+
+def path_from_msg(msg: Path) -> tuple[np.ndarray, np.ndarray]:
+    """nav_msgs/Path -> ((n, 3) points, (n,) pose stamps in s)."""
+    pts = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in msg.poses]).reshape(-1, 3)
+    times = np.array([stamp_to_seconds(p.header.stamp) for p in msg.poses])
+    return pts, times
+
+
+def poses_to_msg(points: np.ndarray, *, stamp_s: float | None = None, frame_id: str = "map") -> PoseArray:
+    """Points (n, 2|3) -> geometry_msgs/PoseArray (breakaway points), identity orientation."""
+    msg = PoseArray()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = _stamp(stamp_s or 0.0)
+    pts = _xyz(points) if np.size(points) else np.zeros((0, 3))
+    msg.poses = [_pose(*p) for p in pts]
+    return msg
+
+
+#: DiagnosticStatus levels by name.
+LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
+
+
+def status_to_msg(
+    level: str, message: str, values: dict[str, object], *, stamp_s: float | None = None, name: str = "hpf_planner"
+) -> DiagnosticArray:
+    """One DiagnosticStatus (level ``OK``/``WARN``/``ERROR``) with ``values`` as key/value strings."""
+    if level not in LEVELS:
+        raise CodecError(f"diagnostic level must be one of {sorted(LEVELS)}, got {level!r}")
+    st = DiagnosticStatus()
+    st.level = LEVELS[level]
+    st.name = name
+    st.hardware_id = name
+    st.message = message
+    st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
+    msg = DiagnosticArray()
+    msg.header.stamp = _stamp(stamp_s or 0.0)
+    msg.status = [st]
+    return msg
+
+
+def status_from_msg(msg: DiagnosticArray) -> tuple[str, str, dict[str, str]]:
+    """DiagnosticArray -> (level name, message, values) of its first status."""
+    st = msg.status[0]
+    names = {int.from_bytes(v, "little") if isinstance(v, bytes) else int(v): k for k, v in LEVELS.items()}
+    lvl = st.level
+    lvl_int = int.from_bytes(lvl, "little") if isinstance(lvl, bytes) else int(lvl)
+    return names.get(lvl_int, "STALE"), st.message, {kv.key: kv.value for kv in st.values}
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, float | np.floating):
+        return f"{float(v):.6g}"
+    return str(v)
+
+
+def markers_to_msg(
+    field: GuidanceField | None,
+    points: np.ndarray | None,
+    start: np.ndarray | None,
+    goal: np.ndarray | None,
+    breakaway_points: np.ndarray | None,
+    *,
+    stamp_s: float | None = None,
+    frame_id: str = "map",
+    max_arrows: int = 40,
+    namespace: str = "hpf",
+) -> MarkerArray:
+    """RViz markers: subsampled guidance arrows (LINE_LIST), path (LINE_STRIP), start/goal, breakaway points.
+
+    Fixed ids per namespace, so each message replaces the previous markers; an absent item
+    is sent as a DELETE of its id.
+    """
+    stamp = _stamp(stamp_s or 0.0)
+    out = MarkerArray()
+
+    def marker(mid: int, kind: int, rgba: tuple[float, float, float, float], scale: float) -> Marker:
+        m = Marker()
+        m.header.frame_id = frame_id
+        m.header.stamp = stamp
+        m.ns, m.id, m.type, m.action = namespace, mid, kind, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = float(scale)
+        m.color.r, m.color.g, m.color.b, m.color.a = rgba
+        return m
+
+    def delete(mid: int) -> Marker:
+        m = Marker()
+        m.header.frame_id = frame_id
+        m.ns, m.id, m.action = namespace, mid, Marker.DELETE
+        return m
+
+    def to_points(arr: np.ndarray) -> list[Point]:
+        return [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in _xyz(arr)]
+
+    if field is not None:
+        g = field.grid
+        res = min(g.spacing_m)
+        stride = max(1, int(np.ceil(max(g.shape[-2:]) / max(1, max_arrows))))
+        sel = tuple(slice(stride // 2, None, stride) for _ in g.shape)
+        centres = np.stack([c[sel].ravel() for c in g.cell_centres()], axis=1)
+        dirs = np.stack([d[sel].ravel() for d in field.direction], axis=1)
+        keep = np.linalg.norm(dirs, axis=1) > 0.5
+        tails, heads = centres[keep], centres[keep] + 0.8 * stride * res * dirs[keep]
+        arrows = marker(0, Marker.LINE_LIST, (0.2, 0.5, 1.0, 0.8), 0.15 * stride * res)
+        pairs = np.empty((2 * tails.shape[0], tails.shape[1]))
+        pairs[0::2], pairs[1::2] = tails, heads
+        arrows.points = to_points(pairs) if pairs.size else []
+        out.markers.append(arrows)
+        scale = 2.0 * res
+    else:
+        out.markers.append(delete(0))
+        scale = 1.0
+    if points is not None and len(points) > 1:
+        line = marker(1, Marker.LINE_STRIP, (1.0, 0.6, 0.0, 1.0), 0.5 * scale)
+        line.points = to_points(points)
+        out.markers.append(line)
+    else:
+        out.markers.append(delete(1))
+    for mid, pt, rgba in ((2, start, (0.0, 0.9, 0.0, 1.0)), (3, goal, (0.9, 0.0, 0.0, 1.0))):
+        if pt is None:
+            out.markers.append(delete(mid))
+            continue
+        m = marker(mid, Marker.SPHERE, rgba, 3.0 * scale)
+        m.pose.position = to_points(np.asarray(pt, dtype=np.float64)[None])[0]
+        out.markers.append(m)
+    if breakaway_points is not None and np.size(breakaway_points):
+        m = marker(4, Marker.SPHERE_LIST, (1.0, 0.0, 1.0, 1.0), 2.0 * scale)
+        m.points = to_points(breakaway_points)
+        out.markers.append(m)
+    else:
+        out.markers.append(delete(4))
+    return out

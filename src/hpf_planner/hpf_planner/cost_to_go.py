@@ -221,7 +221,7 @@ def cost_to_go(
     movers = free & ~target
     idx = np.argwhere(movers)  # (m, ndim) array order
     m = idx.shape[0]
-    flat_m = np.ravel_multi_index(idx.T, grid.shape) if m else np.zeros(0, dtype=np.int64)
+    flat_m = np.asarray(np.ravel_multi_index(idx.T, grid.shape) if m else np.zeros(0), dtype=np.int64)
     h_arr = np.asarray(grid.spacing_m[::-1])  # array-order spacing
     d_arr = np.stack([direction[ndim - 1 - a].ravel()[flat_m] for a in range(ndim)], axis=1)  # (m, ndim)
     has = has_dir.ravel()[flat_m]

@@ -1,0 +1,460 @@
+"""Breakaway switching between the policies of a drift template sequence (paper section IV).
+
+Templates Psi_i hold in the windows ``[T_i, T_{i+1})`` (eq. 12), the last one forever.
+Policy i is ``-grad V_i``; U_i(x) is the eq. 2 cost of following policy i from x to the
+target (a cost-to-go map, so every test below is a lookup). The procedure:
+
+1. start at beta_0 = X_s and select the policy with the LOWEST U_i(beta_0) (the seed's
+   step 5 writes ``U_j >= U_i``, which would pick the most expensive; the text around
+   it, "proceeding along the lowest cost trajectory", and figures 15/16 need the lowest);
+2. follow it, checking at every path point p the later policies k > j;
+3. at the first point where ``U_k(p) < U_j(p) - margin`` set a breakaway point beta and
+   continue on the lowest such k; repeat until the target.
+
+``margin = max(hysteresis_m, hysteresis_fraction * U_j(p))`` is a small hysteresis so
+that a cost difference at the level of the discretisation error (about a cell of cost)
+does not produce a breakaway; ``hysteresis_m = hysteresis_fraction = 0`` is the seed's
+strict inequality.
+
+Modes
+-----
+``paper``
+    Exactly the procedure above, time-agnostic: every later policy may be taken at any
+    point. Pass times are reported at the cruise airspeed through each segment's own
+    template (the paper's implicit assumption that the agent flies segment j in window j).
+``time-aware`` (default)
+    Pass times are integrated along the path at the cruise airspeed with the Zermelo
+    ground speed through the template that holds at that time. At a point passed at t
+    only policies whose window has not ended (``T_{k+1} > t``) are candidates; a switch
+    to a later policy k whose window has not opened yet waits for it: the vehicle holds
+    (loiters) at the breakaway point until T_k, as the paper prescribes for the start
+    ("the agent will have to wait at the start point till Psi_1 is over"). A policy must
+    be left when its window ends: at the first point passed at ``t >= T_{j+1}`` the
+    plan switches to the lowest-cost policy among those still valid, whatever the margin.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from drift_forecast.template import DriftTemplate
+
+from .cost_to_go import ground_speed, point_cost
+from .navigation import integrate_path
+from .policies import Policy, PolicySolver
+from .solver import SolverOptions
+from .workspace import Workspace
+
+__all__ = ["MODES", "BreakawayOptions", "Segment", "BreakawayPlan", "plan_breakaway", "plan_multi", "MultiPlan"]
+
+_LOG = logging.getLogger(__name__)
+
+MODES = ("time-aware", "paper")
+
+
+@dataclass(frozen=True)
+class BreakawayOptions:
+    """Options of :func:`plan_breakaway`.
+
+    Parameters
+    ----------
+    mode : str
+        ``"time-aware"`` (default) or ``"paper"`` (module docstring).
+    airspeed_mps : float
+        Cruise airspeed for pass times, > 0.
+    start_time_s : float
+        Time at the start point (same clock as the templates' T_i).
+    hysteresis_m : float
+        Absolute switching margin in cost units (m of Fc-weighted path), >= 0.
+    hysteresis_fraction : float
+        Relative switching margin (fraction of the current U), in [0, 1).
+    target_radius_m, step_m : float or None
+        Passed to ``integrate_path`` (None = its defaults).
+    max_steps : int or None
+        Passed to ``integrate_path``.
+    max_switches : int
+        Bound on the number of segments - 1, >= 0.
+    """
+
+    mode: str = "time-aware"
+    airspeed_mps: float = 15.0
+    start_time_s: float = 0.0
+    hysteresis_m: float = 0.5
+    hysteresis_fraction: float = 0.02
+    target_radius_m: float | None = None
+    step_m: float | None = None
+    max_steps: int | None = None
+    max_switches: int = 64
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"breakaway mode must be one of {MODES}, got {self.mode!r}")
+        for name, lo, hi in (
+            ("airspeed_mps", 0.0, math.inf),
+            ("hysteresis_m", 0.0, math.inf),
+            ("hysteresis_fraction", 0.0, 1.0),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < lo or v >= hi:
+                raise ValueError(f"{name} must be in [{lo}, {hi}), got {v!r}")
+        if self.airspeed_mps <= 0:
+            raise ValueError(f"airspeed_mps must be > 0, got {self.airspeed_mps!r}")
+        if not math.isfinite(self.start_time_s):
+            raise ValueError(f"start_time_s must be finite, got {self.start_time_s!r}")
+        for name in ("target_radius_m", "step_m"):
+            v = getattr(self, name)
+            if v is not None and (not math.isfinite(v) or v <= 0):
+                raise ValueError(f"{name} must be > 0 or None, got {v!r}")
+        if isinstance(self.max_switches, bool) or not isinstance(self.max_switches, int) or self.max_switches < 0:
+            raise ValueError(f"max_switches must be an integer >= 0, got {self.max_switches!r}")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A stretch of the stitched path on one policy: ``points[start_index:end_index + 1]``.
+
+    ``start_time_s`` is when the segment's policy becomes active (after ``wait_s`` of holding
+    at its first point); ``cost_U`` is eq. 2 with eq. 3 (K = 1) through the segment's template.
+    """
+
+    template: int
+    start_index: int
+    end_index: int
+    start_time_s: float
+    wait_s: float
+    cost_U: float
+    length_m: float
+    flight_time_s: float
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (DESIGN.md 6 ``segments`` entry plus the numbers)."""
+        return {
+            "template": self.template,
+            "start_index": self.start_index,
+            "end_index": self.end_index,
+            "start_time_s": self.start_time_s,
+            "wait_s": self.wait_s,
+            "cost_U": self.cost_U,
+            "length_m": self.length_m,
+            "flight_time_s": self.flight_time_s,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class BreakawayPlan:
+    """The stitched multi-template path.
+
+    Attributes
+    ----------
+    status : str
+        ``"reached"``, or why not (``"not-reached: ..."``).
+    reached : bool
+        The path ends within the target radius.
+    mode : str
+        Breakaway mode used.
+    points : ndarray
+        (n, ndim) path points, start first.
+    pass_times_s : ndarray
+        (n,) planned time at each point (holds at breakaway points included).
+    point_template : ndarray of int
+        (n,) policy followed from each point on (the last point repeats the last policy).
+    segments : tuple of Segment
+    breakaway_indices : tuple of int
+        Path indices of the breakaway points beta_1, beta_2, ...
+    start_costs : tuple of float
+        U_i(X_s) of every policy (step 4).
+    cost_U, length_m, flight_time_s, wait_s : float
+        Totals: eq. 2 cost, length, time in the air, time holding for windows.
+    """
+
+    status: str
+    reached: bool
+    mode: str
+    points: np.ndarray
+    pass_times_s: np.ndarray
+    point_template: np.ndarray
+    segments: tuple[Segment, ...]
+    breakaway_indices: tuple[int, ...]
+    start_costs: tuple[float, ...]
+    cost_U: float
+    length_m: float
+    flight_time_s: float
+    wait_s: float
+
+    @property
+    def breakaway_points(self) -> np.ndarray:
+        """(k, ndim) beta_1, beta_2, ..."""
+        return self.points[list(self.breakaway_indices)].reshape(-1, self.points.shape[1])
+
+    @property
+    def initial_template(self) -> int:
+        """The policy selected at the start (step 5)."""
+        return self.segments[0].template
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (the plan.json keys of DESIGN.md 6 that come from this plan)."""
+        return {
+            "path": self.points.tolist(),
+            "pass_times_s": self.pass_times_s.tolist(),
+            "length_m": self.length_m,
+            "cost_U": self.cost_U,
+            "flight_time_s": self.flight_time_s,
+            "wait_s": self.wait_s,
+            "reached": self.reached,
+            "breakaway_mode": self.mode,
+            "segments": [s.as_dict() for s in self.segments],
+            "breakaway_points": self.breakaway_points.tolist(),
+            "start_costs": [c if math.isfinite(c) else None for c in self.start_costs],
+        }
+
+
+def _windows(policies: Sequence[Policy]) -> np.ndarray:
+    starts = np.array([p.valid_from_s for p in policies], dtype=np.float64)
+    if np.any(np.diff(starts) <= 0):
+        raise ValueError(f"policies must be in strictly increasing time order, got T = {starts.tolist()}")
+    return np.append(starts, math.inf)
+
+
+def _segment_numbers(points: np.ndarray, drift: DriftTemplate, airspeed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per path segment: eq. 3 cost Fc*ds (midpoint drift) and flight time ds/g (Zermelo)."""
+    if points.shape[0] < 2:
+        return np.zeros(0), np.zeros(0)
+    step = np.diff(points, axis=0)
+    ds = np.linalg.norm(step, axis=1)
+    motion = (step / np.maximum(ds, 1e-12)[:, None]).T
+    wind = drift.sample(0.5 * (points[1:] + points[:-1])).T
+    fc = point_cost(motion, wind)
+    g = ground_speed(motion, wind, airspeed_mps)
+    return fc * ds, np.where(ds > 0, ds / g, 0.0)
+
+
+def plan_breakaway(
+    ws: Workspace,
+    policies: Sequence[Policy],
+    start: object,
+    goal: object,
+    options: BreakawayOptions = BreakawayOptions(),
+) -> BreakawayPlan:
+    """Stitch the multi-template path of section IV (steps 2-7).
+
+    Parameters
+    ----------
+    ws : Workspace
+        Obstacles (the policies' grid).
+    policies : sequence of Policy
+        One per template, in time order (``PolicySolver.solve``).
+    start, goal : array_like
+        World points; start must be free.
+    options : BreakawayOptions
+        Mode, cruise airspeed, hysteresis.
+
+    Returns
+    -------
+    BreakawayPlan
+    """
+    if not policies:
+        raise ValueError("no policies to stitch")
+    p0 = np.asarray(start, dtype=np.float64).ravel()
+    ws.require_free("start", p0)
+    goal_pt = np.asarray(goal, dtype=np.float64).ravel()
+    ws.require_free("goal", goal_pt)
+    bounds = _windows(policies)
+    n_pol = len(policies)
+    aware = options.mode == "time-aware"
+    t = float(options.start_time_s)
+
+    start_costs = np.array([float(p.cost.cost_at(p0[None])[0]) for p in policies])
+    active0 = int(np.searchsorted(bounds[:-1], t, side="right") - 1) if aware else 0
+    cand0 = np.arange(max(active0, 0), n_pol)
+    if not np.any(np.isfinite(start_costs[cand0])):
+        raise ValueError(f"start {p0.tolist()} reaches the target under no policy (U = inf for all)")
+    j = int(cand0[np.argmin(start_costs[cand0])])
+    wait = max(0.0, bounds[j] - t) if aware else 0.0
+    t += wait
+
+    pts: list[np.ndarray] = [p0[None]]
+    times: list[np.ndarray] = [np.array([t - wait])]
+    tmpl: list[np.ndarray] = []
+    segments: list[Segment] = []
+    breaks: list[int] = []
+    here = p0
+    seg_wait = wait
+    reached = False
+    status = "not-reached: switch budget exhausted"
+    for _ in range(options.max_switches + 1):
+        pol = policies[j]
+        res = integrate_path(
+            pol.field, ws, here, goal_pt, target_radius_m=options.target_radius_m, step_m=options.step_m,
+            max_steps=options.max_steps,
+        )
+        path = np.asarray(res.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
+        if path.shape[0] == 0 or np.linalg.norm(path[0] - here) > 1e-9:
+            path = np.vstack([here[None], path])
+        seg_cost, seg_dt = _segment_numbers(path, pol.template, options.airspeed_mps)
+        ptimes = t + np.concatenate([[0.0], np.cumsum(seg_dt)])
+        switch_at, target = None, None
+        later = np.arange(j + 1, n_pol)
+        if later.size and path.shape[0] > 1:
+            u_cur = pol.cost.cost_at(path)
+            u_later = np.stack([policies[k].cost.cost_at(path) for k in later])
+            u_fin = np.where(np.isfinite(u_cur), u_cur, 0.0)
+            margin = np.maximum(options.hysteresis_m, options.hysteresis_fraction * u_fin)
+            better = u_later < (u_cur - margin)[None]
+            if aware:
+                alive = bounds[later + 1][:, None] > ptimes[None]  # window of k not over when passed
+                better &= alive
+            better[:, 0] = False
+            hits = np.flatnonzero(np.any(better, axis=0))
+            forced = np.flatnonzero(ptimes >= bounds[j + 1]) if aware else np.zeros(0, dtype=np.int64)
+            forced = forced[forced >= 1]
+            first_hit = int(hits[0]) if hits.size else None
+            first_forced = int(forced[0]) if forced.size else None
+            if first_forced is not None and (first_hit is None or first_forced <= first_hit):
+                switch_at = first_forced
+                ok = bounds[later + 1] > ptimes[switch_at]
+                costs = np.where(ok, u_later[:, switch_at], np.inf)
+                if not np.any(ok):
+                    switch_at = None  # unreachable: the last window never ends
+                else:
+                    target = int(later[np.argmin(costs)])
+            elif first_hit is not None:
+                switch_at = first_hit
+                costs = np.where(better[:, switch_at], u_later[:, switch_at], np.inf)
+                target = int(later[np.argmin(costs)])
+        end = path.shape[0] - 1 if switch_at is None else switch_at
+        offset = sum(len(a) for a in pts) - 1
+        if end > 0:
+            pts.append(path[1 : end + 1])
+            times.append(ptimes[1 : end + 1])
+        tmpl.append(np.full(end, j, dtype=np.int64))
+        length = float(np.sum(np.linalg.norm(np.diff(path[: end + 1], axis=0), axis=1)))
+        segments.append(
+            Segment(
+                template=pol.index, start_index=offset, end_index=offset + end, start_time_s=t, wait_s=seg_wait,
+                cost_U=float(np.sum(seg_cost[:end])), length_m=length, flight_time_s=float(np.sum(seg_dt[:end])),
+            )
+        )
+        if switch_at is None or target is None:
+            reached = bool(res.reached)
+            status = "reached" if reached else f"not-reached: {res.status}"
+            break
+        breaks.append(offset + end)
+        here = path[end]
+        t = float(ptimes[end])
+        seg_wait = max(0.0, bounds[target] - t) if aware else 0.0
+        t += seg_wait
+        if seg_wait > 0:
+            _LOG.info("breakaway to policy %d at %s holds %.1f s for its window", target, here.tolist(), seg_wait)
+        j = target
+    points = np.vstack(pts)
+    pass_times = np.concatenate(times)
+    # holding makes the pass time at a breakaway point the hold's end for the points after it
+    point_template = np.concatenate([*tmpl, [j]]) if tmpl else np.array([j])
+    return BreakawayPlan(
+        status=status,
+        reached=reached,
+        mode=options.mode,
+        points=points,
+        pass_times_s=pass_times,
+        point_template=point_template[: points.shape[0]],
+        segments=tuple(segments),
+        breakaway_indices=tuple(breaks),
+        start_costs=tuple(float(c) for c in start_costs),
+        cost_U=float(sum(s.cost_U for s in segments)),
+        length_m=float(sum(s.length_m for s in segments)),
+        flight_time_s=float(sum(s.flight_time_s for s in segments)),
+        wait_s=float(sum(s.wait_s for s in segments)),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class MultiPlan:
+    """Policies + stitched plan, what ``hpf-plan`` and the planner node need."""
+
+    policies: tuple[Policy, ...]
+    plan: BreakawayPlan
+    seconds: float = 0.0
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        """Every policy's solve converged."""
+        return all(p.solution.converged for p in self.policies)
+
+    def as_dict(self) -> dict[str, Any]:
+        """plan.json keys: the plan's plus solver numbers (``solve_seconds``, ``converged``, ``iterations``)."""
+        out = self.plan.as_dict()
+        out.update(
+            {
+                "solve_seconds": self.seconds,
+                "converged": self.converged,
+                "iterations": max(p.solution.iterations for p in self.policies),
+                "policies": [
+                    {
+                        "template": p.index,
+                        "valid_from_s": p.template.valid_from_s,
+                        "converged": p.solution.converged,
+                        "iterations": p.solution.iterations,
+                        "residual": p.solution.residual,
+                        "solve_seconds": p.solution.seconds,
+                        "cost_at_start": p.cost.cost_at(self.plan.points[:1])[0].item(),
+                    }
+                    for p in self.policies
+                ],
+            }
+        )
+        return out
+
+
+def plan_multi(
+    ws: Workspace,
+    templates: Sequence[DriftTemplate],
+    start: object,
+    goal: object,
+    *,
+    solver: SolverOptions | None = None,
+    breakaway: BreakawayOptions = BreakawayOptions(),
+    pool: PolicySolver | None = None,
+) -> MultiPlan:
+    """Full section IV plan: one policy per template (concurrent), cost-to-go maps, breakaway stitching.
+
+    Parameters
+    ----------
+    ws : Workspace
+        Obstacles.
+    templates : sequence of DriftTemplate
+        Psi_i with their ``valid_from_s`` (T_i); sorted into time order here.
+    start, goal : array_like
+        World points in free space.
+    solver : SolverOptions, optional
+        PDE options (eq. 10/11); default ``SolverOptions()``.
+    breakaway : BreakawayOptions
+        Mode, cruise airspeed, hysteresis.
+    pool : PolicySolver, optional
+        A persistent solver to reuse (warm starts, live worker processes); default: a
+        temporary one, closed on return.
+
+    Returns
+    -------
+    MultiPlan
+    """
+    import time
+
+    t0 = time.perf_counter()
+    own = pool is None
+    solver_pool = PolicySolver() if pool is None else pool
+    try:
+        policies = solver_pool.solve(
+            ws, templates, np.asarray(start, float), np.asarray(goal, float), solver or SolverOptions(),
+            target_radius_m=breakaway.target_radius_m, airspeed_mps=breakaway.airspeed_mps,
+        )
+    finally:
+        if own:
+            solver_pool.close()
+    plan = plan_breakaway(ws, policies, start, goal, breakaway)
+    return MultiPlan(tuple(policies), plan, time.perf_counter() - t0)

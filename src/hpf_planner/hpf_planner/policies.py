@@ -1,0 +1,233 @@
+"""One navigation policy per drift template (paper section IV, step 1), solved concurrently.
+
+Each template Psi_i gets its own potential V_i (eq. 10/11), the guidance ``-grad V_i``
+and the cost-to-go map U_i (:mod:`hpf_planner.cost_to_go`). The solves are
+independent, so :class:`PolicySolver` runs them in a persistent process pool (one
+worker per template up to the available cores; in-process for a single template or
+``max_workers=1``) and warm-starts each from the previous potential of the same
+template index when the grid, obstacles and goal are unchanged.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import logging
+import math
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from drift_forecast.template import DriftTemplate
+
+from .cost_to_go import CostToGo, cost_to_go
+from .guidance import GuidanceField
+from .navigation import guidance_field
+from .solver import PotentialSolution, SolverOptions, solve_potential
+from .workspace import Workspace
+
+__all__ = ["Policy", "PolicySolver", "PolicyCancelled", "solve_policy", "sort_templates"]
+
+_LOG = logging.getLogger(__name__)
+
+# worker-side shared generation counter (set by the pool initializer)
+_GENERATION: Any = None
+
+
+class PolicyCancelled(RuntimeError):
+    """A newer request superseded the solve."""
+
+
+@dataclass(frozen=True, eq=False)
+class Policy:
+    """Navigation policy i: potential, guidance and cost-to-go for template i.
+
+    Attributes
+    ----------
+    index : int
+        Position of the template in time order.
+    template : DriftTemplate
+        Psi_i (valid from ``template.valid_from_s``, T_i).
+    solution : PotentialSolution
+        V_i with the solver's numbers (converged, iterations, residual, seconds).
+    field : GuidanceField
+        Unit ``-grad V_i``.
+    cost : CostToGo
+        U_i and the travel time to the target along the policy.
+    seconds : float
+        Solve + guidance + cost-to-go wall time.
+    """
+
+    index: int
+    template: DriftTemplate
+    solution: PotentialSolution
+    field: GuidanceField
+    cost: CostToGo
+    seconds: float
+
+    @property
+    def valid_from_s(self) -> float:
+        """T_i; a template without a time holds from the start (-inf)."""
+        t = self.template.valid_from_s
+        return -math.inf if t is None else float(t)
+
+
+def sort_templates(templates: Sequence[DriftTemplate]) -> list[DriftTemplate]:
+    """Templates in time order; ``ValueError`` if two share a validity time (the later replaces, upstream)."""
+    keyed = sorted(templates, key=lambda t: -math.inf if t.valid_from_s is None else float(t.valid_from_s))
+    times = [-math.inf if t.valid_from_s is None else float(t.valid_from_s) for t in keyed]
+    for a, b in zip(times, times[1:]):
+        if a == b:
+            raise ValueError(f"two drift templates are valid from the same time {a} s")
+    return keyed
+
+
+def solve_policy(
+    ws: Workspace,
+    template: DriftTemplate,
+    index: int,
+    start: np.ndarray,
+    goal: np.ndarray,
+    options: SolverOptions,
+    *,
+    initial: np.ndarray | None = None,
+    target_radius_m: float | None = None,
+    airspeed_mps: float | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> Policy:
+    """Solve V_i (eq. 10/11), its guidance and U_i for one template (section IV, steps 1 and 4)."""
+    t0 = time.perf_counter()
+    drift = template.on_grid(ws.grid)
+    solution = solve_potential(ws, drift, start, goal, options, initial=initial, cancel=cancel)
+    if solution.status == "cancelled":
+        raise PolicyCancelled(f"policy {index} cancelled")
+    field = guidance_field(ws, solution, valid_from_s=template.valid_from_s, template_index=index)
+    cost = cost_to_go(ws, field, drift, goal, target_radius_m=target_radius_m, airspeed_mps=airspeed_mps)
+    return Policy(index, template, solution, field, cost, time.perf_counter() - t0)
+
+
+def _init_worker(generation: Any) -> None:
+    global _GENERATION
+    _GENERATION = generation
+
+
+def _solve_in_worker(generation: int, args: tuple, kwargs: dict) -> Policy:
+    shared = _GENERATION
+
+    def cancelled() -> bool:
+        return shared is not None and shared.value != generation
+
+    return solve_policy(*args, cancel=cancelled, **kwargs)
+
+
+def _mask_digest(ws: Workspace) -> str:
+    return hashlib.blake2b(np.packbits(ws.occupied).tobytes(), digest_size=16).hexdigest()
+
+
+class PolicySolver:
+    """Solves all templates' policies, concurrently, with warm starts.
+
+    Parameters
+    ----------
+    max_workers : int, optional
+        Process pool size; default ``min(os.cpu_count(), 8)``. 1 = always in-process.
+    """
+
+    def __init__(self, max_workers: int | None = None) -> None:
+        cpus = os.cpu_count() or 1
+        self.max_workers = max(1, min(cpus, 8) if max_workers is None else int(max_workers))
+        self._pool: cf.ProcessPoolExecutor | None = None
+        self._ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        self._generation = self._ctx.Value("q", 0)
+        self._warm: dict[int, tuple[Any, str, tuple[int, ...], np.ndarray]] = {}
+
+    def _executor(self) -> cf.ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = cf.ProcessPoolExecutor(
+                max_workers=self.max_workers, mp_context=self._ctx, initializer=_init_worker,
+                initargs=(self._generation,),
+            )
+        return self._pool
+
+    def cancel_running(self) -> None:
+        """Make every running solve stop at its next iteration (they raise PolicyCancelled)."""
+        with self._generation.get_lock():
+            self._generation.value += 1
+
+    def close(self) -> None:
+        """Stop the pool's workers."""
+        self.cancel_running()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def solve(
+        self,
+        ws: Workspace,
+        templates: Sequence[DriftTemplate],
+        start: np.ndarray,
+        goal: np.ndarray,
+        options: SolverOptions,
+        *,
+        target_radius_m: float | None = None,
+        airspeed_mps: float | None = None,
+        cancel: Callable[[], bool] | None = None,
+        warm_start: bool = True,
+    ) -> list[Policy]:
+        """Policies for ``templates`` (sorted into time order), index = position in that order.
+
+        Raises
+        ------
+        ValueError
+            From the solver (start/goal, drift) or for an empty template list.
+        PolicyCancelled
+            When ``cancel()`` turned true while waiting, or ``cancel_running`` was called.
+        """
+        if not templates:
+            raise ValueError("no drift templates to plan with")
+        ordered = sort_templates(templates)
+        digest = _mask_digest(ws)
+        goal_cell = ws.require_free("goal", goal)
+        jobs = []
+        for i, tpl in enumerate(ordered):
+            initial = None
+            prev = self._warm.get(i)
+            if warm_start and prev is not None and prev[0] == ws.grid and prev[1] == digest and prev[2] == goal_cell:
+                initial = prev[3]
+            kwargs = {"initial": initial, "target_radius_m": target_radius_m, "airspeed_mps": airspeed_mps}
+            jobs.append(((ws, tpl, i, np.asarray(start, float), np.asarray(goal, float), options), kwargs))
+        with self._generation.get_lock():
+            self._generation.value += 1
+            generation = int(self._generation.value)
+        if len(jobs) == 1 or self.max_workers == 1:
+            shared = self._generation
+
+            def stop() -> bool:
+                return shared.value != generation or (cancel is not None and bool(cancel()))
+
+            policies = [solve_policy(*a, cancel=stop, **kw) for a, kw in jobs]
+        else:
+            pool = self._executor()
+            futures = [pool.submit(_solve_in_worker, generation, a, kw) for a, kw in jobs]
+            pending = set(futures)
+            while pending:
+                _, pending = cf.wait(pending, timeout=0.05)
+                if cancel is not None and cancel():
+                    self.cancel_running()
+                    for f in futures:
+                        f.cancel()
+                    raise PolicyCancelled("superseded while solving")
+            policies = [f.result() for f in futures]
+        for p in policies:
+            self._warm[p.index] = (ws.grid, digest, goal_cell, p.solution.potential)
+        return policies
+
+    def __enter__(self) -> "PolicySolver":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
