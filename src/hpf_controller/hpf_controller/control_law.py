@@ -1,0 +1,263 @@
+"""The hyper-state control law of eq. 15-18 with bounded controls.
+
+ROS-free. The controls u are a state of their own (eq. 15)::
+
+    u-dot = Q + chi(u),   Q = K_u J_u^T [ K_lambda J_lambda^T (v_des - G(lambda)) - F(lambda, u) ]
+
+``J_u = dF/du``, ``J_lambda = dG/dlambda`` (eq. 16), chi the barrier of eq. 17 and u the
+integral of u-dot (eq. 18). ``K_u`` and ``K_lambda`` are positive DIAGONAL gains (one per
+control, one per lambda component; the paper's scalars are the special case).
+
+Discrete time, bounds exact at every step
+-----------------------------------------
+One controller step of length h (the integration of eq. 18 by the explicit Euler rule) is::
+
+    Q~      = clip(Q, -K, +K)                    # rate limit: K >= max |Q~| holds by construction
+    u_{k+1} = clip(u_k + h Q~, u-, u+)
+    chi_k   = (u_{k+1} - u_k) / h - Q~
+
+``chi_k`` is zero unless the step would cross a bound; then it points inward and
+``|chi_k| <= |Q~| <= K``: it is eq. 17's barrier (-K at u+, +K at u-) applied for the part of
+the step that lies beyond the bound. By induction from ``u_0`` in [u-, u+], every u_k lies in
+[u-, u+] EXACTLY (np.clip returns the bound itself, no rounding past it), at every step, for
+any gains, states or guidance. Between controller steps the plant holds u (zero-order hold),
+so no integration stage ever sees a control outside its bounds.
+
+The desired velocity
+--------------------
+``v_des`` = cruise ground speed x the guidance direction in x-y (the paper uses -grad V
+itself), plus for 3-D motion an altitude-hold rate ``clip(k_h (z_target - z), +-w_max)``.
+With wind compensation (default) the law aims the AIR-relative velocity G(lambda) at the
+air vector that makes the ground track follow the guidance (the wind triangle, airspeed
+held inside [v_air_min, v_air_max]); without it ``v_des`` is compared with G(lambda)
+directly, the paper's exact law (eq. 15), and the wind pushes the vehicle off the field.
+
+Two forms of the lambda-demand
+------------------------------
+``law="paper"``: ``F* = K_lambda J_lambda^T (v_des - G)``, eq. 15 exactly. Its heading
+channel ``~ v cos(gamma) (e . lateral)`` vanishes when the demand is exactly behind the
+vehicle and its speed channel ``e . along-track`` asks to slow down during large turns.
+``law="stabilised"`` (default): ``F* = K_lambda J_lambda^T J_lambda (lambda_des - lambda)``
+with the heading error wrapped to (-pi, pi] and lambda_des from the air demand. Both
+models' J_lambda have orthogonal columns, so ``J^T J`` is diagonal and for small errors
+this is the paper's law to first order (same gains); it differs only for large errors, where
+it turns the short way round and holds the demanded airspeed. This is the one inner
+stabilisation added to fly the fixed-wing; the u-dynamics (eq. 15-18) are unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .models import FixedWingModel, SphericalModel, VehicleModel
+
+__all__ = ["ControllerConfig", "ControlStep", "HyperStateController", "air_demand", "desired_velocity"]
+
+LAWS = ("paper", "stabilised")
+
+
+def _positive_vector(name: str, value: tuple[float, ...] | None, n: int) -> None:
+    if value is None:
+        return
+    arr = np.asarray(value, float)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or not np.all(arr > 0):
+        raise ValueError(f"{name} must be {n} finite values > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Options of the hyper-state controller.
+
+    Attributes
+    ----------
+    cruise_speed_mps : float
+        Ground speed demanded along the guidance direction, m/s.
+    target_altitude_m : float or None
+        Altitude to climb to and hold, m; None: no vertical demand (hold the flight-path angle at 0).
+    altitude_gain_per_s : float
+        k_h of the altitude-hold rate, 1/s.
+    max_climb_rate_mps : float
+        w_max, the largest demanded climb/sink rate, m/s.
+    gain_lambda : tuple of float or None
+        Diagonal K_lambda (one per lambda component); None = the model's defaults.
+    gain_u : tuple of float or None
+        Diagonal K_u (one per control); None = the model's defaults.
+    rate_limit : tuple of float or None
+        K of eq. 17 per control (units of u per s); Q is clipped to +-K. None = the model's defaults.
+    law : str
+        ``stabilised`` (default) or ``paper`` (eq. 15 exactly), see the module docstring.
+    wind_compensation : bool
+        Aim the air-relative velocity through the wind triangle (True) or ignore the wind (False, paper).
+    min_air_speed_mps, max_air_speed_mps : float
+        Airspeed range of the air demand with wind compensation, m/s.
+    """
+
+    cruise_speed_mps: float = 15.0
+    target_altitude_m: float | None = 50.0
+    altitude_gain_per_s: float = 0.3
+    max_climb_rate_mps: float = 2.5
+    gain_lambda: tuple[float, ...] | None = None
+    gain_u: tuple[float, ...] | None = None
+    rate_limit: tuple[float, ...] | None = None
+    law: str = "stabilised"
+    wind_compensation: bool = True
+    min_air_speed_mps: float = 11.0
+    max_air_speed_mps: float = 22.0
+
+    def __post_init__(self) -> None:
+        for name in ("cruise_speed_mps", "altitude_gain_per_s", "max_climb_rate_mps", "min_air_speed_mps"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not (np.isfinite(self.max_air_speed_mps) and self.max_air_speed_mps > self.min_air_speed_mps):
+            raise ValueError(f"max_air_speed_mps {self.max_air_speed_mps} must exceed min_air_speed_mps "
+                             f"{self.min_air_speed_mps}")
+        if self.target_altitude_m is not None and not np.isfinite(self.target_altitude_m):
+            raise ValueError(f"target_altitude_m must be finite or None, got {self.target_altitude_m}")
+        if self.law not in LAWS:
+            raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
+        _positive_vector("gain_lambda", self.gain_lambda, 3)
+        for name in ("gain_u", "rate_limit"):
+            value = getattr(self, name)
+            if value is not None:
+                _positive_vector(name, value, len(value))
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """One controller step: the new bounded controls and what produced them.
+
+    Attributes
+    ----------
+    u : ndarray
+        u_{k+1}, inside [u-, u+].
+    u_dot : ndarray
+        Effective rate (u_{k+1} - u_k) / h = Q~ + chi.
+    q : ndarray
+        Q~, the rate-limited eq. 15 term.
+    barrier : ndarray
+        chi_k, eq. 17 as applied (zero away from the bounds).
+    v_des : ndarray (3,)
+        Desired ground velocity, m/s.
+    air_demand : ndarray (3,)
+        Air-relative velocity the law aims G(lambda) at, m/s.
+    """
+
+    u: np.ndarray
+    u_dot: np.ndarray
+    q: np.ndarray
+    barrier: np.ndarray
+    v_des: np.ndarray
+    air_demand: np.ndarray
+
+
+def desired_velocity(direction_xy: np.ndarray, position: np.ndarray, config: ControllerConfig,
+                     fallback_heading_rad: float = 0.0) -> np.ndarray:
+    """v_des (3,): cruise x guidance direction in x-y, plus the altitude-hold rate.
+
+    Where the guidance vanishes (target, obstacle interior) the vehicle keeps its heading.
+    """
+    d = np.asarray(direction_xy, float)[:2]
+    n = float(np.hypot(d[0], d[1]))
+    d = d / n if n > 1e-9 else np.array([np.cos(fallback_heading_rad), np.sin(fallback_heading_rad)])
+    if config.target_altitude_m is None:
+        vz = 0.0
+    else:
+        vz = float(np.clip(config.altitude_gain_per_s * (config.target_altitude_m - position[2]),
+                           -config.max_climb_rate_mps, config.max_climb_rate_mps))
+    return np.array([config.cruise_speed_mps * d[0], config.cruise_speed_mps * d[1], vz])
+
+
+def air_demand(v_des: np.ndarray, wind: np.ndarray, config: ControllerConfig) -> np.ndarray:
+    """Air-relative velocity whose sum with the wind moves along v_des's horizontal direction.
+
+    The wind triangle: horizontal air speed A = clip(|v_des_h - w_h|, min, max); the ground
+    speed g along the unit track d solves |g d - w_h| = A, g = w.d + sqrt(A^2 - |w x d|^2). If the
+    cross wind exceeds A the track cannot be held and the demand points straight into the
+    cross wind component (crab at 90 degrees). Vertical: ``v_des_z - w_z``.
+    """
+    if not config.wind_compensation:
+        return np.asarray(v_des, float).copy()
+    vh, w = np.asarray(v_des, float)[:2], np.asarray(wind, float)
+    speed = float(np.hypot(vh[0], vh[1]))
+    d = vh / speed if speed > 1e-9 else np.array([1.0, 0.0])
+    raw = vh - w[:2]
+    air = float(np.clip(np.hypot(raw[0], raw[1]), config.min_air_speed_mps, config.max_air_speed_mps))
+    along = float(w[0] * d[0] + w[1] * d[1])
+    cross = w[:2] - along * d
+    cross2 = float(cross @ cross)
+    if cross2 < air * air:
+        g = along + np.sqrt(air * air - cross2)
+        a_h = g * d - w[:2]
+    else:
+        a_h = -cross / np.sqrt(cross2) * air
+    return np.array([a_h[0], a_h[1], float(v_des[2] - w[2])])
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+class HyperStateController:
+    """Eq. 15-18 for one vehicle model; :meth:`step` advances u by one control period."""
+
+    def __init__(self, model: VehicleModel | FixedWingModel | SphericalModel, config: ControllerConfig | None = None):
+        self.model = model
+        self.config = config or ControllerConfig()
+        m = len(model.control_names)
+        c = self.config
+        self.gain_lambda = np.asarray(c.gain_lambda if c.gain_lambda is not None else model.default_gain_lambda, float)
+        self.gain_u = np.asarray(c.gain_u if c.gain_u is not None else model.default_gain_u, float)
+        self.rate_limit = np.asarray(c.rate_limit if c.rate_limit is not None else model.default_rate_limit, float)
+        for name in ("gain_u", "rate_limit"):
+            if getattr(self, name).shape != (m,):
+                raise ValueError(f"{name} needs {m} entries for controls {model.control_names}, "
+                                 f"got {getattr(self, name).tolist()}")
+
+    def lambda_demand(self, lam: np.ndarray, u: np.ndarray, demand: np.ndarray) -> np.ndarray:
+        """F*, the lambda-rate the law asks for (``K_lambda J_lambda^T (v_des - G)`` or its stabilised form)."""
+        jl = self.model.J_lambda(lam)
+        if self.config.law == "paper":
+            return self.gain_lambda * (jl.T @ (demand - self.model.G(lam)))
+        lam_des = self.model.lambda_from_air_velocity(demand)
+        err = lam_des - lam
+        k = self.model.heading_index
+        err[k] = _wrap(err[k])
+        metric = np.sum(jl * jl, axis=0)  # diag(J^T J): columns are orthogonal
+        return self.gain_lambda * metric * err
+
+    def step(self, position: np.ndarray, lam: np.ndarray, u: np.ndarray, direction_xy: np.ndarray,
+             wind: np.ndarray, dt_s: float) -> ControlStep:
+        """One step of eq. 15-18: u_{k+1} from u_k (bounded exactly, see the module docstring).
+
+        Parameters
+        ----------
+        position : ndarray (3,)
+            X, m.
+        lam : ndarray (3,)
+            lambda (air-relative), as the model defines it.
+        u : ndarray (m,)
+            u_k, inside the bounds.
+        direction_xy : ndarray (2,)
+            Guidance unit vector at X (zero at the target / inside obstacles).
+        wind : ndarray (3,)
+            Wind at X the law compensates (the forecast), m/s; ignored when compensation is off.
+        dt_s : float
+            h, s.
+        """
+        if not (np.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s must be finite and > 0, got {dt_s}")
+        lam = np.asarray(lam, float)
+        u = np.asarray(u, float)
+        model = self.model
+        ground_heading = float(lam[model.heading_index])
+        v_des = desired_velocity(direction_xy, position, self.config, ground_heading)
+        demand = air_demand(v_des, wind, self.config)
+        f_star = self.lambda_demand(lam, u, demand)
+        q = self.gain_u * (model.J_u(lam, u).T @ (f_star - model.F(lam, u)))
+        q = np.clip(np.nan_to_num(q, nan=0.0), -self.rate_limit, self.rate_limit)
+        u_next = np.clip(u + dt_s * q, model.lower, model.upper)
+        u_dot = (u_next - u) / dt_s
+        return ControlStep(u=u_next, u_dot=u_dot, q=q, barrier=u_dot - q, v_des=v_des, air_demand=demand)
