@@ -127,7 +127,8 @@ def grid_to_cloud(
         arr = np.asarray(values)
         if arr.shape != grid.shape:
             raise CodecError(f"field {name!r} has shape {arr.shape}, grid is {grid.shape}")
-        packed[..., k] = arr
+        with np.errstate(over="ignore", invalid="ignore"):  # out-of-range values become inf: reported below
+            packed[..., k] = arr
         if not np.all(np.isfinite(packed[..., k])):
             bad = int(np.count_nonzero(~np.isfinite(packed[..., k])))
             raise CodecError(f"field {name!r} has {bad} values that are not finite in float32")
