@@ -196,6 +196,21 @@ class BreakawayPlan:
         """The policy selected at the start (step 5)."""
         return self.segments[0].template
 
+    def segment_of(self, index: int) -> int:
+        """Number of the segment that path point ``index`` is flown on (a breakaway point opens the next one)."""
+        for k, seg in enumerate(self.segments):
+            if index < seg.end_index:
+                return k
+        return len(self.segments) - 1
+
+    def progress(self, position: np.ndarray, previous: int = 0, window: int = 200) -> int:
+        """Index of the path point nearest ``position`` at or after ``previous`` (monotone progress)."""
+        pos = np.asarray(position, dtype=np.float64).ravel()[: self.points.shape[1]]
+        lo = max(0, int(previous))
+        hi = min(self.points.shape[0], lo + max(1, int(window)))
+        d = np.linalg.norm(self.points[lo:hi] - pos, axis=1)
+        return lo + int(np.argmin(d)) if d.size else lo
+
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary (the plan.json keys of DESIGN.md 6 that come from this plan)."""
         return {

@@ -30,7 +30,19 @@ from .navigation import guidance_field
 from .solver import PotentialSolution, SolverOptions, solve_potential
 from .workspace import Workspace
 
-__all__ = ["Policy", "PolicySolver", "PolicyCancelled", "solve_policy", "sort_templates"]
+__all__ = [
+    "Policy",
+    "PolicySolver",
+    "PolicyCancelled",
+    "solve_policy",
+    "sort_templates",
+    "TemplateStore",
+    "check_coverage",
+    "MAX_TEMPLATES",
+]
+
+#: Templates kept at once (the depth of the latched ``drift/templates`` topic).
+MAX_TEMPLATES = 32
 
 _LOG = logging.getLogger(__name__)
 
@@ -84,6 +96,53 @@ def sort_templates(templates: Sequence[DriftTemplate]) -> list[DriftTemplate]:
         if a == b:
             raise ValueError(f"two drift templates are valid from the same time {a} s")
     return keyed
+
+
+def check_coverage(template: DriftTemplate, grid: Any) -> None:
+    """``ValueError`` unless the template's extent covers every cell centre of the planning ``grid``.
+
+    Only the horizontal extent is compared for a 2-D template on a 3-D grid.
+    """
+    tg = template.grid
+    k = min(tg.ndim, grid.ndim)
+    half = 0.5 * np.asarray(grid.spacing_m[:k])
+    lo = np.asarray(grid.origin[:k]) + half
+    hi = np.asarray(grid.upper[:k]) - half
+    tlo, thi = np.asarray(tg.origin[:k]), np.asarray(tg.upper[:k])
+    tol = 1e-6 * np.maximum(1.0, np.abs(hi))
+    if np.any(lo < tlo - tol) or np.any(hi > thi + tol):
+        raise ValueError(
+            f"drift template '{template.name}' covers {tlo.tolist()}..{thi.tolist()} m, the map needs"
+            f" {lo.tolist()}..{hi.tolist()} m"
+        )
+
+
+class TemplateStore:
+    """The latest templates by validity stamp: a message with the same stamp replaces the template.
+
+    Keeps at most ``MAX_TEMPLATES`` (the newest by stamp); ``version`` counts changes.
+    """
+
+    def __init__(self) -> None:
+        self._by_stamp: dict[int, DriftTemplate] = {}
+        self.version = 0
+
+    def put(self, template: DriftTemplate) -> bool:
+        """Store (or replace); returns True when this is a new stamp."""
+        key = round(1e9 * (0.0 if template.valid_from_s is None else float(template.valid_from_s)))
+        new = key not in self._by_stamp
+        self._by_stamp[key] = template
+        while len(self._by_stamp) > MAX_TEMPLATES:
+            del self._by_stamp[min(self._by_stamp)]
+        self.version += 1
+        return new
+
+    def templates(self) -> list[DriftTemplate]:
+        """In time order."""
+        return [self._by_stamp[k] for k in sorted(self._by_stamp)]
+
+    def __len__(self) -> int:
+        return len(self._by_stamp)
 
 
 def solve_policy(

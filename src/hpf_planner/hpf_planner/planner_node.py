@@ -1,0 +1,429 @@
+"""planner_node: one policy per drift template, breakaway switching, guidance on ROS 2 (paper section IV).
+
+Subscribes ``map``, ``drift/templates``, ``goal_pose``, ``uav/odom``; publishes
+``hpf/guidance`` (the ACTIVE policy), ``hpf/path``, ``hpf/breakaway_points``,
+``hpf/status`` and ``hpf/markers`` with the QoS of DESIGN.md section 5. Solving runs
+in a worker thread over a persistent process pool (:class:`PolicySolver`); a newer
+request supersedes a running one, and the last good outputs stay published.
+See docs/planner_node.md.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, replace
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from drift_forecast.codec import occupancy_from_msg, stamp_to_seconds, template_from_msg
+from drift_forecast.template import DriftTemplate
+from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import OccupancyGrid, Odometry, Path
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from . import codec
+from .breakaway import BreakawayOptions, BreakawayPlan, plan_breakaway
+from .policies import Policy, PolicyCancelled, PolicySolver, TemplateStore, check_coverage
+from .solver import SolverOptions
+from .workspace import Workspace
+
+LATCHED_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TEMPLATES_QOS = QoSProfile(
+    depth=32, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+RELIABLE_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _dbl(lo: float, hi: float) -> FloatingPointRange:
+    return FloatingPointRange(from_value=lo, to_value=hi)
+
+
+_PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, description, range)
+    "utility": ("paper", "Fu: paper (eq. 8) | ground-speed | harmonic", None),
+    "drift_weight": (1.0, "w in Fu = (1 - w cos)/2: 0 plain harmonic, 1 the paper", _dbl(0.0, 1.0)),
+    "max_iterations": (100, "outer conductance iterations per solve", IntegerRange(from_value=1, to_value=100000)),
+    "tolerance": (1e-6, "relative nonlinear residual to stop at", _dbl(1e-14, 1.0)),
+    "breakaway_mode": ("time-aware", "time-aware | paper (sec. IV exactly, time-agnostic)", None),
+    "cruise_airspeed": (15.0, "airspeed for pass times and the ground-speed utility, m/s", _dbl(0.1, 500.0)),
+    "target_radius": (0.0, "distance at which the target counts as reached, m (0 = one cell)", _dbl(0.0, 1e6)),
+    "planning_resolution": (0.0, "planner cell size, m (0 = the map's)", _dbl(0.0, 1e6)),
+    "unknown_is_obstacle": (True, "treat map cells of -1 as obstacles", None),
+    "dimensions": (2, "2 (3-D needs a 3-D map: not on the wire yet, rejected)", IntegerRange(from_value=2, to_value=3)),
+    "start": (Parameter.Type.DOUBLE_ARRAY, "[x, y] start without a vehicle ([] = from uav/odom)", None),
+    "hysteresis_m": (0.5, "absolute breakaway margin, cost units (m)", _dbl(0.0, 1e6)),
+    "hysteresis_fraction": (0.02, "relative breakaway margin (fraction of U)", _dbl(0.0, 0.99)),
+    "workers": (0, "solver processes (0 = one per template up to the cores)", IntegerRange(from_value=0, to_value=64)),
+    "max_arrows": (40, "guidance arrows per axis in hpf/markers", IntegerRange(from_value=1, to_value=500)),
+    "frame_id": ("map", "world frame of every input and output", None),
+}
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The node's parameters, validated by the core's own option classes."""
+
+    solver: SolverOptions
+    breakaway: BreakawayOptions
+    planning_resolution: float
+    unknown_is_obstacle: bool
+    dimensions: int
+    start: tuple[float, ...]
+    workers: int
+    max_arrows: int
+    frame_id: str
+
+    @classmethod
+    def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
+        """Build and validate (``ValueError`` naming the parameter)."""
+        start = tuple(float(x) for x in v["start"]) if v["start"] is not None else ()  # type: ignore[attr-defined]
+        if start and (len(start) != 2 or not all(math.isfinite(x) for x in start)):
+            raise ValueError(f"start must be [] or [x, y], got {list(start)}")
+        radius = float(v["target_radius"])  # type: ignore[arg-type]
+        return cls(
+            solver=SolverOptions(
+                utility=str(v["utility"]), drift_weight=float(v["drift_weight"]),  # type: ignore[arg-type]
+                max_iterations=int(v["max_iterations"]), tolerance=float(v["tolerance"]),  # type: ignore[arg-type]
+                airspeed_mps=float(v["cruise_airspeed"]),  # type: ignore[arg-type]
+            ),
+            breakaway=BreakawayOptions(
+                mode=str(v["breakaway_mode"]), airspeed_mps=float(v["cruise_airspeed"]),  # type: ignore[arg-type]
+                hysteresis_m=float(v["hysteresis_m"]),  # type: ignore[arg-type]
+                hysteresis_fraction=float(v["hysteresis_fraction"]),  # type: ignore[arg-type]
+                target_radius_m=radius if radius > 0 else None,
+            ),
+            planning_resolution=float(v["planning_resolution"]),  # type: ignore[arg-type]
+            unknown_is_obstacle=bool(v["unknown_is_obstacle"]),
+            dimensions=int(v["dimensions"]),  # type: ignore[call-overload]
+            start=start,
+            workers=int(v["workers"]),  # type: ignore[call-overload]
+            max_arrows=int(v["max_arrows"]),  # type: ignore[call-overload]
+            frame_id=str(v["frame_id"]),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Request:
+    generation: int
+    ws: Workspace
+    templates: tuple[DriftTemplate, ...]
+    start: np.ndarray
+    goal: np.ndarray
+    start_time_s: float
+    config: PlannerConfig
+    solve_key: tuple
+    reason: str
+
+
+class PlannerNode(Node):
+    """Plans on every new goal, map or template; tracks breakaway points and template windows."""
+
+    def __init__(self) -> None:
+        super().__init__("planner_node")
+        for name, (default, text, rng) in _PARAMS.items():
+            desc = ParameterDescriptor(description=text)
+            if isinstance(rng, FloatingPointRange):
+                desc.floating_point_range = [rng]
+            elif isinstance(rng, IntegerRange):
+                desc.integer_range = [rng]
+            self.declare_parameter(name, default, desc)
+        self.config = PlannerConfig.from_values({n: self.get_parameter(n).value for n in _PARAMS})
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(lambda params: self._replan("parameters changed"))
+        fid = self.config.frame_id
+        self._pub_guidance = self.create_publisher(PointCloud2, "hpf/guidance", LATCHED_1)
+        self._pub_path = self.create_publisher(Path, "hpf/path", LATCHED_1)
+        self._pub_breaks = self.create_publisher(PoseArray, "hpf/breakaway_points", LATCHED_1)
+        self._pub_status = self.create_publisher(DiagnosticArray, "hpf/status", RELIABLE_10)
+        self._pub_markers = self.create_publisher(MarkerArray, "hpf/markers", RELIABLE_1)
+        self._lock = threading.Condition()
+        self._ws: Workspace | None = None
+        self._map_version = 0
+        self._store = TemplateStore()
+        self._goal: np.ndarray | None = None
+        self._odom: np.ndarray | None = None
+        self._generation = 0
+        self._pending: _Request | None = None
+        self._cache: tuple[tuple, list[Policy]] | None = None
+        self._plan: tuple[list[Policy], BreakawayPlan] | None = None
+        self._segment = 0
+        self._progress = 0
+        self._window = -1
+        self._status: tuple[str, str] = ("WARN", "waiting for map, drift templates and a goal")
+        self._numbers: dict[str, object] = {}
+        self._pool = PolicySolver(self.config.workers or None)
+        self._stop = False
+        group = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1, callback_group=group)
+        self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS, callback_group=group)
+        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, RELIABLE_10, callback_group=group)
+        self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10, callback_group=group)
+        self.create_timer(0.1, self._on_tick, callback_group=group)
+        self.create_timer(1.0, self._publish_status, callback_group=MutuallyExclusiveCallbackGroup())
+        self._worker = threading.Thread(target=self._work, name="planner-solve", daemon=True)
+        self._worker.start()
+        self.get_logger().info(f"planner_node up (frame '{fid}', mode {self.config.breakaway.mode})")
+
+    # ---------------------------------------------------------------- inputs
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        values = {n: self.get_parameter(n).value for n in _PARAMS}
+        values.update({p.name: p.value for p in params if p.name in _PARAMS})
+        try:
+            cfg = PlannerConfig.from_values(values)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if cfg.frame_id != self.config.frame_id:
+            return SetParametersResult(successful=False, reason="frame_id is read-only")
+        self.config = cfg
+        return SetParametersResult(successful=True)
+
+    def _error(self, text: str) -> None:
+        self.get_logger().error(text)
+        self._set_status("ERROR", text)
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        try:
+            occ = occupancy_from_msg(msg, frame_id=self.config.frame_id)
+            ws = Workspace.from_occupancy(occ.grid, occ.data, unknown_is_obstacle=self.config.unknown_is_obstacle)
+            if self.config.planning_resolution > 0:
+                ws = ws.resampled(self.config.planning_resolution)
+        except ValueError as exc:
+            self._error(f"rejected map: {exc}")
+            return
+        with self._lock:
+            self._ws, self._map_version = ws, self._map_version + 1
+        self._replan("new map")
+
+    def _on_template(self, msg: PointCloud2) -> None:
+        try:
+            name = f"template@{stamp_to_seconds(msg.header.stamp):g}s"
+            tpl = template_from_msg(msg, frame_id=self.config.frame_id, name=name)
+            if self._ws is not None:
+                check_coverage(tpl, self._ws.grid)
+        except ValueError as exc:
+            self._error(f"rejected drift template: {exc}")
+            return
+        with self._lock:
+            self._store.put(tpl)
+        self._replan("new drift template")
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        p = msg.pose.position
+        goal = np.array([p.x, p.y])
+        try:
+            if msg.header.frame_id != self.config.frame_id:
+                raise ValueError(f"goal frame '{msg.header.frame_id}' is not '{self.config.frame_id}'")
+            if self._ws is None:
+                self._goal = goal if np.all(np.isfinite(goal)) else self._goal
+                raise ValueError("no map yet: waiting for 'map' before planning to the goal")
+            self._ws.require_free("goal", goal)
+        except ValueError as exc:
+            self._error(f"rejected goal: {exc}")
+            return
+        self._goal = goal
+        self._replan("new goal")
+
+    def _on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        pos = np.array([p.x, p.y])
+        if msg.header.frame_id not in (self.config.frame_id, "") or not np.all(np.isfinite(pos)):
+            self.get_logger().error(f"ignoring odometry in frame '{msg.header.frame_id}' at {pos.tolist()}", once=True)
+            return
+        first = self._odom is None
+        self._odom = pos
+        if first and self._plan is None:
+            self._replan("vehicle position known")
+
+    # ---------------------------------------------------------------- planning
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _replan(self, reason: str, *, resolve: bool = True) -> None:
+        cfg = self.config
+        with self._lock:
+            ws, goal = self._ws, self._goal
+            templates = tuple(self._store.templates())
+            start = np.asarray(cfg.start) if cfg.start else self._odom
+            if ws is None:
+                self._set_status("WARN", "waiting for a map on 'map'")
+                return
+            if goal is None:
+                self._set_status("WARN", "waiting for a goal on 'goal_pose'")
+                return
+            if start is None:
+                self._set_status("WARN", "waiting for uav/odom (or set the 'start' parameter)")
+                return
+            if not templates:
+                templates = (DriftTemplate.zeros(ws.grid, valid_from_s=0.0, name="no drift"),)
+            key = (self._map_version, self._store.version, tuple(goal), cfg.solver, cfg.breakaway.target_radius_m,
+                   cfg.breakaway.airspeed_mps, cfg.planning_resolution)
+            self._generation += 1
+            self._pending = _Request(self._generation, ws, templates, np.array(start), goal, self._now(), cfg, key,
+                                     reason)
+            self._lock.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while self._pending is None and not self._stop:
+                    self._lock.wait()
+                if self._stop:
+                    return
+                req, self._pending = self._pending, None
+            assert req is not None
+            try:
+                self._solve(req)
+            except PolicyCancelled:
+                continue
+            except ValueError as exc:
+                self._error(f"planning failed ({req.reason}), keeping the last plan: {exc}")
+            except Exception as exc:  # a bug must not kill the worker; report it like bad input
+                self._error(f"planning crashed ({req.reason}): {type(exc).__name__}: {exc}")
+
+    def _solve(self, req: _Request) -> None:
+        cfg = req.config
+        if cfg.dimensions != 2:
+            raise ValueError("dimensions=3 needs a 3-D map, which nav_msgs/OccupancyGrid cannot carry; plan in 2-D")
+        for tpl in req.templates:
+            check_coverage(tpl, req.ws.grid)
+        req.ws.require_free("start", req.start)
+        cached = self._cache
+        if cached is not None and cached[0] == req.solve_key:
+            policies = cached[1]
+        else:
+            self._set_status("OK", f"solving {len(req.templates)} policies ({req.reason})")
+            policies = self._pool.solve(
+                req.ws, req.templates, req.start, req.goal, cfg.solver,
+                target_radius_m=cfg.breakaway.target_radius_m, airspeed_mps=cfg.breakaway.airspeed_mps,
+                cancel=lambda: req.generation != self._generation,
+            )
+            self._cache = (req.solve_key, policies)
+        options = replace(cfg.breakaway, start_time_s=req.start_time_s)
+        plan = plan_breakaway(req.ws, policies, req.start, req.goal, options)
+        if req.generation != self._generation:
+            raise PolicyCancelled("superseded")
+        if not plan.reached:
+            raise ValueError(f"the stitched path does not reach the goal ({plan.status})")
+        with self._lock:
+            self._plan, self._segment, self._progress = (policies, plan), 0, 0
+            self._window = self._window_index(policies, self._now())
+        worst = max(policies, key=lambda p: p.solution.residual)
+        self._numbers = {
+            "solve_seconds": max(p.seconds for p in policies),
+            "iterations": max(p.solution.iterations for p in policies),
+            "residual": worst.solution.residual,
+            "converged": all(p.solution.converged for p in policies),
+            "policies": len(policies),
+            "breakaway_mode": plan.mode,
+            "breakaway_points": len(plan.breakaway_indices),
+            "cost_U": plan.cost_U,
+            "length_m": plan.length_m,
+            "flight_time_s": plan.flight_time_s,
+            "wait_s": plan.wait_s,
+            "last_error": "",
+        }
+        self._publish_plan()
+        level = "OK" if self._numbers["converged"] else "WARN"
+        self._set_status(level, f"plan ready ({req.reason})" + ("" if level == "OK" else ", solver not converged"))
+
+    @staticmethod
+    def _window_index(policies: list[Policy], now: float) -> int:
+        starts = np.array([p.valid_from_s for p in policies])
+        return int(np.searchsorted(starts, now, side="right")) - 1
+
+    # ---------------------------------------------------------------- outputs
+    def _publish_plan(self) -> None:
+        if self._plan is None:
+            return
+        policies, plan = self._plan
+        fid = self.config.frame_id
+        self._pub_path.publish(codec.path_to_msg(plan.points, plan.pass_times_s, frame_id=fid))
+        self._pub_breaks.publish(codec.poses_to_msg(plan.breakaway_points, stamp_s=self._now(), frame_id=fid))
+        self._publish_guidance()
+
+    def _publish_guidance(self) -> None:
+        assert self._plan is not None
+        policies, plan = self._plan
+        seg = plan.segments[self._segment]
+        field = policies[seg.template].field
+        fid = self.config.frame_id
+        self._pub_guidance.publish(codec.guidance_to_msg(field, seg.start_time_s, frame_id=fid))
+        self._numbers["active_template"] = seg.template
+        self._numbers["active_segment"] = self._segment
+        self._pub_markers.publish(
+            codec.markers_to_msg(field, plan.points, plan.points[0], self._goal, plan.breakaway_points,
+                                 stamp_s=self._now(), frame_id=fid, max_arrows=self.config.max_arrows)
+        )
+
+    def _set_status(self, level: str, message: str) -> None:
+        self._status = (level, message)
+        if level == "ERROR":
+            self._numbers["last_error"] = message
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        level, message = self._status
+        values = dict(self._numbers)
+        values.setdefault("last_error", "")
+        self._pub_status.publish(codec.status_to_msg(level, message, values, stamp_s=self._now()))
+
+    def _on_tick(self) -> None:
+        """Switch to the next segment at a breakaway point; re-stitch when a template window opens or closes."""
+        if self._plan is None:
+            return
+        policies, plan = self._plan
+        now = self._now()
+        if plan.mode == "time-aware" and len(policies) > 1:
+            window = self._window_index(policies, now)
+            if window != self._window:
+                self._window = window
+                self._replan(f"template window {window} began")
+                return
+        seg = self._segment
+        if self._odom is not None and not self.config.start:
+            self._progress = plan.progress(self._odom, self._progress)
+            seg = max(seg, plan.segment_of(self._progress))
+        elif seg + 1 < len(plan.segments) and now >= plan.segments[seg + 1].start_time_s:
+            seg += 1
+        if seg != self._segment:
+            self._segment = seg
+            self.get_logger().info(f"breakaway: switching to policy {plan.segments[seg].template}")
+            self._publish_guidance()
+            self._publish_status()
+
+    def destroy_node(self) -> None:
+        """Stop the worker thread and the solver processes."""
+        with self._lock:
+            self._stop = True
+            self._generation += 1
+            self._lock.notify()
+        self._pool.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the planner node until Ctrl-C."""
+    rclpy.init(args=args)
+    node = PlannerNode()
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
