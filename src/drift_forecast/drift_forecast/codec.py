@@ -399,7 +399,9 @@ def read_forecast_bag(
     summary = bags.bag_summary(bag)
     name = _pick_topic(summary.topics, topic, bag)
     by_stamp: dict[float, DriftTemplate] = {}
+    count = 0
     for k, m in enumerate(bags.read_bag(bag, topics=[name])):
+        count += 1
         try:
             t = template_from_cdr(m.data, frame_id=frame_id, name=f"{bag.name}#{k}")
         except CodecError as exc:
@@ -407,6 +409,9 @@ def read_forecast_bag(
         by_stamp[float(t.valid_from_s or 0.0)] = t
     if not by_stamp:
         raise bags.BagError(f"{bag}: topic {name} holds no messages")
+    if count < summary.topics[name].count:
+        raise bags.BagError(f"{bag} is truncated: its index lists {summary.topics[name].count} messages on {name},"
+                            f" only {count} could be read")
     return [by_stamp[s] for s in sorted(by_stamp)]
 
 
