@@ -56,6 +56,13 @@ BOUNDARIES = ("neumann", "zero-utility")
 OBSTACLE_CONDUCTANCE_FACTOR = 1e-3
 #: Below this fraction of the largest |grad V| (or of the largest |Psi|) a direction is undefined and cos = 0.
 DIRECTION_EPS = 1e-12
+#: Inner (linear) solve tolerance relative to the current nonlinear residual.
+INNER_FORCING = 1e-2
+#: Residual at which an intermediate continuation stage hands over to the next drift weight.
+STAGE_TOLERANCE = 1e-2
+#: Rebuild the AMG hierarchy when one preconditioned CG solve needs more steps than this.
+REBUILD_AFTER_CG = 12
+FACE_RULES = ("cell-harmonic", "face")
 
 
 @dataclass(frozen=True)
@@ -89,6 +96,9 @@ class SolverOptions:
         Conductance relaxation c <- (1 - d) c_old + d c(V), in (0, 1].
     linear_tolerance : float
         Relative residual of the final frozen-conductance solve (the returned V).
+    face_rule : str
+        ``"cell-harmonic"``: Fu at cells from the cell gradient, harmonic mean at faces (default);
+        ``"face"``: Fu at each face from the face gradient and the face drift.
     """
 
     utility: str = "paper"
@@ -102,10 +112,13 @@ class SolverOptions:
     continuation_steps: int = 2
     damping: float = 1.0
     linear_tolerance: float = 1e-10
+    face_rule: str = "cell-harmonic"
 
     def __post_init__(self) -> None:
         if self.utility not in UTILITIES:
             raise ValueError(f"utility must be one of {UTILITIES}, got {self.utility!r}")
+        if self.face_rule not in FACE_RULES:
+            raise ValueError(f"face_rule must be one of {FACE_RULES}, got {self.face_rule!r}")
         if self.boundary not in BOUNDARIES:
             raise ValueError(f"boundary must be one of {BOUNDARIES}, got {self.boundary!r}")
         _check_range("drift_weight", self.drift_weight, 0.0, 1.0)
@@ -223,6 +236,9 @@ class _System:
             fb.append(flat[tuple(hi)][open_])
         self.fa = np.concatenate(fa)
         self.fb = np.concatenate(fb)
+        # world axis (x=0, y=1, z=2) normal to every face
+        self.face_axis = np.concatenate([np.full(f.size, self.ndim - 1 - ax) for ax, f in enumerate(fa)])
+        self.face_obstacle = (~free.ravel()[self.fa]) | (~free.ravel()[self.fb])
         ua, ub = uidx[self.fa], uidx[self.fb]
         self.ua, self.ub = ua, ub
         both = (ua >= 0) & (ub >= 0)
@@ -308,6 +324,49 @@ class _System:
         if opt.boundary == "zero-utility":
             fu = np.where(self.obstacle_in_system, floor * OBSTACLE_CONDUCTANCE_FACTOR, fu)
         return fu
+
+    def utility_from(self, g: np.ndarray, drift: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
+        """Fu from gradient vectors ``g`` (ndim, m) and drift (ndim, m) with |drift| ``speed`` (m,)."""
+        opt = self.options
+        gnorm = np.sqrt(np.sum(g * g, axis=0))
+        gmax = float(gnorm.max(initial=0.0))
+        dot = np.sum(g * drift, axis=0)
+        ok = (gnorm > DIRECTION_EPS * max(gmax, 1e-300)) & (speed > DIRECTION_EPS * max(float(speed.max(initial=0.0)), 1e-300))
+        cos = np.where(ok, dot / np.where(ok, gnorm * speed, 1.0), 0.0)
+        np.clip(cos, -1.0, 1.0, out=cos)
+        if opt.utility == "paper":
+            fu = 1.0 - weight * cos
+        else:
+            va = opt.airspeed_mps
+            along = -speed * cos
+            disc = va * va - speed * speed * (1.0 - cos * cos)
+            gs = along + np.sqrt(np.maximum(disc, 0.0))
+            ratio = np.where((disc >= 0.0) & (gs > 0.0), gs / va, 0.0)
+            fu = 1.0 - weight + weight * ratio
+        return np.maximum(fu, opt.min_conductance)
+
+    def face_utility(self, v: np.ndarray, drift: np.ndarray, weight: float) -> np.ndarray:
+        """Fu evaluated at every open face from the face gradient and the face drift."""
+        opt = self.options
+        if opt.utility == "harmonic" or weight == 0.0:
+            c = np.ones(self.fa.size)
+        else:
+            gc = self.gradient(v).reshape(self.ndim, -1)
+            g = 0.5 * (gc[:, self.fa] + gc[:, self.fb])
+            vf = v.ravel()
+            g[self.face_axis, np.arange(self.fa.size)] = (vf[self.fb] - vf[self.fa]) / self.h
+            dc = drift.reshape(self.ndim, -1)
+            p = 0.5 * (dc[:, self.fa] + dc[:, self.fb])
+            c = self.utility_from(g, p, np.sqrt(np.sum(p * p, axis=0)), weight)
+        if opt.boundary == "zero-utility":
+            c = np.where(self.face_obstacle, opt.min_conductance * OBSTACLE_CONDUCTANCE_FACTOR, c)
+        return c
+
+    def conductance(self, v: np.ndarray, drift: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
+        """Face conductances c(V) by the configured rule."""
+        if self.options.face_rule == "face":
+            return self.face_utility(v, drift, weight)
+        return self.face_conductance(self.cell_utility(v, drift, speed, weight))
 
     def face_conductance(self, fu: np.ndarray) -> np.ndarray:
         """Harmonic mean of the two cells' Fu at every open face."""
@@ -406,11 +465,24 @@ def solve_potential(
     fu = system.cell_utility(system.full(np.zeros(system.n)), comps, speed, 0.0)
     c = system.face_conductance(fu)
     A, b = system.assemble(c)
-    ml = pyamg.smoothed_aggregation_solver(A, symmetry="symmetric", max_coarse=400)
+    ml = pyamg.smoothed_aggregation_solver(A, symmetry="symmetric", max_coarse=400, coarse_solver="splu")
     precond = ml.aspreconditioner(cycle="V")
 
+    stats = {"cg": 0, "setups": 1}
+
     def linear_solve(A_k: sp.csr_matrix, b_k: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int) -> np.ndarray:
-        x_k, _info = cg(A_k, b_k, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=precond)
+        nonlocal precond
+        count = [0]
+
+        def _cb(_xk: np.ndarray) -> None:
+            count[0] += 1
+
+        x_k, _info = cg(A_k, b_k, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=precond, callback=_cb)
+        stats["cg"] += count[0]
+        if count[0] > REBUILD_AFTER_CG:
+            # the conductance has drifted far from the hierarchy's: rebuild it for the next solves
+            precond = pyamg.smoothed_aggregation_solver(A_k, symmetry="symmetric", max_coarse=400, coarse_solver="splu").aspreconditioner()
+            stats["setups"] += 1
         return np.asarray(x_k)
 
     history: list[float] = []
@@ -424,13 +496,14 @@ def solve_potential(
 
     status = "converged"
     iterations = 0
-    fu_cur = fu
     if nonlinear:
         status = "max-iterations"
         c_prev: np.ndarray | None = None
+        best_r, best_x = math.inf, x
         for stage_no, w_stage in enumerate(stages):
             last_stage = stage_no == len(stages) - 1
-            stage_tol = options.tolerance if last_stage else max(options.tolerance, 1e-2)
+            # half the tolerance: the final exact solve moves the residual slightly
+            stage_tol = 0.5 * options.tolerance if last_stage else max(options.tolerance, STAGE_TOLERANCE)
             dx_hist: list[np.ndarray] = []
             df_hist: list[np.ndarray] = []
             x_prev: np.ndarray | None = None
@@ -439,14 +512,15 @@ def solve_potential(
                 if cancel is not None and cancel():
                     status = "cancelled"
                     break
-                fu_cur = system.cell_utility(system.full(x), comps, speed, w_stage)
-                c_new = system.face_conductance(fu_cur)
+                c_new = system.conductance(system.full(x), comps, speed, w_stage)
                 c = c_new if (c_prev is None or options.damping >= 1.0) else (
                     (1.0 - options.damping) * c_prev + options.damping * c_new
                 )
                 c_prev = c
-                A, b = system.assemble(c)
-                r = _residual(A, b, x) if options.damping >= 1.0 else _residual(*system.assemble(c_new), x)
+                A, b = system.assemble(c_new)
+                r = _residual(A, b, x)
+                if options.damping < 1.0:
+                    A, b = system.assemble(c)
                 history.append(r)
                 if progress is not None:
                     progress(iterations, r)
@@ -455,7 +529,9 @@ def solve_potential(
                         status = "converged"
                     break
                 iterations += 1
-                gx = linear_solve(A, b, x, min(0.1, max(0.1 * r, 1e-3)), 20)
+                if last_stage and r < best_r:
+                    best_r, best_x = r, x
+                gx = linear_solve(A, b, x, max(INNER_FORCING * r, 0.1 * options.linear_tolerance), 200)
                 f = gx - x
                 if options.anderson_depth > 0 and x_prev is not None and f_prev is not None:
                     dx_hist.append(x - x_prev)
@@ -473,25 +549,26 @@ def solve_potential(
                     x = gx
             if status == "cancelled" or iterations >= options.max_iterations:
                 break
-        # the returned V is the exact solve for the conductance of the last iterate
-        fu_cur = system.cell_utility(system.full(x), comps, speed, weight_final)
-    c = system.face_conductance(fu_cur)
+        if status != "converged" and best_r < math.inf:
+            x = best_x  # the lowest-residual iterate of the final stage
+    # the returned V is the exact solve for the conductance of the chosen iterate
+    fu_cur = system.cell_utility(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
+    c = system.conductance(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
     A, b = system.assemble(c)
     x = linear_solve(A, b, x, options.linear_tolerance, 1000)
     v = system.full(x)
     if nonlinear:
-        A_r, b_r = system.assemble(system.face_conductance(system.cell_utility(v, comps, speed, weight_final)))
+        A_r, b_r = system.assemble(system.conductance(v, comps, speed, weight_final))
         residual = _residual(A_r, b_r, x)
     else:
         residual = _residual(A, b, x)
     converged = residual <= options.tolerance
     if status == "converged" and not converged:
-        status = "max-iterations" if iterations >= options.max_iterations else "converged"
-        converged = residual <= 10 * options.tolerance
+        status = "max-iterations" if iterations >= options.max_iterations else "tolerance-not-reached"
     seconds = time.perf_counter() - t0
     _LOG.info(
-        "solve %s: %s after %d iterations, residual %.3g, %.3f s", workspace.grid.shape, status, iterations,
-        residual, seconds,
+        "solve %s: %s after %d iterations (%d CG steps, %d AMG setups), residual %.3g, %.3f s",
+        workspace.grid.shape, status, iterations, stats["cg"], stats["setups"], residual, seconds,
     )
     return PotentialSolution(
         potential=v,
