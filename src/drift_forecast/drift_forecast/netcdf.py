@@ -1,0 +1,502 @@
+"""Drift templates from CF-style NetCDF forecasts (ERA5, GFS, HYCOM, CMEMS and the like).
+
+What is read
+------------
+- Velocity variables, the first pair found (names case-insensitive, then the
+  ``standard_name`` attribute): ``u``/``v``, ``eastward_wind``/``northward_wind``,
+  ``water_u``/``water_v``, ``eastward_sea_water_velocity``/``northward_sea_water_velocity``,
+  ``uo``/``vo``, ``u10``/``v10``, ``x_wind``/``y_wind``; or any pair given with
+  ``variables=(U, V)`` (e.g. ``UGRD_850mb``/``VGRD_850mb`` from ``wgrib2 -netcdf``).
+  Units m/s, or converted from ``cm/s``, ``km/h``, ``knots``.
+- Dimensions ``(time?, level?, y, x)`` in any order that ends with the two horizontal
+  ones; other dimensions must have size 1 (ERA5's ``number``, ``expver``...).
+- Horizontal coordinates either projected (``x``/``y`` in m or km) or geographic
+  (``latitude``/``longitude``, ``lat``/``lon``, degrees, either direction, longitudes
+  in -180..180 or 0..360, also across the 0/360 seam).
+- Levels (``pressure_level``, ``level``, ``isobaricInhPa``, ``plev``, ``lev``,
+  ``height``, ``altitude``, ``depth``, ``z``...): choose one with ``level=`` in the file's
+  units (hPa for ERA5; a file in Pa also accepts hPa values); a single level is taken
+  as it is.
+- Time (a dimension whose coordinate has CF units ``<unit> since <date>``, e.g.
+  ``time``, ``valid_time``, ``MT``): one template per time, ``valid_from_s`` = seconds
+  since the FIRST time, or absolute POSIX seconds with ``absolute_time=True``.
+
+Geographic coordinates to the ``map`` frame (ENU, m)
+----------------------------------------------------
+A local equirectangular projection about the reference point (phi0, lambda0), with
+the WGS84 radii of curvature at phi0 (meridional M0, prime vertical N0)::
+
+    x = N0 cos(phi0) (lambda - lambda0),   y = M0 (phi - phi0)      (angles in radians)
+
+The reference point is ``lat0``/``lon0`` when given, else the file's global attributes
+``reference_latitude``/``reference_longitude`` when present, else the domain centre.
+Its position in the ``map`` frame is (0, 0). Error bound: the east-west scale is exact
+on the parallel phi0 and off by the factor cos(phi)/cos(phi0) elsewhere, so distances
+carry a relative error of about ``tan|phi0| * |phi - phi0|`` (radians) east-west and
+below ``1.5 e^2 |sin 2 phi0| |phi - phi0| < 0.01 |phi - phi0|`` north-south; e.g. for a
+10 km domain at 60 N: 0.14 %, 1.4 m at 1 km from the reference. The meridian
+convergence (grid north vs true north, ``|Delta lambda| sin phi0``) is ignored, so the
+wind's east/north components are used as map x/y. Use a projected file for domains
+larger than ~100 km.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import math
+import os
+import re
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .sources import grid_from_axes
+from .template import DriftTemplate
+
+__all__ = [
+    "LatLonProjection",
+    "load_netcdf",
+    "parse_cf_time_units",
+    "sample_forecast_path",
+    "VELOCITY_PAIRS",
+]
+
+_LOG = logging.getLogger(__name__)
+
+#: WGS84 semi-major axis (m) and first eccentricity squared.
+WGS84_A_M = 6378137.0
+WGS84_E2 = 6.69437999014e-3
+
+#: Velocity variable pairs tried in order (names, case-insensitive, then standard_name).
+VELOCITY_PAIRS: tuple[tuple[str, str], ...] = (
+    ("u", "v"),
+    ("eastward_wind", "northward_wind"),
+    ("water_u", "water_v"),
+    ("eastward_sea_water_velocity", "northward_sea_water_velocity"),
+    ("uo", "vo"),
+    ("u10", "v10"),
+    ("x_wind", "y_wind"),
+)
+
+_LAT_NAMES = ("latitude", "lat", "nav_lat", "y_lat")
+_LON_NAMES = ("longitude", "lon", "nav_lon", "x_lon")
+_LEVEL_NAMES = (
+    "level", "pressure_level", "isobaricinhpa", "plev", "lev", "height", "altitude", "depth", "z", "levels", "pressure",
+    "heightaboveground",
+)
+
+_SPEED_UNITS = {
+    "m s-1": 1.0, "m/s": 1.0, "m s**-1": 1.0, "m s^-1": 1.0, "ms-1": 1.0, "m.s-1": 1.0, "meter/second": 1.0,
+    "meters/second": 1.0, "metre/second": 1.0, "metres/second": 1.0, "meter second-1": 1.0, "m sec-1": 1.0,
+    "cm/s": 0.01, "cm s-1": 0.01, "km/h": 1.0 / 3.6, "kt": 0.514444, "kts": 0.514444, "knots": 0.514444,
+    "knot": 0.514444,
+}
+_LENGTH_UNITS = {"m": 1.0, "meter": 1.0, "meters": 1.0, "metre": 1.0, "metres": 1.0, "km": 1000.0}
+_TIME_UNITS = {
+    "second": 1.0, "seconds": 1.0, "sec": 1.0, "secs": 1.0, "s": 1.0, "minute": 60.0, "minutes": 60.0, "min": 60.0,
+    "mins": 60.0, "hour": 3600.0, "hours": 3600.0, "hr": 3600.0, "hrs": 3600.0, "h": 3600.0, "day": 86400.0,
+    "days": 86400.0, "d": 86400.0,
+}
+_STANDARD_CALENDARS = ("standard", "gregorian", "proleptic_gregorian", "")
+_TIME_UNITS_RE = re.compile(
+    r"^\s*(?P<unit>[a-zA-Z]+)\s+since\s+(?P<y>-?\d{1,4})-(?P<mo>\d{1,2})-(?P<d>\d{1,2})"
+    r"(?:[ T]+(?P<h>\d{1,2}):(?P<mi>\d{1,2})(?::(?P<s>\d{1,2}(?:\.\d*)?))?)?"
+    r"\s*(?P<tz>Z|UTC|GMT|[+-]\d{1,2}(?::?\d{2})?)?\s*$"
+)
+
+
+def sample_forecast_path() -> Path:
+    """Path of the shipped sample forecast (``data/sample_forecast.nc``, see scripts/make_sample_forecast.py)."""
+    return Path(str(resources.files("drift_forecast") / "data" / "sample_forecast.nc"))
+
+
+def parse_cf_time_units(units: str) -> tuple[float, float]:
+    """Parse CF time units ``'<unit> since <date>[ <time>][ <tz>]'``.
+
+    Returns
+    -------
+    tuple of float
+        (seconds per unit, POSIX seconds of the reference date).
+
+    Raises
+    ------
+    ValueError
+        On anything else, including calendar-dependent units (months, years).
+    """
+    m = _TIME_UNITS_RE.match(str(units))
+    if not m:
+        raise ValueError(f"time units {units!r} are not CF '<unit> since <date>'")
+    unit = m["unit"].lower()
+    if unit not in _TIME_UNITS:
+        raise ValueError(f"time units {units!r}: unit {m['unit']!r} is not seconds/minutes/hours/days")
+    seconds = float(m["s"] or 0.0)
+    tz = _dt.UTC
+    if m["tz"] and m["tz"] not in ("Z", "UTC", "GMT"):
+        sign = -1 if m["tz"].startswith("-") else 1
+        digits = m["tz"][1:].replace(":", "")
+        hours, minutes = (int(digits[:-2] or 0), int(digits[-2:])) if len(digits) > 2 else (int(digits), 0)
+        tz = _dt.timezone(sign * _dt.timedelta(hours=hours, minutes=minutes))
+    try:
+        ref = _dt.datetime(int(m["y"]), int(m["mo"]), int(m["d"]), int(m["h"] or 0), int(m["mi"] or 0), tzinfo=tz)
+    except ValueError as exc:
+        raise ValueError(f"time units {units!r}: bad reference date ({exc})") from None
+    return _TIME_UNITS[unit], ref.timestamp() + seconds
+
+
+class LatLonProjection:
+    """Local equirectangular projection about (lat0, lon0) with WGS84 radii (module docstring).
+
+    Parameters
+    ----------
+    lat0_deg, lon0_deg : float
+        Reference point, mapped to (0, 0).
+    """
+
+    def __init__(self, lat0_deg: float, lon0_deg: float) -> None:
+        if not (math.isfinite(lat0_deg) and -89.0 <= lat0_deg <= 89.0):
+            raise ValueError(f"lat0 must be a latitude in -89..89 degrees, got {lat0_deg!r}")
+        if not math.isfinite(lon0_deg):
+            raise ValueError(f"lon0 must be finite, got {lon0_deg!r}")
+        self.lat0_deg = float(lat0_deg)
+        self.lon0_deg = float(lon0_deg)
+        phi0 = math.radians(lat0_deg)
+        w = math.sqrt(1.0 - WGS84_E2 * math.sin(phi0) ** 2)
+        self.n0_m = WGS84_A_M / w  # prime vertical radius of curvature
+        self.m0_m = WGS84_A_M * (1.0 - WGS84_E2) / w**3  # meridional radius of curvature
+        self.metres_per_deg_lon = math.radians(1.0) * self.n0_m * math.cos(phi0)
+        self.metres_per_deg_lat = math.radians(1.0) * self.m0_m
+
+    def x_of_lon(self, lon_deg: np.ndarray) -> np.ndarray:
+        """East (m) of longitudes (deg), wrapped to within 180 deg of lon0."""
+        d = (np.asarray(lon_deg, dtype=np.float64) - self.lon0_deg + 180.0) % 360.0 - 180.0
+        return d * self.metres_per_deg_lon
+
+    def y_of_lat(self, lat_deg: np.ndarray) -> np.ndarray:
+        """North (m) of latitudes (deg)."""
+        return (np.asarray(lat_deg, dtype=np.float64) - self.lat0_deg) * self.metres_per_deg_lat
+
+    def lon_of_x(self, x_m: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`x_of_lon` (deg, not wrapped)."""
+        return self.lon0_deg + np.asarray(x_m, dtype=np.float64) / self.metres_per_deg_lon
+
+    def lat_of_y(self, y_m: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`y_of_lat` (deg)."""
+        return self.lat0_deg + np.asarray(y_m, dtype=np.float64) / self.metres_per_deg_lat
+
+
+def _attr(obj: Any, key: str) -> str:
+    return str(obj.attrs.get(key, "")).strip()
+
+
+def _find_pair(ds: Any, variables: Sequence[str] | None, where: str) -> tuple[str, str]:
+    names = list(ds.data_vars)
+    if variables is not None:
+        if isinstance(variables, str) or len(variables) != 2:
+            raise ValueError(f"variables must be a pair of names (U, V), got {variables!r}")
+        missing = [v for v in variables if v not in ds.variables]
+        if missing:
+            raise ValueError(f"{where}: variables {missing} not found; it has {names}")
+        return str(variables[0]), str(variables[1])
+    lower = {str(n).lower(): str(n) for n in names}
+    for u, v in VELOCITY_PAIRS:
+        if u in lower and v in lower:
+            return lower[u], lower[v]
+    by_std = {_attr(ds[n], "standard_name").lower(): str(n) for n in names}
+    for u, v in VELOCITY_PAIRS:
+        if u in by_std and v in by_std:
+            return by_std[u], by_std[v]
+    tried = ", ".join(f"{u}/{v}" for u, v in VELOCITY_PAIRS)
+    raise ValueError(f"{where}: no velocity variables found (tried {tried}; it has {names}); pass variables=(U, V)")
+
+
+def _coord_values(ds: Any, dim: str, where: str) -> tuple[np.ndarray, Any]:
+    if dim in ds.coords or dim in ds.variables:
+        c = ds[dim]
+        if c.ndim != 1:
+            raise ValueError(f"{where}: coordinate {dim!r} must be 1-D (curvilinear grids are not supported)")
+        return np.asarray(c.values), c
+    raise ValueError(f"{where}: dimension {dim!r} has no coordinate variable")
+
+
+def _is_lat(name: str, c: Any) -> bool:
+    units = _attr(c, "units").lower()
+    return (
+        name.lower() in _LAT_NAMES
+        or _attr(c, "standard_name").lower() == "latitude"
+        or units in ("degrees_north", "degree_north", "degrees_n", "degree_n")
+    )
+
+
+def _is_lon(name: str, c: Any) -> bool:
+    units = _attr(c, "units").lower()
+    return (
+        name.lower() in _LON_NAMES
+        or _attr(c, "standard_name").lower() == "longitude"
+        or units in ("degrees_east", "degree_east", "degrees_e", "degree_e")
+    )
+
+
+def _is_time(name: str, c: Any) -> bool:
+    return " since " in f" {_attr(c, 'units').lower()} " or np.issubdtype(np.asarray(c.values).dtype, np.datetime64)
+
+
+def _is_level(name: str, c: Any) -> bool:
+    if c is None:
+        return name.lower() in _LEVEL_NAMES
+    return (
+        name.lower() in _LEVEL_NAMES
+        or _attr(c, "axis").upper() == "Z"
+        or _attr(c, "positive").lower() in ("up", "down")
+        or _attr(c, "standard_name").lower() in ("air_pressure", "height", "altitude", "depth")
+    )
+
+
+def _length_scale(c: Any, name: str, where: str) -> float:
+    units = _attr(c, "units").lower()
+    if not units:
+        _LOG.warning("%s: coordinate %r has no units; assuming metres", where, name)
+        return 1.0
+    if units not in _LENGTH_UNITS:
+        raise ValueError(f"{where}: coordinate {name!r} has units {units!r}; need m or km (or lat/lon degrees)")
+    return _LENGTH_UNITS[units]
+
+
+def _speed_scale(var: Any, name: str, where: str) -> float:
+    units = _attr(var, "units").lower()
+    if not units:
+        _LOG.warning("%s: variable %r has no units; assuming m/s", where, name)
+        return 1.0
+    if units not in _SPEED_UNITS:
+        raise ValueError(f"{where}: variable {name!r} has units {units!r}; need a speed (m/s, cm/s, km/h, knots)")
+    return _SPEED_UNITS[units]
+
+
+def _times_to_seconds(values: np.ndarray, c: Any, name: str, absolute: bool, where: str) -> np.ndarray:
+    vals = np.asarray(values)
+    if np.issubdtype(vals.dtype, np.datetime64):
+        posix = vals.astype("datetime64[ns]").astype(np.int64) / 1e9
+        return posix if absolute else posix - posix.ravel()[0]
+    units = _attr(c, "units")
+    try:
+        per_unit, ref = parse_cf_time_units(units)
+    except ValueError as exc:
+        raise ValueError(f"{where}: coordinate {name!r}: {exc}") from None
+    calendar = _attr(c, "calendar").lower()
+    t = np.asarray(vals, dtype=np.float64) * per_unit
+    if absolute:
+        if calendar not in _STANDARD_CALENDARS:
+            raise ValueError(f"{where}: absolute_time needs a standard calendar, {name!r} uses {calendar!r}")
+        return ref + t
+    return t - t.ravel()[0]
+
+
+def load_netcdf(
+    path: str | os.PathLike[str],
+    *,
+    variables: Sequence[str] | None = None,
+    level: float | None = None,
+    lat0: float | None = None,
+    lon0: float | None = None,
+    absolute_time: bool = False,
+    fill_value: float | None = None,
+    engine: str | None = None,
+) -> list[DriftTemplate]:
+    """Read drift templates Psi_i (paper eq. 12) from a CF NetCDF file.
+
+    Parameters
+    ----------
+    path : str or path
+        The ``.nc`` file.
+    variables : (str, str), optional
+        Names of the eastward and northward velocity; default: auto-detected.
+    level : float, optional
+        Which vertical level (file units; hPa also accepted for a file in Pa). Needed
+        when the file has more than one.
+    lat0, lon0 : float, optional
+        Reference point (deg) of the local ENU frame for lat/lon files.
+    absolute_time : bool
+        ``valid_from_s`` as POSIX seconds instead of seconds since the first time.
+    fill_value : float, optional
+        Replace missing values (NaN, _FillValue: land in ocean models) with this
+        (e.g. 0.0); by default they are an error.
+    engine : str, optional
+        xarray engine (``h5netcdf`` or ``netcdf4``); default: xarray's choice.
+
+    Returns
+    -------
+    list of DriftTemplate
+        2-D templates in time order, on the file's own grid (cell centres = file
+        coordinates, in m).
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the problem: unreadable, missing variables, unknown or
+        non-regular coordinates, levels, time units, NaN, shapes.
+    """
+    import xarray as xr  # imported here: only NetCDF users pay for it
+
+    p = Path(path)
+    where = f"drift file {p}"
+    if not p.exists():
+        raise ValueError(f"{where}: no such file")
+    if fill_value is not None and not math.isfinite(fill_value):
+        raise ValueError(f"fill_value must be finite, got {fill_value!r}")
+    try:
+        ds = xr.open_dataset(p, engine=engine, decode_times=False, mask_and_scale=True)
+    except Exception as exc:  # noqa: BLE001 - xarray raises many kinds for a bad file; all mean "unreadable"
+        raise ValueError(f"{where}: not a readable NetCDF file ({type(exc).__name__}: {exc})") from None
+    with ds:
+        return _read(ds, p, where, variables, level, lat0, lon0, absolute_time, fill_value)
+
+
+def _read(
+    ds: Any,
+    p: Path,
+    where: str,
+    variables: Sequence[str] | None,
+    level: float | None,
+    lat0: float | None,
+    lon0: float | None,
+    absolute_time: bool,
+    fill_value: float | None,
+) -> list[DriftTemplate]:
+    u_name, v_name = _find_pair(ds, variables, where)
+    u_var, v_var = ds[u_name], ds[v_name]
+    if u_var.dims != v_var.dims:
+        raise ValueError(f"{where}: {u_name!r} has dims {u_var.dims} but {v_name!r} has {v_var.dims}")
+    dims = [str(d) for d in u_var.dims]
+    if len(dims) < 2:
+        raise ValueError(f"{where}: {u_name!r} must have at least 2 dimensions (y, x), has {dims}")
+    y_dim, x_dim = dims[-2], dims[-1]
+    xv, xc = _coord_values(ds, x_dim, where)
+    yv, yc = _coord_values(ds, y_dim, where)
+    if _is_lat(x_dim, xc) and _is_lon(y_dim, yc):
+        raise ValueError(f"{where}: {u_name!r} has dims {dims}; expected (..., latitude, longitude)")
+    geographic = _is_lon(x_dim, xc) or _is_lat(y_dim, yc)
+    if geographic:
+        if not (_is_lon(x_dim, xc) and _is_lat(y_dim, yc)):
+            raise ValueError(f"{where}: horizontal dims {y_dim!r}, {x_dim!r} mix geographic and projected axes")
+        proj = _projection(ds, np.asarray(yv, float), np.asarray(xv, float), lat0, lon0, where)
+        x_m, y_m = proj.x_of_lon(np.asarray(xv, float)), proj.y_of_lat(np.asarray(yv, float))
+        _LOG.info("%s: lat/lon about (%.6f, %.6f) -> local ENU m", where, proj.lat0_deg, proj.lon0_deg)
+    else:
+        if lat0 is not None or lon0 is not None:
+            raise ValueError(f"{where}: lat0/lon0 apply to lat/lon files; this one has projected {x_dim!r}, {y_dim!r}")
+        x_m = np.asarray(xv, float) * _length_scale(xc, x_dim, where)
+        y_m = np.asarray(yv, float) * _length_scale(yc, y_dim, where)
+    grid, (flip_x, flip_y) = grid_from_axes(where, (x_dim, x_m), (y_dim, y_m))
+
+    # classify the leading dims: time, level, or squeezable
+    time_dim = level_dim = None
+    for d in dims[:-2]:
+        c = ds[d] if d in ds.variables else None
+        if c is not None and _is_time(d, c):
+            if time_dim is not None:
+                raise ValueError(f"{where}: two time dimensions {time_dim!r} and {d!r}")
+            time_dim = d
+        elif _is_level(d, c) and level_dim is None:
+            level_dim = d
+        elif ds.sizes[d] == 1:
+            continue  # ERA5's number/expver and the like
+        elif level_dim is None:
+            level_dim = d
+        else:
+            raise ValueError(f"{where}: cannot handle dims {dims}: {level_dim!r} and {d!r} both have several entries")
+    sel: dict[str, Any] = {}
+    if level_dim is not None:
+        sel[level_dim] = _pick_level(ds, level_dim, level, where)
+    elif level is not None:
+        raise ValueError(f"{where}: level={level!r} given but {u_name!r} has no level dimension (dims {dims})")
+    keep = [d for d in (time_dim, y_dim, x_dim) if d is not None]
+    u_arr = _squeeze(u_var.isel(sel), keep)
+    v_arr = _squeeze(v_var.isel(sel), keep)
+    scale_u, scale_v = _speed_scale(u_var, u_name, where), _speed_scale(v_var, v_name, where)
+    u_np = np.asarray(u_arr.transpose(*keep).values, dtype=np.float64) * scale_u
+    v_np = np.asarray(v_arr.transpose(*keep).values, dtype=np.float64) * scale_v
+    for name, a in ((u_name, u_np), (v_name, v_np)):
+        bad = ~np.isfinite(a)
+        if np.any(bad):
+            if fill_value is None:
+                raise ValueError(
+                    f"{where}: variable {name!r} has {int(bad.sum())} missing/NaN values; pass fill_value=0.0 to"
+                    " treat them as no drift (e.g. land in an ocean model)"
+                )
+            a[bad] = fill_value
+    if flip_x:
+        u_np, v_np = u_np[..., ::-1], v_np[..., ::-1]
+    if flip_y:
+        u_np, v_np = u_np[..., ::-1, :], v_np[..., ::-1, :]
+    label = p.name + (f"@{_level_label(ds, level_dim, sel[level_dim])}" if level_dim is not None else "")
+    if time_dim is None:
+        t0 = _scalar_time(ds, absolute_time, where)
+        return [DriftTemplate(grid, np.stack([u_np, v_np]), t0, label)]
+    tv, tc = _coord_values(ds, time_dim, where)
+    times = _times_to_seconds(tv, tc, time_dim, absolute_time, where)
+    if not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+        raise ValueError(f"{where}: times in {time_dim!r} must be finite and strictly increasing")
+    return [
+        DriftTemplate(grid, np.stack([u_np[i], v_np[i]]), float(times[i]), f"{label}[{i}]") for i in range(times.size)
+    ]
+
+
+def _projection(
+    ds: Any, lat: np.ndarray, lon: np.ndarray, lat0: float | None, lon0: float | None, where: str
+) -> LatLonProjection:
+    if lat0 is None and "reference_latitude" in ds.attrs:
+        lat0 = float(ds.attrs["reference_latitude"])
+    if lon0 is None and "reference_longitude" in ds.attrs:
+        lon0 = float(ds.attrs["reference_longitude"])
+    if lat0 is None:
+        lat0 = 0.5 * (float(np.min(lat)) + float(np.max(lat)))
+    if lon0 is None:
+        unwrapped = np.unwrap(lon, period=360.0)
+        lon0 = 0.5 * (float(np.min(unwrapped)) + float(np.max(unwrapped)))
+    try:
+        return LatLonProjection(lat0, lon0)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def _pick_level(ds: Any, dim: str, level: float | None, where: str) -> int:
+    values = np.asarray(ds[dim].values, dtype=np.float64) if dim in ds.variables else np.arange(ds.sizes[dim])
+    units = _attr(ds[dim], "units") if dim in ds.variables else ""
+    listing = f"{values.tolist()}" + (f" {units}" if units else "")
+    if level is None:
+        if values.size == 1:
+            return 0
+        raise ValueError(f"{where}: several levels in {dim!r}: {listing}; choose one with level=")
+    if not math.isfinite(level):
+        raise ValueError(f"level must be finite, got {level!r}")
+    candidates = [float(level)] + ([float(level) * 100.0] if units.lower() == "pa" else [])
+    for target in candidates:
+        hit = np.flatnonzero(np.isclose(values, target, rtol=1e-6, atol=1e-6))
+        if hit.size:
+            return int(hit[0])
+    raise ValueError(f"{where}: level {level!r} not in {dim!r}: {listing}")
+
+
+def _level_label(ds: Any, dim: str, index: int) -> str:
+    if dim in ds.variables:
+        return f"{float(ds[dim].values[index]):g}{_attr(ds[dim], 'units')}"
+    return f"{dim}{index}"
+
+
+def _squeeze(arr: Any, keep: list[str]) -> Any:
+    extra = [d for d in arr.dims if d not in keep]
+    return arr.isel({d: 0 for d in extra}) if extra else arr
+
+
+def _scalar_time(ds: Any, absolute: bool, where: str) -> float | None:
+    """A template without a time dimension: valid from the start, or its scalar time when absolute."""
+    if not absolute:
+        return None
+    for name in ds.coords:
+        c = ds[name]
+        if c.ndim == 0 and _is_time(str(name), c):
+            return float(_times_to_seconds(np.atleast_1d(c.values), c, str(name), True, where)[0])
+    raise ValueError(f"{where}: absolute_time=True but the file has no time coordinate")
