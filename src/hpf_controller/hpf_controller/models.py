@@ -15,7 +15,11 @@ ROS-free. Two models, each with the analytic Jacobians the hyper-state law needs
 
       x-dot = v cos(gamma) cos(psi) + Psi_x        v-dot     = F_T / M - g sin(gamma)
       y-dot = v cos(gamma) sin(psi) + Psi_y        gamma-dot = (F_N cos(sigma) - M g cos(gamma)) / (M v)
-      z-dot = v sin(gamma)          + Psi_z        psi-dot   = F_N sin(sigma) / (M v cos(gamma))
+      z-dot = v sin(gamma)          + Psi_z        psi-dot   = -F_N sin(sigma) / (M v cos(gamma))
+
+  The seed's eq. 5 measures psi clockwise (NED, from north); here psi is the ENU heading,
+  counter-clockwise from +x (east), and sigma is the aviation bank, right wing down positive, so
+  a positive bank turns the aircraft to the right: psi-dot carries a minus sign.
 
 - :class:`SphericalModel`, eq. 22 with six redundant inputs, with the consistent spherical
   position rates (the seed prints cos(phi)cos(theta) and cos(theta) inconsistently):
@@ -178,7 +182,7 @@ class FixedWingParams:
 
 
 class FixedWingModel:
-    """Eq. 5 (corrected), see the module docstring. Arrays: lam (3,), u (3,) = (T, eps, sigma)."""
+    """Eq. 5 (corrected, ENU heading), see the module docstring. Arrays: lam (3,), u (3,) = (T, eps, sigma)."""
 
     control_names = FIXED_WING_CONTROLS
     heading_index = 2
@@ -229,7 +233,7 @@ class FixedWingModel:
         return np.array([
             (thrust * np.cos(alpha) - drag) / p.mass_kg - p.gravity_mps2 * np.sin(gam),
             (normal * np.cos(bank) - p.mass_kg * p.gravity_mps2 * np.cos(gam)) / mv,
-            normal * np.sin(bank) / (mv * np.cos(gam)),
+            -normal * np.sin(bank) / (mv * np.cos(gam)),
         ])
 
     def J_u(self, lam: np.ndarray, u: np.ndarray) -> np.ndarray:  # noqa: N802
@@ -246,7 +250,7 @@ class FixedWingModel:
         return np.array([
             [ca / p.mass_kg, (-thrust * sa - dd) / p.mass_kg, 0.0],
             [sa * cb / mv, dn_da * cb / mv, -normal * sb / mv],
-            [sa * sb / mvc, dn_da * sb / mvc, normal * cb / mvc],
+            [-sa * sb / mvc, -dn_da * sb / mvc, -normal * cb / mvc],
         ])
 
     # -- conversions ---------------------------------------------------------------------------------
@@ -289,7 +293,7 @@ class FixedWingModel:
         u = np.array([drag / np.cos(alpha), alpha, float(bank_rad)])
         lam = np.array([v, 0.0, 0.0])
         f = self.F(lam, u)
-        psi_dot = weight * np.tan(bank_rad) / (p.mass_kg * v)
+        psi_dot = -weight * np.tan(bank_rad) / (p.mass_kg * v)
         residual = float(np.max(np.abs(f - np.array([0.0, 0.0, psi_dot]))))
         inside = bool(np.all(u >= self.lower) and np.all(u <= self.upper))
         return Trim(lam=lam, u=u, within_bounds=inside, residual=residual)
