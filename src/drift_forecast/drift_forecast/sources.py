@@ -2,8 +2,10 @@
 
 A SPEC (as in ``hpf-plan --drift`` and the forecast node's ``source``) is either a
 scenario (``vortex:direction=cw``, see :mod:`drift_forecast.scenarios`) or a path ending
-in ``.npz`` or ``.nc``. Drift vector = velocity of the air (or water) mass, the
-direction it moves TOWARD, m/s, ENU.
+in ``.npz`` or ``.nc``; a ``.nc`` path may carry NetCDF options after a colon,
+``forecast.nc:level=850,lat0=47.1,lon0=8.2`` (see :func:`split_file_spec`).
+Drift vector = velocity of the air (or water) mass, the direction it moves TOWARD,
+m/s, ENU.
 
 The ``.npz`` format (DESIGN.md section 6)::
 
@@ -18,9 +20,11 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -29,17 +33,74 @@ from .grid import GridSpec
 from .scenarios import make_scenario
 from .template import DriftTemplate
 
-__all__ = ["FILE_SUFFIXES", "is_file_spec", "load_drift", "load_npz", "save_npz", "regular_axis"]
+__all__ = ["FILE_SUFFIXES", "is_file_spec", "load_drift", "load_npz", "regular_axis", "save_npz", "split_file_spec"]
 
 _LOG = logging.getLogger(__name__)
 
 #: File name endings that ``load_drift`` reads as files rather than scenario specs.
 FILE_SUFFIXES = (".npz", ".nc", ".nc4", ".netcdf")
 
+#: ``PATH.nc:key=value,...``: a file, optionally followed by NetCDF options after a colon.
+_FILE_SPEC_RE = re.compile(r"^(?P<path>.+?\.(?:npz|nc|nc4|netcdf))(?::(?P<opts>.*))?$", re.IGNORECASE | re.DOTALL)
+
+#: NetCDF options a file spec may carry, with their parsers.
+_NETCDF_SPEC_OPTIONS: Mapping[str, Callable[[str], Any]] = MappingProxyType({
+    "level": float,
+    "lat0": float,
+    "lon0": float,
+    "fill_value": float,
+    "absolute_time": lambda text: _parse_bool(text),
+    "variables": lambda text: tuple(part.strip() for part in text.split("/")),
+    "engine": str,
+})
+
+
+def _parse_bool(text: str) -> bool:
+    low = text.strip().lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"{text!r} is not a boolean (true/false)")
+
 
 def is_file_spec(spec: str | os.PathLike[str]) -> bool:
-    """True when ``spec`` names a drift file (by its ending), False for a scenario spec."""
-    return isinstance(spec, os.PathLike) or str(spec).strip().lower().endswith(FILE_SUFFIXES)
+    """True when ``spec`` names a drift file (``PATH.npz``, ``PATH.nc[:options]``), False for a scenario spec."""
+    return isinstance(spec, os.PathLike) or _FILE_SPEC_RE.match(str(spec).strip()) is not None
+
+
+def split_file_spec(spec: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]:
+    """Split ``PATH.nc:level=850,lat0=47.1,variables=UGRD/VGRD`` into the path and typed NetCDF options.
+
+    Options: ``level``, ``lat0``, ``lon0``, ``fill_value`` (numbers), ``absolute_time``
+    (true/false), ``variables`` (``U/V``), ``engine``. Raises ``ValueError`` naming the
+    spec on an unknown option, a malformed ``key=value`` or a bad value.
+    """
+    if isinstance(spec, os.PathLike):
+        return Path(spec), {}
+    text = str(spec).strip()
+    m = _FILE_SPEC_RE.match(text)
+    if not m:
+        raise ValueError(f"{text!r} is not a drift file spec (PATH.npz or PATH.nc[:key=value,...])")
+    options: dict[str, Any] = {}
+    raw = m["opts"] or ""
+    for item in filter(None, (part.strip() for part in raw.split(","))):
+        key, eq, value = item.partition("=")
+        key, value = key.strip().lower(), value.strip()
+        if not eq or not key or not value:
+            raise ValueError(f"drift spec {text!r}: option {item!r} is not key=value")
+        if key not in _NETCDF_SPEC_OPTIONS:
+            known = ", ".join(_NETCDF_SPEC_OPTIONS)
+            raise ValueError(f"drift spec {text!r}: unknown file option {key!r}; known: {known}")
+        if key in options:
+            raise ValueError(f"drift spec {text!r}: option {key!r} given twice")
+        try:
+            options[key] = _NETCDF_SPEC_OPTIONS[key](value)
+        except ValueError as exc:
+            raise ValueError(f"drift spec {text!r}: bad {key}={value!r} ({exc})") from None
+    if "variables" in options and len(options["variables"]) != 2:
+        raise ValueError(f"drift spec {text!r}: variables must be U/V, got {options['variables']!r}")
+    return Path(m["path"]), options
 
 
 def load_drift(
@@ -54,7 +115,9 @@ def load_drift(
     Parameters
     ----------
     spec : str or path
-        A scenario spec (needs ``grid``) or a ``.npz`` / ``.nc`` file path.
+        A scenario spec (needs ``grid``), a ``.npz`` file path, or a ``.nc`` file path
+        optionally followed by NetCDF options, ``PATH.nc:level=850,lat0=47.1``
+        (see :func:`split_file_spec`).
     grid : GridSpec, optional
         The planning grid. File fields are resampled onto it bilinearly
         (:meth:`DriftTemplate.on_grid`; cells outside the file's extent get zero drift,
@@ -87,16 +150,20 @@ def load_drift(
         if grid is None:
             raise ValueError(f"drift scenario {str(spec)!r} needs a planning grid (give a map or --size)")
         return [make_scenario(str(spec), grid, valid_from_s=valid_from_s)]
-    path = Path(os.fspath(spec).strip() if isinstance(spec, str) else spec)
+    path, spec_options = split_file_spec(spec)
+    clash = sorted(set(spec_options) & set(netcdf_options))
+    if clash:
+        raise ValueError(f"drift spec {str(spec)!r}: options {clash} given both in the spec and as arguments")
+    options = {**spec_options, **netcdf_options}
     suffix = path.suffix.lower()
     if suffix == ".npz":
-        if netcdf_options:
-            raise ValueError(f"options {sorted(netcdf_options)} apply to NetCDF files only, not to {path}")
+        if options:
+            raise ValueError(f"options {sorted(options)} apply to NetCDF files only, not to {path}")
         templates = load_npz(path)
     else:
         from .netcdf import load_netcdf  # xarray is imported only when a NetCDF file is read
 
-        templates = load_netcdf(path, **netcdf_options)
+        templates = load_netcdf(path, **options)
     templates = _shift_times(templates, valid_from_s)
     if grid is not None:
         templates = [t.on_grid(grid) for t in templates]

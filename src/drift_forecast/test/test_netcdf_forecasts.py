@@ -340,3 +340,27 @@ def test_core_modules_import_without_rclpy():
         "assert 'rclpy' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+
+
+def test_file_spec_options(tmp_path):
+    from drift_forecast.sources import is_file_spec, split_file_spec
+
+    assert is_file_spec("a/b.nc:level=850") and is_file_spec("B.NC") and not is_file_spec("vortex:strength=3")
+    path, opts = split_file_spec("dir/f.nc:level=850, lat0=47.5,lon0=8,absolute_time=yes,variables=UGRD/VGRD")
+    assert path == Path("dir/f.nc")
+    assert opts == {"level": 850.0, "lat0": 47.5, "lon0": 8.0, "absolute_time": True, "variables": ("UGRD", "VGRD")}
+    assert split_file_spec("f.nc:") == (Path("f.nc"), {})
+    for bad, needle in [("f.nc:level", "not key=value"), ("f.nc:height=3", "unknown file option"),
+                        ("f.nc:level=abc", "bad level"), ("f.nc:absolute_time=maybe", "bad absolute_time"),
+                        ("f.nc:variables=u", "U/V"), ("f.nc:level=1,level=2", "twice")]:
+        with pytest.raises(ValueError, match=needle):
+            split_file_spec(bad)
+    path = write(latlon_dataset(levels=[1000, 850]), tmp_path / "lev.nc")
+    a = load_drift(f"{path}:level=850")
+    b = load_drift(path, level=850)
+    for ta, tb in zip(a, b):
+        np.testing.assert_array_equal(ta.components, tb.components)
+    with pytest.raises(ValueError, match="both in the spec and as arguments"):
+        load_drift(f"{path}:level=850", level=1000)
+    with pytest.raises(ValueError, match="NetCDF files only"):
+        load_drift(f"{tmp_path / 'x.npz'}:level=850")
