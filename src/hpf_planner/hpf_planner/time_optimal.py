@@ -50,6 +50,7 @@ everywhere it exceeds that, with a warning: the plan is then a best effort in a 
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass
@@ -101,7 +102,7 @@ class TimeOptimalOptions:
     wind_clip_ratio : float
         Wind magnitudes above ``wind_clip_ratio * va`` are clipped to it (0 < ratio < 1).
     solver : str
-        ``"direct"`` (SuperLU) or ``"amg"`` (pyamg smoothed aggregation + GMRES).
+        ``"direct"`` (SuperLU) or ``"amg"`` (pyamg Ruge-Stueben AMG + GMRES).
     rtol : float
         Relative residual target of the ``"amg"`` solver.
     """
@@ -365,24 +366,43 @@ def _prepare_wind(
     return wind * scale, max_ratio, uncontrollable, clipped
 
 
-def _segment_clear(free: np.ndarray, rows: np.ndarray, cols: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
-    """True where the straight segment from cell (rows, cols) to (rows+dy, cols+dx) stays in free cells.
+@functools.lru_cache(maxsize=256)
+def _segment_shifts(ox: int, oy: int) -> tuple[tuple[int, int], ...]:
+    """Cell shifts (drow, dcol) a straight segment from a cell centre to centre + (ox, oy) cells touches.
 
-    Conservative: a sample on a cell border checks the cells on both sides (no corner cutting).
+    Conservative: a sample on a cell border counts the cells on both sides (no corner cutting).
     """
-    ny, nx = free.shape
-    steps = int(max(np.max(np.abs(dx), initial=1), np.max(np.abs(dy), initial=1))) * 4
-    ok = np.ones(rows.shape, dtype=bool)
+    shifts = set()
+    steps = 4 * max(abs(ox), abs(oy), 1)
     for t in np.linspace(0.0, 1.0, steps + 1):
-        fr = rows + t * dy
-        fc = cols + t * dx
+        fr, fc = t * oy, t * ox
         for dr in (-1e-9, 1e-9):
             for dc in (-1e-9, 1e-9):
-                r = np.floor(fr + 0.5 + dr).astype(np.int64)
-                c = np.floor(fc + 0.5 + dc).astype(np.int64)
-                inside = (r >= 0) & (r < ny) & (c >= 0) & (c < nx)
-                ok &= inside
-                ok[inside] &= free[r[inside], c[inside]]
+                shifts.add((int(np.floor(fr + 0.5 + dr)), int(np.floor(fc + 0.5 + dc))))
+    return tuple(sorted(shifts))
+
+
+def _clear_for_offset(free: np.ndarray, ox: int, oy: int) -> np.ndarray:
+    """Boolean ``free.shape``: the segment from each cell to cell + (ox, oy) stays in free cells."""
+    ny, nx = free.shape
+    pad = max(abs(ox), abs(oy)) + 1
+    padded = np.pad(free, pad, constant_values=False)
+    ok = free.copy()
+    for dr, dc in _segment_shifts(ox, oy):
+        ok &= padded[pad + dr : pad + dr + ny, pad + dc : pad + dc + nx]
+    return ok
+
+
+def _segment_clear(free: np.ndarray, rows: np.ndarray, cols: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """True where the straight segment from cell (rows, cols) to (rows+dy, cols+dx) stays in free cells."""
+    ok = np.zeros(rows.shape, dtype=bool)
+    if rows.size == 0:
+        return ok
+    code = (np.asarray(dx, dtype=np.int64) + 512) * 1024 + (np.asarray(dy, dtype=np.int64) + 512)
+    for value in np.unique(code):
+        sel = code == value
+        ox, oy = int(value // 1024) - 512, int(value % 1024) - 512
+        ok[sel] = _clear_for_offset(free, ox, oy)[rows[sel], cols[sel]]
     return ok
 
 
@@ -439,7 +459,7 @@ def _edge_graph(
         r2, c2 = rows + oy, cols + ox
         ok = (r2 >= 0) & (r2 < ny) & (c2 >= 0) & (c2 < nx)
         r1, c1, r2, c2 = rows[ok], cols[ok], r2[ok], c2[ok]
-        clear = _segment_clear(free, r1, c1, np.full(r1.shape, ox), np.full(r1.shape, oy))
+        clear = _clear_for_offset(free, ox, oy)[r1, c1]
         r1, c1, r2, c2 = r1[clear], c1[clear], r2[clear], c2[clear]
         d = np.array([ox * dxm, oy * dym])
         length = float(np.hypot(*d))
@@ -661,11 +681,16 @@ def solve_time_optimal(
 
 def _linear_solve(mat: sp.csr_matrix, rhs: np.ndarray, options: TimeOptimalOptions) -> tuple[np.ndarray, int, bool]:
     if options.solver == "direct":
-        lu = spla.splu(mat.tocsc(), permc_spec="COLAMD")
+        # symmetric fill-reducing order and diagonal pivots: Gaussian elimination of an M-matrix
+        # needs no pivoting, and its triangular solves then add only non-negative terms
+        lu = spla.splu(
+            mat.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+        )
         return lu.solve(rhs), 1, True
     import pyamg
 
-    ml = pyamg.smoothed_aggregation_solver(mat, symmetry="nonsymmetric", max_coarse=500)
+    # classical (Ruge-Stueben) AMG suits M-matrices; GMRES for the non-symmetric drift part
+    ml = pyamg.ruge_stuben_solver(mat.tocsr(), max_coarse=500)
     residuals: list[float] = []
     x = ml.solve(rhs, tol=options.rtol, accel="gmres", maxiter=400, residuals=residuals)
     rel = residuals[-1] / max(residuals[0], 1e-300) if residuals else 0.0
