@@ -52,8 +52,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from .models import FixedWingModel, SphericalModel, VehicleModel
+from .state import VehicleOdometry
 
-__all__ = ["ControllerConfig", "ControlStep", "HyperStateController", "air_demand", "desired_velocity"]
+__all__ = [
+    "ControllerConfig",
+    "ControlStep",
+    "HyperStateController",
+    "air_demand",
+    "desired_velocity",
+    "lambda_from_odometry",
+    "loiter_controls",
+]
 
 LAWS = ("paper", "stabilised")
 
@@ -261,3 +270,44 @@ class HyperStateController:
         u_next = np.clip(u + dt_s * q, model.lower, model.upper)
         u_dot = (u_next - u) / dt_s
         return ControlStep(u=u_next, u_dot=u_dot, q=q, barrier=u_dot - q, v_des=v_des, air_demand=demand)
+
+
+def lambda_from_odometry(model: VehicleModel | FixedWingModel | SphericalModel, odom: VehicleOdometry,
+                         wind: np.ndarray) -> np.ndarray:
+    """Lambda (air-relative) from odometry and the wind estimate at the vehicle.
+
+    The air velocity is ``X-dot - Psi`` (eq. 4). nav_msgs/Odometry carries no airspeed, so with a
+    forecast wind that differs from the truth this estimate is off by the forecast error; the
+    fixed-wing's heading is taken from the attitude (yaw = psi exactly) and only the along-heading
+    part of the air velocity is used, which removes the cross-heading part of that error. If
+    ``odom.airspeed_mps`` is known it sets v.
+    """
+    air = np.asarray(odom.velocity, float) - np.asarray(wind, float)
+    if isinstance(model, FixedWingModel):
+        psi = odom.yaw_rad
+        along = float(air[0] * np.cos(psi) + air[1] * np.sin(psi))
+        v = float(np.hypot(along, air[2])) if odom.airspeed_mps is None else float(odom.airspeed_mps)
+        gamma = float(np.arctan2(air[2], along)) if odom.airspeed_mps is None else float(
+            np.arcsin(np.clip(air[2] / max(v, 1e-9), -1.0, 1.0)))
+        return np.array([v, gamma, psi])
+    lam = model.lambda_from_air_velocity(air)
+    if odom.airspeed_mps is not None:
+        lam[0] = odom.airspeed_mps
+    return lam
+
+
+def loiter_controls(model: VehicleModel | FixedWingModel | SphericalModel, airspeed_mps: float,
+                    bank_rad: float) -> np.ndarray:
+    """The failsafe loiter: level, constant bank inside the bounds, trim thrust (an offboard-loss circle).
+
+    For the fixed-wing, the level-turn trim at ``airspeed_mps`` and ``bank_rad`` (clipped into the
+    bank bounds); for the spherical model, its level trim with a constant azimuth rate ``bank_rad`` per s
+    through u6. The result lies inside the control bounds.
+    """
+    if isinstance(model, FixedWingModel):
+        bank = float(np.clip(bank_rad, model.lower[2] * 0.95, model.upper[2] * 0.95))
+        return np.clip(model.trim(airspeed_mps, bank).u, model.lower, model.upper)
+    u = model.trim(airspeed_mps).u
+    if isinstance(model, SphericalModel):
+        u[5] = u[5] + float(bank_rad)
+    return np.clip(u, model.lower, model.upper)

@@ -1,0 +1,204 @@
+"""controller_node: the hyper-state law (eq. 15-18) following the planner's guidance, as a ROS 2 node.
+
+Subscribes ``hpf/guidance`` (the active policy; the direction is interpolated bilinearly at
+the vehicle), ``uav/odom`` and, for wind compensation, ``drift/templates``. Publishes
+``uav/cmd`` (JointState: bounded controls and their rates) every ``1 / rate_hz`` of node time
+(sim time with ``use_sim_time``) and ``uav/controller_status`` (diagnostics).
+
+Failsafe (like an autopilot's offboard loss): when the odometry is older than ``timeout_s``,
+or the guidance is lost (no publisher on ``hpf/guidance``: the planner latches its policy and
+publishes it once, so its liveliness is what "fresh" means; with ``guidance_max_age_s`` > 0
+also a message older than that), the node commands a level loiter at constant bank with trim
+thrust, says so once in the log and on the diagnostic, and resumes when both are fresh.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from drift_forecast.codec import template_from_msg
+from hpf_planner.codec import guidance_from_msg
+from hpf_planner.guidance import GuidanceField
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState, PointCloud2
+
+from .codec import command_to_msg, declare_parameters, odometry_from_msg, status_msg
+from .control_law import ControllerConfig, HyperStateController, lambda_from_odometry, loiter_controls
+from .models import make_model
+from .simulation import WindModel
+from .state import ControlCommand, VehicleOdometry
+
+LATCHED_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TEMPLATES_QOS = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+PARAMS = {  # name: (default, description, range)
+    "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
+    "rate_hz": (50.0, "command rate, Hz (node time)", (1.0, 1000.0)),
+    "cruise_speed_mps": (15.0, "ground speed along the guidance, m/s", (0.1, 100.0)),
+    "target_altitude_m": (50.0, "altitude to climb to and hold, m", (-1e4, 1e5)),
+    "hold_altitude": (True, "add the altitude-hold rate (False: level flight demand only)", None),
+    "altitude_gain_per_s": (0.3, "k_h of the altitude hold, 1/s", (1e-4, 100.0)),
+    "max_climb_rate_mps": (2.5, "largest climb/sink demand, m/s", (0.01, 100.0)),
+    "gain_lambda": ([0.0], "diagonal K_lambda (3 values; [0] = the model's defaults)", None),
+    "gain_u": ([0.0], "diagonal K_u (one per control; [0] = defaults)", None),
+    "rate_limit": ([0.0], "K of eq. 17 per control, units/s ([0] = defaults)", None),
+    "law": ("stabilised", "stabilised | paper (eq. 15 exactly)", None),
+    "wind_compensation": (True, "aim the air velocity through the wind triangle (False: the paper's law)", None),
+    "min_air_speed_mps": (11.0, "air demand floor with wind compensation, m/s", (0.1, 100.0)),
+    "max_air_speed_mps": (22.0, "air demand ceiling with wind compensation, m/s", (0.2, 200.0)),
+    "timeout_s": (0.5, "odometry older than this (or guidance lost) -> loiter, s", (0.01, 60.0)),
+    "guidance_max_age_s": (0.0, "also loiter when the last guidance message is older, s (0 = off)", (0.0, 1e6)),
+    "loiter_bank_rad": (0.35, "loiter bank (positive = right turn), rad", (-1.5, 1.5)),
+    "loiter_airspeed_mps": (15.0, "loiter airspeed, m/s", (0.1, 100.0)),
+    "frame_id": ("map", "world frame", None),
+}
+
+
+def build(v: dict) -> HyperStateController:
+    """The controller from parameter values (core validation; ValueError names the value)."""
+    def vec(name: str) -> tuple[float, ...] | None:
+        x = tuple(float(a) for a in v[name])
+        return None if x in ((), (0.0,)) else x
+
+    config = ControllerConfig(
+        cruise_speed_mps=v["cruise_speed_mps"], target_altitude_m=v["target_altitude_m"] if v["hold_altitude"]
+        else None, altitude_gain_per_s=v["altitude_gain_per_s"], max_climb_rate_mps=v["max_climb_rate_mps"],
+        gain_lambda=vec("gain_lambda"), gain_u=vec("gain_u"), rate_limit=vec("rate_limit"), law=v["law"],
+        wind_compensation=v["wind_compensation"], min_air_speed_mps=v["min_air_speed_mps"],
+        max_air_speed_mps=v["max_air_speed_mps"])
+    model = make_model(v["model"])
+    loiter_controls(model, v["loiter_airspeed_mps"], v["loiter_bank_rad"])  # raises if it cannot trim
+    return HyperStateController(model, config)
+
+
+class ControllerNode(Node):
+    """Publishes bounded controls at a fixed rate; loiters when its inputs go stale."""
+
+    def __init__(self) -> None:
+        super().__init__("controller_node")
+        self.values = declare_parameters(self, PARAMS)
+        self._apply(build(self.values))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.u = self.loiter_u.copy()
+        self.odom: VehicleOdometry | None = None
+        self.odom_rx = self.guidance_rx = -np.inf
+        self.guidance: GuidanceField | None = None
+        self.wind = WindModel()
+        self.mode = "start"
+        self.pub_cmd = self.create_publisher(JointState, "uav/cmd", RELIABLE_10)
+        self.pub_status = self.create_publisher(DiagnosticArray, "uav/controller_status", RELIABLE_10)
+        self.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, LATCHED_1)
+        self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10)
+        self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS)
+        self.reason = "waiting for guidance and odometry"
+        self.create_timer(1.0 / self.values["rate_hz"], self._on_tick)
+        self.create_timer(1.0, lambda: self._publish_status(self.reason))
+
+    def _apply(self, ctl: HyperStateController) -> None:
+        self.ctl = ctl
+        self.loiter_u = loiter_controls(ctl.model, self.values["loiter_airspeed_mps"], self.values["loiter_bank_rad"])
+
+    def _on_set_parameters(self, params: list) -> SetParametersResult:
+        values = dict(self.values)
+        values.update({p.name: p.value for p in params if p.name in PARAMS})
+        if values["model"] != self.values["model"] or values["rate_hz"] != self.values["rate_hz"]:
+            return SetParametersResult(successful=False, reason="model and rate_hz are fixed at start")
+        try:
+            ctl = build(values)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.values = values
+        self._apply(ctl)
+        return SetParametersResult(successful=True)
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _reject(self, what: str, exc: Exception) -> None:
+        self.get_logger().error(f"rejected {what}: {exc}", throttle_duration_sec=5.0)
+        self._publish_status(f"rejected {what}: {exc}", level=1)
+
+    def _on_guidance(self, msg: PointCloud2) -> None:
+        try:
+            self.guidance, self.guidance_rx = guidance_from_msg(msg, frame_id=self.values["frame_id"]), self._now()
+        except ValueError as exc:
+            self._reject("guidance", exc)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            self.odom, self.odom_rx = odometry_from_msg(msg, frame_id=self.values["frame_id"]), self._now()
+        except ValueError as exc:
+            self._reject("odometry", exc)
+
+    def _on_template(self, msg: PointCloud2) -> None:
+        try:
+            self.wind.add(template_from_msg(msg, frame_id=self.values["frame_id"]))
+        except ValueError as exc:
+            self._reject("drift template", exc)
+
+    def _stale(self, now: float) -> str:
+        v = self.values
+        if self.odom is None or now - self.odom_rx > v["timeout_s"]:
+            return "odometry stale" if self.odom is not None else "no odometry"
+        if self.guidance is None:
+            return "no guidance"
+        if self.count_publishers("hpf/guidance") == 0:
+            return "guidance lost (no publisher)"
+        if v["guidance_max_age_s"] > 0 and now - self.guidance_rx > v["guidance_max_age_s"]:
+            return "guidance stale"
+        return ""
+
+    def _on_tick(self) -> None:
+        now = self._now()
+        h = 1.0 / self.values["rate_hz"]
+        stale = self._stale(now)
+        if stale:
+            u_dot = (self.loiter_u - self.u) / h
+            self.u = self.loiter_u.copy()
+        else:
+            assert self.odom is not None and self.guidance is not None
+            pos = self.odom.position
+            wind = self.wind.forecast(self.odom.stamp_s, pos)
+            lam = lambda_from_odometry(self.ctl.model, self.odom, wind)
+            direction = self.guidance.sample_direction(pos[None, : self.guidance.grid.ndim])[0]
+            step = self.ctl.step(pos, lam, self.u, direction[:2], wind, h)
+            self.u, u_dot = step.u, step.u_dot
+        mode = "loiter" if stale else "tracking"
+        if mode != self.mode:
+            text = f"failsafe loiter: {stale}" if stale else "guidance and odometry fresh: tracking"
+            (self.get_logger().warning if stale else self.get_logger().info)(text)
+            self.mode, self.reason = mode, text
+            self._publish_status(text)
+        self.pub_cmd.publish(command_to_msg(ControlCommand(now, self.ctl.model.control_names, self.u, u_dot)))
+
+    def _publish_status(self, message: str, level: int | None = None) -> None:
+        lvl = (1 if self.mode != "tracking" else 0) if level is None else level
+        values = {"mode": self.mode, "u": np.array2string(self.u, precision=4), "law": self.values["law"],
+                  "wind_compensation": self.values["wind_compensation"], "wind_templates": len(self.wind.templates)}
+        self.pub_status.publish(status_msg(self._now(), "controller", lvl, message, values))
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the controller until Ctrl-C."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

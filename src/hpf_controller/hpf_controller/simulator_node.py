@@ -1,0 +1,232 @@
+"""simulator_node: the vehicle (eq. 5, or eq. 22) flown in the forecast wind, as a ROS 2 node.
+
+Subscribes ``uav/cmd`` (held between commands), ``drift/templates`` (the wind, switching at
+their stamps), ``map`` (obstacles for event detection). Publishes ``uav/odom`` every
+``odom_period_s`` of simulated time, ``uav/trajectory`` (the flown path, 1 Hz), ``uav/sim_status``
+(diagnostics: events and the final state) and, with ``use_sim_time``, ``/clock``: the simulator
+IS the clock source, so its own stepping runs on a steady wall timer scaled by
+``real_time_factor`` (0 = as fast as the timer allows), never on the ``/clock`` it publishes.
+Obstacle entry and ground contact end the flight (the state freezes, reported as final); stall
+and leaving the workspace are reported and the flight goes on. See docs/vehicle.md.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from drift_forecast.codec import occupancy_from_msg, template_from_msg
+from hpf_planner.workspace import Workspace
+from nav_msgs.msg import OccupancyGrid, Odometry, Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState, PointCloud2
+
+from .codec import command_from_msg, declare_parameters, odometry_to_msg, path_to_msg, seconds_to_stamp, status_msg
+from .models import FixedWingModel, FixedWingParams, SphericalModel
+from .simulation import MAX_STEP_S, ForecastError, Simulator, WindModel
+
+LATCHED_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TEMPLATES_QOS = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+RELIABLE_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+TERMINAL = ("obstacle", "ground")
+TICK_S = 0.01  # wall period of the stepping timer
+
+PARAMS = {  # name: (default, description, range)
+    "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
+    "start_x": (0.0, "start x, m (ENU, map)", None),
+    "start_y": (0.0, "start y, m", None),
+    "start_z": (50.0, "start altitude, m", None),
+    "start_heading": (0.0, "start heading, rad (ENU, from +x counter-clockwise)", (-7.0, 7.0)),
+    "initial_airspeed_mps": (15.0, "start airspeed (level trim), m/s", (0.1, 100.0)),
+    "mass_kg": (2.5, "M, kg", (0.01, 1000.0)),
+    "wing_area_m2": (0.55, "S, m^2", (1e-3, 100.0)),
+    "cl0": (0.1, "C_L0", (-1.0, 2.0)),
+    "cl_alpha_per_rad": (5.0, "C_La, 1/rad", (0.1, 20.0)),
+    "cd0": (0.03, "C_D0", (0.0, 1.0)),
+    "induced_drag_k": (0.05, "k in C_D = C_D0 + k C_L^2", (0.0, 1.0)),
+    "max_thrust_n": (15.0, "T+, N", (0.01, 1e4)),
+    "alpha_min_rad": (-0.15, "eps-, rad", (-1.0, 0.0)),
+    "alpha_max_rad": (0.25, "eps+, rad", (0.0, 1.0)),
+    "max_bank_rad": (0.7, "|sigma| bound, rad", (0.01, 1.5)),
+    "stall_speed_mps": (8.0, "stall below this airspeed, m/s", (0.1, 100.0)),
+    "dt_s": (MAX_STEP_S, "RK4 step, s", (1e-4, MAX_STEP_S)),
+    "odom_period_s": (0.02, "uav/odom period in sim time, s (50 Hz)", (MAX_STEP_S, 1.0)),
+    "real_time_factor": (1.0, "sim seconds per wall second (0 = as fast as possible)", (0.0, 1000.0)),
+    "ground_altitude_m": (0.0, "ground height, m", None),
+    "forecast_error_seed": (0, "seed of the forecast error", (0, 2**31 - 1)),
+    "forecast_error_speed_scale": (0.0, "relative wind speed error (sigma)", (0.0, 5.0)),
+    "forecast_error_direction_rad": (0.0, "wind direction error (sigma), rad", (0.0, 3.2)),
+    "forecast_error_bias_mps": (0.0, "wind bias per axis (sigma), m/s", (0.0, 100.0)),
+    "forecast_error_gust_mps": (0.0, "rms of the gust field, m/s", (0.0, 100.0)),
+    "forecast_error_gust_wavelength_m": (200.0, "gust wavelength, m", (1.0, 1e6)),
+    "trajectory_max_points": (5000, "points kept in uav/trajectory", (2, 1000000)),
+    "frame_id": ("map", "world frame", None),
+}
+
+
+def build(v: dict) -> tuple[FixedWingModel | SphericalModel, ForecastError]:
+    """Model and forecast error from parameter values (the core validates; ValueError names the value)."""
+    if v["model"] == "spherical":
+        model: FixedWingModel | SphericalModel = SphericalModel()
+    elif v["model"] == "fixed_wing":
+        model = FixedWingModel(FixedWingParams(
+            mass_kg=v["mass_kg"], wing_area_m2=v["wing_area_m2"], cl0=v["cl0"], cl_alpha_per_rad=v["cl_alpha_per_rad"],
+            cd0=v["cd0"], induced_drag_k=v["induced_drag_k"], thrust_bounds_n=(0.0, v["max_thrust_n"]),
+            alpha_bounds_rad=(v["alpha_min_rad"], v["alpha_max_rad"]), bank_bounds_rad=(-v["max_bank_rad"],
+                                                                                        v["max_bank_rad"]),
+            stall_speed_mps=v["stall_speed_mps"], cruise_airspeed_mps=max(v["initial_airspeed_mps"],
+                                                                         v["stall_speed_mps"] + 0.1)))
+    else:
+        raise ValueError(f"model must be fixed_wing or spherical, got {v['model']!r}")
+    model.trim(v["initial_airspeed_mps"])  # raises if the start cannot trim
+    error = ForecastError(seed=v["forecast_error_seed"], speed_scale_sigma=v["forecast_error_speed_scale"],
+                          direction_sigma_rad=v["forecast_error_direction_rad"],
+                          bias_sigma_mps=v["forecast_error_bias_mps"], gust_sigma_mps=v["forecast_error_gust_mps"],
+                          gust_wavelength_m=v["forecast_error_gust_wavelength_m"])
+    return model, error
+
+
+class SimulatorNode(Node):
+    """Steps the plant on a steady timer; publishes odometry, clock, trajectory and status."""
+
+    def __init__(self) -> None:
+        super().__init__("simulator_node")
+        self.values = declare_parameters(self, PARAMS)
+        self.model, error = build(self.values)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        v = self.values
+        trim = self.model.trim(v["initial_airspeed_mps"])
+        lam = trim.lam.copy()
+        lam[self.model.heading_index] = v["start_heading"]
+        self.sim = Simulator(self.model, np.array([v["start_x"], v["start_y"], v["start_z"]]), lam, trim.u,
+                             wind=WindModel(error=error), ground_altitude_m=v["ground_altitude_m"], dt_s=v["dt_s"])
+        self.sim_clock = bool(self.get_parameter("use_sim_time").value)
+        self.epoch = 0.0 if self.sim_clock else time.time()  # stamps = epoch + simulated time
+        self.trail: list[tuple[float, np.ndarray]] = [(self.sim.t, self.sim.position.copy())]
+        self.terminated: str | None = None
+        self.bad_inputs = 0
+        self.pub_odom = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
+        self.pub_traj = self.create_publisher(Path, "uav/trajectory", RELIABLE_1)
+        self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", RELIABLE_10)
+        self.pub_clock = self.create_publisher(ClockMsg, "/clock", RELIABLE_10) if self.sim_clock else None
+        self.create_subscription(JointState, "uav/cmd", self._on_cmd, RELIABLE_10)
+        self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS)
+        self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.last_wall = time.monotonic()
+        self.debt = 0.0
+        self.create_timer(TICK_S, self._on_tick, clock=steady)
+        self.create_timer(1.0, self._publish_slow, clock=steady)
+        self.get_logger().info(f"simulating {v['model']} from ({v['start_x']}, {v['start_y']}, {v['start_z']}) "
+                               f"heading {v['start_heading']:.2f} rad, real_time_factor {v['real_time_factor']}, "
+                               f"sim clock {'on' if self.sim_clock else 'off'}")
+
+    def _on_set_parameters(self, params: list) -> SetParametersResult:
+        values = dict(self.values)
+        values.update({p.name: p.value for p in params if p.name in PARAMS})
+        try:
+            build(values)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.values = values  # real_time_factor applies at once; the vehicle's parameters at restart
+        return SetParametersResult(successful=True)
+
+    def _reject(self, what: str, exc: Exception) -> None:
+        self.bad_inputs += 1
+        self.get_logger().error(f"rejected {what}: {exc}", throttle_duration_sec=5.0)
+        self._publish_status(f"rejected {what}: {exc}", 1)
+
+    def _on_cmd(self, msg: JointState) -> None:
+        try:
+            cmd = command_from_msg(msg, self.model.control_names)
+            self.sim.set_controls(cmd.values, cmd.rates)
+        except ValueError as exc:
+            self._reject("uav/cmd", exc)
+
+    def _on_template(self, msg: PointCloud2) -> None:
+        try:
+            self.sim.wind.add(template_from_msg(msg, frame_id=self.values["frame_id"]))
+        except ValueError as exc:
+            self._reject("drift template", exc)
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        try:
+            occ = occupancy_from_msg(msg, frame_id=self.values["frame_id"])
+            self.sim.workspace = Workspace(occ.grid, occ.obstacle_mask())
+        except ValueError as exc:
+            self._reject("map", exc)
+
+    def _on_tick(self) -> None:
+        now = time.monotonic()
+        elapsed, self.last_wall = now - self.last_wall, now
+        if self.terminated:
+            return
+        period, rtf = self.values["odom_period_s"], self.values["real_time_factor"]
+        self.debt = min(self.debt + elapsed * rtf, 50 * period)  # a stalled process does not catch up forever
+        deadline = now + 0.8 * TICK_S
+        while (self.debt >= period if rtf > 0 else time.monotonic() < deadline) and not self.terminated:
+            events = self.sim.advance(period)
+            self.debt = max(self.debt - period, 0.0)
+            self._publish_state()
+            for ev in events:
+                final = ev.kind in TERMINAL
+                self.terminated = ev.kind if final else None
+                self.get_logger().warning(f"t={ev.time_s:.2f} s: {ev.kind}: {ev.detail}"
+                                          + ("; flight ended" if final else ""))
+                self._publish_status(f"{ev.kind}: {ev.detail}", 2 if final else 1)
+
+    def _publish_state(self) -> None:
+        stamp = self.epoch + self.sim.t
+        if self.pub_clock is not None:
+            self.pub_clock.publish(ClockMsg(clock=seconds_to_stamp(stamp)))
+        odom = replace(self.sim.odometry(), stamp_s=stamp)
+        self.pub_odom.publish(odometry_to_msg(odom, frame_id=self.values["frame_id"]))
+        if not self.trail or np.linalg.norm(self.sim.position - self.trail[-1][1]) > 1.0:
+            self.trail.append((self.sim.t, self.sim.position.copy()))
+            del self.trail[: max(len(self.trail) - self.values["trajectory_max_points"], 0)]
+
+    def _publish_slow(self) -> None:
+        pts = np.array([p for _, p in self.trail])
+        stamps = np.array([self.epoch + t for t, _ in self.trail])
+        self.pub_traj.publish(path_to_msg(pts, stamps, self.values["frame_id"]))
+        if self.terminated:
+            self._publish_status(f"flight ended: {self.terminated}", 2)
+        else:
+            self._publish_status("flying", 0)
+
+    def _publish_status(self, message: str, level: int) -> None:
+        s = self.sim
+        values = {"sim_time_s": f"{s.t:.3f}", "x": f"{s.position[0]:.2f}", "y": f"{s.position[1]:.2f}",
+                  "z": f"{s.position[2]:.2f}", "airspeed_mps": f"{s.lam[0]:.3f}", "terminated": self.terminated or "",
+                  "events": "; ".join(f"{e.time_s:.2f} {e.kind}" for e in s.events), "bad_inputs": self.bad_inputs,
+                  "saturated_commands": s.saturated_commands, "wind_templates": len(s.wind.templates)}
+        self.pub_status.publish(status_msg(self.epoch + s.t, "simulator", level, message, values))
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the simulator until Ctrl-C."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimulatorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
