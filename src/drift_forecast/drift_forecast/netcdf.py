@@ -105,7 +105,7 @@ _STANDARD_CALENDARS = ("standard", "gregorian", "proleptic_gregorian", "")
 _TIME_UNITS_RE = re.compile(
     r"^\s*(?P<unit>[a-zA-Z]+)\s+since\s+(?P<y>-?\d{1,4})-(?P<mo>\d{1,2})-(?P<d>\d{1,2})"
     r"(?:[ T]+(?P<h>\d{1,2}):(?P<mi>\d{1,2})(?::(?P<s>\d{1,2}(?:\.\d*)?))?)?"
-    r"\s*(?P<tz>Z|UTC|GMT|[+-]\d{1,2}(?::?\d{2})?)?\s*$"
+    r"\s*(?P<tz>Z|UTC|GMT|[+-]?\d{1,2}(?::?\d{2})?)?\s*$"
 )
 
 
@@ -137,7 +137,7 @@ def parse_cf_time_units(units: str) -> tuple[float, float]:
     tz = _dt.UTC
     if m["tz"] and m["tz"] not in ("Z", "UTC", "GMT"):
         sign = -1 if m["tz"].startswith("-") else 1
-        digits = m["tz"][1:].replace(":", "")
+        digits = m["tz"].lstrip("+-").replace(":", "")
         hours, minutes = (int(digits[:-2] or 0), int(digits[-2:])) if len(digits) > 2 else (int(digits), 0)
         tz = _dt.timezone(sign * _dt.timedelta(hours=hours, minutes=minutes))
     try:

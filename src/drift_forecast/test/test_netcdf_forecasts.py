@@ -253,6 +253,8 @@ def test_ocean_currents_with_land(tmp_path):
         ("days since 2000-1-1 0:0:0", 86400.0, 946684800.0),
         ("minutes since 2000-01-01T06:00:00Z", 60.0, 946684800.0 + 6 * 3600),
         ("hours since 2000-01-01 06:00:00 +02:00", 3600.0, 946684800.0 + 4 * 3600),
+        ("seconds since 1970-01-01 00:00:00.0 0:00", 1.0, 0.0),  # wgrib2 -netcdf
+        ("hours since 2000-01-01 00:00:00 -0600", 3600.0, 946684800.0 + 6 * 3600),
     ],
 )
 def test_parse_cf_time_units(units, per, ref):
@@ -364,3 +366,12 @@ def test_file_spec_options(tmp_path):
         load_drift(f"{path}:level=850", level=1000)
     with pytest.raises(ValueError, match="NetCDF files only"):
         load_drift(f"{tmp_path / 'x.npz'}:level=850")
+
+
+def test_era5_cds_layout_with_auxiliary_coords(tmp_path):
+    ds = latlon_dataset(descending=True, times=(0, 3600, 7200), time_units="seconds since 1970-01-01")
+    ds = ds.rename({"time": "valid_time"}).assign_coords(
+        number=0, expver=("valid_time", np.array(["0001", "0001", "0005"]))
+    )
+    ts = load_netcdf(write(ds, tmp_path / "era5.nc"), absolute_time=True)
+    assert [t.valid_from_s for t in ts] == [0.0, 3600.0, 7200.0]
