@@ -223,3 +223,25 @@ def test_cli_bad_input_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureF
     assert drift_bag(["record", "--source", "vortex", "uniform", "--out", str(tmp_path / "o")]) == 2
     assert "set template_times" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_record_netcdf_sample_with_level(tmp_path: Path) -> None:
+    from drift_forecast.netcdf import load_netcdf, sample_forecast_path
+
+    out = tmp_path / "nc"
+    assert drift_bag(["record", "--source", str(sample_forecast_path()), "--netcdf", "level=925",
+                      "--out", str(out)]) == 0
+    _assert_identical(read_forecast_bag(out), load_netcdf(sample_forecast_path(), level=925.0))
+    assert drift_bag(["record", "--source", str(sample_forecast_path()), "--netcdf", "levl=925",
+                      "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
+
+
+def test_bag_core_imports_without_rclpy() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['rclpy'] = None; import drift_forecast.bags, drift_forecast.bag_cli;"
+            " print('ok')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr

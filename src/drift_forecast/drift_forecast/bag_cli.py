@@ -3,7 +3,7 @@
 ::
 
     drift-bag record --source SPEC [SPEC ...] [--template-times T ...]
-                     [--size W H --resolution R [--origin X Y] | --map MAP.yaml]
+                     [--size W H --resolution R [--origin X Y] | --map MAP.yaml] [--netcdf KEY=VALUE ...]
                      --out BAG [--storage mcap|sqlite3] [--topic /drift/templates] [--frame-id map]
     drift-bag info BAG [--topic NAME]
 
@@ -41,6 +41,8 @@ def _parser() -> argparse.ArgumentParser:
     rec.add_argument("--resolution", type=float, default=10.0, help="scenario grid cell size, m (default 10)")
     rec.add_argument("--origin", nargs=2, type=float, default=[0.0, 0.0], metavar=("X", "Y"),
                      help="scenario grid lower-left corner, m (default 0 0)")
+    rec.add_argument("--netcdf", nargs="+", default=[], metavar="KEY=VALUE",
+                     help="NetCDF reading options: level, lat0, lon0, fill_value, variables=U/V, absolute_time")
     rec.add_argument("--out", type=Path, required=True, help="bag directory to create (must not exist)")
     rec.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     rec.add_argument("--topic", default="/drift/templates")
@@ -59,7 +61,8 @@ def _record(args: argparse.Namespace) -> int:
     size = tuple(args.size) if args.size else (1000.0, 1000.0)
     cfg = ForecastConfig(source=tuple(args.source), template_times=tuple(args.template_times),
                          time_reference="absolute", frame_id=args.frame_id, grid_origin=tuple(args.origin),
-                         grid_resolution=args.resolution, grid_size=size)
+                         grid_resolution=args.resolution, grid_size=size,
+                         netcdf_options=tuple(args.netcdf))
     grid = load_map_yaml(args.map).grid if args.map else cfg.scenario_grid()
     templates = load_forecast(cfg, grid)
     if args.out.exists():

@@ -54,8 +54,10 @@ class ForecastConfig:
     grid_from_map: bool = False
     bag_rate: float = 1.0
     bag_topic: str = ""
+    netcdf_options: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        netcdf_kwargs(self.netcdf_options)
         src = tuple(str(s).strip() for s in self.source)
         if not src or any(not s for s in src):
             raise ValueError(f"source must be one or more non-empty SPECs, got {list(self.source)!r}")
@@ -92,14 +94,52 @@ class ForecastConfig:
         return GridSpec.square(self.grid_origin, self.grid_resolution, shape)
 
 
+_NETCDF_FLOATS = ("level", "lat0", "lon0", "fill_value")
+
+
+def netcdf_kwargs(options: tuple[str, ...]) -> dict[str, object]:
+    """``load_netcdf`` keywords from ``key=value`` strings; ``ValueError`` naming a bad one.
+
+    Keys: level, lat0, lon0, fill_value (numbers), variables=U/V, absolute_time (bool), engine.
+    """
+    out: dict[str, object] = {}
+    for item in options:
+        key, sep, value = str(item).partition("=")
+        key, value = key.strip(), value.strip()
+        if not sep or not value:
+            raise ValueError(f"netcdf option {item!r} is not key=value")
+        if key in _NETCDF_FLOATS:
+            try:
+                out[key] = float(value)
+            except ValueError:
+                raise ValueError(f"netcdf option {key} must be a number, got {value!r}") from None
+        elif key == "variables":
+            names = [v for v in value.replace(",", "/").split("/") if v]
+            if len(names) != 2:
+                raise ValueError(f"netcdf option variables must be U/V, got {value!r}")
+            out[key] = tuple(names)
+        elif key == "absolute_time":
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"netcdf option absolute_time must be true or false, got {value!r}")
+            out[key] = value.lower() in ("true", "1")
+        elif key == "engine":
+            out[key] = value
+        else:
+            known = ", ".join((*_NETCDF_FLOATS, "variables", "absolute_time", "engine"))
+            raise ValueError(f"unknown netcdf option {key!r}; known: {known}")
+    return out
+
+
 def load_forecast(cfg: ForecastConfig, grid: GridSpec | None) -> list[DriftTemplate]:
     """The templates of ``cfg.source`` with their source times (template_times applied); ``ValueError``."""
     if cfg.bag_path is not None:
         templates = codec.read_forecast_bag(cfg.bag_path, topic=cfg.bag_topic or None, frame_id=cfg.frame_id)
     else:
         templates = []
+        nc = netcdf_kwargs(cfg.netcdf_options)
         for spec in cfg.source:
-            templates += load_drift(spec, None if is_file_spec(spec) else grid)
+            is_nc = is_file_spec(spec) and not spec.lower().endswith(".npz")
+            templates += load_drift(spec, None if is_file_spec(spec) else grid, **(nc if is_nc else {}))
     if cfg.template_times:
         if len(cfg.template_times) != len(templates):
             raise ValueError(f"template_times has {len(cfg.template_times)} entries, source gives {len(templates)}")
@@ -145,6 +185,8 @@ _PARAMS = {  # name: (type, description, range)
     "bag_rate": (ParameterType.PARAMETER_DOUBLE, "live bag replay speed (1 = original, 0 = at once)",
                  FloatingPointRange(from_value=0.0, to_value=1000.0)),
     "bag_topic": (ParameterType.PARAMETER_STRING, "PointCloud2 topic in the bag ('' = drift/templates)", None),
+    "netcdf_options": (ParameterType.PARAMETER_STRING_ARRAY,
+                       "NetCDF reading: key=value (level, lat0, lon0, fill_value, variables=U/V, absolute_time)", None),
 }
 
 
@@ -159,8 +201,10 @@ class ForecastNode(Node):
             if rng is not None:
                 desc.floating_point_range = [rng]
             value = getattr(defaults, name)
-            self.declare_parameter(name, list(value) if isinstance(value, tuple) and value else
-                                   (Parameter.Type.DOUBLE_ARRAY if value == () else value), desc)
+            if value == ():  # an empty array has no type of its own: declare it uninitialized
+                value = Parameter.Type.STRING_ARRAY if ptype == ParameterType.PARAMETER_STRING_ARRAY else \
+                    Parameter.Type.DOUBLE_ARRAY
+            self.declare_parameter(name, list(value) if isinstance(value, tuple) else value, desc)
         self._pub = self.create_publisher(PointCloud2, "drift/templates", LATCHED)
         self._status = self.create_publisher(DiagnosticArray, "drift/status", STATUS_QOS)
         self._map_grid: GridSpec | None = None
