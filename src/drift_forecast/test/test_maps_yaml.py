@@ -13,6 +13,8 @@ from drift_forecast.maps import (
     occupancy_from_boxes,
     save_map_yaml,
 )
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from PIL import Image
 
 CONFIG_MAPS = Path(__file__).resolve().parents[1] / "config" / "maps"
@@ -236,3 +238,20 @@ def test_save_errors(tmp_path):
         save_map_yaml(tmp_path / "a.yaml", m, image_name="../a.pgm")
     with pytest.raises(ValueError, match=".pgm, .png or .bmp"):
         save_map_yaml(tmp_path / "a.yaml", m, image_name="a.jpg")
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    shape=st.tuples(st.integers(1, 12), st.integers(1, 12)),
+    res=st.floats(0.01, 50.0),
+    origin=st.tuples(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4)),
+    mode=st.sampled_from(["trinary", "scale", "raw"]),
+    seed=st.integers(0, 2**31),
+)
+def test_map_round_trip_property(tmp_path, shape, res, origin, mode, seed):
+    rng = np.random.default_rng(seed)
+    values = rng.choice([-1, 0, 100], size=shape) if mode == "trinary" else rng.integers(-1, 101, size=shape)
+    m = OccupancyMap(GridSpec.square(origin, res, shape), values)
+    back = load_map_yaml(save_map_yaml(tmp_path / f"p{seed}_{mode}.yaml", m, mode=mode))
+    np.testing.assert_array_equal(back.data, m.data)
+    assert back.grid == m.grid

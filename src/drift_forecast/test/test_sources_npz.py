@@ -8,6 +8,8 @@ from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
 from drift_forecast.sources import is_file_spec, load_drift, load_npz, save_npz
 from drift_forecast.template import DriftTemplate
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 GRID = GridSpec.square((0.0, 0.0), 10.0, (30, 40))
 
@@ -150,3 +152,32 @@ def test_save_rejects_inconsistent_sequences(tmp_path):
     with pytest.raises(ValueError, match="one grid"):
         save_npz(tmp_path / "e.npz", [a, make_scenario("none", GridSpec.square((0, 0), 5, (3, 3)), valid_from_s=1)])
     assert not list(tmp_path.iterdir())  # nothing half-written
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    nx=st.integers(2, 9),
+    ny=st.integers(2, 9),
+    nt=st.integers(0, 3),
+    dx=st.floats(0.01, 500.0),
+    dy=st.floats(0.01, 500.0),
+    ox=st.floats(-1e5, 1e5),
+    oy=st.floats(-1e5, 1e5),
+    seed=st.integers(0, 2**31),
+)
+def test_npz_round_trip_property(tmp_path, nx, ny, nt, dx, dy, ox, oy, seed):
+    grid = GridSpec((ox, oy), (dx, dy), (ny, nx))
+    rng = np.random.default_rng(seed)
+    if nt == 0:
+        items = [DriftTemplate(grid, rng.normal(0, 5, (2, ny, nx)))]
+    else:
+        times = np.cumsum(rng.uniform(0.5, 100.0, nt))
+        items = [DriftTemplate(grid, rng.normal(0, 5, (2, ny, nx)), float(t)) for t in times]
+    back = load_npz(save_npz(tmp_path / f"p{seed}.npz", items))
+    assert len(back) == len(items)
+    for a, b in zip(items, back):
+        assert b.valid_from_s == a.valid_from_s
+        np.testing.assert_array_equal(b.components, a.components)
+        np.testing.assert_allclose(b.grid.origin, grid.origin, rtol=1e-9, atol=1e-9 * max(dx, dy))
+        np.testing.assert_allclose(b.grid.spacing_m, grid.spacing_m, rtol=1e-9)
+        assert b.grid.shape == grid.shape
