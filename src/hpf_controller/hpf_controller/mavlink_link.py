@@ -45,6 +45,7 @@ mavutil.set_dialect("common")
 
 __all__ = [
     "AutopilotOdometry",
+    "BridgeConfig",
     "CommandResult",
     "GcsTelemetry",
     "LinkConfig",
@@ -54,6 +55,8 @@ __all__ = [
     "TelemetryConfig",
     "attitude_target_from_command",
     "decode_attitude_target",
+    "encode_vehicle",
+    "gcs_replies",
     "mavlink",
     "result_name",
 ]
@@ -480,6 +483,77 @@ class MavlinkLink:
                 self._bump("rx_exceptions", f"link change callback: {exc}")
 
 
+# ----------------------------------------------------------------------------- bridge configuration
+
+MODES = ("gcs", "offboard")
+#: Per mode: connection, our (system, component), the peer's (system, component); 0 = any.
+MODE_DEFAULTS: dict[str, tuple[str, int, int, int, int]] = {
+    # The bridge IS the vehicle (system 1, autopilot component); any ground station may talk to it.
+    "gcs": ("udpout:127.0.0.1:14550", 1, mavlink.MAV_COMP_ID_AUTOPILOT1, 0, 0),
+    # A companion computer on the autopilot's system, talking to PX4's autopilot component (as MAVROS).
+    "offboard": ("udpin:0.0.0.0:14540", 1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, 1, mavlink.MAV_COMP_ID_AUTOPILOT1),
+}
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """The bridge node's parameters, validated (``ValueError`` naming the bad one).
+
+    Empty ``connection`` and negative ids mean the mode's default (:data:`MODE_DEFAULTS`).
+    Rates in Hz, times in s, the home point in degrees and m AMSL, thrust in N.
+    """
+
+    mode: str = "gcs"
+    connection: str = ""
+    system_id: int = -1
+    component_id: int = -1
+    target_system: int = -1
+    target_component: int = -1
+    heartbeat_rate_hz: float = 1.0
+    telemetry_rate_hz: float = 10.0
+    setpoint_rate_hz: float = 20.0
+    home_latitude_deg: float = 47.397742
+    home_longitude_deg: float = 8.545594
+    home_altitude_m: float = 488.0
+    max_thrust_n: float = 15.0
+    link_timeout_s: float = 3.0
+    cmd_timeout_s: float = 0.5
+    odom_timeout_s: float = 1.0
+    command_timeout_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        for name in ("heartbeat_rate_hz", "telemetry_rate_hz"):
+            if not (math.isfinite(getattr(self, name)) and 0.1 <= getattr(self, name) <= 100.0):
+                raise ValueError(f"{name} must be in [0.1, 100] Hz, got {getattr(self, name)}")
+        # PX4 leaves OFFBOARD when setpoints come slower than 2 Hz; keep a margin of 5.
+        if not (math.isfinite(self.setpoint_rate_hz) and 10.0 <= self.setpoint_rate_hz <= 100.0):
+            raise ValueError(f"setpoint_rate_hz must be in [10, 100] Hz, got {self.setpoint_rate_hz}")
+        for name in ("link_timeout_s", "cmd_timeout_s", "odom_timeout_s", "command_timeout_s"):
+            if not (math.isfinite(getattr(self, name)) and 0.0 < getattr(self, name) <= 60.0):
+                raise ValueError(f"{name} must be in (0, 60] s, got {getattr(self, name)}")
+        self.telemetry()  # validates the home point and thrust
+        self.link()  # validates the connection and ids
+
+    def link(self) -> LinkConfig:
+        """The link configuration with the mode's defaults filled in."""
+        conn, sys_id, comp_id, tsys, tcomp = MODE_DEFAULTS[self.mode]
+        return LinkConfig(
+            connection=self.connection or conn,
+            source_system=sys_id if self.system_id < 0 else self.system_id,
+            source_component=comp_id if self.component_id < 0 else self.component_id,
+            target_system=tsys if self.target_system < 0 else self.target_system,
+            target_component=tcomp if self.target_component < 0 else self.target_component,
+            link_timeout_s=self.link_timeout_s,
+        )
+
+    def telemetry(self) -> TelemetryConfig:
+        """The gcs-mode telemetry configuration."""
+        home = frames.LocalTangentPlane(self.home_latitude_deg, self.home_longitude_deg, self.home_altitude_m)
+        return TelemetryConfig(home, max_thrust_n=self.max_thrust_n, odom_timeout_s=self.odom_timeout_s)
+
+
 # ----------------------------------------------------------------------------- gcs mode
 
 
@@ -577,6 +651,19 @@ class GcsTelemetry:
         thrust = _control(cmd, "thrust")
         throttle = 0 if thrust is None else int(round(min(100.0, max(0.0, 100.0 * thrust / self.config.max_thrust_n))))
         return [*encode_vehicle(odom, self.config.home, self._uptime_ms(), throttle), sys_status]
+
+
+def gcs_replies(msg: Any, own: tuple[int, int]) -> list[Any]:
+    """Answers of the simulated vehicle to a ground station: COMMAND_LONG/INT addressed to us -> UNSUPPORTED.
+
+    The bridge has no commands, parameters or missions; acknowledging stops a ground
+    station from retrying (e.g. QGroundControl's MAV_CMD_REQUEST_MESSAGE).
+    """
+    if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and msg.target_system in (0, own[0]) and \
+            msg.target_component in (0, own[1]):
+        return [mavlink.MAVLink_command_ack_message(msg.command, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0,
+                                                    msg.get_srcSystem(), msg.get_srcComponent())]
+    return []
 
 
 def encode_vehicle(odom: VehicleOdometry, home: frames.LocalTangentPlane, time_boot_ms: int,

@@ -84,7 +84,8 @@ def test_mavlink_link_gcs_heartbeat_and_staleness() -> None:
     tel.update_command(fw_cmd(thrust=30.0))
     (hb,) = tel.heartbeat(10.5)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
-    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and hb.base_mode & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
     msgs = tel.telemetry(10.5)
     assert [m.get_type() for m in msgs] == ["ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD",
                                             "SYS_STATUS"]

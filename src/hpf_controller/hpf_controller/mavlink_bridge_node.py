@@ -1,0 +1,266 @@
+"""mavlink_bridge_node: the simulated UAV for a ground station (``gcs``), or ``uav/cmd`` to an autopilot (``offboard``).
+
+Thin: parameters -> :class:`~hpf_controller.mavlink_link.BridgeConfig` -> a
+:class:`~hpf_controller.mavlink_link.MavlinkLink` whose worker thread does all MAVLink
+I/O. ROS callbacks only hand data over (thread-safe setters); what the worker produces
+for ROS (``uav/odom`` in offboard, log lines) comes back through a guard condition, so
+a blocked socket never stalls the executor. See ``docs/mavlink.md``.
+
+Topics: subscribes ``uav/odom`` (gcs) and ``uav/cmd`` (both); publishes ``uav/odom``
+(offboard) and ``mavlink/status`` (diagnostic_msgs/DiagnosticArray, 1 Hz and on every
+link change). Services (offboard): ``mavlink/arm`` (std_srvs/SetBool: arm / disarm) and
+``mavlink/set_offboard`` (std_srvs/Trigger), each answered with the autopilot's ACK.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import time
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+
+from . import codec
+from . import mavlink_link as ml
+
+RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: Parameters changeable at run time; everything else is read-only (it shapes the connection).
+DYNAMIC = ("max_thrust_n", "cmd_timeout_s", "odom_timeout_s", "command_timeout_s")
+_RANGES: dict[str, Any] = {
+    "system_id": IntegerRange(from_value=-1, to_value=255),
+    "component_id": IntegerRange(from_value=-1, to_value=255),
+    "target_system": IntegerRange(from_value=-1, to_value=255),
+    "target_component": IntegerRange(from_value=-1, to_value=255),
+    "heartbeat_rate_hz": FloatingPointRange(from_value=0.1, to_value=100.0),
+    "telemetry_rate_hz": FloatingPointRange(from_value=0.1, to_value=100.0),
+    "setpoint_rate_hz": FloatingPointRange(from_value=10.0, to_value=100.0),
+    "home_latitude_deg": FloatingPointRange(from_value=-89.9, to_value=89.9),
+    "home_longitude_deg": FloatingPointRange(from_value=-180.0, to_value=180.0),
+    "max_thrust_n": FloatingPointRange(from_value=1e-3, to_value=1e5),
+}
+_TEXT = {
+    "mode": "gcs (the bridge is the vehicle) | offboard (the bridge is a companion computer)",
+    "connection": "pymavlink connection string ('' = udpout:127.0.0.1:14550 in gcs, udpin:0.0.0.0:14540 offboard)",
+    "system_id": "our MAVLink system id (-1 = 1)",
+    "component_id": "our component id (-1 = 1 autopilot in gcs, 191 onboard computer in offboard)",
+    "target_system": "the peer's system id (-1 = any in gcs, 1 in offboard; 0 = any)",
+    "target_component": "the peer's component id (-1 = any in gcs, 1 in offboard; 0 = any)",
+    "heartbeat_rate_hz": "HEARTBEAT rate, Hz",
+    "telemetry_rate_hz": "gcs: ATTITUDE/LOCAL_POSITION_NED/GLOBAL_POSITION_INT/VFR_HUD/SYS_STATUS rate, Hz",
+    "setpoint_rate_hz": "offboard: SET_ATTITUDE_TARGET rate, Hz (>= 10; PX4 leaves offboard below 2 Hz)",
+    "home_latitude_deg": "latitude of the map origin, deg WGS-84",
+    "home_longitude_deg": "longitude of the map origin, deg WGS-84",
+    "home_altitude_m": "altitude of the map origin, m AMSL",
+    "max_thrust_n": "thrust that is 100 % throttle (gcs VFR_HUD) / 1.0 (offboard SET_ATTITUDE_TARGET), N",
+    "link_timeout_s": "link down after this long without the peer's HEARTBEAT, s",
+    "cmd_timeout_s": "offboard: stop setpoints when uav/cmd is older than this, s",
+    "odom_timeout_s": "gcs: stale uav/odom -> STANDBY, disarmed, no telemetry, s",
+    "command_timeout_s": "offboard: deadline for the COMMAND_ACK of arm / set_offboard, s",
+}
+
+
+class MavlinkBridgeNode(Node):
+    """ROS side of the MAVLink bridge."""
+
+    def __init__(self) -> None:
+        super().__init__("mavlink_bridge")
+        defaults = ml.BridgeConfig()
+        for f in dataclasses.fields(ml.BridgeConfig):
+            desc = ParameterDescriptor(description=_TEXT[f.name], read_only=f.name not in DYNAMIC)
+            rng = _RANGES.get(f.name)
+            if isinstance(rng, IntegerRange):
+                desc.integer_range = [rng]
+            elif rng is not None:
+                desc.floating_point_range = [rng]
+            self.declare_parameter(f.name, getattr(defaults, f.name), desc)
+        self.cfg = self._config({})  # ValueError here ends the node with its reason (see main)
+        self.add_on_set_parameters_callback(self._on_set)
+        self._events: collections.deque[Any] = collections.deque(maxlen=256)
+        self._wake = self.create_guard_condition(self._drain)
+        self._status_pub = self.create_publisher(DiagnosticArray, "mavlink/status", RELIABLE_10)
+        link_cfg = self.cfg.link()
+        self.link = ml.MavlinkLink(link_cfg, on_message=self._on_mavlink, on_link_change=self._on_link_change)
+        self.create_subscription(JointState, "uav/cmd", self._on_cmd, RELIABLE_10)
+        self._bad_input = ""
+        if self.cfg.mode == "gcs":
+            self.telemetry = ml.GcsTelemetry(self.cfg.telemetry(), lambda: self.link.uptime_ms)
+            self.link.add_periodic(self.cfg.heartbeat_rate_hz, self.telemetry.heartbeat, "heartbeat")
+            self.link.add_periodic(self.cfg.telemetry_rate_hz, self.telemetry.telemetry, "telemetry")
+            self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10)
+        else:
+            self.setpoints = ml.SetpointStream(max_thrust_n=self.cfg.max_thrust_n, cmd_timeout_s=self.cfg.cmd_timeout_s,
+                                               target=lambda: self.link.target, uptime_ms=lambda: self.link.uptime_ms)
+            self.assembler = ml.AutopilotOdometry(self.cfg.telemetry().home)
+            self.link.add_periodic(self.cfg.heartbeat_rate_hz, self._companion_heartbeat, "heartbeat")
+            self.link.add_periodic(self.cfg.setpoint_rate_hz, self.setpoints, "setpoints")
+            self._odom_pub = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
+            group = MutuallyExclusiveCallbackGroup()  # service waits must not block the other callbacks
+            self.create_service(SetBool, "mavlink/arm", self._on_arm, callback_group=group)
+            self.create_service(Trigger, "mavlink/set_offboard", self._on_set_offboard, callback_group=group)
+        self.create_timer(1.0, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.link.start()
+        self.get_logger().info(
+            f"mode {self.cfg.mode} on {link_cfg.connection} as {link_cfg.source_system}/{link_cfg.source_component},"
+            f" peer {link_cfg.target_system or 'any'}/{link_cfg.target_component or 'any'}")
+
+    # -- parameters
+    def _config(self, changes: dict[str, Any]) -> ml.BridgeConfig:
+        names = [f.name for f in dataclasses.fields(ml.BridgeConfig)]
+        values = {n: changes.get(n, self.get_parameter(n).value) for n in names}
+        return ml.BridgeConfig(**values)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        try:
+            cfg = self._config({p.name: p.value for p in params})
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.cfg = cfg
+        if cfg.mode == "gcs":
+            self.telemetry.config = cfg.telemetry()
+        else:
+            self.setpoints.max_thrust_n, self.setpoints.cmd_timeout_s = cfg.max_thrust_n, cfg.cmd_timeout_s
+        return SetParametersResult(successful=True)
+
+    # -- ROS -> MAVLink (executor threads; setters only)
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            self.telemetry.update_odometry(codec.odometry_from_msg(msg), time.monotonic())
+        except ValueError as exc:
+            self._reject(f"ignoring uav/odom: {exc}")
+
+    def _on_cmd(self, msg: JointState) -> None:
+        try:
+            cmd = codec.command_from_msg(msg)
+            if self.cfg.mode == "gcs":
+                self.telemetry.update_command(cmd)
+            else:
+                self.setpoints.update_command(cmd, time.monotonic())
+        except ValueError as exc:
+            self._reject(f"ignoring uav/cmd: {exc}")
+
+    def _reject(self, line: str) -> None:
+        if line != self._bad_input:  # one line per distinct problem, not one per message
+            self.get_logger().error(line)
+        self._bad_input = line
+
+    def _command(self, command: int, params: list[float], what: str) -> tuple[bool, str]:
+        res = self.link.command_long(command, params, timeout_s=self.cfg.command_timeout_s)
+        text = f"{what}: {res.message} after {res.attempts} attempt(s), {res.seconds:.2f} s"
+        # rclpy ties one severity to each call site, so the two outcomes log from two lines.
+        if res.accepted:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
+        return res.accepted, text
+
+    def _on_arm(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        what = "arm" if request.data else "disarm"
+        response.success, response.message = self._command(
+            ml.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0 if request.data else 0.0], what)
+        return response
+
+    def _on_set_offboard(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self._command(
+            ml.mavlink.MAV_CMD_DO_SET_MODE,
+            [float(ml.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(ml.PX4_CUSTOM_MAIN_MODE_OFFBOARD)],
+            "set OFFBOARD")
+        return response
+
+    # -- MAVLink -> ROS (worker thread: quick hand-over, then wake the executor)
+    def _companion_heartbeat(self, now_s: float) -> list[Any]:
+        return [ml.mavlink.MAVLink_heartbeat_message(ml.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                     ml.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                     ml.mavlink.MAV_STATE_ACTIVE, 3)]
+
+    def _on_mavlink(self, msg: Any) -> None:
+        if self.cfg.mode == "gcs":
+            for reply in ml.gcs_replies(msg, (self.link.config.source_system, self.link.config.source_component)):
+                self.link.send(reply)
+            return
+        odom = self.assembler.update(msg, self.get_clock().now().nanoseconds * 1e-9, time.monotonic())
+        if odom is not None:
+            self.setpoints.update_odometry(odom)
+            self._events.append(odom)
+            self._wake.trigger()
+
+    def _on_link_change(self, up: bool, status: ml.LinkStatus) -> None:
+        self._events.append(("link", up, status))
+        self._wake.trigger()
+
+    def _drain(self) -> None:
+        while self._events:
+            item = self._events.popleft()
+            if isinstance(item, tuple):
+                _, up, st = item
+                if up:
+                    self.get_logger().info(f"MAVLink link up: heartbeat from {st.peer_system}/{st.peer_component}")
+                else:
+                    self.get_logger().warning(
+                        f"MAVLink link down: no heartbeat for {self.link.config.link_timeout_s:.1f} s")
+                self._publish_status()
+            else:
+                self._odom_pub.publish(codec.odometry_to_msg(item))
+
+    def _publish_status(self) -> None:
+        if self.cfg.mode == "offboard":
+            while self.setpoints.events:
+                self.get_logger().info(self.setpoints.events.pop(0))
+        st = self.link.status()
+        if self.cfg.mode == "gcs":
+            self.telemetry.link_drop_rate = st.seq_lost / max(1, st.seq_lost + st.rx_messages)
+            self.telemetry.link_errors = st.dropped
+        status = DiagnosticStatus(name="mavlink_bridge: link", hardware_id=self.link.config.connection)
+        if st.link_up:
+            status.level, status.message = DiagnosticStatus.OK, f"link up to {st.peer_system}/{st.peer_component}"
+        else:
+            age = "never" if math.isinf(st.heartbeat_age_s) else f"{st.heartbeat_age_s:.1f} s ago"
+            status.level, status.message = DiagnosticStatus.WARN, f"link down: last peer heartbeat {age}"
+        values = {"mode": self.cfg.mode, **st.as_dict(), "bad_input": self._bad_input}
+        if self.cfg.mode == "offboard":
+            values.update(setpoints=self.setpoints.state, setpoints_sent=self.setpoints.sent)
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._status_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        """Stop the MAVLink worker, then the node."""
+        self.link.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the bridge until Ctrl-C."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MavlinkBridgeNode()
+        executor = MultiThreadedExecutor(num_threads=3)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, OSError) as exc:  # bad parameters or a connection that cannot open: one clear line
+        rclpy.logging.get_logger("mavlink_bridge").fatal(f"cannot start: {exc}")
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
