@@ -57,11 +57,18 @@ OBSTACLE_CONDUCTANCE_FACTOR = 1e-3
 #: Below this fraction of the largest |grad V| (or of the largest |Psi|) a direction is undefined and cos = 0.
 DIRECTION_EPS = 1e-12
 #: Inner (linear) solve tolerance relative to the current nonlinear residual.
-INNER_FORCING = 1e-2
+INNER_FORCING = 0.1
 #: Residual at which an intermediate continuation stage hands over to the next drift weight.
 STAGE_TOLERANCE = 1e-2
 #: Rebuild the AMG hierarchy when one preconditioned CG solve needs more steps than this.
-REBUILD_AFTER_CG = 12
+REBUILD_AFTER_CG = 8
+#: At most this many AMG rebuilds per solve (strong drift at w near 1 would otherwise rebuild every step).
+MAX_AMG_SETUPS = 6
+#: CG step limit of one inexact inner solve.
+INNER_MAXITER = 40
+#: Stop as "stalled" when the best residual has not dropped by STALL_FACTOR for STALL_ITERATIONS updates.
+STALL_FACTOR = 0.9
+STALL_ITERATIONS = 15
 FACE_RULES = ("cell-harmonic", "face")
 
 
@@ -76,7 +83,9 @@ class SolverOptions:
         the ground speed an aircraft of ``airspeed_mps`` reaches along -grad V through the wind),
         or ``"harmonic"`` (Fu = 1, drift ignored).
     drift_weight : float
-        w in [0, 1]: 0 = plain harmonic, 1 = the paper's Fu.
+        w in [0, 1]: 0 = plain harmonic, 1 = the paper's Fu. The default 0.85 keeps the flux
+        ``Fu(grad V) grad V`` strongly monotone (that needs w < 2/sqrt(5) = 0.894, see the module
+        notes); above it the iteration may stall and returns its best iterate, not converged.
     airspeed_mps : float
         Airspeed for ``"ground-speed"``, > 0.
     boundary : str
@@ -102,7 +111,7 @@ class SolverOptions:
     """
 
     utility: str = "paper"
-    drift_weight: float = 1.0
+    drift_weight: float = 0.85
     airspeed_mps: float = 15.0
     boundary: str = "neumann"
     tolerance: float = 1e-6
@@ -167,7 +176,8 @@ class PotentialSolution:
     seconds : float
         Wall time of the solve.
     status : str
-        ``"converged"``, ``"max-iterations"`` or ``"cancelled"``.
+        ``"converged"``, ``"max-iterations"``, ``"stalled"`` (no progress for ``STALL_ITERATIONS``),
+        ``"tolerance-not-reached"`` or ``"cancelled"``.
     residual_history : tuple of float
         Residual before every outer update.
     start_index, goal_index : tuple of int
@@ -331,7 +341,8 @@ class _System:
         gnorm = np.sqrt(np.sum(g * g, axis=0))
         gmax = float(gnorm.max(initial=0.0))
         dot = np.sum(g * drift, axis=0)
-        ok = (gnorm > DIRECTION_EPS * max(gmax, 1e-300)) & (speed > DIRECTION_EPS * max(float(speed.max(initial=0.0)), 1e-300))
+        smax = float(speed.max(initial=0.0))
+        ok = (gnorm > DIRECTION_EPS * max(gmax, 1e-300)) & (speed > DIRECTION_EPS * max(smax, 1e-300))
         cos = np.where(ok, dot / np.where(ok, gnorm * speed, 1.0), 0.0)
         np.clip(cos, -1.0, 1.0, out=cos)
         if opt.utility == "paper":
@@ -373,6 +384,11 @@ class _System:
         f = fu.ravel()
         a, b = f[self.fa], f[self.fb]
         return 2.0 * a * b / (a + b)
+
+
+def _amg(A: sp.csr_matrix) -> pyamg.MultilevelSolver:
+    """Smoothed-aggregation hierarchy for an SPD FV matrix."""
+    return pyamg.smoothed_aggregation_solver(A, symmetry="symmetric", max_coarse=400, coarse_solver="splu")
 
 
 def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
@@ -465,8 +481,7 @@ def solve_potential(
     fu = system.cell_utility(system.full(np.zeros(system.n)), comps, speed, 0.0)
     c = system.face_conductance(fu)
     A, b = system.assemble(c)
-    ml = pyamg.smoothed_aggregation_solver(A, symmetry="symmetric", max_coarse=400, coarse_solver="splu")
-    precond = ml.aspreconditioner(cycle="V")
+    precond = _amg(A).aspreconditioner()
 
     stats = {"cg": 0, "setups": 1}
 
@@ -479,9 +494,9 @@ def solve_potential(
 
         x_k, _info = cg(A_k, b_k, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=precond, callback=_cb)
         stats["cg"] += count[0]
-        if count[0] > REBUILD_AFTER_CG:
+        if count[0] > REBUILD_AFTER_CG and stats["setups"] < MAX_AMG_SETUPS:
             # the conductance has drifted far from the hierarchy's: rebuild it for the next solves
-            precond = pyamg.smoothed_aggregation_solver(A_k, symmetry="symmetric", max_coarse=400, coarse_solver="splu").aspreconditioner()
+            precond = _amg(A_k).aspreconditioner()
             stats["setups"] += 1
         return np.asarray(x_k)
 
@@ -499,7 +514,7 @@ def solve_potential(
     if nonlinear:
         status = "max-iterations"
         c_prev: np.ndarray | None = None
-        best_r, best_x = math.inf, x
+        best_r, best_x, best_at = math.inf, x, 0
         for stage_no, w_stage in enumerate(stages):
             last_stage = stage_no == len(stages) - 1
             # half the tolerance: the final exact solve moves the residual slightly
@@ -529,9 +544,15 @@ def solve_potential(
                         status = "converged"
                     break
                 iterations += 1
-                if last_stage and r < best_r:
-                    best_r, best_x = r, x
-                gx = linear_solve(A, b, x, max(INNER_FORCING * r, 0.1 * options.linear_tolerance), 200)
+                if last_stage:
+                    if r < STALL_FACTOR * best_r:
+                        best_at = iterations
+                    if r < best_r:
+                        best_r, best_x = r, x
+                    if iterations - best_at > STALL_ITERATIONS:
+                        status = "stalled"
+                        break
+                gx = linear_solve(A, b, x, max(INNER_FORCING * r, 0.1 * options.linear_tolerance), INNER_MAXITER)
                 f = gx - x
                 if options.anderson_depth > 0 and x_prev is not None and f_prev is not None:
                     dx_hist.append(x - x_prev)
@@ -547,7 +568,7 @@ def solve_potential(
                     x = np.clip(x + f - (dX + dF) @ gamma, 0.0, 1.0)
                 else:
                     x = gx
-            if status == "cancelled" or iterations >= options.max_iterations:
+            if status in ("cancelled", "stalled") or iterations >= options.max_iterations:
                 break
         if status != "converged" and best_r < math.inf:
             x = best_x  # the lowest-residual iterate of the final stage
