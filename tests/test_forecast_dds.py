@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -258,8 +259,11 @@ def test_bag_replay_through_forecast_node_is_identical(launch, probe, tmp_path: 
     probe.wait(lambda: len(probe.templates) == 3, "the replayed forecast", node)
     assert _times(probe.templates) == [100.0, 160.0, 220.25]
     if mode == "live":  # 60x the original timing: 60 s and 120.25 s after the first become 1 s and 2 s
-        gaps = np.array(probe.arrivals) - probe.arrivals[0]
-        assert gaps[1] >= 1.0 - 0.05 and gaps[2] >= 120.25 / 60 - 0.05
+        # when the node published them (its log stamps; arrivals may bunch while discovery completes)
+        published = [float(m) for m in re.findall(r"\[INFO\] \[([0-9.]+)\] \[forecast_node\]: published template",
+                                                  node.output())]
+        gaps = np.array(published) - published[0]
+        assert len(gaps) == 3 and gaps[1] >= 1.0 - 0.02 and gaps[2] >= 120.25 / 60 - 0.02
     for got, want in zip(probe.templates, _bag_templates()):
         assert got.grid.shape == want.grid.shape
         np.testing.assert_array_equal(got.components, want.components.astype(np.float32))
@@ -278,3 +282,71 @@ def test_foreign_bag_replays_with_relative_time(launch, probe, tmp_path: Path) -
     assert stamps[0] > 1e9  # relative to the node's (wall) clock
     for got, want in zip(probe.templates, _bag_templates()):
         np.testing.assert_array_equal(got.components, want.components.astype(np.float32))
+
+
+# ---- the node's ROS-free logic: configuration, loading, schedule (no DDS) ----
+
+@pytest.mark.parametrize(
+    ("kw", "pattern"),
+    [
+        ({"source": ()}, "source must be one or more"),
+        ({"source": ("vortex", " ")}, "source must be one or more"),
+        ({"source": ("bag:/x", "vortex")}, "bag:PATH source must be the only"),
+        ({"template_times": (0.0, 0.0)}, "strictly increasing"),
+        ({"template_times": (float("nan"),)}, "strictly increasing"),
+        ({"time_reference": "utc"}, "time_reference"),
+        ({"mode": "burst"}, "mode must be one of"),
+        ({"frame_id": ""}, "frame_id"),
+        ({"grid_origin": (0.0,)}, "grid_origin"),
+        ({"grid_size": (100.0, -1.0)}, "grid_size"),
+        ({"grid_resolution": 0.0}, "grid_resolution"),
+        ({"bag_rate": -1.0}, "bag_rate"),
+        ({"netcdf_options": ("level",)}, "not key=value"),
+        ({"netcdf_options": ("level=high",)}, "must be a number"),
+        ({"netcdf_options": ("variables=u",)}, "U/V"),
+        ({"netcdf_options": ("height=3",)}, "unknown netcdf option 'height'"),
+    ],
+)
+def test_forecast_config_rejects(kw: dict, pattern: str) -> None:
+    from drift_forecast.forecast_node import ForecastConfig
+
+    with pytest.raises(ValueError, match=pattern):
+        ForecastConfig(**kw)
+
+
+def test_netcdf_options_parse() -> None:
+    from drift_forecast.forecast_node import netcdf_kwargs
+
+    assert netcdf_kwargs(("level=850", "lat0=47.5", "variables=water_u/water_v", "absolute_time=true")) == {
+        "level": 850.0, "lat0": 47.5, "variables": ("water_u", "water_v"), "absolute_time": True}
+
+
+def test_schedule_relative_absolute_latched_live_and_bag() -> None:
+    from drift_forecast.forecast_node import ForecastConfig, load_forecast, schedule
+
+    cfg = ForecastConfig(source=("none", "uniform:u=1,v=0"), template_times=(0.0, 30.0), grid_resolution=100.0)
+    templates = load_forecast(cfg, cfg.scenario_grid())
+    assert [t.valid_from_s for t in templates] == [0.0, 30.0]
+    # latched, relative: all now, stamps from the node start
+    assert [(d, t.valid_from_s) for d, t in schedule(templates, cfg, 100.0, 104.0)] == [(104.0, 100.0), (104.0, 130.0)]
+    live = ForecastConfig(**{**cfg.__dict__, "mode": "live", "time_reference": "absolute"})
+    assert [(d, t.valid_from_s) for d, t in schedule(templates, live, 100.0, 104.0)] == [(0.0, 0.0), (30.0, 30.0)]
+    bag_templates = [t.with_time(s) for t, s in zip(templates, (1000.0, 1060.0))]
+    bag = ForecastConfig(source=("bag:/x",), mode="live", bag_rate=2.0)
+    assert [(d, t.valid_from_s) for d, t in schedule(bag_templates, bag, 5.0, 8.0)] == [(8.0, 5.0), (38.0, 65.0)]
+    fast = ForecastConfig(source=("bag:/x",), mode="live", bag_rate=0.0, time_reference="absolute")
+    assert [(d, t.valid_from_s) for d, t in schedule(bag_templates, fast, 5.0, 8.0)] == [(8.0, 1000.0), (8.0, 1060.0)]
+
+
+def test_load_forecast_times_rules() -> None:
+    from drift_forecast.forecast_node import ForecastConfig, load_forecast
+
+    cfg = ForecastConfig(source=("vortex",), grid_resolution=100.0)
+    (one,) = load_forecast(cfg, cfg.scenario_grid())
+    assert one.valid_from_s == 0.0 and one.grid.shape == (10, 10)
+    with pytest.raises(ValueError, match="set template_times"):
+        load_forecast(ForecastConfig(source=("vortex", "none")), cfg.scenario_grid())
+    with pytest.raises(ValueError, match="template_times has 1 entries, source gives 2"):
+        load_forecast(ForecastConfig(source=("vortex", "none"), template_times=(0.0,)), cfg.scenario_grid())
+    with pytest.raises(ValueError, match="bag .* does not exist"):
+        load_forecast(ForecastConfig(source=("bag:/no/such/bag",)), None)

@@ -152,20 +152,24 @@ def load_forecast(cfg: ForecastConfig, grid: GridSpec | None) -> list[DriftTempl
     return [t.with_time(s) for t, s in zip(templates, times)]
 
 
-def schedule(templates: list[DriftTemplate], cfg: ForecastConfig, start_s: float) -> list[tuple[float, DriftTemplate]]:
+def schedule(
+    templates: list[DriftTemplate], cfg: ForecastConfig, start_s: float, now_s: float
+) -> list[tuple[float, DriftTemplate]]:
     """(publish-at, template with its published stamp) pairs, on the node clock (s).
 
-    relative: stamp = start + T_i (a bag: start + T_i - T_0); absolute: stamp = T_i.
-    latched: everything at ``start_s``; live: each at its stamp, a bag at
-    start + (T_i - T_0) / bag_rate (``bag_rate`` 0: all at once).
+    relative: stamp = start + T_i, ``start_s`` being the node's start (a bag: start +
+    T_i - T_0, so its first template is valid from the start); absolute: stamp = T_i.
+    latched: everything at ``now_s``; live: each at its stamp, except a bag, replayed
+    from ``now_s`` at ``bag_rate`` times its original pace (now + (T_i - T_0) /
+    bag_rate; ``bag_rate`` 0: all at once).
     """
     times = codec.forecast_times(templates)
     t0 = times[0] if cfg.bag_path is not None else 0.0
     stamps = [start_s + t - t0 if cfg.time_reference == "relative" else t for t in times]
     if cfg.mode == "latched":
-        due = [start_s] * len(times)
+        due = [now_s] * len(times)
     elif cfg.bag_path is not None:
-        due = [start_s + (t - times[0]) / cfg.bag_rate if cfg.bag_rate > 0 else start_s for t in times]
+        due = [now_s + (t - times[0]) / cfg.bag_rate if cfg.bag_rate > 0 else now_s for t in times]
     else:
         due = stamps
     return [(d, t.with_time(s)) for d, t, s in zip(due, templates, stamps)]
@@ -211,6 +215,7 @@ class ForecastNode(Node):
         self._pending: list[tuple[float, PointCloud2]] = []
         self._staged: tuple[ForecastConfig, list[DriftTemplate]] | None = None
         self._cfg = defaults
+        self._start_s = self._now_s()  # 'relative' template times count from here (sim time: usually 0)
         self.create_subscription(OccupancyGrid, "map", self._on_map, MAP_QOS)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._after_set)
@@ -294,7 +299,7 @@ class ForecastNode(Node):
     def _publish_forecast(self, templates: list[DriftTemplate]) -> None:
         """Replace the forecast: a fresh publisher so late joiners never get the old templates."""
         try:
-            plan = schedule(templates, self._cfg, self._now_s())
+            plan = schedule(templates, self._cfg, self._start_s, self._now_s())
             msgs = [(due, codec.template_to_msg(t, frame_id=self._cfg.frame_id)) for due, t in plan]
         except ValueError as exc:
             self.get_logger().error(f"cannot publish source {list(self._cfg.source)}: {exc}")
