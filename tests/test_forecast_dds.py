@@ -350,3 +350,19 @@ def test_load_forecast_times_rules() -> None:
         load_forecast(ForecastConfig(source=("vortex", "none"), template_times=(0.0,)), cfg.scenario_grid())
     with pytest.raises(ValueError, match="bag .* does not exist"):
         load_forecast(ForecastConfig(source=("bag:/no/such/bag",)), None)
+
+
+@pytest.mark.dds
+def test_shipped_parameter_files_run(launch, probe) -> None:
+    from ros_harness import REPO
+
+    config = REPO / "src" / "drift_forecast" / "config"
+    demo_map = config / "maps" / "demo.yaml"
+    launch([MAP, "--ros-args", "--params-file", str(config / "map_node.yaml"), "-p", f"yaml_filename:={demo_map}"],
+           name="map")
+    node = launch([FORECAST, "--ros-args", "--params-file", str(config / "forecast_node.yaml")], name="forecast")
+    probe.subscribe_templates()
+    probe.subscribe_map()
+    probe.wait(lambda: len(probe.templates) == 2 and len(probe.maps) == 1, "the shipped configuration", node)
+    assert np.diff(_times(probe.templates)).tolist() == [120.0]
+    np.testing.assert_array_equal(occupancy_from_msg(probe.maps[0]).data, load_map_yaml(demo_map).data)
