@@ -324,8 +324,58 @@ def test_mavlink_link_command_long_reports_the_ack(peer_and_link, acks, accepted
         peer.ack_results.extend(acks)
     res = link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1.0], timeout_s=0.9, attempts=3)
     assert res.accepted is accepted and res.message.startswith(name), res
+    wait_until(lambda: peer.of_type("COMMAND_LONG"), 2, "the peer to record the COMMAND_LONG")
     longs = [m for _, m in peer.of_type("COMMAND_LONG")]
-    assert longs and all(m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 1.0 for m in longs)
+    assert all(m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 1.0 for m in longs)
     assert (longs[0].target_system, longs[0].target_component) == (1, 1)
     if not acks:
         assert [m.confirmation for m in longs] == [0, 1, 2] and res.attempts == 3
+
+
+@pytest.mark.parametrize(
+    ("mode", "connection", "own", "peer"),
+    [
+        ("gcs", "udpout:127.0.0.1:14550", (1, 1), (0, 0)),
+        ("offboard", "udpin:0.0.0.0:14540", (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER), (1, 1)),
+    ],
+)
+def test_mavlink_link_bridge_config_mode_defaults(mode, connection, own, peer) -> None:
+    link = ml.BridgeConfig(mode=mode).link()
+    assert link.connection == connection
+    assert (link.source_system, link.source_component) == own
+    assert (link.target_system, link.target_component) == peer
+    assert link.link_timeout_s == 3.0
+    custom = ml.BridgeConfig(mode=mode, connection="tcp:127.0.0.1:5760", system_id=7, component_id=0,
+                             target_system=0, target_component=9).link()
+    assert (custom.connection, custom.source_system, custom.source_component) == ("tcp:127.0.0.1:5760", 7, 0)
+    assert (custom.target_system, custom.target_component) == (0, 9)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"mode": "vehicle"}, "mode"),
+        ({"setpoint_rate_hz": 5.0}, "setpoint_rate_hz"),
+        ({"telemetry_rate_hz": 0.0}, "telemetry_rate_hz"),
+        ({"link_timeout_s": -1.0}, "link_timeout_s"),
+        ({"cmd_timeout_s": float("nan")}, "cmd_timeout_s"),
+        ({"home_latitude_deg": 91.0}, "latitude_deg"),
+        ({"max_thrust_n": 0.0}, "max_thrust_n"),
+        ({"connection": "udpin:0.0.0.0"}, "connection"),
+        ({"system_id": 300}, "source_system"),
+    ],
+)
+def test_mavlink_link_bridge_config_rejects(kwargs, name) -> None:
+    with pytest.raises(ValueError, match=name):
+        ml.BridgeConfig(**kwargs)
+
+
+def test_mavlink_link_gcs_replies_unsupported_to_commands() -> None:
+    cmd = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+    cmd._header = mavlink.MAVLink_header(cmd.id, srcSystem=255, srcComponent=190)
+    (ack,) = ml.gcs_replies(cmd, (1, 1))
+    assert ack.command == mavlink.MAV_CMD_REQUEST_MESSAGE and ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert (ack.target_system, ack.target_component) == (255, 190)
+    other = mavlink.MAVLink_command_long_message(2, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+    assert ml.gcs_replies(other, (1, 1)) == []  # addressed to another vehicle
+    assert ml.gcs_replies(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), (1, 1)) == []
