@@ -171,9 +171,12 @@ class ControllerNode(Node):
             step = self.ctl.step(pos, lam, self.u, direction[:2], wind, h)
             self.u, u_dot = step.u, step.u_dot
         mode = "loiter" if stale else "tracking"
-        if mode != self.mode:
+        if mode != self.mode or (stale and f"failsafe loiter: {stale}" != self.reason):
             text = f"failsafe loiter: {stale}" if stale else "guidance and odometry fresh: tracking"
-            (self.get_logger().warning if stale else self.get_logger().info)(text)
+            if stale:
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().info(text)
             self.mode, self.reason = mode, text
             self._publish_status(text)
         self.pub_cmd.publish(command_to_msg(ControlCommand(now, self.ctl.model.control_names, self.u, u_dot)))

@@ -1,0 +1,117 @@
+"""Simulator + controller as subprocess nodes over real DDS, flying a fixed guidance field.
+
+A test publisher offers the guidance; the vehicle flies to the target; taking the publisher
+away triggers the loiter failsafe within the timeout (in sim time); offering it again resumes
+the flight; the simulator's /clock runs faster than real time.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from ros_harness import VENV_BIN, wait_for
+
+TARGET = np.array([700.0, 500.0])
+TIMEOUT_S = 0.5
+LOITER_BANK = 0.35
+
+
+def _radial_field():
+    from drift_forecast.grid import GridSpec
+    from hpf_planner.guidance import GuidanceField
+
+    grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
+    x, y = grid.cell_centres()
+    d = np.stack([TARGET[0] - x, TARGET[1] - y])
+    r = np.linalg.norm(d, axis=0)
+    return GuidanceField(grid, r / r.max(), d / np.maximum(r, 1e-9))
+
+
+@pytest.mark.dds
+def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_context) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from hpf_controller.codec import command_from_msg, odometry_from_msg
+    from hpf_controller.state import FIXED_WING_CONTROLS
+    from hpf_planner.codec import guidance_to_msg
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
+                  "-p", "start_z:=50.0", "-p", "start_heading:=0.0"], name="simulator")
+    ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", f"timeout_s:={TIMEOUT_S}", "-p", f"loiter_bank_rad:={LOITER_BANK}",
+                  "-p", "target_altitude_m:=50.0"], name="controller")
+    node = Node("vehicle_dds_test", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+    odoms, cmds, statuses, clock = [], [], [], []
+    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
+    node.create_subscription(JointState, "uav/cmd", lambda m: cmds.append(command_from_msg(m, FIXED_WING_CONTROLS)),
+                             50)
+
+    def on_status(msg):
+        st = msg.status[0]
+        statuses.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, st.message,
+                         {kv.key: kv.value for kv in st.values}))
+
+    node.create_subscription(DiagnosticArray, "uav/controller_status", on_status, 50)
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    field = _radial_field()
+
+    def offer():
+        pub = node.create_publisher(type(guidance_to_msg(field)), "hpf/guidance", latched)
+        pub.publish(guidance_to_msg(field, 0.0))
+        return pub
+
+    def logs() -> str:
+        return (f"\n--- statuses: {statuses[-3:]}\n--- odoms: {len(odoms)} cmds: {len(cmds)} clock: {clock[-1:]}"
+                f"\n--- simulator:\n{sim.output()[-3000:]}\n--- controller:\n{ctl.output()[-3000:]}")
+
+    wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry" + logs(), poll=spin)
+    pub = offer()
+    wall0, sim0 = time.monotonic(), clock[-1]
+    start = odoms[-1].position[:2].copy()
+    dist = lambda: float(np.hypot(*(odoms[-1].position[:2] - TARGET)))  # noqa: E731
+    wait_for(lambda: any("tracking" in s[1] for s in statuses), 20, "the controller to track" + logs(), poll=spin)
+    wait_for(lambda: dist() < 40.0, 90, "the vehicle to reach the target" + logs(), poll=spin)
+    assert np.hypot(*(start - TARGET)) > 500
+    flown = np.array([o.position for o in odoms])
+    assert np.all(np.abs(flown[:, 2] - 50.0) < 15.0), "altitude held"
+    # sim time runs faster than real time (real_time_factor 3)
+    ratio = (clock[-1] - sim0) / (time.monotonic() - wall0)
+    assert ratio > 1.5, ratio
+
+    # take the guidance away: loiter within the timeout (sim time), level at the loiter bank
+    node.destroy_publisher(pub)
+    lost_at = clock[-1]
+    n_status = len(statuses)
+    wait_for(lambda: any("loiter" in s[1] for s in statuses[n_status:]), 20, "the loiter failsafe" + logs(), poll=spin)
+    loiter = next(s for s in statuses[n_status:] if "loiter" in s[1])
+    assert loiter[0] - lost_at <= TIMEOUT_S + 0.1, (loiter, lost_at)
+    n_cmd = len(cmds)
+    wait_for(lambda: len(cmds) > n_cmd + 20, 20, "loiter commands", poll=spin)
+    assert all(abs(c.values[2] - LOITER_BANK) < 1e-9 for c in cmds[n_cmd + 5:])
+    # a loiter is a level circle: the vehicle stays near where it lost the guidance
+    lost_pos = odoms[-1].position.copy()
+    wait_for(lambda: clock[-1] > lost_at + 15.0, 30, "15 s of loiter", poll=spin)
+    assert float(np.hypot(*(odoms[-1].position[:2] - lost_pos[:2]))) < 150.0
+    assert abs(odoms[-1].position[2] - 50.0) < 15.0
+
+    # offer the guidance again: tracking resumes and the commands leave the loiter bank
+    n_status, n_cmd = len(statuses), len(cmds)
+    pub = offer()
+    wait_for(lambda: any("tracking" in s[1] for s in statuses[n_status:]), 20, "tracking to resume" + logs(),
+             poll=spin)
+    wait_for(lambda: len(cmds) > n_cmd + 50, 20, "commands after resuming", poll=spin)
+    assert any(abs(c.values[2] - LOITER_BANK) > 1e-3 for c in cmds[n_cmd:])
+    assert sim.alive() and ctl.alive()
+    node.destroy_node()
