@@ -1,0 +1,176 @@
+"""Path quality: length, the paper's cost U (eq. 2 with eq. 3), flight time through the wind, smoothness.
+
+Flight time uses the Zermelo ground speed: an aircraft of airspeed ``va`` that holds the
+ground track ``d`` (unit) in a wind ``w`` reaches the ground speed
+
+    g = w.d + sqrt(va^2 - |w - (w.d) d|^2),
+
+impossible (infinite time) when the crosswind exceeds the airspeed or ``g <= 0``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from drift_forecast.template import DriftTemplate
+from scipy.spatial import cKDTree
+
+from .workspace import Workspace
+
+__all__ = ["PathMetrics", "path_metrics", "segment_flight_times", "segment_costs", "ground_speed"]
+
+#: Wind speeds below this (m/s) count as no drift (Fc = 1/2, eq. 3).
+CALM_MPS = 1e-9
+
+
+@dataclass(frozen=True)
+class PathMetrics:
+    """Numbers describing one path.
+
+    Attributes
+    ----------
+    length_m : float
+        Path length.
+    cost_U : float
+        Eq. 2 with eq. 3 (K = 1): sum of Fc ds, Fc = (1 - cos(angle(motion, drift)))/2, 1/2 in calm air, m.
+    flight_time_s : float
+        At ``airspeed_mps`` through the wind; inf when any segment is impassable.
+    impassable_segments : int
+        Segments the aircraft cannot fly (crosswind > airspeed or headwind >= airspeed).
+    total_turning_rad : float
+        Sum of the heading changes between segments.
+    max_curvature_per_m : float
+        Largest heading change per unit length.
+    min_clearance_m : float
+        Smallest distance from a path point to an obstacle cell or the map edge.
+    airspeed_mps : float
+        The airspeed used.
+    """
+
+    length_m: float
+    cost_U: float
+    flight_time_s: float
+    impassable_segments: int
+    total_turning_rad: float
+    max_curvature_per_m: float
+    min_clearance_m: float
+    airspeed_mps: float
+
+    def to_dict(self) -> dict[str, float | int | None]:
+        """JSON-ready dict (inf becomes None)."""
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+
+
+def _segments(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[0] < 1 or p.shape[1] not in (2, 3):
+        raise ValueError(f"points must have shape (n, 2) or (n, 3), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("points contain non-finite values")
+    delta = np.diff(p, axis=0)
+    length = np.sqrt(np.sum(delta * delta, axis=1))
+    direction = delta / np.where(length > 0, length, 1.0)[:, None]
+    mid = 0.5 * (p[1:] + p[:-1])
+    return p, length, direction, mid
+
+
+def _wind(drift: DriftTemplate | None, mid: np.ndarray) -> np.ndarray:
+    if drift is None or mid.shape[0] == 0:
+        return np.zeros_like(mid)
+    if drift.grid.ndim != mid.shape[1]:
+        raise ValueError(f"drift is {drift.grid.ndim}-D but the path is {mid.shape[1]}-D")
+    return np.asarray(drift.sample(mid))
+
+
+def ground_speed(direction: np.ndarray, wind: np.ndarray, airspeed_mps: float) -> np.ndarray:
+    """Zermelo ground speed (n,) along unit ``direction`` (n, d) in ``wind`` (n, d); <= 0 where impassable."""
+    along = np.sum(wind * direction, axis=1)
+    cross = wind - along[:, None] * direction
+    disc = airspeed_mps**2 - np.sum(cross * cross, axis=1)
+    gs = along + np.sqrt(np.maximum(disc, 0.0))
+    return np.where(disc >= 0.0, gs, -np.inf)
+
+
+def segment_flight_times(points: np.ndarray, drift: DriftTemplate | None, *, airspeed_mps: float) -> np.ndarray:
+    """Time (s) to fly each segment of ``points`` at ``airspeed_mps`` through the wind at its midpoint.
+
+    Infinite where the segment is impassable; 0 for zero-length segments.
+    """
+    if not (math.isfinite(airspeed_mps) and airspeed_mps > 0):
+        raise ValueError(f"airspeed_mps must be > 0, got {airspeed_mps!r}")
+    _, length, direction, mid = _segments(points)
+    gs = ground_speed(direction, _wind(drift, mid), float(airspeed_mps))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(gs > 0, length / np.where(gs > 0, gs, 1.0), np.inf)
+    return np.where(length > 0, t, 0.0)
+
+
+def segment_costs(points: np.ndarray, drift: DriftTemplate | None) -> np.ndarray:
+    """Fc ds of every segment (eq. 3 with K = 1, eq. 2's integrand)."""
+    _, length, direction, mid = _segments(points)
+    wind = _wind(drift, mid)
+    speed = np.sqrt(np.sum(wind * wind, axis=1))
+    cos = np.where(speed > CALM_MPS, np.sum(wind * direction, axis=1) / np.maximum(speed, CALM_MPS), 0.0)
+    return 0.5 * (1.0 - np.clip(cos, -1.0, 1.0)) * length
+
+
+def _min_clearance(points: np.ndarray, workspace: Workspace) -> float:
+    grid = workspace.grid
+    lo, hi = np.asarray(grid.origin), np.asarray(grid.upper)
+    edge = float(np.min(np.minimum(points - lo, hi - points))) if points.size else math.inf
+    occ = np.argwhere(workspace.occupied)
+    if occ.size == 0:
+        return max(edge, 0.0)
+    h = workspace.resolution_m
+    centres = lo + (occ[:, ::-1] + 0.5) * h
+    tree = cKDTree(centres)
+    k = min(2 ** (grid.ndim + 1), len(centres))
+    _, idx = tree.query(points, k=k)
+    idx = np.atleast_2d(np.asarray(idx).reshape(len(points), k))
+    c = centres[idx]  # (n, k, d)
+    gap = np.maximum(np.abs(points[:, None, :] - c) - 0.5 * h, 0.0)
+    box = float(np.sqrt(np.sum(gap * gap, axis=2)).min())
+    return max(min(box, edge), 0.0)
+
+
+def path_metrics(
+    points: np.ndarray, drift: DriftTemplate | None, workspace: Workspace, *, airspeed_mps: float
+) -> PathMetrics:
+    """Length, cost U (eq. 2, eq. 3 with K = 1), flight time, turning and clearance of a path.
+
+    Parameters
+    ----------
+    points : ndarray
+        (n, ndim) world points.
+    drift : DriftTemplate or None
+        The wind the path is flown in (toward-convention, m/s).
+    workspace : Workspace
+        For the clearance.
+    airspeed_mps : float
+        Airspeed for the flight time, > 0.
+    """
+    p, length, direction, _ = _segments(points)
+    times = segment_flight_times(p, drift, airspeed_mps=airspeed_mps)
+    costs = segment_costs(p, drift)
+    moving = length > 0
+    d = direction[moving]
+    seg_len = length[moving]
+    if d.shape[0] >= 2:
+        cosang = np.clip(np.sum(d[1:] * d[:-1], axis=1), -1.0, 1.0)
+        turn = np.arccos(cosang)
+        curvature = turn / (0.5 * (seg_len[1:] + seg_len[:-1]))
+        total_turn, max_curv = float(turn.sum()), float(curvature.max())
+    else:
+        total_turn, max_curv = 0.0, 0.0
+    return PathMetrics(
+        length_m=float(length.sum()),
+        cost_U=float(costs.sum()),
+        flight_time_s=float(times.sum()),
+        impassable_segments=int(np.count_nonzero(np.isinf(times))),
+        total_turning_rad=total_turn,
+        max_curvature_per_m=max_curv,
+        min_clearance_m=_min_clearance(p, workspace),
+        airspeed_mps=float(airspeed_mps),
+    )

@@ -1,0 +1,322 @@
+"""Navigation from the potential: the guidance field -grad V and path integration (eq. 1 / eq. 7).
+
+The guidance direction at a free cell is the unit vector of ``-grad V`` from central
+differences, one-sided next to obstacles and the map edge, with every component that
+would point into a blocked neighbour removed (the Neumann wall has zero normal
+gradient). Where that leaves nothing (a corner), the direction to the steepest-descent
+neighbour is used. Paths follow the bilinearly interpolated field with a midpoint
+(RK2) rule; an obstacle guard replaces any step that would enter an occupied cell (or
+cut its corner) by a move to the centre of the lowest-potential free neighbour, which
+always exists for an exact solve (no local minima), so every path from a connected
+free cell reaches the goal.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .guidance import GuidanceField
+from .solver import PotentialSolution
+from .workspace import Workspace
+
+__all__ = ["guidance_field", "integrate_path", "integrate_paths", "PathResult", "descent_direction_cells"]
+
+_LOG = logging.getLogger(__name__)
+
+#: Default step as a fraction of the cell size.
+STEP_FRACTION = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class PathResult:
+    """An integrated path.
+
+    Attributes
+    ----------
+    points : ndarray
+        (n, ndim) world points from the start; ends at the goal when ``reached``.
+    reached : bool
+        Ended within the target radius.
+    status : str
+        ``"reached"``, ``"stalled"`` (no lower neighbour: a cell cut off from the goal),
+        ``"max-steps"`` or ``"collision"`` (the start itself is blocked).
+    steps : int
+        Integration steps taken.
+    guard_moves : int
+        Steps replaced by a steepest-descent neighbour move.
+    """
+
+    points: np.ndarray
+    reached: bool
+    status: str
+    steps: int = 0
+    guard_moves: int = 0
+
+
+def _blocked_sides(mask: np.ndarray, ax: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every cell: is the lower / upper neighbour along array axis ``ax`` missing from ``mask``."""
+    pad = [(0, 0)] * mask.ndim
+    pad[ax] = (1, 1)
+    mp = np.pad(mask, pad, constant_values=False)
+    lo = [slice(None)] * mask.ndim
+    hi = [slice(None)] * mask.ndim
+    lo[ax] = slice(0, -2)
+    hi[ax] = slice(2, None)
+    return ~mp[tuple(lo)], ~mp[tuple(hi)]
+
+
+def _shift(a: np.ndarray, ax: int, offset: int, fill: float) -> np.ndarray:
+    """Value of the neighbour at ``offset`` (+1 / -1) along ``ax``; ``fill`` beyond the edge."""
+    out = np.full_like(a, fill)
+    src = [slice(None)] * a.ndim
+    dst = [slice(None)] * a.ndim
+    if offset > 0:
+        src[ax], dst[ax] = slice(1, None), slice(0, -1)
+    else:
+        src[ax], dst[ax] = slice(0, -1), slice(1, None)
+    out[tuple(dst)] = a[tuple(src)]
+    return out
+
+
+def descent_direction_cells(potential: np.ndarray, mask: np.ndarray, resolution_m: float) -> np.ndarray:
+    """Unit direction (ndim, *shape), world order, from every masked cell to its lowest axis neighbour.
+
+    Zero where no neighbour in ``mask`` is strictly lower.
+    """
+    ndim = potential.ndim
+    best = np.where(mask, potential, np.inf)
+    direction = np.zeros((ndim, *potential.shape))
+    for ax in range(ndim):
+        for off in (-1, 1):
+            nb_mask = _shift(mask, ax, off, False)
+            nb_v = np.where(nb_mask, _shift(potential, ax, off, np.inf), np.inf)
+            better = mask & (nb_v < best)
+            best = np.where(better, nb_v, best)
+            direction[:, better] = 0.0
+            direction[ndim - 1 - ax, better] = float(off)
+    return direction
+
+
+def guidance_field(
+    workspace: Workspace,
+    solution: PotentialSolution,
+    *,
+    valid_from_s: float | None = None,
+    template_index: int = 0,
+) -> GuidanceField:
+    """The navigation policy: unit ``-grad V`` at every free, goal-connected cell (eq. 1).
+
+    Zero in obstacles, in cells cut off from the goal and at the goal cell. No component
+    points into a blocked neighbour.
+    """
+    v = np.asarray(solution.potential, dtype=np.float64)
+    if v.shape != workspace.grid.shape:
+        raise ValueError(f"potential shape {v.shape} does not match workspace grid {workspace.grid.shape}")
+    mask = workspace.free.copy()
+    if solution.reachable is not None:
+        mask &= solution.reachable
+    h = workspace.resolution_m
+    ndim = v.ndim
+    direction = np.zeros((ndim, *v.shape))
+    for ax in range(ndim):
+        lo_blocked, hi_blocked = _blocked_sides(mask, ax)
+        v_lo = _shift(v, ax, -1, 0.0)
+        v_hi = _shift(v, ax, 1, 0.0)
+        grad = np.where(
+            ~lo_blocked & ~hi_blocked,
+            (v_hi - v_lo) / (2 * h),
+            np.where(~hi_blocked, (v_hi - v) / h, np.where(~lo_blocked, (v - v_lo) / h, 0.0)),
+        )
+        comp = -grad
+        comp = np.where(hi_blocked, np.minimum(comp, 0.0), comp)
+        comp = np.where(lo_blocked, np.maximum(comp, 0.0), comp)
+        direction[ndim - 1 - ax] = comp
+    norm = np.sqrt(np.sum(direction * direction, axis=0))
+    scale = float(norm[mask].max(initial=0.0))
+    tiny = norm <= 1e-14 * max(scale, 1e-300)
+    fallback = descent_direction_cells(v, mask, h)
+    direction = np.where(tiny[None], fallback, direction / np.where(tiny, 1.0, norm)[None])
+    direction[:, ~mask] = 0.0
+    direction[(slice(None), *solution.goal_index)] = 0.0
+    return GuidanceField(workspace.grid, np.where(mask, v, 1.0), direction, valid_from_s, template_index)
+
+
+def integrate_path(
+    guidance: GuidanceField,
+    workspace: Workspace,
+    start: object,
+    goal: object,
+    *,
+    target_radius_m: float | None = None,
+    step_m: float | None = None,
+    max_steps: int | None = None,
+) -> PathResult:
+    """Follow the guidance field from ``start`` until within ``target_radius_m`` of ``goal``.
+
+    Parameters
+    ----------
+    guidance : GuidanceField
+        From :func:`guidance_field`.
+    workspace : Workspace
+        Obstacles for the guard.
+    start, goal : array_like
+        World points in free space (any start, not only the solve's).
+    target_radius_m : float, optional
+        Default: one cell diagonal.
+    step_m : float, optional
+        Default: half a cell.
+    max_steps : int, optional
+        Default: enough to visit every free cell twice.
+
+    Returns
+    -------
+    PathResult
+        Points (start ... goal) and a status.
+    """
+    workspace.require_free("start", start)
+    return integrate_paths(
+        guidance, workspace, np.asarray(start, dtype=np.float64).reshape(1, -1), goal,
+        target_radius_m=target_radius_m, step_m=step_m, max_steps=max_steps,
+    )[0]
+
+
+def integrate_paths(
+    guidance: GuidanceField,
+    workspace: Workspace,
+    starts: np.ndarray,
+    goal: object,
+    *,
+    target_radius_m: float | None = None,
+    step_m: float | None = None,
+    max_steps: int | None = None,
+) -> list[PathResult]:
+    """:func:`integrate_path` for many starts at once (vectorised over the paths).
+
+    Starts in obstacles or outside the map end at once with status ``"collision"``.
+    """
+    grid = workspace.grid
+    if guidance.grid != grid:
+        raise ValueError(f"guidance grid {guidance.grid} differs from the workspace grid {grid}")
+    workspace.require_free("goal", goal)
+    pts = np.asarray(starts, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != grid.ndim:
+        raise ValueError(f"starts must have shape (n, {grid.ndim}), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("starts contain non-finite values")
+    h = workspace.resolution_m
+    g = np.asarray(goal, dtype=np.float64).ravel()
+    radius = h * math.sqrt(grid.ndim) if target_radius_m is None else float(target_radius_m)
+    step = h * STEP_FRACTION if step_m is None else float(step_m)
+    if not (math.isfinite(radius) and radius > 0):
+        raise ValueError(f"target_radius_m must be > 0, got {target_radius_m!r}")
+    if not (math.isfinite(step) and step > 0):
+        raise ValueError(f"step_m must be > 0, got {step_m!r}")
+    free = workspace.free
+    n_free = int(free.sum())
+    limit = int(max_steps) if max_steps is not None else int(2 * n_free * max(h / step, 1.0)) + 100
+    if limit < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps!r}")
+    v = guidance.potential
+    shape = np.asarray(grid.shape)
+    origin = np.asarray(grid.origin)
+    free_flat = free.ravel()
+    v_flat = v.ravel()
+    next_cell = _lowest_neighbour_map(v, free)
+    stall_after = int(4 * max(h / step, 1.0)) + 4
+
+    def cells_of(q: np.ndarray) -> np.ndarray:
+        return np.clip(grid.cell_index(q), 0, shape - 1)
+
+    n = pts.shape[0]
+    p = pts.copy()
+    inside = grid.contains(p)
+    cell = cells_of(p)
+    flat = np.ravel_multi_index(tuple(cell.T), grid.shape)
+    status = np.array(["running"] * n, dtype=object)
+    status[~inside | ~free_flat[flat]] = "collision"
+    history: list[list[np.ndarray]] = [[p[i].copy()] for i in range(n)]
+    best_v = v_flat[flat].copy()
+    since_best = np.zeros(n, dtype=np.int64)
+    steps = np.zeros(n, dtype=np.int64)
+    guards = np.zeros(n, dtype=np.int64)
+    for _ in range(limit):
+        act = np.flatnonzero(status == "running")
+        if act.size == 0:
+            break
+        done = np.linalg.norm(p[act] - g, axis=1) <= radius
+        status[act[done]] = "reached"
+        act = act[~done]
+        if act.size == 0:
+            break
+        steps[act] += 1
+        pa = p[act]
+        k1 = guidance.sample_direction(pa)
+        q = pa + 0.5 * step * k1
+        k2 = np.where(grid.contains(q)[:, None], guidance.sample_direction(q), 0.0)
+        p_new = pa + step * k2
+        c_old = cell[act]
+        c_new = cells_of(p_new)
+        ok = (np.linalg.norm(k2, axis=1) > 0.5) & grid.contains(p_new) & (since_best[act] <= stall_after)
+        ok &= free_flat[np.ravel_multi_index(tuple(c_new.T), grid.shape)]
+        diff = c_new != c_old
+        ok &= np.all(np.abs(c_new - c_old) <= 1, axis=1)
+        diagonal = diff.sum(axis=1) > 1
+        for ax in range(grid.ndim):  # a diagonal move must not cut the corner of a blocked axis neighbour
+            mid = c_old.copy()
+            mid[:, ax] = c_new[:, ax]
+            ok &= ~diagonal | ~diff[:, ax] | free_flat[np.ravel_multi_index(tuple(mid.T), grid.shape)]
+        guard = ~ok
+        if np.any(guard):
+            gi = np.flatnonzero(guard)
+            nxt = next_cell[np.ravel_multi_index(tuple(c_old[gi].T), grid.shape)]
+            stuck = nxt < 0
+            status[act[gi[stuck]]] = "stalled"
+            moving = gi[~stuck]
+            nc = np.stack(np.unravel_index(nxt[~stuck], grid.shape), axis=1)
+            c_new[moving] = nc
+            p_new[moving] = origin + (nc[:, ::-1] + 0.5) * h
+            guards[act[moving]] += 1
+            keep = np.ones(act.size, dtype=bool)
+            keep[gi[stuck]] = False
+        else:
+            keep = np.ones(act.size, dtype=bool)
+        act_k = act[keep]
+        p[act_k] = p_new[keep]
+        cell[act_k] = c_new[keep]
+        for i, row in zip(act_k, p_new[keep]):
+            history[i].append(row.copy())
+        vv = v_flat[np.ravel_multi_index(tuple(c_new[keep].T), grid.shape)]
+        better = vv < best_v[act_k]
+        best_v[act_k] = np.where(better, vv, best_v[act_k])
+        since_best[act_k] = np.where(better, 0, since_best[act_k] + 1)
+    else:
+        act = np.flatnonzero(status == "running")
+        done = np.linalg.norm(p[act] - g, axis=1) <= radius
+        status[act[done]] = "reached"
+    status[status == "running"] = "max-steps"
+    results = []
+    for i in range(n):
+        path = np.asarray(history[i])
+        if status[i] == "reached" and float(np.linalg.norm(path[-1] - g)) > 0:
+            path = np.vstack([path, g[None]])
+        results.append(PathResult(path, status[i] == "reached", str(status[i]), int(steps[i]), int(guards[i])))
+    return results
+
+
+def _lowest_neighbour_map(v: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Flat index of every cell's lowest free axis neighbour if strictly lower than the cell, else -1."""
+    flat = np.arange(v.size).reshape(v.shape)
+    best_v = np.where(free, v, np.inf)
+    best = np.full(v.shape, -1, dtype=np.int64)
+    for ax in range(v.ndim):
+        for off in (-1, 1):
+            nb_free = _shift(free, ax, off, False)
+            nb_v = np.where(nb_free, _shift(v, ax, off, np.inf), np.inf)
+            better = nb_v < best_v
+            best_v = np.where(better, nb_v, best_v)
+            best = np.where(better, _shift(flat, ax, off, -1), best)
+    return best.ravel()
