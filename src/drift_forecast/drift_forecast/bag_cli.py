@@ -81,11 +81,11 @@ def _info(args: argparse.Namespace) -> int:
     print(f"storage:  {summary.storage}")
     print(f"messages: {summary.message_count} over {summary.duration_s:.3f} s")
     print("topics:")
-    for name, t in sorted(summary.topics.items()):
+    for name, topic in sorted(summary.topics.items()):
         qos = ", ".join(
             f"{'reliable' if q.reliable else 'best_effort'}/{'transient_local' if q.transient_local else 'volatile'}"
-            f"/depth {q.depth}" for q in t.qos) or "not recorded"
-        print(f"  {name}  {t.type_name}  count {t.count}  qos {qos}")
+            f"/depth {q.depth}" for q in topic.qos) or "not recorded"
+        print(f"  {name}  {topic.type_name}  count {topic.count}  qos {qos}")
     if not any(t.type_name == POINTCLOUD2_TYPE for t in summary.topics.values()):
         print("forecast: none (no sensor_msgs/msg/PointCloud2 topic)")
         return 0

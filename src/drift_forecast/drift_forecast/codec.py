@@ -221,8 +221,9 @@ def grid_from_cloud(
             raise CodecError(f"3-D cloud: height {height} is not nz*ny with >= 2 z levels of equal row counts")
         shape = (nz, height // nz, width)
     arrays = {n: c.reshape(shape) for n, c in columns.items()}
-    lead = (0,) * (dims - 2)
-    axes = [arrays["x"][(*lead, 0, slice(None))], arrays["y"][(*lead, slice(None), 0)]]
+    level0_x = arrays["x"].reshape(-1, shape[-2], width)[0]  # the first z level (the only one in 2-D)
+    level0_y = arrays["y"].reshape(-1, shape[-2], width)[0]
+    axes = [level0_x[0, :], level0_y[:, 0]]
     if dims == 3:
         axes.append(arrays["z"][:, 0, 0])
         if shape[1] < 2:

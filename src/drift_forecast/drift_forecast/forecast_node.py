@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -97,12 +98,12 @@ class ForecastConfig:
 _NETCDF_FLOATS = ("level", "lat0", "lon0", "fill_value")
 
 
-def netcdf_kwargs(options: tuple[str, ...]) -> dict[str, object]:
+def netcdf_kwargs(options: tuple[str, ...]) -> dict[str, Any]:
     """``load_netcdf`` keywords from ``key=value`` strings; ``ValueError`` naming a bad one.
 
     Keys: level, lat0, lon0, fill_value (numbers), variables=U/V, absolute_time (bool), engine.
     """
-    out: dict[str, object] = {}
+    out: dict[str, Any] = {}
     for item in options:
         key, sep, value = str(item).partition("=")
         key, value = key.strip(), value.strip()
@@ -227,8 +228,8 @@ class ForecastNode(Node):
             return
         self._load_and_publish(self._cfg)
 
-    def _config(self, changes: dict[str, object]) -> ForecastConfig:
-        values = {}
+    def _config(self, changes: dict[str, Any]) -> ForecastConfig:
+        values: dict[str, Any] = {}
         for name in _PARAMS:
             try:
                 value = changes[name] if name in changes else self.get_parameter(name).value
