@@ -141,7 +141,8 @@ def guidance_field(
     fallback = descent_direction_cells(v, mask, h)
     direction = np.where(tiny[None], fallback, direction / np.where(tiny, 1.0, norm)[None])
     direction[:, ~mask] = 0.0
-    direction[(slice(None), *solution.goal_index)] = 0.0
+    goal_flat = int(np.ravel_multi_index(solution.goal_index, v.shape))
+    direction.reshape(ndim, -1)[:, goal_flat] = 0.0
     return GuidanceField(workspace.grid, np.where(mask, v, 1.0), direction, valid_from_s, template_index)
 
 

@@ -464,7 +464,7 @@ def solve_potential(
     s_idx = workspace.require_free("start", start)
     g_idx = workspace.require_free("goal", goal)
     if s_idx == g_idx:
-        raise ValueError(f"start {list(np.ravel(start))} and goal {list(np.ravel(goal))} are in the same cell {s_idx}")
+        raise ValueError(f"start {start!r} and goal {goal!r} are in the same cell {s_idx}")
     comps = _validate_drift(workspace, drift)
     speed = np.sqrt(np.sum(comps * comps, axis=0))
     system = _System(workspace, s_idx, g_idx, options)
