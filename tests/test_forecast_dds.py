@@ -211,6 +211,13 @@ def test_map_node_grid_equals_yaml_and_reloads(launch, probe, tmp_path: Path) ->
     # row 0 = the image's bottom row; 0 (black) occupied, 254 free, 205 unknown
     np.testing.assert_array_equal(occ.data, [[-1, 0, 0, 0], [0, 0, 100, 100], [100, 0, -1, 0]])
     np.testing.assert_array_equal(occ.data, load_map_yaml(yaml).data)
+    from nav_msgs.srv import GetMap
+
+    client = probe.node.create_client(GetMap, "/map_node/map")
+    probe.wait(lambda: client.service_is_ready(), "the GetMap service", node)
+    future = client.call_async(GetMap.Request())
+    probe.wait(future.done, "the GetMap reply", node)
+    np.testing.assert_array_equal(occupancy_from_msg(future.result().map).data, occ.data)
     # negate (nav2): p = shade, so black is free and both 254 and the grey 205 (p = 0.80) are occupied
     (ok,) = probe.set_params("/map_node", yaml_filename=str(_write_pgm_map(tmp_path, negate=1)))
     assert ok.successful, ok.reason

@@ -1,7 +1,8 @@
 """map_node: a nav2 map_server-compatible map publisher (``map``, reliable + transient local, depth 1).
 
-Parameters: ``yaml_filename`` (nav2 map YAML; thresholds, ``negate`` and ``mode`` as
-nav2 reads them), ``frame_id`` (default ``map``) and ``topic_name`` (default ``map``).
+Also the service ``~/map`` (nav_msgs/GetMap), as nav2's ``map_server/map``: the last map
+published (an empty grid before the first). Parameters: ``yaml_filename`` (nav2 map YAML;
+thresholds, ``negate`` and ``mode`` as nav2 reads them), ``frame_id`` (default ``map``) and ``topic_name`` (default ``map``).
 Setting ``yaml_filename`` at runtime loads the new map inside the set-parameters
 callback: a file that fails is rejected with its reason (one error line) and the last
 good map stays published.
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 
 import rclpy
 from nav_msgs.msg import OccupancyGrid
+from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -59,6 +61,8 @@ class MapNode(Node):
         self._cfg = MapConfig(**{n: self.get_parameter(n).value for n in _PARAMS})
         self._pub = self.create_publisher(OccupancyGrid, self._cfg.topic_name, MAP_QOS)
         self._staged: tuple[MapConfig, OccupancyMap] | None = None
+        self._last: OccupancyGrid | None = None
+        self.create_service(GetMap, "~/map", self._on_get_map)  # as nav2's map_server/map
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._after_set)
         if not self._cfg.yaml_filename:
@@ -93,12 +97,18 @@ class MapNode(Node):
             self._staged = None
             self._publish(occ)
 
+    def _on_get_map(self, request: GetMap.Request, response: GetMap.Response) -> GetMap.Response:
+        if self._last is not None:
+            response.map = self._last
+        return response
+
     def _publish(self, occ: OccupancyMap) -> None:
         msg = occupancy_to_msg(occ, frame_id=self._cfg.frame_id)
         now = self.get_clock().now().to_msg()
         msg.header.stamp = now
         msg.info.map_load_time = now
         self._pub.publish(msg)
+        self._last = msg
         g = occ.grid
         self.get_logger().info(
             f"published map {self._cfg.yaml_filename}: {g.shape[1]}x{g.shape[0]} cells of {g.resolution_m} m,"
