@@ -2,7 +2,8 @@
 
 Also the service ``~/map`` (nav_msgs/GetMap), as nav2's ``map_server/map``: the last map
 published (an empty grid before the first). Parameters: ``yaml_filename`` (nav2 map YAML;
-thresholds, ``negate`` and ``mode`` as nav2 reads them), ``frame_id`` (default ``map``) and ``topic_name`` (default ``map``).
+thresholds, ``negate`` and ``mode`` as nav2 reads them), ``frame_id`` (default ``map``)
+and ``topic_name`` (default ``map``).
 Setting ``yaml_filename`` at runtime loads the new map inside the set-parameters
 callback: a file that fails is rejected with its reason (one error line) and the last
 good map stays published.
