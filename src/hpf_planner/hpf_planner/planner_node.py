@@ -23,6 +23,7 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -48,11 +49,13 @@ def _dbl(lo: float, hi: float) -> FloatingPointRange:
     return FloatingPointRange(from_value=lo, to_value=hi)
 
 
+_SOLVER = SolverOptions()  # the solver's own defaults
 _PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, description, range)
-    "utility": ("paper", "Fu: paper (eq. 8) | ground-speed | harmonic", None),
-    "drift_weight": (1.0, "w in Fu = (1 - w cos)/2: 0 plain harmonic, 1 the paper", _dbl(0.0, 1.0)),
-    "max_iterations": (100, "outer conductance iterations per solve", IntegerRange(from_value=1, to_value=100000)),
-    "tolerance": (1e-6, "relative nonlinear residual to stop at", _dbl(1e-14, 1.0)),
+    "utility": (_SOLVER.utility, "Fu: paper (eq. 8) | ground-speed | harmonic", None),
+    "drift_weight": (_SOLVER.drift_weight, "w in Fu = (1 - w cos)/2: 0 plain harmonic, 1 the paper", _dbl(0.0, 1.0)),
+    "max_iterations": (_SOLVER.max_iterations, "outer conductance iterations per solve",
+                       IntegerRange(from_value=1, to_value=100000)),
+    "tolerance": (_SOLVER.tolerance, "relative nonlinear residual to stop at", _dbl(1e-14, 1.0)),
     "breakaway_mode": ("time-aware", "time-aware | paper (sec. IV exactly, time-agnostic)", None),
     "cruise_airspeed": (15.0, "airspeed for pass times and the ground-speed utility, m/s", _dbl(0.1, 500.0)),
     "target_radius": (0.0, "distance at which the target counts as reached, m (0 = one cell)", _dbl(0.0, 1e6)),
@@ -86,6 +89,7 @@ class PlannerConfig:
     def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
         """Build and validate (``ValueError`` naming the parameter)."""
         start = tuple(float(x) for x in v["start"]) if v["start"] is not None else ()  # type: ignore[attr-defined]
+        start = () if len(start) == 0 else start
         if start and (len(start) != 2 or not all(math.isfinite(x) for x in start)):
             raise ValueError(f"start must be [] or [x, y], got {list(start)}")
         radius = float(v["target_radius"])  # type: ignore[arg-type]
@@ -136,7 +140,7 @@ class PlannerNode(Node):
             elif isinstance(rng, IntegerRange):
                 desc.integer_range = [rng]
             self.declare_parameter(name, default, desc)
-        self.config = PlannerConfig.from_values({n: self.get_parameter(n).value for n in _PARAMS})
+        self.config = PlannerConfig.from_values(self._values())
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(lambda params: self._replan("parameters changed"))
         fid = self.config.frame_id
@@ -175,7 +179,7 @@ class PlannerNode(Node):
 
     # ---------------------------------------------------------------- inputs
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
-        values = {n: self.get_parameter(n).value for n in _PARAMS}
+        values = self._values()
         values.update({p.name: p.value for p in params if p.name in _PARAMS})
         try:
             cfg = PlannerConfig.from_values(values)
@@ -185,6 +189,15 @@ class PlannerNode(Node):
             return SetParametersResult(successful=False, reason="frame_id is read-only")
         self.config = cfg
         return SetParametersResult(successful=True)
+
+    def _values(self) -> dict[str, object]:
+        out: dict[str, object] = {}
+        for name in _PARAMS:
+            try:
+                out[name] = self.get_parameter(name).value
+            except ParameterUninitializedException:
+                out[name] = None
+        return out
 
     def _error(self, text: str) -> None:
         self.get_logger().error(text)

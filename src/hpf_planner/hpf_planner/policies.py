@@ -41,6 +41,9 @@ __all__ = [
     "MAX_TEMPLATES",
 ]
 
+#: Warm-start from the previous potential of a template index only when the drift changed by at most
+#: this fraction of its largest component (a forecast update), not for an unrelated field.
+WARM_START_MAX_CHANGE = 0.5
 #: Templates kept at once (the depth of the latched ``drift/templates`` topic).
 MAX_TEMPLATES = 32
 
@@ -162,6 +165,12 @@ def solve_policy(
     t0 = time.perf_counter()
     drift = template.on_grid(ws.grid)
     solution = solve_potential(ws, drift, start, goal, options, initial=initial, cancel=cancel)
+    if initial is not None and solution.status == "max-iterations":
+        # a warm start skips the solver's drift-weight continuation; from a poor guess that can stall
+        _LOG.info("policy %d: warm start did not converge (residual %.3g), solving cold", index, solution.residual)
+        cold = solve_potential(ws, drift, start, goal, options, cancel=cancel)
+        if cold.status == "cancelled" or cold.residual <= solution.residual:
+            solution = cold
     if solution.status == "cancelled":
         raise PolicyCancelled(f"policy {index} cancelled")
     field = guidance_field(ws, solution, valid_from_s=template.valid_from_s, template_index=index)
@@ -202,7 +211,7 @@ class PolicySolver:
         self._pool: cf.ProcessPoolExecutor | None = None
         self._ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
         self._generation = self._ctx.Value("q", 0)
-        self._warm: dict[int, tuple[Any, str, tuple[int, ...], np.ndarray]] = {}
+        self._warm: dict[int, tuple[Any, str, tuple[int, ...], np.ndarray, np.ndarray]] = {}
 
     def _executor(self) -> cf.ProcessPoolExecutor:
         if self._pool is None:
@@ -256,7 +265,10 @@ class PolicySolver:
             initial = None
             prev = self._warm.get(i)
             if warm_start and prev is not None and prev[0] == ws.grid and prev[1] == digest and prev[2] == goal_cell:
-                initial = prev[3]
+                comps = tpl.on_grid(ws.grid).components
+                scale = max(float(np.abs(comps).max(initial=0.0)), float(np.abs(prev[4]).max(initial=0.0)), 1e-9)
+                if float(np.abs(comps - prev[4]).max(initial=0.0)) <= WARM_START_MAX_CHANGE * scale:
+                    initial = prev[3]
             kwargs = {"initial": initial, "target_radius_m": target_radius_m, "airspeed_mps": airspeed_mps}
             jobs.append(((ws, tpl, i, np.asarray(start, float), np.asarray(goal, float), options), kwargs))
         with self._generation.get_lock():
@@ -282,7 +294,8 @@ class PolicySolver:
                     raise PolicyCancelled("superseded while solving")
             policies = [f.result() for f in futures]
         for p in policies:
-            self._warm[p.index] = (ws.grid, digest, goal_cell, p.solution.potential)
+            comps = p.template.on_grid(ws.grid).components
+            self._warm[p.index] = (ws.grid, digest, goal_cell, p.solution.potential, comps)
         return policies
 
     def __enter__(self) -> "PolicySolver":

@@ -1,0 +1,21 @@
+# Parameters of hpf_planner/planner_node (docs/planner_node.md). Wind/drift vectors are the
+# velocity of the air mass, the direction it moves TOWARD, m/s, ENU.
+planner_node:
+  ros__parameters:
+    utility: paper              # Fu: paper (eq. 8) | ground-speed | harmonic
+    # drift_weight, max_iterations, tolerance: unset = the solver's defaults (SolverOptions)
+    # drift_weight: 0.85        # w in Fu = (1 - w cos)/2
+    # max_iterations: 100       # outer conductance iterations per policy solve
+    # tolerance: 1.0e-6         # relative nonlinear residual
+    breakaway_mode: time-aware  # time-aware | paper (section IV exactly, time-agnostic)
+    cruise_airspeed: 15.0       # m/s: pass times, ground-speed utility
+    target_radius: 0.0          # m, 0 = one planner cell
+    planning_resolution: 0.0    # m, 0 = the map's cell size
+    unknown_is_obstacle: true   # map cells of -1 are obstacles
+    dimensions: 2               # 3-D is rejected: no 3-D map on the wire yet
+    # start: [10.0, 10.0]     # [x, y] start without a vehicle; unset = from uav/odom
+    hysteresis_m: 0.5           # breakaway margin, cost units (m)
+    hysteresis_fraction: 0.02   # breakaway margin, fraction of the current cost
+    workers: 0                  # solver processes, 0 = one per template up to the cores
+    max_arrows: 40              # guidance arrows per axis in hpf/markers
+    frame_id: map

@@ -1,0 +1,195 @@
+"""planner_node over real DDS, as a subprocess resolved through the colcon install (what ``ros2 run`` runs).
+
+Map + templates + goal + odometry go out from the test process; guidance, path,
+breakaway points and status come back. A late joiner gets the latched guidance, a new
+goal replans, a goal inside an obstacle gives ERROR and the previous plan stays.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from drift_forecast.grid import GridSpec
+from drift_forecast.maps import OccupancyMap
+from drift_forecast.template import DriftTemplate
+from ros_harness import NodeProcess, ros_env, sourced_env, wait_for
+
+DEADLINE = 30.0
+N = 80  # 80 x 80 map, 1 m cells
+GRID = GridSpec.square((0.0, 0.0), 1.0, (N, N))
+START = (10.5, 10.5)
+GOAL_A = (70.5, 70.5)
+GOAL_B = (70.5, 12.5)
+IN_OBSTACLE = (40.5, 40.5)
+
+
+def _map() -> OccupancyMap:
+    data = np.zeros(GRID.shape, dtype=np.int8)
+    data[30:50, 30:50] = 100  # a block in the middle (rows = y)
+    return OccupancyMap(GRID, data)
+
+
+class Probe:
+    """The test's node: publishes the inputs, collects the outputs."""
+
+    def __init__(self, context, name: str = "planner_probe") -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray, PoseStamped
+        from hpf_planner.planner_node import LATCHED_1, RELIABLE_10, TEMPLATES_QOS
+        from nav_msgs.msg import OccupancyGrid, Odometry, Path
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from sensor_msgs.msg import PointCloud2
+
+        self.node = Node(name, context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.guidance: list = []
+        self.paths: list = []
+        self.breaks: list = []
+        self.status: list = []
+        self.pub_map = self.node.create_publisher(OccupancyGrid, "map", LATCHED_1)
+        self.pub_tpl = self.node.create_publisher(PointCloud2, "drift/templates", TEMPLATES_QOS)
+        self.pub_goal = self.node.create_publisher(PoseStamped, "goal_pose", RELIABLE_10)
+        self.pub_odom = self.node.create_publisher(Odometry, "uav/odom", RELIABLE_10)
+        self.node.create_subscription(PointCloud2, "hpf/guidance", self.guidance.append, LATCHED_1)
+        self.node.create_subscription(Path, "hpf/path", self.paths.append, LATCHED_1)
+        self.node.create_subscription(PoseArray, "hpf/breakaway_points", self.breaks.append, LATCHED_1)
+        self.node.create_subscription(DiagnosticArray, "hpf/status", self.status.append, RELIABLE_10)
+
+    def spin(self) -> None:
+        self.executor.spin_once(timeout_sec=0.05)
+
+    def wait(self, cond, what: str, process: NodeProcess) -> None:
+        try:
+            wait_for(cond, DEADLINE, what, poll=self.spin)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc} (node output:\n{process.output()[-4000:]})") from None
+
+    def goal(self, xy: tuple[float, float]) -> None:
+        from geometry_msgs.msg import PoseStamped
+
+        msg = PoseStamped()
+        msg.header.frame_id = "map"
+        msg.pose.position.x, msg.pose.position.y = xy
+        msg.pose.orientation.w = 1.0
+        self.pub_goal.publish(msg)
+
+    def odom(self, xy: tuple[float, float]) -> None:
+        from nav_msgs.msg import Odometry
+
+        msg = Odometry()
+        msg.header.frame_id = "map"
+        msg.child_frame_id = "base_link"
+        msg.pose.pose.position.x, msg.pose.pose.position.y = xy
+        msg.pose.pose.orientation.w = 1.0
+        self.pub_odom.publish(msg)
+
+    def levels(self) -> list[tuple[str, str, dict]]:
+        from hpf_planner.codec import status_from_msg
+
+        return [status_from_msg(m) for m in self.status]
+
+    def close(self) -> None:
+        self.node.destroy_node()
+
+
+def _templates() -> list[DriftTemplate]:
+    u = np.full(GRID.shape, 3.0)
+    v = np.full(GRID.shape, 1.0)
+    return [
+        DriftTemplate.from_uv(GRID, u, v, valid_from_s=0.0, name="east"),
+        DriftTemplate.from_uv(GRID, -v, u, valid_from_s=1.0, name="north"),
+    ]
+
+
+@pytest.mark.dds
+def test_planner_node_over_dds(
+    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+    from hpf_bringup.executables import resolve_executable
+    from hpf_planner.codec import guidance_from_msg, path_from_msg
+
+    env = sourced_env(colcon_install, ros_env(ros_domain))
+    monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
+    exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
+    assert exe == str(colcon_install / "hpf_planner" / "lib" / "hpf_planner" / "planner_node")
+    args = ["max_iterations:=30", "tolerance:=1e-3", "cruise_airspeed:=10.0"]
+    node = NodeProcess([exe, "--ros-args", *[x for a in args for x in ("-p", a)]], env, tmp_path, "planner_node")
+
+    probe = Probe(rclpy_context)
+    try:
+        probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node to subscribe", node)
+        probe.pub_map.publish(occupancy_to_msg(_map()))
+        for tpl in _templates():
+            probe.pub_tpl.publish(template_to_msg(tpl))
+        probe.odom(START)
+        probe.goal(GOAL_A)
+
+        probe.wait(lambda: probe.guidance and probe.paths, "guidance and path", node)
+        field = guidance_from_msg(probe.guidance[-1])
+        assert field.grid == GRID
+        names = [f.name for f in probe.guidance[-1].fields]
+        assert names == ["x", "y", "potential", "gx", "gy"]
+        norm = np.linalg.norm(field.direction, axis=0)
+        free = _map().data < 50
+        assert np.all(norm[~free] == 0.0)
+        assert np.mean(np.abs(norm[free] - 1.0) < 1e-3) > 0.99  # unit vectors in free space (target: zero)
+        pts, times = path_from_msg(probe.paths[-1])
+        assert np.linalg.norm(pts[0, :2] - START) < 1e-6, "the path starts at the vehicle"
+        assert np.linalg.norm(pts[-1, :2] - GOAL_A) <= 1.0 + 1e-6, "the path ends at the goal"
+        assert np.all(np.diff(times) >= 0), "pass times are non-decreasing"
+        assert not np.any(_map().data[GRID.cell_index(pts[:, :2])[:, 0], GRID.cell_index(pts[:, :2])[:, 1]] >= 50)
+        probe.wait(lambda: any(lv == "OK" and "plan ready" in m for lv, m, _ in probe.levels()), "status OK", node)
+        ok = [v for lv, m, v in probe.levels() if lv == "OK" and "plan ready" in m][-1]
+        for key in ("solve_seconds", "iterations", "residual", "converged", "active_template", "last_error"):
+            assert key in ok
+
+        # a late joiner gets the latched guidance and path
+        late = Probe(rclpy_context, "planner_late_probe")
+        try:
+            late.wait(lambda: late.guidance and late.paths, "latched guidance for a late joiner", node)
+            assert guidance_from_msg(late.guidance[-1]).grid == GRID
+        finally:
+            late.close()
+
+        # a new goal replans
+        n_paths = len(probe.paths)
+        probe.goal(GOAL_B)
+        probe.wait(lambda: len(probe.paths) > n_paths, "a new path for the new goal", node)
+        pts_b, _ = path_from_msg(probe.paths[-1])
+        assert np.linalg.norm(pts_b[-1, :2] - GOAL_B) <= 1.0 + 1e-6
+
+        # a goal inside an obstacle: ERROR, the previous plan stays
+        n_paths, n_status = len(probe.paths), len(probe.status)
+        probe.goal(IN_OBSTACLE)
+        probe.wait(
+            lambda: any(lv == "ERROR" and "obstacle" in m for lv, m, _ in probe.levels()[n_status:]),
+            "ERROR status for a goal in an obstacle", node,
+        )
+        for _ in range(20):
+            probe.spin()
+        assert len(probe.paths) == n_paths, "no new path after a bad goal"
+        again = Probe(rclpy_context, "planner_late_probe2")
+        try:
+            again.wait(lambda: again.paths, "the latched path", node)
+            pts_c, _ = path_from_msg(again.paths[-1])
+            assert np.allclose(pts_c, pts_b), "the previous plan stays published"
+        finally:
+            again.close()
+
+        # a template in another frame: ERROR, node keeps running
+        n_status = len(probe.status)
+        bad = template_to_msg(_templates()[0].with_time(5.0), frame_id="odom")
+        probe.pub_tpl.publish(bad)
+        probe.wait(
+            lambda: any(lv == "ERROR" and "frame" in m for lv, m, _ in probe.levels()[n_status:]),
+            "ERROR status for a template in another frame", node,
+        )
+        assert node.alive()
+    finally:
+        probe.close()
+        node.stop()
