@@ -80,7 +80,7 @@ __all__ = [
 _LOG = logging.getLogger(__name__)
 
 #: Default diffusion length ``eps * va`` in cells at 200 cells across the domain (see auto_epsilon).
-DIFFUSION_CELLS_AT_200 = 1.6
+DIFFUSION_CELLS_AT_200 = 1.2
 #: Offsets of the 8- and 16-connected grid graphs, (dx, dy) in cells.
 _OFFSETS_8 = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)]
 _OFFSETS_16 = _OFFSETS_8 + [(2, 1), (-2, -1), (2, -1), (-2, 1), (1, 2), (-1, -2), (1, -2), (-1, 2)]
@@ -171,6 +171,10 @@ class TimeOptimalSolution:
         (min, max) of log10 of the scaled unknown v actually solved for.
     goal_index : tuple of int
         Array index (row, col) of the goal cell.
+    wind_mps : ndarray
+        (2, ny, nx) the wind the solve used (on the grid, clipped), for the guidance.
+    airspeed_mps : float
+        The airspeed the solve used.
     """
 
     travel_time_s: np.ndarray
@@ -190,6 +194,8 @@ class TimeOptimalSolution:
     min_log10_u: float = 0.0
     scaled_log10_range: tuple[float, float] = (0.0, 0.0)
     goal_index: tuple[int, ...] = ()
+    wind_mps: np.ndarray | None = None
+    airspeed_mps: float = 15.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -676,6 +682,8 @@ def solve_time_optimal(
         min_log10_u=float(-tmax / eps / np.log(10.0)),
         scaled_log10_range=(float(log_v.min() / np.log(10.0)), float(log_v.max() / np.log(10.0))),
         goal_index=goal_rc,
+        wind_mps=wind,
+        airspeed_mps=va,
     )
 
 
@@ -707,11 +715,17 @@ def time_optimal_guidance(
     valid_from_s: float | None = None,
     template_index: int = 0,
 ) -> GuidanceField:
-    """Guidance = unit ``-grad T`` of a :class:`TimeOptimalSolution` (zero in obstacles and at the goal).
+    """Guidance of a :class:`TimeOptimalSolution`: the unit GROUND-TRACK direction of the optimal flight.
 
-    Central differences where both neighbours along an axis are finite, one-sided towards
-    the finite neighbour otherwise; since T is infinite in obstacles, near a wall the
-    one-sided difference points away from it.
+    Zermelo's optimal heading is ``h = -grad T / |grad T|``; the vehicle then moves along its
+    ground velocity ``va h + w``, and ``dT/dt = -va |grad T| + <w, grad T> <= -(va - |w|) |grad T| < 0``
+    along it: T strictly decreases, so the field has no local minima. This is what a
+    drift-aware HPF controller tracks (the direction of motion); in still air it is ``-grad T``.
+    (Following ``-grad T`` itself in a wind is NOT time-optimal: 8% slower in the jet scenario.)
+
+    grad T by central differences where both neighbours along an axis are finite, one-sided
+    otherwise; no component towards a blocked 4-neighbour (no flux into obstacles); zero in
+    obstacles and at the goal.
     """
     grid, free = _workspace_parts(workspace)
     t = np.asarray(solution.travel_time_s, dtype=np.float64)
@@ -738,6 +752,12 @@ def time_optimal_guidance(
             )
         grads.append(np.where(finite, g, 0.0))
     d = -np.stack(grads)
+    if solution.wind_mps is not None:
+        # Zermelo: the optimal HEADING is -grad T / |grad T|; the vehicle moves along its ground
+        # velocity va * heading + w, along which dT/dt = -va |grad T| + <w, grad T> < 0 for |w| < va
+        gnorm = np.hypot(d[0], d[1])
+        heading = np.where(gnorm > 0, d / np.where(gnorm > 0, gnorm, 1.0), 0.0)
+        d = np.where(gnorm > 0, solution.airspeed_mps * heading + solution.wind_mps, 0.0)
     # no flux into obstacles: no component towards a blocked 4-neighbour (T = inf there)
     blocked = np.pad(~finite, 1, constant_values=True)
     ny, nx = grid.shape
