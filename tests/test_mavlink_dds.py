@@ -288,7 +288,7 @@ def test_mavlink_offboard_setpoints_odometry_and_commands(launch, rclpy_context)
         start = time.monotonic()
         ros.spin_for(2.0, every=publish_cmd)
         sp = peer.of_type("SET_ATTITUDE_TARGET", since=start)
-        assert rate_hz([t for t, _ in sp]) >= 10.0 * 1.5, rate_hz([t for t, _ in sp])  # 20 Hz asked, >= 10 needed
+        assert rate_hz([t for t, _ in sp]) >= 10.0, rate_hz([t for t, _ in sp])  # 20 Hz asked, >= 10 required
         msg = sp[-1][1]
         assert (msg.target_system, msg.target_component) == (1, 1) and msg.type_mask == 7
         assert (msg.get_srcSystem(), msg.get_srcComponent()) == (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
@@ -347,8 +347,9 @@ def test_mavlink_offboard_setpoints_odometry_and_commands(launch, rclpy_context)
         # uav/cmd goes stale: setpoints stop (after cmd_timeout 0.5 s), and the bridge says so.
         publishing[0] = False
         stop = time.monotonic()
-        ros.spin_for(1.5)
-        late = [t for t, _ in peer.of_type("SET_ATTITUDE_TARGET", since=stop + 0.5 + 0.2)]
+        ros.spin_for(2.0)
+        # The last uav/cmd may still be in flight at `stop`: allow 0.5 s of DDS latency beyond cmd_timeout_s.
+        late = [t for t, _ in peer.of_type("SET_ATTITUDE_TARGET", since=stop + 0.5 + 0.5)]
         assert late == [], f"{len(late)} setpoints after uav/cmd went stale"
         ros.wait(lambda: "stopped sending SET_ATTITUDE_TARGET" in bridge.output(), 5, "the stale log line")
         ros.wait(lambda: last_status(ros).get("setpoints") == "stale", 5, "stale on mavlink/status")

@@ -92,7 +92,8 @@ class MavlinkBridgeNode(Node):
         self._wake = self.create_guard_condition(self._drain)
         self._status_pub = self.create_publisher(DiagnosticArray, "mavlink/status", RELIABLE_10)
         link_cfg = self.cfg.link()
-        self.link = ml.MavlinkLink(link_cfg, on_message=self._on_mavlink, on_link_change=self._on_link_change)
+        self.link = ml.MavlinkLink(link_cfg, on_message=self._on_mavlink, on_link_change=self._on_link_change,
+                                   on_event=self._on_link_event)
         self.create_subscription(JointState, "uav/cmd", self._on_cmd, RELIABLE_10)
         self._bad_input = ""
         if self.cfg.mode == "gcs":
@@ -200,10 +201,20 @@ class MavlinkBridgeNode(Node):
         self._events.append(("link", up, status))
         self._wake.trigger()
 
+    def _on_link_event(self, line: str) -> None:
+        self._events.append(line)
+        self._wake.trigger()
+
     def _drain(self) -> None:
         while self._events:
             item = self._events.popleft()
-            if isinstance(item, tuple):
+            if isinstance(item, str):
+                if item.startswith("cannot"):
+                    self.get_logger().error(item)
+                else:
+                    self.get_logger().info(item)
+                self._publish_status()
+            elif isinstance(item, tuple):
                 _, up, st = item
                 if up:
                     self.get_logger().info(f"MAVLink link up: heartbeat from {st.peer_system}/{st.peer_component}")
@@ -223,7 +234,9 @@ class MavlinkBridgeNode(Node):
             self.telemetry.link_drop_rate = st.seq_lost / max(1, st.seq_lost + st.rx_messages)
             self.telemetry.link_errors = st.dropped
         status = DiagnosticStatus(name="mavlink_bridge: link", hardware_id=self.link.config.connection)
-        if st.link_up:
+        if not st.connected:
+            status.level, status.message = DiagnosticStatus.ERROR, st.last_error or "connection not open yet"
+        elif st.link_up:
             status.level, status.message = DiagnosticStatus.OK, f"link up to {st.peer_system}/{st.peer_component}"
         else:
             age = "never" if math.isinf(st.heartbeat_age_s) else f"{st.heartbeat_age_s:.1f} s ago"

@@ -169,6 +169,7 @@ class LinkConfig:
 class LinkStatus:
     """A snapshot of the link's health and counters (what the node puts on ``mavlink/status``)."""
 
+    connected: bool
     link_up: bool
     peer_system: int
     peer_component: int
@@ -238,8 +239,14 @@ class MavlinkLink:
         ``on_message(msg)`` for every good message from the peer system.
     on_link_change : callable, optional
         ``on_link_change(up: bool, status: LinkStatus)`` once per change.
+    on_event : callable, optional
+        ``on_event(line)`` once per connection event: opened, or cannot open (with the reason).
     connection : object, optional
-        An already open pymavlink connection (tests); default ``config.open()``.
+        An already open pymavlink connection (tests). By default the worker opens
+        ``config`` itself and retries every ``reopen_s`` while that fails (a missing serial
+        device, a port in use, a TCP peer not listening yet), so nothing blocks the caller.
+    reopen_s : float
+        Retry period for opening the connection, s.
     """
 
     def __init__(
@@ -248,12 +255,17 @@ class MavlinkLink:
         *,
         on_message: Callable[[Any], None] | None = None,
         on_link_change: Callable[[bool, LinkStatus], None] | None = None,
+        on_event: Callable[[str], None] | None = None,
         connection: Any = None,
+        reopen_s: float = 1.0,
     ):
         self.config = config
         self._on_message = on_message
         self._on_link_change = on_link_change
-        self._conn = connection if connection is not None else config.open()
+        self._on_event = on_event
+        self._conn: Any = connection
+        self._reopen_s = reopen_s
+        self._open_error = ""
         self._send_lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._stop = threading.Event()
@@ -289,7 +301,8 @@ class MavlinkLink:
         if self._thread is not None:
             self._thread.join(timeout_s)
         try:
-            self._conn.close()
+            if self._conn is not None:
+                self._conn.close()
         except Exception as exc:  # noqa: BLE001  (closing a dead socket must not raise at shutdown)
             _log.debug("closing the MAVLink connection: %s", exc)
 
@@ -307,6 +320,9 @@ class MavlinkLink:
     # -- sending
     def send(self, msg: Any) -> bool:
         """Send one message (thread-safe); False (and counted) if the write failed."""
+        if self._conn is None:
+            self._bump("tx_errors", f"send {msg.get_type()}: not connected")
+            return False
         try:
             with self._send_lock:
                 self._conn.mav.send(msg)
@@ -368,6 +384,7 @@ class MavlinkLink:
         with self._state_lock:
             age = math.inf if self._last_heartbeat is None else now - self._last_heartbeat
             return LinkStatus(
+                connected=self._conn is not None,
                 link_up=self._link_up,
                 peer_system=self._peer[0],
                 peer_component=self._peer[1],
@@ -387,8 +404,36 @@ class MavlinkLink:
             _log.debug("%s: %s", key, error)
 
     # -- worker
+    def _open(self) -> bool:
+        try:
+            conn = self.config.open()
+        except Exception as exc:  # noqa: BLE001  (pymavlink raises OSError, SerialException, ...: retry them all)
+            line = f"cannot open {self.config.connection}: {type(exc).__name__}: {exc}; retrying every " \
+                   f"{self._reopen_s:.1f} s"
+            with self._state_lock:
+                self._last_error = line
+            if line != self._open_error:
+                self._open_error = line
+                self._event(line)
+            return False
+        with self._send_lock:
+            self._conn = conn
+        self._open_error = ""
+        self._event(f"opened {self.config.connection}")
+        return True
+
+    def _event(self, line: str) -> None:
+        if self._on_event is not None:
+            try:
+                self._on_event(line)
+            except Exception as exc:  # noqa: BLE001
+                _log.debug("event callback: %s", exc)
+
     def _run(self) -> None:
         while not self._stop.is_set():
+            if self._conn is None and not self._open():
+                self._stop.wait(self._reopen_s)
+                continue
             try:
                 self._receive()
             except Exception as exc:  # noqa: BLE001  (the worker must survive anything the wire sends)
@@ -409,9 +454,8 @@ class MavlinkLink:
 
     def _receive(self) -> None:
         conn = self._conn
-        if not conn.select(self.config.poll_s):
-            # Bytes may still wait in the parser's buffer after a multi-message datagram.
-            pass
+        # Drain even after a select() timeout: bytes may wait in the parser's buffer (several frames per datagram).
+        conn.select(self.config.poll_s)
         for _ in range(1000):  # bounded drain
             try:
                 msg = conn.recv_msg()

@@ -379,3 +379,25 @@ def test_mavlink_link_gcs_replies_unsupported_to_commands() -> None:
     other = mavlink.MAVLink_command_long_message(2, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
     assert ml.gcs_replies(other, (1, 1)) == []  # addressed to another vehicle
     assert ml.gcs_replies(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), (1, 1)) == []
+
+
+def test_mavlink_link_retries_a_connection_that_cannot_open() -> None:
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    blocker.bind(("127.0.0.1", 0))  # no SO_REUSEADDR: the link's bind fails while this is open
+    port = blocker.getsockname()[1]
+    events: list[str] = []
+    link = ml.MavlinkLink(ml.LinkConfig(f"udpin:127.0.0.1:{port}"), on_event=events.append, reopen_s=0.1)
+    link.add_periodic(10.0, lambda now: [mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)])
+    link.start()
+    try:
+        wait_until(lambda: events, 5, "the open failure")
+        time.sleep(0.5)  # several retries happen in this time; the failure is reported once
+        assert len(events) == 1 and events[0].startswith("cannot open") and "retrying" in events[0], events
+        st = link.status()
+        assert not st.connected and st.last_error.startswith("cannot open") and st.tx_messages == 0
+        blocker.close()
+        wait_until(lambda: link.status().connected, 5, "the link to open once the port is free")
+        assert events[-1] == f"opened udpin:127.0.0.1:{port}"
+    finally:
+        link.close()
+        blocker.close()
