@@ -10,9 +10,12 @@ obstacle faces and the outer boundary (eq. 10, ``boundary="neumann"``) or
 ``Fu = 0`` inside obstacles (eq. 11, ``boundary="zero-utility"``).
 
 Discretisation: finite volumes on cell centres, float64. A face between two cells
-carries the conductance ``c_f = 2 Fa Fb / (Fa + Fb)`` (harmonic mean of the cells'
-``Fu``), cell gradients are the mean of the two face differences along each axis
-(a closed face contributes 0, the Neumann condition). The Dirichlet rows of the
+carries the conductance ``c_f = Fu(g_f, Psi_f)``: the face gradient ``g_f`` has the
+compact difference ``(V_b - V_a)/h`` as its normal part and the mean of the two cell
+gradients as its tangential part, ``Psi_f`` is the mean drift of the two cells (option
+``face_rule="cell-harmonic"``: harmonic mean of the cells' Fu instead). Cell gradients
+are the mean of the two face differences along each axis (a closed face contributes 0,
+the Neumann condition). The Dirichlet rows of the
 start and goal cells are eliminated; the matrix ``A(c)`` is symmetric positive
 definite and an M-matrix for every ``c > 0``. Free cells not connected to the goal
 (enclosed pockets) are left out of the system, get ``V = 1`` and no guidance.
@@ -106,8 +109,11 @@ class SolverOptions:
     linear_tolerance : float
         Relative residual of the final frozen-conductance solve (the returned V).
     face_rule : str
-        ``"cell-harmonic"``: Fu at cells from the cell gradient, harmonic mean at faces (default);
-        ``"face"``: Fu at each face from the face gradient and the face drift.
+        ``"face"`` (default): Fu at each face from the face gradient (compact normal difference,
+        averaged tangential part) and the mean drift of the two cells; ``"cell-harmonic"``: Fu at
+        cells from the central-difference cell gradient, harmonic mean at faces. The face rule
+        converged on every benchmark field at w <= 0.85; the cell rule stalls in a headwind
+        (its central differences decouple neighbouring cells).
     """
 
     utility: str = "paper"
@@ -121,7 +127,7 @@ class SolverOptions:
     continuation_steps: int = 2
     damping: float = 1.0
     linear_tolerance: float = 1e-10
-    face_rule: str = "cell-harmonic"
+    face_rule: str = "face"
 
     def __post_init__(self) -> None:
         if self.utility not in UTILITIES:
