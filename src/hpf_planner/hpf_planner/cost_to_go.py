@@ -21,8 +21,8 @@ the Zermelo ground speed along d through the drift).
 Monotonicity guard: a neighbour of the foot that is an obstacle, outside the map or not
 lower in V is dropped and the rest renormalised; a cell with none left steps to its
 lowest-V free neighbour (steepest descent). A cell with no lower neighbour at all
-(a stagnation cell, which a harmonic V only has at the target) and everything that
-drains into it is unreachable: U = inf there.
+(a stagnation cell, which a harmonic V only has at the target) is unreachable, and so is
+every cell that drains mostly (``STALL_MASS_LIMIT``) into such cells: U = inf there.
 """
 
 from __future__ import annotations
@@ -58,6 +58,9 @@ ZERO_DRIFT_MPS = 1e-9
 #: Ground speed floor as a fraction of the airspeed where the wind makes a direction
 #: infeasible (crosswind above the airspeed or a headwind stronger than it); keeps times finite.
 MIN_GROUND_SPEED_FRACTION = 0.05
+#: A cell is unreachable when at least this fraction of its interpolation mass ends in a stagnation
+#: cell (the sweep's absorption probability); below it, U is the cost over the chains that arrive.
+STALL_MASS_LIMIT = 0.5
 #: Unit directions shorter than this count as "no direction" (target, obstacle interior).
 _MIN_DIRECTION = 0.5
 
@@ -316,7 +319,7 @@ def cost_to_go(
     sol = np.asarray(sol).reshape(nfree, len(rhs))
 
     reach_flat = np.zeros(n_all, dtype=bool)
-    reach_flat[order] = sol[:, -1] < 1e-9
+    reach_flat[order] = sol[:, -1] < STALL_MASS_LIMIT
     reachable = reach_flat.reshape(grid.shape)
 
     def _field(col: int) -> np.ndarray:
