@@ -33,7 +33,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 from . import bags
 from .grid import GridSpec
-from .maps import OccupancyMap
+from .maps import OccupancyMap, load_map_yaml, save_map_yaml
 from .template import DriftTemplate
 
 __all__ = [
@@ -48,6 +48,8 @@ __all__ = [
     "template_from_cdr",
     "occupancy_to_msg",
     "occupancy_from_msg",
+    "map_yaml_to_msg",
+    "msg_to_map_yaml",
     "stamp_to_seconds",
     "seconds_to_stamp",
     "write_forecast_bag",
@@ -143,7 +145,9 @@ def grid_to_cloud(
     msg.point_step = 4 * len(names)
     msg.row_step = msg.point_step * nx
     msg.is_dense = True
-    msg.data = array.array("B", packed.tobytes())
+    data = array.array("B")
+    data.frombytes(memoryview(packed).cast("B"))  # one copy, straight from the numpy buffer
+    msg.data = data
     return msg
 
 
@@ -343,6 +347,18 @@ def occupancy_from_msg(msg: OccupancyGrid, *, frame_id: str | None = "map") -> O
     _check_cells(cells)
     grid = GridSpec.square((float(pos.x), float(pos.y)), res, (height, width))
     return OccupancyMap(grid, cells.copy())
+
+
+def map_yaml_to_msg(path: str | Path, *, frame_id: str = "map", stamp_s: float | None = None) -> OccupancyGrid:
+    """A nav2 map YAML (+ image) as the OccupancyGrid nav2's map_server publishes for it."""
+    return occupancy_to_msg(load_map_yaml(path), frame_id=frame_id, stamp_s=stamp_s)
+
+
+def msg_to_map_yaml(
+    msg: OccupancyGrid, path: str | Path, *, mode: str = "trinary", frame_id: str | None = "map"
+) -> Path:
+    """Save an OccupancyGrid as nav2's map_saver does (YAML + image); ``raw`` mode keeps every value exactly."""
+    return save_map_yaml(path, occupancy_from_msg(msg, frame_id=frame_id), mode=mode)
 
 
 def write_forecast_bag(

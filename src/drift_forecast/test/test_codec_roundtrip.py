@@ -132,3 +132,18 @@ def test_occupancy_round_trip(ny: int, nx: int, res: float, ox: float, oy: float
     assert back.grid.shape == occ.grid.shape
     assert back.grid.origin == pytest.approx(occ.grid.origin)
     assert back.resolution_m == pytest.approx(res, rel=1e-6)  # resolution is float32 on the wire
+
+
+@pytest.mark.parametrize("mode", ["trinary", "raw"])
+def test_map_yaml_to_msg_and_back(tmp_path, mode: str) -> None:
+    from drift_forecast.codec import map_yaml_to_msg, msg_to_map_yaml
+
+    rng = np.random.default_rng(5)
+    values = rng.choice([-1, 0, 100], size=(6, 9)) if mode == "trinary" else rng.integers(-1, 101, size=(6, 9))
+    occ = OccupancyMap(GridSpec.square((12.5, -7.0), 0.25, (6, 9)), values.astype(np.int8))
+    msg = occupancy_to_msg(occ)
+    yaml = msg_to_map_yaml(msg, tmp_path / "m.yaml", mode=mode)
+    back = map_yaml_to_msg(yaml)
+    assert (back.info.width, back.info.height) == (9, 6)
+    assert back.info.origin.position.x == pytest.approx(12.5) and back.info.origin.position.y == pytest.approx(-7.0)
+    assert list(back.data) == list(msg.data)
