@@ -361,3 +361,21 @@ def test_mavlink_offboard_setpoints_odometry_and_commands(launch, rclpy_context)
     finally:
         ros.close()
         peer.close()
+
+
+@pytest.mark.dds
+def test_mavlink_connection_that_cannot_open_never_stalls_ros(launch, rclpy_context) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens here once closed
+    bridge = launch([BRIDGE, "--ros-args", "-p", "mode:=offboard", "-p", f"connection:=tcp:127.0.0.1:{port}"],
+                    name="bridge-tcp")
+    ros = RosSide(rclpy_context)
+    try:
+        ros.wait(lambda: len(ros.status) >= 3, 30, f"three mavlink/status reports ({bridge.output()})")
+        st = last_status(ros)
+        assert st["level"] == 2 and st["connected"] == "False" and st["message"].startswith("cannot open"), st
+        assert ros.cmd_pub.get_subscription_count() > 0 and bridge.alive()
+        assert bridge.output().count("cannot open") == 1  # reported once, retried silently
+    finally:
+        ros.close()

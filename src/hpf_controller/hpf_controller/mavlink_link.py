@@ -157,9 +157,10 @@ class LinkConfig:
                 if head and tail.isdigit():
                     device, baud = head, int(tail)
                     break
+        # One TCP connect attempt here (the link's worker retries); reconnect by itself after a drop.
         conn = mavutil.mavlink_connection(
             device, baud=baud, source_system=int(self.source_system), source_component=int(self.source_component),
-            dialect="common",
+            dialect="common", retries=0, autoreconnect=True,
         )
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         return conn
