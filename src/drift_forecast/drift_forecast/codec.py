@@ -146,7 +146,7 @@ def grid_to_cloud(
     msg.row_step = msg.point_step * nx
     msg.is_dense = True
     data = array.array("B")
-    data.frombytes(memoryview(packed).cast("B"))  # one copy, straight from the numpy buffer
+    data.frombytes(packed.data.cast("B"))  # one copy, straight from the numpy buffer
     msg.data = data
     return msg
 
