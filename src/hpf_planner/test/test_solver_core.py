@@ -1,0 +1,219 @@
+"""Solver numerics: analytic solutions, an independent direct solve, maximum principle, no local minima."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from drift_forecast.grid import GridSpec
+from drift_forecast.scenarios import make_scenario
+from drift_forecast.template import DriftTemplate
+from hpf_planner.solver import SolverOptions, solve_potential
+from hpf_planner.workspace import Workspace
+from scipy.sparse.linalg import spsolve
+
+
+def _laplacian_reference(occupied: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> np.ndarray:
+    """Independent 5-point Laplacian with Neumann walls, V=1/0 at start/goal, solved by spsolve."""
+    ny, nx = occupied.shape
+    free = ~occupied
+    idx = -np.ones(occupied.shape, dtype=int)
+    cells = [(i, j) for i in range(ny) for j in range(nx) if free[i, j]]
+    for k, c in enumerate(cells):
+        idx[c] = k
+    rows, cols, vals = [], [], []
+    b = np.zeros(len(cells))
+    for k, (i, j) in enumerate(cells):
+        if (i, j) in (start, goal):
+            rows.append(k)
+            cols.append(k)
+            vals.append(1.0)
+            b[k] = 1.0 if (i, j) == start else 0.0
+            continue
+        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            a, c = i + di, j + dj
+            if 0 <= a < ny and 0 <= c < nx and free[a, c]:
+                rows += [k, k]
+                cols += [k, idx[a, c]]
+                vals += [1.0, -1.0]
+    A = sp.csr_matrix((vals, (rows, cols)), shape=(len(cells), len(cells)))
+    x = spsolve(A.tocsc(), b)
+    out = np.full(occupied.shape, np.nan)
+    out[free] = x
+    return out
+
+
+@pytest.fixture
+def walled() -> Workspace:
+    grid = GridSpec.square((0.0, 0.0), 1.0, (18, 24))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[3:14, 8] = True
+    occ[6:18, 15] = True
+    occ[12, 2:6] = True
+    return Workspace(grid, occ)
+
+
+START, GOAL = (1.5, 1.5), (22.5, 16.5)
+
+
+@pytest.mark.parametrize(
+    "drift_kind, options",
+    [
+        ("none", SolverOptions()),
+        ("zeros", SolverOptions()),
+        ("vortex", SolverOptions(utility="harmonic")),
+        ("vortex", SolverOptions(drift_weight=0.0)),
+        ("vortex", SolverOptions(utility="ground-speed", drift_weight=0.0)),
+    ],
+)
+def test_solver_zero_drift_matches_direct_laplacian(walled: Workspace, drift_kind: str, options: SolverOptions) -> None:
+    grid = walled.grid
+    drift = {
+        "none": None,
+        "zeros": DriftTemplate.zeros(grid),
+        "vortex": make_scenario("vortex:direction=ccw,strength=6", grid),
+    }[drift_kind]
+    sol = solve_potential(walled, drift, START, GOAL, options)
+    ref = _laplacian_reference(walled.occupied, sol.start_index, sol.goal_index)
+    free = walled.free
+    assert sol.converged and sol.status == "converged"
+    assert np.max(np.abs(sol.potential[free] - ref[free])) < 1e-8
+    assert sol.potential[sol.start_index] == 1.0 and sol.potential[sol.goal_index] == 0.0
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.5, 0.85])
+@pytest.mark.parametrize("utility", ["paper", "ground-speed"])
+def test_solver_one_dimensional_channel_closed_form(weight: float, utility: str) -> None:
+    # A 1-cell-high corridor: flux q is the same through every face, so with face conductance
+    # c_f, V_j = sum_{f >= j} 1/c_f / sum_f 1/c_f (continuous: V(x) = int_x^L dx/Fu / int_0^L dx/Fu).
+    # Motion is +x (toward the goal): paper Fu = 1 + w u/|Psi| (eq. 8 scaled by K = 2);
+    # ground speed Fu = 1 - w + w g/va with g = u + sqrt(va^2 - v^2).
+    n = 40
+    grid = GridSpec.square((0.0, 0.0), 10.0, (1, n))
+    ws = Workspace.empty(grid)
+    x = grid.axis_centres()[0]
+    u = 6.0 * np.sin(2 * np.pi * x / 400.0)  # tailwind, headwind, tailwind...
+    v = np.full_like(u, 2.0)
+    drift = DriftTemplate.from_uv(grid, u[None], v[None])
+    opts = SolverOptions(utility=utility, drift_weight=weight, airspeed_mps=15.0, tolerance=1e-10)
+    sol = solve_potential(ws, drift, (x[0], 5.0), (x[-1], 5.0), opts)
+    uf = 0.5 * (u[1:] + u[:-1])
+    vf = 0.5 * (v[1:] + v[:-1])
+    if utility == "paper":
+        cf = 1.0 + weight * uf / np.hypot(uf, vf)
+    else:
+        cf = 1.0 - weight + weight * (uf + np.sqrt(15.0**2 - vf**2)) / 15.0
+    resist = np.concatenate([np.cumsum((1.0 / cf)[::-1])[::-1], [0.0]])
+    expected = resist / resist[0]
+    assert sol.converged
+    np.testing.assert_allclose(sol.potential[0], expected, atol=1e-9)
+    if weight == 0.0:
+        np.testing.assert_allclose(sol.potential[0], np.linspace(1.0, 0.0, n), atol=1e-12)
+
+
+DRIFT_CASES = [
+    "vortex:direction=ccw,strength=6",
+    "vortex:direction=cw,strength=6",
+    "double-gyre:strength=6",
+    "uniform:u=-5,v=2",
+    "random:seed=7,scale=5,strength=6",
+]
+
+
+def _lower_neighbour_everywhere(v: np.ndarray, mask: np.ndarray, goal: tuple[int, ...]) -> np.ndarray:
+    """Cells of ``mask`` other than the goal that have NO strictly lower axis neighbour in ``mask``."""
+    has_lower = np.zeros(v.shape, dtype=bool)
+    for ax in range(v.ndim):
+        for off in (-1, 1):
+            nb_v = np.full(v.shape, np.inf)
+            nb_m = np.zeros(v.shape, dtype=bool)
+            src = [slice(None)] * v.ndim
+            dst = [slice(None)] * v.ndim
+            src[ax] = slice(1, None) if off > 0 else slice(0, -1)
+            dst[ax] = slice(0, -1) if off > 0 else slice(1, None)
+            nb_v[tuple(dst)] = v[tuple(src)]
+            nb_m[tuple(dst)] = mask[tuple(src)]
+            has_lower |= nb_m & (nb_v < v)
+    bad = mask & ~has_lower
+    bad[goal] = False
+    return bad
+
+
+@pytest.mark.parametrize("spec", DRIFT_CASES)
+@pytest.mark.parametrize("max_iterations", [100, 2])
+def test_solver_maximum_principle_and_no_local_minima(walled: Workspace, spec: str, max_iterations: int) -> None:
+    # holds for every returned iterate, converged or not (a frozen-conductance exact solve)
+    drift = make_scenario(spec, walled.grid)
+    sol = solve_potential(walled, drift, START, GOAL, SolverOptions(max_iterations=max_iterations))
+    mask = walled.free & sol.reachable
+    v = sol.potential
+    assert v[mask].min() == 0.0 and v[mask].max() == 1.0
+    assert v[sol.goal_index] == 0.0 and v[sol.start_index] == 1.0
+    bad = _lower_neighbour_everywhere(v, mask, sol.goal_index)
+    assert not bad.any(), f"local minima at {np.argwhere(bad)[:5].tolist()}"
+    assert np.all(sol.conductance[mask] >= SolverOptions().min_conductance)
+    if max_iterations == 2:
+        assert sol.iterations <= 2
+
+
+@pytest.mark.parametrize("boundary", ["neumann", "zero-utility"])
+def test_solver_double_gyre_converges_with_decreasing_residual(walled: Workspace, boundary: str) -> None:
+    drift = make_scenario("double-gyre:strength=8", walled.grid)
+    opts = SolverOptions(boundary=boundary, tolerance=1e-7, max_iterations=60)
+    seen: list[tuple[int, float]] = []
+    sol = solve_potential(walled, drift, START, GOAL, opts, progress=lambda k, r: seen.append((k, r)))
+    assert sol.converged and sol.status == "converged"
+    assert sol.residual <= 1e-7 and sol.iterations < 60
+    hist = np.asarray(sol.residual_history)
+    assert len(seen) == len(hist)
+    # the final stage's residual falls by orders of magnitude
+    assert hist[-1] < 1e-3 * hist.max()
+    assert sol.seconds > 0
+
+
+def test_solver_warm_start_and_cancel(walled: Workspace) -> None:
+    drift = make_scenario("vortex:direction=ccw,strength=6", walled.grid)
+    first = solve_potential(walled, drift, START, GOAL)
+    again = solve_potential(walled, drift, START, GOAL, initial=first.potential)
+    assert again.converged and again.iterations <= 2
+    np.testing.assert_allclose(again.potential[walled.free], first.potential[walled.free], atol=1e-5)
+    stopped = solve_potential(walled, drift, START, GOAL, cancel=lambda: True)
+    assert stopped.status == "cancelled" and not stopped.converged
+    mask = walled.free & stopped.reachable
+    assert not _lower_neighbour_everywhere(stopped.potential, mask, stopped.goal_index).any()
+
+
+def test_solver_zero_utility_boundary_eq11(walled: Workspace) -> None:
+    sol = solve_potential(walled, None, START, GOAL, SolverOptions(boundary="zero-utility"))
+    neu = solve_potential(walled, None, START, GOAL)
+    free = walled.free
+    # Fu -> 0 in obstacles approaches the Neumann solution (leakage ~ the obstacle conductance)
+    assert np.max(np.abs(sol.potential[free] - neu.potential[free])) < 1e-3
+    assert not _lower_neighbour_everywhere(sol.potential, free, sol.goal_index).any()
+
+
+def test_solver_three_dimensional_grid() -> None:
+    grid = GridSpec.square((0.0, 0.0, 0.0), 1.0, (6, 12, 12))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[:5, 4:8, 5:7] = True  # a pillar that leaves the top layer open
+    ws = Workspace(grid, occ)
+    x, y, z = grid.cell_centres()
+    drift = DriftTemplate(grid, np.stack([-(y - 6.0) * 0.4, (x - 6.0) * 0.4, 0.2 * np.ones_like(z)]))
+    sol = solve_potential(ws, drift, (1.5, 6.5, 1.5), (10.5, 6.5, 1.5))
+    assert sol.converged
+    mask = ws.free & sol.reachable
+    assert not _lower_neighbour_everywhere(sol.potential, mask, sol.goal_index).any()
+    harm = solve_potential(ws, drift, (1.5, 6.5, 1.5), (10.5, 6.5, 1.5), SolverOptions(utility="harmonic"))
+    assert np.max(np.abs(sol.potential - harm.potential)[mask]) > 1e-3  # the drift matters
+
+
+def test_solver_unreachable_pocket_left_out() -> None:
+    grid = GridSpec.square((0.0, 0.0), 1.0, (10, 10))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[6, 6:] = True
+    occ[6:, 6] = True  # encloses the corner (7..9, 7..9)
+    ws = Workspace(grid, occ)
+    sol = solve_potential(ws, None, (0.5, 0.5), (5.5, 0.5))
+    assert not sol.reachable[8, 8] and sol.reachable[0, 0]
+    with pytest.raises(ValueError, match="not connected"):
+        solve_potential(ws, None, (8.5, 8.5), (0.5, 0.5))
