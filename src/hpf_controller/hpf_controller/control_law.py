@@ -38,7 +38,8 @@ Two forms of the lambda-demand
 channel ``~ v cos(gamma) (e . lateral)`` vanishes when the demand is exactly behind the
 vehicle and its speed channel ``e . along-track`` asks to slow down during large turns.
 ``law="stabilised"`` (default): ``F* = K_lambda J_lambda^T J_lambda (lambda_des - lambda)``
-with the heading error wrapped to (-pi, pi] and lambda_des from the air demand. Both
+with the heading error wrapped to (-pi, pi] and lambda_des from the air demand, each component
+clipped to the rate the airframe can sustain (``model.lambda_rate_limit``). Both
 models' J_lambda have orthogonal columns, so ``J^T J`` is diagonal and for small errors
 this is the paper's law to first order (same gains); it differs only for large errors, where
 it turns the short way round and holds the demanded airspeed. This is the one inner
@@ -235,7 +236,10 @@ class HyperStateController:
         k = self.model.heading_index
         err[k] = _wrap(err[k])
         metric = np.sum(jl * jl, axis=0)  # diag(J^T J): columns are orthogonal
-        return self.gain_lambda * metric * err
+        limit = self.model.lambda_rate_limit(lam)
+        # asking for more than the airframe can give would let a saturated channel (a reversal's
+        # heading rate) dominate the least-squares balance of eq. 15 and starve the others
+        return np.clip(self.gain_lambda * metric * err, -limit, limit)
 
     def step(self, position: np.ndarray, lam: np.ndarray, u: np.ndarray, direction_xy: np.ndarray,
              wind: np.ndarray, dt_s: float) -> ControlStep:

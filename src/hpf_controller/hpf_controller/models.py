@@ -96,6 +96,7 @@ class VehicleModel(Protocol):
     def J_lambda(self, lam: np.ndarray) -> np.ndarray: ...  # noqa: D102, N802
     def J_u(self, lam: np.ndarray, u: np.ndarray) -> np.ndarray: ...  # noqa: D102, N802
     def lambda_from_air_velocity(self, air_velocity: np.ndarray) -> np.ndarray: ...  # noqa: D102
+    def lambda_rate_limit(self, lam: np.ndarray) -> np.ndarray: ...  # noqa: D102
     def attitude(self, lam: np.ndarray, u: np.ndarray) -> tuple[float, float, float]: ...  # noqa: D102
     def trim(self, airspeed_mps: float, bank_rad: float = 0.0) -> Trim: ...  # noqa: D102
 
@@ -194,9 +195,9 @@ class FixedWingModel:
         self.upper = np.array([p.thrust_bounds_n[1], p.alpha_bounds_rad[1], p.bank_bounds_rad[1]])
         self.stall_speed_mps: float | None = p.stall_speed_mps
         # Gains of eq. 15 (diagonal K_lambda, K_u) and rate limits K of eq. 17, tuned in test_closed_loop_*.
-        self.default_gain_lambda = np.array([0.5, 0.004, 0.004])
-        self.default_gain_u = np.array([40.0, 0.05, 10.0])
-        self.default_rate_limit = np.array([20.0, 0.5, 1.0])
+        self.default_gain_lambda = np.array([0.5, 0.004, 0.02])
+        self.default_gain_u = np.array([40.0, 0.05, 20.0])
+        self.default_rate_limit = np.array([20.0, 0.5, 2.0])
 
     # -- eq. 5 ---------------------------------------------------------------------------------------
     def G(self, lam: np.ndarray) -> np.ndarray:  # noqa: N802
@@ -259,6 +260,13 @@ class FixedWingModel:
         a = np.asarray(air_velocity, float)
         h = float(np.hypot(a[0], a[1]))
         return np.array([float(np.linalg.norm(a)), float(np.arctan2(a[2], h)), float(np.arctan2(a[1], a[0]))])
+
+    def lambda_rate_limit(self, lam: np.ndarray) -> np.ndarray:
+        """Rates of (v, gamma, psi) the airframe can sustain near lam: g/4, 0.5 rad/s, g tan(0.95 sigma+) / v."""
+        p = self.params
+        v = max(float(lam[0]), p.stall_speed_mps)
+        turn = p.gravity_mps2 * np.tan(0.95 * min(abs(p.bank_bounds_rad[0]), p.bank_bounds_rad[1])) / v
+        return np.array([0.25 * p.gravity_mps2, 0.5, turn])
 
     def attitude(self, lam: np.ndarray, u: np.ndarray) -> tuple[float, float, float]:
         """(yaw, pitch_up, roll_right_down), rad: yaw = psi, pitch = gamma + eps, roll = sigma."""
@@ -377,6 +385,13 @@ class SphericalModel:
         a = np.asarray(air_velocity, float)
         h = float(np.hypot(a[0], a[1]))
         return np.array([float(np.linalg.norm(a)), float(np.arctan2(h, a[2])), float(np.arctan2(a[1], a[0]))])
+
+    def lambda_rate_limit(self, lam: np.ndarray) -> np.ndarray:
+        """Largest rates of (v, theta, phi) the bounded inputs reach (eq. 22 at the bounds)."""
+        lo, hi = self.lower, self.upper
+        u1, u3, u4 = max(abs(lo[0]), abs(hi[0])), max(abs(lo[2]), abs(hi[2])), max(abs(lo[3]), abs(hi[3]))
+        return np.array([u1 * u4, 1.0 + u3 * u3 + max(abs(lo[4]), abs(hi[4])),
+                         1.0 + max(abs(lo[5]), abs(hi[5]))])
 
     def attitude(self, lam: np.ndarray, u: np.ndarray) -> tuple[float, float, float]:
         """(yaw, pitch_up, roll) = (phi, pi/2 - theta, 0): the body x axis along the velocity."""

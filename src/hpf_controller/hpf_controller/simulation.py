@@ -14,6 +14,7 @@ and a guidance field and returns the record behind the paper's figures 18-20.
 
 from __future__ import annotations
 
+import bisect
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -69,6 +70,8 @@ class PointSampler:
 
     def __call__(self, point: np.ndarray) -> np.ndarray:
         """(k,) values at ``point`` (x, y[, z])."""
+        if self.ndim == 2:
+            return self._bilinear(float(point[0]), float(point[1]))
         base = 0
         weights = [(0, 1.0)]
         for axis in range(self.ndim):
@@ -89,6 +92,21 @@ class PointSampler:
                 out += w * self.flat[base + offset]
         return out
 
+    def _bilinear(self, x: float, y: float) -> np.ndarray:
+        ox, oy = self.origin
+        if not (ox <= x <= self.upper[0] and oy <= y <= self.upper[1]):
+            return np.full(self.k, self.outside)
+        nx, ny = self.counts
+        fx = min(max((x - ox) / self.spacing[0] - 0.5, 0.0), nx - 1.0)
+        fy = min(max((y - oy) / self.spacing[1] - 0.5, 0.0), ny - 1.0)
+        ix, iy = min(int(fx), max(nx - 2, 0)), min(int(fy), max(ny - 2, 0))
+        tx, ty = fx - ix, fy - iy
+        sx = 1 if nx > 1 else 0
+        sy = nx if ny > 1 else 0
+        b = iy * nx + ix
+        f = self.flat
+        return ((1 - tx) * (1 - ty)) * f[b] + (tx * (1 - ty)) * f[b + sx] + ((1 - tx) * ty) * f[b + sy] + \
+            (tx * ty) * f[b + sx + sy]
 
 @dataclass(frozen=True)
 class ForecastError:
@@ -159,7 +177,7 @@ class WindModel:
         self.error = error or ForecastError()
         self._templates: list[DriftTemplate] = []
         self._samplers: list[PointSampler] = []
-        self._starts = np.zeros(0)
+        self._starts: list[float] = []
         self._perturbations: list[_Perturbation] = []
         for t in templates:
             self.add(t)
@@ -174,7 +192,7 @@ class WindModel:
         kept = [t for t in self._templates if self._start(t) != start]
         self._templates = sorted([*kept, template], key=self._start)
         self._samplers = [PointSampler(t.grid, t.components) for t in self._templates]
-        self._starts = np.array([self._start(t) for t in self._templates])
+        self._starts = [self._start(t) for t in self._templates]
         rng = np.random.default_rng(self.error.seed)
         e = self.error
         self._perturbations = []
@@ -199,9 +217,9 @@ class WindModel:
 
     def active_index(self, t: float) -> int | None:
         """Index of the template valid at time t, or None before the first."""
-        if self._starts.size == 0:
+        if not self._starts:
             return None
-        k = int(np.searchsorted(self._starts, t, side="right")) - 1
+        k = bisect.bisect_right(self._starts, t) - 1
         return k if k >= 0 else None
 
     def forecast(self, t: float, point: np.ndarray) -> np.ndarray:
@@ -335,11 +353,15 @@ class Simulator:
         p = self.position
         ws = self.workspace
         if ws is not None:
-            pt = p[: ws.grid.ndim][None, :]
-            if not bool(ws.grid.contains(pt)[0]):
+            nd = ws.grid.ndim
+            lo, hi = ws.grid.origin, ws.grid.upper
+            if not all(lo[i] <= p[i] <= hi[i] for i in range(nd)):
                 now["left_workspace"] = f"outside the workspace {ws.grid.origin}..{ws.grid.upper}"
-            elif bool(ws.occupied[tuple(ws.grid.cell_index(pt)[0])]):
-                now["obstacle"] = f"entered occupied cell {tuple(int(i) for i in ws.grid.cell_index(pt)[0])}"
+            else:
+                cell = tuple(min(int((p[i] - lo[i]) / ws.grid.spacing_m[i]), ws.grid.shape[nd - 1 - i] - 1)
+                             for i in reversed(range(nd)))
+                if bool(ws.occupied[cell]):
+                    now["obstacle"] = f"entered occupied cell {cell}"
         if p[2] <= self.ground_altitude_m:
             now["ground"] = f"altitude {p[2]:.2f} m at or below the ground {self.ground_altitude_m:.2f} m"
         stall = self.model.stall_speed_mps
