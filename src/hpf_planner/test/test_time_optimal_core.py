@@ -388,3 +388,37 @@ def test_auto_epsilon_scales_like_h_to_the_two_thirds():
     g2 = GridSpec.square((0.0, 0.0), 1.25, (800, 800))
     assert auto_epsilon(g1, VA) / auto_epsilon(g2, VA) == pytest.approx(8.0 ** (2.0 / 3.0))
     assert auto_epsilon(g1, VA, 10.0) == pytest.approx(3.0 * auto_epsilon(g1, VA))
+
+
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (6.0, -3.0), (-9.0, 4.0)])
+def test_guidance_in_uniform_wind_is_the_straight_ground_track_to_the_goal(wind):
+    # Zermelo in a uniform wind: the optimal ground track is the straight line to the goal
+    grid, goal = open_square()
+    ws = make_ws(grid)
+    sol = solve_time_optimal(ws, uniform(grid, *wind), goal)
+    field = time_optimal_guidance(ws, sol)
+    _, dist = exact_uniform_time(grid, goal, wind)
+    x, y = grid.cell_centres()
+    to_goal = np.stack([goal[0] - x, goal[1] - y]) / np.maximum(dist, 1e-12)
+    m = interior_mask(grid, goal, dist, margin=40.0, near=40.0)
+    cos = np.sum(field.direction * to_goal, axis=0)[m]
+    angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    assert angle.max() < 6.0 and np.median(angle) < 2.5
+
+
+def test_travel_time_strictly_decreases_along_the_guidance():
+    grid, occ, goal = _cluttered_case()
+    ws = make_ws(grid, occ)
+    sol = solve_time_optimal(ws, vortex(grid, (500.0, 500.0), 9.0, -1.0), goal)
+    field = time_optimal_guidance(ws, sol)
+    free = ~occ
+    free[sol.goal_index] = False
+    x, y = grid.cell_centres()
+    pts = np.stack([x[free], y[free]], axis=1)
+    ahead = pts + 0.5 * grid.resolution_m * field.direction[:, free].T
+    from drift_forecast.interpolate import interpolate
+
+    t = np.where(np.isfinite(sol.travel_time_s), sol.travel_time_s, 1e9)
+    t_here = sol.travel_time_s[free]
+    t_ahead = interpolate(grid, t, ahead)
+    assert np.mean(t_ahead < t_here) > 0.99

@@ -1,0 +1,488 @@
+"""Path quality of every planner on a fixed scenario suite, measured in one run.
+
+    .venv/bin/python benchmarks/bench_path_quality.py [--n 200] [--write benchmarks/path_quality.md]
+    .venv/bin/python benchmarks/bench_path_quality.py --convergence      # time-optimal error vs h
+
+Scenarios (1 km x 1 km, airspeed 15 m/s, winds in m/s toward, ENU): the paper's vortex
+(ccw and cw) behind a wall with two gaps, a double gyre with boxes, a headwind jet with a
+block, and random divergence-free fields with random boxes over three seeds.
+
+Planners: plain harmonic (drift ignored), the paper's utility (eq. 8), the ground-speed
+utility, the time-optimal mode (hpf_planner.time_optimal), Dijkstra on 8- and 16-connected
+grids with exact Zermelo edge times, and the Zermelo optimum from HamiltonFastMarching's
+Rander2 model (run in benchmarks/.venv-hfm, made by benchmarks/make_hfm_venv.sh; the
+column is left out, with a note, when that venv is missing).
+
+Metrics, one evaluator for all paths: planned flight time through the wind (Zermelo ground
+speed along each segment), cost U (eq. 2/3, K = 1), length, total turning, the largest
+curvature on the path resampled every cell (against the fixed-wing's minimum turn radius
+r = v^2 / (g tan 30 deg) = 39.7 m at 15 m/s), minimum clearance, compute time. Flown time
+(vehicle model + controller) is a hook, ``flown_time``, filled in once the vehicle issue lands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+HFM_PYTHON = HERE / ".venv-hfm" / "bin" / "python"
+AIRSPEED = 15.0
+G = 9.80665
+TURN_RADIUS_M = AIRSPEED**2 / (G * math.tan(math.radians(30.0)))
+
+
+# ----------------------------------------------------------------------------- HFM worker (runs in .venv-hfm)
+
+
+def hfm_worker(inp: str, out: str) -> None:
+    """Zermelo time to the goal by HFM Rander2 and the geodesic from each start (numpy + agd only)."""
+    import agd.Eikonal as Eik
+    import agd.Metrics as Met
+
+    Eik.dictIn.default_mode = "cpu"
+    d = np.load(inp)
+    va = float(d["airspeed"])
+    u, v = d["u"].T, d["v"].T  # HFM arrays are [x, y]
+    lam = va**2 - (u * u + v * v)
+    m = np.empty((2, 2, *u.shape))
+    m[0, 0] = (lam + u * u) / lam**2
+    m[1, 1] = (lam + v * v) / lam**2
+    m[0, 1] = m[1, 0] = u * v / lam**2
+    # time FROM x TO the seed = distance from the seed in the reversed metric: omega = +w / lambda
+    omega = np.stack([u / lam, v / lam])
+    hfm = Eik.dictIn({"model": "Rander2", "exportValues": 1, "verbosity": 0, "order": 2})
+    hfm["origin"] = d["origin"].tolist()
+    hfm["gridScale"] = float(d["h"])
+    hfm["dims"] = [u.shape[0], u.shape[1]]
+    hfm["metric"] = Met.Rander(m, omega)
+    hfm["walls"] = d["occupied"].T.astype(bool)
+    hfm["seed"] = d["goal"].tolist()
+    hfm["tips"] = d["starts"].tolist()
+    t0 = time.perf_counter()
+    res = hfm.Run()
+    seconds = time.perf_counter() - t0
+    geos = [np.asarray(g).T for g in res["geodesics"]]
+    geo = {f"geo{i}": g for i, g in enumerate(geos)}
+    np.savez(out, values=np.asarray(res["values"]).T, seconds=seconds, ngeo=len(geos), **geo)
+
+
+if __name__ == "__main__" and len(sys.argv) == 4 and sys.argv[1] == "--hfm-worker":
+    hfm_worker(sys.argv[2], sys.argv[3])
+    sys.exit(0)
+
+# ----------------------------------------------------------------------------- project imports (main venv)
+
+from drift_forecast.grid import GridSpec  # noqa: E402
+from drift_forecast.scenarios import make_scenario  # noqa: E402
+from drift_forecast.template import DriftTemplate  # noqa: E402
+from hpf_planner.cost_to_go import ground_speed  # noqa: E402
+from hpf_planner.time_optimal import (  # noqa: E402
+    TimeOptimalOptions,
+    solve_time_optimal,
+    time_optimal_guidance,
+    zermelo_grid_search,
+)
+from hpf_planner.workspace import Workspace  # noqa: E402
+
+
+@dataclass
+class Case:
+    name: str
+    ws: Workspace
+    drift: DriftTemplate
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    note: str = ""
+
+
+@dataclass
+class Result:
+    planner: str
+    points: np.ndarray | None
+    seconds: float
+    status: str = "ok"
+    metrics: dict = field(default_factory=dict)
+
+
+def _boxes(grid: GridSpec, boxes: list[tuple[float, float, float, float]]) -> np.ndarray:
+    x, y = grid.cell_centres()
+    occ = np.zeros(grid.shape, bool)
+    for x0, x1, y0, y1 in boxes:
+        occ |= (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+    return occ
+
+
+def build_suite(n: int, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Case]:
+    grid = GridSpec.square((0.0, 0.0), 1000.0 / n, (n, n))
+    wall = [(490.0, 510.0, 0.0, 200.0), (490.0, 510.0, 280.0, 720.0), (490.0, 510.0, 800.0, 1000.0)]
+    cases = []
+    for direction in ("ccw", "cw"):
+        cases.append(
+            Case(
+                f"vortex-{direction}",
+                Workspace(grid, _boxes(grid, wall)),
+                make_scenario(f"vortex:direction={direction},strength=6", grid),
+                (150.0, 500.0),
+                (850.0, 500.0),
+                "paper fig. 7/11 vortex (6 m/s) behind a wall with gaps at y 200-280 and 720-800",
+            )
+        )
+    cases.append(
+        Case(
+            "double-gyre",
+            Workspace(grid, _boxes(grid, [(300, 380, 300, 700), (620, 700, 150, 450), (620, 700, 600, 900)])),
+            make_scenario("double-gyre:strength=6", grid),
+            (100.0, 150.0),
+            (900.0, 850.0),
+            "Shadden double gyre (6 m/s) with three boxes",
+        )
+    )
+    cases.append(
+        Case(
+            "jet-headwind",
+            Workspace(grid, _boxes(grid, [(450.0, 550.0, 600.0, 800.0)])),
+            make_scenario("jet:u=-9,v=0,width=300", grid),
+            (100.0, 500.0),
+            (900.0, 500.0),
+            "westward 9 m/s jet 300 m wide on the straight line east; a block north of it",
+        )
+    )
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        boxes = []
+        while len(boxes) < 8:
+            cx, cy = rng.uniform(150, 850, 2)
+            w, h = rng.uniform(40, 140, 2)
+            b = (cx - w / 2, cx + w / 2, cy - h / 2, cy + h / 2)
+            if np.hypot(cx - 100, cy - 100) > 180 and np.hypot(cx - 900, cy - 900) > 180:
+                boxes.append(b)
+        cases.append(
+            Case(
+                f"random-{seed}",
+                Workspace(grid, _boxes(grid, boxes)),
+                make_scenario(f"random:seed={seed},scale=100,strength=7", grid),
+                (100.0, 100.0),
+                (900.0, 900.0),
+                "random divergence-free field (7 m/s max, 100 m correlation) with 8 random boxes",
+            )
+        )
+    return cases
+
+
+# ----------------------------------------------------------------------------- evaluator (one for all)
+
+
+def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    keep = np.r_[True, seg > 1e-9]
+    p = points[keep]
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+    if s[-1] <= spacing:
+        return p
+    t = np.linspace(0.0, s[-1], int(np.ceil(s[-1] / spacing)) + 1)
+    return np.stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])], axis=1)
+
+
+def evaluate(points: np.ndarray, case: Case) -> dict:
+    """Planned flight time, cost U, length, turning, curvature, clearance of one path.
+
+    Flight time, cost, length and clearance by hpf_planner.metrics.path_metrics on the path as
+    planned; turning and curvature by the same function on the path resampled every cell, so
+    that a polyline's corners and a smooth curve's short steps are measured alike.
+    """
+    from hpf_planner.metrics import path_metrics
+
+    h = case.ws.grid.resolution_m
+    m = path_metrics(points, case.drift, case.ws, airspeed_mps=AIRSPEED)
+    r = _resample(points, h)
+    smooth = path_metrics(r, case.drift, case.ws, airspeed_mps=AIRSPEED)
+    step = np.diff(r, axis=0)
+    heading = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+    turns = np.abs(np.diff(heading))
+    seg = np.linalg.norm(step, axis=1)
+    kappa = turns / np.maximum(0.5 * (seg[1:] + seg[:-1]), 1e-9) if turns.size else np.zeros(1)
+    cells = case.ws.grid.cell_index(points)
+    ny, nx = case.ws.grid.shape
+    inside = (cells[:, 0] >= 0) & (cells[:, 0] < ny) & (cells[:, 1] >= 0) & (cells[:, 1] < nx)
+    collides = (not np.all(inside)) or bool(np.any(case.ws.occupied[cells[inside, 0], cells[inside, 1]]))
+    reached = bool(np.hypot(*(points[-1] - np.asarray(case.goal))) <= 2.0 * h)
+    return {
+        "flight_s": m.flight_time_s,
+        "cost_U": m.cost_U,
+        "length_m": m.length_m,
+        "turning_rad": smooth.total_turning_rad,
+        "max_curv": smooth.max_curvature_per_m,
+        "over_turn": float(np.mean(kappa > 1.0 / TURN_RADIUS_M)) if kappa.size else 0.0,
+        "clearance_m": m.min_clearance_m,
+        "reached": reached,
+        "collides": collides,
+        "flown_s": flown_time(points, case),
+    }
+
+
+def flown_time(points: np.ndarray, case: Case) -> float | None:
+    """HOOK: flown time of the fixed-wing model + controller following this path; None until the vehicle issue lands."""
+    return None
+
+
+# ----------------------------------------------------------------------------- planners
+
+
+def _follow(field, case: Case) -> np.ndarray:
+    try:
+        from hpf_planner.navigation import integrate_path
+    except ImportError:  # planner-core's integrator not merged yet: midpoint steps of h/2
+        return _integrate_fallback(field, case)
+    res = integrate_path(field, case.ws, case.start, case.goal)
+    return np.asarray(res.points, dtype=np.float64)
+
+
+def _integrate_fallback(field, case: Case) -> np.ndarray:
+    h = case.ws.grid.resolution_m
+    p = np.asarray(case.start, dtype=np.float64)
+    goal = np.asarray(case.goal, dtype=np.float64)
+    pts = [p.copy()]
+    for _ in range(int(40 * max(case.ws.grid.shape))):
+        if np.hypot(*(p - goal)) <= h:
+            pts.append(goal.copy())
+            break
+        d1 = field.sample_direction(p[None])[0]
+        d2 = field.sample_direction((p + 0.25 * h * d1)[None])[0]
+        if not np.any(d2):
+            break
+        p = p + 0.5 * h * d2
+        pts.append(p.copy())
+    return np.asarray(pts)
+
+
+def plan_harmonic_family(case: Case, utility: str) -> Result:
+    from hpf_planner.navigation import guidance_field
+    from hpf_planner.solver import SolverOptions, solve_potential
+
+    t0 = time.perf_counter()
+    drift = None if utility == "harmonic" else case.drift
+    sol = solve_potential(case.ws, drift, case.start, case.goal, SolverOptions(utility=utility, airspeed_mps=AIRSPEED))
+    field_ = guidance_field(case.ws, sol) if _takes_ws(guidance_field) else guidance_field(sol)
+    seconds = time.perf_counter() - t0
+    status = "ok" if sol.converged else f"not converged ({sol.residual:.1e})"
+    return Result(utility, _follow(field_, case), seconds, status)
+
+
+def _takes_ws(fn) -> bool:
+    import inspect
+
+    params = list(inspect.signature(fn).parameters)
+    return bool(params) and params[0] in ("ws", "workspace")
+
+
+def plan_time_optimal(case: Case) -> Result:
+    t0 = time.perf_counter()
+    sol = solve_time_optimal(case.ws, case.drift, case.goal, TimeOptimalOptions(airspeed_mps=AIRSPEED))
+    field_ = time_optimal_guidance(case.ws, sol)
+    seconds = time.perf_counter() - t0
+    return Result("time-optimal", _follow(field_, case), seconds, sol.status)
+
+
+def plan_search(case: Case, connectivity: int) -> Result:
+    res = zermelo_grid_search(case.ws, case.drift, case.goal, airspeed_mps=AIRSPEED, connectivity=connectivity)
+    start_rc = case.ws.require_free("start", case.start)
+    cells = res.path_indices(start_rc)
+    if cells.shape[0] == 0:
+        return Result(f"search-{connectivity}", None, res.seconds, "unreachable")
+    x, y = case.ws.grid.cell_centres()
+    pts = np.stack([x[cells[:, 0], cells[:, 1]], y[cells[:, 0], cells[:, 1]]], axis=1)
+    pts = np.vstack([case.start, pts[1:-1], case.goal])
+    return Result(f"search-{connectivity}", pts, res.seconds)
+
+
+def plan_hfm(cases: list[Case]) -> dict[str, Result]:
+    """One HFM subprocess per case; {} when the venv is missing."""
+    if not HFM_PYTHON.exists():
+        return {}
+    out: dict[str, Result] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in cases:
+            grid = case.ws.grid
+            w = case.drift.on_grid(grid).components
+            speed = np.hypot(w[0], w[1])
+            scale = np.where(speed > 0.95 * AIRSPEED, 0.95 * AIRSPEED / np.maximum(speed, 1e-12), 1.0)
+            inp, res = os.path.join(tmp, f"{case.name}.npz"), os.path.join(tmp, f"{case.name}-out.npz")
+            np.savez(
+                inp, u=w[0] * scale, v=w[1] * scale, occupied=case.ws.occupied, origin=np.asarray(grid.origin),
+                h=grid.resolution_m, goal=np.asarray(case.goal), starts=np.asarray([case.start]), airspeed=AIRSPEED,
+            )
+            proc = subprocess.run([str(HFM_PYTHON), str(Path(__file__).resolve()), "--hfm-worker", inp, res],
+                                  capture_output=True, text=True, timeout=600)
+            if proc.returncode != 0:
+                why = (proc.stderr.strip().splitlines() or ["?"])[-1][:80]
+                out[case.name] = Result("hfm-rander2", None, 0.0, "failed: " + why)
+                continue
+            d = np.load(res)
+            geo = np.asarray(d["geo0"])
+            out[case.name] = Result("hfm-rander2", geo, float(d["seconds"]))
+    return out
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+PLANNERS = ("harmonic", "paper", "ground-speed", "time-optimal", "search-8", "search-16", "hfm-rander2")
+
+
+def run_suite(cases: list[Case], *, with_hfm: bool = True) -> dict[str, dict[str, Result]]:
+    hfm = plan_hfm(cases) if with_hfm else {}
+    table: dict[str, dict[str, Result]] = {}
+    for case in cases:
+        rows: dict[str, Result] = {}
+        for name in PLANNERS:
+            try:
+                if name in ("harmonic", "paper", "ground-speed"):
+                    r = plan_harmonic_family(case, name)
+                elif name == "time-optimal":
+                    r = plan_time_optimal(case)
+                elif name.startswith("search-"):
+                    r = plan_search(case, int(name.split("-")[1]))
+                else:
+                    if case.name not in hfm:
+                        continue
+                    r = hfm[case.name]
+            except ImportError as exc:
+                r = Result(name, None, 0.0, f"unavailable ({exc})")
+            if r.points is not None and len(r.points) >= 2:
+                r.metrics = evaluate(r.points, case)
+            rows[name] = r
+        table[case.name] = rows
+        print(f"  {case.name}: done", file=sys.stderr, flush=True)
+    return table
+
+
+def _ref(rows: dict[str, Result]) -> tuple[str, float]:
+    for name in ("hfm-rander2", "search-16"):
+        r = rows.get(name)
+        if r is not None and r.metrics.get("reached"):
+            return name, r.metrics["flight_s"]
+    return "", float("nan")
+
+
+def format_tables(cases: list[Case], table: dict[str, dict[str, Result]]) -> str:
+    lines = []
+    for case in cases:
+        rows = table[case.name]
+        ref_name, ref = _ref(rows)
+        lines.append(f"### {case.name}\n\n{case.note}; start {case.start}, goal {case.goal}. Reference: {ref_name}.\n")
+        lines.append(
+            "| planner | flight s | vs ref | cost U | length m | turning rad | max curv 1/m (r_min 39.7 m) | "
+            "over turn % | min clear m | compute s | flown s | status |"
+        )
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for name, r in rows.items():
+            m = r.metrics
+            if not m:
+                lines.append(f"| {name} | - | - | - | - | - | - | - | - | {r.seconds:.3f} | - | {r.status} |")
+                continue
+            flag = "" if m["reached"] else " (did not reach)"
+            flag += " (collides)" if m["collides"] else ""
+            flown = "-" if m["flown_s"] is None else f"{m['flown_s']:.1f}"
+            lines.append(
+                f"| {name} | {m['flight_s']:.1f} | {m['flight_s'] / ref:.3f} | {m['cost_U']:.0f} | "
+                f"{m['length_m']:.0f} | "
+                f"{m['turning_rad']:.2f} | {m['max_curv']:.4f} | {100 * m['over_turn']:.1f} | {m['clearance_m']:.1f} | "
+                f"{r.seconds:.3f} | {flown} | {r.status[:60]}{flag} |"
+            )
+        lines.append("")
+    # summary: flight time ratio to the reference, turning, compute time, per planner
+    lines.append("### Summary (ratio of planned flight time to the reference; geometric mean over scenarios)\n")
+    lines.append(
+        "| planner | mean ratio | worst ratio | mean turning rad | mean max curv 1/m | mean compute s | reached |"
+    )
+    lines.append("|---|---|---|---|---|---|---|")
+    for name in PLANNERS:
+        ratios, turning, curv, secs, ok = [], [], [], [], 0
+        for case in cases:
+            r = table[case.name].get(name)
+            _, ref = _ref(table[case.name])
+            if r is None or not r.metrics:
+                continue
+            ok += int(r.metrics["reached"] and not r.metrics["collides"])
+            ratios.append(r.metrics["flight_s"] / ref)
+            turning.append(r.metrics["turning_rad"])
+            curv.append(r.metrics["max_curv"])
+            secs.append(r.seconds)
+        if not ratios:
+            continue
+        lines.append(
+            f"| {name} | {math.exp(np.mean(np.log(ratios))):.3f} | {max(ratios):.3f} | {np.mean(turning):.2f} | "
+            f"{np.mean(curv):.4f} | {np.mean(secs):.3f} | {ok}/{len(ratios)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------- convergence (docs table)
+
+
+def convergence_table() -> str:
+    va = AIRSPEED
+    lines = ["| cells | h m | eps s | eps*va m | mean rel err | max rel err | raw (uncorrected) mean | solve s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for wind in ((0.0, 0.0), (6.0, 2.0)):
+        lines.append(f"| wind {wind} m/s | | | | | | | |")
+        for n in (40, 80, 160, 320):
+            grid = GridSpec.square((0.0, 0.0), 800.0 / n, (n, n))
+            h = 800.0 / n
+            goal = (400.0 + h / 2, 400.0 + h / 2)
+            drift = DriftTemplate.from_uv(grid, np.full(grid.shape, wind[0]), np.full(grid.shape, wind[1]))
+            sol = solve_time_optimal(Workspace.empty(grid), drift, goal, TimeOptimalOptions(airspeed_mps=va))
+            x, y = grid.cell_centres()
+            d = np.stack([goal[0] - x, goal[1] - y])
+            dist = np.hypot(d[0], d[1])
+            e = d / np.maximum(dist, 1e-12)
+            exact = dist / ground_speed(e, np.asarray(wind)[:, None, None] * np.ones_like(e), va)
+            border = np.minimum.reduce([x, y, 800.0 - x, 800.0 - y])
+            m = (border > 150.0) & (dist > 100.0)
+            rel = np.abs(sol.travel_time_s[m] - exact[m]) / exact[m]
+            raw = np.abs(sol.raw_travel_time_s[m] - exact[m]) / exact[m]
+            lines.append(f"| {n} | {h:.2f} | {sol.epsilon:.3f} | {sol.epsilon * va:.1f} | {rel.mean():.4f} | "
+                         f"{rel.max():.4f} | {raw.mean():.4f} | {sol.seconds:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=200, help="cells per side (default 200: 5 m cells)")
+    ap.add_argument("--write", type=Path, help="also write the tables (markdown) to this file")
+    ap.add_argument("--no-hfm", action="store_true", help="skip the HamiltonFastMarching reference")
+    ap.add_argument("--only", nargs="*", help="scenario names to run")
+    ap.add_argument("--convergence", action="store_true", help="print the time-optimal convergence table and exit")
+    args = ap.parse_args(argv)
+    if args.convergence:
+        print(convergence_table())
+        return 0
+    cases = build_suite(args.n)
+    if args.only:
+        cases = [c for c in cases if c.name in args.only]
+    t0 = time.perf_counter()
+    table = run_suite(cases, with_hfm=not args.no_hfm)
+    text = format_tables(cases, table)
+    header = (f"Command: `.venv/bin/python benchmarks/bench_path_quality.py --n {args.n}`; {args.n}x{args.n} cells of "
+              f"{1000.0 / args.n:g} m, airspeed {AIRSPEED:g} m/s, total {time.perf_counter() - t0:.0f} s.\n")
+    if not HFM_PYTHON.exists() and not args.no_hfm:
+        header += "HFM reference skipped: run benchmarks/make_hfm_venv.sh first.\n"
+    print(header)
+    print(text)
+    if args.write:
+        args.write.write_text(header + "\n" + text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
