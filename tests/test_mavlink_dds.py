@@ -7,6 +7,7 @@ import os
 import socket
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -368,8 +369,10 @@ def test_mavlink_connection_that_cannot_open_never_stalls_ros(launch, rclpy_cont
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # nothing listens here once closed
-    bridge = launch([BRIDGE, "--ros-args", "-p", "mode:=offboard", "-p", f"connection:=tcp:127.0.0.1:{port}"],
-                    name="bridge-tcp")
+    # Also proves the shipped parameter file loads (node name, types): overrides follow it.
+    params = Path(__file__).resolve().parents[1] / "src/hpf_controller/config/mavlink_bridge.yaml"
+    bridge = launch([BRIDGE, "--ros-args", "--params-file", str(params), "-p", "mode:=offboard",
+                     "-p", f"connection:=tcp:127.0.0.1:{port}", "-p", "heartbeat_rate_hz:=2.0"], name="bridge-tcp")
     ros = RosSide(rclpy_context)
     try:
         ros.wait(lambda: len(ros.status) >= 3, 30, f"three mavlink/status reports ({bridge.output()})")
@@ -377,5 +380,6 @@ def test_mavlink_connection_that_cannot_open_never_stalls_ros(launch, rclpy_cont
         assert st["level"] == 2 and st["connected"] == "False" and st["message"].startswith("cannot open"), st
         assert ros.cmd_pub.get_subscription_count() > 0 and bridge.alive()
         assert bridge.output().count("cannot open") == 1  # reported once, retried silently
+        assert "mode offboard on tcp:" in bridge.output()
     finally:
         ros.close()

@@ -1,5 +1,5 @@
 # mavlink_bridge_node parameters (docs/mavlink.md). Empty connection / -1 ids = the mode's default.
-mavlink_bridge:
+mavlink_bridge_node:
   ros__parameters:
     mode: gcs                   # gcs: the bridge is the vehicle | offboard: the bridge is a companion computer
     connection: ""              # gcs: udpout:127.0.0.1:14550 (QGroundControl, MAVProxy); offboard: udpin:0.0.0.0:14540 (PX4 SITL)

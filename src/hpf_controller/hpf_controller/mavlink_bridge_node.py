@@ -76,7 +76,7 @@ class MavlinkBridgeNode(Node):
     """ROS side of the MAVLink bridge."""
 
     def __init__(self) -> None:
-        super().__init__("mavlink_bridge")
+        super().__init__("mavlink_bridge_node")
         defaults = ml.BridgeConfig()
         for f in dataclasses.fields(ml.BridgeConfig):
             desc = ParameterDescriptor(description=_TEXT[f.name], read_only=f.name not in DYNAMIC)
@@ -267,7 +267,7 @@ def main(args: list[str] | None = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError) as exc:  # bad parameters or a connection that cannot open: one clear line
-        rclpy.logging.get_logger("mavlink_bridge").fatal(f"cannot start: {exc}")
+        rclpy.logging.get_logger("mavlink_bridge_node").fatal(f"cannot start: {exc}")
         raise SystemExit(2) from None
     finally:
         if node is not None:
