@@ -89,21 +89,12 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
 
 
 def controller_bounds(scenario: Scenario, names: tuple[str, ...]) -> dict[str, tuple[float, float]]:
-    """Control bounds as the controller uses them: its parameters, else the core defaults."""
-    params = scenario.node_parameters("controller_node")
-    out: dict[str, tuple[float, float]] = {}
-    lower = params.get("lower_bounds") or params.get("u_min")
-    upper = params.get("upper_bounds") or params.get("u_max")
-    if lower is not None and upper is not None and len(lower) == len(names) == len(upper):
-        return {n: (float(lo), float(hi)) for n, lo, hi in zip(names, lower, upper)}
-    try:
-        from hpf_controller.control_law import default_bounds
+    """Control bounds [u-, u+] of the controller's vehicle model (the ones eq. 17 enforces)."""
+    from hpf_controller.models import make_model
 
-        defaults = default_bounds(names)
-        out.update({n: (float(lo), float(hi)) for n, (lo, hi) in defaults.items()})
-    except (ImportError, AttributeError, KeyError):
-        pass
-    return out
+    model = make_model(str(scenario.node_parameters("controller_node").get("model", "fixed_wing")))
+    bounds = {n: (float(lo), float(hi)) for n, lo, hi in zip(model.control_names, model.lower, model.upper)}
+    return {n: bounds[n] for n in names if n in bounds}
 
 
 def write_report(data: MissionData, scenario: Scenario, out_dir: Path, *, draw: bool = True) -> dict[str, Any]:

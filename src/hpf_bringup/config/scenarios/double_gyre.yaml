@@ -28,8 +28,8 @@ planner_node:
     target_radius: 25.0
 controller_node:
   ros__parameters:
-    cruise_speed: 15.0
-    target_altitude: 100.0
+    cruise_speed_mps: 15.0
+    target_altitude_m: 100.0
     wind_compensation: true
 simulator_node:
   ros__parameters:
