@@ -48,7 +48,7 @@ stabilisation added to fly the fixed-wing; the u-dynamics (eq. 15-18) are unchan
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -100,8 +100,9 @@ class ControllerConfig:
         ``stabilised`` (default) or ``paper`` (eq. 15 exactly), see the module docstring.
     wind_compensation : bool
         Aim the air-relative velocity through the wind triangle (True) or ignore the wind (False, paper).
-    min_air_speed_mps, max_air_speed_mps : float
-        Airspeed range of the air demand with wind compensation, m/s.
+    min_air_speed_mps, max_air_speed_mps : float or None
+        Airspeed range of the air demand with wind compensation, m/s. None: from the model and the
+        cruise speed, ``max(0.75 cruise, 1.375 stall)`` and ``1.5 max(cruise, min)``.
     """
 
     cruise_speed_mps: float = 15.0
@@ -113,15 +114,17 @@ class ControllerConfig:
     rate_limit: tuple[float, ...] | None = None
     law: str = "stabilised"
     wind_compensation: bool = True
-    min_air_speed_mps: float = 11.0
-    max_air_speed_mps: float = 22.0
+    min_air_speed_mps: float | None = None
+    max_air_speed_mps: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("cruise_speed_mps", "altitude_gain_per_s", "max_climb_rate_mps", "min_air_speed_mps"):
+        for name in ("cruise_speed_mps", "altitude_gain_per_s", "max_climb_rate_mps", "min_air_speed_mps",
+                     "max_air_speed_mps"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
+            if value is not None and not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
-        if not (np.isfinite(self.max_air_speed_mps) and self.max_air_speed_mps > self.min_air_speed_mps):
+        lo, hi = self.min_air_speed_mps, self.max_air_speed_mps
+        if lo is not None and hi is not None and not hi > lo:
             raise ValueError(f"max_air_speed_mps {self.max_air_speed_mps} must exceed min_air_speed_mps "
                              f"{self.min_air_speed_mps}")
         if self.target_altitude_m is not None and not np.isfinite(self.target_altitude_m):
@@ -194,7 +197,9 @@ def air_demand(v_des: np.ndarray, wind: np.ndarray, config: ControllerConfig) ->
     speed = float(np.hypot(vh[0], vh[1]))
     d = vh / speed if speed > 1e-9 else np.array([1.0, 0.0])
     raw = vh - w[:2]
-    air = float(np.clip(np.hypot(raw[0], raw[1]), config.min_air_speed_mps, config.max_air_speed_mps))
+    lo = 0.75 * config.cruise_speed_mps if config.min_air_speed_mps is None else config.min_air_speed_mps
+    hi = 1.5 * config.cruise_speed_mps if config.max_air_speed_mps is None else config.max_air_speed_mps
+    air = float(np.clip(np.hypot(raw[0], raw[1]), lo, hi))
     along = float(w[0] * d[0] + w[1] * d[1])
     cross = w[:2] - along * d
     cross2 = float(cross @ cross)
@@ -218,6 +223,13 @@ class HyperStateController:
         self.config = config or ControllerConfig()
         m = len(model.control_names)
         c = self.config
+        if c.min_air_speed_mps is None or c.max_air_speed_mps is None:
+            stall = model.stall_speed_mps or 0.0
+            lo = max(0.75 * c.cruise_speed_mps, 1.375 * stall) if c.min_air_speed_mps is None else c.min_air_speed_mps
+            hi = 1.5 * max(c.cruise_speed_mps, lo) if c.max_air_speed_mps is None else c.max_air_speed_mps
+            if not hi > lo:
+                raise ValueError(f"air speed range [{lo}, {hi}] m/s is empty for cruise {c.cruise_speed_mps} m/s")
+            self.config = c = replace(c, min_air_speed_mps=lo, max_air_speed_mps=hi)
         self.gain_lambda = np.asarray(c.gain_lambda if c.gain_lambda is not None else model.default_gain_lambda, float)
         self.gain_u = np.asarray(c.gain_u if c.gain_u is not None else model.default_gain_u, float)
         self.rate_limit = np.asarray(c.rate_limit if c.rate_limit is not None else model.default_rate_limit, float)

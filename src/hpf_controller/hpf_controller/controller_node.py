@@ -51,8 +51,8 @@ PARAMS = {  # name: (default, description, range)
     "rate_limit": ([0.0], "K of eq. 17 per control, units/s ([0] = defaults)", None),
     "law": ("stabilised", "stabilised | paper (eq. 15 exactly)", None),
     "wind_compensation": (True, "aim the air velocity through the wind triangle (False: the paper's law)", None),
-    "min_air_speed_mps": (11.0, "air demand floor with wind compensation, m/s", (0.1, 100.0)),
-    "max_air_speed_mps": (22.0, "air demand ceiling with wind compensation, m/s", (0.2, 200.0)),
+    "min_air_speed_mps": (0.0, "air demand floor with wind compensation, m/s (0 = from the model)", (0.0, 100.0)),
+    "max_air_speed_mps": (0.0, "air demand ceiling with wind compensation, m/s (0 = 1.5 cruise)", (0.0, 200.0)),
     "timeout_s": (0.5, "odometry older than this (or guidance lost) -> loiter, s", (0.01, 60.0)),
     "guidance_max_age_s": (0.0, "also loiter when the last guidance message is older, s (0 = off)", (0.0, 1e6)),
     "loiter_bank_rad": (0.35, "loiter bank (positive = right turn), rad", (-1.5, 1.5)),
@@ -71,8 +71,8 @@ def build(v: dict) -> HyperStateController:
         cruise_speed_mps=v["cruise_speed_mps"], target_altitude_m=v["target_altitude_m"] if v["hold_altitude"]
         else None, altitude_gain_per_s=v["altitude_gain_per_s"], max_climb_rate_mps=v["max_climb_rate_mps"],
         gain_lambda=vec("gain_lambda"), gain_u=vec("gain_u"), rate_limit=vec("rate_limit"), law=v["law"],
-        wind_compensation=v["wind_compensation"], min_air_speed_mps=v["min_air_speed_mps"],
-        max_air_speed_mps=v["max_air_speed_mps"])
+        wind_compensation=v["wind_compensation"], min_air_speed_mps=v["min_air_speed_mps"] or None,
+        max_air_speed_mps=v["max_air_speed_mps"] or None)
     model = make_model(v["model"])
     loiter_controls(model, v["loiter_airspeed_mps"], v["loiter_bank_rad"])  # raises if it cannot trim
     return HyperStateController(model, config)

@@ -347,9 +347,9 @@ class SphericalModel:
         self.lower = np.asarray(self.params.lower, float)
         self.upper = np.asarray(self.params.upper, float)
         self.stall_speed_mps: float | None = None
-        self.default_gain_lambda = np.array([0.5, 0.04, 0.04])
-        self.default_gain_u = np.array([2.0, 2.0, 2.0, 2.0, 2.0, 2.0])
-        self.default_rate_limit = np.array([5.0, 5.0, 5.0, 5.0, 5.0, 5.0])
+        self.default_gain_lambda = np.array([1.0, 0.2, 0.4])
+        self.default_gain_u = np.full(6, 20.0)
+        self.default_rate_limit = np.full(6, 10.0)
 
     def G(self, lam: np.ndarray) -> np.ndarray:  # noqa: N802
         """(v cos(phi) sin(theta), v sin(phi) sin(theta), v cos(theta))."""

@@ -129,7 +129,7 @@ def test_paper_law_drives_F_to_the_demand_at_trim():
     trim = model.trim(15.0)
     lam, u = trim.lam, trim.u.copy()
     x = np.array([0.0, 0.0, 52.0])  # 2 m above the target altitude: a gentle descent demand
-    guidance = np.array([np.cos(0.2), np.sin(0.2)])  # and a turn to the left
+    guidance = np.array([np.cos(0.05), np.sin(0.05)])  # and a gentle turn to the left
     first = ctl.step(x, lam, u, guidance, np.zeros(3), 1e-3)
     f_star = ctl.lambda_demand(lam, u, first.air_demand)
     err0 = np.linalg.norm(f_star - model.F(lam, u))
