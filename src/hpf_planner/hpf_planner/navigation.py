@@ -18,15 +18,28 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+from drift_forecast.grid import GridSpec
+from scipy.sparse import csgraph
 
 from .guidance import GuidanceField
 from .solver import PotentialSolution
 from .workspace import Workspace
 
-__all__ = ["guidance_field", "integrate_path", "integrate_paths", "PathResult", "descent_direction_cells"]
+__all__ = [
+    "guidance_field",
+    "integrate_path",
+    "integrate_paths",
+    "PathResult",
+    "descent_direction_cells",
+    "descent_neighbour_cells",
+    "goal_distance_cells",
+]
 
 _LOG = logging.getLogger(__name__)
 
+#: V differences below this count as equal (a plateau; V is in [0, 1]).
+PLATEAU_TOL = 1e-9
 #: Default step as a fraction of the cell size.
 STEP_FRACTION = 0.5
 
@@ -82,23 +95,71 @@ def _shift(a: np.ndarray, ax: int, offset: int, fill: float) -> np.ndarray:
     return out
 
 
-def descent_direction_cells(potential: np.ndarray, mask: np.ndarray, resolution_m: float) -> np.ndarray:
-    """Unit direction (ndim, *shape), world order, from every masked cell to its lowest axis neighbour.
+def goal_distance_cells(mask: np.ndarray, goal_index: tuple[int, ...]) -> np.ndarray:
+    """Breadth-first distance (in cells, axis moves) from every cell of ``mask`` to the goal; inf elsewhere."""
+    flat = np.arange(mask.size).reshape(mask.shape)
+    rows, cols = [], []
+    for ax in range(mask.ndim):
+        lo = [slice(None)] * mask.ndim
+        hi = [slice(None)] * mask.ndim
+        lo[ax] = slice(0, -1)
+        hi[ax] = slice(1, None)
+        both = mask[tuple(lo)] & mask[tuple(hi)]
+        rows.append(flat[tuple(lo)][both])
+        cols.append(flat[tuple(hi)][both])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    graph = sp.csr_matrix((np.ones(r.size), (r, c)), shape=(mask.size, mask.size))
+    goal_flat = int(np.ravel_multi_index(goal_index, mask.shape))
+    dist = csgraph.shortest_path(graph, directed=False, unweighted=True, indices=goal_flat)
+    return np.where(mask.ravel(), dist, np.inf).reshape(mask.shape)
 
-    Zero where no neighbour in ``mask`` is strictly lower.
+
+def descent_neighbour_cells(v: np.ndarray, mask: np.ndarray, goal_index: tuple[int, ...]) -> np.ndarray:
+    """Flat index of the axis neighbour every masked cell descends to; -1 at the goal and where none exists.
+
+    Rules, in order: the lowest neighbour with V lower by more than ``PLATEAU_TOL``; else, on a
+    plateau (a zero-flux dead end, where the exact V is constant), the neighbour within
+    ``PLATEAU_TOL`` of V that is closest to the goal (breadth-first distance); else any lower one.
     """
-    ndim = potential.ndim
-    best = np.where(mask, potential, np.inf)
-    direction = np.zeros((ndim, *potential.shape))
-    for ax in range(ndim):
+    flat = np.arange(v.size).reshape(v.shape)
+    dist = goal_distance_cells(mask, goal_index)
+    vm = np.where(mask, v, np.inf)
+    pick1 = np.full(v.shape, -1, dtype=np.int64)
+    best1 = vm - PLATEAU_TOL
+    pick2 = np.full(v.shape, -1, dtype=np.int64)
+    best2 = dist.copy()
+    pick3 = np.full(v.shape, -1, dtype=np.int64)
+    best3 = vm.copy()
+    for ax in range(v.ndim):
         for off in (-1, 1):
-            nb_mask = _shift(mask, ax, off, False)
-            nb_v = np.where(nb_mask, _shift(potential, ax, off, np.inf), np.inf)
-            better = mask & (nb_v < best)
-            best = np.where(better, nb_v, best)
-            direction[:, better] = 0.0
-            direction[ndim - 1 - ax, better] = float(off)
-    return direction
+            nb_m = _shift(mask, ax, off, False) & mask
+            nb_v = np.where(nb_m, _shift(v, ax, off, np.inf), np.inf)
+            nb_d = np.where(nb_m, _shift(dist, ax, off, np.inf), np.inf)
+            nb_i = _shift(flat, ax, off, -1)
+            better1 = nb_v < best1
+            best1 = np.where(better1, nb_v, best1)
+            pick1 = np.where(better1, nb_i, pick1)
+            better2 = (nb_v <= vm + PLATEAU_TOL) & (nb_d < best2)
+            best2 = np.where(better2, nb_d, best2)
+            pick2 = np.where(better2, nb_i, pick2)
+            better3 = nb_v < best3
+            best3 = np.where(better3, nb_v, best3)
+            pick3 = np.where(better3, nb_i, pick3)
+    pick = np.where(pick1 >= 0, pick1, np.where(pick2 >= 0, pick2, pick3))
+    pick[~mask] = -1
+    pick[goal_index] = -1
+    return pick.ravel()
+
+
+def descent_direction_cells(v: np.ndarray, mask: np.ndarray, goal_index: tuple[int, ...]) -> np.ndarray:
+    """Unit direction (ndim, *shape), world order, from every masked cell to its descent neighbour (zero if none)."""
+    pick = descent_neighbour_cells(v, mask, goal_index)
+    direction = np.zeros((v.ndim, v.size))
+    has = np.flatnonzero(pick >= 0)
+    src = np.stack(np.unravel_index(has, v.shape), axis=1)
+    dst = np.stack(np.unravel_index(pick[has], v.shape), axis=1)
+    direction[:, has] = (dst - src)[:, ::-1].T
+    return direction.reshape(v.ndim, *v.shape)
 
 
 def guidance_field(
@@ -136,9 +197,13 @@ def guidance_field(
         comp = np.where(lo_blocked, np.maximum(comp, 0.0), comp)
         direction[ndim - 1 - ax] = comp
     norm = np.sqrt(np.sum(direction * direction, axis=0))
-    scale = float(norm[mask].max(initial=0.0))
-    tiny = norm <= 1e-14 * max(scale, 1e-300)
-    fallback = descent_direction_cells(v, mask, h)
+    step = np.zeros(v.shape)  # largest |V difference| to an open neighbour: ~0 on a zero-flux plateau
+    for ax in range(ndim):
+        for off in (-1, 1):
+            nb = _shift(mask, ax, off, False) & mask
+            step = np.maximum(step, np.where(nb, np.abs(_shift(v, ax, off, 0.0) - v), 0.0))
+    tiny = (norm * h <= PLATEAU_TOL) | (step <= PLATEAU_TOL)
+    fallback = descent_direction_cells(v, mask, solution.goal_index)
     direction = np.where(tiny[None], fallback, direction / np.where(tiny, 1.0, norm)[None])
     direction[:, ~mask] = 0.0
     goal_flat = int(np.ravel_multi_index(solution.goal_index, v.shape))
@@ -226,7 +291,7 @@ def integrate_paths(
     origin = np.asarray(grid.origin)
     free_flat = free.ravel()
     v_flat = v.ravel()
-    next_cell = _lowest_neighbour_map(v, free)
+    next_cell = descent_neighbour_cells(v, free & (v < 1.0) | _start_cells(v, free), _cell(grid, g))
     stall_after = int(4 * max(h / step, 1.0)) + 4
 
     def cells_of(q: np.ndarray) -> np.ndarray:
@@ -308,16 +373,15 @@ def integrate_paths(
     return results
 
 
-def _lowest_neighbour_map(v: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """Flat index of every cell's lowest free axis neighbour if strictly lower than the cell, else -1."""
-    flat = np.arange(v.size).reshape(v.shape)
-    best_v = np.where(free, v, np.inf)
-    best = np.full(v.shape, -1, dtype=np.int64)
+def _cell(grid: GridSpec, point: np.ndarray) -> tuple[int, ...]:
+    idx = np.clip(grid.cell_index(point[None])[0], 0, np.asarray(grid.shape) - 1)
+    return tuple(int(i) for i in idx)
+
+
+def _start_cells(v: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Free cells at V = 1 that touch a lower free cell (the start cell); other V = 1 cells are cut off."""
+    touch = np.zeros(v.shape, dtype=bool)
     for ax in range(v.ndim):
         for off in (-1, 1):
-            nb_free = _shift(free, ax, off, False)
-            nb_v = np.where(nb_free, _shift(v, ax, off, np.inf), np.inf)
-            better = nb_v < best_v
-            best_v = np.where(better, nb_v, best_v)
-            best = np.where(better, _shift(flat, ax, off, -1), best)
-    return best.ravel()
+            touch |= _shift(free, ax, off, False) & (_shift(v, ax, off, np.inf) < 1.0)
+    return free & (v >= 1.0) & touch

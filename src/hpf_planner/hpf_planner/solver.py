@@ -36,7 +36,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pyamg
@@ -72,7 +72,7 @@ INNER_MAXITER = 40
 #: Stop as "stalled" when the best residual has not dropped by STALL_FACTOR for STALL_ITERATIONS updates.
 STALL_FACTOR = 0.9
 STALL_ITERATIONS = 15
-FACE_RULES = ("cell-harmonic", "face")
+FACE_RULES = ("auto", "cell-harmonic", "face")
 
 
 @dataclass(frozen=True)
@@ -109,11 +109,12 @@ class SolverOptions:
     linear_tolerance : float
         Relative residual of the final frozen-conductance solve (the returned V).
     face_rule : str
-        ``"face"`` (default): Fu at each face from the face gradient (compact normal difference,
-        averaged tangential part) and the mean drift of the two cells; ``"cell-harmonic"``: Fu at
-        cells from the central-difference cell gradient, harmonic mean at faces. The face rule
-        converged on every benchmark field at w <= 0.85; the cell rule stalls in a headwind
-        (its central differences decouple neighbouring cells).
+        ``"cell-harmonic"``: Fu at cells from the central-difference cell gradient, harmonic mean
+        at faces; ``"face"``: Fu at each face from the face gradient (compact normal difference,
+        averaged tangential part) and the mean drift of the two cells; ``"auto"`` (default): the
+        cell rule, continued by the face rule when it stalls. Measured: the cell rule gives the
+        paths with the lower cost U (vortex: U 15-251 m vs 62-856 m for the face rule) but stalls in
+        some headwinds, where the face rule converges.
     """
 
     utility: str = "paper"
@@ -127,7 +128,7 @@ class SolverOptions:
     continuation_steps: int = 2
     damping: float = 1.0
     linear_tolerance: float = 1e-10
-    face_rule: str = "face"
+    face_rule: str = "auto"
 
     def __post_init__(self) -> None:
         if self.utility not in UTILITIES:
@@ -461,7 +462,47 @@ def solve_potential(
     -----
     Stopping rule: iterate until ``r(V) = ||A(c(V)) V - b(c(V))|| / ||b(c(V))|| <= tolerance`` where
     ``c(V)`` are the face conductances from Fu(grad V) (eq. 8) and A, b the eliminated FV system.
+    With ``face_rule="auto"`` (default) the cell rule runs first; if it stalls or runs out of
+    iterations, the face rule continues from its best iterate with the remaining budget, and the
+    result with the lower residual is returned (``options`` of the result names the rule used).
     """
+    if not isinstance(options, SolverOptions):
+        raise ValueError(f"options must be SolverOptions, got {type(options).__name__}")
+    if options.face_rule != "auto":
+        return _solve_once(workspace, drift, start, goal, options, initial=initial, progress=progress, cancel=cancel)
+    first = _solve_once(
+        workspace, drift, start, goal, replace(options, face_rule="cell-harmonic"),
+        initial=initial, progress=progress, cancel=cancel,
+    )
+    left = options.max_iterations - first.iterations
+    if first.converged or first.status == "cancelled" or left < 1:
+        return first
+    _LOG.info("cell rule %s at residual %.3g; continuing with the face rule", first.status, first.residual)
+    second = _solve_once(
+        workspace, drift, start, goal, replace(options, face_rule="face", max_iterations=left),
+        initial=first.potential, progress=progress, cancel=cancel,
+    )
+    best = second if (second.converged or second.residual < first.residual) else first
+    return replace(
+        best,
+        iterations=first.iterations + second.iterations,
+        seconds=first.seconds + second.seconds,
+        residual_history=first.residual_history + second.residual_history,
+    )
+
+
+def _solve_once(
+    workspace: Workspace,
+    drift: DriftTemplate | None,
+    start: object,
+    goal: object,
+    options: SolverOptions = SolverOptions(),
+    *,
+    initial: np.ndarray | None = None,
+    progress: Callable[[int, float], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> PotentialSolution:
+    """One solve with a fixed face rule; arguments as :func:`solve_potential`."""
     t0 = time.perf_counter()
     if not isinstance(options, SolverOptions):
         raise ValueError(f"options must be SolverOptions, got {type(options).__name__}")

@@ -83,11 +83,13 @@ def test_solver_zero_drift_matches_direct_laplacian(walled: Workspace, drift_kin
 
 @pytest.mark.parametrize("weight", [0.0, 0.5, 0.85])
 @pytest.mark.parametrize("utility", ["paper", "ground-speed"])
-def test_solver_one_dimensional_channel_closed_form(weight: float, utility: str) -> None:
+@pytest.mark.parametrize("rule", ["face", "cell-harmonic"])
+def test_solver_one_dimensional_channel_closed_form(weight: float, utility: str, rule: str) -> None:
     # A 1-cell-high corridor: flux q is the same through every face, so with face conductance
     # c_f, V_j = sum_{f >= j} 1/c_f / sum_f 1/c_f (continuous: V(x) = int_x^L dx/Fu / int_0^L dx/Fu).
     # Motion is +x (toward the goal): paper Fu = 1 + w u/|Psi| (eq. 8 scaled by K = 2);
-    # ground speed Fu = 1 - w + w g/va with g = u + sqrt(va^2 - v^2).
+    # ground speed Fu = 1 - w + w g/va with g = u + sqrt(va^2 - v^2). The face rule evaluates Fu
+    # with the mean drift of the two cells; the cell rule takes the harmonic mean of the cells' Fu.
     n = 40
     grid = GridSpec.square((0.0, 0.0), 10.0, (1, n))
     ws = Workspace.empty(grid)
@@ -95,14 +97,19 @@ def test_solver_one_dimensional_channel_closed_form(weight: float, utility: str)
     u = 6.0 * np.sin(2 * np.pi * x / 400.0)  # tailwind, headwind, tailwind...
     v = np.full_like(u, 2.0)
     drift = DriftTemplate.from_uv(grid, u[None], v[None])
-    opts = SolverOptions(utility=utility, drift_weight=weight, airspeed_mps=15.0, tolerance=1e-10)
+    opts = SolverOptions(utility=utility, drift_weight=weight, airspeed_mps=15.0, tolerance=1e-10, face_rule=rule)
     sol = solve_potential(ws, drift, (x[0], 5.0), (x[-1], 5.0), opts)
-    uf = 0.5 * (u[1:] + u[:-1])
-    vf = 0.5 * (v[1:] + v[:-1])
-    if utility == "paper":
-        cf = 1.0 + weight * uf / np.hypot(uf, vf)
+
+    def fu(uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
+        if utility == "paper":
+            return 1.0 + weight * uu / np.hypot(uu, vv)
+        return 1.0 - weight + weight * (uu + np.sqrt(15.0**2 - vv**2)) / 15.0
+
+    if rule == "face":
+        cf = fu(0.5 * (u[1:] + u[:-1]), 0.5 * (v[1:] + v[:-1]))
     else:
-        cf = 1.0 - weight + weight * (uf + np.sqrt(15.0**2 - vf**2)) / 15.0
+        fc = fu(u, v)
+        cf = 2.0 * fc[1:] * fc[:-1] / (fc[1:] + fc[:-1])
     resist = np.concatenate([np.cumsum((1.0 / cf)[::-1])[::-1], [0.0]])
     expected = resist / resist[0]
     assert sol.converged

@@ -1,0 +1,214 @@
+"""Guidance and path integration: every free cell reaches the goal, vortex figures 7/11, uniform wind, metrics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from drift_forecast.grid import GridSpec
+from drift_forecast.scenarios import make_scenario
+from drift_forecast.template import DriftTemplate
+from hpf_planner.metrics import path_metrics, segment_costs, segment_flight_times
+from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
+from hpf_planner.solver import SolverOptions, solve_potential
+from hpf_planner.workspace import Workspace
+
+
+def _maps() -> dict[str, tuple[Workspace, tuple[float, float], tuple[float, float]]]:
+    out = {}
+    g = GridSpec.square((0.0, 0.0), 1.0, (20, 20))
+    out["open"] = (Workspace.empty(g), (1.5, 1.5), (17.5, 15.5))
+    occ = np.zeros((21, 21), dtype=bool)
+    occ[4, 0:17] = occ[8, 4:21] = occ[12, 0:17] = occ[16, 4:21] = True
+    out["maze"] = (Workspace(GridSpec.square((0.0, 0.0), 1.0, occ.shape), occ), (0.5, 0.5), (20.5, 20.5))
+    rng = np.random.default_rng(42)
+    occ = rng.random((24, 24)) < 0.22
+    occ[:3, :3] = occ[-3:, -3:] = False
+    out["clutter"] = (Workspace(GridSpec.square((-12.0, -12.0), 1.0, occ.shape), occ), (-10.5, -10.5), (10.5, 10.5))
+    occ = np.ones((9, 30), dtype=bool)
+    occ[1:8, 1:6] = occ[1:8, 24:29] = False
+    occ[4, 5:25] = False  # a one-cell corridor between two rooms
+    out["corridor"] = (Workspace(GridSpec.square((0.0, 0.0), 2.0, occ.shape), occ), (3.0, 3.0), (55.0, 15.0))
+    return out
+
+
+MAPS = _maps()
+
+
+def _assert_collision_free(ws: Workspace, points: np.ndarray) -> None:
+    # dense samples along every segment stay out of obstacle cells
+    t = np.linspace(0.0, 1.0, 9)[None, :, None]
+    dense = (points[:-1, None, :] * (1 - t) + points[1:, None, :] * t).reshape(-1, points.shape[1])
+    assert np.all(ws.grid.contains(dense))
+    idx = np.clip(ws.grid.cell_index(dense), 0, np.asarray(ws.grid.shape) - 1)
+    assert not ws.occupied[tuple(idx.T)].any()
+
+
+@pytest.mark.parametrize("name", sorted(MAPS))
+@pytest.mark.parametrize("drift_spec", ["none", "vortex:direction=cw,strength=5"])
+def test_navigation_every_free_cell_reaches_goal(name: str, drift_spec: str) -> None:
+    ws, start, goal = MAPS[name]
+    drift = make_scenario(drift_spec, ws.grid)
+    sol = solve_potential(ws, drift, start, goal)
+    field = guidance_field(ws, sol)
+    mask = ws.free & sol.reachable
+    starts = ws.grid.points()[mask.ravel()]
+    results = integrate_paths(field, ws, starts, goal)
+    failures = [(s.tolist(), r.status) for s, r in zip(starts, results) if not r.reached]
+    assert not failures, failures[:5]
+    for r in results:
+        _assert_collision_free(ws, r.points)
+        assert np.linalg.norm(r.points[-1] - np.asarray(goal)) == 0.0
+
+
+def test_navigation_guidance_never_points_into_obstacles() -> None:
+    ws, start, goal = MAPS["clutter"]
+    sol = solve_potential(ws, make_scenario("uniform:u=4,v=-3", ws.grid), start, goal)
+    d = guidance_field(ws, sol).direction
+    occ = ws.occupied
+    # +x component next to an obstacle (or edge) on the +x side must not be positive, etc.
+    blocked_px = np.ones_like(occ)
+    blocked_px[:, :-1] = occ[:, 1:]
+    blocked_mx = np.ones_like(occ)
+    blocked_mx[:, 1:] = occ[:, :-1]
+    blocked_py = np.ones_like(occ)
+    blocked_py[:-1, :] = occ[1:, :]
+    blocked_my = np.ones_like(occ)
+    blocked_my[1:, :] = occ[:-1, :]
+    assert np.all(d[0][blocked_px] <= 0) and np.all(d[0][blocked_mx] >= 0)
+    assert np.all(d[1][blocked_py] <= 0) and np.all(d[1][blocked_my] >= 0)
+    norm = np.linalg.norm(d, axis=0)
+    mask = ws.free & sol.reachable
+    mask[sol.goal_index] = False
+    np.testing.assert_allclose(norm[mask], 1.0, atol=1e-12)
+    assert np.all(norm[occ] == 0) and norm[sol.goal_index] == 0
+
+
+VORTEX_GRID = GridSpec.square((0.0, 0.0), 1000.0 / 41, (41, 41))
+V_START, V_GOAL = (100.0, 500.0), (900.0, 500.0)
+
+
+def _plan(ws: Workspace, drift: DriftTemplate, opts: SolverOptions, start=V_START, goal=V_GOAL) -> np.ndarray:
+    sol = solve_potential(ws, drift, start, goal, opts)
+    res = integrate_path(guidance_field(ws, sol), ws, start, goal)
+    assert res.reached
+    return res.points
+
+
+def test_navigation_vortex_figures_7_and_11_opposite_sides_and_lower_cost() -> None:
+    ws = Workspace.empty(VORTEX_GRID)
+    side = {}
+    for direction in ("ccw", "cw"):
+        drift = make_scenario(f"vortex:direction={direction},strength=6", VORTEX_GRID)
+        aware = _plan(ws, drift, SolverOptions())
+        plain = _plan(ws, drift, SolverOptions(utility="harmonic"))
+        u_aware = path_metrics(aware, drift, ws, airspeed_mps=15.0).cost_U
+        u_plain = path_metrics(plain, drift, ws, airspeed_mps=15.0).cost_U
+        assert u_aware < 0.8 * u_plain, (direction, u_aware, u_plain)
+        side[direction] = float(np.mean(aware[:, 1]) - 500.0)
+    # ccw flows east south of the centre, cw north of it: each path rides the flow
+    assert side["ccw"] < -10.0 and side["cw"] > 10.0
+
+
+@pytest.mark.parametrize(
+    "spec, utility",
+    [
+        ("uniform:u=6,v=3", "ground-speed"),
+        ("uniform:u=6,v=-3", "ground-speed"),
+        ("uniform:u=-6,v=0", "ground-speed"),
+        ("uniform:u=0,v=8", "ground-speed"),
+        ("uniform:u=6,v=3", "paper"),
+    ],
+)
+def test_navigation_uniform_drift_flight_time_no_worse(spec: str, utility: str) -> None:
+    # A wall across the direct line, so there is a side to choose. NOTE (docs/planner.md): this is
+    # not general. In open space a uniform crosswind bends the drift-aware path downwind and makes it
+    # slower (paper utility +28 %, ground-speed +2.7 % at u=6, v=3), and the paper utility is
+    # 0.1-1.7 % slower behind this wall in several winds.
+    occ = np.zeros(VORTEX_GRID.shape, dtype=bool)
+    occ[11:30, 18:23] = True
+    ws = Workspace(VORTEX_GRID, occ)
+    drift = make_scenario(spec, VORTEX_GRID)
+    plain = path_metrics(_plan(ws, drift, SolverOptions(utility="harmonic")), drift, ws, airspeed_mps=15.0)
+    aware = path_metrics(_plan(ws, drift, SolverOptions(utility=utility)), drift, ws, airspeed_mps=15.0)
+    assert aware.flight_time_s <= plain.flight_time_s, (aware, plain)
+    assert aware.impassable_segments == 0
+
+
+def test_navigation_three_dimensional_paths() -> None:
+    grid = GridSpec.square((0.0, 0.0, 0.0), 1.0, (5, 10, 10))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[:4, 3:7, 4:6] = True
+    ws = Workspace(grid, occ)
+    drift = make_scenario("uniform:u=2,v=1,w=0.5", grid)
+    goal = (8.5, 5.5, 0.5)
+    sol = solve_potential(ws, drift, (1.5, 5.5, 0.5), goal)
+    field = guidance_field(ws, sol)
+    starts = grid.points()[(ws.free & sol.reachable).ravel()]
+    results = integrate_paths(field, ws, starts, goal)
+    assert all(r.reached for r in results)
+    for r in results:
+        _assert_collision_free(ws, r.points)
+
+
+def test_navigation_max_steps_and_bad_input() -> None:
+    ws, start, goal = MAPS["maze"]
+    sol = solve_potential(ws, None, start, goal)
+    field = guidance_field(ws, sol)
+    short = integrate_path(field, ws, start, goal, max_steps=3)
+    assert short.status == "max-steps" and not short.reached and len(short.points) == 4
+    with pytest.raises(ValueError, match="start"):
+        integrate_path(field, ws, (4.5, 4.5), goal)  # inside a maze wall
+    with pytest.raises(ValueError, match="goal"):
+        integrate_path(field, ws, start, (99.0, 0.0))
+    with pytest.raises(ValueError, match="step_m"):
+        integrate_path(field, ws, start, goal, step_m=0.0)
+
+
+# ---------------------------------------------------------------- metrics against closed forms
+def _straight(n: int = 11, length: float = 100.0) -> np.ndarray:
+    return np.stack([np.linspace(0.0, length, n), np.full(n, 50.0)], axis=1)
+
+
+@pytest.mark.parametrize(
+    "u, v, va, expected_speed",
+    [(5.0, 0.0, 15.0, 20.0), (-5.0, 0.0, 15.0, 10.0), (0.0, 9.0, 15.0, 12.0), (-15.0, 0.0, 15.0, 0.0),
+     (0.0, 16.0, 15.0, 0.0), (3.0, 4.0, 13.0, 3.0 + math.sqrt(13.0**2 - 16.0))],
+)
+def test_navigation_zermelo_flight_time(u: float, v: float, va: float, expected_speed: float) -> None:
+    grid = GridSpec.square((0.0, 0.0), 10.0, (10, 10))
+    drift = DriftTemplate.from_uv(grid, np.full(grid.shape, u), np.full(grid.shape, v))
+    t = segment_flight_times(_straight(), drift, airspeed_mps=va)
+    if expected_speed <= 0:
+        assert np.all(np.isinf(t))
+    else:
+        np.testing.assert_allclose(t, 10.0 / expected_speed, rtol=1e-12)
+    m = path_metrics(_straight(), drift, Workspace.empty(grid), airspeed_mps=va)
+    assert m.impassable_segments == (10 if expected_speed <= 0 else 0)
+    assert (m.to_dict()["flight_time_s"] is None) == (expected_speed <= 0)
+
+
+def test_navigation_cost_u_and_geometry() -> None:
+    grid = GridSpec.square((0.0, 0.0), 10.0, (10, 10))
+    ws = Workspace.empty(grid)
+    tail = DriftTemplate.from_uv(grid, np.full(grid.shape, 4.0), np.zeros(grid.shape))
+    head = DriftTemplate.from_uv(grid, np.full(grid.shape, -4.0), np.zeros(grid.shape))
+    cross = DriftTemplate.from_uv(grid, np.zeros(grid.shape), np.full(grid.shape, 4.0))
+    p = _straight()
+    assert segment_costs(p, tail).sum() == pytest.approx(0.0, abs=1e-12)
+    assert segment_costs(p, head).sum() == pytest.approx(100.0)
+    assert segment_costs(p, cross).sum() == pytest.approx(50.0)
+    assert segment_costs(p, None).sum() == pytest.approx(50.0)  # calm air: Fc = 1/2
+    m = path_metrics(p, None, ws, airspeed_mps=10.0)
+    assert m.length_m == pytest.approx(100.0) and m.flight_time_s == pytest.approx(10.0)
+    assert m.total_turning_rad == 0.0 and m.min_clearance_m == pytest.approx(0.0)  # starts on the edge
+    square = np.array([[20.0, 20.0], [60.0, 20.0], [60.0, 60.0], [20.0, 60.0]])
+    ms = path_metrics(square, None, ws, airspeed_mps=10.0)
+    assert ms.total_turning_rad == pytest.approx(math.pi)
+    assert ms.max_curvature_per_m == pytest.approx((math.pi / 2) / 40.0)
+    assert ms.min_clearance_m == pytest.approx(20.0)
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[4, 4] = True  # box [40, 50] x [40, 50]
+    near = np.array([[10.0, 45.0], [35.0, 45.0], [35.0, 35.0]])
+    assert path_metrics(near, None, Workspace(grid, occ), airspeed_mps=10.0).min_clearance_m == pytest.approx(5.0)
