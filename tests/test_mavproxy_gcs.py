@@ -137,3 +137,80 @@ def test_mavproxy_sees_the_fixed_wing_and_its_position_moving(launch, ros_domain
             gcs.wait(5)
         log.close()
         node.destroy_node()
+
+
+@pytest.mark.dds
+@pytest.mark.slow
+@pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy is not installed in the virtual environment")
+def test_mavproxy_sees_the_default_mission_fly(ros_domain, tmp_path) -> None:
+    """``hpf-mission --mavlink`` (default scenario, bridge in gcs mode): MAVProxy sees the plane and it moves."""
+    port = free_udp_port()
+    env = ros_env(ros_domain)
+    mission_log = open(tmp_path / "mission.log", "w+b")
+    mission = subprocess.Popen(
+        [str(VENV_BIN / "hpf-mission"), "--mavlink", "--mavlink-connection", f"udpout:127.0.0.1:{port}",
+         "--no-bag", "--no-figures", "--out", str(tmp_path / "out"), "--wall-timeout", "120"],
+        stdout=mission_log, stderr=subprocess.STDOUT, cwd=tmp_path, env=env, start_new_session=True,
+    )
+    log_path = tmp_path / "mavproxy.log"
+    log = open(log_path, "w+b")
+    gcs = subprocess.Popen(
+        [str(VENV_BIN / "python"), str(MAVPROXY), f"--master=udpin:127.0.0.1:{port}", "--no-state",
+         "--default-modules=", "--mav20"],
+        stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path, env=env, start_new_session=True,
+    )
+
+    def output() -> str:
+        log.flush()
+        return log_path.read_text(errors="replace")
+
+    def mission_output() -> str:
+        mission_log.flush()
+        return (tmp_path / "mission.log").read_text(errors="replace")[-3000:]
+
+    def ask(command: str) -> None:
+        assert gcs.stdin is not None
+        gcs.stdin.write((command + "\n").encode())
+        gcs.stdin.flush()
+
+    def alive() -> None:
+        assert mission.poll() is None, f"hpf-mission exited early:\n{mission_output()}"
+        time.sleep(0.1)
+
+    try:
+        wait_for(lambda: "Detected vehicle 1:1" in output(), 90,
+                 f"MAVProxy to detect the mission's vehicle\n{output()}\n{mission_output()}", poll=alive)
+        ask("status HEARTBEAT")
+        wait_for(lambda: fields(output(), "HEARTBEAT"), 10, f"MAVProxy's HEARTBEAT status ({output()})", poll=alive)
+        beat = fields(output(), "HEARTBEAT")[-1]
+        assert beat["type"] == 1 and beat["autopilot"] == 0  # fixed wing, generic autopilot
+        positions: list[dict[str, float]] = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            ask("status GLOBAL_POSITION_INT")
+            n = len(positions)
+            wait_for(lambda n=n: len(fields(output(), "GLOBAL_POSITION_INT")) > n, 10,
+                     f"MAVProxy's position status ({output()})", poll=alive)
+            positions = fields(output(), "GLOBAL_POSITION_INT")
+            moved = [(p["lat"], p["lon"]) for p in positions]
+            if len(set(moved)) >= 3:
+                break
+            end = time.monotonic() + 1.0  # let it fly a little between the questions
+            while time.monotonic() < end:
+                alive()
+        assert len({(p["lat"], p["lon"]) for p in positions}) >= 3, positions  # the plane is moving
+        for p in positions:  # somewhere over the map near home, 100 m-ish up
+            assert abs(p["lat"] * 1e-7 - HOME[0]) < 0.05 and abs(p["lon"] * 1e-7 - HOME[1]) < 0.05
+    finally:
+        for proc in (mission, gcs):
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGINT)
+        for proc in (mission, gcs):
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+        log.close()
+        mission_log.close()
