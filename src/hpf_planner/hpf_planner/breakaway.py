@@ -302,7 +302,7 @@ def plan_breakaway(
     reached = False
     status = "not-reached: switch budget exhausted"
     for _ in range(options.max_switches + 1):
-        pol = policies[j]
+        pol = policies[int(j)]
         res = integrate_path(
             pol.field, ws, here, goal_pt, target_radius_m=options.target_radius_m, step_m=options.step_m,
             max_steps=options.max_steps,
@@ -316,7 +316,7 @@ def plan_breakaway(
         later = np.arange(j + 1, n_pol)
         if later.size and path.shape[0] > 1:
             u_cur = pol.cost.cost_at(path)
-            u_later = np.stack([policies[k].cost.cost_at(path) for k in later])
+            u_later = np.stack([policies[int(k)].cost.cost_at(path) for k in later])
             u_fin = np.where(np.isfinite(u_cur), u_cur, 0.0)
             margin = np.maximum(options.hysteresis_m, options.hysteresis_fraction * u_fin)
             better = u_later < (u_cur - margin)[None]

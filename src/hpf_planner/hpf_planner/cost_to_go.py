@@ -18,6 +18,15 @@ triangular and one sparse triangular solve gives U on every free cell. The trave
 along the policy at a cruise airspeed is the same transport with ``dt = ds / g`` (g =
 the Zermelo ground speed along d through the drift).
 
+Characteristics: the one-ring step interpolates U once per cell of travel, and that
+numerical diffusion biases U on curved trajectories (about +8 % against path
+integration on a vortex at 48x48). So every cell first follows the policy for
+``substeps`` half-cell midpoint steps, exactly as ``integrate_path`` does, accumulating
+Fc ds (and ds / g) with the drift at the step midpoints, and interpolates U only at the
+end of that characteristic (multilinear over the 2^ndim cells around it, all lower in V).
+A cell whose characteristic cannot move, or ends without a usable stencil, keeps the
+one-ring discretisation. Both are rows of the same triangular system.
+
 Monotonicity guard: a neighbour of the foot that is an obstacle, outside the map or not
 lower in V is dropped and the rest renormalised; a cell with none left steps to its
 lowest-V free neighbour (steepest descent). A cell with no lower neighbour at all
@@ -58,6 +67,8 @@ ZERO_DRIFT_MPS = 1e-9
 #: Ground speed floor as a fraction of the airspeed where the wind makes a direction
 #: infeasible (crosswind above the airspeed or a headwind stronger than it); keeps times finite.
 MIN_GROUND_SPEED_FRACTION = 0.05
+#: Default characteristic length in half-cell steps (``cost_to_go(substeps=...)``).
+DEFAULT_SUBSTEPS = 6
 #: A cell is unreachable when at least this fraction of its interpolation mass ends in a stagnation
 #: cell (the sweep's absorption probability); below it, U is the cost over the chains that arrive.
 STALL_MASS_LIMIT = 0.5
@@ -165,6 +176,7 @@ def cost_to_go(
     *,
     target_radius_m: float | None = None,
     airspeed_mps: float | None = None,
+    substeps: int = DEFAULT_SUBSTEPS,
 ) -> CostToGo:
     """U_i(x) (eq. 2, eq. 3 with K = 1) on every free cell for the policy in ``field``.
 
@@ -180,9 +192,12 @@ def cost_to_go(
         Target point (ndim,).
     target_radius_m : float, optional
         Cells whose centre is within this distance of the goal (and the goal's cell) are
-        the target, U = 0. Default: one cell.
+        the target, U = 0. Default: one cell diagonal (``integrate_path``'s default).
     airspeed_mps : float, optional
         Cruise airspeed for the travel-time map; None skips it.
+    substeps : int
+        Characteristic length in half-cell steps (see the module docstring); 0 = the one-ring
+        scheme only. Longer characteristics interpolate U less often (less numerical diffusion).
 
     Returns
     -------
@@ -192,10 +207,12 @@ def cost_to_go(
     grid = ws.grid
     if field.grid != grid:
         raise ValueError(f"guidance grid {field.grid} differs from the workspace grid {grid}")
+    if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 0:
+        raise ValueError(f"substeps must be an integer >= 0, got {substeps!r}")
     if airspeed_mps is not None and (not np.isfinite(airspeed_mps) or airspeed_mps <= 0):
         raise ValueError(f"airspeed_mps must be > 0, got {airspeed_mps!r}")
     res = ws.resolution_m
-    radius = res if target_radius_m is None else float(target_radius_m)
+    radius = res * np.sqrt(grid.ndim) if target_radius_m is None else float(target_radius_m)
     if not np.isfinite(radius) or radius < 0:
         raise ValueError(f"target_radius_m must be >= 0, got {target_radius_m!r}")
     goal_cell = ws.require_free("goal", goal)
@@ -303,6 +320,17 @@ def cost_to_go(
         inv_cell = 1.0 / ground_speed(direction, wind, airspeed_mps).ravel()
         inv_nb = np.where(has_dir.ravel()[cidx], inv_cell[cidx], inv_self[:, None])
         rhs.append(ds * 0.5 * (inv_self + np.sum(cw * inv_nb, axis=1)))
+    if substeps > 0 and m:
+        chain = _characteristics(
+            grid, field, wind, free, target, rank, flat_m, has & ~stuck, goal_pt, radius, substeps, airspeed_mps
+        )
+        sel, c_idx, c_w, c_rhs = chain
+        cidx[sel], cw[sel] = c_idx, c_w
+        for k, col in enumerate(c_rhs):
+            rhs[k][sel] = col
+        n_chain = int(sel.sum())
+    else:
+        n_chain = 0
     rhs.append(stuck.astype(np.float64))
 
     nfree = order.size
@@ -337,8 +365,8 @@ def cost_to_go(
         _LOG.warning("policy %d: %d free cells do not reach the target (U = inf)", field.template_index, n_unreach)
     seconds = time.perf_counter() - t0
     _LOG.debug(
-        "cost-to-go of policy %d on %s: %.3f s, %d guarded, %d fallback",
-        field.template_index, grid.shape, seconds, int(np.count_nonzero(guarded)), n_fallback,
+        "cost-to-go of policy %d on %s: %.3f s, %d on characteristics, %d guarded, %d fallback",
+        field.template_index, grid.shape, seconds, n_chain, int(np.count_nonzero(guarded)), n_fallback,
     )
     return CostToGo(
         grid=grid,
@@ -352,6 +380,112 @@ def cost_to_go(
         seconds=seconds,
         status=status,
     )
+
+
+def _characteristics(
+    grid: GridSpec,
+    field: GuidanceField,
+    wind: np.ndarray,
+    free: np.ndarray,
+    target: np.ndarray,
+    rank: np.ndarray,
+    flat_m: np.ndarray,
+    usable: np.ndarray,
+    goal: np.ndarray,
+    radius: float,
+    substeps: int,
+    airspeed_mps: float | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Follow the policy from every cell for ``substeps`` half-cell midpoint steps (as ``integrate_path``).
+
+    Returns (selected rows, corner indices, weights, [cost, length(, time)] along the chain) for the
+    cells whose chain moved and whose end point has a usable multilinear stencil (free corners lower
+    in V) or entered the target; the others keep the one-ring discretisation.
+    """
+    ndim = grid.ndim
+    shape = np.asarray(grid.shape)
+    step = 0.5 * min(grid.spacing_m)
+    centres = np.stack([c.ravel()[flat_m] for c in grid.cell_centres()], axis=1)
+    pos = centres.copy()
+    active = usable.copy()
+    hit = np.zeros(active.shape, dtype=bool)
+    moved = np.zeros(active.shape, dtype=np.int64)
+    acc_cost = np.zeros(active.shape)
+    acc_len = np.zeros(active.shape)
+    acc_time = np.zeros(active.shape)
+    # one (ncell, 2 ndim) table: the guidance direction and the drift, interpolated with shared weights
+    table = np.concatenate([field.direction.reshape(ndim, -1), wind.reshape(ndim, -1)]).T.copy()
+    for _ in range(substeps):
+        rows = np.flatnonzero(active)
+        if rows.size == 0:
+            break
+        p = pos[rows]
+        d1 = _unit(_gather(grid, table[:, :ndim], p))
+        mid_vals = _gather(grid, table, p + 0.5 * step * d1)
+        d2 = _unit(mid_vals[:, :ndim])
+        d2 = np.where(np.linalg.norm(d2, axis=1, keepdims=True) > _MIN_DIRECTION, d2, d1)
+        q = p + step * d2
+        cell = grid.cell_index(q)
+        inside = np.all((cell >= 0) & (cell < shape), axis=1)
+        ok = inside & (np.linalg.norm(d2, axis=1) > _MIN_DIRECTION)
+        ok[ok] = free[tuple(cell[ok].T)]
+        wind_mid = mid_vals[:, ndim:].T
+        fc = point_cost(d2.T, wind_mid)
+        acc_cost[rows[ok]] += fc[ok] * step
+        acc_len[rows[ok]] += step
+        if airspeed_mps is not None:
+            acc_time[rows[ok]] += step / ground_speed(d2.T, wind_mid, airspeed_mps)[ok]
+        pos[rows[ok]] = q[ok]
+        moved[rows[ok]] += 1
+        active[rows[~ok]] = False
+        arrived = ok & (np.linalg.norm(q - goal, axis=1) <= radius)
+        hit[rows[arrived]] = True
+        active[rows[arrived]] = False
+        into_target = np.zeros_like(ok)
+        into_target[ok] = target[tuple(cell[ok].T)]
+        active[rows[into_target]] = False  # end on the target cells' stencil (U = 0 there)
+    # multilinear stencil at the chain's end
+    frac_idx = grid.fractional_index(pos)
+    lo = np.clip(np.floor(frac_idx).astype(np.int64), 0, np.maximum(shape - 2, 0))
+    t = np.clip(frac_idx - lo, 0.0, 1.0)
+    own = rank[flat_m]
+    corner_idx, corner_w = [], []
+    for corner in itertools.product((0, 1), repeat=ndim):
+        c = np.asarray(corner)
+        nb = np.minimum(lo + c, shape - 1)
+        w = np.prod(np.where(c == 1, t, 1.0 - t), axis=1)
+        nb_flat = np.ravel_multi_index(nb.T, grid.shape)
+        ok = (w > 1e-12) & (rank[nb_flat] >= 0) & (rank[nb_flat] < own)
+        corner_idx.append(nb_flat)
+        corner_w.append(np.where(ok, w, 0.0))
+    cidx = np.stack(corner_idx, axis=1)
+    cw = np.stack(corner_w, axis=1)
+    wsum = cw.sum(axis=1)
+    good = (moved > 0) & (hit | (wsum > 0.5))
+    cw = np.where(hit[:, None], 0.0, cw / np.where(wsum > 0, wsum, 1.0)[:, None])
+    rhs = [acc_cost[good], acc_len[good]] + ([acc_time[good]] if airspeed_mps is not None else [])
+    return good, cidx[good], cw[good], rhs
+
+
+def _gather(grid: GridSpec, table: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Multilinear interpolation of a (ncell, C) cell table at (n, ndim) points (clamped to the edge)."""
+    shape = np.asarray(grid.shape)
+    f = np.clip(grid.fractional_index(points), 0.0, shape - 1.0)
+    lo = np.minimum(np.floor(f).astype(np.int64), np.maximum(shape - 2, 0))
+    t = f - lo
+    strides = np.array([int(np.prod(shape[k + 1 :])) for k in range(grid.ndim)])  # row-major, in cells
+    out = np.zeros((points.shape[0], table.shape[1]))
+    for corner in itertools.product((0, 1), repeat=grid.ndim):
+        c = np.asarray(corner)
+        flat = (np.minimum(lo + c, shape - 1) * strides).sum(axis=1)
+        w = np.prod(np.where(c == 1, t, 1.0 - t), axis=1)
+        out += table[flat] * w[:, None]
+    return out
+
+
+def _unit(d: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    return np.where(n > 1e-12, d / np.maximum(n, 1e-12), 0.0)
 
 
 def _masked_interp(grid: GridSpec, values: np.ndarray, mask: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -269,7 +269,8 @@ class PolicySolver:
                 scale = max(float(np.abs(comps).max(initial=0.0)), float(np.abs(prev[4]).max(initial=0.0)), 1e-9)
                 if float(np.abs(comps - prev[4]).max(initial=0.0)) <= WARM_START_MAX_CHANGE * scale:
                     initial = prev[3]
-            kwargs = {"initial": initial, "target_radius_m": target_radius_m, "airspeed_mps": airspeed_mps}
+            kwargs: dict[str, Any] = {"initial": initial, "target_radius_m": target_radius_m,
+                                      "airspeed_mps": airspeed_mps}
             jobs.append(((ws, tpl, i, np.asarray(start, float), np.asarray(goal, float), options), kwargs))
         with self._generation.get_lock():
             self._generation.value += 1

@@ -64,21 +64,24 @@ def test_ground_speed_rejects_bad_airspeed() -> None:
         ground_speed(np.ones((2, 1)), np.zeros((2, 1)), 0.0)
 
 
+@pytest.mark.parametrize("substeps", [0, 6])
 @pytest.mark.parametrize("u, v", [(3.0, 1.0), (-2.0, 0.5), (0.0, 0.0)])
-def test_uniform_drift_straight_rays_match_closed_form(u: float, v: float) -> None:
+def test_uniform_drift_straight_rays_match_closed_form(u: float, v: float, substeps: int) -> None:
+    """Straight rays to the goal: U = Fc(ray) (|x - goal| - r), T = (|x - goal| - r) / g(ray), both schemes."""
+    radius = 2.0
     ws = Workspace.empty(GRID)
     field = _radial_policy(GRID, GOAL)
     drift = DriftTemplate.from_uv(GRID, np.full(GRID.shape, u), np.full(GRID.shape, v))
-    ctg = cost_to_go(ws, field, drift, GOAL, target_radius_m=0.0, airspeed_mps=10.0)
+    ctg = cost_to_go(ws, field, drift, GOAL, target_radius_m=radius, airspeed_mps=10.0, substeps=substeps)
     assert ctg.status == "ok" and ctg.reachable.all()
-    dist = field.potential
+    dist = np.maximum(field.potential - radius, 0.0)
     exact_cost = point_cost(field.direction, drift.components) * dist
     exact_time = dist / ground_speed(field.direction, drift.components, 10.0)
-    # the target is the goal's cell: up to ~one cell of path (cost <= 1 per metre) is not integrated
-    assert np.max(np.abs(ctg.length_m - dist)) <= 1.0 * H
-    assert np.max(np.abs(ctg.cost - exact_cost)) <= 1.0 * H
-    assert np.max(np.abs(ctg.time_s - exact_time)) <= 1.0 * H / (10.0 - np.hypot(u, v))
-    assert np.all(ctg.cost >= 0) and ctg.cost[GRID.cell_index(GOAL[None])[0][0], GRID.cell_index(GOAL[None])[0][1]] == 0
+    # the target boundary is resolved to about a cell (cost <= 1 per metre of path): 1.5 cells
+    assert np.max(np.abs(ctg.length_m - dist)) <= 1.5 * H
+    assert np.max(np.abs(ctg.cost - exact_cost)) <= 1.5 * H
+    assert np.max(np.abs(ctg.time_s - exact_time)) <= 1.5 * H / (10.0 - np.hypot(u, v))
+    assert np.all(ctg.cost >= 0) and np.all(ctg.cost[field.potential <= radius] == 0)
 
 
 def test_error_does_not_grow_with_distance() -> None:
@@ -86,8 +89,8 @@ def test_error_does_not_grow_with_distance() -> None:
     ws = Workspace.empty(GRID)
     field = _radial_policy(GRID, GOAL)
     drift = DriftTemplate.from_uv(GRID, np.full(GRID.shape, 2.0), np.full(GRID.shape, -3.0))
-    ctg = cost_to_go(ws, field, drift, GOAL, target_radius_m=0.0)
-    exact = point_cost(field.direction, drift.components) * field.potential
+    ctg = cost_to_go(ws, field, drift, GOAL, target_radius_m=2.0)
+    exact = point_cost(field.direction, drift.components) * np.maximum(field.potential - 2.0, 0.0)
     far = field.potential > 40
     near = (field.potential > 5) & (field.potential < 15)
     assert np.max(np.abs(ctg.cost - exact)[far]) <= np.max(np.abs(ctg.cost - exact)[near]) + 0.25 * H
@@ -96,12 +99,12 @@ def test_error_does_not_grow_with_distance() -> None:
 def test_cost_at_points_interpolates_and_is_inf_outside() -> None:
     ws = Workspace.empty(GRID)
     field = _radial_policy(GRID, GOAL)
-    ctg = cost_to_go(ws, field, DriftTemplate.zeros(GRID), GOAL, target_radius_m=0.0, airspeed_mps=5.0)
+    ctg = cost_to_go(ws, field, DriftTemplate.zeros(GRID), GOAL, target_radius_m=2.0, airspeed_mps=5.0)
     pts = np.array([[10.2, 20.7], [40.0, 40.0], [-5.0, 10.0]])
     got = ctg.cost_at(pts)
-    assert got[:2] == pytest.approx(0.5 * np.hypot(*(pts[:2] - GOAL).T), abs=1.0)
+    assert got[:2] == pytest.approx(0.5 * (np.hypot(*(pts[:2] - GOAL).T) - 2.0), abs=1.0)
     assert np.isinf(got[2])
-    assert ctg.time_at(pts[:1])[0] == pytest.approx(np.hypot(*(pts[0] - GOAL)) / 5.0, abs=0.3)
+    assert ctg.time_at(pts[:1])[0] == pytest.approx((np.hypot(*(pts[0] - GOAL)) - 2.0) / 5.0, abs=0.3)
 
 
 def test_cells_whose_policy_stalls_are_unreachable() -> None:
