@@ -267,10 +267,12 @@ def test_bag_replay_through_forecast_node_is_identical(launch, probe, tmp_path: 
     assert _times(probe.templates) == [100.0, 160.0, 220.25]
     if mode == "live":  # 60x the original timing: 60 s and 120.25 s after the first become 1 s and 2 s
         # when the node published them (its log stamps; arrivals may bunch while discovery completes)
-        published = [float(m) for m in re.findall(r"\[INFO\] \[([0-9.]+)\] \[forecast_node\]: published template",
-                                                  node.output())]
-        gaps = np.array(published) - published[0]
-        assert len(gaps) == 3 and gaps[1] >= 1.0 - 0.02 and gaps[2] >= 120.25 / 60 - 0.02
+        pattern = r"\[INFO\] \[([0-9.]+)\] \[forecast_node\]: published template"
+        wait_for(lambda: len(re.findall(pattern, node.output())) == 3, DEADLINE, "3 publication log lines")
+        published = np.array([float(m) for m in re.findall(pattern, node.output())])
+        # template i is due at load + (T_i - T_0) / 60; the first goes out at load plus the time to build the
+        # messages (< 0.25 s), the others on the node's timer, never early
+        np.testing.assert_array_less(np.array([0.0, 1.0, 120.25 / 60]) - 0.25, published - published[0])
     for got, want in zip(probe.templates, _bag_templates()):
         assert got.grid.shape == want.grid.shape
         np.testing.assert_array_equal(got.components, want.components.astype(np.float32))
