@@ -31,6 +31,8 @@ ROS-free. Two models, each with the analytic Jacobians the hyper-state law needs
 from __future__ import annotations
 
 import logging
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -97,6 +99,7 @@ class VehicleModel(Protocol):
     def J_u(self, lam: np.ndarray, u: np.ndarray) -> np.ndarray: ...  # noqa: D102, N802
     def lambda_from_air_velocity(self, air_velocity: np.ndarray) -> np.ndarray: ...  # noqa: D102
     def lambda_rate_limit(self, lam: np.ndarray) -> np.ndarray: ...  # noqa: D102
+    def rates(self, lam: Sequence[float], u: Sequence[float]) -> tuple[float, ...]: ...  # noqa: D102
     def attitude(self, lam: np.ndarray, u: np.ndarray) -> tuple[float, float, float]: ...  # noqa: D102
     def trim(self, airspeed_mps: float, bank_rad: float = 0.0) -> Trim: ...  # noqa: D102
 
@@ -237,6 +240,22 @@ class FixedWingModel:
             -normal * np.sin(bank) / (mv * np.cos(gam)),
         ])
 
+    def rates(self, lam: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
+        """(G, F) as six Python floats: the same numbers as :meth:`G` and :meth:`F`, for the RK4 loop."""
+        p = self.params
+        v, gam, psi = lam
+        thrust, alpha, bank = u
+        qs = 0.5 * p.air_density_kgpm3 * v * v * p.wing_area_m2
+        cl = p.cl0 + p.cl_alpha_per_rad * alpha
+        drag = qs * (p.cd0 + p.induced_drag_k * cl * cl)
+        normal = qs * cl + thrust * math.sin(alpha)
+        mv = p.mass_kg * max(v, _MIN_SPEED)
+        cg = math.cos(gam)
+        return (v * cg * math.cos(psi), v * cg * math.sin(psi), v * math.sin(gam),
+                (thrust * math.cos(alpha) - drag) / p.mass_kg - p.gravity_mps2 * math.sin(gam),
+                (normal * math.cos(bank) - p.mass_kg * p.gravity_mps2 * cg) / mv,
+                -normal * math.sin(bank) / (mv * cg))
+
     def J_u(self, lam: np.ndarray, u: np.ndarray) -> np.ndarray:  # noqa: N802
         """dF/du (3 x 3), eq. 16; columns thrust, angle of attack, bank."""
         p = self.params
@@ -370,6 +389,14 @@ class SphericalModel:
         """(u1 u4, cos(u2) + u3^2 + u5, cos(u2) sin(u4) + u6), eq. 22."""
         u1, u2, u3, u4, u5, u6 = u
         return np.array([u1 * u4, np.cos(u2) + u3 * u3 + u5, np.cos(u2) * np.sin(u4) + u6])
+
+    def rates(self, lam: Sequence[float], u: Sequence[float]) -> tuple[float, ...]:
+        """(G, F) as six Python floats, for the RK4 loop."""
+        v, th, ph = lam
+        u1, u2, u3, u4, u5, u6 = u
+        st = math.sin(th)
+        return (v * math.cos(ph) * st, v * math.sin(ph) * st, v * math.cos(th), u1 * u4,
+                math.cos(u2) + u3 * u3 + u5, math.cos(u2) * math.sin(u4) + u6)
 
     def J_u(self, lam: np.ndarray, u: np.ndarray) -> np.ndarray:  # noqa: N802
         """dF/du (3 x 6)."""

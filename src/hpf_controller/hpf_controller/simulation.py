@@ -65,13 +65,14 @@ class PointSampler:
         self.k = comps.shape[0]
         # values[..., c] in array order, flattened for scalar indexing
         self.flat = np.moveaxis(comps, 0, -1).reshape(-1, self.k)
+        self.rows = [tuple(r) for r in self.flat.tolist()]  # Python floats for the scalar 2-D path
         self.strides = tuple(int(np.prod(grid.shape[::-1][:i])) for i in range(self.ndim))  # x fastest
         self.outside = float(outside)
 
     def __call__(self, point: np.ndarray) -> np.ndarray:
         """(k,) values at ``point`` (x, y[, z])."""
         if self.ndim == 2:
-            return self._bilinear(float(point[0]), float(point[1]))
+            return np.array(self.bilinear(float(point[0]), float(point[1])))
         base = 0
         weights = [(0, 1.0)]
         for axis in range(self.ndim):
@@ -92,21 +93,22 @@ class PointSampler:
                 out += w * self.flat[base + offset]
         return out
 
-    def _bilinear(self, x: float, y: float) -> np.ndarray:
+    def bilinear(self, x: float, y: float) -> tuple[float, ...]:
+        """2-D grids: the values at (x, y) as Python floats."""
         ox, oy = self.origin
         if not (ox <= x <= self.upper[0] and oy <= y <= self.upper[1]):
-            return np.full(self.k, self.outside)
+            return (self.outside,) * self.k
         nx, ny = self.counts
         fx = min(max((x - ox) / self.spacing[0] - 0.5, 0.0), nx - 1.0)
         fy = min(max((y - oy) / self.spacing[1] - 0.5, 0.0), ny - 1.0)
         ix, iy = min(int(fx), max(nx - 2, 0)), min(int(fy), max(ny - 2, 0))
         tx, ty = fx - ix, fy - iy
+        b = iy * nx + ix
         sx = 1 if nx > 1 else 0
         sy = nx if ny > 1 else 0
-        b = iy * nx + ix
-        f = self.flat
-        return ((1 - tx) * (1 - ty)) * f[b] + (tx * (1 - ty)) * f[b + sx] + ((1 - tx) * ty) * f[b + sy] + \
-            (tx * ty) * f[b + sx + sy]
+        r00, r10, r01, r11 = self.rows[b], self.rows[b + sx], self.rows[b + sy], self.rows[b + sx + sy]
+        w00, w10, w01, w11 = (1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty
+        return tuple(w00 * r00[c] + w10 * r10[c] + w01 * r01[c] + w11 * r11[c] for c in range(self.k))
 
 @dataclass(frozen=True)
 class ForecastError:
@@ -232,6 +234,18 @@ class WindModel:
         out[: w.size] = w
         return out
 
+    def truth_xyz(self, t: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """:meth:`truth` as three Python floats (the RK4 loop's fast path)."""
+        k = self.active_index(t)
+        if k is None:
+            return 0.0, 0.0, 0.0
+        sampler = self._samplers[k]
+        if sampler.ndim != 2 or self.error.enabled:
+            w = self.truth(t, np.array([x, y, z]))
+            return float(w[0]), float(w[1]), float(w[2])
+        wx, wy = sampler.bilinear(x, y)[:2]
+        return wx, wy, 0.0
+
     def truth(self, t: float, point: np.ndarray) -> np.ndarray:
         """The wind the vehicle flies in: the forecast perturbed by the seeded forecast error."""
         w = self.forecast(t, point)
@@ -302,6 +316,7 @@ class Simulator:
         self.lam = np.asarray(lam, float).reshape(3).copy()
         self.u = np.clip(np.asarray(u, float), model.lower, model.upper)
         self.u_dot = np.zeros_like(self.u)
+        self._u_floats = tuple(float(c) for c in self.u)
         self.saturated_commands = 0
         self._active: set[str] = set()
         self.events: list[Event] = []
@@ -320,25 +335,29 @@ class Simulator:
         self.u = clipped
         self.u_dot = np.zeros_like(u) if u_dot is None else np.asarray(u_dot, float)
 
-    def _derivative(self, t: float, s: np.ndarray) -> np.ndarray:
-        lam = s[3:]
-        return np.concatenate([self.model.G(lam) + self.wind.truth(t, s[:3]), self.model.F(lam, self.u)])
+    def _derivative(self, t: float, s: Sequence[float]) -> tuple[float, ...]:
+        gx, gy, gz, f1, f2, f3 = self.model.rates(s[3:], self._u_floats)
+        wx, wy, wz = self.wind.truth_xyz(t, s[0], s[1], s[2])
+        return gx + wx, gy + wy, gz + wz, f1, f2, f3
 
     def advance(self, duration_s: float) -> list[Event]:
         """Integrate for ``duration_s`` (RK4 steps of at most dt_s); returns the events that began."""
         before = len(self.events)
         remaining = float(duration_s)
-        s = np.concatenate([self.position, self.lam])
+        self._u_floats = tuple(float(c) for c in self.u)
+        s = tuple(float(c) for c in (*self.position, *self.lam))
+        f = self._derivative
         while remaining > 1e-12:
             h = min(self.dt_s, remaining)
-            k1 = self._derivative(self.t, s)
-            k2 = self._derivative(self.t + h / 2, s + h / 2 * k1)
-            k3 = self._derivative(self.t + h / 2, s + h / 2 * k2)
-            k4 = self._derivative(self.t + h, s + h * k3)
-            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            t = self.t
+            k1 = f(t, s)
+            k2 = f(t + h / 2, tuple(a + h / 2 * b for a, b in zip(s, k1)))
+            k3 = f(t + h / 2, tuple(a + h / 2 * b for a, b in zip(s, k2)))
+            k4 = f(t + h, tuple(a + h * b for a, b in zip(s, k3)))
+            s = tuple(a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4))
             self.t += h
             remaining -= h
-            self.position, self.lam = s[:3], s[3:]
+            self.position, self.lam = np.array(s[:3]), np.array(s[3:])
             self.check_events()
         return self.events[before:]
 
