@@ -1,0 +1,353 @@
+"""``hpf-plan``: offline drift-aware planning from the command line (DESIGN.md section 6).
+
+Writes ``DIR/plan.json`` and ``DIR/plan.png``. Exit 0 on success, 1 when the path does
+not reach the goal, 2 on bad input (one line ``error: ...`` on stderr, nothing written).
+The computation is :func:`plan`, for scripts and the planner node.
+"""
+
+from __future__ import annotations
+
+import os
+
+# The solver's vector operations are memory-bound: BLAS threads only add contention (measured:
+# 5x slower wall time on a loaded 2-core machine). Must be set before numpy loads OpenBLAS.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import logging
+import math
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from drift_forecast.grid import GridSpec
+from drift_forecast.template import DriftTemplate
+
+from .guidance import GuidanceField
+from .metrics import PathMetrics, path_metrics
+from .navigation import PathResult, guidance_field, integrate_path
+from .solver import BOUNDARIES, PotentialSolution, SolverOptions, solve_potential
+from .workspace import Workspace
+
+__all__ = ["PlanResult", "plan", "main", "build_parser", "default_workspace"]
+
+_LOG = logging.getLogger(__name__)
+
+DEFAULT_DRIFT = "vortex:direction=ccw,strength=6"
+DEFAULT_AIRSPEED_MPS = 15.0
+#: Seconds between progress lines on stderr.
+PROGRESS_PERIOD_S = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class PlanResult:
+    """Everything one plan produced (what plan.json and plan.png show)."""
+
+    workspace: Workspace
+    drift: DriftTemplate | None
+    templates: tuple[DriftTemplate, ...]
+    start: np.ndarray
+    goal: np.ndarray
+    options: SolverOptions
+    solution: PotentialSolution
+    guidance: GuidanceField
+    path: PathResult
+    metrics: PathMetrics
+    airspeed_mps: float
+
+    @property
+    def utility(self) -> str:
+        """The utility used."""
+        return self.options.utility
+
+    def to_json(self) -> dict[str, Any]:
+        """plan.json content (inf -> null; ``impassable_segments`` says why)."""
+        grid = self.workspace.grid
+        pts = self.path.points
+        m = self.metrics.to_dict()
+        times = [t.valid_from_s for t in self.templates]
+        return {
+            "path": [[float(c) for c in p] for p in pts],
+            "length_m": m["length_m"],
+            "cost_U": m["cost_U"],
+            "flight_time_s": m["flight_time_s"],
+            "impassable_segments": m["impassable_segments"],
+            "total_turning_rad": m["total_turning_rad"],
+            "max_curvature_per_m": m["max_curvature_per_m"],
+            "min_clearance_m": m["min_clearance_m"],
+            "solve_seconds": self.solution.seconds,
+            "converged": self.solution.converged,
+            "solver_status": self.solution.status,
+            "iterations": self.solution.iterations,
+            "residual": self.solution.residual,
+            "reached": self.path.reached,
+            "path_status": self.path.status,
+            "segments": [{"template": 0, "start_index": 0, "end_index": int(len(pts) - 1)}],
+            "breakaway_points": [],
+            "utility": self.options.utility,
+            "drift_weight": self.options.drift_weight,
+            "boundary": self.options.boundary,
+            "airspeed_mps": self.airspeed_mps,
+            "start": [float(c) for c in self.start],
+            "goal": [float(c) for c in self.goal],
+            "drift": [t.name for t in self.templates],
+            "template_times": [None if t is None else float(t) for t in times],
+            "templates_used": 1,
+            "grid": {
+                "origin": list(grid.origin),
+                "resolution_m": grid.resolution_m,
+                "shape": list(grid.shape),
+                "frame_id": "map",
+            },
+        }
+
+
+def plan(
+    workspace: Workspace,
+    templates: Sequence[DriftTemplate] | DriftTemplate | None,
+    start: object,
+    goal: object,
+    *,
+    options: SolverOptions | None = None,
+    airspeed_mps: float = DEFAULT_AIRSPEED_MPS,
+    progress: Callable[[int, float], None] | None = None,
+) -> PlanResult:
+    """Solve, build the guidance field, integrate the path from ``start`` and measure it.
+
+    Several templates: only the FIRST is planned with for now (the breakaway logic of
+    sec. IV lives in :mod:`hpf_planner.breakaway`); the path is measured in that template.
+
+    Raises
+    ------
+    ValueError
+        Any bad input (start/goal, drift, options, airspeed).
+    """
+    if not (isinstance(airspeed_mps, int | float) and math.isfinite(airspeed_mps) and airspeed_mps > 0):
+        raise ValueError(f"airspeed must be > 0 m/s, got {airspeed_mps!r}")
+    options = SolverOptions() if options is None else options
+    if isinstance(templates, DriftTemplate):
+        tpls: tuple[DriftTemplate, ...] = (templates,)
+    elif templates is None:
+        tpls = ()
+    else:
+        tpls = tuple(templates)
+    s = np.asarray(start, dtype=np.float64).ravel()
+    g = np.asarray(goal, dtype=np.float64).ravel()
+    workspace.require_free("start", s)
+    workspace.require_free("goal", g)
+    drift = tpls[0].on_grid(workspace.grid) if tpls else None
+    solution = solve_potential(workspace, drift, s, g, options, progress=progress)
+    field = guidance_field(workspace, solution, valid_from_s=drift.valid_from_s if drift else None)
+    path = integrate_path(field, workspace, s, g)
+    metrics = path_metrics(path.points, drift, workspace, airspeed_mps=float(airspeed_mps))
+    return PlanResult(workspace, drift, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps))
+
+
+def default_workspace() -> Workspace:
+    """The built-in map: a 1 km square, 5 m cells, with five rectangular obstacles."""
+    from drift_forecast.maps import default_demo_map
+
+    m = default_demo_map()
+    return Workspace.from_occupancy(m.grid, m.data)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as ONE line ``error: ...`` and exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise _UsageError(message)
+
+
+class _UsageError(Exception):
+    pass
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``hpf-plan`` argument parser."""
+    from drift_forecast.scenarios import scenario_help
+
+    p = _Parser(
+        prog="hpf-plan",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=(
+            "Plan a drift-aware harmonic potential path (Masoud, eq. 10/11) offline.\n"
+            "Writes DIR/plan.json and DIR/plan.png. Drift vectors are the velocity of the air mass\n"
+            "(the direction it moves TOWARD), m/s, ENU. Without --map or --size: the built-in 1 km\n"
+            "map with five obstacles (5 m cells)."
+        ),
+        epilog=(
+            "Several --drift specs (with --template-times) are accepted, but for now the plan uses\n"
+            "the FIRST template only (breakaway switching between templates is the planner node's).\n\n"
+            "Drift SPEC: a scenario with options, or a .npz / .nc file:\n" + scenario_help()
+        ),
+    )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--map", metavar="MAP.yaml", help="nav2 map YAML (image, resolution, origin, thresholds)")
+    where.add_argument("--size", nargs=2, type=float, metavar=("W", "H"), help="open map of W x H metres")
+    p.add_argument("--resolution", type=float, metavar="R",
+                   help="cell size, m (default 5 with --size; with --map: resample the map to R)")
+    p.add_argument("--drift", action="append", metavar="SPEC", help=f"drift template (default {DEFAULT_DRIFT})")
+    p.add_argument("--template-times", nargs="+", type=float, metavar="T",
+                   help="validity start of each template, s (default 0 and ever after)")
+    p.add_argument("--start", nargs=2, type=float, metavar=("X", "Y"), help="start, m (default near the lower left)")
+    p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"), help="goal, m (default near the upper right)")
+    p.add_argument("--utility", choices=("paper", "ground-speed", "harmonic"), default="paper",
+                   help="paper: eq. 8; ground-speed: conductance from the reachable ground speed;"
+                        " harmonic: ignore drift")
+    p.add_argument("--airspeed", type=float, default=DEFAULT_AIRSPEED_MPS, metavar="MPS",
+                   help=f"airspeed for the flight time and the ground-speed utility (default {DEFAULT_AIRSPEED_MPS:g})")
+    p.add_argument("--drift-weight", type=float, default=SolverOptions().drift_weight, metavar="W",
+                   help="0 = plain harmonic .. 1 = the paper's Fu (default %(default)s: above 0.894 the iteration"
+                        " may not converge, see docs/planner.md)")
+    p.add_argument("--boundary", choices=BOUNDARIES, default="neumann",
+                   help="neumann: zero flux at obstacles (eq. 10); zero-utility: Fu = 0 in obstacles (eq. 11)")
+    p.add_argument("--tolerance", type=float, default=SolverOptions().tolerance,
+                   help="relative nonlinear residual to stop at (default %(default)s)")
+    p.add_argument("--max-iterations", type=int, default=SolverOptions().max_iterations)
+    p.add_argument("--unknown-free", action="store_true", help="treat unknown (-1) map cells as free")
+    p.add_argument("--out", default="out", metavar="DIR", help="output folder (default ./out)")
+    p.add_argument("--no-plot", action="store_true", help="write plan.json only")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def _workspace_from_args(args: argparse.Namespace) -> Workspace:
+    if args.map:
+        ws = Workspace.from_map_yaml(args.map, unknown_is_obstacle=not args.unknown_free)
+        return ws.resampled(args.resolution) if args.resolution else ws
+    if args.size:
+        w, h = args.size
+        res = 5.0 if args.resolution is None else args.resolution
+        for name, val in (("--size W", w), ("--size H", h), ("--resolution", res)):
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f"{name} must be > 0, got {val:g}")
+        nx, ny = int(round(w / res)), int(round(h / res))
+        if nx < 2 or ny < 2 or abs(nx * res - w) > 1e-6 * w or abs(ny * res - h) > 1e-6 * h:
+            raise ValueError(f"--size {w:g} {h:g} must be a multiple (>= 2 cells) of --resolution {res:g}")
+        if nx * ny > 25_000_000:
+            raise ValueError(f"grid of {nx} x {ny} cells is too large (limit 25 million)")
+        return Workspace.empty(GridSpec.square((0.0, 0.0), res, (ny, nx)))
+    ws = default_workspace()
+    return ws.resampled(args.resolution) if args.resolution else ws
+
+
+def _templates_from_args(args: argparse.Namespace, grid: GridSpec) -> list[DriftTemplate]:
+    from drift_forecast.sources import load_drift
+
+    specs = args.drift or [DEFAULT_DRIFT]
+    templates: list[DriftTemplate] = []
+    for spec in specs:
+        templates.extend(load_drift(spec, grid))
+    if args.template_times is not None:
+        times = list(args.template_times)
+        if len(times) != len(templates):
+            raise ValueError(f"--template-times has {len(times)} values for {len(templates)} drift templates")
+        if not all(math.isfinite(t) for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+            raise ValueError(f"--template-times must be finite and strictly increasing, got {times}")
+        templates = [t.with_time(tt) for t, tt in zip(templates, times)]
+    elif len(templates) == 1 and templates[0].valid_from_s is None:
+        templates = [templates[0].with_time(0.0)]
+    return templates
+
+
+def _default_point(grid: GridSpec, ws: Workspace, frac: float) -> np.ndarray:
+    """A free cell centre near the fraction ``frac`` of the extent along the diagonal."""
+    target = np.asarray(grid.origin) + frac * np.asarray(grid.size_m)
+    free_pts = grid.points()[ws.free.ravel()]
+    if free_pts.size == 0:
+        raise ValueError("the map has no free cell")
+    return free_pts[int(np.argmin(np.linalg.norm(free_pts - target, axis=1)))]
+
+
+def _write_outputs(result: PlanResult, out_dir: Path, plot: bool) -> list[Path]:
+    """Write into a temporary folder next to ``out_dir``, then move the finished files in."""
+    out_dir = out_dir.resolve()
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".hpf-plan-", dir=out_dir.parent))
+    try:
+        with open(tmp / "plan.json", "w", encoding="utf-8") as fh:
+            json.dump(result.to_json(), fh, indent=1, allow_nan=False)
+        names = ["plan.json"]
+        if plot:
+            from .plotting import plot_plan
+
+            plot_plan(result, tmp / "plan.png")
+            names.append("plan.png")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        written = []
+        for name in names:
+            os.replace(tmp / name, out_dir / name)
+            written.append(out_dir / name)
+        return written
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``hpf-plan``; returns the exit status."""
+    logging.basicConfig(level=logging.WARNING, format="hpf-plan: %(message)s", stream=sys.stderr)
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        ws = _workspace_from_args(args)
+        templates = _templates_from_args(args, ws.grid)
+        start = np.asarray(args.start) if args.start else _default_point(ws.grid, ws, 0.06)
+        goal = np.asarray(args.goal) if args.goal else _default_point(ws.grid, ws, 0.94)
+        if ws.grid.ndim == 3:
+            raise ValueError("hpf-plan plans on 2-D maps; use the library for 3-D grids")
+        options = SolverOptions(
+            utility=args.utility, drift_weight=args.drift_weight, airspeed_mps=args.airspeed,
+            boundary=args.boundary, tolerance=args.tolerance, max_iterations=args.max_iterations,
+        )
+        if not (math.isfinite(args.airspeed) and args.airspeed > 0):
+            raise ValueError(f"--airspeed must be > 0, got {args.airspeed:g}")
+        ws.require_free("start", start)
+        ws.require_free("goal", goal)
+        if len(templates) > 1:
+            _LOG.warning("%d drift templates given: planning with the first only", len(templates))
+        t0 = time.monotonic()
+        last = [t0]
+
+        def report(k: int, r: float) -> None:
+            now = time.monotonic()
+            if not args.quiet and now - last[0] >= PROGRESS_PERIOD_S:
+                last[0] = now
+                print(f"hpf-plan: iteration {k}, residual {r:.2e}, {now - t0:.1f} s", file=sys.stderr, flush=True)
+
+        if not args.quiet and ws.grid.shape[0] * ws.grid.shape[1] >= 250_000:
+            print(f"hpf-plan: solving on {ws.grid.shape[1]} x {ws.grid.shape[0]} cells ...", file=sys.stderr)
+        result = plan(ws, templates, start, goal, options=options, airspeed_mps=args.airspeed, progress=report)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    written = _write_outputs(result, Path(args.out), plot=not args.no_plot)
+    sol = result.solution
+    summary = (
+        f"hpf-plan: {sol.status} in {sol.iterations} iterations (residual {sol.residual:.1e}, {sol.seconds:.2f} s);"
+        f" path {result.path.status}, {result.metrics.length_m:.0f} m, U {result.metrics.cost_U:.0f} m;"
+        f" wrote {', '.join(str(w) for w in written)}"
+    )
+    if not args.quiet:
+        print(summary, file=sys.stderr)
+    if not result.path.reached:
+        print(f"error: the path did not reach the goal ({result.path.status})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    _entry()
