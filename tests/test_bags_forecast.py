@@ -195,6 +195,7 @@ def test_generic_recorder_all_topics_round_trip(tmp_path: Path) -> None:
             rec.write(topic, type_name, data, stamp, qos=qos)
     got = list(bags.read_bag(tmp_path / "run"))
     assert [(m.topic, m.type_name, m.stamp_ns) for m in got] == [(r[0], r[1], r[3]) for r in rows]
+    assert [(topic, stamp) for topic, _, _, stamp in got] == [(r[0], r[3]) for r in rows]  # unpacks as a tuple
     assert deserialize_message(got[0].data, PoseStamped).pose.position.x == 12.5
     summary = bags.bag_summary(tmp_path / "run")
     assert summary.topics["/goal_pose"].type_hash == _jazzy_hash("geometry_msgs/msg/PoseStamped")
@@ -245,3 +246,12 @@ def test_bag_core_imports_without_rclpy() -> None:
             " print('ok')")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+def test_bag_qos_from_rclpy_profiles() -> None:
+    from drift_forecast.codec import bag_qos
+    from drift_forecast.forecast_node import LATCHED
+    from rclpy.qos import qos_profile_sensor_data
+
+    assert bag_qos(LATCHED) == bags.FORECAST_QOS
+    assert bag_qos(qos_profile_sensor_data) == bags.BagQos(reliable=False, transient_local=False, depth=5)

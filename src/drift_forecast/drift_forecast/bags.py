@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
@@ -104,9 +104,8 @@ class BagQos:
 FORECAST_QOS = BagQos(reliable=True, transient_local=True, depth=32)
 
 
-@dataclass(frozen=True)
-class BagMessage:
-    """One recorded message: topic, ROS 2 type name, CDR bytes, log time (ns)."""
+class BagMessage(NamedTuple):
+    """One recorded message: topic, ROS 2 type name, CDR bytes, log time (ns); unpacks as a tuple."""
 
     topic: str
     type_name: str

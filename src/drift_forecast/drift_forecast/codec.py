@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import OccupancyGrid
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 
@@ -54,6 +55,7 @@ __all__ = [
     "seconds_to_stamp",
     "write_forecast_bag",
     "forecast_times",
+    "bag_qos",
     "read_forecast_bag",
 ]
 
@@ -359,6 +361,15 @@ def msg_to_map_yaml(
 ) -> Path:
     """Save an OccupancyGrid as nav2's map_saver does (YAML + image); ``raw`` mode keeps every value exactly."""
     return save_map_yaml(path, occupancy_from_msg(msg, frame_id=frame_id), mode=mode)
+
+
+def bag_qos(profile: QoSProfile) -> bags.BagQos:
+    """The offered QoS to record for a publisher with this rclpy profile (``bags.BagRecorder.write``)."""
+    return bags.BagQos(
+        reliable=profile.reliability != ReliabilityPolicy.BEST_EFFORT,
+        transient_local=profile.durability == DurabilityPolicy.TRANSIENT_LOCAL,
+        depth=max(1, int(profile.depth)),
+    )
 
 
 def write_forecast_bag(
