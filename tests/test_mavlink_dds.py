@@ -294,7 +294,7 @@ def test_mavlink_offboard_setpoints_odometry_and_commands(launch, rclpy_context)
         assert (msg.target_system, msg.target_component) == (1, 1) and msg.type_mask == 7
         assert (msg.get_srcSystem(), msg.get_srcComponent()) == (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
         roll, pitch, yaw, thrust = decode_attitude_target(msg)
-        assert roll == pytest.approx(-0.3, abs=1e-5)  # positive bank turns left (eq. 5): left wing down
+        assert roll == pytest.approx(0.3, abs=1e-5)  # bank is right wing down positive, as the FRD roll
         assert pitch == pytest.approx(climb_gamma + 0.08, abs=1e-5)
         assert yaw == pytest.approx(math.radians(45), abs=1e-5)  # the autopilot's heading, held
         assert thrust == pytest.approx(6.0 / 15.0, abs=1e-6)

@@ -749,11 +749,10 @@ def attitude_target_from_command(
 ) -> tuple[np.ndarray, float]:
     """The NED/FRD attitude quaternion (w, x, y, z) and normalised thrust of a fixed-wing ``uav/cmd``.
 
-    With the paper's fixed-wing model (eq. 5), ``x' = v cos(gamma) cos(psi)``,
-    ``y' = v cos(gamma) sin(psi)`` and ``psi' = F_N sin(sigma) / (M v cos(gamma))``:
-    psi is the ENU heading (counter-clockwise from east) and a positive bank sigma
-    turns the vehicle LEFT, which is a left-wing-down, i.e. NEGATIVE, roll in FRD.
-    So: ``roll = -bank_angle``, ``pitch = gamma + angle_of_attack`` with the flight-path
+    The fixed-wing model (eq. 5 as :class:`~hpf_controller.models.FixedWingModel` writes it
+    in ENU, ``psi' = -F_N sin(sigma) / (M v cos(gamma))``) takes the bank sigma as the
+    aviation bank, right wing down positive, so that a positive bank turns RIGHT; that is
+    exactly the FRD roll. So: ``roll = bank_angle``, ``pitch = gamma + angle_of_attack`` with the flight-path
     angle ``gamma = atan2(v_up, |v_horizontal|)`` of the (ground) velocity, and
     ``yaw = the current NED heading`` of the vehicle (held, not commanded). Thrust is
     ``clip(thrust / max_thrust_n, 0, 1)``.
@@ -772,7 +771,7 @@ def attitude_target_from_command(
     gamma = math.atan2(float(v[2]), math.hypot(float(v[0]), float(v[1]))) if np.linalg.norm(v) > 0.1 else 0.0
     q_ned = frames.orientation_enu_flu_to_ned_frd(odom.orientation_xyzw)
     yaw_ned = float(frames.euler_from_quaternion(q_ned)[2])
-    q = frames.quaternion_from_euler(-bank, gamma + alpha, yaw_ned)
+    q = frames.quaternion_from_euler(bank, gamma + alpha, yaw_ned)
     return frames.xyzw_to_wxyz(q), float(min(1.0, max(0.0, thrust / max_thrust_n)))
 
 

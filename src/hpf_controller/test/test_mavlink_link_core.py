@@ -96,10 +96,10 @@ def test_mavlink_link_gcs_heartbeat_and_staleness() -> None:
 @pytest.mark.parametrize(
     ("name", "velocity", "yaw_enu", "bank", "alpha", "thrust", "want_rpy_deg", "want_thrust"),
     [
-        ("level east, bank left", (15, 0, 0), 0.0, 0.3, 0.05, 10.0, (-math.degrees(0.3), math.degrees(0.05), 90), 0.5),
+        ("level east, bank right", (15, 0, 0), 0.0, 0.3, 0.05, 10.0, (math.degrees(0.3), math.degrees(0.05), 90), 0.5),
         ("north, climbing 45 deg", (0, 10, 10), 90.0, 0.0, 0.0, 25.0, (0, 45, 0), 1.0),
-        ("west, descending, bank right", (-10, 0, -1), 180.0, -0.2, 0.1, -3.0,
-         (math.degrees(0.2), math.degrees(0.1 - math.atan(0.1)), -90), 0.0),
+        ("west, descending, bank left", (-10, 0, -1), 180.0, -0.2, 0.1, -3.0,
+         (-math.degrees(0.2), math.degrees(0.1 - math.atan(0.1)), -90), 0.0),
     ],
 )
 def test_mavlink_link_attitude_target_hand_worked(name, velocity, yaw_enu, bank, alpha, thrust, want_rpy_deg,
@@ -153,7 +153,7 @@ def test_mavlink_link_setpoint_stream_stops_when_stale() -> None:
     assert msg.type_mask == ml.ATTITUDE_ONLY_TYPE_MASK == 7
     assert (msg.target_system, msg.target_component) == (1, 1)
     roll, _, yaw, thrust = ml.decode_attitude_target(msg)
-    assert roll == pytest.approx(-0.3) and yaw == pytest.approx(math.pi / 2) and thrust == pytest.approx(0.5)
+    assert roll == pytest.approx(0.3) and yaw == pytest.approx(math.pi / 2) and thrust == pytest.approx(0.5)
     assert sp(0.6) == [] and sp.state == "stale"
     assert sp(0.7) == []
     sp.update_command(fw_cmd(), 1.0)
@@ -401,3 +401,22 @@ def test_mavlink_link_retries_a_connection_that_cannot_open() -> None:
     finally:
         link.close()
         blocker.close()
+
+
+@pytest.mark.parametrize("bank", [0.3, -0.3])
+def test_mavlink_link_setpoint_roll_turns_the_way_the_model_does(bank) -> None:
+    """A real autopilot given our roll must turn the way the controller's model (eq. 5) predicts."""
+    from hpf_controller.models import FixedWingModel
+
+    model = FixedWingModel()
+    trim = model.trim(15.0, bank)
+    psi_dot = model.rates(trim.lam, trim.u)[-1]  # (x, y, z, v, gamma, psi) rates: ENU heading, CCW positive
+    odom = VehicleOdometry(0.0, [0, 0, 0], [15.0, 0, 0], attitude_quaternion(0.0, 0.0, 0.0), [0, 0, 0])
+    cmd = ControlCommand(0.0, FIXED_WING_CONTROLS, trim.u, [0.0, 0.0, 0.0])
+    q, _ = ml.attitude_target_from_command(cmd, odom, max_thrust_n=20.0)
+    roll_frd = frames.euler_from_quaternion(frames.wxyz_to_xyzw(q))[0]
+    # A coordinated turn: FRD roll right wing down (> 0) <=> NED yaw increasing <=> ENU heading decreasing.
+    assert np.sign(roll_frd) == np.sign(-psi_dot) != 0
+    # And the simulator's odometry shows that same roll for the same controls.
+    _, _, roll_sim = model.attitude(trim.lam, trim.u)
+    assert roll_sim == pytest.approx(roll_frd)
