@@ -422,3 +422,11 @@ def test_travel_time_strictly_decreases_along_the_guidance():
     t_here = sol.travel_time_s[free]
     t_ahead = interpolate(grid, t, ahead)
     assert np.mean(t_ahead < t_here) > 0.99
+
+
+def test_core_imports_without_ros():
+    import subprocess
+    import sys
+
+    code = "import sys; sys.modules['rclpy'] = None; import hpf_planner.time_optimal"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
