@@ -197,6 +197,9 @@ def main(args: list[str] | None = None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():  # a callback cut off by a shutdown signal fails to publish; anything else is a bug
+            raise
     finally:
         if node is not None:
             node.destroy_node()
