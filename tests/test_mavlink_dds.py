@@ -383,3 +383,24 @@ def test_mavlink_connection_that_cannot_open_never_stalls_ros(launch, rclpy_cont
         assert "mode offboard on tcp:" in bridge.output()
     finally:
         ros.close()
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize(
+    ("args", "reason"),
+    [
+        (["-p", "mode:=vehicle"], "mode must be one of"),
+        (["-p", "setpoint_rate_hz:=5.0", "-p", "mode:=offboard"], "setpoint_rate_hz"),
+        (["-p", "connection:=udpin:nowhere"], "connection"),
+    ],
+)
+def test_mavlink_bad_parameters_exit_with_one_clear_line(ros_domain, args, reason) -> None:
+    import subprocess
+
+    from ros_harness import ros_env
+
+    proc = subprocess.run([BRIDGE, "--ros-args", *args], env=ros_env(ros_domain), capture_output=True, text=True,
+                          timeout=60)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 2, out
+    assert "cannot start:" in out and reason in out and "Traceback" not in out, out

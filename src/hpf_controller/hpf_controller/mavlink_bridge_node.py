@@ -26,6 +26,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -266,7 +267,7 @@ def main(args: list[str] | None = None) -> None:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, OSError) as exc:  # bad parameters or a connection that cannot open: one clear line
+    except (ValueError, ParameterException) as exc:  # bad parameters: one clear line, exit 2
         rclpy.logging.get_logger("mavlink_bridge_node").fatal(f"cannot start: {exc}")
         raise SystemExit(2) from None
     finally:
