@@ -214,7 +214,7 @@ class ForecastNode(Node):
         self._status = self.create_publisher(DiagnosticArray, "drift/status", STATUS_QOS)
         self._map_grid: GridSpec | None = None
         self._pending: list[tuple[float, PointCloud2]] = []
-        self._staged: tuple[ForecastConfig, list[DriftTemplate]] | None = None
+        self._staged: tuple[ForecastConfig, list[tuple[float, PointCloud2]] | None] | None = None
         self._cfg = defaults
         self._start_s = self._now_s()  # 'relative' template times count from here (sim time: usually 0)
         self.create_subscription(OccupancyGrid, "map", self._on_map, MAP_QOS)
@@ -241,14 +241,15 @@ class ForecastNode(Node):
     def _grid(self, cfg: ForecastConfig) -> GridSpec | None:
         return self._map_grid if cfg.grid_from_map else cfg.scenario_grid()
 
-    def _load(self, cfg: ForecastConfig) -> list[DriftTemplate] | None:
-        """Templates of cfg, None while waiting for the map; ValueError when the source fails."""
+    def _prepare(self, cfg: ForecastConfig) -> list[tuple[float, PointCloud2]] | None:
+        """(publish-at, message) of cfg's forecast; None while waiting for the map; ValueError if it fails."""
         needs_grid = cfg.bag_path is None and not all(is_file_spec(s) for s in cfg.source)
         grid = self._grid(cfg)
         if needs_grid and grid is None:
             self._report(DiagnosticStatus.WARN, "waiting for a map on 'map' (grid_from_map)")
             return None
-        return load_forecast(cfg, grid)
+        plan = schedule(load_forecast(cfg, grid), cfg, self._start_s, self._now_s())
+        return [(due, codec.template_to_msg(t, frame_id=cfg.frame_id)) for due, t in plan]
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         self._staged = None
@@ -256,21 +257,20 @@ class ForecastNode(Node):
             return SetParametersResult(successful=True)
         try:
             cfg = self._config({p.name: p.value for p in params if p.name in _PARAMS})
-            templates = self._load(cfg)
+            messages = self._prepare(cfg)
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"rejected parameters: {exc}")
             self._report(DiagnosticStatus.ERROR, str(exc))
             return SetParametersResult(successful=False, reason=str(exc))
-        self._staged = (cfg, templates) if templates is not None else None
-        if templates is None:
-            self._cfg = cfg
+        self._staged = (cfg, messages)
         return SetParametersResult(successful=True)
 
     def _after_set(self, params: list[Parameter]) -> None:
         if self._staged is not None:
-            self._cfg, templates = self._staged
+            self._cfg, messages = self._staged
             self._staged = None
-            self._publish_forecast(templates)
+            if messages is not None:
+                self._install(messages)
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         try:
@@ -286,36 +286,28 @@ class ForecastNode(Node):
 
     def _load_and_publish(self, cfg: ForecastConfig) -> None:
         try:
-            templates = self._load(cfg)
+            messages = self._prepare(cfg)
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"cannot load source {list(cfg.source)}: {exc}")
             self._report(DiagnosticStatus.ERROR, str(exc))
             return
-        if templates is not None:
-            self._publish_forecast(templates)
+        if messages is not None:
+            self._install(messages)
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _publish_forecast(self, templates: list[DriftTemplate]) -> None:
+    def _install(self, messages: list[tuple[float, PointCloud2]]) -> None:
         """Replace the forecast: a fresh publisher so late joiners never get the old templates."""
-        try:
-            plan = schedule(templates, self._cfg, self._start_s, self._now_s())
-            msgs = [(due, codec.template_to_msg(t, frame_id=self._cfg.frame_id)) for due, t in plan]
-        except ValueError as exc:
-            self.get_logger().error(f"cannot publish source {list(self._cfg.source)}: {exc}")
-            self._report(DiagnosticStatus.ERROR, str(exc))
-            return
-        if len(msgs) > LATCHED.depth:
-            self.get_logger().warning(f"{len(msgs)} templates; late joiners get only the last {LATCHED.depth}")
+        if len(messages) > LATCHED.depth:
+            self.get_logger().warning(f"{len(messages)} templates; late joiners get only the last {LATCHED.depth}")
         self.destroy_publisher(self._pub)
         self._pub = self.create_publisher(PointCloud2, "drift/templates", LATCHED)
-        self._pending = [(due, m) for due, m in msgs]
-        grid = plan[0][1].grid
-        stamps = " ".join(f"{float(t.valid_from_s or 0.0):.3f}" for _, t in plan)
-        self._report(DiagnosticStatus.OK, f"{len(plan)} templates from {list(self._cfg.source)} ({self._cfg.mode})",
-                     templates=str(len(plan)), stamps_s=stamps,
-                     grid=f"origin {grid.origin} spacing {grid.spacing_m} shape {grid.shape}")
+        self._pending = list(messages)
+        first = messages[0][1]
+        stamps = " ".join(f"{codec.stamp_to_seconds(m.header.stamp):.3f}" for _, m in messages)
+        self._report(DiagnosticStatus.OK, f"{len(messages)} templates from {list(self._cfg.source)} ({self._cfg.mode})",
+                     templates=str(len(messages)), stamps_s=stamps, grid=f"{first.width}x{first.height} points")
         self._tick()
 
     def _tick(self) -> None:
