@@ -195,6 +195,9 @@ _PARAMS = {  # name: (type, description, range)
 }
 
 
+_CHOICES = {"mode": MODES, "time_reference": TIME_REFERENCES}
+
+
 class ForecastNode(Node):
     """Loads the forecast, publishes it latched or live, reports on drift/status."""
 
@@ -203,6 +206,8 @@ class ForecastNode(Node):
         defaults = ForecastConfig()
         for name, (ptype, text, rng) in _PARAMS.items():
             desc = ParameterDescriptor(type=ptype, description=text)
+            if name in _CHOICES:
+                desc.additional_constraints = "one of: " + ", ".join(_CHOICES[name])
             if rng is not None:
                 desc.floating_point_range = [rng]
             value = getattr(defaults, name)
