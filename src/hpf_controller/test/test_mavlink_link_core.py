@@ -13,6 +13,8 @@ import time
 import numpy as np
 import pytest
 from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand, VehicleOdometry, attitude_quaternion
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hpf_controller import frames
 from hpf_controller import mavlink_link as ml
@@ -420,3 +422,43 @@ def test_mavlink_link_setpoint_roll_turns_the_way_the_model_does(bank) -> None:
     # And the simulator's odometry shows that same roll for the same controls.
     _, _, roll_sim = model.attitude(trim.lam, trim.u)
     assert roll_sim == pytest.approx(roll_frd)
+
+
+class _ParsedOnly:
+    """Stands in for a pymavlink connection: the link's dispatch sees what a real parser makes of the bytes."""
+
+    def __init__(self) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.mav.robust_parsing = True
+
+    def close(self) -> None:
+        pass
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.binary(max_size=400), st.lists(st.integers(0, 10_000), max_size=8))
+def test_mavlink_link_dispatch_survives_any_bytes(noise, flips) -> None:
+    # Valid frames (an ATTITUDE and a HEARTBEAT from the peer) with random bit flips, between random bytes.
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames_ = bytearray(mavlink.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(enc)
+                        + mavlink.MAVLink_heartbeat_message(1, 12, 0, 0, 4, 3).pack(enc))
+    for f in flips:
+        frames_[f % len(frames_)] ^= 1 << (f % 8)
+    got: list = []
+    link = ml.MavlinkLink(ml.LinkConfig("udpin:127.0.0.1:1", source_system=1, source_component=191,
+                                        target_system=1), on_message=got.append, connection=_ParsedOnly())
+    parser = link._conn.mav  # noqa: SLF001  (feed the real parser, then the link's dispatch)
+    n = 0
+    for chunk in (noise, bytes(frames_), noise[::-1]):
+        for msg in parser.parse_buffer(chunk) or []:
+            n += 1
+            link._dispatch(msg)  # noqa: SLF001
+        while (msg := parser.parse_char(b"")) is not None:
+            n += 1
+            link._dispatch(msg)  # noqa: SLF001
+    s = link.status()
+    assert s.rx_exceptions == 0
+    assert s.rx_messages + s.rx_bad_data + s.rx_unknown + s.rx_other_system == n
+    assert len(got) == s.rx_messages
+    if not flips and not noise:
+        assert [m.get_type() for m in got] == ["ATTITUDE", "HEARTBEAT"] and s.link_up
