@@ -153,3 +153,32 @@ def test_controller_config_is_validated(bad):
 def test_gain_vectors_must_match_the_model():
     with pytest.raises(ValueError, match="gain_u"):
         HyperStateController(SphericalModel(), ControllerConfig(gain_u=(1.0, 1.0, 1.0)))
+
+
+def test_lambda_from_odometry_recovers_the_air_state():
+    from hpf_controller.control_law import lambda_from_odometry
+    from hpf_controller.state import VehicleOdometry, attitude_quaternion
+
+    model = FixedWingModel()
+    lam = np.array([16.0, 0.08, 2.0])
+    u = np.array([3.0, 0.05, 0.3])
+    wind = np.array([3.0, -4.0, 0.0])
+    yaw, pitch, roll = model.attitude(lam, u)
+    odom = VehicleOdometry(0.0, [0, 0, 50], model.G(lam) + wind, attitude_quaternion(yaw, pitch, roll), [0, 0, 0])
+    np.testing.assert_allclose(lambda_from_odometry(model, odom, wind), lam, atol=1e-12)
+    # a wrong wind estimate across the heading does not bias v or psi (only the along-heading part is used)
+    cross = np.array([-np.sin(lam[2]), np.cos(lam[2]), 0.0]) * 2.0
+    got = lambda_from_odometry(model, odom, wind + cross)
+    np.testing.assert_allclose(got[[0, 2]], lam[[0, 2]], atol=1e-12)
+
+
+@pytest.mark.parametrize("model", [FixedWingModel(), SphericalModel()])
+def test_loiter_is_a_level_steady_turn_inside_the_bounds(model):
+    from hpf_controller.control_law import loiter_controls
+
+    u = loiter_controls(model, 15.0 if isinstance(model, FixedWingModel) else 5.0, 0.35)
+    assert np.all(u >= model.lower) and np.all(u <= model.upper)
+    lam = model.trim(15.0 if isinstance(model, FixedWingModel) else 5.0).lam
+    f = model.F(lam, u)
+    assert abs(f[0]) < 1e-9 and abs(f[1]) < 1e-9  # level, constant speed
+    assert abs(f[2]) > 0.05  # turning
