@@ -106,7 +106,7 @@ class MavlinkBridgeNode(Node):
             self.setpoints = ml.SetpointStream(max_thrust_n=self.cfg.max_thrust_n, cmd_timeout_s=self.cfg.cmd_timeout_s,
                                                target=lambda: self.link.target, uptime_ms=lambda: self.link.uptime_ms)
             self.assembler = ml.AutopilotOdometry(self.cfg.telemetry().home)
-            self.link.add_periodic(self.cfg.heartbeat_rate_hz, self._companion_heartbeat, "heartbeat")
+            self.link.add_periodic(self.cfg.heartbeat_rate_hz, ml.companion_heartbeat, "heartbeat")
             self.link.add_periodic(self.cfg.setpoint_rate_hz, self.setpoints, "setpoints")
             self._odom_pub = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
             group = MutuallyExclusiveCallbackGroup()  # service waits must not block the other callbacks
@@ -182,11 +182,6 @@ class MavlinkBridgeNode(Node):
         return response
 
     # -- MAVLink -> ROS (worker thread: quick hand-over, then wake the executor)
-    def _companion_heartbeat(self, now_s: float) -> list[Any]:
-        return [ml.mavlink.MAVLink_heartbeat_message(ml.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                                     ml.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                     ml.mavlink.MAV_STATE_ACTIVE, 3)]
-
     def _on_mavlink(self, msg: Any) -> None:
         if self.cfg.mode == "gcs":
             for reply in ml.gcs_replies(msg, (self.link.config.source_system, self.link.config.source_component)):

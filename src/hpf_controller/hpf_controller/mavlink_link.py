@@ -54,6 +54,7 @@ __all__ = [
     "SetpointStream",
     "TelemetryConfig",
     "attitude_target_from_command",
+    "companion_heartbeat",
     "decode_attitude_target",
     "encode_vehicle",
     "gcs_replies",
@@ -696,6 +697,12 @@ class GcsTelemetry:
         thrust = _control(cmd, "thrust")
         throttle = 0 if thrust is None else int(round(min(100.0, max(0.0, 100.0 * thrust / self.config.max_thrust_n))))
         return [*encode_vehicle(odom, self.config.home, self._uptime_ms(), throttle), sys_status]
+
+
+def companion_heartbeat(now_s: float = 0.0) -> list[Any]:
+    """The offboard bridge's HEARTBEAT: an active onboard controller, not an autopilot (as MAVROS sends)."""
+    return [mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                              mavlink.MAV_STATE_ACTIVE, 3)]
 
 
 def gcs_replies(msg: Any, own: tuple[int, int]) -> list[Any]:
