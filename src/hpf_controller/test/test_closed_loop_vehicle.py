@@ -30,17 +30,27 @@ def _workspace(res):
     return Workspace(grid, occ), side
 
 
-def _plan(ws, drift, start, goal):
+def _plan(ws, drift, start, goal, leave_m):
+    """Guidance and the kinematic path (eq. 21), from where that path is ``leave_m`` away from the start.
+
+    The start is the potential's source (V = 1): -grad V points away from it in every direction, so
+    the "initial error zero" of eq. 20/21 needs a start off the source. The vehicle starts on the
+    kinematic path ``leave_m`` out, heading along it; the comparison uses the rest of that path.
+    """
     sol = solve_potential(ws, drift, start, goal, SolverOptions(utility="paper"))
     field = guidance_field(ws, sol)
     kin = integrate_path(field, ws, start, goal)
     assert kin.reached
-    return field, kin.points
+    pts = kin.points
+    k = int(np.argmax(np.linalg.norm(pts - pts[0], axis=1) >= leave_m))
+    assert k > 0
+    return field, pts[k:]
 
 
-def _fly(ctl, field, ws, drift, start, goal, z0, res, error=None, duration=400.0):
-    d0 = field.sample_direction(np.asarray([start]))[0]
-    return simulate_closed_loop(ctl, field, (*start, z0), float(np.arctan2(d0[1], d0[0])),
+def _fly(ctl, field, ws, drift, kin, goal, z0, res, error=None, duration=400.0):
+    start = kin[0]
+    step = kin[min(3, len(kin) - 1)] - kin[0]
+    return simulate_closed_loop(ctl, field, (*start, z0), float(np.arctan2(step[1], step[0])),
                                 wind=WindModel([drift], error), workspace=ws,
                                 config=SimulationConfig(goal_xy=goal, goal_radius_m=2 * res, duration_s=duration))
 
@@ -54,8 +64,8 @@ def vortex_plan(request):
     ws, side = _workspace(10.0)
     start, goal = (0.15 * side, 0.15 * side), (0.85 * side, 0.85 * side)
     drift = make_scenario(f"vortex:direction={request.param}", ws.grid)
-    field, kin = _plan(ws, drift, start, goal)
-    flown = _fly(HyperStateController(FixedWingModel()), field, ws, drift, start, goal, 50.0, 10.0)
+    field, kin = _plan(ws, drift, start, goal, leave_m=50.0)
+    flown = _fly(HyperStateController(FixedWingModel()), field, ws, drift, kin, goal, 50.0, 10.0)
     return request.param, ws, drift, field, kin, start, goal, flown
 
 
@@ -91,7 +101,7 @@ def test_paper_law_without_wind_compensation_also_reaches(vortex_plan):
         pytest.skip("one scenario is enough for the paper's exact law")
     model = FixedWingModel()
     ctl = HyperStateController(model, ControllerConfig(law="paper", wind_compensation=False))
-    r = _fly(ctl, field, ws, drift, start, goal, 50.0, 10.0)
+    r = _fly(ctl, field, ws, drift, kin, goal, 50.0, 10.0)
     assert r.status == "reached", r.events
     assert r.events == ()
     _assert_bounded(model, r)
@@ -106,7 +116,7 @@ def test_fixed_wing_reaches_with_a_seeded_forecast_error(vortex_plan):
     model = FixedWingModel()
     error = ForecastError(seed=11, speed_scale_sigma=0.2, direction_sigma_rad=0.2, bias_sigma_mps=0.5,
                           gust_sigma_mps=1.0, gust_wavelength_m=300.0)
-    r = _fly(HyperStateController(model), field, ws, drift, start, goal, 50.0, 10.0, error)
+    r = _fly(HyperStateController(model), field, ws, drift, kin, goal, 50.0, 10.0, error)
     assert r.status == "reached", r.events
     assert r.events == ()
     _assert_bounded(model, r)
@@ -123,11 +133,11 @@ def test_spherical_model_climbs_to_and_holds_the_target_altitude():
     ws = Workspace(grid, (np.abs(x - 0.5 * side) < 0.08 * side) & (np.abs(y - 0.5 * side) < 0.08 * side))
     start, goal = (0.1 * side, 0.15 * side), (0.9 * side, 0.85 * side)
     drift = make_scenario("random:seed=3,scale=40,strength=2", grid)
-    field, kin = _plan(ws, drift, start, goal)
+    field, kin = _plan(ws, drift, start, goal, leave_m=10.0)
     model = SphericalModel()
     target = 20.0
     ctl = HyperStateController(model, ControllerConfig(cruise_speed_mps=5.0, target_altitude_m=target))
-    r = _fly(ctl, field, ws, drift, start, goal, 1.0, res, duration=200.0)
+    r = _fly(ctl, field, ws, drift, kin, goal, 1.0, res, duration=200.0)
     assert r.status == "reached", r.events
     assert r.events == ()
     _assert_bounded(model, r)
