@@ -20,6 +20,8 @@
   <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-xarray</exec_depend>
   <exec_depend>python3-netcdf4</exec_depend>
+  <!-- pip packages (requirements.txt): rosbags, pyamg -->
+  <exec_depend>python3-rosbags</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -19,6 +19,9 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <!-- pip packages (requirements.txt): pymavlink -->
+  <exec_depend>python3-pymavlink</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
