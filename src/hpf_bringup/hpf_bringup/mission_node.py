@@ -134,6 +134,9 @@ class MissionSupervisor(Node):
                 self.phase = "waiting for the plan"
         odom: Odometry | None = self._record.last("/uav/odom")
         if odom is None:
+            if now_wall - self._last_progress >= self._cfg.progress_period_s:
+                self._last_progress = now_wall
+                self._say(f"[mission] {self.phase} ({self._record.counts().get('/hpf/status', 0)} planner status messages)")
             return
         sim_t = self.get_clock().now().nanoseconds * 1e-9
         if self._start_sim is None:

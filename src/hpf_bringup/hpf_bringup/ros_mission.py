@@ -134,21 +134,34 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     executor.add_node(supervisor)
     t0 = time.monotonic()
     try:
+        def start(pkg: str, exe: str, name: str) -> None:
+            if processes:
+                argv = [resolve_executable(pkg, exe), "--ros-args", "--params-file", str(params_file)]
+                log = open(out_dir / f"{name}.log", "w")
+                procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
+                _say(f"[mission] started {pkg}/{exe} as process {procs[-1].pid}")
+            else:
+                node = node_class(pkg, exe)()
+                in_process.append(node)
+                executor.add_node(node)
+                _say(f"[mission] started {pkg}/{exe} in process")
+
+        # Phase 1: map, forecast and planner; the planner plans from the vehicle's start pose.
+        # Phase 2 (the vehicle takes off once it has a plan): controller, simulator, bridge.
+        ground = [n for n in run_nodes if n[0] != "hpf_controller"]
+        airborne = [n for n in run_nodes if n[0] == "hpf_controller"]
         if not attach:
-            for pkg, exe, name in run_nodes:
-                if processes:
-                    argv = [resolve_executable(pkg, exe), "--ros-args", "--params-file", str(params_file)]
-                    log = open(out_dir / f"{name}.log", "w")
-                    procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
-                    _say(f"[mission] started {pkg}/{exe} as process {procs[-1].pid}")
-                else:
-                    node = node_class(pkg, exe)()
-                    in_process.append(node)
-                    executor.add_node(node)
-                    _say(f"[mission] started {pkg}/{exe} in process")
+            for node_spec in ground:
+                start(*node_spec)
         _say("[mission] waiting for the map, the forecast and the plan")
+        launched = attach
         while supervisor.outcome is None:
             executor.spin_once(timeout_sec=0.05)
+            if not launched and record.last("/hpf/guidance") is not None:
+                _say("[mission] plan received: starting the vehicle")
+                for node_spec in airborne:
+                    start(*node_spec)
+                launched = True
             if time.monotonic() - t0 > wall_timeout_s:
                 supervisor.outcome = f"wall timeout: {wall_timeout_s:.0f} s"
             for p in procs:

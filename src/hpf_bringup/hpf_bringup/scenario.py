@@ -110,6 +110,9 @@ class Scenario:
         params = copy.deepcopy(self.parameters)
         for node, values in overrides.items():
             params.setdefault(node, {}).update(values)
+        sim = overrides.get("simulator_node", {})
+        if "start_x" in sim and "start_y" in sim:
+            params.setdefault("planner_node", {})["start"] = [float(sim["start_x"]), float(sim["start_y"])]
         mission = dict(self.mission)
         mission.update(overrides.get(SUPERVISOR, {}))
         return Scenario(self.name, self.path, params, self.description, mission)
@@ -156,5 +159,10 @@ def load_scenario(name_or_path: str) -> Scenario:
     unknown = sorted(set(params) - known)
     if unknown:
         raise ScenarioError(f"scenario file {path}: unknown node section(s) {unknown} (known: {sorted(known)})")
+    sim = params.get("simulator_node", {})
+    planner = params.setdefault("planner_node", {})
+    if "start" not in planner and "start_x" in sim and "start_y" in sim:
+        # the first plan starts where the vehicle will take off (odometry takes over once it flies)
+        planner["start"] = [float(sim["start_x"]), float(sim["start_y"])]
     mission = dict(params.get(SUPERVISOR, {}))
     return Scenario(path.stem, path, params, str(mission.get("description", "")), mission)
