@@ -136,7 +136,8 @@ class MissionSupervisor(Node):
         if odom is None:
             if now_wall - self._last_progress >= self._cfg.progress_period_s:
                 self._last_progress = now_wall
-                self._say(f"[mission] {self.phase} ({self._record.counts().get('/hpf/status', 0)} planner status messages)")
+                n_status = self._record.counts().get("/hpf/status", 0)
+                self._say(f"[mission] {self.phase} ({n_status} planner status messages so far)")
             return
         sim_t = self.get_clock().now().nanoseconds * 1e-9
         if self._start_sim is None:
