@@ -145,7 +145,7 @@ def plan(
     drift = tpls[0].on_grid(workspace.grid) if tpls else None
     solution = solve_potential(workspace, drift, s, g, options, progress=progress)
     field = guidance_field(workspace, solution, valid_from_s=drift.valid_from_s if drift else None)
-    path = integrate_path(field, workspace, s, g)
+    path = integrate_path(field, workspace, s, g, drift=drift)
     metrics = path_metrics(path.points, drift, workspace, airspeed_mps=float(airspeed_mps))
     return PlanResult(workspace, drift, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps))
 

@@ -13,16 +13,20 @@ free cell reaches the goal.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 from drift_forecast.grid import GridSpec
+from drift_forecast.template import DriftTemplate
 from scipy.sparse import csgraph
 
 from .guidance import GuidanceField
+from .metrics import segment_costs
 from .solver import PotentialSolution
 from .workspace import Workspace
 
@@ -38,6 +42,8 @@ __all__ = [
 
 _LOG = logging.getLogger(__name__)
 
+#: Rays of the launch fan from the source (start) cell.
+LAUNCH_DIRECTIONS = 16
 #: V differences below this count as equal (a plateau; V is in [0, 1]).
 PLATEAU_TOL = 1e-9
 #: Default step as a fraction of the cell size.
@@ -168,8 +174,16 @@ def guidance_field(
     *,
     valid_from_s: float | None = None,
     template_index: int = 0,
+    weighting: str = "flux",
 ) -> GuidanceField:
     """The navigation policy: unit ``-grad V`` at every free, goal-connected cell (eq. 1).
+
+    ``weighting="flux"`` (default) takes the direction of the cell's finite-volume current
+    ``-Fu grad V`` (the mean of its face fluxes). Away from the Dirichlet cells that is the
+    direction of ``-grad V`` (Fu is a scalar); at the start cell, where every direction is a
+    streamline of the point source, it picks the direction most of the current leaves in,
+    whereas the plain gradient (``"gradient"``) points to the steepest drop, i.e. to the
+    LOW-conductance (headwind) side.
 
     Zero in obstacles, in cells cut off from the goal and at the goal cell. No component
     points into a blocked neighbour.
@@ -182,17 +196,20 @@ def guidance_field(
         mask &= solution.reachable
     h = workspace.resolution_m
     ndim = v.ndim
+    if weighting not in ("flux", "gradient"):
+        raise ValueError(f"weighting must be 'flux' or 'gradient', got {weighting!r}")
+    fu = np.asarray(solution.conductance, dtype=np.float64) if weighting == "flux" else np.ones(v.shape)
+    if fu.shape != v.shape:
+        raise ValueError(f"conductance shape {fu.shape} does not match the potential {v.shape}")
     direction = np.zeros((ndim, *v.shape))
     for ax in range(ndim):
         lo_blocked, hi_blocked = _blocked_sides(mask, ax)
-        v_lo = _shift(v, ax, -1, 0.0)
-        v_hi = _shift(v, ax, 1, 0.0)
-        grad = np.where(
-            ~lo_blocked & ~hi_blocked,
-            (v_hi - v_lo) / (2 * h),
-            np.where(~hi_blocked, (v_hi - v) / h, np.where(~lo_blocked, (v - v_lo) / h, 0.0)),
-        )
-        comp = -grad
+        v_lo, v_hi = _shift(v, ax, -1, 0.0), _shift(v, ax, 1, 0.0)
+        f_lo, f_hi = _shift(fu, ax, -1, 1.0), _shift(fu, ax, 1, 1.0)
+        # flux in the + direction through the lower and the upper face (0 through a closed face)
+        flux_lo = np.where(lo_blocked, 0.0, 2 * fu * f_lo / (fu + f_lo) * (v_lo - v) / h)
+        flux_hi = np.where(hi_blocked, 0.0, 2 * fu * f_hi / (fu + f_hi) * (v - v_hi) / h)
+        comp = 0.5 * (flux_lo + flux_hi)
         comp = np.where(hi_blocked, np.minimum(comp, 0.0), comp)
         comp = np.where(lo_blocked, np.maximum(comp, 0.0), comp)
         direction[ndim - 1 - ax] = comp
@@ -220,8 +237,17 @@ def integrate_path(
     target_radius_m: float | None = None,
     step_m: float | None = None,
     max_steps: int | None = None,
+    drift: DriftTemplate | None = None,
+    launch_directions: int = LAUNCH_DIRECTIONS,
 ) -> PathResult:
     """Follow the guidance field from ``start`` until within ``target_radius_m`` of ``goal``.
+
+    From the solve's own start cell (the point source, V = 1) every direction is a streamline
+    and neither the steepest drop (toward the low-conductance side) nor the largest outflow
+    (which in a headwind leaves BACKWARD) is a good launch direction. There the path is
+    launched along ``launch_directions`` rays of one cell and the reached path with the lowest
+    cost U (eq. 2, in ``drift``; the shortest when ``drift`` is None) is kept, together with
+    the path that follows the start cell's own direction.
 
     Parameters
     ----------
@@ -237,17 +263,59 @@ def integrate_path(
         Default: half a cell.
     max_steps : int, optional
         Default: enough to visit every free cell twice.
+    drift : DriftTemplate, optional
+        Scores the launch fan by U; None scores by length.
+    launch_directions : int
+        Rays of the launch fan from the source cell (0 = none). 3-D grids use the 26
+        neighbour directions whenever this is > 0.
 
     Returns
     -------
     PathResult
         Points (start ... goal) and a status.
     """
-    workspace.require_free("start", start)
-    return integrate_paths(
-        guidance, workspace, np.asarray(start, dtype=np.float64).reshape(1, -1), goal,
-        target_radius_m=target_radius_m, step_m=step_m, max_steps=max_steps,
-    )[0]
+    cell = workspace.require_free("start", start)
+    p0 = np.asarray(start, dtype=np.float64).reshape(1, -1)
+    kw: dict[str, Any] = {"target_radius_m": target_radius_m, "step_m": step_m, "max_steps": max_steps}
+    base = integrate_paths(guidance, workspace, p0, goal, **kw)[0]
+    if launch_directions <= 0 or float(guidance.potential[cell]) < 1.0:
+        return base
+    grid = workspace.grid
+    h = workspace.resolution_m
+    if grid.ndim == 2:
+        ang = 2 * np.pi * np.arange(launch_directions) / launch_directions
+        rays = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    else:
+        offs = np.array([o for o in itertools.product((-1, 0, 1), repeat=3) if any(o)], dtype=np.float64)
+        rays = offs / np.linalg.norm(offs, axis=1, keepdims=True)
+    centre = np.asarray(grid.origin) + (np.asarray(cell[::-1]) + 0.5) * h
+    fan = centre + h * rays
+    t = np.linspace(0.0, 1.0, 9)[None, :, None]
+    seg = p0[:, None, :] * (1 - t) + fan[:, None, :] * t  # (k, 9, d) from the start to each launch point
+    flat = seg.reshape(-1, grid.ndim)
+    ok = grid.contains(flat)
+    idx = np.clip(grid.cell_index(flat), 0, np.asarray(grid.shape) - 1)
+    ok &= workspace.free[tuple(idx.T)]
+    fan = fan[ok.reshape(len(fan), -1).all(axis=1)]
+    if fan.size == 0:
+        return base
+    best, best_score = base, (_score(base.points, drift) if base.reached else math.inf)
+    for res in integrate_paths(guidance, workspace, fan, goal, **kw):
+        if not res.reached:
+            continue
+        pts = np.vstack([p0, res.points])
+        score = _score(pts, drift)
+        if score < best_score:
+            best = PathResult(pts, True, "reached", res.steps + 1, res.guard_moves)
+            best_score = score
+    return best
+
+
+def _score(points: np.ndarray, drift: DriftTemplate | None) -> float:
+    """Cost U of a path in ``drift`` (eq. 2), or its length without drift."""
+    if drift is None:
+        return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+    return float(segment_costs(points, drift).sum())
 
 
 def integrate_paths(
@@ -291,6 +359,7 @@ def integrate_paths(
     origin = np.asarray(grid.origin)
     free_flat = free.ravel()
     v_flat = v.ravel()
+    dir_flat = guidance.direction.reshape(grid.ndim, -1)
     next_cell = descent_neighbour_cells(v, free & (v < 1.0) | _start_cells(v, free), _cell(grid, g))
     stall_after = int(4 * max(h / step, 1.0)) + 4
 
@@ -320,11 +389,17 @@ def integrate_paths(
             break
         steps[act] += 1
         pa = p[act]
+        c_old = cell[act]
         k1 = guidance.sample_direction(pa)
         q = pa + 0.5 * step * k1
         k2 = np.where(grid.contains(q)[:, None], guidance.sample_direction(q), 0.0)
+        # inside the source (V = 1, the start cell) every direction is a streamline of the point
+        # source: leave along the cell's own outflow direction, not the interpolated field
+        source = v_flat[np.ravel_multi_index(tuple(c_old.T), grid.shape)] >= 1.0
+        if np.any(source):
+            own = dir_flat[:, np.ravel_multi_index(tuple(c_old[source].T), grid.shape)].T
+            k2[source] = own
         p_new = pa + step * k2
-        c_old = cell[act]
         c_new = cells_of(p_new)
         ok = (np.linalg.norm(k2, axis=1) > 0.5) & grid.contains(p_new) & (since_best[act] <= stall_after)
         ok &= free_flat[np.ravel_multi_index(tuple(c_new.T), grid.shape)]

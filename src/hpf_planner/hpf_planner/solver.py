@@ -112,9 +112,9 @@ class SolverOptions:
         ``"cell-harmonic"``: Fu at cells from the central-difference cell gradient, harmonic mean
         at faces; ``"face"``: Fu at each face from the face gradient (compact normal difference,
         averaged tangential part) and the mean drift of the two cells; ``"auto"`` (default): the
-        cell rule, continued by the face rule when it stalls. Measured: the cell rule gives the
-        paths with the lower cost U (vortex: U 15-251 m vs 62-856 m for the face rule) but stalls in
-        some headwinds, where the face rule converges.
+        cell rule, continued by the face rule when it stalls. Measured: both give nearly the same
+        paths (vortex U within 10-20 %); the cell rule needs slightly fewer iterations but stalls
+        in some headwinds behind obstacles, where the face rule converges.
     """
 
     utility: str = "paper"
