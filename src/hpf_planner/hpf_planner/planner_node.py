@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, replace
+import time
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import rclpy
@@ -126,6 +127,7 @@ class _Request:
     config: PlannerConfig
     solve_key: tuple
     reason: str
+    created: float = field(default_factory=time.perf_counter)
 
 
 class PlannerNode(Node):
@@ -304,6 +306,7 @@ class PlannerNode(Node):
 
     def _solve(self, req: _Request) -> None:
         cfg = req.config
+        t_start = time.perf_counter()
         if cfg.dimensions != 2:
             raise ValueError("dimensions=3 needs a 3-D map, which nav_msgs/OccupancyGrid cannot carry; plan in 2-D")
         for tpl in req.templates:
@@ -320,8 +323,10 @@ class PlannerNode(Node):
                 cancel=lambda: req.generation != self._generation,
             )
             self._cache = (req.solve_key, policies)
+        t_policies = time.perf_counter()
         options = replace(cfg.breakaway, start_time_s=req.start_time_s)
         plan = plan_breakaway(req.ws, policies, req.start, req.goal, options)
+        t_stitched = time.perf_counter()
         if req.generation != self._generation:
             raise PolicyCancelled("superseded")
         if not plan.reached:
@@ -343,8 +348,12 @@ class PlannerNode(Node):
             "flight_time_s": plan.flight_time_s,
             "wait_s": plan.wait_s,
             "last_error": "",
+            "queue_seconds": t_start - req.created,
+            "policies_seconds": t_policies - t_start,
+            "stitch_seconds": t_stitched - t_policies,
         }
         self._publish_plan()
+        self._numbers["publish_seconds"] = time.perf_counter() - t_stitched
         level = "OK" if self._numbers["converged"] else "WARN"
         self._set_status(level, f"plan ready ({req.reason})" + ("" if level == "OK" else ", solver not converged"))
 
@@ -359,21 +368,30 @@ class PlannerNode(Node):
             return
         policies, plan = self._plan
         fid = self.config.frame_id
+        self._publish_guidance(markers=False)  # first: the controller waits for it
         self._pub_path.publish(codec.path_to_msg(plan.points, plan.pass_times_s, frame_id=fid))
         self._pub_breaks.publish(codec.poses_to_msg(plan.breakaway_points, stamp_s=self._now(), frame_id=fid))
-        self._publish_guidance()
+        self._publish_markers()
 
-    def _publish_guidance(self) -> None:
+    def _publish_guidance(self, *, markers: bool = True) -> None:
         assert self._plan is not None
         policies, plan = self._plan
         seg = plan.segments[self._segment]
-        field = policies[seg.template].field
+        guidance = policies[seg.template].field
         fid = self.config.frame_id
-        self._pub_guidance.publish(codec.guidance_to_msg(field, seg.start_time_s, frame_id=fid))
+        self._pub_guidance.publish(codec.guidance_to_msg(guidance, seg.start_time_s, frame_id=fid))
         self._numbers["active_template"] = seg.template
         self._numbers["active_segment"] = self._segment
+        if markers:
+            self._publish_markers()
+
+    def _publish_markers(self) -> None:
+        assert self._plan is not None
+        policies, plan = self._plan
+        guidance = policies[plan.segments[self._segment].template].field
+        fid = self.config.frame_id
         self._pub_markers.publish(
-            codec.markers_to_msg(field, plan.points, plan.points[0], self._goal, plan.breakaway_points,
+            codec.markers_to_msg(guidance, plan.points, plan.points[0], self._goal, plan.breakaway_points,
                                  stamp_s=self._now(), frame_id=fid, max_arrows=self.config.max_arrows)
         )
 
