@@ -198,13 +198,17 @@ def evaluate(points: np.ndarray, case: Case) -> dict:
 
     Flight time, cost, length and clearance by hpf_planner.metrics.path_metrics on the path as
     planned; turning and curvature by the same function on the path resampled every cell, so
-    that a polyline's corners and a smooth curve's short steps are measured alike.
+    that a polyline's corners and a smooth curve's short steps are measured alike, leaving out
+    the final snap onto the goal cell (points within 2 cells of the goal).
     """
     from hpf_planner.metrics import path_metrics
 
     h = case.ws.grid.resolution_m
     m = path_metrics(points, case.drift, case.ws, airspeed_mps=AIRSPEED)
     r = _resample(points, h)
+    # the last ~2 cells are the snap onto the goal cell (every planner ends with one): not a turn to fly
+    away = np.hypot(r[:, 0] - case.goal[0], r[:, 1] - case.goal[1]) > 2.0 * h
+    r = r[away] if np.count_nonzero(away) >= 3 else r
     smooth = path_metrics(r, case.drift, case.ws, airspeed_mps=AIRSPEED)
     step = np.diff(r, axis=0)
     heading = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
