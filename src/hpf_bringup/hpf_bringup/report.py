@@ -127,6 +127,7 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
 
             clear = data.workspace.clearance_m()
             out["min_clearance_m"] = float(np.min(interpolate(data.workspace.grid, clear, pos[:, :2])))
+        out["final_altitude_m"] = float(pos[-1, 2])
         out["max_altitude_m"] = float(pos[:, 2].max())
         out["min_altitude_m"] = float(pos[:, 2].min())
     if len(data.planned_path) > 1 and data.templates and data.workspace is not None:

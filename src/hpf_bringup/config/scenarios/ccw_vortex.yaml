@@ -37,4 +37,4 @@ simulator_node:
     start_y: 100.0
     start_z: 100.0
     start_heading: 0.785
-    real_time_factor: 0.0
+    real_time_factor: 4.0

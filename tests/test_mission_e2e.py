@@ -1,0 +1,85 @@
+"""End to end: every scenario flown by hpf-mission with each node a process from the colcon install.
+
+Each run goes over real DDS (unique domain, localhost discovery), on sim time faster
+than real time. Asserted: the vehicle reaches the target without collision, every
+control stays inside its bounds, the summary and the figures are written, and the
+rosbag2 bag is readable with every topic of the run in it. A second run replays the
+first run's forecast from its bag and must produce the same plan.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ros_harness import ros_env, sourced_env
+
+SCENARIOS = ["ccw_vortex", "cw_vortex", "random_field", "two_templates", "climb_3d", "double_gyre"]
+FIGURES = ["trajectory_drift.png", "policy.png", "potential.png", "utility.png", "drift_along_trajectory.png",
+           "stitched_path.png", "dynamic_vs_kinematic.png", "controls.png"]
+TOPICS = ["/map", "/drift/templates", "/goal_pose", "/uav/odom", "/uav/cmd", "/uav/trajectory", "/clock",
+          "/hpf/guidance", "/hpf/path", "/hpf/breakaway_points", "/hpf/status", "/hpf/markers"]
+
+pytestmark = [pytest.mark.dds, pytest.mark.slow]
+
+
+def _mission(install: Path, domain: int, out: Path, *args: str) -> tuple[subprocess.CompletedProcess, dict]:
+    env = sourced_env(install, ros_env(domain))
+    proc = subprocess.run(["hpf-mission", "--processes", "--out", str(out), "--wall-timeout", "400", *args],
+                          env=env, capture_output=True, text=True, timeout=480)
+    summary_path = out / "summary.json"
+    assert summary_path.is_file(), f"no summary.json\n{proc.stderr[-3000:]}"
+    return proc, json.loads(summary_path.read_text())
+
+
+def _first_path(bag: Path) -> np.ndarray:
+    from drift_forecast.bags import read_bag
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.serialization import deserialize_message
+
+    for m in read_bag(bag, topics=["/hpf/path"]):
+        msg = deserialize_message(m.data, PathMsg)
+        return np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses])
+    raise AssertionError(f"no /hpf/path in {bag}")
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domain: int, tmp_path: Path) -> None:
+    from drift_forecast.bags import bag_summary
+
+    out = tmp_path / scenario
+    proc, summary = _mission(colcon_install, ros_domain, out, "--scenario", scenario)
+    assert proc.returncode == 0, f"{summary.get('outcome')}\n{proc.stderr[-3000:]}"
+    assert summary["reached"] is True and summary["outcome"] == "reached"
+    assert summary["final_distance_to_goal_m"] <= 25.0
+    assert summary["min_clearance_m"] > 0.0  # never inside an obstacle cell
+    assert summary["all_controls_within_bounds"] is True
+    for name, c in summary["controls"].items():
+        assert c["lower_bound"] <= c["min"] and c["max"] <= c["upper_bound"], name
+    assert summary["planner_solve_seconds"], "no planner status with solve time"
+    for fig in FIGURES:
+        assert (out / fig).stat().st_size > 10_000, fig
+    info = bag_summary(out / "bag")
+    for topic in TOPICS:
+        assert info.topics.get(topic) and info.topics[topic].count > 0, f"{topic} missing from the bag"
+    assert "[mission] flying" in proc.stderr and "to go" in proc.stderr  # progress while it runs
+    if scenario == "two_templates":
+        assert summary["templates"] == 2
+    if scenario == "climb_3d":
+        assert abs(summary["final_altitude_m"] - 120.0) < 10.0
+        assert summary["max_altitude_m"] < 135.0
+
+
+def test_replay_from_bag_gives_the_same_plan(colcon_install: Path, ros_domain: int, tmp_path: Path) -> None:
+    first, s1 = _mission(colcon_install, ros_domain, tmp_path / "live", "--scenario", "ccw_vortex",
+                         "--time-limit", "20")
+    assert s1["templates"] == 1, first.stderr[-2000:]
+    replay, s2 = _mission(colcon_install, ros_domain, tmp_path / "replay", "--scenario", "ccw_vortex",
+                          "--time-limit", "20", "--forecast", f"bag:{tmp_path / 'live' / 'bag'}")
+    assert s2["templates"] == 1, replay.stderr[-2000:]
+    p1, p2 = _first_path(tmp_path / "live" / "bag"), _first_path(tmp_path / "replay" / "bag")
+    assert p1.shape == p2.shape
+    np.testing.assert_allclose(p1, p2, atol=1e-6)
