@@ -138,8 +138,9 @@ class TimeOptimalSolution:
         the Varadhan estimate less its 2-D point-source bias (measured residual bias
         0-2 eps, see docs/time_optimal.md).
     potential : ndarray
-        ``travel_time_s / max(finite travel time)`` in [0, 1], 1 in obstacles and unreachable
-        cells (a normalised V for code that expects the harmonic potential's range).
+        ``travel_time_s / max(finite travel time)`` in [0, 1) (scaled by 1 - 1e-6 so that only
+        obstacles and unreachable cells hold 1: a normalised V for code that expects the
+        harmonic potential's range).
     controllable : bool
         False where some free cell has ``|w| >= va`` (the wind was then clipped).
     max_wind_ratio : float
@@ -661,7 +662,8 @@ def solve_time_optimal(
     travel = np.where(np.isfinite(raw), np.maximum(travel, 0.0), np.inf)
     finite = np.isfinite(travel)
     tmax = float(travel[finite].max()) if finite.any() else 1.0
-    potential = np.where(finite, travel / max(tmax, 1e-300), 1.0)
+    # strictly below 1 in every reachable cell, 1 in obstacles (the harmonic V's convention)
+    potential = np.where(finite, travel / max(tmax * (1.0 + 1e-6), 1e-300), 1.0)
     if not converged:
         notes.append(f"linear solve not converged (residual {residual:.2e})")
     return TimeOptimalSolution(

@@ -233,21 +233,21 @@ def test_guidance_is_unit_in_free_space_zero_in_obstacles_and_at_goal_and_never_
     assert np.all((field.potential >= 0) & (field.potential <= 1))
 
 
-def test_integrated_paths_reach_the_goal_without_entering_obstacles():
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_integrated_paths_from_every_free_cell_reach_the_goal_without_entering_obstacles(direction):
     nav = pytest.importorskip("hpf_planner.navigation")
     grid, occ, goal = _cluttered_case()
     ws = make_ws(grid, occ)
-    sol = solve_time_optimal(ws, vortex(grid, (500.0, 500.0), 6.0, -1.0), goal)
+    sol = solve_time_optimal(ws, vortex(grid, (500.0, 500.0), 9.0, direction), goal)
     field = time_optimal_guidance(ws, sol)
     x, y = grid.cell_centres()
-    free_idx = np.argwhere(~occ)
-    rng = np.random.default_rng(0)
-    for r, c in free_idx[rng.choice(len(free_idx), 25, replace=False)]:
-        res = nav.integrate_path(field, ws, (x[r, c], y[r, c]), goal)
-        pts = np.asarray(getattr(res, "points", res))
-        assert np.hypot(*(pts[-1] - np.asarray(goal))) <= 1.5 * grid.resolution_m
-        cells = grid.cell_index(pts)
-        assert not np.any(occ[cells[:, 0], cells[:, 1]])
+    starts = np.stack([x[~occ], y[~occ]], axis=1)
+    results = nav.integrate_paths(field, ws, starts, goal)
+    assert all(r.reached for r in results), {r.status for r in results if not r.reached}
+    assert sum(r.guard_moves for r in results) == 0  # the field alone keeps out of obstacles
+    pts = np.concatenate([r.points for r in results])
+    cells = grid.cell_index(pts)
+    assert not np.any(occ[cells[:, 0], cells[:, 1]])
 
 
 # ----------------------------------------------------------------------------- controllability, log domain
