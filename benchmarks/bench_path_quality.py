@@ -5,7 +5,8 @@
 
 Scenarios (1 km x 1 km, airspeed 15 m/s, winds in m/s toward, ENU): the paper's vortex
 (ccw and cw) behind a wall with two gaps, a double gyre with boxes, a headwind jet with a
-block, and random divergence-free fields with random boxes over three seeds.
+block (9 m/s, and 13.5 m/s near the controllability limit), and random divergence-free
+fields with random boxes over three seeds.
 
 Planners: plain harmonic (drift ignored), the paper's utility (eq. 8), the ground-speed
 utility, the time-optimal mode (hpf_planner.time_optimal), Dijkstra on 8- and 16-connected
@@ -155,6 +156,16 @@ def build_suite(n: int, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Case]:
             (100.0, 500.0),
             (900.0, 500.0),
             "westward 9 m/s jet 300 m wide on the straight line east; a block north of it",
+        )
+    )
+    cases.append(
+        Case(
+            "jet-strong",
+            Workspace(grid, _boxes(grid, [(450.0, 550.0, 600.0, 800.0)])),
+            make_scenario("jet:u=-13.5,v=0,width=300", grid),
+            (100.0, 500.0),
+            (900.0, 500.0),
+            "the same jet at 13.5 m/s = 0.9 va (near the controllability limit)",
         )
     )
     for seed in seeds:
