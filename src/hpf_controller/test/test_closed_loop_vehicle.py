@@ -89,10 +89,14 @@ def test_fixed_wing_flies_the_vortex_to_the_target(vortex_plan, record_property)
     record_property("kinematic_length_m", round(length, 1))
     assert dev.mean() <= 0.02 * length, (dev.mean(), length)
     assert dev.max() <= 0.05 * length
-    # the planner routes with the flow; the flown track keeps that: mostly a tailwind
-    vel = np.diff(r.X[:, :2], axis=0)
-    along = np.sum(r.wind[1:, :2] * vel, axis=1) / np.maximum(np.linalg.norm(vel, axis=1), 1e-9)
-    assert along.mean() > 0.5, (direction, along.mean())
+    # the flight keeps the plan's use of the wind: the same mean along-track wind as the kinematic path
+    def along_track(points, winds):
+        seg = np.diff(points, axis=0)
+        length = np.linalg.norm(seg, axis=1)
+        return float(np.sum(np.sum(winds[1:, :2] * seg, axis=1)) / np.sum(length))
+
+    kin_wind = np.array([WindModel([drift]).forecast(0.0, np.array([p[0], p[1], 50.0])) for p in kin])
+    assert abs(along_track(r.X[:, :2], r.wind) - along_track(kin, kin_wind)) < 0.3
 
 
 def test_paper_law_without_wind_compensation_also_reaches(vortex_plan):
