@@ -115,3 +115,46 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
     assert any(abs(c.values[2] - LOITER_BANK) > 1e-3 for c in cmds[n_cmd:])
     assert sim.alive() and ctl.alive()
     node.destroy_node()
+
+
+@pytest.mark.dds
+def test_simulator_reports_obstacle_entry_and_ends_the_flight(launch, rclpy_context) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from drift_forecast.codec import occupancy_to_msg
+    from drift_forecast.grid import GridSpec
+    from drift_forecast.maps import OccupancyMap
+    from hpf_controller.codec import odometry_from_msg
+    from nav_msgs.msg import OccupancyGrid, Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    # no controller: the simulator holds trim, flying east at 15 m/s into a wall 100 m ahead
+    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "real_time_factor:=5.0", "-p", "start_x:=50.0", "-p", "start_y:=200.0"], name="simulator")
+    node = Node("vehicle_event_test", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    grid = GridSpec.square((0.0, 0.0), 10.0, (40, 40))
+    data = np.zeros(grid.shape, dtype=np.int8)
+    data[:, 15:17] = 100  # x in [150, 170)
+    pub = node.create_publisher(OccupancyGrid, "map", latched)
+    pub.publish(occupancy_to_msg(OccupancyMap(grid, data)))
+    statuses, odoms = [], []
+    node.create_subscription(DiagnosticArray, "uav/sim_status", lambda m: statuses.append(
+        (m.status[0].level, m.status[0].message, {kv.key: kv.value for kv in m.status[0].values})), 50)
+    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
+    wait_for(lambda: any(s[1].startswith("obstacle") for s in statuses), 40,
+             f"the obstacle event (statuses {statuses[-3:]}):\n{sim.output()[-2000:]}", poll=spin)
+    event = next(s for s in statuses if s[1].startswith("obstacle"))
+    assert event[0] == b"\x02"  # ERROR: the flight ended
+    assert 150.0 <= float(event[2]["x"]) < 152.0
+    wait_for(lambda: any(s[2].get("terminated") == "obstacle" for s in statuses), 20, "the final state", poll=spin)
+    n = len(odoms)
+    wait_for(lambda: len(statuses) > 0 and statuses[-1][1] == "flight ended: obstacle", 20, "the final status",
+             poll=spin)
+    assert len(odoms) == n or np.allclose(odoms[-1].position, odoms[n - 1].position)  # frozen
+    assert "obstacle" in sim.output()
+    node.destroy_node()
