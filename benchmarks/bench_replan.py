@@ -5,10 +5,12 @@
 1. Replan: planner_node runs as a subprocess (its console script, real Fast DDS on a
    private domain, localhost). With a map, one template, a goal and odometry in place,
    the template is replaced (same stamp, a slightly different wind) and the time from
-   publishing it to the new ``hpf/guidance`` arriving is the latency. The node's own
-   policy time (solve + guidance + cost-to-go, from ``hpf/status``) and, side by side, the
-   same warm-started ``solve_policy`` run in this process are the baselines; overhead =
-   latency - the node's policy time (stitching, encode, transfer, decode, scheduling).
+   publishing it to the new ``hpf/guidance`` arriving is the latency. The node reports
+   its policy time (warm-started solve + guidance + cost-to-go) and its stitching time
+   (``plan_breakaway``: path integration) in ``hpf/status``; ROS overhead = latency - both
+   (queue, encode, publish, transfer, decode, scheduling). Side by side: the same
+   warm-started ``solve_policy`` (bare solve) and ``solve_policy`` + ``plan_breakaway``
+   (bare plan) run in this process.
 2. Guidance 512x512: ``guidance_to_msg`` / ``guidance_from_msg`` and CDR (de)serialization.
 3. Cost-to-go: the field (one triangular solve; one-ring and characteristic variants) vs
    brute force (``integrate_paths`` vectorised over starts + ``path_metrics`` per path) from
@@ -90,29 +92,38 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
             wait_for(lambda: bool(ready()), 60, "status", poll=probe.spin)
             _settle(probe)
             vals = ready()[-1]
-            node_s.append(float(vals["solve_seconds"]))
-            parts.append([float(vals.get(k, "nan")) for k in ("queue_seconds", "stitch_seconds", "publish_seconds")])
+            node_s.append(float(vals["policies_seconds"]))
+            parts.append([float(vals.get(k, "nan")) for k in ("queue_seconds", "stitch_seconds", "publish_seconds",
+                                                               "decode_seconds")])
     finally:
         probe.close()
         node.stop()
-    # the same warm-started policy solve in this process (the bare solve)
+    # the same warm-started policy solve (and the same stitching) in this process: the bare plan
+    from hpf_planner.breakaway import BreakawayOptions, plan_breakaway
+
     ws = Workspace.from_occupancy(grid, occ.data)
     options = SolverOptions()
     s0, g0 = np.array(start), np.array(goal)
     prev = solve_policy(ws, _template(grid, 3.0), 0, s0, g0, options, airspeed_mps=15.0)
-    bare = []
+    bare, bare_plan = [], []
     for k in range(repeat):
         t0 = time.perf_counter()
         prev = solve_policy(ws, _template(grid, 3.0 + 0.2 * (k + 1)), 0, s0, g0, options,
                             initial=prev.solution.potential, airspeed_mps=15.0)
-        bare.append(time.perf_counter() - t0)
-    lat, ns, bs = statistics.median(latencies), statistics.median(node_s), statistics.median(bare)
-    queue, stitch, publish = np.median(np.array(parts), axis=0)
-    print(f"replan {n}x{n}: latency {lat * 1e3:.0f} ms, node policy {ns * 1e3:.0f} ms, bare {bs * 1e3:.0f} ms,"
-          f" overhead {(lat - ns) * 1e3:.0f} ms (queue {queue * 1e3:.0f}, stitch {stitch * 1e3:.0f},"
-          f" publish {publish * 1e3:.0f})", flush=True)
-    return {"n": n, "latency_s": lat, "node_policy_s": ns, "bare_s": bs, "overhead_s": lat - ns,
-            "queue_s": queue, "stitch_s": stitch, "publish_s": publish}
+        t1 = time.perf_counter()
+        plan_breakaway(ws, [prev], s0, g0, BreakawayOptions(airspeed_mps=15.0))
+        bare.append(t1 - t0)
+        bare_plan.append(time.perf_counter() - t0)
+    lat, ns = statistics.median(latencies), statistics.median(node_s)
+    bs, bp = statistics.median(bare), statistics.median(bare_plan)
+    queue, stitch, publish, decode = np.median(np.array(parts), axis=0)
+    ros = lat - ns - stitch
+    print(f"replan {n}x{n}: latency {lat * 1e3:.0f} ms, node policy {ns * 1e3:.0f} ms + stitch {stitch * 1e3:.0f} ms,"
+          f" ROS overhead {ros * 1e3:.0f} ms (decode {decode * 1e3:.0f}, queue {queue * 1e3:.0f},"
+          f" publish {publish * 1e3:.0f});"
+          f" bare solve {bs * 1e3:.0f} ms, bare plan {bp * 1e3:.0f} ms", flush=True)
+    return {"n": n, "latency_s": lat, "node_policy_s": ns, "bare_s": bs, "bare_plan_s": bp, "ros_s": ros,
+            "queue_s": queue, "stitch_s": stitch, "publish_s": publish, "decode_s": decode}
 
 
 def bench_replan(sizes: list[int], repeat: int) -> list[dict]:
@@ -209,13 +220,18 @@ def _median_rel(u: np.ndarray, ref: np.ndarray) -> float:
 
 def _markdown(replan: list[dict], codec: dict, ctg: list[dict], cmd: str) -> str:
     lines = ["# Replan latency and cost-to-go benchmark", "", f"    {cmd}", "",
-             "| grid | latency new template -> new guidance (ms) | node policy time (ms) | bare warm solve here (ms) |"
-             " overhead = latency - node policy (ms) | of which: queue / stitch / publish (ms) |",
-             "|---|---|---|---|---|---|"]
+             "| grid | latency: new template on the wire -> new guidance on the wire (ms) | node: policy solve"
+             " (ms) | node: stitching (path integration) (ms) | ROS overhead = latency - solve - stitching (ms)"
+             " | of which template decode / queue / publish all outputs (ms) | bare solve here (ms)"
+             " | bare plan here: solve + stitching (ms)"
+             " | latency / bare plan |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in replan:
         lines.append(f"| {r['n']}x{r['n']} | {r['latency_s'] * 1e3:.0f} | {r['node_policy_s'] * 1e3:.0f} |"
-                     f" {r['bare_s'] * 1e3:.0f} | {r['overhead_s'] * 1e3:.0f} | {r['queue_s'] * 1e3:.0f} /"
-                     f" {r['stitch_s'] * 1e3:.0f} / {r['publish_s'] * 1e3:.0f} |")
+                     f" {r['stitch_s'] * 1e3:.0f} | {r['ros_s'] * 1e3:.0f} | {r['decode_s'] * 1e3:.0f} /"
+                     f" {r['queue_s'] * 1e3:.0f} /"
+                     f" {r['publish_s'] * 1e3:.0f} | {r['bare_s'] * 1e3:.0f} | {r['bare_plan_s'] * 1e3:.0f} |"
+                     f" {r['latency_s'] / r['bare_plan_s']:.2f} |")
     lines += ["", f"Guidance {codec['n']}x{codec['n']} ({codec['mbytes']:.1f} MB): encode {codec['encode_ms']:.1f} ms,"
               f" decode {codec['decode_ms']:.1f} ms, CDR serialize {codec['serialize_ms']:.1f} ms, deserialize"
               f" {codec['deserialize_ms']:.1f} ms.", "",

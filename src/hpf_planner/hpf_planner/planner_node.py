@@ -219,6 +219,7 @@ class PlannerNode(Node):
         self._replan("new map")
 
     def _on_template(self, msg: PointCloud2) -> None:
+        t0 = time.perf_counter()
         try:
             name = f"template@{stamp_to_seconds(msg.header.stamp):g}s"
             tpl = template_from_msg(msg, frame_id=self.config.frame_id, name=name)
@@ -229,6 +230,7 @@ class PlannerNode(Node):
             return
         with self._lock:
             self._store.put(tpl)
+        self._numbers["decode_seconds"] = time.perf_counter() - t0
         self._replan("new drift template")
 
     def _on_goal(self, msg: PoseStamped) -> None:
@@ -348,6 +350,7 @@ class PlannerNode(Node):
             "flight_time_s": plan.flight_time_s,
             "wait_s": plan.wait_s,
             "last_error": "",
+            "decode_seconds": self._numbers.get("decode_seconds", 0.0),
             "queue_seconds": t_start - req.created,
             "policies_seconds": t_policies - t_start,
             "stitch_seconds": t_stitched - t_policies,

@@ -38,6 +38,7 @@ __all__ = [
     "sort_templates",
     "TemplateStore",
     "check_coverage",
+    "snap_to_grid",
     "MAX_TEMPLATES",
 ]
 
@@ -118,6 +119,24 @@ def check_coverage(template: DriftTemplate, grid: Any) -> None:
             f"drift template '{template.name}' covers {tlo.tolist()}..{thi.tolist()} m, the map needs"
             f" {lo.tolist()}..{hi.tolist()} m"
         )
+
+
+def snap_to_grid(template: DriftTemplate, grid: Any, rtol: float = 1e-5) -> DriftTemplate:
+    """The template on ``grid``: relabelled when it already lies on it up to float32 rounding, else resampled.
+
+    Templates from the wire carry float32 coordinates, so their decoded grid differs from the
+    map's in the last digits; relabelling avoids a bilinear resample that changes nothing.
+    """
+    tg = template.grid
+    if tg == grid:
+        return template
+    if tg.shape == grid.shape:
+        res = min(grid.spacing_m)
+        close_origin = np.allclose(tg.origin, grid.origin, rtol=0.0, atol=rtol * max(res, 1.0) * 10)
+        close_spacing = np.allclose(tg.spacing_m, grid.spacing_m, rtol=rtol, atol=0.0)
+        if close_origin and close_spacing:
+            return DriftTemplate(grid, template.components, template.valid_from_s, template.name)
+    return template.on_grid(grid)
 
 
 class TemplateStore:
@@ -246,7 +265,7 @@ class PolicySolver:
         cancel: Callable[[], bool] | None = None,
         warm_start: bool = True,
     ) -> list[Policy]:
-        """Policies for ``templates`` (sorted into time order), index = position in that order.
+        """Policies for ``templates`` (sorted into time order, put on ``ws.grid``), index = position in that order.
 
         Raises
         ------
@@ -257,7 +276,7 @@ class PolicySolver:
         """
         if not templates:
             raise ValueError("no drift templates to plan with")
-        ordered = sort_templates(templates)
+        ordered = [snap_to_grid(t, ws.grid) for t in sort_templates(templates)]
         digest = _mask_digest(ws)
         goal_cell = ws.require_free("goal", goal)
         jobs = []
@@ -265,7 +284,7 @@ class PolicySolver:
             initial = None
             prev = self._warm.get(i)
             if warm_start and prev is not None and prev[0] == ws.grid and prev[1] == digest and prev[2] == goal_cell:
-                comps = tpl.on_grid(ws.grid).components
+                comps = tpl.components
                 scale = max(float(np.abs(comps).max(initial=0.0)), float(np.abs(prev[4]).max(initial=0.0)), 1e-9)
                 if float(np.abs(comps - prev[4]).max(initial=0.0)) <= WARM_START_MAX_CHANGE * scale:
                     initial = prev[3]
@@ -295,8 +314,7 @@ class PolicySolver:
                     raise PolicyCancelled("superseded while solving")
             policies = [f.result() for f in futures]
         for p in policies:
-            comps = p.template.on_grid(ws.grid).components
-            self._warm[p.index] = (ws.grid, digest, goal_cell, p.solution.potential, comps)
+            self._warm[p.index] = (ws.grid, digest, goal_cell, p.solution.potential, p.template.components)
         return policies
 
     def __enter__(self) -> "PolicySolver":
