@@ -158,3 +158,30 @@ def test_simulator_reports_obstacle_entry_and_ends_the_flight(launch, rclpy_cont
     assert len(odoms) == n or np.allclose(odoms[-1].position, odoms[n - 1].position)  # frozen
     assert "obstacle" in sim.output()
     node.destroy_node()
+
+
+@pytest.mark.dds
+def test_node_parameters_are_validated_by_the_core(rclpy_context) -> None:
+    from hpf_controller.controller_node import ControllerNode
+    from hpf_controller.simulator_node import SimulatorNode
+    from rclpy.parameter import Parameter
+
+    ctl = ControllerNode(context=rclpy_context)
+    try:
+        assert not ctl.set_parameters([Parameter("law", value="pid")])[0].successful
+        assert not ctl.set_parameters([Parameter("gain_lambda", value=[1.0, -1.0, 1.0])])[0].successful
+        assert not ctl.set_parameters([Parameter("gain_u", value=[1.0, 1.0])])[0].successful
+        assert ctl.set_parameters([Parameter("cruise_speed_mps", value=18.0)])[0].successful
+        assert ctl.ctl.config.cruise_speed_mps == 18.0
+        assert ctl.set_parameters([Parameter("law", value="paper")])[0].successful
+        assert ctl.ctl.config.law == "paper"
+    finally:
+        ctl.destroy_node()
+    sim = SimulatorNode(context=rclpy_context)
+    try:
+        assert not sim.set_parameters([Parameter("stall_speed_mps", value=30.0)])[0].successful  # above cruise
+        assert not sim.set_parameters([Parameter("model", value="quadrotor")])[0].successful
+        assert sim.set_parameters([Parameter("real_time_factor", value=4.0)])[0].successful
+        assert sim.values["real_time_factor"] == 4.0
+    finally:
+        sim.destroy_node()

@@ -14,6 +14,8 @@ thrust, says so once in the log and on the diagnostic, and resumes when both are
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -81,8 +83,8 @@ def build(v: dict) -> HyperStateController:
 class ControllerNode(Node):
     """Publishes bounded controls at a fixed rate; loiters when its inputs go stale."""
 
-    def __init__(self) -> None:
-        super().__init__("controller_node")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("controller_node", **kwargs)
         self.values = declare_parameters(self, PARAMS)
         self._apply(build(self.values))
         self.add_on_set_parameters_callback(self._on_set_parameters)

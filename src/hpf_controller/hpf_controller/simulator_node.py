@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -84,8 +85,7 @@ def build(v: dict) -> tuple[FixedWingModel | SphericalModel, ForecastError]:
             cd0=v["cd0"], induced_drag_k=v["induced_drag_k"], thrust_bounds_n=(0.0, v["max_thrust_n"]),
             alpha_bounds_rad=(v["alpha_min_rad"], v["alpha_max_rad"]), bank_bounds_rad=(-v["max_bank_rad"],
                                                                                         v["max_bank_rad"]),
-            stall_speed_mps=v["stall_speed_mps"], cruise_airspeed_mps=max(v["initial_airspeed_mps"],
-                                                                         v["stall_speed_mps"] + 0.1)))
+            stall_speed_mps=v["stall_speed_mps"], cruise_airspeed_mps=v["initial_airspeed_mps"]))  # start above stall
     else:
         raise ValueError(f"model must be fixed_wing or spherical, got {v['model']!r}")
     model.trim(v["initial_airspeed_mps"])  # raises if the start cannot trim
@@ -99,8 +99,8 @@ def build(v: dict) -> tuple[FixedWingModel | SphericalModel, ForecastError]:
 class SimulatorNode(Node):
     """Steps the plant on a steady timer; publishes odometry, clock, trajectory and status."""
 
-    def __init__(self) -> None:
-        super().__init__("simulator_node")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("simulator_node", **kwargs)
         self.values = declare_parameters(self, PARAMS)
         self.model, error = build(self.values)
         self.add_on_set_parameters_callback(self._on_set_parameters)
