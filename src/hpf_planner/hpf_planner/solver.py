@@ -60,13 +60,13 @@ OBSTACLE_CONDUCTANCE_FACTOR = 1e-3
 #: Below this fraction of the largest |grad V| (or of the largest |Psi|) a direction is undefined and cos = 0.
 DIRECTION_EPS = 1e-12
 #: Inner (linear) solve tolerance relative to the current nonlinear residual.
-INNER_FORCING = 0.1
+INNER_FORCING = 0.3
 #: Residual at which an intermediate continuation stage hands over to the next drift weight.
 STAGE_TOLERANCE = 1e-2
 #: Rebuild the AMG hierarchy when one preconditioned CG solve needs more steps than this.
-REBUILD_AFTER_CG = 8
+REBUILD_AFTER_CG = 15
 #: At most this many AMG rebuilds per solve (strong drift at w near 1 would otherwise rebuild every step).
-MAX_AMG_SETUPS = 6
+MAX_AMG_SETUPS = 3
 #: CG step limit of one inexact inner solve.
 INNER_MAXITER = 40
 #: Stop as "stalled" when the best residual has not dropped by STALL_FACTOR for STALL_ITERATIONS updates.
@@ -395,7 +395,10 @@ class _System:
 
 def _amg(A: sp.csr_matrix) -> pyamg.MultilevelSolver:
     """Smoothed-aggregation hierarchy for an SPD FV matrix."""
-    return pyamg.smoothed_aggregation_solver(A, symmetry="symmetric", max_coarse=400, coarse_solver="splu")
+    return pyamg.smoothed_aggregation_solver(
+        A, symmetry="symmetric", max_coarse=400, coarse_solver="splu", improve_candidates=None,
+        presmoother=("gauss_seidel", {"sweep": "symmetric"}), postsmoother=("gauss_seidel", {"sweep": "symmetric"}),
+    )
 
 
 def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:

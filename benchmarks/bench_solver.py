@@ -1,0 +1,148 @@
+"""Solver speed: drift-aware solve vs one plain harmonic solve, red-black SOR and one scipy direct solve.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_solver.py [--sizes 64 128 256 512 1024] [--sor-limit-s 60]
+
+Workspace: the 1 km demo map (five boxes) rasterised at n x n, double-gyre drift (6 m/s),
+start (60, 60) m, goal (940, 940) m. All four run side by side in the same process:
+
+- aware: ``solve_potential`` with the default options (paper utility, w = 0.85, tolerance 1e-6
+  on the relative nonlinear residual, final frozen-conductance solve to 1e-10);
+- harmonic: ``solve_potential(utility="harmonic")`` (AMG setup + PCG to 1e-10);
+- SOR: vectorised red-black SOR (optimal omega for the n x n square) on the same finite-volume
+  harmonic system, stopped at the relative residual 1e-6 (checked every 10 sweeps); skipped where
+  the previous size predicts more than ``--sor-limit-s`` (cost ~ n^3);
+- spsolve: ``scipy.sparse.linalg.spsolve`` (SuperLU) of the same harmonic system.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from drift_forecast.grid import GridSpec  # noqa: E402
+from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes  # noqa: E402
+from drift_forecast.scenarios import make_scenario  # noqa: E402
+from hpf_planner import solver as solver_mod  # noqa: E402
+from hpf_planner.solver import SolverOptions, solve_potential  # noqa: E402
+from hpf_planner.workspace import Workspace  # noqa: E402
+from scipy.sparse.linalg import spsolve  # noqa: E402
+
+START, GOAL = (60.0, 60.0), (940.0, 940.0)
+TOL = 1e-6
+
+
+def workspace(n: int) -> Workspace:
+    grid = GridSpec.square((0.0, 0.0), 1000.0 / n, (n, n))
+    occ = occupancy_from_boxes(grid, DEMO_MAP_BOXES)
+    return Workspace.from_occupancy(grid, occ.data)
+
+
+def harmonic_system(ws: Workspace) -> tuple[solver_mod._System, object, np.ndarray]:
+    s_idx = ws.require_free("start", START)
+    g_idx = ws.require_free("goal", GOAL)
+    system = solver_mod._System(ws, s_idx, g_idx, SolverOptions())
+    A, b = system.assemble(np.ones(system.fa.size))
+    return system, A, b
+
+
+def sor_red_black(system: solver_mod._System, tol: float, time_limit_s: float) -> tuple[float, int, float]:
+    """Red-black SOR on the unit-conductance FV system; returns (seconds, sweeps, residual)."""
+    shape = system.shape
+    n = max(shape)
+    omega = 2.0 / (1.0 + math.sin(math.pi / n))
+    v = np.where(system.active, system.v_dir, 0.0)
+    unknown = system.unknown
+    opens = []  # (axis, offset, mask of cells whose neighbour at offset is an open face)
+    for ax in range(len(shape)):
+        fo = system.face_open[ax]
+        up = np.zeros(shape, dtype=bool)
+        dn = np.zeros(shape, dtype=bool)
+        sl_lo = [slice(None)] * len(shape)
+        sl_hi = [slice(None)] * len(shape)
+        sl_lo[ax] = slice(0, -1)
+        sl_hi[ax] = slice(1, None)
+        up[tuple(sl_lo)] = fo
+        dn[tuple(sl_hi)] = fo
+        opens.append((ax, 1, up))
+        opens.append((ax, -1, dn))
+    deg = sum(m.astype(np.float64) for _, _, m in opens)
+    ii = np.indices(shape).sum(axis=0) % 2
+    colours = [unknown & (ii == 0), unknown & (ii == 1)]
+    dirichlet_v = np.where(unknown, 0.0, v)
+
+    def nbr_sum(x: np.ndarray) -> np.ndarray:
+        s = np.zeros(shape)
+        for ax, off, m in opens:
+            s += np.where(m, np.roll(x, -off, axis=ax), 0.0)
+        return s
+
+    b_norm = float(np.linalg.norm(nbr_sum(dirichlet_v)[unknown]))
+    t0 = time.perf_counter()
+    sweeps = 0
+    res = math.inf
+    while True:
+        for colour in colours:
+            gs = nbr_sum(v) / np.maximum(deg, 1.0)
+            v = np.where(colour, (1.0 - omega) * v + omega * gs, v)
+        sweeps += 1
+        if sweeps % 10 == 0:
+            r = (deg * v - nbr_sum(v))[unknown]
+            res = float(np.linalg.norm(r)) / b_norm
+            if res <= tol or time.perf_counter() - t0 > time_limit_s:
+                break
+    return time.perf_counter() - t0, sweeps, res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", nargs="+", type=int, default=[64, 128, 256, 512, 1024])
+    ap.add_argument("--sor-limit-s", type=float, default=60.0)
+    args = ap.parse_args()
+    rows = []
+    sor_prev: tuple[int, float] | None = None
+    print(f"{'n':>5} {'cells':>8} {'aware s':>8} {'it':>3} {'resid':>8} {'harm s':>7} {'SOR s':>8} {'sweeps':>6}"
+          f" {'spsolve s':>9} {'aware/sp':>8} {'aware/harm':>10} {'SOR/aware':>9} {'SOR/harm':>8}", flush=True)
+    for n in args.sizes:
+        ws = workspace(n)
+        drift = make_scenario("double-gyre:strength=6", ws.grid)
+        aware = solve_potential(ws, drift, START, GOAL)
+        harm = solve_potential(ws, drift, START, GOAL, SolverOptions(utility="harmonic"))
+        system, A, b = harmonic_system(ws)
+        t0 = time.perf_counter()
+        x_direct = spsolve(A.tocsc(), b)
+        t_sp = time.perf_counter() - t0
+        diff = float(np.max(np.abs(system.full(x_direct) - harm.potential)[system.active]))
+        predicted = None if sor_prev is None else sor_prev[1] * (n / sor_prev[0]) ** 3
+        if predicted is not None and predicted > args.sor_limit_s:
+            t_sor, sweeps = math.nan, 0
+        else:
+            t_sor, sweeps, res_sor = sor_red_black(system, TOL, 2 * args.sor_limit_s)
+            sor_prev = (n, t_sor)
+        row = {
+            "n": n, "cells": int(ws.free.sum()), "aware": aware.seconds, "it": aware.iterations,
+            "res": aware.residual, "conv": aware.converged, "harm": harm.seconds, "sor": t_sor,
+            "sweeps": sweeps, "sp": t_sp, "diff": diff,
+        }
+        rows.append(row)
+        print(f"{n:>5} {row['cells']:>8} {aware.seconds:>8.2f} {aware.iterations:>3} {aware.residual:>8.1e}"
+              f" {harm.seconds:>7.2f} {t_sor:>8.2f} {sweeps:>6} {t_sp:>9.2f} {aware.seconds / t_sp:>8.2f}"
+              f" {aware.seconds / harm.seconds:>10.2f} {t_sor / aware.seconds:>9.1f} {t_sor / harm.seconds:>8.1f}"
+              + ("" if aware.converged else "  NOT CONVERGED"), flush=True)
+        assert diff < 1e-6, f"our harmonic solve differs from spsolve by {diff:g}"
+    big = [r for r in rows if r["n"] >= 128]
+    if len(big) >= 2:
+        for key in ("aware", "harm", "sp"):
+            slope = np.polyfit(np.log([r["cells"] for r in big]), np.log([r[key] for r in big]), 1)[0]
+            print(f"scaling exponent (time ~ cells^k, n >= 128) {key}: k = {slope:.2f}")
+
+
+if __name__ == "__main__":
+    main()
