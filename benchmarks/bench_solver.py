@@ -30,10 +30,11 @@ import numpy as np  # noqa: E402
 from drift_forecast.grid import GridSpec  # noqa: E402
 from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes  # noqa: E402
 from drift_forecast.scenarios import make_scenario  # noqa: E402
-from hpf_planner import solver as solver_mod  # noqa: E402
 from hpf_planner.solver import SolverOptions, solve_potential  # noqa: E402
 from hpf_planner.workspace import Workspace  # noqa: E402
 from scipy.sparse.linalg import spsolve  # noqa: E402
+
+from hpf_planner import solver as solver_mod  # noqa: E402
 
 START, GOAL = (60.0, 60.0), (940.0, 940.0)
 TOL = 1e-6
