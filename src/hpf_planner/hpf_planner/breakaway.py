@@ -167,7 +167,8 @@ class BreakawayPlan:
     breakaway_indices : tuple of int
         Path indices of the breakaway points beta_1, beta_2, ...
     start_costs : tuple of float
-        U_i(X_s) of every policy (step 4).
+        U_i(X_s) of every policy (step 4): the cost of the path integrated from the start for the
+        candidate policies, the cost-to-go map's value for the others.
     cost_U, length_m, flight_time_s, wait_s : float
         Totals: eq. 2 cost, length, time in the air, time holding for windows.
     """
@@ -283,9 +284,26 @@ def plan_breakaway(
     aware = options.mode == "time-aware"
     t = float(options.start_time_s)
 
+    def follow(k: int, point: np.ndarray) -> Any:
+        return integrate_path(
+            policies[k].field, ws, point, goal_pt, target_radius_m=options.target_radius_m, step_m=options.step_m,
+            max_steps=options.max_steps, drift=policies[k].template,
+        )
+
+    # steps 3-4: U_i(X_s) along each candidate's own trajectory from the start. The start is the
+    # solves' point source (V = 1), where the map's one-cell value is ill-defined, so the cost of the
+    # path actually integrated (the launch fan's best) is used there; elsewhere the maps are looked up.
     start_costs = np.array([float(p.cost.cost_at(p0[None])[0]) for p in policies])
     active0 = int(np.searchsorted(bounds[:-1], t, side="right") - 1) if aware else 0
     cand0 = np.arange(max(active0, 0), n_pol)
+    first_paths = {}
+    for k in cand0:
+        res0 = follow(int(k), p0)
+        first_paths[int(k)] = res0
+        pts0 = np.asarray(res0.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
+        start_costs[k] = float(_segment_numbers(pts0, policies[int(k)].template, options.airspeed_mps)[0].sum())
+        if not res0.reached:
+            start_costs[k] = math.inf
     if not np.any(np.isfinite(start_costs[cand0])):
         raise ValueError(f"start {p0.tolist()} reaches the target under no policy (U = inf for all)")
     j = int(cand0[np.argmin(start_costs[cand0])])
@@ -303,10 +321,7 @@ def plan_breakaway(
     status = "not-reached: switch budget exhausted"
     for _ in range(options.max_switches + 1):
         pol = policies[int(j)]
-        res = integrate_path(
-            pol.field, ws, here, goal_pt, target_radius_m=options.target_radius_m, step_m=options.step_m,
-            max_steps=options.max_steps,
-        )
+        res = first_paths.pop(int(j)) if not segments and int(j) in first_paths else follow(int(j), here)
         path = np.asarray(res.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
         if path.shape[0] == 0 or np.linalg.norm(path[0] - here) > 1e-9:
             path = np.vstack([here[None], path])
