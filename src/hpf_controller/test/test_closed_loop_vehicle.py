@@ -3,8 +3,8 @@
 The fixed-wing flies the paper's counter-clockwise and clockwise vortex scenarios (figs. 7, 11)
 around two obstacles to the target; the spherical model of eq. 22 climbs to and holds the
 target altitude on its way (fig. 18). The flown (dynamic) path is compared with the kinematic
-path of the same guidance field (fig. 19, eq. 20 vs 21). Grids are 100 x 100 to keep the
-suite fast; benchmarks/ and docs/vehicle.md report the 200 x 200 numbers.
+path of the same guidance field (fig. 19, eq. 20 vs 21). Grids: 200 x 200 (fixed-wing) and
+100 x 100 (spherical), small enough for the suite.
 """
 
 import numpy as np
@@ -18,13 +18,14 @@ from hpf_planner.navigation import guidance_field, integrate_path
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.workspace import Workspace
 
-N = 100
+N = 100  # spherical case: 100 x 100 at 2 m
+N_VORTEX = 200  # fixed-wing cases: 200 x 200 at 5 m (a 1 km square)
 
 
-def _workspace(res):
-    grid = GridSpec.square((0.0, 0.0), res, (N, N))
+def _workspace(res, n=N_VORTEX):
+    grid = GridSpec.square((0.0, 0.0), res, (n, n))
     x, y = grid.cell_centres()
-    side = N * res
+    side = n * res
     occ = (np.abs(x - 0.5 * side) < 0.06 * side) & (np.abs(y - 0.75 * side) < 0.08 * side)
     occ |= (np.abs(x - 0.75 * side) < 0.05 * side) & (np.abs(y - 0.35 * side) < 0.1 * side)
     return Workspace(grid, occ), side
@@ -61,11 +62,11 @@ def _length(points):
 
 @pytest.fixture(scope="module", params=["ccw", "cw"])
 def vortex_plan(request):
-    ws, side = _workspace(10.0)
+    ws, side = _workspace(5.0)
     start, goal = (0.15 * side, 0.15 * side), (0.85 * side, 0.85 * side)
     drift = make_scenario(f"vortex:direction={request.param}", ws.grid)
     field, kin = _plan(ws, drift, start, goal, leave_m=50.0)
-    flown = _fly(HyperStateController(FixedWingModel()), field, ws, drift, kin, goal, 50.0, 10.0)
+    flown = _fly(HyperStateController(FixedWingModel()), field, ws, drift, kin, goal, 50.0, 5.0)
     return request.param, ws, drift, field, kin, start, goal, flown
 
 
@@ -95,7 +96,8 @@ def test_fixed_wing_flies_the_vortex_to_the_target(vortex_plan, record_property)
         length = np.linalg.norm(seg, axis=1)
         return float(np.sum(np.sum(winds[1:, :2] * seg, axis=1)) / np.sum(length))
 
-    kin_wind = np.array([WindModel([drift]).forecast(0.0, np.array([p[0], p[1], 50.0])) for p in kin])
+    wind = WindModel([drift])
+    kin_wind = np.array([wind.forecast(0.0, np.array([p[0], p[1], 50.0])) for p in kin])
     assert abs(along_track(r.X[:, :2], r.wind) - along_track(kin, kin_wind)) < 0.3
 
 
@@ -105,7 +107,7 @@ def test_paper_law_without_wind_compensation_also_reaches(vortex_plan):
         pytest.skip("one scenario is enough for the paper's exact law")
     model = FixedWingModel()
     ctl = HyperStateController(model, ControllerConfig(law="paper", wind_compensation=False))
-    r = _fly(ctl, field, ws, drift, kin, goal, 50.0, 10.0)
+    r = _fly(ctl, field, ws, drift, kin, goal, 50.0, 5.0)
     assert r.status == "reached", r.events
     assert r.events == ()
     _assert_bounded(model, r)
@@ -120,12 +122,13 @@ def test_fixed_wing_reaches_with_a_seeded_forecast_error(vortex_plan):
     model = FixedWingModel()
     error = ForecastError(seed=11, speed_scale_sigma=0.2, direction_sigma_rad=0.2, bias_sigma_mps=0.5,
                           gust_sigma_mps=1.0, gust_wavelength_m=300.0)
-    r = _fly(HyperStateController(model), field, ws, drift, kin, goal, 50.0, 10.0, error)
+    r = _fly(HyperStateController(model), field, ws, drift, kin, goal, 50.0, 5.0, error)
     assert r.status == "reached", r.events
     assert r.events == ()
     _assert_bounded(model, r)
     # the truth differed from the forecast the controller compensated
-    forecast = np.array([WindModel([drift]).forecast(t, x) for t, x in zip(r.t[::50], r.X[::50])])
+    wind = WindModel([drift])
+    forecast = np.array([wind.forecast(t, x) for t, x in zip(r.t[::50], r.X[::50])])
     assert np.max(np.linalg.norm(forecast - r.wind[::50], axis=1)) > 0.5
 
 

@@ -50,11 +50,12 @@ def scenarios(draw):
 def test_controls_never_leave_their_bounds_at_any_step(scenario, h):
     model, config, guidance, wind, x0, lam0, u0 = scenario
     ctl = HyperStateController(model, config)
-    sim = Simulator(model, x0, lam0, u0, wind=WindModel([wind]))
+    winds = WindModel([wind])
+    sim = Simulator(model, x0, lam0, u0, wind=winds)
     u = sim.u.copy()
     for _ in range(60):
         d = guidance.sample_direction(sim.position[None, :2])[0]
-        step = ctl.step(sim.position, sim.lam, u, d, WindModel([wind]).forecast(sim.t, sim.position), h)
+        step = ctl.step(sim.position, sim.lam, u, d, winds.forecast(sim.t, sim.position), h)
         assert np.all(step.u >= model.lower) and np.all(step.u <= model.upper), (step.u, model.lower, model.upper)
         # eq. 17 as applied: zero off the bounds, inward and no larger than K at them
         assert np.all(np.abs(step.q) <= ctl.rate_limit)
