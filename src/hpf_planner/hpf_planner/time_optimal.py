@@ -85,6 +85,8 @@ DIFFUSION_CELLS_AT_200 = 1.2
 _OFFSETS_8 = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)]
 _OFFSETS_16 = _OFFSETS_8 + [(2, 1), (-2, -1), (2, -1), (-2, 1), (1, 2), (-1, -2), (1, -2), (-1, 2)]
 _SOLVERS = ("direct", "amg")
+#: eps grows like (1 - max|w|/va)^-WIND_EXPONENT (see auto_epsilon).
+WIND_EXPONENT = 0.75
 #: Largest diffusion length ``eps * va``, as a fraction of the domain, the automatic rule may reach.
 MAX_AUTO_DIFFUSION_FRACTION = 0.1
 
@@ -243,14 +245,15 @@ class GridSearchResult:
 def auto_epsilon(grid: GridSpec, airspeed_mps: float, max_wind_mps: float = 0.0) -> float:
     """Relaxation time tied to the grid and the wind, s.
 
-    ``eps = c h^(2/3) L^(1/3) / (va - max|w|)``: ``h`` the cell size, ``L`` the domain's
-    larger side. The paper's consistency analysis balances the Varadhan bias O(eps) against
-    the discretisation error O(h^2/eps^2), hence ``eps ~ h^(2/3)``; ``L^(1/3)`` makes the rule
-    scale-free (the same grid in cells gives the same eps in cells). Dividing by the slowest
-    ground speed ``va - max|w|`` keeps the decay of ``u = exp(-T/eps)`` per cell bounded when
-    flying against the wind (there T grows by ``h / (va - |w|)`` per cell), which the scheme
-    must resolve; it also keeps the centred drift term monotone. ``c`` makes the diffusion
-    length at that ground speed ``DIFFUSION_CELLS_AT_200`` cells on a 200-cell grid.
+    ``eps = c h^(2/3) L^(1/3) / (va (1 - max|w|/va)^p)``, ``p = WIND_EXPONENT`` (0.75):
+    ``h`` the cell size, ``L`` the domain's larger side. The paper's consistency analysis
+    balances the Varadhan bias O(eps) against the discretisation error O(h^2/eps^2), hence
+    ``eps ~ h^(2/3)``; ``L^(1/3)`` makes the rule scale-free (the same grid in cells gives the
+    same eps in cells). Against the wind T grows by ``h / (va - |w|)`` per cell, which the
+    scheme resolves when ``eps (va - |w|) >~ h`` (p = 1); optimal paths avoid strong headwinds,
+    so p = 0.75 trades some accuracy of T far upwind for sharper paths (benchmark: worst
+    planned-time ratio 1.016 against 1.033 with p = 1 in a 0.9 va jet). ``c`` makes
+    ``eps * va = DIFFUSION_CELLS_AT_200`` cells in still air on a 200-cell grid.
     """
     h = float(min(grid.spacing_m))
     big = float(max(grid.size_m))
@@ -258,7 +261,8 @@ def auto_epsilon(grid: GridSpec, airspeed_mps: float, max_wind_mps: float = 0.0)
     if not ground > 0:
         raise ValueError(f"max_wind_mps {max_wind_mps!r} must be below airspeed_mps {airspeed_mps!r}")
     c = DIFFUSION_CELLS_AT_200 * (1.0 / 200.0) ** (1.0 / 3.0)
-    return c * h ** (2.0 / 3.0) * big ** (1.0 / 3.0) / ground
+    va = float(airspeed_mps)
+    return c * h ** (2.0 / 3.0) * big ** (1.0 / 3.0) / (va * (ground / va) ** WIND_EXPONENT)
 
 
 def zermelo_ground_speed(wind: np.ndarray, direction: np.ndarray, airspeed_mps: float) -> np.ndarray:

@@ -387,7 +387,11 @@ def test_auto_epsilon_scales_like_h_to_the_two_thirds():
     g1 = GridSpec.square((0.0, 0.0), 10.0, (100, 100))
     g2 = GridSpec.square((0.0, 0.0), 1.25, (800, 800))
     assert auto_epsilon(g1, VA) / auto_epsilon(g2, VA) == pytest.approx(8.0 ** (2.0 / 3.0))
-    assert auto_epsilon(g1, VA, 10.0) == pytest.approx(3.0 * auto_epsilon(g1, VA))
+    # eps ~ (1 - max|w|/va)^-WIND_EXPONENT: 10 m/s of wind at 15 m/s airspeed -> 3^0.75
+    from hpf_planner.time_optimal import WIND_EXPONENT
+
+    assert auto_epsilon(g1, VA, 10.0) == pytest.approx(3.0**WIND_EXPONENT * auto_epsilon(g1, VA))
+    assert auto_epsilon(g1, VA, 14.0) > auto_epsilon(g1, VA, 10.0)
 
 
 @pytest.mark.parametrize("wind", [(0.0, 0.0), (6.0, -3.0), (-9.0, 4.0)])
