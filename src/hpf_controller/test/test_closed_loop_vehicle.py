@@ -7,6 +7,8 @@ path of the same guidance field (fig. 19, eq. 20 vs 21). Grids: 200 x 200 (fixed
 100 x 100 (spherical), small enough for the suite.
 """
 
+import functools
+
 import numpy as np
 import pytest
 from drift_forecast.grid import GridSpec
@@ -60,14 +62,20 @@ def _length(points):
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
-@pytest.fixture(scope="module", params=["ccw", "cw"])
-def vortex_plan(request):
+@functools.cache
+def _vortex(direction):
+    """Plan (and fly with the defaults) one of the paper's vortex scenarios, once per session."""
     ws, side = _workspace(5.0)
     start, goal = (0.15 * side, 0.15 * side), (0.85 * side, 0.85 * side)
-    drift = make_scenario(f"vortex:direction={request.param}", ws.grid)
+    drift = make_scenario(f"vortex:direction={direction}", ws.grid)
     field, kin = _plan(ws, drift, start, goal, leave_m=50.0)
     flown = _fly(HyperStateController(FixedWingModel()), field, ws, drift, kin, goal, 50.0, 5.0)
-    return request.param, ws, drift, field, kin, start, goal, flown
+    return direction, ws, drift, field, kin, start, goal, flown
+
+
+@pytest.fixture(params=["ccw", "cw"])
+def vortex_plan(request):
+    return _vortex(request.param)
 
 
 def _assert_bounded(model, r):
@@ -101,10 +109,8 @@ def test_fixed_wing_flies_the_vortex_to_the_target(vortex_plan, record_property)
     assert abs(along_track(r.X[:, :2], r.wind) - along_track(kin, kin_wind)) < 0.3
 
 
-def test_paper_law_without_wind_compensation_also_reaches(vortex_plan):
-    direction, ws, drift, field, kin, start, goal, comp = vortex_plan
-    if direction == "cw":
-        pytest.skip("one scenario is enough for the paper's exact law")
+def test_paper_law_without_wind_compensation_also_reaches():
+    direction, ws, drift, field, kin, start, goal, comp = _vortex("ccw")
     model = FixedWingModel()
     ctl = HyperStateController(model, ControllerConfig(law="paper", wind_compensation=False))
     r = _fly(ctl, field, ws, drift, kin, goal, 50.0, 5.0)
@@ -115,10 +121,8 @@ def test_paper_law_without_wind_compensation_also_reaches(vortex_plan):
     assert path_deviation(r.X[:, :2], kin).mean() > path_deviation(comp.X[:, :2], kin).mean()
 
 
-def test_fixed_wing_reaches_with_a_seeded_forecast_error(vortex_plan):
-    direction, ws, drift, field, kin, start, goal, _ = vortex_plan
-    if direction == "ccw":
-        pytest.skip("one scenario is enough")
+def test_fixed_wing_reaches_with_a_seeded_forecast_error():
+    direction, ws, drift, field, kin, start, goal, _ = _vortex("cw")
     model = FixedWingModel()
     error = ForecastError(seed=11, speed_scale_sigma=0.2, direction_sigma_rad=0.2, bias_sigma_mps=0.5,
                           gust_sigma_mps=1.0, gust_wavelength_m=300.0)
