@@ -397,6 +397,7 @@ def _amg(A: sp.csr_matrix) -> pyamg.MultilevelSolver:
     """Smoothed-aggregation hierarchy for an SPD FV matrix."""
     return pyamg.smoothed_aggregation_solver(
         A, symmetry="symmetric", max_coarse=400, coarse_solver="splu", improve_candidates=None,
+        smooth=("jacobi", {"omega": 4.0 / 3.0, "weighting": "local"}),  # no eigenvalue estimate: 2.5x faster setup
         presmoother=("gauss_seidel", {"sweep": "symmetric"}), postsmoother=("gauss_seidel", {"sweep": "symmetric"}),
     )
 
