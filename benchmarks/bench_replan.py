@@ -72,11 +72,18 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
     latencies, node_s, parts = [], [], []
     try:
         probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node", node)
-        probe.pub_map.publish(occupancy_to_msg(occ))
-        probe.pub_tpl.publish(template_to_msg(_template(grid, 3.0)))
-        probe.odom(start)
-        probe.goal(goal)
-        wait_for(lambda: probe.guidance, 600, "first guidance", poll=probe.spin)
+        for _attempt in range(5):  # large latched messages can miss a subscription still being matched
+            wait_for(lambda: probe.pub_map.get_subscription_count() > 0 and probe.pub_tpl.get_subscription_count() > 0,
+                     60, "map and template subscriptions", poll=probe.spin)
+            probe.pub_map.publish(occupancy_to_msg(occ))
+            probe.pub_tpl.publish(template_to_msg(_template(grid, 3.0)))
+            probe.odom(start)
+            probe.goal(goal)
+            try:
+                wait_for(lambda: probe.guidance, 60 + n * n / 5000, "first guidance", poll=probe.spin)
+                break
+            except AssertionError:
+                print(f"  no guidance yet at {n}x{n}, publishing the inputs again", flush=True)
         _settle(probe)
         for k in range(repeat):
             seen, seen_status = len(probe.guidance), len(probe.status)

@@ -181,6 +181,17 @@ def test_planner_node_over_dds(
         finally:
             again.close()
 
+        # parameters are validated by the core's option classes; a bad value is refused with the reason
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(probe.node, "planner_node")
+        probe.wait(lambda: client.services_are_ready(), "planner_node's parameter services", node)
+        future = client.set_parameters([Parameter("breakaway_mode", value="greedy")])
+        probe.wait(future.done, "set_parameters", node)
+        result = future.result().results[0]
+        assert not result.successful and "mode" in result.reason
+
         # a template in another frame: ERROR, node keeps running
         n_status = len(probe.status)
         bad = template_to_msg(_templates()[0].with_time(5.0), frame_id="odom")

@@ -19,6 +19,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import occupancy_from_msg, stamp_to_seconds, template_from_msg
+from drift_forecast.maps import OccupancyMap
 from drift_forecast.template import DriftTemplate
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
@@ -153,6 +154,8 @@ class PlannerNode(Node):
         self._pub_markers = self.create_publisher(MarkerArray, "hpf/markers", RELIABLE_1)
         self._lock = threading.Condition()
         self._ws: Workspace | None = None
+        self._occ: OccupancyMap | None = None
+        self._ws_key: tuple = ()
         self._map_version = 0
         self._store = TemplateStore()
         self._goal: np.ndarray | None = None
@@ -208,15 +211,29 @@ class PlannerNode(Node):
     def _on_map(self, msg: OccupancyGrid) -> None:
         try:
             occ = occupancy_from_msg(msg, frame_id=self.config.frame_id)
-            ws = Workspace.from_occupancy(occ.grid, occ.data, unknown_is_obstacle=self.config.unknown_is_obstacle)
-            if self.config.planning_resolution > 0:
-                ws = ws.resampled(self.config.planning_resolution)
+            ws = self._workspace(occ, self.config)
         except ValueError as exc:
             self._error(f"rejected map: {exc}")
             return
         with self._lock:
-            self._ws, self._map_version = ws, self._map_version + 1
+            self._occ, self._map_version = occ, self._map_version + 1
+            self._ws = ws
+            self._ws_key = (self._map_version, self.config.unknown_is_obstacle, self.config.planning_resolution)
         self._replan("new map")
+
+    @staticmethod
+    def _workspace(occ: OccupancyMap, cfg: PlannerConfig) -> Workspace:
+        ws = Workspace.from_occupancy(occ.grid, occ.data, unknown_is_obstacle=cfg.unknown_is_obstacle)
+        return ws.resampled(cfg.planning_resolution) if cfg.planning_resolution > 0 else ws
+
+    def _current_workspace(self, cfg: PlannerConfig) -> Workspace | None:
+        """The map as the planner sees it under ``cfg`` (rebuilt when resolution or unknown handling changed)."""
+        if self._occ is None:
+            return None
+        key = (self._map_version, cfg.unknown_is_obstacle, cfg.planning_resolution)
+        if key != self._ws_key:
+            self._ws, self._ws_key = self._workspace(self._occ, cfg), key
+        return self._ws
 
     def _on_template(self, msg: PointCloud2) -> None:
         t0 = time.perf_counter()
@@ -267,7 +284,12 @@ class PlannerNode(Node):
     def _replan(self, reason: str, *, resolve: bool = True) -> None:
         cfg = self.config
         with self._lock:
-            ws, goal = self._ws, self._goal
+            try:
+                ws = self._current_workspace(cfg)
+            except ValueError as exc:
+                self._error(f"cannot plan on the map with these parameters: {exc}")
+                return
+            goal = self._goal
             templates = tuple(self._store.templates())
             start = np.asarray(cfg.start) if cfg.start else self._odom
             if ws is None:
