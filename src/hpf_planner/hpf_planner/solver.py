@@ -23,7 +23,8 @@ definite and an M-matrix for every ``c > 0``. Free cells not connected to the go
 Nonlinearity: ``Fu`` depends on the direction of ``grad V``. The iteration is a
 Picard (frozen-conductance) fixed point ``x -> A(c(x))^-1 b(c(x))``, solved inexactly
 by conjugate gradients preconditioned with one algebraic multigrid hierarchy
-(pyamg smoothed aggregation, built once for the harmonic matrix and reused), with
+(pyamg smoothed aggregation, aggregated once for the harmonic matrix; for every new
+conductance only the Galerkin coarse operators P^T A P are recomputed), with
 Anderson acceleration on ``V`` and continuation in the drift weight ``w: 0 -> w``.
 Every returned potential is an exact (rtol ``linear_tolerance``) linear solve with a
 frozen conductance >= the floor, so it has no local minima whether or not the
@@ -72,6 +73,8 @@ INNER_MAXITER = 40
 #: Stop as "stalled" when the best residual has not dropped by STALL_FACTOR for STALL_ITERATIONS updates.
 STALL_FACTOR = 0.9
 STALL_ITERATIONS = 15
+#: Recompute the AMG coarse operators for every new conductance (keeping the aggregation).
+REGALERKIN = True
 FACE_RULES = ("auto", "cell-harmonic", "face")
 
 
@@ -402,6 +405,15 @@ def _amg(A: sp.csr_matrix) -> pyamg.MultilevelSolver:
     )
 
 
+def _regalerkin(ml: pyamg.MultilevelSolver, A: sp.csr_matrix) -> None:
+    """Reuse the hierarchy's prolongators for a new matrix: recompute the coarse operators P^T A P."""
+    ml.levels[0].A = A
+    for lo, hi in zip(ml.levels[:-1], ml.levels[1:]):
+        hi.A = (lo.R @ lo.A @ lo.P).tobsr(blocksize=hi.A.blocksize) if sp.issparse(hi.A) and hi.A.format == "bsr" \
+            else (lo.R @ lo.A @ lo.P).tocsr()
+    ml.coarse_solver = pyamg.multilevel.coarse_grid_solver("splu")
+
+
 def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
     nb = float(np.linalg.norm(b))
     return float(np.linalg.norm(A @ x - b)) / (nb if nb > 0 else 1.0)
@@ -532,7 +544,8 @@ def _solve_once(
     fu = system.cell_utility(system.full(np.zeros(system.n)), comps, speed, 0.0)
     c = system.face_conductance(fu)
     A, b = system.assemble(c)
-    precond = _amg(A).aspreconditioner()
+    ml = _amg(A)
+    precond = ml.aspreconditioner()
 
     stats = {"cg": 0, "setups": 1}
 
@@ -545,9 +558,11 @@ def _solve_once(
 
         x_k, _info = cg(A_k, b_k, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=precond, callback=_cb)
         stats["cg"] += count[0]
-        if count[0] > REBUILD_AFTER_CG and stats["setups"] < MAX_AMG_SETUPS:
+        if count[0] > REBUILD_AFTER_CG and stats["setups"] < MAX_AMG_SETUPS and not REGALERKIN:
             # the conductance has drifted far from the hierarchy's: rebuild it for the next solves
-            precond = _amg(A_k).aspreconditioner()
+            nonlocal ml
+            ml = _amg(A_k)
+            precond = ml.aspreconditioner()
             stats["setups"] += 1
         return np.asarray(x_k)
 
@@ -587,6 +602,8 @@ def _solve_once(
                 r = _residual(A, b, x)
                 if options.damping < 1.0:
                     A, b = system.assemble(c)
+                if REGALERKIN:
+                    _regalerkin(ml, A)
                 history.append(r)
                 if progress is not None:
                     progress(iterations, r)
@@ -627,6 +644,8 @@ def _solve_once(
     fu_cur = system.cell_utility(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
     c = system.conductance(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
     A, b = system.assemble(c)
+    if nonlinear and REGALERKIN:
+        _regalerkin(ml, A)
     x = linear_solve(A, b, x, options.linear_tolerance, 1000)
     v = system.full(x)
     if nonlinear:
