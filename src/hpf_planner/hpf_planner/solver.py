@@ -401,7 +401,8 @@ def _amg(A: sp.csr_matrix) -> pyamg.MultilevelSolver:
     return pyamg.smoothed_aggregation_solver(
         A, symmetry="symmetric", max_coarse=400, coarse_solver="splu", improve_candidates=None,
         smooth=("jacobi", {"omega": 4.0 / 3.0, "weighting": "local"}),  # no eigenvalue estimate: 2.5x faster setup
-        presmoother=("gauss_seidel", {"sweep": "symmetric"}), postsmoother=("gauss_seidel", {"sweep": "symmetric"}),
+        # forward sweep before, backward after: a symmetric V-cycle (as CG needs) at half the smoothing work
+        presmoother=("gauss_seidel", {"sweep": "forward"}), postsmoother=("gauss_seidel", {"sweep": "backward"}),
     )
 
 
@@ -632,7 +633,10 @@ def _solve_once(
                 if dx_hist:
                     dF = np.stack(df_hist, axis=1)
                     dX = np.stack(dx_hist, axis=1)
-                    gamma, *_ = np.linalg.lstsq(dF, f, rcond=None)
+                    # least squares min ||f - dF gamma|| by the (small) normal equations
+                    gram = dF.T @ dF
+                    gram += 1e-12 * np.trace(gram) * np.eye(gram.shape[0])
+                    gamma = np.linalg.solve(gram, dF.T @ f)
                     x = np.clip(x + f - (dX + dF) @ gamma, 0.0, 1.0)
                 else:
                     x = gx
