@@ -281,7 +281,7 @@ class PlannerNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _replan(self, reason: str, *, resolve: bool = True) -> None:
+    def _replan(self, reason: str) -> None:
         cfg = self.config
         with self._lock:
             try:
@@ -303,8 +303,8 @@ class PlannerNode(Node):
                 return
             if not templates:
                 templates = (DriftTemplate.zeros(ws.grid, valid_from_s=0.0, name="no drift"),)
-            key = (self._map_version, self._store.version, tuple(goal), cfg.solver, cfg.breakaway.target_radius_m,
-                   cfg.breakaway.airspeed_mps, cfg.planning_resolution)
+            key = (self._ws_key, self._store.version, tuple(goal), cfg.solver, cfg.breakaway.target_radius_m,
+                   cfg.breakaway.airspeed_mps)
             self._generation += 1
             self._pending = _Request(self._generation, ws, templates, np.array(start), goal, self._now(), cfg, key,
                                      reason)
