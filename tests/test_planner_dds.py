@@ -204,3 +204,57 @@ def test_planner_node_over_dds(
     finally:
         probe.close()
         node.stop()
+
+
+@pytest.mark.dds
+def test_planner_node_switches_policy_at_the_breakaway_point(
+    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Paper mode, a corridor, template A cheap first and B cheap later: the vehicle passing beta_1 gets B."""
+    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+    from hpf_bringup.executables import resolve_executable
+    from hpf_planner.codec import guidance_from_msg, path_from_msg
+
+    grid = GridSpec.square((0.0, 0.0), 2.0, (50, 50))
+    x, y = grid.cell_centres()
+    data = np.where(np.abs(y - 50.0) > 5.0, 100, 0).astype(np.int8)  # a corridor along y = 50
+    a = DriftTemplate.from_uv(grid, np.where(x < 50.0, 5.0, -5.0), np.zeros(grid.shape), valid_from_s=0.0)
+    b = DriftTemplate.from_uv(grid, np.where(x < 60.0, -5.0, 5.0), np.zeros(grid.shape), valid_from_s=1.0)
+    env = sourced_env(colcon_install, ros_env(ros_domain))
+    monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
+    exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
+    args = ["breakaway_mode:=paper", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0",
+            "hysteresis_m:=1.0", "hysteresis_fraction:=0.0"]
+    ros_args = [item for arg in args for item in ("-p", arg)]
+    node = NodeProcess([exe, "--ros-args", *ros_args], env, tmp_path, "planner_node")
+    probe = Probe(rclpy_context)
+    try:
+        probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node to subscribe", node)
+        probe.pub_map.publish(occupancy_to_msg(OccupancyMap(grid, data)))
+        probe.pub_tpl.publish(template_to_msg(a))
+        probe.pub_tpl.publish(template_to_msg(b))
+        probe.odom((10.0, 50.0))
+        probe.goal((90.0, 50.0))
+
+        def ready() -> list[dict]:
+            return [v for lv, m, v in probe.levels() if "plan ready" in m and v.get("policies") == "2"]
+
+        probe.wait(lambda: ready() and probe.breaks and probe.breaks[-1].poses, "a two-policy plan", node)
+        assert ready()[-1]["active_template"] == "0" and ready()[-1]["breakaway_points"] == "1"
+        beta = probe.breaks[-1].poses[0].position
+        assert 15.0 <= beta.x <= 30.0, f"breakaway point at x = {beta.x}"
+        pts, _ = path_from_msg(probe.paths[-1])
+        first = guidance_from_msg(probe.guidance[-1])
+        n_guidance = len(probe.guidance)
+        # the vehicle flies past beta_1: the node republishes the guidance with policy B
+        k = int(np.argmin(np.linalg.norm(pts[:, :2] - [beta.x, beta.y], axis=1)))
+        for p in pts[k : k + 4]:
+            probe.odom((float(p[0]), float(p[1])))
+        probe.wait(lambda: len(probe.guidance) > n_guidance, "guidance of the next policy", node)
+        second = guidance_from_msg(probe.guidance[-1])
+        assert not np.allclose(first.potential, second.potential), "a different policy"
+        probe.wait(lambda: any(v.get("active_template") == "1" for _, _, v in probe.levels()), "status template 1",
+                   node)
+    finally:
+        probe.close()
+        node.stop()
