@@ -2,7 +2,7 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_solver.py [--sizes 64 128 256 512 1024] [--sor-limit-s 60]
+    .venv/bin/python benchmarks/bench_solver.py [--sizes 64 128 256 512 1024] [--sor-limit-s 60] [--repeat 2]
 
 Workspace: the 1 km demo map (five boxes) rasterised at n x n, double-gyre drift (6 m/s),
 start (60, 60) m, goal (940, 940) m. All four run side by side in the same process:
@@ -106,6 +106,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=int, default=[64, 128, 256, 512, 1024])
     ap.add_argument("--sor-limit-s", type=float, default=60.0)
+    ap.add_argument("--repeat", type=int, default=1, help="best of this many runs (aware, harm, spsolve)")
     args = ap.parse_args()
     rows = []
     sor_prev: tuple[int, float] | None = None
@@ -114,12 +115,17 @@ def main() -> None:
     for n in args.sizes:
         ws = workspace(n)
         drift = make_scenario("double-gyre:strength=6", ws.grid)
-        aware = solve_potential(ws, drift, START, GOAL)
-        harm = solve_potential(ws, drift, START, GOAL, SolverOptions(utility="harmonic"))
+        aware = min((solve_potential(ws, drift, START, GOAL) for _ in range(args.repeat)), key=lambda r: r.seconds)
+        harm = min(
+            (solve_potential(ws, drift, START, GOAL, SolverOptions(utility="harmonic")) for _ in range(args.repeat)),
+            key=lambda r: r.seconds,
+        )
         system, A, b = harmonic_system(ws)
-        t0 = time.perf_counter()
-        x_direct = spsolve(A.tocsc(), b)
-        t_sp = time.perf_counter() - t0
+        t_sp = math.inf
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            x_direct = spsolve(A.tocsc(), b)
+            t_sp = min(t_sp, time.perf_counter() - t0)
         diff = float(np.max(np.abs(system.full(x_direct) - harm.potential)[system.active]))
         predicted = None if sor_prev is None else sor_prev[1] * (n / sor_prev[0]) ** 3
         if predicted is not None and predicted > args.sor_limit_s:
