@@ -258,3 +258,47 @@ def test_planner_node_switches_policy_at_the_breakaway_point(
     finally:
         probe.close()
         node.stop()
+
+
+@pytest.mark.dds
+def test_planner_node_restitches_when_a_template_window_opens(
+    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Time-aware: template B becomes valid 4 s from now; when its window opens the node re-plans onto B."""
+    import time
+
+    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+    from hpf_bringup.executables import resolve_executable
+
+    grid = GridSpec.square((0.0, 0.0), 2.0, (50, 50))
+    x, y = grid.cell_centres()
+    data = np.where(np.abs(y - 50.0) > 5.0, 100, 0).astype(np.int8)
+    t_b = time.time() + 4.0  # the node runs on the same (system) clock
+    a = DriftTemplate.from_uv(grid, np.where(x < 50.0, 5.0, -5.0), np.zeros(grid.shape), valid_from_s=0.0)
+    b = DriftTemplate.from_uv(grid, np.where(x < 60.0, -5.0, 5.0), np.zeros(grid.shape), valid_from_s=t_b)
+    env = sourced_env(colcon_install, ros_env(ros_domain))
+    monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
+    exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
+    args = ["max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0"]
+    ros_args = [item for arg in args for item in ("-p", arg)]
+    node = NodeProcess([exe, "--ros-args", *ros_args], env, tmp_path, "planner_node")
+    probe = Probe(rclpy_context)
+    try:
+        probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node to subscribe", node)
+        probe.pub_map.publish(occupancy_to_msg(OccupancyMap(grid, data)))
+        probe.pub_tpl.publish(template_to_msg(a))
+        probe.pub_tpl.publish(template_to_msg(b))
+        probe.odom((10.0, 50.0))
+        probe.goal((90.0, 50.0))
+
+        def plans(reason: str) -> list[dict]:
+            return [v for _, m, v in probe.levels() if "plan ready" in m and reason in m and v.get("policies") == "2"]
+
+        probe.wait(lambda: plans(""), "a two-policy plan", node)
+        probe.wait(lambda: plans("template window 1 began"), "a re-plan when B's window opens", node)
+        after = plans("template window 1 began")[-1]
+        assert after["active_template"] == "1" and after["breakaway_points"] == "0" and after["wait_s"] == "0"
+        assert time.time() >= t_b - 0.5
+    finally:
+        probe.close()
+        node.stop()
