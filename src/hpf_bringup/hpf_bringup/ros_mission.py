@@ -146,10 +146,11 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 executor.add_node(node)
                 _say(f"[mission] started {pkg}/{exe} in process")
 
-        # Phase 1: map, forecast and planner; the planner plans from the vehicle's start pose.
-        # Phase 2 (the vehicle takes off once it has a plan): controller, simulator, bridge.
-        ground = [n for n in run_nodes if n[0] != "hpf_controller"]
-        airborne = [n for n in run_nodes if n[0] == "hpf_controller"]
+        # Phase 1: map, forecast, planner and controller; the planner plans from the vehicle's
+        # take-off pose and the controller receives the (latched) guidance.
+        # Phase 2, once the plan is on the wire: the vehicle takes off (simulator, bridge).
+        airborne = [n for n in run_nodes if n[1] in ("simulator_node", "mavlink_bridge_node")]
+        ground = [n for n in run_nodes if n not in airborne]
         if not attach:
             for node_spec in ground:
                 start(*node_spec)

@@ -55,8 +55,17 @@ class GuidanceField:
         """Guidance unit vectors at world points (n, ndim): interpolated, then renormalised.
 
         Where the interpolated vector vanishes (target, deep inside an obstacle) the
-        result is zero.
+        result is zero. Outside the grid's extent (a vehicle blown or flown off the map)
+        the direction points back to the nearest point of the extent, so that a vehicle
+        that left the workspace is steered back into it rather than left without guidance.
         """
-        d = interpolate(self.grid, self.direction, points, outside=0.0)
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        d = interpolate(self.grid, self.direction, pts, outside=0.0)
+        outside = ~self.grid.contains(pts)
+        if np.any(outside):
+            lo, hi = np.asarray(self.grid.origin), np.asarray(self.grid.upper)
+            margin = 0.5 * np.asarray(self.grid.spacing_m)
+            back = np.clip(pts[outside], lo + margin, hi - margin) - pts[outside]
+            d[outside] = back
         norm = np.linalg.norm(d, axis=1, keepdims=True)
         return np.where(norm > 1e-12, d / np.maximum(norm, 1e-12), 0.0)
