@@ -31,10 +31,12 @@ controller_node:
     cruise_speed_mps: 15.0
     target_altitude_m: 100.0
     wind_compensation: true
+    # sim-time timeout: 0.5 s of wall time at the simulator's real_time_factor of 3
+    timeout_s: 1.5
 simulator_node:
   ros__parameters:
     start_x: 100.0
     start_y: 100.0
     start_z: 100.0
     start_heading: 0.785
-    real_time_factor: 4.0
+    real_time_factor: 3.0
