@@ -5,7 +5,9 @@ Usage::
     .venv/bin/python benchmarks/bench_solver.py [--sizes 64 128 256 512 1024] [--sor-limit-s 60] [--repeat 2]
 
 Workspace: the 1 km demo map (five boxes) rasterised at n x n, double-gyre drift (6 m/s),
-start (60, 60) m, goal (940, 940) m. All four run side by side in the same process:
+start (60, 60) m, goal (940, 940) m. All four run side by side in the same process; times are CPU seconds
+(``time.process_time``; everything is single-threaded with ``OPENBLAS_NUM_THREADS=1``), the best of
+``--repeat`` runs, so that other jobs on a shared machine distort them less than wall time:
 
 - aware: ``solve_potential`` with the default options (paper utility, w = 0.85, tolerance 1e-6
   on the relative nonlinear residual, final frozen-conductance solve to 1e-10);
@@ -102,6 +104,16 @@ def sor_red_black(system: solver_mod._System, tol: float, time_limit_s: float) -
     return time.perf_counter() - t0, sweeps, res
 
 
+def best_of(k: int, run):  # noqa: ANN001, ANN201
+    """Lowest CPU time (process_time: single-threaded code, robust to other jobs) of k runs, and a result."""
+    best, out = math.inf, None
+    for _ in range(k):
+        c0 = time.process_time()
+        out = run()
+        best = min(best, time.process_time() - c0)
+    return best, out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=int, default=[64, 128, 256, 512, 1024])
@@ -115,33 +127,31 @@ def main() -> None:
     for n in args.sizes:
         ws = workspace(n)
         drift = make_scenario("double-gyre:strength=6", ws.grid)
-        aware = min((solve_potential(ws, drift, START, GOAL) for _ in range(args.repeat)), key=lambda r: r.seconds)
-        harm = min(
-            (solve_potential(ws, drift, START, GOAL, SolverOptions(utility="harmonic")) for _ in range(args.repeat)),
-            key=lambda r: r.seconds,
+        t_aware, aware = best_of(args.repeat, lambda ws=ws, d=drift: solve_potential(ws, d, START, GOAL))
+        t_harm, harm = best_of(
+            args.repeat,
+            lambda ws=ws, d=drift: solve_potential(ws, d, START, GOAL, SolverOptions(utility="harmonic")),
         )
         system, A, b = harmonic_system(ws)
-        t_sp = math.inf
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            x_direct = spsolve(A.tocsc(), b)
-            t_sp = min(t_sp, time.perf_counter() - t0)
+        t_sp, x_direct = best_of(args.repeat, lambda A=A, b=b: spsolve(A.tocsc(), b))
         diff = float(np.max(np.abs(system.full(x_direct) - harm.potential)[system.active]))
         predicted = None if sor_prev is None else sor_prev[1] * (n / sor_prev[0]) ** 3
         if predicted is not None and predicted > args.sor_limit_s:
             t_sor, sweeps = math.nan, 0
         else:
-            t_sor, sweeps, res_sor = sor_red_black(system, TOL, 2 * args.sor_limit_s)
+            c0 = time.process_time()
+            _, sweeps, res_sor = sor_red_black(system, TOL, 2 * args.sor_limit_s)
+            t_sor = time.process_time() - c0
             sor_prev = (n, t_sor)
         row = {
-            "n": n, "cells": int(ws.free.sum()), "aware": aware.seconds, "it": aware.iterations,
-            "res": aware.residual, "conv": aware.converged, "harm": harm.seconds, "sor": t_sor,
+            "n": n, "cells": int(ws.free.sum()), "aware": t_aware, "it": aware.iterations,
+            "res": aware.residual, "conv": aware.converged, "harm": t_harm, "sor": t_sor,
             "sweeps": sweeps, "sp": t_sp, "diff": diff,
         }
         rows.append(row)
-        print(f"{n:>5} {row['cells']:>8} {aware.seconds:>8.2f} {aware.iterations:>3} {aware.residual:>8.1e}"
-              f" {harm.seconds:>7.2f} {t_sor:>8.2f} {sweeps:>6} {t_sp:>9.2f} {aware.seconds / t_sp:>8.2f}"
-              f" {aware.seconds / harm.seconds:>10.2f} {t_sor / aware.seconds:>9.1f} {t_sor / harm.seconds:>8.1f}"
+        print(f"{n:>5} {row['cells']:>8} {t_aware:>8.2f} {aware.iterations:>3} {aware.residual:>8.1e}"
+              f" {t_harm:>7.2f} {t_sor:>8.2f} {sweeps:>6} {t_sp:>9.2f} {t_aware / t_sp:>8.2f}"
+              f" {t_aware / t_harm:>10.2f} {t_sor / t_aware:>9.1f} {t_sor / t_harm:>8.1f}"
               + ("" if aware.converged else "  NOT CONVERGED"), flush=True)
         assert diff < 1e-6, f"our harmonic solve differs from spsolve by {diff:g}"
     big = [r for r in rows if r["n"] >= 128]
