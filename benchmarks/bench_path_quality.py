@@ -113,6 +113,7 @@ class Result:
     seconds: float
     status: str = "ok"
     metrics: dict = field(default_factory=dict)
+    guidance: object = None  # the GuidanceField the planner outputs (None: a path only -> pure pursuit)
 
 
 def _boxes(grid: GridSpec, boxes: list[tuple[float, float, float, float]]) -> np.ndarray:
@@ -241,13 +242,58 @@ def evaluate(points: np.ndarray, case: Case) -> dict:
         "clearance_m": m.min_clearance_m,
         "reached": reached,
         "collides": collides,
-        "flown_s": flown_time(points, case),
     }
 
 
-def flown_time(points: np.ndarray, case: Case) -> float | None:
-    """HOOK: flown time of the fixed-wing model + controller following this path; None until the vehicle issue lands."""
-    return None
+LOOKAHEAD_TURN_RADII = 2.0  # pure-pursuit look-ahead for path-only planners, in turn radii (79 m)
+ALTITUDE_M = 50.0
+START_AHEAD_CELLS = 3
+
+
+def flown_time(result: Result, case: Case, lookahead_m: float | None = None) -> dict:
+    """Fly this planner's output with the fixed-wing model + controller in the case's wind.
+
+    The harmonic family and the time-optimal mode are flown on their own GuidanceField; a
+    path-only planner (grid searches, HFM) on a pure-pursuit field over its path
+    (``pure_pursuit.pure_pursuit_field``, look-ahead ``lookahead_m``, default 2 turn radii).
+    Every flight starts at the case's start, 50 m up, at 15 m/s airspeed, heading at the
+    planned path's point 3 cells along it, and ends within 2 cells of the goal.
+
+    Returns
+    -------
+    dict
+        ``flown_s`` (time at the end: the flown time when reached), ``flown_status``,
+        ``flown_reached``, ``flown_clear_m`` (minimum clearance of the flown track, 0 if it hit),
+        ``flown_dev_m`` (mean distance of the flown track to the planned path).
+    """
+    from hpf_controller.simulation import path_deviation
+    from hpf_planner.metrics import path_metrics
+    from pure_pursuit import fly, pure_pursuit_field, resample
+
+    h = case.ws.grid.resolution_m
+    planned = np.asarray(result.points, dtype=np.float64)
+    look = TURN_RADIUS_M * LOOKAHEAD_TURN_RADII if lookahead_m is None else lookahead_m
+    guidance = result.guidance if result.guidance is not None else pure_pursuit_field(planned, case.ws, look)
+    dense, s = resample(planned, h)
+    ahead = dense[min(int(np.searchsorted(s, START_AHEAD_CELLS * h)), dense.shape[0] - 1)]
+    heading = math.atan2(ahead[1] - case.start[1], ahead[0] - case.start[0])
+    budget = min(max(3.0 * result.metrics.get("flight_s", 200.0), 120.0), 1200.0)
+    f = fly(guidance, case.start, heading, case.goal, case.drift, case.ws, airspeed_mps=AIRSPEED,
+            altitude_m=ALTITUDE_M, goal_radius_m=2.0 * h, duration_s=budget)
+    xy = f.track[:, :2]
+    cells = case.ws.grid.cell_index(xy)
+    ny, nx = case.ws.grid.shape
+    inside = (cells[:, 0] >= 0) & (cells[:, 0] < ny) & (cells[:, 1] >= 0) & (cells[:, 1] < nx)
+    hit = (not np.all(inside)) or bool(np.any(case.ws.occupied[cells[inside, 0], cells[inside, 1]]))
+    sub = xy[:: max(1, int(round(1.0 / (AIRSPEED * 0.02))))]  # ~1 m apart
+    clear = 0.0 if hit else path_metrics(sub, case.drift, case.ws, airspeed_mps=AIRSPEED).min_clearance_m
+    return {
+        "flown_s": f.time_s,
+        "flown_status": f.status,
+        "flown_reached": f.status == "reached",
+        "flown_clear_m": clear,
+        "flown_dev_m": float(np.mean(path_deviation(xy, dense))),
+    }
 
 
 # ----------------------------------------------------------------------------- planners
@@ -290,7 +336,7 @@ def plan_harmonic_family(case: Case, utility: str) -> Result:
     field_ = guidance_field(case.ws, sol) if _takes_ws(guidance_field) else guidance_field(sol)
     seconds = time.perf_counter() - t0
     status = "ok" if sol.converged else f"not converged ({sol.residual:.1e})"
-    return Result(utility, _follow(field_, case), seconds, status)
+    return Result(utility, _follow(field_, case), seconds, status, guidance=field_)
 
 
 def _takes_ws(fn) -> bool:
@@ -305,7 +351,7 @@ def plan_time_optimal(case: Case) -> Result:
     sol = solve_time_optimal(case.ws, case.drift, case.goal, TimeOptimalOptions(airspeed_mps=AIRSPEED))
     field_ = time_optimal_guidance(case.ws, sol)
     seconds = time.perf_counter() - t0
-    return Result("time-optimal", _follow(field_, case), seconds, sol.status)
+    return Result("time-optimal", _follow(field_, case), seconds, sol.status, guidance=field_)
 
 
 def plan_search(case: Case, connectivity: int) -> Result:
@@ -354,7 +400,7 @@ def plan_hfm(cases: list[Case]) -> dict[str, Result]:
 PLANNERS = ("harmonic", "paper", "ground-speed", "time-optimal", "search-8", "search-16", "hfm-rander2")
 
 
-def run_suite(cases: list[Case], *, with_hfm: bool = True) -> dict[str, dict[str, Result]]:
+def run_suite(cases: list[Case], *, with_hfm: bool = True, flown: bool = True) -> dict[str, dict[str, Result]]:
     hfm = plan_hfm(cases) if with_hfm else {}
     table: dict[str, dict[str, Result]] = {}
     for case in cases:
@@ -375,6 +421,8 @@ def run_suite(cases: list[Case], *, with_hfm: bool = True) -> dict[str, dict[str
                 r = Result(name, None, 0.0, f"unavailable ({exc})")
             if r.points is not None and len(r.points) >= 2:
                 r.metrics = evaluate(r.points, case)
+                if flown:
+                    r.metrics.update(flown_time(r, case))
             rows[name] = r
         table[case.name] = rows
         print(f"  {case.name}: done", file=sys.stderr, flush=True)
@@ -389,6 +437,47 @@ def _ref(rows: dict[str, Result]) -> tuple[str, float]:
     return "", float("nan")
 
 
+def _flown_ref(rows: dict[str, Result]) -> float:
+    r = rows.get("search-16")
+    return r.metrics["flown_s"] if r is not None and r.metrics.get("flown_reached") else float("nan")
+
+
+def _flown_cells(m: dict, ref: float) -> str:
+    if "flown_s" not in m:
+        return "- | - | - | -"
+    if not m["flown_reached"]:
+        return f"{m['flown_status']} at {m['flown_s']:.1f} | - | {m['flown_clear_m']:.1f} | {m['flown_dev_m']:.1f}"
+    return f"{m['flown_s']:.1f} | {m['flown_s'] / ref:.3f} | {m['flown_clear_m']:.1f} | {m['flown_dev_m']:.1f}"
+
+
+def flown_target_table(cases: list[Case], table: dict[str, dict[str, Result]]) -> str:
+    """Target of issue 8: time-optimal flown time no worse than the 16-connected search's flown path."""
+    lines = ["| scenario | time-optimal flown s | search-16 flown s | ratio | hfm flown s | target |",
+             "|---|---|---|---|---|---|"]
+    for case in cases:
+        rows = table[case.name]
+
+        def cell(name: str, rows: dict[str, Result] = rows) -> tuple[str, float | None]:
+            r = rows.get(name)
+            if r is None or "flown_s" not in r.metrics:
+                return "-", None
+            m = r.metrics
+            if not m["flown_reached"]:
+                return f"{m['flown_status']} at {m['flown_s']:.1f}", None
+            return f"{m['flown_s']:.1f}", m["flown_s"]
+
+        (to_txt, to), (s16_txt, s16), (hfm_txt, _) = cell("time-optimal"), cell("search-16"), cell("hfm-rander2")
+        if to is None:
+            verdict, ratio = "missed (time-optimal did not reach)", "-"
+        elif s16 is None:
+            verdict, ratio = "met (search-16 did not reach)", "-"
+        else:
+            ratio = f"{to / s16:.3f}"
+            verdict = "met" if to <= s16 else f"missed by {to - s16:.2f} s ({100 * (to / s16 - 1):.1f} %)"
+        lines.append(f"| {case.name} | {to_txt} | {s16_txt} | {ratio} | {hfm_txt} | {verdict} |")
+    return "\n".join(lines) + "\n"
+
+
 def format_tables(cases: list[Case], table: dict[str, dict[str, Result]]) -> str:
     lines = []
     for case in cases:
@@ -397,17 +486,19 @@ def format_tables(cases: list[Case], table: dict[str, dict[str, Result]]) -> str
         lines.append(f"### {case.name}\n\n{case.note}; start {case.start}, goal {case.goal}. Reference: {ref_name}.\n")
         lines.append(
             "| planner | flight s | vs ref | cost U | length m | turning rad | max curv 1/m (r_min 39.7 m) | "
-            "over turn % | min clear m | compute s | flown s | status |"
+            "over turn % | min clear m | compute s | flown s | flown vs search-16 | flown clear m | flown dev m | "
+            "status |"
         )
-        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for name, r in rows.items():
             m = r.metrics
             if not m:
-                lines.append(f"| {name} | - | - | - | - | - | - | - | - | {r.seconds:.3f} | - | {r.status} |")
+                blank = " | ".join(["-"] * 8)
+                lines.append(f"| {name} | {blank} | {r.seconds:.3f} | - | - | - | - | {r.status} |")
                 continue
             flag = "" if m["reached"] else " (did not reach)"
             flag += " (collides)" if m["collides"] else ""
-            flown = "-" if m["flown_s"] is None else f"{m['flown_s']:.1f}"
+            flown = _flown_cells(m, _flown_ref(rows))
             lines.append(
                 f"| {name} | {m['flight_s']:.1f} | {m['flight_s'] / ref:.3f} | {m['cost_U']:.0f} | "
                 f"{m['length_m']:.0f} | "
@@ -418,11 +509,13 @@ def format_tables(cases: list[Case], table: dict[str, dict[str, Result]]) -> str
     # summary: flight time ratio to the reference, turning, compute time, per planner
     lines.append("### Summary (ratio of planned flight time to the reference; geometric mean over scenarios)\n")
     lines.append(
-        "| planner | mean ratio | worst ratio | mean turning rad | mean max curv 1/m | mean compute s | reached |"
+        "| planner | mean ratio | worst ratio | mean turning rad | mean max curv 1/m | mean compute s | reached | "
+        "flown reached | flown vs search-16 (geo mean, reached by both) | worst flown vs search-16 |"
     )
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
     for name in PLANNERS:
         ratios, turning, curv, secs, ok = [], [], [], [], 0
+        flown_ok, flown_ratio, n_flown = 0, [], 0
         for case in cases:
             r = table[case.name].get(name)
             _, ref = _ref(table[case.name])
@@ -433,12 +526,22 @@ def format_tables(cases: list[Case], table: dict[str, dict[str, Result]]) -> str
             turning.append(r.metrics["turning_rad"])
             curv.append(r.metrics["max_curv"])
             secs.append(r.seconds)
+            if "flown_s" in r.metrics:
+                n_flown += 1
+                flown_ok += int(r.metrics["flown_reached"])
+                ref_f = _flown_ref(table[case.name])
+                if r.metrics["flown_reached"] and np.isfinite(ref_f):
+                    flown_ratio.append(r.metrics["flown_s"] / ref_f)
         if not ratios:
             continue
+        fr = (f"{math.exp(np.mean(np.log(flown_ratio))):.3f} | {max(flown_ratio):.3f}" if flown_ratio else "- | -")
         lines.append(
             f"| {name} | {math.exp(np.mean(np.log(ratios))):.3f} | {max(ratios):.3f} | {np.mean(turning):.2f} | "
-            f"{np.mean(curv):.4f} | {np.mean(secs):.3f} | {ok}/{len(ratios)} |"
+            f"{np.mean(curv):.4f} | {np.mean(secs):.3f} | {ok}/{len(ratios)} | {flown_ok}/{n_flown} | {fr} |"
         )
+    if any("flown_s" in r.metrics for rows in table.values() for r in rows.values()):
+        lines.append("\n### Flown-time target: time-optimal no worse than the 16-connected search's flown path\n")
+        lines.append(flown_target_table(cases, table))
     return "\n".join(lines) + "\n"
 
 
@@ -477,6 +580,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", type=Path, help="also write the tables (markdown) to this file")
     ap.add_argument("--no-hfm", action="store_true", help="skip the HamiltonFastMarching reference")
     ap.add_argument("--only", nargs="*", help="scenario names to run")
+    ap.add_argument("--no-flown", action="store_true", help="skip flying each output with the vehicle model")
     ap.add_argument("--convergence", action="store_true", help="print the time-optimal convergence table and exit")
     args = ap.parse_args(argv)
     if args.convergence:
@@ -486,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:
         cases = [c for c in cases if c.name in args.only]
     t0 = time.perf_counter()
-    table = run_suite(cases, with_hfm=not args.no_hfm)
+    table = run_suite(cases, with_hfm=not args.no_hfm, flown=not args.no_flown)
     text = format_tables(cases, table)
     header = (f"Command: `.venv/bin/python benchmarks/bench_path_quality.py --n {args.n}`; {args.n}x{args.n} cells of "
               f"{1000.0 / args.n:g} m, airspeed {AIRSPEED:g} m/s, total {time.perf_counter() - t0:.0f} s.\n")
