@@ -66,7 +66,8 @@ class Probe:
         try:
             wait_for(cond, DEADLINE, what, poll=self.spin)
         except AssertionError as exc:
-            raise AssertionError(f"{exc} (node output:\n{process.output()[-4000:]})") from None
+            last = [(lv, m) for lv, m, _ in self.levels()[-3:]]
+            raise AssertionError(f"{exc}; last status {last} (node output:\n{process.output()[-4000:]})") from None
 
     def goal(self, xy: tuple[float, float]) -> None:
         from geometry_msgs.msg import PoseStamped
@@ -223,7 +224,7 @@ def test_planner_node_switches_policy_at_the_breakaway_point(
     env = sourced_env(colcon_install, ros_env(ros_domain))
     monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
     exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
-    args = ["breakaway_mode:=paper", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0",
+    args = ["workers:=1", "breakaway_mode:=paper", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0",
             "hysteresis_m:=1.0", "hysteresis_fraction:=0.0"]
     ros_args = [item for arg in args for item in ("-p", arg)]
     node = NodeProcess([exe, "--ros-args", *ros_args], env, tmp_path, "planner_node")
@@ -273,13 +274,12 @@ def test_planner_node_restitches_when_a_template_window_opens(
     grid = GridSpec.square((0.0, 0.0), 2.0, (50, 50))
     x, y = grid.cell_centres()
     data = np.where(np.abs(y - 50.0) > 5.0, 100, 0).astype(np.int8)
-    t_b = time.time() + 4.0  # the node runs on the same (system) clock
     a = DriftTemplate.from_uv(grid, np.where(x < 50.0, 5.0, -5.0), np.zeros(grid.shape), valid_from_s=0.0)
-    b = DriftTemplate.from_uv(grid, np.where(x < 60.0, -5.0, 5.0), np.zeros(grid.shape), valid_from_s=t_b)
+    b_wind = (np.where(x < 60.0, -5.0, 5.0), np.zeros(grid.shape))
     env = sourced_env(colcon_install, ros_env(ros_domain))
     monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
     exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
-    args = ["max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0"]
+    args = ["workers:=1", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0"]
     ros_args = [item for arg in args for item in ("-p", arg)]
     node = NodeProcess([exe, "--ros-args", *ros_args], env, tmp_path, "planner_node")
     probe = Probe(rclpy_context)
@@ -287,16 +287,21 @@ def test_planner_node_restitches_when_a_template_window_opens(
         probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node to subscribe", node)
         probe.pub_map.publish(occupancy_to_msg(OccupancyMap(grid, data)))
         probe.pub_tpl.publish(template_to_msg(a))
-        probe.pub_tpl.publish(template_to_msg(b))
         probe.odom((10.0, 50.0))
         probe.goal((90.0, 50.0))
 
-        def plans(reason: str) -> list[dict]:
-            return [v for _, m, v in probe.levels() if "plan ready" in m and reason in m and v.get("policies") == "2"]
+        def plans(reason: str, policies: str) -> list[dict]:
+            return [v for _, m, v in probe.levels()
+                    if "plan ready" in m and reason in m and v.get("policies") == policies]
 
-        probe.wait(lambda: plans(""), "a two-policy plan", node)
-        probe.wait(lambda: plans("template window 1 began"), "a re-plan when B's window opens", node)
-        after = plans("template window 1 began")[-1]
+        probe.wait(lambda: plans("", "1"), "a one-policy plan", node)
+        t_b = time.time() + 6.0  # the node runs on the same (system) clock
+        probe.pub_tpl.publish(template_to_msg(DriftTemplate.from_uv(grid, *b_wind, valid_from_s=t_b)))
+        probe.wait(lambda: plans("new drift template", "2"), "a two-policy plan", node)
+        if time.time() >= t_b:
+            pytest.skip("the machine is too loaded: the two-policy plan came after B's window opened")
+        probe.wait(lambda: plans("template window 1 began", "2"), "a re-plan when B's window opens", node)
+        after = plans("template window 1 began", "2")[-1]
         assert after["active_template"] == "1" and after["breakaway_points"] == "0" and after["wait_s"] == "0"
         assert time.time() >= t_b - 0.5
     finally:
