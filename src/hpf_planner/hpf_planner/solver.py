@@ -479,16 +479,18 @@ def solve_potential(
     -----
     Stopping rule: iterate until ``r(V) = ||A(c(V)) V - b(c(V))|| / ||b(c(V))|| <= tolerance`` where
     ``c(V)`` are the face conductances from Fu(grad V) (eq. 8) and A, b the eliminated FV system.
-    With ``face_rule="auto"`` (default) the cell rule runs first; if it stalls or runs out of
-    iterations, the face rule continues from its best iterate with the remaining budget, and the
+    With ``face_rule="auto"`` (default) the cell rule runs first with half the iteration budget; if
+    it stalls or runs out, the face rule continues from its best iterate with the remaining budget, and the
     result with the lower residual is returned (``options`` of the result names the rule used).
     """
     if not isinstance(options, SolverOptions):
         raise ValueError(f"options must be SolverOptions, got {type(options).__name__}")
     if options.face_rule != "auto":
         return _solve_once(workspace, drift, start, goal, options, initial=initial, progress=progress, cancel=cancel)
+    # the cell rule gets half the budget, so that the face rule can still converge after a stall
     first = _solve_once(
-        workspace, drift, start, goal, replace(options, face_rule="cell-harmonic"),
+        workspace, drift, start, goal,
+        replace(options, face_rule="cell-harmonic", max_iterations=max(1, options.max_iterations // 2)),
         initial=initial, progress=progress, cancel=cancel,
     )
     left = options.max_iterations - first.iterations
