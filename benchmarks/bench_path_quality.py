@@ -17,8 +17,17 @@ column is left out, with a note, when that venv is missing).
 Metrics, one evaluator for all paths: planned flight time through the wind (Zermelo ground
 speed along each segment), cost U (eq. 2/3, K = 1), length, total turning, the largest
 curvature on the path resampled every cell (against the fixed-wing's minimum turn radius
-r = v^2 / (g tan 30 deg) = 39.7 m at 15 m/s), minimum clearance, compute time. Flown time
-(vehicle model + controller) is a hook, ``flown_time``, filled in once the vehicle issue lands.
+r = v^2 / (g tan 30 deg) = 39.7 m at 15 m/s), minimum clearance, compute time.
+
+Flown time (``flown_time``; off with ``--no-flown``): the fixed-wing model (eq. 5) with the
+stabilised hyper-state controller (eq. 15-18, wind-compensated, airspeed pinned at 15 m/s,
+altitude held at 50 m) flies each planner's output through the same wind from the start,
+heading at the planned path's point 3 cells along it, until within 2 cells of the goal. The
+harmonic family and the time-optimal mode are flown on their own guidance field; the grid
+searches and HFM on a pure-pursuit field over their path (``pure_pursuit.py``: carrot 2 turn
+radii = 79 m ahead of the nearest path point, shortened to the line of sight). Reported: flown
+time (or how the flight ended), its ratio to the 16-connected search's flown time, minimum
+clearance of the flown track, mean distance of the flown track to the planned path.
 """
 
 from __future__ import annotations
@@ -400,7 +409,11 @@ def plan_hfm(cases: list[Case]) -> dict[str, Result]:
 PLANNERS = ("harmonic", "paper", "ground-speed", "time-optimal", "search-8", "search-16", "hfm-rander2")
 
 
-def run_suite(cases: list[Case], *, with_hfm: bool = True, flown: bool = True) -> dict[str, dict[str, Result]]:
+SWEEP_TURN_RADII = (1.0, 3.0)
+
+
+def run_suite(cases: list[Case], *, with_hfm: bool = True, flown: bool = True,
+              sweep: bool = False) -> dict[str, dict[str, Result]]:
     hfm = plan_hfm(cases) if with_hfm else {}
     table: dict[str, dict[str, Result]] = {}
     for case in cases:
@@ -423,6 +436,8 @@ def run_suite(cases: list[Case], *, with_hfm: bool = True, flown: bool = True) -
                 r.metrics = evaluate(r.points, case)
                 if flown:
                     r.metrics.update(flown_time(r, case))
+                    if sweep and r.guidance is None:
+                        r.metrics["sweep"] = {k: flown_time(r, case, k * TURN_RADIUS_M) for k in SWEEP_TURN_RADII}
             rows[name] = r
         table[case.name] = rows
         print(f"  {case.name}: done", file=sys.stderr, flush=True)
@@ -447,7 +462,8 @@ def _flown_cells(m: dict, ref: float) -> str:
         return "- | - | - | -"
     if not m["flown_reached"]:
         return f"{m['flown_status']} at {m['flown_s']:.1f} | - | {m['flown_clear_m']:.1f} | {m['flown_dev_m']:.1f}"
-    return f"{m['flown_s']:.1f} | {m['flown_s'] / ref:.3f} | {m['flown_clear_m']:.1f} | {m['flown_dev_m']:.1f}"
+    ratio = f"{m['flown_s'] / ref:.3f}" if np.isfinite(ref) else "-"
+    return f"{m['flown_s']:.1f} | {ratio} | {m['flown_clear_m']:.1f} | {m['flown_dev_m']:.1f}"
 
 
 def flown_target_table(cases: list[Case], table: dict[str, dict[str, Result]]) -> str:
@@ -475,6 +491,25 @@ def flown_target_table(cases: list[Case], table: dict[str, dict[str, Result]]) -
             ratio = f"{to / s16:.3f}"
             verdict = "met" if to <= s16 else f"missed by {to - s16:.2f} s ({100 * (to / s16 - 1):.1f} %)"
         lines.append(f"| {case.name} | {to_txt} | {s16_txt} | {ratio} | {hfm_txt} | {verdict} |")
+    return "\n".join(lines) + "\n"
+
+
+def sweep_table(cases: list[Case], table: dict[str, dict[str, Result]]) -> str:
+    """Flown time of the path-only planners against the pure-pursuit look-ahead (in turn radii)."""
+    looks = sorted((*SWEEP_TURN_RADII, LOOKAHEAD_TURN_RADII))
+    head = " | ".join(f"L = {k:g} r ({k * TURN_RADIUS_M:.0f} m)" for k in looks)
+    lines = [f"| scenario | planner | {head} |", "|---|---|" + "---|" * len(looks)]
+    for case in cases:
+        for name, r in table[case.name].items():
+            if "sweep" not in r.metrics:
+                continue
+            runs = {**r.metrics["sweep"], LOOKAHEAD_TURN_RADII: r.metrics}
+            cells = []
+            for k in looks:
+                m = runs[k]
+                ended = f"{m['flown_s']:.1f}"
+                cells.append(ended if m["flown_reached"] else f"{m['flown_status']} at {ended}")
+            lines.append(f"| {case.name} | {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -542,6 +577,9 @@ def format_tables(cases: list[Case], table: dict[str, dict[str, Result]]) -> str
     if any("flown_s" in r.metrics for rows in table.values() for r in rows.values()):
         lines.append("\n### Flown-time target: time-optimal no worse than the 16-connected search's flown path\n")
         lines.append(flown_target_table(cases, table))
+    if any("sweep" in r.metrics for rows in table.values() for r in rows.values()):
+        lines.append("\n### Pure-pursuit look-ahead: flown time of the path-only planners (s, or how it ended)\n")
+        lines.append(sweep_table(cases, table))
     return "\n".join(lines) + "\n"
 
 
@@ -581,6 +619,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-hfm", action="store_true", help="skip the HamiltonFastMarching reference")
     ap.add_argument("--only", nargs="*", help="scenario names to run")
     ap.add_argument("--no-flown", action="store_true", help="skip flying each output with the vehicle model")
+    ap.add_argument("--sweep", action="store_true",
+                    help="also fly the path-only planners at look-aheads of 1 and 3 turn radii")
     ap.add_argument("--convergence", action="store_true", help="print the time-optimal convergence table and exit")
     args = ap.parse_args(argv)
     if args.convergence:
@@ -590,10 +630,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:
         cases = [c for c in cases if c.name in args.only]
     t0 = time.perf_counter()
-    table = run_suite(cases, with_hfm=not args.no_hfm, flown=not args.no_flown)
+    table = run_suite(cases, with_hfm=not args.no_hfm, flown=not args.no_flown, sweep=args.sweep)
     text = format_tables(cases, table)
-    header = (f"Command: `.venv/bin/python benchmarks/bench_path_quality.py --n {args.n}`; {args.n}x{args.n} cells of "
-              f"{1000.0 / args.n:g} m, airspeed {AIRSPEED:g} m/s, total {time.perf_counter() - t0:.0f} s.\n")
+    extra = " --sweep" if args.sweep else ""
+    header = (f"Command: `.venv/bin/python benchmarks/bench_path_quality.py --n {args.n}{extra}`; "
+              f"{args.n}x{args.n} cells of {1000.0 / args.n:g} m, airspeed {AIRSPEED:g} m/s, "
+              f"total {time.perf_counter() - t0:.0f} s.\n")
     if not HFM_PYTHON.exists() and not args.no_hfm:
         header += "HFM reference skipped: run benchmarks/make_hfm_venv.sh first.\n"
     print(header)
