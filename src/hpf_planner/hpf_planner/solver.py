@@ -23,9 +23,12 @@ definite and an M-matrix for every ``c > 0``. Free cells not connected to the go
 Nonlinearity: ``Fu`` depends on the direction of ``grad V``. The iteration is a
 Picard (frozen-conductance) fixed point ``x -> A(c(x))^-1 b(c(x))``, solved inexactly
 by conjugate gradients preconditioned with one algebraic multigrid hierarchy
-(pyamg smoothed aggregation, aggregated once for the harmonic matrix; for every new
-conductance only the Galerkin coarse operators P^T A P are recomputed), with
+(pyamg smoothed aggregation, aggregated once for the harmonic matrix and held as CSR; for a
+new conductance the fine matrix is replaced and the Galerkin coarse operators P^T A P are
+recomputed only once some face conductance moved by more than ``GALERKIN_CHANGE``), with
 Anderson acceleration on ``V`` and continuation in the drift weight ``w: 0 -> w``.
+A and b are linear in the face conductances: their CSR data come from two fixed sparse maps
+(one pattern built once). The harmonic start of the iteration is solved to ``START_TOLERANCE``.
 Every returned potential is an exact (rtol ``linear_tolerance``) linear solve with a
 frozen conductance >= the floor, so it has no local minima whether or not the
 nonlinear iteration converged.
@@ -75,6 +78,12 @@ STALL_FACTOR = 0.9
 STALL_ITERATIONS = 15
 #: Recompute the AMG coarse operators for every new conductance (keeping the aggregation).
 REGALERKIN = True
+#: ... but only when some face conductance changed by more than this factor (as |log(c / c_galerkin)|) since the
+#: coarse operators were last computed; otherwise only the fine-level matrix is replaced (smaller changes cost a
+#: few CG steps less than the Galerkin products do). The preconditioner stays a symmetric V-cycle either way.
+GALERKIN_CHANGE = 0.1
+#: Relative residual of the harmonic start iterate of the nonlinear iteration (only a starting guess).
+START_TOLERANCE = 1e-4
 FACE_RULES = ("auto", "cell-harmonic", "face")
 
 
@@ -281,16 +290,30 @@ class _System:
         self.n_both = nb
 
     # -------------------------------------------------------------- assembly
+    def _build_maps(self) -> None:
+        """Linear maps face conductance -> CSR data of A and -> b (A and b are linear in c)."""
+        nf = self.fa.size
+        faces = np.arange(nf)
+        ma, mb = self.ua >= 0, self.ub >= 0
+        fb_idx = faces[self.both]
+        nb = fb_idx.size
+        rows = np.concatenate([self.ua[ma], self.ub[mb], self.n + np.arange(nb), self.n + nb + np.arange(nb)])
+        cols = np.concatenate([faces[ma], faces[mb], fb_idx, fb_idx])
+        vals = np.concatenate([np.ones(int(ma.sum()) + int(mb.sum())), -np.ones(2 * nb)])
+        coo_to_face = sp.csr_matrix((vals, (rows, cols)), shape=(self.n + 2 * nb, nf))
+        self._data_map = coo_to_face[self.perm].tocsr()  # row k = CSR entry k
+        rows_b = np.concatenate([self.ua[self.a_only], self.ub[self.b_only]])
+        cols_b = np.concatenate([faces[self.a_only], faces[self.b_only]])
+        self._rhs_map = sp.csr_matrix(
+            (np.concatenate([self.rhs_a, self.rhs_b]), (rows_b, cols_b)), shape=(self.n, nf)
+        )
+
     def assemble(self, c: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
-        """A(c) and b(c) for face conductances ``c`` (one per open face)."""
-        diag = np.bincount(self.ua[self.ua >= 0], weights=c[self.ua >= 0], minlength=self.n)
-        diag += np.bincount(self.ub[self.ub >= 0], weights=c[self.ub >= 0], minlength=self.n)
-        cb = c[self.both]
-        coo_vals = np.concatenate([diag, -cb, -cb])
-        A = sp.csr_matrix((coo_vals[self.perm], self.pattern.indices, self.pattern.indptr), shape=(self.n, self.n))
-        b = np.bincount(self.ua[self.a_only], weights=c[self.a_only] * self.rhs_a, minlength=self.n)
-        b += np.bincount(self.ub[self.b_only], weights=c[self.b_only] * self.rhs_b, minlength=self.n)
-        return A, b
+        """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data."""
+        if not hasattr(self, "_data_map"):
+            self._build_maps()
+        A = sp.csr_matrix((self._data_map @ c, self.pattern.indices, self.pattern.indptr), shape=(self.n, self.n))
+        return A, self._rhs_map @ c
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """V on the grid from the unknowns (inactive cells = 1)."""
@@ -407,12 +430,21 @@ def _amg(A: sp.csr_matrix) -> pyamg.MultilevelSolver:
 
 
 def _regalerkin(ml: pyamg.MultilevelSolver, A: sp.csr_matrix) -> None:
-    """Reuse the hierarchy's prolongators for a new matrix: recompute the coarse operators P^T A P."""
+    """Reuse the hierarchy's prolongators for a new matrix: recompute the coarse operators P^T A P (CSR)."""
     ml.levels[0].A = A
     for lo, hi in zip(ml.levels[:-1], ml.levels[1:]):
-        hi.A = (lo.R @ lo.A @ lo.P).tobsr(blocksize=hi.A.blocksize) if sp.issparse(hi.A) and hi.A.format == "bsr" \
-            else (lo.R @ lo.A @ lo.P).tocsr()
+        hi.A = (lo.R @ (lo.A @ lo.P)).tocsr()
     ml.coarse_solver = pyamg.multilevel.coarse_grid_solver("splu")
+
+
+def _to_csr(ml: pyamg.MultilevelSolver) -> pyamg.MultilevelSolver:
+    """Hold every level's A, P and R as CSR (1x1 blocks here: CSR products and smoothers are faster)."""
+    for lvl in ml.levels:
+        for name in ("A", "P", "R"):
+            m = getattr(lvl, name, None)
+            if m is not None and sp.issparse(m) and m.format != "csr":
+                setattr(lvl, name, m.tocsr())
+    return ml
 
 
 def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
@@ -547,10 +579,20 @@ def _solve_once(
     fu = system.cell_utility(system.full(np.zeros(system.n)), comps, speed, 0.0)
     c = system.face_conductance(fu)
     A, b = system.assemble(c)
-    ml = _amg(A)
+    ml = _to_csr(_amg(A))
     precond = ml.aspreconditioner()
 
-    stats = {"cg": 0, "setups": 1}
+    stats = {"cg": 0, "setups": 1, "galerkin": 0}
+    c_galerkin = c
+
+    def update_hierarchy(A_k: sp.csr_matrix, c_k: np.ndarray) -> None:
+        nonlocal c_galerkin
+        if np.max(np.abs(np.log(c_k / c_galerkin)), initial=0.0) > GALERKIN_CHANGE:
+            _regalerkin(ml, A_k)
+            c_galerkin = c_k
+            stats["galerkin"] += 1
+        else:
+            ml.levels[0].A = A_k
 
     def linear_solve(A_k: sp.csr_matrix, b_k: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int) -> np.ndarray:
         nonlocal precond
@@ -564,7 +606,7 @@ def _solve_once(
         if count[0] > REBUILD_AFTER_CG and stats["setups"] < MAX_AMG_SETUPS and not REGALERKIN:
             # the conductance has drifted far from the hierarchy's: rebuild it for the next solves
             nonlocal ml
-            ml = _amg(A_k)
+            ml = _to_csr(_amg(A_k))
             precond = ml.aspreconditioner()
             stats["setups"] += 1
         return np.asarray(x_k)
@@ -574,7 +616,7 @@ def _solve_once(
         x = np.clip(np.asarray(initial, dtype=np.float64).ravel()[system.unknown_flat], 0.0, 1.0)
         stages = [weight_final]
     else:
-        x = linear_solve(A, b, np.full(system.n, 0.5), options.linear_tolerance, 500)
+        x = linear_solve(A, b, np.full(system.n, 0.5), START_TOLERANCE if nonlinear else options.linear_tolerance, 500)
         n_st = options.continuation_steps if nonlinear else 1
         stages = [weight_final * (k + 1) / n_st for k in range(n_st)]
 
@@ -606,7 +648,7 @@ def _solve_once(
                 if options.damping < 1.0:
                     A, b = system.assemble(c)
                 if REGALERKIN:
-                    _regalerkin(ml, A)
+                    update_hierarchy(A, c)
                 history.append(r)
                 if progress is not None:
                     progress(iterations, r)
@@ -651,7 +693,7 @@ def _solve_once(
     c = system.conductance(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
     A, b = system.assemble(c)
     if nonlinear and REGALERKIN:
-        _regalerkin(ml, A)
+        update_hierarchy(A, c)
     x = linear_solve(A, b, x, options.linear_tolerance, 1000)
     v = system.full(x)
     if nonlinear:
@@ -664,8 +706,8 @@ def _solve_once(
         status = "max-iterations" if iterations >= options.max_iterations else "tolerance-not-reached"
     seconds = time.perf_counter() - t0
     _LOG.info(
-        "solve %s: %s after %d iterations (%d CG steps, %d AMG setups), residual %.3g, %.3f s",
-        workspace.grid.shape, status, iterations, stats["cg"], stats["setups"], residual, seconds,
+        "solve %s: %s after %d iterations (%d CG steps, %d AMG setups, %d Galerkin updates), residual %.3g, %.3f s",
+        workspace.grid.shape, status, iterations, stats["cg"], stats["setups"], stats["galerkin"], residual, seconds,
     )
     return PotentialSolution(
         potential=v,
