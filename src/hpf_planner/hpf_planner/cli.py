@@ -61,6 +61,7 @@ class PlanResult:
     path: PathResult
     metrics: PathMetrics
     airspeed_mps: float
+    multi: Any = None  # breakaway.MultiPlan when several templates were planned (sec. IV)
 
     @property
     def utility(self) -> str:
@@ -73,7 +74,7 @@ class PlanResult:
         pts = self.path.points
         m = self.metrics.to_dict()
         times = [t.valid_from_s for t in self.templates]
-        return {
+        out = {
             "path": [[float(c) for c in p] for p in pts],
             "length_m": m["length_m"],
             "cost_U": m["cost_U"],
@@ -99,7 +100,7 @@ class PlanResult:
             "goal": [float(c) for c in self.goal],
             "drift": [t.name for t in self.templates],
             "template_times": [None if t is None else float(t) for t in times],
-            "templates_used": 1,
+            "templates_used": 1 if self.multi is None else len(self.multi.policies),
             "grid": {
                 "origin": list(grid.origin),
                 "resolution_m": grid.resolution_m,
@@ -107,6 +108,7 @@ class PlanResult:
                 "frame_id": "map",
             },
         }
+        return out if self.multi is None else {**out, **self.multi.as_dict()}
 
 
 def plan(
@@ -118,11 +120,14 @@ def plan(
     options: SolverOptions | None = None,
     airspeed_mps: float = DEFAULT_AIRSPEED_MPS,
     progress: Callable[[int, float], None] | None = None,
+    breakaway_mode: str = "time-aware",
 ) -> PlanResult:
     """Solve, build the guidance field, integrate the path from ``start`` and measure it.
 
-    Several templates: only the FIRST is planned with for now (the breakaway logic of
-    sec. IV lives in :mod:`hpf_planner.breakaway`); the path is measured in that template.
+    The first template's solve, guidance and path are always reported (``solution``,
+    ``guidance``, ``path``, ``metrics``). With several templates the full sec. IV plan
+    (one policy per template, cost-to-go maps, breakaway switching in ``breakaway_mode``)
+    is in ``multi`` and its stitched path, segments and breakaway points go to plan.json.
 
     Raises
     ------
@@ -147,7 +152,14 @@ def plan(
     field = guidance_field(workspace, solution, valid_from_s=drift.valid_from_s if drift else None)
     path = integrate_path(field, workspace, s, g, drift=drift)
     metrics = path_metrics(path.points, drift, workspace, airspeed_mps=float(airspeed_mps))
-    return PlanResult(workspace, drift, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps))
+    multi = None
+    if len(tpls) > 1:
+        from .breakaway import BreakawayOptions, plan_multi
+
+        multi = plan_multi(workspace, tpls, s, g, solver=options,
+                           breakaway=BreakawayOptions(mode=breakaway_mode, airspeed_mps=float(airspeed_mps)))
+    return PlanResult(workspace, drift, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps),
+                      multi)
 
 
 def default_workspace() -> Workspace:
@@ -183,8 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
             "map with five obstacles (5 m cells)."
         ),
         epilog=(
-            "Several --drift specs (with --template-times) are accepted, but for now the plan uses\n"
-            "the FIRST template only (breakaway switching between templates is the planner node's).\n\n"
+            "Several --drift specs (with --template-times): one policy per template and the\n"
+            "breakaway plan of sec. IV (--breakaway-mode); plan.json then holds the stitched path,\n"
+            "its segments and breakaway points.\n\n"
             "Drift SPEC: a scenario with options, or a .npz / .nc file:\n" + scenario_help()
         ),
     )
@@ -211,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance", type=float, default=SolverOptions().tolerance,
                    help="relative nonlinear residual to stop at (default %(default)s)")
     p.add_argument("--max-iterations", type=int, default=SolverOptions().max_iterations)
+    p.add_argument("--breakaway-mode", choices=("time-aware", "paper"), default="time-aware",
+                   help="several templates: time-aware (windows and pass times, default) or paper (sec. IV exactly)")
     p.add_argument("--unknown-free", action="store_true", help="treat unknown (-1) map cells as free")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default ./out)")
     p.add_argument("--no-plot", action="store_true", help="write plan.json only")
@@ -313,8 +328,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--airspeed must be > 0, got {args.airspeed:g}")
         ws.require_free("start", start)
         ws.require_free("goal", goal)
-        if len(templates) > 1:
-            _LOG.warning("%d drift templates given: planning with the first only", len(templates))
         t0 = time.monotonic()
         last = [t0]
 
@@ -326,7 +339,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         if not args.quiet and ws.grid.shape[0] * ws.grid.shape[1] >= 250_000:
             print(f"hpf-plan: solving on {ws.grid.shape[1]} x {ws.grid.shape[0]} cells ...", file=sys.stderr)
-        result = plan(ws, templates, start, goal, options=options, airspeed_mps=args.airspeed, progress=report)
+        result = plan(ws, templates, start, goal, options=options, airspeed_mps=args.airspeed, progress=report,
+                      breakaway_mode=args.breakaway_mode)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -49,8 +49,19 @@ def plot_plan(result: "PlanResult", path: str | Path, *, title: str | None = Non
     vs = np.where(hidden, np.nan, comps[1][::step, ::step])
     if np.any(np.nan_to_num(np.hypot(us, vs)) > 0):
         ax.quiver(xs, ys, us, vs, color="tab:green", alpha=0.75, width=0.003, label="drift (toward)")
-    pts = result.path.points
-    ax.plot(pts[:, 0], pts[:, 1], color="tab:red", linewidth=2.0, label="path")
+    if result.multi is None:
+        pts = result.path.points
+        ax.plot(pts[:, 0], pts[:, 1], color="tab:red", linewidth=2.0, label="path")
+    else:  # the stitched sec. IV plan, one colour per template, and its breakaway points
+        plan = result.multi.plan
+        colours = ("tab:red", "tab:purple", "tab:green", "tab:orange", "tab:brown", "tab:pink")
+        for seg in plan.segments:
+            piece = plan.points[seg.start_index: seg.end_index + 1]
+            ax.plot(piece[:, 0], piece[:, 1], color=colours[seg.template % len(colours)], linewidth=2.0,
+                    label=f"template {seg.template}")
+        bp = plan.breakaway_points
+        if len(bp):
+            ax.plot(bp[:, 0], bp[:, 1], "D", color="k", markersize=7, label="breakaway point", zorder=6)
     ax.plot(*result.start[:2], marker="o", color="black", markersize=8, label="start")
     ax.plot(*result.goal[:2], marker="*", color="gold", markeredgecolor="black", markersize=14, label="goal")
     m = result.metrics

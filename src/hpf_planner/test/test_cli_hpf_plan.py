@@ -64,14 +64,23 @@ def test_cli_map_yaml_and_npz_drift(tmp_path: Path) -> None:
     assert "wrote" in r.stderr  # the summary line
 
 
-def test_cli_several_templates_use_the_first(tmp_path: Path) -> None:
+def test_cli_several_templates_give_the_breakaway_plan(tmp_path: Path) -> None:
+    # template 0 (from t=0): a strong headwind along the route; template 1 (from t=600 s): calm.
+    # The stitched plan is the sec. IV one: segments cover the whole path, each on a template.
     r = _run(["--size", "300", "300", "--resolution", "10", "--drift", "uniform:u=3,v=0", "--drift",
               "vortex:direction=ccw", "--template-times", "0", "600", "--out", str(tmp_path / "o"), "--no-plot"],
              tmp_path)
     assert r.returncode == 0, r.stderr
     data = json.loads((tmp_path / "o" / "plan.json").read_text())
-    assert data["template_times"] == [0.0, 600.0] and data["templates_used"] == 1
-    assert "first only" in r.stderr
+    assert data["template_times"] == [0.0, 600.0] and data["templates_used"] == 2
+    assert data["breakaway_mode"] == "time-aware" and len(data["policies"]) == 2
+    segs = data["segments"]
+    assert segs[0]["start_index"] == 0 and segs[-1]["end_index"] == len(data["path"]) - 1
+    assert all(a["end_index"] == b["start_index"] for a, b in zip(segs, segs[1:]))
+    assert len(data["breakaway_points"]) == len(segs) - 1
+    assert data["reached"] is True
+    times = data["pass_times_s"]
+    assert len(times) == len(data["path"]) and all(b >= a for a, b in zip(times, times[1:]))
 
 
 @pytest.mark.parametrize(
@@ -102,7 +111,7 @@ def test_cli_bad_input_exit_2_one_line_nothing_written(tmp_path: Path, args: lis
     assert not list(tmp_path.glob(".hpf-plan-*"))
 
 
-def test_cli_help_mentions_first_template_and_scenarios(tmp_path: Path) -> None:
+def test_cli_help_mentions_breakaway_and_scenarios(tmp_path: Path) -> None:
     r = _run(["--help"], tmp_path)
     assert r.returncode == 0
-    assert "FIRST template only" in r.stdout and "double-gyre" in r.stdout and "TOWARD" in r.stdout
+    assert "breakaway plan" in r.stdout and "double-gyre" in r.stdout and "TOWARD" in r.stdout
