@@ -33,6 +33,8 @@ controller_node:
     wind_compensation: true
     # sim-time timeout: 0.5 s of wall time at the simulator's real_time_factor of 3
     timeout_s: 1.5
+    # keep 1.5x the 8 m/s stall speed when the wind triangle asks for less airspeed
+    min_air_speed_mps: 12.0
 simulator_node:
   ros__parameters:
     start_x: 100.0
