@@ -64,9 +64,9 @@ OBSTACLE_CONDUCTANCE_FACTOR = 1e-3
 #: Below this fraction of the largest |grad V| (or of the largest |Psi|) a direction is undefined and cos = 0.
 DIRECTION_EPS = 1e-12
 #: Inner (linear) solve tolerance relative to the current nonlinear residual.
-INNER_FORCING = 0.3
+INNER_FORCING = 0.1
 #: Residual at which an intermediate continuation stage hands over to the next drift weight.
-STAGE_TOLERANCE = 1e-2
+STAGE_TOLERANCE = 3e-2
 #: Rebuild the AMG hierarchy when one preconditioned CG solve needs more steps than this.
 REBUILD_AFTER_CG = 15
 #: At most this many AMG rebuilds per solve (strong drift at w near 1 would otherwise rebuild every step).
