@@ -107,14 +107,44 @@ def write_report(data: MissionData, scenario: Scenario, out_dir: Path, *, draw: 
     summary["scenario"] = scenario.name
     if draw:
         try:
-            summary["figures"] = [str(p) for p in draw_figures(data, out_dir, summary)]
+            summary["figures"] = [str(p) for p in draw_figures(data, out_dir, summary, scenario)]
         except Exception as exc:  # noqa: BLE001 - a figure must never lose the summary
             _LOG.warning("figures failed: %s", exc)
             summary["figures_error"] = str(exc)
     return summary
 
 
-def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any]) -> list[Path]:
+def _stitched_plan(data: MissionData, scenario: Scenario) -> tuple[Any, list[np.ndarray]] | None:
+    """The planner's first sec. IV plan recomputed offline from the recorded map and templates.
+
+    Gives what the wire does not carry for figures 15/16: each template's own path from
+    the start and the segments of the stitched plan.
+    """
+    from hpf_planner.breakaway import BreakawayOptions, plan_multi
+    from hpf_planner.navigation import integrate_path
+    from hpf_planner.solver import SolverOptions
+
+    params = scenario.node_parameters("planner_node")
+    start = params.get("start") or (data.odom_pos[0, :2].tolist() if len(data.odom_pos) else None)
+    if start is None or data.workspace is None:
+        return None
+    try:
+        multi = plan_multi(
+            data.workspace, [horizontal(t) for t in data.templates], start, data.goal[:2],
+            solver=SolverOptions(utility=str(params.get("utility", "paper")),
+                                 drift_weight=float(params.get("drift_weight", SolverOptions().drift_weight))),
+            breakaway=BreakawayOptions(mode=str(params.get("breakaway_mode", "time-aware")),
+                                       airspeed_mps=float(params.get("cruise_airspeed", 15.0))),
+        )
+    except ValueError as exc:
+        _LOG.warning("stitched-path figure: offline plan failed: %s", exc)
+        return None
+    candidates = [integrate_path(p.field, data.workspace, start, data.goal[:2], drift=p.template).points
+                  for p in multi.policies]
+    return multi.plan, candidates
+
+
+def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scenario: Scenario) -> list[Path]:
     """Every figure the data allows."""
     out = Path(out_dir)
     made: list[Path] = []
@@ -149,10 +179,20 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any]) -> l
         made.append(fig.plot_drift_along_trajectory(out / "drift_along_trajectory.png",
                                                     data.odom_t - data.odom_t[0], data.odom_pos, wind))
     if len(data.planned_path) and data.guidance:
-        segs = summary.get("segments") or [{"template": 0, "start_index": 0, "end_index": len(data.planned_path) - 1}]
-        made.append(fig.plot_stitched_path(out / "stitched_path.png", data.guidance[0].grid, data.occupied,
+        stitched = _stitched_plan(data, scenario) if len(data.templates) > 1 else None
+        if stitched is not None:
+            plan, candidates = stitched
+            summary["offline_plan"] = {"segments": [sg.as_dict() for sg in plan.segments],
+                                       "breakaway_points": plan.breakaway_points.tolist(), "cost_U": plan.cost_U}
+            made.append(fig.plot_stitched_path(out / "stitched_path.png", data.guidance[0].grid, data.occupied,
+                                               plan.points[:, :2], [sg.as_dict() for sg in plan.segments],
+                                               plan.breakaway_points[:, :2].reshape(-1, 2), candidates,
+                                               start=plan.points[0], goal=goal))
+        else:
+            segs = [{"template": 0, "start_index": 0, "end_index": len(data.planned_path) - 1}]
+            made.append(fig.plot_stitched_path(out / "stitched_path.png", data.guidance[0].grid, data.occupied,
                                                data.planned_path[:, :2], segs, data.breakaway_points[:, :2],
-                                               start=start, goal=goal))
+                                               start=data.planned_path[0], goal=goal))
     if len(data.cmd_t):
         bounds = [summary["controls"].get(n, {}) for n in data.cmd_names]
         lo = np.array([b.get("lower_bound", np.nan) for b in bounds])
