@@ -282,6 +282,12 @@ def plan_breakaway(
     bounds = _windows(policies)
     n_pol = len(policies)
     aware = options.mode == "time-aware"
+    # the time-optimal mode's cost is flight time (its cost-to-go maps hold seconds, see policies)
+    by_time = all(p.solution.options is not None and p.solution.options.utility == "time-optimal" for p in policies)
+
+    def numbers(points: np.ndarray, drift: DriftTemplate) -> tuple[np.ndarray, np.ndarray]:
+        cost, dt = _segment_numbers(points, drift, options.airspeed_mps)
+        return (dt, dt) if by_time else (cost, dt)
     t = float(options.start_time_s)
 
     def follow(k: int, point: np.ndarray) -> Any:
@@ -301,7 +307,7 @@ def plan_breakaway(
         res0 = follow(int(k), p0)
         first_paths[int(k)] = res0
         pts0 = np.asarray(res0.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
-        start_costs[k] = float(_segment_numbers(pts0, policies[int(k)].template, options.airspeed_mps)[0].sum())
+        start_costs[k] = float(numbers(pts0, policies[int(k)].template)[0].sum())
         if not res0.reached:
             start_costs[k] = math.inf
     if not np.any(np.isfinite(start_costs[cand0])):
@@ -325,7 +331,7 @@ def plan_breakaway(
         path = np.asarray(res.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
         if path.shape[0] == 0 or np.linalg.norm(path[0] - here) > 1e-9:
             path = np.vstack([here[None], path])
-        seg_cost, seg_dt = _segment_numbers(path, pol.template, options.airspeed_mps)
+        seg_cost, seg_dt = numbers(path, pol.template)
         ptimes = t + np.concatenate([[0.0], np.cumsum(seg_dt)])
         switch_at, target = None, None
         later = np.arange(j + 1, n_pol)

@@ -211,9 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="validity start of each template, s (default 0 and ever after)")
     p.add_argument("--start", nargs=2, type=float, metavar=("X", "Y"), help="start, m (default near the lower left)")
     p.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"), help="goal, m (default near the upper right)")
-    p.add_argument("--utility", choices=("paper", "ground-speed", "harmonic"), default="paper",
+    p.add_argument("--utility", choices=("paper", "ground-speed", "harmonic", "time-optimal"), default="paper",
                    help="paper: eq. 8; ground-speed: conductance from the reachable ground speed;"
-                        " harmonic: ignore drift")
+                        " harmonic: ignore drift; time-optimal: Zermelo minimum time at --airspeed"
+                        " (linear Randers/Varadhan PDE, docs/time_optimal.md)")
     p.add_argument("--airspeed", type=float, default=DEFAULT_AIRSPEED_MPS, metavar="MPS",
                    help=f"airspeed for the flight time and the ground-speed utility (default {DEFAULT_AIRSPEED_MPS:g})")
     p.add_argument("--drift-weight", type=float, default=SolverOptions().drift_weight, metavar="W",

@@ -194,6 +194,9 @@ def guidance_field(
     mask = workspace.free.copy()
     if solution.reachable is not None:
         mask &= solution.reachable
+    if solution.direction is not None:  # time-optimal mode: the ground-track direction of the solve
+        return GuidanceField(workspace.grid, np.where(np.isfinite(v), v, 1.0), np.where(mask, solution.direction, 0.0),
+                             valid_from_s=valid_from_s, template_index=template_index)
     h = workspace.resolution_m
     ndim = v.ndim
     if weighting not in ("flux", "gradient"):

@@ -11,6 +11,7 @@ template index when the grid, obstacles and goal are unchanged.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import hashlib
 import logging
 import math
@@ -193,7 +194,12 @@ def solve_policy(
     if solution.status == "cancelled":
         raise PolicyCancelled(f"policy {index} cancelled")
     field = guidance_field(ws, solution, valid_from_s=template.valid_from_s, template_index=index)
-    cost = cost_to_go(ws, field, drift, goal, target_radius_m=target_radius_m, airspeed_mps=airspeed_mps)
+    cost = cost_to_go(ws, field, drift, goal, target_radius_m=target_radius_m,
+                      airspeed_mps=airspeed_mps if airspeed_mps is not None or options.utility != "time-optimal"
+                      else options.airspeed_mps)
+    if options.utility == "time-optimal" and cost.time_s is not None:
+        # the mode minimises flight time: its cost-to-go (what breakaway compares) is the time, s
+        cost = dataclasses.replace(cost, cost=cost.time_s)
     return Policy(index, template, solution, field, cost, time.perf_counter() - t0)
 
 

@@ -55,7 +55,7 @@ __all__ = ["SolverOptions", "PotentialSolution", "solve_potential", "UTILITIES",
 
 _LOG = logging.getLogger(__name__)
 
-UTILITIES = ("paper", "ground-speed", "harmonic")
+UTILITIES = ("paper", "ground-speed", "harmonic", "time-optimal")
 BOUNDARIES = ("neumann", "zero-utility")
 
 #: Fu inside obstacles for eq. 11, as a fraction of ``min_conductance`` (the paper's Fu = 0, kept > 0
@@ -217,6 +217,9 @@ class PotentialSolution:
     goal_index: tuple[int, ...]
     reachable: np.ndarray | None = None
     options: SolverOptions | None = None
+    #: utility="time-optimal" only: the unit ground-track guidance and the travel time (s) per cell
+    direction: np.ndarray | None = None
+    travel_time_s: np.ndarray | None = None
 
 
 class _System:
@@ -517,6 +520,10 @@ def solve_potential(
     """
     if not isinstance(options, SolverOptions):
         raise ValueError(f"options must be SolverOptions, got {type(options).__name__}")
+    if options.utility == "time-optimal":  # beyond the paper: Zermelo time from a linear PDE
+        from .time_optimal import solve_as_potential
+
+        return solve_as_potential(workspace, drift, start, goal, options)
     if options.face_rule != "auto":
         return _solve_once(workspace, drift, start, goal, options, initial=initial, progress=progress, cancel=cancel)
     # the cell rule gets half the budget, so that the face rule can still converge after a stall

@@ -795,3 +795,44 @@ def time_optimal_guidance(
     d[:, goal_mask] = 0.0
     potential = np.where(np.isfinite(solution.potential), solution.potential, 1.0)
     return GuidanceField(grid, potential, d, valid_from_s=valid_from_s, template_index=template_index)
+
+
+def solve_as_potential(workspace: Any, drift: DriftTemplate | None, start: Any, goal: Any, options: Any) -> Any:
+    """The time-optimal mode behind the common solver interface (``SolverOptions(utility="time-optimal")``).
+
+    Returns a :class:`hpf_planner.solver.PotentialSolution` whose ``potential`` is the
+    normalised travel time (0 at the goal), ``direction`` the ground-track guidance of
+    :func:`time_optimal_guidance`, ``travel_time_s`` the flight time to the goal and
+    ``conductance`` the reachable ground speed along the guidance over the airspeed (the
+    mode's "utility", for figure 10). ``start`` is checked but plays no part: the time field
+    holds from every cell. Uncontrollable wind is reported in ``status``.
+    """
+    import time as _time
+
+    from .cost_to_go import ground_speed
+    from .solver import PotentialSolution
+
+    t0 = _time.perf_counter()
+    s_idx = workspace.require_free("start", start)
+    g_idx = workspace.require_free("goal", goal)
+    grid_drift = drift.on_grid(workspace.grid) if drift is not None else None
+    sol = solve_time_optimal(workspace, grid_drift, goal, TimeOptimalOptions(airspeed_mps=float(options.airspeed_mps)))
+    field = time_optimal_guidance(workspace, sol)
+    reach = np.isfinite(sol.travel_time_s) & workspace.free
+    speed = np.zeros(workspace.grid.shape)
+    if grid_drift is not None:
+        g = ground_speed(field.direction, grid_drift.components, float(options.airspeed_mps))
+        speed = np.where(reach, np.clip(g / float(options.airspeed_mps), 0.0, None), 0.0)
+    else:
+        speed = reach.astype(np.float64)
+    status = "converged" if sol.converged else "tolerance-not-reached"
+    if not sol.controllable or sol.status != "ok":
+        status += f" ({sol.status})"
+    return PotentialSolution(
+        potential=np.where(np.isfinite(sol.potential), sol.potential, 1.0), conductance=speed,
+        converged=bool(sol.converged), iterations=int(sol.iterations), residual=float(sol.residual),
+        seconds=_time.perf_counter() - t0, status=status, residual_history=(float(sol.residual),),
+        start_index=tuple(int(i) for i in s_idx), goal_index=tuple(int(i) for i in g_idx), reachable=reach,
+        options=options, direction=field.direction, travel_time_s=sol.travel_time_s,
+    )
+
