@@ -5,10 +5,12 @@
 1. Replan: planner_node runs as a subprocess (its console script, real Fast DDS on a
    private domain, localhost). With a map, one template, a goal and odometry in place,
    the template is replaced (same stamp, a slightly different wind) and the time from
-   publishing it to the new ``hpf/guidance`` arriving is the latency. The node reports
-   its policy time (warm-started solve + guidance + cost-to-go) and its stitching time
-   (``plan_breakaway``: path integration) in ``hpf/status``; ROS overhead = latency - both
-   (queue, encode, publish, transfer, decode, scheduling). Side by side: the same
+   publishing it to the new ``hpf/guidance`` arriving is the latency (and to the new
+   ``hpf/path`` arriving: the guidance goes out as soon as the start policy is chosen,
+   the path after the stitching). The node reports its policy time (warm-started solve +
+   guidance + cost-to-go), its start-policy choice + guidance publish time and its stitching
+   time (``plan_breakaway``: path integration) in ``hpf/status``; ROS overhead = latency -
+   solve - choice (queue, transfer, decode, scheduling). Side by side: the same
    warm-started ``solve_policy`` (bare solve) and ``solve_policy`` + ``plan_breakaway``
    (bare plan) run in this process.
 2. Guidance 512x512: ``guidance_to_msg`` / ``guidance_from_msg`` and CDR (de)serialization.
@@ -69,7 +71,7 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
     exe = str(Path(sys.executable).parent / "planner_node")
     node = NodeProcess([exe, "--ros-args", "-p", "workers:=1"], ros_env(domain), Path(tmp), f"planner{n}")
     probe = Probe(ctx, f"bench_probe_{n}")
-    latencies, node_s, parts = [], [], []
+    latencies, path_latencies, node_s, parts = [], [], [], []
     try:
         probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node", node)
         for _attempt in range(5):  # large latched messages can miss a subscription still being matched
@@ -86,12 +88,14 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
                 print(f"  no guidance yet at {n}x{n}, publishing the inputs again", flush=True)
         _settle(probe)
         for k in range(repeat):
-            seen, seen_status = len(probe.guidance), len(probe.status)
+            seen, seen_status, seen_path = len(probe.guidance), len(probe.status), len(probe.paths)
             msg = template_to_msg(_template(grid, 3.0 + 0.2 * (k + 1)))
             t0 = time.perf_counter()
             probe.pub_tpl.publish(msg)
             wait_for(lambda s=seen: len(probe.guidance) > s, 600, "replanned guidance", poll=probe.spin)
             latencies.append(time.perf_counter() - t0)
+            wait_for(lambda s=seen_path: len(probe.paths) > s, 600, "replanned path", poll=probe.spin)
+            path_latencies.append(time.perf_counter() - t0)
 
             def ready(s=seen_status) -> list:
                 return [v for _, m, v in probe.levels()[s:] if "plan ready" in m]
@@ -101,7 +105,7 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
             vals = ready()[-1]
             node_s.append(float(vals["policies_seconds"]))
             parts.append([float(vals.get(k, "nan")) for k in ("queue_seconds", "stitch_seconds", "publish_seconds",
-                                                               "decode_seconds")])
+                                                               "decode_seconds", "guidance_seconds")])
     finally:
         probe.close()
         node.stop()
@@ -123,14 +127,16 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
         bare_plan.append(time.perf_counter() - t0)
     lat, ns = statistics.median(latencies), statistics.median(node_s)
     bs, bp = statistics.median(bare), statistics.median(bare_plan)
-    queue, stitch, publish, decode = np.median(np.array(parts), axis=0)
-    ros = lat - ns - stitch
-    print(f"replan {n}x{n}: latency {lat * 1e3:.0f} ms, node policy {ns * 1e3:.0f} ms + stitch {stitch * 1e3:.0f} ms,"
-          f" ROS overhead {ros * 1e3:.0f} ms (decode {decode * 1e3:.0f}, queue {queue * 1e3:.0f},"
-          f" publish {publish * 1e3:.0f});"
-          f" bare solve {bs * 1e3:.0f} ms, bare plan {bp * 1e3:.0f} ms", flush=True)
-    return {"n": n, "latency_s": lat, "node_policy_s": ns, "bare_s": bs, "bare_plan_s": bp, "ros_s": ros,
-            "queue_s": queue, "stitch_s": stitch, "publish_s": publish, "decode_s": decode}
+    queue, stitch, publish, decode, choose = np.median(np.array(parts), axis=0)
+    path_lat = statistics.median(path_latencies)
+    ros = lat - ns - choose
+    print(f"replan {n}x{n}: guidance latency {lat * 1e3:.0f} ms, path latency {path_lat * 1e3:.0f} ms, node policy"
+          f" {ns * 1e3:.0f} ms + start choice {choose * 1e3:.0f} ms (+ stitch {stitch * 1e3:.0f} ms after the"
+          f" guidance), ROS overhead {ros * 1e3:.0f} ms (decode {decode * 1e3:.0f}, queue {queue * 1e3:.0f},"
+          f" publish {publish * 1e3:.0f}); bare solve {bs * 1e3:.0f} ms, bare plan {bp * 1e3:.0f} ms", flush=True)
+    return {"n": n, "latency_s": lat, "path_latency_s": path_lat, "node_policy_s": ns, "bare_s": bs,
+            "bare_plan_s": bp, "ros_s": ros, "queue_s": queue, "stitch_s": stitch, "publish_s": publish,
+            "decode_s": decode, "choose_s": choose}
 
 
 def bench_replan(sizes: list[int], repeat: int) -> list[dict]:
@@ -227,17 +233,23 @@ def _median_rel(u: np.ndarray, ref: np.ndarray) -> float:
 
 def _markdown(replan: list[dict], codec: dict, ctg: list[dict], cmd: str) -> str:
     lines = ["# Replan latency and cost-to-go benchmark", "", f"    {cmd}", "",
-             "| grid | latency: new template on the wire -> new guidance on the wire (ms) | node: policy solve"
-             " (ms) | node: stitching (path integration) (ms) | ROS overhead = latency - solve - stitching (ms)"
-             " | of which template decode / queue / publish all outputs (ms) | bare solve here (ms)"
-             " | bare plan here: solve + stitching (ms)"
-             " | latency / bare plan |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| grid | latency: new template on the wire -> new guidance on the wire (ms)"
+             " | -> new path on the wire (ms) | node: policy solve (ms)"
+             " | node: start-policy choice + guidance encode/publish (ms)"
+             " | node: stitching (path integration, after the guidance) (ms)"
+             " | ROS overhead = latency - solve - choice (ms)"
+             " | of which template decode / queue / publish path+markers (ms) | bare solve here (ms)"
+             " | latency - node solve (ms) | latency - bare solve (ms)"
+             " | bare plan here: solve + stitching (ms) | latency / bare plan |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in replan:
-        lines.append(f"| {r['n']}x{r['n']} | {r['latency_s'] * 1e3:.0f} | {r['node_policy_s'] * 1e3:.0f} |"
+        lines.append(f"| {r['n']}x{r['n']} | {r['latency_s'] * 1e3:.0f} | {r['path_latency_s'] * 1e3:.0f} |"
+                     f" {r['node_policy_s'] * 1e3:.0f} | {r['choose_s'] * 1e3:.1f} |"
                      f" {r['stitch_s'] * 1e3:.0f} | {r['ros_s'] * 1e3:.0f} | {r['decode_s'] * 1e3:.0f} /"
                      f" {r['queue_s'] * 1e3:.0f} /"
-                     f" {r['publish_s'] * 1e3:.0f} | {r['bare_s'] * 1e3:.0f} | {r['bare_plan_s'] * 1e3:.0f} |"
+                     f" {r['publish_s'] * 1e3:.0f} | {r['bare_s'] * 1e3:.0f} |"
+                     f" {(r['latency_s'] - r['node_policy_s']) * 1e3:.0f} |"
+                     f" {(r['latency_s'] - r['bare_s']) * 1e3:.0f} | {r['bare_plan_s'] * 1e3:.0f} |"
                      f" {r['latency_s'] / r['bare_plan_s']:.2f} |")
     lines += ["", f"Guidance {codec['n']}x{codec['n']} ({codec['mbytes']:.1f} MB): encode {codec['encode_ms']:.1f} ms,"
               f" decode {codec['decode_ms']:.1f} ms, CDR serialize {codec['serialize_ms']:.1f} ms, deserialize"

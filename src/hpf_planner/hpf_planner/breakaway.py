@@ -50,7 +50,10 @@ from .policies import Policy, PolicySolver
 from .solver import SolverOptions
 from .workspace import Workspace
 
-__all__ = ["MODES", "BreakawayOptions", "Segment", "BreakawayPlan", "plan_breakaway", "plan_multi", "MultiPlan"]
+__all__ = [
+    "MODES", "BreakawayOptions", "Segment", "BreakawayPlan", "StartChoice", "start_policy", "plan_breakaway",
+    "plan_multi", "MultiPlan",
+]
 
 _LOG = logging.getLogger(__name__)
 
@@ -249,12 +252,130 @@ def _segment_numbers(points: np.ndarray, drift: DriftTemplate, airspeed_mps: flo
     return fc * ds, np.where(ds > 0, ds / g, 0.0)
 
 
+def _by_time(policies: Sequence[Policy]) -> bool:
+    """The time-optimal mode's cost is flight time (its cost-to-go maps hold seconds, see policies)."""
+    return all(p.solution.options is not None and p.solution.options.utility == "time-optimal" for p in policies)
+
+
+def _numbers(
+    points: np.ndarray, drift: DriftTemplate, options: BreakawayOptions, by_time: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    cost, dt = _segment_numbers(points, drift, options.airspeed_mps)
+    return (dt, dt) if by_time else (cost, dt)
+
+
+def _follow(ws: Workspace, policy: Policy, point: np.ndarray, goal: np.ndarray, options: BreakawayOptions) -> Any:
+    return integrate_path(
+        policy.field, ws, point, goal, target_radius_m=options.target_radius_m, step_m=options.step_m,
+        max_steps=options.max_steps, drift=policy.template,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class StartChoice:
+    """Steps 3-5 of section IV: the policy flown first from the start (:func:`start_policy`).
+
+    Attributes
+    ----------
+    index : int
+        Position of the chosen policy in the policy sequence.
+    wait_s : float
+        Hold at the start until its window opens (time-aware mode; 0 in paper mode).
+    start_time_s : float
+        When the first segment begins (planning time + ``wait_s``): the guidance message's stamp.
+    planned_from_s : float
+        ``options.start_time_s`` the choice was made for.
+    start_point : ndarray
+        The start X_s it was made for.
+    mode : str
+        Breakaway mode it was made for.
+    start_costs : tuple of float
+        U_i(X_s) of every policy: the integrated path's cost for each scored candidate, the
+        cost-to-go map's value for the others (the single candidate's is filled in by
+        :func:`plan_breakaway` from its first segment).
+    scored : bool
+        False when there was only one candidate: nothing had to be integrated to choose it.
+    paths : dict
+        Candidate index -> the PathResult integrated from the start (reused for segment 1).
+    """
+
+    index: int
+    wait_s: float
+    start_time_s: float
+    planned_from_s: float
+    start_point: np.ndarray
+    mode: str
+    start_costs: tuple[float, ...]
+    scored: bool
+    paths: dict[int, Any] = field(default_factory=dict)
+
+
+def start_policy(
+    ws: Workspace,
+    policies: Sequence[Policy],
+    start: object,
+    goal: object,
+    options: BreakawayOptions = BreakawayOptions(),
+) -> StartChoice:
+    """Select the policy with the lowest U_i(X_s) among those still valid at the start (steps 3-5).
+
+    Candidates are the policies whose window has not ended at ``options.start_time_s``
+    (time-aware mode; every policy in paper mode). With one candidate nothing is integrated
+    (it is the choice whatever its cost), so the choice is immediate. With several, U_i(X_s)
+    is the cost of the path integrated from the start under policy i (the start is the solves'
+    point source, V = 1, where the map's one-cell value is ill-defined; the integrated path's
+    launch fan picks the best leaving direction), and the lowest wins.
+
+    Parameters
+    ----------
+    ws, policies, start, goal, options
+        As for :func:`plan_breakaway`.
+
+    Returns
+    -------
+    StartChoice
+    """
+    if not policies:
+        raise ValueError("no policies to stitch")
+    p0 = np.asarray(start, dtype=np.float64).ravel()
+    ws.require_free("start", p0)
+    goal_pt = np.asarray(goal, dtype=np.float64).ravel()
+    ws.require_free("goal", goal_pt)
+    bounds = _windows(policies)
+    n_pol = len(policies)
+    aware = options.mode == "time-aware"
+    by_time = _by_time(policies)
+    t = float(options.start_time_s)
+    start_costs = np.array([float(p.cost.cost_at(p0[None])[0]) for p in policies])
+    active0 = int(np.searchsorted(bounds[:-1], t, side="right") - 1) if aware else 0
+    cand0 = np.arange(max(active0, 0), n_pol)
+    paths: dict[int, Any] = {}
+    scored = cand0.size > 1
+    if scored:
+        for k in cand0:
+            res0 = _follow(ws, policies[int(k)], p0, goal_pt, options)
+            paths[int(k)] = res0
+            pts0 = np.asarray(res0.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
+            start_costs[k] = float(_numbers(pts0, policies[int(k)].template, options, by_time)[0].sum())
+            if not res0.reached:
+                start_costs[k] = math.inf
+        if not np.any(np.isfinite(start_costs[cand0])):
+            raise ValueError(f"start {p0.tolist()} reaches the target under no policy (U = inf for all)")
+    j = int(cand0[np.argmin(start_costs[cand0])]) if scored else int(cand0[0])
+    wait = max(0.0, bounds[j] - t) if aware else 0.0
+    return StartChoice(
+        index=j, wait_s=wait, start_time_s=t + wait, planned_from_s=t, start_point=p0, mode=options.mode,
+        start_costs=tuple(float(c) for c in start_costs), scored=scored, paths=paths,
+    )
+
+
 def plan_breakaway(
     ws: Workspace,
     policies: Sequence[Policy],
     start: object,
     goal: object,
     options: BreakawayOptions = BreakawayOptions(),
+    start_choice: StartChoice | None = None,
 ) -> BreakawayPlan:
     """Stitch the multi-template path of section IV (steps 2-7).
 
@@ -268,6 +389,10 @@ def plan_breakaway(
         World points; start must be free.
     options : BreakawayOptions
         Mode, cruise airspeed, hysteresis.
+    start_choice : StartChoice, optional
+        Steps 3-5 already done by :func:`start_policy` for this start, start time and mode (the
+        planner node publishes the chosen policy's guidance before stitching the rest); default:
+        made here.
 
     Returns
     -------
@@ -282,38 +407,24 @@ def plan_breakaway(
     bounds = _windows(policies)
     n_pol = len(policies)
     aware = options.mode == "time-aware"
-    # the time-optimal mode's cost is flight time (its cost-to-go maps hold seconds, see policies)
-    by_time = all(p.solution.options is not None and p.solution.options.utility == "time-optimal" for p in policies)
+    by_time = _by_time(policies)
 
     def numbers(points: np.ndarray, drift: DriftTemplate) -> tuple[np.ndarray, np.ndarray]:
-        cost, dt = _segment_numbers(points, drift, options.airspeed_mps)
-        return (dt, dt) if by_time else (cost, dt)
+        return _numbers(points, drift, options, by_time)
     t = float(options.start_time_s)
 
     def follow(k: int, point: np.ndarray) -> Any:
-        return integrate_path(
-            policies[k].field, ws, point, goal_pt, target_radius_m=options.target_radius_m, step_m=options.step_m,
-            max_steps=options.max_steps, drift=policies[k].template,
-        )
+        return _follow(ws, policies[k], point, goal_pt, options)
 
-    # steps 3-4: U_i(X_s) along each candidate's own trajectory from the start. The start is the
-    # solves' point source (V = 1), where the map's one-cell value is ill-defined, so the cost of the
-    # path actually integrated (the launch fan's best) is used there; elsewhere the maps are looked up.
-    start_costs = np.array([float(p.cost.cost_at(p0[None])[0]) for p in policies])
-    active0 = int(np.searchsorted(bounds[:-1], t, side="right") - 1) if aware else 0
-    cand0 = np.arange(max(active0, 0), n_pol)
-    first_paths = {}
-    for k in cand0:
-        res0 = follow(int(k), p0)
-        first_paths[int(k)] = res0
-        pts0 = np.asarray(res0.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
-        start_costs[k] = float(numbers(pts0, policies[int(k)].template)[0].sum())
-        if not res0.reached:
-            start_costs[k] = math.inf
-    if not np.any(np.isfinite(start_costs[cand0])):
-        raise ValueError(f"start {p0.tolist()} reaches the target under no policy (U = inf for all)")
-    j = int(cand0[np.argmin(start_costs[cand0])])
-    wait = max(0.0, bounds[j] - t) if aware else 0.0
+    choice = start_policy(ws, policies, p0, goal_pt, options) if start_choice is None else start_choice
+    if choice.start_point.shape != p0.shape or not np.allclose(choice.start_point, p0) or (
+        choice.planned_from_s != t or choice.mode != options.mode
+    ):
+        raise ValueError("start_choice was made for another start point, start time or mode")
+    j = choice.index
+    start_costs = np.array(choice.start_costs, dtype=np.float64)
+    first_paths = dict(choice.paths)
+    wait = choice.wait_s
     t += wait
 
     pts: list[np.ndarray] = [p0[None]]
@@ -332,6 +443,10 @@ def plan_breakaway(
         if path.shape[0] == 0 or np.linalg.norm(path[0] - here) > 1e-9:
             path = np.vstack([here[None], path])
         seg_cost, seg_dt = numbers(path, pol.template)
+        if not segments and not choice.scored:  # the only candidate: its start cost is this path's
+            start_costs[j] = float(seg_cost.sum()) if res.reached else math.inf
+            if not res.reached:
+                raise ValueError(f"start {p0.tolist()} reaches the target under no policy (U = inf for all)")
         ptimes = t + np.concatenate([[0.0], np.cumsum(seg_dt)])
         switch_at, target = None, None
         later = np.arange(j + 1, n_pol)

@@ -34,7 +34,7 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from . import codec
-from .breakaway import BreakawayOptions, BreakawayPlan, plan_breakaway
+from .breakaway import BreakawayOptions, BreakawayPlan, StartChoice, plan_breakaway, start_policy
 from .policies import Policy, PolicyCancelled, PolicySolver, TemplateStore, check_coverage
 from .solver import SolverOptions
 from .workspace import Workspace
@@ -349,7 +349,12 @@ class PlannerNode(Node):
             self._cache = (req.solve_key, policies)
         t_policies = time.perf_counter()
         options = replace(cfg.breakaway, start_time_s=req.start_time_s)
-        plan = plan_breakaway(req.ws, policies, req.start, req.goal, options)
+        choice = start_policy(req.ws, policies, req.start, req.goal, options)
+        if req.generation != self._generation:
+            raise PolicyCancelled("superseded")
+        early = self._publish_guidance_early(policies, choice)
+        t_guidance = time.perf_counter()
+        plan = plan_breakaway(req.ws, policies, req.start, req.goal, options, start_choice=choice)
         t_stitched = time.perf_counter()
         if req.generation != self._generation:
             raise PolicyCancelled("superseded")
@@ -376,8 +381,10 @@ class PlannerNode(Node):
             "queue_seconds": t_start - req.created,
             "policies_seconds": t_policies - t_start,
             "stitch_seconds": t_stitched - t_policies,
+            "guidance_seconds": t_guidance - t_policies,
+            "guidance_early": early,
         }
-        self._publish_plan()
+        self._publish_plan(guidance=not early)
         self._numbers["publish_seconds"] = time.perf_counter() - t_stitched
         level = "OK" if self._numbers["converged"] else "WARN"
         self._set_status(level, f"plan ready ({req.reason})" + ("" if level == "OK" else ", solver not converged"))
@@ -388,12 +395,33 @@ class PlannerNode(Node):
         return int(np.searchsorted(starts, now, side="right")) - 1
 
     # ---------------------------------------------------------------- outputs
-    def _publish_plan(self) -> None:
+    def _publish_guidance_early(self, policies: list[Policy], choice: StartChoice) -> bool:
+        """Publish the start policy's guidance before the path is stitched (what the vehicle flies first).
+
+        Only where the start is known to reach the goal under it (reachable in its solve, finite
+        cost-to-go), so a plan that then fails does not replace the last good guidance.
+        """
+        pol = policies[choice.index]
+        cell = tuple(int(i) for i in np.clip(pol.field.grid.cell_index(choice.start_point[None])[0], 0,
+                                             np.asarray(pol.field.grid.shape) - 1))
+        reachable = pol.solution.reachable is None or bool(pol.solution.reachable[cell])
+        if choice.scored and not math.isfinite(choice.start_costs[choice.index]):
+            return False
+        if not reachable or not np.all(np.isfinite(pol.cost.cost_at(choice.start_point[None]))):
+            return False
+        self._pub_guidance.publish(codec.guidance_to_msg(pol.field, choice.start_time_s, frame_id=self.config.frame_id))
+        return True
+
+    def _publish_plan(self, *, guidance: bool = True) -> None:
         if self._plan is None:
             return
         policies, plan = self._plan
         fid = self.config.frame_id
-        self._publish_guidance(markers=False)  # first: the controller waits for it
+        if guidance:
+            self._publish_guidance(markers=False)  # first: the controller waits for it
+        else:  # already on the wire (_publish_guidance_early): the same policy and stamp
+            self._numbers["active_template"] = plan.segments[self._segment].template
+            self._numbers["active_segment"] = self._segment
         self._pub_path.publish(codec.path_to_msg(plan.points, plan.pass_times_s, frame_id=fid))
         self._pub_breaks.publish(codec.poses_to_msg(plan.breakaway_points, stamp_s=self._now(), frame_id=fid))
         self._publish_markers()
