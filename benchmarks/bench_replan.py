@@ -12,7 +12,7 @@
    time (``plan_breakaway``: path integration) in ``hpf/status``; ROS overhead = latency -
    solve - choice (queue, transfer, decode, scheduling). Side by side: the same
    warm-started ``solve_policy`` (bare solve) and ``solve_policy`` + ``plan_breakaway``
-   (bare plan) run in this process.
+   (bare plan) run in this process, right after each replan (the node idle, same machine load).
 2. Guidance 512x512: ``guidance_to_msg`` / ``guidance_from_msg`` and CDR (de)serialization.
 3. Cost-to-go: the field (one triangular solve; one-ring and characteristic variants) vs
    brute force (``integrate_paths`` vectorised over starts + ``path_metrics`` per path) from
@@ -61,6 +61,7 @@ def _settle(probe, quiet_s: float = 2.0) -> None:
 
 
 def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
+    from hpf_planner.breakaway import BreakawayOptions, plan_breakaway
     from hpf_planner.policies import solve_policy
     from hpf_planner.solver import SolverOptions
     from hpf_planner.workspace import Workspace
@@ -68,6 +69,13 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
     from test_planner_dds import Probe
 
     grid, occ, start, goal = _problem(n)
+    # the same warm-started policy solve (and the same stitching) in this process: the bare plan, run right
+    # after each replan (the node idle), so both see the same machine load
+    ws = Workspace.from_occupancy(grid, occ.data)
+    options = SolverOptions()
+    s0, g0 = np.array(start), np.array(goal)
+    prev = solve_policy(ws, _template(grid, 3.0), 0, s0, g0, options, airspeed_mps=15.0)
+    bare, bare_plan = [], []
     exe = str(Path(sys.executable).parent / "planner_node")
     node = NodeProcess([exe, "--ros-args", "-p", "workers:=1"], ros_env(domain), Path(tmp), f"planner{n}")
     probe = Probe(ctx, f"bench_probe_{n}")
@@ -106,25 +114,16 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
             node_s.append(float(vals["policies_seconds"]))
             parts.append([float(vals.get(k, "nan")) for k in ("queue_seconds", "stitch_seconds", "publish_seconds",
                                                                "decode_seconds", "guidance_seconds")])
+            t0 = time.perf_counter()
+            prev = solve_policy(ws, _template(grid, 3.0 + 0.2 * (k + 1)), 0, s0, g0, options,
+                                initial=prev.solution.potential, airspeed_mps=15.0)
+            t1 = time.perf_counter()
+            plan_breakaway(ws, [prev], s0, g0, BreakawayOptions(airspeed_mps=15.0))
+            bare.append(t1 - t0)
+            bare_plan.append(time.perf_counter() - t0)
     finally:
         probe.close()
         node.stop()
-    # the same warm-started policy solve (and the same stitching) in this process: the bare plan
-    from hpf_planner.breakaway import BreakawayOptions, plan_breakaway
-
-    ws = Workspace.from_occupancy(grid, occ.data)
-    options = SolverOptions()
-    s0, g0 = np.array(start), np.array(goal)
-    prev = solve_policy(ws, _template(grid, 3.0), 0, s0, g0, options, airspeed_mps=15.0)
-    bare, bare_plan = [], []
-    for k in range(repeat):
-        t0 = time.perf_counter()
-        prev = solve_policy(ws, _template(grid, 3.0 + 0.2 * (k + 1)), 0, s0, g0, options,
-                            initial=prev.solution.potential, airspeed_mps=15.0)
-        t1 = time.perf_counter()
-        plan_breakaway(ws, [prev], s0, g0, BreakawayOptions(airspeed_mps=15.0))
-        bare.append(t1 - t0)
-        bare_plan.append(time.perf_counter() - t0)
     lat, ns = statistics.median(latencies), statistics.median(node_s)
     bs, bp = statistics.median(bare), statistics.median(bare_plan)
     queue, stitch, publish, decode, choose = np.median(np.array(parts), axis=0)
