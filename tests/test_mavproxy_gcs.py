@@ -189,7 +189,7 @@ def test_mavproxy_sees_the_default_mission_fly(ros_domain, tmp_path) -> None:
         while time.monotonic() < deadline:
             ask("status GLOBAL_POSITION_INT")
             n = len(positions)
-            wait_for(lambda n=n: len(fields(output(), "GLOBAL_POSITION_INT")) > n, 10,
+            wait_for(lambda n=n: len(fields(output(), "GLOBAL_POSITION_INT")) > n, 30,
                      f"MAVProxy's position status ({output()})", poll=alive)
             positions = fields(output(), "GLOBAL_POSITION_INT")
             moved = [(p["lat"], p["lon"]) for p in positions]

@@ -129,9 +129,10 @@ def test_simulator_reports_obstacle_entry_and_ends_the_flight(launch, rclpy_cont
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    # no controller: the simulator holds trim, flying east at 15 m/s into a wall 100 m ahead
+    # no controller: the simulator holds trim, flying east at 15 m/s into a wall 150 m ahead; at 2x real
+    # time that leaves the (latched) map 5 s of wall time to reach the simulator, even on a loaded machine
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=5.0", "-p", "start_x:=50.0", "-p", "start_y:=200.0"], name="simulator")
+                  "-p", "real_time_factor:=2.0", "-p", "start_x:=0.5", "-p", "start_y:=200.0"], name="simulator")
     node = Node("vehicle_event_test", context=rclpy_context)
     ex = SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)

@@ -16,13 +16,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -30,6 +28,7 @@ from sensor_msgs.msg import PointCloud2
 
 from . import codec
 from .grid import GridSpec
+from .ros_node import run_node
 from .sources import is_file_spec, load_drift
 from .template import DriftTemplate
 
@@ -333,17 +332,7 @@ class ForecastNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the forecast node until Ctrl-C."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ForecastNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ForecastNode, args, name="forecast_node")
 
 
 if __name__ == "__main__":

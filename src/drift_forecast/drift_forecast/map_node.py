@@ -13,17 +13,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import rclpy
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from .codec import occupancy_to_msg
 from .maps import OccupancyMap, load_map_yaml
+from .ros_node import run_node
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -119,17 +118,7 @@ class MapNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the map node until Ctrl-C."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MapNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(MapNode, args, name="map_node")
 
 
 if __name__ == "__main__":

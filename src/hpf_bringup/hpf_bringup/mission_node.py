@@ -127,7 +127,8 @@ class MissionSupervisor(Node):
         if self.outcome is not None:
             return
         now_wall = time.monotonic()
-        if self._record.last("/hpf/path") is None and self._goal_pub.get_subscription_count() > 0:
+        planned = self._record.last("/hpf/path") is not None or self._record.last("/hpf/guidance") is not None
+        if not planned and self._goal_pub.get_subscription_count() > 0:
             if self._goal_sent_wall is None or now_wall - self._goal_sent_wall > 15.0:
                 self._send_goal()
                 self._goal_sent_wall = now_wall

@@ -17,14 +17,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import template_from_msg
+from drift_forecast.ros_node import run_node
 from hpf_planner.codec import guidance_from_msg
 from hpf_planner.guidance import GuidanceField
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
@@ -192,20 +191,7 @@ class ControllerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the controller until Ctrl-C."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():  # a callback cut off by a shutdown signal fails to publish; anything else is a bug
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ControllerNode, args, name="controller_node")
 
 
 if __name__ == "__main__":

@@ -20,14 +20,12 @@ import math
 import time
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from drift_forecast.ros_node import run_node
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -253,22 +251,7 @@ class MavlinkBridgeNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the bridge until Ctrl-C."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MavlinkBridgeNode()
-        executor = MultiThreadedExecutor(num_threads=3)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as exc:  # bad parameters: one clear line, exit 2
-        rclpy.logging.get_logger("mavlink_bridge_node").fatal(f"cannot start: {exc}")
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(MavlinkBridgeNode, args, name="mavlink_bridge_node", threads=3)
 
 
 if __name__ == "__main__":

@@ -17,14 +17,13 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import occupancy_from_msg, template_from_msg
+from drift_forecast.ros_node import run_node
 from hpf_planner.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -215,20 +214,7 @@ class SimulatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the simulator until Ctrl-C."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimulatorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():  # a callback cut off by a shutdown signal fails to publish; anything else is a bug
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimulatorNode, args, name="simulator_node")
 
 
 if __name__ == "__main__":
