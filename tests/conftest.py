@@ -6,7 +6,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from ros_harness import NodeProcess, ros_env, unique_domain
+from ros_harness import STARTED, NodeProcess, ros_env, unique_domain
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Stop any node process a test left running (a failed test must not leak DDS participants)."""
+    for proc in STARTED:
+        if proc.alive():
+            proc.stop(timeout_s=5.0)
 
 
 @pytest.fixture

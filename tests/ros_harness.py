@@ -19,15 +19,22 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+_DOMAIN_ROUND = 0
+#: Every NodeProcess of this test run, so that none outlives it (see conftest.pytest_sessionfinish).
+STARTED: list["NodeProcess"] = []
 VENV_BIN = Path(sys.executable).parent
 
 
 @contextlib.contextmanager
 def unique_domain() -> Iterator[int]:
     """Hold an exclusive ROS_DOMAIN_ID (1..100) for the duration of the block."""
+    global _DOMAIN_ROUND
     lock_dir = Path(tempfile.gettempdir()) / "hpf-nav-ros-domains"
     lock_dir.mkdir(exist_ok=True)
-    start = os.getpid() % 100
+    # successive tests of one run start at different domains (step 37, coprime with 100), so a node
+    # a failed test left behind never shares the next test's domain
+    start = (os.getpid() + 37 * _DOMAIN_ROUND) % 100
+    _DOMAIN_ROUND += 1
     for k in range(100):
         domain = 1 + (start + k) % 100
         fh = open(lock_dir / f"{domain}.lock", "w")
@@ -83,6 +90,7 @@ class NodeProcess:
         self.log_path = log_dir / f"{self.name}-{os.getpid()}-{time.monotonic_ns()}.log"
         self._log = open(self.log_path, "w+b")
         self.proc = subprocess.Popen(argv, env=env, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
+        STARTED.append(self)
 
     def output(self) -> str:
         """Everything the process printed so far."""

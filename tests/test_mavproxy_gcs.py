@@ -187,10 +187,14 @@ def test_mavproxy_sees_the_default_mission_fly(ros_domain, tmp_path) -> None:
         positions: list[dict[str, float]] = []
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
+            # MAVProxy prints a message type only once it has received one: ask again until it has
             ask("status GLOBAL_POSITION_INT")
             n = len(positions)
-            wait_for(lambda n=n: len(fields(output(), "GLOBAL_POSITION_INT")) > n, 30,
-                     f"MAVProxy's position status ({output()})", poll=alive)
+            try:
+                wait_for(lambda n=n: len(fields(output(), "GLOBAL_POSITION_INT")) > n, 3,
+                         "MAVProxy's position status", poll=alive)
+            except AssertionError:
+                continue
             positions = fields(output(), "GLOBAL_POSITION_INT")
             moved = [(p["lat"], p["lon"]) for p in positions]
             if len(set(moved)) >= 3:
