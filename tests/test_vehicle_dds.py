@@ -156,7 +156,13 @@ def test_simulator_reports_obstacle_entry_and_ends_the_flight(launch, rclpy_cont
     n = len(odoms)
     wait_for(lambda: len(statuses) > 0 and statuses[-1][1] == "flight ended: obstacle", 20, "the final status",
              poll=spin)
-    assert len(odoms) == n or np.allclose(odoms[-1].position, odoms[n - 1].position)  # frozen
+    # frozen: after the final status every odometry message (a few may still have been in flight
+    # when it arrived) holds the same position
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        spin()
+    late = odoms[n + 3:]  # skip at most 3 messages in flight when the final status arrived
+    assert all(np.allclose(o.position, odoms[-1].position) for o in late)
     assert "obstacle" in sim.output()
     node.destroy_node()
 

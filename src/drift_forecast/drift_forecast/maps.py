@@ -187,15 +187,39 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     return doc
 
 
+def _as_number(value: Any) -> float | None:
+    """A finite number from a YAML value, also from text such as ``1e-05``.
+
+    PyYAML (YAML 1.1) reads exponents without a dot as strings; nav2's yaml-cpp reads them as numbers.
+    """
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return None
+    return float(value)
+
+
+def _yaml_float(value: float) -> str:
+    """``repr`` of a float that every YAML reader takes as a number (``1e-05`` -> ``1.0e-05``)."""
+    text = repr(float(value))
+    mantissa, _, exponent = text.partition("e")
+    if exponent and "." not in mantissa:
+        text = f"{mantissa}.0e{exponent}"
+    return text
+
+
 def _number(doc: dict[str, Any], key: str, path: Path, default: float | None = None) -> float:
     if key not in doc:
         if default is None:
             raise ValueError(f"map YAML {path}: missing key {key!r}")
         return default
-    value = doc[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"map YAML {path}: key {key!r} must be a finite number, got {value!r}")
-    return float(value)
+    value = _as_number(doc[key])
+    if value is None:
+        raise ValueError(f"map YAML {path}: key {key!r} must be a finite number, got {doc[key]!r}")
+    return value
 
 
 def load_map_yaml(path: str | os.PathLike[str]) -> OccupancyMap:
@@ -230,13 +254,11 @@ def load_map_yaml(path: str | os.PathLike[str]) -> OccupancyMap:
     resolution = _number(doc, "resolution", p)
     if resolution <= 0:
         raise ValueError(f"map YAML {p}: key 'resolution' must be > 0, got {resolution!r}")
-    origin = doc.get("origin")
-    if (
-        not isinstance(origin, (list, tuple))
-        or len(origin) != 3
-        or not all(isinstance(o, (int, float)) and not isinstance(o, bool) and math.isfinite(o) for o in origin)
-    ):
-        raise ValueError(f"map YAML {p}: key 'origin' must be [x, y, yaw] (3 finite numbers), got {origin!r}")
+    raw_origin = doc.get("origin")
+    parsed = [_as_number(o) for o in raw_origin] if isinstance(raw_origin, (list, tuple)) else []
+    origin = [o for o in parsed if o is not None]
+    if len(parsed) != 3 or len(origin) != 3:
+        raise ValueError(f"map YAML {p}: key 'origin' must be [x, y, yaw] (3 finite numbers), got {raw_origin!r}")
     if float(origin[2]) != 0.0:
         raise ValueError(f"map YAML {p}: key 'origin' has yaw {origin[2]!r}; rotated maps are not supported")
     occupied = _number(doc, "occupied_thresh", p)
@@ -414,8 +436,8 @@ def save_map_yaml(
     text = (
         f"image: {name}\n"
         f"mode: {mode}\n"
-        f"resolution: {occupancy_map.resolution_m!r}\n"
-        f"origin: [{ox!r}, {oy!r}, 0.0]\n"
+        f"resolution: {_yaml_float(occupancy_map.resolution_m)}\n"
+        f"origin: [{_yaml_float(ox)}, {_yaml_float(oy)}, 0.0]\n"
         f"negate: 0\n"
         f"occupied_thresh: {occupied!r}\n"
         f"free_thresh: {free!r}\n"
