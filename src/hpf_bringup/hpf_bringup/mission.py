@@ -87,11 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = load_scenario(args.scenario)
         if not args.processes and not args.attach and args.real_time_factor is None:
-            # one process = one interpreter lock for every node: half the CPU of --processes on two
-            # cores, so the simulator runs at half the scenario's speed to keep the control loop fed
+            # one process = one interpreter lock for every node (planner solves included): the simulator
+            # runs at real time so that the control loop stays fed (faster starves it on two cores)
             rtf = float(scenario.node_parameters("simulator_node").get("real_time_factor", 1.0))
             if rtf > 0:
-                args.real_time_factor = max(1.0, rtf / 2.0)
+                args.real_time_factor = 1.0
         scenario = scenario.with_overrides(_overrides(args))
         from .ros_mission import check_inputs
 

@@ -64,6 +64,15 @@ def check_inputs(scenario: Scenario) -> None:
         ws.require_free("start", (float(sp["start_x"]), float(sp["start_y"])))
 
 
+def _planned_with_forecast(record: MissionRecord) -> bool:
+    """A guidance message arrived after the first drift template did (not a plan made without wind)."""
+    templates = record.all("/drift/templates")
+    if not templates:
+        return False
+    first_template_t = templates[0][0]
+    return any(t >= first_template_t for t, _ in record.all("/hpf/guidance"))
+
+
 def node_class(package: str, executable: str) -> type:
     """The rclpy Node subclass that ``<package>.<executable>`` defines (for in-process runs)."""
     from rclpy.node import Node
@@ -158,7 +167,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         launched = attach
         while supervisor.outcome is None:
             executor.spin_once(timeout_sec=0.05)
-            if not launched and record.last("/hpf/guidance") is not None:
+            if not launched and _planned_with_forecast(record):
                 _say("[mission] plan received: starting the vehicle")
                 for node_spec in airborne:
                     start(*node_spec)
