@@ -40,5 +40,5 @@ simulator_node:
     start_x: 100.0
     start_y: 900.0
     start_z: 100.0
-    start_heading: -0.785
+    start_heading: 0.4
     real_time_factor: 3.0
