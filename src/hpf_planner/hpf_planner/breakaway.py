@@ -252,6 +252,19 @@ def _segment_numbers(points: np.ndarray, drift: DriftTemplate, airspeed_mps: flo
     return fc * ds, np.where(ds > 0, ds / g, 0.0)
 
 
+def _checked_inputs(
+    ws: Workspace, policies: Sequence[Policy], start: object, goal: object
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start and goal as free world points, and the template windows (ValueError otherwise)."""
+    if not policies:
+        raise ValueError("no policies to stitch")
+    p0 = np.asarray(start, dtype=np.float64).ravel()
+    ws.require_free("start", p0)
+    goal_pt = np.asarray(goal, dtype=np.float64).ravel()
+    ws.require_free("goal", goal_pt)
+    return p0, goal_pt, _windows(policies)
+
+
 def _by_time(policies: Sequence[Policy]) -> bool:
     """The time-optimal mode's cost is flight time (its cost-to-go maps hold seconds, see policies)."""
     return all(p.solution.options is not None and p.solution.options.utility == "time-optimal" for p in policies)
@@ -335,13 +348,7 @@ def start_policy(
     -------
     StartChoice
     """
-    if not policies:
-        raise ValueError("no policies to stitch")
-    p0 = np.asarray(start, dtype=np.float64).ravel()
-    ws.require_free("start", p0)
-    goal_pt = np.asarray(goal, dtype=np.float64).ravel()
-    ws.require_free("goal", goal_pt)
-    bounds = _windows(policies)
+    p0, goal_pt, bounds = _checked_inputs(ws, policies, start, goal)
     n_pol = len(policies)
     aware = options.mode == "time-aware"
     by_time = _by_time(policies)
@@ -398,13 +405,7 @@ def plan_breakaway(
     -------
     BreakawayPlan
     """
-    if not policies:
-        raise ValueError("no policies to stitch")
-    p0 = np.asarray(start, dtype=np.float64).ravel()
-    ws.require_free("start", p0)
-    goal_pt = np.asarray(goal, dtype=np.float64).ravel()
-    ws.require_free("goal", goal_pt)
-    bounds = _windows(policies)
+    p0, goal_pt, bounds = _checked_inputs(ws, policies, start, goal)
     n_pol = len(policies)
     aware = options.mode == "time-aware"
     by_time = _by_time(policies)
