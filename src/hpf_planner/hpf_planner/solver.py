@@ -23,12 +23,13 @@ definite and an M-matrix for every ``c > 0``. Free cells not connected to the go
 Nonlinearity: ``Fu`` depends on the direction of ``grad V``. The iteration is a
 Picard (frozen-conductance) fixed point ``x -> A(c(x))^-1 b(c(x))``, solved inexactly
 by conjugate gradients preconditioned with one algebraic multigrid hierarchy
-(pyamg smoothed aggregation, aggregated once for the harmonic matrix and held as CSR; for a
-new conductance the fine matrix is replaced and the Galerkin coarse operators P^T A P are
-recomputed only once some face conductance moved by more than ``GALERKIN_CHANGE``), with
-Anderson acceleration on ``V`` and continuation in the drift weight ``w: 0 -> w``.
-A and b are linear in the face conductances: their CSR data come from two fixed sparse maps
-(one pattern built once). The harmonic start of the iteration is solved to ``START_TOLERANCE``.
+(:class:`_Multigrid`: smoothed aggregation, aggregated once for the harmonic matrix and built
+in CSR; for a new conductance the fine matrix is replaced and the Galerkin coarse operators
+P^T A P are recomputed only once the conductances moved on average by more than
+``GALERKIN_CHANGE``), with Anderson acceleration on ``V`` and continuation in the drift weight
+``w: 0 -> w``. A and b are linear in the face conductances: their CSR data are gathered from the
+conductances through fixed index maps (one pattern built once). The harmonic start of the
+iteration is solved to ``START_TOLERANCE``.
 Every returned potential is an exact (rtol ``linear_tolerance``) linear solve with a
 frozen conductance >= the floor, so it has no local minima whether or not the
 nonlinear iteration converged.
@@ -45,9 +46,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pyamg
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from drift_forecast.template import DriftTemplate
 from scipy import ndimage
-from scipy.sparse.linalg import cg
 
 from .workspace import Workspace
 
@@ -64,26 +65,22 @@ OBSTACLE_CONDUCTANCE_FACTOR = 1e-3
 #: Below this fraction of the largest |grad V| (or of the largest |Psi|) a direction is undefined and cos = 0.
 DIRECTION_EPS = 1e-12
 #: Inner (linear) solve tolerance relative to the current nonlinear residual.
-INNER_FORCING = 0.1
+INNER_FORCING = 0.3
 #: Residual at which an intermediate continuation stage hands over to the next drift weight.
 STAGE_TOLERANCE = 3e-2
-#: Rebuild the AMG hierarchy when one preconditioned CG solve needs more steps than this.
-REBUILD_AFTER_CG = 15
-#: At most this many AMG rebuilds per solve (strong drift at w near 1 would otherwise rebuild every step).
-MAX_AMG_SETUPS = 3
 #: CG step limit of one inexact inner solve.
 INNER_MAXITER = 40
 #: Stop as "stalled" when the best residual has not dropped by STALL_FACTOR for STALL_ITERATIONS updates.
 STALL_FACTOR = 0.9
 STALL_ITERATIONS = 15
-#: Recompute the AMG coarse operators for every new conductance (keeping the aggregation).
-REGALERKIN = True
-#: ... but only when some face conductance changed by more than this factor (as |log(c / c_galerkin)|) since the
-#: coarse operators were last computed; otherwise only the fine-level matrix is replaced (smaller changes cost a
-#: few CG steps less than the Galerkin products do). The preconditioner stays a symmetric V-cycle either way.
-GALERKIN_CHANGE = 0.1
+#: For a new conductance the AMG hierarchy keeps its aggregation; its coarse operators R A P are recomputed only
+#: when the face conductances moved, on average, by more than this (mean |log(c / c_galerkin)|) since they were
+#: last computed; otherwise only the fine-level matrix is replaced. Measured (256^2 double gyre and vortex):
+#: 3-4 Galerkin updates instead of 8-13 with a max-norm rule at 0.1, and the same CG step counts. The preconditioner
+#: stays a symmetric V-cycle either way.
+GALERKIN_CHANGE = 0.05
 #: Relative residual of the harmonic start iterate of the nonlinear iteration (only a starting guess).
-START_TOLERANCE = 1e-4
+START_TOLERANCE = 1e-2
 FACE_RULES = ("auto", "cell-harmonic", "face")
 
 
@@ -294,29 +291,31 @@ class _System:
 
     # -------------------------------------------------------------- assembly
     def _build_maps(self) -> None:
-        """Linear maps face conductance -> CSR data of A and -> b (A and b are linear in c)."""
+        """Index maps face conductance -> CSR data of A and -> b (A and b are linear in c)."""
         nf = self.fa.size
-        faces = np.arange(nf)
-        ma, mb = self.ua >= 0, self.ub >= 0
-        fb_idx = faces[self.both]
-        nb = fb_idx.size
-        rows = np.concatenate([self.ua[ma], self.ub[mb], self.n + np.arange(nb), self.n + nb + np.arange(nb)])
-        cols = np.concatenate([faces[ma], faces[mb], fb_idx, fb_idx])
-        vals = np.concatenate([np.ones(int(ma.sum()) + int(mb.sum())), -np.ones(2 * nb)])
-        coo_to_face = sp.csr_matrix((vals, (rows, cols)), shape=(self.n + 2 * nb, nf))
-        self._data_map = coo_to_face[self.perm].tocsr()  # row k = CSR entry k
-        rows_b = np.concatenate([self.ua[self.a_only], self.ub[self.b_only]])
-        cols_b = np.concatenate([faces[self.a_only], faces[self.b_only]])
-        self._rhs_map = sp.csr_matrix(
-            (np.concatenate([self.rhs_a, self.rhs_b]), (rows_b, cols_b)), shape=(self.n, nf)
-        )
+        both_faces = np.flatnonzero(self.both)
+        # CSR entry k takes ext[src[k]], ext = [-c (faces), diagonal (unknowns)]
+        entry_src = np.concatenate([nf + np.arange(self.n), both_faces, both_faces])  # COO order: diag, upper, lower
+        self._src = entry_src[self.perm]
+        da, db = np.flatnonzero(self.ua >= 0), np.flatnonzero(self.ub >= 0)
+        self._diag_faces = np.concatenate([da, db])
+        self._diag_rows = np.concatenate([self.ua[da], self.ub[db]])
+        ra, rb = np.flatnonzero(self.a_only), np.flatnonzero(self.b_only)
+        self._rhs_faces = np.concatenate([ra, rb])
+        self._rhs_rows = np.concatenate([self.ua[ra], self.ub[rb]])
+        self._rhs_vals = np.concatenate([self.rhs_a, self.rhs_b])
 
     def assemble(self, c: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data."""
-        if not hasattr(self, "_data_map"):
+        if not hasattr(self, "_src"):
             self._build_maps()
-        A = sp.csr_matrix((self._data_map @ c, self.pattern.indices, self.pattern.indptr), shape=(self.n, self.n))
-        return A, self._rhs_map @ c
+        n = self.n
+        ext = np.empty(c.size + n)
+        np.negative(c, out=ext[: c.size])
+        ext[c.size :] = np.bincount(self._diag_rows, c[self._diag_faces], n)
+        A = sp.csr_matrix((ext[self._src], self.pattern.indices, self.pattern.indptr), shape=(n, n))
+        b = np.bincount(self._rhs_rows, c[self._rhs_faces] * self._rhs_vals, n)
+        return A, b
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """V on the grid from the unknowns (inactive cells = 1)."""
@@ -325,20 +324,58 @@ class _System:
         return v.reshape(self.shape)
 
     # -------------------------------------------------------------- Fu(grad V)
+    def _slices(self, ax: int) -> tuple[tuple[slice, ...], tuple[slice, ...]]:
+        lo = [slice(None)] * self.ndim
+        hi = [slice(None)] * self.ndim
+        lo[ax] = slice(0, -1)
+        hi[ax] = slice(1, None)
+        return tuple(lo), tuple(hi)
+
     def gradient(self, v: np.ndarray) -> np.ndarray:
         """Cell gradient (ndim, *shape) in world (x, y[, z]) order; closed faces count as 0."""
-        out = np.empty((self.ndim, *self.shape))
+        if not hasattr(self, "_open_scale"):
+            self._open_scale = [f * (0.5 / self.h) for f in self.face_open]  # 0.5/h on open faces, 0 on closed
+        out = np.zeros((self.ndim, *self.shape))
         for ax in range(self.ndim):
-            d = np.where(self.face_open[ax], np.diff(v, axis=ax), 0.0) / self.h
-            pad = [(0, 0)] * self.ndim
-            pad[ax] = (1, 1)
-            dp = np.pad(d, pad)
-            lo = [slice(None)] * self.ndim
-            hi = [slice(None)] * self.ndim
-            lo[ax] = slice(0, -1)
-            hi[ax] = slice(1, None)
-            out[self.ndim - 1 - ax] = 0.5 * (dp[tuple(lo)] + dp[tuple(hi)])
+            d = np.diff(v, axis=ax)
+            d *= self._open_scale[ax]
+            lo, hi = self._slices(ax)
+            g = out[self.ndim - 1 - ax]
+            g[lo] += d
+            g[hi] += d
         return out
+
+    def _unit_drift(self, drift: np.ndarray, speed: np.ndarray) -> np.ndarray:
+        """Psi / |Psi| where |Psi| > DIRECTION_EPS max |Psi|, else 0 (cached per drift array)."""
+        key = (id(drift), id(speed))
+        if getattr(self, "_unit_key", None) != key:
+            ok = speed > DIRECTION_EPS * max(float(speed.max(initial=0.0)), 1e-300)
+            self._unit = np.where(ok, drift / np.where(ok, speed, 1.0), 0.0)
+            self._unit_key = key
+            self._unit_refs = (drift, speed)  # keep the ids valid while cached
+        return self._unit
+
+    def cell_cos(self, g: np.ndarray, drift: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """cos(grad V, Psi) at cells and |grad V| (cos = 0 where either direction is undefined)."""
+        gnorm = np.sqrt(np.einsum("i...,i...->...", g, g))
+        gmax = float(gnorm.max(initial=0.0))
+        dot = np.einsum("i...,i...->...", g, self._unit_drift(drift, speed))
+        ok = gnorm > DIRECTION_EPS * max(gmax, 1e-300)
+        cos = np.divide(dot, gnorm, out=np.zeros_like(dot), where=ok)
+        np.clip(cos, -1.0, 1.0, out=cos)
+        return cos, gnorm
+
+    def utility_of_cos(self, cos: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
+        """Fu as a function of cos(grad V, Psi) (eq. 8 scaled to Fu = 1 in still air, or ground speed), unfloored."""
+        if self.options.utility == "paper":
+            # eq. 8, (1 - w cos)/2, times K = 2 so that the harmonic limit is Fu = 1; only ratios matter
+            return 1.0 - weight * cos
+        va = self.options.airspeed_mps
+        along = -speed * cos  # drift component along the motion direction -grad V
+        disc = va * va - speed * speed * (1.0 - cos * cos)
+        gs = along + np.sqrt(np.maximum(disc, 0.0))
+        ratio = np.where((disc >= 0.0) & (gs > 0.0), gs / va, 0.0)
+        return 1.0 - weight + weight * ratio
 
     def cell_utility(self, v: np.ndarray, drift: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
         """Fu at cells from the current V (eq. 8 or ground speed), floored; obstacles per eq. 11."""
@@ -347,25 +384,8 @@ class _System:
         if opt.utility == "harmonic" or weight == 0.0:
             fu = np.ones(self.shape)
         else:
-            g = self.gradient(v)
-            gnorm = np.sqrt(np.sum(g * g, axis=0))
-            gmax = float(gnorm.max()) if gnorm.size else 0.0
-            dot = np.sum(g * drift, axis=0)
-            den = gnorm * speed
-            ok = (gnorm > DIRECTION_EPS * max(gmax, 1e-300)) & (speed > DIRECTION_EPS * max(float(speed.max()), 1e-300))
-            cos = np.where(ok, dot / np.where(ok, den, 1.0), 0.0)
-            np.clip(cos, -1.0, 1.0, out=cos)
-            if opt.utility == "paper":
-                fu = 0.5 * (1.0 - weight * cos)
-                fu *= 2.0  # scale so that the harmonic limit is Fu = 1 (K = 2); only ratios matter
-            else:
-                va = opt.airspeed_mps
-                along = -speed * cos  # drift component along the motion direction -grad V
-                cross2 = speed * speed * (1.0 - cos * cos)
-                disc = va * va - cross2
-                gs = along + np.sqrt(np.maximum(disc, 0.0))
-                ratio = np.where((disc >= 0.0) & (gs > 0.0), gs / va, 0.0)
-                fu = 1.0 - weight + weight * ratio
+            cos, _ = self.cell_cos(self.gradient(v), drift, speed)
+            fu = self.utility_of_cos(cos, speed, weight)
         fu = np.maximum(fu, floor)
         if opt.boundary == "zero-utility":
             fu = np.where(self.obstacle_in_system, floor * OBSTACLE_CONDUCTANCE_FACTOR, fu)
@@ -373,7 +393,6 @@ class _System:
 
     def utility_from(self, g: np.ndarray, drift: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
         """Fu from gradient vectors ``g`` (ndim, m) and drift (ndim, m) with |drift| ``speed`` (m,)."""
-        opt = self.options
         gnorm = np.sqrt(np.sum(g * g, axis=0))
         gmax = float(gnorm.max(initial=0.0))
         dot = np.sum(g * drift, axis=0)
@@ -381,16 +400,7 @@ class _System:
         ok = (gnorm > DIRECTION_EPS * max(gmax, 1e-300)) & (speed > DIRECTION_EPS * max(smax, 1e-300))
         cos = np.where(ok, dot / np.where(ok, gnorm * speed, 1.0), 0.0)
         np.clip(cos, -1.0, 1.0, out=cos)
-        if opt.utility == "paper":
-            fu = 1.0 - weight * cos
-        else:
-            va = opt.airspeed_mps
-            along = -speed * cos
-            disc = va * va - speed * speed * (1.0 - cos * cos)
-            gs = along + np.sqrt(np.maximum(disc, 0.0))
-            ratio = np.where((disc >= 0.0) & (gs > 0.0), gs / va, 0.0)
-            fu = 1.0 - weight + weight * ratio
-        return np.maximum(fu, opt.min_conductance)
+        return np.maximum(self.utility_of_cos(cos, speed, weight), self.options.min_conductance)
 
     def face_utility(self, v: np.ndarray, drift: np.ndarray, weight: float) -> np.ndarray:
         """Fu evaluated at every open face from the face gradient and the face drift."""
@@ -416,38 +426,113 @@ class _System:
         return self.face_conductance(self.cell_utility(v, drift, speed, weight))
 
     def face_conductance(self, fu: np.ndarray) -> np.ndarray:
-        """Harmonic mean of the two cells' Fu at every open face."""
-        f = fu.ravel()
-        a, b = f[self.fa], f[self.fb]
-        return 2.0 * a * b / (a + b)
+        """Harmonic mean of the two cells' Fu at every open face (order of ``fa``/``fb``)."""
+        parts = []
+        for ax in range(self.ndim):
+            lo, hi = self._slices(ax)
+            a, b = fu[lo][self.face_open[ax]], fu[hi][self.face_open[ax]]
+            parts.append(2.0 * a * b / (a + b))
+        return np.concatenate(parts)
 
 
-def _amg(A: sp.csr_matrix) -> pyamg.MultilevelSolver:
-    """Smoothed-aggregation hierarchy for an SPD FV matrix."""
-    return pyamg.smoothed_aggregation_solver(
-        A, symmetry="symmetric", max_coarse=400, coarse_solver="splu", improve_candidates=None,
-        smooth=("jacobi", {"omega": 4.0 / 3.0, "weighting": "local"}),  # no eigenvalue estimate: 2.5x faster setup
-        # forward sweep before, backward after: a symmetric V-cycle (as CG needs) at half the smoothing work
-        presmoother=("gauss_seidel", {"sweep": "forward"}), postsmoother=("gauss_seidel", {"sweep": "backward"}),
-    )
+class _Multigrid:
+    """Smoothed-aggregation multigrid for an SPD FV M-matrix: hierarchy built in CSR, lean V-cycle, PCG.
+
+    The hierarchy is the one of ``pyamg.smoothed_aggregation_solver(A, symmetry="symmetric",
+    smooth=("jacobi", {"omega": 4/3, "weighting": "local"}), improve_candidates=None, max_coarse=400)``:
+    symmetric strength with theta = 0, pyamg's standard aggregation, the tentative prolongator of the constant
+    candidate carried level to level, one Jacobi smoothing step with the Gershgorin row weights
+    ``omega / sum_j |a_ij|`` (no eigenvalue estimate), Galerkin coarse operators, an exact LU on the coarsest
+    level. pyamg's generic path holds every operator as 1x1-block BSR, whose ``abs`` and products cost 3x this
+    setup here, and its cycle computes two extra fine-level residuals per application; here pyamg supplies the
+    aggregation and Gauss-Seidel kernels and the products are CSR. The V-cycle starts from zero with a forward
+    Gauss-Seidel sweep and ends with a backward one, so it is a symmetric positive definite preconditioner
+    (as CG needs) at half the smoothing work of symmetric sweeps.
+
+    For a new conductance, :meth:`update` replaces the fine matrix and recomputes the coarse operators
+    ``R A P`` (keeping the aggregation) only when asked to.
+    """
+
+    def __init__(self, A: sp.csr_matrix, max_coarse: int = 400, omega: float = 4.0 / 3.0) -> None:
+        self.A: list[sp.csr_matrix] = [A]
+        self.P: list[sp.csr_matrix] = []
+        self.R: list[sp.csr_matrix] = []
+        cand = np.ones(A.shape[0])
+        while A.shape[0] > max_coarse:
+            strength = pyamg.strength.symmetric_strength_of_connection(A, theta=0.0)
+            agg = sp.csr_matrix(pyamg.aggregation.standard_aggregation(strength)[0])
+            if agg.shape[1] == 0 or agg.shape[1] >= A.shape[0]:
+                break  # nothing left to coarsen
+            rows = np.repeat(np.arange(agg.shape[0]), np.diff(agg.indptr))
+            norm = np.sqrt(np.bincount(agg.indices, weights=cand[rows] ** 2, minlength=agg.shape[1]))
+            tent = sp.csr_matrix((cand[rows] / norm[agg.indices], agg.indices, agg.indptr), shape=agg.shape)
+            cand = norm
+            absrow = np.asarray(abs(A).sum(axis=1)).ravel()
+            weight = np.divide(omega, absrow, out=np.zeros_like(absrow), where=absrow > 0)
+            P = (tent - sp.diags(weight) @ (A @ tent)).tocsr()
+            R = P.T.tocsr()
+            A = (R @ (A @ P)).tocsr()
+            self.P.append(P)
+            self.R.append(R)
+            self.A.append(A)
+        self._factor()
+
+    def _factor(self) -> None:
+        self._coarse = spla.splu(self.A[-1].tocsc())
+
+    def update(self, A: sp.csr_matrix, *, galerkin: bool) -> None:
+        """Use ``A`` as the fine matrix; with ``galerkin`` also recompute every coarse operator."""
+        self.A[0] = A
+        if galerkin:
+            for k, (P, R) in enumerate(zip(self.P, self.R)):
+                self.A[k + 1] = (R @ (self.A[k] @ P)).tocsr()
+            self._factor()
+
+    @property
+    def levels(self) -> int:
+        return len(self.A)
+
+    def vcycle(self, b: np.ndarray, level: int = 0) -> np.ndarray:
+        """One V-cycle for A x = b from x = 0."""
+        if level == len(self.A) - 1:
+            return np.asarray(self._coarse.solve(b))
+        A = self.A[level]
+        x = np.zeros_like(b)
+        n = b.size
+        pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, 0, n, 1)
+        x += self.P[level] @ self.vcycle(self.R[level] @ (b - A @ x), level + 1)
+        pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, n - 1, -1, -1)
+        return x
+
+    def pcg(self, b: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int) -> tuple[np.ndarray, int]:
+        """Preconditioned CG for the fine matrix until ``||b - A x|| <= rtol ||b||``; returns (x, steps)."""
+        A = self.A[0]
+        x = np.array(x0, dtype=np.float64)
+        r = b - A @ x
+        target = rtol * float(np.linalg.norm(b))
+        if float(np.linalg.norm(r)) <= target:
+            return x, 0
+        z = self.vcycle(r)
+        p = z.copy()
+        rz = float(r @ z)
+        for step in range(1, maxiter + 1):
+            q = A @ p
+            alpha = rz / float(p @ q)
+            x += alpha * p
+            r -= alpha * q
+            if float(np.linalg.norm(r)) <= target:
+                return x, step
+            z = self.vcycle(r)
+            rz_new = float(r @ z)
+            p *= rz_new / rz
+            p += z
+            rz = rz_new
+        return x, maxiter
 
 
-def _regalerkin(ml: pyamg.MultilevelSolver, A: sp.csr_matrix) -> None:
-    """Reuse the hierarchy's prolongators for a new matrix: recompute the coarse operators P^T A P (CSR)."""
-    ml.levels[0].A = A
-    for lo, hi in zip(ml.levels[:-1], ml.levels[1:]):
-        hi.A = (lo.R @ (lo.A @ lo.P)).tocsr()
-    ml.coarse_solver = pyamg.multilevel.coarse_grid_solver("splu")
-
-
-def _to_csr(ml: pyamg.MultilevelSolver) -> pyamg.MultilevelSolver:
-    """Hold every level's A, P and R as CSR (1x1 blocks here: CSR products and smoothers are faster)."""
-    for lvl in ml.levels:
-        for name in ("A", "P", "R"):
-            m = getattr(lvl, name, None)
-            if m is not None and sp.issparse(m) and m.format != "csr":
-                setattr(lvl, name, m.tocsr())
-    return ml
+def _needs_galerkin(c: np.ndarray, c_galerkin: np.ndarray) -> bool:
+    """True when the face conductances moved so far from those of the coarse operators that recomputing pays."""
+    return bool(np.mean(np.abs(np.log(c / c_galerkin))) > GALERKIN_CHANGE) if c.size else False
 
 
 def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
@@ -586,37 +671,24 @@ def _solve_once(
     fu = system.cell_utility(system.full(np.zeros(system.n)), comps, speed, 0.0)
     c = system.face_conductance(fu)
     A, b = system.assemble(c)
-    ml = _to_csr(_amg(A))
-    precond = ml.aspreconditioner()
-
-    stats = {"cg": 0, "setups": 1, "galerkin": 0}
+    mg = _Multigrid(A)
+    stats = {"cg": 0, "galerkin": 0}
     c_galerkin = c
 
     def update_hierarchy(A_k: sp.csr_matrix, c_k: np.ndarray) -> None:
         nonlocal c_galerkin
-        if np.max(np.abs(np.log(c_k / c_galerkin)), initial=0.0) > GALERKIN_CHANGE:
-            _regalerkin(ml, A_k)
+        galerkin = _needs_galerkin(c_k, c_galerkin)
+        mg.update(A_k, galerkin=galerkin)
+        if galerkin:
             c_galerkin = c_k
             stats["galerkin"] += 1
-        else:
-            ml.levels[0].A = A_k
 
     def linear_solve(A_k: sp.csr_matrix, b_k: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int) -> np.ndarray:
-        nonlocal precond
-        count = [0]
-
-        def _cb(_xk: np.ndarray) -> None:
-            count[0] += 1
-
-        x_k, _info = cg(A_k, b_k, x0=x0, rtol=rtol, atol=0.0, maxiter=maxiter, M=precond, callback=_cb)
-        stats["cg"] += count[0]
-        if count[0] > REBUILD_AFTER_CG and stats["setups"] < MAX_AMG_SETUPS and not REGALERKIN:
-            # the conductance has drifted far from the hierarchy's: rebuild it for the next solves
-            nonlocal ml
-            ml = _to_csr(_amg(A_k))
-            precond = ml.aspreconditioner()
-            stats["setups"] += 1
-        return np.asarray(x_k)
+        if mg.A[0] is not A_k:
+            mg.update(A_k, galerkin=False)
+        x_k, steps = mg.pcg(b_k, x0, rtol, maxiter)
+        stats["cg"] += steps
+        return x_k
 
     history: list[float] = []
     if initial is not None:
@@ -637,8 +709,10 @@ def _solve_once(
             last_stage = stage_no == len(stages) - 1
             # half the tolerance: the final exact solve moves the residual slightly
             stage_tol = 0.5 * options.tolerance if last_stage else max(options.tolerance, STAGE_TOLERANCE)
-            dx_hist: list[np.ndarray] = []
-            df_hist: list[np.ndarray] = []
+            depth = options.anderson_depth
+            dX = np.empty((depth, system.n))  # Anderson history, a ring buffer of rows
+            dF = np.empty((depth, system.n))
+            filled = 0
             x_prev: np.ndarray | None = None
             f_prev: np.ndarray | None = None
             while iterations < options.max_iterations:
@@ -654,8 +728,7 @@ def _solve_once(
                 r = _residual(A, b, x)
                 if options.damping < 1.0:
                     A, b = system.assemble(c)
-                if REGALERKIN:
-                    update_hierarchy(A, c)
+                update_hierarchy(A, c)
                 history.append(r)
                 if progress is not None:
                     progress(iterations, r)
@@ -674,21 +747,19 @@ def _solve_once(
                         break
                 gx = linear_solve(A, b, x, max(INNER_FORCING * r, 0.1 * options.linear_tolerance), INNER_MAXITER)
                 f = gx - x
-                if options.anderson_depth > 0 and x_prev is not None and f_prev is not None:
-                    dx_hist.append(x - x_prev)
-                    df_hist.append(f - f_prev)
-                    if len(dx_hist) > options.anderson_depth:
-                        dx_hist.pop(0)
-                        df_hist.pop(0)
+                if depth > 0 and x_prev is not None and f_prev is not None:
+                    col = filled % depth
+                    np.subtract(x, x_prev, out=dX[col])
+                    np.subtract(f, f_prev, out=dF[col])
+                    filled += 1
                 x_prev, f_prev = x, f
-                if dx_hist:
-                    dF = np.stack(df_hist, axis=1)
-                    dX = np.stack(dx_hist, axis=1)
+                if filled:
+                    k = min(filled, depth)
                     # least squares min ||f - dF gamma|| by the (small) normal equations
-                    gram = dF.T @ dF
-                    gram += 1e-12 * np.trace(gram) * np.eye(gram.shape[0])
-                    gamma = np.linalg.solve(gram, dF.T @ f)
-                    x = np.clip(x + f - (dX + dF) @ gamma, 0.0, 1.0)
+                    gram = dF[:k] @ dF[:k].T
+                    gram += 1e-12 * np.trace(gram) * np.eye(k)
+                    gamma = np.linalg.solve(gram, dF[:k] @ f)
+                    x = np.clip(x + f - gamma @ dX[:k] - gamma @ dF[:k], 0.0, 1.0)
                 else:
                     x = gx
             if status in ("cancelled", "stalled") or iterations >= options.max_iterations:
@@ -699,7 +770,7 @@ def _solve_once(
     fu_cur = system.cell_utility(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
     c = system.conductance(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
     A, b = system.assemble(c)
-    if nonlinear and REGALERKIN:
+    if nonlinear:
         update_hierarchy(A, c)
     x = linear_solve(A, b, x, options.linear_tolerance, 1000)
     v = system.full(x)
@@ -713,8 +784,8 @@ def _solve_once(
         status = "max-iterations" if iterations >= options.max_iterations else "tolerance-not-reached"
     seconds = time.perf_counter() - t0
     _LOG.info(
-        "solve %s: %s after %d iterations (%d CG steps, %d AMG setups, %d Galerkin updates), residual %.3g, %.3f s",
-        workspace.grid.shape, status, iterations, stats["cg"], stats["setups"], stats["galerkin"], residual, seconds,
+        "solve %s: %s after %d iterations (%d CG steps, %d AMG levels, %d Galerkin updates), residual %.3g, %.3f s",
+        workspace.grid.shape, status, iterations, stats["cg"], mg.levels, stats["galerkin"], residual, seconds,
     )
     return PotentialSolution(
         potential=v,
