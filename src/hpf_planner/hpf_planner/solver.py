@@ -298,12 +298,14 @@ class _System:
         entry_src = np.concatenate([nf + np.arange(self.n), both_faces, both_faces])  # COO order: diag, upper, lower
         self._src = entry_src[self.perm]
         da, db = np.flatnonzero(self.ua >= 0), np.flatnonzero(self.ub >= 0)
-        self._diag_faces = np.concatenate([da, db])
-        self._diag_rows = np.concatenate([self.ua[da], self.ub[db]])
+        rows = np.concatenate([self.ua[da], self.ub[db]])
+        # diagonal = sum of the conductances of a cell's open faces: an incidence matrix (a CSR product streams,
+        # where a bincount scatters)
+        self._diag_map = sp.csr_matrix((np.ones(rows.size), (rows, np.concatenate([da, db]))), shape=(self.n, nf))
         ra, rb = np.flatnonzero(self.a_only), np.flatnonzero(self.b_only)
-        self._rhs_faces = np.concatenate([ra, rb])
-        self._rhs_rows = np.concatenate([self.ua[ra], self.ub[rb]])
-        self._rhs_vals = np.concatenate([self.rhs_a, self.rhs_b])
+        rhs_rows = np.concatenate([self.ua[ra], self.ub[rb]])
+        rhs_vals = np.concatenate([self.rhs_a, self.rhs_b])
+        self._rhs_map = sp.csr_matrix((rhs_vals, (rhs_rows, np.concatenate([ra, rb]))), shape=(self.n, nf))
 
     def assemble(self, c: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data."""
@@ -312,10 +314,9 @@ class _System:
         n = self.n
         ext = np.empty(c.size + n)
         np.negative(c, out=ext[: c.size])
-        ext[c.size :] = np.bincount(self._diag_rows, c[self._diag_faces], n)
+        ext[c.size :] = self._diag_map @ c
         A = sp.csr_matrix((ext[self._src], self.pattern.indices, self.pattern.indptr), shape=(n, n))
-        b = np.bincount(self._rhs_rows, c[self._rhs_faces] * self._rhs_vals, n)
-        return A, b
+        return A, self._rhs_map @ c
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """V on the grid from the unknowns (inactive cells = 1)."""
@@ -469,7 +470,9 @@ class _Multigrid:
             cand = norm
             absrow = np.asarray(abs(A).sum(axis=1)).ravel()
             weight = np.divide(omega, absrow, out=np.zeros_like(absrow), where=absrow > 0)
-            P = (tent - sp.diags(weight) @ (A @ tent)).tocsr()
+            smooth = (A @ tent).tocsr()
+            smooth.data *= -np.repeat(weight, np.diff(smooth.indptr))  # -omega D^-1 A T, rows scaled in place
+            P = (tent + smooth).tocsr()
             R = P.T.tocsr()
             A = (R @ (A @ P)).tocsr()
             self.P.append(P)
