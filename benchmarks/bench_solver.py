@@ -114,12 +114,40 @@ def best_of(k: int, run):  # noqa: ANN001, ANN201
     return best, out
 
 
+#: The six drifts of the convergence table (m/s): headwind, crosswind, ccw and cw vortex, double gyre, random.
+CONVERGENCE_DRIFTS = (
+    "uniform:u=-6,v=-6", "uniform:u=6,v=-6", "vortex:direction=ccw,strength=6", "vortex:direction=cw,strength=6",
+    "double-gyre:strength=6", "random:seed=1,strength=6",
+)
+
+
+def convergence(sizes: list[int]) -> None:
+    """Converged count and outer iterations over CONVERGENCE_DRIFTS per size, drift weight and face rule."""
+    print("| n | w | rule | converged | iterations | worst residual |")
+    print("|---|---|---|---|---|---|")
+    for n in sizes:
+        ws = workspace(n)
+        drifts = [make_scenario(spec, ws.grid) for spec in CONVERGENCE_DRIFTS]
+        for w, rule in ((0.5, "auto"), (0.85, "auto"), (0.85, "cell-harmonic"), (0.85, "face")):
+            sols = [solve_potential(ws, d, START, GOAL, SolverOptions(drift_weight=w, face_rule=rule)) for d in drifts]
+            its = [s.iterations for s in sols]
+            failed = [CONVERGENCE_DRIFTS[k] for k, s in enumerate(sols) if not s.converged]
+            print(f"| {n} | {w} | {rule} | {len(sols) - len(failed)}/{len(sols)}"
+                  + (f" (not: {', '.join(failed)})" if failed else "")
+                  + f" | {min(its)}-{max(its)} | {max(s.residual for s in sols):.1e} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=int, default=[64, 128, 256, 512, 1024])
     ap.add_argument("--sor-limit-s", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=1, help="best of this many runs (aware, harm, spsolve)")
+    ap.add_argument("--convergence", action="store_true",
+                    help="instead: converged count and iterations on six drifts (use --sizes 64 128)")
     args = ap.parse_args()
+    if args.convergence:
+        convergence(args.sizes)
+        return
     rows = []
     sor_prev: tuple[int, float] | None = None
     print(f"{'n':>5} {'cells':>8} {'aware s':>8} {'it':>3} {'resid':>8} {'harm s':>7} {'SOR s':>8} {'sweeps':>6}"
