@@ -16,17 +16,16 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import occupancy_from_msg, stamp_to_seconds, template_from_msg
 from drift_forecast.maps import OccupancyMap
+from drift_forecast.ros_node import run_node
 from drift_forecast.template import DriftTemplate
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -495,18 +494,8 @@ class PlannerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the planner node until Ctrl-C."""
-    rclpy.init(args=args)
-    node = PlannerNode()
-    executor = MultiThreadedExecutor(num_threads=2)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the planner node until Ctrl-C (two executor threads: the solve callbacks never block the subscriptions)."""
+    run_node(PlannerNode, args, name="planner_node", threads=2)
 
 
 if __name__ == "__main__":
