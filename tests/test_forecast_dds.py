@@ -317,21 +317,21 @@ def test_foreign_bag_replays_with_relative_time(launch, probe, tmp_path: Path) -
     ],
 )
 def test_forecast_config_rejects(kw: dict, pattern: str) -> None:
-    from drift_forecast.forecast_node import ForecastConfig
+    from drift_forecast.forecast import ForecastConfig
 
     with pytest.raises(ValueError, match=pattern):
         ForecastConfig(**kw)
 
 
 def test_netcdf_options_parse() -> None:
-    from drift_forecast.forecast_node import netcdf_kwargs
+    from drift_forecast.forecast import netcdf_kwargs
 
     assert netcdf_kwargs(("level=850", "lat0=47.5", "variables=water_u/water_v", "absolute_time=true")) == {
         "level": 850.0, "lat0": 47.5, "variables": ("water_u", "water_v"), "absolute_time": True}
 
 
 def test_schedule_relative_absolute_latched_live_and_bag() -> None:
-    from drift_forecast.forecast_node import ForecastConfig, load_forecast, schedule
+    from drift_forecast.forecast import ForecastConfig, load_forecast, schedule
 
     cfg = ForecastConfig(source=("none", "uniform:u=1,v=0"), template_times=(0.0, 30.0), grid_resolution=100.0)
     templates = load_forecast(cfg, cfg.scenario_grid())
@@ -348,7 +348,7 @@ def test_schedule_relative_absolute_latched_live_and_bag() -> None:
 
 
 def test_load_forecast_times_rules() -> None:
-    from drift_forecast.forecast_node import ForecastConfig, load_forecast
+    from drift_forecast.forecast import ForecastConfig, load_forecast
 
     cfg = ForecastConfig(source=("vortex",), grid_resolution=100.0)
     (one,) = load_forecast(cfg, cfg.scenario_grid())

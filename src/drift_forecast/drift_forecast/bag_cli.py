@@ -55,7 +55,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _record(args: argparse.Namespace) -> int:
     from .codec import write_forecast_bag
-    from .forecast_node import ForecastConfig, load_forecast
+    from .forecast import ForecastConfig, load_forecast
     from .maps import load_map_yaml
 
     size = tuple(args.size) if args.size else (1000.0, 1000.0)
