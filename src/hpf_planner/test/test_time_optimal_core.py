@@ -434,3 +434,30 @@ def test_core_imports_without_ros():
 
     code = "import sys; sys.modules['rclpy'] = None; import hpf_planner.time_optimal"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+
+
+def test_guidance_smoothing_is_optional_validated_and_keeps_the_wall_and_goal_rules():
+    grid, occ, goal = _cluttered_case()
+    ws = make_ws(grid, occ)
+    sol = solve_time_optimal(ws, vortex(grid, (500.0, 500.0), 6.0), goal)
+    raw = time_optimal_guidance(ws, sol, smoothing=0.0)
+    smooth = time_optimal_guidance(ws, sol)
+    free = ~occ
+    mask = free.copy()
+    mask[sol.goal_index] = False
+    np.testing.assert_allclose(np.hypot(*smooth.direction)[mask], 1.0, atol=1e-12)
+    gr, gc = sol.goal_index
+    assert np.all(smooth.direction[:, occ] == 0) and np.all(smooth.direction[:, gr, gc] == 0)
+    # raw next to walls and at the goal; smoothed (but close) in the open
+    x, y = grid.cell_centres()
+    gx, gy = x[sol.goal_index], y[sol.goal_index]
+    from scipy.ndimage import distance_transform_edt
+
+    dist_wall = distance_transform_edt(np.pad(free, 1, constant_values=False))[1:-1, 1:-1] * grid.resolution_m
+    sigma = 0.5 * sol.epsilon * sol.airspeed_mps
+    near = mask & ((dist_wall <= sigma) | (np.hypot(x - gx, y - gy) <= 3 * sigma))
+    np.testing.assert_allclose(smooth.direction[:, near], raw.direction[:, near], atol=1e-12)
+    cos = np.sum(smooth.direction * raw.direction, axis=0)[mask]
+    assert np.all(cos > np.cos(np.radians(30.0))) and np.median(cos) > np.cos(np.radians(2.0))
+    with pytest.raises(ValueError, match="smoothing"):
+        time_optimal_guidance(ws, sol, smoothing=-1.0)
