@@ -337,15 +337,19 @@ def _integrate_fallback(field, case: Case) -> np.ndarray:
 
 def plan_harmonic_family(case: Case, utility: str) -> Result:
     from hpf_planner.navigation import guidance_field
+    from hpf_planner.pursuit import launch_guidance
     from hpf_planner.solver import SolverOptions, solve_potential
 
     t0 = time.perf_counter()
     drift = None if utility == "harmonic" else case.drift
     sol = solve_potential(case.ws, drift, case.start, case.goal, SolverOptions(utility=utility, airspeed_mps=AIRSPEED))
     field_ = guidance_field(case.ws, sol) if _takes_ws(guidance_field) else guidance_field(sol)
+    points = _follow(field_, case)
+    # what planner_node publishes: the launch region pursues the planned path (hpf_planner.pursuit)
+    flown_field = launch_guidance(field_, case.ws, points)
     seconds = time.perf_counter() - t0
     status = "ok" if sol.converged else f"not converged ({sol.residual:.1e})"
-    return Result(utility, _follow(field_, case), seconds, status, guidance=field_)
+    return Result(utility, points, seconds, status, guidance=flown_field)
 
 
 def _takes_ws(fn) -> bool:

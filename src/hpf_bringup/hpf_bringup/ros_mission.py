@@ -6,6 +6,7 @@ import importlib
 import inspect
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -64,13 +65,36 @@ def check_inputs(scenario: Scenario) -> None:
         ws.require_free("start", (float(sp["start_x"]), float(sp["start_y"])))
 
 
-def _planned_with_forecast(record: MissionRecord) -> bool:
-    """A guidance message arrived after the first drift template did (not a plan made without wind)."""
+#: The take-off heading is the planned path's direction to its first point this far from the start, m.
+TAKE_OFF_AHEAD_M = 15.0
+
+
+def take_off_plan(record: MissionRecord) -> np.ndarray | None:
+    """The path planned after the first drift template arrived (not a plan made without wind), or None.
+
+    The planner publishes the guidance it starts with before this path (``planner_node``), so once the
+    path is here the vehicle can take off on it.
+    """
+    from hpf_planner.codec import path_from_msg
+
     templates = record.all("/drift/templates")
     if not templates:
-        return False
+        return None
     first_template_t = templates[0][0]
-    return any(t >= first_template_t for t, _ in record.all("/hpf/guidance"))
+    paths = [msg for t, msg in record.all("/hpf/path") if t >= first_template_t]
+    if not paths:
+        return None
+    points, _ = path_from_msg(paths[-1])
+    pts = np.asarray(points, dtype=np.float64)
+    return pts if pts.ndim == 2 and pts.shape[0] >= 2 else None
+
+
+def take_off_heading(path: np.ndarray) -> float:
+    """ENU heading (rad) from the path's start to its first point ``TAKE_OFF_AHEAD_M`` away (or its end)."""
+    xy = np.asarray(path, dtype=np.float64)[:, :2]
+    far = np.flatnonzero(np.linalg.norm(xy - xy[0], axis=1) >= TAKE_OFF_AHEAD_M)
+    ahead = xy[far[0]] if far.size else xy[-1]
+    return math.atan2(float(ahead[1] - xy[0, 1]), float(ahead[0] - xy[0, 0]))
 
 
 def node_class(package: str, executable: str) -> type:
@@ -110,6 +134,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         time_limit_s=float(mission.get("time_limit_s", 600.0)),
     )
     run_nodes = list(nodes) + ([MAVLINK_NODE] if mavlink else [])
+    along_plan = bool(mission.get("take_off_along_plan", True))
     _say(f"[mission] scenario {scenario.name}: {scenario.description}")
     _say(f"[mission] parameters: {params_file}; output: {out_dir}")
 
@@ -143,14 +168,19 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     executor.add_node(supervisor)
     t0 = time.monotonic()
     try:
-        def start(pkg: str, exe: str, name: str) -> None:
+        def start(pkg: str, exe: str, name: str, overrides: dict[str, float] | None = None) -> None:
+            overrides = overrides or {}
             if processes:
                 argv = [resolve_executable(pkg, exe), "--ros-args", "--params-file", str(params_file)]
+                for key, value in overrides.items():
+                    argv += ["-p", f"{key}:={value!r}"]
                 log = open(out_dir / f"{name}.log", "w")
                 procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
                 _say(f"[mission] started {pkg}/{exe} as process {procs[-1].pid}")
             else:
-                node = node_class(pkg, exe)()
+                cls = node_class(pkg, exe)
+                node = cls(parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()]) if overrides \
+                    else cls()
                 in_process.append(node)
                 executor.add_node(node)
                 _say(f"[mission] started {pkg}/{exe} in process")
@@ -167,10 +197,17 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         launched = attach
         while supervisor.outcome is None:
             executor.spin_once(timeout_sec=0.05)
-            if not launched and _planned_with_forecast(record):
-                _say("[mission] plan received: starting the vehicle")
+            plan = None if launched else take_off_plan(record)
+            if plan is not None:
+                overrides = {}
+                if along_plan:  # take off along the plan, not across the fan of field lines at its start
+                    overrides = {"start_heading": round(take_off_heading(plan), 4)}
+                    _say(f"[mission] plan received: starting the vehicle, heading {overrides['start_heading']:.2f} rad "
+                         "along the plan")
+                else:
+                    _say("[mission] plan received: starting the vehicle")
                 for node_spec in airborne:
-                    start(*node_spec)
+                    start(*node_spec, overrides if node_spec[1] == "simulator_node" else None)
                 launched = True
             if time.monotonic() - t0 > wall_timeout_s:
                 supervisor.outcome = f"wall timeout: {wall_timeout_s:.0f} s"

@@ -38,6 +38,7 @@ __all__ = [
     "descent_direction_cells",
     "descent_neighbour_cells",
     "goal_distance_cells",
+    "clamp_into_free",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -98,6 +99,25 @@ def _shift(a: np.ndarray, ax: int, offset: int, fill: float) -> np.ndarray:
     else:
         src[ax], dst[ax] = slice(0, -1), slice(1, None)
     out[tuple(dst)] = a[tuple(src)]
+    return out
+
+
+def clamp_into_free(direction: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Unit directions with every component that points into a neighbour missing from ``mask`` removed.
+
+    ``direction`` is (ndim, *shape) in world (x, y[, z]) order; the result is renormalised, zero where
+    nothing is left (a direction straight into a blocked corner) and outside ``mask``.
+    """
+    out = np.array(direction, dtype=np.float64)
+    ndim = mask.ndim
+    for ax in range(ndim):
+        lo_blocked, hi_blocked = _blocked_sides(mask, ax)
+        comp = out[ndim - 1 - ax]
+        comp = np.where(hi_blocked, np.minimum(comp, 0.0), comp)
+        out[ndim - 1 - ax] = np.where(lo_blocked, np.maximum(comp, 0.0), comp)
+    norm = np.sqrt(np.sum(out * out, axis=0))
+    out = np.where(norm[None] > 1e-12, out / np.maximum(norm, 1e-12)[None], 0.0)
+    out[:, ~mask] = 0.0
     return out
 
 

@@ -34,7 +34,9 @@ from visualization_msgs.msg import MarkerArray
 
 from . import codec
 from .breakaway import BreakawayOptions, BreakawayPlan, StartChoice, plan_breakaway, start_policy
+from .guidance import GuidanceField
 from .policies import Policy, PolicyCancelled, PolicySolver, TemplateStore, check_coverage
+from .pursuit import LAUNCH_LOOKAHEAD_M, LAUNCH_RADIUS_M, launch_guidance
 from .solver import SolverOptions
 from .workspace import Workspace
 
@@ -68,6 +70,10 @@ _PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, descriptio
     "hysteresis_fraction": (0.02, "relative breakaway margin (fraction of U)", _dbl(0.0, 0.99)),
     "workers": (0, "solver processes (0 = one per template up to the cores)", IntegerRange(from_value=0, to_value=64)),
     "max_arrows": (40, "guidance arrows per axis in hpf/markers", IntegerRange(from_value=1, to_value=500)),
+    "launch_radius": (LAUNCH_RADIUS_M, "around the plan's start the guidance pursues the planned path instead of the "
+                      "potential source's fan of field lines, m (0 = off; harmonic-family utilities)", _dbl(0.0, 1e5)),
+    "launch_lookahead": (LAUNCH_LOOKAHEAD_M, "pure-pursuit look-ahead along the path in the launch region, m",
+                         _dbl(0.1, 1e5)),
     "frame_id": ("map", "world frame of every input and output", None),
 }
 
@@ -85,6 +91,8 @@ class PlannerConfig:
     workers: int
     max_arrows: int
     frame_id: str
+    launch_radius_m: float = LAUNCH_RADIUS_M
+    launch_lookahead_m: float = LAUNCH_LOOKAHEAD_M
 
     @classmethod
     def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
@@ -113,6 +121,8 @@ class PlannerConfig:
             workers=int(v["workers"]),  # type: ignore[call-overload]
             max_arrows=int(v["max_arrows"]),  # type: ignore[call-overload]
             frame_id=str(v["frame_id"]),
+            launch_radius_m=float(v["launch_radius"]),  # type: ignore[arg-type]
+            launch_lookahead_m=float(v["launch_lookahead"]),  # type: ignore[arg-type]
         )
 
 
@@ -159,6 +169,7 @@ class PlannerNode(Node):
         self._store = TemplateStore()
         self._goal: np.ndarray | None = None
         self._odom: np.ndarray | None = None
+        self._launch: GuidanceField | None = None  # segment 0's guidance with the launch pursuit
         self._generation = 0
         self._pending: _Request | None = None
         self._cache: tuple[tuple, list[Policy]] | None = None
@@ -359,8 +370,10 @@ class PlannerNode(Node):
             raise PolicyCancelled("superseded")
         if not plan.reached:
             raise ValueError(f"the stitched path does not reach the goal ({plan.status})")
+        launch = self._launch_field(req, policies, plan)
         with self._lock:
             self._plan, self._segment, self._progress = (policies, plan), 0, 0
+            self._launch = launch
             self._window = self._window_index(policies, self._now())
         worst = max(policies, key=lambda p: p.solution.residual)
         self._numbers = {
@@ -383,10 +396,25 @@ class PlannerNode(Node):
             "guidance_seconds": t_guidance - t_policies,
             "guidance_early": early,
         }
-        self._publish_plan(guidance=not early)
+        self._publish_plan(guidance=not early or launch is not None)
         self._numbers["publish_seconds"] = time.perf_counter() - t_stitched
         level = "OK" if self._numbers["converged"] else "WARN"
         self._set_status(level, f"plan ready ({req.reason})" + ("" if level == "OK" else ", solver not converged"))
+
+    @staticmethod
+    def _launch_field(req: _Request, policies: list[Policy], plan: BreakawayPlan) -> GuidanceField | None:
+        """The first segment's guidance with pure pursuit of the path near the start (None: not needed).
+
+        The harmonic potential's source is the start: there every direction is a field line, and a
+        vehicle leaving with another heading than the path's flies another field line
+        (``pursuit.launch_guidance``). The time-optimal field has no source there and is kept as it is.
+        """
+        cfg = req.config
+        pol = policies[plan.segments[0].template]
+        if cfg.launch_radius_m <= 0 or pol.solution.direction is not None or len(plan.points) < 2:
+            return None
+        return launch_guidance(pol.field, req.ws, np.asarray(plan.points)[:, :2], radius_m=cfg.launch_radius_m,
+                               lookahead_m=cfg.launch_lookahead_m)
 
     @staticmethod
     def _window_index(policies: list[Policy], now: float) -> int:
@@ -429,7 +457,7 @@ class PlannerNode(Node):
         assert self._plan is not None
         policies, plan = self._plan
         seg = plan.segments[self._segment]
-        guidance = policies[seg.template].field
+        guidance = self._launch if (self._segment == 0 and self._launch is not None) else policies[seg.template].field
         fid = self.config.frame_id
         self._pub_guidance.publish(codec.guidance_to_msg(guidance, seg.start_time_s, frame_id=fid))
         self._numbers["active_template"] = seg.template
