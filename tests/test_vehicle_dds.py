@@ -192,3 +192,45 @@ def test_node_parameters_are_validated_by_the_core(rclpy_context) -> None:
         assert sim.values["real_time_factor"] == 4.0
     finally:
         sim.destroy_node()
+
+
+@pytest.mark.dds
+def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_context) -> None:
+    """hold_until_command: the clock runs and odometry flows, the vehicle stays at its start until a uav/cmd."""
+    from hpf_controller.codec import command_to_msg, odometry_from_msg
+    from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
+                  "-p", "start_z:=50.0", "-p", "start_heading:=0.5", "-p", "hold_until_command:=true"],
+                 name="simulator")
+    node = Node("launcher_test", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+    odoms, clock = [], []
+    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
+    wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry\n" + sim.output(),
+             poll=spin)
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        spin()
+    held = np.array([o.position for o in odoms])
+    assert clock[-1] - clock[0] > 2.0  # ~1.5 s wall at 3x: the clock runs
+    assert np.allclose(held, [100.0, 100.0, 50.0], atol=1e-9)  # but the vehicle has not moved
+    pub = node.create_publisher(JointState, "uav/cmd", 10)
+    n_held = len(odoms)
+    trim = ControlCommand(stamp_s=clock[-1], names=FIXED_WING_CONTROLS, values=np.array([3.0, 0.05, 0.0]),
+                          rates=np.zeros(3))
+    wait_for(lambda: (pub.publish(command_to_msg(trim)) or True) and len(odoms) > n_held + 20
+             and np.linalg.norm(odoms[-1].position[:2] - [100.0, 100.0]) > 5.0, 30,
+             "the vehicle to leave the launcher after a command\n" + sim.output(), poll=spin)
+    moved = odoms[-1].position[:2] - np.array([100.0, 100.0])
+    assert abs(np.arctan2(moved[1], moved[0]) - 0.5) < 0.2  # off along its start heading
+    assert "released" in sim.output()

@@ -106,8 +106,12 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
         dist = float(np.hypot(*(data.goal[:2] - pos[-1, :2])))
         out["final_distance_to_goal_m"] = dist
         out["reached"] = out["reached"] or dist <= target_radius_m
-        out["time_to_target_s"] = float(data.odom_t[-1] - data.odom_t[0]) if out["reached"] else None
-        out["flown_time_s"] = float(data.odom_t[-1] - data.odom_t[0])
+        # take-off: the last sample before the vehicle first moves (the simulator may hold it on the launcher
+        # until the controller's first command, with the clock running)
+        moved = np.flatnonzero(np.linalg.norm(pos - pos[0], axis=1) > 1e-6)
+        t_off = float(data.odom_t[max(int(moved[0]) - 1, 0)]) if moved.size else float(data.odom_t[0])
+        out["time_to_target_s"] = float(data.odom_t[-1] - t_off) if out["reached"] else None
+        out["flown_time_s"] = float(data.odom_t[-1] - t_off)
         steps = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)
         out["path_length_m"] = float(steps.sum())
         cost = 0.0

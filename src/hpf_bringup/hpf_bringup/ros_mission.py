@@ -70,10 +70,11 @@ TAKE_OFF_AHEAD_M = 15.0
 
 
 def take_off_plan(record: MissionRecord) -> np.ndarray | None:
-    """The path planned after the first drift template arrived (not a plan made without wind), or None.
+    """The path of the first plan made after the first drift template arrived (not without wind), or None.
 
-    The planner publishes the guidance it starts with before this path (``planner_node``), so once the
-    path is here the vehicle can take off on it.
+    Waits for the planner's "plan ready" status: planner_node publishes it after the plan's guidance (the
+    launch guidance, pursuing the path near the start) and the path, so the vehicle takes off on the
+    guidance that leads along the path, not on the early bare field (which goes out before the stitching).
     """
     from hpf_planner.codec import path_from_msg
 
@@ -81,12 +82,21 @@ def take_off_plan(record: MissionRecord) -> np.ndarray | None:
     if not templates:
         return None
     first_template_t = templates[0][0]
+    ready = [t for t, msg in record.all("/hpf/status") if t >= first_template_t
+             and any(st.message.startswith("plan ready") for st in msg.status)]
+    if not ready:
+        return None
     paths = [msg for t, msg in record.all("/hpf/path") if t >= first_template_t]
     if not paths:
         return None
     points, _ = path_from_msg(paths[-1])
     pts = np.asarray(points, dtype=np.float64)
     return pts if pts.ndim == 2 and pts.shape[0] >= 2 else None
+
+
+def _yaml_value(value: Any) -> str:
+    """A bool or number as a ROS 2 parameter-file value."""
+    return ("true" if value else "false") if isinstance(value, bool) else repr(float(value))
 
 
 def take_off_heading(path: np.ndarray) -> float:
@@ -168,12 +178,15 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     executor.add_node(supervisor)
     t0 = time.monotonic()
     try:
-        def start(pkg: str, exe: str, name: str, overrides: dict[str, float] | None = None) -> None:
+        def start(pkg: str, exe: str, name: str, overrides: dict[str, Any] | None = None) -> None:
             overrides = overrides or {}
             if processes:
                 argv = [resolve_executable(pkg, exe), "--ros-args", "--params-file", str(params_file)]
-                for key, value in overrides.items():
-                    argv += ["-p", f"{key}:={value!r}"]
+                if overrides:  # a later file wins for the same node; `-p` (scope /**) would lose to the node's own key
+                    extra = out_dir / f"{name}.overrides.yaml"
+                    extra.write_text(f"{exe}:\n  ros__parameters:\n"
+                                     + "".join(f"    {k}: {_yaml_value(v)}\n" for k, v in overrides.items()))
+                    argv += ["--params-file", str(extra)]
                 log = open(out_dir / f"{name}.log", "w")
                 procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
                 _say(f"[mission] started {pkg}/{exe} as process {procs[-1].pid}")
@@ -199,9 +212,9 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
             executor.spin_once(timeout_sec=0.05)
             plan = None if launched else take_off_plan(record)
             if plan is not None:
-                overrides = {}
+                overrides = {"hold_until_command": True}  # no unguided flight while the controller connects
                 if along_plan:  # take off along the plan, not across the fan of field lines at its start
-                    overrides = {"start_heading": round(take_off_heading(plan), 4)}
+                    overrides["start_heading"] = round(take_off_heading(plan), 4)
                     _say(f"[mission] plan received: starting the vehicle, heading {overrides['start_heading']:.2f} rad "
                          "along the plan")
                 else:

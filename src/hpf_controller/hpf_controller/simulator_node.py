@@ -62,6 +62,8 @@ PARAMS = {  # name: (default, description, range)
     "dt_s": (MAX_STEP_S, "RK4 step, s", (1e-4, MAX_STEP_S)),
     "odom_period_s": (0.02, "uav/odom period in sim time, s (50 Hz)", (MAX_STEP_S, 1.0)),
     "real_time_factor": (1.0, "sim seconds per wall second (0 = as fast as possible)", (0.0, 1000.0)),
+    "hold_until_command": (False, "hold the vehicle at its start pose (the clock runs) until the first uav/cmd",
+                           None),
     "ground_altitude_m": (0.0, "ground height, m", None),
     "forecast_error_seed": (0, "seed of the forecast error", (0, 2**31 - 1)),
     "forecast_error_speed_scale": (0.0, "relative wind speed error (sigma)", (0.0, 5.0)),
@@ -114,6 +116,9 @@ class SimulatorNode(Node):
         self.trail: list[tuple[float, np.ndarray]] = [(self.sim.t, self.sim.position.copy())]
         self.terminated: str | None = None
         self.bad_inputs = 0
+        # on the launcher: until the first command the clock runs (the controller's timers need it) but the
+        # vehicle does not move, so a controller that connects late does not find it flown off unguided
+        self.holding = bool(v["hold_until_command"])
         self.pub_odom = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
         self.pub_traj = self.create_publisher(Path, "uav/trajectory", RELIABLE_1)
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", RELIABLE_10)
@@ -128,7 +133,8 @@ class SimulatorNode(Node):
         self.create_timer(1.0, self._publish_slow, clock=steady)
         self.get_logger().info(f"simulating {v['model']} from ({v['start_x']}, {v['start_y']}, {v['start_z']}) "
                                f"heading {v['start_heading']:.2f} rad, real_time_factor {v['real_time_factor']}, "
-                               f"sim clock {'on' if self.sim_clock else 'off'}")
+                               f"sim clock {'on' if self.sim_clock else 'off'}"
+                               + (", holding until the first command" if self.holding else ""))
 
     def _on_set_parameters(self, params: list) -> SetParametersResult:
         values = dict(self.values)
@@ -149,6 +155,9 @@ class SimulatorNode(Node):
         try:
             cmd = command_from_msg(msg, self.model.control_names)
             self.sim.set_controls(cmd.values, cmd.rates)
+            if self.holding:
+                self.holding = False
+                self.get_logger().info(f"first command at t={self.epoch + self.sim.t:.2f} s: released")
         except ValueError as exc:
             self._reject("uav/cmd", exc)
 
@@ -174,6 +183,11 @@ class SimulatorNode(Node):
         self.debt = min(self.debt + elapsed * rtf, 50 * period)  # a stalled process does not catch up forever
         deadline = now + 0.8 * TICK_S
         while (self.debt >= period if rtf > 0 else time.monotonic() < deadline) and not self.terminated:
+            if self.holding:  # the clock advances, the vehicle stays at its start pose
+                self.epoch += period
+                self.debt = max(self.debt - period, 0.0)
+                self._publish_state()
+                continue
             events = self.sim.advance(period)
             self.debt = max(self.debt - period, 0.0)
             self._publish_state()
