@@ -74,6 +74,8 @@ class MissionData:
     planned_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     breakaway_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     guidance: list[GuidanceField] = field(default_factory=list)
+    #: index in ``guidance`` of the field the vehicle took off on (the last received before it first moved)
+    takeoff_guidance: int = 0
     solve_seconds: list[float] = field(default_factory=list)
     status_values: dict[str, str] = field(default_factory=dict)
     outcome: str = ""

@@ -43,9 +43,11 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         by_stamp[float(tpl.valid_from_s or 0.0)] = tpl
     data.templates = [by_stamp[k] for k in sorted(by_stamp)]
     odoms = []
-    for _, msg in record.all("/uav/odom"):
+    odom_rx = []
+    for rx, msg in record.all("/uav/odom"):
         try:
             odoms.append(odometry_from_msg(msg))
+            odom_rx.append(rx)
         except ValueError:
             continue
     if odoms:
@@ -70,11 +72,19 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
     b = record.last("/hpf/breakaway_points")
     if b is not None:
         data.breakaway_points = np.array([[q.position.x, q.position.y, q.position.z] for q in b.poses]).reshape(-1, 3)
-    for _, msg in record.all("/hpf/guidance"):
+    guidance_rx = []
+    for rx, msg in record.all("/hpf/guidance"):
         try:
             data.guidance.append(guidance_from_msg(msg))
+            guidance_rx.append(rx)
         except (CodecError, ValueError) as exc:
             _LOG.warning("skipping a guidance message: %s", exc)
+    if odoms and guidance_rx:
+        pos = np.array([o.position for o in odoms])
+        moved = np.flatnonzero(np.linalg.norm(pos - pos[0], axis=1) > 1e-6)
+        t_off = odom_rx[int(moved[0])] if moved.size else odom_rx[0]
+        before = [k for k, rx in enumerate(guidance_rx) if rx <= t_off]
+        data.takeoff_guidance = before[-1] if before else 0
     for _, msg in record.all("/hpf/status"):
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
@@ -166,7 +176,8 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
         if data.workspace is not None and start is not None:
             from hpf_planner.navigation import integrate_path
 
-            kin = integrate_path(gf, data.workspace, start, goal).points
+            flown_on = data.guidance[data.takeoff_guidance]  # the field the vehicle took off on
+            kin = integrate_path(flown_on, data.workspace, start, goal).points
             made.append(fig.plot_dynamic_vs_kinematic(out / "dynamic_vs_kinematic.png", gf.grid, data.occupied,
                                                           data.odom_pos[:, :2], kin))
             d = _distance_to_polyline(data.odom_pos[:, :2], kin)
