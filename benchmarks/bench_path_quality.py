@@ -344,10 +344,12 @@ def plan_harmonic_family(case: Case, utility: str) -> Result:
     drift = None if utility == "harmonic" else case.drift
     sol = solve_potential(case.ws, drift, case.start, case.goal, SolverOptions(utility=utility, airspeed_mps=AIRSPEED))
     field_ = guidance_field(case.ws, sol) if _takes_ws(guidance_field) else guidance_field(sol)
+    seconds = time.perf_counter() - t0  # solve + field, as for the time-optimal mode (path integration not timed)
     points = _follow(field_, case)
-    # what planner_node publishes: the launch region pursues the planned path (hpf_planner.pursuit)
+    # what planner_node publishes: the launch region pursues the planned path (hpf_planner.pursuit); timed
+    t1 = time.perf_counter()
     flown_field = launch_guidance(field_, case.ws, points)
-    seconds = time.perf_counter() - t0
+    seconds += time.perf_counter() - t1
     status = "ok" if sol.converged else f"not converged ({sol.residual:.1e})"
     return Result(utility, points, seconds, status, guidance=flown_field)
 
