@@ -309,30 +309,9 @@ def flown_time(result: Result, case: Case, lookahead_m: float | None = None) -> 
 
 
 def _follow(field, case: Case) -> np.ndarray:
-    try:
-        from hpf_planner.navigation import integrate_path
-    except ImportError:  # planner-core's integrator not merged yet: midpoint steps of h/2
-        return _integrate_fallback(field, case)
-    res = integrate_path(field, case.ws, case.start, case.goal)
-    return np.asarray(res.points, dtype=np.float64)
+    from hpf_planner.navigation import integrate_path
 
-
-def _integrate_fallback(field, case: Case) -> np.ndarray:
-    h = case.ws.grid.resolution_m
-    p = np.asarray(case.start, dtype=np.float64)
-    goal = np.asarray(case.goal, dtype=np.float64)
-    pts = [p.copy()]
-    for _ in range(int(40 * max(case.ws.grid.shape))):
-        if np.hypot(*(p - goal)) <= h:
-            pts.append(goal.copy())
-            break
-        d1 = field.sample_direction(p[None])[0]
-        d2 = field.sample_direction((p + 0.25 * h * d1)[None])[0]
-        if not np.any(d2):
-            break
-        p = p + 0.5 * h * d2
-        pts.append(p.copy())
-    return np.asarray(pts)
+    return np.asarray(integrate_path(field, case.ws, case.start, case.goal).points, dtype=np.float64)
 
 
 def plan_harmonic_family(case: Case, utility: str) -> Result:
@@ -343,7 +322,7 @@ def plan_harmonic_family(case: Case, utility: str) -> Result:
     t0 = time.perf_counter()
     drift = None if utility == "harmonic" else case.drift
     sol = solve_potential(case.ws, drift, case.start, case.goal, SolverOptions(utility=utility, airspeed_mps=AIRSPEED))
-    field_ = guidance_field(case.ws, sol) if _takes_ws(guidance_field) else guidance_field(sol)
+    field_ = guidance_field(case.ws, sol)
     seconds = time.perf_counter() - t0  # solve + field, as for the time-optimal mode (path integration not timed)
     points = _follow(field_, case)
     # what planner_node publishes: the launch region pursues the planned path (hpf_planner.pursuit); timed
@@ -352,13 +331,6 @@ def plan_harmonic_family(case: Case, utility: str) -> Result:
     seconds += time.perf_counter() - t1
     status = "ok" if sol.converged else f"not converged ({sol.residual:.1e})"
     return Result(utility, points, seconds, status, guidance=flown_field)
-
-
-def _takes_ws(fn) -> bool:
-    import inspect
-
-    params = list(inspect.signature(fn).parameters)
-    return bool(params) and params[0] in ("ws", "workspace")
 
 
 def plan_time_optimal(case: Case) -> Result:

@@ -92,6 +92,17 @@ def template_at(templates: list[DriftTemplate], t_s: float) -> DriftTemplate | N
     return chosen
 
 
+def takeoff_index(positions: np.ndarray) -> int:
+    """Index of the take-off sample: the last before the vehicle first moves (0 if it never does).
+
+    The simulator may hold the vehicle on the launcher, its clock running, until the controller's
+    first command (``simulator_node hold_until_command``); the flight starts when it leaves.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    moved = np.flatnonzero(np.linalg.norm(pos - pos[0], axis=1) > 1e-6) if len(pos) else np.zeros(0, dtype=int)
+    return max(int(moved[0]) - 1, 0) if moved.size else 0
+
+
 def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airspeed_mps: float,
               target_radius_m: float) -> dict[str, Any]:
     """The numbers of ``summary.json``.
@@ -108,10 +119,7 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
         dist = float(np.hypot(*(data.goal[:2] - pos[-1, :2])))
         out["final_distance_to_goal_m"] = dist
         out["reached"] = out["reached"] or dist <= target_radius_m
-        # take-off: the last sample before the vehicle first moves (the simulator may hold it on the launcher
-        # until the controller's first command, with the clock running)
-        moved = np.flatnonzero(np.linalg.norm(pos - pos[0], axis=1) > 1e-6)
-        t_off = float(data.odom_t[max(int(moved[0]) - 1, 0)]) if moved.size else float(data.odom_t[0])
+        t_off = float(data.odom_t[takeoff_index(pos)])
         out["time_to_target_s"] = float(data.odom_t[-1] - t_off) if out["reached"] else None
         out["flown_time_s"] = float(data.odom_t[-1] - t_off)
         steps = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)

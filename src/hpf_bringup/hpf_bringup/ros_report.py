@@ -12,7 +12,7 @@ from hpf_controller.codec import command_from_msg, odometry_from_msg, path_from_
 from hpf_planner.codec import guidance_from_msg
 
 from . import figures as fig
-from .report import MissionData, MissionRecord, horizontal, summarize, template_at
+from .report import MissionData, MissionRecord, horizontal, summarize, takeoff_index, template_at
 from .scenario import Scenario
 
 __all__ = ["decode_record", "write_report", "controller_bounds"]
@@ -80,9 +80,7 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         except (CodecError, ValueError) as exc:
             _LOG.warning("skipping a guidance message: %s", exc)
     if odoms and guidance_rx:
-        pos = np.array([o.position for o in odoms])
-        moved = np.flatnonzero(np.linalg.norm(pos - pos[0], axis=1) > 1e-6)
-        t_off = odom_rx[int(moved[0])] if moved.size else odom_rx[0]
+        t_off = odom_rx[takeoff_index(data.odom_pos)]
         before = [k for k, rx in enumerate(guidance_rx) if rx <= t_off]
         data.takeoff_guidance = before[-1] if before else 0
     for _, msg in record.all("/hpf/status"):

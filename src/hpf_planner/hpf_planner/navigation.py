@@ -102,6 +102,12 @@ def _shift(a: np.ndarray, ax: int, offset: int, fill: float) -> np.ndarray:
     return out
 
 
+def _drop_into_blocked(comp: np.ndarray, lo_blocked: np.ndarray, hi_blocked: np.ndarray) -> np.ndarray:
+    """The component along one axis with its part toward a blocked lower / upper neighbour removed."""
+    comp = np.where(hi_blocked, np.minimum(comp, 0.0), comp)
+    return np.where(lo_blocked, np.maximum(comp, 0.0), comp)
+
+
 def clamp_into_free(direction: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Unit directions with every component that points into a neighbour missing from ``mask`` removed.
 
@@ -111,10 +117,7 @@ def clamp_into_free(direction: np.ndarray, mask: np.ndarray) -> np.ndarray:
     out = np.array(direction, dtype=np.float64)
     ndim = mask.ndim
     for ax in range(ndim):
-        lo_blocked, hi_blocked = _blocked_sides(mask, ax)
-        comp = out[ndim - 1 - ax]
-        comp = np.where(hi_blocked, np.minimum(comp, 0.0), comp)
-        out[ndim - 1 - ax] = np.where(lo_blocked, np.maximum(comp, 0.0), comp)
+        out[ndim - 1 - ax] = _drop_into_blocked(out[ndim - 1 - ax], *_blocked_sides(mask, ax))
     norm = np.sqrt(np.sum(out * out, axis=0))
     out = np.where(norm[None] > 1e-12, out / np.maximum(norm, 1e-12)[None], 0.0)
     out[:, ~mask] = 0.0
@@ -232,10 +235,7 @@ def guidance_field(
         # flux in the + direction through the lower and the upper face (0 through a closed face)
         flux_lo = np.where(lo_blocked, 0.0, 2 * fu * f_lo / (fu + f_lo) * (v_lo - v) / h)
         flux_hi = np.where(hi_blocked, 0.0, 2 * fu * f_hi / (fu + f_hi) * (v - v_hi) / h)
-        comp = 0.5 * (flux_lo + flux_hi)
-        comp = np.where(hi_blocked, np.minimum(comp, 0.0), comp)
-        comp = np.where(lo_blocked, np.maximum(comp, 0.0), comp)
-        direction[ndim - 1 - ax] = comp
+        direction[ndim - 1 - ax] = _drop_into_blocked(0.5 * (flux_lo + flux_hi), lo_blocked, hi_blocked)
     norm = np.sqrt(np.sum(direction * direction, axis=0))
     step = np.zeros(v.shape)  # largest |V difference| to an open neighbour: ~0 on a zero-flux plateau
     for ax in range(ndim):

@@ -222,11 +222,17 @@ class PotentialSolution:
 class _System:
     """Finite-volume structure of one workspace with fixed Dirichlet cells (no per-cell loops)."""
 
-    def __init__(self, ws: Workspace, start: tuple[int, ...], goal: tuple[int, ...], options: SolverOptions) -> None:
+    def __init__(self, ws: Workspace, start: tuple[int, ...], goal: tuple[int, ...], options: SolverOptions,
+                 drift: np.ndarray | None = None) -> None:
         self.shape = ws.grid.shape
         self.ndim = ws.grid.ndim
         self.h = ws.grid.resolution_m
         self.options = options
+        # the solve's drift Psi (ndim, *shape), |Psi| and Psi / |Psi| (0 where |Psi| <= DIRECTION_EPS max |Psi|)
+        self.drift = np.zeros((self.ndim, *self.shape)) if drift is None else drift
+        self.speed = np.sqrt(np.sum(self.drift * self.drift, axis=0))
+        ok = self.speed > DIRECTION_EPS * max(float(self.speed.max(initial=0.0)), 1e-300)
+        self.unit_drift = np.where(ok, self.drift / np.where(ok, self.speed, 1.0), 0.0)
         free = ws.free
         if options.boundary == "neumann":
             labels, _ = ndimage.label(free)
@@ -346,21 +352,11 @@ class _System:
             g[hi] += d
         return out
 
-    def _unit_drift(self, drift: np.ndarray, speed: np.ndarray) -> np.ndarray:
-        """Psi / |Psi| where |Psi| > DIRECTION_EPS max |Psi|, else 0 (cached per drift array)."""
-        key = (id(drift), id(speed))
-        if getattr(self, "_unit_key", None) != key:
-            ok = speed > DIRECTION_EPS * max(float(speed.max(initial=0.0)), 1e-300)
-            self._unit = np.where(ok, drift / np.where(ok, speed, 1.0), 0.0)
-            self._unit_key = key
-            self._unit_refs = (drift, speed)  # keep the ids valid while cached
-        return self._unit
-
-    def cell_cos(self, g: np.ndarray, drift: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def cell_cos(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """cos(grad V, Psi) at cells and |grad V| (cos = 0 where either direction is undefined)."""
         gnorm = np.sqrt(np.einsum("i...,i...->...", g, g))
         gmax = float(gnorm.max(initial=0.0))
-        dot = np.einsum("i...,i...->...", g, self._unit_drift(drift, speed))
+        dot = np.einsum("i...,i...->...", g, self.unit_drift)
         ok = gnorm > DIRECTION_EPS * max(gmax, 1e-300)
         cos = np.divide(dot, gnorm, out=np.zeros_like(dot), where=ok)
         np.clip(cos, -1.0, 1.0, out=cos)
@@ -378,15 +374,15 @@ class _System:
         ratio = np.where((disc >= 0.0) & (gs > 0.0), gs / va, 0.0)
         return 1.0 - weight + weight * ratio
 
-    def cell_utility(self, v: np.ndarray, drift: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
+    def cell_utility(self, v: np.ndarray, weight: float) -> np.ndarray:
         """Fu at cells from the current V (eq. 8 or ground speed), floored; obstacles per eq. 11."""
         opt = self.options
         floor = opt.min_conductance
         if opt.utility == "harmonic" or weight == 0.0:
             fu = np.ones(self.shape)
         else:
-            cos, _ = self.cell_cos(self.gradient(v), drift, speed)
-            fu = self.utility_of_cos(cos, speed, weight)
+            cos, _ = self.cell_cos(self.gradient(v))
+            fu = self.utility_of_cos(cos, self.speed, weight)
         fu = np.maximum(fu, floor)
         if opt.boundary == "zero-utility":
             fu = np.where(self.obstacle_in_system, floor * OBSTACLE_CONDUCTANCE_FACTOR, fu)
@@ -403,7 +399,7 @@ class _System:
         np.clip(cos, -1.0, 1.0, out=cos)
         return np.maximum(self.utility_of_cos(cos, speed, weight), self.options.min_conductance)
 
-    def face_utility(self, v: np.ndarray, drift: np.ndarray, weight: float) -> np.ndarray:
+    def face_utility(self, v: np.ndarray, weight: float) -> np.ndarray:
         """Fu evaluated at every open face from the face gradient and the face drift."""
         opt = self.options
         if opt.utility == "harmonic" or weight == 0.0:
@@ -413,18 +409,18 @@ class _System:
             g = 0.5 * (gc[:, self.fa] + gc[:, self.fb])
             vf = v.ravel()
             g[self.face_axis, np.arange(self.fa.size)] = (vf[self.fb] - vf[self.fa]) / self.h
-            dc = drift.reshape(self.ndim, -1)
+            dc = self.drift.reshape(self.ndim, -1)
             p = 0.5 * (dc[:, self.fa] + dc[:, self.fb])
             c = self.utility_from(g, p, np.sqrt(np.sum(p * p, axis=0)), weight)
         if opt.boundary == "zero-utility":
             c = np.where(self.face_obstacle, opt.min_conductance * OBSTACLE_CONDUCTANCE_FACTOR, c)
         return c
 
-    def conductance(self, v: np.ndarray, drift: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
+    def conductance(self, v: np.ndarray, weight: float) -> np.ndarray:
         """Face conductances c(V) by the configured rule."""
         if self.options.face_rule == "face":
-            return self.face_utility(v, drift, weight)
-        return self.face_conductance(self.cell_utility(v, drift, speed, weight))
+            return self.face_utility(v, weight)
+        return self.face_conductance(self.cell_utility(v, weight))
 
     def face_conductance(self, fu: np.ndarray) -> np.ndarray:
         """Harmonic mean of the two cells' Fu at every open face (order of ``fa``/``fb``)."""
@@ -658,9 +654,7 @@ def _solve_once(
     g_idx = workspace.require_free("goal", goal)
     if s_idx == g_idx:
         raise ValueError(f"start {start!r} and goal {goal!r} are in the same cell {s_idx}")
-    comps = _validate_drift(workspace, drift)
-    speed = np.sqrt(np.sum(comps * comps, axis=0))
-    system = _System(workspace, s_idx, g_idx, options)
+    system = _System(workspace, s_idx, g_idx, options, _validate_drift(workspace, drift))
     if initial is not None:
         init = np.asarray(initial, dtype=np.float64)
         if init.shape != workspace.grid.shape:
@@ -669,9 +663,9 @@ def _solve_once(
             raise ValueError("initial potential has non-finite values")
 
     weight_final = options.drift_weight
-    nonlinear = options.utility != "harmonic" and weight_final > 0.0 and float(speed.max(initial=0.0)) > 0.0
+    nonlinear = options.utility != "harmonic" and weight_final > 0.0 and float(system.speed.max(initial=0.0)) > 0.0
 
-    fu = system.cell_utility(system.full(np.zeros(system.n)), comps, speed, 0.0)
+    fu = system.cell_utility(system.full(np.zeros(system.n)), 0.0)
     c = system.face_conductance(fu)
     A, b = system.assemble(c)
     mg = _Multigrid(A)
@@ -722,7 +716,7 @@ def _solve_once(
                 if cancel is not None and cancel():
                     status = "cancelled"
                     break
-                c_new = system.conductance(system.full(x), comps, speed, w_stage)
+                c_new = system.conductance(system.full(x), w_stage)
                 c = c_new if (c_prev is None or options.damping >= 1.0) else (
                     (1.0 - options.damping) * c_prev + options.damping * c_new
                 )
@@ -770,15 +764,16 @@ def _solve_once(
         if status != "converged" and best_r < math.inf:
             x = best_x  # the lowest-residual iterate of the final stage
     # the returned V is the exact solve for the conductance of the chosen iterate
-    fu_cur = system.cell_utility(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
-    c = system.conductance(system.full(x), comps, speed, weight_final if nonlinear else 0.0)
+    w_used = weight_final if nonlinear else 0.0
+    fu_cur = system.cell_utility(system.full(x), w_used)
+    c = system.face_utility(system.full(x), w_used) if options.face_rule == "face" else system.face_conductance(fu_cur)
     A, b = system.assemble(c)
     if nonlinear:
         update_hierarchy(A, c)
     x = linear_solve(A, b, x, options.linear_tolerance, 1000)
     v = system.full(x)
     if nonlinear:
-        A_r, b_r = system.assemble(system.conductance(v, comps, speed, weight_final))
+        A_r, b_r = system.assemble(system.conductance(v, weight_final))
         residual = _residual(A_r, b_r, x)
     else:
         residual = _residual(A, b, x)
