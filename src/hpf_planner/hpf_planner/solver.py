@@ -74,13 +74,24 @@ INNER_MAXITER = 40
 STALL_FACTOR = 0.9
 STALL_ITERATIONS = 15
 #: For a new conductance the AMG hierarchy keeps its aggregation; its coarse operators R A P are recomputed only
-#: when the face conductances moved, on average, by more than this (mean |log(c / c_galerkin)|) since they were
+#: when the face conductances moved, on average, by more than this (mean |c / c_galerkin - 1|) since they were
 #: last computed; otherwise only the fine-level matrix is replaced. Measured (256^2 double gyre and vortex):
 #: 3-4 Galerkin updates instead of 8-13 with a max-norm rule at 0.1, and the same CG step counts. The preconditioner
 #: stays a symmetric V-cycle either way.
 GALERKIN_CHANGE = 0.05
 #: Relative residual of the harmonic start iterate of the nonlinear iteration (only a starting guess).
 START_TOLERANCE = 1e-2
+#: Strength-of-connection threshold of the aggregation (pyamg's symmetric measure |a_ij| >= theta sqrt(a_ii a_jj)).
+#: The fine level is the same for any theta below 0.25 (all five-point couplings are strong); on the coarse levels it
+#: drops the weak far couplings that the prolongation smoothing adds, so the aggregates stay compact. Measured, PCG
+#: steps of the demo-map harmonic solve to 1e-10 at 256^2 / 512^2 / 1024^2: theta 0: 20 / 20 / 27; 0.03-0.1:
+#: 14-16 / 15-17 / 15-17; 0.12: 16 / 16 / 25; the drift-aware solves of the six convergence drifts at 256^2 fail
+#: from 0.15 on (the hierarchy, aggregated once, no longer fits their conductances).
+STRENGTH_THETA = 0.05
+#: In the final stage, once the nonlinear residual is <= this times the tolerance, the next inner solve is the exact
+#: (``linear_tolerance``) one; if the nonlinear residual of its V is within the tolerance, that V is the result, so
+#: the last update and the final exact solve are one solve. Tried once per solve (a Picard step contracts by ~0.5).
+EXACT_STEP_RESIDUAL = 1.5
 FACE_RULES = ("auto", "cell-harmonic", "face")
 
 
@@ -326,7 +337,9 @@ class _System:
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """V on the grid from the unknowns (inactive cells = 1)."""
-        v = np.where(self.active, self.v_dir, 1.0).ravel()
+        if not hasattr(self, "_full_base"):
+            self._full_base = np.where(self.active, self.v_dir, 1.0).ravel()
+        v = self._full_base.copy()
         v[self.unknown_flat] = x
         return v.reshape(self.shape)
 
@@ -424,12 +437,12 @@ class _System:
 
     def face_conductance(self, fu: np.ndarray) -> np.ndarray:
         """Harmonic mean of the two cells' Fu at every open face (order of ``fa``/``fb``)."""
-        parts = []
-        for ax in range(self.ndim):
-            lo, hi = self._slices(ax)
-            a, b = fu[lo][self.face_open[ax]], fu[hi][self.face_open[ax]]
-            parts.append(2.0 * a * b / (a + b))
-        return np.concatenate(parts)
+        flat = fu.ravel()
+        a, b = flat[self.fa], flat[self.fb]
+        c = a * b
+        c *= 2.0
+        c /= a + b
+        return c
 
 
 class _Multigrid:
@@ -456,7 +469,7 @@ class _Multigrid:
         self.R: list[sp.csr_matrix] = []
         cand = np.ones(A.shape[0])
         while A.shape[0] > max_coarse:
-            strength = pyamg.strength.symmetric_strength_of_connection(A, theta=0.0)
+            strength = pyamg.strength.symmetric_strength_of_connection(A, theta=STRENGTH_THETA)
             agg = sp.csr_matrix(pyamg.aggregation.standard_aggregation(strength)[0])
             if agg.shape[1] == 0 or agg.shape[1] >= A.shape[0]:
                 break  # nothing left to coarsen
@@ -503,11 +516,15 @@ class _Multigrid:
         pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, n - 1, -1, -1)
         return x
 
-    def pcg(self, b: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int) -> tuple[np.ndarray, int]:
-        """Preconditioned CG for the fine matrix until ``||b - A x|| <= rtol ||b||``; returns (x, steps)."""
+    def pcg(self, b: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int,
+            r0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        """Preconditioned CG for the fine matrix until ``||b - A x|| <= rtol ||b||``; returns (x, steps).
+
+        ``r0``, when given, is ``b - A x0`` (computed by the caller; overwritten).
+        """
         A = self.A[0]
         x = np.array(x0, dtype=np.float64)
-        r = b - A @ x
+        r = b - A @ x if r0 is None else r0
         target = rtol * float(np.linalg.norm(b))
         if float(np.linalg.norm(r)) <= target:
             return x, 0
@@ -529,14 +546,28 @@ class _Multigrid:
         return x, maxiter
 
 
-def _needs_galerkin(c: np.ndarray, c_galerkin: np.ndarray) -> bool:
-    """True when the face conductances moved so far from those of the coarse operators that recomputing pays."""
-    return bool(np.mean(np.abs(np.log(c / c_galerkin))) > GALERKIN_CHANGE) if c.size else False
+def _needs_galerkin(c: np.ndarray, inv_c_galerkin: np.ndarray) -> bool:
+    """True when the face conductances moved so far from those of the coarse operators that recomputing pays.
+
+    ``inv_c_galerkin`` = 1 / (the conductances of the coarse operators); the measure is mean |c / c_galerkin - 1|.
+    """
+    if not c.size:
+        return False
+    ratio = c * inv_c_galerkin
+    ratio -= 1.0
+    np.abs(ratio, out=ratio)
+    return bool(ratio.mean() > GALERKIN_CHANGE)
 
 
 def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
+    return _residual_vector(A, b, x)[0]
+
+
+def _residual_vector(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
+    """``||b - A x|| / ||b||`` and ``b - A x``."""
+    res = b - A @ x
     nb = float(np.linalg.norm(b))
-    return float(np.linalg.norm(A @ x - b)) / (nb if nb > 0 else 1.0)
+    return float(np.linalg.norm(res)) / (nb if nb > 0 else 1.0), res
 
 
 def _validate_drift(ws: Workspace, drift: DriftTemplate | None) -> np.ndarray:
@@ -670,20 +701,21 @@ def _solve_once(
     A, b = system.assemble(c)
     mg = _Multigrid(A)
     stats = {"cg": 0, "galerkin": 0}
-    c_galerkin = c
+    inv_c_galerkin = 1.0 / c
 
     def update_hierarchy(A_k: sp.csr_matrix, c_k: np.ndarray) -> None:
-        nonlocal c_galerkin
-        galerkin = _needs_galerkin(c_k, c_galerkin)
+        nonlocal inv_c_galerkin
+        galerkin = _needs_galerkin(c_k, inv_c_galerkin)
         mg.update(A_k, galerkin=galerkin)
         if galerkin:
-            c_galerkin = c_k
+            inv_c_galerkin = 1.0 / c_k
             stats["galerkin"] += 1
 
-    def linear_solve(A_k: sp.csr_matrix, b_k: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int) -> np.ndarray:
+    def linear_solve(A_k: sp.csr_matrix, b_k: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int,
+                     r0: np.ndarray | None = None) -> np.ndarray:
         if mg.A[0] is not A_k:
             mg.update(A_k, galerkin=False)
-        x_k, steps = mg.pcg(b_k, x0, rtol, maxiter)
+        x_k, steps = mg.pcg(b_k, x0, rtol, maxiter, r0)
         stats["cg"] += steps
         return x_k
 
@@ -698,8 +730,11 @@ def _solve_once(
 
     status = "converged"
     iterations = 0
+    # (exact solve, iterate whose conductance it used, its nonlinear residual) when an inner solve ended the iteration
+    exact_result: tuple[np.ndarray, np.ndarray, float] | None = None
     if nonlinear:
         status = "max-iterations"
+        try_exact = options.damping >= 1.0  # with damping the solved conductance is not c(iterate)
         c_prev: np.ndarray | None = None
         best_r, best_x, best_at = math.inf, x, 0
         for stage_no, w_stage in enumerate(stages):
@@ -722,9 +757,11 @@ def _solve_once(
                 )
                 c_prev = c
                 A, b = system.assemble(c_new)
-                r = _residual(A, b, x)
+                r, res = _residual_vector(A, b, x)
+                res_of_A: np.ndarray | None = res  # b - A x of the system solved below (reused by CG)
                 if options.damping < 1.0:
                     A, b = system.assemble(c)
+                    res_of_A = None
                 update_hierarchy(A, c)
                 history.append(r)
                 if progress is not None:
@@ -742,7 +779,21 @@ def _solve_once(
                     if iterations - best_at > STALL_ITERATIONS:
                         status = "stalled"
                         break
-                gx = linear_solve(A, b, x, max(INNER_FORCING * r, 0.1 * options.linear_tolerance), INNER_MAXITER)
+                # near the tolerance the inner solve is the exact one; when its V passes, it is the result
+                exact = try_exact and last_stage and r <= EXACT_STEP_RESIDUAL * options.tolerance
+                if exact:
+                    try_exact = False
+                    gx = linear_solve(A, b, x, options.linear_tolerance, 1000, res_of_A)
+                    A_e, b_e = system.assemble(system.conductance(system.full(gx), w_stage))
+                    r_e = _residual(A_e, b_e, gx)
+                    if r_e <= options.tolerance:
+                        exact_result = (gx, x, r_e)
+                        status = "converged"
+                        break
+                else:
+                    gx = linear_solve(
+                        A, b, x, max(INNER_FORCING * r, 0.1 * options.linear_tolerance), INNER_MAXITER, res_of_A
+                    )
                 f = gx - x
                 if depth > 0 and x_prev is not None and f_prev is not None:
                     col = filled % depth
@@ -765,18 +816,24 @@ def _solve_once(
             x = best_x  # the lowest-residual iterate of the final stage
     # the returned V is the exact solve for the conductance of the chosen iterate
     w_used = weight_final if nonlinear else 0.0
-    fu_cur = system.cell_utility(system.full(x), w_used)
-    c = system.face_utility(system.full(x), w_used) if options.face_rule == "face" else system.face_conductance(fu_cur)
-    A, b = system.assemble(c)
-    if nonlinear:
-        update_hierarchy(A, c)
-    x = linear_solve(A, b, x, options.linear_tolerance, 1000)
-    v = system.full(x)
-    if nonlinear:
-        A_r, b_r = system.assemble(system.conductance(v, weight_final))
-        residual = _residual(A_r, b_r, x)
+    if exact_result is not None:
+        x, x_c, residual = exact_result
+        fu_cur = system.cell_utility(system.full(x_c), w_used)
+        v = system.full(x)
     else:
-        residual = _residual(A, b, x)
+        v = system.full(x)
+        fu_cur = system.cell_utility(v, w_used)
+        c = system.face_utility(v, w_used) if options.face_rule == "face" else system.face_conductance(fu_cur)
+        A, b = system.assemble(c)
+        if nonlinear:
+            update_hierarchy(A, c)
+        x = linear_solve(A, b, x, options.linear_tolerance, 1000)
+        v = system.full(x)
+        if nonlinear:
+            A_r, b_r = system.assemble(system.conductance(v, weight_final))
+            residual = _residual(A_r, b_r, x)
+        else:
+            residual = _residual(A, b, x)
     converged = residual <= options.tolerance
     if status == "converged" and not converged:
         status = "max-iterations" if iterations >= options.max_iterations else "tolerance-not-reached"
