@@ -744,6 +744,7 @@ def _solve_once(
             depth = options.anderson_depth
             dX = np.empty((depth, system.n))  # Anderson history, a ring buffer of rows
             dF = np.empty((depth, system.n))
+            gram_full = np.zeros((depth, depth))  # dF dF^T, one row and column updated per new entry
             filled = 0
             x_prev: np.ndarray | None = None
             f_prev: np.ndarray | None = None
@@ -800,14 +801,20 @@ def _solve_once(
                     np.subtract(x, x_prev, out=dX[col])
                     np.subtract(f, f_prev, out=dF[col])
                     filled += 1
+                    row = dF[: min(filled, depth)] @ dF[col]
+                    gram_full[col, : row.size] = row
+                    gram_full[: row.size, col] = row
                 x_prev, f_prev = x, f
                 if filled:
                     k = min(filled, depth)
                     # least squares min ||f - dF gamma|| by the (small) normal equations
-                    gram = dF[:k] @ dF[:k].T
-                    gram += 1e-12 * np.trace(gram) * np.eye(k)
+                    gram = gram_full[:k, :k] + 1e-12 * np.trace(gram_full[:k, :k]) * np.eye(k)
                     gamma = np.linalg.solve(gram, dF[:k] @ f)
-                    x = np.clip(x + f - gamma @ dX[:k] - gamma @ dF[:k], 0.0, 1.0)
+                    # x + f - gamma (dX + dF), in place
+                    x = x + f
+                    x -= gamma @ dX[:k]
+                    x -= gamma @ dF[:k]
+                    np.clip(x, 0.0, 1.0, out=x)
                 else:
                     x = gx
             if status in ("cancelled", "stalled") or iterations >= options.max_iterations:
