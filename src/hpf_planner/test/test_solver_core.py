@@ -13,8 +13,14 @@ from hpf_planner.workspace import Workspace
 from scipy.sparse.linalg import spsolve
 
 
-def _laplacian_reference(occupied: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> np.ndarray:
-    """Independent 5-point Laplacian with Neumann walls, V=1/0 at start/goal, solved by spsolve."""
+def _laplacian_reference(
+    occupied: np.ndarray, start: tuple[int, int], goal: tuple[int, int], fu: np.ndarray | None = None
+) -> np.ndarray:
+    """Independent 5-point FV system with Neumann walls, V=1/0 at start/goal, solved by spsolve.
+
+    Face conductance: the harmonic mean of the two cells' ``fu`` (1 everywhere when None: the Laplacian).
+    """
+    fu = np.ones(occupied.shape) if fu is None else fu
     ny, nx = occupied.shape
     free = ~occupied
     idx = -np.ones(occupied.shape, dtype=int)
@@ -33,9 +39,10 @@ def _laplacian_reference(occupied: np.ndarray, start: tuple[int, int], goal: tup
         for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             a, c = i + di, j + dj
             if 0 <= a < ny and 0 <= c < nx and free[a, c]:
+                g = 2.0 * fu[i, j] * fu[a, c] / (fu[i, j] + fu[a, c])
                 rows += [k, k]
                 cols += [k, idx[a, c]]
-                vals += [1.0, -1.0]
+                vals += [g, -g]
     A = sp.csr_matrix((vals, (rows, cols)), shape=(len(cells), len(cells)))
     x = spsolve(A.tocsc(), b)
     out = np.full(occupied.shape, np.nan)
@@ -161,6 +168,22 @@ def test_solver_maximum_principle_and_no_local_minima(walled: Workspace, spec: s
     assert np.all(sol.conductance[mask] >= SolverOptions().min_conductance)
     if max_iterations == 2:
         assert sol.iterations <= 2
+
+
+@pytest.mark.parametrize("spec", ["vortex:direction=cw,strength=6", "double-gyre:strength=8"])
+@pytest.mark.parametrize("max_iterations", [100, 3])
+def test_solver_returns_the_exact_solve_of_its_conductance(walled: Workspace, spec: str, max_iterations: int) -> None:
+    # converged (the last update's exact inner solve is the result) or not (a final exact solve): either way the
+    # returned V solves the FV system of the returned cell Fu, checked against an independent direct solve
+    drift = make_scenario(spec, walled.grid)
+    opts = SolverOptions(face_rule="cell-harmonic", max_iterations=max_iterations)
+    sol = solve_potential(walled, drift, START, GOAL, opts)
+    assert sol.converged == (max_iterations == 100)
+    if sol.converged:
+        assert sol.residual <= SolverOptions().tolerance
+    ref = _laplacian_reference(walled.occupied, sol.start_index, sol.goal_index, sol.conductance)
+    free = walled.free
+    np.testing.assert_allclose(sol.potential[free], ref[free], atol=1e-8)
 
 
 @pytest.mark.parametrize("boundary", ["neumann", "zero-utility"])
