@@ -10,9 +10,10 @@ fields with random boxes over three seeds.
 
 Planners: plain harmonic (drift ignored), the paper's utility (eq. 8), the ground-speed
 utility, the time-optimal mode (hpf_planner.time_optimal), Dijkstra on 8- and 16-connected
-grids with exact Zermelo edge times, and the Zermelo optimum from HamiltonFastMarching's
-Rander2 model (run in benchmarks/.venv-hfm, made by benchmarks/make_hfm_venv.sh; the
-column is left out, with a note, when that venv is missing).
+grids with exact Zermelo edge times, the 16-connected search on the obstacles inflated by
+INFLATION_M (10 m, Nav2-style; metrics against the true obstacles), and the Zermelo optimum
+from HamiltonFastMarching's Rander2 model (run in benchmarks/.venv-hfm, made by
+benchmarks/make_hfm_venv.sh; the column is left out, with a note, when that venv is missing).
 
 Metrics, one evaluator for all paths: planned flight time through the wind (Zermelo ground
 speed along each segment), cost U (eq. 2/3, K = 1), length, total turning, the largest
@@ -25,7 +26,9 @@ altitude held at 50 m) flies each planner's output through the same wind from th
 heading at the planned path's point 3 cells along it, until within 2 cells of the goal. The
 harmonic family and the time-optimal mode are flown on their own guidance field; the grid
 searches and HFM on a pure-pursuit field over their path (``pure_pursuit.py``: carrot 2 turn
-radii = 79 m ahead of the nearest path point, shortened to the line of sight). Reported: flown
+radii = 79 m ahead of the nearest path point, shortened to the line of sight; for the inflated
+search, the line of sight of the inflated map, as a Nav2 controller on the inflated costmap;
+collisions and clearance always against the true obstacles). Reported: flown
 time (or how the flight ended), its ratio to the 16-connected search's flown time, minimum
 clearance of the flown track, mean distance of the flown track to the planned path.
 """
@@ -49,6 +52,9 @@ HFM_PYTHON = HERE / ".venv-hfm" / "bin" / "python"
 AIRSPEED = 15.0
 G = 9.80665
 TURN_RADIUS_M = AIRSPEED**2 / (G * math.tan(math.radians(30.0)))
+#: Safety radius of the inflated 16-connected search (row search-16-infl), m: Nav2-style inflation, every cell
+#: whose centre lies within this distance of an obstacle cell's centre is lethal (2 cells at 5 m).
+INFLATION_M = 10.0
 
 
 # ----------------------------------------------------------------------------- HFM worker (runs in .venv-hfm)
@@ -123,6 +129,7 @@ class Result:
     status: str = "ok"
     metrics: dict = field(default_factory=dict)
     guidance: object = None  # the GuidanceField the planner outputs (None: a path only -> pure pursuit)
+    pursuit_ws: Workspace | None = None  # obstacles the pure pursuit's line of sight respects (None: the case's)
 
 
 def _boxes(grid: GridSpec, boxes: list[tuple[float, float, float, float]]) -> np.ndarray:
@@ -282,7 +289,9 @@ def flown_time(result: Result, case: Case, lookahead_m: float | None = None) -> 
     h = case.ws.grid.resolution_m
     planned = np.asarray(result.points, dtype=np.float64)
     look = TURN_RADIUS_M * LOOKAHEAD_TURN_RADII if lookahead_m is None else lookahead_m
-    guidance = result.guidance if result.guidance is not None else pure_pursuit_field(planned, case.ws, look)
+    guidance = result.guidance
+    if guidance is None:
+        guidance = pure_pursuit_field(planned, result.pursuit_ws or case.ws, look)
     dense, s = resample(planned, h)
     ahead = dense[min(int(np.searchsorted(s, START_AHEAD_CELLS * h)), dense.shape[0] - 1)]
     heading = math.atan2(ahead[1] - case.start[1], ahead[0] - case.start[0])
@@ -353,6 +362,39 @@ def plan_search(case: Case, connectivity: int) -> Result:
     return Result(f"search-{connectivity}", pts, res.seconds)
 
 
+def inflated_workspace(ws: Workspace, radius_m: float = INFLATION_M) -> Workspace:
+    """``ws`` with every cell whose centre is within ``radius_m`` of an obstacle cell's centre made an obstacle.
+
+    Nav2-style inflation of the obstacles (not of the map edge); ``radius_m`` 0 returns ``ws``.
+    """
+    from scipy import ndimage
+
+    if radius_m <= 0 or not np.any(ws.occupied):
+        return ws
+    dist = ndimage.distance_transform_edt(~ws.occupied, sampling=ws.grid.spacing_m[::-1])
+    return Workspace(ws.grid, ws.occupied | (np.asarray(dist) <= radius_m))
+
+
+def plan_search_inflated(case: Case, radius_m: float = INFLATION_M) -> Result:
+    """The 16-connected search on the obstacles inflated by ``radius_m``; its metrics are taken on the true ones."""
+    name = "search-16-infl"
+    t0 = time.perf_counter()
+    ws = inflated_workspace(case.ws, radius_m)
+    try:
+        ws.require_free("start", case.start)
+        ws.require_free("goal", case.goal)
+    except ValueError as exc:
+        return Result(name, None, time.perf_counter() - t0, f"unplannable ({exc})")
+    res = zermelo_grid_search(ws, case.drift, case.goal, airspeed_mps=AIRSPEED, connectivity=16)
+    seconds = time.perf_counter() - t0  # the inflation + graph build + Dijkstra
+    cells = res.path_indices(ws.require_free("start", case.start))
+    if cells.shape[0] == 0:
+        return Result(name, None, seconds, "unreachable")
+    x, y = case.ws.grid.cell_centres()
+    pts = np.stack([x[cells[:, 0], cells[:, 1]], y[cells[:, 0], cells[:, 1]]], axis=1)
+    return Result(name, np.vstack([case.start, pts[1:-1], case.goal]), seconds, pursuit_ws=ws)
+
+
 def plan_hfm(cases: list[Case]) -> dict[str, Result]:
     """One HFM subprocess per case; {} when the venv is missing."""
     if not HFM_PYTHON.exists():
@@ -384,7 +426,8 @@ def plan_hfm(cases: list[Case]) -> dict[str, Result]:
 # ----------------------------------------------------------------------------- tables
 
 
-PLANNERS = ("harmonic", "paper", "ground-speed", "time-optimal", "search-8", "search-16", "hfm-rander2")
+PLANNERS = ("harmonic", "paper", "ground-speed", "time-optimal", "search-8", "search-16", "search-16-infl",
+            "hfm-rander2")
 
 
 SWEEP_TURN_RADII = (1.0, 3.0)
@@ -402,6 +445,8 @@ def run_suite(cases: list[Case], *, with_hfm: bool = True, flown: bool = True,
                     r = plan_harmonic_family(case, name)
                 elif name == "time-optimal":
                     r = plan_time_optimal(case)
+                elif name == "search-16-infl":
+                    r = plan_search_inflated(case)
                 elif name.startswith("search-"):
                     r = plan_search(case, int(name.split("-")[1]))
                 else:
@@ -446,8 +491,9 @@ def _flown_cells(m: dict, ref: float) -> str:
 
 def flown_target_table(cases: list[Case], table: dict[str, dict[str, Result]]) -> str:
     """Target of issue 8: time-optimal flown time no worse than the 16-connected search's flown path."""
-    lines = ["| scenario | time-optimal flown s | search-16 flown s | ratio | hfm flown s | target |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"| scenario | time-optimal flown s | search-16 flown s | ratio | hfm flown s | target | "
+             f"search-16-infl flown s ({INFLATION_M:g} m inflation) | time-optimal vs search-16-infl |",
+             "|---|---|---|---|---|---|---|---|"]
     for case in cases:
         rows = table[case.name]
 
@@ -468,7 +514,13 @@ def flown_target_table(cases: list[Case], table: dict[str, dict[str, Result]]) -
         else:
             ratio = f"{to / s16:.3f}"
             verdict = "met" if to <= s16 else f"missed by {to - s16:.2f} s ({100 * (to / s16 - 1):.1f} %)"
-        lines.append(f"| {case.name} | {to_txt} | {s16_txt} | {ratio} | {hfm_txt} | {verdict} |")
+        infl_txt, infl = cell("search-16-infl")
+        if infl is None or to is None:
+            vs_infl = "-"
+        else:
+            vs_infl = f"{to / infl:.3f} ({to - infl:+.2f} s, {'no worse' if to <= infl else 'slower'})"
+        lines.append(f"| {case.name} | {to_txt} | {s16_txt} | {ratio} | {hfm_txt} | {verdict} | {infl_txt} | "
+                     f"{vs_infl} |")
     return "\n".join(lines) + "\n"
 
 
