@@ -137,6 +137,63 @@ def convergence(sizes: list[int]) -> None:
                   + f" | {min(its)}-{max(its)} | {max(s.residual for s in sols):.1e} |", flush=True)
 
 
+#: Maps of the robustness table (n x n cells over 1 km): the demo map, 30 random boxes, a serpentine of walls.
+ROBUSTNESS_DRIFTS = ("double-gyre:strength=6", "vortex:direction=cw,strength=6", "uniform:u=-6,v=-6")
+
+
+def robustness_maps(n: int) -> dict[str, Workspace]:
+    """The demo map, random clutter (30 boxes, seed 3) and a serpentine (walls with alternating gaps)."""
+    grid = GridSpec.square((0.0, 0.0), 1000.0 / n, (n, n))
+    rng = np.random.default_rng(3)
+    clutter = np.zeros((n, n), dtype=bool)
+    for _ in range(30):
+        i, j = rng.integers(n // 25, n - n // 8, 2)
+        clutter[i : i + rng.integers(n // 50, n // 10), j : j + rng.integers(n // 50, n // 10)] = True
+    clutter[: n // 20, : n // 20] = False
+    clutter[-(n // 20) :, -(n // 20) :] = False
+    serpentine = np.zeros((n, n), dtype=bool)
+    step, gap, width = max(n // 6, 4), max(n // 12, 2), max(n // 85, 1)
+    for k, x in enumerate(range(n // 8, n - n // 12, step)):
+        serpentine[:, x : x + width] = True
+        rows = slice(0, gap) if k % 2 else slice(n - gap, n)
+        serpentine[rows, x : x + width] = False
+    return {"demo": workspace(n), "clutter": Workspace(grid, clutter), "serpentine": Workspace(grid, serpentine)}
+
+
+def robustness(sizes: list[int]) -> None:
+    """Status, outer iterations, CG steps and CPU s of the default solve on three maps x three drifts x both walls."""
+    import logging
+    import re
+
+    steps = [0]
+
+    class _CountCG(logging.Handler):  # the solver logs its CG step count once per solve
+        def emit(self, record: logging.LogRecord) -> None:
+            m = re.search(r"\((\d+) CG steps", record.getMessage())
+            if m:
+                steps[0] += int(m.group(1))
+
+    log = logging.getLogger("hpf_planner.solver")
+    log.addHandler(_CountCG())
+    log.setLevel(logging.INFO)
+    print("| n | map | drift | walls | status | iterations | CG steps | CPU s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for n in sizes:
+        total = 0.0
+        for name, ws in robustness_maps(n).items():
+            for spec in ROBUSTNESS_DRIFTS:
+                drift = make_scenario(spec, ws.grid)
+                for walls in ("neumann", "zero-utility"):
+                    steps[0] = 0
+                    c0 = time.process_time()
+                    sol = solve_potential(ws, drift, (30.0, 30.0), (970.0, 970.0), SolverOptions(boundary=walls))
+                    dt = time.process_time() - c0
+                    total += dt
+                    print(f"| {n} | {name} | {spec} | {walls} | {sol.status} | {sol.iterations} | {steps[0]} |"
+                          f" {dt:.2f} |", flush=True)
+        print(f"| {n} | all | | | | | | {total:.2f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=int, default=[64, 128, 256, 512, 1024])
@@ -144,9 +201,14 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="best of this many runs (aware, harm, spsolve)")
     ap.add_argument("--convergence", action="store_true",
                     help="instead: converged count and iterations on six drifts (use --sizes 64 128)")
+    ap.add_argument("--robustness", action="store_true",
+                    help="instead: status, iterations, CG steps, three maps x three drifts x both walls (--sizes 256)")
     args = ap.parse_args()
     if args.convergence:
         convergence(args.sizes)
+        return
+    if args.robustness:
+        robustness(args.sizes)
         return
     rows = []
     sor_prev: tuple[int, float] | None = None
