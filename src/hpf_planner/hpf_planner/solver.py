@@ -742,7 +742,8 @@ def _solve_once(
             # half the tolerance: the final exact solve moves the residual slightly
             stage_tol = 0.5 * options.tolerance if last_stage else max(options.tolerance, STAGE_TOLERANCE)
             depth = options.anderson_depth
-            dX = np.empty((depth, system.n))  # Anderson history, a ring buffer of rows
+            # Anderson history, ring buffers of rows: dF = f - f_prev and dG = (x - x_prev) + dF
+            dG = np.empty((depth, system.n))
             dF = np.empty((depth, system.n))
             gram_full = np.zeros((depth, depth))  # dF dF^T, one row and column updated per new entry
             filled = 0
@@ -798,8 +799,9 @@ def _solve_once(
                 f = gx - x
                 if depth > 0 and x_prev is not None and f_prev is not None:
                     col = filled % depth
-                    np.subtract(x, x_prev, out=dX[col])
                     np.subtract(f, f_prev, out=dF[col])
+                    np.subtract(x, x_prev, out=dG[col])
+                    dG[col] += dF[col]
                     filled += 1
                     row = dF[: min(filled, depth)] @ dF[col]
                     gram_full[col, : row.size] = row
@@ -810,10 +812,9 @@ def _solve_once(
                     # least squares min ||f - dF gamma|| by the (small) normal equations
                     gram = gram_full[:k, :k] + 1e-12 * np.trace(gram_full[:k, :k]) * np.eye(k)
                     gamma = np.linalg.solve(gram, dF[:k] @ f)
-                    # x + f - gamma (dX + dF), in place
+                    # x + f - gamma (dX + dF)
                     x = x + f
-                    x -= gamma @ dX[:k]
-                    x -= gamma @ dF[:k]
+                    x -= gamma @ dG[:k]
                     np.clip(x, 0.0, 1.0, out=x)
                 else:
                     x = gx
