@@ -82,8 +82,10 @@ GALERKIN_CHANGE = 0.05
 #: Relative residual of the harmonic start iterate of the nonlinear iteration (only a starting guess).
 START_TOLERANCE = 1e-2
 #: Strength-of-connection threshold of the aggregation (pyamg's symmetric measure |a_ij| >= theta sqrt(a_ii a_jj)).
-#: The fine level is the same for any theta below 0.25 (all five-point couplings are strong); on the coarse levels it
-#: drops the weak far couplings that the prolongation smoothing adds, so the aggregates stay compact. Measured, PCG
+#: The fine level is the same for any theta below 0.25 (all five-point couplings between free cells are strong; with
+#: ``boundary="zero-utility"`` the obstacle couplings, ~sqrt(floor) weaker, are dropped: measured harmless, the same or
+#: fewer CG steps); on the coarse levels it drops the weak far couplings that the prolongation smoothing adds, so
+#: the aggregates stay compact. Measured, PCG
 #: steps of the demo-map harmonic solve to 1e-10 at 256^2 / 512^2 / 1024^2: theta 0: 20 / 20 / 27; 0.03-0.1:
 #: 14-16 / 15-17 / 15-17; 0.12: 16 / 16 / 25; the drift-aware solves of the six convergence drifts at 256^2 fail
 #: from 0.15 on (the hierarchy, aggregated once, no longer fits their conductances).
@@ -450,8 +452,8 @@ class _Multigrid:
 
     The hierarchy is the one of ``pyamg.smoothed_aggregation_solver(A, symmetry="symmetric",
     smooth=("jacobi", {"omega": 4/3, "weighting": "local"}), improve_candidates=None, max_coarse=400)``:
-    symmetric strength with theta = 0, pyamg's standard aggregation, the tentative prolongator of the constant
-    candidate carried level to level, one Jacobi smoothing step with the Gershgorin row weights
+    symmetric strength with theta = ``STRENGTH_THETA``, pyamg's standard aggregation, the tentative prolongator of
+    the constant candidate carried level to level, one Jacobi smoothing step with the Gershgorin row weights
     ``omega / sum_j |a_ij|`` (no eigenvalue estimate), Galerkin coarse operators, an exact LU on the coarsest
     level. pyamg's generic path holds every operator as 1x1-block BSR, whose ``abs`` and products cost 3x this
     setup here, and its cycle computes two extra fine-level residuals per application; here pyamg supplies the
@@ -726,7 +728,7 @@ def _solve_once(
     else:
         x = linear_solve(A, b, np.full(system.n, 0.5), START_TOLERANCE if nonlinear else options.linear_tolerance, 500)
         n_st = options.continuation_steps if nonlinear else 1
-        stages = [weight_final * (k + 1) / n_st for k in range(n_st)]
+        stages = [weight_final * (k + 1) / n_st for k in range(n_st - 1)] + [weight_final]  # the last exactly w
 
     status = "converged"
     iterations = 0

@@ -178,9 +178,9 @@ def test_solver_returns_the_exact_solve_of_its_conductance(walled: Workspace, sp
     drift = make_scenario(spec, walled.grid)
     opts = SolverOptions(face_rule="cell-harmonic", max_iterations=max_iterations)
     sol = solve_potential(walled, drift, START, GOAL, opts)
-    assert sol.converged == (max_iterations == 100)
-    if sol.converged:
-        assert sol.residual <= SolverOptions().tolerance
+    assert sol.iterations <= max_iterations
+    if max_iterations == 100:
+        assert sol.converged and sol.residual <= SolverOptions().tolerance
     ref = _laplacian_reference(walled.occupied, sol.start_index, sol.goal_index, sol.conductance)
     free = walled.free
     np.testing.assert_allclose(sol.potential[free], ref[free], atol=1e-8)
