@@ -350,16 +350,30 @@ def plan_time_optimal(case: Case) -> Result:
     return Result("time-optimal", _follow(field_, case), seconds, sol.status, guidance=field_)
 
 
-def plan_search(case: Case, connectivity: int) -> Result:
-    res = zermelo_grid_search(case.ws, case.drift, case.goal, airspeed_mps=AIRSPEED, connectivity=connectivity)
-    start_rc = case.ws.require_free("start", case.start)
+def plan_search(case: Case, connectivity: int, inflation_m: float = 0.0) -> Result:
+    """Dijkstra with Zermelo edge times; with ``inflation_m`` > 0 on the inflated obstacles (row "search-16-infl").
+
+    Its metrics are taken on the true obstacles; the inflated map is the one its pure pursuit's line of sight
+    respects. Compute time: the inflation + graph build + Dijkstra.
+    """
+    name = f"search-{connectivity}" + ("-infl" if inflation_m > 0 else "")
+    t0 = time.perf_counter()
+    ws = inflated_workspace(case.ws, inflation_m)
+    t_inflate = time.perf_counter() - t0
+    try:
+        start_rc = ws.require_free("start", case.start)
+        ws.require_free("goal", case.goal)
+    except ValueError as exc:
+        return Result(name, None, t_inflate, f"unplannable ({exc})")
+    res = zermelo_grid_search(ws, case.drift, case.goal, airspeed_mps=AIRSPEED, connectivity=connectivity)
+    seconds = t_inflate + res.seconds
     cells = res.path_indices(start_rc)
     if cells.shape[0] == 0:
-        return Result(f"search-{connectivity}", None, res.seconds, "unreachable")
+        return Result(name, None, seconds, "unreachable")
     x, y = case.ws.grid.cell_centres()
     pts = np.stack([x[cells[:, 0], cells[:, 1]], y[cells[:, 0], cells[:, 1]]], axis=1)
     pts = np.vstack([case.start, pts[1:-1], case.goal])
-    return Result(f"search-{connectivity}", pts, res.seconds)
+    return Result(name, pts, seconds, pursuit_ws=ws if ws is not case.ws else None)
 
 
 def inflated_workspace(ws: Workspace, radius_m: float = INFLATION_M) -> Workspace:
@@ -373,26 +387,6 @@ def inflated_workspace(ws: Workspace, radius_m: float = INFLATION_M) -> Workspac
         return ws
     dist = ndimage.distance_transform_edt(~ws.occupied, sampling=ws.grid.spacing_m[::-1])
     return Workspace(ws.grid, ws.occupied | (np.asarray(dist) <= radius_m))
-
-
-def plan_search_inflated(case: Case, radius_m: float = INFLATION_M) -> Result:
-    """The 16-connected search on the obstacles inflated by ``radius_m``; its metrics are taken on the true ones."""
-    name = "search-16-infl"
-    t0 = time.perf_counter()
-    ws = inflated_workspace(case.ws, radius_m)
-    try:
-        ws.require_free("start", case.start)
-        ws.require_free("goal", case.goal)
-    except ValueError as exc:
-        return Result(name, None, time.perf_counter() - t0, f"unplannable ({exc})")
-    res = zermelo_grid_search(ws, case.drift, case.goal, airspeed_mps=AIRSPEED, connectivity=16)
-    seconds = time.perf_counter() - t0  # the inflation + graph build + Dijkstra
-    cells = res.path_indices(ws.require_free("start", case.start))
-    if cells.shape[0] == 0:
-        return Result(name, None, seconds, "unreachable")
-    x, y = case.ws.grid.cell_centres()
-    pts = np.stack([x[cells[:, 0], cells[:, 1]], y[cells[:, 0], cells[:, 1]]], axis=1)
-    return Result(name, np.vstack([case.start, pts[1:-1], case.goal]), seconds, pursuit_ws=ws)
 
 
 def plan_hfm(cases: list[Case]) -> dict[str, Result]:
@@ -446,7 +440,7 @@ def run_suite(cases: list[Case], *, with_hfm: bool = True, flown: bool = True,
                 elif name == "time-optimal":
                     r = plan_time_optimal(case)
                 elif name == "search-16-infl":
-                    r = plan_search_inflated(case)
+                    r = plan_search(case, 16, INFLATION_M)
                 elif name.startswith("search-"):
                     r = plan_search(case, int(name.split("-")[1]))
                 else:

@@ -39,6 +39,7 @@ __all__ = [
     "descent_neighbour_cells",
     "goal_distance_cells",
     "clamp_into_free",
+    "drop_into_blocked",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -108,16 +109,25 @@ def _drop_into_blocked(comp: np.ndarray, lo_blocked: np.ndarray, hi_blocked: np.
     return np.where(lo_blocked, np.maximum(comp, 0.0), comp)
 
 
+def drop_into_blocked(direction: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``direction`` without its components toward neighbours missing from ``mask`` (not renormalised).
+
+    ``direction`` is (ndim, *shape) in world (x, y[, z]) order; beyond the grid edge counts as missing.
+    """
+    out = np.array(direction, dtype=np.float64)
+    ndim = mask.ndim
+    for ax in range(ndim):
+        out[ndim - 1 - ax] = _drop_into_blocked(out[ndim - 1 - ax], *_blocked_sides(mask, ax))
+    return out
+
+
 def clamp_into_free(direction: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Unit directions with every component that points into a neighbour missing from ``mask`` removed.
 
     ``direction`` is (ndim, *shape) in world (x, y[, z]) order; the result is renormalised, zero where
     nothing is left (a direction straight into a blocked corner) and outside ``mask``.
     """
-    out = np.array(direction, dtype=np.float64)
-    ndim = mask.ndim
-    for ax in range(ndim):
-        out[ndim - 1 - ax] = _drop_into_blocked(out[ndim - 1 - ax], *_blocked_sides(mask, ax))
+    out = drop_into_blocked(direction, mask)
     norm = np.sqrt(np.sum(out * out, axis=0))
     out = np.where(norm[None] > 1e-12, out / np.maximum(norm, 1e-12)[None], 0.0)
     out[:, ~mask] = 0.0

@@ -147,7 +147,7 @@ def launch_guidance(field: GuidanceField, ws: Workspace, path: np.ndarray, *, ra
     if sel.size == 0:
         return field
     h = grid.resolution_m
-    dense, s = resample(pts, h)
+    dense, _ = resample(pts, h)
     # the part of the path that can be nearest to (or the carrot of) a cell of the launch disc
     out = np.flatnonzero(np.linalg.norm(dense - pts[0, :2], axis=1) > radius_m + lookahead_m)
     end = int(out[0]) if out.size else dense.shape[0] - 1

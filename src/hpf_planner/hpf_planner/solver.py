@@ -297,7 +297,6 @@ class _System:
         self.rhs_a = vd[self.fb[self.a_only]]
         self.rhs_b = vd[self.fa[self.b_only]]
         # fixed CSR pattern; perm maps the COO entries (diag, upper, lower) to CSR data
-        nb = int(both.sum())
         rows = np.concatenate([np.arange(self.n), ua[both], ub[both]])
         cols = np.concatenate([np.arange(self.n), ub[both], ua[both]])
         order = sp.coo_matrix(
@@ -306,7 +305,9 @@ class _System:
         order.sort_indices()
         self.perm = order.data.astype(np.int64) - 1
         self.pattern = order
-        self.n_both = nb
+        self._build_maps()
+        self._full_base = np.where(self.active, self.v_dir, 1.0).ravel()  # full() fills in the unknowns
+        self._open_scale = [f * (0.5 / self.h) for f in self.face_open]  # 0.5/h on open faces, 0 on closed
 
     # -------------------------------------------------------------- assembly
     def _build_maps(self) -> None:
@@ -328,8 +329,6 @@ class _System:
 
     def assemble(self, c: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data."""
-        if not hasattr(self, "_src"):
-            self._build_maps()
         n = self.n
         ext = np.empty(c.size + n)
         np.negative(c, out=ext[: c.size])
@@ -339,8 +338,6 @@ class _System:
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """V on the grid from the unknowns (inactive cells = 1)."""
-        if not hasattr(self, "_full_base"):
-            self._full_base = np.where(self.active, self.v_dir, 1.0).ravel()
         v = self._full_base.copy()
         v[self.unknown_flat] = x
         return v.reshape(self.shape)
@@ -355,8 +352,6 @@ class _System:
 
     def gradient(self, v: np.ndarray) -> np.ndarray:
         """Cell gradient (ndim, *shape) in world (x, y[, z]) order; closed faces count as 0."""
-        if not hasattr(self, "_open_scale"):
-            self._open_scale = [f * (0.5 / self.h) for f in self.face_open]  # 0.5/h on open faces, 0 on closed
         out = np.zeros((self.ndim, *self.shape))
         for ax in range(self.ndim):
             d = np.diff(v, axis=ax)

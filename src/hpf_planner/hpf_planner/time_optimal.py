@@ -64,6 +64,7 @@ from drift_forecast.template import DriftTemplate
 from scipy.sparse.csgraph import dijkstra
 
 from .guidance import GuidanceField
+from .navigation import drop_into_blocked
 
 __all__ = [
     "TimeOptimalOptions",
@@ -786,12 +787,8 @@ def time_optimal_guidance(
     if sigma_m > 0:
         d = _smooth_directions(d, finite, goal_mask, grid, sigma_m)
     # no flux into obstacles: no component towards a blocked 4-neighbour (T = inf there)
-    blocked = np.pad(~finite, 1, constant_values=True)
+    d = drop_into_blocked(d, finite)
     ny, nx = grid.shape
-    d[0] = np.where(blocked[1:-1, 2:], np.minimum(d[0], 0.0), d[0])
-    d[0] = np.where(blocked[1:-1, :-2], np.maximum(d[0], 0.0), d[0])
-    d[1] = np.where(blocked[2:, 1:-1], np.minimum(d[1], 0.0), d[1])
-    d[1] = np.where(blocked[:-2, 1:-1], np.maximum(d[1], 0.0), d[1])
     norm = np.hypot(d[0], d[1])
     # where clamping cancelled the gradient (a pocket), head for the lowest free 8-neighbour
     stuck = finite & ~goal_mask & (norm <= 1e-12 * np.max(norm, initial=1.0))
