@@ -37,6 +37,7 @@ nonlinear iteration converged.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -73,6 +74,8 @@ INNER_MAXITER = 40
 #: Stop as "stalled" when the best residual has not dropped by STALL_FACTOR for STALL_ITERATIONS updates.
 STALL_FACTOR = 0.9
 STALL_ITERATIONS = 15
+#: With ``face_rule="auto"`` the cell rule hands over to the face rule after this many updates without such progress.
+AUTO_STALL_ITERATIONS = 4
 #: For a new conductance the AMG hierarchy keeps its aggregation; its coarse operators R A P are recomputed only
 #: when the face conductances moved, on average, by more than this (mean |c / c_galerkin - 1|) since they were
 #: last computed; otherwise only the fine-level matrix is replaced. Measured (256^2 double gyre and vortex):
@@ -134,9 +137,10 @@ class SolverOptions:
         ``"cell-harmonic"``: Fu at cells from the central-difference cell gradient, harmonic mean
         at faces; ``"face"``: Fu at each face from the face gradient (compact normal difference,
         averaged tangential part) and the mean drift of the two cells; ``"auto"`` (default): the
-        cell rule, continued by the face rule when it stalls. Measured: both give nearly the same
-        paths (vortex U within 10-20 %); the cell rule needs slightly fewer iterations but stalls
-        in some headwinds behind obstacles, where the face rule converges.
+        cell rule, continued by the face rule once it stalls (``AUTO_STALL_ITERATIONS`` updates without
+        progress). Measured: both give nearly the same paths (vortex U within 10-20 %) at the same cost
+        per update; the cell rule needs 2-5 fewer updates on most drifts but stalls in some headwinds,
+        where the face rule converges in 7-13.
     """
 
     utility: str = "paper"
@@ -282,10 +286,9 @@ class _System:
             self.face_open.append(open_)
             fa.append(flat[tuple(lo)][open_])
             fb.append(flat[tuple(hi)][open_])
+        self._face_counts = [f.size for f in fa]  # open faces per array axis, in the order of fa/fb
         self.fa = np.concatenate(fa)
         self.fb = np.concatenate(fb)
-        # world axis (x=0, y=1, z=2) normal to every face
-        self.face_axis = np.concatenate([np.full(f.size, self.ndim - 1 - ax) for ax, f in enumerate(fa)])
         self.face_obstacle = (~free.ravel()[self.fa]) | (~free.ravel()[self.fb])
         ua, ub = uidx[self.fa], uidx[self.fb]
         self.ua, self.ub = ua, ub
@@ -398,16 +401,42 @@ class _System:
             fu = np.where(self.obstacle_in_system, floor * OBSTACLE_CONDUCTANCE_FACTOR, fu)
         return fu
 
-    def utility_from(self, g: np.ndarray, drift: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
-        """Fu from gradient vectors ``g`` (ndim, m) and drift (ndim, m) with |drift| ``speed`` (m,)."""
-        gnorm = np.sqrt(np.sum(g * g, axis=0))
-        gmax = float(gnorm.max(initial=0.0))
-        dot = np.sum(g * drift, axis=0)
-        smax = float(speed.max(initial=0.0))
-        ok = (gnorm > DIRECTION_EPS * max(gmax, 1e-300)) & (speed > DIRECTION_EPS * max(smax, 1e-300))
-        cos = np.where(ok, dot / np.where(ok, gnorm * speed, 1.0), 0.0)
-        np.clip(cos, -1.0, 1.0, out=cos)
-        return np.maximum(self.utility_of_cos(cos, speed, weight), self.options.min_conductance)
+    @functools.cached_property
+    def _face_drift(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean drift of the two cells at every open face: unit direction and magnitude.
+
+        Unit direction (ndim, faces), 0 where |Psi_f| is below DIRECTION_EPS of the largest; magnitude (faces,).
+        Fixed per solve; computed on first use.
+        """
+        d = self.drift.reshape(self.ndim, -1)
+        p = d[:, self.fa]
+        p += d[:, self.fb]
+        p *= 0.5
+        speed = np.sqrt(np.einsum("i...,i...->...", p, p))
+        ok = speed > DIRECTION_EPS * max(float(speed.max(initial=0.0)), 1e-300)
+        unit = np.divide(p, speed, out=np.zeros_like(p), where=ok)
+        return unit, speed
+
+    def face_gradient(self, v: np.ndarray) -> np.ndarray:
+        """The gradient of V at every open face (ndim, faces; order of ``fa``/``fb``; world order).
+
+        Normal part: the compact difference ``(V_b - V_a)/h``; tangential part: the mean of the two cell gradients.
+        """
+        gc = self.gradient(v)
+        out = np.empty((self.ndim, self.fa.size))
+        start = 0
+        for ax in range(self.ndim):
+            lo, hi = self._slices(ax)
+            open_ = self.face_open[ax]
+            stop = start + self._face_counts[ax]
+            normal = self.ndim - 1 - ax
+            for k in range(self.ndim):
+                if k == normal:
+                    out[k, start:stop] = (v[hi][open_] - v[lo][open_]) / self.h
+                else:
+                    out[k, start:stop] = 0.5 * (gc[k][lo][open_] + gc[k][hi][open_])
+            start = stop
+        return out
 
     def face_utility(self, v: np.ndarray, weight: float) -> np.ndarray:
         """Fu evaluated at every open face from the face gradient and the face drift."""
@@ -415,13 +444,14 @@ class _System:
         if opt.utility == "harmonic" or weight == 0.0:
             c = np.ones(self.fa.size)
         else:
-            gc = self.gradient(v).reshape(self.ndim, -1)
-            g = 0.5 * (gc[:, self.fa] + gc[:, self.fb])
-            vf = v.ravel()
-            g[self.face_axis, np.arange(self.fa.size)] = (vf[self.fb] - vf[self.fa]) / self.h
-            dc = self.drift.reshape(self.ndim, -1)
-            p = 0.5 * (dc[:, self.fa] + dc[:, self.fb])
-            c = self.utility_from(g, p, np.sqrt(np.sum(p * p, axis=0)), weight)
+            g = self.face_gradient(v)
+            unit, speed = self._face_drift
+            gnorm = np.sqrt(np.einsum("i...,i...->...", g, g))
+            ok = gnorm > DIRECTION_EPS * max(float(gnorm.max(initial=0.0)), 1e-300)
+            dot = np.einsum("i...,i...->...", g, unit)
+            cos = np.divide(dot, gnorm, out=np.zeros_like(dot), where=ok)
+            np.clip(cos, -1.0, 1.0, out=cos)
+            c = np.maximum(self.utility_of_cos(cos, speed, weight), opt.min_conductance)
         if opt.boundary == "zero-utility":
             c = np.where(self.face_obstacle, opt.min_conductance * OBSTACLE_CONDUCTANCE_FACTOR, c)
         return c
@@ -627,8 +657,9 @@ def solve_potential(
     Stopping rule: iterate until ``r(V) = ||A(c(V)) V - b(c(V))|| / ||b(c(V))|| <= tolerance`` where
     ``c(V)`` are the face conductances from Fu(grad V) (eq. 8) and A, b the eliminated FV system.
     With ``face_rule="auto"`` (default) the cell rule runs first with half the iteration budget; if
-    it stalls or runs out, the face rule continues from its best iterate with the remaining budget, and the
-    result with the lower residual is returned (``options`` of the result names the rule used).
+    it stalls (``AUTO_STALL_ITERATIONS`` updates without a 10 % better residual) or runs out, the face rule
+    continues from its best iterate with the remaining budget, and the result with the lower residual is returned
+    (``options`` of the result names the rule used).
     """
     if not isinstance(options, SolverOptions):
         raise ValueError(f"options must be SolverOptions, got {type(options).__name__}")
@@ -642,7 +673,7 @@ def solve_potential(
     first = _solve_once(
         workspace, drift, start, goal,
         replace(options, face_rule="cell-harmonic", max_iterations=max(1, options.max_iterations // 2)),
-        initial=initial, progress=progress, cancel=cancel,
+        initial=initial, progress=progress, cancel=cancel, stall_iterations=AUTO_STALL_ITERATIONS,
     )
     left = options.max_iterations - first.iterations
     if first.converged or first.status == "cancelled" or left < 1:
@@ -671,8 +702,13 @@ def _solve_once(
     initial: np.ndarray | None = None,
     progress: Callable[[int, float], None] | None = None,
     cancel: Callable[[], bool] | None = None,
+    stall_iterations: int = STALL_ITERATIONS,
 ) -> PotentialSolution:
-    """One solve with a fixed face rule; arguments as :func:`solve_potential`."""
+    """One solve with a fixed face rule; arguments as :func:`solve_potential`.
+
+    Ends "stalled" after ``stall_iterations`` updates without a new best residual below STALL_FACTOR times the
+    previous best.
+    """
     t0 = time.perf_counter()
     if not isinstance(options, SolverOptions):
         raise ValueError(f"options must be SolverOptions, got {type(options).__name__}")
@@ -775,7 +811,7 @@ def _solve_once(
                         best_at = iterations
                     if r < best_r:
                         best_r, best_x = r, x
-                    if iterations - best_at > STALL_ITERATIONS:
+                    if iterations - best_at > stall_iterations:
                         status = "stalled"
                         break
                 # near the tolerance the inner solve is the exact one; when its V passes, it is the result

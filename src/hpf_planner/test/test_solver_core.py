@@ -247,3 +247,86 @@ def test_solver_unreachable_pocket_left_out() -> None:
     assert not sol.reachable[8, 8] and sol.reachable[0, 0]
     with pytest.raises(ValueError, match="not connected"):
         solve_potential(ws, None, (8.5, 8.5), (0.5, 0.5))
+
+
+def _face_utility_reference(occupied: np.ndarray, v: np.ndarray, drift: np.ndarray, h: float, weight: float,
+                            floor: float) -> dict[tuple[tuple[int, ...], tuple[int, ...]], float]:
+    """Paper Fu at every open face by a loop over cells.
+
+    Normal part of grad V: the compact difference; tangential part: the mean of the two cells' gradients (each the
+    mean of its two face differences, a closed face counting 0); drift: the mean of the two cells'.
+    """
+    shape, nd = occupied.shape, occupied.ndim
+    free = ~occupied
+
+    def open_face(a: tuple[int, ...], b: tuple[int, ...]) -> bool:
+        return all(0 <= i < s for i, s in zip(b, shape)) and bool(free[a]) and bool(free[b])
+
+    def cell_grad(c: tuple[int, ...]) -> np.ndarray:
+        g = np.zeros(nd)  # world order: array axis ax is world axis nd - 1 - ax
+        for ax in range(nd):
+            for sgn in (1, -1):
+                nb = tuple(i + (sgn if k == ax else 0) for k, i in enumerate(c))
+                if open_face(c, nb):
+                    g[nd - 1 - ax] += 0.5 * sgn * (v[nb] - v[c]) / h
+        return g
+
+    out = {}
+    for a in zip(*np.nonzero(free)):
+        for ax in range(nd):
+            b = tuple(i + (1 if k == ax else 0) for k, i in enumerate(a))
+            if not open_face(a, b):
+                continue
+            g = 0.5 * (cell_grad(a) + cell_grad(b))
+            g[nd - 1 - ax] = (v[b] - v[a]) / h
+            p = 0.5 * (drift[(slice(None), *a)] + drift[(slice(None), *b)])
+            cos = float(g @ p / (np.linalg.norm(g) * np.linalg.norm(p)))
+            out[(a, b)] = max(1.0 - weight * cos, floor)
+    return out
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+def test_face_rule_utility_matches_a_per_face_loop(walled: Workspace, ndim: int) -> None:
+    # the vectorised face rule (Fu from the face gradient and the face drift) against a plain loop over faces
+    from hpf_planner import solver as solver_mod
+
+    rng = np.random.default_rng(4)
+    if ndim == 2:
+        ws = walled
+    else:
+        grid = GridSpec.square((0.0, 0.0, 0.0), 1.0, (5, 7, 9))
+        occ = np.zeros(grid.shape, dtype=bool)
+        occ[:4, 2:5, 4] = True
+        ws = Workspace(grid, occ)
+    shape = ws.grid.shape
+    drift = rng.normal(size=(ndim, *shape))
+    start = next(zip(*np.nonzero(ws.free)))
+    goal = tuple(np.argwhere(ws.free)[-1])
+    system = solver_mod._System(ws, start, goal, SolverOptions(face_rule="face"), drift)
+    v = np.where(ws.free, rng.random(shape), 1.0)
+    c = system.face_utility(v, 0.85)
+    ref = _face_utility_reference(ws.occupied, v, drift, ws.grid.resolution_m, 0.85, SolverOptions().min_conductance)
+    assert c.size == len(ref)
+    flat = np.arange(v.size).reshape(shape)
+    got = {}
+    for k in range(c.size):
+        a = tuple(int(i) for i in np.argwhere(flat == system.fa[k])[0])
+        b = tuple(int(i) for i in np.argwhere(flat == system.fb[k])[0])
+        got[(a, b)] = c[k]
+    assert got.keys() == ref.keys()
+    np.testing.assert_allclose([got[f] for f in ref], list(ref.values()), rtol=1e-12)
+
+
+def test_auto_rule_hands_over_to_the_face_rule_when_the_cell_rule_stalls() -> None:
+    # a headwind on the demo map at 128^2: the cell rule's residual wanders near 1e-2; "auto" hands over to the face
+    # rule after AUTO_STALL_ITERATIONS updates without progress and converges (it took 48 updates with the 15-update
+    # stall window)
+    from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes
+
+    grid = GridSpec.square((0.0, 0.0), 1000.0 / 128, (128, 128))
+    ws = Workspace.from_occupancy(grid, occupancy_from_boxes(grid, DEMO_MAP_BOXES).data)
+    drift = make_scenario("uniform:u=-6,v=-6", grid)
+    sol = solve_potential(ws, drift, (60.0, 60.0), (940.0, 940.0))
+    assert sol.converged and sol.options.face_rule == "face"
+    assert sol.iterations < 30
+    assert not _lower_neighbour_everywhere(sol.potential, ws.free & sol.reachable, sol.goal_index).any()
