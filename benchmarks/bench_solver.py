@@ -128,7 +128,7 @@ def convergence(sizes: list[int]) -> None:
     for n in sizes:
         ws = workspace(n)
         drifts = [make_scenario(spec, ws.grid) for spec in CONVERGENCE_DRIFTS]
-        for w, rule in ((0.5, "auto"), (0.85, "auto"), (0.85, "cell-harmonic"), (0.85, "face")):
+        for w, rule in ((0.5, "auto"), (0.85, "auto"), (0.85, "cell-harmonic"), (0.85, "face"), (1.0, "auto")):
             sols = [solve_potential(ws, d, START, GOAL, SolverOptions(drift_weight=w, face_rule=rule)) for d in drifts]
             its = [s.iterations for s in sols]
             failed = [CONVERGENCE_DRIFTS[k] for k, s in enumerate(sols) if not s.converged]

@@ -218,8 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--airspeed", type=float, default=DEFAULT_AIRSPEED_MPS, metavar="MPS",
                    help=f"airspeed for the flight time and the ground-speed utility (default {DEFAULT_AIRSPEED_MPS:g})")
     p.add_argument("--drift-weight", type=float, default=SolverOptions().drift_weight, metavar="W",
-                   help="0 = plain harmonic .. 1 = the paper's Fu (default %(default)s: above 0.894 the iteration"
-                        " may not converge, see docs/planner.md)")
+                   help="0 = plain harmonic .. 1 = the paper's Fu (default %(default)s; above 0.862 Fu is raised to"
+                        " its monotone envelope near the headwind direction, see docs/planner.md)")
     p.add_argument("--boundary", choices=BOUNDARIES, default="neumann",
                    help="neumann: zero flux at obstacles (eq. 10); zero-utility: Fu = 0 in obstacles (eq. 11)")
     p.add_argument("--tolerance", type=float, default=SolverOptions().tolerance,

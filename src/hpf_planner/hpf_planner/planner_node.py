@@ -55,7 +55,9 @@ def _dbl(lo: float, hi: float) -> FloatingPointRange:
 _SOLVER = SolverOptions()  # the solver's own defaults
 _PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, description, range)
     "utility": (_SOLVER.utility, "Fu: paper (eq. 8) | ground-speed | harmonic | time-optimal (Zermelo)", None),
-    "drift_weight": (_SOLVER.drift_weight, "w in Fu = (1 - w cos)/2: 0 plain harmonic, 1 the paper", _dbl(0.0, 1.0)),
+    "drift_weight": (_SOLVER.drift_weight,
+                     "w in Fu = (1 - w cos)/2: 0 plain harmonic, 1 the paper (above 0.862: its monotone envelope)",
+                     _dbl(0.0, 1.0)),
     "max_iterations": (_SOLVER.max_iterations, "outer conductance iterations per solve",
                        IntegerRange(from_value=1, to_value=100000)),
     "tolerance": (_SOLVER.tolerance, "relative nonlinear residual to stop at", _dbl(1e-14, 1.0)),

@@ -98,6 +98,19 @@ STRENGTH_THETA = 0.05
 #: the last update and the final exact solve are one solve. Tried once per solve (a Picard step contracts by ~0.5).
 EXACT_STEP_RESIDUAL = 1.5
 FACE_RULES = ("auto", "cell-harmonic", "face")
+#: The flux ``Fu(grad V) grad V`` is strongly monotone, and the iteration converges, when ``|d log Fu / d theta| < 2``
+#: for theta the angle between grad V and Psi: the symmetric part of its Jacobian has the eigenvalues
+#: ``Fu +- |dFu/dtheta| / 2``. A utility that is steeper somewhere (the paper's above w = 2/sqrt(5) = 0.894, where
+#: ``1 - w cos`` -> 0 towards the headwind direction; the ground-speed utility in winds above ~0.9 va) is replaced
+#: by its monotone envelope: the smallest function above it whose log has at most this slope in theta. 1.7 is the paper
+#: utility's steepest log-slope at w = 0.862 (``w / sqrt(1 - w^2)``), so the default w = 0.85 (1.61) and every
+#: smaller weight are solved unchanged. Measured, the six convergence drifts at 128^2 and 256^2: every w = 0.95 and
+#: w = 1 solve converges in 16-35 updates with 1.7 and in 17-46 with 1.85; without the envelope all twelve w = 1
+#: solves stall near a residual of 1e-2.
+MONOTONE_LOG_SLOPE = 1.7
+#: Angles (0..pi) and wind-speed ratios |Psi| / va (ground-speed utility) of the tabulated envelope.
+ENVELOPE_ANGLES = 1025
+ENVELOPE_SPEEDS = 33
 
 
 @dataclass(frozen=True)
@@ -111,9 +124,11 @@ class SolverOptions:
         the ground speed an aircraft of ``airspeed_mps`` reaches along -grad V through the wind),
         or ``"harmonic"`` (Fu = 1, drift ignored).
     drift_weight : float
-        w in [0, 1]: 0 = plain harmonic, 1 = the paper's Fu. The default 0.85 keeps the flux
-        ``Fu(grad V) grad V`` strongly monotone (that needs w < 2/sqrt(5) = 0.894, see the module
-        notes); above it the iteration may stall and returns its best iterate, not converged.
+        w in [0, 1]: 0 = plain harmonic, 1 = the paper's Fu. The flux ``Fu(grad V) grad V`` of eq. 8
+        is strongly monotone only for w < 2/sqrt(5) = 0.894; above w = 0.862 the utility is raised to its
+        monotone envelope near the headwind direction (``MONOTONE_LOG_SLOPE``; unchanged on the tail- and
+        crosswind side), so every w converges. The default 0.85 is eq. 8 itself (and solves in 13 updates
+        where w = 1 needs 16-20).
     airspeed_mps : float
         Airspeed for ``"ground-speed"``, > 0.
     boundary : str
@@ -311,6 +326,7 @@ class _System:
         self._build_maps()
         self._full_base = np.where(self.active, self.v_dir, 1.0).ravel()  # full() fills in the unknowns
         self._open_scale = [f * (0.5 / self.h) for f in self.face_open]  # 0.5/h on open faces, 0 on closed
+        self._envelopes: dict[float, np.ndarray | None] = {}  # weight -> log Fu envelope table (None: monotone)
 
     # -------------------------------------------------------------- assembly
     def _build_maps(self) -> None:
@@ -375,7 +391,7 @@ class _System:
         np.clip(cos, -1.0, 1.0, out=cos)
         return cos, gnorm
 
-    def utility_of_cos(self, cos: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
+    def raw_utility_of_cos(self, cos: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
         """Fu as a function of cos(grad V, Psi) (eq. 8 scaled to Fu = 1 in still air, or ground speed), unfloored."""
         if self.options.utility == "paper":
             # eq. 8, (1 - w cos)/2, times K = 2 so that the harmonic limit is Fu = 1; only ratios matter
@@ -386,6 +402,48 @@ class _System:
         gs = along + np.sqrt(np.maximum(disc, 0.0))
         ratio = np.where((disc >= 0.0) & (gs > 0.0), gs / va, 0.0)
         return 1.0 - weight + weight * ratio
+
+    def _envelope_table(self, weight: float) -> np.ndarray | None:
+        """Log of the floored utility's monotone envelope on (speed ratios, angles); None if nothing is raised."""
+        if weight not in self._envelopes:
+            theta = np.linspace(0.0, math.pi, ENVELOPE_ANGLES)
+            if self.options.utility == "paper":
+                speeds = np.zeros(1)
+            else:
+                speeds = np.linspace(0.0, float(self.speed.max(initial=0.0)), ENVELOPE_SPEEDS)
+            raw = self.raw_utility_of_cos(np.cos(theta)[None, :], speeds[:, None], weight)
+            log_raw = np.log(np.maximum(raw, self.options.min_conductance))
+            env = monotone_envelope(log_raw, theta[1] - theta[0])
+            self._envelopes[weight] = env if np.any(env > log_raw + 1e-12) else None
+        return self._envelopes[weight]
+
+    def utility_of_cos(self, cos: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
+        """Fu as a function of cos(grad V, Psi), unfloored.
+
+        Raised to its monotone envelope where it is steeper than MONOTONE_LOG_SLOPE (see there).
+        """
+        raw = self.raw_utility_of_cos(cos, speed, weight)
+        table = self._envelope_table(weight)
+        if table is None:
+            return raw
+        # bilinear in (speed ratio, angle) of the log table
+        pos = np.arccos(np.clip(cos, -1.0, 1.0)) * ((table.shape[1] - 1) / math.pi)
+        i = np.minimum(pos.astype(np.intp), table.shape[1] - 2)
+        t = pos - i
+        smax = float(self.speed.max(initial=0.0))
+        if table.shape[0] == 1 or smax <= 0.0:
+            row = table[0]
+            log_env = row[i] * (1.0 - t) + row[i + 1] * t
+        else:
+            spos = np.clip(speed * ((table.shape[0] - 1) / smax), 0.0, table.shape[0] - 1)
+            j = np.minimum(spos.astype(np.intp), table.shape[0] - 2)
+            u = spos - j
+            flat = table.ravel()
+            k = j * table.shape[1] + i
+            n = table.shape[1]
+            log_env = ((flat[k] * (1.0 - t) + flat[k + 1] * t) * (1.0 - u)
+                       + (flat[k + n] * (1.0 - t) + flat[k + n + 1] * t) * u)
+        return np.maximum(raw, np.exp(log_env))
 
     def cell_utility(self, v: np.ndarray, weight: float) -> np.ndarray:
         """Fu at cells from the current V (eq. 8 or ground speed), floored; obstacles per eq. 11."""
@@ -470,6 +528,18 @@ class _System:
         c *= 2.0
         c /= a + b
         return c
+
+
+def monotone_envelope(log_fu: np.ndarray, step: float, slope: float = MONOTONE_LOG_SLOPE) -> np.ndarray:
+    """The smallest function >= ``log_fu`` (last axis: equally spaced angles, ``step`` apart) with slope <= ``slope``.
+
+    ``out[k] = max_j (log_fu[j] - slope |k - j| step)``, by a running maximum in each direction.
+    """
+    lf = np.asarray(log_fu, dtype=np.float64)
+    ramp = slope * step * np.arange(lf.shape[-1])
+    forward = np.maximum.accumulate(lf + ramp, axis=-1) - ramp
+    backward = (np.maximum.accumulate((lf - ramp)[..., ::-1], axis=-1))[..., ::-1] + ramp
+    return np.maximum(forward, backward)
 
 
 class _Multigrid:

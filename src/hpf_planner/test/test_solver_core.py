@@ -330,3 +330,61 @@ def test_auto_rule_hands_over_to_the_face_rule_when_the_cell_rule_stalls() -> No
     assert sol.converged and sol.options.face_rule == "face"
     assert sol.iterations < 30
     assert not _lower_neighbour_everywhere(sol.potential, ws.free & sol.reachable, sol.goal_index).any()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_monotone_envelope_is_the_smallest_log_lipschitz_majorant(seed: int) -> None:
+    # against the definition, max_j (f_j - slope |k - j| step), by brute force
+    from hpf_planner.solver import monotone_envelope
+
+    rng = np.random.default_rng(seed)
+    f = np.cumsum(rng.normal(scale=0.3, size=(3, 200)), axis=1)
+    step, slope = 0.02, 1.7
+    env = monotone_envelope(f, step, slope)
+    k = np.arange(f.shape[1])
+    brute = np.max(f[:, None, :] - slope * step * np.abs(k[:, None] - k[None, :]), axis=2)
+    np.testing.assert_allclose(env, brute, atol=1e-12)
+    assert np.all(env >= f - 1e-15)
+    assert np.all(np.abs(np.diff(env, axis=1)) <= slope * step + 1e-12)
+    smooth = 0.5 * slope * step * k  # already within the slope: unchanged
+    np.testing.assert_allclose(monotone_envelope(smooth, step, slope), smooth, atol=1e-12)
+
+
+@pytest.mark.parametrize("utility", ["paper", "ground-speed"])
+@pytest.mark.parametrize("weight", [0.5, 0.85, 0.95, 1.0])
+def test_utility_is_its_monotone_envelope(walled: Workspace, utility: str, weight: float) -> None:
+    # Fu(theta) as the solver evaluates it: never below the utility, |d log Fu / d theta| <= MONOTONE_LOG_SLOPE (the
+    # flux Fu grad V is then strongly monotone), and the utility itself wherever it is no steeper than that
+    from hpf_planner import solver as solver_mod
+
+    speed = 14.0  # 0.93 va: the ground-speed utility is steep there
+    drift = np.zeros((2, *walled.grid.shape))
+    drift[0] = speed
+    opts = SolverOptions(utility=utility, drift_weight=weight, airspeed_mps=15.0)
+    system = solver_mod._System(walled, (0, 0), (17, 23), opts, drift)
+    theta = np.linspace(0.0, np.pi, 20001)
+    cos = np.cos(theta)
+    s = np.full_like(cos, speed)
+    floor = opts.min_conductance
+    raw = np.maximum(system.raw_utility_of_cos(cos, s, weight), floor)
+    fu = np.maximum(system.utility_of_cos(cos, s, weight), floor)
+    assert np.all(fu >= raw)
+    slope = np.abs(np.diff(np.log(fu))) / (theta[1] - theta[0])
+    assert slope.max() <= solver_mod.MONOTONE_LOG_SLOPE * 1.01
+    raw_slope = np.abs(np.diff(np.log(raw))) / (theta[1] - theta[0])
+    if raw_slope.max() <= solver_mod.MONOTONE_LOG_SLOPE:
+        np.testing.assert_array_equal(fu, raw)  # nothing to raise: exactly the utility (the default w = 0.85)
+    else:
+        assert np.any(fu > 1.01 * raw)
+        tail = theta > 2.0  # the tail- and crosswind side stays the utility itself
+        np.testing.assert_allclose(fu[tail], raw[tail], rtol=1e-9)
+
+
+@pytest.mark.parametrize("spec", DRIFT_CASES)
+def test_solver_converges_at_full_drift_weight(walled: Workspace, spec: str) -> None:
+    # w = 1 (the paper's Fu) is not monotone; its monotone envelope converges, with the HPF guarantees
+    drift = make_scenario(spec, walled.grid)
+    sol = solve_potential(walled, drift, START, GOAL, SolverOptions(drift_weight=1.0))
+    assert sol.converged and sol.residual <= SolverOptions().tolerance
+    mask = walled.free & sol.reachable
+    assert not _lower_neighbour_everywhere(sol.potential, mask, sol.goal_index).any()
