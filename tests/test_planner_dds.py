@@ -62,6 +62,11 @@ class Probe:
     def spin(self) -> None:
         self.executor.spin_once(timeout_sec=0.05)
 
+    def matched(self) -> bool:
+        """Every input topic has the node's subscription (odom and goal are volatile: sent before, they are lost)."""
+        pubs = (self.pub_map, self.pub_tpl, self.pub_goal, self.pub_odom)
+        return all(p.get_subscription_count() > 0 for p in pubs)
+
     def wait(self, cond, what: str, process: NodeProcess) -> None:
         try:
             wait_for(cond, DEADLINE, what, poll=self.spin)
@@ -123,7 +128,7 @@ def test_planner_node_over_dds(
 
     probe = Probe(rclpy_context)
     try:
-        probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node to subscribe", node)
+        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
         probe.pub_map.publish(occupancy_to_msg(_map()))
         for tpl in _templates():
             probe.pub_tpl.publish(template_to_msg(tpl))
@@ -230,7 +235,7 @@ def test_planner_node_switches_policy_at_the_breakaway_point(
     node = NodeProcess([exe, "--ros-args", *ros_args], env, tmp_path, "planner_node")
     probe = Probe(rclpy_context)
     try:
-        probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node to subscribe", node)
+        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
         probe.pub_map.publish(occupancy_to_msg(OccupancyMap(grid, data)))
         probe.pub_tpl.publish(template_to_msg(a))
         probe.pub_tpl.publish(template_to_msg(b))
@@ -284,7 +289,7 @@ def test_planner_node_restitches_when_a_template_window_opens(
     node = NodeProcess([exe, "--ros-args", *ros_args], env, tmp_path, "planner_node")
     probe = Probe(rclpy_context)
     try:
-        probe.wait(lambda: probe.pub_goal.get_subscription_count() > 0, "planner_node to subscribe", node)
+        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
         probe.pub_map.publish(occupancy_to_msg(OccupancyMap(grid, data)))
         probe.pub_tpl.publish(template_to_msg(a))
         probe.odom((10.0, 50.0))
