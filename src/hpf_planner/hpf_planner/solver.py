@@ -71,10 +71,11 @@ INNER_FORCING = 0.3
 STAGE_TOLERANCE = 3e-2
 #: CG step limit of one inexact inner solve.
 INNER_MAXITER = 40
-#: Stop as "stalled" when the best residual has not dropped by STALL_FACTOR for STALL_ITERATIONS updates.
+#: Stop as "stalled" when the best residual has not dropped by STALL_FACTOR for more than STALL_ITERATIONS updates.
 STALL_FACTOR = 0.9
 STALL_ITERATIONS = 15
-#: With ``face_rule="auto"`` the cell rule hands over to the face rule after this many updates without such progress.
+#: With ``face_rule="auto"`` the cell rule hands over to the face rule after more than this many updates without
+#: such progress.
 AUTO_STALL_ITERATIONS = 4
 #: For a new conductance the AMG hierarchy keeps its aggregation; its coarse operators R A P are recomputed only
 #: when the face conductances moved, on average, by more than this (mean |c / c_galerkin - 1|) since they were
@@ -98,19 +99,23 @@ STRENGTH_THETA = 0.05
 #: the last update and the final exact solve are one solve. Tried once per solve (a Picard step contracts by ~0.5).
 EXACT_STEP_RESIDUAL = 1.5
 FACE_RULES = ("auto", "cell-harmonic", "face")
-#: The flux ``Fu(grad V) grad V`` is strongly monotone, and the iteration converges, when ``|d log Fu / d theta| < 2``
-#: for theta the angle between grad V and Psi: the symmetric part of its Jacobian has the eigenvalues
-#: ``Fu +- |dFu/dtheta| / 2``. A utility that is steeper somewhere (the paper's above w = 2/sqrt(5) = 0.894, where
-#: ``1 - w cos`` -> 0 towards the headwind direction; the ground-speed utility in winds above ~0.9 va) is replaced
-#: by its monotone envelope: the smallest function above it whose log has at most this slope in theta. 1.7 is the paper
-#: utility's steepest log-slope at w = 0.862 (``w / sqrt(1 - w^2)``), so the default w = 0.85 (1.61) and every
-#: smaller weight are solved unchanged. Measured, the six convergence drifts at 128^2 and 256^2: every w = 0.95 and
-#: w = 1 solve converges in 16-35 updates with 1.7 and in 17-46 with 1.85; without the envelope all twelve w = 1
-#: solves stall near a residual of 1e-2.
+#: The flux ``Fu(grad V) grad V`` is strongly monotone (the problem is well posed; measured, the iteration then
+#: converges) when ``|d log Fu / d theta| < 2`` for theta the angle between grad V and Psi: the symmetric part of
+#: its Jacobian has the eigenvalues ``Fu +- |dFu/dtheta| / 2``. A utility that is steeper somewhere (the paper's
+#: above w = 2/sqrt(5) = 0.894, where ``1 - w cos`` -> 0 towards the headwind direction; the ground-speed utility in
+#: winds above ~0.9 va) is replaced by its monotone envelope: the smallest function above it whose log has at most
+#: this slope in theta. 1.7 is the paper utility's steepest log-slope at w = 0.862 (``w / sqrt(1 - w^2)``), so the
+#: paper utility at the default w = 0.85 (1.61) and every smaller weight is solved unchanged (the ground-speed
+#: utility at w = 0.85 is raised once a wind exceeds 0.92 va). Measured, the six convergence drifts at 128^2 and
+#: 256^2: every w = 0.95 and w = 1 solve converges in 15-35 updates with 1.7 and in 17-46 with 1.85; without the
+#: envelope all twelve w = 1 solves stall near a residual of 1e-2.
 MONOTONE_LOG_SLOPE = 1.7
-#: Angles (0..pi) and wind-speed ratios |Psi| / va (ground-speed utility) of the tabulated envelope.
+#: Angles (0..pi) of the tabulated envelope, and (ground-speed utility) the step of its wind speeds (from 0 to the
+#: largest |Psi| of the map) as a fraction of va, at most ENVELOPE_MAX_SPEEDS rows: above va the utility jumps to the
+#: floor at an angle that moves with the speed, and rows va/8 apart let the interpolated envelope's slope reach 2.
 ENVELOPE_ANGLES = 1025
-ENVELOPE_SPEEDS = 33
+ENVELOPE_SPEED_STEP = 1.0 / 64.0
+ENVELOPE_MAX_SPEEDS = 1025
 
 
 @dataclass(frozen=True)
@@ -125,10 +130,10 @@ class SolverOptions:
         or ``"harmonic"`` (Fu = 1, drift ignored).
     drift_weight : float
         w in [0, 1]: 0 = plain harmonic, 1 = the paper's Fu. The flux ``Fu(grad V) grad V`` of eq. 8
-        is strongly monotone only for w < 2/sqrt(5) = 0.894; above w = 0.862 the utility is raised to its
-        monotone envelope near the headwind direction (``MONOTONE_LOG_SLOPE``; unchanged on the tail- and
-        crosswind side), so every w converges. The default 0.85 is eq. 8 itself (and solves in 13 updates
-        where w = 1 needs 16-20).
+        is strongly monotone only for w < 2/sqrt(5) = 0.894; above w = 0.862 the paper utility is raised to
+        its monotone envelope near the headwind direction (``MONOTONE_LOG_SLOPE``; eq. 8 itself for angles
+        from the drift of 61 degrees and more at w = 1), so every w converges. The default 0.85 is eq. 8
+        itself (and solves in 13 updates on the benchmark map where w = 1 needs 16-35).
     airspeed_mps : float
         Airspeed for ``"ground-speed"``, > 0.
     boundary : str
@@ -404,13 +409,16 @@ class _System:
         return 1.0 - weight + weight * ratio
 
     def _envelope_table(self, weight: float) -> np.ndarray | None:
-        """Log of the floored utility's monotone envelope on (speed ratios, angles); None if nothing is raised."""
+        """Log of the floored utility's monotone envelope on (wind speeds, angles); None if nothing is raised."""
         if weight not in self._envelopes:
             theta = np.linspace(0.0, math.pi, ENVELOPE_ANGLES)
             if self.options.utility == "paper":
                 speeds = np.zeros(1)
             else:
-                speeds = np.linspace(0.0, float(self.speed.max(initial=0.0)), ENVELOPE_SPEEDS)
+                smax = float(self.speed.max(initial=0.0))
+                step = ENVELOPE_SPEED_STEP * self.options.airspeed_mps
+                rows = min(ENVELOPE_MAX_SPEEDS, max(2, math.ceil(smax / step) + 1))
+                speeds = np.linspace(0.0, smax, rows)
             raw = self.raw_utility_of_cos(np.cos(theta)[None, :], speeds[:, None], weight)
             log_raw = np.log(np.maximum(raw, self.options.min_conductance))
             env = monotone_envelope(log_raw, theta[1] - theta[0])
@@ -426,8 +434,8 @@ class _System:
         table = self._envelope_table(weight)
         if table is None:
             return raw
-        # bilinear in (speed ratio, angle) of the log table
-        pos = np.arccos(np.clip(cos, -1.0, 1.0)) * ((table.shape[1] - 1) / math.pi)
+        # bilinear in (wind speed, angle) of the log table (callers pass a finite cos; NaN would index out of it)
+        pos = np.arccos(np.nan_to_num(np.clip(cos, -1.0, 1.0))) * ((table.shape[1] - 1) / math.pi)
         i = np.minimum(pos.astype(np.intp), table.shape[1] - 2)
         t = pos - i
         smax = float(self.speed.max(initial=0.0))
@@ -776,8 +784,8 @@ def _solve_once(
 ) -> PotentialSolution:
     """One solve with a fixed face rule; arguments as :func:`solve_potential`.
 
-    Ends "stalled" after ``stall_iterations`` updates without a new best residual below STALL_FACTOR times the
-    previous best.
+    Ends "stalled" after more than ``stall_iterations`` updates without a new best residual below STALL_FACTOR
+    times the previous best.
     """
     t0 = time.perf_counter()
     if not isinstance(options, SolverOptions):

@@ -250,7 +250,7 @@ def test_solver_unreachable_pocket_left_out() -> None:
 
 
 def _face_utility_reference(occupied: np.ndarray, v: np.ndarray, drift: np.ndarray, h: float, weight: float,
-                            floor: float) -> dict[tuple[tuple[int, ...], tuple[int, ...]], float]:
+                            floor: float, boundary: str) -> dict[tuple[tuple[int, ...], tuple[int, ...]], float]:
     """Paper Fu at every open face by a loop over cells.
 
     Normal part of grad V: the compact difference; tangential part: the mean of the two cells' gradients (each the
@@ -258,9 +258,10 @@ def _face_utility_reference(occupied: np.ndarray, v: np.ndarray, drift: np.ndarr
     """
     shape, nd = occupied.shape, occupied.ndim
     free = ~occupied
+    active = free if boundary == "neumann" else np.ones(shape, dtype=bool)  # eq. 11 keeps obstacle cells
 
     def open_face(a: tuple[int, ...], b: tuple[int, ...]) -> bool:
-        return all(0 <= i < s for i, s in zip(b, shape)) and bool(free[a]) and bool(free[b])
+        return all(0 <= i < s for i, s in zip(b, shape)) and bool(active[a]) and bool(active[b])
 
     def cell_grad(c: tuple[int, ...]) -> np.ndarray:
         g = np.zeros(nd)  # world order: array axis ax is world axis nd - 1 - ax
@@ -272,10 +273,13 @@ def _face_utility_reference(occupied: np.ndarray, v: np.ndarray, drift: np.ndarr
         return g
 
     out = {}
-    for a in zip(*np.nonzero(free)):
+    for a in zip(*np.nonzero(active)):
         for ax in range(nd):
             b = tuple(i + (1 if k == ax else 0) for k, i in enumerate(a))
             if not open_face(a, b):
+                continue
+            if not (free[a] and free[b]):  # eq. 11: Fu = 0 (floor x 1e-3) on every face of an obstacle cell
+                out[(a, b)] = floor * 1e-3
                 continue
             g = 0.5 * (cell_grad(a) + cell_grad(b))
             g[nd - 1 - ax] = (v[b] - v[a]) / h
@@ -285,8 +289,9 @@ def _face_utility_reference(occupied: np.ndarray, v: np.ndarray, drift: np.ndarr
     return out
 
 
+@pytest.mark.parametrize("boundary", ["neumann", "zero-utility"])
 @pytest.mark.parametrize("ndim", [2, 3])
-def test_face_rule_utility_matches_a_per_face_loop(walled: Workspace, ndim: int) -> None:
+def test_face_rule_utility_matches_a_per_face_loop(walled: Workspace, ndim: int, boundary: str) -> None:
     # the vectorised face rule (Fu from the face gradient and the face drift) against a plain loop over faces
     from hpf_planner import solver as solver_mod
 
@@ -302,10 +307,11 @@ def test_face_rule_utility_matches_a_per_face_loop(walled: Workspace, ndim: int)
     drift = rng.normal(size=(ndim, *shape))
     start = next(zip(*np.nonzero(ws.free)))
     goal = tuple(np.argwhere(ws.free)[-1])
-    system = solver_mod._System(ws, start, goal, SolverOptions(face_rule="face"), drift)
-    v = np.where(ws.free, rng.random(shape), 1.0)
+    system = solver_mod._System(ws, start, goal, SolverOptions(face_rule="face", boundary=boundary), drift)
+    v = rng.random(shape) if boundary == "zero-utility" else np.where(ws.free, rng.random(shape), 1.0)
     c = system.face_utility(v, 0.85)
-    ref = _face_utility_reference(ws.occupied, v, drift, ws.grid.resolution_m, 0.85, SolverOptions().min_conductance)
+    ref = _face_utility_reference(ws.occupied, v, drift, ws.grid.resolution_m, 0.85, SolverOptions().min_conductance,
+                                  boundary)
     assert c.size == len(ref)
     flat = np.arange(v.size).reshape(shape)
     got = {}
@@ -350,34 +356,45 @@ def test_monotone_envelope_is_the_smallest_log_lipschitz_majorant(seed: int) -> 
     np.testing.assert_allclose(monotone_envelope(smooth, step, slope), smooth, atol=1e-12)
 
 
+#: Angle from the drift beyond which the paper utility's envelope is eq. 8 itself (the tangent point, + 1 degree).
+_PAPER_TANGENT_DEG = {0.95: 56.0, 1.0: 62.0}
+
+
 @pytest.mark.parametrize("utility", ["paper", "ground-speed"])
 @pytest.mark.parametrize("weight", [0.5, 0.85, 0.95, 1.0])
 def test_utility_is_its_monotone_envelope(walled: Workspace, utility: str, weight: float) -> None:
-    # Fu(theta) as the solver evaluates it: never below the utility, |d log Fu / d theta| <= MONOTONE_LOG_SLOPE (the
-    # flux Fu grad V is then strongly monotone), and the utility itself wherever it is no steeper than that
+    # Fu(theta) as the solver evaluates it, at wind speeds between the table's rows (up to 1.33 va): never below the
+    # utility, |d log Fu / d theta| below 2 (the flux Fu grad V is then strongly monotone; the table itself keeps
+    # MONOTONE_LOG_SLOPE), and exactly the utility wherever nothing needs raising (the paper's default w = 0.85)
     from hpf_planner import solver as solver_mod
 
-    speed = 14.0  # 0.93 va: the ground-speed utility is steep there
+    va = 15.0
     drift = np.zeros((2, *walled.grid.shape))
-    drift[0] = speed
-    opts = SolverOptions(utility=utility, drift_weight=weight, airspeed_mps=15.0)
+    drift[0] = np.linspace(0.0, 20.0, drift[0].size).reshape(drift[0].shape)  # 0 .. 1.33 va
+    opts = SolverOptions(utility=utility, drift_weight=weight, airspeed_mps=va)
     system = solver_mod._System(walled, (0, 0), (17, 23), opts, drift)
     theta = np.linspace(0.0, np.pi, 20001)
     cos = np.cos(theta)
-    s = np.full_like(cos, speed)
     floor = opts.min_conductance
-    raw = np.maximum(system.raw_utility_of_cos(cos, s, weight), floor)
-    fu = np.maximum(system.utility_of_cos(cos, s, weight), floor)
-    assert np.all(fu >= raw)
-    slope = np.abs(np.diff(np.log(fu))) / (theta[1] - theta[0])
-    assert slope.max() <= solver_mod.MONOTONE_LOG_SLOPE * 1.01
-    raw_slope = np.abs(np.diff(np.log(raw))) / (theta[1] - theta[0])
-    if raw_slope.max() <= solver_mod.MONOTONE_LOG_SLOPE:
-        np.testing.assert_array_equal(fu, raw)  # nothing to raise: exactly the utility (the default w = 0.85)
+    raised = False
+    for speed in (3.1, 9.87, 13.93, 14.99, 15.2, 17.77, 20.0):
+        s = np.full_like(cos, speed)
+        raw = np.maximum(system.raw_utility_of_cos(cos, s, weight), floor)
+        fu = np.maximum(system.utility_of_cos(cos, s, weight), floor)
+        assert np.all(fu >= raw)
+        slope = np.abs(np.diff(np.log(fu))) / (theta[1] - theta[0])
+        limit = 1.01 * solver_mod.MONOTONE_LOG_SLOPE if utility == "paper" else 1.9
+        assert slope.max() <= limit, f"log-slope {slope.max():.3f} at {speed} m/s"
+        raised |= bool(np.any(fu > 1.01 * raw))
+        if utility == "paper" and weight in _PAPER_TANGENT_DEG:
+            tail = theta > np.radians(_PAPER_TANGENT_DEG[weight])
+            np.testing.assert_allclose(fu[tail], raw[tail], rtol=1e-9)
+    if utility == "paper":
+        assert raised == (weight > 0.862)
+        if not raised:
+            np.testing.assert_array_equal(fu, raw)  # eq. 8 itself, bit for bit
     else:
-        assert np.any(fu > 1.01 * raw)
-        tail = theta > 2.0  # the tail- and crosswind side stays the utility itself
-        np.testing.assert_allclose(fu[tail], raw[tail], rtol=1e-9)
+        assert raised  # above the airspeed the ground-speed utility drops to the floor: always raised
 
 
 @pytest.mark.parametrize("spec", DRIFT_CASES)
