@@ -50,6 +50,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from drift_forecast.template import DriftTemplate
 from scipy import ndimage
+from scipy.sparse import _sparsetools
 
 from .workspace import Workspace
 
@@ -592,17 +593,42 @@ class _Multigrid:
             self.P.append(P)
             self.R.append(R)
             self.A.append(A)
+        # strict upper triangle U of every smoothed level: its CSR pattern (indices, indptr, positions in A.data),
+        # the pattern of A it was taken from, and its data
+        self._upper: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._upper_of: list[tuple[np.ndarray, np.ndarray]] = []
+        self._upper_data: list[np.ndarray] = []
+        for level in range(len(self.A) - 1):
+            self._upper.append(_strict_upper(self.A[level]))
+            self._upper_of.append((self.A[level].indices, self.A[level].indptr))
+            self._upper_data.append(self.A[level].data[self._upper[level][2]])
         self._factor()
 
     def _factor(self) -> None:
         self._coarse = spla.splu(self.A[-1].tocsc())
 
+    def _refresh_upper(self, level: int) -> None:
+        """U's data for a new ``A[level]`` (its pattern again only if A's pattern changed)."""
+        A = self.A[level]
+        indices, indptr = self._upper_of[level]
+        same = (A.indices is indices and A.indptr is indptr) or (
+            A.indices.size == indices.size and np.array_equal(A.indptr, indptr) and np.array_equal(A.indices, indices)
+        )
+        if not same:
+            self._upper[level] = _strict_upper(A)
+            self._upper_of[level] = (A.indices, A.indptr)
+        self._upper_data[level] = A.data[self._upper[level][2]]
+
     def update(self, A: sp.csr_matrix, *, galerkin: bool) -> None:
         """Use ``A`` as the fine matrix; with ``galerkin`` also recompute every coarse operator."""
         self.A[0] = A
+        if len(self.A) > 1:
+            self._refresh_upper(0)
         if galerkin:
             for k, (P, R) in enumerate(zip(self.P, self.R)):
                 self.A[k + 1] = (R @ (self.A[k] @ P)).tocsr()
+                if k + 1 < len(self.A) - 1:
+                    self._refresh_upper(k + 1)
             self._factor()
 
     @property
@@ -610,14 +636,28 @@ class _Multigrid:
         return len(self.A)
 
     def vcycle(self, b: np.ndarray, level: int = 0) -> np.ndarray:
-        """One V-cycle for A x = b from x = 0."""
+        """One V-cycle for A x = b from x = 0.
+
+        After the forward Gauss-Seidel sweep from zero, ``(D + L) x = b``, so the residual is ``-U x`` (U the strict
+        upper triangle): half a matrix product. Products go straight to scipy's CSR kernel (it accumulates).
+        """
         if level == len(self.A) - 1:
             return np.asarray(self._coarse.solve(b))
         A = self.A[level]
         x = np.zeros_like(b)
         n = b.size
         pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, 0, n, 1)
-        x += self.P[level] @ self.vcycle(self.R[level] @ (b - A @ x), level + 1)
+        u_indices, u_indptr, _ = self._upper[level]
+        ux = np.zeros(n)
+        _sparsetools.csr_matvec(n, n, u_indptr, u_indices, self._upper_data[level], x, ux)
+        R = self.R[level]
+        nc = R.shape[0]
+        rc = np.zeros(nc)
+        _sparsetools.csr_matvec(nc, n, R.indptr, R.indices, R.data, ux, rc)
+        np.negative(rc, out=rc)  # R (b - A x) = -R U x
+        ec = self.vcycle(rc, level + 1)
+        P = self.P[level]
+        _sparsetools.csr_matvec(n, nc, P.indptr, P.indices, P.data, ec, x)  # x += P ec
         pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, n - 1, -1, -1)
         return x
 
@@ -649,6 +689,16 @@ class _Multigrid:
             p += z
             rz = rz_new
         return x, maxiter
+
+
+def _strict_upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR pattern of the strict upper triangle of ``A``: (indices, indptr, positions of its entries in A.data)."""
+    n = A.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(A.indptr))
+    upper = np.flatnonzero(A.indices > rows)
+    indptr = np.zeros(n + 1, dtype=A.indptr.dtype)
+    np.cumsum(np.bincount(rows[upper], minlength=n), out=indptr[1:])
+    return A.indices[upper], indptr, upper
 
 
 def _needs_galerkin(c: np.ndarray, inv_c_galerkin: np.ndarray) -> bool:

@@ -405,3 +405,38 @@ def test_solver_converges_at_full_drift_weight(walled: Workspace, spec: str) -> 
     assert sol.converged and sol.residual <= SolverOptions().tolerance
     mask = walled.free & sol.reachable
     assert not _lower_neighbour_everywhere(sol.potential, mask, sol.goal_index).any()
+
+
+def test_vcycle_matches_the_textbook_cycle_and_cg_converges() -> None:
+    # the V-cycle's residual shortcut (-U x after the forward sweep from zero) against the plain cycle with b - A x
+    import pyamg
+    from hpf_planner import solver as solver_mod
+
+    grid = GridSpec.square((0.0, 0.0), 1.0, (60, 70))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[10:50, 30:33] = True
+    ws = Workspace(grid, occ)
+    rng = np.random.default_rng(5)
+    system = solver_mod._System(ws, (2, 2), (57, 67), SolverOptions(), None)
+    A, b = system.assemble(rng.uniform(0.01, 1.0, system.fa.size))
+    mg = solver_mod._Multigrid(A, max_coarse=50)
+    assert mg.levels >= 3
+
+    def textbook(rhs: np.ndarray, level: int = 0) -> np.ndarray:
+        if level == mg.levels - 1:
+            return np.asarray(mg._coarse.solve(rhs))
+        Al = mg.A[level]
+        x = np.zeros_like(rhs)
+        pyamg.amg_core.gauss_seidel(Al.indptr, Al.indices, Al.data, x, rhs, 0, rhs.size, 1)
+        x += mg.P[level] @ textbook(mg.R[level] @ (rhs - Al @ x), level + 1)
+        pyamg.amg_core.gauss_seidel(Al.indptr, Al.indices, Al.data, x, rhs, rhs.size - 1, -1, -1)
+        return x
+
+    r = rng.normal(size=b.size)
+    np.testing.assert_allclose(mg.vcycle(r), textbook(r), rtol=0, atol=1e-12 * np.abs(textbook(r)).max())
+    # a new fine matrix (same pattern) and new coarse operators: the triangles follow
+    A2, b2 = system.assemble(rng.uniform(0.01, 1.0, system.fa.size))
+    mg.update(A2, galerkin=True)
+    np.testing.assert_allclose(mg.vcycle(r), textbook(r), rtol=0, atol=1e-12 * np.abs(textbook(r)).max())
+    x, steps = mg.pcg(b2, np.zeros_like(b2), 1e-10, 200)
+    assert np.linalg.norm(b2 - A2 @ x) <= 1e-10 * np.linalg.norm(b2) and steps < 60
