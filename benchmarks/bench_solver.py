@@ -3,6 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_solver.py [--sizes 64 128 256 512 1024] [--sor-limit-s 60] [--repeat 2]
+    .venv/bin/python benchmarks/bench_solver.py --pairs 15 --sizes 256 512   # aware/spsolve, alternating pairs
 
 Workspace: the 1 km demo map (five boxes) rasterised at n x n, double-gyre drift (6 m/s),
 start (60, 60) m, goal (940, 940) m. All four run side by side in the same process; times are CPU seconds
@@ -194,6 +195,28 @@ def robustness(sizes: list[int]) -> None:
         print(f"| {n} | all | | | | | | {total:.2f} |", flush=True)
 
 
+def pairs(sizes: list[int], k: int) -> None:
+    """aware / spsolve CPU-time ratio from k alternating pairs: on a shared machine a slow spell hits both halves of
+    a pair, so the median of the per-pair ratios is steadier than a ratio of best-of times."""
+    print("| n | pairs | aware s (median) | spsolve s (median) | ratio median | ratio min-max |")
+    print("|---|---|---|---|---|---|")
+    for n in sizes:
+        ws = workspace(n)
+        drift = make_scenario("double-gyre:strength=6", ws.grid)
+        _, A, b = harmonic_system(ws)
+        t_a, t_s = [], []
+        for _ in range(k):
+            c0 = time.process_time()
+            solve_potential(ws, drift, START, GOAL)
+            t_a.append(time.process_time() - c0)
+            c0 = time.process_time()
+            spsolve(A.tocsc(), b)  # as in the main table
+            t_s.append(time.process_time() - c0)
+        ratio = np.asarray(t_a) / np.asarray(t_s)
+        print(f"| {n} | {k} | {np.median(t_a):.3f} | {np.median(t_s):.3f} | {np.median(ratio):.2f} |"
+              f" {ratio.min():.2f}-{ratio.max():.2f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=int, default=[64, 128, 256, 512, 1024])
@@ -203,12 +226,17 @@ def main() -> None:
                     help="instead: converged count and iterations on six drifts (use --sizes 64 128)")
     ap.add_argument("--robustness", action="store_true",
                     help="instead: status, iterations, CG steps, three maps x three drifts x both walls (--sizes 256)")
+    ap.add_argument("--pairs", type=int, default=0,
+                    help="instead: this many alternating (aware, spsolve) pairs per size; the ratio's median and range")
     args = ap.parse_args()
     if args.convergence:
         convergence(args.sizes)
         return
     if args.robustness:
         robustness(args.sizes)
+        return
+    if args.pairs:
+        pairs(args.sizes, args.pairs)
         return
     rows = []
     sor_prev: tuple[int, float] | None = None
