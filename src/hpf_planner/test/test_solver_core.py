@@ -410,6 +410,7 @@ def test_solver_converges_at_full_drift_weight(walled: Workspace, spec: str) -> 
 def test_vcycle_matches_the_textbook_cycle_and_cg_converges() -> None:
     # the V-cycle's residual shortcut (-U x after the forward sweep from zero) against the plain cycle with b - A x
     import pyamg
+
     from hpf_planner import solver as solver_mod
 
     grid = GridSpec.square((0.0, 0.0), 1.0, (60, 70))
