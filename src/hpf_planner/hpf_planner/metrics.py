@@ -38,13 +38,15 @@ class PathMetrics:
     flight_time_s : float
         At ``airspeed_mps`` through the wind; inf when any segment is impassable.
     impassable_segments : int
-        Segments the aircraft cannot fly (crosswind > airspeed or headwind >= airspeed).
+        Segments the aircraft cannot fly: no heading gives a ground speed > 0 along them
+        (headwind >= sqrt(airspeed^2 - crosswind^2), or crosswind > airspeed).
     total_turning_rad : float
         Sum of the heading changes between segments.
     max_curvature_per_m : float
         Largest heading change per unit length.
     min_clearance_m : float
-        Smallest distance from a path point to an obstacle cell or the map edge.
+        Smallest distance from the path (its segments, sampled every quarter cell) to an obstacle cell or the
+        map edge; 0 when the path crosses an obstacle.
     airspeed_mps : float
         The airspeed used.
     """
@@ -118,12 +120,23 @@ def segment_costs(points: np.ndarray, drift: DriftTemplate | None) -> np.ndarray
 
 def _min_clearance(points: np.ndarray, workspace: Workspace) -> float:
     grid = workspace.grid
+    h = workspace.resolution_m
+    if len(points) > 1:  # the segments, not only their ends: every quarter cell
+        seg = np.diff(points, axis=0)
+        counts = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / (0.25 * h)).astype(np.int64))
+        start = np.repeat(points[:-1], counts, axis=0)
+        first = np.repeat(np.cumsum(counts) - counts, counts)  # index of each sample's segment start
+        frac = (np.arange(int(counts.sum())) - first) / np.repeat(counts, counts)
+        points = np.vstack([start + frac[:, None] * np.repeat(seg, counts, axis=0), points[-1:]])
+        inside = grid.contains(points)
+        cells = np.clip(grid.cell_index(points), 0, np.asarray(grid.shape) - 1)
+        if np.any(inside & workspace.occupied[tuple(cells.T)]):
+            return 0.0
     lo, hi = np.asarray(grid.origin), np.asarray(grid.upper)
     edge = float(np.min(np.minimum(points - lo, hi - points))) if points.size else math.inf
     occ = np.argwhere(workspace.occupied)
     if occ.size == 0:
         return max(edge, 0.0)
-    h = workspace.resolution_m
     centres = lo + (occ[:, ::-1] + 0.5) * h
     tree = cKDTree(centres)
     k = min(2 ** (grid.ndim + 1), len(centres))

@@ -323,13 +323,7 @@ def integrate_path(
         rays = offs / np.linalg.norm(offs, axis=1, keepdims=True)
     centre = np.asarray(grid.origin) + (np.asarray(cell[::-1]) + 0.5) * h
     fan = centre + h * rays
-    t = np.linspace(0.0, 1.0, 9)[None, :, None]
-    seg = p0[:, None, :] * (1 - t) + fan[:, None, :] * t  # (k, 9, d) from the start to each launch point
-    flat = seg.reshape(-1, grid.ndim)
-    ok = grid.contains(flat)
-    idx = np.clip(grid.cell_index(flat), 0, np.asarray(grid.shape) - 1)
-    ok &= workspace.free[tuple(idx.T)]
-    fan = fan[ok.reshape(len(fan), -1).all(axis=1)]
+    fan = fan[segments_clear(workspace, np.broadcast_to(p0, fan.shape), fan)]  # no launch through a corner
     if fan.size == 0:
         return base
     best, best_score = base, (_score(base.points, drift) if base.reached else math.inf)
@@ -393,8 +387,18 @@ def integrate_paths(
     free_flat = free.ravel()
     v_flat = v.ravel()
     dir_flat = guidance.direction.reshape(grid.ndim, -1)
-    next_cell = descent_neighbour_cells(v, free & (v < 1.0) | _start_cells(v, free), _cell(grid, g))
+    goal_cell = np.asarray(_cell(grid, g))
+    next_cell = descent_neighbour_cells(v, free & (v < 1.0) | _start_cells(v, free), tuple(goal_cell))
     stall_after = int(4 * max(h / step, 1.0)) + 4
+
+    def arrived(idx: np.ndarray) -> np.ndarray:
+        """Arrived: in the goal cell, or within the radius with a clear straight segment to the goal (the last one)."""
+        near = np.linalg.norm(p[idx] - g, axis=1) <= radius
+        out = np.all(cell[idx] == goal_cell, axis=1)
+        check = near & ~out
+        if np.any(check):
+            out[check] = segments_clear(workspace, p[idx[check]], np.broadcast_to(g, (int(check.sum()), g.size)))
+        return out
 
     def cells_of(q: np.ndarray) -> np.ndarray:
         return np.clip(grid.cell_index(q), 0, shape - 1)
@@ -415,7 +419,7 @@ def integrate_paths(
         act = np.flatnonzero(status == "running")
         if act.size == 0:
             break
-        done = np.linalg.norm(p[act] - g, axis=1) <= radius
+        done = arrived(act)
         status[act[done]] = "reached"
         act = act[~done]
         if act.size == 0:
@@ -436,13 +440,8 @@ def integrate_paths(
         c_new = cells_of(p_new)
         ok = (np.linalg.norm(k2, axis=1) > 0.5) & grid.contains(p_new) & (since_best[act] <= stall_after)
         ok &= free_flat[np.ravel_multi_index(tuple(c_new.T), grid.shape)]
-        diff = c_new != c_old
         ok &= np.all(np.abs(c_new - c_old) <= 1, axis=1)
-        diagonal = diff.sum(axis=1) > 1
-        for ax in range(grid.ndim):  # a diagonal move must not cut the corner of a blocked axis neighbour
-            mid = c_old.copy()
-            mid[:, ax] = c_new[:, ax]
-            ok &= ~diagonal | ~diff[:, ax] | free_flat[np.ravel_multi_index(tuple(mid.T), grid.shape)]
+        ok &= _box_free(c_old, c_new, free_flat, grid.shape)  # a diagonal move must not cut a blocked corner
         guard = ~ok
         if np.any(guard):
             gi = np.flatnonzero(guard)
@@ -469,8 +468,7 @@ def integrate_paths(
         since_best[act_k] = np.where(better, 0, since_best[act_k] + 1)
     else:
         act = np.flatnonzero(status == "running")
-        done = np.linalg.norm(p[act] - g, axis=1) <= radius
-        status[act[done]] = "reached"
+        status[act[arrived(act)]] = "reached"
     status[status == "running"] = "max-steps"
     results = []
     for i in range(n):
@@ -479,6 +477,47 @@ def integrate_paths(
             path = np.vstack([path, g[None]])
         results.append(PathResult(path, status[i] == "reached", str(status[i]), int(steps[i]), int(guards[i])))
     return results
+
+
+def _box_free(c_old: np.ndarray, c_new: np.ndarray, free_flat: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """For cell pairs (n, d) at most one apart per axis: whether every cell of the box between them is free.
+
+    In 2-D the two corner cells of a diagonal move; in 3-D also the edge cells of a move along all three axes.
+    """
+    diff = c_new != c_old
+    ok = np.ones(len(c_old), dtype=bool)
+    for mask in itertools.product((False, True), repeat=c_old.shape[1]):
+        sel = np.asarray(mask)
+        mid = np.where(sel[None, :] & diff, c_new, c_old)
+        ok &= free_flat[np.ravel_multi_index(tuple(mid.T), shape)]
+    return ok
+
+
+def segments_clear(workspace: Workspace, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether each straight segment a[i] -> b[i] stays in the map and crosses no obstacle cell, corners included.
+
+    Sampled every h/16; consecutive samples' cells must be free together with every cell of the box between them,
+    so a segment cannot slip diagonally between two blocked cells.
+    """
+    grid = workspace.grid
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.size == 0:
+        return np.zeros(0, dtype=bool)
+    h = workspace.resolution_m
+    k = max(2, int(math.ceil(float(np.linalg.norm(b - a, axis=1).max()) / (h / 16.0))) + 1)
+    t = np.linspace(0.0, 1.0, k)[None, :, None]
+    pts = (a[:, None, :] * (1.0 - t) + b[:, None, :] * t).reshape(-1, grid.ndim)
+    ok = grid.contains(pts).reshape(len(a), k).all(axis=1)
+    cells = np.clip(grid.cell_index(pts), 0, np.asarray(grid.shape) - 1).reshape(len(a), k, grid.ndim)
+    free_flat = workspace.free.ravel()
+    ok &= free_flat[np.ravel_multi_index(tuple(cells.reshape(-1, grid.ndim).T), grid.shape)].reshape(len(a), k).all(1)
+    c0 = cells[:, :-1].reshape(-1, grid.ndim)
+    c1 = cells[:, 1:].reshape(-1, grid.ndim)
+    near = np.all(np.abs(c1 - c0) <= 1, axis=1)
+    ok &= near.reshape(len(a), k - 1).all(axis=1)
+    ok &= _box_free(c0, np.where(near[:, None], c1, c0), free_flat, grid.shape).reshape(len(a), k - 1).all(axis=1)
+    return ok
 
 
 def _cell(grid: GridSpec, point: np.ndarray) -> tuple[int, ...]:

@@ -215,3 +215,93 @@ def test_navigation_cost_u_and_geometry() -> None:
     occ[4, 4] = True  # box [40, 50] x [40, 50]
     near = np.array([[10.0, 45.0], [35.0, 45.0], [35.0, 35.0]])
     assert path_metrics(near, None, Workspace(grid, occ), airspeed_mps=10.0).min_clearance_m == pytest.approx(5.0)
+
+
+def _dense_collisions(ws: Workspace, points: np.ndarray, n: int = 401) -> int:
+    """Segments of a path with a sample (n per segment) outside the map or in an obstacle cell."""
+    t = np.linspace(0.0, 1.0, n)[None, :, None]
+    dense = points[:-1, None, :] * (1.0 - t) + points[1:, None, :] * t
+    bad = 0
+    for d in dense:
+        idx = np.clip(ws.grid.cell_index(d), 0, np.asarray(ws.grid.shape) - 1)
+        bad += int((~ws.grid.contains(d)).any() or ws.occupied[tuple(idx.T)].any())
+    return bad
+
+
+def test_navigation_last_segment_never_crosses_a_wall_to_the_goal() -> None:
+    # the goal just behind a one-cell wall, within the default target radius of the start side: the path must go
+    # round the wall, not finish with a straight segment through it; and off-centre starts next to a corner
+    occ = np.zeros((6, 12), dtype=bool)
+    occ[1, 0:9] = True
+    ws = Workspace(GridSpec.square((0.0, 0.0), 1.0, occ.shape), occ)
+    goal = (0.5, 0.9)
+    sol = solve_potential(ws, None, (0.5, 2.1), goal)
+    field = guidance_field(ws, sol)
+    rng = np.random.default_rng(2)
+    centres = ws.grid.points()[(ws.free & sol.reachable).ravel()]
+    starts = np.vstack([centres, centres + rng.uniform(-0.45, 0.45, centres.shape)])
+    for res in integrate_paths(field, ws, starts, goal):
+        assert res.reached and _dense_collisions(ws, res.points) == 0, res.points[-3:]
+    assert path_metrics(integrate_path(field, ws, (0.5, 2.1), goal).points, None, ws, airspeed_mps=10).length_m > 15
+
+
+@pytest.mark.parametrize("radius_cells", [0.001, 0.05, 0.5])
+@pytest.mark.parametrize("goal", [(10.5, 5.5), (10.9, 5.1)])
+def test_navigation_small_target_radius_and_off_centre_goal(radius_cells: float, goal: tuple[float, float]) -> None:
+    # inside the goal cell the field vanishes: the path must still end at the goal, whatever the radius
+    occ = np.zeros((12, 12), dtype=bool)
+    occ[2:10, 6] = True
+    ws = Workspace(GridSpec.square((0.0, 0.0), 1.0, occ.shape), occ)
+    sol = solve_potential(ws, None, (1.5, 5.5), goal)
+    field = guidance_field(ws, sol)
+    starts = ws.grid.points()[(ws.free & sol.reachable).ravel()]
+    for res in integrate_paths(field, ws, starts, goal, target_radius_m=radius_cells):
+        assert res.reached, res.status
+        assert _dense_collisions(ws, res.points) == 0
+
+
+def test_navigation_three_dimensional_steps_do_not_cut_edges() -> None:
+    # a step that changes all three cell indices must not pass through an edge-adjacent blocked cell
+    rng = np.random.default_rng(3)
+    grid = GridSpec.square((0.0, 0.0, 0.0), 1.0, (6, 9, 9))
+    drift = make_scenario("uniform:u=2,v=1,w=0.5", grid)
+    checked = 0
+    for _ in range(4):
+        occ = rng.random(grid.shape) < 0.25
+        ws = Workspace(grid, occ)
+        free = np.argwhere(~occ)
+        a, b = free[rng.integers(len(free))], free[rng.integers(len(free))]
+        start, goal = tuple(a[::-1] + 0.5), tuple(b[::-1] + 0.5)
+        try:
+            sol = solve_potential(ws, drift, start, goal)
+        except ValueError:
+            continue  # start and goal in different components
+        field = guidance_field(ws, sol)
+        pts = ws.grid.points()[(ws.free & sol.reachable).ravel()]
+        starts = np.vstack([pts, pts + rng.uniform(-0.49, 0.49, pts.shape)])
+        for res in integrate_paths(field, ws, starts, goal):
+            assert res.reached and _dense_collisions(ws, res.points, n=201) == 0
+            checked += 1
+    assert checked > 200
+
+
+@pytest.mark.parametrize("start", [(5.5, 5.55), (5.5, 5.5), (5.6, 5.5)])
+def test_navigation_launch_fan_does_not_squeeze_between_blocked_cells(start: tuple[float, float]) -> None:
+    # the start cell's north and east neighbours are blocked and the goal lies to the north-east
+    occ = np.zeros((12, 12), dtype=bool)
+    occ[6, 5] = occ[5, 6] = True
+    ws = Workspace(GridSpec.square((0.0, 0.0), 1.0, occ.shape), occ)
+    sol = solve_potential(ws, None, start, (10.5, 10.5))
+    res = integrate_path(guidance_field(ws, sol), ws, start, (10.5, 10.5))
+    assert res.reached and _dense_collisions(ws, res.points, n=2001) == 0
+
+
+def test_path_clearance_counts_the_segments() -> None:
+    # a straight path through a box has clearance 0 although both its ends are 10 m clear
+    occ = np.zeros((10, 10), dtype=bool)
+    occ[4, 4] = True  # the box [40, 50] x [40, 50]
+    ws = Workspace(GridSpec.square((0.0, 0.0), 10.0, occ.shape), occ)
+    through = path_metrics(np.array([[10.0, 45.0], [90.0, 45.0]]), None, ws, airspeed_mps=15.0)
+    above = path_metrics(np.array([[10.0, 55.0], [90.0, 55.0]]), None, ws, airspeed_mps=15.0)
+    assert through.min_clearance_m == 0.0
+    assert above.min_clearance_m == pytest.approx(5.0)
