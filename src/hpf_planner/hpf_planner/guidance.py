@@ -60,6 +60,9 @@ class GuidanceField:
         that left the workspace is steered back into it rather than left without guidance.
         """
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        bad = ~np.all(np.isfinite(pts), axis=1)
+        if np.any(bad):
+            raise ValueError(f"guidance sampled at non-finite points: {pts[bad][:3].tolist()}")
         d = interpolate(self.grid, self.direction, pts, outside=0.0)
         outside = ~self.grid.contains(pts)
         if np.any(outside):

@@ -308,6 +308,8 @@ def integrate_path(
         Points (start ... goal) and a status.
     """
     cell = workspace.require_free("start", start)
+    if isinstance(launch_directions, bool) or not isinstance(launch_directions, int | np.integer):
+        raise ValueError(f"launch_directions must be an integer, got {launch_directions!r}")
     p0 = np.asarray(start, dtype=np.float64).reshape(1, -1)
     kw: dict[str, Any] = {"target_radius_m": target_radius_m, "step_m": step_m, "max_steps": max_steps}
     base = integrate_paths(guidance, workspace, p0, goal, **kw)[0]
@@ -367,17 +369,20 @@ def integrate_paths(
     if pts.ndim != 2 or pts.shape[1] != grid.ndim:
         raise ValueError(f"starts must have shape (n, {grid.ndim}), got {pts.shape}")
     if not np.all(np.isfinite(pts)):
-        raise ValueError("starts contain non-finite values")
+        bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
+        raise ValueError(f"starts contain non-finite values (row {bad}: {pts[bad].tolist()})")
     h = workspace.resolution_m
     g = np.asarray(goal, dtype=np.float64).ravel()
-    radius = h * math.sqrt(grid.ndim) if target_radius_m is None else float(target_radius_m)
-    step = h * STEP_FRACTION if step_m is None else float(step_m)
+    radius = h * math.sqrt(grid.ndim) if target_radius_m is None else _real("target_radius_m", target_radius_m)
+    step = h * STEP_FRACTION if step_m is None else _real("step_m", step_m)
     if not (math.isfinite(radius) and radius > 0):
         raise ValueError(f"target_radius_m must be > 0, got {target_radius_m!r}")
     if not (math.isfinite(step) and step > 0):
         raise ValueError(f"step_m must be > 0, got {step_m!r}")
     free = workspace.free
     n_free = int(free.sum())
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer)):
+        raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
     limit = int(max_steps) if max_steps is not None else int(2 * n_free * max(h / step, 1.0)) + 100
     if limit < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps!r}")
@@ -477,6 +482,14 @@ def integrate_paths(
             path = np.vstack([path, g[None]])
         results.append(PathResult(path, status[i] == "reached", str(status[i]), int(steps[i]), int(guards[i])))
     return results
+
+
+def _real(name: str, value: object) -> float:
+    """``value`` as a float, or one ValueError naming the parameter."""
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
 
 
 def _box_free(c_old: np.ndarray, c_new: np.ndarray, free_flat: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

@@ -167,6 +167,19 @@ def test_navigation_max_steps_and_bad_input() -> None:
         integrate_path(field, ws, start, (99.0, 0.0))
     with pytest.raises(ValueError, match="step_m"):
         integrate_path(field, ws, start, goal, step_m=0.0)
+    bad_options: list[tuple[dict, str]] = [
+        ({"target_radius_m": "x"}, "target_radius_m"),
+        ({"max_steps": float("nan")}, "max_steps"),
+        ({"max_steps": 2.7}, "max_steps"),
+        ({"launch_directions": 2.5}, "launch_directions"),
+    ]
+    for kw, name in bad_options:
+        with pytest.raises(ValueError, match=name):
+            integrate_path(field, ws, start, goal, **kw)
+    with pytest.raises(ValueError, match=r"row 1: \[nan"):
+        integrate_paths(field, ws, np.array([start, (math.nan, 1.0)]), goal)
+    with pytest.raises(ValueError, match="non-finite points"):
+        field.sample_direction(np.array([[math.nan, 1.0]]))
 
 
 # ---------------------------------------------------------------- metrics against closed forms
