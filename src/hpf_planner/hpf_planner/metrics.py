@@ -128,10 +128,6 @@ def _min_clearance(points: np.ndarray, workspace: Workspace) -> float:
         first = np.repeat(np.cumsum(counts) - counts, counts)  # index of each sample's segment start
         frac = (np.arange(int(counts.sum())) - first) / np.repeat(counts, counts)
         points = np.vstack([start + frac[:, None] * np.repeat(seg, counts, axis=0), points[-1:]])
-        inside = grid.contains(points)
-        cells = np.clip(grid.cell_index(points), 0, np.asarray(grid.shape) - 1)
-        if np.any(inside & workspace.occupied[tuple(cells.T)]):
-            return 0.0
     lo, hi = np.asarray(grid.origin), np.asarray(grid.upper)
     edge = float(np.min(np.minimum(points - lo, hi - points))) if points.size else math.inf
     occ = np.argwhere(workspace.occupied)

@@ -444,9 +444,8 @@ def integrate_paths(
         p_new = pa + step * k2
         c_new = cells_of(p_new)
         ok = (np.linalg.norm(k2, axis=1) > 0.5) & grid.contains(p_new) & (since_best[act] <= stall_after)
-        ok &= free_flat[np.ravel_multi_index(tuple(c_new.T), grid.shape)]
         ok &= np.all(np.abs(c_new - c_old) <= 1, axis=1)
-        ok &= _box_free(c_old, c_new, free_flat, grid.shape)  # a diagonal move must not cut a blocked corner
+        ok &= _box_free(c_old, c_new, free_flat, grid.shape)  # the new cell free, and no blocked corner cut
         guard = ~ok
         if np.any(guard):
             gi = np.flatnonzero(guard)
@@ -509,8 +508,8 @@ def _box_free(c_old: np.ndarray, c_new: np.ndarray, free_flat: np.ndarray, shape
 def segments_clear(workspace: Workspace, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Whether each straight segment a[i] -> b[i] stays in the map and crosses no obstacle cell, corners included.
 
-    Sampled every h/16; consecutive samples' cells must be free together with every cell of the box between them,
-    so a segment cannot slip diagonally between two blocked cells.
+    Sampled every h/16; every cell of the box between consecutive samples' cells (the cells themselves included)
+    must be free, so a segment cannot slip diagonally between two blocked cells.
     """
     grid = workspace.grid
     a = np.asarray(a, dtype=np.float64)
@@ -524,7 +523,6 @@ def segments_clear(workspace: Workspace, a: np.ndarray, b: np.ndarray) -> np.nda
     ok = grid.contains(pts).reshape(len(a), k).all(axis=1)
     cells = np.clip(grid.cell_index(pts), 0, np.asarray(grid.shape) - 1).reshape(len(a), k, grid.ndim)
     free_flat = workspace.free.ravel()
-    ok &= free_flat[np.ravel_multi_index(tuple(cells.reshape(-1, grid.ndim).T), grid.shape)].reshape(len(a), k).all(1)
     c0 = cells[:, :-1].reshape(-1, grid.ndim)
     c1 = cells[:, 1:].reshape(-1, grid.ndim)
     near = np.all(np.abs(c1 - c0) <= 1, axis=1)

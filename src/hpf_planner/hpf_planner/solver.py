@@ -269,7 +269,8 @@ class _System:
         # the solve's drift Psi (ndim, *shape), |Psi| and Psi / |Psi| (0 where |Psi| <= DIRECTION_EPS max |Psi|)
         self.drift = np.zeros((self.ndim, *self.shape)) if drift is None else drift
         self.speed = np.sqrt(np.sum(self.drift * self.drift, axis=0))
-        ok = self.speed > DIRECTION_EPS * max(float(self.speed.max(initial=0.0)), 1e-300)
+        self.speed_max = float(self.speed.max(initial=0.0))
+        ok = self.speed > DIRECTION_EPS * max(self.speed_max, 1e-300)
         self.unit_drift = np.where(ok, self.drift / np.where(ok, self.speed, 1.0), 0.0)
         free = ws.free
         if options.boundary == "neumann":
@@ -416,10 +417,9 @@ class _System:
             if self.options.utility == "paper":
                 speeds = np.zeros(1)
             else:
-                smax = float(self.speed.max(initial=0.0))
                 step = ENVELOPE_SPEED_STEP * self.options.airspeed_mps
-                rows = min(ENVELOPE_MAX_SPEEDS, max(2, math.ceil(smax / step) + 1))
-                speeds = np.linspace(0.0, smax, rows)
+                rows = min(ENVELOPE_MAX_SPEEDS, max(2, math.ceil(self.speed_max / step) + 1))
+                speeds = np.linspace(0.0, self.speed_max, rows)
             raw = self.raw_utility_of_cos(np.cos(theta)[None, :], speeds[:, None], weight)
             log_raw = np.log(np.maximum(raw, self.options.min_conductance))
             env = monotone_envelope(log_raw, theta[1] - theta[0])
@@ -439,7 +439,7 @@ class _System:
         pos = np.arccos(np.nan_to_num(np.clip(cos, -1.0, 1.0))) * ((table.shape[1] - 1) / math.pi)
         i = np.minimum(pos.astype(np.intp), table.shape[1] - 2)
         t = pos - i
-        smax = float(self.speed.max(initial=0.0))
+        smax = self.speed_max
         if table.shape[0] == 1 or smax <= 0.0:
             row = table[0]
             log_env = row[i] * (1.0 - t) + row[i + 1] * t
@@ -611,10 +611,7 @@ class _Multigrid:
         """U's data for a new ``A[level]`` (its pattern again only if A's pattern changed)."""
         A = self.A[level]
         indices, indptr = self._upper_of[level]
-        same = (A.indices is indices and A.indptr is indptr) or (
-            A.indices.size == indices.size and np.array_equal(A.indptr, indptr) and np.array_equal(A.indices, indices)
-        )
-        if not same:
+        if not (_same_array(A.indptr, indptr) and _same_array(A.indices, indices)):
             self._upper[level] = _strict_upper(A)
             self._upper_of[level] = (A.indices, A.indptr)
         self._upper_data[level] = A.data[self._upper[level][2]]
@@ -689,6 +686,11 @@ class _Multigrid:
             p += z
             rz = rz_new
         return x, maxiter
+
+
+def _same_array(x: np.ndarray, y: np.ndarray) -> bool:
+    """Equal index arrays; the same memory (scipy wraps the fixed fine pattern in new views) without comparing."""
+    return x.size == y.size and (x.ctypes.data == y.ctypes.data or bool(np.array_equal(x, y)))
 
 
 def _strict_upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -855,7 +857,7 @@ def _solve_once(
             raise ValueError("initial potential has non-finite values")
 
     weight_final = options.drift_weight
-    nonlinear = options.utility != "harmonic" and weight_final > 0.0 and float(system.speed.max(initial=0.0)) > 0.0
+    nonlinear = options.utility != "harmonic" and weight_final > 0.0 and system.speed_max > 0.0
 
     fu = system.cell_utility(system.full(np.zeros(system.n)), 0.0)
     c = system.face_conductance(fu)
