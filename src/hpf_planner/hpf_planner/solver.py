@@ -312,46 +312,62 @@ class _System:
         self.fa = np.concatenate(fa)
         self.fb = np.concatenate(fb)
         self.face_obstacle = (~free.ravel()[self.fa]) | (~free.ravel()[self.fb])
-        ua, ub = uidx[self.fa], uidx[self.fb]
-        self.ua, self.ub = ua, ub
-        both = (ua >= 0) & (ub >= 0)
-        self.both = both
-        self.a_only = (ua >= 0) & (ub < 0)
-        self.b_only = (ua < 0) & (ub >= 0)
-        vd = self.v_dir.ravel()
-        self.rhs_a = vd[self.fb[self.a_only]]
-        self.rhs_b = vd[self.fa[self.b_only]]
-        # fixed CSR pattern; perm maps the COO entries (diag, upper, lower) to CSR data
-        rows = np.concatenate([np.arange(self.n), ua[both], ub[both]])
-        cols = np.concatenate([np.arange(self.n), ub[both], ua[both]])
-        order = sp.coo_matrix(
-            (np.arange(rows.size, dtype=np.float64) + 1.0, (rows, cols)), shape=(self.n, self.n)
-        ).tocsr()
-        order.sort_indices()
-        self.perm = order.data.astype(np.int64) - 1
-        self.pattern = order
-        self._build_maps()
+        self._build_maps(uidx)
         self._full_base = np.where(self.active, self.v_dir, 1.0).ravel()  # full() fills in the unknowns
         self._open_scale = [f * (0.5 / self.h) for f in self.face_open]  # 0.5/h on open faces, 0 on closed
         self._envelopes: dict[float, np.ndarray | None] = {}  # weight -> log Fu envelope table (None: monotone)
 
     # -------------------------------------------------------------- assembly
-    def _build_maps(self) -> None:
-        """Index maps face conductance -> CSR data of A and -> b (A and b are linear in c)."""
-        nf = self.fa.size
-        both_faces = np.flatnonzero(self.both)
-        # CSR entry k takes ext[src[k]], ext = [-c (faces), diagonal (unknowns)]
-        entry_src = np.concatenate([nf + np.arange(self.n), both_faces, both_faces])  # COO order: diag, upper, lower
-        self._src = entry_src[self.perm]
-        da, db = np.flatnonzero(self.ua >= 0), np.flatnonzero(self.ub >= 0)
-        rows = np.concatenate([self.ua[da], self.ub[db]])
-        # diagonal = sum of the conductances of a cell's open faces: an incidence matrix (a CSR product streams,
-        # where a bincount scatters)
-        self._diag_map = sp.csr_matrix((np.ones(rows.size), (rows, np.concatenate([da, db]))), shape=(self.n, nf))
-        ra, rb = np.flatnonzero(self.a_only), np.flatnonzero(self.b_only)
-        rhs_rows = np.concatenate([self.ua[ra], self.ub[rb]])
-        rhs_vals = np.concatenate([self.rhs_a, self.rhs_b])
-        self._rhs_map = sp.csr_matrix((rhs_vals, (rhs_rows, np.concatenate([ra, rb]))), shape=(self.n, nf))
+    def _build_maps(self, uidx: np.ndarray) -> None:
+        """The fixed CSR pattern of A and the index maps face conductance -> CSR data of A and -> b.
+
+        Built straight from the grid, no sort: in row-major order an unknown's neighbours, by increasing column, are
+        its lower neighbours along axes 0, 1, ..., itself, then its upper ones along the last axis back to axis 0
+        (unknowns are numbered in flat order). Each CSR entry takes ``ext[src]``, ext = [-c (faces), diagonal
+        (unknowns)]; the diagonal is the sum of the conductances of a cell's open faces (Dirichlet neighbours
+        included), through an incidence matrix (a CSR product streams, where a bincount scatters).
+        """
+        nf, n, shape = self.fa.size, self.n, self.shape
+        uf = self.unknown_flat
+        strides = [int(np.prod(shape[ax + 1:], dtype=np.int64)) for ax in range(self.ndim)]
+        # face ids per cell: up[ax] = the face to the cell + e_ax, down[ax] = the face to the cell - e_ax (-1: none)
+        up, down = [], []
+        first = 0
+        for ax in range(self.ndim):
+            lo, hi = self._slices(ax)
+            ids = np.full(self.face_open[ax].shape, -1, dtype=np.int64)
+            ids[self.face_open[ax]] = np.arange(first, first + self._face_counts[ax])
+            first += self._face_counts[ax]
+            u = np.full(shape, -1, dtype=np.int64)
+            u[lo] = ids
+            d = np.full(shape, -1, dtype=np.int64)
+            d[hi] = ids
+            up.append(u.ravel()[uf])
+            down.append(d.ravel()[uf])
+        rows = np.arange(n)
+        index = np.int32 if max(n, nf + n) < np.iinfo(np.int32).max else np.int64  # scipy's index type
+        # neighbour slots by increasing column: (face, column) per unknown, -1 where there is no entry
+        faces = [down[ax] for ax in range(self.ndim)] + [up[ax] for ax in reversed(range(self.ndim))]
+        offsets = [-strides[ax] for ax in range(self.ndim)] + [strides[ax] for ax in reversed(range(self.ndim))]
+        cols = [np.where(f >= 0, uidx[np.where(f >= 0, uf + off, 0)], -1) for f, off in zip(faces, offsets)]
+        mid = self.ndim  # the diagonal sits between the lower and the upper slots
+        cols.insert(mid, rows)
+        faces.insert(mid, nf + rows)
+        # (short-axis reductions are slow in numpy: row counts as sums of the slots' masks)
+        self.pattern = _csr_from_slots(cols, [c >= 0 for c in cols], (n, n), index)
+        self.pattern.has_sorted_indices = True
+        self._src = np.stack(faces, axis=1)[np.stack([c >= 0 for c in cols], axis=1)]
+        # the diagonal's faces by increasing face id (the summation order): lower then upper face, axis by axis
+        diag_faces = [f for ax in range(self.ndim) for f in (down[ax], up[ax])]
+        self._diag_map = _csr_from_slots(diag_faces, [f >= 0 for f in diag_faces], (n, nf), index)
+        self._diag_map.data[:] = 1.0
+        # b: conductance times the Dirichlet value across the faces between an unknown and a Dirichlet cell
+        ua, ub = uidx[self.fa], uidx[self.fb]
+        ra, rb = np.flatnonzero((ua >= 0) & (ub < 0)), np.flatnonzero((ua < 0) & (ub >= 0))
+        vd = self.v_dir.ravel()
+        rhs_vals = np.concatenate([vd[self.fb[ra]], vd[self.fa[rb]]])
+        self._rhs_map = sp.csr_matrix((rhs_vals, (np.concatenate([ua[ra], ub[rb]]), np.concatenate([ra, rb]))),
+                                      shape=(n, nf))
 
     def assemble(self, c: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data."""
@@ -551,6 +567,18 @@ def monotone_envelope(log_fu: np.ndarray, step: float, slope: float = MONOTONE_L
     return np.maximum(forward, backward)
 
 
+def _csr_from_slots(slots: list[np.ndarray], present: list[np.ndarray], shape: tuple[int, int],
+                    index: type) -> sp.csr_matrix:
+    """CSR matrix with, in row r, the columns ``slots[k][r]`` where ``present[k][r]``, in slot order (data 0)."""
+    counts = np.zeros(shape[0], dtype=index)
+    for m in present:
+        counts += m
+    indptr = np.zeros(shape[0] + 1, dtype=index)
+    np.cumsum(counts, out=indptr[1:])
+    indices = np.stack(slots, axis=1)[np.stack(present, axis=1)].astype(index)
+    return sp.csr_matrix((np.zeros(indices.size), indices, indptr), shape=shape)
+
+
 class _Multigrid:
     """Smoothed-aggregation multigrid for an SPD FV M-matrix: hierarchy built in CSR, lean V-cycle, PCG.
 
@@ -573,6 +601,8 @@ class _Multigrid:
         self.A: list[sp.csr_matrix] = [A]
         self.P: list[sp.csr_matrix] = []
         self.R: list[sp.csr_matrix] = []
+        # the Galerkin products by kind: (structural entries, the index arrays of the factors they were counted for)
+        self._product_nnz: dict[int, tuple[int, tuple[np.ndarray, ...]]] = {}
         cand = np.ones(A.shape[0])
         while A.shape[0] > max_coarse:
             strength = pyamg.strength.symmetric_strength_of_connection(A, theta=STRENGTH_THETA)
@@ -583,13 +613,16 @@ class _Multigrid:
             norm = np.sqrt(np.bincount(agg.indices, weights=cand[rows] ** 2, minlength=agg.shape[1]))
             tent = sp.csr_matrix((cand[rows] / norm[agg.indices], agg.indices, agg.indptr), shape=agg.shape)
             cand = norm
-            absrow = np.asarray(abs(A).sum(axis=1)).ravel()
+            absrow = np.zeros(A.shape[0])  # sum_j |a_ij| as a product with |A| (abs(A).sum copies A twice)
+            _sparsetools.csr_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, np.abs(A.data), np.ones(A.shape[1]),
+                                    absrow)
             weight = np.divide(omega, absrow, out=np.zeros_like(absrow), where=absrow > 0)
             smooth = (A @ tent).tocsr()
             smooth.data *= -np.repeat(weight, np.diff(smooth.indptr))  # -omega D^-1 A T, rows scaled in place
             P = (tent + smooth).tocsr()
             R = P.T.tocsr()
-            A = (R @ (A @ P)).tocsr()
+            level = len(self.P)
+            A = self._product(2 * level + 1, R, self._product(2 * level, A, P))
             self.P.append(P)
             self.R.append(R)
             self.A.append(A)
@@ -623,10 +656,37 @@ class _Multigrid:
             self._refresh_upper(0)
         if galerkin:
             for k, (P, R) in enumerate(zip(self.P, self.R)):
-                self.A[k + 1] = (R @ (self.A[k] @ P)).tocsr()
+                self.A[k + 1] = self._product(2 * k + 1, R, self._product(2 * k, self.A[k], P))
                 if k + 1 < len(self.A) - 1:
                     self._refresh_upper(k + 1)
             self._factor()
+
+    def _product(self, key: int, A: sp.csr_matrix, B: sp.csr_matrix) -> sp.csr_matrix:
+        """``A @ B`` (CSR) through scipy's kernels, for the Galerkin updates of fixed factor patterns.
+
+        scipy counts the product's structural entries (a symbolic pass), then fills it and drops the exact zeros.
+        The count depends on the patterns only, so it is kept per kind of product (``key``) with the factor patterns
+        it was made for, and a later product of the same patterns runs only the filling kernel (the same result).
+        """
+        m, n = A.shape[0], B.shape[1]
+        patterns = (A.indptr, A.indices, B.indptr, B.indices)
+        index = A.indptr.dtype
+        if any(x.dtype != index for x in patterns):
+            return (A @ B).tocsr()
+        cached = self._product_nnz.get(key)
+        if cached is None or not all(_same_array(x, y) for x, y in zip(patterns, cached[1])):
+            bound = int(_sparsetools.csr_matmat_maxnnz(m, n, *patterns))
+            cached = (bound, patterns)
+            self._product_nnz[key] = cached
+        bound = cached[0]
+        if bound >= np.iinfo(index).max:
+            return (A @ B).tocsr()
+        indptr = np.empty(m + 1, dtype=index)
+        indices = np.empty(bound, dtype=index)
+        data = np.empty(bound)
+        _sparsetools.csr_matmat(m, n, A.indptr, A.indices, A.data, B.indptr, B.indices, B.data, indptr, indices, data)
+        nnz = int(indptr[-1])
+        return sp.csr_matrix((data[:nnz], indices[:nnz], indptr), shape=(m, n))
 
     @property
     def levels(self) -> int:

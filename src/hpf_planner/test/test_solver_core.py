@@ -10,6 +10,7 @@ from drift_forecast.scenarios import make_scenario
 from drift_forecast.template import DriftTemplate
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.workspace import Workspace
+from scipy import ndimage
 from scipy.sparse.linalg import spsolve
 
 
@@ -441,3 +442,69 @@ def test_vcycle_matches_the_textbook_cycle_and_cg_converges() -> None:
     np.testing.assert_allclose(mg.vcycle(r), textbook(r), rtol=0, atol=1e-12 * np.abs(textbook(r)).max())
     x, steps = mg.pcg(b2, np.zeros_like(b2), 1e-10, 200)
     assert np.linalg.norm(b2 - A2 @ x) <= 1e-10 * np.linalg.norm(b2) and steps < 60
+
+
+def test_galerkin_update_equals_the_triple_product_after_cancellations() -> None:
+    # the hierarchy built on unit conductances (whose products hold exact cancellations, dropped by scipy), then
+    # updated with random ones (no cancellations, more entries): every coarse operator is R A P, entry for entry
+    from hpf_planner import solver as solver_mod
+
+    grid = GridSpec.square((0.0, 0.0), 1.0, (48, 40))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[8:40, 18:21] = True
+    ws = Workspace(grid, occ)
+    system = solver_mod._System(ws, (1, 1), (46, 38), SolverOptions(), None)
+    A1, _ = system.assemble(np.ones(system.fa.size))
+    mg = solver_mod._Multigrid(A1, max_coarse=40)
+    assert mg.levels >= 3
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        A, b = system.assemble(rng.uniform(0.01, 1.0, system.fa.size))
+        mg.update(A, galerkin=True)
+        for k in range(mg.levels - 1):
+            ref = (mg.R[k] @ (mg.A[k] @ mg.P[k])).tocsr()
+            assert abs(mg.A[k + 1] - ref).max() <= 1e-14 * abs(ref).max()
+        x, _ = mg.pcg(b, np.zeros_like(b), 1e-10, 200)
+        assert np.linalg.norm(b - A @ x) <= 1e-10 * np.linalg.norm(b)
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("boundary", ["neumann", "zero-utility"])
+def test_assembly_is_the_sum_of_face_contributions(ndim: int, boundary: str) -> None:
+    # A and b against an independent construction: A = sum over open faces of c (e_a - e_b)(e_a - e_b)^T on the
+    # unknowns, b = sum over faces from an unknown to the start cell of c * 1 (V = 1 there, 0 at the goal)
+    from hpf_planner import solver as solver_mod
+
+    rng = np.random.default_rng(ndim * 10 + len(boundary))
+    shape = (23, 19) if ndim == 2 else (9, 8, 7)
+    occ = rng.random(shape) < 0.2
+    start = (0,) * ndim
+    occ[start] = False
+    labels, _ = ndimage.label(~occ)  # the goal: the last free cell connected to the start
+    goal = tuple(int(i) for i in np.argwhere(labels == labels[start])[-1])
+    assert goal != start
+    ws = Workspace(GridSpec.square((0.0,) * ndim, 1.0, shape), occ)
+    system = solver_mod._System(ws, start, goal, SolverOptions(boundary=boundary), None)
+    c = rng.uniform(0.01, 1.0, system.fa.size)
+    A, b = system.assemble(c)
+    for r in range(A.shape[0]):  # columns strictly increasing in every row
+        assert np.all(np.diff(A.indices[A.indptr[r]:A.indptr[r + 1]]) > 0)
+    cells = np.prod(shape)
+    uid = np.full(cells, -1)
+    uid[system.unknown_flat] = np.arange(system.n)
+    dense = np.zeros((system.n, system.n))
+    rhs = np.zeros(system.n)
+    vdir = np.zeros(cells)
+    vdir[np.ravel_multi_index(start, shape)] = 1.0
+    for fa, fb, cf in zip(system.fa, system.fb, c):  # every face between two cells of the system
+        ia, ib = uid[fa], uid[fb]
+        for i, j, other in ((ia, ib, fb), (ib, ia, fa)):
+            if i < 0:
+                continue
+            dense[i, i] += cf
+            if j >= 0:
+                dense[i, j] -= cf
+            else:
+                rhs[i] += cf * vdir[other]
+    np.testing.assert_allclose(A.toarray(), dense, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(b, rhs, rtol=1e-13, atol=0)
