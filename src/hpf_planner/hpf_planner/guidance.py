@@ -31,6 +31,9 @@ class GuidanceField:
         When this policy becomes active.
     template_index : int
         Which drift template's policy this is.
+    goal_cell : tuple of int or None
+        Array index of the cell the field leads to (the solve's goal), when known; None for a field
+        whose goal was not recorded (one decoded from a message).
     """
 
     grid: GridSpec
@@ -38,6 +41,7 @@ class GuidanceField:
     direction: np.ndarray
     valid_from_s: float | None = None
     template_index: int = 0
+    goal_cell: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         pot = np.asarray(self.potential, dtype=np.float64)
@@ -48,6 +52,11 @@ class GuidanceField:
             raise ValueError(f"direction shape {dirs.shape}, expected {(self.grid.ndim, *self.grid.shape)}")
         if not (np.all(np.isfinite(dirs)) and np.all(np.isfinite(pot))):
             raise ValueError("guidance field has non-finite values")
+        if self.goal_cell is not None:
+            cell = tuple(int(i) for i in self.goal_cell)
+            if len(cell) != self.grid.ndim or not all(0 <= i < n for i, n in zip(cell, self.grid.shape)):
+                raise ValueError(f"goal_cell {self.goal_cell!r} is not a cell of the grid {self.grid.shape}")
+            object.__setattr__(self, "goal_cell", cell)
         object.__setattr__(self, "potential", pot)
         object.__setattr__(self, "direction", dirs)
 

@@ -23,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 from drift_forecast.grid import GridSpec
 from drift_forecast.template import DriftTemplate
+from scipy import ndimage
 from scipy.sparse import csgraph
 
 from .guidance import GuidanceField
@@ -63,8 +64,9 @@ class PathResult:
     reached : bool
         Ended within the target radius.
     status : str
-        ``"reached"``, ``"stalled"`` (no lower neighbour: a cell cut off from the goal),
-        ``"max-steps"`` or ``"collision"`` (the start itself is blocked).
+        ``"reached"``, ``"unreachable"`` (the start's free region does not join the goal's: no path
+        through free space exists), ``"stalled"`` (no lower neighbour left, e.g. in cells the solve
+        left out), ``"max-steps"`` or ``"collision"`` (the start itself is blocked).
     steps : int
         Integration steps taken.
     guard_moves : int
@@ -229,7 +231,7 @@ def guidance_field(
         mask &= solution.reachable
     if solution.direction is not None:  # time-optimal mode: the ground-track direction of the solve
         return GuidanceField(workspace.grid, np.where(np.isfinite(v), v, 1.0), np.where(mask, solution.direction, 0.0),
-                             valid_from_s=valid_from_s, template_index=template_index)
+                             valid_from_s=valid_from_s, template_index=template_index, goal_cell=solution.goal_index)
     h = workspace.resolution_m
     ndim = v.ndim
     if weighting not in ("flux", "gradient"):
@@ -258,7 +260,8 @@ def guidance_field(
     direction[:, ~mask] = 0.0
     goal_flat = int(np.ravel_multi_index(solution.goal_index, v.shape))
     direction.reshape(ndim, -1)[:, goal_flat] = 0.0
-    return GuidanceField(workspace.grid, np.where(mask, v, 1.0), direction, valid_from_s, template_index)
+    return GuidanceField(workspace.grid, np.where(mask, v, 1.0), direction, valid_from_s, template_index,
+                         goal_cell=solution.goal_index)
 
 
 def integrate_path(
@@ -313,7 +316,7 @@ def integrate_path(
     p0 = np.asarray(start, dtype=np.float64).reshape(1, -1)
     kw: dict[str, Any] = {"target_radius_m": target_radius_m, "step_m": step_m, "max_steps": max_steps}
     base = integrate_paths(guidance, workspace, p0, goal, **kw)[0]
-    if launch_directions <= 0 or float(guidance.potential[cell]) < 1.0:
+    if launch_directions <= 0 or float(guidance.potential[cell]) < 1.0 or base.status == "unreachable":
         return base
     grid = workspace.grid
     h = workspace.resolution_m
@@ -359,7 +362,9 @@ def integrate_paths(
 ) -> list[PathResult]:
     """:func:`integrate_path` for many starts at once (vectorised over the paths).
 
-    Starts in obstacles or outside the map end at once with status ``"collision"``.
+    Starts in obstacles or outside the map end at once with status ``"collision"``; starts whose free
+    region does not join the goal's, with ``"unreachable"``. A goal outside the cell the field leads to
+    (``guidance.goal_cell``, when recorded) raises ``ValueError``: the field cannot reach it.
     """
     grid = workspace.grid
     if guidance.grid != grid:
@@ -393,6 +398,11 @@ def integrate_paths(
     v_flat = v.ravel()
     dir_flat = guidance.direction.reshape(grid.ndim, -1)
     goal_cell = np.asarray(_cell(grid, g))
+    if guidance.goal_cell is not None and tuple(goal_cell) != guidance.goal_cell:
+        raise ValueError(
+            f"goal {g.tolist()} is in cell {tuple(int(i) for i in goal_cell)}, but the guidance field leads to cell "
+            f"{guidance.goal_cell} (the goal it was solved for): solve for this goal first"
+        )
     next_cell = descent_neighbour_cells(v, free & (v < 1.0) | _start_cells(v, free), tuple(goal_cell))
     stall_after = int(4 * max(h / step, 1.0)) + 4
 
@@ -415,6 +425,10 @@ def integrate_paths(
     flat = np.ravel_multi_index(tuple(cell.T), grid.shape)
     status = np.array(["running"] * n, dtype=object)
     status[~inside | ~free_flat[flat]] = "collision"
+    # free cells that no path through free space joins to the goal (face neighbours, as the steps move)
+    labels, _ = ndimage.label(free)
+    cut_off = (labels.ravel()[flat] != labels[tuple(goal_cell)]) & (status == "running")
+    status[cut_off] = "unreachable"
     history: list[list[np.ndarray]] = [[p[i].copy()] for i in range(n)]
     best_v = v_flat[flat].copy()
     since_best = np.zeros(n, dtype=np.int64)

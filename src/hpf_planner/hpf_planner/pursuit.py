@@ -162,4 +162,4 @@ def launch_guidance(field: GuidanceField, ws: Workspace, path: np.ndarray, *, ra
     keep = np.linalg.norm(clamped[sel], axis=1) > 0  # a pursuit straight into a blocked corner keeps the field's
     new[sel] = np.where(keep[:, None], clamped[sel], old[sel])
     direction = new.T.reshape(2, *grid.shape)
-    return GuidanceField(grid, field.potential, direction, field.valid_from_s, field.template_index)
+    return GuidanceField(grid, field.potential, direction, field.valid_from_s, field.template_index, field.goal_cell)

@@ -809,7 +809,8 @@ def time_optimal_guidance(
     d = np.where(norm > 0, d / np.where(norm > 0, norm, 1.0), 0.0)
     d[:, goal_mask] = 0.0
     potential = np.where(np.isfinite(solution.potential), solution.potential, 1.0)
-    return GuidanceField(grid, potential, d, valid_from_s=valid_from_s, template_index=template_index)
+    return GuidanceField(grid, potential, d, valid_from_s=valid_from_s, template_index=template_index,
+                         goal_cell=tuple(solution.goal_index) or None)
 
 
 def _smooth_directions(

@@ -318,3 +318,37 @@ def test_path_clearance_counts_the_segments() -> None:
     above = path_metrics(np.array([[10.0, 55.0], [90.0, 55.0]]), None, ws, airspeed_mps=15.0)
     assert through.min_clearance_m == 0.0
     assert above.min_clearance_m == pytest.approx(5.0)
+
+
+@pytest.mark.parametrize("boundary", ["neumann", "zero-utility"])
+def test_navigation_unreachable_start_and_a_goal_the_field_does_not_lead_to(boundary: str) -> None:
+    # a free pocket walled in on every side: its starts are "unreachable" (one clear status, the path is the start),
+    # the other starts of the same call still reach the goal; a goal outside the field's goal cell is refused
+    occ = np.zeros((20, 20), dtype=bool)
+    occ[4:11, 4] = occ[4:11, 10] = occ[4, 4:11] = occ[10, 4:11] = True  # pocket: cells 5..9 x 5..9
+    ws = Workspace(GridSpec.square((0.0, 0.0), 1.0, occ.shape), occ)
+    goal = (17.5, 17.5)
+    sol = solve_potential(ws, None, (1.5, 1.5), goal, SolverOptions(boundary=boundary))
+    field = guidance_field(ws, sol)
+    assert field.goal_cell == (17, 17)
+    pocket = (7.5, 7.5)
+    res = integrate_path(field, ws, pocket, goal)
+    assert res.status == "unreachable" and not res.reached and len(res.points) == 1
+    both = integrate_paths(field, ws, np.array([pocket, (15.5, 2.5), (6.2, 8.9)]), goal)
+    assert [r.status for r in both] == ["unreachable", "reached", "unreachable"]
+    assert _dense_collisions(ws, both[1].points) == 0
+    with pytest.raises(ValueError, match=r"goal \[12.5, 17.5\] is in cell \(17, 12\).*leads to cell \(17, 17\)"):
+        integrate_path(field, ws, (1.5, 1.5), (12.5, 17.5))
+    # the same point of the goal cell elsewhere than its centre is the same goal
+    assert integrate_path(field, ws, (1.5, 1.5), (17.9, 17.1)).reached
+
+
+def test_guidance_field_goal_cell_is_checked() -> None:
+    from hpf_planner.guidance import GuidanceField
+
+    grid = GridSpec.square((0.0, 0.0), 1.0, (4, 5))
+    with pytest.raises(ValueError, match="goal_cell"):
+        GuidanceField(grid, np.zeros(grid.shape), np.zeros((2, *grid.shape)), goal_cell=(4, 0))
+    with pytest.raises(ValueError, match="goal_cell"):
+        GuidanceField(grid, np.zeros(grid.shape), np.zeros((2, *grid.shape)), goal_cell=(1, 2, 3))
+    assert GuidanceField(grid, np.zeros(grid.shape), np.zeros((2, *grid.shape)), goal_cell=(3, 4)).goal_cell == (3, 4)
