@@ -1030,11 +1030,18 @@ def _solve_once(
                     gram_full[col, : row.size] = row
                     gram_full[: row.size, col] = row
                 x_prev, f_prev = x, f
+                gamma = None
                 if filled:
                     k = min(filled, depth)
                     # least squares min ||f - dF gamma|| by the (small) normal equations
                     gram = gram_full[:k, :k] + 1e-12 * np.trace(gram_full[:k, :k]) * np.eye(k)
-                    gamma = np.linalg.solve(gram, dF[:k] @ f)
+                    try:
+                        gamma = np.linalg.solve(gram, dF[:k] @ f)
+                    except np.linalg.LinAlgError:  # no change between updates (dF = 0): nothing to mix
+                        filled = 0
+                    if gamma is not None and not np.all(np.isfinite(gamma)):
+                        gamma, filled = None, 0
+                if gamma is not None:
                     # x + f - gamma (dX + dF)
                     x = x + f
                     x -= gamma @ dG[:k]

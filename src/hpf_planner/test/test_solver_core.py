@@ -508,3 +508,17 @@ def test_assembly_is_the_sum_of_face_contributions(ndim: int, boundary: str) -> 
                 rhs[i] += cf * vdir[other]
     np.testing.assert_allclose(A.toarray(), dense, rtol=1e-13, atol=0)
     np.testing.assert_allclose(b, rhs, rtol=1e-13, atol=0)
+
+
+def test_anderson_survives_updates_that_change_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    # inner solves that stop at once (forcing 1) give f = 0 twice: a zero Anderson Gram matrix. The solve must not
+    # raise; it ends without convergence, and its V (the exact solve for the best iterate's conductance) still has
+    # no local minima
+    from hpf_planner import solver as solver_mod
+
+    monkeypatch.setattr(solver_mod, "INNER_FORCING", 1.0)
+    ws = Workspace(GridSpec.square((0.0, 0.0), 1.0, (30, 30)), np.zeros((30, 30), dtype=bool))
+    drift = make_scenario("uniform:u=0.5,v=0.2", ws.grid)
+    sol = solve_potential(ws, drift, (3.5, 3.5), (26.5, 26.5), SolverOptions(face_rule="cell-harmonic"))
+    assert not sol.converged and sol.status in ("stalled", "max-iterations")
+    assert not _lower_neighbour_everywhere(sol.potential, ws.free, sol.goal_index).any()
