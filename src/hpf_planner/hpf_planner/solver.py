@@ -601,7 +601,7 @@ class _Multigrid:
         self.A: list[sp.csr_matrix] = [A]
         self.P: list[sp.csr_matrix] = []
         self.R: list[sp.csr_matrix] = []
-        # the Galerkin products by kind: (structural entries, the index arrays of the factors they were counted for)
+        # the Galerkin products by kind: (structural entries, copies of the factors' index arrays it was counted for)
         self._product_nnz: dict[int, tuple[int, tuple[np.ndarray, ...]]] = {}
         cand = np.ones(A.shape[0])
         while A.shape[0] > max_coarse:
@@ -674,9 +674,11 @@ class _Multigrid:
         if any(x.dtype != index for x in patterns):
             return (A @ B).tocsr()
         cached = self._product_nnz.get(key)
-        if cached is None or not all(_same_array(x, y) for x, y in zip(patterns, cached[1])):
+        # compared by content with private copies: the kernel writes up to ``bound`` entries, so a stale count
+        # (a factor pattern changed in place) must never pass
+        if cached is None or not all(x.size == y.size and np.array_equal(x, y) for x, y in zip(patterns, cached[1])):
             bound = int(_sparsetools.csr_matmat_maxnnz(m, n, *patterns))
-            cached = (bound, patterns)
+            cached = (bound, tuple(x.copy() for x in patterns))
             self._product_nnz[key] = cached
         bound = cached[0]
         if bound >= np.iinfo(index).max:
