@@ -668,6 +668,8 @@ class _Multigrid:
         The count depends on the patterns only, so it is kept per kind of product (``key``) with the factor patterns
         it was made for, and a later product of the same patterns runs only the filling kernel (the same result).
         """
+        if A.shape[1] != B.shape[0]:  # the kernel does not check (it would read past B's row pointers)
+            raise ValueError(f"matrix product of shapes {A.shape} and {B.shape}")
         m, n = A.shape[0], B.shape[1]
         patterns = (A.indptr, A.indices, B.indptr, B.indices)
         index = A.indptr.dtype

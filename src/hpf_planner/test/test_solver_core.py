@@ -466,6 +466,8 @@ def test_galerkin_update_equals_the_triple_product_after_cancellations() -> None
             assert abs(mg.A[k + 1] - ref).max() <= 1e-14 * abs(ref).max()
         x, _ = mg.pcg(b, np.zeros_like(b), 1e-10, 200)
         assert np.linalg.norm(b - A @ x) <= 1e-10 * np.linalg.norm(b)
+    with pytest.raises(ValueError, match="shapes"):  # the raw kernel is never called with mismatched factors
+        mg._product(0, mg.A[1], mg.P[0])
 
 
 @pytest.mark.parametrize("ndim", [2, 3])
