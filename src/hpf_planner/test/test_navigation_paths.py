@@ -139,6 +139,25 @@ def test_navigation_uniform_drift_flight_time(spec: str, utility: str, wall: boo
     assert aware.impassable_segments == 0
 
 
+@pytest.mark.parametrize("spec", ["uniform:u=8,v=0", "uniform:u=-6,v=0", "uniform:u=6,v=3", "uniform:u=0,v=8"])
+@pytest.mark.parametrize("wall", [False, True])
+def test_navigation_uniform_drift_flight_time_time_optimal(spec: str, wall: bool) -> None:
+    # the time-optimal mode (beyond the paper) is no worse than the drift-ignoring path in every uniform drift,
+    # crosswinds included, on a grid that resolves the block (82 cells of 12 m: it is 10 cells wide; on 41 cells its
+    # eps * va boundary layer makes the walled headwind path 7.6 % slower, docs/time_optimal.md). In open air the
+    # straight harmonic path IS the optimum: there "no worse" allows the scheme's 0.5 % discretisation error.
+    grid = GridSpec.square((0.0, 0.0), 1000.0 / 82, (82, 82))
+    x, y = grid.cell_centres()
+    occ = ((y > 268) & (y < 731) & (x > 439) & (x < 560)) if wall else np.zeros(grid.shape, dtype=bool)
+    ws = Workspace(grid, occ)
+    drift = make_scenario(spec, grid)
+    plain = path_metrics(_plan(ws, drift, SolverOptions(utility="harmonic")), drift, ws, airspeed_mps=15.0)
+    aware = path_metrics(_plan(ws, drift, SolverOptions(utility="time-optimal")), drift, ws, airspeed_mps=15.0)
+    slack = 0.0 if wall else 0.005
+    assert aware.flight_time_s <= plain.flight_time_s * (1.0 + slack) + 1e-9, (aware, plain)
+    assert aware.impassable_segments == 0 and aware.min_clearance_m > 0
+
+
 def test_navigation_three_dimensional_paths() -> None:
     grid = GridSpec.square((0.0, 0.0, 0.0), 1.0, (5, 10, 10))
     occ = np.zeros(grid.shape, dtype=bool)
