@@ -570,10 +570,10 @@ def monotone_envelope(log_fu: np.ndarray, step: float, slope: float = MONOTONE_L
 def _csr_from_slots(slots: list[np.ndarray], present: list[np.ndarray], shape: tuple[int, int],
                     index: type) -> sp.csr_matrix:
     """CSR matrix with, in row r, the columns ``slots[k][r]`` where ``present[k][r]``, in slot order (data 0)."""
-    counts = np.zeros(shape[0], dtype=index)
+    counts: np.ndarray = np.zeros(shape[0], dtype=index)
     for m in present:
         counts += m
-    indptr = np.zeros(shape[0] + 1, dtype=index)
+    indptr: np.ndarray = np.zeros(shape[0] + 1, dtype=index)
     np.cumsum(counts, out=indptr[1:])
     indices = np.stack(slots, axis=1)[np.stack(present, axis=1)].astype(index)
     return sp.csr_matrix((np.zeros(indices.size), indices, indptr), shape=shape)
