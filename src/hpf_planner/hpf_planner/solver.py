@@ -991,7 +991,6 @@ def _solve_once(
                 if options.damping < 1.0:
                     A, b = system.assemble(c)
                     res_of_A = None
-                update_hierarchy(A, c)
                 history.append(r)
                 if progress is not None:
                     progress(iterations, r)
@@ -1008,6 +1007,7 @@ def _solve_once(
                     if iterations - best_at > stall_iterations:
                         status = "stalled"
                         break
+                update_hierarchy(A, c)  # only now: an iterate that ends a stage is never solved with
                 # near the tolerance the inner solve is the exact one; when its V passes, it is the result
                 exact = try_exact and last_stage and r <= EXACT_STEP_RESIDUAL * options.tolerance
                 if exact:
