@@ -510,6 +510,44 @@ def test_assembly_is_the_sum_of_face_contributions(ndim: int, boundary: str) -> 
                 rhs[i] += cf * vdir[other]
     np.testing.assert_allclose(A.toarray(), dense, rtol=1e-13, atol=0)
     np.testing.assert_allclose(b, rhs, rtol=1e-13, atol=0)
+    # red-black numbering: the first n_red unknowns have an even coordinate sum, the others an odd one, each part in
+    # flat order, and no entry off the diagonal joins two unknowns of one colour
+    parity = np.sum(np.unravel_index(system.unknown_flat, shape), axis=0) % 2
+    assert np.all(parity[: system.n_red] == 0) and np.all(parity[system.n_red :] == 1)
+    for part in (system.unknown_flat[: system.n_red], system.unknown_flat[system.n_red :]):
+        assert np.all(np.diff(part) > 0)
+    coo = A.tocoo()
+    off = coo.row != coo.col
+    assert np.all((coo.row[off] < system.n_red) != (coo.col[off] < system.n_red))
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+def test_gauss_seidel_sweep_on_the_fine_matrix_is_red_black(ndim: int) -> None:
+    # the fine level's lexicographic sweep (pyamg's kernel, as the V-cycle runs it) equals a Jacobi update of all red
+    # unknowns followed by one of all black unknowns, forward; black then red backward
+    import pyamg
+
+    from hpf_planner import solver as solver_mod
+
+    rng = np.random.default_rng(40 + ndim)
+    shape = (31, 26) if ndim == 2 else (11, 9, 8)
+    occ = rng.random(shape) < 0.15
+    start, goal = (0,) * ndim, tuple(s - 1 for s in shape)
+    occ[start] = occ[goal] = False
+    ws = Workspace(GridSpec.square((0.0,) * ndim, 1.0, shape), occ)
+    system = solver_mod._System(ws, start, goal, SolverOptions(boundary="zero-utility"), None)
+    A, _ = system.assemble(rng.uniform(0.01, 1.0, system.fa.size))
+    d = A.diagonal()
+    red = np.arange(system.n) < system.n_red
+    x0, rhs = rng.normal(size=system.n), rng.normal(size=system.n)
+    for step, order in ((1, (red, ~red)), (-1, (~red, red))):
+        x = x0.copy()
+        first, stop = (0, system.n) if step == 1 else (system.n - 1, -1)
+        pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, rhs, first, stop, step)
+        ref = x0.copy()
+        for colour in order:
+            ref[colour] += ((rhs - A @ ref) / d)[colour]
+        np.testing.assert_allclose(x, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
 
 
 def test_anderson_survives_updates_that_change_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
