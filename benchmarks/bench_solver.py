@@ -49,12 +49,21 @@ def workspace(n: int) -> Workspace:
     return Workspace.from_occupancy(grid, occ.data)
 
 
-def harmonic_system(ws: Workspace) -> tuple[solver_mod._System, object, np.ndarray]:
+def harmonic_system(ws: Workspace) -> tuple[solver_mod._System, object, np.ndarray, np.ndarray]:
+    """The unit-conductance FV system with its unknowns in flat (row-major) order, the natural one for a direct
+    solver, and the map to the solver's numbering: (system, A, b, order), x_solver = x_flat[order].
+
+    (The solver numbers its unknowns red-black; SuperLU's fill-reducing ordering does 1.5-3x worse on that
+    numbering, so the baseline gets the grid's own order.)
+    """
     s_idx = ws.require_free("start", START)
     g_idx = ws.require_free("goal", GOAL)
     system = solver_mod._System(ws, s_idx, g_idx, SolverOptions())
     A, b = system.assemble(np.ones(system.fa.size))
-    return system, A, b
+    flat = np.argsort(system.unknown_flat)  # solver index of the k-th unknown in flat order
+    order = np.empty_like(flat)
+    order[flat] = np.arange(flat.size)
+    return system, A[flat][:, flat].tocsr(), b[flat], order
 
 
 def sor_red_black(system: solver_mod._System, tol: float, time_limit_s: float) -> tuple[float, int, float]:
@@ -203,7 +212,7 @@ def pairs(sizes: list[int], k: int) -> None:
     for n in sizes:
         ws = workspace(n)
         drift = make_scenario("double-gyre:strength=6", ws.grid)
-        _, A, b = harmonic_system(ws)
+        _, A, b, _ = harmonic_system(ws)
         t_a, t_s = [], []
         for _ in range(k):
             c0 = time.process_time()
@@ -250,9 +259,9 @@ def main() -> None:
             args.repeat,
             lambda ws=ws, d=drift: solve_potential(ws, d, START, GOAL, SolverOptions(utility="harmonic")),
         )
-        system, A, b = harmonic_system(ws)
+        system, A, b, order = harmonic_system(ws)
         t_sp, x_direct = best_of(args.repeat, lambda A=A, b=b: spsolve(A.tocsc(), b))
-        diff = float(np.max(np.abs(system.full(x_direct) - harm.potential)[system.active]))
+        diff = float(np.max(np.abs(system.full(x_direct[order]) - harm.potential)[system.active]))
         predicted = None if sor_prev is None else sor_prev[1] * (n / sor_prev[0]) ** 3
         if predicted is not None and predicted > args.sor_limit_s:
             t_sor, sweeps = math.nan, 0
