@@ -600,7 +600,8 @@ class _Multigrid:
     setup here, and its cycle computes two extra fine-level residuals per application; here pyamg supplies the
     aggregation and Gauss-Seidel kernels and the products are CSR. The V-cycle starts from zero with a forward
     Gauss-Seidel sweep and ends with a backward one, so it is a symmetric positive definite preconditioner
-    (as CG needs) at half the smoothing work of symmetric sweeps.
+    (as CG needs) at half the smoothing work of symmetric sweeps. On the solver's red-black numbered fine matrix
+    (``_System``) these sweeps are red-black ones.
 
     For a new conductance, :meth:`update` replaces the fine matrix and recomputes the coarse operators
     ``R A P`` (keeping the aggregation) only when asked to.
