@@ -50,6 +50,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from drift_forecast.template import DriftTemplate
 from scipy import ndimage
+from scipy.linalg import blas
 from scipy.sparse import _sparsetools
 
 from .workspace import Workspace
@@ -403,14 +404,25 @@ class _System:
 
     def gradient(self, v: np.ndarray) -> np.ndarray:
         """Cell gradient (ndim, *shape) in world (x, y[, z]) order; closed faces count as 0."""
-        out = np.zeros((self.ndim, *self.shape))
+        out = np.empty((self.ndim, *self.shape))
         for ax in range(self.ndim):
             d = np.diff(v, axis=ax)
             d *= self._open_scale[ax]
-            lo, hi = self._slices(ax)
             g = out[self.ndim - 1 - ax]
-            g[lo] += d
-            g[hi] += d
+            # g = d padded by a zero face on both ends along ax, the two faces of every cell summed
+            if self.shape[ax] < 2:
+                g.fill(0.0)
+                continue
+            lo, hi = self._slices(ax)
+            inner = [slice(None)] * self.ndim
+            inner[ax] = slice(1, -1)
+            np.add(d[lo], d[hi], out=g[tuple(inner)])
+            first = [slice(None)] * self.ndim
+            first[ax] = slice(0, 1)
+            last = [slice(None)] * self.ndim
+            last[ax] = slice(-1, None)
+            g[tuple(first)] = d[tuple(first)]
+            g[tuple(last)] = d[tuple(last)]
         return out
 
     def cell_cos(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -555,12 +567,11 @@ class _System:
         return self.face_conductance(self.cell_utility(v, weight))
 
     def face_conductance(self, fu: np.ndarray) -> np.ndarray:
-        """Harmonic mean of the two cells' Fu at every open face (order of ``fa``/``fb``)."""
-        flat = fu.ravel()
-        a, b = flat[self.fa], flat[self.fb]
-        c = a * b
-        c *= 2.0
-        c /= a + b
+        """Harmonic mean of the two cells' Fu (> 0) at every open face (order of ``fa``/``fb``): 2 / (1/a + 1/b)."""
+        inv = np.reciprocal(np.asarray(fu, dtype=np.float64).ravel())
+        c = inv[self.fa]
+        c += inv[self.fb]
+        np.divide(2.0, c, out=c)
         return c
 
 
@@ -607,7 +618,7 @@ class _Multigrid:
     ``R A P`` (keeping the aggregation) only when asked to.
     """
 
-    def __init__(self, A: sp.csr_matrix, max_coarse: int = 400, omega: float = 4.0 / 3.0) -> None:
+    def __init__(self, A: sp.csr_matrix, max_coarse: int = 400, omega: float = 4.0 / 3.0, n_red: int = 0) -> None:
         self.A: list[sp.csr_matrix] = [A]
         self.P: list[sp.csr_matrix] = []
         self.R: list[sp.csr_matrix] = []
@@ -615,13 +626,18 @@ class _Multigrid:
         self._product_nnz: dict[int, tuple[int, tuple[np.ndarray, ...]]] = {}
         cand = np.ones(A.shape[0])
         while A.shape[0] > max_coarse:
-            strength = pyamg.strength.symmetric_strength_of_connection(A, theta=STRENGTH_THETA)
-            agg = sp.csr_matrix(pyamg.aggregation.standard_aggregation(strength)[0])
-            if agg.shape[1] == 0 or agg.shape[1] >= A.shape[0]:
+            n = A.shape[0]
+            aggregate = _standard_aggregates(A)
+            n_agg = int(aggregate.max(initial=-1)) + 1
+            if n_agg == 0 or n_agg >= n:
                 break  # nothing left to coarsen
-            rows = np.repeat(np.arange(agg.shape[0]), np.diff(agg.indptr))
-            norm = np.sqrt(np.bincount(agg.indices, weights=cand[rows] ** 2, minlength=agg.shape[1]))
-            tent = sp.csr_matrix((cand[rows] / norm[agg.indices], agg.indices, agg.indptr), shape=agg.shape)
+            # tentative prolongator: cell i -> its aggregate, the candidate normalised per aggregate (none if isolated)
+            kept = aggregate >= 0
+            norm = np.sqrt(np.bincount(aggregate[kept], weights=cand[kept] ** 2, minlength=n_agg))
+            t_indptr = np.zeros(n + 1, dtype=A.indptr.dtype)
+            np.cumsum(kept, out=t_indptr[1:])
+            t_indices = aggregate[kept]
+            tent = sp.csr_matrix((cand[kept] / norm[t_indices], t_indices, t_indptr), shape=(n, n_agg))
             cand = norm
             absrow = np.zeros(A.shape[0])  # sum_j |a_ij| as a product with |A| (abs(A).sum copies A twice)
             _sparsetools.csr_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, np.abs(A.data), np.ones(A.shape[1]),
@@ -636,15 +652,21 @@ class _Multigrid:
             self.P.append(P)
             self.R.append(R)
             self.A.append(A)
-        # strict upper triangle U of every smoothed level: its CSR pattern (indices, indptr, positions in A.data),
-        # the pattern of A it was taken from, and its data
+        # a red-black fine level (see ``n_red``): the red rows' restriction R[:, :n_red] and their inverse diagonal
+        self.n_red = n_red if len(self.A) > 1 and _red_black_split(self.A[0], n_red) else 0
+        if self.n_red:
+            self._r_red = self.P[0][: self.n_red].T.tocsr()
+            self._inv_red = 1.0 / self.A[0].data[self.A[0].indptr[: self.n_red]]
+        # strict upper triangle U of every smoothed level (not needed on a red-black fine level): its CSR pattern
+        # (indices, indptr, positions in A.data), the pattern of A it was taken from, and its data
         self._upper: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._upper_of: list[tuple[np.ndarray, np.ndarray]] = []
         self._upper_data: list[np.ndarray] = []
         for level in range(len(self.A) - 1):
-            self._upper.append(_strict_upper(self.A[level]))
-            self._upper_of.append((self.A[level].indices, self.A[level].indptr))
-            self._upper_data.append(self.A[level].data[self._upper[level][2]])
+            A = self.A[level]
+            self._upper.append(_strict_upper(A) if level or not self.n_red else _NO_UPPER)
+            self._upper_of.append((A.indices, A.indptr))
+            self._upper_data.append(A.data[self._upper[level][2]])
         self._factor()
 
     def _factor(self) -> None:
@@ -663,7 +685,17 @@ class _Multigrid:
         """Use ``A`` as the fine matrix; with ``galerkin`` also recompute every coarse operator."""
         self.A[0] = A
         if len(self.A) > 1:
-            self._refresh_upper(0)
+            if self.n_red:
+                indices, indptr = self._upper_of[0]
+                if not (_same_array(A.indptr, indptr) and _same_array(A.indices, indices)):
+                    self._upper_of[0] = (A.indices, A.indptr)
+                    if not _red_black_split(A, self.n_red):  # a new pattern without the split: the general cycle
+                        self.n_red = 0
+                        self._upper[0] = _strict_upper(A)
+                if self.n_red:
+                    self._inv_red = 1.0 / A.data[A.indptr[: self.n_red]]
+            if not self.n_red:
+                self._refresh_upper(0)
         if galerkin:
             for k, (P, R) in enumerate(zip(self.P, self.R)):
                 self.A[k + 1] = self._product(2 * k + 1, R, self._product(2 * k, self.A[k], P))
@@ -711,20 +743,36 @@ class _Multigrid:
 
         After the forward Gauss-Seidel sweep from zero, ``(D + L) x = b``, so the residual is ``-U x`` (U the strict
         upper triangle): half a matrix product. Products go straight to scipy's CSR kernel (it accumulates).
+
+        On a red-black fine level (``n_red``) the forward sweep's red half is a diagonal scaling of b (x = 0 there),
+        and its residual vanishes on the black rows (they were solved last, with nothing after them): the residual is
+        ``b_r - A_r x`` on the red rows (``A_r`` their rows of A), restricted by R's red columns; the same operations
+        without the zero terms.
         """
         if level == len(self.A) - 1:
             return np.asarray(self._coarse.solve(b))
         A = self.A[level]
-        x = np.zeros_like(b)
         n = b.size
-        pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, 0, n, 1)
-        u_indices, u_indptr, _ = self._upper[level]
-        ux = np.zeros(n)
-        _sparsetools.csr_matvec(n, n, u_indptr, u_indices, self._upper_data[level], x, ux)
-        R = self.R[level]
+        nr = self.n_red if level == 0 else 0
+        if nr:
+            x = np.empty_like(b)
+            np.multiply(b[:nr], self._inv_red, out=x[:nr])
+            x[nr:] = 0.0
+            pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, nr, n, 1)
+            ux = np.zeros(nr)
+            _sparsetools.csr_matvec(nr, n, A.indptr[: nr + 1], A.indices, A.data, x, ux)
+            ux -= b[:nr]  # A_r x - b_r = -(residual), as U x is below
+            R = self._r_red
+        else:
+            u_indices, u_indptr, _ = self._upper[level]
+            x = np.zeros_like(b)
+            pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, 0, n, 1)
+            ux = np.zeros(n)
+            _sparsetools.csr_matvec(n, n, u_indptr, u_indices, self._upper_data[level], x, ux)
+            R = self.R[level]
         nc = R.shape[0]
         rc = np.zeros(nc)
-        _sparsetools.csr_matvec(nc, n, R.indptr, R.indices, R.data, ux, rc)
+        _sparsetools.csr_matvec(nc, ux.size, R.indptr, R.indices, R.data, ux, rc)
         np.negative(rc, out=rc)  # R (b - A x) = -R U x
         ec = self.vcycle(rc, level + 1)
         P = self.P[level]
@@ -739,27 +787,76 @@ class _Multigrid:
         ``r0``, when given, is ``b - A x0`` (computed by the caller; overwritten).
         """
         A = self.A[0]
+        n = b.size
         x = np.array(x0, dtype=np.float64)
         r = b - A @ x if r0 is None else r0
-        target = rtol * float(np.linalg.norm(b))
-        if float(np.linalg.norm(r)) <= target:
+        target = rtol * float(blas.dnrm2(b))
+        if float(blas.dnrm2(r)) <= target:
             return x, 0
         z = self.vcycle(r)
         p = z.copy()
-        rz = float(r @ z)
+        rz = float(blas.ddot(r, z))
+        q = np.empty(n)
         for step in range(1, maxiter + 1):
-            q = A @ p
-            alpha = rz / float(p @ q)
-            x += alpha * p
-            r -= alpha * q
-            if float(np.linalg.norm(r)) <= target:
+            q.fill(0.0)
+            _sparsetools.csr_matvec(n, n, A.indptr, A.indices, A.data, p, q)  # q = A p
+            alpha = rz / float(blas.ddot(p, q))
+            x = blas.daxpy(p, x, a=alpha)  # in place (contiguous float64)
+            r = blas.daxpy(q, r, a=-alpha)
+            if float(blas.dnrm2(r)) <= target:
                 return x, step
             z = self.vcycle(r)
-            rz_new = float(r @ z)
-            p *= rz_new / rz
-            p += z
+            rz_new = float(blas.ddot(r, z))
+            p = blas.dscal(rz_new / rz, p)
+            p = blas.daxpy(z, p)
             rz = rz_new
         return x, maxiter
+
+
+def _standard_aggregates(A: sp.csr_matrix) -> np.ndarray:
+    """The aggregate of every row (-1: isolated) by pyamg's standard aggregation of the symmetric strength graph.
+
+    The kernels of ``pyamg.aggregation.standard_aggregation(symmetric_strength_of_connection(A, STRENGTH_THETA))``
+    without the wrappers' work on the strength values (absolute values, row scaling), which the aggregation, reading
+    only the graph, does not use.
+    """
+    n = A.shape[0]
+    sp_ptr = np.empty_like(A.indptr)
+    sp_idx = np.empty_like(A.indices)
+    pyamg.amg_core.symmetric_strength_of_connection(n, STRENGTH_THETA, A.indptr, A.indices, A.data, sp_ptr, sp_idx,
+                                                    np.empty_like(A.data))
+    aggregate = np.empty(n, dtype=A.indptr.dtype)
+    roots = np.empty(n, dtype=A.indptr.dtype)
+    pyamg.amg_core.standard_aggregation(n, sp_ptr, sp_idx, aggregate, roots)
+    return aggregate
+
+
+_NO_UPPER = (np.zeros(0, dtype=np.int32), np.zeros(1, dtype=np.int32), np.zeros(0, dtype=np.int64))
+
+
+def _red_black_split(A: sp.csr_matrix, n_red: int) -> bool:
+    """True when the first ``n_red`` rows of ``A`` hold their diagonal first and otherwise only columns >= n_red.
+
+    That is ``A = [[D_r, A_rb], [A_br, A_bb]]`` with D_r diagonal (and nonzero), the form :meth:`_Multigrid.vcycle`
+    exploits; ``A_bb`` must then also be diagonal for the black half of a sweep to be exact, which holds for the
+    solver's red-black numbered FV matrix (faces join opposite colours), checked here as well.
+    """
+    n = A.shape[0]
+    if not 0 < n_red < n:
+        return False
+    counts = np.diff(A.indptr)
+    if np.any(counts == 0):
+        return False
+    rows = np.repeat(np.arange(n), counts)
+    diag = A.indices == rows
+    first = A.indptr[:-1]
+    red = rows < n_red
+    return bool(
+        np.all(diag[first[:n_red]])
+        and np.all(A.data[first[:n_red]] != 0.0)
+        and np.all(diag[red] | (A.indices[red] >= n_red))
+        and np.all(diag[~red] | (A.indices[~red] < n_red))
+    )
 
 
 def _same_array(x: np.ndarray, y: np.ndarray) -> bool:
@@ -936,7 +1033,7 @@ def _solve_once(
     fu = system.cell_utility(system.full(np.zeros(system.n)), 0.0)
     c = system.face_conductance(fu)
     A, b = system.assemble(c)
-    mg = _Multigrid(A)
+    mg = _Multigrid(A, n_red=system.n_red)
     stats = {"cg": 0, "galerkin": 0}
     inv_c_galerkin = 1.0 / c
 

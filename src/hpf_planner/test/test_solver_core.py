@@ -408,21 +408,27 @@ def test_solver_converges_at_full_drift_weight(walled: Workspace, spec: str) -> 
     assert not _lower_neighbour_everywhere(sol.potential, mask, sol.goal_index).any()
 
 
-def test_vcycle_matches_the_textbook_cycle_and_cg_converges() -> None:
-    # the V-cycle's residual shortcut (-U x after the forward sweep from zero) against the plain cycle with b - A x
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("red_black", [False, True])
+def test_vcycle_matches_the_textbook_cycle_and_cg_converges(ndim: int, red_black: bool) -> None:
+    # the V-cycle's residual shortcut (-U x after the forward sweep from zero) against the plain cycle with b - A x;
+    # with red_black, the fine level's shortcuts too (the red half of the forward sweep a diagonal scaling, the
+    # residual and the restriction over the red rows only)
     import pyamg
 
     from hpf_planner import solver as solver_mod
 
-    grid = GridSpec.square((0.0, 0.0), 1.0, (60, 70))
+    shape = (60, 70) if ndim == 2 else (18, 16, 14)
+    grid = GridSpec.square((0.0,) * ndim, 1.0, shape)
     occ = np.zeros(grid.shape, dtype=bool)
-    occ[10:50, 30:33] = True
+    occ[(slice(3 * shape[0] // 16, 13 * shape[0] // 16), slice(shape[1] // 2 - 1, shape[1] // 2 + 2))] = True
     ws = Workspace(grid, occ)
-    rng = np.random.default_rng(5)
-    system = solver_mod._System(ws, (2, 2), (57, 67), SolverOptions(), None)
+    rng = np.random.default_rng(5 + ndim)
+    system = solver_mod._System(ws, (2,) * ndim, tuple(s - 3 for s in shape), SolverOptions(), None)
     A, b = system.assemble(rng.uniform(0.01, 1.0, system.fa.size))
-    mg = solver_mod._Multigrid(A, max_coarse=50)
+    mg = solver_mod._Multigrid(A, max_coarse=50, n_red=system.n_red if red_black else 0)
     assert mg.levels >= 3
+    assert mg.n_red == (system.n_red if red_black else 0)
 
     def textbook(rhs: np.ndarray, level: int = 0) -> np.ndarray:
         if level == mg.levels - 1:
@@ -442,6 +448,42 @@ def test_vcycle_matches_the_textbook_cycle_and_cg_converges() -> None:
     np.testing.assert_allclose(mg.vcycle(r), textbook(r), rtol=0, atol=1e-12 * np.abs(textbook(r)).max())
     x, steps = mg.pcg(b2, np.zeros_like(b2), 1e-10, 200)
     assert np.linalg.norm(b2 - A2 @ x) <= 1e-10 * np.linalg.norm(b2) and steps < 60
+    if red_black:
+        # a fine matrix of another pattern without the red-black split (the same operator, unknowns in flat order):
+        # the cycle falls back to the general one, and stays the textbook cycle
+        flat = np.argsort(system.unknown_flat)
+        A3 = A2[flat][:, flat].tocsr()
+        assert not solver_mod._red_black_split(A3, system.n_red)
+        mg.update(A3, galerkin=False)
+        assert mg.n_red == 0
+        np.testing.assert_allclose(mg.vcycle(r), textbook(r), rtol=0, atol=1e-12 * np.abs(textbook(r)).max())
+
+
+def test_standard_aggregates_are_pyamgs() -> None:
+    # the aggregation kernels called directly give pyamg's standard aggregation of its symmetric strength graph,
+    # on unit and on random conductances (weak couplings included)
+    import pyamg
+    import scipy.sparse as sp
+
+    from hpf_planner import solver as solver_mod
+
+    grid = GridSpec.square((0.0, 0.0), 1.0, (45, 52))
+    occ = np.random.default_rng(2).random(grid.shape) < 0.1
+    occ[0, 0] = occ[-1, -1] = False
+    labels, _ = ndimage.label(~occ)
+    occ |= labels != labels[0, 0]
+    ws = Workspace(grid, occ)
+    system = solver_mod._System(ws, (0, 0), (44, 51), SolverOptions(), None)
+    rng = np.random.default_rng(3)
+    for c in (np.ones(system.fa.size), rng.uniform(1e-4, 1.0, system.fa.size)):
+        A, _ = system.assemble(c)
+        strength = pyamg.strength.symmetric_strength_of_connection(A, theta=solver_mod.STRENGTH_THETA)
+        agg = sp.csr_matrix(pyamg.aggregation.standard_aggregation(strength)[0])
+        ref = np.full(A.shape[0], -1)
+        ref[np.repeat(np.arange(A.shape[0]), np.diff(agg.indptr))] = agg.indices
+        got = solver_mod._standard_aggregates(A)
+        np.testing.assert_array_equal(got, ref)
+        assert got.max() + 1 == agg.shape[1] < A.shape[0]
 
 
 def test_galerkin_update_equals_the_triple_product_after_cancellations() -> None:
