@@ -1076,12 +1076,12 @@ def _solve_once(
             # half the tolerance: the final exact solve moves the residual slightly
             stage_tol = 0.5 * options.tolerance if last_stage else max(options.tolerance, STAGE_TOLERANCE)
             depth = options.anderson_depth
-            # Anderson history, ring buffers of rows: dF = f - f_prev and dG = (x - x_prev) + dF
+            # Anderson history, ring buffers of rows: dF = f - f_prev and dG = (x - x_prev) + dF = g(x) - g(x_prev)
             dG = np.empty((depth, system.n))
             dF = np.empty((depth, system.n))
             gram_full = np.zeros((depth, depth))  # dF dF^T, one row and column updated per new entry
             filled = 0
-            x_prev: np.ndarray | None = None
+            gx_prev: np.ndarray | None = None
             f_prev: np.ndarray | None = None
             while iterations < options.max_iterations:
                 if cancel is not None and cancel():
@@ -1131,16 +1131,15 @@ def _solve_once(
                         A, b, x, max(INNER_FORCING * r, 0.1 * options.linear_tolerance), INNER_MAXITER, res_of_A
                     )
                 f = gx - x
-                if depth > 0 and x_prev is not None and f_prev is not None:
+                if depth > 0 and gx_prev is not None and f_prev is not None:
                     col = filled % depth
                     np.subtract(f, f_prev, out=dF[col])
-                    np.subtract(x, x_prev, out=dG[col])
-                    dG[col] += dF[col]
+                    np.subtract(gx, gx_prev, out=dG[col])
                     filled += 1
                     row = dF[: min(filled, depth)] @ dF[col]
                     gram_full[col, : row.size] = row
                     gram_full[: row.size, col] = row
-                x_prev, f_prev = x, f
+                gx_prev, f_prev = gx, f
                 gamma = None
                 if filled:
                     k = min(filled, depth)
@@ -1153,9 +1152,8 @@ def _solve_once(
                     if gamma is not None and not np.all(np.isfinite(gamma)):
                         gamma, filled = None, 0
                 if gamma is not None:
-                    # x + f - gamma (dX + dF)
-                    x = x + f
-                    x -= gamma @ dG[:k]
+                    # x + f - gamma (dX + dF) = g(x) - gamma dG, one matrix-vector product into a copy of g(x)
+                    x = blas.dgemv(-1.0, dG[:k].T, gamma, beta=1.0, y=gx.copy(), overwrite_y=1)
                     np.clip(x, 0.0, 1.0, out=x)
                 else:
                     x = gx
