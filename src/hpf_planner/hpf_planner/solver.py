@@ -413,16 +413,13 @@ class _System:
             if self.shape[ax] < 2:
                 g.fill(0.0)
                 continue
-            lo, hi = self._slices(ax)
-            inner = [slice(None)] * self.ndim
-            inner[ax] = slice(1, -1)
-            np.add(d[lo], d[hi], out=g[tuple(inner)])
-            first = [slice(None)] * self.ndim
-            first[ax] = slice(0, 1)
-            last = [slice(None)] * self.ndim
-            last[ax] = slice(-1, None)
-            g[tuple(first)] = d[tuple(first)]
-            g[tuple(last)] = d[tuple(last)]
+
+            def along(sl: slice, ax: int = ax) -> tuple[slice, ...]:
+                return tuple(sl if k == ax else slice(None) for k in range(self.ndim))
+
+            np.add(d[along(slice(0, -1))], d[along(slice(1, None))], out=g[along(slice(1, -1))])
+            g[along(slice(0, 1))] = d[along(slice(0, 1))]
+            g[along(slice(-1, None))] = d[along(slice(-1, None))]
         return out
 
     def cell_cos(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -672,11 +669,16 @@ class _Multigrid:
     def _factor(self) -> None:
         self._coarse = spla.splu(self.A[-1].tocsc())
 
+    def _same_pattern(self, level: int) -> bool:
+        """Whether ``A[level]`` has the pattern its U (or, on a red-black fine level, its split) was taken from."""
+        A = self.A[level]
+        indices, indptr = self._upper_of[level]
+        return _same_array(A.indptr, indptr) and _same_array(A.indices, indices)
+
     def _refresh_upper(self, level: int) -> None:
         """U's data for a new ``A[level]`` (its pattern again only if A's pattern changed)."""
         A = self.A[level]
-        indices, indptr = self._upper_of[level]
-        if not (_same_array(A.indptr, indptr) and _same_array(A.indices, indices)):
+        if not self._same_pattern(level):
             self._upper[level] = _strict_upper(A)
             self._upper_of[level] = (A.indices, A.indptr)
         self._upper_data[level] = A.data[self._upper[level][2]]
@@ -685,16 +687,14 @@ class _Multigrid:
         """Use ``A`` as the fine matrix; with ``galerkin`` also recompute every coarse operator."""
         self.A[0] = A
         if len(self.A) > 1:
-            if self.n_red:
-                indices, indptr = self._upper_of[0]
-                if not (_same_array(A.indptr, indptr) and _same_array(A.indices, indices)):
+            if self.n_red and not self._same_pattern(0):
+                if _red_black_split(A, self.n_red):
                     self._upper_of[0] = (A.indices, A.indptr)
-                    if not _red_black_split(A, self.n_red):  # a new pattern without the split: the general cycle
-                        self.n_red = 0
-                        self._upper[0] = _strict_upper(A)
-                if self.n_red:
-                    self._inv_red = 1.0 / A.data[A.indptr[: self.n_red]]
-            if not self.n_red:
+                else:  # a new pattern without the split: the general cycle (its U is built just below)
+                    self.n_red = 0
+            if self.n_red:
+                self._inv_red = 1.0 / A.data[A.indptr[: self.n_red]]
+            else:
                 self._refresh_upper(0)
         if galerkin:
             for k, (P, R) in enumerate(zip(self.P, self.R)):
