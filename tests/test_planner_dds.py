@@ -312,3 +312,62 @@ def test_planner_node_restitches_when_a_template_window_opens(
     finally:
         probe.close()
         node.stop()
+
+
+@pytest.mark.dds
+def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the_way(
+    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path
+) -> None:
+    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+    from hpf_planner.codec import guidance_from_msg, path_from_msg
+    from hpf_planner.workspace import Workspace
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    env = sourced_env(colcon_install, ros_env(ros_domain))
+    exe = str(colcon_install / "hpf_planner" / "lib" / "hpf_planner" / "planner_node")
+    args = ["max_iterations:=30", "tolerance:=1e-3", "inflation_radius:=6.0"]
+    node = NodeProcess([exe, "--ros-args", *[x for a in args for x in ("-p", a)]], env, tmp_path, "planner_node")
+    ws = Workspace.from_occupancy(GRID, _map().data)
+    clearance = ws.clearance_m()
+    probe = Probe(rclpy_context)
+    try:
+        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
+        probe.pub_map.publish(occupancy_to_msg(_map()))
+        probe.pub_tpl.publish(template_to_msg(_templates()[0]))
+        probe.odom(START)
+        probe.goal(GOAL_A)
+        probe.wait(lambda: any(lv == "OK" and "plan ready" in m for lv, m, _ in probe.levels()), "status OK", node)
+        ok = [v for lv, m, v in probe.levels() if lv == "OK" and "plan ready" in m][-1]
+        assert float(ok["inflation_radius_m"]) == 6.0
+        pts, _ = path_from_msg(probe.paths[-1])
+        idx = np.clip(GRID.cell_index(pts[:, :2]), 0, N - 1)
+        far = np.linalg.norm(pts[:, :2] - GOAL_A, axis=1) > 7.0
+        assert clearance[tuple(idx[far].T)].min() >= 6.0, "the path keeps the margin from the block and the edge"
+        field = guidance_from_msg(probe.guidance[-1])
+        norm = np.linalg.norm(field.direction, axis=0)
+        margin = ws.free & (clearance < 6.0)
+        assert margin.sum() > 1000
+        assert np.all(np.abs(norm[margin] - 1.0) < 1e-3), "every margin cell is guided (back out)"
+        assert np.all(norm[ws.occupied] == 0.0)
+
+        # a margin that closes every route: the node plans with a smaller one and says so (WARN)
+        client = AsyncParameterClient(probe.node, "planner_node")
+        probe.wait(lambda: client.services_are_ready(), "planner_node's parameter services", node)
+        n_status = len(probe.status)
+        future = client.set_parameters([Parameter("inflation_radius", value=40.0)])
+        probe.wait(future.done, "set_parameters", node)
+        assert future.result().results[0].successful
+        probe.wait(lambda: any(lv == "WARN" and "closes every route" in m for lv, m, _ in probe.levels()[n_status:]),
+                   "WARN status for a margin that closes every route", node)
+        warn = [v for lv, m, v in probe.levels()[n_status:] if lv == "WARN" and "closes every route" in m][-1]
+        assert 0.0 < float(warn["inflation_radius_m"]) < 40.0
+        pts, _ = path_from_msg(probe.paths[-1])
+        assert np.linalg.norm(pts[-1, :2] - GOAL_A) <= 1.0 + 1e-6
+        future = client.set_parameters([Parameter("inflation_radius", value=-1.0)])
+        probe.wait(future.done, "set_parameters", node)
+        assert not future.result().results[0].successful
+        assert node.alive()
+    finally:
+        probe.close()
+        node.stop()

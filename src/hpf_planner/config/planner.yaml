@@ -18,4 +18,5 @@ planner_node:
     hysteresis_fraction: 0.02   # breakaway margin, fraction of the current cost
     workers: 0                  # solver processes, 0 = one per template up to the cores
     max_arrows: 40              # guidance arrows per axis in hpf/markers
+    inflation_radius: 0.0       # m: clearance margin grown round obstacles and the map edge (0 = off)
     frame_id: map

@@ -35,6 +35,7 @@ from visualization_msgs.msg import MarkerArray
 from . import codec
 from .breakaway import BreakawayOptions, BreakawayPlan, StartChoice, plan_breakaway, start_policy
 from .guidance import GuidanceField
+from .margin import MarginPlan, extend_into_margin, plan_workspace
 from .policies import Policy, PolicyCancelled, PolicySolver, TemplateStore, check_coverage
 from .pursuit import LAUNCH_LOOKAHEAD_M, LAUNCH_RADIUS_M, launch_guidance
 from .solver import SolverOptions
@@ -76,6 +77,8 @@ _PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, descriptio
                       "potential source's fan of field lines, m (0 = off; harmonic-family utilities)", _dbl(0.0, 1e5)),
     "launch_lookahead": (LAUNCH_LOOKAHEAD_M, "pure-pursuit look-ahead along the path in the launch region, m",
                          _dbl(0.1, 1e5)),
+    "inflation_radius": (0.0, "clearance margin: obstacles and the map edge grown by this much for the solve, m "
+                         "(0 = off, the paper's field; the margin's cells are guided back out)", _dbl(0.0, 1e5)),
     "frame_id": ("map", "world frame of every input and output", None),
 }
 
@@ -95,6 +98,7 @@ class PlannerConfig:
     frame_id: str
     launch_radius_m: float = LAUNCH_RADIUS_M
     launch_lookahead_m: float = LAUNCH_LOOKAHEAD_M
+    inflation_radius_m: float = 0.0
 
     @classmethod
     def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
@@ -125,6 +129,7 @@ class PlannerConfig:
             frame_id=str(v["frame_id"]),
             launch_radius_m=float(v["launch_radius"]),  # type: ignore[arg-type]
             launch_lookahead_m=float(v["launch_lookahead"]),  # type: ignore[arg-type]
+            inflation_radius_m=float(v["inflation_radius"]),  # type: ignore[arg-type]
         )
 
 
@@ -172,6 +177,7 @@ class PlannerNode(Node):
         self._goal: np.ndarray | None = None
         self._odom: np.ndarray | None = None
         self._launch: GuidanceField | None = None  # segment 0's guidance with the launch pursuit
+        self._outgoing: dict[int, GuidanceField] = {}  # per template: the published field (margin included)
         self._generation = 0
         self._pending: _Request | None = None
         self._cache: tuple[tuple, list[Policy]] | None = None
@@ -347,35 +353,44 @@ class PlannerNode(Node):
             raise ValueError("dimensions=3 needs a 3-D map, which nav_msgs/OccupancyGrid cannot carry; plan in 2-D")
         for tpl in req.templates:
             check_coverage(tpl, req.ws.grid)
-        req.ws.require_free("start", req.start)
+        margin = plan_workspace(req.ws, cfg.inflation_radius_m, req.start, req.goal)  # raises for a bad start
+        ws, start = margin.workspace, margin.start
+        if margin.note:
+            self.get_logger().warning(margin.note)
+        solve_key = (*req.solve_key, margin.radius_m)
         cached = self._cache
-        if cached is not None and cached[0] == req.solve_key:
+        if cached is not None and cached[0] == solve_key:
             policies = cached[1]
         else:
             self._set_status("OK", f"solving {len(req.templates)} policies ({req.reason})")
             policies = self._pool.solve(
-                req.ws, req.templates, req.start, req.goal, cfg.solver,
+                ws, req.templates, start, req.goal, cfg.solver,
                 target_radius_m=cfg.breakaway.target_radius_m, airspeed_mps=cfg.breakaway.airspeed_mps,
                 cancel=lambda: req.generation != self._generation,
             )
-            self._cache = (req.solve_key, policies)
+            self._cache = (solve_key, policies)
         t_policies = time.perf_counter()
         options = replace(cfg.breakaway, start_time_s=req.start_time_s)
-        choice = start_policy(req.ws, policies, req.start, req.goal, options)
+        choice = start_policy(ws, policies, start, req.goal, options)
         if req.generation != self._generation:
             raise PolicyCancelled("superseded")
-        early = self._publish_guidance_early(policies, choice)
+        outgoing: dict[int, GuidanceField] = {}
+        early = self._publish_guidance_early(policies, choice, req.ws, margin, outgoing)
         t_guidance = time.perf_counter()
-        plan = plan_breakaway(req.ws, policies, req.start, req.goal, options, start_choice=choice)
+        plan = plan_breakaway(ws, policies, start, req.goal, options, start_choice=choice)
         t_stitched = time.perf_counter()
         if req.generation != self._generation:
             raise PolicyCancelled("superseded")
         if not plan.reached:
             raise ValueError(f"the stitched path does not reach the goal ({plan.status})")
-        launch = self._launch_field(req, policies, plan)
+        launch = self._launch_field(cfg, ws, policies, plan)
+        for seg in plan.segments:
+            if seg.template not in outgoing:
+                outgoing[seg.template] = _with_margin(policies[seg.template].field, req.ws, margin)
         with self._lock:
             self._plan, self._segment, self._progress = (policies, plan), 0, 0
-            self._launch = launch
+            self._launch = None if launch is None else _with_margin(launch, req.ws, margin)
+            self._outgoing = outgoing
             self._window = self._window_index(policies, self._now())
         worst = max(policies, key=lambda p: p.solution.residual)
         self._numbers = {
@@ -397,25 +412,28 @@ class PlannerNode(Node):
             "stitch_seconds": t_stitched - t_policies,
             "guidance_seconds": t_guidance - t_policies,
             "guidance_early": early,
+            "inflation_radius_m": margin.radius_m,
         }
         self._publish_plan(guidance=not early or launch is not None)
         self._numbers["publish_seconds"] = time.perf_counter() - t_stitched
-        level = "OK" if self._numbers["converged"] else "WARN"
-        self._set_status(level, f"plan ready ({req.reason})" + ("" if level == "OK" else ", solver not converged"))
+        level = "OK" if self._numbers["converged"] and not margin.reduced else "WARN"
+        notes = [] if self._numbers["converged"] else ["solver not converged"]
+        notes += [margin.note] if margin.note else []
+        self._set_status(level, f"plan ready ({req.reason})" + "".join(f", {n}" for n in notes))
 
     @staticmethod
-    def _launch_field(req: _Request, policies: list[Policy], plan: BreakawayPlan) -> GuidanceField | None:
+    def _launch_field(cfg: PlannerConfig, ws: Workspace, policies: list[Policy],
+                      plan: BreakawayPlan) -> GuidanceField | None:
         """The first segment's guidance with pure pursuit of the path near the start (None: not needed).
 
         The harmonic potential's source is the start: there every direction is a field line, and a
         vehicle leaving with another heading than the path's flies another field line
         (``pursuit.launch_guidance``). The time-optimal field has no source there and is kept as it is.
         """
-        cfg = req.config
         pol = policies[plan.segments[0].template]
         if cfg.launch_radius_m <= 0 or pol.solution.direction is not None or len(plan.points) < 2:
             return None
-        return launch_guidance(pol.field, req.ws, np.asarray(plan.points)[:, :2], radius_m=cfg.launch_radius_m,
+        return launch_guidance(pol.field, ws, np.asarray(plan.points)[:, :2], radius_m=cfg.launch_radius_m,
                                lookahead_m=cfg.launch_lookahead_m)
 
     @staticmethod
@@ -424,7 +442,8 @@ class PlannerNode(Node):
         return int(np.searchsorted(starts, now, side="right")) - 1
 
     # ---------------------------------------------------------------- outputs
-    def _publish_guidance_early(self, policies: list[Policy], choice: StartChoice) -> bool:
+    def _publish_guidance_early(self, policies: list[Policy], choice: StartChoice, ws_map: Workspace,
+                                margin: MarginPlan, outgoing: dict[int, GuidanceField]) -> bool:
         """Publish the start policy's guidance before the path is stitched (what the vehicle flies first).
 
         Only where the start is known to reach the goal under it (reachable in its solve, finite
@@ -438,7 +457,8 @@ class PlannerNode(Node):
             return False
         if not reachable or not np.all(np.isfinite(pol.cost.cost_at(choice.start_point[None]))):
             return False
-        self._pub_guidance.publish(codec.guidance_to_msg(pol.field, choice.start_time_s, frame_id=self.config.frame_id))
+        outgoing[choice.index] = field_out = _with_margin(pol.field, ws_map, margin)
+        self._pub_guidance.publish(codec.guidance_to_msg(field_out, choice.start_time_s, frame_id=self.config.frame_id))
         return True
 
     def _publish_plan(self, *, guidance: bool = True) -> None:
@@ -459,7 +479,8 @@ class PlannerNode(Node):
         assert self._plan is not None
         policies, plan = self._plan
         seg = plan.segments[self._segment]
-        guidance = self._launch if (self._segment == 0 and self._launch is not None) else policies[seg.template].field
+        guidance = self._launch if (self._segment == 0 and self._launch is not None) else \
+            self._outgoing.get(seg.template, policies[seg.template].field)
         fid = self.config.frame_id
         self._pub_guidance.publish(codec.guidance_to_msg(guidance, seg.start_time_s, frame_id=fid))
         self._numbers["active_template"] = seg.template
@@ -521,6 +542,11 @@ class PlannerNode(Node):
             self._lock.notify()
         self._pool.close()
         super().destroy_node()
+
+
+def _with_margin(field: GuidanceField, ws_map: Workspace, margin: MarginPlan) -> GuidanceField:
+    """The field as published: solved on the grown workspace, with guidance back out of the margin's cells."""
+    return extend_into_margin(field, ws_map, margin.radius_m) if margin.radius_m > 0 else field
 
 
 def main(args: list[str] | None = None) -> None:

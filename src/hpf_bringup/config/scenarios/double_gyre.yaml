@@ -26,6 +26,8 @@ planner_node:
     breakaway_mode: time-aware
     cruise_airspeed: 15.0
     target_radius: 25.0
+    # clearance margin: the fixed-wing's still-air turn radius (15 m/s, 0.7 rad bank: 27 m) and a cell
+    inflation_radius: 30.0
 controller_node:
   ros__parameters:
     cruise_speed_mps: 15.0
