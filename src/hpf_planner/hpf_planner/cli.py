@@ -31,6 +31,7 @@ from drift_forecast.grid import GridSpec
 from drift_forecast.template import DriftTemplate
 
 from .guidance import GuidanceField
+from .margin import MarginPlan, extend_into_margin, plan_workspace
 from .metrics import PathMetrics, path_metrics
 from .navigation import PathResult, guidance_field, integrate_path
 from .solver import BOUNDARIES, PotentialSolution, SolverOptions, solve_potential
@@ -62,6 +63,7 @@ class PlanResult:
     metrics: PathMetrics
     airspeed_mps: float
     multi: Any = None  # breakaway.MultiPlan when several templates were planned (sec. IV)
+    margin: MarginPlan | None = None  # the clearance margin (grown workspace, radius used), when one was asked for
 
     @property
     def utility(self) -> str:
@@ -96,6 +98,7 @@ class PlanResult:
             "drift_weight": self.options.drift_weight,
             "boundary": self.options.boundary,
             "airspeed_mps": self.airspeed_mps,
+            "inflation_radius_m": 0.0 if self.margin is None else self.margin.radius_m,
             "start": [float(c) for c in self.start],
             "goal": [float(c) for c in self.goal],
             "drift": [t.name for t in self.templates],
@@ -121,6 +124,7 @@ def plan(
     airspeed_mps: float = DEFAULT_AIRSPEED_MPS,
     progress: Callable[[int, float], None] | None = None,
     breakaway_mode: str = "time-aware",
+    inflation_radius_m: float = 0.0,
 ) -> PlanResult:
     """Solve, build the guidance field, integrate the path from ``start`` and measure it.
 
@@ -128,6 +132,9 @@ def plan(
     ``guidance``, ``path``, ``metrics``). With several templates the full sec. IV plan
     (one policy per template, cost-to-go maps, breakaway switching in ``breakaway_mode``)
     is in ``multi`` and its stitched path, segments and breakaway points go to plan.json.
+    ``inflation_radius_m`` > 0 solves on the workspace grown by that clearance margin
+    (:func:`margin.plan_workspace`) and extends the guidance into the margin; the path is
+    integrated on the map itself from ``start``, and the metrics measure the real map.
 
     Raises
     ------
@@ -145,21 +152,25 @@ def plan(
         tpls = tuple(templates)
     s = np.asarray(start, dtype=np.float64).ravel()
     g = np.asarray(goal, dtype=np.float64).ravel()
-    workspace.require_free("start", s)
-    workspace.require_free("goal", g)
+    margin = plan_workspace(workspace, inflation_radius_m, s, g)  # checks start and goal
+    ws_solve, s_solve = margin.workspace, margin.start
+    if margin.note:
+        _LOG.warning("%s", margin.note)
     drift = tpls[0].on_grid(workspace.grid) if tpls else None
-    solution = solve_potential(workspace, drift, s, g, options, progress=progress)
-    field = guidance_field(workspace, solution, valid_from_s=drift.valid_from_s if drift else None)
+    solution = solve_potential(ws_solve, drift, s_solve, g, options, progress=progress)
+    field = guidance_field(ws_solve, solution, valid_from_s=drift.valid_from_s if drift else None)
+    if margin.radius_m > 0:
+        field = extend_into_margin(field, workspace, margin.radius_m)
     path = integrate_path(field, workspace, s, g, drift=drift)
     metrics = path_metrics(path.points, drift, workspace, airspeed_mps=float(airspeed_mps))
     multi = None
     if len(tpls) > 1:
         from .breakaway import BreakawayOptions, plan_multi
 
-        multi = plan_multi(workspace, tpls, s, g, solver=options,
+        multi = plan_multi(ws_solve, tpls, s_solve, g, solver=options,
                            breakaway=BreakawayOptions(mode=breakaway_mode, airspeed_mps=float(airspeed_mps)))
     return PlanResult(workspace, drift, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps),
-                      multi)
+                      multi, margin if inflation_radius_m > 0 else None)
 
 
 def default_workspace() -> Workspace:
@@ -228,6 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--breakaway-mode", choices=("time-aware", "paper"), default="time-aware",
                    help="several templates: time-aware (windows and pass times, default) or paper (sec. IV exactly)")
     p.add_argument("--unknown-free", action="store_true", help="treat unknown (-1) map cells as free")
+    p.add_argument("--inflation-radius", type=float, default=0.0, metavar="M",
+                   help="clearance margin: solve with obstacles and the map edge grown by M metres, the margin "
+                        "guided back out (default 0: the paper's field; planner_node's inflation_radius)")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default ./out)")
     p.add_argument("--no-plot", action="store_true", help="write plan.json only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
@@ -341,7 +355,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.quiet and ws.grid.shape[0] * ws.grid.shape[1] >= 250_000:
             print(f"hpf-plan: solving on {ws.grid.shape[1]} x {ws.grid.shape[0]} cells ...", file=sys.stderr)
         result = plan(ws, templates, start, goal, options=options, airspeed_mps=args.airspeed, progress=report,
-                      breakaway_mode=args.breakaway_mode)
+                      breakaway_mode=args.breakaway_mode, inflation_radius_m=args.inflation_radius)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

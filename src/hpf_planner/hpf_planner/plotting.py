@@ -30,16 +30,20 @@ def plot_plan(result: "PlanResult", path: str | Path, *, title: str | None = Non
     grid = ws.grid
     v = result.solution.potential
     occ = ws.occupied
+    grown = occ if result.margin is None else result.margin.workspace.occupied  # obstacles + clearance margin
     comps = result.drift.components if result.drift is not None else np.zeros((grid.ndim, *grid.shape))
     if grid.ndim == 3:
         level = result.solution.start_index[0]
-        v, occ, comps = v[level], occ[level], comps[:2, level]
+        v, occ, grown, comps = v[level], occ[level], grown[level], comps[:2, level]
     x, y = grid.axis_centres()[:2]
     extent = (grid.origin[0], grid.upper[0], grid.origin[1], grid.upper[1])
     fig, ax = plt.subplots(figsize=(7.5, 7.0), dpi=110)
     ax.imshow(np.where(occ, 1.0, np.nan), origin="lower", extent=extent, cmap="Greys", vmin=0, vmax=1.2,
               interpolation="nearest")
-    free_v = np.ma.masked_where(occ, v)
+    if np.any(grown & ~occ):
+        ax.imshow(np.where(grown & ~occ, 0.35, np.nan), origin="lower", extent=extent, cmap="Greys", vmin=0,
+                  vmax=1.2, interpolation="nearest")
+    free_v = np.ma.masked_where(grown, v)
     levels = np.linspace(0.0, 1.0, 21)[1:-1]
     ax.contour(x, y, free_v, levels=levels, colors="tab:blue", linewidths=0.6, alpha=0.7)
     step = max(1, int(np.ceil(max(len(x), len(y)) / ARROWS_PER_AXIS)))

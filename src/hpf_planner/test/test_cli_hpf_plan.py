@@ -115,3 +115,23 @@ def test_cli_help_mentions_breakaway_and_scenarios(tmp_path: Path) -> None:
     r = _run(["--help"], tmp_path)
     assert r.returncode == 0
     assert "breakaway plan" in r.stdout and "double-gyre" in r.stdout and "TOWARD" in r.stdout
+
+
+def test_cli_inflation_radius_keeps_the_path_off_the_obstacle(tmp_path: Path) -> None:
+    from drift_forecast.grid import GridSpec
+    from drift_forecast.maps import occupancy_from_boxes, save_map_yaml
+
+    grid = GridSpec.square((0.0, 0.0), 10.0, (40, 40))
+    yaml_path = save_map_yaml(tmp_path / "m.yaml", occupancy_from_boxes(grid, [(150.0, 100.0, 250.0, 300.0)]))
+    common = ["--map", str(yaml_path), "--drift", "uniform:u=3,v=0", "--start", "40", "200", "--goal", "360", "200"]
+    clearances = {}
+    for radius in ("0", "40"):
+        r = _run([*common, "--inflation-radius", radius, "--out", str(tmp_path / radius), "-q"], tmp_path)
+        assert r.returncode == 0, r.stderr
+        data = json.loads((tmp_path / radius / "plan.json").read_text())
+        assert data["reached"] is True and data["inflation_radius_m"] == float(radius)
+        clearances[radius] = data["min_clearance_m"]
+    assert clearances["0"] < 20.0  # the bare field's path hugs the box's corner
+    assert clearances["40"] >= 40.0 - 1e-6  # every point of the path, its ends included, at least 40 m clear
+    r = _run([*common, "--inflation-radius", "-5", "--out", str(tmp_path / "bad")], tmp_path)
+    assert r.returncode == 2 and "inflation radius" in r.stderr and not (tmp_path / "bad").exists()

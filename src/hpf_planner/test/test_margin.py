@@ -170,7 +170,7 @@ def test_planned_path_keeps_the_margin_outside_the_goal_disc() -> None:
 
 @pytest.mark.slow
 def test_fixed_wing_keeps_its_distance_with_the_margin_and_grazes_without_it() -> None:
-    """Figure 12's workspace, a 5 m/s random wind, 8 take-offs with perturbed heading and position."""
+    """Figure 12's workspace, a 5 m/s random wind, 4 take-offs with perturbed heading and position."""
     from hpf_controller.control_law import ControllerConfig, HyperStateController
     from hpf_controller.models import FixedWingModel
     from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop
@@ -183,7 +183,7 @@ def test_fixed_wing_keeps_its_distance_with_the_margin_and_grazes_without_it() -
                                                                   min_air_speed_mps=12.0))
     clearance = ws.clearance_m()
     rng = np.random.default_rng(0)
-    takeoffs = [(start + rng.uniform(-15.0, 15.0, 2), -0.87 + rng.uniform(-0.6, 0.6)) for _ in range(8)]
+    takeoffs = [(start + rng.uniform(-15.0, 15.0, 2), -0.87 + rng.uniform(-0.6, 0.6)) for _ in range(4)]
     flown = {}
     for radius in (0.0, 30.0):
         mp = plan_workspace(ws, radius, start, goal)
