@@ -234,3 +234,62 @@ def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_c
     moved = odoms[-1].position[:2] - np.array([100.0, 100.0])
     assert abs(np.arctan2(moved[1], moved[0]) - 0.5) < 0.2  # off along its start heading
     assert "released" in sim.output()
+
+
+@pytest.mark.dds
+def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_gone(launch, rclpy_context) -> None:
+    """max_command_lag_s: the clock stops max_command_lag_s past the last command; silence for 2 s releases it."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from hpf_controller.codec import command_to_msg
+    from hpf_controller.simulator_node import LOCKSTEP_SILENT_S
+    from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    lag = 0.2
+    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
+                  "-p", "start_z:=50.0", "-p", f"max_command_lag_s:={lag}"], name="simulator")
+    node = Node("lockstep_test", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+    clock, statuses = [], []
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 100)
+    node.create_subscription(DiagnosticArray, "uav/sim_status", lambda m: statuses.append(
+        {kv.key: kv.value for kv in m.status[0].values}), 50)
+    pub = node.create_publisher(JointState, "uav/cmd", 10)
+    wait_for(lambda: len(clock) > 5 and pub.get_subscription_count() > 0, 30, "the simulator's clock\n" + sim.output(),
+             poll=spin)
+
+    def command() -> float:
+        stamp = clock[-1]
+        pub.publish(command_to_msg(ControlCommand(stamp_s=stamp, names=FIXED_WING_CONTROLS,
+                                                  values=np.array([3.0, 0.05, 0.0]), rates=np.zeros(3))))
+        return stamp
+
+    stamp = command()
+    end = time.monotonic() + 0.5 * LOCKSTEP_SILENT_S  # silent, but not yet for long
+    while time.monotonic() < end:
+        spin()
+    held = clock[-1]
+    assert held <= stamp + lag + 1e-6, (stamp, held)  # at 3x, 1 s of wall time would have run 3 s
+    assert held >= stamp  # and it ran up to the command at least
+    wait_for(lambda: clock[-1] > stamp + 1.0, 5 * LOCKSTEP_SILENT_S, "the silent controller to release the clock",
+             poll=spin)
+    wait_for(lambda: statuses and statuses[-1].get("free_running") == "True", 10, "free_running in the status",
+             poll=spin)
+    assert int(statuses[-1]["lockstep_waits"]) > 0
+    assert "running free" in sim.output()
+    # a command again: lockstep resumes
+    stamp = command()
+    end = time.monotonic() + 0.5 * LOCKSTEP_SILENT_S
+    while time.monotonic() < end:
+        spin()
+    # back in step: free-running, 1 s of wall time would run 3 s; the clock may have run on a little while the
+    # command was in flight
+    assert clock[-1] <= stamp + lag + 0.5, (stamp, clock[-1])
+    assert "lockstep resumed" in sim.output()
+    node.destroy_node()

@@ -40,6 +40,8 @@ RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 RELIABLE_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 TERMINAL = ("obstacle", "ground")
 TICK_S = 0.01  # wall period of the stepping timer
+#: Wall seconds without a command after which a lockstep simulation runs free again (a controller that died).
+LOCKSTEP_SILENT_S = 2.0
 
 PARAMS = {  # name: (default, description, range)
     "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
@@ -64,6 +66,10 @@ PARAMS = {  # name: (default, description, range)
     "real_time_factor": (1.0, "sim seconds per wall second (0 = as fast as possible)", (0.0, 1000.0)),
     "hold_until_command": (False, "hold the vehicle at its start pose (the clock runs) until the first uav/cmd",
                            None),
+    "max_command_lag_s": (0.0, "lockstep: never run more than this far (sim time) past the last uav/cmd's stamp, "
+                          f"s (0 = free-running); a controller silent for {LOCKSTEP_SILENT_S:g} s of wall time "
+                          "releases it",
+                          (0.0, 60.0)),
     "ground_altitude_m": (0.0, "ground height, m", None),
     "forecast_error_seed": (0, "seed of the forecast error", (0, 2**31 - 1)),
     "forecast_error_speed_scale": (0.0, "relative wind speed error (sigma)", (0.0, 5.0)),
@@ -119,6 +125,11 @@ class SimulatorNode(Node):
         # on the launcher: until the first command the clock runs (the controller's timers need it) but the
         # vehicle does not move, so a controller that connects late does not find it flown off unguided
         self.holding = bool(v["hold_until_command"])
+        # lockstep (max_command_lag_s > 0): the stamp of the last command and when it arrived (wall)
+        self.last_cmd_stamp: float | None = None
+        self.last_cmd_wall = -np.inf
+        self.lockstep_waits = 0  # ticks on which the simulation waited for the controller
+        self.free_running = False  # lockstep released: the controller went silent
         self.pub_odom = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
         self.pub_traj = self.create_publisher(Path, "uav/trajectory", RELIABLE_1)
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", RELIABLE_10)
@@ -155,6 +166,10 @@ class SimulatorNode(Node):
         try:
             cmd = command_from_msg(msg, self.model.control_names)
             self.sim.set_controls(cmd.values, cmd.rates)
+            self.last_cmd_stamp, self.last_cmd_wall = cmd.stamp_s, time.monotonic()
+            if self.free_running:
+                self.free_running = False
+                self.get_logger().info("commands again: lockstep resumed")
             if self.holding:
                 self.holding = False
                 self.get_logger().info(f"first command at t={self.epoch + self.sim.t:.2f} s: released")
@@ -188,6 +203,10 @@ class SimulatorNode(Node):
                 self.debt = max(self.debt - period, 0.0)
                 self._publish_state()
                 continue
+            if self._waiting_for_command(now):
+                self.debt = min(self.debt, period)  # no burst of held controls once the command arrives
+                self.lockstep_waits += 1
+                break
             events = self.sim.advance(period)
             self.debt = max(self.debt - period, 0.0)
             self._publish_state()
@@ -197,6 +216,22 @@ class SimulatorNode(Node):
                 self.get_logger().warning(f"t={ev.time_s:.2f} s: {ev.kind}: {ev.detail}"
                                           + ("; flight ended" if final else ""))
                 self._publish_status(f"{ev.kind}: {ev.detail}", 2 if final else 1)
+
+    def _waiting_for_command(self, now: float) -> bool:
+        """Lockstep: whether the next step would run more than max_command_lag_s past the last command.
+
+        A starved controller then slows the simulation down instead of flying the vehicle on stale
+        controls (PX4 SITL's lockstep does the same); one silent for LOCKSTEP_SILENT_S releases it.
+        """
+        lag = self.values["max_command_lag_s"]
+        if lag <= 0 or self.last_cmd_stamp is None:
+            return False
+        if now - self.last_cmd_wall > LOCKSTEP_SILENT_S:
+            if not self.free_running:
+                self.free_running = True
+                self.get_logger().warning(f"no uav/cmd for {LOCKSTEP_SILENT_S:g} s of wall time: running free")
+            return False
+        return self.epoch + self.sim.t + self.values["odom_period_s"] > self.last_cmd_stamp + lag + 1e-9
 
     def _publish_state(self) -> None:
         stamp = self.epoch + self.sim.t
@@ -222,7 +257,8 @@ class SimulatorNode(Node):
         values = {"sim_time_s": f"{s.t:.3f}", "x": f"{s.position[0]:.2f}", "y": f"{s.position[1]:.2f}",
                   "z": f"{s.position[2]:.2f}", "airspeed_mps": f"{s.lam[0]:.3f}", "terminated": self.terminated or "",
                   "events": "; ".join(f"{e.time_s:.2f} {e.kind}" for e in s.events), "bad_inputs": self.bad_inputs,
-                  "saturated_commands": s.saturated_commands, "wind_templates": len(s.wind.templates)}
+                  "saturated_commands": s.saturated_commands, "wind_templates": len(s.wind.templates),
+                  "lockstep_waits": self.lockstep_waits, "free_running": self.free_running}
         self.pub_status.publish(status_msg(self.epoch + s.t, "simulator", level, message, values))
 
 

@@ -491,7 +491,8 @@ class PlannerNode(Node):
     def _publish_markers(self) -> None:
         assert self._plan is not None
         policies, plan = self._plan
-        guidance = policies[plan.segments[self._segment].template].field
+        template = plan.segments[self._segment].template
+        guidance = self._outgoing.get(template, policies[template].field)
         fid = self.config.frame_id
         self._pub_markers.publish(
             codec.markers_to_msg(guidance, plan.points, plan.points[0], self._goal, plan.breakaway_points,

@@ -44,3 +44,6 @@ simulator_node:
     start_z: 100.0
     start_heading: 0.785
     real_time_factor: 3.0
+    # lockstep: at most 0.1 s (5 controller periods) past the last command; a starved controller slows the
+    # simulation down instead of the vehicle flying on stale controls
+    max_command_lag_s: 0.1
