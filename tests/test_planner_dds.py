@@ -354,7 +354,7 @@ def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the
         # a margin that closes every route: the node plans with a smaller one and says so (WARN)
         client = AsyncParameterClient(probe.node, "planner_node")
         probe.wait(lambda: client.services_are_ready(), "planner_node's parameter services", node)
-        n_status = len(probe.status)
+        n_status, n_paths = len(probe.status), len(probe.paths)
         future = client.set_parameters([Parameter("inflation_radius", value=40.0)])
         probe.wait(future.done, "set_parameters", node)
         assert future.result().results[0].successful
@@ -362,6 +362,7 @@ def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the
                    "WARN status for a margin that closes every route", node)
         warn = [v for lv, m, v in probe.levels()[n_status:] if lv == "WARN" and "closes every route" in m][-1]
         assert 0.0 < float(warn["inflation_radius_m"]) < 40.0
+        probe.wait(lambda: len(probe.paths) > n_paths, "the path planned with the smaller margin", node)
         pts, _ = path_from_msg(probe.paths[-1])
         assert np.linalg.norm(pts[-1, :2] - GOAL_A) <= 1.0 + 1e-6
         future = client.set_parameters([Parameter("inflation_radius", value=-1.0)])

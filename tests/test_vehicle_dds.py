@@ -190,6 +190,9 @@ def test_node_parameters_are_validated_by_the_core(rclpy_context) -> None:
         assert not sim.set_parameters([Parameter("model", value="quadrotor")])[0].successful
         assert sim.set_parameters([Parameter("real_time_factor", value=4.0)])[0].successful
         assert sim.values["real_time_factor"] == 4.0
+        too_short = sim.set_parameters([Parameter("max_command_lag_s", value=0.03)])[0]  # < 2 odometry periods
+        assert not too_short.successful and "max_command_lag_s" in too_short.reason
+        assert sim.set_parameters([Parameter("max_command_lag_s", value=0.1)])[0].successful
     finally:
         sim.destroy_node()
 
@@ -265,7 +268,9 @@ def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_go
              poll=spin)
 
     def command() -> float:
-        stamp = clock[-1]
+        # stamped 1 s of sim time (1/3 s of wall time) ahead of the clock received, so that the lag is still
+        # ahead of the free-running simulation when the command arrives, even on a loaded machine
+        stamp = clock[-1] + 1.0
         pub.publish(command_to_msg(ControlCommand(stamp_s=stamp, names=FIXED_WING_CONTROLS,
                                                   values=np.array([3.0, 0.05, 0.0]), rates=np.zeros(3))))
         return stamp
@@ -276,7 +281,7 @@ def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_go
         spin()
     held = clock[-1]
     assert held <= stamp + lag + 1e-6, (stamp, held)  # at 3x, 1 s of wall time would have run 3 s
-    assert held >= stamp  # and it ran up to the command at least
+    assert held >= stamp + lag - 0.02 - 1e-6, (stamp, held)  # and it ran on up to the lag (one period short at most)
     wait_for(lambda: clock[-1] > stamp + 1.0, 5 * LOCKSTEP_SILENT_S, "the silent controller to release the clock",
              poll=spin)
     wait_for(lambda: statuses and statuses[-1].get("free_running") == "True", 10, "free_running in the status",
@@ -288,8 +293,6 @@ def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_go
     end = time.monotonic() + 0.5 * LOCKSTEP_SILENT_S
     while time.monotonic() < end:
         spin()
-    # back in step: free-running, 1 s of wall time would run 3 s; the clock may have run on a little while the
-    # command was in flight
-    assert clock[-1] <= stamp + lag + 0.5, (stamp, clock[-1])
+    assert stamp + lag - 0.02 - 1e-6 <= clock[-1] <= stamp + lag + 1e-6, (stamp, clock[-1])  # back in step
     assert "lockstep resumed" in sim.output()
     node.destroy_node()

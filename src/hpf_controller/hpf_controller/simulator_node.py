@@ -84,6 +84,11 @@ PARAMS = {  # name: (default, description, range)
 
 def build(v: dict) -> tuple[FixedWingModel | SphericalModel, ForecastError]:
     """Model and forecast error from parameter values (the core validates; ValueError names the value)."""
+    lag, period = v["max_command_lag_s"], v["odom_period_s"]
+    if 0 < lag < 2 * period:
+        # the controller's sim-time timer must be able to fire inside the lag, or every command stalls the clock
+        raise ValueError(f"max_command_lag_s must be 0 (off) or >= 2 odom_period_s ({2 * period:g} s), and at least "
+                         f"the controller's period plus one odometry period; got {lag:g}")
     if v["model"] == "spherical":
         model: FixedWingModel | SphericalModel = SphericalModel()
     elif v["model"] == "fixed_wing":

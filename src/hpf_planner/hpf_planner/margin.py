@@ -49,24 +49,27 @@ def _check_radius(radius_m: float) -> float:
 def grow(ws: Workspace, radius_m: float, keep: tuple = ()) -> Workspace:
     """``ws`` with every free cell closer than ``radius_m`` to an obstacle or the map edge blocked.
 
-    Around each point of ``keep`` (the goal) the cells within ``radius_m - clearance(point) + h``
-    stay free, the least that joins a point in the margin to the free space beyond it. Real
-    obstacles stay obstacles. ``radius_m`` 0 returns ``ws``.
+    A point of ``keep`` (the goal) whose cell lies in the margin keeps free the cells within the
+    geodesic distance (through the map's free cells, :func:`free_graph`) from it to the nearest
+    cell clear of the margin, plus a cell: the least that joins it to the free space beyond, in a
+    corner too. Real obstacles stay obstacles. ``radius_m`` 0 returns ``ws``.
     """
     r = _check_radius(radius_m)
     if r == 0:
         return ws
     clearance = ws.clearance_m()
     band = ws.free & (clearance < r)
-    if keep:
-        centres = ws.grid.points()
-        h = ws.resolution_m
-        for point in keep:
-            cell = ws.require_free("kept point", point)
-            reach = r - float(clearance[cell]) + h
-            if reach > h:
-                near = np.linalg.norm(centres - np.asarray(point, dtype=np.float64), axis=1) <= reach
-                band &= ~near.reshape(ws.grid.shape)
+    graph = None
+    for point in keep:
+        cell = ws.require_free("kept point", point)
+        if not band[cell]:
+            continue
+        if graph is None:
+            graph = free_graph(ws)
+        dist = csgraph.dijkstra(graph, directed=False, indices=int(np.ravel_multi_index(cell, ws.grid.shape)))
+        clear = (ws.free & ~band).ravel() & np.isfinite(dist)
+        if np.any(clear):  # else the margin covers its whole region: nothing to join it to
+            band &= ~(dist <= dist[clear].min() + ws.resolution_m).reshape(ws.grid.shape)
     return Workspace(ws.grid, ws.occupied | band)
 
 
@@ -135,9 +138,10 @@ def plan_workspace(ws: Workspace, radius_m: float, start: object, goal: object) 
     """The grown workspace and start for a solve from ``start`` to ``goal`` (both free on ``ws``).
 
     A start in the margin moves to the nearest cell (geodesic distance through the map's free
-    cells) of the goal's component of the grown free space, when that cell lies at most
-    ``radius_m`` plus two cells away. Where the start's component is not the goal's, or no such
-    cell exists, the radius is halved (down to a cell, then 0, the map itself) until it is.
+    cells) of the goal's component of the grown free space, when that cell is at most two cells
+    farther than the nearest grown free cell of any component (so in a corner too). Where the
+    start's component is not the goal's, or the nearest free space beyond the margin is another
+    component, the radius is halved (down to a cell, then 0, the map itself) until it is.
     Raises ``ValueError`` (naming the point) when the start or the goal is not free on ``ws``.
     """
     r = _check_radius(radius_m)
@@ -158,8 +162,9 @@ def plan_workspace(ws: Workspace, radius_m: float, start: object, goal: object) 
             if dist is None:
                 index = int(np.ravel_multi_index(s_cell, ws.grid.shape))
                 dist = csgraph.dijkstra(free_graph(ws), directed=False, indices=index)
-            target = (labels.ravel() == labels[g_cell]) & (dist <= radius + 2 * h)
-            if np.any(target):
+            reach = dist[grown.free.ravel()].min(initial=np.inf)  # to the nearest free space beyond the margin
+            target = (labels.ravel() == labels[g_cell]) & (dist <= reach + 2 * h)
+            if np.isfinite(reach) and np.any(target):
                 best = int(np.flatnonzero(target)[np.argmin(dist[target])])
                 centre = ws.grid.points()[best]
                 return MarginPlan(grown, radius, r, centre)
@@ -198,12 +203,15 @@ def extend_into_margin(field: GuidanceField, ws: Workspace, radius_m: float, *, 
         return field
     src = source[cells]
     centres = field.grid.points()
-    # toward the cell's ancestor on its shortest path to the source, up to a radius away: the source
-    # itself in open margin, a cell round the corner where the straight line to it is blocked
+    # toward the cell's ancestor on its shortest path to the source, up to a radius along it: the
+    # source itself in open margin, a cell round the corner where the straight line to it is blocked
     ahead = cells.copy()
     for _ in range(max(1, int(np.ceil(r / field.grid.resolution_m)))):
         nxt = pred[ahead]
-        ahead = np.where(nxt >= 0, nxt, ahead)
+        step = (nxt >= 0) & (dist[cells] - dist[np.maximum(nxt, 0)] <= r + 1e-9)
+        if not np.any(step):
+            break
+        ahead = np.where(step, nxt, ahead)
     toward = centres[ahead] - centres[cells]
     toward /= np.linalg.norm(toward, axis=1, keepdims=True)
     mixed = dirs[:, src].T + (push * dist[cells] / r)[:, None] * toward

@@ -476,23 +476,25 @@ class PlannerNode(Node):
         self._publish_markers()
 
     def _publish_guidance(self, *, markers: bool = True) -> None:
-        assert self._plan is not None
-        policies, plan = self._plan
-        seg = plan.segments[self._segment]
-        guidance = self._launch if (self._segment == 0 and self._launch is not None) else \
-            self._outgoing.get(seg.template, policies[seg.template].field)
+        with self._lock:  # one plan's fields: the worker replaces plan, launch and outgoing together
+            assert self._plan is not None
+            (policies, plan), segment, launch, outgoing = self._plan, self._segment, self._launch, self._outgoing
+        seg = plan.segments[segment]
+        guidance = launch if (segment == 0 and launch is not None) else \
+            outgoing.get(seg.template, policies[seg.template].field)
         fid = self.config.frame_id
         self._pub_guidance.publish(codec.guidance_to_msg(guidance, seg.start_time_s, frame_id=fid))
         self._numbers["active_template"] = seg.template
-        self._numbers["active_segment"] = self._segment
+        self._numbers["active_segment"] = segment
         if markers:
             self._publish_markers()
 
     def _publish_markers(self) -> None:
-        assert self._plan is not None
-        policies, plan = self._plan
-        template = plan.segments[self._segment].template
-        guidance = self._outgoing.get(template, policies[template].field)
+        with self._lock:
+            assert self._plan is not None
+            (policies, plan), segment, outgoing = self._plan, self._segment, self._outgoing
+        template = plan.segments[segment].template
+        guidance = outgoing.get(template, policies[template].field)
         fid = self.config.frame_id
         self._pub_markers.publish(
             codec.markers_to_msg(guidance, plan.points, plan.points[0], self._goal, plan.breakaway_points,

@@ -59,10 +59,26 @@ def test_grow_keeps_a_goal_near_a_wall_reachable_and_relaxes_only_around_it() ->
     assert np.sum(labels == labels[cell]) > 0.5 * grown.free.sum()  # joined to the open space, not an island
     relaxed = grown.free & (ws.clearance_m() < 4.0)
     centres = ws.grid.points()[relaxed.ravel()]
-    reach = 4.0 - 1.5 + 1.0  # radius - the goal's clearance + a cell
+    reach = 3.0 + 1.0  # to the nearest cell clear of the margin (x = 29.5 m, 4.5 m from the box) + a cell
     assert relaxed.any() and np.all(np.linalg.norm(centres - np.array(goal), axis=1) <= reach + 1e-9)
     with pytest.raises(ValueError, match="inside an obstacle"):
         grow(ws, 4.0, keep=((20.5, 20.5),))
+
+
+@pytest.mark.parametrize("corner", [(3.5, 3.5), (8.5, 8.5), (3.5, 96.5), (96.5, 50.5)])  # three corners, an edge
+def test_a_start_or_goal_in_a_corner_keeps_the_whole_margin(corner: tuple[float, float]) -> None:
+    """Near two walls the way out of the margin is longer than the radius: neither end shrinks the margin."""
+    ws = Workspace.empty(GridSpec.square((0.0, 0.0), 1.0, (100, 100)))
+    centre = (50.5, 50.5)
+    for start, goal in ((corner, centre), (centre, corner)):
+        mp = plan_workspace(ws, 20.0, start, goal)
+        assert mp.radius_m == 20.0 and not mp.reduced, (start, goal, mp.radius_m)
+        labels, _ = ndimage.label(mp.workspace.free)
+        s_cell = mp.workspace.require_free("start", mp.start)
+        assert labels[s_cell] == labels[mp.workspace.require_free("goal", goal)]
+        if start == corner:  # moved out of the margin, about sqrt(2) radius away from a corner
+            assert ws.clearance_m()[s_cell] >= 20.0
+            assert np.linalg.norm(mp.start - np.array(start)) <= np.sqrt(2.0) * 20.0 + 2.0
 
 
 def test_free_graph_joins_neighbours_at_their_distance_without_cutting_corners() -> None:
