@@ -13,6 +13,7 @@ PARTS = [
     ("replan.md", "bench_replan.py", "Planner node: replan latency, cost-to-go maps vs brute force"),
     ("codec.md", "bench_codec.py", "Codecs: numpy-buffer PointCloud2 vs a Python-list baseline"),
     ("path_quality.md", "bench_path_quality.py", "Path quality: every planner, one evaluator, flown"),
+    ("margin.md", "bench_margin.py", "Clearance margin: its cost against the solve, the flown clearance it buys"),
 ]
 
 
