@@ -14,7 +14,7 @@ from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
 from hpf_planner.margin import extend_into_margin, free_graph, grow, plan_workspace
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
-from hpf_planner.solver import solve_potential
+from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.workspace import Workspace
 from scipy import ndimage
 from scipy.sparse import csgraph
@@ -124,18 +124,20 @@ def test_plan_workspace_moves_a_start_out_of_the_margin_and_shrinks_a_margin_tha
         plan_workspace(ws, 4.0, (5.5, 20.5), (80.0, 20.0))
 
 
-def _margin_field(ws: Workspace, radius: float, start, goal, drift_spec: str = "none"):
+def _margin_field(ws: Workspace, radius: float, start, goal, drift_spec: str = "none", utility: str = "paper"):
     mp = plan_workspace(ws, radius, start, goal)
-    sol = solve_potential(mp.workspace, make_scenario(drift_spec, ws.grid), mp.start, goal)
+    sol = solve_potential(mp.workspace, make_scenario(drift_spec, ws.grid), mp.start, goal,
+                          SolverOptions(utility=utility, airspeed_mps=15.0))
     field = guidance_field(mp.workspace, sol)
     return mp, field, extend_into_margin(field, ws, mp.radius_m)
 
 
-@pytest.mark.parametrize("drift_spec", ["none", "vortex:direction=cw,strength=5"])
-def test_every_free_cell_margin_included_reaches_the_goal(drift_spec: str) -> None:
+@pytest.mark.parametrize(("drift_spec", "utility"), [("none", "paper"), ("vortex:direction=cw,strength=5", "paper"),
+                                                     ("vortex:direction=cw,strength=5", "time-optimal")])
+def test_every_free_cell_margin_included_reaches_the_goal(drift_spec: str, utility: str) -> None:
     ws = _boxes()
     goal = (55.5, 20.5)
-    mp, field, out = _margin_field(ws, 4.0, (5.5, 20.5), goal, drift_spec)
+    mp, field, out = _margin_field(ws, 4.0, (5.5, 20.5), goal, drift_spec, utility)
     margin = ws.free & mp.workspace.occupied
     assert margin.sum() > 300
     dirs = np.linalg.norm(out.direction, axis=0)
