@@ -57,7 +57,7 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
     assert summary["final_distance_to_goal_m"] <= 25.0
     assert summary["min_clearance_m"] > 0.0  # never inside an obstacle cell
     # the scenarios plan with a 30 m clearance margin (inflation_radius): a turn's overshoot stays inside it
-    # (20 runs of the six scenarios flew 21.6-59 m clear; without the margin 1.6-21 m, and now and then a hit)
+    # (24 runs of the six scenarios flew 21.6-56.9 m clear; without the margin 1.6-21 m, and now and then a hit)
     assert summary["min_clearance_m"] >= 10.0, summary["min_clearance_m"]
     assert summary["all_controls_within_bounds"] is True
     for name, c in summary["controls"].items():
