@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 from drift_forecast.grid import GridSpec
+from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes
 from drift_forecast.scenarios import make_scenario
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel
@@ -37,14 +38,9 @@ START, GOAL = (100.0, 100.0), (900.0, 900.0)
 
 
 def _boxes(n: int) -> Workspace:
-    """The demo map's five boxes on an n x n grid of the same 1 km square."""
-    g = GridSpec.square((0.0, 0.0), 1000.0 / n, (n, n))
-    x, y = g.cell_centres()
-    occ = np.zeros(g.shape, dtype=bool)
-    for x0, y0, x1, y1 in [(420, 80, 520, 260), (650, 180, 800, 330), (120, 300, 260, 380), (200, 550, 320, 800),
-                           (580, 700, 760, 780)]:
-        occ |= (x > x0) & (x < x1) & (y > y0) & (y < y1)
-    return Workspace(g, occ)
+    """The demo map's five boxes (``DEMO_MAP_BOXES``) on an n x n grid of the same 1 km square."""
+    occ = occupancy_from_boxes(GridSpec.square((0.0, 0.0), 1000.0 / n, (n, n)), DEMO_MAP_BOXES)
+    return Workspace.from_occupancy(occ.grid, occ.data)
 
 
 def compute_table(sizes: list[int], radius: float, repeat: int) -> list[str]:

@@ -158,9 +158,8 @@ def plan(
         _LOG.warning("%s", margin.note)
     drift = tpls[0].on_grid(workspace.grid) if tpls else None
     solution = solve_potential(ws_solve, drift, s_solve, g, options, progress=progress)
-    field = guidance_field(ws_solve, solution, valid_from_s=drift.valid_from_s if drift else None)
-    if margin.radius_m > 0:
-        field = extend_into_margin(field, workspace, margin.radius_m)
+    field = extend_into_margin(guidance_field(ws_solve, solution, valid_from_s=drift.valid_from_s if drift else None),
+                               workspace, margin.radius_m)
     path = integrate_path(field, workspace, s, g, drift=drift)
     metrics = path_metrics(path.points, drift, workspace, airspeed_mps=float(airspeed_mps))
     multi = None

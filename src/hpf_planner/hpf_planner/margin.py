@@ -21,6 +21,7 @@ rises with the distance from the guided cells, so the margin has no local minima
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -73,10 +74,12 @@ def grow(ws: Workspace, radius_m: float, keep: tuple = ()) -> Workspace:
     return Workspace(ws.grid, ws.occupied | band)
 
 
+@functools.lru_cache(maxsize=4)
 def free_graph(ws: Workspace) -> sp.csr_matrix:
     """Undirected graph of the free cells, every neighbour (axis and diagonal) joined at its distance, m.
 
     A diagonal edge needs every cell of the box it crosses free, so no edge cuts an obstacle's corner.
+    Cached per workspace (immutable; compared by identity): a replan on the same map reuses it.
     """
     free = ws.free
     shape, ndim, h = free.shape, free.ndim, ws.resolution_m
@@ -84,14 +87,14 @@ def free_graph(ws: Workspace) -> sp.csr_matrix:
     rows, cols, weights = [], [], []
     offsets = [o for o in itertools.product((-1, 0, 1), repeat=ndim) if o > (0,) * ndim]  # one of each +-pair
     for off in offsets:
-        src = tuple(slice(max(0, -o), n - max(0, o)) for o, n in zip(off, shape))
-        ok = free[src].copy()
-        for sub in itertools.product(*[(0, o) if o else (0,) for o in off]):
-            if not any(sub):
-                continue
-            dst = tuple(slice(max(0, -o) + s, n - max(0, o) + s) for o, s, n in zip(off, sub, shape))
-            ok &= free[dst]
-        dst = tuple(slice(max(0, -o) + o, n - max(0, o) + o) for o, n in zip(off, shape))
+        def shifted(sub: tuple[int, ...], off: tuple[int, ...] = off) -> tuple[slice, ...]:
+            """The cells at ``sub`` from every edge's source cell (the sources themselves at 0)."""
+            return tuple(slice(max(0, -o) + s, n - max(0, o) + s) for o, s, n in zip(off, sub, shape))
+
+        src, dst = shifted((0,) * ndim), shifted(off)
+        ok = np.ones(free[src].shape, dtype=bool)
+        for sub in itertools.product(*[(0, o) if o else (0,) for o in off]):  # the box: source, corners, target
+            ok &= free[shifted(sub)]
         rows.append(flat[src][ok])
         cols.append(flat[dst][ok])
         weights.append(np.full(int(ok.sum()), h * float(np.linalg.norm(off))))
@@ -187,6 +190,8 @@ def extend_into_margin(field: GuidanceField, ws: Workspace, radius_m: float, *, 
         raise ValueError("workspace grid does not match the guidance field's grid")
     if not (np.isfinite(push) and push >= 0):
         raise ValueError(f"push must be finite and >= 0, got {push!r}")
+    if r == 0:
+        return field
     ndim, shape = field.grid.ndim, field.grid.shape
     dirs = field.direction.reshape(ndim, -1)
     free = ws.free.ravel()
@@ -194,7 +199,7 @@ def extend_into_margin(field: GuidanceField, ws: Workspace, radius_m: float, *, 
     if field.goal_cell is not None:
         live[int(np.ravel_multi_index(field.goal_cell, shape))] = True
     todo = free & ~live
-    if r == 0 or not np.any(todo) or not np.any(live):
+    if not np.any(todo) or not np.any(live):
         return field
     dist, pred, source = csgraph.dijkstra(free_graph(ws), directed=False, indices=np.flatnonzero(live),
                                           min_only=True, return_predecessors=True)

@@ -386,10 +386,10 @@ class PlannerNode(Node):
         launch = self._launch_field(cfg, ws, policies, plan)
         for seg in plan.segments:
             if seg.template not in outgoing:
-                outgoing[seg.template] = _with_margin(policies[seg.template].field, req.ws, margin)
+                outgoing[seg.template] = extend_into_margin(policies[seg.template].field, req.ws, margin.radius_m)
         with self._lock:
             self._plan, self._segment, self._progress = (policies, plan), 0, 0
-            self._launch = None if launch is None else _with_margin(launch, req.ws, margin)
+            self._launch = None if launch is None else extend_into_margin(launch, req.ws, margin.radius_m)
             self._outgoing = outgoing
             self._window = self._window_index(policies, self._now())
         worst = max(policies, key=lambda p: p.solution.residual)
@@ -457,7 +457,7 @@ class PlannerNode(Node):
             return False
         if not reachable or not np.all(np.isfinite(pol.cost.cost_at(choice.start_point[None]))):
             return False
-        outgoing[choice.index] = field_out = _with_margin(pol.field, ws_map, margin)
+        outgoing[choice.index] = field_out = extend_into_margin(pol.field, ws_map, margin.radius_m)
         self._pub_guidance.publish(codec.guidance_to_msg(field_out, choice.start_time_s, frame_id=self.config.frame_id))
         return True
 
@@ -545,11 +545,6 @@ class PlannerNode(Node):
             self._lock.notify()
         self._pool.close()
         super().destroy_node()
-
-
-def _with_margin(field: GuidanceField, ws_map: Workspace, margin: MarginPlan) -> GuidanceField:
-    """The field as published: solved on the grown workspace, with guidance back out of the margin's cells."""
-    return extend_into_margin(field, ws_map, margin.radius_m) if margin.radius_m > 0 else field
 
 
 def main(args: list[str] | None = None) -> None:
