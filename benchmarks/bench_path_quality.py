@@ -31,6 +31,11 @@ search, the line of sight of the inflated map, as a Nav2 controller on the infla
 collisions and clearance always against the true obstacles). Reported: flown
 time (or how the flight ended), its ratio to the 16-connected search's flown time, minimum
 clearance of the flown track, mean distance of the flown track to the planned path.
+
+Equal clearance (with the flown columns): search-16 is also flown on the obstacles inflated by
+FRONTIER_INFLATIONS_M (5-25 m); its flown time, interpolated over those flights at the
+time-optimal flight's flown clearance (``equal_clearance_time``), is compared with the
+time-optimal flight's (table "Flown time at equal clearance").
 """
 
 from __future__ import annotations
@@ -55,6 +60,9 @@ TURN_RADIUS_M = AIRSPEED**2 / (G * math.tan(math.radians(30.0)))
 #: Safety radius of the inflated 16-connected search (row search-16-infl), m: Nav2-style inflation, every cell
 #: whose centre lies within this distance of an obstacle cell's centre is lethal (2 cells at 5 m).
 INFLATION_M = 10.0
+#: Inflation radii (m) of the extra search-16 flights of the equal-clearance table (0 and INFLATION_M are the rows
+#: search-16 and search-16-infl).
+FRONTIER_INFLATIONS_M = (5.0, 15.0, 20.0, 25.0)
 
 
 # ----------------------------------------------------------------------------- HFM worker (runs in .venv-hfm)
@@ -456,9 +464,85 @@ def run_suite(cases: list[Case], *, with_hfm: bool = True, flown: bool = True,
                     if sweep and r.guidance is None:
                         r.metrics["sweep"] = {k: flown_time(r, case, k * TURN_RADIUS_M) for k in SWEEP_TURN_RADII}
             rows[name] = r
+        if flown and "search-16" in rows and rows["search-16"].metrics:
+            rows["search-16"].metrics["frontier"] = clearance_frontier(case, rows)
         table[case.name] = rows
         print(f"  {case.name}: done", file=sys.stderr, flush=True)
     return table
+
+
+def clearance_frontier(case: Case, rows: dict[str, Result]) -> dict[float, dict]:
+    """search-16 flown on the obstacles inflated by 0, 5, ..., 25 m: {radius m: flown metrics} (the table's points).
+
+    Radius 0 and INFLATION_M reuse the search-16 and search-16-infl rows' flights.
+    """
+    out: dict[float, dict] = {0.0: rows["search-16"].metrics}
+    if "search-16-infl" in rows and "flown_s" in rows["search-16-infl"].metrics:
+        out[INFLATION_M] = rows["search-16-infl"].metrics
+    for radius in FRONTIER_INFLATIONS_M:
+        r = plan_search(case, 16, radius)
+        if r.points is not None and len(r.points) >= 2:
+            r.metrics = evaluate(r.points, case)
+            r.metrics.update(flown_time(r, case))
+            out[radius] = r.metrics
+    return dict(sorted(out.items()))
+
+
+def equal_clearance_time(frontier: dict[float, dict], clearance_m: float) -> float:
+    """search-16's flown time at ``clearance_m`` of flown clearance, from its inflated flights.
+
+    The flights that reached form (clearance, time) points; the Pareto ones (no other flight both as clear and
+    faster) are interpolated linearly in clearance. Below the least clear of them: its time (the fastest flight
+    at least that clear); above the clearest: nan (no search-16 flight is that clear).
+    """
+    pts = sorted((m["flown_clear_m"], m["flown_s"]) for m in frontier.values() if m.get("flown_reached"))
+    pareto: list[tuple[float, float]] = []
+    for c, t in reversed(pts):  # from the clearest down: keep a point only if faster than every clearer one
+        if not pareto or t < pareto[-1][1]:
+            pareto.append((c, t))
+    if not pareto:
+        return float("nan")
+    pareto.reverse()
+    cs, ts = np.array([p[0] for p in pareto]), np.array([p[1] for p in pareto])
+    return float(np.interp(clearance_m, cs, ts, left=ts[0], right=np.nan))
+
+
+def equal_clearance_table(cases: list[Case], table: dict[str, dict[str, Result]]) -> str:
+    """Time-optimal flown time against search-16 flown as clear of the obstacles (interpolated over inflations)."""
+    radii = sorted({0.0, INFLATION_M, *FRONTIER_INFLATIONS_M})
+    head = " | ".join(f"{r:g} m" for r in radii)
+    lines = [f"| scenario | time-optimal flown s (clear m) | search-16 flown s (clear m) at inflation {head} | "
+             "search-16 at the time-optimal's clearance s | time-optimal vs it |",
+             "|---|---|" + "---|" * len(radii) + "---|---|"]
+    for case in cases:
+        rows = table[case.name]
+        to, s16 = rows.get("time-optimal"), rows.get("search-16")
+        if to is None or s16 is None or "frontier" not in s16.metrics or "flown_s" not in to.metrics:
+            continue
+        frontier = s16.metrics["frontier"]
+        cells = []
+        for r in radii:
+            m = frontier.get(r)
+            if m is None:
+                cells.append("-")
+            elif m["flown_reached"]:
+                cells.append(f"{m['flown_s']:.2f} ({m['flown_clear_m']:.1f})")
+            else:
+                cells.append(f"{m['flown_status']} at {m['flown_s']:.1f}")
+        tm = to.metrics
+        if not tm["flown_reached"]:
+            lines.append(f"| {case.name} | {tm['flown_status']} | " + " | ".join(cells) + " | - | - |")
+            continue
+        eq = equal_clearance_time(frontier, tm["flown_clear_m"])
+        if np.isfinite(eq):
+            word = "no worse" if tm["flown_s"] <= eq else "slower"
+            verdict = f"{tm['flown_s'] / eq:.3f} ({tm['flown_s'] - eq:+.2f} s, {word})"
+            eq_txt = f"{eq:.2f}"
+        else:
+            verdict, eq_txt = "- (no search-16 flight as clear)", "-"
+        lines.append(f"| {case.name} | {tm['flown_s']:.2f} ({tm['flown_clear_m']:.1f}) | " + " | ".join(cells)
+                     + f" | {eq_txt} | {verdict} |")
+    return "\n".join(lines) + "\n"
 
 
 def _ref(rows: dict[str, Result]) -> tuple[str, float]:
@@ -601,6 +685,10 @@ def format_tables(cases: list[Case], table: dict[str, dict[str, Result]]) -> str
     if any("flown_s" in r.metrics for rows in table.values() for r in rows.values()):
         lines.append("\n### Flown-time target: time-optimal no worse than the 16-connected search's flown path\n")
         lines.append(flown_target_table(cases, table))
+    if any("frontier" in r.metrics for rows in table.values() for r in rows.values()):
+        lines.append("\n### Flown time at equal clearance: time-optimal against search-16 flown as far from the "
+                     "obstacles\n")
+        lines.append(equal_clearance_table(cases, table))
     if any("sweep" in r.metrics for rows in table.values() for r in rows.values()):
         lines.append("\n### Pure-pursuit look-ahead: flown time of the path-only planners (s, or how it ended)\n")
         lines.append(sweep_table(cases, table))
