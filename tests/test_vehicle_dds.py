@@ -296,3 +296,67 @@ def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_go
     assert stamp + lag - 0.02 - 1e-6 <= clock[-1] <= stamp + lag + 1e-6, (stamp, clock[-1])  # back in step
     assert "lockstep resumed" in sim.output()
     node.destroy_node()
+
+
+@pytest.mark.dds
+def test_controller_holds_on_an_orbit_through_the_start_until_the_guidance_stamp(launch, rclpy_context) -> None:
+    """A guidance stamped in the future is a planned wait: orbit through the start, leave there near the stamp."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from hpf_controller.codec import odometry_from_msg
+    from hpf_planner.codec import guidance_to_msg
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
+                  "-p", "start_z:=50.0", "-p", "start_heading:=0.0"], name="simulator")
+    ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0"], name="controller")
+    node = Node("hold_dds_test", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+    odoms, statuses, clock = [], [], []
+    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
+
+    def on_status(msg):
+        st = msg.status[0]
+        statuses.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, st.message,
+                         {kv.key: kv.value for kv in st.values}))
+
+    node.create_subscription(DiagnosticArray, "uav/controller_status", on_status, 50)
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    logs = lambda: (f"\n--- statuses: {[s[1] for s in statuses[-4:]]}\n--- simulator:\n{sim.output()[-2000:]}"  # noqa
+                    f"\n--- controller:\n{ctl.output()[-3000:]}")
+    wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry" + logs(), poll=spin)
+    field = _radial_field()
+    stamp = clock[-1] + 40.0
+    pub = node.create_publisher(type(guidance_to_msg(field)), "hpf/guidance", latched)
+    pub.publish(guidance_to_msg(field, stamp))
+    wait_for(lambda: any("holding for the policy" in s[1] for s in statuses), 20, "the hold" + logs(), poll=spin)
+    hold = next(s for s in statuses if "holding for the policy" in s[1])
+    assert "left at (" in hold[1], hold[1]  # an orbit through the hold point fits here
+    fix = odoms[-1].position[:2].copy()
+    radius = float(hold[2]["hold_radius_m"])
+    centre = np.array([float(hold[2]["hold_centre_x"]), float(hold[2]["hold_centre_y"])])
+    assert abs(np.hypot(*(centre - fix)) - radius) < 10.0  # the orbit passes through where the hold began
+    assert float(hold[2]["hold_until_s"]) == pytest.approx(stamp)
+    lap = 2 * np.pi * radius / 15.0
+    wait_for(lambda: any("tracking" in s[1] for s in statuses if s[0] > hold[0]), 120,
+             "the hold to end" + logs(), poll=spin)
+    left = next(s for s in statuses if s[0] > hold[0] and "tracking" in s[1])
+    # left on the pass through the hold point nearest the stamp: within half a lap of it (and the odometry's period)
+    assert stamp - 0.5 * lap - 1.0 <= left[0] <= stamp + 0.5 * lap + 1.0, (left[0], stamp, lap)
+    during = np.array([o.position[:2] for o in odoms if hold[0] <= o.stamp_s <= left[0]])
+    r = np.hypot(*(during - centre).T)
+    assert during.shape[0] > 50 and r.max() < radius + 40.0, r.max()  # on the orbit, not drifting off
+    at_exit = next(o for o in odoms if o.stamp_s >= left[0]).position[:2]
+    assert np.hypot(*(at_exit - fix)) < max(0.3 * radius, 15.0) + 5.0, (at_exit, fix)
+    dist = lambda: float(np.hypot(*(odoms[-1].position[:2] - TARGET)))  # noqa: E731
+    wait_for(lambda: dist() < 40.0, 90, "the vehicle to reach the target after the hold" + logs(), poll=spin)
+    assert sim.alive() and ctl.alive()
+    node.destroy_node()

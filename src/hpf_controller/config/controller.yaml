@@ -20,5 +20,9 @@ controller_node:
     guidance_max_age_s: 0.0  # also loiter when the last guidance message is older, s (0 = off) [0.0, 1000000.0]
     loiter_bank_rad: 0.35  # loiter bank (positive = right turn), rad [-1.5, 1.5]
     loiter_airspeed_mps: 15.0  # loiter airspeed, m/s [0.1, 100.0]
+    hold_for_window: true  # orbit until a guidance stamped in the future (a planned wait) becomes active
+    hold_radius_m: 80.0  # radius of the hold orbit, m [5.0, 100000.0]
+    hold_clockwise: false  # hold orbit direction (False: counter-clockwise)
+    max_hold_s: 600.0  # a guidance stamped further ahead than this is tracked at once (clock mismatch), s [0.0, 10000000.0]
     frame_id: map  # world frame
     use_sim_time: true  # follow the simulator's /clock

@@ -10,6 +10,14 @@ or the guidance is lost (no publisher on ``hpf/guidance``: the planner latches i
 publishes it once, so its liveliness is what "fresh" means; with ``guidance_max_age_s`` > 0
 also a message older than that), the node commands a level loiter at constant bank with trim
 thrust, says so once in the log and on the diagnostic, and resumes when both are fresh.
+
+Hold (``hold_for_window``): a guidance message's stamp is when its policy becomes active. One
+stamped more than ``HOLD_MIN_S`` (1 s) ahead of the odometry's clock is a planned wait for a
+template window: the node then flies a wind-compensated orbit (``hpf_controller.hold``) through
+the point where the wait began, tangent to the track there (``hold_radius_m``, cut to fit the free
+space, down to half of it), and leaves it at that point on the pass nearest the stamp; where no
+such orbit fits, an orbit about the nearest clear point, left at the stamp. A stamp more than
+``max_hold_s`` ahead is taken for a clock mismatch: tracked at once, with a warning.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from .codec import command_to_msg, declare_parameters, odometry_from_msg, status_msg
 from .control_law import ControllerConfig, HyperStateController, lambda_from_odometry, loiter_controls
+from .hold import HOLD_MIN_S, HoldOrbit, hold_orbit
 from .models import make_model
 from .simulation import WindModel
 from .state import ControlCommand, VehicleOdometry
@@ -58,6 +67,11 @@ PARAMS = {  # name: (default, description, range)
     "guidance_max_age_s": (0.0, "also loiter when the last guidance message is older, s (0 = off)", (0.0, 1e6)),
     "loiter_bank_rad": (0.35, "loiter bank (positive = right turn), rad", (-1.5, 1.5)),
     "loiter_airspeed_mps": (15.0, "loiter airspeed, m/s", (0.1, 100.0)),
+    "hold_for_window": (True, "orbit until a guidance stamped in the future (a planned wait) becomes active", None),
+    "hold_radius_m": (80.0, "radius of the hold orbit, m", (5.0, 1e5)),
+    "hold_clockwise": (False, "hold orbit direction (False: counter-clockwise)", None),
+    "max_hold_s": (600.0, "a guidance stamped further ahead than this is tracked at once (clock mismatch), s",
+                   (0.0, 1e7)),
     "frame_id": ("map", "world frame", None),
 }
 
@@ -91,6 +105,10 @@ class ControllerNode(Node):
         self.odom: VehicleOdometry | None = None
         self.odom_rx = self.guidance_rx = -np.inf
         self.guidance: GuidanceField | None = None
+        self.hold: HoldOrbit | None = None  # the orbit for the current guidance, once a hold began
+        self.held = False  # the hold for the current guidance is over (released)
+        self._hold_stamp: float | None = None  # the guidance stamp the hold state belongs to
+        self._hold_note = ""  # last hold warning (said once per guidance)
         self.wind = WindModel()
         self.mode = "start"
         self.pub_cmd = self.create_publisher(JointState, "uav/cmd", RELIABLE_10)
@@ -129,6 +147,9 @@ class ControllerNode(Node):
     def _on_guidance(self, msg: PointCloud2) -> None:
         try:
             self.guidance, self.guidance_rx = guidance_from_msg(msg, frame_id=self.values["frame_id"]), self._now()
+            if self.guidance.valid_from_s != self._hold_stamp:  # a republished policy keeps its hold
+                self.hold, self.held, self._hold_note = None, False, ""
+                self._hold_stamp = self.guidance.valid_from_s
         except ValueError as exc:
             self._reject("guidance", exc)
 
@@ -156,10 +177,40 @@ class ControllerNode(Node):
             return "guidance stale"
         return ""
 
+    def _hold_ahead(self) -> float:
+        """Seconds until the guidance's policy becomes active when the node should hold for it, else 0."""
+        assert self.odom is not None and self.guidance is not None
+        v = self.values
+        start = self.guidance.valid_from_s
+        if not v["hold_for_window"] or start is None or self.held or self._hold_note.startswith("no hold orbit ("):
+            return 0.0
+        ahead = float(start) - self.odom.stamp_s
+        if self.hold is None and ahead <= HOLD_MIN_S:
+            return 0.0
+        note = ""
+        if ahead > v["max_hold_s"]:
+            note = (f"guidance stamped {ahead:.0f} s ahead of the odometry (over max_hold_s {v['max_hold_s']:g}):"
+                    " tracking it now")
+        elif self.guidance.grid.ndim != 2:
+            note = "no hold orbit over a 3-D guidance field: tracking it now"
+        if note:
+            if note != self._hold_note:
+                self._hold_note = note
+                self.get_logger().warning(note)
+            return 0.0
+        if self.hold is not None:
+            track = float(np.arctan2(self.odom.velocity[1], self.odom.velocity[0]))
+            if self.hold.release(self.odom.position, track, ahead):
+                self.held = True
+                return 0.0
+            return max(ahead, 1e-3)  # past the stamp, still on the way round to the fix
+        return ahead
+
     def _on_tick(self) -> None:
         now = self._now()
         h = 1.0 / self.values["rate_hz"]
         stale = self._stale(now)
+        ahead = 0.0
         if stale:
             u_dot = (self.loiter_u - self.u) / h
             self.u = self.loiter_u.copy()
@@ -168,24 +219,55 @@ class ControllerNode(Node):
             pos = self.odom.position
             wind = self.wind.forecast(self.odom.stamp_s, pos)
             lam = lambda_from_odometry(self.ctl.model, self.odom, wind)
-            direction = self.guidance.sample_direction(pos[None, : self.guidance.grid.ndim])[0]
-            step = self.ctl.step(pos, lam, self.u, direction[:2], wind, h)
-            self.u, u_dot = step.u, step.u_dot
-        mode = "loiter" if stale else "tracking"
-        if mode != self.mode or (stale and f"failsafe loiter: {stale}" != self.reason):
-            text = f"failsafe loiter: {stale}" if stale else "guidance and odometry fresh: tracking"
-            if stale:
-                self.get_logger().warning(text)
+            ahead = self._hold_ahead()
+            if ahead > 0 and self.hold is None:
+                try:
+                    vel = self.odom.velocity
+                    heading = float(np.arctan2(vel[1], vel[0])) if np.hypot(vel[0], vel[1]) > 1.0 else \
+                        float(self.odom.yaw_rad)
+                    self.hold = hold_orbit(self.guidance, pos, self.values["hold_radius_m"], heading_rad=heading,
+                                           clockwise=self.values["hold_clockwise"])
+                except ValueError as exc:  # no free cell: nothing to orbit over
+                    self._hold_note = f"no hold orbit ({exc}): tracking the guidance now"
+                    self.get_logger().warning(self._hold_note)
+                    ahead = 0.0
+            if ahead > 0:
+                assert self.hold is not None
+                direction = self.hold.direction(pos)
             else:
+                direction = self.guidance.sample_direction(pos[None, : self.guidance.grid.ndim])[0][:2]
+            step = self.ctl.step(pos, lam, self.u, direction, wind, h)
+            self.u, u_dot = step.u, step.u_dot
+        mode = "loiter" if stale else ("hold" if ahead > 0 else "tracking")
+        if mode != self.mode or (stale and f"failsafe loiter: {stale}" != self.reason):
+            if stale:
+                text = f"failsafe loiter: {stale}"
+                self.get_logger().warning(text)
+            elif mode == "hold":
+                assert self.hold is not None and self.guidance is not None
+                o = self.hold
+                sense = "clockwise" if o.clockwise else "counter-clockwise"
+                text = (f"holding for the policy active at {self.guidance.valid_from_s:.1f} s: {sense} orbit of"
+                        f" {o.radius_m:.0f} m about ({o.centre[0]:.0f}, {o.centre[1]:.0f})")
+                text += (f", left at ({o.fix[0]:.0f}, {o.fix[1]:.0f})" if o.fix is not None else
+                         ", left at the stamp (no orbit through the hold point fits)")
+                if o.reduced:
+                    text += f" (radius cut from {self.values['hold_radius_m']:g} m to fit)"
+                self.get_logger().info(text)
+            else:
+                text = "guidance and odometry fresh: tracking"
                 self.get_logger().info(text)
             self.mode, self.reason = mode, text
             self._publish_status(text)
         self.pub_cmd.publish(command_to_msg(ControlCommand(now, self.ctl.model.control_names, self.u, u_dot)))
 
     def _publish_status(self, message: str, level: int | None = None) -> None:
-        lvl = (1 if self.mode != "tracking" else 0) if level is None else level
+        lvl = (1 if self.mode not in ("tracking", "hold") else 0) if level is None else level
         values = {"mode": self.mode, "u": np.array2string(self.u, precision=4), "law": self.values["law"],
                   "wind_compensation": self.values["wind_compensation"], "wind_templates": len(self.wind.templates)}
+        if self.mode == "hold" and self.hold is not None and self.guidance is not None:
+            values.update(hold_until_s=self.guidance.valid_from_s, hold_radius_m=self.hold.radius_m,
+                          hold_centre_x=float(self.hold.centre[0]), hold_centre_y=float(self.hold.centre[1]))
         self.pub_status.publish(status_msg(self._now(), "controller", lvl, message, values))
 
 

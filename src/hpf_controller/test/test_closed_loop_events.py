@@ -136,6 +136,6 @@ def test_step_size_is_bounded():
 def test_core_modules_import_without_ros():
     code = ("import sys; sys.modules['rclpy'] = None; sys.modules['nav_msgs'] = None; "
             "import hpf_controller.state, hpf_controller.models, hpf_controller.control_law, "
-            "hpf_controller.simulation; print('ok')")
+            "hpf_controller.simulation, hpf_controller.hold; print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

@@ -28,6 +28,9 @@ planner_node:
     target_radius: 25.0
     # clearance margin: the fixed-wing's still-air turn radius (15 m/s, 0.7 rad bank: 27 m) and a cell
     inflation_radius: 30.0
+    # the plan waits at the start for the cw window: the controller holds on an orbit through the start (radius
+    # up to 80 m), so the launch region that pursues the planned path covers that orbit
+    launch_radius: 200.0
 controller_node:
   ros__parameters:
     cruise_speed_mps: 15.0
