@@ -156,7 +156,10 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
     """Every figure the data allows."""
     out = Path(out_dir)
     made: list[Path] = []
-    start = data.odom_pos[0, :2] if len(data.odom_pos) else None
+    # the take-off point: the planner's start (the recorder may first hear the odometry after take-off)
+    planned_start = scenario.node_parameters("planner_node").get("start")
+    start = np.asarray(planned_start, dtype=float)[:2] if planned_start else (
+        data.odom_pos[0, :2] if len(data.odom_pos) else None)
     goal = data.goal[:2]
     if data.templates:
         tpl0 = data.templates[0]
