@@ -310,9 +310,6 @@ def test_controller_holds_on_an_orbit_through_the_start_until_the_guidance_stamp
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
-                  "-p", "start_z:=50.0", "-p", "start_heading:=0.0"], name="simulator")
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0"], name="controller")
     node = Node("hold_dds_test", context=rclpy_context)
@@ -332,18 +329,27 @@ def test_controller_holds_on_an_orbit_through_the_start_until_the_guidance_stamp
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     logs = lambda: (f"\n--- statuses: {[s[1] for s in statuses[-4:]]}\n--- simulator:\n{sim.output()[-2000:]}"  # noqa
                     f"\n--- controller:\n{ctl.output()[-3000:]}")
-    wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry" + logs(), poll=spin)
+    # the planned wait is on the wire before the simulator starts (as in a mission): the policy begins at sim 40 s
     field = _radial_field()
-    stamp = clock[-1] + 40.0
+    stamp = 40.0
     pub = node.create_publisher(type(guidance_to_msg(field)), "hpf/guidance", latched)
     pub.publish(guidance_to_msg(field, stamp))
+    wait_for(lambda: node.count_subscribers("hpf/guidance") >= 1 and (pub.publish(guidance_to_msg(field, stamp))
+                                                                    or True), 30, "the controller", poll=spin)
+    # on the launcher until the controller's first command: the hold begins at the take-off point
+    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x:=200.0", "-p", "start_y:=200.0",
+                  "-p", "start_z:=50.0", "-p", "start_heading:=0.0", "-p", "hold_until_command:=true"],
+                 name="simulator")
+    wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry" + logs(), poll=spin)
     wait_for(lambda: any("holding for the policy" in s[1] for s in statuses), 20, "the hold" + logs(), poll=spin)
     hold = next(s for s in statuses if "holding for the policy" in s[1])
-    assert "left at (" in hold[1], hold[1]  # an orbit through the hold point fits here
-    fix = odoms[-1].position[:2].copy()
+    assert "left at (" in hold[1], hold[1]
+    fix = np.array([float(hold[2]["hold_fix_x"]), float(hold[2]["hold_fix_y"])])
+    assert np.hypot(*(fix - [200.0, 200.0])) < 5.0, fix  # the orbit passes through the take-off point
     radius = float(hold[2]["hold_radius_m"])
     centre = np.array([float(hold[2]["hold_centre_x"]), float(hold[2]["hold_centre_y"])])
-    assert abs(np.hypot(*(centre - fix)) - radius) < 10.0  # the orbit passes through where the hold began
+    assert radius == 80.0 and abs(np.hypot(*(centre - fix)) - radius) < 1e-6  # full radius, through the fix
     assert float(hold[2]["hold_until_s"]) == pytest.approx(stamp)
     lap = 2 * np.pi * radius / 15.0
     wait_for(lambda: any("tracking" in s[1] for s in statuses if s[0] > hold[0]), 120,

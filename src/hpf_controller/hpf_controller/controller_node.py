@@ -268,6 +268,8 @@ class ControllerNode(Node):
         if self.mode == "hold" and self.hold is not None and self.guidance is not None:
             values.update(hold_until_s=self.guidance.valid_from_s, hold_radius_m=self.hold.radius_m,
                           hold_centre_x=float(self.hold.centre[0]), hold_centre_y=float(self.hold.centre[1]))
+            if self.hold.fix is not None:
+                values.update(hold_fix_x=float(self.hold.fix[0]), hold_fix_y=float(self.hold.fix[1]))
         self.pub_status.publish(status_msg(self._now(), "controller", lvl, message, values))
 
 
