@@ -198,6 +198,58 @@ def test_node_parameters_are_validated_by_the_core(rclpy_context) -> None:
 
 
 @pytest.mark.dds
+def test_controller_hold_decisions_in_process(rclpy_context) -> None:
+    """The node's hold state machine, driven through its callbacks (no other process): when it holds, what it keeps."""
+    from drift_forecast.codec import template_to_msg
+    from drift_forecast.template import DriftTemplate
+    from hpf_controller.codec import odometry_to_msg
+    from hpf_controller.controller_node import ControllerNode
+    from hpf_controller.state import VehicleOdometry, attitude_quaternion
+    from hpf_planner.codec import guidance_to_msg
+
+    field = _radial_field()
+
+    def odom(t: float, pos=(300.0, 300.0), heading=0.0):
+        v = 15.0 * np.array([np.cos(heading), np.sin(heading), 0.0])
+        return odometry_to_msg(VehicleOdometry(t, np.array([*pos, 50.0]), v, attitude_quaternion(heading, 0.0, 0.0),
+                                               np.zeros(3)))
+
+    ctl = ControllerNode(context=rclpy_context)
+    try:
+        ctl._on_template(template_to_msg(DriftTemplate.zeros(field.grid, valid_from_s=0.0)))
+        ctl._on_odom(odom(5.0))
+        ctl._on_guidance(guidance_to_msg(field, 40.0))
+        assert ctl._hold_ahead() == 0.0 and ctl.hold is None  # stamped ahead, but no window opens: track
+        ctl._on_template(template_to_msg(DriftTemplate.zeros(field.grid, valid_from_s=40.0)))
+        assert ctl._hold_ahead() == pytest.approx(35.0)  # the window at 40 s: a planned wait
+        orbit = ctl.hold
+        assert orbit is not None and orbit.fix is not None and np.allclose(orbit.fix, [300.0, 300.0])
+        ctl._on_guidance(guidance_to_msg(field, 40.0))  # republished: the same hold
+        ctl._on_guidance(guidance_to_msg(field, 40.4))  # re-planned as the window opens: the same hold
+        assert ctl.hold is orbit
+        ctl._on_odom(odom(20.0, (380.0, 380.0), 1.5))
+        assert ctl._hold_ahead() == pytest.approx(20.4) and ctl.hold is orbit  # away from the fix: holding
+        ctl._on_odom(odom(35.0, (301.0, 300.0), 0.05))
+        assert ctl._hold_ahead() == 0.0 and ctl.held  # at the fix, heading as it came, within half a lap
+        ctl._on_odom(odom(36.0, (380.0, 380.0), 1.5))
+        assert ctl._hold_ahead() == 0.0  # released: stays released for this policy
+        # a new policy far ahead (a clock mismatch): never held, even once its stamp comes within max_hold_s
+        ctl._on_template(template_to_msg(DriftTemplate.zeros(field.grid, valid_from_s=700.0)))
+        ctl._on_guidance(guidance_to_msg(field, 700.0))
+        assert ctl.hold is None and ctl._hold_ahead() == 0.0
+        ctl._on_odom(odom(150.0))
+        assert ctl._hold_ahead() == 0.0 and ctl.hold is None
+        assert "max_hold_s" in ctl._hold_note
+        # hold_for_window off: never holds
+        ctl._on_guidance(guidance_to_msg(field, 160.0))
+        ctl._on_template(template_to_msg(DriftTemplate.zeros(field.grid, valid_from_s=160.0)))
+        ctl.values["hold_for_window"] = False
+        assert ctl._hold_ahead() == 0.0 and ctl.hold is None
+    finally:
+        ctl.destroy_node()
+
+
+@pytest.mark.dds
 def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_context) -> None:
     """hold_until_command: the clock runs and odometry flows, the vehicle stays at its start until a uav/cmd."""
     from hpf_controller.codec import command_to_msg, odometry_from_msg
@@ -299,9 +351,16 @@ def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_go
 
 
 @pytest.mark.dds
-def test_controller_holds_on_an_orbit_through_the_start_until_the_guidance_stamp(launch, rclpy_context) -> None:
-    """A guidance stamped in the future is a planned wait: orbit through the start, leave there near the stamp."""
+def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_hold_point(launch, rclpy_context) -> None:
+    """A guidance stamped at a template window still to open is a planned wait: an orbit, left at the hold point.
+
+    The forecast has two (still-air) templates, from 0 and from 40 s; the guidance is stamped 40 s. The same
+    guidance stamped 40 s ahead WITHOUT a window opening (a vehicle ahead of its planned pass times) is tracked
+    at once: checked first.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
+    from drift_forecast.codec import template_to_msg
+    from drift_forecast.template import DriftTemplate
     from hpf_controller.codec import odometry_from_msg
     from hpf_planner.codec import guidance_to_msg
     from nav_msgs.msg import Odometry
@@ -311,7 +370,8 @@ def test_controller_holds_on_an_orbit_through_the_start_until_the_guidance_stamp
     from rosgraph_msgs.msg import Clock
 
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0"], name="controller")
+                  "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0", "-p", "timeout_s:=1.5"],
+                 name="controller")
     node = Node("hold_dds_test", context=rclpy_context)
     ex = SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)
@@ -329,28 +389,40 @@ def test_controller_holds_on_an_orbit_through_the_start_until_the_guidance_stamp
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     logs = lambda: (f"\n--- statuses: {[s[1] for s in statuses[-4:]]}\n--- simulator:\n{sim.output()[-2000:]}"  # noqa
                     f"\n--- controller:\n{ctl.output()[-3000:]}")
-    # the planned wait is on the wire before the simulator starts (as in a mission): the policy begins at sim 40 s
     field = _radial_field()
     stamp = 40.0
     pub = node.create_publisher(type(guidance_to_msg(field)), "hpf/guidance", latched)
+    templates_qos = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pub_tpl = node.create_publisher(type(guidance_to_msg(field)), "drift/templates", templates_qos)
+    wait_for(lambda: node.count_subscribers("hpf/guidance") >= 1 and node.count_subscribers("drift/templates") >= 1,
+             30, "the controller", poll=spin)
+    pub_tpl.publish(template_to_msg(DriftTemplate.zeros(field.grid, valid_from_s=0.0)))
+    # the planned wait is on the wire before the simulator starts (as in a mission): the policy begins at sim 40 s
     pub.publish(guidance_to_msg(field, stamp))
-    wait_for(lambda: node.count_subscribers("hpf/guidance") >= 1 and (pub.publish(guidance_to_msg(field, stamp))
-                                                                    or True), 30, "the controller", poll=spin)
-    # on the launcher until the controller's first command: the hold begins at the take-off point
+    # on the launcher until the controller's first command; in lockstep with it (as the scenarios run)
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", "real_time_factor:=3.0", "-p", "start_x:=200.0", "-p", "start_y:=200.0",
-                  "-p", "start_z:=50.0", "-p", "start_heading:=0.0", "-p", "hold_until_command:=true"],
-                 name="simulator")
+                  "-p", "start_z:=50.0", "-p", "start_heading:=0.0", "-p", "hold_until_command:=true",
+                  "-p", "max_command_lag_s:=0.1"], name="simulator")
     wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry" + logs(), poll=spin)
+    # only the template from 0 s: no window opens before the stamp, so no hold (the vehicle tracks at once)
+    wait_for(lambda: any("tracking" in s[1] for s in statuses), 20, "tracking without a window" + logs(), poll=spin)
+    assert not any("holding" in s[1] for s in statuses)
+    # now the window at 40 s: the same stamp is a planned wait; a new guidance message (a replan) starts the hold
+    pub_tpl.publish(template_to_msg(DriftTemplate.zeros(field.grid, valid_from_s=stamp)))
+    stamp = 40.0 + 1e-3
+    pub.publish(guidance_to_msg(field, stamp))
     wait_for(lambda: any("holding for the policy" in s[1] for s in statuses), 20, "the hold" + logs(), poll=spin)
     hold = next(s for s in statuses if "holding for the policy" in s[1])
     assert "left at (" in hold[1], hold[1]
     fix = np.array([float(hold[2]["hold_fix_x"]), float(hold[2]["hold_fix_y"])])
-    assert np.hypot(*(fix - [200.0, 200.0])) < 5.0, fix  # the orbit passes through the take-off point
+    at_start = min(odoms, key=lambda o: abs(o.stamp_s - hold[0])).position[:2]
+    assert np.hypot(*(fix - at_start)) < 15.0, (fix, at_start)  # the fix is where the vehicle was
     radius = float(hold[2]["hold_radius_m"])
     centre = np.array([float(hold[2]["hold_centre_x"]), float(hold[2]["hold_centre_y"])])
-    assert radius == 80.0 and abs(np.hypot(*(centre - fix)) - radius) < 1e-6  # full radius, through the fix
-    assert float(hold[2]["hold_until_s"]) == pytest.approx(stamp)
+    assert 40.0 <= radius <= 80.0 and abs(np.hypot(*(centre - fix)) - radius) < 1e-6  # an orbit through the fix
+    assert float(hold[2]["hold_until_s"]) == pytest.approx(stamp, abs=0.01)  # 40 s (or its re-publication)
     lap = 2 * np.pi * radius / 15.0
     wait_for(lambda: any("tracking" in s[1] for s in statuses if s[0] > hold[0]), 120,
              "the hold to end" + logs(), poll=spin)

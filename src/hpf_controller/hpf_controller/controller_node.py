@@ -12,11 +12,13 @@ also a message older than that), the node commands a level loiter at constant ba
 thrust, says so once in the log and on the diagnostic, and resumes when both are fresh.
 
 Hold (``hold_for_window``): a guidance message's stamp is when its policy becomes active. One
-stamped more than ``HOLD_MIN_S`` (1 s) ahead of the odometry's clock is a planned wait for a
-template window: the node then flies a wind-compensated orbit (``hpf_controller.hold``) through
-the point where the wait began, tangent to the track there (``hold_radius_m``, cut to fit the free
-space, down to half of it), and leaves it at that point on the pass nearest the stamp; where no
-such orbit fits, an orbit about the nearest clear point, left at the stamp. A stamp more than
+stamped more than ``HOLD_MIN_S`` (1 s) ahead of the odometry's clock, with a drift template's
+window opening before it, is a planned wait for that window: the node then flies a
+wind-compensated orbit (``hpf_controller.hold``) through the point where the wait began, tangent
+to the track there (``hold_radius_m``, cut to fit the free space, down to half of it), and leaves
+it at that point on the pass nearest the stamp; where no such orbit fits, an orbit centred on
+that point, left at the stamp; where none fits at all, no hold (a warning). A re-plan as the
+window opens (a new stamp within a lap of the old one) keeps the orbit. A stamp more than
 ``max_hold_s`` ahead is taken for a clock mismatch: tracked at once, with a warning.
 """
 
@@ -147,9 +149,15 @@ class ControllerNode(Node):
     def _on_guidance(self, msg: PointCloud2) -> None:
         try:
             self.guidance, self.guidance_rx = guidance_from_msg(msg, frame_id=self.values["frame_id"]), self._now()
-            if self.guidance.valid_from_s != self._hold_stamp:  # a republished policy keeps its hold
-                self.hold, self.held, self._hold_note = None, False, ""
-                self._hold_stamp = self.guidance.valid_from_s
+            stamp = self.guidance.valid_from_s
+            if stamp != self._hold_stamp:  # a republished policy keeps its hold state
+                holding = self.hold is not None and not self.held
+                if holding and stamp is not None and self._hold_stamp is not None and \
+                        abs(stamp - self._hold_stamp) <= self.hold.period_s:  # type: ignore[union-attr]
+                    pass  # re-planned as the window opened (the same wait): keep the orbit and its fix
+                else:
+                    self.hold, self.held, self._hold_note = None, False, ""
+                self._hold_stamp = stamp
         except ValueError as exc:
             self._reject("guidance", exc)
 
@@ -177,34 +185,56 @@ class ControllerNode(Node):
             return "guidance stale"
         return ""
 
+    def _track_heading(self) -> float:
+        """Ground-track heading (ENU, rad); the body yaw while the vehicle barely moves (on the launcher)."""
+        assert self.odom is not None
+        vel = self.odom.velocity
+        return float(np.arctan2(vel[1], vel[0])) if np.hypot(vel[0], vel[1]) > 1.0 else float(self.odom.yaw_rad)
+
+    def _no_hold(self, note: str) -> float:
+        """Track the current guidance now, without a hold (said once per guidance stamp)."""
+        self.held = True
+        if note != self._hold_note:
+            self._hold_note = note
+            self.get_logger().warning(note)
+        return 0.0
+
     def _hold_ahead(self) -> float:
-        """Seconds until the guidance's policy becomes active when the node should hold for it, else 0."""
+        """Seconds until the guidance's policy becomes active when the node should hold for it, else 0.
+
+        Holds only for a planned wait: the stamp more than HOLD_MIN_S ahead of the odometry AND a drift
+        template's window opening in between (a stamp ahead for another reason, e.g. a vehicle ahead of
+        its planned pass times, is tracked at once).
+        """
         assert self.odom is not None and self.guidance is not None
         v = self.values
         start = self.guidance.valid_from_s
-        if not v["hold_for_window"] or start is None or self.held or self._hold_note.startswith("no hold orbit ("):
+        if not v["hold_for_window"] or start is None or self.held:
             return 0.0
-        ahead = float(start) - self.odom.stamp_s
-        if self.hold is None and ahead <= HOLD_MIN_S:
-            return 0.0
-        note = ""
-        if ahead > v["max_hold_s"]:
-            note = (f"guidance stamped {ahead:.0f} s ahead of the odometry (over max_hold_s {v['max_hold_s']:g}):"
-                    " tracking it now")
-        elif self.guidance.grid.ndim != 2:
-            note = "no hold orbit over a 3-D guidance field: tracking it now"
-        if note:
-            if note != self._hold_note:
-                self._hold_note = note
-                self.get_logger().warning(note)
-            return 0.0
-        if self.hold is not None:
-            track = float(np.arctan2(self.odom.velocity[1], self.odom.velocity[0]))
-            if self.hold.release(self.odom.position, track, ahead):
-                self.held = True
+        now = self.odom.stamp_s
+        ahead = float(start) - now
+        if self.hold is None:
+            if ahead <= HOLD_MIN_S:
                 return 0.0
-            return max(ahead, 1e-3)  # past the stamp, still on the way round to the fix
-        return ahead
+            windows = [t.valid_from_s for t in self.wind.templates if t.valid_from_s is not None]
+            if not any(now < w <= float(start) + HOLD_MIN_S for w in windows):
+                return 0.0  # not a wait for a template window: nothing to hold for (checked again next tick)
+            if ahead > v["max_hold_s"]:
+                return self._no_hold(f"guidance stamped {ahead:.0f} s ahead of the odometry (over max_hold_s"
+                                     f" {v['max_hold_s']:g}): tracking it now")
+            if self.guidance.grid.ndim != 2:
+                return self._no_hold("no hold orbit over a 3-D guidance field: tracking it now")
+            try:
+                self.hold = hold_orbit(self.guidance, self.odom.position, v["hold_radius_m"],
+                                       heading_rad=self._track_heading(), clockwise=v["hold_clockwise"],
+                                       speed_mps=v["cruise_speed_mps"])
+            except ValueError as exc:
+                return self._no_hold(f"no hold orbit ({exc}): tracking the guidance now")
+            return ahead
+        if self.hold.release(self.odom.position, self._track_heading(), ahead):
+            self.held = True
+            return 0.0
+        return max(ahead, 1e-3)  # past the stamp, still on the way round to the fix
 
     def _on_tick(self) -> None:
         now = self._now()
@@ -220,17 +250,6 @@ class ControllerNode(Node):
             wind = self.wind.forecast(self.odom.stamp_s, pos)
             lam = lambda_from_odometry(self.ctl.model, self.odom, wind)
             ahead = self._hold_ahead()
-            if ahead > 0 and self.hold is None:
-                try:
-                    vel = self.odom.velocity
-                    heading = float(np.arctan2(vel[1], vel[0])) if np.hypot(vel[0], vel[1]) > 1.0 else \
-                        float(self.odom.yaw_rad)
-                    self.hold = hold_orbit(self.guidance, pos, self.values["hold_radius_m"], heading_rad=heading,
-                                           clockwise=self.values["hold_clockwise"])
-                except ValueError as exc:  # no free cell: nothing to orbit over
-                    self._hold_note = f"no hold orbit ({exc}): tracking the guidance now"
-                    self.get_logger().warning(self._hold_note)
-                    ahead = 0.0
             if ahead > 0:
                 assert self.hold is not None
                 direction = self.hold.direction(pos)
@@ -250,7 +269,7 @@ class ControllerNode(Node):
                 text = (f"holding for the policy active at {self.guidance.valid_from_s:.1f} s: {sense} orbit of"
                         f" {o.radius_m:.0f} m about ({o.centre[0]:.0f}, {o.centre[1]:.0f})")
                 text += (f", left at ({o.fix[0]:.0f}, {o.fix[1]:.0f})" if o.fix is not None else
-                         ", left at the stamp (no orbit through the hold point fits)")
+                         ", centred on the hold point and left at the stamp (no orbit through it fits)")
                 if o.reduced:
                     text += f" (radius cut from {self.values['hold_radius_m']:g} m to fit)"
                 self.get_logger().info(text)

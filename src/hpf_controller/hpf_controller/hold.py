@@ -18,8 +18,9 @@ aircraft's holding pattern, and the vehicle leaves it AT the fix: on the pass ne
 (within half a lap of it), heading as it arrived, so the flight after the hold is the one it would
 have flown without it. The radius is cut (down to ``min_radius_m``) until the circle, on either
 side of the track, keeps ``HOLD_CLEARANCE_FACTOR - 1`` radii (at least ``MIN_CLEARANCE_M``) from
-obstacles and the map edge. Where no such circle fits, the orbit is centred on the clear point
-nearest the vehicle and is left at the stamp wherever the vehicle is.
+obstacles and the map edge. Where no such circle fits, the orbit is centred ON the fix (the disc
+around the fix is free, so the vehicle never has to cross anything to reach it) and is left at the
+stamp; where not even that fits, there is no room to hold (ValueError: the caller tracks at once).
 """
 
 from __future__ import annotations
@@ -61,6 +62,8 @@ class HoldOrbit:
         Ground-track heading (ENU, rad from east) on the orbit at the fix.
     reduced : bool
         The radius is below the one asked for (no room for it).
+    speed_mps : float
+        Ground speed along the orbit, m/s (the controller's cruise ground speed): sets the lap.
     """
 
     centre: np.ndarray
@@ -69,26 +72,26 @@ class HoldOrbit:
     fix: np.ndarray | None = None
     fix_heading_rad: float = 0.0
     reduced: bool = False
+    speed_mps: float = 15.0
 
     @property
     def period_s(self) -> float:
-        """One lap at 15 m/s, s (a nominal figure for the release window)."""
-        return 2.0 * np.pi * self.radius_m / 15.0
+        """One lap at ``speed_mps`` (the ground speed the law holds), s."""
+        return 2.0 * np.pi * self.radius_m / max(self.speed_mps, 1e-9)
 
     def direction(self, position: np.ndarray) -> np.ndarray:
         """Unit ground-track direction that converges to this orbit."""
         return orbit_direction(position, self.centre, self.radius_m, clockwise=self.clockwise)
 
-    def release(self, position: np.ndarray, heading_rad: float, ahead_s: float, lap_s: float | None = None) -> bool:
+    def release(self, position: np.ndarray, heading_rad: float, ahead_s: float) -> bool:
         """True when the vehicle should leave the orbit, ``ahead_s`` before its guidance becomes active.
 
         With a fix: on the pass through it (near it, heading as it arrived) once ``ahead_s`` is under
-        half a lap (``lap_s``, default :attr:`period_s`), or in any case a lap after the stamp; without
-        one: at the stamp.
+        half a lap (:attr:`period_s`), or in any case a lap after the stamp; without one: at the stamp.
         """
         if self.fix is None:
             return ahead_s <= 0.0
-        lap = self.period_s if lap_s is None else float(lap_s)
+        lap = self.period_s
         if ahead_s <= -lap:
             return True
         if ahead_s > 0.5 * lap:
@@ -134,7 +137,7 @@ def _clearance(field: GuidanceField) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def hold_orbit(field: GuidanceField, position: np.ndarray, radius_m: float, *, heading_rad: float | None = None,
-               clockwise: bool = False, min_radius_m: float | None = None) -> HoldOrbit:
+               clockwise: bool = False, min_radius_m: float | None = None, speed_mps: float = 15.0) -> HoldOrbit:
     """The orbit to hold on over a 2-D guidance field.
 
     Free cells are those with a non-zero guidance direction (the planner publishes zero in
@@ -153,52 +156,57 @@ def hold_orbit(field: GuidanceField, position: np.ndarray, radius_m: float, *, h
     clockwise : bool
         Preferred sense (the other is tried when it does not fit).
     min_radius_m : float or None
-        Smallest radius of an orbit through the fix (default half of ``radius_m``).
+        Smallest radius tried (default half of ``radius_m``).
+    speed_mps : float
+        Ground speed along the orbit, m/s (sets :attr:`HoldOrbit.period_s`).
 
     Returns
     -------
     HoldOrbit
         Through the fix where a circle of at least ``min_radius_m`` fits (the largest that does, in
-        steps of 5 %); else centred on the clear cell nearest the vehicle (centre clearance
-        ``HOLD_CLEARANCE_FACTOR * radius_m``), or on the clearest cell with the radius cut to fit
-        (``reduced``).
+        steps of 5 % of ``radius_m``); else centred on the fix (the largest radius that fits,
+        ``fix`` None: left at the stamp). "Fits": the circle keeps ``max(0.5 r, MIN_CLEARANCE_M)``
+        from every blocked cell and the map edge (measured at the centre's cell, less one cell
+        diagonal for the lookup).
 
     Raises
     ------
     ValueError
-        A 3-D field, no free cell, or a radius that is not finite and positive.
+        A 3-D field, no free cell, a radius that is not finite and positive, or no room to hold.
     """
     if not (np.isfinite(radius_m) and radius_m > 0):
         raise ValueError(f"radius_m must be finite and > 0, got {radius_m!r}")
     if field.grid.ndim != 2:
         raise ValueError(f"a hold orbit needs a 2-D guidance field, got {field.grid.ndim}-D")
-    clear, x, y, h = _clearance(field)
+    clear, x, y, _ = _clearance(field)
     p = np.asarray(position, dtype=np.float64)[:2]
     radius = float(radius_m)
+    smallest = 0.5 * radius if min_radius_m is None else float(min_radius_m)
+    dx, dy = float(field.grid.spacing_m[0]), float(field.grid.spacing_m[1])
+    slack = float(np.hypot(dx, dy))  # nearest-cell lookup (<= half a diagonal) and the EDT's cell-centre distances
 
     def clearance_at(q: np.ndarray) -> float:
-        col = int(round((q[0] - x[0, 0]) / field.grid.spacing_m[0]))
-        row = int(round((q[1] - y[0, 0]) / field.grid.spacing_m[1]))
+        col = int(round((q[0] - x[0, 0]) / dx))
+        row = int(round((q[1] - y[0, 0]) / dy))
         if not (0 <= row < clear.shape[0] and 0 <= col < clear.shape[1]):
             return -np.inf
-        return float(clear[row, col])
+        return float(clear[row, col]) - slack
 
+    def need(r: float) -> float:
+        return max(HOLD_CLEARANCE_FACTOR * r, r + MIN_CLEARANCE_M)
+
+    radii = [radius - k * 0.05 * radius for k in range(21) if radius - k * 0.05 * radius >= smallest - 1e-9]
     if heading_rad is not None and np.isfinite(heading_rad):
-        smallest = 0.5 * radius if min_radius_m is None else float(min_radius_m)
         left = np.array([-np.sin(heading_rad), np.cos(heading_rad)])  # centre of a counter-clockwise orbit
-        r = radius
-        while r >= smallest - 1e-9:
-            need = max(HOLD_CLEARANCE_FACTOR * r, r + MIN_CLEARANCE_M)
+        for r in radii:
             for cw in (clockwise, not clockwise):
                 centre = p + (-r if cw else r) * left
-                if clearance_at(centre) >= need:
-                    return HoldOrbit(centre, r, cw, p.copy(), float(heading_rad), reduced=r < radius)
-            r -= 0.05 * radius
-    need = HOLD_CLEARANCE_FACTOR * radius
-    ok = clear >= need
-    if ok.any():
-        dist = np.where(ok, np.hypot(x - p[0], y - p[1]), np.inf)
-        i = np.unravel_index(int(np.argmin(dist)), clear.shape)
-        return HoldOrbit(np.array([x[i], y[i]]), radius, clockwise)
-    i = np.unravel_index(int(np.argmax(clear)), clear.shape)
-    return HoldOrbit(np.array([x[i], y[i]]), max(float(clear[i]) / HOLD_CLEARANCE_FACTOR, h), clockwise, reduced=True)
+                if clearance_at(centre) >= need(r):
+                    return HoldOrbit(centre, r, cw, p.copy(), float(heading_rad), reduced=r < radius,
+                                     speed_mps=speed_mps)
+    here = clearance_at(p)
+    for r in radii:
+        if here >= need(r):
+            return HoldOrbit(p.copy(), r, clockwise, reduced=r < radius, speed_mps=speed_mps)
+    raise ValueError(f"no room to hold: {here:.0f} m clear of obstacles and the map edge at the hold point, an orbit"
+                     f" of {smallest:.0f} m needs {need(smallest):.0f} m")

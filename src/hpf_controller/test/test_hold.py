@@ -5,7 +5,7 @@ import pytest
 from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
 from hpf_controller.control_law import ControllerConfig, HyperStateController
-from hpf_controller.hold import HOLD_CLEARANCE_FACTOR, hold_orbit, orbit_direction
+from hpf_controller.hold import hold_orbit, orbit_direction
 from hpf_controller.models import FixedWingModel
 from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop
 from hpf_planner.guidance import GuidanceField
@@ -44,34 +44,64 @@ def test_orbit_field_is_unit_inward_outside_outward_inside_tangent_on_the_circle
     assert np.allclose(orbit_direction(CENTRE, CENTRE, radius), [1.0, 0.0])  # defined at the centre
 
 
-def test_hold_centre_is_the_nearest_clear_point_and_keeps_the_clearance():
-    grid = GridSpec.square((0.0, 0.0), 5.0, (200, 200))  # 1 km
+def _circle_clearance(field, orbit):
+    """Least distance from the orbit's circle to a blocked cell (as a square) or the map edge, m."""
+    grid = field.grid
     x, y = grid.cell_centres()
-    occ = (np.abs(x - 500) < 60) & (np.abs(y - 500) < 60)
-    d = np.stack([np.ones(x.shape), np.zeros(x.shape)])
-    d[:, occ] = 0.0
-    field = GuidanceField(grid, np.where(occ, 1.0, 0.5), d)
-    radius = 80.0
-    need = HOLD_CLEARANCE_FACTOR * radius
-    # the vehicle in a corner: the centre moves out to the clearance from both edges, no further
-    orbit = hold_orbit(field, np.array([20.0, 20.0, 100.0]), radius)
-    assert not orbit.reduced and orbit.radius_m == radius
-    assert need <= orbit.centre[0] <= need + 5.0 and need <= orbit.centre[1] <= need + 5.0
-    # next to the block: the centre keeps the clearance from its faces
-    orbit = hold_orbit(field, np.array([500.0, 380.0]), radius)
-    box_gap = max(abs(orbit.centre[0] - 500) - 60, 0.0, abs(orbit.centre[1] - 500) - 60)
-    assert box_gap >= need - 2.5, orbit
-    # a vehicle already clear holds where it is (within a cell)
-    orbit = hold_orbit(field, np.array([250.0, 800.0]), radius)
-    assert np.hypot(*(orbit.centre - [250.0, 800.0])) <= 5.0
-    # no room for the full orbit: the clearest point, with the radius cut to fit
-    small = GuidanceField(GridSpec.square((0.0, 0.0), 5.0, (40, 40)), np.zeros((40, 40)), np.stack(
-        [np.ones((40, 40)), np.zeros((40, 40))]))
-    orbit = hold_orbit(small, np.array([10.0, 10.0]), radius)
-    assert orbit.reduced and orbit.radius_m < radius
-    assert np.hypot(*(orbit.centre - [100.0, 100.0])) < 10.0
+    blocked = np.hypot(field.direction[0], field.direction[1]) == 0
+    ang = np.linspace(0.0, 2 * np.pi, 720, endpoint=False)
+    px = orbit.centre[0] + orbit.radius_m * np.cos(ang)
+    py = orbit.centre[1] + orbit.radius_m * np.sin(ang)
+    hx, hy = grid.spacing_m[0] / 2, grid.spacing_m[1] / 2
+    x0, y0 = x[0, 0] - hx, y[0, 0] - hy
+    x1, y1 = x[0, -1] + hx, y[-1, 0] + hy
+    edge = np.min(np.stack([px - x0, x1 - px, py - y0, y1 - py]))
+    if not blocked.any():
+        return float(edge)
+    cx, cy = x[blocked], y[blocked]
+    ddx = np.maximum(np.abs(px[:, None] - cx[None]) - hx, 0.0)
+    ddy = np.maximum(np.abs(py[:, None] - cy[None]) - hy, 0.0)
+    return float(min(edge, np.hypot(ddx, ddy).min()))
+
+
+def test_every_hold_orbit_keeps_its_clearance_from_obstacles_and_the_map_edge():
+    """Over random hold points and headings beside a block and the map edge: the circle keeps max(r/2, 20 m)."""
+    field = _open_field(block=lambda x, y: (np.abs(x - 500) < 60) & (np.abs(y - 500) < 60))
+    rng = np.random.default_rng(7)
+    through = centred = refused = 0
+    for _ in range(300):
+        p = rng.uniform(0.0, 1000.0, 2)
+        if np.hypot(*field.sample_direction(p[None])[0]) == 0:
+            continue
+        heading = rng.uniform(-np.pi, np.pi) if rng.random() < 0.8 else None
+        try:
+            orbit = hold_orbit(field, p, 80.0, heading_rad=heading, clockwise=bool(rng.random() < 0.5))
+        except ValueError as exc:
+            assert "no room to hold" in str(exc)
+            refused += 1
+            continue
+        assert 40.0 - 1e-9 <= orbit.radius_m <= 80.0
+        assert _circle_clearance(field, orbit) >= max(0.5 * orbit.radius_m, 20.0) - 1e-6, (p, heading, orbit)
+        if orbit.fix is not None:
+            through += 1
+            assert abs(np.hypot(*(orbit.centre - p)) - orbit.radius_m) < 1e-9
+        else:
+            centred += 1
+            assert np.allclose(orbit.centre, p)
+    assert through > 100 and centred > 10 and refused > 10, (through, centred, refused)
+
+
+def test_without_room_for_an_orbit_through_the_fix_it_centres_on_the_fix_or_refuses():
+    field = _open_field(block=lambda x, y: (np.abs(x - 500) < 60) & (np.abs(y - 500) < 60))
+    orbit = hold_orbit(field, np.array([500.0, 250.0]), 80.0)  # no heading: centred on the hold point
+    assert orbit.fix is None and np.allclose(orbit.centre, [500.0, 250.0]) and orbit.radius_m == 80.0
+    assert not orbit.release(np.array([500.0, 330.0]), 0.0, 0.5) and orbit.release(np.zeros(2), 0.0, 0.0)
+    # 40 m from two map edges: neither an orbit through it nor one around it has room
+    with pytest.raises(ValueError, match="no room to hold"):
+        hold_orbit(field, np.array([40.0, 40.0]), 80.0, heading_rad=0.0)
+    grid = field.grid
     with pytest.raises(ValueError, match="no free cell"):
-        hold_orbit(GuidanceField(grid, np.ones(x.shape), np.zeros((2, *x.shape))), np.zeros(2), radius)
+        hold_orbit(GuidanceField(grid, np.ones(grid.shape), np.zeros((2, *grid.shape))), np.zeros(2), 80.0)
     with pytest.raises(ValueError, match="radius_m"):
         hold_orbit(field, np.zeros(2), -1.0)
 
@@ -124,25 +154,27 @@ def test_orbit_passes_through_the_fix_along_the_heading(heading):
         assert np.allclose(v, [np.cos(heading), np.sin(heading)], atol=1e-9)  # and tangent to the track there
 
 
-def test_orbit_through_the_fix_shrinks_or_flips_to_fit_and_falls_back_to_a_clear_centre():
+def test_orbit_through_the_fix_shrinks_or_flips_to_fit():
     field = _open_field()
     # the launch point of two_templates, 100 m from two map edges, heading north-east: 80 m does not fit
     orbit = hold_orbit(field, np.array([100.0, 100.0]), 80.0, heading_rad=0.785)
     assert orbit.fix is not None and orbit.reduced and 40.0 <= orbit.radius_m < 80.0
-    assert min(orbit.centre) - orbit.radius_m >= 20.0 - 2.5  # the circle keeps MIN_CLEARANCE_M from the edges
+    assert _circle_clearance(field, orbit) >= max(0.5 * orbit.radius_m, 20.0)
     # heading along the south edge, 60 m from it: a counter-clockwise orbit fits (north side), clockwise flips
     orbit = hold_orbit(field, np.array([500.0, 60.0]), 80.0, heading_rad=0.0, clockwise=True)
     assert orbit.fix is not None and not orbit.clockwise and orbit.centre[1] > 60.0
-    # wedged between a wall and the edge: no orbit through the fix, a clear centre instead
+    # wedged between a wall and the edge: no orbit through the fix, and no room around it either
     wall = _open_field(block=lambda x, y: (y > 80) & (y < 120) & (x < 900))
-    orbit = hold_orbit(wall, np.array([300.0, 40.0]), 80.0, heading_rad=0.0)
-    assert orbit.fix is None
-    assert orbit.centre[1] - 120.0 >= HOLD_CLEARANCE_FACTOR * 80.0 - 5.0 or orbit.centre[0] - 900.0 >= 115.0
+    with pytest.raises(ValueError, match="no room to hold"):
+        hold_orbit(wall, np.array([300.0, 40.0]), 80.0, heading_rad=0.0)
 
 
 def test_release_at_the_fix_on_the_pass_nearest_the_stamp():
     orbit = hold_orbit(_open_field(), np.array([500.0, 500.0]), 80.0, heading_rad=0.0)
     lap = orbit.period_s
+    assert lap == pytest.approx(2 * np.pi * 80.0 / 15.0)
+    assert hold_orbit(_open_field(), np.array([500.0, 500.0]), 80.0, heading_rad=0.0, speed_mps=25.0).period_s == \
+        pytest.approx(2 * np.pi * 80.0 / 25.0)  # the lap at the ground speed the law holds
     at_fix, east, west = np.array([505.0, 502.0]), 0.1, np.pi
     assert not orbit.release(at_fix, east, ahead_s=0.6 * lap)  # more than half a lap early: one more lap
     assert orbit.release(at_fix, east, ahead_s=0.4 * lap)
@@ -150,7 +182,7 @@ def test_release_at_the_fix_on_the_pass_nearest_the_stamp():
     assert not orbit.release(at_fix, west, ahead_s=0.0)  # through the fix the wrong way (re-joining the orbit)
     assert not orbit.release(np.array([500.0, 660.0]), east, ahead_s=0.0)  # across the circle
     assert orbit.release(np.array([500.0, 660.0]), west, ahead_s=-1.01 * lap)  # a lap late: leave anyway
-    centred = hold_orbit(_open_field(), np.array([500.0, 500.0]), 80.0)  # no heading: no fix, left at the stamp
+    centred = hold_orbit(_open_field(), np.array([500.0, 500.0]), 80.0)  # no heading: centred, left at the stamp
     assert centred.fix is None
     assert not centred.release(at_fix, east, 0.5) and centred.release(np.zeros(2), west, 0.0)
 
