@@ -292,6 +292,49 @@ def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_c
 
 
 @pytest.mark.dds
+def test_simulator_takes_off_only_once_every_odometry_subscriber_is_matched(launch, rclpy_context) -> None:
+    """launch_min_subscribers: commands alone do not release the launcher until uav/odom has that many readers."""
+    from hpf_controller.codec import command_to_msg, odometry_from_msg
+    from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
+                  "-p", "start_z:=50.0", "-p", "start_heading:=0.5", "-p", "hold_until_command:=true",
+                  "-p", "launch_min_subscribers:=3"], name="simulator")
+    node = Node("launcher_readers_test", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+    odoms, clock = [], []
+    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
+    wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry\n" + sim.output(),
+             poll=spin)
+    pub = node.create_publisher(JointState, "uav/cmd", 10)
+    trim = lambda: ControlCommand(stamp_s=clock[-1], names=FIXED_WING_CONTROLS,  # noqa: E731
+                                  values=np.array([3.0, 0.05, 0.0]), rates=np.zeros(3))
+    wait_for(lambda: node.count_subscribers("uav/cmd") >= 1, 20, "the simulator's command subscription", poll=spin)
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:  # 2 s of commands with one odometry reader: still on the launcher
+        pub.publish(command_to_msg(trim()))
+        spin()
+    assert np.allclose(odoms[-1].position, [100.0, 100.0, 50.0], atol=1e-9)
+    assert "1 of 3 uav/odom subscribers" in sim.output()
+    n_before = len(odoms)
+    for _ in range(2):  # two more readers: the next command releases it
+        node.create_subscription(Odometry, "uav/odom", lambda m: None, 10)
+    wait_for(lambda: (pub.publish(command_to_msg(trim())) or True) and len(odoms) > n_before + 20
+             and np.linalg.norm(odoms[-1].position[:2] - [100.0, 100.0]) > 5.0, 30,
+             "the vehicle to take off once three readers match\n" + sim.output(), poll=spin)
+    assert "released" in sim.output() and "taking off anyway" not in sim.output()
+
+
+@pytest.mark.dds
 def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_gone(launch, rclpy_context) -> None:
     """max_command_lag_s: the clock stops max_command_lag_s past the last command; silence for 2 s releases it."""
     from diagnostic_msgs.msg import DiagnosticArray

@@ -95,8 +95,10 @@ def take_off_plan(record: MissionRecord) -> np.ndarray | None:
 
 
 def _yaml_value(value: Any) -> str:
-    """A bool or number as a ROS 2 parameter-file value."""
-    return ("true" if value else "false") if isinstance(value, bool) else repr(float(value))
+    """A bool, int or float as a ROS 2 parameter-file value (an int stays an int: rclpy types them strictly)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(int(value)) if isinstance(value, int) else repr(float(value))
 
 
 def take_off_heading(path: np.ndarray) -> float:
@@ -212,7 +214,12 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
             executor.spin_once(timeout_sec=0.05)
             plan = None if launched else take_off_plan(record)
             if plan is not None:
-                overrides = {"hold_until_command": True}  # no unguided flight while the controller connects
+                # no unguided flight while the controller connects, and no take-off before every odometry
+                # subscriber (planner, controller, bridge, this supervisor's recorder) is matched: nothing of the
+                # flight goes unrecorded
+                odom_readers = 1 + sum(n[1] in ("planner_node", "controller_node", "mavlink_bridge_node")
+                                       for n in run_nodes)
+                overrides = {"hold_until_command": True, "launch_min_subscribers": odom_readers}
                 if along_plan:  # take off along the plan, not across the fan of field lines at its start
                     overrides["start_heading"] = round(take_off_heading(plan), 4)
                     _say(f"[mission] plan received: starting the vehicle, heading {overrides['start_heading']:.2f} rad "

@@ -41,6 +41,8 @@ RELIABLE_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 TERMINAL = ("obstacle", "ground")
 TICK_S = 0.01  # wall period of the stepping timer
 #: Wall seconds without a command after which a lockstep simulation runs free again (a controller that died).
+#: Longest wait on the launcher for launch_min_subscribers after the first command, wall s.
+LAUNCH_WAIT_S = 10.0
 LOCKSTEP_SILENT_S = 2.0
 
 PARAMS = {  # name: (default, description, range)
@@ -66,6 +68,9 @@ PARAMS = {  # name: (default, description, range)
     "real_time_factor": (1.0, "sim seconds per wall second (0 = as fast as possible)", (0.0, 1000.0)),
     "hold_until_command": (False, "hold the vehicle at its start pose (the clock runs) until the first uav/cmd",
                            None),
+    "launch_min_subscribers": (0, "with hold_until_command: also wait until uav/odom has this many matched "
+                               f"subscribers (a recorder that must not miss the take-off; at most "
+                               f"{LAUNCH_WAIT_S:g} s of wall time after the first command)", (0, 100)),
     "max_command_lag_s": (0.0, "lockstep: never run more than this far (sim time) past the last uav/cmd's stamp, "
                           f"s (0 = free-running); a controller silent for {LOCKSTEP_SILENT_S:g} s of wall time "
                           "releases it",
@@ -130,6 +135,7 @@ class SimulatorNode(Node):
         # on the launcher: until the first command the clock runs (the controller's timers need it) but the
         # vehicle does not move, so a controller that connects late does not find it flown off unguided
         self.holding = bool(v["hold_until_command"])
+        self.first_cmd_wall: float | None = None  # when the first command came while on the launcher (wall)
         # lockstep (max_command_lag_s > 0): the stamp of the last command and when it arrived (wall)
         self.last_cmd_stamp: float | None = None
         self.last_cmd_wall = -np.inf
@@ -176,10 +182,26 @@ class SimulatorNode(Node):
                 self.free_running = False
                 self.get_logger().info("commands again: lockstep resumed")
             if self.holding:
-                self.holding = False
-                self.get_logger().info(f"first command at t={self.epoch + self.sim.t:.2f} s: released")
+                self._release_from_launcher()
         except ValueError as exc:
             self._reject("uav/cmd", exc)
+
+    def _release_from_launcher(self) -> None:
+        """Leave the launcher on a command, once uav/odom has launch_min_subscribers subscribers (or after a wait)."""
+        want = int(self.values["launch_min_subscribers"])
+        have = self.count_subscribers("uav/odom")
+        wall = time.monotonic()
+        if self.first_cmd_wall is None:
+            self.first_cmd_wall = wall
+        waited = wall - self.first_cmd_wall
+        if have < want and waited < LAUNCH_WAIT_S:
+            self.get_logger().info(f"on the launcher: {have} of {want} uav/odom subscribers", throttle_duration_sec=1.0)
+            return
+        if have < want:
+            self.get_logger().warning(f"on the launcher {waited:.1f} s with {have} of {want} uav/odom subscribers:"
+                                      " taking off anyway")
+        self.holding = False
+        self.get_logger().info(f"first command at t={self.epoch + self.sim.t:.2f} s: released")
 
     def _on_template(self, msg: PointCloud2) -> None:
         try:
