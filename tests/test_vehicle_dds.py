@@ -249,22 +249,19 @@ def test_controller_hold_decisions_in_process(rclpy_context) -> None:
         ctl.destroy_node()
 
 
-@pytest.mark.dds
-def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_context) -> None:
-    """hold_until_command: the clock runs and odometry flows, the vehicle stays at its start until a uav/cmd."""
-    from hpf_controller.codec import command_to_msg, odometry_from_msg
-    from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
+def _on_the_launcher(launch, rclpy_context, name: str, *extra: str):
+    """A simulator on the launcher at (100, 100, 50) heading 0.5 rad, and a test node hearing its clock and odometry."""
+    from hpf_controller.codec import odometry_from_msg
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
 
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
-                  "-p", "start_z:=50.0", "-p", "start_heading:=0.5", "-p", "hold_until_command:=true"],
+                  "-p", "start_z:=50.0", "-p", "start_heading:=0.5", "-p", "hold_until_command:=true", *extra],
                  name="simulator")
-    node = Node("launcher_test", context=rclpy_context)
+    node = Node(name, context=rclpy_context)
     ex = SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)
     spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
@@ -273,6 +270,17 @@ def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_c
     node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
     wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry\n" + sim.output(),
              poll=spin)
+    return sim, node, spin, odoms, clock
+
+
+@pytest.mark.dds
+def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_context) -> None:
+    """hold_until_command: the clock runs and odometry flows, the vehicle stays at its start until a uav/cmd."""
+    from hpf_controller.codec import command_to_msg
+    from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
+    from sensor_msgs.msg import JointState
+
+    sim, node, spin, odoms, clock = _on_the_launcher(launch, rclpy_context, "launcher_test")
     end = time.monotonic() + 1.5
     while time.monotonic() < end:
         spin()
@@ -294,27 +302,13 @@ def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_c
 @pytest.mark.dds
 def test_simulator_takes_off_only_once_every_odometry_subscriber_is_matched(launch, rclpy_context) -> None:
     """launch_min_subscribers: commands alone do not release the launcher until uav/odom has that many readers."""
-    from hpf_controller.codec import command_to_msg, odometry_from_msg
+    from hpf_controller.codec import command_to_msg
     from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
     from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
-                  "-p", "start_z:=50.0", "-p", "start_heading:=0.5", "-p", "hold_until_command:=true",
-                  "-p", "launch_min_subscribers:=3"], name="simulator")
-    node = Node("launcher_readers_test", context=rclpy_context)
-    ex = SingleThreadedExecutor(context=rclpy_context)
-    ex.add_node(node)
-    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
-    odoms, clock = [], []
-    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
-    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
-    wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry\n" + sim.output(),
-             poll=spin)
+    sim, node, spin, odoms, clock = _on_the_launcher(launch, rclpy_context, "launcher_readers_test",
+                                                     "-p", "launch_min_subscribers:=3")
     pub = node.create_publisher(JointState, "uav/cmd", 10)
     trim = lambda: ControlCommand(stamp_s=clock[-1], names=FIXED_WING_CONTROLS,  # noqa: E731
                                   values=np.array([3.0, 0.05, 0.0]), rates=np.zeros(3))
