@@ -375,7 +375,15 @@ class PlannerNode(Node):
         if req.generation != self._generation:
             raise PolicyCancelled("superseded")
         outgoing: dict[int, GuidanceField] = {}
-        early = self._publish_guidance_early(policies, choice, req.ws, margin, outgoing)
+        with self._lock:
+            prev, prev_launch, prev_segment = self._plan, self._launch, self._segment
+        # a re-plan on the same policies that starts on the policy already flown from the same start (a template
+        # window opening): the guidance on the wire, with its launch pursuit, stays until the stitched plan; an early
+        # raw field would drop the pursuit near the start while the path is stitched
+        same = (prev is not None and prev[0] is policies and prev_launch is not None and prev_segment == 0
+                and prev[1].segments[0].template == choice.index
+                and bool(np.allclose(np.asarray(prev[1].points)[0, :2], np.asarray(start)[:2])))
+        early = False if same else self._publish_guidance_early(policies, choice, req.ws, margin, outgoing)
         t_guidance = time.perf_counter()
         plan = plan_breakaway(ws, policies, start, req.goal, options, start_choice=choice)
         t_stitched = time.perf_counter()
