@@ -29,17 +29,37 @@ def _radial_field():
     return GuidanceField(grid, r / r.max(), d / np.maximum(r, 1e-9))
 
 
-@pytest.mark.dds
-def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_context) -> None:
+def _listener(rclpy_context, name: str):
+    """A test node recording uav/odom, /clock and uav/controller_status: (node, spin, odoms, clock, statuses)."""
     from diagnostic_msgs.msg import DiagnosticArray
-    from hpf_controller.codec import command_from_msg, odometry_from_msg
-    from hpf_controller.state import FIXED_WING_CONTROLS
-    from hpf_planner.codec import guidance_to_msg
+    from hpf_controller.codec import odometry_from_msg
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
+
+    node = Node(name, context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    odoms, clock, statuses = [], [], []
+
+    def on_status(msg):
+        st = msg.status[0]
+        statuses.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, st.message,
+                         {kv.key: kv.value for kv in st.values}))
+
+    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
+    node.create_subscription(DiagnosticArray, "uav/controller_status", on_status, 50)
+    return node, (lambda: ex.spin_once(timeout_sec=0.02)), odoms, clock, statuses
+
+
+@pytest.mark.dds
+def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_context) -> None:
+    from hpf_controller.codec import command_from_msg
+    from hpf_controller.state import FIXED_WING_CONTROLS
+    from hpf_planner.codec import guidance_to_msg
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
@@ -48,22 +68,10 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", f"timeout_s:={TIMEOUT_S}", "-p", f"loiter_bank_rad:={LOITER_BANK}",
                   "-p", "target_altitude_m:=50.0"], name="controller")
-    node = Node("vehicle_dds_test", context=rclpy_context)
-    ex = SingleThreadedExecutor(context=rclpy_context)
-    ex.add_node(node)
-    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
-    odoms, cmds, statuses, clock = [], [], [], []
-    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
+    node, spin, odoms, clock, statuses = _listener(rclpy_context, "vehicle_dds_test")
+    cmds = []
     node.create_subscription(JointState, "uav/cmd", lambda m: cmds.append(command_from_msg(m, FIXED_WING_CONTROLS)),
                              50)
-
-    def on_status(msg):
-        st = msg.status[0]
-        statuses.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, st.message,
-                         {kv.key: kv.value for kv in st.values}))
-
-    node.create_subscription(DiagnosticArray, "uav/controller_status", on_status, 50)
-    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     field = _radial_field()
 
@@ -251,23 +259,11 @@ def test_controller_hold_decisions_in_process(rclpy_context) -> None:
 
 def _on_the_launcher(launch, rclpy_context, name: str, *extra: str):
     """A simulator on the launcher at (100, 100, 50) heading 0.5 rad, and a test node hearing its clock and odometry."""
-    from hpf_controller.codec import odometry_from_msg
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from rosgraph_msgs.msg import Clock
-
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
                   "-p", "start_z:=50.0", "-p", "start_heading:=0.5", "-p", "hold_until_command:=true", *extra],
                  name="simulator")
-    node = Node(name, context=rclpy_context)
-    ex = SingleThreadedExecutor(context=rclpy_context)
-    ex.add_node(node)
-    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
-    odoms, clock = [], []
-    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
-    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
+    node, spin, odoms, clock, _ = _listener(rclpy_context, name)
     wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry\n" + sim.output(),
              poll=spin)
     return sim, node, spin, odoms, clock
@@ -395,34 +391,15 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
     guidance stamped 40 s ahead WITHOUT a window opening (a vehicle ahead of its planned pass times) is tracked
     at once: checked first.
     """
-    from diagnostic_msgs.msg import DiagnosticArray
     from drift_forecast.codec import template_to_msg
     from drift_forecast.template import DriftTemplate
-    from hpf_controller.codec import odometry_from_msg
     from hpf_planner.codec import guidance_to_msg
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from rosgraph_msgs.msg import Clock
 
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0", "-p", "timeout_s:=1.5"],
                  name="controller")
-    node = Node("hold_dds_test", context=rclpy_context)
-    ex = SingleThreadedExecutor(context=rclpy_context)
-    ex.add_node(node)
-    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
-    odoms, statuses, clock = [], [], []
-    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 50)
-
-    def on_status(msg):
-        st = msg.status[0]
-        statuses.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, st.message,
-                         {kv.key: kv.value for kv in st.values}))
-
-    node.create_subscription(DiagnosticArray, "uav/controller_status", on_status, 50)
-    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 50)
+    node, spin, odoms, clock, statuses = _listener(rclpy_context, "hold_dds_test")
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     logs = lambda: (f"\n--- statuses: {[s[1] for s in statuses[-4:]]}\n--- simulator:\n{sim.output()[-2000:]}"  # noqa
                     f"\n--- controller:\n{ctl.output()[-3000:]}")

@@ -122,6 +122,14 @@ def write_report(data: MissionData, scenario: Scenario, out_dir: Path, *, draw: 
     return summary
 
 
+def _take_off_point(data: MissionData, scenario: Scenario) -> np.ndarray | None:
+    """(x, y) the flight started from: the planner's start, else the first recorded odometry."""
+    start = scenario.node_parameters("planner_node").get("start")
+    if start:
+        return np.asarray(start, dtype=np.float64)[:2]
+    return data.odom_pos[0, :2].copy() if len(data.odom_pos) else None
+
+
 def _stitched_plan(data: MissionData, scenario: Scenario) -> tuple[Any, list[np.ndarray]] | None:
     """The planner's first sec. IV plan recomputed offline from the recorded map and templates.
 
@@ -133,7 +141,7 @@ def _stitched_plan(data: MissionData, scenario: Scenario) -> tuple[Any, list[np.
     from hpf_planner.solver import SolverOptions
 
     params = scenario.node_parameters("planner_node")
-    start = params.get("start") or (data.odom_pos[0, :2].tolist() if len(data.odom_pos) else None)
+    start = _take_off_point(data, scenario)
     if start is None or data.workspace is None:
         return None
     try:
@@ -156,10 +164,7 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
     """Every figure the data allows."""
     out = Path(out_dir)
     made: list[Path] = []
-    # the take-off point: the planner's start (the recorder may first hear the odometry after take-off)
-    planned_start = scenario.node_parameters("planner_node").get("start")
-    start = np.asarray(planned_start, dtype=float)[:2] if planned_start else (
-        data.odom_pos[0, :2] if len(data.odom_pos) else None)
+    start = _take_off_point(data, scenario)
     goal = data.goal[:2]
     if data.templates:
         tpl0 = data.templates[0]

@@ -150,16 +150,17 @@ class ControllerNode(Node):
         try:
             self.guidance, self.guidance_rx = guidance_from_msg(msg, frame_id=self.values["frame_id"]), self._now()
             stamp = self.guidance.valid_from_s
-            if stamp != self._hold_stamp:  # a republished policy keeps its hold state
-                holding = self.hold is not None and not self.held
-                if holding and stamp is not None and self._hold_stamp is not None and \
-                        abs(stamp - self._hold_stamp) <= self.hold.period_s:  # type: ignore[union-attr]
-                    pass  # re-planned as the window opened (the same wait): keep the orbit and its fix
-                else:
-                    self.hold, self.held, self._hold_note = None, False, ""
-                self._hold_stamp = stamp
+            if stamp != self._hold_stamp and not self._same_wait(stamp):
+                self.hold, self.held, self._hold_note = None, False, ""
+            self._hold_stamp = stamp
         except ValueError as exc:
             self._reject("guidance", exc)
+
+    def _same_wait(self, stamp: float | None) -> bool:
+        """A new stamp within a lap of the one being held for: re-planned as the window opened, keep the orbit."""
+        if self.hold is None or self.held or stamp is None or self._hold_stamp is None:
+            return False
+        return abs(stamp - self._hold_stamp) <= self.hold.period_s
 
     def _on_odom(self, msg: Odometry) -> None:
         try:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from hpf_planner.guidance import GuidanceField
+from hpf_planner.workspace import Workspace
 
 __all__ = ["HOLD_MIN_S", "HOLD_CLEARANCE_FACTOR", "MIN_CLEARANCE_M", "HoldOrbit", "orbit_direction", "hold_orbit"]
 
@@ -122,20 +123,6 @@ def orbit_direction(position: np.ndarray, centre: np.ndarray, radius_m: float, *
     return v / max(float(np.hypot(v[0], v[1])), 1e-300)
 
 
-def _clearance(field: GuidanceField) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Distance of each free cell centre to the nearest blocked cell or the map edge, with the centres (x, y)."""
-    from scipy.ndimage import distance_transform_edt
-
-    free = np.hypot(field.direction[0], field.direction[1]) > 0
-    if not free.any():
-        raise ValueError("no free cell to hold over")
-    dx, dy = float(field.grid.spacing_m[0]), float(field.grid.spacing_m[1])
-    clear = distance_transform_edt(np.pad(free, 1, constant_values=False), sampling=(dy, dx))[1:-1, 1:-1]
-    clear = np.where(free, clear - 0.5 * min(dx, dy), 0.0)
-    x, y = field.grid.cell_centres()
-    return clear, x, y, min(dx, dy)
-
-
 def hold_orbit(field: GuidanceField, position: np.ndarray, radius_m: float, *, heading_rad: float | None = None,
                clockwise: bool = False, min_radius_m: float | None = None, speed_mps: float = 15.0) -> HoldOrbit:
     """The orbit to hold on over a 2-D guidance field.
@@ -178,16 +165,18 @@ def hold_orbit(field: GuidanceField, position: np.ndarray, radius_m: float, *, h
         raise ValueError(f"radius_m must be finite and > 0, got {radius_m!r}")
     if field.grid.ndim != 2:
         raise ValueError(f"a hold orbit needs a 2-D guidance field, got {field.grid.ndim}-D")
-    clear, x, y, _ = _clearance(field)
+    free = np.hypot(field.direction[0], field.direction[1]) > 0
+    if not free.any():
+        raise ValueError("no free cell to hold over")
+    grid = field.grid
+    clear = Workspace(grid, ~free).clearance_m()  # to the nearest blocked cell or the map edge
     p = np.asarray(position, dtype=np.float64)[:2]
     radius = float(radius_m)
     smallest = 0.5 * radius if min_radius_m is None else float(min_radius_m)
-    dx, dy = float(field.grid.spacing_m[0]), float(field.grid.spacing_m[1])
-    slack = float(np.hypot(dx, dy))  # nearest-cell lookup (<= half a diagonal) and the EDT's cell-centre distances
+    slack = float(np.linalg.norm(grid.spacing_m))  # nearest-cell lookup (<= half a diagonal) and cell-centre distances
 
     def clearance_at(q: np.ndarray) -> float:
-        col = int(round((q[0] - x[0, 0]) / dx))
-        row = int(round((q[1] - y[0, 0]) / dy))
+        row, col = grid.cell_index(q[None])[0]
         if not (0 <= row < clear.shape[0] and 0 <= col < clear.shape[1]):
             return -np.inf
         return float(clear[row, col]) - slack
@@ -195,7 +184,7 @@ def hold_orbit(field: GuidanceField, position: np.ndarray, radius_m: float, *, h
     def need(r: float) -> float:
         return max(HOLD_CLEARANCE_FACTOR * r, r + MIN_CLEARANCE_M)
 
-    radii = [radius - k * 0.05 * radius for k in range(21) if radius - k * 0.05 * radius >= smallest - 1e-9]
+    radii = [r for r in radius * (1.0 - 0.05 * np.arange(21)) if r >= smallest - 1e-9]
     if heading_rad is not None and np.isfinite(heading_rad):
         left = np.array([-np.sin(heading_rad), np.cos(heading_rad)])  # centre of a counter-clockwise orbit
         for r in radii:
