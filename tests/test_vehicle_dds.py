@@ -446,6 +446,8 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
     during = np.array([o.position[:2] for o in odoms if hold[0] <= o.stamp_s <= left[0]])
     r = np.hypot(*(during - centre).T)
     assert during.shape[0] > 50 and r.max() < radius + 40.0, r.max()  # on the orbit, not drifting off
+    # the status can arrive before the odometry of the same instant
+    wait_for(lambda: odoms[-1].stamp_s >= left[0], 10, "odometry past the exit" + logs(), poll=spin)
     at_exit = next(o for o in odoms if o.stamp_s >= left[0]).position[:2]
     assert np.hypot(*(at_exit - fix)) < max(0.3 * radius, 15.0) + 5.0, (at_exit, fix)
     dist = lambda: float(np.hypot(*(odoms[-1].position[:2] - TARGET)))  # noqa: E731
