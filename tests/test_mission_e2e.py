@@ -71,6 +71,11 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
     assert "[mission] flying" in proc.stderr and "to go" in proc.stderr  # progress while it runs
     if scenario == "two_templates":
         assert summary["templates"] == 2
+    if scenario != "climb_3d":  # cruise at 100 m: the altitude hold keeps it through turns and template switches
+        # (runs: within 3.1 m; 141.6 m when the simulator's wind switched templates late, the launcher's time
+        # missing from its simulated time, and the controller fought the wrong wind for 7 s)
+        assert 90.0 < summary["min_altitude_m"] and summary["max_altitude_m"] < 110.0, (
+            summary["min_altitude_m"], summary["max_altitude_m"])
     if scenario == "climb_3d":
         assert abs(summary["final_altitude_m"] - 120.0) < 10.0
         assert summary["max_altitude_m"] < 135.0

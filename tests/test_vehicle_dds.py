@@ -325,6 +325,54 @@ def test_simulator_takes_off_only_once_every_odometry_subscriber_is_matched(laun
 
 
 @pytest.mark.dds
+def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launcher(launch, rclpy_context) -> None:
+    """The truth wind runs on the clock the stamps use, also after seconds on the launcher.
+
+    The vehicle sits on the launcher for more than 3 s of sim time in a calm template, then flies on fixed
+    trim commands; a 6 m/s wind (toward +x) then comes stamped 4 s ahead. The ground velocity jumps by the
+    wind step (the airspeed is a state: it does not jump) at the template's stamp. Before the fix, the
+    launcher's time was left out of the simulated time and the jump came that much later.
+    """
+    from drift_forecast.codec import template_to_msg
+    from drift_forecast.grid import GridSpec
+    from drift_forecast.template import DriftTemplate
+    from hpf_controller.codec import command_to_msg
+    from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState, PointCloud2
+
+    gust = np.array([6.0, 0.0])
+    sim, node, spin, odoms, clock = _on_the_launcher(launch, rclpy_context, "launcher_wind_test")
+    qos = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pub_tpl = node.create_publisher(PointCloud2, "drift/templates", qos)
+    pub = node.create_publisher(JointState, "uav/cmd", 10)
+    grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
+    pub_tpl.publish(template_to_msg(DriftTemplate.zeros(grid, valid_from_s=0.0)))
+    wait_for(lambda: clock[-1] > 3.5 and node.count_subscribers("uav/cmd") >= 1, 30,
+             "3.5 s of sim time on the launcher\n" + sim.output(), poll=spin)
+    assert np.allclose(odoms[-1].position, [100.0, 100.0, 50.0], atol=1e-9)
+    trim = lambda: ControlCommand(stamp_s=clock[-1], names=FIXED_WING_CONTROLS,  # noqa: E731
+                                  values=np.array([3.0, 0.05, 0.0]), rates=np.zeros(3))
+    wait_for(lambda: (pub.publish(command_to_msg(trim())) or True)
+             and np.linalg.norm(odoms[-1].position[:2] - [100.0, 100.0]) > 5.0, 30,
+             "the vehicle to take off\n" + sim.output(), poll=spin)
+    switch_s = float(np.ceil(clock[-1])) + 4.0
+    steady = np.broadcast_to(gust[:, None, None], (2, *grid.shape)).copy()
+    pub_tpl.publish(template_to_msg(DriftTemplate(grid, steady, valid_from_s=switch_s)))
+    wait_for(lambda: (pub.publish(command_to_msg(trim())) or True) and clock[-1] > switch_s + 3.0, 60,
+             "the flight past the wind switch\n" + sim.output(), poll=spin)
+    t = np.array([o.stamp_s for o in odoms])
+    v = np.array([o.velocity[:2] for o in odoms])
+    flying = np.flatnonzero(np.linalg.norm(np.array([o.position[:2] for o in odoms]) - [100.0, 100.0], axis=1) > 0)
+    assert flying.size and t[flying[0]] > 3.5  # seconds on the launcher before the take-off
+    jumps = np.flatnonzero(np.linalg.norm(np.diff(v, axis=0), axis=1) > 3.0) + 1
+    assert jumps.size == 1, f"one wind step expected, ground-velocity jumps at {t[jumps]}"
+    k = jumps[0]
+    assert switch_s - 1e-6 <= t[k] <= switch_s + 0.05, f"wind switched at {t[k]:.2f} s, template at {switch_s} s"
+    np.testing.assert_allclose(v[k] - v[k - 1], gust, atol=0.5)  # the step is the wind's, not the airframe's
+
+
+@pytest.mark.dds
 def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_gone(launch, rclpy_context) -> None:
     """max_command_lag_s: the clock stops max_command_lag_s past the last command; silence for 2 s releases it."""
     from diagnostic_msgs.msg import DiagnosticArray

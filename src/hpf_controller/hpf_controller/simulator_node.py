@@ -205,7 +205,10 @@ class SimulatorNode(Node):
 
     def _on_template(self, msg: PointCloud2) -> None:
         try:
-            self.sim.wind.add(template_from_msg(msg, frame_id=self.values["frame_id"]))
+            template = template_from_msg(msg, frame_id=self.values["frame_id"])
+            if template.valid_from_s is not None and self.epoch:  # stamps = epoch + simulated time
+                template = replace(template, valid_from_s=template.valid_from_s - self.epoch)
+            self.sim.wind.add(template)
         except ValueError as exc:
             self._reject("drift template", exc)
 
@@ -226,7 +229,7 @@ class SimulatorNode(Node):
         deadline = now + 0.8 * TICK_S
         while (self.debt >= period if rtf > 0 else time.monotonic() < deadline) and not self.terminated:
             if self.holding:  # the clock advances, the vehicle stays at its start pose
-                self.epoch += period
+                self.sim.t += period  # the simulated time is the clock's: the wind switches at the stamps
                 self.debt = max(self.debt - period, 0.0)
                 self._publish_state()
                 continue
