@@ -206,6 +206,31 @@ def test_node_parameters_are_validated_by_the_core(rclpy_context) -> None:
 
 
 @pytest.mark.dds
+def test_simulator_on_wall_time_switches_the_wind_at_the_templates_wall_stamps(rclpy_context) -> None:
+    """Without sim time the stamps are wall time at start + simulated time: the templates' stamps are read so."""
+    from drift_forecast.codec import template_to_msg
+    from drift_forecast.grid import GridSpec
+    from drift_forecast.template import DriftTemplate
+    from hpf_controller.simulator_node import SimulatorNode
+
+    sim = SimulatorNode(context=rclpy_context)
+    try:
+        assert not sim.sim_clock and sim.epoch > 1e9  # wall time
+        grid = GridSpec.square((0.0, 0.0), 20.0, (10, 10))
+        east = np.zeros((2, *grid.shape))
+        east[0] = 4.0
+        sim._on_template(template_to_msg(DriftTemplate.zeros(grid, valid_from_s=sim.epoch - 60.0)))
+        sim._on_template(template_to_msg(DriftTemplate(grid, east, valid_from_s=sim.epoch + 5.0)))
+        wind = sim.sim.wind
+        assert len(wind.templates) == 2 and sim.bad_inputs == 0
+        point = np.array([100.0, 100.0, 50.0])
+        assert np.allclose(wind.truth(4.9, point), 0.0)  # simulated 4.9 s after the start: still calm
+        assert np.allclose(wind.truth(5.1, point), [4.0, 0.0, 0.0])  # the template stamped start + 5 s
+    finally:
+        sim.destroy_node()
+
+
+@pytest.mark.dds
 def test_controller_hold_decisions_in_process(rclpy_context) -> None:
     """The node's hold state machine, driven through its callbacks (no other process): when it holds, what it keeps."""
     from drift_forecast.codec import template_to_msg
