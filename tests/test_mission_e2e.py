@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from ros_harness import ros_env, sourced_env
 
-SCENARIOS = ["ccw_vortex", "cw_vortex", "random_field", "two_templates", "climb_3d", "double_gyre"]
+SCENARIOS = ["ccw_vortex", "cw_vortex", "random_field", "two_templates", "climb_3d", "double_gyre",
+             "two_templates_time_optimal"]
 FIGURES = ["trajectory_drift.png", "policy.png", "potential.png", "utility.png", "drift_along_trajectory.png",
            "stitched_path.png", "dynamic_vs_kinematic.png", "controls.png"]
 TOPICS = ["/map", "/drift/templates", "/goal_pose", "/uav/odom", "/uav/cmd", "/uav/trajectory", "/clock",
@@ -69,8 +70,15 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
     for topic in TOPICS:
         assert info.topics.get(topic) and info.topics[topic].count > 0, f"{topic} missing from the bag"
     assert "[mission] flying" in proc.stderr and "to go" in proc.stderr  # progress while it runs
-    if scenario == "two_templates":
+    if scenario.startswith("two_templates"):
         assert summary["templates"] == 2
+    if scenario == "two_templates":  # the cheaper cw policy from the start, after a planned wait: no switch
+        assert summary["policies_flown"] == [1] and summary["breakaway_switches"] == 0
+    if scenario == "two_templates_time_optimal":
+        # cost = flight time: the ccw policy first, the cw one once its window opens, no wait; the Zermelo plan's
+        # time is what the vehicle flies (4 runs: 78.6-78.7 s flown against 84.9 s planned)
+        assert summary["policies_flown"] == [0, 1] and summary["breakaway_switches"] == 1
+        assert abs(summary["time_to_target_s"] - summary["flight_time_s"]) < 0.15 * summary["flight_time_s"]
     if scenario != "climb_3d":  # cruise at 100 m: the altitude hold keeps it through turns and template switches
         # (runs: within 3.1 m; 141.6 m when the simulator's wind switched templates late, the launcher's time
         # missing from its simulated time, and the controller fought the wrong wind for 7 s)

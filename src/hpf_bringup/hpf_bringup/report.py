@@ -78,6 +78,7 @@ class MissionData:
     takeoff_guidance: int = 0
     solve_seconds: list[float] = field(default_factory=list)
     status_values: dict[str, str] = field(default_factory=dict)
+    active_templates: list[int] = field(default_factory=list)  # the planner's active policy, each change in order
     outcome: str = ""
 
 
@@ -103,13 +104,33 @@ def takeoff_index(positions: np.ndarray) -> int:
     return max(int(moved[0]) - 1, 0) if moved.size else 0
 
 
+def _cost_by_template(points: np.ndarray, times: np.ndarray, data: MissionData, airspeed_mps: float) -> float:
+    """Cost U (eq. 2 + 3, K = 1) of a timed path, each piece in the template valid when it is flown."""
+    from hpf_planner.metrics import path_metrics
+
+    cost = 0.0
+    if not data.templates or data.workspace is None or len(points) < 2:
+        return cost
+    starts = sorted({float(t.valid_from_s or 0.0) for t in data.templates})
+    bins = np.searchsorted(starts, times, side="right") - 1
+    for k in np.unique(bins):
+        idx = np.nonzero(bins == k)[0]
+        lo, hi = idx[0], min(idx[-1] + 1, len(points) - 1)
+        piece = points[lo: hi + 1]
+        tpl = template_at(data.templates, float(times[lo]))
+        if len(piece) > 1 and tpl is not None:
+            cost += path_metrics(piece, horizontal(tpl), data.workspace, airspeed_mps=airspeed_mps).cost_U
+    return cost
+
+
 def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airspeed_mps: float,
               target_radius_m: float) -> dict[str, Any]:
     """The numbers of ``summary.json``.
 
     Cost U is eq. 2 with eq. 3 (K = 1) along the FLOWN path, each piece in the template
-    valid when it was flown; flight time of the planned path is at ``airspeed_mps``
-    through the wind of the first template.
+    valid when it was flown. The planned numbers are the take-off plan's (the plan the vehicle took
+    off on): its flight time is the planner's own (last pass time less the first, a planned wait
+    included), its cost U each piece in the template valid at its pass time.
     """
     from hpf_planner.metrics import path_metrics
 
@@ -124,18 +145,7 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
         out["flown_time_s"] = float(data.odom_t[-1] - t_off)
         steps = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)
         out["path_length_m"] = float(steps.sum())
-        cost = 0.0
-        if data.templates and len(pos) > 1:
-            starts = sorted({float(t.valid_from_s or 0.0) for t in data.templates})
-            bins = np.searchsorted(starts, data.odom_t, side="right") - 1
-            for k in np.unique(bins):
-                idx = np.nonzero(bins == k)[0]
-                lo, hi = idx[0], min(idx[-1] + 1, len(pos) - 1)
-                piece = pos[lo: hi + 1, :2]
-                tpl = template_at(data.templates, float(data.odom_t[lo]))
-                if len(piece) > 1 and tpl is not None and data.workspace is not None:
-                    cost += path_metrics(piece, horizontal(tpl), data.workspace, airspeed_mps=airspeed_mps).cost_U
-        out["cost_U"] = cost
+        out["cost_U"] = _cost_by_template(pos[:, :2], data.odom_t, data, airspeed_mps)
         if data.workspace is not None:
             from drift_forecast.interpolate import interpolate
 
@@ -144,12 +154,17 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
         out["final_altitude_m"] = float(pos[-1, 2])
         out["max_altitude_m"] = float(pos[:, 2].max())
         out["min_altitude_m"] = float(pos[:, 2].min())
-    if len(data.planned_path) > 1 and data.templates and data.workspace is not None:
-        m = path_metrics(data.planned_path[:, :2], horizontal(data.templates[0]), data.workspace,
-                         airspeed_mps=airspeed_mps)
-        out["planned_path_length_m"] = m.length_m
-        out["planned_cost_U"] = m.cost_U
-        out["flight_time_s"] = m.flight_time_s if np.isfinite(m.flight_time_s) else None
+    plan, times = data.planned_path, data.planned_times
+    if len(plan) > 1 and data.templates and data.workspace is not None:
+        out["planned_path_length_m"] = float(np.linalg.norm(np.diff(plan[:, :2], axis=0), axis=1).sum())
+        if len(times) == len(plan) and np.all(np.isfinite(times)) and np.all(np.diff(times) >= 0):
+            # the planner's own pass times: each segment through its template's wind, a planned wait included
+            out["planned_cost_U"] = _cost_by_template(plan[:, :2], times, data, airspeed_mps)
+            out["flight_time_s"] = float(times[-1] - times[0])
+        else:  # no pass times: through the first template's wind
+            m = path_metrics(plan[:, :2], horizontal(data.templates[0]), data.workspace, airspeed_mps=airspeed_mps)
+            out["planned_cost_U"] = m.cost_U
+            out["flight_time_s"] = m.flight_time_s if np.isfinite(m.flight_time_s) else None
     controls = {}
     for k, name in enumerate(data.cmd_names):
         col = data.cmd_values[:, k]
@@ -164,7 +179,11 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
     out["controls"] = controls
     out["all_controls_within_bounds"] = all(c["within_bounds"] for c in controls.values()) if controls else None
     out["planner_solve_seconds"] = data.solve_seconds
-    out["breakaway_switches"] = int(len(data.breakaway_points))
+    # switches the planner made between policies (breakaway points passed, re-plans onto another policy); the
+    # last plan's own breakaway points are left once the vehicle is past them, so they count only what is ahead
+    out["breakaway_switches"] = max(len(data.active_templates) - 1, 0)
+    out["policies_flown"] = list(data.active_templates)
+    out["planned_breakaway_points"] = int(len(data.breakaway_points))
     out["guidance_messages"] = len(data.guidance)
     out["templates"] = len(data.templates)
     return out

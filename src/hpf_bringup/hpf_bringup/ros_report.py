@@ -65,12 +65,17 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         keep = [c for c in cmds if tuple(c.names) == data.cmd_names]
         data.cmd_t = np.array([c.stamp_s for c in keep])
         data.cmd_values = np.array([c.values for c in keep])
-    p = record.last("/hpf/path")
-    if p is not None:
-        pts, stamps = path_from_msg(p)
+    # the plan the vehicle took off on: the last path (and breakaway points) received before it first moved;
+    # re-plans come later (a template window opening re-plans from the start at that time)
+    t_off = odom_rx[takeoff_index(data.odom_pos)] if odoms else -np.inf
+    plans = [(rx, *path_from_msg(msg)) for rx, msg in record.all("/hpf/path")]
+    plans = [p for p in plans if len(p[1]) > 1]
+    if plans:
+        _, pts, stamps = _take_off_item(plans, t_off)
         data.planned_path, data.planned_times = np.asarray(pts), np.asarray(stamps)
-    b = record.last("/hpf/breakaway_points")
-    if b is not None:
+    breaks = record.all("/hpf/breakaway_points")
+    if breaks:
+        b = _take_off_item(breaks, t_off)[1]
         data.breakaway_points = np.array([[q.position.x, q.position.y, q.position.z] for q in b.poses]).reshape(-1, 3)
     guidance_rx = []
     for rx, msg in record.all("/hpf/guidance"):
@@ -87,6 +92,13 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
             data.status_values.update(values)
+            try:
+                active = int(values["active_template"])
+            except (KeyError, ValueError):
+                pass
+            else:
+                if not data.active_templates or data.active_templates[-1] != active:
+                    data.active_templates.append(active)
             for key, val in values.items():
                 if "solve" in key and "second" in key:
                     try:
@@ -94,6 +106,12 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
                     except ValueError:
                         pass
     return data
+
+
+def _take_off_item(items: list, t_off: float) -> Any:
+    """The last (rx, ...) item received by the take-off at ``t_off``, else the first."""
+    before = [item for item in items if item[0] <= t_off]
+    return before[-1] if before else items[0]
 
 
 def controller_bounds(scenario: Scenario, names: tuple[str, ...]) -> dict[str, tuple[float, float]]:
