@@ -213,6 +213,45 @@ def test_planner_node_over_dds(
 
 
 @pytest.mark.dds
+def test_planner_node_plans_from_the_start_parameter_until_the_vehicle_reports(
+    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``start`` (what hpf-mission sets: the plan comes before the vehicle) holds until uav/odom; a re-plan in
+    flight starts where the vehicle is, not back at the take-off point."""
+    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+    from hpf_bringup.executables import resolve_executable
+    from hpf_planner.codec import path_from_msg
+
+    env = sourced_env(colcon_install, ros_env(ros_domain))
+    monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
+    exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
+    args = ["max_iterations:=30", "tolerance:=1e-3", "cruise_airspeed:=10.0", f"start:=[{START[0]}, {START[1]}]"]
+    node = NodeProcess([exe, "--ros-args", *[x for a in args for x in ("-p", a)]], env, tmp_path, "planner_node")
+    probe = Probe(rclpy_context)
+    try:
+        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
+        probe.pub_map.publish(occupancy_to_msg(_map()))
+        probe.pub_tpl.publish(template_to_msg(_templates()[0]))
+        probe.goal(GOAL_A)
+        probe.wait(lambda: probe.paths, "a plan with no vehicle yet", node)
+        pts, _ = path_from_msg(probe.paths[-1])
+        assert np.linalg.norm(pts[0, :2] - START) < 1e-6, "before any odometry: from the start parameter"
+        flying = (20.5, 62.5)
+        probe.odom(flying)
+        for _ in range(10):
+            probe.spin()
+        n_paths = len(probe.paths)
+        probe.goal(GOAL_B)
+        probe.wait(lambda: len(probe.paths) > n_paths, "a new path for the new goal", node)
+        pts, _ = path_from_msg(probe.paths[-1])
+        assert np.linalg.norm(pts[0, :2] - flying) < 1e-6, f"the re-plan starts at {pts[0, :2]}, not at the vehicle"
+        assert np.linalg.norm(pts[-1, :2] - GOAL_B) <= 1.0 + 1e-6
+    finally:
+        probe.close()
+        node.stop()
+
+
+@pytest.mark.dds
 def test_planner_node_switches_policy_at_the_breakaway_point(
     colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -68,7 +68,7 @@ _PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, descriptio
     "planning_resolution": (0.0, "planner cell size, m (0 = the map's)", _dbl(0.0, 1e6)),
     "unknown_is_obstacle": (True, "treat map cells of -1 as obstacles", None),
     "dimensions": (2, "2 (3-D needs a 3-D map: not on the wire yet, rejected)", IntegerRange(from_value=2, to_value=3)),
-    "start": (Parameter.Type.DOUBLE_ARRAY, "[x, y] start without a vehicle ([] = from uav/odom)", None),
+    "start": (Parameter.Type.DOUBLE_ARRAY, "[x, y] start until uav/odom reports the vehicle ([] = wait for it)", None),
     "hysteresis_m": (0.5, "absolute breakaway margin, cost units (m)", _dbl(0.0, 1e6)),
     "hysteresis_fraction": (0.02, "relative breakaway margin (fraction of U)", _dbl(0.0, 0.99)),
     "workers": (0, "solver processes (0 = one per template up to the cores)", IntegerRange(from_value=0, to_value=64)),
@@ -309,7 +309,8 @@ class PlannerNode(Node):
                 return
             goal = self._goal
             templates = tuple(self._store.templates())
-            start = np.asarray(cfg.start) if cfg.start else self._odom
+            # the vehicle once it reports (a re-plan in flight starts where it is); the parameter before that
+            start = self._odom if self._odom is not None else (np.asarray(cfg.start) if cfg.start else None)
             if ws is None:
                 self._set_status("WARN", "waiting for a map on 'map'")
                 return
@@ -376,13 +377,11 @@ class PlannerNode(Node):
             raise PolicyCancelled("superseded")
         outgoing: dict[int, GuidanceField] = {}
         with self._lock:
-            prev, prev_launch, prev_segment = self._plan, self._launch, self._segment
-        # a re-plan on the same policies that starts on the policy already flown from the same start (a template
-        # window opening): the guidance on the wire, with its launch pursuit, stays until the stitched plan; an early
-        # raw field would drop the pursuit near the start while the path is stitched
-        same = (prev is not None and prev[0] is policies and prev_launch is not None and prev_segment == 0
-                and prev[1].segments[0].template == choice.index
-                and bool(np.allclose(np.asarray(prev[1].points)[0, :2], np.asarray(start)[:2])))
+            prev, prev_segment = self._plan, self._segment
+        # a re-plan on the same policies that starts on the policy being flown (a template window opening): the
+        # guidance on the wire, with its launch pursuit, stays until the stitched plan; an early raw field of the
+        # same policy would only drop the pursuit near the start while the path is stitched
+        same = (prev is not None and prev[0] is policies and prev[1].segments[prev_segment].template == choice.index)
         early = False if same else self._publish_guidance_early(policies, choice, req.ws, margin, outgoing)
         t_guidance = time.perf_counter()
         plan = plan_breakaway(ws, policies, start, req.goal, options, start_choice=choice)
@@ -534,7 +533,7 @@ class PlannerNode(Node):
                 self._replan(f"template window {window} began")
                 return
         seg = self._segment
-        if self._odom is not None and not self.config.start:
+        if self._odom is not None:
             self._progress = plan.progress(self._odom, self._progress)
             seg = max(seg, plan.segment_of(self._progress))
         elif seg + 1 < len(plan.segments) and now >= plan.segments[seg + 1].start_time_s:
