@@ -111,20 +111,27 @@ def _templates() -> list[DriftTemplate]:
     ]
 
 
-@pytest.mark.dds
-def test_planner_node_over_dds(
-    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+def _planner_node(colcon_install: Path, ros_domain: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                  *params: str) -> NodeProcess:
+    """planner_node from the colcon install (resolved as ``ros2 run`` does) with ``-p`` for each of ``params``."""
     from hpf_bringup.executables import resolve_executable
-    from hpf_planner.codec import guidance_from_msg, path_from_msg
 
     env = sourced_env(colcon_install, ros_env(ros_domain))
     monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
     exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
     assert exe == str(colcon_install / "hpf_planner" / "lib" / "hpf_planner" / "planner_node")
-    args = ["max_iterations:=30", "tolerance:=1e-3", "cruise_airspeed:=10.0"]
-    node = NodeProcess([exe, "--ros-args", *[x for a in args for x in ("-p", a)]], env, tmp_path, "planner_node")
+    return NodeProcess([exe, "--ros-args", *[x for a in params for x in ("-p", a)]], env, tmp_path, "planner_node")
+
+
+@pytest.mark.dds
+def test_planner_node_over_dds(
+    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+    from hpf_planner.codec import guidance_from_msg, path_from_msg
+
+    node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch,
+                         "max_iterations:=30", "tolerance:=1e-3", "cruise_airspeed:=10.0")
 
     probe = Probe(rclpy_context)
     try:
@@ -219,14 +226,10 @@ def test_planner_node_plans_from_the_start_parameter_until_the_vehicle_reports(
     """``start`` (what hpf-mission sets: the plan comes before the vehicle) holds until uav/odom; a re-plan in
     flight starts where the vehicle is, not back at the take-off point."""
     from drift_forecast.codec import occupancy_to_msg, template_to_msg
-    from hpf_bringup.executables import resolve_executable
     from hpf_planner.codec import path_from_msg
 
-    env = sourced_env(colcon_install, ros_env(ros_domain))
-    monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
-    exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
-    args = ["max_iterations:=30", "tolerance:=1e-3", "cruise_airspeed:=10.0", f"start:=[{START[0]}, {START[1]}]"]
-    node = NodeProcess([exe, "--ros-args", *[x for a in args for x in ("-p", a)]], env, tmp_path, "planner_node")
+    node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch, "max_iterations:=30", "tolerance:=1e-3",
+                         "cruise_airspeed:=10.0", f"start:=[{START[0]}, {START[1]}]")
     probe = Probe(rclpy_context)
     try:
         probe.wait(probe.matched, "planner_node to subscribe to every input", node)
@@ -257,7 +260,6 @@ def test_planner_node_switches_policy_at_the_breakaway_point(
 ) -> None:
     """Paper mode, a corridor, template A cheap first and B cheap later: the vehicle passing beta_1 gets B."""
     from drift_forecast.codec import occupancy_to_msg, template_to_msg
-    from hpf_bringup.executables import resolve_executable
     from hpf_planner.codec import guidance_from_msg, path_from_msg
 
     grid = GridSpec.square((0.0, 0.0), 2.0, (50, 50))
@@ -265,13 +267,9 @@ def test_planner_node_switches_policy_at_the_breakaway_point(
     data = np.where(np.abs(y - 50.0) > 5.0, 100, 0).astype(np.int8)  # a corridor along y = 50
     a = DriftTemplate.from_uv(grid, np.where(x < 50.0, 5.0, -5.0), np.zeros(grid.shape), valid_from_s=0.0)
     b = DriftTemplate.from_uv(grid, np.where(x < 60.0, -5.0, 5.0), np.zeros(grid.shape), valid_from_s=1.0)
-    env = sourced_env(colcon_install, ros_env(ros_domain))
-    monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
-    exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
-    args = ["workers:=1", "breakaway_mode:=paper", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0",
-            "hysteresis_m:=1.0", "hysteresis_fraction:=0.0"]
-    ros_args = [item for arg in args for item in ("-p", arg)]
-    node = NodeProcess([exe, "--ros-args", *ros_args], env, tmp_path, "planner_node")
+    node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch, "workers:=1", "breakaway_mode:=paper",
+                         "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0", "hysteresis_m:=1.0",
+                         "hysteresis_fraction:=0.0")
     probe = Probe(rclpy_context)
     try:
         probe.wait(probe.matched, "planner_node to subscribe to every input", node)
@@ -313,19 +311,14 @@ def test_planner_node_restitches_when_a_template_window_opens(
     import time
 
     from drift_forecast.codec import occupancy_to_msg, template_to_msg
-    from hpf_bringup.executables import resolve_executable
 
     grid = GridSpec.square((0.0, 0.0), 2.0, (50, 50))
     x, y = grid.cell_centres()
     data = np.where(np.abs(y - 50.0) > 5.0, 100, 0).astype(np.int8)
     a = DriftTemplate.from_uv(grid, np.where(x < 50.0, 5.0, -5.0), np.zeros(grid.shape), valid_from_s=0.0)
     b_wind = (np.where(x < 60.0, -5.0, 5.0), np.zeros(grid.shape))
-    env = sourced_env(colcon_install, ros_env(ros_domain))
-    monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
-    exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
-    args = ["workers:=1", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0"]
-    ros_args = [item for arg in args for item in ("-p", arg)]
-    node = NodeProcess([exe, "--ros-args", *ros_args], env, tmp_path, "planner_node")
+    node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch,
+                         "workers:=1", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0")
     probe = Probe(rclpy_context)
     try:
         probe.wait(probe.matched, "planner_node to subscribe to every input", node)
@@ -355,7 +348,7 @@ def test_planner_node_restitches_when_a_template_window_opens(
 
 @pytest.mark.dds
 def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the_way(
-    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path
+    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from drift_forecast.codec import occupancy_to_msg, template_to_msg
     from hpf_planner.codec import guidance_from_msg, path_from_msg
@@ -363,10 +356,8 @@ def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
-    env = sourced_env(colcon_install, ros_env(ros_domain))
-    exe = str(colcon_install / "hpf_planner" / "lib" / "hpf_planner" / "planner_node")
-    args = ["max_iterations:=30", "tolerance:=1e-3", "inflation_radius:=6.0"]
-    node = NodeProcess([exe, "--ros-args", *[x for a in args for x in ("-p", a)]], env, tmp_path, "planner_node")
+    node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch,
+                         "max_iterations:=30", "tolerance:=1e-3", "inflation_radius:=6.0")
     ws = Workspace.from_occupancy(GRID, _map().data)
     clearance = ws.clearance_m()
     probe = Probe(rclpy_context)
