@@ -66,7 +66,7 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         data.cmd_t = np.array([c.stamp_s for c in keep])
         data.cmd_values = np.array([c.values for c in keep])
     # the plan the vehicle took off on: the last path (and breakaway points) received before it first moved;
-    # re-plans come later (a template window opening re-plans from the start at that time)
+    # re-plans come later (a template window opening re-plans from where the vehicle is then)
     t_off = odom_rx[takeoff_index(data.odom_pos)] if odoms else -np.inf
     plans = [(rx, *path_from_msg(msg)) for rx, msg in record.all("/hpf/path")]
     plans = [p for p in plans if len(p[1]) > 1]
