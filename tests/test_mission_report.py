@@ -1,9 +1,11 @@
 """The mission report's planned numbers and policy switches, from a hand-made record of real ROS messages.
 
-No DDS: the record holds the messages as the supervisor would have received them. The flight takes off
-at 5 s on a plan that stays on template 0 to a breakaway point, then switches to template 1 (a window at
-20 s); at 20 s the planner re-plans from the start on template 1 alone. The summary must describe the
-plan the vehicle took off on, not the re-plan, and count the switch the planner made.
+No DDS: the record holds the messages as the supervisor would have received them. Before the forecast
+the planner plans once on still air (template 1 active in that plan's status: never flown). The flight
+takes off at 5 s on a plan that stays on template 0 to a breakaway point, waits there for the window of
+template 1 (20 s) and goes on under it; at 20 s the planner re-plans from the vehicle on template 1. The
+summary must describe the plan the vehicle took off on, not the re-plan, and count the switch the planner
+made after the take-off, not the policies of plans before it.
 """
 
 from __future__ import annotations
@@ -34,16 +36,20 @@ def record_and_scenario():
             template_to_msg(DriftTemplate.zeros(grid, valid_from_s=0.0)), 0.0)
     rec.add("/drift/templates", "sensor_msgs/msg/PointCloud2",
             template_to_msg(DriftTemplate(grid, east, valid_from_s=20.0)), 0.0)
-    # take-off plan (rx 1 s): (50, 50) -> (200, 50) on template 0, a 15 s wait there for the window (pass times
-    # 0, 25 s), breakaway, then east to (350, 50) on template 1 with the 5 m/s tailwind: 7.5 s
+    # a plan before the forecast (rx 0.5 s), never flown
+    still = np.array([[50.0, 50.0], [50.0, 350.0]])
+    rec.add("/hpf/path", "nav_msgs/msg/Path", codec.path_to_msg(still, np.array([0.0, 20.0])), 0.5)
+    # take-off plan (rx 1 s): (50, 50) -> (200, 50) on template 0 in 10 s, a wait there until the window at 20 s,
+    # then east to (350, 50) on template 1 with the 5 m/s tailwind: 7.5 s. As the planner stamps a wait, the
+    # breakaway point carries its arrival time (10 s) and the next point the time after the wait
     first = np.array([[50.0, 50.0], [200.0, 50.0], [350.0, 50.0]])
-    rec.add("/hpf/path", "nav_msgs/msg/Path", codec.path_to_msg(first, np.array([0.0, 25.0, 32.5])), 1.0)
+    rec.add("/hpf/path", "nav_msgs/msg/Path", codec.path_to_msg(first, np.array([0.0, 10.0, 27.5])), 1.0)
     rec.add("/hpf/breakaway_points", "geometry_msgs/msg/PoseArray", codec.poses_to_msg(first[1:2]), 1.0)
-    # the re-plan at 20 s (after take-off): from the start again, on template 1 only, no breakaway point
+    # the re-plan at 20 s (after take-off): from the vehicle, on template 1 only, no breakaway point
     replan = np.array([[50.0, 50.0], [50.0, 300.0], [350.0, 50.0]])
     rec.add("/hpf/path", "nav_msgs/msg/Path", codec.path_to_msg(replan, np.array([20.0, 40.0, 60.0])), 20.0)
     rec.add("/hpf/breakaway_points", "geometry_msgs/msg/PoseArray", codec.poses_to_msg(np.zeros((0, 2))), 20.0)
-    for rx, active in ((1.0, 0), (2.0, 0), (12.0, 1), (20.0, 1)):
+    for rx, active in ((0.5, 1), (1.0, 0), (2.0, 0), (12.0, 1), (20.0, 1)):
         rec.add("/hpf/status", "diagnostic_msgs/msg/DiagnosticArray",
                 codec.status_to_msg("OK", "plan ready", {"active_template": active, "solve_seconds": 0.1},
                                     stamp_s=rx), rx)
@@ -66,16 +72,17 @@ def test_summary_describes_the_take_off_plan_and_counts_the_switch(record_and_sc
     assert data.breakaway_points.shape == (1, 3) and np.allclose(data.breakaway_points[0, :2], [200.0, 50.0])
     s = summarize(data, bounds={}, airspeed_mps=15.0, target_radius_m=25.0)
     assert s["planned_path_length_m"] == pytest.approx(300.0)
-    assert s["flight_time_s"] == pytest.approx(32.5)  # the planner's pass times (the wait in), not one wind
+    assert s["flight_time_s"] == pytest.approx(27.5)  # the planner's pass times (the wait in), not one wind
     assert s["planned_breakaway_points"] == 1
-    assert s["breakaway_switches"] == 1 and s["policies_flown"] == [0, 1]
-    # cost U (eq. 2 + 3, K = 1) piecewise by pass time: the first leg in template 0, the second in template 1
+    assert s["breakaway_switches"] == 1 and s["policies_flown"] == [0, 1]  # not [1, 0, 1]: 0.5 s was not flown
+    # cost U (eq. 2 + 3, K = 1) piecewise by pass time: the first leg in template 0, the leg after the wait (it
+    # starts at a point stamped before the window, and is flown after it) in template 1
     from hpf_planner.metrics import path_metrics
     from hpf_planner.workspace import Workspace
 
     ws = Workspace.empty(data.templates[0].grid)
-    legs = [path_metrics(data.planned_path[k:k + 2, :2], data.templates[k], ws, airspeed_mps=15.0).cost_U
-            for k in (0, 1)]
+    legs = [path_metrics(data.planned_path[k:k + 2, :2], data.templates[t], ws, airspeed_mps=15.0).cost_U
+            for k, t in ((0, 0), (1, 1))]
     assert legs[0] != pytest.approx(legs[1])  # the same length in other winds: the split matters
     assert s["planned_cost_U"] == pytest.approx(legs[0] + legs[1])
     assert s["time_to_target_s"] == pytest.approx(10.0)  # from the take-off at 5 s to the last odometry at 15 s

@@ -243,12 +243,12 @@ def test_planner_node_plans_from_the_start_parameter_until_the_vehicle_reports(
         probe.odom(flying)
         for _ in range(10):
             probe.spin()
-        n_paths = len(probe.paths)
         probe.goal(GOAL_B)
-        probe.wait(lambda: len(probe.paths) > n_paths, "a new path for the new goal", node)
-        pts, _ = path_from_msg(probe.paths[-1])
+        # a re-plan for goal A (the template arriving after the goal) may still come: wait for goal B's plan
+        ends_at_b = lambda m: np.linalg.norm(path_from_msg(m)[0][-1, :2] - GOAL_B) <= 1.0 + 1e-6  # noqa: E731
+        probe.wait(lambda: any(ends_at_b(m) for m in probe.paths), "a path to the new goal", node)
+        pts, _ = path_from_msg(next(m for m in probe.paths if ends_at_b(m)))
         assert np.linalg.norm(pts[0, :2] - flying) < 1e-6, f"the re-plan starts at {pts[0, :2]}, not at the vehicle"
-        assert np.linalg.norm(pts[-1, :2] - GOAL_B) <= 1.0 + 1e-6
     finally:
         probe.close()
         node.stop()

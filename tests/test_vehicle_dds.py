@@ -296,7 +296,7 @@ def _on_the_launcher(launch, rclpy_context, name: str, *extra: str):
 
 @pytest.mark.dds
 def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_context) -> None:
-    """hold_until_command: the clock runs and odometry flows, the vehicle stays at its start until a uav/cmd."""
+    """hold_until_command: the clock runs (at real time) and odometry flows, the vehicle stays put until a uav/cmd."""
     from hpf_controller.codec import command_to_msg
     from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
     from sensor_msgs.msg import JointState
@@ -306,7 +306,8 @@ def test_simulator_holds_on_the_launcher_until_the_first_command(launch, rclpy_c
     while time.monotonic() < end:
         spin()
     held = np.array([o.position for o in odoms])
-    assert clock[-1] - clock[0] > 2.0  # ~1.5 s wall at 3x: the clock runs
+    # the clock runs on the launcher, at real time there (not the flight's 3x): ~1.5 s in 1.5 s of wall time
+    assert 0.5 < clock[-1] - clock[0] < 2.5, clock[-1] - clock[0]
     assert np.allclose(held, [100.0, 100.0, 50.0], atol=1e-9)  # but the vehicle has not moved
     pub = node.create_publisher(JointState, "uav/cmd", 10)
     n_held = len(odoms)
@@ -354,7 +355,7 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
     """The truth wind runs on the clock the stamps use, also after seconds on the launcher.
 
     The vehicle sits on the launcher for more than 3 s of sim time in a calm template, then flies on fixed
-    trim commands; a 6 m/s wind (toward +x) then comes stamped 4 s ahead. The ground velocity jumps by the
+    trim commands; a 6 m/s wind (toward +x) then comes stamped 8 s ahead. The ground velocity jumps by the
     wind step (the airspeed is a state: it does not jump) at the template's stamp. Before the fix, the
     launcher's time was left out of the simulated time and the jump came that much later.
     """
@@ -381,7 +382,7 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
     wait_for(lambda: (pub.publish(command_to_msg(trim())) or True)
              and np.linalg.norm(odoms[-1].position[:2] - [100.0, 100.0]) > 5.0, 30,
              "the vehicle to take off\n" + sim.output(), poll=spin)
-    switch_s = float(np.ceil(clock[-1])) + 4.0
+    switch_s = float(np.ceil(clock[-1])) + 8.0  # 2.7 s of wall time at 3x for the template to arrive
     steady = np.broadcast_to(gust[:, None, None], (2, *grid.shape)).copy()
     pub_tpl.publish(template_to_msg(DriftTemplate(grid, steady, valid_from_s=switch_s)))
     wait_for(lambda: (pub.publish(command_to_msg(trim())) or True) and clock[-1] > switch_s + 3.0, 60,
@@ -393,7 +394,10 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
     jumps = np.flatnonzero(np.linalg.norm(np.diff(v, axis=0), axis=1) > 3.0) + 1
     assert jumps.size == 1, f"one wind step expected, ground-velocity jumps at {t[jumps]}"
     k = jumps[0]
-    assert switch_s - 1e-6 <= t[k] <= switch_s + 0.05, f"wind switched at {t[k]:.2f} s, template at {switch_s} s"
+    # the jump straddles the template's stamp (the simulated time is a float sum of steps: 1 us slack); a jump
+    # between later samples is a late switch (before the fix: by the time on the launcher)
+    assert t[k - 1] - 1e-6 <= switch_s <= t[k] + 1e-6, f"wind switched between {t[k - 1]:.2f} and " \
+        f"{t[k]:.2f} s, template at {switch_s} s"
     np.testing.assert_allclose(v[k] - v[k - 1], gust, atol=0.5)  # the step is the wind's, not the airframe's
 
 

@@ -105,20 +105,23 @@ def takeoff_index(positions: np.ndarray) -> int:
 
 
 def _cost_by_template(points: np.ndarray, times: np.ndarray, data: MissionData, airspeed_mps: float) -> float:
-    """Cost U (eq. 2 + 3, K = 1) of a timed path, each piece in the template valid when it is flown."""
+    """Cost U (eq. 2 + 3, K = 1) of a timed path, each leg in the template valid when it is flown.
+
+    A leg is flown up to its end point's time (after a planned wait its start point still carries the
+    time before the wait), so runs of legs are grouped by the template at their end times.
+    """
     from hpf_planner.metrics import path_metrics
 
     cost = 0.0
     if not data.templates or data.workspace is None or len(points) < 2:
         return cost
     starts = sorted({float(t.valid_from_s or 0.0) for t in data.templates})
-    bins = np.searchsorted(starts, times, side="right") - 1
-    for k in np.unique(bins):
-        idx = np.nonzero(bins == k)[0]
-        lo, hi = idx[0], min(idx[-1] + 1, len(points) - 1)
-        piece = points[lo: hi + 1]
-        tpl = template_at(data.templates, float(times[lo]))
-        if len(piece) > 1 and tpl is not None:
+    legs = np.searchsorted(starts, np.asarray(times)[1:], side="right") - 1  # leg k: points k -> k + 1
+    cuts = np.flatnonzero(np.diff(legs)) + 1
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(legs)]):  # legs lo .. hi - 1
+        tpl = template_at(data.templates, float(times[lo + 1]))
+        if tpl is not None:
+            piece = points[lo: hi + 1]
             cost += path_metrics(piece, horizontal(tpl), data.workspace, airspeed_mps=airspeed_mps).cost_U
     return cost
 
@@ -157,7 +160,8 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
     plan, times = data.planned_path, data.planned_times
     if len(plan) > 1 and data.templates and data.workspace is not None:
         out["planned_path_length_m"] = float(np.linalg.norm(np.diff(plan[:, :2], axis=0), axis=1).sum())
-        if len(times) == len(plan) and np.all(np.isfinite(times)) and np.all(np.diff(times) >= 0):
+        if (len(times) == len(plan) and np.all(np.isfinite(times)) and np.all(np.diff(times) >= 0)
+                and times[-1] > times[0]):
             # the planner's own pass times: each segment through its template's wind, a planned wait included
             out["planned_cost_U"] = _cost_by_template(plan[:, :2], times, data, airspeed_mps)
             out["flight_time_s"] = float(times[-1] - times[0])

@@ -85,27 +85,32 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         except (CodecError, ValueError) as exc:
             _LOG.warning("skipping a guidance message: %s", exc)
     if odoms and guidance_rx:
-        t_off = odom_rx[takeoff_index(data.odom_pos)]
         before = [k for k, rx in enumerate(guidance_rx) if rx <= t_off]
         data.takeoff_guidance = before[-1] if before else 0
-    for _, msg in record.all("/hpf/status"):
+    active: list[tuple[float, int]] = []
+    for rx, msg in record.all("/hpf/status"):
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
             data.status_values.update(values)
-            try:
-                active = int(values["active_template"])
-            except (KeyError, ValueError):
-                pass
-            else:
-                if not data.active_templates or data.active_templates[-1] != active:
-                    data.active_templates.append(active)
             for key, val in values.items():
                 if "solve" in key and "second" in key:
                     try:
                         data.solve_seconds.append(float(val))
                     except ValueError:
                         pass
+            try:
+                active.append((rx, int(values["active_template"])))
+            except (KeyError, ValueError):
+                pass
+    data.active_templates = _policies_flown(active, t_off)
     return data
+
+
+def _policies_flown(active: list[tuple[float, int]], t_off: float) -> list[int]:
+    """The planner's active policy at take-off, then each change after it (plans before take-off were not flown)."""
+    before = [a for rx, a in active if rx <= t_off]
+    seq = before[-1:] + [a for rx, a in active if rx > t_off]
+    return [a for k, a in enumerate(seq) if k == 0 or a != seq[k - 1]]
 
 
 def _take_off_item(items: list, t_off: float) -> Any:

@@ -225,6 +225,8 @@ class SimulatorNode(Node):
         if self.terminated:
             return
         period, rtf = self.values["odom_period_s"], self.values["real_time_factor"]
+        if self.holding:  # on the launcher at most at real time: process start-up costs the flight little sim time
+            rtf = min(rtf, 1.0) if rtf > 0 else 1.0
         self.debt = min(self.debt + elapsed * rtf, 50 * period)  # a stalled process does not catch up forever
         deadline = now + 0.8 * TICK_S
         while (self.debt >= period if rtf > 0 else time.monotonic() < deadline) and not self.terminated:

@@ -13,7 +13,7 @@ planner_node:
     planning_resolution: 0.0    # m, 0 = the map's cell size
     unknown_is_obstacle: true   # map cells of -1 are obstacles
     dimensions: 2               # 3-D is rejected: no 3-D map on the wire yet
-    # start: [10.0, 10.0]     # [x, y] start without a vehicle; unset = from uav/odom
+    # start: [10.0, 10.0]     # [x, y] start until uav/odom reports the vehicle; unset = wait for it
     hysteresis_m: 0.5           # breakaway margin, cost units (m)
     hysteresis_fraction: 0.02   # breakaway margin, fraction of the current cost
     workers: 0                  # solver processes, 0 = one per template up to the cores

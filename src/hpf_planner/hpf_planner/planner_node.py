@@ -314,6 +314,9 @@ class PlannerNode(Node):
             if ws is None:
                 self._set_status("WARN", "waiting for a map on 'map'")
                 return
+            if start is not None and start is self._odom:  # a vehicle off the map plans from the nearest cell
+                half = 0.5 * np.asarray(ws.grid.spacing_m[:2])
+                start = np.clip(start, np.asarray(ws.grid.origin[:2]) + half, np.asarray(ws.grid.upper[:2]) - half)
             if goal is None:
                 self._set_status("WARN", "waiting for a goal on 'goal_pose'")
                 return
@@ -381,7 +384,8 @@ class PlannerNode(Node):
         # a re-plan on the same policies that starts on the policy being flown (a template window opening): the
         # guidance on the wire, with its launch pursuit, stays until the stitched plan; an early raw field of the
         # same policy would only drop the pursuit near the start while the path is stitched
-        same = (prev is not None and prev[0] is policies and prev[1].segments[prev_segment].template == choice.index)
+        same = (prev is not None and prev[0] is policies and prev_segment < len(prev[1].segments)
+                and prev[1].segments[prev_segment].template == choice.index)
         early = False if same else self._publish_guidance_early(policies, choice, req.ws, margin, outgoing)
         t_guidance = time.perf_counter()
         plan = plan_breakaway(ws, policies, start, req.goal, options, start_choice=choice)
@@ -521,28 +525,35 @@ class PlannerNode(Node):
         self._pub_status.publish(codec.status_to_msg(level, message, values, stamp_s=self._now()))
 
     def _on_tick(self) -> None:
-        """Switch to the next segment at a breakaway point; re-stitch when a template window opens or closes."""
-        if self._plan is None:
-            return
-        policies, plan = self._plan
-        now = self._now()
-        if plan.mode == "time-aware" and len(policies) > 1:
-            window = self._window_index(policies, now)
-            if window != self._window:
-                self._window = window
-                self._replan(f"template window {window} began")
+        """Switch to the next segment at a breakaway point; re-stitch when a template window opens or closes.
+
+        Under the lock: the worker swaps plan, segment and progress together, and a progress of the old
+        plan must not land on the new one.
+        """
+        with self._lock:
+            if self._plan is None:
                 return
-        seg = self._segment
-        if self._odom is not None:
-            self._progress = plan.progress(self._odom, self._progress)
-            seg = max(seg, plan.segment_of(self._progress))
-        elif seg + 1 < len(plan.segments) and now >= plan.segments[seg + 1].start_time_s:
-            seg += 1
-        if seg != self._segment:
+            policies, plan = self._plan
+            now = self._now()
+            if plan.mode == "time-aware" and len(policies) > 1:
+                window = self._window_index(policies, now)
+                if window != self._window:
+                    self._window = window
+                    self._replan(f"template window {window} began")
+                    return
+            seg = self._segment
+            if self._odom is not None:
+                if now >= plan.segments[0].start_time_s:  # not during a planned wait (a hold orbit near the path)
+                    self._progress = plan.progress(self._odom, self._progress)
+                seg = max(seg, plan.segment_of(self._progress))
+            elif seg + 1 < len(plan.segments) and now >= plan.segments[seg + 1].start_time_s:
+                seg += 1
+            if seg == self._segment:
+                return
             self._segment = seg
-            self.get_logger().info(f"breakaway: switching to policy {plan.segments[seg].template}")
-            self._publish_guidance()
-            self._publish_status()
+        self.get_logger().info(f"breakaway: switching to policy {plan.segments[seg].template}")
+        self._publish_guidance()
+        self._publish_status()
 
     def destroy_node(self) -> None:
         """Stop the worker thread and the solver processes."""
