@@ -76,7 +76,7 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
         assert summary["policies_flown"] == [1] and summary["breakaway_switches"] == 0
     if scenario == "two_templates_time_optimal":
         # cost = flight time: the ccw policy first, the cw one once its window opens, no wait; the Zermelo plan's
-        # time is what the vehicle flies (8 runs: 78.6-79.4 s, one 89.6 s after 8 s on the launcher; 84.9 s planned)
+        # time is what the vehicle flies (runs: 78.6-79.4 s, 89.4-89.7 s after 7-8 s on the launcher; 84.9 s planned)
         assert summary["policies_flown"] == [0, 1] and summary["breakaway_switches"] == 1
         assert abs(summary["time_to_target_s"] - summary["flight_time_s"]) < 0.15 * summary["flight_time_s"]
     if scenario != "climb_3d":  # cruise at 100 m: the altitude hold keeps it through turns and template switches
