@@ -74,6 +74,15 @@ class Probe:
             last = [(lv, m) for lv, m, _ in self.levels()[-3:]]
             raise AssertionError(f"{exc}; last status {last} (node output:\n{process.output()[-4000:]})") from None
 
+    def send_world(self, occupancy: OccupancyMap, templates: list[DriftTemplate], process: NodeProcess) -> None:
+        """Once the node subscribes to every input: the map and the drift templates (both latched)."""
+        from drift_forecast.codec import occupancy_to_msg, template_to_msg
+
+        self.wait(self.matched, "planner_node to subscribe to every input", process)
+        self.pub_map.publish(occupancy_to_msg(occupancy))
+        for tpl in templates:
+            self.pub_tpl.publish(template_to_msg(tpl))
+
     def goal(self, xy: tuple[float, float]) -> None:
         from geometry_msgs.msg import PoseStamped
 
@@ -127,7 +136,7 @@ def _planner_node(colcon_install: Path, ros_domain: int, tmp_path: Path, monkeyp
 def test_planner_node_over_dds(
     colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+    from drift_forecast.codec import template_to_msg
     from hpf_planner.codec import guidance_from_msg, path_from_msg
 
     node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch,
@@ -135,10 +144,7 @@ def test_planner_node_over_dds(
 
     probe = Probe(rclpy_context)
     try:
-        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
-        probe.pub_map.publish(occupancy_to_msg(_map()))
-        for tpl in _templates():
-            probe.pub_tpl.publish(template_to_msg(tpl))
+        probe.send_world(_map(), _templates(), node)
         probe.odom(START)
         probe.goal(GOAL_A)
 
@@ -225,16 +231,13 @@ def test_planner_node_plans_from_the_start_parameter_until_the_vehicle_reports(
 ) -> None:
     """``start`` (what hpf-mission sets: the plan comes before the vehicle) holds until uav/odom; a re-plan in
     flight starts where the vehicle is, not back at the take-off point."""
-    from drift_forecast.codec import occupancy_to_msg, template_to_msg
     from hpf_planner.codec import path_from_msg
 
     node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch, "max_iterations:=30", "tolerance:=1e-3",
                          "cruise_airspeed:=10.0", f"start:=[{START[0]}, {START[1]}]")
     probe = Probe(rclpy_context)
     try:
-        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
-        probe.pub_map.publish(occupancy_to_msg(_map()))
-        probe.pub_tpl.publish(template_to_msg(_templates()[0]))
+        probe.send_world(_map(), _templates()[:1], node)
         probe.goal(GOAL_A)
         probe.wait(lambda: probe.paths, "a plan with no vehicle yet", node)
         pts, _ = path_from_msg(probe.paths[-1])
@@ -259,7 +262,6 @@ def test_planner_node_switches_policy_at_the_breakaway_point(
     colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Paper mode, a corridor, template A cheap first and B cheap later: the vehicle passing beta_1 gets B."""
-    from drift_forecast.codec import occupancy_to_msg, template_to_msg
     from hpf_planner.codec import guidance_from_msg, path_from_msg
 
     grid = GridSpec.square((0.0, 0.0), 2.0, (50, 50))
@@ -272,10 +274,7 @@ def test_planner_node_switches_policy_at_the_breakaway_point(
                          "hysteresis_fraction:=0.0")
     probe = Probe(rclpy_context)
     try:
-        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
-        probe.pub_map.publish(occupancy_to_msg(OccupancyMap(grid, data)))
-        probe.pub_tpl.publish(template_to_msg(a))
-        probe.pub_tpl.publish(template_to_msg(b))
+        probe.send_world(OccupancyMap(grid, data), [a, b], node)
         probe.odom((10.0, 50.0))
         probe.goal((90.0, 50.0))
 
@@ -310,7 +309,7 @@ def test_planner_node_restitches_when_a_template_window_opens(
     """Time-aware: template B becomes valid 4 s from now; when its window opens the node re-plans onto B."""
     import time
 
-    from drift_forecast.codec import occupancy_to_msg, template_to_msg
+    from drift_forecast.codec import template_to_msg
 
     grid = GridSpec.square((0.0, 0.0), 2.0, (50, 50))
     x, y = grid.cell_centres()
@@ -321,9 +320,7 @@ def test_planner_node_restitches_when_a_template_window_opens(
                          "workers:=1", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0")
     probe = Probe(rclpy_context)
     try:
-        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
-        probe.pub_map.publish(occupancy_to_msg(OccupancyMap(grid, data)))
-        probe.pub_tpl.publish(template_to_msg(a))
+        probe.send_world(OccupancyMap(grid, data), [a], node)
         probe.odom((10.0, 50.0))
         probe.goal((90.0, 50.0))
 
@@ -350,7 +347,6 @@ def test_planner_node_restitches_when_a_template_window_opens(
 def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the_way(
     colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from drift_forecast.codec import occupancy_to_msg, template_to_msg
     from hpf_planner.codec import guidance_from_msg, path_from_msg
     from hpf_planner.workspace import Workspace
     from rclpy.parameter import Parameter
@@ -362,9 +358,7 @@ def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the
     clearance = ws.clearance_m()
     probe = Probe(rclpy_context)
     try:
-        probe.wait(probe.matched, "planner_node to subscribe to every input", node)
-        probe.pub_map.publish(occupancy_to_msg(_map()))
-        probe.pub_tpl.publish(template_to_msg(_templates()[0]))
+        probe.send_world(_map(), _templates()[:1], node)
         probe.odom(START)
         probe.goal(GOAL_A)
         probe.wait(lambda: any(lv == "OK" and "plan ready" in m for lv, m, _ in probe.levels()), "status OK", node)

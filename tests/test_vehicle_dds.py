@@ -363,14 +363,13 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
     from drift_forecast.grid import GridSpec
     from drift_forecast.template import DriftTemplate
     from hpf_controller.codec import command_to_msg
+    from hpf_controller.simulator_node import TEMPLATES_QOS
     from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState, PointCloud2
 
     gust = np.array([6.0, 0.0])
     sim, node, spin, odoms, clock = _on_the_launcher(launch, rclpy_context, "launcher_wind_test")
-    qos = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub_tpl = node.create_publisher(PointCloud2, "drift/templates", qos)
+    pub_tpl = node.create_publisher(PointCloud2, "drift/templates", TEMPLATES_QOS)
     pub = node.create_publisher(JointState, "uav/cmd", 10)
     grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
     pub_tpl.publish(template_to_msg(DriftTemplate.zeros(grid, valid_from_s=0.0)))
@@ -470,22 +469,19 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
     """
     from drift_forecast.codec import template_to_msg
     from drift_forecast.template import DriftTemplate
+    from hpf_controller.controller_node import LATCHED_1, TEMPLATES_QOS
     from hpf_planner.codec import guidance_to_msg
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0", "-p", "timeout_s:=1.5"],
                  name="controller")
     node, spin, odoms, clock, statuses = _listener(rclpy_context, "hold_dds_test")
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     logs = lambda: (f"\n--- statuses: {[s[1] for s in statuses[-4:]]}\n--- simulator:\n{sim.output()[-2000:]}"  # noqa
                     f"\n--- controller:\n{ctl.output()[-3000:]}")
     field = _radial_field()
     stamp = 40.0
-    pub = node.create_publisher(type(guidance_to_msg(field)), "hpf/guidance", latched)
-    templates_qos = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub_tpl = node.create_publisher(type(guidance_to_msg(field)), "drift/templates", templates_qos)
+    pub = node.create_publisher(type(guidance_to_msg(field)), "hpf/guidance", LATCHED_1)
+    pub_tpl = node.create_publisher(type(guidance_to_msg(field)), "drift/templates", TEMPLATES_QOS)
     wait_for(lambda: node.count_subscribers("hpf/guidance") >= 1 and node.count_subscribers("drift/templates") >= 1,
              30, "the controller", poll=spin)
     pub_tpl.publish(template_to_msg(DriftTemplate.zeros(field.grid, valid_from_s=0.0)))

@@ -85,8 +85,7 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         except (CodecError, ValueError) as exc:
             _LOG.warning("skipping a guidance message: %s", exc)
     if odoms and guidance_rx:
-        before = [k for k, rx in enumerate(guidance_rx) if rx <= t_off]
-        data.takeoff_guidance = before[-1] if before else 0
+        data.takeoff_guidance = _take_off_item(list(zip(guidance_rx, range(len(guidance_rx)))), t_off)[1]
     active: list[tuple[float, int]] = []
     for rx, msg in record.all("/hpf/status"):
         for st in msg.status:

@@ -40,9 +40,9 @@ RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 RELIABLE_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 TERMINAL = ("obstacle", "ground")
 TICK_S = 0.01  # wall period of the stepping timer
-#: Wall seconds without a command after which a lockstep simulation runs free again (a controller that died).
 #: Longest wait on the launcher for launch_min_subscribers after the first command, wall s.
 LAUNCH_WAIT_S = 10.0
+#: Wall seconds without a command after which a lockstep simulation runs free again (a controller that died).
 LOCKSTEP_SILENT_S = 2.0
 
 PARAMS = {  # name: (default, description, range)
@@ -66,8 +66,8 @@ PARAMS = {  # name: (default, description, range)
     "dt_s": (MAX_STEP_S, "RK4 step, s", (1e-4, MAX_STEP_S)),
     "odom_period_s": (0.02, "uav/odom period in sim time, s (50 Hz)", (MAX_STEP_S, 1.0)),
     "real_time_factor": (1.0, "sim seconds per wall second (0 = as fast as possible)", (0.0, 1000.0)),
-    "hold_until_command": (False, "hold the vehicle at its start pose (the clock runs) until the first uav/cmd",
-                           None),
+    "hold_until_command": (False, "hold the vehicle at its start pose (the clock runs, at real time at most) "
+                           "until the first uav/cmd", None),
     "launch_min_subscribers": (0, "with hold_until_command: also wait until uav/odom has this many matched "
                                f"subscribers (a recorder that must not miss the take-off; at most "
                                f"{LAUNCH_WAIT_S:g} s of wall time after the first command)", (0, 100)),

@@ -309,14 +309,14 @@ class PlannerNode(Node):
                 return
             goal = self._goal
             templates = tuple(self._store.templates())
-            # the vehicle once it reports (a re-plan in flight starts where it is); the parameter before that
-            start = self._odom if self._odom is not None else (np.asarray(cfg.start) if cfg.start else None)
             if ws is None:
                 self._set_status("WARN", "waiting for a map on 'map'")
                 return
-            if start is not None and start is self._odom:  # a vehicle off the map plans from the nearest cell
-                half = 0.5 * np.asarray(ws.grid.spacing_m[:2])
-                start = np.clip(start, np.asarray(ws.grid.origin[:2]) + half, np.asarray(ws.grid.upper[:2]) - half)
+            if self._odom is not None:  # the vehicle once it reports: a re-plan in flight starts where it is
+                half = 0.5 * np.asarray(ws.grid.spacing_m[:2])  # (off the map: from the nearest cell)
+                start = np.clip(self._odom, np.asarray(ws.grid.origin[:2]) + half, np.asarray(ws.grid.upper[:2]) - half)
+            else:  # the parameter before that
+                start = np.asarray(cfg.start) if cfg.start else None
             if goal is None:
                 self._set_status("WARN", "waiting for a goal on 'goal_pose'")
                 return
