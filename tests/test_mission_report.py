@@ -86,3 +86,47 @@ def test_summary_describes_the_take_off_plan_and_counts_the_switch(record_and_sc
     assert legs[0] != pytest.approx(legs[1])  # the same length in other winds: the split matters
     assert s["planned_cost_U"] == pytest.approx(legs[0] + legs[1])
     assert s["time_to_target_s"] == pytest.approx(10.0)  # from the take-off at 5 s to the last odometry at 15 s
+
+
+def test_vehicle_and_report_agree_with_the_forecast_on_which_template_holds() -> None:
+    """One rule (drift_forecast.timeline.Forecast): the vehicle's WindModel and the report ask it, and agree.
+
+    Three uniform templates stamped 10, 20 and 30 s (handed over out of order), asked before the first
+    stamp (the FIRST template holds there: neither calm nor an error), at each stamp exactly (the new
+    template), between stamps and after the last (the last holds for ever).
+    """
+    from drift_forecast.grid import GridSpec
+    from drift_forecast.template import DriftTemplate
+    from drift_forecast.timeline import Forecast
+    from hpf_bringup.report import MissionData, _cost_by_template, drift_along
+    from hpf_controller.simulation import WindModel
+    from hpf_planner.metrics import path_metrics
+    from hpf_planner.workspace import Workspace
+
+    grid = GridSpec.square((0.0, 0.0), 10.0, (40, 40))
+    winds = {10.0: 1.0, 20.0: 2.0, 30.0: -3.0}  # stamp: eastward wind, m/s
+    templates = [DriftTemplate.from_uv(grid, np.full(grid.shape, u), np.zeros(grid.shape), valid_from_s=s)
+                 for s, u in sorted(winds.items(), reverse=True)]
+    forecast = Forecast(templates)
+    times = np.array([-50.0, 0.0, 9.999, 10.0, 15.0, 19.999, 20.0, 25.0, 30.0, 30.001, 1e5])
+    want = [0, 0, 0, 0, 0, 0, 1, 1, 2, 2, 2]
+    assert [forecast.index_at(float(t)) for t in times] == want
+    east = np.array([(1.0, 2.0, -3.0)[k] for k in want])  # the wind of the template that holds
+
+    # the vehicle: the controller's forecast wind and the simulator's truth (no forecast error)
+    wind = WindModel(templates)
+    point = np.array([200.0, 200.0, 50.0])
+    assert [wind.active_index(float(t)) for t in times] == want
+    np.testing.assert_allclose([wind.forecast(float(t), point)[0] for t in times], east)
+    np.testing.assert_allclose([wind.truth_xyz(float(t), *point)[0] for t in times], east)
+
+    # the report: drift along the flight, and cost U with each leg in the template that holds at its end time
+    ws = Workspace.empty(grid)
+    data = MissionData(goal=np.zeros(3), workspace=ws, templates=templates)
+    assert [t.valid_from_s for t in data.forecast] == [10.0, 20.0, 30.0]
+    np.testing.assert_array_equal(data.forecast.indices_at(times), want)
+    np.testing.assert_allclose(drift_along(data, np.tile(point[:2], (len(times), 1)), times), np.c_[east, 0 * east])
+    leg = np.array([[100.0, 200.0], [300.0, 200.0]])
+    for t, k in zip(times, want):
+        expected = path_metrics(leg, forecast[k], ws, airspeed_mps=15.0).cost_U
+        assert _cost_by_template(leg, np.array([t - 1.0, t]), data, 15.0) == pytest.approx(expected), t

@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
 from hpf_planner.guidance import GuidanceField
 
-__all__ = ["MissionRecord", "MissionData", "template_at", "summarize", "horizontal", "output_paths"]
+__all__ = ["MissionRecord", "MissionData", "drift_along", "summarize", "horizontal", "output_paths"]
 
 
 class MissionRecord:
@@ -81,16 +82,18 @@ class MissionData:
     active_templates: list[int] = field(default_factory=list)  # the planner's active policy, each change in order
     outcome: str = ""
 
+    @property
+    def forecast(self) -> Forecast:
+        """``templates`` in time, which holds when (``drift_forecast.timeline``: the first before the first stamp)."""
+        return Forecast(self.templates)
 
-def template_at(templates: list[DriftTemplate], t_s: float) -> DriftTemplate | None:
-    """The template valid at ``t_s``: the last one whose start is <= t (the first before any start)."""
-    if not templates:
-        return None
-    chosen = templates[0]
-    for tpl in templates:
-        if (tpl.valid_from_s or 0.0) <= t_s + 1e-9:
-            chosen = tpl
-    return chosen
+
+def drift_along(data: MissionData, points: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(n, 2) horizontal drift at each (x, y) point at its time, in the template that holds then (Forecast rule)."""
+    pts = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+    if not data.templates:
+        return np.zeros((len(pts), 2))
+    return Forecast([horizontal(t) for t in data.forecast]).sample(pts, np.asarray(times, dtype=np.float64))
 
 
 def takeoff_index(positions: np.ndarray) -> int:
@@ -105,24 +108,24 @@ def takeoff_index(positions: np.ndarray) -> int:
 
 
 def _cost_by_template(points: np.ndarray, times: np.ndarray, data: MissionData, airspeed_mps: float) -> float:
-    """Cost U (eq. 2 + 3, K = 1) of a timed path, each leg in the template valid when it is flown.
+    """Cost U (eq. 2 + 3, K = 1) of a timed path, each leg in the template that holds when it is flown.
 
     A leg is flown up to its end point's time (after a planned wait its start point still carries the
-    time before the wait), so runs of legs are grouped by the template at their end times.
+    time before the wait), so runs of legs are grouped by the template that holds at their end times
+    (:meth:`Forecast.indices_at`).
     """
     from hpf_planner.metrics import path_metrics
 
     cost = 0.0
     if not data.templates or data.workspace is None or len(points) < 2:
         return cost
-    starts = sorted({float(t.valid_from_s or 0.0) for t in data.templates})
-    legs = np.searchsorted(starts, np.asarray(times)[1:], side="right") - 1  # leg k: points k -> k + 1
+    forecast = data.forecast
+    legs = forecast.indices_at(np.asarray(times, dtype=np.float64)[1:])  # leg k: points k -> k + 1
     cuts = np.flatnonzero(np.diff(legs)) + 1
     for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(legs)]):  # legs lo .. hi - 1
-        tpl = template_at(data.templates, float(times[lo + 1]))
-        if tpl is not None:
-            piece = points[lo: hi + 1]
-            cost += path_metrics(piece, horizontal(tpl), data.workspace, airspeed_mps=airspeed_mps).cost_U
+        piece = points[lo: hi + 1]
+        cost += path_metrics(piece, horizontal(forecast[int(legs[lo])]), data.workspace,
+                             airspeed_mps=airspeed_mps).cost_U
     return cost
 
 
@@ -166,7 +169,7 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
             out["planned_cost_U"] = _cost_by_template(plan[:, :2], times, data, airspeed_mps)
             out["flight_time_s"] = float(times[-1] - times[0])
         else:  # no pass times: through the first template's wind
-            m = path_metrics(plan[:, :2], horizontal(data.templates[0]), data.workspace, airspeed_mps=airspeed_mps)
+            m = path_metrics(plan[:, :2], horizontal(data.forecast[0]), data.workspace, airspeed_mps=airspeed_mps)
             out["planned_cost_U"] = m.cost_U
             out["flight_time_s"] = m.flight_time_s if np.isfinite(m.flight_time_s) else None
     controls = {}

@@ -8,11 +8,12 @@ from typing import Any
 
 import numpy as np
 from drift_forecast.codec import CodecError, occupancy_from_msg, template_from_msg
+from drift_forecast.timeline import Forecast
 from hpf_controller.codec import command_from_msg, odometry_from_msg, path_from_msg
 from hpf_planner.codec import guidance_from_msg
 
 from . import figures as fig
-from .report import MissionData, MissionRecord, horizontal, summarize, takeoff_index, template_at
+from .report import MissionData, MissionRecord, drift_along, horizontal, summarize, takeoff_index
 from .scenario import Scenario
 
 __all__ = ["decode_record", "write_report", "controller_bounds"]
@@ -33,15 +34,15 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         occ = occupancy_from_msg(m)
         data.workspace = Workspace.from_occupancy(occ.grid, occ.data)
         data.occupied = data.workspace.occupied
-    by_stamp: dict[float, Any] = {}
+    forecast = Forecast()
     for _, msg in record.all("/drift/templates"):
         try:
             tpl = template_from_msg(msg)
         except (CodecError, ValueError) as exc:
             _LOG.warning("skipping a drift template: %s", exc)
             continue
-        by_stamp[float(tpl.valid_from_s or 0.0)] = tpl
-    data.templates = [by_stamp[k] for k in sorted(by_stamp)]
+        forecast = forecast.with_template(tpl)  # a later template with the same stamp replaces the earlier one
+    data.templates = list(forecast.templates)  # in time order
     odoms = []
     odom_rx = []
     for rx, msg in record.all("/uav/odom"):
@@ -168,7 +169,7 @@ def _stitched_plan(data: MissionData, scenario: Scenario) -> tuple[Any, list[np.
         return None
     try:
         multi = plan_multi(
-            data.workspace, [horizontal(t) for t in data.templates], start, data.goal[:2],
+            data.workspace, [horizontal(t) for t in data.forecast], start, data.goal[:2],
             solver=SolverOptions(utility=str(params.get("utility", "paper")),
                                  drift_weight=float(params.get("drift_weight", SolverOptions().drift_weight))),
             breakaway=BreakawayOptions(mode=str(params.get("breakaway_mode", "time-aware")),
@@ -189,7 +190,7 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
     start = _take_off_point(data, scenario)
     goal = data.goal[:2]
     if data.templates:
-        tpl0 = data.templates[0]
+        tpl0 = data.forecast[0]
         made.append(fig.plot_trajectory_over_drift(out / "trajectory_drift.png", horizontal(tpl0), data.occupied,
                                                        data.odom_pos[:, :2], data.planned_path[:, :2]
                                                        if len(data.planned_path) else None, start, goal))
@@ -213,8 +214,7 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
                 summary["flown_vs_kinematic_mean_m"] = float(d.mean())
                 summary["flown_vs_kinematic_max_m"] = float(d.max())
     if len(data.odom_pos) > 2 and data.templates:
-        wind = np.array([horizontal(template_at(data.templates, t)).sample(p[None, :2])[0]  # type: ignore[arg-type]
-                         for t, p in zip(data.odom_t, data.odom_pos)])
+        wind = drift_along(data, data.odom_pos[:, :2], data.odom_t)
         made.append(fig.plot_drift_along_trajectory(out / "drift_along_trajectory.png",
                                                     data.odom_t - data.odom_t[0], data.odom_pos, wind))
     if len(data.planned_path) and data.guidance:
@@ -246,7 +246,7 @@ def _utility(data: MissionData, start: np.ndarray) -> np.ndarray | None:
     from hpf_planner.solver import SolverOptions, solve_potential
 
     try:
-        sol = solve_potential(data.workspace, horizontal(data.templates[0]), tuple(start), tuple(data.goal[:2]),
+        sol = solve_potential(data.workspace, horizontal(data.forecast[0]), tuple(start), tuple(data.goal[:2]),
                               SolverOptions())
     except ValueError as exc:
         _LOG.warning("utility figure skipped: %s", exc)

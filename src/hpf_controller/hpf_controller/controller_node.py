@@ -1,7 +1,9 @@
 """controller_node: the hyper-state law (eq. 15-18) following the planner's guidance, as a ROS 2 node.
 
 Subscribes ``hpf/guidance`` (the active policy; the direction is interpolated bilinearly at
-the vehicle), ``uav/odom`` and, for wind compensation, ``drift/templates``. Publishes
+the vehicle), ``uav/odom`` and, for wind compensation, ``drift/templates`` (kept in a
+:class:`~hpf_controller.simulation.WindModel`: the template that holds at the odometry's stamp by the
+``drift_forecast.timeline.Forecast`` rule, the first one before the first stamp). Publishes
 ``uav/cmd`` (JointState: bounded controls and their rates) every ``1 / rate_hz`` of node time
 (sim time with ``use_sim_time``) and ``uav/controller_status`` (diagnostics).
 
@@ -217,9 +219,8 @@ class ControllerNode(Node):
         if self.hold is None:
             if ahead <= HOLD_MIN_S:
                 return 0.0
-            windows = [t.valid_from_s for t in self.wind.templates if t.valid_from_s is not None]
-            if not any(now < w <= float(start) + HOLD_MIN_S for w in windows):
-                return 0.0  # not a wait for a template window: nothing to hold for (checked again next tick)
+            if not self.wind.timeline.next_change_after(now) <= float(start) + HOLD_MIN_S:
+                return 0.0  # no template window opens before the stamp: nothing to hold for (checked again next tick)
             if ahead > v["max_hold_s"]:
                 return self._no_hold(f"guidance stamped {ahead:.0f} s ahead of the odometry (over max_hold_s"
                                      f" {v['max_hold_s']:g}): tracking it now")

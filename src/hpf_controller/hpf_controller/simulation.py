@@ -2,8 +2,9 @@
 
 The plant is eq. 4/5 with the wind added to the kinematics, ``X-dot = G(lambda) + Psi(X, t)``,
 ``lambda-dot = F(lambda, u)``, integrated with classical RK4 at ``dt_s <= 10 ms`` while u is held
-(zero-order hold, as a digital autopilot applies it). The wind is the drift template valid at
-the time (templates switch at their ``valid_from_s``), optionally perturbed by a seeded
+(zero-order hold, as a digital autopilot applies it). The wind is the drift template that holds at
+the time (the :class:`drift_forecast.timeline.Forecast` rule: templates switch at their
+``valid_from_s``, the first holds before the first stamp), optionally perturbed by a seeded
 forecast error so that the truth the vehicle flies in differs from the forecast the planner
 and controller know. Events: entering an obstacle cell, leaving the workspace, ground contact,
 stall (airspeed below the model's stall speed), each reported once when it begins.
@@ -14,7 +15,6 @@ and a guidance field and returns the record behind the paper's figures 18-20.
 
 from __future__ import annotations
 
-import bisect
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from drift_forecast.grid import GridSpec
 from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
 from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
@@ -170,35 +171,39 @@ class _Perturbation:
 class WindModel:
     """The drift templates in time order, as forecast and as truth (with :class:`ForecastError`).
 
-    Wind is the velocity of the air mass (the direction it blows TOWARD), ENU, m/s. A template
-    is valid from its ``valid_from_s`` (None = from the start) until the next one's; zero wind
-    before the first. Points outside a template's grid get zero wind.
+    Wind is the velocity of the air mass (the direction it blows TOWARD), ENU, m/s. Which template
+    holds when is the :class:`drift_forecast.timeline.Forecast` rule, asked of the Forecast held
+    inside (:attr:`timeline`): template i from its ``valid_from_s`` (None = from the start) until
+    the next one's, the last for ever, and the FIRST template before the first stamp. Only a model
+    without templates is calm. Points outside a template's grid get zero wind.
     """
 
-    def __init__(self, templates: Sequence[DriftTemplate] = (), error: ForecastError | None = None) -> None:
+    def __init__(self, templates: Sequence[DriftTemplate] | Forecast = (), error: ForecastError | None = None) -> None:
         self.error = error or ForecastError()
-        self._templates: list[DriftTemplate] = []
+        if isinstance(templates, Forecast):
+            forecast = templates
+        else:
+            forecast = Forecast()
+            for t in templates:  # one by one: a later template replaces an earlier one with the same stamp
+                forecast = forecast.with_template(t)
+        self._forecast = Forecast()
         self._samplers: list[PointSampler] = []
-        self._starts: list[float] = []
         self._perturbations: list[_Perturbation] = []
-        for t in templates:
-            self.add(t)
-
-    @staticmethod
-    def _start(t: DriftTemplate) -> float:
-        return -np.inf if t.valid_from_s is None else float(t.valid_from_s)
+        self._set(forecast)
 
     def add(self, template: DriftTemplate) -> None:
         """Insert a template; one with the same start time replaces the old one (DESIGN.md 5.1)."""
-        start = self._start(template)
-        kept = [t for t in self._templates if self._start(t) != start]
-        self._templates = sorted([*kept, template], key=self._start)
-        self._samplers = [PointSampler(t.grid, t.components) for t in self._templates]
-        self._starts = [self._start(t) for t in self._templates]
+        self._set(self._forecast.with_template(template))
+
+    def _set(self, forecast: Forecast) -> None:
+        old = self._forecast  # alive until the samplers are rebuilt: its templates' ids stay theirs
+        kept = {id(t): sampler for t, sampler in zip(old.templates, self._samplers)}
+        self._forecast = forecast
+        self._samplers = [kept[id(t)] if id(t) in kept else PointSampler(t.grid, t.components) for t in forecast]
         rng = np.random.default_rng(self.error.seed)
         e = self.error
         self._perturbations = []
-        for _ in self._templates:  # the same seed and template order give the same draws
+        for _ in forecast:  # the same seed and template order give the same draws
             angle = rng.normal(0.0, e.direction_sigma_rad) if e.direction_sigma_rad > 0 else 0.0
             c, s = np.cos(angle), np.sin(angle)
             theta = rng.uniform(0, 2 * np.pi, 4)
@@ -213,16 +218,18 @@ class WindModel:
             ))
 
     @property
+    def timeline(self) -> Forecast:
+        """The forecast in time (ordering, windows, which template holds when)."""
+        return self._forecast
+
+    @property
     def templates(self) -> tuple[DriftTemplate, ...]:
         """Templates in time order."""
-        return tuple(self._templates)
+        return self._forecast.templates
 
     def active_index(self, t: float) -> int | None:
-        """Index of the template valid at time t, or None before the first."""
-        if not self._starts:
-            return None
-        k = bisect.bisect_right(self._starts, t) - 1
-        return k if k >= 0 else None
+        """Index of the template that holds at time t (:meth:`Forecast.index_at`), None without templates."""
+        return self._forecast.index_at(t) if self._samplers else None  # one sampler per template
 
     def forecast(self, t: float, point: np.ndarray) -> np.ndarray:
         """Forecast wind (3,) at one point (x, y, z) and time t."""
@@ -518,10 +525,31 @@ def path_deviation(flown: np.ndarray, reference: np.ndarray, chunk: int = 2048) 
     return out
 
 
-def _active_guidance(fields: Sequence[GuidanceField], t: float) -> GuidanceField:
-    starts = [(-np.inf if f.valid_from_s is None else f.valid_from_s) for f in fields]
-    k = max(int(np.searchsorted(np.asarray(starts), t, side="right")) - 1, 0)
-    return fields[k]
+#: The grid of the stand-in templates that put a guidance sequence in time order (their wind is never sampled).
+_STAMP_GRID = GridSpec((0.0, 0.0), (1.0, 1.0), (1, 1))
+
+
+class _GuidanceSchedule:
+    """Guidance fields in time: the policy of a field holds by the Forecast rule on the fields' stamps.
+
+    One zero stand-in template per field, named by its position in ``fields``, so that
+    :class:`Forecast` orders them and says which holds at t (the first before the first stamp)
+    instead of a copy of the rule here. Two fields with the same stamp: ``ValueError``.
+    """
+
+    def __init__(self, fields: Sequence[GuidanceField]) -> None:
+        try:
+            self.forecast = Forecast([DriftTemplate.zeros(_STAMP_GRID, valid_from_s=f.valid_from_s, name=str(k))
+                                      for k, f in enumerate(fields)])
+        except ValueError:
+            stamps = [f.valid_from_s for f in fields]
+            raise ValueError(f"two guidance fields have the same stamp (valid_from_s {stamps}); one policy per stamp"
+                             ) from None
+        self.fields = [fields[int(t.name)] for t in self.forecast]
+
+    def at(self, t: float) -> GuidanceField:
+        """The field whose policy holds at time t."""
+        return self.fields[self.forecast.index_at(t)]
 
 
 def simulate_closed_loop(
@@ -537,6 +565,8 @@ def simulate_closed_loop(
 ) -> SimulationResult:
     """Fly the guidance field with the hyper-state law (eq. 15-18) through the wind.
 
+    ``guidance``: one field, or several, each active from its ``valid_from_s`` by the
+    :class:`drift_forecast.timeline.Forecast` rule (the first before the first stamp; one per stamp).
     Starts in level trim at ``initial_airspeed_mps`` (default: the air speed that gives the
     cruise ground speed along the start heading, else cruise) heading ``start_heading_rad``.
     Each controller step samples the guidance direction at X (bilinear, renormalised), steps u,
@@ -548,10 +578,12 @@ def simulate_closed_loop(
         The record; ``status`` says how it ended.
     """
     cfg = config or SimulationConfig()
-    fields = [guidance] if isinstance(guidance, GuidanceField) else sorted(
-        guidance, key=lambda f: -np.inf if f.valid_from_s is None else f.valid_from_s)
-    if not fields:
+    if isinstance(guidance, GuidanceField):
+        guidance = [guidance]
+    if not guidance:
         raise ValueError("guidance must hold at least one GuidanceField")
+    schedule = _GuidanceSchedule(guidance)
+    fields = schedule.fields
     model = controller.model
     wind = wind or WindModel()
     x0 = np.asarray(start, float).reshape(-1)
@@ -581,7 +613,7 @@ def simulate_closed_loop(
     goal = None if cfg.goal_xy is None else np.asarray(cfg.goal_xy, float)
     samplers = {id(f): PointSampler(f.grid, f.direction) for f in fields}
     for _ in range(n_max):
-        field_now = _active_guidance(fields, sim.t)
+        field_now = schedule.at(sim.t)
         direction = samplers[id(field_now)](sim.position)  # == field.sample_direction, renormalised below
         norm = float(np.linalg.norm(direction))
         direction = direction / norm if norm > 1e-12 else np.zeros_like(direction)

@@ -1,7 +1,8 @@
 """simulator_node: the vehicle (eq. 5, or eq. 22) flown in the forecast wind, as a ROS 2 node.
 
 Subscribes ``uav/cmd`` (held between commands), ``drift/templates`` (the wind, switching at
-their stamps), ``map`` (obstacles for event detection). Publishes ``uav/odom`` every
+their stamps by the ``drift_forecast.timeline.Forecast`` rule, the first before the first stamp:
+a :class:`~hpf_controller.simulation.WindModel`), ``map`` (obstacles for event detection). Publishes ``uav/odom`` every
 ``odom_period_s`` of simulated time, ``uav/trajectory`` (the flown path, 1 Hz), ``uav/sim_status``
 (diagnostics: events and the final state) and, with ``use_sim_time``, ``/clock``: the simulator
 IS the clock source, so its own stepping runs on a steady wall timer scaled by

@@ -102,12 +102,43 @@ def test_templates_switch_at_their_stamps_and_replace_on_equal_stamps():
     b = DriftTemplate.from_uv(GRID, np.full(GRID.shape, -2.0), np.zeros(GRID.shape), valid_from_s=30.0)
     wind = WindModel([b, a])
     p = np.array([100.0, 100.0, 50.0])
-    assert wind.forecast(-1.0, p)[0] == 0.0  # before the first
+    # before the first stamp the FIRST template holds (drift_forecast.timeline.Forecast: it is the forecast's best
+    # estimate of the present), not calm: a forecast stamped a little after the start must not mean "no wind"
+    assert wind.active_index(-1.0) == 0 and wind.forecast(-1.0, p)[0] == pytest.approx(1.0)
     assert wind.forecast(29.9, p)[0] == pytest.approx(1.0)
     assert wind.forecast(30.0, p)[0] == pytest.approx(-2.0)
     wind.add(DriftTemplate.from_uv(GRID, np.full(GRID.shape, 5.0), np.zeros(GRID.shape), valid_from_s=30.0))
     assert len(wind.templates) == 2 and wind.forecast(31.0, p)[0] == pytest.approx(5.0)
     assert wind.forecast(31.0, np.array([1e4, 0.0, 0.0]))[0] == 0.0  # outside the grid: calm
+
+
+def test_wind_model_follows_its_forecast_and_is_calm_only_without_templates():
+    empty = WindModel()
+    p = np.array([100.0, 100.0, 50.0])
+    assert empty.active_index(0.0) is None and not empty.timeline and empty.templates == ()
+    assert np.array_equal(empty.forecast(0.0, p), np.zeros(3)) and empty.truth_xyz(0.0, *p) == (0.0, 0.0, 0.0)
+    # an unstamped template holds from the start, before every stamped one; the model keeps the Forecast's order
+    a = DriftTemplate.from_uv(GRID, np.full(GRID.shape, 1.0), np.zeros(GRID.shape))
+    b = DriftTemplate.from_uv(GRID, np.full(GRID.shape, 3.0), np.zeros(GRID.shape), valid_from_s=10.0)
+    wind = WindModel([b, a])
+    assert wind.templates == wind.timeline.templates == (a, b)
+    assert [wind.active_index(t) for t in (-1e9, 9.99, 10.0)] == [0, 0, 1]
+    assert wind.truth_xyz(5.0, *p) == pytest.approx((1.0, 0.0, 0.0))
+    # a Forecast is taken as it is
+    assert WindModel(wind.timeline).timeline is wind.timeline
+
+
+def test_guidance_sequence_switches_by_the_forecast_rule():
+    from hpf_controller.simulation import _GuidanceSchedule
+
+    late = GuidanceField(GRID, np.zeros(GRID.shape), _uniform_guidance(0.0).direction, valid_from_s=20.0)
+    early = GuidanceField(GRID, np.zeros(GRID.shape), _uniform_guidance(1.0).direction, valid_from_s=5.0)
+    schedule = _GuidanceSchedule([late, early])
+    assert [id(f) for f in schedule.fields] == [id(early), id(late)]
+    for t, want in ((0.0, early), (5.0, early), (19.9, early), (20.0, late), (1e6, late)):  # the first before 5 s
+        assert schedule.at(t) is want, t
+    with pytest.raises(ValueError, match="same stamp"):
+        _GuidanceSchedule([early, early])
 
 
 def test_forecast_error_is_seeded_and_perturbs_the_truth():

@@ -31,6 +31,22 @@ Modes
     ("the agent will have to wait at the start point till Psi_1 is over"). A policy must
     be left when its window ends: at the first point passed at ``t >= T_{j+1}`` the
     plan switches to the lowest-cost policy among those still valid, whatever the margin.
+    The start policy is the one that ARRIVES first (its wait plus its path flown through the
+    forecast), not the one with the lowest U (U knows nothing of the wait).
+``optimal``
+    The earliest arrival through the time-varying forecast (:mod:`hpf_planner.arrival`): the
+    forward arrival-time field gives the optimal route, its position when each window ends (the
+    breakaway points) and where it waits; per window, a dense policy of that window's template
+    toward the window's end point (the goal for the last) is solved and followed
+    (:func:`plan_optimal`).
+
+Times, in every mode
+--------------------
+Pass times are flown through the forecast: each leg in the template that holds when it is flown
+(:meth:`drift_forecast.timeline.Forecast.flight_times`), waits included, whatever the mode (the
+paper mode only CHOOSES its switches time-agnostically). ``arrival_time_s`` is the time from the
+plan's start to the goal, waits included; ``wait_s`` the holds; ``airborne_s`` the rest.
+``flight_time_s`` means the same as ``arrival_time_s``.
 """
 
 from __future__ import annotations
@@ -43,6 +59,7 @@ from typing import Any
 
 import numpy as np
 from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
 
 from .cost_to_go import ground_speed, point_cost
 from .navigation import integrate_path
@@ -52,12 +69,12 @@ from .workspace import Workspace
 
 __all__ = [
     "MODES", "BreakawayOptions", "Segment", "BreakawayPlan", "StartChoice", "start_policy", "plan_breakaway",
-    "plan_multi", "MultiPlan",
+    "plan_multi", "MultiPlan", "plan_optimal",
 ]
 
 _LOG = logging.getLogger(__name__)
 
-MODES = ("time-aware", "paper")
+MODES = ("time-aware", "paper", "optimal")
 
 
 @dataclass(frozen=True)
@@ -67,7 +84,7 @@ class BreakawayOptions:
     Parameters
     ----------
     mode : str
-        ``"time-aware"`` (default) or ``"paper"`` (module docstring).
+        ``"time-aware"`` (default), ``"paper"`` or ``"optimal"`` (module docstring).
     airspeed_mps : float
         Cruise airspeed for pass times, > 0.
     start_time_s : float
@@ -122,7 +139,10 @@ class Segment:
     """A stretch of the stitched path on one policy: ``points[start_index:end_index + 1]``.
 
     ``start_time_s`` is when the segment's policy becomes active (after ``wait_s`` of holding
-    at its first point); ``cost_U`` is eq. 2 with eq. 3 (K = 1) through the segment's template.
+    at its first point); ``cost_U`` is eq. 2 with eq. 3 (K = 1) through the segment's template;
+    ``flight_time_s`` its airborne time (the wait not included) flown through the forecast.
+    ``policy`` is the position of the segment's policy in ``MultiPlan.policies`` (the template's
+    index in the paper and time-aware modes; the window's own policy in the optimal mode).
     """
 
     template: int
@@ -133,11 +153,17 @@ class Segment:
     cost_U: float
     length_m: float
     flight_time_s: float
+    policy: int = -1
+
+    def __post_init__(self) -> None:
+        if self.policy < 0:
+            object.__setattr__(self, "policy", self.template)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (DESIGN.md 6 ``segments`` entry plus the numbers)."""
         return {
             "template": self.template,
+            "policy": self.policy,
             "start_index": self.start_index,
             "end_index": self.end_index,
             "start_time_s": self.start_time_s,
@@ -172,8 +198,16 @@ class BreakawayPlan:
     start_costs : tuple of float
         U_i(X_s) of every policy (step 4): the cost of the path integrated from the start for the
         candidate policies, the cost-to-go map's value for the others.
-    cost_U, length_m, flight_time_s, wait_s : float
-        Totals: eq. 2 cost, length, time in the air, time holding for windows.
+    cost_U, length_m, wait_s : float
+        Totals: eq. 2 cost, length, time holding for windows.
+    start_time_s : float
+        When the plan starts (the forecast's clock).
+    arrival_time_s : float
+        From the start to the goal flown through the forecast, waits included (inf if not reached).
+    airborne_s : float
+        ``arrival_time_s - wait_s``.
+    flight_time_s : float
+        The same as ``arrival_time_s`` (module docstring, "Times").
     """
 
     status: str
@@ -187,8 +221,26 @@ class BreakawayPlan:
     start_costs: tuple[float, ...]
     cost_U: float
     length_m: float
-    flight_time_s: float
     wait_s: float
+    start_time_s: float = 0.0
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def arrival_time_s(self) -> float:
+        """Start to goal through the forecast, waits included (inf when not reached)."""
+        if not self.reached or self.pass_times_s.size == 0:
+            return math.inf
+        return float(self.pass_times_s[-1] - self.start_time_s)
+
+    @property
+    def flight_time_s(self) -> float:
+        """The same as :attr:`arrival_time_s`."""
+        return self.arrival_time_s
+
+    @property
+    def airborne_s(self) -> float:
+        """Time in the air: the arrival less the holds."""
+        return self.arrival_time_s - self.wait_s
 
     @property
     def breakaway_points(self) -> np.ndarray:
@@ -222,21 +274,36 @@ class BreakawayPlan:
             "pass_times_s": self.pass_times_s.tolist(),
             "length_m": self.length_m,
             "cost_U": self.cost_U,
-            "flight_time_s": self.flight_time_s,
+            "start_time_s": self.start_time_s,
+            "arrival_time_s": _finite(self.arrival_time_s),
+            "flight_time_s": _finite(self.flight_time_s),
             "wait_s": self.wait_s,
+            "airborne_s": _finite(self.airborne_s),
             "reached": self.reached,
             "breakaway_mode": self.mode,
             "segments": [s.as_dict() for s in self.segments],
             "breakaway_points": self.breakaway_points.tolist(),
             "start_costs": [c if math.isfinite(c) else None for c in self.start_costs],
+            **self.extras,
         }
 
 
-def _windows(policies: Sequence[Policy]) -> np.ndarray:
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def _forecast_of(policies: Sequence[Policy], forecast: Forecast | None) -> Forecast:
+    """The forecast the policies were solved for (their templates, in time order, unless given)."""
+    if forecast is not None:
+        return forecast
     starts = np.array([p.valid_from_s for p in policies], dtype=np.float64)
     if np.any(np.diff(starts) <= 0):
         raise ValueError(f"policies must be in strictly increasing time order, got T = {starts.tolist()}")
-    return np.append(starts, math.inf)
+    return Forecast([p.template for p in policies])
+
+
+def _windows(policies: Sequence[Policy]) -> np.ndarray:
+    return _forecast_of(policies, None).bounds
 
 
 def _segment_numbers(points: np.ndarray, drift: DriftTemplate, airspeed_mps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -306,6 +373,10 @@ class StartChoice:
         U_i(X_s) of every policy: the integrated path's cost for each scored candidate, the
         cost-to-go map's value for the others (the single candidate's is filled in by
         :func:`plan_breakaway` from its first segment).
+    arrivals : tuple of float
+        Per policy, the time from the start to the goal when it is flown first (its wait plus its
+        path flown through the forecast; inf where not scored or not reached). The time-aware mode
+        chooses by this.
     scored : bool
         False when there was only one candidate: nothing had to be integrated to choose it.
     paths : dict
@@ -321,6 +392,7 @@ class StartChoice:
     start_costs: tuple[float, ...]
     scored: bool
     paths: dict[int, Any] = field(default_factory=dict)
+    arrivals: tuple[float, ...] = ()
 
 
 def start_policy(
@@ -329,15 +401,18 @@ def start_policy(
     start: object,
     goal: object,
     options: BreakawayOptions = BreakawayOptions(),
+    forecast: Forecast | None = None,
 ) -> StartChoice:
-    """Select the policy with the lowest U_i(X_s) among those still valid at the start (steps 3-5).
+    """Select the policy flown first from the start (steps 3-5).
 
     Candidates are the policies whose window has not ended at ``options.start_time_s``
     (time-aware mode; every policy in paper mode). With one candidate nothing is integrated
-    (it is the choice whatever its cost), so the choice is immediate. With several, U_i(X_s)
-    is the cost of the path integrated from the start under policy i (the start is the solves'
-    point source, V = 1, where the map's one-cell value is ill-defined; the integrated path's
-    launch fan picks the best leaving direction), and the lowest wins.
+    (it is the choice whatever its cost), so the choice is immediate. With several, each
+    candidate's path is integrated from the start (the start is the solves' point source, V = 1,
+    where the map's one-cell value is ill-defined; the integrated path's launch fan picks the best
+    leaving direction). The paper mode takes the lowest U_i(X_s), the cost of that path (step 5);
+    the time-aware mode the earliest ARRIVAL: the wait for the candidate's window plus its path
+    flown through ``forecast`` (default: the policies' templates).
 
     Parameters
     ----------
@@ -349,11 +424,13 @@ def start_policy(
     StartChoice
     """
     p0, goal_pt, bounds = _checked_inputs(ws, policies, start, goal)
+    fc = _forecast_of(policies, forecast)
     n_pol = len(policies)
     aware = options.mode == "time-aware"
     by_time = _by_time(policies)
     t = float(options.start_time_s)
     start_costs = np.array([float(p.cost.cost_at(p0[None])[0]) for p in policies])
+    arrivals = np.full(n_pol, math.inf)
     active0 = int(np.searchsorted(bounds[:-1], t, side="right") - 1) if aware else 0
     cand0 = np.arange(max(active0, 0), n_pol)
     paths: dict[int, Any] = {}
@@ -364,15 +441,20 @@ def start_policy(
             paths[int(k)] = res0
             pts0 = np.asarray(res0.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
             start_costs[k] = float(_numbers(pts0, policies[int(k)].template, options, by_time)[0].sum())
+            wait_k = max(0.0, float(bounds[k]) - t)
+            arrivals[k] = wait_k + float(fc.flight_times(pts0, t + wait_k, options.airspeed_mps)[-1] - (t + wait_k))
             if not res0.reached:
-                start_costs[k] = math.inf
+                start_costs[k] = arrivals[k] = math.inf
         if not np.any(np.isfinite(start_costs[cand0])):
             raise ValueError(f"start {p0.tolist()} reaches the target under no policy (U = inf for all)")
-    j = int(cand0[np.argmin(start_costs[cand0])]) if scored else int(cand0[0])
-    wait = max(0.0, bounds[j] - t) if aware else 0.0
+    by_arrival = aware and np.any(np.isfinite(arrivals[cand0]))
+    score = arrivals if by_arrival else start_costs
+    j = int(cand0[np.argmin(score[cand0])]) if scored else int(cand0[0])
+    wait = float(max(0.0, bounds[j] - t)) if aware else 0.0
     return StartChoice(
         index=j, wait_s=wait, start_time_s=t + wait, planned_from_s=t, start_point=p0, mode=options.mode,
         start_costs=tuple(float(c) for c in start_costs), scored=scored, paths=paths,
+        arrivals=tuple(float(a) for a in arrivals),
     )
 
 
@@ -383,6 +465,7 @@ def plan_breakaway(
     goal: object,
     options: BreakawayOptions = BreakawayOptions(),
     start_choice: StartChoice | None = None,
+    forecast: Forecast | None = None,
 ) -> BreakawayPlan:
     """Stitch the multi-template path of section IV (steps 2-7).
 
@@ -405,7 +488,10 @@ def plan_breakaway(
     -------
     BreakawayPlan
     """
+    if options.mode == "optimal":
+        raise ValueError("the optimal mode plans with plan_optimal (plan_multi dispatches it)")
     p0, goal_pt, bounds = _checked_inputs(ws, policies, start, goal)
+    fc = _forecast_of(policies, forecast)
     n_pol = len(policies)
     aware = options.mode == "time-aware"
     by_time = _by_time(policies)
@@ -417,7 +503,7 @@ def plan_breakaway(
     def follow(k: int, point: np.ndarray) -> Any:
         return _follow(ws, policies[k], point, goal_pt, options)
 
-    choice = start_policy(ws, policies, p0, goal_pt, options) if start_choice is None else start_choice
+    choice = start_policy(ws, policies, p0, goal_pt, options, fc) if start_choice is None else start_choice
     if choice.start_point.shape != p0.shape or not np.allclose(choice.start_point, p0) or (
         choice.planned_from_s != t or choice.mode != options.mode
     ):
@@ -443,12 +529,13 @@ def plan_breakaway(
         path = np.asarray(res.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
         if path.shape[0] == 0 or np.linalg.norm(path[0] - here) > 1e-9:
             path = np.vstack([here[None], path])
-        seg_cost, seg_dt = numbers(path, pol.template)
+        seg_cost, _ = numbers(path, pol.template)
+        ptimes = fc.flight_times(path, t, options.airspeed_mps)  # flown through the forecast, in every mode
+        seg_dt = np.diff(ptimes)
         if not segments and not choice.scored:  # the only candidate: its start cost is this path's
             start_costs[j] = float(seg_cost.sum()) if res.reached else math.inf
             if not res.reached:
                 raise ValueError(f"start {p0.tolist()} reaches the target under no policy (U = inf for all)")
-        ptimes = t + np.concatenate([[0.0], np.cumsum(seg_dt)])
         switch_at, target = None, None
         later = np.arange(j + 1, n_pol)
         if later.size and path.shape[0] > 1:
@@ -519,8 +606,8 @@ def plan_breakaway(
         start_costs=tuple(float(c) for c in start_costs),
         cost_U=float(sum(s.cost_U for s in segments)),
         length_m=float(sum(s.length_m for s in segments)),
-        flight_time_s=float(sum(s.flight_time_s for s in segments)),
         wait_s=float(sum(s.wait_s for s in segments)),
+        start_time_s=float(options.start_time_s),
     )
 
 
@@ -565,31 +652,44 @@ class MultiPlan:
 
 def plan_multi(
     ws: Workspace,
-    templates: Sequence[DriftTemplate],
+    templates: Sequence[DriftTemplate] | Forecast,
     start: object,
     goal: object,
     *,
     solver: SolverOptions | None = None,
     breakaway: BreakawayOptions = BreakawayOptions(),
     pool: PolicySolver | None = None,
+    policies: Sequence[Policy] | None = None,
+    on_start: Any = None,
+    cancel: Any = None,
 ) -> MultiPlan:
-    """Full section IV plan: one policy per template (concurrent), cost-to-go maps, breakaway stitching.
+    """THE plan pipeline: workspace, forecast, start, goal, options -> policies and the stitched plan.
+
+    ``hpf-plan``, ``planner_node`` and the mission report all plan through this function.
 
     Parameters
     ----------
     ws : Workspace
-        Obstacles.
-    templates : sequence of DriftTemplate
-        Psi_i with their ``valid_from_s`` (T_i); sorted into time order here.
+        Obstacles (the planning grid).
+    templates : Forecast or sequence of DriftTemplate
+        Psi_i with their ``valid_from_s`` (T_i); a sequence is made a Forecast here.
     start, goal : array_like
         World points in free space.
     solver : SolverOptions, optional
         PDE options (eq. 10/11); default ``SolverOptions()``.
     breakaway : BreakawayOptions
-        Mode, cruise airspeed, hysteresis.
+        Mode, cruise airspeed, start time, hysteresis.
     pool : PolicySolver, optional
-        A persistent solver to reuse (warm starts, live worker processes); default: a
-        temporary one, closed on return.
+        A persistent solver to reuse (warm starts, live worker processes, the optimal mode's
+        per-window cache); default: a temporary one, closed on return.
+    policies : sequence of Policy, optional
+        Per-template policies already solved for this workspace, forecast and goal (paper and
+        time-aware modes: a re-plan that needs no solve).
+    on_start : callable, optional
+        ``on_start(policies, StartChoice)`` after the start choice and before the stitching (paper
+        and time-aware modes): the planner node publishes the first guidance there.
+    cancel : callable, optional
+        Returns True when the plan is superseded (``PolicyCancelled`` is raised).
 
     Returns
     -------
@@ -597,16 +697,139 @@ def plan_multi(
     """
     import time
 
+    from .policies import PolicyCancelled
+
     t0 = time.perf_counter()
+    forecast = templates if isinstance(templates, Forecast) else Forecast(templates)
+    options = solver or SolverOptions()
     own = pool is None
     solver_pool = PolicySolver() if pool is None else pool
     try:
-        policies = solver_pool.solve(
-            ws, templates, np.asarray(start, float), np.asarray(goal, float), solver or SolverOptions(),
-            target_radius_m=breakaway.target_radius_m, airspeed_mps=breakaway.airspeed_mps,
-        )
+        if breakaway.mode == "optimal":
+            pols, plan = plan_optimal(ws, forecast, start, goal, solver=options, breakaway=breakaway,
+                                      pool=solver_pool, cancel=cancel)
+            return MultiPlan(tuple(pols), plan, time.perf_counter() - t0)
+        if policies is None:
+            policies = solver_pool.solve(
+                ws, forecast, np.asarray(start, float), np.asarray(goal, float), options,
+                target_radius_m=breakaway.target_radius_m, airspeed_mps=breakaway.airspeed_mps, cancel=cancel,
+            )
     finally:
         if own:
             solver_pool.close()
-    plan = plan_breakaway(ws, policies, start, goal, breakaway)
+    fc = forecast.on_grid(ws.grid)
+    choice = start_policy(ws, policies, start, goal, breakaway, fc)
+    if cancel is not None and cancel():
+        raise PolicyCancelled("superseded")
+    if on_start is not None:
+        on_start(policies, choice)
+    plan = plan_breakaway(ws, policies, start, goal, breakaway, start_choice=choice, forecast=fc)
     return MultiPlan(tuple(policies), plan, time.perf_counter() - t0)
+
+
+#: Reach radius of an intermediate window end point (a breakaway point) when stitching, in cells.
+WINDOW_TARGET_CELLS = 1.5
+
+
+def plan_optimal(
+    ws: Workspace,
+    forecast: Forecast,
+    start: object,
+    goal: object,
+    *,
+    solver: SolverOptions,
+    breakaway: BreakawayOptions,
+    pool: PolicySolver,
+    cancel: Any = None,
+) -> tuple[list[Policy], BreakawayPlan]:
+    """The ``optimal`` breakaway mode: earliest arrival through the forecast (module docstring).
+
+    1. The forward arrival-time field from the start at ``breakaway.start_time_s``
+       (:func:`hpf_planner.arrival.arrival_field`) gives the optimal route and where it is when each
+       window ends (the window end points) and whether it waits there.
+    2. Per window the route flies in, one dense policy of that window's template (the solver options'
+       utility, e.g. the time-optimal linear PDE) with the window's end point as its target, the goal
+       for the last window: every free cell's field line reaches the window's target.
+    3. The plan follows window k's policy from its start to its end point; where the route waits
+       (a hold for the next window) the next segment starts when its window opens, elsewhere at once.
+       Pass times are flown through the forecast.
+
+    Returns
+    -------
+    (policies, BreakawayPlan)
+        One policy per segment (``Segment.policy`` indexes them); the plan's extras carry
+        ``optimal_arrival_s`` (the arrival-time field's own optimum) and ``arrival_field_seconds``.
+    """
+    from .arrival import arrival_field
+
+    p0 = np.asarray(start, dtype=np.float64).ravel()
+    goal_pt = np.asarray(goal, dtype=np.float64).ravel()
+    ws.require_free("start", p0)
+    ws.require_free("goal", goal_pt)
+    fc = forecast.on_grid(ws.grid)
+    t0 = float(breakaway.start_time_s)
+    va = float(breakaway.airspeed_mps)
+    field_ = arrival_field(ws, fc, p0, goal_pt, start_time_s=t0, airspeed_mps=va)
+    if not field_.reached:
+        raise ValueError(f"the goal {goal_pt.tolist()} cannot be reached from {p0.tolist()} through the forecast")
+    h = ws.resolution_m
+    legs: list[tuple[int, np.ndarray, np.ndarray, bool]] = []  # (template, from, to, hold before)
+    here, hold = p0, False
+    for n, wend in enumerate(field_.ends):
+        last = n == len(field_.ends) - 1
+        target = goal_pt if last else np.asarray(wend.point, dtype=np.float64)
+        if not last and np.linalg.norm(target - here) < WINDOW_TARGET_CELLS * h:
+            hold = hold or wend.waits  # nothing to fly in this window: the route holds through it
+            continue
+        legs.append((wend.template, here, target, hold))
+        here, hold = target, wend.waits
+    jobs = [(fc[k], k, a, b) for k, a, b, _ in legs]
+    policies = pool.solve_targets(ws, jobs, solver, airspeed_mps=va, target_radius_m=breakaway.target_radius_m,
+                                  cancel=cancel)
+    pts: list[np.ndarray] = [p0[None]]
+    times: list[np.ndarray] = [np.array([t0])]
+    tmpl: list[np.ndarray] = []
+    segments: list[Segment] = []
+    breaks: list[int] = []
+    t, here = t0, p0
+    status, reached = "reached", True
+    for i, ((k, _, target, hold), pol) in enumerate(zip(legs, policies)):
+        last = i == len(legs) - 1
+        wait = max(0.0, fc.window(k)[0] - t) if hold else 0.0
+        t += wait
+        radius = breakaway.target_radius_m if last else WINDOW_TARGET_CELLS * h
+        res = integrate_path(pol.field, ws, here, target, target_radius_m=radius, step_m=breakaway.step_m,
+                             max_steps=breakaway.max_steps, drift=pol.template)
+        path = np.asarray(res.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
+        if path.shape[0] == 0 or np.linalg.norm(path[0] - here) > 1e-9:
+            path = np.vstack([here[None], path])
+        ptimes = fc.flight_times(path, t, va)
+        seg_cost = _segment_numbers(path, pol.template, va)[0]
+        offset = sum(len(x) for x in pts) - 1
+        end = path.shape[0] - 1
+        if end > 0:
+            pts.append(path[1:])
+            times.append(ptimes[1:])
+        tmpl.append(np.full(end, i, dtype=np.int64))
+        segments.append(Segment(
+            template=k, start_index=offset, end_index=offset + end, start_time_s=t, wait_s=wait,
+            cost_U=float(np.sum(seg_cost)), length_m=float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))),
+            flight_time_s=float(ptimes[-1] - t), policy=i,
+        ))
+        if not res.reached:
+            status, reached = f"not-reached: window {k} policy {res.status}", False
+            break
+        if not last:
+            breaks.append(offset + end)
+        here, t = path[-1], float(ptimes[-1])
+    points = np.vstack(pts)
+    point_template = np.concatenate([*tmpl, [len(segments) - 1]])
+    return list(policies), BreakawayPlan(
+        status=status, reached=reached, mode="optimal", points=points, pass_times_s=np.concatenate(times),
+        point_template=point_template[: points.shape[0]], segments=tuple(segments), breakaway_indices=tuple(breaks),
+        start_costs=(), cost_U=float(sum(sg.cost_U for sg in segments)),
+        length_m=float(sum(sg.length_m for sg in segments)), wait_s=float(sum(sg.wait_s for sg in segments)),
+        start_time_s=t0,
+        extras={"optimal_arrival_s": field_.goal_arrival_s - t0, "arrival_field_seconds": field_.seconds,
+                "policies_reused": pool.cache_hits},
+    )

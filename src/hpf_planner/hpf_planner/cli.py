@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from drift_forecast.grid import GridSpec
 from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
 
 from .guidance import GuidanceField
 from .margin import MarginPlan, extend_into_margin, plan_workspace
@@ -152,24 +153,39 @@ def plan(
         tpls = tuple(templates)
     s = np.asarray(start, dtype=np.float64).ravel()
     g = np.asarray(goal, dtype=np.float64).ravel()
-    margin = plan_workspace(workspace, inflation_radius_m, s, g)  # checks start and goal
-    ws_solve, s_solve = margin.workspace, margin.start
+    if not tpls:  # no forecast at all: the plain solve of the first template's slot, no time to plan through
+        margin = plan_workspace(workspace, inflation_radius_m, s, g)  # checks start and goal
+        ws_solve, s_solve = margin.workspace, margin.start
+        if margin.note:
+            _LOG.warning("%s", margin.note)
+        solution = solve_potential(ws_solve, None, s_solve, g, options, progress=progress)
+        field = extend_into_margin(guidance_field(ws_solve, solution), workspace, margin.radius_m)
+        path = integrate_path(field, workspace, s, g)
+        metrics = path_metrics(path.points, None, workspace, airspeed_mps=float(airspeed_mps))
+        return PlanResult(workspace, None, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps),
+                          None, margin if inflation_radius_m > 0 else None)
+    from .breakaway import BreakawayOptions
+    from .pipeline import plan_mission
+    from .policies import PolicySolver
+
+    with PolicySolver(max_workers=1 if len(tpls) == 1 else None) as pool:
+        planned = plan_mission(workspace, Forecast(tpls), s, g, solver=options, pool=pool,
+                               breakaway=BreakawayOptions(mode=breakaway_mode, airspeed_mps=float(airspeed_mps)),
+                               inflation_radius_m=inflation_radius_m)
+    multi = planned.multi
+    first = multi.policies[multi.plan.segments[0].policy]
+    drift = planned.forecast[0]
+    margin = planned.margin
     if margin.note:
         _LOG.warning("%s", margin.note)
-    drift = tpls[0].on_grid(workspace.grid) if tpls else None
-    solution = solve_potential(ws_solve, drift, s_solve, g, options, progress=progress)
-    field = extend_into_margin(guidance_field(ws_solve, solution, valid_from_s=drift.valid_from_s if drift else None),
-                               workspace, margin.radius_m)
-    path = integrate_path(field, workspace, s, g, drift=drift)
+    field = extend_into_margin(first.field, workspace, margin.radius_m)
+    pts = np.asarray(multi.plan.points)
+    if np.linalg.norm(pts[0] - s) > 1e-9:  # a start in the margin: the extended field takes it out first
+        pts = np.vstack([s[None], pts])
+    path = PathResult(pts, multi.plan.reached, "reached" if multi.plan.reached else multi.plan.status, len(pts) - 1)
     metrics = path_metrics(path.points, drift, workspace, airspeed_mps=float(airspeed_mps))
-    multi = None
-    if len(tpls) > 1:
-        from .breakaway import BreakawayOptions, plan_multi
-
-        multi = plan_multi(ws_solve, tpls, s_solve, g, solver=options,
-                           breakaway=BreakawayOptions(mode=breakaway_mode, airspeed_mps=float(airspeed_mps)))
-    return PlanResult(workspace, drift, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps),
-                      multi, margin if inflation_radius_m > 0 else None)
+    return PlanResult(workspace, drift, tpls, s, g, options, first.solution, field, path, metrics,
+                      float(airspeed_mps), multi, margin if inflation_radius_m > 0 else None)
 
 
 def default_workspace() -> Workspace:
@@ -235,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance", type=float, default=SolverOptions().tolerance,
                    help="relative nonlinear residual to stop at (default %(default)s)")
     p.add_argument("--max-iterations", type=int, default=SolverOptions().max_iterations)
-    p.add_argument("--breakaway-mode", choices=("time-aware", "paper"), default="time-aware",
+    p.add_argument("--breakaway-mode", choices=("time-aware", "paper", "optimal"), default="time-aware",
                    help="several templates: time-aware (windows and pass times, default) or paper (sec. IV exactly)")
     p.add_argument("--unknown-free", action="store_true", help="treat unknown (-1) map cells as free")
     p.add_argument("--inflation-radius", type=float, default=0.0, metavar="M",

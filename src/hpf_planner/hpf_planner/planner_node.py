@@ -21,6 +21,7 @@ from drift_forecast.codec import occupancy_from_msg, stamp_to_seconds, template_
 from drift_forecast.maps import OccupancyMap
 from drift_forecast.ros_node import run_node
 from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -33,9 +34,10 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from . import codec
-from .breakaway import BreakawayOptions, BreakawayPlan, StartChoice, plan_breakaway, start_policy
+from .breakaway import BreakawayOptions, BreakawayPlan, StartChoice
 from .guidance import GuidanceField
-from .margin import MarginPlan, extend_into_margin, plan_workspace
+from .margin import MarginPlan, extend_into_margin
+from .pipeline import plan_mission
 from .policies import Policy, PolicyCancelled, PolicySolver, TemplateStore, check_coverage
 from .pursuit import LAUNCH_LOOKAHEAD_M, LAUNCH_RADIUS_M, launch_guidance
 from .solver import SolverOptions
@@ -62,7 +64,10 @@ _PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, descriptio
     "max_iterations": (_SOLVER.max_iterations, "outer conductance iterations per solve",
                        IntegerRange(from_value=1, to_value=100000)),
     "tolerance": (_SOLVER.tolerance, "relative nonlinear residual to stop at", _dbl(1e-14, 1.0)),
-    "breakaway_mode": ("time-aware", "time-aware | paper (sec. IV exactly, time-agnostic)", None),
+    "breakaway_mode": ("time-aware", "time-aware | paper (sec. IV exactly, time-agnostic) | optimal (earliest "
+                       "arrival through the forecast's time)", None),
+    "replan_timing_error": (5.0, "optimal mode: re-plan from the vehicle when it is this far off its planned pass "
+                            "times, s (0 = never)", _dbl(0.0, 1e6)),
     "cruise_airspeed": (15.0, "airspeed for pass times and the ground-speed utility, m/s", _dbl(0.1, 500.0)),
     "target_radius": (0.0, "distance at which the target counts as reached, m (0 = one cell)", _dbl(0.0, 1e6)),
     "planning_resolution": (0.0, "planner cell size, m (0 = the map's)", _dbl(0.0, 1e6)),
@@ -99,6 +104,7 @@ class PlannerConfig:
     launch_radius_m: float = LAUNCH_RADIUS_M
     launch_lookahead_m: float = LAUNCH_LOOKAHEAD_M
     inflation_radius_m: float = 0.0
+    replan_timing_error_s: float = 5.0
 
     @classmethod
     def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
@@ -130,6 +136,7 @@ class PlannerConfig:
             launch_radius_m=float(v["launch_radius"]),  # type: ignore[arg-type]
             launch_lookahead_m=float(v["launch_lookahead"]),  # type: ignore[arg-type]
             inflation_radius_m=float(v["inflation_radius"]),  # type: ignore[arg-type]
+            replan_timing_error_s=float(v.get("replan_timing_error", 5.0)),  # type: ignore[arg-type]
         )
 
 
@@ -137,7 +144,7 @@ class PlannerConfig:
 class _Request:
     generation: int
     ws: Workspace
-    templates: tuple[DriftTemplate, ...]
+    templates: Forecast
     start: np.ndarray
     goal: np.ndarray
     start_time_s: float
@@ -185,6 +192,8 @@ class PlannerNode(Node):
         self._segment = 0
         self._progress = 0
         self._window = -1
+        self._forecast = Forecast()
+        self._timing_replan = -math.inf
         self._status: tuple[str, str] = ("WARN", "waiting for map, drift templates and a goal")
         self._numbers: dict[str, object] = {}
         self._pool = PolicySolver(self.config.workers or None)
@@ -308,7 +317,7 @@ class PlannerNode(Node):
                 self._error(f"cannot plan on the map with these parameters: {exc}")
                 return
             goal = self._goal
-            templates = tuple(self._store.templates())
+            templates = self._store.forecast
             if ws is None:
                 self._set_status("WARN", "waiting for a map on 'map'")
                 return
@@ -324,7 +333,7 @@ class PlannerNode(Node):
                 self._set_status("WARN", "waiting for uav/odom (or set the 'start' parameter)")
                 return
             if not templates:
-                templates = (DriftTemplate.zeros(ws.grid, valid_from_s=0.0, name="no drift"),)
+                templates = Forecast([DriftTemplate.zeros(ws.grid, valid_from_s=0.0, name="no drift")])
             key = (self._ws_key, self._store.version, tuple(goal), cfg.solver, cfg.breakaway.target_radius_m,
                    cfg.breakaway.airspeed_mps)
             self._generation += 1
@@ -355,54 +364,68 @@ class PlannerNode(Node):
         t_start = time.perf_counter()
         if cfg.dimensions != 2:
             raise ValueError("dimensions=3 needs a 3-D map, which nav_msgs/OccupancyGrid cannot carry; plan in 2-D")
-        for tpl in req.templates:
-            check_coverage(tpl, req.ws.grid)
-        margin = plan_workspace(req.ws, cfg.inflation_radius_m, req.start, req.goal)  # raises for a bad start
-        ws, start = margin.workspace, margin.start
-        if margin.note:
-            self.get_logger().warning(margin.note)
-        solve_key = (*req.solve_key, margin.radius_m)
-        cached = self._cache
-        if cached is not None and cached[0] == solve_key:
-            policies = cached[1]
-        else:
-            self._set_status("OK", f"solving {len(req.templates)} policies ({req.reason})")
-            policies = self._pool.solve(
-                ws, req.templates, start, req.goal, cfg.solver,
-                target_radius_m=cfg.breakaway.target_radius_m, airspeed_mps=cfg.breakaway.airspeed_mps,
-                cancel=lambda: req.generation != self._generation,
-            )
-            self._cache = (solve_key, policies)
-        t_policies = time.perf_counter()
-        options = replace(cfg.breakaway, start_time_s=req.start_time_s)
-        choice = start_policy(ws, policies, start, req.goal, options)
-        if req.generation != self._generation:
-            raise PolicyCancelled("superseded")
         outgoing: dict[int, GuidanceField] = {}
         with self._lock:
             prev, prev_segment = self._plan, self._segment
-        # a re-plan on the same policies that starts on the policy being flown (a template window opening): the
-        # guidance on the wire, with its launch pursuit, stays until the stitched plan; an early raw field of the
-        # same policy would only drop the pursuit near the start while the path is stitched
-        same = (prev is not None and prev[0] is policies and prev_segment < len(prev[1].segments)
-                and prev[1].segments[prev_segment].template == choice.index)
-        early = False if same else self._publish_guidance_early(policies, choice, req.ws, margin, outgoing)
-        t_guidance = time.perf_counter()
-        plan = plan_breakaway(ws, policies, start, req.goal, options, start_choice=choice)
+        stamps: dict[str, float] = {}
+        early_sent: list[bool] = [False]
+
+        margin_of: list[MarginPlan] = []
+
+        def cached(margin: MarginPlan) -> list[Policy] | None:
+            margin_of.append(margin)
+            hit = self._cache
+            if hit is not None and hit[0] == (*req.solve_key, margin.radius_m):
+                return hit[1]
+            self._set_status("OK", f"solving {len(req.templates)} policies ({req.reason})")
+            return None
+
+        def on_start(policies: list[Policy], choice: StartChoice) -> None:
+            stamps["policies"] = time.perf_counter()
+            self._cache = ((*req.solve_key, margin_of[0].radius_m), list(policies))
+            # a re-plan on the same policies that starts on the policy being flown (a template window opening):
+            # the guidance on the wire, with its launch pursuit, stays until the stitched plan; an early raw field
+            # of the same policy would only drop the pursuit near the start while the path is stitched
+            same = (prev is not None and len(prev[0]) == len(policies)
+                    and all(a is b for a, b in zip(prev[0], policies)) and prev_segment < len(prev[1].segments)
+                    and prev[1].segments[prev_segment].policy == choice.index)
+            if not same:
+                early_sent[0] = self._publish_guidance_early(policies, choice, req.ws, margin_of[0], outgoing)
+            stamps["guidance"] = time.perf_counter()
+
+        options = replace(cfg.breakaway, start_time_s=req.start_time_s)
+
+        def cancelled() -> bool:
+            return req.generation != self._generation
+
+        planned = plan_mission(
+            req.ws, req.templates, req.start, req.goal, solver=cfg.solver, breakaway=options,
+            inflation_radius_m=cfg.inflation_radius_m, pool=self._pool, policies=cached,
+            on_start=on_start, cancel=cancelled,
+        )
+        margin = planned.margin
+        if margin.note:
+            self.get_logger().warning(margin.note)
+        policies, plan = list(planned.multi.policies), planned.multi.plan
         t_stitched = time.perf_counter()
-        if req.generation != self._generation:
+        t_policies = stamps.get("policies", t_stitched)
+        if plan.mode == "optimal":
+            t_policies = t_stitched
+        if cancelled():
             raise PolicyCancelled("superseded")
         if not plan.reached:
             raise ValueError(f"the stitched path does not reach the goal ({plan.status})")
+        ws = margin.workspace
         launch = self._launch_field(cfg, ws, policies, plan)
         for seg in plan.segments:
-            if seg.template not in outgoing:
-                outgoing[seg.template] = extend_into_margin(policies[seg.template].field, req.ws, margin.radius_m)
+            if seg.policy not in outgoing:
+                outgoing[seg.policy] = extend_into_margin(policies[seg.policy].field, req.ws, margin.radius_m)
         with self._lock:
             self._plan, self._segment, self._progress = (policies, plan), 0, 0
+            self._forecast = planned.forecast
             self._launch = None if launch is None else extend_into_margin(launch, req.ws, margin.radius_m)
             self._outgoing = outgoing
-            self._window = self._window_index(policies, self._now())
+            self._window = planned.forecast.index_at(self._now())
         worst = max(policies, key=lambda p: p.solution.residual)
         self._numbers = {
             "solve_seconds": max(p.seconds for p in policies),
@@ -414,18 +437,22 @@ class PlannerNode(Node):
             "breakaway_points": len(plan.breakaway_indices),
             "cost_U": plan.cost_U,
             "length_m": plan.length_m,
+            "start_time_s": plan.start_time_s,
+            "arrival_time_s": plan.arrival_time_s,
             "flight_time_s": plan.flight_time_s,
             "wait_s": plan.wait_s,
+            "airborne_s": plan.airborne_s,
+            **{k: v for k, v in plan.extras.items()},
             "last_error": "",
             "decode_seconds": self._numbers.get("decode_seconds", 0.0),
             "queue_seconds": t_start - req.created,
             "policies_seconds": t_policies - t_start,
             "stitch_seconds": t_stitched - t_policies,
-            "guidance_seconds": t_guidance - t_policies,
-            "guidance_early": early,
+            "guidance_seconds": stamps.get("guidance", t_policies) - t_policies,
+            "guidance_early": early_sent[0],
             "inflation_radius_m": margin.radius_m,
         }
-        self._publish_plan(guidance=not early or launch is not None)
+        self._publish_plan(guidance=not early_sent[0] or launch is not None)
         self._numbers["publish_seconds"] = time.perf_counter() - t_stitched
         level = "OK" if self._numbers["converged"] and not margin.reduced else "WARN"
         notes = [] if self._numbers["converged"] else ["solver not converged"]
@@ -441,16 +468,11 @@ class PlannerNode(Node):
         vehicle leaving with another heading than the path's flies another field line
         (``pursuit.launch_guidance``). The time-optimal field has no source there and is kept as it is.
         """
-        pol = policies[plan.segments[0].template]
+        pol = policies[plan.segments[0].policy]
         if cfg.launch_radius_m <= 0 or pol.solution.direction is not None or len(plan.points) < 2:
             return None
         return launch_guidance(pol.field, ws, np.asarray(plan.points)[:, :2], radius_m=cfg.launch_radius_m,
                                lookahead_m=cfg.launch_lookahead_m)
-
-    @staticmethod
-    def _window_index(policies: list[Policy], now: float) -> int:
-        starts = np.array([p.valid_from_s for p in policies])
-        return int(np.searchsorted(starts, now, side="right")) - 1
 
     # ---------------------------------------------------------------- outputs
     def _publish_guidance_early(self, policies: list[Policy], choice: StartChoice, ws_map: Workspace,
@@ -492,7 +514,7 @@ class PlannerNode(Node):
             (policies, plan), segment, launch, outgoing = self._plan, self._segment, self._launch, self._outgoing
         seg = plan.segments[segment]
         guidance = launch if (segment == 0 and launch is not None) else \
-            outgoing.get(seg.template, policies[seg.template].field)
+            outgoing.get(seg.policy, policies[seg.policy].field)
         fid = self.config.frame_id
         self._pub_guidance.publish(codec.guidance_to_msg(guidance, seg.start_time_s, frame_id=fid))
         self._numbers["active_template"] = seg.template
@@ -504,8 +526,8 @@ class PlannerNode(Node):
         with self._lock:
             assert self._plan is not None
             (policies, plan), segment, outgoing = self._plan, self._segment, self._outgoing
-        template = plan.segments[segment].template
-        guidance = outgoing.get(template, policies[template].field)
+        pol = plan.segments[segment].policy
+        guidance = outgoing.get(pol, policies[pol].field)
         fid = self.config.frame_id
         self._pub_markers.publish(
             codec.markers_to_msg(guidance, plan.points, plan.points[0], self._goal, plan.breakaway_points,
@@ -535,12 +557,14 @@ class PlannerNode(Node):
                 return
             policies, plan = self._plan
             now = self._now()
-            if plan.mode == "time-aware" and len(policies) > 1:
-                window = self._window_index(policies, now)
+            if plan.mode in ("time-aware", "optimal") and len(self._forecast) > 1:
+                window = self._forecast.index_at(now)
                 if window != self._window:
                     self._window = window
                     self._replan(f"template window {window} began")
                     return
+            if self._off_timing(plan, now):
+                return
             seg = self._segment
             if self._odom is not None:
                 if now >= plan.segments[0].start_time_s:  # not during a planned wait (a hold orbit near the path)
@@ -551,9 +575,28 @@ class PlannerNode(Node):
             if seg == self._segment:
                 return
             self._segment = seg
-        self.get_logger().info(f"breakaway: switching to policy {plan.segments[seg].template}")
+        self.get_logger().info(f"breakaway: switching to policy {plan.segments[seg].policy}"
+                               f" (template {plan.segments[seg].template})")
         self._publish_guidance()
         self._publish_status()
+
+    def _off_timing(self, plan: BreakawayPlan, now: float) -> bool:
+        """Optimal mode: re-plan from the vehicle when it is off its planned pass times by more than the bound.
+
+        Not during a planned wait (the hold orbit is not on the path) and at most once per bound of time.
+        """
+        bound = self.config.replan_timing_error_s
+        if plan.mode != "optimal" or bound <= 0 or self._odom is None or self._progress <= 0:
+            return False
+        seg = plan.segments[plan.segment_of(self._progress)]
+        if now < seg.start_time_s:
+            return False
+        late = now - float(plan.pass_times_s[self._progress])
+        if abs(late) <= bound or now - self._timing_replan < bound:
+            return False
+        self._timing_replan = now
+        self._replan(f"{abs(late):.1f} s {'behind' if late > 0 else 'ahead of'} the planned pass times")
+        return True
 
     def destroy_node(self) -> None:
         """Stop the worker thread and the solver processes."""

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
 
 from .cost_to_go import CostToGo, cost_to_go
 from .guidance import GuidanceField
@@ -36,10 +37,8 @@ __all__ = [
     "PolicySolver",
     "PolicyCancelled",
     "solve_policy",
-    "sort_templates",
     "TemplateStore",
     "check_coverage",
-    "snap_to_grid",
     "MAX_TEMPLATES",
 ]
 
@@ -48,6 +47,8 @@ __all__ = [
 WARM_START_MAX_CHANGE = 0.5
 #: Templates kept at once (the depth of the latched ``drift/templates`` topic).
 MAX_TEMPLATES = 32
+#: Per-window policies (optimal mode) kept for re-plans.
+TARGET_CACHE = 64
 
 _LOG = logging.getLogger(__name__)
 
@@ -93,16 +94,6 @@ class Policy:
         return -math.inf if t is None else float(t)
 
 
-def sort_templates(templates: Sequence[DriftTemplate]) -> list[DriftTemplate]:
-    """Templates in time order; ``ValueError`` if two share a validity time (the later replaces, upstream)."""
-    keyed = sorted(templates, key=lambda t: -math.inf if t.valid_from_s is None else float(t.valid_from_s))
-    times = [-math.inf if t.valid_from_s is None else float(t.valid_from_s) for t in keyed]
-    for a, b in zip(times, times[1:]):
-        if a == b:
-            raise ValueError(f"two drift templates are valid from the same time {a} s")
-    return keyed
-
-
 def check_coverage(template: DriftTemplate, grid: Any) -> None:
     """``ValueError`` unless the template's extent covers every cell centre of the planning ``grid``.
 
@@ -122,50 +113,29 @@ def check_coverage(template: DriftTemplate, grid: Any) -> None:
         )
 
 
-def snap_to_grid(template: DriftTemplate, grid: Any, rtol: float = 1e-5) -> DriftTemplate:
-    """The template on ``grid``: relabelled when it already lies on it up to float32 rounding, else resampled.
-
-    Templates from the wire carry float32 coordinates, so their decoded grid differs from the
-    map's in the last digits; relabelling avoids a bilinear resample that changes nothing.
-    """
-    tg = template.grid
-    if tg == grid:
-        return template
-    if tg.shape == grid.shape:
-        res = min(grid.spacing_m)
-        close_origin = np.allclose(tg.origin, grid.origin, rtol=0.0, atol=rtol * max(res, 1.0) * 10)
-        close_spacing = np.allclose(tg.spacing_m, grid.spacing_m, rtol=rtol, atol=0.0)
-        if close_origin and close_spacing:
-            return DriftTemplate(grid, template.components, template.valid_from_s, template.name)
-    return template.on_grid(grid)
-
-
 class TemplateStore:
-    """The latest templates by validity stamp: a message with the same stamp replaces the template.
+    """The forecast as received: a message with the same stamp replaces the template (a :class:`Forecast`).
 
     Keeps at most ``MAX_TEMPLATES`` (the newest by stamp); ``version`` counts changes.
     """
 
     def __init__(self) -> None:
-        self._by_stamp: dict[int, DriftTemplate] = {}
+        self.forecast = Forecast()
         self.version = 0
 
     def put(self, template: DriftTemplate) -> bool:
         """Store (or replace); returns True when this is a new stamp."""
-        key = round(1e9 * (0.0 if template.valid_from_s is None else float(template.valid_from_s)))
-        new = key not in self._by_stamp
-        self._by_stamp[key] = template
-        while len(self._by_stamp) > MAX_TEMPLATES:
-            del self._by_stamp[min(self._by_stamp)]
+        new = all(t.valid_from_s != template.valid_from_s for t in self.forecast)
+        self.forecast = self.forecast.with_template(template).keep_latest(MAX_TEMPLATES)
         self.version += 1
         return new
 
     def templates(self) -> list[DriftTemplate]:
         """In time order."""
-        return [self._by_stamp[k] for k in sorted(self._by_stamp)]
+        return list(self.forecast)
 
     def __len__(self) -> int:
-        return len(self._by_stamp)
+        return len(self.forecast)
 
 
 def solve_policy(
@@ -237,6 +207,8 @@ class PolicySolver:
         self._ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
         self._generation = self._ctx.Value("q", 0)
         self._warm: dict[int, tuple[Any, str, tuple[int, ...], np.ndarray, np.ndarray]] = {}
+        self._targets: dict[tuple, Policy] = {}
+        self.cache_hits = 0
 
     def _executor(self) -> cf.ProcessPoolExecutor:
         if self._pool is None:
@@ -261,7 +233,7 @@ class PolicySolver:
     def solve(
         self,
         ws: Workspace,
-        templates: Sequence[DriftTemplate],
+        templates: Sequence[DriftTemplate] | Forecast,
         start: np.ndarray,
         goal: np.ndarray,
         options: SolverOptions,
@@ -271,7 +243,7 @@ class PolicySolver:
         cancel: Callable[[], bool] | None = None,
         warm_start: bool = True,
     ) -> list[Policy]:
-        """Policies for ``templates`` (sorted into time order, put on ``ws.grid``), index = position in that order.
+        """Policies for ``templates`` (a Forecast: in time order, on ``ws.grid``), index = position in that order.
 
         Raises
         ------
@@ -282,7 +254,8 @@ class PolicySolver:
         """
         if not templates:
             raise ValueError("no drift templates to plan with")
-        ordered = [snap_to_grid(t, ws.grid) for t in sort_templates(templates)]
+        forecast = templates if isinstance(templates, Forecast) else Forecast(templates)
+        ordered = list(forecast.on_grid(ws.grid))
         digest = _mask_digest(ws)
         goal_cell = ws.require_free("goal", goal)
         jobs = []
@@ -297,6 +270,52 @@ class PolicySolver:
             kwargs: dict[str, Any] = {"initial": initial, "target_radius_m": target_radius_m,
                                       "airspeed_mps": airspeed_mps}
             jobs.append(((ws, tpl, i, np.asarray(start, float), np.asarray(goal, float), options), kwargs))
+        policies = self._run(jobs, cancel)
+        for p in policies:
+            self._warm[p.index] = (ws.grid, digest, goal_cell, p.solution.potential, p.template.components)
+        return policies
+
+    def solve_targets(
+        self,
+        ws: Workspace,
+        jobs: Sequence[tuple[DriftTemplate, int, np.ndarray, np.ndarray]],
+        options: SolverOptions,
+        *,
+        airspeed_mps: float | None = None,
+        target_radius_m: float | None = None,
+        cancel: Callable[[], bool] | None = None,
+    ) -> list[Policy]:
+        """One policy per ``(template, index, start, target)`` (the optimal mode's per-window policies).
+
+        A policy already solved for the same grid, obstacles, options, template and target cell (and,
+        for the paper's utility, start cell: its point source) is reused from a cache, so a re-plan
+        whose window end points did not move solves nothing.
+        """
+        digest = _mask_digest(ws)
+        keys, todo, out = [], [], {}
+        for n, (tpl, index, start, target) in enumerate(jobs):
+            tcell = ws.require_free("target", np.asarray(target, float))
+            scell = ws.require_free("start", np.asarray(start, float)) if options.utility != "time-optimal" else ()
+            comps = hashlib.blake2b(np.ascontiguousarray(tpl.components).tobytes(), digest_size=16).hexdigest()
+            key = (ws.grid, digest, options, comps, tcell, scell, index, airspeed_mps, target_radius_m)
+            keys.append(key)
+            hit = self._targets.get(key)
+            if hit is not None:
+                out[n] = hit
+            else:
+                kwargs: dict[str, Any] = {"target_radius_m": target_radius_m, "airspeed_mps": airspeed_mps}
+                todo.append((n, ((ws, tpl, int(index), np.asarray(start, float), np.asarray(target, float), options),
+                                 kwargs)))
+        solved = self._run([j for _, j in todo], cancel) if todo else []
+        for (n, _), pol in zip(todo, solved):
+            out[n] = pol
+            self._targets[keys[n]] = pol
+        while len(self._targets) > TARGET_CACHE:
+            del self._targets[next(iter(self._targets))]
+        self.cache_hits = len(jobs) - len(todo)
+        return [out[n] for n in range(len(jobs))]
+
+    def _run(self, jobs: list[tuple[tuple, dict]], cancel: Callable[[], bool] | None) -> list[Policy]:
         with self._generation.get_lock():
             self._generation.value += 1
             generation = int(self._generation.value)
@@ -319,8 +338,6 @@ class PolicySolver:
                         f.cancel()
                     raise PolicyCancelled("superseded while solving")
             policies = [f.result() for f in futures]
-        for p in policies:
-            self._warm[p.index] = (ws.grid, digest, goal_cell, p.solution.potential, p.template.components)
         return policies
 
     def __enter__(self) -> "PolicySolver":

@@ -7,10 +7,11 @@ import pytest
 from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
 from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
 from hpf_planner.breakaway import BreakawayOptions, plan_breakaway, plan_multi
 from hpf_planner.metrics import path_metrics, segment_flight_times
 from hpf_planner.navigation import integrate_path
-from hpf_planner.policies import PolicySolver, TemplateStore, check_coverage, sort_templates
+from hpf_planner.policies import PolicySolver, TemplateStore, check_coverage
 from hpf_planner.solver import SolverOptions
 from hpf_planner.workspace import Workspace
 
@@ -68,14 +69,18 @@ def test_fig15_16_opposite_vortices_whole_path_on_first_template(vortex_policies
 
 
 def test_fig15_time_aware_must_leave_when_the_window_ends(pool) -> None:
-    """Psi_2 from t = 3 s: the vehicle cannot finish on Psi_1 and switches where it passes t = 3 s."""
+    """Psi_2 from t = 5 s: the vehicle cannot finish on Psi_1 and switches where it passes t = 5 s.
+
+    (At t = 3 s waiting for Psi_2 at the start arrives first, 11.9 s against 16.5 s, and the time-aware
+    start choice, by arrival, takes it; at 5 s flying off on Psi_1 arrives first.)
+    """
     ccw = make_scenario("vortex:direction=ccw,strength=6", GRID, valid_from_s=0.0)
-    cw = make_scenario("vortex:direction=cw,strength=6", GRID, valid_from_s=3.0)
+    cw = make_scenario("vortex:direction=cw,strength=6", GRID, valid_from_s=5.0)
     policies = pool.solve(VORTEX_WS, [ccw, cw], VORTEX_START, VORTEX_GOAL, SOLVER, airspeed_mps=AIRSPEED)
     plan = plan_breakaway(VORTEX_WS, policies, VORTEX_START, VORTEX_GOAL, BreakawayOptions(airspeed_mps=AIRSPEED))
     assert [s.template for s in plan.segments] == [0, 1]
     k = plan.breakaway_indices[0]
-    assert plan.pass_times_s[k] >= 3.0 > plan.pass_times_s[k - 1]
+    assert plan.pass_times_s[k] >= 5.0 > plan.pass_times_s[k - 1]
     assert plan.reached and _free_on_path(VORTEX_WS, plan.points)
     paper = plan_breakaway(VORTEX_WS, policies, VORTEX_START, VORTEX_GOAL, BreakawayOptions(mode="paper"))
     assert [s.template for s in paper.segments] == [0], "time-agnostic: no reason to leave Psi_1"
@@ -162,18 +167,36 @@ def test_time_aware_leaves_the_first_policy_when_its_window_closes(pool) -> None
 
 
 def test_time_aware_waits_at_the_start_for_a_better_future_template(pool) -> None:
-    """The paper: 'had Psi_2 been the lower cost path, the agent will have to wait at the start point'."""
-    bad = _along_track(None, 90.0, 0.0)  # headwind all the way
-    good = _along_track(95.0, None, 30.0)  # tailwind all the way
-    policies = pool.solve(EMPTY, [bad, good], LINE_START, LINE_GOAL, SOLVER, airspeed_mps=AIRSPEED)
+    """The paper: 'had Psi_2 been the lower cost path, the agent will have to wait at the start point'.
+
+    The time-aware start choice is by ARRIVAL (wait + flight through the forecast): it waits where the
+    current template cannot be flown (a 12 m/s crosswind, above the 10 m/s airspeed, over the first
+    20 m), and flies off at once where it can, even though U prefers the later template (U knows
+    nothing of the wait: the issue's 74 s instead of 50 s).
+    """
+    good = _along_track(95.0, None, 5.0)  # tailwind all the way, from 5 s
+    gale = DriftTemplate.from_uv(GRID, np.full(GRID.shape, -WIND), np.where(X < 30.0, 12.0, 0.0), valid_from_s=0.0)
+    policies = pool.solve(EMPTY, [gale, good], LINE_START, LINE_GOAL, SOLVER, airspeed_mps=AIRSPEED)
     plan = plan_breakaway(EMPTY, policies, LINE_START, LINE_GOAL, BreakawayOptions(airspeed_mps=AIRSPEED))
     assert [s.template for s in plan.segments] == [1]
-    assert plan.segments[0].wait_s == pytest.approx(30.0) and plan.pass_times_s[1] > 30.0
+    assert plan.segments[0].wait_s == pytest.approx(5.0) and plan.pass_times_s[1] > 5.0
+    assert plan.arrival_time_s == pytest.approx(plan.wait_s + plan.airborne_s)
+    assert plan.arrival_time_s == pytest.approx(5.0 + 80.0 / 15.0, rel=0.05)
     paper = plan_breakaway(EMPTY, policies, LINE_START, LINE_GOAL, BreakawayOptions(mode="paper"))
     assert [s.template for s in paper.segments] == [1] and paper.wait_s == 0.0
     late = plan_breakaway(EMPTY, policies, LINE_START, LINE_GOAL,
                           BreakawayOptions(airspeed_mps=AIRSPEED, start_time_s=40.0))
     assert late.segments[0].template == 1 and late.wait_s == 0.0
+    # a plain headwind can be flown: 5 s at 5 m/s, then the tailwind (55 m at 15 m/s) arrives at 8.7 s,
+    # before the 10.3 s of waiting for the tailwind
+    head = _along_track(None, 90.0, 0.0)
+    flyable = pool.solve(EMPTY, [head, good], LINE_START, LINE_GOAL, SOLVER, airspeed_mps=AIRSPEED)
+    fly = plan_breakaway(EMPTY, flyable, LINE_START, LINE_GOAL, BreakawayOptions(airspeed_mps=AIRSPEED))
+    assert fly.start_costs[1] < fly.start_costs[0], "U prefers the later tailwind ..."
+    assert fly.segments[0].template == 0 and fly.segments[0].wait_s == 0.0, "... the arrival does not"
+    # (the stitching after the start is the time-aware mode's, unchanged: it breaks away to the tailwind's
+    # lower U at once and holds there for its window; the optimal mode plans the 8.7 s, see test_arrival)
+    assert fly.arrival_time_s == pytest.approx(fly.pass_times_s[-1] - fly.start_time_s)
 
 
 # --------------------------------------------------------------------------- cost-to-go vs brute force
@@ -259,8 +282,8 @@ def test_bad_inputs_raise(vortex_policies) -> None:
     with pytest.raises(ValueError, match="time order"):
         plan_breakaway(VORTEX_WS, vortex_policies[::-1], VORTEX_START, VORTEX_GOAL)
     a = DriftTemplate.zeros(GRID, valid_from_s=1.0)
-    with pytest.raises(ValueError, match="same time"):
-        sort_templates([a, a.with_time(1.0)])
+    with pytest.raises(ValueError, match="valid from 1.0 s"):
+        Forecast([a, a.with_time(1.0)])
 
 
 def test_template_store_replaces_same_stamp_and_coverage_check() -> None:

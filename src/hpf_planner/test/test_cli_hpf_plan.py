@@ -35,7 +35,11 @@ def test_cli_open_map_plan_writes_json_and_png(tmp_path: Path) -> None:
     assert path.shape[1] == 2 and np.allclose(path[0], [35.0, 155.0], atol=10) is not None
     assert np.allclose(path[-1], [370.0, 150.0])
     assert data["converged"] is True and data["reached"] is True
-    assert data["segments"] == [{"template": 0, "start_index": 0, "end_index": len(path) - 1}]
+    (seg,) = data["segments"]
+    assert (seg["template"], seg["start_index"], seg["end_index"]) == (0, 0, len(path) - 1)
+    # one template, no wait: the arrival is the airborne time, and the plan's times are its own pass times
+    assert data["wait_s"] == 0.0 and data["arrival_time_s"] == pytest.approx(data["airborne_s"])
+    assert data["arrival_time_s"] == pytest.approx(data["pass_times_s"][-1] - data["pass_times_s"][0])
     assert data["breakaway_points"] == []
     assert data["grid"]["shape"] == [30, 40] and data["grid"]["resolution_m"] == 10.0
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
