@@ -132,7 +132,7 @@ def arrival_field(
     start_time_s: float = 0.0,
     airspeed_mps: float = 15.0,
     stop_at_goal: bool = True,
-    wind_clip_ratio: float = 0.95,
+    wind_clip_ratio: float = math.inf,
 ) -> ArrivalField:
     """Forward arrival-time field from ``start`` at ``start_time_s`` through ``forecast`` (module docstring).
 
@@ -150,6 +150,10 @@ def arrival_field(
         Cruise airspeed, > 0.
     stop_at_goal : bool
         Stop the sweep once the goal is final (cells reached later keep inf).
+    wind_clip_ratio : float
+        Wind above this fraction of the airspeed is scaled down to it (default: none: an edge that
+        cannot be flown in a window, e.g. against a gale above the airspeed, is absent there, and the
+        route waits for a window where it can be flown).
 
     Returns
     -------

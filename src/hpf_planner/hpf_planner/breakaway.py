@@ -729,6 +729,8 @@ def plan_multi(
 
 #: Reach radius of an intermediate window end point (a breakaway point) when stitching, in cells.
 WINDOW_TARGET_CELLS = 1.5
+#: A re-plan keeps a window's cached policy (no new solve) when the window's end point moved at most this, cells.
+REUSE_TARGET_CELLS = 3.0
 
 
 def plan_optimal(
@@ -783,9 +785,13 @@ def plan_optimal(
             continue
         legs.append((wend.template, here, target, hold))
         here, hold = target, wend.waits
-    jobs = [(fc[k], k, a, b) for k, a, b, _ in legs]
-    policies = pool.solve_targets(ws, jobs, solver, airspeed_mps=va, target_radius_m=breakaway.target_radius_m,
-                                  cancel=cancel)
+    # a re-plan reuses a window's cached policy when its end point moved by at most REUSE_TARGET_CELLS
+    jobs = [(fc[k], k, a, b, 0.0 if n == len(legs) - 1 else REUSE_TARGET_CELLS * h)
+            for n, (k, a, b, _) in enumerate(legs)]
+    solved = pool.solve_targets(ws, jobs, solver, airspeed_mps=va, target_radius_m=breakaway.target_radius_m,
+                                cancel=cancel)
+    policies = [p for p, _ in solved]
+    legs = [(k, a, t, hold) for (k, a, _, hold), (_, t) in zip(legs, solved)]
     pts: list[np.ndarray] = [p0[None]]
     times: list[np.ndarray] = [np.array([t0])]
     tmpl: list[np.ndarray] = []

@@ -516,7 +516,10 @@ class PlannerNode(Node):
         guidance = launch if (segment == 0 and launch is not None) else \
             outgoing.get(seg.policy, policies[seg.policy].field)
         fid = self.config.frame_id
-        self._pub_guidance.publish(codec.guidance_to_msg(guidance, seg.start_time_s, frame_id=fid))
+        # a segment without a planned wait is active now, whatever its planned start (a vehicle ahead of its pass
+        # times must not hold for it); one after a planned wait from when its window opens
+        stamp = seg.start_time_s if seg.wait_s > 0 else min(seg.start_time_s, self._now())
+        self._pub_guidance.publish(codec.guidance_to_msg(guidance, stamp, frame_id=fid))
         self._numbers["active_template"] = seg.template
         self._numbers["active_segment"] = segment
         if markers:

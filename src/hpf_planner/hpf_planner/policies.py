@@ -207,7 +207,7 @@ class PolicySolver:
         self._ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
         self._generation = self._ctx.Value("q", 0)
         self._warm: dict[int, tuple[Any, str, tuple[int, ...], np.ndarray, np.ndarray]] = {}
-        self._targets: dict[tuple, Policy] = {}
+        self._targets: dict[tuple[tuple, tuple[float, ...]], Policy] = {}
         self.cache_hits = 0
 
     def _executor(self) -> cf.ProcessPoolExecutor:
@@ -278,38 +278,44 @@ class PolicySolver:
     def solve_targets(
         self,
         ws: Workspace,
-        jobs: Sequence[tuple[DriftTemplate, int, np.ndarray, np.ndarray]],
+        jobs: Sequence[tuple[DriftTemplate, int, np.ndarray, np.ndarray, float]],
         options: SolverOptions,
         *,
         airspeed_mps: float | None = None,
         target_radius_m: float | None = None,
         cancel: Callable[[], bool] | None = None,
-    ) -> list[Policy]:
-        """One policy per ``(template, index, start, target)`` (the optimal mode's per-window policies).
+    ) -> list[tuple[Policy, np.ndarray]]:
+        """One policy per ``(template, index, start, target, reuse_radius_m)`` (the optimal mode's windows).
 
-        A policy already solved for the same grid, obstacles, options, template and target cell (and,
-        for the paper's utility, start cell: its point source) is reused from a cache, so a re-plan
-        whose window end points did not move solves nothing.
+        A policy already solved for the same grid, obstacles, options and template, with its target
+        within the job's ``reuse_radius_m`` of the one asked for (and, for the utilities with a point source at
+        the start, from the same start cell), is reused from a cache: a re-plan whose window end
+        points moved less than that solves nothing. Returns ``(policy, the target it was solved
+        for)`` per job (a reused policy's target is the cached one).
         """
         digest = _mask_digest(ws)
         keys, todo, out = [], [], {}
-        for n, (tpl, index, start, target) in enumerate(jobs):
-            tcell = ws.require_free("target", np.asarray(target, float))
+        for n, (tpl, index, start, target, reuse_radius_m) in enumerate(jobs):
+            tgt = np.asarray(target, float)
+            ws.require_free("target", tgt)
             scell = ws.require_free("start", np.asarray(start, float)) if options.utility != "time-optimal" else ()
             comps = hashlib.blake2b(np.ascontiguousarray(tpl.components).tobytes(), digest_size=16).hexdigest()
-            key = (ws.grid, digest, options, comps, tcell, scell, index, airspeed_mps, target_radius_m)
-            keys.append(key)
-            hit = self._targets.get(key)
-            if hit is not None:
-                out[n] = hit
+            key = (ws.grid, digest, options, comps, scell, index, airspeed_mps, target_radius_m)
+            keys.append((key, tgt))
+            hits = [(float(np.linalg.norm(np.asarray(t) - tgt)), np.asarray(t), pol)
+                    for (k, t), pol in self._targets.items() if k == key]
+            near = [h for h in hits if h[0] <= max(reuse_radius_m, 1e-9)]
+            if near:
+                _, t_hit, pol_hit = min(near, key=lambda h: h[0])
+                out[n] = (pol_hit, t_hit)
             else:
                 kwargs: dict[str, Any] = {"target_radius_m": target_radius_m, "airspeed_mps": airspeed_mps}
-                todo.append((n, ((ws, tpl, int(index), np.asarray(start, float), np.asarray(target, float), options),
-                                 kwargs)))
+                todo.append((n, ((ws, tpl, int(index), np.asarray(start, float), tgt, options), kwargs)))
         solved = self._run([j for _, j in todo], cancel) if todo else []
         for (n, _), pol in zip(todo, solved):
-            out[n] = pol
-            self._targets[keys[n]] = pol
+            key, tgt = keys[n]
+            out[n] = (pol, tgt)
+            self._targets[(key, tuple(tgt.tolist()))] = pol
         while len(self._targets) > TARGET_CACHE:
             del self._targets[next(iter(self._targets))]
         self.cache_hits = len(jobs) - len(todo)
