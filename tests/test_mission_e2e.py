@@ -17,8 +17,13 @@ import numpy as np
 import pytest
 from ros_harness import ros_env, sourced_env
 
+# two_templates_time_optimal (time-aware breakaway, time-optimal utility) is no longer flown here: the suite's time
+# went to the two optimal-mode flights, which cover the same templates and policies (its core is in
+# test_breakaway_core and test_arrival)
 SCENARIOS = ["ccw_vortex", "cw_vortex", "random_field", "two_templates", "climb_3d", "double_gyre",
-             "two_templates_time_optimal"]
+             "two_templates_optimal", "turning_wind"]
+#: Flown arrival against the take-off plan's, both from the plan's start (issue: within 5 %)
+ARRIVAL_TOLERANCE = 0.05
 FIGURES = ["trajectory_drift.png", "policy.png", "potential.png", "utility.png", "drift_along_trajectory.png",
            "stitched_path.png", "dynamic_vs_kinematic.png", "controls.png"]
 TOPICS = ["/map", "/drift/templates", "/goal_pose", "/uav/odom", "/uav/cmd", "/uav/trajectory", "/clock",
@@ -72,13 +77,20 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
     assert "[mission] flying" in proc.stderr and "to go" in proc.stderr  # progress while it runs
     if scenario.startswith("two_templates"):
         assert summary["templates"] == 2
+    if scenario == "turning_wind":
+        assert summary["templates"] == 3
     if scenario == "two_templates":  # the cheaper cw policy from the start, after a planned wait: no switch
         assert summary["policies_flown"] == [1] and summary["breakaway_switches"] == 0
-    if scenario == "two_templates_time_optimal":
-        # cost = flight time: the ccw policy first, the cw one once its window opens, no wait; the Zermelo plan's
-        # time is what the vehicle flies (runs: 78.6-79.4 s, 89.4-89.7 s after 7-8 s on the launcher; 84.9 s planned)
-        assert summary["policies_flown"] == [0, 1] and summary["breakaway_switches"] == 1
-        assert abs(summary["time_to_target_s"] - summary["flight_time_s"]) < 0.15 * summary["flight_time_s"]
+    if scenario in ("two_templates_optimal", "turning_wind"):
+        # breakaway_mode optimal: one window policy per template flown, in order, no wait; the vehicle arrives when
+        # the take-off plan said (flown through the same time-varying wind at the cruise airspeed), and the
+        # report's stitched figure is that plan, recomputed through the same pipeline
+        n = summary["templates"]
+        assert summary["policies_flown"] == list(range(n)) and summary["breakaway_switches"] == n - 1
+        planned, flown = summary["planned_arrival_s"], summary["flown_arrival_s"]
+        assert abs(flown - planned) <= ARRIVAL_TOLERANCE * planned, (flown, planned)
+        assert summary["offline_plan"]["wait_s"] == 0.0
+        assert summary["offline_plan_max_deviation_m"] < 0.5, summary["offline_plan_max_deviation_m"]
     if scenario != "climb_3d":  # cruise at 100 m: the altitude hold keeps it through turns and template switches
         # (runs: within 3.1 m; 141.6 m when the simulator's wind switched templates late, the launcher's time
         # missing from its simulated time, and the controller fought the wrong wind for 7 s)

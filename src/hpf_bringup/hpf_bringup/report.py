@@ -168,6 +168,10 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
             # the planner's own pass times: each segment through its template's wind, a planned wait included
             out["planned_cost_U"] = _cost_by_template(plan[:, :2], times, data, airspeed_mps)
             out["flight_time_s"] = float(times[-1] - times[0])
+            # the take-off plan's arrival (from its start, waits included) against the flown one on the same clock
+            out["planned_arrival_s"] = out["flight_time_s"]
+            if out.get("reached") and len(data.odom_t):
+                out["flown_arrival_s"] = float(data.odom_t[-1] - times[0])
         else:  # no pass times: through the first template's wind
             m = path_metrics(plan[:, :2], horizontal(data.forecast[0]), data.workspace, airspeed_mps=airspeed_mps)
             out["planned_cost_U"] = m.cost_U

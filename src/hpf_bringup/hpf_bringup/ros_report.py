@@ -153,34 +153,56 @@ def _take_off_point(data: MissionData, scenario: Scenario) -> np.ndarray | None:
     return data.odom_pos[0, :2].copy() if len(data.odom_pos) else None
 
 
+def planner_config(scenario: Scenario) -> Any:
+    """The planner node's validated configuration for this scenario (its defaults, the scenario's overrides)."""
+    from hpf_planner.planner_node import _PARAMS, PlannerConfig
+
+    values: dict[str, object] = {n: (d if not hasattr(d, "name") else None) for n, (d, _, _) in _PARAMS.items()}
+    values.update(scenario.node_parameters("planner_node"))
+    return PlannerConfig.from_values(values)
+
+
 def _stitched_plan(data: MissionData, scenario: Scenario) -> tuple[Any, list[np.ndarray]] | None:
-    """The planner's first sec. IV plan recomputed offline from the recorded map and templates.
+    """The take-off plan made again through THE plan pipeline (``hpf_planner.pipeline.plan_mission``).
 
-    Gives what the wire does not carry for figures 15/16: each template's own path from
-    the start and the segments of the stitched plan.
+    The same inputs as the planner node's: the recorded map and templates, the node's parameters
+    (defaults and the scenario's), the take-off plan's start point and start time (its first pose and
+    stamp). So the figure shows the plan the vehicle was given; ``offline_plan_max_deviation_m`` in the
+    summary says how far the recomputed path lies from the recorded one (identical inputs: the solver's
+    tolerance, the recorded path's float precision). Also gives what the wire does not carry for
+    figures 15/16: each per-template policy's own path from the start.
     """
-    from hpf_planner.breakaway import BreakawayOptions, plan_multi
-    from hpf_planner.navigation import integrate_path
-    from hpf_planner.solver import SolverOptions
+    from dataclasses import replace
 
-    params = scenario.node_parameters("planner_node")
-    start = _take_off_point(data, scenario)
-    if start is None or data.workspace is None:
+    from hpf_planner.navigation import integrate_path
+    from hpf_planner.pipeline import plan_mission
+    from hpf_planner.policies import PolicySolver
+
+    if data.workspace is None or len(data.planned_path) < 2 or len(data.planned_times) < 1:
         return None
+    cfg = planner_config(scenario)
+    ws = data.workspace.resampled(cfg.planning_resolution) if cfg.planning_resolution > 0 else data.workspace
+    start = np.asarray(data.planned_path[0, :2], dtype=np.float64)
     try:
-        multi = plan_multi(
-            data.workspace, [horizontal(t) for t in data.forecast], start, data.goal[:2],
-            solver=SolverOptions(utility=str(params.get("utility", "paper")),
-                                 drift_weight=float(params.get("drift_weight", SolverOptions().drift_weight))),
-            breakaway=BreakawayOptions(mode=str(params.get("breakaway_mode", "time-aware")),
-                                       airspeed_mps=float(params.get("cruise_airspeed", 15.0))),
-        )
+        with PolicySolver(max_workers=1) as pool:
+            planned = plan_mission(
+                ws, Forecast([horizontal(t) for t in data.forecast]), start, data.goal[:2], solver=cfg.solver,
+                breakaway=replace(cfg.breakaway, start_time_s=float(data.planned_times[0])),
+                inflation_radius_m=cfg.inflation_radius_m, pool=pool,
+            )
     except ValueError as exc:
         _LOG.warning("stitched-path figure: offline plan failed: %s", exc)
         return None
-    candidates = [integrate_path(p.field, data.workspace, start, data.goal[:2], drift=p.template).points
-                  for p in multi.policies]
+    multi = planned.multi
+    candidates = [] if multi.plan.mode == "optimal" else [
+        integrate_path(p.field, data.workspace, start, data.goal[:2], drift=p.template).points for p in multi.policies]
     return multi.plan, candidates
+
+
+def plan_deviation_m(recorded: np.ndarray, recomputed: np.ndarray) -> float:
+    """Largest distance (m) between two paths point by point; inf when they differ in length."""
+    a, b = np.asarray(recorded)[:, :2], np.asarray(recomputed)[:, :2]
+    return float(np.max(np.linalg.norm(a - b, axis=1))) if a.shape == b.shape else float("inf")
 
 
 def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scenario: Scenario) -> list[Path]:
@@ -206,7 +228,10 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
             from hpf_planner.navigation import integrate_path
 
             flown_on = data.guidance[data.takeoff_guidance]  # the field the vehicle took off on
-            kin = integrate_path(flown_on, data.workspace, start, goal).points
+            # to the point it leads to: the goal, or (optimal mode) its window's end point
+            leads_to = goal if flown_on.goal_cell is None else flown_on.grid.points()[
+                int(np.ravel_multi_index(tuple(flown_on.goal_cell), flown_on.grid.shape))]
+            kin = integrate_path(flown_on, data.workspace, start, leads_to).points
             made.append(fig.plot_dynamic_vs_kinematic(out / "dynamic_vs_kinematic.png", gf.grid, data.occupied,
                                                           data.odom_pos[:, :2], kin))
             d = _distance_to_polyline(data.odom_pos[:, :2], kin)
@@ -222,7 +247,9 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
         if stitched is not None:
             plan, candidates = stitched
             summary["offline_plan"] = {"segments": [sg.as_dict() for sg in plan.segments],
-                                       "breakaway_points": plan.breakaway_points.tolist(), "cost_U": plan.cost_U}
+                                       "breakaway_points": plan.breakaway_points.tolist(), "cost_U": plan.cost_U,
+                                       "arrival_time_s": plan.arrival_time_s, "wait_s": plan.wait_s}
+            summary["offline_plan_max_deviation_m"] = plan_deviation_m(data.planned_path, plan.points)
             made.append(fig.plot_stitched_path(out / "stitched_path.png", data.guidance[0].grid, data.occupied,
                                                plan.points[:, :2], [sg.as_dict() for sg in plan.segments],
                                                plan.breakaway_points[:, :2].reshape(-1, 2), candidates,

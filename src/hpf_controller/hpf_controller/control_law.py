@@ -66,6 +66,8 @@ __all__ = [
 ]
 
 LAWS = ("paper", "stabilised")
+#: What the cruise speed is: the ground speed along the guidance, or the airspeed flown.
+SPEED_REFERENCES = ("ground", "air")
 
 
 def _positive_vector(name: str, value: tuple[float, ...] | None, n: int) -> None:
@@ -83,7 +85,8 @@ class ControllerConfig:
     Attributes
     ----------
     cruise_speed_mps : float
-        Ground speed demanded along the guidance direction, m/s.
+        The cruise speed, m/s: the ground speed demanded along the guidance direction
+        (``speed_reference`` ``ground``) or the airspeed flown (``air``).
     target_altitude_m : float or None
         Altitude to climb to and hold, m; None: no vertical demand (hold the flight-path angle at 0).
     altitude_gain_per_s : float
@@ -103,6 +106,11 @@ class ControllerConfig:
     min_air_speed_mps, max_air_speed_mps : float or None
         Airspeed range of the air demand with wind compensation, m/s. None: from the model and the
         cruise speed, ``max(0.75 cruise, 1.375 stall)`` and ``1.5 max(cruise, min)``.
+    speed_reference : str
+        ``ground`` (default, the paper's ``v_des = cruise x guidance``: the airspeed changes so that the
+        ground speed is the cruise speed) or ``air`` (with wind compensation: fly the cruise AIRSPEED
+        and let the wind triangle give the ground speed along the guidance, the Zermelo kinematics the
+        planner times its pass times with; the time-optimal and the ``optimal`` breakaway plans assume it).
     """
 
     cruise_speed_mps: float = 15.0
@@ -116,6 +124,7 @@ class ControllerConfig:
     wind_compensation: bool = True
     min_air_speed_mps: float | None = None
     max_air_speed_mps: float | None = None
+    speed_reference: str = "ground"
 
     def __post_init__(self) -> None:
         for name in ("cruise_speed_mps", "altitude_gain_per_s", "max_climb_rate_mps", "min_air_speed_mps",
@@ -131,6 +140,8 @@ class ControllerConfig:
             raise ValueError(f"target_altitude_m must be finite or None, got {self.target_altitude_m}")
         if self.law not in LAWS:
             raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
+        if self.speed_reference not in SPEED_REFERENCES:
+            raise ValueError(f"speed_reference must be one of {SPEED_REFERENCES}, got {self.speed_reference!r}")
         _positive_vector("gain_lambda", self.gain_lambda, 3)
         for name in ("gain_u", "rate_limit"):
             value = getattr(self, name)
@@ -186,7 +197,8 @@ def desired_velocity(direction_xy: np.ndarray, position: np.ndarray, config: Con
 def air_demand(v_des: np.ndarray, wind: np.ndarray, config: ControllerConfig) -> np.ndarray:
     """Air-relative velocity whose sum with the wind moves along v_des's horizontal direction.
 
-    The wind triangle: horizontal air speed A = clip(|v_des_h - w_h|, min, max); the ground
+    The wind triangle: horizontal air speed A = clip(|v_des_h - w_h|, min, max) (``speed_reference``
+    ``air``: A = clip(cruise, min, max), the cruise airspeed whatever the wind); the ground
     speed g along the unit track d solves |g d - w_h| = A, g = w.d + sqrt(A^2 - |w x d|^2). If the
     cross wind exceeds A the track cannot be held and the demand points straight into the
     cross wind component (crab at 90 degrees). Vertical: ``v_des_z - w_z``.
@@ -199,7 +211,8 @@ def air_demand(v_des: np.ndarray, wind: np.ndarray, config: ControllerConfig) ->
     raw = vh - w[:2]
     lo = 0.75 * config.cruise_speed_mps if config.min_air_speed_mps is None else config.min_air_speed_mps
     hi = 1.5 * config.cruise_speed_mps if config.max_air_speed_mps is None else config.max_air_speed_mps
-    air = float(np.clip(np.hypot(raw[0], raw[1]), lo, hi))
+    wanted = config.cruise_speed_mps if config.speed_reference == "air" else float(np.hypot(raw[0], raw[1]))
+    air = float(np.clip(wanted, lo, hi))
     along = float(w[0] * d[0] + w[1] * d[1])
     cross = w[:2] - along * d
     cross2 = float(cross @ cross)

@@ -55,7 +55,11 @@ RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 PARAMS = {  # name: (default, description, range)
     "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
     "rate_hz": (50.0, "command rate, Hz (node time)", (1.0, 1000.0)),
-    "cruise_speed_mps": (15.0, "ground speed along the guidance, m/s", (0.1, 100.0)),
+    "cruise_speed_mps": (15.0, "cruise speed, m/s: the ground speed along the guidance (speed_reference ground) or "
+                         "the airspeed (air)", (0.1, 100.0)),
+    "speed_reference": ("ground", "ground: the paper's v_des = cruise x guidance | air: fly the cruise airspeed, "
+                        "the wind gives the ground speed (the planner's Zermelo pass times; with wind_compensation)",
+                        None),
     "target_altitude_m": (50.0, "altitude to climb to and hold, m", (-1e4, 1e5)),
     "hold_altitude": (True, "add the altitude-hold rate (False: level flight demand only)", None),
     "altitude_gain_per_s": (0.3, "k_h of the altitude hold, 1/s", (1e-4, 100.0)),
@@ -91,7 +95,7 @@ def build(v: dict) -> HyperStateController:
         else None, altitude_gain_per_s=v["altitude_gain_per_s"], max_climb_rate_mps=v["max_climb_rate_mps"],
         gain_lambda=vec("gain_lambda"), gain_u=vec("gain_u"), rate_limit=vec("rate_limit"), law=v["law"],
         wind_compensation=v["wind_compensation"], min_air_speed_mps=v["min_air_speed_mps"] or None,
-        max_air_speed_mps=v["max_air_speed_mps"] or None)
+        max_air_speed_mps=v["max_air_speed_mps"] or None, speed_reference=v["speed_reference"])
     model = make_model(v["model"])
     loiter_controls(model, v["loiter_airspeed_mps"], v["loiter_bank_rad"])  # raises if it cannot trim
     return HyperStateController(model, config)

@@ -1,0 +1,52 @@
+# Beyond the paper: the two_templates scenario (ccw vortex from t = 0, cw from t = 40 s) planned for the EARLIEST
+# ARRIVAL through the forecast (breakaway_mode optimal: forward arrival-time field, per-window time-optimal policies).
+# Workspace: 1 km square (5 m cells), wind in m/s, the velocity of the air mass
+# (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s airspeed.
+/**:
+  ros__parameters:
+    use_sim_time: true
+hpf_mission:
+  ros__parameters:
+    description: "Beyond the paper: two_templates planned for the earliest arrival through the forecast (breakaway_mode optimal, time-optimal policies per window)."
+    goal: [900.0, 900.0]
+    time_limit_s: 400.0
+    target_radius_m: 25.0
+map_node:
+  ros__parameters:
+    yaml_filename: "$(find-pkg-share drift_forecast)/config/maps/demo.yaml"
+forecast_node:
+  ros__parameters:
+    source: ["vortex:direction=ccw,strength=7", "vortex:direction=cw,strength=7"]
+    template_times: [0.0, 40.0]
+    mode: latched
+    grid_from_map: true
+planner_node:
+  ros__parameters:
+    utility: time-optimal
+    drift_weight: 1.0
+    breakaway_mode: optimal
+    cruise_airspeed: 15.0
+    target_radius: 25.0
+    # clearance margin: the fixed-wing's still-air turn radius (15 m/s, 0.7 rad bank: 27 m) and a cell
+    inflation_radius: 30.0
+controller_node:
+  ros__parameters:
+    cruise_speed_mps: 15.0
+    # fly the cruise AIRSPEED (the planner's Zermelo pass times), not the paper's constant ground speed
+    speed_reference: air
+    target_altitude_m: 100.0
+    wind_compensation: true
+    # sim-time timeout: 0.5 s of wall time at the simulator's real_time_factor of 3
+    timeout_s: 1.5
+    # keep 1.5x the 8 m/s stall speed when the wind triangle asks for less airspeed
+    min_air_speed_mps: 12.0
+simulator_node:
+  ros__parameters:
+    start_x: 100.0
+    start_y: 100.0
+    start_z: 100.0
+    start_heading: 0.785
+    real_time_factor: 3.0
+    # lockstep: at most 0.1 s (5 controller periods) past the last command; a starved controller slows the
+    # simulation down instead of the vehicle flying on stale controls
+    max_command_lag_s: 0.1
