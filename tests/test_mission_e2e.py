@@ -79,8 +79,13 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
         assert summary["templates"] == 2
     if scenario == "turning_wind":
         assert summary["templates"] == 3
-    if scenario == "two_templates":  # the cheaper cw policy from the start, after a planned wait: no switch
-        assert summary["policies_flown"] == [1] and summary["breakaway_switches"] == 0
+    if scenario == "two_templates":
+        # time-aware: the start policy is the one that ARRIVES first (the ccw one at once: 123.5 s planned), not the
+        # lowest U (the cw one after a 40 s wait: 123.9 s); the ccw window ends at 40 s and the plan goes on on cw
+        assert summary["policies_flown"] == [0, 1] and summary["breakaway_switches"] == 1
+        assert summary["offline_plan"]["wait_s"] == 0.0
+        # the report's stitched figure is the plan the vehicle was given (the same pipeline, the same inputs)
+        assert summary["offline_plan_max_deviation_m"] < 0.5, summary["offline_plan_max_deviation_m"]
     if scenario in ("two_templates_optimal", "turning_wind"):
         # breakaway_mode optimal: one window policy per template flown, in order, no wait; the vehicle arrives when
         # the take-off plan said (flown through the same time-varying wind at the cruise airspeed), and the

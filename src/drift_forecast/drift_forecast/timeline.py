@@ -210,30 +210,55 @@ class Forecast:
         Each leg is flown in the template that holds when it is started (module docstring); an
         impassable leg makes every later pass time inf.
         """
+        return self.fly(points, start_time_s, airspeed_mps, hold_impassable=False)[0]
+
+    def fly(
+        self, points: np.ndarray, start_time_s: float, airspeed_mps: float, *, hold_impassable: bool = True
+    ) -> tuple[np.ndarray, float]:
+        """Pass times (n,) along a polyline flown from ``start_time_s``, and the time held on the way.
+
+        Like :meth:`flight_times`; with ``hold_impassable`` a leg that cannot be flown when it is reached
+        (a gale above the airspeed) is held at its start until the first later window in which it can
+        be flown (inf if none), and that hold is returned.
+        """
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
         n = pts.shape[0]
         out = np.full(n, float(start_time_s))
-        if n < 2 or not self._templates:
-            if not self._templates and n >= 2:
-                raise ValueError("the forecast has no templates")
-            return out
+        if n < 2:
+            return out, 0.0
+        if not self._templates:
+            raise ValueError("the forecast has no templates")
         legs = self.leg_times(pts, airspeed_mps)
         bounds = self.bounds
+        held = 0.0
         i, t = 0, float(start_time_s)
         while i < n - 1 and math.isfinite(t):
             k = self.index_at(t)
+            if hold_impassable and not math.isfinite(legs[k, i]):
+                later = [j for j in range(k + 1, len(self)) if math.isfinite(legs[j, i])]
+                if not later:
+                    break
+                held += bounds[later[0]] - t
+                t = float(bounds[later[0]])  # the pass time at point i stays its arrival; it departs at t
+                continue
             cum = t + np.cumsum(legs[k, i:])
             # legs started before the window ends are flown in template k; the first one started at or
             # after the end is flown in the next template
             started = np.concatenate([[t], cum[:-1]])
             inside = int(np.searchsorted(started, bounds[k + 1], side="left"))
             inside = max(inside, 1)  # at least one leg (the current one starts inside the window)
+            if hold_impassable:
+                bad = np.flatnonzero(~np.isfinite(legs[k, i: i + inside]))
+                if bad.size:
+                    inside = max(int(bad[0]), 0)
+                    if inside == 0:
+                        continue  # the current leg: held above
             out[i + 1: i + 1 + inside] = cum[:inside]
             i += inside
             t = float(out[i])
         if i < n - 1:
             out[i + 1:] = math.inf
-        return out
+        return out, held
 
 
 def _snap(template: DriftTemplate, grid: GridSpec, rtol: float) -> DriftTemplate:

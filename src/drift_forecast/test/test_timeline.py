@@ -85,3 +85,17 @@ def test_flight_times_impassable_is_inf_and_ground_speed_rule() -> None:
     assert gs[1] == pytest.approx(4.0 + math.sqrt(VA**2 - 9.0))
     assert gs[2] == pytest.approx(20.0 + VA)
     assert zermelo_ground_speed(np.array([[1.0, 0.0]]), np.array([[-20.0, 0.0]]), VA)[0] == -math.inf
+
+
+def test_fly_holds_an_impassable_leg_until_its_window_opens() -> None:
+    """A 20 m/s headwind until 30 s on the second half: the vehicle holds at the gale's edge, then flies on."""
+    u = np.where(GRID.cell_centres()[0] > 200.0, -20.0, 0.0)
+    fc = Forecast([DriftTemplate.from_uv(GRID, u, np.zeros(GRID.shape), valid_from_s=0.0), _uniform(0.0, t=30.0)])
+    line = np.stack([np.linspace(20.0, 380.0, 37), np.full(37, 100.0)], axis=1)
+    assert np.isinf(fc.flight_times(line, 0.0, VA)[-1])
+    times, held = fc.fly(line, 0.0, VA)
+    edge = int(np.flatnonzero(line[:, 0] >= 200.0)[0])  # the leg from here crosses into the gale
+    assert times[edge] == pytest.approx((line[edge, 0] - 20.0) / VA)  # arrival at the edge, before the hold
+    assert held == pytest.approx(30.0 - times[edge])
+    assert times[-1] == pytest.approx(30.0 + (380.0 - line[edge, 0]) / VA)
+    assert np.all(np.diff(times) >= 0)

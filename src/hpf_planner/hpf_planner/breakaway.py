@@ -809,7 +809,9 @@ def plan_optimal(
         path = np.asarray(res.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
         if path.shape[0] == 0 or np.linalg.norm(path[0] - here) > 1e-9:
             path = np.vstack([here[None], path])
-        ptimes = fc.flight_times(path, t, va)
+        # a leg the route reaches while it cannot be flown (a gale above the airspeed) is held until the window in
+        # which it can: the optimum's wait before a closed gap, counted in the segment's wait
+        ptimes, held = fc.fly(path, t, va, hold_impassable=True)
         seg_cost = _segment_numbers(path, pol.template, va)[0]
         offset = sum(len(x) for x in pts) - 1
         end = path.shape[0] - 1
@@ -818,9 +820,9 @@ def plan_optimal(
             times.append(ptimes[1:])
         tmpl.append(np.full(end, i, dtype=np.int64))
         segments.append(Segment(
-            template=k, start_index=offset, end_index=offset + end, start_time_s=t, wait_s=wait,
+            template=k, start_index=offset, end_index=offset + end, start_time_s=t, wait_s=wait + held,
             cost_U=float(np.sum(seg_cost)), length_m=float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))),
-            flight_time_s=float(ptimes[-1] - t), policy=i,
+            flight_time_s=float(ptimes[-1] - t - held), policy=i,
         ))
         if not res.reached:
             status, reached = f"not-reached: window {k} policy {res.status}", False
