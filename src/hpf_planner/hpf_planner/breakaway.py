@@ -36,8 +36,8 @@ Modes
 ``optimal``
     The earliest arrival through the time-varying forecast (:mod:`hpf_planner.arrival`): the
     forward arrival-time field gives the optimal route, its position when each window ends (the
-    breakaway points) and where it waits; per window, a dense policy of that window's template
-    toward the window's end point (the goal for the last) is solved and followed
+    breakaway points) and where it waits; per window, a dense time-optimal policy of that window's
+    template toward the window's end point (the goal for the last) is solved and followed
     (:func:`plan_optimal`).
 
 Times, in every mode
@@ -51,6 +51,7 @@ plan's start to the goal, waits included; ``wait_s`` the holds; ``airborne_s`` t
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Sequence
@@ -749,9 +750,10 @@ def plan_optimal(
     1. The forward arrival-time field from the start at ``breakaway.start_time_s``
        (:func:`hpf_planner.arrival.arrival_field`) gives the optimal route and where it is when each
        window ends (the window end points) and whether it waits there.
-    2. Per window the route flies in, one dense policy of that window's template (the solver options'
-       utility, e.g. the time-optimal linear PDE) with the window's end point as its target, the goal
-       for the last window: every free cell's field line reaches the window's target.
+    2. Per window the route flies in, one dense policy of that window's template with the window's end
+       point as its target, the goal for the last window: the time-optimal linear PDE (Zermelo) whatever
+       ``solver.utility`` says (its other options apply); every free cell's field line reaches the
+       window's target.
     3. The plan follows window k's policy from its start to its end point; where the route waits
        (a hold for the next window) the next segment starts when its window opens, elsewhere at once.
        Pass times are flown through the forecast.
@@ -788,7 +790,11 @@ def plan_optimal(
     # a re-plan reuses a window's cached policy when its end point moved by at most REUSE_TARGET_CELLS
     jobs = [(fc[k], k, a, b, 0.0 if n == len(legs) - 1 else REUSE_TARGET_CELLS * h)
             for n, (k, a, b, _) in enumerate(legs)]
-    solved = pool.solve_targets(ws, jobs, solver, airspeed_mps=va, target_radius_m=breakaway.target_radius_m,
+    # the window policies are time-optimal fields whatever the solver's utility: the earliest arrival is a time
+    # criterion, and the paper's utility toward a window's end point rides the drift round it (measured 3.05-3.20x
+    # the time-dependent optimum on two of the six time-varying benchmark scenarios)
+    window_solver = dataclasses.replace(solver, utility="time-optimal", airspeed_mps=va)
+    solved = pool.solve_targets(ws, jobs, window_solver, airspeed_mps=va, target_radius_m=breakaway.target_radius_m,
                                 cancel=cancel)
     policies = [p for p, _ in solved]
     legs = [(k, a, t, hold) for (k, a, _, hold), (_, t) in zip(legs, solved)]
