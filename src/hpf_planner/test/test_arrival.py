@@ -151,3 +151,23 @@ def test_a_replan_with_end_points_that_did_not_move_solves_nothing(vortex_plans,
                        breakaway=BreakawayOptions(mode="optimal", airspeed_mps=VA))
     assert again.plan.extras["policies_reused"] == len(again.plan.segments)
     assert all(p is q for p, q in zip(again.policies, plans["optimal"].policies))
+
+
+def test_hpf_plan_optimal_mode_writes_honest_times(tmp_path) -> None:
+    """``hpf-plan --breakaway-mode optimal``: plan.json's arrival is its last pass time, waits included."""
+    import json
+
+    from hpf_planner.cli import main
+
+    out = tmp_path / "o"
+    rc = main(["--size", "600", "400", "--resolution", "10", "--drift", "uniform:u=-5", "--drift", "uniform:u=5",
+               "--template-times", "0", "20", "--utility", "time-optimal", "--breakaway-mode", "optimal",
+               "--start", "55", "205", "--goal", "555", "205", "--out", str(out), "-q", "--no-plot"])
+    assert rc == 0
+    data = json.loads((out / "plan.json").read_text())
+    assert data["breakaway_mode"] == "optimal" and data["reached"] is True
+    # 20 s in the headwind at 10 m/s (200 m), then 300 m at 20 m/s: 35 s, no wait
+    assert data["arrival_time_s"] == pytest.approx(35.0, rel=0.03)
+    assert data["arrival_time_s"] == pytest.approx(data["pass_times_s"][-1] - data["start_time_s"])
+    assert data["wait_s"] == 0.0 and data["airborne_s"] == pytest.approx(data["arrival_time_s"])
+    assert [s["template"] for s in data["segments"]] == [0, 1] and len(data["breakaway_points"]) == 1
