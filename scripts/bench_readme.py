@@ -14,7 +14,12 @@ PARTS = [
     ("codec.md", "bench_codec.py", "Codecs: numpy-buffer PointCloud2 vs a Python-list baseline"),
     ("path_quality.md", "bench_path_quality.py", "Path quality: every planner, one evaluator, flown"),
     ("margin.md", "bench_margin.py", "Clearance margin: its cost against the solve, the flown clearance it buys"),
+    ("time_varying.md", "bench_time_varying.py",
+     "Planning through the forecast's time: every breakaway mode against a time-dependent optimum, flown"),
 ]
+
+#: heading of the README section on benchmarks/mutation_check.py, carried over when the page is rebuilt
+MUTATION_SECTION = "## Mutation check:"
 
 
 def main() -> None:
@@ -35,7 +40,13 @@ def main() -> None:
         out += [f"## {title}", "", f"Script: `benchmarks/{script}`; table file: `benchmarks/{md}`.", ""]
         out += ["#" + line if line.startswith("#") else line for line in body]
         out.append("")
-    (ROOT / "README.md").write_text("\n".join(out) + "\n")
+    # the mutation check's section (no table file: it is documented here only); kept from the current README
+    old = (ROOT / "README.md").read_text() if (ROOT / "README.md").exists() else ""
+    start = old.find(MUTATION_SECTION)
+    if start >= 0:
+        end = old.find("\n## ", start + 1)
+        out += old[start : end if end >= 0 else len(old)].rstrip("\n").splitlines() + [""]
+    (ROOT / "README.md").write_text("\n".join(out).rstrip("\n") + "\n")
 
 
 if __name__ == "__main__":

@@ -149,8 +149,22 @@ def fw_command(t: float, thrust=7.5, alpha=0.06, bank=0.25):
     return ControlCommand(t, FIXED_WING_CONTROLS, [thrust, alpha, bank], [0.0, 0.0, 0.0])
 
 
-def rate_hz(stamps: list[float]) -> float:
-    return (len(stamps) - 1) / (stamps[-1] - stamps[0])
+def sender_period_s(messages: list) -> float:
+    """Median spacing of ``time_boot_ms`` (the SENDER's clock) of a stream: its period whatever the load.
+
+    A worker that is starved for a while restarts its schedule instead of bursting (a few long gaps); the median
+    is the period the stream keeps, and no receive-side delay enters it.
+    """
+    boot = np.array([m.time_boot_ms for m in messages], dtype=np.float64)
+    return float(np.median(np.diff(boot))) * 1e-3
+
+
+def per_heartbeat(peer: Peer, mtype: str, since: float) -> list[int]:
+    """How many ``mtype`` messages arrived between consecutive HEARTBEATs (in arrival order, one UDP stream)."""
+    with peer.lock:
+        kinds = [m.get_type() for t, m in peer.received if t >= since]
+    beats = [k for k, kind in enumerate(kinds) if kind == "HEARTBEAT"]
+    return [kinds[a:b].count(mtype) for a, b in zip(beats, beats[1:])]
 
 
 def last_status(ros: RosSide) -> dict[str, str]:
@@ -185,15 +199,22 @@ def test_mavlink_gcs_streams_the_simulated_vehicle_and_survives_faults(launch, r
         ros.wait(lambda: len(peer.of_type("GLOBAL_POSITION_INT")) > 5, 20, f"telemetry ({bridge.output()})",
                  every=publish)
         start = time.monotonic()
-        ros.spin_for(3.2, every=publish)
-        hb = [t for t, _ in peer.of_type("HEARTBEAT", since=start)]
-        assert 3 <= len(hb) <= 5 and 0.8 < rate_hz(hb) < 1.25, hb
+        ros.wait(lambda: len(peer.of_type("HEARTBEAT", since=start)) >= 5, 20, "five heartbeats", every=publish)
+        # rates in the bridge's own clock, not the test's wall clock: telemetry at 10 Hz by its time_boot_ms, the
+        # heartbeat at 1 Hz as ten telemetry periods (the same worker sends both, so a loaded machine slows both)
+        assert 0.08 <= sender_period_s([m for _, m in peer.of_type("ATTITUDE", since=start)]) <= 0.12
+        counts = per_heartbeat(peer, "ATTITUDE", start)
+        assert len(counts) >= 4 and 8 <= float(np.median(counts)) <= 12, counts
         beat = peer.of_type("HEARTBEAT")[-1][1]
         assert beat.type == mavlink.MAV_TYPE_FIXED_WING and beat.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
         assert beat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and beat.system_status == mavlink.MAV_STATE_ACTIVE
-        for mtype in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD", "SYS_STATUS"):
-            stamps = [t for t, _ in peer.of_type(mtype, since=start)]
-            assert 7.0 < rate_hz(stamps) < 13.0, (mtype, rate_hz(stamps))
+        n_att = len(peer.of_type("ATTITUDE", since=start))
+        for mtype in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+            period = sender_period_s([m for _, m in peer.of_type(mtype, since=start)])
+            assert 0.08 <= period <= 0.12, (mtype, period)
+        for mtype in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD", "SYS_STATUS"):
+            # one producer call sends them all: as many of each as of ATTITUDE (the window cuts one call at most)
+            assert abs(len(peer.of_type(mtype, since=start)) - n_att) <= 1, mtype
         # Values match the odometry the bridge last received (to within one 50 ms publish step).
         ltp = frames.LocalTangentPlane(47.397742, 8.545594, 488.0)
         for _, lp in peer.of_type("LOCAL_POSITION_NED", since=start)[-10:]:
@@ -232,11 +253,13 @@ def test_mavlink_gcs_streams_the_simulated_vehicle_and_survives_faults(launch, r
         ros.spin_for(1.0, every=publish)
         assert bridge.alive() and len(peer.of_type("LOCAL_POSITION_NED")) > before + 5  # still streaming
 
-        # The ground station goes silent: link down within the 1 s timeout (+ the 1 s status period), then back.
+        # The ground station goes silent: link down after the 1 s timeout, then back. Measured in the bridge's own
+        # clock: the status it publishes on the change reports the age of the last heartbeat it received, at least
+        # the timeout (never early) and under the timeout + one 1 s status period (the worker checks every 10 ms).
         peer.beating.clear()
-        silent = time.monotonic()
-        ros.wait(lambda: last_status(ros).get("link_up") == "False", 5, "link down", every=publish)
-        assert time.monotonic() - silent < 1.0 + 1.0 + 0.5
+        ros.wait(lambda: last_status(ros).get("link_up") == "False", 10, "link down", every=publish)
+        age = float(last_status(ros)["heartbeat_age_s"])
+        assert 1.0 <= age < 1.0 + 1.0, age
         assert int(last_status(ros)["level"]) == 1  # WARN
         peer.beating.set()
         ros.wait(lambda: last_status(ros).get("link_up") == "True", 5, "link back up", every=publish)
@@ -287,9 +310,11 @@ def test_mavlink_offboard_setpoints_odometry_and_commands(launch, rclpy_context)
         ros.wait(lambda: len(peer.of_type("SET_ATTITUDE_TARGET")) > 5, 20, f"setpoints ({bridge.output()})",
                  every=publish_cmd)
         start = time.monotonic()
-        ros.spin_for(2.0, every=publish_cmd)
+        ros.wait(lambda: len(peer.of_type("SET_ATTITUDE_TARGET", since=start)) >= 30, 20, "30 setpoints",
+                 every=publish_cmd)
         sp = peer.of_type("SET_ATTITUDE_TARGET", since=start)
-        assert rate_hz([t for t, _ in sp]) >= 10.0, rate_hz([t for t, _ in sp])  # 20 Hz asked, >= 10 required
+        period = sender_period_s([m for _, m in sp])  # the bridge's clock (time_boot_ms)
+        assert 0.04 <= period <= 0.06, period  # 20 Hz asked
         msg = sp[-1][1]
         assert (msg.target_system, msg.target_component) == (1, 1) and msg.type_mask == 7
         assert (msg.get_srcSystem(), msg.get_srcComponent()) == (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)

@@ -322,6 +322,7 @@ def test_planner_node_restitches_when_a_template_window_opens(
     try:
         probe.send_world(OccupancyMap(grid, data), [a], node)
         probe.odom((10.0, 50.0))
+        t_goal = time.time()
         probe.goal((90.0, 50.0))
 
         def plans(reason: str, policies: str) -> list[dict]:
@@ -329,11 +330,16 @@ def test_planner_node_restitches_when_a_template_window_opens(
                     if "plan ready" in m and reason in m and v.get("policies") == policies]
 
         probe.wait(lambda: plans("", "1"), "a one-policy plan", node)
-        t_b = time.time() + 6.0  # the node runs on the same (system) clock
+        # B's window must open after the two-policy plan is in. The margin is not a fixed wall-clock bet: it is six
+        # times this machine's own latency for the one-policy plan, measured just above under the same load (the
+        # two-policy plan solves one template more), and at least 6 s; capped to stay inside the waits' deadline
+        latency = time.time() - t_goal
+        margin = min(max(6.0, 6.0 * latency), DEADLINE - 5.0)
+        t_b = time.time() + margin  # the node runs on the same (system) clock
         probe.pub_tpl.publish(template_to_msg(DriftTemplate.from_uv(grid, *b_wind, valid_from_s=t_b)))
         probe.wait(lambda: plans("new drift template", "2"), "a two-policy plan", node)
-        if time.time() >= t_b:
-            pytest.skip("the machine is too loaded: the two-policy plan came after B's window opened")
+        assert time.time() < t_b, (f"the two-policy plan came after B's window opened ({margin:.1f} s, six one-policy"
+                                   f" plans of {latency:.1f} s)")
         probe.wait(lambda: plans("template window 1 began", "2"), "a re-plan when B's window opens", node)
         after = plans("template window 1 began", "2")[-1]
         assert after["active_template"] == "1" and after["breakaway_points"] == "0" and after["wait_s"] == "0"

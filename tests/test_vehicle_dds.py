@@ -1,8 +1,11 @@
 """Simulator + controller as subprocess nodes over real DDS, flying a fixed guidance field.
 
 A test publisher offers the guidance; the vehicle flies to the target; taking the publisher
-away triggers the loiter failsafe within the timeout (in sim time); offering it again resumes
-the flight; the simulator's /clock runs faster than real time.
+away triggers the loiter failsafe within the timeout (in sim time, at real time); offering it
+again resumes the flight; the simulator's /clock runs faster than real time at real_time_factor 3
+than at 1 (both measured in the same test). The failsafe's decision at its exact bounds (one tick
+after timeout_s / guidance_max_age_s, never before) is tested in-process with a controlled clock in
+tests/test_controller_failsafe.py.
 """
 
 from __future__ import annotations
@@ -59,6 +62,8 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
     from hpf_controller.codec import command_from_msg
     from hpf_controller.state import FIXED_WING_CONTROLS
     from hpf_planner.codec import guidance_to_msg
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
@@ -94,17 +99,37 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
     assert np.hypot(*(start - TARGET)) > 500
     flown = np.array([o.position for o in odoms])
     assert np.all(np.abs(flown[:, 2] - 50.0) < 15.0), "altitude held"
-    # sim time runs faster than real time (real_time_factor 3)
-    ratio = (clock[-1] - sim0) / (time.monotonic() - wall0)
-    assert ratio > 1.5, ratio
+    ratio_fast = (clock[-1] - sim0) / (time.monotonic() - wall0)  # sim s per wall s at real_time_factor 3
 
-    # take the guidance away: loiter within the timeout (sim time), level at the loiter bank
-    node.destroy_publisher(pub)
-    lost_at = clock[-1]
+    params = AsyncParameterClient(node, "simulator_node")
+    wait_for(params.services_are_ready, 20, "the simulator's parameter services" + logs(), poll=spin)
+
+    def real_time_factor(value: float) -> None:
+        future = params.set_parameters([Parameter("real_time_factor", value=value)])
+        wait_for(future.done, 20, f"real_time_factor {value}" + logs(), poll=spin)
+        assert all(r.successful for r in future.result().results)
+
+    # the failsafe is timed at real time: the wall-clock delays of DDS discovery and scheduling then enter its
+    # sim-time measurement unamplified. The same window is the baseline of the clock-rate check: at 3x the
+    # simulator's clock ran faster than at 1x on this machine, under this test's own load
+    real_time_factor(1.0)
+    wall1, sim1 = time.monotonic(), clock[-1]
+    wait_for(lambda: clock[-1] > sim1 + 2.0, 30, "2 s of sim time at real time" + logs(), poll=spin)
+    ratio_real = (clock[-1] - sim1) / (time.monotonic() - wall1)
+    assert ratio_fast > 1.5 * ratio_real, (ratio_fast, ratio_real)
+
+    # take the guidance away: loiter within timeout_s of node (sim) time, level at the loiter bank. The reference
+    # is the last /clock this test received before the publisher went (the wait just above spun until then: at
+    # most a spin behind), the loiter's time the stamp of the controller's status saying so: both the
+    # simulator's clock, no wall-clock sleeps. Measured 0.00-0.02 s; a detection 0.55 s late reads 0.55 s or more
     n_status = len(statuses)
+    lost_at = clock[-1]
+    node.destroy_publisher(pub)
     wait_for(lambda: any("loiter" in s[1] for s in statuses[n_status:]), 20, "the loiter failsafe" + logs(), poll=spin)
     loiter = next(s for s in statuses[n_status:] if "loiter" in s[1])
-    assert loiter[0] - lost_at <= TIMEOUT_S + 0.1, (loiter, lost_at)
+    assert "guidance lost" in loiter[1], loiter
+    assert loiter[0] - lost_at <= TIMEOUT_S, (loiter, lost_at)
+    real_time_factor(3.0)
     n_cmd = len(cmds)
     wait_for(lambda: len(cmds) > n_cmd + 20, 20, "loiter commands", poll=spin)
     assert all(abs(c.values[2] - LOITER_BANK) < 1e-9 for c in cmds[n_cmd + 5:])

@@ -32,7 +32,7 @@ def test_cli_open_map_plan_writes_json_and_png(tmp_path: Path) -> None:
     assert REQUIRED_KEYS <= set(data)
     assert (out / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     path = np.asarray(data["path"])
-    assert path.shape[1] == 2 and np.allclose(path[0], [35.0, 155.0], atol=10) is not None
+    assert path.shape[1] == 2 and np.allclose(path[0], [30.0, 150.0])  # starts at --start, ends at --goal
     assert np.allclose(path[-1], [370.0, 150.0])
     assert data["converged"] is True and data["reached"] is True
     (seg,) = data["segments"]

@@ -149,6 +149,9 @@ def test_every_free_cell_margin_included_reaches_the_goal(drift_spec: str, utili
     results = integrate_paths(out, ws, starts, goal)
     failures = [(s.tolist(), r.status) for s, r in zip(starts, results) if not r.reached]
     assert not failures, failures[:5]
+    # by the field alone: no step replaced by the fallback (lowest-V neighbour), margin cells included (measured 0;
+    # the field reversed needs thousands)
+    assert sum(r.guard_moves for r in results) == 0, max(r.guard_moves for r in results)
 
 
 def test_margin_guidance_leads_away_from_a_face_and_has_no_local_minima() -> None:

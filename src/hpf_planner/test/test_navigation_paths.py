@@ -13,6 +13,7 @@ from hpf_planner.metrics import path_metrics, segment_costs, segment_flight_time
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.workspace import Workspace
+from scipy import ndimage
 
 
 def _maps() -> dict[str, tuple[Workspace, tuple[float, float], tuple[float, float]]]:
@@ -45,18 +46,48 @@ def _assert_collision_free(ws: Workspace, points: np.ndarray) -> None:
     assert not ws.occupied[tuple(idx.T)].any()
 
 
+#: The most fallback moves (``PathResult.guard_moves``: a step replaced by a move to the lowest-V neighbour) one
+#: path of the every-free-cell tests may use, per map. On these maps every such move is the obstacle guard: a
+#: half-cell RK2 step along the field that would enter a blocked cell or clip its corner where the field runs
+#: along a wall (none is a stall). Measured over the cases below: open 0, maze 0 (time-optimal 2), corridor 1,
+#: clutter 5 (22 % random blocks: a path passes a few diagonal gaps). With the field reversed the open map needs
+#: 49,819 moves for its 400 cells and the clutter map 45,885 for 409 (100+ a path), so these bounds say that the
+#: field, not the fallback, brings every cell to the goal.
+GUARD_BOUND = {"open": 0, "maze": 2, "corridor": 1, "clutter": 6}
+#: ... and at most this fraction of all steps (measured: clutter 2.9 %, the others <= 0.6 %).
+GUARD_FRACTION = 0.04
+
+
+def assert_field_reaches(results, max_guards: int, fraction: float = GUARD_FRACTION) -> None:
+    """Every path reached the goal, each with at most ``max_guards`` fallback moves, all with <= ``fraction``."""
+    failures = [(r.points[0].tolist(), r.status) for r in results if not r.reached]
+    assert not failures, failures[:5]
+    guards = np.array([r.guard_moves for r in results])
+    worst = int(np.argmax(guards))
+    assert guards[worst] <= max_guards, (guards[worst], results[worst].points[0].tolist(), int(guards.sum()))
+    steps = sum(r.steps for r in results)
+    assert guards.sum() <= fraction * steps, (int(guards.sum()), steps)
+
+
 @pytest.mark.parametrize("name", sorted(MAPS))
-@pytest.mark.parametrize("drift_spec", ["none", "vortex:direction=cw,strength=5"])
-def test_navigation_every_free_cell_reaches_goal(name: str, drift_spec: str) -> None:
+@pytest.mark.parametrize(("drift_spec", "utility"), [
+    ("none", "paper"),
+    ("vortex:direction=cw,strength=5", "paper"),
+    ("vortex:direction=cw,strength=5", "ground-speed"),
+    ("uniform:u=-6,v=3", "ground-speed"),
+    ("vortex:direction=cw,strength=5", "time-optimal"),
+])
+def test_navigation_every_free_cell_reaches_goal(name: str, drift_spec: str, utility: str) -> None:
     ws, start, goal = MAPS[name]
     drift = make_scenario(drift_spec, ws.grid)
-    sol = solve_potential(ws, drift, start, goal)
+    sol = solve_potential(ws, drift, start, goal, SolverOptions(utility=utility))
     field = guidance_field(ws, sol)
     mask = ws.free & sol.reachable
+    labels, _ = ndimage.label(ws.free)
+    assert np.array_equal(mask, labels == labels[sol.goal_index])  # every free cell joined to the goal starts a path
     starts = ws.grid.points()[mask.ravel()]
     results = integrate_paths(field, ws, starts, goal)
-    failures = [(s.tolist(), r.status) for s, r in zip(starts, results) if not r.reached]
-    assert not failures, failures[:5]
+    assert_field_reaches(results, GUARD_BOUND[name])
     for r in results:
         _assert_collision_free(ws, r.points)
         assert np.linalg.norm(r.points[-1] - np.asarray(goal)) == 0.0
@@ -169,7 +200,7 @@ def test_navigation_three_dimensional_paths() -> None:
     field = guidance_field(ws, sol)
     starts = grid.points()[(ws.free & sol.reachable).ravel()]
     results = integrate_paths(field, ws, starts, goal)
-    assert all(r.reached for r in results)
+    assert_field_reaches(results, 1)  # measured: 7 obstacle-guard moves in 468 paths, at most 1 a path
     for r in results:
         _assert_collision_free(ws, r.points)
 
@@ -272,8 +303,10 @@ def test_navigation_last_segment_never_crosses_a_wall_to_the_goal() -> None:
     rng = np.random.default_rng(2)
     centres = ws.grid.points()[(ws.free & sol.reachable).ravel()]
     starts = np.vstack([centres, centres + rng.uniform(-0.45, 0.45, centres.shape)])
-    for res in integrate_paths(field, ws, starts, goal):
-        assert res.reached and _dense_collisions(ws, res.points) == 0, res.points[-3:]
+    results = integrate_paths(field, ws, starts, goal)
+    assert_field_reaches(results, 1)  # measured: at most 1 a path (the start side of the wall's end)
+    for res in results:
+        assert _dense_collisions(ws, res.points) == 0, res.points[-3:]
     assert path_metrics(integrate_path(field, ws, (0.5, 2.1), goal).points, None, ws, airspeed_mps=10).length_m > 15
 
 
@@ -287,8 +320,9 @@ def test_navigation_small_target_radius_and_off_centre_goal(radius_cells: float,
     sol = solve_potential(ws, None, (1.5, 5.5), goal)
     field = guidance_field(ws, sol)
     starts = ws.grid.points()[(ws.free & sol.reachable).ravel()]
-    for res in integrate_paths(field, ws, starts, goal, target_radius_m=radius_cells):
-        assert res.reached, res.status
+    results = integrate_paths(field, ws, starts, goal, target_radius_m=radius_cells)
+    assert_field_reaches(results, 1)  # measured: 8 moves in 136 paths, round the wall's ends
+    for res in results:
         assert _dense_collisions(ws, res.points) == 0
 
 
@@ -311,8 +345,12 @@ def test_navigation_three_dimensional_steps_do_not_cut_edges() -> None:
         field = guidance_field(ws, sol)
         pts = ws.grid.points()[(ws.free & sol.reachable).ravel()]
         starts = np.vstack([pts, pts + rng.uniform(-0.49, 0.49, pts.shape)])
-        for res in integrate_paths(field, ws, starts, goal):
-            assert res.reached and _dense_collisions(ws, res.points, n=201) == 0
+        results = integrate_paths(field, ws, starts, goal)
+        # 25 % random blocks in 3-D: edge and corner gaps everywhere; measured at most 9 guard moves a path and
+        # 5.5-7.2 % of the steps (the field reversed: the fallback does nearly every step)
+        assert_field_reaches(results, 12, fraction=0.1)
+        for res in results:
+            assert _dense_collisions(ws, res.points, n=201) == 0
             checked += 1
     assert checked > 200
 

@@ -7,12 +7,13 @@ import math
 import numpy as np
 import pytest
 from drift_forecast.grid import GridSpec
-from drift_forecast.maps import default_demo_map
+from drift_forecast.maps import DEMO_MAP_BOXES, default_demo_map, occupancy_from_boxes
 from drift_forecast.scenarios import make_scenario
 from hpf_planner.navigation import clamp_into_free, guidance_field, integrate_path, integrate_paths
-from hpf_planner.pursuit import launch_guidance, pure_pursuit_field, resample
+from hpf_planner.pursuit import LAUNCH_RADIUS_M, launch_guidance, pure_pursuit_field, resample
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.workspace import Workspace
+from scipy import ndimage
 
 GRID = GridSpec.square((0.0, 0.0), 5.0, (60, 60))
 
@@ -92,15 +93,51 @@ def test_launch_guidance_blends_only_near_the_start_and_pursues_the_path_there()
     assert launch_guidance(field, ws, path, radius_m=0.0) is field
 
 
-def test_launch_guidance_every_free_cell_still_reaches_the_goal() -> None:
-    ws, _, start, goal, sol, field, path = _ccw_case()
-    launched = launch_guidance(field, ws, path)
+def _small_ccw_case(n: int):
+    """The ccw case on the demo map's boxes at n x n cells (1 km square), for the every-cell tests."""
+    grid = GridSpec.square((0.0, 0.0), 1000.0 / n, (n, n))
+    ws = Workspace.from_occupancy(grid, occupancy_from_boxes(grid, DEMO_MAP_BOXES).data)
+    drift = make_scenario("vortex:direction=ccw,strength=7", grid)
+    start, goal = (100.0, 100.0), (900.0, 900.0)
+    sol = solve_potential(ws, drift, start, goal)
+    field = guidance_field(ws, sol)
+    path = integrate_path(field, ws, start, goal, drift=drift).points
+    return ws, start, goal, sol, field, launch_guidance(field, ws, path)
+
+
+def _launch_paths(n: int):
+    ws, start, goal, sol, field, launched = _small_ccw_case(n)
+    labels, _ = ndimage.label(ws.free)
     mask = ws.free & sol.reachable
-    pts = ws.grid.points()[mask.ravel()]
-    near = pts[np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1]) < 200.0]  # the launch disc and around it
-    results = integrate_paths(launched, ws, near, goal)
-    failures = [(p.tolist(), r.status) for p, r in zip(near, results) if not r.reached]
+    assert np.array_equal(mask, labels == labels[sol.goal_index])
+    pts = ws.grid.points()[mask.ravel()]  # ALL free cells, the launch disc and everything beyond it
+    return pts, start, integrate_paths(launched, ws, pts, goal)
+
+
+def test_launch_guidance_every_free_cell_still_reaches_the_goal() -> None:
+    # 20 m cells (50 x 50): the launch disc (80 m) is 4 cells, the look-ahead 2. Every free cell's path reaches the
+    # goal by the field: measured 21 fallback moves in 2,249 paths, at most 1 a path, all of them the obstacle guard
+    # at box corners and none within the launch disc. The field reversed needs 831,116 (every path but 4).
+    pts, start, results = _launch_paths(50)
+    failures = [(p.tolist(), r.status) for p, r in zip(pts, results) if not r.reached]
     assert not failures, failures[:5]
+    guards = np.array([r.guard_moves for r in results])
+    assert guards.max() <= 1, (int(guards.max()), pts[int(np.argmax(guards))].tolist())
+    assert guards.sum() <= 40, int(guards.sum())
+    near = np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1]) < LAUNCH_RADIUS_M + 40.0
+    assert guards[near].sum() == 0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known: on finer grids the integrator's stall rule (no new lowest V for 4 cells + 4 steps -> lowest-V neighbour) "
+    "fires on the launch field, which pursues the planned path back past the start (uphill in V) from cells north "
+    "of it: 28 moves at 64^2, 112 at 80^2, 8,314 (137 on one path) on the 200^2 demo map; with the rule off every "
+    "path reaches with obstacle-guard moves only (<= 2 a path). Remove this marker when the integrator or the launch "
+    "field no longer needs the fallback there."))
+def test_launch_guidance_every_free_cell_reaches_without_the_stall_fallback_on_a_finer_grid() -> None:
+    _, _, results = _launch_paths(64)
+    assert all(r.reached for r in results)
+    assert max(r.guard_moves for r in results) <= 2
 
 
 def test_launch_guidance_flight_follows_the_plan_from_a_crossing_heading() -> None:

@@ -60,12 +60,35 @@ def test_solver_bad_drift_and_shapes() -> None:
         solve_potential(_ws(), three_d, (1.0, 1.0), (22.0, 18.0))
 
 
+def _linear_uv(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An analytic linear drift (m/s): bilinear interpolation reproduces it exactly."""
+    return 1.5 + 0.25 * x - 0.1 * y, -2.0 + 0.05 * x + 0.2 * y
+
+
 def test_solver_drift_on_another_grid_is_resampled() -> None:
-    coarse = GridSpec.square((0.0, 0.0), 4.0, (5, 6))
-    drift = DriftTemplate.from_uv(coarse, np.full(coarse.shape, 3.0), np.zeros(coarse.shape))
+    # a coarser drift grid whose cell centres enclose every planning cell centre: the bilinear resampling of a
+    # linear field is that field, and the solver, given the coarse drift, solves with it
+    coarse = GridSpec.square((-4.0, -4.0), 4.0, (8, 9))  # centres x -2..30, y -2..26; GRID's are 1..23, 1..19
+    cx, cy = coarse.cell_centres()
+    drift = DriftTemplate.from_uv(coarse, *_linear_uv(cx, cy))
+    x, y = GRID.cell_centres()
+    u, v = _linear_uv(x, y)
+    resampled = drift.on_grid(GRID).components
+    np.testing.assert_allclose(resampled[0], u, atol=1e-12)
+    np.testing.assert_allclose(resampled[1], v, atol=1e-12)
     sol = solve_potential(_ws(), drift, (1.0, 1.0), (22.0, 18.0))
-    same = solve_potential(_ws(), drift.on_grid(GRID), (1.0, 1.0), (22.0, 18.0))
-    np.testing.assert_allclose(sol.potential, same.potential, atol=1e-9)
+    exact = solve_potential(_ws(), DriftTemplate.from_uv(GRID, u, v), (1.0, 1.0), (22.0, 18.0))
+    np.testing.assert_allclose(sol.potential, exact.potential, atol=1e-9)
+    # the drift matters here: the same solve in the field's mean (uniform) drift differs
+    mean = solve_potential(_ws(), DriftTemplate.from_uv(GRID, np.full(GRID.shape, u.mean()),
+                                                        np.full(GRID.shape, v.mean())), (1.0, 1.0), (22.0, 18.0))
+    assert np.max(np.abs(mean.potential - exact.potential)) > 1e-3
+    # a drift grid that covers only part of the map: the cells outside its extent get zero drift
+    part = GridSpec.square((0.0, 0.0), 2.0, (10, 6))  # x in [0, 12]
+    px, py = part.cell_centres()
+    inner = DriftTemplate.from_uv(part, *_linear_uv(px, py)).on_grid(GRID).components
+    assert np.all(inner[:, :, 6:] == 0.0)
+    np.testing.assert_allclose(inner[0][:, :6], u[:, :6], atol=1e-12)
 
 
 def test_solver_grid_must_be_regular_and_isotropic() -> None:

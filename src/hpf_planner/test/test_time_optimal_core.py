@@ -15,18 +15,13 @@ from hpf_planner.time_optimal import (
     zermelo_grid_search,
     zermelo_ground_speed,
 )
+from hpf_planner.workspace import Workspace
 
 VA = 15.0
 
 
 def make_ws(grid, occupied=None):
     occ = np.zeros(grid.shape, bool) if occupied is None else np.asarray(occupied, bool)
-    try:
-        from hpf_planner.workspace import Workspace
-    except ImportError:  # planner-core not merged yet: a duck-typed stand-in
-        from types import SimpleNamespace
-
-        return SimpleNamespace(grid=grid, free=~occ)
     return Workspace(grid, occ)
 
 
@@ -235,7 +230,7 @@ def test_guidance_is_unit_in_free_space_zero_in_obstacles_and_at_goal_and_never_
 
 @pytest.mark.parametrize("direction", [1.0, -1.0])
 def test_integrated_paths_from_every_free_cell_reach_the_goal_without_entering_obstacles(direction):
-    nav = pytest.importorskip("hpf_planner.navigation")
+    from hpf_planner import navigation as nav
     grid, occ, goal = _cluttered_case()
     ws = make_ws(grid, occ)
     sol = solve_time_optimal(ws, vortex(grid, (500.0, 500.0), 9.0, direction), goal)
@@ -331,7 +326,9 @@ def test_scaled_solve_equals_the_plain_varadhan_solve_where_that_one_is_represen
 
 
 def test_amg_solver_agrees_with_direct():
-    pytest.importorskip("pyamg")
+    import pyamg  # a pinned dependency (the solver imports it): missing, this fails instead of skipping
+
+    assert pyamg.__version__
     grid, occ, goal = _cluttered_case()
     ws = make_ws(grid, occ)
     drift = vortex(grid, (500.0, 500.0), 6.0)

@@ -44,6 +44,7 @@ def test_time_optimal_through_solve_potential(vortex_world) -> None:
     starts = np.stack([ws.grid.axis_centres()[0][cells[:, 1]], ws.grid.axis_centres()[1][cells[:, 0]]], axis=1)
     results = integrate_paths(field, ws, starts, goal)
     assert all(r.reached for r in results), [r.status for r in results if not r.reached][:5]
+    assert sum(r.guard_moves for r in results) == 0  # the field's own paths, not the fallback's (measured 0)
     for r in results:
         idx = ws.grid.cell_index(r.points)
         assert not np.any(ws.occupied[idx[:, 0], idx[:, 1]])
