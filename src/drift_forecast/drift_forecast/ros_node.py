@@ -28,13 +28,24 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, name
     name : str
         Logger name for the start-up error line.
     threads : int
-        1: ``rclpy.spin``; more: a MultiThreadedExecutor with that many threads.
+        1: ``rclpy.spin``; more: a MultiThreadedExecutor with that many threads. A node whose ``lockstep``
+        parameter is true spins on rclpy's EventsExecutor instead (one thread: the lockstep's callbacks are short).
     """
     rclpy.init(args=args)
     node = None
     try:
         node = factory()
-        if threads > 1:
+        if node.has_parameter("lockstep") and bool(node.get_parameter("lockstep").value):
+            # the deterministic lockstep trades many small messages: rclpy's events executor dispatches them
+            # without rebuilding a wait set per callback (its spin() delivers nothing in this rclpy build; spin_once
+            # does)
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
+            executor.add_node(node)
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+        elif threads > 1:
             executor = MultiThreadedExecutor(num_threads=threads)
             executor.add_node(node)
             executor.spin()

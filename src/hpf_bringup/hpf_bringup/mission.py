@@ -47,6 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bridge connection with --mavlink (default udpout:127.0.0.1:14550)")
     p.add_argument("--time-limit", type=float, help="sim seconds before the mission is abandoned")
     p.add_argument("--real-time-factor", type=float, help="sim speed: 1 = real time, 0 = as fast as possible")
+    p.add_argument("--lockstep", action="store_true",
+                   help="deterministic lockstep: the clock advances only when the controller has answered each "
+                        "odometry and the planner each tick (the same flight every run; as fast as the nodes answer "
+                        "unless --real-time-factor is given)")
     p.add_argument("--wall-timeout", type=float, default=900.0,
                    help="wall-clock seconds before giving up (default 900)")
     p.add_argument("--no-bag", action="store_true", help="do not record the rosbag2 bag")
@@ -73,7 +77,16 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict]:
         o.setdefault("simulator_node", {})["real_time_factor"] = args.real_time_factor
     if args.mavlink:
         o["mavlink_bridge_node"] = {"mode": "gcs", "connection": args.mavlink_connection}
+    if args.lockstep:
+        for node in LOCKSTEP_NODES:
+            o.setdefault(node, {})["lockstep"] = True
+        if args.real_time_factor is None:
+            o["simulator_node"]["real_time_factor"] = 0.0
     return o
+
+
+#: The nodes of the deterministic lockstep (simulator_node, controller_node and planner_node docs).
+LOCKSTEP_NODES = ("planner_node", "controller_node", "simulator_node")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         scenario = load_scenario(args.scenario)
-        if not args.processes and not args.attach and args.real_time_factor is None:
+        args.lockstep = args.lockstep or bool(scenario.mission.get("lockstep", False))
+        if not args.processes and not args.attach and args.real_time_factor is None and not args.lockstep:
             # one process = one interpreter lock for every node (planner solves included): the simulator
             # runs at real time so that the control loop stays fed (faster starves it on two cores)
             rtf = float(scenario.node_parameters("simulator_node").get("real_time_factor", 1.0))
@@ -104,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run_mission(scenario, args.out, processes=args.processes, attach=args.attach,
                              mavlink=args.mavlink, record_bag=not args.no_bag, figures=not args.no_figures,
-                             wall_timeout_s=args.wall_timeout, nodes=NODES)
+                             wall_timeout_s=args.wall_timeout, nodes=NODES, lockstep=args.lockstep)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

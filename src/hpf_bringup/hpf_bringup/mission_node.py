@@ -64,6 +64,7 @@ class MissionSupervisor(Node):
         self._goal_sent_wall: float | None = None
         self._last_progress = 0.0
         self._start_sim: float | None = None
+        self._first_odom_stamp: float | None = None
         self.phase = "waiting for the nodes"
         self.outcome: str | None = None
         self.create_timer(0.25, self._discover, clock=self._wall_clock())
@@ -108,7 +109,23 @@ class MissionSupervisor(Node):
             self._record.add(topic, type_name, deserialize_message(data, cls), stamp_ns * 1e-9)
             if topic.endswith("uav/sim_status"):
                 self._check_sim_status(self._record.last(topic))
+            elif topic.endswith("uav/odom"):
+                self._check_odom(self._record.last(topic))
         return on_message
+
+    def _check_odom(self, odom: Odometry | None) -> None:
+        """Reached or out of time, on EVERY odometry and by its stamp (the outcome does not depend on the timing)."""
+        if odom is None or self.outcome is not None:
+            return
+        stamp = odom.header.stamp.sec + 1e-9 * odom.header.stamp.nanosec
+        if self._first_odom_stamp is None:
+            self._first_odom_stamp = stamp
+        p = odom.pose.pose.position
+        to_go = math.hypot(self._cfg.goal_xy[0] - p.x, self._cfg.goal_xy[1] - p.y)
+        if to_go <= self._cfg.target_radius_m:
+            self.outcome = "reached"
+        elif stamp - self._first_odom_stamp > self._cfg.time_limit_s:
+            self.outcome = f"time limit: {self._cfg.time_limit_s:.0f} s of sim time passed, {to_go:.0f} m to go"
 
     def _check_sim_status(self, msg: DiagnosticArray | None) -> None:
         if msg is None or self.outcome is not None:
@@ -147,10 +164,6 @@ class MissionSupervisor(Node):
         to_go = math.hypot(self._cfg.goal_xy[0] - p.x, self._cfg.goal_xy[1] - p.y)
         if self._record.last("/hpf/guidance") is not None:
             self.phase = "flying"
-        if to_go <= self._cfg.target_radius_m:
-            self.outcome = "reached"
-        elif sim_t - (self._start_sim or 0.0) > self._cfg.time_limit_s:
-            self.outcome = f"time limit: {self._cfg.time_limit_s:.0f} s of sim time passed, {to_go:.0f} m to go"
         if now_wall - self._last_progress >= self._cfg.progress_period_s or self.outcome:
             self._last_progress = now_wall
             self._say(f"[mission] {self.phase}: sim t={sim_t:7.1f} s, position ({p.x:7.1f}, {p.y:7.1f}, {p.z:6.1f}) m, "

@@ -130,7 +130,7 @@ def _cost_by_template(points: np.ndarray, times: np.ndarray, data: MissionData, 
 
 
 def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airspeed_mps: float,
-              target_radius_m: float) -> dict[str, Any]:
+              target_radius_m: float, time_limit_s: float | None = None) -> dict[str, Any]:
     """The numbers of ``summary.json``.
 
     Cost U is eq. 2 with eq. 3 (K = 1) along the FLOWN path, each piece in the template
@@ -141,17 +141,26 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
     from hpf_planner.metrics import path_metrics
 
     out: dict[str, Any] = {"outcome": data.outcome, "reached": data.outcome == "reached"}
-    pos = data.odom_pos
+    pos, odom_t = data.odom_pos, data.odom_t
     if len(pos):
+        # the flight ends at the first sample inside the target radius (the samples the recorder got after it, while
+        # the mission stopped, are not part of it: the numbers do not depend on how fast the mission stops)
+        inside = np.flatnonzero(np.hypot(*(data.goal[:2, None] - pos[:, :2].T)) <= target_radius_m)
+        if inside.size:
+            pos, odom_t = pos[: inside[0] + 1], odom_t[: inside[0] + 1]
+        elif time_limit_s is not None:  # ... or at the first past the time limit (the supervisor's rule)
+            over = np.flatnonzero(odom_t - odom_t[0] > time_limit_s)
+            if over.size:
+                pos, odom_t = pos[: over[0] + 1], odom_t[: over[0] + 1]
         dist = float(np.hypot(*(data.goal[:2] - pos[-1, :2])))
         out["final_distance_to_goal_m"] = dist
         out["reached"] = out["reached"] or dist <= target_radius_m
-        t_off = float(data.odom_t[takeoff_index(pos)])
-        out["time_to_target_s"] = float(data.odom_t[-1] - t_off) if out["reached"] else None
-        out["flown_time_s"] = float(data.odom_t[-1] - t_off)
+        t_off = float(odom_t[takeoff_index(pos)])
+        out["time_to_target_s"] = float(odom_t[-1] - t_off) if out["reached"] else None
+        out["flown_time_s"] = float(odom_t[-1] - t_off)
         steps = np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)
         out["path_length_m"] = float(steps.sum())
-        out["cost_U"] = _cost_by_template(pos[:, :2], data.odom_t, data, airspeed_mps)
+        out["cost_U"] = _cost_by_template(pos[:, :2], odom_t, data, airspeed_mps)
         if data.workspace is not None:
             from drift_forecast.interpolate import interpolate
 
@@ -170,15 +179,17 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
             out["flight_time_s"] = float(times[-1] - times[0])
             # the take-off plan's arrival (from its start, waits included) against the flown one on the same clock
             out["planned_arrival_s"] = out["flight_time_s"]
-            if out.get("reached") and len(data.odom_t):
-                out["flown_arrival_s"] = float(data.odom_t[-1] - times[0])
+            if out.get("reached") and len(odom_t):
+                out["flown_arrival_s"] = float(odom_t[-1] - times[0])
         else:  # no pass times: through the first template's wind
             m = path_metrics(plan[:, :2], horizontal(data.forecast[0]), data.workspace, airspeed_mps=airspeed_mps)
             out["planned_cost_U"] = m.cost_U
             out["flight_time_s"] = m.flight_time_s if np.isfinite(m.flight_time_s) else None
     controls = {}
+    t_end = float(odom_t[-1]) if len(pos) else np.inf
+    keep = data.cmd_t <= t_end + 1e-9 if len(data.cmd_t) else np.zeros(0, dtype=bool)
     for k, name in enumerate(data.cmd_names):
-        col = data.cmd_values[:, k]
+        col = data.cmd_values[keep, k]
         lo, hi = bounds.get(name, (-np.inf, np.inf))
         controls[name] = {
             "max_abs": float(np.max(np.abs(col))) if len(col) else None,

@@ -67,9 +67,11 @@ def check_inputs(scenario: Scenario) -> None:
 
 #: The take-off heading is the planned path's direction to its first point this far from the start, m.
 TAKE_OFF_AHEAD_M = 15.0
+#: Wall seconds the take-off waits for a plan made with every input once a plan is ready.
+UP_TO_DATE_WAIT_S = 10.0
 
 
-def take_off_plan(record: MissionRecord) -> np.ndarray | None:
+def take_off_plan(record: MissionRecord, require_up_to_date: bool = True) -> np.ndarray | None:
     """The path of the first plan made after the first drift template arrived (not without wind), or None.
 
     Waits for the planner's "plan ready" status: planner_node publishes it after the plan's guidance (the
@@ -82,10 +84,20 @@ def take_off_plan(record: MissionRecord) -> np.ndarray | None:
     if not templates:
         return None
     first_template_t = templates[0][0]
-    ready = [t for t, msg in record.all("/hpf/status") if t >= first_template_t
+    statuses = record.all("/hpf/status")
+    ready = [t for t, msg in statuses if t >= first_template_t
              and any(st.message.startswith("plan ready") for st in msg.status)]
     if not ready:
         return None
+    # the plan made with every input the planner has, and nothing more being planned: an earlier plan that came
+    # out after the forecast (requested before it) must not set the take-off heading
+    if require_up_to_date:
+        from hpf_planner.codec import status_from_msg
+
+        values = status_from_msg(statuses[-1][1])[2] if statuses else {}
+        stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in templates}
+        if values.get("plan_up_to_date") != "True" or values.get("templates_received") != str(len(stamps)):
+            return None
     paths = [msg for t, msg in record.all("/hpf/path") if t >= first_template_t]
     if not paths:
         return None
@@ -123,7 +135,7 @@ def node_class(package: str, executable: str) -> type:
 
 def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, attach: bool = False,
                 mavlink: bool = False, record_bag: bool = True, figures: bool = True,
-                wall_timeout_s: float = 900.0, nodes: tuple = ()) -> dict[str, Any]:
+                wall_timeout_s: float = 900.0, nodes: tuple = (), lockstep: bool = False) -> dict[str, Any]:
     """Run the scenario; returns the summary (also written to ``out_dir/summary.json``)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -174,7 +186,12 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     record = MissionRecord()
     procs: list[subprocess.Popen] = []
     in_process: list = []
-    executor = MultiThreadedExecutor(num_threads=max(4, len(run_nodes) + 1))
+    if lockstep:  # many small messages: rclpy's events executor (measured: 1.5x -> 10x real time in one process)
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+    else:
+        executor = MultiThreadedExecutor(num_threads=max(4, len(run_nodes) + 1))
     supervisor = MissionSupervisor(cfg, record, write=write, log=_say,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
     executor.add_node(supervisor)
@@ -210,16 +227,25 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 start(*node_spec)
         _say("[mission] waiting for the map, the forecast and the plan")
         launched = attach
+        first_ready: float | None = None
         while supervisor.outcome is None:
             executor.spin_once(timeout_sec=0.05)
-            plan = None if launched else take_off_plan(record)
+            if not launched and first_ready is None and take_off_plan(record, require_up_to_date=False) is not None:
+                first_ready = time.monotonic()
+            # the final plan; after UP_TO_DATE_WAIT_S of a plan that never says it is up to date, that one
+            late = first_ready is not None and time.monotonic() - first_ready > UP_TO_DATE_WAIT_S
+            plan = None if launched else take_off_plan(record, require_up_to_date=not late)
             if plan is not None:
                 # no unguided flight while the controller connects, and no take-off before every odometry
                 # subscriber (planner, controller, bridge, this supervisor's recorder) is matched: nothing of the
                 # flight goes unrecorded
                 odom_readers = 1 + sum(n[1] in ("planner_node", "controller_node", "mavlink_bridge_node")
                                        for n in run_nodes)
-                overrides = {"hold_until_command": True, "launch_min_subscribers": odom_readers}
+                # ... and no take-off before the simulator has the forecast's wind (the latched templates the
+                # mission has seen: a simulator in calm air while the controller compensates the forecast climbs)
+                stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in record.all("/drift/templates")}
+                overrides = {"hold_until_command": True, "launch_min_subscribers": odom_readers,
+                             "launch_min_templates": len(stamps)}
                 if along_plan:  # take off along the plan, not across the fan of field lines at its start
                     overrides["start_heading"] = round(take_off_heading(plan), 4)
                     _say(f"[mission] plan received: starting the vehicle, heading {overrides['start_heading']:.2f} rad "

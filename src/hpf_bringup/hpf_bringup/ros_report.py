@@ -133,8 +133,9 @@ def write_report(data: MissionData, scenario: Scenario, out_dir: Path, *, draw: 
     planner = scenario.node_parameters("planner_node")
     airspeed = float(planner.get("cruise_airspeed", 15.0))
     radius = float(scenario.mission.get("target_radius_m", planner.get("target_radius", 25.0)))
+    limit = scenario.mission.get("time_limit_s")
     summary = summarize(data, bounds=controller_bounds(scenario, data.cmd_names), airspeed_mps=airspeed,
-                        target_radius_m=radius)
+                        target_radius_m=radius, time_limit_s=None if limit is None else float(limit))
     summary["scenario"] = scenario.name
     if draw:
         try:

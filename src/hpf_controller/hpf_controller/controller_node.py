@@ -32,7 +32,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import template_from_msg
 from drift_forecast.ros_node import run_node
-from hpf_planner.codec import guidance_from_msg
+from hpf_planner.codec import guidance_digest, guidance_from_msg, lockstep_from_values, status_from_msg
 from hpf_planner.guidance import GuidanceField
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
@@ -80,6 +80,9 @@ PARAMS = {  # name: (default, description, range)
     "hold_clockwise": (False, "hold orbit direction (False: counter-clockwise)", None),
     "max_hold_s": (600.0, "a guidance stamped further ahead than this is tracked at once (clock mismatch), s",
                    (0.0, 1e7)),
+    "lockstep": (False, "deterministic lockstep: answer each uav/odom with the command stamped with its stamp, "
+                 "once the planner has acknowledged it (hpf/status) and its guidance is in (not on the rate_hz "
+                 "timer; rate_hz must be the simulator's odometry rate)", None),
     "frame_id": ("map", "world frame", None),
 }
 
@@ -124,6 +127,14 @@ class ControllerNode(Node):
         self.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, LATCHED_1)
         self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10)
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS)
+        # deterministic lockstep: the planner's acknowledgement (acked stamp, next tick, guidance digest) and the
+        # digest of the guidance held; the stamp answered last and its command (re-sent for a re-sent odometry)
+        self.lockstep = bool(self.values["lockstep"])
+        self.ack: tuple[float, float, str, int] | None = None
+        self.guidance_id = ""
+        self._answered: tuple[float, Any] | None = None
+        if self.lockstep:
+            self.create_subscription(DiagnosticArray, "hpf/status", self._on_planner_status, RELIABLE_10)
         self.reason = "waiting for guidance and odometry"
         self.create_timer(1.0 / self.values["rate_hz"], self._on_tick)
         self.create_timer(1.0, lambda: self._publish_status(self.reason))
@@ -155,12 +166,47 @@ class ControllerNode(Node):
     def _on_guidance(self, msg: PointCloud2) -> None:
         try:
             self.guidance, self.guidance_rx = guidance_from_msg(msg, frame_id=self.values["frame_id"]), self._now()
+            if self.lockstep:
+                self.guidance_id = guidance_digest(msg)
             stamp = self.guidance.valid_from_s
             if stamp != self._hold_stamp and not self._same_wait(stamp):
                 self.hold, self.held, self._hold_note = None, False, ""
             self._hold_stamp = stamp
         except ValueError as exc:
             self._reject("guidance", exc)
+            return
+        if self.lockstep:
+            self._lockstep_answer()
+
+    def _on_planner_status(self, msg: DiagnosticArray) -> None:
+        """Deterministic lockstep: the planner's latest acknowledgement (statuses without one are skipped)."""
+        try:
+            ack = lockstep_from_values(status_from_msg(msg)[2])
+        except (IndexError, AttributeError):
+            return
+        if ack is not None and (self.ack is None or ack[0] >= self.ack[0]):
+            self.ack = ack
+            self._lockstep_answer()
+
+    def _lockstep_answer(self) -> None:
+        """Answer the current odometry once the planner has acknowledged it and its guidance is the one held.
+
+        The planner acknowledges every odometry stamped before its next tick; at a tick it acknowledges after
+        its decisions (a breakaway switch, a re-plan: sim time stays frozen while a plan is computed) and names
+        the guidance they published. So the command for each step is a function of the step's inputs only.
+        """
+        if self.odom is None:
+            return
+        t = float(self.odom.stamp_s)
+        if self._answered is not None and abs(self._answered[0] - t) <= 1e-9:
+            self.pub_cmd.publish(self._answered[1])  # a re-sent odometry: the same answer
+            return
+        if self.ack is None or self.guidance is None or not self.ack[1] > t + 1e-9 or self.ack[2] != self.guidance_id:
+            return
+        if self.values["wind_compensation"] and len(self.wind.templates) < self.ack[3]:
+            return  # the forecast the plan was made with is not all in yet
+        msg = self._control(t)
+        self._answered = (t, msg)
 
     def _same_wait(self, stamp: float | None) -> bool:
         """A new stamp within a lap of the one being held for: re-planned as the window opened, keep the orbit."""
@@ -173,12 +219,18 @@ class ControllerNode(Node):
             self.odom, self.odom_rx = odometry_from_msg(msg, frame_id=self.values["frame_id"]), self._now()
         except ValueError as exc:
             self._reject("odometry", exc)
+            return
+        if self.lockstep:
+            self._lockstep_answer()
 
     def _on_template(self, msg: PointCloud2) -> None:
         try:
             self.wind.add(template_from_msg(msg, frame_id=self.values["frame_id"]))
         except ValueError as exc:
             self._reject("drift template", exc)
+            return
+        if self.lockstep:
+            self._lockstep_answer()
 
     def _stale(self, now: float) -> str:
         v = self.values
@@ -243,9 +295,13 @@ class ControllerNode(Node):
         return max(ahead, 1e-3)  # past the stamp, still on the way round to the fix
 
     def _on_tick(self) -> None:
-        now = self._now()
+        if not self.lockstep:  # lockstep: each command answers an odometry (_lockstep_answer)
+            self._control(self._now())
+
+    def _control(self, now: float) -> JointState:
+        """One control step at ``now``: the command (published and returned)."""
         h = 1.0 / self.values["rate_hz"]
-        stale = self._stale(now)
+        stale = "" if self.lockstep and self.odom is not None and self.guidance is not None else self._stale(now)
         ahead = 0.0
         if stale:
             u_dot = (self.loiter_u - self.u) / h
@@ -284,7 +340,9 @@ class ControllerNode(Node):
                 self.get_logger().info(text)
             self.mode, self.reason = mode, text
             self._publish_status(text)
-        self.pub_cmd.publish(command_to_msg(ControlCommand(now, self.ctl.model.control_names, self.u, u_dot)))
+        msg = command_to_msg(ControlCommand(now, self.ctl.model.control_names, self.u, u_dot))
+        self.pub_cmd.publish(msg)
+        return msg
 
     def _publish_status(self, message: str, level: int | None = None) -> None:
         lvl = (1 if self.mode not in ("tracking", "hold") else 0) if level is None else level

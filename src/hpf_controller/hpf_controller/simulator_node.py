@@ -9,6 +9,15 @@ IS the clock source, so its own stepping runs on a steady wall timer scaled by
 ``real_time_factor`` (0 = as fast as the timer allows), never on the ``/clock`` it publishes.
 Obstacle entry and ground contact end the flight (the state freezes, reported as final); stall
 and leaving the workspace are reported and the flight goes on. See docs/vehicle.md.
+
+Deterministic lockstep (``lockstep: true``): the simulated time advances one odometry period only
+when the controller's command ANSWERING the current odometry (stamped with its stamp) is in; the
+controller (``controller_node lockstep``) answers only once the planner has acknowledged the step
+(``planner_node lockstep``: sim time stays frozen while a plan the vehicle waits for is computed).
+Nothing then depends on wall time: the same scenario gives the same flight, as fast as the nodes
+answer (``real_time_factor`` 0) or paced at most at ``real_time_factor``. The clock stays at 0 on
+the launcher. An unanswered odometry is re-sent every ``LOCKSTEP_RESEND_S`` of wall time (a reader
+that matched late).
 """
 
 from __future__ import annotations
@@ -45,6 +54,8 @@ TICK_S = 0.01  # wall period of the stepping timer
 LAUNCH_WAIT_S = 10.0
 #: Wall seconds without a command after which a lockstep simulation runs free again (a controller that died).
 LOCKSTEP_SILENT_S = 2.0
+#: Deterministic lockstep: an odometry not answered within this many wall seconds is published again.
+LOCKSTEP_RESEND_S = 0.25
 
 PARAMS = {  # name: (default, description, range)
     "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
@@ -72,10 +83,16 @@ PARAMS = {  # name: (default, description, range)
     "launch_min_subscribers": (0, "with hold_until_command: also wait until uav/odom has this many matched "
                                f"subscribers (a recorder that must not miss the take-off; at most "
                                f"{LAUNCH_WAIT_S:g} s of wall time after the first command)", (0, 100)),
+    "launch_min_templates": (0, "with hold_until_command: also wait until this many drift templates are in (the "
+                             "truth wind: a simulator that takes off before its latched forecast arrives flies calm "
+                             "air while the controller compensates the forecast; same wait cap)", (0, 1000)),
     "max_command_lag_s": (0.0, "lockstep: never run more than this far (sim time) past the last uav/cmd's stamp, "
                           f"s (0 = free-running); a controller silent for {LOCKSTEP_SILENT_S:g} s of wall time "
                           "releases it",
                           (0.0, 60.0)),
+    "lockstep": (False, "deterministic lockstep: advance one odom_period_s only on the controller's command that "
+                 "answers the current odometry (the clock is frozen until then; max_command_lag_s is not used)",
+                 None),
     "ground_altitude_m": (0.0, "ground height, m", None),
     "forecast_error_seed": (0, "seed of the forecast error", (0, 2**31 - 1)),
     "forecast_error_speed_scale": (0.0, "relative wind speed error (sigma)", (0.0, 5.0)),
@@ -142,6 +159,11 @@ class SimulatorNode(Node):
         self.last_cmd_wall = -np.inf
         self.lockstep_waits = 0  # ticks on which the simulation waited for the controller
         self.free_running = False  # lockstep released: the controller went silent
+        self.strict = bool(v["lockstep"])  # deterministic lockstep
+        self.answered = False  # strict: the command for the current odometry is in (and applied)
+        self.ready = not (self.strict and self.holding)  # strict: the first odometry may go out
+        self.started_wall = time.monotonic()
+        self.last_publish_wall = -np.inf
         self.pub_odom = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
         self.pub_traj = self.create_publisher(Path, "uav/trajectory", RELIABLE_1)
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", RELIABLE_10)
@@ -177,6 +199,9 @@ class SimulatorNode(Node):
     def _on_cmd(self, msg: JointState) -> None:
         try:
             cmd = command_from_msg(msg, self.model.control_names)
+            if self.strict:
+                self._on_lockstep_cmd(cmd)
+                return
             self.sim.set_controls(cmd.values, cmd.rates)
             self.last_cmd_stamp, self.last_cmd_wall = cmd.stamp_s, time.monotonic()
             if self.free_running:
@@ -187,20 +212,64 @@ class SimulatorNode(Node):
         except ValueError as exc:
             self._reject("uav/cmd", exc)
 
+    def _on_lockstep_cmd(self, cmd: Any) -> None:
+        """Strict lockstep: the command for the current odometry applies and the next step runs (others are late)."""
+        if not self.ready or self.terminated or abs(cmd.stamp_s - (self.epoch + self.sim.t)) > 1e-6 or self.answered:
+            return  # before the first odometry, an answer to an earlier (re-sent) odometry, or a second answer
+        self.sim.set_controls(cmd.values, cmd.rates)
+        self.last_cmd_stamp, self.last_cmd_wall = cmd.stamp_s, time.monotonic()
+        self.answered = True
+        if self.holding:
+            self.holding = False
+            self.get_logger().info("first command at t=0: released")
+        self._lockstep_step()
+
+    def _lockstep_ready(self) -> bool:
+        """Strict lockstep on the launcher: publish the first odometry only once the readers and the wind are in.
+
+        The first odometry must carry the wind the simulation flies in (its ground velocity is air plus wind), and
+        every reader must get it: nothing is published before (at most LAUNCH_WAIT_S of wall time from the start).
+        """
+        want, have = int(self.values["launch_min_subscribers"]), self.count_subscribers("uav/odom")
+        want_wind, have_wind = int(self.values["launch_min_templates"]), len(self.sim.wind.templates)
+        if have >= want and have_wind >= want_wind:
+            return True
+        waited = time.monotonic() - self.started_wall
+        if waited < LAUNCH_WAIT_S:
+            return False
+        self.get_logger().warning(f"on the launcher {waited:.1f} s with {have} of {want} uav/odom subscribers and"
+                                  f" {have_wind} of {want_wind} drift templates: starting anyway")
+        return True
+
+    def _lockstep_step(self) -> None:
+        """Advance one odometry period if the current odometry is answered, the launcher left and the pace allows."""
+        if not self.answered or self.holding or self.terminated:
+            return
+        rtf = self.values["real_time_factor"]
+        if rtf > 0 and self.debt < self.values["odom_period_s"]:
+            return  # paced: the wall timer steps it once the debt allows
+        self.debt = max(self.debt - self.values["odom_period_s"], 0.0)
+        self.answered = False
+        events = self.sim.advance(self.values["odom_period_s"])
+        self._publish_state()
+        self._report_events(events)
+
     def _release_from_launcher(self) -> None:
         """Leave the launcher on a command, once uav/odom has launch_min_subscribers subscribers (or after a wait)."""
         want = int(self.values["launch_min_subscribers"])
         have = self.count_subscribers("uav/odom")
+        want_wind, have_wind = int(self.values["launch_min_templates"]), len(self.sim.wind.templates)
         wall = time.monotonic()
         if self.first_cmd_wall is None:
             self.first_cmd_wall = wall
         waited = wall - self.first_cmd_wall
-        if have < want and waited < LAUNCH_WAIT_S:
-            self.get_logger().info(f"on the launcher: {have} of {want} uav/odom subscribers", throttle_duration_sec=1.0)
+        if (have < want or have_wind < want_wind) and waited < LAUNCH_WAIT_S:
+            self.get_logger().info(f"on the launcher: {have} of {want} uav/odom subscribers, {have_wind} of "
+                                   f"{want_wind} drift templates", throttle_duration_sec=1.0)
             return
-        if have < want:
-            self.get_logger().warning(f"on the launcher {waited:.1f} s with {have} of {want} uav/odom subscribers:"
-                                      " taking off anyway")
+        if have < want or have_wind < want_wind:
+            self.get_logger().warning(f"on the launcher {waited:.1f} s with {have} of {want} uav/odom subscribers and"
+                                      f" {have_wind} of {want_wind} drift templates: taking off anyway")
         self.holding = False
         self.get_logger().info(f"first command at t={self.epoch + self.sim.t:.2f} s: released")
 
@@ -226,6 +295,17 @@ class SimulatorNode(Node):
         if self.terminated:
             return
         period, rtf = self.values["odom_period_s"], self.values["real_time_factor"]
+        if self.strict:
+            self.debt = min(self.debt + elapsed * rtf, 5 * period) if rtf > 0 else 0.0
+            if not self.ready:
+                if not self._lockstep_ready():
+                    return
+                self.ready = True
+            if self.answered:
+                self._lockstep_step()
+            elif now - self.last_publish_wall > LOCKSTEP_RESEND_S:
+                self._publish_state()  # the same stamp again: a reader that matched late gets it
+            return
         if self.holding:  # on the launcher at most at real time: process start-up costs the flight little sim time
             rtf = min(rtf, 1.0) if rtf > 0 else 1.0
         self.debt = min(self.debt + elapsed * rtf, 50 * period)  # a stalled process does not catch up forever
@@ -243,12 +323,15 @@ class SimulatorNode(Node):
             events = self.sim.advance(period)
             self.debt = max(self.debt - period, 0.0)
             self._publish_state()
-            for ev in events:
-                final = ev.kind in TERMINAL
-                self.terminated = ev.kind if final else None
-                self.get_logger().warning(f"t={ev.time_s:.2f} s: {ev.kind}: {ev.detail}"
-                                          + ("; flight ended" if final else ""))
-                self._publish_status(f"{ev.kind}: {ev.detail}", 2 if final else 1)
+            self._report_events(events)
+
+    def _report_events(self, events: list) -> None:
+        for ev in events:
+            final = ev.kind in TERMINAL
+            self.terminated = ev.kind if final else None
+            self.get_logger().warning(f"t={ev.time_s:.2f} s: {ev.kind}: {ev.detail}"
+                                      + ("; flight ended" if final else ""))
+            self._publish_status(f"{ev.kind}: {ev.detail}", 2 if final else 1)
 
     def _waiting_for_command(self, now: float) -> bool:
         """Lockstep: whether the next step would run more than max_command_lag_s past the last command.
@@ -267,6 +350,7 @@ class SimulatorNode(Node):
         return self.epoch + self.sim.t + self.values["odom_period_s"] > self.last_cmd_stamp + lag + 1e-9
 
     def _publish_state(self) -> None:
+        self.last_publish_wall = time.monotonic()
         stamp = self.epoch + self.sim.t
         if self.pub_clock is not None:
             self.pub_clock.publish(ClockMsg(clock=seconds_to_stamp(stamp)))
@@ -291,7 +375,7 @@ class SimulatorNode(Node):
                   "z": f"{s.position[2]:.2f}", "airspeed_mps": f"{s.lam[0]:.3f}", "terminated": self.terminated or "",
                   "events": "; ".join(f"{e.time_s:.2f} {e.kind}" for e in s.events), "bad_inputs": self.bad_inputs,
                   "saturated_commands": s.saturated_commands, "wind_templates": len(s.wind.templates),
-                  "lockstep_waits": self.lockstep_waits, "free_running": self.free_running}
+                  "lockstep_waits": self.lockstep_waits, "free_running": self.free_running, "lockstep": self.strict}
         self.pub_status.publish(status_msg(self.epoch + s.t, "simulator", level, message, values))
 
 

@@ -12,6 +12,8 @@ with one status named ``hpf_planner``; ``hpf/markers`` MarkerArray for RViz.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -24,6 +26,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from .guidance import GuidanceField
 
 __all__ = [
+    "guidance_digest", "lockstep_values", "lockstep_from_values",
     "guidance_to_msg",
     "guidance_from_msg",
     "path_to_msg",
@@ -155,6 +158,36 @@ def status_from_msg(msg: DiagnosticArray) -> tuple[str, str, dict[str, str]]:
     lvl = st.level
     lvl_int = int.from_bytes(lvl, "little") if isinstance(lvl, bytes) else int(lvl)
     return names.get(lvl_int, "STALE"), st.message, {kv.key: kv.value for kv in st.values}
+
+
+def guidance_digest(msg: PointCloud2) -> str:
+    """Identity of a guidance message (its stamp and content): what the deterministic lockstep matches on."""
+    h = hashlib.blake2b(digest_size=8)
+    h.update(int(msg.header.stamp.sec).to_bytes(8, "little", signed=True))
+    h.update(int(msg.header.stamp.nanosec).to_bytes(4, "little"))
+    h.update(memoryview(msg.data).cast("B") if not isinstance(msg.data, bytes) else msg.data)
+    return h.hexdigest()
+
+
+def lockstep_values(acked_s: float, next_tick_s: float, digest: str, templates: int) -> dict[str, str]:
+    """``hpf/status`` values of the deterministic lockstep's acknowledgement (exact floats, ``repr``).
+
+    ``lockstep_acked_s``: the planner has processed the odometry up to this stamp and published the guidance
+    with ``guidance_digest`` for it; ``lockstep_next_tick_s``: the next stamp it must see before a consumer
+    goes on (a consumer may act on odometry stamped before it); ``lockstep_templates``: the drift templates
+    its plan was made with (a consumer that compensates the wind waits until it has as many).
+    """
+    return {"lockstep_acked_s": repr(float(acked_s)), "lockstep_next_tick_s": repr(float(next_tick_s)),
+            "guidance_digest": str(digest), "lockstep_templates": str(int(templates))}
+
+
+def lockstep_from_values(values: dict[str, str]) -> tuple[float, float, str, int] | None:
+    """(acked_s, next_tick_s, digest, templates) from status values, None without an acknowledgement."""
+    try:
+        return (float(values["lockstep_acked_s"]), float(values["lockstep_next_tick_s"]), values["guidance_digest"],
+                int(values["lockstep_templates"]))
+    except (KeyError, ValueError):
+        return None
 
 
 def _fmt(v: object) -> str:

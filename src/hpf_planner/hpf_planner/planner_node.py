@@ -84,8 +84,13 @@ _PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, descriptio
                          _dbl(0.1, 1e5)),
     "inflation_radius": (0.0, "clearance margin: obstacles and the map edge grown by this much for the solve, m "
                          "(0 = off, the paper's field; the margin's cells are guided back out)", _dbl(0.0, 1e5)),
+    "lockstep": (False, "deterministic lockstep: tick on uav/odom (every tick_period of its stamps) and acknowledge "
+                 "each tick in hpf/status after its decisions and any plan they owe (no warm starts)", None),
     "frame_id": ("map", "world frame of every input and output", None),
 }
+
+#: The node's tick (breakaway switches, window and timing re-plans), s of node time (lockstep: of odometry stamps).
+TICK_PERIOD_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,7 @@ class PlannerConfig:
     launch_lookahead_m: float = LAUNCH_LOOKAHEAD_M
     inflation_radius_m: float = 0.0
     replan_timing_error_s: float = 5.0
+    lockstep: bool = False
 
     @classmethod
     def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
@@ -137,6 +143,7 @@ class PlannerConfig:
             launch_lookahead_m=float(v["launch_lookahead"]),  # type: ignore[arg-type]
             inflation_radius_m=float(v["inflation_radius"]),  # type: ignore[arg-type]
             replan_timing_error_s=float(v.get("replan_timing_error", 5.0)),  # type: ignore[arg-type]
+            lockstep=bool(v.get("lockstep", False)),
         )
 
 
@@ -152,6 +159,7 @@ class _Request:
     solve_key: tuple
     reason: str
     created: float = field(default_factory=time.perf_counter)
+    inputs_version: tuple[int, int, int] = (0, 0, 0)
 
 
 class PlannerNode(Node):
@@ -196,14 +204,23 @@ class PlannerNode(Node):
         self._timing_replan = -math.inf
         self._status: tuple[str, str] = ("WARN", "waiting for map, drift templates and a goal")
         self._numbers: dict[str, object] = {}
-        self._pool = PolicySolver(self.config.workers or None)
+        self._pool = PolicySolver(self.config.workers or None, warm_start=not self.config.lockstep)
+        # deterministic lockstep: the odometry stamp (the node's time), the last acknowledged tick and the next one,
+        # a tick whose acknowledgement waits for a plan, the worker's state and the digest of the guidance on the wire
+        self._odom_stamp: float | None = None
+        self._acked = -math.inf
+        self._next_tick = -math.inf
+        self._owed: float | None = None
+        self._busy = False
+        self._guidance_id = ""
+        self._goal_version = 0
         self._stop = False
         group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1, callback_group=group)
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS, callback_group=group)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, RELIABLE_10, callback_group=group)
         self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10, callback_group=group)
-        self.create_timer(0.1, self._on_tick, callback_group=group)
+        self.create_timer(TICK_PERIOD_S, self._on_tick, callback_group=group)
         self.create_timer(1.0, self._publish_status, callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = threading.Thread(target=self._work, name="planner-solve", daemon=True)
         self._worker.start()
@@ -291,6 +308,7 @@ class PlannerNode(Node):
             self._error(f"rejected goal: {exc}")
             return
         self._goal = goal
+        self._goal_version += 1
         self._replan("new goal")
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -301,11 +319,57 @@ class PlannerNode(Node):
             return
         first = self._odom is None
         self._odom = pos
+        if self.config.lockstep:
+            self._odom_stamp = stamp_to_seconds(msg.header.stamp)
         if first and self._plan is None:
             self._replan("vehicle position known")
+        if self.config.lockstep:
+            self._lockstep_tick(float(self._odom_stamp))  # type: ignore[arg-type]
+
+    # ---------------------------------------------------------------- deterministic lockstep
+    def _lockstep_tick(self, t: float) -> None:
+        """A tick on the odometry stamped t (every TICK_PERIOD_S of stamps), acknowledged after its decisions.
+
+        The acknowledgement (``hpf/status`` lockstep values) waits for any plan the tick owes: the simulator's
+        clock, which moves only on the controller's commands, stays frozen until the plan is on the wire.
+        """
+        with self._lock:
+            if t < self._next_tick - 1e-9:
+                if abs(t - self._acked) <= 1e-9 and self._owed is None:
+                    self._ack(t)  # a re-sent odometry: the same acknowledgement
+                return
+            if self._owed is not None:
+                return  # still computing the plan an earlier tick owes
+            self._tick(t)
+            if self._pending is not None or self._busy:
+                self._owed = t
+            else:
+                self._ack(t)
+
+    def _ack(self, t: float) -> None:
+        self._acked, self._next_tick = t, t + TICK_PERIOD_S
+        self._numbers.update(codec.lockstep_values(self._acked, self._next_tick, self._guidance_id,
+                                                    len(self._forecast)))
+        self._publish_status()
+
+    def _plan_done(self) -> None:
+        """The worker finished a request: acknowledge the tick that owed it, once nothing else is pending."""
+        with self._lock:
+            self._busy = False
+            if self.config.lockstep and self._owed is not None and self._pending is None:
+                t, self._owed = self._owed, None
+                self._ack(t)
+
+    def _send_guidance(self, msg: PointCloud2) -> None:
+        self._pub_guidance.publish(msg)
+        if self.config.lockstep:
+            self._guidance_id = codec.guidance_digest(msg)
 
     # ---------------------------------------------------------------- planning
     def _now(self) -> float:
+        """The node's time; in the lockstep the stamp of the last odometry (the simulator's step)."""
+        if self.config.lockstep and self._odom_stamp is not None:
+            return self._odom_stamp
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _replan(self, reason: str) -> None:
@@ -338,7 +402,7 @@ class PlannerNode(Node):
                    cfg.breakaway.airspeed_mps)
             self._generation += 1
             self._pending = _Request(self._generation, ws, templates, np.array(start), goal, self._now(), cfg, key,
-                                     reason)
+                                     reason, inputs_version=self._inputs_version())
             self._lock.notify()
 
     def _work(self) -> None:
@@ -349,15 +413,18 @@ class PlannerNode(Node):
                 if self._stop:
                     return
                 req, self._pending = self._pending, None
+                self._busy = True
             assert req is not None
             try:
                 self._solve(req)
             except PolicyCancelled:
+                self._plan_done()
                 continue
             except ValueError as exc:
                 self._error(f"planning failed ({req.reason}), keeping the last plan: {exc}")
             except Exception as exc:  # a bug must not kill the worker; report it like bad input
                 self._error(f"planning crashed ({req.reason}): {type(exc).__name__}: {exc}")
+            self._plan_done()
 
     def _solve(self, req: _Request) -> None:
         cfg = req.config
@@ -451,6 +518,8 @@ class PlannerNode(Node):
             "guidance_seconds": stamps.get("guidance", t_policies) - t_policies,
             "guidance_early": early_sent[0],
             "inflation_radius_m": margin.radius_m,
+            "inputs_version": req.inputs_version,
+            "templates": len(req.templates),
         }
         self._publish_plan(guidance=not early_sent[0] or launch is not None)
         self._numbers["publish_seconds"] = time.perf_counter() - t_stitched
@@ -491,7 +560,7 @@ class PlannerNode(Node):
         if not reachable or not np.all(np.isfinite(pol.cost.cost_at(choice.start_point[None]))):
             return False
         outgoing[choice.index] = field_out = extend_into_margin(pol.field, ws_map, margin.radius_m)
-        self._pub_guidance.publish(codec.guidance_to_msg(field_out, choice.start_time_s, frame_id=self.config.frame_id))
+        self._send_guidance(codec.guidance_to_msg(field_out, choice.start_time_s, frame_id=self.config.frame_id))
         return True
 
     def _publish_plan(self, *, guidance: bool = True) -> None:
@@ -519,7 +588,7 @@ class PlannerNode(Node):
         # a segment without a planned wait is active now, whatever its planned start (a vehicle ahead of its pass
         # times must not hold for it); one after a planned wait from when its window opens
         stamp = seg.start_time_s if seg.wait_s > 0 else min(seg.start_time_s, self._now())
-        self._pub_guidance.publish(codec.guidance_to_msg(guidance, stamp, frame_id=fid))
+        self._send_guidance(codec.guidance_to_msg(guidance, stamp, frame_id=fid))
         self._numbers["active_template"] = seg.template
         self._numbers["active_segment"] = segment
         if markers:
@@ -543,13 +612,27 @@ class PlannerNode(Node):
             self._numbers["last_error"] = message
         self._publish_status()
 
+    def _inputs_version(self) -> tuple[int, int, int]:
+        """Counts every input a plan depends on (map, templates, goal): a plan made with the current ones is current."""
+        return (self._map_version, self._store.version, self._goal_version)
+
     def _publish_status(self) -> None:
         level, message = self._status
         values = dict(self._numbers)
         values.setdefault("last_error", "")
+        # is the published plan made with every input received so far, and nothing being planned (hpf-mission's
+        # take-off waits for that, so the take-off heading is the final plan's)
+        values["plan_up_to_date"] = bool(self._plan is not None and not self._busy and self._pending is None
+                                         and self._numbers.get("inputs_version") == self._inputs_version())
+        values["templates_received"] = len(self._store)
         self._pub_status.publish(codec.status_to_msg(level, message, values, stamp_s=self._now()))
 
     def _on_tick(self) -> None:
+        """The node-clock tick (not in the lockstep, where the odometry drives :meth:`_tick`)."""
+        if not self.config.lockstep:
+            self._tick(self._now())
+
+    def _tick(self, now: float) -> None:
         """Switch to the next segment at a breakaway point; re-stitch when a template window opens or closes.
 
         Under the lock: the worker swaps plan, segment and progress together, and a progress of the old
@@ -559,7 +642,6 @@ class PlannerNode(Node):
             if self._plan is None:
                 return
             policies, plan = self._plan
-            now = self._now()
             if plan.mode in ("time-aware", "optimal") and len(self._forecast) > 1:
                 window = self._forecast.index_at(now)
                 if window != self._window:

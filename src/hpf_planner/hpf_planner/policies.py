@@ -198,9 +198,13 @@ class PolicySolver:
     ----------
     max_workers : int, optional
         Process pool size; default ``min(os.cpu_count(), 8)``. 1 = always in-process.
+    warm_start : bool
+        Warm-start a template's solve from its previous potential (default). Off, every solve is cold, so a
+        plan depends on its inputs only, not on the plans before it (the deterministic lockstep).
     """
 
-    def __init__(self, max_workers: int | None = None) -> None:
+    def __init__(self, max_workers: int | None = None, *, warm_start: bool = True) -> None:
+        self.warm_start = bool(warm_start)
         cpus = os.cpu_count() or 1
         self.max_workers = max(1, min(cpus, 8) if max_workers is None else int(max_workers))
         self._pool: cf.ProcessPoolExecutor | None = None
@@ -262,7 +266,8 @@ class PolicySolver:
         for i, tpl in enumerate(ordered):
             initial = None
             prev = self._warm.get(i)
-            if warm_start and prev is not None and prev[0] == ws.grid and prev[1] == digest and prev[2] == goal_cell:
+            if (warm_start and self.warm_start and prev is not None and prev[0] == ws.grid and prev[1] == digest
+                    and prev[2] == goal_cell):
                 comps = tpl.components
                 scale = max(float(np.abs(comps).max(initial=0.0)), float(np.abs(prev[4]).max(initial=0.0)), 1e-9)
                 if float(np.abs(comps - prev[4]).max(initial=0.0)) <= WARM_START_MAX_CHANGE * scale:
