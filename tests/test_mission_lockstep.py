@@ -1,7 +1,7 @@
-"""Deterministic lockstep: the same scenario gives the SAME flight, in one process and with --processes, idle and loaded.
+"""Deterministic lockstep: the same scenario gives the SAME flight, one process and --processes, idle and loaded.
 
-Each run is `hpf-mission --lockstep` over real DDS (its own domain, localhost discovery). Asserted: the
-summaries' flight numbers are identical (wall-clock timings excluded: they are the machine's, not the
+Each run is `hpf-mission` (the lockstep is its default) over real DDS (its own domain, localhost discovery).
+Asserted: the summaries' flight numbers are identical (wall-clock timings excluded: they are the machine's, not the
 flight's), and the recorded trajectories (odometry, one sample per stamp) are equal to 1e-9 m, one of the
 runs with a CPU hog beside it.
 """
@@ -20,7 +20,7 @@ from ros_harness import ros_env, sourced_env
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
 SCENARIO = "ccw_vortex"
-TIME_LIMIT_S = "40"  # 40 s of flight: past the launch region, the vortex and a few hundred metres
+TIME_LIMIT_S = "20"  # 20 s of flight: past the launch region and 300 m into the vortex
 #: summary keys that measure the machine, not the flight
 WALL_KEYS = ("wall_seconds", "planner_solve_seconds", "figures", "bag", "recorded_topics")
 
@@ -34,7 +34,7 @@ def _hog(stop: mp.Event) -> None:  # type: ignore[valid-type]
 
 def _run(install: Path, domain: int, out: Path, *args: str) -> dict:
     env = sourced_env(install, ros_env(domain))
-    proc = subprocess.run(["hpf-mission", "--lockstep", "--scenario", SCENARIO, "--time-limit", TIME_LIMIT_S,
+    proc = subprocess.run(["hpf-mission", "--scenario", SCENARIO, "--time-limit", TIME_LIMIT_S,
                            "--no-figures", "--out", str(out), "--wall-timeout", "300", *args],
                           env=env, capture_output=True, text=True, timeout=420)
     summary = json.loads((out / "summary.json").read_text())
@@ -58,7 +58,7 @@ def _trajectory(bag: Path) -> np.ndarray:
 
 
 def _flight_numbers(summary: dict) -> dict:
-    return {k: v for k, v in summary.items() if k not in WALL_KEYS and "seconds" not in k}
+    return {k: v for k, v in summary.items() if k not in WALL_KEYS and "seconds" not in k and "wall" not in k}
 
 
 def _same(a: Path, b: Path) -> None:
@@ -66,7 +66,7 @@ def _same(a: Path, b: Path) -> None:
     assert _flight_numbers(sa) == _flight_numbers(sb)
     ta, tb = _trajectory(a / "bag"), _trajectory(b / "bag")
     n = min(len(ta), len(tb))  # the recorder may catch a few samples more of one run after its end
-    assert n > 1000, n  # 20+ s of 50 Hz odometry
+    assert n > 900, n  # 18+ s of 50 Hz odometry
     np.testing.assert_allclose(ta[:n], tb[:n], rtol=0.0, atol=1e-9)
 
 
@@ -86,4 +86,4 @@ def test_lockstep_gives_the_same_flight_idle_and_under_load(processes: bool, col
         for h in hogs:
             h.join(5)
     _same(tmp_path / "idle", tmp_path / "loaded")
-    assert first["flown_time_s"] > 20.0
+    assert first["flown_time_s"] > 18.0

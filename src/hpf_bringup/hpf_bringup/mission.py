@@ -47,10 +47,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bridge connection with --mavlink (default udpout:127.0.0.1:14550)")
     p.add_argument("--time-limit", type=float, help="sim seconds before the mission is abandoned")
     p.add_argument("--real-time-factor", type=float, help="sim speed: 1 = real time, 0 = as fast as possible")
-    p.add_argument("--lockstep", action="store_true",
-                   help="deterministic lockstep: the clock advances only when the controller has answered each "
-                        "odometry and the planner each tick (the same flight every run; as fast as the nodes answer "
-                        "unless --real-time-factor is given)")
+    p.add_argument("--lockstep", action="store_true", default=True,
+                   help="deterministic lockstep, the default: the clock advances only when the controller has answered "
+                        "each odometry and the planner each tick (the same flight every run; as fast as the nodes "
+                        "answer unless --real-time-factor is given)")
+    p.add_argument("--no-lockstep", dest="lockstep", action="store_false",
+                   help="the free-running simulator instead, paced by its real_time_factor (for hardware in the loop)")
     p.add_argument("--wall-timeout", type=float, default=900.0,
                    help="wall-clock seconds before giving up (default 900)")
     p.add_argument("--no-bag", action="store_true", help="do not record the rosbag2 bag")
@@ -99,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         scenario = load_scenario(args.scenario)
-        args.lockstep = args.lockstep or bool(scenario.mission.get("lockstep", False))
+        # (attached nodes are the user's own: they run as they were started)
+        args.lockstep = args.lockstep and not args.attach and bool(scenario.mission.get("lockstep", True))
         if not args.processes and not args.attach and args.real_time_factor is None and not args.lockstep:
             # one process = one interpreter lock for every node (planner solves included): the simulator
             # runs at real time so that the control loop stays fed (faster starves it on two cores)

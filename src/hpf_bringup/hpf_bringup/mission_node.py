@@ -87,7 +87,7 @@ class MissionSupervisor(Node):
             latched = any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
             reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
             qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=100,
+                history=HistoryPolicy.KEEP_LAST, depth=2000,  # a lockstep run outpaces the recorder now and then
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
             )

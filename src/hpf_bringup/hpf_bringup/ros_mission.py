@@ -227,6 +227,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 start(*node_spec)
         _say("[mission] waiting for the map, the forecast and the plan")
         launched = attach
+        t_launch = time.monotonic()
         first_ready: float | None = None
         while supervisor.outcome is None:
             executor.spin_once(timeout_sec=0.05)
@@ -255,6 +256,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 for node_spec in airborne:
                     start(*node_spec, overrides if node_spec[1] == "simulator_node" else None)
                 launched = True
+                t_launch = time.monotonic()
             if time.monotonic() - t0 > wall_timeout_s:
                 supervisor.outcome = f"wall timeout: {wall_timeout_s:.0f} s"
             for p in procs:
@@ -265,7 +267,8 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         raise
     finally:
         outcome = supervisor.outcome or "stopped"
-        _say(f"[mission] outcome: {outcome} after {time.monotonic() - t0:.1f} s wall")
+        t_outcome = time.monotonic()
+        _say(f"[mission] outcome: {outcome} after {t_outcome - t0:.1f} s wall")
         for p in procs:
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGINT)
@@ -287,6 +290,11 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     data = decode_record(record, scenario, outcome)
     summary = write_report(data, scenario, out_dir, draw=figures)
     summary["wall_seconds"] = time.monotonic() - t0
+    # from the vehicle's start (simulator launched) to the outcome: the flight's own wall time, the take-off plan
+    # excluded (re-plans in flight included; planner_solve_seconds has them)
+    summary["flight_wall_seconds"] = t_outcome - t_launch
+    if summary.get("flown_time_s") and summary["flight_wall_seconds"] > 0:
+        summary["sim_seconds_per_wall_second"] = summary["flown_time_s"] / summary["flight_wall_seconds"]
     summary["recorded_topics"] = {t: {"type": ty, "count": record.counts().get(t, 0)} for t, ty in topics.items()}
     summary["bag"] = str(paths["bag"]) if recorder is not None else None
     paths["summary"].write_text(json.dumps(_jsonable(summary), indent=2))

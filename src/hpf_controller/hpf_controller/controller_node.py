@@ -122,7 +122,9 @@ class ControllerNode(Node):
         self._hold_note = ""  # last hold warning (said once per guidance)
         self.wind = WindModel()
         self.mode = "start"
-        self.pub_cmd = self.create_publisher(JointState, "uav/cmd", RELIABLE_10)
+        # lockstep: a reader outside the barrier (a recorder) must not lose commands the writer dropped unacknowledged
+        deep = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_cmd = self.create_publisher(JointState, "uav/cmd", deep if self.values["lockstep"] else RELIABLE_10)
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/controller_status", RELIABLE_10)
         self.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, LATCHED_1)
         self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10)

@@ -56,6 +56,8 @@ LAUNCH_WAIT_S = 10.0
 LOCKSTEP_SILENT_S = 2.0
 #: Deterministic lockstep: an odometry not answered within this many wall seconds is published again.
 LOCKSTEP_RESEND_S = 0.25
+#: Deterministic lockstep: samples a reliable writer keeps for readers outside the barrier (a recorder).
+LOCKSTEP_DEPTH = 2000
 
 PARAMS = {  # name: (default, description, range)
     "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
@@ -164,10 +166,14 @@ class SimulatorNode(Node):
         self.ready = not (self.strict and self.holding)  # strict: the first odometry may go out
         self.started_wall = time.monotonic()
         self.last_publish_wall = -np.inf
-        self.pub_odom = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
+        # lockstep runs as fast as the controller answers: a reader that is not in the barrier (a recorder) falls
+        # behind, and a reliable writer that keeps 10 samples drops the ones it has not acknowledged
+        deep = QoSProfile(depth=LOCKSTEP_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_odom = self.create_publisher(Odometry, "uav/odom", deep if self.strict else RELIABLE_10)
         self.pub_traj = self.create_publisher(Path, "uav/trajectory", RELIABLE_1)
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", RELIABLE_10)
-        self.pub_clock = self.create_publisher(ClockMsg, "/clock", RELIABLE_10) if self.sim_clock else None
+        self.pub_clock = (self.create_publisher(ClockMsg, "/clock", deep if self.strict else RELIABLE_10)
+                          if self.sim_clock else None)
         self.create_subscription(JointState, "uav/cmd", self._on_cmd, RELIABLE_10)
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS)
         self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1)

@@ -359,6 +359,8 @@ class PlannerNode(Node):
             if self.config.lockstep and self._owed is not None and self._pending is None:
                 t, self._owed = self._owed, None
                 self._ack(t)
+            else:
+                self._publish_status()  # plan_up_to_date may have turned true (the status timer needs a clock)
 
     def _send_guidance(self, msg: PointCloud2) -> None:
         self._pub_guidance.publish(msg)

@@ -1,0 +1,139 @@
+"""Mission runtime: sim seconds per wall second, lockstep and free-running, one process and --processes.
+
+Every row is one `hpf-mission` run of the scenario (real DDS, its own domain), side by side in one run of
+this script; the ceiling is the ROS-free closed loop (`hpf_controller.simulation.simulate_closed_loop`: the
+same model, controller and take-off guidance, no messages). The flight's wall time runs from the vehicle's
+start (the simulator launched, after the take-off plan) to the outcome; re-plans in flight are in it.
+Each lockstep row also checks the lockstep's promise: its flight equals the other lockstep row's.
+
+    .venv/bin/python benchmarks/bench_mission.py [--scenarios ccw_vortex two_templates_optimal] [--write FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+HPF_MISSION = str(Path(sys.executable).with_name("hpf-mission"))
+RUNS = [
+    ("lockstep, one process", ["--lockstep"]),
+    ("lockstep, --processes", ["--lockstep", "--processes"]),
+    ("free-running, one process (real time, the old default)", []),
+    ("free-running, --processes (the scenario's 3x)", ["--processes"]),
+]
+
+
+def _mission(scenario: str, extra: list[str], out: Path, domain: int) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env["PATH"] = f"{Path(sys.executable).parent}:{env.get('PATH', '')}"
+    t0 = time.perf_counter()
+    subprocess.run([HPF_MISSION, "--scenario", scenario, "--no-figures", "--out", str(out), *extra], env=env,
+                   capture_output=True, text=True, timeout=900)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["_total_wall_s"] = time.perf_counter() - t0
+    return summary
+
+
+def _trajectory(bag: Path) -> np.ndarray:
+    from drift_forecast.bags import read_bag
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+
+    rows = {}
+    for m in read_bag(bag, topics=["/uav/odom"]):
+        msg = deserialize_message(m.data, Odometry)
+        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        rows[round(t, 6)] = (t, msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z)
+    return np.array([rows[k] for k in sorted(rows)])
+
+
+def _ceiling(scenario: str) -> tuple[float, float]:
+    """(sim s, wall s) of the ROS-free closed loop on the scenario's take-off guidance."""
+    from drift_forecast.maps import load_map_yaml
+    from drift_forecast.sources import load_drift
+    from drift_forecast.timeline import Forecast
+    from hpf_bringup.ros_report import planner_config
+    from hpf_bringup.scenario import load_scenario
+    from hpf_controller.control_law import ControllerConfig, HyperStateController
+    from hpf_controller.models import FixedWingModel
+    from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop
+    from hpf_planner.margin import extend_into_margin
+    from hpf_planner.pipeline import plan_mission
+    from hpf_planner.policies import PolicySolver
+    from hpf_planner.workspace import Workspace
+
+    sc = load_scenario(scenario)
+    occ = load_map_yaml(sc.node_parameters("map_node")["yaml_filename"])
+    ws = Workspace.from_occupancy(occ.grid, occ.data)
+    fp = sc.node_parameters("forecast_node")
+    tpls = [t for spec in fp["source"] for t in load_drift(spec, occ.grid)]
+    times = fp.get("template_times") or [0.0] * len(tpls)
+    fc = Forecast([t.with_time(float(s)) for t, s in zip(tpls, times)])
+    sp, cp = sc.node_parameters("simulator_node"), sc.node_parameters("controller_node")
+    start, goal = (sp["start_x"], sp["start_y"]), tuple(sc.mission["goal"][:2])
+    cfg = planner_config(sc)
+    with PolicySolver(max_workers=1) as pool:
+        planned = plan_mission(ws, fc, start, goal, solver=cfg.solver, breakaway=cfg.breakaway,
+                               inflation_radius_m=cfg.inflation_radius_m, pool=pool)
+    pol = planned.multi.policies[planned.multi.plan.segments[0].policy]
+    field = extend_into_margin(pol.field, ws, planned.margin.radius_m)
+    pts = planned.multi.plan.points
+    heading = float(np.arctan2(*(pts[min(3, len(pts) - 1)] - pts[0])[::-1]))
+    ctl = HyperStateController(FixedWingModel(), ControllerConfig(
+        cruise_speed_mps=float(cp.get("cruise_speed_mps", 15.0)), target_altitude_m=float(sp.get("start_z", 100.0)),
+        min_air_speed_mps=float(cp.get("min_air_speed_mps", 0.0)) or None))
+    t0 = time.perf_counter()
+    r = simulate_closed_loop(ctl, field, (*start, float(sp.get("start_z", 100.0))), heading, wind=WindModel(fc),
+                             workspace=ws, config=SimulationConfig(goal_xy=goal, goal_radius_m=25.0, duration_s=400))
+    return float(r.t[-1]), time.perf_counter() - t0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", nargs="+", default=["ccw_vortex", "two_templates_optimal"])
+    ap.add_argument("--write", type=Path, help="also write the markdown here")
+    args = ap.parse_args()
+    lines = [f"Command: `.venv/bin/python benchmarks/bench_mission.py --scenarios {' '.join(args.scenarios)}` "
+             f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} cores).", ""]
+    for scenario in args.scenarios:
+        lines += [f"### {scenario}", "", "| run | outcome | flight (sim s) | flight wall s | sim s per wall s | "
+                  "whole mission wall s | planner solve s |", "|---|---|---|---|---|---|---|"]
+        trajectories = []
+        with tempfile.TemporaryDirectory() as tmp:
+            for k, (name, extra) in enumerate(RUNS):
+                out = Path(tmp) / f"run{k}"
+                s = _mission(scenario, extra, out, 60 + k)
+                rate = s.get("sim_seconds_per_wall_second")
+                solve = sum(float(x) for x in s.get("planner_solve_seconds") or [])
+                lines.append(f"| {name} | {s['outcome']} | {s.get('flown_time_s', float('nan')):.1f} | "
+                             f"{s.get('flight_wall_seconds', float('nan')):.1f} | "
+                             f"{rate if rate is None else f'{rate:.1f}'} | {s['_total_wall_s']:.1f} | {solve:.1f} |")
+                if "--lockstep" in extra:
+                    trajectories.append(_trajectory(out / "bag"))
+        sim_s, wall_s = _ceiling(scenario)
+        lines.append(f"| ROS-free closed loop (the ceiling) | - | {sim_s:.1f} | {wall_s:.2f} | {sim_s / wall_s:.0f} "
+                     "| - | - |")
+        if len(trajectories) == 2:
+            a, b = trajectories
+            n = min(len(a), len(b))
+            lines += ["", f"Lockstep, one process against --processes: {n} odometry samples, largest difference "
+                          f"{float(np.abs(a[:n] - b[:n]).max()):.3g} m."]
+        lines.append("")
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        args.write.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
