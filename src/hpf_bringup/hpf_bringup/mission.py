@@ -47,10 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bridge connection with --mavlink (default udpout:127.0.0.1:14550)")
     p.add_argument("--time-limit", type=float, help="sim seconds before the mission is abandoned")
     p.add_argument("--real-time-factor", type=float, help="sim speed: 1 = real time, 0 = as fast as possible")
-    p.add_argument("--lockstep", action="store_true", default=True,
-                   help="deterministic lockstep, the default: the clock advances only when the controller has answered "
-                        "each odometry and the planner each tick (the same flight every run; as fast as the nodes "
-                        "answer unless --real-time-factor is given)")
+    p.add_argument("--lockstep", action="store_true", default=None,
+                   help="deterministic lockstep, the default (not with --mavlink or --attach): the clock advances only "
+                        "when the controller has answered each odometry and the planner each tick (the same flight "
+                        "every run; as fast as the nodes answer unless --real-time-factor is given)")
     p.add_argument("--no-lockstep", dest="lockstep", action="store_false",
                    help="the free-running simulator instead, paced by its real_time_factor (for hardware in the loop)")
     p.add_argument("--wall-timeout", type=float, default=900.0,
@@ -101,8 +101,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         scenario = load_scenario(args.scenario)
-        # (attached nodes are the user's own: they run as they were started)
-        args.lockstep = args.lockstep and not args.attach and bool(scenario.mission.get("lockstep", True))
+        # attached nodes are the user's own (they run as they were started); a ground station over MAVLink watches
+        # in real time (the bridge is outside the barrier): both free-running unless --lockstep says otherwise
+        if args.lockstep is None:
+            args.lockstep = not (args.attach or args.mavlink) and bool(scenario.mission.get("lockstep", True))
         if not args.processes and not args.attach and args.real_time_factor is None and not args.lockstep:
             # one process = one interpreter lock for every node (planner solves included): the simulator
             # runs at real time so that the control loop stays fed (faster starves it on two cores)
