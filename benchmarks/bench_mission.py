@@ -27,8 +27,8 @@ HPF_MISSION = str(Path(sys.executable).with_name("hpf-mission"))
 RUNS = [
     ("lockstep, one process", ["--lockstep"]),
     ("lockstep, --processes", ["--lockstep", "--processes"]),
-    ("free-running, one process (real time, the old default)", []),
-    ("free-running, --processes (the scenario's 3x)", ["--processes"]),
+    ("free-running, one process (real time, the old default)", ["--no-lockstep"]),
+    ("free-running, --processes (the scenario's 3x)", ["--no-lockstep", "--processes"]),
 ]
 
 
@@ -106,22 +106,23 @@ def main() -> int:
              f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} cores).", ""]
     for scenario in args.scenarios:
         lines += [f"### {scenario}", "", "| run | outcome | flight (sim s) | flight wall s | sim s per wall s | "
-                  "whole mission wall s | planner solve s |", "|---|---|---|---|---|---|---|"]
+                  "whole mission wall s | plan solves s |", "|---|---|---|---|---|---|---|"]
         trajectories = []
         with tempfile.TemporaryDirectory() as tmp:
             for k, (name, extra) in enumerate(RUNS):
                 out = Path(tmp) / f"run{k}"
                 s = _mission(scenario, extra, out, 60 + k)
                 rate = s.get("sim_seconds_per_wall_second")
-                solve = sum(float(x) for x in s.get("planner_solve_seconds") or [])
+                # one entry per planner status: each plan's solve time repeats until the next plan
+                solve = sum(set(float(x) for x in s.get("planner_solve_seconds") or []))
                 lines.append(f"| {name} | {s['outcome']} | {s.get('flown_time_s', float('nan')):.1f} | "
                              f"{s.get('flight_wall_seconds', float('nan')):.1f} | "
                              f"{rate if rate is None else f'{rate:.1f}'} | {s['_total_wall_s']:.1f} | {solve:.1f} |")
                 if "--lockstep" in extra:
                     trajectories.append(_trajectory(out / "bag"))
         sim_s, wall_s = _ceiling(scenario)
-        lines.append(f"| ROS-free closed loop (the ceiling) | - | {sim_s:.1f} | {wall_s:.2f} | {sim_s / wall_s:.0f} "
-                     "| - | - |")
+        lines.append(f"| ROS-free closed loop on the take-off field (the ceiling) | - | {sim_s:.1f} | {wall_s:.2f} | "
+                     f"{sim_s / wall_s:.0f} | - | - |")
         if len(trajectories) == 2:
             a, b = trajectories
             n = min(len(a), len(b))

@@ -16,6 +16,7 @@ PARTS = [
     ("margin.md", "bench_margin.py", "Clearance margin: its cost against the solve, the flown clearance it buys"),
     ("time_varying.md", "bench_time_varying.py",
      "Planning through the forecast's time: every breakaway mode against a time-dependent optimum, flown"),
+    ("mission.md", "bench_mission.py", "Mission runtime: lockstep and free-running, one process and --processes"),
 ]
 
 #: heading of the README section on benchmarks/mutation_check.py, carried over when the page is rebuilt
