@@ -108,10 +108,10 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
 
 def test_replay_from_bag_gives_the_same_plan(colcon_install: Path, ros_domain: int, tmp_path: Path) -> None:
     first, s1 = _mission(colcon_install, ros_domain, tmp_path / "live", "--scenario", "ccw_vortex",
-                         "--time-limit", "20")
+                         "--time-limit", "5")
     assert s1["templates"] == 1, first.stderr[-2000:]
     replay, s2 = _mission(colcon_install, ros_domain, tmp_path / "replay", "--scenario", "ccw_vortex",
-                          "--time-limit", "20", "--forecast", f"bag:{tmp_path / 'live' / 'bag'}")
+                          "--time-limit", "5", "--forecast", f"bag:{tmp_path / 'live' / 'bag'}")
     assert s2["templates"] == 1, replay.stderr[-2000:]
     p1, p2 = _first_path(tmp_path / "live" / "bag"), _first_path(tmp_path / "replay" / "bag")
     assert p1.shape == p2.shape

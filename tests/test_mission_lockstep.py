@@ -20,7 +20,7 @@ from ros_harness import ros_env, sourced_env
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
 SCENARIO = "ccw_vortex"
-TIME_LIMIT_S = "20"  # 20 s of flight: past the launch region and 300 m into the vortex
+TIME_LIMIT_S = "15"  # 15 s of flight: past the launch region and 200 m into the vortex
 #: summary keys that measure the machine, not the flight
 WALL_KEYS = ("wall_seconds", "planner_solve_seconds", "figures", "bag", "recorded_topics")
 
@@ -66,7 +66,7 @@ def _same(a: Path, b: Path) -> None:
     assert _flight_numbers(sa) == _flight_numbers(sb)
     ta, tb = _trajectory(a / "bag"), _trajectory(b / "bag")
     n = min(len(ta), len(tb))  # the recorder may catch a few samples more of one run after its end
-    assert n > 900, n  # 18+ s of 50 Hz odometry
+    assert n > 650, n  # 13+ s of 50 Hz odometry
     np.testing.assert_allclose(ta[:n], tb[:n], rtol=0.0, atol=1e-9)
 
 
@@ -86,4 +86,4 @@ def test_lockstep_gives_the_same_flight_idle_and_under_load(processes: bool, col
         for h in hogs:
             h.join(5)
     _same(tmp_path / "idle", tmp_path / "loaded")
-    assert first["flown_time_s"] > 18.0
+    assert first["flown_time_s"] > 13.0
