@@ -44,16 +44,9 @@ def _mission(scenario: str, extra: list[str], out: Path, domain: int) -> dict:
 
 
 def _trajectory(bag: Path) -> np.ndarray:
-    from drift_forecast.bags import read_bag
-    from nav_msgs.msg import Odometry
-    from rclpy.serialization import deserialize_message
+    from hpf_bringup.ros_report import odometry_track
 
-    rows = {}
-    for m in read_bag(bag, topics=["/uav/odom"]):
-        msg = deserialize_message(m.data, Odometry)
-        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        rows[round(t, 6)] = (t, msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z)
-    return np.array([rows[k] for k in sorted(rows)])
+    return odometry_track(bag)
 
 
 def _ceiling(scenario: str) -> tuple[float, float]:

@@ -43,18 +43,9 @@ def _run(install: Path, domain: int, out: Path, *args: str) -> dict:
 
 
 def _trajectory(bag: Path) -> np.ndarray:
-    """(n, 4) t, x, y, z of the recorded odometry, one sample per stamp (a re-sent odometry counts once)."""
-    from drift_forecast.bags import read_bag
-    from nav_msgs.msg import Odometry
-    from rclpy.serialization import deserialize_message
+    from hpf_bringup.ros_report import odometry_track
 
-    rows = {}
-    for m in read_bag(bag, topics=["/uav/odom"]):
-        msg = deserialize_message(m.data, Odometry)
-        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        p = msg.pose.pose.position
-        rows[round(t, 6)] = (t, p.x, p.y, p.z)
-    return np.array([rows[k] for k in sorted(rows)])
+    return odometry_track(bag)
 
 
 def _flight_numbers(summary: dict) -> dict:

@@ -16,7 +16,7 @@ from . import figures as fig
 from .report import MissionData, MissionRecord, drift_along, horizontal, summarize, takeoff_index
 from .scenario import Scenario
 
-__all__ = ["decode_record", "write_report", "controller_bounds"]
+__all__ = ["decode_record", "write_report", "controller_bounds", "odometry_track"]
 
 _LOG = logging.getLogger("hpf_mission")
 
@@ -104,6 +104,21 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
                 pass
     data.active_templates = _policies_flown(active, t_off)
     return data
+
+
+def odometry_track(bag: Path) -> np.ndarray:
+    """(n, 4) t, x, y, z of a mission bag's ``/uav/odom``, one sample per stamp (a re-sent odometry counts once)."""
+    from drift_forecast.bags import read_bag
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+
+    rows = {}
+    for m in read_bag(bag, topics=["/uav/odom"]):
+        msg = deserialize_message(m.data, Odometry)
+        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        p = msg.pose.pose.position
+        rows[round(t, 6)] = (t, p.x, p.y, p.z)
+    return np.array([rows[k] for k in sorted(rows)]).reshape(-1, 4)
 
 
 def _policies_flown(active: list[tuple[float, int]], t_off: float) -> list[int]:

@@ -230,21 +230,23 @@ class SimulatorNode(Node):
             self.get_logger().info("first command at t=0: released")
         self._lockstep_step()
 
-    def _lockstep_ready(self) -> bool:
-        """Strict lockstep on the launcher: publish the first odometry only once the readers and the wind are in.
+    def _launch_ready(self, since_wall: float, anyway: str) -> bool:
+        """Whether uav/odom has launch_min_subscribers readers and launch_min_templates templates are in.
 
-        The first odometry must carry the wind the simulation flies in (its ground velocity is air plus wind), and
-        every reader must get it: nothing is published before (at most LAUNCH_WAIT_S of wall time from the start).
+        True as well once LAUNCH_WAIT_S of wall time have passed since ``since_wall`` (with a warning ending
+        ``anyway``). In the strict lockstep nothing is published before: the first odometry must carry the wind
+        the simulation flies in (its ground velocity is air plus wind), and every reader must get it.
         """
         want, have = int(self.values["launch_min_subscribers"]), self.count_subscribers("uav/odom")
         want_wind, have_wind = int(self.values["launch_min_templates"]), len(self.sim.wind.templates)
         if have >= want and have_wind >= want_wind:
             return True
-        waited = time.monotonic() - self.started_wall
+        waited = time.monotonic() - since_wall
+        missing = f"{have} of {want} uav/odom subscribers and {have_wind} of {want_wind} drift templates"
         if waited < LAUNCH_WAIT_S:
+            self.get_logger().info(f"on the launcher: {missing}", throttle_duration_sec=1.0)
             return False
-        self.get_logger().warning(f"on the launcher {waited:.1f} s with {have} of {want} uav/odom subscribers and"
-                                  f" {have_wind} of {want_wind} drift templates: starting anyway")
+        self.get_logger().warning(f"on the launcher {waited:.1f} s with {missing}: {anyway}")
         return True
 
     def _lockstep_step(self) -> None:
@@ -262,20 +264,10 @@ class SimulatorNode(Node):
 
     def _release_from_launcher(self) -> None:
         """Leave the launcher on a command, once uav/odom has launch_min_subscribers subscribers (or after a wait)."""
-        want = int(self.values["launch_min_subscribers"])
-        have = self.count_subscribers("uav/odom")
-        want_wind, have_wind = int(self.values["launch_min_templates"]), len(self.sim.wind.templates)
-        wall = time.monotonic()
         if self.first_cmd_wall is None:
-            self.first_cmd_wall = wall
-        waited = wall - self.first_cmd_wall
-        if (have < want or have_wind < want_wind) and waited < LAUNCH_WAIT_S:
-            self.get_logger().info(f"on the launcher: {have} of {want} uav/odom subscribers, {have_wind} of "
-                                   f"{want_wind} drift templates", throttle_duration_sec=1.0)
+            self.first_cmd_wall = time.monotonic()
+        if not self._launch_ready(self.first_cmd_wall, "taking off anyway"):
             return
-        if have < want or have_wind < want_wind:
-            self.get_logger().warning(f"on the launcher {waited:.1f} s with {have} of {want} uav/odom subscribers and"
-                                      f" {have_wind} of {want_wind} drift templates: taking off anyway")
         self.holding = False
         self.get_logger().info(f"first command at t={self.epoch + self.sim.t:.2f} s: released")
 
@@ -304,7 +296,7 @@ class SimulatorNode(Node):
         if self.strict:
             self.debt = min(self.debt + elapsed * rtf, 5 * period) if rtf > 0 else 0.0
             if not self.ready:
-                if not self._lockstep_ready():
+                if not self._launch_ready(self.started_wall, "starting anyway"):
                     return
                 self.ready = True
             if self.answered:

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from drift_forecast.grid import GridSpec
 from drift_forecast.timeline import Forecast
 from scipy.sparse.csgraph import dijkstra
 
@@ -256,14 +257,11 @@ def _backtrack(
 
 
 def _window_ends(
-    fc: Forecast, grid: object, route: np.ndarray, arr: np.ndarray, dep: np.ndarray, k0: int
+    fc: Forecast, grid: GridSpec, route: np.ndarray, arr: np.ndarray, dep: np.ndarray, k0: int
 ) -> tuple[WindowEnd, ...]:
     if route.size == 0:
         return ()
-    nx = grid.shape[1]  # type: ignore[attr-defined]
-    centres = np.asarray(grid.origin) + (np.stack([route % nx, route // nx], axis=1) + 0.5) * np.asarray(  # type: ignore[attr-defined]
-        grid.spacing_m[:2]  # type: ignore[attr-defined]
-    )
+    centres = grid.points()[route]
     bounds = fc.bounds
     t_goal = float(arr[-1])
     ends: list[WindowEnd] = []

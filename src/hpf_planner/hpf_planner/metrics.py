@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import zermelo_ground_speed
 from scipy.spatial import cKDTree
 
 from .workspace import Workspace
@@ -86,13 +87,9 @@ def _wind(drift: DriftTemplate | None, mid: np.ndarray) -> np.ndarray:
     return np.asarray(drift.sample(mid))
 
 
-def ground_speed(direction: np.ndarray, wind: np.ndarray, airspeed_mps: float) -> np.ndarray:
-    """Zermelo ground speed (n,) along unit ``direction`` (n, d) in ``wind`` (n, d); <= 0 where impassable."""
-    along = np.sum(wind * direction, axis=1)
-    cross = wind - along[:, None] * direction
-    disc = airspeed_mps**2 - np.sum(cross * cross, axis=1)
-    gs = along + np.sqrt(np.maximum(disc, 0.0))
-    return np.where(disc >= 0.0, gs, -np.inf)
+#: Zermelo ground speed (n,) along unit directions (n, d) in winds (n, d); -inf where impassable: the one rule the
+#: forecast's pass times use too (DESIGN.md 8 (b)).
+ground_speed = zermelo_ground_speed
 
 
 def segment_flight_times(points: np.ndarray, drift: DriftTemplate | None, *, airspeed_mps: float) -> np.ndarray:
