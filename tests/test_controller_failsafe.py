@@ -46,12 +46,16 @@ class Rig:
         from rclpy.parameter import Parameter
         from sensor_msgs.msg import PointCloud2
 
-        overrides = [Parameter("timeout_s", value=TIMEOUT_S), Parameter("rate_hz", value=RATE_HZ),
-                     Parameter("target_altitude_m", value=50.0)]
-        overrides += [Parameter(k, value=float(v)) for k, v in params.items()]
+        # a guidance publisher of the test's own, without a heartbeat: the publisher-count rule (planner_timeout_s 0);
+        # the heartbeat rule is tested in tests/test_planner_liveness.py
+        values = {"timeout_s": TIMEOUT_S, "rate_hz": RATE_HZ, "target_altitude_m": 50.0, "planner_timeout_s": 0.0}
+        values.update(params)
+        overrides = [Parameter(k, value=float(v)) for k, v in values.items()]
         self.node = ControllerNode(context=context, parameter_overrides=overrides)
         self.t = T0
         self.node._now = lambda: self.t  # type: ignore[method-assign]
+        self.node._steady = lambda: self.t  # the heartbeat's steady clock: the same test clock
+        self.seq = 0
         self.other = Node("failsafe_guidance_owner", context=context)
         self._msg_type = PointCloud2
         self._qos = LATCHED_1
@@ -65,6 +69,15 @@ class Rig:
         if self.pub is None:
             self.pub = self.other.create_publisher(self._msg_type, "hpf/guidance", self._qos)
         self.node._on_guidance(guidance_to_msg(_field(), 0.0))
+
+    def beat(self, instance: str, vouch: bool = True) -> None:
+        """One planner heartbeat from ``instance``, vouching for the guidance held (or for nothing)."""
+        from drift_forecast.codec import heartbeat_to_msg
+        from drift_forecast.liveness import Beat
+
+        self.seq += 1
+        output = self.node.guidance_id if vouch else ""
+        self.node._on_planner_beat(heartbeat_to_msg(Beat("planner_node", instance, output, self.seq)))
 
     def drop_publisher(self) -> None:
         assert self.pub is not None
@@ -80,11 +93,13 @@ class Rig:
                               attitude_quaternion(0.0, 0.0, 0.0), np.zeros(3))
         self.node._on_odom(odometry_to_msg(odo))
 
-    def tick(self, with_odom: bool) -> str:
-        """Advance the clock by one tick, deliver odometry if asked, run the node's tick; its mode."""
+    def tick(self, with_odom: bool, beat: str | None = None) -> str:
+        """Advance the clock by one tick, deliver odometry (and a heartbeat of ``beat``) if asked; the mode after."""
         self.t = round(self.t + TICK_S, 9)
         if with_odom:
             self.odom()
+        if beat is not None:
+            self.beat(beat)
         self.node._on_tick()
         if not self.modes or self.modes[-1][1] != self.node.mode:
             self.modes.append((self.t, self.node.mode, self.node.reason))
@@ -187,3 +202,66 @@ def test_no_failsafe_before_the_bound_with_fresh_inputs_at_any_phase(rig_factory
     for k in range(20 * every):
         rig.tick(with_odom=(k % every == 0))
     assert [m for _, m, _ in rig.modes] == ["tracking"], rig.modes
+
+
+# ---------------------------------------------------------------- the planner's heartbeat (docs/reliability.md)
+PLANNER_TIMEOUT_S = 0.75
+
+
+def _beating(rig: Rig, instance: str, seconds: float) -> None:
+    """Fly ``seconds`` with fresh odometry and a heartbeat every 0.1 s (every 5th tick); tracking all along."""
+    for k in range(int(round(seconds / TICK_S))):
+        rig.tick(with_odom=True, beat=instance if k % 5 == 0 else None)
+    assert rig.node.mode == "tracking", rig.modes
+
+
+def test_silent_planner_loiters_within_planner_timeout_s(rig_factory) -> None:
+    # the publisher stays (a SIGKILLed process stays in the DDS graph for ~20 s): only the heartbeat tells
+    rig = rig_factory(planner_timeout_s=PLANNER_TIMEOUT_S)
+    rig.offer_guidance()
+    assert rig.tick(with_odom=True) == "loiter" and "no planner heartbeat" in rig.node.reason  # none heard yet
+    _beating(rig, "A", 2.0)
+    last_beat = rig.node.planner.last_s
+    detected, reason = rig.run_until_loiter(with_odom=True, limit_s=10 * PLANNER_TIMEOUT_S)
+    assert reason.startswith("failsafe loiter: planner lost (no heartbeat for"), reason
+    _within_one_tick_after(detected, last_beat, PLANNER_TIMEOUT_S)
+    assert detected - last_beat <= 1.0  # PX4's COM_OF_LOSS_T
+    # the same instance back (a link that came back): its guidance, which it still vouches for, is followed again
+    assert rig.tick(with_odom=True, beat="A") == "tracking"
+
+
+def test_guidance_of_a_lost_planner_is_never_followed_after_a_restart(rig_factory) -> None:
+    rig = rig_factory(planner_timeout_s=PLANNER_TIMEOUT_S)
+    rig.offer_guidance()
+    _beating(rig, "A", 1.0)
+    rig.run_until_loiter(with_odom=True, limit_s=10 * PLANNER_TIMEOUT_S)  # A is gone
+    # B, a restarted planner, beats before it has planned: A's guidance is dropped, not followed
+    for k in range(50):
+        assert rig.tick(with_odom=True, beat="B" if k % 5 == 0 else None) == "loiter", rig.modes
+    assert rig.node.guidance is None and rig.node.reason == "failsafe loiter: no guidance"
+    # B's own guidance (received after B was first heard) is followed at once, before B's beats name it
+    rig.offer_guidance()
+    assert rig.tick(with_odom=True) == "tracking"
+
+
+def test_guidance_the_live_planner_does_not_vouch_for_is_not_followed(rig_factory) -> None:
+    # guidance held from before the planner was first heard (another publisher's, or a dead planner's latched
+    # sample delivered late): followed only once a beat of the live instance names its digest
+    rig = rig_factory(planner_timeout_s=PLANNER_TIMEOUT_S)
+    rig.offer_guidance()
+    rig.t += TICK_S
+    rig.beat("A", vouch=False)
+    assert rig.tick(with_odom=True) == "loiter" and "not vouched for" in rig.node.reason, rig.node.reason
+    rig.beat("A", vouch=True)
+    assert rig.tick(with_odom=True) == "tracking"
+
+
+def test_a_check_that_ran_late_does_not_call_the_planner_lost(rig_factory) -> None:
+    # the node's own executor stalled for 2 s (no tick, no callback): the beats queued meanwhile come after the first
+    # tick; that tick keeps tracking (a silence nobody listened to is no evidence), the next one has the beat
+    rig = rig_factory(planner_timeout_s=PLANNER_TIMEOUT_S)
+    rig.offer_guidance()
+    _beating(rig, "A", 1.0)
+    rig.t += 2.0
+    assert rig.tick(with_odom=True) == "tracking", rig.node.reason
+    assert rig.tick(with_odom=True, beat="A") == "tracking"

@@ -72,7 +72,8 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
                   "-p", "start_z:=50.0", "-p", "start_heading:=0.0"], name="simulator")
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", f"timeout_s:={TIMEOUT_S}", "-p", f"loiter_bank_rad:={LOITER_BANK}",
-                  "-p", "target_altitude_m:=50.0"], name="controller")
+                  "-p", "target_altitude_m:=50.0",
+                  "-p", "planner_timeout_s:=0.0"], name="controller")
     node, spin, odoms, clock, statuses = _listener(rclpy_context, "vehicle_dds_test")
     cmds = []
     node.create_subscription(JointState, "uav/cmd", lambda m: cmds.append(command_from_msg(m, FIXED_WING_CONTROLS)),
@@ -498,7 +499,8 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
     from hpf_planner.codec import guidance_to_msg
 
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0", "-p", "timeout_s:=1.5"],
+                  "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0", "-p", "timeout_s:=1.5",
+                  "-p", "planner_timeout_s:=0.0"],
                  name="controller")
     node, spin, odoms, clock, statuses = _listener(rclpy_context, "hold_dds_test")
     logs = lambda: (f"\n--- statuses: {[s[1] for s in statuses[-4:]]}\n--- simulator:\n{sim.output()[-2000:]}"  # noqa

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
@@ -34,6 +35,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 from . import bags
 from .grid import GridSpec
+from .liveness import Beat
 from .maps import OccupancyMap, load_map_yaml, save_map_yaml
 from .template import DriftTemplate
 
@@ -57,6 +59,9 @@ __all__ = [
     "forecast_times",
     "bag_qos",
     "read_forecast_bag",
+    "HEARTBEAT_QOS",
+    "heartbeat_to_msg",
+    "heartbeat_from_msg",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -446,3 +451,28 @@ def read_forecast_bag(
 def forecast_times(templates: Iterable[DriftTemplate]) -> list[float]:
     """Valid-from times (s) of templates, None read as 0."""
     return [float(t.valid_from_s or 0.0) for t in templates]
+
+
+#: QoS of the heartbeat topics (DESIGN.md 5): a lost beat is not re-sent, the next one is the news.
+HEARTBEAT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+
+
+def heartbeat_to_msg(beat: Beat) -> DiagnosticStatus:
+    """A heartbeat as diagnostic_msgs/DiagnosticStatus: name = node, hardware_id = instance, message = output."""
+    st = DiagnosticStatus()
+    st.level = DiagnosticStatus.OK
+    st.name, st.hardware_id, st.message = beat.node, beat.instance, beat.output
+    st.values = [KeyValue(key="seq", value=str(int(beat.seq)))]
+    return st
+
+
+def heartbeat_from_msg(msg: DiagnosticStatus) -> Beat:
+    """The :class:`~drift_forecast.liveness.Beat` a heartbeat carries (CodecError without an instance)."""
+    if not msg.hardware_id:
+        raise CodecError("heartbeat without an instance id (hardware_id)")
+    seq = next((kv.value for kv in msg.values if kv.key == "seq"), "0")
+    try:
+        n = int(seq)
+    except ValueError:
+        raise CodecError(f"heartbeat seq {seq!r} is not an integer") from None
+    return Beat(msg.name, msg.hardware_id, msg.message, n)

@@ -4,7 +4,8 @@ It subscribes to every topic of the graph as it appears (raw, serialized CDR, wi
 publishers' reliability and durability so latched topics arrive whole) and hands each
 message to the bag recorder and to the in-memory mission record. It ends the mission
 when the vehicle is within the target radius, the simulator reports a crash, or the
-time limit (sim time) passes.
+time limit (sim time) passes. It watches the planner's heartbeat: a planner that comes back as a new
+instance (restarted) gets the goal again at once, so the mission resumes without the user.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from drift_forecast.codec import HEARTBEAT_QOS, heartbeat_from_msg
+from drift_forecast.liveness import Liveness
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -66,6 +69,10 @@ class MissionSupervisor(Node):
         self._start_sim: float | None = None
         self._first_odom_stamp: float | None = None
         self.phase = "waiting for the nodes"
+        # planner restarts: (wall time of the new instance's first beat, wall seconds until its first guidance)
+        self.planner = Liveness(1.0)
+        self.planner_restarts: list[dict[str, float | None]] = []
+        self.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_planner_beat, HEARTBEAT_QOS)
         self.outcome: str | None = None
         self.create_timer(0.25, self._discover, clock=self._wall_clock())
         self.create_timer(0.1, self._tick, clock=self._wall_clock())
@@ -107,6 +114,11 @@ class MissionSupervisor(Node):
             if self._write is not None:
                 self._write(topic, type_name, data, stamp_ns, qos)
             self._record.add(topic, type_name, deserialize_message(data, cls), stamp_ns * 1e-9)
+            if topic.endswith("hpf/guidance") and self.planner_restarts \
+                    and self.planner_restarts[-1]["to_guidance_s"] is None:
+                self.planner_restarts[-1]["to_guidance_s"] = time.monotonic() - self.planner_restarts[-1]["wall_s"]
+                self._say(f"[mission] guidance from the restarted planner "
+                          f"{self.planner_restarts[-1]['to_guidance_s']:.1f} s after it came back")
             if topic.endswith("uav/sim_status"):
                 self._check_sim_status(self._record.last(topic))
             elif topic.endswith("uav/odom"):
@@ -140,6 +152,19 @@ class MissionSupervisor(Node):
         return dict(self._subscribed)
 
     # -- supervision -------------------------------------------------------------------------------
+    def _on_planner_beat(self, msg: DiagnosticStatus) -> None:
+        try:
+            beat = heartbeat_from_msg(msg)
+        except ValueError:
+            return
+        if beat.node != "planner_node" or self.planner.beat(beat, time.monotonic()) != "restarted":
+            return
+        self.planner_restarts.append({"wall_s": time.monotonic(), "to_guidance_s": None})
+        self._say(f"[mission] planner restarted (instance {beat.instance})")
+        if self._goal_sent_wall is not None and self.outcome is None:
+            self._send_goal()  # its goal went with the old instance
+            self._goal_sent_wall = time.monotonic()
+
     def _tick(self) -> None:
         if self.outcome is not None:
             return

@@ -69,6 +69,10 @@ def check_inputs(scenario: Scenario) -> None:
 TAKE_OFF_AHEAD_M = 15.0
 #: Wall seconds the take-off waits for a plan made with every input once a plan is ready.
 UP_TO_DATE_WAIT_S = 10.0
+#: ``--processes``: wall seconds before a node that exited is started again (launch's respawn_delay) ...
+RESPAWN_DELAY_S = 1.0
+#: ... and how many times per node.
+MAX_RESTARTS = 3
 
 
 def take_off_plan(record: MissionRecord, require_up_to_date: bool = True) -> np.ndarray | None:
@@ -135,8 +139,14 @@ def node_class(package: str, executable: str) -> type:
 
 def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, attach: bool = False,
                 mavlink: bool = False, record_bag: bool = True, figures: bool = True,
-                wall_timeout_s: float = 900.0, nodes: tuple = (), lockstep: bool = False) -> dict[str, Any]:
-    """Run the scenario; returns the summary (also written to ``out_dir/summary.json``)."""
+                wall_timeout_s: float = 900.0, nodes: tuple = (), lockstep: bool = False,
+                respawn: bool = True) -> dict[str, Any]:
+    """Run the scenario; returns the summary (also written to ``out_dir/summary.json``).
+
+    With ``processes`` and ``respawn``, a node process that exits is started again after ``RESPAWN_DELAY_S``, at
+    most ``MAX_RESTARTS`` times per node (launch's ``respawn``); the simulator is the vehicle and is never restarted
+    (its exit ends the mission). ``summary["node_restarts"]`` lists the restarts.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.parameter import Parameter
@@ -185,6 +195,10 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     rclpy.init(args=["hpf-mission", "--ros-args", "--params-file", str(params_file)])
     record = MissionRecord()
     procs: list[subprocess.Popen] = []
+    specs: dict[int, tuple] = {}  # pid -> the start() arguments, for a respawn
+    logs: set[str] = set()
+    restarts: list[dict[str, Any]] = []
+    due: list[tuple[float, tuple]] = []  # (wall time, start() arguments) of respawns waiting for their delay
     in_process: list = []
     if lockstep:  # many small messages: rclpy's events executor (measured: 1.5x -> 10x real time in one process)
         from rclpy.experimental import EventsExecutor
@@ -206,8 +220,10 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                     extra.write_text(f"{exe}:\n  ros__parameters:\n"
                                      + "".join(f"    {k}: {_yaml_value(v)}\n" for k, v in overrides.items()))
                     argv += ["--params-file", str(extra)]
-                log = open(out_dir / f"{name}.log", "w")
+                log = open(out_dir / f"{name}.log", "a" if name in logs else "w")  # a respawn appends
+                logs.add(name)
                 procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
+                specs[procs[-1].pid] = (pkg, exe, name, overrides)
                 _say(f"[mission] started {pkg}/{exe} as process {procs[-1].pid}")
             else:
                 cls = node_class(pkg, exe)
@@ -259,9 +275,25 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 t_launch = time.monotonic()
             if time.monotonic() - t0 > wall_timeout_s:
                 supervisor.outcome = f"wall timeout: {wall_timeout_s:.0f} s"
-            for p in procs:
-                if p.poll() is not None:
-                    supervisor.outcome = f"node process {p.args[0]} exited with {p.returncode}"
+            for p in list(procs):
+                if p.poll() is None:
+                    continue
+                spec = specs[p.pid]
+                done = sum(r["node"] == spec[1] for r in restarts)
+                if not respawn or spec[1] == "simulator_node" or done >= MAX_RESTARTS:
+                    why = ("" if not respawn else " (the vehicle: not restarted)" if spec[1] == "simulator_node"
+                           else f" ({MAX_RESTARTS} restarts already)")
+                    supervisor.outcome = f"node process {p.args[0]} exited with {p.returncode}{why}"
+                    break
+                procs.remove(p)
+                restarts.append({"node": spec[1], "exit_code": p.returncode, "wall_s": time.monotonic() - t0,
+                                 "sim_time_s": supervisor.get_clock().now().nanoseconds * 1e-9})
+                _say(f"[mission] {spec[1]} exited with {p.returncode}: restarting it in {RESPAWN_DELAY_S:g} s "
+                     f"({done + 1} of {MAX_RESTARTS})")
+                due.append((time.monotonic() + RESPAWN_DELAY_S, spec))
+            for item in [d for d in due if d[0] <= time.monotonic()]:
+                due.remove(item)
+                start(*item[1])
     except (KeyboardInterrupt, ExternalShutdownException):
         supervisor.outcome = supervisor.outcome or "interrupted"
         raise
@@ -295,6 +327,8 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     summary["flight_wall_seconds"] = t_outcome - t_launch
     if summary.get("flown_time_s") and summary["flight_wall_seconds"] > 0:
         summary["sim_seconds_per_wall_second"] = summary["flown_time_s"] / summary["flight_wall_seconds"]
+    summary["node_restarts"] = restarts
+    summary["planner_restarts"] = supervisor.planner_restarts
     summary["recorded_topics"] = {t: {"type": ty, "count": record.counts().get(t, 0)} for t, ty in topics.items()}
     summary["bag"] = str(paths["bag"]) if recorder is not None else None
     paths["summary"].write_text(json.dumps(_jsonable(summary), indent=2))

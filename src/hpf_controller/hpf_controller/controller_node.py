@@ -26,16 +26,19 @@ window opens (a new stamp within a lap of the old one) keeps the orbit. A stamp 
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
-from drift_forecast.codec import template_from_msg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from drift_forecast.codec import HEARTBEAT_QOS, heartbeat_from_msg, heartbeat_to_msg, template_from_msg
+from drift_forecast.liveness import HEARTBEAT_PERIOD_S, Beat, Liveness, new_instance_id
 from drift_forecast.ros_node import run_node
 from hpf_planner.codec import guidance_digest, guidance_from_msg, lockstep_from_values, status_from_msg
 from hpf_planner.guidance import GuidanceField
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
@@ -72,6 +75,11 @@ PARAMS = {  # name: (default, description, range)
     "min_air_speed_mps": (0.0, "air demand floor with wind compensation, m/s (0 = from the model)", (0.0, 100.0)),
     "max_air_speed_mps": (0.0, "air demand ceiling with wind compensation, m/s (0 = 1.5 cruise)", (0.0, 200.0)),
     "timeout_s": (0.5, "odometry older than this (or guidance lost) -> loiter, s", (0.01, 60.0)),
+    "planner_timeout_s": (0.75, "the planner counts as lost when its hpf/heartbeat is older than this, s of steady "
+                          "wall time (0 = no heartbeat check: only a publisher on hpf/guidance counts, as DDS sees it)",
+                          (0.0, 60.0)),
+    "heartbeat_period_s": (HEARTBEAT_PERIOD_S, "uav/controller_heartbeat period, s of steady wall time",
+                           (0.01, 10.0)),
     "guidance_max_age_s": (0.0, "also loiter when the last guidance message is older, s (0 = off)", (0.0, 1e6)),
     "loiter_bank_rad": (0.35, "loiter bank (positive = right turn), rad", (-1.5, 1.5)),
     "loiter_airspeed_mps": (15.0, "loiter airspeed, m/s", (0.1, 100.0)),
@@ -137,6 +145,20 @@ class ControllerNode(Node):
         self._answered: tuple[float, Any] | None = None
         if self.lockstep:
             self.create_subscription(DiagnosticArray, "hpf/status", self._on_planner_status, RELIABLE_10)
+        # liveness (docs/reliability.md): the planner's heartbeat on the steady clock, and the guidance it vouches for
+        timeout = float(self.values["planner_timeout_s"])
+        self.planner = Liveness(timeout) if timeout > 0 else None
+        self._steady = time.monotonic  # the liveness clock (a test replaces it)
+        self.guidance_wall = -np.inf  # steady time the held guidance came in
+        self._last_check = self._steady()
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.planner is not None:
+            self.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_planner_beat, HEARTBEAT_QOS)
+            self.create_timer(min(0.05, timeout / 4), self._check_planner, clock=steady)
+        self.instance = new_instance_id()
+        self._beats = 0
+        self.pub_heartbeat = self.create_publisher(DiagnosticStatus, "uav/controller_heartbeat", HEARTBEAT_QOS)
+        self.create_timer(float(self.values["heartbeat_period_s"]), self._heartbeat, clock=steady)
         self.reason = "waiting for guidance and odometry"
         self.create_timer(1.0 / self.values["rate_hz"], self._on_tick)
         self.create_timer(1.0, lambda: self._publish_status(self.reason))
@@ -168,8 +190,7 @@ class ControllerNode(Node):
     def _on_guidance(self, msg: PointCloud2) -> None:
         try:
             self.guidance, self.guidance_rx = guidance_from_msg(msg, frame_id=self.values["frame_id"]), self._now()
-            if self.lockstep:
-                self.guidance_id = guidance_digest(msg)
+            self.guidance_id, self.guidance_wall = guidance_digest(msg), self._steady()
             stamp = self.guidance.valid_from_s
             if stamp != self._hold_stamp and not self._same_wait(stamp):
                 self.hold, self.held, self._hold_note = None, False, ""
@@ -190,6 +211,56 @@ class ControllerNode(Node):
             self.ack = ack
             self._lockstep_answer()
 
+    # ---------------------------------------------------------------- liveness
+    def _heartbeat(self) -> None:
+        self._beats += 1
+        self.pub_heartbeat.publish(heartbeat_to_msg(Beat("controller_node", self.instance, self.mode, self._beats)))
+
+    def _on_planner_beat(self, msg: DiagnosticStatus) -> None:
+        try:
+            beat = heartbeat_from_msg(msg)
+        except ValueError as exc:
+            self._reject("planner heartbeat", exc)
+            return
+        if beat.node != "planner_node" or self.planner is None:
+            return
+        event = self.planner.beat(beat, self._steady())
+        if event == "restarted":
+            # whatever the lost planner published is not this one's: never follow it again
+            self.guidance, self.guidance_id, self.hold, self.held = None, "", None, False
+            self.get_logger().warning(f"planner restarted (instance {beat.instance}): dropped the old planner's "
+                                      "guidance, waiting for the new one's")
+        elif event == "back":
+            self.get_logger().info(f"planner heartbeat back (instance {beat.instance})")
+        if self.lockstep:
+            self._lockstep_answer()
+
+    def _planner_lost(self, now_wall: float) -> str:
+        """Why the planner or its guidance cannot be followed ('' when they can), on the steady clock.
+
+        Followed only while the heartbeat is fresh AND the guidance held is the live instance's: one its beat
+        vouches for (digest) or one received since that instance was first heard. A check that itself ran late (an
+        executor that stalled) keeps the last verdict: a silence nobody listened to is no evidence.
+        """
+        if self.planner is None:
+            return ""
+        stalled = now_wall - self._last_check > 0.5 * self.planner.timeout_s
+        self._last_check = now_wall
+        if not self.planner.check(now_wall) and not (stalled and self.planner.last is not None):
+            age = self.planner.age_s(now_wall)
+            return "no planner heartbeat" if not np.isfinite(age) else f"planner lost (no heartbeat for {age:.2f} s)"
+        if self.guidance is not None and self.guidance_id != self.planner.output \
+                and self.guidance_wall < self.planner.since:
+            return f"guidance not vouched for by the live planner (instance {self.planner.instance})"
+        return ""
+
+    def _check_planner(self) -> None:
+        """Steady-clock check: a lost planner is noticed within planner_timeout_s even while sim time stands still."""
+        if self.lockstep:  # the answer to the odometry waiting for a lost planner's acknowledgement is the failsafe
+            if self.odom is not None and self._planner_lost(self._steady()) \
+                    and (self._answered is None or abs(self._answered[0] - self.odom.stamp_s) > 1e-9):
+                self._answered = (self.odom.stamp_s, self._control(float(self.odom.stamp_s)))
+
     def _lockstep_answer(self) -> None:
         """Answer the current odometry once the planner has acknowledged it and its guidance is the one held.
 
@@ -202,6 +273,9 @@ class ControllerNode(Node):
         t = float(self.odom.stamp_s)
         if self._answered is not None and abs(self._answered[0] - t) <= 1e-9:
             self.pub_cmd.publish(self._answered[1])  # a re-sent odometry: the same answer
+            return
+        if self._planner_lost(self._steady()):
+            self._answered = (t, self._control(t))  # the failsafe answers at once: no acknowledgement will come
             return
         if self.ack is None or self.guidance is None or not self.ack[1] > t + 1e-9 or self.ack[2] != self.guidance_id:
             return
@@ -238,6 +312,9 @@ class ControllerNode(Node):
         v = self.values
         if self.odom is None or now - self.odom_rx > v["timeout_s"]:
             return "odometry stale" if self.odom is not None else "no odometry"
+        lost = self._planner_lost(self._steady())
+        if lost:
+            return lost
         if self.guidance is None:
             return "no guidance"
         if self.count_publishers("hpf/guidance") == 0:
@@ -303,7 +380,9 @@ class ControllerNode(Node):
     def _control(self, now: float) -> JointState:
         """One control step at ``now``: the command (published and returned)."""
         h = 1.0 / self.values["rate_hz"]
-        stale = "" if self.lockstep and self.odom is not None and self.guidance is not None else self._stale(now)
+        stale = self._stale(now) if not self.lockstep else (
+            self._planner_lost(self._steady()) or ("" if self.odom is not None and self.guidance is not None
+                                                     else "no guidance"))
         ahead = 0.0
         if stale:
             u_dot = (self.loiter_u - self.u) / h

@@ -16,8 +16,15 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
-from drift_forecast.codec import occupancy_from_msg, stamp_to_seconds, template_from_msg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from drift_forecast.codec import (
+    HEARTBEAT_QOS,
+    heartbeat_to_msg,
+    occupancy_from_msg,
+    stamp_to_seconds,
+    template_from_msg,
+)
+from drift_forecast.liveness import HEARTBEAT_PERIOD_S, Beat, new_instance_id
 from drift_forecast.maps import OccupancyMap
 from drift_forecast.ros_node import run_node
 from drift_forecast.template import DriftTemplate
@@ -26,6 +33,7 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -84,6 +92,10 @@ _PARAMS: dict[str, tuple[object, str, object]] = {  # name: (default, descriptio
                          _dbl(0.1, 1e5)),
     "inflation_radius": (0.0, "clearance margin: obstacles and the map edge grown by this much for the solve, m "
                          "(0 = off, the paper's field; the margin's cells are guided back out)", _dbl(0.0, 1e5)),
+    "goal_tolerance_m": (1.0, "a goal_pose within this distance of the current goal is the same goal: no new solve "
+                         "(a goal re-sent at 2 Hz must not restart a solve that takes longer), m", _dbl(0.0, 1e6)),
+    "heartbeat_period_s": (HEARTBEAT_PERIOD_S, "hpf/heartbeat period, s of steady wall time (the controller's "
+                           "planner_timeout_s is measured against it)", _dbl(0.01, 10.0)),
     "lockstep": (False, "deterministic lockstep: tick on uav/odom (every tick_period of its stamps) and acknowledge "
                  "each tick in hpf/status after its decisions and any plan they owe (no warm starts)", None),
     "frame_id": ("map", "world frame of every input and output", None),
@@ -110,6 +122,7 @@ class PlannerConfig:
     launch_lookahead_m: float = LAUNCH_LOOKAHEAD_M
     inflation_radius_m: float = 0.0
     replan_timing_error_s: float = 5.0
+    goal_tolerance_m: float = 1.0
     lockstep: bool = False
 
     @classmethod
@@ -143,6 +156,7 @@ class PlannerConfig:
             launch_lookahead_m=float(v["launch_lookahead"]),  # type: ignore[arg-type]
             inflation_radius_m=float(v["inflation_radius"]),  # type: ignore[arg-type]
             replan_timing_error_s=float(v.get("replan_timing_error", 5.0)),  # type: ignore[arg-type]
+            goal_tolerance_m=float(v.get("goal_tolerance_m", 1.0)),  # type: ignore[arg-type]
             lockstep=bool(v.get("lockstep", False)),
         )
 
@@ -183,6 +197,11 @@ class PlannerNode(Node):
         self._pub_breaks = self.create_publisher(PoseArray, "hpf/breakaway_points", LATCHED_1)
         self._pub_status = self.create_publisher(DiagnosticArray, "hpf/status", RELIABLE_10)
         self._pub_markers = self.create_publisher(MarkerArray, "hpf/markers", RELIABLE_1)
+        # liveness that does not wait for DDS to drop a dead participant (~20 s): a beat every heartbeat_period_s of
+        # steady time, naming this process's instance and the guidance on the wire (docs/reliability.md)
+        self._pub_heartbeat = self.create_publisher(DiagnosticStatus, "hpf/heartbeat", HEARTBEAT_QOS)
+        self.instance = new_instance_id()
+        self._beats = 0
         self._lock = threading.Condition()
         self._ws: Workspace | None = None
         self._occ: OccupancyMap | None = None
@@ -222,9 +241,14 @@ class PlannerNode(Node):
         self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10, callback_group=group)
         self.create_timer(TICK_PERIOD_S, self._on_tick, callback_group=group)
         self.create_timer(1.0, self._publish_status, callback_group=MutuallyExclusiveCallbackGroup())
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(float(self.get_parameter("heartbeat_period_s").value), self._heartbeat,
+                          callback_group=MutuallyExclusiveCallbackGroup(), clock=steady)
         self._worker = threading.Thread(target=self._work, name="planner-solve", daemon=True)
         self._worker.start()
-        self.get_logger().info(f"planner_node up (frame '{fid}', mode {self.config.breakaway.mode})")
+        self.get_logger().info(f"planner_node up (frame '{fid}', mode {self.config.breakaway.mode}, instance "
+                               f"{self.instance})")
+        self._heartbeat()
 
     # ---------------------------------------------------------------- inputs
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
@@ -307,6 +331,9 @@ class PlannerNode(Node):
         except ValueError as exc:
             self._error(f"rejected goal: {exc}")
             return
+        if self._goal is not None and float(np.hypot(*(goal - self._goal))) <= self.config.goal_tolerance_m:
+            self.get_logger().debug("goal re-sent: the same goal, no new solve")
+            return
         self._goal = goal
         self._goal_version += 1
         self._replan("new goal")
@@ -363,9 +390,15 @@ class PlannerNode(Node):
                 self._publish_status()  # plan_up_to_date may have turned true (the status timer needs a clock)
 
     def _send_guidance(self, msg: PointCloud2) -> None:
+        self._guidance_id = codec.guidance_digest(msg)  # before publishing: a beat never vouches for an older one
         self._pub_guidance.publish(msg)
-        if self.config.lockstep:
-            self._guidance_id = codec.guidance_digest(msg)
+        self._heartbeat()
+
+    def _heartbeat(self) -> None:
+        """One beat: this instance, and the digest of the guidance on the wire ('' before the first)."""
+        self._beats += 1
+        self._pub_heartbeat.publish(heartbeat_to_msg(Beat("planner_node", self.instance, self._guidance_id,
+                                                          self._beats)))
 
     # ---------------------------------------------------------------- planning
     def _now(self) -> float:
