@@ -402,3 +402,65 @@ def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the
     finally:
         probe.close()
         node.stop()
+
+
+@pytest.mark.dds
+@pytest.mark.slow
+def test_a_goal_re_sent_at_2_hz_does_not_restart_a_slow_solve_and_a_new_goal_supersedes_it(
+    colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No livelock: a goal within goal_tolerance_m of the current one is the same goal (a ground station re-sends
+    it at 2 Hz), so a solve longer than the re-send period still finishes; a different goal supersedes at once."""
+    import time
+
+    from hpf_planner.codec import path_from_msg
+
+    n = 320  # 320 x 320 cells of 1 m, two templates: a solve of several seconds on 2 cores
+    grid = GridSpec.square((0.0, 0.0), 1.0, (n, n))
+    data = np.zeros(grid.shape, dtype=np.int8)
+    data[110:190, 110:190] = 100
+    u, v = np.full(grid.shape, 3.0), np.full(grid.shape, 1.0)
+    templates = [DriftTemplate.from_uv(grid, u, v, valid_from_s=0.0), DriftTemplate.from_uv(grid, -v, u,
+                                                                                           valid_from_s=1.0)]
+    node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch, "workers:=2")
+    probe = Probe(rclpy_context)
+    goal_a, goal_b = (300.5, 300.5), (300.5, 20.5)
+
+    def resend(goal: tuple[float, float], until, what: str, limit_s: float = 120.0) -> float:
+        """Send ``goal`` every 0.5 s (with a jitter of 0.3 m, inside the tolerance) until ``until()``; seconds taken."""
+        t0 = time.monotonic()
+        k = 0
+        while not until():
+            if time.monotonic() - t0 > limit_s:
+                raise AssertionError(f"no {what} within {limit_s} s of goals at 2 Hz; last status "
+                                     f"{probe.levels()[-2:]}\n{node.output()[-3000:]}")
+            probe.goal((goal[0] + 0.3 * (k % 2), goal[1]))
+            k += 1
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end:
+                probe.spin()
+        return time.monotonic() - t0
+
+    def ready() -> list[dict]:
+        return [vals for lv, m, vals in probe.levels() if m.startswith("plan ready")]
+
+    try:
+        probe.send_world(OccupancyMap(grid, data), templates, node)
+        probe.odom((20.5, 20.5))
+        took_a = resend(goal_a, lambda: bool(ready()) and bool(probe.paths), "plan for goal A")
+        solve_s = float(ready()[-1]["solve_seconds"])
+        assert solve_s > 1.0, f"the premise: a solve longer than two re-send periods, measured {solve_s:.2f} s"
+        assert len(probe.paths) == 1, "one plan (one path) for one goal, however often it was sent"
+        pts, _ = path_from_msg(probe.paths[-1])
+        assert np.linalg.norm(pts[-1, :2] - goal_a) <= 1.5
+        # a different goal, also at 2 Hz: it supersedes (one more plan, to B), then nothing more
+        took_b = resend(goal_b, lambda: len(probe.paths) > 1, "plan for goal B")
+        pts, _ = path_from_msg(probe.paths[-1])
+        assert np.linalg.norm(pts[-1, :2] - goal_b) <= 1.5
+        for _ in range(40):  # 2 s more of re-sent goals: no new solve
+            probe.goal(goal_b)
+            probe.spin()
+        assert len(probe.paths) == 2
+        print(f"solve {solve_s:.2f} s; plan A {took_a:.1f} s, plan B {took_b:.1f} s after the first goal")
+    finally:
+        probe.close()

@@ -133,7 +133,9 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
     real_time_factor(3.0)
     n_cmd = len(cmds)
     wait_for(lambda: len(cmds) > n_cmd + 20, 20, "loiter commands", poll=spin)
-    assert all(abs(c.values[2] - LOITER_BANK) < 1e-9 for c in cmds[n_cmd + 5:])
+    # the failsafe loiter tracks a circle through the wind triangle: its bank varies, inside the model's bounds
+    assert all(abs(c.values[2]) <= 0.7 + 1e-9 for c in cmds[n_cmd + 5:])
+    assert "failsafe loiter: radius" in ctl.output()
     # a loiter is a level circle: the vehicle stays near where it lost the guidance
     lost_pos = odoms[-1].position.copy()
     wait_for(lambda: clock[-1] > lost_at + 15.0, 30, "15 s of loiter", poll=spin)
@@ -427,29 +429,41 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
 
 
 @pytest.mark.dds
-def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_gone(launch, rclpy_context) -> None:
-    """max_command_lag_s: the clock stops max_command_lag_s past the last command; silence for 2 s releases it."""
+def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_the_failsafe(launch,
+                                                                                           rclpy_context) -> None:
+    """max_command_lag_s: the clock stops max_command_lag_s past the last command; silence for command_timeout_s of
+    wall time hands the vehicle to its own failsafe loiter (a circle inside the map), never to the stale command."""
     from diagnostic_msgs.msg import DiagnosticArray
-    from hpf_controller.codec import command_to_msg
-    from hpf_controller.simulator_node import LOCKSTEP_SILENT_S
+    from drift_forecast.codec import occupancy_to_msg
+    from drift_forecast.grid import GridSpec
+    from drift_forecast.maps import OccupancyMap
+    from hpf_controller.codec import command_to_msg, odometry_from_msg
     from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
+    from nav_msgs.msg import OccupancyGrid, Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    lag = 0.2
-    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
-                  "-p", "start_z:=50.0", "-p", f"max_command_lag_s:={lag}"], name="simulator")
+    lag, silent = 0.2, 1.0
     node = Node("lockstep_test", context=rclpy_context)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    grid = GridSpec.square((0.0, 0.0), 10.0, (100, 100))  # an open 1 km square
+    node.create_publisher(OccupancyGrid, "map", latched).publish(
+        occupancy_to_msg(OccupancyMap(grid, np.zeros(grid.shape, dtype=np.int8))))
+    sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x:=300.0", "-p", "start_y:=500.0",
+                  "-p", "start_z:=50.0", "-p", f"max_command_lag_s:={lag}", "-p", f"command_timeout_s:={silent}"],
+                 name="simulator")
     ex = SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)
     spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
-    clock, statuses = [], []
+    clock, statuses, odoms = [], [], []
     node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 100)
     node.create_subscription(DiagnosticArray, "uav/sim_status", lambda m: statuses.append(
         {kv.key: kv.value for kv in m.status[0].values}), 50)
+    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 200)
     pub = node.create_publisher(JointState, "uav/cmd", 10)
     wait_for(lambda: len(clock) > 5 and pub.get_subscription_count() > 0, 30, "the simulator's clock\n" + sim.output(),
              poll=spin)
@@ -463,25 +477,31 @@ def test_simulator_lockstep_waits_for_the_controller_and_runs_free_when_it_is_go
         return stamp
 
     stamp = command()
-    end = time.monotonic() + 0.5 * LOCKSTEP_SILENT_S  # silent, but not yet for long
+    end = time.monotonic() + 0.5 * silent  # silent, but not yet for long
     while time.monotonic() < end:
         spin()
     held = clock[-1]
-    assert held <= stamp + lag + 1e-6, (stamp, held)  # at 3x, 1 s of wall time would have run 3 s
+    assert held <= stamp + lag + 1e-6, (stamp, held)  # at 3x, 0.5 s of wall time would have run 1.5 s
     assert held >= stamp + lag - 0.02 - 1e-6, (stamp, held)  # and it ran on up to the lag (one period short at most)
-    wait_for(lambda: clock[-1] > stamp + 1.0, 5 * LOCKSTEP_SILENT_S, "the silent controller to release the clock",
+    wait_for(lambda: clock[-1] > stamp + 1.0, 10 * silent, "the failsafe to take the silent controller's vehicle",
              poll=spin)
-    wait_for(lambda: statuses and statuses[-1].get("free_running") == "True", 10, "free_running in the status",
-             poll=spin)
-    assert int(statuses[-1]["lockstep_waits"]) > 0
-    assert "running free" in sim.output()
-    # a command again: lockstep resumes
+    wait_for(lambda: statuses and statuses[-1].get("failsafe") == "True", 10, "failsafe in the status", poll=spin)
+    assert int(statuses[-1]["lockstep_waits"]) > 0 and int(statuses[-1]["failsafes"]) == 1
+    assert "failsafe loiter, radius" in sim.output(), sim.output()[-2000:]
+    # the loiter circles inside the map: 60 s of sim time (20 s of wall time at 3x) stays inside, clear of the edge
+    t_loss = clock[-1]
+    wait_for(lambda: clock[-1] > t_loss + 60.0, 60, "a minute of failsafe loiter", poll=spin)
+    flown = np.array([o.position[:2] for o in odoms if o.stamp_s >= t_loss])
+    assert flown.shape[0] > 1000 and flown.min() >= 30.0 and flown.max() <= 970.0, (flown.min(), flown.max())
+    banks = np.array([o.stamp_s for o in odoms])
+    assert np.all(np.diff(banks) > 0)
+    # a command again: the failsafe ends and the lockstep resumes
     stamp = command()
-    end = time.monotonic() + 0.5 * LOCKSTEP_SILENT_S
+    end = time.monotonic() + 0.5 * silent
     while time.monotonic() < end:
         spin()
     assert stamp + lag - 0.02 - 1e-6 <= clock[-1] <= stamp + lag + 1e-6, (stamp, clock[-1])  # back in step
-    assert "lockstep resumed" in sim.output()
+    assert "failsafe loiter ended" in sim.output()
     node.destroy_node()
 
 

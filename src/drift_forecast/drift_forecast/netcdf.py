@@ -59,6 +59,7 @@ from .template import DriftTemplate
 
 __all__ = [
     "LatLonProjection",
+    "check_netcdf_file",
     "load_netcdf",
     "parse_cf_time_units",
     "sample_forecast_path",
@@ -346,12 +347,163 @@ def load_netcdf(
         raise ValueError(f"{where}: no such file")
     if fill_value is not None and not math.isfinite(fill_value):
         raise ValueError(f"fill_value must be finite, got {fill_value!r}")
+    if engine in (None, "netcdf4", "h5netcdf", "scipy"):  # another engine (cfgrib...) reads other formats
+        check_netcdf_file(p, where)
     try:
         ds = xr.open_dataset(p, engine=engine, decode_times=False, mask_and_scale=True)
     except Exception as exc:  # noqa: BLE001 - xarray raises many kinds for a bad file; all mean "unreadable"
-        raise ValueError(f"{where}: not a readable NetCDF file ({type(exc).__name__}: {exc})") from None
+        raise ValueError(f"{where}: not a readable NetCDF file ({_one_line(exc)})") from None
     with ds:
-        return _read(ds, p, where, variables, level, lat0, lon0, absolute_time, fill_value)
+        try:
+            return _read(ds, p, where, variables, level, lat0, lon0, absolute_time, fill_value)
+        except (OSError, RuntimeError) as exc:  # the data is read lazily: a damaged chunk fails here
+            raise ValueError(f"{where}: damaged NetCDF file, its data cannot be read ({_one_line(exc)})") from None
+
+
+def _one_line(exc: BaseException) -> str:
+    """``Type: message`` on one line, without xarray's advice on IO backends (a bad file is not a missing one)."""
+    text = " ".join(str(exc).split())
+    text = text.split(" Consider explicitly selecting one of the installed engines")[0]
+    return f"{type(exc).__name__}: {text[:300]}"
+
+
+#: File signatures: HDF5 (NetCDF-4) and the classic formats CDF-1 (classic), CDF-2 (64-bit offset), CDF-5 (64-bit data).
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_CLASSIC_VERSIONS = {1: "classic", 2: "64-bit offset", 5: "64-bit data"}
+#: Bytes per value of the classic nc_types 1..11 (byte, char, short, int, float, double, ubyte, ushort, uint, int64,
+#: uint64).
+_CLASSIC_TYPE_BYTES = {1: 1, 2: 1, 3: 2, 4: 4, 5: 4, 6: 8, 7: 1, 8: 2, 9: 4, 10: 8, 11: 8}
+
+
+class _Truncated(Exception):
+    """The header or superblock ends before its own structure does."""
+
+
+def check_netcdf_file(path: Path, where: str) -> None:
+    """Raise ``ValueError`` (one line, naming ``where``) unless ``path`` starts like NetCDF and is not truncated.
+
+    A NetCDF-4 file is HDF5: its superblock (at byte 0, 512, 1024, ...) gives the end-of-file
+    address; a classic file starts with ``CDF`` and the version byte 1, 2 or 5, and its header gives
+    each variable's offset and size. A file shorter than either says is truncated.
+    """
+    size = path.stat().st_size
+    bad = f"{where}: not a readable NetCDF file"
+    if size == 0:
+        raise ValueError(f"{bad}: it is empty")
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+        if head[:3] == b"CDF" and len(head) >= 4 and head[3] in _CLASSIC_VERSIONS:
+            fh.seek(0)
+            try:
+                needed = _classic_size(fh, head[3])
+            except _Truncated:
+                raise ValueError(f"{bad}: truncated inside its NetCDF {_CLASSIC_VERSIONS[head[3]]} header "
+                                 f"({size} bytes)") from None
+            if size < needed:
+                raise ValueError(f"{bad}: truncated ({size} bytes of the {needed} its NetCDF "
+                                 f"{_CLASSIC_VERSIONS[head[3]]} header declares)")
+            return
+        offset = 0
+        while offset + 8 <= size:  # the HDF5 superblock may follow a user block of 512 * 2**k bytes
+            fh.seek(offset)
+            if fh.read(8) == _HDF5_SIGNATURE:
+                try:
+                    declared = _hdf5_size(fh, offset)
+                except _Truncated:
+                    raise ValueError(f"{bad}: truncated inside its NetCDF-4/HDF5 superblock ({size} bytes)") from None
+                if declared is not None and size < declared:
+                    raise ValueError(f"{bad}: truncated ({size} bytes of the {declared} its NetCDF-4/HDF5 "
+                                     "superblock declares)")
+                return
+            offset = 512 if offset == 0 else 2 * offset
+    raise ValueError(f"{bad}: no NetCDF-4/HDF5 or classic CDF header (it starts with {head!r})")
+
+
+def _hdf5_size(fh: Any, offset: int) -> int | None:
+    """File size the HDF5 superblock (signature at ``offset``, file positioned after it) declares; None if unknown."""
+    head = fh.read(24)
+    if len(head) < 8:
+        raise _Truncated
+    version = head[0]
+    if version in (0, 1):
+        size_of_offsets, fixed = head[5:6], 16 + (4 if version == 1 else 0)
+    elif version in (2, 3):
+        size_of_offsets, fixed = head[1:2], 4
+    else:
+        return None
+    width = size_of_offsets[0] if size_of_offsets else 0
+    if width not in (2, 4, 8):
+        return None
+    fh.seek(offset + 8 + fixed)
+    # base address, then (v0/1: free-space info; v2/3: superblock extension) address, then end-of-file address
+    raw = fh.read(3 * width)
+    if len(raw) < 3 * width:
+        raise _Truncated
+    base, eof = int.from_bytes(raw[:width], "little"), int.from_bytes(raw[2 * width:], "little")
+    undefined = (1 << (8 * width)) - 1
+    return None if eof == undefined else base + eof
+
+
+def _classic_size(fh: Any, version: int) -> int:
+    """File size a classic NetCDF header declares: the end of the last byte of data of any variable."""
+    wide = version == 5  # CDF-5: 64-bit counts, dimension lengths and ids
+    size = os.fstat(fh.fileno()).st_size
+
+    def read(n: int) -> bytes:
+        if fh.tell() + n > size:  # also a garbage count: never a read of gigabytes
+            raise _Truncated
+        return fh.read(n)
+
+    def count() -> int:
+        return int.from_bytes(read(8 if wide else 4), "big")
+
+    def name() -> None:
+        n = count()
+        read(-(-n // 4) * 4)
+
+    def tagged_list() -> int:
+        read(4)  # the tag (dimension, attribute, variable) or ABSENT (0)
+        return count()
+
+    def attributes() -> None:
+        for _ in range(tagged_list()):
+            name()
+            nc_type = int.from_bytes(read(4), "big")
+            n = count() * _CLASSIC_TYPE_BYTES.get(nc_type, 1)
+            read(-(-n // 4) * 4)
+
+    read(4)
+    numrecs = count()
+    streaming = numrecs == (1 << (64 if wide else 32)) - 1
+    dims = []
+    for _ in range(tagged_list()):
+        name()
+        dims.append(count())
+    attributes()
+    variables = []
+    for _ in range(tagged_list()):
+        name()
+        ids = [count() for _ in range(count())]
+        attributes()
+        nc_type = int.from_bytes(read(4), "big")
+        vsize = count()
+        begin = int.from_bytes(read(4 if version == 1 else 8), "big")
+        lengths = [dims[i] if i < len(dims) else 0 for i in ids]
+        record = bool(lengths) and lengths[0] == 0
+        item = _CLASSIC_TYPE_BYTES.get(nc_type, 1) * math.prod(lengths[1:] if record else lengths)
+        variables.append((record, begin, vsize, item))
+    records = [v for v in variables if v[0]]
+    # one record variable is stored without padding between records, several with each one's padded vsize
+    record_size = records[0][3] if len(records) == 1 else sum(v[2] for v in records)
+    needed = fh.tell()
+    for record, begin, _, item in variables:
+        if item == 0:
+            continue
+        if not record:
+            needed = max(needed, begin + item)
+        elif numrecs and not streaming:
+            needed = max(needed, begin + (numrecs - 1) * record_size + item)
+    return needed
 
 
 def _read(

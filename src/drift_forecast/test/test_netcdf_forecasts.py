@@ -375,3 +375,49 @@ def test_era5_cds_layout_with_auxiliary_coords(tmp_path):
     )
     ts = load_netcdf(write(ds, tmp_path / "era5.nc"), absolute_time=True)
     assert [t.valid_from_s for t in ts] == [0.0, 3600.0, 7200.0]
+
+
+def _superblock_v0(eof: int, user_block: int = 0) -> bytes:
+    """An HDF5 superblock, version 0, 8-byte addresses (as HDF5 1.8's default), after ``user_block`` bytes."""
+    undefined = (2**64 - 1).to_bytes(8, "little")
+    return (b"\0" * user_block + b"\x89HDF\r\n\x1a\n" + bytes([0, 0, 0, 0, 0, 8, 8, 0]) + b"\x04\x00\x10\x00"
+            + b"\0" * 4 + user_block.to_bytes(8, "little") + undefined + eof.to_bytes(8, "little") + undefined)
+
+
+@pytest.mark.parametrize("fmt", ["NETCDF4", "NETCDF4_CLASSIC", "NETCDF3_CLASSIC", "NETCDF3_64BIT",
+                                 "NETCDF3_64BIT_DATA"])
+def test_not_netcdf_and_truncated_files_are_one_clear_line(tmp_path, fmt):
+    from drift_forecast.netcdf import check_netcdf_file
+
+    def error(path, **options):
+        with pytest.raises(ValueError) as info:
+            load_netcdf(path, **options)
+        text = str(info.value)
+        assert "\n" not in text and "IO backends" not in text and text.startswith(f"drift file {path}: "), text
+        return text
+
+    text = tmp_path / "wind.nc"
+    text.write_text("u,v\n1.0,2.0\n")
+    assert "not a readable NetCDF file: no NetCDF-4/HDF5 or classic CDF header (it starts with b'u,v\\n1.0,')" in \
+        error(text)
+    empty = tmp_path / "empty.nc"
+    empty.write_bytes(b"")
+    assert "it is empty" in error(empty)
+    # every NetCDF flavour, with a record (unlimited) time dimension and a fixed one: whole it loads, cut it does not
+    ds = latlon_dataset(times=(0.0, 1.0, 2.0, 3.0))
+    for unlimited in (None, ["time"]):
+        whole = tmp_path / f"whole-{unlimited is None}.nc"
+        ds.to_netcdf(whole, engine="netcdf4", format=fmt, unlimited_dims=unlimited)
+        assert len(load_netcdf(whole)) == 4
+        data = whole.read_bytes()
+        for keep in (len(data) // 2, len(data) - 1, 10):
+            cut = tmp_path / f"cut{keep}.nc"
+            cut.write_bytes(data[:keep])
+            assert "not a readable NetCDF file: truncated" in error(cut), keep
+        assert f"({len(data) // 2} bytes of the {len(data)} its NetCDF" in error(tmp_path / f"cut{len(data) // 2}.nc")
+    # a version-0 superblock (HDF5 1.8 and older) behind a 512-byte user block
+    old = tmp_path / "old.nc"
+    old.write_bytes(_superblock_v0(eof=1000, user_block=512).ljust(900, b"\0"))
+    assert "truncated (900 bytes of the 1512 its NetCDF-4/HDF5 superblock declares)" in error(old)
+    old.write_bytes(_superblock_v0(eof=1000, user_block=512).ljust(1512, b"\0"))
+    check_netcdf_file(old, "old.nc")  # as long as the superblock says: passes the check

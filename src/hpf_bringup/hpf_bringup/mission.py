@@ -92,7 +92,10 @@ LOCKSTEP_NODES = ("planner_node", "controller_node", "simulator_node")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code (0 reached, 1 not reached, 2 bad input)."""
+    """Entry point; returns the exit code (0 reached, 1 not reached, 2 bad input or a node executable not found)."""
+    from .executables import ExecutableNotFound, resolve_executable
+    from .scenario import MAVLINK_NODE
+
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     if args.list_scenarios:
@@ -115,7 +118,11 @@ def main(argv: list[str] | None = None) -> int:
         from .ros_mission import check_inputs
 
         check_inputs(scenario)
-    except (ScenarioError, ValueError) as exc:
+        if args.processes and not args.attach:
+            # every node executable before anything starts: a missing one is one line here, not a traceback later
+            for pkg, exe, _ in NODES + ((MAVLINK_NODE,) if args.mavlink else ()):
+                resolve_executable(pkg, exe)
+    except (ScenarioError, ValueError, ExecutableNotFound) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     from .ros_mission import run_mission
@@ -127,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except ExecutableNotFound as exc:  # resolved above; one that vanished since is still one line
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return 0 if result.get("reached") else 1
 
 

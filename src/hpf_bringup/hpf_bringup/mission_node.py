@@ -69,6 +69,7 @@ class MissionSupervisor(Node):
         self._start_sim: float | None = None
         self._first_odom_stamp: float | None = None
         self.phase = "waiting for the nodes"
+        self._t0 = self._restart_wall = time.monotonic()
         # planner restarts: (wall time of the new instance's first beat, wall seconds until its first guidance)
         self.planner = Liveness(1.0)
         self.planner_restarts: list[dict[str, float | None]] = []
@@ -116,7 +117,7 @@ class MissionSupervisor(Node):
             self._record.add(topic, type_name, deserialize_message(data, cls), stamp_ns * 1e-9)
             if topic.endswith("hpf/guidance") and self.planner_restarts \
                     and self.planner_restarts[-1]["to_guidance_s"] is None:
-                self.planner_restarts[-1]["to_guidance_s"] = time.monotonic() - self.planner_restarts[-1]["wall_s"]
+                self.planner_restarts[-1]["to_guidance_s"] = time.monotonic() - self._restart_wall
                 self._say(f"[mission] guidance from the restarted planner "
                           f"{self.planner_restarts[-1]['to_guidance_s']:.1f} s after it came back")
             if topic.endswith("uav/sim_status"):
@@ -159,7 +160,8 @@ class MissionSupervisor(Node):
             return
         if beat.node != "planner_node" or self.planner.beat(beat, time.monotonic()) != "restarted":
             return
-        self.planner_restarts.append({"wall_s": time.monotonic(), "to_guidance_s": None})
+        self._restart_wall = time.monotonic()
+        self.planner_restarts.append({"at_wall_s": self._restart_wall - self._t0, "to_guidance_s": None})
         self._say(f"[mission] planner restarted (instance {beat.instance})")
         if self._goal_sent_wall is not None and self.outcome is None:
             self._send_goal()  # its goal went with the old instance

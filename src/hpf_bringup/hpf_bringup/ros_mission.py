@@ -309,13 +309,12 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
-        for node in in_process:
-            executor.remove_node(node)
-            node.destroy_node()
         topics = supervisor.topics
-        executor.remove_node(supervisor)
-        supervisor.destroy_node()
-        executor.shutdown()
+        # the executor stops first (its callbacks in flight end on live nodes), then the nodes go: the other order
+        # leaves "exception was never retrieved: cannot use Destroyable" at exit
+        from drift_forecast.ros_node import close_executor
+
+        close_executor(executor, [*in_process, supervisor])
         rclpy.try_shutdown()
         if recorder is not None:
             recorder.close()

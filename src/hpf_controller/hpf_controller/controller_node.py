@@ -31,12 +31,19 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from drift_forecast.codec import HEARTBEAT_QOS, heartbeat_from_msg, heartbeat_to_msg, template_from_msg
+from drift_forecast.codec import (
+    HEARTBEAT_QOS,
+    heartbeat_from_msg,
+    heartbeat_to_msg,
+    occupancy_from_msg,
+    template_from_msg,
+)
 from drift_forecast.liveness import HEARTBEAT_PERIOD_S, Beat, Liveness, new_instance_id
 from drift_forecast.ros_node import run_node
 from hpf_planner.codec import guidance_digest, guidance_from_msg, lockstep_from_values, status_from_msg
 from hpf_planner.guidance import GuidanceField
-from nav_msgs.msg import Odometry
+from hpf_planner.workspace import Workspace
+from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -45,6 +52,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from .codec import command_to_msg, declare_parameters, odometry_from_msg, status_msg
 from .control_law import ControllerConfig, HyperStateController, lambda_from_odometry, loiter_controls
+from .failsafe import FailsafeLoiter, peak_wind_mps
 from .hold import HOLD_MIN_S, HoldOrbit, hold_orbit
 from .models import make_model
 from .simulation import WindModel
@@ -81,7 +89,10 @@ PARAMS = {  # name: (default, description, range)
     "heartbeat_period_s": (HEARTBEAT_PERIOD_S, "uav/controller_heartbeat period, s of steady wall time",
                            (0.01, 10.0)),
     "guidance_max_age_s": (0.0, "also loiter when the last guidance message is older, s (0 = off)", (0.0, 1e6)),
-    "loiter_bank_rad": (0.35, "loiter bank (positive = right turn), rad", (-1.5, 1.5)),
+    "loiter_bank_rad": (0.35, "constant-bank loiter (without fresh odometry, or where no failsafe circle fits; "
+                        "positive = right turn), rad", (-1.5, 1.5)),
+    "failsafe_margin_m": (30.0, "the failsafe loiter's circle (wind-compensated, tracked on the ground) keeps this far "
+                          "from obstacles and the map edge, m (the planner's inflation_radius)", (0.0, 1e4)),
     "loiter_airspeed_mps": (15.0, "loiter airspeed, m/s", (0.1, 100.0)),
     "hold_for_window": (True, "orbit until a guidance stamped in the future (a planned wait) becomes active", None),
     "hold_radius_m": (80.0, "radius of the hold orbit, m", (5.0, 1e5)),
@@ -137,6 +148,10 @@ class ControllerNode(Node):
         self.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, LATCHED_1)
         self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10)
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS)
+        self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1)
+        self.workspace: Workspace | None = None  # the failsafe loiter's geofence (else the guidance's free cells)
+        self.failsafe: FailsafeLoiter | None = None  # the failsafe episode's orbit
+        self._failsafe_note = ""
         # deterministic lockstep: the planner's acknowledgement (acked stamp, next tick, guidance digest) and the
         # digest of the guidance held; the stamp answered last and its command (re-sent for a re-sent odometry)
         self.lockstep = bool(self.values["lockstep"])
@@ -247,8 +262,9 @@ class ControllerNode(Node):
         stalled = now_wall - self._last_check > 0.5 * self.planner.timeout_s
         self._last_check = now_wall
         if not self.planner.check(now_wall) and not (stalled and self.planner.last is not None):
-            age = self.planner.age_s(now_wall)
-            return "no planner heartbeat" if not np.isfinite(age) else f"planner lost (no heartbeat for {age:.2f} s)"
+            if self.planner.last is None:
+                return "no planner heartbeat"
+            return f"planner lost (no heartbeat for {self.planner.timeout_s:g} s)"
         if self.guidance is not None and self.guidance_id != self.planner.output \
                 and self.guidance_wall < self.planner.since:
             return f"guidance not vouched for by the live planner (instance {self.planner.instance})"
@@ -307,6 +323,41 @@ class ControllerNode(Node):
             return
         if self.lockstep:
             self._lockstep_answer()
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        try:
+            occ = occupancy_from_msg(msg, frame_id=self.values["frame_id"])
+            self.workspace = Workspace(occ.grid, occ.obstacle_mask())
+        except ValueError as exc:
+            self._reject("map", exc)
+
+    def _failsafe_loiter(self) -> FailsafeLoiter | None:
+        """The failsafe episode's wind-compensated orbit inside the map (chosen once per episode), or None."""
+        if self.failsafe is not None:
+            return self.failsafe
+        assert self.odom is not None
+        v = self.values
+        ws = self.workspace
+        if ws is None and self.guidance is not None and self.guidance.grid.ndim == 2:
+            free = np.hypot(self.guidance.direction[0], self.guidance.direction[1]) > 0
+            ws = Workspace(self.guidance.grid, ~free)
+        try:
+            if ws is None:
+                raise ValueError("no map and no guidance to fence it")
+            self.failsafe = FailsafeLoiter.choose(
+                self.ctl.model, ws, self.odom.position, self._track_heading(), margin_m=v["failsafe_margin_m"],
+                max_wind_mps=min(peak_wind_mps(self.wind), 0.95 * v["loiter_airspeed_mps"]),
+                airspeed_mps=v["loiter_airspeed_mps"], clockwise=v["hold_clockwise"])
+        except ValueError as exc:
+            note = f"no failsafe circle ({exc}): constant-bank loiter"
+            if note != self._failsafe_note:
+                self._failsafe_note = note
+                self.get_logger().warning(note)
+            return None
+        o = self.failsafe.orbit
+        self.get_logger().warning(f"failsafe loiter: radius {o.radius_m:.0f} m about ({o.centre[0]:.0f}, "
+                                  f"{o.centre[1]:.0f}), {v['failsafe_margin_m']:g} m clear of obstacles and the edge")
+        return self.failsafe
 
     def _stale(self, now: float) -> str:
         v = self.values
@@ -384,10 +435,19 @@ class ControllerNode(Node):
             self._planner_lost(self._steady()) or ("" if self.odom is not None and self.guidance is not None
                                                      else "no guidance"))
         ahead = 0.0
-        if stale:
+        loiter = None
+        if stale and self.odom is not None and "odometry" not in stale:  # the vehicle's state is known: a circle
+            wind = self.wind.forecast(self.odom.stamp_s, self.odom.position)
+            loiter = self._failsafe_loiter()
+            if loiter is not None:
+                lam = lambda_from_odometry(self.ctl.model, self.odom, wind)
+                step = loiter.step(self.odom.position, lam, self.u, wind, h)
+                self.u, u_dot = step.u, step.u_dot
+        if stale and loiter is None:
             u_dot = (self.loiter_u - self.u) / h
             self.u = self.loiter_u.copy()
-        else:
+        elif not stale:
+            self.failsafe, self._failsafe_note = None, ""
             assert self.odom is not None and self.guidance is not None
             pos = self.odom.position
             wind = self.wind.forecast(self.odom.stamp_s, pos)

@@ -31,7 +31,8 @@ import numpy as np
 from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
-__all__ = ["HOLD_MIN_S", "HOLD_CLEARANCE_FACTOR", "MIN_CLEARANCE_M", "HoldOrbit", "orbit_direction", "hold_orbit"]
+__all__ = ["HOLD_MIN_S", "HOLD_CLEARANCE_FACTOR", "MIN_CLEARANCE_M", "ClearanceMap", "HoldOrbit", "orbit_direction",
+           "hold_orbit"]
 
 #: A guidance stamped less than this ahead of the vehicle's clock is tracked at once (clock jitter), s.
 HOLD_MIN_S = 1.0
@@ -43,6 +44,34 @@ MIN_CLEARANCE_M = 20.0
 FIX_TOLERANCE_RADII = 0.3
 FIX_TOLERANCE_M = 15.0
 FIX_HEADING_RAD = 1.0
+
+
+class ClearanceMap:
+    """Clearance of a 2-D workspace's free space, looked up conservatively at any point.
+
+    :meth:`at` is the workspace's clearance (:meth:`Workspace.clearance_m`: to the nearest obstacle
+    surface or the map edge) at the cell under the point, less one cell diagonal (``slack_m``): the
+    point lies within half a diagonal of that cell's centre, and the cell-centre distance transform
+    errs by less than another half toward a corner. So a circle of radius r about a point whose
+    :meth:`at` is c keeps at least c - r from every obstacle and the map edge. Outside the map: -inf.
+    """
+
+    def __init__(self, workspace: Workspace) -> None:
+        if workspace.grid.ndim != 2:
+            raise ValueError(f"a clearance map needs a 2-D workspace, got {workspace.grid.ndim}-D")
+        self.grid = workspace.grid
+        self.values = workspace.clearance_m()
+        self.slack_m = float(np.linalg.norm(self.grid.spacing_m))
+
+    def at(self, points: np.ndarray) -> np.ndarray:
+        """Conservative clearance (n,) at points (n, 2) (or one point (2,): shape (1,)), m."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))[:, :2]
+        idx = self.grid.cell_index(p)
+        rows, cols = idx[:, 0], idx[:, 1]
+        inside = (rows >= 0) & (rows < self.values.shape[0]) & (cols >= 0) & (cols < self.values.shape[1])
+        out = np.full(p.shape[0], -np.inf)
+        out[inside] = self.values[rows[inside], cols[inside]] - self.slack_m
+        return out
 
 
 @dataclass(frozen=True)
@@ -168,18 +197,13 @@ def hold_orbit(field: GuidanceField, position: np.ndarray, radius_m: float, *, h
     free = np.hypot(field.direction[0], field.direction[1]) > 0
     if not free.any():
         raise ValueError("no free cell to hold over")
-    grid = field.grid
-    clear = Workspace(grid, ~free).clearance_m()  # to the nearest blocked cell or the map edge
+    clear = ClearanceMap(Workspace(field.grid, ~free))  # to the nearest blocked cell or the map edge
     p = np.asarray(position, dtype=np.float64)[:2]
     radius = float(radius_m)
     smallest = 0.5 * radius if min_radius_m is None else float(min_radius_m)
-    slack = float(np.linalg.norm(grid.spacing_m))  # nearest-cell lookup (<= half a diagonal) and cell-centre distances
 
     def clearance_at(q: np.ndarray) -> float:
-        row, col = grid.cell_index(q[None])[0]
-        if not (0 <= row < clear.shape[0] and 0 <= col < clear.shape[1]):
-            return -np.inf
-        return float(clear[row, col]) - slack
+        return float(clear.at(q)[0])
 
     def need(r: float) -> float:
         return max(HOLD_CLEARANCE_FACTOR * r, r + MIN_CLEARANCE_M)

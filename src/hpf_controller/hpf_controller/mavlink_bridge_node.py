@@ -10,12 +10,15 @@ Topics: subscribes ``uav/odom`` (gcs) and ``uav/cmd`` (both); publishes ``uav/od
 (offboard) and ``mavlink/status`` (diagnostic_msgs/DiagnosticArray, 1 Hz and on every
 link change). Services (offboard): ``mavlink/arm`` (std_srvs/SetBool: arm / disarm) and
 ``mavlink/set_offboard`` (std_srvs/Trigger), each answered with the autopilot's ACK.
+Offboard command loss (:class:`~hpf_controller.mavlink_link.CommandLoss`): its hold and
+OFFBOARD requests wait for their ACKs in a callback group of their own.
 """
 
 from __future__ import annotations
 
 import collections
 import dataclasses
+import logging
 import math
 import time
 from typing import Any
@@ -37,7 +40,8 @@ from . import mavlink_link as ml
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Parameters changeable at run time; everything else is read-only (it shapes the connection).
-DYNAMIC = ("max_thrust_n", "cmd_timeout_s", "odom_timeout_s", "command_timeout_s")
+DYNAMIC = ("max_thrust_n", "cmd_timeout_s", "odom_timeout_s", "command_timeout_s", "cmd_loss_timeout_s",
+           "cmd_loss_action", "cmd_loss_loiter_radius_m", "resume_offboard")
 _RANGES: dict[str, Any] = {
     "system_id": IntegerRange(from_value=-1, to_value=255),
     "component_id": IntegerRange(from_value=-1, to_value=255),
@@ -49,6 +53,7 @@ _RANGES: dict[str, Any] = {
     "home_latitude_deg": FloatingPointRange(from_value=-89.9, to_value=89.9),
     "home_longitude_deg": FloatingPointRange(from_value=-180.0, to_value=180.0),
     "max_thrust_n": FloatingPointRange(from_value=1e-3, to_value=1e5),
+    "cmd_loss_loiter_radius_m": FloatingPointRange(from_value=0.0, to_value=1e4),
 }
 _TEXT = {
     "mode": "gcs (the bridge is the vehicle) | offboard (the bridge is a companion computer)",
@@ -67,7 +72,11 @@ _TEXT = {
     "link_timeout_s": "link down after this long without the peer's HEARTBEAT, s",
     "cmd_timeout_s": "offboard: stop setpoints when uav/cmd is older than this, s",
     "odom_timeout_s": "gcs: stale uav/odom -> STANDBY, disarmed, no telemetry, s",
-    "command_timeout_s": "offboard: deadline for the COMMAND_ACK of arm / set_offboard, s",
+    "command_timeout_s": "offboard: deadline for the COMMAND_ACK of arm / set_offboard / the loss hold, s",
+    "cmd_loss_timeout_s": "offboard: uav/cmd older than this is a loss (>= cmd_timeout_s; PX4 COM_OF_LOSS_T), s",
+    "cmd_loss_action": "offboard: on a loss, hold (DO_REPOSITION at the current position) | none (autopilot failsafe)",
+    "cmd_loss_loiter_radius_m": "offboard: loiter radius of the loss hold, m (0 = the autopilot's default)",
+    "resume_offboard": "offboard: re-request OFFBOARD when uav/cmd is back after a loss",
 }
 
 
@@ -104,8 +113,13 @@ class MavlinkBridgeNode(Node):
             self.setpoints = ml.SetpointStream(max_thrust_n=self.cfg.max_thrust_n, cmd_timeout_s=self.cfg.cmd_timeout_s,
                                                target=lambda: self.link.target, uptime_ms=lambda: self.link.uptime_ms)
             self.assembler = ml.AutopilotOdometry(self.cfg.telemetry().home)
+            self.loss = ml.CommandLoss(self.cfg.loss(), self.assembler.position)
+            self._loss_work: collections.deque[ml.HoldRequest | ml.ResumeRequest] = collections.deque()
+            # its own group: a hold waiting for its ACK blocks neither the topics nor the services
+            self._loss_wake = self.create_guard_condition(self._on_loss_work, MutuallyExclusiveCallbackGroup())
             self.link.add_periodic(self.cfg.heartbeat_rate_hz, ml.companion_heartbeat, "heartbeat")
             self.link.add_periodic(self.cfg.setpoint_rate_hz, self.setpoints, "setpoints")
+            self.link.add_periodic(self.cfg.setpoint_rate_hz, self._watch_cmd, "command loss")
             self._odom_pub = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
             group = MutuallyExclusiveCallbackGroup()  # service waits must not block the other callbacks
             self.create_service(SetBool, "mavlink/arm", self._on_arm, callback_group=group)
@@ -132,6 +146,7 @@ class MavlinkBridgeNode(Node):
             self.telemetry.config = cfg.telemetry()
         else:
             self.setpoints.max_thrust_n, self.setpoints.cmd_timeout_s = cfg.max_thrust_n, cfg.cmd_timeout_s
+            self.loss.config = cfg.loss()
         return SetParametersResult(successful=True)
 
     # -- ROS -> MAVLink (executor threads; setters only)
@@ -147,7 +162,9 @@ class MavlinkBridgeNode(Node):
             if self.cfg.mode == "gcs":
                 self.telemetry.update_command(cmd)
             else:
-                self.setpoints.update_command(cmd, time.monotonic())
+                now = time.monotonic()
+                self.setpoints.update_command(cmd, now)
+                self.loss.update_command(now)
         except ValueError as exc:
             self._reject(f"ignoring uav/cmd: {exc}")
 
@@ -159,12 +176,25 @@ class MavlinkBridgeNode(Node):
     def _command(self, command: int, params: list[float], what: str) -> tuple[bool, str]:
         res = self.link.command_long(command, params, timeout_s=self.cfg.command_timeout_s)
         text = f"{what}: {res.message} after {res.attempts} attempt(s), {res.seconds:.2f} s"
-        # rclpy ties one severity to each call site, so the two outcomes log from two lines.
-        if res.accepted:
-            self.get_logger().info(text)
-        else:
-            self.get_logger().warning(text)
+        self._log(logging.INFO if res.accepted else logging.WARNING, text)
         return res.accepted, text
+
+    def _log(self, level: int, text: str) -> None:
+        # rclpy ties one severity to each call site, so each level logs from its own line.
+        if level >= logging.ERROR:
+            self.get_logger().error(text)
+        elif level >= logging.WARNING:
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
+
+    def _log_lines(self) -> bool:
+        logged = bool(self.setpoints.events or self.loss.events)
+        while self.setpoints.events:
+            self.get_logger().info(self.setpoints.events.pop(0))
+        while self.loss.events:
+            self._log(*self.loss.events.pop(0))
+        return logged
 
     def _on_arm(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         what = "arm" if request.data else "disarm"
@@ -175,9 +205,31 @@ class MavlinkBridgeNode(Node):
     def _on_set_offboard(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self._command(
             ml.mavlink.MAV_CMD_DO_SET_MODE,
-            [float(ml.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(ml.PX4_CUSTOM_MAIN_MODE_OFFBOARD)],
-            "set OFFBOARD")
+            list(ml.PX4_OFFBOARD_MODE_PARAMS), "set OFFBOARD")
         return response
+
+    # -- command loss: the worker polls, the loss group commands (and waits for the ACKs)
+    def _watch_cmd(self, now_s: float) -> list[Any]:
+        for request in self.loss.poll(now_s, streaming=self.setpoints.state == "sending"):
+            self._loss_work.append(request)
+            self._loss_wake.trigger()
+        if self.setpoints.events or self.loss.events:
+            self._events.append(("lines",))
+            self._wake.trigger()
+        return []
+
+    def _on_loss_work(self) -> None:
+        while self._loss_work:
+            request = self._loss_work.popleft()
+            if isinstance(request, ml.HoldRequest):
+                res = ml.command_hold(self.link, request, timeout_s=self.cfg.command_timeout_s)
+                level, line = self.loss.hold_done(request, res)
+            else:
+                res = self.link.command_long(ml.mavlink.MAV_CMD_DO_SET_MODE, ml.PX4_OFFBOARD_MODE_PARAMS,
+                                             timeout_s=self.cfg.command_timeout_s)
+                level, line = self.loss.resume_done(request, res)
+            self._events.append(("log", level, line))
+            self._wake.trigger()
 
     # -- MAVLink -> ROS (worker thread: quick hand-over, then wake the executor)
     def _on_mavlink(self, msg: Any) -> None:
@@ -185,6 +237,8 @@ class MavlinkBridgeNode(Node):
             for reply in ml.gcs_replies(msg, (self.link.config.source_system, self.link.config.source_component)):
                 self.link.send(reply)
             return
+        if msg.get_type() == "HEARTBEAT":
+            self.loss.update_heartbeat(msg)
         odom = self.assembler.update(msg, self.get_clock().now().nanoseconds * 1e-9, time.monotonic())
         if odom is not None:
             self.setpoints.update_odometry(odom)
@@ -208,6 +262,14 @@ class MavlinkBridgeNode(Node):
                 else:
                     self.get_logger().info(item)
                 self._publish_status()
+            elif isinstance(item, tuple) and item[0] in ("log", "lines"):
+                logged = self._log_lines()  # first what led to it (a stale line before its loss line)
+                if item[0] == "log":
+                    if item[2]:
+                        self._log(item[1], item[2])
+                    self._publish_status()
+                elif logged:
+                    self._publish_status()
             elif isinstance(item, tuple):
                 _, up, st = item
                 if up:
@@ -221,8 +283,7 @@ class MavlinkBridgeNode(Node):
 
     def _publish_status(self) -> None:
         if self.cfg.mode == "offboard":
-            while self.setpoints.events:
-                self.get_logger().info(self.setpoints.events.pop(0))
+            self._log_lines()
         st = self.link.status()
         if self.cfg.mode == "gcs":
             self.telemetry.link_drop_rate = st.seq_lost / max(1, st.seq_lost + st.rx_messages)
@@ -237,7 +298,7 @@ class MavlinkBridgeNode(Node):
             status.level, status.message = DiagnosticStatus.WARN, f"link down: last peer heartbeat {age}"
         values = {"mode": self.cfg.mode, **st.as_dict(), "bad_input": self._bad_input}
         if self.cfg.mode == "offboard":
-            values.update(setpoints=self.setpoints.state, setpoints_sent=self.setpoints.sent)
+            values.update(setpoints=self.setpoints.state, setpoints_sent=self.setpoints.sent, **self.loss.status())
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -251,7 +312,7 @@ class MavlinkBridgeNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the bridge until Ctrl-C."""
-    run_node(MavlinkBridgeNode, args, name="mavlink_bridge_node", threads=3)
+    run_node(MavlinkBridgeNode, args, name="mavlink_bridge_node", threads=4)
 
 
 if __name__ == "__main__":

@@ -7,13 +7,15 @@ ROS-free (numpy, pymavlink, stdlib). Two parts:
   producers (heartbeat, telemetry, setpoints), tracks the peer's heartbeat (link up /
   down after ``link_timeout_s``) and counts everything it drops: bad CRC and bad
   prefix frames, unknown message ids, other systems' traffic, exceptions. No exception
-  from the wire ever leaves the thread. :meth:`MavlinkLink.command_long` sends a
-  COMMAND_LONG from any thread and waits for its COMMAND_ACK with a deadline.
+  from the wire ever leaves the thread. :meth:`MavlinkLink.command_long` and
+  :meth:`MavlinkLink.command_int` send a command from any thread and wait for its
+  COMMAND_ACK with a deadline.
 - Encoders and decoders between the core types (:class:`~hpf_controller.state.VehicleOdometry`,
   :class:`~hpf_controller.state.ControlCommand`) and MAVLink common-dialect messages, and
-  the two stateful producers the node uses: :class:`GcsTelemetry` (mode ``gcs``: the
-  bridge is the vehicle) and :class:`SetpointStream` / :class:`AutopilotOdometry`
-  (mode ``offboard``: the bridge is a companion computer).
+  the stateful producers the node uses: :class:`GcsTelemetry` (mode ``gcs``: the
+  bridge is the vehicle) and :class:`SetpointStream` / :class:`AutopilotOdometry` /
+  :class:`CommandLoss` (mode ``offboard``: the bridge is a companion computer; the last
+  commands a hold at the current position when ``uav/cmd`` stops).
 
 Frames follow MAVROS (see :mod:`hpf_controller.frames` and ``docs/mavlink.md``).
 MAVLink 2 with the common dialect: importing this module sets ``MAVLINK20=1`` in the
@@ -46,14 +48,21 @@ mavutil.set_dialect("common")
 __all__ = [
     "AutopilotOdometry",
     "BridgeConfig",
+    "CommandLoss",
     "CommandResult",
     "GcsTelemetry",
+    "GeodeticFix",
+    "HoldRequest",
     "LinkConfig",
     "LinkStatus",
+    "LossConfig",
     "MavlinkLink",
+    "ResumeRequest",
     "SetpointStream",
     "TelemetryConfig",
     "attitude_target_from_command",
+    "autopilot_mode",
+    "command_hold",
     "companion_heartbeat",
     "decode_attitude_target",
     "encode_vehicle",
@@ -343,23 +352,41 @@ class MavlinkLink:
         ``timeout_s / attempts``; MAV_RESULT_IN_PROGRESS keeps waiting until the deadline.
         Blocks the calling thread (never the worker) for at most ``timeout_s``.
         """
+        p = [float(v) for v in params] + [0.0] * 7
+        ts, tc = self.target
+        return self._command(
+            int(command), lambda tries: mavlink.MAVLink_command_long_message(ts, tc, int(command), tries, *p[:7]),
+            timeout_s, attempts)
+
+    def command_int(
+        self, command: int, params: Iterable[float] = (), *, x: int = 0, y: int = 0, z: float = 0.0,
+        frame: int = mavlink.MAV_FRAME_GLOBAL, timeout_s: float = 3.0, attempts: int = 3,
+    ) -> CommandResult:
+        """Send COMMAND_INT (params 1-4, ``x``/``y`` = degrees * 1e7 in global frames, ``z``) and wait for its ACK.
+
+        As :meth:`command_long`, except that a retransmission is identical (COMMAND_INT has
+        no ``confirmation`` field; the commands sent this way are idempotent).
+        """
+        p = [float(v) for v in params] + [0.0] * 4
+        ts, tc = self.target
+        return self._command(
+            int(command), lambda tries: mavlink.MAVLink_command_int_message(
+                ts, tc, int(frame), int(command), 0, 0, *p[:4], int(x), int(y), float(z)),
+            timeout_s, attempts)
+
+    def _command(self, command: int, make: Callable[[int], Any], timeout_s: float, attempts: int) -> CommandResult:
         if not (math.isfinite(timeout_s) and timeout_s > 0.0) or attempts < 1:
             raise ValueError(f"timeout_s must be > 0 and attempts >= 1, got {timeout_s}, {attempts}")
-        p = [float(v) for v in params] + [0.0] * 7
-        target_system, target_component = self.target
         event, box = threading.Event(), list[Any]()
         with self._state_lock:
-            self._waiters[int(command)] = (event, box)
+            self._waiters[command] = (event, box)
         start = time.monotonic()
         deadline = start + timeout_s
         tries = 0
         try:
             while time.monotonic() < deadline:
                 if tries < attempts and not box:
-                    msg = mavlink.MAVLink_command_long_message(
-                        target_system, target_component, int(command), tries, *p[:7]
-                    )
-                    self.send(msg)
+                    self.send(make(tries))
                     tries += 1
                 retry_at = min(deadline, time.monotonic() + timeout_s / attempts)
                 while time.monotonic() < retry_at:
@@ -368,14 +395,14 @@ class MavlinkLink:
                         result = int(box[-1].result)
                         if result != mavlink.MAV_RESULT_IN_PROGRESS:
                             accepted = result == mavlink.MAV_RESULT_ACCEPTED
-                            return CommandResult(int(command), accepted, result, tries, time.monotonic() - start,
+                            return CommandResult(command, accepted, result, tries, time.monotonic() - start,
                                                  result_name(result))
                 if tries >= attempts and not box:
                     break
         finally:
             with self._state_lock:
-                self._waiters.pop(int(command), None)
-        return CommandResult(int(command), False, None, tries, time.monotonic() - start,
+                self._waiters.pop(command, None)
+        return CommandResult(command, False, None, tries, time.monotonic() - start,
                              f"no COMMAND_ACK within {timeout_s:.1f} s ({tries} attempts)")
 
     # -- status
@@ -566,6 +593,10 @@ class BridgeConfig:
     cmd_timeout_s: float = 0.5
     odom_timeout_s: float = 1.0
     command_timeout_s: float = 3.0
+    cmd_loss_timeout_s: float = 1.0
+    cmd_loss_action: str = "hold"
+    cmd_loss_loiter_radius_m: float = 0.0
+    resume_offboard: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -579,6 +610,11 @@ class BridgeConfig:
         for name in ("link_timeout_s", "cmd_timeout_s", "odom_timeout_s", "command_timeout_s"):
             if not (math.isfinite(getattr(self, name)) and 0.0 < getattr(self, name) <= 60.0):
                 raise ValueError(f"{name} must be in (0, 60] s, got {getattr(self, name)}")
+        # The setpoints stop first (never fly on a stale command), then the loss action follows.
+        if not self.cmd_timeout_s <= self.cmd_loss_timeout_s:
+            raise ValueError(f"cmd_loss_timeout_s must be >= cmd_timeout_s ({self.cmd_timeout_s} s), got "
+                             f"{self.cmd_loss_timeout_s}")
+        self.loss()  # validates the loss action
         self.telemetry()  # validates the home point and thrust
         self.link()  # validates the connection and ids
 
@@ -593,6 +629,11 @@ class BridgeConfig:
             target_component=tcomp if self.target_component < 0 else self.target_component,
             link_timeout_s=self.link_timeout_s,
         )
+
+    def loss(self) -> LossConfig:
+        """The offboard-mode command-loss configuration."""
+        return LossConfig(timeout_s=self.cmd_loss_timeout_s, action=self.cmd_loss_action,
+                          loiter_radius_m=self.cmd_loss_loiter_radius_m, resume_offboard=self.resume_offboard)
 
     def telemetry(self) -> TelemetryConfig:
         """The gcs-mode telemetry configuration."""
@@ -793,9 +834,11 @@ class SetpointStream:
 
     A command is stale ``cmd_timeout_s`` after it was received (monotonic receive
     time, so sim time and clock offsets do not matter). While stale, or before an
-    attitude is known (the yaw to hold), nothing is sent: the autopilot's own offboard
-    loss failsafe takes over (PX4 leaves OFFBOARD below 2 Hz). ``events`` collects one
-    line per change of state for the node to log.
+    attitude is known (the yaw to hold), nothing is sent; what the vehicle does then is
+    :class:`CommandLoss`'s business (a hold at the current position after
+    ``cmd_loss_timeout_s``) or the autopilot's own offboard-loss failsafe (PX4 leaves
+    OFFBOARD after COM_OF_LOSS_T without setpoints). ``events`` collects one line per
+    change of state for the node to log.
     """
 
     def __init__(self, *, max_thrust_n: float, cmd_timeout_s: float, target: Callable[[], tuple[int, int]],
@@ -848,7 +891,7 @@ class SetpointStream:
                 return []
             if age > self.cmd_timeout_s:
                 self._set_state("stale", f"uav/cmd stale ({age:.2f} s > {self.cmd_timeout_s:.2f} s): "
-                                "stopped sending SET_ATTITUDE_TARGET, the autopilot's failsafe takes over")
+                                "stopped sending SET_ATTITUDE_TARGET")
                 return []
             if odom is None:
                 self._set_state("waiting for the autopilot's attitude",
@@ -862,6 +905,17 @@ class SetpointStream:
             self._uptime_ms(), ts, tc, ATTITUDE_ONLY_TYPE_MASK, [float(c) for c in q], 0.0, 0.0, 0.0, thrust)]
 
 
+@dataclass(frozen=True)
+class GeodeticFix:
+    """A position on WGS-84: latitude and longitude in degrees, altitude in m AMSL, where it came from, its age in s."""
+
+    latitude_deg: float
+    longitude_deg: float
+    altitude_m: float
+    source: str
+    age_s: float
+
+
 class AutopilotOdometry:
     """Assembles ``uav/odom`` from an autopilot's LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT (and VFR_HUD).
 
@@ -869,6 +923,8 @@ class AutopilotOdometry:
     once an ATTITUDE is known. GLOBAL_POSITION_INT is the fallback position (through
     the home tangent plane) while no LOCAL_POSITION_NED came for ``local_timeout_s``,
     e.g. an autopilot without a local origin. VFR_HUD gives the airspeed.
+    :meth:`position` is the vehicle's latest position on WGS-84 (the hold point of a
+    command loss). Fed and read by the link's worker thread.
     """
 
     def __init__(self, home: frames.LocalTangentPlane, local_timeout_s: float = 1.0):
@@ -877,6 +933,9 @@ class AutopilotOdometry:
         self._attitude: tuple[np.ndarray, np.ndarray] | None = None
         self._airspeed: float | None = None
         self._local_at = -math.inf
+        self._local_enu: np.ndarray | None = None
+        self._global: tuple[float, float, float] | None = None
+        self._global_at = -math.inf
 
     def update(self, msg: Any, stamp_s: float, now_s: float) -> VehicleOdometry | None:
         """Feed one message; returns a new state when this message completes one."""
@@ -890,16 +949,334 @@ class AutopilotOdometry:
         if mtype == "VFR_HUD":
             self._airspeed = float(msg.airspeed) if math.isfinite(msg.airspeed) and msg.airspeed >= 0 else None
             return None
-        if self._attitude is None:
-            return None
         if mtype == "LOCAL_POSITION_NED":
-            self._local_at = now_s
-            pos = frames.ned_to_enu([msg.x, msg.y, msg.z])
-            vel = frames.ned_to_enu([msg.vx, msg.vy, msg.vz])
-        elif mtype == "GLOBAL_POSITION_INT" and now_s - self._local_at > self.local_timeout_s:
-            pos = self.home.geodetic_to_enu([msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3])
+            self._local_at, self._local_enu = now_s, frames.ned_to_enu([msg.x, msg.y, msg.z])
+            if self._attitude is None:
+                return None
+            pos, vel = self._local_enu, frames.ned_to_enu([msg.vx, msg.vy, msg.vz])
+        elif mtype == "GLOBAL_POSITION_INT":
+            self._global, self._global_at = (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3), now_s
+            if self._attitude is None or now_s - self._local_at <= self.local_timeout_s:
+                return None
+            pos = self.home.geodetic_to_enu(list(self._global))
             vel = frames.ned_to_enu([msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01])
         else:
             return None
         q, w = self._attitude
         return VehicleOdometry(stamp_s, pos, vel, q, w, self._airspeed)
+
+    def position(self, now_s: float) -> GeodeticFix | None:
+        """The latest position: GLOBAL_POSITION_INT while it is fresh, else the newer of it and the local one.
+
+        GLOBAL_POSITION_INT is the autopilot's own fix (no assumption about its local origin);
+        it counts as fresh for ``local_timeout_s``. After that the newer of the two wins, a
+        LOCAL_POSITION_NED through the home tangent plane. None before either came.
+        """
+        global_age, local_age = now_s - self._global_at, now_s - self._local_at
+        if self._global is not None and (global_age <= self.local_timeout_s or global_age <= local_age):
+            return GeodeticFix(*self._global, "GLOBAL_POSITION_INT", global_age)
+        if self._local_enu is None:
+            return None
+        lat, lon, alt = (float(v) for v in self.home.enu_to_geodetic(self._local_enu))
+        return GeodeticFix(lat, lon, alt, "LOCAL_POSITION_NED via the home point", local_age)
+
+
+# ----------------------------------------------------------------------------- offboard mode: command loss
+
+#: What the bridge does when ``uav/cmd`` is lost: hold at the current position, or leave it to the autopilot.
+LOSS_ACTIONS = ("hold", "none")
+#: After a loss, setpoints flow this long again before OFFBOARD is re-requested (PX4 refuses OFFBOARD until its
+#: setpoint stream is present), s.
+RESUME_AFTER_S = 0.5
+#: MAV_CMD_DO_SET_MODE params 1-2 that select PX4's OFFBOARD (the set_offboard service and the resume alike).
+PX4_OFFBOARD_MODE_PARAMS = (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PX4_CUSTOM_MAIN_MODE_OFFBOARD))
+#: PX4 custom mode of Hold (px4_custom_mode.h: main mode AUTO 4, sub-mode LOITER 3).
+PX4_CUSTOM_MAIN_MODE_AUTO, PX4_CUSTOM_SUB_MODE_AUTO_LOITER = 4, 3
+#: ArduPilot's GUIDED mode number is 15 for these MAV_TYPEs (FIXED_WING 1, GROUND_ROVER 10, SURFACE_BOAT 11, the
+#: VTOL types 19-25: ArduPlane, QuadPlane, Rover) and 4 for the others (ArduCopter).
+_ARDUPILOT_GUIDED_15_TYPES = frozenset({1, 10, 11, *range(19, 26)})
+#: Modes in which the autopilot flies our setpoints (``unknown``: an autopilot whose modes we cannot read).
+_FOLLOWING = ("offboard", "guided", "unknown")
+
+
+def autopilot_mode(heartbeat: Any) -> str:
+    """Who flies, by an autopilot's HEARTBEAT: ``offboard``, ``guided``, ``hold``, ``other`` or ``unknown``.
+
+    PX4 (``custom_mode`` = main mode << 16 | sub-mode << 24): ``offboard`` in OFFBOARD,
+    ``hold`` in AUTO.LOITER (Hold), ``other`` in any other mode. ArduPilot: ``guided`` in
+    GUIDED (it flies attitude targets and the DO_REPOSITION hold alike), ``other`` else.
+    Any other autopilot: ``unknown``.
+    """
+    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        main, sub = (heartbeat.custom_mode >> 16) & 0xFF, (heartbeat.custom_mode >> 24) & 0xFF
+        if main == PX4_CUSTOM_MAIN_MODE_OFFBOARD:
+            return "offboard"
+        return "hold" if (main, sub) == (PX4_CUSTOM_MAIN_MODE_AUTO, PX4_CUSTOM_SUB_MODE_AUTO_LOITER) else "other"
+    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        guided = 15 if heartbeat.type in _ARDUPILOT_GUIDED_15_TYPES else 4
+        return "guided" if heartbeat.custom_mode == guided else "other"
+    return "unknown"
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """What the bridge does when ``uav/cmd`` stops (mode ``offboard``).
+
+    Parameters
+    ----------
+    timeout_s : float
+        ``uav/cmd`` older than this (receive time) is a loss, in (0, 60] s (PX4's COM_OF_LOSS_T is 1 s).
+    action : str
+        ``hold``: command a hold at the vehicle's current position (DO_REPOSITION);
+        ``none``: leave it to the autopilot's own offboard-loss failsafe.
+    loiter_radius_m : float
+        DO_REPOSITION's loiter radius for planes, m (>= 0; 0 = the autopilot's default).
+    resume_offboard : bool
+        When ``uav/cmd`` is fresh again, re-request OFFBOARD (see :class:`CommandLoss`).
+    resume_after_s : float
+        How long setpoints flow again before that request, s (>= 0).
+    """
+
+    timeout_s: float = 1.0
+    action: str = "hold"
+    loiter_radius_m: float = 0.0
+    resume_offboard: bool = True
+    resume_after_s: float = RESUME_AFTER_S
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.timeout_s) and 0.0 < self.timeout_s <= 60.0):
+            raise ValueError(f"cmd_loss_timeout_s must be in (0, 60] s, got {self.timeout_s}")
+        if self.action not in LOSS_ACTIONS:
+            raise ValueError(f"cmd_loss_action must be one of {LOSS_ACTIONS}, got {self.action!r}")
+        if not (math.isfinite(self.loiter_radius_m) and 0.0 <= self.loiter_radius_m <= 1e4):
+            raise ValueError(f"cmd_loss_loiter_radius_m must be in [0, 10000] m, got {self.loiter_radius_m}")
+        if not isinstance(self.resume_offboard, bool):
+            raise ValueError(f"resume_offboard must be a bool, got {self.resume_offboard!r}")
+        if not (math.isfinite(self.resume_after_s) and self.resume_after_s >= 0.0):
+            raise ValueError(f"resume_after_s must be >= 0, got {self.resume_after_s}")
+
+
+@dataclass(frozen=True)
+class HoldRequest:
+    """A hold to command: COMMAND_INT MAV_CMD_DO_REPOSITION at ``fix`` with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE.
+
+    What QGroundControl sends for "Go to location": PX4 switches to Hold (AUTO.LOITER)
+    at the point, ArduPilot to GUIDED (a loiter at the point). Frame MAV_FRAME_GLOBAL
+    (altitude AMSL), ground speed -1 (the default), yaw NaN (for planes: loiter direction
+    unchanged), ``loiter_radius_m`` 0 = the autopilot's default radius.
+    """
+
+    loss: int
+    fix: GeodeticFix
+    loiter_radius_m: float
+    detected_after_s: float
+
+    @property
+    def params(self) -> tuple[float, float, float, float]:
+        """COMMAND_INT params 1-4: ground speed, flags, loiter radius, yaw."""
+        return -1.0, float(mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), self.loiter_radius_m, math.nan
+
+    @property
+    def where(self) -> str:
+        """The hold point in words."""
+        f = self.fix
+        return (f"{f.latitude_deg:.7f}, {f.longitude_deg:.7f}, {f.altitude_m:.1f} m AMSL "
+                f"({f.source}, {f.age_s:.2f} s old)")
+
+
+@dataclass(frozen=True)
+class ResumeRequest:
+    """A re-request of PX4's OFFBOARD (MAV_CMD_DO_SET_MODE, :data:`PX4_OFFBOARD_MODE_PARAMS`) after loss ``loss``."""
+
+    loss: int
+
+
+def command_hold(link: MavlinkLink, request: HoldRequest, *, timeout_s: float) -> CommandResult:
+    """Send ``request`` and wait for its COMMAND_ACK (blocks the caller for at most ``timeout_s``)."""
+    f = request.fix
+    return link.command_int(mavlink.MAV_CMD_DO_REPOSITION, request.params, x=int(round(f.latitude_deg * 1e7)),
+                            y=int(round(f.longitude_deg * 1e7)), z=f.altitude_m, frame=mavlink.MAV_FRAME_GLOBAL,
+                            timeout_s=timeout_s)
+
+
+@dataclass
+class _Loss:
+    number: int
+    cmd_at: float
+    was_following: bool
+    pending: bool = False
+    done: bool = False
+    unanswered: int = 0
+
+
+class CommandLoss:
+    """The bridge's own offboard-loss failsafe: ``uav/cmd`` lost -> one hold at the current position.
+
+    A loss is a ``uav/cmd`` older than ``timeout_s`` (its receive time; the setpoints have
+    stopped already at ``cmd_timeout_s`` <= ``timeout_s``). Once per loss, and only when the
+    autopilot flew our setpoints while the commands were fresh (setpoints streamed and its
+    HEARTBEAT said OFFBOARD, GUIDED or an unknown autopilot), :meth:`poll` returns a
+    :class:`HoldRequest` at the latest position; the node sends it off the worker thread
+    and reports the outcome to :meth:`hold_done`. No COMMAND_ACK within the command
+    deadline: the request is made again (with the then current position) while the loss
+    lasts; an ACK, whatever its result, ends it. Action ``none`` only counts and reports.
+
+    Commands fresh again: the setpoints resume by themselves (:class:`SetpointStream`);
+    once they have flowed ``resume_after_s``, with ``resume_offboard`` and after a loss
+    that took our setpoints away, :meth:`poll` returns one :class:`ResumeRequest`, unless
+    the autopilot's mode says someone else chose one since (``other``: a pilot, a PX4
+    failsafe) or it needs none (ArduPilot GUIDED follows the setpoints again).
+
+    Thread-safe: the node feeds commands and heartbeats, the link's worker polls.
+    ``events`` collects (``logging`` level, line) to log for what sends nothing; the
+    outcome methods return the same for what did. A loss is a WARNING (an ERROR when the
+    hold failed), a return INFO.
+    """
+
+    def __init__(self, config: LossConfig, position: Callable[[float], GeodeticFix | None]):
+        self.config = config
+        self._position = position
+        self._lock = threading.Lock()
+        self._cmd_at: float | None = None
+        self._mode = "unknown"
+        self._following = False
+        self._stream_since: float | None = None
+        self._loss: _Loss | None = None
+        self._state = "waiting for uav/cmd"
+        self.events: list[tuple[int, str]] = []
+        self.loss_events = 0
+        self.holds_sent = 0
+        self.resumes_sent = 0
+        self.detected_after_s = math.nan
+        self.last_action = ""
+        self.last_result = ""
+        self.last_resume = ""
+
+    def update_command(self, now_s: float) -> None:
+        """A valid ``uav/cmd`` arrived at ``now_s`` (monotonic s)."""
+        with self._lock:
+            self._cmd_at = now_s
+
+    def update_heartbeat(self, msg: Any) -> None:
+        """The autopilot's HEARTBEAT (its mode); other components' heartbeats (MAV_AUTOPILOT_INVALID) are ignored."""
+        if msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+            with self._lock:
+                self._mode = autopilot_mode(msg)
+
+    @property
+    def state(self) -> str:
+        """``waiting for uav/cmd``, ``fresh``, ``lost: ...`` or ``resuming: ...``."""
+        with self._lock:
+            return self._state
+
+    def status(self) -> dict[str, Any]:
+        """What ``mavlink/status`` shows."""
+        with self._lock:
+            return dict(cmd_loss=self._state, autopilot_mode=self._mode, loss_events=self.loss_events,
+                        loss_holds_sent=self.holds_sent, loss_detected_after_s=round(self.detected_after_s, 3),
+                        loss_action=self.last_action, loss_result=self.last_result,
+                        resumes_sent=self.resumes_sent, resume_result=self.last_resume)
+
+    def poll(self, now_s: float, *, streaming: bool) -> list[HoldRequest | ResumeRequest]:
+        """Check the command age now; ``streaming``: setpoints are being sent. Returns what to command."""
+        with self._lock:
+            if self._cmd_at is None:
+                return []
+            if streaming:
+                self._stream_since = now_s if self._stream_since is None else self._stream_since
+            else:
+                self._stream_since = None
+            age = now_s - self._cmd_at
+            if age > self.config.timeout_s:
+                return self._lost(now_s, age)
+            if self._loss is None:
+                if streaming:  # latched while fresh: PX4's own failsafe may change the mode before our timeout
+                    self._following = self._mode in _FOLLOWING
+                self._state = "fresh"
+                return []
+            return self._back(now_s)
+
+    def _lost(self, now_s: float, age: float) -> list[HoldRequest | ResumeRequest]:
+        loss = self._loss
+        if loss is None or loss.cmd_at != self._cmd_at:
+            self.loss_events += 1
+            loss = self._loss = _Loss(self.loss_events, float(self._cmd_at or 0.0), self._following)
+            self.detected_after_s = age
+            head = f"uav/cmd lost ({age:.2f} s > {self.config.timeout_s:.2f} s, loss {loss.number})"
+            if self.config.action == "none" or not loss.was_following:
+                loss.done = True
+                why = ("left to the autopilot's offboard-loss failsafe (cmd_loss_action none)"
+                       if self.config.action == "none" else
+                       f"no hold commanded: the autopilot was not flying our setpoints (mode {self._mode})")
+                self._state, self.last_action, self.last_result = f"lost: {why}", why, ""
+                self.events.append((logging.WARNING, f"{head}: {why}"))
+        if loss.done or loss.pending:
+            return []
+        fix = self._position(now_s)
+        if fix is None:
+            if self._state != "lost: no position to hold":
+                self._state = "lost: no position to hold"
+                self.events.append((logging.ERROR, f"uav/cmd lost (loss {loss.number}): no position from the autopilot "
+                                                   "to hold at"))
+            return []
+        loss.pending = True
+        self.holds_sent += 1
+        request = HoldRequest(loss.number, fix, self.config.loiter_radius_m, age)
+        self._state, self.last_action = "lost: commanding hold", f"DO_REPOSITION hold at {request.where}"
+        return [request]
+
+    def _back(self, now_s: float) -> list[HoldRequest | ResumeRequest]:
+        loss = self._loss
+        assert loss is not None
+        flowing = 0.0 if self._stream_since is None else now_s - self._stream_since
+        if flowing < self.config.resume_after_s:
+            self._state = "resuming: waiting for the setpoints to flow"
+            return []
+        self._loss, self._state = None, "fresh"
+        mode = self._mode
+        head = f"uav/cmd back (loss {loss.number})"
+        if not self.config.resume_offboard:
+            self.last_resume = "OFFBOARD not re-requested (resume_offboard false)"
+        elif not loss.was_following:
+            self.last_resume = "OFFBOARD not re-requested: the autopilot was not flying our setpoints at the loss"
+        elif mode == "guided":
+            self.last_resume = "no OFFBOARD request needed: ArduPilot GUIDED follows the setpoints again"
+        elif mode == "other":
+            self.last_resume = "OFFBOARD not re-requested: the autopilot is in a mode someone else chose since"
+        else:
+            self.resumes_sent += 1
+            self.last_resume = "re-requesting OFFBOARD"
+            return [ResumeRequest(loss.number)]
+        self.events.append((logging.INFO, f"{head}: {self.last_resume}"))
+        return []
+
+    def hold_done(self, request: HoldRequest, result: CommandResult) -> tuple[int, str]:
+        """Record the outcome of ``request``; returns (level, the line to log; empty for a repeated no-ACK)."""
+        outcome = f"{result.message} after {result.attempts} attempt(s), {result.seconds:.2f} s"
+        level = logging.WARNING if result.accepted else logging.ERROR
+        with self._lock:
+            loss = self._loss if self._loss is not None and self._loss.number == request.loss else None
+            self.last_result = outcome
+            line = (f"uav/cmd lost for {request.detected_after_s:.2f} s (loss {request.loss}): DO_REPOSITION hold at "
+                    f"{request.where}: {outcome}")
+            if loss is None:  # the commands came back meanwhile
+                return level, line
+            loss.pending = False
+            still_lost = loss.cmd_at == self._cmd_at
+            if result.result is None:
+                loss.unanswered += 1
+                if still_lost:
+                    self._state = "lost: no COMMAND_ACK, commanding the hold again"
+                return level, (f"{line}; commanding it again while uav/cmd stays lost" if loss.unanswered == 1 else "")
+            loss.done = True
+            if still_lost:
+                self._state = "lost: holding" if result.accepted else f"lost: hold refused ({result.message})"
+            return level, line
+
+    def resume_done(self, request: ResumeRequest, result: CommandResult) -> tuple[int, str]:
+        """Record the outcome of ``request``; returns (level, the line to log)."""
+        outcome = f"{result.message} after {result.attempts} attempt(s), {result.seconds:.2f} s"
+        with self._lock:
+            self.last_resume = f"OFFBOARD re-requested: {outcome}"
+        level = logging.INFO if result.accepted else logging.WARNING
+        return level, f"uav/cmd back (loss {request.loss}): set OFFBOARD: {outcome}"

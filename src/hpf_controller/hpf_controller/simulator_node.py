@@ -18,6 +18,18 @@ Nothing then depends on wall time: the same scenario gives the same flight, as f
 answer (``real_time_factor`` 0) or paced at most at ``real_time_factor``. The clock stays at 0 on
 the launcher. An unanswered odometry is re-sent every ``LOCKSTEP_RESEND_S`` of wall time (a reader
 that matched late).
+
+Vehicle-side failsafe (as an autopilot's offboard loss, PX4's ``COM_OF_LOSS_T`` and its loss action):
+when ``uav/cmd`` stops for ``command_timeout_s`` (1 s) the simulator's own "autopilot" flies a
+wind-compensated loiter inside the map and out of ``failsafe_margin_m`` of obstacles
+(:class:`~hpf_controller.failsafe.FailsafeLoiter`, in the truth wind it flies in), centred near where
+the commands stopped; it never flies on stale commands. The timeout is of simulated time while the
+simulation runs free, of wall time while it waits for commands (``max_command_lag_s`` or the strict
+lockstep, where sim time stands still): in the strict lockstep only once the controller's heartbeat
+(``uav/controller_heartbeat``) has gone silent too, so a controller that waits for a slow plan keeps the
+clock frozen. In the failsafe the simulation runs at ``real_time_factor`` (at most 1 in the strict
+lockstep); the first command ends it (the strict lockstep then waits for the answer to the current
+odometry again).
 """
 
 from __future__ import annotations
@@ -27,8 +39,9 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
-from drift_forecast.codec import occupancy_from_msg, template_from_msg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from drift_forecast.codec import HEARTBEAT_QOS, heartbeat_from_msg, occupancy_from_msg, template_from_msg
+from drift_forecast.liveness import Liveness
 from drift_forecast.ros_node import run_node
 from hpf_planner.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
@@ -40,6 +53,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
 from .codec import command_from_msg, declare_parameters, odometry_to_msg, path_to_msg, seconds_to_stamp, status_msg
+from .control_law import loiter_controls
+from .failsafe import FailsafeLoiter, peak_wind_mps
 from .models import FixedWingModel, FixedWingParams, SphericalModel
 from .simulation import MAX_STEP_S, ForecastError, Simulator, WindModel
 
@@ -52,8 +67,6 @@ TERMINAL = ("obstacle", "ground")
 TICK_S = 0.01  # wall period of the stepping timer
 #: Longest wait on the launcher for launch_min_subscribers after the first command, wall s.
 LAUNCH_WAIT_S = 10.0
-#: Wall seconds without a command after which a lockstep simulation runs free again (a controller that died).
-LOCKSTEP_SILENT_S = 2.0
 #: Deterministic lockstep: an odometry not answered within this many wall seconds is published again.
 LOCKSTEP_RESEND_S = 0.25
 #: Deterministic lockstep: samples a reliable writer keeps for readers outside the barrier (a recorder).
@@ -89,9 +102,13 @@ PARAMS = {  # name: (default, description, range)
                              "truth wind: a simulator that takes off before its latched forecast arrives flies calm "
                              "air while the controller compensates the forecast; same wait cap)", (0, 1000)),
     "max_command_lag_s": (0.0, "lockstep: never run more than this far (sim time) past the last uav/cmd's stamp, "
-                          f"s (0 = free-running); a controller silent for {LOCKSTEP_SILENT_S:g} s of wall time "
-                          "releases it",
-                          (0.0, 60.0)),
+                          "s (0 = free-running); a controller silent for command_timeout_s of wall time hands the "
+                          "vehicle to the failsafe loiter", (0.0, 60.0)),
+    "command_timeout_s": (1.0, "vehicle-side failsafe (PX4's COM_OF_LOSS_T): no uav/cmd for this long -> the "
+                          "simulator's own wind-compensated loiter, s (sim time running free, wall time while "
+                          "waiting for commands; 0 = off: hold the last command)", (0.0, 60.0)),
+    "failsafe_margin_m": (30.0, "the failsafe loiter's circle keeps this far from obstacles and the map edge, m (the "
+                          "planner's inflation_radius)", (0.0, 1e4)),
     "lockstep": (False, "deterministic lockstep: advance one odom_period_s only on the controller's command that "
                  "answers the current odometry (the clock is frozen until then; max_command_lag_s is not used)",
                  None),
@@ -160,7 +177,14 @@ class SimulatorNode(Node):
         self.last_cmd_stamp: float | None = None
         self.last_cmd_wall = -np.inf
         self.lockstep_waits = 0  # ticks on which the simulation waited for the controller
-        self.free_running = False  # lockstep released: the controller went silent
+        self.free_running = False  # kept for the status: the failsafe took the vehicle (no longer runs free on stale)
+        # vehicle-side failsafe: the loiter flown while commands are lost, when the last command came (sim, wall)
+        self.failsafe: FailsafeLoiter | None = None
+        self.failsafe_u: np.ndarray | None = None  # the constant-bank fallback where no orbit fits
+        self.failsafes = 0
+        self.failsafe_debt = 0.0  # sim seconds owed to the failsafe loiter's pace
+        self.last_cmd_sim = -np.inf
+        self.controller = Liveness(v["command_timeout_s"] or 1.0)
         self.strict = bool(v["lockstep"])  # deterministic lockstep
         self.answered = False  # strict: the command for the current odometry is in (and applied)
         self.ready = not (self.strict and self.holding)  # strict: the first odometry may go out
@@ -175,6 +199,7 @@ class SimulatorNode(Node):
         self.pub_clock = (self.create_publisher(ClockMsg, "/clock", deep if self.strict else RELIABLE_10)
                           if self.sim_clock else None)
         self.create_subscription(JointState, "uav/cmd", self._on_cmd, RELIABLE_10)
+        self.create_subscription(DiagnosticStatus, "uav/controller_heartbeat", self._on_controller_beat, HEARTBEAT_QOS)
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS)
         self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -202,17 +227,31 @@ class SimulatorNode(Node):
         self.get_logger().error(f"rejected {what}: {exc}", throttle_duration_sec=5.0)
         self._publish_status(f"rejected {what}: {exc}", 1)
 
+    def _on_controller_beat(self, msg: DiagnosticStatus) -> None:
+        try:
+            beat = heartbeat_from_msg(msg)
+        except ValueError as exc:
+            self._reject("controller heartbeat", exc)
+            return
+        if beat.node == "controller_node":
+            self.controller.beat(beat, time.monotonic())
+
+    def _end_failsafe(self) -> None:
+        if self.failsafe is not None or self.failsafe_u is not None:
+            self.failsafe = self.failsafe_u = None
+            self.free_running = False
+            self.get_logger().info("commands again: failsafe loiter ended")
+            self._publish_status("commands again: failsafe loiter ended", 0)
+
     def _on_cmd(self, msg: JointState) -> None:
         try:
             cmd = command_from_msg(msg, self.model.control_names)
             if self.strict:
                 self._on_lockstep_cmd(cmd)
                 return
+            self._end_failsafe()
             self.sim.set_controls(cmd.values, cmd.rates)
-            self.last_cmd_stamp, self.last_cmd_wall = cmd.stamp_s, time.monotonic()
-            if self.free_running:
-                self.free_running = False
-                self.get_logger().info("commands again: lockstep resumed")
+            self.last_cmd_stamp, self.last_cmd_wall, self.last_cmd_sim = cmd.stamp_s, time.monotonic(), self.sim.t
             if self.holding:
                 self._release_from_launcher()
         except ValueError as exc:
@@ -220,6 +259,12 @@ class SimulatorNode(Node):
 
     def _on_lockstep_cmd(self, cmd: Any) -> None:
         """Strict lockstep: the command for the current odometry applies and the next step runs (others are late)."""
+        if self.failsafe is not None or self.failsafe_u is not None:  # the controller is back: wait for its answer
+            self.last_cmd_wall = time.monotonic()
+            self._end_failsafe()
+            self.answered = False
+            self._publish_state()
+            return
         if not self.ready or self.terminated or abs(cmd.stamp_s - (self.epoch + self.sim.t)) > 1e-6 or self.answered:
             return  # before the first odometry, an answer to an earlier (re-sent) odometry, or a second answer
         self.sim.set_controls(cmd.values, cmd.rates)
@@ -301,6 +346,8 @@ class SimulatorNode(Node):
                 self.ready = True
             if self.answered:
                 self._lockstep_step()
+            elif self._commands_lost_wall(now, strict=True):
+                self._fly_failsafe(elapsed * (min(rtf, 1.0) if rtf > 0 else 1.0))
             elif now - self.last_publish_wall > LOCKSTEP_RESEND_S:
                 self._publish_state()  # the same stamp again: a reader that matched late gets it
             return
@@ -315,9 +362,19 @@ class SimulatorNode(Node):
                 self._publish_state()
                 continue
             if self._waiting_for_command(now):
+                if self._commands_lost_wall(now, strict=False):
+                    self._fly_failsafe(self.debt)
+                    self.debt = 0.0
+                    break
                 self.debt = min(self.debt, period)  # no burst of held controls once the command arrives
                 self.lockstep_waits += 1
                 break
+            timeout = self.values["command_timeout_s"]
+            if timeout > 0 and self.values["max_command_lag_s"] <= 0 and self.last_cmd_stamp is not None \
+                    and self.sim.t - self.last_cmd_sim > timeout:
+                self._fly_failsafe(period)  # no command for command_timeout_s of sim time: never fly on stale ones
+                self.debt = max(self.debt - period, 0.0)
+                continue
             events = self.sim.advance(period)
             self.debt = max(self.debt - period, 0.0)
             self._publish_state()
@@ -335,17 +392,67 @@ class SimulatorNode(Node):
         """Lockstep: whether the next step would run more than max_command_lag_s past the last command.
 
         A starved controller then slows the simulation down instead of flying the vehicle on stale
-        controls (PX4 SITL's lockstep does the same); one silent for LOCKSTEP_SILENT_S releases it.
+        controls (PX4 SITL's lockstep does the same); one silent for command_timeout_s of wall time hands the
+        vehicle to the failsafe loiter (:meth:`_commands_lost_wall`).
         """
         lag = self.values["max_command_lag_s"]
         if lag <= 0 or self.last_cmd_stamp is None:
             return False
-        if now - self.last_cmd_wall > LOCKSTEP_SILENT_S:
-            if not self.free_running:
-                self.free_running = True
-                self.get_logger().warning(f"no uav/cmd for {LOCKSTEP_SILENT_S:g} s of wall time: running free")
-            return False
         return self.epoch + self.sim.t + self.values["odom_period_s"] > self.last_cmd_stamp + lag + 1e-9
+
+    def _commands_lost_wall(self, now: float, *, strict: bool) -> bool:
+        """While sim time waits for commands: none for command_timeout_s of wall time (strict: nor a heartbeat)."""
+        timeout = self.values["command_timeout_s"]
+        if timeout <= 0 or self.holding or self.terminated or not np.isfinite(self.last_cmd_wall):
+            return False
+        if now - self.last_cmd_wall <= timeout:
+            return False
+        return not (strict and self.controller.alive(now))
+
+    def _fly_failsafe(self, seconds: float) -> None:
+        """Fly ``seconds`` (whole odometry periods, the rest carried as debt) on the vehicle's own failsafe loiter."""
+        period = self.values["odom_period_s"]
+        if self.failsafe is None and self.failsafe_u is None:
+            self._engage_failsafe()
+        self.failsafe_debt = min(self.failsafe_debt + seconds, 50 * period)
+        steps = int(self.failsafe_debt / period + 1e-9)
+        self.failsafe_debt -= steps * period
+        for _ in range(steps):
+            if self.terminated:
+                return
+            if self.failsafe is not None:
+                pos = self.sim.position
+                step = self.failsafe.step(pos, self.sim.lam, self.sim.u, self.sim.wind.truth(self.sim.t, pos), period)
+                self.sim.set_controls(step.u, step.u_dot)
+            elif self.failsafe_u is not None:
+                self.sim.set_controls(self.failsafe_u)
+            events = self.sim.advance(period)
+            self._publish_state()
+            self._report_events(events)
+
+    def _engage_failsafe(self) -> None:
+        """Choose the loiter at the current position (the truth wind's peak sizes it); a constant bank if none fits."""
+        self.failsafes += 1
+        self.free_running = True
+        s, v = self.sim, self.values
+        vel = s.ground_velocity
+        heading = float(np.arctan2(vel[1], vel[0]))
+        where = f"at ({s.position[0]:.0f}, {s.position[1]:.0f}) m, t={s.t:.2f} s"
+        try:
+            if s.workspace is None:
+                raise ValueError("no map yet")
+            self.failsafe = FailsafeLoiter.choose(
+                self.model, s.workspace, s.position, heading, margin_m=v["failsafe_margin_m"],
+                max_wind_mps=min(peak_wind_mps(s.wind), 0.95 * v["initial_airspeed_mps"]),
+                airspeed_mps=v["initial_airspeed_mps"])
+            o = self.failsafe.orbit
+            text = (f"uav/cmd lost for {v['command_timeout_s']:g} s {where}: failsafe loiter, radius "
+                    f"{o.radius_m:.0f} m about ({o.centre[0]:.0f}, {o.centre[1]:.0f})")
+        except ValueError as exc:
+            self.failsafe_u = loiter_controls(self.model, v["initial_airspeed_mps"], 0.35)
+            text = f"uav/cmd lost for {v['command_timeout_s']:g} s {where}: constant-bank loiter ({exc})"
+        self.get_logger().warning(text)
+        self._publish_status(text, 1)
 
     def _publish_state(self) -> None:
         self.last_publish_wall = time.monotonic()
@@ -373,7 +480,8 @@ class SimulatorNode(Node):
                   "z": f"{s.position[2]:.2f}", "airspeed_mps": f"{s.lam[0]:.3f}", "terminated": self.terminated or "",
                   "events": "; ".join(f"{e.time_s:.2f} {e.kind}" for e in s.events), "bad_inputs": self.bad_inputs,
                   "saturated_commands": s.saturated_commands, "wind_templates": len(s.wind.templates),
-                  "lockstep_waits": self.lockstep_waits, "free_running": self.free_running, "lockstep": self.strict}
+                  "lockstep_waits": self.lockstep_waits, "free_running": self.free_running, "lockstep": self.strict,
+                  "failsafe": self.failsafe is not None or self.failsafe_u is not None, "failsafes": self.failsafes}
         self.pub_status.publish(status_msg(self.epoch + s.t, "simulator", level, message, values))
 
 

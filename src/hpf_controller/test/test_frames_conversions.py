@@ -102,7 +102,8 @@ def test_frames_vector_round_trip(v) -> None:
 def test_frames_attitude_round_trip_and_euler_rule(roll, pitch, yaw) -> None:
     q = frames.quaternion_from_euler(roll, pitch, yaw)
     back = frames.orientation_ned_frd_to_enu_flu(frames.orientation_enu_flu_to_ned_frd(q))
-    np.testing.assert_allclose(back, q, atol=1e-12)
+    # q and -q are the same rotation (at yaw = -pi the round trip lands on the other one)
+    np.testing.assert_allclose(back * np.sign(np.dot(back, q)), q, atol=1e-12)
     r2, p2, y2 = frames.euler_from_quaternion(frames.orientation_enu_flu_to_ned_frd(q))
     assert abs(frames.wrap_angle(r2 - roll)) < 1e-9
     assert abs(p2 + pitch) < 1e-9

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import socket
@@ -365,6 +366,11 @@ def test_mavlink_link_bridge_config_mode_defaults(mode, connection, own, peer) -
         ({"max_thrust_n": 0.0}, "max_thrust_n"),
         ({"connection": "udpin:0.0.0.0"}, "connection"),
         ({"system_id": 300}, "source_system"),
+        ({"cmd_timeout_s": 1.5}, "cmd_loss_timeout_s must be >= cmd_timeout_s"),
+        ({"cmd_loss_timeout_s": 61.0}, "cmd_loss_timeout_s"),
+        ({"cmd_loss_action": "land"}, "cmd_loss_action"),
+        ({"cmd_loss_loiter_radius_m": -1.0}, "cmd_loss_loiter_radius_m"),
+        ({"resume_offboard": "yes"}, "resume_offboard"),
     ],
 )
 def test_mavlink_link_bridge_config_rejects(kwargs, name) -> None:
@@ -462,3 +468,233 @@ def test_mavlink_link_dispatch_survives_any_bytes(noise, flips) -> None:
     assert len(got) == s.rx_messages
     if not flips and not noise:
         assert [m.get_type() for m in got] == ["ATTITUDE", "HEARTBEAT"] and s.link_up
+
+
+# ----------------------------------------------------------------------------- offboard command loss (ROS-free)
+
+PX4_OFFBOARD = ml.PX4_CUSTOM_MAIN_MODE_OFFBOARD << 16
+PX4_HOLD = (ml.PX4_CUSTOM_MAIN_MODE_AUTO << 16) | (ml.PX4_CUSTOM_SUB_MODE_AUTO_LOITER << 24)
+PX4_POSITION = 3 << 16
+
+
+def heartbeat(custom_mode: int, autopilot=mavlink.MAV_AUTOPILOT_PX4, vtype=mavlink.MAV_TYPE_FIXED_WING):
+    return mavlink.MAVLink_heartbeat_message(vtype, autopilot, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                             custom_mode, mavlink.MAV_STATE_ACTIVE, 3)
+
+
+@pytest.mark.parametrize(
+    ("msg", "mode"),
+    [
+        (heartbeat(PX4_OFFBOARD), "offboard"),
+        (heartbeat(PX4_HOLD), "hold"),
+        (heartbeat((4 << 16) | (4 << 24)), "other"),  # PX4 Mission
+        (heartbeat(PX4_POSITION), "other"),
+        (heartbeat(15, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA), "guided"),  # ArduPlane GUIDED
+        (heartbeat(4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA), "other"),  # ArduPlane ACRO
+        (heartbeat(4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_QUADROTOR), "guided"),  # Copter GUIDED
+        (heartbeat(0, mavlink.MAV_AUTOPILOT_GENERIC), "unknown"),
+    ],
+)
+def test_mavlink_link_autopilot_mode_from_heartbeat(msg, mode) -> None:
+    assert ml.autopilot_mode(msg) == mode
+
+
+class LossRig:
+    """A CommandLoss on a controlled clock, fed like the node feeds it: commands every 50 ms, positions, heartbeats."""
+
+    def __init__(self, mode: int | None = PX4_OFFBOARD, **config):
+        self.asm = ml.AutopilotOdometry(HOME)
+        self.loss = ml.CommandLoss(ml.LossConfig(**config), self.asm.position)
+        self.t = 0.0
+        if mode is not None:
+            self.loss.update_heartbeat(heartbeat(mode))
+
+    def position(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        msg = mavlink.MAVLink_global_position_int_message(0, round(lat_deg * 1e7), round(lon_deg * 1e7),
+                                                          round(alt_m * 1e3), 0, 0, 0, 0, 0)
+        self.asm.update(msg, self.t, self.t)
+
+    def fly(self, seconds: float, *, commands: bool = True, streaming: bool | None = None) -> list:
+        """Advance the clock in 50 ms steps, polling as the worker does; returns every request."""
+        out = []
+        for _ in range(int(round(seconds / 0.05))):
+            self.t = round(self.t + 0.05, 6)
+            if commands:
+                self.loss.update_command(self.t)
+            out += self.loss.poll(self.t, streaming=commands if streaming is None else streaming)
+        return out
+
+
+def accepted(command=mavlink.MAV_CMD_DO_REPOSITION) -> ml.CommandResult:
+    return ml.CommandResult(command, True, mavlink.MAV_RESULT_ACCEPTED, 1, 0.01, "MAV_RESULT_ACCEPTED")
+
+
+def test_mavlink_link_command_loss_holds_once_at_the_last_position_then_resumes() -> None:
+    rig = LossRig(timeout_s=1.0, loiter_radius_m=80.0)
+    assert rig.loss.poll(0.0, streaming=False) == [] and rig.loss.state == "waiting for uav/cmd"
+    rig.position(47.3981, 8.5461, 548.0)
+    assert rig.fly(2.0) == [] and rig.loss.state == "fresh"
+    last_cmd = rig.t
+    # Never early: nothing while the last command is at most timeout_s old (it moved meanwhile).
+    rig.position(47.3982, 8.5462, 549.0)
+    assert [rig.loss.poll(last_cmd + dt, streaming=False) for dt in (0.5, 0.999, 1.0)] == [[], [], []]
+    (hold,) = rig.loss.poll(last_cmd + 1.01, streaming=False)
+    assert isinstance(hold, ml.HoldRequest) and hold.loss == 1
+    assert (hold.fix.latitude_deg, hold.fix.longitude_deg) == pytest.approx((47.3982, 8.5462), abs=1e-7)
+    assert hold.fix.altitude_m == pytest.approx(549.0) and hold.fix.source == "GLOBAL_POSITION_INT"
+    speed, flags, radius, yaw = hold.params
+    assert (speed, flags, radius) == (-1.0, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 80.0) and math.isnan(yaw)
+    assert hold.detected_after_s == pytest.approx(1.01)
+    # Once per loss: nothing more while it is in flight, nor after the ACK.
+    rig.t = last_cmd + 1.01
+    assert rig.fly(1.0, commands=False) == [] and rig.loss.state == "lost: commanding hold"
+    level, line = rig.loss.hold_done(hold, accepted())
+    assert level == logging.WARNING and "ACCEPTED" in line
+    assert "DO_REPOSITION hold at 47.3982000, 8.5462000, 549.0 m AMSL" in line
+    assert rig.fly(2.0, commands=False) == [] and rig.loss.state == "lost: holding"
+    # PX4 is in Hold now. Commands again: the OFFBOARD request waits until the setpoints flowed 0.5 s.
+    rig.loss.update_heartbeat(heartbeat(PX4_HOLD))
+    back = rig.t
+    got = rig.fly(1.0)
+    (resume,) = got
+    assert isinstance(resume, ml.ResumeRequest) and resume.loss == 1
+    level, line = rig.loss.resume_done(resume, accepted(mavlink.MAV_CMD_DO_SET_MODE))
+    assert level == logging.INFO and "set OFFBOARD: MAV_RESULT_ACCEPTED" in line
+    st = rig.loss.status()
+    assert st["loss_events"] == 1 and st["loss_holds_sent"] == 1 and st["resumes_sent"] == 1
+    assert st["cmd_loss"] == "fresh" and "ACCEPTED" in st["loss_result"] and "ACCEPTED" in st["resume_result"]
+    assert back + 0.5 <= rig.t
+    # A second loss is a new event with its own hold.
+    rig.loss.update_heartbeat(heartbeat(PX4_OFFBOARD))
+    rig.fly(1.0)
+    assert len(rig.fly(1.1, commands=False)) == 1 and rig.loss.loss_events == 2
+
+
+def test_mavlink_link_command_loss_repeats_the_hold_until_an_ack() -> None:
+    rig = LossRig()
+    rig.position(47.3981, 8.5461, 548.0)
+    rig.fly(1.0)
+    (first,) = rig.fly(1.1, commands=False)
+    silent = ml.CommandResult(192, False, None, 3, 3.0, "no COMMAND_ACK within 3.0 s (3 attempts)")
+    level, line = rig.loss.hold_done(first, silent)
+    assert level == logging.ERROR and "commanding it again" in line
+    rig.position(47.3990, 8.5470, 550.0)  # the vehicle moved on: the next try holds where it is now
+    (second,) = rig.fly(0.05, commands=False)
+    assert second.loss == 1 and second.fix.latitude_deg == pytest.approx(47.3990)
+    assert rig.loss.hold_done(second, silent) == (logging.ERROR, "")  # logged once per loss
+    (third,) = rig.fly(0.05, commands=False)
+    denied = ml.CommandResult(192, False, mavlink.MAV_RESULT_DENIED, 1, 0.01, "MAV_RESULT_DENIED")
+    level, line = rig.loss.hold_done(third, denied)
+    assert level == logging.ERROR and "MAV_RESULT_DENIED" in line
+    assert rig.fly(2.0, commands=False) == []  # an answer, even a refusal, ends the requests
+    assert rig.loss.state == "lost: hold refused (MAV_RESULT_DENIED)"
+    assert rig.loss.loss_events == 1 and rig.loss.holds_sent == 3
+
+
+@pytest.mark.parametrize(
+    ("mode", "config", "streaming", "why"),
+    [
+        (PX4_OFFBOARD, {"action": "none"}, True, "left to the autopilot's offboard-loss failsafe"),
+        (PX4_POSITION, {}, True, "not flying our setpoints (mode other)"),  # a pilot flies: never take over
+        (PX4_OFFBOARD, {}, False, "not flying our setpoints"),  # no setpoint ever went out
+    ],
+)
+def test_mavlink_link_command_loss_without_a_hold(mode, config, streaming, why) -> None:
+    rig = LossRig(mode, **config)
+    rig.position(47.3981, 8.5461, 548.0)
+    rig.fly(1.0, streaming=streaming)
+    assert rig.fly(2.0, commands=False) == []
+    assert rig.loss.loss_events == 1 and rig.loss.holds_sent == 0
+    ((level, line),) = rig.loss.events
+    assert level == logging.WARNING and line.startswith("uav/cmd lost (") and why in line and why in rig.loss.state
+
+
+def test_mavlink_link_command_loss_waits_for_a_position() -> None:
+    rig = LossRig()
+    rig.fly(1.0)
+    assert rig.fly(2.0, commands=False) == [] and rig.loss.state == "lost: no position to hold"
+    assert len(rig.loss.events) == 1
+    rig.position(47.3981, 8.5461, 548.0)
+    (hold,) = rig.fly(0.05, commands=False)
+    assert hold.fix.latitude_deg == pytest.approx(47.3981)
+
+
+@pytest.mark.parametrize(
+    ("config", "mode_at_resume", "resumes", "why"),
+    [
+        ({}, PX4_HOLD, 1, "re-requesting OFFBOARD"),
+        ({}, PX4_OFFBOARD, 1, "re-requesting OFFBOARD"),  # the hold not reported yet: OFFBOARD again is harmless
+        ({"resume_offboard": False}, PX4_HOLD, 0, "resume_offboard false"),
+        ({}, PX4_POSITION, 0, "a mode someone else chose"),  # a pilot took over during the hold
+    ],
+)
+def test_mavlink_link_command_loss_resume_rules(config, mode_at_resume, resumes, why) -> None:
+    rig = LossRig(**config)
+    rig.position(47.3981, 8.5461, 548.0)
+    rig.fly(1.0)
+    (hold,) = rig.fly(1.1, commands=False)
+    rig.loss.hold_done(hold, accepted())
+    rig.loss.update_heartbeat(heartbeat(mode_at_resume))
+    got = rig.fly(1.0)
+    assert len(got) == resumes and all(isinstance(r, ml.ResumeRequest) for r in got)
+    assert why in rig.loss.status()["resume_result"] and rig.loss.state == "fresh"
+
+
+def test_mavlink_link_command_loss_ardupilot_guided_needs_no_offboard_request() -> None:
+    rig = LossRig(mode=None)
+    rig.loss.update_heartbeat(heartbeat(15, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA))
+    rig.position(47.3981, 8.5461, 548.0)
+    rig.fly(1.0)
+    (hold,) = rig.fly(1.1, commands=False)  # GUIDED flies our setpoints: the loss holds
+    rig.loss.hold_done(hold, accepted())
+    assert rig.fly(1.0) == [] and "ArduPilot GUIDED" in rig.loss.status()["resume_result"]
+
+
+def test_mavlink_link_command_loss_ignores_other_components_heartbeats() -> None:
+    rig = LossRig(PX4_POSITION)
+    rig.loss.update_heartbeat(mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+    assert rig.loss.status()["autopilot_mode"] == "other"
+
+
+def test_mavlink_link_autopilot_position_prefers_the_global_fix() -> None:
+    asm = ml.AutopilotOdometry(HOME, local_timeout_s=1.0)
+    assert asm.position(0.0) is None
+    local = mavlink.MAVLink_local_position_ned_message(0, 30.0, 40.0, -60.0, 0, 0, 0)
+    asm.update(local, 0.0, 0.0)  # before any ATTITUDE: no odometry, but the position counts
+    fix = asm.position(0.1)
+    lat, lon, alt = HOME.enu_to_geodetic([40.0, 30.0, 60.0])
+    assert fix.source.startswith("LOCAL_POSITION_NED") and fix.age_s == pytest.approx(0.1)
+    assert (fix.latitude_deg, fix.longitude_deg, fix.altitude_m) == pytest.approx((lat, lon, alt))
+    gpos = mavlink.MAVLink_global_position_int_message(0, 473990000, 85470000, 550000, 0, 0, 0, 0, 0)
+    asm.update(gpos, 0.2, 0.2)
+    asm.update(local, 0.5, 0.5)
+    fix = asm.position(0.6)  # the autopilot's own fix while fresh, even with a newer local position
+    assert fix.source == "GLOBAL_POSITION_INT" and fix.latitude_deg == pytest.approx(47.399)
+    assert asm.position(1.5).source.startswith("LOCAL")  # stale global: the newer local one
+    assert asm.position(1.5).age_s == pytest.approx(1.0)
+
+
+def test_mavlink_link_command_int_hold_over_udp(peer_and_link) -> None:
+    peer, link, changes, got = peer_and_link
+    answers = [mavlink.MAV_RESULT_ACCEPTED]
+
+    def ack_command_int(conn, msg):
+        if msg.get_type() == "COMMAND_INT" and answers:
+            conn.mav.command_ack_send(msg.command, answers.pop(0))
+
+    peer.conn.message_hooks.append(ack_command_int)
+    fix = ml.GeodeticFix(47.3981234, 8.5461234, 548.25, "GLOBAL_POSITION_INT", 0.02)
+    res = ml.command_hold(link, ml.HoldRequest(1, fix, 80.0, 1.0), timeout_s=0.9)
+    assert res.accepted and res.attempts == 1, res
+    wait_until(lambda: peer.of_type("COMMAND_INT"), 2, "the COMMAND_INT at the peer")
+    (_, msg), = peer.of_type("COMMAND_INT")
+    assert msg.command == mavlink.MAV_CMD_DO_REPOSITION == 192 and msg.frame == mavlink.MAV_FRAME_GLOBAL
+    assert (msg.target_system, msg.target_component) == (1, 1)
+    assert (msg.x, msg.y, msg.z) == (473981234, 85461234, pytest.approx(548.25))
+    assert (msg.param1, msg.param2, msg.param3) == (-1.0, 1.0, 80.0) and math.isnan(msg.param4)
+    # No ACK: three identical transmissions in the deadline, reported as such.
+    res = ml.command_hold(link, ml.HoldRequest(2, fix, 0.0, 1.0), timeout_s=0.6)
+    assert not res.accepted and res.result is None and res.attempts == 3
+    wait_until(lambda: len(peer.of_type("COMMAND_INT")) == 4, 2, "the three retransmissions")
+    assert len({(m.x, m.y, m.param3) for _, m in peer.of_type("COMMAND_INT")[1:]}) == 1

@@ -228,6 +228,7 @@ class PlannerNode(Node):
         # a tick whose acknowledgement waits for a plan, the worker's state and the digest of the guidance on the wire
         self._odom_stamp: float | None = None
         self._acked = -math.inf
+        self._last_tick_stamp = -math.inf
         self._next_tick = -math.inf
         self._owed: float | None = None
         self._busy = False
@@ -361,9 +362,12 @@ class PlannerNode(Node):
         clock, which moves only on the controller's commands, stays frozen until the plan is on the wire.
         """
         with self._lock:
+            resent, self._last_tick_stamp = abs(t - self._last_tick_stamp) <= 1e-9, t
             if t < self._next_tick - 1e-9:
-                if abs(t - self._acked) <= 1e-9 and self._owed is None:
-                    self._ack(t)  # a re-sent odometry: the same acknowledgement
+                if resent and t >= self._acked - 1e-9 and self._owed is None:
+                    # a re-sent odometry: someone waits (a controller that started after the acknowledgement went
+                    # out): the same acknowledgement again
+                    self._ack(self._acked)
                 return
             if self._owed is not None:
                 return  # still computing the plan an earlier tick owes
