@@ -256,7 +256,7 @@ def test_guidance_the_live_planner_does_not_vouch_for_is_not_followed(rig_factor
     assert rig.tick(with_odom=True) == "tracking"
 
 
-def test_a_check_that_ran_late_does_not_call_the_planner_lost(rig_factory) -> None:
+def test_a_check_that_ran_late_keeps_its_last_verdict(rig_factory) -> None:
     # the node's own executor stalled for 2 s (no tick, no callback): the beats queued meanwhile come after the first
     # tick; that tick keeps tracking (a silence nobody listened to is no evidence), the next one has the beat
     rig = rig_factory(planner_timeout_s=PLANNER_TIMEOUT_S)
@@ -265,3 +265,7 @@ def test_a_check_that_ran_late_does_not_call_the_planner_lost(rig_factory) -> No
     rig.t += 2.0
     assert rig.tick(with_odom=True) == "tracking", rig.node.reason
     assert rig.tick(with_odom=True, beat="A") == "tracking"
+    # ... and a check that ran late after a loss keeps the loss: it never flips back to the lost planner's guidance
+    rig.run_until_loiter(with_odom=True, limit_s=10 * PLANNER_TIMEOUT_S)
+    rig.t += 2.0
+    assert rig.tick(with_odom=True) == "loiter"

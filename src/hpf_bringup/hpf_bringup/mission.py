@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the free-running simulator instead, paced by its real_time_factor (for hardware in the loop)")
     p.add_argument("--wall-timeout", type=float, default=900.0,
                    help="wall-clock seconds before giving up (default 900)")
+    p.add_argument("--no-respawn", dest="respawn", action="store_false",
+                   help="--processes: a node that exits ends the mission (default: restarted after 1 s, up to 3 "
+                        "times; never the simulator)")
     p.add_argument("--no-bag", action="store_true", help="do not record the rosbag2 bag")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     return p
@@ -130,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run_mission(scenario, args.out, processes=args.processes, attach=args.attach,
                              mavlink=args.mavlink, record_bag=not args.no_bag, figures=not args.no_figures,
-                             wall_timeout_s=args.wall_timeout, nodes=NODES, lockstep=args.lockstep)
+                             wall_timeout_s=args.wall_timeout, nodes=NODES, lockstep=args.lockstep,
+                             respawn=args.respawn)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -18,3 +18,7 @@ mavlink_bridge_node:
     cmd_timeout_s: 0.5          # offboard: uav/cmd older than this -> setpoints stop (autopilot failsafe)
     odom_timeout_s: 1.0         # gcs: uav/odom older than this -> STANDBY, disarmed, no telemetry
     command_timeout_s: 3.0      # offboard: COMMAND_ACK deadline for mavlink/arm and mavlink/set_offboard
+    cmd_loss_timeout_s: 1.0     # offboard: uav/cmd lost this long -> the loss action (PX4's COM_OF_LOSS_T is 1.0 s)
+    cmd_loss_action: hold       # hold: MAV_CMD_DO_REPOSITION at the last position (hold there) | none: log only
+    cmd_loss_loiter_radius_m: 0.0  # the hold's loiter radius, m (0 = the autopilot's default)
+    resume_offboard: true       # commands back -> request OFFBOARD again (only if the loss action took the vehicle)

@@ -22,6 +22,8 @@ simulator_node:
     dt_s: 0.01  # RK4 step, s [0.0001, 0.01]
     odom_period_s: 0.02  # uav/odom period in sim time, s (50 Hz) [0.01, 1.0]
     real_time_factor: 1.0  # sim seconds per wall second (0 = as fast as possible) [0.0, 1000.0]
+    command_timeout_s: 1.0  # vehicle-side failsafe (COM_OF_LOSS_T): no uav/cmd this long -> own loiter, s (0 = off) [0.0, 60.0]
+    failsafe_margin_m: 30.0  # the failsafe loiter's circle keeps this from obstacles and the map edge, m [0.0, 10000.0]
     ground_altitude_m: 0.0  # ground height, m
     forecast_error_seed: 0  # seed of the forecast error [0, 2147483647]
     forecast_error_speed_scale: 0.0  # relative wind speed error (sigma) [0.0, 5.0]

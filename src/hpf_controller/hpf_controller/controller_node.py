@@ -83,9 +83,13 @@ PARAMS = {  # name: (default, description, range)
     "min_air_speed_mps": (0.0, "air demand floor with wind compensation, m/s (0 = from the model)", (0.0, 100.0)),
     "max_air_speed_mps": (0.0, "air demand ceiling with wind compensation, m/s (0 = 1.5 cruise)", (0.0, 200.0)),
     "timeout_s": (0.5, "odometry older than this (or guidance lost) -> loiter, s", (0.01, 60.0)),
-    "planner_timeout_s": (0.75, "the planner counts as lost when its hpf/heartbeat is older than this, s of steady "
+    "planner_timeout_s": (0.5, "the planner counts as lost when its hpf/heartbeat is older than this, s of steady "
                           "wall time (0 = no heartbeat check: only a publisher on hpf/guidance counts, as DDS sees it)",
                           (0.0, 60.0)),
+    "lockstep_planner_timeout_s": (3.0, "the same in the deterministic lockstep, s (the simulated vehicle does not "
+                                   "move while it waits, so it flies nothing on a dead planner's guidance; a planner "
+                                   "starved by a loaded machine must not change a deterministic flight)",
+                                   (0.0, 60.0)),
     "heartbeat_period_s": (HEARTBEAT_PERIOD_S, "uav/controller_heartbeat period, s of steady wall time",
                            (0.01, 10.0)),
     "guidance_max_age_s": (0.0, "also loiter when the last guidance message is older, s (0 = off)", (0.0, 1e6)),
@@ -161,11 +165,12 @@ class ControllerNode(Node):
         if self.lockstep:
             self.create_subscription(DiagnosticArray, "hpf/status", self._on_planner_status, RELIABLE_10)
         # liveness (docs/reliability.md): the planner's heartbeat on the steady clock, and the guidance it vouches for
-        timeout = float(self.values["planner_timeout_s"])
+        timeout = float(self.values["lockstep_planner_timeout_s" if self.values["lockstep"] else "planner_timeout_s"])
         self.planner = Liveness(timeout) if timeout > 0 else None
         self._steady = time.monotonic  # the liveness clock (a test replaces it)
         self.guidance_wall = -np.inf  # steady time the held guidance came in
         self._last_check = self._steady()
+        self._planner_verdict = "no planner heartbeat"
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.planner is not None:
             self.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_planner_beat, HEARTBEAT_QOS)
@@ -261,21 +266,27 @@ class ControllerNode(Node):
             return ""
         stalled = now_wall - self._last_check > 0.5 * self.planner.timeout_s
         self._last_check = now_wall
-        if not self.planner.check(now_wall) and not (stalled and self.planner.last is not None):
-            if self.planner.last is None:
-                return "no planner heartbeat"
-            return f"planner lost (no heartbeat for {self.planner.timeout_s:g} s)"
-        if self.guidance is not None and self.guidance_id != self.planner.output \
+        verdict = ""
+        if not self.planner.check(now_wall):
+            if stalled and self.planner.last is not None:
+                return self._planner_verdict  # the beats that came meanwhile are still queued behind this check
+            verdict = ("no planner heartbeat" if self.planner.last is None
+                       else f"planner lost (no heartbeat for {self.planner.timeout_s:g} s)")
+        elif self.guidance is not None and self.guidance_id != self.planner.output \
                 and self.guidance_wall < self.planner.since:
-            return f"guidance not vouched for by the live planner (instance {self.planner.instance})"
-        return ""
+            verdict = f"guidance not vouched for by the live planner (instance {self.planner.instance})"
+        self._planner_verdict = verdict
+        return verdict
 
     def _check_planner(self) -> None:
         """Steady-clock check: a lost planner is noticed within planner_timeout_s even while sim time stands still."""
+        lost = self._planner_lost(self._steady())
         if self.lockstep:  # the answer to the odometry waiting for a lost planner's acknowledgement is the failsafe
-            if self.odom is not None and self._planner_lost(self._steady()) \
+            if self.odom is not None and lost \
                     and (self._answered is None or abs(self._answered[0] - self.odom.stamp_s) > 1e-9):
                 self._answered = (self.odom.stamp_s, self._control(float(self.odom.stamp_s)))
+        elif lost and self.mode != "loiter" and self.odom is not None:
+            self._control(self._now())  # at once, not at the next tick of a sim clock that may be running slow
 
     def _lockstep_answer(self) -> None:
         """Answer the current odometry once the planner has acknowledged it and its guidance is the one held.
@@ -436,6 +447,10 @@ class ControllerNode(Node):
                                                      else "no guidance"))
         ahead = 0.0
         loiter = None
+        if stale and (self.mode != "loiter" or f"failsafe loiter: {stale}" != self.reason):
+            self.mode, self.reason = "loiter", f"failsafe loiter: {stale}"  # said before the circle is chosen
+            self.get_logger().warning(self.reason)
+            self._publish_status(self.reason)
         if stale and self.odom is not None and "odometry" not in stale:  # the vehicle's state is known: a circle
             wind = self.wind.forecast(self.odom.stamp_s, self.odom.position)
             loiter = self._failsafe_loiter()

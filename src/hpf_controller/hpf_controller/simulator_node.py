@@ -107,6 +107,9 @@ PARAMS = {  # name: (default, description, range)
     "command_timeout_s": (1.0, "vehicle-side failsafe (PX4's COM_OF_LOSS_T): no uav/cmd for this long -> the "
                           "simulator's own wind-compensated loiter, s (sim time running free, wall time while "
                           "waiting for commands; 0 = off: hold the last command)", (0.0, 60.0)),
+    "lockstep_command_timeout_s": (3.0, "the same in the strict lockstep, s of wall time (sim time stands still while "
+                                   "it waits: the vehicle flies nothing on stale commands, and a starved controller "
+                                   "must not change a deterministic flight)", (0.0, 60.0)),
     "failsafe_margin_m": (30.0, "the failsafe loiter's circle keeps this far from obstacles and the map edge, m (the "
                           "planner's inflation_radius)", (0.0, 1e4)),
     "lockstep": (False, "deterministic lockstep: advance one odom_period_s only on the controller's command that "
@@ -184,7 +187,8 @@ class SimulatorNode(Node):
         self.failsafes = 0
         self.failsafe_debt = 0.0  # sim seconds owed to the failsafe loiter's pace
         self.last_cmd_sim = -np.inf
-        self.controller = Liveness(v["command_timeout_s"] or 1.0)
+        self.loss_timeout_s = v["lockstep_command_timeout_s"] if v["lockstep"] else v["command_timeout_s"]
+        self.controller = Liveness(self.loss_timeout_s or 1.0)
         self.strict = bool(v["lockstep"])  # deterministic lockstep
         self.answered = False  # strict: the command for the current odometry is in (and applied)
         self.ready = not (self.strict and self.holding)  # strict: the first odometry may go out
@@ -402,7 +406,7 @@ class SimulatorNode(Node):
 
     def _commands_lost_wall(self, now: float, *, strict: bool) -> bool:
         """While sim time waits for commands: none for command_timeout_s of wall time (strict: nor a heartbeat)."""
-        timeout = self.values["command_timeout_s"]
+        timeout = self.values["lockstep_command_timeout_s" if strict else "command_timeout_s"]
         if timeout <= 0 or self.holding or self.terminated or not np.isfinite(self.last_cmd_wall):
             return False
         if now - self.last_cmd_wall <= timeout:
@@ -446,11 +450,11 @@ class SimulatorNode(Node):
                 max_wind_mps=min(peak_wind_mps(s.wind), 0.95 * v["initial_airspeed_mps"]),
                 airspeed_mps=v["initial_airspeed_mps"])
             o = self.failsafe.orbit
-            text = (f"uav/cmd lost for {v['command_timeout_s']:g} s {where}: failsafe loiter, radius "
+            text = (f"uav/cmd lost for {self.loss_timeout_s:g} s {where}: failsafe loiter, radius "
                     f"{o.radius_m:.0f} m about ({o.centre[0]:.0f}, {o.centre[1]:.0f})")
         except ValueError as exc:
             self.failsafe_u = loiter_controls(self.model, v["initial_airspeed_mps"], 0.35)
-            text = f"uav/cmd lost for {v['command_timeout_s']:g} s {where}: constant-bank loiter ({exc})"
+            text = f"uav/cmd lost for {self.loss_timeout_s:g} s {where}: constant-bank loiter ({exc})"
         self.get_logger().warning(text)
         self._publish_status(text, 1)
 

@@ -10,6 +10,8 @@ planner_node:
     breakaway_mode: time-aware  # time-aware | paper (section IV exactly, time-agnostic)
     cruise_airspeed: 15.0       # m/s: pass times, ground-speed utility
     target_radius: 0.0          # m, 0 = one planner cell
+    goal_tolerance_m: 1.0  # a goal this close to the current one is the same goal: no new solve, m
+    heartbeat_period_s: 0.1  # hpf/heartbeat period, s of steady time
     planning_resolution: 0.0    # m, 0 = the map's cell size
     unknown_is_obstacle: true   # map cells of -1 are obstacles
     dimensions: 2               # 3-D is rejected: no 3-D map on the wire yet
