@@ -1,10 +1,12 @@
-"""End to end: every scenario flown by hpf-mission with each node a process from the colcon install.
+"""End to end: every scenario flown by hpf-mission, three of them with each node a process from the colcon install.
 
 Each run goes over real DDS (unique domain, localhost discovery), on sim time faster
 than real time. Asserted: the vehicle reaches the target without collision, every
 control stays inside its bounds, the summary and the figures are written, and the
 rosbag2 bag is readable with every topic of the run in it. A second run replays the
-first run's forecast from its bag and must produce the same plan.
+first run's forecast from its bag and must produce the same plan. The other scenarios fly in one process (the
+same nodes on one executor, the lockstep's determinism is the same: tests/test_mission_lockstep.py), which
+takes half the wall time; --processes is also flown by the lockstep, fault and cross-host tests.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from ros_harness import ros_env, sourced_env
 # test_breakaway_core and test_arrival)
 SCENARIOS = ["ccw_vortex", "cw_vortex", "random_field", "two_templates", "climb_3d", "double_gyre",
              "two_templates_optimal", "turning_wind"]
+#: flown with each node a process (the others in one process)
+AS_PROCESSES = ("ccw_vortex", "two_templates", "two_templates_optimal")
 #: Flown arrival against the take-off plan's, both from the plan's start (issue: within 5 %)
 ARRIVAL_TOLERANCE = 0.05
 FIGURES = ["trajectory_drift.png", "policy.png", "potential.png", "utility.png", "drift_along_trajectory.png",
@@ -32,9 +36,11 @@ TOPICS = ["/map", "/drift/templates", "/goal_pose", "/uav/odom", "/uav/cmd", "/u
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
 
-def _mission(install: Path, domain: int, out: Path, *args: str) -> tuple[subprocess.CompletedProcess, dict]:
+def _mission(install: Path, domain: int, out: Path, *args: str,
+             processes: bool = True) -> tuple[subprocess.CompletedProcess, dict]:
     env = sourced_env(install, ros_env(domain))
-    proc = subprocess.run(["hpf-mission", "--processes", "--out", str(out), "--wall-timeout", "400", *args],
+    proc = subprocess.run(["hpf-mission", *(["--processes"] if processes else []), "--out", str(out),
+                           "--wall-timeout", "400", *args],
                           env=env, capture_output=True, text=True, timeout=480)
     summary_path = out / "summary.json"
     assert summary_path.is_file(), f"no summary.json\n{proc.stderr[-3000:]}"
@@ -57,7 +63,8 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
     from drift_forecast.bags import bag_summary
 
     out = tmp_path / scenario
-    proc, summary = _mission(colcon_install, ros_domain, out, "--scenario", scenario)
+    proc, summary = _mission(colcon_install, ros_domain, out, "--scenario", scenario,
+                             processes=scenario in AS_PROCESSES)
     assert proc.returncode == 0, f"{summary.get('outcome')}\n{proc.stderr[-3000:]}"
     assert summary["reached"] is True and summary["outcome"] == "reached"
     assert summary["final_distance_to_goal_m"] <= 25.0
@@ -108,10 +115,11 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
 
 def test_replay_from_bag_gives_the_same_plan(colcon_install: Path, ros_domain: int, tmp_path: Path) -> None:
     first, s1 = _mission(colcon_install, ros_domain, tmp_path / "live", "--scenario", "ccw_vortex",
-                         "--time-limit", "5")
+                         "--time-limit", "5", "--no-figures", processes=False)
     assert s1["templates"] == 1, first.stderr[-2000:]
     replay, s2 = _mission(colcon_install, ros_domain, tmp_path / "replay", "--scenario", "ccw_vortex",
-                          "--time-limit", "5", "--forecast", f"bag:{tmp_path / 'live' / 'bag'}")
+                          "--time-limit", "5", "--no-figures", "--forecast", f"bag:{tmp_path / 'live' / 'bag'}",
+                          processes=False)
     assert s2["templates"] == 1, replay.stderr[-2000:]
     p1, p2 = _first_path(tmp_path / "live" / "bag"), _first_path(tmp_path / "replay" / "bag")
     assert p1.shape == p2.shape
