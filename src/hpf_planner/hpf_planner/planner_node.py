@@ -728,7 +728,8 @@ class PlannerNode(Node):
             self._stop = True
             self._generation += 1
             self._lock.notify()
-        self._pool.close()
+        self._pool.close()  # a running solve is cancelled with it
+        self._worker.join(timeout=5.0)  # nothing publishes after the node is gone
         super().destroy_node()
 
 
