@@ -60,6 +60,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "times; never the simulator)")
     p.add_argument("--no-bag", action="store_true", help="do not record the rosbag2 bag")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
+    from .sweep import ERROR_FLAGS, ForecastErrorSigmas
+
+    sweep = p.add_argument_group("forecast-error sweep", "fly the scenario N times, each run in another seeded "
+                                 "forecast error (simulator_node forecast_error_*), and write DIR/sweep.json, "
+                                 "sweep.csv, sweep.png and DIR/run_KKK/ (docs/runtime.md)")
+    sweep.add_argument("--sweep", metavar="N", type=int, help="fly N runs")
+    sweep.add_argument("--seed", type=int, help="the sweep's seed: run k's forecast-error seed derives from it and k "
+                                                "(default 0)")
+    sweep.add_argument("--jobs", type=int, help="runs at a time on this machine (default: one per core)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on this Dask distributed scheduler (tcp://HOST:8786), one task per run")
+    for name in ERROR_FLAGS:
+        sweep.add_argument(f"--forecast-error-{name.replace('_', '-')}", type=float, metavar="X",
+                           help=f"simulator_node forecast_error_{name} of every run (default "
+                                f"{getattr(ForecastErrorSigmas(), name):g})")
     return p
 
 
@@ -101,6 +116,12 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    from .sweep import SWEEP_ONLY_ARGS
+
+    sweep_only = [k for k in SWEEP_ONLY_ARGS if getattr(args, k) is not None]
+    if args.sweep is None and sweep_only:
+        print(f"error: --{sweep_only[0].replace('_', '-')} needs --sweep N", file=sys.stderr)
+        return 2
     if args.list_scenarios:
         for name in list_scenarios():
             print(f"{name}: {load_scenario(name).description}")
@@ -128,6 +149,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, ValueError, ExecutableNotFound) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.sweep is not None:
+        from .sweep import sweep_main
+
+        return sweep_main(args, scenario)
     from .ros_mission import run_mission
 
     try:
