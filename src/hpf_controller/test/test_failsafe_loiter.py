@@ -75,14 +75,18 @@ def _on_track(model, wind_xy, heading, airspeed=AIRSPEED_MPS):
     return lam, trim.u
 
 
-def _fly(ws, spec, start, heading, duration_s=300.0, loiter=None):
-    """Fly the failsafe loiter (chosen at the start unless given) for ``duration_s``: (loiter, sim, t, X, u)."""
+def _fly(ws, spec, start, heading, duration_s=300.0, loiter=None, forecast=False):
+    """Fly the failsafe loiter (chosen at the start unless given) for ``duration_s``: (loiter, sim, t, X, u).
+
+    ``forecast``: the chooser models the way in in the wind field (else in its conservative calm air).
+    """
     model = FixedWingModel()
     wind = WindModel([make_scenario(spec, ws.grid)])
     p = np.array([*start, ALTITUDE_M])
     lam, u = _on_track(model, wind.truth(0.0, p)[:2], heading)
     if loiter is None:
-        loiter = FailsafeLoiter.choose(model, ws, p, heading, margin_m=MARGIN_M, max_wind_mps=peak_wind_mps(wind))
+        loiter = FailsafeLoiter.choose(model, ws, p, heading, margin_m=MARGIN_M, max_wind_mps=peak_wind_mps(wind),
+                                       wind=wind if forecast else None)
     sim = Simulator(model, p, lam, u, wind=wind, workspace=ws)
     t, xs, us = [sim.t], [sim.position.copy()], [sim.u.copy()]
     for _ in range(int(round(duration_s / STEP_S))):
@@ -143,7 +147,7 @@ def test_failsafe_loiter_keeps_the_margin_and_its_circle_for_300_s(demo, wind_na
     _check_flight(demo, wind_name, case, record_property)
 
 
-@pytest.mark.slow
+@pytest.mark.extended
 @pytest.mark.parametrize("case", sorted(MORE_CASES))
 @pytest.mark.parametrize("wind_name", sorted(WINDS))
 def test_failsafe_loiter_from_more_headings_and_starts(demo, wind_name, case, record_property):
@@ -233,9 +237,100 @@ def test_without_room_through_the_vehicle_the_nearest_circle_with_a_clear_way_in
     north = choose_failsafe_orbit(demo, (560.0, 200.0), np.pi / 2, **kw)
     assert not north.through_position and north.approach_clear
     assert north.approach_clearance_m >= MARGIN_M and north.clearance_m >= MARGIN_M + TRACKING_ALLOWANCE_M
-    # flying south down it instead, no modelled way in keeps the margin: still a circle that fits, flagged
+    assert north.route[0] == pytest.approx([560.0, 200.0]) and north.centre[1] > 200.0  # on north, into the open
+    # flying south down it instead: no way back up the corridor keeps the margin, the way in flies on south, east
+    # along the south corridor and north up the east side to a circle there (the way the old chooser lacked)
     south = choose_failsafe_orbit(demo, (560.0, 200.0), -np.pi / 2, **kw)
-    assert not south.approach_clear and south.clearance_m >= MARGIN_M + TRACKING_ALLOWANCE_M
+    assert south.approach_clear and south.clearance_m >= MARGIN_M + TRACKING_ALLOWANCE_M
+    assert south.centre[0] > 800.0 and np.min(south.route[:, 1]) < 100.0 < south.centre[1]
+
+
+# The ccw_vortex mission whose planner was killed while the vehicle flew east along the south corridor (80 m
+# between the map edge and a block, the vortex's 7 m/s behind it): the old chooser took the nearest circle,
+# behind it (282, 142), and the way onto it turned the vehicle north into the block at (495, 80) within 5 s
+SOUTH_CORRIDOR = {
+    "planner_killed_407_44": ((407.0, 44.0), -0.29),
+    "corridor_400_46": ((400.0, 46.4), -0.5),
+    "corridor_415_42": ((415.5, 41.7), -0.15),
+}
+
+
+@pytest.mark.parametrize("forecast", [False, True], ids=["calm_model", "forecast_model"])
+@pytest.mark.parametrize("case", sorted(SOUTH_CORRIDOR))
+def test_failsafe_in_a_corridor_flies_on_to_a_circle_it_can_reach(demo, case, forecast, record_property):
+    start, heading = SOUTH_CORRIDOR[case]
+    loiter, sim, t, xs, _ = _fly(demo, WINDS["ccw_vortex"], start, heading, duration_s=60.0, forecast=forecast)
+    orbit = loiter.orbit
+    edge, obstacle = _distances(demo, xs[:, :2])
+    for name, value in (("min_edge_m", edge.min()), ("min_obstacle_m", obstacle.min()),
+                        ("modelled_approach_m", orbit.approach_clearance_m), ("join_s", orbit.join_s),
+                        ("chooser_s", orbit.seconds)):
+        record_property(name, round(float(value), 3))
+    assert sim.events == []
+    assert min(edge.min(), obstacle.min()) >= MARGIN_M, (edge.min(), obstacle.min(), orbit.centre)
+    # no turn back inside the corridor: on east to its end (the block's east side, x = 520) first
+    assert not orbit.through_position and orbit.route.shape[0] >= 2 and orbit.centre[0] > 400.0
+    corridor = xs[:-1, 1] < 80.0
+    assert np.all(np.diff(xs[:, 0])[corridor] > 0.0)
+    assert orbit.deviation_m(xs[-1]) < 3.0  # and on its circle within the minute
+
+
+# States on the ccw_vortex mission's planned path (the planner's path from (100, 100) to (900, 900) with its 30 m
+# margin, every ~20 m, ground-track heading along it) where the old chooser's loiter crashed or broke the margin
+PLANNED_PATH = {
+    "south_corridor_345": ((345.0, 62.0), -0.14),
+    "south_corridor_383": ((383.0, 49.0), -0.40),
+    "south_corridor_462": ((462.0, 41.0), 0.0),
+    "past_the_gap_630": ((630.0, 88.0), 0.29),
+    "south_east_710": ((710.0, 99.0), 0.05),
+    "east_edge_732": ((946.0, 732.0), 1.51),
+    "east_edge_832": ((952.0, 832.0), 1.55),
+    "east_edge_872": ((950.0, 872.0), 1.75),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PLANNED_PATH))
+def test_failsafe_from_the_planned_path_keeps_the_margin(demo, case, record_property):
+    start, heading = PLANNED_PATH[case]
+    loiter, sim, t, xs, _ = _fly(demo, WINDS["ccw_vortex"], start, heading, duration_s=60.0)
+    edge, obstacle = _distances(demo, xs[:, :2])
+    record_property("min_clearance_m", round(float(min(edge.min(), obstacle.min())), 2))
+    record_property("chooser_s", round(loiter.orbit.seconds, 3))
+    assert sim.events == [] and min(edge.min(), obstacle.min()) >= MARGIN_M, (edge.min(), obstacle.min())
+
+
+def _planned_states(ws, spec, every_m):
+    """(start, heading) every ``every_m`` along the planner's path of the scenario's mission, >= the margin."""
+    from hpf_planner.cli import plan
+
+    path = np.asarray(plan(ws, make_scenario(spec, ws.grid), (100.0, 100.0), (900.0, 900.0),
+                           airspeed_mps=AIRSPEED_MPS, inflation_radius_m=MARGIN_M).path.points)[:, :2]
+    seg = np.diff(path, axis=0)
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+    picks = np.unique(np.searchsorted(along, np.arange(0.0, along[-1], every_m)))
+    picks = picks[picks < len(seg)]
+    edge, obstacle = _distances(ws, path[picks])
+    keep = picks[np.minimum(edge, obstacle) >= MARGIN_M]
+    return [(tuple(path[i]), float(np.arctan2(seg[i, 1], seg[i, 0]))) for i in keep]
+
+
+@pytest.mark.extended
+@pytest.mark.parametrize("forecast", [False, True], ids=["calm_model", "forecast_model"])
+@pytest.mark.parametrize("wind_name", sorted(WINDS))
+def test_failsafe_from_every_state_of_the_planned_path(demo, wind_name, forecast, record_property):
+    """Every ~40 m of the mission's planned path: no crash, never out of the map, never within 10 m of anything."""
+    states = _planned_states(demo, WINDS[wind_name], 40.0)
+    worst, below_margin = np.inf, 0
+    for start, heading in states:
+        loiter, sim, t, xs, _ = _fly(demo, WINDS[wind_name], start, heading, duration_s=90.0, forecast=forecast)
+        edge, obstacle = _distances(demo, xs[:, :2])
+        least = float(min(edge.min(), obstacle.min()))
+        worst, below_margin = min(worst, least), below_margin + (least < MARGIN_M)
+        assert sim.events == [] and edge.min() > 0.0 and least >= 10.0, (start, heading, least, loiter.orbit.centre)
+    record_property("states", len(states))
+    record_property("worst_clearance_m", round(worst, 2))
+    record_property("below_margin", below_margin)
+    assert len(states) >= 30 and below_margin <= len(states) // 10
 
 
 def test_every_chosen_circle_keeps_the_margin_and_allowance(demo):
