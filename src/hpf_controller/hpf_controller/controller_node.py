@@ -358,7 +358,8 @@ class ControllerNode(Node):
             self.failsafe = FailsafeLoiter.choose(
                 self.ctl.model, ws, self.odom.position, self._track_heading(), margin_m=v["failsafe_margin_m"],
                 max_wind_mps=min(peak_wind_mps(self.wind), 0.95 * v["loiter_airspeed_mps"]),
-                airspeed_mps=v["loiter_airspeed_mps"], clockwise=v["hold_clockwise"])
+                airspeed_mps=v["loiter_airspeed_mps"], clockwise=v["hold_clockwise"],
+                wind=self.wind if self.wind.templates else None, time_s=float(self.odom.stamp_s))
         except ValueError as exc:
             note = f"no failsafe circle ({exc}): constant-bank loiter"
             if note != self._failsafe_note:

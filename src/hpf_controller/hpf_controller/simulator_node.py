@@ -448,7 +448,7 @@ class SimulatorNode(Node):
             self.failsafe = FailsafeLoiter.choose(
                 self.model, s.workspace, s.position, heading, margin_m=v["failsafe_margin_m"],
                 max_wind_mps=min(peak_wind_mps(s.wind), 0.95 * v["initial_airspeed_mps"]),
-                airspeed_mps=v["initial_airspeed_mps"])
+                airspeed_mps=v["initial_airspeed_mps"], wind=s.wind if s.wind.templates else None, time_s=s.t)
             o = self.failsafe.orbit
             text = (f"uav/cmd lost for {self.loss_timeout_s:g} s {where}: failsafe loiter, radius "
                     f"{o.radius_m:.0f} m about ({o.centre[0]:.0f}, {o.centre[1]:.0f})")
