@@ -8,12 +8,10 @@ directory, so concurrent test runs on one machine never share a domain) and
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -27,29 +25,15 @@ VENV_BIN = Path(sys.executable).parent
 
 @contextlib.contextmanager
 def unique_domain() -> Iterator[int]:
-    """Hold an exclusive ROS_DOMAIN_ID (1..100) for the duration of the block."""
+    """Hold an exclusive ROS_DOMAIN_ID (1..100) for the duration of the block (the sweep's lock files)."""
+    from hpf_bringup.sweep import ros_domain
+
     global _DOMAIN_ROUND
-    lock_dir = Path(tempfile.gettempdir()) / "hpf-nav-ros-domains"
-    lock_dir.mkdir(exist_ok=True)
     # successive tests of one run start at different domains (step 37, coprime with 100), so a node
     # a failed test left behind never shares the next test's domain
-    start = (os.getpid() + 37 * _DOMAIN_ROUND) % 100
     _DOMAIN_ROUND += 1
-    for k in range(100):
-        domain = 1 + (start + k) % 100
-        fh = open(lock_dir / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
-            continue
-        try:
-            yield domain
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-            fh.close()
-        return
-    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
+    with ros_domain(hint=_DOMAIN_ROUND - 1, wait_s=0.0) as domain:
+        yield domain
 
 
 def ros_env(domain: int, **extra: str) -> dict[str, str]:
