@@ -180,7 +180,6 @@ class SimulatorNode(Node):
         self.last_cmd_stamp: float | None = None
         self.last_cmd_wall = -np.inf
         self.lockstep_waits = 0  # ticks on which the simulation waited for the controller
-        self.free_running = False  # kept for the status: the failsafe took the vehicle (no longer runs free on stale)
         # vehicle-side failsafe: the loiter flown while commands are lost, when the last command came (sim, wall)
         self.failsafe: FailsafeLoiter | None = None
         self.failsafe_u: np.ndarray | None = None  # the constant-bank fallback where no orbit fits
@@ -243,7 +242,6 @@ class SimulatorNode(Node):
     def _end_failsafe(self) -> None:
         if self.failsafe is not None or self.failsafe_u is not None:
             self.failsafe = self.failsafe_u = None
-            self.free_running = False
             self.get_logger().info("commands again: failsafe loiter ended")
             self._publish_status("commands again: failsafe loiter ended", 0)
 
@@ -437,7 +435,6 @@ class SimulatorNode(Node):
     def _engage_failsafe(self) -> None:
         """Choose the loiter at the current position (the truth wind's peak sizes it); a constant bank if none fits."""
         self.failsafes += 1
-        self.free_running = True
         s, v = self.sim, self.values
         vel = s.ground_velocity
         heading = float(np.arctan2(vel[1], vel[0]))
@@ -484,7 +481,7 @@ class SimulatorNode(Node):
                   "z": f"{s.position[2]:.2f}", "airspeed_mps": f"{s.lam[0]:.3f}", "terminated": self.terminated or "",
                   "events": "; ".join(f"{e.time_s:.2f} {e.kind}" for e in s.events), "bad_inputs": self.bad_inputs,
                   "saturated_commands": s.saturated_commands, "wind_templates": len(s.wind.templates),
-                  "lockstep_waits": self.lockstep_waits, "free_running": self.free_running, "lockstep": self.strict,
+                  "lockstep_waits": self.lockstep_waits, "lockstep": self.strict,
                   "failsafe": self.failsafe is not None or self.failsafe_u is not None, "failsafes": self.failsafes}
         self.pub_status.publish(status_msg(self.epoch + s.t, "simulator", level, message, values))
 
