@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from .sources import grid_from_axes
+from .axes import grid_from_axes
 from .template import DriftTemplate
 
 __all__ = [

@@ -29,11 +29,14 @@ from typing import Any
 
 import numpy as np
 
+from .axes import grid_from_axes, regular_axis
 from .grid import GridSpec
 from .scenarios import make_scenario
 from .template import DriftTemplate
 
-__all__ = ["FILE_SUFFIXES", "is_file_spec", "load_drift", "load_npz", "regular_axis", "save_npz", "split_file_spec"]
+# regular_axis and grid_from_axes live in drift_forecast.axes; offered here as well
+__all__ = ["FILE_SUFFIXES", "is_file_spec", "load_drift", "load_npz", "regular_axis", "grid_from_axes", "save_npz",
+           "split_file_spec"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -177,41 +180,6 @@ def _shift_times(templates: list[DriftTemplate], valid_from_s: float | None) -> 
     if first is None:
         return [t.with_time(valid_from_s) for t in templates]
     return [t.with_time(valid_from_s + (t.valid_from_s or 0.0) - first) for t in templates]
-
-
-def regular_axis(values: Any, name: str, where: str) -> tuple[np.ndarray, bool]:
-    """Validate a 1-D coordinate axis; returns it increasing and whether it was flipped.
-
-    Raises ``ValueError`` naming ``where`` and the axis when it is not 1-D, has fewer
-    than 2 values, is not finite or not strictly monotonic.
-    """
-    a = np.asarray(values, dtype=np.float64)
-    if a.ndim != 1:
-        raise ValueError(f"{where}: coordinate {name!r} must be 1-D, got shape {a.shape}")
-    if a.size < 2:
-        raise ValueError(f"{where}: coordinate {name!r} needs at least 2 values, got {a.size}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{where}: coordinate {name!r} has non-finite values")
-    d = np.diff(a)
-    if np.all(d > 0):
-        return a, False
-    if np.all(d < 0):
-        return a[::-1].copy(), True
-    raise ValueError(f"{where}: coordinate {name!r} is not strictly monotonic")
-
-
-def grid_from_axes(where: str, *axes: tuple[str, Any]) -> tuple[GridSpec, list[bool]]:
-    """Regular grid from named 1-D centre axes in (x, y[, z]) order; also which axes were flipped."""
-    increasing, flipped = [], []
-    for name, values in axes:
-        a, f = regular_axis(values, name, where)
-        increasing.append(a)
-        flipped.append(f)
-    try:
-        grid = GridSpec.from_centres(*increasing)
-    except ValueError as exc:
-        raise ValueError(f"{where}: {exc}") from None
-    return grid, flipped
 
 
 def load_npz(path: str | os.PathLike[str]) -> list[DriftTemplate]:

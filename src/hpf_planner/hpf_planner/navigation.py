@@ -29,6 +29,7 @@ from scipy.sparse import csgraph
 from .guidance import GuidanceField
 from .metrics import segment_costs
 from .solver import PotentialSolution
+from .walls import blocked_sides, clamp_into_free, drop_into_blocked, drop_toward_blocked
 from .workspace import Workspace
 
 __all__ = [
@@ -80,18 +81,6 @@ class PathResult:
     guard_moves: int = 0
 
 
-def _blocked_sides(mask: np.ndarray, ax: int) -> tuple[np.ndarray, np.ndarray]:
-    """For every cell: is the lower / upper neighbour along array axis ``ax`` missing from ``mask``."""
-    pad = [(0, 0)] * mask.ndim
-    pad[ax] = (1, 1)
-    mp = np.pad(mask, pad, constant_values=False)
-    lo = [slice(None)] * mask.ndim
-    hi = [slice(None)] * mask.ndim
-    lo[ax] = slice(0, -2)
-    hi[ax] = slice(2, None)
-    return ~mp[tuple(lo)], ~mp[tuple(hi)]
-
-
 def _shift(a: np.ndarray, ax: int, offset: int, fill: float) -> np.ndarray:
     """Value of the neighbour at ``offset`` (+1 / -1) along ``ax``; ``fill`` beyond the edge."""
     out = np.full_like(a, fill)
@@ -102,37 +91,6 @@ def _shift(a: np.ndarray, ax: int, offset: int, fill: float) -> np.ndarray:
     else:
         src[ax], dst[ax] = slice(0, -1), slice(1, None)
     out[tuple(dst)] = a[tuple(src)]
-    return out
-
-
-def _drop_into_blocked(comp: np.ndarray, lo_blocked: np.ndarray, hi_blocked: np.ndarray) -> np.ndarray:
-    """The component along one axis with its part toward a blocked lower / upper neighbour removed."""
-    comp = np.where(hi_blocked, np.minimum(comp, 0.0), comp)
-    return np.where(lo_blocked, np.maximum(comp, 0.0), comp)
-
-
-def drop_into_blocked(direction: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """``direction`` without its components toward neighbours missing from ``mask`` (not renormalised).
-
-    ``direction`` is (ndim, *shape) in world (x, y[, z]) order; beyond the grid edge counts as missing.
-    """
-    out = np.array(direction, dtype=np.float64)
-    ndim = mask.ndim
-    for ax in range(ndim):
-        out[ndim - 1 - ax] = _drop_into_blocked(out[ndim - 1 - ax], *_blocked_sides(mask, ax))
-    return out
-
-
-def clamp_into_free(direction: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Unit directions with every component that points into a neighbour missing from ``mask`` removed.
-
-    ``direction`` is (ndim, *shape) in world (x, y[, z]) order; the result is renormalised, zero where
-    nothing is left (a direction straight into a blocked corner) and outside ``mask``.
-    """
-    out = drop_into_blocked(direction, mask)
-    norm = np.sqrt(np.sum(out * out, axis=0))
-    out = np.where(norm[None] > 1e-12, out / np.maximum(norm, 1e-12)[None], 0.0)
-    out[:, ~mask] = 0.0
     return out
 
 
@@ -241,13 +199,13 @@ def guidance_field(
         raise ValueError(f"conductance shape {fu.shape} does not match the potential {v.shape}")
     direction = np.zeros((ndim, *v.shape))
     for ax in range(ndim):
-        lo_blocked, hi_blocked = _blocked_sides(mask, ax)
+        lo_blocked, hi_blocked = blocked_sides(mask, ax)
         v_lo, v_hi = _shift(v, ax, -1, 0.0), _shift(v, ax, 1, 0.0)
         f_lo, f_hi = _shift(fu, ax, -1, 1.0), _shift(fu, ax, 1, 1.0)
         # flux in the + direction through the lower and the upper face (0 through a closed face)
         flux_lo = np.where(lo_blocked, 0.0, 2 * fu * f_lo / (fu + f_lo) * (v_lo - v) / h)
         flux_hi = np.where(hi_blocked, 0.0, 2 * fu * f_hi / (fu + f_hi) * (v - v_hi) / h)
-        direction[ndim - 1 - ax] = _drop_into_blocked(0.5 * (flux_lo + flux_hi), lo_blocked, hi_blocked)
+        direction[ndim - 1 - ax] = drop_toward_blocked(0.5 * (flux_lo + flux_hi), lo_blocked, hi_blocked)
     norm = np.sqrt(np.sum(direction * direction, axis=0))
     step = np.zeros(v.shape)  # largest |V difference| to an open neighbour: ~0 on a zero-flux plateau
     for ax in range(ndim):

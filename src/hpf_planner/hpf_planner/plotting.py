@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from .cli import PlanResult
+    from .planning import PlanResult
 
 __all__ = ["plot_plan"]
 

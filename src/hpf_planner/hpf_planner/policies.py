@@ -29,7 +29,8 @@ from drift_forecast.timeline import Forecast
 from .cost_to_go import CostToGo, cost_to_go
 from .guidance import GuidanceField
 from .navigation import guidance_field
-from .solver import PotentialSolution, SolverOptions, solve_potential
+from .plan_mode import solve_potential
+from .solver import PotentialSolution, SolverOptions
 from .workspace import Workspace
 
 __all__ = [

@@ -14,7 +14,8 @@ from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
 from hpf_planner.margin import extend_into_margin, free_graph, grow, plan_workspace
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
-from hpf_planner.solver import SolverOptions, solve_potential
+from hpf_planner.plan_mode import solve_potential
+from hpf_planner.solver import SolverOptions
 from hpf_planner.workspace import Workspace
 from scipy import ndimage
 from scipy.sparse import csgraph

@@ -596,7 +596,7 @@ def test_anderson_survives_updates_that_change_nothing(monkeypatch: pytest.Monke
     # inner solves that stop at once (forcing 1) give f = 0 twice: a zero Anderson Gram matrix. The solve must not
     # raise; it ends without convergence, and its V (the exact solve for the best iterate's conductance) still has
     # no local minima
-    from hpf_planner import solver as solver_mod
+    from hpf_planner.solver import loop as solver_mod
 
     monkeypatch.setattr(solver_mod, "INNER_FORCING", 1.0)
     ws = Workspace(GridSpec.square((0.0, 0.0), 1.0, (30, 30)), np.zeros((30, 30), dtype=bool))

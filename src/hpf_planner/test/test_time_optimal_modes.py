@@ -14,7 +14,8 @@ from drift_forecast.scenarios import make_scenario
 from hpf_planner.breakaway import BreakawayOptions, plan_multi
 from hpf_planner.metrics import path_metrics
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
-from hpf_planner.solver import SolverOptions, solve_potential
+from hpf_planner.plan_mode import solve_potential
+from hpf_planner.solver import SolverOptions
 from hpf_planner.workspace import Workspace
 
 VA = 15.0

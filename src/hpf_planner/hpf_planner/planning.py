@@ -1,0 +1,179 @@
+"""Offline planning, the library's front door: solve, guidance, path and metrics of one start and goal.
+
+:func:`plan` is what ``hpf-plan`` (:mod:`hpf_planner.cli`) computes and what scripts and notebooks call;
+:class:`PlanResult` holds everything one plan produced (what ``plan.json`` and ``plan.png`` show).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
+
+from .guidance import GuidanceField
+from .margin import MarginPlan, extend_into_margin, plan_workspace
+from .metrics import PathMetrics, path_metrics
+from .navigation import PathResult, guidance_field, integrate_path
+from .plan_mode import solve_potential
+from .solver import PotentialSolution, SolverOptions
+from .workspace import Workspace
+
+__all__ = ["PlanResult", "plan", "default_workspace", "DEFAULT_AIRSPEED_MPS"]
+
+_LOG = logging.getLogger(__name__)
+
+DEFAULT_AIRSPEED_MPS = 15.0
+
+
+@dataclass(frozen=True, eq=False)
+class PlanResult:
+    """Everything one plan produced (what plan.json and plan.png show)."""
+
+    workspace: Workspace
+    drift: DriftTemplate | None
+    templates: tuple[DriftTemplate, ...]
+    start: np.ndarray
+    goal: np.ndarray
+    options: SolverOptions
+    solution: PotentialSolution
+    guidance: GuidanceField
+    path: PathResult
+    metrics: PathMetrics
+    airspeed_mps: float
+    multi: Any = None  # breakaway.MultiPlan when several templates were planned (sec. IV)
+    margin: MarginPlan | None = None  # the clearance margin (grown workspace, radius used), when one was asked for
+
+    @property
+    def utility(self) -> str:
+        """The utility used."""
+        return self.options.utility
+
+    def to_json(self) -> dict[str, Any]:
+        """plan.json content (inf -> null; ``impassable_segments`` says why)."""
+        grid = self.workspace.grid
+        pts = self.path.points
+        m = self.metrics.to_dict()
+        times = [t.valid_from_s for t in self.templates]
+        out = {
+            "path": [[float(c) for c in p] for p in pts],
+            "length_m": m["length_m"],
+            "cost_U": m["cost_U"],
+            "flight_time_s": m["flight_time_s"],
+            "impassable_segments": m["impassable_segments"],
+            "total_turning_rad": m["total_turning_rad"],
+            "max_curvature_per_m": m["max_curvature_per_m"],
+            "min_clearance_m": m["min_clearance_m"],
+            "solve_seconds": self.solution.seconds,
+            "converged": self.solution.converged,
+            "solver_status": self.solution.status,
+            "iterations": self.solution.iterations,
+            "residual": self.solution.residual,
+            "reached": self.path.reached,
+            "path_status": self.path.status,
+            "segments": [{"template": 0, "start_index": 0, "end_index": int(len(pts) - 1)}],
+            "breakaway_points": [],
+            "utility": self.options.utility,
+            "drift_weight": self.options.drift_weight,
+            "boundary": self.options.boundary,
+            "airspeed_mps": self.airspeed_mps,
+            "inflation_radius_m": 0.0 if self.margin is None else self.margin.radius_m,
+            "start": [float(c) for c in self.start],
+            "goal": [float(c) for c in self.goal],
+            "drift": [t.name for t in self.templates],
+            "template_times": [None if t is None else float(t) for t in times],
+            "templates_used": 1 if self.multi is None else len(self.multi.policies),
+            "grid": {
+                "origin": list(grid.origin),
+                "resolution_m": grid.resolution_m,
+                "shape": list(grid.shape),
+                "frame_id": "map",
+            },
+        }
+        return out if self.multi is None else {**out, **self.multi.as_dict()}
+
+
+def plan(
+    workspace: Workspace,
+    templates: Sequence[DriftTemplate] | DriftTemplate | None,
+    start: object,
+    goal: object,
+    *,
+    options: SolverOptions | None = None,
+    airspeed_mps: float = DEFAULT_AIRSPEED_MPS,
+    progress: Callable[[int, float], None] | None = None,
+    breakaway_mode: str = "time-aware",
+    inflation_radius_m: float = 0.0,
+) -> PlanResult:
+    """Solve, build the guidance field, integrate the path from ``start`` and measure it.
+
+    The first template's solve, guidance and path are always reported (``solution``,
+    ``guidance``, ``path``, ``metrics``). With several templates the full sec. IV plan
+    (one policy per template, cost-to-go maps, breakaway switching in ``breakaway_mode``)
+    is in ``multi`` and its stitched path, segments and breakaway points go to plan.json.
+    ``inflation_radius_m`` > 0 solves on the workspace grown by that clearance margin
+    (:func:`margin.plan_workspace`) and extends the guidance into the margin; the path is
+    integrated on the map itself from ``start``, and the metrics measure the real map.
+
+    Raises
+    ------
+    ValueError
+        Any bad input (start/goal, drift, options, airspeed).
+    """
+    if not (isinstance(airspeed_mps, int | float) and math.isfinite(airspeed_mps) and airspeed_mps > 0):
+        raise ValueError(f"airspeed must be > 0 m/s, got {airspeed_mps!r}")
+    options = SolverOptions() if options is None else options
+    if isinstance(templates, DriftTemplate):
+        tpls: tuple[DriftTemplate, ...] = (templates,)
+    elif templates is None:
+        tpls = ()
+    else:
+        tpls = tuple(templates)
+    s = np.asarray(start, dtype=np.float64).ravel()
+    g = np.asarray(goal, dtype=np.float64).ravel()
+    if not tpls:  # no forecast at all: the plain solve of the first template's slot, no time to plan through
+        margin = plan_workspace(workspace, inflation_radius_m, s, g)  # checks start and goal
+        ws_solve, s_solve = margin.workspace, margin.start
+        if margin.note:
+            _LOG.warning("%s", margin.note)
+        solution = solve_potential(ws_solve, None, s_solve, g, options, progress=progress)
+        field = extend_into_margin(guidance_field(ws_solve, solution), workspace, margin.radius_m)
+        path = integrate_path(field, workspace, s, g)
+        metrics = path_metrics(path.points, None, workspace, airspeed_mps=float(airspeed_mps))
+        return PlanResult(workspace, None, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps),
+                          None, margin if inflation_radius_m > 0 else None)
+    from .breakaway import BreakawayOptions
+    from .pipeline import plan_mission
+    from .policies import PolicySolver
+
+    with PolicySolver(max_workers=1 if len(tpls) == 1 else None) as pool:
+        planned = plan_mission(workspace, Forecast(tpls), s, g, solver=options, pool=pool,
+                               breakaway=BreakawayOptions(mode=breakaway_mode, airspeed_mps=float(airspeed_mps)),
+                               inflation_radius_m=inflation_radius_m)
+    multi = planned.multi
+    first = multi.policies[multi.plan.segments[0].policy]
+    drift = planned.forecast[0]
+    margin = planned.margin
+    if margin.note:
+        _LOG.warning("%s", margin.note)
+    field = extend_into_margin(first.field, workspace, margin.radius_m)
+    pts = np.asarray(multi.plan.points)
+    if np.linalg.norm(pts[0] - s) > 1e-9:  # a start in the margin: the extended field takes it out first
+        pts = np.vstack([s[None], pts])
+    path = PathResult(pts, multi.plan.reached, "reached" if multi.plan.reached else multi.plan.status, len(pts) - 1)
+    metrics = path_metrics(path.points, drift, workspace, airspeed_mps=float(airspeed_mps))
+    return PlanResult(workspace, drift, tpls, s, g, options, first.solution, field, path, metrics,
+                      float(airspeed_mps), multi, margin if inflation_radius_m > 0 else None)
+
+
+def default_workspace() -> Workspace:
+    """The built-in map: a 1 km square, 5 m cells, with five rectangular obstacles."""
+    from drift_forecast.maps import default_demo_map
+
+    m = default_demo_map()
+    return Workspace.from_occupancy(m.grid, m.data)

@@ -1,0 +1,353 @@
+"""Smoothed-aggregation algebraic multigrid for the solver's SPD finite-volume M-matrices, and its PCG.
+
+One hierarchy serves a whole nonlinear solve: aggregated once for the harmonic matrix and built in CSR; for a
+new conductance the fine matrix is replaced and the Galerkin coarse operators ``P^T A P`` are recomputed only
+once the conductances moved on average by more than ``GALERKIN_CHANGE`` (:func:`needs_galerkin`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyamg
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.linalg import blas
+from scipy.sparse import _sparsetools
+
+__all__ = ["Multigrid", "MultigridSolves", "needs_galerkin", "red_black_split", "standard_aggregates",
+           "GALERKIN_CHANGE", "STRENGTH_THETA"]
+
+#: For a new conductance the AMG hierarchy keeps its aggregation; its coarse operators R A P are recomputed only
+#: when the face conductances moved, on average, by more than this (mean |c / c_galerkin - 1|) since they were
+#: last computed; otherwise only the fine-level matrix is replaced. Measured (256^2 double gyre and vortex):
+#: 3-4 Galerkin updates instead of 8-13 with a max-norm rule at 0.1, and the same CG step counts. The preconditioner
+#: stays a symmetric V-cycle either way.
+GALERKIN_CHANGE = 0.05
+#: Strength-of-connection threshold of the aggregation (pyamg's symmetric measure |a_ij| >= theta sqrt(a_ii a_jj)).
+#: The fine level is the same for any theta below 0.25 (all five-point couplings between free cells are strong; with
+#: ``boundary="zero-utility"`` the obstacle couplings, ~sqrt(floor) weaker, are dropped: measured harmless, the same or
+#: fewer CG steps); on the coarse levels it drops the weak far couplings that the prolongation smoothing adds, so
+#: the aggregates stay compact. Measured, PCG
+#: steps of the demo-map harmonic solve to 1e-10 at 256^2 / 512^2 / 1024^2: theta 0: 20 / 20 / 27; 0.03-0.1:
+#: 14-16 / 15-17 / 15-17; 0.12: 16 / 16 / 25; the drift-aware solves of the six convergence drifts at 256^2 fail
+#: from 0.15 on (the hierarchy, aggregated once, no longer fits their conductances).
+STRENGTH_THETA = 0.05
+
+
+class Multigrid:
+    """Smoothed-aggregation multigrid for an SPD FV M-matrix: hierarchy built in CSR, lean V-cycle, PCG.
+
+    The hierarchy is the one of ``pyamg.smoothed_aggregation_solver(A, symmetry="symmetric",
+    smooth=("jacobi", {"omega": 4/3, "weighting": "local"}), improve_candidates=None, max_coarse=400)``:
+    symmetric strength with theta = ``STRENGTH_THETA``, pyamg's standard aggregation, the tentative prolongator of
+    the constant candidate carried level to level, one Jacobi smoothing step with the Gershgorin row weights
+    ``omega / sum_j |a_ij|`` (no eigenvalue estimate), Galerkin coarse operators, an exact LU on the coarsest
+    level. pyamg's generic path holds every operator as 1x1-block BSR, whose ``abs`` and products cost 3x this
+    setup here, and its cycle computes two extra fine-level residuals per application; here pyamg supplies the
+    aggregation and Gauss-Seidel kernels and the products are CSR. The V-cycle starts from zero with a forward
+    Gauss-Seidel sweep and ends with a backward one, so it is a symmetric positive definite preconditioner
+    (as CG needs) at half the smoothing work of symmetric sweeps. On the solver's red-black numbered fine matrix
+    (:class:`~hpf_planner.solver.system.FiniteVolumeSystem`) these sweeps are red-black ones.
+
+    For a new conductance, :meth:`update` replaces the fine matrix and recomputes the coarse operators
+    ``R A P`` (keeping the aggregation) only when asked to.
+    """
+
+    def __init__(self, A: sp.csr_matrix, max_coarse: int = 400, omega: float = 4.0 / 3.0, n_red: int = 0) -> None:
+        self.A: list[sp.csr_matrix] = [A]
+        self.P: list[sp.csr_matrix] = []
+        self.R: list[sp.csr_matrix] = []
+        # the Galerkin products by kind: (structural entries, copies of the factors' index arrays it was counted for)
+        self._product_nnz: dict[int, tuple[int, tuple[np.ndarray, ...]]] = {}
+        cand = np.ones(A.shape[0])
+        while A.shape[0] > max_coarse:
+            n = A.shape[0]
+            aggregate = standard_aggregates(A)
+            n_agg = int(aggregate.max(initial=-1)) + 1
+            if n_agg == 0 or n_agg >= n:
+                break  # nothing left to coarsen
+            # tentative prolongator: cell i -> its aggregate, the candidate normalised per aggregate (none if isolated)
+            kept = aggregate >= 0
+            norm = np.sqrt(np.bincount(aggregate[kept], weights=cand[kept] ** 2, minlength=n_agg))
+            t_indptr = np.zeros(n + 1, dtype=A.indptr.dtype)
+            np.cumsum(kept, out=t_indptr[1:])
+            t_indices = aggregate[kept]
+            tent = sp.csr_matrix((cand[kept] / norm[t_indices], t_indices, t_indptr), shape=(n, n_agg))
+            cand = norm
+            absrow = np.zeros(A.shape[0])  # sum_j |a_ij| as a product with |A| (abs(A).sum copies A twice)
+            _sparsetools.csr_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, np.abs(A.data), np.ones(A.shape[1]),
+                                    absrow)
+            weight = np.divide(omega, absrow, out=np.zeros_like(absrow), where=absrow > 0)
+            smooth = (A @ tent).tocsr()
+            smooth.data *= -np.repeat(weight, np.diff(smooth.indptr))  # -omega D^-1 A T, rows scaled in place
+            P = (tent + smooth).tocsr()
+            R = P.T.tocsr()
+            level = len(self.P)
+            A = self._product(2 * level + 1, R, self._product(2 * level, A, P))
+            self.P.append(P)
+            self.R.append(R)
+            self.A.append(A)
+        # a red-black fine level (see ``n_red``): the red rows' restriction R[:, :n_red] and their inverse diagonal
+        self.n_red = n_red if len(self.A) > 1 and red_black_split(self.A[0], n_red) else 0
+        if self.n_red:
+            self._r_red = self.P[0][: self.n_red].T.tocsr()
+            self._inv_red = 1.0 / self.A[0].data[self.A[0].indptr[: self.n_red]]
+        # strict upper triangle U of every smoothed level (not needed on a red-black fine level): its CSR pattern
+        # (indices, indptr, positions in A.data), the pattern of A it was taken from, and its data
+        self._upper: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._upper_of: list[tuple[np.ndarray, np.ndarray]] = []
+        self._upper_data: list[np.ndarray] = []
+        for level in range(len(self.A) - 1):
+            A = self.A[level]
+            self._upper.append(_strict_upper(A) if level or not self.n_red else _NO_UPPER)
+            self._upper_of.append((A.indices, A.indptr))
+            self._upper_data.append(A.data[self._upper[level][2]])
+        self._factor()
+
+    def _factor(self) -> None:
+        self._coarse = spla.splu(self.A[-1].tocsc())
+
+    def _same_pattern(self, level: int) -> bool:
+        """Whether ``A[level]`` has the pattern its U (or, on a red-black fine level, its split) was taken from."""
+        A = self.A[level]
+        indices, indptr = self._upper_of[level]
+        return _same_array(A.indptr, indptr) and _same_array(A.indices, indices)
+
+    def _refresh_upper(self, level: int) -> None:
+        """U's data for a new ``A[level]`` (its pattern again only if A's pattern changed)."""
+        A = self.A[level]
+        if not self._same_pattern(level):
+            self._upper[level] = _strict_upper(A)
+            self._upper_of[level] = (A.indices, A.indptr)
+        self._upper_data[level] = A.data[self._upper[level][2]]
+
+    def update(self, A: sp.csr_matrix, *, galerkin: bool) -> None:
+        """Use ``A`` as the fine matrix; with ``galerkin`` also recompute every coarse operator."""
+        self.A[0] = A
+        if len(self.A) > 1:
+            if self.n_red and not self._same_pattern(0):
+                if red_black_split(A, self.n_red):
+                    self._upper_of[0] = (A.indices, A.indptr)
+                else:  # a new pattern without the split: the general cycle (its U is built just below)
+                    self.n_red = 0
+            if self.n_red:
+                self._inv_red = 1.0 / A.data[A.indptr[: self.n_red]]
+            else:
+                self._refresh_upper(0)
+        if galerkin:
+            for k, (P, R) in enumerate(zip(self.P, self.R)):
+                self.A[k + 1] = self._product(2 * k + 1, R, self._product(2 * k, self.A[k], P))
+                if k + 1 < len(self.A) - 1:
+                    self._refresh_upper(k + 1)
+            self._factor()
+
+    def _product(self, key: int, A: sp.csr_matrix, B: sp.csr_matrix) -> sp.csr_matrix:
+        """``A @ B`` (CSR) through scipy's kernels, for the Galerkin updates of fixed factor patterns.
+
+        scipy counts the product's structural entries (a symbolic pass), then fills it and drops the exact zeros.
+        The count depends on the patterns only, so it is kept per kind of product (``key``) with the factor patterns
+        it was made for, and a later product of the same patterns runs only the filling kernel (the same result).
+        """
+        if A.shape[1] != B.shape[0]:  # the kernel does not check (it would read past B's row pointers)
+            raise ValueError(f"matrix product of shapes {A.shape} and {B.shape}")
+        m, n = A.shape[0], B.shape[1]
+        patterns = (A.indptr, A.indices, B.indptr, B.indices)
+        index = A.indptr.dtype
+        if any(x.dtype != index for x in patterns):
+            return (A @ B).tocsr()
+        cached = self._product_nnz.get(key)
+        # compared by content with private copies: the kernel writes up to ``bound`` entries, so a stale count
+        # (a factor pattern changed in place) must never pass
+        if cached is None or not all(x.size == y.size and np.array_equal(x, y) for x, y in zip(patterns, cached[1])):
+            bound = int(_sparsetools.csr_matmat_maxnnz(m, n, *patterns))
+            cached = (bound, tuple(x.copy() for x in patterns))
+            self._product_nnz[key] = cached
+        bound = cached[0]
+        if bound >= np.iinfo(index).max:
+            return (A @ B).tocsr()
+        indptr = np.empty(m + 1, dtype=index)
+        indices = np.empty(bound, dtype=index)
+        data = np.empty(bound)
+        _sparsetools.csr_matmat(m, n, A.indptr, A.indices, A.data, B.indptr, B.indices, B.data, indptr, indices, data)
+        nnz = int(indptr[-1])
+        return sp.csr_matrix((data[:nnz], indices[:nnz], indptr), shape=(m, n))
+
+    @property
+    def levels(self) -> int:
+        """Levels of the hierarchy (1: the fine matrix only, solved by LU)."""
+        return len(self.A)
+
+    def vcycle(self, b: np.ndarray, level: int = 0) -> np.ndarray:
+        """One V-cycle for A x = b from x = 0.
+
+        After the forward Gauss-Seidel sweep from zero, ``(D + L) x = b``, so the residual is ``-U x`` (U the strict
+        upper triangle): half a matrix product. Products go straight to scipy's CSR kernel (it accumulates).
+
+        On a red-black fine level (``n_red``) the forward sweep's red half is a diagonal scaling of b (x = 0 there),
+        and its residual vanishes on the black rows (they were solved last, with nothing after them): the residual is
+        ``b_r - A_r x`` on the red rows (``A_r`` their rows of A), restricted by R's red columns; the same operations
+        without the zero terms.
+        """
+        if level == len(self.A) - 1:
+            return np.asarray(self._coarse.solve(b))
+        A = self.A[level]
+        n = b.size
+        nr = self.n_red if level == 0 else 0
+        if nr:
+            x = np.empty_like(b)
+            np.multiply(b[:nr], self._inv_red, out=x[:nr])
+            x[nr:] = 0.0
+            pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, nr, n, 1)
+            ux = np.zeros(nr)
+            _sparsetools.csr_matvec(nr, n, A.indptr[: nr + 1], A.indices, A.data, x, ux)
+            ux -= b[:nr]  # A_r x - b_r = -(residual), as U x is below
+            R = self._r_red
+        else:
+            u_indices, u_indptr, _ = self._upper[level]
+            x = np.zeros_like(b)
+            pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, 0, n, 1)
+            ux = np.zeros(n)
+            _sparsetools.csr_matvec(n, n, u_indptr, u_indices, self._upper_data[level], x, ux)
+            R = self.R[level]
+        nc = R.shape[0]
+        rc = np.zeros(nc)
+        _sparsetools.csr_matvec(nc, ux.size, R.indptr, R.indices, R.data, ux, rc)
+        np.negative(rc, out=rc)  # R (b - A x) = -R U x
+        ec = self.vcycle(rc, level + 1)
+        P = self.P[level]
+        _sparsetools.csr_matvec(n, nc, P.indptr, P.indices, P.data, ec, x)  # x += P ec
+        pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, n - 1, -1, -1)
+        return x
+
+    def pcg(self, b: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int,
+            r0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        """Preconditioned CG for the fine matrix until ``||b - A x|| <= rtol ||b||``; returns (x, steps).
+
+        ``r0``, when given, is ``b - A x0`` (computed by the caller; overwritten).
+        """
+        A = self.A[0]
+        n = b.size
+        x = np.array(x0, dtype=np.float64)
+        r = b - A @ x if r0 is None else r0
+        target = rtol * float(blas.dnrm2(b))
+        if float(blas.dnrm2(r)) <= target:
+            return x, 0
+        z = self.vcycle(r)
+        p = z.copy()
+        rz = float(blas.ddot(r, z))
+        q = np.empty(n)
+        for step in range(1, maxiter + 1):
+            q.fill(0.0)
+            _sparsetools.csr_matvec(n, n, A.indptr, A.indices, A.data, p, q)  # q = A p
+            alpha = rz / float(blas.ddot(p, q))
+            x = blas.daxpy(p, x, a=alpha)  # in place (contiguous float64)
+            r = blas.daxpy(q, r, a=-alpha)
+            if float(blas.dnrm2(r)) <= target:
+                return x, step
+            z = self.vcycle(r)
+            rz_new = float(blas.ddot(r, z))
+            p = blas.dscal(rz_new / rz, p)
+            p = blas.daxpy(z, p)
+            rz = rz_new
+        return x, maxiter
+
+
+class MultigridSolves:
+    """The linear solves of one nonlinear solve: one multigrid hierarchy, kept across conductances, and its PCG."""
+
+    def __init__(self, A: sp.csr_matrix, c: np.ndarray, n_red: int) -> None:
+        self.mg = Multigrid(A, n_red=n_red)
+        self.cg_steps = 0
+        self.galerkin_updates = 0
+        self._inv_c_galerkin = 1.0 / c  # 1 / the face conductances the coarse operators were computed for
+
+    def update_hierarchy(self, A: sp.csr_matrix, c: np.ndarray) -> None:
+        """Make ``A`` (face conductances ``c``) the fine matrix; the coarse operators too once ``c`` moved enough."""
+        galerkin = needs_galerkin(c, self._inv_c_galerkin)
+        self.mg.update(A, galerkin=galerkin)
+        if galerkin:
+            self._inv_c_galerkin = 1.0 / c
+            self.galerkin_updates += 1
+
+    def solve(self, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int,
+              r0: np.ndarray | None = None) -> np.ndarray:
+        """PCG for ``A x = b`` from ``x0`` to ``rtol`` (``r0`` = ``b - A x0`` when known)."""
+        if self.mg.A[0] is not A:
+            self.mg.update(A, galerkin=False)
+        x, steps = self.mg.pcg(b, x0, rtol, maxiter, r0)
+        self.cg_steps += steps
+        return x
+
+
+def standard_aggregates(A: sp.csr_matrix) -> np.ndarray:
+    """The aggregate of every row (-1: isolated) by pyamg's standard aggregation of the symmetric strength graph.
+
+    The kernels of ``pyamg.aggregation.standard_aggregation(symmetric_strength_of_connection(A, STRENGTH_THETA))``
+    without the wrappers' work on the strength values (absolute values, row scaling), which the aggregation, reading
+    only the graph, does not use.
+    """
+    n = A.shape[0]
+    sp_ptr = np.empty_like(A.indptr)
+    sp_idx = np.empty_like(A.indices)
+    pyamg.amg_core.symmetric_strength_of_connection(n, STRENGTH_THETA, A.indptr, A.indices, A.data, sp_ptr, sp_idx,
+                                                    np.empty_like(A.data))
+    aggregate = np.empty(n, dtype=A.indptr.dtype)
+    roots = np.empty(n, dtype=A.indptr.dtype)
+    pyamg.amg_core.standard_aggregation(n, sp_ptr, sp_idx, aggregate, roots)
+    return aggregate
+
+
+_NO_UPPER = (np.zeros(0, dtype=np.int32), np.zeros(1, dtype=np.int32), np.zeros(0, dtype=np.int64))
+
+
+def red_black_split(A: sp.csr_matrix, n_red: int) -> bool:
+    """True when the first ``n_red`` rows of ``A`` hold their diagonal first and otherwise only columns >= n_red.
+
+    That is ``A = [[D_r, A_rb], [A_br, A_bb]]`` with D_r diagonal (and nonzero), the form :meth:`Multigrid.vcycle`
+    exploits; ``A_bb`` must then also be diagonal for the black half of a sweep to be exact, which holds for the
+    solver's red-black numbered FV matrix (faces join opposite colours), checked here as well.
+    """
+    n = A.shape[0]
+    if not 0 < n_red < n:
+        return False
+    counts = np.diff(A.indptr)
+    if np.any(counts == 0):
+        return False
+    rows = np.repeat(np.arange(n), counts)
+    diag = A.indices == rows
+    first = A.indptr[:-1]
+    red = rows < n_red
+    return bool(
+        np.all(diag[first[:n_red]])
+        and np.all(A.data[first[:n_red]] != 0.0)
+        and np.all(diag[red] | (A.indices[red] >= n_red))
+        and np.all(diag[~red] | (A.indices[~red] < n_red))
+    )
+
+
+def _same_array(x: np.ndarray, y: np.ndarray) -> bool:
+    """Equal index arrays; the same memory (scipy wraps the fixed fine pattern in new views) without comparing."""
+    return x.size == y.size and (x.ctypes.data == y.ctypes.data or bool(np.array_equal(x, y)))
+
+
+def _strict_upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR pattern of the strict upper triangle of ``A``: (indices, indptr, positions of its entries in A.data)."""
+    n = A.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(A.indptr))
+    upper = np.flatnonzero(A.indices > rows)
+    indptr = np.zeros(n + 1, dtype=A.indptr.dtype)
+    np.cumsum(np.bincount(rows[upper], minlength=n), out=indptr[1:])
+    return A.indices[upper], indptr, upper
+
+
+def needs_galerkin(c: np.ndarray, inv_c_galerkin: np.ndarray) -> bool:
+    """True when the face conductances moved so far from those of the coarse operators that recomputing pays.
+
+    ``inv_c_galerkin`` = 1 / (the conductances of the coarse operators); the measure is mean |c / c_galerkin - 1|.
+    """
+    if not c.size:
+        return False
+    ratio = c * inv_c_galerkin
+    ratio -= 1.0
+    np.abs(ratio, out=ratio)
+    return bool(ratio.mean() > GALERKIN_CHANGE)

@@ -1,0 +1,117 @@
+"""Zermelo's problem on a grid: the wind a vehicle can fly, its ground speeds, the goal cell, clear segments.
+
+Wind = velocity of the air mass, the direction it moves TOWARD, m/s, ENU. Where ``|w| >= va`` the vehicle cannot
+hold position (the problem is not controllable): :func:`prepare_wind` clips the wind magnitude to
+``wind_clip_ratio * va`` there and reports how much of the free space that touched.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+from drift_forecast.grid import GridSpec
+from drift_forecast.template import DriftTemplate
+
+__all__ = ["zermelo_ground_speed", "workspace_parts", "goal_cell", "prepare_wind", "clear_for_offset",
+           "segment_clear"]
+
+
+def zermelo_ground_speed(wind: np.ndarray, direction: np.ndarray, airspeed_mps: float) -> np.ndarray:
+    """Ground speed along unit ``direction`` through ``wind`` (both (..., 2)): ``w.e + sqrt(va^2 - |w x e|^2)``.
+
+    Negative or NaN means the direction cannot be flown (wind stronger than the airspeed).
+    """
+    along = np.sum(wind * direction, axis=-1)
+    cross = wind[..., 0] * direction[..., 1] - wind[..., 1] * direction[..., 0]
+    disc = airspeed_mps**2 - cross**2
+    return np.where(disc >= 0, along + np.sqrt(np.maximum(disc, 0.0)), np.nan)
+
+
+def workspace_parts(workspace: Any) -> tuple[GridSpec, np.ndarray]:
+    """The grid and the free mask of a 2-D workspace (``.grid``, ``.free``), checked."""
+    grid = workspace.grid
+    free = np.asarray(workspace.free, dtype=bool)
+    if grid.ndim != 2:
+        raise ValueError(f"time-optimal mode is 2-D only, got a {grid.ndim}-D workspace")
+    if free.shape != grid.shape:
+        raise ValueError(f"workspace.free shape {free.shape} does not match grid {grid.shape}")
+    return grid, free
+
+
+def goal_cell(workspace: Any, grid: GridSpec, free: np.ndarray, goal: Any) -> tuple[int, int]:
+    """The free cell (row, col) of the point ``goal``; ValueError naming it when outside or blocked."""
+    g = np.asarray(goal, dtype=np.float64).reshape(-1)
+    if g.shape != (2,) or not np.all(np.isfinite(g)):
+        raise ValueError(f"goal must be a finite (x, y) point, got {goal!r}")
+    if hasattr(workspace, "require_free"):
+        workspace.require_free("goal", g)
+    if not bool(grid.contains(g[None])[0]):
+        raise ValueError(f"goal {tuple(g)} is outside the grid {grid.origin}..{grid.upper}")
+    idx = grid.cell_index(g[None])[0]
+    r = int(np.clip(idx[0], 0, grid.shape[0] - 1))
+    c = int(np.clip(idx[1], 0, grid.shape[1] - 1))
+    if not free[r, c]:
+        raise ValueError(f"goal {tuple(g)} lies in an obstacle cell ({r}, {c})")
+    return r, c
+
+
+def prepare_wind(
+    drift: DriftTemplate | None, grid: GridSpec, free: np.ndarray, va: float, clip_ratio: float
+) -> tuple[np.ndarray, float, float, float]:
+    """Wind (2, ny, nx) on the grid with the magnitude clipped; (wind, max ratio, uncontrollable, clipped)."""
+    if drift is None:
+        return np.zeros((2, *grid.shape)), 0.0, 0.0, 0.0
+    if not isinstance(drift, DriftTemplate):
+        raise ValueError(f"drift must be a DriftTemplate or None, got {type(drift).__name__}")
+    wind = np.array(drift.on_grid(grid).components[:2], dtype=np.float64)
+    speed = np.hypot(wind[0], wind[1])
+    nfree = max(int(free.sum()), 1)
+    ratio = speed / va
+    max_ratio = float(ratio[free].max()) if free.any() else 0.0
+    uncontrollable = float(np.count_nonzero((ratio >= 1.0) & free)) / nfree
+    over = ratio > clip_ratio
+    clipped = float(np.count_nonzero(over & free)) / nfree
+    scale = np.where(over, clip_ratio / np.maximum(ratio, 1e-300), 1.0)
+    return wind * scale, max_ratio, uncontrollable, clipped
+
+
+@functools.lru_cache(maxsize=256)
+def _segment_shifts(ox: int, oy: int) -> tuple[tuple[int, int], ...]:
+    """Cell shifts (drow, dcol) a straight segment from a cell centre to centre + (ox, oy) cells touches.
+
+    Conservative: a sample on a cell border counts the cells on both sides (no corner cutting).
+    """
+    shifts = set()
+    steps = 4 * max(abs(ox), abs(oy), 1)
+    for t in np.linspace(0.0, 1.0, steps + 1):
+        fr, fc = t * oy, t * ox
+        for dr in (-1e-9, 1e-9):
+            for dc in (-1e-9, 1e-9):
+                shifts.add((int(np.floor(fr + 0.5 + dr)), int(np.floor(fc + 0.5 + dc))))
+    return tuple(sorted(shifts))
+
+
+def clear_for_offset(free: np.ndarray, ox: int, oy: int) -> np.ndarray:
+    """Boolean ``free.shape``: the segment from each cell to cell + (ox, oy) stays in free cells."""
+    ny, nx = free.shape
+    pad = max(abs(ox), abs(oy)) + 1
+    padded = np.pad(free, pad, constant_values=False)
+    ok = free.copy()
+    for dr, dc in _segment_shifts(ox, oy):
+        ok &= padded[pad + dr : pad + dr + ny, pad + dc : pad + dc + nx]
+    return ok
+
+
+def segment_clear(free: np.ndarray, rows: np.ndarray, cols: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """True where the straight segment from cell (rows, cols) to (rows+dy, cols+dx) stays in free cells."""
+    ok = np.zeros(rows.shape, dtype=bool)
+    if rows.size == 0:
+        return ok
+    code = (np.asarray(dx, dtype=np.int64) + 512) * 1024 + (np.asarray(dy, dtype=np.int64) + 512)
+    for value in np.unique(code):
+        sel = code == value
+        ox, oy = int(value // 1024) - 512, int(value % 1024) - 512
+        ok[sel] = clear_for_offset(free, ox, oy)[rows[sel], cols[sel]]
+    return ok
