@@ -273,7 +273,7 @@ def test_mavlink_gcs_streams_the_simulated_vehicle_and_survives_faults(launch, r
 
 @pytest.mark.dds
 def test_mavlink_offboard_setpoints_odometry_and_commands(launch, rclpy_context) -> None:
-    from hpf_controller.mavlink_link import decode_attitude_target
+    from hpf_controller.mavlink import decode_attitude_target
     from pymavlink.dialects.v20 import common as mavlink
     from std_srvs.srv import SetBool, Trigger
 

@@ -35,7 +35,7 @@ class FakePx4:
         from pymavlink import mavutil
 
         from hpf_controller import frames
-        from hpf_controller import mavlink_link as ml
+        from hpf_controller import mavlink as ml
 
         self.ml = ml
         self.home = frames.LocalTangentPlane(47.397742, 8.545594, 488.0)  # the bridge's default home point

@@ -22,3 +22,5 @@ mavlink_bridge_node:
     cmd_loss_action: hold       # hold: MAV_CMD_DO_REPOSITION at the last position (hold there) | none: log only
     cmd_loss_loiter_radius_m: 0.0  # the hold's loiter radius, m (0 = the autopilot's default)
     resume_offboard: true       # commands back -> request OFFBOARD again (only if the loss action took the vehicle)
+    signing_key_file: ""        # MAVLink 2 signing off; else the key file's absolute path (64 hex digits, chmod 600)
+    signing_link_id: 1          # our link id in each signature, 0..255 (docs/mavlink.md, "Message signing")

@@ -1,7 +1,7 @@
 """mavlink_bridge_node: the simulated UAV for a ground station (``gcs``), or ``uav/cmd`` to an autopilot (``offboard``).
 
-Thin: parameters -> :class:`~hpf_controller.mavlink_link.BridgeConfig` -> a
-:class:`~hpf_controller.mavlink_link.MavlinkLink` whose worker thread does all MAVLink
+Thin: parameters -> :class:`~hpf_controller.mavlink.BridgeConfig` -> a
+:class:`~hpf_controller.mavlink.MavlinkLink` whose worker thread does all MAVLink
 I/O. ROS callbacks only hand data over (thread-safe setters); what the worker produces
 for ROS (``uav/odom`` in offboard, log lines) comes back through a guard condition, so
 a blocked socket never stalls the executor. See ``docs/mavlink.md``.
@@ -10,8 +10,10 @@ Topics: subscribes ``uav/odom`` (gcs) and ``uav/cmd`` (both); publishes ``uav/od
 (offboard) and ``mavlink/status`` (diagnostic_msgs/DiagnosticArray, 1 Hz and on every
 link change). Services (offboard): ``mavlink/arm`` (std_srvs/SetBool: arm / disarm) and
 ``mavlink/set_offboard`` (std_srvs/Trigger), each answered with the autopilot's ACK.
-Offboard command loss (:class:`~hpf_controller.mavlink_link.CommandLoss`): its hold and
-OFFBOARD requests wait for their ACKs in a callback group of their own.
+Offboard command loss (:class:`~hpf_controller.mavlink.CommandLoss`): its hold and
+OFFBOARD requests wait for their ACKs in a callback group of their own. MAVLink 2 signing
+(``signing_key_file``, ``signing_link_id``): the key file is read and checked by the core
+(:func:`~hpf_controller.mavlink.load_key_file`); a bad one ends the node with its reason.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
 from . import codec
-from . import mavlink_link as ml
+from . import mavlink as ml
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Parameters changeable at run time; everything else is read-only (it shapes the connection).
@@ -54,6 +56,7 @@ _RANGES: dict[str, Any] = {
     "home_longitude_deg": FloatingPointRange(from_value=-180.0, to_value=180.0),
     "max_thrust_n": FloatingPointRange(from_value=1e-3, to_value=1e5),
     "cmd_loss_loiter_radius_m": FloatingPointRange(from_value=0.0, to_value=1e4),
+    "signing_link_id": IntegerRange(from_value=0, to_value=255),
 }
 _TEXT = {
     "mode": "gcs (the bridge is the vehicle) | offboard (the bridge is a companion computer)",
@@ -77,6 +80,9 @@ _TEXT = {
     "cmd_loss_action": "offboard: on a loss, hold (DO_REPOSITION at the current position) | none (autopilot failsafe)",
     "cmd_loss_loiter_radius_m": "offboard: loiter radius of the loss hold, m (0 = the autopilot's default)",
     "resume_offboard": "offboard: re-request OFFBOARD when uav/cmd is back after a loss",
+    "signing_key_file": "MAVLink 2 signing: absolute path of the key file (64 hex digits, mode 0600 or stricter;"
+                        " '' = signing off)",
+    "signing_link_id": "MAVLink 2 signing: our link id in every signature, 0..255",
 }
 
 
@@ -126,9 +132,14 @@ class MavlinkBridgeNode(Node):
             self.create_service(Trigger, "mavlink/set_offboard", self._on_set_offboard, callback_group=group)
         self.create_timer(1.0, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.link.start()
+        signing = "off" if link_cfg.signing is None else f"on (link id {link_cfg.signing.link_id})"
         self.get_logger().info(
             f"mode {self.cfg.mode} on {link_cfg.connection} as {link_cfg.source_system}/{link_cfg.source_component},"
-            f" peer {link_cfg.target_system or 'any'}/{link_cfg.target_component or 'any'}")
+            f" peer {link_cfg.target_system or 'any'}/{link_cfg.target_component or 'any'}, signing {signing}")
+        if link_cfg.signing is None and self.cfg.mode == "offboard":
+            self.get_logger().warning(
+                f"MAVLink signing is off: anyone who reaches {link_cfg.connection} can send this bridge telemetry and "
+                "receive its setpoints (set signing_key_file; docs/mavlink.md)")
 
     # -- parameters
     def _config(self, changes: dict[str, Any]) -> ml.BridgeConfig:
@@ -296,6 +307,9 @@ class MavlinkBridgeNode(Node):
         else:
             age = "never" if math.isinf(st.heartbeat_age_s) else f"{st.heartbeat_age_s:.1f} s ago"
             status.level, status.message = DiagnosticStatus.WARN, f"link down: last peer heartbeat {age}"
+            if st.rx_unsigned + st.rx_bad_signature + st.rx_replayed:
+                status.message += f" (dropped unsigned/wrongly signed/replayed: {st.rx_unsigned}/" \
+                                  f"{st.rx_bad_signature}/{st.rx_replayed})"
         values = {"mode": self.cfg.mode, **st.as_dict(), "bad_input": self._bad_input}
         if self.cfg.mode == "offboard":
             values.update(setpoints=self.setpoints.state, setpoints_sent=self.setpoints.sent, **self.loss.status())

@@ -18,8 +18,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hpf_controller import frames
-from hpf_controller import mavlink_link as ml
+from hpf_controller import mavlink as ml
 
+os.environ.setdefault("MAVLINK20", "1")  # this file's pymavlink peers speak MAVLink 2 (the link sets it when it opens)
 mavlink = ml.mavlink
 HOME = frames.LocalTangentPlane(47.397742, 8.545594, 488.0)
 
@@ -180,9 +181,12 @@ def test_mavlink_link_config_validation() -> None:
     ml.LinkConfig("tcp:127.0.0.1:5760")
 
 
-def test_mavlink_link_core_imports_without_rclpy() -> None:
-    code = "import sys; sys.modules['rclpy'] = None\nimport hpf_controller.mavlink_link\n"
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=60, env=dict(os.environ))
+def test_mavlink_link_core_imports_without_rclpy_and_leaves_the_environment_alone() -> None:
+    code = ("import os, sys; sys.modules['rclpy'] = None; before = dict(os.environ)\n"
+            "import hpf_controller.mavlink, hpf_controller.mavlink.__main__\n"
+            "assert dict(os.environ) == before, set(os.environ) ^ set(before)\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAVLINK")}
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60, env=env)
 
 
 # ----------------------------------------------------------------------------- the link over loopback UDP
