@@ -64,7 +64,7 @@ def _reach_field(nodeid: str) -> bool:
 
 
 def _reach_time_optimal(nodeid: str) -> bool:
-    """Every-free-cell reach tests on the time-optimal guidance (time_optimal.py's -grad T)."""
+    """Every-free-cell reach tests on the time-optimal guidance (time_optimal/guidance.py's -grad T)."""
     return ((nodeid.startswith(f"{NAV}::test_navigation_every_free_cell_reaches_goal") and "time-optimal" in nodeid)
             or (nodeid.startswith(f"{MARGIN}::test_every_free_cell_margin_included_reaches_the_goal")
                 and "time-optimal" in nodeid)
@@ -105,11 +105,11 @@ _LOSS_LATE = '''        if self.count_publishers("hpf/guidance") == 0:
 MUTATIONS = (
     Mutation("reach-navigation", "every free cell reaches the goal by the field (potential utilities)",
              "hpf_planner/hpf_planner/navigation.py",
-             "direction[ndim - 1 - ax] = _drop_into_blocked(0.5 * (flux_lo + flux_hi), lo_blocked, hi_blocked)",
-             "direction[ndim - 1 - ax] = _drop_into_blocked(-0.5 * (flux_lo + flux_hi), lo_blocked, hi_blocked)",
+             "direction[ndim - 1 - ax] = drop_toward_blocked(0.5 * (flux_lo + flux_hi), lo_blocked, hi_blocked)",
+             "direction[ndim - 1 - ax] = drop_toward_blocked(-0.5 * (flux_lo + flux_hi), lo_blocked, hi_blocked)",
              (NAV, MARGIN, PURSUIT), _reach_field),
     Mutation("reach-time-optimal", "every free cell reaches the goal by the field (time-optimal guidance)",
-             "hpf_planner/hpf_planner/time_optimal.py", "    d = -np.stack(grads)\n", "    d = np.stack(grads)\n",
+             "hpf_planner/hpf_planner/time_optimal/guidance.py", "    d = -np.stack(grads)\n", "    d = np.stack(grads)\n",
              (NAV, MARGIN, TO_CORE, TO_MODES), _reach_time_optimal),
     Mutation("failsafe-odometry-late", "stale odometry -> loiter at timeout_s (detection 10 % late)",
              "hpf_controller/hpf_controller/controller_node.py", _ODOM_CHECK,
@@ -129,12 +129,12 @@ MUTATIONS = (
              _ODOM_CHECK.replace('> v["timeout_s"]', '> 100 * v["timeout_s"]'),
              (FAILSAFE,), _named(f"{FAILSAFE}::test_stale_odometry_loiters_at_timeout_s")),
     Mutation("residual-divided-1000", "the returned potential solves eq. 10/11 (residual computed /1000)",
-             "hpf_planner/hpf_planner/solver.py",
+             "hpf_planner/hpf_planner/solver/loop.py",
              "    return float(np.linalg.norm(res)) / (nb if nb > 0 else 1.0), res\n",
              "    return float(np.linalg.norm(res)) / (nb if nb > 0 else 1.0) / 1000.0, res\n",
              (RESIDUAL,), _named(RESIDUAL)),
     Mutation("residual-reported-1000", "the solver reports the residual of its potential (reported /1000)",
-             "hpf_planner/hpf_planner/solver.py", "        residual=float(residual),\n",
+             "hpf_planner/hpf_planner/solver/loop.py", "        residual=float(residual),\n",
              "        residual=float(residual) / 1000.0,\n", (RESIDUAL,), _named(RESIDUAL)),
     Mutation("control-law-sign", "the hyper-state law flies the vehicle to the target (sign flipped)",
              "hpf_controller/hpf_controller/control_law.py",

@@ -49,7 +49,12 @@ def _trajectory(bag: Path) -> np.ndarray:
 
 
 def _flight_numbers(summary: dict) -> dict:
-    return {k: v for k, v in summary.items() if k not in WALL_KEYS and "seconds" not in k and "wall" not in k}
+    out = {k: v for k, v in summary.items() if k not in WALL_KEYS and "seconds" not in k and "wall" not in k}
+    # the same transitions, in the same order, each succeeded (their wall times differ)
+    out["lifecycle_transitions"] = [{k: v for k, v in t.items() if k != "wall_s"}
+                                    for t in summary["lifecycle_transitions"]]
+    assert all(t["ok"] for t in out["lifecycle_transitions"]) and len(out["lifecycle_transitions"]) == 11
+    return out
 
 
 def _same(a: Path, b: Path) -> None:

@@ -19,7 +19,6 @@ from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
@@ -27,7 +26,7 @@ from sensor_msgs.msg import PointCloud2
 from . import codec
 from .forecast import MODES, TIME_REFERENCES, ForecastConfig, load_forecast, schedule
 from .grid import GridSpec
-from .ros_node import run_node
+from .ros_node import ManagedNode, run_node
 from .sources import is_file_spec
 
 LATCHED = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -57,11 +56,15 @@ _PARAMS = {  # name: (type, description, range)
 _CHOICES = {"mode": MODES, "time_reference": TIME_REFERENCES}
 
 
-class ForecastNode(Node):
-    """Loads the forecast, publishes it latched or live, reports on drift/status."""
+class ForecastNode(ManagedNode):
+    """Loads the forecast, publishes it latched or live, reports on drift/status (a managed node).
 
-    def __init__(self) -> None:
-        super().__init__("forecast_node")
+    ``configure`` loads the forecast; the templates go out from ``activate`` on ('relative' template times count
+    from ``configure``).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("forecast_node", **kwargs)
         defaults = ForecastConfig()
         for name, (ptype, text, rng) in _PARAMS.items():
             desc = ParameterDescriptor(type=ptype, description=text)
@@ -74,16 +77,23 @@ class ForecastNode(Node):
                 value = Parameter.Type.STRING_ARRAY if ptype == ParameterType.PARAMETER_STRING_ARRAY else \
                     Parameter.Type.DOUBLE_ARRAY
             self.declare_parameter(name, list(value) if isinstance(value, tuple) else value, desc)
-        self._pub = self.create_publisher(PointCloud2, "drift/templates", LATCHED)
-        self._status = self.create_publisher(DiagnosticArray, "drift/status", STATUS_QOS)
         self._map_grid: GridSpec | None = None
         self._pending: list[tuple[float, PointCloud2]] = []
         self._staged: tuple[ForecastConfig, list[tuple[float, PointCloud2]] | None] | None = None
         self._cfg = defaults
-        self._start_s = self._now_s()  # 'relative' template times count from here (sim time: usually 0)
-        self.create_subscription(OccupancyGrid, "map", self._on_map, MAP_QOS)
+        self._status: Any = None
+        self._last_status: DiagnosticArray | None = None
+        self._start_s = self._now_s()
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._after_set)
+        self.start_managed()
+
+    def configure_node(self) -> None:
+        """The publishers, the map subscription and the release timer; load the forecast (errors are reported)."""
+        self._pub = self.create_publisher(PointCloud2, "drift/templates", LATCHED)
+        self._status = self.create_publisher(DiagnosticArray, "drift/status", STATUS_QOS)
+        self._start_s = self._now_s()  # 'relative' template times count from here (sim time: usually 0)
+        self.create_subscription(OccupancyGrid, "map", self._on_map, MAP_QOS)
         self.create_timer(0.05, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         try:
             self._cfg = self._config({})
@@ -133,8 +143,17 @@ class ForecastNode(Node):
         if self._staged is not None:
             self._cfg, messages = self._staged
             self._staged = None
-            if messages is not None:
+            if messages is not None and self.lifecycle_state in ("inactive", "active"):  # else configure loads it
                 self._install(messages)
+
+    def activate_node(self) -> None:
+        """Say again what configure loaded (the inactive publisher dropped it); the templates go out on the tick."""
+        if self._last_status is not None:
+            self._status.publish(self._last_status)
+
+    def release_node(self) -> None:
+        """Forget the templates not yet published."""
+        self._pending = []
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         try:
@@ -175,6 +194,8 @@ class ForecastNode(Node):
         self._tick()
 
     def _tick(self) -> None:
+        if self.lifecycle_state != "active":  # kept until activation
+            return
         now = self._now_s()
         while self._pending and self._pending[0][0] <= now + 1e-9:
             _, msg = self._pending.pop(0)
@@ -187,7 +208,9 @@ class ForecastNode(Node):
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
-        self._status.publish(arr)
+        self._last_status = arr
+        if self._status is not None:  # unconfigured: the log line only
+            self._status.publish(arr)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -12,17 +12,17 @@ good map stays published.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from .codec import occupancy_to_msg
 from .maps import OccupancyMap, load_map_yaml
-from .ros_node import run_node
+from .ros_node import ManagedNode, run_node
 
 MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -49,22 +49,26 @@ _PARAMS = {
 }
 
 
-class MapNode(Node):
-    """Loads a map YAML and publishes it latched."""
+class MapNode(ManagedNode):
+    """Loads a map YAML and publishes it latched (a managed node: configure loads, activate publishes)."""
 
-    def __init__(self) -> None:
-        super().__init__("map_node")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("map_node", **kwargs)
         for name, text in _PARAMS.items():
             desc = ParameterDescriptor(type=ParameterType.PARAMETER_STRING, description=text,
                                        read_only=name == "topic_name")
             self.declare_parameter(name, getattr(MapConfig(), name), desc)
         self._cfg = MapConfig(**{n: self.get_parameter(n).value for n in _PARAMS})
-        self._pub = self.create_publisher(OccupancyGrid, self._cfg.topic_name, MAP_QOS)
         self._staged: tuple[MapConfig, OccupancyMap] | None = None
         self._last: OccupancyGrid | None = None
-        self.create_service(GetMap, "~/map", self._on_get_map)  # as nav2's map_server/map
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._after_set)
+        self.start_managed()
+
+    def configure_node(self) -> None:
+        """The latched publisher and the GetMap service; load the map (a bad one is logged, nothing published)."""
+        self._pub = self.create_publisher(OccupancyGrid, self._cfg.topic_name, MAP_QOS)
+        self.create_service(GetMap, "~/map", self._on_get_map)  # as nav2's map_server/map
         if not self._cfg.yaml_filename:
             self.get_logger().warning("no yaml_filename set; publishing nothing until one is")
             return
@@ -74,6 +78,15 @@ class MapNode(Node):
             self.get_logger().error(f"cannot load map: {exc}")
             return
         self._publish(occ)
+
+    def activate_node(self) -> None:
+        """Publish the map loaded at configure (the inactive publisher dropped it)."""
+        if self._last is not None:
+            self._pub.publish(self._last)
+
+    def release_node(self) -> None:
+        """Forget the loaded map."""
+        self._last = None
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         self._staged = None
@@ -95,7 +108,8 @@ class MapNode(Node):
         if self._staged is not None:
             self._cfg, occ = self._staged
             self._staged = None
-            self._publish(occ)
+            if self.lifecycle_state in ("inactive", "active"):  # else configure loads it
+                self._publish(occ)
 
     def _on_get_map(self, request: GetMap.Request, response: GetMap.Response) -> GetMap.Response:
         if self._last is not None:

@@ -10,8 +10,11 @@ reached the target, 1 otherwise, 2 on a bad scenario, map or forecast.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from .scenario import NODES, SUPERVISOR, ScenarioError, list_scenarios, load_scenario
@@ -58,6 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-respawn", dest="respawn", action="store_false",
                    help="--processes: a node that exits ends the mission (default: restarted after 1 s, up to 3 "
                         "times; never the simulator)")
+    dds = p.add_argument_group("DDS", "by default a mission is private: a free ROS_DOMAIN_ID of its own (a lock file "
+                               "per domain on this machine) and localhost-only discovery")
+    dds.add_argument("--domain", type=int, metavar="ID",
+                     help="this ROS_DOMAIN_ID instead of a free one (still localhost-only without --network)")
+    dds.add_argument("--network", action="store_true",
+                     help="join the environment's DDS: its ROS_DOMAIN_ID (or --domain) and discovery range, to watch "
+                          "from RViz on another host (--attach implies it)")
     p.add_argument("--no-bag", action="store_true", help="do not record the rosbag2 bag")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     from .sweep import ERROR_FLAGS, ForecastErrorSigmas
@@ -109,6 +119,33 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict]:
 LOCKSTEP_NODES = ("planner_node", "controller_node", "simulator_node")
 
 
+@contextlib.contextmanager
+def mission_dds(args: argparse.Namespace) -> Iterator[str]:
+    """Set this process's (and its node processes') DDS domain and discovery range; yields the line that says so.
+
+    Private by default: a free domain held for the run (``sweep.ros_domain``'s lock files, or ``--domain``) and
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so two simulations on one network never hear each other and
+    nothing off this machine can publish a goal or a command into one. ``--network`` and ``--attach`` keep the
+    environment's settings.
+    """
+    if args.network or args.attach:
+        if args.domain is not None:
+            os.environ["ROS_DOMAIN_ID"] = str(args.domain)
+        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        reach = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET (the ROS 2 default)")
+        yield f"DDS: domain {domain}, discovery range {reach}, from the environment (--network/--attach)"
+        return
+    from .sweep import ros_domain
+
+    held = contextlib.nullcontext(args.domain) if args.domain is not None else ros_domain(wait_s=0.0)
+    with held as domain:
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+        yield (f"DDS: domain {domain}, discovery range LOCALHOST (private to this run; --network joins the "
+               "environment's domain)")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code (0 reached, 1 not reached, 2 bad input or a node executable not found)."""
     from .executables import ExecutableNotFound, resolve_executable
@@ -156,10 +193,12 @@ def main(argv: list[str] | None = None) -> int:
     from .ros_mission import run_mission
 
     try:
-        result = run_mission(scenario, args.out, processes=args.processes, attach=args.attach,
-                             mavlink=args.mavlink, record_bag=not args.no_bag, figures=not args.no_figures,
-                             wall_timeout_s=args.wall_timeout, nodes=NODES, lockstep=args.lockstep,
-                             respawn=args.respawn)
+        with mission_dds(args) as dds_line:
+            print(f"[mission] {dds_line}", file=sys.stderr, flush=True)
+            result = run_mission(scenario, args.out, processes=args.processes, attach=args.attach,
+                                 mavlink=args.mavlink, record_bag=not args.no_bag, figures=not args.no_figures,
+                                 wall_timeout_s=args.wall_timeout, nodes=NODES, lockstep=args.lockstep,
+                                 respawn=args.respawn)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

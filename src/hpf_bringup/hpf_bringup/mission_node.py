@@ -28,6 +28,11 @@ from rclpy.serialization import deserialize_message
 
 from .report import MissionRecord
 
+#: Wall seconds the first goal waits for the planner to hold the map and the templates, once it listens.
+INPUTS_WAIT_S = 10.0
+#: Wall seconds between goals while the planner still says it waits for one.
+GOAL_RESEND_S = 1.0
+
 __all__ = ["MissionSupervisor", "SupervisorConfig", "message_class"]
 
 _SKIP_TOPICS = {"/parameter_events"}
@@ -65,6 +70,7 @@ class MissionSupervisor(Node):
         self._subscribed: dict[str, str] = {}
         self._goal_pub = self.create_publisher(PoseStamped, "goal_pose", _GOAL_QOS)
         self._goal_sent_wall: float | None = None
+        self._planner_ready_wall: float | None = None  # when the planner first listened (and was ready)
         self._last_progress = 0.0
         self._start_sim: float | None = None
         self._first_odom_stamp: float | None = None
@@ -75,6 +81,8 @@ class MissionSupervisor(Node):
         self.planner_restarts: list[dict[str, float | None]] = []
         self.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_planner_beat, HEARTBEAT_QOS)
         self.outcome: str | None = None
+        #: whether the goal may go out (hpf-mission's lifecycle manager: once the planner is active)
+        self.planner_ready: Callable[[], bool] = lambda: True
         self.create_timer(0.25, self._discover, clock=self._wall_clock())
         self.create_timer(0.1, self._tick, clock=self._wall_clock())
         self._discover()
@@ -172,8 +180,10 @@ class MissionSupervisor(Node):
             return
         now_wall = time.monotonic()
         planned = self._record.last("/hpf/path") is not None or self._record.last("/hpf/guidance") is not None
-        if not planned and self._goal_pub.get_subscription_count() > 0:
-            if self._goal_sent_wall is None or now_wall - self._goal_sent_wall > 15.0:
+        if not planned and self.planner_ready() and self._planner_listens():
+            if self._planner_ready_wall is None:
+                self._planner_ready_wall = now_wall
+            if self._goal_due(now_wall):
                 self._send_goal()
                 self._goal_sent_wall = now_wall
                 self.phase = "waiting for the plan"
@@ -195,6 +205,43 @@ class MissionSupervisor(Node):
             self._last_progress = now_wall
             self._say(f"[mission] {self.phase}: sim t={sim_t:7.1f} s, position ({p.x:7.1f}, {p.y:7.1f}, {p.z:6.1f}) m, "
                       f"{to_go:7.1f} m to go")
+
+    def _goal_due(self, now_wall: float) -> bool:
+        """Whether the goal goes out (again) now.
+
+        The first time once the planner holds its inputs: its status says it waits for a goal (so it has the map
+        and a start) with every template this mission has seen. A goal sent before a late map or template would
+        be refused, or planned in calm air and re-planned, and the flight would depend on DDS matching times.
+        ``INPUTS_WAIT_S`` after the planner is ready the goal goes anyway. Again when the planner still waits
+        for a goal (a goal lost or refused), at most every ``GOAL_RESEND_S``, and every 15 s while there is no
+        plan.
+        """
+        from hpf_planner.codec import status_from_msg
+
+        last = self._record.last("/hpf/status")
+        message, values = "", {}
+        if last is not None:
+            try:
+                _, message, values = status_from_msg(last)
+            except (ValueError, IndexError):  # an empty or odd status: not the planner's inputs
+                pass
+        waiting = message.startswith("waiting for a goal") or message.startswith("rejected goal")
+        if self._goal_sent_wall is not None:
+            since = now_wall - self._goal_sent_wall
+            return since > 15.0 or (waiting and since > GOAL_RESEND_S)
+        stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in self._record.all("/drift/templates")}
+        try:
+            held = int(values.get("templates_received", "0"))
+        except ValueError:
+            held = 0
+        has_inputs = message.startswith("waiting for a goal") and bool(stamps) and held >= len(stamps)
+        late = self._planner_ready_wall is not None and now_wall - self._planner_ready_wall > INPUTS_WAIT_S
+        return has_inputs or late
+
+    def _planner_listens(self) -> bool:
+        """A planner subscribes to the goal (this node's own recorder does not count)."""
+        infos = self.get_subscriptions_info_by_topic(self._goal_pub.topic_name)
+        return any(i.node_name != self.get_name() for i in infos)
 
     def _send_goal(self) -> None:
         msg = PoseStamped()

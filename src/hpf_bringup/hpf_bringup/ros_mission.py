@@ -21,7 +21,7 @@ from .executables import resolve_executable
 from .report import MissionRecord, output_paths
 from .scenario import MAVLINK_NODE, Scenario
 
-__all__ = ["check_inputs", "run_mission", "node_class"]
+__all__ = ["MANAGED_NODES", "check_inputs", "run_mission", "node_class"]
 
 _LOG = logging.getLogger("hpf_mission")
 
@@ -65,6 +65,9 @@ def check_inputs(scenario: Scenario) -> None:
         ws.require_free("start", (float(sp["start_x"]), float(sp["start_y"])))
 
 
+#: The nodes hpf-mission drives through their lifecycle (``autostart: false``; lifecycle_manager).
+MANAGED_NODES = ("map_node", "forecast_node", "planner_node", "controller_node", "simulator_node",
+                 "mavlink_bridge_node")
 #: The take-off heading is the planned path's direction to its first point this far from the start, m.
 TAKE_OFF_AHEAD_M = 15.0
 #: Wall seconds the take-off waits for a plan made with every input once a plan is ready.
@@ -157,6 +160,11 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     paths = output_paths(out_dir)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    run_nodes = list(nodes) + ([MAVLINK_NODE] if mavlink else [])
+    # managed nodes wait for this mission's lifecycle manager (attached nodes are the user's: left as they are)
+    managed = [] if attach else [n for n in run_nodes if n[1] in MANAGED_NODES]
+    if managed:
+        scenario = scenario.with_overrides({n[2]: {"autostart": False} for n in managed})
     params_file = scenario.write_params_file(paths["params"])
     mission = scenario.mission
     planner = scenario.node_parameters("planner_node")
@@ -167,7 +175,6 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         target_radius_m=target_radius,
         time_limit_s=float(mission.get("time_limit_s", 600.0)),
     )
-    run_nodes = list(nodes) + ([MAVLINK_NODE] if mavlink else [])
     along_plan = bool(mission.get("take_off_along_plan", True))
     _say(f"[mission] scenario {scenario.name}: {scenario.description}")
     _say(f"[mission] parameters: {params_file}; output: {out_dir}")
@@ -209,6 +216,12 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     supervisor = MissionSupervisor(cfg, record, write=write, log=_say,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
     executor.add_node(supervisor)
+    from .lifecycle_manager import LifecycleManager
+
+    manager = LifecycleManager(supervisor, _say)
+    if any(n[1] == "planner_node" for n in managed):
+        supervisor.planner_ready = lambda: manager.states.get("planner_node") == "active"
+    t_launch = time.monotonic()
     t0 = time.monotonic()
     try:
         def start(pkg: str, exe: str, name: str, overrides: dict[str, Any] | None = None) -> None:
@@ -233,20 +246,33 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 executor.add_node(node)
                 _say(f"[mission] started {pkg}/{exe} in process")
 
-        # Phase 1: map, forecast, planner and controller; the planner plans from the vehicle's
-        # take-off pose and the controller receives the (latched) guidance.
-        # Phase 2, once the plan is on the wire: the vehicle takes off (simulator, bridge).
+        # Phase 1: every node starts; map, forecast, planner and controller are configured and activated in that
+        # order (the lifecycle manager); the planner plans from the vehicle's take-off pose and the controller
+        # receives the (latched) guidance. The simulator waits, unconfigured.
+        # Phase 2, once the plan is on the wire: the vehicle takes off: the simulator gets its take-off parameters
+        # (heading along the plan, the launcher hold) and is configured and activated (the bridge started).
         airborne = [n for n in run_nodes if n[1] in ("simulator_node", "mavlink_bridge_node")]
         ground = [n for n in run_nodes if n not in airborne]
         if not attach:
-            for node_spec in ground:
+            for node_spec in ground + [n for n in airborne if n in managed]:
                 start(*node_spec)
+            for node_spec in ground:
+                if node_spec in managed:
+                    manager.queue(node_spec[2], "configure", "activate")
         _say("[mission] waiting for the map, the forecast and the plan")
         launched = attach
-        t_launch = time.monotonic()
         first_ready: float | None = None
+
+        def airborne_now() -> None:
+            nonlocal t_launch
+            t_launch = time.monotonic()
+
         while supervisor.outcome is None:
             executor.spin_once(timeout_sec=0.05)
+            manager.poll()
+            if manager.failed is not None:
+                supervisor.outcome = manager.failed
+                break
             if not launched and first_ready is None and take_off_plan(record, require_up_to_date=False) is not None:
                 first_ready = time.monotonic()
             # the final plan; after UP_TO_DATE_WAIT_S of a plan that never says it is up to date, that one
@@ -270,9 +296,13 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 else:
                     _say("[mission] plan received: starting the vehicle")
                 for node_spec in airborne:
-                    start(*node_spec, overrides if node_spec[1] == "simulator_node" else None)
+                    if node_spec in managed:
+                        steps: list = [("set_parameters", overrides)] if node_spec[1] == "simulator_node" else []
+                        manager.queue(node_spec[2], *steps, "configure", "activate", on_done=airborne_now)
+                    else:
+                        start(*node_spec, overrides if node_spec[1] == "simulator_node" else None)
+                        airborne_now()
                 launched = True
-                t_launch = time.monotonic()
             if time.monotonic() - t0 > wall_timeout_s:
                 supervisor.outcome = f"wall timeout: {wall_timeout_s:.0f} s"
             for p in list(procs):
@@ -294,6 +324,8 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
             for item in [d for d in due if d[0] <= time.monotonic()]:
                 due.remove(item)
                 start(*item[1])
+                if any(item[1][2] == n[2] for n in managed):  # a managed node comes back unconfigured
+                    manager.queue(item[1][2], "configure", "activate")
     except (KeyboardInterrupt, ExternalShutdownException):
         supervisor.outcome = supervisor.outcome or "interrupted"
         raise
@@ -301,6 +333,8 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         outcome = supervisor.outcome or "stopped"
         t_outcome = time.monotonic()
         _say(f"[mission] outcome: {outcome} after {t_outcome - t0:.1f} s wall")
+        # Nav2's order at the end: the vehicle side first, then the ground side (best effort: a dead node is skipped)
+        manager.wind_down([n[2] for n in reversed(managed)], lambda t: executor.spin_once(timeout_sec=t))
         for p in procs:
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGINT)
@@ -327,6 +361,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     if summary.get("flown_time_s") and summary["flight_wall_seconds"] > 0:
         summary["sim_seconds_per_wall_second"] = summary["flown_time_s"] / summary["flight_wall_seconds"]
     summary["node_restarts"] = restarts
+    summary["lifecycle_transitions"] = manager.log
     summary["planner_restarts"] = supervisor.planner_restarts
     summary["recorded_topics"] = {t: {"type": ty, "count": record.counts().get(t, 0)} for t, ty in topics.items()}
     summary["bag"] = str(paths["bag"]) if recorder is not None else None

@@ -262,6 +262,7 @@ def _fly(spec: RunSpec, run_dir: Path, command: tuple[str, ...]) -> RunResult:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                    PYTHONUNBUFFERED="1")
         env.pop("ROS_LOCALHOST_ONLY", None)
+        command = (*command, "--domain", str(domain))  # the domain this sweep holds for the run
         proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
         try:
             code = proc.wait(spec.wall_timeout_s + RUN_GRACE_S)

@@ -39,14 +39,13 @@ from drift_forecast.codec import (
     template_from_msg,
 )
 from drift_forecast.liveness import HEARTBEAT_PERIOD_S, Beat, Liveness, new_instance_id
-from drift_forecast.ros_node import run_node
+from drift_forecast.ros_node import ManagedNode, run_node
 from hpf_planner.codec import guidance_digest, guidance_from_msg, lockstep_from_values, status_from_msg
 from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
 
@@ -127,14 +126,18 @@ def build(v: dict) -> HyperStateController:
     return HyperStateController(model, config)
 
 
-class ControllerNode(Node):
-    """Publishes bounded controls at a fixed rate; loiters when its inputs go stale."""
+class ControllerNode(ManagedNode):
+    """Publishes bounded controls at a fixed rate; loiters when its inputs go stale (a managed node)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("controller_node", **kwargs)
         self.values = declare_parameters(self, PARAMS)
-        self._apply(build(self.values))
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.start_managed()
+
+    def configure_node(self) -> None:
+        """Validate the parameters (the model must trim its loiter), make the state, topics and timers."""
+        self._apply(build(self.values))
         self.u = self.loiter_u.copy()
         self.odom: VehicleOdometry | None = None
         self.odom_rx = self.guidance_rx = -np.inf
@@ -197,7 +200,8 @@ class ControllerNode(Node):
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.values = values
-        self._apply(ctl)
+        if self.lifecycle_state in ("inactive", "active"):
+            self._apply(ctl)
         return SetParametersResult(successful=True)
 
     def _now(self) -> float:

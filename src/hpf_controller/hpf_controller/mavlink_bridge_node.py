@@ -26,12 +26,11 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from drift_forecast.ros_node import run_node
+from drift_forecast.ros_node import ManagedNode, run_node
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -86,11 +85,15 @@ _TEXT = {
 }
 
 
-class MavlinkBridgeNode(Node):
-    """ROS side of the MAVLink bridge."""
+class MavlinkBridgeNode(ManagedNode):
+    """ROS side of the MAVLink bridge (a managed node).
 
-    def __init__(self) -> None:
-        super().__init__("mavlink_bridge_node")
+    ``configure`` checks the parameters and the signing key file; ``activate`` opens the MAVLink link and
+    ``deactivate`` closes it.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("mavlink_bridge_node", **kwargs)
         defaults = ml.BridgeConfig()
         for f in dataclasses.fields(ml.BridgeConfig):
             desc = ParameterDescriptor(description=_TEXT[f.name], read_only=f.name not in DYNAMIC)
@@ -100,38 +103,36 @@ class MavlinkBridgeNode(Node):
             elif rng is not None:
                 desc.floating_point_range = [rng]
             self.declare_parameter(f.name, getattr(defaults, f.name), desc)
-        self.cfg = self._config({})  # ValueError here ends the node with its reason (see main)
         self.add_on_set_parameters_callback(self._on_set)
+        self.link: ml.MavlinkLink | None = None
+        self.start_managed()
+
+    def configure_node(self) -> None:
+        """Validate the parameters (and the signing key file); make the topics, services and the MAVLink side."""
+        self.cfg = self._config({})  # ValueError: configure fails with its reason (autostart: the node exits, 2)
         self._events: collections.deque[Any] = collections.deque(maxlen=256)
         self._wake = self.create_guard_condition(self._drain)
         self._status_pub = self.create_publisher(DiagnosticArray, "mavlink/status", RELIABLE_10)
-        link_cfg = self.cfg.link()
-        self.link = ml.MavlinkLink(link_cfg, on_message=self._on_mavlink, on_link_change=self._on_link_change,
-                                   on_event=self._on_link_event)
+        self._link_cfg = self.cfg.link()
         self.create_subscription(JointState, "uav/cmd", self._on_cmd, RELIABLE_10)
         self._bad_input = ""
         if self.cfg.mode == "gcs":
-            self.telemetry = ml.GcsTelemetry(self.cfg.telemetry(), lambda: self.link.uptime_ms)
-            self.link.add_periodic(self.cfg.heartbeat_rate_hz, self.telemetry.heartbeat, "heartbeat")
-            self.link.add_periodic(self.cfg.telemetry_rate_hz, self.telemetry.telemetry, "telemetry")
+            self.telemetry = ml.GcsTelemetry(self.cfg.telemetry(), self._uptime_ms)
             self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10)
         else:
             self.setpoints = ml.SetpointStream(max_thrust_n=self.cfg.max_thrust_n, cmd_timeout_s=self.cfg.cmd_timeout_s,
-                                               target=lambda: self.link.target, uptime_ms=lambda: self.link.uptime_ms)
+                                               target=lambda: self._live_link().target, uptime_ms=self._uptime_ms)
             self.assembler = ml.AutopilotOdometry(self.cfg.telemetry().home)
             self.loss = ml.CommandLoss(self.cfg.loss(), self.assembler.position)
             self._loss_work: collections.deque[ml.HoldRequest | ml.ResumeRequest] = collections.deque()
             # its own group: a hold waiting for its ACK blocks neither the topics nor the services
             self._loss_wake = self.create_guard_condition(self._on_loss_work, MutuallyExclusiveCallbackGroup())
-            self.link.add_periodic(self.cfg.heartbeat_rate_hz, ml.companion_heartbeat, "heartbeat")
-            self.link.add_periodic(self.cfg.setpoint_rate_hz, self.setpoints, "setpoints")
-            self.link.add_periodic(self.cfg.setpoint_rate_hz, self._watch_cmd, "command loss")
             self._odom_pub = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
             group = MutuallyExclusiveCallbackGroup()  # service waits must not block the other callbacks
             self.create_service(SetBool, "mavlink/arm", self._on_arm, callback_group=group)
             self.create_service(Trigger, "mavlink/set_offboard", self._on_set_offboard, callback_group=group)
         self.create_timer(1.0, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.link.start()
+        link_cfg = self._link_cfg
         signing = "off" if link_cfg.signing is None else f"on (link id {link_cfg.signing.link_id})"
         self.get_logger().info(
             f"mode {self.cfg.mode} on {link_cfg.connection} as {link_cfg.source_system}/{link_cfg.source_component},"
@@ -140,6 +141,41 @@ class MavlinkBridgeNode(Node):
             self.get_logger().warning(
                 f"MAVLink signing is off: anyone who reaches {link_cfg.connection} can send this bridge telemetry and "
                 "receive its setpoints (set signing_key_file; docs/mavlink.md)")
+
+    def _make_link(self) -> ml.MavlinkLink:
+        link = ml.MavlinkLink(self._link_cfg, on_message=self._on_mavlink, on_link_change=self._on_link_change,
+                              on_event=self._on_link_event)
+        if self.cfg.mode == "gcs":
+            link.add_periodic(self.cfg.heartbeat_rate_hz, self.telemetry.heartbeat, "heartbeat")
+            link.add_periodic(self.cfg.telemetry_rate_hz, self.telemetry.telemetry, "telemetry")
+        else:
+            link.add_periodic(self.cfg.heartbeat_rate_hz, ml.companion_heartbeat, "heartbeat")
+            link.add_periodic(self.cfg.setpoint_rate_hz, self.setpoints, "setpoints")
+            link.add_periodic(self.cfg.setpoint_rate_hz, self._watch_cmd, "command loss")
+        return link
+
+    def _live_link(self) -> ml.MavlinkLink:
+        if self.link is None:
+            raise RuntimeError("the MAVLink link is closed (the bridge is not active)")
+        return self.link
+
+    def _uptime_ms(self) -> int:
+        return self.link.uptime_ms if self.link is not None else 0
+
+    def activate_node(self) -> None:
+        """Open the MAVLink link and start its worker."""
+        self.link = self._make_link()
+        self.link.start()
+
+    def deactivate_node(self) -> None:
+        """Close the link: no MAVLink traffic while inactive."""
+        self.release_node()
+
+    def release_node(self) -> None:
+        """Stop the MAVLink worker."""
+        if self.link is not None:
+            self.link.close()
+            self.link = None
 
     # -- parameters
     def _config(self, changes: dict[str, Any]) -> ml.BridgeConfig:
@@ -152,6 +188,8 @@ class MavlinkBridgeNode(Node):
             cfg = self._config({p.name: p.value for p in params})
         except (ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        if self.lifecycle_state not in ("inactive", "active"):  # configure reads them
+            return SetParametersResult(successful=True)
         self.cfg = cfg
         if cfg.mode == "gcs":
             self.telemetry.config = cfg.telemetry()
@@ -185,7 +223,7 @@ class MavlinkBridgeNode(Node):
         self._bad_input = line
 
     def _command(self, command: int, params: list[float], what: str) -> tuple[bool, str]:
-        res = self.link.command_long(command, params, timeout_s=self.cfg.command_timeout_s)
+        res = self._live_link().command_long(command, params, timeout_s=self.cfg.command_timeout_s)
         text = f"{what}: {res.message} after {res.attempts} attempt(s), {res.seconds:.2f} s"
         self._log(logging.INFO if res.accepted else logging.WARNING, text)
         return res.accepted, text
@@ -233,10 +271,10 @@ class MavlinkBridgeNode(Node):
         while self._loss_work:
             request = self._loss_work.popleft()
             if isinstance(request, ml.HoldRequest):
-                res = ml.command_hold(self.link, request, timeout_s=self.cfg.command_timeout_s)
+                res = ml.command_hold(self._live_link(), request, timeout_s=self.cfg.command_timeout_s)
                 level, line = self.loss.hold_done(request, res)
             else:
-                res = self.link.command_long(ml.mavlink.MAV_CMD_DO_SET_MODE, ml.PX4_OFFBOARD_MODE_PARAMS,
+                res = self._live_link().command_long(ml.mavlink.MAV_CMD_DO_SET_MODE, ml.PX4_OFFBOARD_MODE_PARAMS,
                                              timeout_s=self.cfg.command_timeout_s)
                 level, line = self.loss.resume_done(request, res)
             self._events.append(("log", level, line))
@@ -245,8 +283,11 @@ class MavlinkBridgeNode(Node):
     # -- MAVLink -> ROS (worker thread: quick hand-over, then wake the executor)
     def _on_mavlink(self, msg: Any) -> None:
         if self.cfg.mode == "gcs":
-            for reply in ml.gcs_replies(msg, (self.link.config.source_system, self.link.config.source_component)):
-                self.link.send(reply)
+            link = self.link
+            if link is None:  # closed meanwhile
+                return
+            for reply in ml.gcs_replies(msg, (link.config.source_system, link.config.source_component)):
+                link.send(reply)
             return
         if msg.get_type() == "HEARTBEAT":
             self.loss.update_heartbeat(msg)
@@ -287,19 +328,21 @@ class MavlinkBridgeNode(Node):
                     self.get_logger().info(f"MAVLink link up: heartbeat from {st.peer_system}/{st.peer_component}")
                 else:
                     self.get_logger().warning(
-                        f"MAVLink link down: no heartbeat for {self.link.config.link_timeout_s:.1f} s")
+                        f"MAVLink link down: no heartbeat for {self._link_cfg.link_timeout_s:.1f} s")
                 self._publish_status()
             else:
                 self._odom_pub.publish(codec.odometry_to_msg(item))
 
     def _publish_status(self) -> None:
+        if self.link is None:  # inactive: no link, and the publisher is off
+            return
         if self.cfg.mode == "offboard":
             self._log_lines()
         st = self.link.status()
         if self.cfg.mode == "gcs":
             self.telemetry.link_drop_rate = st.seq_lost / max(1, st.seq_lost + st.rx_messages)
             self.telemetry.link_errors = st.dropped
-        status = DiagnosticStatus(name="mavlink_bridge: link", hardware_id=self.link.config.connection)
+        status = DiagnosticStatus(name="mavlink_bridge: link", hardware_id=self._link_cfg.connection)
         if not st.connected:
             status.level, status.message = DiagnosticStatus.ERROR, st.last_error or "connection not open yet"
         elif st.link_up:
@@ -317,11 +360,6 @@ class MavlinkBridgeNode(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._status_pub.publish(msg)
-
-    def destroy_node(self) -> None:
-        """Stop the MAVLink worker, then the node."""
-        self.link.close()
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:

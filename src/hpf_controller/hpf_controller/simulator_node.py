@@ -42,12 +42,11 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from drift_forecast.codec import HEARTBEAT_QOS, heartbeat_from_msg, occupancy_from_msg, template_from_msg
 from drift_forecast.liveness import Liveness
-from drift_forecast.ros_node import run_node
+from drift_forecast.ros_node import ManagedNode, run_node
 from hpf_planner.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
@@ -153,14 +152,23 @@ def build(v: dict) -> tuple[FixedWingModel | SphericalModel, ForecastError]:
     return model, error
 
 
-class SimulatorNode(Node):
-    """Steps the plant on a steady timer; publishes odometry, clock, trajectory and status."""
+class SimulatorNode(ManagedNode):
+    """Steps the plant on a steady timer; publishes odometry, clock, trajectory and status (a managed node).
+
+    ``configure`` places the vehicle (``start_*``, ``hold_until_command``, ``launch_*`` as the parameters say
+    then: ``hpf-mission`` sets the take-off heading along the plan before it configures the simulator);
+    ``activate`` starts the clock and the physics.
+    """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("simulator_node", **kwargs)
         self.values = declare_parameters(self, PARAMS)
-        self.model, error = build(self.values)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.start_managed()
+
+    def configure_node(self) -> None:
+        """Validate the parameters, place the vehicle, make the topics and the timers."""
+        self.model, error = build(self.values)
         v = self.values
         trim = self.model.trim(v["initial_airspeed_mps"])
         lam = trim.lam.copy()
@@ -214,6 +222,11 @@ class SimulatorNode(Node):
                                f"heading {v['start_heading']:.2f} rad, real_time_factor {v['real_time_factor']}, "
                                f"sim clock {'on' if self.sim_clock else 'off'}"
                                + (", holding until the first command" if self.holding else ""))
+
+    def activate_node(self) -> None:
+        """The clock starts now: wall time spent inactive is not owed to the simulation."""
+        self.last_wall = self.started_wall = time.monotonic()
+        self.debt = 0.0
 
     def _on_set_parameters(self, params: list) -> SetParametersResult:
         values = dict(self.values)

@@ -26,7 +26,7 @@ from drift_forecast.codec import (
 )
 from drift_forecast.liveness import HEARTBEAT_PERIOD_S, Beat, new_instance_id
 from drift_forecast.maps import OccupancyMap
-from drift_forecast.ros_node import run_node
+from drift_forecast.ros_node import ManagedNode, run_node
 from drift_forecast.template import DriftTemplate
 from drift_forecast.timeline import Forecast
 from geometry_msgs.msg import PoseArray, PoseStamped
@@ -35,7 +35,6 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
@@ -176,11 +175,15 @@ class _Request:
     inputs_version: tuple[int, int, int] = (0, 0, 0)
 
 
-class PlannerNode(Node):
-    """Plans on every new goal, map or template; tracks breakaway points and template windows."""
+class PlannerNode(ManagedNode):
+    """Plans on every new goal, map or template; tracks breakaway points and template windows (a managed node).
 
-    def __init__(self) -> None:
-        super().__init__("planner_node")
+    ``configure`` validates the parameters, starts the solver pool and the worker thread and subscribes;
+    ``activate`` starts the heartbeat, the ticks and the publishing; ``cleanup`` stops the worker and the pool.
+    """
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__("planner_node", **kwargs)
         for name, (default, text, rng) in _PARAMS.items():
             desc = ParameterDescriptor(description=text)
             if isinstance(rng, FloatingPointRange):
@@ -188,9 +191,14 @@ class PlannerNode(Node):
             elif isinstance(rng, IntegerRange):
                 desc.integer_range = [rng]
             self.declare_parameter(name, default, desc)
-        self.config = PlannerConfig.from_values(self._values())
+        self.config: PlannerConfig | None = None  # type: ignore[assignment]  # set by configure
         self.add_on_set_parameters_callback(self._on_set)
-        self.add_post_set_parameters_callback(lambda params: self._replan("parameters changed"))
+        self.add_post_set_parameters_callback(self._after_set)
+        self.start_managed()
+
+    def configure_node(self) -> None:
+        """Validate the parameters; make the topics, the solver pool and the worker thread."""
+        self.config = PlannerConfig.from_values(self._values())
         fid = self.config.frame_id
         self._pub_guidance = self.create_publisher(PointCloud2, "hpf/guidance", LATCHED_1)
         self._pub_path = self.create_publisher(Path, "hpf/path", LATCHED_1)
@@ -247,9 +255,31 @@ class PlannerNode(Node):
                           callback_group=MutuallyExclusiveCallbackGroup(), clock=steady)
         self._worker = threading.Thread(target=self._work, name="planner-solve", daemon=True)
         self._worker.start()
-        self.get_logger().info(f"planner_node up (frame '{fid}', mode {self.config.breakaway.mode}, instance "
+        self.get_logger().info(f"planner_node configured (frame '{fid}', mode {self.config.breakaway.mode}, instance "
                                f"{self.instance})")
+
+    def activate_node(self) -> None:
+        """Beat at once, and put the current plan (if one was made while inactive) on the wire."""
         self._heartbeat()
+        if self._plan is not None:
+            self._publish_plan()
+
+    def release_node(self) -> None:
+        """Stop the worker thread and the solver processes (cleanup, shutdown, destroy)."""
+        if not hasattr(self, "_worker"):  # a configure that failed before it started them
+            if hasattr(self, "_pool"):
+                self._pool.close()
+            return
+        with self._lock:
+            self._stop = True
+            self._generation += 1
+            self._lock.notify()
+        self._pool.close()  # a running solve is cancelled with it
+        self._worker.join(timeout=5.0)  # nothing publishes after the node is gone
+
+    def _after_set(self, params: list[Parameter]) -> None:
+        if self.lifecycle_state in ("inactive", "active"):
+            self._replan("parameters changed")
 
     # ---------------------------------------------------------------- inputs
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
@@ -259,6 +289,8 @@ class PlannerNode(Node):
             cfg = PlannerConfig.from_values(values)
         except (ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        if self.config is None:  # unconfigured: configure reads them
+            return SetParametersResult(successful=True)
         if cfg.frame_id != self.config.frame_id:
             return SetParametersResult(successful=False, reason="frame_id is read-only")
         self.config = cfg
@@ -721,16 +753,6 @@ class PlannerNode(Node):
         self._timing_replan = now
         self._replan(f"{abs(late):.1f} s {'behind' if late > 0 else 'ahead of'} the planned pass times")
         return True
-
-    def destroy_node(self) -> None:
-        """Stop the worker thread and the solver processes."""
-        with self._lock:
-            self._stop = True
-            self._generation += 1
-            self._lock.notify()
-        self._pool.close()  # a running solve is cancelled with it
-        self._worker.join(timeout=5.0)  # nothing publishes after the node is gone
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
