@@ -31,7 +31,13 @@ services:
   mavlink:
     <<: *node
     profiles: ["mavlink"]
-    command: ["bash", "-c", "exec ros2 run hpf_controller mavlink_bridge_node --ros-args --params-file \"$$(ros2 pkg prefix hpf_bringup)/share/hpf_bringup/config/scenarios/$$SCENARIO.yaml\" -p mode:=gcs"]
+    # MAVLink 2 signing (docs/mavlink.md): mount the key file (mode 0600) and set MAVLINK_SIGNING_KEY_FILE to its
+    # path in the container, e.g. volumes: ["./mavlink.key:/run/secrets/mavlink.key:ro"]
+    environment:  # the anchor's, plus the key (a service's mapping replaces a merged one)
+      ROS_DOMAIN_ID: "${ROS_DOMAIN_ID:-42}"
+      SCENARIO: "${SCENARIO:-ccw_vortex}"
+      MAVLINK_SIGNING_KEY_FILE: "${MAVLINK_SIGNING_KEY_FILE:-}"
+    command: ["bash", "-c", "exec ros2 run hpf_controller mavlink_bridge_node --ros-args --params-file \"$$(ros2 pkg prefix hpf_bringup)/share/hpf_bringup/config/scenarios/$$SCENARIO.yaml\" -p mode:=gcs $${MAVLINK_SIGNING_KEY_FILE:+-p signing_key_file:=$$MAVLINK_SIGNING_KEY_FILE}"]
   mission:
     <<: *node
     # the supervisor only: sends the goal, records the bag, writes summary and figures

@@ -119,7 +119,7 @@
         <!-- both modes: gcs (the bridge shows the simulated vehicle to a ground station) and
              offboard (the bridge is the companion computer; the autopilot's state is uav/odom) -->
         <profile ns="/" node="mavlink_bridge_node">
-          <xi:include href="common/node.xml" xpointer="xpointer(/profile/*)"/>
+          <xi:include href="common/lifecycle_node.xml" xpointer="xpointer(/profile/*)"/>
           <topics publish="ALLOW">
             <topic>mavlink/status</topic>
             <topic>uav/odom</topic>
@@ -159,6 +159,9 @@
             <service>/controller_node/get_state</service>
             <service>/simulator_node/change_state</service>
             <service>/simulator_node/get_state</service>
+            <service>/simulator_node/set_parameters</service>
+            <service>/mavlink_bridge_node/change_state</service>
+            <service>/mavlink_bridge_node/get_state</service>
           </services>
         </profile>
       </profiles>

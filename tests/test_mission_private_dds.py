@@ -1,0 +1,87 @@
+"""``hpf-mission`` keeps a simulation private: a domain of its own, localhost-only discovery, said in one line.
+
+The DDS test flies a short mission while a probe sits on the domain the caller's environment names: the probe
+must see none of the mission's topics, and the mission must say which domain it took.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from ros_harness import ros_env
+
+MISSION = [sys.executable, "-m", "hpf_bringup.mission"]
+DDS_LINE = re.compile(r"\[mission\] DDS: domain (\d+), discovery range (\S+)")
+
+
+def _args(**kw) -> argparse.Namespace:
+    return argparse.Namespace(**{"network": False, "attach": False, "domain": None, **kw})
+
+
+def test_private_by_default_and_environment_with_network(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hpf_bringup.mission import mission_dds
+    from hpf_bringup.sweep import DOMAIN_LOCK_DIR
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", "0")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "0")
+    with mission_dds(_args()) as line:
+        domain = int(os.environ["ROS_DOMAIN_ID"])
+        assert 1 <= domain <= 100 and os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+        assert "ROS_LOCALHOST_ONLY" not in os.environ
+        assert f"domain {domain}, discovery range LOCALHOST" in line
+        assert (DOMAIN_LOCK_DIR / f"{domain}.lock").exists()
+        with mission_dds(_args()):  # a second mission on this machine takes another domain
+            assert int(os.environ["ROS_DOMAIN_ID"]) != domain
+    with mission_dds(_args(domain=7)) as line:
+        assert os.environ["ROS_DOMAIN_ID"] == "7" and "LOCALHOST" in line
+    monkeypatch.setenv("ROS_DOMAIN_ID", "33")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    for args in (_args(network=True), _args(attach=True)):
+        with mission_dds(args) as line:
+            assert os.environ["ROS_DOMAIN_ID"] == "33" and os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+            assert "domain 33, discovery range SUBNET, from the environment" in line
+
+
+@pytest.mark.dds
+@pytest.mark.slow
+def test_a_mission_is_invisible_on_the_callers_domain(ros_domain: int, rclpy_context, tmp_path: Path) -> None:
+    from rclpy.node import Node
+
+    probe = Node("private_probe", context=rclpy_context)
+    proc = subprocess.Popen([*MISSION, "--time-limit", "20", "--no-figures", "--no-bag", "--out", str(tmp_path / "m")],
+                            env=ros_env(ros_domain), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    assert proc.stderr is not None
+    lines = []
+    seen: set[str] = set()
+    try:
+        first = proc.stderr.readline()
+        lines.append(first)
+        m = DDS_LINE.search(first)
+        assert m, first  # the first line says where the mission runs
+        assert int(m.group(1)) != ros_domain and m.group(2) == "LOCALHOST"
+        deadline = time.monotonic() + 120
+        for line in proc.stderr:  # until the vehicle flies
+            lines.append(line)
+            seen |= {t for t, _ in probe.get_topic_names_and_types()}
+            if "sim t=" in line or time.monotonic() > deadline:
+                break
+        for _ in range(10):
+            seen |= {t for t, _ in probe.get_topic_names_and_types()}
+            time.sleep(0.1)
+        proc.wait(120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        probe.destroy_node()
+    text = "".join(lines)
+    assert any("sim t=" in line for line in lines), text[-2000:]
+    mission_topics = {"/uav/odom", "/hpf/guidance", "/goal_pose", "/drift/templates", "/uav/cmd", "/map"}
+    assert not (seen & mission_topics), f"the caller's domain saw {sorted(seen & mission_topics)}"
