@@ -131,9 +131,9 @@ def mission_dds(args: argparse.Namespace) -> Iterator[str]:
     if args.network or args.attach:
         if args.domain is not None:
             os.environ["ROS_DOMAIN_ID"] = str(args.domain)
-        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        env_domain = os.environ.get("ROS_DOMAIN_ID", "0")
         reach = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET (the ROS 2 default)")
-        yield f"DDS: domain {domain}, discovery range {reach}, from the environment (--network/--attach)"
+        yield f"DDS: domain {env_domain}, discovery range {reach}, from the environment (--network/--attach)"
         return
     from .sweep import ros_domain
 
