@@ -1,0 +1,432 @@
+"""The planner node's state machine, ROS-free: what to plan when, which plan is flown, what goes out.
+
+:class:`Replanner` holds the inputs (map, drift templates, goal, vehicle position) and decides when they
+call for a plan: a new goal farther than ``goal_tolerance_m`` from the current one, a new map, a new or
+replaced template, a parameter change, the first odometry before any plan, and the decisions of the plan
+flown (:class:`~hpf_planner.plan_tracking.PlanTracker`: breakaway switches, template windows, timing). A
+worker thread makes each request (:func:`~hpf_planner.plan_request.make_plan`); a newer request
+supersedes a running one through the solver's cancel callback, and the last good outputs stay. In the
+deterministic lockstep (:mod:`hpf_planner.lockstep`) the odometry stamps are the clock and each tick is
+acknowledged once the plan it owes is out.
+
+Outputs go through a :class:`PlannerOutputs` (the node encodes and publishes; a test records): the
+active guidance (first, as soon as the start policy is known), the path, the breakaway points, the
+markers and the status (level, message, values). No rclpy here.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+from drift_forecast.maps import OccupancyMap
+from drift_forecast.template import DriftTemplate
+from drift_forecast.timeline import Forecast
+
+from .breakaway import BreakawayPlan
+from .guidance import GuidanceField
+from .lockstep import Arrival, LockstepTicks, lockstep_values
+from .plan_request import Log, PlanRequest, PolicyCache, make_plan
+from .plan_tracking import PlanTracker
+from .planner_params import PlannerConfig
+from .policies import PolicyCancelled, PolicySolver, TemplateStore, check_coverage
+from .workspace import Workspace
+
+__all__ = ["PlannerOutputs", "Replanner"]
+
+_LOG = logging.getLogger(__name__)
+
+
+class PlannerOutputs(Protocol):
+    """Where the planner's outputs go (the node: codec + publishers)."""
+
+    def guidance(self, field: GuidanceField, stamp_s: float) -> str:
+        """Publish the active policy's guidance, active from ``stamp_s``; returns its digest (the lockstep's id)."""
+
+    def path(self, points: np.ndarray, pass_times_s: np.ndarray) -> None:
+        """Publish the stitched path with its pass times."""
+
+    def breakaway_points(self, points: np.ndarray, stamp_s: float) -> None:
+        """Publish the breakaway points."""
+
+    def markers(self, field: GuidanceField, path: np.ndarray, start: np.ndarray, goal: np.ndarray | None,
+                breakaway_points: np.ndarray, stamp_s: float) -> None:
+        """Publish the display of the active guidance, the path and its points."""
+
+    def status(self, level: str, message: str, values: dict[str, object], stamp_s: float) -> None:
+        """Publish the status (``OK``, ``WARN`` or ``ERROR``, a message, named values)."""
+
+
+class Replanner:
+    """The planner's inputs, plan requests, plan tracking and outputs (module docstring).
+
+    Parameters
+    ----------
+    config : PlannerConfig
+        The parameters (replaced as a whole on a change: assign :attr:`config`, then call :meth:`replan`).
+    outputs : PlannerOutputs
+        Where guidance, path, breakaway points, markers and status go.
+    clock : callable
+        The node's time, s (sim time under ``use_sim_time``).
+    logger : Log, optional
+        Default ``logging.getLogger("hpf_planner.replanner")``.
+
+    Notes
+    -----
+    Inputs may arrive on any thread; one re-entrant lock guards the state. :meth:`start` runs the
+    requests on a worker thread; without it, :meth:`solve_pending` runs the pending one in the caller.
+    """
+
+    def __init__(self, config: PlannerConfig, outputs: PlannerOutputs, *, clock: Callable[[], float],
+                 logger: Log | None = None) -> None:
+        self.config = config
+        self._out, self._clock, self._log = outputs, clock, logger or _LOG
+        self._lock = threading.Condition()  # an RLock: a lockstep tick re-plans and publishes under it
+        self._ws: Workspace | None = None
+        self._occ: OccupancyMap | None = None
+        self._ws_key: tuple = ()
+        self._map_version = 0
+        self._store = TemplateStore()
+        self._goal: np.ndarray | None = None
+        self._goal_version = 0
+        self._odom: np.ndarray | None = None
+        self._odom_stamp: float | None = None  # lockstep: the last odometry's stamp is the node's time
+        self._cache = PolicyCache()
+        self._track = PlanTracker()  # the plan flown: segment, progress, window
+        self._status: tuple[str, str] = ("WARN", "waiting for map, drift templates and a goal")
+        self._numbers: dict[str, object] = {}
+        self._ticks = LockstepTicks()
+        self._guidance_id = ""
+        self._pool = PolicySolver(config.workers or None, warm_start=not config.lockstep)
+        # the worker: the request waiting, a newer one supersedes a running one (generation), busy while one runs
+        self._generation = 0
+        self._pending: PlanRequest | None = None
+        self._busy = False
+        self._stop = False
+        self._worker: threading.Thread | None = None
+
+    # ---------------------------------------------------------------- state for callers
+    @property
+    def plan(self) -> BreakawayPlan | None:
+        """The plan being flown (None before the first)."""
+        return self._track.plan
+
+    @property
+    def segment(self) -> int:
+        """The index of the plan's segment being flown."""
+        return self._track.segment
+
+    @property
+    def pending(self) -> PlanRequest | None:
+        """The request waiting for the worker (None: none)."""
+        return self._pending
+
+    # ---------------------------------------------------------------- worker
+    def start(self) -> None:
+        """Start the worker thread that makes the plans."""
+        self._worker = threading.Thread(target=self._work, name="planner-solve", daemon=True)
+        self._worker.start()
+
+    def close(self) -> None:
+        """Stop the worker and the solver processes (a running solve is cancelled); nothing is published after."""
+        if self._worker is None:
+            self._pool.close()
+            return
+        with self._lock:
+            if self._stop:  # closed already (a configure that failed after a cleanup releases again)
+                return
+            self._stop = True
+            self._generation += 1
+            self._lock.notify()
+        self._pool.close()  # a running solve is cancelled with it
+        self._worker.join(timeout=5.0)
+
+    def solve_pending(self) -> bool:
+        """Make the pending plan in the calling thread (no worker thread); False when none is pending."""
+        with self._lock:
+            req, self._pending = self._pending, None
+            if req is None:
+                return False
+            self._busy = True
+        self._run(req)
+        return True
+
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while self._pending is None and not self._stop:
+                    self._lock.wait()
+                if self._stop:
+                    return
+                req, self._pending = self._pending, None
+                self._busy = True
+            assert req is not None
+            self._run(req)
+
+    def _run(self, req: PlanRequest) -> None:
+        try:
+            self._solve(req)
+        except PolicyCancelled:
+            pass
+        except ValueError as exc:
+            self._error(f"planning failed ({req.reason}), keeping the last plan: {exc}")
+        except Exception as exc:  # a bug must not kill the worker; report it like bad input
+            self._error(f"planning crashed ({req.reason}): {type(exc).__name__}: {exc}")
+        self._plan_done()
+
+    def _plan_done(self) -> None:
+        """A request finished: acknowledge the tick that owed it, once nothing else is pending."""
+        with self._lock:
+            self._busy = False
+            if self.config.lockstep and self._ticks.plan_out(pending=self._pending is not None) is not None:
+                self._publish_ack()
+            else:
+                self.publish_status()  # plan_up_to_date may have turned true (the status timer needs a clock)
+
+    # ---------------------------------------------------------------- inputs
+    def now(self) -> float:
+        """The node's time; in the lockstep the stamp of the last odometry (the simulator's step)."""
+        if self.config.lockstep and self._odom_stamp is not None:
+            return self._odom_stamp
+        return self._clock()
+
+    def reject(self, what: str, exc: Exception) -> None:
+        """An input that could not be used: one error line and an ERROR status; the last good plan stays."""
+        self._error(f"rejected {what}: {exc}")
+
+    def on_map(self, occ: OccupancyMap) -> None:
+        """A new map: plan on it."""
+        try:
+            ws = self._workspace(occ, self.config)
+        except ValueError as exc:
+            self.reject("map", exc)
+            return
+        with self._lock:
+            self._occ, self._map_version = occ, self._map_version + 1
+            self._ws = ws
+            self._ws_key = (self._map_version, self.config.unknown_is_obstacle, self.config.planning_resolution)
+        self.replan("new map")
+
+    def on_template(self, template: DriftTemplate, *, decode_start: float) -> None:
+        """A new or replaced drift template (decoded from ``time.perf_counter()`` ``decode_start`` on): re-plan."""
+        try:
+            if self._ws is not None:
+                check_coverage(template, self._ws.grid)
+        except ValueError as exc:
+            self.reject("drift template", exc)
+            return
+        with self._lock:
+            self._store.put(template)
+        self._numbers["decode_seconds"] = time.perf_counter() - decode_start
+        self.replan("new drift template")
+
+    def on_goal(self, goal: np.ndarray, frame_id: str) -> None:
+        """A goal (x, y): plan to it unless it is within ``goal_tolerance_m`` of the current one."""
+        try:
+            if frame_id != self.config.frame_id:
+                raise ValueError(f"goal frame '{frame_id}' is not '{self.config.frame_id}'")
+            if self._ws is None:
+                self._goal = goal if np.all(np.isfinite(goal)) else self._goal
+                raise ValueError("no map yet: waiting for 'map' before planning to the goal")
+            self._ws.require_free("goal", goal)
+        except ValueError as exc:
+            self.reject("goal", exc)
+            return
+        if self._goal is not None and float(np.hypot(*(goal - self._goal))) <= self.config.goal_tolerance_m:
+            self._log.debug("goal re-sent: the same goal, no new solve")
+            return
+        self._goal = goal
+        self._goal_version += 1
+        self.replan("new goal")
+
+    def on_odometry(self, position: np.ndarray, stamp_s: float, frame_id: str) -> None:
+        """The vehicle at ``position`` (x, y); ``ValueError`` for one in another frame or not finite."""
+        if frame_id not in (self.config.frame_id, "") or not np.all(np.isfinite(position)):
+            raise ValueError(f"ignoring odometry in frame '{frame_id}' at {position.tolist()}")
+        first = self._odom is None
+        self._odom = position
+        if self.config.lockstep:
+            self._odom_stamp = stamp_s
+        if first and self._track.plan is None:
+            self.replan("vehicle position known")
+        if self.config.lockstep:
+            self._lockstep_tick(stamp_s)
+
+    def on_timer(self) -> None:
+        """The node-clock tick, every ``TICK_PERIOD_S`` (not in the lockstep, where the odometry drives it)."""
+        if not self.config.lockstep:
+            self._tick(self.now())
+
+    @staticmethod
+    def _workspace(occ: OccupancyMap, cfg: PlannerConfig) -> Workspace:
+        ws = Workspace.from_occupancy(occ.grid, occ.data, unknown_is_obstacle=cfg.unknown_is_obstacle)
+        return ws.resampled(cfg.planning_resolution) if cfg.planning_resolution > 0 else ws
+
+    def _current_workspace(self, cfg: PlannerConfig) -> Workspace | None:
+        """The map as the planner sees it under ``cfg`` (rebuilt when resolution or unknown handling changed)."""
+        if self._occ is None:
+            return None
+        key = (self._map_version, cfg.unknown_is_obstacle, cfg.planning_resolution)
+        if key != self._ws_key:
+            self._ws, self._ws_key = self._workspace(self._occ, cfg), key
+        return self._ws
+
+    def _inputs_version(self) -> tuple[int, int, int]:
+        """Counts every input a plan depends on (map, templates, goal): a plan made with the current ones is current."""
+        return (self._map_version, self._store.version, self._goal_version)
+
+    # ---------------------------------------------------------------- deterministic lockstep
+    def _lockstep_tick(self, t: float) -> None:
+        """A tick on the odometry stamped t (every TICK_PERIOD_S of stamps), acknowledged after its decisions.
+
+        The acknowledgement (``hpf/status`` lockstep values) waits for any plan the tick owes: the simulator's
+        clock, which moves only on the controller's commands, stays frozen until the plan is on the wire.
+        """
+        with self._lock:
+            arrival = self._ticks.arrive(t)
+            if arrival is Arrival.RESENT:
+                # a re-sent odometry: someone waits (a controller that started after the acknowledgement went out)
+                self._publish_ack()
+                return
+            if arrival is Arrival.SKIP:
+                return
+            self._tick(t)
+            if self._ticks.decided(t, planning=self._pending is not None or self._busy):
+                self._publish_ack()
+
+    def _publish_ack(self) -> None:
+        ticks, templates = self._ticks, len(self._track.forecast)
+        self._numbers.update(lockstep_values(ticks.acked_s, ticks.next_tick_s, self._guidance_id, templates))
+        self.publish_status()
+
+    # ---------------------------------------------------------------- planning
+    def replan(self, reason: str) -> None:
+        """Ask the worker for a plan with the current inputs (a running one is superseded), or say what is missing."""
+        cfg = self.config
+        with self._lock:
+            try:
+                ws = self._current_workspace(cfg)
+            except ValueError as exc:
+                self._error(f"cannot plan on the map with these parameters: {exc}")
+                return
+            goal = self._goal
+            templates = self._store.forecast
+            if ws is None:
+                self._set_status("WARN", "waiting for a map on 'map'")
+                return
+            if self._odom is not None:  # the vehicle once it reports: a re-plan in flight starts where it is
+                half = 0.5 * np.asarray(ws.grid.spacing_m[:2])  # (off the map: from the nearest cell)
+                start = np.clip(self._odom, np.asarray(ws.grid.origin[:2]) + half, np.asarray(ws.grid.upper[:2]) - half)
+            else:  # the parameter before that
+                start = np.asarray(cfg.start) if cfg.start else None
+            if goal is None:
+                self._set_status("WARN", "waiting for a goal on 'goal_pose'")
+                return
+            if start is None:
+                self._set_status("WARN", "waiting for uav/odom (or set the 'start' parameter)")
+                return
+            if not templates:
+                templates = Forecast([DriftTemplate.zeros(ws.grid, valid_from_s=0.0, name="no drift")])
+            key = (self._ws_key, self._store.version, tuple(goal), cfg.solver, cfg.breakaway.target_radius_m,
+                   cfg.breakaway.airspeed_mps)
+            self._generation += 1
+            self._pending = PlanRequest(self._generation, ws, templates, np.array(start), goal, self.now(), cfg, key,
+                                         reason, inputs_version=self._inputs_version())
+            self._lock.notify()
+
+    def _solve(self, req: PlanRequest) -> None:
+        with self._lock:
+            flown = self._track.flown()
+        made = make_plan(
+            req, self._pool, self._cache, flown=flown, log=self._log,
+            solving=lambda: self._set_status("OK", f"solving {len(req.templates)} policies ({req.reason})"),
+            send_early=self._send_guidance, cancelled=lambda: req.generation != self._generation,
+        )
+        with self._lock:
+            self._track.adopt(made.policies, made.plan, made.forecast, made.launch, made.outgoing, self.now())
+        self._numbers = made.values(req, decode_seconds=self._numbers.get("decode_seconds", 0.0))
+        self._publish_plan(guidance=not made.early_sent or made.launch is not None)
+        self._numbers["publish_seconds"] = time.perf_counter() - made.t_stitched
+        self._set_status(*made.status(req.reason))
+
+    # ---------------------------------------------------------------- tracking the plan flown
+    def _tick(self, now: float) -> None:
+        """Switch to the next segment at a breakaway point; re-stitch when a template window opens or closes.
+
+        Under the lock: the worker swaps plan, segment and progress together, and a progress of the old
+        plan must not land on the new one.
+        """
+        with self._lock:
+            decision = self._track.tick(now, self._odom, self.config.replan_timing_error_s)
+            if decision.replan:
+                self.replan(decision.replan)
+                return
+            if not decision.switched:
+                return
+            assert self._track.plan is not None
+            seg = self._track.plan.segments[self._track.segment]
+        self._log.info(f"breakaway: switching to policy {seg.policy} (template {seg.template})")
+        self._publish_guidance()
+        self.publish_status()
+
+    # ---------------------------------------------------------------- outputs
+    def republish(self) -> None:
+        """Put the current plan on the wire again (on activation: a plan made while inactive)."""
+        self._publish_plan()
+
+    def _send_guidance(self, guidance: GuidanceField, stamp_s: float) -> None:
+        self._guidance_id = self._out.guidance(guidance, stamp_s)
+
+    def _publish_plan(self, *, guidance: bool = True) -> None:
+        plan = self._track.plan
+        if plan is None:
+            return
+        if guidance:
+            self._publish_guidance(markers=False)  # first: the controller waits for it
+        else:  # already on the wire (sent early): the same policy and stamp
+            self._numbers["active_template"] = plan.segments[self._track.segment].template
+            self._numbers["active_segment"] = self._track.segment
+        self._out.path(plan.points, plan.pass_times_s)
+        self._out.breakaway_points(plan.breakaway_points, self.now())
+        self._publish_markers()
+
+    def _publish_guidance(self, *, markers: bool = True) -> None:
+        with self._lock:  # one plan's fields: the worker replaces plan, launch and outgoing together
+            guidance, stamp, segment, template = self._track.active_guidance(self.now())
+        self._send_guidance(guidance, stamp)
+        self._numbers["active_template"] = template
+        self._numbers["active_segment"] = segment
+        if markers:
+            self._publish_markers()
+
+    def _publish_markers(self) -> None:
+        with self._lock:
+            plan, guidance = self._track.plan, self._track.display_field()
+        assert plan is not None
+        self._out.markers(guidance, plan.points, plan.points[0], self._goal, plan.breakaway_points, self.now())
+
+    def _error(self, text: str) -> None:
+        self._log.error(text)
+        self._set_status("ERROR", text)
+
+    def _set_status(self, level: str, message: str) -> None:
+        self._status = (level, message)
+        if level == "ERROR":
+            self._numbers["last_error"] = message
+        self.publish_status()
+
+    def publish_status(self) -> None:
+        """Publish the status now (the node's 1 Hz timer; every event publishes it too)."""
+        level, message = self._status
+        values = dict(self._numbers)
+        values.setdefault("last_error", "")
+        # is the published plan made with every input received so far, and nothing being planned (hpf-mission's
+        # take-off waits for that, so the take-off heading is the final plan's)
+        values["plan_up_to_date"] = bool(self._track.plan is not None and not self._busy and self._pending is None
+                                         and self._numbers.get("inputs_version") == self._inputs_version())
+        values["templates_received"] = len(self._store)
+        self._out.status(level, message, values, self.now())
