@@ -46,6 +46,7 @@ RESIDUAL = f"{PLANNER_TEST}/test_solver_residual.py"
 FAILSAFE = "tests/test_controller_failsafe.py"
 VEHICLE_DDS = "tests/test_vehicle_dds.py"
 CLOSED_LOOP = "src/hpf_controller/test/test_closed_loop_vehicle.py"
+MODES = "src/hpf_controller/test/test_flight_modes.py"
 
 #: The reach tests that integrate a guidance_field (navigation.py's -grad V): every free cell's field line.
 _NAV_REACH = ("test_navigation_every_free_cell_reaches_goal", "test_navigation_three_dimensional_paths",
@@ -89,18 +90,20 @@ class Mutation:
     dds: bool = False  # some named tests talk DDS between processes
 
 
-_ODOM_CHECK = 'if self.odom is None or now - self.odom_rx > v["timeout_s"]:'
-_AGE_CHECK = 'if v["guidance_max_age_s"] > 0 and now - self.guidance_rx > v["guidance_max_age_s"]:'
-_LOSS = '''        if self.count_publishers("hpf/guidance") == 0:
+_ODOM_CHECK = 'if self.odom is None or now_s - self.odom_rx > c.timeout_s:'
+_AGE_CHECK = 'if c.guidance_max_age_s > 0 and now_s - self.guidance_rx > c.guidance_max_age_s:'
+_LOSS = '''        if self._guidance_publishers() == 0:
             return "guidance lost (no publisher)"
 '''
-_LOSS_LATE = '''        if self.count_publishers("hpf/guidance") == 0:
-            self._mutation_gone = getattr(self, "_mutation_gone", None) or now
-            if now - self._mutation_gone > 1.1 * v["timeout_s"]:
+_LOSS_LATE = '''        if self._guidance_publishers() == 0:
+            self._mutation_gone = getattr(self, "_mutation_gone", None) or now_s
+            if now_s - self._mutation_gone > 1.1 * c.timeout_s:
                 return "guidance lost (no publisher)"
         else:
             self._mutation_gone = None
 '''
+#: the controller's flight modes (tracking, hold, loiter): the core controller_node runs
+FLIGHT_MODES = "hpf_controller/hpf_controller/flight_modes.py"
 
 MUTATIONS = (
     Mutation("reach-navigation", "every free cell reaches the goal by the field (potential utilities)",
@@ -113,22 +116,24 @@ MUTATIONS = (
              "    d = -np.stack(grads)\n", "    d = np.stack(grads)\n",
              (NAV, MARGIN, TO_CORE, TO_MODES), _reach_time_optimal),
     Mutation("failsafe-odometry-late", "stale odometry -> loiter at timeout_s (detection 10 % late)",
-             "hpf_controller/hpf_controller/controller_node.py", _ODOM_CHECK,
-             _ODOM_CHECK.replace('> v["timeout_s"]', '> 1.1 * v["timeout_s"]'),
-             (FAILSAFE,), _named(f"{FAILSAFE}::test_stale_odometry_loiters_at_timeout_s")),
+             FLIGHT_MODES, _ODOM_CHECK, _ODOM_CHECK.replace("> c.timeout_s", "> 1.1 * c.timeout_s"),
+             (FAILSAFE, MODES), _named(f"{FAILSAFE}::test_stale_odometry_loiters_at_timeout_s",
+                                       f"{MODES}::test_stale_odometry_loiters_at_timeout_s_and_resumes")),
     Mutation("failsafe-max-age-late", "guidance older than guidance_max_age_s -> loiter (detection 10 % late)",
-             "hpf_controller/hpf_controller/controller_node.py", _AGE_CHECK,
-             _AGE_CHECK.replace('> v["guidance_max_age_s"]:', '> 1.1 * v["guidance_max_age_s"]:'),
-             (FAILSAFE,), _named(f"{FAILSAFE}::test_guidance_older_than_guidance_max_age_s_loiters")),
+             FLIGHT_MODES, _AGE_CHECK,
+             _AGE_CHECK.replace("> c.guidance_max_age_s:", "> 1.1 * c.guidance_max_age_s:"),
+             (FAILSAFE, MODES), _named(f"{FAILSAFE}::test_guidance_older_than_guidance_max_age_s_loiters",
+                                       f"{MODES}::test_guidance_older_than_guidance_max_age_s_loiters")),
     Mutation("failsafe-loss-late", "guidance publisher lost -> loiter within timeout_s (detected 0.55 s late)",
-             "hpf_controller/hpf_controller/controller_node.py", _LOSS, _LOSS_LATE,
-             (FAILSAFE, VEHICLE_DDS),
+             FLIGHT_MODES, _LOSS, _LOSS_LATE,
+             (FAILSAFE, MODES, VEHICLE_DDS),
              _named(f"{FAILSAFE}::test_guidance_publisher_loss_loiters_at_the_next_tick",
+                    f"{MODES}::test_guidance_publisher_loss_loiters_on_a_known_state_circle",
                     f"{VEHICLE_DDS}::test_sim_and_controller_fly_to_target_failsafe_and_resume"), dds=True),
     Mutation("failsafe-odometry-timeout-x100", "stale odometry -> loiter (timeout 100x longer)",
-             "hpf_controller/hpf_controller/controller_node.py", _ODOM_CHECK,
-             _ODOM_CHECK.replace('> v["timeout_s"]', '> 100 * v["timeout_s"]'),
-             (FAILSAFE,), _named(f"{FAILSAFE}::test_stale_odometry_loiters_at_timeout_s")),
+             FLIGHT_MODES, _ODOM_CHECK, _ODOM_CHECK.replace("> c.timeout_s", "> 100 * c.timeout_s"),
+             (FAILSAFE, MODES), _named(f"{FAILSAFE}::test_stale_odometry_loiters_at_timeout_s",
+                                       f"{MODES}::test_stale_odometry_loiters_at_timeout_s_and_resumes")),
     Mutation("residual-divided-1000", "the returned potential solves eq. 10/11 (residual computed /1000)",
              "hpf_planner/hpf_planner/solver/loop.py",
              "    return float(np.linalg.norm(res)) / (nb if nb > 0 else 1.0), res\n",
