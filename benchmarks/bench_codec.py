@@ -18,8 +18,8 @@ from functools import partial
 
 import numpy as np
 from drift_forecast.codec import template_from_msg, template_to_msg
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 

@@ -19,9 +19,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from drift_forecast.grid import GridSpec
 from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel
 from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop

@@ -53,9 +53,9 @@ def _ceiling(scenario: str) -> tuple[float, float]:
     """(sim s, wall s) of the ROS-free closed loop on the scenario's take-off guidance."""
     from drift_forecast.maps import load_map_yaml
     from drift_forecast.sources import load_drift
-    from drift_forecast.timeline import Forecast
     from hpf_bringup.ros_report import planner_config
     from hpf_bringup.scenario import load_scenario
+    from hpf_common.timeline import Forecast
     from hpf_controller.control_law import ControllerConfig, HyperStateController
     from hpf_controller.models import FixedWingModel
     from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop

@@ -106,9 +106,9 @@ if __name__ == "__main__" and len(sys.argv) == 4 and sys.argv[1] == "--hfm-worke
 
 # ----------------------------------------------------------------------------- project imports (main venv)
 
-from drift_forecast.grid import GridSpec  # noqa: E402
 from drift_forecast.scenarios import make_scenario  # noqa: E402
-from drift_forecast.template import DriftTemplate  # noqa: E402
+from hpf_common.grid import GridSpec  # noqa: E402
+from hpf_common.template import DriftTemplate  # noqa: E402
 from hpf_planner.cost_to_go import ground_speed  # noqa: E402
 from hpf_planner.time_optimal import (  # noqa: E402
     TimeOptimalOptions,

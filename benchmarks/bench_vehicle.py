@@ -15,8 +15,8 @@ import argparse
 import time
 
 import numpy as np
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel
 from hpf_controller.simulation import SimulationConfig, WindModel, path_deviation, simulate_closed_loop

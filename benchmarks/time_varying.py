@@ -41,10 +41,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 

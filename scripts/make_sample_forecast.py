@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from drift_forecast.grid import GridSpec
 from drift_forecast.netcdf import LatLonProjection
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 
 LAT0_DEG, LON0_DEG = 47.0, 8.0  # map origin (0, 0): the demo map's lower-left corner
 DLAT_DEG, DLON_DEG = 0.00025, 0.00035  # ~27.8 m x ~26.5 m cells

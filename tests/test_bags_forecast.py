@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from drift_forecast.bag_cli import main as drift_bag
 from drift_forecast.codec import POINTCLOUD2_TYPE, read_forecast_bag, template_to_msg, write_forecast_bag
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from ros_harness import VENV_BIN
 
 from drift_forecast import bags
@@ -250,8 +250,8 @@ def test_bag_core_imports_without_rclpy() -> None:
 
 def test_bag_qos_from_rclpy_profiles() -> None:
     from drift_forecast.codec import bag_qos
-    from drift_forecast.forecast_node import LATCHED
+    from hpf_common.ros.qos import qos
     from rclpy.qos import qos_profile_sensor_data
 
-    assert bag_qos(LATCHED) == bags.FORECAST_QOS
+    assert bag_qos(qos("drift/templates")) == bags.FORECAST_QOS
     assert bag_qos(qos_profile_sensor_data) == bags.BagQos(reliable=False, transient_local=False, depth=5)

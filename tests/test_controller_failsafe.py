@@ -27,7 +27,7 @@ T0 = 100.0  # node clock at the start of each test, s
 
 
 def _field():
-    from drift_forecast.grid import GridSpec
+    from hpf_common.grid import GridSpec
     from hpf_planner.guidance import GuidanceField
 
     grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
@@ -41,7 +41,8 @@ class Rig:
     """A ControllerNode on a clock the test advances; a second node owns the guidance publisher."""
 
     def __init__(self, context, **params: float) -> None:
-        from hpf_controller.controller_node import LATCHED_1, ControllerNode
+        from hpf_common.ros.qos import qos
+        from hpf_controller.controller_node import ControllerNode
         from rclpy.node import Node
         from rclpy.parameter import Parameter
         from sensor_msgs.msg import PointCloud2
@@ -58,7 +59,7 @@ class Rig:
         self.seq = 0
         self.other = Node("failsafe_guidance_owner", context=context)
         self._msg_type = PointCloud2
-        self._qos = LATCHED_1
+        self._qos = qos("hpf/guidance")
         self.pub: Any = None
         self.modes: list[tuple[float, str, str]] = []
 
@@ -73,7 +74,7 @@ class Rig:
     def beat(self, instance: str, vouch: bool = True) -> None:
         """One planner heartbeat from ``instance``, vouching for the guidance held (or for nothing)."""
         from drift_forecast.codec import heartbeat_to_msg
-        from drift_forecast.liveness import Beat
+        from hpf_common.liveness import Beat
 
         self.seq += 1
         output = self.node.guidance_id if vouch else ""

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from drift_forecast.codec import occupancy_from_msg, template_from_msg
-from drift_forecast.grid import GridSpec
 from drift_forecast.maps import OccupancyMap, load_map_yaml, save_map_yaml
 from drift_forecast.scenarios import make_scenario
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from ros_harness import VENV_BIN, wait_for
 
 FORECAST = str(VENV_BIN / "forecast_node")
@@ -45,27 +45,27 @@ class Probe:
             raise AssertionError(f"{exc}{extra()}") from None
 
     def subscribe_templates(self) -> None:
-        from drift_forecast.forecast_node import LATCHED
+        from hpf_common.ros.qos import qos
         from sensor_msgs.msg import PointCloud2
 
         def on_msg(msg) -> None:
             self.arrivals.append(self.node.get_clock().now().nanoseconds * 1e-9)
             self.templates.append(template_from_msg(msg))
 
-        self.node.create_subscription(PointCloud2, "drift/templates", on_msg, LATCHED)
+        self.node.create_subscription(PointCloud2, "drift/templates", on_msg, qos("drift/templates"))
 
     def subscribe_map(self) -> None:
-        from drift_forecast.map_node import MAP_QOS
+        from hpf_common.ros.qos import qos
         from nav_msgs.msg import OccupancyGrid
 
-        self.node.create_subscription(OccupancyGrid, "map", self.maps.append, MAP_QOS)
+        self.node.create_subscription(OccupancyGrid, "map", self.maps.append, qos("map"))
 
     def subscribe_status(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from drift_forecast.forecast_node import STATUS_QOS
+        from hpf_common.ros.qos import qos
 
         self.node.create_subscription(DiagnosticArray, "drift/status", lambda m: self.status.extend(m.status),
-                                      STATUS_QOS)
+                                      qos("drift/status"))
 
     def set_params(self, node_name: str, **values) -> list:
         from rclpy.parameter import Parameter
@@ -177,11 +177,11 @@ def test_bad_source_at_runtime_keeps_last_forecast_and_reports(launch, probe) ->
     assert ok.successful, ok.reason
     probe.wait(lambda: len(probe.templates) >= 3, "the new forecast", node)
     assert [float(t.v[0, 0]) for t in probe.templates[1:]] == [7.0, 0.0]
-    from drift_forecast.forecast_node import LATCHED
+    from hpf_common.ros.qos import qos
     from sensor_msgs.msg import PointCloud2
 
     late: list = []
-    probe.node.create_subscription(PointCloud2, "drift/templates", late.append, LATCHED)
+    probe.node.create_subscription(PointCloud2, "drift/templates", late.append, qos("drift/templates"))
     probe.wait(lambda: len(late) == 2, "the new forecast for a late joiner", node)
     for _ in range(20):
         probe.spin()

@@ -74,12 +74,12 @@ class LifecycleClient:
 def test_controller_lifecycle_from_a_plain_client(launch, rclpy_context) -> None:
     """unconfigured -> inactive -> active -> inactive -> unconfigured -> finalized, what each state publishes."""
     from diagnostic_msgs.msg import DiagnosticStatus
-    from drift_forecast.codec import HEARTBEAT_QOS
+    from hpf_common.ros.qos import qos
     from lifecycle_msgs.msg import Transition
 
     proc = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "autostart:=false"], "controller_node")
     probe = LifecycleClient(rclpy_context, "controller_node", "uav/controller_heartbeat", DiagnosticStatus,
-                            HEARTBEAT_QOS)
+                            qos("uav/controller_heartbeat"))
     try:
         assert probe.state() == "unconfigured"
         assert probe.publishers() == 0  # nothing made before configure
@@ -115,14 +115,14 @@ def test_controller_lifecycle_from_a_plain_client(launch, rclpy_context) -> None
 def test_failed_configure_says_why_and_stays_unconfigured(launch, rclpy_context) -> None:
     """A planner with an unknown utility refuses configure with the reason; fixed parameters let it configure."""
     from diagnostic_msgs.msg import DiagnosticStatus
-    from drift_forecast.codec import HEARTBEAT_QOS
+    from hpf_common.ros.qos import qos
     from lifecycle_msgs.msg import Transition
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 
     proc = launch([str(VENV_BIN / "planner_node"), "--ros-args", "-p", "autostart:=false",
                    "-p", "utility:=no-such-utility"], "planner_node")
-    probe = LifecycleClient(rclpy_context, "planner_node", "hpf/heartbeat", DiagnosticStatus, HEARTBEAT_QOS)
+    probe = LifecycleClient(rclpy_context, "planner_node", "hpf/heartbeat", DiagnosticStatus, qos("hpf/heartbeat"))
     try:
         assert probe.state() == "unconfigured"
         assert not probe.transition(Transition.TRANSITION_CONFIGURE)
@@ -148,11 +148,11 @@ def test_failed_configure_says_why_and_stays_unconfigured(launch, rclpy_context)
 def test_autostart_node_is_active_by_itself(launch, rclpy_context) -> None:
     """Run on its own (no manager) a node configures and activates itself: the plain-node behaviour."""
     from diagnostic_msgs.msg import DiagnosticStatus
-    from drift_forecast.codec import HEARTBEAT_QOS
+    from hpf_common.ros.qos import qos
 
     launch([str(VENV_BIN / "controller_node")], "controller_node")
     probe = LifecycleClient(rclpy_context, "controller_node", "uav/controller_heartbeat", DiagnosticStatus,
-                            HEARTBEAT_QOS)
+                            qos("uav/controller_heartbeat"))
     try:
         assert probe.state() == "active"
         assert probe.count_for(1.0) >= 5

@@ -17,11 +17,11 @@ import pytest
 @pytest.fixture
 def record_and_scenario():
     from drift_forecast.codec import occupancy_to_msg, template_to_msg
-    from drift_forecast.grid import GridSpec
     from drift_forecast.maps import OccupancyMap
-    from drift_forecast.template import DriftTemplate
     from hpf_bringup.report import MissionRecord
     from hpf_bringup.scenario import load_scenario
+    from hpf_common.grid import GridSpec
+    from hpf_common.template import DriftTemplate
     from hpf_controller.codec import odometry_to_msg
     from hpf_controller.state import VehicleOdometry, attitude_quaternion
 
@@ -89,16 +89,16 @@ def test_summary_describes_the_take_off_plan_and_counts_the_switch(record_and_sc
 
 
 def test_vehicle_and_report_agree_with_the_forecast_on_which_template_holds() -> None:
-    """One rule (drift_forecast.timeline.Forecast): the vehicle's WindModel and the report ask it, and agree.
+    """One rule (hpf_common.timeline.Forecast): the vehicle's WindModel and the report ask it, and agree.
 
     Three uniform templates stamped 10, 20 and 30 s (handed over out of order), asked before the first
     stamp (the FIRST template holds there: neither calm nor an error), at each stamp exactly (the new
     template), between stamps and after the last (the last holds for ever).
     """
-    from drift_forecast.grid import GridSpec
-    from drift_forecast.template import DriftTemplate
-    from drift_forecast.timeline import Forecast
     from hpf_bringup.report import MissionData, _cost_by_template, drift_along
+    from hpf_common.grid import GridSpec
+    from hpf_common.template import DriftTemplate
+    from hpf_common.timeline import Forecast
     from hpf_controller.simulation import WindModel
     from hpf_planner.metrics import path_metrics
     from hpf_planner.workspace import Workspace

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.maps import OccupancyMap
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from ros_harness import NodeProcess, ros_env, sourced_env, wait_for
 
 DEADLINE = 30.0
@@ -37,7 +37,7 @@ class Probe:
     def __init__(self, context, name: str = "planner_probe") -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, PoseStamped
-        from hpf_planner.planner_node import LATCHED_1, RELIABLE_10, TEMPLATES_QOS
+        from hpf_common.ros.qos import qos
         from nav_msgs.msg import OccupancyGrid, Odometry, Path
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -50,14 +50,15 @@ class Probe:
         self.paths: list = []
         self.breaks: list = []
         self.status: list = []
-        self.pub_map = self.node.create_publisher(OccupancyGrid, "map", LATCHED_1)
-        self.pub_tpl = self.node.create_publisher(PointCloud2, "drift/templates", TEMPLATES_QOS)
-        self.pub_goal = self.node.create_publisher(PoseStamped, "goal_pose", RELIABLE_10)
-        self.pub_odom = self.node.create_publisher(Odometry, "uav/odom", RELIABLE_10)
-        self.node.create_subscription(PointCloud2, "hpf/guidance", self.guidance.append, LATCHED_1)
-        self.node.create_subscription(Path, "hpf/path", self.paths.append, LATCHED_1)
-        self.node.create_subscription(PoseArray, "hpf/breakaway_points", self.breaks.append, LATCHED_1)
-        self.node.create_subscription(DiagnosticArray, "hpf/status", self.status.append, RELIABLE_10)
+        self.pub_map = self.node.create_publisher(OccupancyGrid, "map", qos("map"))
+        self.pub_tpl = self.node.create_publisher(PointCloud2, "drift/templates", qos("drift/templates"))
+        self.pub_goal = self.node.create_publisher(PoseStamped, "goal_pose", qos("goal_pose"))
+        self.pub_odom = self.node.create_publisher(Odometry, "uav/odom", qos("uav/odom"))
+        self.node.create_subscription(PointCloud2, "hpf/guidance", self.guidance.append, qos("hpf/guidance"))
+        self.node.create_subscription(Path, "hpf/path", self.paths.append, qos("hpf/path"))
+        self.node.create_subscription(PoseArray, "hpf/breakaway_points", self.breaks.append,
+                                      qos("hpf/breakaway_points"))
+        self.node.create_subscription(DiagnosticArray, "hpf/status", self.status.append, qos("hpf/status"))
 
     def spin(self) -> None:
         self.executor.spin_once(timeout_sec=0.05)

@@ -12,9 +12,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import time_varying as tv  # noqa: E402
-from drift_forecast.grid import GridSpec  # noqa: E402
-from drift_forecast.template import DriftTemplate  # noqa: E402
-from drift_forecast.timeline import Forecast  # noqa: E402
+from hpf_common.grid import GridSpec  # noqa: E402
+from hpf_common.template import DriftTemplate  # noqa: E402
+from hpf_common.timeline import Forecast  # noqa: E402
 from hpf_planner.workspace import Workspace  # noqa: E402
 
 VA = 15.0

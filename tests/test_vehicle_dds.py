@@ -22,7 +22,7 @@ LOITER_BANK = 0.35
 
 
 def _radial_field():
-    from drift_forecast.grid import GridSpec
+    from hpf_common.grid import GridSpec
     from hpf_planner.guidance import GuidanceField
 
     grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
@@ -157,8 +157,8 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
 def test_simulator_reports_obstacle_entry_and_ends_the_flight(launch, rclpy_context) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
     from drift_forecast.codec import occupancy_to_msg
-    from drift_forecast.grid import GridSpec
     from drift_forecast.maps import OccupancyMap
+    from hpf_common.grid import GridSpec
     from hpf_controller.codec import odometry_from_msg
     from nav_msgs.msg import OccupancyGrid, Odometry
     from rclpy.executors import SingleThreadedExecutor
@@ -237,8 +237,8 @@ def test_node_parameters_are_validated_by_the_core(rclpy_context) -> None:
 def test_simulator_on_wall_time_switches_the_wind_at_the_templates_wall_stamps(rclpy_context) -> None:
     """Without sim time the stamps are wall time at start + simulated time: the templates' stamps are read so."""
     from drift_forecast.codec import template_to_msg
-    from drift_forecast.grid import GridSpec
-    from drift_forecast.template import DriftTemplate
+    from hpf_common.grid import GridSpec
+    from hpf_common.template import DriftTemplate
     from hpf_controller.simulator_node import SimulatorNode
 
     sim = SimulatorNode(context=rclpy_context)
@@ -262,7 +262,7 @@ def test_simulator_on_wall_time_switches_the_wind_at_the_templates_wall_stamps(r
 def test_controller_hold_decisions_in_process(rclpy_context) -> None:
     """The node's hold state machine, driven through its callbacks (no other process): when it holds, what it keeps."""
     from drift_forecast.codec import template_to_msg
-    from drift_forecast.template import DriftTemplate
+    from hpf_common.template import DriftTemplate
     from hpf_controller.codec import odometry_to_msg
     from hpf_controller.controller_node import ControllerNode
     from hpf_controller.state import VehicleOdometry, attitude_quaternion
@@ -388,16 +388,16 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
     launcher's time was left out of the simulated time and the jump came that much later.
     """
     from drift_forecast.codec import template_to_msg
-    from drift_forecast.grid import GridSpec
-    from drift_forecast.template import DriftTemplate
+    from hpf_common.grid import GridSpec
+    from hpf_common.ros.qos import qos
+    from hpf_common.template import DriftTemplate
     from hpf_controller.codec import command_to_msg
-    from hpf_controller.simulator_node import TEMPLATES_QOS
     from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
     from sensor_msgs.msg import JointState, PointCloud2
 
     gust = np.array([6.0, 0.0])
     sim, node, spin, odoms, clock = _on_the_launcher(launch, rclpy_context, "launcher_wind_test")
-    pub_tpl = node.create_publisher(PointCloud2, "drift/templates", TEMPLATES_QOS)
+    pub_tpl = node.create_publisher(PointCloud2, "drift/templates", qos("drift/templates"))
     pub = node.create_publisher(JointState, "uav/cmd", 10)
     grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
     pub_tpl.publish(template_to_msg(DriftTemplate.zeros(grid, valid_from_s=0.0)))
@@ -435,8 +435,8 @@ def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_t
     wall time hands the vehicle to its own failsafe loiter (a circle inside the map), never to the stale command."""
     from diagnostic_msgs.msg import DiagnosticArray
     from drift_forecast.codec import occupancy_to_msg
-    from drift_forecast.grid import GridSpec
     from drift_forecast.maps import OccupancyMap
+    from hpf_common.grid import GridSpec
     from hpf_controller.codec import command_to_msg, odometry_from_msg
     from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
     from nav_msgs.msg import OccupancyGrid, Odometry
@@ -514,8 +514,8 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
     at once: checked first.
     """
     from drift_forecast.codec import template_to_msg
-    from drift_forecast.template import DriftTemplate
-    from hpf_controller.controller_node import LATCHED_1, TEMPLATES_QOS
+    from hpf_common.ros.qos import qos
+    from hpf_common.template import DriftTemplate
     from hpf_planner.codec import guidance_to_msg
 
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
@@ -527,8 +527,8 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
                     f"\n--- controller:\n{ctl.output()[-3000:]}")
     field = _radial_field()
     stamp = 40.0
-    pub = node.create_publisher(type(guidance_to_msg(field)), "hpf/guidance", LATCHED_1)
-    pub_tpl = node.create_publisher(type(guidance_to_msg(field)), "drift/templates", TEMPLATES_QOS)
+    pub = node.create_publisher(type(guidance_to_msg(field)), "hpf/guidance", qos("hpf/guidance"))
+    pub_tpl = node.create_publisher(type(guidance_to_msg(field)), "drift/templates", qos("drift/templates"))
     wait_for(lambda: node.count_subscribers("hpf/guidance") >= 1 and node.count_subscribers("drift/templates") >= 1,
              30, "the controller", poll=spin)
     pub_tpl.publish(template_to_msg(DriftTemplate.zeros(field.grid, valid_from_s=0.0)))

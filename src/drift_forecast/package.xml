@@ -7,6 +7,7 @@
   <maintainer email="dev@hpf-nav.invalid">hpf-nav developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>hpf_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

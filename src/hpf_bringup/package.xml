@@ -10,6 +10,7 @@
   <exec_depend>drift_forecast</exec_depend>
   <exec_depend>hpf_planner</exec_depend>
   <exec_depend>hpf_controller</exec_depend>
+  <exec_depend>hpf_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>

@@ -8,8 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
-from .grid import GridSpec
+from hpf_common.grid import GridSpec
 
 __all__ = ["regular_axis", "grid_from_axes"]
 

@@ -28,16 +28,16 @@ from typing import Any
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from hpf_common.grid import GridSpec
+from hpf_common.liveness import Beat
+from hpf_common.template import DriftTemplate
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 
 from . import bags
-from .grid import GridSpec
-from .liveness import Beat
 from .maps import OccupancyMap, load_map_yaml, save_map_yaml
-from .template import DriftTemplate
 
 __all__ = [
     "CodecError",
@@ -59,7 +59,6 @@ __all__ = [
     "forecast_times",
     "bag_qos",
     "read_forecast_bag",
-    "HEARTBEAT_QOS",
     "heartbeat_to_msg",
     "heartbeat_from_msg",
 ]
@@ -453,8 +452,6 @@ def forecast_times(templates: Iterable[DriftTemplate]) -> list[float]:
     return [float(t.valid_from_s or 0.0) for t in templates]
 
 
-#: QoS of the heartbeat topics (DESIGN.md 5): a lost beat is not re-sent, the next one is the news.
-HEARTBEAT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 
 
 def heartbeat_to_msg(beat: Beat) -> DiagnosticStatus:
@@ -467,7 +464,7 @@ def heartbeat_to_msg(beat: Beat) -> DiagnosticStatus:
 
 
 def heartbeat_from_msg(msg: DiagnosticStatus) -> Beat:
-    """The :class:`~drift_forecast.liveness.Beat` a heartbeat carries (CodecError without an instance)."""
+    """The :class:`~hpf_common.liveness.Beat` a heartbeat carries (CodecError without an instance)."""
     if not msg.hardware_id:
         raise CodecError("heartbeat without an instance id (hardware_id)")
     seq = next((kv.value for kv in msg.values if kv.key == "seq"), "0")

@@ -11,10 +11,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
+
 from . import codec
-from .grid import GridSpec
 from .sources import is_file_spec, load_drift
-from .template import DriftTemplate
 
 __all__ = ["ForecastConfig", "MODES", "TIME_REFERENCES", "load_forecast", "netcdf_kwargs", "schedule"]
 

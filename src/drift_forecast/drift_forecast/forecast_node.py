@@ -15,24 +15,19 @@ from __future__ import annotations
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from hpf_common.grid import GridSpec
+from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.qos import qos
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
 from . import codec
 from .forecast import MODES, TIME_REFERENCES, ForecastConfig, load_forecast, schedule
-from .grid import GridSpec
-from .ros_node import ManagedNode, run_node
 from .sources import is_file_spec
-
-LATCHED = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STATUS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
 
 _FLOAT_RANGE = FloatingPointRange(from_value=1e-3, to_value=1e5)
 _PARAMS = {  # name: (type, description, range)
@@ -90,10 +85,10 @@ class ForecastNode(ManagedNode):
 
     def configure_node(self) -> None:
         """The publishers, the map subscription and the release timer; load the forecast (errors are reported)."""
-        self._pub = self.create_publisher(PointCloud2, "drift/templates", LATCHED)
-        self._status = self.create_publisher(DiagnosticArray, "drift/status", STATUS_QOS)
+        self._pub = self.create_publisher(PointCloud2, "drift/templates", qos("drift/templates"))
+        self._status = self.create_publisher(DiagnosticArray, "drift/status", qos("drift/status"))
         self._start_s = self._now_s()  # 'relative' template times count from here (sim time: usually 0)
-        self.create_subscription(OccupancyGrid, "map", self._on_map, MAP_QOS)
+        self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"))
         self.create_timer(0.05, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         try:
             self._cfg = self._config({})
@@ -182,10 +177,11 @@ class ForecastNode(ManagedNode):
 
     def _install(self, messages: list[tuple[float, PointCloud2]]) -> None:
         """Replace the forecast: a fresh publisher so late joiners never get the old templates."""
-        if len(messages) > LATCHED.depth:
-            self.get_logger().warning(f"{len(messages)} templates; late joiners get only the last {LATCHED.depth}")
+        if len(messages) > qos("drift/templates").depth:
+            depth = qos("drift/templates").depth
+            self.get_logger().warning(f"{len(messages)} templates; late joiners get only the last {depth}")
         self.destroy_publisher(self._pub)
-        self._pub = self.create_publisher(PointCloud2, "drift/templates", LATCHED)
+        self._pub = self.create_publisher(PointCloud2, "drift/templates", qos("drift/templates"))
         self._pending = list(messages)
         first = messages[0][1]
         stamps = " ".join(f"{codec.stamp_to_seconds(m.header.stamp):.3f}" for _, m in messages)

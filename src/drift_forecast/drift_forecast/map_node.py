@@ -14,17 +14,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.qos import qos
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from .codec import occupancy_to_msg
 from .maps import OccupancyMap, load_map_yaml
-from .ros_node import ManagedNode, run_node
-
-MAP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass(frozen=True)
@@ -67,7 +65,7 @@ class MapNode(ManagedNode):
 
     def configure_node(self) -> None:
         """The latched publisher and the GetMap service; load the map (a bad one is logged, nothing published)."""
-        self._pub = self.create_publisher(OccupancyGrid, self._cfg.topic_name, MAP_QOS)
+        self._pub = self.create_publisher(OccupancyGrid, self._cfg.topic_name, qos("map"))
         self.create_service(GetMap, "~/map", self._on_get_map)  # as nav2's map_server/map
         if not self._cfg.yaml_filename:
             self.get_logger().warning("no yaml_filename set; publishing nothing until one is")

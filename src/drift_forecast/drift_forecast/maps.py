@@ -32,8 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from .grid import GridSpec
+from hpf_common.grid import GridSpec
 
 __all__ = [
     "MAP_MODES",

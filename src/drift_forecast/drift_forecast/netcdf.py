@@ -53,9 +53,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hpf_common.template import DriftTemplate
 
 from .axes import grid_from_axes
-from .template import DriftTemplate
 
 __all__ = [
     "LatLonProjection",

@@ -38,10 +38,9 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import numpy as np
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from scipy.ndimage import gaussian_filter
-
-from .grid import GridSpec
-from .template import DriftTemplate
 
 __all__ = ["SCENARIOS", "ScenarioInfo", "make_scenario", "parse_spec", "scenario_help"]
 

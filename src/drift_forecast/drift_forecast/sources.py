@@ -28,11 +28,11 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 
 from .axes import grid_from_axes, regular_axis
-from .grid import GridSpec
 from .scenarios import make_scenario
-from .template import DriftTemplate
 
 # regular_axis and grid_from_axes live in drift_forecast.axes; offered here as well
 __all__ = ["FILE_SUFFIXES", "is_file_spec", "load_drift", "load_npz", "regular_axis", "grid_from_axes", "save_npz",

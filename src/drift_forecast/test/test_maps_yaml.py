@@ -4,7 +4,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.maps import (
     DEMO_MAP_BOXES,
     OccupancyMap,
@@ -13,6 +12,7 @@ from drift_forecast.maps import (
     occupancy_from_boxes,
     save_map_yaml,
 )
+from hpf_common.grid import GridSpec
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from PIL import Image

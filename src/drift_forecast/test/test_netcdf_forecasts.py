@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
-from drift_forecast.grid import GridSpec
 from drift_forecast.maps import default_demo_map
 from drift_forecast.netcdf import LatLonProjection, load_netcdf, parse_cf_time_units, sample_forecast_path
 from drift_forecast.scenarios import make_scenario
 from drift_forecast.sources import load_drift
+from hpf_common.grid import GridSpec
 
 REPO = Path(__file__).resolve().parents[3]
 

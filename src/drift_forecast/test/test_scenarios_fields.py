@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import SCENARIOS, make_scenario, parse_spec, scenario_help
+from hpf_common.grid import GridSpec
 
 GRID = GridSpec.square((0.0, 0.0), 5.0, (200, 200))  # 1 km square, 5 m cells
 

@@ -4,10 +4,10 @@ import logging
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
 from drift_forecast.sources import is_file_spec, load_drift, load_npz, save_npz
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

@@ -14,8 +14,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from drift_forecast.grid import GridSpec  # noqa: E402
-from drift_forecast.template import DriftTemplate  # noqa: E402
+from hpf_common.grid import GridSpec  # noqa: E402
+from hpf_common.template import DriftTemplate  # noqa: E402
 
 __all__ = [
     "plot_trajectory_over_drift",

@@ -18,9 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from drift_forecast.codec import HEARTBEAT_QOS, heartbeat_from_msg
-from drift_forecast.liveness import Liveness
+from drift_forecast.codec import heartbeat_from_msg
 from geometry_msgs.msg import PoseStamped
+from hpf_common.liveness import Liveness
+from hpf_common.ros.qos import qos
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -36,7 +37,6 @@ GOAL_RESEND_S = 1.0
 __all__ = ["MissionSupervisor", "SupervisorConfig", "message_class"]
 
 _SKIP_TOPICS = {"/parameter_events"}
-_GOAL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def message_class(type_name: str) -> type:
@@ -68,7 +68,7 @@ class MissionSupervisor(Node):
         self._write = write
         self._say = log or (lambda text: self.get_logger().info(text))
         self._subscribed: dict[str, str] = {}
-        self._goal_pub = self.create_publisher(PoseStamped, "goal_pose", _GOAL_QOS)
+        self._goal_pub = self.create_publisher(PoseStamped, "goal_pose", qos("goal_pose"))
         self._goal_sent_wall: float | None = None
         self._planner_ready_wall: float | None = None  # when the planner first listened (and was ready)
         self._last_progress = 0.0
@@ -79,7 +79,7 @@ class MissionSupervisor(Node):
         # planner restarts: (wall time of the new instance's first beat, wall seconds until its first guidance)
         self.planner = Liveness(1.0)
         self.planner_restarts: list[dict[str, float | None]] = []
-        self.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_planner_beat, HEARTBEAT_QOS)
+        self.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_planner_beat, qos("hpf/heartbeat"))
         self.outcome: str | None = None
         #: whether the goal may go out (hpf-mission's lifecycle manager: once the planner is active)
         self.planner_ready: Callable[[], bool] = lambda: True

@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 from hpf_planner.guidance import GuidanceField
 
 __all__ = ["MissionRecord", "MissionData", "drift_along", "summarize", "horizontal", "output_paths"]
@@ -84,7 +84,7 @@ class MissionData:
 
     @property
     def forecast(self) -> Forecast:
-        """``templates`` in time, which holds when (``drift_forecast.timeline``: the first before the first stamp)."""
+        """``templates`` in time, which holds when (``hpf_common.timeline``: the first before the first stamp)."""
         return Forecast(self.templates)
 
 
@@ -162,7 +162,7 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
         out["path_length_m"] = float(steps.sum())
         out["cost_U"] = _cost_by_template(pos[:, :2], odom_t, data, airspeed_mps)
         if data.workspace is not None:
-            from drift_forecast.interpolate import interpolate
+            from hpf_common.interpolate import interpolate
 
             clear = data.workspace.clearance_m()
             out["min_clearance_m"] = float(np.min(interpolate(data.workspace.grid, clear, pos[:, :2])))
@@ -215,7 +215,7 @@ def horizontal(tpl: DriftTemplate) -> DriftTemplate:
     """Horizontal slice of a 3-D template (the planner's x-y problem)."""
     if tpl.grid.ndim == 2:
         return tpl
-    from drift_forecast.grid import GridSpec
+    from hpf_common.grid import GridSpec
 
     g = GridSpec(tpl.grid.origin[:2], tpl.grid.spacing_m[:2], tpl.grid.shape[1:])
     return DriftTemplate(g, tpl.components[:2, 0], tpl.valid_from_s, tpl.name)

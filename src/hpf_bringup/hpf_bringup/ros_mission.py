@@ -346,7 +346,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         topics = supervisor.topics
         # the executor stops first (its callbacks in flight end on live nodes), then the nodes go: the other order
         # leaves "exception was never retrieved: cannot use Destroyable" at exit
-        from drift_forecast.ros_node import close_executor
+        from hpf_common.ros.node import close_executor
 
         close_executor(executor, [*in_process, supervisor])
         rclpy.try_shutdown()

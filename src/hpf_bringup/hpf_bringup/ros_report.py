@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 from drift_forecast.codec import CodecError, occupancy_from_msg, template_from_msg
-from drift_forecast.timeline import Forecast
+from hpf_common.timeline import Forecast
 from hpf_controller.codec import command_from_msg, odometry_from_msg, path_from_msg
 from hpf_planner.codec import guidance_from_msg
 

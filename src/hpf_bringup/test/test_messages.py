@@ -163,7 +163,7 @@ def test_close_executor_lets_a_running_callback_finish_before_the_node_goes() ->
         "import rclpy\n"
         "from rclpy.executors import MultiThreadedExecutor\n"
         "from std_msgs.msg import String\n"
-        "from drift_forecast.ros_node import close_executor\n"
+        "from hpf_common.ros.node import close_executor\n"
         "rclpy.init()\n"
         "node = rclpy.create_node('slow_callback')\n"
         "pub = node.create_publisher(String, 'slow_chatter', 10)\n"

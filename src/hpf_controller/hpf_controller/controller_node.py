@@ -15,20 +15,19 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from drift_forecast.codec import (
-    HEARTBEAT_QOS,
     heartbeat_from_msg,
     heartbeat_to_msg,
     occupancy_from_msg,
     template_from_msg,
 )
-from drift_forecast.liveness import HEARTBEAT_PERIOD_S, Beat, new_instance_id
-from drift_forecast.ros_node import ManagedNode, run_node
+from hpf_common.liveness import HEARTBEAT_PERIOD_S, Beat, new_instance_id
+from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.qos import lockstep_qos, qos
 from hpf_planner.codec import guidance_digest, guidance_from_msg, lockstep_from_values, status_from_msg
 from hpf_planner.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
 
 from .codec import command_to_msg, declare_parameters, odometry_from_msg, status_msg
@@ -36,11 +35,6 @@ from .flight_modes import FlightConfig, FlightModes
 from .parameters import controller_from_values, options_from_values
 from .reporting import ros_say
 from .state import ControlCommand
-
-LATCHED_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TEMPLATES_QOS = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 PARAMS = {  # name: (default, description, range)
     "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
@@ -118,22 +112,23 @@ class ControllerNode(ManagedNode):
                                 guidance_publishers=lambda: self.count_publishers("hpf/guidance"),
                                 say=ros_say(self.get_logger()), report=self._publish_status)
         # lockstep: a reader outside the barrier (a recorder) must not lose commands the writer dropped unacknowledged
-        deep = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_cmd = self.create_publisher(JointState, "uav/cmd", deep if lockstep else RELIABLE_10)
-        self.pub_status = self.create_publisher(DiagnosticArray, "uav/controller_status", RELIABLE_10)
-        self.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, LATCHED_1)
-        self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10)
-        self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS)
-        self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1)
+        self.pub_cmd = self.create_publisher(JointState, "uav/cmd",
+                                             lockstep_qos("uav/cmd") if lockstep else qos("uav/cmd"))
+        self.pub_status = self.create_publisher(DiagnosticArray, "uav/controller_status", qos("uav/controller_status"))
+        self.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, qos("hpf/guidance"))
+        self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"))
+        self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"))
+        self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"))
         if lockstep:
-            self.create_subscription(DiagnosticArray, "hpf/status", self._on_planner_status, RELIABLE_10)
+            self.create_subscription(DiagnosticArray, "hpf/status", self._on_planner_status, qos("hpf/status"))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.core.planner is not None:
-            self.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_planner_beat, HEARTBEAT_QOS)
+            self.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_planner_beat, qos("hpf/heartbeat"))
             self.create_timer(min(0.05, timeout / 4), self._check_planner, clock=steady)
         self.instance = new_instance_id()
         self._beats = 0
-        self.pub_heartbeat = self.create_publisher(DiagnosticStatus, "uav/controller_heartbeat", HEARTBEAT_QOS)
+        self.pub_heartbeat = self.create_publisher(DiagnosticStatus, "uav/controller_heartbeat",
+                                                   qos("uav/controller_heartbeat"))
         self.create_timer(float(v["heartbeat_period_s"]), self._heartbeat, clock=steady)
         self.create_timer(1.0 / v["rate_hz"], self._on_tick)
         self.create_timer(1.0, lambda: self.core.report_status(self.core.reason))

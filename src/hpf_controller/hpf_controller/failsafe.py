@@ -69,8 +69,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from drift_forecast.grid import GridSpec
-from drift_forecast.interpolate import interpolate
+from hpf_common.grid import GridSpec
+from hpf_common.interpolate import interpolate
 from hpf_planner.workspace import Workspace
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra

@@ -1,7 +1,7 @@
 """The controller's flight modes, ROS-free: tracking, the hold orbit of a planned wait, the failsafe loiter.
 
 :class:`FlightModes` is what ``controller_node`` runs. In: odometry, guidance (and its digest), drift templates
-(a :class:`~hpf_controller.simulation.WindModel`, by the ``drift_forecast.timeline.Forecast`` rule), the map, the
+(a :class:`~hpf_controller.simulation.WindModel`, by the ``hpf_common.timeline.Forecast`` rule), the map, the
 planner's heartbeats and lockstep acknowledgements (:mod:`hpf_controller.planner_link`), each with the node time
 and steady time it came. Out: the command, the mode (``start``, ``tracking``, ``hold``, ``loiter``), its reason,
 the status values; each change is said once (docs/vehicle.md has the rules in full).
@@ -26,8 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from drift_forecast.liveness import Beat, Liveness
-from drift_forecast.template import DriftTemplate
+from hpf_common.liveness import Beat, Liveness
+from hpf_common.template import DriftTemplate
 from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 

@@ -26,20 +26,19 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from drift_forecast.ros_node import ManagedNode, run_node
+from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.qos import qos
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
 from . import codec
 from . import mavlink as ml
 
-RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Parameters changeable at run time; everything else is read-only (it shapes the connection).
 DYNAMIC = ("max_thrust_n", "cmd_timeout_s", "odom_timeout_s", "command_timeout_s", "cmd_loss_timeout_s",
            "cmd_loss_action", "cmd_loss_loiter_radius_m", "resume_offboard")
@@ -112,13 +111,13 @@ class MavlinkBridgeNode(ManagedNode):
         self.cfg = self._config({})  # ValueError: configure fails with its reason (autostart: the node exits, 2)
         self._events: collections.deque[Any] = collections.deque(maxlen=256)
         self._wake = self.create_guard_condition(self._drain)
-        self._status_pub = self.create_publisher(DiagnosticArray, "mavlink/status", RELIABLE_10)
+        self._status_pub = self.create_publisher(DiagnosticArray, "mavlink/status", qos("mavlink/status"))
         self._link_cfg = self.cfg.link()
-        self.create_subscription(JointState, "uav/cmd", self._on_cmd, RELIABLE_10)
+        self.create_subscription(JointState, "uav/cmd", self._on_cmd, qos("uav/cmd"))
         self._bad_input = ""
         if self.cfg.mode == "gcs":
             self.telemetry = ml.GcsTelemetry(self.cfg.telemetry(), self._uptime_ms)
-            self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10)
+            self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"))
         else:
             self.setpoints = ml.SetpointStream(max_thrust_n=self.cfg.max_thrust_n, cmd_timeout_s=self.cfg.cmd_timeout_s,
                                                target=lambda: self._live_link().target, uptime_ms=self._uptime_ms)
@@ -127,7 +126,7 @@ class MavlinkBridgeNode(ManagedNode):
             self._loss_work: collections.deque[ml.HoldRequest | ml.ResumeRequest] = collections.deque()
             # its own group: a hold waiting for its ACK blocks neither the topics nor the services
             self._loss_wake = self.create_guard_condition(self._on_loss_work, MutuallyExclusiveCallbackGroup())
-            self._odom_pub = self.create_publisher(Odometry, "uav/odom", RELIABLE_10)
+            self._odom_pub = self.create_publisher(Odometry, "uav/odom", qos("uav/odom"))
             group = MutuallyExclusiveCallbackGroup()  # service waits must not block the other callbacks
             self.create_service(SetBool, "mavlink/arm", self._on_arm, callback_group=group)
             self.create_service(Trigger, "mavlink/set_offboard", self._on_set_offboard, callback_group=group)

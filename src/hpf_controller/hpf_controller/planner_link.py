@@ -9,7 +9,7 @@ planner also acknowledges each odometry (``hpf/status``); the latest acknowledge
 
 from __future__ import annotations
 
-from drift_forecast.liveness import Beat, Liveness
+from hpf_common.liveness import Beat, Liveness
 
 __all__ = ["LockstepAck", "PlannerLink"]
 

@@ -3,7 +3,7 @@
 The plant is eq. 4/5 with the wind added to the kinematics, ``X-dot = G(lambda) + Psi(X, t)``,
 ``lambda-dot = F(lambda, u)``, integrated with classical RK4 at ``dt_s <= 10 ms`` while u is held
 (zero-order hold, as a digital autopilot applies it). The wind is the drift template that holds at
-the time (the :class:`drift_forecast.timeline.Forecast` rule: templates switch at their
+the time (the :class:`hpf_common.timeline.Forecast` rule: templates switch at their
 ``valid_from_s``, the first holds before the first stamp), optionally perturbed by a seeded
 forecast error so that the truth the vehicle flies in differs from the forecast the planner
 and controller know. Events: entering an obstacle cell, leaving the workspace, ground contact,
@@ -20,9 +20,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
@@ -51,7 +51,7 @@ EVENT_KINDS = ("obstacle", "left_workspace", "ground", "stall")
 class PointSampler:
     """Multilinear interpolation of cell-centred components at ONE point, with scalar arithmetic.
 
-    The same rule as :func:`drift_forecast.interpolate.interpolate` (clamped to the outermost cell
+    The same rule as :func:`hpf_common.interpolate.interpolate` (clamped to the outermost cell
     centres inside the extent, ``outside`` beyond it), without its per-call array overhead: the
     simulator samples the wind four times per RK4 step.
     """
@@ -172,7 +172,7 @@ class WindModel:
     """The drift templates in time order, as forecast and as truth (with :class:`ForecastError`).
 
     Wind is the velocity of the air mass (the direction it blows TOWARD), ENU, m/s. Which template
-    holds when is the :class:`drift_forecast.timeline.Forecast` rule, asked of the Forecast held
+    holds when is the :class:`hpf_common.timeline.Forecast` rule, asked of the Forecast held
     inside (:attr:`timeline`): template i from its ``valid_from_s`` (None = from the start) until
     the next one's, the last for ever, and the FIRST template before the first stamp. Only a model
     without templates is calm. Points outside a template's grid get zero wind.
@@ -566,7 +566,7 @@ def simulate_closed_loop(
     """Fly the guidance field with the hyper-state law (eq. 15-18) through the wind.
 
     ``guidance``: one field, or several, each active from its ``valid_from_s`` by the
-    :class:`drift_forecast.timeline.Forecast` rule (the first before the first stamp; one per stamp).
+    :class:`hpf_common.timeline.Forecast` rule (the first before the first stamp; one per stamp).
     Starts in level trim at ``initial_airspeed_mps`` (default: the air speed that gives the
     cruise ground speed along the start heading, else cruise) heading ``start_heading_rad``.
     Each controller step samples the guidance direction at X (bilinear, renormalised), steps u,

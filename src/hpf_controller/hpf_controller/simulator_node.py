@@ -15,13 +15,13 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from drift_forecast.codec import HEARTBEAT_QOS, heartbeat_from_msg, occupancy_from_msg, template_from_msg
-from drift_forecast.ros_node import ManagedNode, run_node
+from drift_forecast.codec import heartbeat_from_msg, occupancy_from_msg, template_from_msg
+from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.qos import lockstep_qos, qos
 from hpf_planner.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
@@ -32,13 +32,7 @@ from .simulation import MAX_STEP_S
 from .state import VehicleOdometry
 from .vehicle_sim import LAUNCH_WAIT_S, TICK_S, VehicleSim, VehicleSimConfig
 
-LATCHED_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TEMPLATES_QOS = QoSProfile(depth=32, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-RELIABLE_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 #: Deterministic lockstep: samples a reliable writer keeps for readers outside the barrier (a recorder).
-LOCKSTEP_DEPTH = 2000
 
 PARAMS = {  # name: (default, description, range)
     "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
@@ -126,16 +120,18 @@ class SimulatorNode(ManagedNode):
                                say=ros_say(self.get_logger()), report=self._publish_status)
         # lockstep runs as fast as the controller answers: a reader that is not in the barrier (a recorder) falls
         # behind, and a reliable writer that keeps 10 samples drops the ones it has not acknowledged
-        deep = QoSProfile(depth=LOCKSTEP_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_odom = self.create_publisher(Odometry, "uav/odom", deep if config.lockstep else RELIABLE_10)
-        self.pub_traj = self.create_publisher(Path, "uav/trajectory", RELIABLE_1)
-        self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", RELIABLE_10)
-        self.pub_clock = (self.create_publisher(ClockMsg, "/clock", deep if config.lockstep else RELIABLE_10)
+        self.pub_odom = self.create_publisher(Odometry, "uav/odom",
+                                              lockstep_qos("uav/odom") if config.lockstep else qos("uav/odom"))
+        self.pub_traj = self.create_publisher(Path, "uav/trajectory", qos("uav/trajectory"))
+        self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", qos("uav/sim_status"))
+        self.pub_clock = (self.create_publisher(ClockMsg, "/clock",
+                                                lockstep_qos("/clock") if config.lockstep else qos("/clock"))
                           if self.sim_clock else None)
-        self.create_subscription(JointState, "uav/cmd", self._on_cmd, RELIABLE_10)
-        self.create_subscription(DiagnosticStatus, "uav/controller_heartbeat", self._on_controller_beat, HEARTBEAT_QOS)
-        self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS)
-        self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1)
+        self.create_subscription(JointState, "uav/cmd", self._on_cmd, qos("uav/cmd"))
+        self.create_subscription(DiagnosticStatus, "uav/controller_heartbeat", self._on_controller_beat,
+                                 qos("uav/controller_heartbeat"))
+        self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"))
+        self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(TICK_S, self.core.tick, clock=steady)
         self.create_timer(1.0, self._publish_slow, clock=steady)

@@ -21,8 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
-from drift_forecast.liveness import Beat, Liveness
-from drift_forecast.template import DriftTemplate
+from hpf_common.liveness import Beat, Liveness
+from hpf_common.template import DriftTemplate
 from hpf_planner.workspace import Workspace
 
 from .control_law import loiter_controls

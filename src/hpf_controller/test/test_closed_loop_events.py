@@ -5,8 +5,8 @@ import sys
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel, FixedWingParams
 from hpf_controller.simulation import (
@@ -102,7 +102,7 @@ def test_templates_switch_at_their_stamps_and_replace_on_equal_stamps():
     b = DriftTemplate.from_uv(GRID, np.full(GRID.shape, -2.0), np.zeros(GRID.shape), valid_from_s=30.0)
     wind = WindModel([b, a])
     p = np.array([100.0, 100.0, 50.0])
-    # before the first stamp the FIRST template holds (drift_forecast.timeline.Forecast: it is the forecast's best
+    # before the first stamp the FIRST template holds (hpf_common.timeline.Forecast: it is the forecast's best
     # estimate of the present), not calm: a forecast stamped a little after the start must not mean "no wind"
     assert wind.active_index(-1.0) == 0 and wind.forecast(-1.0, p)[0] == pytest.approx(1.0)
     assert wind.forecast(29.9, p)[0] == pytest.approx(1.0)

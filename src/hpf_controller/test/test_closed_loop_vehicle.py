@@ -11,8 +11,8 @@ import functools
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel, SphericalModel
 from hpf_controller.simulation import ForecastError, SimulationConfig, WindModel, path_deviation, simulate_closed_loop

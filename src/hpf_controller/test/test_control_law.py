@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hpf_controller.control_law import ControllerConfig, HyperStateController, air_demand, desired_velocity
 from hpf_controller.models import FixedWingModel, SphericalModel
 from hpf_controller.simulation import Simulator, WindModel

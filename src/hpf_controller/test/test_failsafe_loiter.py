@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 from hpf_controller.control_law import loiter_controls
 from hpf_controller.failsafe import (
     BANK_SAFETY_FACTOR,

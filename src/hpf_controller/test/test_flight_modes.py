@@ -15,9 +15,9 @@ import sys
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
-from drift_forecast.liveness import Beat
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.liveness import Beat
+from hpf_common.template import DriftTemplate
 from hpf_controller.flight_modes import FlightConfig, FlightModes
 from hpf_controller.parameters import controller_from_values, options_from_values
 from hpf_controller.planner_link import PlannerLink

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.hold import hold_orbit, orbit_direction
 from hpf_controller.models import FixedWingModel

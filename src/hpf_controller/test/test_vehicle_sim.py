@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
-from drift_forecast.liveness import Beat
+from hpf_common.grid import GridSpec
+from hpf_common.liveness import Beat
 from hpf_controller.models import FixedWingModel
 from hpf_controller.parameters import simulator_from_values, vehicle_from_values
 from hpf_controller.simulation import Simulator
@@ -197,7 +197,7 @@ def test_obstacle_ends_the_flight_and_freezes_the_state() -> None:
 
 
 def test_templates_are_stamped_relative_to_the_epoch_and_inputs_counted() -> None:
-    from drift_forecast.template import DriftTemplate
+    from hpf_common.template import DriftTemplate
 
     rig = Rig()
     rig.core.epoch = 1e9

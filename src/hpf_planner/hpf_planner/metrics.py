@@ -14,8 +14,8 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import zermelo_ground_speed
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import zermelo_ground_speed
 from scipy.spatial import cKDTree
 
 from .workspace import Workspace

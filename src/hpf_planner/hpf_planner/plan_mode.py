@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from drift_forecast.template import DriftTemplate
+from hpf_common.template import DriftTemplate
 
 from . import solver
 from .cost_to_go import ground_speed

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
-from drift_forecast.timeline import Forecast
+from hpf_common.timeline import Forecast
 
 from .breakaway import BreakawayPlan, StartChoice
 from .guidance import GuidanceField

@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from drift_forecast.timeline import Forecast
+from hpf_common.timeline import Forecast
 
 from .breakaway import BreakawayPlan
 from .guidance import GuidanceField

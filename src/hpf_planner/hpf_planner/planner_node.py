@@ -15,22 +15,21 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from drift_forecast.codec import (
-    HEARTBEAT_QOS,
     heartbeat_to_msg,
     occupancy_from_msg,
     stamp_to_seconds,
     template_from_msg,
 )
-from drift_forecast.liveness import Beat, new_instance_id
-from drift_forecast.ros_node import ManagedNode, run_node
 from geometry_msgs.msg import PoseArray, PoseStamped
+from hpf_common.liveness import Beat, new_instance_id
+from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.qos import qos
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -40,14 +39,8 @@ from .lockstep import TICK_PERIOD_S
 from .planner_params import PARAMETERS, UNSET_DOUBLE_ARRAY, PlannerConfig
 from .replanner import Replanner
 
-__all__ = ["LATCHED_1", "RELIABLE_1", "RELIABLE_10", "TEMPLATES_QOS", "PlannerConfig", "PlannerNode", "main"]
+__all__ = ["PlannerConfig", "PlannerNode", "main"]
 
-LATCHED_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TEMPLATES_QOS = QoSProfile(
-    depth=32, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
-)
-RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-RELIABLE_1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def _range(rng: tuple[float, float] | tuple[int, int] | None) -> FloatingPointRange | IntegerRange | None:
@@ -100,24 +93,25 @@ class PlannerNode(ManagedNode):
     def configure_node(self) -> None:
         """Validate the parameters; make the topics, the solver pool and the worker thread."""
         config = PlannerConfig.from_values(self._values())
-        self._pub_guidance = self.create_publisher(PointCloud2, "hpf/guidance", LATCHED_1)
-        self._pub_path = self.create_publisher(Path, "hpf/path", LATCHED_1)
-        self._pub_breaks = self.create_publisher(PoseArray, "hpf/breakaway_points", LATCHED_1)
-        self._pub_status = self.create_publisher(DiagnosticArray, "hpf/status", RELIABLE_10)
-        self._pub_markers = self.create_publisher(MarkerArray, "hpf/markers", RELIABLE_1)
+        self._pub_guidance = self.create_publisher(PointCloud2, "hpf/guidance", qos("hpf/guidance"))
+        self._pub_path = self.create_publisher(Path, "hpf/path", qos("hpf/path"))
+        self._pub_breaks = self.create_publisher(PoseArray, "hpf/breakaway_points", qos("hpf/breakaway_points"))
+        self._pub_status = self.create_publisher(DiagnosticArray, "hpf/status", qos("hpf/status"))
+        self._pub_markers = self.create_publisher(MarkerArray, "hpf/markers", qos("hpf/markers"))
         # liveness that does not wait for DDS to drop a dead participant (~20 s): a beat every heartbeat_period_s of
         # steady time, naming this process's instance and the guidance on the wire (docs/reliability.md)
-        self._pub_heartbeat = self.create_publisher(DiagnosticStatus, "hpf/heartbeat", HEARTBEAT_QOS)
+        self._pub_heartbeat = self.create_publisher(DiagnosticStatus, "hpf/heartbeat", qos("hpf/heartbeat"))
         self.instance = new_instance_id()
         self._beats = 0
         self.guidance_id = ""
         self.core = core = Replanner(config, self, clock=lambda: self.get_clock().now().nanoseconds * 1e-9,
                                      logger=self.get_logger())
         group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED_1, callback_group=group)
-        self.create_subscription(PointCloud2, "drift/templates", self._on_template, TEMPLATES_QOS, callback_group=group)
-        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, RELIABLE_10, callback_group=group)
-        self.create_subscription(Odometry, "uav/odom", self._on_odom, RELIABLE_10, callback_group=group)
+        self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"), callback_group=group)
+        self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"),
+                                 callback_group=group)
+        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, qos("goal_pose"), callback_group=group)
+        self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"), callback_group=group)
         self.create_timer(TICK_PERIOD_S, core.on_timer, callback_group=group)
         self.create_timer(1.0, core.publish_status, callback_group=MutuallyExclusiveCallbackGroup())
         steady = Clock(clock_type=ClockType.STEADY_TIME)

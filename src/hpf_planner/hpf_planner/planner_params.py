@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drift_forecast.liveness import HEARTBEAT_PERIOD_S
+from hpf_common.liveness import HEARTBEAT_PERIOD_S
 
 from .breakaway import BreakawayOptions
 from .pursuit import LAUNCH_LOOKAHEAD_M, LAUNCH_RADIUS_M

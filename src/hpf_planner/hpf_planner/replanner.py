@@ -24,8 +24,8 @@ from typing import Protocol
 
 import numpy as np
 from drift_forecast.maps import OccupancyMap
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 
 from .breakaway import BreakawayPlan
 from .guidance import GuidanceField

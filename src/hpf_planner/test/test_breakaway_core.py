@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 from hpf_planner.breakaway import BreakawayOptions, plan_breakaway, plan_multi
 from hpf_planner.metrics import path_metrics, segment_flight_times
 from hpf_planner.navigation import integrate_path

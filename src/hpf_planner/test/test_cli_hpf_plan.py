@@ -50,8 +50,8 @@ def test_cli_open_map_plan_writes_json_and_png(tmp_path: Path) -> None:
 
 
 def test_cli_map_yaml_and_npz_drift(tmp_path: Path) -> None:
-    from drift_forecast.grid import GridSpec
     from drift_forecast.maps import occupancy_from_boxes, save_map_yaml
+    from hpf_common.grid import GridSpec
 
     grid = GridSpec.square((0.0, 0.0), 10.0, (30, 30))
     yaml_path = save_map_yaml(tmp_path / "m.yaml", occupancy_from_boxes(grid, [(120.0, 60.0, 180.0, 240.0)]))
@@ -122,8 +122,8 @@ def test_cli_help_mentions_breakaway_and_scenarios(tmp_path: Path) -> None:
 
 
 def test_cli_inflation_radius_keeps_the_path_off_the_obstacle(tmp_path: Path) -> None:
-    from drift_forecast.grid import GridSpec
     from drift_forecast.maps import occupancy_from_boxes, save_map_yaml
+    from hpf_common.grid import GridSpec
 
     grid = GridSpec.square((0.0, 0.0), 10.0, (40, 40))
     yaml_path = save_map_yaml(tmp_path / "m.yaml", occupancy_from_boxes(grid, [(150.0, 100.0, 250.0, 300.0)]))

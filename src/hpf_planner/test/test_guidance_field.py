@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
+from hpf_common.grid import GridSpec
 from hpf_planner.guidance import GuidanceField
 
 

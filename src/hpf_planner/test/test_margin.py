@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 from hpf_planner.margin import extend_into_margin, free_graph, grow, plan_workspace
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
 from hpf_planner.plan_mode import solve_potential

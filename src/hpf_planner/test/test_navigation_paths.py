@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hpf_planner.metrics import path_metrics, segment_costs, segment_flight_times
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
 from hpf_planner.plan_mode import solve_potential

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.maps import DEMO_MAP_BOXES, default_demo_map, occupancy_from_boxes
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 from hpf_planner.navigation import clamp_into_free, guidance_field, integrate_path, integrate_paths
 from hpf_planner.pursuit import LAUNCH_RADIUS_M, launch_guidance, pure_pursuit_field, resample
 from hpf_planner.solver import SolverOptions, solve_potential

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hpf_planner.time_optimal import (
     TimeOptimalOptions,
     auto_epsilon,
@@ -417,7 +417,7 @@ def test_travel_time_strictly_decreases_along_the_guidance():
     x, y = grid.cell_centres()
     pts = np.stack([x[free], y[free]], axis=1)
     ahead = pts + 0.5 * grid.resolution_m * field.direction[:, free].T
-    from drift_forecast.interpolate import interpolate
+    from hpf_common.interpolate import interpolate
 
     t = np.where(np.isfinite(sol.travel_time_s), sol.travel_time_s, 1e9)
     t_here = sol.travel_time_s[free]

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
+from hpf_common.grid import GridSpec
 from hpf_planner.breakaway import BreakawayOptions, plan_multi
 from hpf_planner.metrics import path_metrics
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths

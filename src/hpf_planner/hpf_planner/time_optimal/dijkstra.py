@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from scipy.sparse.csgraph import dijkstra
 
 from .zermelo import clear_for_offset, goal_cell, prepare_wind, workspace_parts, zermelo_ground_speed

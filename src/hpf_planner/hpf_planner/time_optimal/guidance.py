@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from drift_forecast.grid import GridSpec
+from hpf_common.grid import GridSpec
 
 from ..guidance import GuidanceField
 from ..walls import drop_into_blocked

@@ -50,8 +50,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from scipy.sparse.csgraph import dijkstra
 
 from .dijkstra import OFFSETS_16, edge_graph

@@ -11,8 +11,8 @@ import functools
 from typing import Any
 
 import numpy as np
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 
 __all__ = ["zermelo_ground_speed", "workspace_parts", "goal_cell", "prepare_wind", "clear_for_offset",
            "segment_clear"]

@@ -1,4 +1,4 @@
-"""The Forecast in time: which template holds when, and flight times through it (drift_forecast.timeline)."""
+"""The Forecast in time: which template holds when, and flight times through it (hpf_common.timeline)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast, zermelo_ground_speed
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast, zermelo_ground_speed
 
 GRID = GridSpec.square((0.0, 0.0), 10.0, (20, 40))  # 400 m x 200 m
 VA = 15.0

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from drift_forecast.liveness import Beat, Liveness, new_instance_id
+from hpf_common.liveness import Beat, Liveness, new_instance_id
 
 
 def test_fresh_until_the_timeout_then_lost_then_back() -> None:

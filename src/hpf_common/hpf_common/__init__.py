@@ -1,0 +1,16 @@
+"""hpf_common: the types every hpf-nav package shares, and the small ROS layer of its nodes.
+
+ROS-free core (numpy only):
+
+- :mod:`hpf_common.grid`: ``GridSpec``, the regular grid every field lives on.
+- :mod:`hpf_common.interpolate`: multilinear interpolation of a grid field.
+- :mod:`hpf_common.template`: ``DriftTemplate``, one drift (wind) field and when it becomes valid.
+- :mod:`hpf_common.timeline`: ``Forecast``, a sequence of templates through time (a template holds until the
+  next one's start), and ``zermelo_ground_speed``.
+- :mod:`hpf_common.liveness`: ``Liveness`` and ``Beat``, heartbeats on a steady clock.
+
+ROS layer (:mod:`hpf_common.ros`, imported only by nodes and codecs): running a node and the managed-node
+base class, one QoS profile per topic, parameter declaration, the status builder, stamps.
+"""
+
+__all__ = ["grid", "interpolate", "liveness", "template", "timeline"]
