@@ -495,7 +495,7 @@ def load_geotiff_dem(path: str | os.PathLike[str]) -> HeightMap:
         with tifffile.TiffFile(p) as tif:
             page = tif.pages[0]
             data = np.asarray(page.asarray(), dtype=np.float64)
-            tags = {t.code: t.value for t in page.tags.values()}
+            tags = {t.code: t.value for t in page.tags.values()}  # type: ignore[union-attr]  # page 0 is a TiffPage
     except FileNotFoundError:
         raise ValueError(f"GeoTIFF {p}: no such file") from None
     except Exception as exc:  # tifffile raises TiffFileError, OSError, ValueError... on a bad file
