@@ -45,22 +45,32 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
     data.templates = list(forecast.templates)  # in time order
     odoms = []
     odom_rx = []
+    seen: set[float] = set()
     for rx, msg in record.all("/uav/odom"):
         try:
-            odoms.append(odometry_from_msg(msg))
-            odom_rx.append(rx)
+            odom = odometry_from_msg(msg)
         except ValueError:
             continue
+        if odom.stamp_s in seen:  # a re-sent odometry (the lockstep re-sends an unanswered one): one sample a stamp
+            continue
+        seen.add(odom.stamp_s)
+        odoms.append(odom)
+        odom_rx.append(rx)
     if odoms:
         data.odom_t = np.array([o.stamp_s for o in odoms])
         data.odom_pos = np.array([o.position for o in odoms])
         data.odom_vel = np.array([o.velocity for o in odoms])
     cmds = []
+    seen = set()
     for _, msg in record.all("/uav/cmd"):
         try:
-            cmds.append(command_from_msg(msg))
+            cmd = command_from_msg(msg)
         except ValueError:
             continue
+        if cmd.stamp_s in seen:  # the answer to a re-sent odometry, sent again
+            continue
+        seen.add(cmd.stamp_s)
+        cmds.append(cmd)
     if cmds:
         data.cmd_names = tuple(cmds[0].names)
         keep = [c for c in cmds if tuple(c.names) == data.cmd_names]

@@ -43,7 +43,7 @@ Modes
 Times, in every mode
 --------------------
 Pass times are flown through the forecast: each leg in the template that holds when it is flown
-(:meth:`drift_forecast.timeline.Forecast.flight_times`), waits included, whatever the mode (the
+(:meth:`hpf_common.timeline.Forecast.flight_times`), waits included, whatever the mode (the
 paper mode only CHOOSES its switches time-agnostically). ``arrival_time_s`` is the time from the
 plan's start to the goal, waits included; ``wait_s`` the holds; ``airborne_s`` the rest.
 ``flight_time_s`` means the same as ``arrival_time_s``.
@@ -59,13 +59,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 
 from .cost_to_go import ground_speed, point_cost
-from .navigation import integrate_path
 from .policies import Policy, PolicySolver
 from .solver import SolverOptions
+from .streamline import trace_path
 from .workspace import Workspace
 
 __all__ = [
@@ -95,9 +95,9 @@ class BreakawayOptions:
     hysteresis_fraction : float
         Relative switching margin (fraction of the current U), in [0, 1).
     target_radius_m, step_m : float or None
-        Passed to ``integrate_path`` (None = its defaults).
+        Passed to ``streamline.trace_path`` (None = its defaults).
     max_steps : int or None
-        Passed to ``integrate_path``.
+        Passed to ``streamline.trace_path``.
     max_switches : int
         Bound on the number of segments - 1, >= 0.
     """
@@ -346,7 +346,7 @@ def _numbers(
 
 
 def _follow(ws: Workspace, policy: Policy, point: np.ndarray, goal: np.ndarray, options: BreakawayOptions) -> Any:
-    return integrate_path(
+    return trace_path(
         policy.field, ws, point, goal, target_radius_m=options.target_radius_m, step_m=options.step_m,
         max_steps=options.max_steps, drift=policy.template,
     )
@@ -810,8 +810,8 @@ def plan_optimal(
         wait = max(0.0, fc.window(k)[0] - t) if hold else 0.0
         t += wait
         radius = breakaway.target_radius_m if last else WINDOW_TARGET_CELLS * h
-        res = integrate_path(pol.field, ws, here, target, target_radius_m=radius, step_m=breakaway.step_m,
-                             max_steps=breakaway.max_steps, drift=pol.template)
+        res = trace_path(pol.field, ws, here, target, target_radius_m=radius, step_m=breakaway.step_m,
+                         max_steps=breakaway.max_steps, drift=pol.template)
         path = np.asarray(res.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
         if path.shape[0] == 0 or np.linalg.norm(path[0] - here) > 1e-9:
             path = np.vstack([here[None], path])

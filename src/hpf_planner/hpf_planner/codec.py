@@ -101,15 +101,33 @@ def path_to_msg(
     msg = Path()
     msg.header.frame_id = frame_id
     msg.header.stamp = _stamp(times[0] if stamp_s is None and times.size else (stamp_s or 0.0))
+    sec, nanosec = _stamps(times)
+    # the poses' fields set in place (a constructor per sub-message costs twice as much on a long path)
+    xyz, qz_l, qw_l = pts.tolist(), qz.tolist(), qw.tolist()
     poses = []
     for k in range(pts.shape[0]):
         ps = PoseStamped()
-        ps.header.frame_id = frame_id
-        ps.header.stamp = _stamp(times[k])
-        ps.pose = _pose(*pts[k], qz[k], qw[k])
+        header = ps.header
+        header.frame_id = frame_id
+        header.stamp.sec, header.stamp.nanosec = sec[k], nanosec[k]
+        position, orientation = ps.pose.position, ps.pose.orientation
+        position.x, position.y, position.z = xyz[k]
+        orientation.z, orientation.w = qz_l[k], qw_l[k]
         poses.append(ps)
     msg.poses = poses
     return msg
+
+
+def _stamps(seconds: np.ndarray) -> tuple[list[int], list[int]]:
+    """:func:`_stamp` of many times at once: (sec, nanosec) lists."""
+    t = np.where(np.isfinite(seconds), np.maximum(seconds, 0.0), 0.0)
+    if np.any(t >= 2.0**31):
+        seconds_to_stamp(float(t[np.argmax(t >= 2.0**31)]))  # its CodecError, naming the value
+    sec = np.floor(t).astype(np.int64)
+    nanosec = np.round((t - sec) * 1e9).astype(np.int64)
+    carry = nanosec >= 1_000_000_000
+    sec, nanosec = sec + carry, nanosec - carry * 1_000_000_000
+    return sec.tolist(), nanosec.tolist()
 
 
 def path_from_msg(msg: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -233,7 +251,12 @@ def markers_to_msg(
         return m
 
     def to_points(arr: np.ndarray) -> list[Point]:
-        return [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in _xyz(arr)]
+        out = []
+        for x, y, z in _xyz(arr).tolist():
+            p = Point()
+            p.x, p.y, p.z = x, y, z
+            out.append(p)
+        return out
 
     if field is not None:
         g = field.grid

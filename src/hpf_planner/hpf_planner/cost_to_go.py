@@ -27,6 +27,16 @@ end of that characteristic (multilinear over the 2^ndim cells around it, all low
 A cell whose characteristic cannot move, or ends without a usable stencil, keeps the
 one-ring discretisation. Both are rows of the same triangular system.
 
+One-step characteristics: where no blocked cell, map edge or target cell lies within reach of
+a cell's characteristic and the field turns by at most ``STRAIGHT_TOLERANCE_CELLS`` over it
+(with k1, k2 the unit directions at the cell and at the characteristic's midpoint, length L:
+``L |k2 - k1| <=`` the tolerance, i.e. the Euler and midpoint ends differ by at most that), the
+``substeps`` half-cell steps are one midpoint step of the same length L, with Fc and ds / g at
+its midpoint. That is most cells of an open map (92 % at 512x512 with a central block), and it
+moves the cost off the per-step loop: U agrees with the stepped characteristics to 0.01 %
+(median) and 0.1 % (99th percentile) on a vortex round a block (test_cost_to_go_core). The
+system is written in sweep order straight into compressed sparse rows, no COO sort.
+
 Monotonicity guard: a neighbour of the foot that is an obstacle, outside the map or not
 lower in V is dropped and the rest renormalised; a cell with none left steps to its
 lowest-V free neighbour (steepest descent). A cell with no lower neighbour at all
@@ -38,14 +48,16 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from drift_forecast.grid import GridSpec
-from drift_forecast.interpolate import interpolate
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.interpolate import interpolate
+from hpf_common.template import DriftTemplate
+from scipy import ndimage
 from scipy.sparse.linalg import spsolve_triangular
 
 from .guidance import GuidanceField
@@ -72,6 +84,9 @@ DEFAULT_SUBSTEPS = 6
 #: A cell is unreachable when at least this fraction of its interpolation mass ends in a stagnation
 #: cell (the sweep's absorption probability); below it, U is the cost over the chains that arrive.
 STALL_MASS_LIMIT = 0.5
+#: A characteristic is one midpoint step when the field turns by at most this over it: the gap between the
+#: Euler and the midpoint ends of the step, cells (about kappa L^2 / 2 on a field line of curvature kappa).
+STRAIGHT_TOLERANCE_CELLS = 0.1
 #: Unit directions shorter than this count as "no direction" (target, obstacle interior).
 _MIN_DIRECTION = 0.5
 
@@ -217,134 +232,39 @@ def cost_to_go(
         raise ValueError(f"target_radius_m must be >= 0, got {target_radius_m!r}")
     goal_cell = ws.require_free("goal", goal)
     goal_pt = np.asarray(goal, dtype=np.float64).ravel()
-    wind = drift.on_grid(grid).components  # (ndim, *shape), x-first
-    ndim = grid.ndim
-    shape = np.asarray(grid.shape)
-    free = ws.free
-    n_all = int(np.prod(grid.shape))
-
-    direction = field.direction  # x-first
-    dnorm = np.sqrt(np.sum(direction**2, axis=0))
-    has_dir = (dnorm > _MIN_DIRECTION) & free
-    centres = grid.cell_centres()
-    dist_goal = np.sqrt(sum((c - g) ** 2 for c, g in zip(centres, goal_pt)))
-    target = free & (dist_goal <= radius)
-    target[goal_cell] = True
-
-    # sweep order: rank in increasing V over free cells, ties broken by flat index (stable)
-    flat_free = np.flatnonzero(free.ravel())
-    vflat = field.potential.ravel()
-    order = flat_free[np.argsort(vflat[flat_free], kind="stable")]
-    rank = np.full(n_all, -1, dtype=np.int64)
-    rank[order] = np.arange(order.size)
-
-    movers = free & ~target
-    idx = np.argwhere(movers)  # (m, ndim) array order
-    m = idx.shape[0]
-    flat_m = np.asarray(np.ravel_multi_index(idx.T, grid.shape) if m else np.zeros(0), dtype=np.int64)
-    h_arr = np.asarray(grid.spacing_m[::-1])  # array-order spacing
-    d_arr = np.stack([direction[ndim - 1 - a].ravel()[flat_m] for a in range(ndim)], axis=1)  # (m, ndim)
-    has = has_dir.ravel()[flat_m]
-
-    # foot of the ray on the neighbour ring: the dominant axis moves exactly one cell
-    with np.errstate(divide="ignore", invalid="ignore"):
-        steps = np.where(np.abs(d_arr) > 1e-12, h_arr / np.abs(d_arr), np.inf)
-    s = np.min(steps, axis=1)
-    s = np.where(has & np.isfinite(s), s, 0.0)
-    off = np.clip(s[:, None] * d_arr / h_arr, -1.0, 1.0)
-    lo = np.clip(np.floor(off), -1, 0)
-    frac = off - lo
-
-    corner_idx = []
-    corner_w = []
-    for corner in itertools.product((0, 1), repeat=ndim):
-        c = np.asarray(corner)
-        nb = idx + lo.astype(np.int64) + c
-        w = np.prod(np.where(c == 1, frac, 1.0 - frac), axis=1)
-        inside = np.all((nb >= 0) & (nb < shape), axis=1)
-        nb_flat = np.where(inside, np.ravel_multi_index(np.clip(nb, 0, shape - 1).T, grid.shape), 0)
-        ok = inside & has & (w > 1e-12) & (rank[nb_flat] >= 0) & (rank[nb_flat] < rank[flat_m])
-        corner_idx.append(nb_flat)
-        corner_w.append(np.where(ok, w, 0.0))
-    cidx = np.stack(corner_idx, axis=1)  # (m, 2^ndim)
-    cw = np.stack(corner_w, axis=1)
-    wsum = cw.sum(axis=1)
-    guarded = wsum < 1.0 - 1e-9
-    use_ring = wsum > 1e-9
-    cw = np.where(use_ring[:, None], cw / np.where(use_ring, wsum, 1.0)[:, None], 0.0)
-
-    # steepest-neighbour fallback where nothing on the foot's stencil is usable
-    need = ~use_ring
-    if np.any(need):
-        best = np.full(int(need.sum()), -1, dtype=np.int64)
-        best_v = np.full(best.size, np.inf)
-        sub = idx[need]
-        own = rank[flat_m[need]]
-        for offs in itertools.product((-1, 0, 1), repeat=ndim):
-            if not any(offs):
-                continue
-            nb = sub + np.asarray(offs)
-            inside = np.all((nb >= 0) & (nb < shape), axis=1)
-            nb_flat = np.where(inside, np.ravel_multi_index(np.clip(nb, 0, shape - 1).T, grid.shape), 0)
-            ok = inside & (rank[nb_flat] >= 0) & (rank[nb_flat] < own)
-            v = np.where(ok, vflat[nb_flat], np.inf)
-            better = ok & (v < best_v)
-            best = np.where(better, nb_flat, best)
-            best_v = np.where(better, v, best_v)
-        fb_idx = np.zeros_like(cidx[need])
-        fb_w = np.zeros_like(cw[need])
-        fb_idx[:, 0] = np.maximum(best, 0)
-        fb_w[:, 0] = (best >= 0).astype(np.float64)
-        cidx[need] = fb_idx
-        cw[need] = fb_w
-    stuck = cw.sum(axis=1) < 0.5
-    n_fallback = int(np.count_nonzero(need & ~stuck))
-
-    # actual displacement to the (renormalised) foot, world x-first
-    cidx_nd = np.stack(np.unravel_index(cidx, grid.shape), axis=-1)  # (m, k, ndim) array order
-    disp_arr = np.sum(cw[..., None] * (cidx_nd - idx[:, None, :]), axis=1) * h_arr  # (m, ndim)
-    ds = np.sqrt(np.sum(disp_arr**2, axis=1))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        motion = np.where(ds[:, None] > 0, disp_arr / np.where(ds > 0, ds, 1.0)[:, None], 0.0)
-    motion_x = motion[:, ::-1].T  # (ndim, m) x-first
-    wind_m = np.stack([wind[k].ravel()[flat_m] for k in range(ndim)])
-
-    # trapezoid rule: own point cost with the motion direction, foot from the neighbours' own directions
-    fc_self = point_cost(motion_x, wind_m)
-    fc_cell = point_cost(direction, wind).ravel()
-    fc_nb = np.where(has_dir.ravel()[cidx], fc_cell[cidx], fc_self[:, None])
-    c_cost = ds * 0.5 * (fc_self + np.sum(cw * fc_nb, axis=1))
-    rhs = [c_cost, ds]
-    if airspeed_mps is not None:
-        inv_self = 1.0 / ground_speed(motion_x, wind_m, airspeed_mps)
-        inv_cell = 1.0 / ground_speed(direction, wind, airspeed_mps).ravel()
-        inv_nb = np.where(has_dir.ravel()[cidx], inv_cell[cidx], inv_self[:, None])
-        rhs.append(ds * 0.5 * (inv_self + np.sum(cw * inv_nb, axis=1)))
-    if substeps > 0 and m:
-        chain = _characteristics(
-            grid, field, wind, free, target, rank, flat_m, has & ~stuck, goal_pt, radius, substeps, airspeed_mps
-        )
-        sel, c_idx, c_w, c_rhs = chain
-        cidx[sel], cw[sel] = c_idx, c_w
-        for k, col in enumerate(c_rhs):
-            rhs[k][sel] = col
-        n_chain = int(sel.sum())
-    else:
-        n_chain = 0
-    rhs.append(stuck.astype(np.float64))
-
-    nfree = order.size
-    rows = np.repeat(rank[flat_m], cidx.shape[1])
-    cols = rank[cidx.ravel()]
-    vals = -cw.ravel()
-    keep = vals != 0.0
-    lower = sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(nfree, nfree))
-    system = (sp.identity(nfree, format="csr") + lower).tocsr()
-    b = np.zeros((nfree, len(rhs)))
-    for k, r in enumerate(rhs):
-        b[rank[flat_m], k] = np.where(stuck, 0.0, r) if k < len(rhs) - 1 else r
-    sol = spsolve_triangular(system, b, lower=True) if nfree else b
-    sol = np.asarray(sol).reshape(nfree, len(rhs))
+    wind = drift.on_grid(grid).components.reshape(grid.ndim, -1)  # (ndim, ncell), x-first
+    direction = field.direction.reshape(grid.ndim, -1)
+    free = ws.free.ravel()
+    n_all = free.size
+    has_dir = (np.sum(direction * direction, axis=0) > _MIN_DIRECTION**2) & free
+    target = _target_cells(grid, goal_pt, radius) & free
+    target[int(np.ravel_multi_index(goal_cell, grid.shape))] = True
+    order, rank = _sweep_order(free, field.potential.ravel())
+    movers = np.flatnonzero(free & ~target)
+    own = rank[movers]
+    stuck = _no_lower_neighbour(rank, grid.shape, movers)
+    tables = _Tables(grid, direction, wind, has_dir, rank, field.potential.ravel(), airspeed_mps)
+    k = 2**grid.ndim
+    cidx = np.zeros((movers.size, k), dtype=np.int64)
+    cw = np.zeros((movers.size, k))
+    rhs = np.zeros((movers.size, 3 if airspeed_mps is not None else 2))
+    done = np.zeros(movers.size, dtype=bool)
+    n_chain = [0, 0]
+    if substeps > 0 and movers.size:
+        usable = np.flatnonzero(has_dir[movers] & ~stuck)
+        batches = _characteristics(tables, free, target, movers[usable], goal_pt, radius, substeps)
+        for k_batch, (sel, c_idx, c_w, c_rhs) in enumerate(batches):
+            rows = usable[sel]
+            cidx[rows], cw[rows], rhs[rows] = c_idx, c_w, c_rhs
+            done[rows] = True
+            n_chain[k_batch] = rows.size
+    ring = np.flatnonzero(~done)
+    n_fallback = 0
+    if ring.size:
+        r_idx, r_w, r_rhs, n_fallback = _one_ring(tables, movers[ring])
+        cidx[ring], cw[ring], rhs[ring] = r_idx, r_w, r_rhs
+    stuck = ~done & (cw.sum(axis=1) < 0.5)  # a characteristic that reached the goal has no weights: U(end) = 0
+    sol = _solve(order.size, own, rank, cidx, cw, np.where(stuck[:, None], 0.0, rhs), stuck)
 
     reach_flat = np.zeros(n_all, dtype=bool)
     reach_flat[order] = sol[:, -1] < STALL_MASS_LIMIT
@@ -359,14 +279,14 @@ def cost_to_go(
     cost = _field(0)
     length = _field(1)
     travel = _field(2) if airspeed_mps is not None else None
-    n_unreach = int(np.count_nonzero(free & ~reachable))
+    n_unreach = int(np.count_nonzero(free & ~reach_flat))
     status = "ok" if n_unreach == 0 else "partial"
     if n_unreach:
         _LOG.warning("policy %d: %d free cells do not reach the target (U = inf)", field.template_index, n_unreach)
     seconds = time.perf_counter() - t0
     _LOG.debug(
-        "cost-to-go of policy %d on %s: %.3f s, %d on characteristics, %d guarded, %d fallback",
-        field.template_index, grid.shape, seconds, n_chain, int(np.count_nonzero(guarded)), n_fallback,
+        "cost-to-go of policy %d on %s: %.3f s, %d one-step and %d stepped characteristics, %d one-ring, %d fallback",
+        field.template_index, grid.shape, seconds, n_chain[0], n_chain[1], ring.size, n_fallback,
     )
     return CostToGo(
         grid=grid,
@@ -382,110 +302,359 @@ def cost_to_go(
     )
 
 
+def _target_cells(grid: GridSpec, goal: np.ndarray, radius: float) -> np.ndarray:
+    """Flat mask of the cells whose centre is within ``radius`` of ``goal`` (broadcast over the axes)."""
+    dist2 = np.zeros(grid.shape)
+    for k, centres in enumerate(grid.axis_centres()):  # x-first; array axis ndim - 1 - k
+        shape = [1] * grid.ndim
+        shape[grid.ndim - 1 - k] = centres.size
+        dist2 = dist2 + ((centres - goal[k]) ** 2).reshape(shape)
+    return (np.sqrt(dist2) <= radius).ravel()
+
+
+def _sweep_order(free: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Free cells in increasing V, ties by flat index (stable), and every cell's rank (-1 if not free)."""
+    flat_free = np.flatnonzero(free)
+    vals = v[flat_free]
+    perm = np.argsort(vals)  # the fast unstable sort; the stable one only when V has ties
+    if perm.size > 1 and np.any(np.diff(vals[perm]) == 0):
+        perm = np.argsort(vals, kind="stable")
+    order = flat_free[perm]
+    rank = np.full(free.size, -1, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    return order, rank
+
+
+def _no_lower_neighbour(rank: np.ndarray, shape: tuple[int, ...], cells: np.ndarray) -> np.ndarray:
+    """For ``cells``: no free neighbour (of the 3^ndim - 1) comes earlier in the sweep (a stagnation cell)."""
+    big = np.iinfo(np.int64).max
+    padded = np.pad(np.where(rank >= 0, rank, big).reshape(shape), 1, constant_values=big)
+    low = np.full(shape, big)
+    for offs in itertools.product((0, 1, 2), repeat=len(shape)):
+        if all(o == 1 for o in offs):
+            continue
+        low = np.minimum(low, padded[tuple(slice(o, o + n) for o, n in zip(offs, shape))])
+    return low.ravel()[cells] > rank[cells]
+
+
+class _Tables:
+    """Flat per-cell columns in ARRAY order (axis a is world axis ndim - 1 - a) and interpolation at points."""
+
+    def __init__(self, grid: GridSpec, direction: np.ndarray, wind: np.ndarray, has_dir: np.ndarray,
+                 rank: np.ndarray, v: np.ndarray, airspeed_mps: float | None) -> None:
+        self.grid = grid
+        self.ndim = grid.ndim
+        self.shape = np.asarray(grid.shape)
+        self.strides = [int(np.prod(grid.shape[a + 1:])) for a in range(grid.ndim)]
+        self.h = grid.resolution_m
+        self.dir = [np.ascontiguousarray(direction[self.ndim - 1 - a]) for a in range(self.ndim)]
+        self.wind = [np.ascontiguousarray(wind[self.ndim - 1 - a]) for a in range(self.ndim)]
+        self._packed_dir = _pairs(self.dir)
+        self._packed_wind = _pairs(self.wind)
+        self.has_dir = has_dir
+        self.rank = rank
+        self.v = v
+        self.airspeed_mps = airspeed_mps
+
+    def axes_of(self, flat: np.ndarray) -> list[np.ndarray]:
+        """Array-order integer index of flat cells, one array per axis."""
+        out, rest = [], flat
+        for stride in self.strides:
+            q, rest = np.divmod(rest, stride)
+            out.append(q.astype(np.float64))
+        return out
+
+    def corners(self, pos: list[np.ndarray], clamp: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Multilinear corners (flat index, weight) of fractional array-order positions ``pos``.
+
+        ``clamp``: positions are clamped to the grid first (sampling, as ``_gather``); otherwise only the
+        stencil's lower corner is (the characteristic's end, whose weights then stay as they fall).
+        """
+        base = np.zeros(pos[0].shape, dtype=np.int64)
+        t, step = [], []
+        for a, p in enumerate(pos):
+            n = int(self.shape[a])
+            f = np.minimum(np.maximum(p, 0.0), n - 1.0) if clamp else p
+            low = np.minimum(np.maximum(np.floor(f), 0.0), max(n - 2, 0))
+            base += low.astype(np.int64) * self.strides[a]
+            t.append(f - low if clamp else np.minimum(np.maximum(f - low, 0.0), 1.0))
+            step.append(self.strides[a] if n > 1 else 0)  # lo + 1 <= n - 1 (lo <= n - 2), or the one cell
+        out = []
+        for corner in itertools.product((0, 1), repeat=self.ndim):
+            w = np.ones(pos[0].shape)
+            for a, c in enumerate(corner):
+                w = w * (t[a] if c else 1.0 - t[a])
+            out.append((base + int(sum(c * st for c, st in zip(corner, step))), w))
+        return out
+
+    def sample(self, pos: list[np.ndarray], wind: bool = False) -> list[np.ndarray]:
+        """The direction (and the wind) interpolated multilinearly at ``pos`` (clamped to the grid's centres).
+
+        Returns the array-order direction components, then (``wind``) the wind's. The columns are held in
+        pairs as complex numbers, so one gather reads two.
+        """
+        packed = self._packed_dir + (self._packed_wind if wind else [])
+        acc: list = [None] * len(packed)
+        for flat, w in self.corners(pos, clamp=True):
+            for k, col in enumerate(packed):
+                term = np.take(col, flat) * w
+                acc[k] = term if acc[k] is None else acc[k] + term
+        out = []
+        for group in (acc[: len(self._packed_dir)], acc[len(self._packed_dir):]):
+            cols = []
+            for a in group:
+                cols += [a.real, a.imag] if np.iscomplexobj(a) else [a]
+            out += cols[: self.ndim]
+        return out
+
+    def stencil(self, pos: list[np.ndarray], own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of the end points ``pos`` that come earlier in the sweep, weights renormalised by their sum."""
+        idx, ws = [], []
+        for flat, w in self.corners(pos, clamp=False):
+            r = self.rank[flat]
+            idx.append(flat)
+            ws.append(np.where((w > 1e-12) & (r >= 0) & (r < own), w, 0.0))
+        return np.stack(idx, axis=1), np.stack(ws, axis=1)
+
+    def numbers(self, d: list[np.ndarray], w: list[np.ndarray], ds: np.ndarray) -> np.ndarray:
+        """Columns (Fc ds, ds[, ds / g]) for motion ``d`` through wind ``w`` (array order) over lengths ``ds``."""
+        dx, wx = np.stack(d[::-1]), np.stack(w[::-1])
+        cols = [point_cost(dx, wx) * ds, ds]
+        if self.airspeed_mps is not None:
+            cols.append(ds / ground_speed(dx, wx, self.airspeed_mps))
+        return np.stack(cols, axis=1)
+
+
+def _pairs(columns: list[np.ndarray]) -> list[np.ndarray]:
+    """Real columns packed two to a complex one (an odd last one stays real)."""
+    return [columns[i] + 1j * columns[i + 1] if i + 1 < len(columns) else columns[i]
+            for i in range(0, len(columns), 2)]
+
+
+def _unit(d: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+    """Unit vectors (zero where they vanish) and the lengths."""
+    n = np.sqrt(sum(c * c for c in d))
+    inv = np.where(n > 1e-12, 1.0 / np.maximum(n, 1e-12), 0.0)
+    return [c * inv for c in d], n
+
+
 def _characteristics(
-    grid: GridSpec,
-    field: GuidanceField,
-    wind: np.ndarray,
+    tab: _Tables,
     free: np.ndarray,
     target: np.ndarray,
-    rank: np.ndarray,
-    flat_m: np.ndarray,
-    usable: np.ndarray,
+    cells: np.ndarray,
     goal: np.ndarray,
     radius: float,
     substeps: int,
-    airspeed_mps: float | None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
-    """Follow the policy from every cell for ``substeps`` half-cell midpoint steps (as ``integrate_path``).
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """The characteristics of ``cells``: ``[(selected, corner indices, weights, numbers), ...]``.
 
-    Returns (selected rows, corner indices, weights, [cost, length(, time)] along the chain) for the
-    cells whose chain moved and whose end point has a usable multilinear stencil (free corners lower
-    in V) or entered the target; the others keep the one-ring discretisation.
+    One batch for the one-step characteristics, then one for the stepped ones.
+
+    First the one-step characteristics: where no blocked cell, map edge or target cell is within reach
+    of a cell and the field turns by less than ``STRAIGHT_TOLERANCE_CELLS`` over the characteristic
+    (module docstring), one midpoint step of the full length. Then, for the others, the policy is
+    followed in ``substeps`` half-cell midpoint steps (as ``integrate_path``). A cell is selected
+    when its characteristic moved and its end has a usable multilinear stencil (free corners lower in
+    V) or entered the target; the others keep the one-ring discretisation.
     """
-    ndim = grid.ndim
-    shape = np.asarray(grid.shape)
-    step = 0.5 * min(grid.spacing_m)
-    centres = np.stack([c.ravel()[flat_m] for c in grid.cell_centres()], axis=1)
-    pos = centres.copy()
-    active = usable.copy()
-    hit = np.zeros(active.shape, dtype=bool)
-    moved = np.zeros(active.shape, dtype=np.int64)
-    acc_cost = np.zeros(active.shape)
-    acc_len = np.zeros(active.shape)
-    acc_time = np.zeros(active.shape)
-    # one (ncell, 2 ndim) table: the guidance direction and the drift, interpolated with shared weights
-    table = np.concatenate([field.direction.reshape(ndim, -1), wind.reshape(ndim, -1)]).T.copy()
+    length = 0.5 * substeps  # cells
+    reach = int(math.ceil(length)) + 1  # the end stencil's corners lie within this many cells (chessboard)
+    room = ndimage.minimum_filter(np.pad(free.reshape(tab.grid.shape), 1).view(np.uint8), size=2 * reach + 1,
+                                  mode="constant", cval=0)[(slice(1, -1),) * tab.ndim].ravel().astype(bool)
+    pos = tab.axes_of(cells)
+    dist_goal = np.sqrt(sum((p * tab.h + tab.grid.origin[tab.ndim - 1 - a] + 0.5 * tab.h - goal[tab.ndim - 1 - a])
+                            ** 2 for a, p in enumerate(pos)))
+    one = np.flatnonzero(room[cells] & (dist_goal > radius + (length + 2.0) * tab.h) & (tab.v[cells] < 1.0))
+    p0 = [np.take(p, one) for p in pos]
+    k1 = [np.take(col, cells[one]) for col in tab.dir]
+    vals = tab.sample([p + 0.5 * length * k for p, k in zip(p0, k1)], wind=True)
+    k2, norm = _unit(vals[: tab.ndim])
+    turn = length * np.sqrt(sum((a - b) ** 2 for a, b in zip(k2, k1)))
+    c_idx, c_w = tab.stencil([p + length * k for p, k in zip(p0, k2)], np.take(tab.rank, cells[one]))
+    wsum = c_w.sum(axis=1)
+    good = (norm > 1e-12) & (turn <= STRAIGHT_TOLERANCE_CELLS) & (wsum > 0.5)
+    sel = one[good]
+    numbers = tab.numbers([np.compress(good, k) for k in k2], [np.compress(good, w) for w in vals[tab.ndim:]],
+                          np.full(sel.size, length * tab.h))
+    batches = [(sel, np.compress(good, c_idx, axis=0), np.compress(good, c_w, axis=0) / wsum[good, None], numbers)]
+    todo = np.ones(cells.size, dtype=bool)
+    todo[sel] = False
+    rest = np.flatnonzero(todo)
+    if rest.size:
+        batches.append(_stepped(tab, free, target, cells, rest, pos, goal, radius, substeps))
+    return batches
+
+
+def _stepped(
+    tab: _Tables,
+    free: np.ndarray,
+    target: np.ndarray,
+    cells: np.ndarray,
+    rows: np.ndarray,
+    pos_all: list[np.ndarray],
+    goal: np.ndarray,
+    radius: float,
+    substeps: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Characteristics of ``cells[rows]`` in ``substeps`` half-cell midpoint steps (the module docstring)."""
+    ndim, step = tab.ndim, 0.5  # cells
+    origin = np.asarray(tab.grid.origin[::-1])  # array order
+    goal_a = (goal[::-1] - origin) / tab.h - 0.5  # the goal's fractional array index
+    pos = [p[rows].copy() for p in pos_all]
+    m = rows.size
+    active = np.ones(m, dtype=bool)
+    hit = np.zeros(m, dtype=bool)
+    moved = np.zeros(m, dtype=np.int64)
+    acc = np.zeros((m, 3 if tab.airspeed_mps is not None else 2))
     for _ in range(substeps):
-        rows = np.flatnonzero(active)
-        if rows.size == 0:
+        live = np.flatnonzero(active)
+        if live.size == 0:
             break
-        p = pos[rows]
-        d1 = _unit(_gather(grid, table[:, :ndim], p))
-        mid_vals = _gather(grid, table, p + 0.5 * step * d1)
-        d2 = _unit(mid_vals[:, :ndim])
-        d2 = np.where(np.linalg.norm(d2, axis=1, keepdims=True) > _MIN_DIRECTION, d2, d1)
-        q = p + step * d2
-        cell = grid.cell_index(q)
-        inside = np.all((cell >= 0) & (cell < shape), axis=1)
-        ok = inside & (np.linalg.norm(d2, axis=1) > _MIN_DIRECTION)
-        ok[ok] = free[tuple(cell[ok].T)]
-        wind_mid = mid_vals[:, ndim:].T
-        fc = point_cost(d2.T, wind_mid)
-        acc_cost[rows[ok]] += fc[ok] * step
-        acc_len[rows[ok]] += step
-        if airspeed_mps is not None:
-            acc_time[rows[ok]] += step / ground_speed(d2.T, wind_mid, airspeed_mps)[ok]
-        pos[rows[ok]] = q[ok]
-        moved[rows[ok]] += 1
-        active[rows[~ok]] = False
-        arrived = ok & (np.linalg.norm(q - goal, axis=1) <= radius)
-        hit[rows[arrived]] = True
-        active[rows[arrived]] = False
-        into_target = np.zeros_like(ok)
-        into_target[ok] = target[tuple(cell[ok].T)]
-        active[rows[into_target]] = False  # end on the target cells' stencil (U = 0 there)
-    # multilinear stencil at the chain's end
-    frac_idx = grid.fractional_index(pos)
-    lo = np.clip(np.floor(frac_idx).astype(np.int64), 0, np.maximum(shape - 2, 0))
-    t = np.clip(frac_idx - lo, 0.0, 1.0)
-    own = rank[flat_m]
+        p = [c[live] for c in pos]
+        d1, _ = _unit(tab.sample(p))
+        vals = tab.sample([c + 0.5 * step * d for c, d in zip(p, d1)], wind=True)
+        d2, n2 = _unit(vals[:ndim])
+        d2 = [np.where(n2 > _MIN_DIRECTION, a, b) for a, b in zip(d2, d1)]
+        q = [c + step * d for c, d in zip(p, d2)]
+        cell = [np.floor(c + 0.5).astype(np.int64) for c in q]
+        inside = np.ones(live.size, dtype=bool)
+        for a, c in enumerate(cell):
+            inside &= (c >= 0) & (c < tab.shape[a])
+        moving = np.sqrt(sum(c * c for c in d2)) > _MIN_DIRECTION
+        flat = np.zeros(live.size, dtype=np.int64)
+        for a, c in enumerate(cell):
+            flat += np.clip(c, 0, tab.shape[a] - 1) * tab.strides[a]
+        ok = inside & moving & free[flat]
+        rows_ok = live[ok]
+        acc[rows_ok] += tab.numbers([d[ok] for d in d2], [w[ok] for w in vals[ndim:]],
+                                    np.full(int(ok.sum()), step * tab.h))
+        for c, qq in zip(pos, q):
+            c[rows_ok] = qq[ok]
+        moved[rows_ok] += 1
+        active[live[~ok]] = False
+        near = ok & (np.sqrt(sum((qq - g) ** 2 for qq, g in zip(q, goal_a))) * tab.h <= radius)
+        hit[live[near]] = True
+        active[live[near]] = False
+        active[live[ok & target[flat]]] = False  # end on the target cells' stencil (U = 0 there)
+    c_idx, c_w = tab.stencil(pos, tab.rank[cells[rows]])
+    wsum = c_w.sum(axis=1)
+    good = (moved > 0) & (hit | (wsum > 0.5))
+    c_w = np.where(hit[:, None], 0.0, c_w / np.where(wsum > 0, wsum, 1.0)[:, None])
+    return rows[good], c_idx[good], c_w[good], acc[good]
+
+
+def _one_ring(tab: _Tables, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The one-ring rows of ``cells`` (module docstring): corner indices, weights, numbers, fallback count."""
+    ndim, shape, grid = tab.ndim, tab.shape, tab.grid
+    idx = np.stack(np.unravel_index(cells, grid.shape), axis=1)  # (m, ndim) array order
+    own = tab.rank[cells]
+    has = tab.has_dir[cells]
+    d_arr = np.stack([d[cells] for d in tab.dir], axis=1)
+    # foot of the ray on the neighbour ring: the dominant axis moves exactly one cell
+    with np.errstate(divide="ignore", invalid="ignore"):
+        steps = np.where(np.abs(d_arr) > 1e-12, 1.0 / np.abs(d_arr), np.inf)
+    s = np.min(steps, axis=1)
+    s = np.where(has & np.isfinite(s), s, 0.0)
+    off = np.clip(s[:, None] * d_arr, -1.0, 1.0)
+    lo = np.clip(np.floor(off), -1, 0)
+    frac = off - lo
     corner_idx, corner_w = [], []
     for corner in itertools.product((0, 1), repeat=ndim):
         c = np.asarray(corner)
-        nb = np.minimum(lo + c, shape - 1)
-        w = np.prod(np.where(c == 1, t, 1.0 - t), axis=1)
-        nb_flat = np.ravel_multi_index(nb.T, grid.shape)
-        ok = (w > 1e-12) & (rank[nb_flat] >= 0) & (rank[nb_flat] < own)
+        nb = idx + lo.astype(np.int64) + c
+        w = np.prod(np.where(c == 1, frac, 1.0 - frac), axis=1)
+        inside = np.all((nb >= 0) & (nb < shape), axis=1)
+        nb_flat = np.where(inside, np.ravel_multi_index(np.clip(nb, 0, shape - 1).T, grid.shape), 0)
+        ok = inside & has & (w > 1e-12) & (tab.rank[nb_flat] >= 0) & (tab.rank[nb_flat] < own)
         corner_idx.append(nb_flat)
         corner_w.append(np.where(ok, w, 0.0))
     cidx = np.stack(corner_idx, axis=1)
     cw = np.stack(corner_w, axis=1)
     wsum = cw.sum(axis=1)
-    good = (moved > 0) & (hit | (wsum > 0.5))
-    cw = np.where(hit[:, None], 0.0, cw / np.where(wsum > 0, wsum, 1.0)[:, None])
-    rhs = [acc_cost[good], acc_len[good]] + ([acc_time[good]] if airspeed_mps is not None else [])
-    return good, cidx[good], cw[good], rhs
+    use_ring = wsum > 1e-9
+    cw = np.where(use_ring[:, None], cw / np.where(use_ring, wsum, 1.0)[:, None], 0.0)
+    # steepest-neighbour fallback where nothing on the foot's stencil is usable
+    need = ~use_ring
+    if np.any(need):
+        best = np.full(int(need.sum()), -1, dtype=np.int64)
+        best_v = np.full(best.size, np.inf)
+        sub = idx[need]
+        sub_rank = own[need]
+        for offs in itertools.product((-1, 0, 1), repeat=ndim):
+            if not any(offs):
+                continue
+            nb = sub + np.asarray(offs)
+            inside = np.all((nb >= 0) & (nb < shape), axis=1)
+            nb_flat = np.where(inside, np.ravel_multi_index(np.clip(nb, 0, shape - 1).T, grid.shape), 0)
+            ok = inside & (tab.rank[nb_flat] >= 0) & (tab.rank[nb_flat] < sub_rank)
+            v = np.where(ok, tab.v[nb_flat], np.inf)
+            better = ok & (v < best_v)
+            best = np.where(better, nb_flat, best)
+            best_v = np.where(better, v, best_v)
+        fb_idx = np.zeros_like(cidx[need])
+        fb_w = np.zeros_like(cw[need])
+        fb_idx[:, 0] = np.maximum(best, 0)
+        fb_w[:, 0] = (best >= 0).astype(np.float64)
+        cidx[need] = fb_idx
+        cw[need] = fb_w
+    stuck = cw.sum(axis=1) < 0.5
+    n_fallback = int(np.count_nonzero(need & ~stuck))
+    # actual displacement to the (renormalised) foot, world x-first
+    cidx_nd = np.stack(np.unravel_index(cidx, grid.shape), axis=-1)  # (m, k, ndim) array order
+    disp = np.sum(cw[..., None] * (cidx_nd - idx[:, None, :]), axis=1) * tab.h  # (m, ndim) array order
+    ds = np.sqrt(np.sum(disp**2, axis=1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        motion = np.where(ds[:, None] > 0, disp / np.where(ds > 0, ds, 1.0)[:, None], 0.0)
+    motion_x = motion[:, ::-1].T  # (ndim, m) x-first
+    wind_m = np.stack([tab.wind[ndim - 1 - k][cells] for k in range(ndim)])
+    # trapezoid rule: own point cost with the motion direction, foot from the neighbours' own directions
+    nb_dir = np.stack([tab.dir[ndim - 1 - k][cidx] for k in range(ndim)])  # (ndim, m, k) x-first
+    nb_wind = np.stack([tab.wind[ndim - 1 - k][cidx] for k in range(ndim)])
+    nb_has = tab.has_dir[cidx]
+    fc_self = point_cost(motion_x, wind_m)
+    fc_nb = np.where(nb_has, point_cost(nb_dir, nb_wind), fc_self[:, None])
+    cols = [ds * 0.5 * (fc_self + np.sum(cw * fc_nb, axis=1)), ds]
+    if tab.airspeed_mps is not None:
+        inv_self = 1.0 / ground_speed(motion_x, wind_m, tab.airspeed_mps)
+        inv_nb = np.where(nb_has, 1.0 / ground_speed(nb_dir, nb_wind, tab.airspeed_mps), inv_self[:, None])
+        cols.append(ds * 0.5 * (inv_self + np.sum(cw * inv_nb, axis=1)))
+    return cidx, cw, np.stack(cols, axis=1), n_fallback
 
 
-def _gather(grid: GridSpec, table: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Multilinear interpolation of a (ncell, C) cell table at (n, ndim) points (clamped to the edge)."""
-    shape = np.asarray(grid.shape)
-    f = np.clip(grid.fractional_index(points), 0.0, shape - 1.0)
-    lo = np.minimum(np.floor(f).astype(np.int64), np.maximum(shape - 2, 0))
-    t = f - lo
-    strides = np.array([int(np.prod(shape[k + 1 :])) for k in range(grid.ndim)])  # row-major, in cells
-    out = np.zeros((points.shape[0], table.shape[1]))
-    for corner in itertools.product((0, 1), repeat=grid.ndim):
-        c = np.asarray(corner)
-        flat = (np.minimum(lo + c, shape - 1) * strides).sum(axis=1)
-        w = np.prod(np.where(c == 1, t, 1.0 - t), axis=1)
-        out += table[flat] * w[:, None]
-    return out
+def _solve(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw: np.ndarray, rhs: np.ndarray,
+           stuck: np.ndarray) -> np.ndarray:
+    """``(I - P) U = c`` in sweep order (lower triangular): one sparse triangular solve, all columns at once.
 
-
-def _unit(d: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(d, axis=1, keepdims=True)
-    return np.where(n > 1e-12, d / np.maximum(n, 1e-12), 0.0)
+    The matrix is written directly, one row of 2^ndim + 1 entries per free cell in sweep order: a
+    mover's stencil weights (an unused corner as a zero on the diagonal, which the solver sums away)
+    and the unit diagonal; a target cell's row is the diagonal alone (U = 0). The last column of the
+    result is each cell's mass that ends in a stagnation cell.
+    """
+    if not nfree:
+        return np.zeros((0, rhs.shape[1] + 1))
+    k = cidx.shape[1]
+    row = np.zeros(nfree, dtype=np.int64)  # the mover of each rank (0 for a target cell, whose row is cleared)
+    row[own] = np.arange(own.size)
+    target = np.ones(nfree, dtype=bool)
+    target[own] = False
+    w = np.take(cw, row, axis=0)
+    w[target] = 0.0
+    diag = np.arange(nfree, dtype=np.int32)
+    cols = np.empty((nfree, k + 1), dtype=np.int32)
+    cols[:, :k] = np.where(w != 0.0, np.take(rank[cidx], row, axis=0), diag[:, None])
+    cols[:, k] = diag
+    vals = np.empty((nfree, k + 1))
+    np.negative(w, out=vals[:, :k])
+    vals[:, k] = 1.0
+    indptr = np.arange(0, (k + 1) * nfree + 1, k + 1, dtype=np.int32)
+    system = sp.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(nfree, nfree)).tocsc()
+    b = np.empty((nfree, rhs.shape[1] + 1))
+    b[:, :-1] = np.take(rhs, row, axis=0)
+    b[:, -1] = np.take(stuck, row)
+    b[target] = 0.0
+    sol = spsolve_triangular(system, b, lower=True, unit_diagonal=True, overwrite_A=True, overwrite_b=True)
+    return np.asarray(sol).reshape(nfree, b.shape[1])
 
 
 def _masked_interp(grid: GridSpec, values: np.ndarray, mask: np.ndarray, points: np.ndarray) -> np.ndarray:

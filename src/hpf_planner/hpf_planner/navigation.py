@@ -213,10 +213,12 @@ def guidance_field(
             nb = _shift(mask, ax, off, False) & mask
             step = np.maximum(step, np.where(nb, np.abs(_shift(v, ax, off, 0.0) - v), 0.0))
     tiny = (norm * h <= PLATEAU_TOL) | (step <= PLATEAU_TOL)
-    fallback = descent_direction_cells(v, mask, solution.goal_index)
+    goal_flat = int(np.ravel_multi_index(solution.goal_index, v.shape))
+    need = tiny & mask  # the plateau fallback is kept only in open cells other than the goal: computed only then
+    need.reshape(-1)[goal_flat] = False
+    fallback = descent_direction_cells(v, mask, solution.goal_index) if need.any() else np.zeros_like(direction)
     direction = np.where(tiny[None], fallback, direction / np.where(tiny, 1.0, norm)[None])
     direction[:, ~mask] = 0.0
-    goal_flat = int(np.ravel_multi_index(solution.goal_index, v.shape))
     direction.reshape(ndim, -1)[:, goal_flat] = 0.0
     return GuidanceField(workspace.grid, np.where(mask, v, 1.0), direction, valid_from_s, template_index,
                          goal_cell=solution.goal_index)

@@ -16,12 +16,18 @@ nearest path point with a KD-tree (``scipy.spatial.cKDTree``) and points at the 
 for cells within one look-ahead of the path it is the farthest path point, up to the
 look-ahead, whose straight segment from the cell crosses no obstacle cell (sampled every
 h/2; at least the next path point), so the chord does not cut the corner a path grazes.
-Obstacle cells get a zero direction.
+Obstacle cells get a zero direction. Only segments that could touch an obstacle are sampled:
+one whose two ends are farther from every blocked cell (and the map edge) than it is long in
+sum (a Euclidean distance transform of the blocked cells around the path) lies in free cells
+and passes the sampled test, so it is clear without sampling.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from .guidance import GuidanceField
@@ -73,23 +79,124 @@ def pursuit_directions(path: np.ndarray, ws: Workspace, cells: np.ndarray, looka
     ahead = np.minimum(idx + k_max, last)
     near = np.flatnonzero(dist <= lookahead_m)
     if np.any(ws.occupied) and near.size:
-        ny, nx = grid.shape
+        room = _Clearance(ws, np.vstack([cells[near], path]), reach_m=float(dist[near].max()) + lookahead_m + h)
+        from_cell, from_path = room.at(cells[near]), room.at(path)
         best = np.minimum(idx[near] + 1, last)
-        for k in range(2, k_max + 1):
-            target = np.minimum(idx[near] + k, last)
-            seg = path[target] - cells[near]
-            n_s = int(np.ceil(np.max(np.linalg.norm(seg, axis=1)) / (0.5 * h))) + 1
-            frac = np.linspace(0.0, 1.0, n_s)
-            samples = cells[near, None, :] + frac[None, :, None] * seg[:, None, :]
-            rc = grid.cell_index(samples.reshape(-1, 2)).reshape(near.size, n_s, 2)
-            inside = (rc[..., 0] >= 0) & (rc[..., 0] < ny) & (rc[..., 1] >= 0) & (rc[..., 1] < nx)
-            blocked = ~inside
-            blocked[inside] = ws.occupied[rc[..., 0][inside], rc[..., 1][inside]]
-            best = np.where(~np.any(blocked, axis=1), target, best)
+        todo = np.arange(near.size)  # the carrot is the FARTHEST clear one: from the look-ahead back, first found
+        for k in range(k_max, 1, -1):
+            if todo.size == 0:
+                break
+            target = np.minimum(idx[near[todo]] + k, last)
+            seg = path[target] - cells[near[todo]]
+            length = np.linalg.norm(seg, axis=1)
+            # two balls free of blocked cells round the ends that together span the segment: clear
+            check = np.flatnonzero(from_cell[todo] + from_path[target] <= length)
+            clear = np.ones(todo.size, dtype=bool)
+            if check.size:  # sampled at the spacing of the longest segment of this k over every near cell
+                n_s = int(np.ceil(_longest(path, cells[near], idx[near], k, last) / (0.5 * h))) + 1
+                clear[check] = room.segments_free(cells[near[todo[check]]], seg[check], from_cell[todo[check]],
+                                                  from_path[target[check]], n_s)
+            best[todo[clear]] = target[clear]
+            todo = todo[~clear]
         ahead[near] = best
     vec = path[ahead] - cells
     norm = np.linalg.norm(vec, axis=1, keepdims=True)
     return np.where(norm > 1e-9, vec / np.maximum(norm, 1e-9), 0.0), dist, idx
+
+
+def _longest(path: np.ndarray, cells: np.ndarray, idx: np.ndarray, k: int, last: int) -> float:
+    """The longest segment from ``cells`` to their path point ``k`` ahead (the sample spacing of that k)."""
+    return float(np.max(np.linalg.norm(path[np.minimum(idx + k, last)] - cells, axis=1)))
+
+
+class _Clearance:
+    """Lower bounds on the distance from points to any point of a blocked cell (an obstacle, or beyond the map).
+
+    The Euclidean distance transform runs on the box round ``points`` widened by ``reach_m`` (a blocked
+    cell farther out cannot matter to a segment shorter than that); a point's bound is its cell's
+    centre distance less the half diagonals of its own and the blocked cell, so it holds anywhere in
+    the cell. Zero or less: no claim.
+    """
+
+    #: Bisections of a segment whose ends' balls do not span it, before its samples are tested.
+    LEVELS = 3
+
+    def __init__(self, ws: Workspace, points: np.ndarray, reach_m: float) -> None:
+        grid = ws.grid
+        self.ws = ws
+        self.h = grid.resolution_m
+        rc = grid.cell_index(points)
+        pad = int(math.ceil(reach_m / self.h)) + 2
+        self.lo = rc.min(axis=0) - pad
+        hi = rc.max(axis=0) + pad + 1
+        shape = np.asarray(grid.shape)
+        blocked = np.ones(tuple(hi - self.lo), dtype=bool)  # beyond the map: blocked
+        src_lo, src_hi = np.maximum(self.lo, 0), np.minimum(hi, shape)
+        dst = tuple(slice(a - b, c - b) for a, b, c in zip(src_lo, self.lo, src_hi))
+        blocked[dst] = ws.occupied[tuple(slice(a, c) for a, c in zip(src_lo, src_hi))]
+        self.dist = ndimage.distance_transform_edt(~blocked, sampling=self.h) - math.sqrt(2.0) * self.h
+
+    def at(self, points: np.ndarray) -> np.ndarray:
+        """The bound at world points (m, 2); -inf outside the box."""
+        rc = self.ws.grid.cell_index(points) - self.lo
+        ok = np.all((rc >= 0) & (rc < self.dist.shape), axis=1)
+        out = np.full(points.shape[0], -np.inf)
+        out[ok] = self.dist[rc[ok, 0], rc[ok, 1]]
+        return out
+
+    def segments_free(self, starts: np.ndarray, seg: np.ndarray, r_start: np.ndarray, r_end: np.ndarray,
+                      samples: int) -> np.ndarray:
+        """Whether each of ``samples`` evenly spaced points of the segments ``starts -> starts + seg`` is free.
+
+        A segment whose bisection points' balls span each of its pieces is free (its samples too); the
+        others are sampled.
+        """
+        length = np.linalg.norm(seg, axis=1)
+        open_ = np.arange(starts.shape[0])  # segments not shown free yet
+        r = np.stack([r_start, r_end], axis=1)  # bounds at the fractions 0, 1/2^level, ..., 1 of each open one
+        for _ in range(self.LEVELS):
+            pieces = r.shape[1] - 1
+            mids = (2 * np.arange(pieces) + 1) / (2 * pieces)
+            pts = starts[open_, None, :] + mids[None, :, None] * seg[open_, None, :]
+            r_mid = self.at(pts.reshape(-1, 2)).reshape(open_.size, pieces)
+            both = np.empty((open_.size, 2 * pieces + 1))
+            both[:, 0::2], both[:, 1::2] = r, r_mid
+            spanned = np.all(both[:, :-1] + both[:, 1:] > (length[open_] / (2 * pieces))[:, None], axis=1)
+            open_, r = open_[~spanned], both[~spanned]
+            if open_.size == 0:
+                break
+        known = np.ones(starts.shape[0], dtype=bool)
+        known[open_] = False
+        free = np.ones(starts.shape[0], dtype=bool)
+        todo = np.flatnonzero(~known)
+        if todo.size:
+            free[todo] = _segments_free(self.ws, starts[todo], seg[todo], samples)
+        return free
+
+
+def _segments_free(ws: Workspace, starts: np.ndarray, seg: np.ndarray, n_s: int) -> np.ndarray:
+    """Whether each of ``n_s`` evenly spaced points of the segments ``starts -> starts + seg`` is in a free cell.
+
+    Every eighth point first: a segment with one of those in a blocked cell is blocked without the rest.
+    """
+    frac = np.linspace(0.0, 1.0, n_s)
+    free = _samples_free(ws, starts, seg, frac[::8])
+    rest = np.flatnonzero(free)
+    if rest.size and n_s > 1:
+        free[rest] = _samples_free(ws, starts[rest], seg[rest], np.delete(frac, np.s_[::8]))
+    return free
+
+
+def _samples_free(ws: Workspace, starts: np.ndarray, seg: np.ndarray, frac: np.ndarray) -> np.ndarray:
+    """Whether the points ``starts + f seg`` for every f of ``frac`` all lie in free cells of the map."""
+    grid = ws.grid
+    ny, nx = grid.shape
+    samples = starts[:, None, :] + frac[None, :, None] * seg[:, None, :]
+    rc = grid.cell_index(samples.reshape(-1, 2)).reshape(starts.shape[0], frac.size, 2)
+    inside = (rc[..., 0] >= 0) & (rc[..., 0] < ny) & (rc[..., 1] >= 0) & (rc[..., 1] < nx)
+    blocked = ~inside
+    blocked[inside] = ws.occupied[rc[..., 0][inside], rc[..., 1][inside]]
+    return ~np.any(blocked, axis=1)
 
 
 def pure_pursuit_field(points: np.ndarray, ws: Workspace, lookahead_m: float) -> GuidanceField:
@@ -138,15 +245,21 @@ def launch_guidance(field: GuidanceField, ws: Workspace, path: np.ndarray, *, ra
         return field
     if ws.grid != grid:
         raise ValueError("workspace grid does not match the guidance field's grid")
-    x, y = grid.cell_centres()
-    centres = np.stack([x.ravel(), y.ravel()], axis=1)
+    h = grid.resolution_m
+    # the launch disc's bounding box with a margin of one cell (the wall test looks at the neighbours)
+    lo = np.maximum(grid.cell_index((pts[0, :2] - radius_m)[None])[0] - 1, 0)
+    hi = np.minimum(grid.cell_index((pts[0, :2] + radius_m)[None])[0] + 2, np.asarray(grid.shape))
+    if np.any(hi <= lo):
+        return field
+    box = (slice(int(lo[0]), int(hi[0])), slice(int(lo[1]), int(hi[1])))
+    xs, ys = (axis[part] for axis, part in zip(grid.axis_centres(), box[::-1]))
+    centres = np.stack([np.tile(xs, ys.size), np.repeat(ys, xs.size)], axis=1)  # the box's cells, row-major
     r = np.linalg.norm(centres - pts[0, :2], axis=1)
-    old = field.direction.reshape(2, -1).T
+    old = np.stack([field.direction[0][box].ravel(), field.direction[1][box].ravel()], axis=1)
     live = np.linalg.norm(old, axis=1) > 0
     sel = np.flatnonzero((r < radius_m) & live)
     if sel.size == 0:
         return field
-    h = grid.resolution_m
     dense, _ = resample(pts, h)
     # the part of the path that can be nearest to (or the carrot of) a cell of the launch disc
     out = np.flatnonzero(np.linalg.norm(dense - pts[0, :2], axis=1) > radius_m + lookahead_m)
@@ -158,8 +271,14 @@ def launch_guidance(field: GuidanceField, ws: Workspace, path: np.ndarray, *, ra
     norm = np.linalg.norm(mixed, axis=1, keepdims=True)
     new = old.copy()
     new[sel] = np.where(norm > 1e-9, mixed / np.maximum(norm, 1e-9), old[sel])
-    clamped = clamp_into_free(new.T.reshape(2, *grid.shape), ws.free & live.reshape(grid.shape)).reshape(2, -1).T
+    shape = (box[0].stop - box[0].start, box[1].stop - box[1].start)
+    mask = ws.free[box] & live.reshape(shape)
+    # the box's border cells are never in the disc: the wall test of every disc cell sees its real neighbours
+    clamped = clamp_into_free(new.T.reshape(2, *shape), mask).reshape(2, -1).T
     keep = np.linalg.norm(clamped[sel], axis=1) > 0  # a pursuit straight into a blocked corner keeps the field's
-    new[sel] = np.where(keep[:, None], clamped[sel], old[sel])
-    direction = new.T.reshape(2, *grid.shape)
+    direction = field.direction.copy()
+    for k in range(2):
+        part = direction[k][box].ravel()
+        part[sel] = np.where(keep, clamped[sel, k], old[sel, k])
+        direction[k][box] = part.reshape(shape)
     return GuidanceField(grid, field.potential, direction, field.valid_from_s, field.template_index, field.goal_cell)

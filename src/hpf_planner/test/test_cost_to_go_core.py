@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hpf_planner.cost_to_go import MIN_GROUND_SPEED_FRACTION, cost_to_go, ground_speed, point_cost
 from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
@@ -173,3 +173,43 @@ def test_core_modules_import_without_rclpy() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+# --------------------------------------------------------------------------- one-step characteristics
+def _curved_policy():
+    """A solved drift-aware policy round a block (curved field lines, obstacles, a wall of the map)."""
+    from hpf_planner.navigation import guidance_field
+    from hpf_planner.solver import SolverOptions, solve_potential
+
+    grid = GridSpec.square((0.0, 0.0), 1.0, (96, 96))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[38:58, 38:58] = True
+    ws = Workspace(grid, occ)
+    start, goal = np.array([10.5, 10.5]), np.array([86.5, 86.5])
+    drift = make_vortex(grid)
+    sol = solve_potential(ws, drift, start, goal, SolverOptions())
+    return ws, guidance_field(ws, sol), drift, goal
+
+
+def make_vortex(grid: GridSpec) -> DriftTemplate:
+    from drift_forecast.scenarios import make_scenario
+
+    return make_scenario("vortex:direction=ccw,strength=6", grid, valid_from_s=0.0)
+
+
+def test_one_step_characteristics_match_the_stepped_ones(monkeypatch) -> None:
+    """Where the field is straight over a characteristic and nothing blocked is in reach, one midpoint step
+    of its full length replaces the six half-cell steps: U, length and time agree to 0.1 % (median) and
+    1 % (99th percentile), the same cells are reachable."""
+    import hpf_planner.cost_to_go as ctg_mod
+
+    ws, field, drift, goal = _curved_policy()
+    fast = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
+    monkeypatch.setattr(ctg_mod, "STRAIGHT_TOLERANCE_CELLS", -1.0)  # no cell is straight: every one stepped
+    stepped = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
+    assert np.array_equal(fast.reachable, stepped.reachable)
+    ok = fast.reachable
+    for a, b, scale in ((fast.cost, stepped.cost, 1.0), (fast.length_m, stepped.length_m, 1.0),
+                        (fast.time_s, stepped.time_s, 1.0 / 15.0)):
+        rel = np.abs(a[ok] - b[ok]) / np.maximum(b[ok], scale)
+        assert np.median(rel) <= 1e-3 and np.quantile(rel, 0.99) <= 1e-2, (np.median(rel), np.quantile(rel, 0.99))

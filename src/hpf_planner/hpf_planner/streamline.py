@@ -1,0 +1,560 @@
+"""Field lines of a guidance field traced on its grid: the planner's paths (eq. 1 / eq. 7), at numpy speed.
+
+The rules are those of :func:`hpf_planner.navigation.integrate_paths` (midpoint (RK2) steps of the
+bilinearly interpolated unit field; the obstacle guard that replaces a step into a blocked cell, or
+across a blocked corner, or one after V stopped falling for four cells, by a move to the centre of
+the lowest-potential free neighbour; the potential's source cell left along its own direction;
+arrival in the goal cell or within the target radius with a clear last segment) and its launch fan
+from the source (:func:`trace_path`, as :func:`navigation.integrate_path`). Two things make a path
+a few hundred vectorised steps instead of thousands:
+
+* Adaptive step. Where the chessboard distance d (cells) from the path's cell to the nearest
+  blocked cell or the map edge leaves room, the step grows from ``step_m`` up to ``MAX_STEP_CELLS``
+  cells but stays below ``(d - 1) h``, so no cell within its reach is blocked and it needs no
+  guard. Its length is controlled by the turn of the field: with k1, k2 the unit directions at the
+  step's start and midpoint, a step of length L is accepted when ``L |k2 - k1|`` (the gap between
+  the Euler and the midpoint end points, about kappa L^2 / 2 on a field line of curvature kappa)
+  is at most ``CURVE_TOLERANCE_CELLS`` cells, and redone at half length otherwise. Next to
+  obstacles, the map edge, the goal and in sharp turns every step is ``step_m`` (half a cell by
+  default) with the guard, as before.
+* Output density. A long step is written as points every ``step_m`` along its chord (whose sag
+  from the field line is at most a quarter of the tolerance), so the path has the point spacing of
+  the fixed-step integrator and everything that walks along it (pass times, breakaway tests,
+  progress, pursuit) sees the same path.
+
+* Branch and bound over the launch fan. U (eq. 2) only grows along a path, so a ray whose cost so
+  far exceeds the whole cost of a path that already arrived cannot be the one kept; it is dropped
+  (every ``_Tracer.PRUNE_EVERY`` steps). The rays are compared by the cost of their steps' chords.
+
+With ``max_step_m = step_m`` the tracer is the fixed-step integrator (the same points to 1e-9 m,
+test_streamline); with the adaptive step its paths stay within a third of a cell of that
+integrator's and their length and U within 0.5 % (measured: 0.12 cells, 0.3 %). Paths from many
+starts are traced together (vectorised over the paths); the 2-D field is held as complex numbers
+``gx + i gy`` so one gather reads both components. 3-D grids are traced by
+:func:`navigation.integrate_paths`. No rclpy here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hpf_common.template import DriftTemplate
+from scipy import ndimage
+
+from .guidance import GuidanceField
+from .metrics import segment_costs
+from .navigation import (
+    LAUNCH_DIRECTIONS,
+    PLATEAU_TOL,
+    STEP_FRACTION,
+    PathResult,
+    descent_neighbour_cells,
+    integrate_path,
+    integrate_paths,
+    segments_clear,
+)
+from .workspace import Workspace
+
+__all__ = ["trace_path", "trace_paths", "MAX_STEP_CELLS", "CURVE_TOLERANCE_CELLS"]
+
+#: Longest step in open space, cells.
+MAX_STEP_CELLS = 4.0
+#: Largest accepted gap between the Euler and the midpoint end of a long step, cells.
+CURVE_TOLERANCE_CELLS = 0.025
+#: Halvings of a long step whose turn is too sharp before it becomes a plain ``step_m`` step.
+_MAX_HALVINGS = 3
+
+
+def trace_path(
+    guidance: GuidanceField,
+    workspace: Workspace,
+    start: object,
+    goal: object,
+    *,
+    target_radius_m: float | None = None,
+    step_m: float | None = None,
+    max_steps: int | None = None,
+    drift: DriftTemplate | None = None,
+    launch_directions: int = LAUNCH_DIRECTIONS,
+    max_step_m: float | None = None,
+) -> PathResult:
+    """Follow the guidance field from ``start`` to ``goal`` (:func:`navigation.integrate_path`'s contract).
+
+    From the solve's source cell (V = 1) the path is launched along ``launch_directions`` rays of
+    one cell as well, and the reached path with the lowest cost U (eq. 2 in ``drift``, the length
+    without) is kept; base path and rays are traced in one batch.
+
+    Parameters
+    ----------
+    guidance, workspace, start, goal, target_radius_m, step_m, max_steps, drift, launch_directions
+        As for :func:`navigation.integrate_path`.
+    max_step_m : float, optional
+        Longest step in open space (default ``MAX_STEP_CELLS`` cells; ``step_m`` or less: fixed steps).
+
+    Returns
+    -------
+    PathResult
+    """
+    cell = workspace.require_free("start", start)
+    if isinstance(launch_directions, bool) or not isinstance(launch_directions, int | np.integer):
+        raise ValueError(f"launch_directions must be an integer, got {launch_directions!r}")
+    grid = workspace.grid
+    if grid.ndim != 2:
+        return integrate_path(guidance, workspace, start, goal, target_radius_m=target_radius_m, step_m=step_m,
+                              max_steps=max_steps, drift=drift, launch_directions=launch_directions)
+    p0 = np.asarray(start, dtype=np.float64).reshape(1, -1)
+    if launch_directions <= 0 or float(guidance.potential[cell]) < 1.0:
+        return trace_paths(guidance, workspace, p0, goal, target_radius_m=target_radius_m, step_m=step_m,
+                           max_steps=max_steps, max_step_m=max_step_m)[0]
+    h = workspace.resolution_m
+    ang = 2 * np.pi * np.arange(launch_directions) / launch_directions
+    centre = np.asarray(grid.origin) + (np.asarray(cell[::-1]) + 0.5) * h
+    fan = centre + h * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    fan = fan[segments_clear(workspace, np.broadcast_to(p0, fan.shape), fan)]  # no launch through a corner
+    batch = np.vstack([p0, fan])
+    tracer, limit = _tracer(guidance, workspace, batch, goal, target_radius_m, step_m, max_steps, max_step_m)
+    # a ray's path is scored from the start: its first segment, the start to the ray's end, counts
+    bound = _Bound(drift, batch, np.concatenate([[0.0], _segment_costs(drift, np.repeat(p0, fan.shape[0], 0), fan)]))
+    results = tracer.run(batch, limit, bound)
+    base = results[0]
+    if base.status == "unreachable":
+        return base
+    scores = np.where([r.reached for r in results], bound.total, np.inf)
+    if not np.any(np.isfinite(scores)):
+        return base
+    k = int(np.argmin(scores))  # the first of equal scores: the base path before the rays, as before
+    if k == 0:
+        return base
+    res = results[k]
+    return PathResult(np.vstack([p0, res.points]), True, "reached", res.steps + 1, res.guard_moves)
+
+
+def _segment_costs(drift: DriftTemplate | None, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cost U (eq. 2 in ``drift``; the length without) of each straight segment a[i] -> b[i]."""
+    if a.shape[0] == 0:
+        return np.zeros(0)
+    if drift is None:
+        return np.linalg.norm(b - a, axis=1)
+    pts = np.empty((2 * a.shape[0], a.shape[1]))
+    pts[0::2], pts[1::2] = a, b
+    return segment_costs(pts, drift)[0::2]
+
+
+class _Bound:
+    """Branch and bound over the launch fan's paths, scored as :func:`navigation.integrate_path` scores them.
+
+    U (eq. 2) only grows along a path (Fc >= 0), so a path whose cost so far exceeds the whole cost of
+    one that arrived cannot be the lowest and is dropped. Each path's cost is summed over its steps'
+    chords as it is traced (every ``_Tracer.PRUNE_EVERY`` steps); ``total`` is each path's cost, the
+    last segment to the goal included: the score the fan's paths are compared by.
+    """
+
+    def __init__(self, drift: DriftTemplate | None, starts: np.ndarray, prefix: np.ndarray) -> None:
+        self.drift = drift
+        self.total = np.asarray(prefix, dtype=np.float64).copy()
+        self.last = starts[:, 0] + 1j * starts[:, 1]
+        self.seen = 0  # log entries summed so far
+
+    def add(self, log_id: list[np.ndarray], log_z: list[np.ndarray]) -> None:
+        """Add the cost of every step logged since the last call (its chord: Fc at the midpoint times its length)."""
+        if self.seen >= len(log_id):
+            return
+        a, who = [], []
+        for ids, z in zip(log_id[self.seen:], log_z[self.seen:]):
+            a.append(self.last[ids])
+            who.append(ids)
+            self.last[ids] = z
+        za, zb = np.concatenate(a), np.concatenate(log_z[self.seen:])
+        self.seen = len(log_id)
+        cost = _segment_costs(self.drift, np.stack([za.real, za.imag], axis=1), np.stack([zb.real, zb.imag], axis=1))
+        self.total += np.bincount(np.concatenate(who), weights=cost, minlength=self.total.size)
+
+    def arrive(self, ids: np.ndarray, goal: complex) -> None:
+        """The last segment of arrived paths: to the goal (written where the path ends short of it)."""
+        gap = np.abs(self.last[ids] - goal) > 0
+        if np.any(gap):
+            a = self.last[ids[gap]]
+            seg = _segment_costs(self.drift, np.stack([a.real, a.imag], axis=1),
+                                 np.broadcast_to([goal.real, goal.imag], (a.size, 2)))
+            self.total[ids[gap]] += seg
+
+
+def _chord_points(a: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """The points of chords a -> b split into ``k`` equal pieces (the pieces' ends, each chord's b exactly)."""
+    if np.all(k == 1):
+        return b.copy()
+    seg = np.repeat(np.arange(b.size), k)
+    first = np.repeat(np.cumsum(k) - k, k)
+    frac = (np.arange(int(k.sum())) - first + 1) / np.repeat(k, k)
+    pts = a[seg] + frac * (b - a)[seg]
+    pts[np.cumsum(k) - 1] = b
+    return pts
+
+
+def trace_paths(
+    guidance: GuidanceField,
+    workspace: Workspace,
+    starts: np.ndarray,
+    goal: object,
+    *,
+    target_radius_m: float | None = None,
+    step_m: float | None = None,
+    max_steps: int | None = None,
+    max_step_m: float | None = None,
+) -> list[PathResult]:
+    """:func:`trace_path` without the launch fan, for many starts at once (:func:`navigation.integrate_paths`).
+
+    Starts in obstacles or outside the map end at once with status ``"collision"``; starts whose free
+    region does not join the goal's, with ``"unreachable"``. ``max_steps`` counts integration steps
+    (a long step is one).
+    """
+    if workspace.grid.ndim != 2:
+        return integrate_paths(guidance, workspace, starts, goal, target_radius_m=target_radius_m, step_m=step_m,
+                               max_steps=max_steps)
+    pts = np.asarray(starts, dtype=np.float64)
+    tracer, limit = _tracer(guidance, workspace, pts, goal, target_radius_m, step_m, max_steps, max_step_m)
+    return tracer.run(pts, limit)
+
+
+def _tracer(guidance: GuidanceField, workspace: Workspace, pts: np.ndarray, goal: object,
+            target_radius_m: float | None, step_m: float | None, max_steps: int | None,
+            max_step_m: float | None) -> tuple["_Tracer", int]:
+    """The checked inputs as a tracer and its step limit (``ValueError`` naming the parameter)."""
+    grid = workspace.grid
+    if guidance.grid != grid:
+        raise ValueError(f"guidance grid {guidance.grid} differs from the workspace grid {grid}")
+    workspace.require_free("goal", goal)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"starts must have shape (n, 2), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
+        raise ValueError(f"starts contain non-finite values (row {bad}: {pts[bad].tolist()})")
+    h = workspace.resolution_m
+    radius = h * math.sqrt(2.0) if target_radius_m is None else _positive("target_radius_m", target_radius_m)
+    step = h * STEP_FRACTION if step_m is None else _positive("step_m", step_m)
+    longest = h * MAX_STEP_CELLS if max_step_m is None else _positive("max_step_m", max_step_m)
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer)
+                                  or max_steps < 1):
+        raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+    tracer = _Tracer(guidance, workspace, np.asarray(goal, dtype=np.float64).ravel(), radius, step, longest)
+    limit = int(max_steps) if max_steps is not None else int(2 * tracer.n_free * max(h / step, 1.0)) + 100
+    return tracer, limit
+
+
+def _positive(name: str, value: object) -> float:
+    """``value`` as a finite float > 0, or one ValueError naming the parameter."""
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return v
+
+
+class _Tracer:
+    """One field on one map: flat tables, the guard's descent rule and the step loop."""
+
+    def __init__(self, guidance: GuidanceField, ws: Workspace, goal: np.ndarray, radius: float, step: float,
+                 longest: float) -> None:
+        grid = ws.grid
+        self.ws = ws
+        self.ny, self.nx = grid.shape
+        self.h = ws.resolution_m
+        self.ox, self.oy = float(grid.origin[0]), float(grid.origin[1])
+        self.hi_x, self.hi_y = float(grid.upper[0]), float(grid.upper[1])
+        self.free = ws.free
+        self.free_flat = self.free.ravel()
+        self.n_free = int(self.free_flat.sum())
+        self.v = guidance.potential
+        self.v_flat = self.v.ravel()
+        self.g = (guidance.direction[0] + 1j * guidance.direction[1]).ravel()
+        self.dx, self.dy = (1 if self.nx > 1 else 0), (self.nx if self.ny > 1 else 0)  # the next corner's offset
+        self.goal = complex(goal[0], goal[1])
+        self.goal_xy = goal
+        gi, gj = (int(k) for k in np.clip(np.floor((goal - [self.ox, self.oy]) / self.h), 0,
+                                          [self.nx - 1, self.ny - 1]))
+        self.goal_flat = gj * self.nx + gi
+        if guidance.goal_cell is not None and guidance.goal_cell != (gj, gi):
+            raise ValueError(
+                f"goal {goal.tolist()} is in cell {(gj, gi)}, but the guidance field leads to cell "
+                f"{guidance.goal_cell} (the goal it was solved for): solve for this goal first")
+        self.radius, self.step = radius, step
+        self.longest = max(longest, step)
+        self.stall_after = int(4 * max(self.h / step, 1.0)) + 4
+        # a step may be long where no blocked cell (nor the map edge) is within its reach: chessboard distance
+        self.room = None
+        if self.longest > step:
+            cheb = ndimage.distance_transform_cdt(np.pad(self.free, 1), metric="chessboard")[1:-1, 1:-1]
+            self.room = np.maximum(cheb.ravel() - 1.0, 0.0) * self.h * (1.0 - 1e-9)
+        self._fallback: np.ndarray | None = None
+        self._labels: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ field and cells
+    def sample(self, z: np.ndarray) -> np.ndarray:
+        """Unit guidance (complex) at points z, bilinear with the edge half-cells clamped; 0 where it vanishes."""
+        nx, ny = self.nx, self.ny
+        fx = np.minimum(np.maximum((z.real - self.ox) / self.h - 0.5, 0.0), nx - 1.0)
+        fy = np.minimum(np.maximum((z.imag - self.oy) / self.h - 0.5, 0.0), ny - 1.0)
+        i0 = np.minimum(fx.astype(np.int64), max(nx - 2, 0))
+        j0 = np.minimum(fy.astype(np.int64), max(ny - 2, 0))
+        tx, ty = fx - i0, fy - j0
+        f = j0 * nx + i0
+        g = self.g
+        d = (g[f] * (1.0 - tx) + g[f + self.dx] * tx) * (1.0 - ty) + (g[f + self.dy] * (1.0 - tx)
+                                                                     + g[f + self.dy + self.dx] * tx) * ty
+        n = np.abs(d)
+        return np.where(n > 1e-12, d / np.maximum(n, 1e-12), 0.0)
+
+    def cells(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cell column and row of points z (unclipped: -1 or n outside)."""
+        return (np.floor((z.real - self.ox) / self.h).astype(np.int64),
+                np.floor((z.imag - self.oy) / self.h).astype(np.int64))
+
+    def inside(self, z: np.ndarray) -> np.ndarray:
+        return (z.real >= self.ox) & (z.real <= self.hi_x) & (z.imag >= self.oy) & (z.imag <= self.hi_y)
+
+    def descend(self, flat: np.ndarray) -> np.ndarray:
+        """The guard's move from cells ``flat``: :func:`navigation.descent_neighbour_cells`'s rule (-1: none).
+
+        Its first rule (the lowest axis neighbour lower by more than ``PLATEAU_TOL``) is read off the
+        four neighbours here; only a cell without one (a plateau) needs the whole map's table.
+        """
+        nx, ny = self.nx, self.ny
+        i, j = flat % nx, flat // nx
+        own = self.v_flat[flat]
+        best = np.full(flat.shape, -1, dtype=np.int64)
+        best_v = own - PLATEAU_TOL
+        for di, dj in ((0, -1), (0, 1), (-1, 0), (1, 0)):  # navigation's order: rows -1, +1, then columns
+            ii, jj = i + di, j + dj
+            ok = (ii >= 0) & (ii < nx) & (jj >= 0) & (jj < ny)
+            nb = np.where(ok, jj * nx + ii, 0)
+            ok &= self.free_flat[nb]
+            nv = np.where(ok, self.v_flat[nb], np.inf)
+            better = nv < best_v
+            best = np.where(better, nb, best)
+            best_v = np.where(better, nv, best_v)
+        best[flat == self.goal_flat] = -1
+        # a cell at V >= 1 with no lower free neighbour is not the start cell: no move (a plateau needs V < 1)
+        plateau = (best < 0) & (own < 1.0) & (flat != self.goal_flat)
+        if np.any(plateau):
+            if self._fallback is None:
+                mask = self.free & (self.v < 1.0) | _start_cells(self.v, self.free)
+                self._fallback = descent_neighbour_cells(self.v, mask, (self.goal_flat // nx, self.goal_flat % nx))
+            best[plateau] = self._fallback[flat[plateau]]
+        return best
+
+    def connected(self, flat: np.ndarray) -> np.ndarray:
+        """Whether the free cells ``flat`` join the goal's free region (face neighbours)."""
+        if self._labels is None:
+            self._labels = ndimage.label(self.free)[0].ravel()
+        return self._labels[flat] == self._labels[self.goal_flat]
+
+    def arrived(self, z: np.ndarray, flat: np.ndarray) -> np.ndarray:
+        """In the goal cell, or within the radius with a clear straight segment to the goal."""
+        out = flat == self.goal_flat
+        check = (np.abs(z - self.goal) <= self.radius) & ~out
+        if np.any(check):
+            a = np.stack([z[check].real, z[check].imag], axis=1)
+            out[check] = segments_clear(self.ws, a, np.broadcast_to(self.goal_xy, a.shape))
+        return out
+
+    # ------------------------------------------------------------------ the step loop
+    #: Steps between two branch-and-bound passes over the launch fan (:class:`_Bound`).
+    PRUNE_EVERY = 16
+
+    def run(self, pts: np.ndarray, limit: int, bound: _Bound | None = None) -> list[PathResult]:
+        """Trace from every start; with ``bound``, drop paths that cannot be the cheapest (status ``"pruned"``)."""
+        n = pts.shape[0]
+        nx = self.nx
+        z = pts[:, 0] + 1j * pts[:, 1]
+        ci, cj = self.cells(z)
+        ins = self.inside(z)
+        flat = np.where(ins, np.minimum(np.maximum(cj, 0), self.ny - 1) * nx + np.minimum(np.maximum(ci, 0), nx - 1),
+                        0)
+        status = np.zeros(n, dtype=np.int8)  # _STATUS: running, reached, collision, unreachable, stalled, pruned
+        status[~ins | ~self.free_flat[flat]] = 2
+        idx = np.flatnonzero(status == 0)
+        if idx.size:
+            status[idx[~self.connected(flat[idx])]] = 3
+        steps = np.zeros(n, dtype=np.int64)
+        guards = np.zeros(n, dtype=np.int64)
+        best_v = self.v_flat[flat].copy()
+        since = np.zeros(n, dtype=np.int64)
+        span = np.full(n, self.step)  # proposed length of each path's next step
+        log_id: list[np.ndarray] = []
+        log_z: list[np.ndarray] = []
+        log_k: list[np.ndarray] = []
+        arrived: list[np.ndarray] = []  # arrived since the bound's last pass
+        act = np.flatnonzero(status == 0)
+        for it in range(limit):
+            if act.size == 0:
+                break
+            za, fa = z[act], flat[act]
+            done = self.arrived(za, fa)
+            if done.any():
+                status[act[done]] = 1
+                arrived.append(act[done])
+                act, za, fa = act[~done], za[~done], fa[~done]
+            if bound is not None and arrived and (it % self.PRUNE_EVERY == 0 or act.size == 0):
+                act = self._prune(bound, status, act, log_id, log_z, arrived)
+                za, fa = z[act], flat[act]
+            if act.size == 0:
+                break
+            steps[act] += 1
+            z_new, f_new, ok, length, turn = self._step(za, fa, span[act], since[act])
+            moving = np.ones(act.size, dtype=bool)
+            if not ok.all():
+                gi = np.flatnonzero(~ok)
+                nxt = self.descend(fa[gi])
+                stuck = nxt < 0
+                status[act[gi[stuck]]] = 4
+                moving[gi[stuck]] = False
+                mv, nc = gi[~stuck], nxt[~stuck]
+                f_new[mv] = nc
+                z_new[mv] = self.ox + (nc % nx + 0.5) * self.h + 1j * (self.oy + (nc // nx + 0.5) * self.h)
+                length[mv] = self.step
+                guards[act[mv]] += 1
+                ids = act[moving]
+                z_new, f_new, length, turn = z_new[moving], f_new[moving], length[moving], turn[moving]
+            else:
+                ids = act
+            z[ids], flat[ids] = z_new, f_new
+            log_id.append(ids)
+            log_z.append(z_new)
+            log_k.append(np.maximum(np.ceil(length / self.step - 1e-9), 1.0).astype(np.int64))
+            vv = self.v_flat[f_new]
+            better = vv < best_v[ids]
+            best_v[ids] = np.where(better, vv, best_v[ids])
+            since[ids] = np.where(better, 0, since[ids] + 1)
+            # the next step: twice as long where this one turned by less than a quarter of the tolerance
+            # (the gap grows with the square of the length), as long where it turned more
+            grow = 4.0 * turn <= CURVE_TOLERANCE_CELLS * self.h
+            span[ids] = np.minimum(np.maximum(np.where(grow, 2.0, 1.0) * length, self.step), self.longest)
+            act = ids
+        else:
+            if act.size:
+                done = self.arrived(z[act], flat[act])
+                status[act[done]] = 1
+                arrived.append(act[done])
+        if bound is not None:
+            self._prune(bound, status, np.zeros(0, dtype=np.int64), log_id, log_z, arrived)
+        return self._results(pts, status, steps, guards, log_id, log_z, log_k)
+
+    def _prune(self, bound: _Bound, status: np.ndarray, act: np.ndarray, log_id: list[np.ndarray],
+               log_z: list[np.ndarray], arrived: list[np.ndarray]) -> np.ndarray:
+        """Bring the bound up to date and drop the running paths already dearer than an arrived one."""
+        bound.add(log_id, log_z)
+        if arrived:
+            bound.arrive(np.concatenate(arrived), self.goal)
+            arrived.clear()
+        reached = status == 1
+        if act.size == 0 or not reached.any():
+            return act
+        best = float(bound.total[reached].min())
+        dear = bound.total[act] > best * (1.0 + 1e-9) + 1e-12  # U only grows: these cannot end below best
+        status[act[dear]] = 5
+        return act[~dear]
+
+    def _step(self, za: np.ndarray, fa: np.ndarray, span: np.ndarray, since: np.ndarray) -> tuple[
+            np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One midpoint step of every active path: (new points, their cells, accepted, lengths, Euler gaps).
+
+        A long step whose midpoint direction vanishes (a cell without guidance within reach) turns by
+        at least its length, so it is halved down to a plain step like a sharp turn.
+        """
+        step, nx = self.step, self.nx
+        k1 = self.sample(za)
+        src = self.v_flat[fa] >= 1.0  # the point source: leave along the cell's own direction, short steps
+        length = np.full(za.shape, step)
+        if self.room is not None:
+            dist_goal = np.abs(za - self.goal) - self.radius
+            length = np.minimum(np.minimum(span, self.room[fa]), np.maximum(dist_goal, step))
+            length = np.where(src | (length < step), step, length)
+        q = za + 0.5 * length * k1
+        long_ = length > step
+        k2 = self.sample(q) if long_.all() else np.where(self.inside(q), self.sample(q), 0.0)
+        if src.any():
+            k2[src] = self.g[fa[src]]
+        for _ in range(_MAX_HALVINGS):
+            sharp = long_ & (length * np.abs(k2 - k1) > CURVE_TOLERANCE_CELLS * self.h)
+            if not sharp.any():
+                break
+            length[sharp] = np.maximum(0.5 * length[sharp], step)
+            q_s = za[sharp] + 0.5 * length[sharp] * k1[sharp]
+            k2[sharp] = self.sample(q_s)
+            long_ = length > step
+        else:  # still too sharp after the halvings: a plain step there
+            sharp = long_ & (length * np.abs(k2 - k1) > CURVE_TOLERANCE_CELLS * self.h)
+            if sharp.any():
+                length[sharp] = step
+                k2[sharp] = np.where(self.inside(za[sharp] + 0.5 * step * k1[sharp]),
+                                     self.sample(za[sharp] + 0.5 * step * k1[sharp]), 0.0)
+                long_ = length > step
+        turn = length * np.abs(k2 - k1)
+        z_new = za + length * k2
+        ci, cj = self.cells(z_new)
+        ok = (np.abs(k2) > 0.5) & (since <= self.stall_after)
+        if long_.all():  # no blocked cell nor the map edge within reach of any: no guard
+            return z_new, cj * nx + ci, ok, length, turn
+        oi, oj = fa % nx, fa // nx
+        inside = self.inside(z_new) & (ci >= 0) & (ci < nx) & (cj >= 0) & (cj < self.ny)
+        f_new = np.where(inside, cj * nx + ci, fa)
+        ok &= inside
+        # a plain step: at most one cell per axis, into a free cell, without cutting a blocked corner
+        near = (np.abs(ci - oi) <= 1) & (np.abs(cj - oj) <= 1)
+        corner_a = np.where(inside, oj * nx + np.minimum(np.maximum(ci, 0), nx - 1), fa)
+        corner_b = np.where(inside, np.minimum(np.maximum(cj, 0), self.ny - 1) * nx + oi, fa)
+        box = self.free_flat[f_new] & self.free_flat[corner_a] & self.free_flat[corner_b]
+        ok &= long_ | (near & box)
+        return z_new, f_new, ok, length, turn
+
+    def _results(self, pts: np.ndarray, status: np.ndarray, steps: np.ndarray, guards: np.ndarray,
+                 log_id: list[np.ndarray], log_z: list[np.ndarray], log_k: list[np.ndarray]) -> list[PathResult]:
+        """Per path: the start, every step's end (a long step written every ``step`` along its chord)."""
+        n = pts.shape[0]
+        if log_id:
+            ids = np.concatenate(log_id)
+            zs = np.concatenate(log_z)
+            ks = np.concatenate(log_k)
+            order = np.argsort(ids, kind="stable")
+            ids, zs, ks = ids[order], zs[order], ks[order]
+            bounds = np.searchsorted(ids, np.arange(n + 1))
+        else:
+            ids = zs = ks = np.zeros(0)
+            bounds = np.zeros(n + 1, dtype=np.int64)
+        names = {0: "max-steps", 1: "reached", 2: "collision", 3: "unreachable", 4: "stalled", 5: "pruned"}
+        out = []
+        for i in range(n):
+            z0 = complex(pts[i, 0], pts[i, 1])
+            if status[i] in (2, 3):
+                out.append(PathResult(pts[i][None].copy(), False, names[int(status[i])], 0, 0))
+                continue
+            ends = zs[bounds[i]:bounds[i + 1]]
+            k = ks[bounds[i]:bounds[i + 1]]
+            path = _densify(z0, ends, k)
+            if status[i] == 1 and abs(path[-1] - self.goal) > 0:
+                path = np.append(path, self.goal)
+            xy = np.stack([path.real, path.imag], axis=1)
+            out.append(PathResult(xy, bool(status[i] == 1), names[int(status[i])], int(steps[i]), int(guards[i])))
+        return out
+
+
+def _densify(z0: complex, ends: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """The polyline z0, ends[0], ends[1], ... with every step split into ``k[m]`` pieces (:func:`_chord_points`)."""
+    if ends.size == 0:
+        return np.array([z0])
+    prev = np.concatenate([[z0], ends[:-1]])
+    return np.concatenate([[z0], _chord_points(prev, ends, k)])
+
+
+def _start_cells(v: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Free cells at V = 1 that touch a lower free cell (the start cell), as navigation's guard sees them."""
+    touch = np.zeros(v.shape, dtype=bool)
+    pad_v = np.pad(v, 1, constant_values=np.inf)
+    pad_f = np.pad(free, 1, constant_values=False)
+    for dj, di in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        sl = (slice(1 + dj, pad_v.shape[0] - 1 + dj), slice(1 + di, pad_v.shape[1] - 1 + di))
+        touch |= pad_f[sl] & (pad_v[sl] < 1.0)
+    return free & (v >= 1.0) & touch
