@@ -1,7 +1,7 @@
 """Earliest arrival through a time-varying forecast: the forward arrival-time field (breakaway ``optimal``).
 
 The vehicle leaves the start X_s at time t_0 and flies at its cruise airspeed through the forecast's
-templates, each holding in its window ``[T_k, T_{k+1})`` (:class:`drift_forecast.timeline.Forecast`).
+templates, each holding in its window ``[T_k, T_{k+1})`` (:class:`hpf_common.timeline.Forecast`).
 The forward arrival-time field A(x) is the earliest time the vehicle can be at x. It is causal: the
 time at x depends only on earlier times, so one ordered sweep through the windows computes it:
 
@@ -33,8 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from drift_forecast.grid import GridSpec
-from drift_forecast.timeline import Forecast
+from hpf_common.grid import GridSpec
+from hpf_common.timeline import Forecast
 from scipy.sparse.csgraph import dijkstra
 
 from .time_optimal import _OFFSETS_16, _edge_graph, _prepare_wind

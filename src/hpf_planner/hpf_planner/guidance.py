@@ -9,8 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from drift_forecast.grid import GridSpec
-from drift_forecast.interpolate import interpolate
+from hpf_common.grid import GridSpec
+from hpf_common.interpolate import interpolate
 
 __all__ = ["GuidanceField"]
 

@@ -5,7 +5,7 @@
 plan the vehicle was given, computed by the same code from the same inputs:
 
 1. the drift templates are checked to cover the map and put on the planning grid once
-   (:meth:`drift_forecast.timeline.Forecast.on_grid`);
+   (:meth:`hpf_common.timeline.Forecast.on_grid`);
 2. the clearance margin (``inflation_radius_m``) grows obstacles and the map edge and, where the
    start lies in the margin, moves the solve's start out of it (:func:`margin.plan_workspace`);
 3. the policies and the stitched plan of the breakaway mode (:func:`breakaway.plan_multi`; the
@@ -20,8 +20,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 
 from .breakaway import BreakawayOptions, MultiPlan, plan_multi
 from .margin import MarginPlan, plan_workspace

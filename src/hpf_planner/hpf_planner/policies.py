@@ -23,8 +23,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 
 from .cost_to_go import CostToGo, cost_to_go
 from .guidance import GuidanceField
