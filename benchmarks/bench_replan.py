@@ -312,8 +312,8 @@ def bench_bare(sizes: list[int], repeat: int) -> list[dict]:
 
 
 def bench_codec(n: int, repeat: int) -> dict:
+    from hpf_common.guidance import GuidanceField
     from hpf_planner.codec import guidance_from_msg, guidance_to_msg
-    from hpf_planner.guidance import GuidanceField
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import PointCloud2
 

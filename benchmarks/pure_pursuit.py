@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from hpf_planner.guidance import GuidanceField
+from hpf_common.guidance import GuidanceField
 from hpf_planner.pursuit import pure_pursuit_field, resample
 from hpf_planner.workspace import Workspace
 

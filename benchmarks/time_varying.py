@@ -43,9 +43,9 @@ from typing import Any
 import numpy as np
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
-from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
 __all__ = [

@@ -28,7 +28,7 @@ T0 = 100.0  # node clock at the start of each test, s
 
 def _field():
     from hpf_common.grid import GridSpec
-    from hpf_planner.guidance import GuidanceField
+    from hpf_common.guidance import GuidanceField
 
     grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
     x, y = grid.cell_centres()

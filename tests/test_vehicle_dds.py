@@ -23,7 +23,7 @@ LOITER_BANK = 0.35
 
 def _radial_field():
     from hpf_common.grid import GridSpec
-    from hpf_planner.guidance import GuidanceField
+    from hpf_common.guidance import GuidanceField
 
     grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
     x, y = grid.cell_centres()

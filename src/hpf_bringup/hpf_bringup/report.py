@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
-from hpf_planner.guidance import GuidanceField
 
 __all__ = ["MissionRecord", "MissionData", "drift_along", "summarize", "horizontal", "output_paths"]
 

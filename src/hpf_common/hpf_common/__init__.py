@@ -7,10 +7,12 @@ ROS-free core (numpy only):
 - :mod:`hpf_common.template`: ``DriftTemplate``, one drift (wind) field and when it becomes valid.
 - :mod:`hpf_common.timeline`: ``Forecast``, a sequence of templates through time (a template holds until the
   next one's start), and ``zermelo_ground_speed``.
+- :mod:`hpf_common.guidance`: ``GuidanceField``, the planner's unit -grad V over its grid (what the controller
+  follows).
 - :mod:`hpf_common.liveness`: ``Liveness`` and ``Beat``, heartbeats on a steady clock.
 
 ROS layer (:mod:`hpf_common.ros`, imported only by nodes and codecs): running a node and the managed-node
 base class, one QoS profile per topic, parameter declaration, the status builder, stamps.
 """
 
-__all__ = ["grid", "interpolate", "liveness", "template", "timeline"]
+__all__ = ["grid", "guidance", "interpolate", "liveness", "template", "timeline"]

@@ -26,9 +26,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, Liveness
 from hpf_common.template import DriftTemplate
-from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
 from .control_law import HyperStateController, lambda_from_odometry, loiter_controls

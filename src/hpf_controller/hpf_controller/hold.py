@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from hpf_planner.guidance import GuidanceField
+from hpf_common.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
 __all__ = ["HOLD_MIN_S", "HOLD_CLEARANCE_FACTOR", "MIN_CLEARANCE_M", "ClearanceMap", "HoldOrbit", "orbit_direction",

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
-from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
 from .control_law import HyperStateController

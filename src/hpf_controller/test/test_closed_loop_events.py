@@ -6,6 +6,7 @@ import sys
 import numpy as np
 import pytest
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel, FixedWingParams
@@ -16,7 +17,6 @@ from hpf_controller.simulation import (
     WindModel,
     simulate_closed_loop,
 )
-from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
 GRID = GridSpec.square((0.0, 0.0), 10.0, (40, 40))

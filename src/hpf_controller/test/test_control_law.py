@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_controller.control_law import ControllerConfig, HyperStateController, air_demand, desired_velocity
 from hpf_controller.models import FixedWingModel, SphericalModel
 from hpf_controller.simulation import Simulator, WindModel
-from hpf_planner.guidance import GuidanceField
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

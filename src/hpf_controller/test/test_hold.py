@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.hold import hold_orbit, orbit_direction
 from hpf_controller.models import FixedWingModel
 from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop
-from hpf_planner.guidance import GuidanceField
 
 CENTRE = np.array([300.0, 300.0])
 

@@ -55,12 +55,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.interpolate import interpolate
 from hpf_common.template import DriftTemplate
 from scipy import ndimage
 from scipy.sparse.linalg import spsolve_triangular
 
-from .guidance import GuidanceField
 from .workspace import Workspace
 
 __all__ = [

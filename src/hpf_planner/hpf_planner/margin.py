@@ -27,10 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from hpf_common.guidance import GuidanceField
 from scipy import ndimage
 from scipy.sparse import csgraph
 
-from .guidance import GuidanceField
 from .navigation import clamp_into_free
 from .workspace import Workspace
 

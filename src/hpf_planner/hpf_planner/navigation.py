@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from scipy import ndimage
 from scipy.sparse import csgraph
 
-from .guidance import GuidanceField
 from .metrics import segment_costs
 from .solver import PotentialSolution
 from .walls import blocked_sides, clamp_into_free, drop_into_blocked, drop_toward_blocked

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
+from hpf_common.guidance import GuidanceField
 from hpf_common.timeline import Forecast
 
 from .breakaway import BreakawayPlan, StartChoice
-from .guidance import GuidanceField
 from .margin import MarginPlan, extend_into_margin
 from .pipeline import plan_mission
 from .plan_tracking import Flown

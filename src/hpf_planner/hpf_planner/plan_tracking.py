@@ -15,10 +15,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from hpf_common.guidance import GuidanceField
 from hpf_common.timeline import Forecast
 
 from .breakaway import BreakawayPlan
-from .guidance import GuidanceField
 from .policies import Policy
 
 __all__ = ["Flown", "PlanTracker", "TickDecision"]

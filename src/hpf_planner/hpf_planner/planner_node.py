@@ -21,6 +21,7 @@ from drift_forecast.codec import (
     template_from_msg,
 )
 from geometry_msgs.msg import PoseArray, PoseStamped
+from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, new_instance_id
 from hpf_common.ros.node import ManagedNode, run_node
 from hpf_common.ros.qos import qos
@@ -34,7 +35,6 @@ from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from . import codec
-from .guidance import GuidanceField
 from .lockstep import TICK_PERIOD_S
 from .planner_params import PARAMETERS, UNSET_DOUBLE_ARRAY, PlannerConfig
 from .replanner import Replanner

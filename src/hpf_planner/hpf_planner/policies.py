@@ -23,11 +23,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
 
 from .cost_to_go import CostToGo, cost_to_go
-from .guidance import GuidanceField
 from .navigation import guidance_field
 from .plan_mode import solve_potential
 from .solver import PotentialSolution, SolverOptions

@@ -27,10 +27,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hpf_common.guidance import GuidanceField
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from .guidance import GuidanceField
 from .navigation import clamp_into_free
 from .workspace import Workspace
 

@@ -24,11 +24,11 @@ from typing import Protocol
 
 import numpy as np
 from drift_forecast.maps import OccupancyMap
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
 
 from .breakaway import BreakawayPlan
-from .guidance import GuidanceField
 from .lockstep import Arrival, LockstepTicks, lockstep_values
 from .plan_request import Log, PlanRequest, PolicyCache, make_plan
 from .plan_tracking import PlanTracker

@@ -39,10 +39,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from scipy import ndimage
 
-from .guidance import GuidanceField
 from .metrics import segment_costs
 from .navigation import (
     LAUNCH_DIRECTIONS,

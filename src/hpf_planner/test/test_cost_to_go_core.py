@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_planner.cost_to_go import MIN_GROUND_SPEED_FRACTION, cost_to_go, ground_speed, point_cost
-from hpf_planner.guidance import GuidanceField
 from hpf_planner.workspace import Workspace
 
 H = 1.0

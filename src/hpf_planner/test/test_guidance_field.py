@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hpf_common.grid import GridSpec
-from hpf_planner.guidance import GuidanceField
+from hpf_common.guidance import GuidanceField
 
 
 def _east_field() -> GuidanceField:

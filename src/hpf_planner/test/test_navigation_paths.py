@@ -402,7 +402,7 @@ def test_navigation_unreachable_start_and_a_goal_the_field_does_not_lead_to(boun
 
 
 def test_guidance_field_goal_cell_is_checked() -> None:
-    from hpf_planner.guidance import GuidanceField
+    from hpf_common.guidance import GuidanceField
 
     grid = GridSpec.square((0.0, 0.0), 1.0, (4, 5))
     with pytest.raises(ValueError, match="goal_cell"):

@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_planner.breakaway import BreakawayOptions, plan_breakaway
 from hpf_planner.cost_to_go import ground_speed
-from hpf_planner.guidance import GuidanceField
 from hpf_planner.metrics import segment_costs
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths, segments_clear
 from hpf_planner.policies import PolicySolver
