@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from hpf_common.grid import GridSpec
 from hpf_common.liveness import Beat
+from hpf_common.ros.stamps import CodecError, seconds_to_stamp, stamp_to_seconds
 from hpf_common.template import DriftTemplate
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -71,27 +71,6 @@ POINTCLOUD2_TYPE = "sensor_msgs/msg/PointCloud2"
 OCCUPANCY_GRID_TYPE = "nav_msgs/msg/OccupancyGrid"
 #: Largest |coordinate| / spacing ratio a float32 cloud can carry without cells merging.
 _MAX_COORD_TO_SPACING = 2.0**20
-
-
-class CodecError(ValueError):
-    """A message that does not follow the contract; the text says what is wrong."""
-
-
-def seconds_to_stamp(seconds: float | None) -> Time:
-    """builtin_interfaces/Time from seconds (None -> 0)."""
-    t = 0.0 if seconds is None else float(seconds)
-    if not math.isfinite(t) or t < 0 or t >= 2.0**31:
-        raise CodecError(f"stamp must be finite and in [0, 2^31) s, got {seconds!r}")
-    sec = int(math.floor(t))
-    nanosec = int(round((t - sec) * 1e9))
-    if nanosec >= 1_000_000_000:
-        sec, nanosec = sec + 1, nanosec - 1_000_000_000
-    return Time(sec=sec, nanosec=nanosec)
-
-
-def stamp_to_seconds(stamp: Time) -> float:
-    """Seconds from builtin_interfaces/Time."""
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
 
 
 def _coord_names(ndim: int) -> tuple[str, ...]:

@@ -14,10 +14,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from hpf_common.grid import GridSpec
 from hpf_common.ros.node import ManagedNode, run_node
 from hpf_common.ros.qos import qos
+from hpf_common.ros.status import status_to_msg
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -199,11 +200,9 @@ class ForecastNode(ManagedNode):
             self.get_logger().info(f"published template valid from {codec.stamp_to_seconds(msg.header.stamp):.3f} s")
 
     def _report(self, level: bytes, message: str, **values: str) -> None:
-        status = DiagnosticStatus(level=level, name="forecast_node: forecast", message=message,
-                                  hardware_id=self.get_fully_qualified_name())
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = self.get_clock().now().to_msg()
+        lvl = int.from_bytes(level, "little") if isinstance(level, bytes) else int(level)
+        arr = status_to_msg(lvl, message, values, stamp_s=self._now_s(), name="forecast_node: forecast",
+                            hardware_id=self.get_fully_qualified_name(), float_digits=None)
         self._last_status = arr
         if self._status is not None:  # unconfigured: the log line only
             self._status.publish(arr)

@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 from drift_forecast.codec import CodecError, occupancy_from_msg, template_from_msg
 from hpf_common.timeline import Forecast
-from hpf_controller.codec import command_from_msg, odometry_from_msg, path_from_msg
-from hpf_planner.codec import guidance_from_msg
+from hpf_controller.codec import command_from_msg, odometry_from_msg
+from hpf_planner.codec import guidance_from_msg, path_from_msg
 
 from . import figures as fig
 from .report import MissionData, MissionRecord, drift_along, horizontal, summarize, takeoff_index

@@ -13,14 +13,13 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import CodecError, seconds_to_stamp, stamp_to_seconds
 from geometry_msgs.msg import PoseStamped
+from hpf_common.ros.status import status_to_msg
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from sensor_msgs.msg import JointState
 
 from .state import ControlCommand, VehicleOdometry
@@ -29,12 +28,10 @@ __all__ = [
     "CodecError",
     "command_from_msg",
     "command_to_msg",
-    "declare_parameters",
     "status_msg",
     "odometry_from_msg",
     "odometry_to_msg",
     "path_to_msg",
-    "path_from_msg",
 ]
 
 
@@ -142,36 +139,10 @@ def path_to_msg(points: np.ndarray, stamps: np.ndarray | Sequence[float] | None,
     return msg
 
 
-def path_from_msg(msg: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(points (n, 3), stamps (n,)) from nav_msgs/Path."""
-    pts = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in msg.poses]).reshape(-1, 3)
-    t = np.array([stamp_to_seconds(p.header.stamp) for p in msg.poses])
-    return pts, t
-
-
-def declare_parameters(node: Any, spec: dict[str, tuple[Any, str, tuple[float, float] | None]]) -> dict[str, Any]:
-    """Declare every parameter of ``spec`` (name: (default, description, (lo, hi) or None)) once.
-
-    Ranges become ``floating_point_range`` / ``integer_range`` descriptors. Returns the values.
-    """
-    values: dict[str, Any] = {}
-    for name, (default, text, rng) in spec.items():
-        desc = ParameterDescriptor(description=text)
-        if rng is not None and isinstance(default, bool):
-            pass
-        elif rng is not None and isinstance(default, int):
-            desc.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
-        elif rng is not None and isinstance(default, float):
-            desc.floating_point_range = [FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]))]
-        values[name] = node.declare_parameter(name, default, desc).value
-    return values
-
-
 def status_msg(stamp_s: float, name: str, level: int, message: str, values: dict[str, object]) -> DiagnosticArray:
-    """diagnostic_msgs/DiagnosticArray with one status (level OK=0, WARN=1, ERROR=2)."""
-    msg = DiagnosticArray()
-    msg.header.stamp = seconds_to_stamp(max(stamp_s, 0.0))
-    st = DiagnosticStatus(level=bytes([int(level)]), name=name, message=message, hardware_id="hpf_controller")
-    st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
-    msg.status = [st]
-    return msg
+    """diagnostic_msgs/DiagnosticArray with one status (level OK=0, WARN=1, ERROR=2).
+
+    The one status builder (:func:`hpf_common.ros.status.status_to_msg`), every digit of a float kept.
+    """
+    return status_to_msg(int(level), message, values, stamp_s=stamp_s, name=name, hardware_id="hpf_controller",
+                         float_digits=None)

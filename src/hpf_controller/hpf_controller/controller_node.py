@@ -22,6 +22,7 @@ from drift_forecast.codec import (
 )
 from hpf_common.liveness import HEARTBEAT_PERIOD_S, Beat, new_instance_id
 from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.params import declare_parameters
 from hpf_common.ros.qos import lockstep_qos, qos
 from hpf_planner.codec import guidance_digest, guidance_from_msg, lockstep_from_values, status_from_msg
 from hpf_planner.workspace import Workspace
@@ -30,7 +31,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState, PointCloud2
 
-from .codec import command_to_msg, declare_parameters, odometry_from_msg, status_msg
+from .codec import command_to_msg, odometry_from_msg, status_msg
 from .flight_modes import FlightConfig, FlightModes
 from .parameters import controller_from_values, options_from_values
 from .reporting import ros_say

@@ -17,6 +17,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from drift_forecast.codec import heartbeat_from_msg, occupancy_from_msg, template_from_msg
 from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.params import declare_parameters
 from hpf_common.ros.qos import lockstep_qos, qos
 from hpf_planner.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
@@ -25,7 +26,7 @@ from rclpy.clock import Clock, ClockType
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
-from .codec import command_from_msg, declare_parameters, odometry_to_msg, path_to_msg, seconds_to_stamp, status_msg
+from .codec import command_from_msg, odometry_to_msg, path_to_msg, seconds_to_stamp, status_msg
 from .parameters import options_from_values, simulator_from_values, vehicle_from_values
 from .reporting import ros_say
 from .simulation import MAX_STEP_S

@@ -8,7 +8,6 @@ from hpf_controller.codec import (
     command_to_msg,
     odometry_from_msg,
     odometry_to_msg,
-    path_from_msg,
     path_to_msg,
 )
 from hpf_controller.state import (
@@ -18,6 +17,7 @@ from hpf_controller.state import (
     attitude_quaternion,
     quaternion_to_euler,
 )
+from hpf_planner.codec import path_from_msg  # the one nav_msgs/Path decoder
 
 
 def _rot(q):

@@ -16,14 +16,17 @@ import hashlib
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import CodecError, grid_from_cloud, grid_to_cloud, seconds_to_stamp, stamp_to_seconds
 from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped
+from hpf_common.guidance import GuidanceField
+from hpf_common.ros.status import LEVELS, status_from_msg
+from hpf_common.ros.status import status_to_msg as _status_to_msg
 from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .guidance import GuidanceField
+from .lockstep import lockstep_from_values, lockstep_values
 
 __all__ = [
     "guidance_digest", "lockstep_values", "lockstep_from_values",
@@ -147,35 +150,11 @@ def poses_to_msg(points: np.ndarray, *, stamp_s: float | None = None, frame_id: 
     return msg
 
 
-#: DiagnosticStatus levels by name.
-LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
-
-
 def status_to_msg(
     level: str, message: str, values: dict[str, object], *, stamp_s: float | None = None, name: str = "hpf_planner"
 ) -> DiagnosticArray:
-    """One DiagnosticStatus (level ``OK``/``WARN``/``ERROR``) with ``values`` as key/value strings."""
-    if level not in LEVELS:
-        raise CodecError(f"diagnostic level must be one of {sorted(LEVELS)}, got {level!r}")
-    st = DiagnosticStatus()
-    st.level = LEVELS[level]
-    st.name = name
-    st.hardware_id = name
-    st.message = message
-    st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
-    msg = DiagnosticArray()
-    msg.header.stamp = _stamp(stamp_s or 0.0)
-    msg.status = [st]
-    return msg
-
-
-def status_from_msg(msg: DiagnosticArray) -> tuple[str, str, dict[str, str]]:
-    """DiagnosticArray -> (level name, message, values) of its first status."""
-    st = msg.status[0]
-    names = {int.from_bytes(v, "little") if isinstance(v, bytes) else int(v): k for k, v in LEVELS.items()}
-    lvl = st.level
-    lvl_int = int.from_bytes(lvl, "little") if isinstance(lvl, bytes) else int(lvl)
-    return names.get(lvl_int, "STALE"), st.message, {kv.key: kv.value for kv in st.values}
+    """The planner's ``hpf/status``: the one status builder (:func:`hpf_common.ros.status.status_to_msg`)."""
+    return _status_to_msg(level, message, values, stamp_s=stamp_s or 0.0, name=name)
 
 
 def guidance_digest(msg: PointCloud2) -> str:
@@ -186,32 +165,6 @@ def guidance_digest(msg: PointCloud2) -> str:
     h.update(memoryview(msg.data).cast("B") if not isinstance(msg.data, bytes) else msg.data)
     return h.hexdigest()
 
-
-def lockstep_values(acked_s: float, next_tick_s: float, digest: str, templates: int) -> dict[str, str]:
-    """``hpf/status`` values of the deterministic lockstep's acknowledgement (exact floats, ``repr``).
-
-    ``lockstep_acked_s``: the planner has processed the odometry up to this stamp and published the guidance
-    with ``guidance_digest`` for it; ``lockstep_next_tick_s``: the next stamp it must see before a consumer
-    goes on (a consumer may act on odometry stamped before it); ``lockstep_templates``: the drift templates
-    its plan was made with (a consumer that compensates the wind waits until it has as many).
-    """
-    return {"lockstep_acked_s": repr(float(acked_s)), "lockstep_next_tick_s": repr(float(next_tick_s)),
-            "guidance_digest": str(digest), "lockstep_templates": str(int(templates))}
-
-
-def lockstep_from_values(values: dict[str, str]) -> tuple[float, float, str, int] | None:
-    """(acked_s, next_tick_s, digest, templates) from status values, None without an acknowledgement."""
-    try:
-        return (float(values["lockstep_acked_s"]), float(values["lockstep_next_tick_s"]), values["guidance_digest"],
-                int(values["lockstep_templates"]))
-    except (KeyError, ValueError):
-        return None
-
-
-def _fmt(v: object) -> str:
-    if isinstance(v, float | np.floating):
-        return f"{float(v):.6g}"
-    return str(v)
 
 
 def markers_to_msg(

@@ -53,7 +53,8 @@ def status_to_msg(level: str | int, message: str, values: Mapping[str, object] |
                           hardware_id=name if hardware_id is None else hardware_id)
     st.values = [KeyValue(key=str(k), value=_text(v, float_digits)) for k, v in (values or {}).items()]
     msg = DiagnosticArray()
-    msg.header.stamp = seconds_to_stamp(max(float(stamp_s), 0.0))
+    t = float(stamp_s)
+    msg.header.stamp = seconds_to_stamp(max(t, 0.0) if math.isfinite(t) else 0.0)  # stamps are >= 0
     msg.status = [st]
     return msg
 
