@@ -24,8 +24,8 @@ import scipy.sparse.linalg as spla
 from drift_forecast.terrain import HeightMap, VerticalLimits, VoxelMap, load_terrain, voxelize
 from drift_forecast.wind_profile import WindProfile, profile_drift
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
-from hpf_planner.guidance import GuidanceField
 from hpf_planner.navigation import descent_direction_cells, guidance_field, integrate_path, integrate_paths
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.time_optimal import auto_epsilon
