@@ -27,7 +27,7 @@ HPF_MISSION = str(Path(sys.executable).with_name("hpf-mission"))
 RUNS = [
     ("lockstep, one process", ["--lockstep"]),
     ("lockstep, --processes", ["--lockstep", "--processes"]),
-    ("free-running, one process (real time, the old default)", ["--no-lockstep"]),
+    ("free-running, one process (real time)", ["--no-lockstep"]),
     ("free-running, --processes (the scenario's 3x)", ["--no-lockstep", "--processes"]),
 ]
 
@@ -94,15 +94,17 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="+", default=["ccw_vortex", "two_templates_optimal"])
     ap.add_argument("--write", type=Path, help="also write the markdown here")
+    ap.add_argument("--lockstep-only", action="store_true", help="only the lockstep rows (and the ceiling)")
     args = ap.parse_args()
+    runs = [r for r in RUNS if "--lockstep" in r[1]] if args.lockstep_only else RUNS
     lines = [f"Command: `.venv/bin/python benchmarks/bench_mission.py --scenarios {' '.join(args.scenarios)}` "
-             f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} cores).", ""]
+             f"({os.cpu_count()} cores).", ""]
     for scenario in args.scenarios:
         lines += [f"### {scenario}", "", "| run | outcome | flight (sim s) | flight wall s | sim s per wall s | "
                   "whole mission wall s | plan solves s |", "|---|---|---|---|---|---|---|"]
         trajectories = []
         with tempfile.TemporaryDirectory() as tmp:
-            for k, (name, extra) in enumerate(RUNS):
+            for k, (name, extra) in enumerate(runs):
                 out = Path(tmp) / f"run{k}"
                 s = _mission(scenario, extra, out, 60 + k)
                 rate = s.get("sim_seconds_per_wall_second")

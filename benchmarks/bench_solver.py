@@ -4,6 +4,13 @@ Usage::
 
     .venv/bin/python benchmarks/bench_solver.py [--sizes 64 128 256 512 1024] [--sor-limit-s 60] [--repeat 2]
     .venv/bin/python benchmarks/bench_solver.py --pairs 15 --sizes 256 512   # aware/spsolve, alternating pairs
+    .venv/bin/python benchmarks/bench_solver.py --ratio --sizes 256 512 1024 --repeat 9 --baseline /tmp/base
+    .venv/bin/python benchmarks/bench_solver.py --scale --sizes 256 512 1024 2048 --baseline /tmp/base
+    .venv/bin/python benchmarks/bench_solver.py --nested --sizes 256 512       # nested iteration, measured
+
+``--baseline DIR`` is another checkout of the repository (``git worktree add DIR REV``): ``--ratio`` loads its
+``hpf_planner`` under another name and runs it interleaved with this tree's in the same process; ``--scale`` runs
+``hpf-plan`` of both trees, each size in its own child process (peak memory per run).
 
 Workspace: the 1 km demo map (five boxes) rasterised at n x n, double-gyre drift (6 m/s),
 start (60, 60) m, goal (940, 940) m. All four run side by side in the same process; times are CPU seconds
@@ -30,9 +37,10 @@ import math  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from drift_forecast.grid import GridSpec  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
 from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes  # noqa: E402
 from drift_forecast.scenarios import make_scenario  # noqa: E402
+from hpf_common.grid import GridSpec  # noqa: E402
 from hpf_planner.solver import SolverOptions, solve_potential  # noqa: E402
 from hpf_planner.workspace import Workspace  # noqa: E402
 from scipy.sparse.linalg import spsolve  # noqa: E402
@@ -41,6 +49,7 @@ from hpf_planner import solver as solver_mod  # noqa: E402
 
 START, GOAL = (60.0, 60.0), (940.0, 940.0)
 TOL = 1e-6
+HARMONIC = SolverOptions(utility="harmonic")
 
 
 def workspace(n: int) -> Workspace:
@@ -49,7 +58,7 @@ def workspace(n: int) -> Workspace:
     return Workspace.from_occupancy(grid, occ.data)
 
 
-def harmonic_system(ws: Workspace) -> tuple[solver_mod._System, object, np.ndarray, np.ndarray]:
+def harmonic_system(ws: Workspace) -> tuple[solver_mod._System, sp.csr_matrix, np.ndarray, np.ndarray]:
     """The unit-conductance FV system with its unknowns in flat (row-major) order, the natural one for a direct
     solver, and the map to the solver's numbering: (system, A, b, order), x_solver = x_flat[order].
 
@@ -226,6 +235,231 @@ def pairs(sizes: list[int], k: int) -> None:
               f" {ratio.min():.2f}-{ratio.max():.2f} |", flush=True)
 
 
+def baseline_package(root: str) -> tuple[object, object]:
+    """``(solver, workspace)`` modules of the ``hpf_planner`` in checkout ``root``, imported as ``hpf_baseline``.
+
+    Its relative imports resolve inside that copy; ``drift_forecast`` is this tree's (the inputs are the same).
+    """
+    import importlib
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    pkg = Path(root) / "src" / "hpf_planner" / "hpf_planner"
+    if not (pkg / "solver").exists() and not (pkg / "solver.py").exists():
+        raise SystemExit(f"--baseline {root}: no hpf_planner solver under {pkg}")
+    spec = importlib.util.spec_from_file_location("hpf_baseline", pkg / "__init__.py",
+                                                  submodule_search_locations=[str(pkg)])
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["hpf_baseline"] = module
+    spec.loader.exec_module(module)
+    return importlib.import_module("hpf_baseline.solver"), importlib.import_module("hpf_baseline.workspace")
+
+
+def ratio(sizes: list[int], rounds: int, baseline: str | None) -> None:
+    """Drift-aware / harmonic CPU-time ratio of this tree (and of ``baseline``), interleaved rounds, medians.
+
+    Per round and size: aware and harmonic solve of each tree, in rotating order; the ratio is the median over
+    rounds of aware/harmonic within one round and tree (a slow spell on the shared machine hits both halves).
+    """
+    trees: list[tuple[str, object, object]] = [("this tree", solver_mod, Workspace)]
+    if baseline:
+        b_solver, b_ws = baseline_package(baseline)
+        trees.insert(0, ("baseline", b_solver, b_ws.Workspace))  # type: ignore[attr-defined]
+    print("| n | tree | aware s | harmonic s | aware/harmonic (median, min-max) | iterations | residual |")
+    print("|---|---|---|---|---|---|---|")
+    for n in sizes:
+        ws0 = workspace(n)
+        drift = make_scenario("double-gyre:strength=6", ws0.grid)
+        times: dict[str, list[tuple[float, float]]] = {name: [] for name, _, _ in trees}
+        last: dict[str, object] = {}
+        for r in range(rounds):
+            order = trees[r % len(trees):] + trees[: r % len(trees)]
+            for name, solver, ws_cls in order:
+                ws = ws_cls(ws0.grid, ws0.occupied)  # type: ignore[operator]
+                opts = solver.SolverOptions  # type: ignore[attr-defined]
+                c0 = time.process_time()
+                sol = solver.solve_potential(ws, drift, START, GOAL, opts())  # type: ignore[attr-defined]
+                c1 = time.process_time()
+                solver.solve_potential(ws, drift, START, GOAL, opts(utility="harmonic"))  # type: ignore[attr-defined]
+                c2 = time.process_time()
+                times[name].append((c1 - c0, c2 - c1))
+                last[name] = sol
+        for name, _, _ in trees:
+            t = np.asarray(times[name])
+            q = t[:, 0] / t[:, 1]
+            sol = last[name]
+            print(f"| {n} | {name} | {np.median(t[:, 0]):.3f} | {np.median(t[:, 1]):.3f} | {np.median(q):.2f}"
+                  f" ({q.min():.2f}-{q.max():.2f}) | {sol.iterations} | {sol.residual:.1e} |",  # type: ignore[attr-defined]
+                  flush=True)
+
+
+#: The child of ``--scale``: hpf-plan on an open n x n map (5 m cells) with a double gyre, stage times wrapped.
+_SCALE_CHILD = r"""
+import functools, json, resource, sys, tempfile, time
+t_start = time.perf_counter()
+import hpf_planner.breakaway as br, hpf_planner.cli as cli, hpf_planner.planning as pl, hpf_planner.policies as pol
+t_imported = time.perf_counter()
+stages = {}
+def wrap(mod, name, label):
+    f = getattr(mod, name, None)
+    if f is None:
+        return
+    @functools.wraps(f)
+    def g(*a, **k):
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            return f(*a, **k)
+        finally:
+            stages[label] = stages.get(label, 0.0) + time.perf_counter() - t0
+            stages[label + "_cpu"] = stages.get(label + "_cpu", 0.0) + time.process_time() - c0
+            if label == "solve":  # the process's peak so far: imports, drift sampling and the solve
+                stages["solve_peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    setattr(mod, name, g)
+for mod, name, label in ((cli, "_templates_from_args", "drift"), (pol, "solve_potential", "solve"),
+                         (pol, "guidance_field", "guidance"), (pol, "cost_to_go", "cost"),
+                         (br, "plan_breakaway", "path"), (cli, "plan", "plan"), (cli, "_write_outputs", "output")):
+    wrap(mod, name, label)
+n = int(sys.argv[1])
+with tempfile.TemporaryDirectory() as out:
+    rc = cli.main(["--size", str(5 * n), str(5 * n), "--resolution", "5", "--drift", "double-gyre", "--out", out, "-q"])
+    plan = json.load(open(out + "/plan.json"))
+solve_s = stages.get("solve", plan["solve_seconds"])
+usage = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"rc": rc, "solve_seconds": solve_s, "import_s": t_imported - t_start,
+                  "main_s": time.perf_counter() - t_imported, "cpu_s": usage.ru_utime + usage.ru_stime,
+                  "peak_rss_bytes": usage.ru_maxrss * 1024, **stages}))
+"""
+
+
+def scale(sizes: list[int], baseline: str | None, baseline_max: int) -> None:
+    """hpf-plan per size in a child process: solve, whole plan, the share outside the solve, peak RSS per cell.
+
+    wall = the child from its start to its exit (interpreter, imports, plan, plan.json and plan.png); outside the
+    solve = wall - the solve's wall time, as a share of the latter; the same in CPU time (the child's user + system
+    time against the solve's ``process_time``: steadier on a shared machine); peak RSS = the child's ``ru_maxrss``
+    (the whole process, imports included); "through the solve" = ``ru_maxrss`` when the solve returned (imports,
+    drift sampling and the solve: the later stages' peaks excluded).
+    """
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    runs: list[tuple[str, dict[str, str]]] = [("this tree", {})]
+    if baseline:
+        b = Path(baseline).resolve()
+        runs.insert(0, ("baseline", {"PYTHONPATH": f"{b}/src/hpf_planner:{b}/src/drift_forecast"}))
+    print("| n | cells | tree | solve s | hpf-plan s | outside the solve | solve CPU s | hpf-plan CPU s"
+          " | outside, CPU | peak RSS GB | bytes/cell | through the solve: bytes/cell"
+          " | imports / drift / guidance / cost / path / output s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for n in sizes:
+        for name, extra in runs:
+            if name == "baseline" and n > baseline_max:
+                continue
+            env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", **extra}
+            t0 = time.perf_counter()
+            child = subprocess.Popen([sys.executable, "-c", _SCALE_CHILD, str(n)], env=env, cwd=root,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            out, err = child.communicate()
+            wall = time.perf_counter() - t0
+            if child.returncode != 0:
+                print(f"| {n} | {n * n} | {name} | failed (exit {child.returncode}): {err.strip().splitlines()[-1:]} |",
+                      flush=True)
+                continue
+            r = json.loads(out.strip().splitlines()[-1])
+            solve, peak = r["solve_seconds"], r["peak_rss_bytes"]
+            outside = wall - solve
+            solve_cpu, cpu = r.get("solve_cpu", math.nan), r["cpu_s"]
+            stage_keys = ("import_s", "drift", "guidance", "cost", "path", "output")
+            rest = " / ".join(f"{r.get(k, 0.0):.2f}" for k in stage_keys)
+            print(f"| {n} | {n * n} | {name} | {solve:.2f} | {wall:.2f} | {outside:.2f} s = {outside / solve:.0%} |"
+                  f" {solve_cpu:.2f} | {cpu:.2f} | {(cpu - solve_cpu) / solve_cpu:.0%} | {peak / 1e9:.2f} |"
+                  f" {peak / (n * n):.0f} | {r.get('solve_peak_rss_bytes', math.nan) / (n * n):.0f} | {rest} |",
+                  flush=True)
+
+
+def nested(sizes: list[int]) -> None:
+    """Nested iteration: the default solve against a solve at n/2 whose potential, prolonged bilinearly, starts the
+    solve at n (``initial=``, one continuation stage), on the benchmark map and drift; CPU s, outer updates."""
+    from hpf_common.template import DriftTemplate
+    from scipy import ndimage
+
+    print("| n | default: updates, CPU s | n/2 solve: updates, CPU s | from its prolongation: updates, CPU s, first"
+          " residual | nested / default | harmonic CPU s |")
+    print("|---|---|---|---|---|---|")
+    for n in sizes:
+        ws = workspace(n)
+        drift = make_scenario("double-gyre:strength=6", ws.grid)
+        coarse_grid = GridSpec.square(ws.grid.origin, 2 * ws.grid.resolution_m, (n // 2, n // 2))
+        occ = np.asarray(ws.occupied.reshape(n // 2, 2, n // 2, 2).all(axis=(1, 3)))  # blocked where all four are
+        ws_c = Workspace(coarse_grid, occ)
+        drift_c = DriftTemplate(coarse_grid, drift.components.reshape(2, n // 2, 2, n // 2, 2).mean(axis=(2, 4)))
+        t_d, ref = best_of(1, lambda ws=ws, d=drift: solve_potential(ws, d, START, GOAL))
+        t_h, _ = best_of(1, lambda ws=ws, d=drift: solve_potential(ws, d, START, GOAL, HARMONIC))
+        t_c, coarse = best_of(1, lambda ws=ws_c, d=drift_c: solve_potential(ws, d, START, GOAL))
+        centres = [(np.arange(k) + 0.5) / 2 - 0.5 for k in ws.grid.shape]
+        v0 = ndimage.map_coordinates(coarse.potential, np.meshgrid(*centres, indexing="ij"), order=1, mode="nearest")
+        t_f, fine = best_of(1, lambda ws=ws, d=drift, v0=v0: solve_potential(ws, d, START, GOAL, initial=v0))
+        print(f"| {n} | {ref.iterations}, {t_d:.3f} | {coarse.iterations}, {t_c:.3f} | {fine.iterations}, {t_f:.3f},"
+              f" {fine.residual_history[0]:.1e} | {(t_c + t_f) / t_d:.2f} | {t_h:.3f} |", flush=True)
+
+
+def memory(sizes: list[int], baseline: str | None, top: int) -> None:
+    """Traced peak of one default solve per cell (open n x n map, double gyre), and where the memory is at the peak.
+
+    tracemalloc counts numpy's and scipy's allocations exactly (not the interpreter): deterministic, unlike RSS.
+    The live set is sampled at every Python function return inside the solve; the largest sample is listed by
+    allocation site (the drift template is allocated before and held by the caller: 16 bytes per cell).
+    """
+    import linecache
+    import sys
+    import tracemalloc
+
+    trees: list[tuple[str, object, object]] = [("this tree", solver_mod, Workspace)]
+    if baseline:
+        b_solver, b_ws = baseline_package(baseline)
+        trees.insert(0, ("baseline", b_solver, b_ws.Workspace))  # type: ignore[attr-defined]
+    for n in sizes:
+        grid = GridSpec.square((0.0, 0.0), 5.0, (n, n))
+        drift = make_scenario("double-gyre", grid)
+        start, goal = (0.06 * 5 * n, 0.06 * 5 * n), (0.94 * 5 * n, 0.94 * 5 * n)
+        for name, solver, ws_cls in trees:
+            ws = ws_cls(grid, np.zeros(grid.shape, dtype=bool))  # type: ignore[operator]
+            best: list[object] = [0, None]
+
+            def sample(frame: object, event: str, arg: object, best: list[object] = best) -> None:
+                if event == "return":
+                    current = tracemalloc.get_traced_memory()[0]
+                    if current > 1.02 * float(best[0]):  # type: ignore[arg-type]
+                        best[0], best[1] = current, tracemalloc.take_snapshot()
+
+            tracemalloc.start(1)
+            sys.setprofile(sample)
+            try:
+                sol = solver.solve_potential(ws, drift, start, goal)  # type: ignore[attr-defined]
+            finally:
+                sys.setprofile(None)
+                peak = tracemalloc.get_traced_memory()[1]
+                tracemalloc.stop()
+            cells = n * n
+            print(f"\n{name}, n = {n}: {sol.status} in {sol.iterations} updates; traced peak {peak / cells:.0f} bytes"  # type: ignore[attr-defined]
+                  f" per cell (+16 for the drift template); live at the sampled high-water mark"
+                  f" {float(best[0]) / cells:.0f}:", flush=True)  # type: ignore[arg-type]
+            print("| bytes/cell | allocated at |")
+            print("|---|---|")
+            snapshot = best[1]
+            assert isinstance(snapshot, tracemalloc.Snapshot)
+            for stat in snapshot.statistics("lineno")[:top]:
+                frame = stat.traceback[0]
+                where = frame.filename.split("site-packages/")[-1].split("hpf_planner/")[-1]
+                line = linecache.getline(frame.filename, frame.lineno).strip()
+                print(f"| {stat.size / cells:.1f} | `{where}:{frame.lineno}` `{line[:70]}` |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=int, default=[64, 128, 256, 512, 1024])
@@ -237,7 +471,29 @@ def main() -> None:
                     help="instead: status, iterations, CG steps, three maps x three drifts x both walls (--sizes 256)")
     ap.add_argument("--pairs", type=int, default=0,
                     help="instead: this many alternating (aware, spsolve) pairs per size; the ratio's median and range")
+    ap.add_argument("--ratio", action="store_true",
+                    help="instead: drift-aware / harmonic ratio, --repeat interleaved rounds (with --baseline: both)")
+    ap.add_argument("--scale", action="store_true",
+                    help="instead: hpf-plan per size in a child process: times, peak RSS, bytes per cell")
+    ap.add_argument("--nested", action="store_true", help="instead: nested iteration from n/2 against the default")
+    ap.add_argument("--memory", action="store_true",
+                    help="instead: traced peak bytes per cell of one solve and where they are (with --baseline: both)")
+    ap.add_argument("--top", type=int, default=15, help="--memory: allocation sites listed")
+    ap.add_argument("--baseline", metavar="DIR", help="another checkout to run side by side (--ratio, --scale)")
+    ap.add_argument("--baseline-max-size", type=int, default=2048, help="--scale: largest size the baseline runs")
     args = ap.parse_args()
+    if args.ratio:
+        ratio(args.sizes, max(1, args.repeat), args.baseline)
+        return
+    if args.scale:
+        scale(args.sizes, args.baseline, args.baseline_max_size)
+        return
+    if args.nested:
+        nested(args.sizes)
+        return
+    if args.memory:
+        memory(args.sizes, args.baseline, args.top)
+        return
     if args.convergence:
         convergence(args.sizes)
         return

@@ -26,8 +26,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 
 from .planning import DEFAULT_AIRSPEED_MPS, PlanResult, default_workspace, plan
 from .solver import BOUNDARIES, SolverOptions
@@ -148,12 +148,23 @@ def _templates_from_args(args: argparse.Namespace, grid: GridSpec) -> list[Drift
 
 
 def _default_point(grid: GridSpec, ws: Workspace, frac: float) -> np.ndarray:
-    """A free cell centre near the fraction ``frac`` of the extent along the diagonal."""
+    """The free cell centre nearest the fraction ``frac`` of the extent along the diagonal.
+
+    The first in row-major order on a tie; one distance per cell, no table of all cell centres.
+    """
     target = np.asarray(grid.origin) + frac * np.asarray(grid.size_m)
-    free_pts = grid.points()[ws.free.ravel()]
-    if free_pts.size == 0:
+    axes = grid.axis_centres()  # x, y[, z]
+    squared = np.zeros(grid.shape)
+    for k, centres in enumerate(axes):  # the distance as the norm of (centre - target) sums it, axis x first
+        along = [1] * grid.ndim
+        along[grid.ndim - 1 - k] = centres.size
+        squared = squared + ((centres - target[k]) ** 2).reshape(along)
+    dist = np.where(ws.free, np.sqrt(squared), np.inf)
+    cell = int(np.argmin(dist))
+    if not np.isfinite(dist.flat[cell]):
         raise ValueError("the map has no free cell")
-    return free_pts[int(np.argmin(np.linalg.norm(free_pts - target, axis=1)))]
+    index = np.unravel_index(cell, grid.shape)
+    return np.array([axes[k][index[grid.ndim - 1 - k]] for k in range(grid.ndim)])
 
 
 def _write_outputs(result: PlanResult, out_dir: Path, plot: bool) -> list[Path]:

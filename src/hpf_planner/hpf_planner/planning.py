@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from drift_forecast.template import DriftTemplate
-from drift_forecast.timeline import Forecast
+from hpf_common.guidance import GuidanceField
+from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 
-from .guidance import GuidanceField
 from .margin import MarginPlan, extend_into_margin, plan_workspace
 from .metrics import PathMetrics, path_metrics
 from .navigation import PathResult, guidance_field, integrate_path

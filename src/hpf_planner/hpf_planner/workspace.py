@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from drift_forecast.grid import GridSpec
+from hpf_common.grid import GridSpec
 from scipy import ndimage
 
 __all__ = ["Workspace", "OCCUPIED_THRESHOLD"]

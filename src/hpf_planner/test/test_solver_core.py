@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from drift_forecast.grid import GridSpec
 from drift_forecast.scenarios import make_scenario
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.workspace import Workspace
 from scipy import ndimage

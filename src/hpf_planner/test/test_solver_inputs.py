@@ -8,8 +8,8 @@ import sys
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.workspace import Workspace
 

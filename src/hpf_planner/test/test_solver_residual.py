@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from drift_forecast.grid import GridSpec
 from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes
 from drift_forecast.scenarios import make_scenario
-from drift_forecast.template import DriftTemplate
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
 from hpf_planner.solver import PotentialSolution, SolverOptions, solve_potential
 from hpf_planner.workspace import Workspace
 from scipy import ndimage

@@ -18,7 +18,7 @@ from dataclasses import replace
 
 import numpy as np
 import scipy.sparse as sp
-from drift_forecast.template import DriftTemplate
+from hpf_common.template import DriftTemplate
 
 from ..workspace import Workspace
 from .anderson import Anderson
@@ -159,6 +159,7 @@ def _solve_once(
     A, b = system.assemble(c)
     inner = MultigridSolves(A, c, system.n_red)
     x, stages = _first_iterate(system, inner, A, b, options, initial, nonlinear)
+    del A, b, c  # the hierarchy holds A until the first update overwrites it
     picard = _Picard(system, inner, options, x, progress=progress, cancel=cancel, stall_iterations=stall_iterations)
     if nonlinear:
         picard.run(stages)
@@ -224,7 +225,7 @@ def _first_iterate(
     """
     weight = options.drift_weight
     if initial is not None:
-        return np.clip(np.asarray(initial, dtype=np.float64).ravel()[system.unknown_flat], 0.0, 1.0), [weight]
+        return np.clip(system.unknowns_of(np.asarray(initial, dtype=np.float64)), 0.0, 1.0), [weight]
     x = inner.solve(A, b, np.full(system.n, 0.5), START_TOLERANCE if nonlinear else options.linear_tolerance, 500)
     n_st = options.continuation_steps if nonlinear else 1
     return x, [weight * (k + 1) / n_st for k in range(n_st - 1)] + [weight]
@@ -287,7 +288,9 @@ class _Picard:
                 self.status = "stalled"
                 return
             self.inner.update_hierarchy(A, c)  # only now: an iterate that ends a stage is never solved with
+            del c  # not held while the next conductance is evaluated
             gx = self._inner_solve(A, b, r, res_of_A, weight, exact=last)
+            del A, b, res_of_A
             if gx is None:  # the exact inner solve's V passed: it is the result
                 self.status = "converged"
                 return
@@ -301,16 +304,15 @@ class _Picard:
         """
         opt = self.options
         c_new = self.system.conductance(self.system.full(self.x), weight)
-        c = c_new if (self._c_prev is None or opt.damping >= 1.0) else (
-            (1.0 - opt.damping) * self._c_prev + opt.damping * c_new
-        )
-        self._c_prev = c
-        A, b = self.system.assemble(c_new)
+        # A(c(x)) into the hierarchy's fine matrix: the previous update's, not needed any more
+        A, b = self.system.assemble(c_new, out=self.inner.spare_matrix())
         r, res = _residual_vector(A, b, self.x)
         if opt.damping < 1.0:
+            c = c_new if self._c_prev is None else (1.0 - opt.damping) * self._c_prev + opt.damping * c_new
+            self._c_prev = c
             A, b = self.system.assemble(c)
             return A, b, c, r, None
-        return A, b, c, r, res
+        return A, b, c_new, r, res
 
     def _stalled(self, r: float) -> bool:
         """Record the final stage's residual ``r`` of ``x``; True after too many updates without progress."""
@@ -331,7 +333,8 @@ class _Picard:
         if self._try_exact and exact and r <= EXACT_STEP_RESIDUAL * opt.tolerance:
             self._try_exact = False
             gx = self.inner.solve(A, b, self.x, opt.linear_tolerance, 1000, res_of_A)
-            A_e, b_e = self.system.assemble(self.system.conductance(self.system.full(gx), weight))
+            A_e, b_e = self.system.assemble(self.system.conductance(self.system.full(gx), weight),
+                                            out=self.inner.spare_matrix())
             r_e = _residual(A_e, b_e, gx)
             if r_e <= opt.tolerance:
                 self.exact = (gx, self.x, r_e)
@@ -352,13 +355,15 @@ def _final_solve(system: FiniteVolumeSystem, inner: MultigridSolves, options: So
     v = system.full(x)
     fu = system.cell_utility(v, w_used)
     c = system.face_utility(v, w_used) if options.face_rule == "face" else system.face_conductance(fu)
-    A, b = system.assemble(c)
+    del v
+    A, b = system.assemble(c, out=inner.spare_matrix())
     if nonlinear:
         inner.update_hierarchy(A, c)
+    del c
     x = inner.solve(A, b, x, options.linear_tolerance, 1000)
     v = system.full(x)
     if nonlinear:
-        A_r, b_r = system.assemble(system.conductance(v, options.drift_weight))
+        A_r, b_r = system.assemble(system.conductance(v, options.drift_weight), out=inner.spare_matrix())
         return v, fu, _residual(A_r, b_r, x)
     return v, fu, _residual(A, b, x)
 
@@ -381,7 +386,7 @@ def _validate_drift(ws: Workspace, drift: DriftTemplate | None) -> np.ndarray:
         raise ValueError(f"drift must be a DriftTemplate or None, got {type(drift).__name__}")
     if drift.grid != ws.grid:
         drift = drift.on_grid(ws.grid)
-    comps = np.asarray(drift.components, dtype=np.float64)
+    comps = np.asarray(drift.components, dtype=np.float64)  # the template's own array (not copied)
     if not np.all(np.isfinite(comps)):
         raise ValueError(f"drift field '{drift.name}' has non-finite values")
     return comps

@@ -32,6 +32,14 @@ GALERKIN_CHANGE = 0.05
 #: 14-16 / 15-17 / 15-17; 0.12: 16 / 16 / 25; the drift-aware solves of the six convergence drifts at 256^2 fail
 #: from 0.15 on (the hierarchy, aggregated once, no longer fits their conductances).
 STRENGTH_THETA = 0.05
+#: A Galerkin product whose entries cancelled below this fraction of its structural count is copied out of its buffer.
+SLACK_TRIM = 0.9
+#: A fine level with at least this many rows keeps no restriction R = P^T and computes its Galerkin product in
+#: GALERKIN_BLOCKS blocks of coarse rows (:meth:`Multigrid._galerkin_blocked`): neither ``R`` (but during the product)
+#: nor ``A P`` is held whole. Measured at 512^2 / 1024^2: 1.3-1.5x the time of the single product, 40-80 bytes per cell
+#: less at the solve's peak (``A P`` alone is ~48).
+GALERKIN_BLOCK_ROWS = 1 << 16
+GALERKIN_BLOCKS = 8
 
 
 class Multigrid:
@@ -56,9 +64,12 @@ class Multigrid:
     def __init__(self, A: sp.csr_matrix, max_coarse: int = 400, omega: float = 4.0 / 3.0, n_red: int = 0) -> None:
         self.A: list[sp.csr_matrix] = [A]
         self.P: list[sp.csr_matrix] = []
-        self.R: list[sp.csr_matrix] = []
+        self._R: list[sp.csr_matrix | None] = []  # R = P^T per level (None: a large level, see _galerkin_blocked)
         # the Galerkin products by kind: (structural entries, copies of the factors' index arrays it was counted for)
         self._product_nnz: dict[int, tuple[int, tuple[np.ndarray, ...]]] = {}
+        # the blocked Galerkin products of large levels: (per block the counts of A_k P and R_k (A_k P), the patterns)
+        self._block_bounds: dict[int, tuple[list[tuple[int, int]], tuple[np.ndarray, ...]]] = {}
+        self._block_rows = GALERKIN_BLOCK_ROWS  # fixed for this hierarchy (its block counts are per block)
         cand = np.ones(A.shape[0])
         while A.shape[0] > max_coarse:
             n = A.shape[0]
@@ -81,16 +92,22 @@ class Multigrid:
             smooth = (A @ tent).tocsr()
             smooth.data *= -np.repeat(weight, np.diff(smooth.indptr))  # -omega D^-1 A T, rows scaled in place
             P = (tent + smooth).tocsr()
-            R = P.T.tocsr()
-            level = len(self.P)
-            A = self._product(2 * level + 1, R, self._product(2 * level, A, P))
+            del tent, smooth, weight, absrow
+            if P.data.base is not None:  # the sum's buffers hold room for nnz(T) + nnz(smooth) entries: trim them
+                P = sp.csr_matrix((P.data.copy(), P.indices.copy(), P.indptr), shape=P.shape)
+            _freeze(P.indptr, P.indices, P.data)  # fixed for the hierarchy's life
+            if not self.P and n >= self._block_rows:  # the fine level: R = P^T only while its product is computed
+                self._R.append(None)
+            else:
+                R = P.T.tocsr()
+                _freeze(R.indptr, R.indices, R.data)
+                self._R.append(R)
             self.P.append(P)
-            self.R.append(R)
+            A = self._galerkin(len(self.P) - 1, A)
             self.A.append(A)
-        # a red-black fine level (see ``n_red``): the red rows' restriction R[:, :n_red] and their inverse diagonal
+        # a red-black fine level (see ``n_red``): the inverse diagonal of its red rows
         self.n_red = n_red if len(self.A) > 1 and red_black_split(self.A[0], n_red) else 0
         if self.n_red:
-            self._r_red = self.P[0][: self.n_red].T.tocsr()
             self._inv_red = 1.0 / self.A[0].data[self.A[0].indptr[: self.n_red]]
         # strict upper triangle U of every smoothed level (not needed on a red-black fine level): its CSR pattern
         # (indices, indptr, positions in A.data), the pattern of A it was taken from, and its data
@@ -135,11 +152,86 @@ class Multigrid:
             else:
                 self._refresh_upper(0)
         if galerkin:
-            for k, (P, R) in enumerate(zip(self.P, self.R)):
-                self.A[k + 1] = self._product(2 * k + 1, R, self._product(2 * k, self.A[k], P))
+            for k in range(len(self.P)):
+                self.A[k + 1] = self._galerkin(k, self.A[k])
                 if k + 1 < len(self.A) - 1:
                     self._refresh_upper(k + 1)
             self._factor()
+
+    @property
+    def R(self) -> list[sp.csr_matrix]:
+        """The restrictions ``R = P^T`` of every level (those of large levels are built on each access)."""
+        return [P.T.tocsr() if R is None else R for P, R in zip(self.P, self._R)]
+
+    def _galerkin(self, level: int, A: sp.csr_matrix) -> sp.csr_matrix:
+        """The coarse operator ``R A P`` of ``level`` for its matrix ``A`` (the product's counts kept, see below)."""
+        P, R = self.P[level], self._R[level]
+        if R is None:
+            return self._galerkin_blocked(level, A)
+        AP = self._product(2 * level, A, P)
+        if _frozen(A.indptr, A.indices):
+            # AP's pattern is a subset of the structural product of A's and P's (fixed) patterns, whatever entries
+            # cancelled: the structural count of R times that pattern bounds every R (A P) of them
+            key = 2 * level + 1
+            cached = self._product_nnz.get(key)
+            factors = (A.indptr, A.indices, P.indptr, P.indices, R.indptr, R.indices)
+            if cached is None or not _same_arrays(factors, cached[1]):
+                S = _structure(A) @ _structure(P)  # positive entries: none cancels
+                self._product_nnz[key] = cached = (
+                    int(_sparsetools.csr_matmat_maxnnz(R.shape[0], S.shape[1], R.indptr, R.indices, S.indptr,
+                                                       S.indices)),
+                    factors,
+                )
+                del S
+            return self._fill_product(R, AP, cached[0])
+        return self._product(2 * level + 1, R, AP)
+
+    def _galerkin_blocked(self, level: int, A: sp.csr_matrix) -> sp.csr_matrix:
+        """``R A P`` block of coarse rows by block: rows ``I`` of it are ``R[I] (A[J] P)``, J the fine rows R[I] reads.
+
+        ``R = P^T`` is built for the call only and ``A P`` is never held whole (a block's ``A[J] P`` is); every row
+        is the one the single product gives, entry for entry (the kernel sums row I's terms in the order of R's
+        row, the same here; the blocks' rows of ``A`` and their columns keep their order). The blocks' structural
+        counts are kept as in :meth:`_galerkin`, keyed by the read-only patterns of A and P.
+        """
+        P = self.P[level]
+        n, nc = A.shape[0], P.shape[1]
+        R = P.T.tocsr()
+        index = R.indptr.dtype
+        step = -(-nc // GALERKIN_BLOCKS)  # coarse rows per block
+        starts = list(range(0, nc, step))
+        factors = (A.indptr, A.indices, P.indptr, P.indices)
+        cached = self._block_bounds.get(level)
+        fresh = cached is None or not _frozen(*factors) or not _same_arrays(factors, cached[1])
+        bounds: list[tuple[int, int]] = [] if fresh else cached[0]  # type: ignore[index]
+        reads = np.zeros(n, dtype=bool)  # the fine rows a block of R reads (reset after each block)
+        position = np.empty(n, dtype=index)  # a fine row's position among them (read only where set)
+        indptr_parts, indices_parts, data_parts, offset = [np.zeros(1, dtype=index)], [], [], 0
+        for k, lo in enumerate(starts):
+            hi = min(nc, lo + step)
+            R_rows = _row_block(R, lo, hi)
+            reads[R_rows.indices] = True
+            rows = np.flatnonzero(reads).astype(index)
+            reads[rows] = False
+            position[rows] = np.arange(rows.size, dtype=index)
+            R_local = sp.csr_matrix((R_rows.data, position[R_rows.indices], R_rows.indptr), shape=(hi - lo, rows.size))
+            A_local = A[rows]  # the rows in order, each row's columns in A's order
+            if fresh:
+                S = _structure(A_local) @ _structure(P)  # A_local P's pattern whatever cancels
+                bounds.append((_max_entries(A_local, P), _max_entries(R_local, S)))
+                del S
+            AP = self._fill_product(A_local, P, bounds[k][0])
+            del A_local
+            part = self._fill_product(R_local, AP, bounds[k][1])
+            del AP, R_local
+            indptr_parts.append(part.indptr[1:] + offset)
+            indices_parts.append(part.indices)
+            data_parts.append(part.data)
+            offset += part.indptr[-1]
+        if fresh and _frozen(*factors):
+            self._block_bounds[level] = (bounds, factors)
+        return sp.csr_matrix((np.concatenate(data_parts), np.concatenate(indices_parts), np.concatenate(indptr_parts)),
+                             shape=(nc, nc))
 
     def _product(self, key: int, A: sp.csr_matrix, B: sp.csr_matrix) -> sp.csr_matrix:
         """``A @ B`` (CSR) through scipy's kernels, for the Galerkin updates of fixed factor patterns.
@@ -147,6 +239,8 @@ class Multigrid:
         scipy counts the product's structural entries (a symbolic pass), then fills it and drops the exact zeros.
         The count depends on the patterns only, so it is kept per kind of product (``key``) with the factor patterns
         it was made for, and a later product of the same patterns runs only the filling kernel (the same result).
+        A pattern is recognised by identity when its arrays are read-only (the fine level's, P's, R's: fixed for the
+        hierarchy's life), otherwise by content, against private copies.
         """
         if A.shape[1] != B.shape[0]:  # the kernel does not check (it would read past B's row pointers)
             raise ValueError(f"matrix product of shapes {A.shape} and {B.shape}")
@@ -156,20 +250,28 @@ class Multigrid:
         if any(x.dtype != index for x in patterns):
             return (A @ B).tocsr()
         cached = self._product_nnz.get(key)
-        # compared by content with private copies: the kernel writes up to ``bound`` entries, so a stale count
-        # (a factor pattern changed in place) must never pass
-        if cached is None or not all(x.size == y.size and np.array_equal(x, y) for x, y in zip(patterns, cached[1])):
+        # the kernel writes up to ``bound`` entries, so a stale count (a factor pattern changed in place) must never
+        # pass: writable patterns are compared by content with private copies
+        if cached is None or not _same_arrays(patterns, cached[1]):
             bound = int(_sparsetools.csr_matmat_maxnnz(m, n, *patterns))
-            cached = (bound, tuple(x.copy() for x in patterns))
+            cached = (bound, tuple(x if _frozen(x) else x.copy() for x in patterns))
             self._product_nnz[key] = cached
-        bound = cached[0]
-        if bound >= np.iinfo(index).max:
+        return self._fill_product(A, B, cached[0])
+
+    @staticmethod
+    def _fill_product(A: sp.csr_matrix, B: sp.csr_matrix, bound: int) -> sp.csr_matrix:
+        """``A @ B`` by scipy's filling kernel into buffers of ``bound`` entries (>= its structural count)."""
+        m, n = A.shape[0], B.shape[1]
+        index = A.indptr.dtype
+        if bound >= np.iinfo(index).max or any(x.dtype != index for x in (A.indices, B.indptr, B.indices)):
             return (A @ B).tocsr()
         indptr = np.empty(m + 1, dtype=index)
         indices = np.empty(bound, dtype=index)
         data = np.empty(bound)
         _sparsetools.csr_matmat(m, n, A.indptr, A.indices, A.data, B.indptr, B.indices, B.data, indptr, indices, data)
         nnz = int(indptr[-1])
+        if nnz < SLACK_TRIM * bound:  # entries cancelled: do not keep the unused buffer
+            indices, data = indices[:nnz].copy(), data[:nnz].copy()
         return sp.csr_matrix((data[:nnz], indices[:nnz], indptr), shape=(m, n))
 
     @property
@@ -201,20 +303,20 @@ class Multigrid:
             ux = np.zeros(nr)
             _sparsetools.csr_matvec(nr, n, A.indptr[: nr + 1], A.indices, A.data, x, ux)
             ux -= b[:nr]  # A_r x - b_r = -(residual), as U x is below
-            R = self._r_red
         else:
             u_indices, u_indptr, _ = self._upper[level]
             x = np.zeros_like(b)
             pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, 0, n, 1)
             ux = np.zeros(n)
             _sparsetools.csr_matvec(n, n, u_indptr, u_indices, self._upper_data[level], x, ux)
-            R = self.R[level]
-        nc = R.shape[0]
+        P = self.P[level]
+        nc = P.shape[1]
         rc = np.zeros(nc)
-        _sparsetools.csr_matvec(nc, ux.size, R.indptr, R.indices, R.data, ux, rc)
+        # R ux = P^T ux: P's rows (of the ux.size rows that hold ux) as the columns of R, scattered in row order (the
+        # order in which a product with R's rows would sum them)
+        _sparsetools.csc_matvec(nc, ux.size, P.indptr[: ux.size + 1], P.indices, P.data, ux, rc)
         np.negative(rc, out=rc)  # R (b - A x) = -R U x
         ec = self.vcycle(rc, level + 1)
-        P = self.P[level]
         _sparsetools.csr_matvec(n, nc, P.indptr, P.indices, P.data, ec, x)  # x += P ec
         pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, n - 1, -1, -1)
         return x
@@ -259,21 +361,32 @@ class MultigridSolves:
         self.mg = Multigrid(A, n_red=n_red)
         self.cg_steps = 0
         self.galerkin_updates = 0
-        self._inv_c_galerkin = 1.0 / c  # 1 / the face conductances the coarse operators were computed for
+        self._inv_c_galerkin = _reciprocal32(c)  # 1 / the face conductances the coarse operators were computed for
+        self._stale = False  # the fine matrix was handed out to be overwritten (:meth:`spare_matrix`)
+
+    def spare_matrix(self) -> sp.csr_matrix:
+        """The hierarchy's fine matrix, for the caller to overwrite (``FiniteVolumeSystem.assemble(out=...)``).
+
+        The hierarchy counts as stale until the next :meth:`update_hierarchy` or :meth:`solve`, which refresh it.
+        """
+        self._stale = True
+        return self.mg.A[0]
 
     def update_hierarchy(self, A: sp.csr_matrix, c: np.ndarray) -> None:
         """Make ``A`` (face conductances ``c``) the fine matrix; the coarse operators too once ``c`` moved enough."""
         galerkin = needs_galerkin(c, self._inv_c_galerkin)
         self.mg.update(A, galerkin=galerkin)
+        self._stale = False
         if galerkin:
-            self._inv_c_galerkin = 1.0 / c
+            self._inv_c_galerkin = _reciprocal32(c)
             self.galerkin_updates += 1
 
     def solve(self, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int,
               r0: np.ndarray | None = None) -> np.ndarray:
         """PCG for ``A x = b`` from ``x0`` to ``rtol`` (``r0`` = ``b - A x0`` when known)."""
-        if self.mg.A[0] is not A:
+        if self._stale or self.mg.A[0] is not A:
             self.mg.update(A, galerkin=False)
+            self._stale = False
         x, steps = self.mg.pcg(b, x0, rtol, maxiter, r0)
         self.cg_steps += steps
         return x
@@ -325,6 +438,52 @@ def red_black_split(A: sp.csr_matrix, n_red: int) -> bool:
     )
 
 
+def _frozen(*arrays: np.ndarray) -> bool:
+    """True when every array and the memory it views are read-only (their content cannot change in place)."""
+    for x in arrays:
+        view: np.ndarray | None = x
+        while view is not None:
+            if view.flags.writeable:
+                return False
+            view = view.base if isinstance(view.base, np.ndarray) else None
+    return True
+
+
+def _max_entries(A: sp.csr_matrix, B: sp.csr_matrix) -> int:
+    """The structural entry count of ``A @ B`` (scipy's symbolic pass)."""
+    return int(_sparsetools.csr_matmat_maxnnz(A.shape[0], B.shape[1], A.indptr, A.indices, B.indptr, B.indices))
+
+
+def _row_block(A: sp.csr_matrix, lo: int, hi: int) -> sp.csr_matrix:
+    """Rows ``lo:hi`` of ``A`` as a CSR matrix on views of A's data and indices (new row pointers)."""
+    start, stop = int(A.indptr[lo]), int(A.indptr[hi])
+    return sp.csr_matrix((A.data[start:stop], A.indices[start:stop], A.indptr[lo : hi + 1] - start),
+                         shape=(hi - lo, A.shape[1]))
+
+
+def _freeze(*arrays: np.ndarray) -> None:
+    """Make every array and the memory it views read-only (product counts are then keyed by identity)."""
+    for x in arrays:
+        view: np.ndarray | None = x
+        while view is not None:
+            view.flags.writeable = False
+            view = view.base if isinstance(view.base, np.ndarray) else None
+
+
+def _same_arrays(xs: tuple[np.ndarray, ...], ys: tuple[np.ndarray, ...]) -> bool:
+    """Pairwise the same index arrays: the same read-only memory, or equal content."""
+    return all(
+        x.dtype == y.dtype and x.size == y.size
+        and ((x.ctypes.data == y.ctypes.data and _frozen(x, y)) or bool(np.array_equal(x, y)))
+        for x, y in zip(xs, ys)
+    )
+
+
+def _structure(A: sp.csr_matrix) -> sp.csr_matrix:
+    """A's pattern with every entry 1 (a product of such has all its structural entries)."""
+    return sp.csr_matrix((np.ones(A.indices.size), A.indices, A.indptr), shape=A.shape)
+
+
 def _same_array(x: np.ndarray, y: np.ndarray) -> bool:
     """Equal index arrays; the same memory (scipy wraps the fixed fine pattern in new views) without comparing."""
     return x.size == y.size and (x.ctypes.data == y.ctypes.data or bool(np.array_equal(x, y)))
@@ -338,6 +497,11 @@ def _strict_upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     indptr = np.zeros(n + 1, dtype=A.indptr.dtype)
     np.cumsum(np.bincount(rows[upper], minlength=n), out=indptr[1:])
     return A.indices[upper], indptr, upper
+
+
+def _reciprocal32(c: np.ndarray) -> np.ndarray:
+    """``1 / c`` in float32 (the Galerkin trigger's reference: 6e-8 relative against its 5 % threshold)."""
+    return np.divide(1.0, c, out=np.empty(c.size, dtype=np.float32))
 
 
 def needs_galerkin(c: np.ndarray, inv_c_galerkin: np.ndarray) -> bool:

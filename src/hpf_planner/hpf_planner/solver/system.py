@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -50,10 +52,19 @@ MONOTONE_LOG_SLOPE = 1.7
 ENVELOPE_ANGLES = 1025
 ENVELOPE_SPEED_STEP = 1.0 / 64.0
 ENVELOPE_MAX_SPEEDS = 1025
+#: Entries per block of the int32 gather that fills A's data (numpy copies an index block to intp: a block bounds
+#: that copy; measured 64k-1M entries equally fast).
+GATHER_BLOCK = 1 << 18
 
 
 class FiniteVolumeSystem:
-    """Finite-volume structure of one workspace with fixed Dirichlet cells (no per-cell loops)."""
+    """Finite-volume structure of one workspace with fixed Dirichlet cells (no per-cell loops).
+
+    Held per cell: the drift's unit direction (float64), a few masks, the CSR pattern of A (int32 while it fits) and
+    the map from the face conductances to A's data (int32). Faces are numbered axis by axis, in the flat order of
+    each axis' face grid (``face_open[ax]``); the face end cells ``fa``/``fb`` are computed on demand (tests and
+    benchmarks), the solve works on the face grids.
+    """
 
     def __init__(self, ws: Workspace, start: tuple[int, ...], goal: tuple[int, ...], options: SolverOptions,
                  drift: np.ndarray | None = None) -> None:
@@ -61,132 +72,226 @@ class FiniteVolumeSystem:
         self.ndim = ws.grid.ndim
         self.h = ws.grid.resolution_m
         self.options = options
-        # the solve's drift Psi (ndim, *shape), |Psi| and Psi / |Psi| (0 where |Psi| <= DIRECTION_EPS max |Psi|)
+        self.start, self.goal = tuple(start), tuple(goal)
+        # the solve's drift Psi (ndim, *shape; the caller's array, not copied) and Psi / |Psi| (0 where |Psi| <=
+        # DIRECTION_EPS max |Psi|); |Psi| itself on demand (:attr:`speed`: the paper utility does not use it)
         self.drift = np.zeros((self.ndim, *self.shape)) if drift is None else drift
-        self.speed = np.sqrt(np.sum(self.drift * self.drift, axis=0))
-        self.speed_max = float(self.speed.max(initial=0.0))
-        ok = self.speed > DIRECTION_EPS * max(self.speed_max, 1e-300)
-        self.unit_drift = np.where(ok, self.drift / np.where(ok, self.speed, 1.0), 0.0)
+        speed = self._drift_speed()
+        self.speed_max = float(speed.max(initial=0.0))
+        ok = speed > DIRECTION_EPS * max(self.speed_max, 1e-300)
+        self.unit_drift = np.where(ok, self.drift / np.where(ok, speed, 1.0), 0.0)
+        if options.utility != "paper":
+            self.__dict__["speed"] = speed
+        del speed, ok
         free = ws.free
         if options.boundary == "neumann":
             labels, _ = ndimage.label(free)
             if labels[start] != labels[goal]:
                 raise ValueError(f"start cell {start} is not connected to goal cell {goal} through free space")
             active = labels == labels[goal]
+            del labels
         else:
             active = np.ones(self.shape, dtype=bool)
         self.active = active
         self.free_active = active & free
         self.obstacle_in_system = active & ~free
-        n_cells = active.size
-        is_dir = np.zeros(self.shape, dtype=bool)
-        is_dir[start] = True
-        is_dir[goal] = True
-        self.v_dir = np.zeros(self.shape)
-        self.v_dir[start] = 1.0
-        unknown = active & ~is_dir
+        unknown = active.copy()
+        unknown[start] = False
+        unknown[goal] = False
         self.unknown = unknown
         # unknowns numbered red-black: the cells of even coordinate sum first, then the odd ones, each in flat order.
         # Faces join cells of opposite colours, so the matrix is [[D_r, A_rb], [A_br, D_b]] and a lexicographic
         # Gauss-Seidel sweep is a red-black one: no row depends on the row just updated (2.5x faster per sweep than
         # flat order, where each row waits for its predecessor), and a sweep smooths as well.
-        cells = np.flatnonzero(unknown)
-        red = np.sum(np.unravel_index(cells, self.shape), axis=0) % 2 == 0
-        self.unknown_flat = np.concatenate([cells[red], cells[~red]])
-        self.n = self.unknown_flat.size
+        red = unknown & (_parity(self.shape) == 0)
         self.n_red = int(np.count_nonzero(red))
-        uidx = np.full(n_cells, -1, dtype=np.int64)
-        uidx[self.unknown_flat] = np.arange(self.n)
-        # faces along every array axis between two active cells
-        flat = np.arange(n_cells).reshape(self.shape)
+        self.unknown_flat = np.concatenate([np.flatnonzero(red), np.flatnonzero(unknown & ~red)])
+        del red
+        self.n = self.unknown_flat.size
+        # faces along every array axis between two active cells (numbered axis by axis, each in flat order)
         self.face_open: list[np.ndarray] = []
-        fa, fb = [], []
         for ax in range(self.ndim):
-            lo = [slice(None)] * self.ndim
-            hi = [slice(None)] * self.ndim
-            lo[ax] = slice(0, -1)
-            hi[ax] = slice(1, None)
-            open_ = active[tuple(lo)] & active[tuple(hi)]
-            self.face_open.append(open_)
-            fa.append(flat[tuple(lo)][open_])
-            fb.append(flat[tuple(hi)][open_])
-        self._face_counts = [f.size for f in fa]  # open faces per array axis, in the order of fa/fb
-        self.fa = np.concatenate(fa)
-        self.fb = np.concatenate(fb)
-        self.face_obstacle = (~free.ravel()[self.fa]) | (~free.ravel()[self.fb])
-        self._build_maps(uidx)
-        self._full_base = np.where(self.active, self.v_dir, 1.0).ravel()  # full() fills in the unknowns
-        self._open_scale = [f * (0.5 / self.h) for f in self.face_open]  # 0.5/h on open faces, 0 on closed
+            lo, hi = self._slices(ax)
+            self.face_open.append(active[lo] & active[hi])
+        self._face_counts = [int(np.count_nonzero(f)) for f in self.face_open]  # open faces per array axis
+        self._all_open = [count == f.size for count, f in zip(self._face_counts, self.face_open)]
+        self.n_faces = sum(self._face_counts)
+        self._build_maps()
         self._envelopes: dict[float, np.ndarray | None] = {}  # weight -> log Fu envelope table (None: monotone)
 
+    @functools.cached_property
+    def speed(self) -> np.ndarray:
+        """|Psi| at the cells (computed on first use for the paper utility, which does not need it)."""
+        return self._drift_speed()
+
+    def _utility_speed(self) -> np.ndarray:
+        """|Psi| at the cells where the utility reads it; a placeholder 0 for the paper utility, which does not."""
+        return np.zeros(()) if self.options.utility == "paper" else self.speed
+
+    def _drift_speed(self) -> np.ndarray:
+        return np.sqrt(np.sum(self.drift * self.drift, axis=0))
+
+    @property
+    def v_dir(self) -> np.ndarray:
+        """The Dirichlet values on the grid: 1 at the start cell, 0 elsewhere."""
+        v = np.zeros(self.shape)
+        v[self.start] = 1.0
+        return v
+
+    def _face_cells(self, upper: bool) -> np.ndarray:
+        """Flat index of the lower (``upper=False``) or upper end cell of every open face (order of the faces)."""
+        flat = np.arange(int(np.prod(self.shape))).reshape(self.shape)
+        return np.concatenate([flat[self._slices(ax)[int(upper)]][self.face_open[ax]] for ax in range(self.ndim)])
+
+    @functools.cached_property
+    def fa(self) -> np.ndarray:
+        """Flat index of every open face's lower cell (int64; computed on first use, the solve does not)."""
+        return self._face_cells(False)
+
+    @functools.cached_property
+    def fb(self) -> np.ndarray:
+        """Flat index of every open face's upper cell (the cell ``fa + stride`` along the face's axis)."""
+        return self._face_cells(True)
+
+    @functools.cached_property
+    def face_obstacle(self) -> np.ndarray:
+        """True at the open faces with an obstacle cell on either side (eq. 11)."""
+        blocked = self.obstacle_in_system
+        return self._on_faces(lambda lo, hi: blocked[lo] | blocked[hi], dtype=bool)
+
+    def _on_faces(self, pair: Callable[[tuple[slice, ...], tuple[slice, ...]], np.ndarray],
+                  dtype: type = np.float64, out: np.ndarray | None = None) -> np.ndarray:
+        """``pair(lo, hi)`` (a grid over one axis' faces) at the open faces, axis by axis (the face order)."""
+        out = np.empty(self.n_faces, dtype=dtype) if out is None else out
+        start = 0
+        for ax in range(self.ndim):
+            lo, hi = self._slices(ax)
+            stop = start + self._face_counts[ax]
+            values = pair(lo, hi)
+            if self._all_open[ax]:
+                out[start:stop] = values.ravel()
+            else:
+                out[start:stop] = values[self.face_open[ax]]
+            start = stop
+        return out
+
     # -------------------------------------------------------------- assembly
-    def _build_maps(self, uidx: np.ndarray) -> None:
-        """The fixed CSR pattern of A and the index maps face conductance -> CSR data of A and -> b.
+    def _build_maps(self) -> None:
+        """The fixed CSR pattern of A and the index map face conductance -> CSR data of A; b's few terms.
 
         Built straight from the grid, no sort: an unknown's neighbours have the other colour and, within a colour,
         unknowns are numbered in flat order, so by increasing column a row holds its lower neighbours along axes 0,
         1, ..., then its upper ones along the last axis back to axis 0, with the diagonal first in a red row and
         last in a black one (red unknowns are numbered before black ones). Each CSR entry takes ``ext[src]``,
         ext = [-c (faces), diagonal (unknowns)]; the diagonal is the sum of the conductances of a cell's open faces
-        (Dirichlet neighbours included), through an incidence matrix (a CSR product streams, where a bincount
-        scatters).
+        (Dirichlet neighbours included), summed on the grid (:meth:`_diagonal`).
         """
-        nf, n, shape = self.fa.size, self.n, self.shape
+        nf, n, shape = self.n_faces, self.n, self.shape
         uf = self.unknown_flat
-        strides = [int(np.prod(shape[ax + 1:], dtype=np.int64)) for ax in range(self.ndim)]
-        # face ids per cell: up[ax] = the face to the cell + e_ax, down[ax] = the face to the cell - e_ax (-1: none)
-        up, down = [], []
+        index = np.int32 if max(n, nf + n) < np.iinfo(np.int32).max else np.int64  # scipy's index type
+        uidx = np.full(shape, -1, dtype=index)  # unknown number of every cell, -1: none
+        uidx.ravel()[uf] = np.arange(n, dtype=index)
+        # per unknown and per neighbour slot (ax, side): the face to that neighbour and the neighbour's unknown number
+        # (-1: no face, or a Dirichlet neighbour); b's terms: the faces from the start cell to an unknown neighbour
+        up_face, down_face, up_col, down_col = [], [], [], []
+        self._rhs_rows, self._rhs_faces = [], []
         first = 0
         for ax in range(self.ndim):
             lo, hi = self._slices(ax)
-            ids = np.full(self.face_open[ax].shape, -1, dtype=np.int64)
-            ids[self.face_open[ax]] = np.arange(first, first + self._face_counts[ax])
+            ids = np.full(self.face_open[ax].shape, -1, dtype=index)  # face id by its lower cell
+            ids[self.face_open[ax]] = np.arange(first, first + self._face_counts[ax], dtype=index)
             first += self._face_counts[ax]
-            u = np.full(shape, -1, dtype=np.int64)
-            u[lo] = ids
-            d = np.full(shape, -1, dtype=np.int64)
-            d[hi] = ids
-            up.append(u.ravel()[uf])
-            down.append(d.ravel()[uf])
-        rows = np.arange(n)
-        index = np.int32 if max(n, nf + n) < np.iinfo(np.int32).max else np.int64  # scipy's index type
-        # neighbour slots by increasing column: (face, column) per unknown, -1 where there is no entry
-        faces = [down[ax] for ax in range(self.ndim)] + [up[ax] for ax in reversed(range(self.ndim))]
-        offsets = [-strides[ax] for ax in range(self.ndim)] + [strides[ax] for ax in reversed(range(self.ndim))]
-        cols = [np.where(f >= 0, uidx[np.where(f >= 0, uf + off, 0)], -1) for f, off in zip(faces, offsets)]
+            grid = np.full(shape, -1, dtype=index)
+            grid[lo] = ids  # the face to the cell + e_ax
+            up_face.append(grid.ravel()[uf])
+            grid[lo] = uidx[hi]
+            up_col.append(grid.ravel()[uf])
+            grid.fill(-1)
+            grid[hi] = ids  # the face to the cell - e_ax
+            down_face.append(grid.ravel()[uf])
+            grid[hi] = uidx[lo]
+            down_col.append(grid.ravel()[uf])
+            for step in (-1, 1):
+                nb = list(self.start)
+                nb[ax] += step
+                if 0 <= nb[ax] < shape[ax] and uidx[tuple(nb)] >= 0:
+                    lower = tuple(min(a, b) for a, b in zip(nb, self.start))
+                    self._rhs_rows.append(int(uidx[tuple(nb)]))
+                    self._rhs_faces.append(int(ids[lower]))
+            del ids, grid
+        del uidx
+        rows: np.ndarray = np.arange(n, dtype=index)
         red = rows < self.n_red  # the diagonal: first in a red row, last in a black one
-        cols = [np.where(red, rows, -1), *cols, np.where(red, -1, rows)]
-        faces = [nf + rows, *faces, nf + rows]
+        cols = [np.where(red, rows, -1), *down_col, *reversed(up_col), np.where(red, -1, rows)]
+        faces = [nf + rows, *down_face, *reversed(up_face), nf + rows]
+        del red, down_col, up_col
         # (short-axis reductions are slow in numpy: row counts as sums of the slots' masks)
-        self.pattern = _csr_from_slots(cols, [c >= 0 for c in cols], (n, n), index)
-        self.pattern.has_sorted_indices = True
-        self._src = np.stack(faces, axis=1)[np.stack([c >= 0 for c in cols], axis=1)]
-        # the diagonal's faces by increasing face id (the summation order): lower then upper face, axis by axis
-        diag_faces = [f for ax in range(self.ndim) for f in (down[ax], up[ax])]
-        self._diag_map = _csr_from_slots(diag_faces, [f >= 0 for f in diag_faces], (n, nf), index)
-        self._diag_map.data[:] = 1.0
-        # b: conductance times the Dirichlet value across the faces between an unknown and a Dirichlet cell
-        ua, ub = uidx[self.fa], uidx[self.fb]
-        ra, rb = np.flatnonzero((ua >= 0) & (ub < 0)), np.flatnonzero((ua < 0) & (ub >= 0))
-        vd = self.v_dir.ravel()
-        rhs_vals = np.concatenate([vd[self.fb[ra]], vd[self.fa[rb]]])
-        self._rhs_map = sp.csr_matrix((rhs_vals, (np.concatenate([ua[ra], ub[rb]]), np.concatenate([ra, rb]))),
-                                      shape=(n, nf))
+        present = [c >= 0 for c in cols]
+        self.pattern = _pattern_from_slots(cols, present, n, index)
+        del cols
+        self._src = np.stack(faces, axis=1)[np.stack(present, axis=1)]
+        del faces, present
+        # b: the conductance of each face from the start cell (V = 1) to an unknown (a cell meets the start through
+        # one face at most; the goal's faces add V = 0)
 
-    def assemble(self, c: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
-        """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data."""
-        n = self.n
-        ext = np.empty(c.size + n)
-        np.negative(c, out=ext[: c.size])
-        ext[c.size :] = self._diag_map @ c
-        A = sp.csr_matrix((ext[self._src], self.pattern.indices, self.pattern.indptr), shape=(n, n))
-        return A, self._rhs_map @ c
+    def _diagonal(self, c: np.ndarray, out: np.ndarray) -> None:
+        """The diagonal of A(c) into ``out`` (one per unknown): the sum of the conductances of each cell's faces.
+
+        Summed on the grid in the order lower then upper face, axis by axis (that of increasing face id; a missing
+        face adds an exact 0).
+        """
+        d = np.zeros(self.shape)
+        start = 0
+        for ax in range(self.ndim):
+            lo, hi = self._slices(ax)
+            stop = start + self._face_counts[ax]
+            if self._all_open[ax]:
+                cf = c[start:stop].reshape(self.face_open[ax].shape)
+            else:
+                cf = np.zeros(self.face_open[ax].shape)
+                cf[self.face_open[ax]] = c[start:stop]
+            d[hi] += cf  # the face below the cell
+            d[lo] += cf  # the face above it
+            start = stop
+        np.take(d.ravel(), self.unknown_flat, out=out, mode="clip")  # ("raise" is 10x slower with out=)
+
+    def assemble(self, c: np.ndarray, out: sp.csr_matrix | None = None) -> tuple[sp.csr_matrix, np.ndarray]:
+        """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data.
+
+        With ``out`` (a matrix from an earlier call, no longer needed), its data array is overwritten and it is
+        returned as A.
+        """
+        n, nf = self.n, self.n_faces
+        ext = np.empty(nf + n)
+        np.negative(c, out=ext[:nf])
+        self._diagonal(c, ext[nf:])
+        src = self._src
+        pattern = self.pattern
+        if (out is not None and out.data.size == src.size and out.indices.ctypes.data == pattern.indices.ctypes.data
+                and out.indptr.ctypes.data == pattern.indptr.ctypes.data):
+            data = out.data
+        else:
+            data = np.empty(src.size)
+        for k in range(0, src.size, GATHER_BLOCK):  # int32 indices: blocks bound numpy's intp copy of them
+            np.take(ext, src[k : k + GATHER_BLOCK], out=data[k : k + GATHER_BLOCK], mode="clip")
+        if out is not None and data is out.data:
+            A = out
+        else:
+            A = sp.csr_matrix((data, pattern.indices, pattern.indptr), shape=(n, n))
+        b = np.zeros(n)
+        b[self._rhs_rows] = c[self._rhs_faces]
+        return A, b
 
     def full(self, x: np.ndarray) -> np.ndarray:
-        """V on the grid from the unknowns (inactive cells = 1)."""
-        v = self._full_base.copy()
-        v[self.unknown_flat] = x
-        return v.reshape(self.shape)
+        """V on the grid from the unknowns (inactive cells = 1, the start 1, the goal 0)."""
+        v = np.ones(self.shape)
+        v[self.goal] = 0.0
+        v.ravel()[self.unknown_flat] = x
+        return v
+
+    def unknowns_of(self, v: np.ndarray) -> np.ndarray:
+        """The unknowns' values of a grid array (the inverse of :meth:`full` on the unknowns)."""
+        return np.asarray(v).ravel()[self.unknown_flat]
 
     # -------------------------------------------------------------- Fu(grad V)
     def _slices(self, ax: int) -> tuple[tuple[slice, ...], tuple[slice, ...]]:
@@ -201,7 +306,9 @@ class FiniteVolumeSystem:
         out = np.empty((self.ndim, *self.shape))
         for ax in range(self.ndim):
             d = np.diff(v, axis=ax)
-            d *= self._open_scale[ax]
+            d *= 0.5 / self.h
+            if not self._all_open[ax]:
+                d *= self.face_open[ax]  # closed faces count 0 (a product, as the old float mask: the same zeros)
             g = out[self.ndim - 1 - ax]
             # g = d padded by a zero face on both ends along ax, the two faces of every cell summed
             if self.shape[ax] < 2:
@@ -290,7 +397,7 @@ class FiniteVolumeSystem:
             fu = np.ones(self.shape)
         else:
             cos, _ = self.cell_cos(self.gradient(v))
-            fu = self.utility_of_cos(cos, self.speed, weight)
+            fu = self.utility_of_cos(cos, self._utility_speed(), weight)
         fu = np.maximum(fu, floor)
         if opt.boundary == "zero-utility":
             fu = np.where(self.obstacle_in_system, floor * OBSTACLE_CONDUCTANCE_FACTOR, fu)
@@ -303,9 +410,11 @@ class FiniteVolumeSystem:
         Unit direction (ndim, faces), 0 where |Psi_f| is below DIRECTION_EPS of the largest; magnitude (faces,).
         Fixed per solve; computed on first use.
         """
-        d = self.drift.reshape(self.ndim, -1)
-        p = d[:, self.fa]
-        p += d[:, self.fb]
+        # laid out face by face (the layout of the gather this replaced: einsum's sums over three components
+        # round by layout)
+        p = np.empty((self.n_faces, self.ndim)).T
+        for k in range(self.ndim):
+            self._on_faces(functools.partial(_pair_sum, self.drift[k]), out=p[k])
         p *= 0.5
         speed = np.sqrt(np.einsum("i...,i...->...", p, p))
         ok = speed > DIRECTION_EPS * max(float(speed.max(initial=0.0)), 1e-300)
@@ -318,7 +427,7 @@ class FiniteVolumeSystem:
         Normal part: the compact difference ``(V_b - V_a)/h``; tangential part: the mean of the two cell gradients.
         """
         gc = self.gradient(v)
-        out = np.empty((self.ndim, self.fa.size))
+        out = np.empty((self.ndim, self.n_faces))
         start = 0
         for ax in range(self.ndim):
             lo, hi = self._slices(ax)
@@ -337,7 +446,7 @@ class FiniteVolumeSystem:
         """Fu evaluated at every open face from the face gradient and the face drift."""
         opt = self.options
         if opt.utility == "harmonic" or weight == 0.0:
-            c = np.ones(self.fa.size)
+            c = np.ones(self.n_faces)
         else:
             g = self.face_gradient(v)
             unit, speed = self._face_drift
@@ -358,10 +467,9 @@ class FiniteVolumeSystem:
         return self.face_conductance(self.cell_utility(v, weight))
 
     def face_conductance(self, fu: np.ndarray) -> np.ndarray:
-        """Harmonic mean of the two cells' Fu (> 0) at every open face (order of ``fa``/``fb``): 2 / (1/a + 1/b)."""
-        inv = np.reciprocal(np.asarray(fu, dtype=np.float64).ravel())
-        c = inv[self.fa]
-        c += inv[self.fb]
+        """Harmonic mean of the two cells' Fu (> 0) at every open face (the face order): 2 / (1/a + 1/b)."""
+        inv = np.reciprocal(np.asarray(fu, dtype=np.float64).reshape(self.shape))
+        c = self._on_faces(lambda lo, hi: np.add(inv[lo], inv[hi]))
         np.divide(2.0, c, out=c)
         return c
 
@@ -378,13 +486,36 @@ def monotone_envelope(log_fu: np.ndarray, step: float, slope: float = MONOTONE_L
     return np.maximum(forward, backward)
 
 
-def _csr_from_slots(slots: list[np.ndarray], present: list[np.ndarray], shape: tuple[int, int],
-                    index: type) -> sp.csr_matrix:
-    """CSR matrix with, in row r, the columns ``slots[k][r]`` where ``present[k][r]``, in slot order (data 0)."""
-    counts: np.ndarray = np.zeros(shape[0], dtype=index)
+class CsrPattern(NamedTuple):
+    """A CSR sparsity pattern: column indices and row pointers (read-only)."""
+
+    indices: np.ndarray
+    indptr: np.ndarray
+
+
+def _pattern_from_slots(slots: list[np.ndarray], present: list[np.ndarray], rows: int, index: type) -> CsrPattern:
+    """The CSR pattern with, in row r, the columns ``slots[k][r]`` where ``present[k][r]``, in slot order."""
+    counts: np.ndarray = np.zeros(rows, dtype=index)
     for m in present:
         counts += m
-    indptr: np.ndarray = np.zeros(shape[0] + 1, dtype=index)
+    indptr: np.ndarray = np.zeros(rows + 1, dtype=index)
     np.cumsum(counts, out=indptr[1:])
-    indices = np.stack(slots, axis=1)[np.stack(present, axis=1)].astype(index)
-    return sp.csr_matrix((np.zeros(indices.size), indices, indptr), shape=shape)
+    indices = np.stack(slots, axis=1)[np.stack(present, axis=1)].astype(index, copy=False)
+    indices.flags.writeable = False  # shared by every A(c); the multigrid keys its product counts by identity
+    indptr.flags.writeable = False
+    return CsrPattern(indices, indptr)
+
+
+def _pair_sum(grid: np.ndarray, lo: tuple[slice, ...], hi: tuple[slice, ...]) -> np.ndarray:
+    """``grid[lo] + grid[hi]``: the two cells of every face along one axis."""
+    return np.add(grid[lo], grid[hi])
+
+
+def _parity(shape: tuple[int, ...]) -> np.ndarray:
+    """The coordinate sum of every cell modulo 2 (uint8 grid)."""
+    total = np.zeros(shape, dtype=np.uint8)
+    for ax, size in enumerate(shape):
+        along = [1] * len(shape)
+        along[ax] = size
+        total ^= (np.arange(size) & 1).astype(np.uint8).reshape(along)
+    return total

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 from hpf_common.grid import GridSpec
+from hpf_common.guidance import GuidanceField
 
-from ..guidance import GuidanceField
 from ..walls import drop_into_blocked
 from .varadhan import TimeOptimalSolution
 from .zermelo import workspace_parts
