@@ -10,26 +10,39 @@ import pytest
 DESIGN = Path(__file__).resolve().parents[3].parent / "shared" / "DESIGN.md"
 
 
-def _contract_rows() -> dict[str, str]:
+#: The contract's topic table (DESIGN.md section 5): topic -> QoS text, as written there.
+CONTRACT = {
+    "map": "reliable, transient local, depth 1",
+    "drift/templates": "reliable, transient local, depth 32",
+    "goal_pose": "reliable, depth 10",
+    "uav/odom": "reliable, depth 10",
+    "hpf/guidance": "reliable, transient local, depth 1",
+    "hpf/path": "reliable, transient local, depth 1",
+    "hpf/breakaway_points": "reliable, transient local, depth 1",
+    "hpf/status": "reliable, depth 10",
+    "hpf/markers": "reliable, depth 1",
+    "uav/cmd": "reliable, depth 10",
+    "uav/trajectory": "reliable, depth 1",
+}
+
+
+def _design_rows() -> dict[str, str]:
     rows = {}
     for line in DESIGN.read_text().splitlines():
         m = re.match(r"\| `([a-z_/]+)` \| [a-z_]+/[A-Za-z0-9]+ \| ([^|]*) \|", line)
-        if m:
+        if m and m.group(2).strip():
             rows[m.group(1)] = m.group(2).strip()
     return rows
 
 
-@pytest.mark.skipif(not DESIGN.exists(), reason="the contract (../shared/DESIGN.md) is not beside this checkout")
 def test_every_topic_of_the_contract_has_its_profile() -> None:
     from hpf_common.ros.qos import qos
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-    rows = _contract_rows()
-    assert len(rows) >= 11, rows
-    for topic, text in rows.items():
-        profile = qos("/clock" if topic == "clock" else topic)
-        if not text:  # /clock: the contract leaves it open
-            continue
+    if DESIGN.exists():  # the copy above is the contract's table (when the contract is beside this checkout)
+        assert _design_rows() == CONTRACT
+    for topic, text in CONTRACT.items():
+        profile = qos(topic)
         assert (profile.reliability == ReliabilityPolicy.RELIABLE) == ("reliable" in text), topic
         assert (profile.durability == DurabilityPolicy.TRANSIENT_LOCAL) == ("transient local" in text), topic
         depth = int(re.search(r"depth (\d+)", text).group(1))
