@@ -178,6 +178,8 @@ def test_mavlink_signing_mavproxy_and_the_bridge_accept_each_other_and_replays_a
         # MAVProxy goes away; the link goes down; its captured frames come back later: dropped as replayed.
         gcs.stop()
         ros.wait(lambda: last_status(ros).get("link_up") == "False", 10, "link down after MAVProxy left")
+        ros.spin_for(1.5)  # a status period more: the counts settle (a frame in flight when MAVProxy left counts)
+        ros.wait(lambda: last_status(ros).get("link_up") == "False", 10, "link still down")
         before = counts(last_status(ros))
         heartbeats = int(last_status(ros)["rx_heartbeats"])
         for _ in range(3):
