@@ -113,7 +113,10 @@ class PlannerNode(ManagedNode):
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, qos("goal_pose"), callback_group=group)
         self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"), callback_group=group)
         self.create_timer(TICK_PERIOD_S, core.on_timer, callback_group=group)
-        self.create_timer(1.0, core.publish_status, callback_group=MutuallyExclusiveCallbackGroup())
+        # the status repeats on the steady clock: before the simulator's /clock runs (sim time stands still), a
+        # supervisor that joined late still learns that the planner holds its map and templates
+        self.create_timer(1.0, core.publish_status, callback_group=MutuallyExclusiveCallbackGroup(),
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(float(self.get_parameter("heartbeat_period_s").value), self._heartbeat,
                           callback_group=MutuallyExclusiveCallbackGroup(), clock=steady)
