@@ -65,7 +65,7 @@ def check_inputs(scenario: Scenario) -> None:
         ws.require_free("start", (float(sp["start_x"]), float(sp["start_y"])))
 
 
-#: The nodes hpf-mission drives through their lifecycle (``autostart: false``; lifecycle_manager).
+#: The nodes hpf-mission drives through their lifecycle (``autostart: false``; ros_lifecycle).
 MANAGED_NODES = ("map_node", "forecast_node", "planner_node", "controller_node", "simulator_node",
                  "mavlink_bridge_node")
 #: The take-off heading is the planned path's direction to its first point this far from the start, m.
@@ -216,7 +216,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     supervisor = MissionSupervisor(cfg, record, write=write, log=_say,
                                    parameter_overrides=[Parameter("use_sim_time", value=True)])
     executor.add_node(supervisor)
-    from .lifecycle_manager import LifecycleManager
+    from .ros_lifecycle import LifecycleManager
 
     manager = LifecycleManager(supervisor, _say)
     if any(n[1] == "planner_node" for n in managed):
