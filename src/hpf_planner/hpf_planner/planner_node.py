@@ -24,12 +24,12 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, new_instance_id
 from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.params import parameter_values
 from hpf_common.ros.qos import qos
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
@@ -154,13 +154,7 @@ class PlannerNode(ManagedNode):
             self._live.replan("parameters changed")
 
     def _values(self) -> dict[str, object]:
-        out: dict[str, object] = {}
-        for name in _PARAMS:
-            try:
-                out[name] = self.get_parameter(name).value
-            except ParameterUninitializedException:
-                out[name] = None
-        return out
+        return parameter_values(self, _PARAMS)
 
     # ---------------------------------------------------------------- inputs: message -> core
     def _on_map(self, msg: OccupancyGrid) -> None:
