@@ -37,6 +37,8 @@ GOAL_RESEND_S = 1.0
 __all__ = ["MissionSupervisor", "SupervisorConfig", "message_class"]
 
 _SKIP_TOPICS = {"/parameter_events"}
+#: volatile topics the supervisor decides on, subscribed before discovery finds them
+_WATCHED = {topic: "diagnostic_msgs/msg/DiagnosticArray" for topic in ("/hpf/status", "/uav/sim_status")}
 
 
 def message_class(type_name: str) -> type:
@@ -83,6 +85,11 @@ class MissionSupervisor(Node):
         self.outcome: str | None = None
         #: whether the goal may go out (hpf-mission's lifecycle manager: once the planner is active)
         self.planner_ready: Callable[[], bool] = lambda: True
+        # the volatile topics this node decides on are read from the start: found by discovery (every 0.25 s),
+        # the planner's status would be read only from the 1 Hz status after the one saying it holds its inputs
+        for topic, type_name in _WATCHED.items():
+            self._record_topic(topic, type_name, QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE,
+                                                            durability=DurabilityPolicy.VOLATILE))
         self.create_timer(0.25, self._discover, clock=self._wall_clock())
         self.create_timer(0.1, self._tick, clock=self._wall_clock())
         self._discover()
@@ -107,22 +114,27 @@ class MissionSupervisor(Node):
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
             )
-            type_name = types[0]
-            try:
-                cls = message_class(type_name)
-            except (ImportError, AttributeError, ValueError):
-                self.get_logger().warning(f"not recording {topic}: unknown type {type_name}")
-                self._subscribed[topic] = type_name
-                continue
-            self.create_subscription(cls, topic, self._make_callback(topic, type_name, cls, qos), qos, raw=True)
+            self._record_topic(topic, types[0], qos)
+
+    def _record_topic(self, topic: str, type_name: str, qos: QoSProfile) -> None:
+        try:
+            cls = message_class(type_name)
+        except (ImportError, AttributeError, ValueError):
+            self.get_logger().warning(f"not recording {topic}: unknown type {type_name}")
             self._subscribed[topic] = type_name
+            return
+        self.create_subscription(cls, topic, self._make_callback(topic, type_name, cls, qos), qos, raw=True)
+        self._subscribed[topic] = type_name
 
     def _make_callback(self, topic: str, type_name: str, cls: type, qos: QoSProfile) -> Callable[[bytes], None]:
+        def decode(data: bytes) -> object:  # on first read (most lockstep messages are read only by the report)
+            return deserialize_message(data, cls)
+
         def on_message(data: bytes) -> None:
             stamp_ns = self.get_clock().now().nanoseconds
             if self._write is not None:
                 self._write(topic, type_name, data, stamp_ns, qos)
-            self._record.add(topic, type_name, deserialize_message(data, cls), stamp_ns * 1e-9)
+            self._record.add(topic, type_name, data, stamp_ns * 1e-9, decode=decode)
             if topic.endswith("hpf/guidance") and self.planner_restarts \
                     and self.planner_restarts[-1]["to_guidance_s"] is None:
                 self.planner_restarts[-1]["to_guidance_s"] = time.monotonic() - self._restart_wall

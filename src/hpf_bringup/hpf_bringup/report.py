@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,29 +23,40 @@ __all__ = ["MissionRecord", "MissionData", "drift_along", "summarize", "horizont
 
 
 class MissionRecord:
-    """Thread-safe store of (time, message) per topic."""
+    """Thread-safe store of (time, message) per topic.
+
+    A message may come in serialized (``add`` with a ``decode`` callable): it is decoded the first time it is read,
+    so the lockstep's many messages nobody reads during the flight (``/clock``, ``uav/cmd``) cost no decoding then.
+    """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._items: dict[str, list[tuple[float, Any]]] = defaultdict(list)
+        self._items: dict[str, list[list[Any]]] = defaultdict(list)  # [t, message or serialized bytes, decode]
         self._types: dict[str, str] = {}
 
-    def add(self, topic: str, type_name: str, msg: Any, t_s: float) -> None:
-        """Append one message."""
+    def add(self, topic: str, type_name: str, msg: Any, t_s: float,
+            decode: Callable[[Any], Any] | None = None) -> None:
+        """Append one message (``msg`` the serialized bytes when ``decode`` is given)."""
         with self._lock:
-            self._items[topic].append((t_s, msg))
+            self._items[topic].append([t_s, msg, decode])
             self._types[topic] = type_name
+
+    @staticmethod
+    def _decoded(item: list[Any]) -> Any:
+        if item[2] is not None:
+            item[1], item[2] = item[2](item[1]), None
+        return item[1]
 
     def last(self, topic: str) -> Any | None:
         """Most recent message on ``topic`` or None."""
         with self._lock:
             items = self._items.get(topic)
-            return items[-1][1] if items else None
+            return self._decoded(items[-1]) if items else None
 
     def all(self, topic: str) -> list[tuple[float, Any]]:
         """Every (time, message) received on ``topic``."""
         with self._lock:
-            return list(self._items.get(topic, ()))
+            return [(item[0], self._decoded(item)) for item in self._items.get(topic, ())]
 
     def counts(self) -> dict[str, int]:
         """Messages per topic."""

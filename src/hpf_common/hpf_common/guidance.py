@@ -6,12 +6,13 @@ unit vector (zero inside obstacles and at the target) together with V itself.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from hpf_common.grid import GridSpec
-from hpf_common.interpolate import interpolate
+from hpf_common.interpolate import PointSampler, interpolate
 
 __all__ = ["GuidanceField"]
 
@@ -60,6 +61,27 @@ class GuidanceField:
             object.__setattr__(self, "goal_cell", cell)
         object.__setattr__(self, "potential", pot)
         object.__setattr__(self, "direction", dirs)
+
+    def direction_at(self, point: np.ndarray) -> np.ndarray:
+        """:meth:`sample_direction` at ONE point (ndim,), with scalar arithmetic (a controller's every step).
+
+        The same numbers (the same interpolation, renormalisation and the way back from off the map), without
+        the per-call array work: the sampler over the field is made on the first call and kept.
+        """
+        sampler = self.__dict__.get("_sampler")
+        if sampler is None:
+            sampler = PointSampler(self.grid, self.direction, outside=0.0)
+            object.__setattr__(self, "_sampler", sampler)
+        p = [float(v) for v in point[: self.grid.ndim]]
+        if not all(math.isfinite(v) for v in p):
+            raise ValueError(f"guidance sampled at non-finite points: {[p]}")
+        lo, hi, sp = self.grid.origin, self.grid.upper, self.grid.spacing_m
+        if all(lo[i] <= p[i] <= hi[i] for i in range(len(p))):
+            d = sampler.bilinear(p[0], p[1]) if sampler.ndim == 2 else tuple(sampler(np.asarray(p)).tolist())
+        else:  # back to the nearest point of the extent
+            d = tuple(min(max(p[i], lo[i] + 0.5 * sp[i]), hi[i] - 0.5 * sp[i]) - p[i] for i in range(len(p)))
+        norm = math.sqrt(sum(v * v for v in d))
+        return np.array([v / norm for v in d]) if norm > 1e-12 else np.zeros(len(d))
 
     def sample_direction(self, points: np.ndarray) -> np.ndarray:
         """Guidance unit vectors at world points (n, ndim): interpolated, then renormalised.

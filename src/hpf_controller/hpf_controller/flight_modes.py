@@ -347,7 +347,7 @@ class FlightModes:
                 assert self.hold is not None
                 direction = self.hold.direction(pos)
             else:
-                direction = self.guidance.sample_direction(pos[None, : self.guidance.grid.ndim])[0][:2]
+                direction = self.guidance.direction_at(pos)[:2]
             step = self.ctl.step(pos, lam, self.u, direction, wind, h)
             self.u, u_dot = step.u, step.u_dot
         mode = "loiter" if stale else ("hold" if ahead > 0 else "tracking")
