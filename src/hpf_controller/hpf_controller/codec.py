@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -32,6 +33,7 @@ __all__ = [
     "odometry_from_msg",
     "odometry_to_msg",
     "path_to_msg",
+    "TrailPath",
 ]
 
 
@@ -125,18 +127,66 @@ def path_to_msg(points: np.ndarray, stamps: np.ndarray | Sequence[float] | None,
     msg = Path()
     msg.header.frame_id = frame_id
     msg.header.stamp = seconds_to_stamp(float(t[-1]) if n and stamps is not None else 0.0)
-    d = np.diff(pts[:, :2], axis=0)
-    yaw = np.arctan2(d[:, 1], d[:, 0]) if n > 1 else np.zeros(0)
-    yaw = np.concatenate([yaw, yaw[-1:] if n > 1 else np.zeros(n)])
     for k in range(n):  # one message object per pose; n is a path length, not a grid
-        ps = PoseStamped()
-        ps.header.frame_id = frame_id
-        ps.header.stamp = seconds_to_stamp(max(float(t[k]), 0.0))
-        ps.pose.position.x, ps.pose.position.y = float(pts[k, 0]), float(pts[k, 1])
-        ps.pose.position.z = float(pts[k, 2]) if pts.shape[1] == 3 else 0.0
-        ps.pose.orientation.z, ps.pose.orientation.w = float(np.sin(yaw[k] / 2)), float(np.cos(yaw[k] / 2))
-        msg.poses.append(ps)
+        msg.poses.append(_pose(frame_id, pts[k], float(t[k]), _yaw(pts, k)))
     return msg
+
+
+def _yaw(pts: np.ndarray, k: int) -> float:
+    """Pose ``k``'s heading: along the next segment, the last one along the segment before (0 alone)."""
+    n = len(pts)
+    if n < 2:
+        return 0.0
+    a, b = (k, k + 1) if k + 1 < n else (k - 1, k)
+    return math.atan2(pts[b, 1] - pts[a, 1], pts[b, 0] - pts[a, 0])
+
+
+def _pose(frame_id: str, point: np.ndarray, stamp_s: float, yaw: float) -> PoseStamped:
+    ps = PoseStamped()
+    ps.header.frame_id = frame_id
+    ps.header.stamp = seconds_to_stamp(max(stamp_s, 0.0))
+    ps.pose.position.x, ps.pose.position.y = float(point[0]), float(point[1])
+    ps.pose.position.z = float(point[2]) if len(point) == 3 else 0.0
+    ps.pose.orientation.z, ps.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+    return ps
+
+
+class TrailPath:
+    """The ``uav/trajectory`` message of a growing trail, each pose built once.
+
+    :func:`path_to_msg` of the whole trail gives the same message; a trail of a few thousand points sent every
+    second cost the simulator a tenth of its time in message objects. The trail may lose points at its front
+    (a length cap); points are known by their stamps, which increase.
+    """
+
+    def __init__(self, frame_id: str = "map") -> None:
+        self.frame_id = frame_id
+        self._msg = Path()
+        self._msg.header.frame_id = frame_id
+        self._stamps: list[float] = []
+
+    def update(self, points: np.ndarray, stamps: np.ndarray) -> Path:
+        """The message for the trail ``points`` (n, 2|3) stamped ``stamps`` (n,), increasing."""
+        pts = np.asarray(points, dtype=np.float64)
+        t = np.asarray(stamps, dtype=np.float64).reshape(-1)
+        if pts.ndim != 2 or pts.shape[1] not in (2, 3) or t.shape != (pts.shape[0],) \
+                or not np.all(np.isfinite(pts)):
+            raise CodecError(f"trail points must be a finite (n, 2|3) array with n stamps, got {pts.shape}, {t.shape}")
+        poses, n = self._msg.poses, len(t)
+        if n == 0 or (self._stamps and t[0] < self._stamps[0]):  # not this trail's continuation: anew
+            poses.clear()
+            self._stamps.clear()
+        drop = int(np.searchsorted(np.asarray(self._stamps), t[0])) if self._stamps else 0
+        del poses[:drop], self._stamps[:drop]
+        m = len(self._stamps)  # poses built: points 0 .. m-1
+
+        if 0 < m < n:  # the former last pose now has a next segment to point along
+            poses[m - 1] = _pose(self.frame_id, pts[m - 1], float(t[m - 1]), _yaw(pts, m - 1))
+        for k in range(m, n):
+            poses.append(_pose(self.frame_id, pts[k], float(t[k]), _yaw(pts, k)))
+            self._stamps.append(float(t[k]))
+        self._msg.header.stamp = seconds_to_stamp(float(t[-1]) if len(t) else 0.0)
+        return self._msg
 
 
 def status_msg(stamp_s: float, name: str, level: int, message: str, values: dict[str, object]) -> DiagnosticArray:

@@ -337,8 +337,11 @@ class Simulator:
                 _LOG.warning("t=%.2f s: %s: %s", self.t, kind, detail)
         self._active = set(now)
 
-    def odometry(self) -> VehicleOdometry:
-        """The state as ``uav/odom`` reports it (attitude from the flight-path angles, rates approximate)."""
+    def odometry(self, stamp_s: float | None = None) -> VehicleOdometry:
+        """The state as ``uav/odom`` reports it (attitude from the flight-path angles, rates approximate).
+
+        Stamped ``stamp_s`` (default: the simulated time ``t``).
+        """
         yaw, pitch, roll = self.model.attitude(self.lam, self.u)
         f = self.model.F(self.lam, self.u)
         q = attitude_quaternion(yaw, pitch, roll)
@@ -349,7 +352,8 @@ class Simulator:
         pitch_rate = float(f[1]) if isinstance(self.model, FixedWingModel) else -float(f[1])
         roll_rate = float(self.u_dot[2]) if isinstance(self.model, FixedWingModel) else 0.0
         omega = np.array([roll_rate, -pitch_rate * c_r + yaw_rate * s_r, yaw_rate * c_r + pitch_rate * s_r])
-        return VehicleOdometry(stamp_s=self.t, position=self.position.copy(), velocity=self.ground_velocity,
+        return VehicleOdometry(stamp_s=self.t if stamp_s is None else stamp_s, position=self.position.copy(),
+                               velocity=self.ground_velocity,
                                orientation_xyzw=q, angular_velocity=omega, airspeed_mps=float(self.lam[0]))
 
 

@@ -26,7 +26,7 @@ from rclpy.clock import Clock, ClockType
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
-from .codec import command_from_msg, odometry_to_msg, path_to_msg, seconds_to_stamp, status_msg
+from .codec import TrailPath, command_from_msg, odometry_to_msg, seconds_to_stamp, status_msg
 from .parameters import options_from_values, simulator_from_values, vehicle_from_values
 from .reporting import ros_say
 from .simulation import MAX_STEP_S
@@ -124,6 +124,7 @@ class SimulatorNode(ManagedNode):
         self.pub_odom = self.create_publisher(Odometry, "uav/odom",
                                               lockstep_qos("uav/odom") if config.lockstep else qos("uav/odom"))
         self.pub_traj = self.create_publisher(Path, "uav/trajectory", qos("uav/trajectory"))
+        self._trail_msg: TrailPath | None = None
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", qos("uav/sim_status"))
         self.pub_clock = (self.create_publisher(ClockMsg, "/clock",
                                                 lockstep_qos("/clock") if config.lockstep else qos("/clock"))
@@ -195,7 +196,9 @@ class SimulatorNode(ManagedNode):
 
     def _publish_slow(self) -> None:
         pts, stamps = self.core.trajectory()
-        self.pub_traj.publish(path_to_msg(pts, stamps, self.values["frame_id"]))
+        if self._trail_msg is None or self._trail_msg.frame_id != self.values["frame_id"]:
+            self._trail_msg = TrailPath(self.values["frame_id"])
+        self.pub_traj.publish(self._trail_msg.update(pts, stamps))
         self.core.report_progress()
 
     def _publish_status(self, message: str, level: int, values: dict[str, object]) -> None:

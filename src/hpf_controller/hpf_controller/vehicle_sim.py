@@ -360,7 +360,7 @@ class VehicleSim:
     # ---------------------------------------------------------------- outputs
     def _publish_state(self) -> None:
         self.last_publish_wall = self._clock()
-        self._publish(replace(self.sim.odometry(), stamp_s=self.epoch + self.sim.t))
+        self._publish(self.sim.odometry(stamp_s=self.epoch + self.sim.t))
         if not self.trail or np.linalg.norm(self.sim.position - self.trail[-1][1]) > 1.0:
             self.trail.append((self.sim.t, self.sim.position.copy()))
             del self.trail[: max(len(self.trail) - self.config.trajectory_max_points, 0)]

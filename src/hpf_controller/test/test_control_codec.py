@@ -92,3 +92,19 @@ def test_path_round_trip():
     np.testing.assert_allclose(t, [0.0, 1.0, 2.5])
     with pytest.raises(CodecError):
         path_to_msg(pts, [0.0])
+
+
+def test_trail_path_equals_path_to_msg_of_the_whole_trail_as_it_grows_and_loses_its_front() -> None:
+    from hpf_controller.codec import TrailPath
+
+    rng = np.random.default_rng(3)
+    pts = np.cumsum(rng.normal(size=(60, 3)), axis=0)
+    stamps = np.arange(60) * 0.5
+    trail = TrailPath("map")
+    # grows by 0, 1 and many points; then a length cap drops the front; then a new trail (earlier stamps) starts
+    for lo, hi in [(0, 1), (0, 1), (0, 2), (0, 7), (0, 30), (5, 31), (12, 60), (12, 60), (0, 3)]:
+        got = trail.update(pts[lo:hi], stamps[lo:hi])
+        want = path_to_msg(pts[lo:hi], stamps[lo:hi], "map")
+        assert got == want, (lo, hi)
+    with pytest.raises(CodecError):
+        trail.update(np.full((2, 3), np.nan), [0.0, 1.0])
