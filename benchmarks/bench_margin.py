@@ -19,9 +19,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes
+from drift_forecast.maps import DEMO_MAP_BOXES, load_workspace, occupancy_from_boxes
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel
 from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop
@@ -29,7 +30,6 @@ from hpf_planner.margin import extend_into_margin, plan_workspace
 from hpf_planner.navigation import guidance_field, integrate_path
 from hpf_planner.pursuit import launch_guidance
 from hpf_planner.solver import solve_potential
-from hpf_planner.workspace import Workspace
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO_MAP = ROOT / "src" / "drift_forecast" / "config" / "maps" / "demo.yaml"
@@ -66,7 +66,7 @@ def compute_table(sizes: list[int], radius: float, repeat: int) -> list[str]:
 
 
 def flight_table(radii: list[float], takeoffs: int) -> list[str]:
-    ws = Workspace.from_map_yaml(DEMO_MAP)
+    ws = load_workspace(DEMO_MAP)
     drift = make_scenario(WIND, ws.grid)
     ctl = HyperStateController(FixedWingModel(), ControllerConfig(cruise_speed_mps=15.0, target_altitude_m=100.0,
                                                                   min_air_speed_mps=12.0))

@@ -56,13 +56,13 @@ def _ceiling(scenario: str) -> tuple[float, float]:
     from hpf_bringup.ros_report import planner_config
     from hpf_bringup.scenario import load_scenario
     from hpf_common.timeline import Forecast
+    from hpf_common.workspace import Workspace
     from hpf_controller.control_law import ControllerConfig, HyperStateController
     from hpf_controller.models import FixedWingModel
     from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop
     from hpf_planner.margin import extend_into_margin
     from hpf_planner.pipeline import plan_mission
     from hpf_planner.policies import PolicySolver
-    from hpf_planner.workspace import Workspace
 
     sc = load_scenario(scenario)
     occ = load_map_yaml(sc.node_parameters("map_node")["yaml_filename"])

@@ -116,7 +116,7 @@ from hpf_planner.time_optimal import (  # noqa: E402
     time_optimal_guidance,
     zermelo_grid_search,
 )
-from hpf_planner.workspace import Workspace  # noqa: E402
+from hpf_common.workspace import Workspace  # noqa: E402
 
 
 @dataclass

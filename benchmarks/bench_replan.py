@@ -69,8 +69,8 @@ class BarePlanner:
     """The node's plan (``plan_mission`` + launch guidance + the codec's encoders) in this process, timed by part."""
 
     def __init__(self, n: int) -> None:
+        from hpf_common.workspace import Workspace
         from hpf_planner.policies import PolicySolver
-        from hpf_planner.workspace import Workspace
 
         self.grid, occ, start, goal = _problem(n)
         self.ws = Workspace.from_occupancy(self.grid, occ.data)
@@ -346,12 +346,12 @@ def bench_codec(n: int, repeat: int) -> dict:
 
 
 def bench_cost_to_go(sizes: list[int], sample: int = 2000) -> list[dict]:
+    from hpf_common.workspace import Workspace
     from hpf_planner.cost_to_go import cost_to_go
     from hpf_planner.metrics import path_metrics
     from hpf_planner.navigation import guidance_field, integrate_paths
     from hpf_planner.policies import solve_policy
     from hpf_planner.solver import SolverOptions
-    from hpf_planner.workspace import Workspace
 
     rows = []
     for n in sizes:

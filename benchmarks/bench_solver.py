@@ -41,8 +41,8 @@ import scipy.sparse as sp  # noqa: E402
 from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes  # noqa: E402
 from drift_forecast.scenarios import make_scenario  # noqa: E402
 from hpf_common.grid import GridSpec  # noqa: E402
+from hpf_common.workspace import Workspace  # noqa: E402
 from hpf_planner.solver import SolverOptions, solve_potential  # noqa: E402
-from hpf_planner.workspace import Workspace  # noqa: E402
 from scipy.sparse.linalg import spsolve  # noqa: E402
 
 from hpf_planner import solver as solver_mod  # noqa: E402
@@ -295,7 +295,8 @@ def ratio(sizes: list[int], rounds: int, baseline: str | None) -> None:
                   flush=True)
 
 
-#: The child of ``--scale``: hpf-plan on an open n x n map (5 m cells) with a double gyre, stage times wrapped.
+#: The child of ``--scale``: hpf-plan on an open n x n map (5 m cells) with a double gyre, stage times wrapped; it
+#: calls ``cli.main()`` on ``sys.argv`` as the console script does, so the interpreter's exit is the command's.
 _SCALE_CHILD = r"""
 import functools, json, resource, sys, tempfile, time
 t_start = time.perf_counter()
@@ -323,7 +324,9 @@ for mod, name, label in ((cli, "_templates_from_args", "drift"), (pol, "solve_po
     wrap(mod, name, label)
 n = int(sys.argv[1])
 with tempfile.TemporaryDirectory() as out:
-    rc = cli.main(["--size", str(5 * n), str(5 * n), "--resolution", "5", "--drift", "double-gyre", "--out", out, "-q"])
+    sys.argv = ["hpf-plan", "--size", str(5 * n), str(5 * n), "--resolution", "5", "--drift", "double-gyre", "--out",
+                out, "-q"]
+    rc = cli.main()  # as the console script calls it (from sys.argv), so the exit is the command's
     plan = json.load(open(out + "/plan.json"))
 solve_s = stages.get("solve", plan["solve_seconds"])
 usage = resource.getrusage(resource.RUSAGE_SELF)

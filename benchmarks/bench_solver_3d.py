@@ -57,7 +57,7 @@ def scenario(nx: int, ny: int, nz: int):  # noqa: ANN201
     from drift_forecast.wind_profile import WindProfile, profile_drift
     from hpf_common.grid import GridSpec
     from hpf_common.template import DriftTemplate
-    from hpf_planner.workspace import Workspace
+    from hpf_common.workspace import Workspace
 
     lx, ly, lz = nx * CELL_M, ny * CELL_M, nz * CELL_M
     cols = GridSpec.square((0.0, 0.0), CELL_M, (ny, nx))

@@ -17,12 +17,12 @@ import time
 import numpy as np
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel
 from hpf_controller.simulation import SimulationConfig, WindModel, path_deviation, simulate_closed_loop
 from hpf_planner.navigation import guidance_field, integrate_path
 from hpf_planner.solver import SolverOptions, solve_potential
-from hpf_planner.workspace import Workspace
 
 
 def main() -> None:

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from hpf_common.guidance import GuidanceField
+from hpf_common.workspace import Workspace
 from hpf_planner.pursuit import pure_pursuit_field, resample
-from hpf_planner.workspace import Workspace
 
 __all__ = ["Flight", "fly", "pure_pursuit_field", "resample"]
 

@@ -46,7 +46,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 
 __all__ = [
     "AIRSPEED", "TVCase", "build_suite", "RefResult", "time_dependent_reference", "edge_times", "OFFSETS_16",

@@ -77,8 +77,8 @@ def test_summary_describes_the_take_off_plan_and_counts_the_switch(record_and_sc
     assert s["breakaway_switches"] == 1 and s["policies_flown"] == [0, 1]  # not [1, 0, 1]: 0.5 s was not flown
     # cost U (eq. 2 + 3, K = 1) piecewise by pass time: the first leg in template 0, the leg after the wait (it
     # starts at a point stamped before the window, and is flown after it) in template 1
+    from hpf_common.workspace import Workspace
     from hpf_planner.metrics import path_metrics
-    from hpf_planner.workspace import Workspace
 
     ws = Workspace.empty(data.templates[0].grid)
     legs = [path_metrics(data.planned_path[k:k + 2, :2], data.templates[t], ws, airspeed_mps=15.0).cost_U
@@ -99,9 +99,9 @@ def test_vehicle_and_report_agree_with_the_forecast_on_which_template_holds() ->
     from hpf_common.grid import GridSpec
     from hpf_common.template import DriftTemplate
     from hpf_common.timeline import Forecast
+    from hpf_common.workspace import Workspace
     from hpf_controller.simulation import WindModel
     from hpf_planner.metrics import path_metrics
-    from hpf_planner.workspace import Workspace
 
     grid = GridSpec.square((0.0, 0.0), 10.0, (40, 40))
     winds = {10.0: 1.0, 20.0: 2.0, 30.0: -3.0}  # stamp: eastward wind, m/s

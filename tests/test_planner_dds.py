@@ -354,8 +354,8 @@ def test_planner_node_restitches_when_a_template_window_opens(
 def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the_way(
     colcon_install: Path, ros_domain: int, rclpy_context, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from hpf_common.workspace import Workspace
     from hpf_planner.codec import guidance_from_msg, path_from_msg
-    from hpf_planner.workspace import Workspace
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 

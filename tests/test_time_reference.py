@@ -15,7 +15,7 @@ import time_varying as tv  # noqa: E402
 from hpf_common.grid import GridSpec  # noqa: E402
 from hpf_common.template import DriftTemplate  # noqa: E402
 from hpf_common.timeline import Forecast  # noqa: E402
-from hpf_planner.workspace import Workspace  # noqa: E402
+from hpf_common.workspace import Workspace  # noqa: E402
 
 VA = 15.0
 H = 10.0  # 10 m cells, centres at 5 + 10 i

@@ -33,12 +33,14 @@ from typing import Any
 
 import numpy as np
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 
 __all__ = [
     "MAP_MODES",
     "OccupancyMap",
     "default_demo_map",
     "load_map_yaml",
+    "load_workspace",
     "occupancy_from_boxes",
     "save_map_yaml",
     "DEMO_MAP_BOXES",
@@ -278,6 +280,21 @@ def load_map_yaml(path: str | os.PathLike[str]) -> OccupancyMap:
     data = pixels_to_occupancy(rgb, alpha, mode=mode, negate=negate, occupied_thresh=occupied, free_thresh=free)
     grid = GridSpec.square((float(origin[0]), float(origin[1])), resolution, data.shape)
     return OccupancyMap(grid, data)
+
+
+def load_workspace(path: str | os.PathLike[str], *, unknown_is_obstacle: bool = True) -> Workspace:
+    """The :class:`~hpf_common.workspace.Workspace` of a nav2 map YAML (:func:`load_map_yaml`, thresholded).
+
+    Any failure (a missing or unreadable file, bad keys, an image that does not decode) is a ``ValueError``
+    naming the path.
+    """
+    try:
+        occ = load_map_yaml(path)
+    except ValueError:
+        raise
+    except Exception as exc:  # OSError, yaml errors, image decoder errors
+        raise ValueError(f"cannot read map '{path}': {exc}") from exc
+    return Workspace.from_occupancy(occ.grid, occ.data, unknown_is_obstacle=unknown_is_obstacle)
 
 
 def _read_image(image_path: Path, yaml_path: Path) -> tuple[np.ndarray, np.ndarray | None]:

@@ -70,7 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "from RViz on another host (--attach implies it)")
     p.add_argument("--no-bag", action="store_true", help="do not record the rosbag2 bag")
     p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
+    from dataclasses import fields
+
     from .sweep import ERROR_FLAGS, ForecastErrorSigmas
+
+    defaults = {f.name: f.default for f in fields(ForecastErrorSigmas)}  # not an instance: that loads the simulator
 
     sweep = p.add_argument_group("forecast-error sweep", "fly the scenario N times, each run in another seeded "
                                  "forecast error (simulator_node forecast_error_*), and write DIR/sweep.json, "
@@ -84,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in ERROR_FLAGS:
         sweep.add_argument(f"--forecast-error-{name.replace('_', '-')}", type=float, metavar="X",
                            help=f"simulator_node forecast_error_{name} of every run (default "
-                                f"{getattr(ForecastErrorSigmas(), name):g})")
+                                f"{defaults[name]:g})")
     return p
 
 

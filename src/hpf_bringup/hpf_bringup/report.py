@@ -75,7 +75,7 @@ class MissionData:
 
     goal: np.ndarray
     occupied: np.ndarray | None = None
-    workspace: Any = None  # hpf_planner.workspace.Workspace
+    workspace: Any = None  # hpf_common.workspace.Workspace
     templates: list[DriftTemplate] = field(default_factory=list)
     odom_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     odom_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))

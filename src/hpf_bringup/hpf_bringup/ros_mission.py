@@ -56,7 +56,7 @@ def check_inputs(scenario: Scenario) -> None:
     goal = scenario.mission.get("goal")
     if not (isinstance(goal, list | tuple) and len(goal) >= 2):
         raise ValueError(f"scenario {scenario.path}: hpf_mission.goal must be [x, y], got {goal!r}")
-    from hpf_planner.workspace import Workspace
+    from hpf_common.workspace import Workspace
 
     ws = Workspace.from_occupancy(occ.grid, occ.data)
     ws.require_free("goal", (float(goal[0]), float(goal[1])))

@@ -29,7 +29,7 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
     data = MissionData(goal=goal, outcome=outcome)
     m = record.last("/map")
     if m is not None:
-        from hpf_planner.workspace import Workspace
+        from hpf_common.workspace import Workspace
 
         occ = occupancy_from_msg(m)
         data.workspace = Workspace.from_occupancy(occ.grid, occ.data)

@@ -386,7 +386,7 @@ def _plot(path: Path, scenario: Scenario, results: Sequence[RunResult], title: s
     """Tracks over the scenario's drift (its first template) and obstacles; arrival and clearance histograms."""
     from drift_forecast.maps import load_map_yaml
     from drift_forecast.sources import load_drift
-    from hpf_planner.workspace import Workspace
+    from hpf_common.workspace import Workspace
     from matplotlib.ticker import MaxNLocator
 
     from . import figures

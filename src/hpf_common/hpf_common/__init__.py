@@ -1,12 +1,14 @@
 """hpf_common: the types every hpf-nav package shares, and the small ROS layer of its nodes.
 
-ROS-free core (numpy only):
+ROS-free core (numpy; scipy.ndimage for the workspace):
 
 - :mod:`hpf_common.grid`: ``GridSpec``, the regular grid every field lives on.
 - :mod:`hpf_common.interpolate`: multilinear interpolation of a grid field.
 - :mod:`hpf_common.template`: ``DriftTemplate``, one drift (wind) field and when it becomes valid.
 - :mod:`hpf_common.timeline`: ``Forecast``, a sequence of templates through time (a template holds until the
   next one's start), and ``zermelo_ground_speed``.
+- :mod:`hpf_common.workspace`: ``Workspace``, the occupancy grid the planner plans on and the vehicle nodes
+  check against (obstacle masks, inflation, clearance).
 - :mod:`hpf_common.guidance`: ``GuidanceField``, the planner's unit -grad V over its grid (what the controller
   follows).
 - :mod:`hpf_common.liveness`: ``Liveness`` and ``Beat``, heartbeats on a steady clock.
@@ -15,4 +17,4 @@ ROS layer (:mod:`hpf_common.ros`, imported only by nodes and codecs): running a 
 base class, one QoS profile per topic, parameter declaration, the status builder, stamps.
 """
 
-__all__ = ["grid", "guidance", "interpolate", "liveness", "template", "timeline"]
+__all__ = ["grid", "guidance", "interpolate", "liveness", "template", "timeline", "workspace"]

@@ -69,7 +69,7 @@ class PointSampler:
         self.k = comps.shape[0]
         # values[..., c] in array order, flattened for scalar indexing
         self.flat = np.moveaxis(comps, 0, -1).reshape(-1, self.k)
-        self.rows = memoryview(np.ascontiguousarray(self.flat))  # rows[i, c]: a Python float, no copy of the field
+        self.rows = np.ascontiguousarray(self.flat).data  # rows[i, c]: a Python float, no copy of the field
         self.strides = tuple(int(np.prod(grid.shape[::-1][:i])) for i in range(self.ndim))  # x fastest
         self.outside = float(outside)
 

@@ -24,8 +24,8 @@ from hpf_common.liveness import HEARTBEAT_PERIOD_S, Beat, new_instance_id
 from hpf_common.ros.node import ManagedNode, run_node
 from hpf_common.ros.params import declare_parameters
 from hpf_common.ros.qos import lockstep_qos, qos
+from hpf_common.workspace import Workspace
 from hpf_planner.codec import guidance_digest, guidance_from_msg, lockstep_from_values, status_from_msg
-from hpf_planner.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType

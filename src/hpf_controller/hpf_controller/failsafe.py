@@ -71,7 +71,7 @@ import numpy as np
 import numpy.typing as npt
 from hpf_common.grid import GridSpec
 from hpf_common.interpolate import interpolate
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 

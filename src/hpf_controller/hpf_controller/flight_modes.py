@@ -29,7 +29,7 @@ import numpy as np
 from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, Liveness
 from hpf_common.template import DriftTemplate
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 
 from .control_law import HyperStateController, lambda_from_odometry, loiter_controls
 from .failsafe import FailsafeLoiter, peak_wind_mps

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from hpf_common.guidance import GuidanceField
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 
 __all__ = ["HOLD_MIN_S", "HOLD_CLEARANCE_FACTOR", "MIN_CLEARANCE_M", "ClearanceMap", "HoldOrbit", "orbit_direction",
            "hold_orbit"]

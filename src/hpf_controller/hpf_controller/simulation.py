@@ -25,7 +25,7 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.interpolate import PointSampler
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 
 from .control_law import HyperStateController
 from .models import FixedWingModel, SphericalModel, VehicleModel

@@ -19,7 +19,7 @@ from drift_forecast.codec import heartbeat_from_msg, occupancy_from_msg, templat
 from hpf_common.ros.node import ManagedNode, run_node
 from hpf_common.ros.params import declare_parameters
 from hpf_common.ros.qos import lockstep_qos, qos
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType

@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from hpf_common.liveness import Beat, Liveness
 from hpf_common.template import DriftTemplate
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 
 from .control_law import loiter_controls
 from .failsafe import FailsafeLoiter, peak_wind_mps

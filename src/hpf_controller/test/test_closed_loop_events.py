@@ -8,6 +8,7 @@ import pytest
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel, FixedWingParams
 from hpf_controller.simulation import (
@@ -17,7 +18,6 @@ from hpf_controller.simulation import (
     WindModel,
     simulate_closed_loop,
 )
-from hpf_planner.workspace import Workspace
 
 GRID = GridSpec.square((0.0, 0.0), 10.0, (40, 40))
 

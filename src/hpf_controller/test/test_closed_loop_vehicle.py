@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 from hpf_controller.control_law import ControllerConfig, HyperStateController
 from hpf_controller.models import FixedWingModel, SphericalModel
 from hpf_controller.simulation import ForecastError, SimulationConfig, WindModel, path_deviation, simulate_closed_loop
 from hpf_planner.navigation import guidance_field, integrate_path
 from hpf_planner.solver import SolverOptions, solve_potential
-from hpf_planner.workspace import Workspace
 
 N = 100  # spherical case: 100 x 100 at 2 m
 N_VORTEX = 200  # fixed-wing cases: 200 x 200 at 5 m (a 1 km square)

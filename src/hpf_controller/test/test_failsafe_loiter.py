@@ -14,8 +14,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from drift_forecast.maps import load_workspace
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 from hpf_controller.control_law import loiter_controls
 from hpf_controller.failsafe import (
     BANK_SAFETY_FACTOR,
@@ -30,7 +32,6 @@ from hpf_controller.failsafe import (
 from hpf_controller.hold import orbit_direction
 from hpf_controller.models import STANDARD_GRAVITY_MPS2, FixedWingModel
 from hpf_controller.simulation import Simulator, WindModel
-from hpf_planner.workspace import Workspace
 
 DEMO_MAP = Path(__file__).resolve().parents[2] / "drift_forecast" / "config" / "maps" / "demo.yaml"
 MARGIN_M = 30.0  # ccw_vortex.yaml: planner_node inflation_radius
@@ -42,7 +43,7 @@ WINDS = {"uniform_7": "uniform:u=7,v=0", "ccw_vortex": "vortex:direction=ccw,str
 
 @pytest.fixture(scope="module")
 def demo():
-    return Workspace.from_map_yaml(DEMO_MAP)
+    return load_workspace(DEMO_MAP)
 
 
 def _distances(ws, xy):

@@ -19,11 +19,11 @@ from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_controller.flight_modes import FlightConfig, FlightModes
 from hpf_controller.parameters import controller_from_values, options_from_values
 from hpf_controller.planner_link import PlannerLink
 from hpf_controller.state import VehicleOdometry, attitude_quaternion
-from hpf_planner.workspace import Workspace
 
 TARGET = np.array([700.0, 500.0])
 TICK_S = 0.02  # 1 / rate_hz

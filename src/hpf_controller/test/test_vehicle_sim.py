@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from hpf_common.grid import GridSpec
 from hpf_common.liveness import Beat
+from hpf_common.workspace import Workspace
 from hpf_controller.models import FixedWingModel
 from hpf_controller.parameters import simulator_from_values, vehicle_from_values
 from hpf_controller.simulation import Simulator
 from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand, VehicleOdometry
 from hpf_controller.vehicle_sim import LAUNCH_WAIT_S, LOCKSTEP_RESEND_S, TICK_S, VehicleSim, VehicleSimConfig
-from hpf_planner.workspace import Workspace
 
 START = np.array([300.0, 300.0, 50.0])
 PERIOD_S = 0.02

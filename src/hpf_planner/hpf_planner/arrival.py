@@ -35,10 +35,10 @@ import numpy as np
 import scipy.sparse as sp
 from hpf_common.grid import GridSpec
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 from scipy.sparse.csgraph import dijkstra
 
 from .time_optimal import _OFFSETS_16, _edge_graph, _prepare_wind
-from .workspace import Workspace
 
 __all__ = ["ArrivalField", "WindowEnd", "arrival_field", "WAIT_MIN_S"]
 

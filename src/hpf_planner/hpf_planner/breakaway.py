@@ -61,12 +61,12 @@ from typing import Any
 import numpy as np
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 
 from .cost_to_go import ground_speed, point_cost
 from .policies import Policy, PolicySolver
 from .solver import SolverOptions
 from .streamline import trace_path
-from .workspace import Workspace
 
 __all__ = [
     "MODES", "BreakawayOptions", "Segment", "BreakawayPlan", "StartChoice", "start_policy", "plan_breakaway",

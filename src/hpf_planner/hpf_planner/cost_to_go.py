@@ -58,10 +58,9 @@ from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.interpolate import interpolate
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from scipy import ndimage
 from scipy.sparse.linalg import spsolve_triangular
-
-from .workspace import Workspace
 
 __all__ = [
     "CostToGo",
@@ -89,6 +88,9 @@ STALL_MASS_LIMIT = 0.5
 STRAIGHT_TOLERANCE_CELLS = 0.1
 #: Unit directions shorter than this count as "no direction" (target, obstacle interior).
 _MIN_DIRECTION = 0.5
+#: Cells per block of the characteristics and the one-ring rows: their per-cell temporaries (a few hundred bytes
+#: a cell) are bounded by the block, not the map. Every row is computed on its own, so blocks change no number.
+BLOCK_CELLS = 1 << 17
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,31 +242,46 @@ def cost_to_go(
     target = _target_cells(grid, goal_pt, radius) & free
     target[int(np.ravel_multi_index(goal_cell, grid.shape))] = True
     order, rank = _sweep_order(free, field.potential.ravel())
-    movers = np.flatnonzero(free & ~target)
+    movers = np.flatnonzero(free & ~target).astype(rank.dtype, copy=False)
     own = rank[movers]
     stuck = _no_lower_neighbour(rank, grid.shape, movers)
     tables = _Tables(grid, direction, wind, has_dir, rank, field.potential.ravel(), airspeed_mps)
     k = 2**grid.ndim
-    cidx = np.zeros((movers.size, k), dtype=np.int64)
+    cidx = np.zeros((movers.size, k), dtype=rank.dtype)  # the stencil's cells (int32 below 2^31 cells)
     cw = np.zeros((movers.size, k))
     rhs = np.zeros((movers.size, 3 if airspeed_mps is not None else 2))
     done = np.zeros(movers.size, dtype=bool)
     n_chain = [0, 0]
     if substeps > 0 and movers.size:
         usable = np.flatnonzero(has_dir[movers] & ~stuck)
-        batches = _characteristics(tables, free, target, movers[usable], goal_pt, radius, substeps)
-        for k_batch, (sel, c_idx, c_w, c_rhs) in enumerate(batches):
-            rows = usable[sel]
-            cidx[rows], cw[rows], rhs[rows] = c_idx, c_w, c_rhs
-            done[rows] = True
-            n_chain[k_batch] = rows.size
+        room = _room(free, grid.shape, int(math.ceil(0.5 * substeps)) + 1)
+        for lo in range(0, usable.size, BLOCK_CELLS):
+            part = usable[lo: lo + BLOCK_CELLS]
+            batches = _characteristics(tables, free, target, room, movers[part], goal_pt, radius, substeps)
+            for k_batch, (sel, c_idx, c_w, c_rhs) in enumerate(batches):
+                rows = part[sel]
+                cidx[rows], cw[rows], rhs[rows] = c_idx, c_w, c_rhs
+                done[rows] = True
+                n_chain[k_batch] += rows.size
+            del batches
+        del room, usable
     ring = np.flatnonzero(~done)
     n_fallback = 0
-    if ring.size:
-        r_idx, r_w, r_rhs, n_fallback = _one_ring(tables, movers[ring])
-        cidx[ring], cw[ring], rhs[ring] = r_idx, r_w, r_rhs
+    for lo in range(0, ring.size, BLOCK_CELLS):
+        part = ring[lo: lo + BLOCK_CELLS]
+        r_idx, r_w, r_rhs, n_part = _one_ring(tables, movers[part])
+        cidx[part], cw[part], rhs[part] = r_idx, r_w, r_rhs
+        n_fallback += n_part
+        del r_idx, r_w, r_rhs
+    del tables, movers
     stuck = ~done & (cw.sum(axis=1) < 0.5)  # a characteristic that reached the goal has no weights: U(end) = 0
-    sol = _solve(order.size, own, rank, cidx, cw, np.where(stuck[:, None], 0.0, rhs), stuck)
+    rhs[stuck] = 0.0
+    system = _system(order.size, own, rank, cidx, cw)
+    del cidx, cw
+    b = _right_hand_sides(order.size, own, rhs, stuck)
+    del rhs, stuck, own
+    sol = _solve(system, b)
+    del system, b
 
     reach_flat = np.zeros(n_all, dtype=bool)
     reach_flat[order] = sol[:, -1] < STALL_MASS_LIMIT
@@ -313,23 +330,28 @@ def _target_cells(grid: GridSpec, goal: np.ndarray, radius: float) -> np.ndarray
 
 
 def _sweep_order(free: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Free cells in increasing V, ties by flat index (stable), and every cell's rank (-1 if not free)."""
+    """Free cells in increasing V, ties by flat index (stable), and every cell's rank (-1 if not free).
+
+    Both int32 below 2^31 cells (int64 above).
+    """
     flat_free = np.flatnonzero(free)
     vals = v[flat_free]
     perm = np.argsort(vals)  # the fast unstable sort; the stable one only when V has ties
     if perm.size > 1 and np.any(np.diff(vals[perm]) == 0):
         perm = np.argsort(vals, kind="stable")
-    order = flat_free[perm]
-    rank = np.full(free.size, -1, dtype=np.int64)
-    rank[order] = np.arange(order.size)
+    index = np.int32 if free.size < 2**31 else np.int64  # cell indices and ranks
+    order = flat_free[perm].astype(index)
+    del perm
+    rank = np.full(free.size, -1, dtype=index)
+    rank[order] = np.arange(order.size, dtype=index)
     return order, rank
 
 
 def _no_lower_neighbour(rank: np.ndarray, shape: tuple[int, ...], cells: np.ndarray) -> np.ndarray:
     """For ``cells``: no free neighbour (of the 3^ndim - 1) comes earlier in the sweep (a stagnation cell)."""
-    big = np.iinfo(np.int64).max
+    big = np.iinfo(rank.dtype).max
     padded = np.pad(np.where(rank >= 0, rank, big).reshape(shape), 1, constant_values=big)
-    low = np.full(shape, big)
+    low = np.full(shape, big, dtype=rank.dtype)
     for offs in itertools.product((0, 1, 2), repeat=len(shape)):
         if all(o == 1 for o in offs):
             continue
@@ -442,6 +464,7 @@ def _characteristics(
     tab: _Tables,
     free: np.ndarray,
     target: np.ndarray,
+    room: np.ndarray,
     cells: np.ndarray,
     goal: np.ndarray,
     radius: float,
@@ -456,12 +479,10 @@ def _characteristics(
     (module docstring), one midpoint step of the full length. Then, for the others, the policy is
     followed in ``substeps`` half-cell midpoint steps (as ``integrate_path``). A cell is selected
     when its characteristic moved and its end has a usable multilinear stencil (free corners lower in
-    V) or entered the target; the others keep the one-ring discretisation.
+    V) or entered the target; the others keep the one-ring discretisation. ``room`` is :func:`_room`'s
+    mask for ``reach = ceil(substeps / 2) + 1``.
     """
     length = 0.5 * substeps  # cells
-    reach = int(math.ceil(length)) + 1  # the end stencil's corners lie within this many cells (chessboard)
-    room = ndimage.minimum_filter(np.pad(free.reshape(tab.grid.shape), 1).view(np.uint8), size=2 * reach + 1,
-                                  mode="constant", cval=0)[(slice(1, -1),) * tab.ndim].ravel().astype(bool)
     pos = tab.axes_of(cells)
     dist_goal = np.sqrt(sum((p * tab.h + tab.grid.origin[tab.ndim - 1 - a] + 0.5 * tab.h - goal[tab.ndim - 1 - a])
                             ** 2 for a, p in enumerate(pos)))
@@ -484,6 +505,15 @@ def _characteristics(
     if rest.size:
         batches.append(_stepped(tab, free, target, cells, rest, pos, goal, radius, substeps))
     return batches
+
+
+def _room(free: np.ndarray, shape: tuple[int, ...], reach: int) -> np.ndarray:
+    """Flat mask: every cell within ``reach`` cells (chessboard) is free and inside the map.
+
+    The end stencil of a characteristic of ``length`` cells lies within ``ceil(length) + 1`` cells.
+    """
+    return ndimage.minimum_filter(np.pad(free.reshape(shape), 1).view(np.uint8), size=2 * reach + 1,
+                                  mode="constant", cval=0)[(slice(1, -1),) * len(shape)].ravel().astype(bool)
 
 
 def _stepped(
@@ -622,37 +652,47 @@ def _one_ring(tab: _Tables, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     return cidx, cw, np.stack(cols, axis=1), n_fallback
 
 
-def _solve(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw: np.ndarray, rhs: np.ndarray,
-           stuck: np.ndarray) -> np.ndarray:
-    """``(I - P) U = c`` in sweep order (lower triangular): one sparse triangular solve, all columns at once.
+def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw: np.ndarray) -> sp.csr_matrix:
+    """``I - P`` in sweep order (lower triangular), written directly in compressed sparse rows.
 
-    The matrix is written directly, one row of 2^ndim + 1 entries per free cell in sweep order: a
-    mover's stencil weights (an unused corner as a zero on the diagonal, which the solver sums away)
-    and the unit diagonal; a target cell's row is the diagonal alone (U = 0). The last column of the
-    result is each cell's mass that ends in a stagnation cell.
+    One row of 2^ndim + 1 entries per free cell in sweep order (rank): a mover's (``own``) stencil weights (an
+    unused corner as a zero on the diagonal, which the solver sums away) and the unit diagonal; a target cell's
+    row is the diagonal alone (U = 0). Column indices are int32 (below 2^31 entries), as SuperLU takes them.
     """
-    if not nfree:
-        return np.zeros((0, rhs.shape[1] + 1))
     k = cidx.shape[1]
-    row = np.zeros(nfree, dtype=np.int64)  # the mover of each rank (0 for a target cell, whose row is cleared)
-    row[own] = np.arange(own.size)
-    target = np.ones(nfree, dtype=bool)
-    target[own] = False
-    w = np.take(cw, row, axis=0)
-    w[target] = 0.0
-    diag = np.arange(nfree, dtype=np.int32)
-    cols = np.empty((nfree, k + 1), dtype=np.int32)
-    cols[:, :k] = np.where(w != 0.0, np.take(rank[cidx], row, axis=0), diag[:, None])
-    cols[:, k] = diag
+    index = np.int32 if (k + 1) * nfree < 2**31 else np.int64
+    diag = np.arange(nfree, dtype=index)
+    cols = np.empty((nfree, k + 1), dtype=index)
+    cols[:] = diag[:, None]
+    cols[own, :k] = np.where(cw != 0.0, rank[cidx], own[:, None])
     vals = np.empty((nfree, k + 1))
-    np.negative(w, out=vals[:, :k])
+    vals[:, :k] = 0.0
+    vals[own, :k] = cw
+    np.negative(vals[:, :k], out=vals[:, :k])  # -0.0 on the target rows, as ever
     vals[:, k] = 1.0
-    indptr = np.arange(0, (k + 1) * nfree + 1, k + 1, dtype=np.int32)
-    system = sp.csr_matrix((vals.ravel(), cols.ravel(), indptr), shape=(nfree, nfree)).tocsc()
-    b = np.empty((nfree, rhs.shape[1] + 1))
-    b[:, :-1] = np.take(rhs, row, axis=0)
-    b[:, -1] = np.take(stuck, row)
-    b[target] = 0.0
+    indptr = np.arange(0, (k + 1) * nfree + 1, k + 1, dtype=index)
+    return sp.csr_matrix((vals.reshape(-1), cols.reshape(-1), indptr), shape=(nfree, nfree))
+
+
+def _right_hand_sides(nfree: int, own: np.ndarray, rhs: np.ndarray, stuck: np.ndarray) -> np.ndarray:
+    """The columns of ``rhs`` and the stagnation indicator ``stuck`` in sweep order (zero on target rows)."""
+    b = np.zeros((nfree, rhs.shape[1] + 1))
+    b[own, :-1] = rhs
+    b[own, -1] = stuck
+    return b
+
+
+def _solve(system: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+    """``(I - P) U = c`` (:func:`_system`, :func:`_right_hand_sides`): one sparse triangular solve, all columns.
+
+    The CSR arrays of the lower triangular ``I - P`` are the CSC arrays of its (upper triangular) transpose, so
+    ``spsolve_triangular`` solves with them as they are (SuperLU's transposed solve): no conversion, no copy.
+    ``system`` and ``b`` are overwritten. The last column of the result is each cell's mass that ends in a
+    stagnation cell.
+    """
+    nfree = b.shape[0]
+    if not nfree:
+        return np.zeros((0, b.shape[1]))
     sol = spsolve_triangular(system, b, lower=True, unit_diagonal=True, overwrite_A=True, overwrite_b=True)
     return np.asarray(sol).reshape(nfree, b.shape[1])
 

@@ -28,11 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from hpf_common.guidance import GuidanceField
+from hpf_common.workspace import Workspace
 from scipy import ndimage
 from scipy.sparse import csgraph
 
 from .navigation import clamp_into_free
-from .workspace import Workspace
 
 __all__ = ["MarginPlan", "grow", "plan_workspace", "extend_into_margin", "free_graph"]
 

@@ -16,9 +16,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import zermelo_ground_speed
+from hpf_common.workspace import Workspace
 from scipy.spatial import cKDTree
-
-from .workspace import Workspace
 
 __all__ = ["PathMetrics", "path_metrics", "segment_flight_times", "segment_costs", "ground_speed"]
 

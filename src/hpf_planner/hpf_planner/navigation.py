@@ -24,13 +24,13 @@ import scipy.sparse as sp
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from scipy import ndimage
 from scipy.sparse import csgraph
 
 from .metrics import segment_costs
 from .solver import PotentialSolution
 from .walls import blocked_sides, clamp_into_free, drop_into_blocked, drop_toward_blocked
-from .workspace import Workspace
 
 __all__ = [
     "guidance_field",

@@ -22,12 +22,12 @@ from typing import Any
 
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 
 from .breakaway import BreakawayOptions, MultiPlan, plan_multi
 from .margin import MarginPlan, plan_workspace
 from .policies import Policy, PolicySolver, check_coverage
 from .solver import SolverOptions
-from .workspace import Workspace
 
 __all__ = ["MissionPlan", "plan_mission"]
 

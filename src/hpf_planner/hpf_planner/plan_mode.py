@@ -14,12 +14,12 @@ from collections.abc import Callable
 
 import numpy as np
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 
 from . import solver
 from .cost_to_go import ground_speed
 from .solver import PotentialSolution, SolverOptions
 from .time_optimal import TimeOptimalOptions, solve_time_optimal, time_optimal_guidance
-from .workspace import Workspace
 
 __all__ = ["solve_potential", "time_optimal_potential"]
 

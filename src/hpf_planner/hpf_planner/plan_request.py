@@ -19,6 +19,7 @@ from typing import Protocol
 import numpy as np
 from hpf_common.guidance import GuidanceField
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 
 from .breakaway import BreakawayPlan, StartChoice
 from .margin import MarginPlan, extend_into_margin
@@ -27,7 +28,6 @@ from .plan_tracking import Flown
 from .planner_params import PlannerConfig
 from .policies import Policy, PolicyCancelled, PolicySolver
 from .pursuit import launch_guidance
-from .workspace import Workspace
 
 __all__ = ["MadePlan", "PlanRequest", "PolicyCache", "early_guidance", "launch_field", "make_plan"]
 

@@ -16,13 +16,13 @@ import numpy as np
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 
 from .margin import MarginPlan, extend_into_margin, plan_workspace
 from .metrics import PathMetrics, path_metrics
 from .navigation import PathResult, guidance_field, integrate_path
 from .plan_mode import solve_potential
 from .solver import PotentialSolution, SolverOptions
-from .workspace import Workspace
 
 __all__ = ["PlanResult", "plan", "default_workspace", "DEFAULT_AIRSPEED_MPS"]
 

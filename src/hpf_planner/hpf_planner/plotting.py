@@ -1,10 +1,16 @@
 """Figures like the paper's 7-12: obstacles, drift arrows, potential contours, the path, start and goal.
 
-Uses matplotlib's Agg backend (no display needed).
+Uses matplotlib's Agg backend (no display needed). A figure's axes are about 640 pixels wide, so a map of more
+than ``FIGURE_MAX_CELLS`` cells a side is drawn from a decimated field (:func:`figure_fields`): the potential
+sampled at every ``step``-th cell centre (and the last), the obstacle masks pooled over ``step`` x ``step``
+blocks (a block with a blocked cell is drawn blocked, so one-cell walls stay visible). Contours and images of a
+1024^2 map cost a quarter of the full field's.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -13,10 +19,76 @@ import numpy as np
 if TYPE_CHECKING:
     from .planning import PlanResult
 
-__all__ = ["plot_plan"]
+__all__ = ["plot_plan", "figure_fields", "FigureFields", "FIGURE_MAX_CELLS"]
 
 #: Drift arrows per axis (subsampled grid).
 ARROWS_PER_AXIS = 24
+#: Most cells a side drawn; a larger map is decimated (module docstring).
+FIGURE_MAX_CELLS = 1000
+
+
+@dataclass(frozen=True, eq=False)
+class FigureFields:
+    """What a plan figure draws of its grid (2-D, array order: rows are y).
+
+    Attributes
+    ----------
+    step : int
+        Decimation step (1: the full field).
+    x, y : ndarray
+        Cell centres of the sampled columns and rows, m: every ``step``-th and the last.
+    potential : numpy.ma.MaskedArray
+        V at those centres, masked where that cell is blocked or in the clearance margin.
+    occupied, margin : ndarray of bool
+        Obstacles and margin cells pooled over ``step`` x ``step`` blocks (any cell of the block).
+    extent : tuple of float
+        ``(x0, x1, y0, y1)`` of the pooled images, m (the map's, or past it by the last partial block).
+    """
+
+    step: int
+    x: np.ndarray
+    y: np.ndarray
+    potential: np.ma.MaskedArray
+    occupied: np.ndarray
+    margin: np.ndarray
+    extent: tuple[float, float, float, float]
+
+
+def figure_fields(x: np.ndarray, y: np.ndarray, potential: np.ndarray, occupied: np.ndarray, grown: np.ndarray,
+                  *, max_cells: int = FIGURE_MAX_CELLS) -> FigureFields:
+    """The fields of a figure from the full-resolution ones (centres ``x``, ``y``; arrays of shape (ny, nx)).
+
+    ``grown`` is ``occupied`` with the clearance margin. ``step = ceil(max(nx, ny) / max_cells)``.
+    """
+    ny, nx = potential.shape
+    step = max(1, int(math.ceil(max(nx, ny) / max_cells)))
+    cols = _samples(nx, step)
+    rows = _samples(ny, step)
+    v = np.ma.masked_where(grown[np.ix_(rows, cols)], potential[np.ix_(rows, cols)])
+    occ = _pooled(occupied, step)
+    margin = _pooled(grown, step) & ~occ
+    h_x = (x[-1] - x[0]) / (nx - 1) if nx > 1 else 1.0
+    h_y = (y[-1] - y[0]) / (ny - 1) if ny > 1 else 1.0
+    x0, y0 = x[0] - 0.5 * h_x, y[0] - 0.5 * h_y
+    extent = (float(x0), float(x0 + occ.shape[1] * step * h_x), float(y0), float(y0 + occ.shape[0] * step * h_y))
+    return FigureFields(step, x[cols], y[rows], v, occ, margin, extent)
+
+
+def _samples(n: int, step: int) -> np.ndarray:
+    """Every ``step``-th index of ``n`` and the last."""
+    idx = np.arange(0, n, step)
+    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+
+
+def _pooled(mask: np.ndarray, step: int) -> np.ndarray:
+    """``mask`` reduced by "any" over ``step`` x ``step`` blocks (the last partial block padded with False)."""
+    if step == 1:
+        return mask
+    ny, nx = mask.shape
+    by, bx = -(-ny // step), -(-nx // step)
+    padded = np.zeros((by * step, bx * step), dtype=bool)
+    padded[:ny, :nx] = mask
+    return np.asarray(padded.reshape(by, step, bx, step).any(axis=(1, 3)))
 
 
 def plot_plan(result: "PlanResult", path: str | Path, *, title: str | None = None) -> Path:
@@ -38,14 +110,15 @@ def plot_plan(result: "PlanResult", path: str | Path, *, title: str | None = Non
     x, y = grid.axis_centres()[:2]
     extent = (grid.origin[0], grid.upper[0], grid.origin[1], grid.upper[1])
     fig, ax = plt.subplots(figsize=(7.5, 7.0), dpi=110)
-    ax.imshow(np.where(occ, 1.0, np.nan), origin="lower", extent=extent, cmap="Greys", vmin=0, vmax=1.2,
-              interpolation="nearest")
-    if np.any(grown & ~occ):
-        ax.imshow(np.where(grown & ~occ, 0.35, np.nan), origin="lower", extent=extent, cmap="Greys", vmin=0,
+    shown = figure_fields(x, y, v, occ, grown)
+    if np.any(shown.occupied):  # an empty (all-NaN) image draws nothing
+        ax.imshow(np.where(shown.occupied, 1.0, np.nan), origin="lower", extent=shown.extent, cmap="Greys", vmin=0,
                   vmax=1.2, interpolation="nearest")
-    free_v = np.ma.masked_where(grown, v)
+    if np.any(shown.margin):
+        ax.imshow(np.where(shown.margin, 0.35, np.nan), origin="lower", extent=shown.extent, cmap="Greys", vmin=0,
+                  vmax=1.2, interpolation="nearest")
     levels = np.linspace(0.0, 1.0, 21)[1:-1]
-    ax.contour(x, y, free_v, levels=levels, colors="tab:blue", linewidths=0.6, alpha=0.7)
+    ax.contour(shown.x, shown.y, shown.potential, levels=levels, colors="tab:blue", linewidths=0.6, alpha=0.7)
     step = max(1, int(np.ceil(max(len(x), len(y)) / ARROWS_PER_AXIS)))
     xs, ys = np.meshgrid(x[::step], y[::step])
     hidden = occ[::step, ::step]

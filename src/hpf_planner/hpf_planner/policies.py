@@ -26,12 +26,12 @@ import numpy as np
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 
 from .cost_to_go import CostToGo, cost_to_go
 from .navigation import guidance_field
 from .plan_mode import solve_potential
 from .solver import PotentialSolution, SolverOptions
-from .workspace import Workspace
 
 __all__ = [
     "Policy",

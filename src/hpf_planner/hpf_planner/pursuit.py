@@ -28,11 +28,11 @@ import math
 
 import numpy as np
 from hpf_common.guidance import GuidanceField
+from hpf_common.workspace import Workspace
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from .navigation import clamp_into_free
-from .workspace import Workspace
 
 __all__ = ["resample", "pursuit_directions", "pure_pursuit_field", "launch_guidance", "LAUNCH_RADIUS_M",
            "LAUNCH_LOOKAHEAD_M"]

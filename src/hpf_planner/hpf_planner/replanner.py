@@ -27,6 +27,7 @@ from drift_forecast.maps import OccupancyMap
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 
 from .breakaway import BreakawayPlan
 from .lockstep import Arrival, LockstepTicks, lockstep_values
@@ -34,7 +35,6 @@ from .plan_request import Log, PlanRequest, PolicyCache, make_plan
 from .plan_tracking import PlanTracker
 from .planner_params import PlannerConfig
 from .policies import PolicyCancelled, PolicySolver, TemplateStore, check_coverage
-from .workspace import Workspace
 
 __all__ = ["PlannerOutputs", "Replanner"]
 

@@ -41,6 +41,7 @@ import math
 import numpy as np
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from scipy import ndimage
 
 from .metrics import segment_costs
@@ -54,7 +55,6 @@ from .navigation import (
     integrate_paths,
     segments_clear,
 )
-from .workspace import Workspace
 
 __all__ = ["trace_path", "trace_paths", "MAX_STEP_CELLS", "CURVE_TOLERANCE_CELLS"]
 

@@ -15,12 +15,12 @@ from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 from hpf_planner.arrival import arrival_field
 from hpf_planner.breakaway import BreakawayOptions, plan_multi
 from hpf_planner.navigation import integrate_paths
 from hpf_planner.policies import PolicySolver
 from hpf_planner.solver import SolverOptions
-from hpf_planner.workspace import Workspace
 
 H = 10.0
 GRID = GridSpec.square((0.0, 0.0), H, (40, 60))  # 600 m x 400 m

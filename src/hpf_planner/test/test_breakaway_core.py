@@ -8,12 +8,12 @@ from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
+from hpf_common.workspace import Workspace
 from hpf_planner.breakaway import BreakawayOptions, plan_breakaway, plan_multi
 from hpf_planner.metrics import path_metrics, segment_flight_times
 from hpf_planner.navigation import integrate_path
 from hpf_planner.policies import PolicySolver, TemplateStore, check_coverage
 from hpf_planner.solver import SolverOptions
-from hpf_planner.workspace import Workspace
 
 L = 100.0
 N = 50

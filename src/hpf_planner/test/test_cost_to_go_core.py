@@ -10,8 +10,8 @@ import pytest
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.cost_to_go import MIN_GROUND_SPEED_FRACTION, cost_to_go, ground_speed, point_cost
-from hpf_planner.workspace import Workspace
 
 H = 1.0
 GRID = GridSpec.square((0.0, 0.0), H, (60, 80))

@@ -10,13 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from drift_forecast.maps import load_workspace
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 from hpf_planner.margin import extend_into_margin, free_graph, grow, plan_workspace
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
 from hpf_planner.plan_mode import solve_potential
 from hpf_planner.solver import SolverOptions
-from hpf_planner.workspace import Workspace
 from scipy import ndimage
 from scipy.sparse import csgraph
 
@@ -198,7 +199,7 @@ def test_fixed_wing_keeps_its_distance_with_the_margin_and_grazes_without_it() -
     from hpf_controller.simulation import SimulationConfig, WindModel, simulate_closed_loop
     from hpf_planner.pursuit import launch_guidance
 
-    ws = Workspace.from_map_yaml(DEMO_MAP)
+    ws = load_workspace(DEMO_MAP)
     drift = make_scenario("random:seed=7,scale=150,strength=5", ws.grid)
     start, goal = np.array([100.0, 100.0]), np.array([900.0, 900.0])
     ctl = HyperStateController(FixedWingModel(), ControllerConfig(cruise_speed_mps=15.0, target_altitude_m=100.0,

@@ -9,11 +9,11 @@ import pytest
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.metrics import path_metrics, segment_costs, segment_flight_times
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
 from hpf_planner.plan_mode import solve_potential
 from hpf_planner.solver import SolverOptions
-from hpf_planner.workspace import Workspace
 from scipy import ndimage
 
 

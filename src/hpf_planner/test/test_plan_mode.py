@@ -5,9 +5,9 @@ import pytest
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.plan_mode import solve_potential as solve_either
 from hpf_planner.solver import SolverOptions, solve_potential
-from hpf_planner.workspace import Workspace
 
 START, GOAL = (3.5, 3.5), (36.5, 36.5)
 

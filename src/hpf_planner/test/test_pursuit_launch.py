@@ -9,10 +9,10 @@ import pytest
 from drift_forecast.maps import DEMO_MAP_BOXES, default_demo_map, occupancy_from_boxes
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 from hpf_planner.navigation import clamp_into_free, guidance_field, integrate_path, integrate_paths
 from hpf_planner.pursuit import LAUNCH_RADIUS_M, launch_guidance, pure_pursuit_field, resample
 from hpf_planner.solver import SolverOptions, solve_potential
-from hpf_planner.workspace import Workspace
 from scipy import ndimage
 
 GRID = GridSpec.square((0.0, 0.0), 5.0, (60, 60))

@@ -26,11 +26,11 @@ from drift_forecast.wind_profile import WindProfile, profile_drift
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.navigation import descent_direction_cells, guidance_field, integrate_path, integrate_paths
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.time_optimal import auto_epsilon
 from hpf_planner.walls import drop_into_blocked
-from hpf_planner.workspace import Workspace
 from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
 

@@ -8,8 +8,8 @@ import scipy.sparse as sp
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.solver import SolverOptions, solve_potential
-from hpf_planner.workspace import Workspace
 from scipy import ndimage
 from scipy.sparse.linalg import spsolve
 

@@ -8,10 +8,11 @@ import sys
 
 import numpy as np
 import pytest
+from drift_forecast.maps import load_workspace
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.solver import SolverOptions, solve_potential
-from hpf_planner.workspace import Workspace
 
 GRID = GridSpec.square((0.0, 0.0), 2.0, (10, 12))
 
@@ -163,16 +164,16 @@ def test_workspace_resampled_is_conservative() -> None:
 
 def test_workspace_unreadable_map_file(tmp_path) -> None:
     with pytest.raises(ValueError, match="missing.yaml"):
-        Workspace.from_map_yaml(tmp_path / "missing.yaml")
+        load_workspace(tmp_path / "missing.yaml")
     garbage = tmp_path / "garbage.yaml"
     garbage.write_text("image: [unclosed\n")
     with pytest.raises(ValueError, match="garbage.yaml"):
-        Workspace.from_map_yaml(garbage)
+        load_workspace(garbage)
     noimg = tmp_path / "noimg.yaml"
     noimg.write_text("image: nothere.pgm\nresolution: 1.0\norigin: [0, 0, 0]\nnegate: 0\n"
                      "occupied_thresh: 0.65\nfree_thresh: 0.2\n")
     with pytest.raises(ValueError, match="nothere.pgm"):
-        Workspace.from_map_yaml(noimg)
+        load_workspace(noimg)
 
 
 def test_workspace_from_map_yaml_round_trip(tmp_path) -> None:
@@ -181,7 +182,7 @@ def test_workspace_from_map_yaml_round_trip(tmp_path) -> None:
     grid = GridSpec.square((-10.0, 5.0), 2.0, (15, 20))
     occ_map = occupancy_from_boxes(grid, [(0.0, 10.0, 8.0, 20.0)])
     path = save_map_yaml(tmp_path / "m.yaml", occ_map)
-    ws = Workspace.from_map_yaml(path)
+    ws = load_workspace(path)
     assert ws.grid.shape == grid.shape and ws.grid.origin == grid.origin
     np.testing.assert_array_equal(ws.occupied, occ_map.data >= 65)
 
@@ -195,6 +196,6 @@ def test_core_imports_without_rclpy(monkeypatch: pytest.MonkeyPatch) -> None:
         return real_import(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", guarded)
-    for mod in ("workspace", "solver", "navigation", "metrics"):
+    for mod in ("solver", "navigation", "metrics"):
         monkeypatch.delitem(sys.modules, f"hpf_planner.{mod}", raising=False)
         importlib.import_module(f"hpf_planner.{mod}")

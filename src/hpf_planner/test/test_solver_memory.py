@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.solver import multigrid as mg_mod
 from hpf_planner.solver.anderson import Anderson
 from hpf_planner.solver.multigrid import Multigrid, MultigridSolves
 from hpf_planner.solver.system import FiniteVolumeSystem
-from hpf_planner.workspace import Workspace
 
 
 def _system(ndim: int, seed: int, boundary: str = "neumann") -> FiniteVolumeSystem:

@@ -31,8 +31,8 @@ from drift_forecast.maps import DEMO_MAP_BOXES, occupancy_from_boxes
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.solver import PotentialSolution, SolverOptions, solve_potential
-from hpf_planner.workspace import Workspace
 from scipy import ndimage
 
 #: the obstacle conductance of eq. 11 as a fraction of the floor (the paper's Fu = 0, kept > 0)

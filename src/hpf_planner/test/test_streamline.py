@@ -23,6 +23,7 @@ from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.breakaway import BreakawayOptions, plan_breakaway
 from hpf_planner.cost_to_go import ground_speed
 from hpf_planner.metrics import segment_costs
@@ -30,7 +31,6 @@ from hpf_planner.navigation import guidance_field, integrate_path, integrate_pat
 from hpf_planner.policies import PolicySolver
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.streamline import trace_path, trace_paths
-from hpf_planner.workspace import Workspace
 from scipy.spatial import cKDTree
 
 from hpf_planner import streamline

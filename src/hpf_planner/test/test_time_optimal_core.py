@@ -15,7 +15,7 @@ from hpf_planner.time_optimal import (
     zermelo_grid_search,
     zermelo_ground_speed,
 )
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 
 VA = 15.0
 

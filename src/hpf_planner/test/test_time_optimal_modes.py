@@ -16,7 +16,7 @@ from hpf_planner.metrics import path_metrics
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
 from hpf_planner.plan_mode import solve_potential
 from hpf_planner.solver import SolverOptions
-from hpf_planner.workspace import Workspace
+from hpf_common.workspace import Workspace
 
 VA = 15.0
 

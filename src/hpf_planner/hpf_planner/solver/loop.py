@@ -19,8 +19,8 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 
-from ..workspace import Workspace
 from .anderson import Anderson
 from .multigrid import MultigridSolves
 from .options import SolverOptions

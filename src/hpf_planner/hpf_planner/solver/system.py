@@ -23,9 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+from hpf_common.workspace import Workspace
 from scipy import ndimage
 
-from ..workspace import Workspace
 from .options import SolverOptions
 
 __all__ = ["FiniteVolumeSystem", "monotone_envelope", "MONOTONE_LOG_SLOPE"]

@@ -10,11 +10,11 @@ from __future__ import annotations
 import itertools
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-from hpf_common.grid import GridSpec
 from scipy import ndimage
+
+from hpf_common.grid import GridSpec
 
 __all__ = ["Workspace", "OCCUPIED_THRESHOLD"]
 
@@ -95,24 +95,6 @@ class Workspace:
         if unknown_is_obstacle:
             occ |= arr < 0
         return cls(grid, occ)
-
-    @classmethod
-    def from_map_yaml(cls, path: str | Path, *, unknown_is_obstacle: bool = True) -> "Workspace":
-        """Workspace from a nav2 map YAML (``image``, ``resolution``, ``origin``, thresholds, ``mode``).
-
-        Reading and thresholding is ``drift_forecast.maps.load_map_yaml``; any failure
-        (missing or unreadable file, bad keys) is a ``ValueError`` naming the path.
-        """
-        from drift_forecast import maps  # local import: the map module is optional for array users
-
-        try:
-            loaded = maps.load_map_yaml(path)
-        except ValueError:
-            raise
-        except Exception as exc:  # OSError, yaml errors, image decoder errors
-            raise ValueError(f"cannot read map '{path}': {exc}") from exc
-        grid, data = _grid_and_data(loaded, path)
-        return cls.from_occupancy(grid, data, unknown_is_obstacle=unknown_is_obstacle)
 
     # ------------------------------------------------------------------ queries
     @property
@@ -205,18 +187,3 @@ class Workspace:
                 sl[grid.ndim - 1 - axis] = outside  # type: ignore[call-overload]
                 occ[tuple(sl)] = True
         return Workspace(grid, occ)
-
-
-def _grid_and_data(loaded: object, path: str | Path) -> tuple[GridSpec, np.ndarray]:
-    """Accept what ``load_map_yaml`` returns: (grid, data), or an object with grid and data/occupancy."""
-    if isinstance(loaded, tuple) and len(loaded) >= 2 and isinstance(loaded[0], GridSpec):
-        return loaded[0], np.asarray(loaded[1])
-    grid = getattr(loaded, "grid", None)
-    for attr in ("data", "occupancy", "values"):
-        data = getattr(loaded, attr, None)
-        if isinstance(grid, GridSpec) and data is not None:
-            return grid, np.asarray(data)
-    occ = getattr(loaded, "occupied", None)
-    if isinstance(grid, GridSpec) and occ is not None:
-        return grid, np.where(np.asarray(occ, dtype=bool), 100, 0).astype(np.int8)
-    raise ValueError(f"map '{path}': load_map_yaml returned an unsupported object {type(loaded).__name__}")
