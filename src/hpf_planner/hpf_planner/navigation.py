@@ -29,7 +29,7 @@ from scipy import ndimage
 from scipy.sparse import csgraph
 
 from .metrics import segment_costs
-from .solver import PotentialSolution
+from .solver import PotentialSolution, TimeOptimalPotential
 from .walls import blocked_sides, clamp_into_free, drop_into_blocked, drop_toward_blocked
 
 __all__ = [
@@ -187,7 +187,7 @@ def guidance_field(
     mask = workspace.free.copy()
     if solution.reachable is not None:
         mask &= solution.reachable
-    if solution.direction is not None:  # time-optimal mode: the ground-track direction of the solve
+    if isinstance(solution, TimeOptimalPotential):  # the ground-track direction of the solve
         return GuidanceField(workspace.grid, np.where(np.isfinite(v), v, 1.0), np.where(mask, solution.direction, 0.0),
                              valid_from_s=valid_from_s, template_index=template_index, goal_cell=solution.goal_index)
     h = workspace.resolution_m

@@ -2,9 +2,10 @@
 
 ``"paper"``, ``"ground-speed"`` and ``"harmonic"`` are the drift-aware harmonic potential of eq. 10/11
 (:func:`hpf_planner.solver.solve_potential`); ``"time-optimal"`` is the Zermelo mode beyond the paper, the
-minimum flight time from one linear PDE (:mod:`hpf_planner.time_optimal`), handed back in the same
-:class:`~hpf_planner.solver.PotentialSolution` (its ``direction`` and ``travel_time_s`` set). The solver and the
-time-optimal package do not know each other; callers that may get either mode call :func:`solve_potential` here.
+minimum flight time from one linear PDE (:mod:`hpf_planner.time_optimal`), handed back as a
+:class:`~hpf_planner.solver.TimeOptimalPotential` (a ``PotentialSolution`` with the guidance and the flight
+time). The solver and the time-optimal package do not know each other; callers that may get either mode call
+:func:`solve_potential` here.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from hpf_common.workspace import Workspace
 
 from . import solver
 from .cost_to_go import ground_speed
-from .solver import PotentialSolution, SolverOptions
+from .solver import PotentialSolution, SolverOptions, TimeOptimalPotential
 from .time_optimal import TimeOptimalOptions, solve_time_optimal, time_optimal_guidance
 
 __all__ = ["solve_potential", "time_optimal_potential"]
@@ -57,10 +58,10 @@ def solve_potential(
 
 def time_optimal_potential(
     workspace: Workspace, drift: DriftTemplate | None, start: object, goal: object, options: SolverOptions
-) -> PotentialSolution:
+) -> TimeOptimalPotential:
     """The time-optimal mode behind the common solver interface (``SolverOptions(utility="time-optimal")``).
 
-    Returns a :class:`~hpf_planner.solver.PotentialSolution` whose ``potential`` is the
+    Returns a :class:`~hpf_planner.solver.TimeOptimalPotential` whose ``potential`` is the
     normalised travel time (0 at the goal), ``direction`` the ground-track guidance of
     :func:`~hpf_planner.time_optimal.time_optimal_guidance`, ``travel_time_s`` the flight time to the goal and
     ``conductance`` the reachable ground speed along the guidance over the airspeed (the
@@ -82,7 +83,7 @@ def time_optimal_potential(
     status = "converged" if sol.converged else "tolerance-not-reached"
     if not sol.controllable or sol.status != "ok":
         status += f" ({sol.status})"
-    return PotentialSolution(
+    return TimeOptimalPotential(
         potential=np.where(np.isfinite(sol.potential), sol.potential, 1.0), conductance=speed,
         converged=bool(sol.converged), iterations=int(sol.iterations), residual=float(sol.residual),
         seconds=time.perf_counter() - t0, status=status, residual_history=(float(sol.residual),),

@@ -28,6 +28,7 @@ from .plan_tracking import Flown
 from .planner_params import PlannerConfig
 from .policies import Policy, PolicyCancelled, PolicySolver
 from .pursuit import launch_guidance
+from .solver import TimeOptimalPotential
 
 __all__ = ["MadePlan", "PlanRequest", "PolicyCache", "early_guidance", "launch_field", "make_plan"]
 
@@ -140,7 +141,7 @@ def launch_field(cfg: PlannerConfig, ws: Workspace, policies: list[Policy],
     (``pursuit.launch_guidance``). The time-optimal field has no source there and is kept as it is.
     """
     pol = policies[plan.segments[0].policy]
-    if cfg.launch_radius_m <= 0 or pol.solution.direction is not None or len(plan.points) < 2:
+    if cfg.launch_radius_m <= 0 or isinstance(pol.solution, TimeOptimalPotential) or len(plan.points) < 2:
         return None
     return launch_guidance(pol.field, ws, np.asarray(plan.points)[:, :2], radius_m=cfg.launch_radius_m,
                            lookahead_m=cfg.launch_lookahead_m)

@@ -7,7 +7,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 from hpf_planner.plan_mode import solve_potential as solve_either
-from hpf_planner.solver import SolverOptions, solve_potential
+from hpf_planner.solver import PotentialSolution, SolverOptions, TimeOptimalPotential, solve_potential
 
 START, GOAL = (3.5, 3.5), (36.5, 36.5)
 
@@ -26,14 +26,15 @@ def test_harmonic_utilities_are_the_solvers_own_solve(utility: str) -> None:
     mine = solve_either(ws, drift, START, GOAL, opts)
     ref = solve_potential(ws, drift, START, GOAL, opts)
     np.testing.assert_array_equal(mine.potential, ref.potential)
-    assert mine.iterations == ref.iterations and mine.direction is None and mine.travel_time_s is None
+    assert mine.iterations == ref.iterations and type(mine) is PotentialSolution and not hasattr(mine, "direction")
 
 
 def test_time_optimal_is_the_zermelo_mode_and_the_harmonic_solver_refuses_it() -> None:
     ws, drift = _case()
     opts = SolverOptions(utility="time-optimal")
     sol = solve_either(ws, drift, START, GOAL, opts)
-    assert sol.converged and sol.direction is not None and sol.travel_time_s is not None
+    assert isinstance(sol, TimeOptimalPotential) and sol.converged
+    assert sol.direction.shape == (2, *ws.grid.shape)
     t = sol.travel_time_s
     assert t[sol.goal_index] == 0.0 and np.all(np.isfinite(t[ws.free])) and np.all(np.isinf(t[ws.occupied]))
     with pytest.raises(ValueError, match="plan_mode.solve_potential"):

@@ -27,12 +27,12 @@ from .loop import solve_potential
 from .multigrid import STRENGTH_THETA as STRENGTH_THETA
 from .multigrid import Multigrid, red_black_split, standard_aggregates
 from .options import BOUNDARIES, FACE_RULES, UTILITIES, SolverOptions
-from .result import PotentialSolution
+from .result import PotentialSolution, TimeOptimalPotential
 from .system import MONOTONE_LOG_SLOPE as MONOTONE_LOG_SLOPE
 from .system import FiniteVolumeSystem, monotone_envelope
 
-__all__ = ["SolverOptions", "PotentialSolution", "solve_potential", "UTILITIES", "BOUNDARIES", "FACE_RULES",
-           "monotone_envelope"]
+__all__ = ["SolverOptions", "PotentialSolution", "TimeOptimalPotential", "solve_potential", "UTILITIES", "BOUNDARIES",
+           "FACE_RULES", "monotone_envelope"]
 
 # The internals as the tests and benchmarks reach them (the names of the one-module solver, ``solver._System``...).
 _System = FiniteVolumeSystem

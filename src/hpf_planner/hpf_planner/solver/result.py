@@ -1,4 +1,10 @@
-"""The result of a potential solve: V, the conductance it is the exact solution for, and the solve's status."""
+"""The results of the two solves behind one interface: the harmonic potential and the time-optimal mode.
+
+:class:`PotentialSolution` is the drift-aware harmonic solve's (eq. 10/11): V, the conductance it is the exact
+solution for, and the solve's status. :class:`TimeOptimalPotential` is the time-optimal mode's
+(:func:`hpf_planner.plan_mode.solve_potential` makes it): the same fields, V the normalised flight time, plus the
+ground-track guidance and the flight time itself. Code that treats the modes differently asks for the type.
+"""
 
 from __future__ import annotations
 
@@ -8,12 +14,12 @@ import numpy as np
 
 from .options import SolverOptions
 
-__all__ = ["PotentialSolution"]
+__all__ = ["PotentialSolution", "TimeOptimalPotential"]
 
 
 @dataclass(frozen=True, eq=False)
 class PotentialSolution:
-    """Result of :func:`hpf_planner.solver.solve_potential` (and, for now, of the time-optimal mode).
+    """Result of :func:`hpf_planner.solver.solve_potential` (the base of :class:`TimeOptimalPotential`).
 
     Attributes
     ----------
@@ -53,7 +59,24 @@ class PotentialSolution:
     goal_index: tuple[int, ...]
     reachable: np.ndarray | None = None
     options: SolverOptions | None = None
-    #: utility="time-optimal" only (:func:`hpf_planner.plan_mode.solve_potential`): the unit ground-track guidance
-    #: and the travel time (s) per cell
-    direction: np.ndarray | None = None
-    travel_time_s: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class TimeOptimalPotential(PotentialSolution):
+    """The time-optimal mode's result (``SolverOptions(utility="time-optimal")``, beyond the paper).
+
+    ``potential`` is the flight time normalised to [0, 1) (0 at the goal), ``conductance`` the reachable ground
+    speed along the guidance over the airspeed (the mode's "utility", for figure 10); the guidance is not
+    ``-grad V`` of a harmonic field but the Zermelo ground track, and has no source at the start.
+
+    Attributes
+    ----------
+    direction : ndarray
+        ``(ndim, *grid.shape)``: the unit ground-track guidance
+        (:func:`hpf_planner.time_optimal.time_optimal_guidance`).
+    travel_time_s : ndarray
+        Flight time to the goal per cell, s (inf where the goal cannot be reached).
+    """
+
+    direction: np.ndarray
+    travel_time_s: np.ndarray
