@@ -109,6 +109,7 @@ if __name__ == "__main__" and len(sys.argv) == 4 and sys.argv[1] == "--hfm-worke
 from drift_forecast.scenarios import make_scenario  # noqa: E402
 from hpf_common.grid import GridSpec  # noqa: E402
 from hpf_common.template import DriftTemplate  # noqa: E402
+from hpf_common.workspace import Workspace  # noqa: E402
 from hpf_planner.cost_to_go import ground_speed  # noqa: E402
 from hpf_planner.time_optimal import (  # noqa: E402
     TimeOptimalOptions,
@@ -116,7 +117,6 @@ from hpf_planner.time_optimal import (  # noqa: E402
     time_optimal_guidance,
     zermelo_grid_search,
 )
-from hpf_common.workspace import Workspace  # noqa: E402
 
 
 @dataclass

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
 from hpf_planner.time_optimal import (
     TimeOptimalOptions,
     auto_epsilon,
@@ -15,7 +16,6 @@ from hpf_planner.time_optimal import (
     zermelo_grid_search,
     zermelo_ground_speed,
 )
-from hpf_common.workspace import Workspace
 
 VA = 15.0
 

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
 from hpf_planner.breakaway import BreakawayOptions, plan_multi
 from hpf_planner.metrics import path_metrics
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
 from hpf_planner.plan_mode import solve_potential
 from hpf_planner.solver import SolverOptions
-from hpf_common.workspace import Workspace
 
 VA = 15.0
 
