@@ -27,9 +27,10 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.params import Param, declare_parameters
 from hpf_common.ros.qos import qos
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
@@ -42,19 +43,19 @@ from . import mavlink as ml
 #: Parameters changeable at run time; everything else is read-only (it shapes the connection).
 DYNAMIC = ("max_thrust_n", "cmd_timeout_s", "odom_timeout_s", "command_timeout_s", "cmd_loss_timeout_s",
            "cmd_loss_action", "cmd_loss_loiter_radius_m", "resume_offboard")
-_RANGES: dict[str, Any] = {
-    "system_id": IntegerRange(from_value=-1, to_value=255),
-    "component_id": IntegerRange(from_value=-1, to_value=255),
-    "target_system": IntegerRange(from_value=-1, to_value=255),
-    "target_component": IntegerRange(from_value=-1, to_value=255),
-    "heartbeat_rate_hz": FloatingPointRange(from_value=0.1, to_value=100.0),
-    "telemetry_rate_hz": FloatingPointRange(from_value=0.1, to_value=100.0),
-    "setpoint_rate_hz": FloatingPointRange(from_value=10.0, to_value=100.0),
-    "home_latitude_deg": FloatingPointRange(from_value=-89.9, to_value=89.9),
-    "home_longitude_deg": FloatingPointRange(from_value=-180.0, to_value=180.0),
-    "max_thrust_n": FloatingPointRange(from_value=1e-3, to_value=1e5),
-    "cmd_loss_loiter_radius_m": FloatingPointRange(from_value=0.0, to_value=1e4),
-    "signing_link_id": IntegerRange(from_value=0, to_value=255),
+_RANGES: dict[str, tuple[float, float]] = {
+    "system_id": (-1, 255),
+    "component_id": (-1, 255),
+    "target_system": (-1, 255),
+    "target_component": (-1, 255),
+    "heartbeat_rate_hz": (0.1, 100.0),
+    "telemetry_rate_hz": (0.1, 100.0),
+    "setpoint_rate_hz": (10.0, 100.0),
+    "home_latitude_deg": (-89.9, 89.9),
+    "home_longitude_deg": (-180.0, 180.0),
+    "max_thrust_n": (1e-3, 1e5),
+    "cmd_loss_loiter_radius_m": (0.0, 1e4),
+    "signing_link_id": (0, 255),
 }
 _TEXT = {
     "mode": "gcs (the bridge is the vehicle) | offboard (the bridge is a companion computer)",
@@ -84,6 +85,14 @@ _TEXT = {
 }
 
 
+#: The node's parameters: one per :class:`~hpf_controller.mavlink.BridgeConfig` field, its default the field's.
+PARAMS: dict[str, Param] = {
+    f.name: Param(getattr(ml.BridgeConfig(), f.name), _TEXT[f.name], _RANGES.get(f.name),
+                  read_only=f.name not in DYNAMIC)
+    for f in dataclasses.fields(ml.BridgeConfig)
+}
+
+
 class MavlinkBridgeNode(ManagedNode):
     """ROS side of the MAVLink bridge (a managed node).
 
@@ -93,15 +102,7 @@ class MavlinkBridgeNode(ManagedNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("mavlink_bridge_node", **kwargs)
-        defaults = ml.BridgeConfig()
-        for f in dataclasses.fields(ml.BridgeConfig):
-            desc = ParameterDescriptor(description=_TEXT[f.name], read_only=f.name not in DYNAMIC)
-            rng = _RANGES.get(f.name)
-            if isinstance(rng, IntegerRange):
-                desc.integer_range = [rng]
-            elif rng is not None:
-                desc.floating_point_range = [rng]
-            self.declare_parameter(f.name, getattr(defaults, f.name), desc)
+        declare_parameters(self, PARAMS)
         self.add_on_set_parameters_callback(self._on_set)
         self.link: ml.MavlinkLink | None = None
         self.start_managed()
