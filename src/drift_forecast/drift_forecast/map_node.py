@@ -15,10 +15,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.params import Param, declare_parameters
 from hpf_common.ros.qos import qos
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 
 from .codec import occupancy_to_msg
@@ -41,9 +42,10 @@ class MapConfig:
 
 
 _PARAMS = {
-    "yaml_filename": "nav2 map YAML file (image, resolution, origin, thresholds, negate, mode)",
-    "frame_id": "frame of the published map",
-    "topic_name": "topic to publish the map on",
+    "yaml_filename": Param(MapConfig.yaml_filename, "nav2 map YAML file (image, resolution, origin, thresholds, "
+                           "negate, mode)"),
+    "frame_id": Param(MapConfig.frame_id, "frame of the published map"),
+    "topic_name": Param(MapConfig.topic_name, "topic to publish the map on", read_only=True),
 }
 
 
@@ -52,11 +54,7 @@ class MapNode(ManagedNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("map_node", **kwargs)
-        for name, text in _PARAMS.items():
-            desc = ParameterDescriptor(type=ParameterType.PARAMETER_STRING, description=text,
-                                       read_only=name == "topic_name")
-            self.declare_parameter(name, getattr(MapConfig(), name), desc)
-        self._cfg = MapConfig(**{n: self.get_parameter(n).value for n in _PARAMS})
+        self._cfg = MapConfig(**declare_parameters(self, _PARAMS))
         self._staged: tuple[MapConfig, OccupancyMap] | None = None
         self._last: OccupancyGrid | None = None
         self.add_on_set_parameters_callback(self._on_set)
