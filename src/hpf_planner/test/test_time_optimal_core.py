@@ -8,6 +8,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 from hpf_planner.time_optimal import (
+    GUIDANCE_SMOOTHING,
     TimeOptimalOptions,
     auto_epsilon,
     selling_decomposition,
@@ -129,12 +130,33 @@ def test_uniform_wind_time_matches_analytic_zermelo_time(wind):
     t_exact, dist = exact_uniform_time(grid, goal, wind)
     m = interior_mask(grid, goal, dist)
     err = sol.travel_time_s[m] - t_exact[m]
-    # the bias is additive, 0..1.5 eps (measured; eps grows with the wind, see auto_epsilon)
-    assert np.all(err >= -0.03 * t_exact[m])
-    assert np.all(err <= 0.04 * t_exact[m] + 1.5 * sol.epsilon)
+    # the bias is additive, -0.5..1.5 eps (measured, docs/time_optimal.md; eps grows with the wind, see auto_epsilon)
+    assert np.all(err >= -0.02 * t_exact[m] - 0.5 * sol.epsilon)
+    assert np.all(err <= 0.02 * t_exact[m] + 1.5 * sol.epsilon)
     # the ordering of flight times (what the guidance follows) matches the analytic one
     corr = np.corrcoef(sol.travel_time_s[m], t_exact[m])[0, 1]
     assert corr > 0.995
+
+
+@pytest.mark.parametrize("ratio", [0.3, 0.5, 0.72, 0.9])
+def test_bias_in_strong_uniform_wind_stays_within_two_eps_upwind_crosswind_and_downwind(ratio):
+    # 1 km, 200 cells of 5 m, goal at the centre, wind along +x at ratio * va; the Zermelo time is
+    # |d| / (w.e + sqrt(va^2 - |w x e|^2)) in closed form. The centred stencil was 4.2 eps too slow upwind at
+    # 0.72 va and 15.8 eps at 0.9 va (its plane waves decay at the wrong rate once eps (va - |w|) ~ h); the
+    # plane-wave fitted stencil is within -0.9..+1.5 eps in every direction (docs/time_optimal.md, bias table).
+    n, size = 200, 1000.0
+    grid = GridSpec.square((0.0, 0.0), size / n, (n, n))
+    goal = (size / 2 + 2.5, size / 2 + 2.5)
+    wind = (ratio * VA, 0.0)
+    sol = solve_time_optimal(make_ws(grid), uniform(grid, *wind), goal)
+    t_exact, dist = exact_uniform_time(grid, goal, wind)
+    x, y = grid.cell_centres()
+    angle = np.degrees(np.arctan2(y - goal[1], x - goal[0]))
+    ring = (dist > 150.0) & (dist < 300.0)
+    for name, centre in (("upwind", 0.0), ("crosswind", 90.0), ("downwind", 180.0)):
+        m = ring & (np.abs((angle - centre + 180.0) % 360.0 - 180.0) < 10.0)
+        bias = float(np.mean(sol.travel_time_s[m] - t_exact[m])) / sol.epsilon
+        assert -1.0 < bias < 2.0, (name, bias)
 
 
 def test_travel_time_around_a_wall_matches_the_geodesic():
@@ -151,9 +173,11 @@ def test_travel_time_around_a_wall_matches_the_geodesic():
     geo = np.minimum(*routes) / VA
     behind = (x > 260) & (x < 340) & (y > 60) & (y < 200)
     err = sol.travel_time_s[behind] - geo[behind]
-    # detour clearance (u = 0 on walls) and the bias: within 5% + 2 eps, never shorter than the geodesic - 2%
+    # detour clearance (u = 0 on walls, a layer ~ eps va) and the corner's point-source term: within 5% + 3 eps
+    # (measured 1.5-2.3 s = 3.3-4.9 eps at eps = 0.47 s, the MIN_DIFFUSION_CELLS floor on this grid), never
+    # shorter than the geodesic - 2%
     assert np.all(err >= -0.02 * geo[behind])
-    assert np.all(err <= 0.05 * geo[behind] + 2.0 * sol.epsilon)
+    assert np.all(err <= 0.05 * geo[behind] + 3.0 * sol.epsilon)
     assert np.all(np.isinf(sol.travel_time_s[occ]))
 
 
@@ -309,7 +333,7 @@ def test_scaled_solve_equals_the_plain_varadhan_solve_where_that_one_is_represen
     grid, goal = open_square(40, 400.0)
     drift = uniform(grid, 4.0, -2.0)
     eps = 1.0
-    sol = solve_time_optimal(make_ws(grid), drift, goal, TimeOptimalOptions(epsilon=eps))
+    sol = solve_time_optimal(make_ws(grid), drift, goal, TimeOptimalOptions(epsilon=eps, stencil="centred"))
     free = np.ones(grid.shape, bool)
     wind = drift.components
     src, dst, val, diag, _, _ = to._assemble(grid, free, wind, VA, lambda c: eps)
@@ -451,10 +475,12 @@ def test_guidance_smoothing_is_optional_validated_and_keeps_the_wall_and_goal_ru
     from scipy.ndimage import distance_transform_edt
 
     dist_wall = distance_transform_edt(np.pad(free, 1, constant_values=False))[1:-1, 1:-1] * grid.resolution_m
-    sigma = 0.5 * sol.epsilon * sol.airspeed_mps
+    sigma = GUIDANCE_SMOOTHING * sol.epsilon * sol.airspeed_mps
     near = mask & ((dist_wall <= sigma) | (np.hypot(x - gx, y - gy) <= 3 * sigma))
     np.testing.assert_allclose(smooth.direction[:, near], raw.direction[:, near], atol=1e-12)
     cos = np.sum(smooth.direction * raw.direction, axis=0)[mask]
-    assert np.all(cos > np.cos(np.radians(30.0))) and np.median(cos) > np.cos(np.radians(2.0))
+    # within 30 degrees but on a ridge of T (where the routes around an obstacle split: 1 cell of 4469 here, the
+    # raw directions of its neighbours point apart), median within 2 degrees
+    assert np.mean(cos > np.cos(np.radians(30.0))) > 0.999 and np.median(cos) > np.cos(np.radians(2.0))
     with pytest.raises(ValueError, match="smoothing"):
         time_optimal_guidance(ws, sol, smoothing=-1.0)

@@ -15,7 +15,7 @@ from .zermelo import workspace_parts
 __all__ = ["time_optimal_guidance", "GUIDANCE_SMOOTHING"]
 
 #: Gaussian smoothing of the guidance, standard deviation in diffusion lengths ``eps * va`` (see time_optimal_guidance).
-GUIDANCE_SMOOTHING = 0.5
+GUIDANCE_SMOOTHING = 1.0
 
 
 def time_optimal_guidance(
@@ -38,15 +38,15 @@ def time_optimal_guidance(
     otherwise; no component towards a blocked 4-neighbour (no flux into obstacles); zero in
     obstacles and at the goal.
 
-    ``smoothing`` (default :data:`GUIDANCE_SMOOTHING` = 0.5; 0 = off): the unit ground-track
+    ``smoothing`` (default :data:`GUIDANCE_SMOOTHING` = 1.0; 0 = off): the unit ground-track
     directions are averaged with a Gaussian of standard deviation ``smoothing * eps * va``
     (over reachable cells only), blended back to the raw directions within 3 standard
     deviations of the goal (the point source) and within 2 of obstacles and the map edge
     (where the raw field points away from the wall), before the obstacle clamps below. The scheme
     resolves directions only at the diffusion length, so this removes grid-scale kinks; in
     strong wind (large eps) it widens with eps and keeps the ground track's curvature across
-    a wind shear inside a fixed-wing's turn radius (benchmark jet at 0.9 va: 0.029 -> 0.022
-    1/m, r_min = 39.7 m), at a cost of under 0.1 % in planned flight time elsewhere.
+    a wind shear inside a fixed-wing's turn radius (benchmark jet at 0.9 va: 0.034 without, 0.030 at 0.5,
+    0.025 1/m at 1.0; r_min = 39.7 m), at a cost of under 0.1 % in planned flight time elsewhere.
     """
     if not (np.isfinite(smoothing) and smoothing >= 0):
         raise ValueError(f"smoothing must be finite and >= 0 (diffusion lengths), got {smoothing!r}")

@@ -16,8 +16,13 @@ whose vanishing-viscosity limit is ``(1 + <w, grad T>)^2 = va^2 |grad T|^2``).
 
 Discretisation. ``Tr(A Hess u)`` by Selling's decomposition ``A = sum_k rho_k e_k e_k^T``
 (rho_k >= 0, e_k short integer offsets; 2-D): second differences along the e_k. The drift
-term uses the same offsets, ``w = sum_k rho_k <A^{-1} w, e_k> e_k``, centred where that keeps
-the scheme monotone (``|<A^{-1} w, e_k>| <= eps``) and upwind elsewhere. The matrix is then
+term uses the same offsets, ``w = sum_k rho_k <A^{-1} w, e_k> e_k``. By default (``stencil="fitted"``)
+each offset's symmetric coefficient is fitted so that the offset's terms are exact on the plane wave
+``exp(-<p, x>/eps)`` with p the slope of the grid-search estimate T0 (see :func:`assemble`): the
+centred choice makes a plane wave decay at the wrong rate once ``eps (va - |w|) ~ h``, which made
+T 4 eps too slow upwind at 0.72 va and 16 eps at 0.9 va; fitted, -0.9..+1.0 eps (docs/time_optimal.md).
+``stencil="centred"``: centred where that keeps the scheme monotone (``|<A^{-1} w, e_k>| <= eps``) and
+upwind elsewhere. The matrix is then
 an M-matrix with unit row sums of its zero-order part: the discrete maximum principle gives
 ``0 < u < 1`` and every free cell has a stencil neighbour with strictly larger u (no local
 minimum of T).
@@ -63,11 +68,19 @@ __all__ = ["TimeOptimalOptions", "TimeOptimalSolution", "solve_time_optimal", "a
 
 _LOG = logging.getLogger(__name__)
 
-#: Default diffusion length ``eps * va`` in cells at 200 cells across the domain (see auto_epsilon).
-DIFFUSION_CELLS_AT_200 = 1.2
+#: Default diffusion length ``eps * va`` in cells at 200 cells across the domain (auto_epsilon; 1.2 before issue 23).
+DIFFUSION_CELLS_AT_200 = 1.0
 _SOLVERS = ("direct", "amg")
+_STENCILS = ("fitted", "centred")
+#: Smallest automatic diffusion length ``eps * va``, in cells: the walls' absorbing layer stays over a cell wide
+#: (below it, integrated paths next to walls needed the integrator's guard on a coarse map).
+MIN_DIFFUSION_CELLS = 1.4
+#: The fitted stencil is used where the plane-wave slope ``|<p, H e_k>| / eps`` is at most this (else centred/upwind).
+FIT_MAX_SLOPE = 8.0
+#: ... and not within this many cells of an obstacle (the absorbing wall makes u no plane wave of T0's slope).
+FIT_WALL_CELLS = 2
 #: eps grows like (1 - max|w|/va)^-WIND_EXPONENT (see auto_epsilon).
-WIND_EXPONENT = 0.75
+WIND_EXPONENT = 0.5
 #: Largest diffusion length ``eps * va``, as a fraction of the domain, the automatic rule may reach.
 MAX_AUTO_DIFFUSION_FRACTION = 0.1
 
@@ -86,6 +99,10 @@ class TimeOptimalOptions:
         Wind magnitudes above ``wind_clip_ratio * va`` are clipped to it (0 < ratio < 1).
     solver : str
         ``"direct"`` (SuperLU) or ``"amg"`` (pyamg Ruge-Stueben AMG + GMRES).
+    stencil : str
+        ``"fitted"`` (default: each Selling offset exact on the plane wave of the grid search's slope,
+        monotone at any eps, see :func:`assemble`) or ``"centred"`` (centred/upwind drift; the automatic eps
+        is then raised to keep it centred).
     rtol : float
         Relative residual target of the ``"amg"`` solver.
     """
@@ -95,6 +112,7 @@ class TimeOptimalOptions:
     wind_clip_ratio: float = 0.95
     solver: str = "direct"
     rtol: float = 1e-10
+    stencil: str = "fitted"
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.airspeed_mps) and self.airspeed_mps > 0):
@@ -105,6 +123,8 @@ class TimeOptimalOptions:
             raise ValueError(f"wind_clip_ratio must be in (0, 1), got {self.wind_clip_ratio!r}")
         if self.solver not in _SOLVERS:
             raise ValueError(f"solver must be one of {_SOLVERS}, got {self.solver!r}")
+        if self.stencil not in _STENCILS:
+            raise ValueError(f"stencil must be one of {_STENCILS}, got {self.stencil!r}")
         if not (0.0 < self.rtol < 1.0):
             raise ValueError(f"rtol must be in (0, 1), got {self.rtol!r}")
 
@@ -119,7 +139,7 @@ class TimeOptimalSolution:
         Minimum flight time from each cell to the goal, s, ``grid.shape``; inf in obstacles
         and in free cells not connected to the goal. ``T_eps - (eps/2) log(1 + T_eps/eps)``:
         the Varadhan estimate less its 2-D point-source bias (measured residual bias
-        0-2 eps, see docs/time_optimal.md).
+        -0.9..+1.0 eps in a uniform wind up to 0.9 va, see docs/time_optimal.md).
     potential : ndarray
         ``travel_time_s / max(finite travel time)`` in [0, 1) (scaled by 1 - 1e-6 so that only
         obstacles and unreachable cells hold 1: a normalised V for code that expects the
@@ -185,15 +205,16 @@ class TimeOptimalSolution:
 def auto_epsilon(grid: GridSpec, airspeed_mps: float, max_wind_mps: float = 0.0) -> float:
     """Relaxation time tied to the grid and the wind, s.
 
-    ``eps = c h^(2/3) L^(1/3) / (va (1 - max|w|/va)^p)``, ``p = WIND_EXPONENT`` (0.75):
+    ``eps = c h^(2/3) L^(1/3) / (va (1 - max|w|/va)^p)``, ``p = WIND_EXPONENT`` (0.5):
     ``h`` the cell size, ``L`` the domain's larger side. The paper's consistency analysis
     balances the Varadhan bias O(eps) against the discretisation error O(h^2/eps^2), hence
     ``eps ~ h^(2/3)``; ``L^(1/3)`` makes the rule scale-free (the same grid in cells gives the
     same eps in cells). Against the wind T grows by ``h / (va - |w|)`` per cell, which the
-    scheme resolves when ``eps (va - |w|) >~ h`` (p = 1); optimal paths avoid strong headwinds,
-    so p = 0.75 trades some accuracy of T far upwind for sharper paths (benchmark: worst
-    planned-time ratio 1.016 against 1.033 with p = 1 in a 0.9 va jet). ``c`` makes
-    ``eps * va = DIFFUSION_CELLS_AT_200`` cells in still air on a 200-cell grid.
+    centred scheme resolves when ``eps (va - |w|) >~ h`` (p = 1); the plane-wave fitted stencil
+    removes that bias, so p = 0.5 keeps eps small where paths go (benchmark, 0.9 va jet: planned
+    time 1.008 x the optimum against 1.022 with p = 0.75). ``c`` makes ``eps * va =
+    DIFFUSION_CELLS_AT_200`` cells in still air on a 200-cell grid. :func:`solve_time_optimal`
+    keeps eps at least ``MIN_DIFFUSION_CELLS`` cells of diffusion length.
     """
     h = float(min(grid.spacing_m))
     big = float(max(grid.size_m))
@@ -206,14 +227,24 @@ def auto_epsilon(grid: GridSpec, airspeed_mps: float, max_wind_mps: float = 0.0)
 
 
 def assemble(
-    grid: GridSpec, free: np.ndarray, wind: np.ndarray, va: float, eps_rule: Any
+    grid: GridSpec, free: np.ndarray, wind: np.ndarray, va: float, eps_rule: Any, slope: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float]:
     """Monotone scheme for ``u - eps^2 Tr(A Hess u) - 2 eps <w, grad u>`` on the free cells.
 
     ``eps_rule(c_max)`` picks eps given the largest drift coefficient (the centred scheme
-    is monotone where ``|c_k| <= eps``). Returns (cell flat index, neighbour flat index,
-    off-diagonal coefficient <= 0) triplets, the diagonal (flat, all cells), eps and the
-    fraction of upwinded stencil terms; neighbours in obstacles / outside are dropped (u = 0).
+    is monotone where ``|c_k| <= eps``, ``c_k = <A^-1 w, H e_k>``). Offset k contributes
+    ``a+ (u(x + H e_k) - u) + a- (u(x - H e_k) - u)`` with ``a+ - a- = 2 eps rho_k c_k``.
+
+    ``slope`` None: centred, ``a+- = eps rho_k (eps +- c_k)`` where monotone, upwind elsewhere.
+    ``slope`` (2, ny, nx), grad T in s/m (NaN: not fitted there): plane-wave fitted,
+    ``a+- = alpha_k +- eps rho_k c_k`` with ``alpha_k = eps rho_k (eps s^2/2 + c_k (sinh s - s)) / (cosh s - 1)``,
+    ``s = <p, H e_k> / eps``, which makes the offset's terms exact on ``u = exp(-<p, x>/eps)`` (the centred
+    form replaces ``cosh s - 1`` by ``s^2/2`` and ``sinh s`` by ``s``); clipped to ``alpha_k >= eps rho_k |c_k|``
+    (monotone, counted as upwinded), centred/upwind where ``|s| > FIT_MAX_SLOPE``.
+
+    Returns (cell flat index, neighbour flat index, off-diagonal coefficient <= 0) triplets, the
+    diagonal (flat, all cells), eps and the fraction of upwinded stencil terms; neighbours in obstacles /
+    outside are dropped (u = 0).
     """
     ny, nx = grid.shape
     rows, cols = np.nonzero(free)
@@ -235,14 +266,28 @@ def assemble(
     src_all, dst_all, val_all = [], [], []
     centre = rows * nx + cols
     upwinded = 0
+    px = py = None
+    if slope is not None:
+        px, py = slope[0, rows, cols], slope[1, rows, cols]  # grad T, s/m
     for k in range(3):
         ex, ey = off[:, k, 0], off[:, k, 1]
         c = drift_c[:, k]
         r = rho[:, k]
         centred = np.abs(c) <= eps
-        upwinded += int(np.count_nonzero(~centred & (r > 0)))
         plus = np.where(centred, eps * r * (eps + c), eps * r * (eps + 2.0 * np.maximum(c, 0.0)))
         minus = np.where(centred, eps * r * (eps - c), eps * r * (eps + 2.0 * np.maximum(-c, 0.0)))
+        if px is not None:
+            # plane-wave fitted: exact on exp(-T/eps) for the slope p (s = <p, H e_k> / eps), within FIT_MAX_SLOPE
+            slope_k = (px * ex * hx + py * ey * hy) / eps
+            fit = np.isfinite(slope_k) & (np.abs(slope_k) <= FIT_MAX_SLOPE)
+            alpha = _fitted_alpha(eps, r, c, np.where(fit, slope_k, 0.0))
+            low = eps * r * np.abs(c)
+            clipped_fit = fit & (alpha < low)
+            alpha = np.maximum(alpha, low)
+            plus = np.where(fit, alpha + eps * r * c, plus)
+            minus = np.where(fit, alpha - eps * r * c, minus)
+            centred = centred | (fit & ~clipped_fit)
+        upwinded += int(np.count_nonzero(~centred & (r > 0)))
         for sign, coef in ((1, plus), (-1, minus)):
             dx, dy = sign * ex, sign * ey
             r2, c2 = rows + dy, cols + dx
@@ -256,6 +301,110 @@ def assemble(
             val_all.append(-coef[keep])
     frac = upwinded / max(int(np.count_nonzero(rho > 0)), 1)
     return np.concatenate(src_all), np.concatenate(dst_all), np.concatenate(val_all), diag, eps, frac
+
+
+def _fitted_alpha(eps: float, r: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Symmetric coefficient making offset k's terms exact on the plane wave exp(-T/eps), slope s = p.He_k/eps."""
+    s = np.clip(s, -30.0, 30.0)
+    small = np.abs(s) < 1e-3
+    ss = np.where(small, 1.0, s)
+    exact = eps * r * (0.5 * eps * ss * ss + c * (np.sinh(ss) - ss)) / (np.cosh(ss) - 1.0)
+    series = eps * r * (eps + c * s / 3.0) * (1.0 - s * s / 12.0)
+    return np.where(small, series, exact)
+
+
+@dataclass(frozen=True, eq=False)
+class _Pass:
+    """One scaled linear solve of :func:`_varadhan_pass`."""
+
+    log_v: np.ndarray
+    eps: float
+    upwind_frac: float
+    iterations: int
+    converged: bool
+    residual: float
+    notes: list
+
+
+def _varadhan_pass(grid: GridSpec, reach: np.ndarray, wind: np.ndarray, va: float, eps_rule: Any,
+                   t0: np.ndarray, goal_flat: int, options: "TimeOptimalOptions", slope: np.ndarray | None) -> _Pass:
+    """One linear solve, scaled by ``exp(-t0/eps)``: log v with T = t0 - eps log v on the reachable cells."""
+    ny, nx = grid.shape
+    notes: list[str] = []
+    src, dst, val, diag, eps, upwind_frac = assemble(grid, reach.reshape(grid.shape), wind, va, eps_rule, slope)
+    if eps * va > MAX_AUTO_DIFFUSION_FRACTION * float(max(grid.size_m)):
+        notes.append(
+            f"diffusion length eps*va = {eps * va:.0f} m is over {100 * MAX_AUTO_DIFFUSION_FRACTION:.0f}% of the domain"
+            " (strong wind): paths keep wide clearance and narrow gaps look slow"
+        )
+    if upwind_frac > 0 and slope is None:
+        notes.append(
+            f"drift term upwinded in {100 * upwind_frac:.1f}% of stencil terms (eps = {eps:.3g} s too small for"
+            " the centred scheme in strong wind): travel times there are biased low"
+        )
+    elif upwind_frac > 0:
+        notes.append(
+            f"fitted stencil clipped to upwind in {100 * upwind_frac:.1f}% of stencil terms (strong wind for"
+            f" eps = {eps:.3g} s): travel times there are less accurate"
+        )
+    cells = np.flatnonzero(reach)
+    pos = np.full(ny * nx, -1, dtype=np.int64)
+    pos[cells] = np.arange(cells.size)
+    # goal row: u = 1 (Dirichlet); drop its off-diagonals
+    keep = src != goal_flat
+    src, dst, val = src[keep], dst[keep], val[keep]
+    diag[goal_flat] = 1.0
+    # similarity scaling S^-1 M S with s = exp(-t0/eps): entry (i, j) times exp((t0_i - t0_j)/eps)
+    val = val * np.exp((t0[src] - t0[dst]) / eps)
+    n = cells.size
+    mat = sp.csr_matrix(
+        (np.concatenate([val, diag[cells]]), (np.concatenate([pos[src], np.arange(n)]),
+                                              np.concatenate([pos[dst], np.arange(n)]))),
+        shape=(n, n),
+    )
+    rhs = np.zeros(n)
+    rhs[pos[goal_flat]] = 1.0  # 1 / s_goal = 1 since t0(goal) = 0
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            v, iterations, converged = _linear_solve(mat, rhs, options)
+            residual = float(np.max(np.abs(mat @ v - rhs)) / np.max(np.abs(rhs)))
+    except RuntimeError as exc:  # singular factor: the scaled system is not representable
+        v, iterations, converged, residual = np.ones(n), 0, False, float("inf")
+        notes.append(f"linear solve failed ({exc}); travel times are the 16-connected grid search's")
+    if not np.all(np.isfinite(v)) or np.any(v <= 0):
+        bad = int(np.count_nonzero(~(np.isfinite(v) & (v > 0))))
+        notes.append(f"linear solve gave {bad} non-finite or non-positive values; grid-search times used there"
+                     f" (epsilon {eps:.3g} s too small for this grid?)")
+        converged = False
+        v = np.where(np.isfinite(v) & (v > 0), v, 1.0)
+    log_v = np.log(v)
+    if log_v.max() > 600.0 or log_v.min() < -600.0 or not np.isfinite(residual):
+        notes.append(
+            f"epsilon {eps:.3g} s is too small for this grid (scaled solution spans 1e{log_v.min() / np.log(10):.0f}"
+            f"..1e{log_v.max() / np.log(10):.0f}); use the automatic epsilon"
+        )
+        converged = False
+    return _Pass(log_v, eps, upwind_frac, iterations, converged, residual, notes)
+
+
+def travel_time_slope(t: np.ndarray, grid: GridSpec) -> np.ndarray:
+    """Grad T (2, ny, nx), s/m: central differences where both neighbours are finite, one-sided otherwise, else 0."""
+    finite = np.isfinite(t)
+    out = []
+    for axis, h in ((1, grid.spacing_m[0]), (0, grid.spacing_m[1])):
+        fwd, bwd = np.roll(t, -1, axis=axis), np.roll(t, 1, axis=axis)
+        fok, bok = np.roll(finite, -1, axis=axis), np.roll(finite, 1, axis=axis)
+        if axis == 1:
+            fok[:, -1] = False
+            bok[:, 0] = False
+        else:
+            fok[-1, :] = False
+            bok[0, :] = False
+        with np.errstate(invalid="ignore"):
+            g = np.where(fok & bok, (fwd - bwd) / (2 * h),
+                         np.where(fok, (fwd - t) / h, np.where(bok, (t - bwd) / h, 0.0)))
+        out.append(np.where(finite, g, 0.0))
+    return np.stack(out)
 
 
 def solve_time_optimal(
@@ -293,12 +442,15 @@ def solve_time_optimal(
     goal_rc = goal_cell(workspace, grid, free, goal)
     wind, max_ratio, uncontrollable, clipped = prepare_wind(drift, grid, free, va, options.wind_clip_ratio)
     max_wind = float(np.hypot(wind[0], wind[1])[free].max()) if free.any() else 0.0
-    eps_auto = auto_epsilon(grid, va, max_wind)
+    # at least MIN_DIFFUSION_CELLS cells of diffusion length: the walls' layer must span a cell or more
+    eps_auto = max(auto_epsilon(grid, va, max_wind), MIN_DIFFUSION_CELLS * float(min(grid.spacing_m)) / va)
     eps_cap = MAX_AUTO_DIFFUSION_FRACTION * float(max(grid.size_m)) / va
 
     def eps_rule(c_max: float) -> float:
         if options.epsilon is not None:
             return float(options.epsilon)
+        if options.stencil == "fitted":  # monotone at any eps (clipped to upwind where it must be)
+            return float(eps_auto)
         return float(min(max(eps_auto, c_max), max(eps_cap, eps_auto)))
 
     notes = []
@@ -323,57 +475,24 @@ def solve_time_optimal(
     if unreachable > 0:
         notes.append(f"{100 * unreachable:.1f}% of free cells are not connected to the goal (T = inf)")
 
-    src, dst, val, diag, eps, upwind_frac = assemble(grid, reach.reshape(grid.shape), wind, va, eps_rule)
-    if eps * va > MAX_AUTO_DIFFUSION_FRACTION * float(max(grid.size_m)):
-        notes.append(
-            f"diffusion length eps*va = {eps * va:.0f} m is over {100 * MAX_AUTO_DIFFUSION_FRACTION:.0f}% of the domain"
-            " (strong wind): paths keep wide clearance and narrow gaps look slow"
-        )
-    if upwind_frac > 0:
-        notes.append(
-            f"drift term upwinded in {100 * upwind_frac:.1f}% of stencil terms (eps = {eps:.3g} s too small for"
-            " the centred scheme in strong wind): travel times there are biased low"
-        )
+    # the fitted stencil is exact on plane waves of the grid search's slope (see assemble)
+    slope = None
+    if options.stencil == "fitted":
+        slope = travel_time_slope(np.where(reach, t0, np.inf).reshape(grid.shape), grid)
+        if FIT_WALL_CELLS > 0:  # next to walls u is no plane wave of the grid search's slope: plain stencil there
+            from scipy.ndimage import binary_dilation
+
+            near = binary_dilation(~free, iterations=FIT_WALL_CELLS) & free
+            slope[:, near] = np.nan
+    pas = _varadhan_pass(grid, reach, wind, va, eps_rule, t0, goal_flat, options, slope)
     cells = np.flatnonzero(reach)
-    pos = np.full(ny * nx, -1, dtype=np.int64)
-    pos[cells] = np.arange(cells.size)
-    # goal row: u = 1 (Dirichlet); drop its off-diagonals
-    keep = src != goal_flat
-    src, dst, val = src[keep], dst[keep], val[keep]
-    diag[goal_flat] = 1.0
-    # similarity scaling S^-1 M S with s = exp(-t0/eps): entry (i, j) times exp((t0_i - t0_j)/eps)
-    val = val * np.exp((t0[src] - t0[dst]) / eps)
-    n = cells.size
-    mat = sp.csr_matrix(
-        (np.concatenate([val, diag[cells]]), (np.concatenate([pos[src], np.arange(n)]),
-                                              np.concatenate([pos[dst], np.arange(n)]))),
-        shape=(n, n),
-    )
-    rhs = np.zeros(n)
-    rhs[pos[goal_flat]] = 1.0  # 1 / s_goal = 1 since t0(goal) = 0
-    try:
-        with np.errstate(over="ignore", invalid="ignore"):
-            v, iterations, converged = _linear_solve(mat, rhs, options)
-            residual = float(np.max(np.abs(mat @ v - rhs)) / np.max(np.abs(rhs)))
-    except RuntimeError as exc:  # singular factor: the scaled system is not representable
-        v, iterations, converged, residual = np.ones(n), 0, False, float("inf")
-        notes.append(f"linear solve failed ({exc}); travel times are the 16-connected grid search's")
-    if not np.all(np.isfinite(v)) or np.any(v <= 0):
-        bad = int(np.count_nonzero(~(np.isfinite(v) & (v > 0))))
-        notes.append(f"linear solve gave {bad} non-finite or non-positive values; grid-search times used there")
-        converged = False
-        v = np.where(np.isfinite(v) & (v > 0), v, 1.0)
-    log_v = np.log(v)
-    if log_v.max() > 600.0 or log_v.min() < -600.0 or not np.isfinite(residual):
-        notes.append(
-            f"epsilon {eps:.3g} s is too small for this grid (scaled solution spans 1e{log_v.min() / np.log(10):.0f}"
-            f"..1e{log_v.max() / np.log(10):.0f}); use the automatic epsilon"
-        )
-        converged = False
-    raw = np.full(ny * nx, np.inf)
-    raw[cells] = np.maximum(t0[cells] - eps * log_v, 0.0)
-    raw[goal_flat] = 0.0
-    raw = raw.reshape(grid.shape)
+    raw_flat = np.full(ny * nx, np.inf)
+    raw_flat[cells] = np.maximum(t0[cells] - pas.eps * pas.log_v, 0.0)
+    raw_flat[goal_flat] = 0.0
+    eps, log_v = pas.eps, pas.log_v
+    iterations, converged, residual = pas.iterations, pas.converged, pas.residual
+    notes.extend(pas.notes)
+    raw = raw_flat.reshape(grid.shape)
     # 2-D point-source correction (Varadhan asymptotics u ~ (eps/T)^(1/2) exp(-T/eps)):
     # increasing in raw, so it changes the reported times, not the guidance directions
     travel = raw - 0.5 * eps * np.log1p(np.where(np.isfinite(raw), raw, 0.0) / eps)
