@@ -15,6 +15,8 @@ standard ``<node>/change_state`` service (docs/runtime.md).
 
 from __future__ import annotations
 
+import atexit
+import gc
 import logging
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -276,7 +278,13 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, name
     threads : int
         1: ``rclpy.spin``; more: a MultiThreadedExecutor with that many threads. A node whose ``lockstep``
         parameter is true spins on rclpy's EventsExecutor instead (one thread: the lockstep's callbacks are short).
+
+    From the command line (``args`` None) the interpreter's exit skips its final garbage collections
+    (``gc.freeze`` at exit): they traverse every object of numpy, scipy and rclpy once more, a few tenths of a
+    second that a mission's teardown waits for.
     """
+    if args is None:
+        atexit.register(gc.freeze)
     rclpy.init(args=args)
     node = None
     executor: Any = None
