@@ -69,10 +69,10 @@ def _ceiling(scenario: str) -> tuple[float, float]:
     ws = Workspace.from_occupancy(occ.grid, occ.data)
     fp = sc.node_parameters("forecast_node")
     tpls = [t for spec in fp["source"] for t in load_drift(spec, occ.grid)]
-    times = fp.get("template_times") or [0.0] * len(tpls)
+    times = fp.get("template_times_s") or [0.0] * len(tpls)
     fc = Forecast([t.with_time(float(s)) for t, s in zip(tpls, times)])
     sp, cp = sc.node_parameters("simulator_node"), sc.node_parameters("controller_node")
-    start, goal = (sp["start_x"], sp["start_y"]), tuple(sc.mission["goal"][:2])
+    start, goal = (sp["start_x_m"], sp["start_y_m"]), tuple(sc.mission["goal"][:2])
     cfg = planner_config(sc)
     with PolicySolver(max_workers=1) as pool:
         planned = plan_mission(ws, fc, start, goal, solver=cfg.solver, breakaway=cfg.breakaway,
@@ -82,10 +82,10 @@ def _ceiling(scenario: str) -> tuple[float, float]:
     pts = planned.multi.plan.points
     heading = float(np.arctan2(*(pts[min(3, len(pts) - 1)] - pts[0])[::-1]))
     ctl = HyperStateController(FixedWingModel(), ControllerConfig(
-        cruise_speed_mps=float(cp.get("cruise_speed_mps", 15.0)), target_altitude_m=float(sp.get("start_z", 100.0)),
+        cruise_speed_mps=float(cp.get("cruise_speed_mps", 15.0)), target_altitude_m=float(sp.get("start_z_m", 100.0)),
         min_air_speed_mps=float(cp.get("min_air_speed_mps", 0.0)) or None))
     t0 = time.perf_counter()
-    r = simulate_closed_loop(ctl, field, (*start, float(sp.get("start_z", 100.0))), heading, wind=WindModel(fc),
+    r = simulate_closed_loop(ctl, field, (*start, float(sp.get("start_z_m", 100.0))), heading, wind=WindModel(fc),
                              workspace=ws, config=SimulationConfig(goal_xy=goal, goal_radius_m=25.0, duration_s=400))
     return float(r.t[-1]), time.perf_counter() - t0
 

@@ -25,8 +25,8 @@ Evaluator (:func:`fly_legs`, :func:`fly_plan`)
     track is the active guidance field's unit direction at the position and the ground speed the Zermelo
     one along it (where the track cannot be held, heading along it and drifting: ``va e + w``). A leg with
     a hold first holds in place until its start time (a kinematic hold orbit). A leg ends at its
-    breakaway point: within ``switch_radius`` of it, or at the closest approach once within
-    ``capture_radius``; the last leg ends within ``target_radius`` of the goal, from where the remaining
+    breakaway point: within ``switch_radius_m`` of it, or at the closest approach once within
+    ``capture_radius_m``; the last leg ends within ``target_radius_m`` of the goal, from where the remaining
     straight stretch is timed at the Zermelo ground speed (so every arrival is AT the goal point, as the
     reference's). No re-planning in flight: the plan is flown as it was made.
 """

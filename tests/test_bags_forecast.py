@@ -222,7 +222,7 @@ def test_cli_bad_input_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureF
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: unknown drift scenario 'nosuch'")
     assert drift_bag(["record", "--source", "vortex", "uniform", "--out", str(tmp_path / "o")]) == 2
-    assert "set template_times" in capsys.readouterr().err
+    assert "set template_times_s" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

@@ -280,7 +280,7 @@ def test_mission_across_two_hosts_survives_a_link_cut(hosts: HostPair, ros_domai
         # as hpf-mission does for its own vehicle: on the launcher until the controller commands, every odometry
         # reader (planner, controller, supervisor, probe) is matched and the forecast's wind is in; along the plan
         overrides = {"hold_until_command": True, "launch_min_subscribers": 4,
-                     "launch_min_templates": int(plan["templates"]), "start_heading": float(plan["heading"])}
+                     "launch_min_templates": int(plan["templates"]), "start_heading_rad": float(plan["heading"])}
         extra = tmp_path / "simulator_node.overrides.yaml"
         extra.write_text(yaml.safe_dump({"simulator_node": {"ros__parameters": overrides}}))
         start(hosts.b, [str(VENV_BIN / "simulator_node"), *ros_args, "--params-file", str(extra)], "simulator_node")

@@ -95,8 +95,8 @@ def _times(templates: list[DriftTemplate]) -> list[float]:
 @pytest.mark.dds
 def test_late_joiner_gets_the_whole_latched_forecast(launch, probe) -> None:
     node = launch([FORECAST, "--ros-args", "-p", "source:=[vortex, 'uniform:u=3,v=-1', none]",
-                   "-p", "template_times:=[0.0, 45.0, 90.5]", "-p", "grid_resolution:=50.0",
-                   "-p", "grid_size:=[1000.0, 600.0]", "-p", "grid_origin:=[-100.0, 20.0]"], name="forecast")
+                   "-p", "template_times_s:=[0.0, 45.0, 90.5]", "-p", "grid_resolution_m:=50.0",
+                   "-p", "grid_size_m:=[1000.0, 600.0]", "-p", "grid_origin_m:=[-100.0, 20.0]"], name="forecast")
     wait_for(lambda: node.output().count("published template") == 3, DEADLINE, f"3 templates: {node.output()}")
     probe.subscribe_templates()  # joins after everything was published
     probe.wait(lambda: len(probe.templates) == 3, "the latched forecast", node)
@@ -121,7 +121,7 @@ def test_live_mode_follows_sim_time(launch, probe) -> None:
 
     node = launch([FORECAST, "--ros-args", "-p", "use_sim_time:=true", "-p", "mode:=live",
                    "-p", "time_reference:=absolute", "-p", "source:=['uniform:u=1,v=0', 'uniform:u=2,v=0']",
-                   "-p", "template_times:=[5.0, 10.0]", "-p", "grid_resolution:=100.0"], name="forecast")
+                   "-p", "template_times_s:=[5.0, 10.0]", "-p", "grid_resolution_m:=100.0"], name="forecast")
     clock = probe.node.create_publisher(Clock, "clock", QoSProfile(depth=10))
     probe.subscribe_templates()
 
@@ -149,7 +149,7 @@ def test_live_mode_follows_sim_time(launch, probe) -> None:
 def test_live_mode_wall_clock_publishes_each_at_its_time(launch, probe) -> None:
     probe.subscribe_templates()
     node = launch([FORECAST, "--ros-args", "-p", "mode:=live", "-p", "source:=[none, 'uniform:u=1,v=1']",
-                   "-p", "template_times:=[0.0, 1.5]", "-p", "grid_resolution:=100.0"], name="forecast")
+                   "-p", "template_times_s:=[0.0, 1.5]", "-p", "grid_resolution_m:=100.0"], name="forecast")
     probe.wait(lambda: len(probe.templates) == 2, "both live templates", node)
     stamps = _times(probe.templates)
     assert stamps[1] - stamps[0] == pytest.approx(1.5, abs=1e-6)
@@ -161,7 +161,7 @@ def test_live_mode_wall_clock_publishes_each_at_its_time(launch, probe) -> None:
 @pytest.mark.dds
 def test_bad_source_at_runtime_keeps_last_forecast_and_reports(launch, probe) -> None:
     probe.subscribe_status()
-    node = launch([FORECAST, "--ros-args", "-p", "source:=['uniform:u=4,v=0']", "-p", "grid_resolution:=100.0"],
+    node = launch([FORECAST, "--ros-args", "-p", "source:=['uniform:u=4,v=0']", "-p", "grid_resolution_m:=100.0"],
                   name="forecast")
     wait_for(lambda: "published template" in node.output(), DEADLINE, f"the first forecast: {node.output()}")
     (result,) = probe.set_params("/forecast_node", source=["nosuch:x=1"])
@@ -173,7 +173,7 @@ def test_bad_source_at_runtime_keeps_last_forecast_and_reports(launch, probe) ->
     probe.wait(lambda: len(probe.templates) == 1, "the last good forecast", node)
     assert np.all(probe.templates[0].u == 4.0)
     # a good new source replaces the forecast: a late joiner gets only the new one
-    (ok,) = probe.set_params("/forecast_node", source=["uniform:u=0,v=7", "none"], template_times=[0.0, 30.0])
+    (ok,) = probe.set_params("/forecast_node", source=["uniform:u=0,v=7", "none"], template_times_s=[0.0, 30.0])
     assert ok.successful, ok.reason
     probe.wait(lambda: len(probe.templates) >= 3, "the new forecast", node)
     assert [float(t.v[0, 0]) for t in probe.templates[1:]] == [7.0, 0.0]
@@ -301,14 +301,14 @@ def test_foreign_bag_replays_with_relative_time(launch, probe, tmp_path: Path) -
         ({"source": ()}, "source must be one or more"),
         ({"source": ("vortex", " ")}, "source must be one or more"),
         ({"source": ("bag:/x", "vortex")}, "bag:PATH source must be the only"),
-        ({"template_times": (0.0, 0.0)}, "strictly increasing"),
-        ({"template_times": (float("nan"),)}, "strictly increasing"),
+        ({"template_times_s": (0.0, 0.0)}, "strictly increasing"),
+        ({"template_times_s": (float("nan"),)}, "strictly increasing"),
         ({"time_reference": "utc"}, "time_reference"),
         ({"mode": "burst"}, "mode must be one of"),
         ({"frame_id": ""}, "frame_id"),
-        ({"grid_origin": (0.0,)}, "grid_origin"),
-        ({"grid_size": (100.0, -1.0)}, "grid_size"),
-        ({"grid_resolution": 0.0}, "grid_resolution"),
+        ({"grid_origin_m": (0.0,)}, "grid_origin_m"),
+        ({"grid_size_m": (100.0, -1.0)}, "grid_size_m"),
+        ({"grid_resolution_m": 0.0}, "grid_resolution_m"),
         ({"bag_rate": -1.0}, "bag_rate"),
         ({"netcdf_options": ("level",)}, "not key=value"),
         ({"netcdf_options": ("level=high",)}, "must be a number"),
@@ -333,7 +333,7 @@ def test_netcdf_options_parse() -> None:
 def test_schedule_relative_absolute_latched_live_and_bag() -> None:
     from drift_forecast.forecast import ForecastConfig, load_forecast, schedule
 
-    cfg = ForecastConfig(source=("none", "uniform:u=1,v=0"), template_times=(0.0, 30.0), grid_resolution=100.0)
+    cfg = ForecastConfig(source=("none", "uniform:u=1,v=0"), template_times_s=(0.0, 30.0), grid_resolution_m=100.0)
     templates = load_forecast(cfg, cfg.scenario_grid())
     assert [t.valid_from_s for t in templates] == [0.0, 30.0]
     # latched, relative: all now, stamps from the node start
@@ -350,13 +350,13 @@ def test_schedule_relative_absolute_latched_live_and_bag() -> None:
 def test_load_forecast_times_rules() -> None:
     from drift_forecast.forecast import ForecastConfig, load_forecast
 
-    cfg = ForecastConfig(source=("vortex",), grid_resolution=100.0)
+    cfg = ForecastConfig(source=("vortex",), grid_resolution_m=100.0)
     (one,) = load_forecast(cfg, cfg.scenario_grid())
     assert one.valid_from_s == 0.0 and one.grid.shape == (10, 10)
-    with pytest.raises(ValueError, match="set template_times"):
+    with pytest.raises(ValueError, match="set template_times_s"):
         load_forecast(ForecastConfig(source=("vortex", "none")), cfg.scenario_grid())
-    with pytest.raises(ValueError, match="template_times has 1 entries, source gives 2"):
-        load_forecast(ForecastConfig(source=("vortex", "none"), template_times=(0.0,)), cfg.scenario_grid())
+    with pytest.raises(ValueError, match="template_times_s has 1 entries, source gives 2"):
+        load_forecast(ForecastConfig(source=("vortex", "none"), template_times_s=(0.0,)), cfg.scenario_grid())
     with pytest.raises(ValueError, match="bag .* does not exist"):
         load_forecast(ForecastConfig(source=("bag:/no/such/bag",)), None)
 

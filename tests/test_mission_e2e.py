@@ -1,4 +1,4 @@
-"""End to end: every scenario flown by hpf-mission, three of them with each node a process from the colcon install.
+"""End to end: every scenario flown by hpf-mission, one of them with each node a process from the colcon install.
 
 Each run goes over real DDS (unique domain, localhost discovery), on sim time faster
 than real time. Asserted: the vehicle reaches the target without collision, every
@@ -24,8 +24,9 @@ from ros_harness import ros_env, sourced_env
 # test_breakaway_core and test_arrival)
 SCENARIOS = ["ccw_vortex", "cw_vortex", "random_field", "two_templates", "climb_3d", "double_gyre",
              "two_templates_optimal", "turning_wind"]
-#: flown with each node a process (the others in one process)
-AS_PROCESSES = ("ccw_vortex", "two_templates", "two_templates_optimal")
+#: flown with each node a process (the others in one process): the breakaway switch between two policies across
+#: processes; ccw_vortex flies as processes in the lockstep test, the fault tests and the cross-host test
+AS_PROCESSES = ("two_templates",)
 #: Flown arrival against the take-off plan's, both from the plan's start (issue: within 5 %)
 ARRIVAL_TOLERANCE = 0.05
 FIGURES = ["trajectory_drift.png", "policy.png", "potential.png", "utility.png", "drift_along_trajectory.png",
@@ -69,7 +70,7 @@ def test_scenario_flies_to_target(scenario: str, colcon_install: Path, ros_domai
     assert summary["reached"] is True and summary["outcome"] == "reached"
     assert summary["final_distance_to_goal_m"] <= 25.0
     assert summary["min_clearance_m"] > 0.0  # never inside an obstacle cell
-    # the scenarios plan with a 30 m clearance margin (inflation_radius): a turn's overshoot stays inside it
+    # the scenarios plan with a 30 m clearance margin (inflation_radius_m): a turn's overshoot stays inside it
     # (24 runs of the six scenarios flew 21.6-56.9 m clear; without the margin 1.6-21 m, and now and then a hit)
     assert summary["min_clearance_m"] >= 10.0, summary["min_clearance_m"]
     assert summary["all_controls_within_bounds"] is True

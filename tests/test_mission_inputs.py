@@ -79,6 +79,6 @@ def test_params_file_is_what_the_nodes_read(tmp_path: Path) -> None:
 
     sc = load_scenario("two_templates").with_overrides({"simulator_node": {"real_time_factor": 2.0}})
     doc = yaml.safe_load(sc.write_params_file(tmp_path / "p.yaml").read_text())
-    assert doc["forecast_node"]["ros__parameters"]["template_times"] == [0.0, 40.0]
+    assert doc["forecast_node"]["ros__parameters"]["template_times_s"] == [0.0, 40.0]
     assert doc["simulator_node"]["ros__parameters"]["real_time_factor"] == 2.0
     assert doc["/**"]["ros__parameters"]["use_sim_time"] is True

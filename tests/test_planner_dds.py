@@ -141,7 +141,7 @@ def test_planner_node_over_dds(
     from hpf_planner.codec import guidance_from_msg, path_from_msg
 
     node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch,
-                         "max_iterations:=30", "tolerance:=1e-3", "cruise_airspeed:=10.0")
+                         "max_iterations:=30", "tolerance:=1e-3", "cruise_airspeed_mps:=10.0")
 
     probe = Probe(rclpy_context)
     try:
@@ -235,7 +235,7 @@ def test_planner_node_plans_from_the_start_parameter_until_the_vehicle_reports(
     from hpf_planner.codec import path_from_msg
 
     node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch, "max_iterations:=30", "tolerance:=1e-3",
-                         "cruise_airspeed:=10.0", f"start:=[{START[0]}, {START[1]}]")
+                         "cruise_airspeed_mps:=10.0", f"start_m:=[{START[0]}, {START[1]}]")
     probe = Probe(rclpy_context)
     try:
         probe.send_world(_map(), _templates()[:1], node)
@@ -271,7 +271,7 @@ def test_planner_node_switches_policy_at_the_breakaway_point(
     a = DriftTemplate.from_uv(grid, np.where(x < 50.0, 5.0, -5.0), np.zeros(grid.shape), valid_from_s=0.0)
     b = DriftTemplate.from_uv(grid, np.where(x < 60.0, -5.0, 5.0), np.zeros(grid.shape), valid_from_s=1.0)
     node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch, "workers:=1", "breakaway_mode:=paper",
-                         "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0", "hysteresis_m:=1.0",
+                         "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed_mps:=10.0", "hysteresis_m:=1.0",
                          "hysteresis_fraction:=0.0")
     probe = Probe(rclpy_context)
     try:
@@ -318,7 +318,7 @@ def test_planner_node_restitches_when_a_template_window_opens(
     a = DriftTemplate.from_uv(grid, np.where(x < 50.0, 5.0, -5.0), np.zeros(grid.shape), valid_from_s=0.0)
     b_wind = (np.where(x < 60.0, -5.0, 5.0), np.zeros(grid.shape))
     node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch,
-                         "workers:=1", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed:=10.0")
+                         "workers:=1", "max_iterations:=30", "tolerance:=1e-4", "cruise_airspeed_mps:=10.0")
     probe = Probe(rclpy_context)
     try:
         probe.send_world(OccupancyMap(grid, data), [a], node)
@@ -360,7 +360,7 @@ def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the
     from rclpy.parameter_client import AsyncParameterClient
 
     node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch,
-                         "max_iterations:=30", "tolerance:=1e-3", "inflation_radius:=6.0")
+                         "max_iterations:=30", "tolerance:=1e-3", "inflation_radius_m:=6.0")
     ws = Workspace.from_occupancy(GRID, _map().data)
     clearance = ws.clearance_m()
     probe = Probe(rclpy_context)
@@ -386,7 +386,7 @@ def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the
         client = AsyncParameterClient(probe.node, "planner_node")
         probe.wait(lambda: client.services_are_ready(), "planner_node's parameter services", node)
         n_status, n_paths = len(probe.status), len(probe.paths)
-        future = client.set_parameters([Parameter("inflation_radius", value=40.0)])
+        future = client.set_parameters([Parameter("inflation_radius_m", value=40.0)])
         probe.wait(future.done, "set_parameters", node)
         assert future.result().results[0].successful
         probe.wait(lambda: any(lv == "WARN" and "closes every route" in m for lv, m, _ in probe.levels()[n_status:]),
@@ -396,7 +396,7 @@ def test_planner_node_keeps_the_inflation_margin_and_shrinks_one_that_closes_the
         probe.wait(lambda: len(probe.paths) > n_paths, "the path planned with the smaller margin", node)
         pts, _ = path_from_msg(probe.paths[-1])
         assert np.linalg.norm(pts[-1, :2] - GOAL_A) <= 1.0 + 1e-6
-        future = client.set_parameters([Parameter("inflation_radius", value=-1.0)])
+        future = client.set_parameters([Parameter("inflation_radius_m", value=-1.0)])
         probe.wait(future.done, "set_parameters", node)
         assert not future.result().results[0].successful
         assert node.alive()

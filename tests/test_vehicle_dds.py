@@ -68,8 +68,8 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
     from sensor_msgs.msg import JointState
 
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
-                  "-p", "start_z:=50.0", "-p", "start_heading:=0.0"], name="simulator")
+                  "-p", "real_time_factor:=3.0", "-p", "start_x_m:=100.0", "-p", "start_y_m:=100.0",
+                  "-p", "start_z_m:=50.0", "-p", "start_heading_rad:=0.0"], name="simulator")
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", f"timeout_s:={TIMEOUT_S}", "-p", f"loiter_bank_rad:={LOITER_BANK}",
                   "-p", "target_altitude_m:=50.0",
@@ -168,7 +168,7 @@ def test_simulator_reports_obstacle_entry_and_ends_the_flight(launch, rclpy_cont
     # no controller: the simulator holds trim, flying east at 15 m/s into a wall 150 m ahead; at 2x real
     # time that leaves the (latched) map 5 s of wall time to reach the simulator, even on a loaded machine
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=2.0", "-p", "start_x:=0.5", "-p", "start_y:=200.0"], name="simulator")
+                  "-p", "real_time_factor:=2.0", "-p", "start_x_m:=0.5", "-p", "start_y_m:=200.0"], name="simulator")
     node = Node("vehicle_event_test", context=rclpy_context)
     ex = SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)
@@ -313,8 +313,8 @@ def test_controller_hold_decisions_in_process(rclpy_context) -> None:
 def _on_the_launcher(launch, rclpy_context, name: str, *extra: str):
     """A simulator on the launcher at (100, 100, 50) heading 0.5 rad, and a test node hearing its clock and odometry."""
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x:=100.0", "-p", "start_y:=100.0",
-                  "-p", "start_z:=50.0", "-p", "start_heading:=0.5", "-p", "hold_until_command:=true", *extra],
+                  "-p", "real_time_factor:=3.0", "-p", "start_x_m:=100.0", "-p", "start_y_m:=100.0",
+                  "-p", "start_z_m:=50.0", "-p", "start_heading_rad:=0.5", "-p", "hold_until_command:=true", *extra],
                  name="simulator")
     node, spin, odoms, clock, _ = _listener(rclpy_context, name)
     wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry\n" + sim.output(),
@@ -453,8 +453,8 @@ def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_t
     node.create_publisher(OccupancyGrid, "map", latched).publish(
         occupancy_to_msg(OccupancyMap(grid, np.zeros(grid.shape, dtype=np.int8))))
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x:=300.0", "-p", "start_y:=500.0",
-                  "-p", "start_z:=50.0", "-p", f"max_command_lag_s:={lag}", "-p", f"command_timeout_s:={silent}"],
+                  "-p", "real_time_factor:=3.0", "-p", "start_x_m:=300.0", "-p", "start_y_m:=500.0",
+                  "-p", "start_z_m:=50.0", "-p", f"max_command_lag_s:={lag}", "-p", f"command_timeout_s:={silent}"],
                  name="simulator")
     ex = SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)
@@ -536,8 +536,8 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
     pub.publish(guidance_to_msg(field, stamp))
     # on the launcher until the controller's first command; in lockstep with it (as the scenarios run)
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x:=200.0", "-p", "start_y:=200.0",
-                  "-p", "start_z:=50.0", "-p", "start_heading:=0.0", "-p", "hold_until_command:=true",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x_m:=200.0", "-p", "start_y_m:=200.0",
+                  "-p", "start_z_m:=50.0", "-p", "start_heading_rad:=0.0", "-p", "hold_until_command:=true",
                   "-p", "max_command_lag_s:=0.1"], name="simulator")
     wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry" + logs(), poll=spin)
     # only the template from 0 s: no window opens before the stamp, so no hold (the vehicle tracks at once)

@@ -59,9 +59,9 @@ def _record(args: argparse.Namespace) -> int:
     from .maps import load_map_yaml
 
     size = tuple(args.size) if args.size else (1000.0, 1000.0)
-    cfg = ForecastConfig(source=tuple(args.source), template_times=tuple(args.template_times),
-                         time_reference="absolute", frame_id=args.frame_id, grid_origin=tuple(args.origin),
-                         grid_resolution=args.resolution, grid_size=size,
+    cfg = ForecastConfig(source=tuple(args.source), template_times_s=tuple(args.template_times),
+                         time_reference="absolute", frame_id=args.frame_id, grid_origin_m=tuple(args.origin),
+                         grid_resolution_m=args.resolution, grid_size_m=size,
                          netcdf_options=tuple(args.netcdf))
     grid = load_map_yaml(args.map).grid if args.map else cfg.scenario_grid()
     templates = load_forecast(cfg, grid)

@@ -28,13 +28,13 @@ class ForecastConfig:
     """Validated forecast_node parameters (``ValueError`` naming the bad one)."""
 
     source: tuple[str, ...] = ("none",)
-    template_times: tuple[float, ...] = ()
+    template_times_s: tuple[float, ...] = ()
     time_reference: str = "relative"
     frame_id: str = "map"
     mode: str = "latched"
-    grid_origin: tuple[float, ...] = (0.0, 0.0)
-    grid_resolution: float = 10.0
-    grid_size: tuple[float, ...] = (1000.0, 1000.0)
+    grid_origin_m: tuple[float, ...] = (0.0, 0.0)
+    grid_resolution_m: float = 10.0
+    grid_size_m: tuple[float, ...] = (1000.0, 1000.0)
     grid_from_map: bool = False
     bag_rate: float = 1.0
     bag_topic: str = ""
@@ -47,25 +47,25 @@ class ForecastConfig:
             raise ValueError(f"source must be one or more non-empty SPECs, got {list(self.source)!r}")
         if any(s.startswith("bag:") for s in src) and len(src) != 1:
             raise ValueError(f"a bag:PATH source must be the only source, got {list(src)!r}")
-        times = tuple(float(t) for t in self.template_times)
+        times = tuple(float(t) for t in self.template_times_s)
         if any(not math.isfinite(t) for t in times) or any(b <= a for a, b in zip(times, times[1:])):
-            raise ValueError(f"template_times must be finite and strictly increasing, got {list(times)!r}")
+            raise ValueError(f"template_times_s must be finite and strictly increasing, got {list(times)!r}")
         if self.time_reference not in TIME_REFERENCES:
             raise ValueError(f"time_reference must be one of {TIME_REFERENCES}, got {self.time_reference!r}")
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if not self.frame_id.strip():
             raise ValueError("frame_id must not be empty")
-        if len(self.grid_origin) != 2 or not all(math.isfinite(o) for o in self.grid_origin):
-            raise ValueError(f"grid_origin must be [x, y] in m, got {list(self.grid_origin)!r}")
-        if len(self.grid_size) != 2 or not all(math.isfinite(s) and s > 0 for s in self.grid_size):
-            raise ValueError(f"grid_size must be [width, height] in m, > 0, got {list(self.grid_size)!r}")
-        if not (math.isfinite(self.grid_resolution) and self.grid_resolution > 0):
-            raise ValueError(f"grid_resolution must be > 0 m, got {self.grid_resolution!r}")
+        if len(self.grid_origin_m) != 2 or not all(math.isfinite(o) for o in self.grid_origin_m):
+            raise ValueError(f"grid_origin_m must be [x, y] in m, got {list(self.grid_origin_m)!r}")
+        if len(self.grid_size_m) != 2 or not all(math.isfinite(s) and s > 0 for s in self.grid_size_m):
+            raise ValueError(f"grid_size_m must be [width, height] in m, > 0, got {list(self.grid_size_m)!r}")
+        if not (math.isfinite(self.grid_resolution_m) and self.grid_resolution_m > 0):
+            raise ValueError(f"grid_resolution_m must be > 0, got {self.grid_resolution_m!r}")
         if not (math.isfinite(self.bag_rate) and self.bag_rate >= 0):
             raise ValueError(f"bag_rate must be >= 0 (0 = as fast as possible), got {self.bag_rate!r}")
         object.__setattr__(self, "source", src)
-        object.__setattr__(self, "template_times", times)
+        object.__setattr__(self, "template_times_s", times)
 
     @property
     def bag_path(self) -> str | None:
@@ -73,9 +73,9 @@ class ForecastConfig:
         return self.source[0][4:] if self.source[0].startswith("bag:") else None
 
     def scenario_grid(self) -> GridSpec:
-        """The grid of the grid parameters (cells cover ``grid_size`` from ``grid_origin``)."""
-        shape = tuple(max(2, int(round(s / self.grid_resolution))) for s in reversed(self.grid_size))
-        return GridSpec.square(self.grid_origin, self.grid_resolution, shape)
+        """The grid of the grid parameters (cells cover ``grid_size_m`` from ``grid_origin_m``)."""
+        shape = tuple(max(2, int(round(s / self.grid_resolution_m))) for s in reversed(self.grid_size_m))
+        return GridSpec.square(self.grid_origin_m, self.grid_resolution_m, shape)
 
 
 _NETCDF_FLOATS = ("level", "lat0", "lon0", "fill_value")
@@ -115,7 +115,7 @@ def netcdf_kwargs(options: tuple[str, ...]) -> dict[str, Any]:
 
 
 def load_forecast(cfg: ForecastConfig, grid: GridSpec | None) -> list[DriftTemplate]:
-    """The templates of ``cfg.source`` with their source times (template_times applied); ``ValueError``."""
+    """The templates of ``cfg.source`` with their source times (template_times_s applied); ``ValueError``."""
     if cfg.bag_path is not None:
         templates = codec.read_forecast_bag(cfg.bag_path, topic=cfg.bag_topic or None, frame_id=cfg.frame_id)
     else:
@@ -124,12 +124,12 @@ def load_forecast(cfg: ForecastConfig, grid: GridSpec | None) -> list[DriftTempl
         for spec in cfg.source:
             is_nc = is_file_spec(spec) and not spec.lower().endswith(".npz")
             templates += load_drift(spec, None if is_file_spec(spec) else grid, **(nc if is_nc else {}))
-    if cfg.template_times:
-        if len(cfg.template_times) != len(templates):
-            raise ValueError(f"template_times has {len(cfg.template_times)} entries, source gives {len(templates)}")
-        return [t.with_time(s) for t, s in zip(templates, cfg.template_times)]
+    if cfg.template_times_s:
+        if len(cfg.template_times_s) != len(templates):
+            raise ValueError(f"template_times_s has {len(cfg.template_times_s)} entries, source gives {len(templates)}")
+        return [t.with_time(s) for t, s in zip(templates, cfg.template_times_s)]
     if len(templates) > 1 and any(t.valid_from_s is None for t in templates):
-        raise ValueError(f"source gives {len(templates)} templates without times; set template_times")
+        raise ValueError(f"source gives {len(templates)} templates without times; set template_times_s")
     times = codec.forecast_times(templates)
     if any(b <= a for a, b in zip(times, times[1:])):
         raise ValueError(f"template times must be strictly increasing, got {times}")

@@ -1,10 +1,10 @@
 """forecast_node: publish drift templates on ``drift/templates`` (DESIGN.md 5.1).
 
 Parameters (see ``config/forecast_node.yaml`` and ``docs/forecast_nodes.md``): ``source``
-(SPECs, one file holding a sequence, or ``bag:PATH``), ``template_times``,
+(SPECs, one file holding a sequence, or ``bag:PATH``), ``template_times_s``,
 ``time_reference`` (``relative`` to the load instant | ``absolute``), ``frame_id``,
-``mode`` (``latched`` | ``live``), the scenario grid (``grid_origin``,
-``grid_resolution``, ``grid_size`` in m, or ``grid_from_map`` to take it from ``map``),
+``mode`` (``latched`` | ``live``), the scenario grid (``grid_origin_m``,
+``grid_resolution_m``, ``grid_size_m``, or ``grid_from_map`` to take it from ``map``),
 ``bag_rate`` and ``bag_topic``. A new ``source`` is loaded inside the set-parameters
 callback: a source that fails is rejected with its reason (one error line and an ERROR
 diagnostic on ``drift/status``) and the last good forecast stays published.
@@ -33,13 +33,13 @@ from .sources import is_file_spec
 _FLOAT_RANGE = FloatingPointRange(from_value=1e-3, to_value=1e5)
 _PARAMS = {  # name: (type, description, range)
     "source": (ParameterType.PARAMETER_STRING_ARRAY, "SPECs (one per template), a .npz/.nc sequence or bag:PATH", None),
-    "template_times": (ParameterType.PARAMETER_DOUBLE_ARRAY, "valid-from time of each template, s", None),
+    "template_times_s": (ParameterType.PARAMETER_DOUBLE_ARRAY, "valid-from time of each template, s", None),
     "time_reference": (ParameterType.PARAMETER_STRING, "relative (to the load instant) | absolute", None),
     "frame_id": (ParameterType.PARAMETER_STRING, "frame of the published templates", None),
     "mode": (ParameterType.PARAMETER_STRING, "latched (all at once) | live (each at its time)", None),
-    "grid_origin": (ParameterType.PARAMETER_DOUBLE_ARRAY, "scenario grid lower-left corner [x, y], m", None),
-    "grid_resolution": (ParameterType.PARAMETER_DOUBLE, "scenario grid cell size, m", _FLOAT_RANGE),
-    "grid_size": (ParameterType.PARAMETER_DOUBLE_ARRAY, "scenario grid extent [width, height], m", None),
+    "grid_origin_m": (ParameterType.PARAMETER_DOUBLE_ARRAY, "scenario grid lower-left corner [x, y], m", None),
+    "grid_resolution_m": (ParameterType.PARAMETER_DOUBLE, "scenario grid cell size, m", _FLOAT_RANGE),
+    "grid_size_m": (ParameterType.PARAMETER_DOUBLE_ARRAY, "scenario grid extent [width, height], m", None),
     "grid_from_map": (ParameterType.PARAMETER_BOOL, "take the scenario grid from the map topic", None),
     "bag_rate": (ParameterType.PARAMETER_DOUBLE, "live bag replay speed (1 = original, 0 = at once)",
                  FloatingPointRange(from_value=0.0, to_value=1000.0)),

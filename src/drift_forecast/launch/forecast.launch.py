@@ -25,8 +25,8 @@ def _nodes(context):
         import yaml
 
         overrides["source"] = [str(s) for s in yaml.safe_load(source)] if source.startswith("[") else [source]
-        overrides["template_times"] = [float(t) for t in yaml.safe_load(
-            LaunchConfiguration("template_times").perform(context) or "[]")]
+        overrides["template_times_s"] = [float(t) for t in yaml.safe_load(
+            LaunchConfiguration("template_times_s").perform(context) or "[]")]
     mode = LaunchConfiguration("mode").perform(context)
     if mode:
         overrides["mode"] = mode
@@ -46,7 +46,7 @@ def generate_launch_description():
         DeclareLaunchArgument("map", default_value=demo_map, description="nav2 map YAML"),
         DeclareLaunchArgument("params", default_value="", description="forecast_node parameter file"),
         DeclareLaunchArgument("source", default_value="", description="override: SPEC, [SPEC, ...] or bag:PATH"),
-        DeclareLaunchArgument("template_times", default_value="", description="override: [T1, T2, ...] s"),
+        DeclareLaunchArgument("template_times_s", default_value="", description="override: [T1, T2, ...] s"),
         DeclareLaunchArgument("mode", default_value="", description="override: latched | live"),
         DeclareLaunchArgument("use_sim_time", default_value="false", description="follow /clock"),
         OpaqueFunction(function=_nodes),

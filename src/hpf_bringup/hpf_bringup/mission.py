@@ -100,11 +100,11 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict]:
         specs = [s if (s.startswith("bag:") or not Path(s).exists()) else str(Path(s).resolve()) for s in args.forecast]
         o["forecast_node"] = {"source": specs}
     if args.template_times:
-        o.setdefault("forecast_node", {})["template_times"] = list(args.template_times)
+        o.setdefault("forecast_node", {})["template_times_s"] = list(args.template_times)
     if args.goal:
         o[SUPERVISOR] = {"goal": list(args.goal)}
     if args.start:
-        o["simulator_node"] = {"start_x": args.start[0], "start_y": args.start[1]}
+        o["simulator_node"] = {"start_x_m": args.start[0], "start_y_m": args.start[1]}
     if args.time_limit is not None:
         o.setdefault(SUPERVISOR, {})["time_limit_s"] = args.time_limit
     if args.real_time_factor is not None:
@@ -151,7 +151,16 @@ def mission_dds(args: argparse.Namespace) -> Iterator[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code (0 reached, 1 not reached, 2 bad input or a node executable not found)."""
+    """Entry point; returns the exit code (0 reached, 1 not reached, 2 bad input or a node executable not found).
+
+    From the command line (``argv`` None) the interpreter's exit skips its final garbage collections (``gc.freeze``
+    at exit, as ``hpf-plan``): they traverse every object of numpy, scipy, matplotlib and rclpy once more.
+    """
+    if argv is None:
+        import atexit
+        import gc
+
+        atexit.register(gc.freeze)
     from .executables import ExecutableNotFound, resolve_executable
     from .scenario import MAVLINK_NODE
 

@@ -61,8 +61,8 @@ def check_inputs(scenario: Scenario) -> None:
     ws = Workspace.from_occupancy(occ.grid, occ.data)
     ws.require_free("goal", (float(goal[0]), float(goal[1])))
     sp = scenario.node_parameters("simulator_node")
-    if "start_x" in sp and "start_y" in sp:
-        ws.require_free("start", (float(sp["start_x"]), float(sp["start_y"])))
+    if "start_x_m" in sp and "start_y_m" in sp:
+        ws.require_free("start", (float(sp["start_x_m"]), float(sp["start_y_m"])))
 
 
 #: The nodes hpf-mission drives through their lifecycle (``autostart: false``; ros_lifecycle).
@@ -168,7 +168,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     params_file = scenario.write_params_file(paths["params"])
     mission = scenario.mission
     planner = scenario.node_parameters("planner_node")
-    target_radius = float(mission.get("target_radius_m", planner.get("target_radius", 25.0)))
+    target_radius = float(mission.get("target_radius_m", planner.get("target_radius_m", 25.0)))
     cfg = SupervisorConfig(
         goal_xy=(float(mission["goal"][0]), float(mission["goal"][1])),
         goal_z=float(mission["goal"][2]) if len(mission["goal"]) > 2 else 0.0,
@@ -290,9 +290,9 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
                 overrides = {"hold_until_command": True, "launch_min_subscribers": odom_readers,
                              "launch_min_templates": len(stamps)}
                 if along_plan:  # take off along the plan, not across the fan of field lines at its start
-                    overrides["start_heading"] = round(take_off_heading(plan), 4)
-                    _say(f"[mission] plan received: starting the vehicle, heading {overrides['start_heading']:.2f} rad "
-                         "along the plan")
+                    overrides["start_heading_rad"] = round(take_off_heading(plan), 4)
+                    _say("[mission] plan received: starting the vehicle, heading "
+                         f"{overrides['start_heading_rad']:.2f} rad along the plan")
                 else:
                     _say("[mission] plan received: starting the vehicle")
                 for node_spec in airborne:

@@ -156,8 +156,8 @@ def controller_bounds(scenario: Scenario, names: tuple[str, ...]) -> dict[str, t
 def write_report(data: MissionData, scenario: Scenario, out_dir: Path, *, draw: bool = True) -> dict[str, Any]:
     """Compute the summary (returned) and draw the paper's figures into ``out_dir``."""
     planner = scenario.node_parameters("planner_node")
-    airspeed = float(planner.get("cruise_airspeed", 15.0))
-    radius = float(scenario.mission.get("target_radius_m", planner.get("target_radius", 25.0)))
+    airspeed = float(planner.get("cruise_airspeed_mps", 15.0))
+    radius = float(scenario.mission.get("target_radius_m", planner.get("target_radius_m", 25.0)))
     limit = scenario.mission.get("time_limit_s")
     summary = summarize(data, bounds=controller_bounds(scenario, data.cmd_names), airspeed_mps=airspeed,
                         target_radius_m=radius, time_limit_s=None if limit is None else float(limit))
@@ -173,7 +173,7 @@ def write_report(data: MissionData, scenario: Scenario, out_dir: Path, *, draw: 
 
 def _take_off_point(data: MissionData, scenario: Scenario) -> np.ndarray | None:
     """(x, y) the flight started from: the planner's start, else the first recorded odometry."""
-    start = scenario.node_parameters("planner_node").get("start")
+    start = scenario.node_parameters("planner_node").get("start_m")
     if start:
         return np.asarray(start, dtype=np.float64)[:2]
     return data.odom_pos[0, :2].copy() if len(data.odom_pos) else None
@@ -207,7 +207,7 @@ def _stitched_plan(data: MissionData, scenario: Scenario) -> tuple[Any, list[np.
     if data.workspace is None or len(data.planned_path) < 2 or len(data.planned_times) < 1:
         return None
     cfg = planner_config(scenario)
-    ws = data.workspace.resampled(cfg.planning_resolution) if cfg.planning_resolution > 0 else data.workspace
+    ws = data.workspace.resampled(cfg.planning_resolution_m) if cfg.planning_resolution_m > 0 else data.workspace
     start = np.asarray(data.planned_path[0, :2], dtype=np.float64)
     try:
         with PolicySolver(max_workers=1) as pool:

@@ -111,8 +111,8 @@ class Scenario:
         for node, values in overrides.items():
             params.setdefault(node, {}).update(values)
         sim = overrides.get("simulator_node", {})
-        if "start_x" in sim and "start_y" in sim:
-            params.setdefault("planner_node", {})["start"] = [float(sim["start_x"]), float(sim["start_y"])]
+        if "start_x_m" in sim and "start_y_m" in sim:
+            params.setdefault("planner_node", {})["start_m"] = [float(sim["start_x_m"]), float(sim["start_y_m"])]
         mission = dict(self.mission)
         mission.update(overrides.get(SUPERVISOR, {}))
         return Scenario(self.name, self.path, params, self.description, mission)
@@ -161,8 +161,8 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise ScenarioError(f"scenario file {path}: unknown node section(s) {unknown} (known: {sorted(known)})")
     sim = params.get("simulator_node", {})
     planner = params.setdefault("planner_node", {})
-    if "start" not in planner and "start_x" in sim and "start_y" in sim:
+    if "start_m" not in planner and "start_x_m" in sim and "start_y_m" in sim:
         # the first plan starts where the vehicle will take off (odometry takes over once it flies)
-        planner["start"] = [float(sim["start_x"]), float(sim["start_y"])]
+        planner["start_m"] = [float(sim["start_x_m"]), float(sim["start_y_m"])]
     mission = dict(params.get(SUPERVISOR, {}))
     return Scenario(path.stem, path, params, str(mission.get("description", "")), mission)

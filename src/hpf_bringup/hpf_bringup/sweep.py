@@ -415,11 +415,11 @@ def _plot(path: Path, scenario: Scenario, results: Sequence[RunResult], title: s
     ax.plot([], [], "-", color="tab:red", label="reached")
     ax.plot([], [], "-", color="tab:orange", label="not reached")
     sim = scenario.node_parameters("simulator_node")
-    figures._endpoints(ax, (sim.get("start_x", 0.0), sim.get("start_y", 0.0)), scenario.mission.get("goal"))
+    figures._endpoints(ax, (sim.get("start_x_m", 0.0), sim.get("start_y_m", 0.0)), scenario.mission.get("goal"))
     ax.legend(loc="upper left", fontsize=8)
     arrivals = [r.time_to_target_s for r in results if r.reached and r.time_to_target_s is not None]
     clearances = [r.min_clearance_m for r in results if r.min_clearance_m is not None]
-    margin = scenario.node_parameters("planner_node").get("inflation_radius")
+    margin = scenario.node_parameters("planner_node").get("inflation_radius_m")
     for k, (values, label, colour) in enumerate(((arrivals, "arrival time (s)", "tab:blue"),
                                                  (clearances, "minimum clearance (m)", "tab:green"))):
         h = fig.add_subplot(grid[k, 1])

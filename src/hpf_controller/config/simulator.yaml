@@ -3,10 +3,10 @@
 simulator_node:
   ros__parameters:
     model: fixed_wing  # fixed_wing (eq. 5) | spherical (eq. 22)
-    start_x: 0.0  # start x, m (ENU, map)
-    start_y: 0.0  # start y, m
-    start_z: 50.0  # start altitude, m
-    start_heading: 0.0  # start heading, rad (ENU, from +x counter-clockwise) [-7.0, 7.0]
+    start_x_m: 0.0  # start x, m (ENU, map)
+    start_y_m: 0.0  # start y, m
+    start_z_m: 50.0  # start altitude, m
+    start_heading_rad: 0.0  # start heading, rad (ENU, from +x counter-clockwise) [-7.0, 7.0]
     initial_airspeed_mps: 15.0  # start airspeed (level trim), m/s [0.1, 100.0]
     mass_kg: 2.5  # M, kg [0.01, 1000.0]
     wing_area_m2: 0.55  # S, m^2 [0.001, 100.0]

@@ -70,7 +70,7 @@ PARAMS = {  # name: (default, description, range)
     "loiter_bank_rad": (0.35, "constant-bank loiter (without fresh odometry, or where no failsafe circle fits; "
                         "positive = right turn), rad", (-1.5, 1.5)),
     "failsafe_margin_m": (30.0, "the failsafe loiter's circle (wind-compensated, tracked on the ground) keeps this far "
-                          "from obstacles and the map edge, m (the planner's inflation_radius)", (0.0, 1e4)),
+                          "from obstacles and the map edge, m (the planner's inflation_radius_m)", (0.0, 1e4)),
     "loiter_airspeed_mps": (15.0, "loiter airspeed, m/s", (0.1, 100.0)),
     "hold_for_window": (True, "orbit until a guidance stamped in the future (a planned wait) becomes active", None),
     "hold_radius_m": (80.0, "radius of the hold orbit, m", (5.0, 1e5)),

@@ -79,6 +79,6 @@ def simulator_from_values(v: Mapping[str, Any]) -> Simulator:
     model, error = vehicle_from_values(v)
     trim = model.trim(v["initial_airspeed_mps"])
     lam = trim.lam.copy()
-    lam[model.heading_index] = v["start_heading"]
-    return Simulator(model, np.array([v["start_x"], v["start_y"], v["start_z"]]), lam, trim.u,
+    lam[model.heading_index] = v["start_heading_rad"]
+    return Simulator(model, np.array([v["start_x_m"], v["start_y_m"], v["start_z_m"]]), lam, trim.u,
                      wind=WindModel(error=error), ground_altitude_m=v["ground_altitude_m"], dt_s=v["dt_s"])

@@ -37,10 +37,10 @@ from .vehicle_sim import LAUNCH_WAIT_S, TICK_S, VehicleSim, VehicleSimConfig
 
 PARAMS = {  # name: (default, description, range)
     "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
-    "start_x": (0.0, "start x, m (ENU, map)", None),
-    "start_y": (0.0, "start y, m", None),
-    "start_z": (50.0, "start altitude, m", None),
-    "start_heading": (0.0, "start heading, rad (ENU, from +x counter-clockwise)", (-7.0, 7.0)),
+    "start_x_m": (0.0, "start x, m (ENU, map)", None),
+    "start_y_m": (0.0, "start y, m", None),
+    "start_z_m": (50.0, "start altitude, m", None),
+    "start_heading_rad": (0.0, "start heading, rad (ENU, from +x counter-clockwise)", (-7.0, 7.0)),
     "initial_airspeed_mps": (15.0, "start airspeed (level trim), m/s", (0.1, 100.0)),
     "mass_kg": (2.5, "M, kg", (0.01, 1000.0)),
     "wing_area_m2": (0.55, "S, m^2", (1e-3, 100.0)),
@@ -74,7 +74,7 @@ PARAMS = {  # name: (default, description, range)
                                    "it waits: the vehicle flies nothing on stale commands, and a starved controller "
                                    "must not change a deterministic flight)", (0.0, 60.0)),
     "failsafe_margin_m": (30.0, "the failsafe loiter's circle keeps this far from obstacles and the map edge, m (the "
-                          "planner's inflation_radius)", (0.0, 1e4)),
+                          "planner's inflation_radius_m)", (0.0, 1e4)),
     "lockstep": (False, "deterministic lockstep: advance one odom_period_s only on the controller's command that "
                  "answers the current odometry (the clock is frozen until then; max_command_lag_s is not used)",
                  None),
@@ -137,8 +137,8 @@ class SimulatorNode(ManagedNode):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(TICK_S, self.core.tick, clock=steady)
         self.create_timer(1.0, self._publish_slow, clock=steady)
-        self.get_logger().info(f"simulating {v['model']} from ({v['start_x']}, {v['start_y']}, {v['start_z']}) "
-                               f"heading {v['start_heading']:.2f} rad, real_time_factor {v['real_time_factor']}, "
+        self.get_logger().info(f"simulating {v['model']} from ({v['start_x_m']}, {v['start_y_m']}, {v['start_z_m']}) "
+                               f"heading {v['start_heading_rad']:.2f} rad, real_time_factor {v['real_time_factor']}, "
                                f"sim clock {'on' if self.sim_clock else 'off'}"
                                + (", holding until the first command" if self.core.holding else ""))
 

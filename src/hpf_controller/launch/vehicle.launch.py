@@ -2,7 +2,7 @@
 
     ros2 launch hpf_controller vehicle.launch.py
     ros2 launch hpf_controller vehicle.launch.py use_sim_time:=false real_time_factor:=1.0
-    ros2 launch hpf_controller vehicle.launch.py start_x:=150.0 start_y:=150.0 start_heading:=0.8
+    ros2 launch hpf_controller vehicle.launch.py start_x_m:=150.0 start_y_m:=150.0 start_heading_rad:=0.8
 
 Parameters come from config/simulator.yaml and config/controller.yaml; the arguments override them.
 With use_sim_time (default) the simulator publishes /clock and the controller follows it.
@@ -16,7 +16,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-_SIM_ARGS = ("start_x", "start_y", "start_z", "start_heading", "real_time_factor")
+_SIM_ARGS = ("start_x_m", "start_y_m", "start_z_m", "start_heading_rad", "real_time_factor")
 
 
 def _nodes(context):

@@ -2,7 +2,7 @@
 
 The closed loop is the vehicle side's (the simulator's autopilot hold): the truth state of a
 :class:`Simulator` in, the loiter's own hyper-state controller out, every 0.05 s, for 300 s, over the
-demo map of the ccw_vortex scenario with its planner margin (``inflation_radius`` 30 m), in that
+demo map of the ccw_vortex scenario with its planner margin (``inflation_radius_m`` 30 m), in that
 scenario's vortex (7 m/s) and in a uniform 7 m/s wind. Distances are exact: to the obstacle cells
 as squares and to the map edge.
 """
@@ -34,7 +34,7 @@ from hpf_controller.models import STANDARD_GRAVITY_MPS2, FixedWingModel
 from hpf_controller.simulation import Simulator, WindModel
 
 DEMO_MAP = Path(__file__).resolve().parents[2] / "drift_forecast" / "config" / "maps" / "demo.yaml"
-MARGIN_M = 30.0  # ccw_vortex.yaml: planner_node inflation_radius
+MARGIN_M = 30.0  # ccw_vortex.yaml: planner_node inflation_radius_m
 ALTITUDE_M = 100.0
 AIRSPEED_MPS = 15.0
 STEP_S = 0.05

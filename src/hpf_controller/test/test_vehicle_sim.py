@@ -212,7 +212,7 @@ def test_templates_are_stamped_relative_to_the_epoch_and_inputs_counted() -> Non
 
 
 def test_parameter_values_build_and_validate_the_vehicle() -> None:
-    values = {"model": "fixed_wing", "start_x": 10.0, "start_y": 20.0, "start_z": 30.0, "start_heading": 0.5,
+    values = {"model": "fixed_wing", "start_x_m": 10.0, "start_y_m": 20.0, "start_z_m": 30.0, "start_heading_rad": 0.5,
               "initial_airspeed_mps": 15.0, "mass_kg": 2.5, "wing_area_m2": 0.55, "cl0": 0.1, "cl_alpha_per_rad": 5.0,
               "cd0": 0.03, "induced_drag_k": 0.05, "max_thrust_n": 15.0, "alpha_min_rad": -0.15,
               "alpha_max_rad": 0.25, "max_bank_rad": 0.7, "stall_speed_mps": 8.0, "dt_s": 0.01,

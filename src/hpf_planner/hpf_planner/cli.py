@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unknown-free", action="store_true", help="treat unknown (-1) map cells as free")
     p.add_argument("--inflation-radius", type=float, default=0.0, metavar="M",
                    help="clearance margin: solve with obstacles and the map edge grown by M metres, the margin "
-                        "guided back out (default 0: the paper's field; planner_node's inflation_radius)")
+                        "guided back out (default 0: the paper's field; planner_node's inflation_radius_m)")
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default ./out)")
     p.add_argument("--no-plot", action="store_true", help="write plan.json only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")

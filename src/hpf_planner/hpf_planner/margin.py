@@ -133,7 +133,7 @@ class MarginPlan:
         """One line on what the margin did ("" when it kept the radius asked for)."""
         if not self.reduced:
             return ""
-        return (f"inflation_radius {self.requested_m:g} m closes every route from the start to the goal; "
+        return (f"inflation_radius_m = {self.requested_m:g} closes every route from the start to the goal; "
                 f"planned with {self.radius_m:g} m")
 
 

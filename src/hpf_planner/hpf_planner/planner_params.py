@@ -20,7 +20,7 @@ from .solver import SolverOptions
 
 __all__ = ["PARAMETERS", "ParamSpec", "PlannerConfig", "UNSET_DOUBLE_ARRAY", "default_values"]
 
-#: The default of a parameter declared by type only (``start``: a list of doubles, unset until given).
+#: The default of a parameter declared by type only (``start_m``: a list of doubles, unset until given).
 UNSET_DOUBLE_ARRAY = "unset double array"
 
 
@@ -44,25 +44,25 @@ PARAMETERS: dict[str, ParamSpec] = {
     "tolerance": _P(_SOLVER.tolerance, "relative nonlinear residual to stop at", (1e-14, 1.0)),
     "breakaway_mode": _P("time-aware", "time-aware | paper (sec. IV exactly, time-agnostic) | optimal (earliest "
                          "arrival through the forecast's time)"),
-    "replan_timing_error": _P(5.0, "optimal mode: re-plan from the vehicle when it is this far off its planned pass "
-                              "times, s (0 = never)", (0.0, 1e6)),
-    "cruise_airspeed": _P(15.0, "airspeed for pass times and the ground-speed utility, m/s", (0.1, 500.0)),
-    "target_radius": _P(0.0, "distance at which the target counts as reached, m (0 = one cell)", (0.0, 1e6)),
-    "planning_resolution": _P(0.0, "planner cell size, m (0 = the map's)", (0.0, 1e6)),
+    "replan_timing_error_s": _P(5.0, "optimal mode: re-plan from the vehicle when it is this far off its planned "
+                                "pass times, s (0 = never)", (0.0, 1e6)),
+    "cruise_airspeed_mps": _P(15.0, "airspeed for pass times and the ground-speed utility, m/s", (0.1, 500.0)),
+    "target_radius_m": _P(0.0, "distance at which the target counts as reached, m (0 = one cell)", (0.0, 1e6)),
+    "planning_resolution_m": _P(0.0, "planner cell size, m (0 = the map's)", (0.0, 1e6)),
     "unknown_is_obstacle": _P(True, "treat map cells of -1 as obstacles"),
     "dimensions": _P(2, "2 (3-D needs a 3-D map: not on the wire yet, rejected)", (2, 3)),
-    "start": _P(UNSET_DOUBLE_ARRAY, "[x, y] start until uav/odom reports the vehicle ([] = wait for it)"),
+    "start_m": _P(UNSET_DOUBLE_ARRAY, "[x, y] start until uav/odom reports the vehicle ([] = wait for it)"),
     "hysteresis_m": _P(0.5, "absolute breakaway margin, cost units (m)", (0.0, 1e6)),
     "hysteresis_fraction": _P(0.02, "relative breakaway margin (fraction of U)", (0.0, 0.99)),
     "workers": _P(0, "solver processes (0 = one per template up to the cores)", (0, 64)),
     "max_arrows": _P(40, "guidance arrows per axis in hpf/markers", (1, 500)),
-    "launch_radius": _P(LAUNCH_RADIUS_M, "around the plan's start the guidance pursues the planned path instead of "
-                        "the potential source's fan of field lines, m (0 = off; harmonic-family utilities)",
-                        (0.0, 1e5)),
-    "launch_lookahead": _P(LAUNCH_LOOKAHEAD_M, "pure-pursuit look-ahead along the path in the launch region, m",
-                           (0.1, 1e5)),
-    "inflation_radius": _P(0.0, "clearance margin: obstacles and the map edge grown by this much for the solve, m "
-                           "(0 = off, the paper's field; the margin's cells are guided back out)", (0.0, 1e5)),
+    "launch_radius_m": _P(LAUNCH_RADIUS_M, "around the plan's start the guidance pursues the planned path instead "
+                          "of the potential source's fan of field lines, m (0 = off; harmonic-family utilities)",
+                          (0.0, 1e5)),
+    "launch_lookahead_m": _P(LAUNCH_LOOKAHEAD_M, "pure-pursuit look-ahead along the path in the launch region, m",
+                             (0.1, 1e5)),
+    "inflation_radius_m": _P(0.0, "clearance margin: obstacles and the map edge grown by this much for the solve, "
+                             "m (0 = off, the paper's field; the margin's cells are guided back out)", (0.0, 1e5)),
     "goal_tolerance_m": _P(1.0, "a goal_pose within this distance of the current goal is the same goal: no new "
                            "solve (a goal re-sent at 2 Hz must not restart a solve that takes longer), m", (0.0, 1e6)),
     "heartbeat_period_s": _P(HEARTBEAT_PERIOD_S, "hpf/heartbeat period, s of steady wall time (the controller's "
@@ -84,10 +84,10 @@ class PlannerConfig:
 
     solver: SolverOptions
     breakaway: BreakawayOptions
-    planning_resolution: float
+    planning_resolution_m: float
     unknown_is_obstacle: bool
     dimensions: int
-    start: tuple[float, ...]
+    start_m: tuple[float, ...]
     workers: int
     max_arrows: int
     frame_id: str
@@ -101,35 +101,35 @@ class PlannerConfig:
     @classmethod
     def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
         """Build and validate (``ValueError`` naming the parameter)."""
-        start = tuple(float(x) for x in v["start"]) if v["start"] is not None else ()  # type: ignore[attr-defined]
+        start = tuple(float(x) for x in v["start_m"]) if v["start_m"] is not None else ()  # type: ignore[attr-defined]
         start = () if len(start) == 0 else start
         if start and (len(start) != 2 or not all(math.isfinite(x) for x in start)):
-            raise ValueError(f"start must be [] or [x, y], got {list(start)}")
-        radius = float(v["target_radius"])  # type: ignore[arg-type]
+            raise ValueError(f"start_m must be [] or [x, y], got {list(start)}")
+        radius = float(v["target_radius_m"])  # type: ignore[arg-type]
         return cls(
             solver=SolverOptions(
                 utility=str(v["utility"]), drift_weight=float(v["drift_weight"]),  # type: ignore[arg-type]
                 max_iterations=int(v["max_iterations"]),  # type: ignore[call-overload]
                 tolerance=float(v["tolerance"]),  # type: ignore[arg-type]
-                airspeed_mps=float(v["cruise_airspeed"]),  # type: ignore[arg-type]
+                airspeed_mps=float(v["cruise_airspeed_mps"]),  # type: ignore[arg-type]
             ),
             breakaway=BreakawayOptions(
-                mode=str(v["breakaway_mode"]), airspeed_mps=float(v["cruise_airspeed"]),  # type: ignore[arg-type]
+                mode=str(v["breakaway_mode"]), airspeed_mps=float(v["cruise_airspeed_mps"]),  # type: ignore[arg-type]
                 hysteresis_m=float(v["hysteresis_m"]),  # type: ignore[arg-type]
                 hysteresis_fraction=float(v["hysteresis_fraction"]),  # type: ignore[arg-type]
                 target_radius_m=radius if radius > 0 else None,
             ),
-            planning_resolution=float(v["planning_resolution"]),  # type: ignore[arg-type]
+            planning_resolution_m=float(v["planning_resolution_m"]),  # type: ignore[arg-type]
             unknown_is_obstacle=bool(v["unknown_is_obstacle"]),
             dimensions=int(v["dimensions"]),  # type: ignore[call-overload]
-            start=start,
+            start_m=start,
             workers=int(v["workers"]),  # type: ignore[call-overload]
             max_arrows=int(v["max_arrows"]),  # type: ignore[call-overload]
             frame_id=str(v["frame_id"]),
-            launch_radius_m=float(v["launch_radius"]),  # type: ignore[arg-type]
-            launch_lookahead_m=float(v["launch_lookahead"]),  # type: ignore[arg-type]
-            inflation_radius_m=float(v["inflation_radius"]),  # type: ignore[arg-type]
-            replan_timing_error_s=float(v.get("replan_timing_error", 5.0)),  # type: ignore[arg-type]
+            launch_radius_m=float(v["launch_radius_m"]),  # type: ignore[arg-type]
+            launch_lookahead_m=float(v["launch_lookahead_m"]),  # type: ignore[arg-type]
+            inflation_radius_m=float(v["inflation_radius_m"]),  # type: ignore[arg-type]
+            replan_timing_error_s=float(v.get("replan_timing_error_s", 5.0)),  # type: ignore[arg-type]
             goal_tolerance_m=float(v.get("goal_tolerance_m", 1.0)),  # type: ignore[arg-type]
             lockstep=bool(v.get("lockstep", False)),
         )

@@ -208,7 +208,7 @@ class Replanner:
         with self._lock:
             self._occ, self._map_version = occ, self._map_version + 1
             self._ws = ws
-            self._ws_key = (self._map_version, self.config.unknown_is_obstacle, self.config.planning_resolution)
+            self._ws_key = (self._map_version, self.config.unknown_is_obstacle, self.config.planning_resolution_m)
         self.replan("new map")
 
     def on_template(self, template: DriftTemplate, *, decode_start: float) -> None:
@@ -264,13 +264,13 @@ class Replanner:
     @staticmethod
     def _workspace(occ: OccupancyMap, cfg: PlannerConfig) -> Workspace:
         ws = Workspace.from_occupancy(occ.grid, occ.data, unknown_is_obstacle=cfg.unknown_is_obstacle)
-        return ws.resampled(cfg.planning_resolution) if cfg.planning_resolution > 0 else ws
+        return ws.resampled(cfg.planning_resolution_m) if cfg.planning_resolution_m > 0 else ws
 
     def _current_workspace(self, cfg: PlannerConfig) -> Workspace | None:
         """The map as the planner sees it under ``cfg`` (rebuilt when resolution or unknown handling changed)."""
         if self._occ is None:
             return None
-        key = (self._map_version, cfg.unknown_is_obstacle, cfg.planning_resolution)
+        key = (self._map_version, cfg.unknown_is_obstacle, cfg.planning_resolution_m)
         if key != self._ws_key:
             self._ws, self._ws_key = self._workspace(self._occ, cfg), key
         return self._ws
@@ -322,12 +322,12 @@ class Replanner:
                 half = 0.5 * np.asarray(ws.grid.spacing_m[:2])  # (off the map: from the nearest cell)
                 start = np.clip(self._odom, np.asarray(ws.grid.origin[:2]) + half, np.asarray(ws.grid.upper[:2]) - half)
             else:  # the parameter before that
-                start = np.asarray(cfg.start) if cfg.start else None
+                start = np.asarray(cfg.start_m) if cfg.start_m else None
             if goal is None:
                 self._set_status("WARN", "waiting for a goal on 'goal_pose'")
                 return
             if start is None:
-                self._set_status("WARN", "waiting for uav/odom (or set the 'start' parameter)")
+                self._set_status("WARN", "waiting for uav/odom (or set the 'start_m' parameter)")
                 return
             if not templates:
                 templates = Forecast([DriftTemplate.zeros(ws.grid, valid_from_s=0.0, name="no drift")])

@@ -91,8 +91,8 @@ def make():
     made: list[Replanner] = []
 
     def _make(**params: object) -> tuple[Replanner, Recorder, Clock]:
-        values = {**default_values(), "workers": 1, "max_iterations": 30, "tolerance": 1e-4, "cruise_airspeed": 10.0,
-                  "start": [float(START[0]), float(START[1])], **params}
+        values = {**default_values(), "workers": 1, "max_iterations": 30, "tolerance": 1e-4,
+                  "cruise_airspeed_mps": 10.0, "start_m": [float(START[0]), float(START[1])], **params}
         rec, clock = Recorder(), Clock()
         core = Replanner(PlannerConfig.from_values(values), rec, clock=clock)
         made.append(core)
@@ -144,13 +144,13 @@ def test_a_bad_goal_is_rejected_and_the_last_plan_stays(make, goal, frame, why) 
 
 
 def test_each_status_says_which_input_is_missing(make) -> None:
-    core, rec, _ = make(start=[])
+    core, rec, _ = make(start_m=[])
     core.on_template(_a(), decode_start=0.0)
     assert rec.last_status()[:2] == ("WARN", "waiting for a map on 'map'")
     core.on_map(CORRIDOR)
     assert rec.last_status()[:2] == ("WARN", "waiting for a goal on 'goal_pose'")
     core.on_goal(GOAL, "map")
-    assert rec.last_status()[:2] == ("WARN", "waiting for uav/odom (or set the 'start' parameter)")
+    assert rec.last_status()[:2] == ("WARN", "waiting for uav/odom (or set the 'start_m' parameter)")
     assert core.pending is None
     core.on_odometry(np.array([12.0, 50.0]), 0.0, "map")
     assert core.pending is not None and core.pending.reason == "vehicle position known"
@@ -210,7 +210,7 @@ def test_a_plan_that_cannot_be_made_keeps_the_last_one(make) -> None:
     core, rec, _ = make()
     _planned(core, rec, _a())
     plan = core.plan
-    core.config = PlannerConfig.from_values({**default_values(), "dimensions": 3, "start": list(START)})
+    core.config = PlannerConfig.from_values({**default_values(), "dimensions": 3, "start_m": list(START)})
     core.replan("parameters changed")
     assert core.solve_pending()
     level, message, values = rec.last_status()

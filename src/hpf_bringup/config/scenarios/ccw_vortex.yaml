@@ -16,7 +16,7 @@ map_node:
 forecast_node:
   ros__parameters:
     source: ["vortex:direction=ccw,strength=7"]
-    template_times: [0.0]
+    template_times_s: [0.0]
     mode: latched
     grid_from_map: true
 planner_node:
@@ -24,10 +24,10 @@ planner_node:
     utility: paper
     drift_weight: 1.0
     breakaway_mode: time-aware
-    cruise_airspeed: 15.0
-    target_radius: 25.0
+    cruise_airspeed_mps: 15.0
+    target_radius_m: 25.0
     # clearance margin: the fixed-wing's still-air turn radius (15 m/s, 0.7 rad bank: 27 m) and a cell
-    inflation_radius: 30.0
+    inflation_radius_m: 30.0
 controller_node:
   ros__parameters:
     cruise_speed_mps: 15.0
@@ -39,10 +39,10 @@ controller_node:
     min_air_speed_mps: 12.0
 simulator_node:
   ros__parameters:
-    start_x: 100.0
-    start_y: 100.0
-    start_z: 100.0
-    start_heading: 0.785
+    start_x_m: 100.0
+    start_y_m: 100.0
+    start_z_m: 100.0
+    start_heading_rad: 0.785
     real_time_factor: 3.0
     # lockstep: at most 0.1 s (5 controller periods) past the last command; a starved controller slows the
     # simulation down instead of the vehicle flying on stale controls
