@@ -3,9 +3,10 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_solver_3d.py [--sizes 64x64x16 96x96x24 128x128x32 256x256x32] [--repeat 1]
-        [--direct-limit-gb 8] [--direct-limit-s 900] [--solvers aware harm spsolve] [--write FILE]
+        [--direct-limit-gb 8] [--direct-limit-s 900] [--solvers aware harm spsolve] [--layer-m 10] [--write FILE]
 
-Workspace (every size, 10 m cubic cells, so the domain grows with the grid): a ridge across the map (55 % of
+Workspace (every size, 10 m cells; layers of ``--layer-m``, default 10 m = cubic cells; the domain grows with the
+grid; layers of another thickness use the solver's per-axis spacing): a ridge across the map (55 % of
 the height, with a col), a block of six buildings (30-70 % of the height) in the north-east quarter, the floor
 and ceiling of :mod:`drift_forecast.terrain`; wind: a 2-D field (u, v) = (-4, 2) m/s at 10 m above the local
 ground, a power-law shear (alpha 0.3) above the terrain and its orographic lift (:mod:`drift_forecast.wind_profile`;
@@ -51,15 +52,15 @@ CELL_M = 10.0
 SOLVERS = ("aware", "harm", "spsolve")
 
 
-def scenario(nx: int, ny: int, nz: int):  # noqa: ANN201
-    """(workspace, drift, start, goal) of the benchmark at nx x ny x nz cells."""
+def scenario(nx: int, ny: int, nz: int, layer_m: float = CELL_M):  # noqa: ANN201
+    """(workspace, drift, start, goal) of the benchmark at nx x ny x nz cells (layers ``layer_m`` thick)."""
     from drift_forecast.terrain import HeightMap, VerticalLimits, voxelize
     from drift_forecast.wind_profile import WindProfile, profile_drift
     from hpf_common.grid import GridSpec
     from hpf_common.template import DriftTemplate
     from hpf_common.workspace import Workspace
 
-    lx, ly, lz = nx * CELL_M, ny * CELL_M, nz * CELL_M
+    lx, ly, lz = nx * CELL_M, ny * CELL_M, nz * layer_m
     cols = GridSpec.square((0.0, 0.0), CELL_M, (ny, nx))
     x, y = cols.cell_centres()
     crest = 0.55 * lz * (1.0 - 0.6 * np.exp(-(((y - 0.4 * ly) / (0.1 * ly)) ** 2)))
@@ -69,13 +70,13 @@ def scenario(nx: int, ny: int, nz: int):  # noqa: ANN201
         y0 = (0.6 + 0.15 * (k // 3)) * ly
         block = (x >= x0) & (x <= x0 + 0.07 * lx) & (y >= y0) & (y <= y0 + 0.08 * ly)
         height = np.where(block, np.maximum(height, frac * lz), height)
-    vm = voxelize(HeightMap(cols, height), VerticalLimits(0.0, lz))
+    vm = voxelize(HeightMap(cols, height), VerticalLimits(0.0, lz, layer_m))
     ws = Workspace(vm.grid, vm.occupied)
     base = DriftTemplate.from_uv(cols, np.full(cols.shape, -4.0), np.full(cols.shape, 2.0))
     drift = profile_drift(base, vm.grid, WindProfile("power", 10.0, exponent=0.3), ground_m=vm.ground_m,
                           orographic_decay_m=0.1 * lz)
-    start = (0.05 * lx, 0.05 * ly, 1.5 * CELL_M)
-    goal = (0.95 * lx, 0.95 * ly, 1.5 * CELL_M)
+    start = (0.05 * lx, 0.05 * ly, 1.5 * layer_m)
+    goal = (0.95 * lx, 0.95 * ly, 1.5 * layer_m)
     return ws, drift, start, goal
 
 
@@ -97,13 +98,13 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KB on Linux
 
 
-def child(solver: str, nx: int, ny: int, nz: int, repeat: int, limit_gb: float) -> dict:
+def child(solver: str, nx: int, ny: int, nz: int, repeat: int, limit_gb: float, layer_m: float = CELL_M) -> dict:
     """One (solver, size) in this process: its times, memory and solve status."""
     from hpf_planner.solver import SolverOptions
 
     from hpf_planner import plan_mode
 
-    ws, drift, start, goal = scenario(nx, ny, nz)
+    ws, drift, start, goal = scenario(nx, ny, nz, layer_m)
     out: dict = {"solver": solver, "shape": [nz, ny, nx], "cells": int(ws.grid.shape[0] * ny * nx),
                  "free": int(ws.free.sum())}
     if solver == "spsolve":
@@ -160,7 +161,7 @@ def child(solver: str, nx: int, ny: int, nz: int, repeat: int, limit_gb: float) 
 def run_child(solver: str, shape: tuple[int, int, int], args: argparse.Namespace, timeout_s: float) -> dict:
     nx, ny, nz = shape
     cmd = [sys.executable, __file__, "--child", solver, str(nx), str(ny), str(nz), "--repeat", str(args.repeat),
-           "--direct-limit-gb", str(args.direct_limit_gb)]
+           "--direct-limit-gb", str(args.direct_limit_gb), "--layer-m", str(args.layer_m)]
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     try:
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
@@ -202,12 +203,13 @@ def main() -> None:
     parser.add_argument("--direct-limit-s", type=float, default=900.0)
     parser.add_argument("--timeout-s", type=float, default=1800.0, help="per child process")
     parser.add_argument("--solvers", nargs="+", choices=SOLVERS, default=list(SOLVERS))
+    parser.add_argument("--layer-m", type=float, default=CELL_M, help="layer thickness, m (cells are 10 m across)")
     parser.add_argument("--write", type=Path)
     parser.add_argument("--child", nargs=4, metavar=("SOLVER", "NX", "NY", "NZ"))
     args = parser.parse_args()
     if args.child:
         solver, nx, ny, nz = args.child[0], *map(int, args.child[1:])
-        print(json.dumps(child(solver, nx, ny, nz, args.repeat, args.direct_limit_gb)), flush=True)
+        print(json.dumps(child(solver, nx, ny, nz, args.repeat, args.direct_limit_gb, args.layer_m)), flush=True)
         return
     shapes = [tuple(int(v) for v in s.lower().split("x")) for s in args.sizes]
     rows, results = [], []
@@ -235,7 +237,7 @@ def main() -> None:
         results.append((shape, res))
     header = ("| nx x ny x nz | cells | free | solver | status | iterations | CG steps | wall s | CPU s"
               " | CPU s / M cells | peak MB | solve MB | solve MB / M cells |")
-    rows = [header, "|" + "---|" * 13]
+    rows = [f"Cells {CELL_M:g} m across, layers {args.layer_m:g} m.", "", header, "|" + "---|" * 13]
     for shape, res in results:
         cells = shape[0] * shape[1] * shape[2]
         for solver in SOLVERS:

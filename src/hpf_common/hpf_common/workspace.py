@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from hpf_common.grid import GridSpec
+from hpf_common.grid import REGULAR_RTOL, GridSpec
 
 __all__ = ["Workspace", "OCCUPIED_THRESHOLD"]
 
@@ -26,12 +26,14 @@ OCCUPIED_THRESHOLD = 65
 
 @dataclass(frozen=True, eq=False)
 class Workspace:
-    """An isotropic 2-D or 3-D grid with a boolean obstacle mask.
+    """A 2-D or 3-D grid with a boolean obstacle mask.
 
     Parameters
     ----------
     grid : GridSpec
-        Planning grid; must be isotropic (``grid.resolution_m``).
+        Planning grid. A 2-D grid must be isotropic (``grid.resolution_m``, the map convention); a 3-D grid must
+        have square horizontal cells (``dx == dy``) and may have layers of another thickness ``dz`` (terrain
+        voxels: the solver and the navigation use the per-axis :attr:`spacing_m`).
     occupied : ndarray of bool
         ``grid.shape``; True = obstacle (the paper's O).
     """
@@ -40,10 +42,12 @@ class Workspace:
     occupied: np.ndarray
 
     def __post_init__(self) -> None:
+        spacing = self.grid.spacing_m
         try:
-            _ = self.grid.resolution_m
+            _ = GridSpec(self.grid.origin[:2], spacing[:2], self.grid.shape[-2:]).resolution_m
         except ValueError as exc:
-            raise ValueError(f"workspace grid must be isotropic: {exc}") from None
+            what = "isotropic" if self.grid.ndim == 2 else "square horizontal cells (dx == dy)"
+            raise ValueError(f"workspace grid must be {what}: {exc}") from None
         occ = np.asarray(self.occupied)
         if occ.shape != self.grid.shape:
             raise ValueError(f"occupied mask shape {occ.shape} does not match grid shape {self.grid.shape}")
@@ -104,8 +108,19 @@ class Workspace:
 
     @property
     def resolution_m(self) -> float:
-        """Cell size, m."""
+        """Cell size, m, of an isotropic grid (``ValueError`` when ``dz != dx``: use :attr:`spacing_m`)."""
         return self.grid.resolution_m
+
+    @property
+    def spacing_m(self) -> tuple[float, ...]:
+        """Cell size along (x, y[, z]), m."""
+        return self.grid.spacing_m
+
+    @property
+    def isotropic(self) -> bool:
+        """Whether every axis has the same cell size (``resolution_m`` is defined)."""
+        first = self.grid.spacing_m[0]
+        return all(abs(s - first) <= REGULAR_RTOL * first for s in self.grid.spacing_m)
 
     def require_free(self, name: str, point: object) -> tuple[int, ...]:
         """Cell index (array order) of a world point that must be in free space.
@@ -145,7 +160,9 @@ class Workspace:
         padded = np.pad(self.occupied, 1, mode="constant", constant_values=True)
         dist = ndimage.distance_transform_edt(~padded, sampling=self.grid.spacing_m[::-1])
         inner = np.asarray(dist)[tuple(slice(1, -1) for _ in self.grid.shape)]
-        out = np.maximum(inner - 0.5 * self.resolution_m, 0.0)
+        # half a cell: exact along an axis of an isotropic grid; the thickest axis' half cell on layers of
+        # another thickness (conservative)
+        out = np.maximum(inner - 0.5 * max(self.grid.spacing_m), 0.0)
         out[self.occupied] = 0.0
         return out
 

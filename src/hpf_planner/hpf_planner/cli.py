@@ -108,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out", metavar="DIR", help="output folder (default ./out)")
     p.add_argument("--no-plot", action="store_true", help="write plan.json only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--dimensions", type=int, choices=(2, 3), default=2,
+                   help="3: plan in 3-D over terrain (--map a height map YAML or voxel .npz, --start/--goal X Y Z;"
+                        " hpf_planner.cli_3d)")
     return p
 
 
@@ -205,6 +208,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv is None:
         atexit.register(gc.freeze)
     logging.basicConfig(level=logging.WARNING, format="hpf-plan: %(message)s", stream=sys.stderr)
+    from .cli_3d import wants_3d  # the 3-D plan has its own start/goal/map arguments: before the parse
+
+    if wants_3d(sys.argv[1:] if argv is None else argv):
+        return _main_3d(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)
     except _UsageError as exc:
@@ -250,6 +257,43 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if not args.quiet:
         print(summary, file=sys.stderr)
+    if not result.path.reached:
+        print(f"error: the path did not reach the goal ({result.path.status})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _main_3d(argv: Sequence[str]) -> int:
+    """``hpf-plan --dimensions 3`` (:mod:`hpf_planner.cli_3d`): the same errors, outputs and exit codes as 2-D."""
+    from .cli_3d import build_parser_3d, plan_from_args
+
+    try:
+        args = build_parser_3d(build_parser()).parse_args(list(argv))
+    except _UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    last = [t0]
+
+    def report(k: int, r: float) -> None:
+        now = time.monotonic()
+        if not args.quiet and now - last[0] >= PROGRESS_PERIOD_S:
+            last[0] = now
+            print(f"hpf-plan: iteration {k}, residual {r:.2e}, {now - t0:.1f} s", file=sys.stderr, flush=True)
+
+    try:
+        if not args.quiet:
+            print(f"hpf-plan: planning in 3-D on {args.map} ...", file=sys.stderr)
+        result = plan_from_args(args, default_drift=DEFAULT_DRIFT, progress=report)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    written = _write_outputs(result, Path(args.out), plot=not args.no_plot)  # type: ignore[arg-type]
+    sol = result.solution
+    if not args.quiet:
+        print(f"hpf-plan: {sol.status} in {sol.iterations} iterations (residual {sol.residual:.1e},"
+              f" {sol.seconds:.2f} s); 3-D path {result.path.status}, {result.metrics.length_m:.0f} m,"
+              f" U {result.metrics.cost_U:.0f} m; wrote {', '.join(str(w) for w in written)}", file=sys.stderr)
     if not result.path.reached:
         print(f"error: the path did not reach the goal ({result.path.status})", file=sys.stderr)
         return 1

@@ -116,7 +116,8 @@ def segment_costs(points: np.ndarray, drift: DriftTemplate | None) -> np.ndarray
 
 def _min_clearance(points: np.ndarray, workspace: Workspace) -> float:
     grid = workspace.grid
-    h = workspace.resolution_m
+    spacing = np.asarray(grid.spacing_m)
+    h = float(spacing.min())
     if len(points) > 1:  # the segments, not only their ends: every quarter cell
         seg = np.diff(points, axis=0)
         counts = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / (0.25 * h)).astype(np.int64))
@@ -129,13 +130,14 @@ def _min_clearance(points: np.ndarray, workspace: Workspace) -> float:
     occ = np.argwhere(workspace.occupied)
     if occ.size == 0:
         return max(edge, 0.0)
-    centres = lo + (occ[:, ::-1] + 0.5) * h
+    centres = lo + (occ[:, ::-1] + 0.5) * spacing
     tree = cKDTree(centres)
-    k = min(2 ** (grid.ndim + 1), len(centres))
+    # the nearest box is among the nearest centres; on layers of another thickness among more of them
+    k = min(2 ** (grid.ndim + 1) * (1 if workspace.isotropic else 4), len(centres))
     _, idx = tree.query(points, k=k)
     idx = np.atleast_2d(np.asarray(idx).reshape(len(points), k))
     c = centres[idx]  # (n, k, d)
-    gap = np.maximum(np.abs(points[:, None, :] - c) - 0.5 * h, 0.0)
+    gap = np.maximum(np.abs(points[:, None, :] - c) - 0.5 * spacing, 0.0)
     box = float(np.sqrt(np.sum(gap * gap, axis=2)).min())
     return max(min(box, edge), 0.0)
 

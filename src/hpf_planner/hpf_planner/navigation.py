@@ -190,7 +190,8 @@ def guidance_field(
     if isinstance(solution, TimeOptimalPotential):  # the ground-track direction of the solve
         return GuidanceField(workspace.grid, np.where(np.isfinite(v), v, 1.0), np.where(mask, solution.direction, 0.0),
                              valid_from_s=valid_from_s, template_index=template_index, goal_cell=solution.goal_index)
-    h = workspace.resolution_m
+    spacing = workspace.spacing_m  # (x, y[, z]): layers may differ in thickness from the horizontal cells
+    h = min(spacing)
     ndim = v.ndim
     if weighting not in ("flux", "gradient"):
         raise ValueError(f"weighting must be 'flux' or 'gradient', got {weighting!r}")
@@ -203,8 +204,9 @@ def guidance_field(
         v_lo, v_hi = _shift(v, ax, -1, 0.0), _shift(v, ax, 1, 0.0)
         f_lo, f_hi = _shift(fu, ax, -1, 1.0), _shift(fu, ax, 1, 1.0)
         # flux in the + direction through the lower and the upper face (0 through a closed face)
-        flux_lo = np.where(lo_blocked, 0.0, 2 * fu * f_lo / (fu + f_lo) * (v_lo - v) / h)
-        flux_hi = np.where(hi_blocked, 0.0, 2 * fu * f_hi / (fu + f_hi) * (v - v_hi) / h)
+        s_ax = spacing[ndim - 1 - ax]
+        flux_lo = np.where(lo_blocked, 0.0, 2 * fu * f_lo / (fu + f_lo) * (v_lo - v) / s_ax)
+        flux_hi = np.where(hi_blocked, 0.0, 2 * fu * f_hi / (fu + f_hi) * (v - v_hi) / s_ax)
         direction[ndim - 1 - ax] = drop_toward_blocked(0.5 * (flux_lo + flux_hi), lo_blocked, hi_blocked)
     norm = np.sqrt(np.sum(direction * direction, axis=0))
     step = np.zeros(v.shape)  # largest |V difference| to an open neighbour: ~0 on a zero-flux plateau
@@ -256,7 +258,7 @@ def integrate_path(
     target_radius_m : float, optional
         Default: one cell diagonal.
     step_m : float, optional
-        Default: half a cell.
+        Default: half a cell (of the thinnest axis on layers of another thickness).
     max_steps : int, optional
         Default: enough to visit every free cell twice.
     drift : DriftTemplate, optional
@@ -279,14 +281,15 @@ def integrate_path(
     if launch_directions <= 0 or float(guidance.potential[cell]) < 1.0 or base.status == "unreachable":
         return base
     grid = workspace.grid
-    h = workspace.resolution_m
+    spacing = np.asarray(grid.spacing_m)
+    h = float(spacing.min())
     if grid.ndim == 2:
         ang = 2 * np.pi * np.arange(launch_directions) / launch_directions
         rays = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    else:
-        offs = np.array([o for o in itertools.product((-1, 0, 1), repeat=3) if any(o)], dtype=np.float64)
+    else:  # toward the 26 neighbour centres
+        offs = np.array([o for o in itertools.product((-1, 0, 1), repeat=3) if any(o)], dtype=np.float64) * spacing
         rays = offs / np.linalg.norm(offs, axis=1, keepdims=True)
-    centre = np.asarray(grid.origin) + (np.asarray(cell[::-1]) + 0.5) * h
+    centre = np.asarray(grid.origin) + (np.asarray(cell[::-1]) + 0.5) * spacing
     fan = centre + h * rays
     fan = fan[segments_clear(workspace, np.broadcast_to(p0, fan.shape), fan)]  # no launch through a corner
     if fan.size == 0:
@@ -336,9 +339,11 @@ def integrate_paths(
     if not np.all(np.isfinite(pts)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
         raise ValueError(f"starts contain non-finite values (row {bad}: {pts[bad].tolist()})")
-    h = workspace.resolution_m
+    spacing = np.asarray(grid.spacing_m)
+    h = float(spacing.min())  # steps of half the thinnest cell: a step moves at most one cell along every axis
     g = np.asarray(goal, dtype=np.float64).ravel()
-    radius = h * math.sqrt(grid.ndim) if target_radius_m is None else _real("target_radius_m", target_radius_m)
+    diagonal = h * math.sqrt(grid.ndim) if workspace.isotropic else float(np.linalg.norm(spacing))
+    radius = diagonal if target_radius_m is None else _real("target_radius_m", target_radius_m)
     step = h * STEP_FRACTION if step_m is None else _real("step_m", step_m)
     if not (math.isfinite(radius) and radius > 0):
         raise ValueError(f"target_radius_m must be > 0, got {target_radius_m!r}")
@@ -429,7 +434,7 @@ def integrate_paths(
             moving = gi[~stuck]
             nc = np.stack(np.unravel_index(nxt[~stuck], grid.shape), axis=1)
             c_new[moving] = nc
-            p_new[moving] = origin + (nc[:, ::-1] + 0.5) * h
+            p_new[moving] = origin + (nc[:, ::-1] + 0.5) * spacing
             guards[act[moving]] += 1
             keep = np.ones(act.size, dtype=bool)
             keep[gi[stuck]] = False
@@ -490,7 +495,7 @@ def segments_clear(workspace: Workspace, a: np.ndarray, b: np.ndarray) -> np.nda
     b = np.asarray(b, dtype=np.float64)
     if a.size == 0:
         return np.zeros(0, dtype=bool)
-    h = workspace.resolution_m
+    h = min(grid.spacing_m)
     k = max(2, int(math.ceil(float(np.linalg.norm(b - a, axis=1).max()) / (h / 16.0))) + 1)
     t = np.linspace(0.0, 1.0, k)[None, :, None]
     pts = (a[:, None, :] * (1.0 - t) + b[:, None, :] * t).reshape(-1, grid.ndim)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from .plan_3d import Plan3DResult
     from .planning import PlanResult
 
 __all__ = ["plot_plan", "figure_fields", "FigureFields", "FIGURE_MAX_CELLS"]
@@ -91,8 +92,14 @@ def _pooled(mask: np.ndarray, step: int) -> np.ndarray:
     return np.asarray(padded.reshape(by, step, bx, step).any(axis=(1, 3)))
 
 
-def plot_plan(result: "PlanResult", path: str | Path, *, title: str | None = None) -> Path:
-    """Write a PNG of a plan (2-D, or the start's level of a 3-D plan)."""
+def plot_plan(result: "PlanResult | Plan3DResult", path: str | Path, *, title: str | None = None) -> Path:
+    """Write a PNG of a plan (2-D, or the start's level of a 3-D plan; a 3-D plan of :mod:`.plan_3d` as there)."""
+    from .plan_3d import Plan3DResult
+
+    if isinstance(result, Plan3DResult):
+        from .plotting_3d import plot_plan_3d
+
+        return plot_plan_3d(result, path, arrows_per_axis=ARROWS_PER_AXIS, title=title)
     import matplotlib
 
     matplotlib.use("Agg")

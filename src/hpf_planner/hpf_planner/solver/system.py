@@ -3,7 +3,9 @@
 Finite volumes on cell centres, float64. A face between two cells carries the conductance
 ``c_f = Fu(g_f, Psi_f)``: the face gradient ``g_f`` has the compact difference ``(V_b - V_a)/h`` as its
 normal part and the mean of the two cell gradients as its tangential part, ``Psi_f`` is the mean drift of
-the two cells (option ``face_rule="cell-harmonic"``: harmonic mean of the cells' Fu instead). Cell gradients
+the two cells (option ``face_rule="cell-harmonic"``: harmonic mean of the cells' Fu instead). On a 3-D grid with
+layers of another thickness (``dz != dx``) differences divide by the axis' cell size and A's face coefficients
+carry the FV geometry face area / centre distance (:meth:`FiniteVolumeSystem.geometric`). Cell gradients
 are the mean of the two face differences along each axis (a closed face contributes 0, the Neumann
 condition). The Dirichlet rows of the start and goal cells are eliminated; the matrix ``A(c)`` is symmetric
 positive definite and an M-matrix for every ``c > 0``. Free cells not connected to the goal (enclosed
@@ -70,7 +72,13 @@ class FiniteVolumeSystem:
                  drift: np.ndarray | None = None) -> None:
         self.shape = ws.grid.shape
         self.ndim = ws.grid.ndim
-        self.h = ws.grid.resolution_m
+        # cell size along every ARRAY axis ((z,) y, x); ``h`` the x one. On layers of another thickness the face
+        # conductance of array axis a carries the FV geometry area_a / s_a = (prod s) / s_a^2, relative to x's
+        # (h / s_a)^2: folded into A and b in :meth:`assemble` (None on an isotropic grid: nothing to scale)
+        self.spacing = tuple(float(s) for s in reversed(ws.grid.spacing_m))
+        self.h = ws.grid.spacing_m[0]
+        weights = [(self.h / s) ** 2 for s in self.spacing]
+        self.axis_weight: tuple[float, ...] | None = None if all(w == 1.0 for w in weights) else tuple(weights)
         self.options = options
         self.start, self.goal = tuple(start), tuple(goal)
         # the solve's drift Psi (ndim, *shape; the caller's array, not copied) and Psi / |Psi| (0 where |Psi| <=
@@ -262,6 +270,8 @@ class FiniteVolumeSystem:
         returned as A.
         """
         n, nf = self.n, self.n_faces
+        if self.axis_weight is not None:
+            c = self.geometric(c)
         ext = np.empty(nf + n)
         np.negative(c, out=ext[:nf])
         self._diagonal(c, ext[nf:])
@@ -281,6 +291,18 @@ class FiniteVolumeSystem:
         b = np.zeros(n)
         b[self._rhs_rows] = c[self._rhs_faces]
         return A, b
+
+    def geometric(self, c: np.ndarray) -> np.ndarray:
+        """Face conductances times the FV geometry of their axis, ``(h / s_a)^2`` (a copy; ``c`` on a cubic grid)."""
+        if self.axis_weight is None:
+            return c
+        out = np.array(c, dtype=np.float64)
+        start = 0
+        for ax, weight in enumerate(self.axis_weight):
+            stop = start + self._face_counts[ax]
+            out[start:stop] *= weight
+            start = stop
+        return out
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """V on the grid from the unknowns (inactive cells = 1, the start 1, the goal 0)."""
@@ -306,7 +328,7 @@ class FiniteVolumeSystem:
         out = np.empty((self.ndim, *self.shape))
         for ax in range(self.ndim):
             d = np.diff(v, axis=ax)
-            d *= 0.5 / self.h
+            d *= 0.5 / self.spacing[ax]
             if not self._all_open[ax]:
                 d *= self.face_open[ax]  # closed faces count 0 (a product, as the old float mask: the same zeros)
             g = out[self.ndim - 1 - ax]
@@ -424,7 +446,8 @@ class FiniteVolumeSystem:
     def face_gradient(self, v: np.ndarray) -> np.ndarray:
         """The gradient of V at every open face (ndim, faces; order of ``fa``/``fb``; world order).
 
-        Normal part: the compact difference ``(V_b - V_a)/h``; tangential part: the mean of the two cell gradients.
+        Normal part: the compact difference ``(V_b - V_a)/s_a`` (s_a the cell size along the face's axis); tangential
+        part: the mean of the two cell gradients.
         """
         gc = self.gradient(v)
         out = np.empty((self.ndim, self.n_faces))
@@ -436,7 +459,7 @@ class FiniteVolumeSystem:
             normal = self.ndim - 1 - ax
             for k in range(self.ndim):
                 if k == normal:
-                    out[k, start:stop] = (v[hi][open_] - v[lo][open_]) / self.h
+                    out[k, start:stop] = (v[hi][open_] - v[lo][open_]) / self.spacing[ax]
                 else:
                     out[k, start:stop] = 0.5 * (gc[k][lo][open_] + gc[k][hi][open_])
             start = stop

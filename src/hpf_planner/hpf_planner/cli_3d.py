@@ -1,0 +1,133 @@
+"""``hpf-plan --dimensions 3``: offline 3-D planning over terrain (issue 22).
+
+``hpf-plan --dimensions 3 --map terrain.yaml --start X Y Z --goal X Y Z`` reads a height map YAML (image or
+GeoTIFF beside it) or a voxel ``.npz`` (:func:`drift_forecast.terrain.load_terrain`), solves eq. 10/11 on the
+voxels (:func:`hpf_planner.plan_3d.plan_3d`) and writes ``DIR/plan.json`` (3-D points) and ``DIR/plan.png``
+(the xy projection over the terrain height and the altitude profile over the ground). The options of the 2-D
+``hpf-plan`` apply where they make sense; the exit codes are its own (0 reached, 1 not reached, 2 bad input).
+:mod:`hpf_planner.cli` parses and writes (:func:`build_parser_3d` extends its parser); this module turns the
+parsed arguments into the plan (:func:`plan_from_args`) and imports nothing of ``cli`` (no import cycle).
+
+Drift: a scenario spec (or a 2-D file) is the wind at ``--wind-reference-height`` above the local ground,
+extended over the grid by a power law of exponent ``--wind-exponent`` (:func:`drift_forecast.wind_profile.
+profile_drift`); a 3-D ``.npz`` template is resampled onto the voxels as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from drift_forecast.terrain import VoxelMap, load_terrain
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
+
+from .plan_3d import Plan3DResult, plan_3d
+from .solver import SolverOptions
+
+__all__ = ["plan_from_args", "build_parser_3d", "wants_3d"]
+
+#: Default power-law exponent of the wind over the terrain (1/7, neutral surface layer over open land).
+DEFAULT_WIND_EXPONENT = 1.0 / 7.0
+#: Default height of a 2-D drift above the local ground, m (a u10 field).
+DEFAULT_WIND_REFERENCE_M = 10.0
+#: Options of the 2-D ``hpf-plan`` that a 3-D plan refuses when given (no 3-D version yet: docs/three_d.md).
+_REFUSED = {"size": "--size", "resolution": "--resolution", "template_times": "--template-times",
+            "unknown_free": "--unknown-free"}
+
+
+def wants_3d(argv: Sequence[str]) -> bool:
+    """Whether the command line asks for ``--dimensions 3`` (checked before the full parse)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--dimensions")
+    known, _ = pre.parse_known_args(list(argv))
+    return str(known.dimensions).strip() == "3"
+
+
+def build_parser_3d(base: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The 2-D ``hpf-plan`` parser ``base`` with 3-D start, goal and map, and the wind profile options.
+
+    The 2-D options as they are (one definition); the 3-D ``--start`` / ``--goal`` / ``--map`` replace the 2-D ones.
+    The new parser is of ``base``'s class (its one-line usage errors).
+    """
+    description = (base.description or "").replace("offline.", "offline, in 3-D over terrain.")
+    p = type(base)(prog=base.prog, description=description, formatter_class=base.formatter_class, parents=[base],
+                   conflict_handler="resolve", add_help=False)
+    p.add_argument("--map", metavar="TERRAIN", required=True,
+                   help="height map YAML (image or GeoTIFF) or voxel .npz (drift_forecast.terrain)")
+    p.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="start, m (default: the free voxel nearest 6 %% of the extent, mid height)")
+    p.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="goal, m (default: the free voxel nearest 94 %% of the extent, mid height)")
+    p.add_argument("--wind-exponent", type=float, default=DEFAULT_WIND_EXPONENT, metavar="ALPHA",
+                   help="power-law exponent of a 2-D drift's growth with height above ground (default 1/7)")
+    p.add_argument("--wind-reference-height", type=float, default=DEFAULT_WIND_REFERENCE_M, metavar="M",
+                   help="height above ground of a 2-D drift, m (default %(default)s)")
+    return p
+
+
+def _drift_3d(spec: str, vm: VoxelMap, exponent: float, reference_m: float) -> DriftTemplate:
+    """The 3-D drift of one spec on the voxel grid (module docstring)."""
+    from drift_forecast.sources import is_file_spec, load_drift
+    from drift_forecast.wind_profile import WindProfile, profile_drift
+
+    grid = vm.grid
+    columns = GridSpec(grid.origin[:2], grid.spacing_m[:2], grid.shape[1:])
+    templates = load_drift(spec) if is_file_spec(spec) else load_drift(spec, columns)
+    if len(templates) != 1:
+        raise ValueError(f"--dimensions 3 plans with one drift template; {spec!r} holds {len(templates)}")
+    tpl = templates[0]
+    if tpl.grid.ndim == 3:
+        return tpl.on_grid(grid)
+    profile = WindProfile("power", reference_m, exponent=exponent)
+    return profile_drift(tpl, grid, profile, ground_m=vm.ground_m)
+
+
+def _default_point(ws: Workspace, frac: float) -> np.ndarray:
+    """The free voxel centre nearest ``frac`` of the horizontal extent at mid height (first in row-major on a tie)."""
+    grid = ws.grid
+    target = np.asarray(grid.origin) + np.array([frac, frac, 0.5]) * np.asarray(grid.size_m)
+    squared = np.zeros(grid.shape)
+    for k, centres in enumerate(grid.axis_centres()):
+        along = [1] * 3
+        along[2 - k] = centres.size
+        squared = squared + ((centres - target[k]) ** 2).reshape(along)
+    dist = np.where(ws.free, squared, np.inf)
+    cell = int(np.argmin(dist))
+    if not np.isfinite(dist.flat[cell]):
+        raise ValueError("the terrain has no free voxel")
+    return grid.points()[cell]
+
+
+def plan_from_args(args: argparse.Namespace, *, default_drift: str,
+                   progress: Callable[[int, float], None] | None = None) -> Plan3DResult:
+    """The 3-D plan of parsed ``hpf-plan --dimensions 3`` arguments (``ValueError`` on bad input, as ``plan``)."""
+    for dest, flag in _REFUSED.items():
+        if getattr(args, dest, None) not in (None, False):
+            raise ValueError(f"{flag} is not supported with --dimensions 3")
+    if args.inflation_radius:
+        raise ValueError("--inflation-radius is not supported with --dimensions 3 (give the terrain a"
+                         " clearance_m instead)")
+    if args.drift and len(args.drift) > 1:
+        raise ValueError("--dimensions 3 plans with one --drift (no breakaway switching in 3-D yet)")
+    if not (math.isfinite(args.airspeed) and args.airspeed > 0):
+        raise ValueError(f"--airspeed must be > 0, got {args.airspeed:g}")
+    if not (math.isfinite(args.wind_reference_height) and args.wind_reference_height > 0):
+        raise ValueError(f"--wind-reference-height must be > 0, got {args.wind_reference_height:g}")
+    vm = load_terrain(args.map)
+    ws = Workspace(vm.grid, vm.occupied)
+    options = SolverOptions(
+        utility=args.utility, drift_weight=args.drift_weight, airspeed_mps=args.airspeed,
+        boundary=args.boundary, tolerance=args.tolerance, max_iterations=args.max_iterations,
+    )
+    start = np.asarray(args.start) if args.start else _default_point(ws, 0.06)
+    goal = np.asarray(args.goal) if args.goal else _default_point(ws, 0.94)
+    ws.require_free("start", start)
+    ws.require_free("goal", goal)
+    spec = args.drift[0] if args.drift else default_drift
+    drift = None if args.utility == "harmonic" else _drift_3d(spec, vm, args.wind_exponent, args.wind_reference_height)
+    return plan_3d(ws, drift, start, goal, ground_m=vm.ground_m, options=options, airspeed_mps=args.airspeed,
+                   progress=progress)

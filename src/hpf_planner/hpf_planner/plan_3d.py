@@ -1,0 +1,195 @@
+"""3-D planning over terrain (issue 22): solve, guidance, path and metrics of one start and goal.
+
+The 3-D counterpart of :func:`hpf_planner.planning.plan` for one drift template: the drift-aware harmonic
+potential of eq. 10/11 on a voxel grid (``(nz, ny, nx)``, square horizontal cells, layers of any thickness: the
+finite volumes use the per-axis spacing), the guidance ``-grad V`` (eq. 1) and the path integrated through it
+(:func:`hpf_planner.navigation.integrate_path`: the 26-direction launch fan from the source cell, the obstacle
+guard that never enters or cuts an occupied voxel). :class:`Plan3DResult` is what ``hpf-plan --dimensions 3``
+writes (``plan.json``, ``plan.png``). No rclpy here; the voxels come from :mod:`drift_forecast.terrain`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from hpf_common.guidance import GuidanceField
+from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
+
+from .metrics import PathMetrics, path_metrics
+from .navigation import PathResult, guidance_field, integrate_path
+from .plan_mode import solve_potential
+from .solver import PotentialSolution, SolverOptions
+
+__all__ = ["Plan3DResult", "plan_3d", "ground_from_voxels", "height_above_ground_m"]
+
+
+@dataclass(frozen=True, eq=False)
+class Plan3DResult:
+    """Everything one 3-D plan produced (what plan.json and plan.png show).
+
+    Attributes
+    ----------
+    workspace : Workspace
+        The voxels solved on (3-D).
+    ground_m : ndarray
+        ``(ny, nx)`` ground height of every column, m above datum (the figure's terrain, the path's height AGL).
+    drift : DriftTemplate or None
+        The 3-D drift on the planning grid (None: still air).
+    start, goal : ndarray
+        World points (x, y, z), m.
+    options : SolverOptions
+        The solve's options.
+    solution : PotentialSolution
+        The potential V and its status.
+    guidance : GuidanceField
+        Unit ``-grad V`` at every free cell (3 components).
+    path : PathResult
+        The integrated path, (n, 3) points.
+    metrics : PathMetrics
+        Length, cost U, flight time, turning, clearance (to the voxel boxes and the grid's faces).
+    airspeed_mps : float
+        Airspeed of the flight time.
+    """
+
+    workspace: Workspace
+    ground_m: np.ndarray
+    drift: DriftTemplate | None
+    start: np.ndarray
+    goal: np.ndarray
+    options: SolverOptions
+    solution: PotentialSolution
+    guidance: GuidanceField
+    path: PathResult
+    metrics: PathMetrics
+    airspeed_mps: float
+
+    @property
+    def utility(self) -> str:
+        """The utility used."""
+        return self.options.utility
+
+    def to_json(self) -> dict[str, Any]:
+        """plan.json content: the 2-D keys that apply, with 3-D points and the grid's per-axis spacing."""
+        grid = self.workspace.grid
+        pts = self.path.points
+        m = self.metrics.to_dict()
+        agl = height_above_ground_m(pts, self.workspace, self.ground_m)
+        return {
+            "dimensions": 3,
+            "path": [[float(c) for c in p] for p in pts],
+            "length_m": m["length_m"],
+            "cost_U": m["cost_U"],
+            "flight_time_s": m["flight_time_s"],
+            "impassable_segments": m["impassable_segments"],
+            "total_turning_rad": m["total_turning_rad"],
+            "max_curvature_per_m": m["max_curvature_per_m"],
+            "min_clearance_m": m["min_clearance_m"],
+            "min_height_above_ground_m": float(agl.min()),
+            "max_altitude_m": float(pts[:, 2].max()),
+            "solve_seconds": self.solution.seconds,
+            "converged": self.solution.converged,
+            "solver_status": self.solution.status,
+            "iterations": self.solution.iterations,
+            "residual": self.solution.residual,
+            "reached": self.path.reached,
+            "path_status": self.path.status,
+            "utility": self.options.utility,
+            "drift_weight": self.options.drift_weight,
+            "boundary": self.options.boundary,
+            "airspeed_mps": self.airspeed_mps,
+            "start": [float(c) for c in self.start],
+            "goal": [float(c) for c in self.goal],
+            "drift": [] if self.drift is None else [self.drift.name],
+            "grid": {
+                "origin": list(grid.origin),
+                "spacing_m": list(grid.spacing_m),
+                "shape": list(grid.shape),
+                "frame_id": "map",
+            },
+        }
+
+
+def ground_from_voxels(workspace: Workspace) -> np.ndarray:
+    """Top of the occupied run that starts at the bottom layer of every column, m (the grid bottom where free)."""
+    occ = workspace.occupied
+    run = np.argmin(np.concatenate([occ, np.zeros((1, *occ.shape[1:]), dtype=bool)]), axis=0)
+    return workspace.grid.origin[2] + run * workspace.grid.spacing_m[2]
+
+
+def height_above_ground_m(points: np.ndarray, workspace: Workspace, ground_m: np.ndarray) -> np.ndarray:
+    """Height of every point (n, 3) above the ground of the column it is in, m."""
+    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    grid = workspace.grid
+    cell = np.clip(grid.cell_index(p), 0, np.asarray(grid.shape) - 1)
+    return p[:, 2] - np.asarray(ground_m)[cell[:, 1], cell[:, 2]]
+
+
+def plan_3d(
+    workspace: Workspace,
+    drift: DriftTemplate | None,
+    start: object,
+    goal: object,
+    *,
+    ground_m: np.ndarray | None = None,
+    options: SolverOptions | None = None,
+    airspeed_mps: float = 15.0,
+    progress: Callable[[int, float], None] | None = None,
+) -> Plan3DResult:
+    """Solve eq. 10/11 on a 3-D workspace, build the guidance field and integrate the path from ``start``.
+
+    Parameters
+    ----------
+    workspace : Workspace
+        3-D voxels ``(nz, ny, nx)``; ``dz`` may differ from ``dx = dy``.
+    drift : DriftTemplate or None
+        The drift Psi (u, v, w); resampled onto the workspace grid when it has another grid (a 2-D one is
+        extruded with w = 0).
+    start, goal : array_like
+        Free world points (x, y, z), m.
+    ground_m : ndarray, optional
+        ``(ny, nx)`` ground height (e.g. ``VoxelMap.ground_m``); default: the bottom occupied run of each column.
+    options : SolverOptions, optional
+        Default ``SolverOptions()`` (paper utility, w = 0.85, Neumann walls). The time-optimal mode is 2-D only.
+    airspeed_mps : float
+        For the flight time, > 0.
+    progress : callable, optional
+        ``progress(iteration, residual)`` of the nonlinear solve.
+
+    Returns
+    -------
+    Plan3DResult
+
+    Raises
+    ------
+    ValueError
+        A workspace that is not 3-D, a start or goal outside the free voxels, a bad airspeed or option, and
+        whatever the solve rejects.
+    """
+    if not isinstance(workspace, Workspace) or workspace.grid.ndim != 3:
+        shape = getattr(getattr(workspace, "grid", None), "shape", None)
+        raise ValueError(f"plan_3d needs a 3-D workspace (nz, ny, nx), got grid shape {shape}")
+    if not (isinstance(airspeed_mps, int | float) and math.isfinite(airspeed_mps) and airspeed_mps > 0):
+        raise ValueError(f"airspeed must be > 0 m/s, got {airspeed_mps!r}")
+    options = SolverOptions() if options is None else options
+    if options.utility == "time-optimal":
+        raise ValueError("utility 'time-optimal' is 2-D only; use paper, ground-speed or harmonic in 3-D")
+    s = np.asarray(start, dtype=np.float64).ravel()
+    g = np.asarray(goal, dtype=np.float64).ravel()
+    workspace.require_free("start", s)
+    workspace.require_free("goal", g)
+    grid = workspace.grid
+    on_grid = None if drift is None else (drift if drift.grid == grid else drift.on_grid(grid))
+    ground = ground_from_voxels(workspace) if ground_m is None else np.asarray(ground_m, dtype=np.float64)
+    if ground.shape != grid.shape[1:]:
+        raise ValueError(f"ground_m shape {ground.shape} does not match the grid's columns {grid.shape[1:]}")
+    solution = solve_potential(workspace, on_grid, s, g, options, progress=progress)
+    field = guidance_field(workspace, solution)
+    path = integrate_path(field, workspace, s, g, drift=on_grid)
+    metrics = path_metrics(path.points, on_grid, workspace, airspeed_mps=float(airspeed_mps))
+    return Plan3DResult(workspace, ground, on_grid, s, g, options, solution, field, path, metrics,
+                        float(airspeed_mps))

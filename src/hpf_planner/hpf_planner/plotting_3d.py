@@ -1,0 +1,99 @@
+"""The figure of a 3-D plan: the xy projection over the terrain height and the altitude profile of the path.
+
+Top: the ground height of every column (the terrain's colour map), the potential's contours at the start's
+layer, the drift arrows at that layer, the path's ground track, start and goal. Bottom: the path's altitude
+against the distance flown along its ground track, the ground under it (filled) and the grid's ceiling.
+Matplotlib's Agg backend (no display needed). Drawn through :func:`hpf_planner.plotting.plot_plan` (which hands a
+3-D plan here with its figure constants; this module imports nothing of it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .plan_3d import Plan3DResult
+
+__all__ = ["plot_plan_3d", "altitude_profile"]
+
+#: Samples of the path per horizontal cell in the altitude profile.
+PROFILE_SAMPLES_PER_CELL = 4
+
+
+def altitude_profile(result: "Plan3DResult") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(distance along the ground track m, altitude m, ground height under the path m), sampled along the path."""
+    from .plan_3d import height_above_ground_m
+
+    pts = np.asarray(result.path.points, dtype=np.float64)
+    h = min(result.workspace.grid.spacing_m[:2])
+    if len(pts) > 1:
+        seg = np.diff(pts, axis=0)
+        counts = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) * PROFILE_SAMPLES_PER_CELL / h).astype(int))
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        frac = (np.arange(int(counts.sum())) - first) / np.repeat(counts, counts)
+        pts = np.vstack([np.repeat(pts[:-1], counts, axis=0) + frac[:, None] * np.repeat(seg, counts, axis=0),
+                         pts[-1:]])
+    track = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts[:, :2], axis=0).T))])
+    ground = pts[:, 2] - height_above_ground_m(pts, result.workspace, result.ground_m)
+    return track, pts[:, 2], ground
+
+
+def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: int, title: str | None = None
+                 ) -> Path:
+    """Write a PNG of a 3-D plan (module docstring), ``arrows_per_axis`` drift arrows along each horizontal axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ws = result.workspace
+    grid = ws.grid
+    x, y = grid.axis_centres()[:2]
+    extent = (grid.origin[0], grid.upper[0], grid.origin[1], grid.upper[1])
+    fig, (top, side) = plt.subplots(2, 1, figsize=(7.5, 10.0), dpi=100, gridspec_kw={"height_ratios": [3, 1.3]})
+    image = top.imshow(result.ground_m, origin="lower", extent=extent, cmap="terrain", interpolation="nearest",
+                       vmin=grid.origin[2], vmax=max(float(np.max(result.ground_m)), grid.origin[2] + 1e-6) * 1.05)
+    fig.colorbar(image, ax=top, shrink=0.8, label="ground height (m)")
+    level = result.solution.start_index[0]
+    v = np.ma.masked_where(ws.occupied[level], result.solution.potential[level])
+    if v.count() > 3:
+        top.contour(x, y, v, levels=np.linspace(0.0, 1.0, 21)[1:-1], colors="tab:blue", linewidths=0.5, alpha=0.6)
+    if result.drift is not None:
+        step = max(1, int(np.ceil(max(len(x), len(y)) / arrows_per_axis)))
+        xs, ys = np.meshgrid(x[::step], y[::step])
+        hidden = ws.occupied[level, ::step, ::step]
+        us = np.where(hidden, np.nan, result.drift.components[0, level, ::step, ::step])
+        vs = np.where(hidden, np.nan, result.drift.components[1, level, ::step, ::step])
+        if np.any(np.nan_to_num(np.hypot(us, vs)) > 0):
+            top.quiver(xs, ys, us, vs, color="tab:green", alpha=0.75, width=0.003,
+                       label=f"drift at z={grid.axis_centres()[2][level]:.0f} m")
+    pts = result.path.points
+    top.plot(pts[:, 0], pts[:, 1], color="tab:red", linewidth=2.0, label="path (ground track)")
+    top.plot(*result.start[:2], marker="o", color="black", markersize=8, label="start")
+    top.plot(*result.goal[:2], marker="*", color="gold", markeredgecolor="black", markersize=14, label="goal")
+    m = result.metrics
+    time_txt = f"{m.flight_time_s:.0f} s" if np.isfinite(m.flight_time_s) else "impassable"
+    top.set_title(title or (f"3-D, {result.utility} utility, w={result.options.drift_weight:g}: L={m.length_m:.0f} m,"
+                            f" U={m.cost_U:.0f} m, T={time_txt}"), fontsize=10)
+    top.set_xlabel("x (m, east)")
+    top.set_ylabel("y (m, north)")
+    top.set_xlim(extent[0], extent[1])
+    top.set_ylim(extent[2], extent[3])
+    top.set_aspect("equal")
+    top.legend(loc="upper left", fontsize=8, framealpha=0.8)
+    track, altitude, ground = altitude_profile(result)
+    side.fill_between(track, grid.origin[2], ground, color="sienna", alpha=0.6, label="ground under the path")
+    side.plot(track, altitude, color="tab:red", linewidth=2.0, label="path altitude")
+    side.axhline(grid.upper[2], color="grey", linestyle="--", linewidth=0.8, label="ceiling")
+    side.set_xlim(0.0, max(float(track[-1]), 1e-6))
+    side.set_ylim(grid.origin[2], grid.upper[2] + 0.05 * (grid.upper[2] - grid.origin[2]))
+    side.set_xlabel("distance along the ground track (m)")
+    side.set_ylabel("altitude (m)")
+    side.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    out = Path(path)
+    fig.savefig(out, bbox_inches="tight")
+    plt.close(fig)
+    return out

@@ -1,0 +1,367 @@
+"""3-D planning on voxels whose layers differ in thickness from the horizontal cells (issue 22).
+
+The finite volumes on per-axis spacing (face conductance x face area / centre distance, differences over the
+axis' cell size) against analytic 1-D slab solutions and an independent sparse solve of the same operator; every
+free voxel of a small terrain reaches the goal without entering the ground; a ridge is flown over; and
+``hpf-plan --dimensions 3`` end to end on a height map YAML and on a voxel ``.npz``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from drift_forecast.terrain import HeightMap, VerticalLimits, VoxelMap, save_voxels_npz, voxelize
+from drift_forecast.wind_profile import WindProfile, profile_drift
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
+from hpf_planner.navigation import guidance_field, integrate_paths
+from hpf_planner.plan_3d import height_above_ground_m, plan_3d
+from hpf_planner.solver import SolverOptions, solve_potential
+
+from hpf_planner import cli
+
+SLAB_M = 640.0
+H = 5.0  # horizontal cell of the terrains, m
+DZ = 10.0  # their layers, m
+
+
+# =============================================================================================== helpers
+def _fv_reference(occupied: np.ndarray, spacing: tuple[float, float, float], start: tuple[int, ...],
+                  goal: tuple[int, ...], fu: np.ndarray | None = None) -> np.ndarray:
+    """Independent FV solve of ``div(Fu grad V) = 0`` on cells (dx, dy, dz): Neumann walls, V = 1 / 0 at the cells.
+
+    Face conductance: the harmonic mean of the two cells' Fu (1 without ``fu``) times face area / centre distance.
+    """
+    dx, dy, dz = spacing
+    geometry = {2: dy * dz / dx, 1: dx * dz / dy, 0: dx * dy / dz}  # array axis -> area / distance
+    cell_fu = np.ones(occupied.shape) if fu is None else fu
+    free = ~occupied
+    idx = np.full(occupied.shape, -1)
+    idx[free] = np.arange(free.sum())
+    rows, cols, vals = [], [], []
+    for ax in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
+        both = free[tuple(lo)] & free[tuple(hi)]
+        a, b = idx[tuple(lo)][both], idx[tuple(hi)][both]
+        fa, fb = cell_fu[tuple(lo)][both], cell_fu[tuple(hi)][both]
+        c = geometry[ax] * 2.0 / (1.0 / fa + 1.0 / fb)
+        rows += [a, b, a, b]
+        cols += [a, b, b, a]
+        vals += [c, c, -c, -c]
+    n = int(free.sum())
+    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tolil()
+    rhs = np.zeros(n)
+    for cell, value in ((start, 1.0), (goal, 0.0)):
+        r = idx[cell]
+        A.rows[r], A.data[r] = [r], [1.0]
+        rhs[r] = value
+    out = np.full(occupied.shape, np.nan)
+    out[free] = spla.spsolve(A.tocsr(), rhs)
+    return out
+
+
+def _paper_fu(v: np.ndarray, occupied: np.ndarray, spacing: tuple[float, float, float], drift: np.ndarray,
+              weight: float) -> np.ndarray:
+    """Eq. 8 (times 2) at the cells from V: cell gradient = mean of the two face differences over the PHYSICAL
+    cell size (a closed face counts 0), cos between it and Psi."""
+    free = ~occupied
+    grad = np.zeros((3, *v.shape))
+    for ax in range(3):
+        s = spacing[2 - ax]
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
+        d = np.where(free[tuple(lo)] & free[tuple(hi)], np.diff(v, axis=ax), 0.0) / s
+        g = np.zeros(v.shape)
+        g[tuple(lo)] += 0.5 * d
+        g[tuple(hi)] += 0.5 * d
+        grad[2 - ax] = g
+    gn = np.linalg.norm(grad, axis=0)
+    pn = np.linalg.norm(drift, axis=0)
+    cos = np.sum(grad * drift, axis=0) / np.maximum(gn * pn, 1e-300)
+    return np.maximum(1.0 - weight * np.clip(cos, -1.0, 1.0), SolverOptions().min_conductance)
+
+
+def _slab(axis: str, n: int, spacing_across: float, drift: str, utility: str, weight: float = 0.85
+          ) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """A 4 x 4 cell box along ``axis`` ("x" or "z") of SLAB_M between Neumann planes, start and goal at its ends.
+
+    Along x: cells of SLAB_M / n horizontally and layers of ``spacing_across``; along z: layers of SLAB_M / n and
+    horizontal cells of ``spacing_across``. Away from the point-like end cells the solution is 1-D,
+    ``-(Fu V')' = 0`` with Fu a function of the along coordinate s only: ``V = a - b G(s)``, ``G = int ds / Fu``
+    (cos(grad V, Psi) = -u_along / |Psi| for the goal at +s); a, b fitted on the middle half. Returns (max deviation
+    from the fitted 1-D solution, max transverse spread, both relative to the V range of the middle half; the
+    middle cells' s; the middle profile scaled to 1 .. 0).
+    """
+    step = SLAB_M / n
+    if axis == "x":
+        grid = GridSpec((0.0, 0.0, 0.0), (step, step, spacing_across), (4, 4, n))
+    else:
+        grid = GridSpec((0.0, 0.0, 0.0), (spacing_across, spacing_across, step), (n, 4, 4))
+    k = "xyz".index(axis)
+    s3 = grid.cell_centres()[k]
+
+    def along(s: np.ndarray) -> np.ndarray:
+        return np.full_like(s, 6.0) if drift == "uniform" else 6.0 * np.sin(2.0 * np.pi * s / SLAB_M)
+
+    cross_a, cross_b = 3.0, 1.5
+    comps = [np.full(grid.shape, cross_a), np.full(grid.shape, cross_b)]
+    comps.insert(k, along(s3)) if k < 2 else comps.append(along(s3))
+    tpl = DriftTemplate(grid, np.stack(comps), None, "slab")
+    centre = [1.5 * sp_ for sp_ in grid.spacing_m]
+    start, goal = list(centre), list(centre)
+    start[k], goal[k] = 0.5 * step, SLAB_M - 0.5 * step
+    sol = solve_potential(Workspace.empty(grid), tpl, start, goal, SolverOptions(utility=utility, drift_weight=weight))
+    assert sol.converged, sol.status
+    ss = np.linspace(0.0, SLAB_M, 200001)
+    u = along(ss)
+    if utility == "harmonic":
+        fu = np.ones_like(ss)
+    else:  # paper: eq. 8 with cos = -u / |Psi|, times K = 2
+        fu = 1.0 + weight * u / np.sqrt(u**2 + cross_a**2 + cross_b**2)
+    integrand = 1.0 / fu
+    g = np.concatenate([[0.0], np.cumsum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(ss))])
+    s = grid.axis_centres()[k]
+    mid = (s > 0.25 * SLAB_M) & (s < 0.75 * SLAB_M)
+    array_axis = 2 - k
+    v_mid = np.take(sol.potential, np.flatnonzero(mid), axis=array_axis)
+    others = tuple(a for a in range(3) if a != array_axis)
+    line = v_mid.mean(axis=others)
+    design = np.stack([np.ones(mid.sum()), np.interp(s[mid], ss, g)], axis=1)
+    coef, *_ = np.linalg.lstsq(design, line, rcond=None)
+    span = line.max() - line.min()
+    spread = float((v_mid.max(axis=others) - v_mid.min(axis=others)).max())
+    scaled = (line - line.min()) / span
+    return float(np.abs(design @ coef - line).max() / span), spread / span, s[mid], scaled
+
+
+def _assert_free_pieces(ws: Workspace, paths: list[np.ndarray]) -> None:
+    """Every path, cut into pieces of at most a quarter of the thinnest cell, stays in free voxels of the grid,
+    and so does every cell of the box between consecutive pieces' cells (no cut through an edge or a corner)."""
+    grid = ws.grid
+    quarter = 0.25 * min(grid.spacing_m)
+    a = np.concatenate([p[:-1] for p in paths])
+    b = np.concatenate([p[1:] for p in paths])
+    pieces = np.clip(np.ceil(np.linalg.norm(b - a, axis=1) / quarter).astype(np.int64), 1, None)
+    for k in np.unique(pieces):
+        sel = pieces == k
+        t = np.linspace(0.0, 1.0, int(k) + 1)[None, :, None]
+        pts = (a[sel][:, None] * (1.0 - t) + b[sel][:, None] * t).reshape(-1, 3)
+        assert np.all(grid.contains(pts)), "a path leaves the grid"
+        cells = np.clip(grid.cell_index(pts), 0, np.asarray(grid.shape) - 1).reshape(-1, int(k) + 1, 3)
+        assert not np.any(ws.occupied[tuple(cells.reshape(-1, 3).T)]), "a path point lies in an occupied voxel"
+        c0, c1 = cells[:, :-1].reshape(-1, 3), cells[:, 1:].reshape(-1, 3)
+        assert np.all(np.abs(c1 - c0) <= 1)
+        for corner in np.ndindex(2, 2, 2):
+            mid = np.where(np.asarray(corner, dtype=bool)[None], c1, c0)
+            assert not np.any(ws.occupied[tuple(mid.T)]), "a path cuts an occupied voxel's edge or corner"
+
+
+def _terrain(kind: str) -> VoxelMap:
+    """24 x 24 columns of 5 m, 8 layers of 10 m: a hill ("hill", 45 m) or a north-south ridge ("ridge", 45 m)."""
+    g2 = GridSpec.square((0.0, 0.0), H, (24, 24))
+    x, y = g2.cell_centres()
+    if kind == "hill":
+        height = 45.0 * np.exp(-(((x - 65.0) / 18.0) ** 2 + ((y - 55.0) / 22.0) ** 2))
+    else:
+        height = 45.0 * np.exp(-(((x - 60.0) / 12.0) ** 2))
+    return voxelize(HeightMap(g2, height), VerticalLimits(0.0, 80.0, DZ))
+
+
+def _shear(vm: VoxelMap, u10: float, v10: float) -> DriftTemplate:
+    cols = GridSpec(vm.grid.origin[:2], vm.grid.spacing_m[:2], vm.grid.shape[1:])
+    base = DriftTemplate.from_uv(cols, np.full(cols.shape, u10), np.full(cols.shape, v10))
+    return profile_drift(base, vm.grid, WindProfile("power", 10.0, exponent=0.3), ground_m=vm.ground_m,
+                         orographic_decay_m=30.0)
+
+
+# =============================================================================================== (1) numerics
+@pytest.mark.parametrize("axis, across", [("z", 5.0), ("x", 5.0)])
+@pytest.mark.parametrize("utility", ["harmonic", "paper"])
+def test_anisotropic_slab_uniform_drift_gives_the_linear_1d_profile(axis, across, utility):
+    # along z: 64 layers of 10 m under 5 m columns; along x: 10 m cells over 5 m layers. Uniform drift: V linear
+    error, spread, _, _ = _slab(axis, 64, across, "uniform", utility)
+    assert error < 1e-6 and spread < 2e-6, (error, spread)
+
+
+def test_anisotropic_slab_varying_drift_converges_to_the_analytic_1d_solution():
+    # w(z) = 6 sin(2 pi z / L) along a vertical slab of 5 m columns, layers of 10, 5, 2.5 m: second order in dz.
+    # Measured 2.9e-4, 7.2e-5, 1.8e-5 (20 m layers: 1.2e-3); the cubic-cell slab of test_solver_3d: 3.1e-4, 7.7e-5
+    errors = [_slab("z", n, 5.0, "varying", "paper")[0] for n in (64, 128, 256)]
+    assert errors[2] < 5e-5, errors
+    assert errors[0] / errors[1] > 3.5 and errors[1] / errors[2] > 3.5, errors
+
+
+def test_anisotropic_and_isotropic_layers_give_the_same_1d_profile():
+    # the vertical slab with 10 m layers and with 5 m layers (cubic cells, the code path of every 2-D map): in the
+    # middle both are a + b G(z) with their own end resistances a, b, so one profile is an affine image of the
+    # other, to the O(dz^2) discretisation error of the coarser one
+    err_aniso, _, s_aniso, v_aniso = _slab("z", 64, 5.0, "varying", "paper")
+    err_iso, _, s_iso, v_iso = _slab("z", 128, 5.0, "varying", "paper")
+    inner = (s_aniso > s_iso[0]) & (s_aniso < s_iso[-1])
+    design = np.stack([np.ones(int(inner.sum())), np.interp(s_aniso[inner], s_iso, v_iso)], axis=1)
+    coef, *_ = np.linalg.lstsq(design, v_aniso[inner], rcond=None)
+    gap = float(np.abs(design @ coef - v_aniso[inner]).max())
+    assert gap < 2.0 * err_aniso + 5e-5, (gap, err_aniso, err_iso)
+    # uniform drift: both exactly linear, so the profiles are the same line
+    _, _, s_a, v_a = _slab("z", 64, 5.0, "uniform", "paper")
+    _, _, s_i, v_i = _slab("z", 128, 5.0, "uniform", "paper")
+    line_a = (s_a[-1] - s_a) / (s_a[-1] - s_a[0])
+    line_i = (s_i[-1] - s_i) / (s_i[-1] - s_i[0])
+    np.testing.assert_allclose(v_a, line_a, atol=2e-6)
+    np.testing.assert_allclose(v_i, line_i, atol=2e-6)
+
+
+def _blocks(grid: GridSpec) -> np.ndarray:
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[0:3, 3:8, 4:7] = True  # a block on the floor
+    occ[2:5, 1:3, 9:11] = True  # one in the air
+    return occ
+
+
+def test_harmonic_solve_on_anisotropic_cells_equals_an_independent_sparse_solve():
+    grid = GridSpec((0.0, 0.0, 0.0), (5.0, 5.0, 12.5), (6, 10, 14))
+    ws = Workspace(grid, _blocks(grid))
+    sol = solve_potential(ws, None, (7.5, 7.5, 6.0), (62.5, 42.5, 68.0), SolverOptions(utility="harmonic"))
+    ref = _fv_reference(ws.occupied, grid.spacing_m, sol.start_index, sol.goal_index)
+    np.testing.assert_allclose(sol.potential[ws.free], ref[ws.free], atol=1e-8)
+    # and it is not the solve that ignores the layer thickness (cubic-cell coefficients)
+    cubic = _fv_reference(ws.occupied, (5.0, 5.0, 5.0), sol.start_index, sol.goal_index)
+    assert np.abs(cubic[ws.free] - ref[ws.free]).max() > 0.02
+
+
+def test_drift_aware_solve_on_anisotropic_cells_is_the_fixed_point_of_the_independent_operator():
+    grid = GridSpec((0.0, 0.0, 0.0), (5.0, 5.0, 12.5), (6, 10, 14))
+    ws = Workspace(grid, _blocks(grid))
+    z = grid.cell_centres()[2]
+    tpl = DriftTemplate(grid, np.stack([np.full(grid.shape, 5.0), np.full(grid.shape, -2.0), 0.02 * z]), None, "d")
+    weight = 0.85
+    opts = SolverOptions(drift_weight=weight, face_rule="cell-harmonic", tolerance=1e-9)
+    sol = solve_potential(ws, tpl, (7.5, 7.5, 6.0), (62.5, 42.5, 68.0), opts)
+    assert sol.converged, sol.status
+    # Fu recomputed in the test from V (physical gradient), the operator assembled in the test: V is its solution
+    fu = _paper_fu(sol.potential, ws.occupied, grid.spacing_m, tpl.components, weight)
+    np.testing.assert_allclose(sol.conductance[ws.free], fu[ws.free], atol=1e-6)
+    ref = _fv_reference(ws.occupied, grid.spacing_m, sol.start_index, sol.goal_index, fu)
+    np.testing.assert_allclose(sol.potential[ws.free], ref[ws.free], atol=1e-6)
+
+
+def test_solution_does_not_depend_on_the_scale_of_the_cells():
+    # the PDE has no length scale: (5, 5, 12.5) m cells and (10, 10, 25) m cells give the same V
+    occ = _blocks(GridSpec((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (6, 10, 14)))
+    out = []
+    for scale in (1.0, 2.0):
+        grid = GridSpec((0.0, 0.0, 0.0), (5.0 * scale, 5.0 * scale, 12.5 * scale), (6, 10, 14))
+        z = grid.cell_centres()[2] / scale
+        tpl = DriftTemplate(grid, np.stack([np.full(grid.shape, 5.0), np.full(grid.shape, -2.0), 0.02 * z]), None,
+                            "d")
+        sol = solve_potential(Workspace(grid, occ), tpl, (7.5 * scale, 7.5 * scale, 6.0 * scale),
+                              (62.5 * scale, 42.5 * scale, 68.0 * scale), SolverOptions(tolerance=1e-9))
+        out.append(sol.potential)
+    np.testing.assert_allclose(out[0][~occ], out[1][~occ], atol=1e-7)
+
+
+def test_workspace_accepts_thicker_layers_but_not_rectangular_columns():
+    Workspace.empty(GridSpec((0.0, 0.0, 0.0), (5.0, 5.0, 10.0), (4, 4, 4)))
+    with pytest.raises(ValueError, match="square horizontal cells"):
+        Workspace.empty(GridSpec((0.0, 0.0, 0.0), (5.0, 4.0, 10.0), (4, 4, 4)))
+    with pytest.raises(ValueError, match="isotropic"):
+        Workspace.empty(GridSpec((0.0, 0.0), (1.0, 2.0), (4, 4)))
+
+
+# =============================================================================================== (3) terrain
+def test_every_free_voxel_of_a_terrain_reaches_the_goal_without_entering_the_ground():
+    vm = _terrain("hill")
+    ws = Workspace(vm.grid, vm.occupied)
+    assert ws.grid.spacing_m == (H, H, DZ) and ws.grid.shape == (8, 24, 24)
+    goal = np.array([112.5, 112.5, 25.0])
+    sol = solve_potential(ws, _shear(vm, 4.0, 2.0), (7.5, 7.5, 15.0), goal, SolverOptions())
+    assert sol.converged, sol.status
+    assert (ws.free & sol.reachable).sum() == ws.free.sum()
+    field = guidance_field(ws, sol)
+    starts = ws.grid.points()[ws.free.ravel()]
+    radius = float(np.linalg.norm(ws.grid.spacing_m))  # the default target radius: one cell diagonal
+    results = integrate_paths(field, ws, starts, goal)
+    statuses = [r.status for r in results]
+    assert statuses.count("reached") == len(results), {s: statuses.count(s) for s in set(statuses)}
+    for r in results:
+        assert np.allclose(r.points[-1], goal)
+        assert len(r.points) == 1 or np.linalg.norm(r.points[-2] - goal) <= radius + 1e-9
+    _assert_free_pieces(ws, [r.points for r in results])
+
+
+def test_the_path_flies_over_a_ridge_it_cannot_go_round():
+    vm = _terrain("ridge")  # spans the whole map north to south: over is the only way
+    ws = Workspace(vm.grid, vm.occupied)
+    top = float(vm.grid.origin[2] + vm.grid.spacing_m[2] * vm.occupied.sum(axis=0).max())  # the ridge's voxels
+    start, goal = (10.0, 60.0, 15.0), (110.0, 60.0, 15.0)
+    result = plan_3d(ws, _shear(vm, -3.0, 0.0), start, goal, ground_m=vm.ground_m)  # a headwind, stronger aloft
+    assert result.path.reached, result.path.status
+    pts = result.path.points
+    _assert_free_pieces(ws, [pts])
+    assert result.metrics.min_clearance_m > 0.0
+    assert np.all(height_above_ground_m(pts, ws, vm.ground_m) > 0.0)
+    crest = np.argmin(np.abs(pts[:, 0] - 60.0))
+    assert pts[crest, 2] > top  # above the ridge's voxels where it crosses the ridge line
+    assert result.metrics.length_m > 100.0 and math.isfinite(result.metrics.flight_time_s)
+
+
+# =============================================================================================== (2) hpf-plan
+def _write_height_map(folder: Path) -> Path:
+    from PIL import Image
+
+    vm_h = 45.0 * np.exp(-(((GridSpec.square((0.0, 0.0), H, (24, 24)).cell_centres()[0]) - 60.0) / 12.0) ** 2)
+    Image.fromarray(np.round(vm_h / 80.0 * 255).astype(np.uint8)[::-1]).save(folder / "ridge.pgm")  # row 0 north
+    yaml = folder / "ridge.yaml"
+    yaml.write_text("image: ridge.pgm\nresolution: 5.0\norigin: [0.0, 0.0, 0.0]\nmin_height_m: 0.0\n"
+                    "max_height_m: 80.0\nfloor_m: 0.0\nceiling_m: 80.0\nvertical_resolution_m: 10.0\n")
+    return yaml
+
+
+@pytest.mark.parametrize("source", ["yaml", "npz"])
+def test_hpf_plan_dimensions_3_end_to_end(tmp_path, source):
+    yaml = _write_height_map(tmp_path)
+    if source == "npz":
+        from drift_forecast.terrain import load_terrain
+
+        terrain = save_voxels_npz(tmp_path / "ridge.npz", load_terrain(yaml))
+    else:
+        terrain = yaml
+    out = tmp_path / "out"
+    rc = cli.main(["--dimensions", "3", "--map", str(terrain), "--start", "10", "60", "15", "--goal", "110", "60",
+                   "15", "--drift", "uniform:u=4,v=1", "--out", str(out), "-q"])
+    assert rc == 0
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["dimensions"] == 3 and plan["reached"] and plan["converged"]
+    pts = np.asarray(plan["path"])
+    assert pts.shape[1] == 3 and np.allclose(pts[0], [10, 60, 15]) and np.allclose(pts[-1], [110, 60, 15])
+    assert plan["grid"]["spacing_m"] == [5.0, 5.0, 10.0] and plan["grid"]["shape"] == [8, 24, 24]
+    assert pts[:, 2].max() > 50.0 and plan["min_clearance_m"] > 0 and plan["min_height_above_ground_m"] > 0
+    assert (out / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--start", "10", "60", "--goal", "110", "60", "15"], "expected 3 arguments"),
+        (["--start", "60", "60", "5", "--goal", "110", "60", "15"], "inside an obstacle"),
+        (["--start", "10", "60", "15", "--goal", "110", "60", "15", "--utility", "time-optimal"], "2-D only"),
+        (["--start", "10", "60", "15", "--goal", "110", "60", "15", "--inflation-radius", "5"], "inflation"),
+    ],
+)
+def test_hpf_plan_dimensions_3_refuses_bad_input(tmp_path, capsys, extra, message):
+    yaml = _write_height_map(tmp_path)
+    rc = cli.main(["--dimensions", "3", "--map", str(yaml), "--out", str(tmp_path / "out"), "-q", *extra])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and message in err[0], err
+    assert not (tmp_path / "out").exists()
