@@ -82,3 +82,17 @@ def test_params_file_is_what_the_nodes_read(tmp_path: Path) -> None:
     assert doc["forecast_node"]["ros__parameters"]["template_times_s"] == [0.0, 40.0]
     assert doc["simulator_node"]["ros__parameters"]["real_time_factor"] == 2.0
     assert doc["/**"]["ros__parameters"]["use_sim_time"] is True
+
+
+def test_stale_parameter_name(tmp_path: Path) -> None:
+    """A key renamed since the file was written is refused before any node starts (rclpy would ignore it)."""
+    from hpf_bringup.scenario import scenario_dir
+
+    text = (scenario_dir() / "two_templates.yaml").read_text()
+    assert "    cruise_airspeed_mps: 15.0\n" in text
+    stale = tmp_path / "two_templates.yaml"
+    stale.write_text(text.replace("    cruise_airspeed_mps: 15.0\n", "    cruise_airspeed: 15.0\n"))
+    proc = _run("--scenario", str(stale), "--no-figures", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    _assert_one_line_error(proc, "scenario two_templates: planner_node has no parameter 'cruise_airspeed' "
+                                 "(did you mean 'cruise_airspeed_mps'?)")
+    assert not (tmp_path / "o").exists()  # nothing started, nothing written

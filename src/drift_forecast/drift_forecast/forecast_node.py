@@ -17,10 +17,11 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from hpf_common.grid import GridSpec
 from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.params import Param, declare_parameters
 from hpf_common.ros.qos import qos
 from hpf_common.ros.status import status_to_msg
 from nav_msgs.msg import OccupancyGrid
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
@@ -30,26 +31,23 @@ from . import codec
 from .forecast import MODES, TIME_REFERENCES, ForecastConfig, load_forecast, schedule
 from .sources import is_file_spec
 
-_FLOAT_RANGE = FloatingPointRange(from_value=1e-3, to_value=1e5)
-_PARAMS = {  # name: (type, description, range)
-    "source": (ParameterType.PARAMETER_STRING_ARRAY, "SPECs (one per template), a .npz/.nc sequence or bag:PATH", None),
-    "template_times_s": (ParameterType.PARAMETER_DOUBLE_ARRAY, "valid-from time of each template, s", None),
-    "time_reference": (ParameterType.PARAMETER_STRING, "relative (to the load instant) | absolute", None),
-    "frame_id": (ParameterType.PARAMETER_STRING, "frame of the published templates", None),
-    "mode": (ParameterType.PARAMETER_STRING, "latched (all at once) | live (each at its time)", None),
-    "grid_origin_m": (ParameterType.PARAMETER_DOUBLE_ARRAY, "scenario grid lower-left corner [x, y], m", None),
-    "grid_resolution_m": (ParameterType.PARAMETER_DOUBLE, "scenario grid cell size, m", _FLOAT_RANGE),
-    "grid_size_m": (ParameterType.PARAMETER_DOUBLE_ARRAY, "scenario grid extent [width, height], m", None),
-    "grid_from_map": (ParameterType.PARAMETER_BOOL, "take the scenario grid from the map topic", None),
-    "bag_rate": (ParameterType.PARAMETER_DOUBLE, "live bag replay speed (1 = original, 0 = at once)",
-                 FloatingPointRange(from_value=0.0, to_value=1000.0)),
-    "bag_topic": (ParameterType.PARAMETER_STRING, "PointCloud2 topic in the bag ('' = drift/templates)", None),
-    "netcdf_options": (ParameterType.PARAMETER_STRING_ARRAY,
-                       "NetCDF reading: key=value (level, lat0, lon0, fill_value, variables=U/V, absolute_time)", None),
+_D = ForecastConfig  # the defaults are the config's (class attributes of the dataclass fields)
+#: The node's parameters: one per :class:`~drift_forecast.forecast.ForecastConfig` field, its default the field's.
+PARAMS: dict[str, Param] = {
+    "source": Param(_D.source, "SPECs (one per template), a .npz/.nc sequence or bag:PATH", array_type="string"),
+    "template_times_s": Param(_D.template_times_s, "valid-from time of each template, s", array_type="double"),
+    "time_reference": Param(_D.time_reference, "relative (to the load instant) | absolute", choices=TIME_REFERENCES),
+    "frame_id": Param(_D.frame_id, "frame of the published templates"),
+    "mode": Param(_D.mode, "latched (all at once) | live (each at its time)", choices=MODES),
+    "grid_origin_m": Param(_D.grid_origin_m, "scenario grid lower-left corner [x, y], m", array_type="double"),
+    "grid_resolution_m": Param(_D.grid_resolution_m, "scenario grid cell size, m", (1e-3, 1e5)),
+    "grid_size_m": Param(_D.grid_size_m, "scenario grid extent [width, height], m", array_type="double"),
+    "grid_from_map": Param(_D.grid_from_map, "take the scenario grid from the map topic"),
+    "bag_rate": Param(_D.bag_rate, "live bag replay speed (1 = original, 0 = at once)", (0.0, 1000.0)),
+    "bag_topic": Param(_D.bag_topic, "PointCloud2 topic in the bag ('' = drift/templates)"),
+    "netcdf_options": Param(_D.netcdf_options, "NetCDF reading: key=value (level, lat0, lon0, fill_value, "
+                            "variables=U/V, absolute_time)", array_type="string"),
 }
-
-
-_CHOICES = {"mode": MODES, "time_reference": TIME_REFERENCES}
 
 
 class ForecastNode(ManagedNode):
@@ -61,22 +59,11 @@ class ForecastNode(ManagedNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("forecast_node", **kwargs)
-        defaults = ForecastConfig()
-        for name, (ptype, text, rng) in _PARAMS.items():
-            desc = ParameterDescriptor(type=ptype, description=text)
-            if name in _CHOICES:
-                desc.additional_constraints = "one of: " + ", ".join(_CHOICES[name])
-            if rng is not None:
-                desc.floating_point_range = [rng]
-            value = getattr(defaults, name)
-            if value == ():  # an empty array has no type of its own: declare it uninitialized
-                value = Parameter.Type.STRING_ARRAY if ptype == ParameterType.PARAMETER_STRING_ARRAY else \
-                    Parameter.Type.DOUBLE_ARRAY
-            self.declare_parameter(name, list(value) if isinstance(value, tuple) else value, desc)
+        declare_parameters(self, PARAMS)
         self._map_grid: GridSpec | None = None
         self._pending: list[tuple[float, PointCloud2]] = []
         self._staged: tuple[ForecastConfig, list[tuple[float, PointCloud2]] | None] | None = None
-        self._cfg = defaults
+        self._cfg = ForecastConfig()
         self._status: Any = None
         self._last_status: DiagnosticArray | None = None
         self._start_s = self._now_s()
@@ -100,7 +87,7 @@ class ForecastNode(ManagedNode):
 
     def _config(self, changes: dict[str, Any]) -> ForecastConfig:
         values: dict[str, Any] = {}
-        for name in _PARAMS:
+        for name in PARAMS:
             try:
                 value = changes[name] if name in changes else self.get_parameter(name).value
             except ParameterUninitializedException:
@@ -123,10 +110,10 @@ class ForecastNode(ManagedNode):
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         self._staged = None
-        if not any(p.name in _PARAMS for p in params):
+        if not any(p.name in PARAMS for p in params):
             return SetParametersResult(successful=True)
         try:
-            cfg = self._config({p.name: p.value for p in params if p.name in _PARAMS})
+            cfg = self._config({p.name: p.value for p in params if p.name in PARAMS})
             messages = self._prepare(cfg)
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"rejected parameters: {exc}")

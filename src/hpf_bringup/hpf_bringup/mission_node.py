@@ -37,8 +37,13 @@ GOAL_RESEND_S = 1.0
 __all__ = ["MissionSupervisor", "SupervisorConfig", "message_class"]
 
 _SKIP_TOPICS = {"/parameter_events"}
-#: volatile topics the supervisor decides on, subscribed before discovery finds them
-_WATCHED = {topic: "diagnostic_msgs/msg/DiagnosticArray" for topic in ("/hpf/status", "/uav/sim_status")}
+#: topics the supervisor decides on or counts, subscribed before discovery finds them: (type, latched)
+_WATCHED = {
+    "/hpf/status": ("diagnostic_msgs/msg/DiagnosticArray", False),
+    "/uav/sim_status": ("diagnostic_msgs/msg/DiagnosticArray", False),
+    "/hpf/guidance": ("sensor_msgs/msg/PointCloud2", True),
+    "/hpf/path": ("nav_msgs/msg/Path", True),
+}
 
 
 def message_class(type_name: str) -> type:
@@ -85,11 +90,13 @@ class MissionSupervisor(Node):
         self.outcome: str | None = None
         #: whether the goal may go out (hpf-mission's lifecycle manager: once the planner is active)
         self.planner_ready: Callable[[], bool] = lambda: True
-        # the volatile topics this node decides on are read from the start: found by discovery (every 0.25 s),
-        # the planner's status would be read only from the 1 Hz status after the one saying it holds its inputs
-        for topic, type_name in _WATCHED.items():
+        # the topics this node decides on are read from the start: found by discovery (every 0.25 s), the
+        # planner's status would be read only from the 1 Hz status after the one saying it holds its inputs, and
+        # a plan's early guidance could go out before the recorder matched (latched: only the last would come)
+        for topic, (type_name, latched) in _WATCHED.items():
+            durability = DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE
             self._record_topic(topic, type_name, QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE,
-                                                            durability=DurabilityPolicy.VOLATILE))
+                                                            durability=durability))
         self.create_timer(0.25, self._discover, clock=self._wall_clock())
         self.create_timer(0.1, self._tick, clock=self._wall_clock())
         self._discover()
@@ -192,7 +199,7 @@ class MissionSupervisor(Node):
             return
         now_wall = time.monotonic()
         planned = self._record.last("/hpf/path") is not None or self._record.last("/hpf/guidance") is not None
-        if not planned and self.planner_ready() and self._planner_listens():
+        if not planned and self.planner_ready() and self._planner_listens() and self._planner_heard():
             if self._planner_ready_wall is None:
                 self._planner_ready_wall = now_wall
             if self._goal_due(now_wall):
@@ -254,6 +261,10 @@ class MissionSupervisor(Node):
         """A planner subscribes to the goal (this node's own recorder does not count)."""
         infos = self.get_subscriptions_info_by_topic(self._goal_pub.topic_name)
         return any(i.node_name != self.get_name() for i in infos)
+
+    def _planner_heard(self) -> bool:
+        """The planner's guidance and path writers are known here (their first messages will be recorded)."""
+        return all(self.count_publishers(topic) > 0 for topic in ("/hpf/guidance", "/hpf/path"))
 
     def _send_goal(self) -> None:
         msg = PoseStamped()

@@ -19,7 +19,7 @@ import numpy as np
 
 from .executables import resolve_executable
 from .report import MissionRecord, output_paths
-from .scenario import MAVLINK_NODE, Scenario
+from .scenario import MAVLINK_NODE, Scenario, ScenarioError
 
 __all__ = ["MANAGED_NODES", "check_inputs", "run_mission", "node_class"]
 
@@ -31,9 +31,19 @@ def _say(text: str) -> None:
 
 
 def check_inputs(scenario: Scenario) -> None:
-    """Load the map and the forecast once, so a bad file fails here with one clear line (ValueError)."""
+    """Check every parameter name, load the map and the forecast once: a bad file fails here with one line.
+
+    Raises ``ValueError`` (a :class:`~hpf_bringup.scenario.ScenarioError` for a key no node declares: rclpy
+    would ignore it and the node fly on its default).
+    """
     from drift_forecast.maps import load_map_yaml
     from drift_forecast.sources import load_drift
+
+    from .parameter_names import parameter_name_errors
+
+    problems = parameter_name_errors(scenario.parameters)
+    if problems:
+        raise ScenarioError(f"scenario {scenario.name}: " + "; ".join(problems))
 
     mp = scenario.node_parameters("map_node")
     yaml_file = mp.get("yaml_filename")

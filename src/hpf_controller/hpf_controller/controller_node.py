@@ -131,7 +131,8 @@ class ControllerNode(ManagedNode):
         self.pub_heartbeat = self.create_publisher(DiagnosticStatus, "uav/controller_heartbeat",
                                                    qos("uav/controller_heartbeat"))
         self.create_timer(float(v["heartbeat_period_s"]), self._heartbeat, clock=steady)
-        self.create_timer(1.0 / v["rate_hz"], self._on_tick)
+        if not lockstep:  # the lockstep answers each odometry; the rate timer would fire for nothing every step
+            self.create_timer(1.0 / v["rate_hz"], self._on_tick)
         self.create_timer(1.0, lambda: self.core.report_status(self.core.reason))
 
     def _on_set_parameters(self, params: list) -> SetParametersResult:

@@ -55,6 +55,9 @@ PARAMS = {  # name: (default, description, range)
     "stall_speed_mps": (8.0, "stall below this airspeed, m/s", (0.1, 100.0)),
     "dt_s": (MAX_STEP_S, "RK4 step, s", (1e-4, MAX_STEP_S)),
     "odom_period_s": (0.02, "uav/odom period in sim time, s (50 Hz)", (MAX_STEP_S, 1.0)),
+    "clock_period_s": (0.1, "lockstep: sim time between /clock messages, s (each uav/odom carries its step's time; "
+                            "0 = a /clock with every uav/odom); free-running: a /clock with every uav/odom",
+                       (0.0, 10.0)),
     "real_time_factor": (1.0, "sim seconds per wall second (0 = as fast as possible)", (0.0, 1000.0)),
     "hold_until_command": (False, "hold the vehicle at its start pose (the clock runs, at real time at most) "
                            "until the first uav/cmd", None),
@@ -125,6 +128,7 @@ class SimulatorNode(ManagedNode):
                                               lockstep_qos("uav/odom") if config.lockstep else qos("uav/odom"))
         self.pub_traj = self.create_publisher(Path, "uav/trajectory", qos("uav/trajectory"))
         self._trail_msg: TrailPath | None = None
+        self._last_clock_s: float | None = None
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/sim_status", qos("uav/sim_status"))
         self.pub_clock = (self.create_publisher(ClockMsg, "/clock",
                                                 lockstep_qos("/clock") if config.lockstep else qos("/clock"))
@@ -190,9 +194,21 @@ class SimulatorNode(ManagedNode):
             self._reject("map", exc)
 
     def _publish_state(self, odom: VehicleOdometry) -> None:
-        if self.pub_clock is not None:
+        if self.pub_clock is not None and (not self.core.config.lockstep or self._clock_due(odom.stamp_s)):
             self.pub_clock.publish(ClockMsg(clock=seconds_to_stamp(odom.stamp_s)))
         self.pub_odom.publish(odometry_to_msg(odom, frame_id=self.values["frame_id"]))
+
+    def _clock_due(self, stamp_s: float) -> bool:
+        """Lockstep: whether this step's /clock goes out (every ``clock_period_s`` of sim time, the first at once).
+
+        Every node's clock subscription runs a callback per /clock message: one each 20 ms step was a fifth of a
+        lockstep run. In the lockstep the nodes decide on the odometry's stamps, not on their clocks.
+        """
+        period = float(self.values["clock_period_s"])
+        if self._last_clock_s is not None and stamp_s - self._last_clock_s < period - 1e-9:
+            return False
+        self._last_clock_s = stamp_s
+        return True
 
     def _publish_slow(self) -> None:
         pts, stamps = self.core.trajectory()
