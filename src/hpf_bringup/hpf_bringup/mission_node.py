@@ -258,9 +258,14 @@ class MissionSupervisor(Node):
         return has_inputs or late
 
     def _planner_listens(self) -> bool:
-        """A planner subscribes to the goal (this node's own recorder does not count)."""
+        """A planner subscribes to the goal (this node's own recorder does not count), matched to our writer.
+
+        The graph knows a reader a little before the writer is matched to it: a goal published in between is lost
+        to it (volatile), and the goal went again a GOAL_RESEND_S later.
+        """
         infos = self.get_subscriptions_info_by_topic(self._goal_pub.topic_name)
-        return any(i.node_name != self.get_name() for i in infos)
+        return any(i.node_name != self.get_name() for i in infos) and \
+            self._goal_pub.get_subscription_count() >= len(infos)
 
     def _planner_heard(self) -> bool:
         """The planner's guidance and path writers are known here (their first messages will be recorded)."""

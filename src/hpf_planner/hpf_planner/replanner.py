@@ -337,6 +337,8 @@ class Replanner:
             self._pending = PlanRequest(self._generation, ws, templates, np.array(start), goal, self.now(), cfg, key,
                                          reason, inputs_version=self._inputs_version())
             self._lock.notify()
+            if self._status[1].startswith("waiting for"):  # the request is taken (a supervisor stops re-sending)
+                self._set_status("OK", f"planning ({reason})")
 
     def _solve(self, req: PlanRequest) -> None:
         with self._lock:
