@@ -12,7 +12,6 @@ from hpf_common.timeline import Forecast
 from hpf_controller.codec import command_from_msg, odometry_from_msg
 from hpf_planner.codec import guidance_from_msg, path_from_msg
 
-from . import figures as fig
 from .report import MissionData, MissionRecord, drift_along, horizontal, summarize, takeoff_index
 from .scenario import Scenario
 
@@ -233,6 +232,8 @@ def plan_deviation_m(recorded: np.ndarray, recomputed: np.ndarray) -> float:
 
 def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scenario: Scenario) -> list[Path]:
     """Every figure the data allows."""
+    from . import figures as fig  # matplotlib: only a mission that draws loads it
+
     out = Path(out_dir)
     made: list[Path] = []
     start = _take_off_point(data, scenario)
