@@ -36,10 +36,17 @@ def _mission(scenario: str, extra: list[str], out: Path, domain: int) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env["PATH"] = f"{Path(sys.executable).parent}:{env.get('PATH', '')}"
     t0 = time.perf_counter()
-    subprocess.run([HPF_MISSION, "--scenario", scenario, "--no-figures", "--out", str(out), *extra], env=env,
-                   capture_output=True, text=True, timeout=900)
+    to_summary = float("nan")
+    with subprocess.Popen([HPF_MISSION, "--scenario", scenario, "--no-figures", "--out", str(out), *extra], env=env,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) as proc:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # the command's start to its summary line (the measure)
+            if line.startswith("[mission] summary:"):
+                to_summary = time.perf_counter() - t0
+        proc.wait(timeout=900)
     summary = json.loads((out / "summary.json").read_text())
     summary["_total_wall_s"] = time.perf_counter() - t0
+    summary["_to_summary_s"] = to_summary
     return summary
 
 
@@ -101,7 +108,8 @@ def main() -> int:
              f"({os.cpu_count()} cores).", ""]
     for scenario in args.scenarios:
         lines += [f"### {scenario}", "", "| run | outcome | flight (sim s) | flight wall s | sim s per wall s | "
-                  "whole mission wall s | plan solves s |", "|---|---|---|---|---|---|---|"]
+                  "command to summary s | sim s per wall s, command to summary less plan solves | "
+                  "whole mission wall s (to exit) | plan solves s |", "|---|---|---|---|---|---|---|---|---|"]
         trajectories = []
         with tempfile.TemporaryDirectory() as tmp:
             for k, (name, extra) in enumerate(runs):
@@ -110,14 +118,17 @@ def main() -> int:
                 rate = s.get("sim_seconds_per_wall_second")
                 # one entry per planner status: each plan's solve time repeats until the next plan
                 solve = sum(set(float(x) for x in s.get("planner_solve_seconds") or []))
-                lines.append(f"| {name} | {s['outcome']} | {s.get('flown_time_s', float('nan')):.1f} | "
+                flown = s.get("flown_time_s", float("nan"))
+                overall = flown / (s["_to_summary_s"] - solve)
+                lines.append(f"| {name} | {s['outcome']} | {flown:.1f} | "
                              f"{s.get('flight_wall_seconds', float('nan')):.1f} | "
-                             f"{rate if rate is None else f'{rate:.1f}'} | {s['_total_wall_s']:.1f} | {solve:.1f} |")
+                             f"{rate if rate is None else f'{rate:.1f}'} | {s['_to_summary_s']:.1f} | {overall:.1f} | "
+                             f"{s['_total_wall_s']:.1f} | {solve:.1f} |")
                 if "--lockstep" in extra:
                     trajectories.append(_trajectory(out / "bag"))
         sim_s, wall_s = _ceiling(scenario)
         lines.append(f"| ROS-free closed loop on the take-off field (the ceiling) | - | {sim_s:.1f} | {wall_s:.2f} | "
-                     f"{sim_s / wall_s:.0f} | - | - |")
+                     f"{sim_s / wall_s:.0f} | - | - | - | - |")
         if len(trajectories) == 2:
             a, b = trajectories
             n = min(len(a), len(b))
