@@ -54,7 +54,7 @@ def test_indices_are_int32(policy) -> None:
     assert np.all(rank[~ws.free.ravel()] == -1)
 
 
-@pytest.mark.parametrize("block", [1, 97, 1 << 17], ids=["one cell", "97 cells", "default"])
+@pytest.mark.parametrize("block", [7, 97, 1 << 17], ids=["7 cells", "97 cells", "default"])
 def test_blocks_give_identical_cost_to_go(monkeypatch, policy, block: int) -> None:
     """The characteristics and one-ring rows in blocks of any size: bit-identical U, length, time."""
     ws, field, drift, goal = policy
