@@ -6,3 +6,5 @@ map_node:
     yaml_filename: ""     # nav2 map YAML: image, resolution, origin [x, y, 0], negate, occupied_thresh, free_thresh, mode
     frame_id: map
     topic_name: map       # read only
+    terrain_filename: ""  # 3-D terrain (height map YAML or voxel .npz) published on map_3d as voxels ("" = none)
+    terrain_topic_name: map_3d  # read only

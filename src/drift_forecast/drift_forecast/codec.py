@@ -11,6 +11,12 @@ map_server publishes it: int8 cells row-major from the bottom row (row 0 at
 corner of cell (0, 0). Thresholds and ``negate`` are applied when the map YAML is
 read (``maps.load_map_yaml``), exactly once, as map_server does.
 
+``map_3d`` (docs/contract_changes.md) <-> :class:`drift_forecast.terrain.VoxelMap`: the organized grid
+PointCloud2 above with one point per voxel (``height`` = nz*ny, layers stacked bottom-up, ``width`` = nx),
+float32 fields ``x, y, z, occupancy, ground``: ``occupancy`` as in an OccupancyGrid (0 free, 100 occupied,
+-1 unknown; >= ``OCCUPIED_THRESHOLD`` is an obstacle), ``ground`` the column's ground height in m (the same on
+every layer; optional on decode, else the top of the occupied run at the bottom of the column).
+
 Also the CDR (de)serialization used for rosbag2 (``rclpy.serialization``), so that a
 bag holds exactly the message a node publishes, and the forecast-bag helpers that
 tie :mod:`drift_forecast.bags` (ROS-free) to these messages.
@@ -31,6 +37,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.liveness import Beat
 from hpf_common.ros.stamps import CodecError, seconds_to_stamp, stamp_to_seconds
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import OCCUPIED_THRESHOLD
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
@@ -38,6 +45,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 from . import bags
 from .maps import OccupancyMap, load_map_yaml, save_map_yaml
+from .terrain import VoxelMap
 
 __all__ = [
     "CodecError",
@@ -51,6 +59,8 @@ __all__ = [
     "template_from_cdr",
     "occupancy_to_msg",
     "occupancy_from_msg",
+    "voxels_to_msg",
+    "voxels_from_msg",
     "map_yaml_to_msg",
     "msg_to_map_yaml",
     "stamp_to_seconds",
@@ -332,6 +342,46 @@ def occupancy_from_msg(msg: OccupancyGrid, *, frame_id: str | None = "map") -> O
     _check_cells(cells)
     grid = GridSpec.square((float(pos.x), float(pos.y)), res, (height, width))
     return OccupancyMap(grid, cells.copy())
+
+
+def voxels_to_msg(voxels: VoxelMap, *, frame_id: str = "map", stamp_s: float | None = None) -> PointCloud2:
+    """VoxelMap -> the ``map_3d`` PointCloud2 (module docstring): occupancy 0 / 100 and the ground of every column."""
+    if not isinstance(voxels, VoxelMap):
+        raise CodecError(f"voxels_to_msg needs a VoxelMap, got {type(voxels).__name__}")
+    grid = voxels.grid
+    occupancy = np.where(voxels.occupied, 100.0, 0.0)
+    ground = np.broadcast_to(voxels.ground_m, grid.shape)
+    return grid_to_cloud(grid, {"occupancy": occupancy, "ground": ground}, stamp_s=stamp_s, frame_id=frame_id)
+
+
+def voxels_from_msg(msg: PointCloud2, *, frame_id: str | None = "map", unknown_is_obstacle: bool = True) -> VoxelMap:
+    """The ``map_3d`` PointCloud2 -> VoxelMap; ``CodecError`` naming what is off-contract.
+
+    Besides :func:`grid_from_cloud`'s checks: a cloud without ``z`` (not a voxel grid), occupancy values that are
+    not -1 or integers 0..100, and a ``ground`` that changes along a column. Unknown voxels (-1) are obstacles
+    unless ``unknown_is_obstacle`` is False.
+    """
+    names = {f.name for f in msg.fields}
+    if "z" not in names:
+        raise CodecError(f"map_3d needs a 3-D voxel grid with fields x, y, z, occupancy; message has {sorted(names)}")
+    required = ("occupancy", "ground") if "ground" in names else ("occupancy",)
+    grid, arrays, _ = grid_from_cloud(msg, required, frame_id=frame_id, ndim=3)
+    values = arrays["occupancy"]
+    bad = (values != np.round(values)) | (values < -1) | (values > 100)
+    if np.any(bad):
+        raise CodecError(f"occupancy must be -1 (unknown) or an integer 0..100; {int(bad.sum())} voxels are not,"
+                         f" e.g. {float(values[bad].ravel()[0]):g}")
+    occupied = values >= OCCUPIED_THRESHOLD
+    if unknown_is_obstacle:
+        occupied |= values < 0
+    if "ground" not in arrays:
+        return VoxelMap.from_occupied(grid, occupied)
+    ground = arrays["ground"]
+    spread = float(np.max(np.ptp(ground, axis=0)))
+    if spread > 1e-6 * max(1.0, float(np.max(np.abs(ground)))):
+        raise CodecError(f"field 'ground' must be the same on every layer of a column; it varies by up to"
+                         f" {spread:.3g} m")
+    return VoxelMap(grid, occupied, ground[0])
 
 
 def map_yaml_to_msg(path: str | Path, *, frame_id: str = "map", stamp_s: float | None = None) -> OccupancyGrid:

@@ -25,15 +25,10 @@ from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 
-from .plan_3d import Plan3DResult, plan_3d
+from .plan_3d import DEFAULT_WIND_EXPONENT, DEFAULT_WIND_REFERENCE_M, Plan3DResult, drift_over_terrain, plan_3d
 from .solver import SolverOptions
 
-__all__ = ["plan_from_args", "build_parser_3d", "wants_3d"]
-
-#: Default power-law exponent of the wind over the terrain (1/7, neutral surface layer over open land).
-DEFAULT_WIND_EXPONENT = 1.0 / 7.0
-#: Default height of a 2-D drift above the local ground, m (a u10 field).
-DEFAULT_WIND_REFERENCE_M = 10.0
+__all__ = ["DEFAULT_WIND_EXPONENT", "DEFAULT_WIND_REFERENCE_M", "plan_from_args", "build_parser_3d", "wants_3d"]
 #: Options of the 2-D ``hpf-plan`` that a 3-D plan refuses when given (no 3-D version yet: docs/three_d.md).
 _REFUSED = {"size": "--size", "resolution": "--resolution", "template_times": "--template-times",
             "unknown_free": "--unknown-free"}
@@ -72,18 +67,13 @@ def build_parser_3d(base: argparse.ArgumentParser) -> argparse.ArgumentParser:
 def _drift_3d(spec: str, vm: VoxelMap, exponent: float, reference_m: float) -> DriftTemplate:
     """The 3-D drift of one spec on the voxel grid (module docstring)."""
     from drift_forecast.sources import is_file_spec, load_drift
-    from drift_forecast.wind_profile import WindProfile, profile_drift
 
     grid = vm.grid
     columns = GridSpec(grid.origin[:2], grid.spacing_m[:2], grid.shape[1:])
     templates = load_drift(spec) if is_file_spec(spec) else load_drift(spec, columns)
     if len(templates) != 1:
         raise ValueError(f"--dimensions 3 plans with one drift template; {spec!r} holds {len(templates)}")
-    tpl = templates[0]
-    if tpl.grid.ndim == 3:
-        return tpl.on_grid(grid)
-    profile = WindProfile("power", reference_m, exponent=exponent)
-    return profile_drift(tpl, grid, profile, ground_m=vm.ground_m)
+    return drift_over_terrain(templates[0], grid, vm.ground_m, exponent=exponent, reference_m=reference_m)
 
 
 def _default_point(ws: Workspace, frac: float) -> np.ndarray:

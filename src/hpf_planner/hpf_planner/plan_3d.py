@@ -16,16 +16,24 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 
-from .metrics import PathMetrics, path_metrics
+from .metrics import PathMetrics, path_metrics, segment_flight_times
 from .navigation import PathResult, guidance_field, integrate_path
 from .plan_mode import solve_potential
+from .policies import PolicyCancelled
 from .solver import PotentialSolution, SolverOptions
 
-__all__ = ["Plan3DResult", "plan_3d", "ground_from_voxels", "height_above_ground_m"]
+__all__ = ["DEFAULT_WIND_EXPONENT", "DEFAULT_WIND_REFERENCE_M", "Plan3DResult", "drift_over_terrain", "plan_3d",
+           "ground_from_voxels", "height_above_ground_m"]
+
+#: Default power-law exponent of a 2-D drift's growth with height above ground (1/7, neutral surface layer).
+DEFAULT_WIND_EXPONENT = 1.0 / 7.0
+#: Default height of a 2-D drift above the local ground, m (a u10 field).
+DEFAULT_WIND_REFERENCE_M = 10.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,6 +81,11 @@ class Plan3DResult:
         """The utility used."""
         return self.options.utility
 
+    def pass_times_s(self, start_time_s: float = 0.0) -> np.ndarray:
+        """Planned time at every path point, s: ``start_time_s`` plus the flight time of the legs before it."""
+        legs = segment_flight_times(self.path.points, self.drift, airspeed_mps=self.airspeed_mps)
+        return float(start_time_s) + np.concatenate([[0.0], np.cumsum(legs)])
+
     def to_json(self) -> dict[str, Any]:
         """plan.json content: the 2-D keys that apply, with 3-D points and the grid's per-axis spacing."""
         grid = self.workspace.grid
@@ -114,6 +127,22 @@ class Plan3DResult:
         }
 
 
+def drift_over_terrain(template: DriftTemplate, grid: GridSpec, ground_m: np.ndarray, *,
+                       exponent: float = DEFAULT_WIND_EXPONENT,
+                       reference_m: float = DEFAULT_WIND_REFERENCE_M) -> DriftTemplate:
+    """The 3-D drift of one template on the voxel ``grid``.
+
+    A 3-D template is resampled as it is; a 2-D one is the wind at ``reference_m`` above the local ground
+    (``ground_m``, ``(ny, nx)``), grown with height by the power law ``u(z) = u_ref (z / z_ref)^alpha``
+    (:func:`drift_forecast.wind_profile.profile_drift`, zero at and below the ground).
+    """
+    from drift_forecast.wind_profile import WindProfile, profile_drift
+
+    if template.grid.ndim == 3:
+        return template if template.grid == grid else template.on_grid(grid)
+    return profile_drift(template, grid, WindProfile("power", reference_m, exponent=exponent), ground_m=ground_m)
+
+
 def ground_from_voxels(workspace: Workspace) -> np.ndarray:
     """Top of the occupied run that starts at the bottom layer of every column, m (the grid bottom where free)."""
     occ = workspace.occupied
@@ -138,7 +167,9 @@ def plan_3d(
     ground_m: np.ndarray | None = None,
     options: SolverOptions | None = None,
     airspeed_mps: float = 15.0,
+    target_radius_m: float | None = None,
     progress: Callable[[int, float], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
 ) -> Plan3DResult:
     """Solve eq. 10/11 on a 3-D workspace, build the guidance field and integrate the path from ``start``.
 
@@ -157,8 +188,12 @@ def plan_3d(
         Default ``SolverOptions()`` (paper utility, w = 0.85, Neumann walls). The time-optimal mode is 2-D only.
     airspeed_mps : float
         For the flight time, > 0.
+    target_radius_m : float, optional
+        The path ends within this distance of the goal (default: the cell diagonal).
     progress : callable, optional
         ``progress(iteration, residual)`` of the nonlinear solve.
+    cancel : callable, optional
+        Polled every outer iteration of the solve; True stops it with ``PolicyCancelled``.
 
     Returns
     -------
@@ -169,6 +204,8 @@ def plan_3d(
     ValueError
         A workspace that is not 3-D, a start or goal outside the free voxels, a bad airspeed or option, and
         whatever the solve rejects.
+    PolicyCancelled
+        ``cancel()`` turned True during the solve.
     """
     if not isinstance(workspace, Workspace) or workspace.grid.ndim != 3:
         shape = getattr(getattr(workspace, "grid", None), "shape", None)
@@ -187,9 +224,11 @@ def plan_3d(
     ground = ground_from_voxels(workspace) if ground_m is None else np.asarray(ground_m, dtype=np.float64)
     if ground.shape != grid.shape[1:]:
         raise ValueError(f"ground_m shape {ground.shape} does not match the grid's columns {grid.shape[1:]}")
-    solution = solve_potential(workspace, on_grid, s, g, options, progress=progress)
+    solution = solve_potential(workspace, on_grid, s, g, options, progress=progress, cancel=cancel)
+    if solution.status == "cancelled":
+        raise PolicyCancelled("superseded")
     field = guidance_field(workspace, solution)
-    path = integrate_path(field, workspace, s, g, drift=on_grid)
+    path = integrate_path(field, workspace, s, g, drift=on_grid, target_radius_m=target_radius_m)
     metrics = path_metrics(path.points, on_grid, workspace, airspeed_mps=float(airspeed_mps))
     return Plan3DResult(workspace, ground, on_grid, s, g, options, solution, field, path, metrics,
                         float(airspeed_mps))

@@ -5,6 +5,8 @@ Subscribes ``map``, ``drift/templates``, ``goal_pose``, ``uav/odom``; publishes
 ``hpf/status``, ``hpf/markers`` and ``hpf/heartbeat`` with the QoS of DESIGN.md section 5.
 ROS glue only: parameters, messages through the codecs, timers and the lifecycle; what to plan
 when, the worker thread and the plan flown are :class:`hpf_planner.replanner.Replanner`'s.
+With ``dimensions:=3`` it subscribes ``map_3d`` (voxels) instead of ``map``, goal and odometry keep their z,
+and the core is :class:`hpf_planner.replanner_3d.Replanner3D` (docs/three_d.md).
 See docs/planner_node.md.
 """
 
@@ -19,8 +21,9 @@ from drift_forecast.codec import (
     occupancy_from_msg,
     stamp_to_seconds,
     template_from_msg,
+    voxels_from_msg,
 )
-from geometry_msgs.msg import PoseArray, PoseStamped
+from geometry_msgs.msg import Point, PoseArray, PoseStamped
 from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, new_instance_id
 from hpf_common.ros.node import ManagedNode, run_node
@@ -38,6 +41,7 @@ from . import codec
 from .lockstep import TICK_PERIOD_S
 from .planner_params import PARAMETERS, UNSET_DOUBLE_ARRAY, PlannerConfig
 from .replanner import Replanner
+from .replanner_3d import Replanner3D
 
 __all__ = ["PlannerConfig", "PlannerNode", "main"]
 
@@ -74,7 +78,7 @@ class PlannerNode(ManagedNode):
             elif isinstance(rng, IntegerRange):
                 desc.integer_range = [rng]
             self.declare_parameter(name, default, desc)
-        self.core: Replanner | None = None  # made by configure
+        self.core: Replanner | Replanner3D | None = None  # made by configure
         self.guidance_id = ""  # the digest of the guidance on the wire ('' before the first)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._after_set)
@@ -86,7 +90,7 @@ class PlannerNode(ManagedNode):
         return None if self.core is None else self.core.config
 
     @property
-    def _live(self) -> Replanner:
+    def _live(self) -> Replanner | Replanner3D:
         assert self.core is not None, "the planner core is made by configure"
         return self.core
 
@@ -104,10 +108,13 @@ class PlannerNode(ManagedNode):
         self.instance = new_instance_id()
         self._beats = 0
         self.guidance_id = ""
-        self.core = core = Replanner(config, self, clock=lambda: self.get_clock().now().nanoseconds * 1e-9,
-                                     logger=self.get_logger())
+        self.core = core = (Replanner3D if config.dimensions == 3 else Replanner)(
+            config, self, clock=lambda: self.get_clock().now().nanoseconds * 1e-9, logger=self.get_logger())
         group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"), callback_group=group)
+        if config.dimensions == 3:
+            self.create_subscription(PointCloud2, "map_3d", self._on_map_3d, qos("map_3d"), callback_group=group)
+        else:
+            self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"), callback_group=group)
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"),
                                  callback_group=group)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, qos("goal_pose"), callback_group=group)
@@ -121,8 +128,8 @@ class PlannerNode(ManagedNode):
         self.create_timer(float(self.get_parameter("heartbeat_period_s").value), self._heartbeat,
                           callback_group=MutuallyExclusiveCallbackGroup(), clock=steady)
         core.start()
-        self.get_logger().info(f"planner_node configured (frame '{config.frame_id}', mode {config.breakaway.mode}, "
-                               f"instance {self.instance})")
+        self.get_logger().info(f"planner_node configured ({config.dimensions}-D, frame '{config.frame_id}', mode "
+                               f"{config.breakaway.mode}, instance {self.instance})")
 
     def activate_node(self) -> None:
         """Beat at once, and put the current plan (if one was made while inactive) on the wire."""
@@ -138,14 +145,16 @@ class PlannerNode(ManagedNode):
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         values = self._values()
         values.update({p.name: p.value for p in params if p.name in _PARAMS})
+        if self.core is not None:  # what the topics and the core were made for (configure)
+            for name in ("frame_id", "dimensions"):
+                if values[name] != getattr(self.core.config, name):
+                    return SetParametersResult(successful=False, reason=f"{name} is read-only once configured")
         try:
             cfg = PlannerConfig.from_values(values)
         except (ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         if self.core is None:  # unconfigured: configure reads them
             return SetParametersResult(successful=True)
-        if cfg.frame_id != self.core.config.frame_id:
-            return SetParametersResult(successful=False, reason="frame_id is read-only")
         self.core.config = cfg
         return SetParametersResult(successful=True)
 
@@ -165,6 +174,21 @@ class PlannerNode(ManagedNode):
             return
         self._live.on_map(occ)
 
+    def _on_map_3d(self, msg: PointCloud2) -> None:
+        core = self._live
+        assert isinstance(core, Replanner3D), "map_3d is subscribed with dimensions 3"
+        try:
+            voxels = voxels_from_msg(msg, frame_id=core.config.frame_id,
+                                     unknown_is_obstacle=core.config.unknown_is_obstacle)
+        except ValueError as exc:
+            core.reject("3-D map", exc)
+            return
+        core.on_map_3d(voxels)
+
+    def _point(self, p: Point) -> np.ndarray:
+        """A message's position as the core's point: (x, y), or (x, y, z) with dimensions 3."""
+        return np.array([p.x, p.y, p.z][: self._live.config.dimensions])
+
     def _on_template(self, msg: PointCloud2) -> None:
         t0 = time.perf_counter()
         try:
@@ -176,13 +200,12 @@ class PlannerNode(ManagedNode):
         self._live.on_template(tpl, decode_start=t0)
 
     def _on_goal(self, msg: PoseStamped) -> None:
-        p = msg.pose.position
-        self._live.on_goal(np.array([p.x, p.y]), msg.header.frame_id)
+        self._live.on_goal(self._point(msg.pose.position), msg.header.frame_id)
 
     def _on_odom(self, msg: Odometry) -> None:
-        p = msg.pose.pose.position
         try:
-            self._live.on_odometry(np.array([p.x, p.y]), stamp_to_seconds(msg.header.stamp), msg.header.frame_id)
+            self._live.on_odometry(self._point(msg.pose.pose.position), stamp_to_seconds(msg.header.stamp),
+                                   msg.header.frame_id)
         except ValueError as exc:
             self.get_logger().error(str(exc), once=True)
 

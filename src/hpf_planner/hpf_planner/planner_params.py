@@ -50,8 +50,10 @@ PARAMETERS: dict[str, ParamSpec] = {
     "target_radius_m": _P(0.0, "distance at which the target counts as reached, m (0 = one cell)", (0.0, 1e6)),
     "planning_resolution_m": _P(0.0, "planner cell size, m (0 = the map's)", (0.0, 1e6)),
     "unknown_is_obstacle": _P(True, "treat map cells of -1 as obstacles"),
-    "dimensions": _P(2, "2 (3-D needs a 3-D map: not on the wire yet, rejected)", (2, 3)),
-    "start_m": _P(UNSET_DOUBLE_ARRAY, "[x, y] start until uav/odom reports the vehicle ([] = wait for it)"),
+    "dimensions": _P(2, "2: plan on 'map' | 3: plan on the voxels of 'map_3d' with one drift template, goal and "
+                     "start with z (docs/three_d.md); fixed at configure", (2, 3)),
+    "start_m": _P(UNSET_DOUBLE_ARRAY, "[x, y] ([x, y, z] with dimensions 3) start until uav/odom reports the "
+                  "vehicle ([] = wait for it)"),
     "hysteresis_m": _P(0.5, "absolute breakaway margin, cost units (m)", (0.0, 1e6)),
     "hysteresis_fraction": _P(0.02, "relative breakaway margin (fraction of U)", (0.0, 0.99)),
     "workers": _P(0, "solver processes (0 = one per template up to the cores)", (0, 64)),
@@ -102,9 +104,10 @@ class PlannerConfig:
     def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
         """Build and validate (``ValueError`` naming the parameter)."""
         start = tuple(float(x) for x in v["start_m"]) if v["start_m"] is not None else ()  # type: ignore[attr-defined]
-        start = () if len(start) == 0 else start
-        if start and (len(start) != 2 or not all(math.isfinite(x) for x in start)):
-            raise ValueError(f"start_m must be [] or [x, y], got {list(start)}")
+        dims = int(v["dimensions"])  # type: ignore[call-overload]
+        if start and (len(start) != dims or not all(math.isfinite(x) for x in start)):
+            raise ValueError(f"start_m must be [] or {['[x, y]', '[x, y, z]'][dims == 3]} with dimensions {dims},"
+                             f" got {list(start)}")
         radius = float(v["target_radius_m"])  # type: ignore[arg-type]
         return cls(
             solver=SolverOptions(
@@ -121,7 +124,7 @@ class PlannerConfig:
             ),
             planning_resolution_m=float(v["planning_resolution_m"]),  # type: ignore[arg-type]
             unknown_is_obstacle=bool(v["unknown_is_obstacle"]),
-            dimensions=int(v["dimensions"]),  # type: ignore[call-overload]
+            dimensions=dims,
             start_m=start,
             workers=int(v["workers"]),  # type: ignore[call-overload]
             max_arrows=int(v["max_arrows"]),  # type: ignore[call-overload]

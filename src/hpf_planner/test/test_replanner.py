@@ -210,7 +210,7 @@ def test_a_plan_that_cannot_be_made_keeps_the_last_one(make) -> None:
     core, rec, _ = make()
     _planned(core, rec, _a())
     plan = core.plan
-    core.config = PlannerConfig.from_values({**default_values(), "dimensions": 3, "start_m": list(START)})
+    core.config = PlannerConfig.from_values({**default_values(), "dimensions": 3, "start_m": [*START, 30.0]})
     core.replan("parameters changed")
     assert core.solve_pending()
     level, message, values = rec.last_status()

@@ -39,6 +39,7 @@ TOPIC_QOS: dict[str, QoSProfile] = {
     "uav/trajectory": _reliable(1),
     "/clock": _reliable(10),
     # additions (docs/contract_changes.md)
+    "map_3d": _latched(1),
     "drift/status": _latched(10),
     "uav/controller_status": _reliable(10),
     "uav/sim_status": _reliable(10),

@@ -1,0 +1,230 @@
+"""planner_node's 3-D core without ROS: voxels, one template, goal and start with z -> plan_3d -> outputs.
+
+:class:`Replanner3D` is driven as the node drives it, with the requests solved in the test's thread
+(``solve_pending``) and every output recorded. The terrain: 24 x 24 columns of 5 m, 8 layers of 10 m, the bottom
+layer ground and a ridge of 50 m across the whole map, so every path climbs over it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from drift_forecast.terrain import VoxelMap
+from hpf_common.grid import GridSpec
+from hpf_common.template import DriftTemplate
+from hpf_common.workspace import Workspace
+from hpf_planner.navigation import segments_clear
+from hpf_planner.plan_3d import drift_over_terrain, plan_3d
+from hpf_planner.planner_params import PlannerConfig, default_values
+from hpf_planner.replanner_3d import Replanner3D
+
+GRID = GridSpec((0.0, 0.0, 0.0), (5.0, 5.0, 10.0), (8, 24, 24))
+COLUMNS = GridSpec.square((0.0, 0.0), 5.0, (24, 24))
+START, GOAL = np.array([12.5, 60.0, 25.0]), np.array([107.5, 62.5, 25.0])
+RIDGE_TOP_M = 50.0
+
+
+def _ridge() -> VoxelMap:
+    occ = np.zeros(GRID.shape, dtype=bool)
+    occ[0] = True
+    occ[:5, :, 10:14] = True  # x = 50..70 m, up to 50 m
+    return VoxelMap.from_occupied(GRID, occ)
+
+
+def _headwind(valid_from_s: float = 0.0) -> DriftTemplate:
+    return DriftTemplate.from_uv(COLUMNS, np.full(COLUMNS.shape, -4.0), np.full(COLUMNS.shape, 1.0),
+                                 valid_from_s=valid_from_s, name="headwind")
+
+
+class Recorder:
+    """PlannerOutputs that keep every output in order."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple] = []
+
+    def guidance(self, field, stamp_s: float) -> str:
+        self.events.append(("guidance", field, stamp_s))
+        return "digest"
+
+    def path(self, points, pass_times_s) -> None:
+        self.events.append(("path", np.array(points), np.array(pass_times_s)))
+
+    def breakaway_points(self, points, stamp_s: float) -> None:
+        self.events.append(("breaks", np.array(points), stamp_s))
+
+    def markers(self, field, path, start, goal, breakaway_points, stamp_s: float) -> None:
+        self.events.append(("markers", field, stamp_s))
+
+    def status(self, level: str, message: str, values: dict, stamp_s: float) -> None:
+        self.events.append(("status", level, message, dict(values), stamp_s))
+
+    def of(self, kind: str) -> list[tuple]:
+        return [e for e in self.events if e[0] == kind]
+
+    def last_status(self) -> tuple[str, str, dict]:
+        _, level, message, values, _ = self.of("status")[-1]
+        return level, message, values
+
+
+def _config(**overrides: object) -> PlannerConfig:
+    values = {**default_values(), "dimensions": 3, "max_iterations": 40, "tolerance": 1e-4,
+              "cruise_airspeed_mps": 12.0, "target_radius_m": 6.0, "start_m": list(START)}
+    values.update(overrides)
+    return PlannerConfig.from_values(values)
+
+
+@pytest.fixture
+def make():
+    cores: list[Replanner3D] = []
+
+    def _make(**overrides: object) -> tuple[Replanner3D, Recorder]:
+        rec = Recorder()
+        core = Replanner3D(_config(**overrides), rec, clock=lambda: 3.0)
+        cores.append(core)
+        return core, rec
+
+    yield _make
+    for core in cores:
+        core.close()
+
+
+def _planned(core: Replanner3D, rec: Recorder, *templates: DriftTemplate) -> None:
+    core.on_map_3d(_ridge())
+    for t in templates:
+        core.on_template(t, decode_start=0.0)
+    core.on_goal(GOAL, "map")
+    assert core.solve_pending()
+    level, message, _ = rec.last_status()
+    assert level == "OK" and message.startswith("plan ready"), message
+
+
+def test_the_plan_flies_over_the_ridge_in_free_voxels(make) -> None:
+    core, rec = make()
+    _planned(core, rec, _headwind())
+    (_, field, stamp), = rec.of("guidance")
+    assert field.grid == GRID and field.direction.shape == (3, *GRID.shape) and stamp == 3.0
+    norm = np.linalg.norm(field.direction, axis=0)
+    assert np.all(norm[_ridge().occupied] == 0.0)
+    assert np.mean(np.abs(norm[~_ridge().occupied] - 1.0) < 1e-6) > 0.99
+    (_, pts, times), = rec.of("path")
+    assert pts.shape[1] == 3 and np.allclose(pts[0], START)
+    assert np.linalg.norm(pts[-1] - GOAL) <= 6.0 + 1e-9, "ends within target_radius_m"
+    ws = Workspace(GRID, _ridge().occupied)
+    assert np.all(segments_clear(ws, pts[:-1], pts[1:])), "no leg enters or cuts an occupied voxel"
+    over = (pts[:, 0] > 50.0) & (pts[:, 0] < 70.0)
+    assert np.all(pts[over, 2] > RIDGE_TOP_M), "over the ridge above its voxels"
+    assert np.all(np.diff(times) >= 0) and times[0] == 3.0
+    assert rec.of("breaks")[-1][1].shape == (0, 3)
+    _, _, values = rec.last_status()
+    assert values["dimensions"] == 3 and values["plan_up_to_date"] and values["policies"] == 1
+    assert values["flight_time_s"] == pytest.approx(times[-1] - times[0])
+    assert values["min_height_above_ground_m"] > 0
+
+
+def test_the_plan_is_hpf_plans(make) -> None:
+    """The node's 3-D plan is ``hpf-plan --dimensions 3``'s: the 2-D template grown by the power law, plan_3d."""
+    core, rec = make()
+    _planned(core, rec, _headwind())
+    vm = _ridge()
+    drift = drift_over_terrain(_headwind(), GRID, vm.ground_m)
+    assert drift.grid == GRID and np.all(drift.components[:, 0] == 0.0), "no wind in the ground"
+    assert np.all(np.abs(drift.components[0, 7]) > 4.0), "stronger than at 10 m aloft"
+    cfg = core.config
+    ref = plan_3d(Workspace(GRID, vm.occupied), drift, START, GOAL, ground_m=vm.ground_m, options=cfg.solver,
+                  airspeed_mps=12.0, target_radius_m=6.0)
+    np.testing.assert_array_equal(rec.of("path")[-1][1], ref.path.points)
+
+
+def test_waits_for_the_map_and_keeps_an_early_goal(make) -> None:
+    core, rec = make()
+    core.on_goal(GOAL, "map")
+    level, message, _ = rec.last_status()
+    assert level == "WARN" and "map_3d" in message and "goal kept" in message
+    assert core.pending is None
+    core.on_map_3d(_ridge())
+    assert core.pending == "new 3-D map" and core.solve_pending()
+    assert rec.of("path"), "the goal sent before the map is planned to"
+
+
+def test_odometry_is_the_start_once_the_vehicle_reports(make) -> None:
+    core, rec = make(start_m=[])
+    core.on_map_3d(_ridge())
+    core.on_goal(GOAL, "map")
+    assert rec.last_status()[0] == "WARN" and "uav/odom" in rec.last_status()[1]
+    core.on_odometry(np.array([17.5, 30.0, 35.0]), 1.0, "map")
+    assert core.solve_pending()
+    assert np.allclose(rec.of("path")[-1][1][0], (17.5, 30.0, 35.0))
+    with pytest.raises(ValueError, match="frame 'odom'"):
+        core.on_odometry(np.array([17.5, 30.0, 35.0]), 1.0, "odom")
+
+
+@pytest.mark.parametrize(("overrides", "pattern"), [
+    ({"inflation_radius_m": 20.0}, "inflation_radius_m"),
+    ({"planning_resolution_m": 10.0}, "planning_resolution_m"),
+    ({"utility": "time-optimal"}, "time-optimal"),
+    ({"lockstep": True}, "lockstep"),
+], ids=["margin", "resolution", "time-optimal", "lockstep"])
+def test_what_3d_does_not_do_yet_is_one_error_and_the_plan_stays(make, overrides: dict, pattern: str) -> None:
+    core, rec = make()
+    _planned(core, rec, _headwind())
+    n = len(rec.of("guidance"))
+    core.config = _config(**overrides)
+    core.replan("parameters changed")
+    level, message, values = rec.last_status()
+    assert level == "ERROR" and pattern in message and "keeping the last plan" in message
+    assert values["last_error"] == message and core.pending is None
+    assert len(rec.of("guidance")) == n and core.plan is not None
+
+
+def test_several_templates_are_refused(make) -> None:
+    core, rec = make()
+    _planned(core, rec, _headwind())
+    core.on_template(_headwind(60.0), decode_start=0.0)
+    level, message, values = rec.last_status()
+    assert level == "ERROR" and "one drift template, 2 received" in message
+    assert values["templates_received"] == 2 and len(rec.of("path")) == 1
+
+
+def test_a_goal_or_start_in_the_terrain_is_an_error(make) -> None:
+    core, rec = make()
+    _planned(core, rec, _headwind())
+    core.on_goal(np.array([60.0, 60.0, 25.0]), "map")
+    level, message, _ = rec.last_status()
+    assert level == "ERROR" and "goal" in message and "inside an obstacle" in message and core.pending is None
+    core.on_odometry(np.array([60.0, 30.0, 15.0]), 2.0, "map")  # the vehicle reports from inside the ridge
+    core.replan("vehicle moved")
+    assert core.solve_pending()
+    level, message, _ = rec.last_status()
+    assert level == "ERROR" and "planning failed" in message and "start" in message
+    assert len(rec.of("path")) == 1 and core.plan is not None
+
+
+def test_a_newer_request_supersedes_the_pending_one(make) -> None:
+    core, rec = make()
+    core.on_map_3d(_ridge())
+    core.on_goal(GOAL, "map")
+    core.on_goal(np.array([107.5, 20.0, 45.0]), "map")
+    assert core.solve_pending() and not core.solve_pending()
+    assert len(rec.of("path")) == 1
+    assert np.linalg.norm(rec.of("path")[-1][1][-1] - (107.5, 20.0, 45.0)) <= 6.0 + 1e-9
+
+
+def test_start_m_has_three_coordinates_in_3d() -> None:
+    with pytest.raises(ValueError, match=r"start_m must be \[\] or \[x, y, z\] with dimensions 3"):
+        _config(start_m=[1.0, 2.0])
+    with pytest.raises(ValueError, match=r"\[x, y\] with dimensions 2"):
+        _config(dimensions=2, start_m=[1.0, 2.0, 3.0])
+
+
+def test_the_3d_core_imports_without_ros() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['rclpy'] = None; sys.modules['sensor_msgs'] = None; "
+            "sys.modules['nav_msgs'] = None; sys.modules['diagnostic_msgs'] = None\n"
+            "import hpf_planner.replanner_3d, hpf_planner.plan_3d\n"
+            "loaded = [m for m in sys.modules if sys.modules[m] is not None]\n"
+            "assert not [m for m in loaded if m.split('.')[0] in ('rclpy', 'rcl_interfaces', 'builtin_interfaces')]\n"
+            "print('ok')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
