@@ -42,9 +42,9 @@ from pathlib import Path
 
 import numpy as np
 from drift_forecast.codec import occupancy_to_msg, template_to_msg
-from drift_forecast.maps import OccupancyMap
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import OccupancyMap
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))

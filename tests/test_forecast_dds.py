@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from drift_forecast.codec import occupancy_from_msg, template_from_msg
-from drift_forecast.maps import OccupancyMap, load_map_yaml, save_map_yaml
+from drift_forecast.maps import load_map_yaml, save_map_yaml
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import OccupancyMap
 from ros_harness import VENV_BIN, wait_for
 
 FORECAST = str(VENV_BIN / "forecast_node")

@@ -17,11 +17,11 @@ import pytest
 @pytest.fixture
 def record_and_scenario():
     from drift_forecast.codec import occupancy_to_msg, template_to_msg
-    from drift_forecast.maps import OccupancyMap
     from hpf_bringup.report import MissionRecord
     from hpf_bringup.scenario import load_scenario
     from hpf_common.grid import GridSpec
     from hpf_common.template import DriftTemplate
+    from hpf_common.workspace import OccupancyMap
     from hpf_controller.codec import odometry_to_msg
     from hpf_controller.state import VehicleOdometry, attitude_quaternion
 

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from drift_forecast.terrain import VoxelMap, save_voxels_npz
+from drift_forecast.terrain import save_voxels_npz
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import VoxelMap
 from ros_harness import VENV_BIN, wait_for
 
 MAP = str(VENV_BIN / "map_node")

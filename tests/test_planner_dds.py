@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from drift_forecast.maps import OccupancyMap
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import OccupancyMap
 from ros_harness import NodeProcess, ros_env, sourced_env, wait_for
 
 DEADLINE = 30.0

@@ -157,8 +157,8 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
 def test_simulator_reports_obstacle_entry_and_ends_the_flight(launch, rclpy_context) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
     from drift_forecast.codec import occupancy_to_msg
-    from drift_forecast.maps import OccupancyMap
     from hpf_common.grid import GridSpec
+    from hpf_common.workspace import OccupancyMap
     from hpf_controller.codec import odometry_from_msg
     from nav_msgs.msg import OccupancyGrid, Odometry
     from rclpy.executors import SingleThreadedExecutor
@@ -435,8 +435,8 @@ def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_t
     wall time hands the vehicle to its own failsafe loiter (a circle inside the map), never to the stale command."""
     from diagnostic_msgs.msg import DiagnosticArray
     from drift_forecast.codec import occupancy_to_msg
-    from drift_forecast.maps import OccupancyMap
     from hpf_common.grid import GridSpec
+    from hpf_common.workspace import OccupancyMap
     from hpf_controller.codec import command_to_msg, odometry_from_msg
     from hpf_controller.state import FIXED_WING_CONTROLS, ControlCommand
     from nav_msgs.msg import OccupancyGrid, Odometry

@@ -5,13 +5,13 @@ stacked bottom-up), ``width`` = nx, row-major with the row index = y, little-end
 float32 fields, ``is_dense`` true, ``header.stamp`` = the instant the template
 becomes valid. Data are copied through numpy buffers, never Python lists.
 
-nav_msgs/OccupancyGrid <-> :class:`drift_forecast.maps.OccupancyMap` as nav2's
+nav_msgs/OccupancyGrid <-> :class:`hpf_common.workspace.OccupancyMap` as nav2's
 map_server publishes it: int8 cells row-major from the bottom row (row 0 at
 ``info.origin``), 100 occupied, 0 free, -1 unknown; ``info.origin`` the lower-left
 corner of cell (0, 0). Thresholds and ``negate`` are applied when the map YAML is
 read (``maps.load_map_yaml``), exactly once, as map_server does.
 
-``map_3d`` (docs/contract_changes.md) <-> :class:`drift_forecast.terrain.VoxelMap`: the organized grid
+``map_3d`` (docs/contract_changes.md) <-> :class:`hpf_common.workspace.VoxelMap`: the organized grid
 PointCloud2 above with one point per voxel (``height`` = nz*ny, layers stacked bottom-up, ``width`` = nx),
 float32 fields ``x, y, z, occupancy, ground``: ``occupancy`` as in an OccupancyGrid (0 free, 100 occupied,
 -1 unknown; >= ``OCCUPIED_THRESHOLD`` is an obstacle), ``ground`` the column's ground height in m (the same on
@@ -37,15 +37,14 @@ from hpf_common.grid import GridSpec
 from hpf_common.liveness import Beat
 from hpf_common.ros.stamps import CodecError, seconds_to_stamp, stamp_to_seconds
 from hpf_common.template import DriftTemplate
-from hpf_common.workspace import OCCUPIED_THRESHOLD
+from hpf_common.workspace import OCCUPIED_THRESHOLD, OccupancyMap, VoxelMap
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 
 from . import bags
-from .maps import OccupancyMap, load_map_yaml, save_map_yaml
-from .terrain import VoxelMap
+from .maps import load_map_yaml, save_map_yaml
 
 __all__ = [
     "CodecError",

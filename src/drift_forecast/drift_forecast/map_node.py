@@ -20,6 +20,7 @@ from typing import Any
 from hpf_common.ros.node import ManagedNode, run_node
 from hpf_common.ros.params import Param, declare_parameters
 from hpf_common.ros.qos import qos
+from hpf_common.workspace import OccupancyMap, VoxelMap
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import SetParametersResult
@@ -27,8 +28,8 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 
 from .codec import occupancy_to_msg, voxels_to_msg
-from .maps import OccupancyMap, load_map_yaml
-from .terrain import VoxelMap, load_terrain
+from .maps import load_map_yaml
+from .terrain import load_terrain
 
 
 @dataclass(frozen=True)

@@ -27,17 +27,15 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from hpf_common.grid import GridSpec
-from hpf_common.workspace import Workspace
+from hpf_common.workspace import OccupancyMap, Workspace
 
 __all__ = [
     "MAP_MODES",
-    "OccupancyMap",
     "default_demo_map",
     "load_map_yaml",
     "load_workspace",
@@ -61,60 +59,6 @@ _PIXEL_FREE, _PIXEL_OCCUPIED, _PIXEL_UNKNOWN = 254, 0, 205
 #: read back as free.
 SAVE_OCCUPIED_THRESH = 0.65
 SAVE_FREE_THRESH = 0.196
-
-
-@dataclass(frozen=True, eq=False)
-class OccupancyMap:
-    """A 2-D occupancy grid (nav_msgs/OccupancyGrid semantics).
-
-    Parameters
-    ----------
-    grid : GridSpec
-        2-D, isotropic; ``origin`` = the lower-left corner of cell (0, 0).
-    data : ndarray
-        int8 ``(ny, nx)``, row 0 = the BOTTOM row (y up); 100 occupied, 0 free, -1
-        unknown, 1..99 occupancy probability in percent.
-    """
-
-    grid: GridSpec
-    data: np.ndarray
-
-    def __post_init__(self) -> None:
-        if self.grid.ndim != 2:
-            raise ValueError(f"an occupancy map needs a 2-D grid, got shape {self.grid.shape}")
-        _ = self.grid.resolution_m  # raises on anisotropic spacing
-        raw = np.asarray(self.data)
-        if raw.shape != self.grid.shape:
-            raise ValueError(f"map data shape {raw.shape} does not match grid shape {self.grid.shape}")
-        if not np.issubdtype(raw.dtype, np.integer):
-            if not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw)):
-                raise ValueError(f"map data must be integers in -1..100, got dtype {raw.dtype}")
-        bad = (raw < -1) | (raw > 100)
-        if np.any(bad):
-            raise ValueError(f"map data has {int(np.count_nonzero(bad))} values outside -1..100")
-        data = raw.astype(np.int8)
-        data.setflags(write=False)
-        object.__setattr__(self, "data", data)
-
-    @property
-    def resolution_m(self) -> float:
-        """Cell size, m."""
-        return self.grid.resolution_m
-
-    def obstacle_mask(self, *, unknown_is_obstacle: bool = True, occupied_from: int = 65) -> np.ndarray:
-        """Boolean (ny, nx): cells to treat as obstacles.
-
-        Cells with value >= ``occupied_from`` are obstacles; unknown (-1) cells too
-        unless ``unknown_is_obstacle`` is False (DESIGN.md section 5).
-        """
-        mask = self.data >= occupied_from
-        if unknown_is_obstacle:
-            mask |= self.data < 0
-        return mask
-
-    def free_mask(self, **kw: Any) -> np.ndarray:
-        """Boolean (ny, nx): the complement of :meth:`obstacle_mask`."""
-        return ~self.obstacle_mask(**kw)
 
 
 def occupancy_from_boxes(grid: GridSpec, boxes: Any, *, value: int = OCCUPIED) -> OccupancyMap:

@@ -1,7 +1,7 @@
 """3-D obstacles from the files a user has: a height map (image + YAML, or a GeoTIFF DEM) or a voxel ``.npz``.
 
-Every source ends as a :class:`VoxelMap`: a 3-D occupancy on a regular grid (array order ``(z, y, x)``, row
-index = y, origin = the lower-left-bottom CORNER of cell (0, 0, 0), DESIGN.md section 4) with
+Every source ends as a :class:`hpf_common.workspace.VoxelMap`: a 3-D occupancy on a regular grid (array order
+``(z, y, x)``, row index = y, origin = the lower-left-bottom CORNER of cell (0, 0, 0), DESIGN.md section 4) with
 
 - a floor: a cell whose bottom lies below the terrain surface (plus ``clearance_m``) is ground, occupied
   (conservative: a cell that the ground only grazes counts as ground); the grid's bottom face at ``floor_m``
@@ -53,13 +53,13 @@ from typing import Any
 
 import numpy as np
 from hpf_common.grid import GridSpec
+from hpf_common.workspace import VoxelMap
 
 from .maps import _as_number, _read_yaml
 
 __all__ = [
     "HeightMap",
     "VerticalLimits",
-    "VoxelMap",
     "HEIGHT_MAP_KEYS",
     "buildings_height_map",
     "load_geotiff_dem",
@@ -170,71 +170,6 @@ class VerticalLimits:
         if dz is not None and (isinstance(dz, bool) or not isinstance(dz, int | float | np.floating | np.integer)
                                or not math.isfinite(dz) or dz <= 0):
             raise ValueError(f"vertical_resolution_m must be a finite number > 0 or None, got {dz!r}")
-
-
-@dataclass(frozen=True, eq=False)
-class VoxelMap:
-    """A 3-D occupancy: the obstacles of a 3-D workspace.
-
-    Parameters
-    ----------
-    grid : GridSpec
-        3-D, shape ``(nz, ny, nx)``; ``origin`` = (x, y, z) of the corner of cell (0, 0, 0).
-    occupied : ndarray of bool
-        ``grid.shape``; True = obstacle.
-    ground_m : ndarray
-        ``(ny, nx)``: the ground surface of every column, m above datum, clipped to the grid's vertical extent
-        (for wind profiles over terrain). From a height map: the terrain height; from voxels: the top of the
-        occupied run that starts at the bottom layer (the grid bottom where that layer is free).
-    """
-
-    grid: GridSpec
-    occupied: np.ndarray
-    ground_m: np.ndarray
-
-    def __post_init__(self) -> None:
-        if self.grid.ndim != 3:
-            raise ValueError(f"a voxel map needs a 3-D grid, got shape {self.grid.shape}")
-        occ = np.asarray(self.occupied)
-        if occ.shape != self.grid.shape:
-            raise ValueError(f"occupied shape {occ.shape} does not match grid shape {self.grid.shape}")
-        if occ.dtype != np.bool_:
-            raise ValueError(f"occupied must be boolean, got dtype {occ.dtype}")
-        ground = np.array(self.ground_m, dtype=np.float64)
-        if ground.shape != self.grid.shape[1:]:
-            raise ValueError(f"ground_m shape {ground.shape} does not match the grid's columns {self.grid.shape[1:]}")
-        if not np.all(np.isfinite(ground)):
-            raise ValueError("ground_m must be finite")
-        occ = occ.copy()
-        occ.setflags(write=False)
-        ground.setflags(write=False)
-        object.__setattr__(self, "occupied", occ)
-        object.__setattr__(self, "ground_m", ground)
-
-    @classmethod
-    def from_occupied(cls, grid: GridSpec, occupied: np.ndarray) -> "VoxelMap":
-        """Voxel map with ``ground_m`` derived from the occupied run at the bottom of every column."""
-        occ = np.asarray(occupied, dtype=bool)
-        if occ.shape != grid.shape or grid.ndim != 3:
-            raise ValueError(f"occupied shape {occ.shape} does not match the 3-D grid shape {grid.shape}")
-        run = np.argmin(np.concatenate([occ, np.zeros((1, *occ.shape[1:]), dtype=bool)]), axis=0)
-        ground = grid.origin[2] + run * grid.spacing_m[2]
-        return cls(grid, occ, ground)
-
-    @property
-    def free(self) -> np.ndarray:
-        """Boolean mask of free cells."""
-        return ~self.occupied
-
-    @property
-    def floor_m(self) -> float:
-        """Bottom of the grid, m."""
-        return self.grid.origin[2]
-
-    @property
-    def ceiling_m(self) -> float:
-        """Top of the grid, m."""
-        return self.grid.upper[2]
 
 
 # ---------------------------------------------------------------------------------------------- building blocks

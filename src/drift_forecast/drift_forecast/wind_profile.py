@@ -14,7 +14,7 @@ Both scale the horizontal wind (u, v) and keep its direction; ``top_m`` (optiona
 above that height (the top of the boundary layer, where the wind stops growing).
 
 ``height_reference``: ``"terrain"`` (default for profiles) measures ``z`` from the local ground of each column
-(``ground_m``, e.g. :attr:`drift_forecast.terrain.VoxelMap.ground_m`): the surface layer follows the terrain, so
+(``ground_m``, e.g. :attr:`hpf_common.workspace.VoxelMap.ground_m`): the surface layer follows the terrain, so
 over a ridge the wind at a given altitude is weaker than over the valley. ``"datum"`` measures it from a fixed
 height ``datum_m`` (e.g. sea level or the grid floor), as pressure-level forecasts are. Cells at or below the
 ground get zero wind either way.

@@ -20,9 +20,9 @@ from drift_forecast.codec import (
     template_to_cdr,
     template_to_msg,
 )
-from drift_forecast.maps import OccupancyMap
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import OccupancyMap
 from sensor_msgs.msg import PointCloud2, PointField
 
 GRID = GridSpec((10.0, -4.0), (2.0, 3.0), (4, 5))

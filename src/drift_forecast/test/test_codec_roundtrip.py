@@ -16,9 +16,9 @@ from drift_forecast.codec import (
     template_to_cdr,
     template_to_msg,
 )
-from drift_forecast.maps import OccupancyMap
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import OccupancyMap
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from drift_forecast.codec import CodecError, template_to_msg, voxels_from_msg, voxels_to_msg
-from drift_forecast.terrain import VoxelMap, load_terrain
+from drift_forecast.terrain import load_terrain
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import VoxelMap
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message

@@ -8,7 +8,8 @@ ROS-free core (numpy; scipy.ndimage for the workspace):
 - :mod:`hpf_common.timeline`: ``Forecast``, a sequence of templates through time (a template holds until the
   next one's start), and ``zermelo_ground_speed``.
 - :mod:`hpf_common.workspace`: ``Workspace``, the occupancy grid the planner plans on and the vehicle nodes
-  check against (obstacle masks, inflation, clearance).
+  check against (obstacle masks, inflation, clearance), and the decoded maps of the wire: ``OccupancyMap``
+  (``map``, 2-D) and ``VoxelMap`` (``map_3d``).
 - :mod:`hpf_common.guidance`: ``GuidanceField``, the planner's unit -grad V over its grid (what the controller
   follows).
 - :mod:`hpf_common.liveness`: ``Liveness`` and ``Beat``, heartbeats on a steady clock.

@@ -10,18 +10,138 @@ from __future__ import annotations
 import itertools
 import logging
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
 
 from hpf_common.grid import REGULAR_RTOL, GridSpec
 
-__all__ = ["Workspace", "OCCUPIED_THRESHOLD"]
+__all__ = ["OccupancyMap", "VoxelMap", "Workspace", "OCCUPIED_THRESHOLD"]
 
 _LOG = logging.getLogger(__name__)
 
 #: Occupancy value (0..100) from which a cell is an obstacle (nav2's default occupied_thresh 0.65).
 OCCUPIED_THRESHOLD = 65
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyMap:
+    """A 2-D occupancy grid (nav_msgs/OccupancyGrid semantics).
+
+    Parameters
+    ----------
+    grid : GridSpec
+        2-D, isotropic; ``origin`` = the lower-left corner of cell (0, 0).
+    data : ndarray
+        int8 ``(ny, nx)``, row 0 = the BOTTOM row (y up); 100 occupied, 0 free, -1
+        unknown, 1..99 occupancy probability in percent.
+    """
+
+    grid: GridSpec
+    data: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.grid.ndim != 2:
+            raise ValueError(f"an occupancy map needs a 2-D grid, got shape {self.grid.shape}")
+        _ = self.grid.resolution_m  # raises on anisotropic spacing
+        raw = np.asarray(self.data)
+        if raw.shape != self.grid.shape:
+            raise ValueError(f"map data shape {raw.shape} does not match grid shape {self.grid.shape}")
+        if not np.issubdtype(raw.dtype, np.integer):
+            if not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw)):
+                raise ValueError(f"map data must be integers in -1..100, got dtype {raw.dtype}")
+        bad = (raw < -1) | (raw > 100)
+        if np.any(bad):
+            raise ValueError(f"map data has {int(np.count_nonzero(bad))} values outside -1..100")
+        data = raw.astype(np.int8)
+        data.setflags(write=False)
+        object.__setattr__(self, "data", data)
+
+    @property
+    def resolution_m(self) -> float:
+        """Cell size, m."""
+        return self.grid.resolution_m
+
+    def obstacle_mask(self, *, unknown_is_obstacle: bool = True, occupied_from: int = 65) -> np.ndarray:
+        """Boolean (ny, nx): cells to treat as obstacles.
+
+        Cells with value >= ``occupied_from`` are obstacles; unknown (-1) cells too
+        unless ``unknown_is_obstacle`` is False (DESIGN.md section 5).
+        """
+        mask = self.data >= occupied_from
+        if unknown_is_obstacle:
+            mask |= self.data < 0
+        return mask
+
+    def free_mask(self, **kw: Any) -> np.ndarray:
+        """Boolean (ny, nx): the complement of :meth:`obstacle_mask`."""
+        return ~self.obstacle_mask(**kw)
+
+
+@dataclass(frozen=True, eq=False)
+class VoxelMap:
+    """A 3-D occupancy: the obstacles of a 3-D workspace.
+
+    Parameters
+    ----------
+    grid : GridSpec
+        3-D, shape ``(nz, ny, nx)``; ``origin`` = (x, y, z) of the corner of cell (0, 0, 0).
+    occupied : ndarray of bool
+        ``grid.shape``; True = obstacle.
+    ground_m : ndarray
+        ``(ny, nx)``: the ground surface of every column, m above datum, clipped to the grid's vertical extent
+        (for wind profiles over terrain). From a height map: the terrain height; from voxels: the top of the
+        occupied run that starts at the bottom layer (the grid bottom where that layer is free).
+    """
+
+    grid: GridSpec
+    occupied: np.ndarray
+    ground_m: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.grid.ndim != 3:
+            raise ValueError(f"a voxel map needs a 3-D grid, got shape {self.grid.shape}")
+        occ = np.asarray(self.occupied)
+        if occ.shape != self.grid.shape:
+            raise ValueError(f"occupied shape {occ.shape} does not match grid shape {self.grid.shape}")
+        if occ.dtype != np.bool_:
+            raise ValueError(f"occupied must be boolean, got dtype {occ.dtype}")
+        ground = np.array(self.ground_m, dtype=np.float64)
+        if ground.shape != self.grid.shape[1:]:
+            raise ValueError(f"ground_m shape {ground.shape} does not match the grid's columns {self.grid.shape[1:]}")
+        if not np.all(np.isfinite(ground)):
+            raise ValueError("ground_m must be finite")
+        occ = occ.copy()
+        occ.setflags(write=False)
+        ground.setflags(write=False)
+        object.__setattr__(self, "occupied", occ)
+        object.__setattr__(self, "ground_m", ground)
+
+    @classmethod
+    def from_occupied(cls, grid: GridSpec, occupied: np.ndarray) -> "VoxelMap":
+        """Voxel map with ``ground_m`` derived from the occupied run at the bottom of every column."""
+        occ = np.asarray(occupied, dtype=bool)
+        if occ.shape != grid.shape or grid.ndim != 3:
+            raise ValueError(f"occupied shape {occ.shape} does not match the 3-D grid shape {grid.shape}")
+        run = np.argmin(np.concatenate([occ, np.zeros((1, *occ.shape[1:]), dtype=bool)]), axis=0)
+        ground = grid.origin[2] + run * grid.spacing_m[2]
+        return cls(grid, occ, ground)
+
+    @property
+    def free(self) -> np.ndarray:
+        """Boolean mask of free cells."""
+        return ~self.occupied
+
+    @property
+    def floor_m(self) -> float:
+        """Bottom of the grid, m."""
+        return self.grid.origin[2]
+
+    @property
+    def ceiling_m(self) -> float:
+        """Top of the grid, m."""
+        return self.grid.upper[2]
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,10 +20,10 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
-from drift_forecast.terrain import VoxelMap, load_terrain
+from drift_forecast.terrain import load_terrain
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
-from hpf_common.workspace import Workspace
+from hpf_common.workspace import VoxelMap, Workspace
 
 from .plan_3d import DEFAULT_WIND_EXPONENT, DEFAULT_WIND_REFERENCE_M, Plan3DResult, drift_over_terrain, plan_3d
 from .solver import SolverOptions

@@ -23,11 +23,10 @@ from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
-from drift_forecast.maps import OccupancyMap
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
-from hpf_common.workspace import Workspace
+from hpf_common.workspace import OccupancyMap, Workspace
 
 from .breakaway import BreakawayPlan
 from .lockstep import Arrival, LockstepTicks, lockstep_values

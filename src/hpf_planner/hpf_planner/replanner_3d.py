@@ -2,7 +2,7 @@
 
 :class:`Replanner3D` has the interface of :class:`hpf_planner.replanner.Replanner` that the node drives
 (inputs, timer, status, worker thread, :class:`~hpf_planner.replanner.PlannerOutputs`), over a 3-D plan
-instead of the breakaway plan: the voxels of ``map_3d`` (:class:`drift_forecast.terrain.VoxelMap`), one drift
+instead of the breakaway plan: the voxels of ``map_3d`` (:class:`hpf_common.workspace.VoxelMap`), one drift
 template (a 3-D one resampled, a 2-D one grown with height over the terrain by the power law of
 :func:`hpf_planner.plan_3d.drift_over_terrain`, as ``hpf-plan --dimensions 3`` does; none: still air), a goal
 and a start ``(x, y, z)`` (the vehicle's odometry once it reports, ``start_m`` before), and
@@ -23,10 +23,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from drift_forecast.maps import OccupancyMap
-from drift_forecast.terrain import VoxelMap
 from hpf_common.template import DriftTemplate
-from hpf_common.workspace import Workspace
+from hpf_common.workspace import OccupancyMap, VoxelMap, Workspace
 
 from .plan_3d import Plan3DResult, drift_over_terrain, plan_3d
 from .plan_request import Log

@@ -12,9 +12,9 @@ import sys
 
 import numpy as np
 import pytest
-from drift_forecast.maps import OccupancyMap
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.workspace import OccupancyMap
 from hpf_planner.lockstep import TICK_PERIOD_S, Arrival, LockstepTicks, lockstep_from_values, lockstep_values
 from hpf_planner.planner_params import PlannerConfig, default_values
 from hpf_planner.replanner import Replanner

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from drift_forecast.terrain import VoxelMap
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
-from hpf_common.workspace import Workspace
+from hpf_common.workspace import VoxelMap, Workspace
 from hpf_planner.navigation import segments_clear
 from hpf_planner.plan_3d import drift_over_terrain, plan_3d
 from hpf_planner.planner_params import PlannerConfig, default_values
