@@ -26,6 +26,8 @@
           <xi:include href="common/lifecycle_node.xml" xpointer="xpointer(/profile/*)"/>
           <topics publish="ALLOW">
             <topic>map</topic>
+            <!-- terrain_filename: the 3-D voxels (issue 22) -->
+            <topic>map_3d</topic>
           </topics>
           <services reply="ALLOW">
             <service>~/map</service>
@@ -63,6 +65,8 @@
           </topics>
           <topics subscribe="ALLOW">
             <topic>map</topic>
+            <!-- dimensions 3 -->
+            <topic>map_3d</topic>
             <topic>drift/templates</topic>
             <topic>goal_pose</topic>
             <topic>uav/odom</topic>
