@@ -33,7 +33,9 @@ def test_builtin_scenarios_load_and_validate() -> None:
         sc = load_scenario(name)
         assert sc.description
         assert "$(find-pkg-share" not in str(sc.parameters)
-        assert Path(sc.node_parameters("map_node")["yaml_filename"]).is_file()
+        maps = sc.node_parameters("map_node")
+        map_file = maps.get("yaml_filename") or maps.get("terrain_filename")  # a 2-D map or a 3-D terrain
+        assert map_file and Path(map_file).is_file(), name
         assert sc.node_parameters("planner_node")["use_sim_time"] is True
         check_inputs(sc)  # map, forecast, goal and start are all usable
 

@@ -92,6 +92,8 @@
             <topic>uav/odom</topic>
             <topic>drift/templates</topic>
             <topic>map</topic>
+            <!-- the 3-D map: the failsafe loiter's fence without a 2-D map -->
+            <topic>map_3d</topic>
           </topics>
         </profile>
       </profiles>
@@ -113,6 +115,8 @@
             <topic>uav/controller_heartbeat</topic>
             <topic>drift/templates</topic>
             <topic>map</topic>
+            <!-- the 3-D map: ground and obstacle events over the terrain -->
+            <topic>map_3d</topic>
           </topics>
         </profile>
       </profiles>

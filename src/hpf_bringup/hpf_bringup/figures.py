@@ -26,6 +26,8 @@ __all__ = [
     "plot_stitched_path",
     "plot_dynamic_vs_kinematic",
     "plot_controls",
+    "plot_trajectory_3d",
+    "plot_altitude_profile",
 ]
 
 #: A 2-D point given as a sequence or an array.
@@ -213,4 +215,56 @@ def plot_controls(path: Path, times_s: np.ndarray, names: Sequence[str], values:
         ax.set_ylabel(name, fontsize=8)
     axes[0, 0].set_title(title)
     axes[-1, 0].set_xlabel("time (s)")
+    return _save(fig, path)
+
+
+def _terrain_under(grid: GridSpec, ground_m: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The ground height of the column under every point (n, >= 2), m."""
+    cell = np.clip(((np.asarray(points)[:, :2] - np.asarray(grid.origin[:2])) // np.asarray(grid.spacing_m[:2]))
+                   .astype(int), 0, np.asarray(grid.shape[:0:-1]) - 1)
+    return np.asarray(ground_m)[cell[:, 1], cell[:, 0]]
+
+
+def plot_trajectory_3d(path: Path, grid: GridSpec, ground_m: np.ndarray, trajectory: np.ndarray,
+                       planned: np.ndarray | None = None, goal: Point | None = None,
+                       title: str = "3-D trajectory over the terrain (fig. 18)") -> Path:
+    """The flown 3-D trajectory (and the planned path) over the terrain surface of a voxel grid (columns)."""
+    fig = plt.figure(figsize=(8, 6.5), dpi=110)
+    ax = fig.add_subplot(projection="3d")
+    x, y = np.meshgrid(*grid.axis_centres()[:2])  # (ny, nx), the columns' centres
+    ax.plot_surface(x, y, np.asarray(ground_m), cmap="terrain", alpha=0.45, linewidth=0, rstride=1, cstride=1)
+    if planned is not None and len(planned):
+        ax.plot(planned[:, 0], planned[:, 1], planned[:, 2], "--", color="tab:orange", lw=1.5, label="planned")
+    ax.plot(trajectory[:, 0], trajectory[:, 1], trajectory[:, 2], "-", color="tab:red", lw=2.0, label="flown")
+    if goal is not None and len(goal) >= 3:
+        ax.scatter([goal[0]], [goal[1]], [goal[2]], color="k", marker="*", s=80, label="goal")
+    ax.set_xlabel("x (m, east)")
+    ax.set_ylabel("y (m, north)")
+    ax.set_zlabel("z (m)")
+    ax.set_zlim(grid.origin[2], grid.upper[2])
+    ax.set_title(title)
+    ax.legend(loc="upper left", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_altitude_profile(path: Path, grid: GridSpec, ground_m: np.ndarray, trajectory: np.ndarray,
+                          planned: np.ndarray | None = None,
+                          title: str = "Altitude over the terrain along the track") -> Path:
+    """Altitude of the flown track (and the plan) against the ground distance flown, with the terrain beneath it."""
+    def along(points: np.ndarray) -> np.ndarray:
+        return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points[:, :2], axis=0), axis=1))]
+
+    fig, ax = plt.subplots(figsize=(9, 4.5), dpi=110)
+    s = along(trajectory)
+    terrain = _terrain_under(grid, ground_m, trajectory)
+    ax.fill_between(s, grid.origin[2], terrain, color="tab:brown", alpha=0.5, step="mid",
+                    label="terrain under the track")
+    if planned is not None and len(planned):
+        ax.plot(along(planned), planned[:, 2], "--", color="tab:orange", lw=1.5, label="planned")
+    ax.plot(s, trajectory[:, 2], "-", color="tab:red", lw=2.0, label="flown")
+    ax.set_xlabel("ground distance flown (m)")
+    ax.set_ylabel("z (m above datum)")
+    ax.set_ylim(grid.origin[2], grid.upper[2])
+    ax.set_title(title)
+    ax.legend(fontsize=8)
     return _save(fig, path)

@@ -28,11 +28,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 
 from .report import MissionRecord
-
-#: Wall seconds the first goal waits for the planner to hold the map and the templates, once it listens.
-INPUTS_WAIT_S = 10.0
-#: Wall seconds between goals while the planner still says it waits for one.
-GOAL_RESEND_S = 1.0
+from .supervision import OutcomeWatch, goal_due
 
 __all__ = ["MissionSupervisor", "SupervisorConfig", "message_class"]
 
@@ -80,7 +76,7 @@ class MissionSupervisor(Node):
         self._planner_ready_wall: float | None = None  # when the planner first listened (and was ready)
         self._last_progress = 0.0
         self._start_sim: float | None = None
-        self._first_odom_stamp: float | None = None
+        self._watch = OutcomeWatch(config.goal_xy, config.target_radius_m, config.time_limit_s)
         self.phase = "waiting for the nodes"
         self._t0 = self._restart_wall = time.monotonic()
         # planner restarts: (wall time of the new instance's first beat, wall seconds until its first guidance)
@@ -154,18 +150,11 @@ class MissionSupervisor(Node):
         return on_message
 
     def _check_odom(self, odom: Odometry | None) -> None:
-        """Reached or out of time, on EVERY odometry and by its stamp (the outcome does not depend on the timing)."""
+        """Reached or out of time, on EVERY odometry and by its stamp (:class:`~.supervision.OutcomeWatch`)."""
         if odom is None or self.outcome is not None:
             return
-        stamp = odom.header.stamp.sec + 1e-9 * odom.header.stamp.nanosec
-        if self._first_odom_stamp is None:
-            self._first_odom_stamp = stamp
         p = odom.pose.pose.position
-        to_go = math.hypot(self._cfg.goal_xy[0] - p.x, self._cfg.goal_xy[1] - p.y)
-        if to_go <= self._cfg.target_radius_m:
-            self.outcome = "reached"
-        elif stamp - self._first_odom_stamp > self._cfg.time_limit_s:
-            self.outcome = f"time limit: {self._cfg.time_limit_s:.0f} s of sim time passed, {to_go:.0f} m to go"
+        self.outcome = self._watch.odometry(odom.header.stamp.sec + 1e-9 * odom.header.stamp.nanosec, p.x, p.y)
 
     def _check_sim_status(self, msg: DiagnosticArray | None) -> None:
         if msg is None or self.outcome is not None:
@@ -226,15 +215,7 @@ class MissionSupervisor(Node):
                       f"{to_go:7.1f} m to go")
 
     def _goal_due(self, now_wall: float) -> bool:
-        """Whether the goal goes out (again) now.
-
-        The first time once the planner holds its inputs: its status says it waits for a goal (so it has the map
-        and a start) with every template this mission has seen. A goal sent before a late map or template would
-        be refused, or planned in calm air and re-planned, and the flight would depend on DDS matching times.
-        ``INPUTS_WAIT_S`` after the planner is ready the goal goes anyway. Again when the planner still waits
-        for a goal (a goal lost or refused), at most every ``GOAL_RESEND_S``, and every 15 s while there is no
-        plan.
-        """
+        """Whether the goal goes out (again) now (:func:`~.supervision.goal_due` on the planner's last status)."""
         from hpf_planner.codec import status_from_msg
 
         last = self._record.last("/hpf/status")
@@ -244,24 +225,14 @@ class MissionSupervisor(Node):
                 _, message, values = status_from_msg(last)
             except (ValueError, IndexError):  # an empty or odd status: not the planner's inputs
                 pass
-        waiting = message.startswith("waiting for a goal") or message.startswith("rejected goal")
-        if self._goal_sent_wall is not None:
-            since = now_wall - self._goal_sent_wall
-            return since > 15.0 or (waiting and since > GOAL_RESEND_S)
         stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in self._record.all("/drift/templates")}
-        try:
-            held = int(values.get("templates_received", "0"))
-        except ValueError:
-            held = 0
-        has_inputs = message.startswith("waiting for a goal") and bool(stamps) and held >= len(stamps)
-        late = self._planner_ready_wall is not None and now_wall - self._planner_ready_wall > INPUTS_WAIT_S
-        return has_inputs or late
+        return goal_due(now_wall, message, values, len(stamps), self._planner_ready_wall, self._goal_sent_wall)
 
     def _planner_listens(self) -> bool:
         """A planner subscribes to the goal (this node's own recorder does not count), matched to our writer.
 
         The graph knows a reader a little before the writer is matched to it: a goal published in between is lost
-        to it (volatile), and the goal went again a GOAL_RESEND_S later.
+        to it (volatile), and the goal went again a ``GOAL_RESEND_S`` later.
         """
         infos = self.get_subscriptions_info_by_topic(self._goal_pub.topic_name)
         return any(i.node_name != self.get_name() for i in infos) and \

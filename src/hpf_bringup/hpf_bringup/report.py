@@ -76,6 +76,7 @@ class MissionData:
     goal: np.ndarray
     occupied: np.ndarray | None = None
     workspace: Any = None  # hpf_common.workspace.Workspace
+    voxels: Any = None  # hpf_common.workspace.VoxelMap of map_3d (a 3-D mission)
     templates: list[DriftTemplate] = field(default_factory=list)
     odom_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     odom_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -178,11 +179,22 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
 
             clear = data.workspace.clearance_m()
             out["min_clearance_m"] = float(np.min(interpolate(data.workspace.grid, clear, pos[:, :2])))
+        if data.voxels is not None:
+            out.update(terrain_numbers(data.voxels, pos))
+            out["path_length_3d_m"] = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum())
+            out["cost_U"] = None  # eq. 2 along a 3-D path: not computed yet (docs/three_d.md)
         out["final_altitude_m"] = float(pos[-1, 2])
         out["max_altitude_m"] = float(pos[:, 2].max())
         out["min_altitude_m"] = float(pos[:, 2].min())
     plan, times = data.planned_path, data.planned_times
-    if len(plan) > 1 and data.templates and data.workspace is not None:
+    if len(plan) > 1 and data.voxels is not None:
+        out["planned_path_length_m"] = float(np.linalg.norm(np.diff(plan, axis=0), axis=1).sum())
+        out["planned_max_altitude_m"] = float(plan[:, 2].max())
+        if len(times) == len(plan) and np.all(np.isfinite(times)) and times[-1] > times[0]:
+            out["flight_time_s"] = out["planned_arrival_s"] = float(times[-1] - times[0])
+            if out.get("reached") and len(odom_t):
+                out["flown_arrival_s"] = float(odom_t[-1] - times[0])
+    elif len(plan) > 1 and data.templates and data.workspace is not None:
         out["planned_path_length_m"] = float(np.linalg.norm(np.diff(plan[:, :2], axis=0), axis=1).sum())
         if (len(times) == len(plan) and np.all(np.isfinite(times)) and np.all(np.diff(times) >= 0)
                 and times[-1] > times[0]):
@@ -221,6 +233,26 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
     out["guidance_messages"] = len(data.guidance)
     out["templates"] = len(data.templates)
     return out
+
+
+def terrain_numbers(voxels: Any, positions: np.ndarray) -> dict[str, Any]:
+    """A 3-D flight over the voxels (``VoxelMap``) in numbers.
+
+    The least 3-D clearance to an occupied voxel or the map's faces (trilinear in the voxels' clearance), the least
+    height above the terrain of the column flown over, and how many samples lie at or below it (0 for a flight that
+    never touched the ground).
+    """
+    from hpf_common.interpolate import interpolate
+    from hpf_common.workspace import Workspace
+
+    pos = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+    grid = voxels.grid
+    clear = Workspace(grid, voxels.occupied).clearance_m()
+    cell = np.clip(((pos[:, :2] - np.asarray(grid.origin[:2])) // np.asarray(grid.spacing_m[:2])).astype(int), 0,
+                   np.asarray(grid.shape[:0:-1]) - 1)
+    agl = pos[:, 2] - np.asarray(voxels.ground_m)[cell[:, 1], cell[:, 0]]
+    return {"min_clearance_m": float(np.min(interpolate(grid, clear, pos))),
+            "min_height_above_ground_m": float(agl.min()), "samples_at_or_below_ground": int(np.sum(agl <= 0.0))}
 
 
 def horizontal(tpl: DriftTemplate) -> DriftTemplate:

@@ -47,6 +47,10 @@ def check_inputs(scenario: Scenario) -> None:
 
     mp = scenario.node_parameters("map_node")
     yaml_file = mp.get("yaml_filename")
+    three_d = int(scenario.node_parameters("planner_node").get("dimensions", 2)) == 3
+    if three_d:
+        _check_inputs_3d(scenario, mp.get("terrain_filename"))
+        return
     if not yaml_file:
         raise ValueError(f"scenario {scenario.path}: map_node.yaml_filename is not set")
     occ = load_map_yaml(yaml_file)
@@ -73,6 +77,32 @@ def check_inputs(scenario: Scenario) -> None:
     sp = scenario.node_parameters("simulator_node")
     if "start_x_m" in sp and "start_y_m" in sp:
         ws.require_free("start", (float(sp["start_x_m"]), float(sp["start_y_m"])))
+
+
+def _check_inputs_3d(scenario: Scenario, terrain_file: str | None) -> None:
+    """:func:`check_inputs` of a 3-D scenario (``planner_node dimensions`` 3).
+
+    The terrain loads, the forecast loads on its voxels, the goal and the start (x, y, z) lie in free voxels.
+    """
+    from drift_forecast.sources import load_drift
+    from drift_forecast.terrain import load_terrain
+    from hpf_common.workspace import Workspace
+
+    if not terrain_file:
+        raise ValueError(f"scenario {scenario.path}: planner_node.dimensions 3 needs map_node.terrain_filename")
+    vm = load_terrain(terrain_file)
+    sources = scenario.node_parameters("forecast_node").get("source") or []
+    for spec in [sources] if isinstance(sources, str) else sources:
+        if not str(spec).startswith("bag:"):
+            load_drift(str(spec), vm.grid)
+    goal = scenario.mission.get("goal")
+    if not (isinstance(goal, list | tuple) and len(goal) == 3):
+        raise ValueError(f"scenario {scenario.path}: hpf_mission.goal must be [x, y, z] in 3-D, got {goal!r}")
+    ws = Workspace(vm.grid, vm.occupied)
+    ws.require_free("goal", [float(g) for g in goal])
+    sp = scenario.node_parameters("simulator_node")
+    if "start_x_m" in sp and "start_y_m" in sp:
+        ws.require_free("start", (float(sp["start_x_m"]), float(sp["start_y_m"]), float(sp.get("start_z_m", 50.0))))
 
 
 #: The nodes hpf-mission drives through their lifecycle (``autostart: false``; ros_lifecycle).

@@ -7,7 +7,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from drift_forecast.codec import CodecError, occupancy_from_msg, template_from_msg
+from drift_forecast.codec import CodecError, occupancy_from_msg, template_from_msg, voxels_from_msg
+from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
 from hpf_controller.codec import command_from_msg, odometry_from_msg
 from hpf_planner.codec import guidance_from_msg, path_from_msg
@@ -33,6 +34,12 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         occ = occupancy_from_msg(m)
         data.workspace = Workspace.from_occupancy(occ.grid, occ.data)
         data.occupied = data.workspace.occupied
+    m3 = record.last("/map_3d")
+    if m3 is not None:
+        try:
+            data.voxels = voxels_from_msg(m3)
+        except (CodecError, ValueError) as exc:
+            _LOG.warning("skipping map_3d: %s", exc)
     forecast = Forecast()
     for _, msg in record.all("/drift/templates"):
         try:
@@ -180,9 +187,9 @@ def _take_off_point(data: MissionData, scenario: Scenario) -> np.ndarray | None:
 
 def planner_config(scenario: Scenario) -> Any:
     """The planner node's validated configuration for this scenario (its defaults, the scenario's overrides)."""
-    from hpf_planner.planner_node import _PARAMS, PlannerConfig
+    from hpf_planner.planner_params import PlannerConfig, default_values
 
-    values: dict[str, object] = {n: (d if not hasattr(d, "name") else None) for n, (d, _, _) in _PARAMS.items()}
+    values = default_values()
     values.update(scenario.node_parameters("planner_node"))
     return PlannerConfig.from_values(values)
 
@@ -235,6 +242,8 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
     from . import figures as fig  # matplotlib: only a mission that draws loads it
 
     out = Path(out_dir)
+    if data.voxels is not None:
+        return _draw_figures_3d(data, out, summary)
     made: list[Path] = []
     start = _take_off_point(data, scenario)
     goal = data.goal[:2]
@@ -292,6 +301,48 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
         hi = np.array([b.get("upper_bound", np.nan) for b in bounds])
         made.append(fig.plot_controls(out / "controls.png", data.cmd_t - data.cmd_t[0], data.cmd_names,
                                           data.cmd_values, lo, hi))
+    return made
+
+
+def _draw_figures_3d(data: MissionData, out: Path, summary: dict[str, Any]) -> list[Path]:
+    """A 3-D mission's figures (the paper's figures 18-20).
+
+    The 3-D trajectory over the terrain, the altitude profile over the ground, the xy track over the drift and the
+    terrain at the flight's mean altitude, the drift along it, the controls.
+    """
+    from . import figures as fig
+
+    vm, pos = data.voxels, data.odom_pos
+    made: list[Path] = []
+    plan = data.planned_path if len(data.planned_path) and data.planned_path.shape[1] == 3 else None
+    if len(pos) > 1:
+        made.append(fig.plot_trajectory_3d(out / "trajectory_3d.png", vm.grid, vm.ground_m, pos, plan, data.goal))
+        made.append(fig.plot_altitude_profile(out / "altitude_profile.png", vm.grid, vm.ground_m, pos, plan))
+    if data.templates and len(pos):
+        tpl = data.forecast[0]
+        if tpl.grid.ndim == 3:  # the layer at the flight's mean altitude
+            g = tpl.grid
+            k = int(np.clip((float(pos[:, 2].mean()) - g.origin[2]) // g.spacing_m[2], 0, g.shape[0] - 1))
+            from hpf_common.grid import GridSpec
+
+            tpl = DriftTemplate(GridSpec(g.origin[:2], g.spacing_m[:2], g.shape[1:]), tpl.components[:2, k],
+                                tpl.valid_from_s, tpl.name)
+        g = vm.grid
+        layer = int(np.clip((float(pos[:, 2].mean()) - g.origin[2]) // g.spacing_m[2], 0, g.shape[0] - 1))
+        made.append(fig.plot_trajectory_over_drift(
+            out / "trajectory_drift.png", tpl, np.asarray(vm.occupied[layer]), pos[:, :2],
+            None if plan is None else plan[:, :2], pos[0, :2], data.goal[:2],
+            title=f"Track over the drift and the terrain (grey) at {g.origin[2] + (layer + 0.5) * g.spacing_m[2]:.0f} m"
+            " (fig. 19)"))
+        wind = Forecast(data.templates).sample(pos, data.odom_t)
+        made.append(fig.plot_drift_along_trajectory(out / "drift_along_trajectory.png", data.odom_t - data.odom_t[0],
+                                                    pos, wind))
+    if len(data.cmd_t):
+        bounds = [summary["controls"].get(n, {}) for n in data.cmd_names]
+        lo = np.array([b.get("lower_bound", np.nan) for b in bounds])
+        hi = np.array([b.get("upper_bound", np.nan) for b in bounds])
+        made.append(fig.plot_controls(out / "controls.png", data.cmd_t - data.cmd_t[0], data.cmd_names,
+                                      data.cmd_values, lo, hi))
     return made
 
 

@@ -112,7 +112,8 @@ class Scenario:
             params.setdefault(node, {}).update(values)
         sim = overrides.get("simulator_node", {})
         if "start_x_m" in sim and "start_y_m" in sim:
-            params.setdefault("planner_node", {})["start_m"] = [float(sim["start_x_m"]), float(sim["start_y_m"])]
+            planner = params.setdefault("planner_node", {})
+            planner["start_m"] = _planner_start(planner, {**params.get("simulator_node", {}), **sim})
         mission = dict(self.mission)
         mission.update(overrides.get(SUPERVISOR, {}))
         return Scenario(self.name, self.path, params, self.description, mission)
@@ -124,6 +125,14 @@ class Scenario:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(yaml.safe_dump(doc, sort_keys=False))
         return path
+
+
+def _planner_start(planner: dict[str, Any], sim: dict[str, Any]) -> list[float]:
+    """The planner's ``start_m`` from the simulator's start: [x, y], with ``dimensions`` 3 [x, y, z]."""
+    start = [float(sim["start_x_m"]), float(sim["start_y_m"])]
+    if int(planner.get("dimensions", 2)) == 3:
+        start.append(float(sim.get("start_z_m", 50.0)))  # simulator_node's default start altitude
+    return start
 
 
 def load_scenario(name_or_path: str) -> Scenario:
@@ -163,6 +172,6 @@ def load_scenario(name_or_path: str) -> Scenario:
     planner = params.setdefault("planner_node", {})
     if "start_m" not in planner and "start_x_m" in sim and "start_y_m" in sim:
         # the first plan starts where the vehicle will take off (odometry takes over once it flies)
-        planner["start_m"] = [float(sim["start_x_m"]), float(sim["start_y_m"])]
+        planner["start_m"] = _planner_start(planner, sim)
     mission = dict(params.get(SUPERVISOR, {}))
     return Scenario(path.stem, path, params, str(mission.get("description", "")), mission)

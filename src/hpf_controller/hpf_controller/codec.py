@@ -7,18 +7,18 @@
   carried (decoded as None).
 - ``uav/cmd``: sensor_msgs/JointState, ``name`` = control names, ``position`` = values,
   ``velocity`` = rates, ``effort`` empty.
-- ``uav/trajectory``/paths: nav_msgs/Path, one PoseStamped per point, stamped with its time.
+- ``uav/trajectory``: nav_msgs/Path, one PoseStamped per point, stamped with its time, ``header.stamp``
+  the last point's (:class:`TrailPath`, built with the one Path encoder :mod:`hpf_common.ros.paths`).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import CodecError, seconds_to_stamp, stamp_to_seconds
-from geometry_msgs.msg import PoseStamped
+from hpf_common.ros.paths import path_to_msg
 from hpf_common.ros.status import status_to_msg
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import JointState
@@ -32,7 +32,6 @@ __all__ = [
     "status_msg",
     "odometry_from_msg",
     "odometry_to_msg",
-    "path_to_msg",
     "TrailPath",
 ]
 
@@ -112,51 +111,13 @@ def command_from_msg(msg: JointState, names: Sequence[str] | None = None) -> Con
         raise CodecError(f"bad command: {exc}") from exc
 
 
-def path_to_msg(points: np.ndarray, stamps: np.ndarray | Sequence[float] | None, frame_id: str = "map") -> Path:
-    """nav_msgs/Path from (n, 2|3) points (z = 0 for 2-D), poses stamped with ``stamps`` (s) if given.
-
-    Each pose's orientation points along the next segment (yaw only).
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] not in (2, 3) or not np.all(np.isfinite(pts)):
-        raise CodecError(f"path points must be a finite (n, 2|3) array, got shape {pts.shape}")
-    n = pts.shape[0]
-    t = np.zeros(n) if stamps is None else np.asarray(stamps, dtype=np.float64).reshape(-1)
-    if t.shape != (n,):
-        raise CodecError(f"path has {n} points but {t.size} stamps")
-    msg = Path()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = seconds_to_stamp(float(t[-1]) if n and stamps is not None else 0.0)
-    for k in range(n):  # one message object per pose; n is a path length, not a grid
-        msg.poses.append(_pose(frame_id, pts[k], float(t[k]), _yaw(pts, k)))
-    return msg
-
-
-def _yaw(pts: np.ndarray, k: int) -> float:
-    """Pose ``k``'s heading: along the next segment, the last one along the segment before (0 alone)."""
-    n = len(pts)
-    if n < 2:
-        return 0.0
-    a, b = (k, k + 1) if k + 1 < n else (k - 1, k)
-    return math.atan2(pts[b, 1] - pts[a, 1], pts[b, 0] - pts[a, 0])
-
-
-def _pose(frame_id: str, point: np.ndarray, stamp_s: float, yaw: float) -> PoseStamped:
-    ps = PoseStamped()
-    ps.header.frame_id = frame_id
-    ps.header.stamp = seconds_to_stamp(max(stamp_s, 0.0))
-    ps.pose.position.x, ps.pose.position.y = float(point[0]), float(point[1])
-    ps.pose.position.z = float(point[2]) if len(point) == 3 else 0.0
-    ps.pose.orientation.z, ps.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
-    return ps
-
-
 class TrailPath:
-    """The ``uav/trajectory`` message of a growing trail, each pose built once.
+    """The ``uav/trajectory`` message of a growing trail, each pose built once (by the one Path encoder).
 
-    :func:`path_to_msg` of the whole trail gives the same message; a trail of a few thousand points sent every
-    second cost the simulator a tenth of its time in message objects. The trail may lose points at its front
-    (a length cap); points are known by their stamps, which increase.
+    :func:`~hpf_common.ros.paths.path_to_msg` of the whole trail, stamped with its last point's time, gives
+    the same message; a trail of a few thousand points sent every second cost the simulator a tenth of its
+    time in message objects. The trail may lose points at its front (a length cap); points are known by
+    their stamps, which increase.
     """
 
     def __init__(self, frame_id: str = "map") -> None:
@@ -170,7 +131,7 @@ class TrailPath:
         pts = np.asarray(points, dtype=np.float64)
         t = np.asarray(stamps, dtype=np.float64).reshape(-1)
         if pts.ndim != 2 or pts.shape[1] not in (2, 3) or t.shape != (pts.shape[0],) \
-                or not np.all(np.isfinite(pts)):
+                or not np.all(np.isfinite(pts)) or not np.all(np.isfinite(t)):
             raise CodecError(f"trail points must be a finite (n, 2|3) array with n stamps, got {pts.shape}, {t.shape}")
         poses, n = self._msg.poses, len(t)
         if n == 0 or (self._stamps and t[0] < self._stamps[0]):  # not this trail's continuation: anew
@@ -179,12 +140,10 @@ class TrailPath:
         drop = int(np.searchsorted(np.asarray(self._stamps), t[0])) if self._stamps else 0
         del poses[:drop], self._stamps[:drop]
         m = len(self._stamps)  # poses built: points 0 .. m-1
-
-        if 0 < m < n:  # the former last pose now has a next segment to point along
-            poses[m - 1] = _pose(self.frame_id, pts[m - 1], float(t[m - 1]), _yaw(pts, m - 1))
-        for k in range(m, n):
-            poses.append(_pose(self.frame_id, pts[k], float(t[k]), _yaw(pts, k)))
-            self._stamps.append(float(t[k]))
+        if m < n:  # the new points' poses, and the former last one's again: it now has a next segment
+            lo = max(m - 1, 0)
+            poses[lo:] = path_to_msg(pts[lo:], t[lo:], frame_id=self.frame_id).poses
+            self._stamps.extend(t[m:].tolist())
         self._msg.header.stamp = seconds_to_stamp(float(t[-1]) if len(t) else 0.0)
         return self._msg
 

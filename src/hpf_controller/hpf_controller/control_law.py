@@ -27,6 +27,11 @@ The desired velocity
 --------------------
 ``v_des`` = cruise ground speed x the guidance direction in x-y (the paper uses -grad V
 itself), plus for 3-D motion an altitude-hold rate ``clip(k_h (z_target - z), +-w_max)``.
+A 3-D guidance direction ``(gx, gy, gz)`` (a 3-D plan, issue 22) replaces the altitude hold:
+``v_des`` = cruise x the 3-D direction, its flight-path angle ``atan2(gz, |g_xy|)``. The
+fixed-wing is climb-limited: that angle is clipped to +-``max_flight_path_angle_rad`` and the
+climb/sink rate to +-``max_climb_rate_mps`` (the horizontal part keeps its direction, the
+speed stays the cruise speed); the spherical model (eq. 22) flies the direction unclipped.
 With wind compensation (default) the law aims the AIR-relative velocity G(lambda) at the
 air vector that makes the ground track follow the guidance (the wind triangle, airspeed
 held inside [v_air_min, v_air_max]); without it ``v_des`` is compared with G(lambda)
@@ -92,7 +97,9 @@ class ControllerConfig:
     altitude_gain_per_s : float
         k_h of the altitude-hold rate, 1/s.
     max_climb_rate_mps : float
-        w_max, the largest demanded climb/sink rate, m/s.
+        w_max, the largest demanded climb/sink rate, m/s (the altitude hold, and a climb-limited 3-D demand).
+    max_flight_path_angle_rad : float
+        gamma_max of a climb-limited vehicle (the fixed-wing) following a 3-D guidance, rad in (0, pi/2).
     gain_lambda : tuple of float or None
         Diagonal K_lambda (one per lambda component); None = the model's defaults.
     gain_u : tuple of float or None
@@ -117,6 +124,7 @@ class ControllerConfig:
     target_altitude_m: float | None = 50.0
     altitude_gain_per_s: float = 0.3
     max_climb_rate_mps: float = 2.5
+    max_flight_path_angle_rad: float = 0.26
     gain_lambda: tuple[float, ...] | None = None
     gain_u: tuple[float, ...] | None = None
     rate_limit: tuple[float, ...] | None = None
@@ -132,6 +140,8 @@ class ControllerConfig:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not (np.isfinite(self.max_flight_path_angle_rad) and 0 < self.max_flight_path_angle_rad < np.pi / 2):
+            raise ValueError(f"max_flight_path_angle_rad must be in (0, pi/2), got {self.max_flight_path_angle_rad}")
         lo, hi = self.min_air_speed_mps, self.max_air_speed_mps
         if lo is not None and hi is not None and not hi > lo:
             raise ValueError(f"max_air_speed_mps {self.max_air_speed_mps} must exceed min_air_speed_mps "
@@ -177,21 +187,42 @@ class ControlStep:
     air_demand: np.ndarray
 
 
-def desired_velocity(direction_xy: np.ndarray, position: np.ndarray, config: ControllerConfig,
-                     fallback_heading_rad: float = 0.0) -> np.ndarray:
-    """v_des (3,): cruise x guidance direction in x-y, plus the altitude-hold rate.
+def desired_velocity(direction: np.ndarray, position: np.ndarray, config: ControllerConfig,
+                     fallback_heading_rad: float = 0.0, *, climb_limited: bool = True) -> np.ndarray:
+    """v_des (3,) from a 2-D guidance direction (x-y, plus the altitude hold) or a 3-D one (x, y, z).
 
-    Where the guidance vanishes (target, obstacle interior) the vehicle keeps its heading.
+    2 components: cruise x the direction in x-y, plus the altitude-hold rate. 3 components: cruise x the
+    3-D direction, its flight-path angle clipped to +-``max_flight_path_angle_rad`` and its vertical rate to
+    +-``max_climb_rate_mps`` when ``climb_limited`` (the fixed-wing), the direction as it is when not (the
+    spherical model). Where the guidance vanishes (target, obstacle interior) the vehicle keeps its heading,
+    level (3-D) or on the altitude hold (2-D); a 3-D direction straight up or down keeps the heading too.
     """
-    d = np.asarray(direction_xy, float)[:2]
+    raw = np.asarray(direction, float).reshape(-1)
+    c = config
+    if raw.size >= 3:
+        d3 = raw[:3]
+        n3 = float(np.linalg.norm(d3))
+        if n3 <= 1e-9:
+            return c.cruise_speed_mps * np.array([np.cos(fallback_heading_rad), np.sin(fallback_heading_rad), 0.0])
+        d3 = d3 / n3
+        h = float(np.hypot(d3[0], d3[1]))
+        unit = d3[:2] / h if h > 1e-9 else np.array([np.cos(fallback_heading_rad), np.sin(fallback_heading_rad)])
+        if not climb_limited:
+            return c.cruise_speed_mps * (d3 if h > 1e-9 else np.array([0.0, 0.0, np.sign(d3[2])]))
+        limit = c.max_flight_path_angle_rad
+        gamma = float(np.clip(np.arctan2(d3[2], h), -limit, limit))
+        vz = float(np.clip(c.cruise_speed_mps * np.sin(gamma), -c.max_climb_rate_mps, c.max_climb_rate_mps))
+        vh = float(np.sqrt(max(c.cruise_speed_mps ** 2 - vz * vz, 0.0)))
+        return np.array([vh * unit[0], vh * unit[1], vz])
+    d = raw[:2]
     n = float(np.hypot(d[0], d[1]))
     d = d / n if n > 1e-9 else np.array([np.cos(fallback_heading_rad), np.sin(fallback_heading_rad)])
-    if config.target_altitude_m is None:
+    if c.target_altitude_m is None:
         vz = 0.0
     else:
-        vz = float(np.clip(config.altitude_gain_per_s * (config.target_altitude_m - position[2]),
-                           -config.max_climb_rate_mps, config.max_climb_rate_mps))
-    return np.array([config.cruise_speed_mps * d[0], config.cruise_speed_mps * d[1], vz])
+        vz = float(np.clip(c.altitude_gain_per_s * (c.target_altitude_m - position[2]),
+                           -c.max_climb_rate_mps, c.max_climb_rate_mps))
+    return np.array([c.cruise_speed_mps * d[0], c.cruise_speed_mps * d[1], vz])
 
 
 def air_demand(v_des: np.ndarray, wind: np.ndarray, config: ControllerConfig) -> np.ndarray:
@@ -266,7 +297,7 @@ class HyperStateController:
         # heading rate) dominate the least-squares balance of eq. 15 and starve the others
         return np.clip(self.gain_lambda * metric * err, -limit, limit)
 
-    def step(self, position: np.ndarray, lam: np.ndarray, u: np.ndarray, direction_xy: np.ndarray,
+    def step(self, position: np.ndarray, lam: np.ndarray, u: np.ndarray, direction: np.ndarray,
              wind: np.ndarray, dt_s: float) -> ControlStep:
         """One step of eq. 15-18: u_{k+1} from u_k (bounded exactly, see the module docstring).
 
@@ -278,8 +309,9 @@ class HyperStateController:
             lambda (air-relative), as the model defines it.
         u : ndarray (m,)
             u_k, inside the bounds.
-        direction_xy : ndarray (2,)
-            Guidance unit vector at X (zero at the target / inside obstacles).
+        direction : ndarray (2,) or (3,)
+            Guidance unit vector at X (zero at the target / inside obstacles): x-y (2-D guidance, the altitude
+            hold gives the vertical demand) or x, y, z (3-D guidance, climb-limited for the fixed-wing).
         wind : ndarray (3,)
             Wind at X the law compensates (the forecast), m/s; ignored when compensation is off.
         dt_s : float
@@ -291,7 +323,8 @@ class HyperStateController:
         u = np.asarray(u, float)
         model = self.model
         ground_heading = float(lam[model.heading_index])
-        v_des = desired_velocity(direction_xy, position, self.config, ground_heading)
+        v_des = desired_velocity(direction, position, self.config, ground_heading,
+                                 climb_limited=isinstance(model, FixedWingModel))
         demand = air_demand(v_des, wind, self.config)
         f_star = self.lambda_demand(lam, u, demand)
         q = self.gain_u * (model.J_u(lam, u).T @ (f_star - model.F(lam, u)))

@@ -2,7 +2,8 @@
 
 ROS glue around :class:`~hpf_controller.flight_modes.FlightModes` (tracking, the hold of a planned wait, the
 failsafe loiter, the deterministic lockstep's answers: see that module). Subscribes ``hpf/guidance``,
-``uav/odom``, ``drift/templates``, ``map``, ``hpf/heartbeat`` (the planner's liveness) and, in the lockstep,
+``uav/odom``, ``drift/templates``, ``map``, ``map_3d`` (3-D voxels: the failsafe loiter's fence at the vehicle's
+altitude without a 2-D map), ``hpf/heartbeat`` (the planner's liveness) and, in the lockstep,
 ``hpf/status`` (its acknowledgements). Publishes ``uav/cmd`` (JointState: bounded controls and their rates)
 every ``1 / rate_hz`` of node time (sim time with ``use_sim_time``; in the lockstep one per odometry),
 ``uav/controller_status`` (diagnostics, 1 Hz and at each change) and ``uav/controller_heartbeat``.
@@ -19,9 +20,10 @@ from drift_forecast.codec import (
     heartbeat_to_msg,
     occupancy_from_msg,
     template_from_msg,
+    voxels_from_msg,
 )
 from hpf_common.liveness import HEARTBEAT_PERIOD_S, Beat, new_instance_id
-from hpf_common.ros.node import ManagedNode, run_node
+from hpf_common.ros.node import ManagedNode, core_property, run_node
 from hpf_common.ros.params import declare_parameters
 from hpf_common.ros.qos import lockstep_qos, qos
 from hpf_common.workspace import Workspace
@@ -49,6 +51,8 @@ PARAMS = {  # name: (default, description, range)
     "hold_altitude": (True, "add the altitude-hold rate (False: level flight demand only)", None),
     "altitude_gain_per_s": (0.3, "k_h of the altitude hold, 1/s", (1e-4, 100.0)),
     "max_climb_rate_mps": (2.5, "largest climb/sink demand, m/s", (0.01, 100.0)),
+    "max_flight_path_angle_rad": (0.26, "fixed-wing on a 3-D guidance: the demanded flight-path angle is clipped to "
+                                  "+- this (and the climb rate to max_climb_rate_mps), rad", (0.01, 1.5)),
     "gain_lambda": ([0.0], "diagonal K_lambda (3 values; [0] = the model's defaults)", None),
     "gain_u": ([0.0], "diagonal K_u (one per control; [0] = defaults)", None),
     "rate_limit": ([0.0], "K of eq. 17 per control, units/s ([0] = defaults)", None),
@@ -84,17 +88,12 @@ PARAMS = {  # name: (default, description, range)
 }
 
 
-def _core(name: str) -> Any:
-    """A read-only view of the core's attribute ``name`` (what in-process tests and tools read)."""
-    return property(lambda self: getattr(self.core, name), doc=f"The flight modes' ``{name}``.")
-
-
 class ControllerNode(ManagedNode):
     """Publishes bounded controls at a fixed rate; loiters when its inputs go stale (a managed node)."""
 
-    mode, reason, u, loiter_u, ctl = _core("mode"), _core("reason"), _core("u"), _core("loiter_u"), _core("ctl")
-    guidance, guidance_id, planner = _core("guidance"), _core("guidance_id"), _core("planner")
-    hold, held, _hold_note = _core("hold"), _core("held"), _core("hold_note")
+    mode, reason, u, loiter_u, ctl = map(core_property, ("mode", "reason", "u", "loiter_u", "ctl"))
+    guidance, guidance_id, planner = map(core_property, ("guidance", "guidance_id", "planner"))
+    hold, held, _hold_note = map(core_property, ("hold", "held", "hold_note"))
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("controller_node", **kwargs)
@@ -120,6 +119,7 @@ class ControllerNode(ManagedNode):
         self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"))
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"))
         self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"))
+        self.create_subscription(PointCloud2, "map_3d", self._on_map_3d, qos("map_3d"))
         if lockstep:
             self.create_subscription(DiagnosticArray, "hpf/status", self._on_planner_status, qos("hpf/status"))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -226,6 +226,12 @@ class ControllerNode(ManagedNode):
             self.core.set_workspace(Workspace(occ.grid, occ.obstacle_mask()))
         except ValueError as exc:
             self._reject("map", exc)
+
+    def _on_map_3d(self, msg: PointCloud2) -> None:
+        try:
+            self.core.set_voxels(voxels_from_msg(msg, frame_id=self.values["frame_id"]))
+        except ValueError as exc:
+            self._reject("map_3d", exc)
 
     def _on_tick(self) -> None:
         self._send(self.core.tick(self._now(), self._steady()))

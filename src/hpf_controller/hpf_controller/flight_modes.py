@@ -6,7 +6,9 @@ planner's heartbeats and lockstep acknowledgements (:mod:`hpf_controller.planner
 and steady time it came. Out: the command, the mode (``start``, ``tracking``, ``hold``, ``loiter``), its reason,
 the status values; each change is said once (docs/vehicle.md has the rules in full).
 
-- Tracking: the hyper-state law (eq. 15-18) follows the guidance direction, interpolated at the vehicle.
+- Tracking: the hyper-state law (eq. 15-18) follows the guidance direction, interpolated at the vehicle: x-y with
+  the altitude hold on a 2-D guidance, x, y, z on a 3-D one (``gz`` is the climb/descent demand; the fixed-wing's
+  flight-path angle is limited, :func:`~hpf_controller.control_law.desired_velocity`).
 - Failsafe loiter: odometry older than ``timeout_s``, no guidance, or guidance lost (no publisher on
   ``hpf/guidance``, the planner's heartbeat silent or not vouching for it, with ``guidance_max_age_s`` > 0 a
   message older than that). A wind-compensated circle inside the map while the vehicle's state is known
@@ -26,10 +28,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, Liveness
 from hpf_common.template import DriftTemplate
-from hpf_common.workspace import Workspace
+from hpf_common.workspace import VoxelMap, Workspace
 
 from .control_law import HyperStateController, lambda_from_odometry, loiter_controls
 from .failsafe import FailsafeLoiter, peak_wind_mps
@@ -102,6 +105,7 @@ class FlightModes:
         self.mode = "start"
         self.reason = "waiting for guidance and odometry"
         self.workspace: Workspace | None = None  # the failsafe loiter's geofence (else the guidance's free cells)
+        self.voxels: VoxelMap | None = None  # the 3-D map: its layer at the vehicle's altitude fences the loiter
         self.failsafe: FailsafeLoiter | None = None  # the failsafe episode's orbit
         self._failsafe_note = ""
         # deterministic lockstep: the digest of the guidance held (what the planner's acknowledgement names); the
@@ -139,6 +143,26 @@ class FlightModes:
     def set_workspace(self, workspace: Workspace) -> None:
         """The map: the failsafe loiter's geofence."""
         self.workspace = workspace
+
+    def set_voxels(self, voxels: VoxelMap) -> None:
+        """The 3-D map (``map_3d``): without a 2-D map, the failsafe loiter is fenced by its layer at the vehicle."""
+        self.voxels = voxels
+
+    def _fence(self) -> Workspace | None:
+        """The failsafe loiter's geofence (None: none).
+
+        The 2-D map, else the 3-D map's layer at the vehicle's altitude, else the free cells of a 2-D guidance.
+        """
+        if self.workspace is not None:
+            return self.workspace
+        if self.voxels is not None and self.odom is not None:
+            g = self.voxels.grid
+            k = int(np.clip((self.odom.position[2] - g.origin[2]) // g.spacing_m[2], 0, g.shape[0] - 1))
+            return Workspace(GridSpec(g.origin[:2], g.spacing_m[:2], g.shape[1:]), np.asarray(self.voxels.occupied[k]))
+        if self.guidance is not None and self.guidance.grid.ndim == 2:
+            free = np.hypot(self.guidance.direction[0], self.guidance.direction[1]) > 0
+            return Workspace(self.guidance.grid, ~free)
+        return None
 
     def on_planner_ack(self, ack: LockstepAck | None) -> bool:
         """The planner's lockstep acknowledgement; True when it is the latest (then try :meth:`lockstep_answer`)."""
@@ -237,10 +261,7 @@ class FlightModes:
             return self.failsafe
         assert self.odom is not None
         c = self.config
-        ws = self.workspace
-        if ws is None and self.guidance is not None and self.guidance.grid.ndim == 2:
-            free = np.hypot(self.guidance.direction[0], self.guidance.direction[1]) > 0
-            ws = Workspace(self.guidance.grid, ~free)
+        ws = self._fence()
         try:
             if ws is None:
                 raise ValueError("no map and no guidance to fence it")
@@ -347,7 +368,7 @@ class FlightModes:
                 assert self.hold is not None
                 direction = self.hold.direction(pos)
             else:
-                direction = self.guidance.direction_at(pos)[:2]
+                direction = self.guidance.direction_at(pos)  # x-y, or x, y, z of a 3-D guidance
             step = self.ctl.step(pos, lam, self.u, direction, wind, h)
             self.u, u_dot = step.u, step.u_dot
         mode = "loiter" if stale else ("hold" if ahead > 0 else "tracking")

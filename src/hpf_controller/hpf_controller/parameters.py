@@ -40,6 +40,7 @@ def controller_from_values(v: Mapping[str, Any]) -> HyperStateController:
     config = ControllerConfig(
         cruise_speed_mps=v["cruise_speed_mps"], target_altitude_m=v["target_altitude_m"] if v["hold_altitude"]
         else None, altitude_gain_per_s=v["altitude_gain_per_s"], max_climb_rate_mps=v["max_climb_rate_mps"],
+        max_flight_path_angle_rad=v["max_flight_path_angle_rad"],
         gain_lambda=vec("gain_lambda"), gain_u=vec("gain_u"), rate_limit=vec("rate_limit"), law=v["law"],
         wind_compensation=v["wind_compensation"], min_air_speed_mps=v["min_air_speed_mps"] or None,
         max_air_speed_mps=v["max_air_speed_mps"] or None, speed_reference=v["speed_reference"])

@@ -7,7 +7,10 @@ the time (the :class:`hpf_common.timeline.Forecast` rule: templates switch at th
 ``valid_from_s``, the first holds before the first stamp), optionally perturbed by a seeded
 forecast error so that the truth the vehicle flies in differs from the forecast the planner
 and controller know. Events: entering an obstacle cell, leaving the workspace, ground contact,
-stall (airspeed below the model's stall speed), each reported once when it begins.
+stall (airspeed below the model's stall speed), each reported once when it begins. Over terrain (a
+:class:`~hpf_common.workspace.VoxelMap`, ``terrain``): an occupied voxel of the ground (the occupied run at
+the bottom of its column, or below the column's ground height) is ``ground``, any other occupied voxel
+(an overhang, a floating obstacle) is ``obstacle``, a point outside the voxels' box is ``left_workspace``.
 
 :func:`simulate_closed_loop` couples the plant with :class:`HyperStateController` (eq. 15-18)
 and a guidance field and returns the record behind the paper's figures 18-20.
@@ -25,7 +28,7 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.interpolate import PointSampler
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
-from hpf_common.workspace import Workspace
+from hpf_common.workspace import VoxelMap, Workspace
 
 from .control_law import HyperStateController
 from .models import FixedWingModel, SphericalModel, VehicleModel
@@ -39,6 +42,7 @@ __all__ = [
     "SimulationResult",
     "Simulator",
     "WindModel",
+    "ground_voxels",
     "path_deviation",
     "simulate_closed_loop",
 ]
@@ -243,17 +247,22 @@ class Simulator:
         z of the ground, m.
     dt_s : float
         RK4 step, at most :data:`MAX_STEP_S`.
+    terrain : VoxelMap, optional
+        3-D obstacles and ground (``map_3d``): the events over terrain (module docstring); with it the 2-D
+        ``workspace`` is not used for the events.
     """
 
     def __init__(self, model: VehicleModel | FixedWingModel | SphericalModel, position: np.ndarray,
                  lam: np.ndarray, u: np.ndarray, *, wind: WindModel | None = None,
                  workspace: Workspace | None = None, ground_altitude_m: float = 0.0, dt_s: float = MAX_STEP_S,
-                 start_time_s: float = 0.0) -> None:
+                 start_time_s: float = 0.0, terrain: VoxelMap | None = None) -> None:
         if not (np.isfinite(dt_s) and 0 < dt_s <= MAX_STEP_S):
             raise ValueError(f"dt_s must be in (0, {MAX_STEP_S}] s, got {dt_s}")
         self.model = model
         self.wind = wind or WindModel()
         self.workspace = workspace
+        self._ground_voxels: np.ndarray | None = None
+        self.terrain = terrain
         self.ground_altitude_m = float(ground_altitude_m)
         self.dt_s = float(dt_s)
         self.t = float(start_time_s)
@@ -268,6 +277,16 @@ class Simulator:
         if not (np.all(np.isfinite(self.position)) and np.all(np.isfinite(self.lam))):
             raise ValueError(f"initial state must be finite, got X={self.position}, lambda={self.lam}")
         self.check_events()
+
+    @property
+    def terrain(self) -> VoxelMap | None:
+        """The 3-D map the events are checked against (None: the 2-D ``workspace`` and ``ground_altitude_m``)."""
+        return self._terrain
+
+    @terrain.setter
+    def terrain(self, voxels: VoxelMap | None) -> None:
+        self._terrain = voxels
+        self._ground_voxels = None if voxels is None else ground_voxels(voxels)
 
     def set_controls(self, u: np.ndarray, u_dot: np.ndarray | None = None) -> None:
         """Hold u from now on; a command outside the bounds is saturated there (and counted)."""
@@ -316,7 +335,9 @@ class Simulator:
         now: dict[str, str] = {}
         p = self.position
         ws = self.workspace
-        if ws is not None:
+        if self._terrain is not None:
+            self._terrain_events(now)
+        elif ws is not None:
             nd = ws.grid.ndim
             lo, hi = ws.grid.origin, ws.grid.upper
             if not all(lo[i] <= p[i] <= hi[i] for i in range(nd)):
@@ -336,6 +357,24 @@ class Simulator:
                 self.events.append(Event(self.t, kind, (float(p[0]), float(p[1]), float(p[2])), detail))
                 _LOG.warning("t=%.2f s: %s: %s", self.t, kind, detail)
         self._active = set(now)
+
+    def _terrain_events(self, now: dict[str, str]) -> None:
+        """The events of the position over the 3-D map (module docstring), into ``now``."""
+        vm, ground = self._terrain, self._ground_voxels
+        assert vm is not None and ground is not None
+        p, g = self.position, vm.grid
+        lo, hi = g.origin, g.upper
+        if not all(lo[i] <= p[i] <= hi[i] for i in range(3)):
+            now["left_workspace"] = f"outside the 3-D map {g.origin}..{g.upper}"
+            return
+        cell = tuple(min(int((p[i] - lo[i]) / g.spacing_m[i]), g.shape[2 - i] - 1) for i in (2, 1, 0))
+        if not bool(vm.occupied[cell]):
+            return
+        if bool(ground[cell]):
+            now["ground"] = (f"entered ground voxel {cell} at {p[2]:.1f} m (terrain "
+                             f"{float(vm.ground_m[cell[1], cell[2]]):.1f} m)")
+        else:
+            now["obstacle"] = f"entered occupied voxel {cell} above the ground"
 
     def odometry(self, stamp_s: float | None = None) -> VehicleOdometry:
         """The state as ``uav/odom`` reports it (attitude from the flight-path angles, rates approximate).
@@ -357,6 +396,19 @@ class Simulator:
                                orientation_xyzw=q, angular_velocity=omega, airspeed_mps=float(self.lam[0]))
 
 
+def ground_voxels(voxels: VoxelMap) -> np.ndarray:
+    """Boolean ``grid.shape``: the occupied voxels that are ground.
+
+    The occupied run at the bottom of each column and any occupied voxel whose bottom lies below the column's ground
+    height; the other occupied voxels are obstacles above the ground.
+    """
+    occ = np.asarray(voxels.occupied)
+    run = np.logical_and.accumulate(occ, axis=0)
+    g = voxels.grid
+    bottoms = g.origin[2] + np.arange(g.shape[0])[:, None, None] * g.spacing_m[2]
+    return occ & (run | (bottoms < np.asarray(voxels.ground_m)[None] - 1e-9))
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     """Options of :func:`simulate_closed_loop`.
@@ -370,7 +422,8 @@ class SimulationConfig:
     duration_s : float
         Give up after this much simulated time, s.
     goal_xy : tuple of float or None
-        Target; the run ends ``reached`` within ``goal_radius_m`` of it (horizontally).
+        Target; the run ends ``reached`` within ``goal_radius_m`` of it (horizontally; a 3-D goal (x, y, z):
+        in 3-D).
     goal_radius_m : float
         m.
     ground_altitude_m : float
@@ -384,7 +437,7 @@ class SimulationConfig:
     dt_s: float = MAX_STEP_S
     control_period_s: float = 0.02
     duration_s: float = 600.0
-    goal_xy: tuple[float, float] | None = None
+    goal_xy: tuple[float, ...] | None = None
     goal_radius_m: float = 10.0
     ground_altitude_m: float = 0.0
     stop_on_event: bool = True
@@ -504,6 +557,7 @@ def simulate_closed_loop(
     workspace: Workspace | None = None,
     config: SimulationConfig | None = None,
     initial_airspeed_mps: float | None = None,
+    terrain: VoxelMap | None = None,
 ) -> SimulationResult:
     """Fly the guidance field with the hyper-state law (eq. 15-18) through the wind.
 
@@ -537,7 +591,7 @@ def simulate_closed_loop(
     lam0 = trim.lam.copy()
     lam0[model.heading_index] = start_heading_rad
     sim = Simulator(model, x0, lam0, trim.u, wind=wind, workspace=workspace, ground_altitude_m=cfg.ground_altitude_m,
-                    dt_s=cfg.dt_s)
+                    dt_s=cfg.dt_s, terrain=terrain)
     h = cfg.control_period_s
     n_max = int(np.ceil(cfg.duration_s / h))
     rows_t, rows_x, rows_l, rows_u, rows_ud, rows_w = [], [], [], [], [], []
@@ -572,7 +626,7 @@ def simulate_closed_loop(
         if new_events and cfg.stop_on_event:
             status = new_events[0].kind
             break
-        if goal is not None and float(np.hypot(*(sim.position[:2] - goal))) <= cfg.goal_radius_m:
+        if goal is not None and float(np.linalg.norm(sim.position[:goal.size] - goal)) <= cfg.goal_radius_m:
             status = "reached"
             break
     return SimulationResult(status=status, t=np.asarray(rows_t), X=np.asarray(rows_x), lam=np.asarray(rows_l),

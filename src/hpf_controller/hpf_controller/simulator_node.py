@@ -3,7 +3,8 @@
 ROS glue around :class:`~hpf_controller.vehicle_sim.VehicleSim` (the launcher, pacing, the deterministic
 lockstep's steps, the vehicle-side failsafe on command loss: see that module and docs/vehicle.md). Subscribes
 ``uav/cmd`` (held between commands), ``uav/controller_heartbeat``, ``drift/templates`` (the truth wind, plus the
-forecast error) and ``map`` (obstacles for event detection). Publishes ``uav/odom`` every ``odom_period_s`` of
+forecast error), ``map`` (obstacles for event detection) and ``map_3d`` (3-D voxels: ``ground`` and
+``obstacle`` events over the terrain, in place of the 2-D map's). Publishes ``uav/odom`` every ``odom_period_s`` of
 simulated time, ``uav/trajectory`` (the flown path, 1 Hz), ``uav/sim_status`` (diagnostics: events and the final
 state) and, with ``use_sim_time``, ``/clock``: the simulator IS the clock source, so its own stepping runs on a
 steady wall timer (``TICK_S``) scaled by ``real_time_factor``, never on the ``/clock`` it publishes.
@@ -15,8 +16,8 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from drift_forecast.codec import heartbeat_from_msg, occupancy_from_msg, template_from_msg
-from hpf_common.ros.node import ManagedNode, run_node
+from drift_forecast.codec import heartbeat_from_msg, occupancy_from_msg, template_from_msg, voxels_from_msg
+from hpf_common.ros.node import ManagedNode, core_property, run_node
 from hpf_common.ros.params import declare_parameters
 from hpf_common.ros.qos import lockstep_qos, qos
 from hpf_common.workspace import Workspace
@@ -93,11 +94,6 @@ PARAMS = {  # name: (default, description, range)
 }
 
 
-def _core(name: str) -> Any:
-    """A read-only view of the core's attribute ``name`` (what in-process tests and tools read)."""
-    return property(lambda self: getattr(self.core, name), doc=f"The vehicle logic's ``{name}``.")
-
-
 class SimulatorNode(ManagedNode):
     """Steps the plant on a steady timer; publishes odometry, clock, trajectory and status (a managed node).
 
@@ -106,7 +102,7 @@ class SimulatorNode(ManagedNode):
     ``activate`` starts the clock and the physics.
     """
 
-    sim, epoch, bad_inputs = _core("sim"), _core("epoch"), _core("bad_inputs")
+    sim, epoch, bad_inputs = map(core_property, ("sim", "epoch", "bad_inputs"))
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("simulator_node", **kwargs)
@@ -138,6 +134,7 @@ class SimulatorNode(ManagedNode):
                                  qos("uav/controller_heartbeat"))
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"))
         self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"))
+        self.create_subscription(PointCloud2, "map_3d", self._on_map_3d, qos("map_3d"))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(TICK_S, self.core.tick, clock=steady)
         self.create_timer(1.0, self._publish_slow, clock=steady)
@@ -192,6 +189,12 @@ class SimulatorNode(ManagedNode):
             self.core.set_workspace(Workspace(occ.grid, occ.obstacle_mask()))
         except ValueError as exc:
             self._reject("map", exc)
+
+    def _on_map_3d(self, msg: PointCloud2) -> None:
+        try:
+            self.core.set_voxels(voxels_from_msg(msg, frame_id=self.values["frame_id"]))
+        except ValueError as exc:
+            self._reject("map_3d", exc)
 
     def _publish_state(self, odom: VehicleOdometry) -> None:
         if self.pub_clock is not None and (not self.core.config.lockstep or self._clock_due(odom.stamp_s)):

@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from hpf_common.liveness import Beat, Liveness
 from hpf_common.template import DriftTemplate
-from hpf_common.workspace import Workspace
+from hpf_common.workspace import VoxelMap, Workspace
 
 from .control_law import loiter_controls
 from .failsafe import FailsafeLoiter, peak_wind_mps
@@ -149,6 +149,10 @@ class VehicleSim:
     def set_workspace(self, workspace: Workspace) -> None:
         """The map: obstacles and the workspace extent for the events, the failsafe loiter's geofence."""
         self.sim.workspace = workspace
+
+    def set_voxels(self, voxels: VoxelMap) -> None:
+        """The 3-D map (``map_3d``): the events over terrain (``ground``, ``obstacle``), in place of the 2-D map's."""
+        self.sim.terrain = voxels
 
     def reject(self, message: str) -> None:
         """An input refused at the edge: counted (``bad_inputs``) and reported."""

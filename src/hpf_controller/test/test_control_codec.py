@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
+from hpf_common.ros.paths import path_from_msg, path_to_msg  # the one nav_msgs/Path codec
 from hpf_controller.codec import (
     CodecError,
     command_from_msg,
     command_to_msg,
     odometry_from_msg,
     odometry_to_msg,
-    path_to_msg,
 )
 from hpf_controller.state import (
     FIXED_WING_CONTROLS,
@@ -17,7 +17,6 @@ from hpf_controller.state import (
     attitude_quaternion,
     quaternion_to_euler,
 )
-from hpf_planner.codec import path_from_msg  # the one nav_msgs/Path decoder
 
 
 def _rot(q):
@@ -104,7 +103,7 @@ def test_trail_path_equals_path_to_msg_of_the_whole_trail_as_it_grows_and_loses_
     # grows by 0, 1 and many points; then a length cap drops the front; then a new trail (earlier stamps) starts
     for lo, hi in [(0, 1), (0, 1), (0, 2), (0, 7), (0, 30), (5, 31), (12, 60), (12, 60), (0, 3)]:
         got = trail.update(pts[lo:hi], stamps[lo:hi])
-        want = path_to_msg(pts[lo:hi], stamps[lo:hi], "map")
+        want = path_to_msg(pts[lo:hi], stamps[lo:hi], stamp_s=stamps[hi - 1], frame_id="map")
         assert got == want, (lo, hi)
     with pytest.raises(CodecError):
         trail.update(np.full((2, 3), np.nan), [0.0, 1.0])

@@ -29,7 +29,8 @@ TARGET = np.array([700.0, 500.0])
 TICK_S = 0.02  # 1 / rate_hz
 #: controller_node's defaults for the law and the loiter
 VALUES = {"model": "fixed_wing", "cruise_speed_mps": 15.0, "target_altitude_m": 50.0, "hold_altitude": True,
-          "altitude_gain_per_s": 0.3, "max_climb_rate_mps": 2.5, "gain_lambda": [0.0], "gain_u": [0.0],
+          "altitude_gain_per_s": 0.3, "max_climb_rate_mps": 2.5, "max_flight_path_angle_rad": 0.26,
+          "gain_lambda": [0.0], "gain_u": [0.0],
           "rate_limit": [0.0], "law": "stabilised", "wind_compensation": True, "min_air_speed_mps": 0.0,
           "max_air_speed_mps": 0.0, "speed_reference": "ground", "loiter_airspeed_mps": 15.0, "loiter_bank_rad": 0.35}
 

@@ -24,7 +24,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -197,6 +197,20 @@ def _write_outputs(result: PlanResult, out_dir: Path, plot: bool) -> list[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _progress(quiet: bool) -> Callable[[int, float], None]:
+    """The solver's progress callback: a line on stderr at most every PROGRESS_PERIOD_S (none when ``quiet``)."""
+    t0 = time.monotonic()
+    last = [t0]
+
+    def report(k: int, r: float) -> None:
+        now = time.monotonic()
+        if not quiet and now - last[0] >= PROGRESS_PERIOD_S:
+            last[0] = now
+            print(f"hpf-plan: iteration {k}, residual {r:.2e}, {now - t0:.1f} s", file=sys.stderr, flush=True)
+
+    return report
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``hpf-plan``; returns the exit status.
 
@@ -232,15 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--airspeed must be > 0, got {args.airspeed:g}")
         ws.require_free("start", start)
         ws.require_free("goal", goal)
-        t0 = time.monotonic()
-        last = [t0]
-
-        def report(k: int, r: float) -> None:
-            now = time.monotonic()
-            if not args.quiet and now - last[0] >= PROGRESS_PERIOD_S:
-                last[0] = now
-                print(f"hpf-plan: iteration {k}, residual {r:.2e}, {now - t0:.1f} s", file=sys.stderr, flush=True)
-
+        report = _progress(args.quiet)
         if not args.quiet and ws.grid.shape[0] * ws.grid.shape[1] >= 250_000:
             print(f"hpf-plan: solving on {ws.grid.shape[1]} x {ws.grid.shape[0]} cells ...", file=sys.stderr)
         result = plan(ws, templates, start, goal, options=options, airspeed_mps=args.airspeed, progress=report,
@@ -272,15 +278,7 @@ def _main_3d(argv: Sequence[str]) -> int:
     except _UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    t0 = time.monotonic()
-    last = [t0]
-
-    def report(k: int, r: float) -> None:
-        now = time.monotonic()
-        if not args.quiet and now - last[0] >= PROGRESS_PERIOD_S:
-            last[0] = now
-            print(f"hpf-plan: iteration {k}, residual {r:.2e}, {now - t0:.1f} s", file=sys.stderr, flush=True)
-
+    report = _progress(args.quiet)
     try:
         if not args.quiet:
             print(f"hpf-plan: planning in 3-D on {args.map} ...", file=sys.stderr)

@@ -17,12 +17,12 @@ import hashlib
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
-from drift_forecast.codec import CodecError, grid_from_cloud, grid_to_cloud, seconds_to_stamp, stamp_to_seconds
-from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped
+from drift_forecast.codec import CodecError, grid_from_cloud, grid_to_cloud, seconds_to_stamp
+from geometry_msgs.msg import Point, Pose, PoseArray
 from hpf_common.guidance import GuidanceField
+from hpf_common.ros.paths import path_from_msg, path_to_msg
 from hpf_common.ros.status import LEVELS, status_from_msg
 from hpf_common.ros.status import status_to_msg as _status_to_msg
-from nav_msgs.msg import Path
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -71,10 +71,6 @@ def _stamp(seconds: float) -> Time:
     return seconds_to_stamp(max(0.0, float(seconds)) if np.isfinite(seconds) else 0.0)
 
 
-def _yaw_quaternion(yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return np.sin(0.5 * yaw), np.cos(0.5 * yaw)
-
-
 def _pose(x: float, y: float, z: float, qz: float = 0.0, qw: float = 1.0) -> Pose:
     p = Pose()
     p.position.x, p.position.y, p.position.z = float(x), float(y), float(z)
@@ -87,57 +83,6 @@ def _xyz(points: np.ndarray) -> np.ndarray:
     if pts.shape[1] == 2:
         pts = np.hstack([pts, np.zeros((pts.shape[0], 1))])
     return pts
-
-
-def path_to_msg(
-    points: np.ndarray, pass_times_s: np.ndarray, *, stamp_s: float | None = None, frame_id: str = "map"
-) -> Path:
-    """Planned path -> nav_msgs/Path; each pose stamped with its planned pass time, yaw along the path."""
-    pts = _xyz(points)
-    times = np.asarray(pass_times_s, dtype=np.float64).ravel()
-    if times.shape[0] != pts.shape[0]:
-        raise CodecError(f"{pts.shape[0]} path points but {times.shape[0]} pass times")
-    step = np.diff(pts[:, :2], axis=0)
-    yaw = np.arctan2(step[:, 1], step[:, 0]) if step.size else np.zeros(0)
-    yaw = np.append(yaw, yaw[-1] if yaw.size else 0.0)
-    qz, qw = _yaw_quaternion(yaw)
-    msg = Path()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = _stamp(times[0] if stamp_s is None and times.size else (stamp_s or 0.0))
-    sec, nanosec = _stamps(times)
-    # the poses' fields set in place (a constructor per sub-message costs twice as much on a long path)
-    xyz, qz_l, qw_l = pts.tolist(), qz.tolist(), qw.tolist()
-    poses = []
-    for k in range(pts.shape[0]):
-        ps = PoseStamped()
-        header = ps.header
-        header.frame_id = frame_id
-        header.stamp.sec, header.stamp.nanosec = sec[k], nanosec[k]
-        position, orientation = ps.pose.position, ps.pose.orientation
-        position.x, position.y, position.z = xyz[k]
-        orientation.z, orientation.w = qz_l[k], qw_l[k]
-        poses.append(ps)
-    msg.poses = poses
-    return msg
-
-
-def _stamps(seconds: np.ndarray) -> tuple[list[int], list[int]]:
-    """:func:`_stamp` of many times at once: (sec, nanosec) lists."""
-    t = np.where(np.isfinite(seconds), np.maximum(seconds, 0.0), 0.0)
-    if np.any(t >= 2.0**31):
-        seconds_to_stamp(float(t[np.argmax(t >= 2.0**31)]))  # its CodecError, naming the value
-    sec = np.floor(t).astype(np.int64)
-    nanosec = np.round((t - sec) * 1e9).astype(np.int64)
-    carry = nanosec >= 1_000_000_000
-    sec, nanosec = sec + carry, nanosec - carry * 1_000_000_000
-    return sec.tolist(), nanosec.tolist()
-
-
-def path_from_msg(msg: Path) -> tuple[np.ndarray, np.ndarray]:
-    """nav_msgs/Path -> ((n, 3) points, (n,) pose stamps in s)."""
-    pts = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in msg.poses]).reshape(-1, 3)
-    times = np.array([stamp_to_seconds(p.header.stamp) for p in msg.poses])
-    return pts, times
 
 
 def poses_to_msg(points: np.ndarray, *, stamp_s: float | None = None, frame_id: str = "map") -> PoseArray:

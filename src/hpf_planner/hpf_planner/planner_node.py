@@ -27,10 +27,10 @@ from geometry_msgs.msg import Point, PoseArray, PoseStamped
 from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, new_instance_id
 from hpf_common.ros.node import ManagedNode, run_node
-from hpf_common.ros.params import parameter_values
+from hpf_common.ros.params import Param, declare_parameters, parameter_values
 from hpf_common.ros.qos import qos
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
@@ -43,22 +43,12 @@ from .planner_params import PARAMETERS, UNSET_DOUBLE_ARRAY, PlannerConfig
 from .replanner import Replanner
 from .replanner_3d import Replanner3D
 
-__all__ = ["PlannerConfig", "PlannerNode", "main"]
+__all__ = ["PARAMS", "PlannerConfig", "PlannerNode", "main"]
 
-
-
-def _range(rng: tuple[float, float] | tuple[int, int] | None) -> FloatingPointRange | IntegerRange | None:
-    if rng is None:
-        return None
-    if all(isinstance(x, int) for x in rng):
-        return IntegerRange(from_value=rng[0], to_value=rng[1])
-    return FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]))
-
-
-#: name: (default, description, range) as declared (``planner_params.PARAMETERS`` in ROS types).
-_PARAMS: dict[str, tuple[object, str, object]] = {
-    name: (Parameter.Type.DOUBLE_ARRAY if spec.default is UNSET_DOUBLE_ARRAY else spec.default, spec.description,
-           _range(spec.range)) for name, spec in PARAMETERS.items()
+#: ``planner_params.PARAMETERS`` as declared (``start_m``: a double array, uninitialized until given).
+PARAMS: dict[str, Param] = {
+    name: Param((), spec.description, spec.range, array_type="double") if spec.default is UNSET_DOUBLE_ARRAY
+    else Param(spec.default, spec.description, spec.range) for name, spec in PARAMETERS.items()
 }
 
 
@@ -71,13 +61,7 @@ class PlannerNode(ManagedNode):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__("planner_node", **kwargs)
-        for name, (default, text, rng) in _PARAMS.items():
-            desc = ParameterDescriptor(description=text)
-            if isinstance(rng, FloatingPointRange):
-                desc.floating_point_range = [rng]
-            elif isinstance(rng, IntegerRange):
-                desc.integer_range = [rng]
-            self.declare_parameter(name, default, desc)
+        declare_parameters(self, PARAMS)
         self.core: Replanner | Replanner3D | None = None  # made by configure
         self.guidance_id = ""  # the digest of the guidance on the wire ('' before the first)
         self.add_on_set_parameters_callback(self._on_set)
@@ -144,7 +128,7 @@ class PlannerNode(ManagedNode):
     # ---------------------------------------------------------------- parameters
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         values = self._values()
-        values.update({p.name: p.value for p in params if p.name in _PARAMS})
+        values.update({p.name: p.value for p in params if p.name in PARAMS})
         if self.core is not None:  # what the topics and the core were made for (configure)
             for name in ("frame_id", "dimensions"):
                 if values[name] != getattr(self.core.config, name):
@@ -163,7 +147,7 @@ class PlannerNode(ManagedNode):
             self._live.replan("parameters changed")
 
     def _values(self) -> dict[str, object]:
-        return parameter_values(self, _PARAMS)
+        return parameter_values(self, PARAMS)
 
     # ---------------------------------------------------------------- inputs: message -> core
     def _on_map(self, msg: OccupancyGrid) -> None:

@@ -28,7 +28,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 
-__all__ = ["ManagedNode", "close_executor", "run_node"]
+__all__ = ["ManagedNode", "close_executor", "core_property", "run_node"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -57,6 +57,11 @@ def close_executor(executor: Any, nodes: Iterable[Node] = (), *, timeout_s: floa
     executor.shutdown(timeout_sec=timeout_s)
     for node in nodes:
         node.destroy_node()
+
+
+def core_property(name: str, doc: str | None = None) -> property:
+    """A read-only node attribute that is its ``core``'s attribute ``name`` (what in-process tests and tools read)."""
+    return property(lambda self: getattr(self.core, name), doc=doc or f"The core's ``{name}``.")
 
 
 class ManagedNode(LifecycleNode):

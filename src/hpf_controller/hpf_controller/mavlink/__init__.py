@@ -21,8 +21,9 @@ Mode ``offboard`` (the bridge is a companion computer)
     :class:`SetpointStream`, :class:`AutopilotOdometry`, :class:`GeodeticFix`; when
     ``uav/cmd`` stops :class:`CommandLoss`, :class:`LossConfig`, :class:`HoldRequest`,
     :class:`ResumeRequest`, :func:`command_hold`.
-The bridge node's parameters
-    :class:`BridgeConfig`, :data:`MODES`, :data:`MODE_DEFAULTS`.
+The bridge node's parameters and logic
+    :class:`BridgeConfig`, :data:`MODES`, :data:`MODE_DEFAULTS`, :func:`config_change`;
+    :class:`BridgeCore` (what the node does, less the ROS messages) and its :class:`BridgeStatus`.
 
 Frames follow MAVROS (see :mod:`hpf_controller.frames` and ``docs/mavlink.md``). Importing
 this package changes no environment variable; :func:`open_connection` selects MAVLink 2
@@ -30,6 +31,7 @@ for the connections it opens. ``python -m hpf_controller.mavlink KEY_FILE`` writ
 signing key file from a passphrase.
 """
 
+from .bridge import BridgeCore, BridgeStatus, config_change
 from .commands import CommandResult
 from .config import MODE_DEFAULTS, MODES, BridgeConfig, LinkConfig
 from .gcs import GcsTelemetry, TelemetryConfig, gcs_replies
@@ -66,6 +68,8 @@ __all__ = [
     "SIM_SENSORS",
     "AutopilotOdometry",
     "BridgeConfig",
+    "BridgeCore",
+    "BridgeStatus",
     "CommandLoss",
     "CommandResult",
     "FrameSigning",
@@ -84,6 +88,7 @@ __all__ = [
     "autopilot_mode",
     "command_hold",
     "companion_heartbeat",
+    "config_change",
     "decode_attitude_target",
     "encode_vehicle",
     "gcs_replies",

@@ -9,7 +9,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 
 from ..walls import drop_into_blocked
-from .varadhan import TimeOptimalSolution
+from .varadhan import TimeOptimalSolution, travel_time_slope
 from .zermelo import workspace_parts
 
 __all__ = ["time_optimal_guidance", "GUIDANCE_SMOOTHING"]
@@ -55,26 +55,7 @@ def time_optimal_guidance(
     if t.shape != grid.shape:
         raise ValueError(f"solution travel_time_s shape {t.shape} does not match workspace grid {grid.shape}")
     finite = np.isfinite(t) & free
-    grads = []
-    for axis, h in ((1, grid.spacing_m[0]), (0, grid.spacing_m[1])):
-        fwd = np.roll(t, -1, axis=axis)
-        bwd = np.roll(t, 1, axis=axis)
-        fok = np.roll(finite, -1, axis=axis)
-        bok = np.roll(finite, 1, axis=axis)
-        if axis == 1:
-            fok[:, -1] = False
-            bok[:, 0] = False
-        else:
-            fok[-1, :] = False
-            bok[0, :] = False
-        with np.errstate(invalid="ignore"):
-            g = np.where(
-                fok & bok,
-                (fwd - bwd) / (2 * h),
-                np.where(fok, (fwd - t) / h, np.where(bok, (t - bwd) / h, 0.0)),
-            )
-        grads.append(np.where(finite, g, 0.0))
-    d = -np.stack(grads)
+    d = -travel_time_slope(np.where(free, t, np.inf), grid)  # blocked cells count as unreached
     if solution.wind_mps is not None:
         # Zermelo: the optimal HEADING is -grad T / |grad T|; the vehicle moves along its ground
         # velocity va * heading + w, along which dT/dt = -va |grad T| + <w, grad T> < 0 for |w| < va
