@@ -29,7 +29,9 @@ def test_ridge_shear_flies_over_the_terrain(colcon_install: Path, ros_domain: in
     from hpf_bringup.ros_report import odometry_track
 
     out = tmp_path / "ridge_shear"
-    proc, summary = _mission(colcon_install, ros_domain, out, "--scenario", "ridge_shear", processes=False)
+    # each node a process: free-running at the scenario's real_time_factor 2 (in one process it would fly at real
+    # time), and the 3-D topics cross processes
+    proc, summary = _mission(colcon_install, ros_domain, out, "--scenario", "ridge_shear", processes=True)
     assert proc.returncode == 0, f"{summary.get('outcome')}\n{proc.stderr[-3000:]}"
     assert summary["reached"] is True and summary["outcome"] == "reached"
     assert summary["final_distance_to_goal_m"] <= 25.0
