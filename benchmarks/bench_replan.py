@@ -137,7 +137,6 @@ class _Recorder:
 
     def __init__(self, node) -> None:
         from diagnostic_msgs.msg import DiagnosticStatus
-        from drift_forecast.codec import HEARTBEAT_QOS
         from hpf_common.ros.qos import qos
         from nav_msgs.msg import Path as PathMsg
         from sensor_msgs.msg import PointCloud2
@@ -147,7 +146,7 @@ class _Recorder:
         self.vouched: list[tuple[float, str]] = []
         node.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, qos("hpf/guidance"))
         node.create_subscription(PathMsg, "hpf/path", self._on_path, qos("hpf/path"))
-        node.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_beat, HEARTBEAT_QOS)
+        node.create_subscription(DiagnosticStatus, "hpf/heartbeat", self._on_beat, qos("hpf/heartbeat"))
 
     def _on_guidance(self, msg) -> None:
         from drift_forecast.codec import stamp_to_seconds
