@@ -32,8 +32,9 @@ from .breakaway import BreakawayPlan
 from .lockstep import Arrival, LockstepTicks, lockstep_values
 from .plan_request import Log, PlanRequest, PolicyCache, make_plan
 from .plan_tracking import PlanTracker
+from .plan_worker import PlanWorker
 from .planner_params import PlannerConfig
-from .policies import PolicyCancelled, PolicySolver, TemplateStore, check_coverage
+from .policies import PolicySolver, TemplateStore, check_coverage
 
 __all__ = ["PlannerOutputs", "Replanner"]
 
@@ -60,7 +61,7 @@ class PlannerOutputs(Protocol):
         """Publish the status (``OK``, ``WARN`` or ``ERROR``, a message, named values)."""
 
 
-class Replanner:
+class Replanner(PlanWorker[PlanRequest]):
     """The planner's inputs, plan requests, plan tracking and outputs (module docstring).
 
     Parameters
@@ -101,12 +102,7 @@ class Replanner:
         self._ticks = LockstepTicks()
         self._guidance_id = ""
         self._pool = PolicySolver(config.workers or None, warm_start=not config.lockstep)
-        # the worker: the request waiting, a newer one supersedes a running one (generation), busy while one runs
-        self._generation = 0
-        self._pending: PlanRequest | None = None
-        self._busy = False
-        self._stop = False
-        self._worker: threading.Thread | None = None
+        self._init_worker()  # the request waiting, a newer one supersedes a running one, busy while one runs
 
     # ---------------------------------------------------------------- state for callers
     @property
@@ -124,58 +120,16 @@ class Replanner:
         """The request waiting for the worker (None: none)."""
         return self._pending
 
-    # ---------------------------------------------------------------- worker
-    def start(self) -> None:
-        """Start the worker thread that makes the plans."""
-        self._worker = threading.Thread(target=self._work, name="planner-solve", daemon=True)
-        self._worker.start()
-
+    # ---------------------------------------------------------------- worker (PlanWorker)
     def close(self) -> None:
         """Stop the worker and the solver processes (a running solve is cancelled); nothing is published after."""
         if self._worker is None:
             self._pool.close()
             return
-        with self._lock:
-            if self._stop:  # closed already (a configure that failed after a cleanup releases again)
-                return
-            self._stop = True
-            self._generation += 1
-            self._lock.notify()
+        if not self._stop_worker():  # closed already (a configure that failed after a cleanup releases again)
+            return
         self._pool.close()  # a running solve is cancelled with it
-        self._worker.join(timeout=5.0)
-
-    def solve_pending(self) -> bool:
-        """Make the pending plan in the calling thread (no worker thread); False when none is pending."""
-        with self._lock:
-            req, self._pending = self._pending, None
-            if req is None:
-                return False
-            self._busy = True
-        self._run(req)
-        return True
-
-    def _work(self) -> None:
-        while True:
-            with self._lock:
-                while self._pending is None and not self._stop:
-                    self._lock.wait()
-                if self._stop:
-                    return
-                req, self._pending = self._pending, None
-                self._busy = True
-            assert req is not None
-            self._run(req)
-
-    def _run(self, req: PlanRequest) -> None:
-        try:
-            self._solve(req)
-        except PolicyCancelled:
-            pass
-        except ValueError as exc:
-            self._error(f"planning failed ({req.reason}), keeping the last plan: {exc}")
-        except Exception as exc:  # a bug must not kill the worker; report it like bad input
-            self._error(f"planning crashed ({req.reason}): {type(exc).__name__}: {exc}")
-        self._plan_done()
+        self._join_worker()
 
     def _plan_done(self) -> None:
         """A request finished: acknowledge the tick that owed it, once nothing else is pending."""

@@ -28,6 +28,7 @@ from hpf_common.workspace import OccupancyMap, VoxelMap, Workspace
 
 from .plan_3d import Plan3DResult, drift_over_terrain, plan_3d
 from .plan_request import Log
+from .plan_worker import PlanWorker
 from .planner_params import PlannerConfig
 from .policies import PolicyCancelled, TemplateStore, check_coverage
 from .replanner import PlannerOutputs
@@ -69,8 +70,10 @@ class _Request:
     created: float = field(default_factory=time.perf_counter)
 
 
-class Replanner3D:
+class Replanner3D(PlanWorker[_Request]):
     """The 3-D planner's inputs, requests and outputs (module docstring); arguments as ``Replanner``'s."""
+
+    worker_name = "planner-solve-3d"
 
     def __init__(self, config: PlannerConfig, outputs: PlannerOutputs, *, clock: Callable[[], float],
                  logger: Log | None = None) -> None:
@@ -87,11 +90,7 @@ class Replanner3D:
         self._made: tuple[_Request, Plan3DResult] | None = None
         self._status: tuple[str, str] = ("WARN", "waiting for a 3-D map on 'map_3d' and a goal")
         self._numbers: dict[str, object] = {}
-        self._generation = 0
-        self._pending: _Request | None = None
-        self._busy = False
-        self._stop = False
-        self._worker: threading.Thread | None = None
+        self._init_worker()
 
     @property
     def plan(self) -> Plan3DResult | None:
@@ -103,52 +102,13 @@ class Replanner3D:
         """The reason of the request waiting for the worker (None: none)."""
         return None if self._pending is None else self._pending.reason
 
-    # ---------------------------------------------------------------- worker
-    def start(self) -> None:
-        """Start the worker thread that makes the plans."""
-        self._worker = threading.Thread(target=self._work, name="planner-solve-3d", daemon=True)
-        self._worker.start()
-
+    # ---------------------------------------------------------------- worker (PlanWorker)
     def close(self) -> None:
         """Stop the worker (a running solve is cancelled); nothing is published after."""
-        with self._lock:
-            self._stop = True
-            self._generation += 1
-            self._lock.notify()
-        if self._worker is not None:
-            self._worker.join(timeout=5.0)
+        self._stop_worker()
+        self._join_worker()
 
-    def solve_pending(self) -> bool:
-        """Make the pending plan in the calling thread (no worker thread); False when none is pending."""
-        with self._lock:
-            req, self._pending = self._pending, None
-            if req is None:
-                return False
-            self._busy = True
-        self._run(req)
-        return True
-
-    def _work(self) -> None:
-        while True:
-            with self._lock:
-                while self._pending is None and not self._stop:
-                    self._lock.wait()
-                if self._stop:
-                    return
-                req, self._pending = self._pending, None
-                self._busy = True
-            assert req is not None
-            self._run(req)
-
-    def _run(self, req: _Request) -> None:
-        try:
-            self._solve(req)
-        except PolicyCancelled:
-            pass
-        except ValueError as exc:
-            self._error(f"planning failed ({req.reason}), keeping the last plan: {exc}")
-        except Exception as exc:  # a bug must not kill the worker; report it like bad input
-            self._error(f"planning crashed ({req.reason}): {type(exc).__name__}: {exc}")
+    def _plan_done(self) -> None:
         with self._lock:
             self._busy = False
             stopped = self._stop
