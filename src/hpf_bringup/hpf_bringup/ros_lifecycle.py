@@ -48,6 +48,7 @@ class _Job:
     on_done: Callable[[], None] | None = None
     step_wall: float = field(default_factory=time.monotonic)  # when the current step began (wall)
     state_known: bool = False  # get_state answered for the current step: the transition is due
+    refused: bool = False  # the transition was refused: get_state decides (a repeated request that came late)
 
 
 class LifecycleManager:
@@ -149,6 +150,8 @@ class LifecycleManager:
         if isinstance(result, GetState.Response):
             if result.current_state.label == _TARGET[label]:  # made already (an answer that was lost)
                 self._done(job, label, True, now)
+            elif job.refused:
+                self._done(job, label, False, now, "the node refused it (its log says why)")
             else:
                 job.state_known = True
             return
@@ -160,7 +163,12 @@ class LifecycleManager:
                 self._done(job, label, True, now)
             return
         job.state_known = False  # the next step asks again
-        self._done(job, label, bool(result.success), now, "the node refused it (its log says why)")
+        if result.success:
+            self._done(job, label, True, now)
+        else:
+            # a request asked again after CALL_TIMEOUT_S may find the first one's transition made (a slow
+            # configure under load): the node's state says whether the step is done or refused
+            job.refused = True
 
     def _done(self, job: _Job, label: str, ok: bool, now: float, why: str = "") -> None:
         self.log.append({"node": job.node, "transition": label, "ok": ok, "wall_s": now - job.step_wall})
@@ -170,7 +178,7 @@ class LifecycleManager:
         if label != "set_parameters":
             self.states[job.node] = _TARGET[label]
         job.steps.pop(0)
-        job.state_known = False
+        job.state_known = job.refused = False
         job.step_wall = time.monotonic()
         if not job.steps:
             self._jobs.pop(0)
