@@ -296,12 +296,23 @@ def draw_figures(data: MissionData, out_dir: Path, summary: dict[str, Any], scen
                                                data.planned_path[:, :2], segs, data.breakaway_points[:, :2],
                                                start=data.planned_path[0], goal=goal))
     if len(data.cmd_t):
-        bounds = [summary["controls"].get(n, {}) for n in data.cmd_names]
-        lo = np.array([b.get("lower_bound", np.nan) for b in bounds])
-        hi = np.array([b.get("upper_bound", np.nan) for b in bounds])
-        made.append(fig.plot_controls(out / "controls.png", data.cmd_t - data.cmd_t[0], data.cmd_names,
-                                          data.cmd_values, lo, hi))
+        made.append(_plot_controls(data, out, summary))
     return made
+
+
+def _plot_controls(data: MissionData, out: Path, summary: dict[str, Any]) -> Path:
+    """The controls against the bounds the summary gives them (fig. 20)."""
+    from . import figures as fig
+
+    bounds = [summary["controls"].get(n, {}) for n in data.cmd_names]
+    lo = np.array([b.get("lower_bound", np.nan) for b in bounds])
+    hi = np.array([b.get("upper_bound", np.nan) for b in bounds])
+    return fig.plot_controls(out / "controls.png", data.cmd_t - data.cmd_t[0], data.cmd_names, data.cmd_values, lo, hi)
+
+
+def _layer_at(grid: Any, z_m: float) -> int:
+    """The index of the 3-D grid's layer that holds height ``z_m`` (clamped to the grid)."""
+    return int(np.clip((z_m - grid.origin[2]) // grid.spacing_m[2], 0, grid.shape[0] - 1))
 
 
 def _draw_figures_3d(data: MissionData, out: Path, summary: dict[str, Any]) -> list[Path]:
@@ -322,13 +333,13 @@ def _draw_figures_3d(data: MissionData, out: Path, summary: dict[str, Any]) -> l
         tpl = data.forecast[0]
         if tpl.grid.ndim == 3:  # the layer at the flight's mean altitude
             g = tpl.grid
-            k = int(np.clip((float(pos[:, 2].mean()) - g.origin[2]) // g.spacing_m[2], 0, g.shape[0] - 1))
+            k = _layer_at(g, float(pos[:, 2].mean()))
             from hpf_common.grid import GridSpec
 
             tpl = DriftTemplate(GridSpec(g.origin[:2], g.spacing_m[:2], g.shape[1:]), tpl.components[:2, k],
                                 tpl.valid_from_s, tpl.name)
         g = vm.grid
-        layer = int(np.clip((float(pos[:, 2].mean()) - g.origin[2]) // g.spacing_m[2], 0, g.shape[0] - 1))
+        layer = _layer_at(g, float(pos[:, 2].mean()))
         made.append(fig.plot_trajectory_over_drift(
             out / "trajectory_drift.png", tpl, np.asarray(vm.occupied[layer]), pos[:, :2],
             None if plan is None else plan[:, :2], pos[0, :2], data.goal[:2],
@@ -338,11 +349,7 @@ def _draw_figures_3d(data: MissionData, out: Path, summary: dict[str, Any]) -> l
         made.append(fig.plot_drift_along_trajectory(out / "drift_along_trajectory.png", data.odom_t - data.odom_t[0],
                                                     pos, wind))
     if len(data.cmd_t):
-        bounds = [summary["controls"].get(n, {}) for n in data.cmd_names]
-        lo = np.array([b.get("lower_bound", np.nan) for b in bounds])
-        hi = np.array([b.get("upper_bound", np.nan) for b in bounds])
-        made.append(fig.plot_controls(out / "controls.png", data.cmd_t - data.cmd_t[0], data.cmd_names,
-                                      data.cmd_values, lo, hi))
+        made.append(_plot_controls(data, out, summary))
     return made
 
 
