@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 from ros_harness import VENV_BIN, wait_for
 
@@ -158,3 +159,91 @@ def test_autostart_node_is_active_by_itself(launch, rclpy_context) -> None:
         assert probe.count_for(1.0) >= 5
     finally:
         probe.node.destroy_node()
+
+
+@pytest.mark.dds
+def test_manager_waits_out_a_slow_configure_on_a_multithreaded_node(rclpy_context) -> None:
+    """A configure slower than the manager's call timeout, on a node that answers get_state meanwhile.
+
+    The manager's request times out after ``CALL_TIMEOUT_S``; it asks the state and hears "configuring". It must
+    wait for the transition, not send configure again (refused from "configuring") and fail the bring-up: the
+    sweep's five missions at once made exactly this happen. The node configures once and ends active.
+    """
+    import threading
+
+    from hpf_bringup.ros_lifecycle import CALL_TIMEOUT_S, LifecycleManager
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    from rclpy.lifecycle import Node as LifecycleNode
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.node import Node
+
+    configures: list[float] = []
+
+    class Slow(LifecycleNode):
+        def on_configure(self, state):
+            configures.append(time.monotonic())
+            time.sleep(2.5 * CALL_TIMEOUT_S)
+            return TransitionCallbackReturn.SUCCESS
+
+    slow = Slow("slow_configure", context=rclpy_context)
+    served = MultiThreadedExecutor(num_threads=3, context=rclpy_context)
+    served.add_node(slow)
+    spinner = threading.Thread(target=served.spin, daemon=True)
+    spinner.start()
+    boss = Node("lifecycle_boss", context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(boss)
+    lines: list[str] = []
+    manager = LifecycleManager(boss, lines.append, service_timeout_s=DEADLINE)
+    manager.queue("slow_configure", "configure", "activate")
+    try:
+        end = time.monotonic() + DEADLINE
+        while manager.busy and manager.failed is None and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+            manager.poll()
+        assert manager.failed is None, lines
+        assert not manager.busy, lines
+        assert manager.states == {"slow_configure": "active"}
+        assert len(configures) == 1  # never asked twice
+        assert [(e["transition"], e["ok"]) for e in manager.log] == [("configure", True), ("activate", True)]
+        assert manager.log[0]["wall_s"] >= 2.5 * CALL_TIMEOUT_S - 0.1
+    finally:
+        served.shutdown()
+        spinner.join(timeout=5)
+        slow.destroy_node()
+        boss.destroy_node()
+
+
+@pytest.mark.dds
+def test_live_bag_replay_paces_from_activation_not_configure(launch, rclpy_context, tmp_path) -> None:
+    """A bag replayed live at 60x, configured and activated 2 s later: its templates keep their 1 s spacing.
+
+    The replay clock starts at activation (as ``ros2 bag play`` starts when it runs). Paced from configure, the
+    first two would be overdue at activation and go out together.
+    """
+    from drift_forecast.bag_cli import main as drift_bag
+    from hpf_common.ros.qos import qos
+    from lifecycle_msgs.msg import Transition
+    from sensor_msgs.msg import PointCloud2
+
+    bag = tmp_path / "fc"
+    assert drift_bag(["record", "--source", "double-gyre", "uniform:u=-2,v=5", "random:seed=7,scale=80",
+                      "--template-times", "0", "60", "120", "--size", "200", "200", "--resolution", "40",
+                      "--out", str(bag)]) == 0
+    proc = launch([str(VENV_BIN / "forecast_node"), "--ros-args", "-p", "autostart:=false", "-p",
+                   f"source:=['bag:{bag}']", "-p", "mode:=live", "-p", "bag_rate:=60.0"], "forecast_node")
+    probe = LifecycleClient(rclpy_context, "forecast_node", "drift/templates", PointCloud2, qos("drift/templates"))
+    try:
+        assert probe.transition(Transition.TRANSITION_CONFIGURE)
+        probe.count_for(2.0)
+        assert probe.received == []  # inactive: nothing out
+        activated = time.monotonic()
+        assert probe.transition(Transition.TRANSITION_ACTIVATE)
+        wait_for(lambda: len(probe.received) == 3, DEADLINE, "the three templates", probe.spin)
+        arrived = np.array(probe.received) - activated
+        # due 0, 1 and 2 s after activation; arrivals never early, and the gaps stay near 1 s
+        assert np.all(arrived > np.array([-0.5, 0.75, 1.75])), arrived
+        assert np.all(np.diff(arrived) > 0.6), arrived
+    finally:
+        probe.node.destroy_node()
+    assert proc.alive()

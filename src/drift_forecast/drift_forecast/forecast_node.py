@@ -54,7 +54,8 @@ class ForecastNode(ManagedNode):
     """Loads the forecast, publishes it latched or live, reports on drift/status (a managed node).
 
     ``configure`` loads the forecast; the templates go out from ``activate`` on ('relative' template times count
-    from ``configure``).
+    from ``configure``). A bag replayed live starts its replay clock at activation, as ``ros2 bag play`` starts
+    when it runs: a slow configure-to-activate gap never bunches its first templates.
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -62,6 +63,7 @@ class ForecastNode(ManagedNode):
         declare_parameters(self, PARAMS)
         self._map_grid: GridSpec | None = None
         self._pending: list[tuple[float, PointCloud2]] = []
+        self._loaded_at_s: float | None = None  # when an inactive node loaded a live bag replay (shifted on activate)
         self._staged: tuple[ForecastConfig, list[tuple[float, PointCloud2]] | None] | None = None
         self._cfg = ForecastConfig()
         self._status: Any = None
@@ -131,6 +133,10 @@ class ForecastNode(ManagedNode):
 
     def activate_node(self) -> None:
         """Say again what configure loaded (the inactive publisher dropped it); the templates go out on the tick."""
+        if self._loaded_at_s is not None:  # a live bag replay: its pace counts from now
+            shift = self._now_s() - self._loaded_at_s
+            self._pending = [(due + shift, msg) for due, msg in self._pending]
+            self._loaded_at_s = None
         if self._last_status is not None:
             self._status.publish(self._last_status)
 
@@ -171,6 +177,8 @@ class ForecastNode(ManagedNode):
         self.destroy_publisher(self._pub)
         self._pub = self.create_publisher(PointCloud2, "drift/templates", qos("drift/templates"))
         self._pending = list(messages)
+        live_bag = self._cfg.bag_path is not None and self._cfg.mode == "live" and self._cfg.bag_rate > 0
+        self._loaded_at_s = self._now_s() if live_bag and self.lifecycle_state != "active" else None
         first = messages[0][1]
         stamps = " ".join(f"{codec.stamp_to_seconds(m.header.stamp):.3f}" for _, m in messages)
         self._report(DiagnosticStatus.OK, f"{len(messages)} templates from {list(self._cfg.source)} ({self._cfg.mode})",

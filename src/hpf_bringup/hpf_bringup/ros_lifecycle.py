@@ -39,6 +39,11 @@ _TARGET = {"configure": "inactive", "activate": "active", "deactivate": "inactiv
            "shutdown": "finalized"}
 #: Wall seconds a request may go unanswered before it is sent again.
 CALL_TIMEOUT_S = 1.0
+#: the lifecycle's transition states: a node that reports one is still making a transition (a multi-threaded
+#: node answers get_state while its configure runs), so the manager asks again after ``_RETRY_S``
+_TRANSITIONAL = frozenset({"configuring", "activating", "deactivating", "cleaningup", "shuttingdown",
+                           "errorprocessing"})
+_RETRY_S = 0.1
 
 
 @dataclass
@@ -49,6 +54,7 @@ class _Job:
     step_wall: float = field(default_factory=time.monotonic)  # when the current step began (wall)
     state_known: bool = False  # get_state answered for the current step: the transition is due
     refused: bool = False  # the transition was refused: get_state decides (a repeated request that came late)
+    retry_wall: float = 0.0  # no request before this wall time (a node in a transition state is asked again)
 
 
 class LifecycleManager:
@@ -116,6 +122,8 @@ class LifecycleManager:
             self._future = None
             self._fail(job, label, f"no answer from /{job.node} after {self._timeout:.0f} s")
             return
+        if self._future is None and now < job.retry_wall:
+            return
         if self._future is not None:
             if not self._future.done():
                 if now - self._step_started > CALL_TIMEOUT_S:  # lost, or slow: ask the state again
@@ -150,8 +158,10 @@ class LifecycleManager:
         if isinstance(result, GetState.Response):
             if result.current_state.label == _TARGET[label]:  # made already (an answer that was lost)
                 self._done(job, label, True, now)
+            elif result.current_state.label in _TRANSITIONAL:  # a transition still runs: ask again shortly
+                job.retry_wall = now + _RETRY_S
             elif job.refused:
-                self._done(job, label, False, now, "the node refused it (its log says why)")
+                self._done(job, label, False, now, self._refusal(job.node, result.current_state.label))
             else:
                 job.state_known = True
             return
@@ -169,6 +179,14 @@ class LifecycleManager:
             # a request asked again after CALL_TIMEOUT_S may find the first one's transition made (a slow
             # configure under load): the node's state says whether the step is done or refused
             job.refused = True
+
+    def _refusal(self, node: str, state: str) -> str:
+        """Why a transition was refused, as far as the graph tells: two servers mean a namesake on the domain."""
+        servers = self._node.count_services(f"/{node}/change_state")
+        if servers > 1:
+            return (f"{servers} nodes answer /{node}/change_state (it is {state}): another process on this ROS "
+                    "domain runs a node of that name")
+        return f"the node refused it and is {state} (its log says why)"
 
     def _done(self, job: _Job, label: str, ok: bool, now: float, why: str = "") -> None:
         self.log.append({"node": job.node, "transition": label, "ok": ok, "wall_s": now - job.step_wall})
