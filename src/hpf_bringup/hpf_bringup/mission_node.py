@@ -21,7 +21,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from drift_forecast.codec import heartbeat_from_msg
 from geometry_msgs.msg import PoseStamped
 from hpf_common.liveness import Liveness
+from hpf_common.ros.cdr import decode_odometry
 from hpf_common.ros.qos import qos
+from hpf_common.ros.stamps import CodecError
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -146,15 +148,22 @@ class MissionSupervisor(Node):
             if topic.endswith("uav/sim_status"):
                 self._check_sim_status(self._record.last(topic))
             elif topic.endswith("uav/odom"):
-                self._check_odom(self._record.last(topic))
+                self._check_odom(data)
         return on_message
 
-    def _check_odom(self, odom: Odometry | None) -> None:
-        """Reached or out of time, on EVERY odometry and by its stamp (:class:`~.supervision.OutcomeWatch`)."""
-        if odom is None or self.outcome is not None:
+    def _check_odom(self, data: bytes) -> None:
+        """Reached or out of time, on EVERY odometry and by its stamp (:class:`~.supervision.OutcomeWatch`).
+
+        Read from the serialized bytes (:func:`~hpf_common.ros.cdr.decode_odometry`): no message object a step.
+        """
+        if self.outcome is not None:
             return
-        p = odom.pose.pose.position
-        self.outcome = self._watch.odometry(odom.header.stamp.sec + 1e-9 * odom.header.stamp.nanosec, p.x, p.y)
+        try:
+            odom = decode_odometry(data)
+        except CodecError as exc:
+            self.get_logger().error(f"unreadable odometry: {exc}", throttle_duration_sec=5.0)
+            return
+        self.outcome = self._watch.odometry(odom.stamp_s, odom.position[0], odom.position[1])
 
     def _check_sim_status(self, msg: DiagnosticArray | None) -> None:
         if msg is None or self.outcome is not None:

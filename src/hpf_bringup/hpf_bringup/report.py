@@ -38,7 +38,7 @@ class MissionRecord:
             decode: Callable[[Any], Any] | None = None) -> None:
         """Append one message (``msg`` the serialized bytes when ``decode`` is given)."""
         with self._lock:
-            self._items[topic].append([t_s, msg, decode])
+            self._items[topic].append([t_s, msg, decode, msg if decode is not None else None])
             self._types[topic] = type_name
 
     @staticmethod
@@ -57,6 +57,14 @@ class MissionRecord:
         """Every (time, message) received on ``topic``."""
         with self._lock:
             return [(item[0], self._decoded(item)) for item in self._items.get(topic, ())]
+
+    def serialized(self, topic: str) -> list[tuple[float, Any]]:
+        """Every (time, message) on ``topic``: the serialized bytes of those that came in serialized, none decoded.
+
+        For readers that take bytes (the ``uav/odom`` and ``uav/cmd`` codecs read them with ``struct``).
+        """
+        with self._lock:
+            return [(item[0], item[3] if item[3] is not None else item[1]) for item in self._items.get(topic, ())]
 
     def counts(self) -> dict[str, int]:
         """Messages per topic."""

@@ -52,7 +52,7 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
     odoms = []
     odom_rx = []
     seen: set[float] = set()
-    for rx, msg in record.all("/uav/odom"):
+    for rx, msg in record.serialized("/uav/odom"):  # bytes or messages: the codec reads both
         try:
             odom = odometry_from_msg(msg)
         except ValueError:
@@ -68,7 +68,7 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
         data.odom_vel = np.array([o.velocity for o in odoms])
     cmds = []
     seen = set()
-    for _, msg in record.all("/uav/cmd"):
+    for _, msg in record.serialized("/uav/cmd"):
         try:
             cmd = command_from_msg(msg)
         except ValueError:

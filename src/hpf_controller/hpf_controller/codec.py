@@ -7,6 +7,9 @@
   carried (decoded as None).
 - ``uav/cmd``: sensor_msgs/JointState, ``name`` = control names, ``position`` = values,
   ``velocity`` = rates, ``effort`` empty.
+- The lockstep's two messages a step also have a serialized form (:mod:`hpf_common.ros.cdr`: ``struct``, no
+  message objects): ``odometry_to_cdr`` / ``command_to_cdr`` for ``Publisher.publish(bytes)``, and
+  ``odometry_from_msg`` / ``command_from_msg`` take the bytes of a raw subscription as well as a message.
 - ``uav/trajectory``: nav_msgs/Path, one PoseStamped per point, stamped with its time, ``header.stamp``
   the last point's (:class:`TrailPath`, built with the one Path encoder :mod:`hpf_common.ros.paths`).
 """
@@ -18,6 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import CodecError, seconds_to_stamp, stamp_to_seconds
+from hpf_common.ros.cdr import decode_joint_state, decode_odometry, encode_joint_state, encode_odometry
 from hpf_common.ros.paths import path_to_msg
 from hpf_common.ros.status import status_to_msg
 from nav_msgs.msg import Odometry, Path
@@ -28,9 +32,11 @@ from .state import ControlCommand, VehicleOdometry
 __all__ = [
     "CodecError",
     "command_from_msg",
+    "command_to_cdr",
     "command_to_msg",
     "status_msg",
     "odometry_from_msg",
+    "odometry_to_cdr",
     "odometry_to_msg",
     "TrailPath",
 ]
@@ -53,20 +59,30 @@ def odometry_to_msg(odom: VehicleOdometry, frame_id: str = "map", child_frame_id
     return msg
 
 
-def odometry_from_msg(msg: Odometry, frame_id: str | None = "map") -> VehicleOdometry:
-    """:class:`VehicleOdometry` from nav_msgs/Odometry; raises CodecError on a bad frame or values."""
-    if frame_id is not None and msg.header.frame_id != frame_id:
-        raise CodecError(f"odometry frame_id is {msg.header.frame_id!r}, expected {frame_id!r}")
-    pose, tw = msg.pose.pose, msg.twist.twist
+def odometry_to_cdr(odom: VehicleOdometry, frame_id: str = "map", child_frame_id: str = "base_link") -> bytes:
+    """The serialized :func:`odometry_to_msg` (for ``Publisher.publish(bytes)``)."""
+    return encode_odometry(max(odom.stamp_s, 0.0), frame_id, child_frame_id, odom.position, odom.orientation_xyzw,
+                           odom.velocity, odom.angular_velocity)
+
+
+def odometry_from_msg(msg: Odometry | bytes, frame_id: str | None = "map") -> VehicleOdometry:
+    """:class:`VehicleOdometry` from nav_msgs/Odometry or its serialized bytes; CodecError on a bad frame or values."""
+    if isinstance(msg, bytes):
+        f = decode_odometry(msg)
+        frame, stamp_s, position, velocity = f.frame_id, f.stamp_s, f.position, f.linear
+        orientation, angular = f.orientation_xyzw, f.angular
+    else:
+        pose, tw = msg.pose.pose, msg.twist.twist
+        frame, stamp_s = msg.header.frame_id, stamp_to_seconds(msg.header.stamp)
+        position = (pose.position.x, pose.position.y, pose.position.z)
+        velocity = (tw.linear.x, tw.linear.y, tw.linear.z)
+        orientation = (pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w)
+        angular = (tw.angular.x, tw.angular.y, tw.angular.z)
+    if frame_id is not None and frame != frame_id:
+        raise CodecError(f"odometry frame_id is {frame!r}, expected {frame_id!r}")
     try:
-        return VehicleOdometry(
-            stamp_s=stamp_to_seconds(msg.header.stamp),
-            position=np.array([pose.position.x, pose.position.y, pose.position.z]),
-            velocity=np.array([tw.linear.x, tw.linear.y, tw.linear.z]),
-            orientation_xyzw=np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z,
-                                       pose.orientation.w]),
-            angular_velocity=np.array([tw.angular.x, tw.angular.y, tw.angular.z]),
-        )
+        return VehicleOdometry(stamp_s=stamp_s, position=position, velocity=velocity, orientation_xyzw=orientation,
+                               angular_velocity=angular)
     except ValueError as exc:
         raise CodecError(f"bad odometry: {exc}") from exc
 
@@ -81,32 +97,43 @@ def command_to_msg(cmd: ControlCommand) -> JointState:
     return msg
 
 
-def command_from_msg(msg: JointState, names: Sequence[str] | None = None) -> ControlCommand:
-    """:class:`ControlCommand` from sensor_msgs/JointState.
+def command_to_cdr(cmd: ControlCommand) -> bytes:
+    """The serialized :func:`command_to_msg` (for ``Publisher.publish(bytes)``)."""
+    return encode_joint_state(max(cmd.stamp_s, 0.0), "", cmd.names, cmd.values, cmd.rates)
+
+
+def command_from_msg(msg: JointState | bytes, names: Sequence[str] | None = None) -> ControlCommand:
+    """:class:`ControlCommand` from sensor_msgs/JointState or its serialized bytes.
 
     Parameters
     ----------
-    msg : JointState
+    msg : JointState or bytes
         ``position`` must have one value per name; ``velocity`` one per name or be empty (zero rates).
     names : sequence of str, optional
         Expected control names in order (e.g. ``FIXED_WING_CONTROLS``); a message naming the same
         set in another order is reordered, anything else raises CodecError.
     """
-    got = tuple(msg.name)
-    values = np.asarray(msg.position, dtype=np.float64)
-    rates = np.asarray(msg.velocity, dtype=np.float64) if len(msg.velocity) else np.zeros(len(got))
+    if isinstance(msg, bytes):
+        f = decode_joint_state(msg)
+        got, stamp_s, position, velocity = f.names, f.stamp_s, f.position, f.velocity
+    else:
+        got, stamp_s = tuple(msg.name), stamp_to_seconds(msg.header.stamp)
+        position, velocity = msg.position, msg.velocity
+    values = np.asarray(position, dtype=np.float64)
+    rates = np.asarray(velocity, dtype=np.float64) if len(velocity) else np.zeros(len(got))
     if values.shape != (len(got),):
         raise CodecError(f"command has {len(got)} names but {values.size} positions")
     if rates.shape != (len(got),):
         raise CodecError(f"command has {len(got)} names but {rates.size} velocities")
     if names is not None:
         want = tuple(names)
-        if sorted(got) != sorted(want) or len(set(got)) != len(got):
-            raise CodecError(f"command names {list(got)} do not match the expected {list(want)}")
-        order = [got.index(n) for n in want]
-        got, values, rates = want, values[order], rates[order]
+        if got != want:
+            if sorted(got) != sorted(want) or len(set(got)) != len(got):
+                raise CodecError(f"command names {list(got)} do not match the expected {list(want)}")
+            order = [got.index(n) for n in want]
+            got, values, rates = want, values[order], rates[order]
     try:
-        return ControlCommand(stamp_s=stamp_to_seconds(msg.header.stamp), names=got, values=values, rates=rates)
+        return ControlCommand(stamp_s=stamp_s, names=got, values=values, rates=rates)
     except ValueError as exc:
         raise CodecError(f"bad command: {exc}") from exc
 

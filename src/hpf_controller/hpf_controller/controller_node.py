@@ -33,7 +33,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState, PointCloud2
 
-from .codec import command_to_msg, odometry_from_msg, status_msg
+from .codec import command_to_cdr, odometry_from_msg, status_msg
 from .flight_modes import FlightConfig, FlightModes
 from .parameters import controller_from_values, options_from_values
 from .reporting import ros_say
@@ -116,7 +116,7 @@ class ControllerNode(ManagedNode):
                                              lockstep_qos("uav/cmd") if lockstep else qos("uav/cmd"))
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/controller_status", qos("uav/controller_status"))
         self.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, qos("hpf/guidance"))
-        self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"))
+        self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"), raw=True)  # bytes: cdr
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"))
         self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"))
         self.create_subscription(PointCloud2, "map_3d", self._on_map_3d, qos("map_3d"))
@@ -154,7 +154,7 @@ class ControllerNode(ManagedNode):
 
     def _send(self, cmd: ControlCommand | None) -> None:
         if cmd is not None:
-            self.pub_cmd.publish(command_to_msg(cmd))
+            self.pub_cmd.publish(command_to_cdr(cmd))
 
     def _answer(self) -> None:
         """Deterministic lockstep: every input but the map may complete the answer to the current odometry."""
@@ -203,7 +203,7 @@ class ControllerNode(ManagedNode):
         """Steady-clock check: a lost planner is noticed within planner_timeout_s even while sim time stands still."""
         self._send(self.core.check_planner(self._now(), self._steady()))
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, msg: bytes) -> None:
         try:
             odom = odometry_from_msg(msg, frame_id=self.values["frame_id"])
         except ValueError as exc:

@@ -27,7 +27,7 @@ from rclpy.clock import Clock, ClockType
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, PointCloud2
 
-from .codec import TrailPath, command_from_msg, odometry_to_msg, seconds_to_stamp, status_msg
+from .codec import TrailPath, command_from_msg, odometry_to_cdr, seconds_to_stamp, status_msg
 from .parameters import options_from_values, simulator_from_values, vehicle_from_values
 from .reporting import ros_say
 from .simulation import MAX_STEP_S
@@ -129,7 +129,7 @@ class SimulatorNode(ManagedNode):
         self.pub_clock = (self.create_publisher(ClockMsg, "/clock",
                                                 lockstep_qos("/clock") if config.lockstep else qos("/clock"))
                           if self.sim_clock else None)
-        self.create_subscription(JointState, "uav/cmd", self._on_cmd, qos("uav/cmd"))
+        self.create_subscription(JointState, "uav/cmd", self._on_cmd, qos("uav/cmd"), raw=True)  # bytes: cdr
         self.create_subscription(DiagnosticStatus, "uav/controller_heartbeat", self._on_controller_beat,
                                  qos("uav/controller_heartbeat"))
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"))
@@ -171,7 +171,7 @@ class SimulatorNode(ManagedNode):
             return
         self.core.on_controller_beat(beat)
 
-    def _on_cmd(self, msg: JointState) -> None:
+    def _on_cmd(self, msg: bytes) -> None:
         try:
             self.core.on_command(command_from_msg(msg, self.core.sim.model.control_names))
         except ValueError as exc:
@@ -199,7 +199,7 @@ class SimulatorNode(ManagedNode):
     def _publish_state(self, odom: VehicleOdometry) -> None:
         if self.pub_clock is not None and (not self.core.config.lockstep or self._clock_due(odom.stamp_s)):
             self.pub_clock.publish(ClockMsg(clock=seconds_to_stamp(odom.stamp_s)))
-        self.pub_odom.publish(odometry_to_msg(odom, frame_id=self.values["frame_id"]))
+        self.pub_odom.publish(odometry_to_cdr(odom, frame_id=self.values["frame_id"]))
 
     def _clock_due(self, stamp_s: float) -> bool:
         """Lockstep: whether this step's /clock goes out (every ``clock_period_s`` of sim time, the first at once).

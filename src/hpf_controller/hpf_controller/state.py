@@ -9,6 +9,7 @@ quaternion of the rotation ``map -> base_link`` (a body vector ``b`` is ``R @ b`
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,12 +31,12 @@ SPHERICAL_CONTROLS: tuple[str, ...] = ("u1", "u2", "u3", "u4", "u5", "u6")
 
 
 def _vector(name: str, value: Any, n: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    # a read-only copy; the ndarray methods, not np.all/np.linalg: this runs several times per message decoded
+    arr = np.array(value, dtype=np.float64).reshape(-1)
     if arr.shape != (n,):
         raise ValueError(f"{name} must have {n} elements, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    arr = arr.copy()
     arr.flags.writeable = False
     return arr
 
@@ -75,7 +76,7 @@ class VehicleOdometry:
         object.__setattr__(self, "velocity", _vector("velocity", self.velocity, 3))
         object.__setattr__(self, "angular_velocity", _vector("angular_velocity", self.angular_velocity, 3))
         q = _vector("orientation_xyzw", self.orientation_xyzw, 4)
-        norm = float(np.linalg.norm(q))
+        norm = math.sqrt(float(q @ q))
         if norm < 1e-9:
             raise ValueError(f"orientation_xyzw must be a non-zero quaternion, got {q.tolist()}")
         q = q / norm

@@ -6,8 +6,10 @@ from hpf_common.ros.paths import path_from_msg, path_to_msg  # the one nav_msgs/
 from hpf_controller.codec import (
     CodecError,
     command_from_msg,
+    command_to_cdr,
     command_to_msg,
     odometry_from_msg,
+    odometry_to_cdr,
     odometry_to_msg,
 )
 from hpf_controller.state import (
@@ -40,47 +42,76 @@ def test_attitude_conventions_nose_up_right_wing_down_heading():
     assert (roll, pitch, yaw) == pytest.approx((np.radians(20), np.radians(10), np.pi / 2))
 
 
-def test_odometry_round_trip_and_validation():
+def _wire(msg, form: str):
+    """The message as a subscription gets it: the object, or its bytes (a raw subscription)."""
+    from rclpy.serialization import serialize_message
+
+    return msg if form == "message" else serialize_message(msg)
+
+
+@pytest.mark.parametrize("form", ["message", "bytes"])
+def test_odometry_round_trip_and_validation(form: str):
     q = attitude_quaternion(0.3, 0.05, -0.2)
     odom = VehicleOdometry(12.5, [1, 2, 3], [14, 1, -0.5], q, [0.01, 0.02, 0.1])
-    back = odometry_from_msg(odometry_to_msg(odom))
+    back = odometry_from_msg(_wire(odometry_to_msg(odom), form))
     assert back.stamp_s == pytest.approx(12.5)
     np.testing.assert_allclose(back.position, odom.position)
     np.testing.assert_allclose(back.velocity, odom.velocity)
     np.testing.assert_allclose(back.orientation_xyzw, q)
+    np.testing.assert_allclose(back.angular_velocity, odom.angular_velocity)
     assert back.yaw_rad == pytest.approx(0.3)
     msg = odometry_to_msg(odom, frame_id="odom")
     with pytest.raises(CodecError, match="frame_id"):
-        odometry_from_msg(msg)
+        odometry_from_msg(_wire(msg, form))
     msg = odometry_to_msg(odom)
     msg.pose.pose.position.x = float("nan")
     with pytest.raises(CodecError, match="finite"):
-        odometry_from_msg(msg)
+        odometry_from_msg(_wire(msg, form))
 
 
-def test_command_round_trip_reorders_and_rejects():
+def test_serialized_odometry_and_command_are_the_messages():
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    odom = VehicleOdometry(12.5, [1, 2, 3], [14, 1, -0.5], attitude_quaternion(0.3, 0.05, -0.2), [0.01, 0.02, 0.1])
+    for frame in ("map", "world_enu"):
+        assert deserialize_message(odometry_to_cdr(odom, frame), Odometry) == odometry_to_msg(odom, frame)
     cmd = ControlCommand(3.0, FIXED_WING_CONTROLS, [3.0, 0.05, -0.3], [0.1, 0.0, 0.2])
-    back = command_from_msg(command_to_msg(cmd), FIXED_WING_CONTROLS)
+    assert deserialize_message(command_to_cdr(cmd), JointState) == command_to_msg(cmd)
+
+
+@pytest.mark.parametrize("form", ["message", "bytes"])
+def test_command_round_trip_reorders_and_rejects(form: str):
+    cmd = ControlCommand(3.0, FIXED_WING_CONTROLS, [3.0, 0.05, -0.3], [0.1, 0.0, 0.2])
+    back = command_from_msg(_wire(command_to_msg(cmd), form), FIXED_WING_CONTROLS)
     np.testing.assert_allclose(back.values, cmd.values)
     np.testing.assert_allclose(back.rates, cmd.rates)
+    assert back.stamp_s == pytest.approx(3.0)
     msg = command_to_msg(cmd)
     msg.name = ["bank_angle", "thrust", "angle_of_attack"]
     msg.position = [-0.3, 3.0, 0.05]  # same values, listed in the message order
     msg.velocity = [0.2, 0.1, 0.0]
-    reordered = command_from_msg(msg, FIXED_WING_CONTROLS)
+    reordered = command_from_msg(_wire(msg, form), FIXED_WING_CONTROLS)
     np.testing.assert_allclose(reordered.values, cmd.values)
     np.testing.assert_allclose(reordered.rates, cmd.rates)
     msg.name = ["thrust", "angle_of_attack", "rudder"]
     with pytest.raises(CodecError, match="names"):
-        command_from_msg(msg, FIXED_WING_CONTROLS)
+        command_from_msg(_wire(msg, form), FIXED_WING_CONTROLS)
     msg = command_to_msg(cmd)
     msg.position = [1.0, 2.0]
     with pytest.raises(CodecError, match="positions"):
-        command_from_msg(msg)
+        command_from_msg(_wire(msg, form))
     msg = command_to_msg(cmd)
     msg.position = [1.0, float("inf"), 0.0]
     with pytest.raises(CodecError, match="finite"):
-        command_from_msg(msg)
+        command_from_msg(_wire(msg, form))
+    msg = command_to_msg(cmd)
+    msg.velocity = []  # no rates: zero
+    np.testing.assert_array_equal(command_from_msg(_wire(msg, form)).rates, 0.0)
+    if form == "bytes":
+        with pytest.raises(CodecError):
+            command_from_msg(_wire(command_to_msg(cmd), form)[:30])
 
 
 def test_path_round_trip():

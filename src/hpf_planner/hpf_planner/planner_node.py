@@ -26,6 +26,7 @@ from drift_forecast.codec import (
 from geometry_msgs.msg import Point, PoseArray, PoseStamped
 from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, new_instance_id
+from hpf_common.ros.cdr import decode_odometry
 from hpf_common.ros.node import ManagedNode, run_node
 from hpf_common.ros.params import Param, declare_parameters, parameter_values
 from hpf_common.ros.qos import qos
@@ -102,7 +103,8 @@ class PlannerNode(ManagedNode):
         self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"),
                                  callback_group=group)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, qos("goal_pose"), callback_group=group)
-        self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"), callback_group=group)
+        self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"), callback_group=group,
+                                 raw=True)  # the bytes, read with hpf_common.ros.cdr
         self.create_timer(TICK_PERIOD_S, core.on_timer, callback_group=group)
         # the status repeats on the steady clock: before the simulator's /clock runs (sim time stands still), a
         # supervisor that joined late still learns that the planner holds its map and templates
@@ -116,9 +118,14 @@ class PlannerNode(ManagedNode):
                                f"{config.breakaway.mode}, instance {self.instance})")
 
     def activate_node(self) -> None:
-        """Beat at once, and put the current plan (if one was made while inactive) on the wire."""
+        """Beat at once, and put the current plan (if one was made while inactive) and the status on the wire.
+
+        The status says what configure took in (a latched map and templates arrive while inactive, their status
+        was dropped): a supervisor waiting for the planner's inputs hears it now, not on the next 1 Hz tick.
+        """
         self._heartbeat()
         self._live.republish()
+        self._live.publish_status()
 
     def release_node(self) -> None:
         """Stop the worker thread and the solver processes (cleanup, shutdown, destroy)."""
@@ -186,11 +193,12 @@ class PlannerNode(ManagedNode):
     def _on_goal(self, msg: PoseStamped) -> None:
         self._live.on_goal(self._point(msg.pose.position), msg.header.frame_id)
 
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, data: bytes) -> None:
         try:
-            self._live.on_odometry(self._point(msg.pose.pose.position), stamp_to_seconds(msg.header.stamp),
-                                   msg.header.frame_id)
-        except ValueError as exc:
+            odom = decode_odometry(data)
+            position = np.array(odom.position[: self._live.config.dimensions])
+            self._live.on_odometry(position, odom.stamp_s, odom.frame_id)
+        except ValueError as exc:  # CodecError too
             self.get_logger().error(str(exc), once=True)
 
     # ---------------------------------------------------------------- outputs: core -> message (PlannerOutputs)

@@ -6,15 +6,15 @@ import math
 
 from builtin_interfaces.msg import Time
 
-__all__ = ["CodecError", "seconds_to_stamp", "stamp_to_seconds"]
+__all__ = ["CodecError", "seconds_to_stamp", "stamp_parts", "stamp_to_seconds"]
 
 
 class CodecError(ValueError):
     """A message that does not follow the contract; the text says what is wrong."""
 
 
-def seconds_to_stamp(seconds: float | None) -> Time:
-    """builtin_interfaces/Time from seconds (None -> 0)."""
+def stamp_parts(seconds: float | None) -> tuple[int, int]:
+    """(sec, nanosec) of builtin_interfaces/Time from seconds (None -> 0); CodecError outside [0, 2^31) s."""
     t = 0.0 if seconds is None else float(seconds)
     if not math.isfinite(t) or t < 0 or t >= 2.0**31:
         raise CodecError(f"stamp must be finite and in [0, 2^31) s, got {seconds!r}")
@@ -22,6 +22,12 @@ def seconds_to_stamp(seconds: float | None) -> Time:
     nanosec = int(round((t - sec) * 1e9))
     if nanosec >= 1_000_000_000:
         sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return sec, nanosec
+
+
+def seconds_to_stamp(seconds: float | None) -> Time:
+    """builtin_interfaces/Time from seconds (None -> 0)."""
+    sec, nanosec = stamp_parts(seconds)
     return Time(sec=sec, nanosec=nanosec)
 
 
