@@ -3,7 +3,7 @@
 <package format="3">
   <name>hpf_common</name>
   <version>0.1.0</version>
-  <description>The types every hpf-nav package shares (grid, drift template, forecast, workspace, guidance field, liveness) and the small ROS layer of its nodes (running a node, QoS per topic, parameters, status).</description>
+  <description>The types every hpf-nav package shares (grid, drift template, forecast, workspace, guidance field, wind profiles, liveness) and the small ROS layer of its nodes (running a node, QoS per topic, parameters, status).</description>
   <maintainer email="dev@hpf-nav.invalid">hpf-nav developers</maintainer>
   <license>Apache-2.0</license>
 

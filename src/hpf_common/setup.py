@@ -17,7 +17,7 @@ setup(
     maintainer="hpf-nav developers",
     maintainer_email="dev@hpf-nav.invalid",
     description="The types every hpf-nav package shares (grid, drift template, forecast, workspace, guidance "
-                "field, liveness) and the small ROS layer of its nodes (running a node, QoS per topic, "
+                "field, wind profiles, liveness) and the small ROS layer of its nodes (running a node, QoS per topic, "
                 "parameters, status).",
     license="Apache-2.0",
 )

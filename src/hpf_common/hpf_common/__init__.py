@@ -12,10 +12,12 @@ ROS-free core (numpy; scipy.ndimage for the workspace):
   (``map``, 2-D) and ``VoxelMap`` (``map_3d``).
 - :mod:`hpf_common.guidance`: ``GuidanceField``, the planner's unit -grad V over its grid (what the controller
   follows).
+- :mod:`hpf_common.wind_profile`: wind that changes with height, 3-D templates from a 2-D field and a log or
+  power-law profile (``WindProfile``, ``profile_drift``), or from stacked layers (``layered_drift``).
 - :mod:`hpf_common.liveness`: ``Liveness`` and ``Beat``, heartbeats on a steady clock.
 
 ROS layer (:mod:`hpf_common.ros`, imported only by nodes and codecs): running a node and the managed-node
 base class, one QoS profile per topic, parameter declaration, the status builder, stamps.
 """
 
-__all__ = ["grid", "guidance", "interpolate", "liveness", "template", "timeline", "workspace"]
+__all__ = ["grid", "guidance", "interpolate", "liveness", "template", "timeline", "wind_profile", "workspace"]

@@ -28,20 +28,26 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
-from drift_forecast.maps import load_workspace
+from drift_forecast.maps import default_demo_map, load_workspace
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 
-from .planning import DEFAULT_AIRSPEED_MPS, PlanResult, default_workspace, plan
+from .planning import DEFAULT_AIRSPEED_MPS, PlanResult, plan
 from .solver import BOUNDARIES, SolverOptions
 
-# PlanResult, plan and default_workspace are hpf_planner.planning's, offered here as well
+# PlanResult and plan are hpf_planner.planning's, offered here as well
 __all__ = ["main", "build_parser", "PlanResult", "plan", "default_workspace"]
 
 DEFAULT_DRIFT = "vortex:direction=ccw,strength=6"
 #: Seconds between progress lines on stderr.
 PROGRESS_PERIOD_S = 1.0
+
+
+def default_workspace() -> Workspace:
+    """The built-in map: a 1 km square, 5 m cells, with five rectangular obstacles (``default_demo_map``)."""
+    m = default_demo_map()
+    return Workspace.from_occupancy(m.grid, m.data)
 
 
 class _Parser(argparse.ArgumentParser):

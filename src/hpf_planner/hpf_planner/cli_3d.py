@@ -9,7 +9,7 @@ voxels (:func:`hpf_planner.plan_3d.plan_3d`) and writes ``DIR/plan.json`` (3-D p
 parsed arguments into the plan (:func:`plan_from_args`) and imports nothing of ``cli`` (no import cycle).
 
 Drift: a scenario spec (or a 2-D file) is the wind at ``--wind-reference-height`` above the local ground,
-extended over the grid by a power law of exponent ``--wind-exponent`` (:func:`drift_forecast.wind_profile.
+extended over the grid by a power law of exponent ``--wind-exponent`` (:func:`hpf_common.wind_profile.
 profile_drift`); a 3-D ``.npz`` template is resampled onto the voxels as it is.
 """
 

@@ -19,6 +19,7 @@ import numpy as np
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.wind_profile import WindProfile, profile_drift
 from hpf_common.workspace import Workspace
 
 from .metrics import PathMetrics, path_metrics, segment_flight_times
@@ -134,10 +135,8 @@ def drift_over_terrain(template: DriftTemplate, grid: GridSpec, ground_m: np.nda
 
     A 3-D template is resampled as it is; a 2-D one is the wind at ``reference_m`` above the local ground
     (``ground_m``, ``(ny, nx)``), grown with height by the power law ``u(z) = u_ref (z / z_ref)^alpha``
-    (:func:`drift_forecast.wind_profile.profile_drift`, zero at and below the ground).
+    (:func:`hpf_common.wind_profile.profile_drift`, zero at and below the ground).
     """
-    from drift_forecast.wind_profile import WindProfile, profile_drift
-
     if template.grid.ndim == 3:
         return template if template.grid == grid else template.on_grid(grid)
     return profile_drift(template, grid, WindProfile("power", reference_m, exponent=exponent), ground_m=ground_m)

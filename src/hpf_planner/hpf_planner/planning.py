@@ -1,7 +1,9 @@
 """Offline planning, the library's front door: solve, guidance, path and metrics of one start and goal.
 
 :func:`plan` is what ``hpf-plan`` (:mod:`hpf_planner.cli`) computes and what scripts and notebooks call;
-:class:`PlanResult` holds everything one plan produced (what ``plan.json`` and ``plan.png`` show).
+:class:`PlanResult` holds everything one plan produced (what ``plan.json`` and ``plan.png`` show). The maps and
+drift fields come from the caller (``hpf-plan`` reads them with drift_forecast's readers; the built-in demo map is
+:func:`hpf_planner.cli.default_workspace`).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from .navigation import PathResult, guidance_field, integrate_path
 from .plan_mode import solve_potential
 from .solver import PotentialSolution, SolverOptions
 
-__all__ = ["PlanResult", "plan", "default_workspace", "DEFAULT_AIRSPEED_MPS"]
+__all__ = ["PlanResult", "plan", "DEFAULT_AIRSPEED_MPS"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -170,10 +172,3 @@ def plan(
     return PlanResult(workspace, drift, tpls, s, g, options, first.solution, field, path, metrics,
                       float(airspeed_mps), multi, margin if inflation_radius_m > 0 else None)
 
-
-def default_workspace() -> Workspace:
-    """The built-in map: a 1 km square, 5 m cells, with five rectangular obstacles."""
-    from drift_forecast.maps import default_demo_map
-
-    m = default_demo_map()
-    return Workspace.from_occupancy(m.grid, m.data)

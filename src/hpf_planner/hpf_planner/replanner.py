@@ -16,11 +16,8 @@ markers and the status (level, message, values). No rclpy here.
 
 from __future__ import annotations
 
-import logging
-import threading
 import time
 from collections.abc import Callable
-from typing import Protocol
 
 import numpy as np
 from hpf_common.guidance import GuidanceField
@@ -32,77 +29,32 @@ from .breakaway import BreakawayPlan
 from .lockstep import Arrival, LockstepTicks, lockstep_values
 from .plan_request import Log, PlanRequest, PolicyCache, make_plan
 from .plan_tracking import PlanTracker
-from .plan_worker import PlanWorker
 from .planner_params import PlannerConfig
-from .policies import PolicySolver, TemplateStore, check_coverage
+from .policies import PolicySolver
+from .replan_inputs import PlannerOutputs, ReplanInputs
 
+# PlannerOutputs is hpf_planner.replan_inputs', offered here as well
 __all__ = ["PlannerOutputs", "Replanner"]
 
-_LOG = logging.getLogger(__name__)
 
-
-class PlannerOutputs(Protocol):
-    """Where the planner's outputs go (the node: codec + publishers)."""
-
-    def guidance(self, field: GuidanceField, stamp_s: float) -> str:
-        """Publish the active policy's guidance, active from ``stamp_s``; returns its digest (the lockstep's id)."""
-
-    def path(self, points: np.ndarray, pass_times_s: np.ndarray) -> None:
-        """Publish the stitched path with its pass times."""
-
-    def breakaway_points(self, points: np.ndarray, stamp_s: float) -> None:
-        """Publish the breakaway points."""
-
-    def markers(self, field: GuidanceField, path: np.ndarray, start: np.ndarray, goal: np.ndarray | None,
-                breakaway_points: np.ndarray, stamp_s: float) -> None:
-        """Publish the display of the active guidance, the path and its points."""
-
-    def status(self, level: str, message: str, values: dict[str, object], stamp_s: float) -> None:
-        """Publish the status (``OK``, ``WARN`` or ``ERROR``, a message, named values)."""
-
-
-class Replanner(PlanWorker[PlanRequest]):
+class Replanner(ReplanInputs[PlanRequest]):
     """The planner's inputs, plan requests, plan tracking and outputs (module docstring).
 
-    Parameters
-    ----------
-    config : PlannerConfig
-        The parameters (replaced as a whole on a change: assign :attr:`config`, then call :meth:`replan`).
-    outputs : PlannerOutputs
-        Where guidance, path, breakaway points, markers and status go.
-    clock : callable
-        The node's time, s (sim time under ``use_sim_time``).
-    logger : Log, optional
-        Default ``logging.getLogger("hpf_planner.replanner")``.
-
-    Notes
-    -----
-    Inputs may arrive on any thread; one re-entrant lock guards the state. :meth:`start` runs the
-    requests on a worker thread; without it, :meth:`solve_pending` runs the pending one in the caller.
+    Arguments, threads and locking as :class:`~hpf_planner.replan_inputs.ReplanInputs`' (which also handles
+    templates, goals, odometry and the status); this class adds the 2-D map, the requests, the lockstep and the
+    plan flown.
     """
 
     def __init__(self, config: PlannerConfig, outputs: PlannerOutputs, *, clock: Callable[[], float],
                  logger: Log | None = None) -> None:
-        self.config = config
-        self._out, self._clock, self._log = outputs, clock, logger or _LOG
-        self._lock = threading.Condition()  # an RLock: a lockstep tick re-plans and publishes under it
-        self._ws: Workspace | None = None
+        super().__init__(config, outputs, clock=clock, logger=logger)
         self._occ: OccupancyMap | None = None
         self._ws_key: tuple = ()
-        self._map_version = 0
-        self._store = TemplateStore()
-        self._goal: np.ndarray | None = None
-        self._goal_version = 0
-        self._odom: np.ndarray | None = None
-        self._odom_stamp: float | None = None  # lockstep: the last odometry's stamp is the node's time
         self._cache = PolicyCache()
         self._track = PlanTracker()  # the plan flown: segment, progress, window
-        self._status: tuple[str, str] = ("WARN", "waiting for map, drift templates and a goal")
-        self._numbers: dict[str, object] = {}
         self._ticks = LockstepTicks()
         self._guidance_id = ""
         self._pool = PolicySolver(config.workers or None, warm_start=not config.lockstep)
-        self._init_worker()  # the request waiting, a newer one supersedes a running one, busy while one runs
 
     # ---------------------------------------------------------------- state for callers
     @property
@@ -114,6 +66,11 @@ class Replanner(PlanWorker[PlanRequest]):
     def segment(self) -> int:
         """The index of the plan's segment being flown."""
         return self._track.segment
+
+    @property
+    def lockstep(self) -> bool:
+        """Whether the odometry stamps are the clock (``lockstep``: :mod:`hpf_planner.lockstep`)."""
+        return self.config.lockstep
 
     @property
     def pending(self) -> PlanRequest | None:
@@ -141,16 +98,6 @@ class Replanner(PlanWorker[PlanRequest]):
                 self.publish_status()  # plan_up_to_date may have turned true (the status timer needs a clock)
 
     # ---------------------------------------------------------------- inputs
-    def now(self) -> float:
-        """The node's time; in the lockstep the stamp of the last odometry (the simulator's step)."""
-        if self.config.lockstep and self._odom_stamp is not None:
-            return self._odom_stamp
-        return self._clock()
-
-    def reject(self, what: str, exc: Exception) -> None:
-        """An input that could not be used: one error line and an ERROR status; the last good plan stays."""
-        self._error(f"rejected {what}: {exc}")
-
     def on_map(self, occ: OccupancyMap) -> None:
         """A new map: plan on it."""
         try:
@@ -164,50 +111,10 @@ class Replanner(PlanWorker[PlanRequest]):
             self._ws_key = (self._map_version, self.config.unknown_is_obstacle, self.config.planning_resolution_m)
         self.replan("new map")
 
-    def on_template(self, template: DriftTemplate, *, decode_start: float) -> None:
-        """A new or replaced drift template (decoded from ``time.perf_counter()`` ``decode_start`` on): re-plan."""
-        try:
-            if self._ws is not None:
-                check_coverage(template, self._ws.grid)
-        except ValueError as exc:
-            self.reject("drift template", exc)
-            return
-        with self._lock:
-            self._store.put(template)
-        self._numbers["decode_seconds"] = time.perf_counter() - decode_start
-        self.replan("new drift template")
-
-    def on_goal(self, goal: np.ndarray, frame_id: str) -> None:
-        """A goal (x, y): plan to it unless it is within ``goal_tolerance_m`` of the current one."""
-        try:
-            if frame_id != self.config.frame_id:
-                raise ValueError(f"goal frame '{frame_id}' is not '{self.config.frame_id}'")
-            if self._ws is None:
-                self._goal = goal if np.all(np.isfinite(goal)) else self._goal
-                raise ValueError("no map yet: waiting for 'map' before planning to the goal")
-            self._ws.require_free("goal", goal)
-        except ValueError as exc:
-            self.reject("goal", exc)
-            return
-        if self._goal is not None and float(np.hypot(*(goal - self._goal))) <= self.config.goal_tolerance_m:
-            self._log.debug("goal re-sent: the same goal, no new solve")
-            return
-        self._goal = goal
-        self._goal_version += 1
-        self.replan("new goal")
-
-    def on_odometry(self, position: np.ndarray, stamp_s: float, frame_id: str) -> None:
-        """The vehicle at ``position`` (x, y); ``ValueError`` for one in another frame or not finite."""
-        if frame_id not in (self.config.frame_id, "") or not np.all(np.isfinite(position)):
-            raise ValueError(f"ignoring odometry in frame '{frame_id}' at {position.tolist()}")
-        first = self._odom is None
-        self._odom = position
-        if self.config.lockstep:
-            self._odom_stamp = stamp_s
-        if first and self._track.plan is None:
-            self.replan("vehicle position known")
-        if self.config.lockstep:
-            self._lockstep_tick(stamp_s)
+    def _goal_before_map(self, goal: np.ndarray) -> None:
+        """Keep a goal that came before the map (a finite one), and refuse it until the map comes."""
+        self._goal = goal if np.all(np.isfinite(goal)) else self._goal
+        raise ValueError("no map yet: waiting for 'map' before planning to the goal")
 
     def on_timer(self) -> None:
         """The node-clock tick, every ``TICK_PERIOD_S`` (not in the lockstep, where the odometry drives it)."""
@@ -227,10 +134,6 @@ class Replanner(PlanWorker[PlanRequest]):
         if key != self._ws_key:
             self._ws, self._ws_key = self._workspace(self._occ, cfg), key
         return self._ws
-
-    def _inputs_version(self) -> tuple[int, int, int]:
-        """Counts every input a plan depends on (map, templates, goal): a plan made with the current ones is current."""
-        return (self._map_version, self._store.version, self._goal_version)
 
     # ---------------------------------------------------------------- deterministic lockstep
     def _lockstep_tick(self, t: float) -> None:
@@ -271,11 +174,7 @@ class Replanner(PlanWorker[PlanRequest]):
             if ws is None:
                 self._set_status("WARN", "waiting for a map on 'map'")
                 return
-            if self._odom is not None:  # the vehicle once it reports: a re-plan in flight starts where it is
-                half = 0.5 * np.asarray(ws.grid.spacing_m[:2])  # (off the map: from the nearest cell)
-                start = np.clip(self._odom, np.asarray(ws.grid.origin[:2]) + half, np.asarray(ws.grid.upper[:2]) - half)
-            else:  # the parameter before that
-                start = np.asarray(cfg.start_m) if cfg.start_m else None
+            start = self._start(ws.grid, cfg)
             if goal is None:
                 self._set_status("WARN", "waiting for a goal on 'goal_pose'")
                 return
@@ -329,10 +228,6 @@ class Replanner(PlanWorker[PlanRequest]):
         self.publish_status()
 
     # ---------------------------------------------------------------- outputs
-    def republish(self) -> None:
-        """Put the current plan on the wire again (on activation: a plan made while inactive)."""
-        self._publish_plan()
-
     def _send_guidance(self, guidance: GuidanceField, stamp_s: float) -> None:
         self._guidance_id = self._out.guidance(guidance, stamp_s)
 
@@ -363,25 +258,3 @@ class Replanner(PlanWorker[PlanRequest]):
             plan, guidance = self._track.plan, self._track.display_field()
         assert plan is not None
         self._out.markers(guidance, plan.points, plan.points[0], self._goal, plan.breakaway_points, self.now())
-
-    def _error(self, text: str) -> None:
-        self._log.error(text)
-        self._set_status("ERROR", text)
-
-    def _set_status(self, level: str, message: str) -> None:
-        self._status = (level, message)
-        if level == "ERROR":
-            self._numbers["last_error"] = message
-        self.publish_status()
-
-    def publish_status(self) -> None:
-        """Publish the status now (the node's 1 Hz timer; every event publishes it too)."""
-        level, message = self._status
-        values = dict(self._numbers)
-        values.setdefault("last_error", "")
-        # is the published plan made with every input received so far, and nothing being planned (hpf-mission's
-        # take-off waits for that, so the take-off heading is the final plan's)
-        values["plan_up_to_date"] = bool(self._track.plan is not None and not self._busy and self._pending is None
-                                         and self._numbers.get("inputs_version") == self._inputs_version())
-        values["templates_received"] = len(self._store)
-        self._out.status(level, message, values, self.now())

@@ -1,7 +1,8 @@
 """planner_node's 3-D core (``dimensions:=3``, issue 22), ROS-free: voxels, one drift template, goal and start in 3-D.
 
 :class:`Replanner3D` has the interface of :class:`hpf_planner.replanner.Replanner` that the node drives
-(inputs, timer, status, worker thread, :class:`~hpf_planner.replanner.PlannerOutputs`), over a 3-D plan
+(inputs, timer, status, worker thread, :class:`~hpf_planner.replan_inputs.PlannerOutputs`; the handlers both share
+are :class:`~hpf_planner.replan_inputs.ReplanInputs`'), over a 3-D plan
 instead of the breakaway plan: the voxels of ``map_3d`` (:class:`hpf_common.workspace.VoxelMap`), one drift
 template (a 3-D one resampled, a 2-D one grown with height over the terrain by the power law of
 :func:`hpf_planner.plan_3d.drift_over_terrain`, as ``hpf-plan --dimensions 3`` does; none: still air), a goal
@@ -16,8 +17,6 @@ lockstep. The launch pursuit is not applied in 3-D (the guidance is the field's 
 
 from __future__ import annotations
 
-import logging
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,14 +27,11 @@ from hpf_common.workspace import OccupancyMap, VoxelMap, Workspace
 
 from .plan_3d import Plan3DResult, drift_over_terrain, plan_3d
 from .plan_request import Log
-from .plan_worker import PlanWorker
 from .planner_params import PlannerConfig
-from .policies import PolicyCancelled, TemplateStore, check_coverage
-from .replanner import PlannerOutputs
+from .policies import PolicyCancelled
+from .replan_inputs import PlannerOutputs, ReplanInputs
 
 __all__ = ["Replanner3D", "unsupported_3d"]
-
-_LOG = logging.getLogger(__name__)
 
 
 def unsupported_3d(cfg: PlannerConfig, templates: int) -> str:
@@ -70,27 +66,18 @@ class _Request:
     created: float = field(default_factory=time.perf_counter)
 
 
-class Replanner3D(PlanWorker[_Request]):
+class Replanner3D(ReplanInputs[_Request]):
     """The 3-D planner's inputs, requests and outputs (module docstring); arguments as ``Replanner``'s."""
 
     worker_name = "planner-solve-3d"
+    waiting_message = "waiting for a 3-D map on 'map_3d' and a goal"
+    status_values = {"dimensions": 3}
 
     def __init__(self, config: PlannerConfig, outputs: PlannerOutputs, *, clock: Callable[[], float],
                  logger: Log | None = None) -> None:
-        self.config = config
-        self._out, self._clock, self._log = outputs, clock, logger or _LOG
-        self._lock = threading.Condition()
+        super().__init__(config, outputs, clock=clock, logger=logger)
         self._voxels: VoxelMap | None = None
-        self._ws: Workspace | None = None
-        self._map_version = 0
-        self._store = TemplateStore()
-        self._goal: np.ndarray | None = None
-        self._goal_version = 0
-        self._odom: np.ndarray | None = None
         self._made: tuple[_Request, Plan3DResult] | None = None
-        self._status: tuple[str, str] = ("WARN", "waiting for a 3-D map on 'map_3d' and a goal")
-        self._numbers: dict[str, object] = {}
-        self._init_worker()
 
     @property
     def plan(self) -> Plan3DResult | None:
@@ -116,14 +103,6 @@ class Replanner3D(PlanWorker[_Request]):
             self.publish_status()
 
     # ---------------------------------------------------------------- inputs
-    def now(self) -> float:
-        """The node's time."""
-        return self._clock()
-
-    def reject(self, what: str, exc: Exception) -> None:
-        """An input that could not be used: one error line and an ERROR status; the last good plan stays."""
-        self._error(f"rejected {what}: {exc}")
-
     def on_map(self, occ: OccupancyMap) -> None:
         """A 2-D map is not planned on in 3-D (the node does not subscribe to it): one ERROR."""
         self._error("a 2-D map on 'map' is not used with dimensions 3 (the voxels come on 'map_3d')")
@@ -135,52 +114,10 @@ class Replanner3D(PlanWorker[_Request]):
             self._map_version += 1
         self.replan("new 3-D map")
 
-    def on_template(self, template: DriftTemplate, *, decode_start: float) -> None:
-        """A new or replaced drift template (decoded from ``time.perf_counter()`` ``decode_start`` on): re-plan."""
-        try:
-            if self._ws is not None:
-                check_coverage(template, self._ws.grid)
-        except ValueError as exc:
-            self.reject("drift template", exc)
-            return
-        with self._lock:
-            self._store.put(template)
-        self._numbers["decode_seconds"] = time.perf_counter() - decode_start
-        self.replan("new drift template")
-
-    def on_goal(self, goal: np.ndarray, frame_id: str) -> None:
-        """A goal (x, y, z): plan to it unless it is within ``goal_tolerance_m`` of the current one."""
-        try:
-            if frame_id != self.config.frame_id:
-                raise ValueError(f"goal frame '{frame_id}' is not '{self.config.frame_id}'")
-            if self._ws is not None:
-                self._ws.require_free("goal", goal)
-            elif not np.all(np.isfinite(goal)):
-                raise ValueError(f"goal {goal.tolist()} is not finite")
-        except ValueError as exc:
-            self.reject("goal", exc)
-            return
-        if self._goal is not None and float(np.linalg.norm(goal - self._goal)) <= self.config.goal_tolerance_m:
-            self._log.debug("goal re-sent: the same goal, no new solve")
-            return
-        self._goal = np.asarray(goal, dtype=np.float64)
-        self._goal_version += 1
-        self.replan("new goal")
-
-    def on_odometry(self, position: np.ndarray, stamp_s: float, frame_id: str) -> None:
-        """The vehicle at ``position`` (x, y, z); ``ValueError`` for one in another frame or not finite."""
-        if frame_id not in (self.config.frame_id, "") or not np.all(np.isfinite(position)):
-            raise ValueError(f"ignoring odometry in frame '{frame_id}' at {position.tolist()}")
-        first = self._odom is None
-        self._odom = np.asarray(position, dtype=np.float64)
-        if first and self._made is None:
-            self.replan("vehicle position known")
-
-    def on_timer(self) -> None:
-        """The node-clock tick: nothing to track (one template, no breakaway points)."""
-
-    def _inputs_version(self) -> tuple[int, int, int]:
-        return (self._map_version, self._store.version, self._goal_version)
+    def _goal_before_map(self, goal: np.ndarray) -> None:
+        """A goal before the voxels: kept when finite (the plan waits for the map)."""
+        if not np.all(np.isfinite(goal)):
+            raise ValueError(f"goal {goal.tolist()} is not finite")
 
     # ---------------------------------------------------------------- planning
     def replan(self, reason: str) -> None:
@@ -195,12 +132,8 @@ class Replanner3D(PlanWorker[_Request]):
             if goal is None:
                 self._set_status("WARN", "waiting for a goal on 'goal_pose' (x, y, z)")
                 return
-            if self._odom is not None:  # the vehicle once it reports (off the map: from the nearest cell)
-                half = 0.5 * np.asarray(ws.grid.spacing_m)
-                start = np.clip(self._odom, np.asarray(ws.grid.origin) + half, np.asarray(ws.grid.upper) - half)
-            elif cfg.start_m:
-                start = np.asarray(cfg.start_m, dtype=np.float64)
-            else:
+            start = self._start(ws.grid, cfg)
+            if start is None:
                 self._set_status("WARN", "waiting for uav/odom (or set the 'start_m' parameter to [x, y, z])")
                 return
             templates = self._store.templates()
@@ -249,10 +182,6 @@ class Replanner3D(PlanWorker[_Request]):
                          f"plan ready ({req.reason})" + ("" if converged else ", solver not converged"))
 
     # ---------------------------------------------------------------- outputs
-    def republish(self) -> None:
-        """Put the current plan on the wire again (on activation: a plan made while inactive)."""
-        self._publish_plan()
-
     def _publish_plan(self) -> None:
         with self._lock:
             made = self._made
@@ -264,24 +193,3 @@ class Replanner3D(PlanWorker[_Request]):
         self._out.path(points, result.pass_times_s(req.start_time_s))
         self._out.breakaway_points(np.zeros((0, 3)), self.now())
         self._out.markers(result.guidance, points, points[0], req.goal, np.zeros((0, 3)), self.now())
-
-    def _error(self, text: str) -> None:
-        self._log.error(text)
-        self._set_status("ERROR", text)
-
-    def _set_status(self, level: str, message: str) -> None:
-        self._status = (level, message)
-        if level == "ERROR":
-            self._numbers["last_error"] = message
-        self.publish_status()
-
-    def publish_status(self) -> None:
-        """Publish the status now (the node's 1 Hz timer; every event publishes it too)."""
-        level, message = self._status
-        values = dict(self._numbers)
-        values.setdefault("last_error", "")
-        values["dimensions"] = 3
-        values["plan_up_to_date"] = bool(self._made is not None and not self._busy and self._pending is None
-                                         and self._numbers.get("inputs_version") == self._inputs_version())
-        values["templates_received"] = len(self._store)
-        self._out.status(level, message, values, self.now())

@@ -17,9 +17,9 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from drift_forecast.terrain import HeightMap, VerticalLimits, save_voxels_npz, voxelize
-from drift_forecast.wind_profile import WindProfile, profile_drift
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.wind_profile import WindProfile, profile_drift
 from hpf_common.workspace import VoxelMap, Workspace
 from hpf_planner.navigation import guidance_field, integrate_paths
 from hpf_planner.plan_3d import height_above_ground_m, plan_3d

@@ -22,10 +22,10 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from drift_forecast.terrain import HeightMap, VerticalLimits, load_terrain, voxelize
-from drift_forecast.wind_profile import WindProfile, profile_drift
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.wind_profile import WindProfile, profile_drift
 from hpf_common.workspace import VoxelMap, Workspace
 from hpf_planner.navigation import descent_direction_cells, guidance_field, integrate_path, integrate_paths
 from hpf_planner.solver import SolverOptions, solve_potential
