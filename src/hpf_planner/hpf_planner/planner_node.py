@@ -13,6 +13,7 @@ See docs/planner_node.md.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -34,6 +35,7 @@ from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
@@ -85,7 +87,11 @@ class PlannerNode(ManagedNode):
         self._pub_guidance = self.create_publisher(PointCloud2, "hpf/guidance", qos("hpf/guidance"))
         self._pub_path = self.create_publisher(Path, "hpf/path", qos("hpf/path"))
         self._pub_breaks = self.create_publisher(PoseArray, "hpf/breakaway_points", qos("hpf/breakaway_points"))
-        self._pub_status = self.create_publisher(DiagnosticArray, "hpf/status", qos("hpf/status"))
+        # a new reader hears the status at once (the one said on activation may precede the match: a process
+        # started beside this one, then waited for the 1 Hz repeat)
+        self._pub_status = self.create_publisher(
+            DiagnosticArray, "hpf/status", qos("hpf/status"),
+            event_callbacks=PublisherEventCallbacks(matched=self._on_status_reader))
         self._pub_markers = self.create_publisher(MarkerArray, "hpf/markers", qos("hpf/markers"))
         # liveness that does not wait for DDS to drop a dead participant (~20 s): a beat every heartbeat_period_s of
         # steady time, naming this process's instance and the guidance on the wire (docs/reliability.md)
@@ -126,6 +132,10 @@ class PlannerNode(ManagedNode):
         self._heartbeat()
         self._live.republish()
         self._live.publish_status()
+
+    def _on_status_reader(self, info: Any) -> None:
+        if info.current_count_change > 0 and self.core is not None and self.lifecycle_state == "active":
+            self._live.publish_status()
 
     def release_node(self) -> None:
         """Stop the worker thread and the solver processes (cleanup, shutdown, destroy)."""
