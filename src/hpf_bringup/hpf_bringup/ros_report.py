@@ -10,7 +10,7 @@ import numpy as np
 from drift_forecast.codec import CodecError, occupancy_from_msg, template_from_msg, voxels_from_msg
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
-from hpf_controller.codec import command_from_msg, odometry_from_msg
+from hpf_controller.codec import command_from_msg, odometry_rows
 from hpf_planner.codec import guidance_from_msg, path_from_msg
 
 from .report import MissionData, MissionRecord, drift_along, horizontal, summarize, takeoff_index
@@ -49,23 +49,19 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
             continue
         forecast = forecast.with_template(tpl)  # a later template with the same stamp replaces the earlier one
     data.templates = list(forecast.templates)  # in time order
-    odoms = []
-    odom_rx = []
+    received = record.serialized("/uav/odom")  # bytes or messages: the codec reads both
+    kept, rows = odometry_rows([msg for _, msg in received])
     seen: set[float] = set()
-    for rx, msg in record.serialized("/uav/odom"):  # bytes or messages: the codec reads both
-        try:
-            odom = odometry_from_msg(msg)
-        except ValueError:
-            continue
-        if odom.stamp_s in seen:  # a re-sent odometry (the lockstep re-sends an unanswered one): one sample a stamp
-            continue
-        seen.add(odom.stamp_s)
-        odoms.append(odom)
-        odom_rx.append(rx)
+    first = []  # a re-sent odometry (the lockstep re-sends an unanswered one): one sample a stamp
+    for k, t in enumerate(rows[:, 0].tolist()):
+        if t not in seen:
+            seen.add(t)
+            first.append(k)
+    odom_rx = [received[i][0] for i in kept[first]]
+    odoms = len(first) > 0
     if odoms:
-        data.odom_t = np.array([o.stamp_s for o in odoms])
-        data.odom_pos = np.array([o.position for o in odoms])
-        data.odom_vel = np.array([o.velocity for o in odoms])
+        rows = rows[first]
+        data.odom_t, data.odom_pos, data.odom_vel = rows[:, 0].copy(), rows[:, 1:4].copy(), rows[:, 4:7].copy()
     cmds = []
     seen = set()
     for _, msg in record.serialized("/uav/cmd"):

@@ -36,6 +36,7 @@ __all__ = [
     "command_to_msg",
     "status_msg",
     "odometry_from_msg",
+    "odometry_rows",
     "odometry_to_cdr",
     "odometry_to_msg",
     "TrailPath",
@@ -95,6 +96,34 @@ def command_to_msg(cmd: ControlCommand) -> JointState:
     msg.position = [float(x) for x in cmd.values]
     msg.velocity = [float(x) for x in cmd.rates]
     return msg
+
+
+def odometry_rows(msgs: Sequence[Odometry | bytes], frame_id: str = "map") -> tuple[np.ndarray, np.ndarray]:
+    """The good odometry of a record at once: (indices of the messages kept, (k, 7) rows of t, position, velocity).
+
+    A message is kept as :func:`odometry_from_msg` would keep it (its frame ``frame_id``, every value finite, a
+    non-zero quaternion); serialized ones are read with ``struct``, without a VehicleOdometry each.
+    """
+    rows, keep = [], []
+    for i, msg in enumerate(msgs):
+        if isinstance(msg, bytes):
+            try:
+                f = decode_odometry(msg)
+            except CodecError:
+                continue
+            if f.frame_id != frame_id or sum(c * c for c in f.orientation_xyzw) < 1e-18:  # as VehicleOdometry
+                continue
+            rows.append((f.stamp_s, *f.position, *f.linear, *f.orientation_xyzw, *f.angular))
+        else:
+            try:
+                o = odometry_from_msg(msg, frame_id)
+            except CodecError:
+                continue
+            rows.append((o.stamp_s, *o.position, *o.velocity, *o.orientation_xyzw, *o.angular_velocity))
+        keep.append(i)
+    table = np.array(rows, dtype=np.float64).reshape(-1, 14)
+    good = np.isfinite(table).all(axis=1)
+    return np.asarray(keep, dtype=np.int64)[good], table[good, :7]
 
 
 def command_to_cdr(cmd: ControlCommand) -> bytes:

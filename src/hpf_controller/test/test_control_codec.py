@@ -9,6 +9,7 @@ from hpf_controller.codec import (
     command_to_cdr,
     command_to_msg,
     odometry_from_msg,
+    odometry_rows,
     odometry_to_cdr,
     odometry_to_msg,
 )
@@ -138,3 +139,30 @@ def test_trail_path_equals_path_to_msg_of_the_whole_trail_as_it_grows_and_loses_
         assert got == want, (lo, hi)
     with pytest.raises(CodecError):
         trail.update(np.full((2, 3), np.nan), [0.0, 1.0])
+
+
+def test_odometry_rows_keep_what_odometry_from_msg_keeps():
+    """The report's batch read: bytes and messages alike, the same rows as one odometry_from_msg each."""
+    from rclpy.serialization import serialize_message
+
+    rng = np.random.default_rng(5)
+    msgs, want = [], []
+    for k in range(40):
+        odom = VehicleOdometry(0.02 * k, rng.normal(size=3) * 100, rng.normal(size=3),
+                               attitude_quaternion(0.1 * k, 0, 0), [0, 0, 0])
+        msg = odometry_to_msg(odom, frame_id="odom" if k % 7 == 3 else "map")
+        if k % 11 == 5:
+            msg.twist.twist.linear.z = float("nan")
+        if k % 13 == 6:
+            msg.pose.pose.orientation.x = msg.pose.pose.orientation.y = 0.0
+            msg.pose.pose.orientation.z = msg.pose.pose.orientation.w = 0.0
+        msgs.append(serialize_message(msg) if k % 2 else msg)
+        try:
+            o = odometry_from_msg(msg)
+            want.append((k, o.stamp_s, *o.position, *o.velocity))
+        except CodecError:
+            pass
+    kept, rows = odometry_rows(msgs)
+    assert 25 < len(kept) < 40  # some of each kind refused
+    assert kept.tolist() == [w[0] for w in want]
+    np.testing.assert_array_equal(rows, np.array([w[1:] for w in want]))
