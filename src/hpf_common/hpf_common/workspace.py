@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from hpf_common.grid import REGULAR_RTOL, GridSpec
 
@@ -277,6 +276,8 @@ class Workspace:
         Obstacle cells get 0; a free cell next to an obstacle gets half a cell. Always finite
         (the outer boundary counts as a wall).
         """
+        from scipy import ndimage  # here: a third of a second to import, and many users never need it
+
         padded = np.pad(self.occupied, 1, mode="constant", constant_values=True)
         dist = ndimage.distance_transform_edt(~padded, sampling=self.grid.spacing_m[::-1])
         inner = np.asarray(dist)[tuple(slice(1, -1) for _ in self.grid.shape)]
