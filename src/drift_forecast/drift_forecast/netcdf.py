@@ -17,9 +17,42 @@ What is read
   ``height``, ``altitude``, ``depth``, ``z``...): choose one with ``level=`` in the file's
   units (hPa for ERA5; a file in Pa also accepts hPa values); a single level is taken
   as it is.
+- Several levels, ``levels="all"`` or ``levels=(850, 700, 500)``: one 3-D template
+  ``(u, v, w)`` per time instead (next section).
 - Time (a dimension whose coordinate has CF units ``<unit> since <date>``, e.g.
   ``time``, ``valid_time``, ``MT``): one template per time, ``valid_from_s`` = seconds
   since the FIRST time, or absolute POSIX seconds with ``absolute_time=True``.
+
+Several levels: one 3-D template per time
+-----------------------------------------
+With ``levels`` the chosen levels (at least 2) become one 3-D template on
+``(nz, ny, nx)``, components ``(u, v, w)`` (the ``.npz`` 3-D layout):
+
+- Level heights, m: height levels (units m or km; ``positive: down`` / ``depth``
+  negated) are z as they are (above the ground for ERA5's height-above-ground
+  products); pressure levels (hPa, Pa, mb: ERA5 ``pressure_level``, cfgrib
+  ``isobaricInhPa``, CMIP ``plev``) are the geopotential height of the file's
+  geopotential, ``z / g0`` with ``g0 = 9.80665`` (``z``/``geopotential`` in m^2/s^2,
+  or ``gh``/``zg`` in m), column by column and time by time, when the file carries
+  it, else the pressure altitude of the ICAO standard atmosphere. ``datum_m`` is
+  subtracted. Levels are sorted by height; every column must be strictly increasing.
+- Uniform layers: GridSpec has one spacing per axis, so the levels are resampled
+  LINEARLY in height, column by column, onto layer centres ``bottom_m + k layer_m``
+  (k = 0, 1, ... while <= ``top_m``). Defaults: bottom = the highest lowest level over
+  all columns and times, top = the lowest top level, layers = the smallest mean gap
+  between levels or less, fitted so that both ends are layer centres. Outside the
+  levels the nearest level holds (with a warning).
+- w: the file's vertical wind (``w``, ``omega``, ``wap``, ``wa``, standard names
+  ``lagrangian_tendency_of_air_pressure``/``upward_air_velocity``, or the third name of
+  ``variables``). In m/s it is taken as it is; a pressure velocity omega (Pa/s, ERA5's
+  ``w``) is converted with ``w = -omega / (rho g0)``, ``rho = p / (R_d T)`` with T the
+  file's temperature (``t``, ``ta``, ``air_temperature``; K or degC) when present,
+  else the standard atmosphere's at that pressure. No vertical wind: w = 0.
+- The template name and an INFO log say where the heights and w came from.
+- Refused (``ValueError`` naming the file): fewer than 2 levels, a level twice,
+  heights not strictly increasing in some column, NaN in the heights or temperature
+  (NaN in the wind: as for 2-D, unless ``fill_value``), fewer than 2 or more than
+  :data:`MAX_LAYERS` layers, level units that are neither pressure nor height.
 
 Geographic coordinates to the ``map`` frame (ENU, m)
 ----------------------------------------------------
@@ -53,7 +86,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
+from hpf_common.wind_profile import STANDARD_GRAVITY, geopotential_height_m, isa_height_m, omega_to_w_mps
 
 from .axes import grid_from_axes
 
@@ -64,6 +99,10 @@ __all__ = [
     "parse_cf_time_units",
     "sample_forecast_path",
     "VELOCITY_PAIRS",
+    "MAX_LAYERS",
+    "isa_pressure_hpa",
+    "isa_temperature_k",
+    "resample_levels",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -305,6 +344,11 @@ def load_netcdf(
     absolute_time: bool = False,
     fill_value: float | None = None,
     engine: str | None = None,
+    levels: str | float | Sequence[float] | None = None,
+    layer_m: float | None = None,
+    top_m: float | None = None,
+    bottom_m: float | None = None,
+    datum_m: float | None = None,
 ) -> list[DriftTemplate]:
     """Read drift templates Psi_i (paper eq. 12) from a CF NetCDF file.
 
@@ -312,11 +356,12 @@ def load_netcdf(
     ----------
     path : str or path
         The ``.nc`` file.
-    variables : (str, str), optional
-        Names of the eastward and northward velocity; default: auto-detected.
+    variables : (str, str) or (str, str, str), optional
+        Names of the eastward and northward velocity; default: auto-detected. With
+        ``levels``, a third name is the vertical wind (omega in Pa/s or w in m/s).
     level : float, optional
         Which vertical level (file units; hPa also accepted for a file in Pa). Needed
-        when the file has more than one.
+        when the file has more than one (2-D templates).
     lat0, lon0 : float, optional
         Reference point (deg) of the local ENU frame for lat/lon files.
     absolute_time : bool
@@ -326,12 +371,23 @@ def load_netcdf(
         (e.g. 0.0); by default they are an error.
     engine : str, optional
         xarray engine (``h5netcdf`` or ``netcdf4``); default: xarray's choice.
+    levels : "all" or sequence of float, optional
+        Read several levels into ONE 3-D template per time (module docstring, "Several
+        levels"): ``"all"`` or the level values (file units, as ``level``). Not with
+        ``level``.
+    layer_m, top_m, bottom_m : float, optional
+        The uniform layers of the 3-D template (centres ``bottom_m + k layer_m`` up to
+        ``top_m``, m above ``datum_m``); defaults from the levels' heights. Only with
+        ``levels``.
+    datum_m : float, optional
+        Subtracted from the level heights (e.g. the altitude above mean sea level of
+        the map's z = 0 for pressure levels); default 0. Only with ``levels``.
 
     Returns
     -------
     list of DriftTemplate
-        2-D templates in time order, on the file's own grid (cell centres = file
-        coordinates, in m).
+        Templates in time order, on the file's own grid (cell centres = file
+        coordinates, in m): 2-D, or 3-D ``(u, v, w)`` on ``(nz, ny, nx)`` with ``levels``.
 
     Raises
     ------
@@ -347,6 +403,7 @@ def load_netcdf(
         raise ValueError(f"{where}: no such file")
     if fill_value is not None and not math.isfinite(fill_value):
         raise ValueError(f"fill_value must be finite, got {fill_value!r}")
+    vertical = _vertical_options(level, levels, layer_m, top_m, bottom_m, datum_m, variables)
     if engine in (None, "netcdf4", "h5netcdf", "scipy"):  # another engine (cfgrib...) reads other formats
         check_netcdf_file(p, where)
     try:
@@ -355,7 +412,7 @@ def load_netcdf(
         raise ValueError(f"{where}: not a readable NetCDF file ({_one_line(exc)})") from None
     with ds:
         try:
-            return _read(ds, p, where, variables, level, lat0, lon0, absolute_time, fill_value)
+            return _read(ds, p, where, variables, level, lat0, lon0, absolute_time, fill_value, vertical)
         except (OSError, RuntimeError) as exc:  # the data is read lazily: a damaged chunk fails here
             raise ValueError(f"{where}: damaged NetCDF file, its data cannot be read ({_one_line(exc)})") from None
 
@@ -516,7 +573,16 @@ def _read(
     lon0: float | None,
     absolute_time: bool,
     fill_value: float | None,
+    vertical: _Vertical | None = None,
 ) -> list[DriftTemplate]:
+    w_name = None
+    if variables is not None and not isinstance(variables, str) and len(variables) == 3:
+        if vertical is None:
+            raise ValueError(f"{where}: variables=(U, V, W) (a vertical wind) needs levels= (a 3-D template)")
+        w_name = str(variables[2])
+        if w_name not in ds.variables:
+            raise ValueError(f"{where}: variables [{w_name!r}] not found; it has {list(ds.data_vars)}")
+        variables = variables[:2]
     u_name, v_name = _find_pair(ds, variables, where)
     u_var, v_var = ds[u_name], ds[v_name]
     if u_var.dims != v_var.dims:
@@ -559,6 +625,11 @@ def _read(
             level_dim = d
         else:
             raise ValueError(f"{where}: cannot handle dims {dims}: {level_dim!r} and {d!r} both have several entries")
+    if vertical is not None:
+        return _read_levels(
+            ds, p, where, vertical, grid, (flip_x, flip_y), (u_name, v_name, w_name), time_dim, level_dim,
+            absolute_time, fill_value,
+        )
     sel: dict[str, Any] = {}
     if level_dim is not None:
         sel[level_dim] = _pick_level(ds, level_dim, level, where)
@@ -652,3 +723,400 @@ def _scalar_time(ds: Any, absolute: bool, where: str) -> float | None:
         if c.ndim == 0 and _is_time(str(name), c):
             return float(_times_to_seconds(np.atleast_1d(c.values), c, str(name), True, where)[0])
     raise ValueError(f"{where}: absolute_time=True but the file has no time coordinate")
+
+
+# ---------------------------------------------------------------------------------------------- several levels: 3-D
+#: ICAO standard atmosphere (the same constants as :mod:`hpf_common.wind_profile`): sea-level pressure (hPa) and
+#: temperature (K), lapse rate (K/m), tropopause (m); dry-air gas constant, J/(kg K).
+_ISA_P0_HPA = 1013.25
+_ISA_T0_K = 288.15
+_ISA_LAPSE = 0.0065
+_ISA_TROPOPAUSE_M = 11000.0
+_R_DRY = 287.05287
+#: The most layers a resampling may make (a typo such as ``layer_m=0.01`` is an error, not gigabytes).
+MAX_LAYERS = 4096
+
+_PRESSURE_UNITS = {
+    "hpa": 1.0, "mb": 1.0, "mbar": 1.0, "millibar": 1.0, "millibars": 1.0, "hectopascal": 1.0, "hectopascals": 1.0,
+    "pa": 0.01, "pascal": 0.01, "pascals": 0.01,
+}
+_PRESSURE_LEVEL_NAMES = ("pressure_level", "isobaricinhpa", "plev", "pressure")
+#: Units of a pressure velocity (omega), to Pa/s; of a geopotential (m^2/s^2); of a temperature (offset to K).
+_OMEGA_UNITS = {"pas-1": 1.0, "pa/s": 1.0, "pas**-1": 1.0, "pas^-1": 1.0, "pa.s-1": 1.0, "hpa/s": 100.0,
+                "hpas-1": 100.0, "pa/h": 1.0 / 3600.0}
+_GEOPOTENTIAL_UNITS = ("m**2s**-2", "m2s-2", "m^2s^-2", "m2/s2", "m**2/s**2", "m^2/s^2", "m2.s-2")
+_GEOPOTENTIAL_HEIGHT_UNITS = {"m": 1.0, "gpm": 1.0, "km": 1000.0, "meter": 1.0, "meters": 1.0, "metre": 1.0,
+                              "metres": 1.0}
+_TEMPERATURE_UNITS = {"k": 0.0, "kelvin": 0.0, "degc": 273.15, "celsius": 273.15, "deg_c": 273.15, "c": 273.15}
+_W_NAMES = ("w", "omega", "wap", "wa", "vertical_velocity", "upward_air_velocity")
+_W_STANDARD_NAMES = ("lagrangian_tendency_of_air_pressure", "upward_air_velocity")
+_T_NAMES = ("t", "ta", "temperature", "air_temperature", "tmp")
+_Z_NAMES = ("z", "geopotential", "gh", "zg", "geopotential_height")
+_Z_STANDARD_NAMES = ("geopotential", "geopotential_height")
+
+
+class _Vertical:
+    """The ``levels`` options of :func:`load_netcdf`, checked."""
+
+    def __init__(self, levels: str | tuple[float, ...], layer_m: float | None, top_m: float | None,
+                 bottom_m: float | None, datum_m: float) -> None:
+        self.levels = levels
+        self.layer_m = layer_m
+        self.top_m = top_m
+        self.bottom_m = bottom_m
+        self.datum_m = datum_m
+
+
+def _vertical_options(
+    level: float | None,
+    levels: str | float | Sequence[float] | None,
+    layer_m: float | None,
+    top_m: float | None,
+    bottom_m: float | None,
+    datum_m: float | None,
+    variables: Sequence[str] | None,
+) -> _Vertical | None:
+    given = {k: v for k, v in (("layer_m", layer_m), ("top_m", top_m), ("bottom_m", bottom_m),
+                               ("datum_m", datum_m)) if v is not None}
+    if levels is None:
+        if given:
+            raise ValueError(f"{sorted(given)} apply to a 3-D read of several levels only; add levels=all")
+        return None
+    if level is not None:
+        raise ValueError("give level= (one level, 2-D) or levels= (several, 3-D), not both")
+    for key, value in given.items():
+        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating) \
+                or not math.isfinite(float(value)):
+            raise ValueError(f"{key} must be a finite number, got {value!r}")
+    if layer_m is not None and not layer_m > 0:
+        raise ValueError(f"layer_m must be > 0, got {layer_m!r}")
+    if top_m is not None and bottom_m is not None and not top_m > bottom_m:
+        raise ValueError(f"top_m {top_m!r} must be above bottom_m {bottom_m!r}")
+    chosen: str | tuple[float, ...]
+    if isinstance(levels, str):
+        if levels.strip().lower() != "all":
+            raise ValueError(f"levels must be 'all' or level values, got {levels!r}")
+        chosen = "all"
+    else:
+        values = (levels,) if isinstance(levels, int | float | np.integer | np.floating) else tuple(levels)
+        try:
+            chosen = tuple(float(v) for v in values)
+        except (TypeError, ValueError):
+            raise ValueError(f"levels must be 'all' or level values, got {levels!r}") from None
+        if not all(math.isfinite(v) for v in chosen):
+            raise ValueError(f"levels must be finite, got {levels!r}")
+    if variables is not None and not isinstance(variables, str) and len(variables) not in (2, 3):
+        raise ValueError(f"variables must be (U, V) or (U, V, W), got {variables!r}")
+    return _Vertical(chosen, layer_m, top_m, bottom_m, float(datum_m or 0.0))
+
+
+def _norm_units(text: str) -> str:
+    return "".join(text.lower().split())
+
+
+def _level_kind(ds: Any, dim: str, where: str) -> tuple[str, float, str]:
+    """``("pressure", factor to hPa, units)`` or ``("height", factor to m up, units)`` of a level coordinate."""
+    if dim not in ds.variables:
+        raise ValueError(f"{where}: level dimension {dim!r} has no coordinate variable; need pressures or heights")
+    c = ds[dim]
+    units = _attr(c, "units")
+    low = _norm_units(units)
+    std = _attr(c, "standard_name").lower()
+    if low in _PRESSURE_UNITS:
+        return "pressure", _PRESSURE_UNITS[low], units
+    if not low and (std == "air_pressure" or dim.lower() in _PRESSURE_LEVEL_NAMES):
+        _LOG.warning("%s: pressure levels %r have no units; assuming hPa", where, dim)
+        return "pressure", 1.0, "hPa"
+    if low in _LENGTH_UNITS or (not low and (std in ("height", "altitude", "depth")
+                                             or dim.lower() in ("height", "altitude", "depth"))):
+        if not low:
+            _LOG.warning("%s: height levels %r have no units; assuming metres", where, dim)
+        down = _attr(c, "positive").lower() == "down" or std == "depth" or dim.lower() == "depth"
+        return "height", (-1.0 if down else 1.0) * _LENGTH_UNITS.get(low, 1.0), units or "m"
+    raise ValueError(
+        f"{where}: level coordinate {dim!r} has units {units!r}; for levels= it needs pressure (hPa, Pa) or height"
+        " (m, km) units"
+    )
+
+
+def _pick_levels(ds: Any, dim: str, chosen: str | tuple[float, ...], where: str) -> list[int]:
+    if isinstance(chosen, str):  # "all"
+        return list(range(ds.sizes[dim]))
+    picked = [_pick_level(ds, dim, value, where) for value in chosen]
+    if len(set(picked)) != len(picked):
+        raise ValueError(f"{where}: levels {list(chosen)} name a level twice")
+    return picked
+
+
+def _find_named(
+    ds: Any, names: Sequence[str], standard_names: Sequence[str], skip: Sequence[str], level_dim: str
+) -> str | None:
+    """The first data variable ON THE LEVELS (a surface geopotential or a 2 m temperature is not one) by name."""
+    candidates = [str(n) for n in ds.data_vars if str(n) not in skip and level_dim in ds[n].dims]
+    lower = {n.lower(): n for n in candidates}
+    for n in names:
+        if n in lower:
+            return lower[n]
+    for n in candidates:
+        if _attr(ds[n], "standard_name").lower() in standard_names:
+            return n
+    return None
+
+
+def _aux_array(ds: Any, name: str, sel: dict[str, Any], keep: list[str], where: str) -> np.ndarray:
+    """Variable ``name`` at the chosen levels, broadcast to the dims ``keep`` (size-1 extra dims dropped)."""
+    var = ds[name]
+    var = var.isel({d: i for d, i in sel.items() if d in var.dims})
+    extra = [d for d in var.dims if d not in keep]
+    big = [d for d in extra if var.sizes[d] != 1]
+    if big:
+        raise ValueError(f"{where}: variable {name!r} has dims {tuple(var.dims)}; {big} are not in the wind's")
+    if extra:
+        var = var.isel({d: 0 for d in extra})
+    present = [d for d in keep if d in var.dims]
+    a = np.asarray(var.transpose(*present).values, dtype=np.float64)
+    shape = [var.sizes[d] if d in var.dims else 1 for d in keep]
+    full = [len(sel[d]) if d in sel else ds.sizes[d] for d in keep]
+    return np.broadcast_to(a.reshape(shape), full).copy()
+
+
+def _no_nan(name: str, a: np.ndarray, where: str) -> None:
+    bad = ~np.isfinite(a)
+    if np.any(bad):
+        raise ValueError(f"{where}: variable {name!r} has {int(bad.sum())} missing/NaN values at the chosen levels")
+
+
+def isa_temperature_k(pressure_hpa: np.ndarray) -> np.ndarray:
+    """Temperature of the ICAO standard atmosphere at a pressure (K): ``T0 (p/p0)^(R L/g0)``, 216.65 K above 11 km."""
+    p = np.asarray(pressure_hpa, dtype=np.float64)
+    t = _ISA_T0_K * (p / _ISA_P0_HPA) ** (_R_DRY * _ISA_LAPSE / STANDARD_GRAVITY)
+    return np.maximum(t, _ISA_T0_K - _ISA_LAPSE * _ISA_TROPOPAUSE_M)
+
+
+def isa_pressure_hpa(height_m: np.ndarray) -> np.ndarray:
+    """Pressure of the ICAO standard atmosphere at a height (hPa), the inverse of ``isa_height_m``."""
+    h = np.asarray(height_m, dtype=np.float64)
+    t11 = _ISA_T0_K - _ISA_LAPSE * _ISA_TROPOPAUSE_M
+    expo = STANDARD_GRAVITY / (_R_DRY * _ISA_LAPSE)
+    low = _ISA_P0_HPA * (1.0 - _ISA_LAPSE * np.minimum(h, _ISA_TROPOPAUSE_M) / _ISA_T0_K) ** expo
+    p11 = _ISA_P0_HPA * (t11 / _ISA_T0_K) ** expo
+    high = p11 * np.exp(-STANDARD_GRAVITY * (h - _ISA_TROPOPAUSE_M) / (_R_DRY * t11))
+    return np.where(h > _ISA_TROPOPAUSE_M, high, low)
+
+
+def _layer_centres(heights: np.ndarray, vertical: _Vertical, where: str) -> np.ndarray:
+    """Uniform layer centres from the options, or defaults from the level heights (``(T, L, ny, nx)``, sorted)."""
+    lowest = heights[:, 0]
+    highest = heights[:, -1]
+    bottom = vertical.bottom_m if vertical.bottom_m is not None else float(np.max(lowest))
+    top = vertical.top_m if vertical.top_m is not None else float(np.min(highest))
+    if not top > bottom:
+        raise ValueError(f"{where}: the layers' top {top:.6g} m is not above their bottom {bottom:.6g} m; give"
+                         " bottom_m= and top_m=")
+    span = top - bottom
+    if vertical.layer_m is not None:
+        n = int(math.floor(span / vertical.layer_m * (1.0 + 1e-9) + 1e-9)) + 1
+        step = float(vertical.layer_m)
+    else:
+        gaps = np.diff(heights.reshape(heights.shape[0], heights.shape[1], -1).mean(axis=(0, 2)))
+        n = int(math.ceil(span / float(np.min(gaps)) - 1e-9)) + 1
+        step = span / max(n - 1, 1)
+    if n < 2:
+        raise ValueError(f"{where}: layer_m={vertical.layer_m:g} leaves fewer than 2 layers between {bottom:.6g} and"
+                         f" {top:.6g} m; a 3-D grid needs at least 2")
+    if n > MAX_LAYERS:
+        raise ValueError(f"{where}: {n} layers of {step:.6g} m between {bottom:.6g} and {top:.6g} m; at most"
+                         f" {MAX_LAYERS} (choose a larger layer_m)")
+    if bottom < float(np.min(lowest)) - 1e-9 or bottom + (n - 1) * step > float(np.max(highest)) + 1e-9:
+        _LOG.warning("%s: layers %.6g..%.6g m reach beyond the levels (%.6g..%.6g m): the nearest level holds there",
+                     where, bottom, bottom + (n - 1) * step, float(np.min(lowest)), float(np.max(highest)))
+    return bottom + step * np.arange(n)
+
+
+def resample_levels(heights: np.ndarray, values: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Linear interpolation in height of per-level fields onto layers, column by column.
+
+    Parameters
+    ----------
+    heights : ndarray
+        ``(L, ny, nx)`` (or ``(L,)``) level heights, strictly increasing along the first axis.
+    values : ndarray
+        ``(C, L, ny, nx)`` fields at the levels.
+    centres : ndarray
+        ``(nz,)`` layer heights.
+
+    Returns
+    -------
+    ndarray
+        ``(C, nz, ny, nx)``; below the lowest level the lowest holds, above the top the top.
+    """
+    n_levels = values.shape[1]
+    h = np.broadcast_to(heights.reshape(heights.shape + (1,) * (values.ndim - 1 - heights.ndim)), values.shape[1:])
+    out = np.empty((values.shape[0], centres.size, *values.shape[2:]))
+    for k, zk in enumerate(centres):
+        upper = np.clip(np.count_nonzero(h <= zk, axis=0), 1, n_levels - 1)[None]
+        lower = upper - 1
+        h_lo = np.take_along_axis(h, lower, axis=0)[0]
+        h_hi = np.take_along_axis(h, upper, axis=0)[0]
+        t = np.clip((zk - h_lo) / (h_hi - h_lo), 0.0, 1.0)
+        lo = np.take_along_axis(values, lower[None], axis=1)[:, 0]
+        hi = np.take_along_axis(values, upper[None], axis=1)[:, 0]
+        out[:, k] = lo + t * (hi - lo)
+    return out
+
+
+def _read_levels(
+    ds: Any,
+    p: Path,
+    where: str,
+    vertical: _Vertical,
+    grid2: Any,
+    flips: tuple[bool, bool],
+    names: tuple[str, str, str | None],
+    time_dim: str | None,
+    level_dim: str | None,
+    absolute_time: bool,
+    fill_value: float | None,
+) -> list[DriftTemplate]:
+    """Several levels of the wind -> one 3-D template per time (module docstring, "Several levels")."""
+    u_name, v_name, w_name = names
+    if level_dim is None:
+        raise ValueError(f"{where}: levels= given but {u_name!r} has no level dimension (dims {ds[u_name].dims})")
+    index = _pick_levels(ds, level_dim, vertical.levels, where)
+    level_values = np.asarray(ds[level_dim].values, dtype=np.float64)[index] if level_dim in ds.variables else None
+    listing = f"{level_values.tolist() if level_values is not None else index} {_attr(ds[level_dim], 'units')}"
+    if len(index) < 2:
+        raise ValueError(f"{where}: levels= needs at least 2 levels for a 3-D template; {level_dim!r} gives"
+                         f" {listing.strip()} (use level= for a 2-D template)")
+    kind, factor, units = _level_kind(ds, level_dim, where)
+    assert level_values is not None  # _level_kind checked the coordinate variable
+    sel: dict[str, Any] = {level_dim: index}
+    keep = [d for d in (time_dim, level_dim, *[str(d) for d in ds[u_name].dims[-2:]]) if d is not None]
+
+    def read(name: str, scale: float) -> np.ndarray:
+        a = _aux_array(ds, name, sel, keep, where) * scale
+        bad = ~np.isfinite(a)
+        if np.any(bad):
+            if fill_value is None:
+                raise ValueError(f"{where}: variable {name!r} has {int(bad.sum())} missing/NaN values at the chosen"
+                                 " levels; pass fill_value=0.0 to treat them as no drift")
+            a[bad] = fill_value
+        return a[None] if time_dim is None else a  # one time axis in front, always
+
+    def wind(name: str) -> np.ndarray:
+        return read(name, _speed_scale(ds[name], name, where))
+
+    u, v = wind(u_name), wind(v_name)
+    shape = u.shape  # (T, L, ny, nx)
+
+    def aux(name: str) -> np.ndarray:
+        a = _aux_array(ds, name, sel, keep, where)
+        return a[None] if time_dim is None else a
+
+    # heights of the levels, m above the datum
+    pressure_hpa = level_values * factor if kind == "pressure" else None
+    if kind == "height":
+        heights = np.broadcast_to((level_values * factor)[None, :, None, None], shape).copy()
+        source = "height levels"
+    else:
+        z_name = _find_named(ds, _Z_NAMES, _Z_STANDARD_NAMES, (u_name, v_name), level_dim)
+        if z_name is not None:
+            z_units = _norm_units(_attr(ds[z_name], "units"))
+            z = aux(z_name)
+            _no_nan(z_name, z, where)
+            if z_units in _GEOPOTENTIAL_UNITS or (not z_units and z_name.lower() in ("z", "geopotential")):
+                heights = geopotential_height_m(z)
+                source = f"geopotential {z_name}/g0"
+            elif z_units in _GEOPOTENTIAL_HEIGHT_UNITS:
+                heights = z * _GEOPOTENTIAL_HEIGHT_UNITS[z_units]
+                source = f"geopotential height {z_name}"
+            else:
+                raise ValueError(f"{where}: variable {z_name!r} has units {_attr(ds[z_name], 'units')!r}; need a"
+                                 " geopotential (m**2 s**-2) or a geopotential height (m)")
+        else:
+            assert pressure_hpa is not None
+            if np.any(pressure_hpa <= 0):
+                raise ValueError(f"{where}: pressure levels must be > 0, got {listing}")
+            heights = np.broadcast_to(isa_height_m(pressure_hpa)[None, :, None, None], shape).copy()
+            source = "ICAO standard atmosphere"
+    heights = heights - vertical.datum_m
+
+    # the vertical wind: w (m/s) or omega (Pa/s) -> m/s, else zero
+    if w_name is None:
+        w_name = _find_named(ds, _W_NAMES, _W_STANDARD_NAMES, (u_name, v_name), level_dim)
+        if w_name is not None and tuple(ds[w_name].dims) != tuple(ds[u_name].dims):
+            _LOG.warning("%s: %r has dims %s, not the wind's %s; w = 0", where, w_name, ds[w_name].dims,
+                         ds[u_name].dims)
+            w_name = None
+    t_name = None
+    if w_name is None:
+        w = np.zeros(shape)
+        w_source = "w = 0"
+    else:
+        w_units = _norm_units(_attr(ds[w_name], "units"))
+        std = _attr(ds[w_name], "standard_name").lower()
+        omega = w_units in _OMEGA_UNITS or (not w_units and std == "lagrangian_tendency_of_air_pressure")
+        if not omega:
+            if w_units and _attr(ds[w_name], "units").lower() not in _SPEED_UNITS:
+                raise ValueError(f"{where}: vertical wind {w_name!r} has units {_attr(ds[w_name], 'units')!r}; need a"
+                                 " speed (m/s) or a pressure velocity omega (Pa/s)")
+            w = wind(w_name)
+            w_source = f"w from {w_name}"
+        else:
+            om = read(w_name, _OMEGA_UNITS.get(w_units, 1.0))
+            if pressure_hpa is not None:
+                p_hpa = np.broadcast_to(pressure_hpa[None, :, None, None], shape)
+            else:
+                p_hpa = isa_pressure_hpa(heights + vertical.datum_m)
+            t_name = _find_named(ds, _T_NAMES, ("air_temperature",), (u_name, v_name, w_name), level_dim)
+            if t_name is not None:
+                t_units = _norm_units(_attr(ds[t_name], "units"))
+                if t_units not in _TEMPERATURE_UNITS:
+                    raise ValueError(f"{where}: variable {t_name!r} has units {_attr(ds[t_name], 'units')!r}; need K"
+                                     " or degC")
+                temp = aux(t_name) + _TEMPERATURE_UNITS[t_units]
+                _no_nan(t_name, temp, where)
+                if np.any(temp <= 0):
+                    raise ValueError(f"{where}: variable {t_name!r} has temperatures at or below 0 K")
+                w_source = f"w = -{w_name}/(rho g0), rho = p/(R {t_name})"
+            else:
+                temp = isa_temperature_k(p_hpa)
+                w_source = f"w = -{w_name}/(rho g0), rho of the standard atmosphere"
+            w = omega_to_w_mps(om, p_hpa, temp)
+
+    # sort by height; every column strictly increasing
+    order = np.argsort(heights.mean(axis=(0, 2, 3)), kind="stable")
+    heights, u, v, w = (a[:, order] for a in (heights, u, v, w))
+    sorted_levels = level_values[order]
+    steps = np.diff(heights, axis=1)
+    if np.any(~(steps > 0)):
+        t_i, k, j, i = (int(n[0]) for n in np.nonzero(~(steps > 0)))
+        raise ValueError(
+            f"{where}: level heights ({source}) are not strictly increasing: {sorted_levels[k]:g} and"
+            f" {sorted_levels[k + 1]:g} {units} give {heights[t_i, k, j, i]:.6g} and {heights[t_i, k + 1, j, i]:.6g} m"
+            f" (column y={j}, x={i}, time {t_i})"
+        )
+    flip_x, flip_y = flips
+    if flip_x:
+        heights, u, v, w = (a[..., ::-1] for a in (heights, u, v, w))
+    if flip_y:
+        heights, u, v, w = (a[..., ::-1, :] for a in (heights, u, v, w))
+
+    centres = _layer_centres(heights, vertical, where)
+    dz = float(centres[1] - centres[0])
+    grid = GridSpec((*grid2.origin, float(centres[0]) - 0.5 * dz), (*grid2.spacing_m, dz),
+                    (centres.size, *grid2.shape))
+    label = (f"{p.name}@{len(index)} levels {sorted_levels[0]:g}..{sorted_levels[-1]:g}{units} -> {centres.size}"
+             f" layers of {dz:g} m from {centres[0]:g} m [heights: {source}; {w_source}]")
+    _LOG.info("%s: %d levels of %r (%s) -> %d layers %.6g..%.6g m (%.6g m) above datum %g m; heights: %s; %s",
+              where, len(index), level_dim, listing.strip(), centres.size, centres[0], centres[-1], dz,
+              vertical.datum_m, source, w_source)
+    comps = [resample_levels(heights[i], np.stack([u[i], v[i], w[i]]), centres) for i in range(shape[0])]
+    if time_dim is None:
+        t0 = _scalar_time(ds, absolute_time, where)
+        return [DriftTemplate(grid, comps[0], t0, label)]
+    tv, tc = _coord_values(ds, time_dim, where)
+    times = _times_to_seconds(tv, tc, time_dim, absolute_time, where)
+    if not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+        raise ValueError(f"{where}: times in {time_dim!r} must be finite and strictly increasing")
+    return [DriftTemplate(grid, comps[i], float(times[i]), f"{label}[{i}]") for i in range(times.size)]

@@ -3,7 +3,8 @@
 A SPEC (as in ``hpf-plan --drift`` and the forecast node's ``source``) is either a
 scenario (``vortex:direction=cw``, see :mod:`drift_forecast.scenarios`) or a path ending
 in ``.npz`` or ``.nc``; a ``.nc`` path may carry NetCDF options after a colon,
-``forecast.nc:level=850,lat0=47.1,lon0=8.2`` (see :func:`split_file_spec`).
+``forecast.nc:level=850,lat0=47.1,lon0=8.2`` or, for one 3-D template of several
+levels, ``era5.nc:levels=all,layer_m=100,top_m=3000`` (see :func:`split_file_spec`).
 Drift vector = velocity of the air (or water) mass, the direction it moves TOWARD,
 m/s, ENU.
 
@@ -55,7 +56,19 @@ _NETCDF_SPEC_OPTIONS: Mapping[str, Callable[[str], Any]] = MappingProxyType({
     "absolute_time": lambda text: _parse_bool(text),
     "variables": lambda text: tuple(part.strip() for part in text.split("/")),
     "engine": str,
+    "levels": lambda text: _parse_levels(text),
+    "layer_m": float,
+    "top_m": float,
+    "bottom_m": float,
+    "datum_m": float,
 })
+
+
+def _parse_levels(text: str) -> str | tuple[float, ...]:
+    """``all`` or level values separated by ``/`` (``850/700/500``)."""
+    if text.strip().lower() == "all":
+        return "all"
+    return tuple(float(part) for part in text.split("/"))
 
 
 def _parse_bool(text: str) -> bool:
@@ -76,8 +89,11 @@ def split_file_spec(spec: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]
     """Split ``PATH.nc:level=850,lat0=47.1,variables=UGRD/VGRD`` into the path and typed NetCDF options.
 
     Options: ``level``, ``lat0``, ``lon0``, ``fill_value`` (numbers), ``absolute_time``
-    (true/false), ``variables`` (``U/V``), ``engine``. Raises ``ValueError`` naming the
-    spec on an unknown option, a malformed ``key=value`` or a bad value.
+    (true/false), ``variables`` (``U/V``, or ``U/V/W`` with ``levels``), ``engine``; for
+    a 3-D template of several levels ``levels`` (``all`` or ``850/700/500``; after
+    ``levels=`` bare numbers separated by commas continue the list, ``levels=850,700,500``),
+    ``layer_m``, ``top_m``, ``bottom_m``, ``datum_m`` (numbers, m). Raises ``ValueError``
+    naming the spec on an unknown option, a malformed ``key=value`` or a bad value.
     """
     if isinstance(spec, os.PathLike):
         return Path(spec), {}
@@ -87,9 +103,17 @@ def split_file_spec(spec: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]
         raise ValueError(f"{text!r} is not a drift file spec (PATH.npz or PATH.nc[:key=value,...])")
     options: dict[str, Any] = {}
     raw = m["opts"] or ""
+    last = ""
     for item in filter(None, (part.strip() for part in raw.split(","))):
         key, eq, value = item.partition("=")
         key, value = key.strip().lower(), value.strip()
+        if not eq and last == "levels" and isinstance(options["levels"], tuple):  # levels=850,700,500
+            try:
+                options["levels"] += tuple(float(part) for part in item.split("/"))
+            except ValueError:
+                raise ValueError(f"drift spec {text!r}: option {item!r} is not key=value nor a level value") from None
+            continue
+        last = key
         if not eq or not key or not value:
             raise ValueError(f"drift spec {text!r}: option {item!r} is not key=value")
         if key not in _NETCDF_SPEC_OPTIONS:
@@ -101,8 +125,8 @@ def split_file_spec(spec: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]
             options[key] = _NETCDF_SPEC_OPTIONS[key](value)
         except ValueError as exc:
             raise ValueError(f"drift spec {text!r}: bad {key}={value!r} ({exc})") from None
-    if "variables" in options and len(options["variables"]) != 2:
-        raise ValueError(f"drift spec {text!r}: variables must be U/V, got {options['variables']!r}")
+    if "variables" in options and len(options["variables"]) not in (2, 3):
+        raise ValueError(f"drift spec {text!r}: variables must be U/V (or U/V/W), got {options['variables']!r}")
     return Path(m["path"]), options
 
 
