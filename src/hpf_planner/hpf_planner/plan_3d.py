@@ -21,15 +21,17 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.wind_profile import WindProfile, profile_drift
 from hpf_common.workspace import Workspace
+from scipy.spatial import cKDTree
 
 from .metrics import PathMetrics, path_metrics, segment_flight_times
-from .navigation import PathResult, guidance_field, integrate_path
+from .navigation import PathResult, guidance_field, integrate_path, segments_clear
 from .plan_mode import solve_potential
 from .policies import PolicyCancelled
 from .solver import PotentialSolution, SolverOptions
+from .walls import clamp_into_free
 
 __all__ = ["DEFAULT_WIND_EXPONENT", "DEFAULT_WIND_REFERENCE_M", "Plan3DResult", "drift_over_terrain", "plan_3d",
-           "ground_from_voxels", "height_above_ground_m"]
+           "ground_from_voxels", "height_above_ground_m", "launch_guidance_3d"]
 
 #: Default power-law exponent of a 2-D drift's growth with height above ground (1/7, neutral surface layer).
 DEFAULT_WIND_EXPONENT = 1.0 / 7.0
@@ -231,3 +233,75 @@ def plan_3d(
     metrics = path_metrics(path.points, on_grid, workspace, airspeed_mps=float(airspeed_mps))
     return Plan3DResult(workspace, ground, on_grid, s, g, options, solution, field, path, metrics,
                         float(airspeed_mps))
+
+
+def launch_guidance_3d(field: GuidanceField, workspace: Workspace, path: np.ndarray, *, radius_m: float,
+                       lookahead_m: float) -> GuidanceField:
+    """``field`` (3-D) with pure pursuit of ``path`` near its start: the 3-D form of ``pursuit.launch_guidance``.
+
+    The potential's source is the start, so there every direction is a field line and a vehicle that leaves on
+    another heading or climb than the path's (a fixed-wing's turn, its climb limit) flies another field line: in
+    3-D most of them leave the start upward, over the roofs or the terrain. Within ``0.7 radius_m`` (3-D distance)
+    of ``path[0]`` the direction is the unit vector to the carrot, the path point ``lookahead_m`` along the path
+    from the cell's nearest path point (the path resampled every thinnest cell), or the farthest one before it
+    whose straight segment from the cell is clear of the voxels (``navigation.segments_clear``: corners
+    included; at least the next path point); between ``0.7 radius_m`` and ``radius_m`` it blends linearly into
+    the field's own; beyond, and where the field is zero (obstacles, the goal), it is the field's. Components
+    into blocked neighbours are removed (``walls.clamp_into_free``); a pursuit left with nothing keeps the
+    field's. ``radius_m`` 0 returns ``field`` itself.
+    """
+    if not (np.isfinite(radius_m) and radius_m >= 0):
+        raise ValueError(f"radius_m must be finite and >= 0, got {radius_m}")
+    if not (np.isfinite(lookahead_m) and lookahead_m > 0):
+        raise ValueError(f"lookahead_m must be finite and > 0, got {lookahead_m}")
+    grid = field.grid
+    if grid.ndim != 3 or workspace.grid != grid:
+        raise ValueError("launch_guidance_3d needs a 3-D field on the workspace's grid")
+    pts = np.asarray(path, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[0] < 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"path must be (n >= 2, 3) finite points, got shape {pts.shape}")
+    if radius_m == 0:
+        return field
+    h = float(min(grid.spacing_m))
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    pts = pts[np.r_[True, seg > 1e-9]]
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    t = np.linspace(0.0, arc[-1], max(int(np.ceil(arc[-1] / h)), 1) + 1)
+    dense = np.stack([np.interp(t, arc, pts[:, k]) for k in range(3)], axis=1)
+    # the part of the path that can be the nearest point or the carrot of a cell in the ball
+    out = np.flatnonzero(np.linalg.norm(dense - dense[0], axis=1) > radius_m + lookahead_m)
+    dense = dense[: max((int(out[0]) if out.size else dense.shape[0] - 1) + 1, 2)]
+    centres = np.stack([c.ravel() for c in grid.cell_centres()], axis=1)
+    old = field.direction.reshape(3, -1).T
+    r = np.linalg.norm(centres - dense[0], axis=1)
+    sel = np.flatnonzero((r < radius_m) & (np.linalg.norm(old, axis=1) > 0))
+    if sel.size == 0:
+        return field
+    cells = centres[sel]
+    _, idx = cKDTree(dense).query(cells)
+    idx = np.asarray(idx, dtype=np.int64)
+    last = dense.shape[0] - 1
+    best = np.minimum(idx + 1, last)
+    todo = np.arange(sel.size)  # the carrot is the FARTHEST clear one: from the look-ahead back, first found
+    for k in range(max(int(np.ceil(lookahead_m / h)), 1), 1, -1):
+        if todo.size == 0:
+            break
+        target = np.minimum(idx[todo] + k, last)
+        clear = segments_clear(workspace, cells[todo], dense[target])
+        best[todo[clear]] = target[clear]
+        todo = todo[~clear]
+    vec = dense[best] - cells
+    norm = np.linalg.norm(vec, axis=1, keepdims=True)
+    unit = np.where(norm > 1e-9, vec / np.maximum(norm, 1e-9), old[sel])
+    w = np.clip((radius_m - r[sel]) / (0.3 * radius_m), 0.0, 1.0)[:, None]
+    mixed = w * unit + (1.0 - w) * old[sel]
+    norm = np.linalg.norm(mixed, axis=1, keepdims=True)
+    new = old.copy()
+    new[sel] = np.where(norm > 1e-9, mixed / np.maximum(norm, 1e-9), old[sel])
+    live = np.linalg.norm(old, axis=1).reshape(grid.shape) > 0
+    clamped = clamp_into_free(new.T.reshape(3, *grid.shape), workspace.free & live).reshape(3, -1).T
+    keep = np.linalg.norm(clamped[sel], axis=1) > 0  # a pursuit straight into a blocked corner keeps the field's
+    direction = old.copy()
+    direction[sel] = np.where(keep[:, None], clamped[sel], old[sel])
+    return GuidanceField(grid, field.potential, direction.T.reshape(3, *grid.shape), field.valid_from_s,
+                         field.template_index, field.goal_cell)

@@ -12,7 +12,8 @@ that cannot be made gives one ERROR status and the last good plan stays on the w
 
 Not in 3-D yet, refused with one ERROR status (:func:`unsupported_3d`): several templates (breakaway switching),
 the clearance margin (``inflation_radius_m``), ``planning_resolution_m``, the time-optimal utility and the
-lockstep. The launch pursuit is not applied in 3-D (the guidance is the field's own).
+lockstep. The guidance on the wire has the launch pursuit of the path near its start (``launch_radius_m``,
+``launch_lookahead_m``: :func:`hpf_planner.plan_3d.launch_guidance_3d`, as the 2-D plans have it).
 """
 
 from __future__ import annotations
@@ -22,10 +23,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import OccupancyMap, VoxelMap, Workspace
 
-from .plan_3d import Plan3DResult, drift_over_terrain, plan_3d
+from .plan_3d import Plan3DResult, drift_over_terrain, launch_guidance_3d, plan_3d
 from .plan_request import Log
 from .planner_params import PlannerConfig
 from .policies import PolicyCancelled
@@ -77,7 +79,7 @@ class Replanner3D(ReplanInputs[_Request]):
                  logger: Log | None = None) -> None:
         super().__init__(config, outputs, clock=clock, logger=logger)
         self._voxels: VoxelMap | None = None
-        self._made: tuple[_Request, Plan3DResult] | None = None
+        self._made: tuple[_Request, Plan3DResult, GuidanceField] | None = None
 
     @property
     def plan(self) -> Plan3DResult | None:
@@ -160,8 +162,12 @@ class Replanner3D(ReplanInputs[_Request]):
             raise PolicyCancelled("superseded")
         if not result.path.reached:
             raise ValueError(f"the path does not reach the goal ({result.path.status})")
+        guidance = result.guidance
+        if cfg.launch_radius_m > 0 and len(result.path.points) >= 2:
+            guidance = launch_guidance_3d(guidance, req.workspace, result.path.points, radius_m=cfg.launch_radius_m,
+                                          lookahead_m=cfg.launch_lookahead_m)
         with self._lock:
-            self._made = (req, result)
+            self._made = (req, result, guidance)
         plan_json = result.to_json()
         times = result.pass_times_s(req.start_time_s)
         self._numbers = {
@@ -187,9 +193,9 @@ class Replanner3D(ReplanInputs[_Request]):
             made = self._made
         if made is None:
             return
-        req, result = made
-        self._out.guidance(result.guidance, req.start_time_s)  # first: the controller waits for it
+        req, result, guidance = made
+        self._out.guidance(guidance, req.start_time_s)  # first: the controller waits for it
         points = result.path.points
         self._out.path(points, result.pass_times_s(req.start_time_s))
         self._out.breakaway_points(np.zeros((0, 3)), self.now())
-        self._out.markers(result.guidance, points, points[0], req.goal, np.zeros((0, 3)), self.now())
+        self._out.markers(guidance, points, points[0], req.goal, np.zeros((0, 3)), self.now())
