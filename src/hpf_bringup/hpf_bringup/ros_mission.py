@@ -191,6 +191,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
     (its exit ends the mission). ``summary["node_restarts"]`` lists the restarts.
     """
     import rclpy
+    from hpf_common.ros.node import close_executor, spin_once
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.parameter import Parameter
 
@@ -308,7 +309,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
             t_launch = time.monotonic()
 
         while supervisor.outcome is None:
-            executor.spin_once(timeout_sec=0.05)
+            spin_once(executor, 0.05)
             manager.poll()
             if manager.failed is not None:
                 supervisor.outcome = manager.failed
@@ -374,7 +375,7 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         t_outcome = time.monotonic()
         _say(f"[mission] outcome: {outcome} after {t_outcome - t0:.1f} s wall")
         # Nav2's order at the end: the vehicle side first, then the ground side (best effort: a dead node is skipped)
-        manager.wind_down([n[2] for n in reversed(managed)], lambda t: executor.spin_once(timeout_sec=t))
+        manager.wind_down([n[2] for n in reversed(managed)], lambda t: spin_once(executor, t))
         for p in procs:
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGINT)
@@ -386,8 +387,6 @@ def run_mission(scenario: Scenario, out_dir: Path, *, processes: bool = False, a
         topics = supervisor.topics
         # the executor stops first (its callbacks in flight end on live nodes), then the nodes go: the other order
         # leaves "exception was never retrieved: cannot use Destroyable" at exit
-        from hpf_common.ros.node import close_executor
-
         close_executor(executor, [*in_process, supervisor])
         rclpy.try_shutdown()
         if recorder is not None:

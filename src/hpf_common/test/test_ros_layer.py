@@ -106,3 +106,26 @@ def test_declare_parameters_makes_descriptors_that_rclpy_enforces() -> None:
         node.destroy_node()
     finally:
         ctx.try_shutdown()
+
+
+def test_spin_once_lets_only_a_cancelled_timer_race_through() -> None:
+    """rclpy raises "timer is canceled" when a deactivation cancels a timer its wait set found ready: not an error."""
+    from hpf_common.ros.node import spin_once
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    class Executor:
+        def __init__(self, exc: Exception | None) -> None:
+            self.exc, self.calls = exc, []
+
+        def spin_once(self, timeout_sec: float) -> None:
+            self.calls.append(timeout_sec)
+            if self.exc is not None:
+                raise self.exc
+
+    race = Executor(_rclpy.RCLError("failed to call timer: timer is canceled, at /project/src/rcl/timer.c:281"))
+    spin_once(race, 0.02)
+    assert race.calls == [0.02]
+    spin_once(Executor(None), 0.1)
+    for other in (_rclpy.RCLError("failed to take message"), ValueError("timer is canceled")):
+        with pytest.raises(type(other)):
+            spin_once(Executor(other), 0.1)

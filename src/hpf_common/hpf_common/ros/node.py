@@ -25,10 +25,11 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidHandle, ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 
-__all__ = ["ManagedNode", "close_executor", "core_property", "run_node"]
+__all__ = ["ManagedNode", "close_executor", "core_property", "run_node", "spin_once"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -269,6 +270,20 @@ class ManagedNode(LifecycleNode):
         super().destroy_node()
 
 
+def spin_once(executor: Any, timeout_sec: float) -> None:
+    """``executor.spin_once``, less rclpy's race of a timer cancelled while its wait set held it ready.
+
+    A lifecycle deactivation cancels the node's timers (:class:`ManagedNode`); a MultiThreadedExecutor that had
+    already found one ready then fails in ``call_timer`` ("timer is canceled") and raises from ``spin_once``,
+    ending the spin of every node it serves. That timer simply does not fire; any other error is raised.
+    """
+    try:
+        executor.spin_once(timeout_sec=timeout_sec)
+    except _rclpy.RCLError as exc:
+        if "timer is canceled" not in str(exc):
+            raise
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, name: str, threads: int = 1) -> None:
     """Create the node with ``factory`` and spin it until Ctrl-C or shutdown.
 
@@ -308,7 +323,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, name
         elif threads > 1:
             executor = MultiThreadedExecutor(num_threads=threads)
             executor.add_node(node)
-            executor.spin()
+            while rclpy.ok():  # executor.spin(), less the race of a timer cancelled on deactivation
+                spin_once(executor, 0.1)
         else:
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
