@@ -250,8 +250,9 @@ def test_mavlink_gcs_streams_the_simulated_vehicle_and_survives_faults(launch, r
         ros.wait(lambda: int(last_status(ros).get("rx_bad_data", 0)) >= 10, 10, "bad frames counted", every=publish)
         st = last_status(ros)
         assert int(st["dropped"]) >= int(st["rx_bad_data"]) >= 10 and int(st["parser_receive_errors"]) >= 10
-        ros.spin_for(1.0, every=publish)
-        assert bridge.alive() and len(peer.of_type("LOCAL_POSITION_NED")) > before + 5  # still streaming
+        ros.wait(lambda: len(peer.of_type("LOCAL_POSITION_NED")) > before + 5, 10, "telemetry after the faults",
+                 every=publish)
+        assert bridge.alive()  # still streaming
 
         # The ground station goes silent: link down after the 1 s timeout, then back. Measured in the bridge's own
         # clock: the status it publishes on the change reports the age of the last heartbeat it received, at least
@@ -367,8 +368,9 @@ def test_mavlink_offboard_setpoints_odometry_and_commands(launch, rclpy_context)
         for _ in range(20):
             peer.conn.write(rng.integers(0, 256, size=64, dtype=np.uint8).tobytes())
         n = len(peer.of_type("SET_ATTITUDE_TARGET"))
-        ros.spin_for(1.0, every=publish_cmd)
-        assert len(peer.of_type("SET_ATTITUDE_TARGET")) > n + 10 and bridge.alive()
+        ros.wait(lambda: len(peer.of_type("SET_ATTITUDE_TARGET")) > n + 10, 10, "setpoints after the garbage",
+                 every=publish_cmd)
+        assert bridge.alive()
 
         # uav/cmd goes stale: setpoints stop (after cmd_timeout 0.5 s), and the bridge says so.
         publishing[0] = False

@@ -30,6 +30,8 @@ MAVPROXY = VENV_BIN / "mavproxy.py"
 PASSPHRASE = "hpf-nav-signing-test"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()  # what MAVProxy's 'signing key PASSPHRASE' uses
 LINK_ID = 5
+#: MAVProxy's HEARTBEAT rate (its --heartbeat-rate; 1 Hz by default): its frames are what the bridge counts
+MAVPROXY_HEARTBEAT_HZ = 4.0
 
 pytestmark = pytest.mark.dds
 needs_mavproxy = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy is not installed in the venv")
@@ -96,13 +98,17 @@ class Relay:
 
 
 class MavProxy:
-    """MAVProxy, headless, on ``udpin:127.0.0.1:PORT``; ``commands`` run before its main loop reads a frame."""
+    """MAVProxy, headless, on ``udpin:127.0.0.1:PORT``; ``commands`` run before its main loop reads a frame.
+
+    It beats at ``MAVPROXY_HEARTBEAT_HZ``; it reads its commands from a pipe, and the end of that input ends it
+    (:meth:`stop`: MAVProxy does not exit on SIGTERM).
+    """
 
     def __init__(self, port: int, tmp_path: Path, env: dict[str, str], commands: list[str], name: str):
         self.log_path = tmp_path / f"{name}.log"
         self._log = open(self.log_path, "w+b")
         argv = [str(VENV_BIN / "python"), str(MAVPROXY), f"--master=udpin:127.0.0.1:{port}", "--no-state",
-                "--default-modules=", "--mav20", "--source-system=255"]
+                "--default-modules=", "--mav20", "--source-system=255", f"--heartbeat-rate={MAVPROXY_HEARTBEAT_HZ}"]
         if commands:
             argv.append("--cmd=" + ";".join(commands))
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=self._log, stderr=subprocess.STDOUT,
@@ -123,13 +129,16 @@ class MavProxy:
         return int(counts[-1]) if counts else -1
 
     def stop(self) -> None:
+        """End of input (as ``test_mavproxy_gcs.py`` ends it); SIGKILL if it is still there 10 s later."""
         if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, signal.SIGTERM)
+            with contextlib.suppress(OSError):
+                assert self.proc.stdin is not None
+                self.proc.stdin.close()
             try:
                 self.proc.wait(10)
             except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(5)
         self._log.close()
 
@@ -168,7 +177,8 @@ def test_mavlink_signing_mavproxy_and_the_bridge_accept_each_other_and_replays_a
         gcs.ask("link")
         ros.wait(lambda: gcs.rejected() >= 0, 10, f"MAVProxy's link report ({gcs.output()})")
         assert gcs.rejected() == 0, gcs.output()
-        ros.wait(lambda: len(relay.from_gcs) >= 2, 10, "two of MAVProxy's frames")  # it beats at 1 Hz
+        ros.wait(lambda: len(relay.from_gcs) >= 2 and len(relay.from_bridge) >= 10, 10,  # both beat at 4 Hz
+                 "two of MAVProxy's frames and ten of the bridge's")
         with relay.lock:
             from_bridge, from_gcs = list(relay.from_bridge), list(relay.from_gcs)
         # Every frame the bridge sent is signed with the key and carries signing_link_id; so are MAVProxy's.

@@ -199,7 +199,7 @@ def test_mavproxy_sees_the_default_mission_fly(ros_domain, tmp_path) -> None:
             moved = [(p["lat"], p["lon"]) for p in positions]
             if len(set(moved)) >= 3:
                 break
-            end = time.monotonic() + 1.0  # let it fly a little between the questions
+            end = time.monotonic() + 0.5  # let it fly a little between the questions (7 m or more at 15 m/s)
             while time.monotonic() < end:
                 alive()
         assert len({(p["lat"], p["lon"]) for p in positions}) >= 3, positions  # the plane is moving

@@ -23,6 +23,9 @@ START = (10.5, 10.5)
 GOAL_A = (70.5, 70.5)
 GOAL_B = (70.5, 12.5)
 IN_OBSTACLE = (40.5, 40.5)
+#: The environment after sourcing a colcon install's setup.bash, per install (sourced once per session: the same
+#: for every test but for ROS_DOMAIN_ID, which the setup files leave alone)
+_SOURCED: dict[Path, dict[str, str]] = {}
 
 
 def _map() -> OccupancyMap:
@@ -126,7 +129,9 @@ def _planner_node(colcon_install: Path, ros_domain: int, tmp_path: Path, monkeyp
     """planner_node from the colcon install (resolved as ``ros2 run`` does) with ``-p`` for each of ``params``."""
     from hpf_bringup.executables import resolve_executable
 
-    env = sourced_env(colcon_install, ros_env(ros_domain))
+    if colcon_install not in _SOURCED:
+        _SOURCED[colcon_install] = sourced_env(colcon_install, ros_env(ros_domain))
+    env = {**_SOURCED[colcon_install], "ROS_DOMAIN_ID": str(ros_domain)}
     monkeypatch.setenv("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
     exe = resolve_executable("hpf_planner", "planner_node", allow_path_fallback=False)
     assert exe == str(colcon_install / "hpf_planner" / "lib" / "hpf_planner" / "planner_node")
@@ -438,7 +443,7 @@ def test_a_goal_re_sent_at_2_hz_does_not_restart_a_slow_solve_and_a_new_goal_sup
             probe.goal((goal[0] + 0.3 * (k % 2), goal[1]))
             k += 1
             end = time.monotonic() + 0.5
-            while time.monotonic() < end:
+            while time.monotonic() < end and not until():  # the next goal 0.5 s later, unless the plan is in
                 probe.spin()
         return time.monotonic() - t0
 
@@ -465,3 +470,4 @@ def test_a_goal_re_sent_at_2_hz_does_not_restart_a_slow_solve_and_a_new_goal_sup
         print(f"solve {solve_s:.2f} s; plan A {took_a:.1f} s, plan B {took_b:.1f} s after the first goal")
     finally:
         probe.close()
+        node.stop()

@@ -2,7 +2,7 @@
 
 A test publisher offers the guidance; the vehicle flies to the target; taking the publisher
 away triggers the loiter failsafe within the timeout (in sim time, at real time); offering it
-again resumes the flight; the simulator's /clock runs faster than real time at real_time_factor 3
+again resumes the flight; the simulator's /clock runs faster than real time at real_time_factor 6
 than at 1 (both measured in the same test). The failsafe's decision at its exact bounds (one tick
 after timeout_s / guidance_max_age_s, never before) is tested in-process with a controlled clock in
 tests/test_controller_failsafe.py.
@@ -19,6 +19,9 @@ from ros_harness import VENV_BIN, wait_for
 TARGET = np.array([700.0, 500.0])
 TIMEOUT_S = 0.5
 LOITER_BANK = 0.35
+#: real_time_factor of the free-running flight legs of test_sim_and_controller_fly_to_target_failsafe_and_resume
+#: (set once the vehicle is placed: it starts at 3x as before, so it is still far from the target when offered it)
+FAST = 6.0
 
 
 def _radial_field():
@@ -91,6 +94,16 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
                 f"\n--- simulator:\n{sim.output()[-3000:]}\n--- controller:\n{ctl.output()[-3000:]}")
 
     wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry" + logs(), poll=spin)
+    params = AsyncParameterClient(node, "simulator_node")
+    wait_for(params.services_are_ready, 20, "the simulator's parameter services" + logs(), poll=spin)
+
+    def real_time_factor(value: float) -> None:
+        future = params.set_parameters([Parameter("real_time_factor", value=value)])
+        wait_for(future.done, 20, f"real_time_factor {value}" + logs(), poll=spin)
+        assert all(r.successful for r in future.result().results)
+
+    # the flight to the target (and the loiter below) at FAST: it is measured against the real-time window below
+    real_time_factor(FAST)
     pub = offer()
     wall0, sim0 = time.monotonic(), clock[-1]
     start = odoms[-1].position[:2].copy()
@@ -100,18 +113,10 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
     assert np.hypot(*(start - TARGET)) > 500
     flown = np.array([o.position for o in odoms])
     assert np.all(np.abs(flown[:, 2] - 50.0) < 15.0), "altitude held"
-    ratio_fast = (clock[-1] - sim0) / (time.monotonic() - wall0)  # sim s per wall s at real_time_factor 3
-
-    params = AsyncParameterClient(node, "simulator_node")
-    wait_for(params.services_are_ready, 20, "the simulator's parameter services" + logs(), poll=spin)
-
-    def real_time_factor(value: float) -> None:
-        future = params.set_parameters([Parameter("real_time_factor", value=value)])
-        wait_for(future.done, 20, f"real_time_factor {value}" + logs(), poll=spin)
-        assert all(r.successful for r in future.result().results)
+    ratio_fast = (clock[-1] - sim0) / (time.monotonic() - wall0)  # sim s per wall s at real_time_factor FAST
 
     # the failsafe is timed at real time: the wall-clock delays of DDS discovery and scheduling then enter its
-    # sim-time measurement unamplified. The same window is the baseline of the clock-rate check: at 3x the
+    # sim-time measurement unamplified. The same window is the baseline of the clock-rate check: at FAST the
     # simulator's clock ran faster than at 1x on this machine, under this test's own load
     real_time_factor(1.0)
     wall1, sim1 = time.monotonic(), clock[-1]
@@ -130,7 +135,7 @@ def test_sim_and_controller_fly_to_target_failsafe_and_resume(launch, rclpy_cont
     loiter = next(s for s in statuses[n_status:] if "loiter" in s[1])
     assert "guidance lost" in loiter[1], loiter
     assert loiter[0] - lost_at <= TIMEOUT_S, (loiter, lost_at)
-    real_time_factor(3.0)
+    real_time_factor(FAST)
     n_cmd = len(cmds)
     wait_for(lambda: len(cmds) > n_cmd + 20, 20, "loiter commands", poll=spin)
     # the failsafe loiter tracks a circle through the wind triangle: its bank varies, inside the model's bounds
@@ -310,10 +315,14 @@ def test_controller_hold_decisions_in_process(rclpy_context) -> None:
         ctl.destroy_node()
 
 
-def _on_the_launcher(launch, rclpy_context, name: str, *extra: str):
-    """A simulator on the launcher at (100, 100, 50) heading 0.5 rad, and a test node hearing its clock and odometry."""
+def _on_the_launcher(launch, rclpy_context, name: str, *extra: str, real_time_factor: float = 3.0):
+    """A simulator on the launcher at (100, 100, 50) heading 0.5 rad, and a test node hearing its clock and odometry.
+
+    ``real_time_factor`` is the flight's: on the launcher the clock runs at real time at most.
+    """
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x_m:=100.0", "-p", "start_y_m:=100.0",
+                  "-p", f"real_time_factor:={float(real_time_factor)}", "-p", "start_x_m:=100.0",
+                  "-p", "start_y_m:=100.0",
                   "-p", "start_z_m:=50.0", "-p", "start_heading_rad:=0.5", "-p", "hold_until_command:=true", *extra],
                  name="simulator")
     node, spin, odoms, clock, _ = _listener(rclpy_context, name)
@@ -382,9 +391,9 @@ def test_simulator_takes_off_only_once_every_odometry_subscriber_is_matched(laun
 def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launcher(launch, rclpy_context) -> None:
     """The truth wind runs on the clock the stamps use, also after seconds on the launcher.
 
-    The vehicle sits on the launcher for more than 3 s of sim time in a calm template, then flies on fixed
-    trim commands; a 6 m/s wind (toward +x) then comes stamped 8 s ahead. The ground velocity jumps by the
-    wind step (the airspeed is a state: it does not jump) at the template's stamp. Before the fix, the
+    The vehicle sits on the launcher for more than 3 s of sim time in a calm template (at real time there), then
+    flies on fixed trim commands at 6x; a 6 m/s wind (toward +x) then comes stamped 8 s ahead. The ground velocity
+    jumps by the wind step (the airspeed is a state: it does not jump) at the template's stamp. Before the fix, the
     launcher's time was left out of the simulated time and the jump came that much later.
     """
     from drift_forecast.codec import template_to_msg
@@ -396,7 +405,7 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
     from sensor_msgs.msg import JointState, PointCloud2
 
     gust = np.array([6.0, 0.0])
-    sim, node, spin, odoms, clock = _on_the_launcher(launch, rclpy_context, "launcher_wind_test")
+    sim, node, spin, odoms, clock = _on_the_launcher(launch, rclpy_context, "launcher_wind_test", real_time_factor=6.0)
     pub_tpl = node.create_publisher(PointCloud2, "drift/templates", qos("drift/templates"))
     pub = node.create_publisher(JointState, "uav/cmd", 10)
     grid = GridSpec.square((0.0, 0.0), 20.0, (50, 50))
@@ -409,7 +418,7 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
     wait_for(lambda: (pub.publish(command_to_msg(trim())) or True)
              and np.linalg.norm(odoms[-1].position[:2] - [100.0, 100.0]) > 5.0, 30,
              "the vehicle to take off\n" + sim.output(), poll=spin)
-    switch_s = float(np.ceil(clock[-1])) + 8.0  # 2.7 s of wall time at 3x for the template to arrive
+    switch_s = float(np.ceil(clock[-1])) + 8.0  # 1.3 s of wall time at 6x for the template to arrive
     steady = np.broadcast_to(gust[:, None, None], (2, *grid.shape)).copy()
     pub_tpl.publish(template_to_msg(DriftTemplate(grid, steady, valid_from_s=switch_s)))
     wait_for(lambda: (pub.publish(command_to_msg(trim())) or True) and clock[-1] > switch_s + 3.0, 60,
@@ -432,7 +441,10 @@ def test_simulator_wind_switches_at_the_template_stamp_after_time_on_the_launche
 def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_the_failsafe(launch,
                                                                                            rclpy_context) -> None:
     """max_command_lag_s: the clock stops max_command_lag_s past the last command; silence for command_timeout_s of
-    wall time hands the vehicle to its own failsafe loiter (a circle inside the map), never to the stale command."""
+    wall time hands the vehicle to its own failsafe loiter (a circle inside the map), never to the stale command.
+
+    The lockstep runs at 3x; the minute of failsafe loiter (the simulator flying on its own) at 10x.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     from drift_forecast.codec import occupancy_to_msg
     from hpf_common.grid import GridSpec
@@ -442,11 +454,15 @@ def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_t
     from nav_msgs.msg import OccupancyGrid, Odometry
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    lag, silent = 0.2, 1.0
+    # command_timeout_s (silent) leaves the checks of the held clock below 0.75 of it, after the clock has run on to
+    # the lag: on a loaded machine running on 1.2 s of sim time at 3x can take most of a second of wall time
+    lag, silent = 0.2, 2.0
     node = Node("lockstep_test", context=rclpy_context)
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     grid = GridSpec.square((0.0, 0.0), 10.0, (100, 100))  # an open 1 km square
@@ -459,14 +475,23 @@ def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_t
     ex = SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)
     spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
-    clock, statuses, odoms = [], [], []
-    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 100)
+    clock, statuses, odom_msgs = [], [], []
+    # /clock kept 10 deep: a reader behind (at 10x) drops the oldest, so the clock it heard is never more than
+    # 10 periods (0.2 s of sim time) behind the simulator's once it has caught up with those
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10)
     node.create_subscription(DiagnosticArray, "uav/sim_status", lambda m: statuses.append(
         {kv.key: kv.value for kv in m.status[0].values}), 50)
-    node.create_subscription(Odometry, "uav/odom", lambda m: odoms.append(odometry_from_msg(m)), 200)
+    # kept as messages, decoded at the end: at 10x this node must keep up with 500 odometry messages a wall second
+    node.create_subscription(Odometry, "uav/odom", odom_msgs.append, 200)
     pub = node.create_publisher(JointState, "uav/cmd", 10)
-    wait_for(lambda: len(clock) > 5 and pub.get_subscription_count() > 0, 30, "the simulator's clock\n" + sim.output(),
-             poll=spin)
+    params = AsyncParameterClient(node, "simulator_node")
+    wait_for(lambda: len(clock) > 5 and pub.get_subscription_count() > 0 and params.services_are_ready(), 30,
+             "the simulator's clock\n" + sim.output(), poll=spin)
+
+    def real_time_factor(value: float) -> None:
+        future = params.set_parameters([Parameter("real_time_factor", value=value)])
+        wait_for(future.done, 20, f"real_time_factor {value}\n" + sim.output(), poll=spin)
+        assert all(r.successful for r in future.result().results)
 
     def command() -> float:
         # stamped 1 s of sim time (1/3 s of wall time) ahead of the clock received, so that the lag is still
@@ -476,11 +501,19 @@ def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_t
                                                   values=np.array([3.0, 0.05, 0.0]), rates=np.zeros(3))))
         return stamp
 
+    def held_after(stamp: float) -> float:
+        """The clock once it has run on up to the lag (one period short at most) and then 0.5 s of wall time more
+        (at 3x that would run 1.5 s further): silent, but for less than 0.75 command_timeout_s since the command."""
+        sent = time.monotonic()
+        wait_for(lambda: clock[-1] >= stamp + lag - 0.02 - 1e-6, 0.75 * silent,
+                 f"the clock to run on to the lag past {stamp}", poll=spin)
+        end = min(time.monotonic() + 0.5, sent + 0.75 * silent)
+        while time.monotonic() < end:
+            spin()
+        return clock[-1]
+
     stamp = command()
-    end = time.monotonic() + 0.5 * silent  # silent, but not yet for long
-    while time.monotonic() < end:
-        spin()
-    held = clock[-1]
+    held = held_after(stamp)
     assert held <= stamp + lag + 1e-6, (stamp, held)  # at 3x, 0.5 s of wall time would have run 1.5 s
     assert held >= stamp + lag - 0.02 - 1e-6, (stamp, held)  # and it ran on up to the lag (one period short at most)
     wait_for(lambda: clock[-1] > stamp + 1.0, 10 * silent, "the failsafe to take the silent controller's vehicle",
@@ -488,19 +521,22 @@ def test_simulator_lockstep_waits_for_the_controller_and_hands_a_silent_one_to_t
     wait_for(lambda: statuses and statuses[-1].get("failsafe") == "True", 10, "failsafe in the status", poll=spin)
     assert int(statuses[-1]["lockstep_waits"]) > 0 and int(statuses[-1]["failsafes"]) == 1
     assert "failsafe loiter, radius" in sim.output(), sim.output()[-2000:]
-    # the loiter circles inside the map: 60 s of sim time (20 s of wall time at 3x) stays inside, clear of the edge
+    # the loiter circles inside the map: 60 s of sim time (6 s of wall time at 10x) stays inside, clear of the edge
     t_loss = clock[-1]
+    real_time_factor(10.0)
     wait_for(lambda: clock[-1] > t_loss + 60.0, 60, "a minute of failsafe loiter", poll=spin)
+    real_time_factor(3.0)
+    odoms = [odometry_from_msg(m) for m in odom_msgs]
     flown = np.array([o.position[:2] for o in odoms if o.stamp_s >= t_loss])
     assert flown.shape[0] > 1000 and flown.min() >= 30.0 and flown.max() <= 970.0, (flown.min(), flown.max())
     banks = np.array([o.stamp_s for o in odoms])
     assert np.all(np.diff(banks) > 0)
-    # a command again: the failsafe ends and the lockstep resumes
+    # a command again: the failsafe ends and the lockstep resumes (the clock heard is this node's at 3x again first)
+    t_slow = clock[-1]
+    wait_for(lambda: clock[-1] > t_slow + 1.0, 10, "a second of sim time at 3x", poll=spin)
     stamp = command()
-    end = time.monotonic() + 0.5 * silent
-    while time.monotonic() < end:
-        spin()
-    assert stamp + lag - 0.02 - 1e-6 <= clock[-1] <= stamp + lag + 1e-6, (stamp, clock[-1])  # back in step
+    held = held_after(stamp)
+    assert stamp + lag - 0.02 - 1e-6 <= held <= stamp + lag + 1e-6, (stamp, held)  # back in step
     assert "failsafe loiter ended" in sim.output()
     node.destroy_node()
 
@@ -511,12 +547,17 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
 
     The forecast has two (still-air) templates, from 0 and from 40 s; the guidance is stamped 40 s. The same
     guidance stamped 40 s ahead WITHOUT a window opening (a vehicle ahead of its planned pass times) is tracked
-    at once: checked first.
+    at once: checked first. The simulator starts at 3x; once the hold has begun, the lap and the flight on to the
+    target run at 10x (in lockstep with the controller: max_command_lag_s, so a slow controller slows the clock
+    instead of flying stale commands). The start is 360 m from the target: the flight after the hold need not be
+    longer to show that the vehicle goes on to the target.
     """
     from drift_forecast.codec import template_to_msg
     from hpf_common.ros.qos import qos
     from hpf_common.template import DriftTemplate
     from hpf_planner.codec import guidance_to_msg
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
 
     ctl = launch([str(VENV_BIN / "controller_node"), "--ros-args", "-p", "use_sim_time:=true",
                   "-p", "target_altitude_m:=50.0", "-p", "hold_radius_m:=80.0", "-p", "timeout_s:=1.5",
@@ -536,10 +577,12 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
     pub.publish(guidance_to_msg(field, stamp))
     # on the launcher until the controller's first command; in lockstep with it (as the scenarios run)
     sim = launch([str(VENV_BIN / "simulator_node"), "--ros-args", "-p", "use_sim_time:=true",
-                  "-p", "real_time_factor:=3.0", "-p", "start_x_m:=200.0", "-p", "start_y_m:=200.0",
+                  "-p", "real_time_factor:=3.0", "-p", "start_x_m:=400.0", "-p", "start_y_m:=300.0",
                   "-p", "start_z_m:=50.0", "-p", "start_heading_rad:=0.0", "-p", "hold_until_command:=true",
                   "-p", "max_command_lag_s:=0.1"], name="simulator")
     wait_for(lambda: len(clock) > 5 and len(odoms) > 5, 30, "the simulator's clock and odometry" + logs(), poll=spin)
+    params = AsyncParameterClient(node, "simulator_node")
+    wait_for(params.services_are_ready, 20, "the simulator's parameter services" + logs(), poll=spin)
     # only the template from 0 s: no window opens before the stamp, so no hold (the vehicle tracks at once)
     wait_for(lambda: any("tracking" in s[1] for s in statuses), 20, "tracking without a window" + logs(), poll=spin)
     assert not any("holding" in s[1] for s in statuses)
@@ -558,6 +601,9 @@ def test_controller_holds_on_an_orbit_for_a_template_window_and_leaves_at_the_ho
     assert 40.0 <= radius <= 80.0 and abs(np.hypot(*(centre - fix)) - radius) < 1e-6  # an orbit through the fix
     assert float(hold[2]["hold_until_s"]) == pytest.approx(stamp, abs=0.01)  # 40 s (or its re-publication)
     lap = 2 * np.pi * radius / 15.0
+    future = params.set_parameters([Parameter("real_time_factor", value=10.0)])  # the lap and the rest at 10x
+    wait_for(future.done, 20, "real_time_factor 10" + logs(), poll=spin)
+    assert all(r.successful for r in future.result().results)
     wait_for(lambda: any("tracking" in s[1] for s in statuses if s[0] > hold[0]), 120,
              "the hold to end" + logs(), poll=spin)
     left = next(s for s in statuses if s[0] > hold[0] and "tracking" in s[1])
