@@ -1,6 +1,7 @@
 """Re-plan cost: the planner node over real DDS and the same plan in this process, part by part, vs its PDE solve.
 
-    .venv/bin/python benchmarks/bench_replan.py [--sizes 256 512] [--repeat 3] [--no-ros] [--write FILE.md]
+    .venv/bin/python benchmarks/bench_replan.py [--sizes 256 512] [--repeat 3] [--no-ros [--cpu] [--baseline DIR]]
+        [--write FILE.md]
 
 1. Re-plan over DDS. planner_node runs as a subprocess (its console script, the default Fast DDS
    transports on a private domain, localhost, ``workers:=1``). With a map, one template, a goal and
@@ -20,7 +21,10 @@
    node idle: the PDE solve, the guidance field, the cost-to-go map, the start choice + first guidance
    encode, the stitching (path integration), the launch guidance, and the final guidance + path +
    breakaway points + markers encode. Whole plan / PDE solve, against the plan's own warm-started
-   solve and against a cold solve of the same template (``hpf-plan``'s ``solve_seconds``).
+   solve and against a cold solve of the same template (``hpf-plan``'s ``solve_seconds``). ``--cpu`` (with
+   ``--no-ros``): all these clocks read CPU time instead of wall time. ``--baseline DIR`` (with ``--no-ros``):
+   the same re-plans also by the ``hpf_planner`` of checkout DIR, imported as ``hpf_baseline`` in this process
+   and interleaved with this tree's re-plan by re-plan (the ratio: the median of the per-re-plan ratios).
 3. Guidance 512x512: ``guidance_to_msg`` / ``guidance_from_msg`` and CDR (de)serialization.
 4. Cost-to-go: the field (one triangular solve; one-ring and characteristic variants) vs brute force
    (``navigation.integrate_paths`` vectorised over starts + ``path_metrics`` per path) from every free
@@ -65,27 +69,55 @@ def _template(grid: GridSpec, u: float) -> DriftTemplate:
 
 
 # --------------------------------------------------------------------------- the plan in this process
+def planner_package(root: str | None) -> str:
+    """The name of the ``hpf_planner`` to plan with: this tree's, or checkout ``root``'s imported as ``hpf_baseline``.
+
+    The baseline's relative imports resolve inside that copy; ``hpf_common`` and ``drift_forecast`` are this
+    tree's (the inputs are the same), so both planners run in this process, interleaved.
+    """
+    if root is None:
+        return "hpf_planner"
+    import importlib.util
+
+    pkg = Path(root) / "src" / "hpf_planner" / "hpf_planner"
+    if not (pkg / "pipeline.py").exists():
+        raise SystemExit(f"--baseline {root}: no hpf_planner pipeline under {pkg}")
+    spec = importlib.util.spec_from_file_location("hpf_baseline", pkg / "__init__.py",
+                                                  submodule_search_locations=[str(pkg)])
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["hpf_baseline"] = module
+    spec.loader.exec_module(module)
+    return "hpf_baseline"
+
+
 class BarePlanner:
-    """The node's plan (``plan_mission`` + launch guidance + the codec's encoders) in this process, timed by part."""
+    """The node's plan (``plan_mission`` + launch guidance + the codec's encoders) in this process, timed by part.
 
-    def __init__(self, n: int) -> None:
+    ``package``: the planner package to plan with (:func:`planner_package`).
+    """
+
+    def __init__(self, n: int, package: str = "hpf_planner") -> None:
+        import importlib
+
         from hpf_common.workspace import Workspace
-        from hpf_planner.policies import PolicySolver
 
+        self.m = {name: importlib.import_module(f"{package}.{name}")
+                  for name in ("breakaway", "codec", "margin", "pipeline", "policies", "pursuit", "solver")}
         self.grid, occ, start, goal = _problem(n)
         self.ws = Workspace.from_occupancy(self.grid, occ.data)
         self.start, self.goal = np.array(start), np.array(goal)
-        self.pool = PolicySolver(1)  # warm starts, in-process: the node's pool with workers:=1
+        self.pool = self.m["policies"].PolicySolver(1)  # warm starts, in-process: the node's pool with workers:=1
 
     def plan(self, u: float) -> dict[str, float]:
         from hpf_common.timeline import Forecast
-        from hpf_planner.breakaway import BreakawayOptions
-        from hpf_planner.margin import extend_into_margin
-        from hpf_planner.pipeline import plan_mission
-        from hpf_planner.pursuit import launch_guidance
-        from hpf_planner.solver import SolverOptions
 
-        from hpf_planner import codec
+        BreakawayOptions = self.m["breakaway"].BreakawayOptions
+        extend_into_margin = self.m["margin"].extend_into_margin
+        plan_mission = self.m["pipeline"].plan_mission
+        launch_guidance = self.m["pursuit"].launch_guidance
+        SolverOptions = self.m["solver"].SolverOptions
+        codec = self.m["codec"]
 
         stamps: dict[str, float] = {}
 
@@ -119,11 +151,8 @@ class BarePlanner:
         }
 
     def cold_pde(self, u: float) -> float:
-        from hpf_planner.policies import solve_policy
-        from hpf_planner.solver import SolverOptions
-
-        pol = solve_policy(self.ws, _template(self.grid, u), 0, self.start, self.goal, SolverOptions(),
-                           airspeed_mps=AIRSPEED_MPS)
+        pol = self.m["policies"].solve_policy(self.ws, _template(self.grid, u), 0, self.start, self.goal,
+                                              self.m["solver"].SolverOptions(), airspeed_mps=AIRSPEED_MPS)
         return float(pol.solution.seconds)
 
 
@@ -293,20 +322,33 @@ def bench_replan(sizes: list[int], repeat: int) -> list[dict]:
             ctx.try_shutdown()
 
 
-def bench_bare(sizes: list[int], repeat: int) -> list[dict]:
-    """Section 2 alone (no ROS): the in-process plan, ``repeat`` re-plans after a first one."""
+def bench_bare(sizes: list[int], repeat: int, baseline: str | None = None) -> list[dict]:
+    """Section 2 alone (no ROS): the in-process plan, ``repeat`` re-plans after a first one.
+
+    With ``baseline`` (a checkout, :func:`planner_package`) its planner plans the same re-plans in this process,
+    interleaved with this tree's (the order alternating per re-plan): one row per tree and size, "whole / PDE"
+    the median of the per-re-plan ratios.
+    """
+    trees = [("baseline", planner_package(baseline))] if baseline else []
+    trees.append(("this tree" if baseline else "", "hpf_planner"))
     rows = []
     for n in sizes:
-        bare = BarePlanner(n)
-        bare.plan(3.0)
-        runs = [bare.plan(3.0 + 0.2 * (k + 1)) for k in range(repeat)]
-        out: dict[str, float] = {"n": n}
-        out.update({f"bare_{key}": statistics.median(r[key] for r in runs) for key in runs[0]})
-        out["cold_pde_s"] = statistics.median(bare.cold_pde(3.0 + 0.2 * (k + 1)) for k in range(min(repeat, 3)))
-        print(f"plan {n}x{n} here: PDE {out['bare_pde_s'] * 1e3:.0f} ms, whole plan {out['bare_whole_s'] * 1e3:.0f} ms"
-              f" ({out['bare_whole_s'] / out['bare_pde_s']:.2f}x; cold PDE {out['cold_pde_s'] * 1e3:.0f} ms)",
-              flush=True)
-        rows.append(out)
+        bare = {name: BarePlanner(n, package) for name, package in trees}
+        for b in bare.values():
+            b.plan(3.0)
+        runs: dict[str, list[dict[str, float]]] = {name: [] for name in bare}
+        for k in range(repeat):
+            for name in (list(bare) if k % 2 == 0 else list(bare)[::-1]):
+                runs[name].append(bare[name].plan(3.0 + 0.2 * (k + 1)))
+        for name, b in bare.items():
+            out: dict[str, float | str] = {"n": n, "tree": name}
+            out.update({f"bare_{key}": statistics.median(r[key] for r in runs[name]) for key in runs[name][0]})
+            out["bare_ratio"] = statistics.median(r["whole_s"] / r["pde_s"] for r in runs[name])
+            out["cold_pde_s"] = statistics.median(b.cold_pde(3.0 + 0.2 * (k + 1)) for k in range(min(repeat, 3)))
+            print(f"plan {n}x{n} here{' (' + name + ')' if name else ''}: PDE {out['bare_pde_s'] * 1e3:.0f} ms,"
+                  f" whole plan {out['bare_whole_s'] * 1e3:.0f} ms ({out['bare_ratio']:.2f}x;"
+                  f" cold PDE {out['cold_pde_s'] * 1e3:.0f} ms)", flush=True)
+            rows.append(out)
     return rows
 
 
@@ -398,18 +440,21 @@ def _ms(v: float) -> str:
 
 
 def _markdown(replan: list[dict], codec: dict | None, ctg: list[dict], cmd: str) -> str:
+    clock = "CPU ms" if time.perf_counter is time.process_time else "ms"
     lines = ["# Re-plan benchmark", "", f"    {cmd}", "",
-             "The plan in this process (ms, medians):", "",
+             f"The plan in this process ({clock}, medians):", "",
              "| grid | PDE solve (warm) | guidance field | cost-to-go | set-up + start choice | first guidance encode"
              " | stitching | launch guidance | final encode (guidance, path, points, markers) | whole plan"
              " | whole / PDE | cold PDE solve | whole / cold PDE |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in replan:
+        tree = f" {r['tree']}" if r.get("tree") else ""
         lines.append(
-            f"| {r['n']}x{r['n']} | {_ms(r['bare_pde_s'])} | {_ms(r['bare_guidance_field_s'])} |"
+            f"| {r['n']}x{r['n']}{tree} | {_ms(r['bare_pde_s'])} | {_ms(r['bare_guidance_field_s'])} |"
             f" {_ms(r['bare_cost_s'])} | {_ms(r['bare_setup_s'])} | {_ms(r['bare_early_s'])} |"
             f" {_ms(r['bare_stitch_s'])} | {_ms(r['bare_launch_s'])} | {_ms(r['bare_encode_s'])} |"
-            f" {_ms(r['bare_whole_s'])} | {r['bare_whole_s'] / r['bare_pde_s']:.2f} | {_ms(r['cold_pde_s'])} |"
+            f" {_ms(r['bare_whole_s'])} | {r.get('bare_ratio', r['bare_whole_s'] / r['bare_pde_s']):.2f} |"
+            f" {_ms(r['cold_pde_s'])} |"
             f" {r['bare_whole_s'] / r['cold_pde_s']:.2f} |")
     if replan and "latency_s" in replan[0]:
         lines += ["", "The node over DDS (ms, medians; the new plan's messages told by stamp, digest and version):", "",
@@ -450,9 +495,22 @@ def main() -> None:
     ap.add_argument("--no-ros", action="store_true", help="only the plan in this process (section 2) and section 4")
     ap.add_argument("--no-cost-to-go", action="store_true", help="skip section 4 (the brute force is slow)")
     ap.add_argument("--write", type=Path, default=None, help="also write the tables as markdown")
+    ap.add_argument("--baseline", default=None, metavar="DIR",
+                    help="with --no-ros: also plan with the hpf_planner of checkout DIR (git worktree add DIR REV),"
+                         " in this process, interleaved re-plan by re-plan")
+    ap.add_argument("--cpu", action="store_true",
+                    help="with --no-ros: every clock of the plan (the solver's own included) reads CPU time"
+                         " (time.process_time; the plan is single-threaded), steadier than wall time on a loaded"
+                         " machine")
     args = ap.parse_args()
+    if args.cpu:
+        if not args.no_ros:
+            ap.error("--cpu needs --no-ros (the node's latencies over DDS are wall time)")
+        time.perf_counter = time.process_time  # the plan's stages, the solver's and the cost-to-go's seconds
+    if args.baseline and not args.no_ros:
+        ap.error("--baseline needs --no-ros (run the DDS section against a checkout with PYTHONPATH)")
     if args.no_ros:
-        replan, codec = bench_bare(args.sizes, args.repeat), None
+        replan, codec = bench_bare(args.sizes, args.repeat, args.baseline), None
     else:
         replan, codec = bench_replan(args.sizes, args.repeat), bench_codec(512, 5)
     ctg = [] if args.no_cost_to_go else bench_cost_to_go(args.sizes)

@@ -14,7 +14,8 @@ neighbours at the foot ``y = x + s d`` (s = the step at which the dominant axis 
 exactly one cell), and ``U(x) = s Fc + U(y)`` with U(y) interpolated multilinearly from
 the 2 (2-D) or 4 (3-D) neighbours around y. Every neighbour used lies lower in V, so in
 order of increasing V the system ``(I - P) U = c`` (P = interpolation weights) is
-triangular and one sparse triangular solve gives U on every free cell. The travel time
+triangular and one forward substitution (a Gauss-Seidel sweep in that order) gives U on every
+free cell. The travel time
 along the policy at a cruise airspeed is the same transport with ``dt = ds / g`` (g =
 the Zermelo ground speed along d through the drift).
 
@@ -59,6 +60,7 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.interpolate import interpolate
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
+from pyamg.amg_core import gauss_seidel
 from scipy import ndimage
 from scipy.sparse.linalg import spsolve_triangular
 
@@ -247,36 +249,34 @@ def cost_to_go(
     stuck = _no_lower_neighbour(rank, grid.shape, movers)
     tables = _Tables(grid, direction, wind, has_dir, rank, field.potential.ravel(), airspeed_mps)
     k = 2**grid.ndim
-    cidx = np.zeros((movers.size, k), dtype=rank.dtype)  # the stencil's cells (int32 below 2^31 cells)
+    cidx = np.zeros((movers.size, k), dtype=rank.dtype)  # the stencil corners' ranks (int32 below 2^31 cells)
     cw = np.zeros((movers.size, k))
     rhs = np.zeros((movers.size, 3 if airspeed_mps is not None else 2))
     done = np.zeros(movers.size, dtype=bool)
     n_chain = [0, 0]
     if substeps > 0 and movers.size:
-        usable = np.flatnonzero(has_dir[movers] & ~stuck)
+        usable = has_dir[movers] & ~stuck
         room = _room(free, grid.shape, int(math.ceil(0.5 * substeps)) + 1)
-        for lo in range(0, usable.size, BLOCK_CELLS):
-            part = usable[lo: lo + BLOCK_CELLS]
-            batches = _characteristics(tables, free, target, room, movers[part], goal_pt, radius, substeps)
-            for k_batch, (sel, c_idx, c_w, c_rhs) in enumerate(batches):
-                rows = part[sel]
-                cidx[rows], cw[rows], rhs[rows] = c_idx, c_w, c_rhs
-                done[rows] = True
-                n_chain[k_batch] += rows.size
-            del batches
+        for lo in range(0, movers.size, BLOCK_CELLS):
+            block = slice(lo, lo + BLOCK_CELLS)  # views: the block's rows are written in place
+            n_one, n_stepped = _characteristics(tables, free, target, room, movers[block], usable[block], goal_pt,
+                                                radius, substeps, (cidx[block], cw[block], rhs[block], done[block]))
+            n_chain[0] += n_one
+            n_chain[1] += n_stepped
         del room, usable
     ring = np.flatnonzero(~done)
     n_fallback = 0
     for lo in range(0, ring.size, BLOCK_CELLS):
         part = ring[lo: lo + BLOCK_CELLS]
         r_idx, r_w, r_rhs, n_part = _one_ring(tables, movers[part])
-        cidx[part], cw[part], rhs[part] = r_idx, r_w, r_rhs
+        cidx[part], cw[part], rhs[part] = np.take(rank, r_idx), r_w, r_rhs  # the corners' ranks
         n_fallback += n_part
         del r_idx, r_w, r_rhs
     del tables, movers
-    stuck = ~done & (cw.sum(axis=1) < 0.5)  # a characteristic that reached the goal has no weights: U(end) = 0
+    stuck = np.zeros(done.size, dtype=bool)  # a characteristic that reached the goal has no weights: U(end) = 0
+    stuck[ring[cw[ring].sum(axis=1) < 0.5]] = True
     rhs[stuck] = 0.0
-    system = _system(order.size, own, rank, cidx, cw)
+    system = _system(order.size, own, rank, cidx, cw, ranked=True)
     del cidx, cw
     b = _right_hand_sides(order.size, own, rhs, stuck)
     del rhs, stuck, own
@@ -373,6 +373,8 @@ class _Tables:
         self.wind = [np.ascontiguousarray(wind[self.ndim - 1 - a]) for a in range(self.ndim)]
         self._packed_dir = _pairs(self.dir)
         self._packed_wind = _pairs(self.wind)
+        # 2-D: the direction and the wind of a cell side by side, (x + i y) each, read together at the midpoints
+        self._both = np.stack([self._packed_dir[0], self._packed_wind[0]], axis=1) if self.ndim == 2 else None
         self.has_dir = has_dir
         self.rank = rank
         self.v = v
@@ -386,41 +388,72 @@ class _Tables:
             out.append(q.astype(np.float64))
         return out
 
-    def corners(self, pos: list[np.ndarray], clamp: bool) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Multilinear corners (flat index, weight) of fractional array-order positions ``pos``.
+    def corners(self, pos: list[np.ndarray], clamp: bool) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+        """Multilinear corners of array-order positions ``pos``: the lower corner, each corner's offset and weight.
 
-        ``clamp``: positions are clamped to the grid first (sampling, as ``_gather``); otherwise only the
-        stencil's lower corner is (the characteristic's end, whose weights then stay as they fall).
+        The lower corner's flat index, then per corner (its flat offset from it, its weight). ``clamp``: positions
+        are clamped to the grid first (sampling, as ``_gather``); otherwise only the stencil's lower corner is (the
+        characteristic's end, whose weights then stay as they fall). The corners in ``itertools.product`` order
+        (the last axis fastest), each weight the product of its axes' factors in axis order (the factors ``1 - t``
+        computed once, the products of the leading axes shared). A corner's values are read as
+        ``np.take(column[offset:], base)``.
         """
-        base = np.zeros(pos[0].shape, dtype=np.int64)
-        t, step = [], []
+        base: np.ndarray | None = None
+        factors, step = [], []
         for a, p in enumerate(pos):
             n = int(self.shape[a])
-            f = np.minimum(np.maximum(p, 0.0), n - 1.0) if clamp else p
-            low = np.minimum(np.maximum(np.floor(f), 0.0), max(n - 2, 0))
-            base += low.astype(np.int64) * self.strides[a]
-            t.append(f - low if clamp else np.minimum(np.maximum(f - low, 0.0), 1.0))
+            if clamp:
+                f = np.minimum(np.maximum(p, 0.0), n - 1.0)
+                low = np.minimum(f.astype(np.int64), max(n - 2, 0))  # f >= 0: the truncation is the floor
+                t = f - low
+            else:
+                low_f = np.minimum(np.maximum(np.floor(p), 0.0), max(n - 2, 0))
+                low = low_f.astype(np.int64)
+                t = np.minimum(np.maximum(p - low_f, 0.0), 1.0)
+            if self.strides[a] != 1:
+                low *= self.strides[a]
+            if base is None:
+                base = low
+            else:
+                base += low
+            factors.append((1.0 - t, t))
             step.append(self.strides[a] if n > 1 else 0)  # lo + 1 <= n - 1 (lo <= n - 2), or the one cell
-        out = []
-        for corner in itertools.product((0, 1), repeat=self.ndim):
-            w = np.ones(pos[0].shape)
-            for a, c in enumerate(corner):
-                w = w * (t[a] if c else 1.0 - t[a])
-            out.append((base + int(sum(c * st for c, st in zip(corner, step))), w))
-        return out
+        acc: list[tuple[int, np.ndarray | None]] = [(0, None)]
+        for a in range(self.ndim):
+            acc = [(off + c * step[a], factors[a][c] if w is None else w * factors[a][c])
+                   for off, w in acc for c in (0, 1)]
+        assert base is not None
+        return base, acc  # type: ignore[return-value]
 
     def sample(self, pos: list[np.ndarray], wind: bool = False) -> list[np.ndarray]:
         """The direction (and the wind) interpolated multilinearly at ``pos`` (clamped to the grid's centres).
 
         Returns the array-order direction components, then (``wind``) the wind's. The columns are held in
-        pairs as complex numbers, so one gather reads two.
+        pairs as complex numbers, so one gather reads two (in 2-D with the wind, direction and wind are one
+        row of two); the corner terms are summed in place.
         """
+        base, corners = self.corners(pos, clamp=True)
+        if wind and self._both is not None:
+            both = None
+            for off, w in corners:
+                term = np.take(self._both[off:], base, axis=0)
+                term *= w[:, None]
+                if both is None:
+                    both = term
+                else:
+                    both += term
+            assert both is not None
+            return [both[:, 0].real, both[:, 0].imag, both[:, 1].real, both[:, 1].imag]
         packed = self._packed_dir + (self._packed_wind if wind else [])
         acc: list = [None] * len(packed)
-        for flat, w in self.corners(pos, clamp=True):
+        for off, w in corners:
             for k, col in enumerate(packed):
-                term = np.take(col, flat) * w
-                acc[k] = term if acc[k] is None else acc[k] + term
+                term = np.take(col[off:], base)
+                term *= w
+                if acc[k] is None:
+                    acc[k] = term
+                else:
+                    acc[k] += term
         out = []
         for group in (acc[: len(self._packed_dir)], acc[len(self._packed_dir):]):
             cols = []
@@ -429,22 +462,57 @@ class _Tables:
             out += cols[: self.ndim]
         return out
 
-    def stencil(self, pos: list[np.ndarray], own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Corners of the end points ``pos`` that come earlier in the sweep, weights renormalised by their sum."""
-        idx, ws = [], []
-        for flat, w in self.corners(pos, clamp=False):
-            r = self.rank[flat]
-            idx.append(flat)
-            ws.append(np.where((w > 1e-12) & (r >= 0) & (r < own), w, 0.0))
-        return np.stack(idx, axis=1), np.stack(ws, axis=1)
+    def stencil(self, pos: list[np.ndarray], own: np.ndarray,
+                out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The multilinear corners of the end points ``pos``, as their ranks, and their weights (zero where not used).
 
-    def numbers(self, d: list[np.ndarray], w: list[np.ndarray], ds: np.ndarray) -> np.ndarray:
-        """Columns (Fc ds, ds[, ds / g]) for motion ``d`` through wind ``w`` (array order) over lengths ``ds``."""
-        dx, wx = np.stack(d[::-1]), np.stack(w[::-1])
-        cols = [point_cost(dx, wx) * ds, ds]
+        A corner is used when it comes earlier in the sweep than ``own`` (free and lower in V). (m, 2^ndim) corner
+        ranks (-1: blocked; the rank's integer type) and weights, written into ``out`` when given.
+        """
+        m, unsigned = own.shape[0], np.dtype(f"u{self.rank.dtype.itemsize}")
+        own_u = own.view(unsigned)  # own >= 0; a blocked corner's rank -1 is the largest unsigned value
+        if out is None:
+            idx, ws = np.empty((m, 2**self.ndim), dtype=self.rank.dtype), np.zeros((m, 2**self.ndim))
+        else:
+            idx, ws = out
+            ws[:] = 0.0
+        base, corners = self.corners(pos, clamp=False)
+        for j, (off, w) in enumerate(corners):
+            r = np.take(self.rank[off:], base)
+            idx[:, j] = r
+            use = r.view(unsigned) < own_u  # 0 <= rank < own
+            use &= w > 1e-12
+            np.copyto(ws[:, j], w, where=use)
+        return idx, ws
+
+    def numbers(self, d: list[np.ndarray], w: list[np.ndarray], ds: np.ndarray,
+                out: np.ndarray | None = None) -> np.ndarray:
+        """Columns (Fc ds, ds[, ds / g]) for motion ``d`` through wind ``w`` (array order) over lengths ``ds``.
+
+        :func:`point_cost` and :func:`ground_speed` of the x-first vectors, the dot products they share formed
+        once (the same sums in the same order). Written into ``out`` (m, columns) when given.
+        """
+        dx, wx = d[::-1], w[::-1]
+        dd, ww, dw = dx[0] * dx[0], wx[0] * wx[0], dx[0] * wx[0]
+        for a in range(1, len(dx)):
+            dd += dx[a] * dx[a]
+            ww += wx[a] * wx[a]
+            dw += dx[a] * wx[a]
+        dn, wn = np.sqrt(dd), np.sqrt(ww)
+        ok = (dn > 1e-12) & (wn > ZERO_DRIFT_MPS)
+        cos = np.where(ok, dw / np.where(ok, dn * wn, 1.0), 0.0)
+        del dd, dn, wn, ok
+        cols = 3 if self.airspeed_mps is not None else 2
+        res = np.empty((ds.shape[0], cols)) if out is None else out
+        res[:, 0] = 0.5 * (1.0 - np.clip(cos, -1.0, 1.0)) * ds
+        res[:, 1] = ds
         if self.airspeed_mps is not None:
-            cols.append(ds / ground_speed(dx, wx, self.airspeed_mps))
-        return np.stack(cols, axis=1)
+            va = float(self.airspeed_mps)
+            disc = va * va - np.maximum(ww - dw**2, 0.0)
+            g = dw + np.sqrt(np.maximum(disc, 0.0))
+            floor = MIN_GROUND_SPEED_FRACTION * va
+            res[:, 2] = ds / np.where((disc > 0) & (g > floor), g, floor)
+        return res
 
 
 def _pairs(columns: list[np.ndarray]) -> list[np.ndarray]:
@@ -466,45 +534,55 @@ def _characteristics(
     target: np.ndarray,
     room: np.ndarray,
     cells: np.ndarray,
+    usable: np.ndarray,
     goal: np.ndarray,
     radius: float,
     substeps: int,
-) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """The characteristics of ``cells``: ``[(selected, corner indices, weights, numbers), ...]``.
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[int, int]:
+    """The characteristics of the ``usable`` ones of ``cells``; the counts of one-step and stepped ones.
 
-    One batch for the one-step characteristics, then one for the stepped ones.
+    ``out`` = (corner indices, weights, numbers, done): the rows of ``cells``, written in place.
 
     First the one-step characteristics: where no blocked cell, map edge or target cell is within reach
     of a cell and the field turns by less than ``STRAIGHT_TOLERANCE_CELLS`` over the characteristic
     (module docstring), one midpoint step of the full length. Then, for the others, the policy is
-    followed in ``substeps`` half-cell midpoint steps (as ``integrate_path``). A cell is selected
+    followed in ``substeps`` half-cell midpoint steps (as ``integrate_path``). A cell is selected (``done``)
     when its characteristic moved and its end has a usable multilinear stencil (free corners lower in
     V) or entered the target; the others keep the one-ring discretisation. ``room`` is :func:`_room`'s
-    mask for ``reach = ceil(substeps / 2) + 1``.
+    mask for ``reach = ceil(substeps / 2) + 1``. The one-step is computed on every row, in place; a row it
+    does not select is rewritten by the stepped characteristic or the one-ring row.
     """
+    cidx, cw, rhs, done = out
     length = 0.5 * substeps  # cells
     pos = tab.axes_of(cells)
     dist_goal = np.sqrt(sum((p * tab.h + tab.grid.origin[tab.ndim - 1 - a] + 0.5 * tab.h - goal[tab.ndim - 1 - a])
                             ** 2 for a, p in enumerate(pos)))
-    one = np.flatnonzero(room[cells] & (dist_goal > radius + (length + 2.0) * tab.h) & (tab.v[cells] < 1.0))
-    p0 = [np.take(p, one) for p in pos]
-    k1 = [np.take(col, cells[one]) for col in tab.dir]
-    vals = tab.sample([p + 0.5 * length * k for p, k in zip(p0, k1)], wind=True)
+    one = usable & room[cells] & (dist_goal > radius + (length + 2.0) * tab.h) & (tab.v[cells] < 1.0)
+    del dist_goal
+    k1 = [np.take(col, cells) for col in tab.dir]
+    vals = tab.sample([p + 0.5 * length * k for p, k in zip(pos, k1)], wind=True)
     k2, norm = _unit(vals[: tab.ndim])
-    turn = length * np.sqrt(sum((a - b) ** 2 for a, b in zip(k2, k1)))
-    c_idx, c_w = tab.stencil([p + length * k for p, k in zip(p0, k2)], np.take(tab.rank, cells[one]))
-    wsum = c_w.sum(axis=1)
-    good = (norm > 1e-12) & (turn <= STRAIGHT_TOLERANCE_CELLS) & (wsum > 0.5)
-    sel = one[good]
-    numbers = tab.numbers([np.compress(good, k) for k in k2], [np.compress(good, w) for w in vals[tab.ndim:]],
-                          np.full(sel.size, length * tab.h))
-    batches = [(sel, np.compress(good, c_idx, axis=0), np.compress(good, c_w, axis=0) / wsum[good, None], numbers)]
-    todo = np.ones(cells.size, dtype=bool)
-    todo[sel] = False
-    rest = np.flatnonzero(todo)
+    one &= norm > 1e-12
+    one &= length * np.sqrt(sum((a - b) ** 2 for a, b in zip(k2, k1))) <= STRAIGHT_TOLERANCE_CELLS  # the turn
+    del k1, norm
+    tab.stencil([p + length * k for p, k in zip(pos, k2)], np.take(tab.rank, cells), out=(cidx, cw))
+    wsum = cw.sum(axis=1)
+    one &= wsum > 0.5
+    with np.errstate(divide="ignore", invalid="ignore"):  # rows not selected: rewritten below
+        np.divide(cw, wsum[:, None], out=cw)
+    del wsum
+    tab.numbers(k2, vals[tab.ndim:], np.full(cells.size, length * tab.h), out=rhs)
+    del k2, vals
+    done |= one
+    rest = np.flatnonzero(usable & ~one)
+    n_stepped = 0
     if rest.size:
-        batches.append(_stepped(tab, free, target, cells, rest, pos, goal, radius, substeps))
-    return batches
+        s_sel, s_idx, s_w, s_rhs = _stepped(tab, free, target, cells, rest, pos, goal, radius, substeps)
+        cidx[s_sel], cw[s_sel], rhs[s_sel] = s_idx, s_w, s_rhs
+        done[s_sel] = True
+        n_stepped = s_sel.size
+    return int(np.count_nonzero(one)), n_stepped
 
 
 def _room(free: np.ndarray, shape: tuple[int, ...], reach: int) -> np.ndarray:
@@ -652,49 +730,91 @@ def _one_ring(tab: _Tables, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     return cidx, cw, np.stack(cols, axis=1), n_fallback
 
 
-def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw: np.ndarray) -> sp.csr_matrix:
+def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw: np.ndarray, *,
+            ranked: bool = False) -> sp.csr_matrix:
     """``I - P`` in sweep order (lower triangular), written directly in compressed sparse rows.
 
+    ``cidx``: the movers' stencil cells (flat indices), or their ranks with ``ranked`` (as the characteristics
+    write them).
+
     One row of 2^ndim + 1 entries per free cell in sweep order (rank): a mover's (``own``) stencil weights (an
-    unused corner as a zero on the diagonal, which the solver sums away) and the unit diagonal; a target cell's
-    row is the diagonal alone (U = 0). Column indices are int32 (below 2^31 entries), as SuperLU takes them.
+    unused corner as a zero on the diagonal, which the solve skips) and the unit diagonal, last; a target cell's
+    row is the diagonal alone (U = 0). Column indices are int32 (below 2^31 entries). The movers' rows are
+    gathered in sweep order (``np.take``, in blocks of ``BLOCK_CELLS``) and copied run by run between the
+    target rows (a few cells, the lowest in V: usually one run), row by row where the runs are many.
     """
     k = cidx.shape[1]
     index = np.int32 if (k + 1) * nfree < 2**31 else np.int64
-    diag = np.arange(nfree, dtype=index)
     cols = np.empty((nfree, k + 1), dtype=index)
-    cols[:] = diag[:, None]
-    cols[own, :k] = np.where(cw != 0.0, rank[cidx], own[:, None])
     vals = np.empty((nfree, k + 1))
-    vals[:, :k] = 0.0
-    vals[own, :k] = cw
-    np.negative(vals[:, :k], out=vals[:, :k])  # -0.0 on the target rows, as ever
-    vals[:, k] = 1.0
+    slot: np.ndarray = np.full(nfree, -1, dtype=index)  # row -> the mover computed for it (-1: a target row)
+    slot[own] = np.arange(own.size, dtype=index)
+    mover = slot >= 0
+    perm = slot[mover]  # the movers in sweep order
+    rows = np.flatnonzero(mover).astype(index, copy=False)
+    del slot
+    targets = np.flatnonzero(~mover).astype(index, copy=False)
+    del mover
+    cols[targets] = targets[:, None]
+    vals[targets, :k] = -0.0
+    vals[targets, k] = 1.0
+    for lo in range(0, perm.size, BLOCK_CELLS):
+        part, at = perm[lo: lo + BLOCK_CELLS], rows[lo: lo + BLOCK_CELLS]
+        c = np.take(cidx, part, axis=0)
+        if not ranked:
+            c = np.take(rank, c)
+        w = np.take(cw, part, axis=0)
+        np.copyto(c, at[:, None], where=w == 0.0)
+        np.negative(w, out=w)
+        cuts = np.flatnonzero(np.diff(at) != 1) + 1  # where a target row interrupts the block's rows
+        if cuts.size <= 64:
+            for a, b in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [at.size]])):
+                dst = slice(int(at[a]), int(at[a]) + int(b - a))
+                cols[dst, :k], cols[dst, k] = c[a:b], at[a:b]
+                vals[dst, :k], vals[dst, k] = w[a:b], 1.0
+        else:
+            cols[at, :k], cols[at, k] = c, at
+            vals[at, :k], vals[at, k] = w, 1.0
+        del c, w
     indptr = np.arange(0, (k + 1) * nfree + 1, k + 1, dtype=index)
     return sp.csr_matrix((vals.reshape(-1), cols.reshape(-1), indptr), shape=(nfree, nfree))
 
 
 def _right_hand_sides(nfree: int, own: np.ndarray, rhs: np.ndarray, stuck: np.ndarray) -> np.ndarray:
-    """The columns of ``rhs`` and the stagnation indicator ``stuck`` in sweep order (zero on target rows)."""
-    b = np.zeros((nfree, rhs.shape[1] + 1))
-    b[own, :-1] = rhs
-    b[own, -1] = stuck
-    return b
+    """The columns of ``rhs`` and the stagnation indicator ``stuck`` in sweep order (zero on target rows).
+
+    Column-major (each column contiguous), as :func:`_solve` sweeps them one by one.
+    """
+    b = np.zeros((rhs.shape[1] + 1, nfree))
+    for j in range(rhs.shape[1]):
+        b[j, own] = rhs[:, j]
+    b[-1, own] = stuck
+    return b.T
 
 
 def _solve(system: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
-    """``(I - P) U = c`` (:func:`_system`, :func:`_right_hand_sides`): one sparse triangular solve, all columns.
+    """``(I - P) U = c`` (:func:`_system`, :func:`_right_hand_sides`): forward substitution, column by column.
 
-    The CSR arrays of the lower triangular ``I - P`` are the CSC arrays of its (upper triangular) transpose, so
-    ``spsolve_triangular`` solves with them as they are (SuperLU's transposed solve): no conversion, no copy.
-    ``system`` and ``b`` are overwritten. The last column of the result is each cell's mass that ends in a
-    stagnation cell.
+    ``I - P`` is lower triangular with a unit diagonal in sweep order, so one forward Gauss-Seidel sweep over its
+    rows (pyamg's compiled ``gauss_seidel``: ``x_i = (b_i - sum_j a_ij x_j) / a_ii``, the row's entries in
+    storage order, a zero corner on the diagonal skipped) is the exact solve; it reads the CSR arrays as they are.
+    Equal to a sparse triangular solve (SuperLU) to a few units in the last place: only the order of the sums
+    differs. Above 2^31 entries (int64 indices), SuperLU's solve of the transposed CSR. The last column of the
+    result is each cell's mass that ends in a stagnation cell; the result is column-major (nfree, columns).
     """
     nfree = b.shape[0]
     if not nfree:
         return np.zeros((0, b.shape[1]))
-    sol = spsolve_triangular(system, b, lower=True, unit_diagonal=True, overwrite_A=True, overwrite_b=True)
-    return np.asarray(sol).reshape(nfree, b.shape[1])
+    if system.indices.dtype != np.int32 or system.indptr.dtype != np.int32:
+        sol = spsolve_triangular(system, np.array(b, order="C"), lower=True, unit_diagonal=True, overwrite_A=True,
+                                 overwrite_b=True)
+        return np.asarray(sol).reshape(nfree, b.shape[1])
+    cols = np.ascontiguousarray(b.T)  # (columns, nfree); a view of _right_hand_sides' columns
+    data = np.ascontiguousarray(system.data, dtype=np.float64)
+    x = np.zeros_like(cols)
+    for j in range(cols.shape[0]):
+        gauss_seidel(system.indptr, system.indices, data, x[j], cols[j], 0, nfree, 1)
+    return x.T
 
 
 def _masked_interp(grid: GridSpec, values: np.ndarray, mask: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -108,6 +108,24 @@ def segment_flight_times(points: np.ndarray, drift: DriftTemplate | None, *, air
 def segment_costs(points: np.ndarray, drift: DriftTemplate | None) -> np.ndarray:
     """Fc ds of every segment (eq. 3 with K = 1, eq. 2's integrand)."""
     _, length, direction, mid = _segments(points)
+    return _costs(length, direction, mid, drift)
+
+
+def chord_costs(a: np.ndarray, b: np.ndarray, drift: DriftTemplate | None) -> np.ndarray:
+    """Fc ds of the separate segments ``a[i] -> b[i]`` ((n, d) each): :func:`segment_costs` of each, to the bit."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 2 or a.shape[1] not in (2, 3):
+        raise ValueError(f"segment ends must both have shape (n, 2) or (n, 3), got {a.shape} and {b.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("points contain non-finite values")
+    delta = b - a
+    length = np.sqrt(np.sum(delta * delta, axis=1))
+    direction = delta / np.where(length > 0, length, 1.0)[:, None]
+    return _costs(length, direction, 0.5 * (b + a), drift)
+
+
+def _costs(length: np.ndarray, direction: np.ndarray, mid: np.ndarray, drift: DriftTemplate | None) -> np.ndarray:
     wind = _wind(drift, mid)
     speed = np.sqrt(np.sum(wind * wind, axis=1))
     cos = np.where(speed > CALM_MPS, np.sum(wind * direction, axis=1) / np.maximum(speed, CALM_MPS), 0.0)

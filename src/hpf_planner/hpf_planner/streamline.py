@@ -44,7 +44,7 @@ from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 from scipy import ndimage
 
-from .metrics import segment_costs
+from .metrics import chord_costs
 from .navigation import (
     LAUNCH_DIRECTIONS,
     PLATEAU_TOL,
@@ -136,9 +136,7 @@ def _segment_costs(drift: DriftTemplate | None, a: np.ndarray, b: np.ndarray) ->
         return np.zeros(0)
     if drift is None:
         return np.linalg.norm(b - a, axis=1)
-    pts = np.empty((2 * a.shape[0], a.shape[1]))
-    pts[0::2], pts[1::2] = a, b
-    return segment_costs(pts, drift)[0::2]
+    return chord_costs(a, b, drift)
 
 
 class _Bound:
@@ -271,6 +269,12 @@ class _Tracer:
         self.v_flat = self.v.ravel()
         self.g = (guidance.direction[0] + 1j * guidance.direction[1]).ravel()
         self.dx, self.dy = (1 if self.nx > 1 else 0), (self.nx if self.ny > 1 else 0)  # the next corner's offset
+        # the cell arithmetic on (x, y) pairs: a point's coordinates as two float64 of its complex value
+        self._origin = np.array([self.ox, self.oy])
+        self._last = np.array([self.nx - 1.0, self.ny - 1.0])
+        self._lowest = np.array([max(self.nx - 2, 0), max(self.ny - 2, 0)], dtype=np.int64)
+        self._flat_of = np.array([1, self.nx], dtype=np.int64)  # (column, row) -> flat index
+        self._corners = np.array([0, self.dx, self.dy, self.dy + self.dx], dtype=np.int64)
         self.goal = complex(goal[0], goal[1])
         self.goal_xy = goal
         gi, gj = (int(k) for k in np.clip(np.floor((goal - [self.ox, self.oy]) / self.h), 0,
@@ -293,24 +297,24 @@ class _Tracer:
 
     # ------------------------------------------------------------------ field and cells
     def sample(self, z: np.ndarray) -> np.ndarray:
-        """Unit guidance (complex) at points z, bilinear with the edge half-cells clamped; 0 where it vanishes."""
-        nx, ny = self.nx, self.ny
-        fx = np.minimum(np.maximum((z.real - self.ox) / self.h - 0.5, 0.0), nx - 1.0)
-        fy = np.minimum(np.maximum((z.imag - self.oy) / self.h - 0.5, 0.0), ny - 1.0)
-        i0 = np.minimum(fx.astype(np.int64), max(nx - 2, 0))
-        j0 = np.minimum(fy.astype(np.int64), max(ny - 2, 0))
-        tx, ty = fx - i0, fy - j0
-        f = j0 * nx + i0
-        g = self.g
-        d = (g[f] * (1.0 - tx) + g[f + self.dx] * tx) * (1.0 - ty) + (g[f + self.dy] * (1.0 - tx)
-                                                                     + g[f + self.dy + self.dx] * tx) * ty
+        """Unit guidance (complex) at points z, bilinear with the edge half-cells clamped; 0 where it vanishes.
+
+        Both axes at once on the points' (x, y) pairs, the four corners in one gather.
+        """
+        xy = _pairs(z)
+        f = np.minimum(np.maximum((xy - self._origin) / self.h - 0.5, 0.0), self._last)
+        low = np.minimum(f.astype(np.int64), self._lowest)
+        t = f - low
+        u = 1.0 - t
+        g = np.take(self.g, (low @ self._flat_of)[:, None] + self._corners)
+        rows = g[:, 0::2] * u[:, :1] + g[:, 1::2] * t[:, :1]  # along x on the lower and the upper row
+        d = rows[:, 0] * u[:, 1] + rows[:, 1] * t[:, 1]
         n = np.abs(d)
         return np.where(n > 1e-12, d / np.maximum(n, 1e-12), 0.0)
 
-    def cells(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Cell column and row of points z (unclipped: -1 or n outside)."""
-        return (np.floor((z.real - self.ox) / self.h).astype(np.int64),
-                np.floor((z.imag - self.oy) / self.h).astype(np.int64))
+    def cells(self, z: np.ndarray) -> np.ndarray:
+        """Cell (column, row) of points z, shape (n, 2) (unclipped: -1 or n outside)."""
+        return np.floor((_pairs(z) - self._origin) / self.h).astype(np.int64)
 
     def inside(self, z: np.ndarray) -> np.ndarray:
         return (z.real >= self.ox) & (z.real <= self.hi_x) & (z.imag >= self.oy) & (z.imag <= self.hi_y)
@@ -351,10 +355,13 @@ class _Tracer:
             self._labels = ndimage.label(self.free)[0].ravel()
         return self._labels[flat] == self._labels[self.goal_flat]
 
-    def arrived(self, z: np.ndarray, flat: np.ndarray) -> np.ndarray:
-        """In the goal cell, or within the radius with a clear straight segment to the goal."""
+    def arrived(self, z: np.ndarray, flat: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """In the goal cell, or within the radius (``dist``: from the goal) with a clear straight segment to it."""
         out = flat == self.goal_flat
-        check = (np.abs(z - self.goal) <= self.radius) & ~out
+        check = dist <= self.radius
+        if not check.any():
+            return out
+        check &= ~out
         if np.any(check):
             a = np.stack([z[check].real, z[check].imag], axis=1)
             out[check] = segments_clear(self.ws, a, np.broadcast_to(self.goal_xy, a.shape))
@@ -365,14 +372,19 @@ class _Tracer:
     PRUNE_EVERY = 16
 
     def run(self, pts: np.ndarray, limit: int, bound: _Bound | None = None) -> list[PathResult]:
-        """Trace from every start; with ``bound``, drop paths that cannot be the cheapest (status ``"pruned"``)."""
+        """Trace from every start; with ``bound``, drop paths that cannot be the cheapest (status ``"pruned"``).
+
+        The running paths' state is held compacted (one entry per running path, in start order): point, cell,
+        V there, lowest V so far, steps since it fell, next step length, step and guard counts; a path that
+        ends leaves it, its counts written back.
+        """
         n = pts.shape[0]
         nx = self.nx
         z = pts[:, 0] + 1j * pts[:, 1]
-        ci, cj = self.cells(z)
+        cell = self.cells(z)
         ins = self.inside(z)
-        flat = np.where(ins, np.minimum(np.maximum(cj, 0), self.ny - 1) * nx + np.minimum(np.maximum(ci, 0), nx - 1),
-                        0)
+        flat = np.where(ins, np.minimum(np.maximum(cell[:, 1], 0), self.ny - 1) * nx
+                        + np.minimum(np.maximum(cell[:, 0], 0), nx - 1), 0)
         status = np.zeros(n, dtype=np.int8)  # _STATUS: running, reached, collision, unreachable, stalled, pruned
         status[~ins | ~self.free_flat[flat]] = 2
         idx = np.flatnonzero(status == 0)
@@ -380,124 +392,143 @@ class _Tracer:
             status[idx[~self.connected(flat[idx])]] = 3
         steps = np.zeros(n, dtype=np.int64)
         guards = np.zeros(n, dtype=np.int64)
-        best_v = self.v_flat[flat].copy()
-        since = np.zeros(n, dtype=np.int64)
-        span = np.full(n, self.step)  # proposed length of each path's next step
         log_id: list[np.ndarray] = []
         log_z: list[np.ndarray] = []
-        log_k: list[np.ndarray] = []
+        log_len: list[np.ndarray] = []
         arrived: list[np.ndarray] = []  # arrived since the bound's last pass
         act = np.flatnonzero(status == 0)
+        za, fa = z[act], flat[act]
+        va = self.v_flat[fa]  # V in each path's cell
+        state = [va.copy(), np.zeros(act.size, dtype=np.int64), np.full(act.size, self.step),
+                 np.zeros(act.size, dtype=np.int64), np.zeros(act.size, dtype=np.int64)]
+        # state: the lowest V so far, steps since it fell, the next step's proposed length, steps, guard moves
+        dist = np.abs(za - self.goal)  # each path's distance to the goal, at the top of every step
+
+        def leave(keep: np.ndarray, code: int | None) -> None:
+            nonlocal act, za, fa, va, dist
+            gone = act[~keep]
+            if code is not None:
+                status[gone] = code
+            steps[gone], guards[gone] = state[3][~keep], state[4][~keep]
+            act, za, fa, va, dist = act[keep], za[keep], fa[keep], va[keep], dist[keep]
+            state[:] = [x[keep] for x in state]
+
         for it in range(limit):
             if act.size == 0:
                 break
-            za, fa = z[act], flat[act]
-            done = self.arrived(za, fa)
+            dist = np.abs(za - self.goal)
+            done = self.arrived(za, fa, dist)
             if done.any():
-                status[act[done]] = 1
                 arrived.append(act[done])
-                act, za, fa = act[~done], za[~done], fa[~done]
+                leave(~done, 1)
             if bound is not None and arrived and (it % self.PRUNE_EVERY == 0 or act.size == 0):
-                act = self._prune(bound, status, act, log_id, log_z, arrived)
-                za, fa = z[act], flat[act]
+                keep = self._prune(bound, status, act, log_id, log_z, arrived)
+                if not keep.all():
+                    leave(keep, None)
             if act.size == 0:
                 break
-            steps[act] += 1
-            z_new, f_new, ok, length, turn = self._step(za, fa, span[act], since[act])
-            moving = np.ones(act.size, dtype=bool)
+            best_v, since, span, n_steps, n_guards = state
+            n_steps += 1
+            z_new, f_new, ok, length, turn = self._step(za, fa, span, since, va, dist)
             if not ok.all():
                 gi = np.flatnonzero(~ok)
                 nxt = self.descend(fa[gi])
                 stuck = nxt < 0
-                status[act[gi[stuck]]] = 4
-                moving[gi[stuck]] = False
                 mv, nc = gi[~stuck], nxt[~stuck]
                 f_new[mv] = nc
                 z_new[mv] = self.ox + (nc % nx + 0.5) * self.h + 1j * (self.oy + (nc // nx + 0.5) * self.h)
                 length[mv] = self.step
-                guards[act[mv]] += 1
-                ids = act[moving]
-                z_new, f_new, length, turn = z_new[moving], f_new[moving], length[moving], turn[moving]
-            else:
-                ids = act
-            z[ids], flat[ids] = z_new, f_new
-            log_id.append(ids)
+                n_guards[mv] += 1
+                if stuck.any():
+                    moving = np.ones(act.size, dtype=bool)
+                    moving[gi[stuck]] = False
+                    z_new, f_new, length, turn = z_new[moving], f_new[moving], length[moving], turn[moving]
+                    leave(moving, 4)
+                    best_v, since, span, n_steps, n_guards = state
+            log_id.append(act)
             log_z.append(z_new)
-            log_k.append(np.maximum(np.ceil(length / self.step - 1e-9), 1.0).astype(np.int64))
+            log_len.append(length)
             vv = self.v_flat[f_new]
-            better = vv < best_v[ids]
-            best_v[ids] = np.where(better, vv, best_v[ids])
-            since[ids] = np.where(better, 0, since[ids] + 1)
+            better = vv < best_v
+            state[0] = np.where(better, vv, best_v)
+            state[1] = np.where(better, 0, since + 1)
             # the next step: twice as long where this one turned by less than a quarter of the tolerance
             # (the gap grows with the square of the length), as long where it turned more
             grow = 4.0 * turn <= CURVE_TOLERANCE_CELLS * self.h
-            span[ids] = np.minimum(np.maximum(np.where(grow, 2.0, 1.0) * length, self.step), self.longest)
-            act = ids
+            state[2] = np.minimum(np.maximum(np.where(grow, 2.0, 1.0) * length, self.step), self.longest)
+            za, fa, va = z_new, f_new, vv
         else:
             if act.size:
-                done = self.arrived(z[act], flat[act])
+                done = self.arrived(za, fa, np.abs(za - self.goal))
                 status[act[done]] = 1
                 arrived.append(act[done])
+        steps[act], guards[act] = state[3], state[4]
         if bound is not None:
             self._prune(bound, status, np.zeros(0, dtype=np.int64), log_id, log_z, arrived)
-        return self._results(pts, status, steps, guards, log_id, log_z, log_k)
+        return self._results(pts, status, steps, guards, log_id, log_z, log_len)
 
     def _prune(self, bound: _Bound, status: np.ndarray, act: np.ndarray, log_id: list[np.ndarray],
                log_z: list[np.ndarray], arrived: list[np.ndarray]) -> np.ndarray:
-        """Bring the bound up to date and drop the running paths already dearer than an arrived one."""
+        """Bring the bound up to date, mark the running paths already dearer than an arrived one; the others."""
         bound.add(log_id, log_z)
         if arrived:
             bound.arrive(np.concatenate(arrived), self.goal)
             arrived.clear()
         reached = status == 1
         if act.size == 0 or not reached.any():
-            return act
+            return np.ones(act.size, dtype=bool)
         best = float(bound.total[reached].min())
         dear = bound.total[act] > best * (1.0 + 1e-9) + 1e-12  # U only grows: these cannot end below best
         status[act[dear]] = 5
-        return act[~dear]
+        return ~dear
 
-    def _step(self, za: np.ndarray, fa: np.ndarray, span: np.ndarray, since: np.ndarray) -> tuple[
-            np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _step(self, za: np.ndarray, fa: np.ndarray, span: np.ndarray, since: np.ndarray, va: np.ndarray,
+              dist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One midpoint step of every active path: (new points, their cells, accepted, lengths, Euler gaps).
 
-        A long step whose midpoint direction vanishes (a cell without guidance within reach) turns by
-        at least its length, so it is halved down to a plain step like a sharp turn.
+        ``va``: V in the paths' cells, ``dist``: their distances to the goal. A long step whose midpoint direction
+        vanishes (a cell without guidance within reach) turns by at least its length, so it is halved down to a
+        plain step like a sharp turn.
         """
         step, nx = self.step, self.nx
         k1 = self.sample(za)
-        src = self.v_flat[fa] >= 1.0  # the point source: leave along the cell's own direction, short steps
-        length = np.full(za.shape, step)
+        src = va >= 1.0  # the point source: leave along the cell's own direction, short steps
         if self.room is not None:
-            dist_goal = np.abs(za - self.goal) - self.radius
-            length = np.minimum(np.minimum(span, self.room[fa]), np.maximum(dist_goal, step))
+            length = np.minimum(np.minimum(span, self.room[fa]), np.maximum(dist - self.radius, step))
             length = np.where(src | (length < step), step, length)
+        else:
+            length = np.full(za.shape, step)
         q = za + 0.5 * length * k1
         long_ = length > step
         k2 = self.sample(q) if long_.all() else np.where(self.inside(q), self.sample(q), 0.0)
         if src.any():
             k2[src] = self.g[fa[src]]
+        gap = np.abs(k2 - k1)
+        tol = CURVE_TOLERANCE_CELLS * self.h
         for _ in range(_MAX_HALVINGS):
-            sharp = long_ & (length * np.abs(k2 - k1) > CURVE_TOLERANCE_CELLS * self.h)
+            sharp = long_ & (length * gap > tol)
             if not sharp.any():
                 break
             length[sharp] = np.maximum(0.5 * length[sharp], step)
             q_s = za[sharp] + 0.5 * length[sharp] * k1[sharp]
             k2[sharp] = self.sample(q_s)
+            gap[sharp] = np.abs(k2[sharp] - k1[sharp])
             long_ = length > step
         else:  # still too sharp after the halvings: a plain step there
-            sharp = long_ & (length * np.abs(k2 - k1) > CURVE_TOLERANCE_CELLS * self.h)
+            sharp = long_ & (length * gap > tol)
             if sharp.any():
                 length[sharp] = step
-                k2[sharp] = np.where(self.inside(za[sharp] + 0.5 * step * k1[sharp]),
-                                     self.sample(za[sharp] + 0.5 * step * k1[sharp]), 0.0)
+                q_s = za[sharp] + 0.5 * step * k1[sharp]
+                k2[sharp] = np.where(self.inside(q_s), self.sample(q_s), 0.0)
+                gap[sharp] = np.abs(k2[sharp] - k1[sharp])
                 long_ = length > step
-        turn = length * np.abs(k2 - k1)
+        turn = length * gap
         z_new = za + length * k2
-        ci, cj = self.cells(z_new)
+        cell = self.cells(z_new)
         ok = (np.abs(k2) > 0.5) & (since <= self.stall_after)
         if long_.all():  # no blocked cell nor the map edge within reach of any: no guard
-            return z_new, cj * nx + ci, ok, length, turn
+            return z_new, cell @ self._flat_of, ok, length, turn
+        ci, cj = cell[:, 0], cell[:, 1]
         oi, oj = fa % nx, fa // nx
         inside = self.inside(z_new) & (ci >= 0) & (ci < nx) & (cj >= 0) & (cj < self.ny)
         f_new = np.where(inside, cj * nx + ci, fa)
@@ -511,18 +542,19 @@ class _Tracer:
         return z_new, f_new, ok, length, turn
 
     def _results(self, pts: np.ndarray, status: np.ndarray, steps: np.ndarray, guards: np.ndarray,
-                 log_id: list[np.ndarray], log_z: list[np.ndarray], log_k: list[np.ndarray]) -> list[PathResult]:
+                 log_id: list[np.ndarray], log_z: list[np.ndarray], log_len: list[np.ndarray]) -> list[PathResult]:
         """Per path: the start, every step's end (a long step written every ``step`` along its chord)."""
         n = pts.shape[0]
         if log_id:
             ids = np.concatenate(log_id)
             zs = np.concatenate(log_z)
-            ks = np.concatenate(log_k)
+            ks = np.maximum(np.ceil(np.concatenate(log_len) / self.step - 1e-9), 1.0).astype(np.int64)
             order = np.argsort(ids, kind="stable")
             ids, zs, ks = ids[order], zs[order], ks[order]
             bounds = np.searchsorted(ids, np.arange(n + 1))
         else:
-            ids = zs = ks = np.zeros(0)
+            ids = zs = np.zeros(0)
+            ks = np.zeros(0, dtype=np.int64)
             bounds = np.zeros(n + 1, dtype=np.int64)
         names = {0: "max-steps", 1: "reached", 2: "collision", 3: "unreachable", 4: "stalled", 5: "pruned"}
         out = []
@@ -539,6 +571,11 @@ class _Tracer:
             xy = np.stack([path.real, path.imag], axis=1)
             out.append(PathResult(xy, bool(status[i] == 1), names[int(status[i])], int(steps[i]), int(guards[i])))
         return out
+
+
+def _pairs(z: np.ndarray) -> np.ndarray:
+    """The (x, y) = (real, imag) pairs of complex points, shape (n, 2): a view where ``z`` is contiguous."""
+    return np.ascontiguousarray(z, dtype=np.complex128).view(np.float64).reshape(-1, 2)
 
 
 def _densify(z0: complex, ends: np.ndarray, k: np.ndarray) -> np.ndarray:
