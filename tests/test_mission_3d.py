@@ -3,8 +3,9 @@
 map_node publishes the voxels on ``map_3d``, forecast_node the scenario's 3-D wind, planner_node plans with
 ``dimensions 3`` (and the launch pursuit of the path near the start), the controller follows the 3-D guidance
 climb-limited and the simulator flies over the terrain (a ground or building voxel would be a crash that ends the
-flight). Each node a process: free-running at the scenario's real_time_factor (in one process it would fly at real
-time), and the 3-D topics cross processes. Free-running (the 3-D planner has no lockstep acknowledgement yet).
+flight). Each node a process, in the deterministic lockstep (the 3-D planner acknowledges its ticks as the 2-D one
+does), and the 3-D topics cross processes; ``urban_canyon`` flies again in one process and must give the same
+flight, sample for sample.
 
 Both flights are checked by :func:`_check_3d_flight`: reached; from the bag's odometry, every sample inside the
 voxels' box (floor to ceiling) and outside every occupied voxel with a clearance > 0 to the nearest one (the voxels
@@ -145,3 +146,14 @@ def test_urban_canyon_flies_the_street_canyon_in_the_channelled_wind(colcon_inst
     air = np.linalg.norm(ground[canyon] - along, axis=1)
     assert 11.5 < air.mean() < 14.0, air.mean()
     assert summary["max_altitude_m"] < 45.0
+    # the lockstep's promise in 3-D: the same scenario in one process flies the same flight, sample for sample
+    from hpf_bringup.ros_report import odometry_track
+
+    proc, again = _mission(colcon_install, ros_domain, tmp_path / "urban_canyon_one_process", "--scenario",
+                           "urban_canyon", "--no-figures", processes=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for key in ("time_to_target_s", "path_length_m", "min_clearance_m", "flown_time_s", "max_altitude_m"):
+        assert again[key] == summary[key], key
+    other = odometry_track(tmp_path / "urban_canyon_one_process" / "bag")
+    assert other.shape == track.shape
+    np.testing.assert_allclose(other[:, 1:4], track[:, 1:4], rtol=0, atol=1e-9)

@@ -106,7 +106,7 @@ class ReplanInputs(PlanWorker[Request]):
 
     @property
     def lockstep(self) -> bool:
-        """Whether the odometry stamps are the clock and drive the ticks (the deterministic lockstep, 2-D only)."""
+        """Whether the odometry stamps are the clock and drive the ticks (the deterministic lockstep)."""
         return False
 
     def replan(self, reason: str) -> None:

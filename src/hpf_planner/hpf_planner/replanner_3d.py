@@ -11,8 +11,9 @@ and a start ``(x, y, z)`` (the vehicle's odometry once it reports, ``start_m`` b
 that cannot be made gives one ERROR status and the last good plan stays on the wire.
 
 Not in 3-D yet, refused with one ERROR status (:func:`unsupported_3d`): several templates (breakaway switching),
-the clearance margin (``inflation_radius_m``), ``planning_resolution_m``, the time-optimal utility and the
-lockstep. The guidance on the wire has the launch pursuit of the path near its start (``launch_radius_m``,
+the clearance margin (``inflation_radius_m``), ``planning_resolution_m`` and the time-optimal utility. The
+deterministic lockstep works as in 2-D (each tick acknowledged; one that owes a plan once it is out). The
+guidance on the wire has the launch pursuit of the path near its start (``launch_radius_m``,
 ``launch_lookahead_m``: :func:`hpf_planner.plan_3d.launch_guidance_3d`, as the 2-D plans have it).
 """
 
@@ -27,6 +28,7 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import OccupancyMap, VoxelMap, Workspace
 
+from .lockstep import Arrival, LockstepTicks, lockstep_values
 from .plan_3d import Plan3DResult, drift_over_terrain, launch_guidance_3d, plan_3d
 from .plan_request import Log
 from .planner_params import PlannerConfig
@@ -48,8 +50,6 @@ def unsupported_3d(cfg: PlannerConfig, templates: int) -> str:
         return "planning_resolution_m is 2-D only; 3-D plans on the voxels of map_3d (set it to 0)"
     if cfg.solver.utility == "time-optimal":
         return "utility 'time-optimal' is 2-D only; use paper, ground-speed or harmonic in 3-D"
-    if cfg.lockstep:
-        return "the deterministic lockstep is 2-D only; run dimensions 3 with lockstep false"
     return ""
 
 
@@ -80,11 +80,18 @@ class Replanner3D(ReplanInputs[_Request]):
         super().__init__(config, outputs, clock=clock, logger=logger)
         self._voxels: VoxelMap | None = None
         self._made: tuple[_Request, Plan3DResult, GuidanceField] | None = None
+        self._ticks = LockstepTicks()
+        self._guidance_id = ""
 
     @property
     def plan(self) -> Plan3DResult | None:
         """The plan on the wire (None before the first)."""
         return None if self._made is None else self._made[1]
+
+    @property
+    def lockstep(self) -> bool:
+        """Whether the odometry stamps are the clock (``lockstep``: :mod:`hpf_planner.lockstep`)."""
+        return self.config.lockstep
 
     @property
     def pending(self) -> str | None:
@@ -98,11 +105,39 @@ class Replanner3D(ReplanInputs[_Request]):
         self._join_worker()
 
     def _plan_done(self) -> None:
+        """A request finished: acknowledge the tick that owed it, once nothing else is pending."""
         with self._lock:
             self._busy = False
-            stopped = self._stop
-        if not stopped:  # closed: the node's publishers are going
-            self.publish_status()
+            if self._stop:  # closed: the node's publishers are going
+                return
+            if self.config.lockstep and self._ticks.plan_out(pending=self._pending is not None) is not None:
+                self._publish_ack()
+            else:
+                self.publish_status()
+
+    # ---------------------------------------------------------------- deterministic lockstep
+    def _lockstep_tick(self, t: float) -> None:
+        """A tick on the odometry stamped ``t``: acknowledged at once, or once the plan it owes is out.
+
+        In 3-D nothing is decided on a tick (one template: no breakaway switch, no window); a tick owes a plan
+        while one is being made (the first, from the take-off pose, or a new goal's), and the simulator's clock
+        stands still until that plan is on the wire, as in 2-D.
+        """
+        with self._lock:
+            arrival = self._ticks.arrive(t)
+            if arrival is Arrival.RESENT:
+                self._publish_ack()
+                return
+            if arrival is Arrival.SKIP:
+                return
+            if self._ticks.decided(t, planning=self._pending is not None or self._busy):
+                self._publish_ack()
+
+    def _publish_ack(self) -> None:
+        templates = len(self._store.templates())
+        self._numbers.update(lockstep_values(self._ticks.acked_s, self._ticks.next_tick_s, self._guidance_id,
+                                             templates))
+        self.publish_status()
 
     # ---------------------------------------------------------------- inputs
     def on_map(self, occ: OccupancyMap) -> None:
@@ -194,7 +229,7 @@ class Replanner3D(ReplanInputs[_Request]):
         if made is None:
             return
         req, result, guidance = made
-        self._out.guidance(guidance, req.start_time_s)  # first: the controller waits for it
+        self._guidance_id = self._out.guidance(guidance, req.start_time_s)  # first: the controller waits for it
         points = result.path.points
         self._out.path(points, result.pass_times_s(req.start_time_s))
         self._out.breakaway_points(np.zeros((0, 3)), self.now())

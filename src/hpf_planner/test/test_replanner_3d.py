@@ -161,8 +161,7 @@ def test_odometry_is_the_start_once_the_vehicle_reports(make) -> None:
     ({"inflation_radius_m": 20.0}, "inflation_radius_m"),
     ({"planning_resolution_m": 10.0}, "planning_resolution_m"),
     ({"utility": "time-optimal"}, "time-optimal"),
-    ({"lockstep": True}, "lockstep"),
-], ids=["margin", "resolution", "time-optimal", "lockstep"])
+], ids=["margin", "resolution", "time-optimal"])
 def test_what_3d_does_not_do_yet_is_one_error_and_the_plan_stays(make, overrides: dict, pattern: str) -> None:
     core, rec = make()
     _planned(core, rec, _headwind())
@@ -173,6 +172,32 @@ def test_what_3d_does_not_do_yet_is_one_error_and_the_plan_stays(make, overrides
     assert level == "ERROR" and pattern in message and "keeping the last plan" in message
     assert values["last_error"] == message and core.pending is None
     assert len(rec.of("guidance")) == n and core.plan is not None
+
+
+def test_lockstep_ticks_are_acknowledged_and_a_tick_owes_the_plan_being_made(make) -> None:
+    """The deterministic lockstep in 3-D: a tick that comes while the plan is made is acknowledged once it is out.
+
+    Until then no acknowledgement (the simulator's clock stands still); afterwards one a TICK_PERIOD_S of stamps,
+    with the digest of the guidance on the wire; a re-sent stamp gets the same acknowledgement again.
+    """
+    from hpf_planner.lockstep import TICK_PERIOD_S, lockstep_from_values
+
+    core, rec = make(lockstep=True)
+    core.on_template(_headwind(), decode_start=0.0)
+    core.on_map_3d(_ridge())
+    core.on_goal(GOAL, "map")  # a request waits for the worker
+    acks = lambda: [lockstep_from_values(e[3]) for e in rec.of("status") if lockstep_from_values(e[3])]  # noqa: E731
+    core.on_odometry(START, 0.0, "map")  # the first tick: it owes the plan being made
+    assert acks() == [] and core.now() == 0.0
+    assert core.solve_pending()
+    assert rec.of("guidance") and acks()[-1] == (0.0, TICK_PERIOD_S, "digest", 1)
+    core.on_odometry(START, 0.04, "map")  # between ticks: no new acknowledgement
+    assert sorted(set(acks())) == [(0.0, TICK_PERIOD_S, "digest", 1)]
+    core.on_odometry(START + [1.0, 0.0, 0.0], TICK_PERIOD_S, "map")  # the next tick: acknowledged at once
+    assert acks()[-1] == (TICK_PERIOD_S, 2 * TICK_PERIOD_S, "digest", 1)
+    n = len(rec.of("status"))
+    core.on_odometry(START + [1.0, 0.0, 0.0], TICK_PERIOD_S, "map")  # re-sent: the same acknowledgement again
+    assert len(rec.of("status")) == n + 1 and acks()[-1] == acks()[-2] and core.now() == TICK_PERIOD_S
 
 
 def test_several_templates_are_refused(make) -> None:

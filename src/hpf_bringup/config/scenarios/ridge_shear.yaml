@@ -5,8 +5,8 @@
 # 3-D (dimensions 3) and publishes the 3-D guidance (gx, gy, gz), the controller follows it climb-limited
 # (15 degrees, 2.5 m/s) and the simulator flies over the terrain (a ground voxel is a `ground` crash).
 # Workspace: 960 m square of 20 m columns, 12 layers of 20 m up to 240 m; wind in m/s, the velocity of the air mass
-# (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s airspeed. Free-running (the 3-D planner
-# has no lockstep acknowledgement yet: docs/three_d.md).
+# (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s airspeed. In the deterministic lockstep
+# (the same flight every run; --no-lockstep flies it free-running at the simulator's real_time_factor).
 /**:
   ros__parameters:
     use_sim_time: true
@@ -16,7 +16,6 @@ hpf_mission:
     goal: [860.0, 480.0, 130.0]
     time_limit_s: 200.0
     target_radius_m: 25.0
-    lockstep: false
 map_node:
   ros__parameters:
     terrain_filename: "$(find-pkg-share drift_forecast)/config/maps/terrain/ridge.yaml"

@@ -9,8 +9,8 @@
 # on map_3d, planner_node plans in 3-D with the launch pursuit of the path near the start, the controller follows
 # the 3-D guidance climb-limited (15 degrees, 2.5 m/s) and the simulator reports a building voxel as a crash.
 # Workspace: 480 m square of 10 m columns, 12 layers of 10 m up to 120 m; wind in m/s, the velocity of the air
-# mass (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s. Free-running (the 3-D planner has no
-# lockstep acknowledgement yet), paced by uav/cmd (max_command_lag_s).
+# mass (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s. In the deterministic lockstep (the
+# same flight every run; --no-lockstep flies it free-running, paced by uav/cmd: max_command_lag_s).
 /**:
   ros__parameters:
     use_sim_time: true
@@ -20,7 +20,6 @@ hpf_mission:
     goal: [440.0, 420.0, 30.0]
     time_limit_s: 90.0
     target_radius_m: 25.0
-    lockstep: false
 map_node:
   ros__parameters:
     terrain_filename: "$(find-pkg-share drift_forecast)/config/maps/terrain/urban.yaml"
