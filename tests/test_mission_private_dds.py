@@ -68,10 +68,10 @@ def test_a_mission_is_invisible_on_the_callers_domain(ros_domain: int, rclpy_con
         assert m, first  # the first line says where the mission runs
         assert int(m.group(1)) != ros_domain and m.group(2) == "LOCALHOST"
         deadline = time.monotonic() + 120
-        for line in proc.stderr:  # until the vehicle flies
+        for line in proc.stderr:  # until the vehicle flies (a lockstep flight of 20 s may end before a progress line)
             lines.append(line)
             seen |= {t for t, _ in probe.get_topic_names_and_types()}
-            if "sim t=" in line or time.monotonic() > deadline:
+            if "sim t=" in line or "[mission] outcome:" in line or time.monotonic() > deadline:
                 break
         for _ in range(10):
             seen |= {t for t, _ in probe.get_topic_names_and_types()}
@@ -82,6 +82,6 @@ def test_a_mission_is_invisible_on_the_callers_domain(ros_domain: int, rclpy_con
             proc.kill()
         probe.destroy_node()
     text = "".join(lines)
-    assert any("sim t=" in line for line in lines), text[-2000:]
+    assert any("sim t=" in line or "20 s of sim time passed" in line for line in lines), text[-2000:]  # it flew
     mission_topics = {"/uav/odom", "/hpf/guidance", "/goal_pose", "/drift/templates", "/uav/cmd", "/map"}
     assert not (seen & mission_topics), f"the caller's domain saw {sorted(seen & mission_topics)}"
