@@ -247,15 +247,26 @@ from hpf_bringup.scenario import MAVLINK_NODE, NODES
 
 sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 sink.bind(("127.0.0.1", 0))  # the gcs bridge's ground station: swallows its packets
-spare = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-spare.bind(("127.0.0.1", 0))
-free_port = spare.getsockname()[1]
-spare.close()
+
+
+def free_port():
+    spare = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spare.bind(("127.0.0.1", 0))
+    port = spare.getsockname()[1]
+    spare.close()
+    return port
+
+
 found = {}
-links = (("gcs", f"udpout:127.0.0.1:{sink.getsockname()[1]}"), ("offboard", f"udpin:127.0.0.1:{free_port}"))
+# offboard a second time if its udpin port was taken between the probe and the bind (a DDS participant's
+# socket): its configure fails then, and it has none of its endpoints
+links = [("gcs", lambda: f"udpout:127.0.0.1:{sink.getsockname()[1]}")] + \
+    [("offboard", lambda: f"udpin:127.0.0.1:{free_port()}")] * 3
 for mode, connection in links:
+    if mode == "offboard" and "/uav/odom" in found.get("mavlink_bridge_node", {}).get("publish", []):
+        break
     rclpy.init(args=["--ros-args", "-p", "use_sim_time:=true", "-p", f"mode:={mode}",
-                     "-p", f"connection:={connection}"])
+                     "-p", f"connection:={connection()}"])
     nodes = [node_class(pkg, exe)() for pkg, exe, _ in NODES] if mode == "gcs" else []
     nodes.append(node_class(*MAVLINK_NODE[:2])())
     if mode == "gcs":  # last: it subscribes to every topic it sees
