@@ -26,6 +26,7 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 
+from .lockstep import Arrival, LockstepTicks, lockstep_values
 from .plan_request import Log
 from .plan_worker import PlanWorker
 from .planner_params import PlannerConfig
@@ -94,6 +95,8 @@ class ReplanInputs(PlanWorker[Request]):
         self._goal_version = 0
         self._odom: np.ndarray | None = None
         self._odom_stamp: float | None = None  # lockstep: the last odometry's stamp is the node's time
+        self._ticks = LockstepTicks()  # lockstep: the ticks acknowledged and owed
+        self._guidance_id = ""  # the digest of the guidance on the wire (the acknowledgement names it)
         self._status: tuple[str, str] = ("WARN", self.waiting_message)
         self._numbers: dict[str, object] = {}
         self._init_worker()  # the request waiting, a newer one supersedes a running one, busy while one runs
@@ -117,9 +120,36 @@ class ReplanInputs(PlanWorker[Request]):
         """A goal that came before any map: ``ValueError`` to refuse it."""
         raise NotImplementedError
 
+    def _tick_decisions(self, t: float) -> None:
+        """What a lockstep tick at ``t`` decides before it is acknowledged (switches, re-plans); none by default."""
+
+    def _templates_planned(self) -> int:
+        """How many templates the plan was made with (the acknowledgement says it: the controller waits for them)."""
+        return len(self._store.templates())
+
+    # ---------------------------------------------------------------- deterministic lockstep
     def _lockstep_tick(self, t: float) -> None:
-        """A lockstep tick on the odometry stamped ``t`` (only where :attr:`lockstep` can be true)."""
-        raise NotImplementedError
+        """A tick on the odometry stamped ``t`` (every TICK_PERIOD_S of stamps), acknowledged after its decisions.
+
+        The acknowledgement (``hpf/status`` lockstep values) waits for any plan the tick owes: the simulator's
+        clock, which moves only on the controller's commands, stays frozen until the plan is on the wire. A
+        re-sent odometry (a controller that started after the acknowledgement went out) gets it again.
+        """
+        with self._lock:
+            arrival = self._ticks.arrive(t)
+            if arrival is Arrival.RESENT:
+                self._publish_ack()
+                return
+            if arrival is Arrival.SKIP:
+                return
+            self._tick_decisions(t)
+            if self._ticks.decided(t, planning=self._pending is not None or self._busy):
+                self._publish_ack()
+
+    def _publish_ack(self) -> None:
+        self._numbers.update(lockstep_values(self._ticks.acked_s, self._ticks.next_tick_s, self._guidance_id,
+                                             self._templates_planned()))
+        self.publish_status()
 
     def _publish_plan(self) -> None:
         raise NotImplementedError

@@ -26,7 +26,6 @@ from hpf_common.timeline import Forecast
 from hpf_common.workspace import OccupancyMap, Workspace
 
 from .breakaway import BreakawayPlan
-from .lockstep import Arrival, LockstepTicks, lockstep_values
 from .plan_request import Log, PlanRequest, PolicyCache, make_plan
 from .plan_tracking import PlanTracker
 from .planner_params import PlannerConfig
@@ -52,8 +51,6 @@ class Replanner(ReplanInputs[PlanRequest]):
         self._ws_key: tuple = ()
         self._cache = PolicyCache()
         self._track = PlanTracker()  # the plan flown: segment, progress, window
-        self._ticks = LockstepTicks()
-        self._guidance_id = ""
         self._pool = PolicySolver(config.workers or None, warm_start=not config.lockstep)
 
     # ---------------------------------------------------------------- state for callers
@@ -136,28 +133,12 @@ class Replanner(ReplanInputs[PlanRequest]):
         return self._ws
 
     # ---------------------------------------------------------------- deterministic lockstep
-    def _lockstep_tick(self, t: float) -> None:
-        """A tick on the odometry stamped t (every TICK_PERIOD_S of stamps), acknowledged after its decisions.
+    def _tick_decisions(self, t: float) -> None:
+        """A lockstep tick's decisions: the node-clock tick's (switches, window and timing re-plans) at ``t``."""
+        self._tick(t)
 
-        The acknowledgement (``hpf/status`` lockstep values) waits for any plan the tick owes: the simulator's
-        clock, which moves only on the controller's commands, stays frozen until the plan is on the wire.
-        """
-        with self._lock:
-            arrival = self._ticks.arrive(t)
-            if arrival is Arrival.RESENT:
-                # a re-sent odometry: someone waits (a controller that started after the acknowledgement went out)
-                self._publish_ack()
-                return
-            if arrival is Arrival.SKIP:
-                return
-            self._tick(t)
-            if self._ticks.decided(t, planning=self._pending is not None or self._busy):
-                self._publish_ack()
-
-    def _publish_ack(self) -> None:
-        ticks, templates = self._ticks, len(self._track.forecast)
-        self._numbers.update(lockstep_values(ticks.acked_s, ticks.next_tick_s, self._guidance_id, templates))
-        self.publish_status()
+    def _templates_planned(self) -> int:
+        return len(self._track.forecast)
 
     # ---------------------------------------------------------------- planning
     def replan(self, reason: str) -> None:

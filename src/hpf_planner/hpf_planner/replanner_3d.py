@@ -28,7 +28,6 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import OccupancyMap, VoxelMap, Workspace
 
-from .lockstep import Arrival, LockstepTicks, lockstep_values
 from .plan_3d import Plan3DResult, drift_over_terrain, launch_guidance_3d, plan_3d
 from .plan_request import Log
 from .planner_params import PlannerConfig
@@ -80,8 +79,6 @@ class Replanner3D(ReplanInputs[_Request]):
         super().__init__(config, outputs, clock=clock, logger=logger)
         self._voxels: VoxelMap | None = None
         self._made: tuple[_Request, Plan3DResult, GuidanceField] | None = None
-        self._ticks = LockstepTicks()
-        self._guidance_id = ""
 
     @property
     def plan(self) -> Plan3DResult | None:
@@ -114,30 +111,6 @@ class Replanner3D(ReplanInputs[_Request]):
                 self._publish_ack()
             else:
                 self.publish_status()
-
-    # ---------------------------------------------------------------- deterministic lockstep
-    def _lockstep_tick(self, t: float) -> None:
-        """A tick on the odometry stamped ``t``: acknowledged at once, or once the plan it owes is out.
-
-        In 3-D nothing is decided on a tick (one template: no breakaway switch, no window); a tick owes a plan
-        while one is being made (the first, from the take-off pose, or a new goal's), and the simulator's clock
-        stands still until that plan is on the wire, as in 2-D.
-        """
-        with self._lock:
-            arrival = self._ticks.arrive(t)
-            if arrival is Arrival.RESENT:
-                self._publish_ack()
-                return
-            if arrival is Arrival.SKIP:
-                return
-            if self._ticks.decided(t, planning=self._pending is not None or self._busy):
-                self._publish_ack()
-
-    def _publish_ack(self) -> None:
-        templates = len(self._store.templates())
-        self._numbers.update(lockstep_values(self._ticks.acked_s, self._ticks.next_tick_s, self._guidance_id,
-                                             templates))
-        self.publish_status()
 
     # ---------------------------------------------------------------- inputs
     def on_map(self, occ: OccupancyMap) -> None:
