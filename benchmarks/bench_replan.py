@@ -77,18 +77,9 @@ def planner_package(root: str | None) -> str:
     """
     if root is None:
         return "hpf_planner"
-    import importlib.util
+    from bench_solver import import_baseline
 
-    pkg = Path(root) / "src" / "hpf_planner" / "hpf_planner"
-    if not (pkg / "pipeline.py").exists():
-        raise SystemExit(f"--baseline {root}: no hpf_planner pipeline under {pkg}")
-    spec = importlib.util.spec_from_file_location("hpf_baseline", pkg / "__init__.py",
-                                                  submodule_search_locations=[str(pkg)])
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["hpf_baseline"] = module
-    spec.loader.exec_module(module)
-    return "hpf_baseline"
+    return import_baseline(root, "pipeline")
 
 
 class BarePlanner:

@@ -235,26 +235,34 @@ def pairs(sizes: list[int], k: int) -> None:
               f" {ratio.min():.2f}-{ratio.max():.2f} |", flush=True)
 
 
-def baseline_package(root: str) -> tuple[object, object]:
-    """``(solver, workspace)`` modules of the ``hpf_planner`` in checkout ``root``, imported as ``hpf_baseline``.
+def import_baseline(root: str, needs: str) -> str:
+    """Import the ``hpf_planner`` of checkout ``root`` as ``hpf_baseline`` (its ``needs`` must exist); its name.
 
-    Its relative imports resolve inside that copy; ``drift_forecast`` is this tree's (the inputs are the same).
+    Its relative imports resolve inside that copy; ``hpf_common`` and ``drift_forecast`` are this tree's (the
+    inputs are the same), so both planners run in this process, side by side.
     """
-    import importlib
     import importlib.util
     import sys
     from pathlib import Path
 
     pkg = Path(root) / "src" / "hpf_planner" / "hpf_planner"
-    if not (pkg / "solver").exists() and not (pkg / "solver.py").exists():
-        raise SystemExit(f"--baseline {root}: no hpf_planner solver under {pkg}")
+    if not any((pkg / name).exists() for name in (needs, f"{needs}.py")):
+        raise SystemExit(f"--baseline {root}: no hpf_planner {needs} under {pkg}")
     spec = importlib.util.spec_from_file_location("hpf_baseline", pkg / "__init__.py",
                                                   submodule_search_locations=[str(pkg)])
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules["hpf_baseline"] = module
     spec.loader.exec_module(module)
-    return importlib.import_module("hpf_baseline.solver"), importlib.import_module("hpf_baseline.workspace")
+    return "hpf_baseline"
+
+
+def baseline_package(root: str) -> tuple[object, object]:
+    """``(solver, workspace)`` modules of the ``hpf_planner`` in checkout ``root`` (:func:`import_baseline`)."""
+    import importlib
+
+    name = import_baseline(root, "solver")
+    return importlib.import_module(f"{name}.solver"), importlib.import_module(f"{name}.workspace")
 
 
 def ratio(sizes: list[int], rounds: int, baseline: str | None) -> None:
