@@ -211,13 +211,8 @@ def test_yaml_errors_name_file_and_key(tmp_path, change, needle):
     assert "bad.yaml" in str(info.value)
 
 
-def test_unreadable_yaml_and_image(tmp_path):
-    with pytest.raises(ValueError, match="no such file"):
-        load_map_yaml(tmp_path / "none.yaml")
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("image: [unclosed\n")
-    with pytest.raises(ValueError, match="not valid YAML"):
-        load_map_yaml(bad)
+def test_unreadable_yaml_and_image(tmp_path, rejects_missing_and_junk):
+    bad = rejects_missing_and_junk(load_map_yaml, ".yaml", b"image: [unclosed\n", "not valid YAML")
     bad.write_text("- just\n- a list\n")
     with pytest.raises(ValueError, match="mapping"):
         load_map_yaml(bad)

@@ -2,8 +2,6 @@
 
 import logging
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +12,6 @@ from drift_forecast.netcdf import LatLonProjection, load_netcdf, parse_cf_time_u
 from drift_forecast.scenarios import make_scenario
 from drift_forecast.sources import load_drift
 from hpf_common.grid import GridSpec
-
-REPO = Path(__file__).resolve().parents[3]
 
 
 def latlon_dataset(*, descending=False, times=(0.0, 1.0, 2.0), time_units="hours since 2024-01-01 00:00:00",
@@ -283,13 +279,8 @@ def test_time_errors(tmp_path):
         load_netcdf(write(latlon_dataset(times=None), tmp_path / "nt.nc"), absolute_time=True)
 
 
-def test_bad_files(tmp_path):
-    with pytest.raises(ValueError, match="no such file"):
-        load_netcdf(tmp_path / "missing.nc")
-    junk = tmp_path / "junk.nc"
-    junk.write_bytes(b"not a netcdf file at all")
-    with pytest.raises(ValueError, match="junk.nc: not a readable NetCDF"):
-        load_netcdf(junk)
+def test_bad_files(tmp_path, rejects_missing_and_junk):
+    rejects_missing_and_junk(load_netcdf, ".nc", b"not a netcdf file at all", "junk.nc: not a readable NetCDF")
     ds = latlon_dataset(times=None)
     ds = ds.assign_coords(latitude=("latitude", [45.0, 45.01, 45.03, 45.04, 45.05, 45.06], {"units": "degrees_north"}))
     with pytest.raises(ValueError, match="not a regular grid"):
@@ -335,13 +326,9 @@ def test_sample_forecast_is_a_moving_vortex_over_the_demo_map():
         np.testing.assert_allclose(t.components, ref.components, atol=0.15)
 
 
-def test_core_modules_import_without_rclpy():
-    code = (
-        "import sys; sys.modules['rclpy'] = None\n"
-        "import drift_forecast.scenarios, drift_forecast.sources, drift_forecast.maps, drift_forecast.netcdf\n"
-        "assert 'rclpy' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+def test_core_modules_import_without_rclpy(imports_without_rclpy):
+    imports_without_rclpy("drift_forecast.scenarios", "drift_forecast.sources", "drift_forecast.maps",
+                          "drift_forecast.netcdf")
 
 
 def test_file_spec_options(tmp_path):

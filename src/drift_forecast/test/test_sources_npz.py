@@ -130,13 +130,8 @@ def test_bad_files_named_in_error(tmp_path, arrays, needle):
     assert "bad.npz" in str(info.value)
 
 
-def test_unreadable_files(tmp_path):
-    with pytest.raises(ValueError, match="no such file"):
-        load_drift(tmp_path / "missing.npz")
-    junk = tmp_path / "junk.npz"
-    junk.write_bytes(b"this is not a zip archive")
-    with pytest.raises(ValueError, match="junk.npz"):
-        load_npz(junk)
+def test_unreadable_files(rejects_missing_and_junk):
+    junk = rejects_missing_and_junk(load_drift, ".npz", b"this is not a zip archive", "junk.npz", load_junk=load_npz)
     with pytest.raises(ValueError, match="NetCDF files only"):
         load_drift(junk, level=850)
 

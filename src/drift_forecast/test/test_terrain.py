@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
 import sys
 from pathlib import Path
 
@@ -362,10 +361,5 @@ def test_geotiff_without_tifffile_says_what_to_install(tmp_path, monkeypatch):
         load_geotiff_dem(tmp_path / "dem.tif")
 
 
-def test_terrain_and_wind_profile_import_without_rclpy():
-    code = (
-        "import sys; sys.modules['rclpy'] = None\n"
-        "import drift_forecast.terrain, drift_forecast.wind_profile\n"
-        "assert 'rclpy' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+def test_terrain_and_wind_profile_import_without_rclpy(imports_without_rclpy):
+    imports_without_rclpy("drift_forecast.terrain", "drift_forecast.wind_profile")

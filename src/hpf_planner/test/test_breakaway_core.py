@@ -111,19 +111,27 @@ def _switch_policies(pool, t1: float):
     return pool.solve(EMPTY, [a, b], LINE_START, LINE_GOAL, SOLVER, airspeed_mps=AIRSPEED)
 
 
-def test_later_template_better_switches_at_a_breakaway_point_paper_mode(pool) -> None:
-    policies = _switch_policies(pool, 1.0)
-    options = BreakawayOptions(mode="paper", airspeed_mps=AIRSPEED, hysteresis_m=1.0, hysteresis_fraction=0.0)
-    plan = plan_breakaway(EMPTY, policies, LINE_START, LINE_GOAL, options)
-    assert plan.start_costs[0] < plan.start_costs[1], "step 5: the LOWEST cost policy at the start"
+def _switched(pool, t1: float, **options: object):
+    """``_switch_policies(pool, t1)`` planned with 1 m of hysteresis: (policies, plan, k), the plan flying A then B.
+
+    k is the index of its one breakaway point (A's segment ends there, B's starts).
+    """
+    policies = _switch_policies(pool, t1)
+    opts = BreakawayOptions(airspeed_mps=AIRSPEED, hysteresis_m=1.0, hysteresis_fraction=0.0, **options)
+    plan = plan_breakaway(EMPTY, policies, LINE_START, LINE_GOAL, opts)
     assert [s.template for s in plan.segments] == [0, 1]
+    return policies, plan, plan.breakaway_indices[0]
+
+
+def test_later_template_better_switches_at_a_breakaway_point_paper_mode(pool) -> None:
+    policies, plan, k = _switched(pool, 1.0, mode="paper")  # A's segment, then B's
+    assert plan.start_costs[0] < plan.start_costs[1], "step 5: the LOWEST cost policy at the start"
     beta = plan.breakaway_points
     assert beta.shape == (1, 2)
     # U_B(x) = 60 - x < U_A = 40 - margin(1)  =>  x > 21; first path point past it (a few cells of cost error)
     assert 21.0 - 3 * H <= beta[0, 0] <= 21.0 + 3 * H
     u0 = policies[0].cost.cost_at(plan.points)
     u1 = policies[1].cost.cost_at(plan.points)
-    k = plan.breakaway_indices[0]
     assert np.all(u1[1:k] >= u0[1:k] - 1.0 - 1e-9) and u1[k] < u0[k] - 1.0
     assert plan.reached and np.linalg.norm(plan.points[-1] - LINE_GOAL) <= np.sqrt(2) * H + 1e-9
     # the stitched cost never exceeds staying on the start policy (and is the segments' sum)
@@ -137,11 +145,7 @@ def test_later_template_better_switches_at_a_breakaway_point_paper_mode(pool) ->
 
 def test_time_aware_waits_for_the_later_window(pool) -> None:
     """B holds from t = 60 s: at the breakaway point the vehicle holds until T_B, then flies B."""
-    policies = _switch_policies(pool, 60.0)
-    options = BreakawayOptions(airspeed_mps=AIRSPEED, hysteresis_m=1.0, hysteresis_fraction=0.0)
-    plan = plan_breakaway(EMPTY, policies, LINE_START, LINE_GOAL, options)
-    assert [s.template for s in plan.segments] == [0, 1]
-    k = plan.breakaway_indices[0]
+    policies, plan, k = _switched(pool, 60.0)  # A's segment, then B's
     arrive = plan.pass_times_s[k]
     assert arrive < 60.0
     assert plan.segments[1].start_time_s == pytest.approx(60.0)
@@ -156,11 +160,7 @@ def test_time_aware_waits_for_the_later_window(pool) -> None:
 
 def test_time_aware_leaves_the_first_policy_when_its_window_closes(pool) -> None:
     """B from t = 0.4 s: A's window closes before the cost crossing; the plan is forced onto B."""
-    policies = _switch_policies(pool, 0.4)
-    options = BreakawayOptions(airspeed_mps=AIRSPEED, hysteresis_m=1.0, hysteresis_fraction=0.0)
-    plan = plan_breakaway(EMPTY, policies, LINE_START, LINE_GOAL, options)
-    assert [s.template for s in plan.segments] == [0, 1]
-    k = plan.breakaway_indices[0]
+    _, plan, k = _switched(pool, 0.4)  # A's segment, then B's
     assert plan.pass_times_s[k] >= 0.4 > plan.pass_times_s[k - 1]
     assert plan.points[k, 0] < 21.0 - H, "forced before the cost crossing"
     assert plan.wait_s == 0.0

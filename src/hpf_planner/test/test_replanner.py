@@ -7,8 +7,7 @@ output recorded in the order it went out.
 
 from __future__ import annotations
 
-import subprocess
-import sys
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -18,6 +17,9 @@ from hpf_common.workspace import OccupancyMap
 from hpf_planner.lockstep import TICK_PERIOD_S, Arrival, LockstepTicks, lockstep_from_values, lockstep_values
 from hpf_planner.planner_params import PlannerConfig, default_values
 from hpf_planner.replanner import Replanner
+
+if TYPE_CHECKING:
+    from conftest import Recorder  # the shared test double (this folder's conftest.py)
 
 GRID = GridSpec.square((0.0, 0.0), 2.0, (50, 50))
 X, Y = GRID.cell_centres()
@@ -49,51 +51,15 @@ class Clock:
         return self.t
 
 
-class Recorder:
-    """PlannerOutputs that keep every output in order."""
-
-    def __init__(self) -> None:
-        self.events: list[tuple] = []
-
-    def guidance(self, field, stamp_s: float) -> str:
-        self.events.append(("guidance", field, stamp_s))
-        return f"digest-{len(self.guidances())}"
-
-    def path(self, points, pass_times_s) -> None:
-        self.events.append(("path", np.array(points), np.array(pass_times_s)))
-
-    def breakaway_points(self, points, stamp_s: float) -> None:
-        self.events.append(("breaks", np.array(points), stamp_s))
-
-    def markers(self, field, path, start, goal, breakaway_points, stamp_s: float) -> None:
-        self.events.append(("markers", field, stamp_s))
-
-    def status(self, level: str, message: str, values: dict, stamp_s: float) -> None:
-        self.events.append(("status", level, message, dict(values), stamp_s))
-
-    def kinds(self) -> list[str]:
-        return [e[0] for e in self.events]
-
-    def guidances(self) -> list[tuple]:
-        return [e for e in self.events if e[0] == "guidance"]
-
-    def statuses(self) -> list[tuple]:
-        return [e for e in self.events if e[0] == "status"]
-
-    def last_status(self) -> tuple[str, str, dict]:
-        _, level, message, values, _ = self.statuses()[-1]
-        return level, message, values
-
-
 @pytest.fixture
-def make():
+def make(recorder: type[Recorder]):
     """make(**parameters) -> (core, recorder, clock): a Replanner without its worker thread."""
     made: list[Replanner] = []
 
     def _make(**params: object) -> tuple[Replanner, Recorder, Clock]:
         values = {**default_values(), "workers": 1, "max_iterations": 30, "tolerance": 1e-4,
                   "cruise_airspeed_mps": 10.0, "start_m": [float(START[0]), float(START[1])], **params}
-        rec, clock = Recorder(), Clock()
+        rec, clock = recorder(), Clock()
         core = Replanner(PlannerConfig.from_values(values), rec, clock=clock)
         made.append(core)
         return core, rec, clock
@@ -339,13 +305,6 @@ def test_lockstep_values_are_the_codecs() -> None:
         assert codec.lockstep_values(*args) == lockstep_values(*args)
 
 
-def test_the_planner_core_imports_without_ros() -> None:
-    code = ("import sys; sys.modules['rclpy'] = None; sys.modules['sensor_msgs'] = None; "
-            "sys.modules['nav_msgs'] = None; sys.modules['diagnostic_msgs'] = None\n"
-            "import hpf_planner.replanner, hpf_planner.plan_request, hpf_planner.plan_tracking, "
-            "hpf_planner.lockstep, hpf_planner.planner_params\n"
-            "loaded = [m for m in sys.modules if sys.modules[m] is not None]\n"
-            "assert not [m for m in loaded if m.split('.')[0] in ('rclpy', 'rcl_interfaces', 'builtin_interfaces')]\n"
-            "print('ok')")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+def test_the_planner_core_imports_without_ros(imports_without_ros) -> None:
+    imports_without_ros("hpf_planner.replanner", "hpf_planner.plan_request", "hpf_planner.plan_tracking",
+                        "hpf_planner.lockstep", "hpf_planner.planner_params")
