@@ -29,7 +29,7 @@ import logging
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -43,7 +43,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 
-from . import bags
+if TYPE_CHECKING:  # the bag module (rosbags) is imported where a bag is read or written: nodes start without it
+    from . import bags
+
 from .maps import load_map_yaml, save_map_yaml
 
 __all__ = [
@@ -397,6 +399,8 @@ def msg_to_map_yaml(
 
 def bag_qos(profile: QoSProfile) -> bags.BagQos:
     """The offered QoS to record for a publisher with this rclpy profile (``bags.BagRecorder.write``)."""
+    from . import bags
+
     return bags.BagQos(
         reliable=profile.reliability != ReliabilityPolicy.BEST_EFFORT,
         transient_local=profile.durability == DurabilityPolicy.TRANSIENT_LOCAL,
@@ -418,6 +422,8 @@ def write_forecast_bag(
     original relative timing); the connection's offered QoS is reliable + transient
     local, depth 32, so the replay is latched like the forecast node's topic.
     """
+    from . import bags
+
     if not templates:
         raise ValueError("no templates to write")
     with bags.BagRecorder(path, storage=storage) as rec:
@@ -429,6 +435,8 @@ def write_forecast_bag(
 
 
 def _pick_topic(topics: dict[str, bags.TopicSummary], topic: str | None, path: Path) -> str:
+    from . import bags
+
     clouds = sorted(n for n, s in topics.items() if s.type_name == POINTCLOUD2_TYPE)
     wanted = [topic] if topic else ["drift/templates"]
     for name in wanted:
@@ -455,6 +463,8 @@ def read_forecast_bag(
     later message with the same stamp replaces the earlier one (DESIGN.md 5.1). Raises
     ``ValueError`` (``bags.BagError`` or ``CodecError``) naming the bag and the problem.
     """
+    from . import bags
+
     bag = Path(path)
     summary = bags.bag_summary(bag)
     name = _pick_topic(summary.topics, topic, bag)

@@ -40,7 +40,6 @@ from types import MappingProxyType
 import numpy as np
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
-from scipy.ndimage import gaussian_filter
 
 __all__ = ["SCENARIOS", "ScenarioInfo", "make_scenario", "parse_spec", "scenario_help"]
 
@@ -378,6 +377,8 @@ def _random(grid: GridSpec, opts: _Options) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"random drift needs at least 2 x 2 cells, grid shape is {grid.shape}")
     dx, dy = grid.spacing_m[0], grid.spacing_m[1]
     noise = np.random.default_rng(seed).standard_normal(grid.shape)
+    from scipy.ndimage import gaussian_filter  # here: only the random drift needs scipy.ndimage
+
     psi = gaussian_filter(noise, sigma=(scale / dy, scale / dx), mode="reflect", truncate=4.0)
     dpsi_dy, dpsi_dx = np.gradient(psi, dy, dx)
     u, v = dpsi_dy, -dpsi_dx

@@ -146,8 +146,38 @@ def mission_dds(args: argparse.Namespace) -> Iterator[str]:
         os.environ["ROS_DOMAIN_ID"] = str(domain)
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         os.environ.pop("ROS_LOCALHOST_ONLY", None)
-        yield (f"DDS: domain {domain}, discovery range LOCALHOST (private to this run; --network joins the "
-               "environment's domain)")
+        before = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")
+        profile = local_discovery_profile()
+        try:
+            yield (f"DDS: domain {domain}, discovery range LOCALHOST (private to this run; --network joins the "
+                   f"environment's domain); Fast DDS profile {profile}")
+        finally:
+            if before is None:
+                os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
+            else:
+                os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = before
+
+
+#: The Fast DDS profile of a private run (fast discovery of processes that start one after another).
+LOCAL_PROFILE = "fastdds_local_mission.xml"
+
+
+def local_discovery_profile() -> str:
+    """Point Fast DDS at the private run's discovery profile, unless the environment names one; returns its path.
+
+    Fast DDS reads ``FASTRTPS_DEFAULT_PROFILES_FILE`` when a participant is made, so this process and the node
+    processes it starts get it (config/fastdds_local_mission.xml says what it changes and why).
+    """
+    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        if os.environ.get(var):
+            return f"{os.environ[var]} (from the environment's {var})"
+    from .scenario import share_dir
+
+    path = share_dir("hpf_bringup") / "config" / LOCAL_PROFILE
+    if not path.is_file():
+        return f"none ({path} is missing: the Fast DDS defaults)"
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(path)
+    return str(path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -72,8 +72,6 @@ import numpy.typing as npt
 from hpf_common.grid import GridSpec
 from hpf_common.interpolate import interpolate
 from hpf_common.workspace import Workspace
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from .control_law import ControllerConfig, ControlStep, HyperStateController
 from .hold import ClearanceMap
@@ -466,6 +464,9 @@ def _route_tree(clear: ClearanceMap, start: np.ndarray, heading_rad: float | Non
     step = res * np.hypot(_NEIGHBOURS[:, 0], _NEIGHBOURS[:, 1])
     weight = np.where(valid, step * 0.5 * (cost[cells][:, None] + cost[cells][nb]), np.inf)
     k = _NEIGHBOURS.shape[0]
+    from scipy.sparse import csr_matrix  # here: the controller starts without scipy (a failsafe path needs it)
+    from scipy.sparse.csgraph import dijkstra
+
     graph = csr_matrix((weight.ravel(), nb.ravel(), np.arange(0, nb.size + 1, k)), shape=(cells.size,) * 2)
     d, pr = dijkstra(graph, indices=int(compact[s_idx]), return_predecessors=True)
     dist, pred = np.full(n, np.inf), np.full(n, -9999, dtype=np.int64)

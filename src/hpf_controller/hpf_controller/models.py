@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from scipy.optimize import brentq
 
 from .state import FIXED_WING_CONTROLS, SPHERICAL_CONTROLS
 
@@ -315,6 +314,8 @@ class FixedWingModel:
         lo, hi = p.alpha_bounds_rad[0] - 0.2, p.alpha_bounds_rad[1] + 0.2
         if excess(lo) * excess(hi) > 0:
             raise ValueError(f"no level trim at airspeed {v} m/s and bank {bank_rad} rad")
+        from scipy.optimize import brentq  # here: scipy.optimize is a third of a node's start-up imports
+
         alpha = float(brentq(excess, lo, hi, xtol=1e-12))
         _, drag, _, _ = self.aero(v, alpha)
         u = np.array([drag / np.cos(alpha), alpha, float(bank_rad)])
