@@ -49,10 +49,13 @@ def record_and_scenario():
     replan = np.array([[50.0, 50.0], [50.0, 300.0], [350.0, 50.0]])
     rec.add("/hpf/path", "nav_msgs/msg/Path", codec.path_to_msg(replan, np.array([20.0, 40.0, 60.0])), 20.0)
     rec.add("/hpf/breakaway_points", "geometry_msgs/msg/PoseArray", codec.poses_to_msg(np.zeros((0, 2))), 20.0)
-    for rx, active in ((0.5, 1), (1.0, 0), (2.0, 0), (12.0, 1), (20.0, 1)):
+    # every status repeats its plan's numbers (three plans: before the forecast, the take-off plan, the re-plan)
+    for rx, active, inputs, solve in ((0.5, 1, "(0, 0, 1)", 0.05), (1.0, 0, "(1, 1, 1)", 0.1),
+                                      (2.0, 0, "(1, 1, 1)", 0.1), (12.0, 1, "(1, 1, 1)", 0.1),
+                                      (20.0, 1, "(1, 2, 1)", 0.2), (21.0, 1, "(1, 2, 1)", 0.2)):
         rec.add("/hpf/status", "diagnostic_msgs/msg/DiagnosticArray",
-                codec.status_to_msg("OK", "plan ready", {"active_template": active, "solve_seconds": 0.1},
-                                    stamp_s=rx), rx)
+                codec.status_to_msg("OK", "plan ready", {"active_template": active, "solve_seconds": solve,
+                                                         "inputs_version": inputs}, stamp_s=rx), rx)
     q = attitude_quaternion(0.0, 0.0, 0.0)
     for k in range(31):  # on the launcher until 5 s, then east at 15 m/s
         t = 0.5 * k
@@ -71,6 +74,7 @@ def test_summary_describes_the_take_off_plan_and_counts_the_switch(record_and_sc
     np.testing.assert_allclose(data.planned_path[:, :2], [[50, 50], [200, 50], [350, 50]])
     assert data.breakaway_points.shape == (1, 3) and np.allclose(data.breakaway_points[0, :2], [200.0, 50.0])
     s = summarize(data, bounds={}, airspeed_mps=15.0, target_radius_m=25.0)
+    assert s["planner_solve_seconds"] == [0.05, 0.1, 0.2]  # one entry a plan, not one a status message
     assert s["planned_path_length_m"] == pytest.approx(300.0)
     assert s["flight_time_s"] == pytest.approx(27.5)  # the planner's pass times (the wait in), not one wind
     assert s["planned_breakaway_points"] == 1

@@ -100,12 +100,15 @@ def decode_record(record: MissionRecord, scenario: Scenario, outcome: str) -> Mi
     if odoms and guidance_rx:
         data.takeoff_guidance = _take_off_item(list(zip(guidance_rx, range(len(guidance_rx)))), t_off)[1]
     active: list[tuple[float, int]] = []
+    plans_seen: set[tuple[str, str, str]] = set()  # every status repeats its plan's numbers: one entry a plan
     for rx, msg in record.all("/hpf/status"):
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
             data.status_values.update(values)
             for key, val in values.items():
-                if "solve" in key and "second" in key:
+                plan = (values.get("inputs_version", ""), key, val)
+                if "solve" in key and "second" in key and plan not in plans_seen:
+                    plans_seen.add(plan)
                     try:
                         data.solve_seconds.append(float(val))
                     except ValueError:
