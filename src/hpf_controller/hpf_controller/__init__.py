@@ -15,7 +15,8 @@ ROS-free core:
   values to objects, how cores speak, ENU/FLU <-> NED/FRD.
 - :mod:`hpf_controller.mavlink`: the MAVLink link, messages, ground-station and offboard modes.
 
-ROS: ``controller_node``, ``simulator_node``, ``mavlink_bridge_node`` and their codec :mod:`hpf_controller.codec`.
+ROS: ``controller_node``, ``simulator_node``, ``mavlink_bridge_node``, their codec :mod:`hpf_controller.codec` and
+the world topics both vehicle nodes read (:mod:`hpf_controller.world_inputs`).
 Importing the package imports none of them.
 """
 

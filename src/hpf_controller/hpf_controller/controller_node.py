@@ -18,17 +18,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from drift_forecast.codec import (
     heartbeat_from_msg,
     heartbeat_to_msg,
-    occupancy_from_msg,
-    template_from_msg,
-    voxels_from_msg,
 )
 from hpf_common.liveness import HEARTBEAT_PERIOD_S, Beat, new_instance_id
 from hpf_common.ros.node import ManagedNode, core_property, run_node
 from hpf_common.ros.params import declare_parameters
 from hpf_common.ros.qos import lockstep_qos, qos
-from hpf_common.workspace import Workspace
 from hpf_planner.codec import guidance_digest, guidance_from_msg, lockstep_from_values, status_from_msg
-from nav_msgs.msg import OccupancyGrid, Odometry
+from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState, PointCloud2
@@ -38,6 +34,7 @@ from .flight_modes import FlightConfig, FlightModes
 from .parameters import controller_from_values, options_from_values
 from .reporting import ros_say
 from .state import ControlCommand
+from .world_inputs import WorldInputs
 
 PARAMS = {  # name: (default, description, range)
     "model": ("fixed_wing", "fixed_wing (eq. 5) | spherical (eq. 22)", None),
@@ -88,7 +85,7 @@ PARAMS = {  # name: (default, description, range)
 }
 
 
-class ControllerNode(ManagedNode):
+class ControllerNode(WorldInputs, ManagedNode):
     """Publishes bounded controls at a fixed rate; loiters when its inputs go stale (a managed node)."""
 
     mode, reason, u, loiter_u, ctl = map(core_property, ("mode", "reason", "u", "loiter_u", "ctl"))
@@ -117,9 +114,7 @@ class ControllerNode(ManagedNode):
         self.pub_status = self.create_publisher(DiagnosticArray, "uav/controller_status", qos("uav/controller_status"))
         self.create_subscription(PointCloud2, "hpf/guidance", self._on_guidance, qos("hpf/guidance"))
         self.create_subscription(Odometry, "uav/odom", self._on_odom, qos("uav/odom"), raw=True)  # bytes: cdr
-        self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"))
-        self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"))
-        self.create_subscription(PointCloud2, "map_3d", self._on_map_3d, qos("map_3d"))
+        self.subscribe_world()
         if lockstep:
             self.create_subscription(DiagnosticArray, "hpf/status", self._on_planner_status, qos("hpf/status"))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -212,26 +207,9 @@ class ControllerNode(ManagedNode):
         self.core.on_odometry(odom, self._now())
         self._answer()
 
-    def _on_template(self, msg: PointCloud2) -> None:
-        try:
-            self.core.add_template(template_from_msg(msg, frame_id=self.values["frame_id"]))
-        except ValueError as exc:
-            self._reject("drift template", exc)
-            return
+    def after_template(self) -> None:
+        """A template may complete the lockstep answer."""
         self._answer()
-
-    def _on_map(self, msg: OccupancyGrid) -> None:
-        try:
-            occ = occupancy_from_msg(msg, frame_id=self.values["frame_id"])
-            self.core.set_workspace(Workspace(occ.grid, occ.obstacle_mask()))
-        except ValueError as exc:
-            self._reject("map", exc)
-
-    def _on_map_3d(self, msg: PointCloud2) -> None:
-        try:
-            self.core.set_voxels(voxels_from_msg(msg, frame_id=self.values["frame_id"]))
-        except ValueError as exc:
-            self._reject("map_3d", exc)
 
     def _on_tick(self) -> None:
         self._send(self.core.tick(self._now(), self._steady()))

@@ -16,16 +16,15 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from drift_forecast.codec import heartbeat_from_msg, occupancy_from_msg, template_from_msg, voxels_from_msg
+from drift_forecast.codec import heartbeat_from_msg
 from hpf_common.ros.node import ManagedNode, core_property, run_node
 from hpf_common.ros.params import declare_parameters
 from hpf_common.ros.qos import lockstep_qos, qos
-from hpf_common.workspace import Workspace
-from nav_msgs.msg import OccupancyGrid, Odometry, Path
+from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState, PointCloud2
+from sensor_msgs.msg import JointState
 
 from .codec import TrailPath, command_from_msg, odometry_to_cdr, seconds_to_stamp, status_msg
 from .parameters import options_from_values, simulator_from_values, vehicle_from_values
@@ -33,6 +32,7 @@ from .reporting import ros_say
 from .simulation import MAX_STEP_S
 from .state import VehicleOdometry
 from .vehicle_sim import LAUNCH_WAIT_S, TICK_S, VehicleSim, VehicleSimConfig
+from .world_inputs import WorldInputs
 
 #: Deterministic lockstep: samples a reliable writer keeps for readers outside the barrier (a recorder).
 
@@ -94,7 +94,7 @@ PARAMS = {  # name: (default, description, range)
 }
 
 
-class SimulatorNode(ManagedNode):
+class SimulatorNode(WorldInputs, ManagedNode):
     """Steps the plant on a steady timer; publishes odometry, clock, trajectory and status (a managed node).
 
     ``configure`` places the vehicle (``start_*``, ``hold_until_command``, ``launch_*`` as the parameters say
@@ -132,9 +132,7 @@ class SimulatorNode(ManagedNode):
         self.create_subscription(JointState, "uav/cmd", self._on_cmd, qos("uav/cmd"), raw=True)  # bytes: cdr
         self.create_subscription(DiagnosticStatus, "uav/controller_heartbeat", self._on_controller_beat,
                                  qos("uav/controller_heartbeat"))
-        self.create_subscription(PointCloud2, "drift/templates", self._on_template, qos("drift/templates"))
-        self.create_subscription(OccupancyGrid, "map", self._on_map, qos("map"))
-        self.create_subscription(PointCloud2, "map_3d", self._on_map_3d, qos("map_3d"))
+        self.subscribe_world()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(TICK_S, self.core.tick, clock=steady)
         self.create_timer(1.0, self._publish_slow, clock=steady)
@@ -176,25 +174,6 @@ class SimulatorNode(ManagedNode):
             self.core.on_command(command_from_msg(msg, self.core.sim.model.control_names))
         except ValueError as exc:
             self._reject("uav/cmd", exc)
-
-    def _on_template(self, msg: PointCloud2) -> None:
-        try:
-            self.core.add_template(template_from_msg(msg, frame_id=self.values["frame_id"]))
-        except ValueError as exc:
-            self._reject("drift template", exc)
-
-    def _on_map(self, msg: OccupancyGrid) -> None:
-        try:
-            occ = occupancy_from_msg(msg, frame_id=self.values["frame_id"])
-            self.core.set_workspace(Workspace(occ.grid, occ.obstacle_mask()))
-        except ValueError as exc:
-            self._reject("map", exc)
-
-    def _on_map_3d(self, msg: PointCloud2) -> None:
-        try:
-            self.core.set_voxels(voxels_from_msg(msg, frame_id=self.values["frame_id"]))
-        except ValueError as exc:
-            self._reject("map_3d", exc)
 
     def _publish_state(self, odom: VehicleOdometry) -> None:
         if self.pub_clock is not None and (not self.core.config.lockstep or self._clock_due(odom.stamp_s)):
