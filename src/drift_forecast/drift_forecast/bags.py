@@ -17,6 +17,7 @@ Messages are bytes here; the codec module serializes and deserializes them.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import shutil
 from collections.abc import Iterable, Iterator
@@ -278,21 +279,28 @@ def _storage_target(path: Path) -> Path:
 
 def _open_reader(path: Path) -> Reader:
     target = _storage_target(path)
-    try:
+    with _as_bag_error(path):
         reader = Reader(target)
         reader.open()
+    return reader
+
+
+@contextlib.contextmanager
+def _as_bag_error(path: str | Path) -> Iterator[None]:
+    """Whatever the storage layers raise (they raise assorted types) as one ``BagError`` naming the bag."""
+    try:
+        yield
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 - storage layers raise assorted types
         raise BagError(f"cannot read bag {path}: {type(exc).__name__}: {exc}") from None
-    return reader
 
 
 def bag_summary(path: str | Path) -> BagSummary:
     """Topics, types, counts, offered QoS and time span of a bag; ``BagError`` if unreadable."""
     bag = Path(path)
     reader = _open_reader(bag)
-    try:
+    with contextlib.closing(reader), _as_bag_error(bag):
         topics: dict[str, TopicSummary] = {}
         for conn in reader.connections:
             prev = topics.get(conn.topic)
@@ -302,12 +310,6 @@ def bag_summary(path: str | Path) -> BagSummary:
         storage = "sqlite3" if any(p.suffix == ".db3" for p in _storage_files(bag)) else "mcap"
         return BagSummary(bag, storage, int(reader.message_count), int(reader.start_time), int(reader.end_time),
                           topics)
-    except BagError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - storage layers raise assorted types
-        raise BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}") from None
-    finally:
-        reader.close()
 
 
 def _storage_files(path: Path) -> list[Path]:
@@ -321,16 +323,10 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[
     """
     bag = Path(path)
     reader = _open_reader(bag)
-    try:
+    with contextlib.closing(reader), _as_bag_error(bag):
         wanted = set(topics) if topics is not None else None
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         if not conns:
             return
         for conn, stamp, data in reader.messages(connections=conns):
             yield BagMessage(conn.topic, conn.msgtype, bytes(data), int(stamp))
-    except BagError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - storage layers raise assorted types
-        raise BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}") from None
-    finally:
-        reader.close()

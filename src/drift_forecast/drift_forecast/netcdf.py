@@ -262,22 +262,19 @@ def _coord_values(ds: Any, dim: str, where: str) -> tuple[np.ndarray, Any]:
     raise ValueError(f"{where}: dimension {dim!r} has no coordinate variable")
 
 
-def _is_lat(name: str, c: Any) -> bool:
+def _is_geo_axis(name: str, c: Any, names: tuple[str, ...], standard_name: str, direction: str) -> bool:
+    """A latitude or longitude coordinate: by its name, its CF standard_name or its CF units (degrees_<direction>)."""
     units = _attr(c, "units").lower()
-    return (
-        name.lower() in _LAT_NAMES
-        or _attr(c, "standard_name").lower() == "latitude"
-        or units in ("degrees_north", "degree_north", "degrees_n", "degree_n")
-    )
+    return (name.lower() in names or _attr(c, "standard_name").lower() == standard_name
+            or units in tuple(f"{d}_{x}" for d in ("degrees", "degree") for x in (direction, direction[0])))
+
+
+def _is_lat(name: str, c: Any) -> bool:
+    return _is_geo_axis(name, c, _LAT_NAMES, "latitude", "north")
 
 
 def _is_lon(name: str, c: Any) -> bool:
-    units = _attr(c, "units").lower()
-    return (
-        name.lower() in _LON_NAMES
-        or _attr(c, "standard_name").lower() == "longitude"
-        or units in ("degrees_east", "degree_east", "degrees_e", "degree_e")
-    )
+    return _is_geo_axis(name, c, _LON_NAMES, "longitude", "east")
 
 
 def _is_time(name: str, c: Any) -> bool:
