@@ -10,13 +10,11 @@ instance (restarted) gets the goal again at once, so the mission resumes without
 
 from __future__ import annotations
 
-import importlib
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from drift_forecast.codec import heartbeat_from_msg
 from geometry_msgs.msg import PoseStamped
@@ -26,29 +24,14 @@ from hpf_common.ros.qos import qos
 from hpf_common.ros.stamps import CodecError
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 
+from .recording import SKIP_TOPICS, WATCHED, message_class, recorder_qos
 from .report import MissionRecord
 from .supervision import OutcomeWatch, goal_due
 
-__all__ = ["MissionSupervisor", "SupervisorConfig", "message_class"]
-
-_SKIP_TOPICS = {"/parameter_events"}
-#: topics the supervisor decides on or counts, subscribed before discovery finds them: (type, latched)
-_WATCHED = {
-    "/hpf/status": ("diagnostic_msgs/msg/DiagnosticArray", False),
-    "/uav/sim_status": ("diagnostic_msgs/msg/DiagnosticArray", False),
-    "/hpf/guidance": ("sensor_msgs/msg/PointCloud2", True),
-    "/hpf/path": ("nav_msgs/msg/Path", True),
-}
-
-
-def message_class(type_name: str) -> type:
-    """The Python class of ``pkg/msg/Name``."""
-    pkg, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-
+__all__ = ["MissionSupervisor", "SupervisorConfig"]
 
 @dataclass(frozen=True)
 class SupervisorConfig:
@@ -91,10 +74,8 @@ class MissionSupervisor(Node):
         # the topics this node decides on are read from the start: found by discovery (every 0.25 s), the
         # planner's status would be read only from the 1 Hz status after the one saying it holds its inputs, and
         # a plan's early guidance could go out before the recorder matched (latched: only the last would come)
-        for topic, (type_name, latched) in _WATCHED.items():
-            durability = DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE
-            self._record_topic(topic, type_name, QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE,
-                                                            durability=durability))
+        for topic, (type_name, latched) in WATCHED.items():
+            self._record_topic(topic, type_name, recorder_qos(latched=latched))
         self.create_timer(0.25, self._discover, clock=self._wall_clock())
         self.create_timer(0.1, self._tick, clock=self._wall_clock())
         self._discover()
@@ -107,19 +88,11 @@ class MissionSupervisor(Node):
     # -- recording ---------------------------------------------------------------------------------
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subscribed or topic in _SKIP_TOPICS or not types:
+            if topic in self._subscribed or topic in SKIP_TOPICS or not types:
                 continue
             infos = self.get_publishers_info_by_topic(topic)
-            if not infos:
-                continue
-            latched = any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=2000,  # a lockstep run outpaces the recorder now and then
-                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-            )
-            self._record_topic(topic, types[0], qos)
+            if infos:
+                self._record_topic(topic, types[0], recorder_qos(infos))
 
     def _record_topic(self, topic: str, type_name: str, qos: QoSProfile) -> None:
         try:
@@ -261,10 +234,3 @@ class MissionSupervisor(Node):
         msg.pose.orientation.w = 1.0
         self._goal_pub.publish(msg)
         self._say(f"[mission] goal sent: ({self._cfg.goal_xy[0]:.1f}, {self._cfg.goal_xy[1]:.1f}) m")
-
-
-def odometry_xy(msgs: list[tuple[float, Odometry]]) -> np.ndarray:
-    """(n, 4) array of t, x, y, z from recorded odometry."""
-    if not msgs:
-        return np.zeros((0, 4))
-    return np.array([[t, m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for t, m in msgs])
