@@ -216,6 +216,8 @@ def slope_limited(height_map: HeightMap, max_grade: float) -> HeightMap:
     chamfer distance overestimates the Euclidean one by at most ``CHAMFER_16_MAX_RATIO`` (2.7 %); the cone slope is
     ``max_grade / CHAMFER_16_MAX_RATIO``, so the result's slope is <= ``max_grade`` in every direction (and up to
     2.7 % gentler than needed along the axes). Unknown columns (+inf) stay unknown and do not spread.
+    The planner's climb limit uses the same algorithm on arrays (``hpf_planner.climb_limit.slope_envelope``: the
+    planner core does not import this package; a test there checks that the two agree).
 
     Raises
     ------

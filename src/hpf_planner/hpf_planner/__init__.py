@@ -4,12 +4,13 @@ Front doors:
 
 - :mod:`hpf_planner.planning`: ``plan()``, one start and goal: solve, guidance, path, metrics (``hpf-plan``'s library).
 - :mod:`hpf_planner.pipeline`: ``plan_mission``, map, forecast, start and goal to the plan the vehicle is given.
-- :mod:`hpf_planner.plan_3d`: the same over terrain in 3-D.
+- :mod:`hpf_planner.plan_3d`: the same over terrain in 3-D, with :mod:`hpf_planner.climb_limit` (a fixed-wing's
+  flight-path angle: a vertical conductance on the terrain's slope envelope).
 
 The solve and what is built from it:
 
 - :mod:`hpf_planner.solver`: the finite-volume system, algebraic multigrid and the solve loop (eq. 8, 10, 11).
-- :mod:`hpf_planner.time_optimal`: time-optimal (Zermelo) guidance from one linear PDE (Varadhan).
+- :mod:`hpf_planner.time_optimal`: time-optimal (Zermelo) guidance from one linear PDE (Varadhan), 2-D and 3-D.
 - :mod:`hpf_planner.plan_mode`: the one place that picks between the two.
 - :mod:`hpf_planner.navigation`, :mod:`hpf_planner.streamline`, :mod:`hpf_planner.walls`: guidance -grad V and
   its field lines (eq. 1 / 7), no flux into walls.
@@ -27,7 +28,7 @@ ROS: :mod:`hpf_planner.planner_node` and its codec :mod:`hpf_planner.codec`. App
 :mod:`~hpf_planner.plotting_3d`). Importing the package imports none of them.
 """
 
-__all__ = ["arrival", "breakaway", "cost_to_go", "lockstep", "margin", "metrics", "navigation", "pipeline",
-           "plan_3d", "plan_mode", "plan_request", "plan_tracking", "plan_worker", "planner_params", "planning",
-           "policies", "pursuit", "replan_inputs", "replanner", "replanner_3d", "solver", "streamline",
+__all__ = ["arrival", "breakaway", "climb_limit", "cost_to_go", "lockstep", "margin", "metrics", "navigation",
+           "pipeline", "plan_3d", "plan_mode", "plan_request", "plan_tracking", "plan_worker", "planner_params",
+           "planning", "policies", "pursuit", "replan_inputs", "replanner", "replanner_3d", "solver", "streamline",
            "time_optimal", "walls"]

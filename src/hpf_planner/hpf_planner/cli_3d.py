@@ -8,6 +8,10 @@ voxels (:func:`hpf_planner.plan_3d.plan_3d`) and writes ``DIR/plan.json`` (3-D p
 :mod:`hpf_planner.cli` parses and writes (:func:`build_parser_3d` extends its parser); this module turns the
 parsed arguments into the plan (:func:`plan_from_args`) and imports nothing of ``cli`` (no import cycle).
 
+``--max-flight-path-angle-rad`` plans for a fixed-wing's climb limit (the vertical conductance tan^2 gamma_max, on
+the terrain's slope envelope unless ``--no-slope-envelope``: :mod:`hpf_planner.climb_limit`); ``--inflation-radius``
+is the clearance margin on the voxels (cubic ones).
+
 Drift: a scenario spec (or a 2-D file) is the wind at ``--wind-reference-height`` above the local ground,
 extended over the grid by a power law of exponent ``--wind-exponent`` (:func:`hpf_common.wind_profile.
 profile_drift`); a 3-D ``.npz`` template is resampled onto the voxels as it is.
@@ -59,6 +63,12 @@ def build_parser_3d(base: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="goal, m (default: the free voxel nearest 94 %% of the extent, mid height)")
     p.add_argument("--wind-exponent", type=float, default=DEFAULT_WIND_EXPONENT, metavar="ALPHA",
                    help="power-law exponent of a 2-D drift's growth with height above ground (default 1/7)")
+    p.add_argument("--max-flight-path-angle-rad", type=float, default=0.0, metavar="RAD",
+                   help="the fixed-wing's climb and descent limit gamma_max, rad (0 = none; the controller's 0.26):"
+                        " the vertical conductance tan^2 gamma_max on the terrain's slope envelope")
+    p.add_argument("--no-slope-envelope", action="store_true",
+                   help="with --max-flight-path-angle-rad: the conductance only (buildings: walls the envelope"
+                        " would grow by height / tan gamma_max)")
     p.add_argument("--wind-reference-height", type=float, default=DEFAULT_WIND_REFERENCE_M, metavar="M",
                    help="height above ground of a 2-D drift, m (default %(default)s)")
     return p
@@ -98,9 +108,11 @@ def plan_from_args(args: argparse.Namespace, *, default_drift: str,
     for dest, flag in _REFUSED.items():
         if getattr(args, dest, None) not in (None, False):
             raise ValueError(f"{flag} is not supported with --dimensions 3")
-    if args.inflation_radius:
-        raise ValueError("--inflation-radius is not supported with --dimensions 3 (give the terrain a"
-                         " clearance_m instead)")
+    gamma = args.max_flight_path_angle_rad
+    if not (math.isfinite(gamma) and 0.0 <= gamma < 0.5 * math.pi):
+        raise ValueError(f"--max-flight-path-angle-rad must be in [0, pi/2) rad, got {gamma:g}")
+    if not (math.isfinite(args.inflation_radius) and args.inflation_radius >= 0):
+        raise ValueError(f"--inflation-radius must be >= 0, got {args.inflation_radius:g}")
     if args.drift and len(args.drift) > 1:
         raise ValueError("--dimensions 3 plans with one --drift (no breakaway switching in 3-D yet)")
     if not (math.isfinite(args.airspeed) and args.airspeed > 0):
@@ -120,4 +132,5 @@ def plan_from_args(args: argparse.Namespace, *, default_drift: str,
     spec = args.drift[0] if args.drift else default_drift
     drift = None if args.utility == "harmonic" else _drift_3d(spec, vm, args.wind_exponent, args.wind_reference_height)
     return plan_3d(ws, drift, start, goal, ground_m=vm.ground_m, options=options, airspeed_mps=args.airspeed,
-                   progress=progress)
+                   max_flight_path_angle_rad=gamma, slope_envelope=not args.no_slope_envelope,
+                   inflation_radius_m=float(args.inflation_radius), progress=progress)

@@ -6,6 +6,13 @@ finite volumes use the per-axis spacing), the guidance ``-grad V`` (eq. 1) and t
 (:func:`hpf_planner.navigation.integrate_path`: the 26-direction launch fan from the source cell, the obstacle
 guard that never enters or cuts an occupied voxel). :class:`Plan3DResult` is what ``hpf-plan --dimensions 3``
 writes (``plan.json``, ``plan.png``). No rclpy here; the voxels come from :mod:`drift_forecast.terrain`.
+
+``max_flight_path_angle_rad`` plans for a fixed-wing's climb and descent limit (:mod:`hpf_planner.climb_limit`):
+the vertical conductance ``k^2``, ``k = tan gamma_max`` (the exact stretch ``z' = z / k``), on the voxels below the
+terrain's slope envelope blocked (``slope_envelope``; off for buildings: the conductance only).
+``inflation_radius_m`` is the clearance margin of the 2-D plan in 3-D (:func:`hpf_planner.margin.plan_workspace` on
+the voxels: every free voxel closer than the radius to an occupied one or to the grid's faces blocked for the
+solve, i.e. the obstacles dilated by a ball; the same goal, start and halving rules; cubic voxels).
 """
 
 from __future__ import annotations
@@ -23,6 +30,9 @@ from hpf_common.wind_profile import WindProfile, profile_drift
 from hpf_common.workspace import Workspace
 from scipy.spatial import cKDTree
 
+from . import climb_limit as climb
+from .climb_limit import ClimbLimit
+from .margin import MarginPlan, extend_into_margin, plan_workspace
 from .metrics import PathMetrics, path_metrics, segment_flight_times
 from .navigation import PathResult, guidance_field, integrate_path, segments_clear
 from .plan_mode import solve_potential
@@ -30,13 +40,16 @@ from .policies import PolicyCancelled
 from .solver import PotentialSolution, SolverOptions
 from .walls import clamp_into_free
 
-__all__ = ["DEFAULT_WIND_EXPONENT", "DEFAULT_WIND_REFERENCE_M", "Plan3DResult", "drift_over_terrain", "plan_3d",
+__all__ = ["DEFAULT_WIND_EXPONENT", "DEFAULT_WIND_REFERENCE_M", "FLIGHT_PATH_WINDOW_M", "Plan3DResult",
+           "drift_over_terrain", "plan_3d",
            "ground_from_voxels", "height_above_ground_m", "launch_guidance_3d"]
 
 #: Default power-law exponent of a 2-D drift's growth with height above ground (1/7, neutral surface layer).
 DEFAULT_WIND_EXPONENT = 1.0 / 7.0
 #: Default height of a 2-D drift above the local ground, m (a u10 field).
 DEFAULT_WIND_REFERENCE_M = 10.0
+#: Horizontal distance over which plan.json's steepest flight-path angle is measured, m (at least one column).
+FLIGHT_PATH_WINDOW_M = 20.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +78,15 @@ class Plan3DResult:
         Length, cost U, flight time, turning, clearance (to the voxel boxes and the grid's faces).
     airspeed_mps : float
         Airspeed of the flight time.
+    climb_limit : ClimbLimit or None
+        The climb limit planned with (None: none).
+    planning_workspace : Workspace or None
+        The voxels the solve saw, on the physical grid, where they differ from ``workspace`` (the slope envelope or
+        the margin blocked); None: ``workspace``'s.
+    envelope_m : ndarray or None
+        ``(ny, nx)`` the slope envelope, m (None: none).
+    margin : MarginPlan or None
+        The clearance margin (grown voxels, the radius used), when one was asked for.
     """
 
     workspace: Workspace
@@ -78,6 +100,10 @@ class Plan3DResult:
     path: PathResult
     metrics: PathMetrics
     airspeed_mps: float
+    climb_limit: ClimbLimit | None = None
+    planning_workspace: Workspace | None = None
+    envelope_m: np.ndarray | None = None
+    margin: MarginPlan | None = None
 
     @property
     def utility(self) -> str:
@@ -89,12 +115,21 @@ class Plan3DResult:
         legs = segment_flight_times(self.path.points, self.drift, airspeed_mps=self.airspeed_mps)
         return float(start_time_s) + np.concatenate([[0.0], np.cumsum(legs)])
 
+    def steepest_flight_path_angle_rad(self, window_m: float | None = None) -> float:
+        """The path's steepest ``|gamma|``, rad, over ``window_m`` of ground track.
+
+        Default window: ``FLIGHT_PATH_WINDOW_M`` or one column, the larger (:func:`climb_limit.flight_path_angles`).
+        """
+        w = max(FLIGHT_PATH_WINDOW_M, self.workspace.grid.spacing_m[0]) if window_m is None else window_m
+        return climb.steepest_flight_path_angle_rad(self.path.points, w)
+
     def to_json(self) -> dict[str, Any]:
         """plan.json content: the 2-D keys that apply, with 3-D points and the grid's per-axis spacing."""
         grid = self.workspace.grid
         pts = self.path.points
         m = self.metrics.to_dict()
         agl = height_above_ground_m(pts, self.workspace, self.ground_m)
+        limit = None if self.climb_limit is None else self.climb_limit.max_flight_path_angle_rad
         return {
             "dimensions": 3,
             "path": [[float(c) for c in p] for p in pts],
@@ -107,6 +142,10 @@ class Plan3DResult:
             "min_clearance_m": m["min_clearance_m"],
             "min_height_above_ground_m": float(agl.min()),
             "max_altitude_m": float(pts[:, 2].max()),
+            "steepest_flight_path_angle_deg": math.degrees(self.steepest_flight_path_angle_rad()),
+            "max_flight_path_angle_rad": limit,
+            "slope_envelope": self.envelope_m is not None,
+            "inflation_radius_m": 0.0 if self.margin is None else self.margin.radius_m,
             "solve_seconds": self.solution.seconds,
             "converged": self.solution.converged,
             "solver_status": self.solution.status,
@@ -169,6 +208,9 @@ def plan_3d(
     options: SolverOptions | None = None,
     airspeed_mps: float = 15.0,
     target_radius_m: float | None = None,
+    max_flight_path_angle_rad: float | None = None,
+    slope_envelope: bool = True,
+    inflation_radius_m: float = 0.0,
     progress: Callable[[int, float], None] | None = None,
     cancel: Callable[[], bool] | None = None,
 ) -> Plan3DResult:
@@ -186,11 +228,24 @@ def plan_3d(
     ground_m : ndarray, optional
         ``(ny, nx)`` ground height (e.g. ``VoxelMap.ground_m``); default: the bottom occupied run of each column.
     options : SolverOptions, optional
-        Default ``SolverOptions()`` (paper utility, w = 0.85, Neumann walls). The time-optimal mode is 2-D only.
+        Default ``SolverOptions()`` (paper utility, w = 0.85, Neumann walls); ``utility="time-optimal"`` is the
+        3-D Zermelo mode (:func:`~hpf_planner.time_optimal.solve_time_optimal_3d`).
     airspeed_mps : float
         For the flight time, > 0.
     target_radius_m : float, optional
         The path ends within this distance of the goal (default: the cell diagonal).
+    max_flight_path_angle_rad : float, optional
+        A fixed-wing's climb and descent limit ``gamma_max``, in (0, pi/2) rad; None or 0 = none. The solve has the
+        vertical conductance ``k^2``, ``k = tan gamma_max`` (:mod:`hpf_planner.climb_limit`), and, with
+        ``slope_envelope``, the voxels below the ground's slope envelope at ``k`` blocked.
+    slope_envelope : bool
+        With a climb limit: the terrain's slope envelope (for a height map of terrain; False for buildings, whose
+        walls it would grow by ``height / k``: the conductance only, which cannot bound the angle at a wall).
+    inflation_radius_m : float
+        The clearance margin, m (0 = none; cubic voxels): the solve's voxels grown by this radius
+        (:func:`hpf_planner.margin.plan_workspace`: a goal in the margin keeps its way out, a start in it is moved
+        to the nearest planned voxel, the radius halved where it closes every route), the guidance extended into
+        the margin (:func:`hpf_planner.margin.extend_into_margin`), the path from the given start.
     progress : callable, optional
         ``progress(iteration, residual)`` of the nonlinear solve.
     cancel : callable, optional
@@ -203,8 +258,8 @@ def plan_3d(
     Raises
     ------
     ValueError
-        A workspace that is not 3-D, a start or goal outside the free voxels, a bad airspeed or option, and
-        whatever the solve rejects.
+        A workspace that is not 3-D, a start or goal outside the free voxels or below the slope envelope, a bad
+        airspeed or option, and whatever the solve rejects.
     PolicyCancelled
         ``cancel()`` turned True during the solve.
     """
@@ -214,8 +269,6 @@ def plan_3d(
     if not (isinstance(airspeed_mps, int | float) and math.isfinite(airspeed_mps) and airspeed_mps > 0):
         raise ValueError(f"airspeed must be > 0 m/s, got {airspeed_mps!r}")
     options = SolverOptions() if options is None else options
-    if options.utility == "time-optimal":
-        raise ValueError("utility 'time-optimal' is 2-D only; use paper, ground-speed or harmonic in 3-D")
     s = np.asarray(start, dtype=np.float64).ravel()
     g = np.asarray(goal, dtype=np.float64).ravel()
     workspace.require_free("start", s)
@@ -225,14 +278,51 @@ def plan_3d(
     ground = ground_from_voxels(workspace) if ground_m is None else np.asarray(ground_m, dtype=np.float64)
     if ground.shape != grid.shape[1:]:
         raise ValueError(f"ground_m shape {ground.shape} does not match the grid's columns {grid.shape[1:]}")
-    solution = solve_potential(workspace, on_grid, s, g, options, progress=progress, cancel=cancel)
+    limit = ClimbLimit.from_option(max_flight_path_angle_rad, slope_envelope)
+    radius = _margin_radius(workspace, inflation_radius_m)
+    flyable, envelope = workspace, None  # the voxels a fixed-wing can fly: the map's, or above the envelope
+    if limit is not None and limit.slope_envelope:
+        flyable, envelope = climb.envelope_workspace(workspace, ground, limit.grade)
+        climb.require_above_envelope(flyable, workspace, envelope, limit.grade, start=s, goal=g)
+    margin = plan_workspace(flyable, radius, s, g) if radius > 0 else None
+    solve_ws, solve_start = (flyable, s) if margin is None else (margin.workspace, margin.start)
+    if limit is None:
+        solution = solve_potential(solve_ws, on_grid, solve_start, g, options, progress=progress, cancel=cancel)
+    else:  # the vertical conductance k^2: the isotropic solve in z' = z / k
+        # the time-optimal mode: Zermelo with an ellipsoidal airspeed set of vertical semi-axis k va, k = sin gamma
+        # (inside the climb-limited fixed-wing's reachable set, rate-exact at the maximum climb; docs/three_d.md)
+        k = math.sin(math.atan(limit.grade)) if options.utility == "time-optimal" else limit.grade
+        stretched = climb.stretched_workspace(solve_ws, k)
+        solution = solve_potential(stretched, climb.stretch_drift(on_grid, stretched.grid, k),
+                                   climb.stretch_points(solve_start, k), climb.stretch_points(g, k), options,
+                                   progress=progress, cancel=cancel)
     if solution.status == "cancelled":
         raise PolicyCancelled("superseded")
-    field = guidance_field(workspace, solution)
-    path = integrate_path(field, workspace, s, g, drift=on_grid, target_radius_m=target_radius_m)
+    if limit is None:
+        field = guidance_field(solve_ws, solution)
+    else:
+        field = climb.physical_guidance(guidance_field(stretched, solution), grid, k)
+    if margin is not None and margin.radius_m > 0:  # the margin's voxels are free for a fixed-wing: guided out
+        # at least a voxel diagonal: extend_into_margin turns each voxel toward the one up to the radius along its
+        # way out, and with a radius under the first (diagonal) step it has none (a zero vector, then NaN)
+        field = extend_into_margin(field, flyable, max(margin.radius_m, math.sqrt(3.0) * grid.spacing_m[0] * 1.001))
+    path = integrate_path(field, flyable, s, g, drift=on_grid, target_radius_m=target_radius_m)
+    if envelope is not None and limit is not None:  # the envelope's voxels are free on the map: guided up
+        field = climb.extend_below_envelope(field, flyable, workspace, limit.grade)
     metrics = path_metrics(path.points, on_grid, workspace, airspeed_mps=float(airspeed_mps))
     return Plan3DResult(workspace, ground, on_grid, s, g, options, solution, field, path, metrics,
-                        float(airspeed_mps))
+                        float(airspeed_mps), limit, None if solve_ws is workspace else solve_ws, envelope, margin)
+
+
+def _margin_radius(workspace: Workspace, radius_m: float) -> float:
+    """The clearance margin's radius, m, checked (finite, >= 0; > 0 needs cubic voxels)."""
+    if isinstance(radius_m, bool) or not isinstance(radius_m, int | float | np.floating | np.integer) \
+            or not math.isfinite(radius_m) or radius_m < 0:
+        raise ValueError(f"inflation_radius_m must be a finite number >= 0, got {radius_m!r}")
+    if radius_m > 0 and not workspace.isotropic:
+        raise ValueError(f"inflation_radius_m in 3-D needs cubic voxels, got spacing {list(workspace.grid.spacing_m)}"
+                         " m (voxelise the terrain with vertical_resolution_m = resolution)")
+    return float(radius_m)
 
 
 def launch_guidance_3d(field: GuidanceField, workspace: Workspace, path: np.ndarray, *, radius_m: float,

@@ -20,7 +20,13 @@ from hpf_common.workspace import Workspace
 from . import solver
 from .cost_to_go import ground_speed
 from .solver import PotentialSolution, SolverOptions, TimeOptimalPotential
-from .time_optimal import TimeOptimalOptions, solve_time_optimal, time_optimal_guidance
+from .time_optimal import (
+    TimeOptimalOptions,
+    solve_time_optimal,
+    solve_time_optimal_3d,
+    time_optimal_guidance,
+    time_optimal_guidance_3d,
+)
 
 __all__ = ["solve_potential", "time_optimal_potential"]
 
@@ -72,8 +78,13 @@ def time_optimal_potential(
     s_idx = workspace.require_free("start", start)
     g_idx = workspace.require_free("goal", goal)
     grid_drift = drift.on_grid(workspace.grid) if drift is not None else None
-    sol = solve_time_optimal(workspace, grid_drift, goal, TimeOptimalOptions(airspeed_mps=float(options.airspeed_mps)))
-    field = time_optimal_guidance(workspace, sol)
+    to_options = TimeOptimalOptions(airspeed_mps=float(options.airspeed_mps))
+    if workspace.grid.ndim == 3:
+        sol = solve_time_optimal_3d(workspace, grid_drift, goal, to_options)
+        field = time_optimal_guidance_3d(workspace, sol)
+    else:
+        sol = solve_time_optimal(workspace, grid_drift, goal, to_options)
+        field = time_optimal_guidance(workspace, sol)
     reach = np.isfinite(sol.travel_time_s) & workspace.free
     if grid_drift is not None:
         g = ground_speed(field.direction, grid_drift.components, float(options.airspeed_mps))

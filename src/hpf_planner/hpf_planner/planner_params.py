@@ -65,6 +65,11 @@ PARAMETERS: dict[str, ParamSpec] = {
                              (0.1, 1e5)),
     "inflation_radius_m": _P(0.0, "clearance margin: obstacles and the map edge grown by this much for the solve, "
                              "m (0 = off, the paper's field; the margin's cells are guided back out)", (0.0, 1e5)),
+    "max_flight_path_angle_rad": _P(0.0, "dimensions 3: the fixed-wing's climb and descent limit gamma_max, rad (the "
+                                    "controller's; 0 = none): vertical conductance tan^2 gamma_max in the solve "
+                                    "(docs/three_d.md)", (0.0, 1.5)),
+    "climb_slope_envelope": _P(True, "dimensions 3 with max_flight_path_angle_rad: also block the voxels below the "
+                               "ground's slope envelope at tan gamma_max (terrain; false for buildings)"),
     "goal_tolerance_m": _P(1.0, "a goal_pose within this distance of the current goal is the same goal: no new "
                            "solve (a goal re-sent at 2 Hz must not restart a solve that takes longer), m", (0.0, 1e6)),
     "heartbeat_period_s": _P(HEARTBEAT_PERIOD_S, "hpf/heartbeat period, s of steady wall time (the controller's "
@@ -99,6 +104,8 @@ class PlannerConfig:
     replan_timing_error_s: float = 5.0
     goal_tolerance_m: float = 1.0
     lockstep: bool = False
+    max_flight_path_angle_rad: float = 0.0
+    climb_slope_envelope: bool = True
 
     @classmethod
     def from_values(cls, v: dict[str, object]) -> "PlannerConfig":
@@ -135,4 +142,6 @@ class PlannerConfig:
             replan_timing_error_s=float(v.get("replan_timing_error_s", 5.0)),  # type: ignore[arg-type]
             goal_tolerance_m=float(v.get("goal_tolerance_m", 1.0)),  # type: ignore[arg-type]
             lockstep=bool(v.get("lockstep", False)),
+            max_flight_path_angle_rad=float(v.get("max_flight_path_angle_rad", 0.0)),  # type: ignore[arg-type]
+            climb_slope_envelope=bool(v.get("climb_slope_envelope", True)),
         )

@@ -2,7 +2,8 @@
 
 Top: the ground height of every column (the terrain's colour map), the potential's contours at the start's
 layer, the drift arrows at that layer, the path's ground track, start and goal. Bottom: the path's altitude
-against the distance flown along its ground track, the ground under it (filled) and the grid's ceiling.
+against the distance flown along its ground track, the ground under it (filled), the climb limit's slope envelope
+under it (a plan with one) and the grid's ceiling; the title names the climb limit and the steepest planned angle.
 Matplotlib's Agg backend (no display needed). Drawn through :func:`hpf_planner.plotting.plot_plan` (which hands a
 3-D plan here with its figure constants; this module imports nothing of it).
 """
@@ -23,8 +24,12 @@ __all__ = ["plot_plan_3d", "altitude_profile"]
 PROFILE_SAMPLES_PER_CELL = 4
 
 
-def altitude_profile(result: "Plan3DResult") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(distance along the ground track m, altitude m, ground height under the path m), sampled along the path."""
+def altitude_profile(result: "Plan3DResult", *, heights_m: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(distance along the ground track m, altitude m, ground height under the path m), sampled along the path.
+
+    ``heights_m``: another ``(ny, nx)`` surface than the ground (the slope envelope) for the third array.
+    """
     from .plan_3d import height_above_ground_m
 
     pts = np.asarray(result.path.points, dtype=np.float64)
@@ -37,7 +42,8 @@ def altitude_profile(result: "Plan3DResult") -> tuple[np.ndarray, np.ndarray, np
         pts = np.vstack([np.repeat(pts[:-1], counts, axis=0) + frac[:, None] * np.repeat(seg, counts, axis=0),
                          pts[-1:]])
     track = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts[:, :2], axis=0).T))])
-    ground = pts[:, 2] - height_above_ground_m(pts, result.workspace, result.ground_m)
+    surface = result.ground_m if heights_m is None else heights_m
+    ground = pts[:, 2] - height_above_ground_m(pts, result.workspace, surface)
     return track, pts[:, 2], ground
 
 
@@ -86,6 +92,12 @@ def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: i
     top.legend(loc="upper left", fontsize=8, framealpha=0.8)
     track, altitude, ground = altitude_profile(result)
     side.fill_between(track, grid.origin[2], ground, color="sienna", alpha=0.6, label="ground under the path")
+    if result.envelope_m is not None:
+        side.plot(track, altitude_profile(result, heights_m=result.envelope_m)[2], color="sienna", linestyle=":",
+                  linewidth=1.2, label="slope envelope (climb limit)")
+    if result.climb_limit is not None:
+        side.set_title(f"climb limit {np.degrees(result.climb_limit.max_flight_path_angle_rad):.1f} degrees, steepest"
+                       f" planned {np.degrees(result.steepest_flight_path_angle_rad()):.1f}", fontsize=9)
     side.plot(track, altitude, color="tab:red", linewidth=2.0, label="path altitude")
     side.axhline(grid.upper[2], color="grey", linestyle="--", linewidth=0.8, label="ceiling")
     side.set_xlim(0.0, max(float(track[-1]), 1e-6))

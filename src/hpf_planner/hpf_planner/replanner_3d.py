@@ -10,8 +10,10 @@ and a start ``(x, y, z)`` (the vehicle's odometry once it reports, ``start_m`` b
 :func:`hpf_planner.plan_3d.plan_3d`. A newer request supersedes a running solve (its cancel callback); a plan
 that cannot be made gives one ERROR status and the last good plan stays on the wire.
 
+The climb limit of a fixed-wing (``max_flight_path_angle_rad``, ``climb_slope_envelope``) and the clearance margin
+(``inflation_radius_m``, on cubic voxels) are :func:`~hpf_planner.plan_3d.plan_3d`'s.
 Not in 3-D yet, refused with one ERROR status (:func:`unsupported_3d`): several templates (breakaway switching),
-the clearance margin (``inflation_radius_m``), ``planning_resolution_m`` and the time-optimal utility. The
+the clearance margin on layers of another thickness and ``planning_resolution_m``. The
 deterministic lockstep works as in 2-D (each tick acknowledged; one that owes a plan once it is out). The
 guidance on the wire has the launch pursuit of the path near its start (``launch_radius_m``,
 ``launch_lookahead_m``: :func:`hpf_planner.plan_3d.launch_guidance_3d`, as the 2-D plans have it).
@@ -37,18 +39,16 @@ from .replan_inputs import PlannerOutputs, ReplanInputs
 __all__ = ["Replanner3D", "unsupported_3d"]
 
 
-def unsupported_3d(cfg: PlannerConfig, templates: int) -> str:
-    """Why a 3-D plan cannot be made with these parameters and this many templates ('' when it can)."""
+def unsupported_3d(cfg: PlannerConfig, templates: int, workspace: Workspace | None = None) -> str:
+    """Why a 3-D plan cannot be made with these parameters, this many templates and these voxels ('' when it can)."""
     if templates > 1:
         return (f"3-D plans with one drift template, {templates} received (no breakaway switching in 3-D yet);"
                 " publish one template")
-    if cfg.inflation_radius_m > 0:
-        return ("inflation_radius_m (the clearance margin) is 2-D only; set it to 0 and give the terrain a"
-                " clearance_m instead")
+    if cfg.inflation_radius_m > 0 and workspace is not None and not workspace.isotropic:
+        return (f"inflation_radius_m (the clearance margin) in 3-D needs cubic voxels, map_3d has"
+                f" {list(workspace.grid.spacing_m)} m; set it to 0 or give the terrain a clearance_m instead")
     if cfg.planning_resolution_m > 0:
         return "planning_resolution_m is 2-D only; 3-D plans on the voxels of map_3d (set it to 0)"
-    if cfg.solver.utility == "time-optimal":
-        return "utility 'time-optimal' is 2-D only; use paper, ground-speed or harmonic in 3-D"
     return ""
 
 
@@ -147,7 +147,7 @@ class Replanner3D(ReplanInputs[_Request]):
                 self._set_status("WARN", "waiting for uav/odom (or set the 'start_m' parameter to [x, y, z])")
                 return
             templates = self._store.templates()
-            why = unsupported_3d(cfg, len(templates))
+            why = unsupported_3d(cfg, len(templates), ws)
             if why:
                 self._error(f"cannot plan in 3-D ({reason}), keeping the last plan: {why}")
                 return
@@ -165,6 +165,8 @@ class Replanner3D(ReplanInputs[_Request]):
             drift = drift_over_terrain(req.template, vm.grid, vm.ground_m)
         result = plan_3d(req.workspace, drift, req.start, req.goal, ground_m=vm.ground_m, options=cfg.solver,
                          airspeed_mps=cfg.breakaway.airspeed_mps, target_radius_m=cfg.breakaway.target_radius_m,
+                         max_flight_path_angle_rad=cfg.max_flight_path_angle_rad,
+                         slope_envelope=cfg.climb_slope_envelope, inflation_radius_m=cfg.inflation_radius_m,
                          cancel=lambda: req.generation != self._generation)
         if req.generation != self._generation:
             raise PolicyCancelled("superseded")
@@ -186,6 +188,8 @@ class Replanner3D(ReplanInputs[_Request]):
             "start_time_s": req.start_time_s, "min_clearance_m": plan_json["min_clearance_m"],
             "min_height_above_ground_m": plan_json["min_height_above_ground_m"],
             "max_altitude_m": plan_json["max_altitude_m"], "path_points": len(times), "last_error": "",
+            "steepest_flight_path_angle_deg": plan_json["steepest_flight_path_angle_deg"],
+            "inflation_radius_m": plan_json["inflation_radius_m"],
             "active_template": 0, "active_segment": 0, "templates": int(req.template is not None),
             "decode_seconds": self._numbers.get("decode_seconds", 0.0), "queue_seconds": t0 - req.created,
             "plan_seconds": time.perf_counter() - t0, "inputs_version": req.inputs_version,

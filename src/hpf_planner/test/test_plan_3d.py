@@ -349,13 +349,47 @@ def test_hpf_plan_dimensions_3_end_to_end(tmp_path, source):
     assert (out / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.parametrize("envelope", [True, False])
+def test_hpf_plan_dimensions_3_with_the_climb_limit(tmp_path, envelope):
+    yaml = _write_height_map(tmp_path)
+    out = tmp_path / "out"
+    z = "55" if envelope else "15"  # the ridge's slope envelope covers the map up to ~45 m
+    rc = cli.main(["--dimensions", "3", "--map", str(yaml), "--start", "10", "60", z, "--goal", "110", "60", z,
+                   "--drift", "uniform:u=4,v=1", "--max-flight-path-angle-rad", str(GAMMA), "--out", str(out), "-q",
+                   *([] if envelope else ["--no-slope-envelope"])])
+    assert rc == 0
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["reached"] and plan["max_flight_path_angle_rad"] == GAMMA and plan["slope_envelope"] is envelope
+    assert plan["steepest_flight_path_angle_deg"] > 0.0 and plan["inflation_radius_m"] == 0.0
+    assert (out / "plan.png").stat().st_size > 10_000
+
+
+def test_hpf_plan_dimensions_3_time_optimal(tmp_path):
+    """The Zermelo mode on the ridge's voxels (layers twice the columns): the plan reaches, stays above the terrain,
+    and its flight time is no longer than the paper utility's on the same map and wind."""
+    yaml = _write_height_map(tmp_path)
+    times = {}
+    for utility in ("time-optimal", "paper"):
+        out = tmp_path / utility
+        rc = cli.main(["--dimensions", "3", "--map", str(yaml), "--start", "10", "60", "15", "--goal", "110", "60",
+                       "15", "--drift", "uniform:u=4,v=1", "--utility", utility, "--out", str(out), "-q"])
+        assert rc == 0
+        plan = json.loads((out / "plan.json").read_text())
+        assert plan["reached"] and plan["utility"] == utility and plan["min_height_above_ground_m"] > 0
+        times[utility] = plan["flight_time_s"]
+    assert times["time-optimal"] <= times["paper"] * 1.01, times
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
         (["--start", "10", "60", "--goal", "110", "60", "15"], "expected 3 arguments"),
         (["--start", "60", "60", "5", "--goal", "110", "60", "15"], "inside an obstacle"),
-        (["--start", "10", "60", "15", "--goal", "110", "60", "15", "--utility", "time-optimal"], "2-D only"),
-        (["--start", "10", "60", "15", "--goal", "110", "60", "15", "--inflation-radius", "5"], "inflation"),
+        (["--start", "10", "60", "15", "--goal", "110", "60", "15", "--inflation-radius", "5"], "cubic voxels"),
+        (["--start", "10", "60", "15", "--goal", "110", "60", "15", "--max-flight-path-angle-rad", "0.26"],
+         "below the climb limit's slope envelope"),
+        (["--start", "10", "60", "55", "--goal", "110", "60", "55", "--max-flight-path-angle-rad", "1.6"],
+         "--max-flight-path-angle-rad must be in"),
     ],
 )
 def test_hpf_plan_dimensions_3_refuses_bad_input(tmp_path, capsys, extra, message):
@@ -365,3 +399,183 @@ def test_hpf_plan_dimensions_3_refuses_bad_input(tmp_path, capsys, extra, messag
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and message in err[0], err
     assert not (tmp_path / "out").exists()
+
+
+# =============================================================================================== (4) climb limit
+GAMMA = 0.26  # the controller's max_flight_path_angle_rad (14.9 degrees)
+K = math.tan(GAMMA)
+#: the plans' steepest flight-path angle may exceed gamma_max by this much over a 25 m window (the path's steps
+#: follow the voxel staircase of the envelope: measured 15.5 degrees of 14.9)
+GAMMA_TOLERANCE_DEG = 1.5
+
+
+def _steep_ridge(layer_m: float = 25.0 * K) -> VoxelMap:
+    """32 x 32 columns of 25 m, a 60 m north-south ridge with 46-degree flanks, layers of ``layer_m`` up to 150 m."""
+    g2 = GridSpec.square((0.0, 0.0), 25.0, (32, 32))
+    x = g2.cell_centres()[0]
+    h = 60.0 * np.exp(-((x - 400.0) / 50.0) ** 2)
+    return voxelize(HeightMap(g2, np.where(h < 1.0, 0.0, h)), VerticalLimits(0.0, 150.0, layer_m))
+
+
+def _uniform(vm: VoxelMap, u: float) -> DriftTemplate:
+    return DriftTemplate.from_uv(vm.grid, np.full(vm.grid.shape, u), np.zeros(vm.grid.shape), np.zeros(vm.grid.shape))
+
+
+def test_climb_limit_keeps_the_planned_flight_path_angle_over_a_ridge():
+    """Through ``plan_3d``: the vertical conductance tan^2 gamma_max on the slope envelope flies over a ridge within
+    gamma_max (+ GAMMA_TOLERANCE_DEG); the conductance alone and the isotropic plan climb its flanks too steeply."""
+    from hpf_planner.climb_limit import steepest_flight_path_angle_rad
+
+    vm = _steep_ridge()
+    ws = Workspace(vm.grid, vm.occupied)
+    start, goal = np.array([30.0, 410.0, 10.0]), np.array([770.0, 390.0, 10.0])
+    worst, results = {}, {}
+    for label, kw in (("isotropic", {}), ("conductance only", {"slope_envelope": False}),
+                      ("conductance + slope envelope", {}),
+                      ("time-optimal + slope envelope", {"options": SolverOptions(utility="time-optimal")})):
+        gamma = None if label == "isotropic" else GAMMA
+        r = plan_3d(ws, _uniform(vm, 4.0), start, goal, ground_m=vm.ground_m, max_flight_path_angle_rad=gamma, **kw)
+        assert r.path.reached and r.solution.converged, (label, r.path.status)
+        _assert_free_pieces(ws, [r.path.points])
+        worst[label] = math.degrees(steepest_flight_path_angle_rad(r.path.points, 25.0))
+        results[label] = r
+    # measured: 38.6, 19.3 and 15.5 degrees (gamma_max 14.9)
+    assert worst["isotropic"] > 25.0, worst
+    assert worst["conductance only"] > math.degrees(GAMMA) + 3.0, worst
+    assert worst["conductance + slope envelope"] <= math.degrees(GAMMA) + GAMMA_TOLERANCE_DEG, worst
+    # the Zermelo mode's ellipsoidal airspeed set (vertical semi-axis va sin gamma_max) on the same envelope
+    assert worst["time-optimal + slope envelope"] <= math.degrees(GAMMA) + GAMMA_TOLERANCE_DEG, worst
+    env = results["conductance + slope envelope"]
+    assert env.envelope_m is not None and env.planning_workspace is not None
+    pts = env.path.points
+    agl = height_above_ground_m(pts, ws, env.envelope_m)  # above the envelope, to half a layer (the centre rule)
+    assert agl.min() > -0.5 * vm.grid.spacing_m[2], agl.min()
+    plan = env.to_json()
+    assert plan["max_flight_path_angle_rad"] == GAMMA and plan["slope_envelope"] is True
+    assert plan["steepest_flight_path_angle_deg"] <= math.degrees(GAMMA) + GAMMA_TOLERANCE_DEG
+    assert results["isotropic"].to_json()["max_flight_path_angle_rad"] is None
+
+
+def _bump() -> VoxelMap:
+    """16 x 16 columns of 25 m, a 40 m hill (flanks up to 54 degrees), layers of 25 k (cubic in the stretched
+    coordinate) up to 100 m."""
+    g2 = GridSpec.square((0.0, 0.0), 25.0, (16, 16))
+    x, y = g2.cell_centres()
+    h = 40.0 * np.exp(-(((x - 200.0) / 25.0) ** 2 + ((y - 200.0) / 40.0) ** 2))
+    return voxelize(HeightMap(g2, np.where(h < 1.0, 0.0, h)), VerticalLimits(0.0, 100.0, 25.0 * K))
+
+
+def test_every_free_voxel_reaches_the_goal_under_the_climb_limit_and_none_enters_the_terrain():
+    """Every voxel above the envelope follows the climb-limited guidance to the goal without entering the terrain or
+    cutting a voxel's edge; every voxel below it (free on the map) is guided up and reaches the goal as well."""
+    vm = _bump()
+    ws = Workspace(vm.grid, vm.occupied)
+    goal = np.array([362.5, 362.5, 70.0])
+    r = plan_3d(ws, _shear(vm, 4.0, 2.0), (12.5, 12.5, 40.0), goal, ground_m=vm.ground_m,
+                max_flight_path_angle_rad=GAMMA)
+    assert r.path.reached and r.solution.converged
+    flyable = r.planning_workspace
+    assert flyable is not None and flyable.free.sum() < ws.free.sum() and not np.any(flyable.free & ws.occupied)
+    assert (flyable.free & r.solution.reachable).sum() == flyable.free.sum()  # no voxel cut off from the goal
+    starts = flyable.grid.points()[flyable.free.ravel()]
+    results = integrate_paths(r.guidance, flyable, starts, goal)
+    statuses = [p.status for p in results]
+    assert statuses.count("reached") == len(results), {s: statuses.count(s) for s in set(statuses)}
+    _assert_free_pieces(flyable, [p.points for p in results])
+    below = ws.free & flyable.occupied  # the envelope's voxels: guided up, on the map's voxels
+    assert below.sum() > 50
+    up = r.guidance.direction[2][below]
+    horizontal = np.hypot(r.guidance.direction[0][below], r.guidance.direction[1][below])
+    assert np.all(up >= K * horizontal - 1e-12) and np.all(up > 0)
+    results = integrate_paths(r.guidance, ws, ws.grid.points()[below.ravel()], goal)
+    statuses = [p.status for p in results]
+    assert statuses.count("reached") == len(results), {s: statuses.count(s) for s in set(statuses)}
+    _assert_free_pieces(ws, [p.points for p in results])
+
+
+def test_a_start_or_goal_below_the_slope_envelope_is_refused():
+    vm = _steep_ridge()
+    ws = Workspace(vm.grid, vm.occupied)
+    low, goal = np.array([300.0, 400.0, 10.0]), np.array([770.0, 390.0, 10.0])  # 100 m before a 60 m ridge, 10 m up
+    with pytest.raises(ValueError, match=r"start \[300.0, 400.0, 10.0\] is below the climb limit's slope envelope"):
+        plan_3d(ws, None, low, goal, ground_m=vm.ground_m, max_flight_path_angle_rad=GAMMA)
+    with pytest.raises(ValueError, match=r"goal \[300.0, 400.0, 10.0\] is below the climb limit's slope envelope"):
+        plan_3d(ws, None, goal, low, ground_m=vm.ground_m, max_flight_path_angle_rad=GAMMA)
+    # free on the map: the conductance alone, or no limit, plans from it
+    assert plan_3d(ws, None, low, goal, ground_m=vm.ground_m, max_flight_path_angle_rad=GAMMA,
+                   slope_envelope=False).path.reached
+    for bad in (-0.1, 1.6, math.nan, True):
+        with pytest.raises(ValueError, match="max_flight_path_angle_rad"):
+            plan_3d(ws, None, (30.0, 410.0, 10.0), goal, ground_m=vm.ground_m, max_flight_path_angle_rad=bad)
+
+
+def test_the_core_slope_envelope_is_the_terrain_modules():
+    """``climb_limit.slope_envelope`` (the core may not import drift_forecast) equals ``terrain.slope_limited``."""
+    from drift_forecast.terrain import slope_limited
+    from hpf_planner.climb_limit import slope_envelope
+
+    rng = np.random.default_rng(7)
+    g2 = GridSpec.square((5.0, -3.0), 10.0, (23, 31))
+    h = rng.uniform(0.0, 80.0, g2.shape) * (rng.uniform(size=g2.shape) < 0.1)
+    h[3, 4] = np.inf  # an unknown column
+    for grade in (0.1, K, 1.0):
+        np.testing.assert_array_equal(slope_envelope(h, 10.0, grade), slope_limited(HeightMap(g2, h), grade).height_m)
+
+
+# =============================================================================================== (5) 3-D margin
+def _blocks_map() -> VoxelMap:
+    """30 x 30 columns of 10 m, 10 cubic layers up to 100 m: four blocks of 50-90 m round a crossroads, 60 m
+    streets."""
+    from drift_forecast.terrain import buildings_height_map
+
+    g2 = GridSpec.square((0.0, 0.0), 10.0, (30, 30))
+    blocks = [(60.0, 60.0, 120.0, 120.0, 70.0), (180.0, 60.0, 240.0, 120.0, 50.0),
+              (60.0, 180.0, 120.0, 240.0, 90.0), (180.0, 180.0, 240.0, 240.0, 60.0)]
+    return voxelize(buildings_height_map(g2, blocks), VerticalLimits(0.0, 100.0))
+
+
+@pytest.mark.parametrize("gamma", [None, GAMMA])
+def test_the_3d_margin_keeps_planned_paths_clear_of_the_voxels(gamma):
+    """``inflation_radius_m``: every planned path at least the radius less half a voxel from the voxels and the
+    grid's faces (without it the same plan passes closer); the margin's voxels are guided back out."""
+    vm = _blocks_map()
+    ws = Workspace(vm.grid, vm.occupied)
+    radius, half = 20.0, 5.0
+    pairs = [((150.0, 25.0, 35.0), (150.0, 275.0, 55.0)), ((25.0, 150.0, 45.0), (150.0, 275.0, 35.0)),
+             ((25.0, 25.0, 35.0), (275.0, 275.0, 35.0))]
+    drift = _uniform(vm, 3.0)
+    closest = math.inf
+    for start, goal in pairs:
+        bare = plan_3d(ws, drift, start, goal, ground_m=vm.ground_m, max_flight_path_angle_rad=gamma,
+                       slope_envelope=False)
+        closest = min(closest, bare.metrics.min_clearance_m)
+        r = plan_3d(ws, drift, start, goal, ground_m=vm.ground_m, max_flight_path_angle_rad=gamma,
+                    slope_envelope=False, inflation_radius_m=radius)
+        assert r.path.reached and r.margin is not None and r.margin.radius_m == radius and not r.margin.reduced
+        _assert_free_pieces(ws, [r.path.points])
+        assert r.metrics.min_clearance_m >= radius - half - 1e-9, (start, goal, r.metrics.min_clearance_m)
+        assert r.to_json()["inflation_radius_m"] == radius
+    assert closest < radius - half - 3.0, closest  # the same plans without the margin pass closer (3.1-16.5 m)
+    # the margin's voxels (free on the map, blocked for the solve) are guided, and lead to the goal
+    margin = ws.free & r.margin.workspace.occupied
+    assert margin.sum() > 500
+    assert np.all(np.linalg.norm(r.guidance.direction[:, margin], axis=0) > 0.99)
+    results = integrate_paths(r.guidance, ws, ws.grid.points()[margin.ravel()], pairs[-1][1])
+    statuses = [p.status for p in results]
+    assert statuses.count("reached") == len(results), {s: statuses.count(s) for s in set(statuses)}
+
+
+def test_the_3d_margin_moves_a_start_inside_it_and_needs_cubic_voxels():
+    vm = _blocks_map()
+    ws = Workspace(vm.grid, vm.occupied)
+    start, goal = np.array([125.0, 90.0, 15.0]), np.array([275.0, 150.0, 45.0])  # 5 m from a wall, 15 m up
+    r = plan_3d(ws, None, start, goal, ground_m=vm.ground_m, inflation_radius_m=20.0)
+    assert r.path.reached and np.allclose(r.path.points[0], start)
+    assert not np.allclose(r.margin.start, start)  # solved from the nearest voxel clear of the margin
+    assert r.margin.workspace.require_free("moved start", r.margin.start)
+    with pytest.raises(ValueError, match="inflation_radius_m in 3-D needs cubic voxels"):
+        hill = _terrain("hill")  # 5 m columns, 10 m layers
+        plan_3d(Workspace(hill.grid, hill.occupied), None, (7.5, 7.5, 45.0), (112.5, 112.5, 45.0),
+                inflation_radius_m=10.0)
+    with pytest.raises(ValueError, match="inflation_radius_m must be"):
+        plan_3d(ws, None, start, goal, inflation_radius_m=-1.0)

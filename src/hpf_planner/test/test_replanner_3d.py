@@ -7,6 +7,8 @@ layer ground and a ridge of 50 m across the whole map, so every path climbs over
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pytest
 from hpf_common.grid import GridSpec
@@ -16,6 +18,9 @@ from hpf_planner.navigation import segments_clear
 from hpf_planner.plan_3d import drift_over_terrain, plan_3d
 from hpf_planner.planner_params import PlannerConfig, default_values
 from hpf_planner.replanner_3d import Replanner3D
+
+if TYPE_CHECKING:
+    from conftest import Recorder  # the shared test double (this folder's conftest.py)
 
 GRID = GridSpec((0.0, 0.0, 0.0), (5.0, 5.0, 10.0), (8, 24, 24))
 COLUMNS = GridSpec.square((0.0, 0.0), 5.0, (24, 24))
@@ -35,36 +40,6 @@ def _headwind(valid_from_s: float = 0.0) -> DriftTemplate:
                                  valid_from_s=valid_from_s, name="headwind")
 
 
-class Recorder:
-    """PlannerOutputs that keep every output in order."""
-
-    def __init__(self) -> None:
-        self.events: list[tuple] = []
-
-    def guidance(self, field, stamp_s: float) -> str:
-        self.events.append(("guidance", field, stamp_s))
-        return "digest"
-
-    def path(self, points, pass_times_s) -> None:
-        self.events.append(("path", np.array(points), np.array(pass_times_s)))
-
-    def breakaway_points(self, points, stamp_s: float) -> None:
-        self.events.append(("breaks", np.array(points), stamp_s))
-
-    def markers(self, field, path, start, goal, breakaway_points, stamp_s: float) -> None:
-        self.events.append(("markers", field, stamp_s))
-
-    def status(self, level: str, message: str, values: dict, stamp_s: float) -> None:
-        self.events.append(("status", level, message, dict(values), stamp_s))
-
-    def of(self, kind: str) -> list[tuple]:
-        return [e for e in self.events if e[0] == kind]
-
-    def last_status(self) -> tuple[str, str, dict]:
-        _, level, message, values, _ = self.of("status")[-1]
-        return level, message, values
-
-
 def _config(**overrides: object) -> PlannerConfig:
     values = {**default_values(), "dimensions": 3, "max_iterations": 40, "tolerance": 1e-4,
               "cruise_airspeed_mps": 12.0, "target_radius_m": 6.0, "start_m": list(START)}
@@ -73,11 +48,11 @@ def _config(**overrides: object) -> PlannerConfig:
 
 
 @pytest.fixture
-def make():
+def make(recorder: type[Recorder]):
     cores: list[Replanner3D] = []
 
     def _make(**overrides: object) -> tuple[Replanner3D, Recorder]:
-        rec = Recorder()
+        rec = recorder()
         core = Replanner3D(_config(**overrides), rec, clock=lambda: 3.0)
         cores.append(core)
         return core, rec
@@ -134,6 +109,29 @@ def test_the_plan_is_hpf_plans(make) -> None:
     np.testing.assert_array_equal(rec.of("path")[-1][1], ref.path.points)
 
 
+def test_the_climb_limit_is_plan_3ds(make) -> None:
+    """``max_flight_path_angle_rad`` and ``climb_slope_envelope`` reach ``plan_3d``; a start below the slope envelope
+    is one ERROR and the last plan stays (the margin on these 5 m x 10 m voxels: refused, below)."""
+    core, rec = make(max_flight_path_angle_rad=0.26, climb_slope_envelope=False)
+    _planned(core, rec, _headwind())
+    vm = _ridge()
+    drift = drift_over_terrain(_headwind(), GRID, vm.ground_m)
+    ws = Workspace(GRID, vm.occupied)
+    kw = {"ground_m": vm.ground_m, "options": core.config.solver, "airspeed_mps": 12.0, "target_radius_m": 6.0}
+    ref = plan_3d(ws, drift, START, GOAL, max_flight_path_angle_rad=0.26, slope_envelope=False, **kw)
+    np.testing.assert_array_equal(rec.of("path")[-1][1], ref.path.points)
+    assert not np.array_equal(ref.path.points, plan_3d(ws, drift, START, GOAL, **kw).path.points)
+    values = rec.last_status()[2]
+    assert values["steepest_flight_path_angle_deg"] == pytest.approx(ref.to_json()["steepest_flight_path_angle_deg"])
+    # with the envelope the 40 m ridge covers the start (it widens the ridge by 40 m / tan 0.26 = 150 m each side)
+    core.config = _config(max_flight_path_angle_rad=0.26)
+    core.replan("parameters changed")
+    assert core.solve_pending()
+    level, message, _ = rec.last_status()
+    assert level == "ERROR" and "planning failed" in message and "slope envelope" in message, message
+    assert len(rec.of("path")) == 1 and core.plan is not None
+
+
 def test_waits_for_the_map_and_keeps_an_early_goal(make) -> None:
     core, rec = make()
     core.on_goal(GOAL, "map")
@@ -158,10 +156,9 @@ def test_odometry_is_the_start_once_the_vehicle_reports(make) -> None:
 
 
 @pytest.mark.parametrize(("overrides", "pattern"), [
-    ({"inflation_radius_m": 20.0}, "inflation_radius_m"),
+    ({"inflation_radius_m": 20.0}, "inflation_radius_m (the clearance margin) in 3-D needs cubic voxels"),
     ({"planning_resolution_m": 10.0}, "planning_resolution_m"),
-    ({"utility": "time-optimal"}, "time-optimal"),
-], ids=["margin", "resolution", "time-optimal"])
+], ids=["margin", "resolution"])
 def test_what_3d_does_not_do_yet_is_one_error_and_the_plan_stays(make, overrides: dict, pattern: str) -> None:
     core, rec = make()
     _planned(core, rec, _headwind())
@@ -190,11 +187,12 @@ def test_lockstep_ticks_are_acknowledged_and_a_tick_owes_the_plan_being_made(mak
     core.on_odometry(START, 0.0, "map")  # the first tick: it owes the plan being made
     assert acks() == [] and core.now() == 0.0
     assert core.solve_pending()
-    assert rec.of("guidance") and acks()[-1] == (0.0, TICK_PERIOD_S, "digest", 1)
+    digest = f"digest-{len(rec.of('guidance'))}"  # the guidance on the wire
+    assert rec.of("guidance") and acks()[-1] == (0.0, TICK_PERIOD_S, digest, 1)
     core.on_odometry(START, 0.04, "map")  # between ticks: no new acknowledgement
-    assert sorted(set(acks())) == [(0.0, TICK_PERIOD_S, "digest", 1)]
+    assert sorted(set(acks())) == [(0.0, TICK_PERIOD_S, digest, 1)]
     core.on_odometry(START + [1.0, 0.0, 0.0], TICK_PERIOD_S, "map")  # the next tick: acknowledged at once
-    assert acks()[-1] == (TICK_PERIOD_S, 2 * TICK_PERIOD_S, "digest", 1)
+    assert acks()[-1] == (TICK_PERIOD_S, 2 * TICK_PERIOD_S, digest, 1)
     n = len(rec.of("status"))
     core.on_odometry(START + [1.0, 0.0, 0.0], TICK_PERIOD_S, "map")  # re-sent: the same acknowledgement again
     assert len(rec.of("status")) == n + 1 and acks()[-1] == acks()[-2] and core.now() == TICK_PERIOD_S
@@ -240,15 +238,5 @@ def test_start_m_has_three_coordinates_in_3d() -> None:
         _config(dimensions=2, start_m=[1.0, 2.0, 3.0])
 
 
-def test_the_3d_core_imports_without_ros() -> None:
-    import subprocess
-    import sys
-
-    code = ("import sys; sys.modules['rclpy'] = None; sys.modules['sensor_msgs'] = None; "
-            "sys.modules['nav_msgs'] = None; sys.modules['diagnostic_msgs'] = None\n"
-            "import hpf_planner.replanner_3d, hpf_planner.plan_3d\n"
-            "loaded = [m for m in sys.modules if sys.modules[m] is not None]\n"
-            "assert not [m for m in loaded if m.split('.')[0] in ('rclpy', 'rcl_interfaces', 'builtin_interfaces')]\n"
-            "print('ok')")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+def test_the_3d_core_imports_without_ros(imports_without_ros) -> None:
+    imports_without_ros("hpf_planner.replanner_3d", "hpf_planner.plan_3d")

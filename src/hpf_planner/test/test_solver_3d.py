@@ -1,20 +1,16 @@
 """3-D planning numerics on terrain: the drift-aware solve, guidance, the time-optimal mode and climb limits.
 
-Phase 1 of issue 22, ROS-free. What the existing n-D code does in 3-D is tested directly (the solver, the guidance
-field, path integration). Two pieces are PROTOTYPES kept here until their owners take them over (docs/three_d.md):
-
-- a 3-D time-optimal mode (``_time_optimal_3d``): the Varadhan/Randers scheme of ``hpf_planner.time_optimal``
-  with the 3-D Selling decomposition (the package refuses 3-D workspaces today), compared with a 26-connected
-  Zermelo grid search (``_grid_search_26``);
-- the climb limit as a vertical conductance ``k^2`` (``_climb_limited``): the isotropic solver on a grid whose
-  physical layers are ``k`` times thinner than its cells are wide, an exact change of variables z' = z / k.
+ROS-free. What the n-D code does in 3-D is tested directly (the solver, the guidance field, path integration).
+The 3-D time-optimal mode (``hpf_planner.time_optimal.varadhan_3d``, through ``plan_mode.solve_potential``) is
+compared with an independent 26-connected Zermelo grid search (``_grid_search_26``). The climb limit as a vertical
+conductance ``k^2`` is ``hpf_planner.climb_limit``'s (the exact change of variables z' = z / k; tested here against
+an independent anisotropic solve, and through ``plan_3d`` in test_plan_3d.py).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +23,9 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.wind_profile import WindProfile, profile_drift
 from hpf_common.workspace import VoxelMap, Workspace
-from hpf_planner.navigation import descent_direction_cells, guidance_field, integrate_path, integrate_paths
+from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths
 from hpf_planner.solver import SolverOptions, solve_potential
-from hpf_planner.time_optimal import auto_epsilon
-from hpf_planner.walls import drop_into_blocked
-from scipy import ndimage
+from hpf_planner.time_optimal.zermelo import clear_for_offset
 from scipy.sparse.csgraph import dijkstra
 
 from hpf_planner import plan_mode
@@ -107,31 +101,6 @@ def _zermelo_speed(wind: np.ndarray, e: np.ndarray, va: float) -> np.ndarray:
     return np.where((disc >= 0) & (gs > 0), gs, np.nan)
 
 
-@lru_cache(maxsize=256)
-def _segment_shifts(offset: tuple[int, int, int]) -> tuple[tuple[int, int, int], ...]:
-    """Array shifts (dz, dy, dx) of every cell a straight segment from a cell centre to centre + offset touches.
-
-    Conservative: a sample on a cell border counts the cells on both sides (no edge or corner cutting).
-    """
-    o = np.asarray(offset[::-1], dtype=np.float64)  # array order
-    shifts = set()
-    for t in np.linspace(0.0, 1.0, 8 * int(np.max(np.abs(o))) + 1):
-        for eps in itertools.product((-1e-9, 1e-9), repeat=3):
-            shifts.add(tuple(int(v) for v in np.floor(t * o + 0.5 + np.asarray(eps))))
-    return tuple(sorted(shifts))
-
-
-def _clear_for_offset(free: np.ndarray, offset: tuple[int, int, int]) -> np.ndarray:
-    """Boolean ``free.shape``: the segment from each cell to cell + offset (x, y, z cells) stays in free cells."""
-    pad = int(max(abs(v) for v in offset)) + 1
-    padded = np.pad(free, pad, constant_values=False)
-    ok = free.copy()
-    nz, ny, nx = free.shape
-    for dz, dy, dx in _segment_shifts(offset):
-        ok &= padded[pad + dz: pad + dz + nz, pad + dy: pad + dy + ny, pad + dx: pad + dx + nx]
-    return ok
-
-
 # =============================================================================================== 26-connected search
 def _grid_search_26(ws: Workspace, wind: np.ndarray, goal_cell: tuple[int, int, int], va: float = VA) -> np.ndarray:
     """Minimum flight time (s) from every cell TO the goal on the 26-connected grid graph (Dijkstra).
@@ -151,7 +120,7 @@ def _grid_search_26(ws: Workspace, wind: np.ndarray, goal_cell: tuple[int, int, 
         nb = cells + step
         ok = np.all((nb >= 0) & (nb < shape), axis=1)
         a, b = cells[ok], nb[ok]
-        clear = _clear_for_offset(free, off)[tuple(a.T)]
+        clear = clear_for_offset(free, *off, samples_per_cell=8)[tuple(a.T)]
         a, b = a[clear], b[clear]
         fa = np.ravel_multi_index(tuple(a.T), grid.shape)
         fb = np.ravel_multi_index(tuple(b.T), grid.shape)
@@ -168,190 +137,11 @@ def _grid_search_26(ws: Workspace, wind: np.ndarray, goal_cell: tuple[int, int, 
     return dijkstra(graph.T.tocsr(), directed=True, indices=goal_flat).reshape(grid.shape)
 
 
-# =============================================================================================== 3-D time-optimal
-def _selling_3d(tensors: np.ndarray, max_iter: int = 200) -> tuple[np.ndarray, np.ndarray]:
-    """Selling's decomposition of 3x3 SPD tensors: ``D = sum_k rho_k e_k e_k^T``, rho_k >= 0, 6 integer offsets.
-
-    Superbase (b0..b3) of Z^3, sum 0; while some ``b_i^T D b_j > 0``: ``b_i -> -b_i``, ``b_k -> b_k + b_i``,
-    ``b_l -> b_l + b_i`` (k, l the other two). Then ``rho_ij = -b_i^T D b_j`` and ``e_ij = b_k x b_l``.
-    Returns weights (n, 6) and offsets (n, 6, 3) in (x, y, z) order.
-    """
-    d = np.asarray(tensors, dtype=np.float64)
-    n = d.shape[0]
-    base = np.broadcast_to(np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [-1, -1, -1]], dtype=np.int64), (n, 4, 3)).copy()
-    pairs = list(itertools.combinations(range(4), 2))
-    others = [tuple(k for k in range(4) if k not in p) for p in pairs]
-    tol = 1e-12 * np.abs(d).reshape(n, 9).max(axis=1)
-
-    def dots() -> np.ndarray:
-        return np.stack([np.einsum("ni,nij,nj->n", base[:, i], d, base[:, j]) for i, j in pairs], axis=1)
-
-    for _ in range(max_iter):
-        dt = dots()
-        bad = dt > tol[:, None]
-        todo = np.flatnonzero(bad.any(axis=1))
-        if todo.size == 0:
-            break
-        which = np.argmax(bad[todo], axis=1)
-        ii = np.array([p[0] for p in pairs])[which]
-        kk = np.array([o[0] for o in others])[which]
-        ll = np.array([o[1] for o in others])[which]
-        bi = base[todo, ii].copy()
-        base[todo, ii] = -bi
-        base[todo, kk] += bi
-        base[todo, ll] += bi
-    else:
-        raise AssertionError("Selling's algorithm did not terminate")
-    dt = dots()
-    offsets = np.stack([np.cross(base[:, k], base[:, ll]) for k, ll in others], axis=1)
-    return np.maximum(-dt, 0.0), offsets
-
-
-def _time_optimal_3d(ws: Workspace, drift: DriftTemplate | None, goal: tuple[float, float, float], va: float = VA
-                     ) -> tuple[np.ndarray, GuidanceField, float]:
-    """PROTOTYPE of the 3-D time-optimal mode: travel time T (s), its ground-track guidance and eps.
-
-    The linear scheme of ``hpf_planner.time_optimal.varadhan`` (BBM 2021) in 3-D:
-    ``u - eps^2 Tr(A Hess u) - 2 eps <w, grad u> = 0``, ``A = va^2 I - w w^T``, u = 1 at the goal, 0 in obstacles,
-    ``T = -eps log u``; Tr(A Hess u) by the 3-D Selling decomposition, the drift term centred on the same offsets
-    where monotone (``|<A^-1 w, e_k>| <= eps``), upwind elsewhere. Without the log-domain scaling of the 2-D code
-    (these grids keep u above 1e-300). Guidance: the ground-track direction ``va h + w``, h = -grad T / |grad T|.
-    """
-    grid, free = ws.grid, ws.free
-    h = ws.resolution_m
-    goal_cell = ws.require_free("goal", goal)
-    labels, _ = ndimage.label(free)
-    reach = labels == labels[goal_cell]
-    wind = np.zeros((3, *grid.shape)) if drift is None else np.array(drift.on_grid(grid).components)
-    cells = np.argwhere(reach)
-    w = wind[:, reach].T  # (n, 3) in cell order of argwhere (row-major)
-    lam = va * va - np.sum(w * w, axis=1)
-    assert np.all(lam > 0), "prototype: wind must stay below the airspeed"
-    tensors = va * va * np.eye(3)[None] - w[:, :, None] * w[:, None, :]
-    rho, off = _selling_3d(tensors / (h * h))
-    drift_c = np.einsum("ni,nki->nk", w / lam[:, None], off * h)  # <A^-1 w, h e_k>, s
-    max_wind = float(np.sqrt(np.max(np.sum(w * w, axis=1), initial=0.0)))
-    eps = auto_epsilon(grid, va, max_wind)  # the 2-D rule: eps * va ~ 0.7-1.3 cells on these grids
-    flat = np.ravel_multi_index(tuple(cells.T), grid.shape)
-    pos = np.full(reach.size, -1, dtype=np.int64)
-    pos[flat] = np.arange(flat.size)
-    diag = np.ones(flat.size)
-    rows, cols, vals = [], [], []
-    shape = np.asarray(grid.shape)
-    clear_cache: dict[tuple[int, int, int], np.ndarray] = {}
-    for k in range(6):
-        r, c = rho[:, k], drift_c[:, k]
-        centred = np.abs(c) <= eps
-        plus = np.where(centred, eps * r * (eps + c), eps * r * (eps + 2.0 * np.maximum(c, 0.0)))
-        minus = np.where(centred, eps * r * (eps - c), eps * r * (eps + 2.0 * np.maximum(-c, 0.0)))
-        for sign, coef in ((1, plus), (-1, minus)):
-            step = sign * off[:, k, ::-1]  # array order
-            nb = cells + step
-            inside = np.all((nb >= 0) & (nb < shape), axis=1)
-            ok = inside.copy()
-            for o in {tuple(int(v) for v in s) for s in (sign * off[inside, k])}:
-                if o not in clear_cache:
-                    clear_cache[o] = _clear_for_offset(reach, o)
-                sel = inside & np.all(sign * off[:, k] == np.asarray(o), axis=1)
-                ok[sel] = clear_cache[o][tuple(cells[sel].T)]
-            diag += coef
-            keep = ok & (coef > 0)
-            rows.append(np.flatnonzero(keep))
-            cols.append(pos[np.ravel_multi_index(tuple(nb[keep].T), grid.shape)])
-            vals.append(-coef[keep])
-    r_all, c_all, v_all = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-    g = int(pos[np.ravel_multi_index(goal_cell, grid.shape)])
-    keep = r_all != g
-    diag[g] = 1.0
-    n = flat.size
-    mat = sp.csr_matrix((np.concatenate([v_all[keep], diag]), (np.concatenate([r_all[keep], np.arange(n)]),
-                                                               np.concatenate([c_all[keep], np.arange(n)]))),
-                        shape=(n, n))
-    rhs = np.zeros(n)
-    rhs[g] = 1.0
-    lu = spla.splu(mat.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-    u = lu.solve(rhs)
-    assert np.all(u > 1e-300), f"prototype: u underflows (min {u.min():.3g}); needs the log-domain scaling"
-    travel = np.full(grid.shape, np.inf)
-    travel[reach] = -eps * np.log(u)
-    travel[goal_cell] = 0.0
-    return travel, _ground_track_guidance(ws, travel, wind, va, goal_cell), eps
-
-
-def _ground_track_guidance(ws: Workspace, travel: np.ndarray, wind: np.ndarray, va: float,
-                           goal_cell: tuple[int, ...]) -> GuidanceField:
-    """Unit ground-track direction ``va h + w`` (h the optimal heading -grad T/|grad T|), no part into walls."""
-    finite = np.isfinite(travel) & ws.free
-    grads = []
-    for ax in range(3):
-        fwd, bwd = np.roll(travel, -1, axis=ax), np.roll(travel, 1, axis=ax)
-        fok, bok = np.roll(finite, -1, axis=ax), np.roll(finite, 1, axis=ax)
-        edge_hi = [slice(None)] * 3
-        edge_lo = [slice(None)] * 3
-        edge_hi[ax], edge_lo[ax] = slice(-1, None), slice(0, 1)
-        fok[tuple(edge_hi)] = False
-        bok[tuple(edge_lo)] = False
-        with np.errstate(invalid="ignore"):
-            g = np.where(fok & bok, (fwd - bwd) / 2, np.where(fok, fwd - travel, np.where(bok, travel - bwd, 0.0)))
-        grads.append(np.where(finite, g, 0.0) / ws.resolution_m)
-    heading = -np.stack(grads[::-1])  # world order
-    norm = np.sqrt(np.sum(heading**2, axis=0))
-    heading = np.where(norm > 0, heading / np.where(norm > 0, norm, 1.0), 0.0)
-    d = np.where(norm > 0, va * heading + wind, 0.0)
-    d = drop_into_blocked(d, finite)
-    potential = np.where(finite, travel / (np.max(travel[finite]) * (1 + 1e-6)), 1.0)
-    norm = np.sqrt(np.sum(d**2, axis=0))
-    stuck = finite & (norm <= 1e-12 * max(float(norm.max()), 1.0))
-    stuck[goal_cell] = False
-    if np.any(stuck):
-        d = np.where(stuck[None], descent_direction_cells(potential, finite, goal_cell), d)
-        norm = np.sqrt(np.sum(d**2, axis=0))
-    d = np.where(norm > 0, d / np.where(norm > 0, norm, 1.0), 0.0)
-    d[:, goal_cell[0], goal_cell[1], goal_cell[2]] = 0.0
-    return GuidanceField(ws.grid, potential, d, goal_cell=goal_cell)
-
-
-# =============================================================================================== climb limit
-def _climb_limited(heights: HeightMap, ceiling_m: float, k: float) -> tuple[Workspace, GridSpec]:
-    """PROTOTYPE of the climb limit: the vertical conductance ``k^2`` as a change of variables z' = z / k.
-
-    The terrain is voxelised with layers ``k h`` thick (h the horizontal cell); the solver sees cubic cells of side h
-    (z' = z / k), where ``div(Fu grad' V) = 0`` is ``div(Fu diag(1, 1, k^2) grad V) = 0`` in physical coordinates
-    (FV face coefficients: x faces ``dy dz / dx = k h``, z faces ``k^2 dx dy / dz = k h``: the same matrix). Returns
-    the stretched workspace and the physical grid.
-    """
-    h = heights.grid.resolution_m
-    vm = voxelize(heights, VerticalLimits(0.0, ceiling_m, k * h))
-    stretched = GridSpec(vm.grid.origin[:2] + (vm.grid.origin[2] / k,), (h, h, h), vm.grid.shape)
-    return Workspace(stretched, vm.occupied), vm.grid
-
-
-def _stretch(points: np.ndarray, k: float, *, inverse: bool = False) -> np.ndarray:
-    """Physical points -> stretched ones (z' = z / k), or back."""
-    p = np.array(points, dtype=np.float64)
-    p[..., 2] = p[..., 2] * k if inverse else p[..., 2] / k
-    return p
-
-
-def _stretch_drift(drift: DriftTemplate, stretched: GridSpec, k: float) -> DriftTemplate:
-    """The physical drift on the stretched grid: a velocity, so w' = w / k (u, v unchanged)."""
-    comps = np.array(drift.components)
-    comps[2] /= k
-    return DriftTemplate(stretched, comps, drift.valid_from_s, drift.name + " (stretched)")
-
-
-def _flight_path_angles(points: np.ndarray, window_m: float) -> np.ndarray:
-    """|gamma| (rad) of a physical path over consecutive pieces of ``window_m`` of horizontal distance.
-
-    (Over a window rather than per integration step: the steps follow the voxel staircase of the terrain layers.)
-    """
-    d = np.diff(points, axis=0)
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(d[:, 0], d[:, 1]))])
-    marks = np.arange(0.0, s[-1], window_m)
-    z = np.interp(np.append(marks, s[-1]), s, points[:, 2])
-    run = np.diff(np.append(marks, s[-1]))
-    keep = run > 0.25 * window_m
-    return np.arctan2(np.abs(np.diff(z))[keep], run[keep])
+def _time_optimal_3d(ws: Workspace, drift: DriftTemplate | None, goal: tuple[float, float, float],
+                     start: tuple[float, float, float]) -> tuple[np.ndarray, GuidanceField]:
+    """The planner's 3-D time-optimal mode: travel time T (s) and its guidance, through ``plan_mode``."""
+    sol = plan_mode.solve_potential(ws, drift, start, goal, SolverOptions(utility="time-optimal", airspeed_mps=VA))
+    return sol.travel_time_s, guidance_field(ws, sol)
 
 
 # =============================================================================================== (a) analytic slab
@@ -503,7 +293,7 @@ def _uniform(vm: VoxelMap, u: float, v: float, w: float) -> DriftTemplate:
 
 
 TIME_OPTIMAL_CASES = {
-    # name: (voxels, drift of the voxels, start, goal); measured plan / 26-search ratios 0.92, 1.006, 0.94, 1.016, 0.99
+    # name: (voxels, drift of the voxels, start, goal); measured plan / 26-search: 0.918, 1.003, 0.936, 0.990, 0.958
     "diagonal tailwind, climbing": (_flat_box, lambda vm: _uniform(vm, 6.0, 2.0, 0.0), (25.0, 25.0, 15.0),
                                     (295.0, 255.0, 65.0)),
     "headwind with an updraft": (_flat_box, lambda vm: _uniform(vm, -6.0, 0.0, 1.0), (25.0, 155.0, 15.0),
@@ -514,6 +304,11 @@ TIME_OPTIMAL_CASES = {
                               (295.0, 155.0, 15.0)),
     "town, quartering shear": (_small_town, lambda vm: _shear_over(vm, 3.0, 3.0, 0.25, None), (15.0, 15.0, 5.0),
                                (305.0, 305.0, 5.0)),
+    # strong wind, where the scheme's drift term is upwind on many offsets: measured 1.004 and 0.945
+    "headwind at 0.72 va": (_flat_box, lambda vm: _uniform(vm, -10.8, 0.0, 0.0), (25.0, 155.0, 15.0),
+                            (295.0, 155.0, 15.0)),
+    "ridge, strong tailwind shear (9 m/s at 10 m)": (_small_ridge, lambda vm: _shear_over(vm, 9.0, 0.0, 0.35),
+                                                     (25.0, 155.0, 15.0), (295.0, 155.0, 15.0)),
 }
 
 
@@ -523,7 +318,7 @@ def test_time_optimal_3d_plan_within_3_percent_of_a_26_connected_search(case):
     vm = make_voxels()
     ws = _workspace(vm)
     drift = make_drift(vm)
-    travel, guidance, eps = _time_optimal_3d(ws, drift, goal)
+    travel, guidance = _time_optimal_3d(ws, drift, goal, start)
     path = integrate_path(guidance, ws, start, goal)
     assert path.reached, path.status
     _assert_paths_stay_free(ws, [path.points])
@@ -544,31 +339,11 @@ def test_time_optimal_3d_climbs_into_the_tailwind_aloft():
     tops = {}
     for sign in (1.0, -1.0):  # the shear makes the wind grow with height: climb for a tailwind, stay low in a headwind
         drift = _shear_over(vm, 4.0 * sign, 0.0, 0.35)
-        _, guidance, _ = _time_optimal_3d(ws, drift, goal)
+        _, guidance = _time_optimal_3d(ws, drift, goal, start)
         path = integrate_path(guidance, ws, start, goal)
         assert path.reached
         tops[sign] = float(path.points[:, 2].max())
     assert tops[1.0] > tops[-1.0] + 10.0, tops  # measured 72 m and 58 m over a 50 m ridge
-
-
-def test_selling_3d_decomposition_is_exact():
-    rng = np.random.default_rng(3)
-    w = rng.normal(size=(500, 3))
-    w *= (rng.uniform(0.0, 0.9, 500) * VA / np.linalg.norm(w, axis=1))[:, None]
-    tensors = VA**2 * np.eye(3)[None] - w[:, :, None] * w[:, None, :]
-    rho, off = _selling_3d(tensors)
-    assert np.all(rho >= 0)
-    rebuilt = np.einsum("nk,nki,nkj->nij", rho, off.astype(float), off.astype(float))
-    np.testing.assert_allclose(rebuilt, tensors, atol=1e-9 * VA**2)
-
-
-@pytest.mark.xfail(raises=ValueError, strict=True,
-                   reason="hpf_planner.time_optimal is 2-D only (workspace_parts, Selling 2x2, 16-neighbour Dijkstra);"
-                          " the 3-D prototype above is what it needs (docs/three_d.md)")
-def test_time_optimal_mode_accepts_a_3d_workspace():
-    vm = _flat_box()
-    plan_mode.solve_potential(_workspace(vm), _uniform(vm, 3.0, 0.0, 0.0), (25.0, 25.0, 15.0), (295.0, 255.0, 65.0),
-                              SolverOptions(utility="time-optimal"))
 
 
 # =============================================================================================== climb limit
@@ -603,49 +378,43 @@ def _anisotropic_reference(occupied: np.ndarray, spacing: tuple[float, float, fl
     return out
 
 
-def test_climb_stretch_is_exactly_an_anisotropic_vertical_conductance():
+@pytest.mark.parametrize("layer_m", [20.0 * math.tan(math.radians(15.0)), 10.0])
+def test_climb_stretch_is_exactly_an_anisotropic_vertical_conductance(layer_m):
+    """``climb_limit.stretched_workspace`` (z' = z / k) solved isotropically IS div(diag(1, 1, k^2) grad V) = 0 on the
+    physical voxels, on layers of k h (cubic stretched cells) and of any other thickness; guidance maps back."""
+    from hpf_planner.climb_limit import physical_guidance, stretch_points, stretched_workspace
+
     g2 = GridSpec.square((0.0, 0.0), 20.0, (16, 20))
     x = g2.cell_centres()[0]
     hm = HeightMap(g2, 40.0 * np.exp(-((x - 200.0) / 50.0) ** 2))
     k = math.tan(math.radians(15.0))
-    ws, physical = _climb_limited(hm, 80.0, k)
-    assert physical.spacing_m == pytest.approx((20.0, 20.0, 20.0 * k)) and ws.grid.spacing_m == (20.0, 20.0, 20.0)
+    vm = voxelize(hm, VerticalLimits(0.0, 80.0, layer_m))
+    physical = Workspace(vm.grid, vm.occupied)
+    ws = stretched_workspace(physical, k)
+    assert ws.grid.spacing_m == pytest.approx((20.0, 20.0, layer_m / k)) and np.array_equal(ws.occupied, vm.occupied)
     start, goal = np.array([30.0, 150.0, 10.0]), np.array([370.0, 170.0, 30.0])
-    sol = solve_potential(ws, None, _stretch(start, k), _stretch(goal, k), SolverOptions(utility="harmonic"))
-    ref = _anisotropic_reference(ws.occupied, physical.spacing_m, k, sol.start_index, sol.goal_index)
+    sol = solve_potential(ws, None, stretch_points(start, k), stretch_points(goal, k),
+                          SolverOptions(utility="harmonic"))
+    assert sol.start_index == physical.require_free("start", start)
+    ref = _anisotropic_reference(ws.occupied, physical.grid.spacing_m, k, sol.start_index, sol.goal_index)
     free = ws.free
     np.testing.assert_allclose(sol.potential[free], ref[free], atol=1e-8)
     # and it is not the isotropic solution on the same physical cells
-    iso = _anisotropic_reference(ws.occupied, physical.spacing_m, 1.0, sol.start_index, sol.goal_index)
+    iso = _anisotropic_reference(ws.occupied, physical.grid.spacing_m, 1.0, sol.start_index, sol.goal_index)
     assert np.abs(iso[free] - ref[free]).max() > 0.05
-
-
-def test_climb_limit_keeps_the_flight_path_angle_over_a_ridge():
-    from drift_forecast.terrain import slope_limited
-
-    gamma = math.radians(15.0)
-    k = math.tan(gamma)
-    g2 = GridSpec.square((0.0, 0.0), 25.0, (32, 32))
-    x = g2.cell_centres()[0]
-    hm = HeightMap(g2, np.where(x > 0, 60.0 * np.exp(-((x - 400.0) / 50.0) ** 2), 0.0))  # 46 degree flanks
-    hm = HeightMap(g2, np.where(hm.height_m < 1.0, 0.0, hm.height_m))
-    start, goal = np.array([30.0, 410.0, 10.0]), np.array([770.0, 390.0, 10.0])
-    worst = {}
-    for label, heights, kk in (("isotropic", hm, 1.0), ("conductance only", hm, k),
-                               ("conductance + slope envelope", slope_limited(hm, k), k)):
-        ws, physical = _climb_limited(heights, 150.0, kk)
-        drift = _stretch_drift(DriftTemplate.from_uv(physical, np.full(physical.shape, 4.0), np.zeros(physical.shape),
-                                                     np.zeros(physical.shape)), ws.grid, kk)
-        s0, g0 = _stretch(start, kk), _stretch(goal, kk)
-        sol = solve_potential(ws, drift, s0, g0, SolverOptions())
-        path = integrate_path(guidance_field(ws, sol), ws, s0, g0, drift=drift)
-        assert path.reached
-        _assert_paths_stay_free(ws, [path.points])
-        angles = _flight_path_angles(_stretch(path.points, kk, inverse=True), 25.0)
-        worst[label] = math.degrees(float(angles.max()))
-    # measured (over 25 m of ground track): 27, 21 and 16 degrees. The conductance k^2 = tan^2 gamma_max alone lets
-    # the path follow a flank steeper than gamma_max; over the slope envelope it climbs at ~45 degrees in the
-    # stretched coordinates, i.e. at ~gamma_max
-    assert worst["isotropic"] > 25.0, worst
-    assert worst["conductance + slope envelope"] <= 15.0 + 2.0, worst
-    assert worst["conductance only"] > worst["conductance + slope envelope"], worst
+    # the physical guidance is the flux direction of the anisotropic equation, -diag(1, 1, k^2) grad V, unit
+    phys = physical_guidance(guidance_field(ws, sol, weighting="gradient"), physical.grid, k)
+    inner = free.copy()
+    for ax in range(3):
+        inner &= np.roll(free, 1, ax) & np.roll(free, -1, ax)
+        edge = [slice(None)] * 3
+        for end in (0, -1):
+            edge[ax] = end
+            inner[tuple(edge)] = False
+    inner[sol.start_index] = inner[sol.goal_index] = False
+    dz, dy, dx = (physical.grid.spacing_m[2], 20.0, 20.0)
+    grad = [(np.roll(ref, -1, ax) - np.roll(ref, 1, ax)) / (2 * d) for ax, d in ((2, dx), (1, dy), (0, dz))]
+    flux = -np.stack([grad[0], grad[1], k * k * grad[2]])
+    flux /= np.linalg.norm(flux, axis=0, keepdims=True)
+    cos = np.sum(flux[:, inner] * phys.direction[:, inner], axis=0)
+    assert cos.min() > 1.0 - 1e-9 and np.allclose(np.linalg.norm(phys.direction[:, inner], axis=0), 1.0)

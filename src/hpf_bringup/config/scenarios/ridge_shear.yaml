@@ -2,8 +2,9 @@
 # whose speed grows with the height above the terrain (power law, alpha 0.3: 3 m/s at 10 m, 7 m/s at 160 m), so
 # that the high route is the faster one (the paper utility's field climbs into it only weakly: docs/three_d.md;
 # wind file: scripts/make_ridge_shear_wind.py). map_node publishes the terrain's voxels on map_3d, planner_node plans in
-# 3-D (dimensions 3) and publishes the 3-D guidance (gx, gy, gz), the controller follows it climb-limited
-# (15 degrees, 2.5 m/s) and the simulator flies over the terrain (a ground voxel is a `ground` crash).
+# 3-D (dimensions 3) for the controller's climb limit (max_flight_path_angle_rad: the vertical conductance on the
+# terrain's slope envelope, docs/three_d.md) and publishes the 3-D guidance (gx, gy, gz), the controller follows it
+# climb-limited (15 degrees, 2.5 m/s) and the simulator flies over the terrain (a ground voxel is a `ground` crash).
 # Workspace: 960 m square of 20 m columns, 12 layers of 20 m up to 240 m; wind in m/s, the velocity of the air mass
 # (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s airspeed. In the deterministic lockstep
 # (the same flight every run; --no-lockstep flies it free-running at the simulator's real_time_factor).
@@ -30,6 +31,8 @@ planner_node:
     utility: paper
     cruise_airspeed_mps: 15.0
     target_radius_m: 25.0
+    # the controller's climb limit in the plan (docs/three_d.md, "Climb and descent limits")
+    max_flight_path_angle_rad: 0.26
 controller_node:
   ros__parameters:
     cruise_speed_mps: 15.0

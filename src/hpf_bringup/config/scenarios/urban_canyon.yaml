@@ -6,8 +6,10 @@
 # north-east corner: the planner chooses between the canyon (the channelled tailwind along the path) and the roofs
 # (the calm-air plan climbs over them to 65 m); it takes the canyon and turns north between the two 90 m towers
 # (docs/three_d.md, "urban_canyon"). map_node publishes the voxels
-# on map_3d, planner_node plans in 3-D with the launch pursuit of the path near the start, the controller follows
-# the 3-D guidance climb-limited (15 degrees, 2.5 m/s) and the simulator reports a building voxel as a crash.
+# on map_3d, planner_node plans in 3-D with the launch pursuit of the path near the start and the controller's
+# climb limit (the vertical conductance only: the slope envelope of the blocks would close the streets), the
+# controller follows the 3-D guidance climb-limited (15 degrees, 2.5 m/s) and the simulator reports a building
+# voxel as a crash.
 # Workspace: 480 m square of 10 m columns, 12 layers of 10 m up to 120 m; wind in m/s, the velocity of the air
 # mass (the direction it moves TOWARD), ENU. Vehicle: small fixed-wing, 15 m/s. In the deterministic lockstep (the
 # same flight every run; --no-lockstep flies it free-running, paced by uav/cmd: max_command_lag_s).
@@ -34,6 +36,9 @@ planner_node:
     utility: paper
     cruise_airspeed_mps: 15.0
     target_radius_m: 25.0
+    # the controller's climb limit in the plan (docs/three_d.md, "Climb and descent limits")
+    max_flight_path_angle_rad: 0.26
+    climb_slope_envelope: false
 controller_node:
   ros__parameters:
     cruise_speed_mps: 15.0

@@ -18,7 +18,8 @@ One subject a module:
 - :mod:`.selling`: Selling's decomposition of the tensor ``A = va^2 I - w w^T`` into stencil offsets;
 - :mod:`.dijkstra`: the grid search with exact Zermelo edge times (a planner, and the solve's log-domain scale);
 - :mod:`.varadhan`: the travel time ``T`` from ONE linear PDE solve (the generalised Varadhan formula);
-- :mod:`.guidance`: the guidance field of a solution, the unit ground-track direction of the optimal flight.
+- :mod:`.guidance`: the guidance field of a solution, the unit ground-track direction of the optimal flight;
+- :mod:`.varadhan_3d`: the same solve and guidance on a 3-D grid (3-D Selling decomposition, 26 directions).
 
 This package knows nothing of the harmonic solver; :func:`hpf_planner.plan_mode.solve_potential` picks between
 the two modes.
@@ -27,9 +28,10 @@ the two modes.
 from .dijkstra import OFFSETS_16, GridSearchResult, edge_graph, zermelo_grid_search
 from .guidance import GUIDANCE_SMOOTHING as GUIDANCE_SMOOTHING
 from .guidance import time_optimal_guidance
-from .selling import selling_decomposition
+from .selling import selling_decomposition, selling_decomposition_3d
 from .varadhan import WIND_EXPONENT as WIND_EXPONENT
 from .varadhan import TimeOptimalOptions, TimeOptimalSolution, assemble, auto_epsilon, solve_time_optimal
+from .varadhan_3d import solve_time_optimal_3d, time_optimal_guidance_3d
 from .zermelo import prepare_wind, zermelo_ground_speed
 
 __all__ = [
@@ -37,9 +39,12 @@ __all__ = [
     "TimeOptimalSolution",
     "GridSearchResult",
     "solve_time_optimal",
+    "solve_time_optimal_3d",
     "time_optimal_guidance",
+    "time_optimal_guidance_3d",
     "zermelo_grid_search",
     "selling_decomposition",
+    "selling_decomposition_3d",
     "auto_epsilon",
     "zermelo_ground_speed",
 ]

@@ -1,4 +1,4 @@
-"""Selling's decomposition of 2x2 symmetric positive definite tensors into integer offsets (vectorised).
+"""Selling's decomposition of 2x2 and 3x3 symmetric positive definite tensors into integer offsets (vectorised).
 
 ``D = sum_k rho_k e_k e_k^T`` with ``rho_k >= 0`` and ``e_k`` the three perpendiculars of an obtuse superbase,
 found by Selling's reduction (flip the superbase while a pair of its vectors has a positive D-scalar product).
@@ -7,9 +7,11 @@ The varadhan scheme takes second differences of ``u`` along the ``e_k`` (a monot
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
-__all__ = ["selling_decomposition"]
+__all__ = ["selling_decomposition", "selling_decomposition_3d"]
 
 
 def selling_decomposition(tensors: np.ndarray, *, max_iter: int = 200) -> tuple[np.ndarray, np.ndarray]:
@@ -65,3 +67,55 @@ def selling_decomposition(tensors: np.ndarray, *, max_iter: int = 200) -> tuple[
         offsets[:, k, 1] = ek[:, 0]
     del rows
     return np.maximum(weights, 0.0), offsets
+
+
+def selling_decomposition_3d(tensors: np.ndarray, *, max_iter: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """Selling's decomposition of 3x3 symmetric positive definite tensors: six weights and integer offsets.
+
+    The superbase ``b0..b3`` of Z^3 (sum 0) is reduced while some ``b_i^T D b_j > 0``: ``b_i -> -b_i``,
+    ``b_k -> b_k + b_i``, ``b_l -> b_l + b_i`` (k, l the other two). Then ``rho_ij = -b_i^T D b_j >= 0`` and
+    ``e_ij = b_k x b_l``, and ``D = sum rho_ij e_ij e_ij^T`` exactly. Vectorised over cells.
+
+    Parameters
+    ----------
+    tensors : ndarray
+        (n, 3, 3) symmetric positive definite.
+    max_iter : int
+        Superbase updates allowed.
+
+    Returns
+    -------
+    weights : ndarray
+        (n, 6) rho >= 0.
+    offsets : ndarray
+        (n, 6, 3) int64 in (x, y, z) order.
+    """
+    d = np.asarray(tensors, dtype=np.float64)
+    if d.ndim != 3 or d.shape[1:] != (3, 3):
+        raise ValueError(f"tensors must have shape (n, 3, 3), got {d.shape}")
+    n = d.shape[0]
+    base = np.broadcast_to(np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [-1, -1, -1]], dtype=np.int64),
+                           (n, 4, 3)).copy()
+    pairs = list(itertools.combinations(range(4), 2))
+    others = [tuple(k for k in range(4) if k not in p) for p in pairs]
+    first, third, fourth = (np.array(v) for v in ([p[0] for p in pairs], [o[0] for o in others],
+                                                  [o[1] for o in others]))
+    tol = 1e-12 * np.maximum(np.abs(d).reshape(n, 9).max(axis=1), 1e-300)
+
+    def dots() -> np.ndarray:
+        return np.stack([np.einsum("ni,nij,nj->n", base[:, i], d, base[:, j]) for i, j in pairs], axis=1)
+
+    for _ in range(max_iter):
+        bad = dots() > tol[:, None]
+        todo = np.flatnonzero(bad.any(axis=1))
+        if todo.size == 0:
+            break
+        which = np.argmax(bad[todo], axis=1)
+        bi = base[todo, first[which]].copy()
+        base[todo, first[which]] = -bi
+        base[todo, third[which]] += bi
+        base[todo, fourth[which]] += bi
+    else:
+        raise ValueError("Selling decomposition did not terminate: tensors not positive definite?")
+    offsets = np.stack([np.cross(base[:, k], base[:, m]) for k, m in others], axis=1)
+    return np.maximum(-dots(), 0.0), offsets

@@ -8,6 +8,7 @@ hold position (the problem is not controllable): :func:`prepare_wind` clips the 
 from __future__ import annotations
 
 import functools
+import itertools
 from typing import Any
 
 import numpy as np
@@ -15,7 +16,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 
 __all__ = ["zermelo_ground_speed", "workspace_parts", "goal_cell", "prepare_wind", "clear_for_offset",
-           "segment_clear"]
+           "segment_clear", "segment_shifts"]
 
 
 def zermelo_ground_speed(wind: np.ndarray, direction: np.ndarray, airspeed_mps: float) -> np.ndarray:
@@ -77,30 +78,30 @@ def prepare_wind(
     return wind * scale, max_ratio, uncontrollable, clipped
 
 
-@functools.lru_cache(maxsize=256)
-def _segment_shifts(ox: int, oy: int) -> tuple[tuple[int, int], ...]:
-    """Cell shifts (drow, dcol) a straight segment from a cell centre to centre + (ox, oy) cells touches.
+@functools.lru_cache(maxsize=512)
+def segment_shifts(offset: tuple[int, ...], samples_per_cell: int = 4) -> tuple[tuple[int, ...], ...]:
+    """Array shifts (..., drow, dcol) of the cells a segment from a cell centre to centre + ``offset`` touches.
 
-    Conservative: a sample on a cell border counts the cells on both sides (no corner cutting).
+    ``offset`` in cells, world order (x, y[, z]). Sampled ``samples_per_cell`` times per cell of the longest axis;
+    conservative: a sample on a cell border counts the cells on every side (no edge or corner cutting).
     """
+    o = np.asarray(offset[::-1], dtype=np.float64)  # array order
     shifts = set()
-    steps = 4 * max(abs(ox), abs(oy), 1)
-    for t in np.linspace(0.0, 1.0, steps + 1):
-        fr, fc = t * oy, t * ox
-        for dr in (-1e-9, 1e-9):
-            for dc in (-1e-9, 1e-9):
-                shifts.add((int(np.floor(fr + 0.5 + dr)), int(np.floor(fc + 0.5 + dc))))
+    for t in np.linspace(0.0, 1.0, samples_per_cell * max(int(np.max(np.abs(o))), 1) + 1):
+        for side in itertools.product((-1e-9, 1e-9), repeat=o.size):
+            shifts.add(tuple(int(v) for v in np.floor(t * o + 0.5 + np.asarray(side))))
     return tuple(sorted(shifts))
 
 
-def clear_for_offset(free: np.ndarray, ox: int, oy: int) -> np.ndarray:
-    """Boolean ``free.shape``: the segment from each cell to cell + (ox, oy) stays in free cells."""
-    ny, nx = free.shape
-    pad = max(abs(ox), abs(oy)) + 1
+def clear_for_offset(free: np.ndarray, *offset: int, samples_per_cell: int = 4) -> np.ndarray:
+    """Boolean ``free.shape``: the segment from each cell to cell + ``offset`` (cells, x, y[, z]) stays free."""
+    if len(offset) != free.ndim:
+        raise ValueError(f"offset {offset} has {len(offset)} components for a {free.ndim}-D mask")
+    pad = max(abs(int(v)) for v in offset) + 1
     padded = np.pad(free, pad, constant_values=False)
     ok = free.copy()
-    for dr, dc in _segment_shifts(ox, oy):
-        ok &= padded[pad + dr : pad + dr + ny, pad + dc : pad + dc + nx]
+    for shift in segment_shifts(tuple(int(v) for v in offset), samples_per_cell):
+        ok &= padded[tuple(slice(pad + d, pad + d + n) for d, n in zip(shift, free.shape))]
     return ok
 
 
