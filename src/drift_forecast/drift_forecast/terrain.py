@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 from hpf_common.grid import GridSpec
+from hpf_common.slope_envelope import slope_envelope
 from hpf_common.workspace import VoxelMap
 
 from .maps import _as_number, _read_yaml
@@ -94,12 +95,6 @@ _KEY_RASTER_TYPE = 1025  # 1 PixelIsArea, 2 PixelIsPoint
 _KEY_LINEAR_UNITS = 3076  # 9001 metre
 _KEY_VERTICAL_UNITS = 4099  # 9001 metre
 _METRE = 9001
-#: The 16-neighbour offsets (rows, cols) of :func:`slope_limited` and the largest ratio of their chamfer distance
-#: (exact step lengths 1, sqrt 2, sqrt 5) to the Euclidean one (between the (1, 0) and (2, 1) directions).
-_CHAMFER_OFFSETS = tuple((di, dj) for di in range(-2, 3) for dj in range(-2, 3)
-                         if (di, dj) != (0, 0) and max(abs(di), abs(dj)) <= 2 and min(abs(di), abs(dj)) <= 1
-                         and (abs(di), abs(dj)) != (2, 0) and (abs(di), abs(dj)) != (0, 2))
-CHAMFER_16_MAX_RATIO = 1.0274863
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,34 +211,14 @@ def slope_limited(height_map: HeightMap, max_grade: float) -> HeightMap:
     chamfer distance overestimates the Euclidean one by at most ``CHAMFER_16_MAX_RATIO`` (2.7 %); the cone slope is
     ``max_grade / CHAMFER_16_MAX_RATIO``, so the result's slope is <= ``max_grade`` in every direction (and up to
     2.7 % gentler than needed along the axes). Unknown columns (+inf) stay unknown and do not spread.
-    The planner's climb limit uses the same algorithm on arrays (``hpf_planner.climb_limit.slope_envelope``: the
-    planner core does not import this package; a test there checks that the two agree).
+    :func:`hpf_common.slope_envelope.slope_envelope` on the map's heights (the planner's climb limit uses it too).
 
     Raises
     ------
     ValueError
         ``max_grade`` not a finite number > 0.
     """
-    if isinstance(max_grade, bool) or not isinstance(max_grade, int | float | np.floating | np.integer) \
-            or not math.isfinite(max_grade) or max_grade <= 0:
-        raise ValueError(f"max_grade must be a finite number > 0, got {max_grade!r}")
-    known = np.isfinite(height_map.height_m)
-    h = np.where(known, height_map.height_m, -np.inf)
-    if not known.any():
-        return height_map
-    drop = float(max_grade) / CHAMFER_16_MAX_RATIO * height_map.grid.resolution_m
-    ny, nx = h.shape
-    rise = float(h[known].max() - h[known].min())
-    for _ in range(int(math.ceil(rise / drop)) + 2):  # every pass carries a cone one cell further
-        new = h.copy()
-        for di, dj in _CHAMFER_OFFSETS:
-            dst = (slice(max(di, 0), ny + min(di, 0)), slice(max(dj, 0), nx + min(dj, 0)))
-            src = (slice(max(-di, 0), ny + min(-di, 0)), slice(max(-dj, 0), nx + min(-dj, 0)))
-            np.maximum(new[dst], h[src] - drop * math.hypot(di, dj), out=new[dst])
-        if np.array_equal(new, h):
-            break
-        h = new
-    return HeightMap(height_map.grid, np.where(known, h, np.inf))
+    return HeightMap(height_map.grid, slope_envelope(height_map.height_m, height_map.grid.resolution_m, max_grade))
 
 
 def buildings_height_map(

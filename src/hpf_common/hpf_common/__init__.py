@@ -14,10 +14,13 @@ ROS-free core (numpy; scipy.ndimage for the workspace):
   follows).
 - :mod:`hpf_common.wind_profile`: wind that changes with height, 3-D templates from a 2-D field and a log or
   power-law profile (``WindProfile``, ``profile_drift``), or from stacked layers (``layered_drift``).
+- :mod:`hpf_common.slope_envelope`: the lowest surface above a height field that a climb-limited vehicle can
+  follow (the terrain files and the planner's climb limit).
 - :mod:`hpf_common.liveness`: ``Liveness`` and ``Beat``, heartbeats on a steady clock.
 
 ROS layer (:mod:`hpf_common.ros`, imported only by nodes and codecs): running a node and the managed-node
 base class, one QoS profile per topic, parameter declaration, the status builder, stamps.
 """
 
-__all__ = ["grid", "guidance", "interpolate", "liveness", "template", "timeline", "wind_profile", "workspace"]
+__all__ = ["grid", "guidance", "interpolate", "liveness", "slope_envelope", "template", "timeline", "wind_profile",
+           "workspace"]

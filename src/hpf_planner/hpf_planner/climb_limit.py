@@ -14,8 +14,8 @@ A fixed-wing climbs and descends at most at its flight-path angle ``gamma_max``.
    no local minima, no flux into obstacles). It is not by itself a bound on the angle: a path that follows a
    flank steeper than ``gamma_max`` climbs as steeply as the flank, and at a vertical wall nothing bounds it.
 2. **The slope envelope** of the terrain (``slope_envelope=True``, for terrain from a height map):
-   :func:`slope_envelope` of the ground heights at ``k`` (the algorithm of
-   :func:`drift_forecast.terrain.slope_limited`, on arrays: the core does not import drift_forecast), the lowest
+   :func:`hpf_common.slope_envelope.slope_envelope` of the ground heights at ``k`` (as
+   :func:`drift_forecast.terrain.slope_limited` on a height map), the lowest
    surface above the ground whose slope is nowhere above ``k``; the voxels below it are blocked for the solve
    (:func:`envelope_workspace`). A path over it can be flown. A start or goal inside it is refused
    (:func:`require_above_envelope`, one ``ValueError``): the vehicle could not climb out over the terrain. It
@@ -35,19 +35,14 @@ from dataclasses import dataclass
 import numpy as np
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
+from hpf_common.slope_envelope import slope_envelope
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 
 __all__ = ["ClimbLimit", "ENVELOPE_POTENTIAL_SLOPE", "envelope_heights", "envelope_workspace",
            "extend_below_envelope", "flight_path_angles", "physical_guidance", "require_above_envelope",
-           "slope_envelope", "stretch_drift", "stretch_points", "stretched_workspace", "steepest_flight_path_angle_rad"]
+           "stretch_drift", "stretch_points", "stretched_workspace", "steepest_flight_path_angle_rad"]
 
-#: The 16-neighbour offsets (rows, cols) of :func:`slope_envelope` and the largest ratio of their chamfer distance
-#: (exact step lengths 1, sqrt 2, sqrt 5) to the Euclidean one (as ``drift_forecast.terrain``'s).
-_CHAMFER_OFFSETS = tuple((di, dj) for di in range(-2, 3) for dj in range(-2, 3)
-                         if (di, dj) != (0, 0) and min(abs(di), abs(dj)) <= 1
-                         and (abs(di), abs(dj)) not in ((2, 0), (0, 2)))
-CHAMFER_16_MAX_RATIO = 1.0274863
 #: Rise of the potential below the envelope per metre of depth under the first guided voxel (V is in [0, 1]).
 ENVELOPE_POTENTIAL_SLOPE = 1e-7
 
@@ -124,39 +119,6 @@ def physical_guidance(field: GuidanceField, grid: GridSpec, k: float) -> Guidanc
     norm = np.sqrt(np.sum(d * d, axis=0))
     d = np.where(norm > 0, d / np.where(norm > 0, norm, 1.0), 0.0)
     return GuidanceField(grid, field.potential, d, field.valid_from_s, field.template_index, field.goal_cell)
-
-
-def slope_envelope(height_m: np.ndarray, resolution_m: float, max_grade: float) -> np.ndarray:
-    """The lowest surface at or above ``height_m`` (``(ny, nx)``, m) whose slope nowhere exceeds ``max_grade``.
-
-    ``h'(p) = max_q (h(q) - g |p - q|)``, the upper envelope of cones of slope g on every column, by relaxation over
-    the 16-neighbour stencil (offsets (1, 0), (1, 1), (2, 1) and their symmetries, exact lengths), whose chamfer
-    distance overestimates the Euclidean one by at most ``CHAMFER_16_MAX_RATIO`` (2.7 %); the cones' slope is
-    ``max_grade / CHAMFER_16_MAX_RATIO``, so the result's slope is <= ``max_grade`` in every direction. Unknown
-    columns (+inf) stay unknown and do not spread. The same as :func:`drift_forecast.terrain.slope_limited` on a
-    height map (tested), on arrays.
-    """
-    if isinstance(max_grade, bool) or not isinstance(max_grade, int | float | np.floating | np.integer) \
-            or not math.isfinite(max_grade) or max_grade <= 0:
-        raise ValueError(f"max_grade must be a finite number > 0, got {max_grade!r}")
-    heights = np.asarray(height_m, dtype=np.float64)
-    known = np.isfinite(heights)
-    if not known.any():
-        return heights.copy()
-    h = np.where(known, heights, -np.inf)
-    drop = float(max_grade) / CHAMFER_16_MAX_RATIO * float(resolution_m)
-    ny, nx = h.shape
-    rise = float(h[known].max() - h[known].min())
-    for _ in range(int(math.ceil(rise / drop)) + 2):  # every pass carries a cone one cell further
-        new = h.copy()
-        for di, dj in _CHAMFER_OFFSETS:
-            dst = (slice(max(di, 0), ny + min(di, 0)), slice(max(dj, 0), nx + min(dj, 0)))
-            src = (slice(max(-di, 0), ny + min(-di, 0)), slice(max(-dj, 0), nx + min(-dj, 0)))
-            np.maximum(new[dst], h[src] - drop * math.hypot(di, dj), out=new[dst])
-        if np.array_equal(new, h):
-            break
-        h = new
-    return np.where(known, h, np.inf)
 
 
 def envelope_heights(workspace: Workspace, ground_m: np.ndarray, k: float) -> np.ndarray:

@@ -217,6 +217,9 @@ def extend_into_margin(field: GuidanceField, ws: Workspace, radius_m: float, *, 
         if not np.any(step):
             break
         ahead = np.where(step, nxt, ahead)
+    # a radius under the first (diagonal) step leaves no cell ahead: then toward the first step's cell
+    stay = ahead == cells
+    ahead[stay] = pred[cells[stay]]
     toward = centres[ahead] - centres[cells]
     toward /= np.linalg.norm(toward, axis=1, keepdims=True)
     mixed = dirs[:, src].T + (push * dist[cells] / r)[:, None] * toward

@@ -156,6 +156,22 @@ def test_every_free_cell_margin_included_reaches_the_goal(drift_spec: str, utili
     assert sum(r.guard_moves for r in results) == 0, max(r.guard_moves for r in results)
 
 
+@pytest.mark.parametrize("radius", [1.2, 1.5])
+def test_a_margin_thinner_than_a_diagonal_step_still_guides_every_cell(radius: float) -> None:
+    """A radius between one cell and a cell diagonal (1 m cells): margin cells whose nearest guided cell is a diagonal
+    neighbour, farther than the radius, still get a unit direction (they had NaN) and every free cell reaches."""
+    ws = _boxes()
+    goal = (55.5, 20.5)
+    mp, _, out = _margin_field(ws, radius, (5.5, 20.5), goal)
+    margin = ws.free & mp.workspace.occupied
+    assert margin.sum() > 100
+    assert np.all(np.isfinite(out.direction))
+    assert np.allclose(np.linalg.norm(out.direction, axis=0)[margin], 1.0)
+    starts = ws.grid.points()[margin.ravel()]
+    results = integrate_paths(out, ws, starts, goal)
+    assert all(r.reached for r in results), [r.status for r in results if not r.reached][:5]
+
+
 def test_margin_guidance_leads_away_from_a_face_and_has_no_local_minima() -> None:
     ws = _boxes()
     mp, field, out = _margin_field(ws, 4.0, (5.5, 20.5), (55.5, 20.5))

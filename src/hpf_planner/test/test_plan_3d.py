@@ -509,19 +509,6 @@ def test_a_start_or_goal_below_the_slope_envelope_is_refused():
             plan_3d(ws, None, (30.0, 410.0, 10.0), goal, ground_m=vm.ground_m, max_flight_path_angle_rad=bad)
 
 
-def test_the_core_slope_envelope_is_the_terrain_modules():
-    """``climb_limit.slope_envelope`` (the core may not import drift_forecast) equals ``terrain.slope_limited``."""
-    from drift_forecast.terrain import slope_limited
-    from hpf_planner.climb_limit import slope_envelope
-
-    rng = np.random.default_rng(7)
-    g2 = GridSpec.square((5.0, -3.0), 10.0, (23, 31))
-    h = rng.uniform(0.0, 80.0, g2.shape) * (rng.uniform(size=g2.shape) < 0.1)
-    h[3, 4] = np.inf  # an unknown column
-    for grade in (0.1, K, 1.0):
-        np.testing.assert_array_equal(slope_envelope(h, 10.0, grade), slope_limited(HeightMap(g2, h), grade).height_m)
-
-
 # =============================================================================================== (5) 3-D margin
 def _blocks_map() -> VoxelMap:
     """30 x 30 columns of 10 m, 10 cubic layers up to 100 m: four blocks of 50-90 m round a crossroads, 60 m
