@@ -421,16 +421,16 @@ def test_a_goal_re_sent_at_2_hz_does_not_restart_a_slow_solve_and_a_new_goal_sup
 
     from hpf_planner.codec import path_from_msg
 
-    n = 480  # 480 x 480 cells of 1 m, two templates: a solve of several seconds on 2 cores
+    n = 720  # 720 x 720 cells of 1 m, two templates: a solve of 1.5 s or more on 2 cores (480^2: 0.64 s measured)
     grid = GridSpec.square((0.0, 0.0), 1.0, (n, n))
     data = np.zeros(grid.shape, dtype=np.int8)
-    data[165:285, 165:285] = 100
+    data[248:428, 248:428] = 100
     u, v = np.full(grid.shape, 3.0), np.full(grid.shape, 1.0)
     templates = [DriftTemplate.from_uv(grid, u, v, valid_from_s=0.0), DriftTemplate.from_uv(grid, -v, u,
                                                                                            valid_from_s=1.0)]
     node = _planner_node(colcon_install, ros_domain, tmp_path, monkeypatch, "workers:=2")
     probe = Probe(rclpy_context)
-    goal_a, goal_b = (450.5, 450.5), (450.5, 30.5)
+    goal_a, goal_b = (675.5, 675.5), (675.5, 30.5)
 
     def resend(goal: tuple[float, float], until, what: str, limit_s: float = 120.0) -> float:
         """Send ``goal`` every 0.5 s (with a jitter of 0.3 m, inside the tolerance) until ``until()``; seconds taken."""

@@ -24,7 +24,7 @@ from drift_forecast.codec import (
     template_from_msg,
     voxels_from_msg,
 )
-from geometry_msgs.msg import Point, PoseArray, PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from hpf_common.guidance import GuidanceField
 from hpf_common.liveness import Beat, new_instance_id
 from hpf_common.ros.cdr import decode_odometry
@@ -83,7 +83,7 @@ class PlannerNode(ManagedNode):
 
     def configure_node(self) -> None:
         """Validate the parameters; make the topics, the solver pool and the worker thread."""
-        config = PlannerConfig.from_values(self._values())
+        config = PlannerConfig.from_values(parameter_values(self, PARAMS))
         self._pub_guidance = self.create_publisher(PointCloud2, "hpf/guidance", qos("hpf/guidance"))
         self._pub_path = self.create_publisher(Path, "hpf/path", qos("hpf/path"))
         self._pub_breaks = self.create_publisher(PoseArray, "hpf/breakaway_points", qos("hpf/breakaway_points"))
@@ -114,9 +114,8 @@ class PlannerNode(ManagedNode):
         self.create_timer(TICK_PERIOD_S, core.on_timer, callback_group=group)
         # the status repeats on the steady clock: before the simulator's /clock runs (sim time stands still), a
         # supervisor that joined late still learns that the planner holds its map and templates
-        self.create_timer(1.0, core.publish_status, callback_group=MutuallyExclusiveCallbackGroup(),
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, core.publish_status, callback_group=MutuallyExclusiveCallbackGroup(), clock=steady)
         self.create_timer(float(self.get_parameter("heartbeat_period_s").value), self._heartbeat,
                           callback_group=MutuallyExclusiveCallbackGroup(), clock=steady)
         core.start()
@@ -144,7 +143,7 @@ class PlannerNode(ManagedNode):
 
     # ---------------------------------------------------------------- parameters
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
-        values = self._values()
+        values = parameter_values(self, PARAMS)
         values.update({p.name: p.value for p in params if p.name in PARAMS})
         if self.core is not None:  # what the topics and the core were made for (configure)
             for name in ("frame_id", "dimensions"):
@@ -162,9 +161,6 @@ class PlannerNode(ManagedNode):
     def _after_set(self, params: list[Parameter]) -> None:
         if self.lifecycle_state in ("inactive", "active"):
             self._live.replan("parameters changed")
-
-    def _values(self) -> dict[str, object]:
-        return parameter_values(self, PARAMS)
 
     # ---------------------------------------------------------------- inputs: message -> core
     def _on_map(self, msg: OccupancyGrid) -> None:
@@ -186,10 +182,6 @@ class PlannerNode(ManagedNode):
             return
         core.on_map_3d(voxels)
 
-    def _point(self, p: Point) -> np.ndarray:
-        """A message's position as the core's point: (x, y), or (x, y, z) with dimensions 3."""
-        return np.array([p.x, p.y, p.z][: self._live.config.dimensions])
-
     def _on_template(self, msg: PointCloud2) -> None:
         t0 = time.perf_counter()
         try:
@@ -201,7 +193,8 @@ class PlannerNode(ManagedNode):
         self._live.on_template(tpl, decode_start=t0)
 
     def _on_goal(self, msg: PoseStamped) -> None:
-        self._live.on_goal(self._point(msg.pose.position), msg.header.frame_id)
+        p = msg.pose.position  # (x, y), or (x, y, z) with dimensions 3
+        self._live.on_goal(np.array([p.x, p.y, p.z][: self._live.config.dimensions]), msg.header.frame_id)
 
     def _on_odom(self, data: bytes) -> None:
         try:
