@@ -122,7 +122,7 @@ def test_the_guidance_descends_the_travel_time_everywhere():
 
 
 def test_refuses_a_2d_workspace_a_blocked_goal_and_an_underflowing_grid():
-    with pytest.raises(ValueError, match="3-D workspace"):
+    with pytest.raises(ValueError, match="needs a 3-D workspace"):
         solve_time_optimal_3d(Workspace(GridSpec.square((0.0, 0.0), 10.0, (8, 8)), np.zeros((8, 8), bool)), None,
                               (5.0, 5.0))
     ws = _box(12)

@@ -27,7 +27,7 @@ from hpf_common.template import DriftTemplate
 from ..walls import drop_into_blocked
 from .selling import selling_decomposition_3d
 from .varadhan import TimeOptimalOptions, TimeOptimalSolution, _linear_solve, auto_epsilon
-from .zermelo import clear_for_offset
+from .zermelo import clear_for_offset, workspace_parts
 
 __all__ = ["solve_time_optimal_3d", "time_optimal_guidance_3d", "MIN_LOG_U"]
 
@@ -36,16 +36,6 @@ MIN_LOG_U = -690.0
 _DEFAULT_OPTIONS = TimeOptimalOptions()
 #: Segment samples per cell when deciding whether a stencil offset stays in free cells.
 SEGMENT_SAMPLES = 8
-
-
-def _grid_and_free(workspace: Any) -> tuple[GridSpec, np.ndarray]:
-    grid = workspace.grid
-    free = np.asarray(workspace.free, dtype=bool)
-    if grid.ndim != 3:
-        raise ValueError(f"solve_time_optimal_3d needs a 3-D workspace, got {grid.ndim}-D")
-    if free.shape != grid.shape:
-        raise ValueError(f"workspace.free shape {free.shape} does not match grid {grid.shape}")
-    return grid, free
 
 
 def _wind(drift: DriftTemplate | None, grid: GridSpec, free: np.ndarray, va: float, clip_ratio: float
@@ -100,7 +90,7 @@ def solve_time_optimal_3d(
     from scipy import ndimage
 
     t_start = time.perf_counter()
-    grid, free = _grid_and_free(workspace)
+    grid, free = workspace_parts(workspace, 3)
     va = float(options.airspeed_mps)
     goal_cell = tuple(int(i) for i in workspace.require_free("goal", goal))
     wind, max_ratio, uncontrollable, clipped = _wind(drift, grid, free, va, options.wind_clip_ratio)
@@ -206,7 +196,7 @@ def time_optimal_guidance_3d(workspace: Any, solution: TimeOptimalSolution, *, v
     """
     from ..navigation import descent_direction_cells
 
-    grid, free = _grid_and_free(workspace)
+    grid, free = workspace_parts(workspace, 3)
     # the raw T_eps: the point-source correction is increasing in it, so the heading is the same in theory, and
     # the differences of T_eps are the scheme's own (the corrected T bends them near the goal)
     raw = solution.raw_travel_time_s

@@ -30,12 +30,13 @@ def zermelo_ground_speed(wind: np.ndarray, direction: np.ndarray, airspeed_mps: 
     return np.where(disc >= 0, along + np.sqrt(np.maximum(disc, 0.0)), np.nan)
 
 
-def workspace_parts(workspace: Any) -> tuple[GridSpec, np.ndarray]:
-    """The grid and the free mask of a 2-D workspace (``.grid``, ``.free``), checked."""
+def workspace_parts(workspace: Any, ndim: int = 2) -> tuple[GridSpec, np.ndarray]:
+    """The grid and the free mask of an ``ndim``-D workspace (``.grid``, ``.free``), checked."""
     grid = workspace.grid
     free = np.asarray(workspace.free, dtype=bool)
-    if grid.ndim != 2:
-        raise ValueError(f"time-optimal mode is 2-D only, got a {grid.ndim}-D workspace")
+    if grid.ndim != ndim:
+        raise ValueError(f"this time-optimal solve needs a {ndim}-D workspace, got a {grid.ndim}-D one"
+                         + (" (3-D: solve_time_optimal_3d)" if ndim == 2 and grid.ndim == 3 else ""))
     if free.shape != grid.shape:
         raise ValueError(f"workspace.free shape {free.shape} does not match grid {grid.shape}")
     return grid, free
