@@ -14,7 +14,10 @@ is the clearance margin on the voxels (cubic ones).
 
 Drift: a scenario spec (or a 2-D file) is the wind at ``--wind-reference-height`` above the local ground,
 extended over the grid by a power law of exponent ``--wind-exponent`` (:func:`hpf_common.wind_profile.
-profile_drift`); a 3-D ``.npz`` template is resampled onto the voxels as it is.
+profile_drift`); a 3-D ``.npz`` template is resampled onto the voxels as it is. Several ``--drift`` (or a file of
+several templates), with ``--template-times`` as in 2-D: one 3-D policy per template and the breakaway plan of
+section IV (``--breakaway-mode`` time-aware or paper; cubic voxels); plan.json then holds the stitched path, its
+pass times, segments and 3-D breakaway points.
 """
 
 from __future__ import annotations
@@ -34,8 +37,7 @@ from .solver import SolverOptions
 
 __all__ = ["DEFAULT_WIND_EXPONENT", "DEFAULT_WIND_REFERENCE_M", "plan_from_args", "build_parser_3d", "wants_3d"]
 #: Options of the 2-D ``hpf-plan`` that a 3-D plan refuses when given (no 3-D version yet: docs/three_d.md).
-_REFUSED = {"size": "--size", "resolution": "--resolution", "template_times": "--template-times",
-            "unknown_free": "--unknown-free"}
+_REFUSED = {"size": "--size", "resolution": "--resolution", "unknown_free": "--unknown-free"}
 
 
 def wants_3d(argv: Sequence[str]) -> bool:
@@ -74,16 +76,25 @@ def build_parser_3d(base: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
-def _drift_3d(spec: str, vm: VoxelMap, exponent: float, reference_m: float) -> DriftTemplate:
-    """The 3-D drift of one spec on the voxel grid (module docstring)."""
+def _drift_3d(spec: str, vm: VoxelMap, exponent: float, reference_m: float) -> list[DriftTemplate]:
+    """The 3-D drift templates of one spec on the voxel grid (module docstring), their stamps kept."""
     from drift_forecast.sources import is_file_spec, load_drift
 
     grid = vm.grid
     columns = GridSpec(grid.origin[:2], grid.spacing_m[:2], grid.shape[1:])
     templates = load_drift(spec) if is_file_spec(spec) else load_drift(spec, columns)
-    if len(templates) != 1:
-        raise ValueError(f"--dimensions 3 plans with one drift template; {spec!r} holds {len(templates)}")
-    return drift_over_terrain(templates[0], grid, vm.ground_m, exponent=exponent, reference_m=reference_m)
+    return [drift_over_terrain(t, grid, vm.ground_m, exponent=exponent, reference_m=reference_m) for t in templates]
+
+
+def _timed(templates: list[DriftTemplate], times: Sequence[float] | None) -> list[DriftTemplate]:
+    """``--template-times`` on the templates, as the 2-D ``hpf-plan`` sets them (``ValueError`` for a bad list)."""
+    if times is None:
+        return templates
+    if len(times) != len(templates):
+        raise ValueError(f"--template-times has {len(times)} values for {len(templates)} drift templates")
+    if not all(math.isfinite(t) for t in times) or any(b <= a for a, b in zip(times, times[1:])):
+        raise ValueError(f"--template-times must be finite and strictly increasing, got {list(times)}")
+    return [t.with_time(tt) for t, tt in zip(templates, times)]
 
 
 def _default_point(ws: Workspace, frac: float) -> np.ndarray:
@@ -113,8 +124,6 @@ def plan_from_args(args: argparse.Namespace, *, default_drift: str,
         raise ValueError(f"--max-flight-path-angle-rad must be in [0, pi/2) rad, got {gamma:g}")
     if not (math.isfinite(args.inflation_radius) and args.inflation_radius >= 0):
         raise ValueError(f"--inflation-radius must be >= 0, got {args.inflation_radius:g}")
-    if args.drift and len(args.drift) > 1:
-        raise ValueError("--dimensions 3 plans with one --drift (no breakaway switching in 3-D yet)")
     if not (math.isfinite(args.airspeed) and args.airspeed > 0):
         raise ValueError(f"--airspeed must be > 0, got {args.airspeed:g}")
     if not (math.isfinite(args.wind_reference_height) and args.wind_reference_height > 0):
@@ -129,8 +138,11 @@ def plan_from_args(args: argparse.Namespace, *, default_drift: str,
     goal = np.asarray(args.goal) if args.goal else _default_point(ws, 0.94)
     ws.require_free("start", start)
     ws.require_free("goal", goal)
-    spec = args.drift[0] if args.drift else default_drift
-    drift = None if args.utility == "harmonic" else _drift_3d(spec, vm, args.wind_exponent, args.wind_reference_height)
+    templates = _timed([t for spec in (args.drift or [default_drift])
+                        for t in _drift_3d(spec, vm, args.wind_exponent, args.wind_reference_height)],
+                       args.template_times)
+    drift = None if args.utility == "harmonic" else (templates[0] if len(templates) == 1 else templates)
     return plan_3d(ws, drift, start, goal, ground_m=vm.ground_m, options=options, airspeed_mps=args.airspeed,
                    max_flight_path_angle_rad=gamma, slope_envelope=not args.no_slope_envelope,
-                   inflation_radius_m=float(args.inflation_radius), progress=progress)
+                   inflation_radius_m=float(args.inflation_radius), breakaway_mode=args.breakaway_mode,
+                   progress=progress)

@@ -1,11 +1,18 @@
 """3-D planning over terrain (issue 22): solve, guidance, path and metrics of one start and goal.
 
-The 3-D counterpart of :func:`hpf_planner.planning.plan` for one drift template: the drift-aware harmonic
+The 3-D counterpart of :func:`hpf_planner.planning.plan`: for one drift template the drift-aware harmonic
 potential of eq. 10/11 on a voxel grid (``(nz, ny, nx)``, square horizontal cells, layers of any thickness: the
 finite volumes use the per-axis spacing), the guidance ``-grad V`` (eq. 1) and the path integrated through it
 (:func:`hpf_planner.navigation.integrate_path`: the 26-direction launch fan from the source cell, the obstacle
 guard that never enters or cuts an occupied voxel). :class:`Plan3DResult` is what ``hpf-plan --dimensions 3``
 writes (``plan.json``, ``plan.png``). No rclpy here; the voxels come from :mod:`drift_forecast.terrain`.
+
+Several templates (paper section IV in 3-D): each template's policy is solved exactly as the one-template plan
+solves its own (the same climb limit, envelope and margin: one function), its cost-to-go map U_i computed on the
+flyable voxels, and the path stitched by :mod:`hpf_planner.breakaway` (the start policy, the breakaway points where
+a later policy is cheaper or a window ends, the pass times flown through the forecast); ``Plan3DResult.multi`` is
+the :class:`~hpf_planner.breakaway.MultiPlan` (as 2-D's ``PlanResult.multi``). Cubic voxels only (the cost-to-go
+maps' semi-Lagrangian step has one cell size); the ``optimal`` breakaway mode is 2-D only.
 
 ``max_flight_path_angle_rad`` plans for a fixed-wing's climb and descent limit (:mod:`hpf_planner.climb_limit`):
 the vertical conductance ``k^2``, ``k = tan gamma_max`` (the exact stretch ``z' = z / k``), on the voxels below the
@@ -17,8 +24,10 @@ solve, i.e. the obstacles dilated by a ball; the same goal, start and halving ru
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,17 +35,21 @@ import numpy as np
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
+from hpf_common.timeline import Forecast
 from hpf_common.wind_profile import WindProfile, profile_drift
 from hpf_common.workspace import Workspace
 from scipy.spatial import cKDTree
 
 from . import climb_limit as climb
+from .breakaway import MODES as BREAKAWAY_MODES
+from .breakaway import BreakawayOptions, MultiPlan, plan_breakaway, start_policy
 from .climb_limit import ClimbLimit
+from .cost_to_go import cost_to_go
 from .margin import MarginPlan, extend_into_margin, plan_workspace
 from .metrics import PathMetrics, path_metrics, segment_flight_times
 from .navigation import PathResult, guidance_field, integrate_path, segments_clear
 from .plan_mode import solve_potential
-from .policies import PolicyCancelled
+from .policies import Policy, PolicyCancelled
 from .solver import PotentialSolution, SolverOptions
 from .walls import clamp_into_free
 
@@ -87,6 +100,14 @@ class Plan3DResult:
         ``(ny, nx)`` the slope envelope, m (None: none).
     margin : MarginPlan or None
         The clearance margin (grown voxels, the radius used), when one was asked for.
+    templates : tuple of DriftTemplate
+        The templates planned with, on the planning grid, in time order (empty: still air).
+    multi : MultiPlan or None
+        Several templates: the policies and the stitched breakaway plan of section IV (``path`` is its path,
+        ``solution`` and ``guidance`` its first segment's policy's); None with one template or none.
+    policy_guidance : tuple of GuidanceField
+        Several templates: every policy's guidance as published (the slope envelope's voxels guided up), in the
+        order of ``multi.policies``; empty otherwise.
     """
 
     workspace: Workspace
@@ -104,14 +125,29 @@ class Plan3DResult:
     planning_workspace: Workspace | None = None
     envelope_m: np.ndarray | None = None
     margin: MarginPlan | None = None
+    templates: tuple[DriftTemplate, ...] = ()
+    multi: MultiPlan | None = None
+    policy_guidance: tuple[GuidanceField, ...] = ()
 
     @property
     def utility(self) -> str:
         """The utility used."""
         return self.options.utility
 
+    @property
+    def breakaway_points(self) -> np.ndarray:
+        """(k, 3) the breakaway points of the stitched plan (none with one template)."""
+        return np.zeros((0, 3)) if self.multi is None else self.multi.plan.breakaway_points
+
     def pass_times_s(self, start_time_s: float = 0.0) -> np.ndarray:
-        """Planned time at every path point, s: ``start_time_s`` plus the flight time of the legs before it."""
+        """Planned time at every path point, s: ``start_time_s`` plus the flight time of the legs before it.
+
+        Several templates: the stitched plan's pass times (flown through the forecast, holds included), shifted by
+        ``start_time_s`` less the start time it was planned for (plan with ``plan_3d(start_time_s=)``).
+        """
+        if self.multi is not None:
+            plan = self.multi.plan
+            return plan.pass_times_s + (float(start_time_s) - plan.start_time_s)
         legs = segment_flight_times(self.path.points, self.drift, airspeed_mps=self.airspeed_mps)
         return float(start_time_s) + np.concatenate([[0.0], np.cumsum(legs)])
 
@@ -130,7 +166,7 @@ class Plan3DResult:
         m = self.metrics.to_dict()
         agl = height_above_ground_m(pts, self.workspace, self.ground_m)
         limit = None if self.climb_limit is None else self.climb_limit.max_flight_path_angle_rad
-        return {
+        out = {
             "dimensions": 3,
             "path": [[float(c) for c in p] for p in pts],
             "length_m": m["length_m"],
@@ -159,7 +195,12 @@ class Plan3DResult:
             "airspeed_mps": self.airspeed_mps,
             "start": [float(c) for c in self.start],
             "goal": [float(c) for c in self.goal],
-            "drift": [] if self.drift is None else [self.drift.name],
+            "drift": [t.name for t in self.templates] if self.templates else
+                     ([] if self.drift is None else [self.drift.name]),
+            "template_times": [None if t.valid_from_s is None else float(t.valid_from_s) for t in self.templates],
+            "templates_used": 1 if self.multi is None else len(self.multi.policies),
+            "segments": [{"template": 0, "start_index": 0, "end_index": int(len(pts) - 1)}],
+            "breakaway_points": [],
             "grid": {
                 "origin": list(grid.origin),
                 "spacing_m": list(grid.spacing_m),
@@ -167,6 +208,7 @@ class Plan3DResult:
                 "frame_id": "map",
             },
         }
+        return out if self.multi is None else {**out, **self.multi.as_dict()}
 
 
 def drift_over_terrain(template: DriftTemplate, grid: GridSpec, ground_m: np.ndarray, *,
@@ -200,7 +242,7 @@ def height_above_ground_m(points: np.ndarray, workspace: Workspace, ground_m: np
 
 def plan_3d(
     workspace: Workspace,
-    drift: DriftTemplate | None,
+    drift: DriftTemplate | Sequence[DriftTemplate] | Forecast | None,
     start: object,
     goal: object,
     *,
@@ -211,6 +253,9 @@ def plan_3d(
     max_flight_path_angle_rad: float | None = None,
     slope_envelope: bool = True,
     inflation_radius_m: float = 0.0,
+    breakaway_mode: str = "time-aware",
+    start_time_s: float = 0.0,
+    breakaway: BreakawayOptions | None = None,
     progress: Callable[[int, float], None] | None = None,
     cancel: Callable[[], bool] | None = None,
 ) -> Plan3DResult:
@@ -220,9 +265,12 @@ def plan_3d(
     ----------
     workspace : Workspace
         3-D voxels ``(nz, ny, nx)``; ``dz`` may differ from ``dx = dy``.
-    drift : DriftTemplate or None
+    drift : DriftTemplate, sequence of DriftTemplate, Forecast or None
         The drift Psi (u, v, w); resampled onto the workspace grid when it has another grid (a 2-D one is
-        extruded with w = 0).
+        extruded with w = 0). Several templates (with their ``valid_from_s``, T_i): section IV in 3-D, one policy
+        per template (each solved as the one-template plan is: the climb limit, the margin), their cost-to-go
+        maps, and the path stitched at the breakaway points (:mod:`hpf_planner.breakaway`, ``breakaway_mode``
+        from ``start_time_s``; cubic voxels). One template (alone or in a sequence) is the plan of that template.
     start, goal : array_like
         Free world points (x, y, z), m.
     ground_m : ndarray, optional
@@ -246,8 +294,16 @@ def plan_3d(
         (:func:`hpf_planner.margin.plan_workspace`: a goal in the margin keeps its way out, a start in it is moved
         to the nearest planned voxel, the radius halved where it closes every route), the guidance extended into
         the margin (:func:`hpf_planner.margin.extend_into_margin`), the path from the given start.
+    breakaway_mode : str
+        Several templates: ``"time-aware"`` (default) or ``"paper"`` (:mod:`hpf_planner.breakaway`; the
+        ``optimal`` mode is 2-D only).
+    start_time_s : float
+        Several templates: the time at the start (the templates' clock).
+    breakaway : BreakawayOptions, optional
+        Several templates: the hysteresis and switch budget (the planner node's); its mode, airspeed, start time
+        and target radius are the arguments above.
     progress : callable, optional
-        ``progress(iteration, residual)`` of the nonlinear solve.
+        ``progress(iteration, residual)`` of the nonlinear solve (of every template's).
     cancel : callable, optional
         Polled every outer iteration of the solve; True stops it with ``PolicyCancelled``.
 
@@ -259,7 +315,8 @@ def plan_3d(
     ------
     ValueError
         A workspace that is not 3-D, a start or goal outside the free voxels or below the slope envelope, a bad
-        airspeed or option, and whatever the solve rejects.
+        airspeed or option, several templates on voxels that are not cubic or in the optimal mode, a start that
+        reaches the goal under no policy, and whatever the solve rejects.
     PolicyCancelled
         ``cancel()`` turned True during the solve.
     """
@@ -274,27 +331,75 @@ def plan_3d(
     workspace.require_free("start", s)
     workspace.require_free("goal", g)
     grid = workspace.grid
-    on_grid = None if drift is None else (drift if drift.grid == grid else drift.on_grid(grid))
+    templates = _templates(drift)
+    if len(templates) > 1:
+        _require_several(workspace, breakaway_mode)
     ground = ground_from_voxels(workspace) if ground_m is None else np.asarray(ground_m, dtype=np.float64)
     if ground.shape != grid.shape[1:]:
         raise ValueError(f"ground_m shape {ground.shape} does not match the grid's columns {grid.shape[1:]}")
-    limit = ClimbLimit.from_option(max_flight_path_angle_rad, slope_envelope)
-    radius = _margin_radius(workspace, inflation_radius_m)
+    vox = _voxels(workspace, ground, s, g, ClimbLimit.from_option(max_flight_path_angle_rad, slope_envelope),
+                  _margin_radius(workspace, inflation_radius_m))
+    if len(templates) > 1:
+        return _plan_several(vox, Forecast(templates).on_grid(grid), s, g, ground, options, float(airspeed_mps),
+                             target_radius_m, breakaway_mode, start_time_s, breakaway, progress, cancel)
+    one = templates[0] if templates else None
+    on_grid = None if one is None else (one if one.grid == grid else one.on_grid(grid))
+    solution, field = _policy_field(vox, on_grid, g, options, progress, cancel)
+    path = integrate_path(field, vox.flyable, s, g, drift=on_grid, target_radius_m=target_radius_m)
+    field = _published(vox, field)
+    metrics = path_metrics(path.points, on_grid, workspace, airspeed_mps=float(airspeed_mps))
+    return Plan3DResult(workspace, ground, on_grid, s, g, options, solution, field, path, metrics,
+                        float(airspeed_mps), vox.limit, vox.planning, vox.envelope, vox.margin,
+                        templates=() if on_grid is None else (on_grid,))
+
+
+@dataclass(frozen=True, eq=False)
+class _Voxels:
+    """What every template's solve of one plan sees: the flyable voxels, the envelope, the margin, the solve's start."""
+
+    workspace: Workspace  # the map's voxels
+    limit: ClimbLimit | None
+    flyable: Workspace  # the map's, or above the slope envelope: where paths are integrated
+    envelope: np.ndarray | None
+    margin: MarginPlan | None
+    solve_ws: Workspace  # flyable, or the margin's
+    solve_start: np.ndarray
+
+    @property
+    def planning(self) -> Workspace | None:
+        """The voxels the solve saw where they differ from the map's (Plan3DResult.planning_workspace)."""
+        return None if self.solve_ws is self.workspace else self.solve_ws
+
+
+def _voxels(workspace: Workspace, ground: np.ndarray, s: np.ndarray, g: np.ndarray, limit: ClimbLimit | None,
+            radius: float) -> _Voxels:
+    """The climb limit's envelope and the margin on the voxels (start and goal checked against both)."""
     flyable, envelope = workspace, None  # the voxels a fixed-wing can fly: the map's, or above the envelope
     if limit is not None and limit.slope_envelope:
         flyable, envelope = climb.envelope_workspace(workspace, ground, limit.grade)
         climb.require_above_envelope(flyable, workspace, envelope, limit.grade, start=s, goal=g)
     margin = plan_workspace(flyable, radius, s, g) if radius > 0 else None
     solve_ws, solve_start = (flyable, s) if margin is None else (margin.workspace, margin.start)
+    return _Voxels(workspace, limit, flyable, envelope, margin, solve_ws, solve_start)
+
+
+def _policy_field(vox: _Voxels, on_grid: DriftTemplate | None, g: np.ndarray, options: SolverOptions,
+                  progress: Callable[[int, float], None] | None, cancel: Callable[[], bool] | None
+                  ) -> tuple[PotentialSolution, GuidanceField]:
+    """One template's solve on the voxels and its guidance on the flyable voxels (the margin's extension included).
+
+    The climb limit's conductance, the margin: as :func:`plan_3d` documents. ``PolicyCancelled`` once ``cancel()``.
+    """
+    grid, limit, solve_ws = vox.workspace.grid, vox.limit, vox.solve_ws
     if limit is None:
-        solution = solve_potential(solve_ws, on_grid, solve_start, g, options, progress=progress, cancel=cancel)
+        solution = solve_potential(solve_ws, on_grid, vox.solve_start, g, options, progress=progress, cancel=cancel)
     else:  # the vertical conductance k^2: the isotropic solve in z' = z / k
         # the time-optimal mode: Zermelo with an ellipsoidal airspeed set of vertical semi-axis k va, k = sin gamma
         # (inside the climb-limited fixed-wing's reachable set, rate-exact at the maximum climb; docs/three_d.md)
         k = math.sin(math.atan(limit.grade)) if options.utility == "time-optimal" else limit.grade
         stretched = climb.stretched_workspace(solve_ws, k)
         solution = solve_potential(stretched, climb.stretch_drift(on_grid, stretched.grid, k),
-                                   climb.stretch_points(solve_start, k), climb.stretch_points(g, k), options,
+                                   climb.stretch_points(vox.solve_start, k), climb.stretch_points(g, k), options,
                                    progress=progress, cancel=cancel)
     if solution.status == "cancelled":
         raise PolicyCancelled("superseded")
@@ -302,16 +407,86 @@ def plan_3d(
         field = guidance_field(solve_ws, solution)
     else:
         field = climb.physical_guidance(guidance_field(stretched, solution), grid, k)
+    margin = vox.margin
     if margin is not None and margin.radius_m > 0:  # the margin's voxels are free for a fixed-wing: guided out
         # at least a voxel diagonal: extend_into_margin turns each voxel toward the one up to the radius along its
         # way out, and with a radius under the first (diagonal) step it has none (a zero vector, then NaN)
-        field = extend_into_margin(field, flyable, max(margin.radius_m, math.sqrt(3.0) * grid.spacing_m[0] * 1.001))
-    path = integrate_path(field, flyable, s, g, drift=on_grid, target_radius_m=target_radius_m)
-    if envelope is not None and limit is not None:  # the envelope's voxels are free on the map: guided up
-        field = climb.extend_below_envelope(field, flyable, workspace, limit.grade)
-    metrics = path_metrics(path.points, on_grid, workspace, airspeed_mps=float(airspeed_mps))
-    return Plan3DResult(workspace, ground, on_grid, s, g, options, solution, field, path, metrics,
-                        float(airspeed_mps), limit, None if solve_ws is workspace else solve_ws, envelope, margin)
+        field = extend_into_margin(field, vox.flyable, max(margin.radius_m, math.sqrt(3.0) * grid.spacing_m[0] * 1.001))
+    return solution, field
+
+
+def _published(vox: _Voxels, field: GuidanceField) -> GuidanceField:
+    """The guidance as published: the slope envelope's voxels (free on the map) guided up, where there is one."""
+    if vox.envelope is not None and vox.limit is not None:
+        return climb.extend_below_envelope(field, vox.flyable, vox.workspace, vox.limit.grade)
+    return field
+
+
+def _templates(drift: DriftTemplate | Sequence[DriftTemplate] | Forecast | None) -> tuple[DriftTemplate, ...]:
+    """``plan_3d``'s drift argument as templates (none: still air)."""
+    if drift is None:
+        return ()
+    if isinstance(drift, DriftTemplate):
+        return (drift,)
+    if isinstance(drift, Forecast):
+        return drift.templates
+    out = tuple(drift)
+    if not all(isinstance(t, DriftTemplate) for t in out):
+        raise ValueError("drift must be a DriftTemplate, a sequence of them, a Forecast or None")
+    return out
+
+
+def _require_several(workspace: Workspace, mode: str) -> None:
+    """Refuse what the breakaway plan in 3-D cannot do (one ``ValueError``)."""
+    if mode == "optimal":
+        raise ValueError("the optimal breakaway mode is 2-D only (its arrival-time field); use time-aware or paper"
+                         " with several templates in 3-D")
+    if mode not in BREAKAWAY_MODES:
+        raise ValueError(f"breakaway mode must be one of {BREAKAWAY_MODES}, got {mode!r}")
+    if not workspace.isotropic:
+        raise ValueError(f"several drift templates in 3-D need cubic voxels (the breakaway logic's cost-to-go maps are"
+                         f" on cubic cells), got spacing {list(workspace.grid.spacing_m)} m; voxelise the terrain"
+                         f" with vertical_resolution_m = resolution, or plan with one template")
+
+
+def _plan_several(vox: _Voxels, forecast: Forecast, s: np.ndarray, g: np.ndarray, ground: np.ndarray,
+                  options: SolverOptions, airspeed_mps: float, target_radius_m: float | None, mode: str,
+                  start_time_s: float, breakaway: BreakawayOptions | None,
+                  progress: Callable[[int, float], None] | None, cancel: Callable[[], bool] | None) -> Plan3DResult:
+    """Section IV in 3-D: one policy per template (:func:`_policy_field`, as one template's plan), stitched.
+
+    Each policy's cost-to-go map (eq. 2, :func:`hpf_planner.cost_to_go.cost_to_go`; the flight time in the
+    time-optimal mode, as :func:`hpf_planner.policies.solve_policy` does) on the flyable voxels, then
+    :func:`hpf_planner.breakaway.start_policy` and :func:`~hpf_planner.breakaway.plan_breakaway` on them: the
+    path from the given start, its pass times flown through the forecast, the breakaway points.
+    """
+    t0 = time.perf_counter()
+    opts = BreakawayOptions(mode=mode, airspeed_mps=airspeed_mps, start_time_s=float(start_time_s),
+                            target_radius_m=target_radius_m) if breakaway is None else dataclasses.replace(
+        breakaway, mode=mode, airspeed_mps=airspeed_mps, start_time_s=float(start_time_s),
+        target_radius_m=target_radius_m)
+    policies = []
+    for i, tpl in enumerate(forecast):
+        t_pol = time.perf_counter()
+        solution, field = _policy_field(vox, tpl, g, options, progress, cancel)
+        field = dataclasses.replace(field, valid_from_s=tpl.valid_from_s, template_index=i)
+        cost = cost_to_go(vox.flyable, field, tpl, g, target_radius_m=target_radius_m, airspeed_mps=airspeed_mps)
+        if options.utility == "time-optimal" and cost.time_s is not None:  # its cost is the flight time, s
+            cost = dataclasses.replace(cost, cost=cost.time_s)
+        policies.append(Policy(i, tpl, solution, field, cost, time.perf_counter() - t_pol))
+    if cancel is not None and cancel():
+        raise PolicyCancelled("superseded")
+    choice = start_policy(vox.flyable, policies, s, g, opts, forecast)
+    stitched = plan_breakaway(vox.flyable, policies, s, g, opts, start_choice=choice, forecast=forecast)
+    multi = MultiPlan(tuple(policies), stitched, time.perf_counter() - t0)
+    first = policies[stitched.segments[0].policy]
+    pts = np.asarray(stitched.points, dtype=np.float64)
+    path = PathResult(pts, stitched.reached, "reached" if stitched.reached else stitched.status, len(pts) - 1)
+    fields = tuple(_published(vox, p.field) for p in policies)
+    metrics = path_metrics(pts, first.template, vox.workspace, airspeed_mps=airspeed_mps)
+    return Plan3DResult(vox.workspace, ground, first.template, s, g, options, first.solution, fields[first.index],
+                        path, metrics, airspeed_mps, vox.limit, vox.planning, vox.envelope, vox.margin,
+                        templates=forecast.templates, multi=multi, policy_guidance=fields)
 
 
 def _margin_radius(workspace: Workspace, radius_m: float) -> float:

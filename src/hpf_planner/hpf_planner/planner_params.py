@@ -50,8 +50,8 @@ PARAMETERS: dict[str, ParamSpec] = {
     "target_radius_m": _P(0.0, "distance at which the target counts as reached, m (0 = one cell)", (0.0, 1e6)),
     "planning_resolution_m": _P(0.0, "planner cell size, m (0 = the map's)", (0.0, 1e6)),
     "unknown_is_obstacle": _P(True, "treat map cells of -1 as obstacles"),
-    "dimensions": _P(2, "2: plan on 'map' | 3: plan on the voxels of 'map_3d' with one drift template, goal and "
-                     "start with z (docs/three_d.md); fixed at configure", (2, 3)),
+    "dimensions": _P(2, "2: plan on 'map' | 3: plan on the voxels of 'map_3d' (several templates on cubic voxels), "
+                     "goal and start with z (docs/three_d.md); fixed at configure", (2, 3)),
     "start_m": _P(UNSET_DOUBLE_ARRAY, "[x, y] ([x, y, z] with dimensions 3) start until uav/odom reports the "
                   "vehicle ([] = wait for it)"),
     "hysteresis_m": _P(0.5, "absolute breakaway margin, cost units (m)", (0.0, 1e6)),

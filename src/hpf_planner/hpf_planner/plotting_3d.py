@@ -1,7 +1,8 @@
 """The figure of a 3-D plan: the xy projection over the terrain height and the altitude profile of the path.
 
 Top: the ground height of every column (the terrain's colour map), the potential's contours at the start's
-layer, the drift arrows at that layer, the path's ground track, start and goal. Bottom: the path's altitude
+layer, the drift arrows at that layer, the path's ground track, start, goal and the breakaway points (a plan of
+several templates; the potential and the drift are the first segment's). Bottom: the path's altitude
 against the distance flown along its ground track, the ground under it (filled), the climb limit's slope envelope
 under it (a plan with one) and the grid's ceiling; the title names the climb limit and the steepest planned angle.
 Matplotlib's Agg backend (no display needed). Drawn through :func:`hpf_planner.plotting.plot_plan` (which hands a
@@ -78,6 +79,10 @@ def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: i
                        label=f"drift at z={grid.axis_centres()[2][level]:.0f} m")
     pts = result.path.points
     top.plot(pts[:, 0], pts[:, 1], color="tab:red", linewidth=2.0, label="path (ground track)")
+    breaks = result.breakaway_points
+    if len(breaks):
+        top.plot(breaks[:, 0], breaks[:, 1], linestyle="none", marker="D", color="magenta", markeredgecolor="black",
+                 markersize=7, label="breakaway points")
     top.plot(*result.start[:2], marker="o", color="black", markersize=8, label="start")
     top.plot(*result.goal[:2], marker="*", color="gold", markeredgecolor="black", markersize=14, label="goal")
     m = result.metrics
@@ -99,6 +104,10 @@ def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: i
         side.set_title(f"climb limit {np.degrees(result.climb_limit.max_flight_path_angle_rad):.1f} degrees, steepest"
                        f" planned {np.degrees(result.steepest_flight_path_angle_rad()):.1f}", fontsize=9)
     side.plot(track, altitude, color="tab:red", linewidth=2.0, label="path altitude")
+    if len(breaks) and result.multi is not None:  # at their distance along the ground track
+        along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts[:, :2], axis=0).T))])
+        side.plot(along[list(result.multi.plan.breakaway_indices)], breaks[:, 2], linestyle="none", marker="D",
+                  color="magenta", markeredgecolor="black", markersize=6, label="breakaway points")
     side.axhline(grid.upper[2], color="grey", linestyle="--", linewidth=0.8, label="ceiling")
     side.set_xlim(0.0, max(float(track[-1]), 1e-6))
     side.set_ylim(grid.origin[2], grid.upper[2] + 0.05 * (grid.upper[2] - grid.origin[2]))

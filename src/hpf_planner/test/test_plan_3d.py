@@ -566,3 +566,209 @@ def test_the_3d_margin_moves_a_start_inside_it_and_needs_cubic_voxels():
                 inflation_radius_m=10.0)
     with pytest.raises(ValueError, match="inflation_radius_m must be"):
         plan_3d(ws, None, start, goal, inflation_radius_m=-1.0)
+
+
+# =============================================================================================== (6) several templates
+# Section IV in 3-D: one policy per template, stitched at breakaway points (plan_3d with a sequence or a Forecast).
+VA = 15.0
+T1 = 12.0  # the second template's stamp, s
+
+
+def _corridor(nz: int = 6, ny: int = 12, nx: int = 40) -> Workspace:
+    """Flat ground (the bottom layer) under a corridor of cubic 10 m voxels, x along."""
+    occ = np.zeros((nz, ny, nx), dtype=bool)
+    occ[0] = True
+    return Workspace(GridSpec((0.0, 0.0, 0.0), (10.0, 10.0, 10.0), (nz, ny, nx)), occ)
+
+
+def _wind(grid: GridSpec, u: np.ndarray | float, t: float | None, name: str, v: float = 0.0) -> DriftTemplate:
+    comps = np.zeros((grid.ndim, *grid.shape))
+    comps[0] = u
+    comps[1] = v
+    return DriftTemplate(grid, comps, t, name)
+
+
+def _windows_hold(plan, forecast) -> None:
+    """Every segment is flown in the template whose window holds at its pass times (to the leg's rounding)."""
+    for seg in plan.segments:
+        lo, hi = forecast.window(seg.template)
+        times = plan.pass_times_s[seg.start_index:seg.end_index]  # the points flown from on this segment
+        assert np.all(times >= lo - 1e-9) and np.all(times < hi), (seg, times.min(), times.max())
+
+
+def test_one_template_alone_in_a_sequence_or_a_forecast_is_todays_plan():
+    """Bit for bit: the path, the potential and the published guidance, with the climb limit and the margin."""
+    from hpf_common.timeline import Forecast
+
+    ws = _corridor()
+    tpl = _wind(ws.grid, 4.0, 0.0, "east", v=1.0)
+    kw = dict(max_flight_path_angle_rad=GAMMA, inflation_radius_m=10.0)
+    ref = plan_3d(ws, tpl, (25.0, 60.0, 25.0), (375.0, 55.0, 35.0), **kw)
+    for drift in ([tpl], Forecast([tpl]), (tpl,)):
+        r = plan_3d(ws, drift, (25.0, 60.0, 25.0), (375.0, 55.0, 35.0), **kw)
+        assert r.multi is None and r.path.reached and len(r.breakaway_points) == 0
+        assert np.array_equal(r.path.points, ref.path.points)
+        assert np.array_equal(r.solution.potential, ref.solution.potential)
+        assert np.array_equal(r.guidance.direction, ref.guidance.direction)
+        assert r.to_json()["templates_used"] == 1 and r.to_json()["breakaway_points"] == []
+
+
+def test_tailwind_then_headwind_switches_once_where_the_window_ends():
+    """Uniform 5 m/s east until T1, then 5 m/s west, goal 350 m east at va 15 m/s.
+
+    The tailwind policy is the cheap one (U_1 > U_0 everywhere ahead: no voluntary switch), so the time-aware plan
+    leaves it when its window ends: one breakaway point, passed at T1 (the first point at or after it), where the
+    vehicle is after T1 s at the ground speed va + 5 (x = 25 + 20 T1 = 265 m), then (350 - 240 m) at va - 5. Every
+    segment in the template that holds then; no worse than either single-template plan flown through the forecast.
+    """
+    from hpf_common.timeline import Forecast
+
+    ws = _corridor()
+    east, west = _wind(ws.grid, 5.0, 0.0, "east"), _wind(ws.grid, -5.0, T1, "west")
+    start, goal = np.array([25.0, 60.0, 25.0]), np.array([375.0, 60.0, 25.0])
+    r = plan_3d(ws, [west, east], start, goal, airspeed_mps=VA)  # any order: the stamps sort them
+    plan, fc = r.multi.plan, Forecast([east, west])
+    assert r.path.reached and plan.reached and len(r.multi.policies) == 2
+    assert [s.template for s in plan.segments] == [0, 1] and len(plan.breakaway_indices) == 1
+    b = plan.breakaway_indices[0]
+    assert plan.pass_times_s[b] >= T1 and plan.pass_times_s[b - 1] < T1, plan.pass_times_s[b - 1:b + 1]
+    bp = r.breakaway_points
+    assert bp.shape == (1, 3) and ws.require_free("breakaway point", bp[0])
+    assert abs(bp[0, 0] - (start[0] + (VA + 5.0) * T1)) < 10.0, bp  # within a cell of the analytic point
+    _windows_hold(plan, fc)
+    analytic = T1 + (goal[0] - start[0] - (VA + 5.0) * T1) / (VA - 5.0)
+    assert analytic <= plan.arrival_time_s < 1.02 * analytic, (plan.arrival_time_s, analytic)
+    singles = [fc.flight_times(plan_3d(ws, t, start, goal, airspeed_mps=VA).path.points, 0.0, VA)[-1]
+               for t in (east, west)]
+    assert plan.arrival_time_s <= min(singles) + 0.05, (plan.arrival_time_s, singles)
+    js = r.to_json()
+    assert js["templates_used"] == 2 and len(js["breakaway_points"][0]) == 3 and len(js["segments"]) == 2
+    assert js["arrival_time_s"] == pytest.approx(plan.arrival_time_s) and js["template_times"] == [0.0, T1]
+    assert np.allclose(r.pass_times_s(0.0), plan.pass_times_s)
+
+
+def test_a_shear_that_turns_climbs_into_the_tailwind_and_leaves_it_when_it_turns():
+    """Wind aloft only (u ~ 9 sqrt(z_agl / 80) m/s, calm at the ground): east until T1, then west (time-optimal).
+
+    The tailwind policy climbs into the wind aloft, the headwind one stays low. The stitched plan climbs while the
+    tailwind holds and comes down after the breakaway point: faster through the forecast than either policy flown
+    alone (measured 21.9 s against 22.7 and 23.3 s), a 3-D effect of the switching.
+    """
+    from hpf_common.timeline import Forecast
+
+    ws = _corridor(nz=10, ny=8)
+    z = ws.grid.axis_centres()[2]
+    aloft = (9.0 * np.sqrt(np.clip((z - 10.0) / 80.0, 0.0, None)))[:, None, None]
+    tail, head = _wind(ws.grid, aloft, 0.0, "tail aloft"), _wind(ws.grid, -aloft, T1, "head aloft")
+    start, goal = np.array([25.0, 40.0, 25.0]), np.array([375.0, 40.0, 25.0])
+    opts = SolverOptions(utility="time-optimal", airspeed_mps=VA)
+    r = plan_3d(ws, [tail, head], start, goal, options=opts, airspeed_mps=VA)
+    plan, fc = r.multi.plan, Forecast([tail, head])
+    assert plan.reached and [s.template for s in plan.segments] == [0, 1]
+    b = plan.breakaway_indices[0]
+    assert plan.pass_times_s[b] >= T1 and plan.pass_times_s[b - 1] < T1
+    _windows_hold(plan, fc)
+    assert plan.points[:b + 1, 2].max() > 50.0  # up into the tailwind
+    assert plan.points[b:, 2].max() <= plan.points[b, 2] + 1e-9  # and from the breakaway point down only
+    singles = {t.name: plan_3d(ws, t, start, goal, options=opts, airspeed_mps=VA) for t in (tail, head)}
+    assert singles["head aloft"].path.points[:, 2].max() < 30.0  # the headwind policy stays low
+    through = {k: fc.flight_times(v.path.points, 0.0, VA)[-1] for k, v in singles.items()}
+    assert plan.arrival_time_s < 0.98 * min(through.values()), (plan.arrival_time_s, through)
+
+
+@pytest.mark.parametrize("nz", [1, 3])
+def test_an_extruded_2d_map_switches_where_the_2d_plan_switches(nz):
+    """A 2-D map with a block, extruded over ``nz`` layers (the start, goal and path in the middle one), the 2-D
+    drift extruded with w = 0: the same segments as the 2-D plan (hpf_planner.pipeline), the breakaway point
+    within a cell of the 2-D one (measured 0.04 m with one layer, 0.8 m with three), the arrival within 1 %."""
+    from hpf_planner.breakaway import BreakawayOptions
+    from hpf_planner.pipeline import plan_mission
+    from hpf_planner.policies import PolicySolver
+
+    h = 10.0
+    g2 = GridSpec.square((0.0, 0.0), h, (16, 40))
+    occ2 = np.zeros(g2.shape, dtype=bool)
+    occ2[5:11, 18:22] = True
+    g3 = GridSpec((0.0, 0.0, 0.0), (h, h, h), (nz, 16, 40))
+    winds = [((5.0, 2.0), 0.0), ((-5.0, -3.0), 10.0)]
+    s2, goal2 = np.array([25.0, 85.0]), np.array([375.0, 75.0])
+    zc = 0.5 * nz * h
+    with PolicySolver(max_workers=1) as pool:
+        two = plan_mission(Workspace(g2, occ2), [_wind(g2, u, t, f"w{t}", v=v) for (u, v), t in winds], s2, goal2,
+                           solver=SolverOptions(), breakaway=BreakawayOptions(), pool=pool).multi.plan
+    three = plan_3d(Workspace(g3, np.broadcast_to(occ2, g3.shape).copy()),
+                    [_wind(g3, u, t, f"w{t}", v=v) for (u, v), t in winds], (*s2, zc), (*goal2, zc)).multi.plan
+    assert two.reached and three.reached
+    assert [s.template for s in three.segments] == [s.template for s in two.segments] == [0, 1]
+    assert np.linalg.norm(three.breakaway_points[0, :2] - two.breakaway_points[0]) < h
+    assert abs(three.breakaway_points[0, 2] - zc) < 1e-3 and np.all(np.abs(three.points[:, 2] - zc) < 1e-3)
+    assert three.arrival_time_s == pytest.approx(two.arrival_time_s, rel=0.01)
+
+
+def _low_ridge() -> VoxelMap:
+    """32 x 12 columns of 10 m, 10 cubic layers: a north-south ridge of 30 m at x = 160 m."""
+    g2 = GridSpec.square((0.0, 0.0), 10.0, (12, 32))
+    h = 30.0 * np.exp(-((g2.cell_centres()[0] - 160.0) / 30.0) ** 2)
+    return voxelize(HeightMap(g2, np.where(h < 1.0, 0.0, h)), VerticalLimits(0.0, 100.0))
+
+
+def test_every_policy_of_several_is_the_one_template_plan_with_the_climb_limit_and_the_margin():
+    """With the climb limit on the slope envelope and a 10 m margin each policy's potential and published guidance
+    are the one-template plan's of its template, bit for bit (one solve function), and the stitched path keeps the
+    margin and stays above the envelope through the switch."""
+    vm = _low_ridge()
+    ws = Workspace(vm.grid, vm.occupied)
+    z = vm.grid.axis_centres()[2]
+    shear = (4.0 * np.clip(z / 50.0, 0.0, 1.0))[:, None, None]
+    tpls = [_wind(vm.grid, shear, 0.0, "east"), _wind(vm.grid, -shear, 8.0, "west", v=1.0)]
+    start, goal = (25.0, 60.0, 55.0), (295.0, 65.0, 55.0)
+    kw = dict(ground_m=vm.ground_m, max_flight_path_angle_rad=GAMMA, inflation_radius_m=10.0)
+    r = plan_3d(ws, tpls, start, goal, **kw)
+    assert r.path.reached and len(r.multi.plan.segments) == 2 and r.envelope_m is not None
+    for pol, published, tpl in zip(r.multi.policies, r.policy_guidance, tpls):
+        one = plan_3d(ws, tpl, start, goal, **kw)
+        assert np.array_equal(pol.solution.potential, one.solution.potential)
+        assert np.array_equal(published.direction, one.guidance.direction)
+        assert pol.field.valid_from_s == tpl.valid_from_s and pol.field.template_index == pol.index
+    _assert_free_pieces(ws, [r.path.points])
+    assert r.metrics.min_clearance_m >= 10.0 - 5.0 - 1e-9
+    above = r.path.points[:, 2] - height_above_ground_m(r.path.points, ws, r.envelope_m)
+    assert above.min() > -5.0, above.min()  # above the envelope to half a layer
+
+
+def test_several_templates_need_cubic_voxels_and_a_mode_of_3d():
+    hill = _terrain("hill")  # 5 m columns, 10 m layers
+    ws = Workspace(hill.grid, hill.occupied)
+    two = [_shear(hill, 3.0, 0.0).with_time(0.0), _shear(hill, -3.0, 0.0).with_time(30.0)]
+    with pytest.raises(ValueError, match="several drift templates in 3-D need cubic voxels"):
+        plan_3d(ws, two, (7.5, 7.5, 45.0), (112.5, 112.5, 45.0))
+    corridor = _corridor()
+    winds = [_wind(corridor.grid, 5.0, 0.0, "a"), _wind(corridor.grid, -5.0, T1, "b")]
+    with pytest.raises(ValueError, match="optimal breakaway mode is 2-D only"):
+        plan_3d(corridor, winds, (25.0, 60.0, 25.0), (375.0, 60.0, 25.0), breakaway_mode="optimal")
+    with pytest.raises(ValueError, match="two drift templates are unstamped"):
+        plan_3d(corridor, [w.with_time(None) for w in winds], (25.0, 60.0, 25.0), (375.0, 60.0, 25.0))
+
+
+def test_hpf_plan_dimensions_3_with_several_templates(tmp_path, capsys):
+    """``--drift`` twice with ``--template-times`` on cubic voxels: the stitched plan in plan.json; on the 5 m x 10 m
+    voxels of the height map, and with a wrong number of times, one error line (exit 2)."""
+    yaml = _write_height_map(tmp_path)
+    cubic = tmp_path / "cubic.yaml"
+    cubic.write_text(yaml.read_text().replace("vertical_resolution_m: 10.0", "vertical_resolution_m: 5.0"))
+    out = tmp_path / "several"
+    common = ["--dimensions", "3", "--start", "10", "60", "55", "--goal", "110", "60", "55", "--airspeed", "15",
+              "--drift", "uniform:u=4,v=0", "--drift", "uniform:u=-4,v=1", "-q"]
+    rc = cli.main([*common, "--map", str(cubic), "--template-times", "0", "3", "--out", str(out)])
+    assert rc == 0
+    js = json.loads((out / "plan.json").read_text())
+    assert js["templates_used"] == 2 and js["template_times"] == [0.0, 3.0] and js["reached"]
+    assert len(js["segments"]) == 2 and len(js["breakaway_points"]) == 1 and len(js["breakaway_points"][0]) == 3
+    assert len(js["pass_times_s"]) == len(js["path"]) and js["pass_times_s"][js["segments"][1]["start_index"]] >= 3.0
+    assert (out / "plan.png").stat().st_size > 0
+    for extra, message in ((["--map", str(yaml), "--template-times", "0", "3"], "need cubic voxels"),
+                           (["--map", str(cubic), "--template-times", "0"], "--template-times has 1 values for 2")):
+        rc = cli.main([*common, *extra, "--out", str(tmp_path / "bad")])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "bad").exists()

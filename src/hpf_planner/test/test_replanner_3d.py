@@ -1,8 +1,9 @@
-"""planner_node's 3-D core without ROS: voxels, one template, goal and start with z -> plan_3d -> outputs.
+"""planner_node's 3-D core without ROS: voxels, templates, goal and start with z -> plan_3d -> outputs.
 
 :class:`Replanner3D` is driven as the node drives it, with the requests solved in the test's thread
 (``solve_pending``) and every output recorded. The terrain: 24 x 24 columns of 5 m, 8 layers of 10 m, the bottom
-layer ground and a ridge of 50 m across the whole map, so every path climbs over it.
+layer ground and a ridge of 50 m across the whole map, so every path climbs over it. Several templates (the
+breakaway plan, cubic voxels): a flat corridor of 10 m voxels, a tailwind until T1, then a headwind.
 """
 
 from __future__ import annotations
@@ -51,9 +52,9 @@ def _config(**overrides: object) -> PlannerConfig:
 def make(recorder: type[Recorder]):
     cores: list[Replanner3D] = []
 
-    def _make(**overrides: object) -> tuple[Replanner3D, Recorder]:
+    def _make(clock=lambda: 3.0, **overrides: object) -> tuple[Replanner3D, Recorder]:
         rec = recorder()
-        core = Replanner3D(_config(**overrides), rec, clock=lambda: 3.0)
+        core = Replanner3D(_config(**overrides), rec, clock=clock)
         cores.append(core)
         return core, rec
 
@@ -198,13 +199,101 @@ def test_lockstep_ticks_are_acknowledged_and_a_tick_owes_the_plan_being_made(mak
     assert len(rec.of("status")) == n + 1 and acks()[-1] == acks()[-2] and core.now() == TICK_PERIOD_S
 
 
-def test_several_templates_are_refused(make) -> None:
+def test_several_templates_on_layers_of_another_thickness_are_refused(make) -> None:
+    """The breakaway logic's cost-to-go maps need cubic voxels: on these 5 m x 10 m ones one ERROR, the plan stays."""
     core, rec = make()
     _planned(core, rec, _headwind())
     core.on_template(_headwind(60.0), decode_start=0.0)
     level, message, values = rec.last_status()
-    assert level == "ERROR" and "one drift template, 2 received" in message
-    assert values["templates_received"] == 2 and len(rec.of("path")) == 1
+    assert level == "ERROR" and "several drift templates in 3-D need cubic voxels" in message
+    assert values["templates_received"] == 2 and len(rec.of("path")) == 1 and core.pending is None
+
+
+# ------------------------------------------------------------------ several templates: the breakaway plan in flight
+CUBE = GridSpec((0.0, 0.0, 0.0), (10.0, 10.0, 10.0), (6, 8, 32))
+CUBE_COLUMNS = GridSpec.square((0.0, 0.0), 10.0, (8, 32))
+C_START, C_GOAL = np.array([25.0, 40.0, 25.0]), np.array([295.0, 40.0, 25.0])
+T1 = 12.0
+
+
+def _corridor() -> VoxelMap:
+    occ = np.zeros(CUBE.shape, dtype=bool)
+    occ[0] = True
+    return VoxelMap.from_occupied(CUBE, occ)
+
+
+def _east_then_west() -> list[DriftTemplate]:
+    return [DriftTemplate.from_uv(CUBE_COLUMNS, np.full(CUBE_COLUMNS.shape, u), np.zeros(CUBE_COLUMNS.shape),
+                                  valid_from_s=t, name=name) for u, t, name in ((4.0, 0.0, "east"), (-4.0, T1, "west"))]
+
+
+def _planned_several(core: Replanner3D, rec: Recorder) -> None:
+    core.on_map_3d(_corridor())
+    for t in _east_then_west():
+        core.on_template(t, decode_start=0.0)
+    core.on_goal(C_GOAL, "map")
+    assert core.solve_pending()
+    level, message, _ = rec.last_status()
+    assert level == "OK" and message.startswith("plan ready"), message
+
+
+def test_several_templates_plan_through_the_breakaway_logic_and_publish_its_3d_points(make) -> None:
+    """Every template planned (the refusal is gone): ``plan_3d``'s stitched plan, from the request's time, with its
+    breakaway point (x, y, z) on ``hpf/breakaway_points`` and in the markers, and the status keys of 2-D."""
+    core, rec = make(start_m=list(C_START), launch_radius_m=0.0)
+    _planned_several(core, rec)
+    vm = _corridor()
+    cfg = core.config
+    ref = plan_3d(Workspace(CUBE, vm.occupied), [drift_over_terrain(t, CUBE, vm.ground_m) for t in _east_then_west()],
+                  C_START, C_GOAL, ground_m=vm.ground_m, options=cfg.solver, airspeed_mps=12.0, target_radius_m=6.0,
+                  start_time_s=3.0, breakaway=cfg.breakaway)
+    plan = ref.multi.plan
+    (_, pts, times), = rec.of("path")
+    np.testing.assert_array_equal(pts, plan.points)
+    np.testing.assert_array_equal(times, plan.pass_times_s)
+    assert times[0] == 3.0 and [s.template for s in plan.segments] == [0, 1]
+    (_, breaks, _), = rec.of("breaks")
+    assert breaks.shape == (1, 3) and np.array_equal(breaks, plan.breakaway_points)
+    assert times[plan.breakaway_indices[0]] >= T1 > times[plan.breakaway_indices[0] - 1]
+    (_, field, stamp), = rec.of("guidance")
+    assert stamp == 3.0 and np.array_equal(field.direction, ref.policy_guidance[0].direction)
+    values = rec.last_status()[2]
+    assert values["policies"] == 2 and values["breakaway_points"] == 1 and values["templates"] == 2
+    assert values["active_template"] == 0 and values["active_segment"] == 0 and values["plan_up_to_date"]
+    assert values["breakaway_mode"] == "time-aware"
+    assert values["arrival_time_s"] == pytest.approx(plan.arrival_time_s)
+
+
+def test_passing_the_breakaway_point_switches_the_policy_and_a_window_change_replans(make) -> None:
+    """In flight, as in 2-D (PlanTracker): odometry before the breakaway point keeps policy 0; past it the
+    next policy's guidance goes out (stamped now), the status names template 1; the clock crossing T1 re-plans
+    from the vehicle, and that plan starts on the headwind policy (the tailwind's window is over)."""
+    now = [3.0]
+    core, rec = make(clock=lambda: now[0], start_m=list(C_START), launch_radius_m=0.0)
+    _planned_several(core, rec)
+    result = core.plan
+    plan = result.multi.plan
+    b = plan.breakaway_indices[0]
+    core.on_odometry(plan.points[b // 2], 6.0, "map")
+    core.on_timer()
+    assert len(rec.of("guidance")) == 1 and core.segment == 0
+    now[0] = 11.0
+    core.on_odometry(plan.points[b + 3], 11.0, "map")  # ahead of its pass times: still in template 0's window
+    core.on_timer()
+    (_, _, _), (_, field, stamp) = rec.of("guidance")
+    assert core.segment == 1 and stamp == 11.0
+    assert np.array_equal(field.direction, result.policy_guidance[1].direction)
+    values = rec.last_status()[2]
+    assert values["active_template"] == 1 and values["active_segment"] == 1
+    assert core.pending is None
+    now[0] = T1 + 0.5
+    core.on_timer()  # template 1's window began: re-stitched from the vehicle
+    assert core.pending == "template window 1 began"
+    assert core.solve_pending()
+    assert rec.last_status()[0] == "OK"
+    replanned = core.plan.multi.plan
+    assert [s.template for s in replanned.segments] == [1] and np.allclose(replanned.points[0], plan.points[b + 3])
+    assert rec.of("guidance")[-1][2] == T1 + 0.5 and rec.of("breaks")[-1][1].shape == (0, 3)
 
 
 def test_a_goal_or_start_in_the_terrain_is_an_error(make) -> None:
