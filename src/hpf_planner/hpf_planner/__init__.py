@@ -4,6 +4,7 @@ Front doors:
 
 - :mod:`hpf_planner.planning`: ``plan()``, one start and goal: solve, guidance, path, metrics (``hpf-plan``'s library).
 - :mod:`hpf_planner.pipeline`: ``plan_mission``, map, forecast, start and goal to the plan the vehicle is given.
+- :mod:`hpf_planner.plan_result`: ``PlanOutcome``, what a 2-D and a 3-D plan both hold and write to plan.json.
 - :mod:`hpf_planner.plan_3d`: the same over terrain in 3-D, with :mod:`hpf_planner.climb_limit` (a fixed-wing's
   flight-path angle: a vertical conductance on the terrain's slope envelope).
 
@@ -29,6 +30,6 @@ ROS: :mod:`hpf_planner.planner_node` and its codec :mod:`hpf_planner.codec`. App
 """
 
 __all__ = ["arrival", "breakaway", "climb_limit", "cost_to_go", "lockstep", "margin", "metrics", "navigation",
-           "pipeline", "plan_3d", "plan_mode", "plan_request", "plan_tracking", "plan_worker", "planner_params",
-           "planning", "policies", "pursuit", "replan_inputs", "replanner", "replanner_3d", "solver", "streamline",
-           "time_optimal", "walls"]
+           "pipeline", "plan_3d", "plan_mode", "plan_request", "plan_result", "plan_tracking", "plan_worker",
+           "planner_params", "planning", "policies", "pursuit", "replan_inputs", "replanner", "replanner_3d",
+           "solver", "streamline", "time_optimal", "walls"]

@@ -46,9 +46,10 @@ from .breakaway import BreakawayOptions, MultiPlan, plan_breakaway, start_policy
 from .climb_limit import ClimbLimit
 from .cost_to_go import cost_to_go
 from .margin import MarginPlan, extend_into_margin, plan_workspace
-from .metrics import PathMetrics, path_metrics, segment_flight_times
+from .metrics import path_metrics, segment_flight_times
 from .navigation import PathResult, guidance_field, integrate_path, segments_clear
 from .plan_mode import solve_potential
+from .plan_result import PlanOutcome
 from .policies import Policy, PolicyCancelled
 from .solver import PotentialSolution, SolverOptions
 from .walls import clamp_into_free
@@ -65,32 +66,14 @@ DEFAULT_WIND_REFERENCE_M = 10.0
 FLIGHT_PATH_WINDOW_M = 20.0
 
 
-@dataclass(frozen=True, eq=False)
-class Plan3DResult:
-    """Everything one 3-D plan produced (what plan.json and plan.png show).
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Plan3DResult(PlanOutcome):
+    """Everything one 3-D plan produced (what plan.json and plan.png show): :class:`PlanOutcome`'s fields and these.
 
     Attributes
     ----------
-    workspace : Workspace
-        The voxels solved on (3-D).
     ground_m : ndarray
         ``(ny, nx)`` ground height of every column, m above datum (the figure's terrain, the path's height AGL).
-    drift : DriftTemplate or None
-        The 3-D drift on the planning grid (None: still air).
-    start, goal : ndarray
-        World points (x, y, z), m.
-    options : SolverOptions
-        The solve's options.
-    solution : PotentialSolution
-        The potential V and its status.
-    guidance : GuidanceField
-        Unit ``-grad V`` at every free cell (3 components).
-    path : PathResult
-        The integrated path, (n, 3) points.
-    metrics : PathMetrics
-        Length, cost U, flight time, turning, clearance (to the voxel boxes and the grid's faces).
-    airspeed_mps : float
-        Airspeed of the flight time.
     climb_limit : ClimbLimit or None
         The climb limit planned with (None: none).
     planning_workspace : Workspace or None
@@ -98,41 +81,20 @@ class Plan3DResult:
         the margin blocked); None: ``workspace``'s.
     envelope_m : ndarray or None
         ``(ny, nx)`` the slope envelope, m (None: none).
-    margin : MarginPlan or None
-        The clearance margin (grown voxels, the radius used), when one was asked for.
-    templates : tuple of DriftTemplate
-        The templates planned with, on the planning grid, in time order (empty: still air).
-    multi : MultiPlan or None
-        Several templates: the policies and the stitched breakaway plan of section IV (``path`` is its path,
-        ``solution`` and ``guidance`` its first segment's policy's); None with one template or none.
     policy_guidance : tuple of GuidanceField
         Several templates: every policy's guidance as published (the slope envelope's voxels guided up), in the
         order of ``multi.policies``; empty otherwise.
+
+    ``workspace`` holds the voxels (3-D), ``drift`` the 3-D drift on the planning grid, ``path`` (n, 3) points and
+    ``metrics`` the clearance to the voxel boxes and the grid's faces; with several templates ``path`` is the
+    stitched plan's, ``solution`` and ``guidance`` its first segment's policy's.
     """
 
-    workspace: Workspace
     ground_m: np.ndarray
-    drift: DriftTemplate | None
-    start: np.ndarray
-    goal: np.ndarray
-    options: SolverOptions
-    solution: PotentialSolution
-    guidance: GuidanceField
-    path: PathResult
-    metrics: PathMetrics
-    airspeed_mps: float
     climb_limit: ClimbLimit | None = None
     planning_workspace: Workspace | None = None
     envelope_m: np.ndarray | None = None
-    margin: MarginPlan | None = None
-    templates: tuple[DriftTemplate, ...] = ()
-    multi: MultiPlan | None = None
     policy_guidance: tuple[GuidanceField, ...] = ()
-
-    @property
-    def utility(self) -> str:
-        """The utility used."""
-        return self.options.utility
 
     @property
     def breakaway_points(self) -> np.ndarray:
@@ -163,52 +125,20 @@ class Plan3DResult:
         """plan.json content: the 2-D keys that apply, with 3-D points and the grid's per-axis spacing."""
         grid = self.workspace.grid
         pts = self.path.points
-        m = self.metrics.to_dict()
         agl = height_above_ground_m(pts, self.workspace, self.ground_m)
         limit = None if self.climb_limit is None else self.climb_limit.max_flight_path_angle_rad
         out = {
             "dimensions": 3,
-            "path": [[float(c) for c in p] for p in pts],
-            "length_m": m["length_m"],
-            "cost_U": m["cost_U"],
-            "flight_time_s": m["flight_time_s"],
-            "impassable_segments": m["impassable_segments"],
-            "total_turning_rad": m["total_turning_rad"],
-            "max_curvature_per_m": m["max_curvature_per_m"],
-            "min_clearance_m": m["min_clearance_m"],
+            **self.common_json(),
             "min_height_above_ground_m": float(agl.min()),
             "max_altitude_m": float(pts[:, 2].max()),
             "steepest_flight_path_angle_deg": math.degrees(self.steepest_flight_path_angle_rad()),
             "max_flight_path_angle_rad": limit,
             "slope_envelope": self.envelope_m is not None,
-            "inflation_radius_m": 0.0 if self.margin is None else self.margin.radius_m,
-            "solve_seconds": self.solution.seconds,
-            "converged": self.solution.converged,
-            "solver_status": self.solution.status,
-            "iterations": self.solution.iterations,
-            "residual": self.solution.residual,
-            "reached": self.path.reached,
-            "path_status": self.path.status,
-            "utility": self.options.utility,
-            "drift_weight": self.options.drift_weight,
-            "boundary": self.options.boundary,
-            "airspeed_mps": self.airspeed_mps,
-            "start": [float(c) for c in self.start],
-            "goal": [float(c) for c in self.goal],
-            "drift": [t.name for t in self.templates] if self.templates else
-                     ([] if self.drift is None else [self.drift.name]),
-            "template_times": [None if t.valid_from_s is None else float(t.valid_from_s) for t in self.templates],
-            "templates_used": 1 if self.multi is None else len(self.multi.policies),
-            "segments": [{"template": 0, "start_index": 0, "end_index": int(len(pts) - 1)}],
-            "breakaway_points": [],
-            "grid": {
-                "origin": list(grid.origin),
-                "spacing_m": list(grid.spacing_m),
-                "shape": list(grid.shape),
-                "frame_id": "map",
-            },
+            "grid": {"origin": list(grid.origin), "spacing_m": list(grid.spacing_m), "shape": list(grid.shape),
+                     "frame_id": "map"},
         }
-        return out if self.multi is None else {**out, **self.multi.as_dict()}
+        return self.with_multi(out)
 
 
 def drift_over_terrain(template: DriftTemplate, grid: GridSpec, ground_m: np.ndarray, *,
@@ -348,9 +278,10 @@ def plan_3d(
     path = integrate_path(field, vox.flyable, s, g, drift=on_grid, target_radius_m=target_radius_m)
     field = _published(vox, field)
     metrics = path_metrics(path.points, on_grid, workspace, airspeed_mps=float(airspeed_mps))
-    return Plan3DResult(workspace, ground, on_grid, s, g, options, solution, field, path, metrics,
-                        float(airspeed_mps), vox.limit, vox.planning, vox.envelope, vox.margin,
-                        templates=() if on_grid is None else (on_grid,))
+    return Plan3DResult(workspace=workspace, ground_m=ground, drift=on_grid, start=s, goal=g, options=options,
+                        solution=solution, guidance=field, path=path, metrics=metrics, airspeed_mps=float(airspeed_mps),
+                        climb_limit=vox.limit, planning_workspace=vox.planning, envelope_m=vox.envelope,
+                        margin=vox.margin, templates=() if on_grid is None else (on_grid,))
 
 
 @dataclass(frozen=True, eq=False)
@@ -484,8 +415,10 @@ def _plan_several(vox: _Voxels, forecast: Forecast, s: np.ndarray, g: np.ndarray
     path = PathResult(pts, stitched.reached, "reached" if stitched.reached else stitched.status, len(pts) - 1)
     fields = tuple(_published(vox, p.field) for p in policies)
     metrics = path_metrics(pts, first.template, vox.workspace, airspeed_mps=airspeed_mps)
-    return Plan3DResult(vox.workspace, ground, first.template, s, g, options, first.solution, fields[first.index],
-                        path, metrics, airspeed_mps, vox.limit, vox.planning, vox.envelope, vox.margin,
+    return Plan3DResult(workspace=vox.workspace, ground_m=ground, drift=first.template, start=s, goal=g,
+                        options=options, solution=first.solution, guidance=fields[first.index], path=path,
+                        metrics=metrics, airspeed_mps=airspeed_mps, climb_limit=vox.limit,
+                        planning_workspace=vox.planning, envelope_m=vox.envelope, margin=vox.margin,
                         templates=forecast.templates, multi=multi, policy_guidance=fields)
 
 

@@ -15,16 +15,16 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import Forecast
 from hpf_common.workspace import Workspace
 
-from .margin import MarginPlan, extend_into_margin, plan_workspace
-from .metrics import PathMetrics, path_metrics
+from .margin import extend_into_margin, plan_workspace
+from .metrics import path_metrics
 from .navigation import PathResult, guidance_field, integrate_path
 from .plan_mode import solve_potential
-from .solver import PotentialSolution, SolverOptions
+from .plan_result import PlanOutcome
+from .solver import SolverOptions
 
 __all__ = ["PlanResult", "plan", "DEFAULT_AIRSPEED_MPS"]
 
@@ -34,70 +34,15 @@ DEFAULT_AIRSPEED_MPS = 15.0
 
 
 @dataclass(frozen=True, eq=False)
-class PlanResult:
-    """Everything one plan produced (what plan.json and plan.png show)."""
-
-    workspace: Workspace
-    drift: DriftTemplate | None
-    templates: tuple[DriftTemplate, ...]
-    start: np.ndarray
-    goal: np.ndarray
-    options: SolverOptions
-    solution: PotentialSolution
-    guidance: GuidanceField
-    path: PathResult
-    metrics: PathMetrics
-    airspeed_mps: float
-    multi: Any = None  # breakaway.MultiPlan when several templates were planned (sec. IV)
-    margin: MarginPlan | None = None  # the clearance margin (grown workspace, radius used), when one was asked for
-
-    @property
-    def utility(self) -> str:
-        """The utility used."""
-        return self.options.utility
+class PlanResult(PlanOutcome):
+    """Everything one 2-D plan produced (what plan.json and plan.png show): :class:`PlanOutcome`'s fields."""
 
     def to_json(self) -> dict[str, Any]:
         """plan.json content (inf -> null; ``impassable_segments`` says why)."""
         grid = self.workspace.grid
-        pts = self.path.points
-        m = self.metrics.to_dict()
-        times = [t.valid_from_s for t in self.templates]
-        out = {
-            "path": [[float(c) for c in p] for p in pts],
-            "length_m": m["length_m"],
-            "cost_U": m["cost_U"],
-            "flight_time_s": m["flight_time_s"],
-            "impassable_segments": m["impassable_segments"],
-            "total_turning_rad": m["total_turning_rad"],
-            "max_curvature_per_m": m["max_curvature_per_m"],
-            "min_clearance_m": m["min_clearance_m"],
-            "solve_seconds": self.solution.seconds,
-            "converged": self.solution.converged,
-            "solver_status": self.solution.status,
-            "iterations": self.solution.iterations,
-            "residual": self.solution.residual,
-            "reached": self.path.reached,
-            "path_status": self.path.status,
-            "segments": [{"template": 0, "start_index": 0, "end_index": int(len(pts) - 1)}],
-            "breakaway_points": [],
-            "utility": self.options.utility,
-            "drift_weight": self.options.drift_weight,
-            "boundary": self.options.boundary,
-            "airspeed_mps": self.airspeed_mps,
-            "inflation_radius_m": 0.0 if self.margin is None else self.margin.radius_m,
-            "start": [float(c) for c in self.start],
-            "goal": [float(c) for c in self.goal],
-            "drift": [t.name for t in self.templates],
-            "template_times": [None if t is None else float(t) for t in times],
-            "templates_used": 1 if self.multi is None else len(self.multi.policies),
-            "grid": {
-                "origin": list(grid.origin),
-                "resolution_m": grid.resolution_m,
-                "shape": list(grid.shape),
-                "frame_id": "map",
-            },
-        }
-        return out if self.multi is None else {**out, **self.multi.as_dict()}
+        out = {**self.common_json(), "grid": {"origin": list(grid.origin), "resolution_m": grid.resolution_m,
+                                              "shape": list(grid.shape), "frame_id": "map"}}
+        return self.with_multi(out)
 
 
 def plan(
@@ -147,8 +92,8 @@ def plan(
         field = extend_into_margin(guidance_field(ws_solve, solution), workspace, margin.radius_m)
         path = integrate_path(field, workspace, s, g)
         metrics = path_metrics(path.points, None, workspace, airspeed_mps=float(airspeed_mps))
-        return PlanResult(workspace, None, tpls, s, g, options, solution, field, path, metrics, float(airspeed_mps),
-                          None, margin if inflation_radius_m > 0 else None)
+        return PlanResult(workspace, None, s, g, options, solution, field, path, metrics, float(airspeed_mps),
+                          templates=tpls, margin=margin if inflation_radius_m > 0 else None)
     from .breakaway import BreakawayOptions
     from .pipeline import plan_mission
     from .policies import PolicySolver
@@ -169,6 +114,6 @@ def plan(
         pts = np.vstack([s[None], pts])
     path = PathResult(pts, multi.plan.reached, "reached" if multi.plan.reached else multi.plan.status, len(pts) - 1)
     metrics = path_metrics(path.points, drift, workspace, airspeed_mps=float(airspeed_mps))
-    return PlanResult(workspace, drift, tpls, s, g, options, first.solution, field, path, metrics,
-                      float(airspeed_mps), multi, margin if inflation_radius_m > 0 else None)
+    return PlanResult(workspace, drift, s, g, options, first.solution, field, path, metrics, float(airspeed_mps),
+                      templates=tpls, multi=multi, margin=margin if inflation_radius_m > 0 else None)
 
