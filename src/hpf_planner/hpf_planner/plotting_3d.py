@@ -56,6 +56,8 @@ def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .plotting import finish_top_view
+
     ws = result.workspace
     grid = ws.grid
     x, y = grid.axis_centres()[:2]
@@ -83,18 +85,7 @@ def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: i
     if len(breaks):
         top.plot(breaks[:, 0], breaks[:, 1], linestyle="none", marker="D", color="magenta", markeredgecolor="black",
                  markersize=7, label="breakaway points")
-    top.plot(*result.start[:2], marker="o", color="black", markersize=8, label="start")
-    top.plot(*result.goal[:2], marker="*", color="gold", markeredgecolor="black", markersize=14, label="goal")
-    m = result.metrics
-    time_txt = f"{m.flight_time_s:.0f} s" if np.isfinite(m.flight_time_s) else "impassable"
-    top.set_title(title or (f"3-D, {result.utility} utility, w={result.options.drift_weight:g}: L={m.length_m:.0f} m,"
-                            f" U={m.cost_U:.0f} m, T={time_txt}"), fontsize=10)
-    top.set_xlabel("x (m, east)")
-    top.set_ylabel("y (m, north)")
-    top.set_xlim(extent[0], extent[1])
-    top.set_ylim(extent[2], extent[3])
-    top.set_aspect("equal")
-    top.legend(loc="upper left", fontsize=8, framealpha=0.8)
+    finish_top_view(top, result, extent, title, prefix="3-D, ")
     track, altitude, ground = altitude_profile(result)
     side.fill_between(track, grid.origin[2], ground, color="sienna", alpha=0.6, label="ground under the path")
     if result.envelope_m is not None:
