@@ -28,6 +28,7 @@ from hpf_common.workspace import Workspace
 
 from .lockstep import Arrival, LockstepTicks, lockstep_values
 from .plan_request import Log
+from .plan_tracking import PlanTracker
 from .plan_worker import PlanWorker
 from .planner_params import PlannerConfig
 from .policies import TemplateStore, check_coverage
@@ -99,6 +100,7 @@ class ReplanInputs(PlanWorker[Request]):
         self._guidance_id = ""  # the digest of the guidance on the wire (the acknowledgement names it)
         self._status: tuple[str, str] = ("WARN", self.waiting_message)
         self._numbers: dict[str, object] = {}
+        self._track = PlanTracker()  # the plan flown: its active segment, progress and window
         self._init_worker()  # the request waiting, a newer one supersedes a running one, busy while one runs
 
     # ---------------------------------------------------------------- what the replanners fill in
@@ -109,8 +111,13 @@ class ReplanInputs(PlanWorker[Request]):
 
     @property
     def lockstep(self) -> bool:
-        """Whether the odometry stamps are the clock and drive the ticks (the deterministic lockstep)."""
-        return False
+        """Whether the odometry stamps are the clock and drive the ticks (``lockstep``: :mod:`hpf_planner.lockstep`)."""
+        return self.config.lockstep
+
+    @property
+    def segment(self) -> int:
+        """The index of the plan's segment being flown (0 with one template)."""
+        return self._track.segment
 
     def replan(self, reason: str) -> None:
         """Ask the worker for a plan with the current inputs (a running one is superseded), or say what is missing."""

@@ -27,7 +27,6 @@ from hpf_common.workspace import OccupancyMap, Workspace
 
 from .breakaway import BreakawayPlan
 from .plan_request import Log, PlanRequest, PolicyCache, make_plan
-from .plan_tracking import PlanTracker
 from .planner_params import PlannerConfig
 from .policies import PolicySolver
 from .replan_inputs import PlannerOutputs, ReplanInputs
@@ -50,7 +49,6 @@ class Replanner(ReplanInputs[PlanRequest]):
         self._occ: OccupancyMap | None = None
         self._ws_key: tuple = ()
         self._cache = PolicyCache()
-        self._track = PlanTracker()  # the plan flown: segment, progress, window
         self._pool = PolicySolver(config.workers or None, warm_start=not config.lockstep)
 
     # ---------------------------------------------------------------- state for callers
@@ -58,16 +56,6 @@ class Replanner(ReplanInputs[PlanRequest]):
     def plan(self) -> BreakawayPlan | None:
         """The plan being flown (None before the first)."""
         return self._track.plan
-
-    @property
-    def segment(self) -> int:
-        """The index of the plan's segment being flown."""
-        return self._track.segment
-
-    @property
-    def lockstep(self) -> bool:
-        """Whether the odometry stamps are the clock (``lockstep``: :mod:`hpf_planner.lockstep`)."""
-        return self.config.lockstep
 
     @property
     def pending(self) -> PlanRequest | None:

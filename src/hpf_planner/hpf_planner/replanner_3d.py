@@ -93,22 +93,11 @@ class Replanner3D(ReplanInputs[_Request]):
         super().__init__(config, outputs, clock=clock, logger=logger)
         self._voxels: VoxelMap | None = None
         self._made: tuple[_Request, Plan3DResult, GuidanceField] | None = None
-        self._track = PlanTracker()  # a plan of several templates: its active segment, progress and window
 
     @property
     def plan(self) -> Plan3DResult | None:
         """The plan on the wire (None before the first)."""
         return None if self._made is None else self._made[1]
-
-    @property
-    def segment(self) -> int:
-        """The index of the stitched plan's segment being flown (0 with one template)."""
-        return self._track.segment
-
-    @property
-    def lockstep(self) -> bool:
-        """Whether the odometry stamps are the clock (``lockstep``: :mod:`hpf_planner.lockstep`)."""
-        return self.config.lockstep
 
     @property
     def pending(self) -> str | None:
