@@ -80,6 +80,9 @@ class ReplanInputs(PlanWorker[Request]):
 
     #: the status before the first input
     waiting_message = "waiting for map, drift templates and a goal"
+    #: what the status says while the goal, or the start, is missing
+    goal_wait = "waiting for a goal on 'goal_pose'"
+    start_wait = "waiting for uav/odom (or set the 'start_m' parameter)"
     #: values every status carries besides the plan's numbers
     status_values: ClassVar[Mapping[str, object]] = {}
 
@@ -122,6 +125,17 @@ class ReplanInputs(PlanWorker[Request]):
     def replan(self, reason: str) -> None:
         """Ask the worker for a plan with the current inputs (a running one is superseded), or say what is missing."""
         raise NotImplementedError
+
+    def _goal_and_start(self, grid: GridSpec, cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray] | None:
+        """The goal and the start to plan with (under the lock), or None after the status said which is missing."""
+        if self._goal is None:
+            self._set_status("WARN", self.goal_wait)
+            return None
+        start = self._start(grid, cfg)
+        if start is None:
+            self._set_status("WARN", self.start_wait)
+            return None
+        return self._goal, start
 
     def _goal_before_map(self, goal: np.ndarray) -> None:
         """A goal that came before any map: ``ValueError`` to refuse it."""

@@ -138,18 +138,14 @@ class Replanner(ReplanInputs[PlanRequest]):
             except ValueError as exc:
                 self._error(f"cannot plan on the map with these parameters: {exc}")
                 return
-            goal = self._goal
             templates = self._store.forecast
             if ws is None:
                 self._set_status("WARN", "waiting for a map on 'map'")
                 return
-            start = self._start(ws.grid, cfg)
-            if goal is None:
-                self._set_status("WARN", "waiting for a goal on 'goal_pose'")
+            inputs = self._goal_and_start(ws.grid, cfg)
+            if inputs is None:
                 return
-            if start is None:
-                self._set_status("WARN", "waiting for uav/odom (or set the 'start_m' parameter)")
-                return
+            goal, start = inputs
             if not templates:
                 templates = Forecast([DriftTemplate.zeros(ws.grid, valid_from_s=0.0, name="no drift")])
             key = (self._ws_key, self._store.version, tuple(goal), cfg.solver, cfg.breakaway.target_radius_m,

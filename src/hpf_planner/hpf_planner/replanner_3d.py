@@ -86,6 +86,8 @@ class Replanner3D(ReplanInputs[_Request]):
 
     worker_name = "planner-solve-3d"
     waiting_message = "waiting for a 3-D map on 'map_3d' and a goal"
+    goal_wait = "waiting for a goal on 'goal_pose' (x, y, z)"
+    start_wait = "waiting for uav/odom (or set the 'start_m' parameter to [x, y, z])"
     status_values = {"dimensions": 3}
 
     def __init__(self, config: PlannerConfig, outputs: PlannerOutputs, *, clock: Callable[[], float],
@@ -148,13 +150,10 @@ class Replanner3D(ReplanInputs[_Request]):
                 self._set_status("WARN", "waiting for a 3-D map on 'map_3d'" + (" (goal kept)" if goal is not None
                                                                                   else ""))
                 return
-            if goal is None:
-                self._set_status("WARN", "waiting for a goal on 'goal_pose' (x, y, z)")
+            inputs = self._goal_and_start(ws.grid, cfg)
+            if inputs is None:
                 return
-            start = self._start(ws.grid, cfg)
-            if start is None:
-                self._set_status("WARN", "waiting for uav/odom (or set the 'start_m' parameter to [x, y, z])")
-                return
+            goal, start = inputs
             templates = self._store.templates()
             why = unsupported_3d(cfg, len(templates), ws)
             if why:
