@@ -134,3 +134,27 @@ def test_vehicle_and_report_agree_with_the_forecast_on_which_template_holds() ->
     for t, k in zip(times, want):
         expected = path_metrics(leg, forecast[k], ws, airspeed_mps=15.0).cost_U
         assert _cost_by_template(leg, np.array([t - 1.0, t]), data, 15.0) == pytest.approx(expected), t
+
+
+def test_a_3d_missions_cost_u_is_eq_2_along_the_3d_path_in_the_3d_drift() -> None:
+    """Eq. 2 + 3 (K = 1) in 3-D: a straight climb at 45 degrees in a pure updraft of 3 m/s has Fc = (1 - cos 45)/2
+    along its 84.9 m, flown and planned (its horizontal cost, calm air, would be half of its 60 m ground track), and
+    the same climb in a wind along it costs nothing."""
+    from hpf_bringup.report import MissionData, summarize
+    from hpf_common.grid import GridSpec
+    from hpf_common.template import DriftTemplate
+    from hpf_common.workspace import VoxelMap
+
+    grid = GridSpec((0.0, 0.0, 0.0), (10.0, 10.0, 10.0), (12, 20, 20))
+    voxels = VoxelMap(grid, np.zeros(grid.shape, dtype=bool), np.zeros(grid.shape[1:]))
+    t = np.linspace(0.0, 8.0, 41)
+    pos = np.stack([50.0 + 7.5 * t, np.full_like(t, 50.0), 20.0 + 7.5 * t], axis=1)  # to (110, 50, 80)
+    length = float(np.linalg.norm(pos[-1] - pos[0]))
+    for wind, fc in (((0.0, 0.0, 3.0), (1.0 - np.cos(np.pi / 4)) / 2.0), ((3.0, 0.0, 3.0), 0.0)):
+        tpl = DriftTemplate(grid, np.stack([np.full(grid.shape, c) for c in wind]), valid_from_s=0.0)
+        data = MissionData(goal=pos[-1].copy(), voxels=voxels, templates=[tpl], odom_t=t, odom_pos=pos,
+                           planned_path=pos[::4].copy(), planned_times=t[::4].copy(), outcome="reached")
+        s = summarize(data, bounds={}, airspeed_mps=15.0, target_radius_m=0.1)
+        assert s["path_length_3d_m"] == pytest.approx(length)
+        assert s["cost_U"] == pytest.approx(fc * length, abs=1e-6)
+        assert s["planned_cost_U"] == pytest.approx(fc * length, abs=1e-6)

@@ -133,20 +133,25 @@ def _cost_by_template(points: np.ndarray, times: np.ndarray, data: MissionData, 
 
     A leg is flown up to its end point's time (after a planned wait its start point still carries the
     time before the wait), so runs of legs are grouped by the template that holds at their end times
-    (:meth:`Forecast.indices_at`).
+    (:meth:`Forecast.indices_at`). (n, 3) points of a 3-D mission are costed in 3-D: on the voxels, in the 3-D
+    template (a 2-D one extruded with w = 0), the angle between the 3-D drift and the 3-D leg.
     """
+    from hpf_common.workspace import Workspace
     from hpf_planner.metrics import path_metrics
 
     cost = 0.0
-    if not data.templates or data.workspace is None or len(points) < 2:
+    three_d = points.shape[1] == 3 and data.voxels is not None
+    ws = Workspace(data.voxels.grid, data.voxels.occupied) if three_d else data.workspace
+    if not data.templates or ws is None or len(points) < 2:
         return cost
     forecast = data.forecast
     legs = forecast.indices_at(np.asarray(times, dtype=np.float64)[1:])  # leg k: points k -> k + 1
     cuts = np.flatnonzero(np.diff(legs)) + 1
     for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(legs)]):  # legs lo .. hi - 1
         piece = points[lo: hi + 1]
-        cost += path_metrics(piece, horizontal(forecast[int(legs[lo])]), data.workspace,
-                             airspeed_mps=airspeed_mps).cost_U
+        tpl = forecast[int(legs[lo])]
+        tpl = (tpl if tpl.grid == ws.grid else tpl.on_grid(ws.grid)) if three_d else horizontal(tpl)
+        cost += path_metrics(piece, tpl, ws, airspeed_mps=airspeed_mps).cost_U
     return cost
 
 
@@ -190,7 +195,7 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
         if data.voxels is not None:
             out.update(terrain_numbers(data.voxels, pos))
             out["path_length_3d_m"] = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum())
-            out["cost_U"] = None  # eq. 2 along a 3-D path: not computed yet (docs/three_d.md)
+            out["cost_U"] = _cost_by_template(pos, odom_t, data, airspeed_mps)  # eq. 2 along the 3-D path
         out["final_altitude_m"] = float(pos[-1, 2])
         out["max_altitude_m"] = float(pos[:, 2].max())
         out["min_altitude_m"] = float(pos[:, 2].min())
@@ -199,6 +204,7 @@ def summarize(data: MissionData, *, bounds: dict[str, tuple[float, float]], airs
         out["planned_path_length_m"] = float(np.linalg.norm(np.diff(plan, axis=0), axis=1).sum())
         out["planned_max_altitude_m"] = float(plan[:, 2].max())
         if len(times) == len(plan) and np.all(np.isfinite(times)) and times[-1] > times[0]:
+            out["planned_cost_U"] = _cost_by_template(plan, times, data, airspeed_mps)
             out["flight_time_s"] = out["planned_arrival_s"] = float(times[-1] - times[0])
             if out.get("reached") and len(odom_t):
                 out["flown_arrival_s"] = float(odom_t[-1] - times[0])
