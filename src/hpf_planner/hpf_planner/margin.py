@@ -40,6 +40,11 @@ __all__ = ["MarginPlan", "grow", "plan_workspace", "extend_into_margin", "free_g
 MARGIN_POTENTIAL_SLOPE = 1e-7
 
 
+def _cell_m(ws: Workspace) -> float:
+    """The thinnest cell size, m (the cell of a cubic grid; layers of another thickness: the thinner axis)."""
+    return float(min(ws.spacing_m))
+
+
 def _check_radius(radius_m: float) -> float:
     r = float(radius_m)
     if not (np.isfinite(r) and r >= 0):
@@ -70,7 +75,7 @@ def grow(ws: Workspace, radius_m: float, keep: tuple = ()) -> Workspace:
         dist = csgraph.dijkstra(graph, directed=False, indices=int(np.ravel_multi_index(cell, ws.grid.shape)))
         clear = (ws.free & ~band).ravel() & np.isfinite(dist)
         if np.any(clear):  # else the margin covers its whole region: nothing to join it to
-            band &= ~(dist <= dist[clear].min() + ws.resolution_m).reshape(ws.grid.shape)
+            band &= ~(dist <= dist[clear].min() + _cell_m(ws)).reshape(ws.grid.shape)
     return Workspace(ws.grid, ws.occupied | band)
 
 
@@ -82,7 +87,8 @@ def free_graph(ws: Workspace) -> sp.csr_matrix:
     Cached per workspace (immutable; compared by identity): a replan on the same map reuses it.
     """
     free = ws.free
-    shape, ndim, h = free.shape, free.ndim, ws.resolution_m
+    shape, ndim = free.shape, free.ndim
+    cell = np.asarray(ws.spacing_m[::-1], dtype=np.float64)  # array order
     flat = np.arange(free.size).reshape(shape)
     rows, cols, weights = [], [], []
     offsets = [o for o in itertools.product((-1, 0, 1), repeat=ndim) if o > (0,) * ndim]  # one of each +-pair
@@ -97,7 +103,9 @@ def free_graph(ws: Workspace) -> sp.csr_matrix:
             ok &= free[shifted(sub)]
         rows.append(flat[src][ok])
         cols.append(flat[dst][ok])
-        weights.append(np.full(int(ok.sum()), h * float(np.linalg.norm(off))))
+        # on cubic cells h |off| (as it always was); on layers of another thickness the step's own length
+        length = cell[0] * float(np.linalg.norm(off)) if ws.isotropic else float(np.linalg.norm(np.multiply(off, cell)))
+        weights.append(np.full(int(ok.sum()), length))
     r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
     return sp.csr_matrix((w, (r, c)), shape=(free.size, free.size))
 
@@ -152,7 +160,7 @@ def plan_workspace(ws: Workspace, radius_m: float, start: object, goal: object) 
     g_cell = ws.require_free("goal", goal)
     start_pt = np.asarray(start, dtype=np.float64).ravel()
     goal_pt = np.asarray(goal, dtype=np.float64).ravel()
-    h = ws.resolution_m
+    h = _cell_m(ws)
     dist = None
     radius = r
     while radius > 0:
@@ -211,7 +219,7 @@ def extend_into_margin(field: GuidanceField, ws: Workspace, radius_m: float, *, 
     # toward the cell's ancestor on its shortest path to the source, up to a radius along it: the
     # source itself in open margin, a cell round the corner where the straight line to it is blocked
     ahead = cells.copy()
-    for _ in range(max(1, int(np.ceil(r / field.grid.resolution_m)))):
+    for _ in range(max(1, int(np.ceil(r / _cell_m(ws))))):
         nxt = pred[ahead]
         step = (nxt >= 0) & (dist[cells] - dist[np.maximum(nxt, 0)] <= r + 1e-9)
         if not np.any(step):

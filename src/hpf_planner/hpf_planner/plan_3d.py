@@ -19,7 +19,7 @@ the vertical conductance ``k^2``, ``k = tan gamma_max`` (the exact stretch ``z' 
 terrain's slope envelope blocked (``slope_envelope``; off for buildings: the conductance only).
 ``inflation_radius_m`` is the clearance margin of the 2-D plan in 3-D (:func:`hpf_planner.margin.plan_workspace` on
 the voxels: every free voxel closer than the radius to an occupied one or to the grid's faces blocked for the
-solve, i.e. the obstacles dilated by a ball; the same goal, start and halving rules; cubic voxels).
+solve, i.e. the obstacles dilated by a ball; the same goal, start and halving rules; voxels of any thickness).
 """
 
 from __future__ import annotations
@@ -220,7 +220,7 @@ def plan_3d(
         With a climb limit: the terrain's slope envelope (for a height map of terrain; False for buildings, whose
         walls it would grow by ``height / k``: the conductance only, which cannot bound the angle at a wall).
     inflation_radius_m : float
-        The clearance margin, m (0 = none; cubic voxels): the solve's voxels grown by this radius
+        The clearance margin, m (0 = none): the solve's voxels grown by this radius
         (:func:`hpf_planner.margin.plan_workspace`: a goal in the margin keeps its way out, a start in it is moved
         to the nearest planned voxel, the radius halved where it closes every route), the guidance extended into
         the margin (:func:`hpf_planner.margin.extend_into_margin`), the path from the given start.
@@ -340,9 +340,7 @@ def _policy_field(vox: _Voxels, on_grid: DriftTemplate | None, g: np.ndarray, op
         field = climb.physical_guidance(guidance_field(stretched, solution), grid, k)
     margin = vox.margin
     if margin is not None and margin.radius_m > 0:  # the margin's voxels are free for a fixed-wing: guided out
-        # at least a voxel diagonal: extend_into_margin turns each voxel toward the one up to the radius along its
-        # way out, and with a radius under the first (diagonal) step it has none (a zero vector, then NaN)
-        field = extend_into_margin(field, vox.flyable, max(margin.radius_m, math.sqrt(3.0) * grid.spacing_m[0] * 1.001))
+        field = extend_into_margin(field, vox.flyable, margin.radius_m)
     return solution, field
 
 
@@ -423,13 +421,10 @@ def _plan_several(vox: _Voxels, forecast: Forecast, s: np.ndarray, g: np.ndarray
 
 
 def _margin_radius(workspace: Workspace, radius_m: float) -> float:
-    """The clearance margin's radius, m, checked (finite, >= 0; > 0 needs cubic voxels)."""
+    """The clearance margin's radius, m, checked (finite, >= 0; any voxels: the distances use their own sizes)."""
     if isinstance(radius_m, bool) or not isinstance(radius_m, int | float | np.floating | np.integer) \
             or not math.isfinite(radius_m) or radius_m < 0:
         raise ValueError(f"inflation_radius_m must be a finite number >= 0, got {radius_m!r}")
-    if radius_m > 0 and not workspace.isotropic:
-        raise ValueError(f"inflation_radius_m in 3-D needs cubic voxels, got spacing {list(workspace.grid.spacing_m)}"
-                         " m (voxelise the terrain with vertical_resolution_m = resolution)")
     return float(radius_m)
 
 

@@ -18,7 +18,7 @@ template window opening or closing re-plans from the vehicle (all policies solve
 The breakaway points go out on ``hpf/breakaway_points`` with their z.
 
 The climb limit of a fixed-wing (``max_flight_path_angle_rad``, ``climb_slope_envelope``) and the clearance margin
-(``inflation_radius_m``, on cubic voxels) are :func:`~hpf_planner.plan_3d.plan_3d`'s.
+(``inflation_radius_m``) are :func:`~hpf_planner.plan_3d.plan_3d`'s.
 Not in 3-D yet, refused with one ERROR status (:func:`unsupported_3d`): several templates on layers of another
 thickness or in the optimal breakaway mode, the clearance margin on layers of another thickness and
 ``planning_resolution_m``. The
@@ -58,9 +58,6 @@ def unsupported_3d(cfg: PlannerConfig, templates: int, workspace: Workspace | No
         return (f"several drift templates in 3-D need cubic voxels (the breakaway logic's cost-to-go maps),"
                 f" map_3d has {list(workspace.grid.spacing_m)} m; voxelise with vertical_resolution_m = resolution"
                 " or publish one template")
-    if cfg.inflation_radius_m > 0 and workspace is not None and not workspace.isotropic:
-        return (f"inflation_radius_m (the clearance margin) in 3-D needs cubic voxels, map_3d has"
-                f" {list(workspace.grid.spacing_m)} m; set it to 0 or give the terrain a clearance_m instead")
     if cfg.planning_resolution_m > 0:
         return "planning_resolution_m is 2-D only; 3-D plans on the voxels of map_3d (set it to 0)"
     return ""

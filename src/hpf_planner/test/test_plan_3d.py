@@ -385,7 +385,6 @@ def test_hpf_plan_dimensions_3_time_optimal(tmp_path):
     [
         (["--start", "10", "60", "--goal", "110", "60", "15"], "expected 3 arguments"),
         (["--start", "60", "60", "5", "--goal", "110", "60", "15"], "inside an obstacle"),
-        (["--start", "10", "60", "15", "--goal", "110", "60", "15", "--inflation-radius", "5"], "cubic voxels"),
         (["--start", "10", "60", "15", "--goal", "110", "60", "15", "--max-flight-path-angle-rad", "0.26"],
          "below the climb limit's slope envelope"),
         (["--start", "10", "60", "55", "--goal", "110", "60", "55", "--max-flight-path-angle-rad", "1.6"],
@@ -552,7 +551,7 @@ def test_the_3d_margin_keeps_planned_paths_clear_of_the_voxels(gamma):
     assert statuses.count("reached") == len(results), {s: statuses.count(s) for s in set(statuses)}
 
 
-def test_the_3d_margin_moves_a_start_inside_it_and_needs_cubic_voxels():
+def test_the_3d_margin_moves_a_start_inside_it():
     vm = _blocks_map()
     ws = Workspace(vm.grid, vm.occupied)
     start, goal = np.array([125.0, 90.0, 15.0]), np.array([275.0, 150.0, 45.0])  # 5 m from a wall, 15 m up
@@ -560,12 +559,29 @@ def test_the_3d_margin_moves_a_start_inside_it_and_needs_cubic_voxels():
     assert r.path.reached and np.allclose(r.path.points[0], start)
     assert not np.allclose(r.margin.start, start)  # solved from the nearest voxel clear of the margin
     assert r.margin.workspace.require_free("moved start", r.margin.start)
-    with pytest.raises(ValueError, match="inflation_radius_m in 3-D needs cubic voxels"):
-        hill = _terrain("hill")  # 5 m columns, 10 m layers
-        plan_3d(Workspace(hill.grid, hill.occupied), None, (7.5, 7.5, 45.0), (112.5, 112.5, 45.0),
-                inflation_radius_m=10.0)
     with pytest.raises(ValueError, match="inflation_radius_m must be"):
         plan_3d(ws, None, start, goal, inflation_radius_m=-1.0)
+
+
+def test_the_3d_margin_on_layers_of_another_thickness():
+    """5 m columns, 10 m layers (the hill): the margin's distances are in metres on both axes, so the planned path
+    keeps the radius less half a layer from the terrain, passes closer without it, and every margin voxel is guided
+    to the goal."""
+    hill = _terrain("hill")
+    ws = Workspace(hill.grid, hill.occupied)
+    start, goal = (17.5, 17.5, 35.0), (102.5, 102.5, 35.0)  # outside the margin: its clearance is the path's
+    radius = 10.0
+    bare = plan_3d(ws, _shear(hill, 4.0, 1.0), start, goal, ground_m=hill.ground_m)
+    r = plan_3d(ws, _shear(hill, 4.0, 1.0), start, goal, ground_m=hill.ground_m, inflation_radius_m=radius)
+    assert r.path.reached and r.margin is not None and r.margin.radius_m == radius
+    _assert_free_pieces(ws, [r.path.points])
+    assert r.metrics.min_clearance_m >= radius - 0.5 * DZ - 1e-9, r.metrics.min_clearance_m
+    assert bare.metrics.min_clearance_m < r.metrics.min_clearance_m - 1.0
+    margin = ws.free & r.margin.workspace.occupied
+    assert margin.sum() > 100 and np.all(np.isfinite(r.guidance.direction))
+    assert np.all(np.linalg.norm(r.guidance.direction[:, margin], axis=0) > 0.99)
+    results = integrate_paths(r.guidance, ws, ws.grid.points()[margin.ravel()], goal)
+    assert all(p.reached for p in results), sum(not p.reached for p in results)
 
 
 # =============================================================================================== (6) several templates

@@ -157,9 +157,8 @@ def test_odometry_is_the_start_once_the_vehicle_reports(make) -> None:
 
 
 @pytest.mark.parametrize(("overrides", "pattern"), [
-    ({"inflation_radius_m": 20.0}, "inflation_radius_m (the clearance margin) in 3-D needs cubic voxels"),
     ({"planning_resolution_m": 10.0}, "planning_resolution_m"),
-], ids=["margin", "resolution"])
+], ids=["resolution"])
 def test_what_3d_does_not_do_yet_is_one_error_and_the_plan_stays(make, overrides: dict, pattern: str) -> None:
     core, rec = make()
     _planned(core, rec, _headwind())
