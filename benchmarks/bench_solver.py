@@ -7,6 +7,8 @@ Usage::
     .venv/bin/python benchmarks/bench_solver.py --ratio --sizes 256 512 1024 --repeat 9 --baseline /tmp/base
     .venv/bin/python benchmarks/bench_solver.py --scale --sizes 256 512 1024 2048 --baseline /tmp/base
     .venv/bin/python benchmarks/bench_solver.py --nested --sizes 256 512       # nested iteration, measured
+    .venv/bin/python benchmarks/bench_solver.py --memory --top 0 --sizes 256 512 1024 --baseline /tmp/base
+    .venv/bin/python benchmarks/bench_solver.py --scale --repeat 3 --sizes 1024 --baseline /tmp/base
 
 ``--baseline DIR`` is another checkout of the repository (``git worktree add DIR REV``): ``--ratio`` loads its
 ``hpf_planner`` under another name and runs it interleaved with this tree's in the same process; ``--scale`` runs
@@ -262,7 +264,11 @@ def baseline_package(root: str) -> tuple[object, object]:
     import importlib
 
     name = import_baseline(root, "solver")
-    return importlib.import_module(f"{name}.solver"), importlib.import_module(f"{name}.workspace")
+    try:  # (older trees had their own workspace module; since, hpf_common's serves both)
+        workspace_module = importlib.import_module(f"{name}.workspace")
+    except ModuleNotFoundError:
+        workspace_module = importlib.import_module("hpf_common.workspace")
+    return importlib.import_module(f"{name}.solver"), workspace_module
 
 
 def ratio(sizes: list[int], rounds: int, baseline: str | None) -> None:
@@ -344,14 +350,15 @@ print(json.dumps({"rc": rc, "solve_seconds": solve_s, "import_s": t_imported - t
 """
 
 
-def scale(sizes: list[int], baseline: str | None, baseline_max: int) -> None:
+def scale(sizes: list[int], baseline: str | None, baseline_max: int, repeat: int = 1) -> None:
     """hpf-plan per size in a child process: solve, whole plan, the share outside the solve, peak RSS per cell.
 
     wall = the child from its start to its exit (interpreter, imports, plan, plan.json and plan.png); outside the
     solve = wall - the solve's wall time, as a share of the latter; the same in CPU time (the child's user + system
     time against the solve's ``process_time``: steadier on a shared machine); peak RSS = the child's ``ru_maxrss``
     (the whole process, imports included); "through the solve" = ``ru_maxrss`` when the solve returned (imports,
-    drift sampling and the solve: the later stages' peaks excluded).
+    drift sampling and the solve: the later stages' peaks excluded). With ``repeat`` > 1 the trees' runs alternate
+    (baseline, this tree, this tree, baseline, ...) and every column is the median of its runs.
     """
     import json
     import subprocess
@@ -363,34 +370,47 @@ def scale(sizes: list[int], baseline: str | None, baseline_max: int) -> None:
     if baseline:
         b = Path(baseline).resolve()
         runs.insert(0, ("baseline", {"PYTHONPATH": f"{b}/src/hpf_planner:{b}/src/drift_forecast"}))
-    print("| n | cells | tree | solve s | hpf-plan s | outside the solve | solve CPU s | hpf-plan CPU s"
+    print("| n | cells | tree | runs | solve s | hpf-plan s | outside the solve | solve CPU s | hpf-plan CPU s"
           " | outside, CPU | peak RSS GB | bytes/cell | through the solve: bytes/cell"
           " | imports / drift / guidance / cost / path / output s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    stage_keys = ("import_s", "drift", "guidance", "cost", "path", "output")
     for n in sizes:
-        for name, extra in runs:
-            if name == "baseline" and n > baseline_max:
+        trees = [(name, extra) for name, extra in runs if not (name == "baseline" and n > baseline_max)]
+        results: dict[str, list[dict[str, float]]] = {name: [] for name, _ in trees}
+        for r in range(max(1, repeat)):
+            for name, extra in (trees if r % 2 == 0 else trees[::-1]):
+                env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", **extra}
+                t0 = time.perf_counter()
+                child = subprocess.Popen([sys.executable, "-c", _SCALE_CHILD, str(n)], env=env, cwd=root,
+                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                out, err = child.communicate()
+                wall = time.perf_counter() - t0
+                if child.returncode != 0:
+                    print(f"| {n} | {n * n} | {name} | failed (exit {child.returncode}):"
+                          f" {err.strip().splitlines()[-1:]} |", flush=True)
+                    continue
+                row = json.loads(out.strip().splitlines()[-1])
+                row["wall"] = wall
+                results[name].append(row)
+        for name, _ in trees:
+            rows = results[name]
+            if not rows:
                 continue
-            env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", **extra}
-            t0 = time.perf_counter()
-            child = subprocess.Popen([sys.executable, "-c", _SCALE_CHILD, str(n)], env=env, cwd=root,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            out, err = child.communicate()
-            wall = time.perf_counter() - t0
-            if child.returncode != 0:
-                print(f"| {n} | {n * n} | {name} | failed (exit {child.returncode}): {err.strip().splitlines()[-1:]} |",
-                      flush=True)
-                continue
-            r = json.loads(out.strip().splitlines()[-1])
-            solve, peak = r["solve_seconds"], r["peak_rss_bytes"]
-            outside = wall - solve
-            solve_cpu, cpu = r.get("solve_cpu", math.nan), r["cpu_s"]
-            stage_keys = ("import_s", "drift", "guidance", "cost", "path", "output")
-            rest = " / ".join(f"{r.get(k, 0.0):.2f}" for k in stage_keys)
-            print(f"| {n} | {n * n} | {name} | {solve:.2f} | {wall:.2f} | {outside:.2f} s = {outside / solve:.0%} |"
-                  f" {solve_cpu:.2f} | {cpu:.2f} | {(cpu - solve_cpu) / solve_cpu:.0%} | {peak / 1e9:.2f} |"
-                  f" {peak / (n * n):.0f} | {r.get('solve_peak_rss_bytes', math.nan) / (n * n):.0f} | {rest} |",
-                  flush=True)
+
+            def med(key: str, rows: list[dict[str, float]] = rows) -> float:
+                return float(np.median([x.get(key, math.nan) for x in rows]))
+
+            solve, wall, peak = med("solve_seconds"), med("wall"), med("peak_rss_bytes")
+            solve_cpu, cpu = med("solve_cpu"), med("cpu_s")
+            outside = float(np.median([x["wall"] - x["solve_seconds"] for x in rows]))
+            share = float(np.median([(x["wall"] - x["solve_seconds"]) / x["solve_seconds"] for x in rows]))
+            share_cpu = float(np.median([(x["cpu_s"] - x.get("solve_cpu", math.nan)) / x.get("solve_cpu", math.nan)
+                                         for x in rows]))
+            rest = " / ".join(f"{med(k):.2f}" for k in stage_keys)
+            print(f"| {n} | {n * n} | {name} | {len(rows)} | {solve:.2f} | {wall:.2f} | {outside:.2f} s = {share:.0%} |"
+                  f" {solve_cpu:.2f} | {cpu:.2f} | {share_cpu:.0%} | {peak / 1e9:.2f} |"
+                  f" {peak / (n * n):.0f} | {med('solve_peak_rss_bytes') / (n * n):.0f} | {rest} |", flush=True)
 
 
 def nested(sizes: list[int]) -> None:
@@ -419,7 +439,7 @@ def nested(sizes: list[int]) -> None:
               f" {fine.residual_history[0]:.1e} | {(t_c + t_f) / t_d:.2f} | {t_h:.3f} |", flush=True)
 
 
-def memory(sizes: list[int], baseline: str | None, top: int) -> None:
+def memory(sizes: list[int], baseline: str | None, top: int, face_rule: str = "auto") -> None:
     """Traced peak of one default solve per cell (open n x n map, double gyre), and where the memory is at the peak.
 
     tracemalloc counts numpy's and scipy's allocations exactly (not the interpreter): deterministic, unlike RSS.
@@ -434,6 +454,7 @@ def memory(sizes: list[int], baseline: str | None, top: int) -> None:
     if baseline:
         b_solver, b_ws = baseline_package(baseline)
         trees.insert(0, ("baseline", b_solver, b_ws.Workspace))  # type: ignore[attr-defined]
+    summary: list[str] = []
     for n in sizes:
         grid = GridSpec.square((0.0, 0.0), 5.0, (n, n))
         drift = make_scenario("double-gyre", grid)
@@ -451,12 +472,17 @@ def memory(sizes: list[int], baseline: str | None, top: int) -> None:
             tracemalloc.start(1)
             sys.setprofile(sample)
             try:
-                sol = solver.solve_potential(ws, drift, start, goal)  # type: ignore[attr-defined]
+                sol = solver.solve_potential(ws, drift, start, goal,  # type: ignore[attr-defined]
+                                             solver.SolverOptions(face_rule=face_rule))  # type: ignore[attr-defined]
             finally:
                 sys.setprofile(None)
                 peak = tracemalloc.get_traced_memory()[1]
                 tracemalloc.stop()
             cells = n * n
+            summary.append(f"| {n} | {name} | {sol.status} | {sol.iterations} | {sol.options.face_rule} |"  # type: ignore[attr-defined]
+                           f" {peak / cells:.0f} | {peak / cells + 16:.0f} |")
+            if top <= 0:
+                continue
             print(f"\n{name}, n = {n}: {sol.status} in {sol.iterations} updates; traced peak {peak / cells:.0f} bytes"  # type: ignore[attr-defined]
                   f" per cell (+16 for the drift template); live at the sampled high-water mark"
                   f" {float(best[0]) / cells:.0f}:", flush=True)  # type: ignore[arg-type]
@@ -469,13 +495,17 @@ def memory(sizes: list[int], baseline: str | None, top: int) -> None:
                 where = frame.filename.split("site-packages/")[-1].split("hpf_planner/")[-1]
                 line = linecache.getline(frame.filename, frame.lineno).strip()
                 print(f"| {stat.size / cells:.1f} | `{where}:{frame.lineno}` `{line[:70]}` |")
+    print("\n| n | tree | status | updates | rule | traced peak, bytes/cell | with the drift template |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(summary), flush=True)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", type=int, default=[64, 128, 256, 512, 1024])
     ap.add_argument("--sor-limit-s", type=float, default=60.0)
-    ap.add_argument("--repeat", type=int, default=1, help="best of this many runs (aware, harm, spsolve)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="best of this many runs (aware, harm, spsolve); --ratio: rounds; --scale: runs a tree")
     ap.add_argument("--convergence", action="store_true",
                     help="instead: converged count and iterations on six drifts (use --sizes 64 128)")
     ap.add_argument("--robustness", action="store_true",
@@ -489,7 +519,9 @@ def main() -> None:
     ap.add_argument("--nested", action="store_true", help="instead: nested iteration from n/2 against the default")
     ap.add_argument("--memory", action="store_true",
                     help="instead: traced peak bytes per cell of one solve and where they are (with --baseline: both)")
-    ap.add_argument("--top", type=int, default=15, help="--memory: allocation sites listed")
+    ap.add_argument("--top", type=int, default=15, help="--memory: allocation sites listed (0: the summary only)")
+    ap.add_argument("--face-rule", default="auto", choices=("auto", "cell-harmonic", "face"),
+                    help="--memory: the solver's face rule")
     ap.add_argument("--baseline", metavar="DIR", help="another checkout to run side by side (--ratio, --scale)")
     ap.add_argument("--baseline-max-size", type=int, default=2048, help="--scale: largest size the baseline runs")
     args = ap.parse_args()
@@ -497,13 +529,13 @@ def main() -> None:
         ratio(args.sizes, max(1, args.repeat), args.baseline)
         return
     if args.scale:
-        scale(args.sizes, args.baseline, args.baseline_max_size)
+        scale(args.sizes, args.baseline, args.baseline_max_size, args.repeat)
         return
     if args.nested:
         nested(args.sizes)
         return
     if args.memory:
-        memory(args.sizes, args.baseline, args.top)
+        memory(args.sizes, args.baseline, args.top, args.face_rule)
         return
     if args.convergence:
         convergence(args.sizes)

@@ -228,10 +228,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv is None:
         atexit.register(gc.freeze)
     logging.basicConfig(level=logging.WARNING, format="hpf-plan: %(message)s", stream=sys.stderr)
-    from .cli_3d import wants_3d  # the 3-D plan has its own start/goal/map arguments: before the parse
+    args_in = sys.argv[1:] if argv is None else list(argv)
+    if _may_name_dimensions(args_in):  # (importing the 3-D module costs a 2-D plan 0.13 s: only when it may be 3-D)
+        from .cli_3d import wants_3d  # the 3-D plan has its own start/goal/map arguments: before the parse
 
-    if wants_3d(sys.argv[1:] if argv is None else argv):
-        return _main_3d(sys.argv[1:] if argv is None else argv)
+        if wants_3d(args_in):
+            return _main_3d(args_in)
     try:
         args = build_parser().parse_args(argv)
     except _UsageError as exc:
@@ -273,6 +275,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: the path did not reach the goal ({result.path.status})", file=sys.stderr)
         return 1
     return 0
+
+
+def _may_name_dimensions(argv: Sequence[str]) -> bool:
+    """Whether an argument can be ``--dimensions`` to :func:`hpf_planner.cli_3d.wants_3d`'s parse.
+
+    The option, a prefix of it (argparse takes unique prefixes) or either with ``=VALUE``; without one, it is a 2-D
+    plan.
+    """
+    return any(a.startswith("--d") and "--dimensions".startswith(a.split("=", 1)[0]) for a in argv)
 
 
 def _main_3d(argv: Sequence[str]) -> int:

@@ -17,7 +17,6 @@ import numpy as np
 from hpf_common.template import DriftTemplate
 from hpf_common.timeline import zermelo_ground_speed
 from hpf_common.workspace import Workspace
-from scipy.spatial import cKDTree
 
 __all__ = ["PathMetrics", "path_metrics", "segment_flight_times", "segment_costs", "ground_speed"]
 
@@ -148,6 +147,8 @@ def _min_clearance(points: np.ndarray, workspace: Workspace) -> float:
     occ = np.argwhere(workspace.occupied)
     if occ.size == 0:
         return max(edge, 0.0)
+    from scipy.spatial import cKDTree  # (here: scipy.spatial is 25 ms of hpf-plan's start-up, an open map needs none)
+
     centres = lo + (occ[:, ::-1] + 0.5) * spacing
     tree = cKDTree(centres)
     # the nearest box is among the nearest centres; on layers of another thickness among more of them

@@ -5,6 +5,10 @@
 - the Galerkin product of a large fine level, block of coarse rows by block without R = P^T or A P held whole,
   is the single product entry for entry (the whole hierarchy and its PCG iterates are the same);
 - Anderson mixing with float32 histories follows the float64 one;
+- the lean forms are the plain ones, bit for bit: A's data without the gather's [-c, diagonal] array, a block's rows
+  of R = P^T from P's columns, the conductances of the unknowns without the grid V held (and the unit drift computed
+  block by block), PCG without b (and its preconditioned residual in A p's vector), the red-black check without a
+  row index per entry; the coarse operators keep their patterns across Galerkin updates (no private copies);
 - the traced peak of a drift-aware solve per cell (deterministic: allocations, not timings).
 """
 
@@ -14,11 +18,13 @@ import tracemalloc
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from drift_forecast.scenarios import make_scenario
 from hpf_common.grid import GridSpec
 from hpf_common.workspace import Workspace
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.solver import multigrid as mg_mod
+from hpf_planner.solver import system as system_mod
 from hpf_planner.solver.anderson import Anderson
 from hpf_planner.solver.multigrid import Multigrid, MultigridSolves
 from hpf_planner.solver.system import FiniteVolumeSystem
@@ -129,18 +135,163 @@ def test_float32_anderson_histories_follow_the_float64_ones() -> None:
     assert e64 < 1e-5 and e32 < 1.5 * e64 + 1e-9  # measured 3.3e-7 both (plain Picard: 0.9^60 = 2e-3 of the error)
 
 
-def test_the_drift_aware_solve_holds_at_most_450_bytes_per_cell() -> None:
-    # traced allocations (numpy, scipy; not the interpreter) of one default solve on an open 256^2 map with a
-    # double gyre, the drift template included: measured 417 (the solver before its memory work: 849)
+def test_assembly_equals_the_gather_from_the_negated_conductances_and_the_diagonal() -> None:
+    # A's data was ext[src] for ext = [-c, diagonal]; now -c[src] and the diagonal written at its place in each row
+    for ndim in (2, 3):
+        for boundary in ("neumann", "zero-utility"):
+            system = _system(ndim, 20 + ndim, boundary)
+            c = np.random.default_rng(ndim).uniform(0.01, 1.0, system.n_faces)
+            A, _ = system.assemble(c)
+            ext = np.empty(system.n_faces + system.n)
+            np.negative(c, out=ext[: system.n_faces])
+            system._diagonal(c, ext[system.n_faces :])
+            np.testing.assert_array_equal(A.data, ext[system._src])
+
+
+def test_restriction_rows_from_the_prolongators_columns_are_those_of_its_transpose() -> None:
+    system = _system(2, 5)
+    mg = Multigrid(system.assemble(np.ones(system.n_faces))[0], max_coarse=40)
+    for P in mg.P:
+        R = P.T.tocsr()
+        nc = P.shape[1]
+        for lo, hi in ((0, nc), (0, 1), (nc // 3, 2 * nc // 3 + 1), (nc - 1, nc)):
+            rows = mg_mod._restriction_rows(P, lo, hi)
+            ref = R[lo:hi]
+            np.testing.assert_array_equal(rows.indptr, ref.indptr)
+            np.testing.assert_array_equal(rows.indices, ref.indices)
+            np.testing.assert_array_equal(rows.data, ref.data)
+
+
+def test_galerkin_updates_keep_the_coarse_patterns_and_no_private_copies() -> None:
+    # a coarse operator of an unchanged pattern is put on the arrays of the one it replaces (read-only), so the
+    # product counts are recognised by identity: every index array the hierarchy caches is a shared read-only one
+    system = _system(2, 9)
+    rng = np.random.default_rng(10)
+    mg = Multigrid(system.assemble(rng.uniform(0.5, 1.0, system.n_faces))[0], max_coarse=40, n_red=system.n_red)
+    mg.update(system.assemble(rng.uniform(0.5, 1.0, system.n_faces))[0], galerkin=True)
+    before = [(M.indptr, M.indices) for M in mg.A[1:]]
+    for _ in range(2):
+        mg.update(system.assemble(rng.uniform(0.5, 1.0, system.n_faces))[0], galerkin=True)
+    for M, (indptr, indices) in zip(mg.A[1:], before):  # the same memory (scipy may wrap it in new views)
+        assert M.indptr.ctypes.data == indptr.ctypes.data and M.indices.ctypes.data == indices.ctypes.data
+        assert mg_mod._frozen(M.indptr, M.indices)
+    for _, arrays in mg._product_nnz.values():
+        assert all(mg_mod._frozen(x) for x in arrays)
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("rule", ["cell-harmonic", "face"])
+@pytest.mark.parametrize("utility", ["paper", "ground-speed"])
+def test_conductances_of_the_unknowns_are_those_of_the_grid_potential(
+    monkeypatch: pytest.MonkeyPatch, ndim: int, rule: str, utility: str
+) -> None:
+    shape = (40, 37) if ndim == 2 else (9, 11, 13)
+    rng = np.random.default_rng(ndim)
+    occ = rng.random(shape) < 0.1
+    start, goal = (1,) * ndim, tuple(s - 2 for s in shape)
+    occ[start] = occ[goal] = False
+    ws = Workspace(GridSpec.square((0.0,) * ndim, 1.0, shape), occ)
+    drift = rng.normal(0.0, 5.0, (ndim, *shape))
+    drift[:, :3] = 0.0  # calm cells: the unit drift is 0 there
+    options = SolverOptions(face_rule=rule, utility=utility, boundary="zero-utility")
+    system = FiniteVolumeSystem(ws, start, goal, options, drift)
+    speed = np.sqrt(np.sum(drift * drift, axis=0))
+    ok = speed > 1e-12 * speed.max()
+    unit = np.where(ok, drift / np.where(ok, speed, 1.0), 0.0)  # the array the system held before
+    np.testing.assert_array_equal(system.unit_drift, unit)
+    x = rng.uniform(0.0, 1.0, system.n)
+    g = system.gradient(system.full(x))
+    for block in (1 << 15, 7):  # the dot product block by block of rows is the whole einsum's
+        monkeypatch.setattr(system_mod, "UNIT_DRIFT_BLOCK", block)
+        gnorm, dot = system._norm_and_dot(g)
+        np.testing.assert_array_equal(dot, np.einsum("i...,i...->...", g, unit))
+        np.testing.assert_array_equal(gnorm, np.sqrt(np.einsum("i...,i...->...", g, g)))
+    for weight in (0.0, 0.5, 0.95):
+        np.testing.assert_array_equal(system.conductance_of(x, weight), system.conductance(system.full(x), weight))
+
+
+def test_pcg_without_b_and_with_one_vector_for_z_and_Ap_is_the_plain_pcg() -> None:
+    system = _system(2, 13)
+    rng = np.random.default_rng(14)
+    A, b = system.assemble(rng.uniform(0.01, 1.0, system.n_faces))
+    mg = Multigrid(A, max_coarse=40, n_red=system.n_red)
+    r = rng.normal(size=b.size)
+    out = np.full(b.size, np.nan)
+    z = mg.vcycle(r, out=out)
+    assert z is out
+    np.testing.assert_array_equal(z, mg.vcycle(r))
+    x0 = rng.uniform(0.0, 1.0, b.size)
+    x, steps = mg.pcg(b, x0, 1e-10, 200)
+    x_r, steps_r = mg.pcg(None, x0, 1e-10, 200, r0=b - A @ x0, b_norm=float(np.linalg.norm(b)))
+    assert steps_r == steps > 3
+    np.testing.assert_array_equal(x_r, x)
+    with pytest.raises(ValueError):
+        mg.pcg(None, x0, 1e-10, 200)
+
+
+def _red_black_split_per_entry(A: sp.csr_matrix, n_red: int) -> bool:
+    """The red-black check as it was written first: a row index for every entry."""
+    n = A.shape[0]
+    if not 0 < n_red < n:
+        return False
+    counts = np.diff(A.indptr)
+    if np.any(counts == 0):
+        return False
+    rows = np.repeat(np.arange(n), counts)
+    diag = A.indices == rows
+    first = A.indptr[:-1]
+    red = rows < n_red
+    return bool(np.all(diag[first[:n_red]]) and np.all(A.data[first[:n_red]] != 0.0)
+                and np.all(diag[red] | (A.indices[red] >= n_red)) and np.all(diag[~red] | (A.indices[~red] < n_red)))
+
+
+def test_the_red_black_check_agrees_with_the_per_entry_one() -> None:
+    rng = np.random.default_rng(15)
+    found = 0
+    for _ in range(1500):
+        n = int(rng.integers(2, 12))
+        n_red = int(rng.integers(0, n + 1))
+        cols: list[list[int]] = []
+        for i in range(n):  # rows near the red-black form, then perturbed
+            other = np.arange(n_red, n) if i < n_red else np.arange(0, n_red)
+            row = sorted(rng.choice(other, size=min(other.size, int(rng.integers(0, 3))), replace=False).tolist())
+            row = [i, *row] if i < n_red else [*row, i]
+            if rng.random() < 0.15:
+                row = sorted(set(row) | {int(rng.integers(0, n))})
+            if rng.random() < 0.1:
+                row = row[::-1]
+            cols.append([] if rng.random() < 0.04 else row)
+        indptr = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum([len(c) for c in cols], out=indptr[1:])
+        indices = np.asarray([j for c in cols for j in c], dtype=np.int32)
+        data = rng.normal(size=indices.size)
+        if rng.random() < 0.1 and data.size:
+            data[0] = 0.0
+        A = sp.csr_matrix((data, indices, indptr), shape=(n, n))
+        expected = _red_black_split_per_entry(A, n_red)
+        assert mg_mod.red_black_split(A, n_red) == expected
+        found += expected
+    assert 100 < found < 1400  # both outcomes covered
+    system = _system(2, 16)  # and the solver's own matrix
+    assert mg_mod.red_black_split(system.assemble(np.ones(system.n_faces))[0], system.n_red)
+
+
+@pytest.mark.parametrize(("face_rule", "bound"), [("auto", 390), ("face", 440)])
+def test_the_drift_aware_solve_holds_at_most_its_bytes_per_cell(face_rule: str, bound: int) -> None:
+    # traced allocations (numpy, scipy; not the interpreter) of one solve on an open 256^2 map with a double gyre,
+    # the drift template included. Measured: the default (cell rule) 372, 417 before issue 23's second memory pass
+    # (no whole R = P^T, no old and new coarse operators together, no held unit drift, b, residual or conductances
+    # during a Galerkin update, PCG in four vectors, Fu's temporaries in place), 849 before the first; the face rule
+    # 416 (516 before). From 512^2 on: 304 and 388 (benchmarks/solver.md).
     n = 256
     grid = GridSpec.square((0.0, 0.0), 5.0, (n, n))
     ws = Workspace.empty(grid)
     tracemalloc.start()
     try:
         drift = make_scenario("double-gyre", grid)
-        sol = solve_potential(ws, drift, (80.0, 80.0), (1200.0, 1200.0))
+        sol = solve_potential(ws, drift, (80.0, 80.0), (1200.0, 1200.0), SolverOptions(face_rule=face_rule))
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
     assert sol.converged
-    assert peak / (n * n) <= 450, f"{peak / (n * n):.0f} bytes per cell"
+    assert peak / (n * n) <= bound, f"{peak / (n * n):.0f} bytes per cell"

@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
+from scipy.linalg import blas
 
 from .anderson import Anderson
 from .multigrid import MultigridSolves
@@ -275,7 +276,7 @@ class _Picard:
             if self.cancel is not None and self.cancel():
                 self.status = "cancelled"
                 return
-            A, b, c, r, res_of_A = self._frozen_system(weight)
+            A, b, c, r, res_of_A, due = self._frozen_system(weight)
             self.history.append(r)
             if self.progress is not None:
                 self.progress(self.iterations, r)
@@ -287,23 +288,41 @@ class _Picard:
             if last and self._stalled(r):
                 self.status = "stalled"
                 return
-            self.inner.update_hierarchy(A, c)  # only now: an iterate that ends a stage is never solved with
-            del c  # not held while the next conductance is evaluated
-            gx = self._inner_solve(A, b, r, res_of_A, weight, exact=last)
-            del A, b, res_of_A
-            if gx is None:  # the exact inner solve's V passed: it is the result
+            # only now: an iterate that ends a stage is never solved with. The conductances are not held during the
+            # update (nor while the next conductance is evaluated), b not during the solve (CG gets the residual and
+            # ||b||); during a Galerkin update, the largest transient, not even the residual: b is rebuilt from its
+            # few nonzeros and the residual recomputed, b - A x as CG computes it (the same numbers)
+            galerkin = self.inner.schedule(c, due)
+            del c
+            b_norm = float(blas.dnrm2(b))
+            if galerkin or res_of_A is None:
+                rows, values = _sparse_vector(b)
+                del b, res_of_A
+                self.inner.update_hierarchy(A)
+                res_of_A = _b_minus_Ax(_dense_vector(self.system.n, rows, values), A, self.x)
+            else:
+                del b
+                self.inner.update_hierarchy(A)
+            exact = last and self._try_exact and r <= EXACT_STEP_RESIDUAL * opt.tolerance
+            gx = self._inner_solve(A, res_of_A, b_norm, r, exact=exact)
+            del A, res_of_A  # (not held while the next conductance is evaluated)
+            if exact and self._exact_passed(gx, weight):  # the exact inner solve's V passed: it is the result
                 self.status = "converged"
                 return
             self.x = anderson.step(self.x, gx)
 
-    def _frozen_system(self, weight: float) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray, float, np.ndarray | None]:
-        """``(A, b, c, r, res)``: the system to solve for the current iterate, at conductance ``c``.
+    def _frozen_system(
+        self, weight: float,
+    ) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray, float, np.ndarray | None, bool]:
+        """``(A, b, c, r, res, due)``: the system to solve for the current iterate, at conductance ``c``.
 
         ``c`` is ``c(x)``, relaxed by ``damping``; ``r`` is the nonlinear residual of ``x`` (with the undamped
-        ``c(x)``); ``res`` = ``b - A x`` for CG when A is that undamped system, else None.
+        ``c(x)``); ``res`` = ``b - A x`` for CG when A is that undamped system, else None; ``due``: whether ``c``
+        calls for new coarse operators (:meth:`MultigridSolves.galerkin_due`, decided before A, b and res exist).
         """
         opt = self.options
-        c_new = self.system.conductance(self.system.full(self.x), weight)
+        c_new = self.system.conductance_of(self.x, weight)
+        due = opt.damping >= 1.0 and self.inner.galerkin_due(c_new)
         # A(c(x)) into the hierarchy's fine matrix: the previous update's, not needed any more
         A, b = self.system.assemble(c_new, out=self.inner.spare_matrix())
         r, res = _residual_vector(A, b, self.x)
@@ -311,8 +330,8 @@ class _Picard:
             c = c_new if self._c_prev is None else (1.0 - opt.damping) * self._c_prev + opt.damping * c_new
             self._c_prev = c
             A, b = self.system.assemble(c)
-            return A, b, c, r, None
-        return A, b, c_new, r, res
+            return A, b, c, r, None, self.inner.galerkin_due(c)
+        return A, b, c_new, r, res, due
 
     def _stalled(self, r: float) -> bool:
         """Record the final stage's residual ``r`` of ``x``; True after too many updates without progress."""
@@ -322,50 +341,83 @@ class _Picard:
             self._best_r, self._best_x = r, self.x
         return self.iterations - self._best_at > self.stall_iterations
 
-    def _inner_solve(self, A: sp.csr_matrix, b: np.ndarray, r: float, res_of_A: np.ndarray | None, weight: float,
-                     *, exact: bool) -> np.ndarray | None:
-        """``g(x)``: the inexact solve of the frozen system; None when it was the exact one and ended the iteration.
+    def _inner_solve(self, A: sp.csr_matrix, res_of_A: np.ndarray, b_norm: float, r: float, *,
+                     exact: bool) -> np.ndarray:
+        """``g(x)``: the inexact solve of the frozen system, or (``exact``) the exact one, from ``x``.
 
-        Near the tolerance (final stage, once) the solve is the exact one; when the nonlinear residual of its V is
-        within the tolerance, that V is the result (:attr:`exact`).
+        ``res_of_A`` = ``b - A x`` (overwritten), ``b_norm`` = ``||b||``. Near the tolerance (final stage, once) the
+        solve is the exact one (:meth:`_exact_passed` then checks it).
         """
         opt = self.options
-        if self._try_exact and exact and r <= EXACT_STEP_RESIDUAL * opt.tolerance:
+        if exact:
             self._try_exact = False
-            gx = self.inner.solve(A, b, self.x, opt.linear_tolerance, 1000, res_of_A)
-            A_e, b_e = self.system.assemble(self.system.conductance(self.system.full(gx), weight),
-                                            out=self.inner.spare_matrix())
-            r_e = _residual(A_e, b_e, gx)
-            if r_e <= opt.tolerance:
-                self.exact = (gx, self.x, r_e)
-                return None
-            return gx
-        return self.inner.solve(A, b, self.x, max(INNER_FORCING * r, 0.1 * opt.linear_tolerance), INNER_MAXITER,
-                                res_of_A)
+            return self.inner.solve(A, None, self.x, opt.linear_tolerance, 1000, res_of_A, b_norm)
+        return self.inner.solve(A, None, self.x, max(INNER_FORCING * r, 0.1 * opt.linear_tolerance), INNER_MAXITER,
+                                res_of_A, b_norm)
+
+    def _exact_passed(self, gx: np.ndarray, weight: float) -> bool:
+        """Whether the nonlinear residual of the exact solve's V is within the tolerance (then it is :attr:`exact`)."""
+        A_e, b_e = self.system.assemble(self.system.conductance_of(gx, weight), out=self.inner.spare_matrix())
+        r_e = _residual(A_e, b_e, gx)
+        if r_e <= self.options.tolerance:
+            self.exact = (gx, self.x, r_e)
+            return True
+        return False
 
 
 def _final_solve(system: FiniteVolumeSystem, inner: MultigridSolves, options: SolverOptions, picard: _Picard,
                  nonlinear: bool) -> tuple[np.ndarray, np.ndarray, float]:
-    """The returned V, an exact solve for the conductance of the chosen iterate: (V, Fu at the cells, residual)."""
+    """The returned V, an exact solve for the conductance of the chosen iterate: (V, Fu at the cells, residual).
+
+    Fu at the cells is evaluated at the end (the same numbers as for the conductance), b and the conductances are
+    not held during the solve (as in :meth:`_Picard._stage`).
+    """
     w_used = options.drift_weight if nonlinear else 0.0
     if picard.exact is not None:
         x, x_c, residual = picard.exact
         return system.full(x), system.cell_utility(system.full(x_c), w_used), residual
-    x = picard.x
-    v = system.full(x)
-    fu = system.cell_utility(v, w_used)
-    c = system.face_utility(v, w_used) if options.face_rule == "face" else system.face_conductance(fu)
-    del v
+    x0 = picard.x
+    c = system.conductance_of(x0, w_used)
+    due = nonlinear and inner.galerkin_due(c)  # (decided before A and b exist)
     A, b = system.assemble(c, out=inner.spare_matrix())
     if nonlinear:
-        inner.update_hierarchy(A, c)
+        inner.schedule(c, due)
     del c
-    x = inner.solve(A, b, x, options.linear_tolerance, 1000)
-    v = system.full(x)
+    rows, values = _sparse_vector(b)
+    b_norm = float(blas.dnrm2(b))
+    del b
     if nonlinear:
-        A_r, b_r = system.assemble(system.conductance(v, options.drift_weight), out=inner.spare_matrix())
-        return v, fu, _residual(A_r, b_r, x)
-    return v, fu, _residual(A, b, x)
+        inner.update_hierarchy(A)
+    r0 = _b_minus_Ax(_dense_vector(system.n, rows, values), A, x0)  # (as CG computes it from b)
+    x = inner.solve(A, None, x0, options.linear_tolerance, 1000, r0, b_norm)
+    del r0
+    if nonlinear:
+        A_r, b_r = system.assemble(system.conductance_of(x, options.drift_weight), out=inner.spare_matrix())
+        residual = _residual(A_r, b_r, x)
+        del A_r, b_r
+    else:
+        residual = _residual(A, _dense_vector(system.n, rows, values), x)
+    return system.full(x), system.cell_utility(system.full(x0), w_used), residual
+
+
+def _b_minus_Ax(b: np.ndarray, A: sp.csr_matrix, x: np.ndarray) -> np.ndarray:
+    """``b - A @ x`` into the product's array (``b`` not modified): the numbers of the expression, one vector less."""
+    res = np.asarray(A @ x)
+    np.subtract(b, res, out=res)
+    return res
+
+
+def _sparse_vector(b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The nonzeros of ``b`` (the right-hand side has a few, at the start cell's neighbours): (positions, values)."""
+    rows = np.flatnonzero(b)
+    return rows, b[rows]
+
+
+def _dense_vector(n: int, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The vector of :func:`_sparse_vector`'s nonzeros (the same array)."""
+    b = np.zeros(n)
+    b[rows] = values
+    return b
 
 
 def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
@@ -374,7 +426,7 @@ def _residual(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> float:
 
 def _residual_vector(A: sp.csr_matrix, b: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
     """``||b - A x|| / ||b||`` and ``b - A x``."""
-    res = b - A @ x
+    res = _b_minus_Ax(b, A, x)
     nb = float(np.linalg.norm(b))
     return float(np.linalg.norm(res)) / (nb if nb > 0 else 1.0), res
 

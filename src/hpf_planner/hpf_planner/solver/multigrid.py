@@ -90,7 +90,9 @@ class Multigrid:
                                     absrow)
             weight = np.divide(omega, absrow, out=np.zeros_like(absrow), where=absrow > 0)
             smooth = (A @ tent).tocsr()
-            smooth.data *= -np.repeat(weight, np.diff(smooth.indptr))  # -omega D^-1 A T, rows scaled in place
+            np.negative(weight, out=weight)  # -omega D^-1 A T: rows scaled in place (scipy's kernel, no repeat)
+            _sparsetools.csr_scale_rows(smooth.shape[0], smooth.shape[1], smooth.indptr, smooth.indices,
+                                        smooth.data, weight)
             P = (tent + smooth).tocsr()
             del tent, smooth, weight, absrow
             if P.data.base is not None:  # the sum's buffers hold room for nnz(T) + nnz(smooth) entries: trim them
@@ -104,6 +106,7 @@ class Multigrid:
                 self._R.append(R)
             self.P.append(P)
             A = self._galerkin(len(self.P) - 1, A)
+            _freeze(A.indptr, A.indices)  # (its product counts are then keyed by identity, no copies kept)
             self.A.append(A)
         # a red-black fine level (see ``n_red``): the inverse diagonal of its red rows
         self.n_red = n_red if len(self.A) > 1 and red_black_split(self.A[0], n_red) else 0
@@ -152,10 +155,17 @@ class Multigrid:
             else:
                 self._refresh_upper(0)
         if galerkin:
+            # the old coarse operators are not needed for the new ones: only their (read-only) patterns are kept,
+            # to be reused by a new operator of the same pattern (so that the product counts keyed by them hold)
+            patterns = [(M.indptr, M.indices) for M in self.A[1:]]
+            del self.A[1:]
+            self._upper_data[1:] = [_NO_DATA] * (len(self._upper_data) - 1)
+            del self._coarse
             for k in range(len(self.P)):
-                self.A[k + 1] = self._galerkin(k, self.A[k])
-                if k + 1 < len(self.A) - 1:
+                self.A.append(_reuse_pattern(self._galerkin(k, self.A[k]), *patterns[k]))
+                if k + 1 < len(self.P):
                     self._refresh_upper(k + 1)
+            del patterns
             self._factor()
 
     @property
@@ -189,15 +199,16 @@ class Multigrid:
     def _galerkin_blocked(self, level: int, A: sp.csr_matrix) -> sp.csr_matrix:
         """``R A P`` block of coarse rows by block: rows ``I`` of it are ``R[I] (A[J] P)``, J the fine rows R[I] reads.
 
-        ``R = P^T`` is built for the call only and ``A P`` is never held whole (a block's ``A[J] P`` is); every row
-        is the one the single product gives, entry for entry (the kernel sums row I's terms in the order of R's
-        row, the same here; the blocks' rows of ``A`` and their columns keep their order). The blocks' structural
-        counts are kept as in :meth:`_galerkin`, keyed by the read-only patterns of A and P.
+        Neither ``R = P^T`` nor ``A P`` is held whole: a block's rows of R are taken from P's columns I
+        (:func:`_restriction_rows`, the rows ``P.T.tocsr()`` has) and a block's ``A[J] P`` is formed for it alone.
+        Every row is the one the single product gives, entry for entry (the kernel sums row I's terms in the order
+        of R's row, the same here; the blocks' rows of ``A`` and their columns keep their order). The blocks'
+        structural counts are kept as in :meth:`_galerkin`, keyed by the read-only patterns of A and P; once they
+        are known, the blocks are written straight into the result's arrays (no copy of the whole product).
         """
         P = self.P[level]
         n, nc = A.shape[0], P.shape[1]
-        R = P.T.tocsr()
-        index = R.indptr.dtype
+        index = P.indptr.dtype
         step = -(-nc // GALERKIN_BLOCKS)  # coarse rows per block
         starts = list(range(0, nc, step))
         factors = (A.indptr, A.indices, P.indptr, P.indices)
@@ -206,32 +217,61 @@ class Multigrid:
         bounds: list[tuple[int, int]] = [] if fresh else cached[0]  # type: ignore[index]
         reads = np.zeros(n, dtype=bool)  # the fine rows a block of R reads (reset after each block)
         position = np.empty(n, dtype=index)  # a fine row's position among them (read only where set)
-        indptr_parts, indices_parts, data_parts, offset = [np.zeros(1, dtype=index)], [], [], 0
+        indptr = np.zeros(nc + 1, dtype=index)
+        room = 0 if fresh else sum(b for _, b in bounds)
+        if room >= np.iinfo(index).max:
+            fresh, bounds, room = True, [], 0
+        out_indices, out_data = np.empty(room, dtype=index), np.empty(room)  # (blocks' parts while fresh)
+        indices_parts: list[np.ndarray] = []
+        data_parts: list[np.ndarray] = []
+        offset = 0
         for k, lo in enumerate(starts):
             hi = min(nc, lo + step)
-            R_rows = _row_block(R, lo, hi)
+            R_rows = _restriction_rows(P, lo, hi)
             reads[R_rows.indices] = True
             rows = np.flatnonzero(reads).astype(index)
             reads[rows] = False
             position[rows] = np.arange(rows.size, dtype=index)
             R_local = sp.csr_matrix((R_rows.data, position[R_rows.indices], R_rows.indptr), shape=(hi - lo, rows.size))
+            del R_rows
             A_local = A[rows]  # the rows in order, each row's columns in A's order
+            del rows
             if fresh:
                 S = _structure(A_local) @ _structure(P)  # A_local P's pattern whatever cancels
                 bounds.append((_max_entries(A_local, P), _max_entries(R_local, S)))
                 del S
             AP = self._fill_product(A_local, P, bounds[k][0])
             del A_local
-            part = self._fill_product(R_local, AP, bounds[k][1])
+            if fresh:
+                part = self._fill_product(R_local, AP, bounds[k][1])
+                indptr[lo + 1 : hi + 1] = part.indptr[1:] + offset
+                indices_parts.append(part.indices)
+                data_parts.append(part.data)
+                nnz = part.nnz
+                del part
+            elif all(x.dtype == index for x in (R_local.indptr, R_local.indices, AP.indptr, AP.indices)):
+                # into the result's arrays from ``offset`` on (room: the bounds of this block and the later ones)
+                block_ptr = np.empty(hi - lo + 1, dtype=index)
+                _sparsetools.csr_matmat(hi - lo, nc, R_local.indptr, R_local.indices, R_local.data, AP.indptr,
+                                        AP.indices, AP.data, block_ptr, out_indices[offset:], out_data[offset:])
+                indptr[lo + 1 : hi + 1] = block_ptr[1:] + offset
+                nnz = int(block_ptr[-1])
+            else:  # (index types scipy chose otherwise: the product, copied in)
+                part = (R_local @ AP).tocsr()
+                nnz = part.nnz
+                indptr[lo + 1 : hi + 1] = part.indptr[1:] + offset
+                out_indices[offset : offset + nnz] = part.indices
+                out_data[offset : offset + nnz] = part.data
+                del part
             del AP, R_local
-            indptr_parts.append(part.indptr[1:] + offset)
-            indices_parts.append(part.indices)
-            data_parts.append(part.data)
-            offset += part.indptr[-1]
-        if fresh and _frozen(*factors):
-            self._block_bounds[level] = (bounds, factors)
-        return sp.csr_matrix((np.concatenate(data_parts), np.concatenate(indices_parts), np.concatenate(indptr_parts)),
-                             shape=(nc, nc))
+            offset += nnz
+        if fresh:
+            if _frozen(*factors):
+                self._block_bounds[level] = (bounds, factors)
+            out_indices, out_data = np.concatenate(indices_parts), np.concatenate(data_parts)
+        elif offset < SLACK_TRIM * room:  # entries cancelled: do not keep the unused room
+            out_indices, out_data = out_indices[:offset].copy(), out_data[:offset].copy()
+        return sp.csr_matrix((out_data[:offset], out_indices[:offset], indptr), shape=(nc, nc))
 
     def _product(self, key: int, A: sp.csr_matrix, B: sp.csr_matrix) -> sp.csr_matrix:
         """``A @ B`` (CSR) through scipy's kernels, for the Galerkin updates of fixed factor patterns.
@@ -279,8 +319,8 @@ class Multigrid:
         """Levels of the hierarchy (1: the fine matrix only, solved by LU)."""
         return len(self.A)
 
-    def vcycle(self, b: np.ndarray, level: int = 0) -> np.ndarray:
-        """One V-cycle for A x = b from x = 0.
+    def vcycle(self, b: np.ndarray, level: int = 0, out: np.ndarray | None = None) -> np.ndarray:
+        """One V-cycle for A x = b from x = 0 (into ``out`` when given: float64, b's size, not b).
 
         After the forward Gauss-Seidel sweep from zero, ``(D + L) x = b``, so the residual is ``-U x`` (U the strict
         upper triangle): half a matrix product. Products go straight to scipy's CSR kernel (it accumulates).
@@ -291,12 +331,15 @@ class Multigrid:
         without the zero terms.
         """
         if level == len(self.A) - 1:
+            if out is not None:
+                out[...] = self._coarse.solve(b)
+                return out
             return np.asarray(self._coarse.solve(b))
         A = self.A[level]
         n = b.size
         nr = self.n_red if level == 0 else 0
         if nr:
-            x = np.empty_like(b)
+            x = np.empty_like(b) if out is None else out
             np.multiply(b[:nr], self._inv_red, out=x[:nr])
             x[nr:] = 0.0
             pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, nr, n, 1)
@@ -305,7 +348,11 @@ class Multigrid:
             ux -= b[:nr]  # A_r x - b_r = -(residual), as U x is below
         else:
             u_indices, u_indptr, _ = self._upper[level]
-            x = np.zeros_like(b)
+            if out is None:
+                x = np.zeros_like(b)
+            else:
+                x = out
+                x.fill(0.0)
             pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, 0, n, 1)
             ux = np.zeros(n)
             _sparsetools.csr_matvec(n, n, u_indptr, u_indices, self._upper_data[level], x, ux)
@@ -321,23 +368,31 @@ class Multigrid:
         pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, n - 1, -1, -1)
         return x
 
-    def pcg(self, b: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int,
-            r0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    def pcg(self, b: np.ndarray | None, x0: np.ndarray, rtol: float, maxiter: int,
+            r0: np.ndarray | None = None, b_norm: float | None = None) -> tuple[np.ndarray, int]:
         """Preconditioned CG for the fine matrix until ``||b - A x|| <= rtol ||b||``; returns (x, steps).
 
-        ``r0``, when given, is ``b - A x0`` (computed by the caller; overwritten).
+        ``r0``, when given, is ``b - A x0`` (computed by the caller; overwritten); with it and ``b_norm`` (``||b||``
+        as ``blas.dnrm2`` gives it), ``b`` itself is not needed (None: the caller need not hold it). Four vectors
+        besides x: r, p, and one for both ``A p`` and the preconditioned residual (each is dead when the other is
+        formed).
         """
         A = self.A[0]
-        n = b.size
         x = np.array(x0, dtype=np.float64)
-        r = b - A @ x if r0 is None else r0
-        target = rtol * float(blas.dnrm2(b))
+        n = x.size
+        if r0 is None or b_norm is None:
+            if b is None:
+                raise ValueError("pcg needs b, or both r0 and b_norm")
+            r = b - A @ x if r0 is None else r0
+            b_norm = float(blas.dnrm2(b))
+        else:
+            r = r0
+        target = rtol * b_norm
         if float(blas.dnrm2(r)) <= target:
             return x, 0
-        z = self.vcycle(r)
-        p = z.copy()
-        rz = float(blas.ddot(r, z))
-        q = np.empty(n)
+        q = self.vcycle(r, out=np.empty(n))  # z, the preconditioned residual (then A p, in the same vector)
+        p = q.copy()
+        rz = float(blas.ddot(r, q))
         for step in range(1, maxiter + 1):
             q.fill(0.0)
             _sparsetools.csr_matvec(n, n, A.indptr, A.indices, A.data, p, q)  # q = A p
@@ -346,7 +401,7 @@ class Multigrid:
             r = blas.daxpy(q, r, a=-alpha)
             if float(blas.dnrm2(r)) <= target:
                 return x, step
-            z = self.vcycle(r)
+            z = self.vcycle(r, out=q)  # A p is not needed any more
             rz_new = float(blas.ddot(r, z))
             p = blas.dscal(rz_new / rz, p)
             p = blas.daxpy(z, p)
@@ -363,6 +418,7 @@ class MultigridSolves:
         self.galerkin_updates = 0
         self._inv_c_galerkin = _reciprocal32(c)  # 1 / the face conductances the coarse operators were computed for
         self._stale = False  # the fine matrix was handed out to be overwritten (:meth:`spare_matrix`)
+        self._galerkin_due = False  # :meth:`schedule` found the coarse operators due (the reference already moved)
 
     def spare_matrix(self) -> sp.csr_matrix:
         """The hierarchy's fine matrix, for the caller to overwrite (``FiniteVolumeSystem.assemble(out=...)``).
@@ -372,22 +428,47 @@ class MultigridSolves:
         self._stale = True
         return self.mg.A[0]
 
-    def update_hierarchy(self, A: sp.csr_matrix, c: np.ndarray) -> None:
-        """Make ``A`` (face conductances ``c``) the fine matrix; the coarse operators too once ``c`` moved enough."""
-        galerkin = needs_galerkin(c, self._inv_c_galerkin)
+    def galerkin_due(self, c: np.ndarray) -> bool:
+        """Whether face conductances ``c`` moved enough for new coarse operators (:func:`needs_galerkin`; no change)."""
+        return needs_galerkin(c, self._inv_c_galerkin)
+
+    def schedule(self, c: np.ndarray, due: bool | None = None) -> bool:
+        """Whether the next :meth:`update_hierarchy` recomputes the coarse operators, for face conductances ``c``.
+
+        True once ``c`` moved enough since the coarse operators were computed (``due``: :meth:`galerkin_due` of
+        ``c``, computed by the caller at a leaner moment; None: computed here); ``c`` is then taken as their new
+        reference right away, so that the caller can drop ``c`` (and whatever else it can rebuild) before the
+        update, the solve's largest transient.
+        """
+        if not self._galerkin_due and (needs_galerkin(c, self._inv_c_galerkin) if due is None else due):
+            np.divide(1.0, c, out=self._inv_c_galerkin)  # (in place: the float32 reference, as _reciprocal32)
+            self._galerkin_due = True
+        return self._galerkin_due
+
+    def update_hierarchy(self, A: sp.csr_matrix, c: np.ndarray | None = None) -> None:
+        """Make ``A`` (face conductances ``c``) the fine matrix; the coarse operators too once ``c`` moved enough.
+
+        ``c`` may be left out when :meth:`schedule` was called with it.
+        """
+        if c is not None:
+            self.schedule(c)
+        galerkin = self._galerkin_due
         self.mg.update(A, galerkin=galerkin)
         self._stale = False
         if galerkin:
-            self._inv_c_galerkin = _reciprocal32(c)
+            self._galerkin_due = False
             self.galerkin_updates += 1
 
-    def solve(self, A: sp.csr_matrix, b: np.ndarray, x0: np.ndarray, rtol: float, maxiter: int,
-              r0: np.ndarray | None = None) -> np.ndarray:
-        """PCG for ``A x = b`` from ``x0`` to ``rtol`` (``r0`` = ``b - A x0`` when known)."""
+    def solve(self, A: sp.csr_matrix, b: np.ndarray | None, x0: np.ndarray, rtol: float, maxiter: int,
+              r0: np.ndarray | None = None, b_norm: float | None = None) -> np.ndarray:
+        """PCG for ``A x = b`` from ``x0`` to ``rtol`` (``r0`` = ``b - A x0`` when known).
+
+        With ``r0`` and ``b_norm`` = ``||b||``, ``b`` may be None (:meth:`Multigrid.pcg`).
+        """
         if self._stale or self.mg.A[0] is not A:
             self.mg.update(A, galerkin=False)
             self._stale = False
-        x, steps = self.mg.pcg(b, x0, rtol, maxiter, r0)
+        x, steps = self.mg.pcg(b, x0, rtol, maxiter, r0, b_norm)
         self.cg_steps += steps
         return x
 
@@ -411,6 +492,7 @@ def standard_aggregates(A: sp.csr_matrix) -> np.ndarray:
 
 
 _NO_UPPER = (np.zeros(0, dtype=np.int32), np.zeros(1, dtype=np.int32), np.zeros(0, dtype=np.int64))
+_NO_DATA = np.zeros(0)
 
 
 def red_black_split(A: sp.csr_matrix, n_red: int) -> bool:
@@ -418,24 +500,28 @@ def red_black_split(A: sp.csr_matrix, n_red: int) -> bool:
 
     That is ``A = [[D_r, A_rb], [A_br, A_bb]]`` with D_r diagonal (and nonzero), the form :meth:`Multigrid.vcycle`
     exploits; ``A_bb`` must then also be diagonal for the black half of a sweep to be exact, which holds for the
-    solver's red-black numbered FV matrix (faces join opposite colours), checked here as well.
+    solver's red-black numbered FV matrix (faces join opposite colours), checked here as well. Without a row index
+    per entry: the red rows' entries are checked in one pass, and only the black rows' entries in black columns
+    (their diagonals: one a row) are located by their row.
     """
     n = A.shape[0]
     if not 0 < n_red < n:
         return False
-    counts = np.diff(A.indptr)
-    if np.any(counts == 0):
+    indptr, indices = A.indptr, A.indices
+    if np.any(indptr[1:] == indptr[:-1]):  # an empty row
         return False
-    rows = np.repeat(np.arange(n), counts)
-    diag = A.indices == rows
-    first = A.indptr[:-1]
-    red = rows < n_red
-    return bool(
-        np.all(diag[first[:n_red]])
-        and np.all(A.data[first[:n_red]] != 0.0)
-        and np.all(diag[red] | (A.indices[red] >= n_red))
-        and np.all(diag[~red] | (A.indices[~red] < n_red))
-    )
+    first = indptr[:n_red]
+    if not (np.array_equal(indices[first], np.arange(n_red)) and np.all(A.data[first] != 0.0)):
+        return False
+    end_red = int(indptr[n_red])
+    red_ok = indices[:end_red] >= n_red  # a red row's other entries: black columns
+    red_ok[first] = True
+    if not red_ok.all():
+        return False
+    del red_ok
+    black_in_black = np.flatnonzero(indices[end_red:] >= n_red) + end_red  # must be the black rows' diagonals
+    rows = np.searchsorted(indptr, black_in_black, side="right") - 1
+    return bool(np.array_equal(indices[black_in_black], rows))
 
 
 def _frozen(*arrays: np.ndarray) -> bool:
@@ -454,11 +540,28 @@ def _max_entries(A: sp.csr_matrix, B: sp.csr_matrix) -> int:
     return int(_sparsetools.csr_matmat_maxnnz(A.shape[0], B.shape[1], A.indptr, A.indices, B.indptr, B.indices))
 
 
-def _row_block(A: sp.csr_matrix, lo: int, hi: int) -> sp.csr_matrix:
-    """Rows ``lo:hi`` of ``A`` as a CSR matrix on views of A's data and indices (new row pointers)."""
-    start, stop = int(A.indptr[lo]), int(A.indptr[hi])
-    return sp.csr_matrix((A.data[start:stop], A.indices[start:stop], A.indptr[lo : hi + 1] - start),
-                         shape=(hi - lo, A.shape[1]))
+def _restriction_rows(P: sp.csr_matrix, lo: int, hi: int) -> sp.csr_matrix:
+    """Rows ``lo:hi`` of ``R = P^T`` (CSR) from P's columns ``lo:hi``, without R whole.
+
+    Each row's fine columns in increasing order: the arrays ``P.T.tocsr()[lo:hi]`` has (scipy's kernels: the column
+    block of P, then its transpose).
+    """
+    n, m = P.shape[0], hi - lo
+    sub_ptr, sub_idx, sub_data = _sparsetools.get_csr_submatrix(n, P.shape[1], P.indptr, P.indices, P.data, 0, n,
+                                                                lo, hi)
+    indptr = np.empty(m + 1, dtype=sub_ptr.dtype)
+    indices = np.empty(sub_idx.size, dtype=sub_ptr.dtype)
+    data = np.empty(sub_idx.size)
+    _sparsetools.csr_tocsc(n, m, sub_ptr, sub_idx, sub_data, indptr, indices, data)
+    return sp.csr_matrix((data, indices, indptr), shape=(m, n))
+
+
+def _reuse_pattern(A: sp.csr_matrix, indptr: np.ndarray, indices: np.ndarray) -> sp.csr_matrix:
+    """``A`` on the given (read-only) pattern arrays when they equal its own; otherwise ``A``, its pattern frozen."""
+    if _same_array(A.indptr, indptr) and _same_array(A.indices, indices):
+        return sp.csr_matrix((A.data, indices, indptr), shape=A.shape)
+    _freeze(A.indptr, A.indices)
+    return A
 
 
 def _freeze(*arrays: np.ndarray) -> None:
@@ -496,7 +599,7 @@ def _strict_upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     upper = np.flatnonzero(A.indices > rows)
     indptr = np.zeros(n + 1, dtype=A.indptr.dtype)
     np.cumsum(np.bincount(rows[upper], minlength=n), out=indptr[1:])
-    return A.indices[upper], indptr, upper
+    return A.indices[upper], indptr, upper.astype(A.indptr.dtype)  # (positions in A's index type: half the bytes)
 
 
 def _reciprocal32(c: np.ndarray) -> np.ndarray:

@@ -57,6 +57,8 @@ ENVELOPE_MAX_SPEEDS = 1025
 #: Entries per block of the int32 gather that fills A's data (numpy copies an index block to intp: a block bounds
 #: that copy; measured 64k-1M entries equally fast).
 GATHER_BLOCK = 1 << 18
+#: Cells per block of the unit drift Psi / |Psi|, computed block by block wherever it is used (not held).
+UNIT_DRIFT_BLOCK = 1 << 15
 
 
 class FiniteVolumeSystem:
@@ -81,16 +83,15 @@ class FiniteVolumeSystem:
         self.axis_weight: tuple[float, ...] | None = None if all(w == 1.0 for w in weights) else tuple(weights)
         self.options = options
         self.start, self.goal = tuple(start), tuple(goal)
-        # the solve's drift Psi (ndim, *shape; the caller's array, not copied) and Psi / |Psi| (0 where |Psi| <=
-        # DIRECTION_EPS max |Psi|); |Psi| itself on demand (:attr:`speed`: the paper utility does not use it)
-        self.drift = np.zeros((self.ndim, *self.shape)) if drift is None else drift
+        # the solve's drift Psi (ndim, *shape; the caller's array, not copied; no drift: a read-only zero view);
+        # Psi / |Psi| computed on each use (:attr:`unit_drift`), |Psi| on demand (:attr:`speed`: the paper utility
+        # does not use it)
+        self.drift = np.broadcast_to(np.zeros(()), (self.ndim, *self.shape)) if drift is None else drift
         speed = self._drift_speed()
         self.speed_max = float(speed.max(initial=0.0))
-        ok = speed > DIRECTION_EPS * max(self.speed_max, 1e-300)
-        self.unit_drift = np.where(ok, self.drift / np.where(ok, speed, 1.0), 0.0)
         if options.utility != "paper":
             self.__dict__["speed"] = speed
-        del speed, ok
+        del speed
         free = ws.free
         if options.boundary == "neumann":
             labels, _ = ndimage.label(free)
@@ -113,7 +114,8 @@ class FiniteVolumeSystem:
         # flat order, where each row waits for its predecessor), and a sweep smooths as well.
         red = unknown & (_parity(self.shape) == 0)
         self.n_red = int(np.count_nonzero(red))
-        self.unknown_flat = np.concatenate([np.flatnonzero(red), np.flatnonzero(unknown & ~red)])
+        self.unknown_flat = np.concatenate([np.flatnonzero(red), np.flatnonzero(unknown & ~red)])  # (intp: numpy's
+        # index type; int32 would save 4 bytes a cell, and cost a conversion at each use, 2x the time of full())
         del red
         self.n = self.unknown_flat.size
         # faces along every array axis between two active cells (numbered axis by axis, each in flat order)
@@ -126,6 +128,30 @@ class FiniteVolumeSystem:
         self.n_faces = sum(self._face_counts)
         self._build_maps()
         self._envelopes: dict[float, np.ndarray | None] = {}  # weight -> log Fu envelope table (None: monotone)
+
+    @property
+    def unit_drift(self) -> np.ndarray:
+        """Psi / |Psi| at the cells (ndim, *shape), 0 where |Psi| <= DIRECTION_EPS max |Psi|.
+
+        Computed on each use, not held (16 bytes a cell in 2-D): the expressions of the held array it replaced,
+        evaluated in place, so the same numbers.
+        """
+        return self._unit_drift_rows(slice(None))
+
+    def _unit_drift_rows(self, rows: slice) -> np.ndarray:
+        """:attr:`unit_drift` at the cells ``rows`` of the first grid axis (each cell's numbers on their own)."""
+        drift = self.drift[:, rows]
+        unit = drift * drift
+        speed = np.sum(unit, axis=0)
+        np.sqrt(speed, out=speed)
+        off = ~(speed > DIRECTION_EPS * max(self.speed_max, 1e-300))
+        calm = bool(off.any())  # (usually no calm cell: the two masked copies skipped)
+        if calm:
+            np.copyto(speed, 1.0, where=off)
+        np.divide(drift, speed, out=unit)
+        if calm:
+            np.copyto(unit, 0.0, where=off)
+        return unit
 
     @functools.cached_property
     def speed(self) -> np.ndarray:
@@ -180,6 +206,7 @@ class FiniteVolumeSystem:
                 out[start:stop] = values.ravel()
             else:
                 out[start:stop] = values[self.face_open[ax]]
+            del values  # (not held while the next axis' values are computed)
             start = stop
         return out
 
@@ -272,9 +299,8 @@ class FiniteVolumeSystem:
         n, nf = self.n, self.n_faces
         if self.axis_weight is not None:
             c = self.geometric(c)
-        ext = np.empty(nf + n)
-        np.negative(c, out=ext[:nf])
-        self._diagonal(c, ext[nf:])
+        diagonal = np.empty(n)
+        self._diagonal(c, diagonal)
         src = self._src
         pattern = self.pattern
         if (out is not None and out.data.size == src.size and out.indices.ctypes.data == pattern.indices.ctypes.data
@@ -282,8 +308,22 @@ class FiniteVolumeSystem:
             data = out.data
         else:
             data = np.empty(src.size)
-        for k in range(0, src.size, GATHER_BLOCK):  # int32 indices: blocks bound numpy's intp copy of them
-            np.take(ext, src[k : k + GATHER_BLOCK], out=data[k : k + GATHER_BLOCK], mode="clip")
+        # every entry ext[src] for ext = [-c, diagonal], without ext: -c[src] (a diagonal entry's src, >= nf, is
+        # clipped to a face), then the diagonal entries, first in a red row and last in a black one
+        for k in range(0, src.size if nf else 0, GATHER_BLOCK):  # int32 indices: blocks bound numpy's intp copy
+            block = data[k : k + GATHER_BLOCK]
+            np.take(c, src[k : k + GATHER_BLOCK], out=block, mode="clip")
+            np.negative(block, out=block)
+        indptr, nr = pattern.indptr, self.n_red
+        for lo in range(0, n, GATHER_BLOCK):
+            hi = min(n, lo + GATHER_BLOCK)
+            if lo < nr:  # (positions as intp: numpy's index type, converted once)
+                data[indptr[lo : min(hi, nr)].astype(np.intp)] = diagonal[lo : min(hi, nr)]
+            if hi > nr:
+                last = indptr[max(lo, nr) + 1 : hi + 1].astype(np.intp)
+                last -= 1
+                data[last] = diagonal[max(lo, nr) : hi]
+        del diagonal
         if out is not None and data is out.data:
             A = out
         else:
@@ -343,17 +383,23 @@ class FiniteVolumeSystem:
             np.add(d[along(slice(0, -1))], d[along(slice(1, None))], out=g[along(slice(1, -1))])
             g[along(slice(0, 1))] = d[along(slice(0, 1))]
             g[along(slice(-1, None))] = d[along(slice(-1, None))]
+            del d  # (not held while the next axis' differences are taken)
         return out
 
     def cell_cos(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """cos(grad V, Psi) at cells and |grad V| (cos = 0 where either direction is undefined)."""
+        gnorm, dot = self._norm_and_dot(g)
+        return _cos_in_place(dot, gnorm), gnorm
+
+    def _norm_and_dot(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """|grad V| and grad V . Psi / |Psi| at cells, from the cell gradient ``g``."""
         gnorm = np.sqrt(np.einsum("i...,i...->...", g, g))
-        gmax = float(gnorm.max(initial=0.0))
-        dot = np.einsum("i...,i...->...", g, self.unit_drift)
-        ok = gnorm > DIRECTION_EPS * max(gmax, 1e-300)
-        cos = np.divide(dot, gnorm, out=np.zeros_like(dot), where=ok)
-        np.clip(cos, -1.0, 1.0, out=cos)
-        return cos, gnorm
+        dot = np.empty(self.shape)
+        step = max(1, UNIT_DRIFT_BLOCK // max(1, math.prod(self.shape[1:])))  # rows of cells per block
+        for lo in range(0, self.shape[0], step):  # the unit drift of a block of rows at a time (not held)
+            rows = slice(lo, lo + step)
+            np.einsum("i...,i...->...", g[:, rows], self._unit_drift_rows(rows), out=dot[rows])
+        return gnorm, dot
 
     def raw_utility_of_cos(self, cos: np.ndarray, speed: np.ndarray, weight: float) -> np.ndarray:
         """Fu as a function of cos(grad V, Psi) (eq. 8 scaled to Fu = 1 in still air, or ground speed), unfloored."""
@@ -413,16 +459,29 @@ class FiniteVolumeSystem:
 
     def cell_utility(self, v: np.ndarray, weight: float) -> np.ndarray:
         """Fu at cells from the current V (eq. 8 or ground speed), floored; obstacles per eq. 11."""
+        return self._cell_utility(lambda: self.gradient(v), weight)
+
+    def _cell_utility(self, gradient: Callable[[], np.ndarray], weight: float) -> np.ndarray:
+        """:meth:`cell_utility` from ``gradient()``, the cell gradient of V (called only if needed)."""
         opt = self.options
         floor = opt.min_conductance
         if opt.utility == "harmonic" or weight == 0.0:
             fu = np.ones(self.shape)
         else:
-            cos, _ = self.cell_cos(self.gradient(v))
-            fu = self.utility_of_cos(cos, self._utility_speed(), weight)
-        fu = np.maximum(fu, floor)
+            g = gradient()
+            gnorm, cos = self._norm_and_dot(g)
+            del g  # (the temporaries of Fu are the solve's largest between its Galerkin updates)
+            _cos_in_place(cos, gnorm)
+            del gnorm
+            if opt.utility == "paper" and self._envelope_table(weight) is None:
+                fu = np.multiply(cos, weight, out=cos)  # 1 - w cos (raw_utility_of_cos) in place: the same numbers
+                np.subtract(1.0, fu, out=fu)
+            else:
+                fu = self.utility_of_cos(cos, self._utility_speed(), weight)  # a new array
+            del cos
+        np.maximum(fu, floor, out=fu)
         if opt.boundary == "zero-utility":
-            fu = np.where(self.obstacle_in_system, floor * OBSTACLE_CONDUCTANCE_FACTOR, fu)
+            np.copyto(fu, floor * OBSTACLE_CONDUCTANCE_FACTOR, where=self.obstacle_in_system)
         return fu
 
     @functools.cached_property
@@ -467,20 +526,30 @@ class FiniteVolumeSystem:
 
     def face_utility(self, v: np.ndarray, weight: float) -> np.ndarray:
         """Fu evaluated at every open face from the face gradient and the face drift."""
+        return self._face_utility(lambda: self.face_gradient(v), weight)
+
+    def _face_utility(self, face_gradient: Callable[[], np.ndarray], weight: float) -> np.ndarray:
+        """:meth:`face_utility` from ``face_gradient()``, the face gradient of V (called only if needed)."""
         opt = self.options
         if opt.utility == "harmonic" or weight == 0.0:
             c = np.ones(self.n_faces)
         else:
-            g = self.face_gradient(v)
+            g = face_gradient()
             unit, speed = self._face_drift
             gnorm = np.sqrt(np.einsum("i...,i...->...", g, g))
-            ok = gnorm > DIRECTION_EPS * max(float(gnorm.max(initial=0.0)), 1e-300)
-            dot = np.einsum("i...,i...->...", g, unit)
-            cos = np.divide(dot, gnorm, out=np.zeros_like(dot), where=ok)
-            np.clip(cos, -1.0, 1.0, out=cos)
-            c = np.maximum(self.utility_of_cos(cos, speed, weight), opt.min_conductance)
+            cos = np.einsum("i...,i...->...", g, unit)
+            del g  # (the temporaries of Fu in place from here: the same numbers)
+            _cos_in_place(cos, gnorm)
+            del gnorm
+            if opt.utility == "paper" and self._envelope_table(weight) is None:
+                c = np.multiply(cos, weight, out=cos)  # 1 - w cos (raw_utility_of_cos)
+                np.subtract(1.0, c, out=c)
+            else:
+                c = self.utility_of_cos(cos, speed, weight)
+            del cos
+            np.maximum(c, opt.min_conductance, out=c)
         if opt.boundary == "zero-utility":
-            c = np.where(self.face_obstacle, opt.min_conductance * OBSTACLE_CONDUCTANCE_FACTOR, c)
+            np.copyto(c, opt.min_conductance * OBSTACLE_CONDUCTANCE_FACTOR, where=self.face_obstacle)
         return c
 
     def conductance(self, v: np.ndarray, weight: float) -> np.ndarray:
@@ -489,9 +558,20 @@ class FiniteVolumeSystem:
             return self.face_utility(v, weight)
         return self.face_conductance(self.cell_utility(v, weight))
 
+    def conductance_of(self, x: np.ndarray, weight: float) -> np.ndarray:
+        """:meth:`conductance` of the V of the unknowns ``x`` (:meth:`full`), its temporaries dropped early."""
+        if self.options.face_rule == "face":
+            return self._face_utility(lambda: self.face_gradient(self.full(x)), weight)
+        fu = self._cell_utility(lambda: self.gradient(self.full(x)), weight)  # (V dropped once differenced)
+        return self._harmonic_faces(np.reciprocal(fu, out=fu))  # (fu is this call's own: 1/Fu in its place)
+
     def face_conductance(self, fu: np.ndarray) -> np.ndarray:
         """Harmonic mean of the two cells' Fu (> 0) at every open face (the face order): 2 / (1/a + 1/b)."""
-        inv = np.reciprocal(np.asarray(fu, dtype=np.float64).reshape(self.shape))
+        return self._harmonic_faces(np.reciprocal(np.asarray(fu, dtype=np.float64).reshape(self.shape)))
+
+    def _harmonic_faces(self, inv: np.ndarray) -> np.ndarray:
+        """2 / (1/a + 1/b) at every open face from ``inv`` = 1/Fu at the cells."""
+        inv = inv.reshape(self.shape)
         c = self._on_faces(lambda lo, hi: np.add(inv[lo], inv[hi]))
         np.divide(2.0, c, out=c)
         return c
@@ -527,6 +607,15 @@ def _pattern_from_slots(slots: list[np.ndarray], present: list[np.ndarray], rows
     indices.flags.writeable = False  # shared by every A(c); the multigrid keys its product counts by identity
     indptr.flags.writeable = False
     return CsrPattern(indices, indptr)
+
+
+def _cos_in_place(dot: np.ndarray, gnorm: np.ndarray) -> np.ndarray:
+    """``dot / gnorm`` clipped to [-1, 1] into ``dot``; 0 where |grad V| is below DIRECTION_EPS of its largest."""
+    ok = gnorm > DIRECTION_EPS * max(float(gnorm.max(initial=0.0)), 1e-300)
+    np.divide(dot, gnorm, out=dot, where=ok)
+    np.copyto(dot, 0.0, where=~ok)
+    np.clip(dot, -1.0, 1.0, out=dot)
+    return dot
 
 
 def _pair_sum(grid: np.ndarray, lo: tuple[slice, ...], hi: tuple[slice, ...]) -> np.ndarray:
