@@ -17,7 +17,7 @@ import itertools
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 import scipy.sparse as sp
@@ -224,6 +224,16 @@ def guidance_field(
     direction.reshape(ndim, -1)[:, goal_flat] = 0.0
     return GuidanceField(workspace.grid, np.where(mask, v, 1.0), direction, valid_from_s, template_index,
                          goal_cell=solution.goal_index)
+
+
+class PathOptions(TypedDict, total=False):
+    """The keyword options of :func:`integrate_path` (and of ``streamline.trace_path``), as there."""
+
+    target_radius_m: float | None
+    step_m: float | None
+    max_steps: int | None
+    drift: DriftTemplate | None
+    launch_directions: int
 
 
 def integrate_path(

@@ -11,15 +11,16 @@ time). The solver and the time-optimal package do not know each other; callers t
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 
 import numpy as np
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
+from typing_extensions import Unpack
 
 from . import solver
 from .cost_to_go import ground_speed
 from .solver import PotentialSolution, SolverOptions, TimeOptimalPotential
+from .solver.loop import SolveControls
 from .time_optimal import (
     TimeOptimalOptions,
     solve_time_optimal,
@@ -33,21 +34,12 @@ __all__ = ["solve_potential", "time_optimal_potential"]
 _DEFAULT_OPTIONS = SolverOptions()
 
 
-def solve_potential(
-    workspace: Workspace,
-    drift: DriftTemplate | None,
-    start: object,
-    goal: object,
-    options: SolverOptions = _DEFAULT_OPTIONS,
-    *,
-    initial: np.ndarray | None = None,
-    progress: Callable[[int, float], None] | None = None,
-    cancel: Callable[[], bool] | None = None,
-) -> PotentialSolution:
+def solve_potential(workspace: Workspace, drift: DriftTemplate | None, start: object, goal: object,
+                    options: SolverOptions = _DEFAULT_OPTIONS, **controls: Unpack[SolveControls]) -> PotentialSolution:
     """The navigation potential of ``options.utility``: eq. 10/11, or the time-optimal mode.
 
-    Arguments as :func:`hpf_planner.solver.solve_potential`; the time-optimal mode ignores ``initial``,
-    ``progress`` and ``cancel`` (one linear solve) and uses of ``options`` only ``airspeed_mps``.
+    Arguments as :func:`hpf_planner.solver.solve_potential` (``controls``: ``initial``, ``progress``, ``cancel``);
+    the time-optimal mode ignores the controls (one linear solve) and uses of ``options`` only ``airspeed_mps``.
 
     Raises
     ------
@@ -58,8 +50,7 @@ def solve_potential(
         raise ValueError(f"options must be SolverOptions, got {type(options).__name__}")
     if options.utility == "time-optimal":  # beyond the paper: Zermelo time from a linear PDE
         return time_optimal_potential(workspace, drift, start, goal, options)
-    return solver.solve_potential(workspace, drift, start, goal, options, initial=initial, progress=progress,
-                                  cancel=cancel)
+    return solver.solve_potential(workspace, drift, start, goal, options, **controls)
 
 
 def time_optimal_potential(

@@ -43,12 +43,14 @@ from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 from scipy import ndimage
+from typing_extensions import Unpack
 
 from .metrics import chord_costs
 from .navigation import (
     LAUNCH_DIRECTIONS,
     PLATEAU_TOL,
     STEP_FRACTION,
+    PathOptions,
     PathResult,
     descent_neighbour_cells,
     integrate_path,
@@ -66,19 +68,8 @@ CURVE_TOLERANCE_CELLS = 0.025
 _MAX_HALVINGS = 3
 
 
-def trace_path(
-    guidance: GuidanceField,
-    workspace: Workspace,
-    start: object,
-    goal: object,
-    *,
-    target_radius_m: float | None = None,
-    step_m: float | None = None,
-    max_steps: int | None = None,
-    drift: DriftTemplate | None = None,
-    launch_directions: int = LAUNCH_DIRECTIONS,
-    max_step_m: float | None = None,
-) -> PathResult:
+def trace_path(guidance: GuidanceField, workspace: Workspace, start: object, goal: object, *,
+               max_step_m: float | None = None, **options: Unpack[PathOptions]) -> PathResult:
     """Follow the guidance field from ``start`` to ``goal`` (:func:`navigation.integrate_path`'s contract).
 
     From the solve's source cell (V = 1) the path is launched along ``launch_directions`` rays of
@@ -87,8 +78,9 @@ def trace_path(
 
     Parameters
     ----------
-    guidance, workspace, start, goal, target_radius_m, step_m, max_steps, drift, launch_directions
-        As for :func:`navigation.integrate_path`.
+    guidance, workspace, start, goal, options
+        As for :func:`navigation.integrate_path` (``target_radius_m``, ``step_m``, ``max_steps``, ``drift``,
+        ``launch_directions``).
     max_step_m : float, optional
         Longest step in open space (default ``MAX_STEP_CELLS`` cells; ``step_m`` or less: fixed steps).
 
@@ -96,13 +88,15 @@ def trace_path(
     -------
     PathResult
     """
+    target_radius_m, step_m = options.get("target_radius_m"), options.get("step_m")
+    max_steps, drift = options.get("max_steps"), options.get("drift")
+    launch_directions = options.get("launch_directions", LAUNCH_DIRECTIONS)
     cell = workspace.require_free("start", start)
     if isinstance(launch_directions, bool) or not isinstance(launch_directions, int | np.integer):
         raise ValueError(f"launch_directions must be an integer, got {launch_directions!r}")
     grid = workspace.grid
     if grid.ndim != 2:
-        return integrate_path(guidance, workspace, start, goal, target_radius_m=target_radius_m, step_m=step_m,
-                              max_steps=max_steps, drift=drift, launch_directions=launch_directions)
+        return integrate_path(guidance, workspace, start, goal, **options)
     p0 = np.asarray(start, dtype=np.float64).reshape(1, -1)
     if launch_directions <= 0 or float(guidance.potential[cell]) < 1.0:
         return trace_paths(guidance, workspace, p0, goal, target_radius_m=target_radius_m, step_m=step_m,

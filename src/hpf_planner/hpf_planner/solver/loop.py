@@ -15,6 +15,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from typing import TypedDict
 
 import numpy as np
 import scipy.sparse as sp
@@ -52,6 +53,14 @@ START_TOLERANCE = 1e-2
 #: (``linear_tolerance``) one; if the nonlinear residual of its V is within the tolerance, that V is the result, so
 #: the last update and the final exact solve are one solve. Tried once per solve (a Picard step contracts by ~0.5).
 EXACT_STEP_RESIDUAL = 1.5
+
+
+class SolveControls(TypedDict, total=False):
+    """The keyword arguments of a solve besides the problem: a warm start, a progress callback, a cancel poll."""
+
+    initial: np.ndarray | None
+    progress: Callable[[int, float], None] | None
+    cancel: Callable[[], bool] | None
 
 
 def solve_potential(
@@ -111,22 +120,20 @@ def solve_potential(
     if options.utility == "time-optimal":
         raise ValueError("utility 'time-optimal' is the Zermelo mode, not a harmonic potential: solve it with"
                          " hpf_planner.plan_mode.solve_potential")
+    problem = (workspace, drift, start, goal)
+    controls: SolveControls = {"initial": initial, "progress": progress, "cancel": cancel}
     if options.face_rule != "auto":
-        return _solve_once(workspace, drift, start, goal, options, initial=initial, progress=progress, cancel=cancel)
+        return _solve_once(problem, options, controls)
     # the cell rule gets half the budget, so that the face rule can still converge after a stall
-    first = _solve_once(
-        workspace, drift, start, goal,
-        replace(options, face_rule="cell-harmonic", max_iterations=max(1, options.max_iterations // 2)),
-        initial=initial, progress=progress, cancel=cancel, stall_iterations=AUTO_STALL_ITERATIONS,
-    )
+    first = _solve_once(problem, replace(options, face_rule="cell-harmonic",
+                                         max_iterations=max(1, options.max_iterations // 2)),
+                        controls, stall_iterations=AUTO_STALL_ITERATIONS)
     left = options.max_iterations - first.iterations
     if first.converged or first.status == "cancelled" or left < 1:
         return first
     _LOG.info("cell rule %s at residual %.3g; continuing with the face rule", first.status, first.residual)
-    second = _solve_once(
-        workspace, drift, start, goal, replace(options, face_rule="face", max_iterations=left),
-        initial=first.potential, progress=progress, cancel=cancel,
-    )
+    second = _solve_once(problem, replace(options, face_rule="face", max_iterations=left),
+                         {**controls, "initial": first.potential})
     best = second if (second.converged or second.residual < first.residual) else first
     return replace(
         best,
@@ -136,24 +143,18 @@ def solve_potential(
     )
 
 
-def _solve_once(
-    workspace: Workspace,
-    drift: DriftTemplate | None,
-    start: object,
-    goal: object,
-    options: SolverOptions = _DEFAULT_OPTIONS,
-    *,
-    initial: np.ndarray | None = None,
-    progress: Callable[[int, float], None] | None = None,
-    cancel: Callable[[], bool] | None = None,
-    stall_iterations: int = STALL_ITERATIONS,
-) -> PotentialSolution:
-    """One solve with a fixed face rule; arguments as :func:`solve_potential`.
+def _solve_once(problem: tuple[Workspace, DriftTemplate | None, object, object], options: SolverOptions,
+                controls: SolveControls, *, stall_iterations: int = STALL_ITERATIONS) -> PotentialSolution:
+    """One solve with a fixed face rule.
+
+    ``problem`` (workspace, drift, start, goal) and ``controls`` as :func:`solve_potential` takes them.
 
     Ends "stalled" after more than ``stall_iterations`` updates without a new best residual below STALL_FACTOR
     times the previous best.
     """
     t0 = time.perf_counter()
+    workspace, drift, start, goal = problem
+    initial = controls.get("initial")
     system, s_idx, g_idx = _system(workspace, drift, start, goal, options, initial)
     nonlinear = options.utility != "harmonic" and options.drift_weight > 0.0 and system.speed_max > 0.0
     c = system.face_conductance(system.cell_utility(system.full(np.zeros(system.n)), 0.0))
@@ -161,7 +162,8 @@ def _solve_once(
     inner = MultigridSolves(A, c, system.n_red)
     x, stages = _first_iterate(system, inner, A, b, options, initial, nonlinear)
     del A, b, c  # the hierarchy holds A until the first update overwrites it
-    picard = _Picard(system, inner, options, x, progress=progress, cancel=cancel, stall_iterations=stall_iterations)
+    picard = _Picard(system, inner, options, x, progress=controls.get("progress"), cancel=controls.get("cancel"),
+                     stall_iterations=stall_iterations)
     if nonlinear:
         picard.run(stages)
     else:
