@@ -145,11 +145,12 @@ def test_planner_node_plans_in_3d_over_the_map_3d_terrain(launch, rclpy_context,
         values = next(v for lv, m, v in reversed(probe.levels()) if lv == "OK" and "plan ready" in m)
         assert (values["dimensions"], values["converged"], values["policies"]) == ("3", "True", "1")
 
-        # not in 3-D yet: the clearance margin gives one ERROR, the node keeps running and keeps its plan
+        # not in 3-D: planning_resolution_m gives one ERROR, the node keeps running and keeps its plan
         n_status, n_paths = len(probe.status), len(probe.paths)
-        assert probe.set_param("/planner_node", "inflation_radius_m", 20.0).successful
-        probe.wait(lambda: any(lv == "ERROR" and "inflation_radius_m" in m for lv, m, _ in probe.levels()[n_status:]),
-                   "ERROR status for the clearance margin in 3-D", planner)
+        assert probe.set_param("/planner_node", "planning_resolution_m", 10.0).successful
+        probe.wait(lambda: any(lv == "ERROR" and "planning_resolution_m" in m
+                               for lv, m, _ in probe.levels()[n_status:]),
+                   "ERROR status for planning_resolution_m in 3-D", planner)
         refused = probe.set_param("/planner_node", "dimensions", 2)
         assert not refused.successful and "read-only" in refused.reason
         assert planner.alive() and map_node.alive() and len(probe.paths) == n_paths

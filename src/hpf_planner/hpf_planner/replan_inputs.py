@@ -126,6 +126,32 @@ class ReplanInputs(PlanWorker[Request]):
         """Ask the worker for a plan with the current inputs (a running one is superseded), or say what is missing."""
         raise NotImplementedError
 
+    def _publish_guidance(self) -> None:
+        """Put the active segment's guidance on the wire."""
+        raise NotImplementedError
+
+    def _tick(self, now: float) -> None:
+        """Switch to the next segment at a breakaway point; re-plan when a template window opens or closes.
+
+        :meth:`PlanTracker.tick` decides, under the lock: the worker swaps plan, segment and progress together, and
+        a progress of the old plan must not land on the new one.
+        """
+        with self._lock:
+            decision = self._track.tick(now, self._odom, self.config.replan_timing_error_s)
+            if decision.replan:
+                self.replan(decision.replan)
+                return
+            if not decision.switched or self._track.plan is None:
+                return
+            seg = self._track.plan.segments[self._track.segment]
+        self._log.info(f"breakaway: switching to policy {seg.policy} (template {seg.template})")
+        self._publish_switch()
+        self.publish_status()
+
+    def _publish_switch(self) -> None:
+        """What a breakaway switch puts on the wire: the next policy's guidance."""
+        self._publish_guidance()
+
     def _goal_and_start(self, grid: GridSpec, cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray] | None:
         """The goal and the start to plan with (under the lock), or None after the status said which is missing."""
         if self._goal is None:
@@ -142,7 +168,13 @@ class ReplanInputs(PlanWorker[Request]):
         raise NotImplementedError
 
     def _tick_decisions(self, t: float) -> None:
-        """What a lockstep tick at ``t`` decides before it is acknowledged (switches, re-plans); none by default."""
+        """What a lockstep tick at ``t`` decides before it is acknowledged: the node-clock tick's decisions."""
+        self._tick(t)
+
+    def on_timer(self) -> None:
+        """The node-clock tick, every ``TICK_PERIOD_S`` (not in the lockstep, where the odometry drives it)."""
+        if not self.config.lockstep:
+            self._tick(self.now())
 
     def _templates_planned(self) -> int:
         """How many templates the plan was made with (the acknowledgement says it: the controller waits for them)."""
@@ -230,9 +262,6 @@ class ReplanInputs(PlanWorker[Request]):
             self.replan("vehicle position known")
         if self.lockstep:
             self._lockstep_tick(stamp_s)
-
-    def on_timer(self) -> None:
-        """The node-clock tick, every ``TICK_PERIOD_S`` (nothing to track here)."""
 
     def _start(self, grid: GridSpec, cfg: PlannerConfig) -> np.ndarray | None:
         """Where a plan starts: the vehicle once it reports (off the map: from the nearest cell), ``start_m`` before.

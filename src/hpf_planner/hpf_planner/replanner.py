@@ -101,11 +101,6 @@ class Replanner(ReplanInputs[PlanRequest]):
         self._goal = goal if np.all(np.isfinite(goal)) else self._goal
         raise ValueError("no map yet: waiting for 'map' before planning to the goal")
 
-    def on_timer(self) -> None:
-        """The node-clock tick, every ``TICK_PERIOD_S`` (not in the lockstep, where the odometry drives it)."""
-        if not self.config.lockstep:
-            self._tick(self.now())
-
     @staticmethod
     def _workspace(occ: OccupancyMap, cfg: PlannerConfig) -> Workspace:
         ws = Workspace.from_occupancy(occ.grid, occ.data, unknown_is_obstacle=cfg.unknown_is_obstacle)
@@ -121,10 +116,6 @@ class Replanner(ReplanInputs[PlanRequest]):
         return self._ws
 
     # ---------------------------------------------------------------- deterministic lockstep
-    def _tick_decisions(self, t: float) -> None:
-        """A lockstep tick's decisions: the node-clock tick's (switches, window and timing re-plans) at ``t``."""
-        self._tick(t)
-
     def _templates_planned(self) -> int:
         return len(self._track.forecast)
 
@@ -171,26 +162,6 @@ class Replanner(ReplanInputs[PlanRequest]):
         self._publish_plan(guidance=not made.early_sent or made.launch is not None)
         self._numbers["publish_seconds"] = time.perf_counter() - made.t_stitched
         self._set_status(*made.status(req.reason))
-
-    # ---------------------------------------------------------------- tracking the plan flown
-    def _tick(self, now: float) -> None:
-        """Switch to the next segment at a breakaway point; re-stitch when a template window opens or closes.
-
-        Under the lock: the worker swaps plan, segment and progress together, and a progress of the old
-        plan must not land on the new one.
-        """
-        with self._lock:
-            decision = self._track.tick(now, self._odom, self.config.replan_timing_error_s)
-            if decision.replan:
-                self.replan(decision.replan)
-                return
-            if not decision.switched:
-                return
-            assert self._track.plan is not None
-            seg = self._track.plan.segments[self._track.segment]
-        self._log.info(f"breakaway: switching to policy {seg.policy} (template {seg.template})")
-        self._publish_guidance()
-        self.publish_status()
 
     # ---------------------------------------------------------------- outputs
     def _send_guidance(self, guidance: GuidanceField, stamp_s: float) -> None:

@@ -216,36 +216,10 @@ class Replanner3D(ReplanInputs[_Request]):
         self._set_status("OK" if converged else "WARN",
                          f"plan ready ({req.reason})" + ("" if converged else ", solver not converged"))
 
-    # ---------------------------------------------------------------- tracking the plan flown
-    def on_timer(self) -> None:
-        """The node-clock tick, every ``TICK_PERIOD_S`` (not in the lockstep, where the odometry drives it)."""
-        if not self.config.lockstep:
-            self._tick(self.now())
-
-    def _tick_decisions(self, t: float) -> None:
-        """A lockstep tick's decisions: the node-clock tick's (switches, window re-plans) at ``t``."""
-        self._tick(t)
-
-    def _tick(self, now: float) -> None:
-        """A plan of several templates: switch to the next segment at a breakaway point, re-plan at a window change.
-
-        :meth:`PlanTracker.tick` decides (the 2-D replanner's rule), under the lock: the worker swaps plan and
-        tracker together.
-        """
-        with self._lock:
-            if self._track.plan is None:
-                return
-            decision = self._track.tick(now, self._odom, self.config.replan_timing_error_s)
-            if decision.replan:
-                self.replan(decision.replan)
-                return
-            if not decision.switched:
-                return
-            seg = self._track.plan.segments[self._track.segment]
-        self._log.info(f"breakaway: switching to policy {seg.policy} (template {seg.template}) in 3-D")
+    def _publish_switch(self) -> None:
+        """A breakaway switch: the next policy's guidance and the markers."""
         self._publish_guidance()
         self._publish_markers()
-        self.publish_status()
 
     # ---------------------------------------------------------------- outputs
     def _publish_plan(self) -> None:
