@@ -102,30 +102,41 @@ def main() -> int:
     ap.add_argument("--scenarios", nargs="+", default=["ccw_vortex", "two_templates_optimal"])
     ap.add_argument("--write", type=Path, help="also write the markdown here")
     ap.add_argument("--lockstep-only", action="store_true", help="only the lockstep rows (and the ceiling)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of each row, interleaved (row 1, row 2, ..., row 1, ...); the table gives the median "
+                         "and the range of the command-to-summary rate (a noisy host varies from minute to minute)")
     args = ap.parse_args()
     runs = [r for r in RUNS if "--lockstep" in r[1]] if args.lockstep_only else RUNS
-    lines = [f"Command: `.venv/bin/python benchmarks/bench_mission.py --scenarios {' '.join(args.scenarios)}` "
+    flags = (" --lockstep-only" if args.lockstep_only else "") + (f" --repeat {args.repeat}" if args.repeat > 1 else "")
+    lines = [f"Command: `.venv/bin/python benchmarks/bench_mission.py --scenarios {' '.join(args.scenarios)}{flags}` "
              f"({os.cpu_count()} cores).", ""]
     for scenario in args.scenarios:
         lines += [f"### {scenario}", "", "| run | outcome | flight (sim s) | flight wall s | sim s per wall s | "
                   "command to summary s | sim s per wall s, command to summary less plan solves | "
                   "whole mission wall s (to exit) | plan solves s |", "|---|---|---|---|---|---|---|---|---|"]
         trajectories = []
+        results: dict[int, list[dict]] = {k: [] for k in range(len(runs))}
         with tempfile.TemporaryDirectory() as tmp:
-            for k, (name, extra) in enumerate(runs):
-                out = Path(tmp) / f"run{k}"
-                s = _mission(scenario, extra, out, 60 + k)
-                rate = s.get("sim_seconds_per_wall_second")
-                # one entry per planner status: each plan's solve time repeats until the next plan
-                solve = sum(set(float(x) for x in s.get("planner_solve_seconds") or []))
-                flown = s.get("flown_time_s", float("nan"))
-                overall = flown / (s["_to_summary_s"] - solve)
-                lines.append(f"| {name} | {s['outcome']} | {flown:.1f} | "
-                             f"{s.get('flight_wall_seconds', float('nan')):.1f} | "
-                             f"{rate if rate is None else f'{rate:.1f}'} | {s['_to_summary_s']:.1f} | {overall:.1f} | "
-                             f"{s['_total_wall_s']:.1f} | {solve:.1f} |")
-                if "--lockstep" in extra:
-                    trajectories.append(_trajectory(out / "bag"))
+            for rep in range(max(1, args.repeat)):
+                for k, (_, extra) in enumerate(runs):
+                    out = Path(tmp) / f"run{k}_{rep}"
+                    s = _mission(scenario, extra, out, 60 + k)
+                    # one entry per plan: the solves the lockstep froze the clock for
+                    s["_solve_s"] = sum(float(x) for x in s.get("planner_solve_seconds") or [])
+                    s["_overall"] = s.get("flown_time_s", float("nan")) / (s["_to_summary_s"] - s["_solve_s"])
+                    results[k].append(s)
+                    if "--lockstep" in extra and rep == 0:
+                        trajectories.append(_trajectory(out / "bag"))
+        for k, (name, _) in enumerate(runs):
+            rs = sorted(results[k], key=lambda r: r["_overall"])
+            s = rs[len(rs) // 2]  # the median run by the command-to-summary rate
+            rate = s.get("sim_seconds_per_wall_second")
+            spread = "" if len(rs) == 1 else f" ({rs[0]['_overall']:.1f}-{rs[-1]['_overall']:.1f})"
+            outcomes = sorted({r["outcome"] for r in rs})
+            lines.append(f"| {name} | {', '.join(outcomes)} | {s.get('flown_time_s', float('nan')):.1f} | "
+                         f"{s.get('flight_wall_seconds', float('nan')):.1f} | "
+                         f"{rate if rate is None else f'{rate:.1f}'} | {s['_to_summary_s']:.1f} | "
+                         f"{s['_overall']:.1f}{spread} | {s['_total_wall_s']:.1f} | {s['_solve_s']:.1f} |")
         sim_s, wall_s = _ceiling(scenario)
         lines.append(f"| ROS-free closed loop on the take-off field (the ceiling) | - | {sim_s:.1f} | {wall_s:.2f} | "
                      f"{sim_s / wall_s:.0f} | - | - | - | - |")
