@@ -292,24 +292,24 @@ def _is_level(name: str, c: Any) -> bool:
     )
 
 
-def _length_scale(c: Any, name: str, where: str) -> float:
-    units = _attr(c, "units").lower()
+def _unit_scale(obj: Any, name: str, where: str, what: str, table: dict[str, float], assumed: str,
+                need: str) -> float:
+    """The factor to SI of ``obj``'s CF units in ``table``; 1 (with a warning) without units, ValueError if unknown."""
+    units = _attr(obj, "units").lower()
     if not units:
-        _LOG.warning("%s: coordinate %r has no units; assuming metres", where, name)
+        _LOG.warning("%s: %s %r has no units; assuming %s", where, what, name, assumed)
         return 1.0
-    if units not in _LENGTH_UNITS:
-        raise ValueError(f"{where}: coordinate {name!r} has units {units!r}; need m or km (or lat/lon degrees)")
-    return _LENGTH_UNITS[units]
+    if units not in table:
+        raise ValueError(f"{where}: {what} {name!r} has units {units!r}; need {need}")
+    return table[units]
+
+
+def _length_scale(c: Any, name: str, where: str) -> float:
+    return _unit_scale(c, name, where, "coordinate", _LENGTH_UNITS, "metres", "m or km (or lat/lon degrees)")
 
 
 def _speed_scale(var: Any, name: str, where: str) -> float:
-    units = _attr(var, "units").lower()
-    if not units:
-        _LOG.warning("%s: variable %r has no units; assuming m/s", where, name)
-        return 1.0
-    if units not in _SPEED_UNITS:
-        raise ValueError(f"{where}: variable {name!r} has units {units!r}; need a speed (m/s, cm/s, km/h, knots)")
-    return _SPEED_UNITS[units]
+    return _unit_scale(var, name, where, "variable", _SPEED_UNITS, "m/s", "a speed (m/s, cm/s, km/h, knots)")
 
 
 def _times_to_seconds(values: np.ndarray, c: Any, name: str, absolute: bool, where: str) -> np.ndarray:
