@@ -39,6 +39,7 @@ __all__ = [
     "default_demo_map",
     "load_map_yaml",
     "load_workspace",
+    "checked_boxes",
     "occupancy_from_boxes",
     "save_map_yaml",
     "DEMO_MAP_BOXES",
@@ -61,6 +62,23 @@ SAVE_OCCUPIED_THRESH = 0.65
 SAVE_FREE_THRESH = 0.196
 
 
+def checked_boxes(boxes: Any, what: str, layout: str) -> np.ndarray:
+    """``boxes`` as an (n, k) float array, k the fields of ``layout`` ``(xmin, ymin, xmax, ymax, ...)``.
+
+    Raises
+    ------
+    ValueError
+        Naming ``what``: a row that is not k finite numbers, or a min above its max.
+    """
+    k = layout.count(",") + 1
+    arr = np.asarray(boxes, dtype=np.float64).reshape(-1, k) if len(boxes) else np.zeros((0, k))
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be finite, got {arr.tolist()}")
+    if np.any(arr[:, 0] > arr[:, 2]) or np.any(arr[:, 1] > arr[:, 3]):
+        raise ValueError(f"{what} must be {layout} with min <= max, got {arr.tolist()}")
+    return arr
+
+
 def occupancy_from_boxes(grid: GridSpec, boxes: Any, *, value: int = OCCUPIED) -> OccupancyMap:
     """A free map with axis-aligned rectangular obstacles.
 
@@ -79,11 +97,7 @@ def occupancy_from_boxes(grid: GridSpec, boxes: Any, *, value: int = OCCUPIED) -
     ValueError
         On a box that is not 4 finite numbers with min <= max.
     """
-    arr = np.asarray(boxes, dtype=np.float64).reshape(-1, 4) if len(boxes) else np.zeros((0, 4))
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("boxes must be finite")
-    if np.any(arr[:, 0] > arr[:, 2]) or np.any(arr[:, 1] > arr[:, 3]):
-        raise ValueError(f"boxes must be (xmin, ymin, xmax, ymax) with min <= max, got {arr.tolist()}")
+    arr = checked_boxes(boxes, "boxes", "(xmin, ymin, xmax, ymax)")
     x, y = grid.cell_centres()
     data = np.zeros(grid.shape, dtype=np.int8)
     if arr.size:

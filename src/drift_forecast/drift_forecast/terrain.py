@@ -56,7 +56,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.slope_envelope import slope_envelope
 from hpf_common.workspace import VoxelMap
 
-from .maps import _as_number, _read_yaml
+from .maps import _as_number, _read_yaml, checked_boxes
 
 __all__ = [
     "HeightMap",
@@ -241,11 +241,7 @@ def buildings_height_map(
     ValueError
         On a block that is not 5 finite numbers with min <= max.
     """
-    arr = np.asarray(buildings, dtype=np.float64).reshape(-1, 5) if len(buildings) else np.zeros((0, 5))
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"buildings must be finite, got {arr.tolist()}")
-    if np.any(arr[:, 0] > arr[:, 2]) or np.any(arr[:, 1] > arr[:, 3]):
-        raise ValueError(f"buildings must be (xmin, ymin, xmax, ymax, top_m) with min <= max, got {arr.tolist()}")
+    arr = checked_boxes(buildings, "buildings", "(xmin, ymin, xmax, ymax, top_m)")
     height = np.broadcast_to(np.asarray(ground_m, dtype=np.float64), grid.shape).copy()
     x, y = grid.cell_centres()
     for xmin, ymin, xmax, ymax, top in arr:
