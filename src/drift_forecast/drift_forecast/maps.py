@@ -40,6 +40,7 @@ __all__ = [
     "load_map_yaml",
     "load_workspace",
     "checked_boxes",
+    "yaml_image_path",
     "occupancy_from_boxes",
     "save_map_yaml",
     "DEMO_MAP_BOXES",
@@ -60,6 +61,18 @@ _PIXEL_FREE, _PIXEL_OCCUPIED, _PIXEL_UNKNOWN = 254, 0, 205
 #: read back as free.
 SAVE_OCCUPIED_THRESH = 0.65
 SAVE_FREE_THRESH = 0.196
+
+
+def yaml_image_path(doc: dict[str, Any], path: Path, kind: str) -> Path:
+    """The ``image`` of a map YAML ``doc`` read from ``path``: absolute, or relative to the YAML's folder (nav2's rule).
+
+    Raises ``ValueError`` naming ``kind`` and the file when the key is missing or not a file name.
+    """
+    image = doc.get("image")
+    if not isinstance(image, str) or not image.strip():
+        raise ValueError(f"{kind} {path}: key 'image' must be a non-empty file name, got {image!r}")
+    image_path = Path(image).expanduser()
+    return image_path if image_path.is_absolute() else path.parent / image_path
 
 
 def checked_boxes(boxes: Any, what: str, layout: str) -> np.ndarray:
@@ -204,12 +217,7 @@ def load_map_yaml(path: str | os.PathLike[str]) -> OccupancyMap:
     """
     p = Path(path).expanduser()
     doc = _read_yaml(p)
-    image = doc.get("image")
-    if not isinstance(image, str) or not image.strip():
-        raise ValueError(f"map YAML {p}: key 'image' must be a non-empty file name, got {image!r}")
-    image_path = Path(image).expanduser()
-    if not image_path.is_absolute():
-        image_path = p.parent / image_path
+    image_path = yaml_image_path(doc, p, "map YAML")
     resolution = _number(doc, "resolution", p)
     if resolution <= 0:
         raise ValueError(f"map YAML {p}: key 'resolution' must be > 0, got {resolution!r}")

@@ -56,7 +56,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.slope_envelope import slope_envelope
 from hpf_common.workspace import VoxelMap
 
-from .maps import _as_number, _read_yaml, checked_boxes
+from .maps import _as_number, _read_yaml, checked_boxes, yaml_image_path
 
 __all__ = [
     "HeightMap",
@@ -286,12 +286,7 @@ def load_height_map_yaml(path: str | os.PathLike[str]) -> tuple[HeightMap, Verti
     unknown = sorted(set(doc) - set(HEIGHT_MAP_KEYS))
     if unknown:
         raise ValueError(f"height map YAML {p}: unknown key(s) {unknown}; allowed: {', '.join(HEIGHT_MAP_KEYS)}")
-    image = doc.get("image")
-    if not isinstance(image, str) or not image.strip():
-        raise ValueError(f"height map YAML {p}: key 'image' must be a non-empty file name, got {image!r}")
-    image_path = Path(image).expanduser()
-    if not image_path.is_absolute():
-        image_path = p.parent / image_path
+    image_path = yaml_image_path(doc, p, "height map YAML")
     suffix = image_path.suffix.lower()
     limits = _limits(doc, p)
     origin = _origin(doc, p) if "origin" in doc else None
@@ -309,7 +304,8 @@ def load_height_map_yaml(path: str | os.PathLike[str]) -> tuple[HeightMap, Verti
             dem = HeightMap(GridSpec(origin, dem.grid.spacing_m, dem.grid.shape), dem.height_m)
         return dem, limits
     if suffix not in _IMAGE_SUFFIXES:
-        raise ValueError(f"height map YAML {p}: key 'image' must end in .pgm, .png, .tif or .tiff, got {image!r}")
+        raise ValueError(f"height map YAML {p}: key 'image' must end in .pgm, .png, .tif or .tiff,"
+                         f" got {doc.get('image')!r}")
     for key in ("resolution", "origin", "min_height_m", "max_height_m"):
         if key not in doc:
             raise ValueError(f"height map YAML {p}: missing key {key!r}")
