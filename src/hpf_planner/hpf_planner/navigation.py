@@ -226,12 +226,17 @@ def guidance_field(
                          goal_cell=solution.goal_index)
 
 
-class PathOptions(TypedDict, total=False):
-    """The keyword options of :func:`integrate_path` (and of ``streamline.trace_path``), as there."""
+class StepOptions(TypedDict, total=False):
+    """The keyword options of :func:`integrate_paths` (and of ``streamline.trace_paths``), as there."""
 
     target_radius_m: float | None
     step_m: float | None
     max_steps: int | None
+
+
+class PathOptions(StepOptions, total=False):
+    """The keyword options of :func:`integrate_path` (and of ``streamline.trace_path``), as there."""
+
     drift: DriftTemplate | None
     launch_directions: int
 

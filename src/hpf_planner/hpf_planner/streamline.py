@@ -52,6 +52,7 @@ from .navigation import (
     STEP_FRACTION,
     PathOptions,
     PathResult,
+    StepOptions,
     descent_neighbour_cells,
     integrate_path,
     integrate_paths,
@@ -184,17 +185,8 @@ def _chord_points(a: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
     return pts
 
 
-def trace_paths(
-    guidance: GuidanceField,
-    workspace: Workspace,
-    starts: np.ndarray,
-    goal: object,
-    *,
-    target_radius_m: float | None = None,
-    step_m: float | None = None,
-    max_steps: int | None = None,
-    max_step_m: float | None = None,
-) -> list[PathResult]:
+def trace_paths(guidance: GuidanceField, workspace: Workspace, starts: np.ndarray, goal: object, *,
+                max_step_m: float | None = None, **options: Unpack[StepOptions]) -> list[PathResult]:
     """:func:`trace_path` without the launch fan, for many starts at once (:func:`navigation.integrate_paths`).
 
     Starts in obstacles or outside the map end at once with status ``"collision"``; starts whose free
@@ -202,10 +194,10 @@ def trace_paths(
     (a long step is one).
     """
     if workspace.grid.ndim != 2:
-        return integrate_paths(guidance, workspace, starts, goal, target_radius_m=target_radius_m, step_m=step_m,
-                               max_steps=max_steps)
+        return integrate_paths(guidance, workspace, starts, goal, **options)
     pts = np.asarray(starts, dtype=np.float64)
-    tracer, limit = _tracer(guidance, workspace, pts, goal, target_radius_m, step_m, max_steps, max_step_m)
+    tracer, limit = _tracer(guidance, workspace, pts, goal, options.get("target_radius_m"), options.get("step_m"),
+                            options.get("max_steps"), max_step_m)
     return tracer.run(pts, limit)
 
 
