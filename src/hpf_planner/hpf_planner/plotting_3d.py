@@ -56,7 +56,7 @@ def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plotting import finish_top_view
+    from .plot_parts import finish_top_view
 
     ws = result.workspace
     grid = ws.grid
