@@ -14,6 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from drift_forecast.codec import heartbeat_from_msg
@@ -56,6 +57,7 @@ class MissionSupervisor(Node):
         self._write = write
         self._say = log or (lambda text: self.get_logger().info(text))
         self._subscribed: dict[str, str] = {}
+        self._readers: dict[str, Any] = {}  # topic -> this node's recording subscription
         self._goal_pub = self.create_publisher(PoseStamped, "goal_pose", qos("goal_pose"))
         self._goal_sent_wall: float | None = None
         self._planner_ready_wall: float | None = None  # when the planner first listened (and was ready)
@@ -101,7 +103,8 @@ class MissionSupervisor(Node):
             self.get_logger().warning(f"not recording {topic}: unknown type {type_name}")
             self._subscribed[topic] = type_name
             return
-        self.create_subscription(cls, topic, self._make_callback(topic, type_name, cls, qos), qos, raw=True)
+        self._readers[topic] = self.create_subscription(cls, topic, self._make_callback(topic, type_name, cls, qos),
+                                                        qos, raw=True)
         self._subscribed[topic] = type_name
 
     def _make_callback(self, topic: str, type_name: str, cls: type, qos: QoSProfile) -> Callable[[bytes], None]:
@@ -221,8 +224,14 @@ class MissionSupervisor(Node):
             self._goal_pub.get_subscription_count() >= len(infos)
 
     def _planner_heard(self) -> bool:
-        """The planner's guidance and path writers are known here (their first messages will be recorded)."""
-        return all(self.count_publishers(topic) > 0 for topic in ("/hpf/guidance", "/hpf/path"))
+        """The planner's guidance and path writers are matched to this node's readers.
+
+        Then their first messages (the early guidance, then the stitched one) are recorded. Known to the graph is
+        not enough: a reader is matched a little later, and a latched topic gives a late reader its last message
+        only (the record, and ``guidance_messages``, would then depend on DDS timing).
+        """
+        return all(topic in self._readers and self._readers[topic].get_publisher_count() > 0
+                   for topic in ("/hpf/guidance", "/hpf/path"))
 
     def _send_goal(self) -> None:
         msg = PoseStamped()
