@@ -14,8 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from drift_forecast.terrain import HeightMap, VerticalLimits, save_voxels_npz, voxelize
 from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
@@ -33,42 +31,6 @@ DZ = 10.0  # their layers, m
 
 
 # =============================================================================================== helpers
-def _fv_reference(occupied: np.ndarray, spacing: tuple[float, float, float], start: tuple[int, ...],
-                  goal: tuple[int, ...], fu: np.ndarray | None = None) -> np.ndarray:
-    """Independent FV solve of ``div(Fu grad V) = 0`` on cells (dx, dy, dz): Neumann walls, V = 1 / 0 at the cells.
-
-    Face conductance: the harmonic mean of the two cells' Fu (1 without ``fu``) times face area / centre distance.
-    """
-    dx, dy, dz = spacing
-    geometry = {2: dy * dz / dx, 1: dx * dz / dy, 0: dx * dy / dz}  # array axis -> area / distance
-    cell_fu = np.ones(occupied.shape) if fu is None else fu
-    free = ~occupied
-    idx = np.full(occupied.shape, -1)
-    idx[free] = np.arange(free.sum())
-    rows, cols, vals = [], [], []
-    for ax in range(3):
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
-        both = free[tuple(lo)] & free[tuple(hi)]
-        a, b = idx[tuple(lo)][both], idx[tuple(hi)][both]
-        fa, fb = cell_fu[tuple(lo)][both], cell_fu[tuple(hi)][both]
-        c = geometry[ax] * 2.0 / (1.0 / fa + 1.0 / fb)
-        rows += [a, b, a, b]
-        cols += [a, b, b, a]
-        vals += [c, c, -c, -c]
-    n = int(free.sum())
-    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tolil()
-    rhs = np.zeros(n)
-    for cell, value in ((start, 1.0), (goal, 0.0)):
-        r = idx[cell]
-        A.rows[r], A.data[r] = [r], [1.0]
-        rhs[r] = value
-    out = np.full(occupied.shape, np.nan)
-    out[free] = spla.spsolve(A.tocsr(), rhs)
-    return out
-
-
 def _paper_fu(v: np.ndarray, occupied: np.ndarray, spacing: tuple[float, float, float], drift: np.ndarray,
               weight: float) -> np.ndarray:
     """Eq. 8 (times 2) at the cells from V: cell gradient = mean of the two face differences over the PHYSICAL
@@ -144,28 +106,6 @@ def _slab(axis: str, n: int, spacing_across: float, drift: str, utility: str, we
     return float(np.abs(design @ coef - line).max() / span), spread / span, s[mid], scaled
 
 
-def _assert_free_pieces(ws: Workspace, paths: list[np.ndarray]) -> None:
-    """Every path, cut into pieces of at most a quarter of the thinnest cell, stays in free voxels of the grid,
-    and so does every cell of the box between consecutive pieces' cells (no cut through an edge or a corner)."""
-    grid = ws.grid
-    quarter = 0.25 * min(grid.spacing_m)
-    a = np.concatenate([p[:-1] for p in paths])
-    b = np.concatenate([p[1:] for p in paths])
-    pieces = np.clip(np.ceil(np.linalg.norm(b - a, axis=1) / quarter).astype(np.int64), 1, None)
-    for k in np.unique(pieces):
-        sel = pieces == k
-        t = np.linspace(0.0, 1.0, int(k) + 1)[None, :, None]
-        pts = (a[sel][:, None] * (1.0 - t) + b[sel][:, None] * t).reshape(-1, 3)
-        assert np.all(grid.contains(pts)), "a path leaves the grid"
-        cells = np.clip(grid.cell_index(pts), 0, np.asarray(grid.shape) - 1).reshape(-1, int(k) + 1, 3)
-        assert not np.any(ws.occupied[tuple(cells.reshape(-1, 3).T)]), "a path point lies in an occupied voxel"
-        c0, c1 = cells[:, :-1].reshape(-1, 3), cells[:, 1:].reshape(-1, 3)
-        assert np.all(np.abs(c1 - c0) <= 1)
-        for corner in np.ndindex(2, 2, 2):
-            mid = np.where(np.asarray(corner, dtype=bool)[None], c1, c0)
-            assert not np.any(ws.occupied[tuple(mid.T)]), "a path cuts an occupied voxel's edge or corner"
-
-
 def _terrain(kind: str) -> VoxelMap:
     """24 x 24 columns of 5 m, 8 layers of 10 m: a hill ("hill", 45 m) or a north-south ridge ("ridge", 45 m)."""
     g2 = GridSpec.square((0.0, 0.0), H, (24, 24))
@@ -228,18 +168,18 @@ def _blocks(grid: GridSpec) -> np.ndarray:
     return occ
 
 
-def test_harmonic_solve_on_anisotropic_cells_equals_an_independent_sparse_solve():
+def test_harmonic_solve_on_anisotropic_cells_equals_an_independent_sparse_solve(fv_reference):
     grid = GridSpec((0.0, 0.0, 0.0), (5.0, 5.0, 12.5), (6, 10, 14))
     ws = Workspace(grid, _blocks(grid))
     sol = solve_potential(ws, None, (7.5, 7.5, 6.0), (62.5, 42.5, 68.0), SolverOptions(utility="harmonic"))
-    ref = _fv_reference(ws.occupied, grid.spacing_m, sol.start_index, sol.goal_index)
+    ref = fv_reference(ws.occupied, grid.spacing_m, sol.start_index, sol.goal_index)
     np.testing.assert_allclose(sol.potential[ws.free], ref[ws.free], atol=1e-8)
     # and it is not the solve that ignores the layer thickness (cubic-cell coefficients)
-    cubic = _fv_reference(ws.occupied, (5.0, 5.0, 5.0), sol.start_index, sol.goal_index)
+    cubic = fv_reference(ws.occupied, (5.0, 5.0, 5.0), sol.start_index, sol.goal_index)
     assert np.abs(cubic[ws.free] - ref[ws.free]).max() > 0.02
 
 
-def test_drift_aware_solve_on_anisotropic_cells_is_the_fixed_point_of_the_independent_operator():
+def test_drift_aware_solve_on_anisotropic_cells_is_the_fixed_point_of_the_independent_operator(fv_reference):
     grid = GridSpec((0.0, 0.0, 0.0), (5.0, 5.0, 12.5), (6, 10, 14))
     ws = Workspace(grid, _blocks(grid))
     z = grid.cell_centres()[2]
@@ -251,7 +191,7 @@ def test_drift_aware_solve_on_anisotropic_cells_is_the_fixed_point_of_the_indepe
     # Fu recomputed in the test from V (physical gradient), the operator assembled in the test: V is its solution
     fu = _paper_fu(sol.potential, ws.occupied, grid.spacing_m, tpl.components, weight)
     np.testing.assert_allclose(sol.conductance[ws.free], fu[ws.free], atol=1e-6)
-    ref = _fv_reference(ws.occupied, grid.spacing_m, sol.start_index, sol.goal_index, fu)
+    ref = fv_reference(ws.occupied, grid.spacing_m, sol.start_index, sol.goal_index, fu)
     np.testing.assert_allclose(sol.potential[ws.free], ref[ws.free], atol=1e-6)
 
 
@@ -279,7 +219,7 @@ def test_workspace_accepts_thicker_layers_but_not_rectangular_columns():
 
 
 # =============================================================================================== (3) terrain
-def test_every_free_voxel_of_a_terrain_reaches_the_goal_without_entering_the_ground():
+def test_every_free_voxel_of_a_terrain_reaches_the_goal_without_entering_the_ground(assert_paths_free):
     vm = _terrain("hill")
     ws = Workspace(vm.grid, vm.occupied)
     assert ws.grid.spacing_m == (H, H, DZ) and ws.grid.shape == (8, 24, 24)
@@ -296,10 +236,10 @@ def test_every_free_voxel_of_a_terrain_reaches_the_goal_without_entering_the_gro
     for r in results:
         assert np.allclose(r.points[-1], goal)
         assert len(r.points) == 1 or np.linalg.norm(r.points[-2] - goal) <= radius + 1e-9
-    _assert_free_pieces(ws, [r.points for r in results])
+    assert_paths_free(ws, [r.points for r in results])
 
 
-def test_the_path_flies_over_a_ridge_it_cannot_go_round():
+def test_the_path_flies_over_a_ridge_it_cannot_go_round(assert_paths_free):
     vm = _terrain("ridge")  # spans the whole map north to south: over is the only way
     ws = Workspace(vm.grid, vm.occupied)
     top = float(vm.grid.origin[2] + vm.grid.spacing_m[2] * vm.occupied.sum(axis=0).max())  # the ridge's voxels
@@ -307,7 +247,7 @@ def test_the_path_flies_over_a_ridge_it_cannot_go_round():
     result = plan_3d(ws, _shear(vm, -3.0, 0.0), start, goal, ground_m=vm.ground_m)  # a headwind, stronger aloft
     assert result.path.reached, result.path.status
     pts = result.path.points
-    _assert_free_pieces(ws, [pts])
+    assert_paths_free(ws, [pts])
     assert result.metrics.min_clearance_m > 0.0
     assert np.all(height_above_ground_m(pts, ws, vm.ground_m) > 0.0)
     crest = np.argmin(np.abs(pts[:, 0] - 60.0))
@@ -420,7 +360,7 @@ def _uniform(vm: VoxelMap, u: float) -> DriftTemplate:
     return DriftTemplate.from_uv(vm.grid, np.full(vm.grid.shape, u), np.zeros(vm.grid.shape), np.zeros(vm.grid.shape))
 
 
-def test_climb_limit_keeps_the_planned_flight_path_angle_over_a_ridge():
+def test_climb_limit_keeps_the_planned_flight_path_angle_over_a_ridge(assert_paths_free):
     """Through ``plan_3d``: the vertical conductance tan^2 gamma_max on the slope envelope flies over a ridge within
     gamma_max (+ GAMMA_TOLERANCE_DEG); the conductance alone and the isotropic plan climb its flanks too steeply."""
     from hpf_planner.climb_limit import steepest_flight_path_angle_rad
@@ -435,7 +375,7 @@ def test_climb_limit_keeps_the_planned_flight_path_angle_over_a_ridge():
         gamma = None if label == "isotropic" else GAMMA
         r = plan_3d(ws, _uniform(vm, 4.0), start, goal, ground_m=vm.ground_m, max_flight_path_angle_rad=gamma, **kw)
         assert r.path.reached and r.solution.converged, (label, r.path.status)
-        _assert_free_pieces(ws, [r.path.points])
+        assert_paths_free(ws, [r.path.points])
         worst[label] = math.degrees(steepest_flight_path_angle_rad(r.path.points, 25.0))
         results[label] = r
     # measured: 38.6, 19.3 and 15.5 degrees (gamma_max 14.9)
@@ -464,7 +404,7 @@ def _bump() -> VoxelMap:
     return voxelize(HeightMap(g2, np.where(h < 1.0, 0.0, h)), VerticalLimits(0.0, 100.0, 25.0 * K))
 
 
-def test_every_free_voxel_reaches_the_goal_under_the_climb_limit_and_none_enters_the_terrain():
+def test_every_free_voxel_reaches_the_goal_under_the_climb_limit_and_none_enters_the_terrain(assert_paths_free):
     """Every voxel above the envelope follows the climb-limited guidance to the goal without entering the terrain or
     cutting a voxel's edge; every voxel below it (free on the map) is guided up and reaches the goal as well."""
     vm = _bump()
@@ -480,7 +420,7 @@ def test_every_free_voxel_reaches_the_goal_under_the_climb_limit_and_none_enters
     results = integrate_paths(r.guidance, flyable, starts, goal)
     statuses = [p.status for p in results]
     assert statuses.count("reached") == len(results), {s: statuses.count(s) for s in set(statuses)}
-    _assert_free_pieces(flyable, [p.points for p in results])
+    assert_paths_free(flyable, [p.points for p in results])
     below = ws.free & flyable.occupied  # the envelope's voxels: guided up, on the map's voxels
     assert below.sum() > 50
     up = r.guidance.direction[2][below]
@@ -489,7 +429,7 @@ def test_every_free_voxel_reaches_the_goal_under_the_climb_limit_and_none_enters
     results = integrate_paths(r.guidance, ws, ws.grid.points()[below.ravel()], goal)
     statuses = [p.status for p in results]
     assert statuses.count("reached") == len(results), {s: statuses.count(s) for s in set(statuses)}
-    _assert_free_pieces(ws, [p.points for p in results])
+    assert_paths_free(ws, [p.points for p in results])
 
 
 def test_a_start_or_goal_below_the_slope_envelope_is_refused():
@@ -521,7 +461,7 @@ def _blocks_map() -> VoxelMap:
 
 
 @pytest.mark.parametrize("gamma", [None, GAMMA])
-def test_the_3d_margin_keeps_planned_paths_clear_of_the_voxels(gamma):
+def test_the_3d_margin_keeps_planned_paths_clear_of_the_voxels(gamma, assert_paths_free):
     """``inflation_radius_m``: every planned path at least the radius less half a voxel from the voxels and the
     grid's faces (without it the same plan passes closer); the margin's voxels are guided back out."""
     vm = _blocks_map()
@@ -538,7 +478,7 @@ def test_the_3d_margin_keeps_planned_paths_clear_of_the_voxels(gamma):
         r = plan_3d(ws, drift, start, goal, ground_m=vm.ground_m, max_flight_path_angle_rad=gamma,
                     slope_envelope=False, inflation_radius_m=radius)
         assert r.path.reached and r.margin is not None and r.margin.radius_m == radius and not r.margin.reduced
-        _assert_free_pieces(ws, [r.path.points])
+        assert_paths_free(ws, [r.path.points])
         assert r.metrics.min_clearance_m >= radius - half - 1e-9, (start, goal, r.metrics.min_clearance_m)
         assert r.to_json()["inflation_radius_m"] == radius
     assert closest < radius - half - 3.0, closest  # the same plans without the margin pass closer (3.1-16.5 m)
@@ -563,7 +503,7 @@ def test_the_3d_margin_moves_a_start_inside_it():
         plan_3d(ws, None, start, goal, inflation_radius_m=-1.0)
 
 
-def test_the_3d_margin_on_layers_of_another_thickness():
+def test_the_3d_margin_on_layers_of_another_thickness(assert_paths_free):
     """5 m columns, 10 m layers (the hill): the margin's distances are in metres on both axes, so the planned path
     keeps the radius less half a layer from the terrain, passes closer without it, and every margin voxel is guided
     to the goal."""
@@ -574,7 +514,7 @@ def test_the_3d_margin_on_layers_of_another_thickness():
     bare = plan_3d(ws, _shear(hill, 4.0, 1.0), start, goal, ground_m=hill.ground_m)
     r = plan_3d(ws, _shear(hill, 4.0, 1.0), start, goal, ground_m=hill.ground_m, inflation_radius_m=radius)
     assert r.path.reached and r.margin is not None and r.margin.radius_m == radius
-    _assert_free_pieces(ws, [r.path.points])
+    assert_paths_free(ws, [r.path.points])
     assert r.metrics.min_clearance_m >= radius - 0.5 * DZ - 1e-9, r.metrics.min_clearance_m
     assert bare.metrics.min_clearance_m < r.metrics.min_clearance_m - 1.0
     margin = ws.free & r.margin.workspace.occupied
@@ -728,7 +668,7 @@ def _low_ridge() -> VoxelMap:
     return voxelize(HeightMap(g2, np.where(h < 1.0, 0.0, h)), VerticalLimits(0.0, 100.0))
 
 
-def test_every_policy_of_several_is_the_one_template_plan_with_the_climb_limit_and_the_margin():
+def test_every_policy_of_several_is_the_one_template_plan_with_the_climb_limit_and_the_margin(assert_paths_free):
     """With the climb limit on the slope envelope and a 10 m margin each policy's potential and published guidance
     are the one-template plan's of its template, bit for bit (one solve function), and the stitched path keeps the
     margin and stays above the envelope through the switch."""
@@ -746,7 +686,7 @@ def test_every_policy_of_several_is_the_one_template_plan_with_the_climb_limit_a
         assert np.array_equal(pol.solution.potential, one.solution.potential)
         assert np.array_equal(published.direction, one.guidance.direction)
         assert pol.field.valid_from_s == tpl.valid_from_s and pol.field.template_index == pol.index
-    _assert_free_pieces(ws, [r.path.points])
+    assert_paths_free(ws, [r.path.points])
     assert r.metrics.min_clearance_m >= 10.0 - 5.0 - 1e-9
     above = r.path.points[:, 2] - height_above_ground_m(r.path.points, ws, r.envelope_m)
     assert above.min() > -5.0, above.min()  # above the envelope to half a layer

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from drift_forecast.terrain import HeightMap, VerticalLimits, load_terrain, voxelize
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
@@ -48,33 +47,6 @@ def _shear_over(vm: VoxelMap, u10: float, v10: float, exponent: float = 0.3, lif
     base = DriftTemplate.from_uv(cols, np.full(cols.shape, u10), np.full(cols.shape, v10))
     return profile_drift(base, vm.grid, WindProfile("power", 10.0, exponent=exponent), ground_m=vm.ground_m,
                          orographic_decay_m=lift_m)
-
-
-def _assert_paths_stay_free(ws: Workspace, paths: list[np.ndarray]) -> None:
-    """Every path stays in free voxels: its points, and every segment with the box of cells it can cross.
-
-    Segments are cut into pieces of at most h/4 (the integration steps of h/2 into 2, the last step to the goal into
-    up to 8); a straight piece between points in cells at most one apart per axis lies in the box of cells between
-    them (its convex hull does), so checking every cell of those boxes sees any cut through an edge or a corner.
-    """
-    grid = ws.grid
-    h = ws.resolution_m
-    a = np.concatenate([p[:-1] for p in paths])
-    b = np.concatenate([p[1:] for p in paths])
-    pieces = np.clip(np.ceil(np.linalg.norm(b - a, axis=1) / (0.25 * h)).astype(np.int64), 1, None)
-    assert pieces.max() <= 8, "a path step longer than two cells"
-    for k in np.unique(pieces):
-        sel = pieces == k
-        t = np.linspace(0.0, 1.0, int(k) + 1)[None, :, None]
-        pts = (a[sel][:, None] * (1.0 - t) + b[sel][:, None] * t).reshape(-1, 3)
-        assert np.all(grid.contains(pts)), "a path leaves the grid"
-        cells = np.clip(grid.cell_index(pts), 0, np.asarray(grid.shape) - 1).reshape(-1, int(k) + 1, 3)
-        assert not np.any(ws.occupied[tuple(cells.reshape(-1, 3).T)]), "a path point lies in an occupied voxel"
-        c0, c1 = cells[:, :-1].reshape(-1, 3), cells[:, 1:].reshape(-1, 3)
-        assert np.all(np.abs(c1 - c0) <= 1)
-        for corner in itertools.product((False, True), repeat=3):
-            mid = np.where(np.asarray(corner)[None] & (c1 != c0), c1, c0)
-            assert not np.any(ws.occupied[tuple(mid.T)]), "a path cuts through an occupied voxel's edge or corner"
 
 
 def _flight_time_s(points: np.ndarray, drift: DriftTemplate | None, va: float = VA) -> float:
@@ -218,7 +190,8 @@ def test_slab_varying_drift_converges_to_the_analytic_1d_solution(utility):
         ("urban", (20.0, 20.0, 5.0), (460.0, 460.0, 5.0), (3.0, 3.0), 4000),  # a random sample of 4000
     ],
 )
-def test_every_free_voxel_reaches_the_goal_and_no_path_enters_the_terrain(name, start, goal, wind, sample):
+def test_every_free_voxel_reaches_the_goal_and_no_path_enters_the_terrain(name, start, goal, wind, sample,
+                                                                          assert_paths_free):
     vm = load_terrain(TERRAIN / f"{name}.yaml")
     ws = _workspace(vm)
     drift = _shear_over(vm, *wind)
@@ -246,10 +219,10 @@ def test_every_free_voxel_reaches_the_goal_and_no_path_enters_the_terrain(name, 
     results = integrate_paths(gf, ws, starts, goal)
     statuses = [r.status for r in results]
     assert statuses.count("reached") == len(results), {s: statuses.count(s) for s in set(statuses)}
-    _assert_paths_stay_free(ws, [r.points for r in results])
+    assert_paths_free(ws, [r.points for r in results], max_step_cells=2)
 
 
-def test_no_path_through_the_ridge_it_climbs_over_or_through_the_col():
+def test_no_path_through_the_ridge_it_climbs_over_or_through_the_col(assert_paths_free):
     vm = load_terrain(TERRAIN / "ridge.yaml")
     ws = _workspace(vm)
     drift = _shear_over(vm, -3.0, 0.0)  # a headwind, strongest aloft: the low route through the col pays
@@ -257,7 +230,7 @@ def test_no_path_through_the_ridge_it_climbs_over_or_through_the_col():
     sol = solve_potential(ws, drift, start, goal, SolverOptions())
     path = integrate_path(guidance_field(ws, sol), ws, start, goal, drift=drift)
     assert path.reached
-    _assert_paths_stay_free(ws, [path.points])
+    assert_paths_free(ws, [path.points], max_step_cells=2)
     crest = np.argmin(np.abs(path.points[:, 0] - 480.0))
     x, y, z = path.points[crest]
     ground = vm.ground_m[int(y // 20.0), int(x // 20.0)]
@@ -313,7 +286,7 @@ TIME_OPTIMAL_CASES = {
 
 
 @pytest.mark.parametrize("case", list(TIME_OPTIMAL_CASES))
-def test_time_optimal_3d_plan_within_3_percent_of_a_26_connected_search(case):
+def test_time_optimal_3d_plan_within_3_percent_of_a_26_connected_search(case, assert_paths_free):
     make_voxels, make_drift, start, goal = TIME_OPTIMAL_CASES[case]
     vm = make_voxels()
     ws = _workspace(vm)
@@ -321,7 +294,7 @@ def test_time_optimal_3d_plan_within_3_percent_of_a_26_connected_search(case):
     travel, guidance = _time_optimal_3d(ws, drift, goal, start)
     path = integrate_path(guidance, ws, start, goal)
     assert path.reached, path.status
-    _assert_paths_stay_free(ws, [path.points])
+    assert_paths_free(ws, [path.points], max_step_cells=2)
     planned = _flight_time_s(path.points, drift)
     searched = _grid_search_26(ws, np.asarray(drift.components), ws.require_free("goal", goal))
     best_graph = float(searched[ws.require_free("start", start)])
@@ -347,39 +320,8 @@ def test_time_optimal_3d_climbs_into_the_tailwind_aloft():
 
 
 # =============================================================================================== climb limit
-def _anisotropic_reference(occupied: np.ndarray, spacing: tuple[float, float, float], k: float,
-                           start: tuple[int, ...], goal: tuple[int, ...]) -> np.ndarray:
-    """Independent FV solve of ``div(diag(1, 1, k^2) grad V) = 0`` on cells (dx, dy, dz), Neumann walls, spsolve."""
-    dx, dy, dz = spacing
-    coef = {2: dy * dz / dx, 1: dx * dz / dy, 0: k * k * dx * dy / dz}  # array axis -> face coefficient
-    free = ~occupied
-    idx = np.full(occupied.shape, -1)
-    idx[free] = np.arange(free.sum())
-    rows, cols, vals = [], [], []
-    for ax in range(3):
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
-        both = free[tuple(lo)] & free[tuple(hi)]
-        a, b = idx[tuple(lo)][both], idx[tuple(hi)][both]
-        c = coef[ax]
-        rows += [a, b, a, b]
-        cols += [a, b, b, a]
-        vals += [np.full(a.size, c), np.full(a.size, c), np.full(a.size, -c), np.full(a.size, -c)]
-    n = int(free.sum())
-    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tolil()
-    rhs = np.zeros(n)
-    for cell, value in ((start, 1.0), (goal, 0.0)):
-        r = idx[cell]
-        A.rows[r], A.data[r] = [r], [1.0]
-        rhs[r] = value
-    out = np.full(occupied.shape, np.nan)
-    out[free] = spla.spsolve(A.tocsr(), rhs)
-    return out
-
-
 @pytest.mark.parametrize("layer_m", [20.0 * math.tan(math.radians(15.0)), 10.0])
-def test_climb_stretch_is_exactly_an_anisotropic_vertical_conductance(layer_m):
+def test_climb_stretch_is_exactly_an_anisotropic_vertical_conductance(layer_m, fv_reference):
     """``climb_limit.stretched_workspace`` (z' = z / k) solved isotropically IS div(diag(1, 1, k^2) grad V) = 0 on the
     physical voxels, on layers of k h (cubic stretched cells) and of any other thickness; guidance maps back."""
     from hpf_planner.climb_limit import physical_guidance, stretch_points, stretched_workspace
@@ -396,11 +338,11 @@ def test_climb_stretch_is_exactly_an_anisotropic_vertical_conductance(layer_m):
     sol = solve_potential(ws, None, stretch_points(start, k), stretch_points(goal, k),
                           SolverOptions(utility="harmonic"))
     assert sol.start_index == physical.require_free("start", start)
-    ref = _anisotropic_reference(ws.occupied, physical.grid.spacing_m, k, sol.start_index, sol.goal_index)
+    ref = fv_reference(ws.occupied, physical.grid.spacing_m, sol.start_index, sol.goal_index, vertical=k * k)
     free = ws.free
     np.testing.assert_allclose(sol.potential[free], ref[free], atol=1e-8)
     # and it is not the isotropic solution on the same physical cells
-    iso = _anisotropic_reference(ws.occupied, physical.grid.spacing_m, 1.0, sol.start_index, sol.goal_index)
+    iso = fv_reference(ws.occupied, physical.grid.spacing_m, sol.start_index, sol.goal_index)
     assert np.abs(iso[free] - ref[free]).max() > 0.05
     # the physical guidance is the flux direction of the anisotropic equation, -diag(1, 1, k^2) grad V, unit
     phys = physical_guidance(guidance_field(ws, sol, weighting="gradient"), physical.grid, k)
