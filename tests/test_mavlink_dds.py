@@ -199,14 +199,15 @@ def test_mavlink_gcs_streams_the_simulated_vehicle_and_survives_faults(launch, r
         ros.wait(lambda: len(peer.of_type("GLOBAL_POSITION_INT")) > 5, 20, f"telemetry ({bridge.output()})",
                  every=publish)
         start = time.monotonic()
-        # seven heartbeats: the median over six periods holds through one second of this process's own stall (its
-        # odometry late, the bridge's telemetry paused as stale: [9, 10, 5, 5] over four periods on a busy host)
+        # seven heartbeats, six periods: this process's own stalls (its odometry late, the bridge's telemetry paused
+        # as stale) only lower a period's count ([9, 10, 5, 5] and [10, 7, 3, 7, 7, 6] on a busy host), so the
+        # fullest period gives the heartbeat's rate in telemetry periods: about ten (1 Hz against 10 Hz), never more
         ros.wait(lambda: len(peer.of_type("HEARTBEAT", since=start)) >= 7, 30, "seven heartbeats", every=publish)
         # rates in the bridge's own clock, not the test's wall clock: telemetry at 10 Hz by its time_boot_ms, the
         # heartbeat at 1 Hz as ten telemetry periods (the same worker sends both, so a loaded machine slows both)
         assert 0.08 <= sender_period_s([m for _, m in peer.of_type("ATTITUDE", since=start)]) <= 0.12
         counts = per_heartbeat(peer, "ATTITUDE", start)
-        assert len(counts) >= 6 and 8 <= float(np.median(counts)) <= 12, counts
+        assert len(counts) >= 6 and 8 <= max(counts) <= 12, counts
         beat = peer.of_type("HEARTBEAT")[-1][1]
         assert beat.type == mavlink.MAV_TYPE_FIXED_WING and beat.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
         assert beat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and beat.system_status == mavlink.MAV_STATE_ACTIVE
