@@ -34,6 +34,7 @@ from .supervision import OutcomeWatch, goal_due
 
 __all__ = ["MissionSupervisor", "SupervisorConfig"]
 
+
 @dataclass(frozen=True)
 class SupervisorConfig:
     """What ends a mission and where it goes."""

@@ -133,25 +133,25 @@ def _cost_by_template(points: np.ndarray, times: np.ndarray, data: MissionData, 
 
     A leg is flown up to its end point's time (after a planned wait its start point still carries the
     time before the wait), so runs of legs are grouped by the template that holds at their end times
-    (:meth:`Forecast.indices_at`). (n, 3) points of a 3-D mission are costed in 3-D: on the voxels, in the 3-D
-    template (a 2-D one extruded with w = 0), the angle between the 3-D drift and the 3-D leg.
+    (:meth:`Forecast.indices_at`). (n, 3) points of a 3-D mission are costed in 3-D: in the 3-D template (a 2-D
+    one extruded over the voxels with w = 0), the angle between the 3-D drift and the 3-D leg.
     """
-    from hpf_common.workspace import Workspace
-    from hpf_planner.metrics import path_metrics
+    from hpf_planner.metrics import segment_costs
 
     cost = 0.0
     three_d = points.shape[1] == 3 and data.voxels is not None
-    ws = Workspace(data.voxels.grid, data.voxels.occupied) if three_d else data.workspace
-    if not data.templates or ws is None or len(points) < 2:
+    if not data.templates or (data.workspace is None and not three_d) or len(points) < 2:
         return cost
     forecast = data.forecast
     legs = forecast.indices_at(np.asarray(times, dtype=np.float64)[1:])  # leg k: points k -> k + 1
     cuts = np.flatnonzero(np.diff(legs)) + 1
     for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(legs)]):  # legs lo .. hi - 1
-        piece = points[lo: hi + 1]
         tpl = forecast[int(legs[lo])]
-        tpl = (tpl if tpl.grid == ws.grid else tpl.on_grid(ws.grid)) if three_d else horizontal(tpl)
-        cost += path_metrics(piece, tpl, ws, airspeed_mps=airspeed_mps).cost_U
+        if not three_d:
+            tpl = horizontal(tpl)
+        elif tpl.grid.ndim == 2:
+            tpl = tpl.on_grid(data.voxels.grid)
+        cost += float(segment_costs(points[lo: hi + 1], tpl).sum())
     return cost
 
 

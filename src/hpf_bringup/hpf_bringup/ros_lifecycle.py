@@ -101,10 +101,9 @@ class LifecycleManager:
                 raise ValueError(f"unknown lifecycle step {label!r}")
         # the clients are made now, not when the node's turn comes: their matching with the node's services then
         # runs while the nodes before it make their transitions
-        kinds = {"set_parameters" if label == "set_parameters" else k for label, _ in parsed
-                 for k in ("get_state", "change_state")}
-        for kind in sorted(kinds):
-            self._client(node, kind)
+        for label, _ in parsed:
+            for kind in ("set_parameters",) if label == "set_parameters" else ("get_state", "change_state"):
+                self._client(node, kind)
         self._jobs.append(_Job(node, parsed, on_done))
 
     @property

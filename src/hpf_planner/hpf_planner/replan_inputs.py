@@ -167,13 +167,9 @@ class ReplanInputs(PlanWorker[Request]):
         """A goal that came before any map: ``ValueError`` to refuse it."""
         raise NotImplementedError
 
-    def _tick_decisions(self, t: float) -> None:
-        """What a lockstep tick at ``t`` decides before it is acknowledged: the node-clock tick's decisions."""
-        self._tick(t)
-
     def on_timer(self) -> None:
         """The node-clock tick, every ``TICK_PERIOD_S`` (not in the lockstep, where the odometry drives it)."""
-        if not self.config.lockstep:
+        if not self.lockstep:
             self._tick(self.now())
 
     def _templates_planned(self) -> int:
@@ -195,7 +191,7 @@ class ReplanInputs(PlanWorker[Request]):
                 return
             if arrival is Arrival.SKIP:
                 return
-            self._tick_decisions(t)
+            self._tick(t)  # the node-clock tick's decisions, before the acknowledgement
             if self._ticks.decided(t, planning=self._pending is not None or self._busy):
                 self._publish_ack()
 

@@ -61,7 +61,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from .dijkstra import OFFSETS_16, edge_graph
 from .selling import selling_decomposition
-from .zermelo import goal_cell, prepare_wind, segment_clear, workspace_parts
+from .zermelo import goal_cell, prepare_wind, segment_clear, wind_note, workspace_parts
 
 __all__ = ["TimeOptimalOptions", "TimeOptimalSolution", "solve_time_optimal", "auto_epsilon", "assemble",
            "WIND_EXPONENT"]
@@ -453,16 +453,8 @@ def solve_time_optimal(
             return float(eps_auto)
         return float(min(max(eps_auto, c_max), max(eps_cap, eps_auto)))
 
-    notes = []
-    if uncontrollable > 0:
-        notes.append(
-            f"not controllable: |wind| >= airspeed in {100 * uncontrollable:.1f}% of free cells"
-            f" (max |w|/va = {max_ratio:.2f}); wind clipped to {options.wind_clip_ratio:.2f} va"
-        )
-        _LOG.warning("time-optimal: %s", notes[-1])
-    elif clipped > 0:
-        notes.append(f"wind clipped to {options.wind_clip_ratio:.2f} va in {100 * clipped:.1f}% of free cells")
-        _LOG.info("time-optimal: %s", notes[-1])
+    note = wind_note(uncontrollable, clipped, max_ratio, options.wind_clip_ratio)
+    notes = [] if note is None else [note]
 
     # log-domain scaling from the 16-connected Dijkstra estimate (also finds the goal's component)
     ny, nx = grid.shape

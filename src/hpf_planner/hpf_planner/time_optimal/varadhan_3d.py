@@ -20,14 +20,13 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 
 from ..walls import drop_into_blocked
 from .selling import selling_decomposition_3d
 from .varadhan import TimeOptimalOptions, TimeOptimalSolution, _linear_solve, auto_epsilon
-from .zermelo import clear_for_offset, workspace_parts
+from .zermelo import clear_for_offset, prepare_wind, wind_note, workspace_parts
 
 __all__ = ["solve_time_optimal_3d", "time_optimal_guidance_3d", "MIN_LOG_U"]
 
@@ -36,25 +35,6 @@ MIN_LOG_U = -690.0
 _DEFAULT_OPTIONS = TimeOptimalOptions()
 #: Segment samples per cell when deciding whether a stencil offset stays in free cells.
 SEGMENT_SAMPLES = 8
-
-
-def _wind(drift: DriftTemplate | None, grid: GridSpec, free: np.ndarray, va: float, clip_ratio: float
-          ) -> tuple[np.ndarray, float, float, float]:
-    """(3, nz, ny, nx) wind with its magnitude clipped to ``clip_ratio * va``; max ratio, uncontrollable, clipped."""
-    if drift is None:
-        return np.zeros((3, *grid.shape)), 0.0, 0.0, 0.0
-    if not isinstance(drift, DriftTemplate):
-        raise ValueError(f"drift must be a DriftTemplate or None, got {type(drift).__name__}")
-    comps = drift.on_grid(grid).components
-    wind = np.zeros((3, *grid.shape))
-    wind[: len(comps)] = comps  # a 2-D-valued template on a 3-D grid: no vertical wind
-    ratio = np.sqrt(np.sum(wind**2, axis=0)) / va
-    nfree = max(int(free.sum()), 1)
-    max_ratio = float(ratio[free].max()) if free.any() else 0.0
-    uncontrollable = float(np.count_nonzero((ratio >= 1.0) & free)) / nfree
-    over = ratio > clip_ratio
-    clipped = float(np.count_nonzero(over & free)) / nfree
-    return wind * np.where(over, clip_ratio / np.maximum(ratio, 1e-300), 1.0), max_ratio, uncontrollable, clipped
 
 
 def solve_time_optimal_3d(
@@ -93,7 +73,7 @@ def solve_time_optimal_3d(
     grid, free = workspace_parts(workspace, 3)
     va = float(options.airspeed_mps)
     goal_cell = tuple(int(i) for i in workspace.require_free("goal", goal))
-    wind, max_ratio, uncontrollable, clipped = _wind(drift, grid, free, va, options.wind_clip_ratio)
+    wind, max_ratio, uncontrollable, clipped = prepare_wind(drift, grid, free, va, options.wind_clip_ratio)
     labels, _ = ndimage.label(free)
     reach = labels == labels[goal_cell]
     cells = np.argwhere(reach)  # (n, 3) array order, row-major
@@ -165,12 +145,8 @@ def solve_time_optimal_3d(
     tmax = float(travel[finite].max()) if finite.any() else 1.0
     nfree = max(int(free.sum()), 1)
     unreachable = float(np.count_nonzero(free & ~reach)) / nfree
-    notes = []
-    if uncontrollable > 0:
-        notes.append(f"not controllable: |wind| >= airspeed in {100 * uncontrollable:.1f}% of free cells"
-                     f" (max |w|/va = {max_ratio:.2f}); wind clipped to {options.wind_clip_ratio:.2f} va")
-    elif clipped > 0:
-        notes.append(f"wind clipped to {options.wind_clip_ratio:.2f} va in {100 * clipped:.1f}% of free cells")
+    note = wind_note(uncontrollable, clipped, max_ratio, options.wind_clip_ratio)
+    notes = [] if note is None else [note]
     if unreachable > 0:
         notes.append(f"{100 * unreachable:.1f}% of free cells are not connected to the goal (T = inf)")
     if not converged:

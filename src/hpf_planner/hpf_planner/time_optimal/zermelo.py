@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import logging
 from typing import Any
 
 import numpy as np
@@ -16,7 +17,9 @@ from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 
 __all__ = ["zermelo_ground_speed", "workspace_parts", "goal_cell", "prepare_wind", "clear_for_offset",
-           "segment_clear", "segment_shifts"]
+           "segment_clear", "segment_shifts", "wind_note"]
+
+_LOG = logging.getLogger(__name__)
 
 
 def zermelo_ground_speed(wind: np.ndarray, direction: np.ndarray, airspeed_mps: float) -> np.ndarray:
@@ -62,13 +65,19 @@ def goal_cell(workspace: Any, grid: GridSpec, free: np.ndarray, goal: Any) -> tu
 def prepare_wind(
     drift: DriftTemplate | None, grid: GridSpec, free: np.ndarray, va: float, clip_ratio: float
 ) -> tuple[np.ndarray, float, float, float]:
-    """Wind (2, ny, nx) on the grid with the magnitude clipped; (wind, max ratio, uncontrollable, clipped)."""
+    """Wind (ndim, ...) on the grid with the magnitude clipped; (wind, max ratio, uncontrollable, clipped).
+
+    On a 3-D grid a template without a vertical component has w = 0.
+    """
+    ndim = grid.ndim
     if drift is None:
-        return np.zeros((2, *grid.shape)), 0.0, 0.0, 0.0
+        return np.zeros((ndim, *grid.shape)), 0.0, 0.0, 0.0
     if not isinstance(drift, DriftTemplate):
         raise ValueError(f"drift must be a DriftTemplate or None, got {type(drift).__name__}")
-    wind = np.array(drift.on_grid(grid).components[:2], dtype=np.float64)
-    speed = np.hypot(wind[0], wind[1])
+    comps = drift.on_grid(grid).components[:ndim]
+    wind = np.zeros((ndim, *grid.shape))
+    wind[: len(comps)] = comps
+    speed = np.hypot(wind[0], wind[1]) if ndim == 2 else np.sqrt(np.sum(wind**2, axis=0))
     nfree = max(int(free.sum()), 1)
     ratio = speed / va
     max_ratio = float(ratio[free].max()) if free.any() else 0.0
@@ -117,3 +126,17 @@ def segment_clear(free: np.ndarray, rows: np.ndarray, cols: np.ndarray, dx: np.n
         ox, oy = int(value // 1024) - 512, int(value % 1024) - 512
         ok[sel] = clear_for_offset(free, ox, oy)[rows[sel], cols[sel]]
     return ok
+
+
+def wind_note(uncontrollable: float, clipped: float, max_ratio: float, clip_ratio: float) -> str | None:
+    """What :func:`prepare_wind` did to the wind, in words, logged once (None: nothing)."""
+    if uncontrollable > 0:
+        note = (f"not controllable: |wind| >= airspeed in {100 * uncontrollable:.1f}% of free cells"
+                f" (max |w|/va = {max_ratio:.2f}); wind clipped to {clip_ratio:.2f} va")
+        _LOG.warning("time-optimal: %s", note)
+        return note
+    if clipped > 0:
+        note = f"wind clipped to {clip_ratio:.2f} va in {100 * clipped:.1f}% of free cells"
+        _LOG.info("time-optimal: %s", note)
+        return note
+    return None
