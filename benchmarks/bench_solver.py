@@ -344,9 +344,12 @@ with tempfile.TemporaryDirectory() as out:
     plan = json.load(open(out + "/plan.json"))
 solve_s = stages.get("solve", plan["solve_seconds"])
 usage = resource.getrusage(resource.RUSAGE_SELF)
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # hpf-plan's figure worker (joined at its exit)
 print(json.dumps({"rc": rc, "solve_seconds": solve_s, "import_s": t_imported - t_start,
-                  "main_s": time.perf_counter() - t_imported, "cpu_s": usage.ru_utime + usage.ru_stime,
-                  "peak_rss_bytes": usage.ru_maxrss * 1024, **stages}))
+                  "main_s": time.perf_counter() - t_imported,
+                  "cpu_s": usage.ru_utime + usage.ru_stime + kids.ru_utime + kids.ru_stime,
+                  "peak_rss_bytes": usage.ru_maxrss * 1024,
+                  "child_peak_rss_bytes": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024, **stages}))
 """
 
 
@@ -355,10 +358,12 @@ def scale(sizes: list[int], baseline: str | None, baseline_max: int, repeat: int
 
     wall = the child from its start to its exit (interpreter, imports, plan, plan.json and plan.png); outside the
     solve = wall - the solve's wall time, as a share of the latter; the same in CPU time (the child's user + system
-    time against the solve's ``process_time``: steadier on a shared machine); peak RSS = the child's ``ru_maxrss``
-    (the whole process, imports included); "through the solve" = ``ru_maxrss`` when the solve returned (imports,
-    drift sampling and the solve: the later stages' peaks excluded). With ``repeat`` > 1 the trees' runs alternate
-    (baseline, this tree, this tree, baseline, ...) and every column is the median of its runs.
+    time against the solve's ``process_time``: steadier on a shared machine; hpf-plan's figure worker's CPU time
+    included); peak RSS = the child's ``ru_maxrss`` (the whole process, imports included); "through the solve" =
+    ``ru_maxrss`` when the solve returned (imports, drift sampling and the solve: the later stages' peaks excluded);
+    figure worker = that process's own peak RSS (it runs beside the plan, so add it for the machine's peak). With
+    ``repeat`` > 1 the trees' runs alternate (baseline, this tree, this tree, baseline, ...) and every column is the
+    median of its runs.
     """
     import json
     import subprocess
@@ -371,9 +376,9 @@ def scale(sizes: list[int], baseline: str | None, baseline_max: int, repeat: int
         b = Path(baseline).resolve()
         runs.insert(0, ("baseline", {"PYTHONPATH": f"{b}/src/hpf_planner:{b}/src/drift_forecast"}))
     print("| n | cells | tree | runs | solve s | hpf-plan s | outside the solve | solve CPU s | hpf-plan CPU s"
-          " | outside, CPU | peak RSS GB | bytes/cell | through the solve: bytes/cell"
+          " | outside, CPU | peak RSS GB | bytes/cell | through the solve: bytes/cell | figure worker GB"
           " | imports / drift / guidance / cost / path / output s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     stage_keys = ("import_s", "drift", "guidance", "cost", "path", "output")
     for n in sizes:
         trees = [(name, extra) for name, extra in runs if not (name == "baseline" and n > baseline_max)]
@@ -410,7 +415,8 @@ def scale(sizes: list[int], baseline: str | None, baseline_max: int, repeat: int
             rest = " / ".join(f"{med(k):.2f}" for k in stage_keys)
             print(f"| {n} | {n * n} | {name} | {len(rows)} | {solve:.2f} | {wall:.2f} | {outside:.2f} s = {share:.0%} |"
                   f" {solve_cpu:.2f} | {cpu:.2f} | {share_cpu:.0%} | {peak / 1e9:.2f} |"
-                  f" {peak / (n * n):.0f} | {med('solve_peak_rss_bytes') / (n * n):.0f} | {rest} |", flush=True)
+                  f" {peak / (n * n):.0f} | {med('solve_peak_rss_bytes') / (n * n):.0f} |"
+                  f" {med('child_peak_rss_bytes') / 1e9:.2f} | {rest} |", flush=True)
 
 
 def nested(sizes: list[int]) -> None:

@@ -357,9 +357,9 @@ def _double_gyre(grid: GridSpec, opts: _Options) -> tuple[np.ndarray, np.ndarray
     )
     ru, rv = _gyre_velocity(ref_x, ref_y, 1.0, eps, omega, t, lx, ly)
     peak = float(np.max(np.hypot(ru, rv)))
-    x, y = grid.cell_centres()
-    xn = 2.0 * (x - grid.origin[0]) / lx
-    yn = (y - grid.origin[1]) / ly
+    x, y = grid.axis_centres()[:2]  # separable: the trigonometry per column and per row, broadcast (same values)
+    xn = 2.0 * (x[None, :] - grid.origin[0]) / lx
+    yn = (y[:, None] - grid.origin[1]) / ly
     return _gyre_velocity(xn, yn, strength / peak, eps, omega, t, lx, ly)
 
 

@@ -26,7 +26,8 @@ The planner node's state machines (ROS-free): :mod:`~hpf_planner.replanner`, :mo
 
 ROS: :mod:`hpf_planner.planner_node` and its codec :mod:`hpf_planner.codec`. Applications: ``hpf-plan``
 (:mod:`~hpf_planner.cli`, :mod:`~hpf_planner.cli_3d`) and its figures (:mod:`~hpf_planner.plotting`,
-:mod:`~hpf_planner.plotting_3d`, :mod:`~hpf_planner.plot_parts`). Importing the package imports none of them.
+:mod:`~hpf_planner.plotting_3d`, :mod:`~hpf_planner.plot_parts`, :mod:`~hpf_planner.figure_worker`). Importing the
+package imports none of them.
 """
 
 __all__ = ["arrival", "breakaway", "climb_limit", "cost_to_go", "lockstep", "margin", "metrics", "navigation",

@@ -33,6 +33,7 @@ from hpf_common.grid import GridSpec
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 
+from .figure_worker import FigureWorker
 from .planning import DEFAULT_AIRSPEED_MPS, PlanResult, plan
 from .solver import BOUNDARIES, SolverOptions
 
@@ -179,8 +180,12 @@ def _default_point(grid: GridSpec, ws: Workspace, frac: float) -> np.ndarray:
     return np.array([axes[k][index[grid.ndim - 1 - k]] for k in range(grid.ndim)])
 
 
-def _write_outputs(result: PlanResult, out_dir: Path, plot: bool) -> list[Path]:
-    """Write into a temporary folder next to ``out_dir``, then move the finished files in."""
+def _write_outputs(result: PlanResult, out_dir: Path, plot: bool, figures: FigureWorker | None = None
+                   ) -> list[Path]:
+    """Write into a temporary folder next to ``out_dir``, then move the finished files in.
+
+    A 2-D figure is drawn by ``figures`` (a :class:`~hpf_planner.figure_worker.FigureWorker`) when one is given.
+    """
     out_dir = out_dir.resolve()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".hpf-plan-", dir=out_dir.parent))
@@ -189,9 +194,12 @@ def _write_outputs(result: PlanResult, out_dir: Path, plot: bool) -> list[Path]:
             json.dump(result.to_json(), fh, indent=1, allow_nan=False)
         names = ["plan.json"]
         if plot:
-            from .plotting import plot_plan
+            from .plotting import plan_figure, plot_plan
 
-            plot_plan(result, tmp / "plan.png")
+            if figures is not None and isinstance(result, PlanResult):
+                figures.draw(plan_figure(result), tmp / "plan.png")
+            else:
+                plot_plan(result, tmp / "plan.png")
             names.append("plan.png")
         out_dir.mkdir(parents=True, exist_ok=True)
         written = []
@@ -239,6 +247,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    # plan.png is drawn by a second process that imports matplotlib while this one plans (figure_worker): where a
+    # second CPU can run it (the solve is single-threaded)
+    figures = None if args.no_plot or len(os.sched_getaffinity(0)) < 2 else FigureWorker()
+    try:
+        return _plan_2d(args, figures)
+    finally:
+        if figures is not None:
+            figures.close()
+
+
+def _plan_2d(args: argparse.Namespace, figures: FigureWorker | None) -> int:
+    """The 2-D plan of ``main``: plan, write the outputs, report; the exit status."""
     try:
         ws = _workspace_from_args(args)
         templates = _templates_from_args(args, ws.grid)
@@ -262,7 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    written = _write_outputs(result, Path(args.out), plot=not args.no_plot)
+    written = _write_outputs(result, Path(args.out), plot=not args.no_plot, figures=figures)
     sol = result.solution
     summary = (
         f"hpf-plan: {sol.status} in {sol.iterations} iterations (residual {sol.residual:.1e}, {sol.seconds:.2f} s);"

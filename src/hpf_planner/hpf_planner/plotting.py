@@ -20,7 +20,8 @@ if TYPE_CHECKING:
     from .plan_3d import Plan3DResult
     from .planning import PlanResult
 
-__all__ = ["plot_plan", "figure_fields", "FigureFields", "FIGURE_MAX_CELLS"]
+__all__ = ["plot_plan", "plan_figure", "draw_plan_figure", "PlanFigure", "figure_fields", "FigureFields",
+           "FIGURE_MAX_CELLS"]
 
 #: Drift arrows per axis (subsampled grid).
 ARROWS_PER_AXIS = 24
@@ -92,18 +93,47 @@ def _pooled(mask: np.ndarray, step: int) -> np.ndarray:
     return np.asarray(padded.reshape(by, step, bx, step).any(axis=(1, 3)))
 
 
-def plot_plan(result: "PlanResult | Plan3DResult", path: str | Path, *, title: str | None = None) -> Path:
-    """Write a PNG of a plan (2-D, or the start's level of a 3-D plan; a 3-D plan of :mod:`.plan_3d` as there)."""
-    from .plan_3d import Plan3DResult
+@dataclass(frozen=True, eq=False)
+class PlanFigure:
+    """Everything ``plan.png`` draws of a 2-D plan, as plain arrays and strings.
 
-    if isinstance(result, Plan3DResult):
-        from .plotting_3d import plot_plan_3d
+    Picklable: another process can draw it (:mod:`hpf_planner.figure_worker`).
 
-        return plot_plan_3d(result, path, arrows_per_axis=ARROWS_PER_AXIS, title=title)
-    import matplotlib
+    Attributes
+    ----------
+    fields : FigureFields
+        Potential contours and the obstacle and margin images.
+    arrows : tuple of ndarray or None
+        ``(x, y, u, v)`` of the drift arrows (NaN under obstacles); None where there is no drift to draw.
+    lines : tuple of (ndarray, str, str)
+        The path pieces: points (k, 2), colour, legend label.
+    breakaway_points : ndarray
+        (k, 2), drawn as diamonds (none for one template).
+    start, goal : ndarray
+        World points.
+    title : str
+        The axes' title.
+    extent : tuple of float
+        ``(x0, x1, y0, y1)`` of the axes, m: the map's.
+    """
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    fields: FigureFields
+    arrows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
+    lines: tuple[tuple[np.ndarray, str, str], ...]
+    breakaway_points: np.ndarray
+    start: np.ndarray
+    goal: np.ndarray
+    title: str
+    extent: tuple[float, float, float, float]
+
+
+#: Colours of the stitched plan's pieces, by template index.
+TEMPLATE_COLOURS = ("tab:red", "tab:purple", "tab:green", "tab:orange", "tab:brown", "tab:pink")
+
+
+def plan_figure(result: "PlanResult", *, title: str | None = None) -> PlanFigure:
+    """What ``plan.png`` draws of a 2-D plan (or of the start's level of a plan on a 3-D grid)."""
+    from .plot_parts import top_view_title
 
     ws = result.workspace
     grid = ws.grid
@@ -116,8 +146,38 @@ def plot_plan(result: "PlanResult | Plan3DResult", path: str | Path, *, title: s
         v, occ, grown, comps = v[level], occ[level], grown[level], comps[:2, level]
     x, y = grid.axis_centres()[:2]
     extent = (grid.origin[0], grid.upper[0], grid.origin[1], grid.upper[1])
-    fig, ax = plt.subplots(figsize=(7.5, 7.0), dpi=110)
     shown = figure_fields(x, y, v, occ, grown)
+    step = max(1, int(np.ceil(max(len(x), len(y)) / ARROWS_PER_AXIS)))
+    xs, ys = np.meshgrid(x[::step], y[::step])
+    hidden = occ[::step, ::step]
+    us = np.where(hidden, np.nan, comps[0][::step, ::step])
+    vs = np.where(hidden, np.nan, comps[1][::step, ::step])
+    arrows = (xs, ys, us, vs) if np.any(np.nan_to_num(np.hypot(us, vs)) > 0) else None
+    if result.multi is None:
+        lines: tuple[tuple[np.ndarray, str, str], ...] = ((np.asarray(result.path.points), "tab:red", "path"),)
+        bp = np.zeros((0, 2))
+    else:  # the stitched sec. IV plan, one colour per template, and its breakaway points
+        plan = result.multi.plan
+        lines = tuple((np.asarray(plan.points[seg.start_index: seg.end_index + 1]),
+                       TEMPLATE_COLOURS[seg.template % len(TEMPLATE_COLOURS)], f"template {seg.template}")
+                      for seg in plan.segments)
+        bp = np.asarray(plan.breakaway_points)
+    return PlanFigure(shown, arrows, lines, bp, np.asarray(result.start), np.asarray(result.goal),
+                      top_view_title(result, title), (float(extent[0]), float(extent[1]), float(extent[2]),
+                                                      float(extent[3])))
+
+
+def draw_plan_figure(figure: PlanFigure, path: str | Path) -> Path:
+    """Write ``figure`` as a PNG (matplotlib's Agg backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plot_parts import finish_top_view
+
+    shown = figure.fields
+    fig, ax = plt.subplots(figsize=(7.5, 7.0), dpi=110)
     if np.any(shown.occupied):  # an empty (all-NaN) image draws nothing
         ax.imshow(np.where(shown.occupied, 1.0, np.nan), origin="lower", extent=shown.extent, cmap="Greys", vmin=0,
                   vmax=1.2, interpolation="nearest")
@@ -126,31 +186,26 @@ def plot_plan(result: "PlanResult | Plan3DResult", path: str | Path, *, title: s
                   vmax=1.2, interpolation="nearest")
     levels = np.linspace(0.0, 1.0, 21)[1:-1]
     ax.contour(shown.x, shown.y, shown.potential, levels=levels, colors="tab:blue", linewidths=0.6, alpha=0.7)
-    step = max(1, int(np.ceil(max(len(x), len(y)) / ARROWS_PER_AXIS)))
-    xs, ys = np.meshgrid(x[::step], y[::step])
-    hidden = occ[::step, ::step]
-    us = np.where(hidden, np.nan, comps[0][::step, ::step])
-    vs = np.where(hidden, np.nan, comps[1][::step, ::step])
-    if np.any(np.nan_to_num(np.hypot(us, vs)) > 0):
-        ax.quiver(xs, ys, us, vs, color="tab:green", alpha=0.75, width=0.003, label="drift (toward)")
-    if result.multi is None:
-        pts = result.path.points
-        ax.plot(pts[:, 0], pts[:, 1], color="tab:red", linewidth=2.0, label="path")
-    else:  # the stitched sec. IV plan, one colour per template, and its breakaway points
-        plan = result.multi.plan
-        colours = ("tab:red", "tab:purple", "tab:green", "tab:orange", "tab:brown", "tab:pink")
-        for seg in plan.segments:
-            piece = plan.points[seg.start_index: seg.end_index + 1]
-            ax.plot(piece[:, 0], piece[:, 1], color=colours[seg.template % len(colours)], linewidth=2.0,
-                    label=f"template {seg.template}")
-        bp = plan.breakaway_points
-        if len(bp):
-            ax.plot(bp[:, 0], bp[:, 1], "D", color="k", markersize=7, label="breakaway point", zorder=6)
-    from .plot_parts import finish_top_view
-
-    finish_top_view(ax, result, extent, title)
+    if figure.arrows is not None:
+        ax.quiver(*figure.arrows, color="tab:green", alpha=0.75, width=0.003, label="drift (toward)")
+    for points, colour, label in figure.lines:
+        ax.plot(points[:, 0], points[:, 1], color=colour, linewidth=2.0, label=label)
+    bp = figure.breakaway_points
+    if len(bp):
+        ax.plot(bp[:, 0], bp[:, 1], "D", color="k", markersize=7, label="breakaway point", zorder=6)
+    finish_top_view(ax, figure.start, figure.goal, figure.title, figure.extent)
     out = Path(path)
     fig.savefig(out, bbox_inches="tight")
     plt.close(fig)
     return out
 
+
+def plot_plan(result: "PlanResult | Plan3DResult", path: str | Path, *, title: str | None = None) -> Path:
+    """Write a PNG of a plan (2-D, or the start's level of a 3-D plan; a 3-D plan of :mod:`.plan_3d` as there)."""
+    from .plan_3d import Plan3DResult
+
+    if isinstance(result, Plan3DResult):
+        from .plotting_3d import plot_plan_3d
+
+        return plot_plan_3d(result, path, arrows_per_axis=ARROWS_PER_AXIS, title=title)
+    return draw_plan_figure(plan_figure(result, title=title), path)

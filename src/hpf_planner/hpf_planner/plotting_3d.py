@@ -56,7 +56,7 @@ def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plot_parts import finish_top_view
+    from .plot_parts import finish_top_view, top_view_title
 
     ws = result.workspace
     grid = ws.grid
@@ -85,7 +85,7 @@ def plot_plan_3d(result: "Plan3DResult", path: str | Path, *, arrows_per_axis: i
     if len(breaks):
         top.plot(breaks[:, 0], breaks[:, 1], linestyle="none", marker="D", color="magenta", markeredgecolor="black",
                  markersize=7, label="breakaway points")
-    finish_top_view(top, result, extent, title, prefix="3-D, ")
+    finish_top_view(top, result.start, result.goal, top_view_title(result, title, prefix="3-D, "), extent)
     track, altitude, ground = altitude_profile(result)
     side.fill_between(track, grid.origin[2], ground, color="sienna", alpha=0.6, label="ground under the path")
     if result.envelope_m is not None:

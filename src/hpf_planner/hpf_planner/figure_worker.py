@@ -1,0 +1,133 @@
+"""``hpf-plan``'s ``plan.png``, drawn by a second process while the plan is made.
+
+The figure is the largest cost of ``hpf-plan`` outside the solve: at 1024^2 cells, importing matplotlib takes about
+0.45 s and its first figure about 0.5 s (fonts, text layout; a second figure 0.25 s). :class:`FigureWorker` starts a
+process before the plan; it imports matplotlib and draws a small warm-up figure while the solve runs in this one
+(which is single-threaded, so a second core is idle). After the plan, :meth:`FigureWorker.draw` sends the picklable
+:class:`~hpf_planner.plotting.PlanFigure` and waits for the PNG.
+
+The PNG is the same as one drawn here (the same calls on the same arrays). If the worker could not start, has died,
+or failed to draw, the figure is drawn in this process instead (so a real plotting error is raised here, with its
+traceback); :meth:`FigureWorker.close` stops the worker in any case (a plan that fails does not wait for it).
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import traceback
+from pathlib import Path
+from typing import Any
+
+from .plotting import PlanFigure, draw_plan_figure
+
+__all__ = ["FigureWorker", "warm_up"]
+
+_LOG = logging.getLogger(__name__)
+
+#: Longest wait, s, for the worker to stop at close before it is killed.
+JOIN_TIMEOUT_S = 2.0
+
+
+def warm_up() -> None:
+    """Import matplotlib (Agg) and draw a small figure with text, an image, contours and arrows into memory.
+
+    What the first plan figure of a process would otherwise pay for: the imports, the font cache, the text layout.
+    """
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(2.0, 2.0), dpi=40)
+    grid = np.linspace(0.0, 1.0, 8)
+    ax.imshow(np.outer(grid, grid), origin="lower", extent=(0, 1, 0, 1), cmap="Greys", interpolation="nearest")
+    ax.contour(grid, grid, np.add.outer(grid, grid), levels=[0.5, 1.0])
+    ax.quiver(grid[:3], grid[:3], grid[:3], grid[:3])
+    ax.plot([0, 1], [0, 1], marker="*", label="warm-up")
+    ax.set_title("warm-up", fontsize=10)
+    ax.set_xlabel("x")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.savefig(io.BytesIO(), format="png", bbox_inches="tight")
+    plt.close(fig)
+
+
+def _serve(conn: Any) -> None:
+    """The worker: warm up, then draw each ``(PlanFigure, path)`` received.
+
+    Each is answered ``("ok", path)`` or ``("error", traceback)``; it stops at ``None`` or when the pipe closes.
+    """
+    try:
+        warm_up()
+    except Exception:  # the draw below fails the same way, and is answered
+        pass
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):
+            return
+        if job is None:
+            return
+        figure, path = job
+        try:
+            conn.send(("ok", str(draw_plan_figure(figure, path))))
+        except Exception:
+            conn.send(("error", traceback.format_exc()))
+
+
+class FigureWorker:
+    """A process that draws plan figures (module docstring). Use as a context manager, or call :meth:`close`."""
+
+    def __init__(self) -> None:
+        ctx = mp.get_context("spawn")  # a fresh interpreter: nothing of this process's state (threads, BLAS)
+        self._conn, child = ctx.Pipe()
+        self._proc: Any = ctx.Process(target=_serve, args=(child,), name="hpf-plan-figure", daemon=True)
+        try:
+            self._proc.start()
+        except OSError as exc:  # no process could be started: draw here
+            _LOG.info("figure worker not started (%s); the figure is drawn in this process", exc)
+            self._proc = None
+        child.close()
+        self.drawn_by_worker = 0
+
+    def draw(self, figure: PlanFigure, path: str | Path) -> Path:
+        """Write ``figure`` to ``path`` (PNG), by the worker if it can, else in this process."""
+        out = Path(path)
+        if self._proc is not None and self._proc.is_alive():
+            try:
+                self._conn.send((figure, str(out)))
+                status, detail = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                status, detail = "error", f"the worker stopped ({exc!r})"
+            if status == "ok":
+                self.drawn_by_worker += 1
+                return out
+            _LOG.info("figure worker failed, drawing in this process: %s", str(detail).strip().splitlines()[-1:])
+        return draw_plan_figure(figure, out)
+
+    def close(self) -> None:
+        """Stop the worker (at once if it is still warming up)."""
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        try:
+            self._conn.send(None)
+        except OSError:
+            pass
+        self._conn.close()
+        proc.join(0.05)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(JOIN_TIMEOUT_S)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+    def __enter__(self) -> FigureWorker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

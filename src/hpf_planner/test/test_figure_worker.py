@@ -1,0 +1,68 @@
+"""hpf-plan's figure worker: a second process draws the same PNG as this one; any failure of it draws here."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from drift_forecast.sources import load_drift
+from hpf_common.workspace import Workspace
+from hpf_planner.figure_worker import FigureWorker
+from hpf_planner.planning import plan
+from hpf_planner.plotting import draw_plan_figure, plan_figure
+
+
+@pytest.fixture(scope="module")
+def figure():
+    """The figure of a small two-template plan (contours, walls, arrows, two path pieces, a breakaway point)."""
+    from hpf_common.grid import GridSpec
+
+    grid = GridSpec((0.0, 0.0), (10.0, 10.0), (40, 60))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[10:30, 28:32] = True
+    ws = Workspace.from_occupancy(grid, occ)
+    first = load_drift("vortex:direction=ccw", grid)[0].with_time(0.0)
+    second = load_drift("uniform:u=4,v=-2", grid)[0].with_time(20.0)
+    result = plan(ws, [first, second], (40.0, 200.0), (560.0, 200.0))
+    return plan_figure(result)
+
+
+def test_the_worker_draws_the_same_png_as_this_process(figure, tmp_path) -> None:
+    assert len(figure.lines) >= 1 and figure.arrows is not None
+    here = draw_plan_figure(figure, tmp_path / "here.png")
+    with FigureWorker() as worker:
+        there = worker.draw(figure, tmp_path / "there.png")
+        assert worker.drawn_by_worker == 1
+    assert there.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert there.read_bytes() == here.read_bytes()
+
+
+def test_a_dead_worker_means_the_figure_is_drawn_here(figure, tmp_path) -> None:
+    worker = FigureWorker()
+    try:
+        worker._proc.kill()
+        worker._proc.join()
+        out = worker.draw(figure, tmp_path / "plan.png")
+        assert worker.drawn_by_worker == 0
+        assert out.read_bytes() == draw_plan_figure(figure, tmp_path / "ref.png").read_bytes()
+    finally:
+        worker.close()
+
+
+def test_a_figure_that_cannot_be_drawn_raises_here_with_its_own_error(figure, tmp_path) -> None:
+    broken = dataclasses.replace(figure, lines=((np.zeros(3), "tab:red", "path"),))  # points not (k, 2)
+    with FigureWorker() as worker:
+        with pytest.raises(IndexError):
+            worker.draw(broken, tmp_path / "plan.png")
+        assert worker.drawn_by_worker == 0
+        worker.draw(figure, tmp_path / "next.png")  # the worker keeps serving after a failed figure
+        assert worker.drawn_by_worker == 1
+
+
+def test_close_stops_a_worker_that_is_still_warming_up() -> None:
+    worker = FigureWorker()
+    proc = worker._proc
+    worker.close()
+    assert proc is not None and not proc.is_alive() and proc.exitcode is not None
+    worker.close()  # twice is harmless
