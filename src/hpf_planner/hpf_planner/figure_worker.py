@@ -14,10 +14,12 @@ traceback); :meth:`FigureWorker.close` stops the worker in any case (a plan that
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
+import os
+import subprocess
+import sys
 import traceback
+from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any
 
 from .plotting import PlanFigure, draw_plan_figure
 
@@ -55,7 +57,7 @@ def warm_up() -> None:
     plt.close(fig)
 
 
-def _serve(conn: Any) -> None:
+def _serve(jobs: Connection, answers: Connection) -> None:
     """The worker: warm up, then draw each ``(PlanFigure, path)`` received.
 
     Each is answered ``("ok", path)`` or ``("error", traceback)``; it stops at ``None`` or when the pipe closes.
@@ -66,40 +68,50 @@ def _serve(conn: Any) -> None:
         pass
     while True:
         try:
-            job = conn.recv()
+            job = jobs.recv()
         except (EOFError, OSError):
             return
         if job is None:
             return
         figure, path = job
         try:
-            conn.send(("ok", str(draw_plan_figure(figure, path))))
+            answers.send(("ok", str(draw_plan_figure(figure, path))))
         except Exception:
-            conn.send(("error", traceback.format_exc()))
+            answers.send(("error", traceback.format_exc()))
 
 
 class FigureWorker:
-    """A process that draws plan figures (module docstring). Use as a context manager, or call :meth:`close`."""
+    """A process that draws plan figures (module docstring). Use as a context manager, or call :meth:`close`.
+
+    The worker is ``python -m hpf_planner.figure_worker`` with two pipes (not :mod:`multiprocessing`'s spawn, which
+    would run the caller's main script again in the worker when it has no ``__main__`` guard).
+    """
 
     def __init__(self) -> None:
-        ctx = mp.get_context("spawn")  # a fresh interpreter: nothing of this process's state (threads, BLAS)
-        self._conn, child = ctx.Pipe()
-        self._proc: Any = ctx.Process(target=_serve, args=(child,), name="hpf-plan-figure", daemon=True)
+        job_r, job_w = os.pipe()
+        ans_r, ans_w = os.pipe()
+        self._proc: subprocess.Popen[bytes] | None
         try:
-            self._proc.start()
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "hpf_planner.figure_worker", str(job_r), str(ans_w)], pass_fds=(job_r, ans_w),
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         except OSError as exc:  # no process could be started: draw here
             _LOG.info("figure worker not started (%s); the figure is drawn in this process", exc)
             self._proc = None
-        child.close()
+        finally:
+            os.close(job_r)
+            os.close(ans_w)
+        self._jobs = Connection(job_w, readable=False)
+        self._answers = Connection(ans_r, writable=False)
         self.drawn_by_worker = 0
 
     def draw(self, figure: PlanFigure, path: str | Path) -> Path:
         """Write ``figure`` to ``path`` (PNG), by the worker if it can, else in this process."""
         out = Path(path)
-        if self._proc is not None and self._proc.is_alive():
+        if self._proc is not None and self._proc.poll() is None:
             try:
-                self._conn.send((figure, str(out)))
-                status, detail = self._conn.recv()
+                self._jobs.send((figure, str(out)))
+                status, detail = self._answers.recv()
             except (EOFError, OSError) as exc:
                 status, detail = "error", f"the worker stopped ({exc!r})"
             if status == "ok":
@@ -114,20 +126,27 @@ class FigureWorker:
         if proc is None:
             return
         try:
-            self._conn.send(None)
+            self._jobs.send(None)
         except OSError:
             pass
-        self._conn.close()
-        proc.join(0.05)
-        if proc.is_alive():
+        self._jobs.close()
+        self._answers.close()
+        try:
+            proc.wait(0.05)
+        except subprocess.TimeoutExpired:
             proc.terminate()
-            proc.join(JOIN_TIMEOUT_S)
-        if proc.is_alive():
-            proc.kill()
-            proc.join()
+            try:
+                proc.wait(JOIN_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
 
     def __enter__(self) -> FigureWorker:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+if __name__ == "__main__":  # the worker process: python -m hpf_planner.figure_worker JOBS_FD ANSWERS_FD
+    _serve(Connection(int(sys.argv[1]), writable=False), Connection(int(sys.argv[2]), readable=False))

@@ -42,7 +42,7 @@ def test_a_dead_worker_means_the_figure_is_drawn_here(figure, tmp_path) -> None:
     worker = FigureWorker()
     try:
         worker._proc.kill()
-        worker._proc.join()
+        worker._proc.wait()
         out = worker.draw(figure, tmp_path / "plan.png")
         assert worker.drawn_by_worker == 0
         assert out.read_bytes() == draw_plan_figure(figure, tmp_path / "ref.png").read_bytes()
@@ -64,5 +64,23 @@ def test_close_stops_a_worker_that_is_still_warming_up() -> None:
     worker = FigureWorker()
     proc = worker._proc
     worker.close()
-    assert proc is not None and not proc.is_alive() and proc.exitcode is not None
+    assert proc is not None and proc.poll() is not None
     worker.close()  # twice is harmless
+
+
+def test_a_script_without_a_main_guard_runs_once(tmp_path) -> None:
+    """The worker is its own module: the caller's script is not run again in it (as multiprocessing's spawn would)."""
+    import subprocess
+    import sys
+
+    marks = tmp_path / "marks.txt"
+    script = tmp_path / "plan_it.py"
+    script.write_text(
+        "from hpf_planner.cli import main\n"
+        f"open({str(marks)!r}, 'a').write('ran\\n')\n"
+        f"rc = main(['--size', '300', '200', '--resolution', '10', '--out', {str(tmp_path / 'o')!r}, '-q'])\n"
+        "raise SystemExit(rc)\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert marks.read_text() == "ran\n"
+    assert (tmp_path / "o" / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
