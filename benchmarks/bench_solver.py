@@ -7,6 +7,7 @@ Usage::
     .venv/bin/python benchmarks/bench_solver.py --ratio --sizes 256 512 1024 --repeat 9 --baseline /tmp/base
     .venv/bin/python benchmarks/bench_solver.py --scale --sizes 256 512 1024 2048 --baseline /tmp/base
     .venv/bin/python benchmarks/bench_solver.py --nested --sizes 256 512       # nested iteration, measured
+    .venv/bin/python benchmarks/bench_solver.py --phases --sizes 256 512 1024 --repeat 3  # where the time goes
     .venv/bin/python benchmarks/bench_solver.py --memory --top 0 --sizes 256 512 1024 --baseline /tmp/base
     .venv/bin/python benchmarks/bench_solver.py --scale --repeat 3 --sizes 1024 --baseline /tmp/base
 
@@ -445,6 +446,89 @@ def nested(sizes: list[int]) -> None:
               f" {fine.residual_history[0]:.1e} | {(t_c + t_f) / t_d:.2f} | {t_h:.3f} |", flush=True)
 
 
+#: ``--phases``: (label, class or module, attribute) of the timed parts of a solve; none calls another of them.
+PHASES = (
+    ("AMG set-up", "multigrid", "Multigrid", "__init__"),
+    ("PCG", "multigrid", "Multigrid", "pcg"),
+    ("hierarchy update", "multigrid", "Multigrid", "update"),
+    ("Fu and conductances", "system", "FiniteVolumeSystem", "conductance_of"),
+    ("assembly", "system", "FiniteVolumeSystem", "assemble"),
+    ("Anderson", "anderson", "Anderson", "step"),
+)
+
+
+def phases(sizes: list[int], rounds: int) -> None:
+    """Where the CPU time of the default solve and of the harmonic solve goes, per phase (medians of ``rounds``).
+
+    Each phase is a method of the solver's modules wrapped for the run (CPU time and calls); "hierarchy update"
+    splits into Galerkin updates (the coarse operators recomputed) and fine-matrix swaps; "rest" is the solve's
+    time outside the phases (residuals, the loop, the system's set-up). The unit column is the phase's time in PCG
+    steps of the same solve (its PCG time per step).
+    """
+    import importlib
+
+    stats: dict[str, list[float]] = {}
+    counts: dict[str, int] = {}
+    originals = []
+
+    def timed(label: str, f):  # noqa: ANN001, ANN202
+        def g(*a, **k):  # noqa: ANN002, ANN003, ANN202
+            c0 = time.process_time()
+            try:
+                out = f(*a, **k)
+            finally:
+                key = label
+                if label == "hierarchy update":
+                    key = "Galerkin update" if k.get("galerkin") else "fine-matrix swap"
+                stats.setdefault(key, [0.0])[-1] += time.process_time() - c0
+                counts[key] = counts.get(key, 0) + 1
+                if label == "PCG":
+                    counts["PCG steps"] = counts.get("PCG steps", 0) + int(out[1])
+            return out
+        return g
+
+    for label, module, cls, attr in PHASES:
+        owner = getattr(importlib.import_module(f"hpf_planner.solver.{module}"), cls)
+        originals.append((owner, attr, getattr(owner, attr)))
+        setattr(owner, attr, timed(label, getattr(owner, attr)))
+    try:
+        print("| n | solve | CPU s | PCG steps | " + " | ".join(
+            label for label in ("AMG set-up", "PCG", "Galerkin update", "fine-matrix swap", "Fu and conductances",
+                                "assembly", "Anderson", "rest")) + " |")
+        print("|---|---|---|---|" + "---|" * 8)
+        for n in sizes:
+            ws = workspace(n)
+            drift = make_scenario("double-gyre:strength=6", ws.grid)
+            for name, opts in (("aware", SolverOptions()), ("harmonic", HARMONIC)):
+                runs: list[dict[str, float]] = []
+                for _ in range(rounds):
+                    stats.clear()
+                    counts.clear()
+                    c0 = time.process_time()
+                    solve_potential(ws, drift, START, GOAL, opts)
+                    total = time.process_time() - c0
+                    row = {k: v[0] for k, v in stats.items()}
+                    row["rest"] = total - sum(row.values())
+                    row["total"] = total
+                    row["steps"] = counts.get("PCG steps", 0)
+                    row.update({f"#{k}": float(v) for k, v in counts.items()})
+                    runs.append(row)
+                med = {k: float(np.median([r.get(k, 0.0) for r in runs])) for k in runs[0]}
+                step = med.get("PCG", 0.0) / max(med["steps"], 1)
+                cells = []
+                for label in ("AMG set-up", "PCG", "Galerkin update", "fine-matrix swap", "Fu and conductances",
+                              "assembly", "Anderson", "rest"):
+                    t = med.get(label, 0.0)
+                    calls = int(med.get(f"#{label}", 0))
+                    cells.append(f"{t:.3f}" + (f" ({calls}x)" if calls and label != "rest" else "")
+                                 + (f" = {t / step:.0f} steps" if step > 0 and t > 0 else ""))
+                print(f"| {n} | {name} | {med['total']:.3f} | {int(med['steps'])} | " + " | ".join(cells) + " |",
+                      flush=True)
+    finally:
+        for owner, attr, f in originals:
+            setattr(owner, attr, f)
+
+
 def memory(sizes: list[int], baseline: str | None, top: int, face_rule: str = "auto") -> None:
     """Traced peak of one default solve per cell (open n x n map, double gyre), and where the memory is at the peak.
 
@@ -523,6 +607,8 @@ def main() -> None:
     ap.add_argument("--scale", action="store_true",
                     help="instead: hpf-plan per size in a child process: times, peak RSS, bytes per cell")
     ap.add_argument("--nested", action="store_true", help="instead: nested iteration from n/2 against the default")
+    ap.add_argument("--phases", action="store_true",
+                    help="instead: CPU time of the aware and the harmonic solve per phase (medians of --repeat runs)")
     ap.add_argument("--memory", action="store_true",
                     help="instead: traced peak bytes per cell of one solve and where they are (with --baseline: both)")
     ap.add_argument("--top", type=int, default=15, help="--memory: allocation sites listed (0: the summary only)")
@@ -539,6 +625,9 @@ def main() -> None:
         return
     if args.nested:
         nested(args.sizes)
+        return
+    if args.phases:
+        phases(args.sizes, max(1, args.repeat))
         return
     if args.memory:
         memory(args.sizes, args.baseline, args.top, args.face_rule)
