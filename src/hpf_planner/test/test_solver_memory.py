@@ -135,8 +135,21 @@ def test_float32_anderson_histories_follow_the_float64_ones() -> None:
     assert e64 < 1e-5 and e32 < 1.5 * e64 + 1e-9  # measured 3.3e-7 both (plain Picard: 0.9^60 = 2e-3 of the error)
 
 
+def _entry_faces(system: FiniteVolumeSystem, A: sp.csr_matrix) -> np.ndarray:
+    """The face of every CSR entry of A from the face end cells (n_faces + row: a diagonal entry)."""
+    rows = np.repeat(np.arange(system.n), np.diff(A.indptr))
+    p, q = system.unknown_flat[rows], system.unknown_flat[A.indices]
+    cells = int(np.prod(system.shape))
+    keys = system.fa.astype(np.int64) * cells + system.fb
+    order = np.argsort(keys)
+    entry = np.minimum(p, q).astype(np.int64) * cells + np.maximum(p, q)
+    faces = order[np.clip(np.searchsorted(keys, entry, sorter=order), 0, keys.size - 1)]
+    return np.where(rows == A.indices, system.n_faces + rows, faces)
+
+
 def test_assembly_equals_the_gather_from_the_negated_conductances_and_the_diagonal() -> None:
-    # A's data was ext[src] for ext = [-c, diagonal]; now -c[src] and the diagonal written at its place in each row
+    # A's data was ext[src] for ext = [-c, diagonal]; now -c[src] (src decoded from its int8 steps) and the diagonal
+    # written at its place in each row
     for ndim in (2, 3):
         for boundary in ("neumann", "zero-utility"):
             system = _system(ndim, 20 + ndim, boundary)
@@ -145,7 +158,31 @@ def test_assembly_equals_the_gather_from_the_negated_conductances_and_the_diagon
             ext = np.empty(system.n_faces + system.n)
             np.negative(c, out=ext[: system.n_faces])
             system._diagonal(c, ext[system.n_faces :])
-            np.testing.assert_array_equal(A.data, ext[system._src])
+            faces = _entry_faces(system, A)
+            np.testing.assert_array_equal(A.data, ext[faces])
+            off = faces < system.n_faces  # the decoded faces are those of the off-diagonal entries
+            np.testing.assert_array_equal(system._src[off], faces[off])
+
+
+@pytest.mark.parametrize("width", [5, 7])
+def test_the_int8_steps_of_the_entry_faces_decode_to_the_faces(monkeypatch: pytest.MonkeyPatch, width: int) -> None:
+    # random walks with steps of every size (int8 and beyond), diagonal entries (>= n_faces) anywhere, sizes that
+    # are no multiple of the width, blocks of a few rows: every face comes back, a diagonal entry's is a face
+    rng = np.random.default_rng(width)
+    for block in (1 << 18, 3 * width, 1):
+        monkeypatch.setattr(system_mod, "GATHER_BLOCK", block)
+        for size in (0, 1, width, 10 * width + 3, 1001):
+            n_faces = 5000
+            walk = np.cumsum(rng.choice([0, 1, 2, -1, 127, -128, 128, -129, 4000], size=size)) % n_faces
+            src = np.where(rng.random(size) < 0.2, n_faces + rng.integers(0, 50, size), walk).astype(np.int32)
+            code = system_mod._encode_sources(src, n_faces, width)
+            assert code.steps.dtype == np.int8 and code.steps.size % width == 0
+            decoded = np.concatenate([np.zeros(0, np.int32)]
+                                     + [b.copy() for _, b in system_mod._decode_sources(code, size)])
+            assert decoded.dtype == np.int32 and decoded.size == size
+            face = src < n_faces
+            np.testing.assert_array_equal(decoded[face], src[face])
+            assert np.all((decoded >= 0) & (decoded < n_faces))
 
 
 def test_restriction_rows_from_the_prolongators_columns_are_those_of_its_transpose() -> None:

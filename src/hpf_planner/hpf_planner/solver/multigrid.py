@@ -34,7 +34,8 @@ GALERKIN_CHANGE = 0.05
 STRENGTH_THETA = 0.05
 #: A Galerkin product whose entries cancelled below this fraction of its structural count is copied out of its buffer.
 SLACK_TRIM = 0.9
-#: A fine level with at least this many rows keeps no restriction R = P^T and computes its Galerkin product in
+#: A level with at least this many rows (the fine one; from ~600^2 cells the first coarse one too) keeps no
+#: restriction R = P^T (the V-cycle restricts with P's columns) and computes its Galerkin product in
 #: GALERKIN_BLOCKS blocks of coarse rows (:meth:`Multigrid._galerkin_blocked`): neither ``R`` (but during the product)
 #: nor ``A P`` is held whole. Measured at 512^2 / 1024^2: 1.3-1.5x the time of the single product, 40-80 bytes per cell
 #: less at the solve's peak (``A P`` alone is ~48).
@@ -98,8 +99,8 @@ class Multigrid:
             if P.data.base is not None:  # the sum's buffers hold room for nnz(T) + nnz(smooth) entries: trim them
                 P = sp.csr_matrix((P.data.copy(), P.indices.copy(), P.indptr), shape=P.shape)
             _freeze(P.indptr, P.indices, P.data)  # fixed for the hierarchy's life
-            if not self.P and n >= self._block_rows:  # the fine level: R = P^T only while its product is computed
-                self._R.append(None)
+            if n >= self._block_rows:  # a large level (the fine one, a large first coarse one): R = P^T only
+                self._R.append(None)  # while its product is computed
             else:
                 R = P.T.tocsr()
                 _freeze(R.indptr, R.indices, R.data)

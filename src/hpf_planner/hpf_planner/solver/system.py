@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -64,8 +64,8 @@ UNIT_DRIFT_BLOCK = 1 << 15
 class FiniteVolumeSystem:
     """Finite-volume structure of one workspace with fixed Dirichlet cells (no per-cell loops).
 
-    Held per cell: the drift's unit direction (float64), a few masks, the CSR pattern of A (int32 while it fits) and
-    the map from the face conductances to A's data (int32). Faces are numbered axis by axis, in the flat order of
+    Held per cell: a few masks, the CSR pattern of A (int32 while it fits) and the map from the face conductances to
+    A's data (int8 steps, :func:`_encode_sources`). Faces are numbered axis by axis, in the flat order of
     each axis' face grid (``face_open[ax]``); the face end cells ``fa``/``fb`` are computed on demand (tests and
     benchmarks), the solve works on the face grids.
     """
@@ -264,10 +264,21 @@ class FiniteVolumeSystem:
         present = [c >= 0 for c in cols]
         self.pattern = _pattern_from_slots(cols, present, n, index)
         del cols
-        self._src = np.stack(faces, axis=1)[np.stack(present, axis=1)]
+        src = np.stack(faces, axis=1)[np.stack(present, axis=1)]
         del faces, present
+        self._src_size = src.size
+        self._src_code = _encode_sources(src, nf, 2 * self.ndim + 1)  # (int8: 5 bytes a cell in 2-D, not 20)
+        del src
         # b: the conductance of each face from the start cell (V = 1) to an unknown (a cell meets the start through
         # one face at most; the goal's faces add V = 0)
+
+    @property
+    def _src(self) -> np.ndarray:
+        """The face of every CSR entry of A (a diagonal entry's: any face; decoded whole, for tests)."""
+        out = np.empty(self._src_size, dtype=self.pattern.indices.dtype)
+        for k, src in _decode_sources(self._src_code, self._src_size):
+            out[k : k + src.size] = src
+        return out
 
     def _diagonal(self, c: np.ndarray, out: np.ndarray) -> None:
         """The diagonal of A(c) into ``out`` (one per unknown): the sum of the conductances of each cell's faces.
@@ -301,19 +312,20 @@ class FiniteVolumeSystem:
             c = self.geometric(c)
         diagonal = np.empty(n)
         self._diagonal(c, diagonal)
-        src = self._src
+        size = self._src_size
         pattern = self.pattern
-        if (out is not None and out.data.size == src.size and out.indices.ctypes.data == pattern.indices.ctypes.data
+        if (out is not None and out.data.size == size and out.indices.ctypes.data == pattern.indices.ctypes.data
                 and out.indptr.ctypes.data == pattern.indptr.ctypes.data):
             data = out.data
         else:
-            data = np.empty(src.size)
-        # every entry ext[src] for ext = [-c, diagonal], without ext: -c[src] (a diagonal entry's src, >= nf, is
-        # clipped to a face), then the diagonal entries, first in a red row and last in a black one
-        for k in range(0, src.size if nf else 0, GATHER_BLOCK):  # int32 indices: blocks bound numpy's intp copy
-            block = data[k : k + GATHER_BLOCK]
-            np.take(c, src[k : k + GATHER_BLOCK], out=block, mode="clip")
-            np.negative(block, out=block)
+            data = np.empty(size)
+        # every entry ext[src] for ext = [-c, diagonal], without ext: -c[src] (src decoded block by block; a diagonal
+        # entry's is any face), then the diagonal entries, first in a red row and last in a black one
+        if nf:
+            for k, src in _decode_sources(self._src_code, size):  # (int32 blocks bound numpy's intp copy)
+                block = data[k : k + src.size]
+                np.take(c, src, out=block, mode="clip")
+                np.negative(block, out=block)
         indptr, nr = pattern.indptr, self.n_red
         for lo in range(0, n, GATHER_BLOCK):
             hi = min(n, lo + GATHER_BLOCK)
@@ -607,6 +619,82 @@ def _pattern_from_slots(slots: list[np.ndarray], present: list[np.ndarray], rows
     indices.flags.writeable = False  # shared by every A(c); the multigrid keys its product counts by identity
     indptr.flags.writeable = False
     return CsrPattern(indices, indptr)
+
+
+class _SourceCode(NamedTuple):
+    """The face of every CSR entry of A, as int8 steps along every ``width``-th entry (:func:`_encode_sources`)."""
+
+    steps: np.ndarray  # int8, padded to a multiple of width
+    where: np.ndarray  # (intp) the entries whose step does not fit int8 (their step there is 0), increasing
+    jumps: np.ndarray  # (index type) their steps
+    width: int
+    index: type
+
+
+def _encode_sources(src: np.ndarray, n_faces: int, width: int) -> _SourceCode:
+    """``src`` (the face of every CSR entry, >= n_faces: a diagonal entry, whose face does not matter) as steps.
+
+    Laid out as rows of ``width`` entries (2 ndim + 1: a full row of A), an entry's face is the one ``width`` entries
+    before plus a step: where A's rows are full, that is the same neighbour of the previous unknown of its colour, a
+    step of 0-2 faces. A diagonal entry takes the face before it (step 0). The steps that do not fit int8 (rows that
+    are not full, a new grid row, the other colour) are kept apart: measured at 1024^2, 0.2-0.8 % of the entries.
+    Encoded block by block (no copy of ``src`` held).
+    """
+    index = src.dtype.type
+    size = src.size
+    padded = size + (-size) % width
+    steps = np.zeros(padded, dtype=np.int8)
+    where: list[np.ndarray] = [np.zeros(0, dtype=np.intp)]
+    jumps: list[np.ndarray] = [np.zeros(0, dtype=index)]
+    carry = np.zeros(width, dtype=np.int64)  # the faces of the row before the block
+    rows = max(1, GATHER_BLOCK // width)
+    for k in range(0, padded, rows * width):
+        stop = min(padded, k + rows * width)
+        block = np.zeros(stop - k, dtype=np.int64)
+        valid = min(size, stop) - k
+        block[:valid] = src[k : k + valid]
+        faces = block.reshape(-1, width)
+        diagonal = faces >= n_faces
+        diagonal.ravel()[valid:] = True  # (the padding as a diagonal: step 0)
+        # a diagonal entry's face: the last face above it in its column (the carry before the block)
+        last = np.where(diagonal, -1, np.arange(faces.shape[0])[:, None])
+        np.maximum.accumulate(last, axis=0, out=last)
+        filled = np.take_along_axis(faces, np.maximum(last, 0), axis=0)
+        np.copyto(filled, np.broadcast_to(carry, filled.shape), where=last < 0)
+        step = np.empty_like(filled)
+        step[0] = filled[0] - carry
+        np.subtract(filled[1:], filled[:-1], out=step[1:])
+        carry = filled[-1].copy()
+        step = step.ravel()
+        big = np.flatnonzero((step < -128) | (step > 127))
+        where.append(big + k)
+        jumps.append(step[big].astype(index))
+        step[big] = 0
+        steps[k:stop] = step
+    return _SourceCode(steps, np.concatenate(where).astype(np.intp), np.concatenate(jumps).astype(index), width, index)
+
+
+def _decode_sources(code: _SourceCode, size: int) -> Iterator[tuple[int, np.ndarray]]:
+    """``(k, src[k : k + m])`` block by block (about GATHER_BLOCK entries, index type) from :func:`_encode_sources`."""
+    width, index = code.width, code.index
+    rows = max(1, GATHER_BLOCK // width)
+    buffer: np.ndarray = np.empty(rows * width, dtype=index)  # (reused: a block is valid until the next)
+    carry: np.ndarray = np.zeros(width, dtype=index)
+    first = 0
+    for k in range(0, code.steps.size, rows * width):
+        stop = min(code.steps.size, k + rows * width)
+        block = buffer[: stop - k]
+        np.copyto(block, code.steps[k:stop])
+        last = int(np.searchsorted(code.where, stop))
+        block[code.where[first:last] - k] = code.jumps[first:last]
+        first = last
+        faces = block.reshape(-1, width)
+        faces[0] += carry
+        np.cumsum(faces, axis=0, out=faces)
+        carry = faces[-1].copy()
+        valid = min(size, stop) - k
+        if valid > 0:
+            yield k, block[:valid]
 
 
 def _cos_in_place(dot: np.ndarray, gnorm: np.ndarray) -> np.ndarray:
