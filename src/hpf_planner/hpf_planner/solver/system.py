@@ -102,22 +102,20 @@ class FiniteVolumeSystem:
         else:
             active = np.ones(self.shape, dtype=bool)
         self.active = active
-        self.free_active = active & free
-        self.obstacle_in_system = active & ~free
-        unknown = active.copy()
-        unknown[start] = False
-        unknown[goal] = False
-        self.unknown = unknown
+        self._occupied = ws.occupied  # (the workspace's mask, not copied: the masks below are made from it on use)
+        unknown = self.unknown
         # unknowns numbered red-black: the cells of even coordinate sum first, then the odd ones, each in flat order.
         # Faces join cells of opposite colours, so the matrix is [[D_r, A_rb], [A_br, D_b]] and a lexicographic
         # Gauss-Seidel sweep is a red-black one: no row depends on the row just updated (2.5x faster per sweep than
         # flat order, where each row waits for its predecessor), and a sweep smooths as well.
         red = unknown & (_parity(self.shape) == 0)
         self.n_red = int(np.count_nonzero(red))
-        self.unknown_flat = np.concatenate([np.flatnonzero(red), np.flatnonzero(unknown & ~red)])  # (intp: numpy's
-        # index type; int32 would save 4 bytes a cell, and cost a conversion at each use, 2x the time of full())
+        unknown_flat = np.concatenate([np.flatnonzero(red), np.flatnonzero(unknown & ~red)])
         del red
-        self.n = self.unknown_flat.size
+        self.n = unknown_flat.size
+        # the cells of the unknowns (:attr:`unknown_flat`) as int8 steps: 1 byte a cell, not 8 (a colour's cells are
+        # 1-3 apart but across obstacles); decoded block by block where used, a few ms a solve at 1024^2
+        self._flat_code = _encode_sources(unknown_flat, _NO_DIAGONAL, 1)
         # faces along every array axis between two active cells (numbered axis by axis, each in flat order)
         self.face_open: list[np.ndarray] = []
         for ax in range(self.ndim):
@@ -125,9 +123,31 @@ class FiniteVolumeSystem:
             self.face_open.append(active[lo] & active[hi])
         self._face_counts = [int(np.count_nonzero(f)) for f in self.face_open]  # open faces per array axis
         self._all_open = [count == f.size for count, f in zip(self._face_counts, self.face_open)]
+        # an axis whose faces are all open: a read-only view of True (no mask held)
+        self.face_open = [np.broadcast_to(np.True_, f.shape) if everywhere else f
+                          for f, everywhere in zip(self.face_open, self._all_open)]
         self.n_faces = sum(self._face_counts)
-        self._build_maps()
+        self._build_maps(unknown_flat)
+        del unknown_flat
         self._envelopes: dict[float, np.ndarray | None] = {}  # weight -> log Fu envelope table (None: monotone)
+
+    @property
+    def free_active(self) -> np.ndarray:
+        """The free cells in the system (made on each use)."""
+        return self.active & ~self._occupied
+
+    @property
+    def obstacle_in_system(self) -> np.ndarray:
+        """The obstacle cells in the system (eq. 11; made on each use)."""
+        return self.active & self._occupied
+
+    @property
+    def unknown(self) -> np.ndarray:
+        """The cells whose V is solved for: the cells in the system but the start and the goal (made on each use)."""
+        unknown = self.active.copy()
+        unknown[self.start] = False
+        unknown[self.goal] = False
+        return unknown
 
     @property
     def unit_drift(self) -> np.ndarray:
@@ -211,7 +231,22 @@ class FiniteVolumeSystem:
         return out
 
     # -------------------------------------------------------------- assembly
-    def _build_maps(self) -> None:
+    @property
+    def unknown_flat(self) -> np.ndarray:
+        """The flat index of every unknown's cell (intp; the red cells first, each colour in flat order).
+
+        Decoded on each use (tests, benchmarks); the solve decodes it block by block (:meth:`_unknown_cells`).
+        """
+        out = np.empty(self.n, dtype=np.intp)
+        for k, cells in self._unknown_cells():
+            out[k : k + cells.size] = cells
+        return out
+
+    def _unknown_cells(self) -> Iterator[tuple[int, np.ndarray]]:
+        """``(k, unknown_flat[k : k + m])`` block by block (a block is valid until the next one is made)."""
+        return _decode_sources(self._flat_code, self.n)
+
+    def _build_maps(self, uf: np.ndarray) -> None:
         """The fixed CSR pattern of A and the index map face conductance -> CSR data of A; b's few terms.
 
         Built straight from the grid, no sort: an unknown's neighbours have the other colour and, within a colour,
@@ -222,7 +257,6 @@ class FiniteVolumeSystem:
         (Dirichlet neighbours included), summed on the grid (:meth:`_diagonal`).
         """
         nf, n, shape = self.n_faces, self.n, self.shape
-        uf = self.unknown_flat
         index = np.int32 if max(n, nf + n) < np.iinfo(np.int32).max else np.int64  # scipy's index type
         uidx = np.full(shape, -1, dtype=index)  # unknown number of every cell, -1: none
         uidx.ravel()[uf] = np.arange(n, dtype=index)
@@ -299,7 +333,9 @@ class FiniteVolumeSystem:
             d[hi] += cf  # the face below the cell
             d[lo] += cf  # the face above it
             start = stop
-        np.take(d.ravel(), self.unknown_flat, out=out, mode="clip")  # ("raise" is 10x slower with out=)
+        flat = d.ravel()
+        for k, cells in self._unknown_cells():
+            np.take(flat, cells, out=out[k : k + cells.size], mode="clip")  # ("raise" is 10x slower with out=)
 
     def assemble(self, c: np.ndarray, out: sp.csr_matrix | None = None) -> tuple[sp.csr_matrix, np.ndarray]:
         """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data.
@@ -360,12 +396,19 @@ class FiniteVolumeSystem:
         """V on the grid from the unknowns (inactive cells = 1, the start 1, the goal 0)."""
         v = np.ones(self.shape)
         v[self.goal] = 0.0
-        v.ravel()[self.unknown_flat] = x
+        flat = v.ravel()
+        values = np.broadcast_to(np.asarray(x, dtype=np.float64), (self.n,))
+        for k, cells in self._unknown_cells():
+            flat[cells] = values[k : k + cells.size]
         return v
 
     def unknowns_of(self, v: np.ndarray) -> np.ndarray:
         """The unknowns' values of a grid array (the inverse of :meth:`full` on the unknowns)."""
-        return np.asarray(v).ravel()[self.unknown_flat]
+        flat = np.asarray(v).ravel()
+        out = np.empty(self.n, dtype=flat.dtype)
+        for k, cells in self._unknown_cells():
+            out[k : k + cells.size] = flat[cells]
+        return out
 
     # -------------------------------------------------------------- Fu(grad V)
     def _slices(self, ax: int) -> tuple[tuple[slice, ...], tuple[slice, ...]]:
@@ -619,6 +662,10 @@ def _pattern_from_slots(slots: list[np.ndarray], present: list[np.ndarray], rows
     indices.flags.writeable = False  # shared by every A(c); the multigrid keys its product counts by identity
     indptr.flags.writeable = False
     return CsrPattern(indices, indptr)
+
+
+#: :func:`_encode_sources` of a sequence with no diagonal entries
+_NO_DIAGONAL = int(np.iinfo(np.int64).max)
 
 
 class _SourceCode(NamedTuple):
