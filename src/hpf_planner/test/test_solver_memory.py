@@ -332,3 +332,96 @@ def test_the_drift_aware_solve_holds_at_most_its_bytes_per_cell(face_rule: str, 
         tracemalloc.stop()
     assert sol.converged
     assert peak / (n * n) <= bound, f"{peak / (n * n):.0f} bytes per cell"
+
+
+def _red_black_system(monkeypatch: pytest.MonkeyPatch, ndim: int, seed: int, boundary: str) -> FiniteVolumeSystem:
+    """A small system assembled in the red-black form (as a large one is)."""
+    monkeypatch.setattr(system_mod, "RED_BLACK_ROWS", 0)
+    return _system(ndim, seed, boundary)
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("boundary", ["neumann", "zero-utility"])
+def test_the_red_black_form_is_the_whole_csr_bit_for_bit(
+    monkeypatch: pytest.MonkeyPatch, ndim: int, boundary: str
+) -> None:
+    # a large system holds A without its black rows (RedBlackMatrix): the whole CSR made from it, its rows, its
+    # products and the form made from the whole CSR are those of the plain assembly
+    plain = _system(ndim, 30 + ndim, boundary)
+    lean = _red_black_system(monkeypatch, ndim, 30 + ndim, boundary)
+    assert plain.red_black_pattern is None and lean.pattern is None and lean.red_black_pattern is not None
+    rng = np.random.default_rng(ndim)
+    c = rng.uniform(0.01, 1.0, plain.n_faces)
+    A, b = plain.assemble(c)
+    whole, b_lean = lean.assemble(c)  # no ``out``: the whole CSR, offering the red-black form
+    for name in ("indptr", "indices", "data"):
+        np.testing.assert_array_equal(getattr(whole, name), getattr(A, name))
+        assert getattr(whole, name).dtype == getattr(A, name).dtype
+    np.testing.assert_array_equal(b_lean, b)
+    form = mg_mod.RedBlackMatrix.from_csr(whole, lean.n_red, *whole.red_black_pattern)
+    spare = form.blank()
+    again, _ = lean.assemble(c, out=spare)  # into a red-black matrix of the system: in place
+    assert again is spare
+    for M in (form, again):
+        np.testing.assert_array_equal(M.diag, A.diagonal())
+        np.testing.assert_array_equal(M.tocsr().data, A.data)
+        x = rng.normal(size=A.shape[0])
+        np.testing.assert_array_equal(M @ x, A @ x)
+        rows = np.sort(rng.choice(A.shape[0], size=A.shape[0] // 3, replace=False)).astype(np.int32)
+        part, ref = M.rows(rows), A[rows]
+        for name in ("indptr", "indices", "data"):
+            np.testing.assert_array_equal(getattr(part, name), getattr(ref, name))
+    with pytest.raises(ValueError):  # a CSR without that pattern
+        mg_mod.RedBlackMatrix.from_csr(A[::-1], lean.n_red, *whole.red_black_pattern)
+
+
+def test_a_hierarchy_on_the_red_black_form_is_the_one_on_the_whole_csr(monkeypatch: pytest.MonkeyPatch) -> None:
+    # coarse operators, V-cycles and PCG iterates of a hierarchy that holds its fine matrix in the red-black form
+    # (from its first solve on, and then assembled into in place) equal those on the whole CSR
+    plain = _system(2, 41, "neumann")
+    monkeypatch.setattr(mg_mod, "GALERKIN_BLOCK_ROWS", 200)
+    monkeypatch.setattr(mg_mod, "GALERKIN_BLOCKS", 5)
+    lean = _red_black_system(monkeypatch, 2, 41, "neumann")
+    rng = np.random.default_rng(42)
+    c0 = rng.uniform(0.5, 1.0, plain.n_faces)
+    ref = MultigridSolves(plain.assemble(c0)[0], c0, plain.n_red)
+    A0, b0 = lean.assemble(c0)
+    inner = MultigridSolves(A0, c0, lean.n_red)
+    x0 = np.full(plain.n, 0.5)
+    np.testing.assert_array_equal(inner.solve(A0, b0, x0, 1e-10, 200), ref.solve(ref.mg.A[0], b0, x0, 1e-10, 200))
+    assert isinstance(inner.mg.A[0], mg_mod.RedBlackMatrix) and inner.mg.holds(A0)
+    for galerkin in (True, False, True):
+        c = rng.uniform(0.01, 1.0, plain.n_faces)
+        A, b = lean.assemble(c, out=inner.spare_matrix())
+        assert A is inner.mg.A[0]
+        A_ref, _ = plain.assemble(c, out=ref.spare_matrix())
+        inner.mg.update(A, galerkin=galerkin)
+        ref.mg.update(A_ref, galerkin=galerkin)
+        assert inner.mg.levels == ref.mg.levels >= 2
+        for k in range(1, ref.mg.levels):
+            for name in ("indptr", "indices", "data"):
+                np.testing.assert_array_equal(getattr(inner.mg.A[k], name), getattr(ref.mg.A[k], name))
+        r = rng.normal(size=b.size)
+        np.testing.assert_array_equal(inner.mg.vcycle(r), ref.mg.vcycle(r))
+        x_l, steps_l = inner.mg.pcg(b, x0, 1e-10, 200)
+        x_r, steps_r = ref.mg.pcg(b, x0, 1e-10, 200)
+        assert steps_l == steps_r > 3
+        np.testing.assert_array_equal(x_l, x_r)
+
+
+@pytest.mark.parametrize("rule", ["cell-harmonic", "face"])
+def test_a_solve_on_the_red_black_form_is_the_plain_one(monkeypatch: pytest.MonkeyPatch, rule: str) -> None:
+    n = 48
+    grid = GridSpec.square((0.0, 0.0), 5.0, (n, n))
+    occ = np.zeros((n, n), dtype=bool)
+    occ[10:20, 15:30] = True
+    ws = Workspace(grid, occ)
+    drift = make_scenario("double-gyre", grid)
+    options = SolverOptions(face_rule=rule)
+    ref = solve_potential(ws, drift, (20.0, 20.0), (220.0, 220.0), options)
+    monkeypatch.setattr(system_mod, "RED_BLACK_ROWS", 0)
+    monkeypatch.setattr(mg_mod, "GALERKIN_BLOCK_ROWS", 100)
+    sol = solve_potential(ws, drift, (20.0, 20.0), (220.0, 220.0), options)
+    assert sol.converged and sol.iterations == ref.iterations
+    assert sol.residual_history == ref.residual_history
+    np.testing.assert_array_equal(sol.potential, ref.potential)

@@ -7,6 +7,8 @@ once the conductances moved on average by more than ``GALERKIN_CHANGE`` (:func:`
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import pyamg
 import scipy.sparse as sp
@@ -14,7 +16,7 @@ import scipy.sparse.linalg as spla
 from scipy.linalg import blas
 from scipy.sparse import _sparsetools
 
-__all__ = ["Multigrid", "MultigridSolves", "needs_galerkin", "red_black_split", "standard_aggregates",
+__all__ = ["Multigrid", "MultigridSolves", "RedBlackMatrix", "needs_galerkin", "red_black_split", "standard_aggregates",
            "GALERKIN_CHANGE", "STRENGTH_THETA"]
 
 #: For a new conductance the AMG hierarchy keeps its aggregation; its coarse operators R A P are recomputed only
@@ -43,6 +45,181 @@ GALERKIN_BLOCK_ROWS = 1 << 16
 GALERKIN_BLOCKS = 8
 
 
+class RedBlackMatrix:
+    """An SPD matrix of the red-black form ``[[D_r, A_rb], [A_rb^T, D_b]]`` (D diagonal) without its black rows.
+
+    Held: the diagonal (all rows, red first) and ``A_rb`` in CSR (the red rows' off-diagonal entries, columns
+    counted from the first black row), about half of the whole CSR's arrays (34 instead of 64 bytes a cell for the
+    solver's 2-D fine matrix). Every operation on it gives the numbers the whole CSR gives, bit for bit: a black
+    row's sum runs over its red columns in increasing order (the order in which the transposed scatter of A_rb
+    adds them), then its diagonal; a red row's starts from its diagonal. :meth:`rows` makes rows of the whole CSR
+    (the Galerkin product's), :meth:`tocsr` all of it.
+    """
+
+    def __init__(self, diag: np.ndarray, indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+                 n_red: int) -> None:
+        self.diag = diag
+        self.indptr, self.indices, self.data = indptr, indices, data
+        self.n_red = n_red
+        n = diag.size
+        self.shape = (n, n)
+        self.dtype = np.dtype(np.float64)
+        self._transposed: sp.csr_matrix | None = None  # A_rb^T while rows of the whole CSR are made (one update)
+
+    @property
+    def nnz(self) -> int:
+        """Entries of the whole CSR."""
+        return self.diag.size + 2 * self.indices.size
+
+    @classmethod
+    def from_csr(cls, A: sp.csr_matrix, n_red: int, indptr: np.ndarray, indices: np.ndarray) -> RedBlackMatrix:
+        """The form of a CSR ``A`` that has it (:func:`red_black_split`), on the given pattern of ``A_rb`` (checked).
+
+        Block by block of rows (no copy of A's index arrays).
+        """
+        n = A.shape[0]
+        if not (A.shape == (n, n) and 0 < n_red < n and indptr.size == n_red + 1
+                and int(A.indptr[n_red]) - n_red == indices.size == int(indptr[-1])):
+            raise ValueError("the matrix does not have the given red-black pattern")
+        diag = np.empty(n)
+        data = np.empty(indices.size)
+        for lo in range(0, n, _PRODUCT_BLOCK):
+            hi = min(n, lo + _PRODUCT_BLOCK)
+            ends = A.indptr[lo + 1 : hi + 1].astype(np.intp)
+            starts = A.indptr[lo:hi].astype(np.intp)
+            red = min(hi, n_red) - lo  # the block's red rows (their diagonal first), then its black ones (last)
+            if red > 0:
+                diag[lo : lo + red] = A.data[starts[:red]]
+                begin, stop = int(A.indptr[lo]), int(A.indptr[lo + red])
+                keep = np.ones(stop - begin, dtype=bool)
+                keep[starts[:red] - begin] = False
+                at = slice(int(indptr[lo]) + 0, int(indptr[lo + red]))
+                if not (np.array_equal(A.indices[begin:stop][keep], indices[at].astype(A.indices.dtype) + n_red)
+                        and np.array_equal(A.indices[starts[:red]], np.arange(lo, lo + red))):
+                    raise ValueError("the matrix does not have the given red-black pattern")
+                data[at] = A.data[begin:stop][keep]
+            if red < hi - lo:
+                last = ends[max(red, 0) :] - 1
+                if not np.array_equal(A.indices[last], np.arange(max(lo, n_red), hi)):
+                    raise ValueError("the matrix does not have the given red-black pattern")
+                diag[max(lo, n_red) : hi] = A.data[last]
+        return cls(diag, indptr, indices, data, n_red)
+
+    def blank(self) -> RedBlackMatrix:
+        """A matrix of the same pattern, diagonal and data not set."""
+        return RedBlackMatrix(np.empty_like(self.diag), self.indptr, self.indices, np.empty_like(self.data),
+                              self.n_red)
+
+    def matvec(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``y = A x`` (x, y: contiguous float64 of n; y not x) as the whole CSR's kernel computes it."""
+        nr, n = self.n_red, self.diag.size
+        nb = n - nr
+        y_r, y_b = y[:nr], y[nr:]
+        np.multiply(self.diag[:nr], x[:nr], out=y_r)
+        y_r += 0.0  # (a row's sum starts at +0: the CSR kernel's 0 + d x)
+        _sparsetools.csr_matvec(nr, nb, self.indptr, self.indices, self.data, x[nr:], y_r)
+        y_b.fill(0.0)
+        _sparsetools.csc_matvec(nb, nr, self.indptr, self.indices, self.data, x[:nr], y_b)
+        _add_products(y_b, self.diag[nr:], x[nr:])
+        return y
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.shape != (self.diag.size,):
+            raise ValueError(f"matrix of shape {self.shape} times a vector of shape {x.shape}")
+        return self.matvec(x, np.empty(self.diag.size))
+
+    def black_sums(self, x_red: np.ndarray) -> np.ndarray:
+        """``A_br x_r`` (one per black row), as a Gauss-Seidel sweep sums a black row without its diagonal."""
+        out = np.zeros(self.diag.size - self.n_red)
+        _sparsetools.csc_matvec(out.size, self.n_red, self.indptr, self.indices, self.data, x_red, out)
+        return out
+
+    def red_sums(self, x_black: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``A_rb x_b`` added to ``out`` (zeros: one per red row), as a sweep sums a red row without its diagonal."""
+        out = np.zeros(self.n_red) if out is None else out
+        _sparsetools.csr_matvec(self.n_red, x_black.size, self.indptr, self.indices, self.data, x_black, out)
+        return out
+
+    def begin_rows(self) -> None:
+        """Keep ``A_rb^T`` for :meth:`rows` until :meth:`end_rows` (one transposition for many blocks of rows)."""
+        nr, nb = self.n_red, self.diag.size - self.n_red
+        index = self.indptr.dtype
+        t_ptr = np.empty(nb + 1, dtype=index)
+        t_idx = np.empty(self.indices.size, dtype=index)
+        t_data = np.empty(self.indices.size)
+        _sparsetools.csr_tocsc(nr, nb, self.indptr, self.indices, self.data, t_ptr, t_idx, t_data)
+        self._transposed = sp.csr_matrix((t_data, t_idx, t_ptr), shape=(nb, nr))
+
+    def end_rows(self) -> None:
+        """Drop the ``A_rb^T`` of :meth:`begin_rows`."""
+        self._transposed = None
+
+    def rows(self, rows: np.ndarray | None = None) -> sp.csr_matrix:
+        """The rows ``rows`` (increasing; None: all) of the whole CSR, each in its column order.
+
+        A red row: its diagonal first, then its black columns; a black row: its red columns, then its diagonal.
+        """
+        nr, n = self.n_red, self.diag.size
+        index = self.indptr.dtype
+        transposed = self._transposed
+        if transposed is None:
+            self.begin_rows()
+            transposed = self._transposed
+            self._transposed = None
+        assert transposed is not None
+        A_rb = sp.csr_matrix((self.data, self.indices, self.indptr), shape=(nr, n - nr))
+        if rows is None:  # (the arrays themselves, no row copies)
+            red, black = np.arange(nr, dtype=index), np.arange(n - nr, dtype=index)
+            top, bottom = A_rb, transposed
+        else:
+            rows = np.asarray(rows)
+            split = int(np.searchsorted(rows, nr))
+            red, black = rows[:split], rows[split:] - nr
+            top, bottom = A_rb[red], transposed[black]  # (scipy's row copies keep each row's order)
+        del transposed
+        counts = np.empty(red.size + black.size, dtype=index)
+        np.add(np.diff(top.indptr), 1, out=counts[: red.size])
+        np.add(np.diff(bottom.indptr), 1, out=counts[red.size :])
+        indptr = np.zeros(counts.size + 1, dtype=index)
+        np.cumsum(counts, out=indptr[1:])
+        del counts
+        size = int(indptr[-1])
+        end_top = int(indptr[red.size])
+        indices = np.empty(size, dtype=index)
+        data = np.empty(size)
+        first = indptr[: red.size]  # a red row's diagonal
+        last = indptr[red.size + 1 :] - 1  # a black row's
+        off = np.ones(size, dtype=bool)  # the off-diagonal entries' places (boolean: no index array)
+        off[first] = False
+        off[last] = False
+        indices[:end_top][off[:end_top]] = top.indices
+        indices[:end_top] += nr
+        data[:end_top][off[:end_top]] = top.data
+        indices[end_top:][off[end_top:]] = bottom.indices
+        data[end_top:][off[end_top:]] = bottom.data
+        del off, top, bottom
+        indices[first] = red
+        data[first] = self.diag[red]
+        indices[last] = black + nr
+        data[last] = self.diag[nr:][black]
+        return sp.csr_matrix((data, indices, indptr), shape=(indptr.size - 1, n))
+
+    def tocsr(self) -> sp.csr_matrix:
+        """The whole CSR."""
+        return self.rows()
+
+
+def _add_products(y: np.ndarray, d: np.ndarray, x: np.ndarray) -> None:
+    """``y += d * x`` block by block (no temporary of y's size; the same numbers)."""
+    for lo in range(0, y.size, _PRODUCT_BLOCK):
+        hi = lo + _PRODUCT_BLOCK
+        y[lo:hi] += d[lo:hi] * x[lo:hi]
+
+
+_PRODUCT_BLOCK = 1 << 16
+
+
 class Multigrid:
     """Smoothed-aggregation multigrid for an SPD FV M-matrix: hierarchy built in CSR, lean V-cycle, PCG.
 
@@ -64,6 +241,7 @@ class Multigrid:
 
     def __init__(self, A: sp.csr_matrix, max_coarse: int = 400, omega: float = 4.0 / 3.0, n_red: int = 0) -> None:
         self.A: list[sp.csr_matrix] = [A]
+        self._source: weakref.ref | None = None  # the CSR the fine RedBlackMatrix was made from (see update)
         self.P: list[sp.csr_matrix] = []
         self._R: list[sp.csr_matrix | None] = []  # R = P^T per level (None: a large level, see _galerkin_blocked)
         # the Galerkin products by kind: (structural entries, copies of the factors' index arrays it was counted for)
@@ -109,10 +287,11 @@ class Multigrid:
             A = self._galerkin(len(self.P) - 1, A)
             _freeze(A.indptr, A.indices)  # (its product counts are then keyed by identity, no copies kept)
             self.A.append(A)
-        # a red-black fine level (see ``n_red``): the inverse diagonal of its red rows
+        # a red-black fine level (see ``n_red``): the inverse diagonal of its red rows (a large one offered in the
+        # red-black form is held so from the end of its first solve on: :meth:`lean`)
         self.n_red = n_red if len(self.A) > 1 and red_black_split(self.A[0], n_red) else 0
         if self.n_red:
-            self._inv_red = 1.0 / self.A[0].data[self.A[0].indptr[: self.n_red]]
+            self._inv_red = 1.0 / _red_diagonal(self.A[0], self.n_red)
         # strict upper triangle U of every smoothed level (not needed on a red-black fine level): its CSR pattern
         # (indices, indptr, positions in A.data), the pattern of A it was taken from, and its data
         self._upper: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -124,6 +303,33 @@ class Multigrid:
             self._upper_of.append((A.indices, A.indptr))
             self._upper_data.append(A.data[self._upper[level][2]])
         self._factor()
+
+    def _lean(self, A: sp.csr_matrix) -> sp.csr_matrix | RedBlackMatrix:
+        """``A`` as a :class:`RedBlackMatrix` where it offers that form and the level is large; else ``A``."""
+        pattern = getattr(A, "red_black_pattern", None)
+        if pattern is None or not isinstance(A, sp.csr_matrix) or A.shape[0] < self._block_rows or not self.n_red:
+            return A
+        lean = RedBlackMatrix.from_csr(A, self.n_red, *pattern)
+        self._source = weakref.ref(A)
+        return lean
+
+    def lean(self) -> None:
+        """Hold the fine matrix in the red-black form (:class:`RedBlackMatrix`) if it offers that form.
+
+        A CSR from ``FiniteVolumeSystem.assemble`` of a large system offers it (``red_black_pattern``, the
+        system's pattern of A_rb); kept whole until now, so that the caller's CSR and its copy are not both held
+        while the hierarchy is built and the first solve runs.
+        """
+        A = self.A[0]
+        lean = self._lean(A)
+        if lean is not A:
+            self.A[0] = lean
+            if len(self._upper_of):
+                self._upper_of[0] = (lean.indices, lean.indptr)
+
+    def holds(self, A: object) -> bool:
+        """Whether ``A`` is the fine matrix (or the CSR its red-black form was made from)."""
+        return A is self.A[0] or (self._source is not None and self._source() is A)
 
     def _factor(self) -> None:
         self._coarse = spla.splu(self.A[-1].tocsc())
@@ -144,15 +350,22 @@ class Multigrid:
 
     def update(self, A: sp.csr_matrix, *, galerkin: bool) -> None:
         """Use ``A`` as the fine matrix; with ``galerkin`` also recompute every coarse operator."""
+        if not self.holds(A):
+            self._source = None
+            A = self._lean(A)
+        else:
+            A = self.A[0]
         self.A[0] = A
         if len(self.A) > 1:
-            if self.n_red and not self._same_pattern(0):
+            if isinstance(A, RedBlackMatrix):  # (red-black by its form)
+                self._upper_of[0] = (A.indices, A.indptr)
+            elif self.n_red and not self._same_pattern(0):
                 if red_black_split(A, self.n_red):
                     self._upper_of[0] = (A.indices, A.indptr)
                 else:  # a new pattern without the split: the general cycle (its U is built just below)
                     self.n_red = 0
             if self.n_red:
-                self._inv_red = 1.0 / A.data[A.indptr[: self.n_red]]
+                self._inv_red = 1.0 / _red_diagonal(A, self.n_red)
             else:
                 self._refresh_upper(0)
         if galerkin:
@@ -177,7 +390,7 @@ class Multigrid:
     def _galerkin(self, level: int, A: sp.csr_matrix) -> sp.csr_matrix:
         """The coarse operator ``R A P`` of ``level`` for its matrix ``A`` (the product's counts kept, see below)."""
         P, R = self.P[level], self._R[level]
-        if R is None:
+        if R is None or isinstance(A, RedBlackMatrix):
             return self._galerkin_blocked(level, A)
         AP = self._product(2 * level, A, P)
         if _frozen(A.indptr, A.indices):
@@ -226,6 +439,9 @@ class Multigrid:
         indices_parts: list[np.ndarray] = []
         data_parts: list[np.ndarray] = []
         offset = 0
+        lean = isinstance(A, RedBlackMatrix)
+        if lean:
+            A.begin_rows()  # (A_rb^T for the black rows, during this product only)
         for k, lo in enumerate(starts):
             hi = min(nc, lo + step)
             R_rows = _restriction_rows(P, lo, hi)
@@ -235,7 +451,7 @@ class Multigrid:
             position[rows] = np.arange(rows.size, dtype=index)
             R_local = sp.csr_matrix((R_rows.data, position[R_rows.indices], R_rows.indptr), shape=(hi - lo, rows.size))
             del R_rows
-            A_local = A[rows]  # the rows in order, each row's columns in A's order
+            A_local = A.rows(rows) if lean else A[rows]  # the rows in order, each row's columns in A's order
             del rows
             if fresh:
                 S = _structure(A_local) @ _structure(P)  # A_local P's pattern whatever cancels
@@ -266,6 +482,8 @@ class Multigrid:
                 del part
             del AP, R_local
             offset += nnz
+        if lean:
+            A.end_rows()
         if fresh:
             if _frozen(*factors):
                 self._block_bounds[level] = (bounds, factors)
@@ -339,7 +557,15 @@ class Multigrid:
         A = self.A[level]
         n = b.size
         nr = self.n_red if level == 0 else 0
-        if nr:
+        if isinstance(A, RedBlackMatrix):  # the sweeps below without the black rows' arrays (the same numbers)
+            x = np.empty_like(b) if out is None else out
+            np.multiply(b[:nr], self._inv_red, out=x[:nr])
+            _black_half_sweep(A, x, b)
+            ux = np.multiply(A.diag[:nr], x[:nr])
+            ux += 0.0  # (the red row's sum from +0)
+            A.red_sums(x[nr:], out=ux)
+            ux -= b[:nr]  # A_r x - b_r = -(residual), as below
+        elif nr:
             x = np.empty_like(b) if out is None else out
             np.multiply(b[:nr], self._inv_red, out=x[:nr])
             x[nr:] = 0.0
@@ -366,7 +592,13 @@ class Multigrid:
         np.negative(rc, out=rc)  # R (b - A x) = -R U x
         ec = self.vcycle(rc, level + 1)
         _sparsetools.csr_matvec(n, nc, P.indptr, P.indices, P.data, ec, x)  # x += P ec
-        pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, n - 1, -1, -1)
+        if isinstance(A, RedBlackMatrix):  # the backward sweep: the black rows, then the red ones
+            _black_half_sweep(A, x, b)
+            sums = A.red_sums(x[nr:])
+            np.subtract(b[:nr], sums, out=sums)
+            np.divide(sums, A.diag[:nr], out=x[:nr])
+        else:
+            pyamg.amg_core.gauss_seidel(A.indptr, A.indices, A.data, x, b, n - 1, -1, -1)
         return x
 
     def pcg(self, b: np.ndarray | None, x0: np.ndarray, rtol: float, maxiter: int,
@@ -395,8 +627,11 @@ class Multigrid:
         p = q.copy()
         rz = float(blas.ddot(r, q))
         for step in range(1, maxiter + 1):
-            q.fill(0.0)
-            _sparsetools.csr_matvec(n, n, A.indptr, A.indices, A.data, p, q)  # q = A p
+            if isinstance(A, RedBlackMatrix):
+                A.matvec(p, q)  # q = A p
+            else:
+                q.fill(0.0)
+                _sparsetools.csr_matvec(n, n, A.indptr, A.indices, A.data, p, q)  # q = A p
             alpha = rz / float(blas.ddot(p, q))
             x = blas.daxpy(p, x, a=alpha)  # in place (contiguous float64)
             r = blas.daxpy(q, r, a=-alpha)
@@ -466,10 +701,11 @@ class MultigridSolves:
 
         With ``r0`` and ``b_norm`` = ``||b||``, ``b`` may be None (:meth:`Multigrid.pcg`).
         """
-        if self._stale or self.mg.A[0] is not A:
+        if self._stale or not self.mg.holds(A):
             self.mg.update(A, galerkin=False)
             self._stale = False
         x, steps = self.mg.pcg(b, x0, rtol, maxiter, r0, b_norm)
+        self.mg.lean()
         self.cg_steps += steps
         return x
 
@@ -523,6 +759,21 @@ def red_black_split(A: sp.csr_matrix, n_red: int) -> bool:
     black_in_black = np.flatnonzero(indices[end_red:] >= n_red) + end_red  # must be the black rows' diagonals
     rows = np.searchsorted(indptr, black_in_black, side="right") - 1
     return bool(np.array_equal(indices[black_in_black], rows))
+
+
+def _red_diagonal(A: sp.csr_matrix | RedBlackMatrix, n_red: int) -> np.ndarray:
+    """The diagonal of the red rows of a red-black matrix (each red row's first entry)."""
+    if isinstance(A, RedBlackMatrix):
+        return A.diag[:n_red]
+    return A.data[A.indptr[:n_red]]
+
+
+def _black_half_sweep(A: RedBlackMatrix, x: np.ndarray, b: np.ndarray) -> None:
+    """Gauss-Seidel on the black rows of ``A`` (each depends on the red unknowns only): ``(b - A_br x_r) / d``."""
+    nr = A.n_red
+    sums = A.black_sums(x[:nr])
+    np.subtract(b[nr:], sums, out=sums)
+    np.divide(sums, A.diag[nr:], out=x[nr:])
 
 
 def _frozen(*arrays: np.ndarray) -> bool:

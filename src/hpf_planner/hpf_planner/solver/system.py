@@ -21,13 +21,14 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Iterator
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 import scipy.sparse as sp
 from hpf_common.workspace import Workspace
 from scipy import ndimage
 
+from .multigrid import RedBlackMatrix
 from .options import SolverOptions
 
 __all__ = ["FiniteVolumeSystem", "monotone_envelope", "MONOTONE_LOG_SLOPE"]
@@ -57,6 +58,10 @@ ENVELOPE_MAX_SPEEDS = 1025
 #: Entries per block of the int32 gather that fills A's data (numpy copies an index block to intp: a block bounds
 #: that copy; measured 64k-1M entries equally fast).
 GATHER_BLOCK = 1 << 18
+#: From this many unknowns (256^2 cells) A is assembled in the red-black form without its black rows
+#: (:class:`~hpf_planner.solver.multigrid.RedBlackMatrix`, 34 instead of 64 bytes a cell in 2-D) for the multigrid,
+#: which holds that form from GALERKIN_BLOCK_ROWS rows on; the whole CSR is made from it where asked for.
+RED_BLACK_ROWS = 1 << 16
 #: Cells per block of the unit drift Psi / |Psi|, computed block by block wherever it is used (not held).
 UNIT_DRIFT_BLOCK = 1 << 15
 
@@ -296,12 +301,26 @@ class FiniteVolumeSystem:
         del red, down_col, up_col
         # (short-axis reductions are slow in numpy: row counts as sums of the slots' masks)
         present = [c >= 0 for c in cols]
-        self.pattern = _pattern_from_slots(cols, present, n, index)
-        del cols
-        src = np.stack(faces, axis=1)[np.stack(present, axis=1)]
+        nr = self.n_red
+        if n >= RED_BLACK_ROWS and 0 < nr < n:
+            # a large system: A in the red-black form (:class:`RedBlackMatrix`), A_rb's pattern and faces only (the
+            # red rows' off-diagonal slots; their columns are black ones, counted from the first black row)
+            slots = slice(1, -1)
+            self.pattern: CsrPattern | None = None
+            self.red_black_pattern: CsrPattern | None = _pattern_from_slots(
+                [c[:nr] - nr for c in cols[slots]], [m[:nr] for m in present[slots]], nr, index)
+            del cols
+            src = np.stack([f[:nr] for f in faces[slots]], axis=1)[np.stack([m[:nr] for m in present[slots]], axis=1)]
+            width = 2 * self.ndim
+        else:
+            self.pattern = _pattern_from_slots(cols, present, n, index)
+            self.red_black_pattern = None
+            del cols
+            src = np.stack(faces, axis=1)[np.stack(present, axis=1)]
+            width = 2 * self.ndim + 1
         del faces, present
         self._src_size = src.size
-        self._src_code = _encode_sources(src, nf, 2 * self.ndim + 1)  # (int8: 5 bytes a cell in 2-D, not 20)
+        self._src_code = _encode_sources(src, nf, width)  # (int8: 5 bytes a cell in 2-D, not 20)
         del src
         # b: the conductance of each face from the start cell (V = 1) to an unknown (a cell meets the start through
         # one face at most; the goal's faces add V = 0)
@@ -309,7 +328,7 @@ class FiniteVolumeSystem:
     @property
     def _src(self) -> np.ndarray:
         """The face of every CSR entry of A (a diagonal entry's: any face; decoded whole, for tests)."""
-        out = np.empty(self._src_size, dtype=self.pattern.indices.dtype)
+        out = np.empty(self._src_size, dtype=self._src_code.index)
         for k, src in _decode_sources(self._src_code, self._src_size):
             out[k : k + src.size] = src
         return out
@@ -346,10 +365,13 @@ class FiniteVolumeSystem:
         n, nf = self.n, self.n_faces
         if self.axis_weight is not None:
             c = self.geometric(c)
+        if self.red_black_pattern is not None:  # (the red-black form where asked for: typed as the CSR, whose
+            return cast(tuple[sp.csr_matrix, np.ndarray], self._assemble_red_black(c, out))  # @ and shape it has)
         diagonal = np.empty(n)
         self._diagonal(c, diagonal)
         size = self._src_size
         pattern = self.pattern
+        assert pattern is not None
         if (out is not None and out.data.size == size and out.indices.ctypes.data == pattern.indices.ctypes.data
                 and out.indptr.ctypes.data == pattern.indptr.ctypes.data):
             data = out.data
@@ -376,9 +398,41 @@ class FiniteVolumeSystem:
             A = out
         else:
             A = sp.csr_matrix((data, pattern.indices, pattern.indptr), shape=(n, n))
-        b = np.zeros(n)
+        return A, self._rhs(c)
+
+    def _rhs(self, c: np.ndarray) -> np.ndarray:
+        b = np.zeros(self.n)
         b[self._rhs_rows] = c[self._rhs_faces]
-        return A, b
+        return b
+
+    def _assemble_red_black(self, c: np.ndarray, out: object) -> tuple[sp.csr_matrix | RedBlackMatrix, np.ndarray]:
+        """:meth:`assemble` of a large system (A in the red-black form).
+
+        Into ``out`` when it is a :class:`RedBlackMatrix` of this system (returned as A); otherwise the whole CSR
+        (the arrays of a small system's), offered to the multigrid in the red-black form (``red_black_pattern``,
+        the pattern of A_rb: its hierarchy then holds that form, :meth:`Multigrid.lean`).
+        """
+        pattern = self.red_black_pattern
+        assert pattern is not None
+        if isinstance(out, RedBlackMatrix) and out.indices is pattern.indices and out.indptr is pattern.indptr:
+            A = out
+        else:
+            A = RedBlackMatrix(np.empty(self.n), pattern.indptr, pattern.indices, np.empty(pattern.indices.size),
+                               self.n_red)
+        self._diagonal(c, A.diag)
+        if self.n_faces:  # A_rb's entries: -c of their faces
+            for k, src in _decode_sources(self._src_code, self._src_size):
+                block = A.data[k : k + src.size]
+                np.take(c, src, out=block, mode="clip")
+                np.negative(block, out=block)
+        b = self._rhs(c)
+        if A is out:
+            return A, b
+        whole = A.tocsr()
+        del A
+        _freeze(whole.indptr, whole.indices)
+        whole.red_black_pattern = (pattern.indptr, pattern.indices)
+        return whole, b
 
     def geometric(self, c: np.ndarray) -> np.ndarray:
         """Face conductances times the FV geometry of their axis, ``(h / s_a)^2`` (a copy; ``c`` on a cubic grid)."""
@@ -742,6 +796,11 @@ def _decode_sources(code: _SourceCode, size: int) -> Iterator[tuple[int, np.ndar
         valid = min(size, stop) - k
         if valid > 0:
             yield k, block[:valid]
+
+
+def _freeze(*arrays: np.ndarray) -> None:
+    for x in arrays:
+        x.flags.writeable = False
 
 
 def _cos_in_place(dot: np.ndarray, gnorm: np.ndarray) -> np.ndarray:
