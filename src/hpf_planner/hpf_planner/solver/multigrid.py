@@ -326,6 +326,12 @@ class Multigrid:
             self.A[0] = lean
             if len(self._upper_of):
                 self._upper_of[0] = (lean.indices, lean.indptr)
+            # the blocked Galerkin product's counts, made for the whole CSR, hold for its form: the same rows
+            cached = self._block_bounds.get(0)
+            if cached is not None and self.P:
+                P = self.P[0]
+                if _same_arrays((A.indptr, A.indices, P.indptr, P.indices), cached[1]):
+                    self._block_bounds[0] = (cached[0], (lean.indptr, lean.indices, P.indptr, P.indices))
 
     def holds(self, A: object) -> bool:
         """Whether ``A`` is the fine matrix (or the CSR its red-black form was made from)."""

@@ -799,8 +799,12 @@ def _decode_sources(code: _SourceCode, size: int) -> Iterator[tuple[int, np.ndar
 
 
 def _freeze(*arrays: np.ndarray) -> None:
+    """Make every array and the memory it views read-only (the multigrid keys its product counts by identity)."""
     for x in arrays:
-        x.flags.writeable = False
+        view: np.ndarray | None = x
+        while view is not None:
+            view.flags.writeable = False
+            view = view.base if isinstance(view.base, np.ndarray) else None
 
 
 def _cos_in_place(dot: np.ndarray, gnorm: np.ndarray) -> np.ndarray:
