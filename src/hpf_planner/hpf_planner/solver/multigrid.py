@@ -161,6 +161,8 @@ class RedBlackMatrix:
         A red row: its diagonal first, then its black columns; a black row: its red columns, then its diagonal.
         """
         nr, n = self.n_red, self.diag.size
+        if rows is None:
+            return self._whole()
         index = self.indptr.dtype
         transposed = self._transposed
         if transposed is None:
@@ -169,41 +171,73 @@ class RedBlackMatrix:
             self._transposed = None
         assert transposed is not None
         A_rb = sp.csr_matrix((self.data, self.indices, self.indptr), shape=(nr, n - nr))
-        if rows is None:  # (the arrays themselves, no row copies)
-            red, black = np.arange(nr, dtype=index), np.arange(n - nr, dtype=index)
-            top, bottom = A_rb, transposed
-        else:
-            rows = np.asarray(rows)
-            split = int(np.searchsorted(rows, nr))
-            red, black = rows[:split], rows[split:] - nr
-            top, bottom = A_rb[red], transposed[black]  # (scipy's row copies keep each row's order)
+        rows = np.asarray(rows)
+        split = int(np.searchsorted(rows, nr))
+        red, black = rows[:split], rows[split:] - nr
+        top, bottom = A_rb[red], transposed[black]  # (scipy's row copies keep each row's order)
         del transposed
-        counts = np.empty(red.size + black.size, dtype=index)
-        np.add(np.diff(top.indptr), 1, out=counts[: red.size])
-        np.add(np.diff(bottom.indptr), 1, out=counts[red.size :])
-        indptr = np.zeros(counts.size + 1, dtype=index)
-        np.cumsum(counts, out=indptr[1:])
-        del counts
+        count_top, count_bottom = np.diff(top.indptr), np.diff(bottom.indptr)
+        indptr = np.zeros(rows.size + 1, dtype=index)
+        np.cumsum(count_top + 1, out=indptr[1 : split + 1])
+        end_top = int(indptr[split])
+        np.cumsum(count_bottom + 1, out=indptr[split + 1 :])
+        indptr[split + 1 :] += end_top
         size = int(indptr[-1])
-        end_top = int(indptr[red.size])
         indices = np.empty(size, dtype=index)
         data = np.empty(size)
-        first = indptr[: red.size]  # a red row's diagonal
-        last = indptr[red.size + 1 :] - 1  # a black row's
-        off = np.ones(size, dtype=bool)  # the off-diagonal entries' places (boolean: no index array)
-        off[first] = False
-        off[last] = False
-        indices[:end_top][off[:end_top]] = top.indices
-        indices[:end_top] += nr
-        data[:end_top][off[:end_top]] = top.data
-        indices[end_top:][off[end_top:]] = bottom.indices
-        data[end_top:][off[end_top:]] = bottom.data
-        del off, top, bottom
+        # the off-diagonal entries' places: k + (its row + 1) in the red rows (the diagonal first), end_top + k + its
+        # row in the black ones (the diagonal last)
+        place = np.repeat(np.arange(1, split + 1, dtype=np.intp), count_top)
+        place += np.arange(place.size, dtype=np.intp)
+        indices[place] = top.indices
+        indices[place] += nr
+        data[place] = top.data
+        place = np.repeat(np.arange(rows.size - split, dtype=np.intp), count_bottom)
+        place += np.arange(end_top, end_top + place.size, dtype=np.intp)
+        indices[place] = bottom.indices
+        data[place] = bottom.data
+        del place, top, bottom
+        first = indptr[:split]  # a red row's diagonal
+        last = indptr[split + 1 :] - 1  # a black row's
         indices[first] = red
         data[first] = self.diag[red]
         indices[last] = black + nr
         data[last] = self.diag[nr:][black]
-        return sp.csr_matrix((data, indices, indptr), shape=(indptr.size - 1, n))
+        return sp.csr_matrix((data, indices, indptr), shape=(rows.size, n))
+
+    def _whole(self) -> sp.csr_matrix:
+        """The whole CSR by two transpositions straight into its arrays (scipy's csr_tocsc keeps row order).
+
+        Its red rows are the columns of ``[D_r; A_br]`` (row r: the diagonal, then the black rows), its black rows
+        the columns of ``[A_rb; D_b]`` (the red rows, then row nr + c: the diagonal); the row numbers of these are
+        the whole matrix's column numbers.
+        """
+        nr, n = self.n_red, self.diag.size
+        nb = n - nr
+        index = self.indptr.dtype.type
+        m = self.indices.size
+        end_red = nr + m
+        indptr = np.empty(n + 1, dtype=index)
+        indices = np.empty(end_red + m + nb, dtype=index)
+        data = np.empty(indices.size)
+        t_ptr = np.empty(nb + 1, dtype=index)
+        t_idx = np.empty(m, dtype=index)
+        t_data = np.empty(m)
+        _sparsetools.csr_tocsc(nr, nb, self.indptr, self.indices, self.data, t_ptr, t_idx, t_data)  # A_br
+        ptr = np.concatenate([np.arange(nr + 1, dtype=index), t_ptr[1:] + index(nr)])
+        idx = np.concatenate([np.arange(nr, dtype=index), t_idx])
+        values = np.concatenate([self.diag[:nr], t_data])
+        del t_ptr, t_idx, t_data
+        _sparsetools.csr_tocsc(n, nr, ptr, idx, values, indptr[: nr + 1], indices[:end_red], data[:end_red])
+        del ptr, idx, values
+        ptr = np.concatenate([self.indptr, np.arange(m + 1, m + nb + 1, dtype=index)])
+        idx = np.concatenate([self.indices, np.arange(nb, dtype=index)])
+        values = np.concatenate([self.data, self.diag[nr:]])
+        black_ptr = np.empty(nb + 1, dtype=index)
+        _sparsetools.csr_tocsc(n, nb, ptr, idx, values, black_ptr, indices[end_red:], data[end_red:])
+        del ptr, idx, values
+        np.add(black_ptr[1:], index(end_red), out=indptr[nr + 1 :])
+        return sp.csr_matrix((data, indices, indptr), shape=(n, n))
 
     def tocsr(self) -> sp.csr_matrix:
         """The whole CSR."""
