@@ -174,9 +174,8 @@ class RedBlackMatrix:
         rows = np.asarray(rows)
         split = int(np.searchsorted(rows, nr))
         red, black = rows[:split], rows[split:] - nr
-        top, bottom = A_rb[red], transposed[black]  # (scipy's row copies keep each row's order)
-        del transposed
-        count_top, count_bottom = np.diff(top.indptr), np.diff(bottom.indptr)
+        count_top = np.diff(self.indptr)[red]
+        count_bottom = np.diff(transposed.indptr)[black]
         indptr = np.zeros(rows.size + 1, dtype=index)
         np.cumsum(count_top + 1, out=indptr[1 : split + 1])
         end_top = int(indptr[split])
@@ -186,17 +185,18 @@ class RedBlackMatrix:
         indices = np.empty(size, dtype=index)
         data = np.empty(size)
         # the off-diagonal entries' places: k + (its row + 1) in the red rows (the diagonal first), end_top + k + its
-        # row in the black ones (the diagonal last)
-        place = np.repeat(np.arange(1, split + 1, dtype=np.intp), count_top)
-        place += np.arange(place.size, dtype=np.intp)
-        indices[place] = top.indices
-        indices[place] += nr
-        data[place] = top.data
-        place = np.repeat(np.arange(rows.size - split, dtype=np.intp), count_bottom)
-        place += np.arange(end_top, end_top + place.size, dtype=np.intp)
-        indices[place] = bottom.indices
-        data[place] = bottom.data
-        del place, top, bottom
+        # row in the black ones (the diagonal last); one half at a time (scipy's row copies keep each row's order)
+        for part, counts, offset, shift in ((A_rb, count_top, 1, nr), (transposed, count_bottom, 0, 0)):
+            sub = part[red] if part is A_rb else part[black]
+            place = np.repeat(np.arange(offset, offset + counts.size, dtype=np.intp), counts)
+            place += np.arange(0 if part is A_rb else end_top, (0 if part is A_rb else end_top) + place.size,
+                               dtype=np.intp)
+            indices[place] = sub.indices
+            if shift:
+                indices[place] += shift
+            data[place] = sub.data
+            del sub, place
+        del transposed, A_rb
         first = indptr[:split]  # a red row's diagonal
         last = indptr[split + 1 :] - 1  # a black row's
         indices[first] = red
@@ -340,7 +340,7 @@ class Multigrid:
 
     def _lean(self, A: sp.csr_matrix) -> sp.csr_matrix | RedBlackMatrix:
         """``A`` as a :class:`RedBlackMatrix` where it offers that form and the level is large; else ``A``."""
-        pattern = getattr(A, "red_black_pattern", None)
+        pattern = _red_black_pattern(A)
         if pattern is None or not isinstance(A, sp.csr_matrix) or A.shape[0] < self._block_rows or not self.n_red:
             return A
         lean = RedBlackMatrix.from_csr(A, self.n_red, *pattern)
@@ -360,12 +360,7 @@ class Multigrid:
             self.A[0] = lean
             if len(self._upper_of):
                 self._upper_of[0] = (lean.indices, lean.indptr)
-            # the blocked Galerkin product's counts, made for the whole CSR, hold for its form: the same rows
-            cached = self._block_bounds.get(0)
-            if cached is not None and self.P:
-                P = self.P[0]
-                if _same_arrays((A.indptr, A.indices, P.indptr, P.indices), cached[1]):
-                    self._block_bounds[0] = (cached[0], (lean.indptr, lean.indices, P.indptr, P.indices))
+            # (the blocked Galerkin product's counts are keyed by the form's pattern: they hold for both)
 
     def holds(self, A: object) -> bool:
         """Whether ``A`` is the fine matrix (or the CSR its red-black form was made from)."""
@@ -390,14 +385,13 @@ class Multigrid:
 
     def update(self, A: sp.csr_matrix, *, galerkin: bool) -> None:
         """Use ``A`` as the fine matrix; with ``galerkin`` also recompute every coarse operator."""
-        if not self.holds(A):
+        if not self.holds(A):  # (a whole CSR is held as given until its solve has run: :meth:`lean`)
             self._source = None
-            A = self._lean(A)
         else:
             A = self.A[0]
         self.A[0] = A
         if len(self.A) > 1:
-            if isinstance(A, RedBlackMatrix):  # (red-black by its form)
+            if isinstance(A, RedBlackMatrix) or _red_black_pattern(A) is not None:  # (red-black by its form)
                 self._upper_of[0] = (A.indices, A.indptr)
             elif self.n_red and not self._same_pattern(0):
                 if red_black_split(A, self.n_red):
@@ -465,7 +459,8 @@ class Multigrid:
         index = P.indptr.dtype
         step = -(-nc // GALERKIN_BLOCKS)  # coarse rows per block
         starts = list(range(0, nc, step))
-        factors = (A.indptr, A.indices, P.indptr, P.indices)
+        # (a whole CSR offered in the red-black form and that form have the same rows: keyed by the form's pattern)
+        factors = (*(_red_black_pattern(A) or (A.indptr, A.indices)), P.indptr, P.indices)
         cached = self._block_bounds.get(level)
         fresh = cached is None or not _frozen(*factors) or not _same_arrays(factors, cached[1])
         bounds: list[tuple[int, int]] = [] if fresh else cached[0]  # type: ignore[index]
@@ -799,6 +794,13 @@ def red_black_split(A: sp.csr_matrix, n_red: int) -> bool:
     black_in_black = np.flatnonzero(indices[end_red:] >= n_red) + end_red  # must be the black rows' diagonals
     rows = np.searchsorted(indptr, black_in_black, side="right") - 1
     return bool(np.array_equal(indices[black_in_black], rows))
+
+
+def _red_black_pattern(A: object) -> tuple[np.ndarray, np.ndarray] | None:
+    """The pattern of A_rb (indptr, indices) of a CSR offered in the red-black form (FiniteVolumeSystem), or None."""
+    if isinstance(A, RedBlackMatrix):
+        return A.indptr, A.indices
+    return getattr(A, "red_black_pattern", None)
 
 
 def _red_diagonal(A: sp.csr_matrix | RedBlackMatrix, n_red: int) -> np.ndarray:

@@ -757,11 +757,16 @@ def _encode_sources(src: np.ndarray, n_faces: int, width: int) -> _SourceCode:
         faces = block.reshape(-1, width)
         diagonal = faces >= n_faces
         diagonal.ravel()[valid:] = True  # (the padding as a diagonal: step 0)
-        # a diagonal entry's face: the last face above it in its column (the carry before the block)
-        last = np.where(diagonal, -1, np.arange(faces.shape[0])[:, None])
-        np.maximum.accumulate(last, axis=0, out=last)
-        filled = np.take_along_axis(faces, np.maximum(last, 0), axis=0)
-        np.copyto(filled, np.broadcast_to(carry, filled.shape), where=last < 0)
+        if diagonal.any():
+            # a diagonal entry's face: the last face above it in its column (the carry before the block)
+            last = np.where(diagonal, -1, np.arange(faces.shape[0])[:, None])
+            np.maximum.accumulate(last, axis=0, out=last)
+            filled = np.take_along_axis(faces, np.maximum(last, 0), axis=0)
+            np.copyto(filled, np.broadcast_to(carry, filled.shape), where=last < 0)
+            del last
+        else:  # (no diagonal entry in the block: the faces themselves)
+            filled = faces
+        del diagonal
         step = np.empty_like(filled)
         step[0] = filled[0] - carry
         np.subtract(filled[1:], filled[:-1], out=step[1:])
