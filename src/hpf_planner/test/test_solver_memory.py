@@ -135,8 +135,21 @@ def test_float32_anderson_histories_follow_the_float64_ones() -> None:
     assert e64 < 1e-5 and e32 < 1.5 * e64 + 1e-9  # measured 3.3e-7 both (plain Picard: 0.9^60 = 2e-3 of the error)
 
 
+def _entry_faces(system: FiniteVolumeSystem, A: sp.csr_matrix) -> np.ndarray:
+    """The face of every CSR entry of A from the face end cells (n_faces + row: a diagonal entry)."""
+    rows = np.repeat(np.arange(system.n), np.diff(A.indptr))
+    p, q = system.unknown_flat[rows], system.unknown_flat[A.indices]
+    cells = int(np.prod(system.shape))
+    keys = system.fa.astype(np.int64) * cells + system.fb
+    order = np.argsort(keys)
+    entry = np.minimum(p, q).astype(np.int64) * cells + np.maximum(p, q)
+    faces = order[np.clip(np.searchsorted(keys, entry, sorter=order), 0, keys.size - 1)]
+    return np.where(rows == A.indices, system.n_faces + rows, faces)
+
+
 def test_assembly_equals_the_gather_from_the_negated_conductances_and_the_diagonal() -> None:
-    # A's data was ext[src] for ext = [-c, diagonal]; now -c[src] and the diagonal written at its place in each row
+    # A's data was ext[src] for ext = [-c, diagonal]; now -c[src] (src decoded from its int8 steps) and the diagonal
+    # written at its place in each row
     for ndim in (2, 3):
         for boundary in ("neumann", "zero-utility"):
             system = _system(ndim, 20 + ndim, boundary)
@@ -145,7 +158,31 @@ def test_assembly_equals_the_gather_from_the_negated_conductances_and_the_diagon
             ext = np.empty(system.n_faces + system.n)
             np.negative(c, out=ext[: system.n_faces])
             system._diagonal(c, ext[system.n_faces :])
-            np.testing.assert_array_equal(A.data, ext[system._src])
+            faces = _entry_faces(system, A)
+            np.testing.assert_array_equal(A.data, ext[faces])
+            off = faces < system.n_faces  # the decoded faces are those of the off-diagonal entries
+            np.testing.assert_array_equal(system._src[off], faces[off])
+
+
+@pytest.mark.parametrize("width", [5, 7])
+def test_the_int8_steps_of_the_entry_faces_decode_to_the_faces(monkeypatch: pytest.MonkeyPatch, width: int) -> None:
+    # random walks with steps of every size (int8 and beyond), diagonal entries (>= n_faces) anywhere, sizes that
+    # are no multiple of the width, blocks of a few rows: every face comes back, a diagonal entry's is a face
+    rng = np.random.default_rng(width)
+    for block in (1 << 18, 3 * width, 1):
+        monkeypatch.setattr(system_mod, "GATHER_BLOCK", block)
+        for size in (0, 1, width, 10 * width + 3, 1001):
+            n_faces = 5000
+            walk = np.cumsum(rng.choice([0, 1, 2, -1, 127, -128, 128, -129, 4000], size=size)) % n_faces
+            src = np.where(rng.random(size) < 0.2, n_faces + rng.integers(0, 50, size), walk).astype(np.int32)
+            code = system_mod._encode_sources(src, n_faces, width)
+            assert code.steps.dtype == np.int8 and code.steps.size % width == 0
+            decoded = np.concatenate([np.zeros(0, np.int32)]
+                                     + [b.copy() for _, b in system_mod._decode_sources(code, size)])
+            assert decoded.dtype == np.int32 and decoded.size == size
+            face = src < n_faces
+            np.testing.assert_array_equal(decoded[face], src[face])
+            assert np.all((decoded >= 0) & (decoded < n_faces))
 
 
 def test_restriction_rows_from_the_prolongators_columns_are_those_of_its_transpose() -> None:
@@ -276,14 +313,15 @@ def test_the_red_black_check_agrees_with_the_per_entry_one() -> None:
     assert mg_mod.red_black_split(system.assemble(np.ones(system.n_faces))[0], system.n_red)
 
 
-@pytest.mark.parametrize(("face_rule", "bound"), [("auto", 390), ("face", 440)])
-def test_the_drift_aware_solve_holds_at_most_its_bytes_per_cell(face_rule: str, bound: int) -> None:
-    # traced allocations (numpy, scipy; not the interpreter) of one solve on an open 256^2 map with a double gyre,
-    # the drift template included. Measured: the default (cell rule) 372, 417 before issue 23's second memory pass
-    # (no whole R = P^T, no old and new coarse operators together, no held unit drift, b, residual or conductances
-    # during a Galerkin update, PCG in four vectors, Fu's temporaries in place), 849 before the first; the face rule
-    # 416 (516 before). From 512^2 on: 304 and 388 (benchmarks/solver.md).
-    n = 256
+@pytest.mark.parametrize(("n", "face_rule", "bound"), [(256, "auto", 365), (256, "face", 410), (320, "auto", 290),
+                                                       (320, "face", 350)])
+def test_the_drift_aware_solve_holds_at_most_its_bytes_per_cell(n: int, face_rule: str, bound: int) -> None:
+    # traced allocations (numpy, scipy; not the interpreter) of one solve on an open n^2 map with a double gyre,
+    # the drift template included. Measured at 256^2: the default (cell rule) 345 (372 before A's face map and the
+    # unknowns' cells as int8 steps, 417 before issue 23's second memory pass: no whole R = P^T, no old and new
+    # coarse operators together, no held unit drift, b, residual or conductances during a Galerkin update, PCG in
+    # four vectors, Fu's temporaries in place; 849 before the first); the face rule 390 (416, 516 before). At 320^2,
+    # the fine matrix in the red-black form (from 2^16 unknowns): 273 and 329 (313 and 388 before).
     grid = GridSpec.square((0.0, 0.0), 5.0, (n, n))
     ws = Workspace.empty(grid)
     tracemalloc.start()
@@ -295,3 +333,96 @@ def test_the_drift_aware_solve_holds_at_most_its_bytes_per_cell(face_rule: str, 
         tracemalloc.stop()
     assert sol.converged
     assert peak / (n * n) <= bound, f"{peak / (n * n):.0f} bytes per cell"
+
+
+def _red_black_system(monkeypatch: pytest.MonkeyPatch, ndim: int, seed: int, boundary: str) -> FiniteVolumeSystem:
+    """A small system assembled in the red-black form (as a large one is)."""
+    monkeypatch.setattr(system_mod, "RED_BLACK_ROWS", 0)
+    return _system(ndim, seed, boundary)
+
+
+@pytest.mark.parametrize("ndim", [2, 3])
+@pytest.mark.parametrize("boundary", ["neumann", "zero-utility"])
+def test_the_red_black_form_is_the_whole_csr_bit_for_bit(
+    monkeypatch: pytest.MonkeyPatch, ndim: int, boundary: str
+) -> None:
+    # a large system holds A without its black rows (RedBlackMatrix): the whole CSR made from it, its rows, its
+    # products and the form made from the whole CSR are those of the plain assembly
+    plain = _system(ndim, 30 + ndim, boundary)
+    lean = _red_black_system(monkeypatch, ndim, 30 + ndim, boundary)
+    assert plain.red_black_pattern is None and lean.pattern is None and lean.red_black_pattern is not None
+    rng = np.random.default_rng(ndim)
+    c = rng.uniform(0.01, 1.0, plain.n_faces)
+    A, b = plain.assemble(c)
+    whole, b_lean = lean.assemble(c)  # no ``out``: the whole CSR, offering the red-black form
+    for name in ("indptr", "indices", "data"):
+        np.testing.assert_array_equal(getattr(whole, name), getattr(A, name))
+        assert getattr(whole, name).dtype == getattr(A, name).dtype
+    np.testing.assert_array_equal(b_lean, b)
+    form = mg_mod.RedBlackMatrix.from_csr(whole, lean.n_red, *whole.red_black_pattern)
+    spare = form.blank()
+    again, _ = lean.assemble(c, out=spare)  # into a red-black matrix of the system: in place
+    assert again is spare
+    for M in (form, again):
+        np.testing.assert_array_equal(M.diag, A.diagonal())
+        np.testing.assert_array_equal(M.tocsr().data, A.data)
+        x = rng.normal(size=A.shape[0])
+        np.testing.assert_array_equal(M @ x, A @ x)
+        rows = np.sort(rng.choice(A.shape[0], size=A.shape[0] // 3, replace=False)).astype(np.int32)
+        part, ref = M.rows(rows), A[rows]
+        for name in ("indptr", "indices", "data"):
+            np.testing.assert_array_equal(getattr(part, name), getattr(ref, name))
+    with pytest.raises(ValueError):  # a CSR without that pattern
+        mg_mod.RedBlackMatrix.from_csr(A[::-1], lean.n_red, *whole.red_black_pattern)
+
+
+def test_a_hierarchy_on_the_red_black_form_is_the_one_on_the_whole_csr(monkeypatch: pytest.MonkeyPatch) -> None:
+    # coarse operators, V-cycles and PCG iterates of a hierarchy that holds its fine matrix in the red-black form
+    # (from its first solve on, and then assembled into in place) equal those on the whole CSR
+    plain = _system(2, 41, "neumann")
+    monkeypatch.setattr(mg_mod, "GALERKIN_BLOCK_ROWS", 200)
+    monkeypatch.setattr(mg_mod, "GALERKIN_BLOCKS", 5)
+    lean = _red_black_system(monkeypatch, 2, 41, "neumann")
+    rng = np.random.default_rng(42)
+    c0 = rng.uniform(0.5, 1.0, plain.n_faces)
+    ref = MultigridSolves(plain.assemble(c0)[0], c0, plain.n_red)
+    A0, b0 = lean.assemble(c0)
+    inner = MultigridSolves(A0, c0, lean.n_red)
+    x0 = np.full(plain.n, 0.5)
+    np.testing.assert_array_equal(inner.solve(A0, b0, x0, 1e-10, 200), ref.solve(ref.mg.A[0], b0, x0, 1e-10, 200))
+    assert isinstance(inner.mg.A[0], mg_mod.RedBlackMatrix) and inner.mg.holds(A0)
+    for galerkin in (True, False, True):
+        c = rng.uniform(0.01, 1.0, plain.n_faces)
+        A, b = lean.assemble(c, out=inner.spare_matrix())
+        assert A is inner.mg.A[0]
+        A_ref, _ = plain.assemble(c, out=ref.spare_matrix())
+        inner.mg.update(A, galerkin=galerkin)
+        ref.mg.update(A_ref, galerkin=galerkin)
+        assert inner.mg.levels == ref.mg.levels >= 2
+        for k in range(1, ref.mg.levels):
+            for name in ("indptr", "indices", "data"):
+                np.testing.assert_array_equal(getattr(inner.mg.A[k], name), getattr(ref.mg.A[k], name))
+        r = rng.normal(size=b.size)
+        np.testing.assert_array_equal(inner.mg.vcycle(r), ref.mg.vcycle(r))
+        x_l, steps_l = inner.mg.pcg(b, x0, 1e-10, 200)
+        x_r, steps_r = ref.mg.pcg(b, x0, 1e-10, 200)
+        assert steps_l == steps_r > 3
+        np.testing.assert_array_equal(x_l, x_r)
+
+
+@pytest.mark.parametrize("rule", ["cell-harmonic", "face"])
+def test_a_solve_on_the_red_black_form_is_the_plain_one(monkeypatch: pytest.MonkeyPatch, rule: str) -> None:
+    n = 48
+    grid = GridSpec.square((0.0, 0.0), 5.0, (n, n))
+    occ = np.zeros((n, n), dtype=bool)
+    occ[10:20, 15:30] = True
+    ws = Workspace(grid, occ)
+    drift = make_scenario("double-gyre", grid)
+    options = SolverOptions(face_rule=rule)
+    ref = solve_potential(ws, drift, (20.0, 20.0), (220.0, 220.0), options)
+    monkeypatch.setattr(system_mod, "RED_BLACK_ROWS", 0)
+    monkeypatch.setattr(mg_mod, "GALERKIN_BLOCK_ROWS", 100)
+    sol = solve_potential(ws, drift, (20.0, 20.0), (220.0, 220.0), options)
+    assert sol.converged and sol.iterations == ref.iterations
+    assert sol.residual_history == ref.residual_history
+    np.testing.assert_array_equal(sol.potential, ref.potential)

@@ -20,14 +20,15 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
-from typing import NamedTuple
+from collections.abc import Callable, Iterator
+from typing import NamedTuple, cast
 
 import numpy as np
 import scipy.sparse as sp
 from hpf_common.workspace import Workspace
 from scipy import ndimage
 
+from .multigrid import RedBlackMatrix
 from .options import SolverOptions
 
 __all__ = ["FiniteVolumeSystem", "monotone_envelope", "MONOTONE_LOG_SLOPE"]
@@ -57,6 +58,10 @@ ENVELOPE_MAX_SPEEDS = 1025
 #: Entries per block of the int32 gather that fills A's data (numpy copies an index block to intp: a block bounds
 #: that copy; measured 64k-1M entries equally fast).
 GATHER_BLOCK = 1 << 18
+#: From this many unknowns (256^2 cells) A is assembled in the red-black form without its black rows
+#: (:class:`~hpf_planner.solver.multigrid.RedBlackMatrix`, 34 instead of 64 bytes a cell in 2-D) for the multigrid,
+#: which holds that form from GALERKIN_BLOCK_ROWS rows on; the whole CSR is made from it where asked for.
+RED_BLACK_ROWS = 1 << 16
 #: Cells per block of the unit drift Psi / |Psi|, computed block by block wherever it is used (not held).
 UNIT_DRIFT_BLOCK = 1 << 15
 
@@ -64,8 +69,8 @@ UNIT_DRIFT_BLOCK = 1 << 15
 class FiniteVolumeSystem:
     """Finite-volume structure of one workspace with fixed Dirichlet cells (no per-cell loops).
 
-    Held per cell: the drift's unit direction (float64), a few masks, the CSR pattern of A (int32 while it fits) and
-    the map from the face conductances to A's data (int32). Faces are numbered axis by axis, in the flat order of
+    Held per cell: a few masks, the CSR pattern of A (int32 while it fits) and the map from the face conductances to
+    A's data (int8 steps, :func:`_encode_sources`). Faces are numbered axis by axis, in the flat order of
     each axis' face grid (``face_open[ax]``); the face end cells ``fa``/``fb`` are computed on demand (tests and
     benchmarks), the solve works on the face grids.
     """
@@ -102,22 +107,20 @@ class FiniteVolumeSystem:
         else:
             active = np.ones(self.shape, dtype=bool)
         self.active = active
-        self.free_active = active & free
-        self.obstacle_in_system = active & ~free
-        unknown = active.copy()
-        unknown[start] = False
-        unknown[goal] = False
-        self.unknown = unknown
+        self._occupied = ws.occupied  # (the workspace's mask, not copied: the masks below are made from it on use)
+        unknown = self.unknown
         # unknowns numbered red-black: the cells of even coordinate sum first, then the odd ones, each in flat order.
         # Faces join cells of opposite colours, so the matrix is [[D_r, A_rb], [A_br, D_b]] and a lexicographic
         # Gauss-Seidel sweep is a red-black one: no row depends on the row just updated (2.5x faster per sweep than
         # flat order, where each row waits for its predecessor), and a sweep smooths as well.
         red = unknown & (_parity(self.shape) == 0)
         self.n_red = int(np.count_nonzero(red))
-        self.unknown_flat = np.concatenate([np.flatnonzero(red), np.flatnonzero(unknown & ~red)])  # (intp: numpy's
-        # index type; int32 would save 4 bytes a cell, and cost a conversion at each use, 2x the time of full())
+        unknown_flat = np.concatenate([np.flatnonzero(red), np.flatnonzero(unknown & ~red)])
         del red
-        self.n = self.unknown_flat.size
+        self.n = unknown_flat.size
+        # the cells of the unknowns (:attr:`unknown_flat`) as int8 steps: 1 byte a cell, not 8 (a colour's cells are
+        # 1-3 apart but across obstacles); decoded block by block where used, a few ms a solve at 1024^2
+        self._flat_code = _encode_sources(unknown_flat, _NO_DIAGONAL, 1)
         # faces along every array axis between two active cells (numbered axis by axis, each in flat order)
         self.face_open: list[np.ndarray] = []
         for ax in range(self.ndim):
@@ -125,9 +128,31 @@ class FiniteVolumeSystem:
             self.face_open.append(active[lo] & active[hi])
         self._face_counts = [int(np.count_nonzero(f)) for f in self.face_open]  # open faces per array axis
         self._all_open = [count == f.size for count, f in zip(self._face_counts, self.face_open)]
+        # an axis whose faces are all open: a read-only view of True (no mask held)
+        self.face_open = [np.broadcast_to(np.True_, f.shape) if everywhere else f
+                          for f, everywhere in zip(self.face_open, self._all_open)]
         self.n_faces = sum(self._face_counts)
-        self._build_maps()
+        self._build_maps(unknown_flat)
+        del unknown_flat
         self._envelopes: dict[float, np.ndarray | None] = {}  # weight -> log Fu envelope table (None: monotone)
+
+    @property
+    def free_active(self) -> np.ndarray:
+        """The free cells in the system (made on each use)."""
+        return self.active & ~self._occupied
+
+    @property
+    def obstacle_in_system(self) -> np.ndarray:
+        """The obstacle cells in the system (eq. 11; made on each use)."""
+        return self.active & self._occupied
+
+    @property
+    def unknown(self) -> np.ndarray:
+        """The cells whose V is solved for: the cells in the system but the start and the goal (made on each use)."""
+        unknown = self.active.copy()
+        unknown[self.start] = False
+        unknown[self.goal] = False
+        return unknown
 
     @property
     def unit_drift(self) -> np.ndarray:
@@ -211,7 +236,22 @@ class FiniteVolumeSystem:
         return out
 
     # -------------------------------------------------------------- assembly
-    def _build_maps(self) -> None:
+    @property
+    def unknown_flat(self) -> np.ndarray:
+        """The flat index of every unknown's cell (intp; the red cells first, each colour in flat order).
+
+        Decoded on each use (tests, benchmarks); the solve decodes it block by block (:meth:`_unknown_cells`).
+        """
+        out = np.empty(self.n, dtype=np.intp)
+        for k, cells in self._unknown_cells():
+            out[k : k + cells.size] = cells
+        return out
+
+    def _unknown_cells(self) -> Iterator[tuple[int, np.ndarray]]:
+        """``(k, unknown_flat[k : k + m])`` block by block (a block is valid until the next one is made)."""
+        return _decode_sources(self._flat_code, self.n)
+
+    def _build_maps(self, uf: np.ndarray) -> None:
         """The fixed CSR pattern of A and the index map face conductance -> CSR data of A; b's few terms.
 
         Built straight from the grid, no sort: an unknown's neighbours have the other colour and, within a colour,
@@ -222,7 +262,6 @@ class FiniteVolumeSystem:
         (Dirichlet neighbours included), summed on the grid (:meth:`_diagonal`).
         """
         nf, n, shape = self.n_faces, self.n, self.shape
-        uf = self.unknown_flat
         index = np.int32 if max(n, nf + n) < np.iinfo(np.int32).max else np.int64  # scipy's index type
         uidx = np.full(shape, -1, dtype=index)  # unknown number of every cell, -1: none
         uidx.ravel()[uf] = np.arange(n, dtype=index)
@@ -262,12 +301,37 @@ class FiniteVolumeSystem:
         del red, down_col, up_col
         # (short-axis reductions are slow in numpy: row counts as sums of the slots' masks)
         present = [c >= 0 for c in cols]
-        self.pattern = _pattern_from_slots(cols, present, n, index)
-        del cols
-        self._src = np.stack(faces, axis=1)[np.stack(present, axis=1)]
+        nr = self.n_red
+        if n >= RED_BLACK_ROWS and 0 < nr < n:
+            # a large system: A in the red-black form (:class:`RedBlackMatrix`), A_rb's pattern and faces only (the
+            # red rows' off-diagonal slots; their columns are black ones, counted from the first black row)
+            slots = slice(1, -1)
+            self.pattern: CsrPattern | None = None
+            self.red_black_pattern: CsrPattern | None = _pattern_from_slots(
+                [c[:nr] - nr for c in cols[slots]], [m[:nr] for m in present[slots]], nr, index)
+            del cols
+            src = np.stack([f[:nr] for f in faces[slots]], axis=1)[np.stack([m[:nr] for m in present[slots]], axis=1)]
+            width = 2 * self.ndim
+        else:
+            self.pattern = _pattern_from_slots(cols, present, n, index)
+            self.red_black_pattern = None
+            del cols
+            src = np.stack(faces, axis=1)[np.stack(present, axis=1)]
+            width = 2 * self.ndim + 1
         del faces, present
+        self._src_size = src.size
+        self._src_code = _encode_sources(src, nf, width)  # (int8: 5 bytes a cell in 2-D, not 20)
+        del src
         # b: the conductance of each face from the start cell (V = 1) to an unknown (a cell meets the start through
         # one face at most; the goal's faces add V = 0)
+
+    @property
+    def _src(self) -> np.ndarray:
+        """The face of every CSR entry of A (a diagonal entry's: any face; decoded whole, for tests)."""
+        out = np.empty(self._src_size, dtype=self._src_code.index)
+        for k, src in _decode_sources(self._src_code, self._src_size):
+            out[k : k + src.size] = src
+        return out
 
     def _diagonal(self, c: np.ndarray, out: np.ndarray) -> None:
         """The diagonal of A(c) into ``out`` (one per unknown): the sum of the conductances of each cell's faces.
@@ -288,7 +352,9 @@ class FiniteVolumeSystem:
             d[hi] += cf  # the face below the cell
             d[lo] += cf  # the face above it
             start = stop
-        np.take(d.ravel(), self.unknown_flat, out=out, mode="clip")  # ("raise" is 10x slower with out=)
+        flat = d.ravel()
+        for k, cells in self._unknown_cells():
+            np.take(flat, cells, out=out[k : k + cells.size], mode="clip")  # ("raise" is 10x slower with out=)
 
     def assemble(self, c: np.ndarray, out: sp.csr_matrix | None = None) -> tuple[sp.csr_matrix, np.ndarray]:
         """A(c) and b(c) for face conductances ``c`` (one per open face): fixed CSR pattern, new data.
@@ -299,21 +365,25 @@ class FiniteVolumeSystem:
         n, nf = self.n, self.n_faces
         if self.axis_weight is not None:
             c = self.geometric(c)
+        if self.red_black_pattern is not None:  # (the red-black form where asked for: typed as the CSR, whose
+            return cast(tuple[sp.csr_matrix, np.ndarray], self._assemble_red_black(c, out))  # @ and shape it has)
         diagonal = np.empty(n)
         self._diagonal(c, diagonal)
-        src = self._src
+        size = self._src_size
         pattern = self.pattern
-        if (out is not None and out.data.size == src.size and out.indices.ctypes.data == pattern.indices.ctypes.data
+        assert pattern is not None
+        if (out is not None and out.data.size == size and out.indices.ctypes.data == pattern.indices.ctypes.data
                 and out.indptr.ctypes.data == pattern.indptr.ctypes.data):
             data = out.data
         else:
-            data = np.empty(src.size)
-        # every entry ext[src] for ext = [-c, diagonal], without ext: -c[src] (a diagonal entry's src, >= nf, is
-        # clipped to a face), then the diagonal entries, first in a red row and last in a black one
-        for k in range(0, src.size if nf else 0, GATHER_BLOCK):  # int32 indices: blocks bound numpy's intp copy
-            block = data[k : k + GATHER_BLOCK]
-            np.take(c, src[k : k + GATHER_BLOCK], out=block, mode="clip")
-            np.negative(block, out=block)
+            data = np.empty(size)
+        # every entry ext[src] for ext = [-c, diagonal], without ext: -c[src] (src decoded block by block; a diagonal
+        # entry's is any face), then the diagonal entries, first in a red row and last in a black one
+        if nf:
+            for k, src in _decode_sources(self._src_code, size):  # (int32 blocks bound numpy's intp copy)
+                block = data[k : k + src.size]
+                np.take(c, src, out=block, mode="clip")
+                np.negative(block, out=block)
         indptr, nr = pattern.indptr, self.n_red
         for lo in range(0, n, GATHER_BLOCK):
             hi = min(n, lo + GATHER_BLOCK)
@@ -328,9 +398,41 @@ class FiniteVolumeSystem:
             A = out
         else:
             A = sp.csr_matrix((data, pattern.indices, pattern.indptr), shape=(n, n))
-        b = np.zeros(n)
+        return A, self._rhs(c)
+
+    def _rhs(self, c: np.ndarray) -> np.ndarray:
+        b = np.zeros(self.n)
         b[self._rhs_rows] = c[self._rhs_faces]
-        return A, b
+        return b
+
+    def _assemble_red_black(self, c: np.ndarray, out: object) -> tuple[sp.csr_matrix | RedBlackMatrix, np.ndarray]:
+        """:meth:`assemble` of a large system (A in the red-black form).
+
+        Into ``out`` when it is a :class:`RedBlackMatrix` of this system (returned as A); otherwise the whole CSR
+        (the arrays of a small system's), offered to the multigrid in the red-black form (``red_black_pattern``,
+        the pattern of A_rb: its hierarchy then holds that form, :meth:`Multigrid.lean`).
+        """
+        pattern = self.red_black_pattern
+        assert pattern is not None
+        if isinstance(out, RedBlackMatrix) and out.indices is pattern.indices and out.indptr is pattern.indptr:
+            A = out
+        else:
+            A = RedBlackMatrix(np.empty(self.n), pattern.indptr, pattern.indices, np.empty(pattern.indices.size),
+                               self.n_red)
+        self._diagonal(c, A.diag)
+        if self.n_faces:  # A_rb's entries: -c of their faces
+            for k, src in _decode_sources(self._src_code, self._src_size):
+                block = A.data[k : k + src.size]
+                np.take(c, src, out=block, mode="clip")
+                np.negative(block, out=block)
+        b = self._rhs(c)
+        if A is out:
+            return A, b
+        whole = A.tocsr()
+        del A
+        _freeze(whole.indptr, whole.indices)
+        whole.red_black_pattern = (pattern.indptr, pattern.indices)
+        return whole, b
 
     def geometric(self, c: np.ndarray) -> np.ndarray:
         """Face conductances times the FV geometry of their axis, ``(h / s_a)^2`` (a copy; ``c`` on a cubic grid)."""
@@ -348,12 +450,19 @@ class FiniteVolumeSystem:
         """V on the grid from the unknowns (inactive cells = 1, the start 1, the goal 0)."""
         v = np.ones(self.shape)
         v[self.goal] = 0.0
-        v.ravel()[self.unknown_flat] = x
+        flat = v.ravel()
+        values = np.broadcast_to(np.asarray(x, dtype=np.float64), (self.n,))
+        for k, cells in self._unknown_cells():
+            flat[cells] = values[k : k + cells.size]
         return v
 
     def unknowns_of(self, v: np.ndarray) -> np.ndarray:
         """The unknowns' values of a grid array (the inverse of :meth:`full` on the unknowns)."""
-        return np.asarray(v).ravel()[self.unknown_flat]
+        flat = np.asarray(v).ravel()
+        out = np.empty(self.n, dtype=flat.dtype)
+        for k, cells in self._unknown_cells():
+            out[k : k + cells.size] = flat[cells]
+        return out
 
     # -------------------------------------------------------------- Fu(grad V)
     def _slices(self, ax: int) -> tuple[tuple[slice, ...], tuple[slice, ...]]:
@@ -607,6 +716,100 @@ def _pattern_from_slots(slots: list[np.ndarray], present: list[np.ndarray], rows
     indices.flags.writeable = False  # shared by every A(c); the multigrid keys its product counts by identity
     indptr.flags.writeable = False
     return CsrPattern(indices, indptr)
+
+
+#: :func:`_encode_sources` of a sequence with no diagonal entries
+_NO_DIAGONAL = int(np.iinfo(np.int64).max)
+
+
+class _SourceCode(NamedTuple):
+    """The face of every CSR entry of A, as int8 steps along every ``width``-th entry (:func:`_encode_sources`)."""
+
+    steps: np.ndarray  # int8, padded to a multiple of width
+    where: np.ndarray  # (intp) the entries whose step does not fit int8 (their step there is 0), increasing
+    jumps: np.ndarray  # (index type) their steps
+    width: int
+    index: type
+
+
+def _encode_sources(src: np.ndarray, n_faces: int, width: int) -> _SourceCode:
+    """``src`` (the face of every CSR entry, >= n_faces: a diagonal entry, whose face does not matter) as steps.
+
+    Laid out as rows of ``width`` entries (2 ndim + 1: a full row of A), an entry's face is the one ``width`` entries
+    before plus a step: where A's rows are full, that is the same neighbour of the previous unknown of its colour, a
+    step of 0-2 faces. A diagonal entry takes the face before it (step 0). The steps that do not fit int8 (rows that
+    are not full, a new grid row, the other colour) are kept apart: measured at 1024^2, 0.2-0.8 % of the entries.
+    Encoded block by block (no copy of ``src`` held).
+    """
+    index = src.dtype.type
+    size = src.size
+    padded = size + (-size) % width
+    steps = np.zeros(padded, dtype=np.int8)
+    where: list[np.ndarray] = [np.zeros(0, dtype=np.intp)]
+    jumps: list[np.ndarray] = [np.zeros(0, dtype=index)]
+    carry = np.zeros(width, dtype=np.int64)  # the faces of the row before the block
+    rows = max(1, GATHER_BLOCK // width)
+    for k in range(0, padded, rows * width):
+        stop = min(padded, k + rows * width)
+        block = np.zeros(stop - k, dtype=np.int64)
+        valid = min(size, stop) - k
+        block[:valid] = src[k : k + valid]
+        faces = block.reshape(-1, width)
+        diagonal = faces >= n_faces
+        diagonal.ravel()[valid:] = True  # (the padding as a diagonal: step 0)
+        if diagonal.any():
+            # a diagonal entry's face: the last face above it in its column (the carry before the block)
+            last = np.where(diagonal, -1, np.arange(faces.shape[0])[:, None])
+            np.maximum.accumulate(last, axis=0, out=last)
+            filled = np.take_along_axis(faces, np.maximum(last, 0), axis=0)
+            np.copyto(filled, np.broadcast_to(carry, filled.shape), where=last < 0)
+            del last
+        else:  # (no diagonal entry in the block: the faces themselves)
+            filled = faces
+        del diagonal
+        step = np.empty_like(filled)
+        step[0] = filled[0] - carry
+        np.subtract(filled[1:], filled[:-1], out=step[1:])
+        carry = filled[-1].copy()
+        step = step.ravel()
+        big = np.flatnonzero((step < -128) | (step > 127))
+        where.append(big + k)
+        jumps.append(step[big].astype(index))
+        step[big] = 0
+        steps[k:stop] = step
+    return _SourceCode(steps, np.concatenate(where).astype(np.intp), np.concatenate(jumps).astype(index), width, index)
+
+
+def _decode_sources(code: _SourceCode, size: int) -> Iterator[tuple[int, np.ndarray]]:
+    """``(k, src[k : k + m])`` block by block (about GATHER_BLOCK entries, index type) from :func:`_encode_sources`."""
+    width, index = code.width, code.index
+    rows = max(1, GATHER_BLOCK // width)
+    buffer: np.ndarray = np.empty(rows * width, dtype=index)  # (reused: a block is valid until the next)
+    carry: np.ndarray = np.zeros(width, dtype=index)
+    first = 0
+    for k in range(0, code.steps.size, rows * width):
+        stop = min(code.steps.size, k + rows * width)
+        block = buffer[: stop - k]
+        np.copyto(block, code.steps[k:stop])
+        last = int(np.searchsorted(code.where, stop))
+        block[code.where[first:last] - k] = code.jumps[first:last]
+        first = last
+        faces = block.reshape(-1, width)
+        faces[0] += carry
+        np.cumsum(faces, axis=0, out=faces)
+        carry = faces[-1].copy()
+        valid = min(size, stop) - k
+        if valid > 0:
+            yield k, block[:valid]
+
+
+def _freeze(*arrays: np.ndarray) -> None:
+    """Make every array and the memory it views read-only (the multigrid keys its product counts by identity)."""
+    for x in arrays:
+        view: np.ndarray | None = x
+        while view is not None:
+            view.flags.writeable = False
+            view = view.base if isinstance(view.base, np.ndarray) else None
 
 
 def _cos_in_place(dot: np.ndarray, gnorm: np.ndarray) -> np.ndarray:
