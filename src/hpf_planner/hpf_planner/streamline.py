@@ -22,9 +22,15 @@ a few hundred vectorised steps instead of thousands:
   the fixed-step integrator and everything that walks along it (pass times, breakaway tests,
   progress, pursuit) sees the same path.
 
-* Branch and bound over the launch fan. U (eq. 2) only grows along a path, so a ray whose cost so
-  far exceeds the whole cost of a path that already arrived cannot be the one kept; it is dropped
-  (every ``_Tracer.PRUNE_EVERY`` steps). The rays are compared by the cost of their steps' chords.
+* Branch and bound over the launch fan. U (eq. 2) only grows along a path, by at least a bound on
+  what is still to come (:func:`heading_bound`: where every wind of the template lies within 60 deg
+  of one heading w0, a chord of length ds and displacement D costs at least 0.5 ((1 - eps) ds - D.w0),
+  so the rest of a path at least that with D to the goal; scored by length, the distance to the
+  goal), so a ray whose cost so far plus that bound exceeds the whole cost of a path that already
+  arrived cannot be the one kept; it is dropped (at every arrival and every ``_Tracer.PRUNE_EVERY``
+  steps after the first). The rays are compared by the cost of their steps' chords. The bound
+  drops the rays that go round the other side of an obstacle as soon as the best one arrives
+  (the re-plan benchmark at 256^2: 154 lockstep steps instead of 240).
 
 With ``max_step_m = step_m`` the tracer is the fixed-step integrator (the same points to 1e-9 m,
 test_streamline); with the adaptive step its paths stay within a third of a cell of that
@@ -39,13 +45,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 from scipy import ndimage
 from typing_extensions import Unpack
 
-from .metrics import chord_costs
+from .metrics import CALM_MPS, chord_costs
 from .navigation import (
     LAUNCH_DIRECTIONS,
     PLATEAU_TOL,
@@ -110,7 +117,8 @@ def trace_path(guidance: GuidanceField, workspace: Workspace, start: object, goa
     batch = np.vstack([p0, fan])
     tracer, limit = _tracer(guidance, workspace, batch, goal, target_radius_m, step_m, max_steps, max_step_m)
     # a ray's path is scored from the start: its first segment, the start to the ray's end, counts
-    bound = _Bound(drift, batch, np.concatenate([[0.0], _segment_costs(drift, np.repeat(p0, fan.shape[0], 0), fan)]))
+    bound = _Bound(drift, batch, np.concatenate([[0.0], _segment_costs(drift, np.repeat(p0, fan.shape[0], 0), fan)]),
+                   grid)
     results = tracer.run(batch, limit, bound)
     base = results[0]
     if base.status == "unreachable":
@@ -143,11 +151,16 @@ class _Bound:
     last segment to the goal included: the score the fan's paths are compared by.
     """
 
-    def __init__(self, drift: DriftTemplate | None, starts: np.ndarray, prefix: np.ndarray) -> None:
+    def __init__(self, drift: DriftTemplate | None, starts: np.ndarray, prefix: np.ndarray,
+                 grid: GridSpec | None = None) -> None:
         self.drift = drift
         self.total = np.asarray(prefix, dtype=np.float64).copy()
         self.last = starts[:, 0] + 1j * starts[:, 1]
         self.seen = 0  # log entries summed so far
+        # the cost still to come from a point is at least ``heading_bound``'s 0.5 ((1 - eps) |D| - D.w0) (D: to the
+        # goal); without drift (scored by length) at least |D|; without a bound 0
+        self.heading: tuple[complex, float] | None = (0j, -1.0) if drift is None else (
+            heading_bound(drift, grid) if grid is not None else None)
 
     def add(self, log_id: list[np.ndarray], log_z: list[np.ndarray]) -> None:
         """Add the cost of every step logged since the last call (its chord: Fc at the midpoint times its length)."""
@@ -171,6 +184,54 @@ class _Bound:
             seg = _segment_costs(self.drift, np.stack([a.real, a.imag], axis=1),
                                  np.broadcast_to([goal.real, goal.imag], (a.size, 2)))
             self.total[ids[gap]] += seg
+
+    def still_to_come(self, ids: np.ndarray, goal: complex) -> np.ndarray:
+        """A lower bound on the cost of any path from the paths ``ids``' last points to ``goal`` (0 without one).
+
+        With :func:`heading_bound`'s (w0, eps) every chord costs at least 0.5 ((1 - eps) length - D.w0) (D its
+        displacement), so a path's rest at least 0.5 ((1 - eps) |D| - D.w0) with D to the goal (its length is
+        at least |D|); scored by length (eps = -1, w0 = 0) at least |D|. Shrunk by 1e-6 for the sums' rounding.
+        """
+        if self.heading is None or ids.size == 0:
+            return np.zeros(ids.size)
+        w0, eps = self.heading
+        d = goal - self.last[ids]
+        lb = 0.5 * ((1.0 - eps) * np.abs(d) - (d.real * w0.real + d.imag * w0.imag))
+        return np.maximum(lb, 0.0) * (1.0 - 1e-6)
+
+
+def heading_bound(drift: DriftTemplate, grid: GridSpec) -> tuple[complex, float] | None:
+    """(w0, eps) with |w/|w| - w0| <= eps for every wind ``drift.sample`` can return on ``grid``'s extent, or None.
+
+    The sampled wind is a convex combination of the template's cell values (bilinear weights), zero outside its
+    extent. When every cell value lies in the cone of half-angle theta <= 60 deg round the unit w0 (their mean's
+    direction) and is not calm there (its speed times cos theta above ``CALM_MPS``), so does every combination,
+    and eq. 3's Fc ds of a chord of length ds and displacement D, 0.5 (ds - D.w/|w|), is at least
+    0.5 ((1 - eps) ds - D.w0) with eps = 2 sin(theta / 2) <= 1. None (no bound) where a wind can be calm, the
+    cone is wider, the template is not 2-D or does not cover the grid's extent.
+    """
+    tg = drift.grid
+    if tg.ndim != 2 or grid.ndim != 2:
+        return None
+    corners = np.array([grid.origin, grid.upper, [grid.origin[0], grid.upper[1]], [grid.upper[0], grid.origin[1]]],
+                       dtype=np.float64)
+    if not np.all(tg.contains(corners)):
+        return None
+    cx, cy = (np.asarray(c, dtype=np.float64).ravel() for c in drift.components)
+    mx, my = float(cx.sum()), float(cy.sum())
+    norm = math.hypot(mx, my)
+    if not norm > 0:
+        return None
+    ux, uy = mx / norm, my / norm
+    speed = np.sqrt(cx * cx + cy * cy)
+    along = cx * ux + cy * uy
+    if not float(speed.min()) > 0:
+        return None
+    cos_min = float(np.min(along / speed))
+    if not (cos_min >= 0.5 and float(speed.min()) * cos_min > 2.0 * CALM_MPS):
+        return None
+    eps = math.sqrt(max(2.0 - 2.0 * cos_min, 0.0)) + 1e-9
+    return (complex(ux, uy), eps) if eps < 1.0 else None
 
 
 def _chord_points(a: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -354,8 +415,11 @@ class _Tracer:
         return out
 
     # ------------------------------------------------------------------ the step loop
-    #: Steps between two branch-and-bound passes over the launch fan (:class:`_Bound`).
+    #: Steps between two branch-and-bound passes over the launch fan (:class:`_Bound`), once a path arrived (and a
+    #: pass at every arrival).
     PRUNE_EVERY = 16
+    #: Branch and bound on (off: every ray is traced to its end, then the cheapest arrived one kept).
+    PRUNE = True
 
     def run(self, pts: np.ndarray, limit: int, bound: _Bound | None = None) -> list[PathResult]:
         """Trace from every start; with ``bound``, drop paths that cannot be the cheapest (status ``"pruned"``).
@@ -389,6 +453,7 @@ class _Tracer:
                  np.zeros(act.size, dtype=np.int64), np.zeros(act.size, dtype=np.int64)]
         # state: the lowest V so far, steps since it fell, the next step's proposed length, steps, guard moves
         dist = np.abs(za - self.goal)  # each path's distance to the goal, at the top of every step
+        n_reached = 0
 
         def leave(keep: np.ndarray, code: int | None) -> None:
             nonlocal act, za, fa, va, dist
@@ -406,8 +471,12 @@ class _Tracer:
             done = self.arrived(za, fa, dist)
             if done.any():
                 arrived.append(act[done])
+                n_reached += int(np.count_nonzero(done))
                 leave(~done, 1)
-            if bound is not None and arrived and (it % self.PRUNE_EVERY == 0 or act.size == 0):
+            # the bound: once a path arrived, at every arrival and every PRUNE_EVERY steps (the rays' costs so far
+            # grow between arrivals)
+            if bound is not None and n_reached and self.PRUNE and (done.any() or it % self.PRUNE_EVERY == 0
+                                                                   or act.size == 0):
                 keep = self._prune(bound, status, act, log_id, log_z, arrived)
                 if not keep.all():
                     leave(keep, None)
@@ -464,7 +533,8 @@ class _Tracer:
         if act.size == 0 or not reached.any():
             return np.ones(act.size, dtype=bool)
         best = float(bound.total[reached].min())
-        dear = bound.total[act] > best * (1.0 + 1e-9) + 1e-12  # U only grows: these cannot end below best
+        # U only grows, by at least the bound on what is still to come: these cannot end below best
+        dear = bound.total[act] + bound.still_to_come(act, self.goal) > best * (1.0 + 1e-9) + 1e-12
         status[act[dear]] = 5
         return ~dear
 

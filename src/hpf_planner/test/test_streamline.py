@@ -187,15 +187,55 @@ def test_adaptive_steps_stay_on_the_reference_paths(case: str, request) -> None:
     assert segment_costs(b.points, drift).sum() == pytest.approx(segment_costs(a.points, drift).sum(), rel=REL_TOL)
 
 
-def test_launch_fan_pruning_never_changes_the_chosen_path(drift_field, monkeypatch) -> None:
-    """Branch and bound drops only rays already dearer than an arrived path: off, the same path comes out."""
+@pytest.mark.parametrize("case", ["drift_field", "vortex_field"])
+def test_launch_fan_pruning_never_changes_the_chosen_path(case: str, request, monkeypatch) -> None:
+    """Branch and bound drops only rays that cannot end below an arrived path: off, the same path comes out."""
+    ws, field, drift, start, goal = request.getfixturevalue(case)
+    pruned = [trace_path(field, ws, start, goal, drift=d) for d in (drift, None)]  # None: scored by length
+    monkeypatch.setattr(streamline._Tracer, "PRUNE", False)  # every ray traced to its end
+    full = [trace_path(field, ws, start, goal, drift=d) for d in (drift, None)]
+    for a, b in zip(pruned, full):
+        assert a.reached and b.reached
+        assert np.array_equal(a.points, b.points) and a.steps == b.steps and a.guard_moves == b.guard_moves
+
+
+def test_the_bound_on_the_cost_still_to_come_holds(drift_field) -> None:
+    """heading_bound: every chord of random paths costs at least 0.5 ((1 - eps) ds - D.w0), so a path to the goal
+    at least :meth:`_Bound.still_to_come`; none where the winds span more than 60 deg or can be calm."""
     ws, field, drift, start, goal = drift_field
-    pruned = trace_path(field, ws, start, goal, drift=drift)
-    monkeypatch.setattr(streamline._Tracer, "PRUNE_EVERY", 10**9)  # the bound only after every ray arrived
-    full = trace_path(field, ws, start, goal, drift=drift)
-    assert np.array_equal(pruned.points, full.points)
-    nodrift = trace_path(field, ws, start, goal)  # scored by length
-    assert nodrift.reached
+    grid = ws.grid
+    rng = np.random.default_rng(4)
+    x, y = grid.cell_centres()
+    angle = 0.4 + 0.35 * np.sin(x / 7.0) * np.cos(y / 5.0)  # within +-20 deg of a mean heading, speeds 1-4 m/s
+    speed = 2.5 + 1.5 * np.sin(x / 3.0 + y / 11.0)
+    cases = [drift, DriftTemplate.from_uv(grid, speed * np.cos(angle), speed * np.sin(angle), valid_from_s=0.0)]
+    for tpl in cases:
+        bound = streamline.heading_bound(tpl, grid)
+        assert bound is not None
+        w0, eps = bound
+        lo, hi = np.asarray(grid.origin), np.asarray(grid.upper)
+        a = rng.uniform(lo, hi, (5000, 2))
+        b = np.clip(a + rng.normal(0.0, 3.0, a.shape), lo, hi)
+        d = b - a
+        least = 0.5 * ((1.0 - eps) * np.linalg.norm(d, axis=1) - (d[:, 0] * w0.real + d[:, 1] * w0.imag))
+        assert np.all(streamline.chord_costs(a, b, tpl) >= least - 1e-12)
+        # a traced path's cost from any of its points on is at least the bound there
+        res = trace_paths(field, ws, a[:40], goal)
+        tracker = streamline._Bound(tpl, a[:40], np.zeros(40), grid)
+        for k, r in enumerate(res):
+            if not r.reached:
+                continue
+            rest = np.cumsum(segment_costs(r.points, tpl)[::-1])[::-1]  # from point i to the goal
+            tracker.last[k] = complex(*r.points[0])
+            assert rest[0] >= tracker.still_to_come(np.array([k]), complex(*goal))[0]
+    assert streamline.heading_bound(make_scenario("vortex:direction=ccw,strength=6", grid), grid) is None
+    calm = DriftTemplate.from_uv(grid, np.zeros(grid.shape), np.zeros(grid.shape), valid_from_s=0.0)
+    assert streamline.heading_bound(calm, grid) is None
+    wide = DriftTemplate.from_uv(grid, np.where(x < 48, 3.0, -1.0), np.full(grid.shape, 1.0), valid_from_s=0.0)
+    assert streamline.heading_bound(wide, grid) is None
+    small = GridSpec.square((10.0, 10.0), 1.0, (20, 20))  # a template that does not cover the map: wind 0 outside
+    part = DriftTemplate.from_uv(small, np.full(small.shape, 3.0), np.ones(small.shape), valid_from_s=0.0)
+    assert streamline.heading_bound(part, grid) is None
 
 
 # --------------------------------------------------------------------------- obstacles
