@@ -64,6 +64,8 @@ from pyamg.amg_core import gauss_seidel
 from scipy import ndimage
 from scipy.sparse.linalg import spsolve_triangular
 
+from .navigation import MAP_CACHE
+
 __all__ = [
     "CostToGo",
     "cost_to_go",
@@ -256,7 +258,8 @@ def cost_to_go(
     n_chain = [0, 0]
     if substeps > 0 and movers.size:
         usable = has_dir[movers] & ~stuck
-        room = _room(free, grid.shape, int(math.ceil(0.5 * substeps)) + 1)
+        reach = int(math.ceil(0.5 * substeps)) + 1
+        room = MAP_CACHE.get(ws, ("cost-to-go room", reach), lambda: _room(free, grid.shape, reach))
         for lo in range(0, movers.size, BLOCK_CELLS):
             block = slice(lo, lo + BLOCK_CELLS)  # views: the block's rows are written in place
             n_one, n_stepped = _characteristics(tables, free, target, room, movers[block], usable[block], goal_pt,

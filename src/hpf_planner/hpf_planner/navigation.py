@@ -13,9 +13,14 @@ free cell reaches the goal.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import logging
 import math
+import threading
+import weakref
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypedDict
 
@@ -42,6 +47,9 @@ __all__ = [
     "goal_distance_cells",
     "clamp_into_free",
     "drop_into_blocked",
+    "MapCache",
+    "MAP_CACHE",
+    "map_digest",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -52,6 +60,74 @@ LAUNCH_DIRECTIONS = 16
 PLATEAU_TOL = 1e-9
 #: Default step as a fraction of the cell size.
 STEP_FRACTION = 0.5
+
+
+_DIGESTS: dict[int, tuple[Any, str]] = {}  # id(occupied) -> (a weak reference to it, its digest)
+_DIGEST_LOCK = threading.Lock()
+
+
+def map_digest(ws: Workspace) -> str:
+    """The identity of a map: its grid and a digest of its obstacle cells.
+
+    A workspace's mask is a read-only copy, so the digest of one mask object is computed once (kept while the
+    object lives); another object with the same cells gets the same digest.
+    """
+    occ = ws.occupied
+    with _DIGEST_LOCK:
+        hit = _DIGESTS.get(id(occ))
+        if hit is not None and hit[0]() is occ and not occ.flags.writeable:
+            return hit[1]
+    h = hashlib.blake2b(digest_size=16)
+    h.update(repr((ws.grid, occ.shape)).encode())
+    h.update(np.packbits(occ).tobytes())
+    digest = h.hexdigest()
+    with _DIGEST_LOCK:
+        for key in [k for k, (ref, _) in _DIGESTS.items() if ref() is None]:
+            del _DIGESTS[key]
+        _DIGESTS[id(occ)] = (weakref.ref(occ), digest)
+    return digest
+
+
+class MapCache:
+    """Values derived from a map alone (and fixed arguments), kept for the next plans on the same map.
+
+    Keyed on :func:`map_digest` (grid and obstacle cells) and a name: a re-plan on the same map (a new template,
+    a new start) reuses them, a changed map computes them again. The ``entries`` most recently used are kept. The
+    values are shared: read-only arrays (``make``'s arrays are made read-only here).
+    """
+
+    def __init__(self, entries: int = 8) -> None:
+        self.entries = int(entries)
+        self._items: OrderedDict[tuple, Any] = OrderedDict()
+        self._lock = threading.Lock()
+        self.misses = 0
+
+    def get(self, ws: Workspace, name: tuple, make: Callable[[], Any]) -> Any:
+        """The value ``make()`` made for this map and ``name`` (made now if not kept)."""
+        key = (map_digest(ws), name)
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        value = make()
+        for part in value if isinstance(value, tuple) else (value,):
+            if isinstance(part, np.ndarray):
+                part.setflags(write=False)
+        with self._lock:
+            self.misses += 1
+            self._items[key] = value
+            while len(self._items) > self.entries:
+                self._items.popitem(last=False)
+        return value
+
+    def clear(self) -> None:
+        """Forget every kept value."""
+        with self._lock:
+            self._items.clear()
+
+
+#: The planner's map-derived tables (the tracer's room and free regions, the launch pursuit's clearance).
+MAP_CACHE = MapCache()
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,7 +32,7 @@ from hpf_common.workspace import Workspace
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from .navigation import clamp_into_free
+from .navigation import MAP_CACHE, clamp_into_free
 
 __all__ = ["resample", "pursuit_directions", "pure_pursuit_field", "launch_guidance", "LAUNCH_RADIUS_M",
            "LAUNCH_LOOKAHEAD_M"]
@@ -112,8 +112,10 @@ def _longest(path: np.ndarray, cells: np.ndarray, idx: np.ndarray, k: int, last:
 class _Clearance:
     """Lower bounds on the distance from points to any point of a blocked cell (an obstacle, or beyond the map).
 
-    The Euclidean distance transform runs on the box round ``points`` widened by ``reach_m`` (a blocked
-    cell farther out cannot matter to a segment shorter than that); a point's bound is its cell's
+    The Euclidean distance transform runs on the whole map (kept for the next plans on the same map), or on a
+    large map on the box round ``points`` widened by ``reach_m`` (a blocked cell farther out cannot matter to a
+    segment shorter than that; a bound from fewer blocked cells, never below the whole map's, so both show the
+    same segments clear: the sampled rule decides the rest); a point's bound is its cell's
     centre distance less the half diagonals of its own and the blocked cell, so it holds anywhere in
     the cell. Zero or less: no claim.
     """
@@ -121,10 +123,20 @@ class _Clearance:
     #: Bisections of a segment whose ends' balls do not span it, before its samples are tested.
     LEVELS = 3
 
+    #: Maps of at most this many cells get the transform of the whole map, kept for the next plans on the same map
+    #: (``navigation.MAP_CACHE``; float64, 8 bytes a cell); larger ones that of the box round the points.
+    WHOLE_MAP_CELLS = 1 << 22
+
     def __init__(self, ws: Workspace, points: np.ndarray, reach_m: float) -> None:
         grid = ws.grid
         self.ws = ws
         self.h = grid.resolution_m
+        if ws.occupied.size <= self.WHOLE_MAP_CELLS:
+            # the whole map with a ring of blocked cells round it (beyond the map: blocked): the distances to every
+            # blocked cell, a bound at least as tight as the box's (whose blocked cells are only those in the box)
+            self.lo = np.array([-1, -1])
+            self.dist = MAP_CACHE.get(ws, ("clearance",), lambda: _clearance(ws))
+            return
         rc = grid.cell_index(points)
         pad = int(math.ceil(reach_m / self.h)) + 2
         self.lo = rc.min(axis=0) - pad
@@ -172,6 +184,13 @@ class _Clearance:
         if todo.size:
             free[todo] = _segments_free(self.ws, starts[todo], seg[todo], samples)
         return free
+
+
+def _clearance(ws: Workspace) -> np.ndarray:
+    """:class:`_Clearance`'s bound on the whole map padded by one blocked cell (array index + 1)."""
+    blocked = np.pad(ws.occupied, 1, constant_values=True)
+    h = ws.grid.resolution_m
+    return ndimage.distance_transform_edt(~blocked, sampling=h) - math.sqrt(2.0) * h
 
 
 def _segments_free(ws: Workspace, starts: np.ndarray, seg: np.ndarray, n_s: int) -> np.ndarray:

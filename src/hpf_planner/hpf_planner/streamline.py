@@ -55,6 +55,7 @@ from typing_extensions import Unpack
 from .metrics import CALM_MPS, chord_costs
 from .navigation import (
     LAUNCH_DIRECTIONS,
+    MAP_CACHE,
     PLATEAU_TOL,
     STEP_FRACTION,
     PathOptions,
@@ -309,9 +310,8 @@ class _Tracer:
         self.h = ws.resolution_m
         self.ox, self.oy = float(grid.origin[0]), float(grid.origin[1])
         self.hi_x, self.hi_y = float(grid.upper[0]), float(grid.upper[1])
-        self.free = ws.free
+        self.free, self.n_free, cheb = MAP_CACHE.get(ws, ("tracer",), lambda: _map_tables(ws))
         self.free_flat = self.free.ravel()
-        self.n_free = int(self.free_flat.sum())
         self.v = guidance.potential
         self.v_flat = self.v.ravel()
         self.g = (guidance.direction[0] + 1j * guidance.direction[1]).ravel()
@@ -335,10 +335,7 @@ class _Tracer:
         self.longest = max(longest, step)
         self.stall_after = int(4 * max(self.h / step, 1.0)) + 4
         # a step may be long where no blocked cell (nor the map edge) is within its reach: chessboard distance
-        self.room = None
-        if self.longest > step:
-            cheb = ndimage.distance_transform_cdt(np.pad(self.free, 1), metric="chessboard")[1:-1, 1:-1]
-            self.room = np.maximum(cheb.ravel() - 1.0, 0.0) * self.h * (1.0 - 1e-9)
+        self.room = cheb if self.longest > step else None
         self._fallback: np.ndarray | None = None
         self._labels: np.ndarray | None = None
 
@@ -353,11 +350,15 @@ class _Tracer:
         low = np.minimum(f.astype(np.int64), self._lowest)
         t = f - low
         u = 1.0 - t
-        g = np.take(self.g, (low @ self._flat_of)[:, None] + self._corners)
+        g = self.g.take((low @ self._flat_of)[:, None] + self._corners)
         rows = g[:, 0::2] * u[:, :1] + g[:, 1::2] * t[:, :1]  # along x on the lower and the upper row
         d = rows[:, 0] * u[:, 1] + rows[:, 1] * t[:, 1]
         n = np.abs(d)
-        return np.where(n > 1e-12, d / np.maximum(n, 1e-12), 0.0)
+        out = d / np.maximum(n, 1e-12)
+        vanish = ~(n > 1e-12)
+        if np.count_nonzero(vanish):  # (count_nonzero: the cheapest test on a few paths' arrays)
+            out[vanish] = 0.0
+        return out
 
     def cells(self, z: np.ndarray) -> np.ndarray:
         """Cell (column, row) of points z, shape (n, 2) (unclipped: -1 or n outside)."""
@@ -399,17 +400,17 @@ class _Tracer:
     def connected(self, flat: np.ndarray) -> np.ndarray:
         """Whether the free cells ``flat`` join the goal's free region (face neighbours)."""
         if self._labels is None:
-            self._labels = ndimage.label(self.free)[0].ravel()
+            self._labels = MAP_CACHE.get(self.ws, ("labels",), lambda: ndimage.label(self.free)[0].ravel())
         return self._labels[flat] == self._labels[self.goal_flat]
 
     def arrived(self, z: np.ndarray, flat: np.ndarray, dist: np.ndarray) -> np.ndarray:
         """In the goal cell, or within the radius (``dist``: from the goal) with a clear straight segment to it."""
         out = flat == self.goal_flat
         check = dist <= self.radius
-        if not check.any():
+        if not np.count_nonzero(check):
             return out
         check &= ~out
-        if np.any(check):
+        if np.count_nonzero(check):
             a = np.stack([z[check].real, z[check].imag], axis=1)
             out[check] = segments_clear(self.ws, a, np.broadcast_to(self.goal_xy, a.shape))
         return out
@@ -469,23 +470,24 @@ class _Tracer:
                 break
             dist = np.abs(za - self.goal)
             done = self.arrived(za, fa, dist)
-            if done.any():
+            n_done = int(np.count_nonzero(done))
+            if n_done:
                 arrived.append(act[done])
-                n_reached += int(np.count_nonzero(done))
+                n_reached += n_done
                 leave(~done, 1)
             # the bound: once a path arrived, at every arrival and every PRUNE_EVERY steps (the rays' costs so far
             # grow between arrivals)
-            if bound is not None and n_reached and self.PRUNE and (done.any() or it % self.PRUNE_EVERY == 0
+            if bound is not None and n_reached and self.PRUNE and (n_done or it % self.PRUNE_EVERY == 0
                                                                    or act.size == 0):
                 keep = self._prune(bound, status, act, log_id, log_z, arrived)
-                if not keep.all():
+                if np.count_nonzero(keep) < keep.size:
                     leave(keep, None)
             if act.size == 0:
                 break
             best_v, since, span, n_steps, n_guards = state
             n_steps += 1
             z_new, f_new, ok, length, turn = self._step(za, fa, span, since, va, dist)
-            if not ok.all():
+            if np.count_nonzero(ok) < ok.size:
                 gi = np.flatnonzero(~ok)
                 nxt = self.descend(fa[gi])
                 stuck = nxt < 0
@@ -494,7 +496,7 @@ class _Tracer:
                 z_new[mv] = self.ox + (nc % nx + 0.5) * self.h + 1j * (self.oy + (nc // nx + 0.5) * self.h)
                 length[mv] = self.step
                 n_guards[mv] += 1
-                if stuck.any():
+                if np.count_nonzero(stuck):
                     moving = np.ones(act.size, dtype=bool)
                     moving[gi[stuck]] = False
                     z_new, f_new, length, turn = z_new[moving], f_new[moving], length[moving], turn[moving]
@@ -505,12 +507,14 @@ class _Tracer:
             log_len.append(length)
             vv = self.v_flat[f_new]
             better = vv < best_v
-            state[0] = np.where(better, vv, best_v)
-            state[1] = np.where(better, 0, since + 1)
+            state[0] = np.minimum(vv, best_v)  # vv where better (V is never NaN)
+            since = since + 1
+            since[better] = 0
+            state[1] = since
             # the next step: twice as long where this one turned by less than a quarter of the tolerance
-            # (the gap grows with the square of the length), as long where it turned more
+            # (the gap grows with the square of the length), as long where it turned more (1 + grow: 2.0 or 1.0)
             grow = 4.0 * turn <= CURVE_TOLERANCE_CELLS * self.h
-            state[2] = np.minimum(np.maximum(np.where(grow, 2.0, 1.0) * length, self.step), self.longest)
+            state[2] = np.minimum(np.maximum(np.add(1.0, grow) * length, self.step), self.longest)
             za, fa, va = z_new, f_new, vv
         else:
             if act.size:
@@ -549,21 +553,27 @@ class _Tracer:
         step, nx = self.step, self.nx
         k1 = self.sample(za)
         src = va >= 1.0  # the point source: leave along the cell's own direction, short steps
+        n_src = np.count_nonzero(src)
         if self.room is not None:
             length = np.minimum(np.minimum(span, self.room[fa]), np.maximum(dist - self.radius, step))
-            length = np.where(src | (length < step), step, length)
+            length = np.maximum(length, step)  # at least a plain step, a plain one from the source
+            if n_src:
+                length[src] = step
         else:
             length = np.full(za.shape, step)
         q = za + 0.5 * length * k1
         long_ = length > step
-        k2 = self.sample(q) if long_.all() else np.where(self.inside(q), self.sample(q), 0.0)
-        if src.any():
+        if np.count_nonzero(long_) == long_.size:
+            k2 = self.sample(q)
+        else:
+            k2 = np.where(self.inside(q), self.sample(q), 0.0)
+        if n_src:
             k2[src] = self.g[fa[src]]
         gap = np.abs(k2 - k1)
         tol = CURVE_TOLERANCE_CELLS * self.h
         for _ in range(_MAX_HALVINGS):
             sharp = long_ & (length * gap > tol)
-            if not sharp.any():
+            if not np.count_nonzero(sharp):
                 break
             length[sharp] = np.maximum(0.5 * length[sharp], step)
             q_s = za[sharp] + 0.5 * length[sharp] * k1[sharp]
@@ -572,7 +582,7 @@ class _Tracer:
             long_ = length > step
         else:  # still too sharp after the halvings: a plain step there
             sharp = long_ & (length * gap > tol)
-            if sharp.any():
+            if np.count_nonzero(sharp):
                 length[sharp] = step
                 q_s = za[sharp] + 0.5 * step * k1[sharp]
                 k2[sharp] = np.where(self.inside(q_s), self.sample(q_s), 0.0)
@@ -582,7 +592,7 @@ class _Tracer:
         z_new = za + length * k2
         cell = self.cells(z_new)
         ok = (np.abs(k2) > 0.5) & (since <= self.stall_after)
-        if long_.all():  # no blocked cell nor the map edge within reach of any: no guard
+        if np.count_nonzero(long_) == long_.size:  # no blocked cell nor the map edge within reach of any: no guard
             return z_new, cell @ self._flat_of, ok, length, turn
         ci, cj = cell[:, 0], cell[:, 1]
         oi, oj = fa % nx, fa // nx
@@ -627,6 +637,17 @@ class _Tracer:
             xy = np.stack([path.real, path.imag], axis=1)
             out.append(PathResult(xy, bool(status[i] == 1), names[int(status[i])], int(steps[i]), int(guards[i])))
         return out
+
+
+def _map_tables(ws: Workspace) -> tuple[np.ndarray, int, np.ndarray]:
+    """The tracer's tables of a map (kept in ``MAP_CACHE``): free cells, their count, each cell's room.
+
+    The room for a step without guard: ``(d - 1) h`` shrunk by 1e-9, d the chessboard distance to a blocked cell or
+    the map edge.
+    """
+    free = ws.free
+    cheb = ndimage.distance_transform_cdt(np.pad(free, 1), metric="chessboard")[1:-1, 1:-1]
+    return free, int(np.count_nonzero(free)), np.maximum(cheb.ravel() - 1.0, 0.0) * ws.resolution_m * (1.0 - 1e-9)
 
 
 def _pairs(z: np.ndarray) -> np.ndarray:

@@ -15,8 +15,12 @@ from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.workspace import Workspace
 from hpf_planner.pursuit import launch_guidance, pure_pursuit_field, pursuit_directions, resample
+from hpf_planner.navigation import MAP_CACHE
 from hpf_planner.walls import clamp_into_free
+from scipy import ndimage
 from scipy.spatial import cKDTree
+
+from hpf_planner import pursuit
 
 
 def _reference_directions(path: np.ndarray, ws: Workspace, cells: np.ndarray, lookahead_m: float) -> np.ndarray:
@@ -58,9 +62,13 @@ def _world(seed: int, fraction: float) -> tuple[Workspace, np.ndarray]:
     return Workspace(grid, occ), path
 
 
+@pytest.mark.parametrize("whole_map", [True, False])  # the kept transform of the whole map, or the box's (large maps)
 @pytest.mark.parametrize("seed, fraction, lookahead_m", [(1, 0.02, 40.0), (2, 0.08, 40.0), (3, 0.08, 15.0),
                                                           (4, 0.0, 40.0)])
-def test_carrots_equal_the_sampled_rule(seed: int, fraction: float, lookahead_m: float) -> None:
+def test_carrots_equal_the_sampled_rule(seed: int, fraction: float, lookahead_m: float, whole_map: bool,
+                                        monkeypatch) -> None:
+    if not whole_map:
+        monkeypatch.setattr(pursuit._Clearance, "WHOLE_MAP_CELLS", 0)
     ws, path = _world(seed, fraction)
     dense, _ = resample(path, ws.resolution_m)
     cells = ws.grid.points()
@@ -108,3 +116,27 @@ def test_pure_pursuit_field_equals_the_sampled_rule() -> None:
     ref = _reference_directions(dense, ws, ws.grid.points(), 30.0)
     ref[ws.occupied.ravel()] = 0.0
     assert np.array_equal(field.direction, ref.T.reshape(2, *ws.grid.shape))
+
+
+def test_the_kept_clearance_follows_the_map() -> None:
+    """The whole map's distance transform is kept for the next plans on the same map and made again for another one
+    (a cell blocked or freed): the carrots stay those of the sampled rule on each map, in any order."""
+    ws_a, path = _world(7, 0.05)
+    occ = ws_a.occupied.copy()
+    occ[10:14, 40:70] = True  # a wall across the path's first stretch
+    occ[tuple(np.clip(ws_a.grid.cell_index(path), 0, np.asarray(occ.shape) - 1).T)] = False
+    ws_b = Workspace(ws_a.grid, occ)
+    dense, _ = resample(path, ws_a.resolution_m)
+    cells = ws_a.grid.points()
+    refs = {id(w): _reference_directions(dense, w, cells, 40.0) for w in (ws_a, ws_b)}
+    assert not np.array_equal(refs[id(ws_a)], refs[id(ws_b)])
+    MAP_CACHE.clear()
+    for ws in (ws_a, ws_b, ws_a, Workspace(ws_b.grid, ws_b.occupied.copy()), ws_b):
+        got, _, _ = pursuit_directions(dense, ws, cells, 40.0)
+        ref = refs[id(ws_a)] if np.array_equal(ws.occupied, ws_a.occupied) else refs[id(ws_b)]
+        assert np.array_equal(got, ref)
+        kept = pursuit._Clearance(ws, cells, 10.0).dist
+        fresh = ndimage.distance_transform_edt(~np.pad(ws.occupied, 1, constant_values=True),
+                                               sampling=ws.resolution_m) - np.sqrt(2.0) * ws.resolution_m
+        assert np.array_equal(kept, fresh) and not kept.flags.writeable
+    assert MAP_CACHE.misses >= 2

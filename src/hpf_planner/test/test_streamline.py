@@ -27,6 +27,7 @@ from hpf_common.workspace import Workspace
 from hpf_planner.breakaway import BreakawayOptions, plan_breakaway
 from hpf_planner.cost_to_go import ground_speed
 from hpf_planner.metrics import segment_costs
+from hpf_planner.navigation import MAP_CACHE, MapCache, map_digest
 from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths, segments_clear
 from hpf_planner.policies import PolicySolver
 from hpf_planner.solver import SolverOptions, solve_potential
@@ -312,3 +313,44 @@ def test_bad_input_raises_like_the_integrator(drift_field) -> None:
         trace_paths(field, ws, np.array([start, (math.nan, 1.0)]), goal)
     short = trace_path(field, ws, start + 3.0, goal, max_steps=3)
     assert short.status == "max-steps" and not short.reached and short.steps == 3
+
+
+def test_the_map_cache_is_keyed_on_the_map() -> None:
+    """MapCache: a value is made once per map (grid and obstacle cells) and name, again for a changed map."""
+    grid = GridSpec.square((0.0, 0.0), 1.0, (30, 40))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[10:12, 5:30] = True
+    ws_a = Workspace(grid, occ)
+    occ[20, 20] = True
+    ws_b = Workspace(grid, occ)
+    made: list[str] = []
+    cache = MapCache(entries=4)
+
+    def get(ws: Workspace, tag: str) -> np.ndarray:
+        return cache.get(ws, ("t",), lambda: made.append(tag) or np.array(ws.occupied.sum()))
+
+    assert get(ws_a, "a") == 50 and get(ws_a, "a2") == 50 and made == ["a"]
+    assert get(ws_b, "b") == 51 and made == ["a", "b"]  # one cell more: another map
+    assert get(Workspace(grid, ws_a.occupied.copy()), "a3") == 50 and made == ["a", "b"]  # the same cells
+    other = GridSpec.square((1.0, 0.0), 1.0, (30, 40))  # the same cells elsewhere: another map
+    assert map_digest(Workspace(other, ws_a.occupied)) != map_digest(ws_a)
+    assert cache.get(ws_a, ("u",), lambda: 7) == 7 and len(made) == 2
+
+
+def test_the_tracer_follows_a_changed_map(drift_field) -> None:
+    """The tracer's kept tables (room for long steps, free regions) are made again when the map changes: paths
+    traced after another map equal those traced with nothing kept."""
+    ws, field, drift, start, goal = drift_field
+    occ = ws.occupied.copy()
+    occ[20:24, 30:70] = True  # a wall the base map does not have
+    ws_b = Workspace(ws.grid, occ)
+    starts = _random_starts(ws_b, 40, 8)
+    MAP_CACHE.clear()
+    fresh = trace_paths(field, ws_b, starts, goal)
+    MAP_CACHE.clear()
+    on_a = trace_paths(field, ws, starts, goal)  # the tables of the base map kept
+    after = trace_paths(field, ws_b, starts, goal)
+    assert any(not np.array_equal(a.points, b.points) for a, b in zip(on_a, fresh))
+    for a, b in zip(fresh, after):
+        assert a.status == b.status and a.steps == b.steps and np.array_equal(a.points, b.points)
+    assert all(not np.any(ws_b.occupied[tuple(ws_b.grid.cell_index(r.points).T)]) for r in after if r.reached)
