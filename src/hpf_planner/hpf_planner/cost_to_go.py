@@ -243,10 +243,9 @@ def cost_to_go(
     free = ws.free.ravel()
     n_all = free.size
     has_dir = (np.sum(direction * direction, axis=0) > _MIN_DIRECTION**2) & free
-    target = _target_cells(grid, goal_pt, radius) & free
-    target[int(np.ravel_multi_index(goal_cell, grid.shape))] = True
     order, rank = _sweep_order(free, field.potential.ravel())
-    movers = np.flatnonzero(free & ~target).astype(rank.dtype, copy=False)
+    geometry = _Geometry.of(ws, goal_pt, goal_cell, radius, substeps, rank.dtype)
+    target, movers = geometry.target, geometry.movers
     own = rank[movers]
     stuck = _no_lower_neighbour(rank, grid.shape, movers)
     tables = _Tables(grid, direction, wind, has_dir, rank, field.potential.ravel(), airspeed_mps)
@@ -262,8 +261,10 @@ def cost_to_go(
         room = MAP_CACHE.get(ws, ("cost-to-go room", reach), lambda: _room(free, grid.shape, reach))
         for lo in range(0, movers.size, BLOCK_CELLS):
             block = slice(lo, lo + BLOCK_CELLS)  # views: the block's rows are written in place
-            n_one, n_stepped = _characteristics(tables, free, target, room, movers[block], usable[block], goal_pt,
-                                                radius, substeps, (cidx[block], cw[block], rhs[block], done[block]))
+            pos, static = geometry.block(lo, tables, room)
+            n_one, n_stepped = _characteristics(tables, free, target, static, movers[block], usable[block], goal_pt,
+                                                radius, substeps, (cidx[block], cw[block], rhs[block], done[block]),
+                                                pos)
             n_chain[0] += n_one
             n_chain[1] += n_stepped
         del room, usable
@@ -320,6 +321,62 @@ def cost_to_go(
         seconds=seconds,
         status=status,
     )
+
+
+class _Geometry:
+    """What the cost-to-go of one map and target needs that no field or wind changes (kept in ``MAP_CACHE``).
+
+    The target cells, the movers (the other free cells, in flat order) and per block of ``BLOCK_CELLS`` movers
+    their array-order indices and the part of the one-step test that is the map's: no blocked cell nor the map edge
+    within reach (``room``), the goal farther than the target radius plus the characteristic and its stencil. A
+    re-plan on the same map and goal (a new template) reads them; maps above ``KEEP_CELLS`` cells compute them
+    each time (the same numbers).
+    """
+
+    #: Maps of at most this many cells keep their geometry (about 22 bytes a cell in 2-D).
+    KEEP_CELLS = 1 << 21
+
+    def __init__(self, grid: GridSpec, free: np.ndarray, goal: np.ndarray, goal_cell: tuple[int, ...],
+                 radius: float, substeps: int, index: np.dtype) -> None:
+        self.grid = grid
+        self.goal, self.radius, self.substeps = goal, radius, substeps
+        target = _target_cells(grid, goal, radius) & free
+        target[int(np.ravel_multi_index(goal_cell, grid.shape))] = True
+        self.target = target
+        self.movers = np.flatnonzero(free & ~target).astype(index, copy=False)
+        target.setflags(write=False)
+        self.movers.setflags(write=False)
+        self._blocks: dict[tuple[int, int], tuple[list[np.ndarray], np.ndarray]] = {}  # (lo, block size) ->
+
+    @classmethod
+    def of(cls, ws: Workspace, goal: np.ndarray, goal_cell: tuple[int, ...], radius: float, substeps: int,
+           index: np.dtype) -> "_Geometry":
+        def make() -> _Geometry:
+            return cls(ws.grid, ws.free.ravel(), goal, goal_cell, radius, substeps, index)
+        if ws.occupied.size > cls.KEEP_CELLS:
+            return make()
+        name = ("cost-to-go geometry", tuple(goal.tolist()), goal_cell, float(radius), int(substeps), str(index))
+        return MAP_CACHE.get(ws, name, make)
+
+    def block(self, lo: int, tab: "_Tables", room: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """The movers ``lo`` .. ``lo + BLOCK_CELLS``: their array-order indices and the map's part of the one-step test.
+
+        ``room``: :func:`_room`'s mask for the characteristics' reach.
+        """
+        hit = self._blocks.get((lo, BLOCK_CELLS))
+        if hit is not None:
+            return hit
+        cells = self.movers[lo: lo + BLOCK_CELLS]
+        pos = tab.axes_of(cells)
+        length = 0.5 * self.substeps  # cells
+        g = self.goal
+        dist_goal = np.sqrt(sum((p * tab.h + tab.grid.origin[tab.ndim - 1 - a] + 0.5 * tab.h - g[tab.ndim - 1 - a])
+                                ** 2 for a, p in enumerate(pos)))
+        static = room[cells] & (dist_goal > self.radius + (length + 2.0) * tab.h)
+        for arr in (*pos, static):
+            arr.setflags(write=False)
+        self._blocks[(lo, BLOCK_CELLS)] = (pos, static)
+        return pos, static
 
 
 def _target_cells(grid: GridSpec, goal: np.ndarray, radius: float) -> np.ndarray:
@@ -542,10 +599,13 @@ def _characteristics(
     radius: float,
     substeps: int,
     out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    pos: list[np.ndarray],
 ) -> tuple[int, int]:
     """The characteristics of the ``usable`` ones of ``cells``; the counts of one-step and stepped ones.
 
-    ``out`` = (corner indices, weights, numbers, done): the rows of ``cells``, written in place.
+    ``out`` = (corner indices, weights, numbers, done): the rows of ``cells``, written in place. ``room``: per cell
+    of ``cells``, no blocked cell, map edge nor target within reach (:meth:`_Geometry.block`); ``pos``: their
+    array-order indices.
 
     First the one-step characteristics: where no blocked cell, map edge or target cell is within reach
     of a cell and the field turns by less than ``STRAIGHT_TOLERANCE_CELLS`` over the characteristic
@@ -558,11 +618,7 @@ def _characteristics(
     """
     cidx, cw, rhs, done = out
     length = 0.5 * substeps  # cells
-    pos = tab.axes_of(cells)
-    dist_goal = np.sqrt(sum((p * tab.h + tab.grid.origin[tab.ndim - 1 - a] + 0.5 * tab.h - goal[tab.ndim - 1 - a])
-                            ** 2 for a, p in enumerate(pos)))
-    one = usable & room[cells] & (dist_goal > radius + (length + 2.0) * tab.h) & (tab.v[cells] < 1.0)
-    del dist_goal
+    one = usable & room & (tab.v[cells] < 1.0)
     k1 = [np.take(col, cells) for col in tab.dir]
     vals = tab.sample([p + 0.5 * length * k for p, k in zip(pos, k1)], wind=True)
     k2, norm = _unit(vals[: tab.ndim])

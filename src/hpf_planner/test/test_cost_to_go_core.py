@@ -213,3 +213,40 @@ def test_one_step_characteristics_match_the_stepped_ones(monkeypatch) -> None:
                         (fast.time_s, stepped.time_s, 1.0 / 15.0)):
         rel = np.abs(a[ok] - b[ok]) / np.maximum(b[ok], scale)
         assert np.median(rel) <= 1e-3 and np.quantile(rel, 0.99) <= 1e-2, (np.median(rel), np.quantile(rel, 0.99))
+
+
+def test_the_kept_geometry_follows_the_map_and_the_goal() -> None:
+    """The map's part of the cost-to-go (targets, movers, the one-step room; navigation.MAP_CACHE) is made again when
+    the map or the goal changes: every map computed after another equals the map computed with nothing kept."""
+    from hpf_planner.navigation import MAP_CACHE
+    from hpf_planner.solver import SolverOptions, solve_potential
+
+    from hpf_planner import navigation
+
+    grid = GridSpec.square((0.0, 0.0), 1.0, (40, 48))
+    occ_a = np.zeros(grid.shape, dtype=bool)
+    occ_a[15:25, 18:28] = True
+    occ_b = occ_a.copy()
+    occ_b[30:33, 5:30] = True  # a wall more
+    drift = DriftTemplate.from_uv(grid, np.full(grid.shape, 3.0), np.full(grid.shape, 1.0), valid_from_s=0.0)
+    start = np.array([4.5, 4.5])
+    cases = []
+    for occ in (occ_a, occ_b):
+        ws = Workspace(grid, occ)
+        for goal in (np.array([43.5, 36.5]), np.array([40.5, 10.5])):
+            field = navigation.guidance_field(ws, solve_potential(ws, drift, start, goal, SolverOptions()))
+            cases.append((ws, field, goal))
+
+    def run(ws: Workspace, field: GuidanceField, goal: np.ndarray):
+        return cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
+
+    fresh = []
+    for case in cases:
+        MAP_CACHE.clear()
+        fresh.append(run(*case))
+    MAP_CACHE.clear()
+    for k in (0, 1, 2, 3, 2, 0, 3, 1):
+        got = run(*cases[k])
+        for name in ("cost", "length_m", "time_s", "reachable"):
+            assert np.array_equal(getattr(got, name), getattr(fresh[k], name)), (k, name)
+    assert not np.array_equal(fresh[0].cost, fresh[2].cost) and not np.array_equal(fresh[0].cost, fresh[1].cost)

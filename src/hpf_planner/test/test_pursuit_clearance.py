@@ -14,8 +14,8 @@ import pytest
 from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.workspace import Workspace
-from hpf_planner.pursuit import launch_guidance, pure_pursuit_field, pursuit_directions, resample
 from hpf_planner.navigation import MAP_CACHE
+from hpf_planner.pursuit import launch_guidance, pure_pursuit_field, pursuit_directions, resample
 from hpf_planner.walls import clamp_into_free
 from scipy import ndimage
 from scipy.spatial import cKDTree

@@ -27,8 +27,15 @@ from hpf_common.workspace import Workspace
 from hpf_planner.breakaway import BreakawayOptions, plan_breakaway
 from hpf_planner.cost_to_go import ground_speed
 from hpf_planner.metrics import segment_costs
-from hpf_planner.navigation import MAP_CACHE, MapCache, map_digest
-from hpf_planner.navigation import guidance_field, integrate_path, integrate_paths, segments_clear
+from hpf_planner.navigation import (
+    MAP_CACHE,
+    MapCache,
+    guidance_field,
+    integrate_path,
+    integrate_paths,
+    map_digest,
+    segments_clear,
+)
 from hpf_planner.policies import PolicySolver
 from hpf_planner.solver import SolverOptions, solve_potential
 from hpf_planner.streamline import trace_path, trace_paths
