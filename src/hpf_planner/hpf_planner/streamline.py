@@ -425,9 +425,9 @@ class _Tracer:
     def run(self, pts: np.ndarray, limit: int, bound: _Bound | None = None) -> list[PathResult]:
         """Trace from every start; with ``bound``, drop paths that cannot be the cheapest (status ``"pruned"``).
 
-        The running paths' state is held compacted (one entry per running path, in start order): point, cell,
-        V there, lowest V so far, steps since it fell, next step length, step and guard counts; a path that
-        ends leaves it, its counts written back.
+        A dropped path's points are its start only. The running paths' state is held compacted (one entry per
+        running path, in start order): point, cell, V there, lowest V so far, steps since it fell, next step
+        length, step and guard counts; a path that ends leaves it, its counts written back.
         """
         n = pts.shape[0]
         nx = self.nx
@@ -628,6 +628,9 @@ class _Tracer:
             z0 = complex(pts[i, 0], pts[i, 1])
             if status[i] in (2, 3):
                 out.append(PathResult(pts[i][None].copy(), False, names[int(status[i])], 0, 0))
+                continue
+            if status[i] == 5:  # a dropped ray: only its status is read (trace_path keeps an arrived path)
+                out.append(PathResult(pts[i][None].copy(), False, "pruned", int(steps[i]), int(guards[i])))
                 continue
             ends = zs[bounds[i]:bounds[i + 1]]
             k = ks[bounds[i]:bounds[i + 1]]
