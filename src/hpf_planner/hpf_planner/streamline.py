@@ -22,9 +22,15 @@ a few hundred vectorised steps instead of thousands:
   the fixed-step integrator and everything that walks along it (pass times, breakaway tests,
   progress, pursuit) sees the same path.
 
-* Branch and bound over the launch fan. U (eq. 2) only grows along a path, so a ray whose cost so
-  far exceeds the whole cost of a path that already arrived cannot be the one kept; it is dropped
-  (every ``_Tracer.PRUNE_EVERY`` steps). The rays are compared by the cost of their steps' chords.
+* Branch and bound over the launch fan. U (eq. 2) only grows along a path, by at least a bound on
+  what is still to come (:func:`heading_bound`: where every wind of the template lies within 60 deg
+  of one heading w0, a chord of length ds and displacement D costs at least 0.5 ((1 - eps) ds - D.w0),
+  so the rest of a path at least that with D to the goal; scored by length, the distance to the
+  goal), so a ray whose cost so far plus that bound exceeds the whole cost of a path that already
+  arrived cannot be the one kept; it is dropped (at every arrival and every ``_Tracer.PRUNE_EVERY``
+  steps after the first). The rays are compared by the cost of their steps' chords. The bound
+  drops the rays that go round the other side of an obstacle as soon as the best one arrives
+  (the re-plan benchmark at 256^2: 154 lockstep steps instead of 240).
 
 With ``max_step_m = step_m`` the tracer is the fixed-step integrator (the same points to 1e-9 m,
 test_streamline); with the adaptive step its paths stay within a third of a cell of that
@@ -39,15 +45,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hpf_common.grid import GridSpec
 from hpf_common.guidance import GuidanceField
 from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 from scipy import ndimage
 from typing_extensions import Unpack
 
-from .metrics import chord_costs
+from .metrics import CALM_MPS, chord_costs
 from .navigation import (
     LAUNCH_DIRECTIONS,
+    MAP_CACHE,
     PLATEAU_TOL,
     STEP_FRACTION,
     PathOptions,
@@ -110,7 +118,8 @@ def trace_path(guidance: GuidanceField, workspace: Workspace, start: object, goa
     batch = np.vstack([p0, fan])
     tracer, limit = _tracer(guidance, workspace, batch, goal, target_radius_m, step_m, max_steps, max_step_m)
     # a ray's path is scored from the start: its first segment, the start to the ray's end, counts
-    bound = _Bound(drift, batch, np.concatenate([[0.0], _segment_costs(drift, np.repeat(p0, fan.shape[0], 0), fan)]))
+    bound = _Bound(drift, batch, np.concatenate([[0.0], _segment_costs(drift, np.repeat(p0, fan.shape[0], 0), fan)]),
+                   grid)
     results = tracer.run(batch, limit, bound)
     base = results[0]
     if base.status == "unreachable":
@@ -143,11 +152,16 @@ class _Bound:
     last segment to the goal included: the score the fan's paths are compared by.
     """
 
-    def __init__(self, drift: DriftTemplate | None, starts: np.ndarray, prefix: np.ndarray) -> None:
+    def __init__(self, drift: DriftTemplate | None, starts: np.ndarray, prefix: np.ndarray,
+                 grid: GridSpec | None = None) -> None:
         self.drift = drift
         self.total = np.asarray(prefix, dtype=np.float64).copy()
         self.last = starts[:, 0] + 1j * starts[:, 1]
         self.seen = 0  # log entries summed so far
+        # the cost still to come from a point is at least ``heading_bound``'s 0.5 ((1 - eps) |D| - D.w0) (D: to the
+        # goal); without drift (scored by length) at least |D|; without a bound 0
+        self.heading: tuple[complex, float] | None = (0j, -1.0) if drift is None else (
+            heading_bound(drift, grid) if grid is not None else None)
 
     def add(self, log_id: list[np.ndarray], log_z: list[np.ndarray]) -> None:
         """Add the cost of every step logged since the last call (its chord: Fc at the midpoint times its length)."""
@@ -171,6 +185,54 @@ class _Bound:
             seg = _segment_costs(self.drift, np.stack([a.real, a.imag], axis=1),
                                  np.broadcast_to([goal.real, goal.imag], (a.size, 2)))
             self.total[ids[gap]] += seg
+
+    def still_to_come(self, ids: np.ndarray, goal: complex) -> np.ndarray:
+        """A lower bound on the cost of any path from the paths ``ids``' last points to ``goal`` (0 without one).
+
+        With :func:`heading_bound`'s (w0, eps) every chord costs at least 0.5 ((1 - eps) length - D.w0) (D its
+        displacement), so a path's rest at least 0.5 ((1 - eps) |D| - D.w0) with D to the goal (its length is
+        at least |D|); scored by length (eps = -1, w0 = 0) at least |D|. Shrunk by 1e-6 for the sums' rounding.
+        """
+        if self.heading is None or ids.size == 0:
+            return np.zeros(ids.size)
+        w0, eps = self.heading
+        d = goal - self.last[ids]
+        lb = 0.5 * ((1.0 - eps) * np.abs(d) - (d.real * w0.real + d.imag * w0.imag))
+        return np.maximum(lb, 0.0) * (1.0 - 1e-6)
+
+
+def heading_bound(drift: DriftTemplate, grid: GridSpec) -> tuple[complex, float] | None:
+    """(w0, eps) with |w/|w| - w0| <= eps for every wind ``drift.sample`` can return on ``grid``'s extent, or None.
+
+    The sampled wind is a convex combination of the template's cell values (bilinear weights), zero outside its
+    extent. When every cell value lies in the cone of half-angle theta <= 60 deg round the unit w0 (their mean's
+    direction) and is not calm there (its speed times cos theta above ``CALM_MPS``), so does every combination,
+    and eq. 3's Fc ds of a chord of length ds and displacement D, 0.5 (ds - D.w/|w|), is at least
+    0.5 ((1 - eps) ds - D.w0) with eps = 2 sin(theta / 2) <= 1. None (no bound) where a wind can be calm, the
+    cone is wider, the template is not 2-D or does not cover the grid's extent.
+    """
+    tg = drift.grid
+    if tg.ndim != 2 or grid.ndim != 2:
+        return None
+    corners = np.array([grid.origin, grid.upper, [grid.origin[0], grid.upper[1]], [grid.upper[0], grid.origin[1]]],
+                       dtype=np.float64)
+    if not np.all(tg.contains(corners)):
+        return None
+    cx, cy = (np.asarray(c, dtype=np.float64).ravel() for c in drift.components)
+    mx, my = float(cx.sum()), float(cy.sum())
+    norm = math.hypot(mx, my)
+    if not norm > 0:
+        return None
+    ux, uy = mx / norm, my / norm
+    speed = np.sqrt(cx * cx + cy * cy)
+    along = cx * ux + cy * uy
+    if not float(speed.min()) > 0:
+        return None
+    cos_min = float(np.min(along / speed))
+    if not (cos_min >= 0.5 and float(speed.min()) * cos_min > 2.0 * CALM_MPS):
+        return None
+    eps = math.sqrt(max(2.0 - 2.0 * cos_min, 0.0)) + 1e-9
+    return (complex(ux, uy), eps) if eps < 1.0 else None
 
 
 def _chord_points(a: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -248,9 +310,8 @@ class _Tracer:
         self.h = ws.resolution_m
         self.ox, self.oy = float(grid.origin[0]), float(grid.origin[1])
         self.hi_x, self.hi_y = float(grid.upper[0]), float(grid.upper[1])
-        self.free = ws.free
+        self.free, self.n_free, cheb = MAP_CACHE.get(ws, ("tracer",), lambda: _map_tables(ws))
         self.free_flat = self.free.ravel()
-        self.n_free = int(self.free_flat.sum())
         self.v = guidance.potential
         self.v_flat = self.v.ravel()
         self.g = (guidance.direction[0] + 1j * guidance.direction[1]).ravel()
@@ -274,10 +335,7 @@ class _Tracer:
         self.longest = max(longest, step)
         self.stall_after = int(4 * max(self.h / step, 1.0)) + 4
         # a step may be long where no blocked cell (nor the map edge) is within its reach: chessboard distance
-        self.room = None
-        if self.longest > step:
-            cheb = ndimage.distance_transform_cdt(np.pad(self.free, 1), metric="chessboard")[1:-1, 1:-1]
-            self.room = np.maximum(cheb.ravel() - 1.0, 0.0) * self.h * (1.0 - 1e-9)
+        self.room = cheb if self.longest > step else None
         self._fallback: np.ndarray | None = None
         self._labels: np.ndarray | None = None
 
@@ -292,11 +350,15 @@ class _Tracer:
         low = np.minimum(f.astype(np.int64), self._lowest)
         t = f - low
         u = 1.0 - t
-        g = np.take(self.g, (low @ self._flat_of)[:, None] + self._corners)
+        g = self.g.take((low @ self._flat_of)[:, None] + self._corners)
         rows = g[:, 0::2] * u[:, :1] + g[:, 1::2] * t[:, :1]  # along x on the lower and the upper row
         d = rows[:, 0] * u[:, 1] + rows[:, 1] * t[:, 1]
         n = np.abs(d)
-        return np.where(n > 1e-12, d / np.maximum(n, 1e-12), 0.0)
+        out = d / np.maximum(n, 1e-12)
+        vanish = ~(n > 1e-12)
+        if np.count_nonzero(vanish):  # (count_nonzero: the cheapest test on a few paths' arrays)
+            out[vanish] = 0.0
+        return out
 
     def cells(self, z: np.ndarray) -> np.ndarray:
         """Cell (column, row) of points z, shape (n, 2) (unclipped: -1 or n outside)."""
@@ -338,31 +400,34 @@ class _Tracer:
     def connected(self, flat: np.ndarray) -> np.ndarray:
         """Whether the free cells ``flat`` join the goal's free region (face neighbours)."""
         if self._labels is None:
-            self._labels = ndimage.label(self.free)[0].ravel()
+            self._labels = MAP_CACHE.get(self.ws, ("labels",), lambda: ndimage.label(self.free)[0].ravel())
         return self._labels[flat] == self._labels[self.goal_flat]
 
     def arrived(self, z: np.ndarray, flat: np.ndarray, dist: np.ndarray) -> np.ndarray:
         """In the goal cell, or within the radius (``dist``: from the goal) with a clear straight segment to it."""
         out = flat == self.goal_flat
         check = dist <= self.radius
-        if not check.any():
+        if not np.count_nonzero(check):
             return out
         check &= ~out
-        if np.any(check):
+        if np.count_nonzero(check):
             a = np.stack([z[check].real, z[check].imag], axis=1)
             out[check] = segments_clear(self.ws, a, np.broadcast_to(self.goal_xy, a.shape))
         return out
 
     # ------------------------------------------------------------------ the step loop
-    #: Steps between two branch-and-bound passes over the launch fan (:class:`_Bound`).
+    #: Steps between two branch-and-bound passes over the launch fan (:class:`_Bound`), once a path arrived (and a
+    #: pass at every arrival).
     PRUNE_EVERY = 16
+    #: Branch and bound on (off: every ray is traced to its end, then the cheapest arrived one kept).
+    PRUNE = True
 
     def run(self, pts: np.ndarray, limit: int, bound: _Bound | None = None) -> list[PathResult]:
         """Trace from every start; with ``bound``, drop paths that cannot be the cheapest (status ``"pruned"``).
 
-        The running paths' state is held compacted (one entry per running path, in start order): point, cell,
-        V there, lowest V so far, steps since it fell, next step length, step and guard counts; a path that
-        ends leaves it, its counts written back.
+        A dropped path's points are its start only. The running paths' state is held compacted (one entry per
+        running path, in start order): point, cell, V there, lowest V so far, steps since it fell, next step
+        length, step and guard counts; a path that ends leaves it, its counts written back.
         """
         n = pts.shape[0]
         nx = self.nx
@@ -389,6 +454,7 @@ class _Tracer:
                  np.zeros(act.size, dtype=np.int64), np.zeros(act.size, dtype=np.int64)]
         # state: the lowest V so far, steps since it fell, the next step's proposed length, steps, guard moves
         dist = np.abs(za - self.goal)  # each path's distance to the goal, at the top of every step
+        n_reached = 0
 
         def leave(keep: np.ndarray, code: int | None) -> None:
             nonlocal act, za, fa, va, dist
@@ -404,19 +470,24 @@ class _Tracer:
                 break
             dist = np.abs(za - self.goal)
             done = self.arrived(za, fa, dist)
-            if done.any():
+            n_done = int(np.count_nonzero(done))
+            if n_done:
                 arrived.append(act[done])
+                n_reached += n_done
                 leave(~done, 1)
-            if bound is not None and arrived and (it % self.PRUNE_EVERY == 0 or act.size == 0):
+            # the bound: once a path arrived, at every arrival and every PRUNE_EVERY steps (the rays' costs so far
+            # grow between arrivals)
+            if bound is not None and n_reached and self.PRUNE and (n_done or it % self.PRUNE_EVERY == 0
+                                                                   or act.size == 0):
                 keep = self._prune(bound, status, act, log_id, log_z, arrived)
-                if not keep.all():
+                if np.count_nonzero(keep) < keep.size:
                     leave(keep, None)
             if act.size == 0:
                 break
             best_v, since, span, n_steps, n_guards = state
             n_steps += 1
             z_new, f_new, ok, length, turn = self._step(za, fa, span, since, va, dist)
-            if not ok.all():
+            if np.count_nonzero(ok) < ok.size:
                 gi = np.flatnonzero(~ok)
                 nxt = self.descend(fa[gi])
                 stuck = nxt < 0
@@ -425,7 +496,7 @@ class _Tracer:
                 z_new[mv] = self.ox + (nc % nx + 0.5) * self.h + 1j * (self.oy + (nc // nx + 0.5) * self.h)
                 length[mv] = self.step
                 n_guards[mv] += 1
-                if stuck.any():
+                if np.count_nonzero(stuck):
                     moving = np.ones(act.size, dtype=bool)
                     moving[gi[stuck]] = False
                     z_new, f_new, length, turn = z_new[moving], f_new[moving], length[moving], turn[moving]
@@ -436,12 +507,14 @@ class _Tracer:
             log_len.append(length)
             vv = self.v_flat[f_new]
             better = vv < best_v
-            state[0] = np.where(better, vv, best_v)
-            state[1] = np.where(better, 0, since + 1)
+            state[0] = np.minimum(vv, best_v)  # vv where better (V is never NaN)
+            since = since + 1
+            since[better] = 0
+            state[1] = since
             # the next step: twice as long where this one turned by less than a quarter of the tolerance
-            # (the gap grows with the square of the length), as long where it turned more
+            # (the gap grows with the square of the length), as long where it turned more (1 + grow: 2.0 or 1.0)
             grow = 4.0 * turn <= CURVE_TOLERANCE_CELLS * self.h
-            state[2] = np.minimum(np.maximum(np.where(grow, 2.0, 1.0) * length, self.step), self.longest)
+            state[2] = np.minimum(np.maximum(np.add(1.0, grow) * length, self.step), self.longest)
             za, fa, va = z_new, f_new, vv
         else:
             if act.size:
@@ -464,7 +537,8 @@ class _Tracer:
         if act.size == 0 or not reached.any():
             return np.ones(act.size, dtype=bool)
         best = float(bound.total[reached].min())
-        dear = bound.total[act] > best * (1.0 + 1e-9) + 1e-12  # U only grows: these cannot end below best
+        # U only grows, by at least the bound on what is still to come: these cannot end below best
+        dear = bound.total[act] + bound.still_to_come(act, self.goal) > best * (1.0 + 1e-9) + 1e-12
         status[act[dear]] = 5
         return ~dear
 
@@ -479,21 +553,27 @@ class _Tracer:
         step, nx = self.step, self.nx
         k1 = self.sample(za)
         src = va >= 1.0  # the point source: leave along the cell's own direction, short steps
+        n_src = np.count_nonzero(src)
         if self.room is not None:
             length = np.minimum(np.minimum(span, self.room[fa]), np.maximum(dist - self.radius, step))
-            length = np.where(src | (length < step), step, length)
+            length = np.maximum(length, step)  # at least a plain step, a plain one from the source
+            if n_src:
+                length[src] = step
         else:
             length = np.full(za.shape, step)
         q = za + 0.5 * length * k1
         long_ = length > step
-        k2 = self.sample(q) if long_.all() else np.where(self.inside(q), self.sample(q), 0.0)
-        if src.any():
+        if np.count_nonzero(long_) == long_.size:
+            k2 = self.sample(q)
+        else:
+            k2 = np.where(self.inside(q), self.sample(q), 0.0)
+        if n_src:
             k2[src] = self.g[fa[src]]
         gap = np.abs(k2 - k1)
         tol = CURVE_TOLERANCE_CELLS * self.h
         for _ in range(_MAX_HALVINGS):
             sharp = long_ & (length * gap > tol)
-            if not sharp.any():
+            if not np.count_nonzero(sharp):
                 break
             length[sharp] = np.maximum(0.5 * length[sharp], step)
             q_s = za[sharp] + 0.5 * length[sharp] * k1[sharp]
@@ -502,7 +582,7 @@ class _Tracer:
             long_ = length > step
         else:  # still too sharp after the halvings: a plain step there
             sharp = long_ & (length * gap > tol)
-            if sharp.any():
+            if np.count_nonzero(sharp):
                 length[sharp] = step
                 q_s = za[sharp] + 0.5 * step * k1[sharp]
                 k2[sharp] = np.where(self.inside(q_s), self.sample(q_s), 0.0)
@@ -512,7 +592,7 @@ class _Tracer:
         z_new = za + length * k2
         cell = self.cells(z_new)
         ok = (np.abs(k2) > 0.5) & (since <= self.stall_after)
-        if long_.all():  # no blocked cell nor the map edge within reach of any: no guard
+        if np.count_nonzero(long_) == long_.size:  # no blocked cell nor the map edge within reach of any: no guard
             return z_new, cell @ self._flat_of, ok, length, turn
         ci, cj = cell[:, 0], cell[:, 1]
         oi, oj = fa % nx, fa // nx
@@ -549,6 +629,9 @@ class _Tracer:
             if status[i] in (2, 3):
                 out.append(PathResult(pts[i][None].copy(), False, names[int(status[i])], 0, 0))
                 continue
+            if status[i] == 5:  # a dropped ray: only its status is read (trace_path keeps an arrived path)
+                out.append(PathResult(pts[i][None].copy(), False, "pruned", int(steps[i]), int(guards[i])))
+                continue
             ends = zs[bounds[i]:bounds[i + 1]]
             k = ks[bounds[i]:bounds[i + 1]]
             path = _densify(z0, ends, k)
@@ -557,6 +640,17 @@ class _Tracer:
             xy = np.stack([path.real, path.imag], axis=1)
             out.append(PathResult(xy, bool(status[i] == 1), names[int(status[i])], int(steps[i]), int(guards[i])))
         return out
+
+
+def _map_tables(ws: Workspace) -> tuple[np.ndarray, int, np.ndarray]:
+    """The tracer's tables of a map (kept in ``MAP_CACHE``): free cells, their count, each cell's room.
+
+    The room for a step without guard: ``(d - 1) h`` shrunk by 1e-9, d the chessboard distance to a blocked cell or
+    the map edge.
+    """
+    free = ws.free
+    cheb = ndimage.distance_transform_cdt(np.pad(free, 1), metric="chessboard")[1:-1, 1:-1]
+    return free, int(np.count_nonzero(free)), np.maximum(cheb.ravel() - 1.0, 0.0) * ws.resolution_m * (1.0 - 1e-9)
 
 
 def _pairs(z: np.ndarray) -> np.ndarray:
