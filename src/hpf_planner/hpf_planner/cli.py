@@ -34,6 +34,7 @@ from hpf_common.template import DriftTemplate
 from hpf_common.workspace import Workspace
 
 from .figure_worker import FigureWorker
+from .navigation import MAP_CACHE
 from .planning import DEFAULT_AIRSPEED_MPS, PlanResult, plan
 from .solver import BOUNDARIES, SolverOptions
 
@@ -241,7 +242,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .cli_3d import wants_3d  # the 3-D plan has its own start/goal/map arguments: before the parse
 
         if wants_3d(args_in):
-            return _main_3d(args_in)
+            with MAP_CACHE.not_kept():  # one plan: nothing to keep for the next (navigation.MapCache)
+                return _main_3d(args_in)
     try:
         args = build_parser().parse_args(argv)
     except _UsageError as exc:
@@ -251,7 +253,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # second CPU can run it (the solve is single-threaded)
     figures = None if args.no_plot or len(os.sched_getaffinity(0)) < 2 else FigureWorker()
     try:
-        return _plan_2d(args, figures)
+        with MAP_CACHE.not_kept():  # one plan: nothing to keep for the next (navigation.MapCache)
+            return _plan_2d(args, figures)
     finally:
         if figures is not None:
             figures.close()

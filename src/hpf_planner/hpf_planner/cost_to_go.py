@@ -337,8 +337,9 @@ class _Geometry:
     KEEP_CELLS = 1 << 21
 
     def __init__(self, grid: GridSpec, free: np.ndarray, goal: np.ndarray, goal_cell: tuple[int, ...],
-                 radius: float, substeps: int, index: np.dtype) -> None:
+                 radius: float, substeps: int, index: np.dtype, *, keep: bool = True) -> None:
         self.grid = grid
+        self.keep = keep  # keep the blocks' tables (a geometry that is itself kept)
         self.goal, self.radius, self.substeps = goal, radius, substeps
         target = _target_cells(grid, goal, radius) & free
         target[int(np.ravel_multi_index(goal_cell, grid.shape))] = True
@@ -351,10 +352,10 @@ class _Geometry:
     @classmethod
     def of(cls, ws: Workspace, goal: np.ndarray, goal_cell: tuple[int, ...], radius: float, substeps: int,
            index: np.dtype) -> "_Geometry":
-        def make() -> _Geometry:
-            return cls(ws.grid, ws.free.ravel(), goal, goal_cell, radius, substeps, index)
-        if ws.occupied.size > cls.KEEP_CELLS:
-            return make()
+        def make(keep: bool = True) -> _Geometry:
+            return cls(ws.grid, ws.free.ravel(), goal, goal_cell, radius, substeps, index, keep=keep)
+        if ws.occupied.size > cls.KEEP_CELLS or not MAP_CACHE.keeps:
+            return make(keep=False)
         name = ("cost-to-go geometry", tuple(goal.tolist()), goal_cell, float(radius), int(substeps), str(index))
         return MAP_CACHE.get(ws, name, make)
 
@@ -373,9 +374,10 @@ class _Geometry:
         dist_goal = np.sqrt(sum((p * tab.h + tab.grid.origin[tab.ndim - 1 - a] + 0.5 * tab.h - g[tab.ndim - 1 - a])
                                 ** 2 for a, p in enumerate(pos)))
         static = room[cells] & (dist_goal > self.radius + (length + 2.0) * tab.h)
-        for arr in (*pos, static):
-            arr.setflags(write=False)
-        self._blocks[(lo, BLOCK_CELLS)] = (pos, static)
+        if self.keep:
+            for arr in (*pos, static):
+                arr.setflags(write=False)
+            self._blocks[(lo, BLOCK_CELLS)] = (pos, static)
         return pos, static
 
 

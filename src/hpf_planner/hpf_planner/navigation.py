@@ -20,7 +20,8 @@ import math
 import threading
 import weakref
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, TypedDict
 
@@ -101,6 +102,20 @@ class MapCache:
         self._items: OrderedDict[tuple, Any] = OrderedDict()
         self._lock = threading.Lock()
         self.misses = 0
+        self.keeps = True
+
+    @contextmanager
+    def not_kept(self) -> Iterator[None]:
+        """Within: values made are not kept (values kept before are still read).
+
+        For a one-shot plan such as ``hpf-plan``'s: there a kept table only holds memory that the plan's later
+        stages then take fresh from the system.
+        """
+        saved, self.keeps = self.keeps, False
+        try:
+            yield
+        finally:
+            self.keeps = saved
 
     def get(self, ws: Workspace, name: tuple, make: Callable[[], Any]) -> Any:
         """The value ``make()`` made for this map and ``name`` (made now if not kept)."""
@@ -115,6 +130,8 @@ class MapCache:
                 part.setflags(write=False)
         with self._lock:
             self.misses += 1
+            if not self.keeps:
+                return value
             self._items[key] = value
             while len(self._items) > self.entries:
                 self._items.popitem(last=False)

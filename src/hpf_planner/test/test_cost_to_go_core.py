@@ -250,3 +250,31 @@ def test_the_kept_geometry_follows_the_map_and_the_goal() -> None:
         for name in ("cost", "length_m", "time_s", "reachable"):
             assert np.array_equal(getattr(got, name), getattr(fresh[k], name)), (k, name)
     assert not np.array_equal(fresh[0].cost, fresh[2].cost) and not np.array_equal(fresh[0].cost, fresh[1].cost)
+
+
+def test_a_plan_that_keeps_nothing_gives_the_same_cost_to_go() -> None:
+    """Within ``MAP_CACHE.not_kept()`` (hpf-plan's one plan) no table is kept, and the cost-to-go is the same."""
+    from hpf_planner.navigation import MAP_CACHE
+    from hpf_planner.solver import SolverOptions, solve_potential
+
+    from hpf_planner import navigation
+
+    grid = GridSpec.square((0.0, 0.0), 1.0, (40, 48))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[15:25, 18:28] = True
+    ws = Workspace(grid, occ)
+    drift = DriftTemplate.from_uv(grid, np.full(grid.shape, 3.0), np.full(grid.shape, 1.0), valid_from_s=0.0)
+    goal = np.array([43.5, 36.5])
+    field = navigation.guidance_field(ws, solve_potential(ws, drift, np.array([4.5, 4.5]), goal, SolverOptions()))
+    MAP_CACHE.clear()
+    misses = MAP_CACHE.misses
+    with MAP_CACHE.not_kept():
+        alone = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
+        assert MAP_CACHE.misses > misses and not MAP_CACHE._items  # made, not kept
+    assert MAP_CACHE.keeps
+    kept = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
+    assert MAP_CACHE._items  # kept outside
+    again = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
+    for name in ("cost", "length_m", "time_s", "reachable"):
+        assert np.array_equal(getattr(alone, name), getattr(kept, name)), name
+        assert np.array_equal(getattr(again, name), getattr(kept, name)), name
