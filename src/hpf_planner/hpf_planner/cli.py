@@ -251,7 +251,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     # plan.png is drawn by a second process that imports matplotlib while this one plans (figure_worker): where a
     # second CPU can run it (the solve is single-threaded)
-    figures = None if args.no_plot or len(os.sched_getaffinity(0)) < 2 else FigureWorker()
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    figures = None if args.no_plot or cpus < 2 else FigureWorker()
     try:
         with MAP_CACHE.not_kept():  # one plan: nothing to keep for the next (navigation.MapCache)
             return _plan_2d(args, figures)
