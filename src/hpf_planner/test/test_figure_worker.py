@@ -84,3 +84,20 @@ def test_a_script_without_a_main_guard_runs_once(tmp_path) -> None:
     assert done.returncode == 0, done.stderr
     assert marks.read_text() == "ran\n"
     assert (tmp_path / "o" / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_one_cpu_or_no_plot_starts_no_worker(tmp_path, monkeypatch) -> None:
+    """With one CPU the worker has no core to run on, and --no-plot draws nothing: neither starts one."""
+    import os
+
+    from hpf_planner import cli
+
+    def refuse() -> None:
+        raise AssertionError("a figure worker was started")
+
+    monkeypatch.setattr(cli, "FigureWorker", refuse)
+    args = ["--size", "300", "200", "--resolution", "10", "-q"]
+    assert cli.main([*args, "--out", str(tmp_path / "a"), "--no-plot"]) == 0
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert cli.main([*args, "--out", str(tmp_path / "b")]) == 0
+    assert (tmp_path / "b" / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # drawn in this process
