@@ -313,14 +313,15 @@ def test_the_red_black_check_agrees_with_the_per_entry_one() -> None:
     assert mg_mod.red_black_split(system.assemble(np.ones(system.n_faces))[0], system.n_red)
 
 
-@pytest.mark.parametrize(("n", "face_rule", "bound"), [(256, "auto", 365), (256, "face", 410), (320, "auto", 290),
+@pytest.mark.parametrize(("n", "face_rule", "bound"), [(256, "auto", 370), (256, "face", 414), (320, "auto", 290),
                                                        (320, "face", 350)])
 def test_the_drift_aware_solve_holds_at_most_its_bytes_per_cell(n: int, face_rule: str, bound: int) -> None:
     # traced allocations (numpy, scipy; not the interpreter) of one solve on an open n^2 map with a double gyre,
-    # the drift template included. Measured at 256^2: the default (cell rule) 345 (372 before A's face map and the
-    # unknowns' cells as int8 steps, 417 before issue 23's second memory pass: no whole R = P^T, no old and new
+    # the drift template included. Measured at 256^2 (below 2^16 unknowns: the index maps kept as they are, which
+    # is faster there): the default (cell rule) 367 (345 with the maps as int8 steps, 372 before them, 417 before
+    # issue 23's second memory pass: no whole R = P^T, no old and new
     # coarse operators together, no held unit drift, b, residual or conductances during a Galerkin update, PCG in
-    # four vectors, Fu's temporaries in place; 849 before the first); the face rule 390 (416, 516 before). At 320^2,
+    # four vectors, Fu's temporaries in place; 849 before the first); the face rule 411 (390, 416, 516). At 320^2,
     # the fine matrix in the red-black form (from 2^16 unknowns): 273 and 329 (313 and 388 before).
     grid = GridSpec.square((0.0, 0.0), 5.0, (n, n))
     ws = Workspace.empty(grid)

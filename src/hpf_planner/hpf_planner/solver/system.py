@@ -60,7 +60,8 @@ ENVELOPE_MAX_SPEEDS = 1025
 GATHER_BLOCK = 1 << 18
 #: From this many unknowns (256^2 cells) A is assembled in the red-black form without its black rows
 #: (:class:`~hpf_planner.solver.multigrid.RedBlackMatrix`, 34 instead of 64 bytes a cell in 2-D) for the multigrid,
-#: which holds that form from GALERKIN_BLOCK_ROWS rows on; the whole CSR is made from it where asked for.
+#: which holds that form from GALERKIN_BLOCK_ROWS rows on; the whole CSR is made from it where asked for. From as
+#: many, the index maps are held as int8 steps (:func:`_encode_sources`); a smaller system keeps them as they are.
 RED_BLACK_ROWS = 1 << 16
 #: Cells per block of the unit drift Psi / |Psi|, computed block by block wherever it is used (not held).
 UNIT_DRIFT_BLOCK = 1 << 15
@@ -120,7 +121,7 @@ class FiniteVolumeSystem:
         self.n = unknown_flat.size
         # the cells of the unknowns (:attr:`unknown_flat`) as int8 steps: 1 byte a cell, not 8 (a colour's cells are
         # 1-3 apart but across obstacles); decoded block by block where used, a few ms a solve at 1024^2
-        self._flat_code = _encode_sources(unknown_flat, _NO_DIAGONAL, 1)
+        self._flat_code = _encode_sources(unknown_flat, _NO_DIAGONAL, 1, plain=unknown_flat.size < RED_BLACK_ROWS)
         # faces along every array axis between two active cells (numbered axis by axis, each in flat order)
         self.face_open: list[np.ndarray] = []
         for ax in range(self.ndim):
@@ -320,7 +321,8 @@ class FiniteVolumeSystem:
             width = 2 * self.ndim + 1
         del faces, present
         self._src_size = src.size
-        self._src_code = _encode_sources(src, nf, width)  # (int8: 5 bytes a cell in 2-D, not 20)
+        # (int8: 5 bytes a cell in 2-D, not 20; a small system's as they are)
+        self._src_code = _encode_sources(src, nf, width, plain=n < RED_BLACK_ROWS)
         del src
         # b: the conductance of each face from the start cell (V = 1) to an unknown (a cell meets the start through
         # one face at most; the goal's faces add V = 0)
@@ -730,10 +732,14 @@ class _SourceCode(NamedTuple):
     jumps: np.ndarray  # (index type) their steps
     width: int
     index: type
+    plain: np.ndarray | None = None  # a small system's faces as they are (read-only; no steps), else None
 
 
-def _encode_sources(src: np.ndarray, n_faces: int, width: int) -> _SourceCode:
+def _encode_sources(src: np.ndarray, n_faces: int, width: int, *, plain: bool = False) -> _SourceCode:
     """``src`` (the face of every CSR entry, >= n_faces: a diagonal entry, whose face does not matter) as steps.
+
+    ``plain``: kept as it is instead (a diagonal entry's face: the last face), for a small system, where the steps
+    would save little memory and their decoding costs time (8-17 % of a solve at 200^2-256^2).
 
     Laid out as rows of ``width`` entries (2 ndim + 1: a full row of A), an entry's face is the one ``width`` entries
     before plus a step: where A's rows are full, that is the same neighbour of the previous unknown of its colour, a
@@ -743,6 +749,11 @@ def _encode_sources(src: np.ndarray, n_faces: int, width: int) -> _SourceCode:
     """
     index = src.dtype.type
     size = src.size
+    if plain:
+        kept = np.minimum(src, max(n_faces - 1, 0)) if size else src.copy()
+        kept.flags.writeable = False
+        none = np.zeros(0, dtype=np.intp)
+        return _SourceCode(np.zeros(0, dtype=np.int8), none, none.astype(index), width, index, kept)
     padded = size + (-size) % width
     steps = np.zeros(padded, dtype=np.int8)
     where: list[np.ndarray] = [np.zeros(0, dtype=np.intp)]
@@ -782,6 +793,10 @@ def _encode_sources(src: np.ndarray, n_faces: int, width: int) -> _SourceCode:
 
 def _decode_sources(code: _SourceCode, size: int) -> Iterator[tuple[int, np.ndarray]]:
     """``(k, src[k : k + m])`` block by block (about GATHER_BLOCK entries, index type) from :func:`_encode_sources`."""
+    if code.plain is not None:  # (a small system's: one block, as kept)
+        if size > 0:
+            yield 0, code.plain[:size]
+        return
     width, index = code.width, code.index
     rows = max(1, GATHER_BLOCK // width)
     buffer: np.ndarray = np.empty(rows * width, dtype=index)  # (reused: a block is valid until the next)
