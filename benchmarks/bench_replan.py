@@ -44,6 +44,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from drift_forecast.codec import occupancy_to_msg, template_to_msg
@@ -95,7 +96,8 @@ class BarePlanner:
         from hpf_common.workspace import Workspace
 
         self.m = {name: importlib.import_module(f"{package}.{name}")
-                  for name in ("breakaway", "codec", "margin", "pipeline", "policies", "pursuit", "solver")}
+                  for name in ("breakaway", "codec", "margin", "pipeline", "plan_request", "policies", "pursuit",
+                               "solver")}
         self.grid, occ, start, goal = _problem(n)
         self.ws = Workspace.from_occupancy(self.grid, occ.data)
         self.start, self.goal = np.array(start), np.array(goal)
@@ -113,10 +115,11 @@ class BarePlanner:
 
         stamps: dict[str, float] = {}
 
-        def on_start(policies, choice) -> None:  # as the node: encode the start policy's field before stitching
+        def on_start(policies, choice) -> None:  # as the tree's node: its early guidance, encoded before stitching
             stamps["choice"] = time.perf_counter()
-            field = extend_into_margin(policies[choice.index].field, self.ws, 0.0)
-            codec.guidance_to_msg(field, choice.start_time_s)
+            field = self.m["plan_request"].early_guidance(policies, choice, self.ws, SimpleNamespace(radius_m=0.0))
+            if field is not None:
+                codec.guidance_to_msg(field, choice.start_time_s)
             stamps["early"] = time.perf_counter()
 
         t0 = time.perf_counter()
