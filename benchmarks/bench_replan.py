@@ -18,8 +18,7 @@
    start choice + encode/publish, from its status): template transfer and decode, the request's queue,
    the guidance's transfer and its deserialization here.
 2. The same plan in this process (ROS-free core, the codec's encoders), right after each re-plan with the
-   node idle: the PDE solve, the guidance field, the cost-to-go map (0 where the plan read none: one template),
-   the start choice (with one template: its path from the start, traced there) + first guidance
+   node idle: the PDE solve, the guidance field, the cost-to-go map, the start choice + first guidance
    encode, the stitching (path integration), the launch guidance, and the final guidance + path +
    breakaway points + markers encode. Whole plan / PDE solve, against the plan's own warm-started
    solve and against a cold solve of the same template (``hpf-plan``'s ``solve_seconds``). ``--cpu`` (with
@@ -136,9 +135,7 @@ class BarePlanner:
         codec.markers_to_msg(launch, plan.points, plan.points[0], self.goal, plan.breakaway_points)
         t3 = time.perf_counter()
         pde = sum(p.solution.seconds for p in policies)
-        # a lazy cost-to-go map (policies.LazyCostToGo) that the plan did not read was not computed: 0 s (and it is
-        # not computed here)
-        cost = sum(p.cost.seconds for p in policies if getattr(p.cost, "computed", True))
+        cost = sum(p.cost.seconds for p in policies)
         policy = sum(p.seconds for p in policies)
         return {
             "pde_s": pde, "cost_s": cost, "guidance_field_s": policy - pde - cost,
