@@ -28,7 +28,7 @@ import scipy.sparse as sp
 from hpf_common.workspace import Workspace
 from scipy import ndimage
 
-from .multigrid import RedBlackMatrix
+from .multigrid import RedBlackMatrix, _freeze
 from .options import SolverOptions
 
 __all__ = ["FiniteVolumeSystem", "monotone_envelope", "MONOTONE_LOG_SLOPE"]
@@ -816,15 +816,6 @@ def _decode_sources(code: _SourceCode, size: int) -> Iterator[tuple[int, np.ndar
         valid = min(size, stop) - k
         if valid > 0:
             yield k, block[:valid]
-
-
-def _freeze(*arrays: np.ndarray) -> None:
-    """Make every array and the memory it views read-only (the multigrid keys its product counts by identity)."""
-    for x in arrays:
-        view: np.ndarray | None = x
-        while view is not None:
-            view.flags.writeable = False
-            view = view.base if isinstance(view.base, np.ndarray) else None
 
 
 def _cos_in_place(dot: np.ndarray, gnorm: np.ndarray) -> np.ndarray:
