@@ -18,7 +18,8 @@
    start choice + encode/publish, from its status): template transfer and decode, the request's queue,
    the guidance's transfer and its deserialization here.
 2. The same plan in this process (ROS-free core, the codec's encoders), right after each re-plan with the
-   node idle: the PDE solve, the guidance field, the cost-to-go map, the start choice + first guidance
+   node idle: the PDE solve, the guidance field, the cost-to-go map (0 where the plan read none: one template),
+   the start choice (with one template: its path from the start, traced there) + first guidance
    encode, the stitching (path integration), the launch guidance, and the final guidance + path +
    breakaway points + markers encode. Whole plan / PDE solve, against the plan's own warm-started
    solve and against a cold solve of the same template (``hpf-plan``'s ``solve_seconds``). ``--cpu`` (with
@@ -130,12 +131,14 @@ class BarePlanner:
         launch = launch_guidance(policies[plan.segments[0].policy].field, self.ws, np.asarray(plan.points)[:, :2])
         t2 = time.perf_counter()
         codec.guidance_to_msg(extend_into_margin(launch, self.ws, 0.0), plan.start_time_s)
-        codec.path_to_msg(plan.points, plan.pass_times_s)
+        getattr(codec, "path_to_cdr", codec.path_to_msg)(plan.points, plan.pass_times_s)  # the tree's node's encoder
         codec.poses_to_msg(plan.breakaway_points)
         codec.markers_to_msg(launch, plan.points, plan.points[0], self.goal, plan.breakaway_points)
         t3 = time.perf_counter()
         pde = sum(p.solution.seconds for p in policies)
-        cost = sum(p.cost.seconds for p in policies)
+        # a lazy cost-to-go map (policies.LazyCostToGo) that the plan did not read was not computed: 0 s (and it is
+        # not computed here)
+        cost = sum(p.cost.seconds for p in policies if getattr(p.cost, "computed", True))
         policy = sum(p.seconds for p in policies)
         return {
             "pde_s": pde, "cost_s": cost, "guidance_field_s": policy - pde - cost,

@@ -13,10 +13,11 @@ import itertools
 import numpy as np
 import pytest
 from hpf_common.ros.cdr import decode_joint_state, decode_odometry, encode_joint_state, encode_odometry
+from hpf_common.ros.paths import path_to_cdr, path_to_msg
 from hpf_common.ros.stamps import CodecError, seconds_to_stamp, stamp_to_seconds
 
 rclpy_serialization = pytest.importorskip("rclpy.serialization")
-from nav_msgs.msg import Odometry  # noqa: E402
+from nav_msgs.msg import Odometry, Path  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 NAMES = ["", "m", "ab", "map", "odom", "world", "base_l", "base_li", "base_lin", "base_link"]
@@ -47,6 +48,30 @@ def test_odometry_bytes_and_fields_match_rclpy(frame: str, child: str) -> None:
     assert f.stamp_s == stamp_to_seconds(msg.header.stamp)
     assert f.position == (p.x, p.y, p.z) and f.orientation_xyzw == (q.x, q.y, q.z, q.w)
     assert f.linear == (t.linear.x, t.linear.y, t.linear.z) and f.angular == (t.angular.x, t.angular.y, t.angular.z)
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 50])
+@pytest.mark.parametrize("frame", NAMES)
+def test_path_bytes_are_read_by_rclpy_as_path_to_msg_s_message(frame: str, n: int) -> None:
+    """Every pose's stamp, position and yaw quaternion; 2-D and 3-D points; the header's stamp given or not."""
+    rng = np.random.default_rng(len(frame) * 100 + n)
+    for dims, stamp in ((2, None), (3, 12.25)):
+        pts = rng.normal(size=(n, dims)) * 1e3
+        times = np.sort(rng.uniform(-1.0, 3e5, size=n))  # a negative time is stamped 0, as path_to_msg does
+        ours = path_to_cdr(pts, times, stamp_s=stamp, frame_id=frame)
+        msg = path_to_msg(pts, times, stamp_s=stamp, frame_id=frame)
+        assert rclpy_serialization.deserialize_message(ours, Path) == msg
+        assert len(ours) == len(rclpy_serialization.serialize_message(msg))
+
+
+def test_path_bytes_refuse_what_path_to_msg_refuses() -> None:
+    pts = np.zeros((3, 2))
+    for bad_pts, bad_times in ((np.full((3, 2), np.nan), np.arange(3.0)), (pts, np.arange(4.0)),
+                               (pts, np.array([0.0, 1.0, 2.0**31])), (np.zeros((3, 4)), np.arange(3.0))):
+        with pytest.raises(CodecError):
+            path_to_msg(bad_pts, bad_times)
+        with pytest.raises(CodecError):
+            path_to_cdr(bad_pts, bad_times)
 
 
 def test_odometry_decodes_covariances_skipped_and_special_values() -> None:

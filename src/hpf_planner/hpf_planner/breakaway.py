@@ -371,9 +371,8 @@ class StartChoice:
     mode : str
         Breakaway mode it was made for.
     start_costs : tuple of float
-        U_i(X_s) of every policy: the integrated path's cost for each scored candidate, the
-        cost-to-go map's value for the others (the single candidate's is filled in by
-        :func:`plan_breakaway` from its first segment).
+        U_i(X_s) of every policy: the integrated path's cost for each candidate (inf where it does not
+        arrive), the cost-to-go map's value for the others (the policies whose window is over).
     arrivals : tuple of float
         Per policy, the time from the start to the goal when it is flown first (its wait plus its
         path flown through the forecast; inf where not scored or not reached). The time-aware mode
@@ -407,8 +406,9 @@ def start_policy(
     """Select the policy flown first from the start (steps 3-5).
 
     Candidates are the policies whose window has not ended at ``options.start_time_s``
-    (time-aware mode; every policy in paper mode). With one candidate nothing is integrated
-    (it is the choice whatever its cost), so the choice is immediate. With several, each
+    (time-aware mode; every policy in paper mode). With one candidate it is the choice whatever its
+    cost; its path is integrated from the start (kept in ``paths``: :func:`plan_breakaway` flies it
+    first) and gives its cost, so no cost-to-go map is read. With several, each
     candidate's path is integrated from the start (the start is the solves' point source, V = 1,
     where the map's one-cell value is ill-defined; the integrated path's launch fan picks the best
     leaving direction). The paper mode takes the lowest U_i(X_s), the cost of that path (step 5);
@@ -430,12 +430,24 @@ def start_policy(
     aware = options.mode == "time-aware"
     by_time = _by_time(policies)
     t = float(options.start_time_s)
-    start_costs = np.array([float(p.cost.cost_at(p0[None])[0]) for p in policies])
     arrivals = np.full(n_pol, math.inf)
     active0 = int(np.searchsorted(bounds[:-1], t, side="right") - 1) if aware else 0
     cand0 = np.arange(max(active0, 0), n_pol)
     paths: dict[int, Any] = {}
     scored = cand0.size > 1
+    only = -1 if scored else int(cand0[0])
+    # the only candidate's start cost is its traced path's (below), so its cost-to-go map is not read (a lazy map
+    # of a one-template plan is never computed)
+    start_costs = np.array([math.nan if k == only else float(p.cost.cost_at(p0[None])[0])
+                            for k, p in enumerate(policies)])
+    if not scored:  # its path from the start, which plan_breakaway flies first (the same trace, passed on)
+        res0 = _follow(ws, policies[only], p0, goal_pt, options)
+        paths[only] = res0
+        pts0 = np.asarray(res0.points, dtype=np.float64).reshape(-1, ws.grid.ndim)
+        if pts0.shape[0] == 0 or np.linalg.norm(pts0[0] - p0) > 1e-9:
+            pts0 = np.vstack([p0[None], pts0])
+        start_costs[only] = (float(_numbers(pts0, policies[only].template, options, by_time)[0].sum())
+                             if res0.reached else math.inf)
     if scored:
         for k in cand0:
             res0 = _follow(ws, policies[int(k)], p0, goal_pt, options)

@@ -20,7 +20,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import CodecError, grid_from_cloud, grid_to_cloud, seconds_to_stamp
 from geometry_msgs.msg import Point, Pose, PoseArray
 from hpf_common.guidance import GuidanceField
-from hpf_common.ros.paths import path_from_msg, path_to_msg
+from hpf_common.ros.paths import path_from_msg, path_to_cdr, path_to_msg
 from hpf_common.ros.status import LEVELS, status_from_msg
 from hpf_common.ros.status import status_to_msg as _status_to_msg
 from sensor_msgs.msg import PointCloud2
@@ -33,6 +33,7 @@ __all__ = [
     "guidance_to_msg",
     "guidance_from_msg",
     "path_to_msg",
+    "path_to_cdr",
     "path_from_msg",
     "poses_to_msg",
     "status_to_msg",

@@ -151,16 +151,17 @@ def early_guidance(policies: list[Policy], choice: StartChoice, ws_map: Workspac
                    margin: MarginPlan) -> GuidanceField | None:
     """The start policy's guidance to publish before the path is stitched (None: wait for the stitched plan).
 
-    Only where the start is known to reach the goal under it (reachable in its solve, finite
+    Only where the start is known to reach the goal under it (reachable in its solve, its path from the start
+    traced to the goal by :func:`~hpf_planner.breakaway.start_policy`, and with several candidates a finite
     cost-to-go), so a plan that then fails does not replace the last good guidance.
     """
     pol = policies[choice.index]
     cell = tuple(int(i) for i in np.clip(pol.field.grid.cell_index(choice.start_point[None])[0], 0,
                                          np.asarray(pol.field.grid.shape) - 1))
     reachable = pol.solution.reachable is None or bool(pol.solution.reachable[cell])
-    if choice.scored and not math.isfinite(choice.start_costs[choice.index]):
+    if not reachable or not math.isfinite(choice.start_costs[choice.index]):  # (inf: the traced path did not arrive)
         return None
-    if not reachable or not np.all(np.isfinite(pol.cost.cost_at(choice.start_point[None]))):
+    if choice.scored and not np.all(np.isfinite(pol.cost.cost_at(choice.start_point[None]))):
         return None
     return extend_into_margin(pol.field, ws_map, margin.radius_m)
 

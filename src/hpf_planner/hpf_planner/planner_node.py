@@ -30,7 +30,7 @@ from hpf_common.liveness import Beat, new_instance_id
 from hpf_common.ros.cdr import decode_odometry
 from hpf_common.ros.node import ManagedNode, run_node
 from hpf_common.ros.params import Param, declare_parameters, parameter_values
-from hpf_common.ros.qos import qos
+from hpf_common.ros.qos import GUIDANCE_LOCKSTEP_DEPTH, lockstep_qos, qos
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -84,7 +84,9 @@ class PlannerNode(ManagedNode):
     def configure_node(self) -> None:
         """Validate the parameters; make the topics, the solver pool and the worker thread."""
         config = PlannerConfig.from_values(parameter_values(self, PARAMS))
-        self._pub_guidance = self.create_publisher(PointCloud2, "hpf/guidance", qos("hpf/guidance"))
+        self._pub_guidance = self.create_publisher(
+            PointCloud2, "hpf/guidance",
+            lockstep_qos("hpf/guidance", GUIDANCE_LOCKSTEP_DEPTH) if config.lockstep else qos("hpf/guidance"))
         self._pub_path = self.create_publisher(Path, "hpf/path", qos("hpf/path"))
         self._pub_breaks = self.create_publisher(PoseArray, "hpf/breakaway_points", qos("hpf/breakaway_points"))
         # a new reader hears the status at once (the one said on activation may precede the match: a process
@@ -214,8 +216,8 @@ class PlannerNode(ManagedNode):
         return self.guidance_id
 
     def path(self, points: np.ndarray, pass_times_s: np.ndarray) -> None:
-        """Publish the stitched path."""
-        self._pub_path.publish(codec.path_to_msg(points, pass_times_s, frame_id=self._live.config.frame_id))
+        """Publish the stitched path (its serialized bytes: no message object per pose)."""
+        self._pub_path.publish(codec.path_to_cdr(points, pass_times_s, frame_id=self._live.config.frame_id))
 
     def breakaway_points(self, points: np.ndarray, stamp_s: float) -> None:
         """Publish the breakaway points."""

@@ -1,7 +1,8 @@
 """One navigation policy per drift template (paper section IV, step 1), solved concurrently.
 
 Each template Psi_i gets its own potential V_i (eq. 10/11), the guidance ``-grad V_i``
-and the cost-to-go map U_i (:mod:`hpf_planner.cost_to_go`). The solves are
+and the cost-to-go map U_i (:mod:`hpf_planner.cost_to_go`; solved in this process it is computed when first
+read, :class:`LazyCostToGo`: a plan with one template reads none). The solves are
 independent, so :class:`PolicySolver` runs them in a persistent process pool (one
 worker per template up to the available cores; in-process for a single template or
 ``max_workers=1``) and warm-starts each from the previous potential of the same
@@ -17,6 +18,7 @@ import logging
 import math
 import multiprocessing as mp
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -35,6 +37,7 @@ from .solver import PotentialSolution, SolverOptions
 
 __all__ = [
     "Policy",
+    "LazyCostToGo",
     "PolicySolver",
     "PolicyCancelled",
     "solve_policy",
@@ -52,6 +55,50 @@ MAX_TEMPLATES = 32
 TARGET_CACHE = 64
 
 _LOG = logging.getLogger(__name__)
+
+class LazyCostToGo:
+    """A policy's cost-to-go map U_i, computed when it is first read (then kept).
+
+    Reads are those of the :class:`~hpf_planner.cost_to_go.CostToGo` that ``make()`` returns (``cost_at``, the
+    arrays, ``seconds``, ...). A plan with one template reads no cost map: its start policy's path is traced instead
+    (:func:`hpf_planner.breakaway.start_policy`), so the map costs nothing unless plan.json or a later step asks.
+    Pickling computes it and sends the map itself (a worker's policy, a cache).
+    """
+
+    def __init__(self, make: Callable[[], CostToGo]) -> None:
+        self._make: Callable[[], CostToGo] | None = make
+        self._value: CostToGo | None = None
+        self._lock = threading.Lock()
+
+    @property
+    def computed(self) -> bool:
+        """Whether the map has been computed."""
+        return self._value is not None
+
+    def value(self) -> CostToGo:
+        """The map (computed now if it was not)."""
+        with self._lock:
+            if self._value is None:
+                assert self._make is not None
+                self._value, self._make = self._make(), None
+            return self._value
+
+    def cost_at(self, points: np.ndarray) -> np.ndarray:
+        """:meth:`CostToGo.cost_at` of the map."""
+        return self.value().cost_at(points)
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self.value(), name)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (_itself, (self.value(),))
+
+
+def _itself(value: Any) -> Any:
+    return value
+
 
 # worker-side shared generation counter (set by the pool initializer)
 _GENERATION: Any = None
@@ -75,17 +122,17 @@ class Policy:
         V_i with the solver's numbers (converged, iterations, residual, seconds).
     field : GuidanceField
         Unit ``-grad V_i``.
-    cost : CostToGo
-        U_i and the travel time to the target along the policy.
+    cost : CostToGo or LazyCostToGo
+        U_i and the travel time to the target along the policy (solved in this process: computed when first read).
     seconds : float
-        Solve + guidance + cost-to-go wall time.
+        Solve + guidance (+ cost-to-go unless it is lazy) wall time.
     """
 
     index: int
     template: DriftTemplate
     solution: PotentialSolution
     field: GuidanceField
-    cost: CostToGo
+    cost: CostToGo | LazyCostToGo
     seconds: float
 
     @property
@@ -151,8 +198,12 @@ def solve_policy(
     target_radius_m: float | None = None,
     airspeed_mps: float | None = None,
     cancel: Callable[[], bool] | None = None,
+    lazy_cost: bool = False,
 ) -> Policy:
-    """Solve V_i (eq. 10/11), its guidance and U_i for one template (section IV, steps 1 and 4)."""
+    """Solve V_i (eq. 10/11), its guidance and U_i for one template (section IV, steps 1 and 4).
+
+    ``lazy_cost``: U_i is a :class:`LazyCostToGo`, computed when first read (the same map).
+    """
     t0 = time.perf_counter()
     drift = template.on_grid(ws.grid)
     solution = solve_potential(ws, drift, start, goal, options, initial=initial, cancel=cancel)
@@ -165,13 +216,19 @@ def solve_policy(
     if solution.status == "cancelled":
         raise PolicyCancelled(f"policy {index} cancelled")
     field = guidance_field(ws, solution, valid_from_s=template.valid_from_s, template_index=index)
-    cost = cost_to_go(ws, field, drift, goal, target_radius_m=target_radius_m,
-                      airspeed_mps=airspeed_mps if airspeed_mps is not None or options.utility != "time-optimal"
-                      else options.airspeed_mps)
-    if options.utility == "time-optimal" and cost.time_s is not None:
-        # the mode minimises flight time: its cost-to-go (what breakaway compares) is the time, s
-        cost = dataclasses.replace(cost, cost=cost.time_s)
-    return Policy(index, template, solution, field, cost, time.perf_counter() - t0)
+    goal_pt = np.array(goal, dtype=np.float64)
+
+    def make_cost() -> CostToGo:
+        cost = cost_to_go(ws, field, drift, goal_pt, target_radius_m=target_radius_m,
+                          airspeed_mps=airspeed_mps if airspeed_mps is not None or options.utility != "time-optimal"
+                          else options.airspeed_mps)
+        if options.utility == "time-optimal" and cost.time_s is not None:
+            # the mode minimises flight time: its cost-to-go (what breakaway compares) is the time, s
+            cost = dataclasses.replace(cost, cost=cost.time_s)
+        return cost
+
+    return Policy(index, template, solution, field, LazyCostToGo(make_cost) if lazy_cost else make_cost(),
+                  time.perf_counter() - t0)
 
 
 def _init_worker(generation: Any) -> None:
@@ -337,7 +394,7 @@ class PolicySolver:
             def stop() -> bool:
                 return shared.value != generation or (cancel is not None and bool(cancel()))
 
-            policies = [solve_policy(*a, cancel=stop, **kw) for a, kw in jobs]
+            policies = [solve_policy(*a, cancel=stop, lazy_cost=True, **kw) for a, kw in jobs]
         else:
             pool = self._executor()
             futures = [pool.submit(_solve_in_worker, generation, a, kw) for a, kw in jobs]

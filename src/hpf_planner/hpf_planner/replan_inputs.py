@@ -15,6 +15,7 @@ Outputs go through a :class:`PlannerOutputs` (the node encodes and publishes; a 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -187,13 +188,29 @@ class ReplanInputs(PlanWorker[Request]):
         with self._lock:
             arrival = self._ticks.arrive(t)
             if arrival is Arrival.RESENT:
-                self._publish_ack()
+                # not while a plan is made: its early guidance may be on the wire, and the acknowledgement would name
+                # it to a controller that waits (a tick acknowledged before the goal came), which would then fly it
+                # until the next tick or not, as the re-send's wall time fell; the plan's end answers the re-send
+                if self._pending is None and not self._busy:
+                    self._publish_ack()
                 return
             if arrival is Arrival.SKIP:
                 return
             self._tick(t)  # the node-clock tick's decisions, before the acknowledgement
             if self._ticks.decided(t, planning=self._pending is not None or self._busy):
                 self._publish_ack()
+
+    def _lockstep_ack_due(self) -> bool:
+        """A plan is out (lockstep): whether the tick is acknowledged now (after :meth:`PlanWorker._plan_done`).
+
+        The tick that owed the plan, once nothing else is pending. A plan that no tick owed (its goal came after
+        the tick was acknowledged) answers the re-sent odometry that waited for it: the tick's acknowledgement
+        again, now naming the plan's guidance.
+        """
+        pending = self._pending is not None
+        if self._ticks.plan_out(pending=pending) is not None:
+            return True
+        return not pending and self._ticks.owed_s is None and math.isfinite(self._ticks.acked_s)
 
     def _publish_ack(self) -> None:
         self._numbers.update(lockstep_values(self._ticks.acked_s, self._ticks.next_tick_s, self._guidance_id,

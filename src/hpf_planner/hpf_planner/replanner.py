@@ -77,7 +77,7 @@ class Replanner(ReplanInputs[PlanRequest]):
         """A request finished: acknowledge the tick that owed it, once nothing else is pending."""
         with self._lock:
             self._busy = False
-            if self.config.lockstep and self._ticks.plan_out(pending=self._pending is not None) is not None:
+            if self.config.lockstep and self._lockstep_ack_due():
                 self._publish_ack()
             else:
                 self.publish_status()  # plan_up_to_date may have turned true (the status timer needs a clock)

@@ -115,7 +115,7 @@ class Replanner3D(ReplanInputs[_Request]):
             self._busy = False
             if self._stop:  # closed: the node's publishers are going
                 return
-            if self.config.lockstep and self._ticks.plan_out(pending=self._pending is not None) is not None:
+            if self.config.lockstep and self._lockstep_ack_due():
                 self._publish_ack()
             else:
                 self.publish_status()

@@ -296,3 +296,42 @@ def test_template_store_replaces_same_stamp_and_coverage_check() -> None:
     check_coverage(DriftTemplate.zeros(GRID), GRID)
     with pytest.raises(ValueError, match="covers"):
         check_coverage(DriftTemplate.zeros(small), GRID)
+
+
+# --------------------------------------------------------------------------- a one-template plan reads no cost map
+def test_a_one_template_plan_computes_no_cost_map_and_is_the_eager_plan(pool) -> None:
+    """With one candidate the start policy's path is traced for its start cost (plan_breakaway flies the same trace),
+    so a lazy cost-to-go map (policies.LazyCostToGo, the in-process solves) is never computed; the plan is the same,
+    point for point and cost for cost, as with the map computed first (the eager solve's policies)."""
+    import pickle
+
+    from hpf_planner.breakaway import start_policy
+    from hpf_planner.cost_to_go import CostToGo
+    from hpf_planner.margin import plan_workspace
+    from hpf_planner.plan_request import early_guidance
+    from hpf_planner.policies import LazyCostToGo, solve_policy
+
+    tpl = make_scenario("vortex:direction=ccw,strength=6", GRID, valid_from_s=0.0)
+    opts = BreakawayOptions(mode="time-aware", airspeed_mps=AIRSPEED)
+    lazy = pool.solve(VORTEX_WS, [tpl], VORTEX_START, VORTEX_GOAL, SOLVER, airspeed_mps=AIRSPEED, warm_start=False)
+    assert isinstance(lazy[0].cost, LazyCostToGo) and not lazy[0].cost.computed
+    choice = start_policy(VORTEX_WS, lazy, VORTEX_START, VORTEX_GOAL, opts)
+    assert not choice.scored and choice.index == 0 and 0 in choice.paths
+    margin = plan_workspace(VORTEX_WS, 0.0, VORTEX_START, VORTEX_GOAL)
+    assert early_guidance(lazy, choice, VORTEX_WS, margin) is not None  # the traced path arrives: sent early
+    plan = plan_breakaway(VORTEX_WS, lazy, VORTEX_START, VORTEX_GOAL, opts, start_choice=choice)
+    assert plan.reached and not lazy[0].cost.computed
+
+    eager = [solve_policy(VORTEX_WS, tpl, 0, VORTEX_START, VORTEX_GOAL, SOLVER, airspeed_mps=AIRSPEED)]
+    assert isinstance(eager[0].cost, CostToGo)
+    ref = plan_breakaway(VORTEX_WS, eager, VORTEX_START, VORTEX_GOAL, opts)
+    np.testing.assert_array_equal(plan.points, ref.points)
+    np.testing.assert_array_equal(plan.pass_times_s, ref.pass_times_s)
+    assert plan.start_costs == ref.start_costs and choice.start_costs == plan.start_costs
+
+    # read, the lazy map is the eager one; pickled (a worker's policy, a cache), it is the map itself
+    np.testing.assert_array_equal(lazy[0].cost.cost, eager[0].cost.cost)
+    assert lazy[0].cost.computed
+    sent = pickle.loads(pickle.dumps(lazy[0]))
+    assert isinstance(sent.cost, CostToGo)
+    np.testing.assert_array_equal(sent.cost.cost_at(VORTEX_START[None]), eager[0].cost.cost_at(VORTEX_START[None]))

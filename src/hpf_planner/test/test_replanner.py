@@ -267,6 +267,42 @@ def test_lockstep_a_tick_owed_while_a_plan_is_computed_is_acknowledged_once_the_
     assert core.pending is None and len(_acks(rec)) == 3
 
 
+def test_lockstep_a_re_sent_odometry_is_not_acknowledged_while_a_plan_is_made(make) -> None:
+    """The tick was acknowledged before the goal came (no guidance yet: the controller waits at it).
+
+    The plan's early guidance goes out before the stitched one; an acknowledgement of the re-sent odometry in
+    between would name it, and the controller would fly it until the next tick or not, as the re-send's wall
+    time fell. The re-send gets nothing while the plan is made; the plan's end acknowledges the tick again,
+    naming the guidance the plan ended with.
+    """
+    core, rec, clock = make(lockstep=True)
+    core.on_map(CORRIDOR)
+    core.on_template(_a(), decode_start=0.0)
+    core.on_odometry(START.copy(), 0.0, "map")  # no goal yet: acknowledged at once, naming no guidance
+    assert core.pending is None and _acks(rec) == [(0.0, TICK_PERIOD_S, "", 0)]  # no plan: no templates
+    core.on_goal(GOAL, "map")
+    assert core.pending is not None
+    sent = rec.guidance
+
+    def guidance_then_re_send(field, stamp_s: float) -> str:
+        digest = sent(field, stamp_s)
+        core.on_odometry(START.copy(), 0.0, "map")  # the simulator re-sends the waiting odometry now
+        return digest
+
+    rec.guidance = guidance_then_re_send  # type: ignore[method-assign]
+    assert core.solve_pending()
+    rec.guidance = sent  # type: ignore[method-assign]
+    assert len(rec.guidances()) == 2, "an early raw field, then the stitched one with its launch pursuit"
+    final = f"digest-{len(rec.guidances())}"
+    acks = _acks(rec)  # every status carries the last acknowledgement's values
+    assert {a[2] for a in acks} == {"", final}, "the early guidance is never named"
+    assert acks[-1] == (0.0, TICK_PERIOD_S, final, 1)
+    first_final = next(i for i, e in enumerate(rec.events) if e[0] == "status" and e[3].get("guidance_digest") == final)
+    assert rec.kinds().index("path") < first_final, "named once the plan is out"
+    core.on_odometry(START.copy(), 0.0, "map")  # re-sent again: the same acknowledgement
+    assert _acks(rec)[-1] == (0.0, TICK_PERIOD_S, final, 1)
+
+
 @pytest.mark.parametrize(("stamps", "arrivals"), [
     ([0.0, 0.05, 0.1, 0.1, 0.15, 0.2], ["tick", "skip", "tick", "resent", "skip", "tick"]),
     ([0.3, 0.3, 0.35, 0.35], ["tick", "resent", "skip", "resent"]),

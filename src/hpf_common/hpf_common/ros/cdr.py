@@ -1,11 +1,12 @@
-"""The serialized (CDR) form of the two messages of every lockstep step: ``uav/odom`` and ``uav/cmd``.
+"""The serialized (CDR) form of the two messages of every lockstep step (``uav/odom``, ``uav/cmd``) and of a path.
 
 A 20 ms lockstep step sends one nav_msgs/Odometry and one sensor_msgs/JointState, read by three nodes and
 the mission's recorder. rclpy builds a Python message object for each read (about 60 us for an Odometry, most
 of it its two 36-double covariances) and for each write: a third of the step. These functions read and write
 the bytes that DDS carries, with ``struct``, for raw subscriptions (``create_subscription(..., raw=True)``) and
 ``Publisher.publish(bytes)``. rclpy reads what they write as the message it would have written (tests check
-both ways; rmw_fastrtps's padding bytes are uninitialised, ours zero).
+both ways; rmw_fastrtps's padding bytes are uninitialised, ours zero). :func:`encode_path` writes a
+nav_msgs/Path's poses as one numpy record array (``hpf/path``: hundreds of poses, a Python object each otherwise).
 
 The format is plain CDR (XCDR1), as rmw_fastrtps writes it: a 4-byte encapsulation header (``00 01``: little
 endian; ``00 00``: big endian, read too), then each primitive aligned to its size from the end of the header;
@@ -19,10 +20,12 @@ import struct
 from collections.abc import Sequence
 from typing import NamedTuple
 
+import numpy as np
+
 from .stamps import CodecError, stamp_parts
 
 __all__ = ["JointStateFields", "OdometryFields", "decode_joint_state", "decode_odometry", "encode_joint_state",
-           "encode_odometry"]
+           "encode_odometry", "encode_path"]
 
 _LE = b"\x00\x01\x00\x00"
 _ZERO36 = bytes(36 * 8)
@@ -270,3 +273,46 @@ def encode_joint_state(stamp_s: float, frame_id: str, names: Sequence[str], posi
     """The serialized sensor_msgs/JointState of these fields."""
     layout = _joint_layout(frame_id, tuple(names), (len(position), len(velocity), len(effort)))
     return layout.pack(*stamp_parts(stamp_s), (position, velocity, effort))
+
+
+def _pose_record(frame_id: str, start: int) -> tuple[bytes, int, int]:
+    """A geometry_msgs/PoseStamped written at payload offset ``start`` (4-aligned).
+
+    Returns its bytes up to the pose (the stamp zero), the pose's offset in it and its size.
+    """
+    head, off = _string(frame_id, start + 8)
+    pad, off = _pad(off, 8)
+    return b"\x00" * 8 + head + pad, off - start, off + 56 - start
+
+
+def encode_path(stamp: tuple[int, int], frame_id: str, sec: np.ndarray, nanosec: np.ndarray,
+                poses: np.ndarray) -> bytes:
+    """The serialized nav_msgs/Path with header ``stamp`` (sec, nanosec) and ``frame_id``.
+
+    One PoseStamped per row of ``poses`` ((n, 7): x, y, z, qx, qy, qz, qw), stamped ``sec[k]``, ``nanosec[k]``,
+    in ``frame_id``.
+    """
+    n = int(poses.shape[0])
+    frame, off = _string(frame_id, 8)
+    pad, off = _pad(off, 4)
+    head = _LE + _STAMP.pack(*stamp) + frame + pad + _U32.pack(n)
+    off += 4
+    if n == 0:
+        return head
+    # the first pose may start 4 bytes past an 8-byte boundary; every later one starts on one: a fixed record
+    first, first_pose, first_size = _pose_record(frame_id, off)
+    rest, rest_pose, size = _pose_record(frame_id, off + first_size)
+    out = np.zeros(first_size + (n - 1) * size, dtype=np.uint8)
+    out[:first_size - 56] = np.frombuffer(first, dtype=np.uint8)
+    if n > 1:
+        recs = out[first_size:].reshape(n - 1, size)
+        recs[:, :rest_pose] = np.frombuffer(rest, dtype=np.uint8)
+    for k0, k1, at, pose_at, step in ((0, 1, 0, first_pose, first_size), (1, n, first_size, rest_pose, size)):
+        if k1 <= k0:
+            continue
+        count = k1 - k0
+        body = out[at:at + count * step]
+        np.ndarray((count,), dtype="<i4", buffer=body, offset=0, strides=(step,))[:] = sec[k0:k1]
+        np.ndarray((count,), dtype="<u4", buffer=body, offset=4, strides=(step,))[:] = nanosec[k0:k1]
+        np.ndarray((count, 7), dtype="<f8", buffer=body, offset=pose_at, strides=(step, 8))[:] = poses[k0:k1]
+    return head + out.tobytes()

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["LOCKSTEP_DEPTH", "TOPIC_QOS", "lockstep_qos", "qos"]
+__all__ = ["GUIDANCE_LOCKSTEP_DEPTH", "LOCKSTEP_DEPTH", "TOPIC_QOS", "lockstep_qos", "qos"]
 
 
 def _reliable(depth: int) -> QoSProfile:
@@ -62,7 +62,14 @@ def qos(topic: str) -> QoSProfile:
         raise KeyError(f"no QoS profile for topic {topic!r}; known: {sorted(TOPIC_QOS)}") from None
 
 
-def lockstep_qos(topic: str) -> QoSProfile:
-    """``topic``'s profile with the lockstep's deep history."""
+#: History of the planner's guidance writer in the lockstep: a plan's early raw field and its stitched guidance.
+#: A reliable writer that keeps one drops the early one when the stitched one follows before a reader outside
+#: the barrier (a recorder) has acknowledged it, and how many guidance messages a flight recorded would then
+#: depend on timing. (A late reader gets both: the stitched one last.)
+GUIDANCE_LOCKSTEP_DEPTH = 2
+
+
+def lockstep_qos(topic: str, depth: int = LOCKSTEP_DEPTH) -> QoSProfile:
+    """``topic``'s profile with the lockstep's deep history (``depth`` samples)."""
     base = qos(topic)
-    return QoSProfile(depth=LOCKSTEP_DEPTH, reliability=base.reliability, durability=base.durability)
+    return QoSProfile(depth=depth, reliability=base.reliability, durability=base.durability)
