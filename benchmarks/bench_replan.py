@@ -133,7 +133,8 @@ class BarePlanner:
         codec.guidance_to_msg(extend_into_margin(launch, self.ws, 0.0), plan.start_time_s)
         getattr(codec, "path_to_cdr", codec.path_to_msg)(plan.points, plan.pass_times_s)  # the tree's node's encoder
         codec.poses_to_msg(plan.breakaway_points)
-        codec.markers_to_msg(launch, plan.points, plan.points[0], self.goal, plan.breakaway_points)
+        getattr(codec, "markers_to_cdr", codec.markers_to_msg)(launch, plan.points, plan.points[0], self.goal,
+                                                                plan.breakaway_points)
         t3 = time.perf_counter()
         pde = sum(p.solution.seconds for p in policies)
         # a lazy cost-to-go map (policies.LazyCostToGo) that the plan did not read was not computed: 0 s (and it is

@@ -13,6 +13,7 @@ with one status named ``hpf_planner``; ``hpf/markers`` MarkerArray for RViz.
 from __future__ import annotations
 
 import hashlib
+from typing import NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -20,6 +21,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from drift_forecast.codec import CodecError, grid_from_cloud, grid_to_cloud, seconds_to_stamp
 from geometry_msgs.msg import Point, Pose, PoseArray
 from hpf_common.guidance import GuidanceField
+from hpf_common.ros.cdr import CdrWriter
 from hpf_common.ros.paths import path_from_msg, path_to_cdr, path_to_msg
 from hpf_common.ros.status import LEVELS, status_from_msg
 from hpf_common.ros.status import status_to_msg as _status_to_msg
@@ -39,6 +41,7 @@ __all__ = [
     "status_to_msg",
     "status_from_msg",
     "markers_to_msg",
+    "markers_to_cdr",
     "LEVELS",
     "CodecError",
 ]
@@ -113,6 +116,54 @@ def guidance_digest(msg: PointCloud2) -> str:
 
 
 
+class _MarkerSpec(NamedTuple):
+    """One marker of :func:`markers_to_msg` (``kind`` None: a DELETE of ``mid``)."""
+
+    mid: int
+    kind: int | None = None
+    rgba: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    scale: float = 0.0
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    points: np.ndarray | None = None  # (n, 3)
+
+
+def _marker_specs(field: GuidanceField | None, points: np.ndarray | None, start: np.ndarray | None,
+                  goal: np.ndarray | None, breakaway_points: np.ndarray | None, max_arrows: int) -> list[_MarkerSpec]:
+    out: list[_MarkerSpec] = []
+    if field is not None:
+        g = field.grid
+        res = min(g.spacing_m)
+        stride = max(1, int(np.ceil(max(g.shape[-2:]) / max(1, max_arrows))))
+        sel = tuple(slice(stride // 2, None, stride) for _ in g.shape)
+        centres = np.stack([c[sel].ravel() for c in g.cell_centres()], axis=1)
+        dirs = np.stack([d[sel].ravel() for d in field.direction], axis=1)
+        keep = np.linalg.norm(dirs, axis=1) > 0.5
+        tails, heads = centres[keep], centres[keep] + 0.8 * stride * res * dirs[keep]
+        pairs = np.empty((2 * tails.shape[0], tails.shape[1]))
+        pairs[0::2], pairs[1::2] = tails, heads
+        out.append(_MarkerSpec(0, Marker.LINE_LIST, (0.2, 0.5, 1.0, 0.8), 0.15 * stride * res,
+                               points=_xyz(pairs) if pairs.size else np.zeros((0, 3))))
+        scale = 2.0 * res
+    else:
+        out.append(_MarkerSpec(0))
+        scale = 1.0
+    if points is not None and len(points) > 1:
+        out.append(_MarkerSpec(1, Marker.LINE_STRIP, (1.0, 0.6, 0.0, 1.0), 0.5 * scale, points=_xyz(points)))
+    else:
+        out.append(_MarkerSpec(1))
+    for mid, pt, rgba in ((2, start, (0.0, 0.9, 0.0, 1.0)), (3, goal, (0.9, 0.0, 0.0, 1.0))):
+        if pt is None:
+            out.append(_MarkerSpec(mid))
+            continue
+        x, y, z = _xyz(np.asarray(pt, dtype=np.float64)[None])[0].tolist()
+        out.append(_MarkerSpec(mid, Marker.SPHERE, rgba, 3.0 * scale, position=(x, y, z)))
+    if breakaway_points is not None and np.size(breakaway_points):
+        out.append(_MarkerSpec(4, Marker.SPHERE_LIST, (1.0, 0.0, 1.0, 1.0), 2.0 * scale, points=_xyz(breakaway_points)))
+    else:
+        out.append(_MarkerSpec(4))
+    return out
+
+
 def markers_to_msg(
     field: GuidanceField | None,
     points: np.ndarray | None,
@@ -128,70 +179,83 @@ def markers_to_msg(
     """RViz markers: subsampled guidance arrows (LINE_LIST), path (LINE_STRIP), start/goal, breakaway points.
 
     Fixed ids per namespace, so each message replaces the previous markers; an absent item
-    is sent as a DELETE of its id.
+    is sent as a DELETE of its id. :func:`markers_to_cdr` gives the same message as its serialized bytes.
     """
     stamp = _stamp(stamp_s or 0.0)
     out = MarkerArray()
 
-    def marker(mid: int, kind: int, rgba: tuple[float, float, float, float], scale: float) -> Marker:
-        m = Marker()
-        m.header.frame_id = frame_id
-        m.header.stamp = stamp
-        m.ns, m.id, m.type, m.action = namespace, mid, kind, Marker.ADD
-        m.pose.orientation.w = 1.0
-        m.scale.x = m.scale.y = m.scale.z = float(scale)
-        m.color.r, m.color.g, m.color.b, m.color.a = rgba
-        return m
-
-    def delete(mid: int) -> Marker:
-        m = Marker()
-        m.header.frame_id = frame_id
-        m.ns, m.id, m.action = namespace, mid, Marker.DELETE
-        return m
-
     def to_points(arr: np.ndarray) -> list[Point]:
-        out = []
-        for x, y, z in _xyz(arr).tolist():
+        made = []
+        for x, y, z in arr.tolist():
             p = Point()
             p.x, p.y, p.z = x, y, z
-            out.append(p)
-        return out
+            made.append(p)
+        return made
 
-    if field is not None:
-        g = field.grid
-        res = min(g.spacing_m)
-        stride = max(1, int(np.ceil(max(g.shape[-2:]) / max(1, max_arrows))))
-        sel = tuple(slice(stride // 2, None, stride) for _ in g.shape)
-        centres = np.stack([c[sel].ravel() for c in g.cell_centres()], axis=1)
-        dirs = np.stack([d[sel].ravel() for d in field.direction], axis=1)
-        keep = np.linalg.norm(dirs, axis=1) > 0.5
-        tails, heads = centres[keep], centres[keep] + 0.8 * stride * res * dirs[keep]
-        arrows = marker(0, Marker.LINE_LIST, (0.2, 0.5, 1.0, 0.8), 0.15 * stride * res)
-        pairs = np.empty((2 * tails.shape[0], tails.shape[1]))
-        pairs[0::2], pairs[1::2] = tails, heads
-        arrows.points = to_points(pairs) if pairs.size else []
-        out.markers.append(arrows)
-        scale = 2.0 * res
-    else:
-        out.markers.append(delete(0))
-        scale = 1.0
-    if points is not None and len(points) > 1:
-        line = marker(1, Marker.LINE_STRIP, (1.0, 0.6, 0.0, 1.0), 0.5 * scale)
-        line.points = to_points(points)
-        out.markers.append(line)
-    else:
-        out.markers.append(delete(1))
-    for mid, pt, rgba in ((2, start, (0.0, 0.9, 0.0, 1.0)), (3, goal, (0.9, 0.0, 0.0, 1.0))):
-        if pt is None:
-            out.markers.append(delete(mid))
+    for spec in _marker_specs(field, points, start, goal, breakaway_points, max_arrows):
+        m = Marker()
+        m.header.frame_id = frame_id
+        m.ns, m.id = namespace, spec.mid
+        if spec.kind is None:
+            m.action = Marker.DELETE
+            out.markers.append(m)
             continue
-        m = marker(mid, Marker.SPHERE, rgba, 3.0 * scale)
-        m.pose.position = to_points(np.asarray(pt, dtype=np.float64)[None])[0]
+        m.header.stamp = stamp
+        m.type, m.action = spec.kind, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = spec.position
+        m.scale.x = m.scale.y = m.scale.z = float(spec.scale)
+        m.color.r, m.color.g, m.color.b, m.color.a = spec.rgba
+        if spec.points is not None:
+            m.points = to_points(spec.points)
         out.markers.append(m)
-    if breakaway_points is not None and np.size(breakaway_points):
-        m = marker(4, Marker.SPHERE_LIST, (1.0, 0.0, 1.0, 1.0), 2.0 * scale)
-        m.points = to_points(breakaway_points)
-        out.markers.append(m)
-    else:
-        out.markers.append(delete(4))
     return out
+
+
+def markers_to_cdr(
+    field: GuidanceField | None,
+    points: np.ndarray | None,
+    start: np.ndarray | None,
+    goal: np.ndarray | None,
+    breakaway_points: np.ndarray | None,
+    *,
+    stamp_s: float | None = None,
+    frame_id: str = "map",
+    max_arrows: int = 40,
+    namespace: str = "hpf",
+) -> bytes:
+    """:func:`markers_to_msg`'s MarkerArray as its serialized (CDR) bytes, for ``Publisher.publish(bytes)``.
+
+    The arrows and the path are one array each instead of a Point object per vertex (~7 ms at 40 x 40 arrows).
+    """
+    st = _stamp(stamp_s or 0.0)
+    t = (int(st.sec), int(st.nanosec))
+    specs = _marker_specs(field, points, start, goal, breakaway_points, max_arrows)
+    w = CdrWriter()
+    w.u32(len(specs))
+    for spec in specs:
+        add = spec.kind is not None
+        w.stamp(*(t if add else (0, 0)))
+        w.string(frame_id)
+        w.string(namespace)
+        w.i32(spec.mid, spec.kind if add else 0, Marker.ADD if add else Marker.DELETE)  # type: ignore[arg-type]
+        w.f64(*spec.position, 0.0, 0.0, 0.0, 1.0)  # pose: position, orientation (a Quaternion defaults to w = 1)
+        w.f64(*(3 * (float(spec.scale),)))
+        w.f32(*spec.rgba)
+        w.i32(0)  # lifetime: builtin_interfaces/Duration (int32 sec, uint32 nanosec)
+        w.u32(0)
+        w.boolean(False)  # frame_locked
+        w.f64_rows(spec.points if spec.points is not None else np.zeros((0, 3)))
+        w.u32(0)  # colors
+        w.string("")  # texture_resource
+        w.stamp(0, 0)  # texture: sensor_msgs/CompressedImage (header, format, data)
+        w.string("")
+        w.string("")
+        w.u32(0)
+        w.u32(0)  # uv_coordinates
+        w.string("")  # text
+        w.string("")  # mesh_resource
+        w.string("")  # mesh_file: filename, data
+        w.u32(0)
+        w.boolean(False)  # mesh_use_embedded_materials
+    return w.getvalue()

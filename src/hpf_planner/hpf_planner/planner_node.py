@@ -225,9 +225,9 @@ class PlannerNode(ManagedNode):
 
     def markers(self, field: GuidanceField, path: np.ndarray, start: np.ndarray, goal: np.ndarray | None,
                 breakaway_points: np.ndarray, stamp_s: float) -> None:
-        """Publish the RViz markers."""
+        """Publish the RViz markers (their serialized bytes: no Point object per vertex)."""
         cfg = self._live.config
-        self._pub_markers.publish(codec.markers_to_msg(field, path, start, goal, breakaway_points, stamp_s=stamp_s,
+        self._pub_markers.publish(codec.markers_to_cdr(field, path, start, goal, breakaway_points, stamp_s=stamp_s,
                                                        frame_id=cfg.frame_id, max_arrows=cfg.max_arrows))
 
     def status(self, level: str, message: str, values: dict[str, object], stamp_s: float) -> None:

@@ -34,3 +34,33 @@ def test_path_poses_follow_the_points_with_yaw_along_the_path() -> None:
         codec.path_to_msg(pts, np.arange(3.0))
     with pytest.raises(codec.CodecError, match="2\\^31"):
         codec.path_to_msg(pts, np.array([0.0, 1.0, 2.0**31, 3.0]))
+
+
+@pytest.mark.parametrize("n", [1, 2, 37, 90])
+def test_marker_bytes_are_read_by_rclpy_as_markers_to_msg_s_message(n: int) -> None:
+    """Every marker (arrows, path, start, goal, breakaway points) and every DELETE, with and without options.
+
+    Compared after rclpy's own round trip of markers_to_msg's message (the colours travel as float32).
+    """
+    from hpf_common.grid import GridSpec
+    from hpf_common.guidance import GuidanceField
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    rng = np.random.default_rng(n)
+    grid = GridSpec.square((-5.0, 3.0), 0.5, (n, n))
+    direction = rng.normal(size=(2, n, n))
+    direction /= np.linalg.norm(direction, axis=0)
+    direction[:, : n // 3] = 0.0  # obstacle rows: no arrow
+    field = GuidanceField(grid, rng.random((n, n)), direction)
+    pts = np.cumsum(rng.random((3 * n, 2)), axis=0)
+    cases = [(field, pts, pts[0], pts[-1], pts[:3]), (None, None, None, None, None),
+             (field, pts[:1], None, np.append(pts[-1], 4.0), np.zeros((0, 2))),
+             (None, np.c_[pts, pts[:, 0]], pts[0], None, None)]
+    for args in cases:
+        for options in ({}, {"stamp_s": 12.5, "frame_id": "odom", "max_arrows": 7, "namespace": "plan"}):
+            want = deserialize_message(serialize_message(codec.markers_to_msg(*args, **options)), MarkerArray)
+            got = deserialize_message(codec.markers_to_cdr(*args, **options), MarkerArray)
+            assert got == want
+            assert len(got.markers) == 5
+            assert (len(got.markers[0].points) > 0) == (args[0] is not None)  # the arrows, or a DELETE

@@ -25,7 +25,7 @@ import numpy as np
 from .stamps import CodecError, stamp_parts
 
 __all__ = ["JointStateFields", "OdometryFields", "decode_joint_state", "decode_odometry", "encode_joint_state",
-           "encode_odometry", "encode_path"]
+           "encode_odometry", "encode_path", "CdrWriter"]
 
 _LE = b"\x00\x01\x00\x00"
 _ZERO36 = bytes(36 * 8)
@@ -316,3 +316,72 @@ def encode_path(stamp: tuple[int, int], frame_id: str, sec: np.ndarray, nanosec:
         np.ndarray((count,), dtype="<u4", buffer=body, offset=4, strides=(step,))[:] = nanosec[k0:k1]
         np.ndarray((count, 7), dtype="<f8", buffer=body, offset=pose_at, strides=(step, 8))[:] = poses[k0:k1]
     return head + out.tobytes()
+
+
+class CdrWriter:
+    """Little-endian plain CDR written field by field, each aligned to its size from the payload's start.
+
+    For messages with long arrays of small structs (an RViz marker's points): ``f64_rows`` writes an (n, k)
+    array of doubles as one chunk. ``getvalue()`` is the serialized message, encapsulation header first.
+    """
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = [_LE]
+        self._off = 0
+
+    def _align(self, size: int) -> None:
+        pad = -self._off % size
+        if pad:
+            self._parts.append(bytes(pad))
+            self._off += pad
+
+    def _put(self, fmt: str, *values: float | int, align: int) -> None:
+        self._align(align)
+        raw = struct.pack("<" + fmt, *values)
+        self._parts.append(raw)
+        self._off += len(raw)
+
+    def i32(self, *values: int) -> None:
+        """int32 values."""
+        self._put(f"{len(values)}i", *values, align=4)
+
+    def u32(self, *values: int) -> None:
+        """uint32 values."""
+        self._put(f"{len(values)}I", *values, align=4)
+
+    def f32(self, *values: float) -> None:
+        """float32 values."""
+        self._put(f"{len(values)}f", *values, align=4)
+
+    def f64(self, *values: float) -> None:
+        """float64 values."""
+        self._put(f"{len(values)}d", *values, align=8)
+
+    def boolean(self, value: bool) -> None:
+        """A bool."""
+        self._put("?", value, align=1)
+
+    def stamp(self, sec: int, nanosec: int) -> None:
+        """A builtin_interfaces/Time (or Duration)."""
+        self._put("iI", sec, nanosec, align=4)
+
+    def string(self, text: str) -> None:
+        """A string: its length with the NUL, its bytes, the NUL."""
+        raw = text.encode("utf-8") + b"\x00"
+        self.u32(len(raw))
+        self._parts.append(raw)
+        self._off += len(raw)
+
+    def f64_rows(self, rows: np.ndarray) -> None:
+        """A sequence of structs of doubles only (e.g. geometry_msgs/Point[]): its count, then the (n, k) rows."""
+        rows = np.ascontiguousarray(rows, dtype="<f8")
+        self.u32(rows.shape[0])
+        if rows.shape[0]:
+            self._align(8)
+            raw = rows.tobytes()
+            self._parts.append(raw)
+            self._off += len(raw)
+
+    def getvalue(self) -> bytes:
+        """The message's bytes."""
+        return b"".join(self._parts)
