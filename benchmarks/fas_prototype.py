@@ -45,6 +45,9 @@ from scipy.sparse.linalg import spsolve  # noqa: E402
 START, GOAL = (60.0, 60.0), (940.0, 940.0)
 W = 0.85
 GAMMA = 1
+GROUND = 0.0  # > 0: coarse cells holding the start or goal as unknowns tied by this conductance
+COARSE_ITERATIONS = 30  # Picard iterations (direct solves) of the coarsest problem in a cycle
+FREEZE = False  # the smoother's conductance evaluated once per smoothing phase, not per sweep
 FLOOR = 1e-3
 
 
@@ -55,6 +58,10 @@ class Level:
         self.active = active
         self.dirichlet = dirichlet
         self.unk = active & ~dirichlet
+        #: a coarse cell holding a fine Dirichlet cell, as an unknown tied to ``ground_ref`` by the conductance
+        #: ``ground`` (``GROUND``; 0 elsewhere) instead of a Dirichlet cell whose whole block gets no correction
+        self.ground = np.zeros(active.shape)
+        self.ground_ref = np.zeros(active.shape)
         self.shape = active.shape
         self.open = [active[:-1, :] & active[1:, :], active[:, :-1] & active[:, 1:]]  # faces along y, x
         sp_ = np.sqrt(drift[0] ** 2 + drift[1] ** 2)
@@ -108,19 +115,27 @@ class Level:
         """N(V) = sum_f c_f (V_i - V_nb) at the unknowns (0 elsewhere): A x - b of the product's system."""
         c = self.conductance(V) if c is None else c
         S, D = self.sums(c, V)
-        return np.where(self.unk, D * V - S, 0.0)
+        return np.where(self.unk, D * V - S + self.ground * (V - self.ground_ref), 0.0)
 
-    def smooth(self, V: np.ndarray, f: np.ndarray, sweeps: int, where: np.ndarray | None = None) -> None:
+    def smooth(self, V: np.ndarray, f: np.ndarray, sweeps: int, where: np.ndarray | None = None,
+               c0: list[np.ndarray] | None = None) -> None:
         """Nonlinear (Picard) red-black Gauss-Seidel: c(V) per sweep, one red-black sweep of N_c(V) = f.
 
         ``where``: only those cells (a local relaxation; not counted as sweeps of the level)."""
+        c = c0 if c0 is not None else (self.conductance(V) if FREEZE else None)
+        if where is not None and FREEZE:
+            self.fu_evals -= 1
         for _ in range(sweeps):
-            c = self.conductance(V) if where is None else self.conductance(V)
-            if where is not None:
-                self.fu_evals -= 1
+            if not FREEZE:
+                c = self.conductance(V)
+                if where is not None:
+                    self.fu_evals -= 1
+            assert c is not None
             for m in self.colour:
                 mm = m if where is None else (m & where)
                 S, D = self.sums(c, V)
+                S += self.ground * self.ground_ref
+                D += self.ground
                 V[mm] = ((f + S)[mm]) / D[mm]
             if where is None:
                 self.sweeps += 1
@@ -134,7 +149,7 @@ class Level:
         u = idx[self.unk]
         rows.append(u)
         cols.append(u)
-        vals.append(D[self.unk])
+        vals.append((D + self.ground)[self.unk])
         cy, cx = c
         for a, b_, cc in ((idx[:-1, :], idx[1:, :], cy), (idx[:, :-1], idx[:, 1:], cx)):
             m = (a >= 0) & (b_ >= 0) & (cc > 0)
@@ -151,7 +166,7 @@ class Level:
             c = self.conductance(V)
             A, idx = self.matrix(c)
             S, D = self.sums(c, np.where(self.unk, 0.0, V))  # the Dirichlet neighbours' part
-            rhs = (f + S)[self.unk]
+            rhs = (f + S + self.ground * self.ground_ref)[self.unk]
             x = spsolve(A.tocsc(), rhs)
             change = float(np.abs(x - V[self.unk]).max())
             V[self.unk] = x
@@ -167,6 +182,11 @@ def coarsen(level: Level, drift: np.ndarray) -> tuple[Level, np.ndarray]:
     cnt = np.maximum(act.sum(axis=(1, 3)), 1)
     d_c = (drift * level.active).reshape(2, ny // 2, 2, nx // 2, 2).sum(axis=(2, 4)) / cnt
     dir_c = level.dirichlet.reshape(ny // 2, 2, nx // 2, 2).any(axis=(1, 3))
+    if GROUND > 0:
+        tied = dir_c | (level.ground > 0).reshape(ny // 2, 2, nx // 2, 2).any(axis=(1, 3))
+        out = Level(a_c, d_c, np.zeros_like(dir_c))
+        out.ground[tied] = GROUND
+        return out, d_c
     return Level(a_c, d_c, dir_c), d_c
 
 
@@ -221,15 +241,18 @@ class Patch:
         fixed = np.ones(lv.shape, dtype=bool)
         fixed[max(cy - radius, 0) : cy + radius + 1, max(cx - radius, 0) : cx + radius + 1] = False
         self.level = Level(lv.active[self.win], drift[(slice(None), *self.win)], (lv.dirichlet | fixed)[self.win])
+        self.parent = lv
 
     def smooth(self, V: np.ndarray, f: np.ndarray, sweeps: int) -> None:
+        self.level.ground = self.parent.ground[self.win]
+        self.level.ground_ref = self.parent.ground_ref[self.win]
         sub = V[self.win].copy()
         self.level.smooth(sub, f[self.win], sweeps)
         V[self.win] = sub
 
 
 class FAS:
-    def __init__(self, fine: Level, drift: np.ndarray, coarsest: int = 16, pre: int = 2, post: int = 2,
+    def __init__(self, fine: Level, drift: np.ndarray, coarsest: int = 32, pre: int = 2, post: int = 2,
                  singular: tuple[tuple[int, int], ...] = (), radius: int = 0, local: int = 0) -> None:
         self.levels = [fine]
         drifts = [drift]
@@ -250,17 +273,18 @@ class FAS:
             self.patches.append([Patch(lv, drifts[k], (cy // f, cx // f), radius) for cy, cx in singular]
                                 if local and radius else [])
 
-    def cycle(self, k: int, V: np.ndarray, f: np.ndarray) -> None:
+    def cycle(self, k: int, V: np.ndarray, f: np.ndarray, c0: list[np.ndarray] | None = None) -> None:
         lv = self.levels[k]
         if k == len(self.levels) - 1:
-            lv.solve(V, f)
+            lv.solve(V, f, iterations=COARSE_ITERATIONS)
             return
-        lv.smooth(V, f, self.pre)
+        lv.smooth(V, f, self.pre, c0=c0 if FREEZE else None)
         for p in self.patches[k]:
             p.smooth(V, f, self.local)
         r = f - lv.operator(V)
         co = self.levels[k + 1]
         VH0 = restrict_v(lv, V)
+        co.ground_ref = VH0 * (co.ground > 0)
         VH = VH0.copy()
         fH = co.operator(VH0) + restrict_r(lv, r)
         for _ in range(self.gamma if k + 1 < len(self.levels) - 1 else 1):
@@ -311,6 +335,22 @@ class _Steps(logging.Handler):
             self.steps += int(record.args[3])  # type: ignore[index]
 
 
+def rhs_norm(lv: Level, c: list[np.ndarray], start: tuple[int, int]) -> float:
+    """||b(c)||: the conductances of the start cell's faces to unknowns."""
+    sy, sx = start
+    cy, cx = c
+    terms = []
+    if sy > 0 and lv.unk[sy - 1, sx]:
+        terms.append(cy[sy - 1, sx])
+    if sy + 1 < lv.shape[0] and lv.unk[sy + 1, sx]:
+        terms.append(cy[sy, sx])
+    if sx > 0 and lv.unk[sy, sx - 1]:
+        terms.append(cx[sy, sx - 1])
+    if sx + 1 < lv.shape[1] and lv.unk[sy, sx + 1]:
+        terms.append(cx[sy, sx])
+    return float(np.linalg.norm(terms))
+
+
 def product_residual(system: FiniteVolumeSystem, x: np.ndarray) -> float:
     A, b = system.assemble(system.conductance_of(x, W))
     return float(np.linalg.norm(b - A @ x) / np.linalg.norm(b))
@@ -327,7 +367,7 @@ def finish(system: FiniteVolumeSystem, x0: np.ndarray) -> tuple[np.ndarray, floa
 
 def run_fas(ws: Workspace, drift_t: object, mode: str, cycles: int, pre: int, post: int,
             tol: float, radius: int = 0, local: int = 0, adaptive: int = 0,
-            fraction: float = 0.01) -> dict[str, object]:
+            fraction: float = 0.01, coarsest: int = 16) -> dict[str, object]:
     s_idx = ws.require_free("start", START)
     g_idx = ws.require_free("goal", GOAL)
     opts = SolverOptions(face_rule="cell-harmonic")
@@ -336,7 +376,8 @@ def run_fas(ws: Workspace, drift_t: object, mode: str, cycles: int, pre: int, po
     dirichlet[s_idx] = dirichlet[g_idx] = True
     drift = np.asarray(drift_t.components)  # type: ignore[attr-defined]
     fine = Level(system.active.copy(), drift, dirichlet)
-    fas = FAS(fine, drift, pre=pre, post=post, singular=(s_idx, g_idx), radius=radius, local=local)
+    fas = FAS(fine, drift, coarsest=coarsest, pre=pre, post=post, singular=(s_idx, g_idx), radius=radius,
+              local=local)
     fas.adaptive, fas.fraction = adaptive, fraction
     fas.gamma = GAMMA
     # Dirichlet values on every level: 1 at the start's cell, 0 at the goal's (the V of a Dirichlet coarse cell is
@@ -364,22 +405,98 @@ def run_fas(ws: Workspace, drift_t: object, mode: str, cycles: int, pre: int, po
     else:
         # the harmonic start to 1e-2, as the product's (a direct solve here: its cost is not counted separately)
         V = system.full(np.full(system.n, 0.5))
+    zero = np.zeros(V.shape)
+    t0 = time.process_time()
     for _ in range(cycles):
-        r = product_residual(system, system.unknowns_of(V))
+        # the stopping test on the grid (its conductance reused by the next pre-smoothing): ||N(V)|| / ||b||
+        c = fine.conductance(V)
+        r = float(np.linalg.norm(fine.operator(V, c))) / rhs_norm(fine, c, s_idx)
         history.append(r)
         if r <= tol:
             break
-        fas.cycle(0, V, np.zeros(V.shape))
+        fas.cycle(0, V, zero, c0=c)
+    t_fas = time.process_time() - t0
     x0 = system.unknowns_of(V)
     r_fas = product_residual(system, x0)
+    t0 = time.process_time()
     x, r_fin, steps = finish(system, x0)
-    return {"history": history, "r_fas": r_fas, "r_final": r_fin, "pcg": steps,
+    t_finish = time.process_time() - t0
+    return {"history": history, "r_fas": r_fas, "r_final": r_fin, "pcg": steps, "t_fas": t_fas, "t_finish": t_finish,
             "sweeps": fine.sweeps, "local_cells": fas.local_cells, "fu": fine.fu_evals, "levels": len(fas.levels),
             "x": x, "system": system}
 
 
 def system_cells(out: dict[str, object]) -> int:
     return int(out["system"].n)  # type: ignore[attr-defined]
+
+
+#: ``--table``: (label, mode, settings) of the variants measured side by side with the default and harmonic solves
+TABLE = (
+    ("FAS V(2,2) from V = 0.5, Picard smoother", "v", {}),
+    ("FAS FMG + V(2,2), start/goal patches (r 8, 8 sweeps)", "fmg", {"radius": 8, "local": 8}),
+    ("the same + 20 local sweeps on the top-1 % residual cells", "fmg", {"radius": 8, "local": 8, "adaptive": 20}),
+    ("FAS FMG + W(2,2), frozen smoother c, coarsest 32^2", "fmg",
+     {"gamma": 2, "freeze": True, "coarsest": 32, "coarse_iterations": 1}),
+    ("FMG (one V-cycle a level) as the start of the product's iteration", "fmg-picard", {"radius": 8, "local": 8}),
+)
+
+
+def table(sizes: list[int], rounds: int, cycles: int, tol: float) -> None:
+    """The variants of TABLE against the default and the harmonic solve, interleaved rounds, CPU s medians."""
+    global GAMMA, FREEZE, COARSE_ITERATIONS
+    log = logging.getLogger("hpf_planner.solver.loop")
+    log.setLevel(logging.INFO)
+    handler = _Steps()
+    log.addHandler(handler)
+    print("| n | method | updates / cycles | PCG steps | fine sweeps, fine Fu | CPU s | / harmonic (median, min-max)"
+          " | final residual | max abs(V - V_default) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for n in sizes:
+        ws = workspace(n)
+        drift = make_scenario("double-gyre:strength=6", ws.grid)
+        times: dict[str, list[float]] = {}
+        rows: dict[str, str] = {}
+        for r in range(rounds):
+            handler.steps = 0
+            c0 = time.process_time()
+            solve_potential(ws, drift, START, GOAL, SolverOptions(utility="harmonic"))
+            c1 = time.process_time()
+            t_h = c1 - c0
+            times.setdefault("harmonic", []).append(t_h)
+            rows["harmonic"] = f"| {n} | harmonic (AMG set-up + PCG to 1e-10) | - | {handler.steps} | - |"
+            handler.steps = 0
+            c0 = time.process_time()
+            ref = solve_potential(ws, drift, START, GOAL)
+            c1 = time.process_time()
+            times.setdefault("default", []).append((c1 - c0) / t_h)
+            rows["default"] = (f"| {n} | default (Picard/Anderson) | {ref.iterations} | {handler.steps} | - |"
+                               f" {c1 - c0:.3f} |", f" {ref.residual:.1e} | 0 |")  # type: ignore[assignment]
+            order = TABLE[r % len(TABLE):] + TABLE[: r % len(TABLE)]
+            for label, mode, cfg in order:
+                GAMMA = int(cfg.get("gamma", 1))  # type: ignore[call-overload]
+                FREEZE = bool(cfg.get("freeze", False))
+                COARSE_ITERATIONS = int(cfg.get("coarse_iterations", 30))  # type: ignore[call-overload]
+                handler.steps = 0
+                c0 = time.process_time()
+                out = run_fas(ws, drift, mode, cycles, 2, 2, tol, int(cfg.get("radius", 0)),  # type: ignore[call-overload]
+                              int(cfg.get("local", 0)), int(cfg.get("adaptive", 0)),  # type: ignore[call-overload]
+                              coarsest=int(cfg.get("coarsest", 16)))  # type: ignore[call-overload]
+                c1 = time.process_time()
+                times.setdefault(label, []).append((c1 - c0) / t_h)
+                sysm = out["system"]
+                dv = float(np.abs(sysm.full(out["x"]) - ref.potential)[sysm.active].max())  # type: ignore[union-attr]
+                if "updates" in out:
+                    its, steps = f"FMG + {out['updates']} updates", str(handler.steps)
+                else:
+                    its, steps = f"{len(out['history']) - 1} cycles", f"{out['pcg']} (the finish)"  # type: ignore[arg-type]
+                rows[label] = (f"| {n} | {label} | {its} | {steps} | {out['sweeps']}, {out['fu']} | {c1 - c0:.3f} |",
+                               f" {out['r_final']:.1e} | {dv:.1e} |")  # type: ignore[assignment]
+        t_harm = float(np.median(times["harmonic"]))
+        print(rows["harmonic"] + f" {t_harm:.3f} | 1 | - | - |")
+        for key in ["default"] + [t[0] for t in TABLE]:
+            q = np.asarray(times[key])
+            head, tail = rows[key]
+            print(f"{head} {np.median(q):.2f} ({q.min():.2f}-{q.max():.2f}) |{tail}", flush=True)
 
 
 def main() -> None:
@@ -395,10 +512,20 @@ def main() -> None:
     ap.add_argument("--local", type=int, default=0, help="local sweeps around the start and goal: sweeps")
     ap.add_argument("--adaptive", type=int, default=0, help="local sweeps on the top --fraction residual cells")
     ap.add_argument("--fraction", type=float, default=0.01)
+    ap.add_argument("--ground", type=float, default=0.0, help="> 0: coarse start/goal cells tied, not Dirichlet")
+    ap.add_argument("--coarse-iterations", type=int, default=30, help="Picard steps of the coarsest solve in a cycle")
+    ap.add_argument("--freeze", action="store_true", help="one conductance per smoothing phase, not per sweep")
     ap.add_argument("--gamma", type=int, default=1, help="1: V-cycles, 2: W-cycles")
+    ap.add_argument("--table", action="store_true", help="instead: the variants of TABLE side by side, --rounds")
     args = ap.parse_args()
-    global GAMMA
+    if args.table:
+        table(args.sizes, args.rounds, max(args.cycles, 20), args.tol)
+        return
+    global GAMMA, FREEZE, GROUND, COARSE_ITERATIONS
+    COARSE_ITERATIONS = args.coarse_iterations
+    GROUND = args.ground
     GAMMA = args.gamma
+    FREEZE = args.freeze
     log = logging.getLogger("hpf_planner.solver.loop")
     log.setLevel(logging.INFO)
     handler = _Steps()
@@ -430,6 +557,7 @@ def main() -> None:
                 dv = float(np.abs(sysm.full(out["x"]) - ref.potential)[sysm.active].max())  # type: ignore[union-attr]
                 lead = (f"FMG + {out['updates']} product updates," if "updates" in out
                         else f"{len(out['history']) - 1} cycles,")
+                lead += f" (FAS {out.get('t_fas', 0):.3f} s, finish {out.get('t_finish', 0):.3f} s)"
                 info[mode] = (f"{lead} {out['sweeps']} fine sweeps, {out['fu']} fine Fu,"  # type: ignore[arg-type]
                               f" {out['levels']} levels,"
                               f" {out['local_cells'] / max(system_cells(out), 1):.2f} sweep-equiv local,"  # type: ignore[operator]
