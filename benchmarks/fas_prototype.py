@@ -499,6 +499,37 @@ def table(sizes: list[int], rounds: int, cycles: int, tol: float) -> None:
             print(f"{head} {np.median(q):.2f} ({q.min():.2f}-{q.max():.2f}) |{tail}", flush=True)
 
 
+def robust(n: int, cycles: int, tol: float) -> None:
+    """The W-cycle variant of TABLE on the Neumann half of ``bench_solver.py --robustness`` (this prototype has no
+    eq. 11 walls): converged (final residual <= 1e-6) or not, cycles, against the default solve's updates."""
+    import importlib.util
+    import pathlib
+
+    global START, GOAL, GAMMA, FREEZE, COARSE_ITERATIONS
+    spec = importlib.util.spec_from_file_location("bench_solver", pathlib.Path(__file__).with_name("bench_solver.py"))
+    bench = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(bench)  # type: ignore[union-attr]
+    START, GOAL = (30.0, 30.0), (970.0, 970.0)
+    GAMMA, FREEZE, COARSE_ITERATIONS = 2, True, 1
+    print("| map | drift | default: status, updates, CPU s | FAS W: cycles, final residual, CPU s |")
+    print("|---|---|---|---|")
+    ok = 0
+    for name, ws in bench.robustness_maps(n).items():
+        for dspec in bench.ROBUSTNESS_DRIFTS:
+            drift = make_scenario(dspec, ws.grid)
+            c0 = time.process_time()
+            ref = solve_potential(ws, drift, START, GOAL)
+            c1 = time.process_time()
+            out = run_fas(ws, drift, "fmg", cycles, 2, 2, tol, coarsest=32)
+            c2 = time.process_time()
+            conv = float(out["r_final"]) <= 1e-6  # type: ignore[arg-type]
+            ok += conv
+            print(f"| {name} | {dspec} | {ref.status}, {ref.iterations}, {c1 - c0:.2f} |"
+                  f" {len(out['history']) - 1}, {out['r_final']:.1e}{'' if conv else ' (not converged)'},"  # type: ignore[arg-type]
+                  f" {c2 - c1:.2f} |", flush=True)
+    print(f"FAS W converged: {ok} of 9")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[128, 256])
@@ -516,8 +547,12 @@ def main() -> None:
     ap.add_argument("--coarse-iterations", type=int, default=30, help="Picard steps of the coarsest solve in a cycle")
     ap.add_argument("--freeze", action="store_true", help="one conductance per smoothing phase, not per sweep")
     ap.add_argument("--gamma", type=int, default=1, help="1: V-cycles, 2: W-cycles")
+    ap.add_argument("--robust", action="store_true", help="instead: the W variant on the Neumann robustness maps")
     ap.add_argument("--table", action="store_true", help="instead: the variants of TABLE side by side, --rounds")
     args = ap.parse_args()
+    if args.robust:
+        robust(args.sizes[0], max(args.cycles, 30), args.tol)
+        return
     if args.table:
         table(args.sizes, args.rounds, max(args.cycles, 20), args.tol)
         return
