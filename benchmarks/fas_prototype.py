@@ -45,6 +45,7 @@ from scipy.sparse.linalg import spsolve  # noqa: E402
 START, GOAL = (60.0, 60.0), (940.0, 940.0)
 W = 0.85
 GAMMA = 1
+COARSE_RULE = "any"  # "any": a coarse cell in the system where any fine cell is; "all": where all are
 GROUND = 0.0  # > 0: coarse cells holding the start or goal as unknowns tied by this conductance
 COARSE_ITERATIONS = 30  # Picard iterations (direct solves) of the coarsest problem in a cycle
 FREEZE = False  # the smoother's conductance evaluated once per smoothing phase, not per sweep
@@ -179,6 +180,15 @@ def coarsen(level: Level, drift: np.ndarray) -> tuple[Level, np.ndarray]:
     ny, nx = level.shape
     act = level.active.reshape(ny // 2, 2, nx // 2, 2)
     a_c = act.any(axis=(1, 3))
+    dir_c0 = level.dirichlet.reshape(ny // 2, 2, nx // 2, 2).any(axis=(1, 3)) | (
+        (level.ground > 0).reshape(ny // 2, 2, nx // 2, 2).any(axis=(1, 3)))
+    if COARSE_RULE == "all":  # a coarse cell in the system only where all its fine cells are (thin walls kept)
+        from scipy import ndimage
+
+        a_c = act.all(axis=(1, 3)) | dir_c0
+        labels, _ = ndimage.label(a_c)
+        keep = np.unique(labels[dir_c0 & (labels > 0)])
+        a_c = np.isin(labels, keep[keep > 0])
     cnt = np.maximum(act.sum(axis=(1, 3)), 1)
     d_c = (drift * level.active).reshape(2, ny // 2, 2, nx // 2, 2).sum(axis=(2, 4)) / cnt
     dir_c = level.dirichlet.reshape(ny // 2, 2, nx // 2, 2).any(axis=(1, 3))
@@ -499,13 +509,14 @@ def table(sizes: list[int], rounds: int, cycles: int, tol: float) -> None:
             print(f"{head} {np.median(q):.2f} ({q.min():.2f}-{q.max():.2f}) |{tail}", flush=True)
 
 
-def robust(n: int, cycles: int, tol: float) -> None:
+def robust(n: int, cycles: int, tol: float, rule: str = "any") -> None:
     """The W-cycle variant of TABLE on the Neumann half of ``bench_solver.py --robustness`` (this prototype has no
     eq. 11 walls): converged (final residual <= 1e-6) or not, cycles, against the default solve's updates."""
     import importlib.util
     import pathlib
 
-    global START, GOAL, GAMMA, FREEZE, COARSE_ITERATIONS
+    global START, GOAL, GAMMA, FREEZE, COARSE_ITERATIONS, COARSE_RULE
+    COARSE_RULE = rule
     spec = importlib.util.spec_from_file_location("bench_solver", pathlib.Path(__file__).with_name("bench_solver.py"))
     bench = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
     spec.loader.exec_module(bench)  # type: ignore[union-attr]
@@ -547,11 +558,13 @@ def main() -> None:
     ap.add_argument("--coarse-iterations", type=int, default=30, help="Picard steps of the coarsest solve in a cycle")
     ap.add_argument("--freeze", action="store_true", help="one conductance per smoothing phase, not per sweep")
     ap.add_argument("--gamma", type=int, default=1, help="1: V-cycles, 2: W-cycles")
+    ap.add_argument("--coarse-rule", choices=("any", "all"), default="any",
+                    help="--robust: a coarse cell in the system where any / all of its fine cells are")
     ap.add_argument("--robust", action="store_true", help="instead: the W variant on the Neumann robustness maps")
     ap.add_argument("--table", action="store_true", help="instead: the variants of TABLE side by side, --rounds")
     args = ap.parse_args()
     if args.robust:
-        robust(args.sizes[0], max(args.cycles, 30), args.tol)
+        robust(args.sizes[0], max(args.cycles, 30), args.tol, args.coarse_rule)
         return
     if args.table:
         table(args.sizes, args.rounds, max(args.cycles, 20), args.tol)
