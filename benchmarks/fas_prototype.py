@@ -45,6 +45,7 @@ from scipy.sparse.linalg import spsolve  # noqa: E402
 START, GOAL = (60.0, 60.0), (940.0, 940.0)
 W = 0.85
 GAMMA = 1
+ONLY: list[int] = []  # --table: the rows of TABLE to run (empty: all)
 COARSE_RULE = "any"  # "any": a coarse cell in the system where any fine cell is; "all": where all are
 GROUND = 0.0  # > 0: coarse cells holding the start or goal as unknowns tied by this conductance
 COARSE_ITERATIONS = 30  # Picard iterations (direct solves) of the coarsest problem in a cycle
@@ -481,7 +482,8 @@ def table(sizes: list[int], rounds: int, cycles: int, tol: float) -> None:
             times.setdefault("default", []).append((c1 - c0) / t_h)
             rows["default"] = (f"| {n} | default (Picard/Anderson) | {ref.iterations} | {handler.steps} | - |"
                                f" {c1 - c0:.3f} |", f" {ref.residual:.1e} | 0 |")  # type: ignore[assignment]
-            order = TABLE[r % len(TABLE):] + TABLE[: r % len(TABLE)]
+            chosen = [TABLE[k] for k in ONLY] if ONLY else list(TABLE)
+            order = chosen[r % len(chosen):] + chosen[: r % len(chosen)]
             for label, mode, cfg in order:
                 GAMMA = int(cfg.get("gamma", 1))  # type: ignore[call-overload]
                 FREEZE = bool(cfg.get("freeze", False))
@@ -503,7 +505,7 @@ def table(sizes: list[int], rounds: int, cycles: int, tol: float) -> None:
                                f" {out['r_final']:.1e} | {dv:.1e} |")  # type: ignore[assignment]
         t_harm = float(np.median(times["harmonic"]))
         print(rows["harmonic"] + f" {t_harm:.3f} | 1 | - | - |")
-        for key in ["default"] + [t[0] for t in TABLE]:
+        for key in ["default"] + [t[0] for t in TABLE if t[0] in rows]:
             q = np.asarray(times[key])
             head, tail = rows[key]
             print(f"{head} {np.median(q):.2f} ({q.min():.2f}-{q.max():.2f}) |{tail}", flush=True)
@@ -522,9 +524,10 @@ def robust(n: int, cycles: int, tol: float, rule: str = "any") -> None:
     spec.loader.exec_module(bench)  # type: ignore[union-attr]
     START, GOAL = (30.0, 30.0), (970.0, 970.0)
     GAMMA, FREEZE, COARSE_ITERATIONS = 2, True, 1
-    print("| map | drift | default: status, updates, CPU s | FAS W: cycles, final residual, CPU s |")
-    print("|---|---|---|---|")
-    ok = 0
+    print("| map | drift | default: status, updates, CPU s | FAS W: cycles, final residual, CPU s |"
+          " FMG start + product: status, updates, CPU s |")
+    print("|---|---|---|---|---|")
+    ok = ok_start = 0
     for name, ws in bench.robustness_maps(n).items():
         for dspec in bench.ROBUSTNESS_DRIFTS:
             drift = make_scenario(dspec, ws.grid)
@@ -535,10 +538,18 @@ def robust(n: int, cycles: int, tol: float, rule: str = "any") -> None:
             c2 = time.process_time()
             conv = float(out["r_final"]) <= 1e-6  # type: ignore[arg-type]
             ok += conv
+            GAMMA, FREEZE, COARSE_ITERATIONS = 1, False, 30
+            c3 = time.process_time()
+            started = run_fas(ws, drift, "fmg-picard", cycles, 2, 2, tol, 8, 8)
+            c4 = time.process_time()
+            GAMMA, FREEZE, COARSE_ITERATIONS = 2, True, 1
+            conv_s = float(started["r_final"]) <= 1e-6  # type: ignore[arg-type]
+            ok_start += conv_s
             print(f"| {name} | {dspec} | {ref.status}, {ref.iterations}, {c1 - c0:.2f} |"
                   f" {len(out['history']) - 1}, {out['r_final']:.1e}{'' if conv else ' (not converged)'},"  # type: ignore[arg-type]
-                  f" {c2 - c1:.2f} |", flush=True)
-    print(f"FAS W converged: {ok} of 9")
+                  f" {c2 - c1:.2f} | {'converged' if conv_s else 'not converged'}, {started['updates']},"
+                  f" {c4 - c3:.2f} |", flush=True)
+    print(f"FAS W converged: {ok} of 9; the FMG start + product: {ok_start} of 9")
 
 
 def main() -> None:
@@ -561,12 +572,14 @@ def main() -> None:
     ap.add_argument("--coarse-rule", choices=("any", "all"), default="any",
                     help="--robust: a coarse cell in the system where any / all of its fine cells are")
     ap.add_argument("--robust", action="store_true", help="instead: the W variant on the Neumann robustness maps")
+    ap.add_argument("--only", type=int, nargs="*", default=[], help="--table: these rows of TABLE only")
     ap.add_argument("--table", action="store_true", help="instead: the variants of TABLE side by side, --rounds")
     args = ap.parse_args()
     if args.robust:
         robust(args.sizes[0], max(args.cycles, 30), args.tol, args.coarse_rule)
         return
     if args.table:
+        ONLY[:] = args.only
         table(args.sizes, args.rounds, max(args.cycles, 20), args.tol)
         return
     global GAMMA, FREEZE, GROUND, COARSE_ITERATIONS
