@@ -2,7 +2,11 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/fas_prototype.py [--sizes 128 256] [--cycles 12] [--pre 2] [--post 2]
+    .venv/bin/python benchmarks/fas_prototype.py --table --sizes 256 512 --rounds 3    # the table of solver.md
+    .venv/bin/python benchmarks/fas_prototype.py --table --sizes 1024 --rounds 3 --only 3 4
+    .venv/bin/python benchmarks/fas_prototype.py --robust --sizes 256 [--coarse-rule all]  # Neumann robustness maps
+    .venv/bin/python benchmarks/fas_prototype.py --sizes 256 --modes v fmg [--gamma 2] [--freeze] [--radius 8
+        --local 8] [--adaptive 20 --fraction 0.01] [--ground 8] [--coarse-iterations 1]   # one variant, its history
 
 The benchmark problem of ``bench_solver.py --ratio`` (demo map, double gyre, start (60, 60) m, goal (940, 940) m,
 paper utility, w = 0.85, Neumann walls), the cell-harmonic face rule (the one ``face_rule="auto"`` solves it with).
