@@ -63,24 +63,28 @@ from .dijkstra import OFFSETS_16, edge_graph
 from .selling import selling_decomposition
 from .zermelo import goal_cell, prepare_wind, segment_clear, wind_note, workspace_parts
 
-__all__ = ["TimeOptimalOptions", "TimeOptimalSolution", "solve_time_optimal", "auto_epsilon", "assemble",
-           "WIND_EXPONENT"]
+__all__ = ["TimeOptimalOptions", "TimeOptimalSolution", "solve_time_optimal", "auto_epsilon", "min_epsilon",
+           "assemble", "WIND_EXPONENT"]
 
 _LOG = logging.getLogger(__name__)
 
-#: Default diffusion length ``eps * va`` in cells at 200 cells across the domain (auto_epsilon; 1.2 before issue 23).
-DIFFUSION_CELLS_AT_200 = 1.0
+#: Default diffusion length ``eps * va`` in cells at 200 cells across the domain, still air (auto_epsilon; 1.2 before
+#: issue 23, 1.0 until its second part).
+DIFFUSION_CELLS_AT_200 = 0.7
 _SOLVERS = ("direct", "amg")
 _STENCILS = ("fitted", "centred")
-#: Smallest automatic diffusion length ``eps * va``, in cells: the walls' absorbing layer stays over a cell wide
-#: (below it, integrated paths next to walls needed the integrator's guard on a coarse map).
-MIN_DIFFUSION_CELLS = 1.4
+#: Smallest automatic diffusion length ``eps * va``, in cells, on a map 200 cells across or more; on a coarser map of
+#: N cells it is ``MIN_DIFFUSION_CELLS * (200 / N)^(1/3)`` (1.42 cells at 70): the walls' absorbing layer stays about a
+#: cell wide or more (below that, integrated paths next to wall ends needed the integrator's guard, on a 70-cell map at
+#: 1.0-1.3 cells; none at 1.42 there, nor at 1.26 on 100 cells, 1.13 on 140, 1.0 on 200 and 300; see :func:`min_epsilon`).
+MIN_DIFFUSION_CELLS = 1.0
 #: The fitted stencil is used where the plane-wave slope ``|<p, H e_k>| / eps`` is at most this (else centred/upwind).
 FIT_MAX_SLOPE = 8.0
 #: ... and not within this many cells of an obstacle (the absorbing wall makes u no plane wave of T0's slope).
 FIT_WALL_CELLS = 2
-#: eps grows like (1 - max|w|/va)^-WIND_EXPONENT (see auto_epsilon).
-WIND_EXPONENT = 0.5
+#: eps grows like (1 - max|w|/va)^-WIND_EXPONENT (see auto_epsilon; 0.5 until the second part of issue 23: 0.655 keeps
+#: eps at 0.9 va where it was with ``DIFFUSION_CELLS_AT_200`` = 1.0, 0.7 * 0.1^-0.655 = 0.1^-0.5).
+WIND_EXPONENT = 0.655
 #: Largest diffusion length ``eps * va``, as a fraction of the domain, the automatic rule may reach.
 MAX_AUTO_DIFFUSION_FRACTION = 0.1
 
@@ -202,10 +206,11 @@ class TimeOptimalSolution:
     airspeed_mps: float = 15.0
 
 
-def auto_epsilon(grid: GridSpec, airspeed_mps: float, max_wind_mps: float = 0.0) -> float:
+def auto_epsilon(grid: GridSpec, airspeed_mps: float, max_wind_mps: float = 0.0, *,
+                 cells_at_200: float | None = None, wind_exponent: float | None = None) -> float:
     """Relaxation time tied to the grid and the wind, s.
 
-    ``eps = c h^(2/3) L^(1/3) / (va (1 - max|w|/va)^p)``, ``p = WIND_EXPONENT`` (0.5):
+    ``eps = c h^(2/3) L^(1/3) / (va (1 - max|w|/va)^p)``, ``p = WIND_EXPONENT`` (0.655; ``wind_exponent``):
     ``h`` the cell size, ``L`` the domain's larger side. The paper's consistency analysis
     balances the Varadhan bias O(eps) against the discretisation error O(h^2/eps^2), hence
     ``eps ~ h^(2/3)``; ``L^(1/3)`` makes the rule scale-free (the same grid in cells gives the
@@ -213,17 +218,36 @@ def auto_epsilon(grid: GridSpec, airspeed_mps: float, max_wind_mps: float = 0.0)
     centred scheme resolves when ``eps (va - |w|) >~ h`` (p = 1); the plane-wave fitted stencil
     removes that bias, so p = 0.5 keeps eps small where paths go (benchmark, 0.9 va jet: planned
     time 1.008 x the optimum against 1.022 with p = 0.75). ``c`` makes ``eps * va =
-    DIFFUSION_CELLS_AT_200`` cells in still air on a 200-cell grid. :func:`solve_time_optimal`
-    keeps eps at least ``MIN_DIFFUSION_CELLS`` cells of diffusion length.
+    DIFFUSION_CELLS_AT_200`` (0.7; ``cells_at_200``) cells in still air on a 200-cell grid. The second part of
+    issue 23 lowered ``c`` from 1.0 to 0.7 and raised p from 0.5 to 0.655, which leaves eps at 0.9 va where it
+    was (there the ground track's turn across a shear sets the limit) and makes it 0.7-0.8 x in light and
+    moderate wind, where the absorbing walls' layer (~ eps va) held paths wide of wall ends and box corners.
+    :func:`solve_time_optimal` keeps eps at least :func:`min_epsilon`. The 3-D solve passes its own
+    ``cells_at_200`` and ``wind_exponent`` (the values before that change).
     """
     h = float(min(grid.spacing_m))
     big = float(max(grid.size_m))
     ground = float(airspeed_mps) - float(max_wind_mps)
     if not ground > 0:
         raise ValueError(f"max_wind_mps {max_wind_mps!r} must be below airspeed_mps {airspeed_mps!r}")
-    c = DIFFUSION_CELLS_AT_200 * (1.0 / 200.0) ** (1.0 / 3.0)
+    cells = DIFFUSION_CELLS_AT_200 if cells_at_200 is None else float(cells_at_200)
+    p = WIND_EXPONENT if wind_exponent is None else float(wind_exponent)
+    c = cells * (1.0 / 200.0) ** (1.0 / 3.0)
     va = float(airspeed_mps)
-    return c * h ** (2.0 / 3.0) * big ** (1.0 / 3.0) / (va * (ground / va) ** WIND_EXPONENT)
+    return c * h ** (2.0 / 3.0) * big ** (1.0 / 3.0) / (va * (ground / va) ** p)
+
+
+def min_epsilon(grid: GridSpec, airspeed_mps: float) -> float:
+    """Smallest automatic eps, s: ``MIN_DIFFUSION_CELLS * max(1, (200 / N)^(1/3))`` cells of diffusion length.
+
+    ``N = L / h`` is the map's larger side in cells. The absorbing walls' layer must span about a cell or more, and
+    more on a coarse map, where wall ends and the field's turns are fewer cells across (measured with
+    ``integrate_paths`` from every free cell of a cluttered map in a 9 m/s vortex, the floor binding: guard moves at
+    1.0-1.3 cells on 70 cells, none at this floor on 70, 100, 140, 200 and 300 cells).
+    """
+    h = float(min(grid.spacing_m))
+    n_cells = float(max(grid.size_m)) / h
+    return MIN_DIFFUSION_CELLS * max(1.0, (200.0 / n_cells) ** (1.0 / 3.0)) * h / float(airspeed_mps)
 
 
 def assemble(
@@ -442,8 +466,8 @@ def solve_time_optimal(
     goal_rc = goal_cell(workspace, grid, free, goal)
     wind, max_ratio, uncontrollable, clipped = prepare_wind(drift, grid, free, va, options.wind_clip_ratio)
     max_wind = float(np.hypot(wind[0], wind[1])[free].max()) if free.any() else 0.0
-    # at least MIN_DIFFUSION_CELLS cells of diffusion length: the walls' layer must span a cell or more
-    eps_auto = max(auto_epsilon(grid, va, max_wind), MIN_DIFFUSION_CELLS * float(min(grid.spacing_m)) / va)
+    # at least min_epsilon: the walls' layer must span about a cell or more
+    eps_auto = max(auto_epsilon(grid, va, max_wind), min_epsilon(grid, va))
     eps_cap = MAX_AUTO_DIFFUSION_FRACTION * float(max(grid.size_m)) / va
 
     def eps_rule(c_max: float) -> float:

@@ -30,6 +30,11 @@ from .zermelo import clear_for_offset, prepare_wind, wind_note, workspace_parts
 
 __all__ = ["solve_time_optimal_3d", "time_optimal_guidance_3d", "MIN_LOG_U"]
 
+#: The 2-D rule's constants as they were before the second part of issue 23 (auto_epsilon's ``cells_at_200`` and
+#: ``wind_exponent``): the 3-D solve keeps its eps (not re-measured in 3-D).
+CELLS_AT_200_3D = 1.0
+WIND_EXPONENT_3D = 0.5
+
 #: The smallest ``log u`` the 3-D solve accepts (float64 holds u down to about 1e-308).
 MIN_LOG_U = -690.0
 _DEFAULT_OPTIONS = TimeOptimalOptions()
@@ -88,7 +93,8 @@ def solve_time_optimal_3d(
     max_wind = float(np.sqrt(np.max(np.sum(w * w, axis=1), initial=0.0)))
     # the 2-D rule (the drift term upwind where centring would break monotonicity: measured, raising eps to keep it
     # centred everywhere biases T far more, +11 eps median at 0.63 va, and underflows u in a 0.72 va headwind)
-    eps = float(options.epsilon) if options.epsilon is not None else auto_epsilon(grid, va, max_wind)
+    eps = (float(options.epsilon) if options.epsilon is not None
+           else auto_epsilon(grid, va, max_wind, cells_at_200=CELLS_AT_200_3D, wind_exponent=WIND_EXPONENT_3D))
     n = cells.shape[0]
     pos = np.full(grid.shape, -1, dtype=np.int64)
     pos[reach] = np.arange(n)
