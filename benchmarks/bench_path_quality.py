@@ -215,6 +215,27 @@ def build_suite(n: int, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Case]:
     return cases
 
 
+def build_holdout_suite(n: int) -> list[Case]:
+    """Worlds the time-optimal rule was not tuned on (``--holdout``): random seeds 4-9 and the suite's maps in
+    other winds (vortex-cw at 8 m/s, vortex-ccw at 3 m/s, the double gyre at 8 m/s and nearly still, the jet at 11
+    and 12.75 m/s = 0.85 va)."""
+    import dataclasses
+
+    cases = [c for c in build_suite(n, seeds=(4, 5, 6, 7, 8, 9)) if c.name.startswith("random-")]
+    base = {c.name: c for c in build_suite(n, seeds=())}
+    grid = base["vortex-cw"].ws.grid
+    for name, src, spec, note in (
+        ("vortex-cw-8", "vortex-cw", "vortex:direction=cw,strength=8", "vortex-cw's map, vortex at 8 m/s"),
+        ("vortex-ccw-3", "vortex-ccw", "vortex:direction=ccw,strength=3", "vortex-ccw's map, vortex at 3 m/s"),
+        ("gyre-8", "double-gyre", "double-gyre:strength=8", "double-gyre's map at 8 m/s"),
+        ("gyre-still", "double-gyre", "double-gyre:strength=0.01", "double-gyre's map, nearly still air"),
+        ("jet-11", "jet-headwind", "jet:u=-11,v=0,width=300", "the jet at 11 m/s"),
+        ("jet-12.75", "jet-headwind", "jet:u=-12.75,v=0,width=300", "the jet at 12.75 m/s = 0.85 va"),
+    ):
+        cases.append(dataclasses.replace(base[src], name=name, drift=make_scenario(spec, grid), note=note))
+    return cases
+
+
 # ----------------------------------------------------------------------------- evaluator (one for all)
 
 
@@ -724,6 +745,41 @@ def convergence_table() -> str:
     return "\n".join(lines) + "\n"
 
 
+def bias_table(ratios: tuple[float, ...] = (0.0, 0.3, 0.5, 0.72, 0.9)) -> str:
+    """docs/time_optimal.md's bias table: uniform wind ``r va`` toward +x on 1 km, 200 cells, goal at the centre.
+
+    Mean of ``(T - exact) / eps`` over the cells 150-300 m from the goal within 10 degrees of each direction
+    (upwind: the flight is against the wind), for ``travel_time_s`` and for the raw ``T_eps``; and the mean
+    relative error there. The same measurement as ``test_bias_in_strong_uniform_wind_...``.
+    """
+    va = AIRSPEED
+    n, size = 200, 1000.0
+    grid = GridSpec.square((0.0, 0.0), size / n, (n, n))
+    goal = (size / 2 + 2.5, size / 2 + 2.5)
+    x, y = grid.cell_centres()
+    d = np.stack([goal[0] - x, goal[1] - y])
+    dist = np.hypot(d[0], d[1])
+    e = d / np.maximum(dist, 1e-12)
+    angle = np.degrees(np.arctan2(y - goal[1], x - goal[0]))
+    ring = (dist > 150.0) & (dist < 300.0)
+    lines = ["| `|w|/va` | eps s | upwind | crosswind | downwind | raw up / cross / down | rel err up / cross / down |",
+             "|---|---|---|---|---|---|---|"]
+    for r in ratios:
+        wind = np.array([r * va, 0.0])
+        drift = DriftTemplate.from_uv(grid, np.full(grid.shape, wind[0]), np.full(grid.shape, wind[1]))
+        sol = solve_time_optimal(Workspace.empty(grid), drift, goal, TimeOptimalOptions(airspeed_mps=va))
+        exact = dist / ground_speed(e, wind[:, None, None] * np.ones_like(e), va)
+        cols, raws, rels = [], [], []
+        for centre in (0.0, 90.0, 180.0):
+            m = ring & (np.abs((angle - centre + 180.0) % 360.0 - 180.0) < 10.0)
+            cols.append(float(np.mean(sol.travel_time_s[m] - exact[m])) / sol.epsilon)
+            raws.append(float(np.mean(sol.raw_travel_time_s[m] - exact[m])) / sol.epsilon)
+            rels.append(100.0 * float(np.mean(np.abs(sol.travel_time_s[m] - exact[m]) / exact[m])))
+        lines.append(f"| {r:g} | {sol.epsilon:.3f} | {cols[0]:+.2f} | {cols[1]:+.2f} | {cols[2]:+.2f} | "
+                     + " / ".join(f"{v:+.2f}" for v in raws) + " | " + " / ".join(f"{v:.2f} %" for v in rels) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200, help="cells per side (default 200: 5 m cells)")
@@ -734,17 +790,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep", action="store_true",
                     help="also fly the path-only planners at look-aheads of 1 and 3 turn radii")
     ap.add_argument("--convergence", action="store_true", help="print the time-optimal convergence table and exit")
+    ap.add_argument("--bias", action="store_true", help="print the time-optimal uniform-wind bias table and exit")
+    ap.add_argument("--holdout", action="store_true",
+                    help="run the held-out worlds (build_holdout_suite) instead of the suite")
     args = ap.parse_args(argv)
     if args.convergence:
         print(convergence_table())
         return 0
-    cases = build_suite(args.n)
+    if args.bias:
+        print(bias_table())
+        return 0
+    cases = build_holdout_suite(args.n) if args.holdout else build_suite(args.n)
     if args.only:
         cases = [c for c in cases if c.name in args.only]
     t0 = time.perf_counter()
     table = run_suite(cases, with_hfm=not args.no_hfm, flown=not args.no_flown, sweep=args.sweep)
     text = format_tables(cases, table)
-    extra = " --sweep" if args.sweep else ""
+    extra = (" --holdout" if args.holdout else "") + (" --sweep" if args.sweep else "") + (
+        " --no-flown" if args.no_flown else "")
     header = (f"Command: `.venv/bin/python benchmarks/bench_path_quality.py --n {args.n}{extra}`; "
               f"{args.n}x{args.n} cells of {1000.0 / args.n:g} m, airspeed {AIRSPEED:g} m/s, "
               f"total {time.perf_counter() - t0:.0f} s.\n")

@@ -74,10 +74,10 @@ DIFFUSION_CELLS_AT_200 = 0.7
 _SOLVERS = ("direct", "amg")
 _STENCILS = ("fitted", "centred")
 #: Smallest automatic diffusion length ``eps * va``, in cells, on a map 200 cells across or more; on a coarser map of
-#: N cells it is ``MIN_DIFFUSION_CELLS * (200 / N)^(1/3)`` (1.42 cells at 70): the walls' absorbing layer stays about a
-#: cell wide or more (below that, integrated paths next to wall ends needed the integrator's guard, on a 70-cell map at
-#: 1.0-1.3 cells; none at 1.42 there, nor at 1.26 on 100 cells, 1.13 on 140, 1.0 on 200 and 300; see :func:`min_epsilon`).
+#: N cells it is ``MIN_DIFFUSION_CELLS * (200 / N)^(1/3)``, at most ``COARSE_DIFFUSION_CELLS`` (see :func:`min_epsilon`).
 MIN_DIFFUSION_CELLS = 1.0
+#: ... the floor on coarse maps (1.4 cells from 73 cells across down: the floor before the second part of issue 23).
+COARSE_DIFFUSION_CELLS = 1.4
 #: The fitted stencil is used where the plane-wave slope ``|<p, H e_k>| / eps`` is at most this (else centred/upwind).
 FIT_MAX_SLOPE = 8.0
 #: ... and not within this many cells of an obstacle (the absorbing wall makes u no plane wave of T0's slope).
@@ -238,16 +238,19 @@ def auto_epsilon(grid: GridSpec, airspeed_mps: float, max_wind_mps: float = 0.0,
 
 
 def min_epsilon(grid: GridSpec, airspeed_mps: float) -> float:
-    """Smallest automatic eps, s: ``MIN_DIFFUSION_CELLS * max(1, (200 / N)^(1/3))`` cells of diffusion length.
+    """Smallest automatic eps, s: ``min(1.4, max(1, (200 / N)^(1/3)))`` cells of diffusion length ``eps * va``.
 
-    ``N = L / h`` is the map's larger side in cells. The absorbing walls' layer must span about a cell or more, and
-    more on a coarse map, where wall ends and the field's turns are fewer cells across (measured with
-    ``integrate_paths`` from every free cell of a cluttered map in a 9 m/s vortex, the floor binding: guard moves at
-    1.0-1.3 cells on 70 cells, none at this floor on 70, 100, 140, 200 and 300 cells).
+    ``N = L / h`` is the map's larger side in cells; 1 = ``MIN_DIFFUSION_CELLS``, 1.4 = ``COARSE_DIFFUSION_CELLS``.
+    The absorbing walls' layer must span about a cell or more, and more on a coarse map, where wall ends and the
+    field's turns are fewer cells across. Measured with ``integrate_paths`` from every free cell of a cluttered
+    1 km map (4 walls) in a 9 m/s vortex, both senses, with the floor binding: the integrator's guard moved paths
+    next to wall ends 11-29 times on 70 cells at 1.0-1.2 cells, never at 1.42 cells there, at 1.26 on 100 cells,
+    1.13 on 140, 1.0 on 200 and 300 cells (``test_integrated_paths_from_every_free_cell_...``).
     """
     h = float(min(grid.spacing_m))
     n_cells = float(max(grid.size_m)) / h
-    return MIN_DIFFUSION_CELLS * max(1.0, (200.0 / n_cells) ** (1.0 / 3.0)) * h / float(airspeed_mps)
+    cells = min(COARSE_DIFFUSION_CELLS, max(1.0, (200.0 / n_cells) ** (1.0 / 3.0))) * MIN_DIFFUSION_CELLS
+    return cells * h / float(airspeed_mps)
 
 
 def assemble(
