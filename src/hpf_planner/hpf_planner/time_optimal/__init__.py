@@ -30,7 +30,14 @@ from .guidance import GUIDANCE_SMOOTHING as GUIDANCE_SMOOTHING
 from .guidance import time_optimal_guidance
 from .selling import selling_decomposition, selling_decomposition_3d
 from .varadhan import WIND_EXPONENT as WIND_EXPONENT
-from .varadhan import TimeOptimalOptions, TimeOptimalSolution, assemble, auto_epsilon, solve_time_optimal
+from .varadhan import (
+    TimeOptimalOptions,
+    TimeOptimalSolution,
+    assemble,
+    auto_epsilon,
+    min_epsilon,
+    solve_time_optimal,
+)
 from .varadhan_3d import solve_time_optimal_3d, time_optimal_guidance_3d
 from .zermelo import prepare_wind, zermelo_ground_speed
 
@@ -46,6 +53,7 @@ __all__ = [
     "selling_decomposition",
     "selling_decomposition_3d",
     "auto_epsilon",
+    "min_epsilon",
     "zermelo_ground_speed",
 ]
 

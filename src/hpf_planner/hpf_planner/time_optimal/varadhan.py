@@ -74,7 +74,7 @@ DIFFUSION_CELLS_AT_200 = 0.7
 _SOLVERS = ("direct", "amg")
 _STENCILS = ("fitted", "centred")
 #: Smallest automatic diffusion length ``eps * va``, in cells, on a map 200 cells across or more; on a coarser map of
-#: N cells it is ``MIN_DIFFUSION_CELLS * (200 / N)^(1/3)``, at most ``COARSE_DIFFUSION_CELLS`` (see :func:`min_epsilon`).
+#: N cells ``MIN_DIFFUSION_CELLS * (200 / N)^(1/3)``, at most ``COARSE_DIFFUSION_CELLS`` (see :func:`min_epsilon`).
 MIN_DIFFUSION_CELLS = 1.0
 #: ... the floor on coarse maps (1.4 cells from 73 cells across down: the floor before the second part of issue 23).
 COARSE_DIFFUSION_CELLS = 1.4
