@@ -143,7 +143,7 @@ def test_bias_in_strong_uniform_wind_stays_within_two_eps_upwind_crosswind_and_d
     # 1 km, 200 cells of 5 m, goal at the centre, wind along +x at ratio * va; the Zermelo time is
     # |d| / (w.e + sqrt(va^2 - |w x e|^2)) in closed form. The centred stencil was 4.2 eps too slow upwind at
     # 0.72 va and 15.8 eps at 0.9 va (its plane waves decay at the wrong rate once eps (va - |w|) ~ h); the
-    # plane-wave fitted stencil is within -0.9..+1.5 eps in every direction (docs/time_optimal.md, bias table).
+    # plane-wave fitted stencil: -0.86..+1.02 eps (measured: docs/time_optimal.md, bench_path_quality.py --bias).
     n, size = 200, 1000.0
     grid = GridSpec.square((0.0, 0.0), size / n, (n, n))
     goal = (size / 2 + 2.5, size / 2 + 2.5)
@@ -174,7 +174,7 @@ def test_travel_time_around_a_wall_matches_the_geodesic():
     behind = (x > 260) & (x < 340) & (y > 60) & (y < 200)
     err = sol.travel_time_s[behind] - geo[behind]
     # detour clearance (u = 0 on walls, a layer ~ eps va) and the corner's point-source term: within 5% + 3 eps
-    # (measured 1.5-2.3 s = 3.3-4.9 eps at eps = 0.47 s, the MIN_DIFFUSION_CELLS floor on this grid), never
+    # (measured 1.5-2.2 s = 3.3-4.9 eps at eps = 0.45 s, the min_epsilon floor on this grid), never
     # shorter than the geodesic - 2%
     assert np.all(err >= -0.02 * geo[behind])
     assert np.all(err <= 0.05 * geo[behind] + 3.0 * sol.epsilon)
