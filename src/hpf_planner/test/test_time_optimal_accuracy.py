@@ -58,8 +58,8 @@ def test_planned_time_around_a_wall_end_is_near_the_exact_optimum_and_ahead_of_t
     pts = np.vstack([start, np.stack([x[cells[1:-1, 0], cells[1:-1, 1]], y[cells[1:-1, 0], cells[1:-1, 1]]], 1), goal])
     searched = path_metrics(pts, drift, ws, airspeed_mps=VA).flight_time_s
     # measured: 1.012-1.016 x the exact optimum (the search 1.016-1.024); with the eps rule before the second part
-    # of issue 23 (eps * va 1.4 cells here) 1.017-1.025, behind the search in 3 of these 4 winds
-    assert planned < 1.02 * exact
+    # of issue 23 (eps * va 1.4 cells here, 1.19 now) 1.015-1.020, over this bound in two of these four winds
+    assert planned < 1.018 * exact
     assert planned < searched
     assert planned > 0.995 * exact  # the evaluator's time of a path in free space cannot beat the optimum
 
