@@ -244,7 +244,7 @@ def min_epsilon(grid: GridSpec, airspeed_mps: float) -> float:
     The absorbing walls' layer must span about a cell or more, and more on a coarse map, where wall ends and the
     field's turns are fewer cells across. Measured with ``integrate_paths`` from every free cell of a cluttered
     1 km map (4 walls) in a 9 m/s vortex, both senses, with the floor binding: the integrator's guard moved paths
-    next to wall ends 11-29 times on 70 cells at 1.0-1.2 cells, never at 1.42 cells there, at 1.26 on 100 cells,
+    next to wall ends 12-29 times on 70 cells at 1.0-1.2 cells, never at 1.4 or 1.42 cells there, at 1.26 on 100 cells,
     1.13 on 140, 1.0 on 200 and 300 cells (``test_integrated_paths_from_every_free_cell_...``).
     """
     h = float(min(grid.spacing_m))
