@@ -151,17 +151,22 @@ def early_guidance(policies: list[Policy], choice: StartChoice, ws_map: Workspac
                    margin: MarginPlan) -> GuidanceField | None:
     """The start policy's guidance to publish before the path is stitched (None: wait for the stitched plan).
 
-    Only where the start is known to reach the goal under it (reachable in its solve, its path from the start
-    traced to the goal by :func:`~hpf_planner.breakaway.start_policy`, and with several candidates a finite
-    cost-to-go), so a plan that then fails does not replace the last good guidance.
+    Only with several candidates, and only where the start is known to reach the goal under the chosen one
+    (reachable in its solve, its path from the start traced to the goal by
+    :func:`~hpf_planner.breakaway.start_policy`, a finite cost-to-go), so a plan that then fails does not replace
+    the last good guidance. With one candidate (one template) :func:`~hpf_planner.breakaway.start_policy` has
+    already traced the whole plan: the stitched guidance follows after the launch guidance alone, and an early
+    raw field just before it would only be a second message on a depth-1 topic.
     """
+    if not choice.scored:
+        return None
     pol = policies[choice.index]
     cell = tuple(int(i) for i in np.clip(pol.field.grid.cell_index(choice.start_point[None])[0], 0,
                                          np.asarray(pol.field.grid.shape) - 1))
     reachable = pol.solution.reachable is None or bool(pol.solution.reachable[cell])
     if not reachable or not math.isfinite(choice.start_costs[choice.index]):  # (inf: the traced path did not arrive)
         return None
-    if choice.scored and not np.all(np.isfinite(pol.cost.cost_at(choice.start_point[None]))):
+    if not np.all(np.isfinite(pol.cost.cost_at(choice.start_point[None]))):
         return None
     return extend_into_margin(pol.field, ws_map, margin.radius_m)
 

@@ -318,7 +318,7 @@ def test_a_one_template_plan_computes_no_cost_map_and_is_the_eager_plan(pool) ->
     choice = start_policy(VORTEX_WS, lazy, VORTEX_START, VORTEX_GOAL, opts)
     assert not choice.scored and choice.index == 0 and 0 in choice.paths
     margin = plan_workspace(VORTEX_WS, 0.0, VORTEX_START, VORTEX_GOAL)
-    assert early_guidance(lazy, choice, VORTEX_WS, margin) is not None  # the traced path arrives: sent early
+    assert early_guidance(lazy, choice, VORTEX_WS, margin) is None  # one candidate: the stitched plan follows at once
     plan = plan_breakaway(VORTEX_WS, lazy, VORTEX_START, VORTEX_GOAL, opts, start_choice=choice)
     assert plan.reached and not lazy[0].cost.computed
 

@@ -278,6 +278,7 @@ def test_lockstep_a_re_sent_odometry_is_not_acknowledged_while_a_plan_is_made(ma
     core, rec, clock = make(lockstep=True)
     core.on_map(CORRIDOR)
     core.on_template(_a(), decode_start=0.0)
+    core.on_template(_b(10.0), decode_start=0.0)  # two candidates: the start policy's raw field goes out early
     core.on_odometry(START.copy(), 0.0, "map")  # no goal yet: acknowledged at once, naming no guidance
     assert core.pending is None and _acks(rec) == [(0.0, TICK_PERIOD_S, "", 0)]  # no plan: no templates
     core.on_goal(GOAL, "map")
@@ -296,11 +297,11 @@ def test_lockstep_a_re_sent_odometry_is_not_acknowledged_while_a_plan_is_made(ma
     final = f"digest-{len(rec.guidances())}"
     acks = _acks(rec)  # every status carries the last acknowledgement's values
     assert {a[2] for a in acks} == {"", final}, "the early guidance is never named"
-    assert acks[-1] == (0.0, TICK_PERIOD_S, final, 1)
+    assert acks[-1] == (0.0, TICK_PERIOD_S, final, 2)
     first_final = next(i for i, e in enumerate(rec.events) if e[0] == "status" and e[3].get("guidance_digest") == final)
     assert rec.kinds().index("path") < first_final, "named once the plan is out"
     core.on_odometry(START.copy(), 0.0, "map")  # re-sent again: the same acknowledgement
-    assert _acks(rec)[-1] == (0.0, TICK_PERIOD_S, final, 1)
+    assert _acks(rec)[-1] == (0.0, TICK_PERIOD_S, final, 2)
 
 
 @pytest.mark.parametrize(("stamps", "arrivals"), [
