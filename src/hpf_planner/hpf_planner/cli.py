@@ -164,42 +164,87 @@ def _templates_from_args(args: argparse.Namespace, grid: GridSpec) -> list[Drift
 def _default_point(grid: GridSpec, ws: Workspace, frac: float) -> np.ndarray:
     """The free cell centre nearest the fraction ``frac`` of the extent along the diagonal.
 
-    The first in row-major order on a tie; one distance per cell, no table of all cell centres.
+    The first in row-major order on a tie; the distance of a cell is the norm of (centre - target), its squares
+    summed axis x first. On a 2-D map only the rows that can hold the nearest cell are measured (:func:`_nearest_2d`:
+    the same cell); in 3-D one distance per cell, no table of all cell centres.
     """
     target = np.asarray(grid.origin) + frac * np.asarray(grid.size_m)
     axes = grid.axis_centres()  # x, y[, z]
-    squared = np.zeros(grid.shape)
-    for k, centres in enumerate(axes):  # the distance as the norm of (centre - target) sums it, axis x first
-        along = [1] * grid.ndim
-        along[grid.ndim - 1 - k] = centres.size
-        squared = squared + ((centres - target[k]) ** 2).reshape(along)
-    dist = np.where(ws.free, np.sqrt(squared), np.inf)
-    cell = int(np.argmin(dist))
-    if not np.isfinite(dist.flat[cell]):
+    free = ws.free
+    if grid.ndim == 2:
+        cell = _nearest_2d((axes[0] - target[0]) ** 2, (axes[1] - target[1]) ** 2, free)
+    else:
+        squared = np.zeros(grid.shape)
+        for k, centres in enumerate(axes):  # the distance as the norm of (centre - target) sums it, axis x first
+            along = [1] * grid.ndim
+            along[grid.ndim - 1 - k] = centres.size
+            squared = squared + ((centres - target[k]) ** 2).reshape(along)
+        dist = np.where(free, np.sqrt(squared), np.inf)
+        cell = int(np.argmin(dist))
+        if not np.isfinite(dist.flat[cell]):
+            cell = -1
+    if cell < 0:
         raise ValueError("the map has no free cell")
     index = np.unravel_index(cell, grid.shape)
     return np.array([axes[k][index[grid.ndim - 1 - k]] for k in range(grid.ndim)])
+
+
+#: Cells a block of :func:`_nearest_2d` measures at once (whole rows).
+_NEAREST_BLOCK_CELLS = 1 << 16
+
+
+def _nearest_2d(dx2: np.ndarray, dy2: np.ndarray, free: np.ndarray) -> int:
+    """The flat index of ``argmin(where(free, sqrt(dx2[j] + dy2[i]), inf))`` (first on a tie), or -1 if none is free.
+
+    Row i holds no distance below ``sqrt(min(dx2) + dy2[i])`` (rounding is monotone), so the rows are measured in
+    the order of that bound, a block at a time, until the next bound exceeds the nearest distance found: an open map
+    measures a row or two instead of every cell, and the cell is the one the full ``argmin`` picks.
+    """
+    ny, nx = free.shape
+    bound = np.sqrt(dx2.min() + dy2)
+    rows = np.argsort(bound, kind="stable")
+    per_block = max(1, _NEAREST_BLOCK_CELLS // nx)
+    best, best_cell = np.inf, -1
+    for lo in range(0, ny, per_block):
+        if bound[rows[lo]] > best:
+            break
+        part = rows[lo: lo + per_block]
+        dist = np.where(free[part], np.sqrt(dx2[None, :] + dy2[part, None]), np.inf)
+        low = dist.min()
+        if not np.isfinite(low) or low > best:
+            continue
+        at = np.nonzero(dist == low)
+        cell = int((part[at[0]] * nx + at[1]).min())
+        best_cell = cell if low < best else min(best_cell, cell)
+        best = low
+    return best_cell
 
 
 def _write_outputs(result: PlanResult, out_dir: Path, plot: bool, figures: FigureWorker | None = None
                    ) -> list[Path]:
     """Write into a temporary folder next to ``out_dir``, then move the finished files in.
 
-    A 2-D figure is drawn by ``figures`` (a :class:`~hpf_planner.figure_worker.FigureWorker`) when one is given.
+    A 2-D figure is drawn by ``figures`` (a :class:`~hpf_planner.figure_worker.FigureWorker`) when one is given,
+    while this process writes plan.json.
     """
     out_dir = out_dir.resolve()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".hpf-plan-", dir=out_dir.parent))
+    pending = None
     try:
+        if plot and figures is not None and isinstance(result, PlanResult):
+            from .plotting import plan_figure
+
+            pending = figures.submit(plan_figure(result), tmp / "plan.png")  # drawn while plan.json is written
         with open(tmp / "plan.json", "w", encoding="utf-8") as fh:
             json.dump(result.to_json(), fh, indent=1, allow_nan=False)
         names = ["plan.json"]
         if plot:
-            from .plotting import plan_figure, plot_plan
-
-            if figures is not None and isinstance(result, PlanResult):
-                figures.draw(plan_figure(result), tmp / "plan.png")
+            if pending is not None:
+                pending.result()
             else:
+                from .plotting import plot_plan
+
                 plot_plan(result, tmp / "plan.png")
             names.append("plan.png")
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -209,6 +254,8 @@ def _write_outputs(result: PlanResult, out_dir: Path, plot: bool, figures: Figur
             written.append(out_dir / name)
         return written
     finally:
+        if pending is not None:
+            pending.discard()  # after an error: the worker is done with tmp before it is removed
         shutil.rmtree(tmp, ignore_errors=True)
 
 

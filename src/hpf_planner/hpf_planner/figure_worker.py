@@ -3,8 +3,10 @@
 The figure is the largest cost of ``hpf-plan`` outside the solve: at 1024^2 cells, importing matplotlib takes about
 0.45 s and its first figure about 0.5 s (fonts, text layout; a second figure 0.25 s). :class:`FigureWorker` starts a
 process before the plan; it imports matplotlib and draws a small warm-up figure while the solve runs in this one
-(which is single-threaded, so a second core is idle). After the plan, :meth:`FigureWorker.draw` sends the picklable
-:class:`~hpf_planner.plotting.PlanFigure` and waits for the PNG.
+(which is single-threaded, so a second core is idle). After the plan, :meth:`FigureWorker.submit` sends the
+picklable :class:`~hpf_planner.plotting.PlanFigure` and :meth:`PendingFigure.result` waits for the PNG (``hpf-plan``
+writes plan.json in between; :meth:`FigureWorker.draw` is the two at once). The worker exits without the
+interpreter's finalisation when told to stop, so :meth:`FigureWorker.close` does not wait for it.
 
 The PNG is the same as one drawn here (the same calls on the same arrays). If the worker could not start, has died,
 or failed to draw, the figure is drawn in this process instead (so a real plotting error is raised here, with its
@@ -23,7 +25,7 @@ from pathlib import Path
 
 from .plotting import PlanFigure, draw_plan_figure
 
-__all__ = ["FigureWorker", "warm_up"]
+__all__ = ["FigureWorker", "PendingFigure", "warm_up"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -80,6 +82,36 @@ def _serve(jobs: Connection, answers: Connection) -> None:
             answers.send(("error", traceback.format_exc()))
 
 
+class PendingFigure:
+    """A figure sent to a :class:`FigureWorker` (:meth:`FigureWorker.submit`); :meth:`result` waits for the PNG."""
+
+    def __init__(self, worker: FigureWorker, figure: PlanFigure, path: Path, sent: bool) -> None:
+        self._worker, self._figure, self._path, self._sent = worker, figure, path, sent
+
+    def result(self) -> Path:
+        """The PNG's path, once written: by the worker, or here where the worker could not draw it."""
+        if self._sent:
+            self._sent = False
+            try:
+                status, detail = self._worker._answers.recv()
+            except (EOFError, OSError) as exc:
+                status, detail = "error", f"the worker stopped ({exc!r})"
+            if status == "ok":
+                self._worker.drawn_by_worker += 1
+                return self._path
+            _LOG.info("figure worker failed, drawing in this process: %s", str(detail).strip().splitlines()[-1:])
+        return draw_plan_figure(self._figure, self._path)
+
+    def discard(self) -> None:
+        """Wait for the worker's answer, if not yet read, and drop it (the caller's outputs failed; no PNG is made)."""
+        if self._sent:
+            self._sent = False
+            try:
+                self._worker._answers.recv()
+            except (EOFError, OSError):
+                pass
+
+
 class FigureWorker:
     """A process that draws plan figures (module docstring). Use as a context manager, or call :meth:`close`.
 
@@ -107,18 +139,23 @@ class FigureWorker:
 
     def draw(self, figure: PlanFigure, path: str | Path) -> Path:
         """Write ``figure`` to ``path`` (PNG), by the worker if it can, else in this process."""
+        return self.submit(figure, path).result()
+
+    def submit(self, figure: PlanFigure, path: str | Path) -> PendingFigure:
+        """Send ``figure`` to the worker and return at once; :meth:`PendingFigure.result` waits for the PNG.
+
+        The caller can write its other outputs while the worker draws. One figure at a time: collect its result
+        before the next ``submit``.
+        """
         out = Path(path)
+        sent = False
         if self._proc is not None and self._proc.poll() is None:
             try:
                 self._jobs.send((figure, str(out)))
-                status, detail = self._answers.recv()
-            except (EOFError, OSError) as exc:
-                status, detail = "error", f"the worker stopped ({exc!r})"
-            if status == "ok":
-                self.drawn_by_worker += 1
-                return out
-            _LOG.info("figure worker failed, drawing in this process: %s", str(detail).strip().splitlines()[-1:])
-        return draw_plan_figure(figure, out)
+                sent = True
+            except OSError as exc:
+                _LOG.info("figure worker stopped (%r), drawing in this process", exc)
+        return PendingFigure(self, figure, out, sent)
 
     def close(self) -> None:
         """Stop the worker (at once if it is still warming up)."""
@@ -150,3 +187,6 @@ class FigureWorker:
 
 if __name__ == "__main__":  # the worker process: python -m hpf_planner.figure_worker JOBS_FD ANSWERS_FD
     _serve(Connection(int(sys.argv[1]), writable=False), Connection(int(sys.argv[2]), readable=False))
+    # Nothing is left to flush (each PNG was written and closed before its answer; stdout and stderr are
+    # /dev/null): skip the interpreter's finalisation of matplotlib and numpy (0.05-0.1 s, which close() waits for)
+    os._exit(0)
