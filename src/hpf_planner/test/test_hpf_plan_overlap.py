@@ -1,0 +1,188 @@
+"""hpf-plan's time outside the solve (issue 23, "Scale"): the shortcuts change no output.
+
+The default start and goal from the rows that can hold them, the cost-to-go's blocks on two threads and its columns
+solved in place, plan.json written while the figure worker draws: the same cells, maps and files as before.
+"""
+
+from __future__ import annotations
+
+import json
+
+import hpf_planner.cost_to_go as ctg_mod
+import numpy as np
+import pytest
+from hpf_common.grid import GridSpec
+from hpf_common.workspace import Workspace
+from hpf_planner import cli
+from hpf_planner.cost_to_go import cost_to_go
+from pyamg.amg_core import gauss_seidel
+
+
+def _full_argmin_point(grid: GridSpec, ws: Workspace, frac: float) -> np.ndarray:
+    """The former ``_default_point``: one distance per cell, the first ``argmin``."""
+    target = np.asarray(grid.origin) + frac * np.asarray(grid.size_m)
+    axes = grid.axis_centres()
+    squared = np.zeros(grid.shape)
+    for k, centres in enumerate(axes):
+        along = [1] * grid.ndim
+        along[grid.ndim - 1 - k] = centres.size
+        squared = squared + ((centres - target[k]) ** 2).reshape(along)
+    dist = np.where(ws.free, np.sqrt(squared), np.inf)
+    cell = int(np.argmin(dist))
+    if not np.isfinite(dist.flat[cell]):
+        raise ValueError("the map has no free cell")
+    index = np.unravel_index(cell, grid.shape)
+    return np.array([axes[k][index[grid.ndim - 1 - k]] for k in range(grid.ndim)])
+
+
+def test_default_points_are_the_cells_of_the_full_argmin(monkeypatch) -> None:
+    """Open, cluttered, nearly blocked and symmetric (tied) maps, blocks of a few rows: the same cell every time."""
+    monkeypatch.setattr(cli, "_NEAREST_BLOCK_CELLS", 64)
+    rng = np.random.default_rng(23)
+    checked = 0
+    for trial in range(150):
+        ny, nx = (int(v) for v in rng.integers(2, 70, 2))
+        if trial % 5 == 0:  # integer centres round a centred target: exact ties
+            grid = GridSpec.square((0.0, 0.0), 1.0, (ny, nx))
+        else:
+            grid = GridSpec.square((float(rng.normal(0, 50)), float(rng.normal(0, 50))),
+                                   float(rng.choice([0.1, 1.0, 5.0])), (ny, nx))
+        occ = rng.random((ny, nx)) < float(rng.choice([0.0, 0.4, 0.95, 0.999]))
+        ws = Workspace(grid, occ)
+        for frac in (0.06, 0.94, 0.5, 0.0, 1.0):
+            try:
+                want = _full_argmin_point(grid, ws, frac)
+            except ValueError:
+                with pytest.raises(ValueError, match="no free cell"):
+                    cli._default_point(grid, ws, frac)
+                continue
+            got = cli._default_point(grid, ws, frac)
+            assert np.array_equal(got, want), (ny, nx, frac)
+            checked += 1
+    assert checked > 500
+
+
+def test_a_blocked_map_has_no_default_point() -> None:
+    grid = GridSpec.square((0.0, 0.0), 1.0, (4, 5))
+    ws = Workspace(grid, np.ones(grid.shape, dtype=bool))
+    with pytest.raises(ValueError, match="no free cell"):
+        cli._default_point(grid, ws, 0.5)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    """A drift-aware policy round a block and a thin wall: one-step, stepped, one-ring and fallback rows."""
+    from drift_forecast.scenarios import make_scenario
+    from hpf_planner.navigation import guidance_field
+    from hpf_planner.solver import SolverOptions, solve_potential
+
+    grid = GridSpec.square((0.0, 0.0), 1.0, (72, 80))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[28:44, 30:46] = True
+    occ[10, 5:25] = True
+    ws = Workspace(grid, occ)
+    start, goal = np.array([6.5, 4.5]), np.array([74.5, 66.5])
+    drift = make_scenario("vortex:direction=ccw,strength=6", grid, valid_from_s=0.0)
+    sol = solve_potential(ws, drift, start, goal, SolverOptions())
+    return ws, guidance_field(ws, sol), drift, goal
+
+
+@pytest.mark.parametrize("block", [13, 500, 1 << 17], ids=["13 cells", "500 cells", "default"])
+def test_threaded_blocks_give_the_serial_cost_to_go(monkeypatch, policy, block: int) -> None:
+    """Two threads (blocks of half the size) against one: U, length, time, reachability and counts to the bit."""
+    ws, field, drift, goal = policy
+    monkeypatch.setattr(ctg_mod, "BLOCK_CELLS", block)
+    runs = {}
+    for threads in (1, 2):
+        monkeypatch.setattr(ctg_mod, "_threads", lambda threads=threads: threads)
+        runs[threads] = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
+    one, two = runs[1], runs[2]
+    for name in ("cost", "length_m", "time_s", "reachable"):
+        assert np.array_equal(getattr(one, name), getattr(two, name)), name
+    assert one.fallback_cells == two.fallback_cells and one.status == two.status
+    assert np.isfinite(one.cost).sum() > 0.8 * ws.free.sum()
+
+
+def test_one_cpu_or_a_pool_worker_runs_the_blocks_on_one_thread(monkeypatch) -> None:
+    import multiprocessing
+    import os
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(multiprocessing, "parent_process", lambda: None)
+    assert ctg_mod._threads() == ctg_mod.MAX_THREADS
+    monkeypatch.setattr(multiprocessing, "parent_process", lambda: object())  # in a PolicySolver's worker
+    assert ctg_mod._threads() == 1
+    monkeypatch.setattr(multiprocessing, "parent_process", lambda: None)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert ctg_mod._threads() == 1
+
+
+def test_a_column_solved_in_place_equals_the_solve_into_zeros() -> None:
+    """``_solve`` writes x over b: the same numbers as the sweep from x = 0 into a separate array."""
+    rng = np.random.default_rng(7)
+    n_all, k = 400, 4
+    order = rng.permutation(n_all).astype(np.int32)
+    rank = np.empty(n_all, dtype=np.int32)
+    rank[order] = np.arange(n_all, dtype=np.int32)
+    movers = np.sort(order[5:])
+    own = rank[movers]
+    cidx = (own[:, None] * rng.random((movers.size, k))).astype(np.int32)  # ranks below the own one
+    cw = np.where(rng.random((movers.size, k)) < 0.25, 0.0, rng.random((movers.size, k)))
+    cw /= np.maximum(cw.sum(axis=1, keepdims=True), 1e-12)
+    system = ctg_mod._system(n_all, own, rank, cidx, cw, ranked=True)
+    rhs = rng.random((movers.size, 3))
+    stuck = rng.random(movers.size) < 0.1
+    b = ctg_mod._right_hand_sides(n_all, own, rhs, stuck)
+    cols = np.ascontiguousarray(b.T).copy()
+    want = np.zeros_like(cols)
+    for j in range(cols.shape[0]):
+        gauss_seidel(system.indptr, system.indices, system.data, want[j], cols[j], 0, n_all, 1)
+    got = ctg_mod._solve(system, b)
+    assert np.array_equal(got, want.T)
+
+
+def _timeless(value: object) -> object:
+    """plan.json without its wall times (``solve_seconds``, ...)."""
+    if isinstance(value, dict):
+        return {k: None if "seconds" in k else _timeless(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_timeless(v) for v in value]
+    return value
+
+
+def test_plan_json_is_written_while_the_worker_draws(tmp_path) -> None:
+    """``--size`` with a figure worker: plan.json and plan.png as drawn in this process, no temporary folder left."""
+    args = ["--size", "400", "300", "--resolution", "10", "--drift", "double-gyre", "-q"]
+    assert cli.main([*args, "--out", str(tmp_path / "worker")]) == 0
+    ws = cli._workspace_from_args(cli.build_parser().parse_args(args))
+    start, goal = cli._default_point(ws.grid, ws, 0.06), cli._default_point(ws.grid, ws, 0.94)
+    result = cli.plan(ws, cli._templates_from_args(cli.build_parser().parse_args(args), ws.grid), start, goal)
+    here = cli._write_outputs(result, tmp_path / "here", plot=True)
+    by_worker = json.loads((tmp_path / "worker" / "plan.json").read_text())
+    by_here = json.loads(here[0].read_text())
+    assert _timeless(by_worker) == _timeless(by_here)
+    assert (tmp_path / "worker" / "plan.png").read_bytes() == here[1].read_bytes()
+    assert not list(tmp_path.glob(".hpf-plan-*"))
+
+
+def test_an_output_error_waits_for_the_figure_and_leaves_nothing(tmp_path, monkeypatch) -> None:
+    """plan.json cannot be written: the error is raised, the worker's figure is waited for, no file and no temporary
+    folder is left, and the worker draws the next figure."""
+    from hpf_planner.figure_worker import FigureWorker
+
+    args = ["--size", "200", "200", "--resolution", "10", "-q"]
+    ws = cli._workspace_from_args(cli.build_parser().parse_args(args))
+    start, goal = cli._default_point(ws.grid, ws, 0.06), cli._default_point(ws.grid, ws, 0.94)
+    result = cli.plan(ws, cli._templates_from_args(cli.build_parser().parse_args(args), ws.grid), start, goal)
+    with FigureWorker() as worker:
+        def broken(self: object) -> dict:
+            raise RuntimeError("plan.json failed")
+
+        monkeypatch.setattr(type(result), "to_json", broken)
+        with pytest.raises(RuntimeError, match="plan.json failed"):
+            cli._write_outputs(result, tmp_path / "out", plot=True, figures=worker)
+        assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".hpf-plan-*"))
+        monkeypatch.undo()
+        written = cli._write_outputs(result, tmp_path / "out", plot=True, figures=worker)
+        assert worker.drawn_by_worker == 1
+    assert [p.name for p in written] == ["plan.json", "plan.png"]
