@@ -47,16 +47,11 @@ every cell that drains mostly (``STALL_MASS_LIMIT``) into such cells: U = inf th
 
 from __future__ import annotations
 
-import functools
 import itertools
 import logging
 import math
-import os
 import time
-from collections.abc import Callable, Iterable
-from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -100,11 +95,6 @@ _MIN_DIRECTION = 0.5
 #: Cells per block of the characteristics and the one-ring rows: their per-cell temporaries (a few hundred bytes
 #: a cell) are bounded by the block, not the map. Every row is computed on its own, so blocks change no number.
 BLOCK_CELLS = 1 << 17
-#: Most threads the blocks run on (:func:`_threads`); two blocks of half the size are in flight at a time, so the
-#: temporaries stay those of one ``BLOCK_CELLS`` block. Every row is computed on its own: threads change no number.
-MAX_THREADS = 2
-
-_T = TypeVar("_T")
 
 
 @dataclass(frozen=True, eq=False)
@@ -248,64 +238,51 @@ def cost_to_go(
         raise ValueError(f"target_radius_m must be >= 0, got {target_radius_m!r}")
     goal_cell = ws.require_free("goal", goal)
     goal_pt = np.asarray(goal, dtype=np.float64).ravel()
-    threads = _threads()
-    pool = ThreadPoolExecutor(threads) if threads > 1 else None
-    try:
-        return _cost_to_go(ws, field, drift, goal_pt, goal_cell, radius, airspeed_mps, substeps, pool, t0)
-    finally:
-        if pool is not None:
-            pool.shutdown()
-
-
-def _cost_to_go(ws: Workspace, field: GuidanceField, drift: DriftTemplate, goal_pt: np.ndarray,
-                goal_cell: tuple[int, ...], radius: float, airspeed_mps: float | None, substeps: int,
-                pool: Executor | None, t0: float) -> CostToGo:
-    """:func:`cost_to_go` of checked arguments; the blocks on ``pool``'s threads when there is one."""
-    grid = ws.grid
-    free = ws.free.ravel()
-    n_all = free.size
-    v = field.potential.ravel()
-    # the sweep order (a sort: the GIL released) beside the map's masks
-    sweep = pool.submit(_sweep_order, free, v) if pool is not None else None
     wind = drift.on_grid(grid).components.reshape(grid.ndim, -1)  # (ndim, ncell), x-first
     direction = field.direction.reshape(grid.ndim, -1)
+    free = ws.free.ravel()
+    n_all = free.size
     has_dir = (np.sum(direction * direction, axis=0) > _MIN_DIRECTION**2) & free
-    geometry = _Geometry.of(ws, goal_pt, goal_cell, radius, substeps, np.dtype(_index_type(n_all)))
+    order, rank = _sweep_order(free, field.potential.ravel())
+    geometry = _Geometry.of(ws, goal_pt, goal_cell, radius, substeps, rank.dtype)
     target, movers = geometry.target, geometry.movers
-    reach = int(math.ceil(0.5 * substeps)) + 1
-    room = (MAP_CACHE.get(ws, ("cost-to-go room", reach), lambda: _room(free, grid.shape, reach))
-            if substeps > 0 and movers.size else None)
-    order, rank = sweep.result() if sweep is not None else _sweep_order(free, v)
-    del sweep
-    tables = _Tables(grid, direction, wind, has_dir, rank, v, airspeed_mps)
     own = rank[movers]
     stuck = _no_lower_neighbour(rank, grid.shape, movers)
+    tables = _Tables(grid, direction, wind, has_dir, rank, field.potential.ravel(), airspeed_mps)
     k = 2**grid.ndim
-    size = max(1, BLOCK_CELLS // (1 if pool is None else MAX_THREADS))  # cells per block
     cidx = np.zeros((movers.size, k), dtype=rank.dtype)  # the stencil corners' ranks (int32 below 2^31 cells)
     cw = np.zeros((movers.size, k))
     rhs = np.zeros((movers.size, 3 if airspeed_mps is not None else 2))
     done = np.zeros(movers.size, dtype=bool)
     n_chain = [0, 0]
-    if room is not None:
+    if substeps > 0 and movers.size:
         usable = has_dir[movers] & ~stuck
-        rows = (cidx, cw, rhs, done)
-        block = functools.partial(_characteristics_block, geometry, tables, room, free, target, movers, usable,
-                                  goal_pt, radius, substeps, rows, size)
-        for n_one, n_stepped in _map(pool, block, range(0, movers.size, size)):
+        reach = int(math.ceil(0.5 * substeps)) + 1
+        room = MAP_CACHE.get(ws, ("cost-to-go room", reach), lambda: _room(free, grid.shape, reach))
+        for lo in range(0, movers.size, BLOCK_CELLS):
+            block = slice(lo, lo + BLOCK_CELLS)  # views: the block's rows are written in place
+            pos, static = geometry.block(lo, tables, room)
+            n_one, n_stepped = _characteristics(tables, free, target, static, movers[block], usable[block], goal_pt,
+                                                radius, substeps, (cidx[block], cw[block], rhs[block], done[block]),
+                                                pos)
             n_chain[0] += n_one
             n_chain[1] += n_stepped
-        del room, usable, block, rows
+        del room, usable
     ring = np.flatnonzero(~done)
-    ring_block = functools.partial(_one_ring_block, tables, movers, ring, (cidx, cw, rhs), size)
-    n_fallback = sum(_map(pool, ring_block, range(0, ring.size, size)))
-    del tables, movers, ring_block
+    n_fallback = 0
+    for lo in range(0, ring.size, BLOCK_CELLS):
+        part = ring[lo: lo + BLOCK_CELLS]
+        r_idx, r_w, r_rhs, n_part = _one_ring(tables, movers[part])
+        cidx[part], cw[part], rhs[part] = np.take(rank, r_idx), r_w, r_rhs  # the corners' ranks
+        n_fallback += n_part
+        del r_idx, r_w, r_rhs
+    del tables, movers
     stuck = np.zeros(done.size, dtype=bool)  # a characteristic that reached the goal has no weights: U(end) = 0
     stuck[ring[cw[ring].sum(axis=1) < 0.5]] = True
     rhs[stuck] = 0.0
-    system = _system(order.size, own, rank, cidx, cw, ranked=True, pool=pool)
+    system = _system(order.size, own, rank, cidx, cw, ranked=True)
     del cidx, cw
-    b = _right_hand_sides(order.size, own, rhs, stuck, pool=pool)
+    b = _right_hand_sides(order.size, own, rhs, stuck)
     del rhs, stuck, own
     sol = _solve(system, b)
     del system, b
@@ -313,18 +290,16 @@ def _cost_to_go(ws: Workspace, field: GuidanceField, drift: DriftTemplate, goal_
     reach_flat = np.zeros(n_all, dtype=bool)
     reach_flat[order] = sol[:, -1] < STALL_MASS_LIMIT
     reachable = reach_flat.reshape(grid.shape)
-    unreachable = ~reach_flat
 
     def _field(col: int) -> np.ndarray:
         out = np.full(n_all, np.inf)
         out[order] = sol[:, col]
-        out[unreachable] = np.inf
+        out[~reach_flat] = np.inf
         return out.reshape(grid.shape)
 
-    fields = _map(pool, _field, range(3 if airspeed_mps is not None else 2))
-    cost, length = fields[0], fields[1]
-    travel = fields[2] if airspeed_mps is not None else None
-    del fields
+    cost = _field(0)
+    length = _field(1)
+    travel = _field(2) if airspeed_mps is not None else None
     n_unreach = int(np.count_nonzero(free & ~reach_flat))
     status = "ok" if n_unreach == 0 else "partial"
     if n_unreach:
@@ -384,15 +359,15 @@ class _Geometry:
         name = ("cost-to-go geometry", tuple(goal.tolist()), goal_cell, float(radius), int(substeps), str(index))
         return MAP_CACHE.get(ws, name, make)
 
-    def block(self, lo: int, size: int, tab: "_Tables", room: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """The movers ``lo`` .. ``lo + size``: their array-order indices and the map's part of the one-step test.
+    def block(self, lo: int, tab: "_Tables", room: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """The movers ``lo`` .. ``lo + BLOCK_CELLS``: their array-order indices and the map's part of the one-step test.
 
         ``room``: :func:`_room`'s mask for the characteristics' reach.
         """
-        hit = self._blocks.get((lo, size))
+        hit = self._blocks.get((lo, BLOCK_CELLS))
         if hit is not None:
             return hit
-        cells = self.movers[lo: lo + size]
+        cells = self.movers[lo: lo + BLOCK_CELLS]
         pos = tab.axes_of(cells)
         length = 0.5 * self.substeps  # cells
         g = self.goal
@@ -402,7 +377,7 @@ class _Geometry:
         if self.keep:
             for arr in (*pos, static):
                 arr.setflags(write=False)
-            self._blocks[(lo, size)] = (pos, static)
+            self._blocks[(lo, BLOCK_CELLS)] = (pos, static)
         return pos, static
 
 
@@ -416,30 +391,6 @@ def _target_cells(grid: GridSpec, goal: np.ndarray, radius: float) -> np.ndarray
     return (np.sqrt(dist2) <= radius).ravel()
 
 
-def _threads() -> int:
-    """Threads for the blocks: ``MAX_THREADS`` where this process may run on as many CPUs, else 1.
-
-    1 in a worker of a process pool (:class:`~hpf_planner.policies.PolicySolver`'s): its siblings hold the other
-    CPUs. numpy releases the GIL in the blocks' array operations, so two threads run them side by side.
-    """
-    import multiprocessing
-
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if cpus < 2 or multiprocessing.parent_process() is not None:
-        return 1
-    return MAX_THREADS
-
-
-def _map(pool: Executor | None, fn: Callable[[int], _T], items: Iterable[int]) -> list[_T]:
-    """``[fn(i) for i in items]``, on ``pool``'s threads when there is one (results in the order of ``items``)."""
-    return [fn(i) for i in items] if pool is None else list(pool.map(fn, items))
-
-
-def _index_type(cells: int) -> type[np.signedinteger[Any]]:
-    """The integer type of cell indices and ranks: int32 below 2^31 cells, int64 above."""
-    return np.int32 if cells < 2**31 else np.int64
-
-
 def _sweep_order(free: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Free cells in increasing V, ties by flat index (stable), and every cell's rank (-1 if not free).
 
@@ -450,7 +401,7 @@ def _sweep_order(free: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarra
     perm = np.argsort(vals)  # the fast unstable sort; the stable one only when V has ties
     if perm.size > 1 and np.any(np.diff(vals[perm]) == 0):
         perm = np.argsort(vals, kind="stable")
-    index = _index_type(free.size)  # cell indices and ranks
+    index = np.int32 if free.size < 2**31 else np.int64  # cell indices and ranks
     order = flat_free[perm].astype(index)
     del perm
     rank = np.full(free.size, -1, dtype=index)
@@ -483,9 +434,16 @@ class _Tables:
         self.dir = [np.ascontiguousarray(direction[self.ndim - 1 - a]) for a in range(self.ndim)]
         self.wind = [np.ascontiguousarray(wind[self.ndim - 1 - a]) for a in range(self.ndim)]
         self._packed_dir = _pairs(self.dir)
-        self._packed_wind = _pairs(self.wind)
-        # 2-D: the direction and the wind of a cell side by side, (x + i y) each, read together at the midpoints
-        self._both = np.stack([self._packed_dir[0], self._packed_wind[0]], axis=1) if self.ndim == 2 else None
+        self._both: np.ndarray | None = None
+        if self.ndim == 2:
+            # the direction and the wind of a cell side by side, (x + i y) each, read together at the midpoints; the
+            # direction alone is read from the same table (a column view: the wind is held once, 16 bytes a cell)
+            both = np.empty((self._packed_dir[0].size, 2), dtype=np.complex128)
+            both[:, 0] = self._packed_dir[0]
+            both[:, 1] = _pairs(self.wind)[0]
+            self._both, self._packed_dir, self._packed_wind = both, [both[:, 0]], []
+        else:
+            self._packed_wind = _pairs(self.wind)
         self.has_dir = has_dir
         self.rank = rank
         self.v = v
@@ -624,27 +582,6 @@ class _Tables:
             floor = MIN_GROUND_SPEED_FRACTION * va
             res[:, 2] = ds / np.where((disc > 0) & (g > floor), g, floor)
         return res
-
-
-def _characteristics_block(geometry: _Geometry, tab: _Tables, room: np.ndarray, free: np.ndarray,
-                           target: np.ndarray, movers: np.ndarray, usable: np.ndarray, goal: np.ndarray,
-                           radius: float, substeps: int, rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-                           size: int, lo: int) -> tuple[int, int]:
-    """:func:`_characteristics` of the movers ``lo`` .. ``lo + size``, written into their rows of ``rows``."""
-    block = slice(lo, lo + size)  # views: the block's rows are written in place
-    pos, static = geometry.block(lo, size, tab, room)
-    return _characteristics(tab, free, target, static, movers[block], usable[block], goal, radius, substeps,
-                            (rows[0][block], rows[1][block], rows[2][block], rows[3][block]), pos)
-
-
-def _one_ring_block(tab: _Tables, movers: np.ndarray, ring: np.ndarray,
-                    rows: tuple[np.ndarray, np.ndarray, np.ndarray], size: int, lo: int) -> int:
-    """:func:`_one_ring` of the rows ``ring[lo: lo + size]``, written into ``rows``; the fallback count."""
-    part = ring[lo: lo + size]
-    r_idx, r_w, r_rhs, n_part = _one_ring(tab, movers[part])
-    cidx, cw, rhs = rows
-    cidx[part], cw[part], rhs[part] = np.take(tab.rank, r_idx), r_w, r_rhs  # the corners' ranks
-    return n_part
 
 
 def _pairs(columns: list[np.ndarray]) -> list[np.ndarray]:
@@ -862,7 +799,7 @@ def _one_ring(tab: _Tables, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw: np.ndarray, *,
-            ranked: bool = False, pool: Executor | None = None) -> sp.csr_matrix:
+            ranked: bool = False) -> sp.csr_matrix:
     """``I - P`` in sweep order (lower triangular), written directly in compressed sparse rows.
 
     ``cidx``: the movers' stencil cells (flat indices), or their ranks with ``ranked`` (as the characteristics
@@ -872,8 +809,7 @@ def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw:
     unused corner as a zero on the diagonal, which the solve skips) and the unit diagonal, last; a target cell's
     row is the diagonal alone (U = 0). Column indices are int32 (below 2^31 entries). The movers' rows are
     gathered in sweep order (``np.take``, in blocks of ``BLOCK_CELLS``) and copied run by run between the
-    target rows (a few cells, the lowest in V: usually one run), row by row where the runs are many. The blocks
-    write disjoint rows: on ``pool``'s threads when there is one.
+    target rows (a few cells, the lowest in V: usually one run), row by row where the runs are many.
     """
     k = cidx.shape[1]
     index = np.int32 if (k + 1) * nfree < 2**31 else np.int64
@@ -890,10 +826,8 @@ def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw:
     cols[targets] = targets[:, None]
     vals[targets, :k] = -0.0
     vals[targets, k] = 1.0
-    size = max(1, BLOCK_CELLS // (1 if pool is None else MAX_THREADS))
-
-    def block(lo: int) -> None:
-        part, at = perm[lo: lo + size], rows[lo: lo + size]
+    for lo in range(0, perm.size, BLOCK_CELLS):
+        part, at = perm[lo: lo + BLOCK_CELLS], rows[lo: lo + BLOCK_CELLS]
         c = np.take(cidx, part, axis=0)
         if not ranked:
             c = np.take(rank, c)
@@ -909,25 +843,20 @@ def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw:
         else:
             cols[at, :k], cols[at, k] = c, at
             vals[at, :k], vals[at, k] = w, 1.0
-
-    _map(pool, block, range(0, perm.size, size))
+        del c, w
     indptr = np.arange(0, (k + 1) * nfree + 1, k + 1, dtype=index)
     return sp.csr_matrix((vals.reshape(-1), cols.reshape(-1), indptr), shape=(nfree, nfree))
 
 
-def _right_hand_sides(nfree: int, own: np.ndarray, rhs: np.ndarray, stuck: np.ndarray, *,
-                      pool: Executor | None = None) -> np.ndarray:
+def _right_hand_sides(nfree: int, own: np.ndarray, rhs: np.ndarray, stuck: np.ndarray) -> np.ndarray:
     """The columns of ``rhs`` and the stagnation indicator ``stuck`` in sweep order (zero on target rows).
 
-    Column-major (each column contiguous), as :func:`_solve` sweeps them one by one; the columns on ``pool``'s
-    threads when there is one.
+    Column-major (each column contiguous), as :func:`_solve` sweeps them one by one.
     """
     b = np.zeros((rhs.shape[1] + 1, nfree))
-
-    def column(j: int) -> None:
-        b[j, own] = rhs[:, j] if j < rhs.shape[1] else stuck
-
-    _map(pool, column, range(b.shape[0]))
+    for j in range(rhs.shape[1]):
+        b[j, own] = rhs[:, j]
+    b[-1, own] = stuck
     return b.T
 
 
@@ -938,7 +867,7 @@ def _solve(system: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
     rows (pyamg's compiled ``gauss_seidel``: ``x_i = (b_i - sum_j a_ij x_j) / a_ii``, the row's entries in
     storage order, a zero corner on the diagonal skipped) is the exact solve; it reads the CSR arrays as they are.
     Each column is solved in place (``x`` is ``b``: row i reads b_i before it writes x_i, and only the x_j, j < i,
-    that it solved before), so ``b`` is overwritten (below 2^31 entries).
+    that it solved before), so ``b`` is overwritten (below 2^31 entries) and no second array is made.
     Equal to a sparse triangular solve (SuperLU) to a few units in the last place: only the order of the sums
     differs. Above 2^31 entries (int64 indices), SuperLU's solve of the transposed CSR. The last column of the
     result is each cell's mass that ends in a stagnation cell; the result is column-major (nfree, columns).

@@ -1,7 +1,7 @@
 """hpf-plan's time outside the solve (issue 23, "Scale"): the shortcuts change no output.
 
-The default start and goal from the rows that can hold them, the cost-to-go's blocks on two threads and its columns
-solved in place, plan.json written while the figure worker draws: the same cells, maps and files as before.
+The default start and goal from the rows that can hold them, the cost-to-go's wind held once and its columns solved in
+place, plan.json written while the figure worker draws: the same cells, maps and files as before.
 """
 
 from __future__ import annotations
@@ -88,34 +88,25 @@ def policy():
     return ws, guidance_field(ws, sol), drift, goal
 
 
-@pytest.mark.parametrize("block", [13, 500, 1 << 17], ids=["13 cells", "500 cells", "default"])
-def test_threaded_blocks_give_the_serial_cost_to_go(monkeypatch, policy, block: int) -> None:
-    """Two threads (blocks of half the size) against one: U, length, time, reachability and counts to the bit."""
-    ws, field, drift, goal = policy
-    monkeypatch.setattr(ctg_mod, "BLOCK_CELLS", block)
-    runs = {}
-    for threads in (1, 2):
-        monkeypatch.setattr(ctg_mod, "_threads", lambda threads=threads: threads)
-        runs[threads] = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
-    one, two = runs[1], runs[2]
-    for name in ("cost", "length_m", "time_s", "reachable"):
-        assert np.array_equal(getattr(one, name), getattr(two, name)), name
-    assert one.fallback_cells == two.fallback_cells and one.status == two.status
-    assert np.isfinite(one.cost).sum() > 0.8 * ws.free.sum()
-
-
-def test_one_cpu_or_a_pool_worker_runs_the_blocks_on_one_thread(monkeypatch) -> None:
-    import multiprocessing
-    import os
-
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
-    monkeypatch.setattr(multiprocessing, "parent_process", lambda: None)
-    assert ctg_mod._threads() == ctg_mod.MAX_THREADS
-    monkeypatch.setattr(multiprocessing, "parent_process", lambda: object())  # in a PolicySolver's worker
-    assert ctg_mod._threads() == 1
-    monkeypatch.setattr(multiprocessing, "parent_process", lambda: None)
-    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
-    assert ctg_mod._threads() == 1
+def test_2d_tables_hold_the_wind_once_and_sample_as_before(policy) -> None:
+    """The 2-D tables read the direction from the (direction, wind) table itself: no second copy of either, and
+    every sample the former separate columns gave, to the bit."""
+    ws, field, drift, _ = policy
+    grid = ws.grid
+    direction = field.direction.reshape(2, -1)
+    wind = drift.on_grid(grid).components.reshape(2, -1)
+    rank = np.arange(grid.shape[0] * grid.shape[1], dtype=np.int32)
+    tab = ctg_mod._Tables(grid, direction, wind, ws.free.ravel(), rank, field.potential.ravel(), 15.0)
+    assert tab._both is not None and tab._packed_wind == []
+    assert len(tab._packed_dir) == 1 and np.shares_memory(tab._packed_dir[0], tab._both)
+    assert np.array_equal(tab._both[:, 0], ctg_mod._pairs([direction[1], direction[0]])[0])
+    assert np.array_equal(tab._both[:, 1], ctg_mod._pairs([wind[1], wind[0]])[0])
+    rng = np.random.default_rng(3)
+    pos = [rng.uniform(-1.0, grid.shape[a], 500) for a in range(2)]
+    alone = ctg_mod._Tables(grid, direction, wind, ws.free.ravel(), rank, field.potential.ravel(), 15.0)
+    alone._packed_dir = [np.ascontiguousarray(tab._both[:, 0])]  # the former contiguous direction column
+    for a, b in zip(tab.sample(pos), alone.sample(pos)):
+        assert np.array_equal(a, b)
 
 
 def test_a_column_solved_in_place_equals_the_solve_into_zeros() -> None:
