@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from hpf_common.grid import GridSpec
 from hpf_common.workspace import Workspace
-from hpf_planner.cost_to_go import cost_to_go
 from pyamg.amg_core import gauss_seidel
 
 from hpf_planner import cli
