@@ -280,8 +280,9 @@ def cost_to_go(
     stuck = np.zeros(done.size, dtype=bool)  # a characteristic that reached the goal has no weights: U(end) = 0
     stuck[ring[cw[ring].sum(axis=1) < 0.5]] = True
     rhs[stuck] = 0.0
-    system = _system(order.size, own, rank, cidx, cw, ranked=True)
-    del cidx, cw
+    stencil = [cidx, cw]
+    del cidx, cw  # (released inside, as soon as each is read)
+    system = _system_of(order.size, own, rank, stencil, ranked=True)
     b = _right_hand_sides(order.size, own, rhs, stuck)
     del rhs, stuck, own
     sol = _solve(system, b)
@@ -517,7 +518,8 @@ class _Tables:
         acc: list = [None] * len(packed)
         for off, w in corners:
             for k, col in enumerate(packed):
-                term = np.take(col[off:], base)
+                # (2-D: the direction is a column of the (direction, wind) table; np.take would copy all of it)
+                term = np.take(col[off:], base) if col.flags.c_contiguous else col[off:][base]
                 term *= w
                 if acc[k] is None:
                     acc[k] = term
@@ -803,18 +805,28 @@ def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw:
     """``I - P`` in sweep order (lower triangular), written directly in compressed sparse rows.
 
     ``cidx``: the movers' stencil cells (flat indices), or their ranks with ``ranked`` (as the characteristics
-    write them).
+    write them); ``cw`` their weights. :func:`_system_of` of ``[cidx, cw]``.
+    """
+    return _system_of(nfree, own, rank, [cidx, cw], ranked=ranked)
+
+
+def _system_of(nfree: int, own: np.ndarray, rank: np.ndarray, stencil: list[np.ndarray], *,
+               ranked: bool = False) -> sp.csr_matrix:
+    """:func:`_system` of ``stencil = [cidx, cw]``, which it empties: each is released as soon as it is read.
 
     One row of 2^ndim + 1 entries per free cell in sweep order (rank): a mover's (``own``) stencil weights (an
     unused corner as a zero on the diagonal, which the solve skips) and the unit diagonal, last; a target cell's
     row is the diagonal alone (U = 0). Column indices are int32 (below 2^31 entries). The movers' rows are
     gathered in sweep order (``np.take``, in blocks of ``BLOCK_CELLS``) and copied run by run between the
-    target rows (a few cells, the lowest in V: usually one run), row by row where the runs are many.
+    target rows (a few cells, the lowest in V: usually one run), row by row where the runs are many. The values
+    first, then the weights are released (a caller that holds no other reference frees them here) and the
+    columns are written, a zero weight's from the value it left (-0.0): the weights, the corners and both
+    outputs are never all held at once.
     """
+    cidx, cw = stencil
+    stencil.clear()
     k = cidx.shape[1]
     index = np.int32 if (k + 1) * nfree < 2**31 else np.int64
-    cols = np.empty((nfree, k + 1), dtype=index)
-    vals = np.empty((nfree, k + 1))
     slot: np.ndarray = np.full(nfree, -1, dtype=index)  # row -> the mover computed for it (-1: a target row)
     slot[own] = np.arange(own.size, dtype=index)
     mover = slot >= 0
@@ -823,27 +835,42 @@ def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw:
     del slot
     targets = np.flatnonzero(~mover).astype(index, copy=False)
     del mover
-    cols[targets] = targets[:, None]
-    vals[targets, :k] = -0.0
-    vals[targets, k] = 1.0
+    blocks = []  # per block: its movers, their rows and the runs of consecutive rows (None: row by row)
     for lo in range(0, perm.size, BLOCK_CELLS):
         part, at = perm[lo: lo + BLOCK_CELLS], rows[lo: lo + BLOCK_CELLS]
+        cuts = np.flatnonzero(np.diff(at) != 1) + 1  # where a target row interrupts the block's rows
+        runs = None
+        if cuts.size <= 64:
+            runs = [(int(a), int(b), slice(int(at[a]), int(at[a]) + int(b - a)))
+                    for a, b in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [at.size]]))]
+        blocks.append((part, at, runs))
+    vals = np.empty((nfree, k + 1))
+    vals[targets, :k] = -0.0
+    vals[targets, k] = 1.0
+    for part, at, runs in blocks:
+        w = np.take(cw, part, axis=0)
+        np.negative(w, out=w)
+        if runs is not None:
+            for a, b, dst in runs:
+                vals[dst, :k], vals[dst, k] = w[a:b], 1.0
+        else:
+            vals[at, :k], vals[at, k] = w, 1.0
+        del w
+    del cw
+    cols = np.empty((nfree, k + 1), dtype=index)
+    cols[targets] = targets[:, None]
+    for part, at, runs in blocks:
         c = np.take(cidx, part, axis=0)
         if not ranked:
             c = np.take(rank, c)
-        w = np.take(cw, part, axis=0)
-        np.copyto(c, at[:, None], where=w == 0.0)
-        np.negative(w, out=w)
-        cuts = np.flatnonzero(np.diff(at) != 1) + 1  # where a target row interrupts the block's rows
-        if cuts.size <= 64:
-            for a, b in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [at.size]])):
-                dst = slice(int(at[a]), int(at[a]) + int(b - a))
+        if runs is not None:
+            for a, b, dst in runs:
+                np.copyto(c[a:b], at[a:b, None], where=vals[dst, :k] == 0.0)  # an unused corner: the diagonal
                 cols[dst, :k], cols[dst, k] = c[a:b], at[a:b]
-                vals[dst, :k], vals[dst, k] = w[a:b], 1.0
         else:
+            np.copyto(c, at[:, None], where=vals[at, :k] == 0.0)
             cols[at, :k], cols[at, k] = c, at
-            vals[at, :k], vals[at, k] = w, 1.0
-        del c, w
+        del c
     indptr = np.arange(0, (k + 1) * nfree + 1, k + 1, dtype=index)
     return sp.csr_matrix((vals.reshape(-1), cols.reshape(-1), indptr), shape=(nfree, nfree))
 

@@ -177,3 +177,45 @@ def test_an_output_error_waits_for_the_figure_and_leaves_nothing(tmp_path, monke
         written = cli._write_outputs(result, tmp_path / "out", plot=True, figures=worker)
         assert worker.drawn_by_worker == 1
     assert [p.name for p in written] == ["plan.json", "plan.png"]
+
+
+def _former_system(nfree: int, own: np.ndarray, cidx: np.ndarray, cw: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The CSR arrays of the former one-pass ``_system`` (ranked corners), row by row."""
+    k = cidx.shape[1]
+    cols = np.repeat(np.arange(nfree, dtype=np.int32)[:, None], k + 1, axis=1)
+    vals = np.zeros((nfree, k + 1))
+    vals[:, :k] = -0.0
+    vals[:, k] = 1.0
+    for m, r in enumerate(own):
+        w = cw[m].copy()
+        c = cidx[m].copy()
+        c[w == 0.0] = r
+        cols[r, :k], vals[r, :k] = c, -w
+    return np.arange(0, (k + 1) * nfree + 1, k + 1, dtype=np.int32), cols.reshape(-1), vals.reshape(-1)
+
+
+@pytest.mark.parametrize("block", [5, 1 << 17], ids=["5 cells, many runs", "default"])
+def test_the_two_pass_system_is_the_former_one_and_releases_its_inputs(monkeypatch, block: int) -> None:
+    """Values first, then columns from the values' zeros: the same CSR to the bit (target rows between the runs,
+    zero and negative-zero weights); the weights and corners handed over are released."""
+    import gc
+    import weakref
+
+    monkeypatch.setattr(ctg_mod, "BLOCK_CELLS", block)
+    rng = np.random.default_rng(11)
+    nfree, k = 300, 4
+    targets = rng.choice(nfree, 40, replace=False)
+    own = rng.permutation(np.setdiff1d(np.arange(nfree), targets)).astype(np.int32)
+    cidx = (own[:, None] * rng.random((own.size, k))).astype(np.int32)
+    cw = np.where(rng.random((own.size, k)) < 0.3, 0.0, rng.random((own.size, k)))
+    cw[rng.random((own.size, k)) < 0.05] = -0.0
+    want = _former_system(nfree, own, cidx, cw)
+    stencil = [cidx, cw]
+    gone = weakref.ref(cw)
+    del cw
+    got = ctg_mod._system_of(nfree, own, np.arange(nfree, dtype=np.int32), stencil, ranked=True)
+    gc.collect()
+    assert stencil == [] and gone() is None
+    for a, b in zip((got.indptr, got.indices, got.data), want):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+        assert a.tobytes() == b.tobytes()  # the signs of the zeros too

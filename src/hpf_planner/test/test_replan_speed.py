@@ -87,14 +87,14 @@ def test_in_place_one_step_rows_equal_the_candidates_alone(monkeypatch, policy) 
     """Blocks of any size (rows computed in place, unselected rows rewritten): the same system to the bit."""
     ws, field, drift, _, goal = policy
     captured = []
-    real = ctg_mod._system
+    real = ctg_mod._system_of  # (what cost_to_go builds its system with)
 
     def keep(*args, **kwargs):
         system = real(*args, **kwargs)
         captured.append((system.indptr.copy(), system.indices.copy(), system.data.copy()))
         return system
 
-    monkeypatch.setattr(ctg_mod, "_system", keep)
+    monkeypatch.setattr(ctg_mod, "_system_of", keep)
     whole = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
     monkeypatch.setattr(ctg_mod, "BLOCK_CELLS", 13)
     blocked = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
