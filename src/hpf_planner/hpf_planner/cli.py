@@ -26,6 +26,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from drift_forecast.maps import default_demo_map, load_workspace
@@ -220,12 +221,46 @@ def _nearest_2d(dx2: np.ndarray, dy2: np.ndarray, free: np.ndarray) -> int:
     return best_cell
 
 
-def _write_outputs(result: PlanResult, out_dir: Path, plot: bool, figures: FigureWorker | None = None
-                   ) -> list[Path]:
+class _EarlyFigure:
+    """``plan``'s ``on_start`` hook of a 2-D plan with a figure worker and no clearance margin.
+
+    The figure's fields (:func:`~hpf_planner.plotting.plan_fields`) once the first policy is solved, its beginning
+    drawn by the worker while this process traces the path (:meth:`~hpf_planner.figure_worker.FigureWorker.begin`).
+    """
+
+    def __init__(self, figures: FigureWorker, ws: Workspace) -> None:
+        self._figures, self._ws = figures, ws
+        self._potential: np.ndarray | None = None
+        self._fields: Any = None
+
+    def on_start(self, policies: Sequence[Any], choice: Any) -> None:
+        """The fields of the chosen policy's potential, sent to the worker."""
+        from .plotting import plan_fields
+
+        if self._ws.grid.ndim != 2:
+            return
+        potential = policies[choice.index].solution.potential
+        fields = plan_fields(self._ws, potential)
+        if self._figures.begin(fields):
+            self._potential, self._fields = potential, fields
+
+    def fields_of(self, result: PlanResult) -> Any:
+        """The fields sent, when they are ``result``'s, else None (the figure is then made and drawn whole).
+
+        Theirs: its potential is the one they were made of, its map this one, and it has no margin.
+        """
+        if (self._fields is None or result.solution.potential is not self._potential or result.margin is not None
+                or result.workspace is not self._ws):
+            return None
+        return self._fields
+
+
+def _write_outputs(result: PlanResult, out_dir: Path, plot: bool, figures: FigureWorker | None = None,
+                   early: _EarlyFigure | None = None) -> list[Path]:
     """Write into a temporary folder next to ``out_dir``, then move the finished files in.
 
     A 2-D figure is drawn by ``figures`` (a :class:`~hpf_planner.figure_worker.FigureWorker`) when one is given,
-    while this process writes plan.json.
+    while this process writes plan.json; on the beginning ``early`` had it draw when the plan's fields are those.
     """
     out_dir = out_dir.resolve()
     out_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -235,7 +270,9 @@ def _write_outputs(result: PlanResult, out_dir: Path, plot: bool, figures: Figur
         if plot and figures is not None and isinstance(result, PlanResult):
             from .plotting import plan_figure
 
-            pending = figures.submit(plan_figure(result), tmp / "plan.png")  # drawn while plan.json is written
+            fields = None if early is None else early.fields_of(result)
+            figure = plan_figure(result, fields=fields)
+            pending = figures.submit(figure, tmp / "plan.png")  # drawn while plan.json is written
         with open(tmp / "plan.json", "w", encoding="utf-8") as fh:
             json.dump(result.to_json(), fh, indent=1, allow_nan=False)
         names = ["plan.json"]
@@ -328,12 +365,14 @@ def _plan_2d(args: argparse.Namespace, figures: FigureWorker | None) -> int:
         report = _progress(args.quiet)
         if not args.quiet and ws.grid.shape[0] * ws.grid.shape[1] >= 250_000:
             print(f"hpf-plan: solving on {ws.grid.shape[1]} x {ws.grid.shape[0]} cells ...", file=sys.stderr)
+        early = _EarlyFigure(figures, ws) if figures is not None and args.inflation_radius == 0 else None
         result = plan(ws, templates, start, goal, options=options, airspeed_mps=args.airspeed, progress=report,
-                      breakaway_mode=args.breakaway_mode, inflation_radius_m=args.inflation_radius)
+                      breakaway_mode=args.breakaway_mode, inflation_radius_m=args.inflation_radius,
+                      on_start=None if early is None else early.on_start)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    written = _write_outputs(result, Path(args.out), plot=not args.no_plot, figures=figures)
+    written = _write_outputs(result, Path(args.out), plot=not args.no_plot, figures=figures, early=early)
     sol = result.solution
     summary = (
         f"hpf-plan: {sol.status} in {sol.iterations} iterations (residual {sol.residual:.1e}, {sol.seconds:.2f} s);"

@@ -5,8 +5,10 @@ The figure is the largest cost of ``hpf-plan`` outside the solve: at 1024^2 cell
 process before the plan; it imports matplotlib and draws a small warm-up figure while the solve runs in this one
 (which is single-threaded, so a second core is idle). After the plan, :meth:`FigureWorker.submit` sends the
 picklable :class:`~hpf_planner.plotting.PlanFigure` and :meth:`PendingFigure.result` waits for the PNG (``hpf-plan``
-writes plan.json in between; :meth:`FigureWorker.draw` is the two at once). The worker exits without the
-interpreter's finalisation when told to stop, so :meth:`FigureWorker.close` does not wait for it.
+writes plan.json in between; :meth:`FigureWorker.draw` is the two at once). Before that, once the policy is
+solved, :meth:`FigureWorker.begin` has the worker draw the figure's obstacles and contours of V while this process
+traces the path (the same calls in the same order, so the same PNG). The worker exits without the interpreter's
+finalisation when told to stop, so :meth:`FigureWorker.close` does not wait for it.
 
 The PNG is the same as one drawn here (the same calls on the same arrays). If the worker could not start, has died,
 or failed to draw, the figure is drawn in this process instead (so a real plotting error is raised here, with its
@@ -22,8 +24,9 @@ import sys
 import traceback
 from multiprocessing.connection import Connection
 from pathlib import Path
+from typing import Any
 
-from .plotting import PlanFigure, draw_plan_figure
+from .plotting import FigureFields, PlanFigure, begin_plan_figure, draw_plan_figure, finish_plan_figure
 
 __all__ = ["FigureWorker", "PendingFigure", "warm_up"]
 
@@ -60,14 +63,19 @@ def warm_up() -> None:
 
 
 def _serve(jobs: Connection, answers: Connection) -> None:
-    """The worker: warm up, then draw each ``(PlanFigure, path)`` received.
+    """The worker: warm up, say ``("ready", None)``, then serve the jobs received.
 
-    Each is answered ``("ok", path)`` or ``("error", traceback)``; it stops at ``None`` or when the pipe closes.
+    ``("begin", FigureFields)``: :func:`~hpf_planner.plotting.begin_plan_figure` of them, kept for the next draw (no
+    answer). ``("draw", PlanFigure, path, begun)``: the figure's PNG, finished on the kept beginning when ``begun``
+    (the caller sent these fields with the last "begin") and one was kept, else drawn whole; answered ``("ok",
+    path)`` or ``("error", traceback)``. It stops at ``None`` or when the pipe closes.
     """
     try:
         warm_up()
     except Exception:  # the draw below fails the same way, and is answered
         pass
+    answers.send(("ready", None))
+    kept: tuple[Any, Any] | None = None
     while True:
         try:
             job = jobs.recv()
@@ -75,11 +83,31 @@ def _serve(jobs: Connection, answers: Connection) -> None:
             return
         if job is None:
             return
-        figure, path = job
+        if job[0] == "begin":
+            _drop(kept)
+            try:
+                kept = begin_plan_figure(job[1])
+            except Exception:  # the draw then draws the whole figure, and answers its error
+                kept = None
+            continue
+        _, figure, path, begun = job
+        start = kept if begun else None
+        if start is None:
+            _drop(kept)
+        kept = None
         try:
-            answers.send(("ok", str(draw_plan_figure(figure, path))))
+            out = finish_plan_figure(start, figure, path) if start is not None else draw_plan_figure(figure, path)
+            answers.send(("ok", str(out)))
         except Exception:
             answers.send(("error", traceback.format_exc()))
+
+
+def _drop(kept: tuple[Any, Any] | None) -> None:
+    """Close a kept figure beginning that will not be finished."""
+    if kept is not None:
+        import matplotlib.pyplot as plt
+
+        plt.close(kept[0])
 
 
 class PendingFigure:
@@ -93,7 +121,7 @@ class PendingFigure:
         if self._sent:
             self._sent = False
             try:
-                status, detail = self._worker._answers.recv()
+                status, detail = self._worker._answer()
             except (EOFError, OSError) as exc:
                 status, detail = "error", f"the worker stopped ({exc!r})"
             if status == "ok":
@@ -107,7 +135,7 @@ class PendingFigure:
         if self._sent:
             self._sent = False
             try:
-                self._worker._answers.recv()
+                self._worker._answer()
             except (EOFError, OSError):
                 pass
 
@@ -135,7 +163,38 @@ class FigureWorker:
             os.close(ans_w)
         self._jobs = Connection(job_w, readable=False)
         self._answers = Connection(ans_r, writable=False)
+        self._ready = False  # the worker has warmed up (its "ready" was read)
+        self._begun: FigureFields | None = None  # the fields of the last begin() the worker has
         self.drawn_by_worker = 0
+
+    def begin(self, fields: FigureFields) -> bool:
+        """Have the worker begin a figure of ``fields`` now, if it has warmed up; whether it was sent.
+
+        :func:`~hpf_planner.plotting.begin_plan_figure`; :meth:`submit` of a figure with these very fields finishes
+        it. (A worker still warming up would leave this process waiting: then nothing is sent, and the figure is
+        drawn whole after the plan, as without a beginning.)
+        """
+        self._begun = None
+        if self._proc is None or self._proc.poll() is not None:
+            return False
+        try:
+            while not self._ready and self._answers.poll():  # nothing but its "ready" can be waiting here
+                self._ready = self._answers.recv()[0] == "ready"
+            if not self._ready:
+                return False
+            self._jobs.send(("begin", fields))
+        except (EOFError, OSError):
+            return False
+        self._begun = fields
+        return True
+
+    def _answer(self) -> tuple[str, Any]:
+        """The worker's next answer to a job (its "ready" read on the way)."""
+        while True:
+            answer = self._answers.recv()
+            if answer[0] != "ready":
+                return answer  # type: ignore[no-any-return]
+            self._ready = True
 
     def draw(self, figure: PlanFigure, path: str | Path) -> Path:
         """Write ``figure`` to ``path`` (PNG), by the worker if it can, else in this process."""
@@ -149,9 +208,10 @@ class FigureWorker:
         """
         out = Path(path)
         sent = False
+        begun, self._begun = self._begun is not None and figure.fields is self._begun, None
         if self._proc is not None and self._proc.poll() is None:
             try:
-                self._jobs.send((figure, str(out)))
+                self._jobs.send(("draw", figure, str(out), begun))
                 sent = True
             except OSError as exc:
                 _LOG.info("figure worker stopped (%r), drawing in this process", exc)

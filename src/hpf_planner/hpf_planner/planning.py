@@ -56,6 +56,7 @@ def plan(
     progress: Callable[[int, float], None] | None = None,
     breakaway_mode: str = "time-aware",
     inflation_radius_m: float = 0.0,
+    on_start: Callable[[Sequence[Any], Any], None] | None = None,
 ) -> PlanResult:
     """Solve, build the guidance field, integrate the path from ``start`` and measure it.
 
@@ -66,6 +67,9 @@ def plan(
     ``inflation_radius_m`` > 0 solves on the workspace grown by that clearance margin
     (:func:`margin.plan_workspace`) and extends the guidance into the margin; the path is
     integrated on the map itself from ``start``, and the metrics measure the real map.
+    ``on_start(policies, start_choice)`` is called once the policies are solved and the first one is chosen, before
+    the path is traced (:func:`pipeline.plan_mission`'s; not without templates): ``hpf-plan`` has its figure worker
+    begin the figure there.
 
     Raises
     ------
@@ -101,7 +105,7 @@ def plan(
     with PolicySolver(max_workers=1 if len(tpls) == 1 else None) as pool:
         planned = plan_mission(workspace, Forecast(tpls), s, g, solver=options, pool=pool,
                                breakaway=BreakawayOptions(mode=breakaway_mode, airspeed_mps=float(airspeed_mps)),
-                               inflation_radius_m=inflation_radius_m)
+                               inflation_radius_m=inflation_radius_m, on_start=on_start)
     multi = planned.multi
     first = multi.policies[multi.plan.segments[0].policy]
     drift = planned.forecast[0]

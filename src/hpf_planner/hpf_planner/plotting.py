@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,8 +20,8 @@ if TYPE_CHECKING:
     from .plan_3d import Plan3DResult
     from .planning import PlanResult
 
-__all__ = ["plot_plan", "plan_figure", "draw_plan_figure", "PlanFigure", "figure_fields", "FigureFields",
-           "FIGURE_MAX_CELLS"]
+__all__ = ["plot_plan", "plan_figure", "plan_fields", "draw_plan_figure", "begin_plan_figure", "finish_plan_figure",
+           "PlanFigure", "figure_fields", "FigureFields", "FIGURE_MAX_CELLS"]
 
 #: Drift arrows per axis (subsampled grid).
 ARROWS_PER_AXIS = 24
@@ -131,8 +131,21 @@ class PlanFigure:
 TEMPLATE_COLOURS = ("tab:red", "tab:purple", "tab:green", "tab:orange", "tab:brown", "tab:pink")
 
 
-def plan_figure(result: "PlanResult", *, title: str | None = None) -> PlanFigure:
-    """What ``plan.png`` draws of a 2-D plan (or of the start's level of a plan on a 3-D grid)."""
+def plan_fields(workspace: Any, potential: np.ndarray) -> FigureFields:
+    """:func:`plan_figure`'s fields of a 2-D plan without a clearance margin on ``workspace``, V = ``potential``.
+
+    Known once the policy is solved, before its path: ``hpf-plan`` sends them to the figure worker then
+    (:meth:`~hpf_planner.figure_worker.FigureWorker.begin`), and gives them to :func:`plan_figure` after the plan.
+    """
+    x, y = workspace.grid.axis_centres()[:2]
+    return figure_fields(x, y, potential, workspace.occupied, workspace.occupied)
+
+
+def plan_figure(result: "PlanResult", *, title: str | None = None, fields: FigureFields | None = None) -> PlanFigure:
+    """What ``plan.png`` draws of a 2-D plan (or of the start's level of a plan on a 3-D grid).
+
+    ``fields``: :func:`plan_fields` of the plan's workspace and potential, already made (else made here).
+    """
     from .plot_parts import top_view_title
 
     ws = result.workspace
@@ -146,7 +159,7 @@ def plan_figure(result: "PlanResult", *, title: str | None = None) -> PlanFigure
         v, occ, grown, comps = v[level], occ[level], grown[level], comps[:2, level]
     x, y = grid.axis_centres()[:2]
     extent = (grid.origin[0], grid.upper[0], grid.origin[1], grid.upper[1])
-    shown = figure_fields(x, y, v, occ, grown)
+    shown = figure_fields(x, y, v, occ, grown) if fields is None else fields
     step = max(1, int(np.ceil(max(len(x), len(y)) / ARROWS_PER_AXIS)))
     xs, ys = np.meshgrid(x[::step], y[::step])
     hidden = occ[::step, ::step]
@@ -168,15 +181,21 @@ def plan_figure(result: "PlanResult", *, title: str | None = None) -> PlanFigure
 
 
 def draw_plan_figure(figure: PlanFigure, path: str | Path) -> Path:
-    """Write ``figure`` as a PNG (matplotlib's Agg backend)."""
+    """Write ``figure`` as a PNG (matplotlib's Agg backend): :func:`begin_plan_figure`, :func:`finish_plan_figure`."""
+    return finish_plan_figure(begin_plan_figure(figure.fields), figure, path)
+
+
+def begin_plan_figure(shown: FigureFields) -> tuple[Any, Any]:
+    """The first part of a plan figure, ``(figure, axes)``: the obstacle and margin images and the contours of V.
+
+    What depends on the policy alone (the path, arrows and title follow in :func:`finish_plan_figure`), so the
+    figure worker can draw it while the path is traced; the same calls in the same order as one draw.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plot_parts import finish_top_view
-
-    shown = figure.fields
     fig, ax = plt.subplots(figsize=(7.5, 7.0), dpi=110)
     if np.any(shown.occupied):  # an empty (all-NaN) image draws nothing
         ax.imshow(np.where(shown.occupied, 1.0, np.nan), origin="lower", extent=shown.extent, cmap="Greys", vmin=0,
@@ -186,18 +205,33 @@ def draw_plan_figure(figure: PlanFigure, path: str | Path) -> Path:
                   vmax=1.2, interpolation="nearest")
     levels = np.linspace(0.0, 1.0, 21)[1:-1]
     ax.contour(shown.x, shown.y, shown.potential, levels=levels, colors="tab:blue", linewidths=0.6, alpha=0.7)
-    if figure.arrows is not None:
-        ax.quiver(*figure.arrows, color="tab:green", alpha=0.75, width=0.003, label="drift (toward)")
-    for points, colour, label in figure.lines:
-        ax.plot(points[:, 0], points[:, 1], color=colour, linewidth=2.0, label=label)
-    bp = figure.breakaway_points
-    if len(bp):
-        ax.plot(bp[:, 0], bp[:, 1], "D", color="k", markersize=7, label="breakaway point", zorder=6)
-    finish_top_view(ax, figure.start, figure.goal, figure.title, figure.extent)
-    out = Path(path)
-    fig.savefig(out, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return fig, ax
+
+
+def finish_plan_figure(begun: tuple[Any, Any], figure: PlanFigure, path: str | Path) -> Path:
+    """Draw the rest of ``figure`` on ``begun`` (the :func:`begin_plan_figure` of its fields), write the PNG, close it.
+
+    The arrows, the path, the breakaway points, start, goal and the title; ``figure.fields`` is not read.
+    """
+    import matplotlib.pyplot as plt
+
+    from .plot_parts import finish_top_view
+
+    fig, ax = begun
+    try:
+        if figure.arrows is not None:
+            ax.quiver(*figure.arrows, color="tab:green", alpha=0.75, width=0.003, label="drift (toward)")
+        for points, colour, label in figure.lines:
+            ax.plot(points[:, 0], points[:, 1], color=colour, linewidth=2.0, label=label)
+        bp = figure.breakaway_points
+        if len(bp):
+            ax.plot(bp[:, 0], bp[:, 1], "D", color="k", markersize=7, label="breakaway point", zorder=6)
+        finish_top_view(ax, figure.start, figure.goal, figure.title, figure.extent)
+        out = Path(path)
+        fig.savefig(out, bbox_inches="tight")
+        return out
+    finally:
+        plt.close(fig)
 
 
 def plot_plan(result: "PlanResult | Plan3DResult", path: str | Path, *, title: str | None = None) -> Path:

@@ -219,3 +219,105 @@ def test_the_two_pass_system_is_the_former_one_and_releases_its_inputs(monkeypat
     for a, b in zip((got.indptr, got.indices, got.data), want):
         assert a.dtype == b.dtype and np.array_equal(a, b)
         assert a.tobytes() == b.tobytes()  # the signs of the zeros too
+
+
+def _ready_worker(fields) -> "object":
+    """A figure worker that has warmed up and holds the beginning of a figure of ``fields``."""
+    import time
+
+    from hpf_planner.figure_worker import FigureWorker
+
+    worker = FigureWorker()
+    deadline = time.monotonic() + 60.0
+    while not worker.begin(fields):
+        assert time.monotonic() < deadline, "the figure worker did not warm up"
+        time.sleep(0.05)
+    return worker
+
+
+@pytest.fixture(scope="module")
+def small_figure():
+    """The figure of a small plan round a wall (obstacle image, contours, arrows, the path)."""
+    from drift_forecast.sources import load_drift
+    from hpf_planner.planning import plan
+    from hpf_planner.plotting import plan_figure
+
+    grid = GridSpec((0.0, 0.0), (10.0, 10.0), (40, 60))
+    occ = np.zeros(grid.shape, dtype=bool)
+    occ[10:30, 28:32] = True
+    ws = Workspace(grid, occ)
+    result = plan(ws, load_drift("vortex:direction=ccw", grid)[0].with_time(0.0), (40.0, 200.0), (560.0, 200.0))
+    return plan_figure(result)
+
+
+def test_a_figure_begun_early_is_the_png_drawn_at_once(small_figure, tmp_path) -> None:
+    """begin() then submit() of a figure with those fields: the worker finishes its beginning, the same PNG; a figure
+    with other fields is drawn whole (the beginning dropped), the same PNG again."""
+    import dataclasses
+
+    from hpf_planner.plotting import draw_plan_figure, figure_fields
+
+    here = draw_plan_figure(small_figure, tmp_path / "here.png").read_bytes()
+    worker = _ready_worker(small_figure.fields)
+    try:
+        assert worker.submit(small_figure, tmp_path / "begun.png").result().read_bytes() == here
+        assert worker.drawn_by_worker == 1
+        f = small_figure.fields
+        other = figure_fields(f.x, f.y, f.potential * 0.5, f.occupied, f.occupied | f.margin)
+        assert worker.begin(other)
+        twin = dataclasses.replace(small_figure, fields=dataclasses.replace(f))  # equal fields, not those sent
+        assert worker.submit(twin, tmp_path / "whole.png").result().read_bytes() == here
+        assert worker.drawn_by_worker == 2
+    finally:
+        worker.close()
+
+
+def test_a_begun_figure_that_cannot_be_finished_raises_here(small_figure, tmp_path) -> None:
+    import dataclasses
+
+    broken = dataclasses.replace(small_figure, lines=((np.zeros(3), "tab:red", "path"),))  # points not (k, 2)
+    worker = _ready_worker(small_figure.fields)
+    try:
+        with pytest.raises(IndexError):
+            worker.submit(broken, tmp_path / "plan.png").result()
+        assert worker.drawn_by_worker == 0
+        assert worker.submit(small_figure, tmp_path / "next.png").result().exists()  # it keeps serving
+        assert worker.drawn_by_worker == 1
+    finally:
+        worker.close()
+
+
+def test_hpf_plan_begins_the_figure_while_it_traces_the_path(tmp_path, monkeypatch) -> None:
+    """With a warmed-up worker, hpf-plan sends the fields at the start choice and the worker finishes that
+    beginning: plan.png is the one drawn in this process (one CPU); a margin sends nothing early."""
+    import os
+
+    from hpf_planner import figure_worker
+
+    sent: list[bool] = []
+    real_begin = figure_worker.FigureWorker.begin
+
+    def begin(self, fields):  # noqa: ANN001, ANN202
+        sent.append(real_begin(self, fields))
+        return sent[-1]
+
+    monkeypatch.setattr(figure_worker.FigureWorker, "begin", begin)
+    args = ["--size", "600", "400", "--resolution", "10", "--drift", "double-gyre", "-q"]
+    workers = []
+
+    def ready_worker():  # noqa: ANN202  (warmed up by a probe's beginning, which the plan's then replaces)
+        from hpf_planner.plotting import figure_fields
+
+        x = np.arange(3.0)
+        w = _ready_worker(figure_fields(x, x, np.zeros((3, 3)), np.zeros((3, 3), bool), np.zeros((3, 3), bool)))
+        workers.append(w)
+        return w
+
+    monkeypatch.setattr(cli, "FigureWorker", ready_worker)
+    assert cli.main([*args, "--out", str(tmp_path / "early")]) == 0
+    assert sent.count(True) == 2 and sent[-1] and workers[-1].drawn_by_worker == 1  # the probe, the plan's fields
+    assert cli.main([*args, "--inflation-radius", "20", "--out", str(tmp_path / "margin")]) == 0
+    assert sent.count(True) == 3 and workers[-1].drawn_by_worker == 1  # the probe alone: nothing early with a margin
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert cli.main([*args, "--out", str(tmp_path / "here")]) == 0
+    assert (tmp_path / "early" / "plan.png").read_bytes() == (tmp_path / "here" / "plan.png").read_bytes()
