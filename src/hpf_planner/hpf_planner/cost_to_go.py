@@ -289,12 +289,12 @@ def cost_to_go(
     del system, b
 
     reach_flat = np.zeros(n_all, dtype=bool)
-    reach_flat[order] = sol[:, -1] < STALL_MASS_LIMIT
+    reach_flat[order] = sol[-1] < STALL_MASS_LIMIT
     reachable = reach_flat.reshape(grid.shape)
 
     def _field(col: int) -> np.ndarray:
         out = np.full(n_all, np.inf)
-        out[order] = sol[:, col]
+        out[order] = sol[col]
         out[~reach_flat] = np.inf
         return out.reshape(grid.shape)
 
@@ -875,42 +875,44 @@ def _system_of(nfree: int, own: np.ndarray, rank: np.ndarray, stencil: list[np.n
     return sp.csr_matrix((vals.reshape(-1), cols.reshape(-1), indptr), shape=(nfree, nfree))
 
 
-def _right_hand_sides(nfree: int, own: np.ndarray, rhs: np.ndarray, stuck: np.ndarray) -> np.ndarray:
+def _right_hand_sides(nfree: int, own: np.ndarray, rhs: np.ndarray, stuck: np.ndarray) -> list[np.ndarray]:
     """The columns of ``rhs`` and the stagnation indicator ``stuck`` in sweep order (zero on target rows).
 
-    Column-major (each column contiguous), as :func:`_solve` sweeps them one by one.
+    One array per column, as :func:`_solve` sweeps them one by one: each a quarter of one (nfree, 4) table, so it
+    can take memory the allocator already holds (the table would be a fresh mapping, +32 MB of RSS at 1024^2).
     """
-    b = np.zeros((rhs.shape[1] + 1, nfree))
-    for j in range(rhs.shape[1]):
-        b[j, own] = rhs[:, j]
-    b[-1, own] = stuck
-    return b.T
+    cols = []
+    for j in range(rhs.shape[1] + 1):
+        col = np.zeros(nfree)
+        col[own] = rhs[:, j] if j < rhs.shape[1] else stuck
+        cols.append(col)
+    return cols
 
 
-def _solve(system: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+def _solve(system: sp.csr_matrix, b: list[np.ndarray]) -> list[np.ndarray]:
     """``(I - P) U = c`` (:func:`_system`, :func:`_right_hand_sides`): forward substitution, column by column.
 
     ``I - P`` is lower triangular with a unit diagonal in sweep order, so one forward Gauss-Seidel sweep over its
     rows (pyamg's compiled ``gauss_seidel``: ``x_i = (b_i - sum_j a_ij x_j) / a_ii``, the row's entries in
     storage order, a zero corner on the diagonal skipped) is the exact solve; it reads the CSR arrays as they are.
     Each column is solved in place (``x`` is ``b``: row i reads b_i before it writes x_i, and only the x_j, j < i,
-    that it solved before), so ``b`` is overwritten (below 2^31 entries) and no second array is made.
+    that it solved before), so the columns of ``b`` are overwritten and returned (below 2^31 entries).
     Equal to a sparse triangular solve (SuperLU) to a few units in the last place: only the order of the sums
     differs. Above 2^31 entries (int64 indices), SuperLU's solve of the transposed CSR. The last column of the
-    result is each cell's mass that ends in a stagnation cell; the result is column-major (nfree, columns).
+    result is each cell's mass that ends in a stagnation cell.
     """
-    nfree = b.shape[0]
+    nfree = system.shape[0]
     if not nfree:
-        return np.zeros((0, b.shape[1]))
+        return [np.zeros(0) for _ in b]
     if system.indices.dtype != np.int32 or system.indptr.dtype != np.int32:
-        sol = spsolve_triangular(system, np.array(b, order="C"), lower=True, unit_diagonal=True, overwrite_A=True,
+        sol = spsolve_triangular(system, np.stack(b, axis=1), lower=True, unit_diagonal=True, overwrite_A=True,
                                  overwrite_b=True)
-        return np.asarray(sol).reshape(nfree, b.shape[1])
-    cols = np.ascontiguousarray(b.T)  # (columns, nfree); a view of _right_hand_sides' columns
+        sol = np.asarray(sol).reshape(nfree, len(b))
+        return [np.ascontiguousarray(sol[:, j]) for j in range(len(b))]
     data = np.ascontiguousarray(system.data, dtype=np.float64)
-    for j in range(cols.shape[0]):
-        gauss_seidel(system.indptr, system.indices, data, cols[j], cols[j], 0, nfree, 1)
-    return cols.T
+    for col in b:
+        gauss_seidel(system.indptr, system.indices, data, col, col, 0, nfree, 1)
+    return b
 
 
 def _masked_interp(grid: GridSpec, values: np.ndarray, mask: np.ndarray, points: np.ndarray) -> np.ndarray:

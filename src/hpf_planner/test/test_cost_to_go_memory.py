@@ -74,9 +74,10 @@ def test_transposed_csr_solve_matches_the_csc_forward_solve(monkeypatch, policy,
     got = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0, substeps=substeps)
     systems: list[tuple[int, int]] = []
 
-    def reference(system: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+    def reference(system: sp.csr_matrix, b: list[np.ndarray]) -> list[np.ndarray]:
         systems.append((system.indices.dtype.itemsize, system.nnz))
-        return _reference_solve(system, b)
+        sol = _reference_solve(system, np.stack(b, axis=1))
+        return [sol[:, j] for j in range(sol.shape[1])]
 
     monkeypatch.setattr(ctg_mod, "_solve", reference)
     ref = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0, substeps=substeps)
@@ -102,6 +103,8 @@ def test_system_rows_in_sweep_order() -> None:
     dense = a.toarray()
     np.testing.assert_array_equal(dense, [[1.0, 0.0, 0.0], [-1.0, 1.0, 0.0], [-0.25, -0.75, 1.0]])
     b = ctg_mod._right_hand_sides(3, own, np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([False, True]))
+    assert all(col.flags.c_contiguous for col in b)
+    b = np.stack(b, axis=1)
     np.testing.assert_array_equal(b, [[0.0, 0.0, 0.0], [3.0, 4.0, 1.0], [1.0, 2.0, 0.0]])
-    x = ctg_mod._solve(a.copy(), b.copy())
+    x = np.stack(ctg_mod._solve(a.copy(), [b[:, j].copy() for j in range(3)]), axis=1)
     np.testing.assert_allclose(dense @ x, b, rtol=0, atol=1e-15)

@@ -109,7 +109,7 @@ def test_2d_tables_hold_the_wind_once_and_sample_as_before(policy) -> None:
 
 
 def test_a_column_solved_in_place_equals_the_solve_into_zeros() -> None:
-    """``_solve`` writes x over b: the same numbers as the sweep from x = 0 into a separate array."""
+    """``_solve`` writes x over each column of b: the same numbers as the sweep from x = 0 into a separate array."""
     rng = np.random.default_rng(7)
     n_all, k = 400, 4
     order = rng.permutation(n_all).astype(np.int32)
@@ -124,12 +124,13 @@ def test_a_column_solved_in_place_equals_the_solve_into_zeros() -> None:
     rhs = rng.random((movers.size, 3))
     stuck = rng.random(movers.size) < 0.1
     b = ctg_mod._right_hand_sides(n_all, own, rhs, stuck)
-    cols = np.ascontiguousarray(b.T).copy()
-    want = np.zeros_like(cols)
-    for j in range(cols.shape[0]):
-        gauss_seidel(system.indptr, system.indices, system.data, want[j], cols[j], 0, n_all, 1)
+    want = [np.zeros(n_all) for _ in b]
+    for x, col in zip(want, b):
+        gauss_seidel(system.indptr, system.indices, system.data, x, col.copy(), 0, n_all, 1)
     got = ctg_mod._solve(system, b)
-    assert np.array_equal(got, want.T)
+    assert got is b  # the columns themselves, solved in place
+    for x, col in zip(want, got):
+        assert np.array_equal(x, col)
 
 
 def _timeless(value: object) -> object:

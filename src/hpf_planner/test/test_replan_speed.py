@@ -48,10 +48,11 @@ def test_forward_substitution_equals_superlu(monkeypatch, policy) -> None:
     got = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
     seen = []
 
-    def superlu(system: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+    def superlu(system: sp.csr_matrix, b: list[np.ndarray]) -> list[np.ndarray]:
         seen.append(system.nnz)
-        sol = spsolve_triangular(system, np.array(b, order="C"), lower=True, unit_diagonal=True)
-        return np.asarray(sol).reshape(b.shape)
+        sol = spsolve_triangular(system, np.stack(b, axis=1), lower=True, unit_diagonal=True)
+        sol = np.asarray(sol).reshape(-1, len(b))
+        return [sol[:, j] for j in range(len(b))]
 
     monkeypatch.setattr(ctg_mod, "_solve", superlu)
     ref = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
