@@ -225,7 +225,7 @@ class _EarlyFigure:
     """``plan``'s ``on_start`` hook of a 2-D plan with a figure worker and no clearance margin.
 
     The figure's fields (:func:`~hpf_planner.plotting.plan_fields`) once the first policy is solved, its beginning
-    drawn by the worker while this process traces the path (:meth:`~hpf_planner.figure_worker.FigureWorker.begin`).
+    drawn by the worker while this process completes the plan (:meth:`~hpf_planner.figure_worker.FigureWorker.begin`).
     """
 
     def __init__(self, figures: FigureWorker, ws: Workspace) -> None:

@@ -7,7 +7,7 @@ process before the plan; it imports matplotlib and draws a small warm-up figure 
 picklable :class:`~hpf_planner.plotting.PlanFigure` and :meth:`PendingFigure.result` waits for the PNG (``hpf-plan``
 writes plan.json in between; :meth:`FigureWorker.draw` is the two at once). Before that, once the policy is
 solved, :meth:`FigureWorker.begin` has the worker draw the figure's obstacles and contours of V while this process
-traces the path (the same calls in the same order, so the same PNG). The worker exits without the interpreter's
+completes the plan (the same calls in the same order, so the same PNG). The worker exits without the interpreter's
 finalisation when told to stop, so :meth:`FigureWorker.close` does not wait for it.
 
 The PNG is the same as one drawn here (the same calls on the same arrays). If the worker could not start, has died,

@@ -68,7 +68,7 @@ def plan(
     (:func:`margin.plan_workspace`) and extends the guidance into the margin; the path is
     integrated on the map itself from ``start``, and the metrics measure the real map.
     ``on_start(policies, start_choice)`` is called once the policies are solved and the first one is chosen, before
-    the path is traced (:func:`pipeline.plan_mission`'s; not without templates): ``hpf-plan`` has its figure worker
+    the plan is stitched (:func:`pipeline.plan_mission`'s; not without templates): ``hpf-plan`` has its figure worker
     begin the figure there.
 
     Raises

@@ -189,7 +189,7 @@ def begin_plan_figure(shown: FigureFields) -> tuple[Any, Any]:
     """The first part of a plan figure, ``(figure, axes)``: the obstacle and margin images and the contours of V.
 
     What depends on the policy alone (the path, arrows and title follow in :func:`finish_plan_figure`), so the
-    figure worker can draw it while the path is traced; the same calls in the same order as one draw.
+    figure worker can draw it while the plan is completed; the same calls in the same order as one draw.
     """
     import matplotlib
 
