@@ -280,20 +280,21 @@ def cost_to_go(
     stuck = np.zeros(done.size, dtype=bool)  # a characteristic that reached the goal has no weights: U(end) = 0
     stuck[ring[cw[ring].sum(axis=1) < 0.5]] = True
     rhs[stuck] = 0.0
-    system = _system(order.size, own, rank, cidx, cw, ranked=True)
-    del cidx, cw
+    stencil = [cidx, cw]
+    del cidx, cw  # (released inside, as soon as each is read)
+    system = _system_of(order.size, own, rank, stencil, ranked=True)
     b = _right_hand_sides(order.size, own, rhs, stuck)
     del rhs, stuck, own
     sol = _solve(system, b)
     del system, b
 
     reach_flat = np.zeros(n_all, dtype=bool)
-    reach_flat[order] = sol[:, -1] < STALL_MASS_LIMIT
+    reach_flat[order] = sol[-1] < STALL_MASS_LIMIT
     reachable = reach_flat.reshape(grid.shape)
 
     def _field(col: int) -> np.ndarray:
         out = np.full(n_all, np.inf)
-        out[order] = sol[:, col]
+        out[order] = sol[col]
         out[~reach_flat] = np.inf
         return out.reshape(grid.shape)
 
@@ -434,9 +435,16 @@ class _Tables:
         self.dir = [np.ascontiguousarray(direction[self.ndim - 1 - a]) for a in range(self.ndim)]
         self.wind = [np.ascontiguousarray(wind[self.ndim - 1 - a]) for a in range(self.ndim)]
         self._packed_dir = _pairs(self.dir)
-        self._packed_wind = _pairs(self.wind)
-        # 2-D: the direction and the wind of a cell side by side, (x + i y) each, read together at the midpoints
-        self._both = np.stack([self._packed_dir[0], self._packed_wind[0]], axis=1) if self.ndim == 2 else None
+        self._both: np.ndarray | None = None
+        if self.ndim == 2:
+            # the direction and the wind of a cell side by side, (x + i y) each, read together at the midpoints; the
+            # direction alone is read from the same table (a column view: the wind is held once, 16 bytes a cell)
+            both = np.empty((self._packed_dir[0].size, 2), dtype=np.complex128)
+            both[:, 0] = self._packed_dir[0]
+            both[:, 1] = _pairs(self.wind)[0]
+            self._both, self._packed_dir, self._packed_wind = both, [both[:, 0]], []
+        else:
+            self._packed_wind = _pairs(self.wind)
         self.has_dir = has_dir
         self.rank = rank
         self.v = v
@@ -510,7 +518,8 @@ class _Tables:
         acc: list = [None] * len(packed)
         for off, w in corners:
             for k, col in enumerate(packed):
-                term = np.take(col[off:], base)
+                # (2-D: the direction is a column of the (direction, wind) table; np.take would copy all of it)
+                term = np.take(col[off:], base) if col.flags.c_contiguous else col[off:][base]
                 term *= w
                 if acc[k] is None:
                     acc[k] = term
@@ -796,18 +805,28 @@ def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw:
     """``I - P`` in sweep order (lower triangular), written directly in compressed sparse rows.
 
     ``cidx``: the movers' stencil cells (flat indices), or their ranks with ``ranked`` (as the characteristics
-    write them).
+    write them); ``cw`` their weights. :func:`_system_of` of ``[cidx, cw]``.
+    """
+    return _system_of(nfree, own, rank, [cidx, cw], ranked=ranked)
+
+
+def _system_of(nfree: int, own: np.ndarray, rank: np.ndarray, stencil: list[np.ndarray], *,
+               ranked: bool = False) -> sp.csr_matrix:
+    """:func:`_system` of ``stencil = [cidx, cw]``, which it empties: each is released as soon as it is read.
 
     One row of 2^ndim + 1 entries per free cell in sweep order (rank): a mover's (``own``) stencil weights (an
     unused corner as a zero on the diagonal, which the solve skips) and the unit diagonal, last; a target cell's
     row is the diagonal alone (U = 0). Column indices are int32 (below 2^31 entries). The movers' rows are
     gathered in sweep order (``np.take``, in blocks of ``BLOCK_CELLS``) and copied run by run between the
-    target rows (a few cells, the lowest in V: usually one run), row by row where the runs are many.
+    target rows (a few cells, the lowest in V: usually one run), row by row where the runs are many. The values
+    first, then the weights are released (a caller that holds no other reference frees them here) and the
+    columns are written, a zero weight's from the value it left (-0.0): the weights, the corners and both
+    outputs are never all held at once.
     """
+    cidx, cw = stencil
+    stencil.clear()
     k = cidx.shape[1]
     index = np.int32 if (k + 1) * nfree < 2**31 else np.int64
-    cols = np.empty((nfree, k + 1), dtype=index)
-    vals = np.empty((nfree, k + 1))
     slot: np.ndarray = np.full(nfree, -1, dtype=index)  # row -> the mover computed for it (-1: a target row)
     slot[own] = np.arange(own.size, dtype=index)
     mover = slot >= 0
@@ -816,66 +835,84 @@ def _system(nfree: int, own: np.ndarray, rank: np.ndarray, cidx: np.ndarray, cw:
     del slot
     targets = np.flatnonzero(~mover).astype(index, copy=False)
     del mover
-    cols[targets] = targets[:, None]
-    vals[targets, :k] = -0.0
-    vals[targets, k] = 1.0
+    blocks = []  # per block: its movers, their rows and the runs of consecutive rows (None: row by row)
     for lo in range(0, perm.size, BLOCK_CELLS):
         part, at = perm[lo: lo + BLOCK_CELLS], rows[lo: lo + BLOCK_CELLS]
+        cuts = np.flatnonzero(np.diff(at) != 1) + 1  # where a target row interrupts the block's rows
+        runs = None
+        if cuts.size <= 64:
+            runs = [(int(a), int(b), slice(int(at[a]), int(at[a]) + int(b - a)))
+                    for a, b in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [at.size]]))]
+        blocks.append((part, at, runs))
+    vals = np.empty((nfree, k + 1))
+    vals[targets, :k] = -0.0
+    vals[targets, k] = 1.0
+    for part, at, runs in blocks:
+        w = np.take(cw, part, axis=0)
+        np.negative(w, out=w)
+        if runs is not None:
+            for a, b, dst in runs:
+                vals[dst, :k], vals[dst, k] = w[a:b], 1.0
+        else:
+            vals[at, :k], vals[at, k] = w, 1.0
+        del w
+    del cw
+    cols = np.empty((nfree, k + 1), dtype=index)
+    cols[targets] = targets[:, None]
+    for part, at, runs in blocks:
         c = np.take(cidx, part, axis=0)
         if not ranked:
             c = np.take(rank, c)
-        w = np.take(cw, part, axis=0)
-        np.copyto(c, at[:, None], where=w == 0.0)
-        np.negative(w, out=w)
-        cuts = np.flatnonzero(np.diff(at) != 1) + 1  # where a target row interrupts the block's rows
-        if cuts.size <= 64:
-            for a, b in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [at.size]])):
-                dst = slice(int(at[a]), int(at[a]) + int(b - a))
+        if runs is not None:
+            for a, b, dst in runs:
+                np.copyto(c[a:b], at[a:b, None], where=vals[dst, :k] == 0.0)  # an unused corner: the diagonal
                 cols[dst, :k], cols[dst, k] = c[a:b], at[a:b]
-                vals[dst, :k], vals[dst, k] = w[a:b], 1.0
         else:
+            np.copyto(c, at[:, None], where=vals[at, :k] == 0.0)
             cols[at, :k], cols[at, k] = c, at
-            vals[at, :k], vals[at, k] = w, 1.0
-        del c, w
+        del c
     indptr = np.arange(0, (k + 1) * nfree + 1, k + 1, dtype=index)
     return sp.csr_matrix((vals.reshape(-1), cols.reshape(-1), indptr), shape=(nfree, nfree))
 
 
-def _right_hand_sides(nfree: int, own: np.ndarray, rhs: np.ndarray, stuck: np.ndarray) -> np.ndarray:
+def _right_hand_sides(nfree: int, own: np.ndarray, rhs: np.ndarray, stuck: np.ndarray) -> list[np.ndarray]:
     """The columns of ``rhs`` and the stagnation indicator ``stuck`` in sweep order (zero on target rows).
 
-    Column-major (each column contiguous), as :func:`_solve` sweeps them one by one.
+    One array per column, as :func:`_solve` sweeps them one by one: each a quarter of one (nfree, 4) table, so it
+    can take memory the allocator already holds (the table would be a fresh mapping, +32 MB of RSS at 1024^2).
     """
-    b = np.zeros((rhs.shape[1] + 1, nfree))
-    for j in range(rhs.shape[1]):
-        b[j, own] = rhs[:, j]
-    b[-1, own] = stuck
-    return b.T
+    cols = []
+    for j in range(rhs.shape[1] + 1):
+        col = np.zeros(nfree)
+        col[own] = rhs[:, j] if j < rhs.shape[1] else stuck
+        cols.append(col)
+    return cols
 
 
-def _solve(system: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+def _solve(system: sp.csr_matrix, b: list[np.ndarray]) -> list[np.ndarray]:
     """``(I - P) U = c`` (:func:`_system`, :func:`_right_hand_sides`): forward substitution, column by column.
 
     ``I - P`` is lower triangular with a unit diagonal in sweep order, so one forward Gauss-Seidel sweep over its
     rows (pyamg's compiled ``gauss_seidel``: ``x_i = (b_i - sum_j a_ij x_j) / a_ii``, the row's entries in
     storage order, a zero corner on the diagonal skipped) is the exact solve; it reads the CSR arrays as they are.
+    Each column is solved in place (``x`` is ``b``: row i reads b_i before it writes x_i, and only the x_j, j < i,
+    that it solved before), so the columns of ``b`` are overwritten and returned (below 2^31 entries).
     Equal to a sparse triangular solve (SuperLU) to a few units in the last place: only the order of the sums
     differs. Above 2^31 entries (int64 indices), SuperLU's solve of the transposed CSR. The last column of the
-    result is each cell's mass that ends in a stagnation cell; the result is column-major (nfree, columns).
+    result is each cell's mass that ends in a stagnation cell.
     """
-    nfree = b.shape[0]
+    nfree = system.shape[0]
     if not nfree:
-        return np.zeros((0, b.shape[1]))
+        return [np.zeros(0) for _ in b]
     if system.indices.dtype != np.int32 or system.indptr.dtype != np.int32:
-        sol = spsolve_triangular(system, np.array(b, order="C"), lower=True, unit_diagonal=True, overwrite_A=True,
+        sol = spsolve_triangular(system, np.stack(b, axis=1), lower=True, unit_diagonal=True, overwrite_A=True,
                                  overwrite_b=True)
-        return np.asarray(sol).reshape(nfree, b.shape[1])
-    cols = np.ascontiguousarray(b.T)  # (columns, nfree); a view of _right_hand_sides' columns
+        sol = np.asarray(sol).reshape(nfree, len(b))
+        return [np.ascontiguousarray(sol[:, j]) for j in range(len(b))]
     data = np.ascontiguousarray(system.data, dtype=np.float64)
-    x = np.zeros_like(cols)
-    for j in range(cols.shape[0]):
-        gauss_seidel(system.indptr, system.indices, data, x[j], cols[j], 0, nfree, 1)
-    return x.T
+    for col in b:
+        gauss_seidel(system.indptr, system.indices, data, col, col, 0, nfree, 1)
+    return b
 
 
 def _masked_interp(grid: GridSpec, values: np.ndarray, mask: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -48,10 +48,11 @@ def test_forward_substitution_equals_superlu(monkeypatch, policy) -> None:
     got = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
     seen = []
 
-    def superlu(system: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+    def superlu(system: sp.csr_matrix, b: list[np.ndarray]) -> list[np.ndarray]:
         seen.append(system.nnz)
-        sol = spsolve_triangular(system, np.array(b, order="C"), lower=True, unit_diagonal=True)
-        return np.asarray(sol).reshape(b.shape)
+        sol = spsolve_triangular(system, np.stack(b, axis=1), lower=True, unit_diagonal=True)
+        sol = np.asarray(sol).reshape(-1, len(b))
+        return [sol[:, j] for j in range(len(b))]
 
     monkeypatch.setattr(ctg_mod, "_solve", superlu)
     ref = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
@@ -87,14 +88,14 @@ def test_in_place_one_step_rows_equal_the_candidates_alone(monkeypatch, policy) 
     """Blocks of any size (rows computed in place, unselected rows rewritten): the same system to the bit."""
     ws, field, drift, _, goal = policy
     captured = []
-    real = ctg_mod._system
+    real = ctg_mod._system_of  # (what cost_to_go builds its system with)
 
     def keep(*args, **kwargs):
         system = real(*args, **kwargs)
         captured.append((system.indptr.copy(), system.indices.copy(), system.data.copy()))
         return system
 
-    monkeypatch.setattr(ctg_mod, "_system", keep)
+    monkeypatch.setattr(ctg_mod, "_system_of", keep)
     whole = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
     monkeypatch.setattr(ctg_mod, "BLOCK_CELLS", 13)
     blocked = cost_to_go(ws, field, drift, goal, airspeed_mps=15.0)
