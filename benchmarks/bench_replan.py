@@ -12,11 +12,12 @@
    start time, at or after the template's publication on the same clock), the guidance digest
    (``codec.guidance_digest``) must be one the node's ``hpf/heartbeat`` vouches for, and the "plan ready"
    status must carry a later template version than the previous plan's (``inputs_version``). Latencies
-   from publishing the template: to the first new guidance (the start policy's raw field, published
-   before the stitching), to the final guidance (with the launch pursuit) and to the new path. Wire
-   overhead = first-guidance latency - the node's own work before that guidance left (policy solve +
-   start choice + encode/publish, from its status): template transfer and decode, the request's queue,
-   the guidance's transfer and its deserialization here.
+   from publishing the template: to the first new guidance (with several candidates the start policy's raw
+   field, published before the stitching; with one, the stitched guidance with its launch pursuit), to the
+   final guidance and to the new path. Wire overhead = first-guidance latency - the node's own work before
+   that guidance left (its status's ``guidance_out_seconds``; on a tree without it, policy solve + start
+   choice + encode/publish): template transfer and decode, the request's queue, the guidance's transfer and
+   its deserialization here.
 2. The same plan in this process (ROS-free core, the codec's encoders), right after each re-plan with the
    node idle: the PDE solve, the guidance field, the cost-to-go map (0 where the plan read none: one template),
    the start choice (with one template: its path from the start, traced there) + first guidance
@@ -273,13 +274,16 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
             for key in ("policies_seconds", "guidance_seconds", "stitch_seconds", "publish_seconds",
                         "decode_seconds", "queue_seconds"):
                 row[key] = float(vals.get(key, "nan"))
-            row["wire_s"] = row["latency_s"] - row["policies_seconds"] - row["guidance_seconds"]
+            # the node's work before its first guidance left: its own stamp of that (guidance_out_seconds), or on a
+            # tree without one, the solve + start choice + the early guidance's publication
+            before = float(vals.get("guidance_out_seconds", row["policies_seconds"] + row["guidance_seconds"]))
+            row["node_before_s"] = before
+            row["wire_s"] = row["latency_s"] - before
             # split by the guidance's stamp (the re-plan's request time on the node, the same clock as time.time()):
             # template in = published here -> decoded and the re-plan requested there; guidance out = its
             # publication there -> its arrival here
             row["wire_in_s"] = first[1] - t_wall
-            row["wire_out_s"] = (first[3] - first[1] - row["queue_seconds"] - row["policies_seconds"]
-                                 - row["guidance_seconds"])
+            row["wire_out_s"] = first[3] - first[1] - row["queue_seconds"] - before
             row["node_plan_s"] = (row["policies_seconds"] + row["guidance_seconds"] + row["stitch_seconds"]
                                   + row["publish_seconds"])
             row.update({f"bare_{key}": val for key, val in bare.plan(u).items()})
@@ -296,7 +300,7 @@ def _replan_one(ctx, domain: int, tmp: str, n: int, repeat: int) -> dict:
         out[key] = statistics.median(r[key] for r in rows)
     out["cold_pde_s"] = statistics.median(bare.cold_pde(3.0 + 0.2 * (k + 1)) for k in range(min(repeat, 3)))
     print(f"replan {n}x{n}: first guidance {out['latency_s'] * 1e3:.0f} ms (node work before it"
-          f" {(out['policies_seconds'] + out['guidance_seconds']) * 1e3:.0f} ms, wire {out['wire_s'] * 1e3:.0f} ms:"
+          f" {out['node_before_s'] * 1e3:.0f} ms, wire {out['wire_s'] * 1e3:.0f} ms:"
           f" template in {out['wire_in_s'] * 1e3:.0f} (decode {out['decode_seconds'] * 1e3:.0f}), queue"
           f" {out['queue_seconds'] * 1e3:.0f}, guidance out {out['wire_out_s'] * 1e3:.0f}), final guidance"
           f" {out['final_latency_s'] * 1e3:.0f} ms, path {out['path_latency_s'] * 1e3:.0f} ms; node plan"
@@ -456,14 +460,14 @@ def _markdown(replan: list[dict], codec: dict | None, ctg: list[dict], cmd: str)
             f" {r['bare_whole_s'] / r['cold_pde_s']:.2f} |")
     if replan and "latency_s" in replan[0]:
         lines += ["", "The node over DDS (ms, medians; the new plan's messages told by stamp, digest and version):", "",
-                  "| grid | template -> first new guidance | node work before it (policies + choice + publish)"
+                  "| grid | template -> first new guidance | node work before it left (guidance_out_seconds)"
                   " | wire overhead | of which template in (decode) / queue / guidance out | -> final guidance"
                   " | -> path"
                   " | node: stitching | node: launch + publish | node: whole plan |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for r in replan:
             lines.append(
-                f"| {r['n']}x{r['n']} | {_ms(r['latency_s'])} | {_ms(r['policies_seconds'] + r['guidance_seconds'])} |"
+                f"| {r['n']}x{r['n']} | {_ms(r['latency_s'])} | {_ms(r['node_before_s'])} |"
                 f" {_ms(r['wire_s'])} | {_ms(r['wire_in_s'])} ({_ms(r['decode_seconds'])}) / {_ms(r['queue_seconds'])}"
                 f" / {_ms(r['wire_out_s'])} |"
                 f" {_ms(r['final_latency_s'])} | {_ms(r['path_latency_s'])} | {_ms(r['stitch_seconds'])} |"

@@ -50,6 +50,7 @@ class Replanner(ReplanInputs[PlanRequest]):
         self._ws_key: tuple = ()
         self._cache = PolicyCache()
         self._pool = PolicySolver(config.workers or None, warm_start=not config.lockstep)
+        self._guidance_sent_at = 0.0  # time.perf_counter() when the last guidance was handed to the outputs
 
     # ---------------------------------------------------------------- state for callers
     @property
@@ -160,12 +161,16 @@ class Replanner(ReplanInputs[PlanRequest]):
             self._track.adopt(made.policies, made.plan, made.forecast, made.launch, made.outgoing, self.now())
         self._numbers = made.values(req, decode_seconds=self._numbers.get("decode_seconds", 0.0))
         self._publish_plan(guidance=not made.early_sent or made.launch is not None)
+        # the plan's first guidance left (early, or with the path): what a reader waits for from the request's start
+        first_out = made.t_guidance if made.early_sent else self._guidance_sent_at
+        self._numbers["guidance_out_seconds"] = first_out - made.t_start
         self._numbers["publish_seconds"] = time.perf_counter() - made.t_stitched
         self._set_status(*made.status(req.reason))
 
     # ---------------------------------------------------------------- outputs
     def _send_guidance(self, guidance: GuidanceField, stamp_s: float) -> None:
         self._guidance_id = self._out.guidance(guidance, stamp_s)
+        self._guidance_sent_at = time.perf_counter()
 
     def _publish_plan(self, *, guidance: bool = True) -> None:
         plan = self._track.plan
