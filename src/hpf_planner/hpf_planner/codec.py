@@ -238,7 +238,7 @@ def markers_to_cdr(
         w.stamp(*(t if add else (0, 0)))
         w.string(frame_id)
         w.string(namespace)
-        w.i32(spec.mid, spec.kind if add else 0, Marker.ADD if add else Marker.DELETE)  # type: ignore[arg-type]
+        w.i32(spec.mid, spec.kind or 0, Marker.ADD if add else Marker.DELETE)
         w.f64(*spec.position, 0.0, 0.0, 0.0, 1.0)  # pose: position, orientation (a Quaternion defaults to w = 1)
         w.f64(*(3 * (float(spec.scale),)))
         w.f32(*spec.rgba)

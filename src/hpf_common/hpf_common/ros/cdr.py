@@ -330,10 +330,8 @@ class CdrWriter:
         self._off = 0
 
     def _align(self, size: int) -> None:
-        pad = -self._off % size
-        if pad:
-            self._parts.append(bytes(pad))
-            self._off += pad
+        pad, self._off = _pad(self._off, size)
+        self._parts.append(pad)
 
     def _put(self, fmt: str, *values: float | int, align: int) -> None:
         self._align(align)
@@ -367,10 +365,8 @@ class CdrWriter:
 
     def string(self, text: str) -> None:
         """A string: its length with the NUL, its bytes, the NUL."""
-        raw = text.encode("utf-8") + b"\x00"
-        self.u32(len(raw))
+        raw, self._off = _string(text, self._off)
         self._parts.append(raw)
-        self._off += len(raw)
 
     def f64_rows(self, rows: np.ndarray) -> None:
         """A sequence of structs of doubles only (e.g. geometry_msgs/Point[]): its count, then the (n, k) rows."""
